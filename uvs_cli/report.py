@@ -1,0 +1,185 @@
+"""`uvs report OUT.mcap -o REPORT.png`: one figure of the servo traces against time (SPEC §6).
+
+Panels, top to bottom: translation error e (26)–(27) with ‖e‖; ‖q̄_v‖ (22); ω_c (30); v_c (40);
+depth ratios α_i; adaptive estimate norms ‖φ̂_i‖ (41). Frames without a valid measurement are
+shaded in every panel and their traces are gaps, so a person sees at a glance whether and when the
+run converged and where the vision failed. matplotlib is the optional `[plot]` extra.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvs_cli.errors import UvsError
+from uvs_cli.logs.readback import read_derived
+
+
+@dataclass
+class Traces:
+    t: np.ndarray          # (n,) seconds since the first frame
+    valid: np.ndarray      # (n,) bool
+    status: list[str]
+    e: np.ndarray          # (n,3)
+    qv: np.ndarray         # (n,3)
+    alpha: np.ndarray      # (n,4)
+    phi_norms: np.ndarray  # (n,3) ‖φ̂1‖, ‖φ̂2‖, ‖φ̂3‖
+    v: np.ndarray          # (n,3) v_c
+    w: np.ndarray          # (n,3) ω_c
+
+
+def _field(msg: Any, dotted: str, default: Any = None) -> Any:
+    """msg['a']['b'] or msg.a.b — decoded messages may be dicts or rosbags dataclasses."""
+    cur = msg
+    for part in dotted.split("."):
+        if isinstance(cur, dict):
+            if part not in cur:
+                return default
+            cur = cur[part]
+        elif hasattr(cur, part):
+            cur = getattr(cur, part)
+        else:
+            return default
+    return cur
+
+
+def stamp_seconds(msg: Any) -> float:
+    """Header stamp in seconds; ROS 1 stamps decode as (sec, nsec), ROS 2 / json as (sec, nanosec)."""
+    sec = _field(msg, "header.stamp.sec", 0)
+    nsec = _field(msg, "header.stamp.nanosec", None)
+    if nsec is None:
+        nsec = _field(msg, "header.stamp.nsec", 0)
+    return float(sec) + 1e-9 * float(nsec)
+
+
+def _vec(msg: Any, name: str, n: int) -> np.ndarray:
+    v = np.asarray(_field(msg, name, np.zeros(n)), dtype=float).reshape(-1)
+    return v if v.size == n else np.full(n, np.nan)
+
+
+def _twist(msg: Any, part: str) -> np.ndarray:
+    return np.array([float(_field(msg, f"twist.{part}.{a}", np.nan)) for a in "xyz"])
+
+
+def load_traces(out_mcap: Path) -> Traces:
+    """The /uvs/state and /uvs/cmd traces of a replay output, one row per frame."""
+    derived = read_derived(Path(out_mcap))
+    states = derived.get("/uvs/state") or []
+    cmds = derived.get("/uvs/cmd") or []
+    if not states:
+        raise UvsError(f"{out_mcap}: no /uvs/state messages (not a uvs replay output?)")
+    t = np.array([stamp_seconds(s) for s in states])
+    valid = np.array([bool(_field(s, "valid", False)) for s in states])
+    phis = [np.array([np.linalg.norm(_vec(s, f"phi{i}", n)) for i, n in ((1, 15), (2, 13), (3, 5))])
+            for s in states]
+    n = len(states)
+    v = np.array([_twist(c, "linear") for c in cmds[:n]]) if cmds else np.full((n, 3), np.nan)
+    w = np.array([_twist(c, "angular") for c in cmds[:n]]) if cmds else np.full((n, 3), np.nan)
+    if len(v) < n:  # a short /uvs/cmd would be a broken output; plot what there is
+        pad = np.full((n - len(v), 3), np.nan)
+        v, w = np.vstack([v, pad]), np.vstack([w, pad])
+    return Traces(
+        t=t - t[0], valid=valid, status=[str(_field(s, "status", "")) for s in states],
+        e=np.array([_vec(s, "e", 3) for s in states]), qv=np.array([_vec(s, "qv", 3) for s in states]),
+        alpha=np.array([_vec(s, "alpha", 4) for s in states]), phi_norms=np.array(phis), v=v, w=w)
+
+
+def invalid_spans(t: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]:
+    """Time intervals covered by runs of invalid frames; a frame covers [t_k, t_{k+1})."""
+    if t.size == 0:
+        return []
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    t_next = np.append(t[1:], t[-1] + dt)
+    spans: list[tuple[float, float]] = []
+    for k in np.flatnonzero(~valid):
+        if spans and abs(spans[-1][1] - t[k]) < 1e-12:
+            spans[-1] = (spans[-1][0], float(t_next[k]))
+        else:
+            spans.append((float(t[k]), float(t_next[k])))
+    return spans
+
+
+def _masked(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Invalid frames carry zeros, not measurements: plot them as gaps, not as a dive to zero."""
+    y = np.array(x, dtype=float, copy=True)
+    y[~valid] = np.nan
+    return y
+
+
+def make_report(out_mcap: Path, png: Path) -> None:
+    """Write one PNG with the traces of ``out_mcap`` against time (see module docstring)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as ex:
+        raise UvsError(f"{png}: uvs report needs matplotlib: pip install 'uvs-cli[plot]' ({ex})") from None
+    tr = load_traces(out_mcap)
+    t, ok = tr.t, tr.valid
+    e = _masked(tr.e, ok)
+    e_norm = np.linalg.norm(e, axis=1)
+    qv_norm = np.linalg.norm(_masked(tr.qv, ok), axis=1)
+
+    fig, axes = plt.subplots(6, 1, figsize=(11, 15), sharex=True, constrained_layout=True)
+    ax = axes[0]
+    for j, lab in enumerate(("e1 = u−u* [px]", "e2 = v−v* [px]")):
+        ax.plot(t, e[:, j], label=lab, lw=1)
+    ax.plot(t, e_norm, "k", label="‖e‖", lw=1.6)
+    ax.set_ylabel("e [px]")
+    ax3 = ax.twinx()
+    ax3.plot(t, e[:, 2], "C3--", label="e3 = −ln α", lw=1.2)
+    ax3.set_ylabel("e3")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax3.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8, ncol=4)
+    ax.set_title("translation error e (26)–(27)")
+
+    ax = axes[1]
+    ax.semilogy(t, np.where(qv_norm > 0, qv_norm, np.nan), "k", lw=1.4)
+    ax.set_ylabel("‖q̄_v‖")
+    ax.set_title("rotation error ‖q̄_v‖ (22)")
+
+    for ax, x, name, unit in ((axes[2], tr.w, "ω_c", "rad/s"), (axes[3], tr.v, "v_c", "m/s")):
+        for j in range(3):
+            ax.plot(t, _masked(x[:, j], ok), lw=1, label=f"{name}{j + 1}")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+    axes[2].set_title("angular velocity command ω_c (30)")
+    axes[3].set_title("linear velocity command v_c (40)")
+
+    ax = axes[4]
+    for j in range(4):
+        ax.plot(t, _masked(tr.alpha[:, j], ok), lw=1, label=f"α{j + 1}")
+    ax.axhline(1.0, color="grey", lw=0.6, ls=":")
+    ax.set_ylabel("α_i = z*/z_i")
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax.set_title("depth ratios α_i")
+
+    ax = axes[5]
+    for j in range(3):
+        ax.plot(t, tr.phi_norms[:, j], lw=1.2, label=f"‖φ̂{j + 1}‖")
+    ax.set_ylabel("‖φ̂_i‖")
+    ax.set_yscale("symlog", linthresh=1e-6)
+    ax.legend(loc="upper left", fontsize=8, ncol=3)
+    ax.set_title("adaptive estimates ‖φ̂_i‖ (41)")
+    ax.set_xlabel("time since first frame [s]")
+
+    spans = invalid_spans(t, ok)
+    for ax in axes:
+        ax.grid(True, lw=0.3, alpha=0.6)
+        for a, b in spans:
+            ax.axvspan(a, b, color="red", alpha=0.15, lw=0)
+    n_bad = int((~ok).sum())
+    last = np.flatnonzero(ok)
+    final = (f"final ‖e‖ = {e_norm[last[-1]]:.3g}, ‖q̄_v‖ = {qv_norm[last[-1]]:.3g}"
+             if last.size else "no valid frame")
+    causes = sorted({s for s, v in zip(tr.status, ok) if not v})
+    fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (shaded"
+                 f"{': ' + ', '.join(causes) if causes else ''}); {final}", fontsize=11)
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
