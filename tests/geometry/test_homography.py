@@ -1,0 +1,57 @@
+"""Homogeneous DLT: exact recovery incl. points at infinity, n = 4 and n > 4, arbitrary row scales."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from exact_scene_geometry import scale_rows
+from uvs_cli.geometry.homography import conditioning, dlt, normalize_h
+
+
+def _same_up_to_scale(H, H_true, tol):
+    H = H / np.linalg.norm(H)
+    H_true = H_true / np.linalg.norm(H_true)
+    return min(np.linalg.norm(H - H_true), np.linalg.norm(H + H_true)) < tol
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(4, 12), st.integers(0, 3))
+def test_dlt_exact(seed, n, n_inf):
+    rng = np.random.default_rng(seed)
+    H_true = np.diag([800.0, 780.0, 1.0]) @ (np.eye(3) + 0.3 * rng.normal(size=(3, 3)))
+    H_true[:2, 2] += rng.uniform(-400, 400, 2)
+    src = np.column_stack([rng.uniform(-300, 300, (n, 2)), np.ones(n)])
+    n_inf = min(n_inf, n - 4 + 2)
+    src[:n_inf, 2] = 0.0  # points at infinity in the source
+    dst = src @ H_true.T
+    if n > 4:
+        dst[-1, :] = np.array([dst[-1, 0], dst[-1, 1], 0.0])  # placeholder, recomputed below
+        # a source point chosen so that its image is at infinity
+        y = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), 0.0])
+        src[-1] = np.linalg.solve(H_true, y)
+        dst[-1] = y
+    H = dlt(scale_rows(rng, src), scale_rows(rng, dst))
+    assert _same_up_to_scale(H, H_true, 1e-9)
+
+
+def test_dlt_least_squares_beats_minimal_under_noise():
+    rng = np.random.default_rng(1)
+    H_true = np.array([[1.1, 0.1, 20.0], [-0.05, 0.9, -10.0], [1e-4, -2e-4, 1.0]])
+    errs = {4: [], 40: []}
+    for _ in range(30):
+        for n in errs:
+            src = np.column_stack([rng.uniform(0, 640, (n, 2)), np.ones(n)])
+            dst = src @ H_true.T
+            dst = dst[:, :2] / dst[:, 2:3] + rng.normal(0, 0.5, (n, 2))
+            H = dlt(src, np.column_stack([dst, np.ones(n)]))
+            H = H / H[2, 2]
+            errs[n].append(np.linalg.norm(H - H_true))
+    assert np.median(errs[40]) < 0.5 * np.median(errs[4])
+
+
+def test_conditioning_ignores_points_at_infinity_and_far_points():
+    x = np.array([[0, 0, 1], [2, 0, 1], [0, 2, 1], [2, 2, 1], [1e9, 1e9, 1], [1, 0, 0]], float)
+    T = conditioning(x)
+    np.testing.assert_allclose(T @ [1, 1, 1], [0, 0, 1], atol=1e-12)  # median centre
+    np.testing.assert_array_equal(conditioning(np.array([[1, 0, 0], [0, 1, 0.0]])), np.eye(3))
+    np.testing.assert_allclose(np.linalg.norm(normalize_h(x), axis=1), 1.0)

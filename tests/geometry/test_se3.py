@@ -1,0 +1,43 @@
+"""integrate_pose is the exact flow of Ẋ = -v_c - ω_c × X (SPEC §1)."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from exact_scene_geometry import random_rotation
+from uvs_cli.geometry.se3 import exp_so3, integrate_pose, skew
+
+
+def _flow_point(X, v, w, T):
+    """Solution of the linear ODE d/dt [X;1] = [[-w^×, -v],[0,0]] [X;1] by a long Taylor series."""
+    xi = np.zeros((4, 4))
+    xi[:3, :3] = -skew(w) * T
+    xi[:3, 3] = -v * T
+    E, term = np.eye(4), np.eye(4)
+    for k in range(1, 60):
+        term = term @ xi / k
+        E = E + term
+    return (E @ np.append(X, 1.0))[:3]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1e-7, 1e-3, 0.1, 1.0]))
+def test_integrate_pose_matches_point_ode(seed, wscale):
+    rng = np.random.default_rng(seed)
+    R, x_f = random_rotation(rng, 3.0), rng.normal(size=3)
+    v, w, dt = rng.normal(size=3), rng.normal(size=3) * wscale, 0.7
+    R2, x2 = integrate_pose(R, x_f, v, w, dt)
+    np.testing.assert_allclose(R2.T @ R2, np.eye(3), atol=1e-13)
+    for _ in range(3):
+        X_star = rng.normal(size=3)
+        X0 = R @ X_star + x_f
+        np.testing.assert_allclose(R2 @ X_star + x2, _flow_point(X0, v, w, dt), atol=1e-10)
+
+
+def test_exp_so3_and_skew():
+    w = np.array([0.3, -0.2, 0.9])
+    np.testing.assert_allclose(skew(w) @ [1.0, 2.0, 3.0], np.cross(w, [1.0, 2.0, 3.0]), atol=1e-15)
+    E = exp_so3(w)
+    np.testing.assert_allclose(E @ w, w, atol=1e-15)
+    np.testing.assert_allclose(exp_so3(w * 1e-9), np.eye(3) + skew(w * 1e-9), atol=1e-18)
+    assert abs(np.trace(E) - (1 + 2 * np.cos(np.linalg.norm(w)))) < 1e-14

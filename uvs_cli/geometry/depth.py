@@ -1,0 +1,38 @@
+"""Depth ratios α_i = z*/z_i from the pixel homography of the coplanar points and R̄ (SPEC §2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .homography import dlt
+
+__all__ = ["pixel_homography", "depth_ratios"]
+
+
+def _homogeneous(p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, dtype=float)
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise ValueError(f"points must be (n,2) or (n,3), got {p.shape}")
+    if p.shape[1] == 2:
+        return np.hstack([p, np.ones((p.shape[0], 1))])
+    return p
+
+
+def pixel_homography(p_des: np.ndarray, p_cur: np.ndarray) -> np.ndarray:
+    """G (any scale) with p_cur_i ~ G p_des_i for n >= 4 coplanar points (least squares n > 4)."""
+    return dlt(_homogeneous(p_des), _homogeneous(p_cur))
+
+
+def depth_ratios(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> np.ndarray:
+    """α_i = 1 / (e3ᵀ (G/λ) p_i*) for the rows of p_des (n,2|3) (SPEC §2).
+
+    The true G is A H A⁻¹ = R̄ (I + b cᵀ) up to a scale λ, so the eigenvalues of R̄⁻¹ G are
+    λ, λ, λ(1 + δ) and their median real part is λ whatever the sign of δ. The caller must
+    check α_i > 0 (a non-positive value means the measurement is unusable).
+    """
+    ev = np.linalg.eigvals(np.linalg.solve(rbar, G))
+    lam = float(np.median(ev.real))
+    p = _homogeneous(p_des)
+    if p.shape[1] == 3 and not np.all(p[:, 2] == 1.0):
+        p = p / p[:, 2:3]  # desired pixels are finite points; α refers to [u*, v*, 1]
+    return lam / (p @ G[2])

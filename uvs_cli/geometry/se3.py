@@ -1,0 +1,48 @@
+"""Rigid motion of the camera under the SPEC §1 convention (X = R X* + x_f, velocities in F)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["skew", "exp_so3", "integrate_pose"]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """v^× with v^× y = v × y (the matrix below (17))."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _so3_coeffs(theta: float) -> tuple[float, float, float]:
+    """sin θ/θ, (1-cos θ)/θ², (θ - sin θ)/θ³ with series near 0 (no cancellation)."""
+    if theta < 1e-3:
+        t2 = theta * theta
+        t4 = t2 * t2
+        return 1.0 - t2 / 6.0 + t4 / 120.0, 0.5 - t2 / 24.0 + t4 / 720.0, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0
+    s, c = np.sin(theta), np.cos(theta)
+    return s / theta, (1.0 - c) / theta**2, (theta - s) / theta**3
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """exp(w^×) (Rodrigues)."""
+    w = np.asarray(w, dtype=float)
+    a, b, _ = _so3_coeffs(float(np.linalg.norm(w)))
+    W = skew(w)
+    return np.eye(3) + a * W + b * (W @ W)
+
+
+def integrate_pose(
+    R_cur_des: np.ndarray, x_f: np.ndarray, v_c: np.ndarray, w_c: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact pose after dt of constant (v_c, ω_c) expressed in the moving frame F.
+
+    A static point obeys Ẋ = -v_c - ω_c × X, i.e. d/dt [X;1] = ξ [X;1] with
+    ξ = [[-ω^×, -v_c],[0,0]] constant, so g = [[R, x_f],[0,1]] evolves as g(t+dt) = exp(ξ dt) g(t):
+    R ← exp(-ω^× dt) R and x_f ← exp(-ω^× dt) x_f - V(-ω dt) v_c dt, with the SE(3) left Jacobian V.
+    """
+    phi = -np.asarray(w_c, dtype=float) * dt
+    a, b, c = _so3_coeffs(float(np.linalg.norm(phi)))
+    W = skew(phi)
+    W2 = W @ W
+    E = np.eye(3) + a * W + b * W2
+    V = np.eye(3) + b * W + c * W2
+    return E @ R_cur_des, E @ np.asarray(x_f, dtype=float) - V @ (np.asarray(v_c, dtype=float) * dt)
