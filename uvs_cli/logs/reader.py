@@ -1,0 +1,425 @@
+"""One reader for every log kind: .mcap (profiles ros2, ros1 or none), ROS 1 .bag, ROS 2 bags.
+
+MCAP is read with the mcap library's record stream (not rosbags' AnyReader, which refuses
+non-ros2 profiles), chunk by chunk, so a truncated or unfinished file yields every message up
+to its last intact record and a chunk with a CRC error is skipped, each with a warning.
+ROS 1 bags and sqlite3 ROS 2 bags are read with rosbags; ROS 2 bags with mcap storage are
+read as MCAP files. Messages come out in file order (log-time order for files recorded in
+order, which is what recorders write).
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+import yaml
+
+from ..errors import LogError
+from .images import BAD, OK, image_kind, parse_image_message, pixels
+from .schemas import full_name, schema_record, short_name
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+BAG_MAGIC = b"#ROSBAG V2.0\n"
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """One message exactly as stored, with what is needed to copy it byte for byte."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    channel_metadata: dict
+    data: bytes
+    log_time: int
+    publish_time: int
+    sequence: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """An image message: pixels (gray (h,w) or BGR (h,w,3) uint8) or status "bad_image" + reason.
+
+    ``stamp_ns`` is the header stamp (the log time where there is none). With
+    ``iter_frames(decode=False)`` ``image`` is None and status "ok": call ``decode_image(raw)``.
+    """
+
+    stamp_ns: int
+    log_time_ns: int
+    image: np.ndarray | None
+    frame_id: str
+    status: str
+    reason: str
+    raw: RawMessage
+
+
+@dataclass
+class TopicInfo:
+    topic: str
+    type: str                 # schema name as stored
+    schema_encoding: str
+    message_encoding: str
+    count: int = 0
+    kind: str | None = None   # "raw" | "compressed" | None (not an image)
+
+    @property
+    def is_image(self) -> bool:
+        return self.kind is not None
+
+
+def family_of(message_encoding: str) -> str:
+    """Output family of an input channel: cdr -> ros2, ros1 -> ros1, anything else -> json."""
+    return {"cdr": "ros2", "ros1": "ros1"}.get(message_encoding, "json")
+
+
+def decode_image(raw: RawMessage) -> tuple[np.ndarray | None, str, str]:
+    """(image, status, reason) of an image message; never raises for bad data.
+
+    Top-level and stateless apart from caches, so it can run in worker processes.
+    """
+    try:
+        msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
+                                  raw.message_encoding, raw.data, raw.log_time)
+        return pixels(msg), OK, ""
+    except Exception as exc:  # noqa: BLE001 - any undecodable frame is a bad_image, not a crash
+        return None, BAD, _reason(exc)
+
+
+def _reason(exc: Exception) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return text[:200]
+
+
+def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
+    """A Frame of one image RawMessage (header parsed; pixels only when ``decode``)."""
+    try:
+        msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
+                                  raw.message_encoding, raw.data, raw.log_time)
+    except Exception as exc:  # noqa: BLE001
+        return Frame(raw.log_time, raw.log_time, None, "", BAD, _reason(exc), raw)
+    if not decode:
+        return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, OK, "", raw)
+    try:
+        return Frame(msg.stamp_ns, raw.log_time, pixels(msg), msg.frame_id, OK, "", raw)
+    except Exception as exc:  # noqa: BLE001
+        return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, BAD, _reason(exc), raw)
+
+
+# -- sources -----------------------------------------------------------------------------------
+
+class _McapSource:
+    """Sequential, damage-tolerant reading of one or more MCAP files."""
+
+    def __init__(self, paths: list[Path], warn: Callable[[str], None]) -> None:
+        self.paths = paths
+        self._warn = warn
+        self.profile = ""
+        for p in paths:
+            _check_magic(p, MCAP_MAGIC, "MCAP")
+        with open(paths[0], "rb") as f:
+            self.profile = _mcap_profile(f, paths[0])
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        for p in self.paths:
+            yield from _iter_mcap(p, topics, self._warn)
+
+
+def _check_magic(path: Path, magic: bytes, what: str) -> None:
+    with open(path, "rb") as f:
+        head = f.read(len(magic))
+    if head != magic:
+        raise LogError(f"{path}: not an {what} file (bad magic)")
+
+
+def _mcap_profile(f, path: Path) -> str:
+    from mcap.records import Header
+    from mcap.stream_reader import StreamReader
+
+    try:
+        rec = next(StreamReader(f).records)
+    except Exception as exc:  # noqa: BLE001
+        raise LogError(f"{path}: MCAP header does not read ({_reason(exc)})") from None
+    if not isinstance(rec, Header):
+        raise LogError(f"{path}: MCAP does not start with a header record")
+    return rec.profile
+
+
+def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None]) -> Iterator[RawMessage]:
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    count = skipped_chunks = 0
+    finished = False
+    with open(path, "rb") as f:
+        records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
+
+        def emit(rec):
+            ch = channels.get(rec.channel_id)
+            if ch is None or (topics is not None and ch.topic not in topics):
+                return None
+            sch = schemas.get(ch.schema_id)
+            return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
+                              sch.data if sch else b"", ch.message_encoding, ch.metadata,
+                              rec.data, rec.log_time, rec.publish_time, rec.sequence)
+
+        def note(rec):
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                finished = True
+                break
+            except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
+                warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): read {count} messages "
+                     "up to the last intact record")
+                break
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception as exc:  # noqa: BLE001 - CRC or decompression error
+                    skipped_chunks += 1
+                    warn(f"{path}: skipped a damaged chunk at log time {rec.message_start_time} "
+                         f"({_reason(exc)})")
+                    continue
+                for r in inner:
+                    if isinstance(r, Message):
+                        raw = emit(r)
+                        if raw is not None:
+                            count += 1
+                            yield raw
+                    else:
+                        note(r)
+            elif isinstance(rec, Message):
+                raw = emit(rec)
+                if raw is not None:
+                    count += 1
+                    yield raw
+            elif isinstance(rec, Footer):
+                finished = True
+                break
+            else:
+                note(rec)
+    del finished, skipped_chunks
+
+
+class _Bag1Source:
+    def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
+        from rosbags.rosbag1 import Reader, ReaderError
+
+        _check_magic(path, BAG_MAGIC, "ROS 1 bag")
+        self.path = path
+        self.profile = "ros1"
+        try:
+            self._reader = Reader(path)
+            self._reader.open()
+        except ReaderError as exc:
+            raise LogError(f"{path}: ROS 1 bag index is damaged or missing ({_reason(exc)}); "
+                           "rosbags cannot recover it: run `rosbag reindex` first") from None
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: ROS 1 bag does not open ({_reason(exc)})") from None
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        from rosbags.rosbag1 import ReaderError
+
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        meta = {}
+        for c in conns:
+            m = {"md5sum": c.digest}
+            if getattr(c.ext, "callerid", None):
+                m["callerid"] = c.ext.callerid
+            if getattr(c.ext, "latching", None):
+                m["latching"] = str(c.ext.latching)
+            meta[c.id] = m
+        try:
+            for c, t, data in self._reader.messages(connections=conns):
+                yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
+                                 "ros1", meta[c.id], bytes(data), t, t, 0)
+        except ReaderError as exc:
+            raise LogError(f"{self.path}: ROS 1 bag is damaged ({_reason(exc)})") from None
+
+
+class _Bag2SqliteSource:
+    def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
+        from rosbags.rosbag2 import Reader
+
+        self.path = path
+        self.profile = "ros2"
+        try:
+            self._reader = Reader(path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: ROS 2 bag does not open ({_reason(exc)})") from None
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        info = {}
+        for c in conns:
+            text = c.msgdef.data if c.msgdef.format.name == "MSG" else ""
+            if text:
+                schema = (c.msgtype, "ros2msg", text.encode())
+            else:  # old bags store no definitions: the stock one is what was recorded
+                try:
+                    schema = schema_record(c.msgtype, "ros2")
+                except Exception:  # noqa: BLE001
+                    schema = (c.msgtype, "ros2msg", b"")
+            meta = {}
+            qos = getattr(c.ext, "offered_qos_profiles", None)
+            if qos:
+                meta["offered_qos_profiles"] = _qos_yaml(qos)
+            info[c.id] = (schema, meta)
+        try:
+            for c, t, data in self._reader.messages(connections=conns):
+                (name, enc, sdata), meta = info[c.id]
+                yield RawMessage(c.topic, name, enc, sdata, "cdr", meta, bytes(data), t, t, 0)
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{self.path}: ROS 2 bag is damaged ({_reason(exc)})") from None
+
+
+def _qos_yaml(qos) -> str:
+    try:
+        from rosbags.rosbag2.metadata import dump_qos_v8  # type: ignore[attr-defined]
+
+        return dump_qos_v8(qos)
+    except Exception:  # noqa: BLE001 - older/newer rosbags: a readable rendering is enough
+        return str(qos)
+
+
+def _bag2_source(path: Path, warn: Callable[[str], None]):
+    meta_path = path / "metadata.yaml"
+    if not meta_path.is_file():
+        raise LogError(f"{path}: a directory but not a ROS 2 bag (no metadata.yaml)")
+    try:
+        meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
+        storage = meta["storage_identifier"]
+        files = [path / p for p in meta["relative_file_paths"]]
+    except Exception as exc:  # noqa: BLE001
+        raise LogError(f"{meta_path}: not a ROS 2 bag metadata file ({_reason(exc)})") from None
+    if storage == "mcap":
+        missing = [p for p in files if not p.is_file()]
+        if missing:
+            raise LogError(f"{path}: bag file {missing[0].name} is missing")
+        return _McapSource(files, warn)
+    if storage == "sqlite3":
+        return _Bag2SqliteSource(path, warn)
+    raise LogError(f"{path}: unsupported ROS 2 bag storage {storage!r} (sqlite3 or mcap)")
+
+
+# -- the reader --------------------------------------------------------------------------------
+
+class LogReader:
+    """A log of any supported kind. See module docstring; obtain with :func:`open_log`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.warnings: list[str] = []
+        self._topics: list[TopicInfo] | None = None
+        self._chosen: str | None = None
+        p = self.path
+        if not p.exists():
+            raise LogError(f"{p}: no such file or directory")
+        if p.is_dir():
+            self._source = _bag2_source(p, self._warn)
+        else:
+            try:
+                with open(p, "rb") as f:
+                    head = f.read(16)
+            except OSError as exc:
+                raise LogError(f"{p}: cannot read ({exc.strerror})") from None
+            if head.startswith(MCAP_MAGIC):
+                self._source = _McapSource([p], self._warn)
+            elif head.startswith(BAG_MAGIC):
+                self._source = _Bag1Source(p, self._warn)
+            elif p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file():
+                self._source = _bag2_source(p.parent, self._warn)
+            else:
+                raise LogError(f"{p}: not a log (neither MCAP, ROS 1 bag nor ROS 2 bag directory)")
+        self.profile: str = self._source.profile
+
+    def _warn(self, text: str) -> None:
+        if text not in self.warnings:
+            self.warnings.append(text)
+
+    # topics
+    def topics(self) -> list[TopicInfo]:
+        """Every topic with its type and message count (one pass over the log, cached)."""
+        if self._topics is None:
+            found: dict[str, TopicInfo] = {}
+            counts: Counter = Counter()
+            for raw in self._source.messages(None):
+                counts[raw.topic] += 1
+                if raw.topic not in found:
+                    found[raw.topic] = TopicInfo(raw.topic, raw.schema_name, raw.schema_encoding,
+                                                 raw.message_encoding, kind=image_kind(raw.schema_name))
+            for t in found.values():
+                t.count = counts[t.topic]
+            self._topics = sorted(found.values(), key=lambda t: t.topic)
+        return self._topics
+
+    def image_topics(self) -> list[str]:
+        return [t.topic for t in self.topics() if t.is_image and not t.topic.startswith("/uvs/")]
+
+    def choose_topic(self, topic: str | None = None) -> str:
+        """The config's topic, else the only image topic; LogError listing topics otherwise."""
+        images = self.image_topics()
+        if topic is not None:
+            if topic not in {t.topic for t in self.topics()}:
+                raise LogError(f"{self.path}: no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
+            if topic not in images:
+                raise LogError(f"{self.path}: topic {topic!r} is not an image topic; image topics: "
+                               f"{', '.join(images) or 'none'}")
+            self._chosen = topic
+            return topic
+        if len(images) == 1:
+            self._chosen = images[0]
+            return images[0]
+        if not images:
+            listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
+            raise LogError(f"{self.path}: no image topic; topics: {listed}")
+        raise LogError(f"{self.path}: several image topics, choose one with `topic:`: {', '.join(images)}")
+
+    @property
+    def family(self) -> str:
+        """Output family of the chosen image topic (else the only/first image topic)."""
+        topic = self._chosen or next(iter(self.image_topics()), None)
+        info = {t.topic: t for t in self.topics()}
+        if topic is not None:
+            return family_of(info[topic].message_encoding)
+        return {"ros1": "ros1", "ros2": "ros2"}.get(self.profile, "json")
+
+    # messages
+    def iter_raw(self) -> Iterator[RawMessage]:
+        """Every message of the log, in file order, for the byte-exact copy."""
+        return self._source.messages(None)
+
+    def iter_frames(self, topic: str | None = None, decode: bool = True) -> Iterator[Frame]:
+        """Frames of an image topic (``choose_topic(topic)``); bad frames come with a status."""
+        topic = self.choose_topic(topic) if topic is None or topic != self._chosen else topic
+        for raw in self._source.messages({topic}):
+            yield frame_of(raw, decode)
+
+    def iter_all(self, topic: str, decode: bool = True) -> Iterator[tuple[RawMessage, Frame | None]]:
+        """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay."""
+        for raw in self._source.messages(None):
+            yield raw, (frame_of(raw, decode) if raw.topic == topic else None)
+
+
+def open_log(path: Path | str) -> LogReader:
+    """Open a .mcap, ROS 1 .bag or ROS 2 bag directory; LogError (one line) when it can't be."""
+    return LogReader(Path(path))

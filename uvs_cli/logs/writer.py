@@ -1,0 +1,301 @@
+"""The output MCAP of SPEC §7: every input message byte for byte plus the derived channels.
+
+Written to a temporary file in the output's folder and renamed when complete, so an exception
+or Ctrl-C never leaves a file at the output path. Derived channels use the input's family
+(ros2msg+cdr, ros1msg+ros1, jsonschema+json, always with a schema record); publish_time =
+log_time for them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from ..errors import LogError
+from .messages import SERVO_STATE_TYPE, ServoState, header_dict
+from .reader import RawMessage
+from .schemas import ENCODINGS, FAMILIES, schema_record, to_msg, to_plain, typestore
+
+CMD_TOPIC = "/uvs/cmd"
+STATE_TOPIC = "/uvs/state"
+ANNOTATIONS_TOPIC = "/uvs/annotations"
+ANNOTATIONS_SCHEMA = "foxglove.ImageAnnotations"
+ANNOTATIONS_JSONSCHEMA: bytes = (
+    resources.files("uvs_cli.logs").joinpath("msgs/ImageAnnotations.json").read_bytes()
+)
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_PROFILES = {"ros2": "ros2", "ros1": "ros1", "json": ""}
+
+
+def _uvs_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("uvs-cli")
+    except Exception:  # noqa: BLE001 - running from a source tree without metadata
+        return "0+unknown"
+
+
+def check_output_path(out: Path, log: Path) -> None:
+    """LogError when OUT is the input itself or lies inside a ROS 2 bag directory given as input."""
+    out_r, log_r = Path(out).resolve(), Path(log).resolve()
+    if out_r == log_r:
+        raise LogError(f"{out}: output may not be the input log")
+    if log_r.is_dir() and log_r in out_r.parents:
+        raise LogError(f"{out}: output may not be inside the input bag directory {log}")
+
+
+class OutputWriter:
+    """Context manager writing one output MCAP (SPEC §7).
+
+    ``family`` is "ros2", "ros1" or "json" (the input image channel's family); ``compression``
+    "zstd" (default), "lz4" or "none". ``log`` (optional) is the input, checked against ``path``
+    by :func:`check_output_path`. ``profile`` defaults to the family's MCAP profile.
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        family: str,
+        compression: str = "zstd",
+        *,
+        log: Path | str | None = None,
+        profile: str | None = None,
+        chunk_size: int = 4 * 1024 * 1024,
+    ) -> None:
+        if family not in FAMILIES:
+            raise LogError(f"{path}: unknown output family {family!r} (ros2, ros1 or json)")
+        if compression not in _COMPRESSION:
+            raise LogError(f"{path}: unknown compression {compression!r} (zstd, lz4 or none)")
+        self.path = Path(path)
+        if log is not None:
+            check_output_path(self.path, Path(log))
+        self.family = family
+        self.compression = compression
+        self._profile = _PROFILES[family] if profile is None else profile
+        self._chunk_size = chunk_size
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[tuple, int] = {}
+        self._derived: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self._state_metadata: dict[str, str] | None = None
+        self._tmp: Path | None = None
+        self._file = None
+        self._writer: Writer | None = None
+        self.count = 0
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def open(self) -> "OutputWriter":
+        folder = self.path.parent if str(self.path.parent) else Path(".")
+        if not folder.is_dir():
+            raise LogError(f"{self.path}: output folder {folder} does not exist")
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
+        self._tmp = Path(tmp)
+        self._file = os.fdopen(fd, "wb")
+        self._writer = Writer(self._file, chunk_size=self._chunk_size,
+                              compression=_COMPRESSION[self.compression])
+        self._writer.start(profile=self._profile, library=f"uvs {_uvs_version()}")
+        return self
+
+    def close(self) -> Path:
+        """Finish the MCAP (summary, footer) and rename it onto the output path."""
+        assert self._writer is not None and self._file is not None and self._tmp is not None
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        os.replace(self._tmp, self.path)
+        self._writer = self._file = self._tmp = None
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file; nothing appears at the output path."""
+        if self._file is not None:
+            try:
+                self._file.close()
+            finally:
+                self._file = None
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None
+        self._writer = None
+
+    def __enter__(self) -> "OutputWriter":
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            try:
+                self.close()
+            except BaseException:
+                self.abort()
+                raise
+        else:  # includes KeyboardInterrupt
+            self.abort()
+
+    # -- registration ------------------------------------------------------------------------
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        if not name and not encoding and not data:
+            return 0  # schemaless channel
+        key = (name, encoding, bytes(data))
+        if key not in self._schemas:
+            self._schemas[key] = self._writer.register_schema(name=name, encoding=encoding, data=bytes(data))
+        return self._schemas[key]
+
+    def _channel_id(self, topic: str, schema_id: int, message_encoding: str, metadata: dict) -> int:
+        key = (topic, schema_id, message_encoding, tuple(sorted(metadata.items())))
+        if key not in self._channels:
+            self._channels[key] = self._writer.register_channel(
+                topic=topic, message_encoding=message_encoding, schema_id=schema_id,
+                metadata=dict(metadata))
+        return self._channels[key]
+
+    def _derived_channel(self, topic: str, type_name: str, metadata: dict | None = None) -> int:
+        if topic not in self._derived:
+            if type_name == ANNOTATIONS_SCHEMA:
+                sid = self._schema_id(ANNOTATIONS_SCHEMA, "jsonschema", ANNOTATIONS_JSONSCHEMA)
+                enc = "json"
+            else:
+                sid = self._schema_id(*schema_record(type_name, self.family))
+                enc = ENCODINGS[self.family][1]
+            self._derived[topic] = self._channel_id(topic, sid, enc, {str(k): str(v) for k, v in (metadata or {}).items()})
+        return self._derived[topic]
+
+    def _add(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None) -> None:
+        seq = self._seq.get(channel_id, 0)
+        self._seq[channel_id] = seq + 1
+        self._writer.add_message(channel_id=channel_id, log_time=int(log_time_ns), data=data,
+                                 publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                                 sequence=seq & 0xFFFFFFFF)
+        self.count += 1
+
+    def _encode(self, type_name: str, msg: dict | Any) -> bytes:
+        ts = typestore(self.family)
+        obj = to_msg(ts, type_name, msg)
+        if self.family == "ros2":
+            return bytes(ts.serialize_cdr(obj, obj.__msgtype__))
+        if self.family == "ros1":
+            return bytes(ts.serialize_ros1(obj, obj.__msgtype__))
+        return json.dumps(to_plain(obj, b64=True), separators=(",", ":")).encode()
+
+    # -- public API --------------------------------------------------------------------------
+    def copy(self, raw: RawMessage) -> None:
+        """Copy one input message byte for byte on its own topic, schema and channel metadata."""
+        sid = self._schema_id(raw.schema_name or "", raw.schema_encoding or "", raw.schema_data or b"")
+        cid = self._channel_id(raw.topic, sid, raw.message_encoding, dict(raw.channel_metadata or {}))
+        self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
+                                 publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
+        self.count += 1
+
+    def write_cmd(self, stamp_ns: int, log_time_ns: int, frame_id: str,
+                  v: Sequence[float], w: Sequence[float]) -> None:
+        """/uvs/cmd geometry_msgs/TwistStamped: linear = v_c, angular = ω_c (frame F), image header."""
+        v = np.asarray(v, dtype=np.float64).reshape(3)
+        w = np.asarray(w, dtype=np.float64).reshape(3)
+        msg = {
+            "header": header_dict(stamp_ns, frame_id),
+            "twist": {"linear": dict(zip("xyz", v.tolist())), "angular": dict(zip("xyz", w.tolist()))},
+        }
+        self._add(self._derived_channel(CMD_TOPIC, "geometry_msgs/msg/TwistStamped"), log_time_ns,
+                  self._encode("geometry_msgs/msg/TwistStamped", msg))
+
+    def set_state_metadata(self, metadata: dict) -> None:
+        """Metadata of the /uvs/state channel (uvs_version is added); only before the first state."""
+        meta = {"uvs_version": _uvs_version()}
+        meta.update({str(k): str(v) for k, v in metadata.items()})
+        self._state_metadata = meta
+
+    def write_state(self, stamp_ns: int, log_time_ns: int, frame_id: str,
+                    state: ServoState, metadata: dict | None = None) -> None:
+        """/uvs/state uvs_msgs/ServoState. ``metadata`` (estimator, config_sha256, target_sha256, …)
+        goes on the channel when it is first written; later values are ignored (MCAP channels are
+        immutable). The header is (stamp_ns, frame_id) given here."""
+        if STATE_TOPIC not in self._derived:
+            if self._state_metadata is None or metadata:
+                self.set_state_metadata(metadata or {})
+            self._derived_channel(STATE_TOPIC, SERVO_STATE_TYPE, self._state_metadata)
+        d = state.to_ros_dict()
+        d["header"] = header_dict(stamp_ns, frame_id)
+        self._add(self._derived[STATE_TOPIC], log_time_ns, self._encode(SERVO_STATE_TYPE, d))
+
+    def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict) -> None:
+        """/uvs/annotations foxglove.ImageAnnotations (json in every family). ``ann`` is the
+        message dict (see :func:`make_annotations`)."""
+        data = json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
+        self._add(self._derived_channel(ANNOTATIONS_TOPIC, ANNOTATIONS_SCHEMA), log_time_ns, data)
+
+    def write_message(self, topic: str, type_name: str, msg: dict | Any, log_time_ns: int,
+                      publish_time_ns: int | None = None, metadata: dict | None = None) -> None:
+        """Any ROS type of the stock stores (sensor_msgs/Image, sensor_msgs/CompressedImage,
+        geometry_msgs/PoseStamped, sensor_msgs/CameraInfo, …) as a ROS 2 shaped dict, in the
+        writer's family. uint8[] fields take bytes or numpy arrays. For the simulator's logs."""
+        if topic not in self._derived:
+            self._derived_channel(topic, type_name, metadata)
+        self._add(self._derived[topic], log_time_ns, self._encode(type_name, msg), publish_time_ns)
+
+
+def _json_default(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serializable: {type(x).__name__}")
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def make_annotations(stamp_ns: int, points: np.ndarray | None, lines: Sequence[np.ndarray] = (),
+                     size: tuple[int, int] | None = None) -> dict:
+    """foxglove.ImageAnnotations of the four points O_1..O_4 (numbered circles) and fitted lines.
+
+    ``lines`` are homogeneous 3-vectors l (lᵀp = 0); each is clipped to the image ``size``
+    (w, h) and drawn as a segment of a LINE_LIST. Without ``size`` lines are skipped.
+    """
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    t = {"sec": sec, "nsec": nsec}
+    ann: dict = {"circles": [], "points": [], "texts": []}
+    if points is not None:
+        for k, (u, v) in enumerate(np.asarray(points, float).reshape(-1, 2)):
+            ann["circles"].append({"timestamp": t, "position": {"x": u, "y": v}, "diameter": 8.0,
+                                   "thickness": 2.0, "fill_color": _color(0, 0, 0, 0),
+                                   "outline_color": _color(1, 0.2, 0.2)})
+            ann["texts"].append({"timestamp": t, "position": {"x": u + 6, "y": v - 6}, "text": f"O{k + 1}",
+                                 "font_size": 12.0, "text_color": _color(1, 1, 0.2),
+                                 "background_color": _color(0, 0, 0, 0.5)})
+    if size is not None and len(lines):
+        seg = [p for line in lines for p in _clip_line(np.asarray(line, float), size)]
+        if seg:
+            ann["points"].append({"timestamp": t, "type": 4, "points": seg,
+                                  "outline_color": _color(0.2, 0.8, 1.0), "outline_colors": [],
+                                  "fill_color": _color(0, 0, 0, 0), "thickness": 1.0})
+    return ann
+
+
+def _clip_line(line: np.ndarray, size: tuple[int, int]) -> list[dict]:
+    """End points of the homogeneous line inside [0, w] x [0, h], or [] when it misses."""
+    w, h = size
+    a, b, c = line
+    hits = []
+    for x in (0.0, float(w)):
+        if abs(b) > 1e-12:
+            y = -(a * x + c) / b
+            if 0 <= y <= h:
+                hits.append((x, y))
+    for y in (0.0, float(h)):
+        if abs(a) > 1e-12:
+            x = -(b * y + c) / a
+            if 0 <= x <= w:
+                hits.append((x, y))
+    if len(hits) < 2:
+        return []
+    p, q = max(((p, q) for p in hits for q in hits), key=lambda pq: (pq[0][0] - pq[1][0]) ** 2 + (pq[0][1] - pq[1][1]) ** 2)
+    return [{"x": p[0], "y": p[1]}, {"x": q[0], "y": q[1]}]
