@@ -1,0 +1,476 @@
+"""The ``uvs`` command line (SPEC §6). Thin: every command parses its options, calls one entry
+point of the library and prints the result; no mathematics here.
+
+Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``); 2 bad usage or
+bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
+3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback).
+
+Library modules are imported inside the commands, so that e.g. ``uvs calibrate-bounds`` starts
+fast and never needs OpenCV or the log readers.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from uvs_cli import __version__
+from uvs_cli.errors import UvsError
+
+EXIT_CHECK_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERNAL = 3
+
+app = typer.Typer(
+    name="uvs",
+    help=(
+        "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
+        "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
+        "Exit codes: 0 ok, 1 a check failed (diff, --check), 2 bad usage or input, "
+        "3 internal error (a bug: rerun with --debug and report the traceback)."
+    ),
+    add_completion=False,
+    rich_markup_mode=None,  # help texts hold literal brackets ([plot], [default: ...])
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _console(stderr: bool = False) -> Console:
+    # A fixed width off a terminal keeps tables readable in CI logs and pipes.
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(file=stream, width=None if stream.isatty() else 120, soft_wrap=True)
+
+
+# Set by the app callback, which runs first on every invocation (also under CliRunner).
+_STATE = {"debug": False}
+
+
+def _debug() -> bool:
+    return bool(_STATE["debug"])
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
+    typer.echo(f"uvs: {_one_line(message)}", err=True)
+    return typer.Exit(code)
+
+
+def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Map UvsError to exit 2 and anything unexpected to exit 3, one line each, unless --debug."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except (typer.Exit, typer.Abort, typer.TyperException):
+            raise
+        except UvsError as exc:
+            if _debug():
+                raise
+            raise _fail(str(exc)) from None
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
+            if _debug():
+                raise
+            raise _fail(
+                f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+                EXIT_INTERNAL,
+            ) from None
+
+    return wrapper
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"uvs {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    ctx: typer.Context,
+    debug: bool = typer.Option(
+        False, "--debug", envvar="UVS_DEBUG", help="Show the traceback instead of the one-line message."
+    ),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    _STATE["debug"] = debug
+    ctx.obj = {"debug": debug}
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.6g}"
+    return str(x)
+
+
+def _dict_table(title: str, d: dict[str, Any]) -> Table:
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column("key", style="bold")
+    table.add_column("value")
+    for k, v in d.items():
+        if isinstance(v, dict):
+            v = ", ".join(f"{kk}: {_fmt(vv)}" for kk, vv in v.items()) or "-"
+        elif isinstance(v, (list, tuple)):
+            v = "; ".join(_fmt(x) for x in v) or "-"
+        table.add_row(str(k), _fmt(v))
+    return table
+
+
+def _write_json(path: Path, data: Any) -> None:
+    try:
+        path.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    except OSError as exc:
+        raise UvsError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+# --------------------------------------------------------------------------------------- info
+
+
+@app.command(short_help="Topics, types, counts, image sizes, duration of a log.")
+@_errors
+def info(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    as_json: bool = typer.Option(False, "--json", help="Print the information as JSON."),
+) -> None:
+    """Topics, message types, counts, image sizes and encodings, duration of LOG."""
+    from uvs_cli.logs.info import log_info
+
+    data = log_info(log)
+    if as_json:
+        typer.echo(json.dumps(data, indent=2, default=str))
+        return
+    con = _console()
+    dur = data.get("duration_s")
+    con.print(f"[bold]{data.get('path', log)}[/bold]  duration {_fmt(dur)} s")
+    table = Table()
+    cols = ("topic", "type", "count", "frequency_hz", "width", "height", "encoding")
+    for c in cols:
+        table.add_column(c, justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
+    for t in data.get("topics", []):
+        table.add_row(*(_fmt(t.get(c)) for c in cols))
+    con.print(table)
+    for w in data.get("warnings", []) or []:
+        typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
+
+
+# ------------------------------------------------------------------------------------- replay
+
+
+class Compression(str, Enum):
+    zstd = "zstd"
+    lz4 = "lz4"
+
+
+def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
+    from uvs_cli.config import load_config
+
+    config = load_config(path, allow_unsafe_gains=allow_unsafe_gains)
+    for c in config.gains.conditions:
+        if not c.ok:
+            typer.echo(
+                f"uvs: warning: {config.path.name}: gains.rotation.{c.name} = {c.value:.6g} violates "
+                f"(31) (needs > {c.lower_bound:.6g}); running anyway (--allow-unsafe-gains)",
+                err=True,
+            )
+    return config
+
+
+@app.command(short_help="Run the controller over a log; write OUT.mcap.")
+@_errors
+def replay(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5)."),
+    out: Optional[Path] = typer.Option(None, "-o", "--out", metavar="OUT.mcap", help="Output MCAP [default: <LOG stem>.uvs.mcap beside LOG]."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default: CPU count]."),
+    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of OUT."),
+    estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
+    summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
+    allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
+) -> None:
+    """The main job: detect → reconstruct → control for every frame of LOG; writes OUT."""
+    cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
+    from uvs_cli.pipeline import ReplayOptions, replay as run_replay
+
+    opts = ReplayOptions(
+        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator
+    )
+    if sys.stdout.isatty() and sys.stderr.isatty():
+        summary = _replay_with_progress(run_replay, opts)
+    else:
+        summary = run_replay(opts)
+    data = summary.to_dict()
+    if summary_json is not None:
+        _write_json(summary_json, data)
+    _console().print(_dict_table("uvs replay", data))
+    for w in data.get("warnings", []) or []:
+        typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
+
+
+def _replay_with_progress(run_replay: Callable[..., Any], opts: Any) -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("replay"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=_console(stderr=True), transient=True,
+    ) as progress:  # fmt: skip
+        task = progress.add_task("replay", total=None)
+
+        def on_progress(done: int, total: int | None) -> None:
+            progress.update(task, completed=done, total=total)
+
+        return run_replay(opts, on_progress=on_progress)
+
+
+# --------------------------------------------------------------------------- calibrate-bounds
+
+
+def _check_gain_option(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UvsError(f"--{name}: must be > 0, got {value:g}")
+
+
+def _conditions_table(title: str, gains: Any, conditions: list[Any]) -> Table:
+    table = Table(title=title, title_justify="left")
+    for c in ("gain", "value", "lower bound (31)", "formula", "ok"):
+        table.add_column(c, justify="right" if c in ("value", "lower bound (31)") else "left")
+    for c in conditions:
+        table.add_row(
+            c.name,
+            f"{c.value:.10g}", f"{c.lower_bound:.10g}", c.formula,
+            "[green]yes[/green]" if c.ok else "[bold red]NO[/bold red]",
+        )  # fmt: skip
+    return table
+
+
+def _gains_lines(g: Any) -> list[str]:
+    return [
+        f"k11 = {g.k11:.10g}, k22 = {g.k22:.10g}, k33 = {g.k33:.10g}",
+        f"k1 = k11 + 2 = {g.k1:.10g}",
+        f"k2 = k21 + k22 + 1 = {g.k2:.10g}",
+        f"k3 = k31 + k32 + k33 = {g.k3:.10g}",
+    ]
+
+
+def _bounds_line(b: Any) -> str:
+    return (
+        f"a11 ∈ ({b.a11[0]:.10g}, {b.a11[1]:.10g}), a22 ∈ ({b.a22[0]:.10g}, {b.a22[1]:.10g}), "
+        f"|a12| < {b.a12_max:.10g}, |a13| < {b.a13_max:.10g}, |a23| < {b.a23_max:.10g}"
+    )
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def _write_gains_yaml(path: Path, gains: Any, source: Path, margin: float) -> None:
+    import yaml
+
+    doc = {
+        "gains": {
+            "rotation": {
+                k: float(getattr(gains, k))
+                for k in ("k11", "k22", "k33", "k21", "k31", "k32", "k1", "k2", "k3")
+            }
+        }
+    }
+    text = (
+        f"# uvs calibrate-bounds {__version__}: damping gains = {margin:g} × their (31) lower bounds\n"
+        f"# for the bounds of {source}. Merge into a config (k1, k2, k3 are derived, (30)).\n"
+        + yaml.safe_dump(doc, sort_keys=False)
+    )
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise UvsError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+@app.command("calibrate-bounds", short_help="Damping gains from the bounds of A, (31); --check.")
+@_errors
+def calibrate_bounds(
+    bounds_file: Optional[Path] = typer.Argument(None, metavar="[BOUNDS.yaml]", help="YAML holding a `bounds:` mapping (SPEC §5)."),
+    config: Optional[Path] = typer.Option(None, "-c", "--config", metavar="CONFIG", help="Take bounds (and k11, k22, k33, margin) from this config instead; only its bounds and gains are read."),
+    k11: Optional[float] = typer.Option(None, "--k11", metavar="K", help="kω11 [default: the config's, else 1]."),
+    k22: Optional[float] = typer.Option(None, "--k22", metavar="K", help="kω22 [default: the config's, else 1]."),
+    k33: Optional[float] = typer.Option(None, "--k33", metavar="K", help="kω33 [default: the config's, else 1]."),
+    margin: Optional[float] = typer.Option(None, "--margin", metavar="M", help="Each damping gain = margin × its (31) lower bound, margin > 1 [default: the config's, else 1.1]."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
+    check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) instead: exit 1 on a violation."),
+) -> None:
+    """Damping gains kω21, kω31, kω32 satisfying (31) for the bounds of Assumption 1, or, with --check, whether a config's gains do; every inequality is printed with its numbers."""
+    from uvs_cli import config as cfgmod
+    from uvs_cli.control.gains import check_gains, damping_gains_from_bounds
+
+    if check is not None:
+        if output is not None or any(v is not None for v in (k11, k22, k33, margin)):
+            raise UvsError("--check takes its gains from CONFIG: do not combine it with -o, --k11, --k22, --k33 or --margin")
+        _check(check, bounds_file or config, cfgmod)
+        return
+    if (bounds_file is None) == (config is None):
+        raise UvsError("give exactly one of BOUNDS.yaml or -c CONFIG (see uvs calibrate-bounds --help)")
+
+    source = bounds_file if bounds_file is not None else config
+    spec = None
+    pre = None
+    if config is not None:
+        inputs = cfgmod.load_gain_inputs(config)
+        bounds, spec, pre = cfgmod.effective_bounds(inputs), inputs.rotation, inputs.preconditioning
+    else:
+        bounds = cfgmod.load_bounds_file(bounds_file)
+    defaults = cfgmod.DEFAULT_ROTATION
+    k11 = k11 if k11 is not None else (spec.k11 if spec else defaults["k11"])
+    k22 = k22 if k22 is not None else (spec.k22 if spec else defaults["k22"])
+    k33 = k33 if k33 is not None else (spec.k33 if spec else defaults["k33"])
+    if margin is None:
+        margin = spec.margin if spec is not None and spec.margin is not None else defaults["margin"]
+    for name, value in (("k11", k11), ("k22", k22), ("k33", k33)):
+        _check_gain_option(name, value)
+    if not (math.isfinite(margin) and margin > 1):
+        raise UvsError(f"--margin: must be > 1, got {margin:g}")
+    for path in (bounds_file, config):
+        if output is not None and path is not None and _same_file(output, path):
+            raise UvsError(f"{output}: -o would overwrite the input file")
+
+    gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
+    conditions = check_gains(bounds, gains)
+    con = _console()
+    con.print(f"bounds ({source}{', of T·A with preconditioning' if pre else ''}): {_bounds_line(bounds)}")
+    con.print(_conditions_table(f"(31) with margin {margin:g}", gains, conditions))
+    for line in _gains_lines(gains):
+        con.print(line)
+    bad = [c for c in conditions if not c.ok]
+    if bad:
+        c = bad[0]
+        raise UvsError(
+            f"{source}: bounds: the (31) lower bound of {c.name} is {c.lower_bound:.6g}, so margin × it "
+            f"= {c.value:.6g} is not > it (a zero bound gives a zero gain); use non-zero bounds"
+        )
+    if output is not None:
+        _write_gains_yaml(output, gains, source, margin)
+        con.print(f"wrote {output}")
+
+
+def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
+    """--check: the gains of CONFIG against (31) for its bounds (or those of BOUNDS/-c)."""
+    from uvs_cli.control.gains import preconditioned_bounds
+
+    inputs = cfgmod.load_gain_inputs(check)
+    where = bounds_source or check
+    bounds = cfgmod.load_gain_inputs(bounds_source).bounds if bounds_source else inputs.bounds
+    if inputs.preconditioning is not None:
+        bounds = preconditioned_bounds(bounds, inputs.preconditioning.matrix())
+    spec = inputs.rotation or cfgmod.RotationSpec(
+        k11=cfgmod.DEFAULT_ROTATION["k11"], k22=cfgmod.DEFAULT_ROTATION["k22"],
+        k33=cfgmod.DEFAULT_ROTATION["k33"], margin=cfgmod.DEFAULT_ROTATION["margin"],
+    )  # fmt: skip
+    gains, conditions = cfgmod.resolve_rotation_gains(spec, bounds)
+    con = _console()
+    how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:g}"
+    pre = ", of T·A with preconditioning" if inputs.preconditioning else ""
+    con.print(f"bounds ({where}{pre}): {_bounds_line(bounds)}")
+    con.print(_conditions_table(f"(31) for the gains of {check} ({how})", gains, conditions))
+    for line in _gains_lines(gains):
+        con.print(line)
+    bad = [c for c in conditions if not c.ok]
+    if bad:
+        con.print(
+            f"[bold red]FAIL[/bold red]: {check}: "
+            + "; ".join(
+                f"gains.rotation.{c.name} = {c.value:.6g} violates (31), needs > {c.lower_bound:.6g}"
+                for c in bad
+            )
+        )
+        raise typer.Exit(EXIT_CHECK_FAILED)
+    con.print(f"[green]ok[/green]: the gains of {check} satisfy (31)")
+
+
+# ----------------------------------------------------------------------------------- simulate
+
+
+class SimFormat(str, Enum):
+    mcap = "mcap"
+    rosbag1 = "rosbag1"
+    rosbag2 = "rosbag2"
+
+
+@app.command(short_help="Write a closed-loop synthetic log with ground truth.")
+@_errors
+def simulate(
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML with a `simulation:` section."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write."),
+    fmt: SimFormat = typer.Option(SimFormat.mcap, "--format", help="Log format of LOG."),
+    seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
+    compressed: bool = typer.Option(False, "--compressed", help="Write sensor_msgs/CompressedImage instead of raw images."),
+    allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
+) -> None:
+    """A closed-loop synthetic log: rendered images, the commands, and ground truth on /sim/camera_pose."""
+    cfg = _load_config(config, allow_unsafe_gains)
+    sim = cfg.require_simulation()
+    from uvs_cli.sim.simulator import simulate as run_simulate
+
+    if seed is None:
+        seed = sim.seed if sim.seed is not None else 0
+    summary = run_simulate(cfg, out, fmt=fmt.value, seed=seed, compressed=compressed)
+    data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
+    _console().print(_dict_table("uvs simulate", data))
+
+
+# ------------------------------------------------------------------------------ report, diff
+
+
+@app.command(short_help="Plot the traces of an output to a PNG.")
+@_errors
+def report(
+    out_mcap: Path = typer.Argument(..., metavar="OUT.mcap", help="An output of uvs replay (or uvs simulate)."),
+    png: Path = typer.Option(..., "-o", "--output", metavar="REPORT.png", help="The PNG to write."),
+) -> None:
+    """Plots of the traces of an output (needs the [plot] extra: matplotlib)."""
+    from uvs_cli.report import make_report
+
+    make_report(out_mcap, png)
+    _console().print(f"wrote {png}")
+
+
+@app.command(short_help="Compare the derived channels of two outputs.")
+@_errors
+def diff(
+    a: Path = typer.Argument(..., metavar="A.mcap"),
+    b: Path = typer.Argument(..., metavar="B.mcap"),
+    rtol: float = typer.Option(1e-9, "--rtol", metavar="R", help="Relative tolerance on numbers."),
+    atol: float = typer.Option(1e-12, "--atol", metavar="A", help="Absolute tolerance on numbers."),
+) -> None:
+    """Compare the derived channels (/uvs/*) of two outputs: exit 1 on a difference."""
+    from uvs_cli.diff import diff_outputs
+
+    if not (rtol >= 0 and atol >= 0):
+        raise UvsError(f"--rtol/--atol: must be >= 0, got {rtol:g}, {atol:g}")
+    result = diff_outputs(a, b, rtol=rtol, atol=atol)
+    typer.echo(result.message)
+    if not result.equal:
+        raise typer.Exit(EXIT_CHECK_FAILED)
