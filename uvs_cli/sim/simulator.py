@@ -1,0 +1,352 @@
+"""`uvs simulate`: closed-loop synthetic logs with ground truth (SPEC §5 `simulation:`, §6).
+
+Each step renders the rig from the current *true* camera pose with the *true* A, runs the very
+per-frame computation of `uvs replay` on the image (detection, tracking, measurement, Controller),
+writes image, commands and ground truth, and moves the camera on SE(3) by the exponential map
+under the commanded (v_c, ω_c) for 1/rate seconds.
+
+The true A is used only to render and is written once, to ``/sim/intrinsics``; nothing on the
+controller path reads it (guarded by tests/sim/test_simulator_intrinsics.py).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from uvs_cli.errors import ConfigError
+from uvs_cli.geometry.se3 import integrate_pose
+from uvs_cli.sim.scenario import (
+    WorldPose,
+    hamilton_quaternion,
+    pose_errors,
+    pose_of_current_in_desired,
+    relative_pose,
+    world_pose_from_relative,
+)
+
+__all__ = ["SimSetup", "Faults", "SimSummary", "simulate", "run_simulation", "setup_from_config"]
+
+IMAGE_TOPIC = "/camera/image_raw"
+COMPRESSED_TOPIC = "/camera/image_raw/compressed"
+POSE_TOPIC = "/sim/camera_pose"
+INTRINSICS_TOPIC = "/sim/intrinsics"
+DESIRED_TOPIC = "/sim/desired_image"
+FRAME_ID = "camera"
+# a fixed, plausible epoch so logs are byte-reproducible (2023-11-14T22:13:20Z)
+T0_NS = 1_700_000_000 * 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Injected faults (times in seconds from the first frame).
+
+    gaps: frames with t in [t0, t1) are never recorded and the camera holds still (a robot's
+    command watchdog), so the next frame arrives after a gap > max_gap.
+    blur: frames with t in [t0, t1) are Gaussian-blurred with the given sigma (pixels).
+    corrupt: frames nearest these times are written with undecodable image bytes.
+    """
+
+    gaps: tuple[tuple[float, float], ...] = ()
+    blur: tuple[tuple[float, float, float], ...] = ()
+    corrupt: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    """Everything the simulator needs besides the controller configuration."""
+
+    target: Any                       # vision.target.Target
+    placements: dict                  # board name -> render.BoardPlacement
+    A: np.ndarray                     # true intrinsics (never shown to the controller)
+    size: tuple[int, int]             # (w, h)
+    noise: float                      # std of additive image noise, grey levels
+    start: WorldPose
+    desired: WorldPose
+    rate: float                       # Hz
+    duration: float                   # s
+    faults: Faults = field(default_factory=Faults)
+    image_format: str = "png"         # compressed images: png (lossless) or jpeg
+
+
+@dataclass
+class SimSummary:
+    out: Path
+    format: str
+    seed: int
+    frames: int
+    valid: int
+    final_rotation_error_deg: float
+    final_translation_error_m: float
+    final_e_norm: float | None
+    final_qv_norm: float | None
+    seconds: float
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+
+# ---------------------------------------------------------------------------- configuration
+
+
+def _get(obj: Any, key: str, default: Any = None) -> Any:
+    if obj is None:
+        return default
+    if isinstance(obj, dict):
+        return obj.get(key, default)
+    return getattr(obj, key, default)
+
+
+def _vec(value: Any, n: int, where: str, source: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{source}: {where}: expected {n} finite numbers")
+    return arr
+
+
+def _camera_pose(spec: Any, where: str, source: str) -> WorldPose:
+    from uvs_cli.sim.render import look_at
+
+    if spec is None:
+        raise ConfigError(f"{source}: {where}: missing (needs eye and look_at)")
+    eye = _vec(_get(spec, "eye"), 3, f"{where}.eye", source)
+    tgt = _vec(_get(spec, "look_at"), 3, f"{where}.look_at", source)
+    R, t = look_at(eye, tgt)
+    R = np.asarray(R, float)
+    roll = float(_get(spec, "roll", 0.0) or 0.0)  # degrees about the optical axis (sim extension)
+    if roll:
+        c, s = np.cos(np.radians(roll)), np.sin(np.radians(roll))
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        R = Rz @ R
+        t = Rz @ np.asarray(t, float)
+    return WorldPose(R, np.asarray(t, float))
+
+
+def _faults(spec: Any) -> Faults:
+    if not spec:
+        return Faults()
+    return Faults(
+        gaps=tuple((float(a), float(b)) for a, b in _get(spec, "gaps", []) or []),
+        blur=tuple((float(a), float(b), float(s)) for a, b, s in _get(spec, "blur", []) or []),
+        corrupt=tuple(float(t) for t in _get(spec, "corrupt", []) or []),
+    )
+
+
+def setup_from_config(config: Any) -> SimSetup:
+    """SimSetup from a loaded Config's ``simulation`` section (SPEC §5)."""
+    from uvs_cli.sim.render import BoardPlacement
+    from uvs_cli.vision.target import load_target
+
+    source = str(_get(config, "path", "config"))
+    sim = _get(config, "simulation")
+    if not sim:
+        raise ConfigError(f"{source}: simulation: missing (uvs simulate needs it)")
+    target = config.load_target() if hasattr(config, "load_target") else load_target(_get(config, "target"))
+    cam = _get(sim, "camera", {})
+    A = np.asarray(_get(cam, "intrinsics"), dtype=float)
+    if A.shape != (3, 3):
+        raise ConfigError(f"{source}: simulation.camera.intrinsics: expected a 3x3 matrix")
+    size = tuple(int(x) for x in _get(cam, "size", (640, 480)))
+    rig = _get(sim, "rig", {}) or {}
+    placements = {}
+    for board in target.boards:
+        p = _get(rig, board.name)
+        if p is None:
+            raise ConfigError(f"{source}: simulation.rig.{board.name}: missing placement")
+        placements[board.name] = BoardPlacement(*(
+            tuple(_vec(_get(p, k), 3, f"simulation.rig.{board.name}.{k}", source).tolist())
+            for k in ("center", "x_axis", "y_axis")))
+    return SimSetup(
+        target=target,
+        placements=placements,
+        A=A,
+        size=(size[0], size[1]),
+        noise=float(_get(cam, "noise", 1.0)),
+        start=_camera_pose(_get(sim, "start"), "simulation.start", source),
+        desired=_camera_pose(_get(sim, "desired"), "simulation.desired", source),
+        rate=float(_get(sim, "rate", 30.0)),
+        duration=float(_get(sim, "duration", 10.0)),
+        faults=_faults(_get(sim, "faults")),
+        image_format=str(_get(sim, "image_format", "png")),
+    )
+
+
+# ---------------------------------------------------------------------------- messages
+
+
+def _header(stamp_ns: int) -> dict:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": FRAME_ID}
+
+
+def _image_msg(gray: np.ndarray, stamp_ns: int) -> dict:
+    h, w = gray.shape
+    return {"header": _header(stamp_ns), "height": h, "width": w, "encoding": "mono8",
+            "is_bigendian": 0, "step": w, "data": np.ascontiguousarray(gray).tobytes()}
+
+
+def _encode(gray: np.ndarray, image_format: str) -> bytes:
+    ext, params = (".png", [cv2.IMWRITE_PNG_COMPRESSION, 9]) if image_format == "png" else (
+        ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 90])
+    ok, buf = cv2.imencode(ext, gray, params)
+    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 gray image
+        raise RuntimeError("image encoding failed")
+    return buf.tobytes()
+
+
+def _compressed_msg(data: bytes, image_format: str, stamp_ns: int) -> dict:
+    return {"header": _header(stamp_ns), "format": image_format, "data": data}
+
+
+def _pose_msg(R_cur_des: np.ndarray, x_f: np.ndarray, stamp_ns: int) -> dict:
+    R_des_cur, c = pose_of_current_in_desired(R_cur_des, x_f)
+    q = hamilton_quaternion(R_des_cur)
+    return {"header": {**_header(stamp_ns), "frame_id": "desired_camera"},
+            "pose": {"position": {"x": float(c[0]), "y": float(c[1]), "z": float(c[2])},
+                     "orientation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]),
+                                     "w": float(q[3])}}}
+
+
+def _intrinsics_msg(A: np.ndarray, size: tuple[int, int], stamp_ns: int) -> dict:
+    w, h = size
+    P = np.hstack([A, np.zeros((3, 1))])
+    return {"header": _header(stamp_ns), "height": h, "width": w, "distortion_model": "plumb_bob",
+            "d": [0.0] * 5, "k": [float(x) for x in A.reshape(-1)],
+            "r": [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], "p": [float(x) for x in P.reshape(-1)],
+            "binning_x": 0, "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+
+
+# ---------------------------------------------------------------------------- the loop
+
+
+def _frame_times(setup: SimSetup) -> list[tuple[int, int]]:
+    """(k, stamp_ns) of every simulated step; stamps are exact integers in ns."""
+    n = int(round(setup.duration * setup.rate)) + 1
+    return [(k, T0_NS + int(round(k * 1e9 / setup.rate))) for k in range(n)]
+
+
+def _in(t: float, spans) -> bool:
+    return any(s[0] <= t < s[1] for s in spans)
+
+
+def _render(setup: SimSetup, pose: WorldPose, rng: np.random.Generator) -> np.ndarray:
+    from uvs_cli.sim.render import render_rig
+
+    return render_rig(setup.target, setup.placements, setup.A, pose.R_cam_world, pose.t_cam_world,
+                      setup.size, setup.noise, rng)
+
+
+def run_simulation(
+    setup: SimSetup,
+    config: Any,
+    out: Path,
+    fmt: str = "mcap",
+    seed: int = 0,
+    compressed: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> SimSummary:
+    """The closed loop; ``config`` is the loaded Config (controller gains, estimator, ...).
+
+    Per frame k (t_k = k / rate): render at the true pose, write the image, run the replay's
+    step on the written message, write /sim/camera_pose, then integrate (v_c, ω_c) over 1/rate.
+    """
+    from uvs_cli.logs.writer import OutputWriter
+    from uvs_cli.sim.servo import ServoLoop, raw_message
+
+    if fmt not in ("mcap", "rosbag1", "rosbag2"):
+        raise ConfigError(f"{out}: unknown format {fmt!r} (mcap, rosbag1 or rosbag2)")
+    t_start = time.perf_counter()
+    out = Path(out)
+    rng = np.random.default_rng(seed)
+    family = "ros1" if fmt == "rosbag1" else "ros2"
+    faults = setup.faults
+    times = _frame_times(setup)
+    corrupt_k = {int(round(tc * setup.rate)) for tc in faults.corrupt}
+    if compressed:
+        topic, type_name = COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage"
+    else:
+        topic, type_name = IMAGE_TOPIC, "sensor_msgs/msg/Image"
+    # the config's topic, when it names one, so that `uvs replay` with the same config finds it
+    topic = str(_get(config, "topic", None) or topic)
+
+    def image_msg(gray: np.ndarray, stamp_ns: int, corrupt: bool = False) -> dict:
+        if not compressed:
+            return _image_msg(gray, stamp_ns)
+        data = _encode(gray, setup.image_format)
+        if corrupt:  # a damaged transfer: garbled header and a truncated body
+            data = bytes(b ^ 0x5A for b in data[:64]) + data[64: len(data) // 2]
+        return _compressed_msg(data, setup.image_format, stamp_ns)
+
+    R_cur_des, x_f = relative_pose(setup.start, setup.desired)
+    frames = valid = 0
+    last = None
+    errors = pose_errors(R_cur_des, x_f)
+    estimator = str(_get(config, "estimator", "best"))
+    metadata = {"estimator": estimator, "config_sha256": _get(config, "sha256", ""),
+                "target_sha256": getattr(setup.target, "sha256", ""), "desired": DESIRED_TOPIC,
+                "topic": topic, "simulated": f"seed={seed}"}
+    work = None if fmt == "mcap" else Path(tempfile.mkdtemp(prefix="uvs-sim-"))
+    mcap_path = out if work is None else work / "sim.mcap"
+    try:
+        with OutputWriter(mcap_path, family) as w:
+            loop = ServoLoop(config, setup.target, w, estimator, metadata)
+            t0_ns = times[0][1]
+            w.write_message(INTRINSICS_TOPIC, "sensor_msgs/msg/CameraInfo",
+                            _intrinsics_msg(setup.A, setup.size, t0_ns), t0_ns)
+            des_msg = image_msg(_render(setup, setup.desired, rng), t0_ns)
+            w.write_message(DESIRED_TOPIC, type_name, des_msg, t0_ns)
+            loop.set_desired(raw_message(w, DESIRED_TOPIC, type_name, des_msg, t0_ns))
+            for k, stamp_ns in times:
+                t = (stamp_ns - t0_ns) * 1e-9
+                pose = world_pose_from_relative(R_cur_des, x_f, setup.desired)
+                gray = _render(setup, pose, rng)
+                if _in(t, faults.gaps):
+                    continue  # not recorded; the robot's watchdog holds the camera still
+                for t_a, t_b, sigma in faults.blur:
+                    if t_a <= t < t_b:
+                        gray = cv2.GaussianBlur(gray, (0, 0), sigma)
+                msg = image_msg(gray, stamp_ns, corrupt=k in corrupt_k)
+                w.write_message(topic, type_name, msg, stamp_ns)
+                w.write_message(POSE_TOPIC, "geometry_msgs/msg/PoseStamped",
+                                _pose_msg(R_cur_des, x_f, stamp_ns), stamp_ns)
+                res, _ = loop.step(raw_message(w, topic, type_name, msg, stamp_ns, frames))
+                frames += 1
+                valid += int(res.valid)
+                last = res
+                errors = pose_errors(R_cur_des, x_f)
+                R_cur_des, x_f = integrate_pose(R_cur_des, x_f, np.asarray(res.v, float),
+                                                np.asarray(res.omega, float), 1.0 / setup.rate)
+                if on_progress:
+                    on_progress(frames, len(times))
+        if work is not None:
+            from uvs_cli.logs import convert
+
+            if fmt == "rosbag1":
+                convert.mcap_to_rosbag1(mcap_path, out)
+            else:
+                convert.mcap_to_rosbag2(mcap_path, out)
+    finally:
+        if work is not None:
+            shutil.rmtree(work, ignore_errors=True)
+    return SimSummary(
+        out=out, format=fmt, seed=seed, frames=frames, valid=valid,
+        final_rotation_error_deg=errors[0], final_translation_error_m=errors[1],
+        final_e_norm=float(np.linalg.norm(last.e)) if last is not None and last.valid else None,
+        final_qv_norm=float(np.linalg.norm(last.qv)) if last is not None and last.valid else None,
+        seconds=time.perf_counter() - t_start,
+    )
+
+
+def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False) -> SimSummary:
+    """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6)."""
+    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed)
