@@ -1,0 +1,125 @@
+"""Exit codes and one-line errors of the real `uvs` console script (subprocess) and the typer app."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import typer
+import yaml
+from typer.testing import CliRunner
+
+from uvs_cli.cli import _errors, app
+from uvs_cli.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[2]
+SAFE = ROOT / "fixtures" / "configs" / "safe.yaml"
+UNSAFE = ROOT / "fixtures" / "configs" / "unsafe_gains.yaml"
+BOUNDS = ROOT / "fixtures" / "bounds" / "bounds.yaml"
+
+runner = CliRunner()
+
+
+def uvs_exe() -> str:
+    # the console script installed beside this interpreter (the venv's bin/), else on PATH
+    here = Path(sys.executable).parent / "uvs"
+    exe = str(here) if here.exists() else shutil.which("uvs")
+    assert exe, "the uvs console script is not installed"
+    return exe
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "UVS_DEBUG"}
+    return subprocess.run([uvs_exe(), *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=120)
+
+
+def test_console_script_exit_codes(tmp_path):
+    bad = tmp_path / "bounds.yaml"
+    bad.write_text("bounds: {a11: [900, 600], a22: [600, 1000], a12_max: 10, a13_max: 400, a23_max: 300}\n")
+    p = run("calibrate-bounds", str(bad))
+    assert p.returncode == 2
+    assert p.stdout == ""
+    assert p.stderr == f"uvs: {bad}: bounds.a11: lower bound must be < upper bound, got [900, 600]\n"
+
+    assert run("calibrate-bounds", "--check", str(SAFE)).returncode == 0
+    p = run("calibrate-bounds", "--check", str(UNSAFE))
+    assert p.returncode == 1 and "gains.rotation.k21" in p.stdout and "Traceback" not in p.stderr
+
+    out = tmp_path / "gains.yaml"
+    p = run("calibrate-bounds", str(BOUNDS), "-o", str(out))
+    assert p.returncode == 0 and yaml.safe_load(out.read_text())["gains"]["rotation"]["k1"] == 3.0
+
+    # --debug gives the traceback instead of the line
+    p = run("--debug", "calibrate-bounds", str(bad))
+    assert p.returncode != 0 and "Traceback" in p.stderr and "ConfigError" in p.stderr
+
+
+def test_python_m_uvs_cli():
+    p = subprocess.run([sys.executable, "-m", "uvs_cli", "--help"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0
+    for cmd in ("info", "replay", "calibrate-bounds", "simulate", "report", "diff"):
+        assert cmd in p.stdout
+    p = subprocess.run([sys.executable, "-m", "uvs_cli", "--version"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.startswith("uvs ")
+
+
+def test_replay_refuses_unsafe_gains_before_reading_the_log(tmp_path):
+    r = runner.invoke(app, ["replay", str(tmp_path / "never-read.mcap"), "-c", str(UNSAFE)])
+    assert r.exit_code == 2
+    assert r.stderr.startswith(f"uvs: {UNSAFE}: gains.rotation.k21: ")
+    assert "violates (31)" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_missing_config_is_exit_2():
+    for cmd in (["replay", "x.mcap", "-c", "no-config.yaml"], ["simulate", "-c", "no-config.yaml", "-o", "x.mcap"]):
+        r = runner.invoke(app, cmd)
+        assert r.exit_code == 2 and r.stderr == "uvs: no-config.yaml: no such file\n"
+
+
+def test_simulate_needs_a_simulation_section():
+    r = runner.invoke(app, ["simulate", "-c", str(SAFE), "-o", "never-written.mcap"])
+    assert r.exit_code == 2
+    assert r.stderr == f"uvs: {SAFE}: simulation: missing (uvs simulate needs it)\n"
+    assert not Path("never-written.mcap").exists()
+
+
+def test_usage_errors_are_exit_2():
+    r = runner.invoke(app, ["replay"])
+    assert r.exit_code == 2
+    r = runner.invoke(app, ["replay", "x.mcap", "-c", str(SAFE), "--compression", "gzip"])
+    assert r.exit_code == 2
+
+
+def _toy_app() -> typer.Typer:
+    # the real error wrapper and callback of uvs around two failing commands
+    toy = typer.Typer()
+    toy.callback()(app.registered_callback.callback)
+
+    @toy.command()
+    @_errors
+    def bug() -> None:
+        raise ZeroDivisionError("division by zero in the toy command")
+
+    @toy.command()
+    @_errors
+    def bad() -> None:
+        raise ConfigError("c.yaml: gains.rotation.k11: must be > 0, got -1")
+
+    return toy
+
+
+def test_unexpected_exception_is_exit_3_one_line():
+    toy = _toy_app()
+    r = runner.invoke(toy, ["bug"])
+    assert r.exit_code == 3
+    assert r.stderr == (
+        "uvs: internal error: ZeroDivisionError: division by zero in the toy command "
+        "(run with --debug for the traceback)\n"
+    )
+    r = runner.invoke(toy, ["bad"])
+    assert r.exit_code == 2 and r.stderr == "uvs: c.yaml: gains.rotation.k11: must be > 0, got -1\n"
+    r = runner.invoke(toy, ["--debug", "bug"])
+    assert isinstance(r.exception, ZeroDivisionError)  # re-raised for the traceback
