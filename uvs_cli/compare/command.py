@@ -1,0 +1,143 @@
+"""`uvs compare -c COMPARE.yaml -o results/ [--jobs N]`: run the study, write CSV, summary, plots.
+
+cli.py only has to call :func:`compare_command`; UvsError (bad input) propagates to its exit-2 path.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
+
+__all__ = ["run_study", "write_csv", "summarize", "compare_command"]
+
+
+def _limit_threads() -> None:
+    # the runs are the parallelism: one BLAS/OpenCV thread per worker keeps the machine load = jobs
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _run(args: tuple[Study, Case]) -> RunResult:
+    return run_case(*args)
+
+
+def run_study(study: Study, jobs: int | None = None,
+              on_progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
+    """Every case of the study, in CSV order (independent of ``jobs``)."""
+    todo = cases(study)
+    jobs = max(1, int(jobs or os.cpu_count() or 1))
+    results: list[RunResult] = []
+    if jobs == 1:
+        _limit_threads()
+        for c in todo:
+            results.append(run_case(study, c))
+            if on_progress:
+                on_progress(len(results), len(todo))
+        return results
+    with ProcessPoolExecutor(max_workers=jobs, initializer=_limit_threads) as pool:
+        for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
+            results.append(r)
+            if on_progress:
+                on_progress(len(results), len(todo))
+    return results
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6g}"
+    return str(v)
+
+
+def write_csv(results: list[RunResult], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(CSV_COLUMNS)
+        for r in results:
+            w.writerow([_fmt(r.row[k]) for k in CSV_COLUMNS])
+
+
+def summarize(study: Study, results: list[RunResult]) -> list[dict]:
+    """One line per (controller, calibration level): convergence rate and medians over starts × seeds."""
+    out = []
+    for spec in study.controllers:
+        for err in study.calibration_errors:
+            rows = [r.row for r in results if r.row["controller"] == spec.name and r.row["calibration"] == err.name]
+            t1 = [x["time_to_1pct_s"] for x in rows if not math.isnan(x["time_to_1pct_s"])]
+            out.append({
+                "controller": spec.name, "calibration": err.name, "runs": len(rows),
+                "converged": sum(x["converged"] == "yes" for x in rows),
+                "diverged": sum(x["diverged"] == "yes" for x in rows),
+                "left_image": sum(x["left_image"] == "yes" for x in rows),
+                "median_final_rot_deg": float(np.median([x["final_rot_deg"] for x in rows])),
+                "max_final_rot_deg": float(np.max([x["final_rot_deg"] for x in rows])),
+                "median_final_trans_mm": float(np.median([x["final_trans_mm"] for x in rows])),
+                "max_final_trans_mm": float(np.max([x["final_trans_mm"] for x in rows])),
+                "median_time_to_1pct_s": float(np.median(t1)) if t1 else float("nan"),
+                "median_excursion_px": float(np.median([x["max_excursion_px"] for x in rows])),
+            })
+    return out
+
+
+_SUMMARY_HEAD = ("controller", "calibration", "converged", "median rot °", "max rot °", "median trans mm",
+                 "max trans mm", "median t(1%) s", "median excursion px", "left image", "diverged")
+
+
+def _summary_cells(s: dict) -> list[str]:
+    def f(v: float, d: int) -> str:
+        return "–" if math.isnan(v) else f"{v:.{d}f}"
+
+    return [s["controller"], s["calibration"], f"{s['converged']}/{s['runs']}",
+            f(s["median_final_rot_deg"], 3), f(s["max_final_rot_deg"], 3),
+            f(s["median_final_trans_mm"], 2), f(s["max_final_trans_mm"], 2),
+            f(s["median_time_to_1pct_s"], 2), f(s["median_excursion_px"], 1),
+            str(s["left_image"]), str(s["diverged"])]
+
+
+def summary_markdown(summary: list[dict]) -> str:
+    lines = ["| " + " | ".join(_SUMMARY_HEAD) + " |", "|" + "---|" * len(_SUMMARY_HEAD)]
+    lines += ["| " + " | ".join(_summary_cells(s)) + " |" for s in summary]
+    return "\n".join(lines) + "\n"
+
+
+def print_summary(summary: list[dict], study: Study) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{study.path.name}: {study.features} features, "
+                        f"converged = final error ≤ {study.rotation_tol_deg:g}° and {study.translation_tol_mm:g} mm")
+    for h in _SUMMARY_HEAD:
+        table.add_column(h, justify="left" if h in ("controller", "calibration") else "right")
+    for s in summary:
+        table.add_row(*_summary_cells(s))
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=170)  # a pipe or file gets the whole table, not 80 columns
+    console.print(table)
+
+
+def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -> int:
+    """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0."""
+    from .plots import plot_final_error, plot_trajectories
+
+    study = load_study(Path(config_path))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = run_study(study, jobs)
+    write_csv(results, out_dir / "runs.csv")
+    summary = summarize(study, results)
+    (out_dir / "summary.md").write_text(summary_markdown(summary))
+    print_summary(summary, study)
+    plot_final_error(study, results, out_dir / "final_error.png")
+    plot_trajectories(study, results, out_dir / "trajectories.png")
+    return 0
