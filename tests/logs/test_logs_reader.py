@@ -1,0 +1,146 @@
+"""Reading every log kind x every image encoding (issue #3, items 1-3)."""
+
+import pickle
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+from logs_fixtures import COMPRESSED_FORMATS, KINDS, RAW_ENCODINGS, STAMPS, foxglove_pb, make_image, write_log
+from mcap.writer import Writer
+
+from uvs_cli.errors import LogError
+from uvs_cli.logs.reader import decode_image, open_log
+
+EXT = {"bag1": ".bag"}
+
+
+def _path(tmp_path, kind):
+    return tmp_path / f"log{EXT.get(kind, '.mcap' if kind.startswith('mcap') else '')}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("encoding", RAW_ENCODINGS + COMPRESSED_FORMATS)
+def test_round_trip_pixels(tmp_path, kind, encoding):
+    if encoding == "mono16_be" and kind in ("mcap-json", "mcap-protobuf"):
+        pytest.skip("foxglove.RawImage has no is_bigendian field")
+    img = make_image(encoding)
+    log = write_log(kind, _path(tmp_path, kind), img)
+    reader = open_log(log)
+    assert reader.choose_topic(None) == "/camera/image"
+    frames = list(reader.iter_frames())
+    assert [f.stamp_ns for f in frames] == STAMPS
+    assert [f.log_time_ns for f in frames] == [t + 1_000_000 for t in STAMPS]
+    for f in frames:
+        assert f.status == "ok", f.reason
+        assert f.frame_id == "cam"
+        assert f.image.shape == img.expected.shape
+        assert np.abs(f.image.astype(int) - img.expected.astype(int)).max() <= img.tol
+    want = {"mcap-ros2": "ros2", "mcap-ros1": "ros1", "bag1": "ros1", "bag2-sqlite3": "ros2",
+            "bag2-mcap": "ros2"}.get(kind, "json")
+    assert reader.family == want
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_topics_counts_and_every_message(tmp_path, kind):
+    log = write_log(kind, _path(tmp_path, kind), make_image("mono8"))
+    reader = open_log(log)
+    topics = {t.topic: t for t in reader.topics()}
+    assert set(topics) == {"/camera/image", "/chatter"}
+    assert topics["/camera/image"].count == 3 and topics["/chatter"].count == 3
+    assert reader.image_topics() == ["/camera/image"]
+    raws = list(reader.iter_raw())
+    assert len(raws) == 6 and sorted({r.topic for r in raws}) == ["/camera/image", "/chatter"]
+
+
+def test_decode_image_runs_in_worker_processes(tmp_path):
+    img = make_image("rgb8")
+    reader = open_log(write_log("mcap-ros2", tmp_path / "a.mcap", img))
+    raws = [f.raw for f in reader.iter_frames(decode=False)]
+    assert all(f.image is None and f.status == "ok" for f in reader.iter_frames(decode=False))
+    pickle.dumps(raws)
+    with ProcessPoolExecutor(2) as pool:
+        results = list(pool.map(decode_image, raws))
+    for image, status, reason in results:
+        assert status == "ok" and reason == ""
+        np.testing.assert_array_equal(image, img.expected)
+
+
+def test_protobuf_field_numbers_come_from_the_schema(tmp_path):
+    # a RawImage schema whose field numbers differ from foxglove's: only the descriptor tells
+    img = make_image("bgr8")
+    numbers = {"timestamp": 9, "frame_id": 1, "width": 3, "height": 2, "encoding": 5, "step": 4, "data": 8}
+    name, sdata, msg = foxglove_pb(img, STAMPS[0], numbers)
+    path = tmp_path / "pb.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        ch = w.register_channel("/img", "protobuf", w.register_schema(name, "protobuf", sdata))
+        w.add_message(ch, log_time=5, data=msg, publish_time=5)
+        w.finish()
+    (frame,) = open_log(path).iter_frames()
+    assert frame.status == "ok" and frame.stamp_ns == STAMPS[0]
+    np.testing.assert_array_equal(frame.image, img.expected)
+
+
+def test_bad_frames_get_a_status_and_the_run_goes_on(tmp_path):
+    from logs_fixtures import TS2, ros_image_msg
+
+    good = make_image("mono8")
+    bad = make_image("mono8")
+    bad.data = bad.data[:10]  # shorter than step*height
+    depth = make_image("png")
+    depth.encoding = "16UC1; compressedDepth png"
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2")
+        sids = {}
+        for k, im in enumerate([good, bad, depth, good]):
+            name, msg = ros_image_msg(TS2, im, STAMPS[0] + k)
+            if name not in sids:
+                text = TS2.generate_msgdef(name, ros_version=2)[0].encode()
+                sids[name] = w.register_channel(f"/cam{'_c' if 'Compressed' in name else ''}", "cdr",
+                                                w.register_schema(name, "ros2msg", text))
+            w.add_message(sids[name], log_time=k, data=bytes(TS2.serialize_cdr(msg, name)), publish_time=k)
+        ch = sids["sensor_msgs/msg/Image"]
+        w.add_message(ch, log_time=9, data=b"\x00\x01garbage", publish_time=9)
+        w.finish()
+    reader = open_log(path)
+    frames = list(reader.iter_frames("/cam"))
+    assert [f.status for f in frames] == ["ok", "bad_image", "ok", "bad_image"]
+    assert "needed" in frames[1].reason and frames[3].reason
+    (cd,) = reader.iter_frames("/cam_c")
+    assert cd.status == "bad_image" and "compressedDepth" in cd.reason
+
+
+def test_topic_choice_errors_list_the_topics(tmp_path):
+    from logs_fixtures import TS2, ros_image_msg
+
+    path = tmp_path / "two.mcap"
+    img = make_image("mono8")
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2")
+        name, msg = ros_image_msg(TS2, img, 1)
+        sid = w.register_schema(name, "ros2msg", TS2.generate_msgdef(name, ros_version=2)[0].encode())
+        for tp in ("/left", "/right"):
+            w.add_message(w.register_channel(tp, "cdr", sid), log_time=1,
+                          data=bytes(TS2.serialize_cdr(msg, name)), publish_time=1)
+        w.finish()
+    reader = open_log(path)
+    with pytest.raises(LogError, match=r"several image topics.*/left, /right"):
+        reader.choose_topic(None)
+    assert reader.choose_topic("/right") == "/right"
+    with pytest.raises(LogError, match=r"no topic '/nope'; image topics: /left, /right"):
+        reader.choose_topic("/nope")
+    none = tmp_path / "none.mcap"
+    with open(none, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("Chatter", "jsonschema", b"{}")
+        w.add_message(w.register_channel("/chatter", "json", sid), log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    with pytest.raises(LogError, match=r"no image topic; topics: /chatter \(Chatter\)"):
+        open_log(none).choose_topic(None)
+    with pytest.raises(LogError, match="is not an image topic"):
+        open_log(none).choose_topic("/chatter")
