@@ -52,15 +52,23 @@ def quaternion_from_rotation(R: np.ndarray) -> tuple[float, np.ndarray]:
 def measurable_quaternion(rbar: np.ndarray) -> tuple[float, np.ndarray]:
     """(q̄0, q̄_v) of R̄, (21)–(22), with the sign rule of SPEC §2 so that q̄_v = γ A q_v, γ > 0 (23).
 
-    R̄ is not orthogonal, so no rotation-to-quaternion routine applies: ū is the unit null
+    q̄0 = ½√(1 + tr R̄) and q̄_v = ½ ū √(3 - tr R̄), with tr R̄ clamped to [-1, 3] (see below for
+    how 3 - tr R̄ is evaluated). R̄ is not orthogonal, so no rotation-to-quaternion routine applies: ū is the unit null
     vector of R̄ - I (smallest right singular vector), and its sign is fixed by
     det[ū, x, (R̄ - R̄⁻¹) x] < 0 with x the basis vector least aligned with ū, because
     R̄ - R̄⁻¹ = -4 q0 A q_v^× A⁻¹ makes det[A q_v, x, (R̄ - R̄⁻¹)x] = -4 q0 det(A)|q_v × A⁻¹x|² < 0.
     """
     rbar = np.asarray(rbar, dtype=float)
-    tr = min(max(rbar[0, 0] + rbar[1, 1] + rbar[2, 2], -1.0), 3.0)
-    q0 = 0.5 * np.sqrt(1.0 + tr)
-    _, _, vt = np.linalg.svd(rbar - np.eye(3))
+    M = rbar - np.eye(3)
+    # 3 - tr R̄ evaluated as E2(R̄ - I), the sum of the principal 2x2 minors of R̄ - I: for any R̄
+    # similar to a rotation the two are equal (the eigenvalues of R̄ - I are 0, e^{±iθ} - 1), but
+    # E2 is a product of O(θ) entries, free of the cancellation that limits 3 - tr R̄ to ~1e-8 in
+    # |q̄_v| near the goal. Clamping E2 to [0, 4] is the SPEC's clamping of tr R̄ to [-1, 3].
+    s = (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] + M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
+         + M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+    s = min(max(s, 0.0), 4.0)
+    q0 = 0.5 * np.sqrt(4.0 - s)
+    _, _, vt = np.linalg.svd(M)
     u = vt[2]
     x = np.zeros(3)
     x[int(np.argmin(np.abs(u)))] = 1.0
@@ -68,4 +76,4 @@ def measurable_quaternion(rbar: np.ndarray) -> tuple[float, np.ndarray]:
     # det[u, x, Mx] = u · (x × Mx)
     if u @ np.cross(x, Mx) > 0:
         u = -u
-    return float(q0), 0.5 * np.sqrt(3.0 - tr) * u
+    return float(q0), 0.5 * np.sqrt(s) * u

@@ -1,0 +1,127 @@
+"""The per-frame controller: (30), (40), (41) with state φ̂ kept between frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.quaternion import measurable_quaternion
+from ..geometry.translation import translation_error
+from .gains import RotationGains
+from .regressors import N1, N2, N3
+from .rotation import angular_velocity
+from .translation import linear_velocity, update_phi
+
+__all__ = ["Measurement", "ControllerConfig", "ControlOutput", "Controller"]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What vision hands the controller for one frame (pixel coordinates)."""
+
+    rbar: np.ndarray        # (3,3) R̄ = A R A⁻¹ estimate
+    alpha: np.ndarray       # (4,) depth ratios z*/z_i of O_1..O_4
+    points: np.ndarray      # (4,2) current pixels of O_1..O_4
+    points_des: np.ndarray  # (4,2) desired pixels of O_1..O_4
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    gains: RotationGains
+    kv: np.ndarray                                          # (3,) of (40)
+    gamma: tuple[np.ndarray, np.ndarray, np.ndarray]        # diagonals of Γ1 (15,), Γ2 (13,), Γ3 (5,)
+    feature_index: int = 1                                  # 1-based index of the point used in e
+    max_gap: float = 0.5                                    # s; longer gaps skip the update (41)
+    T: np.ndarray | None = None                             # optional preconditioning (SPEC §3)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One frame's command and state. e, q̄ and R̄ are in raw pixel coordinates even with T."""
+
+    valid: bool
+    status: str
+    omega: np.ndarray
+    v: np.ndarray
+    e: np.ndarray
+    q0: float
+    qv: np.ndarray
+    rbar: np.ndarray
+    alpha: np.ndarray
+    points: np.ndarray
+    phi1: np.ndarray
+    phi2: np.ndarray
+    phi3: np.ndarray
+
+
+def _gamma_diag(g, n: int) -> np.ndarray:
+    g = np.asarray(g, dtype=float)
+    return np.full(n, float(g)) if g.ndim == 0 else g.reshape(n)
+
+
+class Controller:
+    """Robust adaptive uncalibrated visual servo controller of the paper, one frame at a time."""
+
+    def __init__(self, config: ControllerConfig, phi0=None):
+        self.config = config
+        self._kv = np.asarray(config.kv, dtype=float).reshape(3)
+        self._gammas = tuple(_gamma_diag(g, n) for g, n in zip(config.gamma, (N1, N2, N3)))
+        self._k = config.gains.diag()
+        self._i = config.feature_index - 1
+        if not 0 <= self._i < 4:
+            raise ValueError(f"feature_index must be 1..4, got {config.feature_index}")
+        if config.T is not None:
+            self._T = np.asarray(config.T, dtype=float).reshape(3, 3)
+        else:
+            self._T = None
+        if phi0 is None:
+            phi0 = (np.zeros(N1), np.zeros(N2), np.zeros(N3))
+        self.phi_hat = tuple(np.array(p, dtype=float).reshape(n) for p, n in zip(phi0, (N1, N2, N3)))
+        self.t_prev: float | None = None
+
+    def _invalid(self, status: str) -> ControlOutput:
+        z3 = np.zeros(3)
+        return ControlOutput(False, status, z3, z3.copy(), z3.copy(), 0.0, z3.copy(), np.zeros((3, 3)),
+                             np.zeros(4), np.zeros((4, 2)), *(p.copy() for p in self.phi_hat))
+
+    def step(self, meas: Measurement | None, t: float, status: str = "ok") -> ControlOutput:
+        """Commands (30) then (40) for this frame, then the update (41) with Δt from the last valid frame.
+
+        meas None -> valid False, zero command, φ̂ unchanged, ``status`` passed through.
+        A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status "gap".
+        """
+        if meas is None:
+            return self._invalid(status)
+        alpha = np.asarray(meas.alpha, dtype=float)
+        i = self._i
+        if not (np.isfinite(alpha[i]) and alpha[i] > 0):
+            return self._invalid("bad_depth")
+        rbar = np.asarray(meas.rbar, dtype=float)
+        if not np.all(np.isfinite(rbar)):
+            return self._invalid("bad_rbar")
+        p, p_des = np.asarray(meas.points, dtype=float), np.asarray(meas.points_des, dtype=float)
+        q0, qv = measurable_quaternion(rbar)
+        e = translation_error(p[i], p_des[i], alpha[i])
+        if self._T is None:
+            qv_c, pc, e_c = qv, p[i], e
+        else:
+            # T R̄ T⁻¹ = (TA) R (TA)⁻¹: its null vector is T ū with the same sign rule, same |q̄_v|
+            T = self._T
+            Tq = T @ qv
+            nq = np.linalg.norm(Tq)
+            qv_c = Tq * (np.linalg.norm(qv) / nq) if nq > 0 else qv
+            pc = T[:2, :2] @ p[i] + T[:2, 2]
+            pdc = T[:2, :2] @ p_des[i] + T[:2, 2]
+            e_c = np.array([pc[0] - pdc[0], pc[1] - pdc[1], e[2]])
+        omega = angular_velocity(qv_c, self.config.gains)
+        v, Ys = linear_velocity(e_c, alpha[i], pc[0], pc[1], omega, self.phi_hat, self._kv)
+        dt = 0.0 if self.t_prev is None else t - self.t_prev
+        out_status = status
+        if dt > self.config.max_gap or dt < 0:
+            out_status = "gap"
+        else:
+            self.phi_hat = update_phi(self.phi_hat, Ys, e_c, self._gammas, dt)
+        self.t_prev = t
+        return ControlOutput(True, out_status, omega, v, e, q0, qv, rbar.copy(), alpha.copy(), p.copy(),
+                             *(ph.copy() for ph in self.phi_hat))
