@@ -1,0 +1,107 @@
+"""Stateless ChArUco corner detection (runs in worker processes: inputs and outputs pickle).
+
+Markers are detected once per dictionary; each board then interpolates and sub-pixel refines its
+chessboard corners from its own markers (cv2.aruco.CharucoDetector.detectBoard), so every corner
+comes with its id and correspondence is never guessed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from uvs_cli.vision.target import BoardSpec, Target, _cv_board
+
+
+@dataclass(frozen=True)
+class BoardCorners:
+    """One board's corners in one image: ids (k,), sub-pixel xy (k,2), tracked (k,) flags."""
+
+    ids: np.ndarray
+    xy: np.ndarray
+    tracked: np.ndarray
+
+    @staticmethod
+    def empty() -> "BoardCorners":
+        return BoardCorners(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0, bool))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def lookup(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mask over ``ids`` of those present, their xy in the order of ``ids``)."""
+        pos = {int(k): j for j, k in enumerate(self.ids)}
+        mask = np.array([int(k) in pos for k in ids], bool)
+        xy = np.array([self.xy[pos[int(k)]] for k in np.asarray(ids)[mask]]).reshape(-1, 2)
+        return mask, xy
+
+
+@dataclass(frozen=True)
+class FrameCorners:
+    """Corners of every board of the target (target order) in one image."""
+
+    boards: tuple[BoardCorners, ...]
+    size: tuple[int, int] = (0, 0)                 # (w, h) of the image
+    n_markers: tuple[int, ...] = field(default=())  # markers found per board
+
+    @property
+    def n_corners(self) -> int:
+        return sum(len(b) for b in self.boards)
+
+
+@lru_cache(maxsize=16)
+def _marker_detector(dictionary: str) -> cv2.aruco.ArucoDetector:
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    params = cv2.aruco.DetectorParameters()
+    # 8 samples per bit cell (default 4) reads small, oblique markers far more reliably
+    params.perspectiveRemovePixelPerCell = 8
+    return cv2.aruco.ArucoDetector(d, params)
+
+
+@lru_cache(maxsize=64)
+def _charuco_detector(spec: BoardSpec) -> cv2.aruco.CharucoDetector:
+    return cv2.aruco.CharucoDetector(_cv_board(spec))
+
+
+def _as_gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = cv2.cvtColor(image, code)
+    if image.dtype != np.uint8:
+        if image.dtype == np.uint16:
+            image = (image >> 8).astype(np.uint8)
+        else:
+            image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return image
+
+
+def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
+    """Every board's chessboard corners with ids and sub-pixel positions; ``tracked`` all False."""
+    gray = _as_gray(np.asarray(gray))
+    markers: dict[str, tuple] = {}
+    for spec in target.boards:
+        if spec.dictionary not in markers:
+            mc, mi, _ = _marker_detector(spec.dictionary).detectMarkers(gray)
+            markers[spec.dictionary] = (mc, np.zeros(0, int) if mi is None else mi.ravel())
+    boards, counts = [], []
+    for spec in target.boards:
+        mc, mi = markers[spec.dictionary]
+        sel = np.flatnonzero((mi >= spec.first_marker_id) & (mi < spec.first_marker_id + spec.n_markers))
+        counts.append(len(sel))
+        if len(sel) == 0:
+            boards.append(BoardCorners.empty())
+            continue
+        cc, ci, _, _ = _charuco_detector(spec).detectBoard(
+            gray, markerCorners=tuple(mc[j] for j in sel),
+            markerIds=mi[sel].reshape(-1, 1).astype(np.int32))
+        if ci is None or len(ci) == 0:
+            boards.append(BoardCorners.empty())
+            continue
+        ids = ci.ravel().astype(int)
+        order = np.argsort(ids)
+        boards.append(BoardCorners(ids[order], cc.reshape(-1, 2).astype(np.float64)[order],
+                                   np.zeros(len(ids), bool)))
+    return FrameCorners(tuple(boards), (int(gray.shape[1]), int(gray.shape[0])), tuple(counts))

@@ -1,0 +1,297 @@
+"""R̄ = A R A⁻¹, the depth ratios α_i and the four points from the corners of two images.
+
+``measure(target, cur, des, estimator)`` is stateless (it runs in worker processes). Estimators
+of the same R̄, all selectable by name (see bench/results/vision.md for their accuracy):
+
+- ``paper``: one vanishing point per target family, each the least-squares common point of the
+  family's fitted lines, then the DLT of (11)–(16).
+- ``naive``: the hand-written way, for comparison: ordinary least-squares lines y = m x + c (or
+  x = m y + c) through every row and column of every board, their intersection by inhomogeneous
+  least squares, then the same DLT.
+- ``homography``: the family vanishing points read off each board's plane-to-image homography
+  (fitted through all its corners), then the DLT (11)–(16).
+- ``combined``: both boards' homographies combined linearly with their relative scale: the
+  columns of H_b = λ_b A [r1 r2 t] satisfy [h1 h2]_cur = μ_b R̄ [h1 h2]_des, one unknown μ_b per
+  board; one homogeneous least-squares system in (R̄, μ_1..μ_n), then (16).
+- ``best`` (default): ``combined``; the causal filter ``RbarFilter`` (past frames only) runs on
+  top of it in the pipeline, sequentially, when the estimator name asks for it (see
+  ``filter_for``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from uvs_cli.geometry.depth import depth_ratios, pixel_homography
+from uvs_cli.geometry.homography import normalize_h
+from uvs_cli.geometry.rbar import rbar_from_vanishing_points
+from uvs_cli.vision.detect import BoardCorners, FrameCorners
+from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
+                                     similarity, vp_conditioning)
+from uvs_cli.vision.target import Target
+
+ESTIMATORS = ("best", "paper", "naive", "homography", "combined")
+# Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
+# the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
+VP_CONDITIONING_MIN = 0.02
+
+
+@dataclass(frozen=True)
+class VisionResult:
+    status: str                           # "ok" | "no_target" | "degenerate_vanishing_points" | "bad_depth"
+    rbar: np.ndarray | None               # (3,3)
+    alpha: np.ndarray | None              # (4,)
+    points: np.ndarray | None             # (4,2) O_1..O_4 current
+    points_des: np.ndarray | None         # (4,2)
+    vanishing_points: np.ndarray | None   # (n_families,3) unit homogeneous, target order
+    lines: list[np.ndarray]               # fitted lines (homogeneous 3-vectors) for annotations
+    quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
+    estimator: str = "best"
+    G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def _fail(status: str, quality: dict, estimator: str, lines=None, points=None, points_des=None,
+          vps=None) -> VisionResult:
+    return VisionResult(status, None, None, points, points_des, vps, lines or [], quality, estimator)
+
+
+def _four_points(target: Target, corners: BoardCorners, H: np.ndarray | None) -> np.ndarray | None:
+    """O_1..O_4 as detected; a hidden one is read off the board homography when there is one."""
+    bi, ids = target.coplanar
+    mask, xy = corners.lookup(np.array(ids))
+    if mask.all():
+        return xy
+    if H is None or len(corners) < 8:
+        return None
+    spec = target.boards[bi]
+    p = homogeneous(spec.corner_xy(np.array(ids))) @ H.T
+    out = p[:, :2] / p[:, 2:3]
+    out[mask] = xy
+    return out
+
+
+def _naive_vp(corners: BoardCorners, spec, axis: str) -> np.ndarray | None:
+    idx = spec.line_index(corners.ids, axis)
+    lines = []
+    for k in np.unique(idx):
+        pts = corners.xy[idx == k]
+        if len(pts) < 2:
+            continue
+        dx, dy = np.ptp(pts[:, 0]), np.ptp(pts[:, 1])
+        if dx >= dy:
+            m, c = np.polyfit(pts[:, 0], pts[:, 1], 1)      # y = m x + c
+            lines.append([m, -1.0, c])
+        else:
+            m, c = np.polyfit(pts[:, 1], pts[:, 0], 1)      # x = m y + c
+            lines.append([-1.0, m, c])
+    if len(lines) < 2:
+        return None
+    L = np.array(lines)
+    x, *_ = np.linalg.lstsq(L[:, :2], -L[:, 2], rcond=None)
+    return normalize_h(np.array([x[0], x[1], 1.0]))
+
+
+def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np.ndarray,
+                   T_des: np.ndarray) -> tuple[np.ndarray, float]:
+    """Homogeneous LS for X = T_cur R̄ T_des⁻¹ and per-board scales s_b with
+    s_b T_cur h_bk = X T_des h*_bk (k = 1, 2). Returns R̄ (det 1) and σ_min/σ_next (conditioning)."""
+    nb = len(Hs_cur)
+    rows = []
+    for b, (Hc, Hd) in enumerate(zip(Hs_cur, Hs_des)):
+        Ac, Ad = T_cur @ Hc[:, :2], T_des @ Hd[:, :2]
+        nc, nd = np.linalg.norm(Ac), np.linalg.norm(Ad)
+        Ac, Ad = Ac / nc, Ad / nd
+        for k in range(2):
+            for i in range(3):
+                r = np.zeros(9 + nb)
+                r[3 * i:3 * i + 3] = Ad[:, k]      # (X hd)_i
+                r[9 + b] = -Ac[i, k]               # - s_b hc_i
+                rows.append(r)
+    M = np.array(rows)
+    _, sv, vt = np.linalg.svd(M)
+    X = vt[-1, :9].reshape(3, 3)
+    R = np.linalg.solve(T_cur, X @ T_des)
+    R = R / np.cbrt(np.linalg.det(R))
+    cond = float(sv[-1] / sv[-2]) if len(sv) >= 2 and sv[-2] > 0 else 1.0
+    return R, cond
+
+
+def measure(target: Target, cur: FrameCorners, des: FrameCorners,
+            estimator: str = "best") -> VisionResult:
+    """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
+    if estimator not in ESTIMATORS and estimator not in FILTERED:
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS)}")
+    base = FILTERED.get(estimator, estimator)
+    if base == "best":
+        base = "combined"
+    nb = len(target.boards)
+    quality: dict[str, float] = {
+        "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
+        "n_tracked": float(sum(int(np.sum(b.tracked)) for b in cur.boards)),
+    }
+    Hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(nb)]
+    Hd = [board_homography(target.boards[i], des.boards[i]) for i in range(nb)]
+    for i in range(nb):
+        if Hc[i] is not None:
+            quality[f"homography_rms_px_{target.boards[i].name}"] = Hc[i][1]
+    bi, ids = target.coplanar
+    pts = _four_points(target, cur.boards[bi], None if Hc[bi] is None else Hc[bi][0])
+    pts_des = _four_points(target, des.boards[bi], None if Hd[bi] is None else Hd[bi][0])
+
+    fits_c = [fit_family(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
+              for f in target.families]
+    lines = [l for ff in fits_c if ff is not None for l in ff.lines]
+    if pts is None or pts_des is None:
+        return _fail("no_target", quality, estimator, lines, pts, pts_des)
+
+    fam_boards = [f.board_index for f in target.families]
+    if base in ("paper",):
+        fits_d = [fit_family(target.boards[f.board_index], des.boards[f.board_index], f.axis)
+                  for f in target.families]
+        if any(f is None for f in fits_c) or any(f is None for f in fits_d):
+            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+        vp_c = np.array([f.vp for f in fits_c])
+        vp_d = np.array([f.vp for f in fits_d])
+        quality["line_rms_px"] = float(max(f.line_rms_px for f in fits_c))
+        quality["vp_rms"] = float(max(f.vp_rms for f in fits_c))
+    elif base == "naive":
+        fams = [(b, a) for b in range(nb) for a in ("rows", "cols")]
+        vc = [_naive_vp(cur.boards[b], target.boards[b], a) for b, a in fams]
+        vd = [_naive_vp(des.boards[b], target.boards[b], a) for b, a in fams]
+        if any(v is None for v in vc) or any(v is None for v in vd):
+            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+        vp_c, vp_d = np.array(vc), np.array(vd)
+        fam_boards = [b for b, _ in fams]
+    else:
+        if any(Hc[f.board_index] is None or Hd[f.board_index] is None for f in target.families):
+            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+        vp_c = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hc[f.board_index][0], f.axis)
+                                     for f in target.families]))
+        vp_d = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hd[f.board_index][0], f.axis)
+                                     for f in target.families]))
+
+    T_cur = similarity(np.vstack([b.xy for b in cur.boards if len(b)]))
+    T_des = similarity(np.vstack([b.xy for b in des.boards if len(b)]))
+    cond = min(vp_conditioning(vp_c, T_cur, fam_boards), vp_conditioning(vp_d, T_des, fam_boards))
+    quality["vp_conditioning"] = cond
+    vps_out = vp_c if base != "naive" else None
+    if cond < VP_CONDITIONING_MIN:
+        return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
+
+    if base in ("paper", "naive", "homography"):
+        rbar = rbar_from_vanishing_points(vp_c, vp_d)
+    else:
+        used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
+        rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
+        quality["combined_conditioning"] = c2
+    if not np.all(np.isfinite(rbar)):
+        return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
+
+    return _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+
+
+def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator) -> VisionResult:
+    """α_i from G fitted over every corner of the coplanar board seen in both images (SPEC §2)."""
+    bi, ids = target.coplanar
+    c, d = cur.boards[bi], des.boards[bi]
+    common = np.intersect1d(c.ids, d.ids)
+    if len(common) < 4:
+        return _fail("no_target", quality, estimator, lines, pts, pts_des, vps)
+    _, xy_c = c.lookup(common)
+    _, xy_d = d.lookup(common)
+    G = pixel_homography(xy_d, xy_c)
+    p = homogeneous(xy_d) @ G.T
+    quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c) ** 2, axis=1))))
+    alpha = depth_ratios(G, rbar, pts_des)
+    if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
+        return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, estimator, G)
+    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, estimator, G)
+
+
+# ----------------------------------------------------------------------------------------------
+# Causal filtering across frames (past frames only)
+
+FILTERED = {"best": "combined", "combined_filtered": "combined", "paper_filtered": "paper"}
+
+
+def _expm(X: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a Taylor series (X small in practice)."""
+    n = max(0, int(np.ceil(np.log2(max(np.linalg.norm(X, 1), 1e-300)))) + 1)
+    Y = X / 2 ** n
+    E, term = np.eye(3), np.eye(3)
+    for k in range(1, 12):
+        term = term @ Y / k
+        E = E + term
+    for _ in range(n):
+        E = E @ E
+    return E
+
+
+def _logm_near_identity(M: np.ndarray) -> np.ndarray:
+    """log M for M near I (a small similarity-transformed rotation), by inverse scaling and
+    squaring: square roots (Denman–Beavers) until close to I, then the series of log(I+X)."""
+    k = 0
+    Y = M.copy()
+    while np.linalg.norm(Y - np.eye(3), 1) > 0.1 and k < 20:
+        Z, Yi = Y, np.eye(3)
+        for _ in range(30):
+            Z, Yi = 0.5 * (Z + np.linalg.inv(Yi)), 0.5 * (Yi + np.linalg.inv(Z))
+        Y = Z
+        k += 1
+    X = Y - np.eye(3)
+    L, P = np.zeros((3, 3)), np.eye(3)
+    for j in range(1, 20):
+        P = P @ X
+        L = L + ((-1) ** (j + 1)) * P / j
+    return L * 2 ** k
+
+
+class RbarFilter:
+    """Causal alpha–beta filter of R̄ on its group (R̄ = exp(Ω) R̄_prev, Ω = A ω^× A⁻¹ Δt).
+
+    Hold one per replay in the pipeline and call ``update(result, t)`` on the frames in time
+    order; it returns the result with the filtered R̄ (det 1) and α recomputed from it with the
+    frame's own G. Invalid frames pass through unchanged; a gap longer than ``max_gap`` seconds
+    since the last valid frame restarts the filter. Only past frames are used.
+    """
+
+    def __init__(self, gain_alpha: float = 0.5, gain_beta: float = 0.1, max_gap: float = 0.5):
+        self.a, self.b, self.max_gap = gain_alpha, gain_beta, max_gap
+        self.rbar: np.ndarray | None = None
+        self.rate = np.zeros((3, 3))      # generator per second, log(R̄_k R̄_{k-1}⁻¹)/Δt
+        self.t: float | None = None
+
+    def reset(self) -> None:
+        self.rbar, self.rate, self.t = None, np.zeros((3, 3)), None
+
+    def update(self, res: VisionResult, t: float) -> VisionResult:
+        if res.status != "ok" or res.rbar is None:
+            return res
+        if self.rbar is None or self.t is None or not (0 < t - self.t <= self.max_gap):
+            self.rbar, self.rate, self.t = res.rbar.copy(), np.zeros((3, 3)), t
+            return res
+        dt = t - self.t
+        pred = _expm(self.rate * dt) @ self.rbar
+        innov = _logm_near_identity(res.rbar @ np.linalg.inv(pred))
+        if not np.all(np.isfinite(innov)):
+            self.rbar, self.rate, self.t = res.rbar.copy(), np.zeros((3, 3)), t
+            return res
+        est = _expm(self.a * innov) @ pred
+        est = est / np.cbrt(np.linalg.det(est))
+        self.rate = self.rate + (self.b / dt) * innov
+        self.rbar, self.t = est, t
+        alpha = depth_ratios(res.G, est, res.points_des) if res.G is not None else res.alpha
+        if alpha is None or not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
+            return replace(res, rbar=est)
+        return replace(res, rbar=est, alpha=alpha)
+
+
+def filter_for(estimator: str) -> RbarFilter | None:
+    """The causal filter the pipeline should run after ``measure`` for this estimator name."""
+    return RbarFilter() if estimator in FILTERED else None

@@ -1,0 +1,119 @@
+"""Image features of one frame: family lines and vanishing points, board homographies.
+
+Vanishing points are homogeneous unit 3-vectors and are never divided by their third
+coordinate (a point at infinity of the image is legal). Their sign is physical: v = λ A d with
+λ > 0 for the family's 3-D direction d (oriented as ``BoardSpec.axis_direction``), so the
+vanishing points of the current and desired images obey vp_cur = μ R̄ vp_des with μ > 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+from uvs_cli.geometry.homography import dlt, normalize_h
+from uvs_cli.vision.detect import BoardCorners
+from uvs_cli.vision.target import BoardSpec
+
+
+def similarity(xy: np.ndarray) -> np.ndarray:
+    """Hartley conditioning T (centroid to 0, RMS distance √2) of finite pixels (n,2)."""
+    c = xy.mean(axis=0)
+    d = np.sqrt(np.mean(np.sum((xy - c) ** 2, axis=1)))
+    s = np.sqrt(2.0) / d if d > 0 else 1.0
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
+def homogeneous(xy: np.ndarray) -> np.ndarray:
+    return np.column_stack([xy, np.ones(len(xy))])
+
+
+@dataclass(frozen=True)
+class FamilyFit:
+    """One family's lines (homogeneous, pixel frame), its vanishing point and fit residuals."""
+
+    lines: list[np.ndarray]
+    vp: np.ndarray            # (3,) unit
+    line_rms_px: float        # RMS orthogonal distance of corners to their lines
+    vp_rms: float             # RMS of conditioned unit lines against the vanishing point
+
+
+def _orient(vp: np.ndarray, segments: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Sign so that moving along +d in 3-D moves the image point towards (v_xy - v3 p):
+    a point p and p' further along d satisfy p' - p ∝ +(v_xy - v3 p) (depths positive)."""
+    score = sum(float((vp[:2] - vp[2] * p0) @ (p1 - p0)) for p0, p1 in segments)
+    return -vp if score < 0 else vp
+
+
+def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool = True,
+               conditioned: bool = True) -> FamilyFit | None:
+    """Lines of equal ``axis`` index (each through >= 2 corners) and their least-squares common
+    point (smallest singular vector of the stacked conditioned lines). None when < 2 lines."""
+    if len(corners) < 4:
+        return None
+    T = similarity(corners.xy) if conditioned else np.eye(3)
+    xy_c = homogeneous(corners.xy) @ T.T
+    idx = spec.line_index(corners.ids, axis)
+    along = spec.corner_xy(corners.ids) @ spec.axis_direction(axis)
+    rows, lines, segs, sq_res, n_res = [], [], [], 0.0, 0
+    for k in np.unique(idx):
+        sel = np.flatnonzero(idx == k)
+        if len(sel) < 2:
+            continue
+        pts = xy_c[sel, :2]
+        c = pts.mean(axis=0)
+        _, sv, vt = np.linalg.svd(pts - c, full_matrices=False)
+        n = vt[-1]
+        line_c = np.array([n[0], n[1], -n @ c])          # unit normal: rows are comparable
+        w = np.sqrt(len(sel)) if weighted else 1.0
+        rows.append(w * line_c)
+        line_px = line_c @ T                               # l_px = Tᵀ l_c
+        lines.append(line_px / np.linalg.norm(line_px))
+        sq_res += float(sv[-1] ** 2) / T[0, 0] ** 2
+        n_res += len(sel)
+        o = np.argsort(along[sel])
+        segs.append((corners.xy[sel[o[0]]], corners.xy[sel[o[-1]]]))
+    if len(rows) < 2:
+        return None
+    L = np.array(rows)
+    _, sv, vt = np.linalg.svd(L, full_matrices=False)
+    vp_c = vt[-1]
+    vp = normalize_h(np.linalg.solve(T, vp_c))
+    vp_rms = float(sv[-1] / np.sqrt(len(rows)))
+    return FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))), vp_rms)
+
+
+def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray, float] | None:
+    """H (3,3) mapping board metres (x, y, 1) to pixels, fitted through all the board's corners,
+    scaled so that visible points have a positive third coordinate (H = λ A [r1 r2 t], λ > 0)
+    and ‖[h1 h2]‖ = 1; with the RMS reprojection residual in pixels. None below 4 corners."""
+    if len(corners) < 4:
+        return None
+    b = homogeneous(spec.corner_xy(corners.ids))
+    H = dlt(b, homogeneous(corners.xy))
+    p = b @ H.T
+    if np.sum(p[:, 2]) < 0:
+        H = -H
+        p = -p
+    H = H / np.linalg.norm(H[:, :2])
+    p = b @ H.T
+    res = p[:, :2] / p[:, 2:3] - corners.xy
+    return H, float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
+
+
+def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:
+    """Vanishing point of a family from the board homography: H [d, 0] (sign kept, not unit)."""
+    return H[:, :2] @ spec.axis_direction(axis)
+
+
+def vp_conditioning(vps: np.ndarray, T: np.ndarray, boards: list[int]) -> float:
+    """Smallest |det| of three vanishing points not all of one board, after conditioning by the
+    image similarity T and unit normalisation: 0 when three are collinear, invariant to the
+    image's scale and translation (T comes from the corners themselves), at most 1. Directions
+    of one board always share its vanishing line, so those triples are left out."""
+    v = normalize_h(np.asarray(vps, float) @ T.T)
+    dets = [abs(float(np.linalg.det(v[list(tri)]))) for tri in combinations(range(len(v)), 3)
+            if len({boards[t] for t in tri}) > 1]
+    return min(dets) if dets else 0.0

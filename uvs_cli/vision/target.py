@@ -1,0 +1,275 @@
+"""Target model of SPEC §4: ChArUco boards, the coplanar points O_1..O_4, vanishing families.
+
+A ``Target`` is a plain, picklable record (it crosses into detection worker processes); the
+OpenCV board objects are built on demand and cached per process by ``cv_board``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+from itertools import combinations
+from pathlib import Path
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import yaml
+
+from uvs_cli.errors import TargetError
+
+AXES = ("rows", "cols", "diag", "antidiag")
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """One ChArUco board; marker ids ``first_marker_id .. first_marker_id + n_markers - 1``."""
+
+    name: str
+    squares: tuple[int, int]
+    square_length: float
+    marker_length: float
+    first_marker_id: int
+    dictionary: str
+
+    @property
+    def n_markers(self) -> int:
+        return (self.squares[0] * self.squares[1]) // 2
+
+    @property
+    def n_corners(self) -> int:
+        return (self.squares[0] - 1) * (self.squares[1] - 1)
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """Board extent (width, height) in metres."""
+        return (self.squares[0] * self.square_length, self.squares[1] * self.square_length)
+
+    def corner_row_col(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """SPEC §4: corner id k lies at row k // (sx-1), column k % (sx-1)."""
+        ids = np.asarray(ids, dtype=int)
+        return ids // (self.squares[0] - 1), ids % (self.squares[0] - 1)
+
+    def corner_xy(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """(k,2) board-frame metres of chessboard corners (OpenCV board frame, origin top-left)."""
+        if ids is None:
+            ids = np.arange(self.n_corners)
+        row, col = self.corner_row_col(ids)
+        return np.stack([(col + 1) * self.square_length, (row + 1) * self.square_length], axis=1)
+
+    def line_index(self, ids: np.ndarray, axis: str) -> np.ndarray:
+        """Which line of family ``axis`` each corner lies on (equal index = same 3-D line)."""
+        row, col = self.corner_row_col(ids)
+        return {"rows": row, "cols": col, "diag": col - row, "antidiag": col + row}[axis]
+
+    def axis_direction(self, axis: str) -> np.ndarray:
+        """Board-frame direction (2,) of a family's lines, oriented towards increasing corner id
+        order along a line (rows: +x, cols: +y, diag: +x+y, antidiag: +x-y)."""
+        return {"rows": np.array([1.0, 0.0]), "cols": np.array([0.0, 1.0]),
+                "diag": np.array([1.0, 1.0]), "antidiag": np.array([1.0, -1.0])}[axis]
+
+
+class Coplanar(NamedTuple):
+    """O_1..O_4 of the paper: four chessboard corners of one board."""
+
+    board_index: int
+    corner_ids: tuple[int, int, int, int]
+
+
+class Family(NamedTuple):
+    """A set of lines parallel in 3-D: the lines of equal ``axis`` index on one board."""
+
+    board_index: int
+    axis: str
+
+
+@dataclass(frozen=True)
+class Target:
+    path: str
+    boards: tuple[BoardSpec, ...]
+    coplanar: Coplanar
+    families: tuple[Family, ...]
+    sha256: str
+
+    def board_index(self, name: str) -> int:
+        return [b.name for b in self.boards].index(name)
+
+    def cv_board(self, i: int) -> cv2.aruco.CharucoBoard:
+        return _cv_board(self.boards[i])
+
+
+@lru_cache(maxsize=64)
+def _cv_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary))
+    ids = np.arange(spec.first_marker_id, spec.first_marker_id + spec.n_markers, dtype=np.int32)
+    return cv2.aruco.CharucoBoard(spec.squares, spec.square_length, spec.marker_length,
+                                  dictionary, ids)
+
+
+@lru_cache(maxsize=64)
+def dictionary_size(name: str) -> int:
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+    return int(d.bytesList.shape[0])
+
+
+def _fail(path: str, key: str, problem: str) -> TargetError:
+    return TargetError(f"{path}: {key}: {problem}")
+
+
+def _dictionary(path: str, key: str, value: object) -> str:
+    if not isinstance(value, str) or not value.startswith("DICT_") or not hasattr(cv2.aruco, value):
+        raise _fail(path, key, f"unknown cv2.aruco predefined dictionary {value!r}")
+    return value
+
+
+def _number(path: str, key: str, value: object, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise _fail(path, key, f"must be a number, got {value!r}")
+    if positive and value <= 0:
+        raise _fail(path, key, f"must be > 0, got {value!r}")
+    return float(value)
+
+
+def _integer(path: str, key: str, value: object, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _fail(path, key, f"must be an integer, got {value!r}")
+    if value < minimum:
+        raise _fail(path, key, f"must be >= {minimum}, got {value!r}")
+    return value
+
+
+def _board(path: str, i: int, raw: object, default_dict: str | None) -> BoardSpec:
+    key = f"boards[{i}]"
+    if not isinstance(raw, dict):
+        raise _fail(path, key, "must be a mapping")
+    for k in ("name", "squares", "square_length", "marker_length", "first_marker_id"):
+        if k not in raw:
+            raise _fail(path, f"{key}.{k}", "missing")
+    unknown = set(raw) - {"name", "squares", "square_length", "marker_length",
+                          "first_marker_id", "dictionary"}
+    if unknown:
+        raise _fail(path, f"{key}.{sorted(unknown)[0]}", "unknown key")
+    name = raw["name"]
+    if not isinstance(name, (str, int)) or str(name) == "":
+        raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
+    sq = raw["squares"]
+    if not isinstance(sq, list) or len(sq) != 2:
+        raise _fail(path, f"{key}.squares", f"must be [squares_x, squares_y], got {sq!r}")
+    squares = (_integer(path, f"{key}.squares", sq[0], 3), _integer(path, f"{key}.squares", sq[1], 3))
+    square = _number(path, f"{key}.square_length", raw["square_length"])
+    marker = _number(path, f"{key}.marker_length", raw["marker_length"])
+    if marker >= square:
+        raise _fail(path, f"{key}.marker_length", f"must be < square_length ({square}), got {marker}")
+    first = _integer(path, f"{key}.first_marker_id", raw["first_marker_id"], 0)
+    if "dictionary" in raw:
+        dname = _dictionary(path, f"{key}.dictionary", raw["dictionary"])
+    elif default_dict is None:
+        raise _fail(path, "dictionary", "missing (needed by board " + str(name) + ")")
+    else:
+        dname = default_dict
+    spec = BoardSpec(str(name), squares, square, marker, first, dname)
+    if first + spec.n_markers > dictionary_size(dname):
+        raise _fail(path, f"{key}.first_marker_id",
+                    f"ids {first}..{first + spec.n_markers - 1} exceed {dname} "
+                    f"({dictionary_size(dname)} markers)")
+    return spec
+
+
+def _collinear(pts: np.ndarray, tol: float) -> bool:
+    a, b, c = pts
+    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    return abs(cross) <= tol
+
+
+def _coplanar(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> Coplanar:
+    if not isinstance(raw, dict):
+        raise _fail(path, "coplanar_points", "missing or not a mapping")
+    names = [b.name for b in boards]
+    if str(raw.get("board")) not in names:
+        raise _fail(path, "coplanar_points.board", f"unknown board {raw.get('board')!r} (boards: {names})")
+    bi = names.index(str(raw["board"]))
+    ids = raw.get("corner_ids")
+    if not isinstance(ids, list) or len(ids) != 4:
+        raise _fail(path, "coplanar_points.corner_ids", f"must be a list of 4 corner ids, got {ids!r}")
+    n = boards[bi].n_corners
+    for k in ids:
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < n:
+            raise _fail(path, "coplanar_points.corner_ids",
+                        f"corner id {k!r} out of range 0..{n - 1} of board {boards[bi].name}")
+    if len(set(ids)) != 4:
+        raise _fail(path, "coplanar_points.corner_ids", f"ids must be distinct, got {ids}")
+    xy = boards[bi].corner_xy(np.array(ids))
+    tol = 1e-9 * boards[bi].square_length ** 2
+    for tri in combinations(range(4), 3):
+        if _collinear(xy[list(tri)], tol):
+            raise _fail(path, "coplanar_points.corner_ids",
+                        f"corners {[ids[t] for t in tri]} are collinear: the pixel homography "
+                        f"of O_1..O_4 would be undefined")
+    return Coplanar(bi, tuple(int(k) for k in ids))
+
+
+def _families(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> tuple[Family, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise _fail(path, "vanishing_families", "missing or not a list")
+    names = [b.name for b in boards]
+    fams: list[Family] = []
+    for i, f in enumerate(raw):
+        key = f"vanishing_families[{i}]"
+        if not isinstance(f, dict):
+            raise _fail(path, key, "must be a mapping {board, axis}")
+        if str(f.get("board")) not in names:
+            raise _fail(path, f"{key}.board", f"unknown board {f.get('board')!r} (boards: {names})")
+        if f.get("axis") not in AXES:
+            raise _fail(path, f"{key}.axis", f"must be one of {list(AXES)}, got {f.get('axis')!r}")
+        fam = Family(names.index(str(f["board"])), f["axis"])
+        if fam in fams:
+            raise _fail(path, key, "duplicate family")
+        fams.append(fam)
+    # Directions of one plane share its vanishing line, so at most two per board can sit in a
+    # set with no three collinear; four such vanishing points are the minimum of (11)-(16).
+    per_board = [sum(1 for f in fams if f.board_index == b) for b in range(len(boards))]
+    if sum(min(c, 2) for c in per_board) < 4:
+        raise _fail(path, "vanishing_families",
+                    "need at least 4 families with no three on one board (a board's directions "
+                    "have collinear vanishing points), e.g. rows+cols of two boards")
+    return tuple(fams)
+
+
+def load_target(path: str | Path) -> Target:
+    """Load and validate a SPEC §4 target file; every error names the file and the key."""
+    p = str(path)
+    try:
+        data_bytes = Path(path).read_bytes()
+    except OSError as exc:
+        raise TargetError(f"{p}: cannot read target file ({exc.strerror or exc})") from None
+    try:
+        raw = yaml.safe_load(data_bytes)
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        where = f" at line {line + 1}" if line is not None else ""
+        raise TargetError(f"{p}: invalid YAML{where}") from None
+    if not isinstance(raw, dict):
+        raise TargetError(f"{p}: target file must be a YAML mapping")
+    unknown = set(raw) - {"dictionary", "boards", "coplanar_points", "vanishing_families"}
+    if unknown:
+        raise _fail(p, sorted(unknown)[0], "unknown key")
+    default_dict = _dictionary(p, "dictionary", raw["dictionary"]) if "dictionary" in raw else None
+    braw = raw.get("boards")
+    if not isinstance(braw, list) or not braw:
+        raise _fail(p, "boards", "missing or not a non-empty list")
+    boards = tuple(_board(p, i, b, default_dict) for i, b in enumerate(braw))
+    names = [b.name for b in boards]
+    for i, n in enumerate(names):
+        if names.index(n) != i:
+            raise _fail(p, f"boards[{i}].name", f"duplicate board name {n!r}")
+    for i, j in combinations(range(len(boards)), 2):
+        a, b = boards[i], boards[j]
+        if a.dictionary == b.dictionary and (
+                a.first_marker_id < b.first_marker_id + b.n_markers
+                and b.first_marker_id < a.first_marker_id + a.n_markers):
+            raise _fail(p, f"boards[{j}].first_marker_id",
+                        f"marker ids overlap those of board {a.name} in {a.dictionary}")
+    coplanar = _coplanar(p, raw.get("coplanar_points"), boards)
+    families = _families(p, raw.get("vanishing_families"), boards)
+    return Target(p, boards, coplanar, families, hashlib.sha256(data_bytes).hexdigest())
