@@ -93,3 +93,25 @@ def test_small_rotations_keep_the_sign():
 def test_identity():
     q0, qv = measurable_quaternion(np.eye(3))
     assert q0 == 1.0 and np.all(qv == 0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(seeds)
+def test_magnitude_is_spec_formula_on_exact_rbar(seed):
+    # |q̄_v| = ½√(3 - tr R̄) and q̄0 = ½√(1 + tr R̄) of (21)–(22), for any R̄ similar to a rotation
+    rng = np.random.default_rng(seed)
+    A, R = random_A(rng), random_rotation(rng, np.pi)
+    rbar = A @ R @ np.linalg.inv(A)
+    q0b, qvb = measurable_quaternion(rbar)
+    tr = np.trace(rbar)
+    assert abs(q0b - 0.5 * np.sqrt(max(0.0, 1 + tr))) < 1e-7
+    assert abs(np.linalg.norm(qvb) - 0.5 * np.sqrt(max(0.0, 3 - tr))) < 1e-7
+
+
+def test_clamping_of_noisy_rbar():
+    # a slightly scaled identity has tr R̄ > 3: clamped to q̄ = (1, 0)
+    q0, qv = measurable_quaternion(np.eye(3) * (1 + 1e-9))
+    assert q0 == 1.0 and np.linalg.norm(qv) < 1e-8
+    # a half-turn keeps q̄0 = 0 and |q̄_v| = 1
+    q0, qv = measurable_quaternion(np.diag([1.0, -1.0, -1.0]))
+    assert q0 == 0.0 and abs(np.linalg.norm(qv) - 1) < 1e-15
