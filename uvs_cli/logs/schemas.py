@@ -46,11 +46,30 @@ def short_name(name: str) -> str:
     return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 else name
 
 
+FOXGLOVE_ANNOTATIONS_TYPE = "foxglove_msgs/msg/ImageAnnotations"
+
+
+def _foxglove_msgs(ros1: bool) -> dict:
+    """foxglove_msgs ImageAnnotations and its parts, from the embedded .msg texts."""
+    from importlib import resources
+
+    types: dict = {}
+    folder = resources.files("uvs_cli.logs").joinpath("msgs")
+    for name in ("Color", "Point2", "CircleAnnotation", "PointsAnnotation", "TextAnnotation", "ImageAnnotations"):
+        text = folder.joinpath(f"foxglove_msgs_{name}.msg").read_text()
+        if ros1:
+            text = text.replace("builtin_interfaces/Time", "time")
+        types.update(get_types_from_msg(text, f"foxglove_msgs/msg/{name}"))
+    return types
+
+
 @lru_cache(maxsize=None)
 def typestore(family: str):
-    """The rosbags store of a family (json uses the ROS 2 field structure), with ServoState."""
+    """The rosbags store of a family (json uses the ROS 2 field structure), with ServoState and
+    foxglove_msgs/ImageAnnotations registered from the embedded texts."""
     ts = get_typestore(Stores.ROS1_NOETIC if family == "ros1" else Stores.ROS2_HUMBLE)
     ts.register(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
+    ts.register(_foxglove_msgs(family == "ros1"))
     return ts
 
 

@@ -21,7 +21,7 @@ from mcap.writer import CompressionType, Writer
 from ..errors import LogError
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
-from .schemas import ENCODINGS, FAMILIES, schema_record, to_msg, to_plain, typestore
+from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
 
 CMD_TOPIC = "/uvs/cmd"
 STATE_TOPIC = "/uvs/state"
@@ -58,6 +58,12 @@ class OutputWriter:
     ``family`` is "ros2", "ros1" or "json" (the input image channel's family); ``compression``
     "zstd" (default), "lz4" or "none". ``log`` (optional) is the input, checked against ``path``
     by :func:`check_output_path`. ``profile`` defaults to the family's MCAP profile.
+
+    ``json_annotations``: /uvs/annotations as ``foxglove.ImageAnnotations`` json (SPEC §7) in
+    every family. Default: only in the json family; in the ros1/ros2 families the same message
+    is written as ``foxglove_msgs/msg/ImageAnnotations`` (Foxglove shows both) because a single
+    jsonschema channel makes the whole file unreadable for rosbags (its MCAP storage raises on
+    any schema encoding other than ros2msg/ros2idl).
     """
 
     def __init__(
@@ -69,6 +75,7 @@ class OutputWriter:
         log: Path | str | None = None,
         profile: str | None = None,
         chunk_size: int = 4 * 1024 * 1024,
+        json_annotations: bool | None = None,
     ) -> None:
         if family not in FAMILIES:
             raise LogError(f"{path}: unknown output family {family!r} (ros2, ros1 or json)")
@@ -79,6 +86,7 @@ class OutputWriter:
             check_output_path(self.path, Path(log))
         self.family = family
         self.compression = compression
+        self.json_annotations = family == "json" if json_annotations is None else json_annotations
         self._profile = _PROFILES[family] if profile is None else profile
         self._chunk_size = chunk_size
         self._schemas: dict[tuple[str, str, bytes], int] = {}
@@ -228,8 +236,12 @@ class OutputWriter:
     def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict) -> None:
         """/uvs/annotations foxglove.ImageAnnotations (json in every family). ``ann`` is the
         message dict (see :func:`make_annotations`)."""
-        data = json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
-        self._add(self._derived_channel(ANNOTATIONS_TOPIC, ANNOTATIONS_SCHEMA), log_time_ns, data)
+        if self.json_annotations:
+            data = json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
+            self._add(self._derived_channel(ANNOTATIONS_TOPIC, ANNOTATIONS_SCHEMA), log_time_ns, data)
+            return
+        self._add(self._derived_channel(ANNOTATIONS_TOPIC, FOXGLOVE_ANNOTATIONS_TYPE), log_time_ns,
+                  self._encode(FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(ann)))
 
     def write_message(self, topic: str, type_name: str, msg: dict | Any, log_time_ns: int,
                       publish_time_ns: int | None = None, metadata: dict | None = None) -> None:
@@ -239,6 +251,17 @@ class OutputWriter:
         if topic not in self._derived:
             self._derived_channel(topic, type_name, metadata)
         self._add(self._derived[topic], log_time_ns, self._encode(type_name, msg), publish_time_ns)
+
+
+def _ros_times(d):
+    """foxglove json times {sec, nsec} -> builtin_interfaces/Time {sec, nanosec}."""
+    if isinstance(d, dict):
+        if "nsec" in d and "sec" in d and len(d) == 2:
+            return {"sec": d["sec"], "nanosec": d["nsec"]}
+        return {k: _ros_times(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_ros_times(v) for v in d]
+    return d
 
 
 def _json_default(x):
