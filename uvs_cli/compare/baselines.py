@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..geometry.depth import pixel_homography
 from .rig import RigModel
 
 __all__ = [
@@ -127,12 +128,14 @@ class PBVS:
 
 
 def board_homography(plane_xy: np.ndarray, pixels: np.ndarray) -> np.ndarray | None:
-    """Plane-to-image homography of one board (pixels ~ H [x_b, y_b, 1]) from its seen corners."""
+    """Plane-to-image homography of one board (pixels ~ H [x_b, y_b, 1]) from its seen corners.
+
+    geometry's conditioned float64 DLT: cv2.findHomography is ~1e-3 off on exact data, which
+    would put a floor under the baselines' convergence."""
     seen = np.isfinite(pixels).all(axis=1)
     if seen.sum() < 4:
         return None
-    H, _ = cv2.findHomography(plane_xy[seen], pixels[seen], 0)
-    return H
+    return pixel_homography(plane_xy[seen], pixels[seen])
 
 
 def _pixel_homography(p_des: np.ndarray, p_cur: np.ndarray) -> np.ndarray | None:
@@ -140,8 +143,7 @@ def _pixel_homography(p_des: np.ndarray, p_cur: np.ndarray) -> np.ndarray | None
     seen = np.isfinite(p_des).all(axis=1) & np.isfinite(p_cur).all(axis=1)
     if seen.sum() < 4:
         return None
-    G, _ = cv2.findHomography(p_des[seen], p_cur[seen], 0)
-    return G
+    return pixel_homography(p_des[seen], p_cur[seen])
 
 
 class TwoHalfD:
@@ -178,12 +180,18 @@ class TwoHalfD:
         G = _pixel_homography(self.p_des, view.corners[self.sl])
         if G is None:
             return None
-        # decompose Â⁻¹ G Â with K = I: OpenCV's K has no skew term
-        n_sol, Rs, ts, ns = cv2.decomposeHomographyMat(np.linalg.solve(self.A_hat, G @ self.A_hat), np.eye(3))
+        # decompose Â⁻¹ G Â with K = I: OpenCV's K has no skew term. G has any scale and sign;
+        # the sign is fixed by m = α H m* with α > 0 (near the goal OpenCV returns H/σ2 as "R")
+        H_n = np.linalg.solve(self.A_hat, G @ self.A_hat)
+        if float(H_n[2] @ self.m_des) < 0:
+            H_n = -H_n
+        n_sol, Rs, ts, ns = cv2.decomposeHomographyMat(H_n, np.eye(3))
         # (R, t, n) and (R, -t, -n) give the same H, so only |n·n̂*| matters; near the goal
         # (t -> 0) n is ill-defined but every solution's R is then the same
         k = int(np.argmax([abs(float(n.ravel() @ self.n_des)) for n in ns]))
-        best = (Rs[k], Rs[k] + ts[k].reshape(3, 1) @ ns[k].reshape(1, 3))
+        U, _, Vt = np.linalg.svd(Rs[k])
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt  # nearest rotation
+        best = (R, Rs[k] + ts[k].reshape(3, 1) @ ns[k].reshape(1, 3))
         return best
 
     def step(self, view: View, t: float) -> Command:
@@ -258,7 +266,7 @@ def _vanishing_points(rig: RigModel, view: View) -> np.ndarray | None:
 def paper_measurement(rig: RigModel, view: View, view_des: View, vp_des: np.ndarray):
     """The paper's measurement from corner pixels: R̄ (11)-(16), α_i (SPEC §2), O_1..O_4 -> Measurement."""
     from ..control.controller import Measurement
-    from ..geometry.depth import depth_ratios, pixel_homography
+    from ..geometry.depth import depth_ratios
     from ..geometry.rbar import rbar_from_vanishing_points
 
     vp = _vanishing_points(rig, view)

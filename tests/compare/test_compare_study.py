@@ -1,0 +1,85 @@
+"""`uvs compare` end to end on a tiny study: reproducible CSV (also across --jobs), outputs, bad input."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from uvs_cli.compare.command import compare_command
+from uvs_cli.compare.study import CSV_COLUMNS, load_study
+from uvs_cli.errors import ConfigError, UvsError
+
+TINY = Path(__file__).resolve().parents[2] / "fixtures" / "compare" / "tiny.yaml"
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    a, b = tmp_path_factory.mktemp("a"), tmp_path_factory.mktemp("b")
+    assert compare_command(TINY, a, jobs=1) == 0
+    assert compare_command(TINY, b, jobs=2) == 0
+    return a, b
+
+
+def test_same_config_and_seeds_give_the_same_csv(two_runs):
+    a, b = two_runs
+    text = (a / "runs.csv").read_bytes()
+    assert text == (b / "runs.csv").read_bytes()
+    assert (a / "summary.md").read_bytes() == (b / "summary.md").read_bytes()
+
+
+def test_csv_has_one_row_per_run_with_the_issue_columns(two_runs):
+    a, _ = two_runs
+    study = load_study(TINY)
+    rows = list(csv.DictReader(open(a / "runs.csv")))
+    n = len(study.controllers) * len(study.calibration_errors) * len(study.starts) * len(study.seeds)
+    assert len(rows) == n
+    assert tuple(rows[0]) == CSV_COLUMNS
+    assert {r["controller"] for r in rows} == {c.name for c in study.controllers}
+    assert {r["converged"] for r in rows} <= {"yes", "no"} and {r["left_image"] for r in rows} <= {"yes", "no"}
+    for r in rows:
+        assert float(r["final_rot_deg"]) >= 0 and float(r["final_trans_mm"]) >= 0 and float(r["max_excursion_px"]) >= 0
+    # the seed changes the noise: two seeds of one case are not the same run
+    uvs = [r for r in rows if r["controller"] == "uvs" and r["calibration"] == "exact"]
+    assert uvs[0]["final_trans_mm"] != uvs[1]["final_trans_mm"]
+
+
+def test_plots_are_png_files(two_runs):
+    a, _ = two_runs
+    for name in ("final_error.png", "trajectories.png"):
+        data = (a / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def _write(tmp_path: Path, old: str, new: str) -> Path:
+    text = TINY.read_text()
+    assert old in text
+    p = tmp_path / "bad.yaml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+@pytest.mark.parametrize(
+    "old,new,message",
+    [
+        ("type: pbvs", "type: pbvz", "bad.yaml: controllers[1].type: must be one of"),
+        ("focal: 0.20", "focal: -0.2", "bad.yaml: calibration_errors[1].focal: must be >= 0"),
+        ("board: A, corner_ids", "board: C, corner_ids", "bad.yaml: rig.coplanar_points.board: no board named 'C'"),
+        ("{eye: [0.72, 0.15, 0.56]", "{eye: [0.1, 0.15, 0.06]", "bad.yaml: starts[0]: some rig corners are behind"),
+        ("features: exact", "features: photos", "bad.yaml: features: must be exact or rendered"),
+        ("seeds: 2", "seeds: -1", "bad.yaml: seeds: must be a count"),
+    ],
+)
+def test_bad_study_config_is_one_line_naming_file_and_key(tmp_path, old, new, message):
+    p = _write(tmp_path, old, new)
+    before = p.read_bytes()
+    with pytest.raises(ConfigError) as exc:
+        compare_command(p, tmp_path / "out", jobs=1)
+    assert str(exc.value).startswith(message) and "\n" not in str(exc.value)
+    assert p.read_bytes() == before
+
+
+def test_missing_study_file_is_a_uvs_error(tmp_path):
+    with pytest.raises(UvsError, match="cannot read"):
+        load_study(tmp_path / "nope.yaml")
