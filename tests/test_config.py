@@ -159,12 +159,12 @@ def test_explicit_gains_satisfying_31_load(cfgdir):
 
 
 def test_shipped_fixture_configs():
-    with pytest.raises(ConfigError, match=r"unsafe_gains\.yaml: gains\.rotation\.k21: .*violates \(31\)"):
-        load_config(FIXTURES / "configs" / "unsafe_gains.yaml")
     b = load_bounds_file(FIXTURES / "bounds" / "bounds.yaml")
     assert b == Bounds((600.0, 1000.0), (600.0, 1000.0), 10.0, 400.0, 300.0)
     if not (FIXTURES / "targets" / "two_face_charuco.yaml").is_file():
         pytest.skip("the target fixture is not there yet")
+    with pytest.raises(ConfigError, match=r"unsafe_gains\.yaml: gains\.rotation\.k21: .*violates \(31\)"):
+        load_config(FIXTURES / "configs" / "unsafe_gains.yaml")
     for name in ("safe", "approach", "replay_approach"):
         c = load_config(FIXTURES / "configs" / f"{name}.yaml")
         assert c.gains.safe and c.bounds == b

@@ -66,10 +66,19 @@ def test_python_m_uvs_cli():
     assert p.returncode == 0 and p.stdout.startswith("uvs ")
 
 
+def copy_config(tmp_path: Path, src: Path) -> Path:
+    """src beside a stand-in target file (the loader only checks that the target exists)."""
+    (tmp_path / "target.yaml").write_text("dictionary: DICT_5X5_100\n")
+    dst = tmp_path / src.name
+    dst.write_text(src.read_text().replace("../targets/two_face_charuco.yaml", "target.yaml"))
+    return dst
+
+
 def test_replay_refuses_unsafe_gains_before_reading_the_log(tmp_path):
-    r = runner.invoke(app, ["replay", str(tmp_path / "never-read.mcap"), "-c", str(UNSAFE)])
+    unsafe = copy_config(tmp_path, UNSAFE)
+    r = runner.invoke(app, ["replay", str(tmp_path / "never-read.mcap"), "-c", str(unsafe)])
     assert r.exit_code == 2
-    assert r.stderr.startswith(f"uvs: {UNSAFE}: gains.rotation.k21: ")
+    assert r.stderr.startswith(f"uvs: {unsafe}: gains.rotation.k21: ")
     assert "violates (31)" in r.stderr and r.stderr.count("\n") == 1
 
 
@@ -79,11 +88,13 @@ def test_missing_config_is_exit_2():
         assert r.exit_code == 2 and r.stderr == "uvs: no-config.yaml: no such file\n"
 
 
-def test_simulate_needs_a_simulation_section():
-    r = runner.invoke(app, ["simulate", "-c", str(SAFE), "-o", "never-written.mcap"])
+def test_simulate_needs_a_simulation_section(tmp_path):
+    safe = copy_config(tmp_path, SAFE)
+    out = tmp_path / "never-written.mcap"
+    r = runner.invoke(app, ["simulate", "-c", str(safe), "-o", str(out)])
     assert r.exit_code == 2
-    assert r.stderr == f"uvs: {SAFE}: simulation: missing (uvs simulate needs it)\n"
-    assert not Path("never-written.mcap").exists()
+    assert r.stderr == f"uvs: {safe}: simulation: missing (uvs simulate needs it)\n"
+    assert not out.exists()
 
 
 def test_usage_errors_are_exit_2():
