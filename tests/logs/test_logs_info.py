@@ -1,0 +1,51 @@
+"""`uvs info` data (issue #3 item 4) and MCAP -> bag conversion for fixtures."""
+
+import numpy as np
+import pytest
+from logs_fixtures import STAMPS, make_image, write_log
+from test_logs_writer import replay_like
+
+from uvs_cli.logs.convert import mcap_to_rosbag1, mcap_to_rosbag2
+from uvs_cli.logs.info import log_info
+from uvs_cli.logs.reader import open_log
+
+
+@pytest.mark.parametrize("kind", ["mcap-ros2", "mcap-protobuf", "bag1", "bag2-sqlite3"])
+@pytest.mark.parametrize("encoding", ["rgb8", "png"])
+def test_log_info(tmp_path, kind, encoding):
+    img = make_image(encoding)
+    log = write_log(kind, tmp_path / ("a.bag" if kind == "bag1" else "a.mcap" if kind.startswith("mcap") else "a"), img)
+    info = log_info(log)
+    assert info["start_ns"] == STAMPS[0] + 1_000_000 and info["end_ns"] == STAMPS[-1] + 1_000_000
+    assert info["duration_s"] == pytest.approx((STAMPS[-1] - STAMPS[0]) * 1e-9)
+    topics = {t["topic"]: t for t in info["topics"]}
+    cam = topics["/camera/image"]
+    assert cam["count"] == 3 and cam["frequency_hz"] == pytest.approx(30.0, rel=1e-6)
+    assert (cam["width"], cam["height"]) == (img.width, img.height)
+    assert cam["encoding"] == img.encoding
+    assert "Image" in cam["type"]
+    assert topics["/chatter"]["width"] is None and topics["/chatter"]["count"] == 3
+
+
+def test_conversion_to_bags_keeps_every_message(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    img = make_image("bgr8")
+    src = tmp_path / "out.mcap"
+    replay_like(write_log("mcap-ros2", tmp_path / "in.mcap", img), src)
+    src_msgs = [(r.topic, r.log_time, r.data) for r in open_log(src).iter_raw()]
+    assert mcap_to_rosbag1(src, tmp_path / "b.bag") == 0
+    assert mcap_to_rosbag2(src, tmp_path / "b2") == 0
+    assert mcap_to_rosbag2(src, tmp_path / "b2m", storage="mcap") == 0
+    for bag in ("b2", "b2m"):  # cdr unchanged
+        got = [(r.topic, r.log_time, r.data) for r in open_log(tmp_path / bag).iter_raw()]
+        assert sorted(got) == sorted(src_msgs)
+    with AnyReader([tmp_path / "b.bag"]) as r:  # ROS 1: same content, re-serialized
+        by_topic = {}
+        for c, t, d in r.messages():
+            by_topic.setdefault(c.topic, []).append(r.deserialize(d, c.msgtype))
+    assert {k: len(v) for k, v in by_topic.items()} == {"/camera/image": 3, "/chatter": 3, "/uvs/cmd": 3,
+                                                         "/uvs/state": 3, "/uvs/annotations": 3}
+    assert by_topic["/uvs/state"][1].status == "no_target"
+    for frame in open_log(tmp_path / "b.bag").iter_frames("/camera/image"):
+        np.testing.assert_array_equal(frame.image, img.expected)
