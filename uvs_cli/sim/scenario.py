@@ -8,6 +8,7 @@ World poses are ``(R_cam_world, t_cam_world)``: a world point X_w has camera coo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -19,6 +20,9 @@ __all__ = [
     "hamilton_quaternion",
     "pose_errors",
     "offset_pose",
+    "random_intrinsics",
+    "random_start",
+    "rotation_angle",
 ]
 
 
@@ -99,3 +103,42 @@ def offset_pose(des: WorldPose, R_des_cur: np.ndarray, c_des: np.ndarray) -> Wor
     R_cur_des = R_des_cur.T
     x_f = -R_cur_des @ np.asarray(c_des, float)
     return world_pose_from_relative(R_cur_des, x_f, des)
+
+
+def random_intrinsics(rng: np.random.Generator, size: tuple[int, int] = (640, 480),
+                      focal: tuple[float, float] = (650.0, 950.0), skew_max: float = 8.0,
+                      center_spread: float = 30.0) -> np.ndarray:
+    """A random true A of (5), skew included: a11, a22 ∈ focal, |a12| ≤ skew_max, principal
+    point within ±center_spread px of the image centre (a camera whose centre is far off the
+    image cannot see the rig it is aimed at, whatever the bounds allow)."""
+    w, h = size
+    return np.array([[rng.uniform(*focal), rng.uniform(-skew_max, skew_max),
+                      w / 2 + rng.uniform(-center_spread, center_spread)],
+                     [0.0, rng.uniform(*focal), h / 2 + rng.uniform(-center_spread, center_spread)],
+                     [0.0, 0.0, 1.0]])
+
+
+def random_start(rng: np.random.Generator, desired: WorldPose, aim: np.ndarray,
+                 visible: Callable[[WorldPose], bool], angle_deg: tuple[float, float] = (15.0, 30.0),
+                 distance_m: tuple[float, float] = (0.1, 0.2), tries: int = 2000) -> WorldPose:
+    """A start pose angle_deg and distance_m away from ``desired`` from which ``visible`` holds.
+
+    The eye moves by a random offset of the given length, looks at ``aim`` ± 3 cm, and rolls
+    about its optical axis by up to ±30°; the draw is repeated until angle and visibility hold.
+    """
+    c_des = -desired.R_cam_world.T @ desired.t_cam_world
+    for _ in range(tries):
+        d = rng.normal(size=3)
+        d *= rng.uniform(*distance_m) / np.linalg.norm(d)
+        eye, tgt = c_des + d, np.asarray(aim, float) + rng.uniform(-0.03, 0.03, 3)
+        z = (tgt - eye) / np.linalg.norm(tgt - eye)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        R = np.stack([x, np.cross(z, x), z])
+        Rz = _rodrigues(np.array([0.0, 0.0, 1.0]), np.radians(rng.uniform(-30.0, 30.0)))
+        R = Rz @ R
+        start = WorldPose(R, -R @ eye)
+        ang, dist = pose_errors(*relative_pose(start, desired))
+        if angle_deg[0] <= ang <= angle_deg[1] and distance_m[0] <= dist <= distance_m[1] and visible(start):
+            return start
+    raise RuntimeError("no start pose satisfies the angle, distance and visibility constraints")

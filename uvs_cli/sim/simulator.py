@@ -32,7 +32,8 @@ from uvs_cli.sim.scenario import (
     world_pose_from_relative,
 )
 
-__all__ = ["SimSetup", "Faults", "SimSummary", "simulate", "run_simulation", "setup_from_config"]
+__all__ = ["SimSetup", "Faults", "SimSummary", "simulate", "run_simulation", "setup_from_config",
+           "rig_visible", "read_camera_poses", "rotation_from_hamilton"]
 
 IMAGE_TOPIC = "/camera/image_raw"
 COMPRESSED_TOPIC = "/camera/image_raw/compressed"
@@ -350,3 +351,37 @@ def run_simulation(
 def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False) -> SimSummary:
     """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6)."""
     return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed)
+
+
+# ---------------------------------------------------------------------------- ground truth helpers
+
+
+def rig_visible(setup: SimSetup, pose: WorldPose, margin: float = 20.0) -> bool:
+    """Every chessboard corner of every board in front of the camera and ``margin`` px inside."""
+    from uvs_cli.sim.render import project_corners
+
+    uv = np.vstack(project_corners(setup.target, setup.placements, setup.A,
+                                   pose.R_cam_world, pose.t_cam_world))
+    w, h = setup.size
+    return bool(np.all(np.isfinite(uv)) and uv[:, 0].min() > margin and uv[:, 0].max() < w - margin
+                and uv[:, 1].min() > margin and uv[:, 1].max() < h - margin)
+
+
+def read_camera_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(stamps_ns (n,), R_des_cur (n,3,3), c (n,3)) of /sim/camera_pose in a simulated log."""
+    from uvs_cli.logs.readback import read_derived
+
+    msgs = read_derived(Path(path))[POSE_TOPIC]
+    stamps = np.array([m["header"]["stamp"]["sec"] * 1_000_000_000 + m["header"]["stamp"]["nanosec"]
+                       for m in msgs], dtype=np.int64)
+    c = np.array([[m["pose"]["position"][k] for k in "xyz"] for m in msgs], float)
+    q = np.array([[m["pose"]["orientation"][k] for k in "xyzw"] for m in msgs], float)
+    return stamps, np.array([rotation_from_hamilton(x) for x in q]), c
+
+
+def rotation_from_hamilton(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a ROS (x, y, z, w) unit quaternion."""
+    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
