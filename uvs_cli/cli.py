@@ -3,7 +3,8 @@ point of the library and prints the result; no mathematics here.
 
 Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``); 2 bad usage or
 bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
-3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback).
+3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback);
+130 interrupted (Ctrl-C; no partial output is left).
 
 Library modules are imported inside the commands, so that e.g. ``uvs calibrate-bounds`` starts
 fast and never needs OpenCV or the log readers.
@@ -30,6 +31,7 @@ from uvs_cli.errors import UvsError
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130
 
 app = typer.Typer(
     name="uvs",
@@ -84,7 +86,11 @@ def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
                 raise
             raise _fail(str(exc)) from None
         except KeyboardInterrupt:
-            raise
+            # writers have already removed their temporary files; 130 = killed by SIGINT, not
+            # click's "Aborted!" with exit 1, which would read as "a check failed"
+            if _debug():
+                raise
+            raise _fail("interrupted", EXIT_INTERRUPTED) from None
         except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
             if _debug():
                 raise

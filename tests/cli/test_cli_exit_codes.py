@@ -119,6 +119,11 @@ def _toy_app() -> typer.Typer:
     def bad() -> None:
         raise ConfigError("c.yaml: gains.rotation.k11: must be > 0, got -1")
 
+    @toy.command()
+    @_errors
+    def interrupted() -> None:
+        raise KeyboardInterrupt
+
     return toy
 
 
@@ -134,3 +139,8 @@ def test_unexpected_exception_is_exit_3_one_line():
     assert r.exit_code == 2 and r.stderr == "uvs: c.yaml: gains.rotation.k11: must be > 0, got -1\n"
     r = runner.invoke(toy, ["--debug", "bug"])
     assert isinstance(r.exception, ZeroDivisionError)  # re-raised for the traceback
+
+
+def test_interrupt_is_exit_130_one_line():
+    r = runner.invoke(_toy_app(), ["interrupted"])
+    assert r.exit_code == 130 and r.stderr == "uvs: interrupted\n"
