@@ -10,9 +10,7 @@ order, which is what recorders write).
 
 from __future__ import annotations
 
-import io
 import struct
-import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,9 +117,10 @@ def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
 class _McapSource:
     """Sequential, damage-tolerant reading of one or more MCAP files."""
 
-    def __init__(self, paths: list[Path], warn: Callable[[str], None]) -> None:
+    def __init__(self, paths: list[Path], warn: Callable[[str], None], validate_crcs: bool = True) -> None:
         self.paths = paths
         self._warn = warn
+        self.validate_crcs = validate_crcs
         self.profile = ""
         for p in paths:
             _check_magic(p, MCAP_MAGIC, "MCAP")
@@ -130,7 +129,32 @@ class _McapSource:
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         for p in self.paths:
-            yield from _iter_mcap(p, topics, self._warn)
+            yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
+
+    def summary_topics(self) -> list[TopicInfo] | None:
+        """Topics and counts from the summary sections when every file has an intact one with
+        statistics (no pass over the data); None otherwise."""
+        from mcap.reader import SeekingReader
+
+        found: dict[str, TopicInfo] = {}
+        for p in self.paths:
+            try:
+                with open(p, "rb") as f:
+                    summary = SeekingReader(f).get_summary()
+            except Exception:  # noqa: BLE001 - no footer/summary: a recording cut short
+                return None
+            if summary is None or summary.statistics is None:
+                return None
+            counts = summary.statistics.channel_message_counts
+            for cid, ch in summary.channels.items():
+                sch = summary.schemas.get(ch.schema_id)
+                name = sch.name if sch else ""
+                t = found.get(ch.topic)
+                if t is None:
+                    t = found[ch.topic] = TopicInfo(ch.topic, name, sch.encoding if sch else "",
+                                                    ch.message_encoding, 0, image_kind(name))
+                t.count += counts.get(cid, 0)
+        return [t for t in found.values() if t.count > 0]
 
 
 def _check_magic(path: Path, magic: bytes, what: str) -> None:
@@ -153,70 +177,98 @@ def _mcap_profile(f, path: Path) -> str:
     return rec.profile
 
 
-def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None]) -> Iterator[RawMessage]:
+def _open_chunk(chunk, validate_crc: bool = True) -> list:
+    """Decompress, CRC-check and split one chunk (runs in the read-ahead thread: zstd, lz4 and
+    crc32 release the GIL, so this overlaps with the consumer's image decoding)."""
+    from mcap.stream_reader import breakup_chunk
+
+    return breakup_chunk(chunk, validate_crc=validate_crc)
+
+
+def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
+               validate_crcs: bool = True) -> Iterator[RawMessage]:
+    """Messages of one MCAP in file order, surviving truncation and bad chunks (with warnings).
+
+    Chunks are opened one ahead in a thread; records that order matters for (schemas,
+    channels, messages outside chunks) first drain the chunks read before them.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.stream_reader import StreamReader
 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    count = skipped_chunks = 0
-    finished = False
-    with open(path, "rb") as f:
-        records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
+    count = 0
+    pending: deque = deque()
 
-        def emit(rec):
-            ch = channels.get(rec.channel_id)
-            if ch is None or (topics is not None and ch.topic not in topics):
-                return None
-            sch = schemas.get(ch.schema_id)
-            return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
-                              sch.data if sch else b"", ch.message_encoding, ch.metadata,
-                              rec.data, rec.log_time, rec.publish_time, rec.sequence)
+    def emit(rec):
+        ch = channels.get(rec.channel_id)
+        if ch is None or (topics is not None and ch.topic not in topics):
+            return None
+        sch = schemas.get(ch.schema_id)
+        return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
+                          sch.data if sch else b"", ch.message_encoding, ch.metadata,
+                          rec.data, rec.log_time, rec.publish_time, rec.sequence)
 
-        def note(rec):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
+    def note(rec):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
 
-        while True:
+    def drain(keep: int):
+        nonlocal count
+        while len(pending) > keep:
+            chunk, fut = pending.popleft()
             try:
-                rec = next(records)
-            except StopIteration:
-                finished = True
-                break
-            except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
-                warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): read {count} messages "
-                     "up to the last intact record")
-                break
-            if isinstance(rec, Chunk):
+                inner = fut.result()
+            except Exception as exc:  # noqa: BLE001 - CRC or decompression error
+                warn(f"{path}: skipped a damaged chunk at log time {chunk.message_start_time} "
+                     f"({_reason(exc)})")
+                continue
+            for r in inner:
+                if isinstance(r, Message):
+                    raw = emit(r)
+                    if raw is not None:
+                        count += 1
+                        yield raw
+                else:
+                    note(r)
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-read-ahead")
+    try:
+        with open(path, "rb") as f:
+            records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
+            while True:
                 try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as exc:  # noqa: BLE001 - CRC or decompression error
-                    skipped_chunks += 1
-                    warn(f"{path}: skipped a damaged chunk at log time {rec.message_start_time} "
-                         f"({_reason(exc)})")
-                    continue
-                for r in inner:
-                    if isinstance(r, Message):
-                        raw = emit(r)
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
+                    yield from drain(0)
+                    warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): read {count} messages "
+                         "up to the last intact record")
+                    break
+                if isinstance(rec, Chunk):
+                    pending.append((rec, pool.submit(_open_chunk, rec, validate_crcs)))
+                    yield from drain(1)
+                elif isinstance(rec, (Message, Schema, Channel)):
+                    yield from drain(0)
+                    if isinstance(rec, Message):
+                        raw = emit(rec)
                         if raw is not None:
                             count += 1
                             yield raw
                     else:
-                        note(r)
-            elif isinstance(rec, Message):
-                raw = emit(rec)
-                if raw is not None:
-                    count += 1
-                    yield raw
-            elif isinstance(rec, Footer):
-                finished = True
-                break
-            else:
-                note(rec)
-    del finished, skipped_chunks
+                        note(rec)
+                elif isinstance(rec, Footer):
+                    break
+            yield from drain(0)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class _Bag1Source:
@@ -326,7 +378,7 @@ def _bag2_source(path: Path, warn: Callable[[str], None]):
 class LogReader:
     """A log of any supported kind. See module docstring; obtain with :func:`open_log`."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, validate_crcs: bool = True) -> None:
         self.path = Path(path)
         self.warnings: list[str] = []
         self._topics: list[TopicInfo] | None = None
@@ -343,7 +395,7 @@ class LogReader:
             except OSError as exc:
                 raise LogError(f"{p}: cannot read ({exc.strerror})") from None
             if head.startswith(MCAP_MAGIC):
-                self._source = _McapSource([p], self._warn)
+                self._source = _McapSource([p], self._warn, validate_crcs)
             elif head.startswith(BAG_MAGIC):
                 self._source = _Bag1Source(p, self._warn)
             elif p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file():
@@ -359,6 +411,10 @@ class LogReader:
     # topics
     def topics(self) -> list[TopicInfo]:
         """Every topic with its type and message count (one pass over the log, cached)."""
+        if self._topics is None and hasattr(self._source, "summary_topics"):
+            listed = self._source.summary_topics()
+            if listed is not None:
+                self._topics = sorted(listed, key=lambda t: t.topic)
         if self._topics is None:
             found: dict[str, TopicInfo] = {}
             counts: Counter = Counter()
@@ -420,6 +476,10 @@ class LogReader:
             yield raw, (frame_of(raw, decode) if raw.topic == topic else None)
 
 
-def open_log(path: Path | str) -> LogReader:
-    """Open a .mcap, ROS 1 .bag or ROS 2 bag directory; LogError (one line) when it can't be."""
-    return LogReader(Path(path))
+def open_log(path: Path | str, validate_crcs: bool = True) -> LogReader:
+    """Open a .mcap, ROS 1 .bag or ROS 2 bag directory; LogError (one line) when it can't be.
+
+    ``validate_crcs``: check each MCAP chunk's CRC (a bad chunk is skipped with a warning);
+    off saves one crc32 pass over the decompressed data (~1 GB/s).
+    """
+    return LogReader(Path(path), validate_crcs)

@@ -1,0 +1,195 @@
+#!/usr/bin/env python3
+"""Benchmark of the logs layer (issue #3): read + decode throughput against bare iteration with
+the mcap reader plus the bare image decode, and write throughput against the bare mcap writer.
+
+    python bench/bench_logs.py [--frames 300] [--repeat 5] [--size 640x480]
+
+Each case is timed ``repeat`` times, interleaved, and the medians are compared in the same run.
+"bare" = mcap ``make_reader().iter_messages()`` + rosbags ``deserialize_cdr`` with a prebuilt
+store + the minimal numpy/cv2 pixel step (reshape+copy, cvtColor, imdecode).
+Writes bench/results/logs.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import Stores, get_typestore
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from uvs_cli.logs.messages import ServoState  # noqa: E402
+from uvs_cli.logs.reader import open_log  # noqa: E402
+from uvs_cli.logs.writer import OutputWriter, make_annotations  # noqa: E402
+
+TS = get_typestore(Stores.ROS2_HUMBLE)
+
+
+def make_log(path: Path, encoding: str, n: int, w: int, h: int) -> int:
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), (0, 0), 3)
+    Header, Time = TS.types["std_msgs/msg/Header"], TS.types["builtin_interfaces/msg/Time"]
+    compressed = encoding in ("jpeg", "png")
+    name = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    total = 0
+    with open(path, "wb") as f:
+        wr = Writer(f, compression=CompressionType.ZSTD)
+        wr.start("ros2", "bench")
+        sid = wr.register_schema(name, "ros2msg", TS.generate_msgdef(name, ros_version=2)[0].encode())
+        ch = wr.register_channel("/cam", "cdr", sid)
+        for k in range(n):
+            img = np.roll(base, k, axis=1)
+            t = 10**18 + k * 33_333_333
+            hdr = Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="cam")
+            if compressed:
+                buf = cv2.imencode(".jpg" if encoding == "jpeg" else ".png", img)[1]
+                msg = TS.types[name](header=hdr, format=encoding, data=buf.reshape(-1))
+            else:
+                px = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if encoding == "mono8" else img[..., ::-1].copy()
+                msg = TS.types[name](header=hdr, height=h, width=w, encoding=encoding, is_bigendian=0,
+                                     step=px.strides[0], data=px.reshape(-1))
+            data = bytes(TS.serialize_cdr(msg, name))
+            total += len(data)
+            wr.add_message(ch, log_time=t, data=data, publish_time=t)
+        wr.finish()
+    return total
+
+
+def bare_read(path: Path, encoding: str) -> int:
+    n = 0
+    with open(path, "rb") as f:
+        for sch, _, m in make_reader(f).iter_messages():
+            msg = TS.deserialize_cdr(m.data, sch.name)
+            if encoding == "mono8":
+                img = msg.data.reshape(msg.height, msg.step)[:, : msg.width].copy()
+            elif encoding == "rgb8":
+                img = cv2.cvtColor(msg.data.reshape(msg.height, msg.width, 3), cv2.COLOR_RGB2BGR)
+            else:
+                img = cv2.imdecode(msg.data, cv2.IMREAD_UNCHANGED)
+            n += img is not None
+    return n
+
+
+def bare_iter(path: Path) -> int:
+    with open(path, "rb") as f:
+        return sum(len(m.data) > 0 for _, _, m in make_reader(f).iter_messages())
+
+
+def ours_read(path: Path, validate_crcs: bool = True) -> int:
+    return sum(fr.status == "ok" for fr in open_log(path, validate_crcs).iter_frames("/cam"))
+
+
+def ours_read_raw(path: Path) -> int:
+    """The reader's part alone: messages + header parse, pixels left to workers (decode=False)."""
+    return sum(fr.status == "ok" for fr in open_log(path).iter_frames("/cam", decode=False))
+
+
+def state(k: int, t: int) -> ServoState:
+    return ServoState(t, "cam", True, "ok", np.ones(3), 1.0, np.zeros(3), np.eye(3), np.ones(4),
+                      np.arange(8.0), np.tile([1.0, 0, 0], 4), np.full(15, k), np.zeros(13), np.zeros(5))
+
+
+def ours_write(src: Path, out: Path, compression: str) -> int:
+    reader = open_log(src)
+    with OutputWriter(out, "ros2", compression) as w:
+        for k, (raw, fr) in enumerate(reader.iter_all("/cam", decode=False)):
+            w.copy(raw)
+            if fr is not None:
+                w.write_cmd(fr.stamp_ns, fr.log_time_ns, fr.frame_id, np.ones(3), np.ones(3))
+                w.write_state(fr.stamp_ns, fr.log_time_ns, fr.frame_id, state(k, fr.stamp_ns), {"estimator": "best"})
+                w.write_annotations(fr.stamp_ns, fr.log_time_ns, make_annotations(fr.stamp_ns, np.zeros((4, 2))))
+    out.unlink()
+    return k + 1
+
+
+def bare_write(src: Path, out: Path, compression: str) -> int:
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}[compression]
+    n = 0
+    with open(src, "rb") as f, open(out, "wb") as g:
+        w = Writer(g, compression=comp)
+        w.start("ros2", "bench")
+        chans = {}
+        for sch, ch, m in make_reader(f).iter_messages():
+            if ch.id not in chans:
+                chans[ch.id] = w.register_channel(ch.topic, ch.message_encoding,
+                                                  w.register_schema(sch.name, sch.encoding, sch.data), ch.metadata)
+            w.add_message(chans[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+            n += 1
+        w.finish()
+    out.unlink()
+    return n
+
+
+def timed(fn, *args) -> float:
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--size", default="640x480")
+    args = ap.parse_args()
+    w, h = map(int, args.size.split("x"))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for enc in ("mono8", "rgb8", "jpeg"):
+            log = tmp / f"{enc}.mcap"
+            nbytes = make_log(log, enc, args.frames, w, h)
+            cases = {"bare iteration": (bare_iter, log), "bare iteration + decode": (bare_read, log, enc),
+                     "uvs reader (iter_frames)": (ours_read, log),
+                     "uvs reader, chunk CRC check off": (ours_read, log, False),
+                     "uvs reader, decode=False (pipeline mode)": (ours_read_raw, log)}
+            times = {k: [] for k in cases}
+            for _ in range(args.repeat):
+                for k, (fn, *a) in cases.items():
+                    times[k].append(timed(fn, *a))
+            med = {k: statistics.median(v) for k, v in times.items()}
+            for k in cases:
+                rows.append(("read", enc, k, med[k], nbytes / med[k] / 1e6, args.frames / med[k],
+                             med[k] / med["bare iteration + decode"]))
+            if enc == "mono8":
+                for comp in ("zstd", "lz4"):
+                    wc = {"bare mcap writer (copy)": (bare_write, log, tmp / "b.mcap", comp),
+                          "uvs OutputWriter (copy + cmd/state/annotations)": (ours_write, log, tmp / "o.mcap", comp)}
+                    wt = {k: [] for k in wc}
+                    for _ in range(args.repeat):
+                        for k, (fn, *a) in wc.items():
+                            wt[k].append(timed(fn, *a))
+                    wm = {k: statistics.median(v) for k, v in wt.items()}
+                    for k in wc:
+                        rows.append((f"write {comp}", enc, k, wm[k], nbytes / wm[k] / 1e6, args.frames / wm[k],
+                                     wm[k] / wm["bare mcap writer (copy)"]))
+    lines = [
+        "# logs layer benchmark",
+        "",
+        f"{args.frames} frames of {w}x{h} per log (ros2 cdr, zstd chunks), median of {args.repeat} interleaved runs,",
+        "`python bench/bench_logs.py` on this machine (shared, 2 cores). MB/s counts serialized image message bytes.",
+        "Read ratio: against bare iteration + decode; write ratio: against the bare mcap writer copying the same input.",
+        "",
+        "| op | encoding | case | median s | MB/s | frames/s | ratio |",
+        "|---|---|---|---:|---:|---:|---:|",
+    ]
+    for op, enc, case, s, mbs, fps, ratio in rows:
+        lines.append(f"| {op} | {enc} | {case} | {s:.3f} | {mbs:.0f} | {fps:.0f} | {ratio:.2f} |")
+    text = "\n".join(lines) + "\n"
+    out = ROOT / "bench" / "results" / "logs.md"
+    out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
