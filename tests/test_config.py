@@ -275,6 +275,13 @@ BAD = [
     ("simulation.duration", -10, "simulation.duration: must be > 0"),
     ("simulation.duration", ..., "simulation.duration: missing"),
     ("simulation.seed", -3, "simulation.seed: must be >= 0"),
+    ("simulation.start.roll", "a lot", "simulation.start.roll: must be a number"),
+    ("simulation.faults.gaps", [[2.0, 1.0]], "simulation.faults.gaps[0]: needs 0 <= t0 < t1"),
+    ("simulation.faults.blur", [[1.0, 2.0]], "simulation.faults.blur[0]: must be a list of 3 numbers"),
+    ("simulation.faults.blur", [[1.0, 2.0, 0.0]], "simulation.faults.blur[0]: sigma must be > 0"),
+    ("simulation.faults.corrupt", [-1], "simulation.faults.corrupt[0]: must be >= 0"),
+    ("simulation.faults.drop", [], "simulation.faults: unknown key drop"),
+    ("simulation.image_format", "gif", "simulation.image_format: must be png or jpeg"),
 ]
 
 
@@ -353,3 +360,13 @@ def test_load_target_is_lazy_and_checks_the_rig(cfgdir):
     bad.write_text("boards: 3\n")
     with pytest.raises(UvsError):
         c.load_target()
+
+
+def test_simulator_extensions(cfgdir):
+    doc = with_("simulation.faults", {"gaps": [[2, 2.6]], "blur": [[4, 5, 2.5]], "corrupt": [7]})
+    doc = with_("simulation.image_format", "jpeg", with_("simulation.start.roll", 40, doc))
+    sim = load_config(write(cfgdir, doc)).require_simulation()
+    assert sim.faults.gaps == ((2.0, 2.6),) and sim.faults.blur == ((4.0, 5.0, 2.5),)
+    assert sim.faults.corrupt == (7.0,) and sim.image_format == "jpeg" and sim.start.roll == 40.0
+    plain = load_config(write(cfgdir, SPEC_DOC)).require_simulation()
+    assert plain.faults.gaps == () and plain.image_format == "png" and plain.desired.roll == 0.0

@@ -49,6 +49,7 @@ __all__ = [
     "SimCamera",
     "RigPlacement",
     "CameraPoseSpec",
+    "SimFaults",
     "load_config",
     "load_bounds_file",
     "load_gain_inputs",
@@ -167,10 +168,24 @@ class RigPlacement:
 
 @dataclass(frozen=True)
 class CameraPoseSpec:
-    """A camera by ``eye`` and ``look_at`` (SPEC §5: z toward look_at, x = unit(z × up), up = +z)."""
+    """A camera by ``eye`` and ``look_at`` (SPEC §5: z toward look_at, x = unit(z × up), up = +z).
+
+    ``roll`` (degrees about the optical axis) is a simulator extension for start poses whose
+    rotation is mostly about z.
+    """
 
     eye: np.ndarray  # (3,)
     look_at: np.ndarray  # (3,)
+    roll: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimFaults:
+    """Faults the simulator injects (times in s from the first frame); see sim.simulator.Faults."""
+
+    gaps: tuple[tuple[float, float], ...] = ()  # [t0, t1): no frames, camera holds still
+    blur: tuple[tuple[float, float, float], ...] = ()  # [t0, t1, sigma px)
+    corrupt: tuple[float, ...] = ()  # frames nearest these times get undecodable bytes
 
 
 @dataclass(frozen=True)
@@ -182,6 +197,8 @@ class SimulationConfig:
     rate: float  # Hz
     duration: float  # s
     seed: int | None = None
+    faults: SimFaults = field(default_factory=SimFaults)
+    image_format: str = "png"  # of compressed images: png (lossless) or jpeg
 
 
 @dataclass(frozen=True)
@@ -611,7 +628,7 @@ def _rig(ctx: _Ctx, raw: Any) -> dict[str, RigPlacement]:
 
 
 def _camera_pose(ctx: _Ctx, key: str, raw: Any) -> CameraPoseSpec:
-    m = _mapping(ctx, key, raw, ("eye", "look_at"))
+    m = _mapping(ctx, key, raw, ("eye", "look_at", "roll"))
     eye = _vector(ctx, f"{key}.eye", _require(ctx, key, m, "eye"), 3)
     look_at = _vector(ctx, f"{key}.look_at", _require(ctx, key, m, "look_at"), 3)
     z = look_at - eye
@@ -619,14 +636,44 @@ def _camera_pose(ctx: _Ctx, key: str, raw: Any) -> CameraPoseSpec:
         raise ctx.err(f"{key}.look_at", "must differ from eye")
     if np.linalg.norm(np.cross(z / np.linalg.norm(z), [0.0, 0.0, 1.0])) < 1e-6:
         raise ctx.err(key, "view direction is vertical: x = unit(z × up) is undefined (SPEC §5)")
-    return CameraPoseSpec(eye=eye, look_at=look_at)
+    roll = _number(ctx, f"{key}.roll", m.get("roll", 0.0))
+    return CameraPoseSpec(eye=eye, look_at=look_at, roll=roll)
+
+
+def _intervals(ctx: _Ctx, key: str, raw: Any, width: int) -> tuple[tuple[float, ...], ...]:
+    """A list of [t0, t1] (width 2) or [t0, t1, sigma] (width 3), 0 <= t0 < t1, sigma > 0."""
+    if not isinstance(raw, (list, tuple)):
+        raise ctx.err(key, f"must be a list of [t0, t1{', sigma' if width == 3 else ''}]")
+    out = []
+    for i, item in enumerate(raw):
+        v = _vector(ctx, f"{key}[{i}]", item, width)
+        if not 0 <= v[0] < v[1]:
+            raise ctx.err(f"{key}[{i}]", f"needs 0 <= t0 < t1, got [{v[0]:g}, {v[1]:g}]")
+        if width == 3 and not v[2] > 0:
+            raise ctx.err(f"{key}[{i}]", f"sigma must be > 0, got {v[2]:g}")
+        out.append(tuple(float(x) for x in v))
+    return tuple(out)
+
+
+def _faults(ctx: _Ctx, raw: Any) -> SimFaults:
+    key = "simulation.faults"
+    m = _mapping(ctx, key, raw, ("gaps", "blur", "corrupt"))
+    corrupt = m.get("corrupt", [])
+    if not isinstance(corrupt, (list, tuple)):
+        raise ctx.err(f"{key}.corrupt", "must be a list of times (s)")
+    return SimFaults(
+        gaps=_intervals(ctx, f"{key}.gaps", m.get("gaps", []), 2),  # type: ignore[arg-type]
+        blur=_intervals(ctx, f"{key}.blur", m.get("blur", []), 3),  # type: ignore[arg-type]
+        corrupt=tuple(_nonneg(ctx, f"{key}.corrupt[{i}]", t) for i, t in enumerate(corrupt)),
+    )
 
 
 def _simulation(ctx: _Ctx, raw: Any) -> SimulationConfig | None:
     if raw is None:
         return None
     key = "simulation"
-    m = _mapping(ctx, key, raw, ("camera", "rig", "start", "desired", "rate", "duration", "seed"))
+    m = _mapping(ctx, key, raw, ("camera", "rig", "start", "desired", "rate", "duration", "seed",
+                                 "faults", "image_format"))  # fmt: skip
     cam = _mapping(ctx, f"{key}.camera", _require(ctx, key, m, "camera"), ("intrinsics", "size", "noise"))
     size_raw = _require(ctx, f"{key}.camera", cam, "size")
     if not isinstance(size_raw, (list, tuple)) or len(size_raw) != 2:
@@ -652,7 +699,16 @@ def _simulation(ctx: _Ctx, raw: Any) -> SimulationConfig | None:
         rate=_positive(ctx, f"{key}.rate", _require(ctx, key, m, "rate")),
         duration=_positive(ctx, f"{key}.duration", _require(ctx, key, m, "duration")),
         seed=seed,
+        faults=_faults(ctx, _opt(m, "faults")),
+        image_format=_image_format(ctx, m.get("image_format", "png")),
     )
+
+
+def _image_format(ctx: _Ctx, raw: Any) -> str:
+    s = _string(ctx, "simulation.image_format", raw)
+    if s not in ("png", "jpeg"):
+        raise ctx.err("simulation.image_format", f"must be png or jpeg, got {s!r}")
+    return s
 
 
 # ---------------------------------------------------------------------------------------------
