@@ -55,6 +55,7 @@ __all__ = [
     "load_gain_inputs",
     "GainInputs",
     "resolve_rotation_gains",
+    "effective_bounds",
     "DEFAULT_KV",
     "DEFAULT_GAMMAS",
     "PHI_SIZES",
@@ -126,7 +127,7 @@ class Preconditioning:
         return preconditioner(self.scale, self.cx, self.cy)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class Gains:
     """All controller gains, resolved: rotation (30) satisfying (31) unless allowed otherwise."""
 
@@ -150,14 +151,14 @@ class Convergence:
     qv: float = DEFAULT_CONVERGENCE["qv"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class SimCamera:
     intrinsics: np.ndarray  # (3,3) true A, upper triangular, a11, a22 > 0
     size: tuple[int, int]  # (width, height)
     noise: float  # std of additive image noise, grey levels
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class RigPlacement:
     """A board in the world (z up), SPEC §5. Axes are orthonormalised (x kept, y made ⟂ x)."""
 
@@ -166,7 +167,7 @@ class RigPlacement:
     y_axis: np.ndarray  # (3,) unit, ⟂ x_axis
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class CameraPoseSpec:
     """A camera by ``eye`` and ``look_at`` (SPEC §5: z toward look_at, x = unit(z × up), up = +z).
 
@@ -188,7 +189,7 @@ class SimFaults:
     corrupt: tuple[float, ...] = ()  # frames nearest these times get undecodable bytes
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class SimulationConfig:
     camera: SimCamera
     rig: dict[str, RigPlacement]
@@ -201,7 +202,7 @@ class SimulationConfig:
     image_format: str = "png"  # of compressed images: png (lossless) or jpeg
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: == would be ambiguous
 class Config:
     """A validated SPEC §5 configuration. Paths are absolute, resolved against the config file."""
 
