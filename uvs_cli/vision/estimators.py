@@ -13,9 +13,15 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 - ``combined``: both boards' homographies combined linearly with their relative scale: the
   columns of H_b = λ_b A [r1 r2 t] satisfy [h1 h2]_cur = μ_b R̄ [h1 h2]_des, one unknown μ_b per
   board; one homogeneous least-squares system in (R̄, μ_1..μ_n), then (16).
-- ``best`` (default): ``combined``; the causal filter ``RbarFilter`` (past frames only) runs on
-  top of it in the pipeline, sequentially, when the estimator name asks for it (see
-  ``filter_for``).
+- ``refined``: maximum likelihood over every corner of both images, started from ``combined``:
+  the reprojection error of all corners under the model p* ~ H*_b b, p ~ [μ_b R̄ h*_b1,
+  μ_b R̄ h*_b2, h_b3] b (Gauss–Newton with Levenberg damping, analytic Jacobian).
+- ``best`` (default): ``refined``, the most accurate on bench/bench_vision.py.
+- ``paper_filtered`` / ``refined_filtered``: the same per-frame estimate, then the causal
+  alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
+  names the pipeline holds ``filter_for(name)`` and calls its ``update(result, t)`` on the
+  frames in time order; ``filter_for`` returns None for the unfiltered names. On the benchmark's
+  converging motion the filter's lag cancels its noise reduction (see the results table).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, 
                                      similarity, vp_conditioning)
 from uvs_cli.vision.target import Target
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined")
+ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined")
 # Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
 # the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
 VP_CONDITIONING_MIN = 0.02
@@ -122,14 +128,105 @@ def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np
     return R, cond
 
 
+def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
+                  iterations: int = 8) -> tuple[np.ndarray, float]:
+    """Maximum-likelihood R̄ from every corner of both images (Gauss–Newton / Levenberg).
+
+    Model: desired corners p* ~ H*_b b, current corners p ~ [μ_b R̄ h*_b1, μ_b R̄ h*_b2, h_b3] b
+    for board points b; unknowns R̄ (with the μ_b folded into the scales of H*_b), H*_b, h_b3.
+    Minimises the pixel reprojection error of all corners in both images, so one board's
+    homography informs the other through the shared R̄. Returns R̄ (det 1) and the RMS px.
+    """
+    nb = len(specs)
+    sc, sd = T_cur[0, 0], T_des[0, 0]
+    Tci = np.linalg.inv(T_cur)
+    X0 = T_cur @ rbar0 @ np.linalg.inv(T_des)
+    data, theta = [], [X0.ravel()]
+    for b in range(nb):
+        Hd = T_des @ Hs_des[b]
+        Hc = T_cur @ Hs_cur[b]
+        pred = X0 @ Hd[:, :2]
+        s_b = float(np.sum(pred * Hc[:, :2]) / np.sum(pred * pred))
+        Hd = s_b * Hd                       # same desired projection, absorbs μ_b
+        theta += [Hd.ravel(), Hc[:, 2]]
+        bc = homogeneous(specs[b].corner_xy(cur_boards[b].ids))
+        bd = homogeneous(specs[b].corner_xy(des_boards[b].ids))
+        pc = homogeneous(cur_boards[b].xy) @ T_cur.T
+        pd = homogeneous(des_boards[b].xy) @ T_des.T
+        data.append((bc, pc[:, :2], bd, pd[:, :2]))
+    theta = np.concatenate(theta)
+
+    n_par = len(theta)
+
+    def residuals(th: np.ndarray, jac: bool = False):
+        X = th[:9].reshape(3, 3)
+        out, jrows = [], []
+        for b, (bc, pc, bd, pd) in enumerate(data):
+            o = 9 + 12 * b
+            Hd = th[o:o + 9].reshape(3, 3)
+            Hc = np.column_stack([X @ Hd[:, :2], th[o + 9:o + 12]])
+            for pts, obs, H, scale, is_cur in ((bc, pc, Hc, sc, True), (bd, pd, Hd, sd, False)):
+                q = pts @ H.T
+                w = 1.0 / q[:, 2]
+                u, v = q[:, 0] * w, q[:, 1] * w
+                out.append((np.column_stack([u, v]) - obs).ravel() / scale)
+                if not jac:
+                    continue
+                n = len(pts)
+                # d(u, v)/d(q): rows [w, 0, -u w] and [0, w, -v w]
+                D = np.zeros((n, 2, 3))
+                D[:, 0, 0] = w
+                D[:, 1, 1] = w
+                D[:, 0, 2] = -u * w
+                D[:, 1, 2] = -v * w
+                J = np.zeros((n, 2, n_par))
+                if is_cur:
+                    Bd = pts[:, :2] @ Hd[:, :2].T                       # (n,3): Σ_m b_m Hd[j,m]
+                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
+                    DX = D @ X                                          # (n,2,3)
+                    Jhd = np.zeros((n, 2, 3, 3))
+                    Jhd[..., :2] = DX[..., None] * pts[:, None, None, :2]
+                    J[:, :, o:o + 9] = Jhd.reshape(n, 2, 9)
+                    J[:, :, o + 9:o + 12] = D
+                else:
+                    J[:, :, o:o + 9] = (D[:, :, :, None] * pts[:, None, None, :]).reshape(n, 2, 9)
+                jrows.append(J.reshape(2 * n, n_par) / scale)
+        r = np.concatenate(out)
+        return (r, np.vstack(jrows)) if jac else r
+
+    r = residuals(theta)
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(iterations):
+        _, J = residuals(theta, jac=True)
+        JtJ, g = J.T @ J, J.T @ r
+        improved = False
+        for _ in range(6):
+            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
+            cand = theta + step
+            rc = residuals(cand)
+            cc = float(rc @ rc)
+            if np.isfinite(cc) and cc < cost:
+                improved = cost - cc > 1e-10 * cost
+                theta, r, cost, lam = cand, rc, cc, max(lam / 10, 1e-9)
+                break
+            lam *= 10
+        if not improved:
+            break
+    X = theta[:9].reshape(3, 3)
+    R = Tci @ X @ T_des
+    R = R / np.cbrt(np.linalg.det(R))
+    return R, float(np.sqrt(cost / max(len(r) // 2, 1)))
+
+
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
-        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS)}")
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
     if base == "best":
-        base = "combined"
+        base = "refined"
     nb = len(target.boards)
     quality: dict[str, float] = {
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
@@ -190,6 +287,11 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
+        if base == "refined":
+            rbar, rms = _refined_rbar([target.boards[i] for i in used], [cur.boards[i] for i in used],
+                                      [des.boards[i] for i in used], [Hc[i][0] for i in used],
+                                      [Hd[i][0] for i in used], rbar, T_cur, T_des)
+            quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
         return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
 
@@ -217,7 +319,9 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
 # ----------------------------------------------------------------------------------------------
 # Causal filtering across frames (past frames only)
 
-FILTERED = {"best": "combined", "combined_filtered": "combined", "paper_filtered": "paper"}
+# gains measured on bench/bench_vision.py (0.8, 0.5 was the best of the pairs tried)
+FILTER_GAINS = (0.8, 0.5)
+FILTERED = {"refined_filtered": "refined", "paper_filtered": "paper"}
 
 
 def _expm(X: np.ndarray) -> np.ndarray:
@@ -266,17 +370,25 @@ class RbarFilter:
         self.rbar: np.ndarray | None = None
         self.rate = np.zeros((3, 3))      # generator per second, log(R̄_k R̄_{k-1}⁻¹)/Δt
         self.t: float | None = None
+        self._n = 0                       # frames since (re)start
 
     def reset(self) -> None:
-        self.rbar, self.rate, self.t = None, np.zeros((3, 3)), None
+        self.rbar, self.rate, self.t, self._n = None, np.zeros((3, 3)), None, 0
 
     def update(self, res: VisionResult, t: float) -> VisionResult:
         if res.status != "ok" or res.rbar is None:
             return res
         if self.rbar is None or self.t is None or not (0 < t - self.t <= self.max_gap):
-            self.rbar, self.rate, self.t = res.rbar.copy(), np.zeros((3, 3)), t
+            self.rbar, self.rate, self.t, self._n = res.rbar.copy(), np.zeros((3, 3)), t, 1
             return res
         dt = t - self.t
+        if self._n == 1:
+            # second frame: start from the measured rate instead of a lagging zero rate
+            self.rate = _logm_near_identity(res.rbar @ np.linalg.inv(self.rbar)) / dt
+            if not np.all(np.isfinite(self.rate)):
+                self.rate = np.zeros((3, 3))
+            self.rbar, self.t, self._n = res.rbar.copy(), t, 2
+            return res
         pred = _expm(self.rate * dt) @ self.rbar
         innov = _logm_near_identity(res.rbar @ np.linalg.inv(pred))
         if not np.all(np.isfinite(innov)):
@@ -293,5 +405,9 @@ class RbarFilter:
 
 
 def filter_for(estimator: str) -> RbarFilter | None:
-    """The causal filter the pipeline should run after ``measure`` for this estimator name."""
-    return RbarFilter() if estimator in FILTERED else None
+    """The causal filter the pipeline should run after ``measure`` for this estimator name
+    (None: use the per-frame result as it is)."""
+    return RbarFilter(FILTER_GAINS[0], FILTER_GAINS[1]) if estimator in FILTERED else None
+
+
+ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 
+import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt, normalize_h
@@ -92,15 +93,24 @@ def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray
     if len(corners) < 4:
         return None
     b = homogeneous(spec.corner_xy(corners.ids))
+
+    def rms(H: np.ndarray) -> float:
+        p = b @ H.T
+        res = p[:, :2] / p[:, 2:3] - corners.xy
+        return float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
+
+    # the conditioned DLT (exact on exact data), and OpenCV's least squares + Levenberg–Marquardt
+    # on the reprojection error (better with noise, but it stops ~1e-6 px short): keep the better
     H = dlt(b, homogeneous(corners.xy))
-    p = b @ H.T
-    if np.sum(p[:, 2]) < 0:
+    H_lm, _ = cv2.findHomography(b[:, :2], corners.xy, 0)
+    err = rms(H)
+    if H_lm is not None and np.all(np.isfinite(H_lm)):
+        err_lm = rms(H_lm)
+        if err_lm < err:
+            H, err = H_lm, err_lm
+    if np.sum(b @ H[2]) < 0:
         H = -H
-        p = -p
-    H = H / np.linalg.norm(H[:, :2])
-    p = b @ H.T
-    res = p[:, :2] / p[:, 2:3] - corners.xy
-    return H, float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
+    return H / np.linalg.norm(H[:, :2]), err
 
 
 def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:
