@@ -144,3 +144,34 @@ def test_topic_choice_errors_list_the_topics(tmp_path):
         open_log(none).choose_topic(None)
     with pytest.raises(LogError, match="is not an image topic"):
         open_log(none).choose_topic("/chatter")
+
+
+def test_schema_from_the_file_wins_over_the_stock_definition(tmp_path):
+    # a std_msgs/Header with one more field (another distribution): only the file's schema
+    # text says where the image fields start
+    from rosbags.typesys import Stores, get_typestore
+
+    from uvs_cli.logs.schemas import parse_schema_text
+
+    stock = get_typestore(Stores.ROS2_HUMBLE)
+    text = stock.generate_msgdef("sensor_msgs/msg/Image", ros_version=2)[0]
+    text = text.replace("MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n",
+                        "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\nuint32 more\n")
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(parse_schema_text("sensor_msgs/msg/Image", text))
+    img = make_image("mono8")
+    hdr = ts.types["std_msgs/msg/Header"](stamp=ts.types["builtin_interfaces/msg/Time"](sec=7, nanosec=9),
+                                          frame_id="cam", more=123456)
+    msg = ts.types["sensor_msgs/msg/Image"](header=hdr, height=img.height, width=img.width, encoding="mono8",
+                                            is_bigendian=0, step=img.step, data=np.frombuffer(img.data, np.uint8))
+    path = tmp_path / "custom.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2")
+        ch = w.register_channel("/cam", "cdr", w.register_schema("sensor_msgs/msg/Image", "ros2msg", text.encode()))
+        w.add_message(ch, log_time=1, data=bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/Image")), publish_time=1)
+        w.finish()
+    (frame,) = open_log(path).iter_frames()
+    assert frame.status == "ok" and frame.stamp_ns == 7_000_000_009
+    np.testing.assert_array_equal(frame.image, img.expected)
+

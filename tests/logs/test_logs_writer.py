@@ -278,6 +278,9 @@ def test_bag_input_copied_with_its_definitions(tmp_path, kind):
         want = sorted((c.topic, t, hashlib.sha1(bytes(d)).hexdigest()) for c, t, d in r.messages())
     got = sorted((t, lt, hashlib.sha1(d).hexdigest()) for t, lt, _, d in mcap_messages(out) if not t.startswith("/uvs/"))
     assert got == want
+    img = make_image("mono8")
+    frames = list(open_log(out).iter_frames("/camera/image"))  # the copies decode from their own schema
+    assert len(frames) == 3 and all(np.array_equal(f.image, img.expected) for f in frames)
     if kind == "bag1":  # ROS 1 copies are readable by a ROS 1 decoder from the copied definition
         from mcap_ros1.decoder import DecoderFactory
 

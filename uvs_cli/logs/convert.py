@@ -34,7 +34,8 @@ def mcap_to_rosbag1(src: Path | str, dst: Path | str) -> int:
                     skipped += 1
                     continue
                 name = full_name(raw.schema_name)
-                ts_src = typestore_from_schema(raw.schema_name, raw.schema_data, raw.message_encoding == "ros1")
+                ts_src = typestore_from_schema(raw.schema_name, raw.schema_data, raw.message_encoding == "ros1",
+                                              raw.schema_encoding)
                 key = (raw.topic, name)
                 if key not in conns:
                     # definitions for ROS 1 come from the ROS 1 store (plus the file's own types)
@@ -76,7 +77,7 @@ def mcap_to_rosbag2(src: Path | str, dst_dir: Path | str, storage: str = "sqlite
                 name = full_name(raw.schema_name)
                 key = (raw.topic, name)
                 if key not in conns:
-                    ts = typestore_from_schema(raw.schema_name, raw.schema_data, False)
+                    ts = typestore_from_schema(raw.schema_name, raw.schema_data, False, raw.schema_encoding)
                     conns[key] = writer.add_connection(raw.topic, name, typestore=ts)
                 writer.write(conns[key], raw.log_time, raw.data)
     except BaseException:

@@ -68,7 +68,7 @@ def parse_image_message(schema_name: str, schema_encoding: str, schema_data: byt
         raise ValueError(f"{schema_name!r} is not an image type")
     if message_encoding in ("cdr", "ros1"):
         ros1 = message_encoding == "ros1"
-        ts = typestore_from_schema(schema_name, bytes(schema_data), ros1)
+        ts = typestore_from_schema(schema_name, bytes(schema_data), ros1, schema_encoding)
         name = full_name(schema_name)
         msg = ts.deserialize_ros1(data, name) if ros1 else ts.deserialize_cdr(data, name)
         hdr = msg.header

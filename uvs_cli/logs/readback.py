@@ -29,7 +29,7 @@ def decode_message(schema_name: str, schema_encoding: str, schema_data: bytes,
     if message_encoding not in ("cdr", "ros1"):
         raise ValueError(f"cannot decode message encoding {message_encoding!r}")
     ros1 = message_encoding == "ros1"
-    ts = typestore_from_schema(schema_name, bytes(schema_data), ros1)
+    ts = typestore_from_schema(schema_name, bytes(schema_data), ros1, schema_encoding)
     name = full_name(schema_name)
     msg = ts.deserialize_ros1(data, name) if ros1 else ts.deserialize_cdr(data, name)
     d = to_plain(msg)

@@ -85,22 +85,46 @@ def parse_schema_text(schema_name: str, text: str) -> dict:
     return types
 
 
+def parse_idl_schema_text(text: str) -> dict:
+    """Type definitions of an MCAP ros2idl schema text (sections after ``IDL: pkg/msg/Type``)."""
+    from rosbags.typesys.idl import get_types_from_idl
+
+    types: dict = {}
+    for chunk in text.split(SEPARATOR):
+        body = chunk.strip()
+        if body.startswith("IDL:"):
+            body = body.partition("\n")[2]
+        if body:
+            types.update(get_types_from_idl(body))
+    return types
+
+
 @lru_cache(maxsize=64)
-def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool):
+def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool, schema_encoding: str = ""):
     """A store that knows ``schema_name`` exactly as the file's own schema text defines it.
 
     Starts from the stock store so schemas that omit well-known dependencies still resolve;
     the file's definitions win where they differ (they are what the bytes were written with).
+    An empty schema (e.g. an old ROS 2 bag) falls back to the stock definition.
     """
-    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    types = parse_schema_text(schema_name, schema_data.decode("utf-8", "replace"))
-    fresh = {k: v for k, v in types.items() if k not in ts.fielddefs}
-    changed = {k: v for k, v in types.items() if k in ts.fielddefs and ts.fielddefs[k] != v}
-    if changed:  # a redefinition of a stock type: build from the file's text alone
-        ts = get_typestore(Stores.EMPTY)
-        ts.register(types)
+    stock = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    text = schema_data.decode("utf-8", "replace")
+    if not text.strip():
+        return stock
+    if schema_encoding == "ros2idl":
+        types = parse_idl_schema_text(text)
     else:
-        ts.register(fresh)
+        types = parse_schema_text(schema_name, text)
+    changed = {k for k, v in types.items() if k in stock.fielddefs and stock.fielddefs[k] != v}
+    if not changed:
+        stock.register({k: v for k, v in types.items() if k not in stock.fielddefs})
+        return stock
+    # a redefinition of a stock type (another ROS distribution): the file's types, plus stock
+    # types for anything the file leaves out
+    ts = get_typestore(Stores.EMPTY)
+    merged = {k: v for k, v in stock.fielddefs.items() if k not in types and k not in ts.fielddefs}
+    merged.update(types)
+    ts.register(merged)
     return ts
 
 
