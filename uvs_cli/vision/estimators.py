@@ -219,6 +219,25 @@ def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T
     return R, float(np.sqrt(cost / max(len(r) // 2, 1)))
 
 
+_DES_CACHE: dict[tuple, tuple] = {}
+
+
+def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
+    """Board homographies and family fits of the desired image. The desired corners are the
+    same for every frame of a replay, so they are computed once per process (keyed by content)."""
+    key = (target.sha256, target.path) + tuple(
+        (b.ids.tobytes(), np.ascontiguousarray(b.xy).tobytes()) for b in des.boards)
+    hit = _DES_CACHE.get(key)
+    if hit is None:
+        Hd = [board_homography(target.boards[i], des.boards[i]) for i in range(len(target.boards))]
+        fits_d = [fit_family(target.boards[f.board_index], des.boards[f.board_index], f.axis)
+                  for f in target.families]
+        if len(_DES_CACHE) >= 8:
+            _DES_CACHE.clear()
+        hit = _DES_CACHE[key] = (Hd, fits_d)
+    return hit
+
+
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
@@ -233,7 +252,7 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         "n_tracked": float(sum(int(np.sum(b.tracked)) for b in cur.boards)),
     }
     Hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(nb)]
-    Hd = [board_homography(target.boards[i], des.boards[i]) for i in range(nb)]
+    Hd, fits_d = _desired_features(target, des)
     for i in range(nb):
         if Hc[i] is not None:
             quality[f"homography_rms_px_{target.boards[i].name}"] = Hc[i][1]
@@ -249,8 +268,6 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
 
     fam_boards = [f.board_index for f in target.families]
     if base in ("paper",):
-        fits_d = [fit_family(target.boards[f.board_index], des.boards[f.board_index], f.axis)
-                  for f in target.families]
         if any(f is None for f in fits_c) or any(f is None for f in fits_d):
             return _fail("no_target", quality, estimator, lines, pts, pts_des)
         vp_c = np.array([f.vp for f in fits_c])
@@ -277,7 +294,9 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
     T_des = similarity(np.vstack([b.xy for b in des.boards if len(b)]))
     cond = min(vp_conditioning(vp_c, T_cur, fam_boards), vp_conditioning(vp_d, T_des, fam_boards))
     quality["vp_conditioning"] = cond
-    vps_out = vp_c if base != "naive" else None
+    vps_out = vp_c
+    if base == "naive":     # its own families are every row/col; report the target's families
+        vps_out = None if any(f is None for f in fits_c) else np.array([f.vp for f in fits_c])
     if cond < VP_CONDITIONING_MIN:
         return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
 
