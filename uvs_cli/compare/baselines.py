@@ -87,7 +87,9 @@ class PBVS:
     ``v_c = -λ_v c*R_cᵀ t`` and ``ω_c = -λ_ω θu`` (Chaumette & Hutchinson 2006, "c*t_c" variant),
     which gives ṫ = -λ_v t and a geodesic rotation. The goal is a 3-D pose (``R_des_world``,
     ``t_des_world``: the desired camera in the rig's frame), as PBVS is used with a model: an
-    error in Â then biases the estimated pose and so the pose the loop settles at.
+    error in Â then biases the estimated pose and so the pose the loop settles at. (Taught by
+    showing instead, i.e. the goal itself estimated with Â from the desired image, the bias
+    cancels at the goal; the study's ``goal: image`` option.)
     """
 
     def __init__(self, A_hat: np.ndarray, rig: RigModel, R_des_world: np.ndarray, t_des_world: np.ndarray,

@@ -60,11 +60,17 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class Pose:
+    """A camera by SPEC §5 eye/look_at, then rolled by ``roll_deg`` about its own optical axis."""
+
     eye: np.ndarray
     look_at: np.ndarray
+    roll_deg: float = 0.0
 
     def world(self) -> tuple[np.ndarray, np.ndarray]:
-        return look_at(self.eye, self.look_at)
+        R, t = look_at(self.eye, self.look_at)
+        c, s = np.cos(np.radians(self.roll_deg)), np.sin(np.radians(self.roll_deg))
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return Rz.T @ R, Rz.T @ t
 
 
 @dataclass(frozen=True)
@@ -189,7 +195,8 @@ def _rig(ctx: _Ctx, raw: Any) -> RigModel:
 
 def _pose(ctx: _Ctx, key: str, raw: Any) -> Pose:
     return Pose(ctx.vector(f"{key}.eye", ctx.get(raw, key, "eye"), 3),
-                ctx.vector(f"{key}.look_at", ctx.get(raw, key, "look_at"), 3))
+                ctx.vector(f"{key}.look_at", ctx.get(raw, key, "look_at"), 3),
+                ctx.number(f"{key}.roll_deg", ctx.get(raw, key, "roll_deg", 0.0)))
 
 
 def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
@@ -208,6 +215,8 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
             raise ctx.err(f"{key}.bounds", f"needs a11, a22 (ranges) and a12_max, a13_max, a23_max ({exc})")
         if params.get("phi0", "estimate") not in ("estimate", "zero"):
             raise ctx.err(f"{key}.phi0", "must be estimate or zero")
+    if typ == "pbvs" and params.get("goal", "pose") not in ("pose", "image"):
+        raise ctx.err(f"{key}.goal", "must be pose (the desired pose is given in 3-D) or image (taught by the desired image)")
     if typ == "ibvs" and params.get("interaction", "mean") not in ("desired", "current", "mean"):
         raise ctx.err(f"{key}.interaction", "must be desired, current or mean")
     for k in ("lambda", "lambda_v", "lambda_w"):
@@ -405,7 +414,11 @@ def build_controller(study: Study, spec: ControllerSpec, A_hat: np.ndarray, view
     fi = int(p.get("feature_index", 1))
     if spec.type == "pbvs":
         R_d, t_d = study.desired.world()
-        return bl.PBVS(A_hat, rig, R_d, t_d, float(p.get("lambda_v", 1.0)), float(p.get("lambda_w", 1.0)))
+        ctl = bl.PBVS(A_hat, rig, R_d, t_d, float(p.get("lambda_v", 1.0)), float(p.get("lambda_w", 1.0)))
+        if p.get("goal", "pose") == "image":
+            # teach by showing: the goal is the pose PnP estimates (with the same Â) in the desired image
+            ctl.R_des_world, ctl.t_des_world = ctl.estimate_pose(view_des)
+        return ctl
     if spec.type == "2.5d":
         return bl.TwoHalfD(A_hat, rig, view_des, float(z_des[rig.coplanar_index[fi - 1]]), fi,
                            float(p.get("lambda_v", 1.0)), float(p.get("lambda_w", 1.0)))
