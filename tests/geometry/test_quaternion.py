@@ -115,3 +115,20 @@ def test_clamping_of_noisy_rbar():
     # a half-turn keeps q̄0 = 0 and |q̄_v| = 1
     q0, qv = measurable_quaternion(np.diag([1.0, -1.0, -1.0]))
     assert q0 == 0.0 and abs(np.linalg.norm(qv) - 1) < 1e-15
+
+
+@settings(max_examples=300, deadline=None)
+@given(seeds, st.sampled_from([0.0, 1e-9, 1e-4, 1e-2, 0.1]))
+def test_smallest_right_singular_vector_matches_svd(seed, noise):
+    from uvs_cli.geometry.quaternion import smallest_right_singular_vector
+
+    rng = np.random.default_rng(seed)
+    A, R = random_A(rng), random_rotation(rng, np.pi)
+    M = A @ R @ np.linalg.inv(A) - np.eye(3)
+    M = M + noise * np.abs(M).max() * rng.normal(size=(3, 3))
+    U, S, Vt = np.linalg.svd(M)
+    v = smallest_right_singular_vector(M)
+    ratio = S[2] / S[1]
+    # exact for rank 2; otherwise the power iteration error shrinks like ratio^(2*steps + 1)
+    tol = 1e-9 + 10 * ratio**7
+    assert np.linalg.norm(np.cross(v, Vt[2])) < tol and abs(np.linalg.norm(v) - 1) < 1e-14

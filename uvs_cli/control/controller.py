@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..geometry.quaternion import measurable_quaternion
-from ..geometry.translation import translation_error
 from .gains import RotationGains
 from .regressors import N1, N2, N3
-from .rotation import angular_velocity
 from .translation import linear_velocity, update_phi
 
 __all__ = ["Measurement", "ControllerConfig", "ControlOutput", "Controller"]
@@ -78,6 +77,8 @@ class Controller:
         if phi0 is None:
             phi0 = (np.zeros(N1), np.zeros(N2), np.zeros(N3))
         self.phi_hat = tuple(np.array(p, dtype=float).reshape(n) for p, n in zip(phi0, (N1, N2, N3)))
+        for a in self.phi_hat:
+            a.flags.writeable = False
         self.t_prev: float | None = None
 
     def _invalid(self, status: str) -> ControlOutput:
@@ -95,33 +96,38 @@ class Controller:
             return self._invalid(status)
         alpha = np.asarray(meas.alpha, dtype=float)
         i = self._i
-        if not (np.isfinite(alpha[i]) and alpha[i] > 0):
+        a_i = float(alpha[i])
+        if not (math.isfinite(a_i) and a_i > 0):
             return self._invalid("bad_depth")
         rbar = np.asarray(meas.rbar, dtype=float)
-        if not np.all(np.isfinite(rbar)):
+        if not math.isfinite(sum(rbar.ravel().tolist())):
             return self._invalid("bad_rbar")
         p, p_des = np.asarray(meas.points, dtype=float), np.asarray(meas.points_des, dtype=float)
         q0, qv = measurable_quaternion(rbar)
-        e = translation_error(p[i], p_des[i], alpha[i])
+        (u, v), (u_d, v_d) = p[i].tolist(), p_des[i].tolist()
+        e = np.array([u - u_d, v - v_d, -math.log(a_i)])  # (26)-(27)
         if self._T is None:
-            qv_c, pc, e_c = qv, p[i], e
+            qv_c, uc, vc, e_c = qv, u, v, e
         else:
             # T R̄ T⁻¹ = (TA) R (TA)⁻¹: its null vector is T ū with the same sign rule, same |q̄_v|
             T = self._T
             Tq = T @ qv
-            nq = np.linalg.norm(Tq)
-            qv_c = Tq * (np.linalg.norm(qv) / nq) if nq > 0 else qv
-            pc = T[:2, :2] @ p[i] + T[:2, 2]
-            pdc = T[:2, :2] @ p_des[i] + T[:2, 2]
-            e_c = np.array([pc[0] - pdc[0], pc[1] - pdc[1], e[2]])
-        omega = angular_velocity(qv_c, self.config.gains)
-        v, Ys = linear_velocity(e_c, alpha[i], pc[0], pc[1], omega, self.phi_hat, self._kv)
+            nq = float(np.sqrt(Tq @ Tq))
+            qv_c = Tq * (float(np.sqrt(qv @ qv)) / nq) if nq > 0 else qv
+            (t11, t12, t13), (_, t22, t23) = T[0].tolist(), T[1].tolist()
+            uc, vc = t11 * u + t12 * v + t13, t22 * v + t23
+            e_c = np.array([t11 * (u - u_d) + t12 * (v - v_d), t22 * (v - v_d), e[2]])
+        omega = -self._k * qv_c  # (30), as rotation.angular_velocity (inlined: per-frame hot path)
+        vel, Ys = linear_velocity(e_c, a_i, uc, vc, omega, self.phi_hat, self._kv)
         dt = 0.0 if self.t_prev is None else t - self.t_prev
         out_status = status
         if dt > self.config.max_gap or dt < 0:
             out_status = "gap"
         else:
             self.phi_hat = update_phi(self.phi_hat, Ys, e_c, self._gammas, dt)
+            for a in self.phi_hat:  # shared with the outputs, so never mutable in place
+                a.flags.writeable = False
         self.t_prev = t
-        return ControlOutput(True, out_status, omega, v, e, q0, qv, rbar.copy(), alpha.copy(), p.copy(),
-                             *(ph.copy() for ph in self.phi_hat))
+        ph = self.phi_hat
+        return ControlOutput(True, out_status, omega, vel, e, q0, qv, rbar.copy(), alpha.copy(), p.copy(),
+                             ph[0], ph[1], ph[2])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .homography import dlt
+from .homography import dlt, inv3
 
 __all__ = ["pixel_homography", "depth_ratios"]
 
@@ -14,7 +14,9 @@ def _homogeneous(p: np.ndarray) -> np.ndarray:
     if p.ndim != 2 or p.shape[1] not in (2, 3):
         raise ValueError(f"points must be (n,2) or (n,3), got {p.shape}")
     if p.shape[1] == 2:
-        return np.hstack([p, np.ones((p.shape[0], 1))])
+        q = np.ones((p.shape[0], 3))
+        q[:, :2] = p
+        return q
     return p
 
 
@@ -30,8 +32,8 @@ def depth_ratios(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> np.ndarr
     λ, λ, λ(1 + δ) and their median real part is λ whatever the sign of δ. The caller must
     check α_i > 0 (a non-positive value means the measurement is unusable).
     """
-    ev = np.linalg.eigvals(np.linalg.solve(rbar, G))
-    lam = float(np.median(ev.real))
+    ev = sorted(np.linalg.eigvals(inv3(rbar) @ G).real.tolist())
+    lam = ev[1]
     p = _homogeneous(p_des)
     if p.shape[1] == 3 and not np.all(p[:, 2] == 1.0):
         p = p / p[:, 2:3]  # desired pixels are finite points; α refers to [u*, v*, 1]

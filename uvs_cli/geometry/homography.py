@@ -8,16 +8,37 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dlt", "normalize_h", "conditioning"]
+__all__ = ["dlt", "normalize_h", "conditioning", "inv3"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
 _FINITE_TOL = 1e-9
+# Below this |det| of the unit-normalised first three rows the 4-point closed form is unsafe.
+_BASIS_TOL = 1e-10
 
 
 def normalize_h(v: np.ndarray) -> np.ndarray:
     """Unit-norm rows (homogeneous vectors up to scale); a single vector is normalised too."""
     v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    if v.ndim == 1:
+        return v / np.sqrt(v @ v)
+    return v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+
+
+def inv3(m: np.ndarray) -> np.ndarray:
+    """Inverse of a 3x3 matrix by the adjugate (small-matrix fast path; no pivoting needed for
+    the well-scaled matrices used here)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    r = 1.0 / (a * A + b * B + c * C)
+    return np.array([[A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+                     [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+                     [C * r, (b * g - a * h) * r, (a * e - b * d) * r]])
+
+
+def _median(x: list[float]) -> float:
+    s = sorted(x)
+    k = len(s) // 2
+    return s[k] if len(s) % 2 else 0.5 * (s[k - 1] + s[k])
 
 
 def conditioning(x: np.ndarray) -> np.ndarray:
@@ -29,50 +50,82 @@ def conditioning(x: np.ndarray) -> np.ndarray:
     """
     w = x[:, 2]
     finite = np.abs(w) > _FINITE_TOL * np.sqrt(np.einsum("ij,ij->i", x, x))
-    if not finite.any():
+    if finite.all():
+        xy = x[:, :2] / w[:, None]
+    elif finite.any():
+        xy = x[finite, :2] / w[finite, None]
+    else:
         return np.eye(3)
-    xy = x[finite, :2] / w[finite, None]
-    c = np.median(xy, axis=0)
-    d = np.median(np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]))
-    s = np.sqrt(2.0) / d if d > 0 else 1.0
-    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    cx, cy = _median(xy[:, 0].tolist()), _median(xy[:, 1].tolist())
+    d = _median(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy).tolist())
+    s = 1.4142135623730951 / d if d > 0 else 1.0
+    return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
 
 
-def _dlt_core(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Unconditioned DLT on unit rows: dst_i × (H src_i) = 0, all three rows per point.
+def _dlt_lstsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Unconditioned DLT on unit rows: least-squares h of dst_i × (H src_i) = 0, all three rows.
 
     Using all three cross-product rows (instead of Hartley's two) keeps the system full rank
-    when a dst row has third coordinate 0.
+    when a dst row has third coordinate 0. The stacked 3n×9 system M never needs forming: with
+    unit d_i, MᵀM = Σ_i (I - d_i d_iᵀ) ⊗ s_i s_iᵀ, so h is the eigenvector of that 9×9 matrix
+    for its smallest eigenvalue (cost independent of n; the rows are conditioned, so squaring
+    the condition number of M costs no useful accuracy).
     """
-    n = src.shape[0]
-    x, y, w = dst[:, 0:1], dst[:, 1:2], dst[:, 2:3]
-    z = np.zeros((n, 3))
-    M = np.empty((3 * n, 9))
-    # rows of [dst]_× ⊗ srcᵀ
-    M[0::3] = np.hstack([z, -w * src, y * src])
-    M[1::3] = np.hstack([w * src, z, -x * src])
-    M[2::3] = np.hstack([-y * src, x * src, z])
-    # smallest right singular vector; the 9x9 normal matrix is much cheaper than SVD of M
-    # but squares the condition number, so use the SVD of M (rows are conditioned anyway)
-    _, _, vt = np.linalg.svd(M, full_matrices=False)
-    return vt[-1].reshape(3, 3)
+    S = src.T @ src
+    P = (dst[:, :, None] * src[:, None, :]).reshape(-1, 9)  # rows d_a s_b, index 3a + b
+    N = -(P.T @ P)
+    for k in (0, 3, 6):
+        N[k:k + 3, k:k + 3] += S
+    _, vecs = np.linalg.eigh(N)
+    return vecs[:, 0].reshape(3, 3)
+
+
+def _basis_inv_and_basis(x: list[list[float]]):
+    """Projective basis B of 4 homogeneous points (B e_i ~ x_i, B (1,1,1)ᵀ ~ x_4) as python floats.
+
+    Returns (B, B⁻¹) as nested lists, or None when three of the points are (nearly) collinear,
+    judged scale-free on the unit-normalised rows.
+    """
+    (a, d, g), (b, e, h), (c, f, i), (x0, x1, x2) = x  # columns of X = [x1 x2 x3]
+    A_, B_, C_ = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A_ + b * B_ + c * C_
+    norms = [(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) ** 0.5 for r in x]
+    if abs(det) < _BASIS_TOL * norms[0] * norms[1] * norms[2]:
+        return None
+    inv = [[A_ / det, (c * h - b * i) / det, (b * f - c * e) / det],
+           [B_ / det, (a * i - c * g) / det, (c * d - a * f) / det],
+           [C_ / det, (b * g - a * h) / det, (a * e - b * d) / det]]
+    lam = [inv[r][0] * x0 + inv[r][1] * x1 + inv[r][2] * x2 for r in range(3)]
+    if min(abs(lam[r]) * norms[r] for r in range(3)) < _BASIS_TOL * norms[3]:
+        return None
+    X = [[a, b, c], [d, e, f], [g, h, i]]
+    B = [[X[r][k] * lam[k] for k in range(3)] for r in range(3)]
+    Binv = [[inv[k][r] / lam[k] for r in range(3)] for k in range(3)]
+    return B, Binv
 
 
 def dlt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """H (3,3) with dst_i ~ H src_i for n >= 4 homogeneous correspondences (least squares n > 4).
 
     Conditioned: H = T_dst⁻¹ · DLT(T_src src, T_dst dst) · T_src, each conditioned row
-    unit-normalised so that points at infinity and finite points weigh alike. Returned with
-    unit Frobenius norm (scale and sign are arbitrary).
+    unit-normalised so that points at infinity and finite points weigh alike. For n = 4 in
+    general position the DLT has the unique exact solution, so it is computed in closed form
+    through the projective bases of the two point sets (same H, no SVD; conditioning cannot
+    change an exact interpolant). Returned with unit Frobenius norm (scale and sign arbitrary).
     """
     src = np.asarray(src, dtype=float)
     dst = np.asarray(dst, dtype=float)
     if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape or src.shape[0] < 4:
         raise ValueError(f"dlt needs two (n,3) arrays with n >= 4, got {src.shape} and {dst.shape}")
+    if src.shape[0] == 4:
+        bs, bd = _basis_inv_and_basis(src.tolist()), _basis_inv_and_basis(dst.tolist())
+        if bs is not None and bd is not None:
+            H = np.array(bd[0]) @ np.array(bs[1])
+            return H / np.sqrt(np.einsum("ij,ij->", H, H))
     Ts, Td = conditioning(src), conditioning(dst)
-    Hn = _dlt_core(normalize_h(src @ Ts.T), normalize_h(dst @ Td.T))
+    Hn = _dlt_lstsq(normalize_h(src @ Ts.T), normalize_h(dst @ Td.T))
     # T_dst⁻¹ for a similarity [[s,0,tx],[0,s,ty],[0,0,1]] is closed form
     s, tx, ty = Td[0, 0], Td[0, 2], Td[1, 2]
     Td_inv = np.array([[1.0 / s, 0.0, -tx / s], [0.0, 1.0 / s, -ty / s], [0.0, 0.0, 1.0]])
     H = Td_inv @ Hn @ Ts
-    return H / np.linalg.norm(H)
+    return H / np.sqrt(np.einsum("ij,ij->", H, H))

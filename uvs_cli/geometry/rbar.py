@@ -19,4 +19,6 @@ def rbar_from_vanishing_points(vp_cur: np.ndarray, vp_des: np.ndarray) -> np.nda
     H = dlt(vp_des, vp_cur)
     if abs(H[2, 2]) > 1e-12:
         H = H / H[2, 2]
-    return H / np.cbrt(np.linalg.det(H))
+    (a, b, c), (d, e, f), (g, h, i) = H.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return H / np.cbrt(det)
