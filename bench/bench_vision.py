@@ -167,6 +167,47 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
                 t_meas=t_meas, frames=n_seq * n_frames)
 
 
+def run_tracking(n_frames: int, seed: int) -> dict:
+    """One converging sequence whose middle third is motion-blurred (9 px) and has a grey patch
+    over part of board A: detection alone vs detection + tracking, and their cost."""
+    target = load_target(TARGET)
+    rig = reference_placements()
+    rng = np.random.default_rng(seed + 1000)
+    eye_d, (R_d, t_d) = desired_pose(rng)
+    eye_s, R_s = start_pose(target, rig, R_d, eye_d, rng)
+    des = detect_corners(target, render_rig(target, rig, A_TRUE, R_d, t_d, SIZE, SIGMA, rng))
+    w_total = log_so3(R_s @ R_d.T)
+    tracker = Tracker(target)
+    blur = np.zeros((9, 9), np.float32)
+    blur[4, :] = 1 / 9
+    Ainv = np.linalg.inv(A_TRUE)
+    out = {"det_only": [], "tracked": [], "t_det": [], "t_trk": [], "n_carried": [], "hard": 0}
+    for k in range(n_frames):
+        sk = 1.0 - np.exp(-k / 12.0)
+        R_c = exp_so3((1 - sk) * w_total) @ R_d
+        t_c = -R_c @ (eye_s + sk * (eye_d - eye_s))
+        img = render_rig(target, rig, A_TRUE, R_c, t_c, SIZE, SIGMA, rng)
+        if n_frames // 3 <= k < 2 * n_frames // 3:
+            out["hard"] += 1
+            img = cv2.filter2D(img, -1, blur)
+            u, v = project_corners(target, rig, A_TRUE, R_c, t_c)[0][7].astype(int)
+            cv2.rectangle(img, (u - 30, v - 30), (u + 30, v + 30), 128, -1)
+        t0 = time.perf_counter()
+        det = detect_corners(target, img)
+        t1 = time.perf_counter()
+        cur = tracker.update(img, det)
+        t2 = time.perf_counter()
+        out["t_det"].append(t1 - t0)
+        out["t_trk"].append(t2 - t1)
+        out["n_carried"].append(int(sum(b.tracked.sum() for b in cur.boards)))
+        R_true = R_c @ R_d.T
+        for name, fc in (("det_only", det), ("tracked", cur)):
+            res = measure(target, fc, des, "best")
+            e = rot_angle_deg(project_so3(Ainv @ res.rbar @ A_TRUE) @ R_true.T) if res.ok else None
+            out[name].append(e)
+    return out
+
+
 LABELS = {
     "paper": "(a) paper: family vanishing points → DLT (11)–(16)",
     "best": "(b) best (default) = refined",
@@ -209,6 +250,20 @@ def report(r: dict, args) -> str:
               f"- tracking (LK + homography check): {1e3 * np.median(r['t_trk']):.2f} ms",
               f"- detection + tracking: {1e3 * np.median(np.add(r['t_det'], r['t_trk'])):.1f} ms",
               f"- measure(best): {1e3 * np.median(r['t_meas']):.2f} ms", ""]
+    tr = r.get("tracking")
+    if tr:
+        n = len(tr["t_det"])
+        lines += [f"Tracking ({n} frames, {tr['hard']} of them motion-blurred by 9 px with a grey patch "
+                  "hiding part of board A):", "",
+                  "| corners from | frames ok | median ° (ok frames) |", "|---|---|---|"]
+        for name in ("det_only", "tracked"):
+            e = [x for x in tr[name] if x is not None]
+            lines.append(f"| {'detection only' if name == 'det_only' else 'detection + tracking'} | "
+                         f"{len(e)}/{n} | {np.median(e):.3f} |")
+        lines += ["", f"- detection {1e3 * np.median(tr['t_det']):.1f} ms, tracking "
+                  f"{1e3 * np.median(tr['t_trk']):.2f} ms (median), tracking on frames that carry "
+                  f"corners {1e3 * np.median([t for t, c in zip(tr['t_trk'], tr['n_carried']) if c] or [0]):.2f} ms; "
+                  f"up to {max(tr['n_carried'])} corners carried", ""]
     return "\n".join(lines)
 
 
@@ -220,6 +275,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "vision.md")
     args = ap.parse_args()
     r = run(args.sequences, args.frames, args.seed)
+    r["tracking"] = run_tracking(args.frames, args.seed)
     text = report(r, args)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

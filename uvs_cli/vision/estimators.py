@@ -263,6 +263,11 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
     fits_c = [fit_family(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
               for f in target.families]
     lines = [l for ff in fits_c if ff is not None for l in ff.lines]
+    if any(ff is not None for ff in fits_c):
+        quality["line_rms_px"] = float(max(ff.line_rms_px for ff in fits_c if ff is not None))
+    if pts is not None:
+        quality["n_points_from_homography"] = float(
+            4 - int(cur.boards[bi].lookup(np.array(ids))[0].sum()))
     if pts is None or pts_des is None:
         return _fail("no_target", quality, estimator, lines, pts, pts_des)
 
@@ -272,7 +277,6 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             return _fail("no_target", quality, estimator, lines, pts, pts_des)
         vp_c = np.array([f.vp for f in fits_c])
         vp_d = np.array([f.vp for f in fits_d])
-        quality["line_rms_px"] = float(max(f.line_rms_px for f in fits_c))
         quality["vp_rms"] = float(max(f.vp_rms for f in fits_c))
     elif base == "naive":
         fams = [(b, a) for b in range(nb) for a in ("rows", "cols")]
