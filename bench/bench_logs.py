@@ -65,7 +65,12 @@ def make_log(path: Path, encoding: str, n: int, w: int, h: int) -> int:
     return total
 
 
-def bare_read(path: Path, encoding: str) -> int:
+def work(img: np.ndarray) -> None:
+    """A stand-in for the per-frame consumer (detection): a few ms of OpenCV on the pixels."""
+    cv2.GaussianBlur(img, (0, 0), 4)
+
+
+def bare_read(path: Path, encoding: str, consume=None) -> int:
     n = 0
     with open(path, "rb") as f:
         for sch, _, m in make_reader(f).iter_messages():
@@ -77,6 +82,8 @@ def bare_read(path: Path, encoding: str) -> int:
             else:
                 img = cv2.imdecode(msg.data, cv2.IMREAD_UNCHANGED)
             n += img is not None
+            if consume:
+                consume(img)
     return n
 
 
@@ -85,8 +92,13 @@ def bare_iter(path: Path) -> int:
         return sum(len(m.data) > 0 for _, _, m in make_reader(f).iter_messages())
 
 
-def ours_read(path: Path, validate_crcs: bool = True) -> int:
-    return sum(fr.status == "ok" for fr in open_log(path, validate_crcs).iter_frames("/cam"))
+def ours_read(path: Path, validate_crcs: bool = True, consume=None) -> int:
+    n = 0
+    for fr in open_log(path, validate_crcs).iter_frames("/cam"):
+        n += fr.status == "ok"
+        if consume:
+            consume(fr.image)
+    return n
 
 
 def ours_read_raw(path: Path) -> int:
@@ -152,15 +164,19 @@ def main() -> None:
             cases = {"bare iteration": (bare_iter, log), "bare iteration + decode": (bare_read, log, enc),
                      "uvs reader (iter_frames)": (ours_read, log),
                      "uvs reader, chunk CRC check off": (ours_read, log, False),
-                     "uvs reader, decode=False (pipeline mode)": (ours_read_raw, log)}
+                     "uvs reader, decode=False (pipeline mode)": (ours_read_raw, log),
+                     "bare iteration + decode + consumer": (bare_read, log, enc, work),
+                     "uvs reader + consumer": (ours_read, log, True, work)}
             times = {k: [] for k in cases}
             for _ in range(args.repeat):
                 for k, (fn, *a) in cases.items():
                     times[k].append(timed(fn, *a))
             med = {k: statistics.median(v) for k, v in times.items()}
             for k in cases:
+                ref = ("bare iteration + decode + consumer" if "consumer" in k
+                       else "bare iteration" if "decode=False" in k else "bare iteration + decode")
                 rows.append(("read", enc, k, med[k], nbytes / med[k] / 1e6, args.frames / med[k],
-                             med[k] / med["bare iteration + decode"]))
+                             med[k] / med[ref]))
             if enc == "mono8":
                 for comp in ("zstd", "lz4"):
                     wc = {"bare mcap writer (copy)": (bare_write, log, tmp / "b.mcap", comp),
@@ -178,7 +194,9 @@ def main() -> None:
         "",
         f"{args.frames} frames of {w}x{h} per log (ros2 cdr, zstd chunks), median of {args.repeat} interleaved runs,",
         "`python bench/bench_logs.py` on this machine (shared, 2 cores). MB/s counts serialized image message bytes.",
-        "Read ratio: against bare iteration + decode; write ratio: against the bare mcap writer copying the same input.",
+        "Read ratio: against bare iteration + decode (decode=False row: against bare iteration; \"+ consumer\" rows: against bare + decode + the same consumer, a",
+        "GaussianBlur sigma 4 per frame standing in for detection); write ratio: against the bare mcap writer copying",
+        "the same input (the uvs writer also serializes one /uvs/cmd, /uvs/state and /uvs/annotations per frame).",
         "",
         "| op | encoding | case | median s | MB/s | frames/s | ratio |",
         "|---|---|---|---:|---:|---:|---:|",
