@@ -101,9 +101,10 @@ def quaternion_from_rotation(R: np.ndarray) -> tuple[float, np.ndarray]:
 def measurable_quaternion(rbar: np.ndarray) -> tuple[float, np.ndarray]:
     """(q̄0, q̄_v) of R̄, (21)–(22), with the sign rule of SPEC §2 so that q̄_v = γ A q_v, γ > 0 (23).
 
-    q̄0 = ½√(1 + tr R̄) and q̄_v = ½ ū √(3 - tr R̄), with tr R̄ clamped to [-1, 3] (see below for
-    how 3 - tr R̄ is evaluated). R̄ is not orthogonal, so no rotation-to-quaternion routine applies: ū is the unit null
-    vector of R̄ - I (smallest right singular vector, see smallest_right_singular_vector), and its sign is fixed by
+    q̄0 = ½√(1 + tr R̄) and q̄_v = ½ ū √(3 - tr R̄), tr R̄ clamped to [-1, 3]; for |q̄_v| the
+    factor 3 - tr R̄ is evaluated as E2(R̄ - I) (see the comment in the body).
+    R̄ is not orthogonal, so no rotation-to-quaternion routine applies: ū is the unit null
+    vector of R̄ - I (its smallest right singular vector), and its sign is fixed by
     det[ū, x, (R̄ - R̄⁻¹) x] < 0 with x the basis vector least aligned with ū, because
     R̄ - R̄⁻¹ = -4 q0 A q_v^× A⁻¹ makes det[A q_v, x, (R̄ - R̄⁻¹)x] = -4 q0 det(A)|q_v × A⁻¹x|² < 0.
     """
@@ -112,11 +113,13 @@ def measurable_quaternion(rbar: np.ndarray) -> tuple[float, np.ndarray]:
     # 3 - tr R̄ evaluated as E2(R̄ - I), the sum of the principal 2x2 minors of R̄ - I: for any R̄
     # similar to a rotation the two are equal (the eigenvalues of R̄ - I are 0, e^{±iθ} - 1), but
     # E2 is a product of O(θ) entries, free of the cancellation that limits 3 - tr R̄ to ~1e-8 in
-    # |q̄_v| near the goal. Clamping E2 to [0, 4] is the SPEC's clamping of tr R̄ to [-1, 3].
+    # |q̄_v| near the goal (it would leave a ~1e-8 rad dither in the closed loop). Clamping E2 to
+    # [0, 4] mirrors the SPEC's clamping of tr R̄ to [-1, 3].
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M.tolist()
     s = m00 * m11 - m01 * m10 + m00 * m22 - m02 * m20 + m11 * m22 - m12 * m21
     s = min(max(s, 0.0), 4.0)
-    q0 = 0.5 * np.sqrt(4.0 - s)
+    tr = min(max(m00 + m11 + m22 + 3.0, -1.0), 3.0)
+    q0 = 0.5 * np.sqrt(1.0 + tr)  # (21)
     u = smallest_right_singular_vector(M)
     ul = u.tolist()
     a0, a1, a2 = abs(ul[0]), abs(ul[1]), abs(ul[2])
