@@ -1,0 +1,60 @@
+"""A recording cut by a crash, through the real `uvs replay` pipeline: the run goes on over the
+messages before the cut and says how many it recovered (SPEC §6)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from test_logs_writer import SPEC_CHECK
+
+from uvs_cli.logs.reader import open_log
+
+pipeline = pytest.importorskip("uvs_cli.pipeline")
+simulator = pytest.importorskip("uvs_cli.sim.simulator")
+from uvs_cli.config import load_config  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+APPROACH = ROOT / "fixtures" / "configs" / "approach.yaml"
+
+
+def rechunk(src: Path, dst: Path, chunk_size: int = 100_000) -> None:
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        w = Writer(g, chunk_size=chunk_size)
+        w.start(r.get_header().profile, "tests")
+        ids: dict = {}
+        for sch, ch, m in r.iter_messages(log_time_order=False):
+            if ch.id not in ids:
+                sid = w.register_schema(sch.name, sch.encoding, sch.data) if sch else 0
+                ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
+            w.add_message(ids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+
+
+def test_replay_of_a_cut_recording(tmp_path):
+    doc = yaml.safe_load(APPROACH.read_text())
+    doc["target"] = str((APPROACH.parent / doc["target"]).resolve())
+    doc["simulation"].update(rate=5, duration=2)
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(cfg_path)
+    log = tmp_path / "sim.mcap"
+    simulator.simulate(cfg, tmp_path / "sim_big_chunks.mcap", seed=1)
+    rechunk(tmp_path / "sim_big_chunks.mcap", log)  # a recorder's small chunks, so a cut keeps some
+    blob = log.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(blob[: int(len(blob) * 0.6)])
+    reader = open_log(cut)
+    topic = reader.choose_topic(cfg.topic)
+    n_cut = sum(1 for _ in reader.iter_frames(topic, decode=False))
+    n_full = sum(1 for _ in open_log(log).iter_frames(topic, decode=False))
+    assert 0 < n_cut < n_full
+    summary = pipeline.replay(pipeline.ReplayOptions(log=cut, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert summary.frames == n_cut
+    assert any("truncated" in w and "messages" in w for w in summary.warnings)
+    res = subprocess.run([sys.executable, SPEC_CHECK, str(summary.out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout
