@@ -59,3 +59,23 @@ def test_regressor_table_symbolically():
     # and each Y_i entry is a distinct monomial (the table does not hide a duplicated column)
     for Y in (Y1, Y2, Y3):
         assert len(set(sp.srepr(sp.expand(y)) for y in Y)) == len(Y)
+
+
+def test_equation_28_from_first_principles():
+    """(28) itself, derived from e = [u - u*, v - v*, -ln(z*/z)] and Ẋ = -v_c - ω_c × X (SPEC §1)."""
+    a11, a22, zs = sp.symbols("a11 a22 z_star", positive=True)
+    a12, a13, a23 = sp.symbols("a12 a13 a23", real=True)
+    x, y = sp.symbols("x y", real=True)
+    z = sp.symbols("z", positive=True)
+    w = sp.Matrix(sp.symbols("w1 w2 w3", real=True))
+    vc = sp.Matrix(sp.symbols("vc1 vc2 vc3", real=True))
+    A = sp.Matrix([[a11, a12, a13], [0, a22, a23], [0, 0, 1]])
+    X = sp.Matrix([x, y, z])
+    p = A * X / z
+    e = sp.Matrix([p[0], p[1], sp.log(z)])  # constants u*, v*, -ln z* drop out of ė
+    Xdot = -vc - w.cross(X)
+    edot = e.jacobian(X) * Xdot
+    u, v, alpha = p[0], p[1], zs / z
+    Ae = sp.Matrix([[a11, a12, a13 - u], [0, a22, a23 - v], [0, 0, 1]])
+    rhs = -alpha * Ae * vc + zs * Ae * (A.inv() * sp.Matrix([u, v, 1])).cross(w)
+    assert sp.simplify(zs * edot - rhs) == sp.zeros(3, 1)
