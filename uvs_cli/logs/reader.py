@@ -323,9 +323,10 @@ class _Bag2SqliteSource:
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
         info = {}
         for c in conns:
-            text = c.msgdef.data if c.msgdef.format.name == "MSG" else ""
+            fmt = c.msgdef.format.name
+            text = c.msgdef.data if fmt in ("MSG", "IDL") else ""
             if text:
-                schema = (c.msgtype, "ros2msg", text.encode())
+                schema = (c.msgtype, "ros2msg" if fmt == "MSG" else "ros2idl", text.encode())
             else:  # old bags store no definitions: the stock one is what was recorded
                 try:
                     schema = schema_record(c.msgtype, "ros2")
