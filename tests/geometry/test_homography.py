@@ -55,3 +55,14 @@ def test_conditioning_ignores_points_at_infinity_and_far_points():
     np.testing.assert_allclose(T @ [1, 1, 1], [0, 0, 1], atol=1e-12)  # median centre
     np.testing.assert_array_equal(conditioning(np.array([[1, 0, 0], [0, 1, 0.0]])), np.eye(3))
     np.testing.assert_allclose(np.linalg.norm(normalize_h(x), axis=1), 1.0)
+
+
+def test_four_points_with_three_collinear_fall_back_to_least_squares():
+    rng = np.random.default_rng(4)
+    H_true = np.eye(3) + 0.2 * rng.normal(size=(3, 3))
+    src = np.array([[0, 0, 1], [1, 1, 1], [2, 2, 1], [0, 3, 1.0]])  # first three collinear
+    dst = src @ H_true.T
+    H = dlt(src, dst)
+    # not unique, but whatever comes back satisfies dst_i × H src_i = 0 and is not zero
+    res = np.cross(normalize_h(dst), normalize_h(src @ H.T))
+    assert np.abs(res).max() < 1e-9 and abs(np.linalg.norm(H) - 1) < 1e-12
