@@ -1,0 +1,500 @@
+"""`uvs replay LOG -c CONFIG`: detect → reconstruct → control over every frame of a log (SPEC §6–7).
+
+Structure (why): detection is independent per frame and is the expensive part, so image decoding
+and ChArUco detection run in a pool of worker processes; the tracker (LK fill-in needs the
+previous frame), the reconstruction and the controller (φ̂ integrates (41) over time) are
+sequential and run in the main process, consuming worker results strictly in frame order.
+At most ``window`` frames are in flight, so memory is bounded by the window, not the log.
+Every input message is copied byte for byte into OUT as it is read; the derived channels
+(/uvs/cmd, /uvs/state, /uvs/annotations) follow each frame once its result is in. OUT is written
+through a temporary file renamed at the very end (logs.OutputWriter), so an interrupted run —
+including Ctrl-C, which terminates the workers — leaves no OUT.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+import os
+import signal
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from uvs_cli import __version__
+from uvs_cli.control.controller import ControlOutput, Controller, Measurement
+from uvs_cli.errors import UvsError
+from uvs_cli.logs.messages import ServoState
+from uvs_cli.logs.reader import RawMessage, frame_of, open_log
+from uvs_cli.logs.writer import OutputWriter
+from uvs_cli.vision.detect import detect_corners
+from uvs_cli.vision.estimators import filter_for, measure
+from uvs_cli.vision.target import load_target
+try:
+    from uvs_cli.vision.track import Tracker
+except ImportError:  # TEMPORARY until vision.track lands
+    class Tracker:  # type: ignore[no-redef]
+        def __init__(self, target, max_track_frames=10): pass
+        def update(self, gray, corners): return corners
+
+__all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
+
+
+@dataclass
+class ReplayOptions:
+    log: Path
+    config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
+    out: Path | None = None  # default <stem>.uvs.mcap beside log
+    jobs: int | None = None  # default os.cpu_count()
+    compression: str = "zstd"  # or "lz4"
+    estimator: str | None = None  # overrides config.estimator
+
+
+@dataclass
+class ReplaySummary:
+    out: Path
+    frames: int
+    valid: int
+    invalid_by_status: dict[str, int]
+    time_to_convergence: float | None
+    final_e_norm: float | None
+    final_qv_norm: float | None
+    seconds: float
+    fps: float
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+
+# ---------------------------------------------------------------- output path rules (SPEC §6–7)
+
+def default_out_path(log: Path) -> Path:
+    """`<LOG stem>.uvs.mcap` beside LOG; a ROS 2 bag directory gets it beside the directory."""
+    log = Path(log)
+    if log.is_dir():
+        return log.parent / f"{log.name}.uvs.mcap"
+    return log.with_name(f"{log.stem}.uvs.mcap")
+
+
+def _check_out_path(log: Path, out: Path) -> None:
+    log_r, out_r = Path(log).resolve(), Path(out).resolve()
+    if out_r == log_r:
+        raise UvsError(f"{out}: OUT may not be the input log (the input is never modified)")
+    if log_r.is_dir() and log_r in out_r.parents:
+        raise UvsError(f"{out}: OUT may not be inside the input ROS 2 bag directory {log}")
+    if out_r.is_dir():
+        raise UvsError(f"{out}: OUT is a directory")
+
+
+# ---------------------------------------------------------------- worker side
+
+_WORKER_TARGET = None
+
+
+def _worker_init(target_path: str) -> None:
+    """Each worker loads the target once; Ctrl-C is the main process's business alone."""
+    global _WORKER_TARGET
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import cv2
+    cv2.setNumThreads(1)  # one process per core already; OpenCV threads would oversubscribe
+    _WORKER_TARGET = load_target(Path(target_path))
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
+    import cv2
+    img = image
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1.0, float(np.iinfo(img.dtype).max)
+                                                       if img.dtype.kind in "ui" else 1.0))
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+    if img.ndim == 3:
+        return np.ascontiguousarray(img[:, :, 0])
+    return img
+
+
+@dataclass
+class _Detected:
+    """What a worker sends back for one frame (picklable; small but for the grey image)."""
+    stamp_ns: int            # header stamp (log time where there is no header)
+    frame_id: str
+    gray: np.ndarray | None
+    corners: Any             # vision FrameCorners
+    status: str
+    reason: str
+
+
+def _safe_decode_detect(raw: RawMessage) -> _Detected:
+    """Header, pixels and corners of one image message (runs in a worker).
+
+    A frame OpenCV chokes on is a bad image of the log, not a crash of the run."""
+    import cv2
+    fr = frame_of(raw, decode=True)
+    if fr.image is None:
+        return _Detected(fr.stamp_ns, fr.frame_id, None, None, fr.status or "bad_image", fr.reason)
+    try:
+        gray = to_gray(fr.image)
+        return _Detected(fr.stamp_ns, fr.frame_id, gray, detect_corners(_WORKER_TARGET, gray), "ok", "")
+    except cv2.error as ex:
+        reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+        return _Detected(fr.stamp_ns, fr.frame_id, None, None, "bad_image", reason)
+
+
+# ---------------------------------------------------------------- annotations (foxglove)
+
+_GREEN = {"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0}
+_CYAN = {"r": 0.0, "g": 0.8, "b": 1.0, "a": 1.0}
+_ORANGE = {"r": 1.0, "g": 0.55, "b": 0.0, "a": 0.9}
+_RED = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
+_CLEAR = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
+_BLACK = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.6}
+_LINE_LOOP, _LINE_LIST = 2, 4  # foxglove.PointsAnnotationType
+
+
+def clip_line(line: np.ndarray, width: int, height: int) -> list[tuple[float, float]] | None:
+    """The segment of the homogeneous image line a·u + b·v + c = 0 inside [0,w]×[0,h], or None."""
+    a, b, c = (float(x) for x in line)
+    pts: list[tuple[float, float]] = []
+    if abs(b) > 1e-12:
+        for u in (0.0, float(width)):
+            v = -(a * u + c) / b
+            if 0.0 <= v <= height:
+                pts.append((u, v))
+    if abs(a) > 1e-12:
+        for v in (0.0, float(height)):
+            u = -(b * v + c) / a
+            if 0.0 <= u <= width:
+                pts.append((u, v))
+    uniq: list[tuple[float, float]] = []
+    for p in pts:
+        if all(abs(p[0] - q[0]) + abs(p[1] - q[1]) > 1e-6 for q in uniq):
+            uniq.append(p)
+    return uniq[:2] if len(uniq) >= 2 else None
+
+
+def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: str,
+                e_norm: float | None) -> dict:
+    """foxglove.ImageAnnotations (json) of one frame: O_1..O_4 (green), their desired positions
+    (cyan) joined by the pixel error, the coplanar quadrilateral, the fitted family lines
+    (orange) and a status text; stamped like the image so Foxglove overlays it on that frame."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    ts = {"sec": sec, "nsec": nsec}
+
+    def pt(p: Any) -> dict:
+        return {"x": float(p[0]), "y": float(p[1])}
+
+    def circle(p: Any, color: dict, d: float) -> dict:
+        return {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
+                "fill_color": _CLEAR, "outline_color": color}
+
+    def poly(kind: int, points: list, color: dict, thickness: float) -> dict:
+        return {"timestamp": ts, "type": kind, "points": [pt(p) for p in points],
+                "outline_color": color, "outline_colors": [], "fill_color": _CLEAR,
+                "thickness": thickness}
+
+    circles: list[dict] = []
+    polys: list[dict] = []
+    cur = getattr(vr, "points", None) if vr is not None else None
+    des = getattr(vr, "points_des", None) if vr is not None else None
+    if des is not None:
+        circles += [circle(p, _CYAN, 10.0) for p in np.asarray(des)]
+        polys.append(poly(_LINE_LOOP, list(np.asarray(des)), _CYAN, 1.0))
+    if cur is not None:
+        circles += [circle(p, _GREEN, 12.0) for p in np.asarray(cur)]
+        polys.append(poly(_LINE_LOOP, list(np.asarray(cur)), _GREEN, 2.0))
+        if des is not None:
+            seg = [q for pair in zip(np.asarray(cur), np.asarray(des)) for q in pair]
+            polys.append(poly(_LINE_LIST, seg, _RED, 1.5))
+    if vr is not None and size is not None:
+        segs: list = []
+        for line in getattr(vr, "lines", None) or []:
+            s = clip_line(np.asarray(line, float), *size)
+            if s:
+                segs += s
+        if segs:
+            polys.append(poly(_LINE_LIST, segs, _ORANGE, 1.0))
+    text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
+    texts = [{"timestamp": ts, "position": {"x": 8.0, "y": 20.0}, "text": text, "font_size": 16.0,
+              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK}]
+    return {"circles": circles, "points": polys, "texts": texts}
+
+
+# ---------------------------------------------------------------- summary helpers
+
+def convergence_time(t: np.ndarray, valid: np.ndarray, e_norm: np.ndarray, qv_norm: np.ndarray,
+                     e_tol: float, qv_tol: float) -> float | None:
+    """First time (s since the first frame) from which every valid frame has ‖e‖ ≤ e_tol and
+    ‖q̄_v‖ ≤ qv_tol up to the end of the log; None when the run does not end converged.
+
+    Invalid frames neither break nor make convergence: they carry no measurement.
+    """
+    ok = valid & (e_norm <= e_tol) & (qv_norm <= qv_tol)
+    bad = valid & ~ok
+    if not ok.any():
+        return None
+    last_bad = int(np.flatnonzero(bad)[-1]) if bad.any() else -1
+    after = np.flatnonzero(ok[last_bad + 1:])
+    if after.size == 0:
+        return None
+    k = last_bad + 1 + int(after[0])
+    return float(t[k] - t[0])
+
+
+@dataclass
+class _Trace:
+    """Per-frame scalars kept for the summary (a few floats a frame: bounded enough)."""
+    t: list[float] = field(default_factory=list)
+    valid: list[bool] = field(default_factory=list)
+    e_norm: list[float] = field(default_factory=list)
+    qv_norm: list[float] = field(default_factory=list)
+    status: dict[str, int] = field(default_factory=dict)
+    gaps: int = 0
+
+    def add(self, t: float, out: ControlOutput) -> None:
+        self.t.append(t)
+        self.valid.append(bool(out.valid))
+        self.e_norm.append(float(np.linalg.norm(out.e)) if out.valid else np.nan)
+        self.qv_norm.append(float(np.linalg.norm(out.qv)) if out.valid else np.nan)
+        if not out.valid:
+            self.status[out.status] = self.status.get(out.status, 0) + 1
+        elif out.status == "gap":
+            self.gaps += 1
+
+
+def servo_state(stamp_ns: int, frame_id: str, out: ControlOutput, vr: Any, n_families: int) -> ServoState:
+    """SPEC §7 ServoState of one frame; invalid frames keep zeros but φ̂ (unchanged) and,
+    when vision got that far, the vanishing points (they say why R̄ failed)."""
+    vp = getattr(vr, "vanishing_points", None) if vr is not None else None
+    vp = np.zeros(3 * n_families) if vp is None else np.asarray(vp, float).reshape(-1)
+    st = ServoState(stamp_ns=stamp_ns, frame_id=frame_id, valid=bool(out.valid), status=out.status,
+                    vanishing_points=vp, phi1=np.asarray(out.phi1, float),
+                    phi2=np.asarray(out.phi2, float), phi3=np.asarray(out.phi3, float))
+    if out.valid:
+        st.e = np.asarray(out.e, float)
+        st.q0 = float(out.q0)
+        st.qv = np.asarray(out.qv, float)
+        st.rbar = np.asarray(out.rbar, float).reshape(9)
+        st.alpha = np.asarray(out.alpha, float)
+        st.points = np.asarray(out.points, float).reshape(8)
+    return st
+
+
+# ---------------------------------------------------------------- desired image (SPEC §5)
+
+def _find_raw(reader: Any, topic: str, kind: str, seconds: float | None) -> RawMessage | None:
+    """The raw message holding the desired image: first / last on ``topic``, or the first at or
+    after ``seconds`` of log time from the log start. One read pass at most, nothing decoded."""
+    start: int | None = None
+    last = None
+    for raw in reader.iter_raw():
+        if start is None:
+            start = int(raw.log_time)
+        if raw.topic != topic:
+            continue
+        if kind == "first":
+            return raw
+        if kind == "time" and raw.log_time - start >= round(seconds * 1e9):
+            return raw
+        last = raw
+    return last if kind == "last" else None
+
+
+def _desired_gray(reader: Any, topic: str, spec: Any, pool: Any, log: Path) -> tuple[np.ndarray, Any, str]:
+    """(grey image, FrameCorners, description) of the desired image; decode/detect run in the
+    pool so they see exactly what the frames see."""
+    kind = spec.kind
+    if kind == "image":
+        import cv2
+        path = Path(spec.path)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise UvsError(f"{path}: desired image cannot be read as an image")
+        gray = to_gray(img)
+        return gray, pool.submit(_detect_only, gray).result(), str(path)
+    if kind == "topic":
+        raw = _find_raw(reader, spec.topic, "first", None)
+        what = f"first message of {spec.topic}"
+        if raw is None:
+            raise UvsError(f"{log}: desired: topic {spec.topic} has no messages in this log")
+    else:
+        raw = _find_raw(reader, topic, kind, spec.seconds)
+        what = {"first": "first frame", "last": "last frame"}.get(kind, f"frame at {spec.seconds} s")
+        what = f"{what} of {topic}"
+        if raw is None:
+            raise UvsError(f"{log}: desired: no {what} (the log is shorter)")
+    det = pool.submit(_safe_decode_detect, raw).result()
+    if det.gray is None:
+        raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
+    return det.gray, det.corners, what
+
+
+def _detect_only(gray: np.ndarray) -> Any:
+    return detect_corners(_WORKER_TARGET, gray)
+
+
+# ---------------------------------------------------------------- the replay
+
+def _mp_context():
+    """forkserver: workers fork from a clean server that imported us once, never from a parent
+    whose OpenCV thread pool or writer threads a plain fork would copy in a broken state.
+    (As with any non-fork start method, a script calling replay() needs the
+    ``if __name__ == "__main__":`` guard.)"""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["uvs_cli.pipeline"])
+    return ctx
+
+
+@contextmanager
+def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
+    """A process pool that is torn down at once on any exception (Ctrl-C included): queued work
+    is cancelled and the workers are terminated rather than waited for. A worker that dies
+    (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
+                               initializer=_worker_init, initargs=(str(target_path),))
+    try:
+        yield pool
+    except BaseException:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=2.0)
+        raise
+    else:
+        pool.shutdown(wait=True)
+
+
+def _frame_count(reader: Any, topic: str) -> int | None:
+    try:
+        for info in reader.topics():
+            if info.topic == topic:
+                n = getattr(info, "count", None)
+                return int(n) if n else None
+    except Exception:  # noqa: BLE001 - the count only feeds the progress bar
+        return None
+    return None
+
+
+class _Servo:
+    """The sequential half: tracker → measure → controller → derived channels, in frame order."""
+
+    def __init__(self, cfg: Any, target: Any, des_corners: Any, estimator: str,
+                 writer: OutputWriter, metadata: dict) -> None:
+        self.target, self.des, self.estimator = target, des_corners, estimator
+        self.tracker = Tracker(target, max_track_frames=cfg.max_track_frames)
+        self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
+        self.ctrl = Controller(cfg.controller_config())
+        self.writer, self.metadata = writer, metadata
+        self.n_families = len(target.families)
+        self.trace = _Trace()
+
+    def frame(self, log_time_ns: int, det: _Detected) -> None:
+        stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
+        t = stamp_ns * 1e-9
+        vr = None
+        if det.gray is None:
+            out = self.ctrl.step(None, t, det.status)
+        else:
+            corners = self.tracker.update(det.gray, det.corners)
+            vr = measure(self.target, corners, self.des, estimator=self.estimator)
+            if self.rbar_filter is not None:
+                vr = self.rbar_filter.update(vr, t)
+            if vr.status == "ok":
+                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
+                                                 points_des=vr.points_des), t, "ok")
+            else:
+                out = self.ctrl.step(None, t, vr.status)
+        self.trace.add(t, out)
+        w = self.writer
+        w.write_cmd(stamp_ns, log_time_ns, det.frame_id, out.v, out.omega)
+        w.write_state(stamp_ns, log_time_ns, det.frame_id,
+                      servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
+        size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
+        e_norm = float(np.linalg.norm(out.e)) if out.valid else None
+        w.write_annotations(stamp_ns, log_time_ns, annotations(stamp_ns, vr, size, out.status, e_norm))
+
+
+def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] | None = None) -> ReplaySummary:
+    """Run the servo loop over every frame of ``opts.log`` and write OUT (SPEC §6–7).
+
+    Raises UvsError on bad input (exit 2). KeyboardInterrupt propagates after the workers are
+    terminated and the temporary output is deleted.
+    """
+    t_start = time.perf_counter()
+    cfg = opts.config
+    log = Path(opts.log)
+    out = Path(opts.out) if opts.out is not None else default_out_path(log)
+    _check_out_path(log, out)
+    estimator = opts.estimator or cfg.estimator
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
+    total = _frame_count(reader, topic)
+    target = cfg.load_target()
+    jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
+    window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
+    with _worker_pool(jobs, cfg.target) as pool:
+        _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, pool, log)
+        try:
+            check = measure(target, des_corners, des_corners, estimator=estimator)
+        except ValueError as ex:  # an unknown estimator name
+            raise UvsError(f"{cfg.path}: estimator: {ex}") from None
+        if check.status != "ok":
+            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: the target is not "
+                           f"fully visible there")
+        metadata = {"estimator": estimator, "config_sha256": cfg.sha256,
+                    "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
+                    "desired": des_what, "topic": topic}
+        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as writer:
+            servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
+            pending: deque = deque()
+            done = 0
+
+            def finish_one() -> None:
+                nonlocal done
+                log_time_ns, res = pending.popleft()
+                servo.frame(log_time_ns, res.result())
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total)
+
+            for raw in reader.iter_raw():
+                writer.copy(raw)
+                if raw.topic == topic:
+                    pending.append((int(raw.log_time), pool.submit(_safe_decode_detect, raw)))
+                    if len(pending) >= window:
+                        finish_one()
+            while pending:
+                finish_one()
+    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings))
+
+
+def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str]) -> ReplaySummary:
+    t = np.asarray(tr.t, float)
+    valid = np.asarray(tr.valid, bool)
+    e_n, q_n = np.asarray(tr.e_norm, float), np.asarray(tr.qv_norm, float)
+    conv = cfg.convergence
+    ttc = convergence_time(t, valid, e_n, q_n, conv.e, conv.qv) if t.size else None
+    last = np.flatnonzero(valid)
+    if tr.gaps:
+        warnings.append(f"{tr.gaps} frame(s) after a gap > max_gap: φ̂ update skipped there")
+    if t.size and not last.size:
+        warnings.append("no frame gave a valid measurement")
+    return ReplaySummary(
+        out=out, frames=int(t.size), valid=int(valid.sum()), invalid_by_status=dict(tr.status),
+        time_to_convergence=ttc,
+        final_e_norm=float(e_n[last[-1]]) if last.size else None,
+        final_qv_norm=float(q_n[last[-1]]) if last.size else None,
+        seconds=seconds, fps=(t.size / seconds) if seconds > 0 else 0.0, warnings=warnings)
