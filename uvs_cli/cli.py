@@ -221,7 +221,7 @@ def replay(
     opts = ReplayOptions(
         log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator
     )
-    if sys.stdout.isatty() and sys.stderr.isatty():
+    if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
     else:
         summary = run_replay(opts)
@@ -238,7 +238,7 @@ def _replay_with_progress(run_replay: Callable[..., Any], opts: Any) -> Any:
 
     with Progress(
         TextColumn("replay"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=_console(stderr=True), transient=True,
+        console=_console(), transient=True,
     ) as progress:  # fmt: skip
         task = progress.add_task("replay", total=None)
 
