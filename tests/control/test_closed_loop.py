@@ -92,6 +92,7 @@ def test_theorem_1_twenty_random_cameras_and_starts():
         assert errs[2] < 1e-5 and errs[3] < 1e-5, f"case {case}: rot={errs[2]:.2e} rad trans={errs[3]:.2e} m"
         # the adaptation ran: φ̂ moved away from its zero start
         assert np.abs(out.phi3).sum() > 0
+    print(f"worst of 20: |q̄v| {worst[0]:.1e}, |e| {worst[1]:.1e} px, rotation {worst[2]:.1e} rad, translation {worst[3]:.1e} m")
     assert all(c.ok for c in check_gains(preconditioned_bounds(BOUNDS, T), config.gains))
 
 
