@@ -92,3 +92,42 @@ def test_bad_log_is_exit_2(tiny):
         r = runner.invoke(app, args)
         assert r.exit_code == 2, (args, r.output)
         assert r.stderr.startswith("uvs: ") and str(junk.name) in r.stderr and r.stderr.count("\n") == 1
+
+
+def _uvs_exe() -> str:
+    import shutil
+    import sys
+
+    here = Path(sys.executable).parent / "uvs"
+    return str(here) if here.exists() else str(shutil.which("uvs"))
+
+
+def test_progress_bar_only_on_a_terminal(tiny):
+    import os
+    import pty
+    import subprocess
+
+    args = [_uvs_exe(), "replay", str(tiny["log"]), "-c", str(tiny["cfg"]), "--jobs", "1"]
+    piped = subprocess.run([*args, "-o", str(tiny["dir"] / "piped.uvs.mcap")],
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert piped.returncode == 0, piped.stderr
+    assert "━" not in piped.stdout and "6/6" not in piped.stdout
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen([*args, "-o", str(tiny["dir"] / "tty.uvs.mcap")], stdout=slave,
+                         stderr=subprocess.PIPE, env={**os.environ, "COLUMNS": "120"})  # fmt: skip
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert p.wait(timeout=300) == 0, p.stderr.read()
+    screen = b"".join(chunks).decode("utf-8", "replace")
+    assert "━" in screen and "/6" in screen  # the bar and its done/total counter
+    assert "final_e_norm" in screen  # then the summary
