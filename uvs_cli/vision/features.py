@@ -118,12 +118,19 @@ def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:
     return H[:, :2] @ spec.axis_direction(axis)
 
 
-def vp_conditioning(vps: np.ndarray, T: np.ndarray, boards: list[int]) -> float:
-    """Smallest |det| of three vanishing points not all of one board, after conditioning by the
-    image similarity T and unit normalisation: 0 when three are collinear, invariant to the
-    image's scale and translation (T comes from the corners themselves), at most 1. Directions
-    of one board always share its vanishing line, so those triples are left out."""
+def vp_conditioning(vps: np.ndarray, T: np.ndarray, boards: list[int] | None = None) -> float:
+    """How far the vanishing points are from degenerate for the DLT (11)–(16), in [0, 1].
+
+    Points are conditioned by the image similarity T (from the corners themselves, so the score
+    is invariant to the image's scale and translation) and unit-normalised; |det| of three of
+    them is 0 when they are collinear. Score: the best 4-point subset's smallest triple |det|
+    (for exactly four points, the smallest of the four triples). Directions of one board share
+    its vanishing line, so such triples count as collinear (they are, up to noise). ``boards``
+    is accepted for compatibility and not needed.
+    """
     v = normalize_h(np.asarray(vps, float) @ T.T)
-    dets = [abs(float(np.linalg.det(v[list(tri)]))) for tri in combinations(range(len(v)), 3)
-            if len({boards[t] for t in tri}) > 1]
-    return min(dets) if dets else 0.0
+    if len(v) < 4:
+        return 0.0
+    det = {tri: abs(float(np.linalg.det(v[list(tri)]))) for tri in combinations(range(len(v)), 3)}
+    return max(min(det[tri] for tri in combinations(quad, 3))
+               for quad in combinations(range(len(v)), 4))
