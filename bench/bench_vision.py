@@ -264,6 +264,18 @@ def report(r: dict, args) -> str:
                   f"{1e3 * np.median(tr['t_trk']):.2f} ms (median), tracking on frames that carry "
                   f"corners {1e3 * np.median([t for t, c in zip(tr['t_trk'], tr['n_carried']) if c] or [0]):.2f} ms; "
                   f"up to {max(tr['n_carried'])} corners carried", ""]
+    lines += [
+        "Notes:",
+        "- (c) and (a) differ only in how lines and their common point are fitted (OLS y = mx + c "
+        "and an inhomogeneous intersection vs conditioned total least squares and the smallest "
+        "singular vector); both then use the DLT (11)–(16).",
+        "- (d)/(e) estimate each image's pose against the rig's 3-D model (all corners of both "
+        "boards, SQPnP then LM) and compose R = R_cur R_des^T; they need A and the rig geometry, "
+        "which the servo does not have.",
+        "- The α-β filter (RbarFilter, causal) is not used by `best`: on this converging motion "
+        "its lag costs about what its smoothing gains.",
+        "- Renders are 4× supersampled; the detector's own error on clean renders is ~0.04 px "
+        "(median), so even noise-free frames are not exact.", ""]
     return "\n".join(lines)
 
 
