@@ -82,7 +82,7 @@ def test_rbar_and_alpha_on_renders(target, rig, poses, frames):
         assert np.linalg.det(res.rbar) == pytest.approx(1.0, abs=1e-9)
         err = _angle_deg(np.linalg.inv(A_SKEW) @ res.rbar @ A_SKEW, R)
         assert err < tol_deg, (est, err)
-        assert np.all(np.abs(res.alpha / alpha_true - 1) < 0.02), est
+        assert np.all(np.abs(res.alpha / alpha_true - 1) < 0.01), est   # measured: <= 0.35 %
         gt = project_corners(target, rig, A_SKEW, Rc, tc)[0][ids]
         assert np.abs(res.points - gt).max() < 0.5
 
