@@ -75,6 +75,7 @@ class SimSetup:
     duration: float                   # s
     faults: Faults = field(default_factory=Faults)
     image_format: str = "png"         # compressed images: png (lossless) or jpeg
+    jpeg_quality: int = 90
 
 
 @dataclass
@@ -195,9 +196,9 @@ def _image_msg(gray: np.ndarray, stamp_ns: int) -> dict:
             "is_bigendian": 0, "step": w, "data": np.ascontiguousarray(gray).tobytes()}
 
 
-def _encode(gray: np.ndarray, image_format: str) -> bytes:
+def _encode(gray: np.ndarray, image_format: str, jpeg_quality: int = 90) -> bytes:
     ext, params = (".png", [cv2.IMWRITE_PNG_COMPRESSION, 9]) if image_format == "png" else (
-        ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 90])
+        ".jpg", [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
     ok, buf = cv2.imencode(ext, gray, params)
     if not ok:  # pragma: no cover - OpenCV always encodes a uint8 gray image
         raise RuntimeError("image encoding failed")
@@ -283,7 +284,7 @@ def run_simulation(
     def image_msg(gray: np.ndarray, stamp_ns: int, corrupt: bool = False) -> dict:
         if not compressed:
             return _image_msg(gray, stamp_ns)
-        data = _encode(gray, setup.image_format)
+        data = _encode(gray, setup.image_format, setup.jpeg_quality)
         if corrupt:  # a damaged transfer: garbled header and a truncated body
             data = bytes(b ^ 0x5A for b in data[:64]) + data[64: len(data) // 2]
         return _compressed_msg(data, setup.image_format, stamp_ns)
