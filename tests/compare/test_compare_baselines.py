@@ -112,3 +112,18 @@ def test_image_based_baselines_settle_at_the_image_goal_despite_calibration_erro
         row = run_case(study, Case(0, ci, len(study.calibration_errors) - 1, 0, 0)).row
         assert row["calibration"] == worst.name
         assert row["final_rot_deg"] < 0.5 and row["final_trans_mm"] < 5.0, row
+
+
+def test_paper_measurement_from_exact_corners_is_the_true_rbar_and_alpha(study):
+    # the uncalibrated controller's input, against ground truth: R̄ = A R A⁻¹ (12), α_i = z_i*/z_i
+    from uvs_cli.compare.baselines import _vanishing_points, paper_measurement
+
+    R_d, t_d, R_s, t_s, X, view_des, view = _start_view(study)
+    meas, status = paper_measurement(study.rig, view, view_des, _vanishing_points(study.rig, view_des))
+    assert status == "ok"
+    A = study.A
+    np.testing.assert_allclose(meas.rbar, A @ (R_s @ R_d.T) @ np.linalg.inv(A), atol=1e-8)
+    idx = study.rig.coplanar_index
+    z_des, z_cur = (X @ R_d.T + t_d)[idx, 2], (X @ R_s.T + t_s)[idx, 2]
+    np.testing.assert_allclose(meas.alpha, z_des / z_cur, rtol=1e-9)
+    np.testing.assert_allclose(meas.points, view.corners[idx])

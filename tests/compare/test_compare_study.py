@@ -83,3 +83,23 @@ def test_bad_study_config_is_one_line_naming_file_and_key(tmp_path, old, new, me
 def test_missing_study_file_is_a_uvs_error(tmp_path):
     with pytest.raises(UvsError, match="cannot read"):
         load_study(tmp_path / "nope.yaml")
+
+
+def test_committed_study_is_what_the_code_produces():
+    # docs/study/runs.csv must not go stale: re-run one case per controller and compare its row.
+    # (Tolerance, not equality: the lower layers may move the last digits of a 10 s closed loop.)
+    root = Path(__file__).resolve().parents[2]
+    study = load_study(root / "fixtures" / "compare" / "study.yaml")
+    rows = list(csv.DictReader(open(root / "docs" / "study" / "runs.csv")))
+    assert len(rows) == len(study.controllers) * len(study.calibration_errors) * len(study.starts) * len(study.seeds)
+    from uvs_cli.compare.study import cases, run_case
+
+    ki, si, seed = study.trajectory_case
+    for case in cases(study):
+        if (case.calibration, case.start, case.seed) != (ki, si, seed):
+            continue
+        got, want = run_case(study, case).row, rows[case.index]
+        assert want["controller"] == got["controller"] and int(want["seed"]) == seed
+        assert want["converged"] == got["converged"] and want["left_image"] == got["left_image"]
+        for key in ("final_rot_deg", "final_trans_mm", "max_excursion_px"):
+            assert float(want[key]) == pytest.approx(got[key], rel=0.02, abs=1e-3), (got["controller"], key)
