@@ -39,7 +39,7 @@ app = typer.Typer(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
         "Exit codes: 0 ok, 1 a check failed (diff, --check), 2 bad usage or input, "
-        "3 internal error (a bug: rerun with --debug and report the traceback)."
+        "3 internal error (a bug: rerun with --debug and report the traceback), 130 interrupted."
     ),
     add_completion=False,
     rich_markup_mode=None,  # help texts hold literal brackets ([plot], [default: ...])
