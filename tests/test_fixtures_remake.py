@@ -1,0 +1,74 @@
+"""The committed fixtures/logs/approach.mcap is what tools/make_fixtures.py makes today.
+
+Remakes it into tmp_path and checks: every message the same (images byte for byte, ground truth
+to 1e-9), and the simulator's own derived channels of the remake equal, through diff_outputs,
+a `uvs replay` of the committed file. So the fixture cannot drift from the code that made it,
+and what the simulator did is what a replay of its recording does.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from uvs_cli.config import load_config
+from uvs_cli.diff import diff_outputs
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.pipeline import ReplayOptions, replay
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "fixtures" / "logs" / "approach.mcap"
+
+
+def _make_fixtures():
+    spec = importlib.util.spec_from_file_location("make_fixtures", ROOT / "tools" / "make_fixtures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _messages(path: Path) -> list[tuple[str, str, int, bytes]]:
+    with open(path, "rb") as f:
+        return [(ch.topic, sch.name if sch else "", m.log_time, bytes(m.data))
+                for sch, ch, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+@pytest.mark.slow
+def test_approach_fixture_is_reproducible(tmp_path):
+    remade, full = tmp_path / "approach.mcap", tmp_path / "approach.sim.mcap"
+    _make_fixtures().make_approach(remade, full=full)
+    a, b = _messages(COMMITTED), _messages(remade)
+    assert [(t, s, lt) for t, s, lt, _ in a] == [(t, s, lt) for t, s, lt, _ in b]
+    images = [(x, y) for x, y in zip(a, b) if x[1].endswith("Image")]
+    assert len(images) == 102  # 101 camera frames + the desired image
+    for x, y in images:
+        assert x[3] == y[3], f"{x[0]} at {x[2]}: image bytes differ"
+    for topic in ("/sim/camera_pose", "/sim/intrinsics"):
+        pa, pb = read_derived(COMMITTED)[topic], read_derived(remade)[topic]
+        assert len(pa) == len(pb) > 0
+        for ma, mb in zip(pa, pb):
+            _close(ma, mb, topic)
+    # derived channels: the simulator's own, against a replay of the committed recording
+    cfg = load_config(ROOT / "fixtures" / "configs" / "approach.yaml")
+    out = tmp_path / "committed.uvs.mcap"
+    replay(ReplayOptions(log=COMMITTED, config=cfg, out=out, jobs=2))
+    res = diff_outputs(full, out, rtol=1e-9, atol=1e-12)
+    assert res.equal, res.message
+
+
+def _close(a, b, path):
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple, np.ndarray)) and not isinstance(a, (str, bytes)):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-9, atol=1e-12,
+                                   err_msg=path)
+    elif isinstance(a, float):
+        assert np.isclose(a, b, rtol=1e-9, atol=1e-12), (path, a, b)
+    else:
+        assert a == b, (path, a, b)
