@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import csv
 import math
+import multiprocessing
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Callable
@@ -45,7 +47,9 @@ def run_study(study: Study, jobs: int | None = None,
             if on_progress:
                 on_progress(len(results), len(todo))
         return results
-    with ProcessPoolExecutor(max_workers=jobs, initializer=_limit_threads) as pool:
+    # forkserver: workers do not inherit the parent's OpenCV/BLAS threads mid-flight (fork + threads)
+    ctx = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_limit_threads) as pool:
         for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
             results.append(r)
             if on_progress:
@@ -133,11 +137,20 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = run_study(study, jobs)
+    results = _run_with_progress(study, jobs) if sys.stdout.isatty() else run_study(study, jobs)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)
     (out_dir / "summary.md").write_text(summary_markdown(summary))
     print_summary(summary, study)
     plot_final_error(study, results, out_dir / "final_error.png")
     plot_trajectories(study, results, out_dir / "trajectories.png")
+    print(f"wrote {out_dir / 'runs.csv'} ({len(results)} runs), summary.md, final_error.png, trajectories.png")
     return 0
+
+
+def _run_with_progress(study: Study, jobs: int | None) -> list[RunResult]:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("compare"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as progress:
+        task = progress.add_task("compare", total=None)
+        return run_study(study, jobs, lambda done, total: progress.update(task, completed=done, total=total))
