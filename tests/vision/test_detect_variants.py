@@ -74,3 +74,19 @@ def test_more_families_than_four(tmp_path, rig, poses):
         assert res.status == "ok" and res.vanishing_points.shape == (8, 3)
         M = np.linalg.inv(A_SKEW) @ res.rbar @ A_SKEW @ (Rc @ Rd.T).T
         assert np.degrees(np.arccos(min(1.0, (np.trace(M) - 1) / 2))) < 0.6
+
+
+def test_detection_runs_in_a_spawned_worker(target, rig, poses):
+    """detect_corners is what the pipeline sends to worker processes: target, image and result
+    must cross a process boundary unchanged."""
+    import multiprocessing as mp
+    import pickle
+
+    img = render_rig(target, rig, A_SKEW, *poses[0], (640, 480))
+    local = detect_corners(target, img)
+    assert pickle.loads(pickle.dumps(target)) == target
+    with mp.get_context("spawn").Pool(1) as pool:
+        remote = pool.apply(detect_corners, (target, img))
+    for a, b in zip(local.boards, remote.boards):
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_array_equal(a.xy, b.xy)
