@@ -15,6 +15,7 @@
 | fixtures/logs/faults.mcap             | approach with faults: a gap, a blurred stretch where    |
 |                                       | detection fails and tracking carries, a corrupt frame   |
 
+`gallery` also redraws docs/img/frame_annotated.png and docs/img/report_approach.png.
 Every log replays with fixtures/configs/approach.yaml (faults.mcap with configs/faults.yaml).
 tests/test_fixtures_remake.py remakes approach.mcap and checks it against the committed file, so
 the fixtures never drift from the code that made them. Regenerate the golden outputs afterwards
@@ -158,8 +159,73 @@ def make_ros2(src: Path, out: Path) -> None:
     mcap_to_rosbag2(src, out, storage="sqlite3")
 
 
+def draw_annotations(gray, ann: dict, scale: int = 2):
+    """A foxglove.ImageAnnotations message drawn with OpenCV (what Foxglove's image panel shows)."""
+    import cv2
+    import numpy as np
+
+    img = cv2.resize(cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), None, fx=scale, fy=scale,
+                     interpolation=cv2.INTER_NEAREST)
+
+    def bgr(c: dict) -> tuple[int, int, int]:
+        return int(255 * c["b"]), int(255 * c["g"]), int(255 * c["r"])
+
+    def px(p: dict) -> tuple[int, int]:  # foxglove pixel coordinates: (0, 0) is the top-left corner
+        return int(round(p["x"] * scale)), int(round(p["y"] * scale))
+
+    for pa in ann.get("points", []):
+        pts = [px(p) for p in pa["points"]]
+        col, th = bgr(pa["outline_color"]), max(1, int(round(pa.get("thickness", 1) * scale / 2)))
+        if pa["type"] == 4:  # LINE_LIST
+            for a, b in zip(pts[::2], pts[1::2]):
+                cv2.line(img, a, b, col, th, cv2.LINE_AA)
+        elif pa["type"] in (2, 3):  # LINE_LOOP, LINE_STRIP
+            cv2.polylines(img, [np.array(pts, np.int32)], pa["type"] == 2, col, th, cv2.LINE_AA)
+    for c in ann.get("circles", []):
+        cv2.circle(img, px(c["position"]), int(round(c["diameter"] * scale / 2)), bgr(c["outline_color"]),
+                   max(1, int(round(c.get("thickness", 1) * scale / 2))), cv2.LINE_AA)
+    for t in ann.get("texts", []):
+        org = px(t["position"])
+        (w, h), _ = cv2.getTextSize(t["text"], cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, scale)
+        cv2.rectangle(img, (org[0] - 4, org[1] - h - 6), (org[0] + w + 4, org[1] + 6), (40, 40, 40), -1)
+        cv2.putText(img, t["text"], org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, bgr(t["text_color"]),
+                    scale, cv2.LINE_AA)
+    return img
+
+
+def make_gallery(frame: int = 1) -> None:
+    """docs/img/frame_annotated.png (frame ``frame`` of approach.mcap with its /uvs/annotations)
+    and docs/img/report_approach.png (`uvs report` of the replay of approach.mcap)."""
+    import tempfile
+
+    import cv2
+    import numpy as np
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from uvs_cli.config import load_config
+    from uvs_cli.logs.readback import read_derived
+    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.report import make_report
+
+    img_dir = ROOT / "docs" / "img"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    log = LOGS / "approach.mcap"
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "approach.uvs.mcap"
+        replay(ReplayOptions(log=log, config=load_config(APPROACH_CONFIG), out=out, jobs=2))
+        ann = read_derived(out)["/uvs/annotations"][frame]
+        make_report(out, img_dir / "report_approach.png")
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(log, "rb") as f:
+        msgs = [m for _, _, m in make_reader(f).iter_messages(topics=["/camera/image_raw/compressed"])]
+    data = ts.deserialize_cdr(msgs[frame].data, "sensor_msgs/msg/CompressedImage").data
+    gray = cv2.imdecode(np.frombuffer(bytes(data), np.uint8), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(img_dir / "frame_annotated.png"), draw_annotations(gray, ann, scale=1))
+
+
 def main(argv: list[str] | None = None) -> int:
-    names = ["approach", "ros1", "ros2", "foxglove", "faults"]
+    names = ["approach", "ros1", "ros2", "foxglove", "faults", "gallery"]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("only", nargs="*", help=f"subset to remake: {', '.join(names)}")
     args = ap.parse_args(argv)
@@ -181,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     if "faults" in todo:
         s = make_faults(LOGS / "faults.mcap")
         print(f"faults.mcap: {s.frames} frames, {s.valid} valid")
+    if "gallery" in todo:
+        make_gallery()
     for p in sorted(LOGS.iterdir()):
         size = sum(f.stat().st_size for f in p.rglob("*")) if p.is_dir() else p.stat().st_size
         print(f"{p.relative_to(ROOT)}: {size / 1e6:.2f} MB")
