@@ -194,3 +194,25 @@ def test_bad_format_is_a_config_error(cfg, tmp_path):
     with pytest.raises(UvsError, match="unknown format"):
         run_simulation(setup_from_config(cfg), cfg, tmp_path / "x.mcap", fmt="avi")
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_every_format_holds_the_same_run(cfg, tmp_path):
+    """--format mcap | rosbag1 | rosbag2: the same frames (pixels, stamps), readable by open_log."""
+    from uvs_cli.logs.reader import open_log
+
+    setup = dataclasses.replace(setup_from_config(cfg), duration=0.2)
+    paths = {"mcap": tmp_path / "s.mcap", "rosbag1": tmp_path / "s.bag", "rosbag2": tmp_path / "s_ros2"}
+    for fmt, p in paths.items():
+        run_simulation(setup, cfg, p, fmt=fmt, seed=5, compressed=True)
+    ref = None
+    for fmt, p in paths.items():
+        log = open_log(p)
+        assert log.family == ("ros1" if fmt == "rosbag1" else "ros2")
+        frames = [(f.stamp_ns, f.image) for f in log.iter_frames(cfg.topic)]
+        assert len(frames) == 3 and all(im is not None for _, im in frames)
+        if ref is None:
+            ref = frames
+        else:
+            assert [s for s, _ in frames] == [s for s, _ in ref]
+            for (_, a), (_, b) in zip(frames, ref):
+                np.testing.assert_array_equal(a, b)
