@@ -24,6 +24,7 @@ from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .schemas import full_name, schema_record, short_name
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 
 
@@ -189,7 +190,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                validate_crcs: bool = True) -> Iterator[RawMessage]:
     """Messages of one MCAP in file order, surviving truncation and bad chunks (with warnings).
 
-    Chunks are opened one ahead in a thread; records that order matters for (schemas,
+    Chunks are opened READ_AHEAD ahead in threads; records that order matters for (schemas,
     channels, messages outside chunks) first drain the chunks read before them.
     """
     from collections import deque
@@ -238,7 +239,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                 else:
                     note(r)
 
-    pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-read-ahead")
+    pool = ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="mcap-read-ahead")
     try:
         with open(path, "rb") as f:
             records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
@@ -254,7 +255,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 if isinstance(rec, Chunk):
                     pending.append((rec, pool.submit(_open_chunk, rec, validate_crcs)))
-                    yield from drain(1)
+                    yield from drain(READ_AHEAD)
                 elif isinstance(rec, (Message, Schema, Channel)):
                     yield from drain(0)
                     if isinstance(rec, Message):
