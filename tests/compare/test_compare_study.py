@@ -69,6 +69,10 @@ def _write(tmp_path: Path, old: str, new: str) -> Path:
         ("{eye: [0.72, 0.15, 0.56]", "{eye: [0.1, 0.15, 0.06]", "bad.yaml: starts[0]: some rig corners are behind"),
         ("features: exact", "features: photos", "bad.yaml: features: must be exact or rendered"),
         ("seeds: 2", "seeds: -1", "bad.yaml: seeds: must be a count"),
+        ("lambda_v: 1.0, lambda_w: 1.0}\n  - {name: 2.5d", "lamda_v: 1.0, lambda_w: 1.0}\n  - {name: 2.5d",
+         "bad.yaml: controllers[1].lamda_v: unknown key for a pbvs controller"),
+        ("interaction: mean", "interaction: guess", "bad.yaml: controllers[3].interaction: must be desired"),
+        ("trajectory_case: {calibration: 1", "trajectory_case: {calibration: 7", "bad.yaml: trajectory_case:"),
     ],
 )
 def test_bad_study_config_is_one_line_naming_file_and_key(tmp_path, old, new, message):
@@ -103,3 +107,14 @@ def test_committed_study_is_what_the_code_produces():
         assert want["converged"] == got["converged"] and want["left_image"] == got["left_image"]
         for key in ("final_rot_deg", "final_trans_mm", "max_excursion_px"):
             assert float(want[key]) == pytest.approx(got[key], rel=0.02, abs=1e-3), (got["controller"], key)
+
+
+def test_rendered_features_need_a_target_matching_the_rig(tmp_path):
+    p = _write(tmp_path, "features: exact", "features: rendered")
+    with pytest.raises(ConfigError, match="bad.yaml: target: features: rendered needs a target file"):
+        load_study(p)
+    target = TINY.parents[1] / "targets" / "two_face_charuco.yaml"
+    p.write_text(p.read_text().replace("features: rendered", f"features: rendered\ntarget: {target}")
+                 .replace("square_length: 0.030, center: [0.16", "square_length: 0.031, center: [0.16"))
+    with pytest.raises(ConfigError, match="bad.yaml: rig.boards: board 'A' does not match the target file"):
+        load_study(p)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..sim.render import look_at  # SPEC §5 camera from eye/look_at, shared with the simulator
+
 __all__ = ["BoardModel", "RigModel", "look_at", "project"]
 
 
@@ -69,18 +71,6 @@ class RigModel:
     def coplanar_index(self) -> np.ndarray:
         """Indices of O_1..O_4 into the stacked corners."""
         return self.board_slice(self.coplanar_board).start + np.asarray(self.coplanar_ids)
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R_cam_world, t_cam_world) of SPEC §5: z toward target, x = unit(z × up), y = z × x, up = +z."""
-    eye = np.asarray(eye, dtype=float)
-    z = np.asarray(target, dtype=float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R_cam_world = np.stack([x, y, z])
-    return R_cam_world, -R_cam_world @ eye
 
 
 def project(A: np.ndarray, R_cam_world: np.ndarray, t_cam_world: np.ndarray, X_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,12 @@ __all__ = [
 ]
 
 CONTROLLER_TYPES = ("uncalibrated", "pbvs", "2.5d", "ibvs")
+_CONTROLLER_KEYS = {
+    "uncalibrated": ("phi0", "bounds", "gains", "feature_index", "max_gap"),
+    "pbvs": ("goal", "lambda_v", "lambda_w"),
+    "2.5d": ("feature_index", "lambda_v", "lambda_w"),
+    "ibvs": ("lambda", "interaction"),
+}
 
 
 @dataclass(frozen=True)
@@ -204,6 +210,12 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
     if typ not in CONTROLLER_TYPES:
         raise ctx.err(f"{key}.type", f"must be one of {', '.join(CONTROLLER_TYPES)}, got {typ!r}")
     params = {k: v for k, v in raw.items() if k not in ("name", "type")}
+    unknown = sorted(set(params) - set(_CONTROLLER_KEYS[typ]))
+    if unknown:
+        raise ctx.err(f"{key}.{unknown[0]}", f"unknown key for a {typ} controller (allowed: {', '.join(_CONTROLLER_KEYS[typ])})")
+    fi = params.get("feature_index", 1)
+    if not (isinstance(fi, int) and 1 <= fi <= 4):
+        raise ctx.err(f"{key}.feature_index", "must be 1, 2, 3 or 4 (O_1..O_4)")
     if typ == "uncalibrated":
         from ..control.gains import Bounds
 
@@ -278,10 +290,11 @@ def load_study(path: Path) -> Study:
         raise ctx.err("starts", "must be a non-empty list of {eye, look_at}")
     conv = ctx.get(raw, "", "convergence", {})
     traj = ctx.get(raw, "", "trajectory_case", {})
-    tc = (int(ctx.get(traj, "trajectory_case", "calibration", len(cals) - 1)),
-          int(ctx.get(traj, "trajectory_case", "start", 0)),
-          int(ctx.get(traj, "trajectory_case", "seed", seeds[0])))
-    if not (0 <= tc[0] < len(cals) and 0 <= tc[1] < len(starts_raw) and tc[2] in seeds):
+    tc = (ctx.get(traj, "trajectory_case", "calibration", len(cals) - 1),
+          ctx.get(traj, "trajectory_case", "start", 0),
+          ctx.get(traj, "trajectory_case", "seed", seeds[0]))
+    if not (all(isinstance(v, int) for v in tc) and 0 <= tc[0] < len(cals) and 0 <= tc[1] < len(starts_raw)
+            and tc[2] in seeds):
         raise ctx.err("trajectory_case", "calibration/start must index the lists and seed be one of seeds")
     target = ctx.get(raw, "", "target", None)
     if features == "rendered" and target is None:
@@ -302,6 +315,8 @@ def load_study(path: Path) -> Study:
         target=(path.parent / str(target)).resolve() if target is not None else None,
     )
     _check_views(study, ctx)
+    if study.features == "rendered":
+        _matching_target(study)
     return study
 
 
@@ -365,20 +380,28 @@ class _ExactCamera:
         return p
 
 
+def _matching_target(study: Study):
+    """The target file of a rendered study, checked against the rig's boards (names, squares, size)."""
+    from ..vision.target import load_target
+
+    target = load_target(study.target)
+    names = [b.name for b in target.boards]
+    for b in study.rig.boards:
+        spec = target.boards[names.index(b.name)] if b.name in names else None
+        if spec is None or tuple(spec.squares) != b.squares or abs(spec.square_length - b.square_length) > 1e-12:
+            raise ConfigError(f"{study.path.name}: rig.boards: board {b.name!r} does not match the target file {study.target.name}")
+    return target
+
+
 class _RenderedCamera:
     """Corner pixels detected (vision.detect_corners) in the rig rendered by sim.render.render_rig."""
 
     def __init__(self, study: Study, rng: np.random.Generator) -> None:
         from ..sim.render import BoardPlacement
-        from ..vision.target import load_target
 
-        self.target = load_target(study.target)
+        self.target = _matching_target(study)
         self.study, self.rng = study, rng
         names = [b.name for b in self.target.boards]
-        for b in study.rig.boards:
-            spec = self.target.boards[names.index(b.name)] if b.name in names else None
-            if spec is None or tuple(spec.squares) != b.squares or abs(spec.square_length - b.square_length) > 1e-12:
-                raise ConfigError(f"{study.path.name}: rig.boards: board {b.name!r} does not match the target file {study.target.name}")
         self.placements = {b.name: BoardPlacement(tuple(b.center), tuple(b.x_axis), tuple(b.y_axis)) for b in study.rig.boards}
         self.order = [names.index(b.name) for b in study.rig.boards]
 
