@@ -130,3 +130,17 @@ def test_missing_features_give_status_not_exception(target, frames):
     only_a = FrameCorners((frames[0].boards[0], BoardCorners.empty()))
     assert measure(target, only_a, frames[1], "paper").status == "no_target"
     assert measure(target, only_a, frames[1], "best").status == "no_target"
+
+
+def test_best_rbar_is_similar_to_a_rotation(target, frames):
+    """Every A R A⁻¹ has det 1 and the characteristic polynomial of a rotation, so its principal
+    2×2 minors sum to its trace; best imposes this, the linear combination does not."""
+    def defect(M):
+        c2 = sum(np.linalg.det(M[np.ix_(i, i)]) for i in ([0, 1], [0, 2], [1, 2]))
+        return c2 - np.trace(M)
+    best = measure(target, frames[0], frames[1], "best").rbar
+    comb = measure(target, frames[0], frames[1], "combined").rbar
+    assert abs(defect(best)) < 1e-4 < abs(defect(comb))
+    assert -1 <= np.trace(best) <= 3
+    ev = np.linalg.eigvals(best)
+    np.testing.assert_allclose(np.abs(ev), 1.0, atol=1e-3)     # eigenvalues 1, e^{±iθ}

@@ -15,7 +15,9 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
   board; one homogeneous least-squares system in (R̄, μ_1..μ_n), then (16).
 - ``refined``: maximum likelihood over every corner of both images, started from ``combined``:
   the reprojection error of all corners under the model p* ~ H*_b b, p ~ [μ_b R̄ h*_b1,
-  μ_b R̄ h*_b2, h_b3] b (Gauss–Newton with Levenberg damping, analytic Jacobian).
+  μ_b R̄ h*_b2, h_b3] b (Gauss–Newton with Levenberg damping, analytic Jacobian), subject to
+  R̄ being similar to a rotation (sum of principal 2×2 minors = trace when det = 1), which
+  every A R A⁻¹ satisfies: 7 degrees of freedom instead of the DLT's 8.
 - ``best`` (default): ``refined``, the most accurate on bench/bench_vision.py.
 - ``paper_filtered`` / ``refined_filtered``: the same per-frame estimate, then the causal
   alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
@@ -42,6 +44,9 @@ ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined")
 # Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
 # the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
 VP_CONDITIONING_MIN = 0.02
+# Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
+# ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
+SIMILARITY_WEIGHT = 1e5
 
 
 @dataclass(frozen=True)
@@ -128,8 +133,21 @@ def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np
     return R, cond
 
 
+def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return T @ rbar @ np.linalg.inv(T)
+
+
+def _similarity_defect(X: np.ndarray) -> float:
+    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
+    polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
+    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom)."""
+    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
+    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
+
+
 def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
-                  iterations: int = 8) -> tuple[np.ndarray, float]:
+                  iterations: int = 8, similar_weight: float = 0.0) -> tuple[np.ndarray, float]:
     """Maximum-likelihood R̄ from every corner of both images (Gauss–Newton / Levenberg).
 
     Model: desired corners p* ~ H*_b b, current corners p ~ [μ_b R̄ h*_b1, μ_b R̄ h*_b2, h_b3] b
@@ -191,6 +209,18 @@ def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T
                 else:
                     J[:, :, o:o + 9] = (D[:, :, :, None] * pts[:, None, None, :]).reshape(n, 2, 9)
                 jrows.append(J.reshape(2 * n, n_par) / scale)
+        if similar_weight > 0:
+            # conditioned by the same T in both images, X is similar to R̄: impose its invariant
+            out.append(np.array([similar_weight * _similarity_defect(X)]))
+            if jac:
+                jr = np.zeros((1, n_par))
+                f0 = _similarity_defect(X)
+                for j in range(9):
+                    Xp = X.copy().ravel()
+                    hj = 1e-7 * max(abs(Xp[j]), 1e-3)
+                    Xp[j] += hj
+                    jr[0, j] = similar_weight * (_similarity_defect(Xp.reshape(3, 3)) - f0) / hj
+                jrows.append(jr)
         r = np.concatenate(out)
         return (r, np.vstack(jrows)) if jac else r
 
@@ -311,9 +341,12 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
         if base == "refined":
+            # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
             rbar, rms = _refined_rbar([target.boards[i] for i in used], [cur.boards[i] for i in used],
                                       [des.boards[i] for i in used], [Hc[i][0] for i in used],
-                                      [Hd[i][0] for i in used], rbar, T_cur, T_des)
+                                      [Hd[i][0] for i in used], rbar, T_des, T_des,
+                                      iterations=12, similar_weight=SIMILARITY_WEIGHT)
+            quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
         return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
