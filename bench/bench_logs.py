@@ -124,6 +124,16 @@ def ours_write(src: Path, out: Path, compression: str) -> int:
     return k + 1
 
 
+def ours_copy(src: Path, out: Path, compression: str) -> int:
+    n = 0
+    with OutputWriter(out, "ros2", compression) as w:
+        for raw in open_log(src).iter_raw():
+            w.copy(raw)
+            n += 1
+    out.unlink()
+    return n
+
+
 def bare_write(src: Path, out: Path, compression: str) -> int:
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}[compression]
     n = 0
@@ -140,6 +150,28 @@ def bare_write(src: Path, out: Path, compression: str) -> int:
         w.finish()
     out.unlink()
     return n
+
+
+def derived_costs(tmp: Path, repeat: int, n: int = 300) -> dict[str, float]:
+    """Median µs per derived message (after the one-time schema/serializer set-up), per family."""
+    st = state(0, 1)
+    ann = make_annotations(1, np.zeros((4, 2)), [np.array([1.0, 0, -3])] * 4, (640, 480))
+    out = {}
+    for family in ("ros2", "ros1", "json"):
+        with OutputWriter(tmp / f"d_{family}.mcap", family) as w:
+            calls = {"cmd": lambda: w.write_cmd(1, 1, "c", np.ones(3), np.ones(3)),
+                     "state": lambda: w.write_state(1, 1, "c", st, {"estimator": "best"}),
+                     "annotations": lambda: w.write_annotations(1, 1, ann)}
+            for name, fn in calls.items():
+                fn()
+                runs = []
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    for _ in range(n):
+                        fn()
+                    runs.append((time.perf_counter() - t0) / n * 1e6)
+                out[f"{family} {name}"] = statistics.median(runs)
+    return out
 
 
 def timed(fn, *args) -> float:
@@ -180,6 +212,7 @@ def main() -> None:
             if enc == "mono8":
                 for comp in ("zstd", "lz4"):
                     wc = {"bare mcap writer (copy)": (bare_write, log, tmp / "b.mcap", comp),
+                          "uvs reader + OutputWriter (copy only)": (ours_copy, log, tmp / "c.mcap", comp),
                           "uvs OutputWriter (copy + cmd/state/annotations)": (ours_write, log, tmp / "o.mcap", comp)}
                     wt = {k: [] for k in wc}
                     for _ in range(args.repeat):
@@ -189,6 +222,7 @@ def main() -> None:
                     for k in wc:
                         rows.append((f"write {comp}", enc, k, wm[k], nbytes / wm[k] / 1e6, args.frames / wm[k],
                                      wm[k] / wm["bare mcap writer (copy)"]))
+        costs = derived_costs(tmp, args.repeat)
     lines = [
         "# logs layer benchmark",
         "",
@@ -203,6 +237,9 @@ def main() -> None:
     ]
     for op, enc, case, s, mbs, fps, ratio in rows:
         lines.append(f"| {op} | {enc} | {case} | {s:.3f} | {mbs:.0f} | {fps:.0f} | {ratio:.2f} |")
+    lines += ["", "Derived messages: median µs per message written (serialize + add to the chunk).", "",
+              "| family message | µs |", "|---|---:|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in costs.items()]
     text = "\n".join(lines) + "\n"
     out = ROOT / "bench" / "results" / "logs.md"
     out.write_text(text)
