@@ -62,7 +62,7 @@ def test_cut_file_recovers_the_messages_before_the_cut(tmp_path, fraction):
     print(f"cut at {fraction:.0%}: {len(got)} of {N} recovered, {bound} in whole chunks before the cut")
     assert got == sent[: len(got)]  # a prefix, byte for byte
     assert len(got) >= bound > 0 if fraction < 0.99 else len(got) == N
-    assert any(f"read {len(got)} messages" in w for w in reader.warnings)
+    assert any(f"recovered {len(got)} messages" in w for w in reader.warnings)
     # the run goes on: a full output from what was recovered
     out = tmp_path / "out.mcap"
     replay_like(part, out)
@@ -78,7 +78,7 @@ def test_never_finished_file(tmp_path):
     reader = open_log(path)
     got = [(r.log_time, r.data) for r in reader.iter_raw()]
     assert 0 < len(got) < N and got == sent[: len(got)]
-    assert reader.warnings and f"read {len(got)} messages" in reader.warnings[0]
+    assert reader.warnings and f"recovered {len(got)} messages" in reader.warnings[0]
     assert reader.choose_topic(None) == "/cam"
     assert sum(f.status == "ok" for f in reader.iter_frames()) == len(got)
 

@@ -12,16 +12,16 @@ from __future__ import annotations
 
 import struct
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 import yaml
 
 from ..errors import LogError
 from .images import BAD, OK, image_kind, parse_image_message, pixels
-from .schemas import full_name, schema_record, short_name
+from .schemas import schema_record, short_name
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
@@ -250,7 +250,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): read {count} messages "
+                    warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): recovered {count} messages "
                          "up to the last intact record")
                     break
                 if isinstance(rec, Chunk):
