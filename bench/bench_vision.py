@@ -108,9 +108,10 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
     target = load_target(TARGET)
     rig = reference_placements()
     rng = np.random.default_rng(seed)
-    names = list(ESTIMATORS) + ["refined_filtered", "paper_filtered", "pnp_true_A", "pnp_A_off"]
+    names = list(ESTIMATORS) + ["rigid_filtered", "paper_filtered", "pnp_true_A", "pnp_A_off"]
     errs: dict[str, list[float]] = {n: [] for n in names}
-    alpha_err: dict[str, list[float]] = {"best": [], "paper": [], "combined": [], "refined_filtered": []}
+    alpha_err: dict[str, list[float]] = {"best": [], "paper": [], "combined": [], "refined": [],
+                                         "rigid_filtered": []}
     status: dict[str, dict[str, int]] = {n: {} for n in names}
     t_det, t_trk, t_meas = [], [], []
     ids = list(target.coplanar.corner_ids)
@@ -123,7 +124,7 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
         z_des = corner_depths(target, rig, target.coplanar.board_index, R_d, t_d)[ids]
         w_total = log_so3(R_s @ R_d.T)
         tracker = Tracker(target)
-        filters = {n: filter_for(n) for n in ("refined_filtered", "paper_filtered")}
+        filters = {n: filter_for(n) for n in ("rigid_filtered", "paper_filtered")}
         for k in range(n_frames):
             t = k / 30.0
             sk = 1.0 - np.exp(-k / 12.0)           # exponential approach, like the servo loop
@@ -210,9 +211,10 @@ def run_tracking(n_frames: int, seed: int) -> dict:
 
 LABELS = {
     "paper": "(a) paper: family vanishing points → DLT (11)–(16)",
-    "best": "(b) best (default) = refined",
-    "refined": "refined: ML over all corners of both images",
-    "refined_filtered": "refined + causal RbarFilter (α-β)",
+    "best": "(b) best (default) = rigid",
+    "refined": "refined: ML over all corners of both images, R̄ similar to a rotation",
+    "rigid": "rigid: refined + the boards move as one rigid body",
+    "rigid_filtered": "rigid + causal RbarFilter (α-β)",
     "naive": "(c) naive: OLS lines per row/col → DLT",
     "pnp_true_A": "(d) cv2.solvePnP, true A, rig 3-D model",
     "pnp_A_off": "(e) cv2.solvePnP, A off (+2 % f, +10 px cx, cy)",
@@ -233,7 +235,7 @@ def report(r: dict, args) -> str:
         "| estimator | median ° | p90 ° | frames ok |", "|---|---|---|---|",
     ]
     order = ["paper", "best", "naive", "pnp_true_A", "pnp_A_off", "homography", "combined",
-             "refined", "refined_filtered", "paper_filtered"]
+             "refined", "rigid", "rigid_filtered", "paper_filtered"]
     for n in order:
         e = np.array(r["errs"][n])
         ok = r["status"][n].get("ok", 0)

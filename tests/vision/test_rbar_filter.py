@@ -64,4 +64,5 @@ def test_invalid_frames_pass_and_gap_restarts():
 def test_filter_for_names():
     assert filter_for("best") is None and filter_for("paper") is None
     assert isinstance(filter_for("refined_filtered"), RbarFilter)
+    assert isinstance(filter_for("rigid_filtered"), RbarFilter)
     assert isinstance(filter_for("paper_filtered"), RbarFilter)

@@ -76,7 +76,8 @@ def test_rbar_and_alpha_on_renders(target, rig, poses, frames):
     R = Rc @ Rd.T
     ids = list(target.coplanar.corner_ids)
     alpha_true = corner_depths(target, rig, 0, Rd, td)[ids] / corner_depths(target, rig, 0, Rc, tc)[ids]
-    for est, tol_deg in (("paper", 0.8), ("naive", 0.8), ("homography", 0.6), ("best", 0.4)):
+    for est, tol_deg in (("paper", 0.8), ("naive", 0.8), ("homography", 0.6), ("refined", 0.4),
+                         ("best", 0.2)):
         res = measure(target, frames[0], frames[1], est)
         assert res.status == "ok"
         assert np.linalg.det(res.rbar) == pytest.approx(1.0, abs=1e-9)

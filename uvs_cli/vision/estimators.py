@@ -18,8 +18,11 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
   μ_b R̄ h*_b2, h_b3] b (Gauss–Newton with Levenberg damping, analytic Jacobian), subject to
   R̄ being similar to a rotation (sum of principal 2×2 minors = trace when det = 1), which
   every A R A⁻¹ satisfies: 7 degrees of freedom instead of the DLT's 8.
-- ``best`` (default): ``refined``, the most accurate on bench/bench_vision.py.
-- ``paper_filtered`` / ``refined_filtered``: the same per-frame estimate, then the causal
+- ``rigid``: ``refined`` with the boards moving as one rigid body, so each board's third
+  homography column is tied to R̄ as well: H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one a = A x_f for
+  all boards (exact for X = R X* + x_f). Needs no A and no rig geometry.
+- ``best`` (default): ``rigid``, the most accurate on bench/bench_vision.py.
+- ``paper_filtered`` / ``refined_filtered`` / ``rigid_filtered``: the same per-frame estimate, then the causal
   alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
   names the pipeline holds ``filter_for(name)`` and calls its ``update(result, t)`` on the
   frames in time order; ``filter_for`` returns None for the unfiltered names. On the benchmark's
@@ -40,7 +43,7 @@ from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, 
                                      similarity, vp_conditioning)
 from uvs_cli.vision.target import Target
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined")
+ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
 # Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
 # the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
 VP_CONDITIONING_MIN = 0.02
@@ -147,42 +150,56 @@ def _similarity_defect(X: np.ndarray) -> float:
 
 
 def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
-                  iterations: int = 8, similar_weight: float = 0.0) -> tuple[np.ndarray, float]:
+                  iterations: int = 8, similar_weight: float = 0.0,
+                  rigid: bool = False) -> tuple[np.ndarray, float]:
     """Maximum-likelihood R̄ from every corner of both images (Gauss–Newton / Levenberg).
 
     Model: desired corners p* ~ H*_b b, current corners p ~ [μ_b R̄ h*_b1, μ_b R̄ h*_b2, h_b3] b
     for board points b; unknowns R̄ (with the μ_b folded into the scales of H*_b), H*_b, h_b3.
     Minimises the pixel reprojection error of all corners in both images, so one board's
     homography informs the other through the shared R̄. Returns R̄ (det 1) and the RMS px.
+
+    ``rigid``: the boards move as one body, so the third columns are tied too: with
+    H*_b = A [r*1 r*2 t*_b] (its scale a free unknown), H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one
+    vector a = A x_f shared by all boards (X = R X* + x_f, SPEC §1) instead of a free h_b3 each.
     """
     nb = len(specs)
     sc, sd = T_cur[0, 0], T_des[0, 0]
     Tci = np.linalg.inv(T_cur)
     X0 = T_cur @ rbar0 @ np.linalg.inv(T_des)
-    data, theta = [], [X0.ravel()]
+    data, theta, a_init = [], [X0.ravel()], []
+    bs = 9 if rigid else 12                 # parameters per board
     for b in range(nb):
         Hd = T_des @ Hs_des[b]
         Hc = T_cur @ Hs_cur[b]
         pred = X0 @ Hd[:, :2]
         s_b = float(np.sum(pred * Hc[:, :2]) / np.sum(pred * pred))
         Hd = s_b * Hd                       # same desired projection, absorbs μ_b
-        theta += [Hd.ravel(), Hc[:, 2]]
+        theta += [Hd.ravel()] if rigid else [Hd.ravel(), Hc[:, 2]]
+        a_init.append(Hc[:, 2] - X0 @ Hd[:, 2])
         bc = homogeneous(specs[b].corner_xy(cur_boards[b].ids))
         bd = homogeneous(specs[b].corner_xy(des_boards[b].ids))
         pc = homogeneous(cur_boards[b].xy) @ T_cur.T
         pd = homogeneous(des_boards[b].xy) @ T_des.T
         data.append((bc, pc[:, :2], bd, pd[:, :2]))
+    if rigid:
+        theta.append(np.mean(a_init, axis=0))
     theta = np.concatenate(theta)
 
     n_par = len(theta)
+    ia = n_par - 3                          # index of a (rigid only)
 
     def residuals(th: np.ndarray, jac: bool = False):
         X = th[:9].reshape(3, 3)
         out, jrows = [], []
         for b, (bc, pc, bd, pd) in enumerate(data):
-            o = 9 + 12 * b
+            o = 9 + bs * b
             Hd = th[o:o + 9].reshape(3, 3)
-            Hc = np.column_stack([X @ Hd[:, :2], th[o + 9:o + 12]])
+            if rigid:
+                Hc = X @ Hd
+                Hc[:, 2] += th[ia:ia + 3]
+            else:
+                Hc = np.column_stack([X @ Hd[:, :2], th[o + 9:o + 12]])
             for pts, obs, H, scale, is_cur in ((bc, pc, Hc, sc, True), (bd, pd, Hd, sd, False)):
                 q = pts @ H.T
                 w = 1.0 / q[:, 2]
@@ -198,7 +215,13 @@ def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T
                 D[:, 0, 2] = -u * w
                 D[:, 1, 2] = -v * w
                 J = np.zeros((n, 2, n_par))
-                if is_cur:
+                if is_cur and rigid:
+                    Bd = pts @ Hd.T                                     # (n,3): Σ_m b_m Hd[j,m]
+                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
+                    DX = D @ X
+                    J[:, :, o:o + 9] = (DX[..., None] * pts[:, None, None, :]).reshape(n, 2, 9)
+                    J[:, :, ia:ia + 3] = D
+                elif is_cur:
                     Bd = pts[:, :2] @ Hd[:, :2].T                       # (n,3): Σ_m b_m Hd[j,m]
                     J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
                     DX = D @ X                                          # (n,2,3)
@@ -275,7 +298,7 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
     if base == "best":
-        base = "refined"
+        base = "rigid"
     nb = len(target.boards)
     quality: dict[str, float] = {
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
@@ -340,12 +363,13 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
-        if base == "refined":
+        if base in ("refined", "rigid"):
             # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
             rbar, rms = _refined_rbar([target.boards[i] for i in used], [cur.boards[i] for i in used],
                                       [des.boards[i] for i in used], [Hc[i][0] for i in used],
                                       [Hd[i][0] for i in used], rbar, T_des, T_des,
-                                      iterations=12, similar_weight=SIMILARITY_WEIGHT)
+                                      iterations=12, similar_weight=SIMILARITY_WEIGHT,
+                                      rigid=base == "rigid")
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
@@ -377,7 +401,7 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
 
 # gains measured on bench/bench_vision.py (0.8, 0.5 was the best of the pairs tried)
 FILTER_GAINS = (0.8, 0.5)
-FILTERED = {"refined_filtered": "refined", "paper_filtered": "paper"}
+FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
 
 
 def _expm(X: np.ndarray) -> np.ndarray:
