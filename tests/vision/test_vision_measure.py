@@ -145,3 +145,17 @@ def test_best_rbar_is_similar_to_a_rotation(target, frames):
     assert -1 <= np.trace(best) <= 3
     ev = np.linalg.eigvals(best)
     np.testing.assert_allclose(np.abs(ev), 1.0, atol=1e-3)     # eigenvalues 1, e^{±iθ}
+
+
+def test_rigid_falls_back_when_a_board_moved_on_the_rig(target, rig, poses):
+    """rigid assumes one rigid body; if board B slid between the images, the fit says so and
+    the linear estimate is kept instead of a wrong rigid one."""
+    moved = dict(rig)
+    c = np.array(rig["B"].center)
+    moved["B"] = BoardPlacement(tuple(c + [0.0, 0.05, 0.03]), rig["B"].x_axis, rig["B"].y_axis)
+    cur = _truth_frame(target, moved, poses[0])
+    des = _truth_frame(target, rig, poses[1])
+    res = measure(target, cur, des, "best")
+    assert res.status == "ok" and res.quality.get("ml_rejected") == 1.0
+    (Rc, _), (Rd, _) = poses
+    assert _angle_deg(np.linalg.inv(A_SKEW) @ res.rbar @ A_SKEW, Rc @ Rd.T) < 1e-6  # still exact

@@ -50,6 +50,7 @@ VP_CONDITIONING_MIN = 0.02
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
 SIMILARITY_WEIGHT = 1e5
+ML_MAX_RMS_PX = 1.0       # refined/rigid fits worse than this fall back to ``combined``
 
 
 @dataclass(frozen=True)
@@ -365,11 +366,19 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         quality["combined_conditioning"] = c2
         if base in ("refined", "rigid"):
             # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
-            rbar, rms = _refined_rbar([target.boards[i] for i in used], [cur.boards[i] for i in used],
-                                      [des.boards[i] for i in used], [Hc[i][0] for i in used],
-                                      [Hd[i][0] for i in used], rbar, T_des, T_des,
-                                      iterations=12, similar_weight=SIMILARITY_WEIGHT,
-                                      rigid=base == "rigid")
+            # a fit that explains the corners worse than a pixel means the model does not hold
+            # (a board moved on the rig, a bad corner): rigid falls back to refined, refined to
+            # the linear estimate, and the quality record says so
+            for rigid in ((True, False) if base == "rigid" else (False,)):
+                r_ml, rms = _refined_rbar(
+                    [target.boards[i] for i in used], [cur.boards[i] for i in used],
+                    [des.boards[i] for i in used], [Hc[i][0] for i in used],
+                    [Hd[i][0] for i in used], rbar, T_des, T_des, iterations=12,
+                    similar_weight=SIMILARITY_WEIGHT, rigid=rigid)
+                if np.all(np.isfinite(r_ml)) and rms < ML_MAX_RMS_PX:
+                    rbar = r_ml
+                    break
+                quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
