@@ -1,6 +1,7 @@
-"""The committed fixtures/logs/approach.mcap is what tools/make_fixtures.py makes today.
+"""The committed fixtures/logs/approach.mcap and faults.mcap are what tools/make_fixtures.py
+makes today.
 
-Remakes it into tmp_path and checks: every message the same (images byte for byte, ground truth
+Remakes each into tmp_path and checks: every message the same (images byte for byte, ground truth
 to 1e-9), and the simulator's own derived channels of the remake equal, through diff_outputs,
 a `uvs replay` of the committed file. So the fixture cannot drift from the code that made it,
 and what the simulator did is what a replay of its recording does.
@@ -21,7 +22,10 @@ from uvs_cli.logs.readback import read_derived
 from uvs_cli.pipeline import ReplayOptions, replay
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMITTED = ROOT / "fixtures" / "logs" / "approach.mcap"
+LOGS = ROOT / "fixtures" / "logs"
+CONFIGS = ROOT / "fixtures" / "configs"
+# name -> (maker in tools/make_fixtures.py, config, camera frames)
+CASES = {"approach": ("make_approach", "approach.yaml", 101), "faults": ("make_faults", "faults.yaml", 93)}
 
 
 def _make_fixtures():
@@ -38,24 +42,27 @@ def _messages(path: Path) -> list[tuple[str, str, int, bytes]]:
 
 
 @pytest.mark.slow
-def test_approach_fixture_is_reproducible(tmp_path):
-    remade, full = tmp_path / "approach.mcap", tmp_path / "approach.sim.mcap"
-    _make_fixtures().make_approach(remade, full=full)
-    a, b = _messages(COMMITTED), _messages(remade)
+@pytest.mark.parametrize("name", list(CASES))
+def test_fixture_is_reproducible(tmp_path, name):
+    maker, config, n_frames = CASES[name]
+    committed = LOGS / f"{name}.mcap"
+    remade, full = tmp_path / f"{name}.mcap", tmp_path / f"{name}.sim.mcap"
+    getattr(_make_fixtures(), maker)(remade, full=full)
+    a, b = _messages(committed), _messages(remade)
     assert [(t, s, lt) for t, s, lt, _ in a] == [(t, s, lt) for t, s, lt, _ in b]
     images = [(x, y) for x, y in zip(a, b) if x[1].endswith("Image")]
-    assert len(images) == 102  # 101 camera frames + the desired image
+    assert len(images) == n_frames + 1  # camera frames + the desired image
     for x, y in images:
         assert x[3] == y[3], f"{x[0]} at {x[2]}: image bytes differ"
     for topic in ("/sim/camera_pose", "/sim/intrinsics"):
-        pa, pb = read_derived(COMMITTED)[topic], read_derived(remade)[topic]
+        pa, pb = read_derived(committed)[topic], read_derived(remade)[topic]
         assert len(pa) == len(pb) > 0
         for ma, mb in zip(pa, pb):
             _close(ma, mb, topic)
     # derived channels: the simulator's own, against a replay of the committed recording
-    cfg = load_config(ROOT / "fixtures" / "configs" / "approach.yaml")
+    cfg = load_config(CONFIGS / config)
     out = tmp_path / "committed.uvs.mcap"
-    replay(ReplayOptions(log=COMMITTED, config=cfg, out=out, jobs=2))
+    replay(ReplayOptions(log=committed, config=cfg, out=out, jobs=2))
     res = diff_outputs(full, out, rtol=1e-9, atol=1e-12)
     assert res.equal, res.message
 
