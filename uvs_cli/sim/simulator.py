@@ -6,7 +6,7 @@ writes image, commands and ground truth, and moves the camera on SE(3) by the ex
 under the commanded (v_c, ω_c) for 1/rate seconds.
 
 The true A is used only to render and is written once, to ``/sim/intrinsics``; nothing on the
-controller path reads it (guarded by tests/sim/test_simulator_intrinsics.py).
+controller path reads it (guarded by tests/sim/test_simulator_replay.py).
 """
 
 from __future__ import annotations
@@ -101,84 +101,42 @@ class SimSummary:
 
 
 def _get(obj: Any, key: str, default: Any = None) -> Any:
-    if obj is None:
-        return default
-    if isinstance(obj, dict):
-        return obj.get(key, default)
-    return getattr(obj, key, default)
+    return default if obj is None else getattr(obj, key, default)
 
 
-def _vec(value: Any, n: int, where: str, source: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{source}: {where}: expected {n} finite numbers")
-    return arr
-
-
-def _camera_pose(spec: Any, where: str, source: str) -> WorldPose:
+def _camera_pose(spec: Any) -> WorldPose:
+    """SPEC §5 camera from eye and look_at (z toward look_at, x = unit(z × up), up = +z)."""
     from uvs_cli.sim.render import look_at
 
-    if spec is None:
-        raise ConfigError(f"{source}: {where}: missing (needs eye and look_at)")
-    eye = _vec(_get(spec, "eye"), 3, f"{where}.eye", source)
-    tgt = _vec(_get(spec, "look_at"), 3, f"{where}.look_at", source)
-    R, t = look_at(eye, tgt)
-    R = np.asarray(R, float)
-    roll = float(_get(spec, "roll", 0.0) or 0.0)  # degrees about the optical axis (sim extension)
-    if roll:
-        c, s = np.cos(np.radians(roll)), np.sin(np.radians(roll))
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        R = Rz @ R
-        t = Rz @ np.asarray(t, float)
-    return WorldPose(R, np.asarray(t, float))
-
-
-def _faults(spec: Any) -> Faults:
-    if not spec:
-        return Faults()
-    return Faults(
-        gaps=tuple((float(a), float(b)) for a, b in _get(spec, "gaps", []) or []),
-        blur=tuple((float(a), float(b), float(s)) for a, b, s in _get(spec, "blur", []) or []),
-        corrupt=tuple(float(t) for t in _get(spec, "corrupt", []) or []),
-    )
+    R, t = look_at(np.asarray(spec.eye, float), np.asarray(spec.look_at, float))
+    return WorldPose(np.asarray(R, float), np.asarray(t, float))
 
 
 def setup_from_config(config: Any) -> SimSetup:
-    """SimSetup from a loaded Config's ``simulation`` section (SPEC §5)."""
-    from uvs_cli.sim.render import BoardPlacement
-    from uvs_cli.vision.target import load_target
+    """SimSetup from a loaded Config's ``simulation`` section (SPEC §5), validated by config.py.
 
-    source = str(_get(config, "path", "config"))
-    sim = _get(config, "simulation")
-    if not sim:
-        raise ConfigError(f"{source}: simulation: missing (uvs simulate needs it)")
-    target = config.load_target() if hasattr(config, "load_target") else load_target(_get(config, "target"))
-    cam = _get(sim, "camera", {})
-    A = np.asarray(_get(cam, "intrinsics"), dtype=float)
-    if A.shape != (3, 3):
-        raise ConfigError(f"{source}: simulation.camera.intrinsics: expected a 3x3 matrix")
-    size = tuple(int(x) for x in _get(cam, "size", (640, 480)))
-    rig = _get(sim, "rig", {}) or {}
-    placements = {}
-    for board in target.boards:
-        p = _get(rig, board.name)
-        if p is None:
-            raise ConfigError(f"{source}: simulation.rig.{board.name}: missing placement")
-        placements[board.name] = BoardPlacement(*(
-            tuple(_vec(_get(p, k), 3, f"simulation.rig.{board.name}.{k}", source).tolist())
-            for k in ("center", "x_axis", "y_axis")))
+    Faults and the jpeg encoding are not config keys: tools/make_fixtures.py sets them with
+    ``dataclasses.replace`` on the result.
+    """
+    from uvs_cli.sim.render import BoardPlacement
+
+    sim = config.require_simulation()
+    target = config.load_target()  # also checks that every board has a placement
+    placements = {
+        b.name: BoardPlacement(*(tuple(np.asarray(getattr(sim.rig[b.name], k), float).tolist())
+                                 for k in ("center", "x_axis", "y_axis")))
+        for b in target.boards
+    }
     return SimSetup(
         target=target,
         placements=placements,
-        A=A,
-        size=(size[0], size[1]),
-        noise=float(_get(cam, "noise", 1.0)),
-        start=_camera_pose(_get(sim, "start"), "simulation.start", source),
-        desired=_camera_pose(_get(sim, "desired"), "simulation.desired", source),
-        rate=float(_get(sim, "rate", 30.0)),
-        duration=float(_get(sim, "duration", 10.0)),
-        faults=_faults(_get(sim, "faults")),
-        image_format=str(_get(sim, "image_format", "png")),
+        A=np.asarray(sim.camera.intrinsics, float),
+        size=(int(sim.camera.size[0]), int(sim.camera.size[1])),
+        noise=float(sim.camera.noise),
+        start=_camera_pose(sim.start),
+        desired=_camera_pose(sim.desired),
+        rate=float(sim.rate),
+        duration=float(sim.duration),
     )
 
 
