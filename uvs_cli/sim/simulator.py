@@ -287,7 +287,7 @@ def run_simulation(
                 R_cur_des, x_f = integrate_pose(R_cur_des, x_f, np.asarray(res.v, float),
                                                 np.asarray(res.omega, float), 1.0 / setup.rate)
                 if on_progress:
-                    on_progress(frames, len(times))
+                    on_progress(k + 1, len(times))
         if work is not None:
             from uvs_cli.logs import convert
 
@@ -307,9 +307,12 @@ def run_simulation(
     )
 
 
-def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False) -> SimSummary:
-    """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6)."""
-    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed)
+def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False,
+             on_progress: Callable[[int, int], None] | None = None) -> SimSummary:
+    """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6).
+
+    ``on_progress(done, total)`` after every simulated frame (for the CLI's progress bar)."""
+    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed, on_progress)
 
 
 # ---------------------------------------------------------------------------- ground truth helpers
