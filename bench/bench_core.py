@@ -78,8 +78,9 @@ def _ref_hom(p_des, p_cur):
 
 
 # ---- timing --------------------------------------------------------------------------------
-def _time_pair(fn, ref) -> tuple[float, float]:
-    """Medians (µs per call) over ROUNDS interleaved rounds of REPS calls each."""
+def _time_pair(fn, ref) -> tuple[float, float, float]:
+    """Medians (µs per call) over ROUNDS interleaved rounds of REPS calls each, and fn's best
+    round (the uncontended cost on a shared machine)."""
     fn(), ref()
     a, b = [], []
     for _ in range(ROUNDS):
@@ -88,7 +89,7 @@ def _time_pair(fn, ref) -> tuple[float, float]:
             for _ in range(REPS):
                 f()
             acc.append((time.perf_counter() - t0) / REPS * 1e6)
-    return float(np.median(a)), float(np.median(b))
+    return float(np.median(a)), float(np.median(b)), float(np.min(a))
 
 
 def _scene(rng, n_plane: int):
@@ -143,16 +144,17 @@ def main() -> str:
     step = _time_pair(lambda: ctl.step(meas, next(clock)), lambda: ctl_T.step(meas, next(clock)))
 
     recon = lambda hom: tuple(sum(v[i] for k, v in stages.items() if "pixel_homography" not in k or hom in k)
-                              for i in (0, 1))
+                              for i in (0, 1, 2))
     r4, r25 = recon("(4 points)"), recon("(25 plane")
-    rows = [(k, f"{a:.1f}", f"{b:.1f}", f"{b / a:.1f}×") for k, (a, b) in stages.items()]
+    row = lambda k, a, b, m: (k, f"{a:.1f}", f"{m:.1f}", f"{b:.1f}", f"{b / a:.1f}×")
+    rows = [row(k, *v) for k, v in stages.items()]
     rows += [
-        ("**reconstruction** (4 points)", f"{r4[0]:.1f}", f"{r4[1]:.1f}", f"{r4[1] / r4[0]:.1f}×"),
-        ("**reconstruction** (25 plane points)", f"{r25[0]:.1f}", f"{r25[1]:.1f}", f"{r25[1] / r25[0]:.1f}×"),
-        ("Controller.step (raw pixels)", f"{step[0]:.1f}", "", ""),
-        ("Controller.step (with preconditioning T)", f"{step[1]:.1f}", "", ""),
-        ("**per frame total** (4 points, raw pixels)", f"{r4[0] + step[0]:.1f}", "", ""),
-        ("**per frame total** (25 plane points, T)", f"{r25[0] + step[1]:.1f}", "", ""),
+        row("**reconstruction** (4 points)", *r4),
+        row("**reconstruction** (25 plane points)", *r25),
+        ("Controller.step (raw pixels)", f"{step[0]:.1f}", "", "", ""),
+        ("Controller.step (with preconditioning T)", f"{step[1]:.1f}", "", "", ""),
+        ("**per frame total** (4 points, raw pixels)", f"{r4[0] + step[0]:.1f}", "", "", ""),
+        ("**per frame total** (25 plane points, T)", f"{r25[0] + step[1]:.1f}", "", "", ""),
     ]
     lines = [
         "# Core per-frame cost (bench/bench_core.py)",
@@ -164,9 +166,9 @@ def main() -> str:
         "Reference = textbook numpy (np.linalg.svd DLT, SVD null vector, solve, np.median), same results.",
         "Controller.step includes its own measurable_quaternion.",
         "",
-        "| stage | uvs µs | reference µs | speed-up |",
-        "|---|---:|---:|---:|",
-        *[f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows],
+        "| stage | uvs median µs | uvs best-round µs | reference median µs | speed-up |",
+        "|---|---:|---:|---:|---:|",
+        *["| " + " | ".join(r) + " |" for r in rows],
         "",
     ]
     text = "\n".join(lines)
