@@ -34,7 +34,9 @@ def depth_ratios(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> np.ndarr
     """
     ev = sorted(np.linalg.eigvals(inv3(rbar) @ G).real.tolist())
     lam = ev[1]
-    p = _homogeneous(p_des)
-    if p.shape[1] == 3 and not np.all(p[:, 2] == 1.0):
-        p = p / p[:, 2:3]  # desired pixels are finite points; α refers to [u*, v*, 1]
-    return lam / (p @ G[2])
+    p = np.asarray(p_des, dtype=float)
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise ValueError(f"points must be (n,2) or (n,3), got {p.shape}")
+    if p.shape[1] == 3:
+        p = p[:, :2] / p[:, 2:3]  # desired pixels are finite points; α refers to [u*, v*, 1]
+    return lam / (p @ G[2, :2] + G[2, 2])
