@@ -301,12 +301,10 @@ class Uncalibrated:
         if vp_des is None:
             raise ValueError("a board is not seen in the desired view")
         self.vp_des = vp_des
-        self.last = None
 
     def step(self, view: View, t: float) -> Command:
         meas, status = paper_measurement(self.rig, view, self.view_des, self.vp_des)
         out = self.controller.step(meas, t, status=status)
-        self.last = out
         if not out.valid:
             return _stop(out.status)
         return Command(np.asarray(out.v, float), np.asarray(out.omega, float), True, out.status)

@@ -108,10 +108,14 @@ def _summary_cells(s: dict) -> list[str]:
             str(s["left_image"]), str(s["diverged"])]
 
 
+_SUMMARY_NOTE = ("Medians and maxima over starts × seeds; t(1%): median over the runs whose pose error "
+                 "stayed below 1 % of its initial value from some time on (– if none did).")
+
+
 def summary_markdown(summary: list[dict]) -> str:
     lines = ["| " + " | ".join(_SUMMARY_HEAD) + " |", "|" + "---|" * len(_SUMMARY_HEAD)]
     lines += ["| " + " | ".join(_summary_cells(s)) + " |" for s in summary]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + _SUMMARY_NOTE + "\n"
 
 
 def print_summary(summary: list[dict], study: Study) -> None:
@@ -119,7 +123,8 @@ def print_summary(summary: list[dict], study: Study) -> None:
     from rich.table import Table
 
     table = Table(title=f"{study.path.name}: {study.features} features, "
-                        f"converged = final error ≤ {study.rotation_tol_deg:g}° and {study.translation_tol_mm:g} mm")
+                        f"converged = final error ≤ {study.rotation_tol_deg:g}° and {study.translation_tol_mm:g} mm",
+                  caption=_SUMMARY_NOTE)
     for h in _SUMMARY_HEAD:
         table.add_column(h, justify="left" if h in ("controller", "calibration") else "right")
     for s in summary:
