@@ -500,3 +500,11 @@ def filter_for(estimator: str) -> RbarFilter | None:
 
 
 ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)
+
+
+def resolve_estimator(estimator: str) -> str:
+    """The concrete per-frame estimator behind a name ("best" -> "rigid"), for output metadata;
+    a ``*_filtered`` name keeps its suffix. ValueError for an unknown name."""
+    if estimator not in ALL_ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ALL_ESTIMATORS)}")
+    return "rigid" if estimator == "best" else estimator
