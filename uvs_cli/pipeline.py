@@ -357,21 +357,17 @@ def _mp_context():
 
 @contextmanager
 def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
-    """A process pool that is torn down at once on any exception (Ctrl-C included): queued work
-    is cancelled and the workers are terminated rather than waited for. A worker that dies
-    (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
+    """A process pool that stops promptly on any exception (Ctrl-C included): queued work is
+    cancelled and only the frames already handed to a worker (at most two each) are finished.
+    Workers are not killed: one killed while sending its result leaves half a message in the
+    result pipe and the executor's manager thread then blocks interpreter exit forever.
+    A worker that dies (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
                                initializer=_worker_init, initargs=(str(target_path),))
     try:
         yield pool
     except BaseException:
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=2.0)
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
     else:
         pool.shutdown(wait=True)
