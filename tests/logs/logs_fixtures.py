@@ -42,6 +42,8 @@ class TestImage:
 
 def _stretch_ref(x: np.ndarray) -> np.ndarray:
     lo, hi = float(x.min()), float(x.max())
+    if hi == lo:
+        return np.zeros(x.shape, np.uint8)  # the documented map of a constant frame
     return np.floor((x.astype(np.float64) - lo) * 255.0 / (hi - lo) + 0.5).astype(np.uint8)
 
 

@@ -77,3 +77,18 @@ def test_bad_raw_images_say_why(encoding, width, height, step, data, words):
 def test_bad_compressed_images_say_why(fmt, data, words):
     with pytest.raises(ValueError, match=words):
         compressed_pixels(fmt, data)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(w=st.integers(1, 9), h=st.integers(1, 7), pad=st.integers(0, 5), seed=st.integers(0, 2**16),
+       encoding=st.sampled_from(["mono8", "bgr8", "rgb8", "bgra8", "mono16", "mono16_be"]),
+       short_last_row=st.booleans())
+def test_any_size_and_row_padding(w, h, pad, seed, encoding, short_last_row):
+    img = make_image(encoding, w=w, h=h, pad=pad, seed=seed)
+    data = img.data[: len(img.data) - pad] if short_last_row else img.data  # last row may be unpadded
+    out = raw_pixels(img.encoding, img.width, img.height, img.step, img.is_bigendian, data)
+    np.testing.assert_array_equal(out, img.expected)
