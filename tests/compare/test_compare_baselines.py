@@ -3,13 +3,12 @@ the true A, closed-loop convergence with the true A, and PBVS's calibration-erro
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from uvs_cli.compare.baselines import PBVS, IBVS, TwoHalfD, View, point_interaction, theta_u
+from uvs_cli.compare.baselines import PBVS, TwoHalfD, View, point_interaction, theta_u
 from uvs_cli.compare.rig import project
 from uvs_cli.compare.study import Case, load_study, perturbed_intrinsics, run_case
 from uvs_cli.geometry.se3 import exp_so3, integrate_pose
