@@ -197,7 +197,9 @@ def test_state_channel_says_how_it_was_made(run):
     with open(run[2].out, "rb") as f:
         summ = make_reader(f).get_summary()
     meta = next(c.metadata for c in summ.channels.values() if c.topic == "/uvs/state")
-    assert meta["estimator"] == cfg.estimator
+    from uvs_cli.vision.estimators import resolve_estimator
+
+    assert meta["estimator"] == resolve_estimator(cfg.estimator)  # what "best" ran
     assert meta["config_sha256"] == hashlib.sha256(cfg.path.read_bytes()).hexdigest()
     assert meta["target_sha256"] == hashlib.sha256(MG.TARGET.read_bytes()).hexdigest()
     assert "uvs_version" in meta

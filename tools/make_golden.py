@@ -1,14 +1,13 @@
 #!/usr/bin/env python3
 """Regenerate the golden replay fixtures — run explicitly, never from the tests.
 
-    python tools/make_golden.py            # render fixtures/logs/rendered_small.mcap if missing,
-                                           # then replay every fixture log into fixtures/golden/
-    python tools/make_golden.py --render   # also re-render the small log
+    python tools/make_golden.py [approach faults]
 
-For each fixture log ``fixtures/logs/<name>.mcap`` with a config ``fixtures/golden/<name>.config.yaml``
-this writes ``fixtures/golden/<name>.golden.mcap``; tests/test_pipeline_golden.py replays the same log
-with the same config and compares through ``uvs diff`` (diff_outputs). Regenerate only after a
-deliberate change of the numbers, and say why in the commit message.
+For each shipped fixture log (FIXTURES: the simulator's fixtures/logs/*.mcap and the config each is
+replayed with) this writes ``fixtures/golden/<name>.golden.mcap``: the derived /uvs/* channels of
+its replay. tests/test_pipeline_golden.py replays the same log with the same config and compares
+through ``uvs diff`` (diff_outputs). Regenerate only after a deliberate change of the numbers, and
+say why in the commit message.
 
 ``render_log`` is also the tests' way of making small logs with known ground truth: the camera
 moves on a straight line of eye/look-at points (SPEC §5 conventions) from ``start`` to ``goal``,
@@ -136,8 +135,10 @@ def write_config(path: Path, target: Path | str = TARGET, **extra) -> Path:
     return Path(path)
 
 
-FIXTURES = {  # name -> how to (re)make the log when it is ours to make
-    "rendered_small": dict(n=12, size=(640, 480), corrupt={5}),
+# fixture log -> the config it is replayed with (both made by the simulator's tools/)
+FIXTURES = {
+    "approach": ("fixtures/logs/approach.mcap", "fixtures/configs/replay_approach.yaml"),
+    "faults": ("fixtures/logs/faults.mcap", "fixtures/configs/faults.yaml"),
 }
 
 
@@ -146,38 +147,53 @@ def golden_out(name: str) -> Path:
     return GOLDEN / f"{name}.golden.mcap"
 
 
-def golden_config(name: str) -> Path:
-    return GOLDEN / f"{name}.config.yaml"
+def derived_only(src: Path, dst: Path) -> None:
+    """Copy the /uvs/* channels (with their schemas and channel metadata) of a replay output:
+    all that `uvs diff` compares, without a second copy of the fixture's images in git."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start(profile=make_reader(f).get_header().profile, library="uvs tools/make_golden.py")
+        f.seek(0)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for sch, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            if not ch.topic.startswith("/uvs/"):
+                continue
+            if ch.id not in channels:
+                if sch is not None and sch.id not in schemas:
+                    schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding,
+                                                     schemas.get(sch.id, 0) if sch else 0, ch.metadata)
+            w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
 
 
-def make_golden(name: str, log: Path) -> Path:
+def replay_fixture(name: str, out: Path, jobs: int = 2):
+    """Replay fixture ``name`` into ``out`` exactly as the golden file was made."""
     from uvs_cli.config import load_config
     from uvs_cli.pipeline import ReplayOptions, replay
 
-    cfg_path = golden_config(name)
-    if not cfg_path.exists():  # relative target: valid wherever the repo is checked out
-        write_config(cfg_path, target="../targets/two_face_charuco.yaml")
-    out = golden_out(name)
-    s = replay(ReplayOptions(log=log, config=load_config(cfg_path), out=out, jobs=2))
-    print(f"{out.relative_to(ROOT)}: {s.frames} frames, {s.valid} valid, {s.invalid_by_status}")
-    return out
+    log, cfg = FIXTURES[name]
+    return replay(ReplayOptions(log=ROOT / log, config=load_config(ROOT / cfg), out=out, jobs=jobs))
 
 
 def main(argv: list[str] | None = None) -> int:
+    import tempfile
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--render", action="store_true", help="re-render our own fixture logs")
+    ap.add_argument("names", nargs="*", default=list(FIXTURES), help="fixtures to regenerate")
     args = ap.parse_args(argv)
-    LOGS.mkdir(parents=True, exist_ok=True)
     GOLDEN.mkdir(parents=True, exist_ok=True)
-    for name, kw in FIXTURES.items():
-        log = LOGS / f"{name}.mcap"
-        if args.render or not log.exists():
-            render_log(log, **kw)
-            print(f"rendered {log.relative_to(ROOT)}")
-        make_golden(name, log)
-    approach = LOGS / "approach.mcap"  # the simulator's fixture, when it has landed
-    if approach.exists() and (GOLDEN / "approach.config.yaml").exists():
-        make_golden("approach", approach)
+    for name in args.names:
+        with tempfile.TemporaryDirectory() as d:
+            s = replay_fixture(name, Path(d) / f"{name}.mcap")
+            derived_only(s.out, golden_out(name))
+        print(f"{golden_out(name).relative_to(ROOT)}: {s.frames} frames, {s.valid} valid, "
+              f"invalid {s.invalid_by_status or '-'}, final |e| {s.final_e_norm}, "
+              f"|qv| {s.final_qv_norm}")
     return 0
 
 

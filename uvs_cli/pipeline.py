@@ -33,14 +33,9 @@ from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.writer import OutputWriter
 from uvs_cli.vision.detect import detect_corners
-from uvs_cli.vision.estimators import filter_for, measure
+from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
-try:
-    from uvs_cli.vision.track import Tracker
-except ImportError:  # TEMPORARY until vision.track lands
-    class Tracker:  # type: ignore[no-redef]
-        def __init__(self, target, max_track_frames=10): pass
-        def update(self, gray, corners): return corners
+from uvs_cli.vision.track import Tracker
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -450,7 +445,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         if check.status != "ok":
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: the target is not "
                            f"fully visible there")
-        metadata = {"estimator": estimator, "config_sha256": cfg.sha256,
+        metadata = {"estimator": resolve_estimator(estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
         with OutputWriter(out, reader.family, compression=opts.compression, log=log) as writer:
