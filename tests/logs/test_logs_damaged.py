@@ -132,3 +132,23 @@ def test_garbage_and_missing_files_are_one_line_errors(tmp_path, content, words)
 def test_directory_without_bag_metadata(tmp_path):
     with pytest.raises(LogError, match="not a ROS 2 bag"):
         open_log(tmp_path)
+
+
+def test_bad_crc_chunk_skipped_also_when_merging_overlapping_chunks(tmp_path):
+    path = tmp_path / "ooo.mcap"
+    times = [5, 1, 6, 2, 7, 3]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=1, compression=CompressionType.NONE)
+        w.start()
+        ch = w.register_channel("/t", "json", w.register_schema("T", "jsonschema", b"{}"))
+        for t in times:
+            w.add_message(ch, log_time=t, data=b"payload %d" % t, publish_time=t)
+        w.finish()
+    with open(path, "rb") as f:
+        victim = next(ci for ci in make_reader(f).get_summary().chunk_indexes if ci.message_start_time == 6)
+    blob = bytearray(path.read_bytes())
+    blob[victim.chunk_start_offset + victim.chunk_length - 2] ^= 0xFF
+    path.write_bytes(bytes(blob))
+    reader = open_log(path)
+    assert [r.log_time for r in reader.iter_raw()] == [1, 2, 3, 5, 7]
+    assert any("skipped a damaged chunk at log time 6" in w for w in reader.warnings)

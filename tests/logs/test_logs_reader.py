@@ -175,3 +175,29 @@ def test_schema_from_the_file_wins_over_the_stock_definition(tmp_path):
     assert frame.status == "ok" and frame.stamp_ns == 7_000_000_009
     np.testing.assert_array_equal(frame.image, img.expected)
 
+
+
+@pytest.mark.parametrize("chunk_size, cut", [(1, False), (1 << 20, False), (1, True)])
+def test_messages_come_in_log_time_order(tmp_path, chunk_size, cut):
+    # written out of order: [5, 1, 6, 2, 7, 3] — one chunk per message (overlapping chunks,
+    # merged by the chunk index), or all in one chunk (sorted); a cut file has no index, so
+    # chunks come in file order, each sorted
+    path = tmp_path / "ooo.mcap"
+    times = [5, 1, 6, 2, 7, 3]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size)
+        w.start()
+        ch = w.register_channel("/t", "json", w.register_schema("T", "jsonschema", b"{}"))
+        for t in times:
+            w.add_message(ch, log_time=t, data=str(t).encode(), publish_time=t)
+        w.finish()
+    if cut:
+        blob = path.read_bytes()
+        with open(path, "rb") as f:
+            from mcap.reader import make_reader
+
+            end = max(ci.chunk_start_offset + ci.chunk_length for ci in make_reader(f).get_summary().chunk_indexes)
+        path.write_bytes(blob[: end + 1])
+    got = [r.log_time for r in open_log(path).iter_raw()]
+    assert got == (times if cut else sorted(times))
+    assert [int(r.data) for r in open_log(path).iter_raw()] == got

@@ -4,8 +4,9 @@ MCAP is read with the mcap library's record stream (not rosbags' AnyReader, whic
 non-ros2 profiles), chunk by chunk, so a truncated or unfinished file yields every message up
 to its last intact record and a chunk with a CRC error is skipped, each with a warning.
 ROS 1 bags and sqlite3 ROS 2 bags are read with rosbags; ROS 2 bags with mcap storage are
-read as MCAP files. Messages come out in file order (log-time order for files recorded in
-order, which is what recorders write).
+read as MCAP files. Messages come out in log-time order: chunk by chunk in file order, each
+chunk sorted, and for an intact file whose chunks overlap in time, merged by the chunk index
+(a cut file has no index: its chunks come in file order).
 """
 
 from __future__ import annotations
@@ -122,6 +123,7 @@ class _McapSource:
         self.paths = paths
         self._warn = warn
         self.validate_crcs = validate_crcs
+        self._overlap: dict = {}
         self.profile = ""
         for p in paths:
             _check_magic(p, MCAP_MAGIC, "MCAP")
@@ -130,7 +132,12 @@ class _McapSource:
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         for p in self.paths:
-            yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
+            if p not in self._overlap:
+                self._overlap[p] = _overlapping_summary(p)
+            if self._overlap[p] is not None:
+                yield from _iter_mcap_merged(p, self._overlap[p], topics, self._warn, self.validate_crcs)
+            else:
+                yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
 
     def summary_topics(self) -> list[TopicInfo] | None:
         """Topics and counts from the summary sections when every file has an intact one with
@@ -188,7 +195,8 @@ def _open_chunk(chunk, validate_crc: bool = True) -> list:
 
 def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                validate_crcs: bool = True) -> Iterator[RawMessage]:
-    """Messages of one MCAP in file order, surviving truncation and bad chunks (with warnings).
+    """Messages of one MCAP chunk by chunk in file order (each chunk in log-time order),
+    surviving truncation and bad chunks (with warnings).
 
     Chunks are opened READ_AHEAD ahead in threads; records that order matters for (schemas,
     channels, messages outside chunks) first drain the chunks read before them.
@@ -231,13 +239,13 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                      f"({_reason(exc)})")
                 continue
             for r in inner:
-                if isinstance(r, Message):
-                    raw = emit(r)
-                    if raw is not None:
-                        count += 1
-                        yield raw
-                else:
+                if not isinstance(r, Message):
                     note(r)
+            for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
+                raw = emit(r)
+                if raw is not None:
+                    count += 1
+                    yield raw
 
     pool = ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="mcap-read-ahead")
     try:
@@ -270,6 +278,70 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             yield from drain(0)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _by_log_time(msgs: list) -> list:
+    """A chunk's messages in log-time order (stable; recorders usually wrote them so already)."""
+    if all(a.log_time <= b.log_time for a, b in zip(msgs, msgs[1:])):
+        return msgs
+    return sorted(msgs, key=lambda m: m.log_time)
+
+
+def _overlapping_summary(path: Path):
+    """The summary of an intact MCAP whose chunks overlap in log time, else None (then file
+    order, chunk by chunk, is log-time order)."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(path, "rb") as f:
+            summary = SeekingReader(f).get_summary()
+    except Exception:  # noqa: BLE001 - cut or unfinished: read as a stream
+        return None
+    if summary is None or not summary.chunk_indexes:
+        return None
+    latest = None
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if latest is not None and ci.message_start_time < latest:
+            return summary
+        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
+    return None
+
+
+def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
+                      validate_crcs: bool = True) -> Iterator[RawMessage]:
+    """Log-time order across overlapping chunks: chunks are opened by start time and a message
+    is let out once no unopened chunk can start before it (the chunk index says when)."""
+    import heapq
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    heap: list = []
+    k = 0
+    with open(path, "rb") as f:
+        while k < len(chunks) or heap:
+            while k < len(chunks) and (not heap or chunks[k].message_start_time <= heap[0][0]):
+                ci = chunks[k]
+                try:
+                    f.seek(ci.chunk_start_offset + 1 + 8)
+                    records = _open_chunk(Chunk.read(ReadDataStream(f)), validate_crcs)
+                except Exception as exc:  # noqa: BLE001
+                    warn(f"{path}: skipped a damaged chunk at log time {ci.message_start_time} "
+                         f"({_reason(exc)})")
+                    records = []
+                for i, r in enumerate(records):
+                    if isinstance(r, Message):
+                        ch = summary.channels.get(r.channel_id)
+                        if ch is not None and (topics is None or ch.topic in topics):
+                            heapq.heappush(heap, (r.log_time, k, i, ch, r))
+                k += 1
+            if heap:
+                _, _, _, ch, r = heapq.heappop(heap)
+                sch = summary.schemas.get(ch.schema_id)
+                yield RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
+                                 sch.data if sch else b"", ch.message_encoding, ch.metadata,
+                                 r.data, r.log_time, r.publish_time, r.sequence)
 
 
 class _Bag1Source:
