@@ -480,3 +480,16 @@ def diff(
     typer.echo(result.message)
     if not result.equal:
         raise typer.Exit(EXIT_CHECK_FAILED)
+
+
+@app.command(short_help="Compare the uncalibrated controller with calibrated baselines under calibration error.")
+@_errors
+def compare(
+    config: Path = typer.Option(..., "-c", "--config", metavar="COMPARE.yaml", help="Study configuration (e.g. fixtures/compare/study.yaml)."),
+    out: Path = typer.Option(Path("results"), "-o", "--out", metavar="DIR", help="Writes runs.csv, summary.md, final_error.png, trajectories.png."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default: CPU count]."),
+) -> None:
+    """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
+    from uvs_cli.compare.command import compare_command
+
+    raise typer.Exit(compare_command(config, out, jobs))
