@@ -102,6 +102,16 @@ def invalid_spans(t: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]
     return spans
 
 
+def missing_spans(t: np.ndarray, factor: float = 3.0) -> list[tuple[float, float]]:
+    """Intervals between consecutive frames longer than ``factor`` × the median frame period:
+    stretches of the log with no image at all (the controller skips its update after them)."""
+    if t.size < 3:
+        return []
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    return [(float(t[k]), float(t[k + 1])) for k in np.flatnonzero(dt > factor * med)] if med > 0 else []
+
+
 def _masked(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Invalid frames carry zeros, not measurements: plot them as gaps, not as a dive to zero."""
     y = np.array(x, dtype=float, copy=True)
@@ -138,7 +148,10 @@ def make_report(out_mcap: Path, png: Path) -> None:
     ax.set_title("translation error e (26)–(27)")
 
     ax = axes[1]
-    ax.semilogy(t, np.where(qv_norm > 0, qv_norm, np.nan), "k", lw=1.4)
+    ax.plot(t, qv_norm, "k", lw=1.4)
+    # log above 1e-4 to show the convergence rate, linear below so an exact 0 is drawn too
+    ax.set_yscale("symlog", linthresh=1e-4)
+    ax.set_ylim(bottom=0.0)
     ax.set_ylabel("‖q̄_v‖")
     ax.set_title("rotation error ‖q̄_v‖ (22)")
 
@@ -159,26 +172,31 @@ def make_report(out_mcap: Path, png: Path) -> None:
     ax.set_title("depth ratios α_i")
 
     ax = axes[5]
-    for j in range(3):
-        ax.plot(t, tr.phi_norms[:, j], lw=1.2, label=f"‖φ̂{j + 1}‖")
+    for j in range(3):  # φ̂(0) = 0 is off a log axis; the three norms differ by decades
+        ax.semilogy(t, np.where(tr.phi_norms[:, j] > 0, tr.phi_norms[:, j], np.nan), lw=1.2,
+                    label=f"‖φ̂{j + 1}‖")
     ax.set_ylabel("‖φ̂_i‖")
-    ax.set_yscale("symlog", linthresh=1e-6)
     ax.legend(loc="upper left", fontsize=8, ncol=3)
     ax.set_title("adaptive estimates ‖φ̂_i‖ (41)")
     ax.set_xlabel("time since first frame [s]")
 
     spans = invalid_spans(t, ok)
+    holes = missing_spans(t)
     for ax in axes:
         ax.grid(True, lw=0.3, alpha=0.6)
         for a, b in spans:
             ax.axvspan(a, b, color="red", alpha=0.15, lw=0)
+        for a, b in holes:
+            ax.axvspan(a, b, color="grey", alpha=0.2, lw=0, hatch="//")
     n_bad = int((~ok).sum())
     last = np.flatnonzero(ok)
     final = (f"final ‖e‖ = {e_norm[last[-1]]:.3g}, ‖q̄_v‖ = {qv_norm[last[-1]]:.3g}"
              if last.size else "no valid frame")
     causes = sorted({s for s, v in zip(tr.status, ok) if not v})
-    fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (shaded"
-                 f"{': ' + ', '.join(causes) if causes else ''}); {final}", fontsize=11)
+    hole_s = sum(b - a for a, b in holes)
+    fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (red"
+                 f"{': ' + ', '.join(causes) if causes else ''})"
+                 f"{f', {hole_s:.2g} s without frames (grey)' if holes else ''}; {final}", fontsize=11)
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=90)

@@ -1,0 +1,56 @@
+"""`uvs report` on a real replay output: the faults golden file (a bad_image frame at 6.0 s and no
+frames from 4.0 to 4.8 s)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from uvs_cli.errors import UvsError
+from uvs_cli.report import invalid_spans, load_traces, make_report, missing_spans
+
+ROOT = Path(__file__).resolve().parents[1]
+FAULTS = ROOT / "fixtures" / "golden" / "faults.golden.mcap"
+
+
+def test_report_png_is_written(tmp_path):
+    png = tmp_path / "sub" / "report.png"
+    make_report(FAULTS, png)
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[:2] == (1350, 990)  # one 11×15 in figure at 90 dpi
+    assert img.std() > 10  # not a blank canvas
+
+
+def test_traces_mark_the_bad_frame_and_the_hole():
+    tr = load_traces(FAULTS)
+    assert len(tr.t) == 93 and tr.t[0] == 0.0
+    bad = np.flatnonzero(~tr.valid)
+    assert [tr.status[k] for k in bad] == ["bad_image"]
+    (a, b), = invalid_spans(tr.t, tr.valid)
+    assert a == tr.t[bad[0]] and b == tr.t[bad[0] + 1]
+    (h0, h1), = missing_spans(tr.t)
+    assert h0 == pytest.approx(3.9, abs=0.05) and h1 == pytest.approx(4.8, abs=0.05)
+    # the controller's φ̂ never moves on the invalid frame
+    assert np.array_equal(tr.phi_norms[bad[0]], tr.phi_norms[bad[0] - 1])
+
+
+def test_invalid_spans_merge_consecutive_frames():
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    valid = np.array([1, 0, 0, 1, 1, 0], bool)
+    assert invalid_spans(t, valid) == [(0.1, 0.3), (0.5, pytest.approx(0.6))]
+
+
+def test_without_matplotlib_the_error_names_the_plot_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # what `import` sees when it is absent
+    with pytest.raises(UvsError, match=r"\[plot\]"):
+        make_report(FAULTS, tmp_path / "r.png")
+    assert not (tmp_path / "r.png").exists()
+
+
+def test_a_log_that_is_not_an_output_is_bad_input(tmp_path):
+    with pytest.raises(UvsError, match="/uvs/state"):
+        make_report(ROOT / "fixtures" / "logs" / "approach.mcap", tmp_path / "r.png")
