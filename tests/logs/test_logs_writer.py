@@ -288,3 +288,9 @@ def test_bag_input_copied_with_its_definitions(tmp_path, kind):
             chat = [m.data for _, c, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
                 topics=["/chatter"])]
         assert chat == [f"hi {t}" for t in STAMPS]
+
+
+def test_unknown_fields_are_refused(tmp_path):
+    with OutputWriter(tmp_path / "o.mcap", "ros2") as w:
+        with pytest.raises(ValueError, match="no field 'positon'"):
+            w.write_message("/sim/p", "geometry_msgs/msg/PoseStamped", {"pose": {"positon": {"x": 1.0}}}, 1)

@@ -154,6 +154,10 @@ def to_msg(ts, type_name: str, d: dict | Any) -> Any:
         return d  # already a message object
     _, fields = ts.fielddefs[name]
     cls = ts.types[name]
+    known = {f for f, _ in fields} | {f.lower() for f, _ in fields}
+    unknown = [k for k in d if k not in known]
+    if unknown:  # a typo would otherwise become a silent zero
+        raise ValueError(f"{name} has no field {unknown[0]!r}")
     kw = {}
     for fname, (node, detail) in fields:
         # ROS 1 spells some fields in capitals (CameraInfo D, K, R, P); callers use ROS 2 names
