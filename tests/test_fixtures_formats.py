@@ -25,7 +25,9 @@ APPROACH = {
     "rosbag1": LOGS / "approach.bag",
     "rosbag2": LOGS / "approach_ros2",
     "foxglove_json": LOGS / "approach_foxglove.mcap",
+    "foxglove_protobuf": LOGS / "approach_foxglove_pb.mcap",
 }
+CONFIG_OF = {"foxglove_protobuf": "approach_foxglove_pb.yaml"}  # its desired image: /desired_image
 FAULTS = LOGS / "faults.mcap"
 
 
@@ -59,10 +61,10 @@ def test_approach_mcap_is_ros2_profile_compressed_10hz():
 
 @pytest.fixture(scope="module")
 def replays(tmp_path_factory):
-    cfg = load_config(CONFIGS / "approach.yaml")
     out = tmp_path_factory.mktemp("formats")
     res = {}
     for name, log in APPROACH.items():
+        cfg = load_config(CONFIGS / CONFIG_OF.get(name, "approach.yaml"))
         res[name] = out / f"{name}.uvs.mcap"
         replay(ReplayOptions(log=log, config=cfg, out=res[name], jobs=2))
     return res
@@ -94,6 +96,9 @@ def test_every_format_gives_the_same_derived_values(replays):
         assert len(a) == len(b) == 101
         for ma, mb in zip(a, b):
             _assert_close(ma, mb, f"{topic}")
+    # protobuf: the same images, so the same json output as the json log, through diff_outputs
+    res = diff_outputs(replays["foxglove_json"], replays["foxglove_protobuf"], rtol=1e-9, atol=1e-12)
+    assert res.equal, f"foxglove_protobuf: {res.message}"
 
 
 def _assert_close(a, b, path):

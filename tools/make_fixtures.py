@@ -12,6 +12,8 @@
 | fixtures/logs/approach_ros2/          | the same as a ROS 2 sqlite3 bag directory (logs.convert)|
 | fixtures/logs/approach_foxglove.mcap  | the same images as foxglove.CompressedImage in json     |
 |                                       | (Foxglove-SDK style: no ROS profile, jsonschema)        |
+| fixtures/logs/approach_foxglove_pb.mcap | the same in protobuf (hand-encoded FileDescriptorSet);|
+|                                       | desired image on /desired_image (configs/approach_foxglove_pb.yaml) |
 | fixtures/logs/faults.mcap             | approach with faults: a gap, a blurred stretch where    |
 |                                       | detection fails and tracking carries, a corrupt frame   |
 
@@ -107,12 +109,55 @@ def make_faults(out: Path = LOGS / "faults.mcap", full: Path | None = None):
     return _simulate_recording(cfg, setup, out, full)
 
 
-def make_foxglove(src: Path, out: Path) -> None:
-    """Rewrite a simulated ROS 2 log's images as foxglove.CompressedImage json (no ROS profile).
+def _pb_varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
 
-    Only the image topics are carried over (camera and /sim/desired_image): that is what a
-    Foxglove-SDK recorder of the camera would hold; the derived values must match the ROS logs'.
+
+def _pb_field(num: int, value: int | bytes | str) -> bytes:
+    """One protobuf field: varint for ints, length-delimited for bytes/str."""
+    if isinstance(value, int):
+        return _pb_varint(num << 3) + _pb_varint(value)
+    data = value.encode() if isinstance(value, str) else value
+    return _pb_varint(num << 3 | 2) + _pb_varint(len(data)) + data
+
+
+def foxglove_compressed_image_descriptor() -> bytes:
+    """FileDescriptorSet of foxglove.CompressedImage (foxglove/schemas v1 field numbers) and its
+    google.protobuf.Timestamp dependency, encoded by hand (no protobuf dependency)."""
+    def field(name: str, number: int, ftype: int, type_name: str = "") -> bytes:
+        body = _pb_field(1, name) + _pb_field(3, number) + _pb_field(4, 1) + _pb_field(5, ftype)
+        return _pb_field(2, body + (_pb_field(6, type_name) if type_name else b""))
+
+    ts = (_pb_field(1, "google/protobuf/timestamp.proto") + _pb_field(2, "google.protobuf")
+          + _pb_field(4, _pb_field(1, "Timestamp") + field("seconds", 1, 3) + field("nanos", 2, 5))
+          + _pb_field(12, "proto3"))
+    msg = (_pb_field(1, "CompressedImage") + field("timestamp", 1, 11, ".google.protobuf.Timestamp")
+           + field("frame_id", 4, 9) + field("data", 2, 12) + field("format", 3, 9))
+    fox = (_pb_field(1, "foxglove/CompressedImage.proto") + _pb_field(2, "foxglove")
+           + _pb_field(3, "google/protobuf/timestamp.proto") + _pb_field(4, msg) + _pb_field(12, "proto3"))
+    return _pb_field(1, ts) + _pb_field(1, fox)
+
+
+def _foxglove_protobuf(sec: int, nsec: int, frame_id: str, fmt: str, data: bytes) -> bytes:
+    stamp = (_pb_field(1, sec) if sec else b"") + (_pb_field(2, nsec) if nsec else b"")
+    return _pb_field(1, stamp) + _pb_field(4, frame_id) + _pb_field(2, data) + _pb_field(3, fmt)
+
+
+def make_foxglove(src: Path, out: Path, encoding: str = "json", rename: dict | None = None) -> None:
+    """Rewrite a simulated ROS 2 log's images as foxglove.CompressedImage in ``encoding``
+    ("json" with a jsonschema, or "protobuf" with a FileDescriptorSet), no ROS profile.
+
+    Only the image topics are carried over (camera and /sim/desired_image, renamed by ``rename``):
+    that is what a Foxglove-SDK recorder of the camera would hold; the derived values must match
+    the ROS logs'.
     """
+    rename = rename or {}
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -123,23 +168,32 @@ def make_foxglove(src: Path, out: Path) -> None:
         reader = make_reader(f_in)
         w = Writer(f_out, compression=CompressionType.ZSTD)
         w.start(profile="", library="foxglove-sdk-style (uvs tools/make_fixtures.py)")
-        sid = w.register_schema("foxglove.CompressedImage", "jsonschema",
-                                json.dumps(FOXGLOVE_COMPRESSED_IMAGE_SCHEMA).encode())
+        if encoding == "json":
+            sid = w.register_schema("foxglove.CompressedImage", "jsonschema",
+                                    json.dumps(FOXGLOVE_COMPRESSED_IMAGE_SCHEMA).encode())
+        else:
+            sid = w.register_schema("foxglove.CompressedImage", "protobuf",
+                                    foxglove_compressed_image_descriptor())
         channels: dict[str, int] = {}
         seq: dict[int, int] = {}
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if schema is None or not schema.name.endswith("CompressedImage"):
                 continue
             msg = ts.deserialize_cdr(message.data, "sensor_msgs/msg/CompressedImage")
-            if channel.topic not in channels:
-                channels[channel.topic] = w.register_channel(channel.topic, "json", sid)
-            cid = channels[channel.topic]
-            body = {"timestamp": {"sec": int(msg.header.stamp.sec), "nsec": int(msg.header.stamp.nanosec)},
-                    "frame_id": msg.header.frame_id, "format": msg.format,
-                    "data": base64.b64encode(bytes(msg.data)).decode("ascii")}
+            topic = rename.get(channel.topic, channel.topic)
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, encoding, sid)
+            cid = channels[topic]
+            sec, nsec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+            if encoding == "json":
+                body = {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": msg.header.frame_id,
+                        "format": msg.format, "data": base64.b64encode(bytes(msg.data)).decode("ascii")}
+                data = json.dumps(body, separators=(",", ":")).encode()
+            else:
+                data = _foxglove_protobuf(sec, nsec, msg.header.frame_id, msg.format, bytes(msg.data))
             seq[cid] = seq.get(cid, 0) + 1
             w.add_message(cid, log_time=message.log_time, publish_time=message.publish_time,
-                          data=json.dumps(body, separators=(",", ":")).encode(), sequence=seq[cid])
+                          data=data, sequence=seq[cid])
         w.finish()
     tmp.replace(out)
 
@@ -225,7 +279,7 @@ def make_gallery(frame: int = 1) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    names = ["approach", "ros1", "ros2", "foxglove", "faults", "gallery"]
+    names = ["approach", "ros1", "ros2", "foxglove", "foxglove_pb", "faults", "gallery"]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("only", nargs="*", help=f"subset to remake: {', '.join(names)}")
     args = ap.parse_args(argv)
@@ -244,6 +298,11 @@ def main(argv: list[str] | None = None) -> int:
         make_ros2(approach, LOGS / "approach_ros2")
     if "foxglove" in todo:
         make_foxglove(approach, LOGS / "approach_foxglove.mcap")
+    if "foxglove_pb" in todo:
+        # /desired_image, not /sim/...: /sim/* are decoded as ground truth by readers like
+        # `uvs diff`, and a protobuf image there is nothing they need to understand
+        make_foxglove(approach, LOGS / "approach_foxglove_pb.mcap", encoding="protobuf",
+                      rename={"/sim/desired_image": "/desired_image"})
     if "faults" in todo:
         s = make_faults(LOGS / "faults.mcap")
         print(f"faults.mcap: {s.frames} frames, {s.valid} valid")
