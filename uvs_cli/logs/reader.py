@@ -533,6 +533,16 @@ class LogReader:
             return family_of(info[topic].message_encoding)
         return {"ros1": "ros1", "ros2": "ros2"}.get(self.profile, "json")
 
+    def close(self) -> None:
+        """Release the bag reader (MCAP files are opened per pass and closed by it)."""
+        _close_source(self._source)
+
+    def __enter__(self) -> "LogReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     # messages
     def iter_raw(self) -> Iterator[RawMessage]:
         """Every message of the log, in file order, for the byte-exact copy."""
@@ -548,6 +558,15 @@ class LogReader:
         """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay."""
         for raw in self._source.messages(None):
             yield raw, (frame_of(raw, decode) if raw.topic == topic else None)
+
+
+def _close_source(source) -> None:
+    reader = getattr(source, "_reader", None)
+    if reader is not None:
+        try:
+            reader.close()
+        except Exception:  # noqa: BLE001 - closing a read-only bag cannot lose anything
+            pass
 
 
 def open_log(path: Path | str, validate_crcs: bool = True) -> LogReader:

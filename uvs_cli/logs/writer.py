@@ -184,6 +184,10 @@ class OutputWriter:
                                  sequence=seq & 0xFFFFFFFF)
         self.count += 1
 
+    def encode(self, type_name: str, msg: dict | Any) -> bytes:
+        """The bytes ``write_message`` would store for ``msg`` in this writer's family."""
+        return self._encode(type_name, msg)
+
     def _encode(self, type_name: str, msg: dict | Any) -> bytes:
         ts = typestore(self.family)
         obj = to_msg(ts, type_name, msg)
