@@ -8,7 +8,9 @@ top-level function of picklable arguments so it runs in worker processes.
 16-bit images (mono16, 16UC1, 16-bit PNG) are mapped to 8 bit for detection by a per-frame
 min-max stretch: ``out = ((x - lo) * 255 + span // 2) // span`` with lo, hi the frame's min and
 max and span = hi - lo (a constant frame maps to 0). That keeps 10/12-bit sensors, whose data
-sits in the low bits of 16, as contrasty as an 8-bit camera.
+sits in the low bits of 16, as contrasty as an 8-bit camera. (A 16-bit colour PNG keeps its
+high bytes.) Alpha is dropped (BGRA, RGBA -> BGR); Bayer mosaics are demosaiced with OpenCV's
+bilinear method, YUV 4:2:2 converted with OpenCV's BT.601 tables.
 """
 
 from __future__ import annotations
