@@ -79,8 +79,13 @@ def _as_gray(image: np.ndarray) -> np.ndarray:
 
 
 def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
-    """Every board's chessboard corners with ids and sub-pixel positions; ``tracked`` all False."""
+    """Every board's chessboard corners with ids and sub-pixel positions; ``tracked`` all False.
+
+    A ``kind: points`` target has nothing to detect (its points are tracked from a given frame,
+    vision.points): one empty pseudo-board, so workers stay cheap."""
     gray = _as_gray(np.asarray(gray))
+    if getattr(target, "kind", "charuco") == "points":
+        return FrameCorners((BoardCorners.empty(),), (int(gray.shape[1]), int(gray.shape[0])), ())
     markers: dict[str, tuple] = {}
     for spec in target.boards:
         if spec.dictionary not in markers:

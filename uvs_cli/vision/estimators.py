@@ -65,6 +65,7 @@ class VisionResult:
     quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
     estimator: str = "best"
     G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
+    tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
 
     @property
     def ok(self) -> bool:
@@ -295,6 +296,9 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
+    if getattr(target, "kind", "charuco") == "points":
+        from uvs_cli.vision.vanishing import measure_points  # imports this module
+        return measure_points(target, cur, des, estimator)
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)

@@ -2,16 +2,20 @@
 
 A ``Target`` is a plain, picklable record (it crosses into detection worker processes); the
 OpenCV board objects are built on demand and cached per process by ``cv_board``.
+
+A target file may instead be ``kind: points`` (issue #8): named pixel points given once in one
+frame of the log, tracked through it (vision.points), with the vanishing families given as point
+pairs on lines parallel in 3-D. ``load_target`` returns a ``PointsTarget`` for those.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import combinations
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import cv2
 import numpy as np
@@ -91,6 +95,8 @@ class Target:
     coplanar: Coplanar
     families: tuple[Family, ...]
     sha256: str
+
+    kind: ClassVar[str] = "charuco"
 
     def board_index(self, name: str) -> int:
         return [b.name for b in self.boards].index(name)
@@ -236,8 +242,10 @@ def _families(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> tuple[Fa
     return tuple(fams)
 
 
-def load_target(path: str | Path) -> Target:
-    """Load and validate a SPEC §4 target file; every error names the file and the key."""
+def load_target(path: str | Path) -> "Target | PointsTarget":
+    """Load and validate a SPEC §4 target file; every error names the file and the key.
+
+    ``kind: charuco`` (the default) gives a ``Target``, ``kind: points`` a ``PointsTarget``."""
     p = str(path)
     try:
         data_bytes = Path(path).read_bytes()
@@ -251,7 +259,12 @@ def load_target(path: str | Path) -> Target:
         raise TargetError(f"{p}: invalid YAML{where}") from None
     if not isinstance(raw, dict):
         raise TargetError(f"{p}: target file must be a YAML mapping")
-    unknown = set(raw) - {"dictionary", "boards", "coplanar_points", "vanishing_families"}
+    kind = raw.get("kind", "charuco")
+    if kind == "points":
+        return _points_target(p, raw, hashlib.sha256(data_bytes).hexdigest())
+    if kind != "charuco":
+        raise _fail(p, "kind", f"must be charuco or points, got {kind!r}")
+    unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
     if unknown:
         raise _fail(p, sorted(unknown)[0], "unknown key")
     default_dict = _dictionary(p, "dictionary", raw["dictionary"]) if "dictionary" in raw else None
@@ -273,3 +286,124 @@ def load_target(path: str | Path) -> Target:
     coplanar = _coplanar(p, raw.get("coplanar_points"), boards)
     families = _families(p, raw.get("vanishing_families"), boards)
     return Target(p, boards, coplanar, families, hashlib.sha256(data_bytes).hexdigest())
+
+
+# ----------------------------------------------------------------------------------------------
+# kind: points (issue #8)
+
+PointPair = tuple[int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class PointsTarget:
+    """Named points given once in one frame (``frame``: "first" or seconds from the log start).
+
+    ``coplanar`` lists point indices on one 3-D plane: the first four are O_1..O_4 of the paper,
+    any further ones join the fit of the pixel homography G (SPEC §2). Each family is a tuple of
+    point-index pairs (a, b), each on a 3-D line, all lines of a family parallel in 3-D; a pair's
+    order a -> b orients the family's direction. ``start`` is a tracker state at the log's first
+    frame set by a pre-pass (vision.points.prepare_points) when ``frame`` is not the first.
+    """
+
+    path: str
+    names: tuple[str, ...]
+    xy: tuple[tuple[float, float], ...]
+    frame: str | float
+    coplanar: tuple[int, ...]
+    families: tuple[tuple[PointPair, ...], ...]
+    sha256: str
+    start: Any = field(default=None, repr=False)
+
+    kind: ClassVar[str] = "points"
+    boards: ClassVar[tuple] = ()       # no ChArUco boards (config's simulation checks read this)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.names)
+
+    @property
+    def points(self) -> np.ndarray:
+        """(n,2) the given pixel positions, in ``names`` order."""
+        return np.array(self.xy, float).reshape(-1, 2)
+
+    @property
+    def o_points(self) -> tuple[int, int, int, int]:
+        """Indices of O_1..O_4."""
+        return tuple(self.coplanar[:4])
+
+
+def _pixel_collinear(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:
+    """Three pixels within a pixel (or 1 % of the triangle's longest side) of one line."""
+    sides = [np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c)]
+    longest = max(sides)
+    if longest == 0:
+        return True
+    area2 = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+    return area2 / longest <= max(1.0, 0.01 * longest)
+
+
+def _name_list(path: str, key: str, raw: object, index: dict[str, int], minimum: int) -> list[int]:
+    if not isinstance(raw, list) or len(raw) < minimum:
+        raise _fail(path, key, f"must be a list of at least {minimum} point names, got {raw!r}")
+    out = []
+    for n in raw:
+        if str(n) not in index:
+            raise _fail(path, key, f"unknown point {n!r} (points: {', '.join(index)})")
+        out.append(index[str(n)])
+    if len(set(out)) != len(out):
+        raise _fail(path, key, f"names must be distinct, got {raw}")
+    return out
+
+
+def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
+    unknown = set(raw) - {"kind", "frame", "points", "coplanar_points", "vanishing_families"}
+    if unknown:
+        raise _fail(p, sorted(unknown, key=str)[0], "unknown key (kind: points)")
+    frame = raw.get("frame", "first")
+    if frame != "first":
+        if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
+                or frame < 0:
+            raise _fail(p, "frame", f"must be first or seconds >= 0 from the log start, got {frame!r}")
+        frame = float(frame)
+    pts = raw.get("points")
+    if not isinstance(pts, dict) or len(pts) < 4:
+        raise _fail(p, "points", "missing or not a mapping of at least 4 named points {name: [u, v]}")
+    names, xy = [], []
+    for n, v in pts.items():
+        key = f"points.{n}"
+        if not isinstance(v, (list, tuple)) or len(v) != 2 or any(
+                isinstance(c, bool) or not isinstance(c, (int, float)) or not np.isfinite(c) for c in v):
+            raise _fail(p, key, f"must be [u, v] pixels, got {v!r}")
+        names.append(str(n))
+        xy.append((float(v[0]), float(v[1])))
+    index = {n: i for i, n in enumerate(names)}
+    if len(index) != len(names):
+        raise _fail(p, "points", "duplicate point name")
+    cop = _name_list(p, "coplanar_points", raw.get("coplanar_points"), index, 4)
+    P = np.array(xy)
+    for tri in combinations(range(4), 3):
+        if _pixel_collinear(*P[[cop[t] for t in tri]]):
+            raise _fail(p, "coplanar_points", f"points {[names[cop[t]] for t in tri]} are collinear: "
+                        f"the pixel homography of O_1..O_4 would be undefined")
+    fraw = raw.get("vanishing_families")
+    if not isinstance(fraw, list) or not fraw:
+        raise _fail(p, "vanishing_families", "missing or not a list")
+    fams: list[tuple[PointPair, ...]] = []
+    for i, f in enumerate(fraw):
+        key = f"vanishing_families[{i}]"
+        if not isinstance(f, list) or len(f) < 2:
+            raise _fail(p, key, f"needs two or more point pairs [[a, b], [c, d], ...], got {f!r}")
+        pairs = []
+        for j, pair in enumerate(f):
+            pk = f"{key}[{j}]"
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise _fail(p, pk, f"must be a pair of point names [a, b], got {pair!r}")
+            a, b = _name_list(p, pk, pair, index, 2)
+            pairs.append((a, b))
+        if len({frozenset(q) for q in pairs}) != len(pairs):
+            raise _fail(p, key, "the same pair twice")
+        fams.append(tuple(pairs))
+    if len(fams) < 4:
+        raise _fail(p, "vanishing_families", f"need at least 4 families (four vanishing points), "
+                    f"got {len(fams)}")
+    return PointsTarget(p, tuple(names), tuple(xy), frame, tuple(cop), tuple(fams), sha256)

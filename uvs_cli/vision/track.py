@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray
+from uvs_cli.vision.points import PointTracker
 from uvs_cli.vision.target import Target
 
 _LK = dict(winSize=(21, 21), maxLevel=3,
@@ -27,16 +28,22 @@ class Tracker:
 
     def __init__(self, target: Target, max_track_frames: int = 10):
         self.target = target
+        # a kind: points target is tracked from its given frame, not detected (vision.points)
+        self._points = PointTracker(target) if getattr(target, "kind", "charuco") == "points" else None
         self.max_track_frames = int(max_track_frames)
         self._prev: np.ndarray | None = None
         # per board: id -> (xy (2,), frames since last detection)
         self._state: list[dict[int, tuple[np.ndarray, int]]] = [dict() for _ in target.boards]
 
     def reset(self) -> None:
+        if self._points is not None:
+            self._points.reset()
         self._prev = None
         self._state = [dict() for _ in self.target.boards]
 
     def update(self, gray: np.ndarray, detected: FrameCorners) -> FrameCorners:
+        if self._points is not None:
+            return self._points.update(gray)
         gray = _as_gray(np.asarray(gray))
         if self._prev is not None and self._prev.shape != gray.shape:
             self.reset()
