@@ -236,3 +236,38 @@ def test_convergence_time_is_when_errors_stay_below_thresholds():
     assert convergence_time(t, valid, e, q, 0.1, 1e-3) is None
     q[-1] = 1.0
     assert convergence_time(t, valid, e, q, 1.0, 1e-3) is None
+
+
+def test_parallel_replay_equals_the_plain_sequential_loop(run):
+    """Workers measure speculatively on the detected corners; the result must be exactly that of
+    one in-order loop: decode → detect → track → measure → filter → control."""
+    from uvs_cli.control.controller import Controller, Measurement
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import detect_corners
+    from uvs_cli.vision.estimators import filter_for, measure
+    from uvs_cli.vision.track import Tracker
+
+    rendered, cfg, _, der, _ = run
+    target = cfg.load_target()
+    frames = list(open_log(rendered.path).iter_frames("/camera/image_raw"))
+    des = detect_corners(target, to_gray(frames[-1].image))
+    tracker, filt = Tracker(target, cfg.max_track_frames), filter_for(cfg.estimator)
+    ctrl = Controller(cfg.controller_config())
+    for k, fr in enumerate(frames):
+        t = fr.stamp_ns * 1e-9
+        if fr.image is None:
+            out = ctrl.step(None, t, fr.status)
+        else:
+            gray = to_gray(fr.image)
+            vr = measure(target, tracker.update(gray, detect_corners(target, gray)), des,
+                         estimator=cfg.estimator)
+            vr = filt.update(vr, t) if filt is not None else vr
+            meas = Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des) if vr.status == "ok" else None
+            out = ctrl.step(meas, t, vr.status)
+        s, c = der["/uvs/state"][k], der["/uvs/cmd"][k]
+        assert s["status"] == out.status
+        for name, val in (("e", out.e), ("qv", out.qv), ("phi1", out.phi1), ("phi3", out.phi3)):
+            np.testing.assert_array_equal(s[name], val if out.valid or name.startswith("phi") else 0 * val)
+        np.testing.assert_array_equal([c["twist"]["linear"][a] for a in "xyz"], out.v)
+        np.testing.assert_array_equal([c["twist"]["angular"][a] for a in "xyz"], out.omega)

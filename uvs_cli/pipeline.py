@@ -14,6 +14,8 @@ including Ctrl-C, which terminates the workers — leaves no OUT.
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 import os
@@ -125,13 +127,17 @@ class _Detected:
     stamp_ns: int            # header stamp (log time where there is no header)
     frame_id: str
     gray: np.ndarray | None
-    corners: Any             # vision FrameCorners
+    corners: Any             # vision FrameCorners, as detected
     status: str
     reason: str
+    vision: Any = None       # VisionResult of measure() on exactly these corners (speculative)
 
 
-def _safe_decode_detect(raw: RawMessage) -> _Detected:
-    """Header, pixels and corners of one image message (runs in a worker).
+def _safe_decode_detect(raw: RawMessage, des: Any = None, estimator: str | None = None) -> _Detected:
+    """Header, pixels and corners of one image message (runs in a worker); with ``des``, also
+    measure() on the detected corners — the sequential side reuses it whenever the tracker
+    leaves the corners untouched, which is most frames, so the costly reconstruction runs in
+    parallel too without changing a single number.
 
     A frame OpenCV chokes on is a bad image of the log, not a crash of the run."""
     import cv2
@@ -140,10 +146,30 @@ def _safe_decode_detect(raw: RawMessage) -> _Detected:
         return _Detected(fr.stamp_ns, fr.frame_id, None, None, fr.status or "bad_image", fr.reason)
     try:
         gray = to_gray(fr.image)
-        return _Detected(fr.stamp_ns, fr.frame_id, gray, detect_corners(_WORKER_TARGET, gray), "ok", "")
+        corners = detect_corners(_WORKER_TARGET, gray)
     except cv2.error as ex:
         reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
         return _Detected(fr.stamp_ns, fr.frame_id, None, None, "bad_image", reason)
+    vision = None
+    if des is not None:
+        vision = measure(_WORKER_TARGET, corners, des, estimator=estimator)
+    return _Detected(fr.stamp_ns, fr.frame_id, gray, corners, "ok", "", vision)
+
+
+def same_value(a: Any, b: Any) -> bool:
+    """Exact structural equality of corner records (dataclasses, tuples, numpy arrays)."""
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape
+                and a.dtype == b.dtype and np.array_equal(a, b))
+    if hasattr(a, "__dataclass_fields__"):
+        return type(a) is type(b) and all(same_value(getattr(a, f), getattr(b, f))
+                                          for f in a.__dataclass_fields__)
+    if isinstance(a, (tuple, list)):
+        return (type(a) is type(b) and len(a) == len(b)
+                and all(same_value(x, y) for x, y in zip(a, b)))
+    return type(a) is type(b) and a == b
 
 
 # ---------------------------------------------------------------- annotations (foxglove)
@@ -368,6 +394,87 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
         pool.shutdown(wait=True)
 
 
+def _ping() -> None:
+    """A no-op task: submitting it starts a worker (and the fork server) ahead of need."""
+
+
+def _warm_up(pool: ProcessPoolExecutor, jobs: int) -> threading.Thread:
+    """Start the fork server and the workers in the background: their imports overlap with the
+    main process opening the log and looking for the desired image."""
+    def run() -> None:
+        try:
+            for _ in range(jobs):
+                pool.submit(_ping)
+        except RuntimeError:  # the pool was shut down first (bad input found meanwhile)
+            pass
+    th = threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True)
+    th.start()
+    return th
+
+
+class _WriterThread:
+    """OutputWriter calls run in one thread, in call order, so the chunk compression (zstd/lz4
+    release the GIL) and message encoding overlap with the servo loop instead of adding to it.
+    The queue is bounded: at most ``maxsize`` messages wait, however long the log."""
+
+    def __init__(self, writer: OutputWriter, maxsize: int = 16) -> None:
+        self._w = writer
+        self._q: queue.Queue = queue.Queue(maxsize)
+        self._error: BaseException | None = None
+        self._discard = False
+        self._thread = threading.Thread(target=self._run, name="uvs-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            if self._error is not None or self._discard:
+                continue
+            fn, args = item
+            try:
+                fn(*args)
+            except BaseException as ex:  # noqa: BLE001 - re-raised in the main thread
+                self._error = ex
+
+    def _call(self, fn: Callable, *args: Any) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put((fn, args))
+
+    def copy(self, raw: RawMessage) -> None:
+        self._call(self._w.copy, raw)
+
+    def write_cmd(self, *args: Any) -> None:
+        self._call(self._w.write_cmd, *args)
+
+    def write_state(self, *args: Any) -> None:
+        self._call(self._w.write_state, *args)
+
+    def write_annotations(self, *args: Any) -> None:
+        self._call(self._w.write_annotations, *args)
+
+    def finish(self, discard: bool = False) -> None:
+        """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
+        self._discard = discard
+        self._q.put(None)
+        self._thread.join()
+        if self._error is not None and not discard:
+            raise self._error
+
+
+@contextmanager
+def _writer_thread(writer: OutputWriter) -> Iterator[_WriterThread]:
+    wt = _WriterThread(writer)
+    try:
+        yield wt
+    except BaseException:
+        wt.finish(discard=True)  # before OutputWriter deletes the file under the thread
+        raise
+    wt.finish()
+
+
 def _frame_count(reader: Any, topic: str) -> int | None:
     try:
         for info in reader.topics():
@@ -383,7 +490,7 @@ class _Servo:
     """The sequential half: tracker → measure → controller → derived channels, in frame order."""
 
     def __init__(self, cfg: Any, target: Any, des_corners: Any, estimator: str,
-                 writer: OutputWriter, metadata: dict) -> None:
+                 writer: Any, metadata: dict) -> None:
         self.target, self.des, self.estimator = target, des_corners, estimator
         self.tracker = Tracker(target, max_track_frames=cfg.max_track_frames)
         self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
@@ -391,6 +498,7 @@ class _Servo:
         self.writer, self.metadata = writer, metadata
         self.n_families = len(target.families)
         self.trace = _Trace()
+        self.reused = 0
 
     def frame(self, log_time_ns: int, det: _Detected) -> None:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
@@ -400,7 +508,11 @@ class _Servo:
             out = self.ctrl.step(None, t, det.status)
         else:
             corners = self.tracker.update(det.gray, det.corners)
-            vr = measure(self.target, corners, self.des, estimator=self.estimator)
+            if det.vision is not None and same_value(corners, det.corners):
+                vr = det.vision  # what measure() gives on these very corners
+                self.reused += 1
+            else:
+                vr = measure(self.target, corners, self.des, estimator=self.estimator)
             if self.rbar_filter is not None:
                 vr = self.rbar_filter.update(vr, t)
             if vr.status == "ok":
@@ -430,13 +542,14 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     out = Path(opts.out) if opts.out is not None else default_out_path(log)
     _check_out_path(log, out)
     estimator = opts.estimator or cfg.estimator
-    reader = open_log(log)
-    topic = reader.choose_topic(cfg.topic)
-    total = _frame_count(reader, topic)
-    target = cfg.load_target()
     jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
     with _worker_pool(jobs, cfg.target) as pool:
+        _warm_up(pool, jobs)
+        reader = open_log(log)
+        topic = reader.choose_topic(cfg.topic)
+        total = _frame_count(reader, topic)
+        target = cfg.load_target()
         _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, pool, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
@@ -448,7 +561,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         metadata = {"estimator": resolve_estimator(estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
-        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as writer:
+        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as ow, \
+                _writer_thread(ow) as writer:
             servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
             pending: deque = deque()
             done = 0
@@ -464,7 +578,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             for raw in reader.iter_raw():
                 writer.copy(raw)
                 if raw.topic == topic:
-                    pending.append((int(raw.log_time), pool.submit(_safe_decode_detect, raw)))
+                    job = pool.submit(_safe_decode_detect, raw, des_corners, estimator)
+                    pending.append((int(raw.log_time), job))
                     if len(pending) >= window:
                         finish_one()
             while pending:
