@@ -271,3 +271,35 @@ def test_parallel_replay_equals_the_plain_sequential_loop(run):
             np.testing.assert_array_equal(s[name], val if out.valid or name.startswith("phi") else 0 * val)
         np.testing.assert_array_equal([c["twist"]["linear"][a] for a in "xyz"], out.v)
         np.testing.assert_array_equal([c["twist"]["angular"][a] for a in "xyz"], out.omega)
+
+
+@pytest.mark.parametrize("how", ["image", "seconds"])
+def test_desired_as_image_file_or_seconds_picks_the_same_desired(run, tmp_path, how):
+    """`desired: <image file>` (the last frame saved losslessly) and `desired: <seconds>` (the
+    last frame's log time) must give exactly the run of `desired: last`."""
+    import cv2
+
+    from uvs_cli.logs.reader import open_log
+
+    rendered, _, summary, _, _ = run
+    if how == "image":
+        last = list(open_log(rendered.path).iter_frames("/camera/image_raw"))[-1]
+        cv2.imwrite(str(tmp_path / "desired.png"), last.image)
+        desired = "desired.png"  # relative to the config file
+    else:
+        desired = (N_FRAMES - 1) / 30.0 - 0.005  # first frame at or after: the last one
+    cfg = load_config(MG.write_config(tmp_path / "config.yaml", desired=desired))
+    s = replay(ReplayOptions(log=rendered.path, config=cfg, out=tmp_path / "o.mcap", jobs=2))
+    res = diff_outputs(summary.out, s.out, rtol=0.0, atol=0.0)
+    assert res.equal, res.message
+
+
+def test_desired_without_the_target_is_bad_input(run, tmp_path):
+    import cv2
+
+    rendered, _, _, _, _ = run
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((480, 640), 128, np.uint8))
+    cfg = load_config(MG.write_config(tmp_path / "config.yaml", desired="blank.png"))
+    with pytest.raises(UvsError, match="desired"):
+        replay(ReplayOptions(log=rendered.path, config=cfg, out=tmp_path / "o.mcap", jobs=1))
+    assert not (tmp_path / "o.mcap").exists()
