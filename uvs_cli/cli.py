@@ -493,3 +493,27 @@ def compare(
     from uvs_cli.compare.command import compare_command
 
     raise typer.Exit(compare_command(config, out, jobs))
+
+
+# ----------------------------------------------------------------------------------- annotate
+
+
+@app.command(short_help="Start a kind: points target from the strongest corners of one frame.")
+@_errors
+def annotate(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    frame: str = typer.Option("first", "--frame", metavar="first|SECONDS", help="The frame: first, or seconds from the log start."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the named corners are drawn on TARGET.png beside it."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the only one]."),
+    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many of the strongest corners to keep."),
+) -> None:
+    """Write a starting kind: points target (named corners of one frame) and a PNG showing them."""
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.annotate import annotate as run_annotate
+    from uvs_cli.vision.points import timed_grays
+
+    reader = open_log(log)
+    chosen = reader.choose_topic(topic)
+    res = run_annotate(timed_grays(reader.iter_all(chosen), to_gray), frame, out, max_corners, source=str(log))
+    _console().print(f"wrote {res.yaml} ({res.n_points} points, frame at {res.t:.3f} s of {chosen}) and {res.png}")

@@ -190,6 +190,8 @@ def reference_families(box: Box) -> dict[str, list[list[str]]]:
     P = point_name
     return {
         "top_x": [[P("top", 1, j), P("top", nt - 1, j)] for j in range(1, nt)],
+        # along the top/front crease: with top_x and top_diag three coplanar directions (degenerate)
+        "top_y": [[P("top", i, 1), P("top", i, nt - 1)] for i in range(1, nt)],
         "top_diag": [[P("top", 1, 1), P("top", nt - 1, nt - 1)], [P("top", 1, 2), P("top", nt - 2, nt - 1)],
                      [P("top", 2, 1), P("top", nt - 1, nt - 2)]],
         "front_z": [[P("front", i, 1), P("front", i, nf - 1)] for i in range(1, nf)],
@@ -206,7 +208,7 @@ def reference_target_dict(box: Box, A: np.ndarray, R_cam_world: np.ndarray, t_ca
     """A ``kind: points`` target for the cube seen from the given camera: the inner corners of
     the top, front and right faces at their true pixels (plus a uniform 'click' error of up to
     ``click_error_px``); O_1..O_4 the outer inner corners of the top face, the whole top grid
-    coplanar; ``families`` picks from ``reference_families`` (default: all five)."""
+    coplanar; ``families`` picks from ``reference_families`` (default: all but ``top_y``)."""
     nt, nf, nr = (box.texture(f).cells for f in ("top", "front", "right"))
     top = face_grid("top", nt)
     o4 = [point_name("top", 1, 1), point_name("top", nt - 1, 1), point_name("top", nt - 1, nt - 1),
@@ -216,7 +218,7 @@ def reference_target_dict(box: Box, A: np.ndarray, R_cam_world: np.ndarray, t_ca
     if click_error_px > 0:
         uv = uv + (rng or np.random.default_rng(0)).uniform(-click_error_px, click_error_px, uv.shape)
     fams = reference_families(box)
-    chosen = list(fams) if families is None else families
+    chosen = [k for k in fams if k != "top_y"] if families is None else families
     return {
         "kind": "points",
         "frame": frame,
