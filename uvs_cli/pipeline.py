@@ -137,22 +137,27 @@ def _safe_decode_detect(raw: RawMessage, des: Any = None, estimator: str | None 
     """Header, pixels and corners of one image message (runs in a worker); with ``des``, also
     measure() on the detected corners — the sequential side reuses it whenever the tracker
     leaves the corners untouched, which is most frames, so the costly reconstruction runs in
-    parallel too without changing a single number.
+    parallel too without changing a single number."""
+    return decode_detect(_WORKER_TARGET, raw, des, estimator)
 
-    A frame OpenCV chokes on is a bad image of the log, not a crash of the run."""
+
+def decode_detect(target: Any, raw: RawMessage, des: Any = None,
+                  estimator: str | None = None) -> _Detected:
+    """See :func:`_safe_decode_detect`. A frame OpenCV chokes on is a bad image of the log,
+    not a crash of the run."""
     import cv2
     fr = frame_of(raw, decode=True)
     if fr.image is None:
         return _Detected(fr.stamp_ns, fr.frame_id, None, None, fr.status or "bad_image", fr.reason)
     try:
         gray = to_gray(fr.image)
-        corners = detect_corners(_WORKER_TARGET, gray)
+        corners = detect_corners(target, gray)
     except cv2.error as ex:
         reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
         return _Detected(fr.stamp_ns, fr.frame_id, None, None, "bad_image", reason)
     vision = None
     if des is not None:
-        vision = measure(_WORKER_TARGET, corners, des, estimator=estimator)
+        vision = measure(target, corners, des, estimator=estimator)
     return _Detected(fr.stamp_ns, fr.frame_id, gray, corners, "ok", "", vision)
 
 
@@ -331,9 +336,10 @@ def _find_raw(reader: Any, topic: str, kind: str, seconds: float | None) -> RawM
     return last if kind == "last" else None
 
 
-def _desired_gray(reader: Any, topic: str, spec: Any, pool: Any, log: Path) -> tuple[np.ndarray, Any, str]:
-    """(grey image, FrameCorners, description) of the desired image; decode/detect run in the
-    pool so they see exactly what the frames see."""
+def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
+    """(grey image, FrameCorners, description) of the desired image. Decoded and detected in
+    the main process while the workers are still starting (detection does not depend on the
+    number of OpenCV threads: the golden tests would see it)."""
     kind = spec.kind
     if kind == "image":
         import cv2
@@ -342,7 +348,7 @@ def _desired_gray(reader: Any, topic: str, spec: Any, pool: Any, log: Path) -> t
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
         gray = to_gray(img)
-        return gray, pool.submit(_detect_only, gray).result(), str(path)
+        return gray, detect_corners(target, gray), str(path)
     if kind == "topic":
         raw = _find_raw(reader, spec.topic, "first", None)
         what = f"first message of {spec.topic}"
@@ -354,14 +360,10 @@ def _desired_gray(reader: Any, topic: str, spec: Any, pool: Any, log: Path) -> t
         what = f"{what} of {topic}"
         if raw is None:
             raise UvsError(f"{log}: desired: no {what} (the log is shorter)")
-    det = pool.submit(_safe_decode_detect, raw).result()
+    det = decode_detect(target, raw)
     if det.gray is None:
         raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
     return det.gray, det.corners, what
-
-
-def _detect_only(gray: np.ndarray) -> Any:
-    return detect_corners(_WORKER_TARGET, gray)
 
 
 # ---------------------------------------------------------------- the replay
@@ -550,7 +552,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
         target = cfg.load_target()
-        _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, pool, log)
+        _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
         except ValueError as ex:  # an unknown estimator name
