@@ -8,6 +8,17 @@ homogeneous, never divided by its third coordinate (a point at infinity is legal
 follows the pairs' order a -> b as in vision.features. The conditioning check is the ChArUco
 path's (features.vp_conditioning against estimators.VP_CONDITIONING_MIN), then R̄ is the DLT of
 (11)–(16) and α comes from the pixel homography G of the coplanar points (SPEC §2).
+
+Estimators of R̄ for a points target (``measure_points``):
+
+- ``paper``: the family vanishing points -> DLT (11)–(16), exactly as the paper.
+- ``plane_parallax`` (what ``best`` and every other name runs): every R̄ = A R A⁻¹ is the
+  homography of the plane at infinity, and any plane's homography G differs from it by a rank-one
+  term through the epipole: R̄ ∝ G + e' wᵀ, e' ∝ A x_f (X = R X* + x_f, SPEC §1). G comes from all
+  the coplanar points, e' from the plane parallax of every other point (p_i, G p*_i and e' are
+  collinear), so only w (3 numbers) is left to the vanishing points, fitted by least squares
+  with R̄ constrained to be similar to a rotation (as estimators.refined). On the cube benchmark
+  (bench/results/points.md) this is several times more accurate than the DLT.
 """
 
 from __future__ import annotations
@@ -19,14 +30,24 @@ import numpy as np
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.vision.estimators import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
+from uvs_cli.vision.estimators import (ALL_ESTIMATORS, SIMILARITY_WEIGHT, VP_CONDITIONING_MIN,
+                                      VisionResult, _similarity_defect)
 from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
 from uvs_cli.vision.target import PointsTarget
 
 # lines of a family closer than this to one line (σ2/σ1 of the stacked unit lines) share no
 # defined common point
 LINES_DISTINCT_MIN = 1e-6
-POINTS_ESTIMATOR = "paper"   # the only estimator of a points target: family VPs -> DLT (11)-(16)
+POINTS_ESTIMATORS = ("paper", "plane_parallax")
+PARALLAX_SIMILARITY_WEIGHT = 1e3   # swept 1e1..1e5 on the cube: flat above 1e2
+
+
+def points_estimator(estimator: str) -> str:
+    """The estimator a points target runs for a config/CLI name; ValueError for unknown names."""
+    if estimator not in ALL_ESTIMATORS and estimator not in POINTS_ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose from "
+                         f"{list(ALL_ESTIMATORS) + ['plane_parallax']}")
+    return "paper" if estimator in ("paper", "paper_filtered") else "plane_parallax"
 
 
 @dataclass(frozen=True)
@@ -68,9 +89,69 @@ def vanishing_point_from_pairs(xy: np.ndarray, pairs: list[tuple[int, int]],
     return PairFamilyFit(lines, vp, float(sv[-1] / np.sqrt(len(rows))) if len(sv) > 2 else 0.0)
 
 
-def _fail(status, quality, lines=None, points=None, points_des=None, vps=None, tracked=None):
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def plane_parallax_rbar(xy_c: np.ndarray, xy_d: np.ndarray, plane: list[int], off: list[int],
+                        vp_c: np.ndarray, vp_d: np.ndarray, T_cur: np.ndarray, T_des: np.ndarray,
+                        iterations: int = 20) -> np.ndarray | None:
+    """R̄ ∝ G + e' wᵀ (see the module docstring), det 1. ``plane``/``off``: indices of points on
+    G's plane / all others, tracked in both images; vp_c, vp_d (k,3) the families' vanishing
+    points. None with fewer than two off-plane points (no epipole)."""
+    if len(off) < 2 or len(plane) < 4:
+        return None
+    G = pixel_homography(xy_d[plane], xy_c[plane])
+    Tdi = np.linalg.inv(T_des)
+    Gc = T_cur @ G @ Tdi
+    Gc = Gc / np.linalg.norm(Gc)
+    pc = homogeneous(xy_c[off]) @ T_cur.T
+    pd = homogeneous(xy_d[off]) @ T_des.T
+    # plane parallax: p_i ~ G p*_i + ρ_i e', so e' is orthogonal to every p_i × G p*_i (rows
+    # weighted by their parallax; points of the plane give ~0 rows and do no harm)
+    _, _, vt = np.linalg.svd(np.cross(pc, pd @ Gc.T))
+    e = vt[-1]
+    L, b = [], []
+    for v_c, v_d in zip(vp_c, vp_d):
+        c = T_cur @ v_c
+        d = T_des @ v_d
+        c, d = c / np.linalg.norm(c), d / np.linalg.norm(d)
+        # c × (G d + e (wᵀ d)) = 0, linear in w
+        L.append(_skew(c) @ np.outer(e, d))
+        b.append(-_skew(c) @ Gc @ d)
+    L, b = np.vstack(L), np.concatenate(b)
+    w = np.linalg.lstsq(L, b, rcond=None)[0]
+    Tci = np.linalg.inv(T_cur)
+
+    def rbar(w: np.ndarray) -> np.ndarray:
+        R = Tci @ (Gc + np.outer(e, w)) @ T_des
+        return R / np.cbrt(np.linalg.det(R))
+
+    def res(w: np.ndarray) -> np.ndarray:
+        X = T_des @ rbar(w) @ Tdi
+        return np.concatenate([L @ w - b, [PARALLAX_SIMILARITY_WEIGHT * _similarity_defect(X)]])
+
+    for _ in range(iterations):      # Gauss–Newton on 3 unknowns, numerical Jacobian
+        r = res(w)
+        J = np.empty((len(r), 3))
+        for j in range(3):
+            dw = np.zeros(3)
+            dw[j] = 1e-7
+            J[:, j] = (res(w + dw) - r) / 1e-7
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        w = w + step
+        if not np.all(np.isfinite(w)):
+            return None
+        if np.linalg.norm(step) < 1e-12:
+            break
+    R = rbar(w)
+    return R if np.all(np.isfinite(R)) else None
+
+
+def _fail(status, quality, lines=None, points=None, points_des=None, vps=None, tracked=None,
+          estimator="plane_parallax"):
     return VisionResult(status, None, None, points, points_des, vps, lines or [], quality,
-                        POINTS_ESTIMATOR, None, tracked)
+                        estimator, None, tracked)
 
 
 def _first_lost(cur, indices) -> str | None:
@@ -87,8 +168,7 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     or when lost points leave fewer than four families with two lines; ``too_few_vanishing_points``
     when fewer than four remain otherwise; ``degenerate_vanishing_points`` (three directions
     coplanar, or lines that do not cross); ``bad_depth``; ``ok``."""
-    if estimator not in ALL_ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ALL_ESTIMATORS)}")
+    est = points_estimator(estimator)
     n = target.n_points
     xy_c, xy_d = cur.positions(n), des.positions(n)
     ok_c = np.isfinite(xy_c).all(axis=1)
@@ -105,32 +185,40 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     lines = [l for f in fits_c if f is not None for l in f.lines]
     vps = np.array([f.vp if f is not None else np.zeros(3) for f in fits_c])
     if pts is None:
-        return _fail(_first_lost(cur, o4) or "no_target", quality, lines, pts, pts_des, vps, tracked)
+        return _fail(_first_lost(cur, o4) or "no_target", quality, lines, pts, pts_des, vps, tracked, est)
     if pts_des is None:
-        return _fail("no_target", quality, lines, pts, pts_des, vps, tracked)
+        return _fail("no_target", quality, lines, pts, pts_des, vps, tracked, est)
     use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
     quality["n_families"] = float(len(use))
     if len(use) < 4:
         missing = [k for k in range(len(target.families)) if k not in use]
         members = [i for k in missing for pair in target.families[k] for i in pair]
         return _fail(_first_lost(cur, members) or "too_few_vanishing_points", quality, lines, pts,
-                     pts_des, vps, tracked)
+                     pts_des, vps, tracked, est)
     vp_c = np.array([fits_c[k].vp for k in use])
     vp_d = np.array([fits_d[k].vp for k in use])
     quality["vp_rms"] = float(max(fits_c[k].vp_rms for k in use))
     cond = min(vp_conditioning(vp_c, T_cur), vp_conditioning(vp_d, T_des))
     quality["vp_conditioning"] = cond
     if cond < VP_CONDITIONING_MIN:
-        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked)
-    rbar = rbar_from_vanishing_points(vp_c, vp_d)
+        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked, est)
+    both = np.isfinite(xy_d).all(axis=1) & ok_c
+    plane = [i for i in target.coplanar if both[i]]
+    rbar = None
+    if est == "plane_parallax":
+        on_plane = set(target.coplanar)
+        off = [i for i in range(n) if both[i] and i not in on_plane]
+        rbar = plane_parallax_rbar(xy_c, xy_d, plane, off, vp_c, vp_d, T_cur, T_des)
+        if rbar is None:
+            quality["parallax_fallback"] = 1.0
+    if rbar is None:
+        rbar = rbar_from_vanishing_points(vp_c, vp_d)
     if not np.all(np.isfinite(rbar)):
-        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked)
-    plane = [i for i in target.coplanar if ok_c[i] and np.isfinite(xy_d[i]).all()]
+        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked, est)
     G = pixel_homography(xy_d[plane], xy_c[plane])
     p = homogeneous(xy_d[plane]) @ G.T
     quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c[plane]) ** 2, axis=1))))
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
-        return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality,
-                            POINTS_ESTIMATOR, G, tracked)
-    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, POINTS_ESTIMATOR, G, tracked)
+        return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, est, G, tracked)
+    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked)
