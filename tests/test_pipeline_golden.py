@@ -47,3 +47,24 @@ def test_uvs_diff_exits_1_naming_the_difference():
     r = subprocess.run(_uvs() + ["diff", str(a), str(b)], capture_output=True, text=True)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "/uvs/" in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("log", ["approach.bag", "approach_ros2", "approach_foxglove.mcap"])
+def test_same_images_from_any_log_format_give_the_golden_output(log, tmp_path):
+    """ROS 1 bag, ROS 2 bag directory (default OUT beside it) and a json-family MCAP of the same
+    frames: the derived channels equal the MCAP's golden file (diff decodes each with its schema)."""
+    from uvs_cli.config import load_config
+    from uvs_cli.pipeline import ReplayOptions, replay
+
+    src = ROOT / "fixtures" / "logs" / log
+    work = tmp_path / log
+    if src.is_dir():
+        shutil.copytree(src, work)
+    else:
+        shutil.copy(src, work)
+    cfg = load_config(ROOT / MG.FIXTURES["approach"][1])
+    s = replay(ReplayOptions(log=work, config=cfg, jobs=2))
+    assert s.out == tmp_path / f"{Path(log).stem}.uvs.mcap"
+    r = subprocess.run(_uvs() + ["diff", str(MG.golden_out("approach")), str(s.out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

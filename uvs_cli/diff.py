@@ -4,7 +4,9 @@ The derived channels are `/uvs/cmd`, `/uvs/state` and `/uvs/annotations` (SPEC Â
 compared message by message: message counts exactly, strings and bools exactly, numbers with
 ``np.isclose(a, b, rtol, atol)`` (NaN equals NaN, so an output compares equal to itself).
 Channel metadata (uvs_version, sha256 of config/target) is deliberately not compared: a golden file
-must survive a version bump that changes no number.
+must survive a version bump that changes no number. Times compare by value whatever their spelling
+(foxglove json ``{sec, nsec}`` or ROS ``{sec, nanosec}``), so the replay of the same images from an
+MCAP, a ROS 1 bag or a ROS 2 bag compares equal.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ def _plain(x: Any) -> Any:
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, dict):
+        if set(x) == {"sec", "nsec"}:  # foxglove json time == builtin_interfaces/Time
+            return {"sec": _plain(x["sec"]), "nanosec": _plain(x["nsec"])}
         return {k: _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]
@@ -45,6 +49,12 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _is_constant(key: str) -> bool:
+    """ROS message constants (UPPER_CASE, e.g. foxglove_msgs' LINE_LIST) decode as keys of the
+    ROS families only; they are part of the type, not of the message."""
+    return key.isupper()
+
+
 def _fmt(x: Any) -> str:
     s = repr(x)
     return s if len(s) <= 60 else s[:57] + "..."
@@ -55,12 +65,14 @@ def _first_difference(a: Any, b: Any, path: str, rtol: float, atol: float) -> st
     if isinstance(a, dict) and isinstance(b, dict):
         for k in a:
             if k not in b:
+                if _is_constant(k):
+                    continue
                 return f"{path}.{k}: missing in B"
             d = _first_difference(a[k], b[k], f"{path}.{k}", rtol, atol)
             if d:
                 return d
         for k in b:
-            if k not in a:
+            if k not in a and not _is_constant(k):
                 return f"{path}.{k}: missing in A"
         return None
     if isinstance(a, list) and isinstance(b, list):
