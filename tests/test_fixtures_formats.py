@@ -70,50 +70,16 @@ def replays(tmp_path_factory):
     return res
 
 
-def _plain_times(x):
-    """foxglove json stamps are {sec, nsec}, the ROS ones {sec, nanosec}: one spelling."""
-    if isinstance(x, dict):  # (and ROS messages decode with their UPPER_CASE constants)
-        return {("nanosec" if k == "nsec" else k): _plain_times(v) for k, v in x.items()
-                if not k.isupper()}
-    if isinstance(x, list):
-        return [_plain_times(v) for v in x]
-    return x
-
-
 @pytest.mark.slow
 def test_every_format_gives_the_same_derived_values(replays):
+    """json floats are written with repr (float64 round-trips) and protobuf carries the same
+    image bytes, so every family meets 1e-9 against the ROS 2 MCAP's replay."""
     ref = replays["mcap"]
     d_ref = read_derived(ref)
     assert len(d_ref["/uvs/state"]) == 101 and all(s["valid"] for s in d_ref["/uvs/state"])
-    for name in ("rosbag1", "rosbag2"):
+    for name in APPROACH:
         res = diff_outputs(ref, replays[name], rtol=1e-9, atol=1e-12)
         assert res.equal, f"{name}: {res.message}"
-    # json: every float is written with repr, so float64 round-trips and 1e-9 holds here too;
-    # compared field by field because the annotation stamps are spelled nsec vs nanosec
-    d_fox = read_derived(replays["foxglove_json"])
-    for topic in ("/uvs/cmd", "/uvs/state", "/uvs/annotations"):
-        a, b = _plain_times(d_ref[topic]), _plain_times(d_fox[topic])
-        assert len(a) == len(b) == 101
-        for ma, mb in zip(a, b):
-            _assert_close(ma, mb, f"{topic}")
-    # protobuf: the same images, so the same json output as the json log, through diff_outputs
-    res = diff_outputs(replays["foxglove_json"], replays["foxglove_protobuf"], rtol=1e-9, atol=1e-12)
-    assert res.equal, f"foxglove_protobuf: {res.message}"
-
-
-def _assert_close(a, b, path):
-    if isinstance(a, dict):
-        assert set(a) == set(b), path
-        for k in a:
-            _assert_close(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, (list, tuple, np.ndarray)) and not isinstance(a, (str, bytes)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            _assert_close(x, y, f"{path}[{i}]")
-    elif isinstance(a, (float, np.floating)) or isinstance(b, (float, np.floating)):
-        assert np.isclose(float(a), float(b), rtol=1e-9, atol=1e-12, equal_nan=True), (path, a, b)
-    else:
-        assert a == b, (path, a, b)
 
 
 # ------------------------------------------------------------------------------ faults
