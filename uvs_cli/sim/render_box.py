@@ -246,3 +246,25 @@ def orbit_poses(n: int, start: tuple[float, float, float] = (0.62, 0.42, 0.55),
         e = (Rz @ e0) * (1 - approach * s) + np.array([0, 0, rise * s])
         out.append(look_at(c + e, c))
     return out
+
+
+def write_box_log(path, poses: list, A: np.ndarray, size: tuple[int, int], noise: float = 1.0,
+                  seed: int = 0, rate: float = 30.0, topic: str = "/camera/image_raw",
+                  box: Box = Box(), stamp0_ns: int = 1_700_000_000_000_000_000,
+                  supersample: int = 3) -> list[int]:
+    """A ROS 2 family MCAP of the cube seen from ``poses`` (mono8 sensor_msgs/Image at ``rate``;
+    frame k's noise drawn from seed + k). Returns the header stamps (ns)."""
+    from uvs_cli.logs.writer import OutputWriter
+
+    stamps = []
+    with OutputWriter(path, "ros2", compression="zstd") as w:
+        for k, (R, t) in enumerate(poses):
+            img = render_box(box, A, R, t, size, noise, np.random.default_rng(seed + k), supersample)
+            stamp = stamp0_ns + int(round(k * 1e9 / rate))
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
+                   "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
+                   "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}
+            w.write_message(topic, "sensor_msgs/msg/Image", msg, stamp)
+            stamps.append(stamp)
+    return stamps
