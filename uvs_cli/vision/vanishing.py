@@ -155,10 +155,21 @@ def _fail(status, quality, lines=None, points=None, points_des=None, vps=None, t
 
 
 def _first_lost(cur, indices) -> str | None:
+    lost = getattr(cur, "lost", ())
     for i in indices:
-        if cur.lost and cur.lost[i]:
-            return "lost_" + cur.lost[i]
+        if lost and lost[i]:
+            return "lost_" + lost[i]
     return None
+
+
+def _positions(corners, n: int) -> np.ndarray:
+    """(n,2) positions of any FrameCorners of a points target (NaN where missing): tracked
+    PointCorners, or the empty pseudo-board that detection returns."""
+    out = np.full((n, 2), np.nan)
+    if corners is not None and corners.boards:
+        b = corners.boards[0]
+        out[np.asarray(b.ids, int)] = b.xy
+    return out
 
 
 def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> VisionResult:
@@ -170,8 +181,10 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     coplanar, or lines that do not cross); ``bad_depth``; ``ok``."""
     est = points_estimator(estimator)
     n = target.n_points
-    xy_c, xy_d = cur.positions(n), des.positions(n)
+    xy_c, xy_d = _positions(cur, n), _positions(des, n)
     ok_c = np.isfinite(xy_c).all(axis=1)
+    if not np.isfinite(xy_d).all(axis=1).any():
+        return _fail("no_target", {}, estimator=est)
     tracked = xy_c[ok_c]
     quality = {"n_corners": float(ok_c.sum()), "n_corners_des": float(np.isfinite(xy_d).all(axis=1).sum()),
                "n_tracked": float(ok_c.sum())}
