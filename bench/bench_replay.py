@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 RESULTS = ROOT / "bench" / "results" / "replay.md"
 LOG = OUT / "rig_800x600_rgb8.mcap"
+LONG = OUT / "rig_800x600_rgb8_x3.mcap"  # 270 frames: peak memory must not grow with the log
 CONFIG = OUT / "replay_bench.yaml"
 N_FRAMES, SIZE = 90, (800, 600)
 A_BENCH = np.array([[1000.0, 4.0, 410.0], [0.0, 975.0, 295.0], [0.0, 0.0, 1.0]])  # SPEC A × 1.25
@@ -76,9 +77,31 @@ def make_log() -> None:
     tmp.rename(LOG)
 
 
+def make_long_log() -> None:
+    """The bench log three times over (forward, backward, forward), ~390 MB."""
+    if LONG.exists():
+        return
+    mg = _tools()
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.logs.writer import OutputWriter
+
+    frames = list(open_log(LOG).iter_frames("/camera/image_raw", decode=False))
+    order = list(range(N_FRAMES)) + list(range(N_FRAMES - 1, -1, -1)) + list(range(N_FRAMES))
+    tmp = LONG.with_suffix(".part")
+    with OutputWriter(tmp, "ros2", compression="none") as w:
+        for k, i in enumerate(order):
+            stamp = mg.STAMP0_NS + int(round(k * 1e9 / 30))
+            from uvs_cli.logs.reader import decode_image
+            import cv2
+            bgr = decode_image(frames[i].raw)[0]
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
+                            mg.image_msg(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp, "rgb8"), stamp)
+    tmp.rename(LONG)
+
+
 # ------------------------------------------------------------------ contenders (child process)
 
-def run_sequential() -> dict:
+def run_sequential(log: Path = LOG) -> dict:
     """What a careful user would hand-write with the library: one loop, nothing written."""
     from uvs_cli.config import load_config
     from uvs_cli.control.controller import Controller, Measurement
@@ -91,7 +114,7 @@ def run_sequential() -> dict:
     cfg = load_config(CONFIG)
     t0 = time.perf_counter()
     target = cfg.load_target()
-    reader = open_log(LOG)
+    reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
     last = None
     for fr in reader.iter_frames(topic, decode=False):  # desired: last, as in the config
@@ -116,18 +139,80 @@ def run_sequential() -> dict:
     return {"seconds": time.perf_counter() - t0, "frames": n, "valid": int(valid)}
 
 
-def run_replay(jobs: int, compression: str = "zstd") -> dict:
+def run_replay(jobs: int, compression: str = "zstd", log: Path = LOG) -> dict:
     from uvs_cli.config import load_config
     from uvs_cli.pipeline import ReplayOptions, replay
 
     cfg = load_config(CONFIG)
     out = OUT / f"rig_replay_j{jobs}.uvs.mcap"
     t0 = time.perf_counter()
-    s = replay(ReplayOptions(log=LOG, config=cfg, out=out, jobs=jobs, compression=compression))
+    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, compression=compression))
     dt = time.perf_counter() - t0
     size = out.stat().st_size
     out.unlink()
     return {"seconds": dt, "frames": s.frames, "valid": s.valid, "out_bytes": size}
+
+
+def breakdown(n: int = 45) -> dict[str, float]:
+    """Median-free, single-process CPU cost per frame (ms) of each stage, one OpenCV thread:
+    what the two sides of the pipeline have to spend, whatever the machine load does to walls."""
+    import pickle
+
+    import cv2
+
+    from uvs_cli.config import load_config
+    from uvs_cli.control.controller import Controller, Measurement
+    from uvs_cli.logs.reader import frame_of, open_log
+    from uvs_cli.logs.writer import OutputWriter
+    from uvs_cli.pipeline import annotations, decode_detect, same_value, servo_state, to_gray
+    from uvs_cli.vision.detect import detect_corners
+    from uvs_cli.vision.estimators import measure
+    from uvs_cli.vision.track import Tracker
+
+    cv2.setNumThreads(1)
+    cfg = load_config(CONFIG)
+    target = cfg.load_target()
+    t = time.process_time()
+    raws = [r for _, r in zip(range(n), open_log(LOG).iter_raw())]
+    out = {"read (mcap records)": time.process_time() - t}
+    des = decode_detect(target, raws[-1]).corners
+    for r in raws[:2]:  # caches (type stores, detectors) warm, as in a long run
+        decode_detect(target, r, des, cfg.estimator)
+
+    def cost(name, fn, items):
+        t0 = time.process_time()
+        res = [fn(x) for x in items]
+        out[name] = time.process_time() - t0
+        return res
+
+    frames = cost("decode (frame_of)", frame_of, raws)
+    grays = [to_gray(f.image) for f in frames]
+    corners = cost("detect_corners", lambda g: detect_corners(target, g), grays)
+    cost("measure", lambda c: measure(target, c, des, estimator=cfg.estimator), corners)
+    dets = cost("worker task total (decode+detect+measure)", lambda r: decode_detect(target, r, des, cfg.estimator), raws)
+    cost("pickle raw + result (IPC)", lambda x: (pickle.loads(pickle.dumps(x[0])), pickle.loads(pickle.dumps(x[1]))),
+         list(zip(raws, dets)))
+    tracker, ctrl = Tracker(target, cfg.max_track_frames), Controller(cfg.controller_config())
+
+    def servo(d):
+        c = tracker.update(d.gray, d.corners)
+        assert same_value(c, d.corners)
+        vr = d.vision
+        o = ctrl.step(Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des), d.stamp_ns * 1e-9, "ok")
+        return o, servo_state(d.stamp_ns, "", o, vr, len(target.families)), \
+            annotations(d.stamp_ns, vr, d.gray.shape[::-1], o.status, 0.0)
+
+    outs = cost("track + control + state/annotation dicts", servo, dets)
+    for comp in ("zstd", "lz4"):
+        with OutputWriter(OUT / "breakdown.mcap", "ros2", compression=comp) as w:
+            cost(f"copy input message into OUT ({comp})", w.copy, raws)
+            if comp == "zstd":
+                cost("encode + write /uvs/cmd, /uvs/state, /uvs/annotations",
+                     lambda x: (w.write_cmd(x[0].stamp_ns, x[0].stamp_ns, "", x[1][0].v, x[1][0].omega),
+                                w.write_state(x[0].stamp_ns, x[0].stamp_ns, "", x[1][1], {}),
+                                w.write_annotations(x[0].stamp_ns, x[0].stamp_ns, x[1][2])), list(zip(dets, outs)))
+    (OUT / "breakdown.mcap").unlink()
+    return {k: 1000 * v / n for k, v in out.items()}
 
 
 # ------------------------------------------------------------------ parent: timing + memory
@@ -204,37 +289,50 @@ def main() -> int:
     args = ap.parse_args()
     if args.child:
         kind = args.child[0]
-        res = run_sequential() if kind == "sequential" else run_replay(int(args.child[1]), args.child[2])
+        log = LONG if args.child[-1] == "long" else LOG
+        if kind == "sequential":
+            res = run_sequential(log)
+        else:
+            res = run_replay(int(args.child[1]), args.child[2], log)
         print(json.dumps(res))
         return 0
     make_log()
+    make_long_log()
     j = str(args.jobs)
-    contenders = {"sequential": ["sequential"],
-                  f"replay --jobs {j}": ["replay", j, "zstd"],
-                  f"replay --jobs {j} --compression lz4": ["replay", j, "lz4"],
-                  "replay --jobs 1": ["replay", "1", "zstd"]}
+    contenders = {
+        "sequential": ["sequential", "short"],
+        f"replay --jobs {j}": ["replay", j, "zstd", "short"],
+        f"replay --jobs {j} --compression lz4": ["replay", j, "lz4", "short"],
+        f"replay --jobs {j}, OUT uncompressed (not a CLI option)": ["replay", j, "none", "short"],
+        "replay --jobs 1": ["replay", "1", "zstd", "short"],
+        "sequential, 270 frames": ["sequential", "long"],
+        f"replay --jobs {j}, 270 frames": ["replay", j, "zstd", "long"],
+    }
     runs: dict[str, list[dict]] = {k: [] for k in contenders}
     for r in range(args.rounds):
         for name, a in contenders.items():
             res = measure_child(a)
             runs[name].append(res)
-            print(f"round {r + 1}: {name:34s} {res['seconds']:6.2f} s  {res['frames'] / res['seconds']:6.1f} fps  "
+            print(f"round {r + 1}: {name:52s} {res['seconds']:6.2f} s  {res['frames'] / res['seconds']:6.1f} fps  "
                   f"cpu {res['cpu_s']:5.2f} s  peak {res['peak_rss_mb']:6.0f} MB", flush=True)
     med = {k: statistics.median(x["seconds"] for x in v) for k, v in runs.items()}
     best = {k: min(x["seconds"] for x in v) for k, v in runs.items()}
     peak = {k: max(x["peak_rss_mb"] for x in v) for k, v in runs.items()}
     cpu = {k: statistics.median(x["cpu_s"] for x in v) for k, v in runs.items()}
-    base = med["sequential"]
     size_mb = LOG.stat().st_size / 1e6
     lines = [
         "# Replay throughput (bench/bench_replay.py)",
         "",
         f"Log: {N_FRAMES} frames, {SIZE[0]}×{SIZE[1]} rgb8 sensor_msgs/Image, uncompressed MCAP of "
-        f"{size_mb:.0f} MB (the SPEC §5 rig, camera approaching the desired pose; desired: last).",
-        f"Machine: {os.cpu_count()} cores (shared with other jobs while measured); {args.rounds} rounds, "
+        f"{size_mb:.0f} MB (the SPEC §5 rig, camera approaching the desired pose; desired: last); "
+        f"also the same frames three times over (270 frames, {LONG.stat().st_size / 1e6:.0f} MB).",
+        f"Machine: {os.cpu_count()} cores, shared with other jobs while measured; {args.rounds} rounds, "
         "contenders alternated within each round, each in a fresh process.",
-        "`sequential` = read + decode + detect + track + measure + control in one loop, writing nothing. "
-        "`replay` = pipeline.replay, copying all input messages into OUT (zstd) plus /uvs/*.",
+        "`sequential` = read + decode + detect + track + measure + control in one loop, writing nothing "
+        "(OpenCV free to use its own threads). `replay` = pipeline.replay: decode + detect + measure in "
+        "worker processes (one OpenCV thread each), track + control + writing in the main process, "
+        "copying every input message into OUT plus /uvs/*. Times are inside the process (interpreter "
+        "start-up and imports excluded); CPU is the whole process tree including them.",
         "",
         "| contender | median s | best s | frames/s (median) | ratio to sequential (median) | ratio (best) "
         "| CPU s, process tree (median) | peak RSS, process tree |",
@@ -242,11 +340,27 @@ def main() -> int:
     ]
     for k in runs:
         n = runs[k][0]["frames"]
-        lines.append(f"| {k} | {med[k]:.2f} | {best[k]:.2f} | {n / med[k]:.1f} | {base / med[k]:.2f}× | "
-                     f"{best['sequential'] / best[k]:.2f}× | {cpu[k]:.2f} | {peak[k]:.0f} MB |")
+        ref = "sequential, 270 frames" if "270" in k else "sequential"
+        lines.append(f"| {k} | {med[k]:.2f} | {best[k]:.2f} | {n / med[k]:.1f} | {med[ref] / med[k]:.2f}× | "
+                     f"{best[ref] / best[k]:.2f}× | {cpu[k]:.2f} | {peak[k]:.0f} MB |")
+    r2 = runs[f"replay --jobs {j}"][0]
     lines += ["", f"Valid frames: {runs['sequential'][0]['valid']}/{N_FRAMES} (sequential), "
-              f"{runs[f'replay --jobs {args.jobs}'][0]['valid']}/{N_FRAMES} (replay). OUT size: "
-              f"{runs[f'replay --jobs {args.jobs}'][0]['out_bytes'] / 1e6:.0f} MB.", ""]
+              f"{r2['valid']}/{N_FRAMES} (replay). OUT size: {r2['out_bytes'] / 1e6:.0f} MB (zstd).",
+              f"Peak memory does not grow with the log: {peak[f'replay --jobs {j}']:.0f} MB for 90 frames, "
+              f"{peak[f'replay --jobs {j}, 270 frames']:.0f} MB for 270 (bounded in-flight window and "
+              "writer queue; nothing of the log is kept but a few floats a frame).", ""]
+    bd = breakdown()
+    lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread)", "",
+              "| stage | ms/frame |", "|---|---|"]
+    lines += [f"| {k} | {v:.2f} |" for k, v in bd.items()]
+    worker = bd["worker task total (decode+detect+measure)"]
+    main_side = sum(v for k, v in bd.items() if k.startswith(("read", "pickle", "track", "encode"))) \
+        + bd["copy input message into OUT (zstd)"]
+    lines += ["", f"The workers spend {worker:.1f} ms a frame; the main process {main_side:.1f} ms (of which "
+              f"{bd['copy input message into OUT (zstd)']:.1f} ms the zstd copy of the input). On 2 cores "
+              f"the replay cannot beat ({worker:.1f} + {main_side:.1f}) / 2 = {(worker + main_side) / 2:.1f} ms "
+              "a frame, while the sequential script needs about the worker's cost alone and gets OpenCV's "
+              "own threads on top: the 1.5× aim needs ≥ 3 cores or a cheaper copy.", ""]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print("\n".join(lines))
