@@ -11,7 +11,7 @@ from uvs_cli.vision.estimators import measure
 from uvs_cli.vision.points import BORDER_PX
 from uvs_cli.vision.track import Tracker
 
-from points_scene import A, make_scene, rot_error_deg
+from points_scene import make_scene, rot_error_deg
 
 
 def _run(scene, n, occlude=None, blur=None, poses=None):

@@ -30,8 +30,8 @@ import numpy as np
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.vision.estimators import (ALL_ESTIMATORS, SIMILARITY_WEIGHT, VP_CONDITIONING_MIN,
-                                      VisionResult, _similarity_defect)
+from uvs_cli.vision.estimators import (ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult,
+                                      _similarity_defect)
 from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
 from uvs_cli.vision.target import PointsTarget
 
