@@ -89,3 +89,34 @@ def test_unknown_estimator_is_refused(target):
     c = _corners(target.points)
     with pytest.raises(ValueError, match="unknown estimator"):
         measure(target, c, c, "magic")
+
+
+def _lose(xy, lost: dict[int, str]):
+    """PointCorners of ``xy`` with the points in ``lost`` missing for the given reasons."""
+    n = len(xy)
+    keep = np.array([i not in lost for i in range(n)])
+    ids = np.flatnonzero(keep)
+    return PointCorners((BoardCorners(ids, np.asarray(xy, float)[keep], np.ones(len(ids), bool)),),
+                        (320, 240), (), tuple(lost.get(i, "") for i in range(n)))
+
+
+def test_a_family_short_of_two_lines_drops_out_and_fewer_than_four_is_invalid(target):
+    names = list(target.names)
+    (R_d, t_d), (R, t) = poses(12)[0], poses(12)[-1]
+    des = _corners(project_points(BOX, names, A, R_d, t_d))
+    xy = project_points(BOX, names, A, R, t)
+    right = [i for i, n in enumerate(names) if n.startswith("right_")]
+    # the right face gone: its one family has no line left, the other four carry on
+    vr = measure(target, _lose(xy, {i: "out_of_image" for i in right}), des, "best")
+    fam_right = [k for k, f in enumerate(target.families) if all(names[a].startswith("right_") for a, _ in f)]
+    assert vr.ok and fam_right and np.all(vr.vanishing_points[fam_right[0]] == 0)
+    rbar_true = A @ (R @ R_d.T) @ np.linalg.inv(A)
+    np.testing.assert_allclose(vr.rbar, rbar_true, atol=1e-8 * np.abs(rbar_true).max())
+    # the front face gone too: two families left, the frame is invalid and says why
+    front = [i for i, n in enumerate(names) if n.startswith("front_")]
+    lost = {i: "out_of_image" for i in right} | {i: "forward_backward" for i in front}
+    vr = measure(target, _lose(xy, lost), des, "best")
+    assert not vr.ok and vr.status == "lost_forward_backward" and vr.rbar is None
+    # O_1 lost: invalid whatever else is seen, with O_1's reason
+    vr = measure(target, _lose(xy, {target.o_points[0]: "appearance"}), des, "best")
+    assert vr.status == "lost_appearance" and vr.points is None
