@@ -129,3 +129,17 @@ def test_three_coplanar_directions_are_a_degenerate_family(tmp_path):
     # the same points with a fourth direction off that plane are fine
     ok = make_scene(tmp_path, 6, families=["top_x", "top_diag", "front_diag", "front_z"], name="ok.yaml")
     assert all(vr.ok for _, vr, _ in _run(ok, 6)[1])
+
+
+def test_a_point_off_the_plane_is_recovered_by_the_common_motion(tmp_path):
+    """A front-face point (not coplanar with O_1..O_4) hidden for 10 frames: the frames stay
+    valid (its families keep two lines), and it comes back where the others' motion puts it."""
+    scene = make_scene(tmp_path, 26)
+    target = scene.target()
+    p = list(target.names).index("front_2_2")
+    assert p not in target.coplanar
+    _, frames = _run(scene, 26, occlude={k: p for k in range(10, 20)})
+    assert all(vr.ok for _, vr, _ in frames)
+    assert all(c.lost[p] for c, _, _ in frames[10:20])
+    for c, _, truth in frames[20:]:
+        assert not c.lost[p] and np.linalg.norm(c.positions(target.n_points)[p] - truth[p]) < 0.5
