@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.errors import UvsError
-from uvs_cli.vision.points import recentre
+from uvs_cli.vision.points import at_or_after, recentre
 
 MAX_CORNERS = 40
 QUALITY_LEVEL = 0.05      # of the strongest corner's score
@@ -112,7 +112,7 @@ def annotate(frames: Iterable[tuple[float, np.ndarray]], frame: str | float, out
         if src.exists() and (path.resolve() == src.resolve() or src.resolve() in path.resolve().parents):
             raise UvsError(f"{path}: may not overwrite or go inside the input log {source}")
     for t, gray in frames:
-        if frame == "first" or t >= float(frame) - 1e-9:
+        if frame == "first" or at_or_after(t, frame):
             break
     else:
         raise UvsError(f"{source}: no frame at {frame} s to annotate (the log is shorter or has no images)")

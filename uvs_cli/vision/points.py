@@ -307,8 +307,14 @@ def timed_grays(pairs: Iterable, to_gray=_as_gray) -> Iterator[tuple[float, np.n
         yield (int(raw.log_time) - start) * 1e-9, to_gray(fr.image)
 
 
+def at_or_after(t: float, seconds: float) -> bool:
+    """Frame time t (s from log start) is at or after ``seconds``, compared in whole
+    nanoseconds as the pipeline's ``desired: <seconds>`` does."""
+    return round(t * 1e9) >= round(float(seconds) * 1e9)
+
+
 def _at(kind: str, seconds: float | None, t: float) -> bool:
-    return kind == "first" or (kind == "time" and t >= float(seconds) - 1e-9)
+    return kind == "first" or (kind == "time" and at_or_after(t, seconds))
 
 
 def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
@@ -328,7 +334,7 @@ def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarra
     if target.frame != "first":
         for t, g in it:
             buffered.append((t, g))
-            if t >= float(target.frame) - 1e-9:
+            if at_or_after(t, target.frame):
                 break
         else:
             raise ValueError(f"no frame at {target.frame} s (the log is shorter)")
