@@ -1,27 +1,30 @@
 """`uvs replay LOG -c CONFIG`: detect → reconstruct → control over every frame of a log (SPEC §6–7).
 
-Structure (why): detection is independent per frame and is the expensive part, so image decoding
-and ChArUco detection run in a pool of worker processes; the tracker (LK fill-in needs the
-previous frame), the reconstruction and the controller (φ̂ integrates (41) over time) are
-sequential and run in the main process, consuming worker results strictly in frame order.
-At most ``window`` frames are in flight, so memory is bounded by the window, not the log.
-Every input message is copied byte for byte into OUT as it is read; the derived channels
-(/uvs/cmd, /uvs/state, /uvs/annotations) follow each frame once its result is in. OUT is written
-through a temporary file renamed at the very end (logs.OutputWriter), so an interrupted run —
-including Ctrl-C, which terminates the workers — leaves no OUT.
+Structure (why): decoding, detection and reconstruction are independent per frame and are the
+expensive part, so they run in a pool of worker processes (forkserver); the tracker (LK fill-in
+needs the previous frame), the causal R̄ filter and the controller (φ̂ integrates (41) over time)
+are sequential and run in the main process, consuming worker results strictly in frame order.
+A worker's reconstruction is of the *detected* corners; the main process uses it only when the
+tracker left those corners exactly as they were (otherwise it measures again), so the output is
+bit for bit that of a plain sequential loop. At most ``window`` frames are in flight and the
+writer queue is bounded, so memory is bounded by those, not by the log. Every input message is
+copied byte for byte into OUT as it is read; the derived channels (/uvs/cmd, /uvs/state,
+/uvs/annotations) follow each frame once its result is in; a writer thread encodes and compresses.
+OUT is written through a temporary file renamed at the very end (logs.OutputWriter), so an
+interrupted run — Ctrl-C included, which also stops the workers — leaves no OUT.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-import queue
-import threading
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 import os
+import queue
 import signal
+import threading
 import time
 from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -157,7 +160,10 @@ def decode_detect(target: Any, raw: RawMessage, des: Any = None,
         return _Detected(fr.stamp_ns, fr.frame_id, None, None, "bad_image", reason)
     vision = None
     if des is not None:
-        vision = measure(target, corners, des, estimator=estimator)
+        try:
+            vision = measure(target, corners, des, estimator=estimator)
+        except Exception:  # noqa: BLE001 - only a guess: the main process measures for real
+            vision = None
     return _Detected(fr.stamp_ns, fr.frame_id, gray, corners, "ok", "", vision)
 
 
@@ -501,6 +507,13 @@ class _Servo:
         self.n_families = len(target.families)
         self.trace = _Trace()
         self.reused = 0
+        self._untouched: deque = deque(maxlen=8)  # did the tracker leave detections as they were?
+
+    @property
+    def speculate(self) -> bool:
+        """Worth measuring in the workers: the tracker lately kept the detected corners as they
+        were (a points target, which only tracking fills, never does: no wasted work there)."""
+        return len(self._untouched) < self._untouched.maxlen or any(self._untouched)
 
     def frame(self, log_time_ns: int, det: _Detected) -> None:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
@@ -510,7 +523,9 @@ class _Servo:
             out = self.ctrl.step(None, t, det.status)
         else:
             corners = self.tracker.update(det.gray, det.corners)
-            if det.vision is not None and same_value(corners, det.corners):
+            untouched = same_value(corners, det.corners)
+            self._untouched.append(untouched)
+            if det.vision is not None and untouched:
                 vr = det.vision  # what measure() gives on these very corners
                 self.reused += 1
             else:
@@ -580,7 +595,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             for raw in reader.iter_raw():
                 writer.copy(raw)
                 if raw.topic == topic:
-                    job = pool.submit(_safe_decode_detect, raw, des_corners, estimator)
+                    job = pool.submit(_safe_decode_detect, raw,
+                                      des_corners if servo.speculate else None, estimator)
                     pending.append((int(raw.log_time), job))
                     if len(pending) >= window:
                         finish_one()
