@@ -144,9 +144,11 @@ class PointTracker:
         self.plane = np.array(target.coplanar, int)
         self._start = start if start is not None else getattr(target, "start", None)
         self.state = TrackState()
+        self._last_all: np.ndarray | None = None   # every position in the previous frame
 
     def reset(self) -> None:
         self.state = TrackState()
+        self._last_all = None
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, gray: np.ndarray) -> PointCorners:
@@ -278,7 +280,7 @@ class PointTracker:
 
     @property
     def _prev_all(self) -> np.ndarray:
-        return self._last_all if getattr(self, "_last_all", None) is not None else np.full((self.n, 2), np.nan)
+        return self._last_all if self._last_all is not None else np.full((self.n, 2), np.nan)
 
     def _remember(self, gray: np.ndarray) -> None:
         cur_all = self._all()
