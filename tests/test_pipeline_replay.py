@@ -86,9 +86,12 @@ def test_one_state_cmd_annotation_per_frame_stamped_like_the_image(run):
         t = a["circles"][0]["timestamp"] if a["circles"] else a["texts"][0]["timestamp"]
         # json foxglove.ImageAnnotations spells it nsec, foxglove_msgs (ROS families) nanosec
         assert t["sec"] * 1_000_000_000 + t.get("nsec", t.get("nanosec")) == rendered.stamps_ns[k]
-    # a valid frame shows the four points and their desired positions, and fitted lines
+    # a valid frame shows every corner, the four points and their desired positions, fitted lines
     good = ann[0]
-    assert len(good["circles"]) == 8
+    big = [c for c in good["circles"] if c["diameter"] > 5]
+    np.testing.assert_allclose([[c["position"]["x"], c["position"]["y"]] for c in big[4:]],
+                               np.reshape(der["/uvs/state"][0]["points"], (4, 2)), atol=1e-4)
+    assert len(good["circles"]) - len(big) >= 40  # the corners of both boards
     assert any(p["type"] == 4 and len(p["points"]) >= 8 for p in good["points"])
 
 

@@ -191,6 +191,8 @@ _ORANGE = {"r": 1.0, "g": 0.55, "b": 0.0, "a": 0.9}
 _RED = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
 _CLEAR = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
 _BLACK = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.6}
+_WHITE = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 0.8}
+_YELLOW = {"r": 1.0, "g": 0.9, "b": 0.0, "a": 0.9}
 _LINE_LOOP, _LINE_LIST = 2, 4  # foxglove.PointsAnnotationType
 
 
@@ -216,10 +218,11 @@ def clip_line(line: np.ndarray, width: int, height: int) -> list[tuple[float, fl
 
 
 def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: str,
-                e_norm: float | None) -> dict:
-    """foxglove.ImageAnnotations (json) of one frame: O_1..O_4 (green), their desired positions
-    (cyan) joined by the pixel error, the coplanar quadrilateral, the fitted family lines
-    (orange) and a status text; stamped like the image so Foxglove overlays it on that frame."""
+                e_norm: float | None, corners: Any = None) -> dict:
+    """foxglove.ImageAnnotations (json) of one frame: every corner the controller's vision used
+    (small: white detected, yellow carried by the tracker), O_1..O_4 (green), their desired
+    positions (cyan) joined by the pixel error, the coplanar quadrilateral, the fitted family
+    lines (orange) and a status text; stamped like the image so Foxglove overlays it there."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     ts = {"sec": sec, "nsec": nsec}
 
@@ -237,6 +240,10 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
 
     circles: list[dict] = []
     polys: list[dict] = []
+    for b in getattr(corners, "boards", None) or ():
+        tracked = np.asarray(getattr(b, "tracked", np.zeros(len(b.ids), bool)), bool)
+        for p, tr in zip(np.asarray(b.xy).reshape(-1, 2), tracked):
+            circles.append(circle(p, _YELLOW if tr else _WHITE, 4.0))
     cur = getattr(vr, "points", None) if vr is not None else None
     des = getattr(vr, "points_des", None) if vr is not None else None
     if des is not None:
@@ -370,6 +377,35 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
     if det.gray is None:
         raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
     return det.gray, det.corners, what
+
+
+def _estimator_ran(target: Any, estimator: str) -> str:
+    """The concrete estimator behind a config/CLI name, for the output metadata."""
+    if getattr(target, "kind", "charuco") == "points":
+        from uvs_cli.vision.vanishing import points_estimator
+        return points_estimator(estimator)
+    return resolve_estimator(estimator)
+
+
+def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
+                    log: Path) -> tuple[Any, Any, str]:
+    """(target seeded for tracking from the first frame, desired PointCorners, description) for
+    a ``kind: points`` target: its points exist only where tracking carries them, so the desired
+    positions come from the vision pre-pass over this very log (the replay's tracker then sees
+    exactly those frames again)."""
+    from uvs_cli.vision.points import prepare_points, timed_grays
+
+    if spec.kind not in ("first", "last", "time"):
+        raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the points target "
+                       f"{Path(target.path).name} is tracked through the log, so desired must be "
+                       f"first, last or <seconds>")
+    try:
+        seeded, des = prepare_points(target, timed_grays(reader.iter_all(topic), to_gray),
+                                     spec.kind, spec.seconds)
+    except ValueError as ex:
+        raise UvsError(f"{log}: {Path(target.path).name}: {ex}") from None
+    what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
+    return seeded, des, f"{what} of {topic} (tracked points)"
 
 
 # ---------------------------------------------------------------- the replay
@@ -518,7 +554,7 @@ class _Servo:
     def frame(self, log_time_ns: int, det: _Detected) -> None:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
         t = stamp_ns * 1e-9
-        vr = None
+        vr = corners = None
         if det.gray is None:
             out = self.ctrl.step(None, t, det.status)
         else:
@@ -544,7 +580,8 @@ class _Servo:
                       servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
         size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
         e_norm = float(np.linalg.norm(out.e)) if out.valid else None
-        w.write_annotations(stamp_ns, log_time_ns, annotations(stamp_ns, vr, size, out.status, e_norm))
+        w.write_annotations(stamp_ns, log_time_ns,
+                            annotations(stamp_ns, vr, size, out.status, e_norm, corners))
 
 
 def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] | None = None) -> ReplaySummary:
@@ -567,7 +604,10 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
         target = cfg.load_target()
-        _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+        if getattr(target, "kind", "charuco") == "points":
+            target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
+        else:
+            _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
         except ValueError as ex:  # an unknown estimator name
@@ -575,7 +615,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         if check.status != "ok":
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: the target is not "
                            f"fully visible there")
-        metadata = {"estimator": resolve_estimator(estimator), "config_sha256": cfg.sha256,
+        metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
         with OutputWriter(out, reader.family, compression=opts.compression, log=log) as ow, \
