@@ -1,0 +1,94 @@
+"""A kind: points target through the whole pipeline (`replay`) on a rendered cube log, against
+the render's ground truth: same output channels as ChArUco, the pre-pass for desired: last and
+for points given at a later frame, and the tracked points and family lines in /uvs/annotations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from uvs_cli.config import load_config
+from uvs_cli.errors import UvsError
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.pipeline import ReplayOptions, replay
+from uvs_cli.sim.render_box import reference_target_dict, write_box_log
+
+from points_scene import A, BOX, SIZE, poses, rot_error_deg
+
+ROOT = Path(__file__).resolve().parents[2]
+FIXTURE = ROOT / "fixtures" / "targets" / "box_points.yaml"
+N = 16
+
+
+def _config(d: Path, target: Path, **extra) -> Path:
+    cfg = {"target": str(target), "desired": "last",
+           "bounds": {"a11": [300, 500], "a22": [300, 500], "a12_max": 10, "a13_max": 250, "a23_max": 200},
+           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
+                     "translation": {"kv": [0.002, 0.002, 1.0]},
+                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
+    cfg.update(extra)
+    p = d / "config.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("points_replay") / "cube.mcap"
+    write_box_log(p, poses(N), A, SIZE, noise=1.0, seed=0)
+    return p
+
+
+def _state_metadata(out: Path) -> dict:
+    with open(out, "rb") as f:
+        chans = make_reader(f).get_summary().channels
+    return next(dict(c.metadata) for c in chans.values() if c.topic == "/uvs/state")
+
+
+def test_replay_of_a_points_target_matches_the_ground_truth(log, tmp_path):
+    cfg = load_config(_config(tmp_path, FIXTURE))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=2))
+    assert s.frames == N and s.valid == N, s.invalid_by_status
+    der = read_derived(s.out)
+    states = der["/uvs/state"]
+    assert len(states) == len(der["/uvs/cmd"]) == len(der["/uvs/annotations"]) == N
+    ps = poses(N)
+    R_des = ps[-1][0]
+    for k, st in enumerate(states):
+        rbar = np.array(st["rbar"]).reshape(3, 3)
+        assert rot_error_deg(rbar, ps[k][0] @ R_des.T) < 2.0, k
+        assert len(st["vanishing_points"]) == 3 * 5
+    # desired: last is the tracker's own last frame, so the error vanishes there
+    np.testing.assert_allclose(states[-1]["e"], 0.0, atol=1e-9)
+    np.testing.assert_allclose(states[-1]["qv"], 0.0, atol=1e-6)
+    assert _state_metadata(s.out)["estimator"] == "plane_parallax"
+    ann = der["/uvs/annotations"][0]
+    assert len(ann["circles"]) >= 34 + 8          # every tracked point, O_1..O_4 and their goals
+    assert any(len(p["points"]) >= 2 * 10 for p in ann["points"])   # the family lines
+
+
+def test_points_given_at_a_later_frame_and_desired_first(log, tmp_path):
+    doc = reference_target_dict(BOX, A, *poses(N)[6], click_error_px=1.0,
+                                rng=np.random.default_rng(3), frame=6 / 30)
+    target = tmp_path / "later.yaml"
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(_config(tmp_path, target, desired="first"))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert s.valid == N, s.invalid_by_status
+    states = read_derived(s.out)["/uvs/state"]
+    np.testing.assert_allclose(states[0]["e"], 0.0, atol=1e-9)
+    ps = poses(N)
+    assert rot_error_deg(np.array(states[-1]["rbar"]).reshape(3, 3), ps[-1][0] @ ps[0][0].T) < 2.0
+
+
+def test_a_desired_image_file_needs_a_charuco_target(log, tmp_path):
+    import cv2
+    img = tmp_path / "des.png"
+    cv2.imwrite(str(img), np.full((SIZE[1], SIZE[0]), 128, np.uint8))
+    cfg = load_config(_config(tmp_path, FIXTURE, desired=str(img)))
+    with pytest.raises(UvsError, match="points target"):
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
