@@ -92,3 +92,26 @@ def test_a_desired_image_file_needs_a_charuco_target(log, tmp_path):
     cfg = load_config(_config(tmp_path, FIXTURE, desired=str(img)))
     with pytest.raises(UvsError, match="points target"):
         replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+
+
+def test_replay_with_a_coplanar_point_hidden_for_ten_frames(tmp_path):
+    from uvs_cli.sim.render_box import project_points
+    from uvs_cli.vision.target import load_target
+
+    target = load_target(FIXTURE)
+    o1 = target.names[target.o_points[0]]
+    ps = poses(N)
+    hide = range(3, 13)
+    occ = {k: [(*project_points(BOX, [o1], A, *ps[k])[0], 7.0)] for k in hide}
+    log = tmp_path / "occluded.mcap"
+    write_box_log(log, ps, A, SIZE, noise=1.0, seed=0, occluders=occ)
+    cfg = load_config(_config(tmp_path, FIXTURE))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=2))
+    states = read_derived(s.out)["/uvs/state"]
+    for k, st in enumerate(states):
+        if k in hide:
+            assert not st["valid"] and st["status"].startswith("lost_"), (k, st["status"])
+        else:
+            assert st["valid"] and st["status"] == "ok", (k, st["status"])
+            assert rot_error_deg(np.array(st["rbar"]).reshape(3, 3), ps[k][0] @ ps[-1][0].T) < 2.0
+    assert s.invalid_by_status == {states[3]["status"]: 10}

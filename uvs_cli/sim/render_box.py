@@ -251,15 +251,17 @@ def orbit_poses(n: int, start: tuple[float, float, float] = (0.62, 0.42, 0.55),
 def write_box_log(path, poses: list, A: np.ndarray, size: tuple[int, int], noise: float = 1.0,
                   seed: int = 0, rate: float = 30.0, topic: str = "/camera/image_raw",
                   box: Box = Box(), stamp0_ns: int = 1_700_000_000_000_000_000,
-                  supersample: int = 3) -> list[int]:
+                  supersample: int = 3, occluders: dict[int, list] | None = None) -> list[int]:
     """A ROS 2 family MCAP of the cube seen from ``poses`` (mono8 sensor_msgs/Image at ``rate``;
-    frame k's noise drawn from seed + k). Returns the header stamps (ns)."""
+    frame k's noise drawn from seed + k; ``occluders[k]``: discs drawn over frame k, see
+    ``render_box``). Returns the header stamps (ns)."""
     from uvs_cli.logs.writer import OutputWriter
 
     stamps = []
     with OutputWriter(path, "ros2", compression="zstd") as w:
         for k, (R, t) in enumerate(poses):
-            img = render_box(box, A, R, t, size, noise, np.random.default_rng(seed + k), supersample)
+            img = render_box(box, A, R, t, size, noise, np.random.default_rng(seed + k), supersample,
+                             (occluders or {}).get(k, ()))
             stamp = stamp0_ns + int(round(k * 1e9 / rate))
             sec, nsec = divmod(stamp, 1_000_000_000)
             msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
