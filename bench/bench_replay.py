@@ -174,15 +174,19 @@ def breakdown(n: int = 45) -> dict[str, float]:
     target = cfg.load_target()
     t = time.process_time()
     raws = [r for _, r in zip(range(n), open_log(LOG).iter_raw())]
-    out = {"read (mcap records)": time.process_time() - t}
+    out = {"read (mcap records)": time.process_time() - t}  # first pass: page cache warm already
     des = decode_detect(target, raws[-1]).corners
     for r in raws[:2]:  # caches (type stores, detectors) warm, as in a long run
         decode_detect(target, r, des, cfg.estimator)
 
-    def cost(name, fn, items):
-        t0 = time.process_time()
-        res = [fn(x) for x in items]
-        out[name] = time.process_time() - t0
+    def cost(name, fn, items, repeat=3):
+        """Least CPU time of ``repeat`` passes (other jobs on a shared machine only add)."""
+        best_t, res = float("inf"), None
+        for _ in range(repeat):
+            t0 = time.process_time()
+            res = [fn(x) for x in items]
+            best_t = min(best_t, time.process_time() - t0)
+        out[name] = best_t
         return res
 
     frames = cost("decode (frame_of)", frame_of, raws)
@@ -200,9 +204,9 @@ def breakdown(n: int = 45) -> dict[str, float]:
         vr = d.vision
         o = ctrl.step(Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des), d.stamp_ns * 1e-9, "ok")
         return o, servo_state(d.stamp_ns, "", o, vr, len(target.families)), \
-            annotations(d.stamp_ns, vr, d.gray.shape[::-1], o.status, 0.0)
+            annotations(d.stamp_ns, vr, d.gray.shape[::-1], o.status, 0.0, c)
 
-    outs = cost("track + control + state/annotation dicts", servo, dets)
+    outs = cost("track + control + state/annotation dicts", servo, dets, repeat=1)  # stateful
     for comp in ("zstd", "lz4"):
         with OutputWriter(OUT / "breakdown.mcap", "ros2", compression=comp) as w:
             cost(f"copy input message into OUT ({comp})", w.copy, raws)
@@ -210,7 +214,8 @@ def breakdown(n: int = 45) -> dict[str, float]:
                 cost("encode + write /uvs/cmd, /uvs/state, /uvs/annotations",
                      lambda x: (w.write_cmd(x[0].stamp_ns, x[0].stamp_ns, "", x[1][0].v, x[1][0].omega),
                                 w.write_state(x[0].stamp_ns, x[0].stamp_ns, "", x[1][1], {}),
-                                w.write_annotations(x[0].stamp_ns, x[0].stamp_ns, x[1][2])), list(zip(dets, outs)))
+                                w.write_annotations(x[0].stamp_ns, x[0].stamp_ns, x[1][2])), list(zip(dets, outs)),
+                     repeat=1)
     (OUT / "breakdown.mcap").unlink()
     return {k: 1000 * v / n for k, v in out.items()}
 
