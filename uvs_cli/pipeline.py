@@ -112,9 +112,9 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
     import cv2
     img = image
-    if img.dtype != np.uint8:
-        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1.0, float(np.iinfo(img.dtype).max)
-                                                       if img.dtype.kind in "ui" else 1.0))
+    if img.dtype != np.uint8:  # integer: full range to 0..255; float: 0..1 to 0..255
+        scale = 255.0 / np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 255.0
+        img = cv2.convertScaleAbs(img, alpha=scale)
     if img.ndim == 3 and img.shape[2] == 3:
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if img.ndim == 3 and img.shape[2] == 4:
