@@ -23,7 +23,7 @@ import signal
 import threading
 import time
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -442,18 +442,36 @@ def _ping() -> None:
     """A no-op task: submitting it starts a worker (and the fork server) ahead of need."""
 
 
-def _warm_up(pool: ProcessPoolExecutor, jobs: int) -> threading.Thread:
+class _WarmUp:
     """Start the fork server and the workers in the background: their imports overlap with the
-    main process opening the log and looking for the desired image."""
-    def run() -> None:
-        try:
-            for _ in range(jobs):
-                pool.submit(_ping)
-        except RuntimeError:  # the pool was shut down first (bad input found meanwhile)
-            pass
-    th = threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True)
-    th.start()
-    return th
+    main process opening the log and looking for the desired image. Until the first worker
+    answers, the main process detects the first frames itself (same function, same numbers)
+    rather than wait with a core idle."""
+
+    def __init__(self, pool: ProcessPoolExecutor, jobs: int) -> None:
+        self._pings: list = []
+        self._ready = False
+
+        def run() -> None:
+            try:
+                for _ in range(jobs):
+                    self._pings.append(pool.submit(_ping))
+            except RuntimeError:  # the pool was shut down first (bad input found meanwhile)
+                pass
+
+        threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True).start()
+
+    @property
+    def ready(self) -> bool:
+        if not self._ready:
+            self._ready = any(f.done() for f in list(self._pings))
+        return self._ready
+
+
+def _done(value: Any) -> Future:
+    f: Future = Future()
+    f.set_result(value)
+    return f
 
 
 class _WriterThread:
@@ -599,7 +617,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
     with _worker_pool(jobs, cfg.target) as pool:
-        _warm_up(pool, jobs)
+        warm = _WarmUp(pool, jobs)
         reader = open_log(log)
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
@@ -635,8 +653,11 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             for raw in reader.iter_raw():
                 writer.copy(raw)
                 if raw.topic == topic:
-                    job = pool.submit(_safe_decode_detect, raw,
-                                      des_corners if servo.speculate else None, estimator)
+                    guess = des_corners if servo.speculate else None
+                    if warm.ready:
+                        job = pool.submit(_safe_decode_detect, raw, guess, estimator)
+                    else:
+                        job = _done(decode_detect(target, raw, guess, estimator))
                     pending.append((int(raw.log_time), job))
                     if len(pending) >= window:
                         finish_one()
