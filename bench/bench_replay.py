@@ -354,6 +354,18 @@ def main() -> int:
               f"Peak memory does not grow with the log: {peak[f'replay --jobs {j}']:.0f} MB for 90 frames, "
               f"{peak[f'replay --jobs {j}, 270 frames']:.0f} MB for 270 (bounded in-flight window and "
               "writer queue; nothing of the log is kept but a few floats a frame).", ""]
+    def marginal(short: str, long: str) -> tuple[float, float]:
+        """(CPU ms, wall ms) per extra frame between the 90- and the 270-frame log."""
+        d_cpu, d_wall = cpu[long] - cpu[short], med[long] - med[short]
+        return 1000 * d_cpu / (2 * N_FRAMES), 1000 * d_wall / (2 * N_FRAMES)
+
+    s_cpu, s_wall = marginal("sequential", "sequential, 270 frames")
+    r_cpu, r_wall = marginal(f"replay --jobs {j}", f"replay --jobs {j}, 270 frames")
+    lines += [f"Per extra frame (270- minus 90-frame log): sequential {s_cpu:.1f} ms CPU in {s_wall:.1f} ms "
+              f"wall, i.e. {s_cpu / s_wall:.2f} cores busy already (OpenCV's threads); replay {r_cpu:.1f} ms "
+              f"CPU in {r_wall:.1f} ms wall ({r_cpu / r_wall:.2f} cores). With {os.cpu_count()} cores no "
+              f"pipeline can beat the sequential script by more than {os.cpu_count() * s_wall / s_cpu:.2f}× "
+              "even with zero overhead.", ""]
     bd = breakdown()
     lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread)", "",
               "| stage | ms/frame |", "|---|---|"]
