@@ -23,9 +23,19 @@ from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
 
+DERIVED_PREFIX = "/uvs/"
+INPUT_PREFIX = "/input"
 CMD_TOPIC = "/uvs/cmd"
 STATE_TOPIC = "/uvs/state"
 ANNOTATIONS_TOPIC = "/uvs/annotations"
+
+
+def copied_topic(topic: str) -> str:
+    """Topic an input message is copied onto: its own, except that input /uvs/* go to /input/uvs/*,
+    so that two channels never share a derived topic (SPEC §7 allows one state per frame)."""
+    return INPUT_PREFIX + topic if topic.startswith(DERIVED_PREFIX) else topic
+
+
 ANNOTATIONS_SCHEMA = "foxglove.ImageAnnotations"
 ANNOTATIONS_JSONSCHEMA: bytes = (
     resources.files("uvs_cli.logs").joinpath("msgs/ImageAnnotations.json").read_bytes()
@@ -199,9 +209,13 @@ class OutputWriter:
 
     # -- public API --------------------------------------------------------------------------
     def copy(self, raw: RawMessage) -> None:
-        """Copy one input message byte for byte on its own topic, schema and channel metadata."""
+        """Copy one input message byte for byte on its own topic, schema and channel metadata.
+
+        An input that already holds derived channels (an earlier replay, a ``uvs simulate`` log) has
+        them moved to ``/input/uvs/...`` (see ``copied_topic``): bytes, schema, metadata and times are
+        kept, and this run's ``/uvs/*`` stay the only ones a reader, ``uvs diff`` or Foxglove sees."""
         sid = self._schema_id(raw.schema_name or "", raw.schema_encoding or "", raw.schema_data or b"")
-        cid = self._channel_id(raw.topic, sid, raw.message_encoding, dict(raw.channel_metadata or {}))
+        cid = self._channel_id(copied_topic(raw.topic), sid, raw.message_encoding, dict(raw.channel_metadata or {}))
         self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
                                  publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
         self.count += 1
