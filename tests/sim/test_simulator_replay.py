@@ -41,8 +41,12 @@ def _replay(log: Path, cfg, out: Path, jobs: int = 2) -> Path:
     return out
 
 
-def test_replay_reproduces_the_simulator(cfg, sim_log, tmp_path):
-    out = _replay(_recording(sim_log, tmp_path / "rec.mcap"), cfg, tmp_path / "replayed.mcap")
+@pytest.mark.parametrize("as_recording", [False, True])
+def test_replay_reproduces_the_simulator(cfg, sim_log, tmp_path, as_recording):
+    """The simulated log itself (its /uvs/* then sit on /input/uvs/* of OUT), and the same log
+    as a bare recording without them."""
+    log = _recording(sim_log, tmp_path / "rec.mcap") if as_recording else sim_log
+    out = _replay(log, cfg, tmp_path / "replayed.mcap")
     res = diff_outputs(sim_log, out, rtol=1e-9, atol=1e-12)
     assert res.equal, res.message
     # not vacuous: the run servoed (valid frames, non-zero commands) and the replay saw them all
