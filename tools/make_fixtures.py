@@ -73,7 +73,7 @@ def approach_setup(config_path: Path = APPROACH_CONFIG):
 
 def _simulate_recording(cfg, setup, out: Path, full: Path | None = None):
     """Simulate, then keep the recording: images and /sim/* ground truth, not the simulator's
-    own /uvs/* (a replay derives those; in its input they would only shadow its own).
+    own /uvs/* (a replay derives those; a recording holds what a camera rig would record).
     ``full`` keeps the whole simulated log too."""
     from uvs_cli.sim.logtools import DERIVED_PREFIX, rewrite_mcap
     from uvs_cli.sim.simulator import run_simulation

@@ -57,7 +57,7 @@ def test_replay_reproduces_the_simulator(cfg, sim_log, tmp_path, as_recording):
 
 def _recording(sim_log: Path, dst: Path, transform=None) -> Path:
     """The simulated log as a camera recording: without the simulator's own /uvs/* channels
-    (the replay derives those; a copy of them in its input would only shadow its own)."""
+    (what a camera rig would record; the replay derives /uvs/* from it)."""
     rewrite_mcap(sim_log, dst, drop=lambda topic: topic.startswith(DERIVED_PREFIX), transform=transform)
     return dst
 
