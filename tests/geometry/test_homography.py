@@ -1,11 +1,20 @@
 """Homogeneous DLT: exact recovery incl. points at infinity, n = 4 and n > 4, arbitrary row scales."""
 
+import itertools
+
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import scale_rows
 from uvs_cli.geometry.homography import conditioning, dlt, normalize_h
+
+
+def _min_triple_det(P):
+    """Scale-free degeneracy of a point set: the smallest |det| of three conditioned unit rows."""
+    U = P @ conditioning(P).T
+    U = U / np.linalg.norm(U, axis=1, keepdims=True)
+    return min(abs(np.linalg.det(U[list(c)])) for c in itertools.combinations(range(len(U)), 3))
 
 
 def _same_up_to_scale(H, H_true, tol):
@@ -14,7 +23,7 @@ def _same_up_to_scale(H, H_true, tol):
     return min(np.linalg.norm(H - H_true), np.linalg.norm(H + H_true)) < tol
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(st.integers(0, 2**32 - 1), st.integers(4, 12), st.integers(0, 3))
 def test_dlt_exact(seed, n, n_inf):
     rng = np.random.default_rng(seed)
@@ -30,6 +39,10 @@ def test_dlt_exact(seed, n, n_inf):
         y = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), 0.0])
         src[-1] = np.linalg.solve(H_true, y)
         dst[-1] = y
+    # Exactness to 1e-9 is claimed for non-degenerate configurations only, by the same scale-free
+    # criterion vision uses to call vanishing points degenerate (there 0.02): seed 10753 had four
+    # images within 1e-6 of one line and came out 1.6e-9 off.
+    assume(min(_min_triple_det(src[:4]), _min_triple_det(dst[:4])) > 0.01)
     H = dlt(scale_rows(rng, src), scale_rows(rng, dst))
     assert _same_up_to_scale(H, H_true, 1e-9)
 
