@@ -6,31 +6,16 @@ if that was deliberate, regenerate them and say why in the commit.
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from uvs_testing import ROOT, make_golden, uvs_cmd
 
 
-def _tools():
-    spec = importlib.util.spec_from_file_location("make_golden", ROOT / "tools" / "make_golden.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("make_golden", mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-MG = _tools()
-
-
-def _uvs() -> list[str]:
-    exe = shutil.which("uvs", path=str(Path(sys.executable).parent)) or shutil.which("uvs")
-    return [exe] if exe else [sys.executable, "-m", "uvs_cli"]
+MG = make_golden()
 
 
 @pytest.mark.parametrize("name", sorted(MG.FIXTURES))
@@ -38,13 +23,13 @@ def test_replay_of_fixture_matches_golden(name, tmp_path):
     golden = MG.golden_out(name)
     assert golden.exists(), f"{golden} missing: run tools/make_golden.py"
     s = MG.replay_fixture(name, tmp_path / f"{name}.uvs.mcap")
-    r = subprocess.run(_uvs() + ["diff", str(golden), str(s.out)], capture_output=True, text=True)
+    r = subprocess.run(uvs_cmd() + ["diff", str(golden), str(s.out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_uvs_diff_exits_1_naming_the_difference():
     a, b = MG.golden_out("approach"), MG.golden_out("faults")
-    r = subprocess.run(_uvs() + ["diff", str(a), str(b)], capture_output=True, text=True)
+    r = subprocess.run(uvs_cmd() + ["diff", str(a), str(b)], capture_output=True, text=True)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "/uvs/" in r.stdout + r.stderr
 
@@ -65,6 +50,6 @@ def test_same_images_from_any_log_format_give_the_golden_output(log, tmp_path):
     cfg = load_config(ROOT / MG.FIXTURES["approach"][1])
     s = replay(ReplayOptions(log=work, config=cfg, jobs=2))
     assert s.out == tmp_path / f"{Path(log).stem}.uvs.mcap"
-    r = subprocess.run(_uvs() + ["diff", str(MG.golden_out("approach")), str(s.out)],
+    r = subprocess.run(uvs_cmd() + ["diff", str(MG.golden_out("approach")), str(s.out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -9,10 +9,8 @@ than the image channel.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,21 +22,13 @@ from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
 from uvs_cli.pipeline import ReplayOptions, convergence_time, default_out_path, replay
 
-ROOT = Path(__file__).resolve().parents[1]
-SPEC_CHECK = Path("/work/shared/tools/spec_check.py")
+from uvs_testing import SPEC_CHECK, make_golden
+
 CORRUPT = 5
 N_FRAMES = 12
 
 
-def _tools():
-    spec = importlib.util.spec_from_file_location("make_golden", ROOT / "tools" / "make_golden.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("make_golden", mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-MG = _tools()
+MG = make_golden()
 
 
 @pytest.fixture(scope="module")

@@ -2,29 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _tools():
-    spec = importlib.util.spec_from_file_location("make_golden", ROOT / "tools" / "make_golden.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("make_golden", mod)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _uvs() -> list[str]:
-    exe = shutil.which("uvs", path=str(Path(sys.executable).parent)) or shutil.which("uvs")
-    return [exe] if exe else [sys.executable, "-m", "uvs_cli"]
+from uvs_testing import make_golden, uvs_cmd
 
 
 def _group_alive(pgid: int) -> bool:
@@ -36,12 +19,12 @@ def _group_alive(pgid: int) -> bool:
 
 
 def test_sigint_mid_run_leaves_no_output(tmp_path):
-    mg = _tools()
+    mg = make_golden()
     # 4 rendered views, each written 50 times: 200 frames, long enough to interrupt for sure
     log = mg.render_log(tmp_path / "long.mcap", n=4, repeat=50, extra_topic=False).path
     cfg = mg.write_config(tmp_path / "config.yaml", desired="first")
     out = tmp_path / "long.uvs.mcap"
-    proc = subprocess.Popen(_uvs() + ["replay", str(log), "-c", str(cfg), "-o", str(out), "--jobs", "2"],
+    proc = subprocess.Popen(uvs_cmd() + ["replay", str(log), "-c", str(cfg), "-o", str(out), "--jobs", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                             # a test runner started in the background inherits SIGINT ignored;
                             # the user at a terminal does not

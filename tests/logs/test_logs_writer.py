@@ -20,7 +20,8 @@ from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.readback import channel_metadata, read_derived
 from uvs_cli.logs.writer import OutputWriter, make_annotations
 
-SPEC_CHECK = "/work/shared/tools/spec_check.py"
+from uvs_testing import SPEC_CHECK
+
 META = {"estimator": "best", "config_sha256": "c" * 64, "target_sha256": "t" * 64}
 
 
