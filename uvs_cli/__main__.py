@@ -1,6 +1,9 @@
 """``python -m uvs_cli`` runs the ``uvs`` command line."""
 
-from uvs_cli.cli import app
+import sys
+
+from uvs_cli.cli import run
 
 if __name__ == "__main__":
-    app(prog_name="uvs")
+    sys.argv[0] = "uvs"
+    run()

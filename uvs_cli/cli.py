@@ -517,3 +517,17 @@ def annotate(
     chosen = reader.choose_topic(topic)
     res = run_annotate(timed_grays(reader.iter_all(chosen), to_gray), frame, out, max_corners, source=str(log))
     _console().print(f"wrote {res.yaml} ({res.n_points} points, frame at {res.t:.3f} s of {chosen}) and {res.png}")
+
+
+def run() -> None:
+    """The `uvs` console script. After Ctrl-C (exit 130, the work already cleaned up) it leaves
+    with os._exit: a normal interpreter exit joins the worker pool's threads, which a worker
+    terminated mid-result can wedge forever."""
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code == EXIT_INTERRUPTED:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
+        raise

@@ -410,6 +410,9 @@ def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
 
 # ---------------------------------------------------------------- the replay
 
+STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their current frame
+
+
 def _mp_context():
     """forkserver: workers fork from a clean server that imported us once, never from a parent
     whose OpenCV thread pool or writer threads a plain fork would copy in a broken state.
@@ -432,10 +435,26 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
     try:
         yield pool
     except BaseException:
-        pool.shutdown(wait=True, cancel_futures=True)
+        _stop_pool(pool)
         raise
     else:
         pool.shutdown(wait=True)
+
+
+def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = STOP_GRACE_S) -> None:
+    """Stop after an exception without ever hanging: cancel the queue, give the workers
+    ``grace_s`` to finish the frame they hold, then terminate the rest. (Under load a Ctrl-C
+    could leave ``shutdown(wait=True)`` waiting forever on the executor's manager thread; the CLI
+    then leaves with os._exit, so a manager thread wedged by a terminated worker is harmless.)"""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(1.0)
 
 
 def _ping() -> None:
