@@ -183,10 +183,18 @@ def render_rig(target: Target, placements: dict[str, BoardPlacement], A: np.ndar
         M = H_px @ np.linalg.inv(T_tex)
         cv2.warpPerspective(tex, M, (w * s, h * s), dst=canvas, flags=cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_TRANSPARENT)
-    img = cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else canvas
+    return finish_render(canvas, s, noise_sigma, rng, "render_rig")
+
+
+def finish_render(canvas: np.ndarray, supersample: int, noise_sigma: float,
+                  rng: np.random.Generator | None, who: str) -> np.ndarray:
+    """Area-average a supersampled canvas down to the image, then add Gaussian grey-level noise
+    (rounded, clipped to uint8): the last step of every renderer, so they all share one noise model."""
+    h, w = canvas.shape[0] // supersample, canvas.shape[1] // supersample
+    img = cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA) if supersample > 1 else canvas
     if noise_sigma > 0:
         if rng is None:
-            raise ValueError("render_rig: noise_sigma > 0 needs an rng")
+            raise ValueError(f"{who}: noise_sigma > 0 needs an rng")
         noisy = img.astype(np.float32) + rng.standard_normal((h, w), dtype=np.float32) * np.float32(noise_sigma)
         img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     return img

@@ -19,6 +19,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from uvs_cli.sim.render import finish_render
+
 BACKGROUND = 128
 _NEAR = 1e-3
 
@@ -166,13 +168,7 @@ def render_box(box: Box, A: np.ndarray, R_cam_world: np.ndarray, t_cam_world: np
     for u, v, r in occluders:
         cv2.circle(canvas, (int(round((u + 0.5) * s * 16)), int(round((v + 0.5) * s * 16))),
                    int(round(r * s * 16)), 100, -1, lineType=cv2.LINE_AA, shift=4)
-    img = cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA) if s > 1 else canvas
-    if noise_sigma > 0:
-        if rng is None:
-            raise ValueError("render_box: noise_sigma > 0 needs an rng")
-        noisy = img.astype(np.float32) + rng.standard_normal((h, w), dtype=np.float32) * np.float32(noise_sigma)
-        img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-    return img
+    return finish_render(canvas, s, noise_sigma, rng, "render_box")
 
 
 # ---------------------------------------------------------------------------------------------
