@@ -269,6 +269,18 @@ def _conditions_table(title: str, gains: Any, conditions: list[Any]) -> Table:
     return table
 
 
+def _print_gain_report(source: Any, preconditioned: bool, bounds: Any, title: str,
+                       gains: Any, conditions: list[Any]) -> Console:
+    """The report both calibrate-bounds and --check print: the bounds used, (31) line by line, the gains."""
+    con = _console()
+    pre = ", of T·A with preconditioning" if preconditioned else ""
+    con.print(f"bounds ({source}{pre}): {_bounds_line(bounds)}")
+    con.print(_conditions_table(title, gains, conditions))
+    for line in _gains_lines(gains):
+        con.print(line)
+    return con
+
+
 def _gains_lines(g: Any) -> list[str]:
     return [
         f"k11 = {g.k11:.10g}, k22 = {g.k22:.10g}, k33 = {g.k33:.10g}",
@@ -365,11 +377,7 @@ def calibrate_bounds(
 
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
-    con = _console()
-    con.print(f"bounds ({source}{', of T·A with preconditioning' if pre else ''}): {_bounds_line(bounds)}")
-    con.print(_conditions_table(f"(31) with margin {margin:g}", gains, conditions))
-    for line in _gains_lines(gains):
-        con.print(line)
+    con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
     bad = [c for c in conditions if not c.ok]
     if bad:
         c = bad[0]
@@ -396,13 +404,9 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
         k33=cfgmod.DEFAULT_ROTATION["k33"], margin=cfgmod.DEFAULT_ROTATION["margin"],
     )  # fmt: skip
     gains, conditions = cfgmod.resolve_rotation_gains(spec, bounds)
-    con = _console()
     how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:g}"
-    pre = ", of T·A with preconditioning" if inputs.preconditioning else ""
-    con.print(f"bounds ({where}{pre}): {_bounds_line(bounds)}")
-    con.print(_conditions_table(f"(31) for the gains of {check} ({how})", gains, conditions))
-    for line in _gains_lines(gains):
-        con.print(line)
+    con = _print_gain_report(where, inputs.preconditioning is not None, bounds,
+                             f"(31) for the gains of {check} ({how})", gains, conditions)
     bad = [c for c in conditions if not c.ok]
     if bad:
         con.print(
