@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from ..errors import LogError
+from .crc import crc32
 from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .schemas import schema_record, short_name
 
@@ -185,12 +186,37 @@ def _mcap_profile(f, path: Path) -> str:
     return rec.profile
 
 
-def _open_chunk(chunk, validate_crc: bool = True) -> list:
-    """Decompress, CRC-check and split one chunk (runs in the read-ahead thread: zstd, lz4 and
-    crc32 release the GIL, so this overlaps with the consumer's image decoding)."""
+def _inflate_chunk(chunk, validate_crc: bool = True):
+    """The chunk decompressed and CRC-checked, as an uncompressed Chunk (runs in the read-ahead
+    thread, one chunk ahead of the consumer). Splitting the records is pure Python and stays with
+    the consumer, so the thread holds the GIL as little as possible. The CRC is zlib-ng's (see
+    .crc): with the standard library's it cost the reader ~1.3× bare iteration."""
+    from dataclasses import replace
+
+    from mcap.stream_reader import CRCValidationError
+
+    if chunk.compression == "zstd":
+        import zstandard
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+    if validate_crc and chunk.uncompressed_crc != 0:
+        crc = crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return replace(chunk, compression="", data=data)
+
+
+def _split_chunk(chunk) -> list:
+    """Records of an inflated chunk (mcap's own parser; no second CRC)."""
     from mcap.stream_reader import breakup_chunk
 
-    return breakup_chunk(chunk, validate_crc=validate_crc)
+    return breakup_chunk(chunk, validate_crc=False)
 
 
 def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
@@ -233,7 +259,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
         while len(pending) > keep:
             chunk, fut = pending.popleft()
             try:
-                inner = fut.result()
+                inner = _split_chunk(fut.result())
             except Exception as exc:  # noqa: BLE001 - CRC or decompression error
                 warn(f"{path}: skipped a damaged chunk at log time {chunk.message_start_time} "
                      f"({_reason(exc)})")
@@ -262,7 +288,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                          "up to the last intact record")
                     break
                 if isinstance(rec, Chunk):
-                    pending.append((rec, pool.submit(_open_chunk, rec, validate_crcs)))
+                    pending.append((rec, pool.submit(_inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
                 elif isinstance(rec, (Message, Schema, Channel)):
                     yield from drain(0)
@@ -325,7 +351,7 @@ def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callab
                 ci = chunks[k]
                 try:
                     f.seek(ci.chunk_start_offset + 1 + 8)
-                    records = _open_chunk(Chunk.read(ReadDataStream(f)), validate_crcs)
+                    records = _split_chunk(_inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
                 except Exception as exc:  # noqa: BLE001
                     warn(f"{path}: skipped a damaged chunk at log time {ci.message_start_time} "
                          f"({_reason(exc)})")
@@ -573,6 +599,6 @@ def open_log(path: Path | str, validate_crcs: bool = True) -> LogReader:
     """Open a .mcap, ROS 1 .bag or ROS 2 bag directory; LogError (one line) when it can't be.
 
     ``validate_crcs``: check each MCAP chunk's CRC (a bad chunk is skipped with a warning);
-    off saves one crc32 pass over the decompressed data (~1 GB/s).
+    off saves one CRC-32 pass over the decompressed data (zlib-ng: ~25 GB/s).
     """
     return LogReader(Path(path), validate_crcs)
