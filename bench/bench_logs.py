@@ -2,7 +2,7 @@
 """Benchmark of the logs layer (issue #3): read + decode throughput against bare iteration with
 the mcap reader plus the bare image decode, and write throughput against the bare mcap writer.
 
-    python bench/bench_logs.py [--frames 300] [--repeat 5] [--size 640x480]
+    python bench/bench_logs.py [--frames 300] [--repeat 11] [--size 640x480]
 
 Each case is timed ``repeat`` times, interleaved, and the medians are compared in the same run.
 "bare" = mcap ``make_reader().iter_messages()`` + rosbags ``deserialize_cdr`` with a prebuilt
@@ -183,7 +183,7 @@ def timed(fn, *args) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=11)
     ap.add_argument("--size", default="640x480")
     args = ap.parse_args()
     w, h = map(int, args.size.split("x"))
