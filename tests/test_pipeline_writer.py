@@ -4,6 +4,8 @@ and an aborted run leaves nothing at the output path (real OutputWriter, real fi
 from __future__ import annotations
 
 import dataclasses
+import threading
+import time
 
 import pytest
 from mcap.reader import make_reader
@@ -40,3 +42,43 @@ def test_an_error_in_the_thread_reaches_the_caller_and_no_output_is_left(tmp_pat
                 w.copy(_raw(k))
     assert not out.exists()
     assert not list(tmp_path.iterdir())  # the temporary file is gone too
+
+
+def test_a_lost_wake_up_does_not_hang_the_writer(tmp_path):
+    """A Ctrl-C landing inside the main thread's Queue.put can leave an item queued with nobody
+    notified; the thread must still find it (a stack dump caught replay hanging on exactly this)."""
+    out = tmp_path / "o.mcap"
+    with OutputWriter(out, "json") as ow, _writer_thread(ow) as w:
+        w.copy(_raw(0))
+        deadline = time.monotonic() + 5.0
+        while ow.count < 1 and time.monotonic() < deadline:  # the thread is idle, waiting
+            time.sleep(0.01)
+        time.sleep(0.05)
+        w._q.queue.append((ow.copy, (_raw(1),)))  # enqueued behind the Condition's back
+        w._q.queue.append(None)  # ... and so is the end: finish() must return all the same
+        w._thread.join(5.0)
+        assert not w._thread.is_alive()
+    with open(out, "rb") as f:
+        assert [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)] == [1000, 1001]
+
+
+def test_after_an_interrupt_with_a_full_queue_the_writer_is_left_promptly(tmp_path):
+    """On the exception path finish(discard=True) returns without putting into a full queue
+    (run in a thread so that a regression fails here instead of hanging the suite)."""
+    out = tmp_path / "o.mcap"
+    caught: list = []
+
+    def run() -> None:
+        try:
+            with OutputWriter(out, "json") as ow, _writer_thread(ow) as w:
+                while not w._q.full():  # as if the writer thread had missed every wake-up
+                    w._q.queue.append((lambda: None, ()))
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            caught.append(True)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    th.join(20.0)
+    assert not th.is_alive() and caught == [True]
+    assert not out.exists()

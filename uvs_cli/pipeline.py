@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -411,6 +411,7 @@ def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
 # ---------------------------------------------------------------- the replay
 
 STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their current frame
+DISCARD_JOIN_S = 5.0  # after an exception, how long the writer thread may take to notice
 
 
 def _mp_context():
@@ -508,7 +509,15 @@ class _WriterThread:
 
     def _run(self) -> None:
         while True:
-            item = self._q.get()
+            try:
+                # polled, not a bare get(): a Ctrl-C landing inside the main thread's put() can
+                # lose the wake-up, and then a blocking get() never returns (caught in a stack
+                # dump: main joining this thread, this thread waiting on an empty-looking queue)
+                item = self._q.get(timeout=0.1)
+            except queue.Empty:
+                if self._discard:
+                    return
+                continue
             if item is None:
                 return
             if self._error is not None or self._discard:
@@ -539,9 +548,14 @@ class _WriterThread:
     def finish(self, discard: bool = False) -> None:
         """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
         self._discard = discard
+        if discard:  # after an exception: never wait on a queue an interrupt may have left full
+            with suppress(queue.Full):
+                self._q.put_nowait(None)
+            self._thread.join(DISCARD_JOIN_S)
+            return
         self._q.put(None)
         self._thread.join()
-        if self._error is not None and not discard:
+        if self._error is not None:
             raise self._error
 
 
