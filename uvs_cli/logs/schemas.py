@@ -12,7 +12,7 @@ import base64
 import hashlib
 import json
 from functools import lru_cache
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
@@ -149,51 +149,70 @@ def to_msg(ts, type_name: str, d: dict | Any) -> Any:
 
     Accepts nested dicts, numpy arrays, bytes for uint8 sequences, and ROS 1 Header without seq.
     """
-    name = full_name(type_name)
     if not isinstance(d, dict):
         return d  # already a message object
-    _, fields = ts.fielddefs[name]
-    cls = ts.types[name]
-    known = {f for f, _ in fields} | {f.lower() for f, _ in fields}
-    unknown = [k for k in d if k not in known]
-    if unknown:  # a typo would otherwise become a silent zero
-        raise ValueError(f"{name} has no field {unknown[0]!r}")
+    cls, known, fields = _plan(ts, type_name)
+    for k in d:
+        if k not in known:  # a typo would otherwise become a silent zero
+            raise ValueError(f"{full_name(type_name)} has no field {k!r}")
     kw = {}
-    for fname, (node, detail) in fields:
+    for fname, lower, convert in fields:
         # ROS 1 spells some fields in capitals (CameraInfo D, K, R, P); callers use ROS 2 names
-        value = d.get(fname, d.get(fname.lower()))
-        kw[fname] = _field_value(ts, node, detail, value)
+        kw[fname] = convert(d[fname] if fname in d else d.get(lower))
     return cls(**kw)
 
 
-def _field_value(ts, node: int, detail, value):
+@lru_cache(maxsize=None)
+def _plan(ts, type_name: str) -> tuple:
+    """(class, accepted keys, [(field, lower-case field, converter)]) of a type, worked out once:
+    a frame's derived messages hold ~450 nested messages, and redoing this for each cost
+    ~1.8 ms a frame."""
+    name = full_name(type_name)
+    _, fields = ts.fielddefs[name]
+    known = frozenset(f for f, _ in fields) | frozenset(f.lower() for f, _ in fields)
+    plan = [(f, f.lower(), _converter(ts, node, detail)) for f, (node, detail) in fields]
+    return ts.types[name], known, plan
+
+
+def _converter(ts, node: int, detail) -> Callable[[Any], Any]:
     if node == 1:  # BASE
         typ = detail[0]
         if typ == "string":
-            return "" if value is None else str(value)
-        if value is None:
-            return False if typ == "bool" else (0.0 if typ.startswith("float") else 0)
-        return bool(value) if typ == "bool" else (float(value) if typ.startswith("float") else int(value))
+            return lambda v: "" if v is None else str(v)
+        if typ == "bool":
+            return lambda v: False if v is None else bool(v)
+        if typ.startswith("float"):
+            return lambda v: 0.0 if v is None else float(v)
+        return lambda v: 0 if v is None else int(v)
     if node == 2:  # NAME
-        return to_msg(ts, detail, value or {})
+        return lambda v: to_msg(ts, detail, v or {})
     (sub_node, sub_detail), length = detail  # ARRAY (3) or SEQUENCE (4)
     if sub_node == 1 and sub_detail[0] != "string":
-        dtype = _DTYPES[sub_detail[0]]
-        if value is None:
-            arr = np.zeros(length if node == 3 else 0, dtype=dtype)
-        elif isinstance(value, (bytes, bytearray, memoryview)):
-            arr = np.frombuffer(value, dtype=np.uint8).view(dtype) if dtype != np.uint8 else np.frombuffer(value, np.uint8)
-        elif isinstance(value, str):  # base64, as in json messages
-            arr = np.frombuffer(base64.b64decode(value), dtype=np.uint8)
-        else:
-            arr = np.ascontiguousarray(value, dtype=dtype).reshape(-1)
-        if node == 3 and arr.size != length:
-            raise ValueError(f"array field needs {length} elements, got {arr.size}")
-        return arr
-    items = list(value or [])
-    if node == 3 and not items:
-        items = [None] * length
-    return [_field_value(ts, sub_node, sub_detail, v) for v in items]
+        return lambda v: _numeric_array(v, _DTYPES[sub_detail[0]], length if node == 3 else None)
+    item = _converter(ts, sub_node, sub_detail)
+
+    def items(v):
+        vals = list(v or [])
+        if node == 3 and not vals:
+            vals = [None] * length
+        return [item(x) for x in vals]
+    return items
+
+
+def _numeric_array(value, dtype, length: int | None) -> np.ndarray:
+    """A numeric array field (``length`` for fixed-size arrays) from None, bytes, base64 text
+    (as in json messages) or any sequence."""
+    if value is None:
+        arr = np.zeros(length or 0, dtype=dtype)
+    elif isinstance(value, (bytes, bytearray, memoryview)):
+        arr = np.frombuffer(value, dtype=np.uint8).view(dtype) if dtype != np.uint8 else np.frombuffer(value, np.uint8)
+    elif isinstance(value, str):
+        arr = np.frombuffer(base64.b64decode(value), dtype=np.uint8)
+    else:
+        arr = np.ascontiguousarray(value, dtype=dtype).reshape(-1)
+    if length is not None and arr.size != length:
+        raise ValueError(f"array field needs {length} elements, got {arr.size}")
+    return arr
 
 
 def to_plain(obj: Any, b64: bool = False) -> Any:
