@@ -9,8 +9,6 @@ than the image channel.
 from __future__ import annotations
 
 import hashlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -22,7 +20,7 @@ from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
 from uvs_cli.pipeline import ReplayOptions, convergence_time, default_out_path, replay
 
-from uvs_testing import SPEC_CHECK, make_golden
+from uvs_testing import make_golden, run_spec_check
 
 CORRUPT = 5
 N_FRAMES = 12
@@ -180,8 +178,7 @@ def test_every_input_message_is_in_out_byte_for_byte(run):
     src = _messages(rendered.path, False)
     assert len(src) == 2 * N_FRAMES
     assert _messages(summary.out, True) == src
-    r = subprocess.run([sys.executable, str(SPEC_CHECK), str(summary.out), str(rendered.path)],
-                       capture_output=True, text=True)
+    r = run_spec_check(summary.out, rendered.path)
     assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -4,14 +4,30 @@ through tests/conftest.py in pytest's prepend import mode)."""
 from __future__ import annotations
 
 import importlib.util
+import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 from types import ModuleType
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
-# shared/ lies beside the clone, in CI as on a developer's machine
-SPEC_CHECK = ROOT.parent / "shared" / "tools" / "spec_check.py"
+# shared/ lies beside the clone in CI (.ci/run requires it there); elsewhere UVS_SPEC_CHECK may
+# point at it, and without it the checks that need it are skipped, saying why
+SPEC_CHECK = Path(os.environ.get("UVS_SPEC_CHECK") or ROOT.parent / "shared" / "tools" / "spec_check.py")
+
+
+def run_spec_check(*paths: Path | str) -> subprocess.CompletedProcess:
+    """`spec_check.py OUT [INPUT]` (SPEC §7 shape check). Skips the test where the script is not
+    there (a clone without shared/ beside it), but fails under UVS_REQUIRE_SPEC_CHECK (CI)."""
+    if not SPEC_CHECK.is_file():
+        msg = f"spec_check.py not found at {SPEC_CHECK} (set UVS_SPEC_CHECK)"
+        if os.environ.get("UVS_REQUIRE_SPEC_CHECK"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return subprocess.run([sys.executable, str(SPEC_CHECK), *map(str, paths)], capture_output=True, text=True)
 
 
 def uvs_cmd() -> list[str]:

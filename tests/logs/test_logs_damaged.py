@@ -1,15 +1,14 @@
 """Damaged input (issue #3, item 6): cut and unfinished MCAPs are read up to the last intact
 record and the run goes on; bad chunks are skipped; broken bags and garbage are one-line errors."""
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from logs_fixtures import TS2, make_image, ros_image_msg
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
-from test_logs_writer import SPEC_CHECK, replay_like
+from test_logs_writer import replay_like
+from uvs_testing import run_spec_check
 
 from uvs_cli.errors import LogError
 from uvs_cli.logs.reader import open_log
@@ -66,7 +65,7 @@ def test_cut_file_recovers_the_messages_before_the_cut(tmp_path, fraction):
     # the run goes on: a full output from what was recovered
     out = tmp_path / "out.mcap"
     replay_like(part, out)
-    res = subprocess.run([sys.executable, SPEC_CHECK, str(out)], capture_output=True, text=True)
+    res = run_spec_check(out)
     assert "images but" not in res.stdout and "byte for byte" not in res.stdout
     frames = [f for f in open_log(out).iter_frames("/cam")]
     assert len(frames) == len(got) and all(f.status == "ok" for f in frames)

@@ -1,15 +1,13 @@
 """A recording cut by a crash, through the real `uvs replay` pipeline: the run goes on over the
 messages before the cut and says how many it recovered (SPEC §6)."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from test_logs_writer import SPEC_CHECK
+from uvs_testing import run_spec_check
 
 from uvs_cli.logs.reader import open_log
 
@@ -56,5 +54,5 @@ def test_replay_of_a_cut_recording(tmp_path):
     summary = pipeline.replay(pipeline.ReplayOptions(log=cut, config=cfg, out=tmp_path / "out.mcap", jobs=1))
     assert summary.frames == n_cut
     assert any("truncated" in w and "messages" in w for w in summary.warnings)
-    res = subprocess.run([sys.executable, SPEC_CHECK, str(summary.out)], capture_output=True, text=True)
+    res = run_spec_check(summary.out)
     assert res.returncode == 0, res.stdout

@@ -3,8 +3,6 @@ byte for byte, derived channels in the input's family, atomic write."""
 
 import hashlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +18,7 @@ from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.readback import channel_metadata, read_derived
 from uvs_cli.logs.writer import OutputWriter, make_annotations
 
-from uvs_testing import SPEC_CHECK
+from uvs_testing import run_spec_check
 
 META = {"estimator": "best", "config_sha256": "c" * 64, "target_sha256": "t" * 64}
 
@@ -68,8 +66,7 @@ def replay_like(log: Path, out: Path, compression="zstd"):
 
 
 def spec_check(out, log=None):
-    args = [sys.executable, SPEC_CHECK, str(out)] + ([str(log)] if log else [])
-    return subprocess.run(args, capture_output=True, text=True)
+    return run_spec_check(out, *([log] if log else []))
 
 
 def digests(path, skip_uvs):
