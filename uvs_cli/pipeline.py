@@ -414,13 +414,20 @@ STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their cu
 DISCARD_JOIN_S = 5.0  # after an exception, how long the writer thread may take to notice
 
 
+# Imported once in the fork server, so no worker pays for them on its first frame (~0.1 s each:
+# rosbags builds its ROS 2 store from the older distributions' modules, and measure() pulls in
+# numpy.ma). A module missing here is only imported later, never an error.
+WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
+                  "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives", "numpy.ma")
+
+
 def _mp_context():
     """forkserver: workers fork from a clean server that imported us once, never from a parent
     whose OpenCV thread pool or writer threads a plain fork would copy in a broken state.
     (As with any non-fork start method, a script calling replay() needs the
     ``if __name__ == "__main__":`` guard.)"""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["uvs_cli.pipeline"])
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
     return ctx
 
 
