@@ -6,7 +6,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 from logs_fixtures import COMPRESSED_FORMATS, KINDS, RAW_ENCODINGS, STAMPS, foxglove_pb, make_image, write_log
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from uvs_cli.errors import LogError
 from uvs_cli.logs.reader import decode_image, open_log
@@ -38,6 +38,21 @@ def test_round_trip_pixels(tmp_path, kind, encoding):
     want = {"mcap-ros2": "ros2", "mcap-ros1": "ros1", "bag1": "ros1", "bag2-sqlite3": "ros2",
             "bag2-mcap": "ros2"}.get(kind, "json")
     assert reader.family == want
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE])
+@pytest.mark.parametrize("chunk_size", [1, 1024 * 1024])  # a chunk per message, and one for all
+def test_every_chunk_compression_reads_pixel_equal(tmp_path, compression, chunk_size):
+    """The reader decompresses and CRC-checks chunks itself (zlib-ng's CRC): each compression
+    mcap writes must come back exactly, one message per chunk or many."""
+    img = make_image("rgb8")
+    log = write_log("mcap-ros2", tmp_path / "log.mcap", img, n=5, compression=compression, chunk_size=chunk_size)
+    reader = open_log(log)
+    frames = list(reader.iter_frames("/camera/image"))
+    assert len(frames) == 5 and not reader.warnings
+    for f in frames:
+        assert f.status == "ok", f.reason
+        assert np.array_equal(f.image, img.expected)
 
 
 @pytest.mark.parametrize("kind", KINDS)
