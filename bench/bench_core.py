@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.geometry.se3 import exp_so3
 
 REPS, ROUNDS = 200, 40
+AIM_US = 100.0  # issue #2: reconstruction + Controller.step per frame (exit status 1 when missed)
 
 
 # ---- textbook references -------------------------------------------------------------------
@@ -108,7 +110,7 @@ def _same_h(H1, H2):
     assert min(np.abs(H1 - H2).max(), np.abs(H1 + H2).max()) < 1e-9
 
 
-def main() -> str:
+def main() -> tuple[str, bool]:
     rng = np.random.default_rng(0)
     s4, s25 = _scene(rng, 4), _scene(rng, 25)
     rbar = rbar_from_vanishing_points(s4["vp_cur"], s4["vp_des"])
@@ -160,7 +162,8 @@ def main() -> str:
         "# Core per-frame cost (bench/bench_core.py)",
         "",
         f"numpy {np.__version__}, Python {platform.python_version()}, {platform.machine()}; "
-        f"medians over {ROUNDS} interleaved rounds of {REPS} calls. Aim: < 100 µs per frame in total.",
+        f"medians over {ROUNDS} interleaved rounds of {REPS} calls. Aim: < {AIM_US:.0f} µs per frame in total "
+        f"(4 points): {r4[0] + step[0]:.1f} µs — {'met' if r4[0] + step[0] < AIM_US else 'MISSED'}.",
         f"Load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs "
         "(absolute figures scale with the load; the ratio column does not).",
         "Reference = textbook numpy (np.linalg.svd DLT, SVD null vector, solve, np.median), same results.",
@@ -176,8 +179,8 @@ def main() -> str:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     print(text)
-    return text
+    return text, r4[0] + step[0] < AIM_US
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(0 if main()[1] else 1)

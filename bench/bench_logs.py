@@ -33,6 +33,7 @@ from uvs_cli.logs.reader import open_log  # noqa: E402
 from uvs_cli.logs.writer import OutputWriter, make_annotations  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
+AIM_READ_RATIO = 1.2  # issue #3: the reader under 1.2x bare iteration + decode
 
 
 def make_log(path: Path, encoding: str, n: int, w: int, h: int) -> int:
@@ -180,7 +181,8 @@ def timed(fn, *args) -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
+def main() -> int:
+    """Exit status 1 when the reader misses the issue's aim."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=11)
@@ -240,11 +242,18 @@ def main() -> None:
     lines += ["", "Derived messages: median µs per message written (serialize + add to the chunk).", "",
               "| family message | µs |", "|---|---:|"]
     lines += [f"| {k} | {v:.0f} |" for k, v in costs.items()]
+    verdict = {enc: ratio for op, enc, case, _, _, _, ratio in rows
+               if op == "read" and case == "uvs reader (iter_frames)"}
+    met = all(r < AIM_READ_RATIO for r in verdict.values())
+    lines += ["", f"Aim (issue #3): the uvs reader under {AIM_READ_RATIO}× bare iteration + decode: "
+              + ", ".join(f"{enc} {r:.2f}×" for enc, r in verdict.items())
+              + (" — met." if met else " — MISSED.")]
     text = "\n".join(lines) + "\n"
     out = ROOT / "bench" / "results" / "logs.md"
     out.write_text(text)
     print(text)
+    return 0 if met else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -38,6 +38,7 @@ LOG = OUT / "rig_800x600_rgb8.mcap"
 LONG = OUT / "rig_800x600_rgb8_x3.mcap"  # 270 frames: peak memory must not grow with the log
 CONFIG = OUT / "replay_bench.yaml"
 N_FRAMES, SIZE = 90, (800, 600)
+AIM_RATIO = 1.5  # issue #5: replay at least 1.5x the sequential script (exit status 1 when missed)
 A_BENCH = np.array([[1000.0, 4.0, 410.0], [0.0, 975.0, 295.0], [0.0, 0.0, 1.0]])  # SPEC A × 1.25
 
 
@@ -378,10 +379,14 @@ def main() -> int:
               f"the replay cannot beat ({worker:.1f} + {main_side:.1f}) / 2 = {(worker + main_side) / 2:.1f} ms "
               "a frame, while the sequential script needs about the worker's cost alone and gets OpenCV's "
               "own threads on top: the 1.5× aim needs ≥ 3 cores or a cheaper copy.", ""]
+    ratio = med["sequential"] / med[f"replay --jobs {j}"]
+    met = ratio >= AIM_RATIO
+    lines += [f"Aim (issue #5): replay --jobs {j} at least {AIM_RATIO}× faster than the sequential script "
+              f"on the 90-frame log: {ratio:.2f}× (medians) — {'met' if met else 'MISSED'}.", ""]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print("\n".join(lines))
-    return 0
+    return 0 if met else 1
 
 
 if __name__ == "__main__":
