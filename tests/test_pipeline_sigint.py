@@ -7,6 +7,8 @@ import signal
 import subprocess
 import time
 
+import pytest
+
 from uvs_testing import make_golden, uvs_cmd
 
 
@@ -18,7 +20,8 @@ def _group_alive(pgid: int) -> bool:
         return False
 
 
-def test_sigint_mid_run_leaves_no_output(tmp_path):
+def _start_replay(tmp_path):
+    """A real `uvs replay --jobs 2` of 200 frames in its own process group, once it is writing."""
     mg = make_golden()
     # 4 rendered views, each written 50 times: 200 frames, long enough to interrupt for sure
     log = mg.render_log(tmp_path / "long.mcap", n=4, repeat=50, extra_topic=False).path
@@ -29,16 +32,38 @@ def test_sigint_mid_run_leaves_no_output(tmp_path):
                             # a test runner started in the background inherits SIGINT ignored;
                             # the user at a terminal does not
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    tmp = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        tmp = [p for p in tmp_path.iterdir() if p.name.endswith(".tmp") and p.stat().st_size > 0]
+        if tmp:  # the writer has flushed its first chunk: frames are being processed
+            break
+        time.sleep(0.02)
+    if not tmp or proc.poll() is not None:
+        proc.kill()
+        pytest.fail("replay finished (or failed) before it could be interrupted: "
+                    + proc.communicate(timeout=30)[1].decode())
+    return proc, out
+
+
+def _stderr_and_group_gone(proc) -> bytes:
+    """stderr up to EOF, which comes only once no worker or fork server holds the pipe (a
+    timeout here fails the test instead of hanging it); then the whole process group is gone."""
     try:
-        deadline = time.monotonic() + 120
-        tmp = []
-        while time.monotonic() < deadline and proc.poll() is None:
-            tmp = [p for p in tmp_path.iterdir() if p.name.endswith(".tmp") and p.stat().st_size > 0]
-            if tmp:  # the writer has flushed its first chunk: frames are being processed
-                break
-            time.sleep(0.02)
-        assert tmp and proc.poll() is None, "replay finished (or failed) before it could be interrupted: " \
-            + proc.stderr.read().decode() if proc.poll() is not None else ""
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("processes of the replay kept its stderr open 30 s after it ended")
+    deadline = time.monotonic() + 15
+    while _group_alive(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _group_alive(proc.pid)
+    return err
+
+
+def test_sigint_mid_run_leaves_no_output(tmp_path):
+    proc, out = _start_replay(tmp_path)
+    try:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=60)
     finally:
@@ -47,8 +72,13 @@ def test_sigint_mid_run_leaves_no_output(tmp_path):
     assert rc != 0
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
-    assert b"Traceback" not in proc.stderr.read()
-    deadline = time.monotonic() + 15  # workers and the fork server go with the main process
-    while _group_alive(proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not _group_alive(proc.pid)
+    assert b"Traceback" not in _stderr_and_group_gone(proc)
+
+
+def test_killed_replay_leaves_no_worker_behind(tmp_path):
+    """SIGKILL gives the main process no chance to stop its pool: the workers must notice alone."""
+    proc, out = _start_replay(tmp_path)
+    proc.kill()
+    proc.wait(timeout=60)
+    _stderr_and_group_gone(proc)
+    assert not out.exists()

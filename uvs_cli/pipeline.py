@@ -103,9 +103,23 @@ def _worker_init(target_path: str) -> None:
     """Each worker loads the target once; Ctrl-C is the main process's business alone."""
     global _WORKER_TARGET
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = mp.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with, args=(parent.sentinel,), name="uvs-parent-watch",
+                         daemon=True).start()
     import cv2
     cv2.setNumThreads(1)  # one process per core already; OpenCV threads would oversubscribe
     _WORKER_TARGET = load_target(Path(target_path))
+
+
+def _exit_with(parent_sentinel: int) -> None:
+    """End this worker when the main process ends, however it ends (os._exit after Ctrl-C, a
+    kill, a crash). A pool worker would otherwise wait forever on its call queue, whose write end
+    it holds itself, and keep the fork server alive with it: orphans found after Ctrl-C runs."""
+    from multiprocessing.connection import wait
+
+    wait([parent_sentinel])
+    os._exit(0)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -432,7 +446,7 @@ def _mp_context():
 
 
 @contextmanager
-def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
+def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExecutor, "_WarmUp"]]:
     """A process pool that stops promptly on any exception (Ctrl-C included): queued work is
     cancelled and only the frames already handed to a worker (at most two each) are finished.
     Workers are not killed: one killed while sending its result leaves half a message in the
@@ -440,9 +454,11 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[ProcessPoolExecutor]:
     A worker that dies (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
                                initializer=_worker_init, initargs=(str(target_path),))
+    warm = _WarmUp(pool, jobs)
     try:
-        yield pool
+        yield pool, warm
     except BaseException:
+        warm.join(STOP_GRACE_S)  # its submit() may still be starting workers _stop_pool must see
         _stop_pool(pool)
         raise
     else:
@@ -486,7 +502,11 @@ class _WarmUp:
             except RuntimeError:  # the pool was shut down first (bad input found meanwhile)
                 pass
 
-        threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True).start()
+        self._thread = threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True)
+        self._thread.start()
+
+    def join(self, timeout: float) -> None:
+        self._thread.join(timeout)
 
     @property
     def ready(self) -> bool:
@@ -656,8 +676,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     estimator = opts.estimator or cfg.estimator
     jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
-    with _worker_pool(jobs, cfg.target) as pool:
-        warm = _WarmUp(pool, jobs)
+    with _worker_pool(jobs, cfg.target) as (pool, warm):
         reader = open_log(log)
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
