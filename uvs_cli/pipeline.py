@@ -36,7 +36,7 @@ from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
-from uvs_cli.logs.writer import OutputWriter
+from uvs_cli.logs.writer import OutputWriter, check_output_path
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
@@ -85,12 +85,9 @@ def default_out_path(log: Path) -> Path:
 
 
 def _check_out_path(log: Path, out: Path) -> None:
-    log_r, out_r = Path(log).resolve(), Path(out).resolve()
-    if out_r == log_r:
-        raise UvsError(f"{out}: OUT may not be the input log (the input is never modified)")
-    if log_r.is_dir() and log_r in out_r.parents:
-        raise UvsError(f"{out}: OUT may not be inside the input ROS 2 bag directory {log}")
-    if out_r.is_dir():
+    """Before any work: the writer's own refusals (see check_output_path), and OUT a directory."""
+    check_output_path(out, log)
+    if Path(out).resolve().is_dir():
         raise UvsError(f"{out}: OUT is a directory")
 
 

@@ -57,9 +57,9 @@ def check_output_path(out: Path, log: Path) -> None:
     """LogError when OUT is the input itself or lies inside a ROS 2 bag directory given as input."""
     out_r, log_r = Path(out).resolve(), Path(log).resolve()
     if out_r == log_r:
-        raise LogError(f"{out}: output may not be the input log")
+        raise LogError(f"{out}: OUT may not be the input log (the input is never modified)")
     if log_r.is_dir() and log_r in out_r.parents:
-        raise LogError(f"{out}: output may not be inside the input bag directory {log}")
+        raise LogError(f"{out}: OUT may not be inside the input bag directory {log}")
 
 
 class OutputWriter:
