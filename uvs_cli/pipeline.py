@@ -342,24 +342,6 @@ def servo_state(stamp_ns: int, frame_id: str, out: ControlOutput, vr: Any, n_fam
 
 # ---------------------------------------------------------------- desired image (SPEC §5)
 
-def _find_raw(reader: Any, topic: str, kind: str, seconds: float | None) -> RawMessage | None:
-    """The raw message holding the desired image: first / last on ``topic``, or the first at or
-    after ``seconds`` of log time from the log start. One read pass at most, nothing decoded."""
-    start: int | None = None
-    last = None
-    for raw in reader.iter_raw():
-        if start is None:
-            start = int(raw.log_time)
-        if raw.topic != topic:
-            continue
-        if kind == "first":
-            return raw
-        if kind == "time" and raw.log_time - start >= round(seconds * 1e9):
-            return raw
-        last = raw
-    return last if kind == "last" else None
-
-
 def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
     """(grey image, FrameCorners, description) of the desired image. Decoded and detected in
     the main process while the workers are still starting (detection does not depend on the
@@ -374,12 +356,12 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
         gray = to_gray(img)
         return gray, detect_corners(target, gray), str(path)
     if kind == "topic":
-        raw = _find_raw(reader, spec.topic, "first", None)
+        raw = reader.find_raw(spec.topic, "first")
         what = f"first message of {spec.topic}"
         if raw is None:
             raise UvsError(f"{log}: desired: topic {spec.topic} has no messages in this log")
     else:
-        raw = _find_raw(reader, topic, kind, spec.seconds)
+        raw = reader.find_raw(topic, kind, spec.seconds)
         what = {"first": "first frame", "last": "last frame"}.get(kind, f"frame at {spec.seconds} s")
         what = f"{what} of {topic}"
         if raw is None:

@@ -580,6 +580,35 @@ class LogReader:
         for raw in self._source.messages({topic}):
             yield frame_of(raw, decode)
 
+    def find_raw(self, topic: str, kind: str, seconds: float | None = None) -> RawMessage | None:
+        """The first (``kind`` "first") or last ("last") message on ``topic`` in read order, or
+        the first at or after ``seconds`` of log time from the log start ("time"); None when there
+        is none. An intact MCAP answers from its index, reading one chunk or two; any other log
+        is read up to the answer. Nothing is decoded."""
+        paths = getattr(self._source, "paths", None)
+        if paths is not None and len(paths) == 1:
+            from .mcap_index import find_indexed  # it builds on this module: imported here
+
+            found = find_indexed(paths[0], topic, kind, seconds, self._source.validate_crcs)
+            if found is not None:
+                return found[0]
+        return self._scan_for(topic, kind, seconds)
+
+    def _scan_for(self, topic: str, kind: str, seconds: float | None) -> RawMessage | None:
+        start: int | None = None
+        last = None
+        for raw in self.iter_raw():
+            if start is None:
+                start = int(raw.log_time)
+            if raw.topic != topic:
+                continue
+            if kind == "first":
+                return raw
+            if kind == "time" and raw.log_time - start >= round(seconds * 1e9):
+                return raw
+            last = raw
+        return last if kind == "last" else None
+
     def iter_all(self, topic: str, decode: bool = True) -> Iterator[tuple[RawMessage, Frame | None]]:
         """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay."""
         for raw in self._source.messages(None):

@@ -1,0 +1,145 @@
+"""One message of an intact MCAP found through its summary and message indexes: only the chunk
+that holds it is read. `desired: last` on a long log would otherwise read the whole log once
+more before the replay starts.
+
+The answer is the one the sequential read (reader._iter_mcap / _iter_mcap_merged) would give:
+chunks in file order, or by start time when they overlap, and within a chunk by log time in
+record order. Whenever the index cannot answer exactly that — no summary (a cut file), messages
+outside chunks, a damaged chunk to be read — it says so (None) and the caller reads the log.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
+
+from .reader import RawMessage, _inflate_chunk
+
+
+@dataclass(frozen=True, slots=True)
+class _Entry:
+    """One message as the index knows it."""
+    key: tuple            # its place in the sequential read order
+    log_time: int
+    channel_id: int
+    chunk: ChunkIndex
+    offset: int           # of its record in the decompressed chunk
+
+
+class _NoAnswer(Exception):
+    """The index cannot stand in for a read of the log."""
+
+
+def find_indexed(path: Path, topic: str, kind: str, seconds: float | None,
+                 validate_crc: bool = True) -> tuple[RawMessage | None] | None:
+    """``(message,)`` — first / last on ``topic``, or the first at or after ``seconds`` of log
+    time from the log start (``(None,)`` when there is none) — or None when the index cannot
+    answer and the log must be read."""
+    try:
+        with open(path, "rb") as f:
+            summary, entries = _entries(f)
+            wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
+            hit = _pick(sorted(entries, key=lambda e: e.key), wanted, kind, seconds, f, validate_crc)
+            return (None if hit is None else _read(f, summary, hit, validate_crc),)
+    except _NoAnswer:
+        return None
+
+
+def _entries(f) -> tuple:
+    """(summary, every indexed message) of an intact file whose messages all sit in chunks."""
+    try:
+        summary = SeekingReader(f).get_summary()
+    except Exception:  # noqa: BLE001 - no footer or summary: a recording cut short
+        raise _NoAnswer from None
+    if summary is None or not summary.chunk_indexes or summary.statistics is None:
+        raise _NoAnswer
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    overlapping = _overlap(chunks)
+    if overlapping:  # the merged read opens chunks by start time
+        chunks = sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    entries: list[_Entry] = []
+    for rank, ci in enumerate(chunks):
+        for cid, (log_time, offset) in _chunk_index_entries(f, ci):
+            key = (log_time, rank, offset) if overlapping else (rank, log_time, offset)
+            entries.append(_Entry(key, log_time, cid, ci, offset))
+    if len(entries) != summary.statistics.message_count:  # some messages outside chunks
+        raise _NoAnswer
+    return summary, entries
+
+
+def _overlap(chunks: list[ChunkIndex]) -> bool:
+    latest = None
+    for ci in chunks:
+        if latest is not None and ci.message_start_time < latest:
+            return True
+        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
+    return False
+
+
+def _chunk_index_entries(f, ci: ChunkIndex) -> list[tuple[int, tuple[int, int]]]:
+    """(channel id, (log time, offset)) of every message of one chunk, from its message indexes."""
+    if ci.message_index_length == 0 and ci.uncompressed_size > 0:
+        raise _NoAnswer  # a writer that skipped message indexes: only reading tells
+    f.seek(ci.chunk_start_offset + ci.chunk_length)
+    block = f.read(ci.message_index_length)
+    out = []
+    pos = 0
+    while pos < len(block):
+        if len(block) - pos < 9:
+            raise _NoAnswer
+        opcode, length = block[pos], struct.unpack_from("<Q", block, pos + 1)[0]
+        body = block[pos + 9: pos + 9 + length]
+        pos += 9 + length
+        if opcode != Opcode.MESSAGE_INDEX or len(body) != length:
+            raise _NoAnswer
+        index = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+        out += [(index.channel_id, rec) for rec in index.records]
+    return out
+
+
+def _pick(entries: list[_Entry], wanted: set[int], kind: str, seconds: float | None,
+          f, validate_crc: bool) -> _Entry | None:
+    on_topic = [e for e in entries if e.channel_id in wanted]
+    if not on_topic:
+        return None
+    if kind == "first":
+        return on_topic[0]
+    if kind == "last":
+        return on_topic[-1]
+    if kind != "time" or seconds is None:
+        raise _NoAnswer
+    start = entries[0]
+    _chunk_records(f, start.chunk, validate_crc)  # the log start must be intact, as in the read
+    return next((e for e in on_topic if e.log_time - start.log_time >= round(seconds * 1e9)), None)
+
+
+def _chunk_records(f, ci: ChunkIndex, validate_crc: bool) -> bytes:
+    try:
+        f.seek(ci.chunk_start_offset + 1 + 8)  # opcode + record length
+        return _inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data
+    except Exception:  # noqa: BLE001 - damaged: the read skips it with a warning, so read
+        raise _NoAnswer from None
+
+
+def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
+    data = _chunk_records(f, e.chunk, validate_crc)
+    try:
+        opcode, length = data[e.offset], struct.unpack_from("<Q", data, e.offset + 1)[0]
+        if opcode != Opcode.MESSAGE:
+            raise ValueError(f"opcode {opcode} at the indexed offset")
+        body = data[e.offset + 9: e.offset + 9 + length]
+        rec = Message.read(ReadDataStream(io.BytesIO(body)), length)
+    except Exception:  # noqa: BLE001 - an index that does not match its chunk
+        raise _NoAnswer from None
+    ch = summary.channels[rec.channel_id]
+    sch = summary.schemas.get(ch.schema_id)
+    return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
+                      sch.data if sch else b"", ch.message_encoding, ch.metadata,
+                      rec.data, rec.log_time, rec.publish_time, rec.sequence)
