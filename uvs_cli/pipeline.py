@@ -421,7 +421,29 @@ def _mp_context():
     ``if __name__ == "__main__":`` guard.)"""
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    _start_forkserver()
     return ctx
+
+
+# One BLAS thread in the fork server and so in every worker: the workers are the parallelism, and
+# numpy's matrices here are 3×3 to 9×9. OpenBLAS's own threads only spin: importing numpy with
+# them cost the fork server ~0.2 s more CPU, on a core the main process needs at start-up.
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+
+def _start_forkserver() -> None:
+    """Start this process's fork server, if it is not running yet, with WORKER_ENV (where the
+    user set none of it) in its environment; ours is left as it was."""
+    from multiprocessing import forkserver
+
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
 
 
 @contextmanager
