@@ -97,3 +97,17 @@ def test_no_such_message(tmp_path):
     assert find_indexed(path, "/cam", "time", 9.0) == (None,)
     assert find_indexed(path, "/nothing", "last", None) == (None,)
     assert open_log(path).find_raw("/cam", "time", 9.0) is None
+
+
+def test_an_index_that_points_at_the_wrong_record_falls_back_to_reading(tmp_path):
+    path = write(tmp_path / "log.mcap", [("/cam", t) for t in range(4)] + [("/imu", 9)])
+    with open(path, "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[0]
+    blob = bytearray(path.read_bytes())
+    # the message index's last entry is the /imu message's (log time, offset): shift its offset
+    # by one byte, into the middle of a record
+    end = ci.chunk_start_offset + ci.chunk_length + ci.message_index_length
+    blob[end - 8] ^= 0x01
+    path.write_bytes(bytes(blob))
+    assert find_indexed(path, "/imu", "last", None) is None
+    assert open_log(path).find_raw("/imu", "last").data == b"4"

@@ -48,8 +48,8 @@ def find_indexed(path: Path, topic: str, kind: str, seconds: float | None,
             wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
             hit = _pick(sorted(entries, key=lambda e: e.key), wanted, kind, seconds, f, validate_crc)
             return (None if hit is None else _read(f, summary, hit, validate_crc),)
-    except _NoAnswer:
-        return None
+    except Exception:  # noqa: BLE001 - _NoAnswer, or an index malformed in a way not foreseen:
+        return None    # the index only saves time, and the read handles damage with warnings
 
 
 def _entries(f) -> tuple:
@@ -138,6 +138,8 @@ def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
         rec = Message.read(ReadDataStream(io.BytesIO(body)), length)
     except Exception:  # noqa: BLE001 - an index that does not match its chunk
         raise _NoAnswer from None
+    if (rec.channel_id, rec.log_time) != (e.channel_id, e.log_time):
+        raise _NoAnswer
     ch = summary.channels[rec.channel_id]
     sch = summary.schemas.get(ch.schema_id)
     return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
