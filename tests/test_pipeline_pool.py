@@ -1,10 +1,11 @@
 """The replay's worker pool runs one BLAS thread per worker and leaves the caller's environment
-as it was (pipeline.WORKER_ENV)."""
+as it was (uvs_cli.workers)."""
 
 import os
 from pathlib import Path
 
-from uvs_cli.pipeline import WORKER_ENV, _worker_pool
+from uvs_cli.pipeline import _worker_pool
+from uvs_cli.workers import WORKER_ENV
 
 TARGET = Path(__file__).resolve().parents[1] / "fixtures" / "targets" / "two_face_charuco.yaml"
 

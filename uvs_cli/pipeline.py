@@ -41,6 +41,7 @@ from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
+from uvs_cli.workers import forkserver_context
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -415,35 +416,9 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
 
 
 def _mp_context():
-    """forkserver: workers fork from a clean server that imported us once, never from a parent
-    whose OpenCV thread pool or writer threads a plain fork would copy in a broken state.
-    (As with any non-fork start method, a script calling replay() needs the
-    ``if __name__ == "__main__":`` guard.)"""
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
-    _start_forkserver()
-    return ctx
-
-
-# One BLAS thread in the fork server and so in every worker: the workers are the parallelism, and
-# numpy's matrices here are 3×3 to 9×9. OpenBLAS's own threads only spin: importing numpy with
-# them cost the fork server ~0.2 s more CPU, on a core the main process needs at start-up.
-WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-
-
-def _start_forkserver() -> None:
-    """Start this process's fork server, if it is not running yet, with WORKER_ENV (where the
-    user set none of it) in its environment; ours is left as it was."""
-    from multiprocessing import forkserver
-
-    saved = {k: os.environ.get(k) for k in WORKER_ENV}
-    os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
-    try:
-        forkserver.ensure_running()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
+    """The workers' start method: see uvs_cli.workers (fork server, one BLAS thread); the fork
+    server imports WORKER_PRELOAD once for them all."""
+    return forkserver_context(WORKER_PRELOAD)
 
 
 @contextmanager

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import math
-import multiprocessing
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -16,15 +15,15 @@ from typing import Callable
 
 import numpy as np
 
+from ..workers import forkserver_context
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
 
 
 def _limit_threads() -> None:
-    # the runs are the parallelism: one BLAS/OpenCV thread per worker keeps the machine load = jobs
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+    # the runs are the parallelism: one OpenCV thread per worker (and one BLAS thread, from the
+    # fork server: uvs_cli.workers) keeps the machine load = jobs
     import cv2
 
     cv2.setNumThreads(1)
@@ -47,8 +46,7 @@ def run_study(study: Study, jobs: int | None = None,
             if on_progress:
                 on_progress(len(results), len(todo))
         return results
-    # forkserver: workers do not inherit the parent's OpenCV/BLAS threads mid-flight (fork + threads)
-    ctx = multiprocessing.get_context("forkserver")
+    ctx = forkserver_context()  # not fork: the parent's OpenCV threads would hang the children
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_limit_threads) as pool:
         for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
             results.append(r)

@@ -1,0 +1,38 @@
+"""The fork server every process pool of uvs starts from (replay's detection workers, compare's
+runs): one per process, started with one BLAS thread.
+
+forkserver, not fork: a fork after OpenCV has started its thread pool hangs the child, and the
+main process runs OpenCV long before (and while) it needs workers. One BLAS thread: the pools are
+the parallelism, numpy's matrices here are 3×3 to 9×9, and OpenBLAS's own threads only spin —
+importing numpy with them cost the fork server ~0.2 s more CPU, on a core the main process needs.
+The variables must be in the server's environment when it starts: OpenBLAS reads them once, when
+numpy is imported, so setting them in a worker afterwards does nothing.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from multiprocessing import forkserver
+from typing import Sequence
+
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def forkserver_context(preload: Sequence[str] = ()):
+    """The forkserver context, its server running (started now if need be, with WORKER_ENV
+    where the user set none of it, and ``preload`` imported once there for every worker). The
+    caller's environment is left as it was. A script using it needs the
+    ``if __name__ == "__main__":`` guard, as with any non-fork start method."""
+    ctx = mp.get_context("forkserver")
+    if preload:
+        ctx.set_forkserver_preload(list(preload))
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+    return ctx
