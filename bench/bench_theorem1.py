@@ -11,7 +11,6 @@ gains, σ = 1 noise, 10 s at 10 Hz, 640×480. Writes bench/results/theorem1.md.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -25,6 +24,7 @@ CONFIG = ROOT / "fixtures" / "configs" / "approach.yaml"
 
 def main() -> None:
     from uvs_cli.sim.study import theorem1_run
+    from uvs_cli.workers import forkserver_context
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=8)
@@ -36,7 +36,7 @@ def main() -> None:
     seeds = list(range(args.seeds))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(
-            args.jobs, mp_context=mp.get_context("forkserver")) as ex:
+            args.jobs, mp_context=forkserver_context()) as ex:
         runs = list(ex.map(theorem1_run, seeds, [str(config)] * len(seeds), [tmp] * len(seeds)))
     wall = time.perf_counter() - t0
     rows = ["| seed | a11 | a22 | a12 | a13 | a23 | start ° | start mm | final ° | final mm | "

@@ -1,19 +1,39 @@
 """The replay's worker pool runs one BLAS thread per worker and leaves the caller's environment
-as it was (uvs_cli.workers)."""
+as it was (uvs_cli.workers). In a fresh interpreter: the fork server is one per process, and an
+earlier test may have started it already."""
 
+import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
-from uvs_cli.pipeline import _worker_pool
+import pytest
+
 from uvs_cli.workers import WORKER_ENV
 
 TARGET = Path(__file__).resolve().parents[1] / "fixtures" / "targets" / "two_face_charuco.yaml"
-
-
-def test_workers_get_one_blas_thread_and_the_parent_keeps_its_environment():
+PROBE = f"""
+import json, os
+from uvs_cli.pipeline import _worker_pool
+if __name__ == "__main__":
     before = dict(os.environ)
-    with _worker_pool(1, TARGET) as (pool, _):
-        seen = {k: pool.submit(os.getenv, k).result(timeout=60) for k in WORKER_ENV}
-    assert dict(os.environ) == before
-    # the fork server is started once per process: a value the user set before it wins
-    assert seen == {k: before.get(k, v) for k, v in WORKER_ENV.items()}
+    with _worker_pool(1, {str(TARGET)!r}) as (pool, _):
+        seen = {{k: pool.submit(os.getenv, k).result(timeout=60) for k in {sorted(WORKER_ENV)!r}}}
+    print(json.dumps({{"seen": seen, "unchanged": dict(os.environ) == before}}))
+"""
+
+
+@pytest.mark.parametrize("user_value", [None, "2"])
+def test_workers_get_one_blas_thread_and_the_parent_keeps_its_environment(tmp_path, user_value):
+    env = {k: v for k, v in os.environ.items() if k not in WORKER_ENV}
+    if user_value is not None:
+        env["OMP_NUM_THREADS"] = user_value  # the user's own choice wins
+    script = tmp_path / "probe.py"
+    script.write_text(PROBE)
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["unchanged"]
+    assert res["seen"] == {k: (user_value if user_value and k == "OMP_NUM_THREADS" else v)
+                           for k, v in WORKER_ENV.items()}

@@ -11,7 +11,6 @@ is a sufficient condition on the split of k3, what matters in the loop is k3 its
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import yaml
 
 from uvs_cli.config import load_config
 from uvs_cli.sim.study import approach_run
+from uvs_cli.workers import forkserver_context
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "fixtures" / "configs" / "approach.yaml"
@@ -41,7 +41,7 @@ def test_gains_violating_31_converge_much_worse(tmp_path):
     conds = load_config(bad_cfg, allow_unsafe_gains=True).gains.conditions
     assert all(c.lower_bound > 50 * c.value for c in conds), conds  # a wide margin, every one
     assert load_config(CONFIG).gains.safe
-    with ProcessPoolExecutor(2, mp_context=mp.get_context("forkserver")) as ex:
+    with ProcessPoolExecutor(2, mp_context=forkserver_context()) as ex:
         good_f = ex.submit(approach_run, str(CONFIG), str(tmp_path / "good.mcap"))
         bad_f = ex.submit(approach_run, str(bad_cfg), str(tmp_path / "bad.mcap"), True)
         good, bad = good_f.result(), bad_f.result()

@@ -7,7 +7,6 @@ start 15–30° and 0.1–0.2 m from the desired pose, σ = 1 image noise, the a
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import pytest
 
 from uvs_cli.config import load_config
 from uvs_cli.sim.study import theorem1_run
+from uvs_cli.workers import forkserver_context
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "fixtures" / "configs" / "approach.yaml"
@@ -25,7 +25,7 @@ SEEDS = (0, 1, 2, 3, 4)
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("theorem1")
-    with ProcessPoolExecutor(2, mp_context=mp.get_context("forkserver")) as ex:
+    with ProcessPoolExecutor(2, mp_context=forkserver_context()) as ex:
         return list(ex.map(theorem1_run, SEEDS, [str(CONFIG)] * len(SEEDS), [str(out)] * len(SEEDS)))
 
 
