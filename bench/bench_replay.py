@@ -6,6 +6,9 @@
 The log: 90 frames of the SPEC §5 rig at 800×600 rgb8 (sensor_msgs/Image, uncompressed MCAP,
 ~130 MB), the camera moving from the start to the desired pose; generated once into bench/out/.
 
+Also the same 90 frames as JPEG sensor_msgs/CompressedImage (quality 90, ~6 MB), the other way
+cameras are commonly recorded.
+
 Contenders, each in a fresh subprocess (so peak memory is its own), alternated round by round so
 machine load hits both alike:
 - ``sequential``: the script a user would write — read the log (LogReader.iter_frames decodes),
@@ -39,6 +42,7 @@ OUT = ROOT / "bench" / "out"
 RESULTS = ROOT / "bench" / "results" / "replay.md"
 LOG = OUT / "rig_800x600_rgb8.mcap"
 LONG = OUT / "rig_800x600_rgb8_x3.mcap"  # 270 frames: peak memory must not grow with the log
+JPEG = OUT / "rig_800x600_jpeg.mcap"  # the same frames as sensor_msgs/CompressedImage (jpeg 90)
 CONFIG = OUT / "replay_bench.yaml"
 N_FRAMES, SIZE = 90, (800, 600)
 AIM_RATIO = 1.5  # issue #5: replay at least 1.5x the sequential script (exit status 1 when missed)
@@ -101,6 +105,27 @@ def make_long_log() -> None:
             w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
                             mg.image_msg(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp, "rgb8"), stamp)
     tmp.rename(LONG)
+
+
+def make_jpeg_log() -> None:
+    """The bench log's frames as JPEG CompressedImage: what ROS camera drivers' image_raw/compressed
+    topics record (small messages: the copy and the pipes cost little, decoding more)."""
+    if JPEG.exists():
+        return
+    import cv2
+
+    from uvs_cli.logs.messages import header_dict
+    from uvs_cli.logs.reader import decode_image, open_log
+    from uvs_cli.logs.writer import OutputWriter
+
+    tmp = JPEG.with_suffix(".part")
+    with OutputWriter(tmp, "ros2", compression="none") as w:
+        for fr in open_log(LOG).iter_frames("/camera/image_raw", decode=False):
+            ok, jpg = cv2.imencode(".jpg", decode_image(fr.raw)[0], [cv2.IMWRITE_JPEG_QUALITY, 90])
+            w.write_message("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage",
+                            {"header": header_dict(fr.stamp_ns, fr.frame_id), "format": "jpeg",
+                             "data": jpg.tobytes()}, fr.log_time_ns)
+    tmp.rename(JPEG)
 
 
 # ------------------------------------------------------------------ contenders (child process)
@@ -377,7 +402,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.child:
         kind = args.child[0]
-        log = LONG if args.child[-1] == "long" else LOG
+        log = {"long": LONG, "jpeg": JPEG}.get(args.child[-1], LOG)
         if kind == "sequential":
             res = run_sequential(log)
         elif kind == "bound":
@@ -388,6 +413,7 @@ def main() -> int:
         return 0
     make_log()
     make_long_log()
+    make_jpeg_log()
     j = str(args.jobs)
     contenders = {
         "sequential": ["sequential", "short"],
@@ -399,6 +425,8 @@ def main() -> int:
         "sequential, 270 frames": ["sequential", "long"],
         f"replay --jobs {j}, 270 frames": ["replay", j, "zstd", "long"],
         f"bound: the pool alone, --jobs {j}, 270 frames": ["bound", j, "long"],
+        "sequential, jpeg": ["sequential", "jpeg"],
+        f"replay --jobs {j}, jpeg": ["replay", j, "zstd", "jpeg"],
     }
     runs: dict[str, list[dict]] = {k: [] for k in contenders}
     for r in range(args.rounds):
@@ -432,7 +460,7 @@ def main() -> int:
     ]
     for k in runs:
         n = runs[k][0]["frames"]
-        ref = "sequential, 270 frames" if "270" in k else "sequential"
+        ref = "sequential, 270 frames" if "270" in k else "sequential, jpeg" if "jpeg" in k else "sequential"
         lines.append(f"| {k} | {med[k]:.2f} | {best[k]:.2f} | {n / med[k]:.1f} | {med[ref] / med[k]:.2f}× | "
                      f"{best[ref] / best[k]:.2f}× | {cpu[k]:.2f} | {peak[k]:.0f} MB |")
     r2 = runs[f"replay --jobs {j}"][0]
