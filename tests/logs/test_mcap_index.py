@@ -16,10 +16,12 @@ STEP = 10**8  # 0.1 s between log-time ticks
 
 
 def write(path: Path, msgs: list[tuple[str, int]], chunk_size: int = 1 << 20,
-          compression: CompressionType = CompressionType.NONE, chunked: bool = True) -> Path:
+          compression: CompressionType = CompressionType.NONE, chunked: bool = True,
+          **writer_options) -> Path:
     """``msgs`` = (topic, tick) in write order; every message's data says which one it is."""
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=chunk_size, compression=compression, use_chunking=chunked)
+        w = Writer(f, chunk_size=chunk_size, compression=compression, use_chunking=chunked,
+                   **writer_options)
         w.start()
         sid = w.register_schema("T", "jsonschema", b"{}")
         chans: dict[str, int] = {}
@@ -81,12 +83,14 @@ def test_a_damaged_chunk_holding_the_answer_falls_back_to_reading(tmp_path):
     assert open_log(path).find_raw("/cam", "time", 0.3) == scan(path, "/cam", "time", 0.3)
 
 
-def test_cut_or_unchunked_files_are_read(tmp_path):
+def test_cut_unchunked_or_summary_without_channels_files_are_read(tmp_path):
     msgs = [("/cam", t) for t in range(10)]
     cut = write(tmp_path / "cut.mcap", msgs, chunk_size=1)
     cut.write_bytes(cut.read_bytes()[:-200])  # summary and footer gone
     flat = write(tmp_path / "flat.mcap", msgs, chunked=False)
-    for path in (cut, flat):
+    bare = write(tmp_path / "bare.mcap", msgs, chunk_size=1, repeat_channels=False)
+    no_schemas = write(tmp_path / "no_schemas.mcap", msgs, chunk_size=1, repeat_schemas=False)
+    for path in (cut, flat, bare, no_schemas):
         assert find_indexed(path, "/cam", "last", None) is None
         assert open_log(path).find_raw("/cam", "last") == scan(path, "/cam", "last")
         assert open_log(path).find_raw("/cam", "first").data == b"0"

@@ -71,6 +71,8 @@ def _entries(f) -> tuple:
             entries.append(_Entry(key, log_time, cid, ci, offset))
     if len(entries) != summary.statistics.message_count:  # some messages outside chunks
         raise _NoAnswer
+    if any(e.channel_id not in summary.channels for e in entries):  # a summary without channels
+        raise _NoAnswer  # (repeat_channels off): only the chunks' own records say which is which
     return summary, entries
 
 
@@ -141,6 +143,8 @@ def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
     if (rec.channel_id, rec.log_time) != (e.channel_id, e.log_time):
         raise _NoAnswer
     ch = summary.channels[rec.channel_id]
+    if ch.schema_id != 0 and ch.schema_id not in summary.schemas:  # repeat_schemas off
+        raise _NoAnswer
     sch = summary.schemas.get(ch.schema_id)
     return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
                       sch.data if sch else b"", ch.message_encoding, ch.metadata,
