@@ -67,6 +67,38 @@ def test_topics_counts_and_every_message(tmp_path, kind):
     assert len(raws) == 6 and sorted({r.topic for r in raws}) == ["/camera/image", "/chatter"]
 
 
+@pytest.mark.parametrize("repeat", [True, False])
+def test_topics_of_a_summary_without_channel_records(tmp_path, repeat):
+    # mcap's Writer(repeat_channels=False, repeat_schemas=False): the summary counts the
+    # messages but names no channel; the topics must come from the data then
+    path = tmp_path / "log.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, repeat_channels=repeat, repeat_schemas=repeat)
+        w.start()
+        ch = w.register_channel("/t", "json", w.register_schema("T", "jsonschema", b"{}"))
+        for t in range(3):
+            w.add_message(ch, log_time=t, data=b"{}", publish_time=t)
+        w.finish()
+    assert [(t.topic, t.count) for t in open_log(path).topics()] == [("/t", 3)]
+
+
+@pytest.mark.parametrize("repeat", [True, False])
+def test_overlapping_chunks_without_channels_in_the_summary_lose_nothing(tmp_path, repeat):
+    # one chunk per message, written out of order: the merged read needs the summary's channel
+    # records; without them, the chunks come in file order (each sorted) but all of them
+    path = tmp_path / "ooo.mcap"
+    times = [5, 1, 6, 2, 7, 3]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=1, repeat_channels=repeat, repeat_schemas=repeat)
+        w.start()
+        ch = w.register_channel("/t", "json", w.register_schema("T", "jsonschema", b"{}"))
+        for t in times:
+            w.add_message(ch, log_time=t, data=b"%d" % t, publish_time=t)
+        w.finish()
+    got = [(r.topic, r.log_time, r.schema_name) for r in open_log(path).iter_raw()]
+    assert got == [("/t", t, "T") for t in (sorted(times) if repeat else times)]
+
+
 def test_decode_image_runs_in_worker_processes(tmp_path):
     img = make_image("rgb8")
     reader = open_log(write_log("mcap-ros2", tmp_path / "a.mcap", img))

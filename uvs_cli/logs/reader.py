@@ -154,6 +154,8 @@ class _McapSource:
                 return None
             if summary is None or summary.statistics is None:
                 return None
+            if not _names_everything(summary):
+                return None  # a summary without the channel records (repeat_channels off)
             counts = summary.statistics.channel_message_counts
             for cid, ch in summary.channels.items():
                 sch = summary.schemas.get(ch.schema_id)
@@ -315,7 +317,10 @@ def _by_log_time(msgs: list) -> list:
 
 def _overlapping_summary(path: Path):
     """The summary of an intact MCAP whose chunks overlap in log time, else None (then file
-    order, chunk by chunk, is log-time order)."""
+    order, chunk by chunk, is log-time order). Also None when the summary does not name every
+    channel and schema (a writer with repeat_channels / repeat_schemas off): the merged read
+    resolves messages through the summary alone, so the chunks are read in file order instead,
+    each sorted — nothing is lost, but overlapping chunks then come one after the other."""
     from mcap.reader import SeekingReader
 
     try:
@@ -323,7 +328,7 @@ def _overlapping_summary(path: Path):
             summary = SeekingReader(f).get_summary()
     except Exception:  # noqa: BLE001 - cut or unfinished: read as a stream
         return None
-    if summary is None or not summary.chunk_indexes:
+    if summary is None or not summary.chunk_indexes or not _names_everything(summary):
         return None
     latest = None
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
@@ -331,6 +336,14 @@ def _overlapping_summary(path: Path):
             return summary
         latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
     return None
+
+
+def _names_everything(summary) -> bool:
+    """Does the summary hold the channel (and schema) record of every message it counts?"""
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    if any(cid not in summary.channels for cid, n in counts.items() if n):
+        return False
+    return all(ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values())
 
 
 def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
