@@ -339,9 +339,14 @@ def _overlapping_summary(path: Path):
 
 
 def _names_everything(summary) -> bool:
-    """Does the summary hold the channel (and schema) record of every message it counts?"""
-    counts = summary.statistics.channel_message_counts if summary.statistics else {}
-    if any(cid not in summary.channels for cid, n in counts.items() if n):
+    """Does the summary hold the channel (and schema) record of every message it counts or
+    indexes? Without statistics or message indexes nothing says which channels exist: no."""
+    ids = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
+    if summary.statistics is not None:
+        ids |= {cid for cid, n in summary.statistics.channel_message_counts.items() if n}
+    elif not ids:
+        return False
+    if any(cid not in summary.channels for cid in ids):
         return False
     return all(ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values())
 
