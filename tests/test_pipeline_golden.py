@@ -53,3 +53,39 @@ def test_same_images_from_any_log_format_give_the_golden_output(log, tmp_path):
     r = subprocess.run(uvs_cmd() + ["diff", str(MG.golden_out("approach")), str(s.out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _rewrite_ros2_bag(src: Path, dst: Path, mode: str) -> None:
+    """The ROS 2 fixture bag as rosbag2 would record it with mcap storage and its own zstd
+    compression (``mode`` file: the .mcap itself compressed; message: each message alone)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+
+    w = Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP)
+    if mode != "none":
+        w.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
+    with Reader(src) as r:
+        w.open()
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest)
+                 for c in r.connections}
+        for c, t, data in r.messages():
+            w.write(conns[c.id], t, data)
+        w.close()
+
+
+@pytest.mark.parametrize("mode", ["none", "file", "message"])
+def test_ros2_bag_with_mcap_storage_and_rosbag2_compression_gives_the_golden_output(mode, tmp_path):
+    """`ros2 bag record -s mcap --compression-mode file|message`: the same frames, read through
+    rosbags' decompression, replay to the MCAP fixture's golden file."""
+    from uvs_cli.config import load_config
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.pipeline import ReplayOptions, replay
+
+    bag = tmp_path / f"bag_{mode}"
+    _rewrite_ros2_bag(ROOT / "fixtures" / "logs" / "approach_ros2", bag, mode)
+    assert len(list(open_log(bag).iter_raw())) == 204
+    cfg = load_config(ROOT / MG.FIXTURES["approach"][1])
+    s = replay(ReplayOptions(log=bag, config=cfg, jobs=2))
+    assert s.frames == 101 and s.valid == 101
+    r = subprocess.run(uvs_cmd() + ["diff", str(MG.golden_out("approach")), str(s.out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

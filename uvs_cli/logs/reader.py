@@ -424,7 +424,10 @@ class _Bag1Source:
             raise LogError(f"{self.path}: ROS 1 bag is damaged ({_reason(exc)})") from None
 
 
-class _Bag2SqliteSource:
+class _Bag2RosbagsSource:
+    """A ROS 2 bag read by rosbags: sqlite3 storage, and mcap storage compressed by rosbag2
+    itself (file or message mode), which rosbags decompresses."""
+
     def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
         from rosbags.rosbag2 import Reader
 
@@ -485,9 +488,13 @@ def _bag2_source(path: Path, warn: Callable[[str], None]):
         missing = [p for p in files if not p.is_file()]
         if missing:
             raise LogError(f"{path}: bag file {missing[0].name} is missing")
+        if (meta.get("compression_format") or "") and (meta.get("compression_mode") or "").lower() in ("file", "message"):
+            # rosbag2's own compression: .mcap.zstd files, or every message compressed alone.
+            # The messages copied into OUT are then the decompressed ones, as ROS reads them.
+            return _Bag2RosbagsSource(path, warn)
         return _McapSource(files, warn)
     if storage == "sqlite3":
-        return _Bag2SqliteSource(path, warn)
+        return _Bag2RosbagsSource(path, warn)
     raise LogError(f"{path}: unsupported ROS 2 bag storage {storage!r} (sqlite3 or mcap)")
 
 
