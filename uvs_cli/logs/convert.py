@@ -8,6 +8,7 @@ store built from each channel's own schema.
 from __future__ import annotations
 
 import shutil
+import sqlite3
 from pathlib import Path
 
 from ..errors import LogError
@@ -49,9 +50,9 @@ def mcap_to_rosbag1(src: Path | str, dst: Path | str) -> int:
                 data = raw.data if raw.message_encoding == "ros1" else ts_src.cdr_to_ros1(raw.data, name)
                 writer.write(conns[key], raw.log_time, bytes(data))
         tmp.replace(dst)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
-        raise
+        _raise_write_error(dst, exc)
     return skipped
 
 
@@ -80,7 +81,15 @@ def mcap_to_rosbag2(src: Path | str, dst_dir: Path | str, storage: str = "sqlite
                     ts = typestore_from_schema(raw.schema_name, raw.schema_data, False, raw.schema_encoding)
                     conns[key] = writer.add_connection(raw.topic, name, typestore=ts)
                 writer.write(conns[key], raw.log_time, raw.data)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(dst_dir, ignore_errors=True)
-        raise
+        _raise_write_error(dst_dir, exc)
     return skipped
+
+
+def _raise_write_error(dst: Path, exc: BaseException) -> None:
+    """Re-raise ``exc``; a full disk or an I/O error (sqlite's own for ROS 2 bags) as one line
+    naming the bag, the user's to fix, not an internal error."""
+    if isinstance(exc, (OSError, sqlite3.Error)):
+        raise LogError(f"{dst}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+    raise exc

@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -110,26 +111,41 @@ class OutputWriter:
         self.count = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
+    @contextmanager
+    def _writing(self) -> Iterator[None]:
+        """A full disk, a file-size limit or an I/O error is the user's to fix: one line naming
+        OUT (exit 2), not an internal error; the caller's exit path removes the partial file."""
+        try:
+            yield
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot write OUT ({exc.strerror or exc})") from None
+
     def open(self) -> "OutputWriter":
         folder = self.path.parent if str(self.path.parent) else Path(".")
         if not folder.is_dir():
             raise LogError(f"{self.path}: output folder {folder} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
-        self._tmp = Path(tmp)
-        self._file = os.fdopen(fd, "wb")
-        self._writer = Writer(self._file, chunk_size=self._chunk_size,
-                              compression=_COMPRESSION[self.compression])
-        self._writer.start(profile=self._profile, library=f"uvs {_uvs_version()}")
+        try:
+            with self._writing():
+                fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
+                self._tmp = Path(tmp)
+                self._file = os.fdopen(fd, "wb")
+                self._writer = Writer(self._file, chunk_size=self._chunk_size,
+                                      compression=_COMPRESSION[self.compression])
+                self._writer.start(profile=self._profile, library=f"uvs {_uvs_version()}")
+        except BaseException:
+            self.abort()  # __exit__ does not run when __enter__ fails
+            raise
         return self
 
     def close(self) -> Path:
         """Finish the MCAP (summary, footer) and rename it onto the output path."""
         assert self._writer is not None and self._file is not None and self._tmp is not None
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        os.replace(self._tmp, self.path)
+        with self._writing():
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            os.replace(self._tmp, self.path)
         self._writer = self._file = self._tmp = None
         return self.path
 
@@ -189,9 +205,10 @@ class OutputWriter:
     def _add(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int | None = None) -> None:
         seq = self._seq.get(channel_id, 0)
         self._seq[channel_id] = seq + 1
-        self._writer.add_message(channel_id=channel_id, log_time=int(log_time_ns), data=data,
-                                 publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-                                 sequence=seq & 0xFFFFFFFF)
+        with self._writing():
+            self._writer.add_message(channel_id=channel_id, log_time=int(log_time_ns), data=data,
+                                     publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                                     sequence=seq & 0xFFFFFFFF)
         self.count += 1
 
     def encode(self, type_name: str, msg: dict | Any) -> bytes:
@@ -216,8 +233,9 @@ class OutputWriter:
         kept, and this run's ``/uvs/*`` stay the only ones a reader, ``uvs diff`` or Foxglove sees."""
         sid = self._schema_id(raw.schema_name or "", raw.schema_encoding or "", raw.schema_data or b"")
         cid = self._channel_id(copied_topic(raw.topic), sid, raw.message_encoding, dict(raw.channel_metadata or {}))
-        self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
-                                 publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
+        with self._writing():
+            self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
+                                     publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
         self.count += 1
 
     def write_cmd(self, stamp_ns: int, log_time_ns: int, frame_id: str,

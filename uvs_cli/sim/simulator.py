@@ -21,7 +21,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from uvs_cli.errors import ConfigError
+from uvs_cli.errors import ConfigError, LogError
 from uvs_cli.geometry.se3 import integrate_pose
 from uvs_cli.sim.scenario import (
     WorldPose,
@@ -255,7 +255,7 @@ def run_simulation(
     metadata = {"estimator": estimator, "config_sha256": _get(config, "sha256", ""),
                 "target_sha256": getattr(setup.target, "sha256", ""), "desired": DESIRED_TOPIC,
                 "topic": topic, "simulated": f"seed={seed}"}
-    work = None if fmt == "mcap" else Path(tempfile.mkdtemp(prefix="uvs-sim-"))
+    work = None if fmt == "mcap" else _work_dir(out)
     mcap_path = out if work is None else work / "sim.mcap"
     try:
         with OutputWriter(mcap_path, family) as w:
@@ -295,6 +295,10 @@ def run_simulation(
                 convert.mcap_to_rosbag1(mcap_path, out)
             else:
                 convert.mcap_to_rosbag2(mcap_path, out)
+    except LogError as exc:
+        if work is not None and str(exc).startswith(f"{mcap_path}:"):  # the bag's intermediate
+            raise LogError(f"{out}:{str(exc)[len(str(mcap_path)) + 1:]}") from None  # is no
+        raise                                                              # file the user named
     finally:
         if work is not None:
             shutil.rmtree(work, ignore_errors=True)
@@ -305,6 +309,16 @@ def run_simulation(
         final_qv_norm=float(np.linalg.norm(last.qv)) if last is not None and last.valid else None,
         seconds=time.perf_counter() - t_start,
     )
+
+
+def _work_dir(out: Path) -> Path:
+    """Where a bag's intermediate MCAP is written: beside OUT, on the file system OUT is for."""
+    if not out.parent.is_dir():
+        raise ConfigError(f"{out}: output folder {out.parent} does not exist")
+    try:
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    except OSError as exc:
+        raise LogError(f"{out}: cannot write ({exc.strerror or exc})") from None
 
 
 def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False,
