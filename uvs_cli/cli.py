@@ -27,6 +27,7 @@ from rich.table import Table
 
 from uvs_cli import __version__
 from uvs_cli.errors import UvsError
+from uvs_cli.files import write_text
 
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -144,10 +145,7 @@ def _dict_table(title: str, d: dict[str, Any]) -> Table:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    try:
-        path.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    except OSError as exc:
-        raise UvsError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    write_text(path, json.dumps(data, indent=2, default=str) + "\n")
 
 
 # --------------------------------------------------------------------------------------- info
@@ -320,13 +318,7 @@ def _write_gains_yaml(path: Path, gains: Any, source: Path, margin: float) -> No
         f"# for the bounds of {source}. Merge into a config (k1, k2, k3 are derived, (30)).\n"
         + yaml.safe_dump(doc, sort_keys=False)
     )
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise UvsError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    write_text(path, text)
 
 
 @app.command("calibrate-bounds", short_help="Damping gains from the bounds of A, (31); --check.")

@@ -15,6 +15,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import UvsError
+from ..files import replacing, write_text
 from ..workers import forkserver_context
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
@@ -62,7 +64,7 @@ def _fmt(v) -> str:
 
 
 def write_csv(results: list[RunResult], path: Path) -> None:
-    with open(path, "w", newline="") as f:
+    with replacing(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(CSV_COLUMNS)
         for r in results:
@@ -139,11 +141,14 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -
 
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UvsError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
     results = _run_with_progress(study, jobs) if sys.stdout.isatty() else run_study(study, jobs)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)
-    (out_dir / "summary.md").write_text(summary_markdown(summary))
+    write_text(out_dir / "summary.md", summary_markdown(summary))
     print_summary(summary, study)
     plot_final_error(study, results, out_dir / "final_error.png")
     plot_trajectories(study, results, out_dir / "trajectories.png")

@@ -7,9 +7,18 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UvsError
+from ..files import replacing
 from .study import RunResult, Study
 
 __all__ = ["plot_final_error", "plot_trajectories"]
+
+
+def _save(plt, fig, png: Path, dpi: int) -> None:
+    try:
+        with replacing(png) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
 
 
 def _pyplot():
@@ -49,8 +58,7 @@ def plot_final_error(study: Study, results: list[RunResult], png: Path) -> None:
     fig.suptitle(f"{study.path.name}: final pose error vs calibration error "
                  f"({len(study.seeds)} seeds × {len(study.starts)} starts, {study.features} features)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, png, 110)
 
 
 def plot_trajectories(study: Study, results: list[RunResult], png: Path) -> None:
@@ -82,5 +90,4 @@ def plot_trajectories(study: Study, results: list[RunResult], png: Path) -> None
     axes[1, 0].legend(fontsize=8)
     fig.suptitle(f"trajectories: calibration {level}, start {si}, seed {seed} (black o start, red x end)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    _save(plt, fig, png, 100)

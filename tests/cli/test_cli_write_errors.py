@@ -1,0 +1,47 @@
+"""A write that fails (here: a file-size limit, as a full disk would) is one line naming the file
+with exit 2, and leaves neither the file nor a temporary one behind: OUT of replay and simulate
+(MCAP, ROS 1, ROS 2), the report PNG, the gains file."""
+
+from __future__ import annotations
+
+import resource
+import signal
+import subprocess
+
+import pytest
+
+from uvs_testing import ROOT, uvs_cmd
+
+LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
+REPLAY_CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+SIM_CFG = ROOT / "fixtures" / "configs" / "approach.yaml"
+GOLDEN = ROOT / "fixtures" / "golden" / "approach.golden.mcap"
+
+
+def _run_limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProcess:
+    def limit() -> None:
+        # past the limit write() fails with EFBIG (SIGXFSZ ignored), as it fails with ENOSPC
+        # on a full disk: the same OSError path, without mounting a small file system
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return subprocess.run(uvs_cmd() + args, capture_output=True, text=True, timeout=300, preexec_fn=limit)
+
+
+@pytest.mark.parametrize("name, args, limit", [
+    ("out.mcap", ["replay", str(LOG), "-c", str(REPLAY_CFG), "-o", "{out}"], 300_000),
+    ("sim.mcap", ["simulate", "-c", str(SIM_CFG), "-o", "{out}", "--format", "mcap"], 300_000),
+    ("sim.bag", ["simulate", "-c", str(SIM_CFG), "-o", "{out}", "--format", "rosbag1"], 300_000),
+    ("sim_ros2", ["simulate", "-c", str(SIM_CFG), "-o", "{out}", "--format", "rosbag2"], 300_000),
+    ("report.png", ["report", str(GOLDEN), "-o", "{out}"], 20_000),
+    ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"], 100),
+])
+def test_a_failed_write_is_one_line_and_leaves_nothing(tmp_path, name, args, limit):
+    out = tmp_path / "results" / name
+    out.parent.mkdir()
+    r = _run_limited([a.replace("{out}", str(out)) for a in args], limit)
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = [x for x in r.stderr.splitlines() if not x.startswith("uvs: warning")]
+    assert len(lines) == 1 and lines[0].startswith(f"uvs: {out}") and "cannot write" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert list(out.parent.iterdir()) == []  # neither the file nor a temporary one

@@ -1,0 +1,40 @@
+"""Result files (report and compare plots, CSV, summaries, JSON, gains) written as every uvs
+output is: to a temporary file beside the target, renamed onto it only when complete, so a
+failed or interrupted write leaves nothing half-written; a full disk or an I/O error is one line
+naming the file (exit 2), not an internal error."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from uvs_cli.errors import UvsError
+
+
+@contextmanager
+def replacing(path: Path | str) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix, so matplotlib picks the format from it)
+    for the block to write; renamed onto ``path`` when the block ends, removed if it raises."""
+    path = Path(path)
+    tmp: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+        os.close(fd)
+        tmp = Path(name)
+        yield tmp
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise UvsError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
+def write_text(path: Path | str, text: str) -> None:
+    with replacing(path) as tmp:
+        tmp.write_text(text)
