@@ -32,7 +32,7 @@ from uvs_cli.control.gains import (
     preconditioned_bounds,
     preconditioner,
 )
-from uvs_cli.errors import ConfigError
+from uvs_cli.errors import ConfigError, shown
 
 if TYPE_CHECKING:  # imported lazily at run time: calibrate-bounds must not need them
     from uvs_cli.control.controller import ControllerConfig
@@ -346,7 +346,7 @@ def _string(ctx: _Ctx, key: str, value: Any) -> str:
 def _mapping(ctx: _Ctx, key: str, value: Any, allowed: tuple[str, ...]) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ctx.err(key, f"must be a mapping, got {_type_name(value)}")
-    bad = [str(k) for k in value if k not in allowed]
+    bad = [shown(k) for k in value if k not in allowed]
     if bad:
         raise ctx.err(
             key,

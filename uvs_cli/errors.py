@@ -21,3 +21,10 @@ class TargetError(UvsError):
 
 class LogError(UvsError):
     """A log cannot be opened or read, or holds no usable image topic."""
+
+
+def shown(key: object) -> str:
+    """A key as a message shows it: as written, or quoted when it is empty or holds whitespace or
+    control characters, so that the message stays one readable line."""
+    s = str(key)
+    return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
