@@ -87,3 +87,33 @@ def test_any_value_anywhere_in_a_target_loads_or_is_a_target_error(where, value,
             load_target(target)
         except UvsError as exc:
             assert str(target) in str(exc) and "\n" not in str(exc).strip()
+
+
+from uvs_cli.compare.study import load_study  # noqa: E402
+from uvs_cli.config import load_bounds_file  # noqa: E402
+
+OTHERS = {"study": (ROOT / "fixtures" / "compare" / "tiny.yaml", load_study),
+          "bounds": (ROOT / "fixtures" / "bounds" / "bounds.yaml", load_bounds_file)}
+OTHER_DOCS = {k: yaml.safe_load(p.read_text()) for k, (p, _) in OTHERS.items()}
+OTHER_PATHS = [(k, p) for k, doc in OTHER_DOCS.items() for p in sorted(_paths(doc), key=str)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(where=st.sampled_from(OTHER_PATHS), value=values, delete=st.booleans())
+def test_any_value_anywhere_in_a_study_or_bounds_file_loads_or_is_an_error(where, value, delete):
+    kind, path = where
+    doc = copy.deepcopy(OTHER_DOCS[kind])
+    parent = doc
+    for k in path[:-1]:
+        parent = parent[k]
+    if delete and isinstance(parent, dict):
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = value
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / f"{kind}.yaml"
+        f.write_text(yaml.safe_dump(doc))
+        try:
+            OTHERS[kind][1](f)
+        except UvsError as exc:
+            assert f.name in str(exc) and "\n" not in str(exc).strip()

@@ -52,6 +52,7 @@ __all__ = [
     "SimFaults",
     "load_config",
     "load_bounds_file",
+    "controller_gains",
     "load_gain_inputs",
     "GainInputs",
     "resolve_rotation_gains",
@@ -291,6 +292,27 @@ class _Ctx:
 
     def err(self, key: str, problem: str) -> ConfigError:
         return ConfigError(f"{self.file}: {key}: {problem}" if key else f"{self.file}: {problem}")
+
+
+class _Within(_Ctx):
+    """A section nested in another file's own structure (a compare study's controller):
+    its keys are reported under ``prefix``."""
+
+    def __init__(self, where: str, prefix: str) -> None:
+        super().__init__(Path(where))
+        self.prefix = prefix
+
+    def err(self, key: str, problem: str) -> ConfigError:
+        return super().err(f"{self.prefix}.{key}" if key else self.prefix, problem)
+
+
+def controller_gains(bounds: Any, gains: Any, where: str, prefix: str) -> tuple[Bounds, Gains]:
+    """``bounds`` and ``gains`` of a paper controller described in another file (a compare
+    study), read and checked exactly as a config's, (31) included; errors read
+    ``where: prefix.bounds.a11: problem``."""
+    ctx = _Within(where, prefix)
+    b = _bounds(ctx, bounds)
+    return b, _gains(ctx, gains, b, None, allow_unsafe=False)
 
 
 def _type_name(value: Any) -> str:

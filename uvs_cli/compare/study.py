@@ -217,14 +217,9 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
     if not (isinstance(fi, int) and 1 <= fi <= 4):
         raise ctx.err(f"{key}.feature_index", "must be 1, 2, 3 or 4 (O_1..O_4)")
     if typ == "uncalibrated":
-        from ..control.gains import Bounds
+        from ..config import controller_gains
 
-        b = ctx.get(raw, key, "bounds")
-        try:
-            Bounds(a11=tuple(b["a11"]), a22=tuple(b["a22"]), a12_max=float(b["a12_max"]),
-                   a13_max=float(b["a13_max"]), a23_max=float(b["a23_max"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ctx.err(f"{key}.bounds", f"needs a11, a22 (ranges) and a12_max, a13_max, a23_max ({exc})")
+        controller_gains(ctx.get(raw, key, "bounds"), params.get("gains"), ctx.path.name, key)
         if params.get("phi0", "estimate") not in ("estimate", "zero"):
             raise ctx.err(f"{key}.phi0", "must be estimate or zero")
     if typ == "pbvs" and params.get("goal", "pose") not in ("pose", "image"):
@@ -453,22 +448,13 @@ def build_controller(study: Study, spec: ControllerSpec, A_hat: np.ndarray, view
 
 def _paper_controller(p: dict, A_hat: np.ndarray, z_des: float):
     """control.Controller from the spec's bounds and gains (SPEC §5 keys), φ̂(0) from Â or zero."""
+    from ..config import controller_gains
     from ..control.controller import Controller, ControllerConfig
-    from ..control.gains import Bounds, damping_gains_from_bounds
     from ..control.regressors import true_phi
 
-    b = p["bounds"]
-    bounds = Bounds(a11=tuple(map(float, b["a11"])), a22=tuple(map(float, b["a22"])), a12_max=float(b["a12_max"]),
-                    a13_max=float(b["a13_max"]), a23_max=float(b["a23_max"]))
-    g = p.get("gains", {})
-    rot = g.get("rotation", {})
-    gains = damping_gains_from_bounds(bounds, float(rot.get("k11", 1.0)), float(rot.get("k22", 1.0)),
-                                      float(rot.get("k33", 1.0)), float(rot.get("margin", 1.1)))
-    kv = np.asarray(g.get("translation", {}).get("kv", [0.002, 0.002, 1.0]), dtype=float)
-    ad = g.get("adaptation", {})
-    gamma = tuple(np.full(n, float(ad.get(f"gamma{i}", d))) for i, n, d in ((1, 15, 1e-13), (2, 13, 1e-13), (3, 5, 1e-7)))
-    cfg = ControllerConfig(gains=gains, kv=kv, gamma=gamma, feature_index=int(p.get("feature_index", 1)),
-                           max_gap=float(p.get("max_gap", 0.5)))
+    _, gains = controller_gains(p["bounds"], p.get("gains"), "study", "controller")  # checked at load
+    cfg = ControllerConfig(gains=gains.rotation, kv=gains.kv, gamma=gains.gamma,
+                           feature_index=int(p.get("feature_index", 1)), max_gap=float(p.get("max_gap", 0.5)))
     phi0 = true_phi(A_hat, z_des) if p.get("phi0", "estimate") == "estimate" else None
     return Controller(cfg, phi0=phi0)
 
