@@ -73,6 +73,14 @@ def _write(tmp_path: Path, old: str, new: str) -> Path:
          "bad.yaml: controllers[1].lamda_v: unknown key for a pbvs controller"),
         ("interaction: mean", "interaction: guess", "bad.yaml: controllers[3].interaction: must be desired"),
         ("trajectory_case: {calibration: 1", "trajectory_case: {calibration: 7", "bad.yaml: trajectory_case:"),
+        # the paper controller's bounds and gains are checked as a config's, (31) included
+        ("a11: [600, 1000], a22", "a11: [0, 1000], a22", "bad.yaml: controllers[0].bounds.a11: lower bound must be > 0"),
+        ("a12_max: 10,", "a12_max: -10,", "bad.yaml: controllers[0].bounds.a12_max: bound must be >= 0"),
+        ("margin: 1.1}", "margin: 0.5}", "bad.yaml: controllers[0].gains.rotation.margin: must be > 1"),
+        ("kv: [0.002, 0.002, 1.0]", "kv: [0.002, 1.0]", "bad.yaml: controllers[0].gains.translation.kv: must be a list"),
+        ("margin: 1.1}", "margin: 1.1, k21: 0.0}", "bad.yaml: controllers[0].gains.rotation"),
+        ("phi0: estimate", "phi0: estimate\n    max_gap: -1", "bad.yaml: controllers[0].max_gap: must be > 0"),
+        ("seeds: 2", "seeds: 2\nconvergance: {rotation_deg: 2}", "bad.yaml: convergance: unknown key"),
     ],
 )
 def test_bad_study_config_is_one_line_naming_file_and_key(tmp_path, old, new, message):

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..errors import ConfigError
+from ..errors import ConfigError, shown
 from .rig import BoardModel, RigModel, look_at, project
 
 __all__ = [
@@ -210,16 +210,17 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
     if typ not in CONTROLLER_TYPES:
         raise ctx.err(f"{key}.type", f"must be one of {', '.join(CONTROLLER_TYPES)}, got {typ!r}")
     params = {k: v for k, v in raw.items() if k not in ("name", "type")}
-    unknown = sorted(set(params) - set(_CONTROLLER_KEYS[typ]))
+    unknown = sorted(set(params) - set(_CONTROLLER_KEYS[typ]), key=str)  # YAML keys may be ints
     if unknown:
-        raise ctx.err(f"{key}.{unknown[0]}", f"unknown key for a {typ} controller (allowed: {', '.join(_CONTROLLER_KEYS[typ])})")
+        raise ctx.err(f"{key}.{shown(unknown[0])}", f"unknown key for a {typ} controller (allowed: {', '.join(_CONTROLLER_KEYS[typ])})")
     fi = params.get("feature_index", 1)
-    if not (isinstance(fi, int) and 1 <= fi <= 4):
+    if not (isinstance(fi, int) and not isinstance(fi, bool) and 1 <= fi <= 4):
         raise ctx.err(f"{key}.feature_index", "must be 1, 2, 3 or 4 (O_1..O_4)")
     if typ == "uncalibrated":
         from ..config import controller_gains
 
         controller_gains(ctx.get(raw, key, "bounds"), params.get("gains"), ctx.path.name, key)
+        ctx.number(f"{key}.max_gap", params.get("max_gap", 0.5), positive=True)
         if params.get("phi0", "estimate") not in ("estimate", "zero"):
             raise ctx.err(f"{key}.phi0", "must be estimate or zero")
     if typ == "pbvs" and params.get("goal", "pose") not in ("pose", "image"):
@@ -230,6 +231,10 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
         if k in params:
             ctx.number(f"{key}.{k}", params[k], positive=True)
     return ControllerSpec(str(raw.get("name", typ)), typ, params)
+
+
+STUDY_KEYS = ("features", "camera", "rig", "desired", "starts", "rate", "duration", "convergence",
+              "controllers", "calibration_errors", "seeds", "trajectory_case", "target")
 
 
 def load_study(path: Path) -> Study:
@@ -244,6 +249,9 @@ def load_study(path: Path) -> Study:
         raise ConfigError(f"{path.name}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path.name}: must be a YAML mapping")
+    unknown = sorted(set(raw) - set(STUDY_KEYS), key=str)
+    if unknown:  # a misspelt optional key would otherwise fall back to its default unnoticed
+        raise ctx.err(shown(unknown[0]), f"unknown key (allowed: {', '.join(STUDY_KEYS)})")
     features = ctx.get(raw, "", "features", "exact")
     if features not in ("exact", "rendered"):
         raise ctx.err("features", f"must be exact or rendered, got {features!r}")
