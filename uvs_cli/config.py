@@ -531,6 +531,10 @@ def _gains(ctx: _Ctx, raw: Any, bounds: Bounds, pre: Preconditioning | None, all
     spec = _rotation_spec(ctx, _opt(m, "rotation"))
     used = _effective_bounds(bounds, pre)
     rotation, conditions = resolve_rotation_gains(spec, used)
+    huge = [c for c in conditions if not math.isfinite(c.lower_bound)]
+    if huge:
+        raise ctx.err("bounds", f"so large that the (31) lower bound of {huge[0].name} overflows "
+                                "(give the bounds in pixels)")
     bad = [c for c in conditions if not c.ok]
     if bad and not spec.explicit:
         # margin × a zero lower bound (e.g. a12_max: 0) is a zero gain, which (31) does not accept

@@ -80,19 +80,25 @@ FORMULA_K31 = "k31 > 1/4 * k1^2 * (1/a11_min) * (a12_max * a23_max / a22_min + a
 FORMULA_K32 = "k32 > 1/4 * k2^2 * a23_max^2 / a22_min"
 
 
+# Squares as products: float ** raises OverflowError where * gives inf, which the callers
+# (config) then report as bounds too large for (31).
+def _sq(x: float) -> float:
+    return x * x
+
+
 def _lb_k21(b: Bounds, k1: float) -> float:
     """First inequality of (31)."""
-    return 0.25 * k1**2 * b.a12_max**2 / (b.a11[0] * b.a22[0])
+    return 0.25 * _sq(k1) * _sq(b.a12_max) / (b.a11[0] * b.a22[0])
 
 
 def _lb_k31(b: Bounds, k1: float) -> float:
     """Second inequality of (31)."""
-    return 0.25 * k1**2 / b.a11[0] * (b.a12_max * b.a23_max / b.a22[0] + b.a13_max) ** 2
+    return 0.25 * _sq(k1) / b.a11[0] * _sq(b.a12_max * b.a23_max / b.a22[0] + b.a13_max)
 
 
 def _lb_k32(b: Bounds, k2: float) -> float:
     """Third inequality of (31)."""
-    return 0.25 * k2**2 * b.a23_max**2 / b.a22[0]
+    return 0.25 * _sq(k2) * _sq(b.a23_max) / b.a22[0]
 
 
 def damping_gains_from_bounds(
