@@ -1,13 +1,15 @@
 """Shared test settings.
 
-Under CI (the CI environment variable is set, as `.ci/run` has it) hypothesis runs derandomised, so a
-landing never depends on a random draw; locally it keeps exploring new examples on every run.
+Hypothesis runs derandomised by default (CI and the README's test command alike), so a run
+never depends on a random draw: the Quick start must pass in any fresh clone. Set
+UVS_HYPOTHESIS_EXPLORE=1 to draw new examples on every run, which is how a developer hunts for
+the cases the fixed draw misses (a fixed draw missed one in test_depth.py).
 """
 
 import os
 
 from hypothesis import settings
 
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+settings.register_profile("fixed", derandomize=True, print_blob=True)
+settings.register_profile("explore", print_blob=True)
+settings.load_profile("explore" if os.environ.get("UVS_HYPOTHESIS_EXPLORE") else "fixed")

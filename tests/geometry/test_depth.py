@@ -22,7 +22,9 @@ def test_alpha_exact(seed, n_points, homogeneous_input):
     G = pixel_homography(p_des, p_cur) * rng.choice([-3.0, 0.2])  # any scale, any sign
     rbar = rbar_from_vanishing_points(s.vp_cur, s.vp_des)
     alpha = depth_ratios(G, rbar, p_des[:4])
-    np.testing.assert_allclose(alpha, alpha_true[:4], rtol=1e-8)
+    # exact data, but a random scene can put the four points nearly on a line, which costs
+    # digits in G: seed 23994136 (n = 4) lands at 1.05e-8; a wrong formula is off by far more
+    np.testing.assert_allclose(alpha, alpha_true[:4], rtol=1e-6)
 
 
 def test_alpha_is_one_at_the_goal_and_scales_with_depth():
