@@ -151,3 +151,24 @@ def test_bad_crc_chunk_skipped_also_when_merging_overlapping_chunks(tmp_path):
     reader = open_log(path)
     assert [r.log_time for r in reader.iter_raw()] == [1, 2, 3, 5, 7]
     assert any("skipped a damaged chunk at log time 6" in w for w in reader.warnings)
+
+
+def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before(tmp_path):
+    # rosbags raises ReaderError, AssertionError, KeyError or UnicodeDecodeError on a damaged
+    # chunk (random byte flips found all four); the messages before it are recovered
+    from pathlib import Path
+
+    from rosbags.rosbag1 import Reader
+
+    src = Path(__file__).resolve().parents[2] / "fixtures" / "logs" / "approach.bag"
+    with Reader(src) as r:
+        chunk = sorted(r.chunk_infos, key=lambda c: c.pos)[1]
+    blob = bytearray(src.read_bytes())
+    blob[chunk.pos + 200: chunk.pos + 264] = b"\xff" * 64  # the chunk's first record headers
+    path = tmp_path / "damaged.bag"
+    path.write_bytes(bytes(blob))
+    intact = [(r.topic, r.log_time, r.data) for r in open_log(src).iter_raw()]
+    reader = open_log(path)
+    got = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
+    assert 0 < len(got) < len(intact) and got == intact[:len(got)]
+    assert any("ROS 1 bag is damaged" in w and f"recovered {len(got)} messages" in w for w in reader.warnings)

@@ -394,6 +394,7 @@ class _Bag1Source:
 
         _check_magic(path, BAG_MAGIC, "ROS 1 bag")
         self.path = path
+        self._warn = warn
         self.profile = "ros1"
         try:
             self._reader = Reader(path)
@@ -405,8 +406,6 @@ class _Bag1Source:
             raise LogError(f"{path}: ROS 1 bag does not open ({_reason(exc)})") from None
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
-        from rosbags.rosbag1 import ReaderError
-
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
         meta = {}
         for c in conns:
@@ -416,12 +415,17 @@ class _Bag1Source:
             if getattr(c.ext, "latching", None):
                 m["latching"] = str(c.ext.latching)
             meta[c.id] = m
+        count = 0
         try:
             for c, t, data in self._reader.messages(connections=conns):
                 yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
                                  "ros1", meta[c.id], bytes(data), t, t, 0)
-        except ReaderError as exc:
-            raise LogError(f"{self.path}: ROS 1 bag is damaged ({_reason(exc)})") from None
+                count += 1
+        except Exception as exc:  # noqa: BLE001 - rosbags raises ReaderError, but also a bare
+            # AssertionError, KeyError or UnicodeDecodeError on a damaged chunk; its reader cannot
+            # go on past it, so the run keeps what came before (as for a cut MCAP)
+            self._warn(f"{self.path}: ROS 1 bag is damaged ({_reason(exc) or type(exc).__name__}): "
+                       f"recovered {count} messages up to the damage")
 
 
 class _Bag2RosbagsSource:
@@ -432,6 +436,7 @@ class _Bag2RosbagsSource:
         from rosbags.rosbag2 import Reader
 
         self.path = path
+        self._warn = warn
         self.profile = "ros2"
         try:
             self._reader = Reader(path)
@@ -457,12 +462,15 @@ class _Bag2RosbagsSource:
             if qos:
                 meta["offered_qos_profiles"] = _qos_yaml(qos)
             info[c.id] = (schema, meta)
+        count = 0
         try:
             for c, t, data in self._reader.messages(connections=conns):
                 (name, enc, sdata), meta = info[c.id]
                 yield RawMessage(c.topic, name, enc, sdata, "cdr", meta, bytes(data), t, t, 0)
-        except Exception as exc:  # noqa: BLE001
-            raise LogError(f"{self.path}: ROS 2 bag is damaged ({_reason(exc)})") from None
+                count += 1
+        except Exception as exc:  # noqa: BLE001 - as for ROS 1: keep what came before the damage
+            self._warn(f"{self.path}: ROS 2 bag is damaged ({_reason(exc) or type(exc).__name__}): "
+                       f"recovered {count} messages up to the damage")
 
 
 def _qos_yaml(qos) -> str:
