@@ -1,6 +1,6 @@
-"""Any YAML value at any key of a valid config (or target file) either loads or is a ConfigError
-(TargetError) — exit 2, one line naming the file: never another exception, which the CLI would
-call a bug."""
+"""Any YAML value at any key of a shipped config, target, compare study or bounds file either
+loads or is a UvsError — exit 2, one line naming the file: never another exception, which the
+CLI would call a bug."""
 
 from __future__ import annotations
 
@@ -8,11 +8,13 @@ import copy
 import tempfile
 from pathlib import Path
 
+import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uvs_cli.config import load_config
+from uvs_cli.compare.study import load_study
+from uvs_cli.config import load_bounds_file, load_config
 from uvs_cli.errors import UvsError
 from uvs_cli.vision.target import load_target
 
@@ -40,80 +42,41 @@ def _paths(doc, prefix=()):
             yield from _paths(v, prefix + (i,))
 
 
-PATHS = sorted(_paths(BASE), key=str)
+def _doc(rel: str) -> dict:
+    return yaml.safe_load((ROOT / "fixtures" / rel).read_text())
 
 
+# name -> (the shipped document, its loader, whether messages give the whole path or the name)
+FILES = {
+    "config.yaml": (BASE, load_config, True),
+    "two_face_charuco.yaml": (_doc("targets/two_face_charuco.yaml"), load_target, True),
+    "box_points.yaml": (_doc("targets/box_points.yaml"), load_target, True),
+    "study.yaml": (_doc("compare/tiny.yaml"), load_study, False),
+    "bounds.yaml": (_doc("bounds/bounds.yaml"), load_bounds_file, True),
+}
+PATHS = {name: sorted(_paths(doc), key=str) for name, (doc, _, _) in FILES.items()}
+
+
+@pytest.mark.parametrize("name", list(FILES))
 @settings(max_examples=300, deadline=None)
-@given(path=st.sampled_from(PATHS), value=values, delete=st.booleans())
-def test_any_value_anywhere_loads_or_is_a_config_error(path, value, delete):
-    doc = copy.deepcopy(BASE)
+@given(data=st.data(), value=values, op=st.sampled_from(["set", "delete", "add"]), new_key=keys)
+def test_any_value_anywhere_in_a_shipped_file_loads_or_is_one_line_naming_it(name, data, value, op, new_key):
+    base, load, whole_path = FILES[name]
+    path = data.draw(st.sampled_from(PATHS[name]), label="key path")
+    doc = copy.deepcopy(base)
     parent = doc
     for k in path[:-1]:
         parent = parent[k]
-    if delete and isinstance(parent, dict):
+    if op == "delete" and isinstance(parent, dict):
         del parent[path[-1]]
+    elif op == "add" and isinstance(parent, dict):
+        parent[new_key] = value  # an extra key, of any type YAML allows, beside the real ones
     else:
         parent[path[-1]] = value
     with tempfile.TemporaryDirectory() as d:
-        cfg = Path(d) / "c.yaml"
-        cfg.write_text(yaml.safe_dump(doc))
-        try:
-            load_config(cfg)
-        except UvsError as exc:
-            assert str(cfg) in str(exc) and "\n" not in str(exc).strip()
-
-
-TARGETS = {name: yaml.safe_load((ROOT / "fixtures" / "targets" / name).read_text())
-           for name in ("two_face_charuco.yaml", "box_points.yaml")}
-TARGET_PATHS = [(name, p) for name, doc in TARGETS.items() for p in sorted(_paths(doc), key=str)]
-
-
-@settings(max_examples=300, deadline=None)
-@given(where=st.sampled_from(TARGET_PATHS), value=values, delete=st.booleans())
-def test_any_value_anywhere_in_a_target_loads_or_is_a_target_error(where, value, delete):
-    name, path = where
-    doc = copy.deepcopy(TARGETS[name])
-    parent = doc
-    for k in path[:-1]:
-        parent = parent[k]
-    if delete and isinstance(parent, dict):
-        del parent[path[-1]]
-    else:
-        parent[path[-1]] = value
-    with tempfile.TemporaryDirectory() as d:
-        target = Path(d) / name
-        target.write_text(yaml.safe_dump(doc))
-        try:
-            load_target(target)
-        except UvsError as exc:
-            assert str(target) in str(exc) and "\n" not in str(exc).strip()
-
-
-from uvs_cli.compare.study import load_study  # noqa: E402
-from uvs_cli.config import load_bounds_file  # noqa: E402
-
-OTHERS = {"study": (ROOT / "fixtures" / "compare" / "tiny.yaml", load_study),
-          "bounds": (ROOT / "fixtures" / "bounds" / "bounds.yaml", load_bounds_file)}
-OTHER_DOCS = {k: yaml.safe_load(p.read_text()) for k, (p, _) in OTHERS.items()}
-OTHER_PATHS = [(k, p) for k, doc in OTHER_DOCS.items() for p in sorted(_paths(doc), key=str)]
-
-
-@settings(max_examples=300, deadline=None)
-@given(where=st.sampled_from(OTHER_PATHS), value=values, delete=st.booleans())
-def test_any_value_anywhere_in_a_study_or_bounds_file_loads_or_is_an_error(where, value, delete):
-    kind, path = where
-    doc = copy.deepcopy(OTHER_DOCS[kind])
-    parent = doc
-    for k in path[:-1]:
-        parent = parent[k]
-    if delete and isinstance(parent, dict):
-        del parent[path[-1]]
-    else:
-        parent[path[-1]] = value
-    with tempfile.TemporaryDirectory() as d:
-        f = Path(d) / f"{kind}.yaml"
+        f = Path(d) / name
         f.write_text(yaml.safe_dump(doc))
         try:
-            OTHERS[kind][1](f)
+            load(f)
         except UvsError as exc:
-            assert f.name in str(exc) and "\n" not in str(exc).strip()
+            assert (str(f) if whole_path else f.name) in str(exc) and "\n" not in str(exc).strip()

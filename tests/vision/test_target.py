@@ -77,3 +77,20 @@ def test_unreadable_and_invalid_yaml(tmp_path):
     bad.write_text("boards: [\n")
     with pytest.raises(TargetError, match="invalid YAML"):
         load_target(bad)
+
+
+@pytest.mark.parametrize("where", ["top", "board"])
+def test_unknown_keys_of_mixed_types_and_odd_spelling_are_named_in_one_line(tmp_path, where):
+    # YAML keys need not be strings: two unknown keys 1 and "zz" once crashed sorted() (exit 3)
+    raw = yaml.safe_load(TARGET.read_text())
+    m = raw if where == "top" else raw["boards"][0]
+    m[1] = "x"
+    m["zz"] = "y"
+    with pytest.raises(TargetError) as exc:
+        load_target(_write(tmp_path, raw))
+    assert "1: unknown key" in str(exc.value) and "\n" not in str(exc.value)
+    m.pop(1), m.pop("zz")
+    m["a b\n"] = 1  # a key with blanks is quoted, so the message stays one line
+    with pytest.raises(TargetError) as exc:
+        load_target(_write(tmp_path, raw, "u.yaml"))
+    assert "'a b\\n': unknown key" in str(exc.value) and "\n" not in str(exc.value)
