@@ -20,7 +20,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
-from .reader import RawMessage, _inflate_chunk
+from .reader import RawMessage, _inflate_chunk, chunks_overlap, names_everything, raw_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,8 +60,10 @@ def _entries(f) -> tuple:
         raise _NoAnswer from None
     if summary is None or not summary.chunk_indexes or summary.statistics is None:
         raise _NoAnswer
+    if not names_everything(summary):  # (repeat_channels / repeat_schemas off): only the
+        raise _NoAnswer                # chunks' own records say which channel is which
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    overlapping = _overlap(chunks)
+    overlapping = chunks_overlap(chunks)
     if overlapping:  # the merged read opens chunks by start time
         chunks = sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))
     entries: list[_Entry] = []
@@ -71,18 +73,7 @@ def _entries(f) -> tuple:
             entries.append(_Entry(key, log_time, cid, ci, offset))
     if len(entries) != summary.statistics.message_count:  # some messages outside chunks
         raise _NoAnswer
-    if any(e.channel_id not in summary.channels for e in entries):  # a summary without channels
-        raise _NoAnswer  # (repeat_channels off): only the chunks' own records say which is which
     return summary, entries
-
-
-def _overlap(chunks: list[ChunkIndex]) -> bool:
-    latest = None
-    for ci in chunks:
-        if latest is not None and ci.message_start_time < latest:
-            return True
-        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
-    return False
 
 
 def _chunk_index_entries(f, ci: ChunkIndex) -> list[tuple[int, tuple[int, int]]]:
@@ -143,9 +134,4 @@ def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
     if (rec.channel_id, rec.log_time) != (e.channel_id, e.log_time):
         raise _NoAnswer
     ch = summary.channels[rec.channel_id]
-    if ch.schema_id != 0 and ch.schema_id not in summary.schemas:  # repeat_schemas off
-        raise _NoAnswer
-    sch = summary.schemas.get(ch.schema_id)
-    return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
-                      sch.data if sch else b"", ch.message_encoding, ch.metadata,
-                      rec.data, rec.log_time, rec.publish_time, rec.sequence)
+    return raw_of(ch, summary.schemas.get(ch.schema_id), rec)

@@ -154,7 +154,7 @@ class _McapSource:
                 return None
             if summary is None or summary.statistics is None:
                 return None
-            if not _names_everything(summary):
+            if not names_everything(summary):
                 return None  # a summary without the channel records (repeat_channels off)
             counts = summary.statistics.channel_message_counts
             for cid, ch in summary.channels.items():
@@ -186,6 +186,23 @@ def _mcap_profile(f, path: Path) -> str:
     if not isinstance(rec, Header):
         raise LogError(f"{path}: MCAP does not start with a header record")
     return rec.profile
+
+
+def raw_of(channel, schema, message) -> RawMessage:
+    """The RawMessage of an mcap Message record on ``channel`` (``schema`` None: schemaless)."""
+    return RawMessage(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
+                      schema.data if schema else b"", channel.message_encoding, channel.metadata,
+                      message.data, message.log_time, message.publish_time, message.sequence)
+
+
+def chunks_overlap(chunk_indexes) -> bool:
+    """Do the chunks, in file order, overlap in log time (so file order is not log-time order)?"""
+    latest = None
+    for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if latest is not None and ci.message_start_time < latest:
+            return True
+        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
+    return False
 
 
 def _inflate_chunk(chunk, validate_crc: bool = True):
@@ -245,10 +262,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
         ch = channels.get(rec.channel_id)
         if ch is None or (topics is not None and ch.topic not in topics):
             return None
-        sch = schemas.get(ch.schema_id)
-        return RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
-                          sch.data if sch else b"", ch.message_encoding, ch.metadata,
-                          rec.data, rec.log_time, rec.publish_time, rec.sequence)
+        return raw_of(ch, schemas.get(ch.schema_id), rec)
 
     def note(rec):
         if isinstance(rec, Schema):
@@ -328,17 +342,12 @@ def _overlapping_summary(path: Path):
             summary = SeekingReader(f).get_summary()
     except Exception:  # noqa: BLE001 - cut or unfinished: read as a stream
         return None
-    if summary is None or not summary.chunk_indexes or not _names_everything(summary):
+    if summary is None or not summary.chunk_indexes or not names_everything(summary):
         return None
-    latest = None
-    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if latest is not None and ci.message_start_time < latest:
-            return summary
-        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
-    return None
+    return summary if chunks_overlap(summary.chunk_indexes) else None
 
 
-def _names_everything(summary) -> bool:
+def names_everything(summary) -> bool:
     """Does the summary hold the channel (and schema) record of every message it counts or
     indexes? Without statistics or message indexes nothing says which channels exist: no."""
     ids = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
@@ -382,10 +391,7 @@ def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callab
                 k += 1
             if heap:
                 _, _, _, ch, r = heapq.heappop(heap)
-                sch = summary.schemas.get(ch.schema_id)
-                yield RawMessage(ch.topic, sch.name if sch else "", sch.encoding if sch else "",
-                                 sch.data if sch else b"", ch.message_encoding, ch.metadata,
-                                 r.data, r.log_time, r.publish_time, r.sequence)
+                yield raw_of(ch, summary.schemas.get(ch.schema_id), r)
 
 
 class _Bag1Source:
