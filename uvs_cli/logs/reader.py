@@ -421,17 +421,24 @@ class _Bag1Source:
             if getattr(c.ext, "latching", None):
                 m["latching"] = str(c.ext.latching)
             meta[c.id] = m
-        count = 0
-        try:
-            for c, t, data in self._reader.messages(connections=conns):
-                yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
-                                 "ros1", meta[c.id], bytes(data), t, t, 0)
-                count += 1
-        except Exception as exc:  # noqa: BLE001 - rosbags raises ReaderError, but also a bare
-            # AssertionError, KeyError or UnicodeDecodeError on a damaged chunk; its reader cannot
-            # go on past it, so the run keeps what came before (as for a cut MCAP)
-            self._warn(f"{self.path}: ROS 1 bag is damaged ({_reason(exc) or type(exc).__name__}): "
-                       f"recovered {count} messages up to the damage")
+        for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 1", self._warn):
+            yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
+                             "ros1", meta[c.id], bytes(data), t, t, 0)
+
+
+def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str], None]) -> Iterator:
+    """A rosbags message iterator, stopped with a warning where the bag is damaged. rosbags
+    raises ReaderError there, but also a bare AssertionError, KeyError or UnicodeDecodeError
+    (random byte flips found all four), and cannot go on past it: the run keeps what came
+    before, as for a cut MCAP."""
+    count = 0
+    try:
+        for rec in records:
+            yield rec
+            count += 1
+    except Exception as exc:  # noqa: BLE001 - see above
+        warn(f"{path}: {kind} bag is damaged ({_reason(exc) or type(exc).__name__}): "
+             f"recovered {count} messages up to the damage")
 
 
 class _Bag2RosbagsSource:
@@ -468,15 +475,9 @@ class _Bag2RosbagsSource:
             if qos:
                 meta["offered_qos_profiles"] = _qos_yaml(qos)
             info[c.id] = (schema, meta)
-        count = 0
-        try:
-            for c, t, data in self._reader.messages(connections=conns):
-                (name, enc, sdata), meta = info[c.id]
-                yield RawMessage(c.topic, name, enc, sdata, "cdr", meta, bytes(data), t, t, 0)
-                count += 1
-        except Exception as exc:  # noqa: BLE001 - as for ROS 1: keep what came before the damage
-            self._warn(f"{self.path}: ROS 2 bag is damaged ({_reason(exc) or type(exc).__name__}): "
-                       f"recovered {count} messages up to the damage")
+        for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 2", self._warn):
+            (name, enc, sdata), meta = info[c.id]
+            yield RawMessage(c.topic, name, enc, sdata, "cdr", meta, bytes(data), t, t, 0)
 
 
 def _qos_yaml(qos) -> str:
