@@ -38,3 +38,14 @@ def replacing(path: Path | str) -> Iterator[Path]:
 def write_text(path: Path | str, text: str) -> None:
     with replacing(path) as tmp:
         tmp.write_text(text)
+
+
+def save_figure(fig, png: Path | str, dpi: int) -> None:
+    """A matplotlib figure written through :func:`replacing`, and closed whatever happens."""
+    import matplotlib.pyplot as plt  # only callers that drew a figure get here
+
+    try:
+        with replacing(png) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from uvs_cli.errors import UvsError
-from uvs_cli.files import replacing
+from uvs_cli.files import save_figure
 from uvs_cli.logs.readback import read_derived
 
 
@@ -198,8 +198,4 @@ def make_report(out_mcap: Path, png: Path) -> None:
     fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (red"
                  f"{': ' + ', '.join(causes) if causes else ''})"
                  f"{f', {hole_s:.2g} s without frames (grey)' if holes else ''}; {final}", fontsize=11)
-    try:
-        with replacing(png) as tmp:
-            fig.savefig(tmp, dpi=90)
-    finally:
-        plt.close(fig)
+    save_figure(fig, png, 90)

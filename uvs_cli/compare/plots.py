@@ -7,18 +7,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UvsError
-from ..files import replacing
+from ..files import save_figure
 from .study import RunResult, Study
 
 __all__ = ["plot_final_error", "plot_trajectories"]
-
-
-def _save(plt, fig, png: Path, dpi: int) -> None:
-    try:
-        with replacing(png) as tmp:
-            fig.savefig(tmp, dpi=dpi)
-    finally:
-        plt.close(fig)
 
 
 def _pyplot():
@@ -58,7 +50,7 @@ def plot_final_error(study: Study, results: list[RunResult], png: Path) -> None:
     fig.suptitle(f"{study.path.name}: final pose error vs calibration error "
                  f"({len(study.seeds)} seeds × {len(study.starts)} starts, {study.features} features)", fontsize=10)
     fig.tight_layout()
-    _save(plt, fig, png, 110)
+    save_figure(fig, png, 110)
 
 
 def plot_trajectories(study: Study, results: list[RunResult], png: Path) -> None:
@@ -90,4 +82,4 @@ def plot_trajectories(study: Study, results: list[RunResult], png: Path) -> None
     axes[1, 0].legend(fontsize=8)
     fig.suptitle(f"trajectories: calibration {level}, start {si}, seed {seed} (black o start, red x end)", fontsize=10)
     fig.tight_layout()
-    _save(plt, fig, png, 100)
+    save_figure(fig, png, 100)
