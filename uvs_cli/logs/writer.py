@@ -75,6 +75,9 @@ class OutputWriter:
     is written as ``foxglove_msgs/msg/ImageAnnotations`` (Foxglove shows both) because a single
     jsonschema channel makes the whole file unreadable for rosbags (its MCAP storage raises on
     any schema encoding other than ros2msg/ros2idl).
+
+    ``shown_as``: the file write errors name, when ``path`` is an intermediate the user never
+    named (``uvs simulate --format rosbag1`` writes an MCAP first, then the bag).
     """
 
     def __init__(
@@ -87,12 +90,14 @@ class OutputWriter:
         profile: str | None = None,
         chunk_size: int = 4 * 1024 * 1024,
         json_annotations: bool | None = None,
+        shown_as: Path | str | None = None,
     ) -> None:
         if family not in FAMILIES:
             raise LogError(f"{path}: unknown output family {family!r} (ros2, ros1 or json)")
         if compression not in _COMPRESSION:
             raise LogError(f"{path}: unknown compression {compression!r} (zstd, lz4 or none)")
         self.path = Path(path)
+        self._shown = Path(shown_as) if shown_as is not None else self.path
         if log is not None:
             check_output_path(self.path, Path(log))
         self.family = family
@@ -118,7 +123,7 @@ class OutputWriter:
         try:
             yield
         except OSError as exc:
-            raise LogError(f"{self.path}: cannot write OUT ({exc.strerror or exc})") from None
+            raise LogError(f"{self._shown}: cannot write OUT ({exc.strerror or exc})") from None
 
     def open(self) -> "OutputWriter":
         folder = self.path.parent if str(self.path.parent) else Path(".")

@@ -258,7 +258,7 @@ def run_simulation(
     work = None if fmt == "mcap" else _work_dir(out)
     mcap_path = out if work is None else work / "sim.mcap"
     try:
-        with OutputWriter(mcap_path, family) as w:
+        with OutputWriter(mcap_path, family, shown_as=out) as w:
             loop = ServoLoop(config, setup.target, w, estimator, metadata)
             t0_ns = times[0][1]
             w.write_message(INTRINSICS_TOPIC, "sensor_msgs/msg/CameraInfo",
@@ -295,10 +295,6 @@ def run_simulation(
                 convert.mcap_to_rosbag1(mcap_path, out)
             else:
                 convert.mcap_to_rosbag2(mcap_path, out)
-    except LogError as exc:
-        if work is not None and str(exc).startswith(f"{mcap_path}:"):  # the bag's intermediate
-            raise LogError(f"{out}:{str(exc)[len(str(mcap_path)) + 1:]}") from None  # is no
-        raise                                                              # file the user named
     finally:
         if work is not None:
             shutil.rmtree(work, ignore_errors=True)
