@@ -37,3 +37,26 @@ def test_workers_get_one_blas_thread_and_the_parent_keeps_its_environment(tmp_pa
     assert res["unchanged"]
     assert res["seen"] == {k: (user_value if user_value and k == "OMP_NUM_THREADS" else v)
                            for k, v in WORKER_ENV.items()}
+
+
+def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
+    """Interpreter exit waits for non-daemon threads only. The executor's manager thread holds
+    the pool's queues (named semaphores) and frees them as it ends: were it a daemon (it inherits
+    the flag of the thread whose submit() starts it: the warm-up's), a run ending right then
+    left a semaphore unlinked but not unregistered, and the resource tracker printed two
+    'leaked semaphore' warnings after uvs's one-line error (seen in CI on a failed write)."""
+    import threading
+    import time
+
+    from uvs_cli.pipeline import _worker_pool
+
+    before = set(threading.enumerate())
+    with _worker_pool(1, TARGET) as (_, warm):
+        deadline = time.monotonic() + 60
+        while not warm.ready and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert warm.ready
+        started = set(threading.enumerate()) - before
+    # mp.Queue's feeder thread is a daemon by design; the manager thread joins it before ending
+    daemons = sorted(t.name for t in started if t.daemon and t.name != "QueueFeederThread")
+    assert started and daemons == []

@@ -478,7 +478,11 @@ class _WarmUp:
             except RuntimeError:  # the pool was shut down first (bad input found meanwhile)
                 pass
 
-        self._thread = threading.Thread(target=run, name="uvs-pool-warm-up", daemon=True)
+        # Not a daemon: the executor's manager thread, started by the first submit(), inherits
+        # this thread's daemon flag. A daemon manager frees the pool's queues as it dies, and
+        # interpreter exit does not wait for that, so a semaphore could be unlinked but never
+        # unregistered: the resource tracker's "leaked semaphore" warnings after a failed run.
+        self._thread = threading.Thread(target=run, name="uvs-pool-warm-up", daemon=False)
         self._thread.start()
 
     def join(self, timeout: float) -> None:
