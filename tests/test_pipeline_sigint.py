@@ -69,10 +69,11 @@ def test_sigint_mid_run_leaves_no_output(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert rc != 0
+    assert rc == 130
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
-    assert b"Traceback" not in _stderr_and_group_gone(proc)
+    # one line, and nothing after it: no traceback, no resource tracker 'leaked semaphore' warning
+    assert _stderr_and_group_gone(proc).decode().splitlines() == ["uvs: interrupted"]
 
 
 def test_killed_replay_leaves_no_worker_behind(tmp_path):

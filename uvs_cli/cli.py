@@ -523,6 +523,9 @@ def run() -> None:
         app()
     except SystemExit as exc:
         if exc.code == EXIT_INTERRUPTED:
+            from uvs_cli.workers import release_semaphores
+
+            release_semaphores()
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(EXIT_INTERRUPTED)

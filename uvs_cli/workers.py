@@ -36,3 +36,17 @@ def forkserver_context(preload: Sequence[str] = ()):
             if v is None:
                 os.environ.pop(k, None)
     return ctx
+
+
+def release_semaphores() -> None:
+    """Unlink and unregister the named semaphores of this process's pools now, as a normal
+    exit would. For leaving with os._exit (after Ctrl-C), which skips multiprocessing's exit
+    finalizers: the resource tracker would unlink them itself, but print 'leaked semaphore'
+    warnings under the one-line message. Only finalizers of priority ≥ 0 run, as at exit;
+    the ones that join threads (priority < 0) are what os._exit is there to skip."""
+    from multiprocessing import util
+
+    try:
+        util._run_finalizers(0)
+    except Exception:  # a private function: if it ever changes, the warnings are the worst case
+        pass
