@@ -60,3 +60,48 @@ def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
     # mp.Queue's feeder thread is a daemon by design; the manager thread joins it before ending
     daemons = sorted(t.name for t in started if t.daemon and t.name != "QueueFeederThread")
     assert started and daemons == []
+
+
+INTERRUPT_PROBE = f"""
+import json, os, time, weakref
+from uvs_cli.pipeline import _worker_pool
+from uvs_cli.workers import release_semaphores
+if __name__ == "__main__":
+    try:
+        with _worker_pool(1, {str(TARGET)!r}) as (pool, warm):
+            while not warm.ready:
+                time.sleep(0.01)
+            queues = [pool._call_queue, pool._result_queue]
+            names = [lock._semlock.name for q in queues for lock in vars(q).values()
+                     if hasattr(lock, "_semlock")]
+            refs = [weakref.ref(q) for q in queues]
+            manager = weakref.ref(pool._executor_manager_thread)
+            del queues
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        pass
+    deadline = time.monotonic() + 30
+    while manager() is not None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    kept = [r() is not None for r in refs]
+    release_semaphores()
+    left = [n for n in names if os.path.exists("/dev/shm/sem." + n.lstrip("/"))]
+    print(json.dumps({{"manager_gone": manager() is None, "kept": kept, "n": len(names), "left": left}}), flush=True)
+    os._exit(130)  # as the CLI leaves after Ctrl-C
+"""
+
+
+def test_after_ctrl_c_the_main_thread_releases_the_pools_semaphores(tmp_path):
+    """After Ctrl-C the CLI leaves with os._exit. The pool's queues must then outlive its manager
+    thread, or that thread frees them (unlinking their semaphores) while the main one exits: in
+    one run of the suite under load, a semaphore unlinked but never unregistered made the resource
+    tracker print 'leaked semaphore' warnings under 'uvs: interrupted'. Kept, they are released
+    by release_semaphores, in the main thread: every name unlinked, and the tracker silent."""
+    script = tmp_path / "probe.py"
+    script.write_text(INTERRUPT_PROBE)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["manager_gone"] and res["kept"] == [True, True]
+    assert res["n"] == 5 and res["left"] == []  # the queues' locks and semaphore, all unlinked
+    assert r.stderr == ""

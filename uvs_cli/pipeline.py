@@ -41,7 +41,7 @@ from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context
+from uvs_cli.workers import forkserver_context, keep_until_exit
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -433,8 +433,10 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
     warm = _WarmUp(pool, jobs)
     try:
         yield pool, warm
-    except BaseException:
+    except BaseException as exc:
         warm.join(STOP_GRACE_S)  # its submit() may still be starting workers _stop_pool must see
+        if isinstance(exc, KeyboardInterrupt):  # the CLI then leaves with os._exit
+            keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
         _stop_pool(pool)
         raise
     else:

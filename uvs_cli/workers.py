@@ -38,6 +38,17 @@ def forkserver_context(preload: Sequence[str] = ()):
     return ctx
 
 
+_KEPT: list = []
+
+
+def keep_until_exit(*objs: object) -> None:
+    """Hold ``objs`` (a stopped pool's queues) until the process ends, so that their named
+    semaphores are released in this thread, by release_semaphores or at exit. Otherwise the
+    pool's manager thread frees them as it ends, and an os._exit meanwhile can catch it between
+    unlinking a semaphore and unregistering it: the resource tracker then warns of a leak."""
+    _KEPT.extend(o for o in objs if o is not None)
+
+
 def release_semaphores() -> None:
     """Unlink and unregister the named semaphores of this process's pools now, as a normal
     exit would. For leaving with os._exit (after Ctrl-C), which skips multiprocessing's exit
