@@ -41,7 +41,7 @@ from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context, keep_until_exit
+from uvs_cli.workers import forkserver_context, stop_pool
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -434,29 +434,11 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
     try:
         yield pool, warm
     except BaseException as exc:
-        warm.join(STOP_GRACE_S)  # its submit() may still be starting workers _stop_pool must see
-        if isinstance(exc, KeyboardInterrupt):  # the CLI then leaves with os._exit
-            keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
-        _stop_pool(pool)
+        warm.join(STOP_GRACE_S)  # its submit() may still be starting workers stop_pool must see
+        stop_pool(pool, STOP_GRACE_S, interrupted=isinstance(exc, KeyboardInterrupt))
         raise
     else:
         pool.shutdown(wait=True)
-
-
-def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = STOP_GRACE_S) -> None:
-    """Stop after an exception without ever hanging: cancel the queue, give the workers
-    ``grace_s`` to finish the frame they hold, then terminate the rest. (Under load a Ctrl-C
-    could leave ``shutdown(wait=True)`` waiting forever on the executor's manager thread; the CLI
-    then leaves with os._exit, so a manager thread wedged by a terminated worker is harmless.)"""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    deadline = time.monotonic() + grace_s
-    for proc in procs:
-        proc.join(max(0.0, deadline - time.monotonic()))
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
-            proc.join(1.0)
 
 
 def _ping() -> None:

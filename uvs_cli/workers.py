@@ -1,5 +1,6 @@
 """The fork server every process pool of uvs starts from (replay's detection workers, compare's
-runs): one per process, started with one BLAS thread.
+runs): one per process, started with one BLAS thread. And how those pools stop after Ctrl-C:
+promptly, with their named semaphores released by the main thread (no resource tracker warning).
 
 forkserver, not fork: a fork after OpenCV has started its thread pool hangs the child, and the
 main process runs OpenCV long before (and while) it needs workers. One BLAS thread: the pools are
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 from multiprocessing import forkserver
 from typing import Sequence
 
@@ -61,3 +63,22 @@ def release_semaphores() -> None:
         util._run_finalizers(0)
     except Exception:  # a private function: if it ever changes, the warnings are the worst case
         pass
+
+
+def stop_pool(pool, grace_s: float, interrupted: bool) -> None:
+    """Stop a ProcessPoolExecutor after an exception without ever hanging: cancel its queue,
+    give the workers ``grace_s`` to finish the task they hold, then terminate the rest. (Under
+    load a Ctrl-C could leave ``shutdown(wait=True)`` waiting forever on the executor's manager
+    thread; the CLI then leaves with os._exit, so a manager thread wedged by a terminated worker
+    is harmless.) After Ctrl-C (``interrupted``) the pool's queues are kept: keep_until_exit."""
+    if interrupted:
+        keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(1.0)

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import UvsError
 from ..files import replacing, write_text
-from ..workers import forkserver_context
+from ..workers import forkserver_context, stop_pool
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
@@ -49,11 +49,20 @@ def run_study(study: Study, jobs: int | None = None,
                 on_progress(len(results), len(todo))
         return results
     ctx = forkserver_context()  # not fork: the parent's OpenCV threads would hang the children
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_limit_threads) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_limit_threads)
+    try:
         for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
             results.append(r)
             if on_progress:
                 on_progress(len(results), len(todo))
+    except KeyboardInterrupt:
+        # no grace: a chunk of cases takes seconds and the study is dropped anyway
+        stop_pool(pool, 0.0, interrupted=True)
+        raise
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return results
 
 

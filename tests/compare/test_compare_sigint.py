@@ -1,0 +1,57 @@
+"""Ctrl-C stops a real `uvs compare --jobs 2` at once: the cases already handed to the workers are
+dropped, not finished (a chunk of them takes seconds), and stderr is the one line."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+import yaml
+
+from uvs_testing import ROOT, uvs_cmd
+
+STUDY = ROOT / "fixtures" / "compare" / "study.yaml"
+
+
+def _group_size(pgid: int) -> int:
+    n = 0
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            n += int(fields[2]) == pgid  # field 5 of stat: the process group
+    return n
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
+def test_sigint_stops_the_study_without_finishing_the_cases_in_flight(tmp_path):
+    study = yaml.safe_load(STUDY.read_text())
+    study["seeds"] = 40  # 3600 runs: each worker's chunk alone is tens of seconds of work
+    cfg = tmp_path / "study.yaml"
+    cfg.write_text(yaml.safe_dump(study))
+    out = tmp_path / "results"
+    proc = subprocess.Popen(uvs_cmd() + ["compare", "-c", str(cfg), "-o", str(out), "--jobs", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 120
+        # main, resource tracker, fork server, two workers: the study is running
+        while _group_size(proc.pid) < 5 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()[1].decode()
+        time.sleep(0.5)  # into the chunks
+        proc.send_signal(signal.SIGINT)
+        # the cases in flight would take > 20 s more; a stop that waits for them fails here
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert err.decode().splitlines() == ["uvs: interrupted"]
+    assert not out.exists() or not any(out.iterdir())
