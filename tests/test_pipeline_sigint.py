@@ -1,4 +1,5 @@
-"""Ctrl-C in the middle of a real `uvs replay` leaves no OUT, no temporary file, no worker."""
+"""Ctrl-C or SIGTERM in the middle of a real `uvs replay` leaves no OUT, no temporary file, no
+worker, and one line on stderr."""
 
 from __future__ import annotations
 
@@ -61,19 +62,28 @@ def _stderr_and_group_gone(proc) -> bytes:
     return err
 
 
-def test_sigint_mid_run_leaves_no_output(tmp_path):
+@pytest.mark.parametrize("sig, group, code, line", [
+    (signal.SIGINT, False, 130, "uvs: interrupted"),   # kill -INT
+    (signal.SIGINT, True, 130, "uvs: interrupted"),    # Ctrl-C at a terminal: every process of the run
+    (signal.SIGTERM, False, 143, "uvs: terminated"),   # a cancelled CI job, timeout(1)
+    (signal.SIGTERM, True, 143, "uvs: terminated"),    # docker stop, systemd
+])
+def test_a_signal_mid_run_leaves_no_output(tmp_path, sig, group, code, line):
     proc, out = _start_replay(tmp_path)
     try:
-        proc.send_signal(signal.SIGINT)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         rc = proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert rc == 130
+    assert rc == code
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     # one line, and nothing after it: no traceback, no resource tracker 'leaked semaphore' warning
-    assert _stderr_and_group_gone(proc).decode().splitlines() == ["uvs: interrupted"]
+    assert _stderr_and_group_gone(proc).decode().splitlines() == [line]
 
 
 def test_killed_replay_leaves_no_worker_behind(tmp_path):

@@ -4,7 +4,7 @@ point of the library and prints the result; no mathematics here.
 Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``); 2 bad usage or
 bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
 3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback);
-130 interrupted (Ctrl-C; no partial output is left).
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM); either way no partial output is left.
 
 Library modules are imported inside the commands, so that e.g. ``uvs calibrate-bounds`` starts
 fast and never needs OpenCV or the log readers.
@@ -33,6 +33,22 @@ EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 3
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process the signal killed
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a CI job cancelled, `timeout`, `docker stop`), raised in the main thread. A
+    KeyboardInterrupt, so that it takes Ctrl-C's path everywhere: pools stopped, temporary
+    output deleted, no traceback."""
+
+
+_SIGTERM_SEEN = False
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    global _SIGTERM_SEEN
+    _SIGTERM_SEEN = True  # for run(): typer turns an interrupt while it parses into exit 130
+    raise Terminated()
 
 app = typer.Typer(
     name="uvs",
@@ -40,7 +56,8 @@ app = typer.Typer(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
         "Exit codes: 0 ok, 1 a check failed (diff, --check), 2 bad usage or input, "
-        "3 internal error (a bug: rerun with --debug and report the traceback), 130 interrupted."
+        "3 internal error (a bug: rerun with --debug and report the traceback), 130 interrupted, "
+        "143 terminated."
     ),
     add_completion=False,
     rich_markup_mode=None,  # help texts hold literal brackets ([plot], [default: ...])
@@ -86,11 +103,13 @@ def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
             if _debug():
                 raise
             raise _fail(str(exc)) from None
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             # writers have already removed their temporary files; 130 = killed by SIGINT, not
             # click's "Aborted!" with exit 1, which would read as "a check failed"
             if _debug():
                 raise
+            if isinstance(exc, Terminated):
+                raise _fail("terminated", EXIT_TERMINATED) from None
             raise _fail("interrupted", EXIT_INTERRUPTED) from None
         except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
             if _debug():
@@ -516,17 +535,22 @@ def annotate(
 
 
 def run() -> None:
-    """The `uvs` console script. After Ctrl-C (exit 130, the work already cleaned up) it leaves
-    with os._exit: a normal interpreter exit joins the worker pool's threads, which a worker
-    terminated mid-result can wedge forever."""
+    """The `uvs` console script. SIGTERM is handled as Ctrl-C is (exit 143). After either (the
+    work already cleaned up) it leaves with os._exit: a normal interpreter exit joins the worker
+    pool's threads, which a worker terminated mid-result can wedge forever."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app()
     except SystemExit as exc:
-        if exc.code == EXIT_INTERRUPTED:
+        if exc.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
             from uvs_cli.workers import release_semaphores
 
             release_semaphores()
+            if _SIGTERM_SEEN and exc.code == EXIT_INTERRUPTED:
+                print("uvs: terminated", file=sys.stderr)
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(EXIT_INTERRUPTED)
+            os._exit(EXIT_TERMINATED if _SIGTERM_SEEN else exc.code)
         raise

@@ -16,10 +16,8 @@ interrupted run — Ctrl-C included, which also stops the workers — leaves no 
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import queue
-import signal
 import threading
 import time
 from collections import deque
@@ -41,7 +39,7 @@ from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context, stop_pool
+from uvs_cli.workers import forkserver_context, stop_pool, worker_started
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -98,26 +96,10 @@ _WORKER_TARGET = None
 
 
 def _worker_init(target_path: str) -> None:
-    """Each worker loads the target once; Ctrl-C is the main process's business alone."""
+    """Each worker loads the target once (signals, parent watch, threads: worker_started)."""
     global _WORKER_TARGET
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = mp.parent_process()
-    if parent is not None:
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), name="uvs-parent-watch",
-                         daemon=True).start()
-    import cv2
-    cv2.setNumThreads(1)  # one process per core already; OpenCV threads would oversubscribe
+    worker_started()
     _WORKER_TARGET = load_target(Path(target_path))
-
-
-def _exit_with(parent_sentinel: int) -> None:
-    """End this worker when the main process ends, however it ends (os._exit after Ctrl-C, a
-    kill, a crash). A pool worker would otherwise wait forever on its call queue, whose write end
-    it holds itself, and keep the fork server alive with it: orphans found after Ctrl-C runs."""
-    from multiprocessing.connection import wait
-
-    wait([parent_sentinel])
-    os._exit(0)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import threading
 import time
-from multiprocessing import forkserver
+from multiprocessing import forkserver, resource_tracker
 from typing import Sequence
 
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -31,13 +33,46 @@ def forkserver_context(preload: Sequence[str] = ()):
         ctx.set_forkserver_preload(list(preload))
     saved = {k: os.environ.get(k) for k in WORKER_ENV}
     os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
+    resource_tracker.ensure_running()  # first: starting it unblocks both signals in this thread
+    # The server inherits SIGINT and SIGTERM blocked, and so do the workers it forks (which
+    # ignore both anyway): Ctrl-C or docker stop reach every process of the run, and would
+    # otherwise kill the server while it imports the preload or starts a worker, a traceback
+    # instead of the main process's one line. A signal sent meanwhile to this process waits.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         forkserver.ensure_running()
     finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
     return ctx
+
+
+def worker_started() -> None:
+    """What every pool worker does first. Ctrl-C and SIGTERM are the main process's business:
+    it stops the pool itself (stop_pool), and a signal sent to the whole process group would
+    otherwise kill the workers, turning an interrupt into BrokenProcessPool, an internal error.
+    A watch thread ends the worker when the main process ends, however it ends (os._exit after
+    Ctrl-C, a kill, a crash): a pool worker would otherwise wait forever on its call queue,
+    whose write end it holds itself, and keep the fork server alive with it (orphans were found
+    after Ctrl-C runs). One OpenCV thread: the pool is the parallelism."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    parent = mp.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with, args=(parent.sentinel,), name="uvs-parent-watch",
+                         daemon=True).start()
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _exit_with(parent_sentinel: int) -> None:
+    from multiprocessing.connection import wait
+
+    wait([parent_sentinel])
+    os._exit(0)
 
 
 _KEPT: list = []
@@ -80,5 +115,5 @@ def stop_pool(pool, grace_s: float, interrupted: bool) -> None:
         proc.join(max(0.0, deadline - time.monotonic()))
     for proc in procs:
         if proc.is_alive():
-            proc.terminate()
+            proc.kill()  # not terminate(): workers ignore SIGTERM (worker_started)
             proc.join(1.0)

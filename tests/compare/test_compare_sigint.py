@@ -1,5 +1,5 @@
-"""Ctrl-C stops a real `uvs compare --jobs 2` at once: the cases already handed to the workers are
-dropped, not finished (a chunk of them takes seconds), and stderr is the one line."""
+"""Ctrl-C or SIGTERM stops a real `uvs compare --jobs 2` at once: the cases already handed to the
+workers are dropped, not finished (a chunk of them takes seconds), and stderr is the one line."""
 
 from __future__ import annotations
 
@@ -30,7 +30,11 @@ def _group_size(pgid: int) -> int:
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
-def test_sigint_stops_the_study_without_finishing_the_cases_in_flight(tmp_path):
+@pytest.mark.parametrize("sig, group, code, line", [
+    (signal.SIGINT, False, 130, "uvs: interrupted"),   # kill -INT to the main process alone
+    (signal.SIGTERM, True, 143, "uvs: terminated"),    # docker stop, systemd: every process
+])
+def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path, sig, group, code, line):
     study = yaml.safe_load(STUDY.read_text())
     study["seeds"] = 40  # 3600 runs: each worker's chunk alone is tens of seconds of work
     cfg = tmp_path / "study.yaml"
@@ -46,12 +50,15 @@ def test_sigint_stops_the_study_without_finishing_the_cases_in_flight(tmp_path):
             time.sleep(0.05)
         assert proc.poll() is None, proc.communicate()[1].decode()
         time.sleep(0.5)  # into the chunks
-        proc.send_signal(signal.SIGINT)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         # the cases in flight would take > 20 s more; a stop that waits for them fails here
         _, err = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130
-    assert err.decode().splitlines() == ["uvs: interrupted"]
+    assert proc.returncode == code
+    assert err.decode().splitlines() == [line]
     assert not out.exists() or not any(out.iterdir())

@@ -17,18 +17,10 @@ import numpy as np
 
 from ..errors import UvsError
 from ..files import replacing, write_text
-from ..workers import forkserver_context, stop_pool
+from ..workers import forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
-
-
-def _limit_threads() -> None:
-    # the runs are the parallelism: one OpenCV thread per worker (and one BLAS thread, from the
-    # fork server: uvs_cli.workers) keeps the machine load = jobs
-    import cv2
-
-    cv2.setNumThreads(1)
 
 
 def _run(args: tuple[Study, Case]) -> RunResult:
@@ -42,14 +34,16 @@ def run_study(study: Study, jobs: int | None = None,
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     results: list[RunResult] = []
     if jobs == 1:
-        _limit_threads()
+        import cv2
+
+        cv2.setNumThreads(1)  # one OpenCV thread, as in a worker: load = jobs
         for c in todo:
             results.append(run_case(study, c))
             if on_progress:
                 on_progress(len(results), len(todo))
         return results
     ctx = forkserver_context()  # not fork: the parent's OpenCV threads would hang the children
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_limit_threads)
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_started)
     try:
         for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
             results.append(r)
