@@ -29,12 +29,9 @@ def _group_size(pgid: int) -> int:
     return n
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
-@pytest.mark.parametrize("sig, group, code, line", [
-    (signal.SIGINT, False, 130, "uvs: interrupted"),   # kill -INT to the main process alone
-    (signal.SIGTERM, True, 143, "uvs: terminated"),    # docker stop, systemd: every process
-])
-def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path, sig, group, code, line):
+def _start_study(tmp_path):
+    """A real `uvs compare --jobs 2` of a long study in its own process group, once its two
+    workers run (main, resource tracker, fork server and the workers: five processes)."""
     study = yaml.safe_load(STUDY.read_text())
     study["seeds"] = 40  # 3600 runs: each worker's chunk alone is tens of seconds of work
     cfg = tmp_path / "study.yaml"
@@ -43,13 +40,24 @@ def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path
     proc = subprocess.Popen(uvs_cmd() + ["compare", "-c", str(cfg), "-o", str(out), "--jobs", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while _group_size(proc.pid) < 5 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if proc.poll() is not None or _group_size(proc.pid) < 5:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("the study did not start its workers: " + proc.communicate()[1].decode())
+    time.sleep(0.5)  # into the chunks
+    return proc, out
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
+@pytest.mark.parametrize("sig, group, code, line", [
+    (signal.SIGINT, False, 130, "uvs: interrupted"),   # kill -INT to the main process alone
+    (signal.SIGTERM, True, 143, "uvs: terminated"),    # docker stop, systemd: every process
+])
+def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path, sig, group, code, line):
+    proc, out = _start_study(tmp_path)
     try:
-        deadline = time.monotonic() + 120
-        # main, resource tracker, fork server, two workers: the study is running
-        while _group_size(proc.pid) < 5 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert proc.poll() is None, proc.communicate()[1].decode()
-        time.sleep(0.5)  # into the chunks
         if group:
             os.killpg(proc.pid, sig)
         else:
@@ -62,3 +70,19 @@ def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path
     assert proc.returncode == code
     assert err.decode().splitlines() == [line]
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
+def test_a_killed_study_leaves_no_worker_behind(tmp_path):
+    """SIGKILL gives the main process no chance to stop its pool: the workers must notice alone
+    (each would otherwise wait on its call queue forever, and keep the fork server alive)."""
+    proc, _ = _start_study(tmp_path)
+    proc.kill()
+    proc.wait(timeout=60)
+    deadline = time.monotonic() + 20
+    while _group_size(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = _group_size(proc.pid)
+    if left:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert left == 0
