@@ -405,10 +405,11 @@ def _mp_context():
 
 @contextmanager
 def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExecutor, "_WarmUp"]]:
-    """A process pool that stops promptly on any exception (Ctrl-C included): queued work is
-    cancelled and only the frames already handed to a worker (at most two each) are finished.
-    Workers are not killed: one killed while sending its result leaves half a message in the
-    result pipe and the executor's manager thread then blocks interpreter exit forever.
+    """A process pool that stops promptly on any exception (Ctrl-C and SIGTERM included):
+    queued work is cancelled and the frames already handed to a worker (at most two each) are
+    finished. Only a worker still busy STOP_GRACE_S later is killed (stop_pool): one killed while
+    sending its result leaves half a message in the result pipe, and the executor's manager
+    thread then blocks a normal interpreter exit forever.
     A worker that dies (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
                                initializer=_worker_init, initargs=(str(target_path),))

@@ -1,6 +1,7 @@
 """The fork server every process pool of uvs starts from (replay's detection workers, compare's
-runs): one per process, started with one BLAS thread. And how those pools stop after Ctrl-C:
-promptly, with their named semaphores released by the main thread (no resource tracker warning).
+runs): one per process, started with one BLAS thread. What each worker does first
+(worker_started). And how the pools stop on an error, Ctrl-C or SIGTERM: promptly, with their
+named semaphores released by the main thread (no resource tracker warning after the one line).
 
 forkserver, not fork: a fork after OpenCV has started its thread pool hangs the child, and the
 main process runs OpenCV long before (and while) it needs workers. One BLAS thread: the pools are
@@ -102,10 +103,11 @@ def release_semaphores() -> None:
 
 def stop_pool(pool, grace_s: float, interrupted: bool) -> None:
     """Stop a ProcessPoolExecutor after an exception without ever hanging: cancel its queue,
-    give the workers ``grace_s`` to finish the task they hold, then terminate the rest. (Under
-    load a Ctrl-C could leave ``shutdown(wait=True)`` waiting forever on the executor's manager
-    thread; the CLI then leaves with os._exit, so a manager thread wedged by a terminated worker
-    is harmless.) After Ctrl-C (``interrupted``) the pool's queues are kept: keep_until_exit."""
+    give the workers ``grace_s`` to finish the task they hold, then kill the rest. (Under load
+    a Ctrl-C could leave ``shutdown(wait=True)`` waiting forever on the executor's manager
+    thread; the CLI then leaves with os._exit, so a manager thread wedged by a killed worker is
+    harmless.) After Ctrl-C or SIGTERM (``interrupted``) the pool's queues are kept:
+    keep_until_exit."""
     if interrupted:
         keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
     procs = list((getattr(pool, "_processes", None) or {}).values())
