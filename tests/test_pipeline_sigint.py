@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from uvs_testing import make_golden, uvs_cmd
+from uvs_testing import make_golden, signal_and_wait, uvs_cmd
 
 
 def _group_alive(pgid: int) -> bool:
@@ -70,16 +70,7 @@ def _stderr_and_group_gone(proc) -> bytes:
 ])
 def test_a_signal_mid_run_leaves_no_output(tmp_path, sig, group, code, line):
     proc, out = _start_replay(tmp_path)
-    try:
-        if group:
-            os.killpg(proc.pid, sig)
-        else:
-            proc.send_signal(sig)
-        rc = proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert rc == code
+    assert signal_and_wait(proc, sig, group, timeout=60) == code
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     # one line, and nothing after it: no traceback, no resource tracker 'leaked semaphore' warning

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -45,3 +46,18 @@ def make_golden() -> ModuleType:
     sys.modules["make_golden"] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: float) -> int:
+    """Send ``sig`` to a run started with start_new_session: to its main process, or to every
+    process of it (``group``: Ctrl-C at a terminal, docker stop). Its exit code, once it exits
+    within ``timeout`` s; otherwise the whole group is killed and TimeoutExpired raised."""
+    try:
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        return proc.wait(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)

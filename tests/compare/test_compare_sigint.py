@@ -11,7 +11,7 @@ import time
 import pytest
 import yaml
 
-from uvs_testing import ROOT, uvs_cmd
+from uvs_testing import ROOT, signal_and_wait, uvs_cmd
 
 STUDY = ROOT / "fixtures" / "compare" / "study.yaml"
 
@@ -57,18 +57,9 @@ def _start_study(tmp_path):
 ])
 def test_a_signal_stops_the_study_without_finishing_the_cases_in_flight(tmp_path, sig, group, code, line):
     proc, out = _start_study(tmp_path)
-    try:
-        if group:
-            os.killpg(proc.pid, sig)
-        else:
-            proc.send_signal(sig)
-        # the cases in flight would take > 20 s more; a stop that waits for them fails here
-        _, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == code
-    assert err.decode().splitlines() == [line]
+    # the cases in flight would take > 20 s more; a stop that waits for them fails here
+    assert signal_and_wait(proc, sig, group, timeout=20) == code
+    assert proc.communicate()[1].decode().splitlines() == [line]
     assert not out.exists() or not any(out.iterdir())
 
 
