@@ -1,5 +1,5 @@
 """Ctrl-C or SIGTERM in the middle of a real `uvs replay` leaves no OUT, no temporary file, no
-worker, and one line on stderr."""
+worker, and one line on stderr; so does a worker killed mid-run."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from uvs_testing import make_golden, signal_and_wait, uvs_cmd
+from uvs_testing import make_golden, pool_workers, signal_and_wait, uvs_cmd
 
 
 def _group_alive(pgid: int) -> bool:
@@ -84,3 +84,25 @@ def test_killed_replay_leaves_no_worker_behind(tmp_path):
     proc.wait(timeout=60)
     _stderr_and_group_gone(proc)
     assert not out.exists()
+
+
+def test_a_worker_killed_mid_run_ends_the_replay_in_one_line(tmp_path):
+    """The out-of-memory killer picks a worker: the replay must end (not wait forever for the
+    other worker, which the executor terminates and joins), say so in one line, leave nothing."""
+    proc, out = _start_replay(tmp_path)
+    deadline = time.monotonic() + 60
+    while len(workers := pool_workers(proc.pid)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert len(workers) == 2, workers
+    os.kill(workers[0], signal.SIGKILL)
+    try:
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 3
+    assert _stderr_and_group_gone(proc).decode().splitlines() == [
+        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does); nothing "
+        "was written (--jobs 1 runs without workers)"]
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

@@ -61,3 +61,24 @@ def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: floa
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+def _parents() -> dict[int, int]:
+    """pid -> parent pid of every process, from /proc."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    out[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
+
+
+def pool_workers(main_pid: int) -> list[int]:
+    """The pool workers of a uvs run: the children of its fork server, itself a child of the
+    main process (as is the resource tracker, which has none)."""
+    parents = _parents()
+    mine = {p for p, pp in parents.items() if pp == main_pid}
+    return sorted(p for p, pp in parents.items() if pp in mine)

@@ -3,7 +3,8 @@ point of the library and prints the result; no mathematics here.
 
 Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``); 2 bad usage or
 bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
-3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback);
+3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback),
+or a pool worker killed (WorkerDied, one line saying so);
 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); either way no partial output is left.
 
 Library modules are imported inside the commands, so that e.g. ``uvs calibrate-bounds`` starts
@@ -26,7 +27,7 @@ from rich.console import Console
 from rich.table import Table
 
 from uvs_cli import __version__
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.files import write_text
 
 EXIT_CHECK_FAILED = 1
@@ -111,6 +112,10 @@ def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
             if isinstance(exc, Terminated):
                 raise _fail("terminated", EXIT_TERMINATED) from None
             raise _fail("interrupted", EXIT_INTERRUPTED) from None
+        except WorkerDied as exc:  # not a bug of ours to show a traceback of: say what happened
+            if _debug():
+                raise
+            raise _fail(str(exc), EXIT_INTERNAL) from None
         except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
             if _debug():
                 raise

@@ -1,10 +1,13 @@
 """Errors that mean "bad input": the CLI turns each into exit code 2 and its one-line message.
 
 Every message names the file (and, where there is one, the key) and says what is wrong,
-in the form ``config.yaml: bounds.a11: lower bound must be > 0``.
+in the form ``config.yaml: bounds.a11: lower bound must be > 0``. And WorkerDied, which is not
+bad input (exit 3), but which the CLI also shows as its one line, without a traceback.
 """
 
 from __future__ import annotations
+
+import signal
 
 
 class UvsError(Exception):
@@ -28,3 +31,16 @@ def shown(key: object) -> str:
     control characters, so that the message stays one readable line."""
     s = str(key)
     return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
+
+
+class WorkerDied(RuntimeError):
+    """A pool worker ended abruptly, BrokenProcessPool: killed (the out-of-memory killer, a
+    kill -9) or crashed in native code. The message says how, from the workers' exit codes."""
+
+    def __init__(self, exit_codes: list[int | None]) -> None:
+        signals = [-c for c in exit_codes if c is not None and c < 0 and -c != signal.SIGTERM]
+        how = f"was killed by {signal.Signals(signals[0]).name}" if signals else "ended abruptly"
+        if signals and signals[0] == signal.SIGKILL:
+            how += " (as the out-of-memory killer does)"
+        super().__init__(f"a worker process {how}; nothing was written (--jobs 1 runs without "
+                         f"workers)")

@@ -22,6 +22,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,7 +32,7 @@ import numpy as np
 
 from uvs_cli import __version__
 from uvs_cli.control.controller import ControlOutput, Controller, Measurement
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path
@@ -418,7 +419,9 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
         yield pool, warm
     except BaseException as exc:
         warm.join(STOP_GRACE_S)  # its submit() may still be starting workers stop_pool must see
-        stop_pool(pool, STOP_GRACE_S, interrupted=isinstance(exc, KeyboardInterrupt))
+        codes = stop_pool(pool, STOP_GRACE_S, interrupted=isinstance(exc, KeyboardInterrupt))
+        if isinstance(exc, BrokenProcessPool):
+            raise WorkerDied(codes) from None
         raise
     else:
         pool.shutdown(wait=True)

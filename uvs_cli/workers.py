@@ -59,7 +59,10 @@ def worker_started() -> None:
     whose write end it holds itself, and keep the fork server alive with it (orphans were found
     after Ctrl-C runs). One OpenCV thread: the pool is the parallelism."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # SIGTERM must still end a worker: the executor terminate()s the others when one dies, then
+    # joins them (forever, were they to ignore it). Unblocked: the fork server passes it blocked.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     parent = mp.parent_process()
     if parent is not None:
         threading.Thread(target=_exit_with, args=(parent.sentinel,), name="uvs-parent-watch",
@@ -101,13 +104,13 @@ def release_semaphores() -> None:
         pass
 
 
-def stop_pool(pool, grace_s: float, interrupted: bool) -> None:
+def stop_pool(pool, grace_s: float, interrupted: bool) -> list[int | None]:
     """Stop a ProcessPoolExecutor after an exception without ever hanging: cancel its queue,
     give the workers ``grace_s`` to finish the task they hold, then kill the rest. (Under load
     a Ctrl-C could leave ``shutdown(wait=True)`` waiting forever on the executor's manager
     thread; the CLI then leaves with os._exit, so a manager thread wedged by a killed worker is
     harmless.) After Ctrl-C or SIGTERM (``interrupted``) the pool's queues are kept:
-    keep_until_exit."""
+    keep_until_exit. Returns the workers' exit codes."""
     if interrupted:
         keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
     procs = list((getattr(pool, "_processes", None) or {}).values())
@@ -117,5 +120,6 @@ def stop_pool(pool, grace_s: float, interrupted: bool) -> None:
         proc.join(max(0.0, deadline - time.monotonic()))
     for proc in procs:
         if proc.is_alive():
-            proc.kill()  # not terminate(): workers ignore SIGTERM (worker_started)
+            proc.kill()
             proc.join(1.0)
+    return [proc.exitcode for proc in procs]

@@ -10,12 +10,13 @@ import math
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from ..errors import UvsError
+from ..errors import UvsError, WorkerDied
 from ..files import replacing, write_text
 from ..workers import forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
@@ -53,6 +54,8 @@ def run_study(study: Study, jobs: int | None = None,
         # no grace: a chunk of cases takes seconds and the study is dropped anyway
         stop_pool(pool, 0.0, interrupted=True)
         raise
+    except BrokenProcessPool:
+        raise WorkerDied(stop_pool(pool, 0.0, interrupted=False)) from None
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
         raise
