@@ -51,10 +51,9 @@ def forkserver_context(preload: Sequence[str] = ()):
 
 
 def worker_started() -> None:
-    """What every pool worker does first. Ctrl-C and SIGTERM are the main process's business:
-    it stops the pool itself (stop_pool), and a signal sent to the whole process group would
-    otherwise kill the workers, turning an interrupt into BrokenProcessPool, an internal error.
-    A watch thread ends the worker when the main process ends, however it ends (os._exit after
+    """What every pool worker does first. Ctrl-C is the main process's business: it stops the
+    pool itself (stop_pool), and a Ctrl-C at a terminal, which reaches every process of the run,
+    would otherwise kill the workers, turning an interrupt into BrokenProcessPool. A watch thread ends the worker when the main process ends, however it ends (os._exit after
     Ctrl-C, a kill, a crash): a pool worker would otherwise wait forever on its call queue,
     whose write end it holds itself, and keep the fork server alive with it (orphans were found
     after Ctrl-C runs). One OpenCV thread: the pool is the parallelism."""
