@@ -35,10 +35,10 @@ def forkserver_context(preload: Sequence[str] = ()):
     saved = {k: os.environ.get(k) for k in WORKER_ENV}
     os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
     resource_tracker.ensure_running()  # first: starting it unblocks both signals in this thread
-    # The server inherits SIGINT and SIGTERM blocked, and so do the workers it forks (which
-    # ignore both anyway): Ctrl-C or docker stop reach every process of the run, and would
-    # otherwise kill the server while it imports the preload or starts a worker, a traceback
-    # instead of the main process's one line. A signal sent meanwhile to this process waits.
+    # The server inherits SIGINT and SIGTERM blocked (its workers too, until worker_started):
+    # Ctrl-C or docker stop reach every process of the run, and would otherwise kill the server
+    # while it imports the preload or starts a worker, a traceback instead of the main
+    # process's one line. A signal sent meanwhile to this process waits.
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         forkserver.ensure_running()
