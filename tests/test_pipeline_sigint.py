@@ -102,7 +102,7 @@ def test_a_worker_killed_mid_run_ends_the_replay_in_one_line(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert rc == 3
     assert _stderr_and_group_gone(proc).decode().splitlines() == [
-        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does); nothing "
-        "was written (--jobs 1 runs without workers)"]
+        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: fewer "
+        "--jobs need less memory); nothing was written"]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

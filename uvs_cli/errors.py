@@ -41,6 +41,5 @@ class WorkerDied(RuntimeError):
         signals = [-c for c in exit_codes if c is not None and c < 0 and -c != signal.SIGTERM]
         how = f"was killed by {signal.Signals(signals[0]).name}" if signals else "ended abruptly"
         if signals and signals[0] == signal.SIGKILL:
-            how += " (as the out-of-memory killer does)"
-        super().__init__(f"a worker process {how}; nothing was written (--jobs 1 runs without "
-                         f"workers)")
+            how += " (as the out-of-memory killer does: fewer --jobs need less memory)"
+        super().__init__(f"a worker process {how}; nothing was written")

@@ -90,6 +90,6 @@ def test_a_worker_killed_mid_study_ends_it_in_one_line(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert rc == 3
     assert proc.communicate()[1].decode().splitlines() == [
-        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does); nothing "
-        "was written (--jobs 1 runs without workers)"]
+        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: fewer "
+        "--jobs need less memory); nothing was written"]
     assert not out.exists() or not any(out.iterdir())
