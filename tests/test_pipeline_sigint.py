@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from uvs_testing import make_golden, pool_workers, signal_and_wait, uvs_cmd
+from uvs_testing import WORKER_KILLED, make_golden, pool_workers, signal_and_wait, uvs_cmd
 
 
 def _group_alive(pgid: int) -> bool:
@@ -94,15 +94,7 @@ def test_a_worker_killed_mid_run_ends_the_replay_in_one_line(tmp_path):
     while len(workers := pool_workers(proc.pid)) < 2 and time.monotonic() < deadline:
         time.sleep(0.02)
     assert len(workers) == 2, workers
-    os.kill(workers[0], signal.SIGKILL)
-    try:
-        rc = proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 3
-    assert _stderr_and_group_gone(proc).decode().splitlines() == [
-        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: fewer "
-        "--jobs need less memory); nothing was written"]
+    assert signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=workers[0]) == 3
+    assert _stderr_and_group_gone(proc).decode().splitlines() == [WORKER_KILLED]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

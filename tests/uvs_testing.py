@@ -48,12 +48,16 @@ def make_golden() -> ModuleType:
     return mod
 
 
-def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: float) -> int:
-    """Send ``sig`` to a run started with start_new_session: to its main process, or to every
-    process of it (``group``: Ctrl-C at a terminal, docker stop). Its exit code, once it exits
-    within ``timeout`` s; otherwise the whole group is killed and TimeoutExpired raised."""
+def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: float,
+                    pid: int | None = None) -> int:
+    """Send ``sig`` to a run started with start_new_session: to its main process, to every
+    process of it (``group``: Ctrl-C at a terminal, docker stop), or to its process ``pid``
+    alone (a worker). The run's exit code, once it exits within ``timeout`` s; otherwise the
+    whole group is killed and TimeoutExpired raised."""
     try:
-        if group:
+        if pid is not None:
+            os.kill(pid, sig)
+        elif group:
             os.killpg(proc.pid, sig)
         else:
             proc.send_signal(sig)
@@ -82,3 +86,8 @@ def pool_workers(main_pid: int) -> list[int]:
     parents = _parents()
     mine = {p for p, pp in parents.items() if pp == main_pid}
     return sorted(p for p, pp in parents.items() if pp in mine)
+
+
+# what a run says when the out-of-memory killer (here: the test) SIGKILLs one of its workers
+WORKER_KILLED = ("uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: "
+                 "fewer --jobs need less memory); nothing was written")

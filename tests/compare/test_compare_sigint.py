@@ -11,7 +11,7 @@ import time
 import pytest
 import yaml
 
-from uvs_testing import ROOT, pool_workers, signal_and_wait, uvs_cmd
+from uvs_testing import ROOT, WORKER_KILLED, pool_workers, signal_and_wait, uvs_cmd
 
 STUDY = ROOT / "fixtures" / "compare" / "study.yaml"
 
@@ -82,14 +82,7 @@ def test_a_killed_study_leaves_no_worker_behind(tmp_path):
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="counts the run's processes in /proc")
 def test_a_worker_killed_mid_study_ends_it_in_one_line(tmp_path):
     proc, out = _start_study(tmp_path)
-    os.kill(pool_workers(proc.pid)[0], signal.SIGKILL)  # as the out-of-memory killer would
-    try:
-        rc = proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 3
-    assert proc.communicate()[1].decode().splitlines() == [
-        "uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: fewer "
-        "--jobs need less memory); nothing was written"]
+    worker = pool_workers(proc.pid)[0]
+    assert signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=worker) == 3
+    assert proc.communicate()[1].decode().splitlines() == [WORKER_KILLED]
     assert not out.exists() or not any(out.iterdir())
