@@ -5,7 +5,8 @@ Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``)
 bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
 3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback),
 or a pool worker killed (WorkerDied, one line saying so);
-130 interrupted (Ctrl-C), 143 terminated (SIGTERM); either way no partial output is left.
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM); either way no partial output is left. 141 when
+the reader of stdout left early (``uvs ... | head``).
 
 Library modules are imported inside the commands, so that e.g. ``uvs calibrate-bounds`` starts
 fast and never needs OpenCV or the log readers.
@@ -20,7 +21,7 @@ import os
 import sys
 from enum import Enum
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -35,6 +36,7 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 3
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process the signal killed
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 
 class Terminated(KeyboardInterrupt):
@@ -68,10 +70,24 @@ app = typer.Typer(
 )
 
 
+def _stdout_gone() -> NoReturn:
+    """The reader of our output left (`uvs ... | head`): stop quietly with 141, as a process
+    the SIGPIPE killed, not rich's 1, which would read as "a check failed"."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush fails no more
+    raise SystemExit(EXIT_BROKEN_PIPE)
+
+
+class _Console(Console):
+    def on_broken_pipe(self) -> None:
+        self.quiet = True
+        _stdout_gone()
+
+
 def _console(stderr: bool = False) -> Console:
     # A fixed width off a terminal keeps tables readable in CI logs and pipes.
     stream = sys.stderr if stderr else sys.stdout
-    return Console(file=stream, width=None if stream.isatty() else 120, soft_wrap=True)
+    return _Console(file=stream, width=None if stream.isatty() else 120, soft_wrap=True)
 
 
 # Set by the app callback, which runs first on every invocation (also under CliRunner).
@@ -100,6 +116,8 @@ def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
             return func(*args, **kwargs)
         except (typer.Exit, typer.Abort, typer.TyperException):
             raise
+        except BrokenPipeError:  # typer.echo, where rich's console is not the writer
+            _stdout_gone()
         except UvsError as exc:
             if _debug():
                 raise
