@@ -59,8 +59,8 @@ app = typer.Typer(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
         "Exit codes: 0 ok, 1 a check failed (diff, --check), 2 bad usage or input, "
-        "3 internal error (a bug: rerun with --debug and report the traceback), 130 interrupted, "
-        "143 terminated."
+        "3 internal error (a bug: rerun with --debug and report the traceback) or a worker killed, "
+        "130 interrupted, 141 stdout closed early, 143 terminated."
     ),
     add_completion=False,
     rich_markup_mode=None,  # help texts hold literal brackets ([plot], [default: ...])
