@@ -55,7 +55,9 @@ def run_study(study: Study, jobs: int | None = None,
         stop_pool(pool, 0.0, interrupted=True)
         raise
     except BrokenProcessPool:
-        raise WorkerDied(stop_pool(pool, 0.0, interrupted=False)) from None
+        # wait (at most 5 s) for the fork server to report how each worker ended: the executor can
+        # notice first (a result cut short), and the other workers it is terminating already
+        raise WorkerDied(stop_pool(pool, 5.0, interrupted=False)) from None
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
         raise
