@@ -33,6 +33,12 @@ def shown(key: object) -> str:
     return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
 
 
+def io_failed(path: object, doing: str, exc: BaseException) -> LogError:
+    """The one line for a file that could not be read or written (a full disk, a file-size
+    limit, an I/O error, sqlite's own errors for a ROS 2 bag): the user's to fix, exit 2."""
+    return LogError(f"{path}: {doing} ({getattr(exc, 'strerror', None) or exc})")
+
+
 class WorkerDied(RuntimeError):
     """A pool worker ended abruptly, BrokenProcessPool: killed (the out-of-memory killer, a
     kill -9) or crashed in native code. The message says how, from the workers' exit codes."""

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import io_failed
 
 
 @contextmanager
@@ -29,7 +29,7 @@ def replacing(path: Path | str) -> Iterator[Path]:
         os.replace(tmp, path)
         tmp = None
     except OSError as exc:
-        raise UvsError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        raise io_failed(path, "cannot write", exc) from None
     finally:
         if tmp is not None:
             tmp.unlink(missing_ok=True)

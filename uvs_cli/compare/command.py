@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import UvsError, WorkerDied
+from ..errors import WorkerDied, io_failed
 from ..files import replacing, write_text
 from ..workers import forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
@@ -152,7 +152,7 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UvsError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
+        raise io_failed(out_dir, "cannot create the output folder", exc) from None
     results = _run_with_progress(study, jobs) if sys.stdout.isatty() else run_study(study, jobs)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)

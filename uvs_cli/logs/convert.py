@@ -11,7 +11,7 @@ import shutil
 import sqlite3
 from pathlib import Path
 
-from ..errors import LogError
+from ..errors import LogError, io_failed
 from .reader import open_log
 from .schemas import full_name, typestore_from_schema
 
@@ -91,5 +91,5 @@ def _raise_write_error(dst: Path, exc: BaseException) -> None:
     """Re-raise ``exc``; a full disk or an I/O error (sqlite's own for ROS 2 bags) as one line
     naming the bag, the user's to fix, not an internal error."""
     if isinstance(exc, (OSError, sqlite3.Error)):
-        raise LogError(f"{dst}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
+        raise io_failed(dst, "cannot write", exc) from None
     raise exc

@@ -19,7 +19,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from ..errors import LogError
+from ..errors import LogError, io_failed
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
@@ -123,7 +123,7 @@ class OutputWriter:
         try:
             yield
         except OSError as exc:
-            raise LogError(f"{self._shown}: cannot write OUT ({exc.strerror or exc})") from None
+            raise io_failed(self._shown, "cannot write OUT", exc) from None
 
     def open(self) -> "OutputWriter":
         folder = self.path.parent if str(self.path.parent) else Path(".")

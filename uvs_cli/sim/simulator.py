@@ -21,7 +21,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from uvs_cli.errors import ConfigError, LogError
+from uvs_cli.errors import ConfigError, io_failed
 from uvs_cli.geometry.se3 import integrate_pose
 from uvs_cli.sim.scenario import (
     WorldPose,
@@ -314,7 +314,7 @@ def _work_dir(out: Path) -> Path:
     try:
         return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     except OSError as exc:
-        raise LogError(f"{out}: cannot write ({exc.strerror or exc})") from None
+        raise io_failed(out, "cannot write", exc) from None
 
 
 def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False,
