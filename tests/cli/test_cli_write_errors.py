@@ -1,6 +1,6 @@
 """A write that fails (here: a file-size limit, as a full disk would) is one line naming the file
 with exit 2, and leaves neither the file nor a temporary one behind: OUT of replay and simulate
-(MCAP, ROS 1, ROS 2), the report PNG, the gains file."""
+(MCAP, ROS 1, ROS 2), the report PNG, the gains file, annotate's target."""
 
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ def _run_limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProce
     ("sim_ros2", ["simulate", "-c", str(SIM_CFG), "-o", "{out}", "--format", "rosbag2"], 300_000),
     ("report.png", ["report", str(GOLDEN), "-o", "{out}"], 20_000),
     ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"], 100),
+    ("target.yaml", ["annotate", str(LOG), "--topic", "/camera/image_raw/compressed", "-o", "{out}"], 100),
 ])
 def test_a_failed_write_is_one_line_and_leaves_nothing(tmp_path, name, args, limit):
     out = tmp_path / "results" / name

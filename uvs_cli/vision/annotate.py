@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.errors import UvsError
+from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.points import at_or_after, recentre
 
 MAX_CORNERS = 40
@@ -121,10 +122,8 @@ def annotate(frames: Iterable[tuple[float, np.ndarray]], frame: str | float, out
         raise UvsError(f"{source}: no corner found in the frame at {t:.3f} s")
     names = point_names(len(xy))
     text = target_yaml(names, xy, frame, source, png.name)
-    try:
-        out.write_text(text)
-        if not cv2.imwrite(str(png), draw_points(gray, names, xy)):
+    write_text(out, text)
+    with replacing(png) as tmp:
+        if not cv2.imwrite(str(tmp), draw_points(gray, names, xy)):
             raise OSError("cv2.imwrite failed")
-    except OSError as exc:
-        raise UvsError(f"{out}: cannot write: {getattr(exc, 'strerror', None) or exc}") from None
     return AnnotateResult(out, png, len(xy), float(t), (int(gray.shape[1]), int(gray.shape[0])))
