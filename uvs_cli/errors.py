@@ -33,6 +33,12 @@ def shown(key: object) -> str:
     return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
 
 
+def first_key(keys) -> str:
+    """The first of ``keys`` in sorted order, as a message shows it: the one an unknown-keys
+    error names. Sorted as text, since YAML keys may mix types (1, true, "a")."""
+    return shown(sorted(keys, key=str)[0])
+
+
 def io_failed(path: object, doing: str, exc: BaseException) -> LogError:
     """The one line for a file that could not be read or written (a full disk, a file-size
     limit, an I/O error, sqlite's own errors for a ROS 2 bag): the user's to fix, exit 2."""

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..errors import ConfigError, shown
+from ..errors import ConfigError, first_key
 from .rig import BoardModel, RigModel, look_at, project
 
 __all__ = [
@@ -210,9 +210,9 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
     if typ not in CONTROLLER_TYPES:
         raise ctx.err(f"{key}.type", f"must be one of {', '.join(CONTROLLER_TYPES)}, got {typ!r}")
     params = {k: v for k, v in raw.items() if k not in ("name", "type")}
-    unknown = sorted(set(params) - set(_CONTROLLER_KEYS[typ]), key=str)  # YAML keys may be ints
+    unknown = set(params) - set(_CONTROLLER_KEYS[typ])
     if unknown:
-        raise ctx.err(f"{key}.{shown(unknown[0])}", f"unknown key for a {typ} controller (allowed: {', '.join(_CONTROLLER_KEYS[typ])})")
+        raise ctx.err(f"{key}.{first_key(unknown)}", f"unknown key for a {typ} controller (allowed: {', '.join(_CONTROLLER_KEYS[typ])})")
     fi = params.get("feature_index", 1)
     if not (isinstance(fi, int) and not isinstance(fi, bool) and 1 <= fi <= 4):
         raise ctx.err(f"{key}.feature_index", "must be 1, 2, 3 or 4 (O_1..O_4)")
@@ -249,9 +249,9 @@ def load_study(path: Path) -> Study:
         raise ConfigError(f"{path.name}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path.name}: must be a YAML mapping")
-    unknown = sorted(set(raw) - set(STUDY_KEYS), key=str)
+    unknown = set(raw) - set(STUDY_KEYS)
     if unknown:  # a misspelt optional key would otherwise fall back to its default unnoticed
-        raise ctx.err(shown(unknown[0]), f"unknown key (allowed: {', '.join(STUDY_KEYS)})")
+        raise ctx.err(first_key(unknown), f"unknown key (allowed: {', '.join(STUDY_KEYS)})")
     features = ctx.get(raw, "", "features", "exact")
     if features not in ("exact", "rendered"):
         raise ctx.err("features", f"must be exact or rendered, got {features!r}")

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import yaml
 
-from uvs_cli.errors import TargetError, shown
+from uvs_cli.errors import TargetError, first_key
 
 AXES = ("rows", "cols", "diag", "antidiag")
 
@@ -155,7 +155,7 @@ def _board(path: str, i: int, raw: object, default_dict: str | None) -> BoardSpe
     unknown = set(raw) - {"name", "squares", "square_length", "marker_length",
                           "first_marker_id", "dictionary"}
     if unknown:
-        raise _fail(path, f"{key}.{shown(sorted(unknown, key=str)[0])}", "unknown key")
+        raise _fail(path, f"{key}.{first_key(unknown)}", "unknown key")
     name = raw["name"]
     if not isinstance(name, (str, int)) or str(name) == "":
         raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
@@ -266,7 +266,7 @@ def load_target(path: str | Path) -> "Target | PointsTarget":
         raise _fail(p, "kind", f"must be charuco or points, got {kind!r}")
     unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
     if unknown:
-        raise _fail(p, shown(sorted(unknown, key=str)[0]), "unknown key")
+        raise _fail(p, first_key(unknown), "unknown key")
     default_dict = _dictionary(p, "dictionary", raw["dictionary"]) if "dictionary" in raw else None
     braw = raw.get("boards")
     if not isinstance(braw, list) or not braw:
@@ -358,7 +358,7 @@ def _name_list(path: str, key: str, raw: object, index: dict[str, int], minimum:
 def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
     unknown = set(raw) - {"kind", "frame", "points", "coplanar_points", "vanishing_families"}
     if unknown:
-        raise _fail(p, shown(sorted(unknown, key=str)[0]), "unknown key (kind: points)")
+        raise _fail(p, first_key(unknown), "unknown key (kind: points)")
     frame = raw.get("frame", "first")
     if frame != "first":
         if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
