@@ -20,7 +20,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
-from .reader import RawMessage, _inflate_chunk, chunks_overlap, names_everything, raw_of
+from .reader import RawMessage, _inflate_chunk, at_or_after, chunks_overlap, names_everything, raw_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +110,7 @@ def _pick(entries: list[_Entry], wanted: set[int], kind: str, seconds: float | N
         raise _NoAnswer
     start = entries[0]
     _chunk_records(f, start.chunk, validate_crc)  # the log start must be intact, as in the read
-    return next((e for e in on_topic if e.log_time - start.log_time >= round(seconds * 1e9)), None)
+    return next((e for e in on_topic if at_or_after(e.log_time - start.log_time, seconds)), None)
 
 
 def _chunk_records(f, ci: ChunkIndex, validate_crc: bool) -> bytes:

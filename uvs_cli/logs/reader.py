@@ -195,6 +195,12 @@ def raw_of(channel, schema, message) -> RawMessage:
                       message.data, message.log_time, message.publish_time, message.sequence)
 
 
+def at_or_after(elapsed_ns: int, seconds: float) -> bool:
+    """``desired: <seconds>``: is a message ``elapsed_ns`` after the log start at or after
+    ``seconds``? Compared in whole nanoseconds, by the scan and the index alike."""
+    return elapsed_ns >= round(seconds * 1e9)
+
+
 def chunks_overlap(chunk_indexes) -> bool:
     """Do the chunks, in file order, overlap in log time (so file order is not log-time order)?"""
     latest = None
@@ -644,7 +650,7 @@ class LogReader:
                 continue
             if kind == "first":
                 return raw
-            if kind == "time" and raw.log_time - start >= round(seconds * 1e9):
+            if kind == "time" and at_or_after(raw.log_time - start, seconds):
                 return raw
             last = raw
         return last if kind == "last" else None
