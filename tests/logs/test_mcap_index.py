@@ -33,6 +33,11 @@ def write(path: Path, msgs: list[tuple[str, int]], chunk_size: int = 1 << 20,
     return path
 
 
+def summary_of(path: Path):
+    """What LogReader passes to find_indexed: the file's summary section, read once."""
+    return open_log(path)._source.summary(path)
+
+
 def scan(path: Path, topic: str, kind: str, seconds: float | None = None):
     return open_log(path)._scan_for(topic, kind, seconds)
 
@@ -50,7 +55,7 @@ def test_index_answers_as_a_read_of_the_log_would(msgs, chunk_size, compression,
         path = write(Path(d) / "log.mcap", msgs, chunk_size, compression)
         for topic in ("/cam", "/imu"):
             for kind, s in (("first", None), ("last", None), ("time", seconds)):
-                found = find_indexed(path, topic, kind, s)
+                found = find_indexed(path, summary_of(path), topic, kind, s)
                 assert found is not None, (topic, kind)
                 assert found[0] == scan(path, topic, kind, s), (topic, kind, s)
 
@@ -67,7 +72,7 @@ def test_a_damaged_chunk_elsewhere_is_not_read(tmp_path):
     path = write(tmp_path / "log.mcap", [("/cam", t) for t in range(10)], chunk_size=1)
     _damage(path, lambda chunks: chunks[4])
     for kind in ("first", "last"):
-        found = find_indexed(path, "/cam", kind, None)
+        found = find_indexed(path, summary_of(path), "/cam", kind, None)
         assert found is not None and found[0] == scan(path, "/cam", kind)
     assert found[0].data == b"9"
 
@@ -75,11 +80,11 @@ def test_a_damaged_chunk_elsewhere_is_not_read(tmp_path):
 def test_a_damaged_chunk_holding_the_answer_falls_back_to_reading(tmp_path):
     path = write(tmp_path / "log.mcap", [("/cam", t) for t in range(10)], chunk_size=1)
     _damage(path, lambda chunks: chunks[-1])
-    assert find_indexed(path, "/cam", "last", None) is None
+    assert find_indexed(path, summary_of(path), "/cam", "last", None) is None
     reader = open_log(path)
     assert reader.find_raw("/cam", "last").data == b"8"  # what the read recovers
     _damage(path, lambda chunks: chunks[0])
-    assert find_indexed(path, "/cam", "time", 0.3) is None  # the log start itself is damaged
+    assert find_indexed(path, summary_of(path), "/cam", "time", 0.3) is None  # the log start itself is damaged
     assert open_log(path).find_raw("/cam", "time", 0.3) == scan(path, "/cam", "time", 0.3)
 
 
@@ -91,15 +96,15 @@ def test_cut_unchunked_or_summary_without_channels_files_are_read(tmp_path):
     bare = write(tmp_path / "bare.mcap", msgs, chunk_size=1, repeat_channels=False)
     no_schemas = write(tmp_path / "no_schemas.mcap", msgs, chunk_size=1, repeat_schemas=False)
     for path in (cut, flat, bare, no_schemas):
-        assert find_indexed(path, "/cam", "last", None) is None
+        assert find_indexed(path, summary_of(path), "/cam", "last", None) is None
         assert open_log(path).find_raw("/cam", "last") == scan(path, "/cam", "last")
         assert open_log(path).find_raw("/cam", "first").data == b"0"
 
 
 def test_no_such_message(tmp_path):
     path = write(tmp_path / "log.mcap", [("/cam", t) for t in range(5)])
-    assert find_indexed(path, "/cam", "time", 9.0) == (None,)
-    assert find_indexed(path, "/nothing", "last", None) == (None,)
+    assert find_indexed(path, summary_of(path), "/cam", "time", 9.0) == (None,)
+    assert find_indexed(path, summary_of(path), "/nothing", "last", None) == (None,)
     assert open_log(path).find_raw("/cam", "time", 9.0) is None
 
 
@@ -113,5 +118,5 @@ def test_an_index_that_points_at_the_wrong_record_falls_back_to_reading(tmp_path
     end = ci.chunk_start_offset + ci.chunk_length + ci.message_index_length
     blob[end - 8] ^= 0x01
     path.write_bytes(bytes(blob))
-    assert find_indexed(path, "/imu", "last", None) is None
+    assert find_indexed(path, summary_of(path), "/imu", "last", None) is None
     assert open_log(path).find_raw("/imu", "last").data == b"4"

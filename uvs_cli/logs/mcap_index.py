@@ -17,7 +17,6 @@ from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
 from .reader import RawMessage, _inflate_chunk, at_or_after, chunks_overlap, names_everything, raw_of
@@ -37,14 +36,14 @@ class _NoAnswer(Exception):
     """The index cannot stand in for a read of the log."""
 
 
-def find_indexed(path: Path, topic: str, kind: str, seconds: float | None,
+def find_indexed(path: Path, summary, topic: str, kind: str, seconds: float | None,
                  validate_crc: bool = True) -> tuple[RawMessage | None] | None:
     """``(message,)`` — first / last on ``topic``, or the first at or after ``seconds`` of log
     time from the log start (``(None,)`` when there is none) — or None when the index cannot
-    answer and the log must be read."""
+    answer and the log must be read. ``summary``: the file's summary section (None: cut short)."""
     try:
         with open(path, "rb") as f:
-            summary, entries = _entries(f)
+            entries = _entries(f, summary)
             wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
             hit = _pick(sorted(entries, key=lambda e: e.key), wanted, kind, seconds, f, validate_crc)
             return (None if hit is None else _read(f, summary, hit, validate_crc),)
@@ -52,12 +51,8 @@ def find_indexed(path: Path, topic: str, kind: str, seconds: float | None,
         return None    # the index only saves time, and the read handles damage with warnings
 
 
-def _entries(f) -> tuple:
-    """(summary, every indexed message) of an intact file whose messages all sit in chunks."""
-    try:
-        summary = SeekingReader(f).get_summary()
-    except Exception:  # noqa: BLE001 - no footer or summary: a recording cut short
-        raise _NoAnswer from None
+def _entries(f, summary) -> list[_Entry]:
+    """Every indexed message of an intact file whose messages all sit in chunks."""
     if summary is None or not summary.chunk_indexes or summary.statistics is None:
         raise _NoAnswer
     if not names_everything(summary):  # (repeat_channels / repeat_schemas off): only the
@@ -73,7 +68,7 @@ def _entries(f) -> tuple:
             entries.append(_Entry(key, log_time, cid, ci, offset))
     if len(entries) != summary.statistics.message_count:  # some messages outside chunks
         raise _NoAnswer
-    return summary, entries
+    return entries
 
 
 def _chunk_index_entries(f, ci: ChunkIndex) -> list[tuple[int, tuple[int, int]]]:

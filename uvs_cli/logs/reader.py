@@ -124,34 +124,40 @@ class _McapSource:
         self.paths = paths
         self._warn = warn
         self.validate_crcs = validate_crcs
-        self._overlap: dict = {}
+        self._summaries: dict = {}
         self.profile = ""
         for p in paths:
             _check_magic(p, MCAP_MAGIC, "MCAP")
         with open(paths[0], "rb") as f:
             self.profile = _mcap_profile(f, paths[0])
 
+    def summary(self, path: Path):
+        """The summary section of ``path``, read once for the topic list, the read order and the
+        index; None for a file cut short or unfinished (no footer or summary)."""
+        if path not in self._summaries:
+            from mcap.reader import SeekingReader
+
+            try:
+                with open(path, "rb") as f:
+                    self._summaries[path] = SeekingReader(f).get_summary()
+            except Exception:  # noqa: BLE001 - no footer/summary: a recording cut short
+                self._summaries[path] = None
+        return self._summaries[path]
+
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         for p in self.paths:
-            if p not in self._overlap:
-                self._overlap[p] = _overlapping_summary(p)
-            if self._overlap[p] is not None:
-                yield from _iter_mcap_merged(p, self._overlap[p], topics, self._warn, self.validate_crcs)
+            merged = _overlapping(self.summary(p))
+            if merged is not None:
+                yield from _iter_mcap_merged(p, merged, topics, self._warn, self.validate_crcs)
             else:
                 yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
 
     def summary_topics(self) -> list[TopicInfo] | None:
         """Topics and counts from the summary sections when every file has an intact one with
         statistics (no pass over the data); None otherwise."""
-        from mcap.reader import SeekingReader
-
         found: dict[str, TopicInfo] = {}
         for p in self.paths:
-            try:
-                with open(p, "rb") as f:
-                    summary = SeekingReader(f).get_summary()
-            except Exception:  # noqa: BLE001 - no footer/summary: a recording cut short
-                return None
+            summary = self.summary(p)
             if summary is None or summary.statistics is None:
                 return None
             if not names_everything(summary):
@@ -335,19 +341,12 @@ def _by_log_time(msgs: list) -> list:
     return sorted(msgs, key=lambda m: m.log_time)
 
 
-def _overlapping_summary(path: Path):
-    """The summary of an intact MCAP whose chunks overlap in log time, else None (then file
+def _overlapping(summary):
+    """``summary`` when its MCAP's chunks overlap in log time, else None (then file
     order, chunk by chunk, is log-time order). Also None when the summary does not name every
     channel and schema (a writer with repeat_channels / repeat_schemas off): the merged read
     resolves messages through the summary alone, so the chunks are read in file order instead,
     each sorted — nothing is lost, but overlapping chunks then come one after the other."""
-    from mcap.reader import SeekingReader
-
-    try:
-        with open(path, "rb") as f:
-            summary = SeekingReader(f).get_summary()
-    except Exception:  # noqa: BLE001 - cut or unfinished: read as a stream
-        return None
     if summary is None or not summary.chunk_indexes or not names_everything(summary):
         return None
     return summary if chunks_overlap(summary.chunk_indexes) else None
@@ -635,7 +634,8 @@ class LogReader:
         if paths is not None and len(paths) == 1:
             from .mcap_index import find_indexed  # it builds on this module: imported here
 
-            found = find_indexed(paths[0], topic, kind, seconds, self._source.validate_crcs)
+            found = find_indexed(paths[0], self._source.summary(paths[0]), topic, kind, seconds,
+                                 self._source.validate_crcs)
             if found is not None:
                 return found[0]
         return self._scan_for(topic, kind, seconds)
