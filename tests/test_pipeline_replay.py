@@ -228,30 +228,39 @@ def test_convergence_time_is_when_errors_stay_below_thresholds():
     assert convergence_time(t, valid, e, q, 1.0, 1e-3) is None
 
 
-def test_parallel_replay_equals_the_plain_sequential_loop(run):
-    """Workers measure speculatively on the detected corners; the result must be exactly that of
-    one in-order loop: decode → detect → track → measure → filter → control."""
+def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
+    """The replay's output must be exactly that of one in-order loop: decode → corners → measure
+    → filter → control. Corners: with ``track``, a TrackingFrontend started afresh every
+    KEYFRAME_EVERY frames (and a fresh detection on the desired image itself); without, detection
+    of every frame with the Tracker's fill-in."""
     from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.reader import open_log
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.detect import detect_corners
     from uvs_cli.vision.estimators import filter_for, measure
+    from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend
     from uvs_cli.vision.track import Tracker
 
-    rendered, cfg, _, der, _ = run
     target = cfg.load_target()
     frames = list(open_log(rendered.path).iter_frames("/camera/image_raw"))
-    des = detect_corners(target, to_gray(frames[-1].image))
+    des_gray = to_gray(frames[-1].image)
+    des = detect_corners(target, des_gray)
     tracker, filt = Tracker(target, cfg.max_track_frames), filter_for(cfg.estimator)
     ctrl = Controller(cfg.controller_config())
+    fe = None
     for k, fr in enumerate(frames):
         t = fr.stamp_ns * 1e-9
+        if k % KEYFRAME_EVERY == 0:
+            fe = TrackingFrontend(target, cfg.max_track_frames)
         if fr.image is None:
             out = ctrl.step(None, t, fr.status)
         else:
             gray = to_gray(fr.image)
-            vr = measure(target, tracker.update(gray, detect_corners(target, gray)), des,
-                         estimator=cfg.estimator)
+            if track:
+                corners = fe.update(gray, detect=np.array_equal(gray, des_gray))
+            else:
+                corners = tracker.update(gray, detect_corners(target, gray))
+            vr = measure(target, corners, des, estimator=cfg.estimator)
             vr = filt.update(vr, t) if filt is not None else vr
             meas = Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des) if vr.status == "ok" else None
             out = ctrl.step(meas, t, vr.status)
@@ -261,6 +270,22 @@ def test_parallel_replay_equals_the_plain_sequential_loop(run):
             np.testing.assert_array_equal(s[name], val if out.valid or name.startswith("phi") else 0 * val)
         np.testing.assert_array_equal([c["twist"]["linear"][a] for a in "xyz"], out.v)
         np.testing.assert_array_equal([c["twist"]["angular"][a] for a in "xyz"], out.omega)
+
+
+def test_parallel_replay_equals_the_plain_sequential_loop(run):
+    """Segments tracked in workers and in the main process, in any order: the same numbers as
+    the plain loop, frame for frame."""
+    rendered, cfg, _, der, _ = run
+    _check_against_plain_loop(rendered, cfg, der, track=True)
+
+
+def test_replay_without_tracking_equals_the_detect_every_frame_loop(run, tmp_path):
+    """--no-track: workers detect and measure speculatively, the main process fills in; exactly
+    the detect-every-frame loop."""
+    rendered, cfg, _, _, _ = run
+    summary = replay(ReplayOptions(log=rendered.path, config=cfg, jobs=2, out=tmp_path / "off.mcap",
+                                   track=False))
+    _check_against_plain_loop(rendered, cfg, read_derived(summary.out), track=False)
 
 
 @pytest.mark.parametrize("how", ["image", "seconds"])

@@ -224,8 +224,10 @@ def info(
 
 
 class Compression(str, Enum):
+    auto = "auto"
     zstd = "zstd"
     lz4 = "lz4"
+    none = "none"
 
 
 def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
@@ -249,7 +251,8 @@ def replay(
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5)."),
     out: Optional[Path] = typer.Option(None, "-o", "--out", metavar="OUT.mcap", help="Output MCAP [default: <LOG stem>.uvs.mcap beside LOG]."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default: CPU count]."),
-    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of OUT."),
+    compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included), the rest is zstd; zstd, lz4, none: every chunk written anew."),
+    track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 10 frames; --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
@@ -259,7 +262,8 @@ def replay(
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
 
     opts = ReplayOptions(
-        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator
+        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator,
+        track=None if track else False,
     )
     if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)

@@ -36,7 +36,8 @@ from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path
-from uvs_cli.vision.detect import detect_corners
+from uvs_cli.segments import replay_segments
+from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
@@ -51,7 +52,8 @@ class ReplayOptions:
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
     jobs: int | None = None  # default os.cpu_count()
-    compression: str = "zstd"  # or "lz4"
+    compression: str = "auto"  # input chunks as they are where possible, else zstd; or zstd, lz4, none
+    track: bool | None = None  # track-then-verify (segments.py); None: UVS_TRACK, default on
     estimator: str | None = None  # overrides config.estimator
 
 
@@ -101,22 +103,6 @@ def _worker_init(target_path: str) -> None:
     global _WORKER_TARGET
     worker_started()
     _WORKER_TARGET = load_target(Path(target_path))
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
-    import cv2
-    img = image
-    if img.dtype != np.uint8:  # integer: full range to 0..255; float: 0..1 to 0..255
-        scale = 255.0 / np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 255.0
-        img = cv2.convertScaleAbs(img, alpha=scale)
-    if img.ndim == 3 and img.shape[2] == 3:
-        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim == 3 and img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
-    if img.ndim == 3:
-        return np.ascontiguousarray(img[:, :, 0])
-    return img
 
 
 @dataclass
@@ -513,6 +499,10 @@ class _WriterThread:
     def copy(self, raw: RawMessage) -> None:
         self._call(self._w.copy, raw)
 
+    def call(self, fn: Callable, *args: Any) -> None:
+        """Any call on the writer, in order with the others (the input copied as it is)."""
+        self._call(fn, *args)
+
     def write_cmd(self, *args: Any) -> None:
         self._call(self._w.write_cmd, *args)
 
@@ -583,7 +573,16 @@ class _Servo:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
         t = stamp_ns * 1e-9
         vr = corners = None
-        if det.gray is None:
+        if getattr(det, "final", False) and det.vision is not None:
+            corners, vr = det.corners, det.vision  # tracked and measured already (segments)
+            if self.rbar_filter is not None:
+                vr = self.rbar_filter.update(vr, t)
+            if vr.status == "ok":
+                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
+                                                 points_des=vr.points_des), t, "ok")
+            else:
+                out = self.ctrl.step(None, t, vr.status)
+        elif det.gray is None:
             out = self.ctrl.step(None, t, det.status)
         else:
             corners = self.tracker.update(det.gray, det.corners)
@@ -606,7 +605,7 @@ class _Servo:
         w.write_cmd(stamp_ns, log_time_ns, det.frame_id, out.v, out.omega)
         w.write_state(stamp_ns, log_time_ns, det.frame_id,
                       servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
-        size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
+        size = getattr(det, "size", None) if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
         e_norm = float(np.linalg.norm(out.e)) if out.valid else None
         w.write_annotations(stamp_ns, log_time_ns,
                             annotations(stamp_ns, vr, size, out.status, e_norm, corners))
@@ -631,10 +630,11 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
         target = cfg.load_target()
+        des_gray = None
         if getattr(target, "kind", "charuco") == "points":
             target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
         else:
-            _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+            des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
         except ValueError as ex:  # an unknown estimator name
@@ -651,6 +651,16 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             pending: deque = deque()
             done = 0
 
+            def progressed() -> None:
+                nonlocal done
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total)
+
+            segmented = replay_segments(reader, log, topic, ow, writer, servo, pool, lambda: warm.ready,
+                                        target, des_corners, estimator, cfg, opts.compression, jobs,
+                                        progressed, opts.track, des_gray)
+
             def finish_one() -> None:
                 nonlocal done
                 log_time_ns, res = pending.popleft()
@@ -659,7 +669,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                 if on_progress is not None:
                     on_progress(done, total)
 
-            for raw in reader.iter_raw():
+            for raw in (() if segmented is not None else reader.iter_raw()):
                 writer.copy(raw)
                 if raw.topic == topic:
                     guess = des_corners if servo.speculate else None

@@ -130,3 +130,63 @@ def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
         raise _NoAnswer
     ch = summary.channels[rec.channel_id]
     return raw_of(ch, summary.schemas.get(ch.schema_id), rec)
+
+
+# ---------------------------------------------------------------- frames read by locator
+# A replay's workers read their own frames of an intact MCAP: the main process hands each one the
+# places of its frames (a few numbers each), not the frames (1.4 MB each for 800×600 rgb8, whose
+# trip through a pipe cost more than detecting them).
+
+@dataclass(frozen=True, slots=True)
+class Located:
+    """Where one message lies: its chunk (offset and record length in the file, compression,
+    CRC) and its record's offset in the decompressed chunk; its channel and log time."""
+    chunk_offset: int
+    chunk_length: int
+    offset: int
+    channel_id: int
+    log_time: int
+
+
+def locate(path: Path, summary, topic: str) -> list[Located] | None:
+    """Every message on ``topic`` in the sequential read order, or None when the index cannot
+    say exactly that (see find_indexed)."""
+    try:
+        with open(path, "rb") as f:
+            entries = _entries(f, summary)
+    except Exception:  # noqa: BLE001 - as in find_indexed: the read handles whatever this cannot
+        return None
+    wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
+    return [Located(e.chunk.chunk_start_offset, e.chunk.chunk_length, e.offset, e.channel_id, e.log_time)
+            for e in sorted(entries, key=lambda e: e.key) if e.channel_id in wanted]
+
+
+def channel_records(summary, ids) -> dict:
+    """channel id -> (channel, schema) records (picklable) for read_located."""
+    return {cid: (summary.channels[cid], summary.schemas.get(summary.channels[cid].schema_id)) for cid in ids}
+
+
+def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: bool = True):
+    """(RawMessage or None, reason) for each of ``locs`` in order; None with the reason when its
+    chunk is damaged (the sequential read skips such a chunk, with a warning). Consecutive
+    messages of one chunk decompress it once."""
+    cache: tuple[int, bytes | None, str] = (-1, None, "")
+    out = []
+    with open(path, "rb") as f:
+        for loc in locs:
+            if cache[0] != loc.chunk_offset:
+                try:
+                    f.seek(loc.chunk_offset + 1 + 8)
+                    data, why = _inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data, ""
+                except Exception as exc:  # noqa: BLE001 - damaged chunk
+                    data, why = None, str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                cache = (loc.chunk_offset, data, why)
+            data = cache[1]
+            if data is None:
+                out.append((None, cache[2]))
+                continue
+            length = struct.unpack_from("<Q", data, loc.offset + 1)[0]
+            rec = Message.read(ReadDataStream(io.BytesIO(data[loc.offset + 9: loc.offset + 9 + length])), length)
+            ch, sch = channels[rec.channel_id]
+            out.append((raw_of(ch, sch, rec), ""))
+    return out

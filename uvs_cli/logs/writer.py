@@ -41,7 +41,8 @@ ANNOTATIONS_SCHEMA = "foxglove.ImageAnnotations"
 ANNOTATIONS_JSONSCHEMA: bytes = (
     resources.files("uvs_cli.logs").joinpath("msgs/ImageAnnotations.json").read_bytes()
 )
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+# "auto": zstd for what this writer compresses itself; an input copied as it is keeps its own
+_COMPRESSION = {"auto": CompressionType.ZSTD, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _PROFILES = {"ros2": "ros2", "ros1": "ros1", "json": ""}
 
 
@@ -95,7 +96,7 @@ class OutputWriter:
         if family not in FAMILIES:
             raise LogError(f"{path}: unknown output family {family!r} (ros2, ros1 or json)")
         if compression not in _COMPRESSION:
-            raise LogError(f"{path}: unknown compression {compression!r} (zstd, lz4 or none)")
+            raise LogError(f"{path}: unknown compression {compression!r} (auto, zstd, lz4 or none)")
         self.path = Path(path)
         self._shown = Path(shown_as) if shown_as is not None else self.path
         if log is not None:
@@ -113,6 +114,7 @@ class OutputWriter:
         self._tmp: Path | None = None
         self._file = None
         self._writer: Writer | None = None
+        self._splicer = None  # logs.passthrough.Splicer while the input is copied as it is
         self.count = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -146,6 +148,10 @@ class OutputWriter:
         """Finish the MCAP (summary, footer) and rename it onto the output path."""
         assert self._writer is not None and self._file is not None and self._tmp is not None
         with self._writing():
+            if self._splicer is not None:
+                self._writer.flush()
+                self.count += self._splicer.finish()
+                self._splicer = None
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -156,6 +162,9 @@ class OutputWriter:
 
     def abort(self) -> None:
         """Drop the partial file; nothing appears at the output path."""
+        if self._splicer is not None:
+            self._splicer.close()
+            self._splicer = None
         if self._file is not None:
             try:
                 self._file.close()
@@ -242,6 +251,24 @@ class OutputWriter:
             self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
                                      publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
         self.count += 1
+
+    def copy_as_is(self, plan, warn):
+        """Start copying the whole input of ``plan`` (logs.passthrough.plan) as it is, chunks
+        and all: before anything else is written. Returns the Splicer: ``copy_until(offset)``
+        as the replay goes (through ``splice_until``), and ``close`` copies the rest."""
+        from .passthrough import Splicer, reserve_ids
+
+        reserve_ids(self._writer, plan)
+        self._splicer = Splicer(self._writer, self._file, plan, warn)
+        return self._splicer
+
+    def splice_until(self, offset: int) -> None:
+        """Copy the input's records that start before ``offset`` (after ``copy_as_is``)."""
+        if self._splicer.pos >= min(offset, self._splicer.p.data_end):
+            return
+        with self._writing():
+            self._writer.flush()  # the derived chunk so far goes first: offsets stay exact
+            self._splicer.copy_until(offset)
 
     def write_cmd(self, stamp_ns: int, log_time_ns: int, frame_id: str,
                   v: Sequence[float], w: Sequence[float]) -> None:

@@ -110,3 +110,18 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
         boards.append(BoardCorners(ids[order], cc.reshape(-1, 2).astype(np.float64)[order],
                                    np.zeros(len(ids), bool)))
     return FrameCorners(tuple(boards), (int(gray.shape[1]), int(gray.shape[0])), tuple(counts))
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
+    img = image
+    if img.dtype != np.uint8:  # integer: full range to 0..255; float: 0..1 to 0..255
+        scale = 255.0 / np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 255.0
+        img = cv2.convertScaleAbs(img, alpha=scale)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+    if img.ndim == 3:
+        return np.ascontiguousarray(img[:, :, 0])
+    return img

@@ -94,10 +94,13 @@ class TrackingFrontend:
         self._last: FrameCorners | None = None
         self._ages: list[dict[int, int]] = [dict() for _ in target.boards]
 
-    def update(self, gray: np.ndarray) -> FrameCorners:
+    def update(self, gray: np.ndarray, detect: bool = False) -> FrameCorners:
+        """This frame's corners. ``detect``: detect afresh, nothing carried into the frame
+        (the replay asks so of a frame equal to the desired image: the same corners, so e = 0)."""
         gray = _as_gray(np.asarray(gray))
-        if self._last is not None and self._last.size != (gray.shape[1], gray.shape[0]):
+        if detect or (self._last is not None and self._last.size != (gray.shape[1], gray.shape[0])):
             self._prev, self._last = None, None
+            self.fill.reset()
         if not self.track or self._last is None:
             out = self.fill.update(gray, detect_corners(self.target, gray))
             self.counts.detected += 1
