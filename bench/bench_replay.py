@@ -171,7 +171,9 @@ def run_sequential(log: Path = LOG) -> dict:
 def run_replay(jobs: int, compression: str = "zstd", log: Path = LOG) -> dict:
     from uvs_cli.config import load_config
     from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.workers import allow_fork
 
+    allow_fork()  # as the `uvs replay` command does: nothing ran OpenCV in this fresh process
     cfg = load_config(CONFIG)
     out = OUT / f"rig_replay_j{jobs}.uvs.mcap"
     t0 = time.perf_counter()

@@ -80,12 +80,23 @@ def _parents() -> dict[int, int]:
     return out
 
 
+def _is_helper(pid: int) -> bool:
+    """multiprocessing's fork server or resource tracker (started as `python -c from multiprocessing...`)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"from multiprocessing" in f.read()
+    except OSError:
+        return True
+
+
 def pool_workers(main_pid: int) -> list[int]:
-    """The pool workers of a uvs run: the children of its fork server, itself a child of the
-    main process (as is the resource tracker, which has none)."""
+    """The pool workers of a uvs run: the children of its fork server (itself a child of the main
+    process, as is the resource tracker, which has none), or, when the workers were forked from
+    the main process, its children other than those two."""
     parents = _parents()
     mine = {p for p, pp in parents.items() if pp == main_pid}
-    return sorted(p for p, pp in parents.items() if pp in mine)
+    via_server = sorted(p for p, pp in parents.items() if pp in mine)
+    return via_server or sorted(p for p in mine if not _is_helper(p))
 
 
 # what a run says when the out-of-memory killer (here: the test) SIGKILLs one of its workers

@@ -260,6 +260,9 @@ def replay(
     """The main job: detect → reconstruct → control for every frame of LOG; writes OUT."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
+    from uvs_cli.workers import allow_fork
+
+    allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
 
     opts = ReplayOptions(
         log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator,

@@ -41,7 +41,7 @@ from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool, worker_started
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -385,9 +385,9 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
 
 
 def _mp_context():
-    """The workers' start method: see uvs_cli.workers (fork server, one BLAS thread); the fork
-    server imports WORKER_PRELOAD once for them all."""
-    return forkserver_context(WORKER_PRELOAD)
+    """The workers' start method: see uvs_cli.workers (fork when fork_is_safe, else the fork
+    server, one BLAS thread, importing WORKER_PRELOAD once for them all)."""
+    return fork_context() if fork_is_safe() else forkserver_context(WORKER_PRELOAD)
 
 
 @contextmanager
@@ -426,6 +426,13 @@ class _WarmUp:
     def __init__(self, pool: ProcessPoolExecutor, jobs: int) -> None:
         self._pings: list = []
         self._ready = False
+        if getattr(pool, "_mp_context", None) is not None and pool._mp_context.get_start_method() == "fork":
+            # forked now, from this thread (a fork from another thread could copy a lock this
+            # one holds): the first submit starts every worker, in milliseconds
+            self._pings = [pool.submit(_ping) for _ in range(jobs)]
+            self._thread = threading.Thread(target=lambda: None, name="uvs-pool-warm-up")
+            self._thread.start()
+            return
 
         def run() -> None:
             try:

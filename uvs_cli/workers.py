@@ -50,6 +50,49 @@ def forkserver_context(preload: Sequence[str] = ()):
     return ctx
 
 
+def _native_threads() -> int:
+    """Threads of this process that Python did not start (OpenBLAS's, OpenCV's pool, ...)."""
+    try:
+        return len(os.listdir("/proc/self/task")) - threading.active_count()
+    except OSError:
+        return -1
+
+
+# Taken when this module is first imported, after numpy and OpenCV are (pipeline imports them
+# first): OpenBLAS's threads exist from numpy's import on, and its fork handler parks them.
+# OpenCV starts its pool only with its first parallel call, and has no fork handler.
+_NATIVE_AT_IMPORT = _native_threads()
+
+
+_FORK_ALLOWED = False
+
+
+def allow_fork() -> None:
+    """The process says it has not run OpenCV (a fresh ``uvs`` command): replay's pool may be
+    forked from it when fork_is_safe. A library caller gets the fork server unless it says so."""
+    global _FORK_ALLOWED
+    _FORK_ALLOWED = True
+
+
+def fork_is_safe() -> bool:
+    """May this process fork workers now? Only from the main thread, with no other Python thread
+    running (a lock one of them holds would stay held in the child forever), and no native
+    thread started since import (OpenCV's pool above all: a child calling into OpenCV after a
+    fork from a process whose pool runs hangs). Otherwise the fork server, which never ran
+    OpenCV. ``UVS_FORKSERVER=1`` always takes the fork server."""
+    if not _FORK_ALLOWED or os.environ.get("UVS_FORKSERVER", "").strip() not in ("", "0"):
+        return False
+    if threading.current_thread() is not threading.main_thread() or threading.active_count() != 1:
+        return False
+    return _NATIVE_AT_IMPORT >= 0 and _native_threads() == _NATIVE_AT_IMPORT
+
+
+def fork_context():
+    """The fork context: workers that start in milliseconds with everything imported (the fork
+    server costs ~0.3 s of a core importing the preload, a fifth of a 90-frame replay)."""
+    return mp.get_context("fork")
+
+
 def worker_started() -> None:
     """What every pool worker does first. Ctrl-C is the main process's business: it stops the
     pool itself (stop_pool), and a Ctrl-C at a terminal, which reaches every process of the run,

@@ -1,0 +1,29 @@
+"""When replay's workers may be forked from the main process (workers.fork_is_safe)."""
+
+import subprocess
+import sys
+
+SCRIPT = """
+import threading
+import numpy as np
+import uvs_cli.pipeline  # imports numpy and OpenCV, then uvs_cli.workers
+from uvs_cli import workers
+print(workers.fork_is_safe())                  # not allowed: a library caller
+workers.allow_fork()
+print(workers.fork_is_safe())                  # a fresh process that ran no OpenCV
+t = threading.Thread(target=lambda: threading.Event().wait(0.5)); t.start()
+print(workers.fork_is_safe())                  # another Python thread runs: it may hold a lock
+t.join()
+import cv2
+cv2.setNumThreads(2)
+img = np.random.default_rng(0).integers(0, 255, (600, 800), dtype=np.uint8)
+for _ in range(3):
+    cv2.GaussianBlur(img, (31, 31), 5)         # OpenCV's parallel_for_ starts its pool
+print(workers.fork_is_safe())                  # a child calling OpenCV would hang
+"""
+
+
+def test_fork_only_before_opencv_starts_its_threads():
+    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True", "False", "False"]
