@@ -24,6 +24,7 @@ from uvs_cli.sim.render import (corner_depths, look_at, project_corners, referen
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, filter_for, measure
 from uvs_cli.vision.target import load_target
+from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 from uvs_cli.vision.track import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,10 +109,15 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
     target = load_target(TARGET)
     rig = reference_placements()
     rng = np.random.default_rng(seed)
-    names = list(ESTIMATORS) + ["rigid_filtered", "paper_filtered", "pnp_true_A", "pnp_A_off"]
+    # *_tv: corners by track-then-verify (vision.frontend, as the replay: segments of KEYFRAME_EVERY)
+    names = list(ESTIMATORS) + ["rigid_filtered", "paper_filtered", "pnp_true_A", "pnp_A_off",
+                                "best_tv", "paper_tv"]
     errs: dict[str, list[float]] = {n: [] for n in names}
     alpha_err: dict[str, list[float]] = {"best": [], "paper": [], "combined": [], "refined": [],
-                                         "rigid_filtered": []}
+                                         "rigid_filtered": [], "best_tv": [], "paper_tv": []}
+    corner_err: dict[str, list[float]] = {"detected + fill-in": [], "track-then-verify": []}
+    tv_counts = Counts()
+    fe = None
     status: dict[str, dict[str, int]] = {n: {} for n in names}
     t_det, t_trk, t_meas = [], [], []
     ids = list(target.coplanar.corner_ids)
@@ -125,7 +131,14 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
         w_total = log_so3(R_s @ R_d.T)
         tracker = Tracker(target)
         filters = {n: filter_for(n) for n in ("rigid_filtered", "paper_filtered")}
+        if fe is not None:
+            tv_counts.add(fe.counts)
+        fe = None
         for k in range(n_frames):
+            if k % KEYFRAME_EVERY == 0:
+                if fe is not None:
+                    tv_counts.add(fe.counts)
+                fe = TrackingFrontend(target)
             t = k / 30.0
             sk = 1.0 - np.exp(-k / 12.0)           # exponential approach, like the servo loop
             R_rel = exp_so3((1 - sk) * w_total)    # R_cur_des
@@ -138,6 +151,11 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
             t1 = time.perf_counter()
             cur = tracker.update(img, det)
             t2 = time.perf_counter()
+            cur_tv = fe.update(img)
+            gt = project_corners(target, rig, A_TRUE, R_c, t_c)
+            for key, fc in (("detected + fill-in", cur), ("track-then-verify", cur_tv)):
+                for b, g in zip(fc.boards, gt):
+                    corner_err[key].extend(np.linalg.norm(b.xy - g[b.ids], axis=1))
             R_true = R_c @ R_d.T
             alpha_true = z_des / corner_depths(target, rig, target.coplanar.board_index, R_c, t_c)[ids]
             Ainv = np.linalg.inv(A_TRUE)
@@ -149,6 +167,8 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
                     t_meas.append(time.perf_counter() - ta)
             for n, f in filters.items():
                 results[n] = f.update(results[FILTERED[n]], t)
+            results["best_tv"] = measure(target, cur_tv, des, "best")
+            results["paper_tv"] = measure(target, cur_tv, des, "paper")
             for name, res in results.items():
                 status[name][res.status] = status[name].get(res.status, 0) + 1
                 if res.status == "ok":
@@ -164,8 +184,9 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
                     errs[name].append(rot_angle_deg(R_cur_pnp @ R_des_pnp.T @ R_true.T))
             t_det.append(t1 - t0)
             t_trk.append(t2 - t1)
+    tv_counts.add(fe.counts)
     return dict(errs=errs, alpha=alpha_err, status=status, t_det=t_det, t_trk=t_trk,
-                t_meas=t_meas, frames=n_seq * n_frames)
+                t_meas=t_meas, frames=n_seq * n_frames, corner_err=corner_err, tv_counts=tv_counts)
 
 
 def run_tracking(n_frames: int, seed: int) -> dict:
@@ -221,6 +242,8 @@ LABELS = {
     "homography": "homography VPs → DLT",
     "combined": "combined: both homographies with relative scale",
     "paper_filtered": "paper + causal RbarFilter (α-β)",
+    "best_tv": "(b) best, corners by track-then-verify (replay default)",
+    "paper_tv": "(a) paper, corners by track-then-verify",
 }
 
 
@@ -235,7 +258,7 @@ def report(r: dict, args) -> str:
         "| estimator | median ° | p90 ° | frames ok |", "|---|---|---|---|",
     ]
     order = ["paper", "best", "naive", "pnp_true_A", "pnp_A_off", "homography", "combined",
-             "refined", "rigid", "rigid_filtered", "paper_filtered"]
+             "refined", "rigid", "rigid_filtered", "paper_filtered", "best_tv", "paper_tv"]
     for n in order:
         e = np.array(r["errs"][n])
         ok = r["status"][n].get("ok", 0)
@@ -247,6 +270,15 @@ def report(r: dict, args) -> str:
     for n, a in r["alpha"].items():
         a = np.array(a)
         lines.append(f"| {n} | {100 * np.median(a):.3f} % | {100 * np.percentile(a, 90):.3f} % |")
+    c = r["tv_counts"]
+    lines += ["", "Corners against the rendered ground truth, both ways of getting them on the same "
+              f"frames (track-then-verify: {c.detected} segment starts detected, {c.tracked} frames "
+              f"tracked, {c.redetected} detected again after a failed check):", "",
+              "| corners | RMS px | median px | p99 px |", "|---|---|---|---|"]
+    for name, e in r["corner_err"].items():
+        e = np.array(e)
+        lines.append(f"| {name} | {np.sqrt(np.mean(e ** 2)):.3f} | {np.median(e):.3f} | "
+                     f"{np.percentile(e, 99):.3f} |")
     lines += ["", "Cost per 800×600 frame (median, this machine, shared):", "",
               f"- detection (markers once per dictionary + ChArUco per board): {1e3 * np.median(r['t_det']):.1f} ms",
               f"- tracking (LK + homography check): {1e3 * np.median(r['t_trk']):.2f} ms",

@@ -47,7 +47,11 @@ LK_MARGIN_PX = 40          # LK runs on the carried corners' box plus this margi
 _WIN = (11, 11)            # with 2 pyramid levels LK follows ~20 px a frame: more fails a check
 _LEVELS = 2
 _LK_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-_SUBPIX = ((3, 3), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+# cornerSubPix half-window: this fraction of a square, within [2, 8] px. The saddle's own
+# neighbourhood only: 0.12 matched detection's corner error on bench/bench_vision.py's renders
+# (a fixed 3 px gave 0.047 px RMS against 0.043 for detection; 0.12 of a square 0.045)
+SUBPIX_SQUARES = 0.12
+_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 
 
 @dataclass
@@ -76,6 +80,13 @@ def _square_px(spec, H: np.ndarray, board_xy: np.ndarray) -> float:
         q = q[:, :2] / q[:, 2:3]
         out = min(out, float(np.min(np.linalg.norm(q - p, axis=1))))
     return out
+
+
+def _spacing_px(xy: np.ndarray) -> float:
+    """Median distance from each corner to its nearest neighbour: about one square, in pixels."""
+    d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return float(np.median(d.min(axis=1)))
 
 
 class TrackingFrontend:
@@ -148,14 +159,17 @@ class TrackingFrontend:
         q = p1.reshape(-1, 2)
         if np.any(q < BORDER_PX) or np.any(q[:, 0] >= w - 1 - BORDER_PX) or np.any(q[:, 1] >= h - 1 - BORDER_PX):
             return None
-        q = cv2.cornerSubPix(gray, p1.copy(), *_SUBPIX).reshape(-1, 2).astype(np.float64)
+        q = p1.reshape(-1, 2)
         boards, k = [], 0
         for spec, b in zip(self.target.boards, last.boards):
             n = len(b)
             if n == 0:
                 boards.append(b)
                 continue
-            xy, xy0 = q[k:k + n], b.xy
+            half = int(np.clip(round(SUBPIX_SQUARES * _spacing_px(b.xy)), 2, 8))
+            xy = cv2.cornerSubPix(gray, q[k:k + n].reshape(-1, 1, 2).copy(), (half, half), (-1, -1),
+                                  _SUBPIX_CRIT).reshape(-1, 2).astype(np.float64)
+            xy0 = b.xy
             k += n
             if not self._verified(spec, b.ids, xy0, xy):
                 return None
