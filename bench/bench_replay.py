@@ -41,11 +41,12 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 RESULTS = ROOT / "bench" / "results" / "replay.md"
 LOG = OUT / "rig_800x600_rgb8.mcap"
-LONG = OUT / "rig_800x600_rgb8_x3.mcap"  # 270 frames: peak memory must not grow with the log
+LONG = OUT / "rig_800x600_rgb8_x10.mcap"  # 900 frames: peak memory must not grow with the log
+LONG_PASSES = 10
 JPEG = OUT / "rig_800x600_jpeg.mcap"  # the same frames as sensor_msgs/CompressedImage (jpeg 90)
 CONFIG = OUT / "replay_bench.yaml"
 N_FRAMES, SIZE = 90, (800, 600)
-AIM_RATIO = 1.5  # issue #5: replay at least 1.5x the sequential script (exit status 1 when missed)
+AIM_RATIO = 2.0  # the default replay at least 2x the sequential script's frames/s (exit 1 when missed)
 A_BENCH = np.array([[1000.0, 4.0, 410.0], [0.0, 975.0, 295.0], [0.0, 0.0, 1.0]])  # SPEC A × 1.25
 
 
@@ -86,7 +87,7 @@ def make_log() -> None:
 
 
 def make_long_log() -> None:
-    """The bench log three times over (forward, backward, forward), ~390 MB."""
+    """The bench log LONG_PASSES times over (forward, backward, ...), ~1.3 GB."""
     if LONG.exists():
         return
     mg = _tools()
@@ -94,7 +95,7 @@ def make_long_log() -> None:
     from uvs_cli.logs.writer import OutputWriter
 
     frames = list(open_log(LOG).iter_frames("/camera/image_raw", decode=False))
-    order = list(range(N_FRAMES)) + list(range(N_FRAMES - 1, -1, -1)) + list(range(N_FRAMES))
+    order = [i if p % 2 == 0 else N_FRAMES - 1 - i for p in range(LONG_PASSES) for i in range(N_FRAMES)]
     tmp = LONG.with_suffix(".part")
     with OutputWriter(tmp, "ros2", compression="none") as w:
         for k, i in enumerate(order):
@@ -168,7 +169,8 @@ def run_sequential(log: Path = LOG) -> dict:
     return {"seconds": time.perf_counter() - t0, "frames": n, "valid": int(valid)}
 
 
-def run_replay(jobs: int, compression: str = "zstd", log: Path = LOG) -> dict:
+def run_replay(jobs: int, compression: str = "auto", log: Path = LOG, track: bool = True) -> dict:
+    """pipeline.replay as `uvs replay` runs it (default: --compression auto, tracking on)."""
     from uvs_cli.config import load_config
     from uvs_cli.pipeline import ReplayOptions, replay
     from uvs_cli.workers import allow_fork
@@ -177,95 +179,18 @@ def run_replay(jobs: int, compression: str = "zstd", log: Path = LOG) -> dict:
     cfg = load_config(CONFIG)
     out = OUT / f"rig_replay_j{jobs}.uvs.mcap"
     t0 = time.perf_counter()
-    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, compression=compression))
+    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, compression=compression,
+                             track=None if track else False))
     dt = time.perf_counter() - t0
     size = out.stat().st_size
     out.unlink()
     return {"seconds": dt, "frames": s.frames, "valid": s.valid, "out_bytes": size}
 
 
-def _image_locators(log: Path, topic: str) -> tuple[tuple, list[tuple[int, int, int]]]:
-    """(channel fields of ``topic``, [(log_time, file offset, length) of each message's data])
-    from the summary and message indexes of an intact, chunked, uncompressed MCAP (the bench log):
-    what lets a worker read its own image with one pread, the main process never touching it."""
-    import struct
-
-    from mcap.data_stream import ReadDataStream
-    from mcap.reader import SeekingReader
-    from mcap.records import MessageIndex
-
-    with open(log, "rb") as f:
-        summary = SeekingReader(f).get_summary()
-        cid, ch = next((k, c) for k, c in summary.channels.items() if c.topic == topic)
-        sch = summary.schemas[ch.schema_id]
-        locs = []
-        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            assert ci.compression == "", "the bound reads uncompressed chunks only"
-            f.seek(ci.message_index_offsets[cid] + 9)  # opcode + record length
-            records = ci.chunk_start_offset + 9 + 28 + 4 + len(ci.compression) + 8  # chunk fields
-            for log_time, offset in MessageIndex.read(ReadDataStream(f)).records:
-                f.seek(records + offset + 1)
-                length = struct.unpack("<Q", f.read(8))[0]
-                locs.append((log_time, records + offset + 9 + 22, length - 22))  # message fields
-    meta = (ch.topic, sch.name, sch.encoding, sch.data, ch.message_encoding, ch.metadata)
-    return meta, locs
-
-
-def _read_at(log: str, meta: tuple, loc: tuple[int, int, int]):
-    """The RawMessage at ``loc`` (from _image_locators), read with one pread."""
-    from uvs_cli.logs.reader import RawMessage
-
-    log_time, offset, length = loc
-    fd = os.open(log, os.O_RDONLY)
-    try:
-        return RawMessage(*meta, os.pread(fd, length, offset), log_time, log_time, 0)
-    finally:
-        os.close(fd)
-
-
-def _bound_task(log: str, meta: tuple, loc: tuple[int, int, int], des, estimator: str) -> str:
-    """One frame in a pipeline worker, image read by the worker itself; only the status returns."""
-    from uvs_cli.pipeline import _safe_decode_detect
-
-    return _safe_decode_detect(_read_at(log, meta, loc), des, estimator).status
-
-
-def run_pool_bound(jobs: int, log: Path = LOG) -> dict:
-    """A bound on any process-pool replay on this machine: the real pool (pipeline's fork server
-    and worker start-up) doing only what every replay must — decode + detect + measure each frame
-    — with images read by the workers themselves, nothing tracked, controlled, copied or written,
-    the desired image found and detected before the clock starts, and the main process detecting
-    frames itself whenever the pool already has 2 per worker (so no core waits on start-up)."""
-    from uvs_cli.config import load_config
-    from uvs_cli.logs.reader import open_log
-    from uvs_cli.pipeline import _mp_context, _worker_init, decode_detect
-
-    cfg = load_config(CONFIG)
-    target = cfg.load_target()
-    topic = open_log(log).choose_topic(cfg.topic)
-    meta, locs = _image_locators(log, topic)
-    des = decode_detect(target, _read_at(str(log), meta, locs[-1])).corners
-    t0 = time.perf_counter()
-    statuses: list[str] = []
-    with ProcessPoolExecutor(jobs, mp_context=_mp_context(), initializer=_worker_init,
-                             initargs=(str(cfg.target),)) as pool:
-        in_flight: list = []
-        for loc in locs:
-            done = [j for j in in_flight if j.done()]
-            statuses += [j.result() for j in done]
-            in_flight = [j for j in in_flight if j not in done]
-            if len(in_flight) < 2 * jobs:
-                in_flight.append(pool.submit(_bound_task, str(log), meta, loc, des, cfg.estimator))
-            else:  # the pool is saturated: the main process's core takes this frame
-                statuses.append(decode_detect(target, _read_at(str(log), meta, loc), des, cfg.estimator).status)
-        statuses += [j.result() for j in in_flight]
-    dt = time.perf_counter() - t0
-    return {"seconds": dt, "frames": len(statuses), "valid": statuses.count("ok")}
-
-
-def breakdown(n: int = 45) -> dict[str, float]:
-    """Median-free, single-process CPU cost per frame (ms) of each stage, one OpenCV thread:
-    what the two sides of the pipeline have to spend, whatever the machine load does to walls."""
+def breakdown_before(n: int = 45) -> dict[str, float]:
+    """CPU per frame (ms) of each stage of the detect-every-frame replay (--no-track, and the
+    replay before track-then-verify), one process, one OpenCV thread: the least of 3 passes,
+    since other jobs on a shared machine only add."""
     import pickle
 
     import cv2
@@ -328,6 +253,96 @@ def breakdown(n: int = 45) -> dict[str, float]:
                      repeat=1)
     (OUT / "breakdown.mcap").unlink()
     return {k: 1000 * v / n for k, v in out.items()}
+
+
+def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
+    """CPU per frame (ms) of each stage of the default replay, same conditions as
+    breakdown_before: what a worker spends on a frame of its segment, what the main process
+    spends on its output, and the copy of the input as it is."""
+    import cv2
+
+    from uvs_cli.config import load_config
+    from uvs_cli.control.controller import Controller, Measurement
+    from uvs_cli.logs.mcap_index import channel_records, locate, read_located
+    from uvs_cli.logs.passthrough import plan
+    from uvs_cli.logs.reader import frame_of, open_log
+    from uvs_cli.logs.writer import OutputWriter
+    from uvs_cli.pipeline import annotations, servo_state
+    from uvs_cli.vision.detect import detect_corners, to_gray
+    from uvs_cli.vision.estimators import measure
+    from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
+
+    cv2.setNumThreads(1)
+    cfg = load_config(CONFIG)
+    target = cfg.load_target()
+    reader = open_log(LOG)
+    topic = reader.choose_topic(cfg.topic)
+    summary = reader._source.summary(LOG)
+    locs = locate(LOG, summary, topic)[:n]
+    chans = channel_records(summary, {loc.channel_id for loc in locs})
+    out: dict[str, float] = {}
+
+    def cost(name, fn, items, repeat=3):
+        best_t, res = float("inf"), None
+        for _ in range(repeat):
+            t0 = time.process_time()
+            res = fn(items)
+            best_t = min(best_t, time.process_time() - t0)
+        out[name] = best_t
+        return res
+
+    def by_segment(fn):
+        return lambda items: [fn(items[i:i + KEYFRAME_EVERY]) for i in range(0, len(items), KEYFRAME_EVERY)]
+
+    raws = [r for seg in cost("read (the worker's own, by index)",
+                              by_segment(lambda ls: [r for r, _ in read_located(LOG, ls, chans)]), locs)
+            for r in seg]
+    frames = cost("decode (frame_of)", lambda rs: [frame_of(r) for r in rs], raws)
+    grays = cost("grey (to_gray)", lambda fs: [to_gray(f.image) for f in fs], frames)
+    des = detect_corners(target, grays[-1])
+    counts = Counts()
+
+    def frontend(gs):
+        fe = TrackingFrontend(target, cfg.max_track_frames)
+        res = [fe.update(g) for g in gs]
+        counts.add(fe.counts)
+        return res
+
+    corners = [c for seg in cost("corners: track-then-verify (segments of 10)", by_segment(frontend), grays)
+               for c in seg]
+    cost("corners: detect_corners every frame, for comparison",
+         lambda gs: [detect_corners(target, g) for g in gs], grays, repeat=1)
+    vrs = cost(f"measure ({cfg.estimator})", lambda cs: [measure(target, c, des, estimator=cfg.estimator)
+                                                         for c in cs], corners)
+    worker = sum(v for k, v in out.items() if not k.startswith("corners: detect"))
+    out["worker total (read + decode + grey + corners + measure)"] = worker
+    ctrl = Controller(cfg.controller_config())
+
+    def servo(items):
+        res = []
+        for fr, vr, c in items:
+            o = ctrl.step(Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des), fr.stamp_ns * 1e-9, "ok")
+            res.append((o, servo_state(fr.stamp_ns, "", o, vr, len(target.families)),
+                        annotations(fr.stamp_ns, vr, (800, 600), o.status, 0.0, c)))
+        return res
+
+    outs = cost("control + state/annotation dicts (main)", servo, list(zip(frames, vrs, corners)), repeat=1)
+    with OutputWriter(OUT / "breakdown.mcap", reader.family) as w:
+        cost("encode + write /uvs/cmd, /uvs/state, /uvs/annotations (main's writer thread)",
+             lambda items: [(w.write_cmd(f.stamp_ns, f.log_time_ns, "", o[0].v, o[0].omega),
+                             w.write_state(f.stamp_ns, f.log_time_ns, "", o[1], {}),
+                             w.write_annotations(f.stamp_ns, f.log_time_ns, o[2]))
+                            for f, o in items], list(zip(frames, outs)), repeat=1)
+    with OutputWriter(OUT / "breakdown.mcap", reader.family) as w:
+        p = plan(LOG, summary, w._writer)
+        t0 = time.process_time()
+        w.copy_as_is(p, lambda _: None)
+        w.splice_until(p.data_end)
+        out["copy the input as it is (CRC checked; main's writer thread)"] = time.process_time() - t0
+    (OUT / "breakdown.mcap").unlink()
+    res = {k: 1000 * v / len(locs) for k, v in out.items()}
+    res["_counts"] = counts
+    return res
 
 
 # ------------------------------------------------------------------ parent: timing + memory
