@@ -31,7 +31,7 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -41,35 +41,16 @@ from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
                                      similarity, vp_conditioning)
+from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
+                                       VisionResult, rbar_conditioned)
+from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.target import Target
+from uvs_cli.vision.vanishing import measure_points
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
-# Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
-# the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
-VP_CONDITIONING_MIN = 0.02
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
 SIMILARITY_WEIGHT = 1e5
 ML_MAX_RMS_PX = 1.0       # refined/rigid fits worse than this fall back to ``combined``
-
-
-@dataclass(frozen=True)
-class VisionResult:
-    status: str                           # "ok" | "no_target" | "degenerate_vanishing_points" | "bad_depth"
-    rbar: np.ndarray | None               # (3,3)
-    alpha: np.ndarray | None              # (4,)
-    points: np.ndarray | None             # (4,2) O_1..O_4 current
-    points_des: np.ndarray | None         # (4,2)
-    vanishing_points: np.ndarray | None   # (n_families,3) unit homogeneous, target order
-    lines: list[np.ndarray]               # fitted lines (homogeneous 3-vectors) for annotations
-    quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
-    estimator: str = "best"
-    G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
-    tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
 
 
 def _fail(status: str, quality: dict, estimator: str, lines=None, points=None, points_des=None,
@@ -136,19 +117,6 @@ def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np
     R = R / np.cbrt(np.linalg.det(R))
     cond = float(sv[-1] / sv[-2]) if len(sv) >= 2 and sv[-2] > 0 else 1.0
     return R, cond
-
-
-def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
-    return T @ rbar @ np.linalg.inv(T)
-
-
-def _similarity_defect(X: np.ndarray) -> float:
-    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
-    polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
-    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom)."""
-    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
-          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
-    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
 
 
 def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
@@ -297,7 +265,6 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
     if getattr(target, "kind", "charuco") == "points":
-        from uvs_cli.vision.vanishing import measure_points  # imports this module
         return measure_points(target, cur, des, estimator)
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
@@ -414,7 +381,6 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
 
 # gains measured on bench/bench_vision.py (0.8, 0.5 was the best of the pairs tried)
 FILTER_GAINS = (0.8, 0.5)
-FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
 
 
 def _expm(X: np.ndarray) -> np.ndarray:
@@ -501,9 +467,6 @@ def filter_for(estimator: str) -> RbarFilter | None:
     """The causal filter the pipeline should run after ``measure`` for this estimator name
     (None: use the per-frame result as it is)."""
     return RbarFilter(FILTER_GAINS[0], FILTER_GAINS[1]) if estimator in FILTERED else None
-
-
-ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)
 
 
 def resolve_estimator(estimator: str) -> str:

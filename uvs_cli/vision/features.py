@@ -8,13 +8,14 @@ vanishing points of the current and desired images obey vp_cur = μ R̄ vp_des w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 
 import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt, normalize_h
+from uvs_cli.geometry.lines import common_point
 from uvs_cli.vision.detect import BoardCorners
 from uvs_cli.vision.target import BoardSpec
 
@@ -39,6 +40,7 @@ class FamilyFit:
     vp: np.ndarray            # (3,) unit
     line_rms_px: float        # RMS orthogonal distance of corners to their lines
     vp_rms: float             # RMS of conditioned unit lines against the vanishing point
+    line_points: list[np.ndarray] = field(default_factory=list)  # (m,2) per line, along +d (px)
 
 
 def _orient(vp: np.ndarray, segments: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -59,6 +61,7 @@ def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool
     idx = spec.line_index(corners.ids, axis)
     along = spec.corner_xy(corners.ids) @ spec.axis_direction(axis)
     rows, lines, segs, sq_res, n_res = [], [], [], 0.0, 0
+    line_points: list[np.ndarray] = []
     for k in np.unique(idx):
         sel = np.flatnonzero(idx == k)
         if len(sel) < 2:
@@ -76,14 +79,14 @@ def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool
         n_res += len(sel)
         o = np.argsort(along[sel])
         segs.append((corners.xy[sel[o[0]]], corners.xy[sel[o[-1]]]))
+        line_points.append(corners.xy[sel[o]])
     if len(rows) < 2:
         return None
-    L = np.array(rows)
-    _, sv, vt = np.linalg.svd(L, full_matrices=False)
-    vp_c = vt[-1]
-    vp = normalize_h(np.linalg.solve(T, vp_c))
-    vp_rms = float(sv[-1] / np.sqrt(len(rows)))
-    return FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))), vp_rms)
+    cp = common_point(np.array(rows))       # the null vector for two lines as for more
+    vp = normalize_h(np.linalg.solve(T, cp.point))
+    vp_rms = cp.residual / np.sqrt(len(rows))
+    return FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))), vp_rms,
+                     line_points)
 
 
 def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray, float] | None:

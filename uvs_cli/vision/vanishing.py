@@ -6,7 +6,7 @@ the cross product of its two (Hartley-conditioned) pixels, scaled to a unit norm
 row weighs alike, and the vanishing point is the smallest right singular vector of the stack —
 homogeneous, never divided by its third coordinate (a point at infinity is legal). Its sign
 follows the pairs' order a -> b as in vision.features. The conditioning check is the ChArUco
-path's (features.vp_conditioning against estimators.VP_CONDITIONING_MIN), then R̄ is the DLT of
+path's (features.vp_conditioning against measurement.VP_CONDITIONING_MIN), then R̄ is the DLT of
 (11)–(16) and α comes from the pixel homography G of the coplanar points (SPEC §2).
 
 Estimators of R̄ for a points target (``measure_points``):
@@ -23,15 +23,16 @@ Estimators of R̄ for a points target (``measure_points``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
+from uvs_cli.geometry.lines import common_point
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.vision.estimators import (ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult,
-                                      _similarity_defect)
+from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
+from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
 from uvs_cli.vision.target import PointsTarget
 
@@ -55,6 +56,7 @@ class PairFamilyFit:
     lines: list[np.ndarray]   # pixel-frame homogeneous lines (unit normal)
     vp: np.ndarray            # (3,) unit
     vp_rms: float             # RMS of the conditioned unit lines against the vanishing point
+    line_points: list[np.ndarray] = field(default_factory=list)  # (2,2) per line, a -> b (pixels)
 
 
 def vanishing_point_from_pairs(xy: np.ndarray, pairs: list[tuple[int, int]],
@@ -80,13 +82,14 @@ def vanishing_point_from_pairs(xy: np.ndarray, pairs: list[tuple[int, int]],
         lp = l @ T
         lines.append(lp / np.linalg.norm(lp[:2]))
         segs.append((xy[a], xy[b]))
-    _, sv, vt = np.linalg.svd(np.array(rows), full_matrices=False)
-    if sv[1] < LINES_DISTINCT_MIN * sv[0]:
+    cp = common_point(np.array(rows))       # the null vector for two lines as for more
+    if cp.distinct < LINES_DISTINCT_MIN:
         return None
-    vp = normalize_h(np.linalg.solve(T, vt[-1]))
+    vp = normalize_h(np.linalg.solve(T, cp.point))
     score = sum(float((vp[:2] - vp[2] * p0) @ (p1 - p0)) for p0, p1 in segs)
     vp = -vp if score < 0 else vp
-    return PairFamilyFit(lines, vp, float(sv[-1] / np.sqrt(len(rows))) if len(sv) > 2 else 0.0)
+    return PairFamilyFit(lines, vp, cp.residual / np.sqrt(len(rows)),
+                         [np.array([p0, p1]) for p0, p1 in segs])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,60 @@
+"""What a measurement of one frame is: the result record and the invariants every estimator
+shares. It sits below both estimator modules (vision.estimators for ChArUco targets,
+vision.vanishing for points targets), so data flows one way: measurement <- vanishing <-
+estimators.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
+           "rbar_conditioned", "similarity_defect"]
+
+ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
+# the causally filtered names and the per-frame estimator each filters (see estimators.RbarFilter)
+FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
+ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)
+
+# Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
+# the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
+VP_CONDITIONING_MIN = 0.02
+
+
+@dataclass(frozen=True)
+class VisionResult:
+    status: str                           # "ok" | "no_target" | "degenerate_vanishing_points" | …
+    rbar: np.ndarray | None               # (3,3)
+    alpha: np.ndarray | None              # (4,)
+    points: np.ndarray | None             # (4,2) O_1..O_4 current
+    points_des: np.ndarray | None         # (4,2)
+    vanishing_points: np.ndarray | None   # (n_families,3) unit homogeneous, target order
+    lines: list[np.ndarray]               # fitted lines (homogeneous 3-vectors) for annotations
+    quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
+    estimator: str = "best"
+    G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
+    tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
+    reason: str = ""                      # why the frame is not ok, in words ("" when ok)
+    # what the validity rules (SPEC §2) read: oriented vanishing points of both images (k,3)
+    # and, per family, the pixel points of each of its lines in the current image
+    checks: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return T @ rbar @ np.linalg.inv(T)
+
+
+def similarity_defect(X: np.ndarray) -> float:
+    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
+    polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
+    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom).
+    Necessary, not sufficient: (1, μ, 1/μ) passes too (see geometry.validity)."""
+    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
+    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
