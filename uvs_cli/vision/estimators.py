@@ -42,7 +42,7 @@ from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
                                      similarity, vp_conditioning)
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
-                                       VisionResult, rbar_conditioned)
+                                       VisionResult, rbar_conditioned, validated)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
@@ -263,9 +263,40 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
 
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
-    """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
+    """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2), for either
+    target kind, checked by the validity rules of SPEC §2 (measurement.validated)."""
     if getattr(target, "kind", "charuco") == "points":
-        return measure_points(target, cur, des, estimator)
+        return validated(measure_points(target, cur, des, estimator))
+    return validated(_measure_charuco(target, cur, des, estimator))
+
+
+def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,
+                       fits_d: list, Hc: list, Hd: list, T_cur: np.ndarray,
+                       T_des: np.ndarray) -> dict:
+    """What measurement.validated reads: the oriented family vanishing points and line points
+    of both images (families fitted in both), and the corner noise measured by each board's
+    homography (SSE = n·rms², 2n − 8 degrees of freedom)."""
+    use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
+    fits = []
+    for H, frame in ((Hc, cur), (Hd, des)):
+        for i, h in enumerate(H):
+            n = len(frame.boards[i])
+            if h is not None and n > 4:
+                fits.append((n * h[1] ** 2, 2 * n - 8))
+    sse, dof = sum(f[0] for f in fits), sum(f[1] for f in fits)
+    return {"vp_c": np.array([fits_c[k].vp for k in use]).reshape(-1, 3),
+            "vp_d": np.array([fits_d[k].vp for k in use]).reshape(-1, 3),
+            "lines_c": [fits_c[k].line_points for k in use],
+            "lines_d": [fits_d[k].line_points for k in use],
+            "T_c": T_cur, "T_d": T_des,
+            "sigma_hat": float(np.sqrt(sse / dof)) if dof else float("nan"), "sigma_dof": int(dof),
+            "names": [f"{target.boards[target.families[k].board_index].name} "
+                      f"{target.families[k].axis}" for k in use]}
+
+
+def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
+                     estimator: str = "best") -> VisionResult:
+    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -355,7 +386,9 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
     if not np.all(np.isfinite(rbar)):
         return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
 
-    return _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+    res = _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+    return replace(res, checks=_validity_evidence(target, cur, des, fits_c, fits_d, Hc, Hd,
+                                                  T_cur, T_des))
 
 
 def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator) -> VisionResult:

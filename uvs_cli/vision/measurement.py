@@ -8,9 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dataclasses import replace
+
 import numpy as np
 
-__all__ = ["ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
+from uvs_cli.geometry.validity import SIGMA_FLOOR_PX, check_rbar
+
+__all__ = ["validated", "ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
            "rbar_conditioned", "similarity_defect"]
 
 ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
@@ -58,3 +62,22 @@ def similarity_defect(X: np.ndarray) -> float:
     c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
           + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
     return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
+
+
+def validated(res: VisionResult) -> VisionResult:
+    """The SPEC §2 validity rules (geometry.validity) applied to a result that its estimator
+    called ``ok``: every estimator of every target kind passes through here once, on the way out
+    of ``estimators.measure``. A refused frame keeps its R̄ (it says what went wrong) but gets
+    no α, the failing rule's status and the reason in words; the rules' numbers join
+    ``quality``."""
+    ch = res.checks
+    if res.status != "ok" or res.rbar is None or not ch or len(ch.get("vp_c", ())) == 0:
+        return res
+    v = check_rbar(res.rbar, ch["vp_c"], ch["vp_d"], ch["lines_c"], ch["lines_d"], ch["T_c"],
+                   ch["T_d"], ch.get("sigma_hat", float("nan")), ch.get("sigma_dof", 0),
+                   ch.get("names"), ch.get("sigma_floor", SIGMA_FLOOR_PX))
+    quality = dict(res.quality)
+    quality.update(v.values)
+    if v.ok:
+        return replace(res, quality=quality)
+    return replace(res, status=v.status, alpha=None, quality=quality, reason=v.reason)

@@ -30,6 +30,7 @@ import numpy as np
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.lines import common_point
+from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
@@ -237,4 +238,23 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
         return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, est, G, tracked)
-    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked)
+    # corner noise from G's redundancy (more than four coplanar points): the transfer residual
+    # carries the noise of both images, so its variance is about 2σ² per coordinate
+    n_pl = len(plane)
+    sse = n_pl * quality["g_rms_px"] ** 2 / 2.0
+    checks = {"vp_c": vp_c, "vp_d": vp_d,
+              "lines_c": [fits_c[k].line_points for k in use],
+              "lines_d": [fits_d[k].line_points for k in use],
+              "T_c": T_cur, "T_d": T_des,
+              "sigma_hat": float(np.sqrt(sse / (2 * n_pl - 8))) if n_pl > 4 else float("nan"),
+              "sigma_dof": max(2 * n_pl - 8, 0),
+              "names": [_family_name(target, k) for k in use], "sigma_floor": SIGMA_PRIOR_PX}
+    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked,
+                        checks=checks)
+
+
+def _family_name(target: PointsTarget, k: int) -> str:
+    """A family in words: its first pair's point names (``family 2 (A-B, …)``)."""
+    a, b = target.families[k][0]
+    more = ", …" if len(target.families[k]) > 1 else ""
+    return f"family {k + 1} ({target.names[a]}-{target.names[b]}{more})"

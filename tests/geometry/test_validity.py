@@ -1,0 +1,136 @@
+"""The SPEC §2 validity rules (geometry.validity) against constructed matrices and lines."""
+
+import numpy as np
+import pytest
+
+from uvs_cli.geometry.validity import (check_rbar, chi2_quantile, eigen_defect, line_residuals,
+                                       vp_covariance)
+from uvs_cli.vision.measurement import similarity_defect
+
+A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
+
+
+def _rot(axis, deg):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    th = np.radians(deg)
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def test_real_eigenvalues_1_mu_1_over_mu_pass_the_old_invariant_but_not_the_eigenvalue_test():
+    S = A @ _rot([1, 2, 3], 40)
+    X = S @ np.diag([1.35, 1.0, 1 / 1.35]) @ np.linalg.inv(S)
+    assert abs(similarity_defect(X)) < 1e-9 * np.abs(X).max() ** 2   # what was checked before
+    defect, _, lam = eigen_defect(X)
+    assert defect == pytest.approx(0.35, abs=1e-9)
+    # the issue's frame: (1.35, 1, 0.74)
+    X2 = S @ np.diag([1.35, 1.0, 0.74]) @ np.linalg.inv(S)
+    assert eigen_defect(X2)[0] > 0.3
+
+
+def test_a_rotation_similar_matrix_has_no_eigen_defect():
+    for deg in (0.0, 1e-4, 5.0, 63.0, 179.0):
+        X = A @ _rot([0.3, -1, 0.2], deg) @ np.linalg.inv(A)
+        assert eigen_defect(X)[0] < 1e-9
+
+
+def test_chi2_quantile_matches_known_values():
+    # χ²(ν) upper quantiles at p = 1e-6 (by bisection on the regularised gamma function)
+    for nu, q in ((10, 46.863), (100, 182.127)):
+        assert chi2_quantile(nu) == pytest.approx(q, rel=0.03)
+
+
+def test_vp_covariance_of_two_lines_matches_monte_carlo():
+    rng = np.random.default_rng(1)
+    P1 = np.array([[-1.0, -0.5], [0.0, -0.2]])
+    P2 = np.array([[-1.0, 0.6], [0.0, 0.25]])
+    def vp(a, b):
+        l1 = np.cross(np.r_[a[0], 1], np.r_[a[1], 1])
+        l2 = np.cross(np.r_[b[0], 1], np.r_[b[1], 1])
+        v = np.cross(l1, l2)
+        return v / np.linalg.norm(v) * np.sign(v[2])
+    v0 = vp(P1, P2)
+    s = 1e-3
+    C = vp_covariance([P1, P2], v0, s)
+    samples = np.array([vp(P1 + rng.normal(0, s, P1.shape), P2 + rng.normal(0, s, P2.shape))
+                        for _ in range(4000)])
+    C_mc = np.cov(samples.T)
+    assert np.trace(C) == pytest.approx(np.trace(C_mc), rel=0.1)
+
+
+def _scene(R_cd, n_lines=3):
+    """Families of lines of a cube's directions seen by A (desired: identity pose)."""
+    dirs = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [1, -2, 1.5]])  # no three coplanar
+    rng = np.random.default_rng(0)
+    X0 = rng.uniform(-0.25, 0.25, (n_lines, 3)) + [0, 0, 1.5]
+    t = np.array([0.02, -0.01, 0.05])
+    out = []
+    for R, tt in ((np.eye(3), np.zeros(3)), (R_cd, t)):
+        vps, lines = [], []
+        for d in dirs:
+            fam = []
+            for x in X0:
+                pts = np.array([x, x + 0.15 * d / np.linalg.norm(d), x + 0.3 * d / np.linalg.norm(d)])
+                p = (A @ (R @ pts.T + tt[:, None])).T
+                fam.append(p[:, :2] / p[:, 2:3])
+            v = A @ R @ d
+            vps.append(v / np.linalg.norm(v))
+            lines.append(fam)
+        out.append((np.array(vps), lines))
+    return out
+
+
+def _T(lines):
+    xy = np.vstack([P for fam in lines for P in fam])
+    c = xy.mean(axis=0)
+    s = np.sqrt(2) / np.sqrt(np.mean(np.sum((xy - c) ** 2, axis=1)))
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def test_a_true_rbar_passes_every_rule_and_its_flip_or_a_stretch_fails():
+    R = _rot([0.2, 1, 0.1], 25)
+    (vd, ld), (vc, lc) = _scene(R)
+    Tc, Td = _T(lc), _T(ld)
+    rbar = A @ R @ np.linalg.inv(A)
+    v = check_rbar(rbar, vc, vd, lc, ld, Tc, Td, 0.0, 30)
+    assert v.ok, v.reason
+    # a vanishing point sent to its opposite (a family labelled backwards in one image)
+    vc_f = vc.copy()
+    vc_f[2] = -vc_f[2]
+    v = check_rbar(rbar, vc_f, vd, lc, ld, Tc, Td, 0.0, 30)
+    assert v.status == "flipped_vanishing_point" and "family 3" in v.reason
+    # R̄ with real eigenvalues (1.35, 1, 0.74): refused (whatever rule catches it first)
+    S = A @ _rot([1, 2, 3], 30)
+    bad = S @ np.diag([1.35, 1.0, 0.74]) @ np.linalg.inv(S)
+    assert not check_rbar(bad @ rbar, vc, vd, lc, ld, Tc, Td, 0.0, 30).ok
+
+
+def test_a_consistent_non_rotation_is_refused_by_the_eigenvalue_rule():
+    """Both images' lines transformed by the same M with eigenvalues (1.35, 1, 0.74): the lines
+    agree with R̄ = M exactly, only the eigenvalue rule can tell."""
+    (vd, ld), _ = _scene(np.eye(3))
+    S = A @ _rot([1, 2, 3], 30)
+    M = S @ np.diag([1.35, 1.0, 0.74]) @ np.linalg.inv(S)
+    M = M / np.cbrt(np.linalg.det(M))
+    def warp(P):
+        p = np.c_[P, np.ones(len(P))] @ M.T
+        return p[:, :2] / p[:, 2:3]
+    lc = [[warp(P) for P in fam] for fam in ld]
+    vc = (M @ vd.T).T
+    vc = vc / np.linalg.norm(vc, axis=1, keepdims=True)
+    v = check_rbar(M, vc, vd, lc, ld, _T(lc), _T(ld), 0.0, 30)
+    assert v.status == "not_a_rotation", v
+    r, nu = line_residuals(M, vd, lc)
+    assert nu and np.abs(r).max() < 1e-6
+
+
+def test_corners_off_their_planes_and_lines_off_the_vanishing_points_are_bad_fits():
+    R = _rot([0.2, 1, 0.1], 25)
+    (vd, ld), (vc, lc) = _scene(R)
+    rbar = A @ R @ np.linalg.inv(A)
+    v = check_rbar(rbar, vc, vd, lc, ld, _T(lc), _T(ld), 3.0, 30)
+    assert v.status == "bad_fit" and "planes" in v.reason
+    lc2 = [[P.copy() for P in fam] for fam in lc]
+    lc2[1][0][2] += [4.0, -3.0]                      # a point 5 px off its line
+    v = check_rbar(rbar, vc, vd, lc2, ld, _T(lc), _T(ld), 0.1, 30)
+    assert v.status == "bad_fit" and "px" in v.reason

@@ -1,0 +1,326 @@
+"""Is this R̄ a reconstruction, or noise? The validity rules of SPEC §2, as pure math.
+
+Every estimator of every target kind hands the same evidence to :func:`check_rbar`: its R̄, the
+oriented vanishing points of both images, the pixel points of each family line, the image
+conditionings, and the measured corner noise. The rules, in the order they are applied:
+
+1. ``bad_fit`` — the measured corner noise is plausible, and R̄ explains the lines.
+   *Corner noise* σ̂ (px) is measured on the frame itself from whatever redundancy it has (each
+   plane's homography through more than four points: SSE / (2n − 8), pooled over planes and
+   both images). Above ``SIGMA_MAX_PX`` some corner is not where its plane puts it (a swapped or
+   mislabelled corner). σ = max(σ̂, floor); with no redundancy σ = ``SIGMA_PRIOR_PX``. The floor
+   is ``SIGMA_FLOOR_PX`` for printed board corners and ``SIGMA_PRIOR_PX`` for the points of a
+   ``kind: points`` target: a clicked point's error against the true 3-D structure is the same
+   in every frame, so a homography between two frames cannot measure it, but lines through
+   such points are bent by it.
+   *Line residual*: each family line of the current image must point at the predicted
+   vanishing point v̂ = R̄ vp*: the perpendicular distances of the line's m points to the line
+   through their centroid towards v̂. Under the null hypothesis (only corner noise) each line
+   contributes σ² χ²(m − 1) from its own points plus about one more σ² χ²(1) from the error of
+   the prediction (a direction estimated from all lines of both images, no worse than one
+   line's), so Σ r² / σ² ≲ χ²(ν), ν = Σ m. The bound is RMS ≤ ``MARGIN`` · σ · √(q(ν)/ν)
+   with q the χ² quantile at z = ``Z`` (Wilson–Hilferty), RMS = √(Σ r² / ν).
+2. ``not_a_rotation`` — X = T R̄ T⁻¹ / cbrt(det) must have eigenvalues 1, e^{±iθ}: the defect
+   max_i ||λ_i| − 1| together with |λ_1 − 1| for the real eigenvalue nearest 1. Its tolerance is
+   first-order propagation of σ: each family's vanishing point has, in the conditioned frame,
+   the covariance of the least-squares common point of its lines (below); a numerical Jacobian
+   of the DLT (11)–(16) turns each principal axis of each covariance into a one-sigma change
+   δX_k (independent, so E‖δX‖² = Σ‖δX_k‖², reported as ``rbar_noise``), and central
+   differences of the eigenvalue moduli along the δX_k give their standard deviation s. The
+   tolerance is ``Z`` · ``MARGIN`` · s. The DLT is the least accurate of the estimators, so its
+   noise bounds every better one's (conservative: a refusal is certain, an acceptance is not).
+   (1, μ, 1/μ) has the characteristic-polynomial invariant of a rotation (c2 = tr), which is
+   why a trace-and-determinant test alone is not enough.
+3. ``flipped_vanishing_point`` — R̄ maps each oriented vp* to +λ vp: the cosine between
+   T vp and T R̄ vp* (T the current image's conditioning; the sign of λ does not depend on T)
+   must be positive. A flipped direction gives a cosine near −1, a correct one near +1, so
+   the sign has a wide margin on both sides.
+4. ``not_a_rotation`` (q̄) — (21)–(22) give a unit q̄ only by clamping q̄0² = (1 + tr)/4 and
+   |q̄_v|² = E2/4 to [0, 1]; the amount clamped away must be within ``Z`` · ``MARGIN`` times
+   the propagated standard deviation of (tr, E2)/4. (A frame with tr R̄ > 3 otherwise reports
+   q̄_v = 0, "at the goal", whatever the true rotation.)
+
+Covariance of a common point (first order). A line fitted through m points with normal n,
+direction d and centroid c (conditioned pixels, noise σ_c = s σ per coordinate) meets a
+homogeneous v with residual r = l·v = n·(v_xy − v_z c) + v_z (n·c + l_3). The offset at the
+centroid has variance σ_c²/m and the normal's angle σ_c²/Σ t_k² (t_k the positions along the
+line), independently, so var r = σ_c² (v_z²/m + (d·(v_xy − v_z c))² / Σ t_k²). The least-squares
+point moves by δv = −M⁺ Lᵀ δr with M = LᵀL restricted to the plane ⟂ v, so
+Cov v = M⁺ Lᵀ diag(var r) L M⁺.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .rbar import rbar_from_vanishing_points
+
+__all__ = ["Verdict", "check_rbar", "chi2_quantile", "eigen_defect", "pooled_sigma",
+           "vp_covariance", "rbar_noise", "orientation_cosines", "line_residuals",
+           "SIGMA_FLOOR_PX", "SIGMA_PRIOR_PX", "SIGMA_MAX_PX", "Z", "MARGIN"]
+
+# Corner noise below which no detector is believed (exact synthetic corners measure ~1e-10 px,
+# and a zero σ would make every tolerance zero).
+SIGMA_FLOOR_PX = 0.05
+# σ assumed when a frame has no redundancy to measure it (four coplanar tracked points and
+# two-point lines): a tracked corner on a real image is good to a few tenths of a pixel.
+SIGMA_PRIOR_PX = 0.5
+# Measured corner noise above this means a corner is off its plane, not noise: a sub-pixel
+# detector or tracker delivers well below a pixel (the refined estimators refuse their own fits
+# beyond the same 1 px).
+SIGMA_MAX_PX = 1.0
+Z = 4.75           # one-sided normal quantile of 1e-6: a good frame fails by chance 1 in 10⁶
+MARGIN = 1.5       # on top of Z, for what first-order propagation leaves out
+EIG_TOL_FALLBACK = 0.05   # no lines to propagate through (fewer than four fitted families)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    status: str                      # "ok" | "bad_fit" | "not_a_rotation" | "flipped_vanishing_point"
+    reason: str                      # in words, "" when ok
+    values: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def chi2_quantile(nu: int, z: float = Z) -> float:
+    """Upper quantile of χ²(ν) at the normal quantile z (Wilson–Hilferty; within ~1 % for ν ≥ 2)."""
+    nu = max(int(nu), 1)
+    a = 2.0 / (9.0 * nu)
+    return nu * max(1.0 - a + z * np.sqrt(a), 0.0) ** 3
+
+
+def pooled_sigma(fits: list[tuple[float, int]]) -> tuple[float, int]:
+    """(σ̂, dof) from (SSE px², dof) pairs; (nan, 0) without any degree of freedom."""
+    sse = sum(s for s, d in fits if d > 0)
+    dof = sum(d for _, d in fits if d > 0)
+    return (float(np.sqrt(sse / dof)), int(dof)) if dof > 0 else (float("nan"), 0)
+
+
+def _det1(X: np.ndarray) -> np.ndarray:
+    return X / np.cbrt(np.linalg.det(X))
+
+
+def eigen_defect(X: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """(defect, max eigenvalue condition κ, eigenvalues) of X scaled to det 1 (rule 2)."""
+    Xn = _det1(np.asarray(X, float))
+    lam, V = np.linalg.eig(Xn)
+    mod = np.abs(lam)
+    real = np.abs(lam.imag) <= 1e-9 * np.maximum(mod, 1.0)
+    one = np.min(np.abs(lam[real] - 1.0)) if real.any() else np.inf
+    defect = float(max(np.max(np.abs(mod - 1.0)), one))
+    try:
+        W = np.linalg.inv(V)
+        kappa = float(np.max(np.linalg.norm(W, axis=1) * np.linalg.norm(V, axis=0)))
+    except np.linalg.LinAlgError:
+        kappa = np.inf
+    return defect, kappa, lam
+
+
+def vp_covariance(lines: list[np.ndarray], v: np.ndarray, sigma_c: float) -> np.ndarray:
+    """(3,3) covariance of the unit common point ``v`` of ``lines`` (each (m,2) conditioned
+    points, m ≥ 2), corner noise ``sigma_c`` per coordinate (module docstring)."""
+    v = np.asarray(v, float) / np.linalg.norm(v)
+    rows, var = [], []
+    for P in lines:
+        c = P.mean(axis=0)
+        _, _, vt = np.linalg.svd(P - c, full_matrices=False)
+        d = vt[0]
+        n = np.array([-d[1], d[0]])
+        t2 = float(np.sum(((P - c) @ d) ** 2))
+        rows.append(np.array([n[0], n[1], -n @ c]))
+        w = v[:2] - v[2] * c
+        var.append(sigma_c ** 2 * (v[2] ** 2 / len(P) + (d @ w) ** 2 / max(t2, 1e-300)))
+    L = np.array(rows)
+    Pv = np.eye(3) - np.outer(v, v)
+    Mp = np.linalg.pinv(Pv @ L.T @ L @ Pv, rcond=1e-12)
+    return Mp @ L.T @ np.diag(var) @ L @ Mp
+
+
+def _conditioned_x(vp_c: np.ndarray, vp_d: np.ndarray, T: np.ndarray) -> np.ndarray:
+    R = rbar_from_vanishing_points(vp_c, vp_d)
+    return _det1(T @ R @ np.linalg.inv(T))
+
+
+def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarray],
+                       cov_d: list[np.ndarray], T_c: np.ndarray, T_d: np.ndarray, T: np.ndarray,
+                       h: float = 1e-3) -> list[np.ndarray]:
+    """One-standard-deviation changes δX of X = T R̄ T⁻¹ (det 1) for the DLT of (11)–(16), one per
+    principal axis of each vanishing point's covariance (given in the conditioned frames T_c,
+    T_d): a numerical Jacobian by central differences. Independent, so E‖δX‖² = Σ ‖δX_k‖²."""
+    vc_n = (T_c @ np.asarray(vp_c, float).T).T
+    vd_n = (T_d @ np.asarray(vp_d, float).T).T
+    Tci, Tdi = np.linalg.inv(T_c), np.linalg.inv(T_d)
+    out = []
+    for which, (V, covs, Ti) in enumerate(((vc_n, cov_c, Tci), (vd_n, cov_d, Tdi))):
+        for i, C in enumerate(covs):
+            ev, E = np.linalg.eigh(0.5 * (C + C.T))
+            for lam_k, e in zip(ev, E.T):
+                if lam_k <= 0:
+                    continue
+                step = h * np.sqrt(lam_k) * np.linalg.norm(V[i]) * e
+                Xs = []
+                for sgn in (1.0, -1.0):
+                    W = V.copy()
+                    W[i] = W[i] + sgn * step
+                    px = (Ti @ W.T).T
+                    Xs.append(_conditioned_x(px, vp_d, T) if which == 0
+                              else _conditioned_x(vp_c, px, T))
+                out.append((Xs[0] - Xs[1]) / (2 * h))
+    return out
+
+
+def rbar_noise(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T) -> float:
+    """σ_X = √E‖δX‖²_F (see :func:`rbar_perturbations`)."""
+    dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T)
+    return float(np.sqrt(sum(float(np.sum(d * d)) for d in dX)))
+
+
+def _moduli(X: np.ndarray) -> np.ndarray:
+    """The quantities whose departure from 1 is the eigen defect: sorted |λ_i| and the real
+    eigenvalue nearest 1."""
+    lam = np.linalg.eigvals(_det1(X))
+    real = lam[np.abs(lam.imag) <= 1e-9 * np.maximum(np.abs(lam), 1.0)].real
+    near = real[np.argmin(np.abs(real - 1.0))] if real.size else 1.0
+    return np.concatenate([np.sort(np.abs(lam)), [near]])
+
+
+def quaternion_defect(X: np.ndarray) -> float:
+    """How far (21)–(22) had to clamp to give a unit q̄: q̄0² = (1 + tr)/4 and |q̄_v|² = E2/4
+    (E2 the sum of the principal 2×2 minors of R̄ − I, = 3 − tr for any R̄ similar to a
+    rotation) are clamped to [0, 1]; the amount clamped away, / 4."""
+    M = np.asarray(X, float) - np.eye(3)
+    tr = float(np.trace(M)) + 3.0
+    e2 = float(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] + M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
+               + M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+    return max(0.0, tr - 3.0, -1.0 - tr, -e2, e2 - 4.0) / 4.0
+
+
+def _qsigned(X: np.ndarray) -> np.ndarray:
+    """The signed quantities of quaternion_defect, smooth in X (for its noise)."""
+    M = np.asarray(X, float) - np.eye(3)
+    tr = float(np.trace(M)) + 3.0
+    e2 = float(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] + M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
+               + M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+    return np.array([tr, e2]) / 4.0
+
+
+def spread(f, X: np.ndarray, dX: list[np.ndarray], h: float = 1e-2) -> np.ndarray:
+    """First-order standard deviation of f(X) (vector valued) under the independent
+    one-sigma changes dX (central differences with a step of h sigma)."""
+    f0 = np.atleast_1d(np.asarray(f(X), float))
+    var = np.zeros_like(f0)
+    for d in dX:
+        var += ((np.atleast_1d(f(X + h * d)) - np.atleast_1d(f(X - h * d))) / (2 * h)) ** 2
+    return np.sqrt(var)
+
+
+def orientation_cosines(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
+                        T_c: np.ndarray) -> np.ndarray:
+    """cos(T vp_i, T R̄ vp*_i) for each family (rule 3): +1 when R̄ keeps the direction."""
+    a = (T_c @ np.asarray(vp_c, float).T).T
+    b = (T_c @ rbar @ np.asarray(vp_d, float).T).T
+    return np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+
+
+def line_residuals(rbar: np.ndarray, vp_d: np.ndarray, lines_c: list[list[np.ndarray]]
+                   ) -> tuple[np.ndarray, int]:
+    """Perpendicular distances (px) of every current line point to the line through its line's
+    centroid towards v̂ = R̄ vp* (rule 1), and ν = the number of points."""
+    res = []
+    for v_d, lines in zip(np.asarray(vp_d, float), lines_c):
+        v = rbar @ v_d
+        for P in lines:
+            c = P.mean(axis=0)
+            w = v[:2] - v[2] * c
+            nw = np.linalg.norm(w)
+            if not nw > 0:
+                continue
+            n = np.array([-w[1], w[0]]) / nw
+            res.append((P - c) @ n)
+    r = np.concatenate(res) if res else np.zeros(0)
+    return r, int(r.size)
+
+
+def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
+               lines_c: list[list[np.ndarray]], lines_d: list[list[np.ndarray]],
+               T_c: np.ndarray, T_d: np.ndarray, sigma_hat: float = float("nan"),
+               sigma_dof: int = 0, names: list[str] | None = None,
+               sigma_floor: float = SIGMA_FLOOR_PX) -> Verdict:
+    """The SPEC §2 rules for one frame (module docstring). ``vp_c``/``vp_d`` (k,3): oriented
+    vanishing points (pixels) of the k families; ``lines_c``/``lines_d``: per family, the (m,2)
+    pixel points of each of its lines; ``T_c``/``T_d``: the images' conditionings (X is
+    conditioned by T_d, as the estimators do); ``sigma_hat``/``sigma_dof``: measured corner noise;
+    ``names``: the families' names for the reasons; ``sigma_floor``: the least σ believed
+    (``SIGMA_FLOOR_PX`` for printed corners, ``SIGMA_PRIOR_PX`` for clicked points, whose error
+    against the true 3-D structure a homography between two frames cannot see)."""
+    rbar = np.asarray(rbar, float)
+    vp_c, vp_d = np.asarray(vp_c, float).reshape(-1, 3), np.asarray(vp_d, float).reshape(-1, 3)
+    values: dict[str, float] = {}
+    measured = sigma_dof > 0 and np.isfinite(sigma_hat)
+    sigma = max(sigma_hat, sigma_floor) if measured else max(SIGMA_PRIOR_PX, sigma_floor)
+    values["corner_sigma_px"] = float(sigma_hat) if measured else float("nan")
+    values["corner_sigma_dof"] = float(sigma_dof)
+    values["sigma_used_px"] = float(sigma)
+    if measured and sigma_hat > SIGMA_MAX_PX:
+        return Verdict("bad_fit", f"corners fit their planes to {sigma_hat:.2f} px RMS, above the "
+                       f"{SIGMA_MAX_PX:g} px of corner noise: a corner is not where its plane "
+                       f"puts it", values)
+
+    r, nu = line_residuals(rbar, vp_d, lines_c)
+    if nu:
+        rms = float(np.sqrt(np.mean(r ** 2)))
+        bound = MARGIN * sigma * float(np.sqrt(chi2_quantile(nu) / nu))
+        values["line_residual_px"], values["line_residual_bound_px"] = rms, bound
+        if rms > bound:
+            return Verdict("bad_fit", f"family lines miss R̄'s vanishing points by {rms:.2f} px "
+                           f"RMS, above the {bound:.2f} px that corner noise of {sigma:.2f} px "
+                           f"explains", values)
+
+    X = _det1(T_d @ rbar @ np.linalg.inv(T_d))
+    defect, kappa, _ = eigen_defect(X)
+    dX: list[np.ndarray] | None = None
+    usable = (len(vp_c) >= 4 and len(lines_c) == len(vp_c) == len(lines_d)
+              and all(len(l) >= 2 for l in lines_c) and all(len(l) >= 2 for l in lines_d))
+    if usable:
+        try:
+            cov_c = [vp_covariance([(np.c_[P, np.ones(len(P))] @ T_c.T)[:, :2] for P in lines],
+                                   T_c @ v, sigma * T_c[0, 0]) for lines, v in zip(lines_c, vp_c)]
+            cov_d = [vp_covariance([(np.c_[P, np.ones(len(P))] @ T_d.T)[:, :2] for P in lines],
+                                   T_d @ v, sigma * T_d[0, 0]) for lines, v in zip(lines_d, vp_d)]
+            dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T_d)
+        except (np.linalg.LinAlgError, ValueError):
+            dX = None
+    if dX is not None:
+        sigma_x = float(np.sqrt(sum(float(np.sum(d * d)) for d in dX)))
+        eig_sd = float(np.max(spread(_moduli, X, dX)))
+        eig_tol = Z * MARGIN * eig_sd
+        q_tol = Z * MARGIN * float(np.max(spread(_qsigned, X, dX)))
+    else:
+        sigma_x, eig_tol, q_tol = float("nan"), EIG_TOL_FALLBACK, EIG_TOL_FALLBACK
+    values["eigen_defect"], values["eigen_tolerance"] = defect, float(eig_tol)
+    values["eigen_condition"], values["rbar_noise"] = kappa, sigma_x
+    if not defect <= max(eig_tol, 1e-9):
+        return Verdict("not_a_rotation", f"R̄ is not similar to a rotation: its eigenvalue "
+                       f"moduli are off by {defect:.3g} (noise allows {eig_tol:.3g})", values)
+
+    cos = orientation_cosines(rbar, vp_c, vp_d, T_c)
+    values["orientation_min_cos"] = float(np.min(cos)) if cos.size else float("nan")
+    if cos.size and not np.all(cos > 0):
+        k = int(np.argmin(cos))
+        name = names[k] if names and k < len(names) else f"family {k + 1}"
+        values["flipped_family"] = float(k)
+        return Verdict("flipped_vanishing_point", f"R̄ sends the vanishing point of {name} to "
+                       f"its opposite (cos {cos[k]:.2f})", values)
+
+    qdef = quaternion_defect(X)
+    values["quaternion_norm_defect"] = float(qdef)
+    values["quaternion_tolerance"] = float(q_tol)
+    if not qdef <= max(q_tol, 1e-9):
+        return Verdict("not_a_rotation", f"q̄ is a unit quaternion only after clamping "
+                       f"{qdef:.3g} away (noise allows {q_tol:.3g})", values)
+    return Verdict("ok", "", values)
