@@ -158,7 +158,21 @@ def test_corrupt_image_is_bad_image_and_the_run_carries_on(run):
     assert all(s["valid"] for s in states[CORRUPT + 1:])
     assert summary.invalid_by_status == {"bad_image": 1}
     assert summary.valid == N_FRAMES - 1
-    assert summary.final_e_norm < 1e-9  # last frame is the desired one
+    # the last frame is the desired image itself: trivially at the goal, so it is named and
+    # left out of the final ‖e‖ (which is the frame before it's)
+    assert summary.desired_frame == N_FRAMES - 1
+    assert any("trivially" in w for w in summary.warnings)
+    assert summary.final_e_norm == pytest.approx(np.linalg.norm(states[-2]["e"]), rel=1e-12)
+    assert summary.final_e_norm > 1e-6
+    assert summary.valid_fraction == pytest.approx((N_FRAMES - 1) / N_FRAMES)
+    assert summary.min_valid_ok and summary.verdict == "ok"
+    quality = der["/uvs/quality"]
+    assert len(quality) == len(states)
+    assert quality[CORRUPT]["level"] == 2 and quality[CORRUPT]["message"].startswith("bad_image")
+    assert quality[-1]["level"] == 1 and "trivially" in quality[-1]["message"]
+    assert quality[0]["level"] == 0 and quality[0]["name"] == "uvs"
+    keys = {kv["key"] for kv in quality[0]["values"]}
+    assert {"n_corners", "eigen_defect", "vp_conditioning", "line_residual_px", "failed_check"} <= keys
 
 
 def _messages(path, skip_derived):

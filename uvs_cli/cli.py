@@ -253,13 +253,18 @@ def replay(
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
+    min_valid: float = typer.Option(0.5, "--min-valid", min=0.0, max=1.0, metavar="F", help="Exit 1 when fewer than this share of the frames gave a valid measurement (OUT is still written)."),
 ) -> None:
-    """The main job: detect → reconstruct → control for every frame of LOG; writes OUT."""
+    """The main job: detect → reconstruct → control for every frame of LOG; writes OUT.
+
+    Exit 1 when fewer than --min-valid of the frames were valid (or none was): OUT is still
+    written and the summary says why."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
 
     opts = ReplayOptions(
-        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator
+        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator,
+        min_valid=min_valid,
     )
     if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
@@ -270,7 +275,11 @@ def replay(
         _write_json(summary_json, data)
     _console().print(_dict_table("uvs replay", data))
     for w in data.get("warnings", []) or []:
-        typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
+        if w != summary.verdict:
+            typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
+    if not summary.min_valid_ok:
+        typer.echo(f"uvs: {summary.out}: {_one_line(summary.verdict)}", err=True)
+        raise typer.Exit(EXIT_CHECK_FAILED)
 
 
 def _replay_with_progress(run_replay: Callable[..., Any], opts: Any) -> Any:

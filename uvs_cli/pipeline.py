@@ -38,6 +38,7 @@ from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
+from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
 from uvs_cli.workers import forkserver_context, stop_pool, worker_started
@@ -53,6 +54,7 @@ class ReplayOptions:
     jobs: int | None = None  # default os.cpu_count()
     compression: str = "zstd"  # or "lz4"
     estimator: str | None = None  # overrides config.estimator
+    min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
 
 
 @dataclass
@@ -67,6 +69,13 @@ class ReplaySummary:
     seconds: float
     fps: float
     warnings: list[str] = field(default_factory=list)
+    valid_fraction: float = 0.0            # valid / frames (0 for an empty log)
+    min_valid: float = 0.5                 # the --min-valid threshold applied
+    min_valid_ok: bool = True              # valid_fraction >= min_valid (and some frame valid)
+    verdict: str = "ok"                    # "ok", or why the run fails its check, in words
+    converged: bool = False                # ended converged over its valid frames (not the goal frame)
+    desired_frame: int | None = None       # index of the desired image in the log, when it is one
+    reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its first reason
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -213,7 +222,8 @@ def clip_line(line: np.ndarray, width: int, height: int) -> list[tuple[float, fl
 
 
 def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: str,
-                e_norm: float | None, corners: Any = None) -> dict:
+                e_norm: float | None, corners: Any = None,
+                point_marks: list[tuple[Any, str, str, str]] | None = None) -> dict:
     """foxglove.ImageAnnotations (json) of one frame: every corner the controller's vision used
     (small: white detected, yellow carried by the tracker), O_1..O_4 (green), their desired
     positions (cyan) joined by the pixel error, the coplanar quadrilateral, the fitted family
@@ -258,10 +268,20 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
                 segs += s
         if segs:
             polys.append(poly(_LINE_LIST, segs, _ORANGE, 1.0))
+    texts_pts: list[dict] = []
+    for xy, name, state, why in point_marks or ():
+        if xy is None:
+            continue
+        color = {"tracked": _WHITE, "redetected": _CYAN}.get(state, _RED)
+        circles.append(circle(xy, color, 7.0))
+        label = name if state == "tracked" else f"{name} {state}" + (f" ({why})" if why else "")
+        texts_pts.append({"timestamp": ts, "position": {"x": float(xy[0]) + 5.0, "y": float(xy[1]) - 5.0},
+                          "text": label, "font_size": 10.0, "text_color": color,
+                          "background_color": _BLACK})
     text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
     texts = [{"timestamp": ts, "position": {"x": 8.0, "y": 20.0}, "text": text, "font_size": 16.0,
               "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK}]
-    return {"circles": circles, "points": polys, "texts": texts}
+    return {"circles": circles, "points": polys, "texts": texts + texts_pts}
 
 
 # ---------------------------------------------------------------- summary helpers
@@ -293,9 +313,19 @@ class _Trace:
     e_norm: list[float] = field(default_factory=list)
     qv_norm: list[float] = field(default_factory=list)
     status: dict[str, int] = field(default_factory=dict)
+    reasons: dict[str, str] = field(default_factory=dict)
     gaps: int = 0
+    log_ns: list[int] = field(default_factory=list)      # log time of each frame
+    decoded: list[bool] = field(default_factory=list)    # the frame's image could be decoded
+    trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
 
-    def add(self, t: float, out: ControlOutput) -> None:
+    def add(self, t: float, out: ControlOutput, reason: str = "", log_ns: int = 0,
+            decoded: bool = True, trivial: bool = False) -> None:
+        self.log_ns.append(int(log_ns))
+        self.trivial.append(bool(trivial))
+        self.decoded.append(bool(decoded))
+        if not out.valid and reason and out.status not in self.reasons:
+            self.reasons[out.status] = reason
         self.t.append(t)
         self.valid.append(bool(out.valid))
         self.e_norm.append(float(np.linalg.norm(out.e)) if out.valid else np.nan)
@@ -322,6 +352,68 @@ def servo_state(stamp_ns: int, frame_id: str, out: ControlOutput, vr: Any, n_fam
         st.alpha = np.asarray(out.alpha, float)
         st.points = np.asarray(out.points, float).reshape(8)
     return st
+
+
+# quality values written for every frame that has them, in this order (SPEC §7 /uvs/quality)
+_QUALITY_KEYS = (
+    "n_corners", "n_tracked", "n_corners_des", "n_families", "line_rms_px", "g_rms_px",
+    "refined_rms_px", "corner_sigma_px", "sigma_used_px", "line_residual_px",
+    "line_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
+    "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
+)
+VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, (float, np.floating)):
+        return f"{float(x):.6g}"
+    return str(x)
+
+
+def quality_status(out: ControlOutput, vr: Any, reason: str, estimator: str,
+                   points: list[tuple[str, str, str]] | None = None,
+                   trivial: bool = False) -> dict:
+    """diagnostic_msgs/DiagnosticStatus of one frame (SPEC §7): level 0 OK (a valid measurement),
+    1 WARN (valid, but a gap skipped the update of φ̂, or the frame is the desired image itself),
+    2 ERROR (no valid measurement); message = the status and its reason in words; values = the
+    measurement's quality: corners found and tracked, fit residuals (px), vanishing-point
+    conditioning, eigenvalue defect of R̄, which check failed, and for a points target each
+    point's state."""
+    status = out.status
+    if not out.valid:
+        level = 2
+    elif status == "gap" or trivial:
+        level = 1
+    else:
+        level = 0
+    q = dict(getattr(vr, "quality", None) or {}) if vr is not None else {}
+    words = {"gap": "valid, but more than max_gap after the previous frame: φ̂ not updated"}
+    message = status
+    if reason:
+        message = f"{status}: {reason}"
+    elif status in words:
+        message = f"{status}: {words[status]}"
+    if trivial:
+        message += " (this is the desired image itself: trivially at the goal)"
+    values = [("status", status), ("valid", "true" if out.valid else "false"),
+              ("estimator", estimator)]
+    values.append(("failed_check", status if status in VALIDITY_STATUSES else ""))
+    for k in _QUALITY_KEYS:
+        if k in q:
+            values.append((k, _fmt(q[k])))
+    for k in sorted(q):
+        if k.startswith("homography_rms_px_"):
+            values.append((k, _fmt(q[k])))
+    if points:
+        lost = [f"{n} ({why})" for n, st, why in points if st == "lost"]
+        again = [n for n, st, _ in points if st == "redetected"]
+        values.append(("points_lost", ", ".join(lost)))
+        values.append(("points_redetected", ", ".join(again)))
+    if out.valid:
+        values.append(("e_norm", _fmt(float(np.linalg.norm(out.e)))))
+        values.append(("qv_norm", _fmt(float(np.linalg.norm(out.qv)))))
+    return {"level": level, "name": "uvs", "message": message, "hardware_id": "",
+            "values": [{"key": k, "value": v} for k, v in values]}
 
 
 # ---------------------------------------------------------------- desired image (SPEC §5)
@@ -522,6 +614,9 @@ class _WriterThread:
     def write_annotations(self, *args: Any) -> None:
         self._call(self._w.write_annotations, *args)
 
+    def write_quality(self, *args: Any) -> None:
+        self._call(self._w.write_quality, *args)
+
     def finish(self, discard: bool = False) -> None:
         """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
         self._discard = discard
@@ -571,6 +666,9 @@ class _Servo:
         self.n_families = len(target.families)
         self.trace = _Trace()
         self.reused = 0
+        self.points_kind = getattr(target, "kind", "charuco") == "points"
+        self._held: set[int] | None = None          # points held in the previous frame
+        self._last_xy: dict[int, np.ndarray] = {}  # last position of every point seen
         self._untouched: deque = deque(maxlen=8)  # did the tracker leave detections as they were?
 
     @property
@@ -601,15 +699,37 @@ class _Servo:
                                                  points_des=vr.points_des), t, "ok")
             else:
                 out = self.ctrl.step(None, t, vr.status)
-        self.trace.add(t, out)
+        reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None
+                                       else getattr(det, "reason", ""))
+        trivial = self._is_desired(corners)
+        self.trace.add(t, out, reason, log_time_ns, det.gray is not None, trivial)
+        marks = None
+        states = None
+        if self.points_kind and corners is not None:
+            states = point_states(self.target, corners, self._held)
+            held = present(corners)
+            b = corners.boards[0] if corners.boards else None
+            if b is not None:
+                for i, xy in zip(np.asarray(b.ids, int).tolist(), np.asarray(b.xy, float)):
+                    self._last_xy[i] = xy
+            marks = [(self._last_xy.get(i), n, st, why) for i, (n, st, why) in enumerate(states)]
+            self._held = held
         w = self.writer
         w.write_cmd(stamp_ns, log_time_ns, det.frame_id, out.v, out.omega)
         w.write_state(stamp_ns, log_time_ns, det.frame_id,
                       servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
+        w.write_quality(log_time_ns, quality_status(out, vr, reason, self.metadata.get("estimator", ""),
+                                                    states, trivial))
         size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
         e_norm = float(np.linalg.norm(out.e)) if out.valid else None
         w.write_annotations(stamp_ns, log_time_ns,
-                            annotations(stamp_ns, vr, size, out.status, e_norm, corners))
+                            annotations(stamp_ns, vr, size, out.status, e_norm, corners, marks))
+
+    def _is_desired(self, corners: Any) -> bool:
+        """Is this frame the desired image itself (its corners are exactly the desired ones:
+        desired first / last / <seconds>, or an image file that is a frame of the log)? Its
+        error is zero by construction, which says nothing about convergence."""
+        return corners is not None and same_value(corners, self.des)
 
 
 def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] | None = None) -> ReplaySummary:
@@ -640,8 +760,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: the target is not "
-                           f"fully visible there")
+            why = explain(target, des_corners, check) or "the target is not fully visible there"
+            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
@@ -672,23 +792,56 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                         finish_one()
             while pending:
                 finish_one()
-    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings))
+    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings),
+                    opts.min_valid)
 
 
-def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str]) -> ReplaySummary:
+def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str],
+             min_valid: float = 0.5) -> ReplaySummary:
+    """The run's outcome (SPEC §6): frames, invalid frames by status (with the first reason of
+    each), convergence and the final ‖e‖, ‖q̄_v‖ over the valid frames other than the desired
+    image itself (whose error is zero by construction), and the --min-valid verdict."""
     t = np.asarray(tr.t, float)
     valid = np.asarray(tr.valid, bool)
+    trivial = np.asarray(tr.trivial, bool) if len(tr.trivial) == t.size else np.zeros(t.size, bool)
     e_n, q_n = np.asarray(tr.e_norm, float), np.asarray(tr.qv_norm, float)
+    evidence = valid & ~trivial
     conv = cfg.convergence
-    ttc = convergence_time(t, valid, e_n, q_n, conv.e, conv.qv) if t.size else None
-    last = np.flatnonzero(valid)
+    ttc = convergence_time(t, evidence, e_n, q_n, conv.e, conv.qv) if t.size else None
+    last = np.flatnonzero(evidence)
+    desired = int(np.flatnonzero(trivial)[0]) if trivial.any() else None
     if tr.gaps:
-        warnings.append(f"{tr.gaps} frame(s) after a gap > max_gap: φ̂ update skipped there")
-    if t.size and not last.size:
-        warnings.append("no frame gave a valid measurement")
+        warnings.append(f"{tr.gaps} frame(s) more than max_gap after the previous frame: "
+                        f"φ̂ update skipped there")
+    if desired is not None:
+        warnings.append(f"the desired image is frame {desired + 1} of this log: that frame is at "
+                        f"the goal trivially (e = 0, q̄_v = 0), so convergence and the final "
+                        f"‖e‖, ‖q̄_v‖ are taken over the other frames")
+    n = int(t.size)
+    n_valid = int(valid.sum())
+    frac = n_valid / n if n else 0.0
+    ok = n_valid > 0 and frac >= min_valid
+    if n == 0:
+        verdict = "the log has no frame on the image topic"
+    elif n_valid == 0:
+        top = max(tr.status.items(), key=lambda kv: kv[1])[0] if tr.status else "no_target"
+        why = tr.reasons.get(top, "")
+        verdict = (f"no frame gave a valid measurement (mostly {top}" + (f": {why}" if why else "")
+                   + ")")
+    elif not ok:
+        parts = ", ".join(f"{k} {v}" for k, v in sorted(tr.status.items(), key=lambda kv: -kv[1]))
+        verdict = (f"only {n_valid} of {n} frames ({100 * frac:.0f} %) were valid, fewer than "
+                   f"--min-valid {min_valid:g}; invalid: {parts}")
+    else:
+        verdict = "ok"
+    if verdict != "ok":
+        warnings.append(verdict)
     return ReplaySummary(
-        out=out, frames=int(t.size), valid=int(valid.sum()), invalid_by_status=dict(tr.status),
+        out=out, frames=n, valid=n_valid, invalid_by_status=dict(tr.status),
         time_to_convergence=ttc,
         final_e_norm=float(e_n[last[-1]]) if last.size else None,
         final_qv_norm=float(q_n[last[-1]]) if last.size else None,
-        seconds=seconds, fps=(t.size / seconds) if seconds > 0 else 0.0, warnings=warnings)
+        seconds=seconds, fps=(t.size / seconds) if seconds > 0 else 0.0, warnings=warnings,
+        valid_fraction=float(frac), min_valid=float(min_valid), min_valid_ok=bool(ok),
+        verdict=verdict, converged=ttc is not None and ok, desired_frame=desired,
+        reasons=dict(tr.reasons))

@@ -72,7 +72,7 @@ def test_update_law_discrete_with_per_parameter_gamma():
     np.testing.assert_allclose(out1.phi3, 1e-6 * y3(u, v, w) * e[2] * dt, rtol=1e-13)
 
 
-def test_invalid_frames_gap_and_dt_from_last_valid_frame():
+def test_invalid_frames_gap_and_dt_from_the_previous_frame():
     rng = np.random.default_rng(2)
     ctl = Controller(_config(max_gap=0.5))
     ctl.step(_meas(rng), 0.0)
@@ -83,10 +83,10 @@ def test_invalid_frames_gap_and_dt_from_last_valid_frame():
     assert np.all(bad.omega == 0) and np.all(bad.v == 0) and bad.q0 == 0.0
     for p, q in zip(phi, (bad.phi1, bad.phi2, bad.phi3)):
         np.testing.assert_array_equal(p, q)
-    # Δt of the next valid frame is measured from t = 0.1 (the last valid one): 0.35 <= max_gap
+    # Δt of the next valid frame is measured from t = 0.2 (the previous frame, invalid): SPEC §3
     m = _meas(rng)
     ref = Controller(_config(max_gap=0.5), phi0=phi)
-    ref.t_prev = 0.1
+    ref.t_prev = 0.2
     out = ctl.step(m, 0.45)
     np.testing.assert_array_equal(out.phi1, ref.step(m, 0.45).phi1)
     assert out.status == "ok"
@@ -98,6 +98,24 @@ def test_invalid_frames_gap_and_dt_from_last_valid_frame():
     # and the next frame updates again with Δt from the gap frame
     nxt = ctl.step(_meas(rng), 1.6)
     assert nxt.status == "ok" and not np.array_equal(nxt.phi2, phi[1])
+
+
+def test_a_gap_free_log_with_a_run_of_invalid_frames_has_no_gap():
+    """30 Hz throughout, 25 frames (0.83 s > max_gap) without a measurement: the log has no gap,
+    so the next valid frame updates φ̂ with one frame's Δt and is not reported as a gap."""
+    rng = np.random.default_rng(4)
+    ctl = Controller(_config(max_gap=0.5))
+    for k in range(3):
+        ctl.step(_meas(rng), k / 30)
+    for k in range(3, 28):
+        ctl.step(None, k / 30, status="no_target")
+    phi = [p.copy() for p in ctl.phi_hat]
+    m = _meas(rng)
+    out = ctl.step(m, 28 / 30)
+    assert out.status == "ok"
+    ref = Controller(_config(max_gap=0.5), phi0=phi)
+    ref.t_prev = 27 / 30
+    np.testing.assert_array_equal(out.phi1, ref.step(m, 28 / 30).phi1)
 
 
 def test_non_positive_depth_is_invalid():

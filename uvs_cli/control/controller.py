@@ -87,20 +87,26 @@ class Controller:
                              np.zeros(4), np.zeros((4, 2)), *(p.copy() for p in self.phi_hat))
 
     def step(self, meas: Measurement | None, t: float, status: str = "ok") -> ControlOutput:
-        """Commands (30) then (40) for this frame, then the update (41) with Δt from the last valid frame.
+        """Commands (30) then (40) for this frame, then the update (41) with Δt from the previous frame.
 
         meas None -> valid False, zero command, φ̂ unchanged, ``status`` passed through.
         A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status "gap".
         """
+        # Δt_k = t_k - t_{k-1} counts from the previous frame, valid or not (SPEC §3): a frame
+        # without a measurement updates nothing, and is no gap in the log either
+        dt = 0.0 if self.t_prev is None else t - self.t_prev
         if meas is None:
+            self.t_prev = t
             return self._invalid(status)
         alpha = np.asarray(meas.alpha, dtype=float)
         i = self._i
         a_i = float(alpha[i])
         if not (math.isfinite(a_i) and a_i > 0):
+            self.t_prev = t
             return self._invalid("bad_depth")
         rbar = np.asarray(meas.rbar, dtype=float)
         if not math.isfinite(sum(rbar.ravel().tolist())):
+            self.t_prev = t
             return self._invalid("bad_rbar")
         p, p_des = np.asarray(meas.points, dtype=float), np.asarray(meas.points_des, dtype=float)
         q0, qv = measurable_quaternion(rbar)
@@ -119,7 +125,6 @@ class Controller:
             e_c = np.array([t11 * (u - u_d) + t12 * (v - v_d), t22 * (v - v_d), e[2]])
         omega = -self._k * qv_c  # (30), as rotation.angular_velocity (inlined: per-frame hot path)
         vel, Ys = linear_velocity(e_c, a_i, uc, vc, omega, self.phi_hat, self._kv)
-        dt = 0.0 if self.t_prev is None else t - self.t_prev
         out_status = status
         if dt > self.config.max_gap or dt < 0:
             out_status = "gap"

@@ -29,6 +29,8 @@ INPUT_PREFIX = "/input"
 CMD_TOPIC = "/uvs/cmd"
 STATE_TOPIC = "/uvs/state"
 ANNOTATIONS_TOPIC = "/uvs/annotations"
+QUALITY_TOPIC = "/uvs/quality"
+QUALITY_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 
 
 def copied_topic(topic: str) -> str:
@@ -273,6 +275,13 @@ class OutputWriter:
         d = state.to_ros_dict()
         d["header"] = header_dict(stamp_ns, frame_id)
         self._add(self._derived[STATE_TOPIC], log_time_ns, self._encode(SERVO_STATE_TYPE, d))
+
+    def write_quality(self, log_time_ns: int, status: dict) -> None:
+        """/uvs/quality diagnostic_msgs/DiagnosticStatus (SPEC §7) in the writer's family:
+        ``status`` is {level, name, message, hardware_id, values: [{key, value}]}. The type has
+        no header: the message is tied to its image by log time."""
+        self._add(self._derived_channel(QUALITY_TOPIC, QUALITY_TYPE), log_time_ns,
+                  self._encode(QUALITY_TYPE, status))
 
     def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict) -> None:
         """/uvs/annotations foxglove.ImageAnnotations (json in every family). ``ann`` is the
