@@ -21,7 +21,7 @@ def test_report_png_is_written(tmp_path):
     png = tmp_path / "sub" / "report.png"
     make_report(FAULTS, png)
     img = cv2.imread(str(png))
-    assert img is not None and img.shape[:2] == (1350, 990)  # one 11×15 in figure at 90 dpi
+    assert img is not None and img.shape[:2] == (1575, 990)  # one 11×17.5 in figure at 90 dpi
     assert img.std() > 10  # not a blank canvas
 
 
@@ -54,3 +54,26 @@ def test_without_matplotlib_the_error_names_the_plot_extra(tmp_path, monkeypatch
 def test_a_log_that_is_not_an_output_is_bad_input(tmp_path):
     with pytest.raises(UvsError, match="/uvs/state"):
         make_report(ROOT / "fixtures" / "logs" / "approach.mcap", tmp_path / "r.png")
+
+
+def test_quality_panel_reads_levels_and_thresholds(tmp_path):
+    """A fresh replay of the faults log: /uvs/quality levels (the bad image is ERROR, the frame
+    after the hole WARN) and each rule's value against its threshold, as the panel plots them."""
+    from uvs_cli.config import load_config
+    from uvs_cli.pipeline import ReplayOptions, replay
+
+    cfg = load_config(ROOT / "fixtures" / "configs" / "faults.yaml")
+    s = replay(ReplayOptions(log=ROOT / "fixtures" / "logs" / "faults.mcap", config=cfg,
+                             out=tmp_path / "f.mcap", jobs=1))
+    tr = load_traces(s.out)
+    assert tr.level is not None and len(tr.level) == len(tr.t)
+    bad = [k for k, st in enumerate(tr.status) if st == "bad_image"]
+    assert bad and all(tr.level[k] == 2 for k in bad)
+    assert [st for st, lv in zip(tr.status, tr.level) if lv == 1] == ["gap"]
+    ok = tr.valid
+    r = tr.quality["line_residual_px"][ok] / tr.quality["line_residual_bound_px"][ok]
+    assert np.all(r < 1.0) and np.all(tr.quality["eigen_defect"][ok] < tr.quality["eigen_tolerance"][ok])
+    make_report(s.out, tmp_path / "r.png")
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    # an output written before /uvs/quality existed still gets its report
+    assert load_traces(FAULTS).level is None

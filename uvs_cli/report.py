@@ -1,7 +1,9 @@
 """`uvs report OUT.mcap -o REPORT.png`: one figure of the servo traces against time (SPEC §6).
 
 Panels, top to bottom: translation error e (26)–(27) with ‖e‖; ‖q̄_v‖ (22); ω_c (30); v_c (40);
-depth ratios α_i; adaptive estimate norms ‖φ̂_i‖ (41). Frames without a valid measurement are
+depth ratios α_i; adaptive estimate norms ‖φ̂_i‖ (41); measurement quality from /uvs/quality
+(each validity rule's value over its threshold, so 1 is the line a frame may not cross, and
+each frame's level OK / WARN / ERROR). Frames without a valid measurement are
 shaded in every panel and their traces are gaps, so a person sees at a glance whether and when the
 run converged and where the vision failed. matplotlib is the optional `[plot]` extra.
 """
@@ -30,6 +32,8 @@ class Traces:
     phi_norms: np.ndarray  # (n,3) ‖φ̂1‖, ‖φ̂2‖, ‖φ̂3‖
     v: np.ndarray          # (n,3) v_c
     w: np.ndarray          # (n,3) ω_c
+    level: np.ndarray | None = None        # (n,) /uvs/quality level (None: no such channel)
+    quality: dict | None = None            # key -> (n,) float, NaN where a frame lacks it
 
 
 def _field(msg: Any, dotted: str, default: Any = None) -> Any:
@@ -82,10 +86,70 @@ def load_traces(out_mcap: Path) -> Traces:
     if len(v) < n:  # a short /uvs/cmd would be a broken output; plot what there is
         pad = np.full((n - len(v), 3), np.nan)
         v, w = np.vstack([v, pad]), np.vstack([w, pad])
+    level, quality = _quality(derived.get("/uvs/quality") or [], n)
     return Traces(
         t=t - t[0], valid=valid, status=[str(_field(s, "status", "")) for s in states],
         e=np.array([_vec(s, "e", 3) for s in states]), qv=np.array([_vec(s, "qv", 3) for s in states]),
-        alpha=np.array([_vec(s, "alpha", 4) for s in states]), phi_norms=np.array(phis), v=v, w=w)
+        alpha=np.array([_vec(s, "alpha", 4) for s in states]), phi_norms=np.array(phis), v=v, w=w,
+        level=level, quality=quality)
+
+
+def _quality(msgs: list, n: int) -> tuple[np.ndarray | None, dict | None]:
+    """Levels and numeric values of /uvs/quality, one row per frame (None without the channel)."""
+    if len(msgs) != n or n == 0:
+        return None, None
+    level = np.array([int.from_bytes(lv, "little") if isinstance(lv, (bytes, bytearray)) else int(lv)
+                      for lv in (_field(m, "level", 0) for m in msgs)])
+    cols: dict[str, np.ndarray] = {}
+    for k, m in enumerate(msgs):
+        for kv in _field(m, "values", []) or []:
+            key, val = str(_field(kv, "key", "")), _field(kv, "value", "")
+            try:
+                x = float(val)
+            except (TypeError, ValueError):
+                continue
+            cols.setdefault(key, np.full(n, np.nan))[k] = x
+    return level, cols
+
+
+def _ratio(q: dict, num: str, den: str) -> np.ndarray | None:
+    if num not in q or den not in q:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return q[num] / q[den]
+
+
+def quality_panel(ax: Any, tr: Traces) -> None:
+    """Each validity rule's value over its threshold (≤ 1 passes), log scale, and the frames'
+    level as a strip of dots above (green OK, orange WARN, red ERROR)."""
+    if tr.quality is None or tr.level is None:
+        ax.text(0.5, 0.5, "no /uvs/quality channel in this output", ha="center", va="center",
+                transform=ax.transAxes)
+        ax.set_title("measurement quality")
+        return
+    from uvs_cli.geometry.validity import SIGMA_MAX_PX
+    from uvs_cli.vision.measurement import VP_CONDITIONING_MIN
+    q = tr.quality
+    series = [("line residual / bound", _ratio(q, "line_residual_px", "line_residual_bound_px")),
+              ("eigen defect / tolerance", _ratio(q, "eigen_defect", "eigen_tolerance")),
+              (f"corner noise / {SIGMA_MAX_PX:g} px", q["corner_sigma_px"] / SIGMA_MAX_PX
+               if "corner_sigma_px" in q else None),
+              (f"{VP_CONDITIONING_MIN:g} / vp conditioning", VP_CONDITIONING_MIN / q["vp_conditioning"]
+               if "vp_conditioning" in q else None)]
+    for label, y in series:
+        if y is not None and np.isfinite(y).any():
+            ax.semilogy(tr.t, np.where(y > 0, y, np.nan), lw=1, marker=".", ms=2, label=label)
+    ax.axhline(1.0, color="red", lw=0.8, ls="--")
+    colors = np.array(["tab:green", "tab:orange", "tab:red"])
+    top = 3.0 * max(ax.get_ylim()[1] if ax.lines else 1.0, 1.0)
+    ax.scatter(tr.t, np.full(tr.t.size, top), c=colors[np.clip(tr.level, 0, 2)], s=8, marker="s")
+    ax.set_yscale("log")
+    ax.set_ylim(top=2.0 * top)
+    ax.set_ylabel("value / threshold")
+    ax.legend(loc="lower left", fontsize=8, ncol=2)
+    counts = [int(np.sum(tr.level == k)) for k in range(3)]
+    ax.set_title(f"measurement quality (/uvs/quality): {counts[0]} OK, {counts[1]} WARN, "
+                 f"{counts[2]} ERROR; above 1 (dashed) a frame is refused")
 
 
 def invalid_spans(t: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]:
@@ -134,7 +198,7 @@ def make_report(out_mcap: Path, png: Path) -> None:
     e_norm = np.linalg.norm(e, axis=1)
     qv_norm = np.linalg.norm(_masked(tr.qv, ok), axis=1)
 
-    fig, axes = plt.subplots(6, 1, figsize=(11, 15), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(7, 1, figsize=(11, 17.5), sharex=True, constrained_layout=True)
     ax = axes[0]
     for j, lab in enumerate(("e1 = u−u* [px]", "e2 = v−v* [px]")):
         ax.plot(t, e[:, j], label=lab, lw=1)
@@ -179,7 +243,8 @@ def make_report(out_mcap: Path, png: Path) -> None:
     ax.set_ylabel("‖φ̂_i‖")
     ax.legend(loc="upper left", fontsize=8, ncol=3)
     ax.set_title("adaptive estimates ‖φ̂_i‖ (41)")
-    ax.set_xlabel("time since first frame [s]")
+    quality_panel(axes[6], tr)
+    axes[6].set_xlabel("time since first frame [s]")
 
     spans = invalid_spans(t, ok)
     holes = missing_spans(t)
