@@ -14,9 +14,12 @@ SIZE = (640, 480)
 
 
 def _angle_deg(R_a, R_b):
+    """Angle between R_a (projected onto SO(3)) and the rotation R_b, from the chord
+    ‖R - R_b‖_F = 2√2 sin(θ/2): accurate to rounding at θ → 0, where arccos((tr - 1)/2) cannot
+    resolve angles below ~1e-6° (1 - cos θ is then below the double-precision spacing)."""
     U, _, Vt = np.linalg.svd(R_a)
-    c = (np.trace(U @ Vt @ R_b.T) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+    chord = np.linalg.norm(U @ Vt - R_b) / (2 * np.sqrt(2))
+    return float(np.degrees(2 * np.arcsin(min(chord, 1.0))))
 
 
 def _truth_frame(target, rig, pose):

@@ -41,6 +41,7 @@ from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
                                      similarity, vp_conditioning)
+from uvs_cli.vision.mlfit import ml_rbar, similarity_defect
 from uvs_cli.vision.target import Target
 
 ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
@@ -143,135 +144,26 @@ def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 
 def _similarity_defect(X: np.ndarray) -> float:
-    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
+    """c2(X)/det(X)^⅔ - tr(X)/det(X)^⅓: zero exactly when X/∛det X has the characteristic
     polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
-    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom)."""
-    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
-          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
-    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
+    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom).
+    Independent of the scale of X (see vision.mlfit, which also gives its gradient)."""
+    return similarity_defect(X)
 
 
 def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
-                  iterations: int = 8, similar_weight: float = 0.0,
+                  iterations: int = 50, similar_weight: float = 0.0,
                   rigid: bool = False) -> tuple[np.ndarray, float]:
-    """Maximum-likelihood R̄ from every corner of both images (Gauss–Newton / Levenberg).
+    """Maximum-likelihood R̄ from every corner of both images (vision.mlfit): R̄ (det 1) and
+    the RMS reprojection error in px. ``iterations`` caps the Levenberg–Marquardt iterations;
+    the fit normally stops earlier, on its convergence test.
 
-    Model: desired corners p* ~ H*_b b, current corners p ~ [μ_b R̄ h*_b1, μ_b R̄ h*_b2, h_b3] b
-    for board points b; unknowns R̄ (with the μ_b folded into the scales of H*_b), H*_b, h_b3.
-    Minimises the pixel reprojection error of all corners in both images, so one board's
-    homography informs the other through the shared R̄. Returns R̄ (det 1) and the RMS px.
-
-    ``rigid``: the boards move as one body, so the third columns are tied too: with
-    H*_b = A [r*1 r*2 t*_b] (its scale a free unknown), H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one
-    vector a = A x_f shared by all boards (X = R X* + x_f, SPEC §1) instead of a free h_b3 each.
+    ``rigid``: the boards move as one body, so H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one a = A x_f
+    for all boards (X = R X* + x_f, SPEC §1) instead of a free third column h_b3 each.
     """
-    nb = len(specs)
-    sc, sd = T_cur[0, 0], T_des[0, 0]
-    Tci = np.linalg.inv(T_cur)
-    X0 = T_cur @ rbar0 @ np.linalg.inv(T_des)
-    data, theta, a_init = [], [X0.ravel()], []
-    bs = 9 if rigid else 12                 # parameters per board
-    for b in range(nb):
-        Hd = T_des @ Hs_des[b]
-        Hc = T_cur @ Hs_cur[b]
-        pred = X0 @ Hd[:, :2]
-        s_b = float(np.sum(pred * Hc[:, :2]) / np.sum(pred * pred))
-        Hd = s_b * Hd                       # same desired projection, absorbs μ_b
-        theta += [Hd.ravel()] if rigid else [Hd.ravel(), Hc[:, 2]]
-        a_init.append(Hc[:, 2] - X0 @ Hd[:, 2])
-        bc = homogeneous(specs[b].corner_xy(cur_boards[b].ids))
-        bd = homogeneous(specs[b].corner_xy(des_boards[b].ids))
-        pc = homogeneous(cur_boards[b].xy) @ T_cur.T
-        pd = homogeneous(des_boards[b].xy) @ T_des.T
-        data.append((bc, pc[:, :2], bd, pd[:, :2]))
-    if rigid:
-        theta.append(np.mean(a_init, axis=0))
-    theta = np.concatenate(theta)
-
-    n_par = len(theta)
-    ia = n_par - 3                          # index of a (rigid only)
-
-    def residuals(th: np.ndarray, jac: bool = False):
-        X = th[:9].reshape(3, 3)
-        out, jrows = [], []
-        for b, (bc, pc, bd, pd) in enumerate(data):
-            o = 9 + bs * b
-            Hd = th[o:o + 9].reshape(3, 3)
-            if rigid:
-                Hc = X @ Hd
-                Hc[:, 2] += th[ia:ia + 3]
-            else:
-                Hc = np.column_stack([X @ Hd[:, :2], th[o + 9:o + 12]])
-            for pts, obs, H, scale, is_cur in ((bc, pc, Hc, sc, True), (bd, pd, Hd, sd, False)):
-                q = pts @ H.T
-                w = 1.0 / q[:, 2]
-                u, v = q[:, 0] * w, q[:, 1] * w
-                out.append((np.column_stack([u, v]) - obs).ravel() / scale)
-                if not jac:
-                    continue
-                n = len(pts)
-                # d(u, v)/d(q): rows [w, 0, -u w] and [0, w, -v w]
-                D = np.zeros((n, 2, 3))
-                D[:, 0, 0] = w
-                D[:, 1, 1] = w
-                D[:, 0, 2] = -u * w
-                D[:, 1, 2] = -v * w
-                J = np.zeros((n, 2, n_par))
-                if is_cur and rigid:
-                    Bd = pts @ Hd.T                                     # (n,3): Σ_m b_m Hd[j,m]
-                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
-                    DX = D @ X
-                    J[:, :, o:o + 9] = (DX[..., None] * pts[:, None, None, :]).reshape(n, 2, 9)
-                    J[:, :, ia:ia + 3] = D
-                elif is_cur:
-                    Bd = pts[:, :2] @ Hd[:, :2].T                       # (n,3): Σ_m b_m Hd[j,m]
-                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
-                    DX = D @ X                                          # (n,2,3)
-                    Jhd = np.zeros((n, 2, 3, 3))
-                    Jhd[..., :2] = DX[..., None] * pts[:, None, None, :2]
-                    J[:, :, o:o + 9] = Jhd.reshape(n, 2, 9)
-                    J[:, :, o + 9:o + 12] = D
-                else:
-                    J[:, :, o:o + 9] = (D[:, :, :, None] * pts[:, None, None, :]).reshape(n, 2, 9)
-                jrows.append(J.reshape(2 * n, n_par) / scale)
-        if similar_weight > 0:
-            # conditioned by the same T in both images, X is similar to R̄: impose its invariant
-            out.append(np.array([similar_weight * _similarity_defect(X)]))
-            if jac:
-                jr = np.zeros((1, n_par))
-                f0 = _similarity_defect(X)
-                for j in range(9):
-                    Xp = X.copy().ravel()
-                    hj = 1e-7 * max(abs(Xp[j]), 1e-3)
-                    Xp[j] += hj
-                    jr[0, j] = similar_weight * (_similarity_defect(Xp.reshape(3, 3)) - f0) / hj
-                jrows.append(jr)
-        r = np.concatenate(out)
-        return (r, np.vstack(jrows)) if jac else r
-
-    r = residuals(theta)
-    cost = float(r @ r)
-    lam = 1e-3
-    for _ in range(iterations):
-        _, J = residuals(theta, jac=True)
-        JtJ, g = J.T @ J, J.T @ r
-        improved = False
-        for _ in range(6):
-            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
-            cand = theta + step
-            rc = residuals(cand)
-            cc = float(rc @ rc)
-            if np.isfinite(cc) and cc < cost:
-                improved = cost - cc > 1e-10 * cost
-                theta, r, cost, lam = cand, rc, cc, max(lam / 10, 1e-9)
-                break
-            lam *= 10
-        if not improved:
-            break
-    X = theta[:9].reshape(3, 3)
-    R = Tci @ X @ T_des
-    R = R / np.cbrt(np.linalg.det(R))
-    return R, float(np.sqrt(cost / max(len(r) // 2, 1)))
+    fit = ml_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
+                  similar_weight, rigid, max_iterations=iterations)
+    return fit.rbar, fit.rms_px
 
 
 _DES_CACHE: dict[tuple, tuple] = {}
@@ -374,13 +266,15 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             # (a board moved on the rig, a bad corner): rigid falls back to refined, refined to
             # the linear estimate, and the quality record says so
             for rigid in ((True, False) if base == "rigid" else (False,)):
-                r_ml, rms = _refined_rbar(
+                fit = ml_rbar(
                     [target.boards[i] for i in used], [cur.boards[i] for i in used],
                     [des.boards[i] for i in used], [Hc[i][0] for i in used],
-                    [Hd[i][0] for i in used], rbar, T_des, T_des, iterations=12,
-                    similar_weight=SIMILARITY_WEIGHT, rigid=rigid)
-                if np.all(np.isfinite(r_ml)) and rms < ML_MAX_RMS_PX:
-                    rbar = r_ml
+                    [Hd[i][0] for i in used], rbar, T_des, T_des, SIMILARITY_WEIGHT, rigid)
+                rms = fit.rms_px
+                quality["ml_iterations"] = float(fit.iterations)
+                quality["ml_converged"] = float(fit.converged)
+                if np.all(np.isfinite(fit.rbar)) and rms < ML_MAX_RMS_PX:
+                    rbar = fit.rbar
                     break
                 quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))

@@ -1,0 +1,212 @@
+"""Maximum-likelihood R̄ from every corner of both images (the ``refined`` and ``rigid`` estimators).
+
+Model, in image coordinates conditioned by one similarity T for both images (so that
+X = T R̄ T⁻¹ is similar to R̄): desired corners p*_i ~ H*_b b_i, current corners
+p_i ~ H_b b_i for the board points b_i = (x, y, 1) of board b, with
+
+- ``refined``: H_b = [X h*_b1, X h*_b2, h_b3] (a free third column per board);
+- ``rigid``:   H_b = X H*_b + a e3ᵀ, one a = A x_f for all boards (X = R X* + x_f, SPEC §1).
+
+Unknowns: X, every H*_b, and a (rigid) or every h_b3 (refined). The cost is the squared pixel
+reprojection error of all corners in both images plus w² s(X)², where
+s(X) = c2(X)/det(X)^⅔ - tr(X)/det(X)^⅓ is zero exactly when X is similar to a rotation
+(sum of principal 2×2 minors = trace at det 1) — true of every A R A⁻¹.
+
+Gauge (parameter changes that move no residual), fixed here instead of left to the damping:
+rigid: X → sX with a → sa, and every H*_b → sH*_b with a → sa (2 directions); refined: X → sX
+with every h_b3 → s h_b3, and per board H*_b → s H*_b with h_b3 → s h_b3 (1 + n_boards). The
+canonical gauge is det X = 1 and unit mean ‖H*_b‖ (rigid) or unit ‖H*_b‖ each (refined). s(X)
+is homogeneous of degree 0, so the gauge leaves it unchanged too. The Jacobian is analytic and
+the residuals of all corners are evaluated at once (no loop over corners or boards).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uvs_cli.geometry.lsq import LsqResult, levenberg_marquardt
+from uvs_cli.vision.features import homogeneous
+
+
+def similarity_defect(X: np.ndarray) -> float:
+    """s(X) = c2(X)/det(X)^⅔ - tr(X)/det(X)^⅓: zero exactly when X/∛det X has the
+    characteristic polynomial of a rotation; independent of the scale of X."""
+    return float(similarity_defect_grad(X)[0])
+
+
+def similarity_defect_grad(X: np.ndarray) -> tuple[float, np.ndarray]:
+    """s(X) and ∂s/∂X (3,3), from ∂c2/∂X = tr(X) I - Xᵀ, ∂tr/∂X = I, ∂det/∂X = det X⁻ᵀ."""
+    det = float(np.linalg.det(X))
+    cb = float(np.cbrt(det))
+    tr = float(np.trace(X))
+    c2 = 0.5 * (tr * tr - float(np.sum(X * X.T)))
+    Xit = np.linalg.inv(X).T
+    eye = np.eye(3)
+    s = c2 / cb ** 2 - tr / cb
+    grad = (tr * eye - X.T) / cb ** 2 - (2.0 / 3.0) * (c2 / cb ** 2) * Xit \
+        - eye / cb + (1.0 / 3.0) * (tr / cb) * Xit
+    return s, grad
+
+
+@dataclass(frozen=True)
+class MLFit:
+    rbar: np.ndarray        # (3,3), det 1
+    rms_px: float           # RMS reprojection error per corner (both images), px
+    iterations: int
+    converged: bool
+    params: np.ndarray      # the solution in the canonical gauge (a warm start for the next frame)
+    fit: LsqResult
+
+
+class _Problem:
+    """Residuals and analytic Jacobian of the ML model; parameter layout
+    [X (9), H*_1..H*_nb (9 each), a (3) | h_13..h_nb3 (3 each)]."""
+
+    def __init__(self, specs, cur_boards, des_boards, T_cur, T_des, similar_weight, rigid):
+        self.nb, self.rigid, self.w = len(specs), rigid, similar_weight
+        self.sc, self.sd = T_cur[0, 0], T_des[0, 0]
+        BC, PC, IC, BD, PD, ID = [], [], [], [], [], []
+        for b, (spec, c, d) in enumerate(zip(specs, cur_boards, des_boards)):
+            BC.append(homogeneous(spec.corner_xy(c.ids)))
+            PC.append((homogeneous(np.asarray(c.xy, float)) @ T_cur.T)[:, :2])
+            IC.append(np.full(len(c), b))
+            BD.append(homogeneous(spec.corner_xy(d.ids)))
+            PD.append((homogeneous(np.asarray(d.xy, float)) @ T_des.T)[:, :2])
+            ID.append(np.full(len(d), b))
+        self.BC, self.PC, self.IC = np.vstack(BC), np.vstack(PC), np.concatenate(IC)
+        self.BD, self.PD, self.ID = np.vstack(BD), np.vstack(PD), np.concatenate(ID)
+        self.o_h = 9                                 # first H*_b entry
+        self.o_t = 9 + 9 * self.nb                   # a, or the first h_b3
+        self.n_par = self.o_t + (3 if rigid else 3 * self.nb)
+        nc, nd = len(self.BC), len(self.BD)
+        self.n_res = 2 * nc + 2 * nd + (1 if similar_weight > 0 else 0)
+        # column indices of each corner's H*_b block / h_b3 block (fancy-index scatter)
+        self.cols_hd = self.o_h + 9 * self.ID[:, None] + np.arange(9)
+        self.cols_hc = self.o_h + 9 * self.IC[:, None] + np.arange(9)
+        self.cols_t = (self.o_t + np.arange(3))[None, :].repeat(nc, 0) if rigid else \
+            self.o_t + 3 * self.IC[:, None] + np.arange(3)
+        self.rows_c = np.arange(2 * nc).reshape(nc, 2, 1)
+        self.rows_d = 2 * nc + np.arange(2 * nd).reshape(nd, 2, 1)
+
+    def unpack(self, x):
+        X = x[:9].reshape(3, 3)
+        Hd = x[self.o_h:self.o_t].reshape(self.nb, 3, 3)
+        t = x[self.o_t:].reshape(-1, 3)              # (1,3) a, or (nb,3) h_b3
+        return X, Hd, t
+
+    @staticmethod
+    def _project(q, obs, scale):
+        w = 1.0 / q[:, 2]
+        uv = q[:, :2] * w[:, None]
+        D = np.zeros((len(q), 2, 3))
+        D[:, 0, 0] = D[:, 1, 1] = w
+        D[:, :, 2] = -uv * w[:, None]
+        return (uv - obs) / scale, D / scale
+
+    def __call__(self, x, jac):
+        X, Hd, t = self.unpack(x)
+        HdD = Hd[self.ID]                                      # (nd,3,3)
+        qd = np.einsum("nij,nj->ni", HdD, self.BD)
+        HdC = Hd[self.IC]
+        if self.rigid:
+            Bd = np.einsum("nij,nj->ni", HdC, self.BC)         # H*_b b
+            qc = Bd @ X.T + t[0] * self.BC[:, 2:3]
+        else:
+            Bd = np.einsum("nij,nj->ni", HdC[:, :, :2], self.BC[:, :2])
+            qc = Bd @ X.T + t[self.IC] * self.BC[:, 2:3]
+        rc, Dc = self._project(qc, self.PC, self.sc)
+        rd, Dd = self._project(qd, self.PD, self.sd)
+        parts = [rc.ravel(), rd.ravel()]
+        if self.w > 0:
+            s, grad = similarity_defect_grad(X)
+            parts.append(np.array([self.w * s]))
+        r = np.concatenate(parts)
+        if not jac:
+            return r, None
+        nc = len(qc)
+        J = np.zeros((self.n_res, self.n_par))
+        # current corners: ∂q/∂X[i,m] = (Bd)_m on row i
+        J[self.rows_c, np.arange(9)] = (Dc[:, :, :, None] * Bd[:, None, None, :]).reshape(nc, 2, 9)
+        DX = Dc @ X                                            # (nc,2,3): ∂/∂(H*_b b)
+        bc = self.BC if self.rigid else np.column_stack([self.BC[:, :2], np.zeros(nc)])
+        J[self.rows_c, self.cols_hc[:, None, :]] = (DX[:, :, :, None] * bc[:, None, None, :]).reshape(nc, 2, 9)
+        J[self.rows_c, self.cols_t[:, None, :]] = Dc * self.BC[:, 2, None, None]
+        # desired corners: ∂q*/∂H*_b[i,j] = b_j on row i
+        nd = len(qd)
+        J[self.rows_d, self.cols_hd[:, None, :]] = (Dd[:, :, :, None] * self.BD[:, None, None, :]).reshape(nd, 2, 9)
+        if self.w > 0:
+            J[-1, :9] = self.w * grad.ravel()
+        return r, J
+
+    def gauge(self, x):
+        X, Hd, t = self.unpack(x)
+        G = []
+        g = np.zeros(self.n_par)
+        g[:9] = X.ravel()
+        g[self.o_t:] = t.ravel()
+        G.append(g)
+        if self.rigid:
+            g = np.zeros(self.n_par)
+            g[self.o_h:self.o_t] = Hd.ravel()
+            g[self.o_t:] = t.ravel()
+            G.append(g)
+        else:
+            for b in range(self.nb):
+                g = np.zeros(self.n_par)
+                g[self.o_h + 9 * b:self.o_h + 9 * b + 9] = Hd[b].ravel()
+                g[self.o_t + 3 * b:self.o_t + 3 * b + 3] = t[b]
+                G.append(g)
+        return np.array(G)
+
+    def canonical(self, x):
+        x = x.copy()
+        X, Hd, t = self.unpack(x)          # views into x
+        c = np.cbrt(np.linalg.det(X))
+        if not np.isfinite(c) or c == 0:
+            return x
+        X /= c
+        t /= c
+        if self.rigid:
+            m = np.sqrt(np.mean(np.sum(Hd * Hd, axis=(1, 2))))
+            Hd /= m
+            t /= m
+        else:
+            m = np.sqrt(np.sum(Hd * Hd, axis=(1, 2)))
+            Hd /= m[:, None, None]
+            t /= m[:, None]
+        return x
+
+
+def initial_params(problem: _Problem, Hs_cur, Hs_des, rbar0, T_cur, T_des) -> np.ndarray:
+    """Start from the linear estimate: X = T R̄0 T⁻¹, H*_b scaled to best match H_b through X
+    (this absorbs the board scales μ_b), a the mean of the boards' third-column offsets."""
+    X0 = T_cur @ rbar0 @ np.linalg.inv(T_des)
+    Hds, ts = [], []
+    for Hc_px, Hd_px in zip(Hs_cur, Hs_des):
+        Hd = T_des @ Hd_px
+        Hc = T_cur @ Hc_px
+        pred = X0 @ Hd[:, :2]
+        Hd = float(np.sum(pred * Hc[:, :2]) / np.sum(pred * pred)) * Hd
+        Hds.append(Hd.ravel())
+        ts.append(Hc[:, 2] - X0 @ Hd[:, 2] if problem.rigid else Hc[:, 2])
+    t = np.mean(ts, axis=0) if problem.rigid else np.concatenate(ts)
+    return np.concatenate([X0.ravel()] + Hds + [t])
+
+
+def ml_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
+            similar_weight: float, rigid: bool, start: np.ndarray | None = None,
+            max_iterations: int = 50) -> MLFit:
+    """The ML fit (module docstring), from the linear estimate ``rbar0`` or, when given, from
+    ``start`` (the ``params`` of a previous fit on the same boards and T: a warm start)."""
+    prob = _Problem(specs, cur_boards, des_boards, T_cur, T_des, similar_weight, rigid)
+    x0 = start if start is not None and len(start) == prob.n_par else \
+        initial_params(prob, Hs_cur, Hs_des, rbar0, T_cur, T_des)
+    res = levenberg_marquardt(prob, x0, prob.gauge, prob.canonical, max_iterations=max_iterations)
+    X = res.x[:9].reshape(3, 3)
+    R = np.linalg.solve(T_cur, X @ T_des)
+    R = R / np.cbrt(np.linalg.det(R))
+    n_corners = (prob.n_res - (1 if similar_weight > 0 else 0)) // 2
+    rms = float(np.sqrt(res.cost / max(n_corners, 1)))
+    return MLFit(R, rms, res.iterations, res.converged, res.x, res)
