@@ -61,19 +61,24 @@ def run(log: Path, config: Path, delta: float, out: Path, seed: int = 0) -> tupl
     from uvs_cli.config import load_config
     from uvs_cli.logs.readback import read_derived
 
-    qualities: list[dict] = []
+    qualities: dict[int, dict] = {}
     frame_fn, measure_fn = pipeline._Servo.frame, pipeline.measure
-    count = [0]
+    count, inside = [0], [None]
 
     def frame(self, log_time_ns, det):
         k = count[0]
         count[0] += 1
         det = replace(det, corners=_perturbed(det.corners, delta, seed, k), vision=None)
-        return frame_fn(self, log_time_ns, det)
+        inside[0] = k
+        try:
+            return frame_fn(self, log_time_ns, det)
+        finally:
+            inside[0] = None
 
     def measure(target, cur, des, estimator="best"):
         vr = measure_fn(target, cur, des, estimator=estimator)
-        qualities.append({"status": vr.status, **vr.quality})
+        if inside[0] is not None:   # the servo's own measurement of frame k (not a speculative one)
+            qualities[inside[0]] = {"status": vr.status, **vr.quality}
         return vr
 
     pipeline._Servo.frame, pipeline.measure = frame, measure
@@ -81,7 +86,7 @@ def run(log: Path, config: Path, delta: float, out: Path, seed: int = 0) -> tupl
         pipeline.replay(pipeline.ReplayOptions(log=log, config=load_config(config), out=out, jobs=2))
     finally:
         pipeline._Servo.frame, pipeline.measure = frame_fn, measure_fn
-    return read_derived(out), qualities[1:]   # [0] is the desired image's self-check
+    return read_derived(out), [qualities.get(k, {"status": "no_image"}) for k in range(count[0])]
 
 
 def amplification(base: dict, pert: dict, delta: float, spread_px: float) -> list[tuple]:
@@ -117,6 +122,14 @@ def decisions(qa: list[dict], qb: list[dict]) -> list[str]:
     if cond:
         lines.append(f"- vp_conditioning: smallest {min(cond):.3g} against the threshold "
                      f"{VP_CONDITIONING_MIN:g}")
+    from uvs_cli.vision.mlfit import ML_RIGID_SCALE_MIN
+    ratios = [q["ml_scale_ratio"] for q in qa if "ml_scale_ratio" in q]
+    kept = [r for r in ratios if r >= ML_RIGID_SCALE_MIN]
+    if ratios:
+        below = [r for r in ratios if r < ML_RIGID_SCALE_MIN]
+        lines.append(f"- rigid fits: smallest accepted board-scale ratio {min(kept, default=float('nan')):.3g}, "
+                     f"largest refused {max(below, default=float('nan')):.3g} "
+                     f"(threshold {ML_RIGID_SCALE_MIN:g}); {len(below)} refused")
     its = [q["ml_iterations"] for q in qa if "ml_iterations" in q]
     if its:
         conv = sum(1 for q in qa if q.get("ml_converged") == 1.0)

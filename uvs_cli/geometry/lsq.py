@@ -8,11 +8,13 @@ quantities) and a map to its canonical gauge. The solver then
   gauge directions, scaled like JᵀJ) added, which makes them regular without changing the step
   in any other direction, and after each step the parameters are moved back to the canonical
   gauge, so the parameters (not only the residuals) have one well-defined optimum;
-- stops on a convergence test, not only on the iteration cap: when the gradient is orthogonal
-  to the residual to ``gtol`` (MINPACK's cosine test), when a step is below ``xtol`` relative
-  to the parameters, or when no step can lower the cost any more and the Gauss–Newton step
-  predicts a decrease below rounding level. The result says which (``converged``), so a fit
-  that ran out of iterations is never mistaken for an optimum.
+- stops on a convergence test, not only on the iteration cap: when the undamped (Newton, or
+  Gauss–Newton) step, the solver's own estimate of the distance to the optimum, is below
+  ``xtol`` relative to the parameters; that step is then taken. With the exact Hessian term
+  the convergence is quadratic, so the optimum is then reached to rounding level. A test on
+  the gradient's size alone would not do: along a weakly determined direction the gradient
+  is tiny while the parameters are still far off. The result says why it stopped
+  (``converged``), so a fit that ran out of iterations is never mistaken for an optimum.
 
 Iterating to a tight tolerance is what makes the answer independent of the path taken: two
 machines whose BLAS round differently take different steps, but arrive at the same optimum to
@@ -36,18 +38,25 @@ class LsqResult:
     n_residuals: int
     iterations: int
     converged: bool
-    reason: str            # "gradient" | "step" | "no_decrease" | "max_iterations" | "not_finite"
+    reason: str            # "gradient" (zero residual) | "step" | "no_decrease" |
+                           # "max_iterations" | "aborted" | "not_finite"
 
 
 def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
                         gauge: Callable[[np.ndarray], np.ndarray] | None = None,
                         canonical: Callable[[np.ndarray], np.ndarray] | None = None,
-                        max_iterations: int = 50, xtol: float = 1e-12, gtol: float = 1e-12,
+                        second_order: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                        abort: Callable[[np.ndarray], bool] | None = None,
+                        max_iterations: int = 50, xtol: float = 1e-10,
                         lam0: float = 1e-4) -> LsqResult:
     """Minimise ‖r(x)‖² where ``fun(x, jac)`` returns (r, J or None).
 
     ``gauge(x)``: (k, n) rows spanning the gauge directions at x (J gᵀ = 0 exactly);
-    ``canonical(x)``: the same point of the orbit in the canonical gauge.
+    ``canonical(x)``: the same point of the orbit in the canonical gauge;
+    ``second_order(x, r)``: Σ r_i ∇²r_i at the x last evaluated with its Jacobian, which makes
+    the steps Newton's (quadratic convergence where Gauss–Newton creeps: weakly determined
+    directions with non-zero residuals). Where it makes the model indefinite (far from the
+    optimum), Gauss–Newton is used for that iteration.
     """
     canon = canonical or (lambda v: v)
     x = canon(np.asarray(x0, float).copy())
@@ -58,38 +67,56 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
     lam = lam0
     n = len(x)
     for it in range(1, max_iterations + 1):
-        g = J.T @ r
-        # MINPACK gtol: largest cosine between r and a column of J
-        col = np.sqrt(np.einsum("ij,ij->j", J, J))
-        rn = np.sqrt(cost)
-        if rn == 0.0 or np.max(np.abs(g) / np.maximum(col * rn, 1e-300)) <= gtol:
+        if cost == 0.0:
             return LsqResult(x, cost, len(r), it - 1, True, "gradient")
-        A = J.T @ J
-        d = np.diag(A).copy()
+        g = J.T @ r
+        JtJ = J.T @ J
+        d = np.diag(JtJ).copy()
+        P = 0.0
         if gauge is not None:
             Q, _ = np.linalg.qr(np.asarray(gauge(x), float).T)
-            A = A + (np.trace(A) / n) * (Q @ Q.T)
-        gn = np.linalg.solve(A, -g)                    # Gauss–Newton step (across the gauge)
-        predicted = -float(g @ gn)                     # its predicted decrease of the cost
-        if predicted <= 1e-15 * cost:
-            return LsqResult(x, cost, len(r), it - 1, True, "no_decrease")
+            P = (np.trace(JtJ) / n) * (Q @ Q.T)
+        A = JtJ + P
+        step0 = None
+        if second_order is not None:
+            A2 = A + second_order(x, r)
+            try:                                       # Newton where its model is convex
+                L = np.linalg.cholesky(A2)
+                step0 = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+                A = A2
+            except np.linalg.LinAlgError:
+                step0 = None
+        if step0 is None:
+            step0 = np.linalg.solve(A, -g)             # Gauss–Newton step (across the gauge)
+        if not np.all(np.isfinite(step0)):
+            return LsqResult(x, cost, len(r), it - 1, False, "not_finite")
+        if np.linalg.norm(step0) <= xtol * (np.linalg.norm(x) + xtol):
+            # the undamped step estimates the distance to the optimum: within xtol, take it
+            # (its cost change is below what the cost can resolve) and stop
+            x = canon(x + step0)
+            r, J = fun(x, True)
+            return LsqResult(x, float(r @ r), len(r), it, True, "step")
+        # a step whose predicted decrease is below what the cost can resolve cannot be judged
+        # by the cost: near the optimum the (convex) model is trusted instead
+        trust_model = -float(g @ step0) <= 1e-13 * cost
         while True:
-            step = gn if lam == 0.0 else np.linalg.solve(A + lam * np.diag(d), -g)
+            if trust_model:
+                step = step0
+                cand = canon(x + step)
+                cc = float(np.sum(fun(cand, False)[0] ** 2))
+                break
+            step = step0 if lam == 0.0 else np.linalg.solve(A + lam * np.diag(d), -g)
             cand = canon(x + step)
             rc = fun(cand, False)[0]
             cc = float(rc @ rc)
             if np.isfinite(cc) and cc <= cost:
                 break
             lam = max(lam * 10.0, 1e-8)
-            if lam > 1e8:
-                # no step lowers the cost: at the rounding floor if Gauss–Newton predicted
-                # next to nothing, otherwise stuck
-                ok = predicted <= 1e-10 * cost
-                return LsqResult(x, cost, len(r), it, ok, "no_decrease")
-        small = np.linalg.norm(step) <= xtol * (np.linalg.norm(x) + xtol)
+            if lam > 1e8:                              # no step lowers the cost
+                return LsqResult(x, cost, len(r), it, False, "no_decrease")
         x, cost = cand, cc
         lam = lam / 10.0 if lam > 1e-10 else 0.0
         r, J = fun(x, True)
-        if small:
-            return LsqResult(x, cost, len(r), it, True, "step")
+        if abort is not None and abort(x):
+            return LsqResult(x, cost, len(r), it, False, "aborted")
     return LsqResult(x, cost, len(r), max_iterations, False, "max_iterations")

@@ -263,8 +263,10 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         if base in ("refined", "rigid"):
             # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
             # a fit that explains the corners worse than a pixel means the model does not hold
-            # (a board moved on the rig, a bad corner): rigid falls back to refined, refined to
-            # the linear estimate, and the quality record says so
+            # (a board moved on the rig, a bad corner), and a rigid fit that does not converge
+            # has run off to its degenerate boundary (no translation left to tie the boards'
+            # scales, see vision.mlfit): rigid falls back to refined, refined to the linear
+            # estimate, and the quality record says so
             for rigid in ((True, False) if base == "rigid" else (False,)):
                 fit = ml_rbar(
                     [target.boards[i] for i in used], [cur.boards[i] for i in used],
@@ -273,7 +275,9 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
                 rms = fit.rms_px
                 quality["ml_iterations"] = float(fit.iterations)
                 quality["ml_converged"] = float(fit.converged)
-                if np.all(np.isfinite(fit.rbar)) and rms < ML_MAX_RMS_PX:
+                if rigid:
+                    quality["ml_scale_ratio"] = fit.scale_ratio
+                if fit.usable and rms < ML_MAX_RMS_PX:
                     rbar = fit.rbar
                     break
                 quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0

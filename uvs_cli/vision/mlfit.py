@@ -50,6 +50,29 @@ def similarity_defect_grad(X: np.ndarray) -> tuple[float, np.ndarray]:
     return s, grad
 
 
+def similarity_defect_hessian(X: np.ndarray) -> np.ndarray:
+    """∂²s/∂X∂X (9,9), row-major X, for s = c2 φ² - tr φ with φ = det(X)^(-⅓)."""
+    det = float(np.linalg.det(X))
+    phi = 1.0 / float(np.cbrt(det))
+    tr = float(np.trace(X))
+    c2 = 0.5 * (tr * tr - float(np.sum(X * X.T)))
+    Xi = np.linalg.inv(X)
+    Xit = Xi.T
+    eye = np.eye(3)
+    dc2 = (tr * eye - X.T).ravel()
+    dtr = eye.ravel()
+    dphi = (-phi / 3.0) * Xit.ravel()
+    # ∂²c2/∂X_ij∂X_kl = δij δkl - δjk δil
+    d2c2 = np.einsum("ij,kl->ijkl", eye, eye) - np.einsum("jk,il->ijkl", eye, eye)
+    # ∂²φ/∂X_ij∂X_kl = φ/9 Xit_ij Xit_kl + φ/3 Xi_jk Xi_li
+    d2phi = (phi / 9.0) * np.einsum("ij,kl->ijkl", Xit, Xit) + (phi / 3.0) * np.einsum("jk,li->ijkl", Xi, Xi)
+    d2c2, d2phi = d2c2.reshape(9, 9), d2phi.reshape(9, 9)
+    H = (d2c2 * phi ** 2 + 2 * phi * (np.outer(dc2, dphi) + np.outer(dphi, dc2))
+         + 2 * c2 * (np.outer(dphi, dphi) + phi * d2phi)
+         - (np.outer(dtr, dphi) + np.outer(dphi, dtr)) - tr * d2phi)
+    return H
+
+
 @dataclass(frozen=True)
 class MLFit:
     rbar: np.ndarray        # (3,3), det 1
@@ -58,6 +81,13 @@ class MLFit:
     converged: bool
     params: np.ndarray      # the solution in the canonical gauge (a warm start for the next frame)
     fit: LsqResult
+    scale_ratio: float      # min/max ‖H*_b‖ (rigid: below ML_RIGID_SCALE_MIN the fit is degenerate)
+
+    @property
+    def usable(self) -> bool:
+        """Converged, finite, and (rigid) away from the degenerate boundary."""
+        return (self.converged and bool(np.all(np.isfinite(self.rbar)))
+                and self.scale_ratio >= ML_RIGID_SCALE_MIN)
 
 
 class _Problem:
@@ -98,12 +128,20 @@ class _Problem:
 
     @staticmethod
     def _project(q, obs, scale):
+        """Residuals (uv - obs)/scale, their derivative D = ∂r/∂q (n,2,3), and
+        W = Σ_k r_k ∂²r_k/∂q² (n,3,3) for the Newton term."""
         w = 1.0 / q[:, 2]
         uv = q[:, :2] * w[:, None]
+        r = (uv - obs) / scale
         D = np.zeros((len(q), 2, 3))
-        D[:, 0, 0] = D[:, 1, 1] = w
-        D[:, :, 2] = -uv * w[:, None]
-        return (uv - obs) / scale, D / scale
+        D[:, 0, 0] = D[:, 1, 1] = w / scale
+        D[:, :, 2] = -uv * (w / scale)[:, None]
+        # u = q_k/q_3: ∂²u/∂q_k∂q_3 = -w², ∂²u/∂q_3² = 2 u w²
+        w2 = (w * w / scale)[:, None]
+        W = np.zeros((len(q), 3, 3))
+        W[:, :2, 2] = W[:, 2, :2] = -r * w2
+        W[:, 2, 2] = 2.0 * np.sum(r * uv, axis=1) * w2[:, 0]
+        return r, D, W
 
     def __call__(self, x, jac):
         X, Hd, t = self.unpack(x)
@@ -116,8 +154,8 @@ class _Problem:
         else:
             Bd = np.einsum("nij,nj->ni", HdC[:, :, :2], self.BC[:, :2])
             qc = Bd @ X.T + t[self.IC] * self.BC[:, 2:3]
-        rc, Dc = self._project(qc, self.PC, self.sc)
-        rd, Dd = self._project(qd, self.PD, self.sd)
+        rc, Dc, Wc = self._project(qc, self.PC, self.sc)
+        rd, Dd, Wd = self._project(qd, self.PD, self.sd)
         parts = [rc.ravel(), rd.ravel()]
         if self.w > 0:
             s, grad = similarity_defect_grad(X)
@@ -138,7 +176,44 @@ class _Problem:
         J[self.rows_d, self.cols_hd[:, None, :]] = (Dd[:, :, :, None] * self.BD[:, None, None, :]).reshape(nd, 2, 9)
         if self.w > 0:
             J[-1, :9] = self.w * grad.ravel()
+        self._last = (x, X, Bd, Dc, Wc, Wd, rc, r[-1] if self.w > 0 else 0.0)
         return r, J
+
+    def second_order(self, x, r):
+        """Σ r_i ∇²r_i (P,P) at the x of the last Jacobian evaluation: the projections'
+        curvature through ∂q/∂θ, the bilinear X·H*_b coupling, and the similarity term's."""
+        x_last, X, Bd, Dc, Wc, Wd, rc, r_sim = self._last
+        assert x_last is x or np.array_equal(x_last, x)
+        nc, nd, P = len(self.BC), len(self.BD), self.n_par
+        bc = self.BC if self.rigid else np.column_stack([self.BC[:, :2], np.zeros(nc)])
+        # ∂q/∂θ of the current corners (nc,3,P)
+        Jq = np.zeros((nc, 3, P))
+        for i in range(3):
+            Jq[:, i, 3 * i:3 * i + 3] = Bd
+        Jq[np.arange(nc)[:, None, None], np.arange(3)[None, :, None], self.cols_hc[:, None, :]] = \
+            (X[None, :, :, None] * bc[:, None, None, :]).reshape(nc, 3, 9)
+        Jq[np.arange(nc)[:, None], np.arange(3)[None, :], self.cols_t] = self.BC[:, 2:3]
+        # ∂q*/∂θ of the desired corners (nd,3,P): row i holds b on H*_b[i, :]
+        Jd = np.zeros((nd, 3, P))
+        vals = np.zeros((nd, 3, 9))
+        for i in range(3):
+            vals[:, i, 3 * i:3 * i + 3] = self.BD
+        Jd[np.arange(nd)[:, None, None], np.arange(3)[None, :, None], self.cols_hd[:, None, :]] = vals
+        Jc2 = (Wc @ Jq).reshape(-1, P)
+        Jd2 = (Wd @ Jd).reshape(-1, P)
+        S = Jq.reshape(-1, P).T @ Jc2 + Jd.reshape(-1, P).T @ Jd2
+        # bilinear q = X (H*_b b): ∂²q_i/∂X[i,m]∂H*_b[m,l] = b_l, weighted by g = Σ_k r_k ∂r_k/∂q
+        g = np.einsum("nk,nki->ni", rc.reshape(nc, 2), Dc)
+        onehot = (self.IC[:, None] == np.arange(self.nb)).astype(float)
+        M = np.einsum("nb,ni,nl->bil", onehot, g, bc)
+        for b in range(self.nb):
+            o = self.o_h + 9 * b
+            for m in range(3):
+                S[3 * np.arange(3) + m, o + 3 * m:o + 3 * m + 3] += M[b]
+                S[o + 3 * m:o + 3 * m + 3, 3 * np.arange(3) + m] += M[b].T
+        if self.w > 0:
+            S[:9, :9] += r_sim * self.w * similarity_defect_hessian(X)
+        return S
 
     def gauge(self, x):
         X, Hd, t = self.unpack(x)
@@ -195,18 +270,41 @@ def initial_params(problem: _Problem, Hs_cur, Hs_des, rbar0, T_cur, T_des) -> np
     return np.concatenate([X0.ravel()] + Hds + [t])
 
 
+# The rigid model's boards' relative scale (‖H*_b‖) is seen only through the translation a:
+# as the camera reaches the goal (a -> 0) the fit can shrink one board's H*_b with a and so
+# give that board a free third column of its own, a boundary of the model that lowers the cost
+# for ever without converging. The fit is abandoned once the smallest/largest ‖H*_b‖ falls
+# below ML_RIGID_SCALE_ABORT and refused below ML_RIGID_SCALE_MIN. On the shipped fixtures the
+# fits that converge end above 0.4, the degenerate ones run to 0.01–0.2 (bench/amplification.py
+# prints the smallest accepted ratio, so the margin is checked on every run of it).
+ML_RIGID_SCALE_MIN = 0.3
+ML_RIGID_SCALE_ABORT = 0.2
+ML_MAX_ITERATIONS = 100
+
+
+def board_scale_ratio(prob: "_Problem", x: np.ndarray) -> float:
+    """min/max of ‖H*_b‖ over the boards (1 for one board)."""
+    n = np.linalg.norm(prob.unpack(x)[1], axis=(1, 2))
+    return float(n.min() / n.max())
+
+
 def ml_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
             similar_weight: float, rigid: bool, start: np.ndarray | None = None,
-            max_iterations: int = 50) -> MLFit:
+            max_iterations: int = ML_MAX_ITERATIONS) -> MLFit:
     """The ML fit (module docstring), from the linear estimate ``rbar0`` or, when given, from
-    ``start`` (the ``params`` of a previous fit on the same boards and T: a warm start)."""
+    ``start`` (the ``params`` of a previous fit on the same boards and T: a warm start).
+    A rigid fit that runs off to the degenerate boundary (see ML_RIGID_SCALE_ABORT) returns
+    with ``converged`` False."""
     prob = _Problem(specs, cur_boards, des_boards, T_cur, T_des, similar_weight, rigid)
     x0 = start if start is not None and len(start) == prob.n_par else \
         initial_params(prob, Hs_cur, Hs_des, rbar0, T_cur, T_des)
-    res = levenberg_marquardt(prob, x0, prob.gauge, prob.canonical, max_iterations=max_iterations)
+    abort = (lambda x: board_scale_ratio(prob, x) < ML_RIGID_SCALE_ABORT) if rigid and prob.nb > 1 else None
+    res = levenberg_marquardt(prob, x0, prob.gauge, prob.canonical, prob.second_order, abort,
+                              max_iterations=max_iterations)
     X = res.x[:9].reshape(3, 3)
     R = np.linalg.solve(T_cur, X @ T_des)
     R = R / np.cbrt(np.linalg.det(R))
     n_corners = (prob.n_res - (1 if similar_weight > 0 else 0)) // 2
     rms = float(np.sqrt(res.cost / max(n_corners, 1)))
-    return MLFit(R, rms, res.iterations, res.converged, res.x, res)
+    ratio = board_scale_ratio(prob, res.x)
+    return MLFit(R, rms, res.iterations, res.converged, res.x, res, ratio)
