@@ -38,7 +38,7 @@ class LsqResult:
     n_residuals: int
     iterations: int
     converged: bool
-    reason: str            # "gradient" (zero residual) | "step" | "no_decrease" |
+    reason: str            # "gradient" (zero residual) | "step" | "floor" | "no_decrease" |
                            # "max_iterations" | "aborted" | "not_finite"
 
 
@@ -66,6 +66,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
         return LsqResult(x, cost, len(r), 0, False, "not_finite")
     lam = lam0
     n = len(x)
+    prev_trusted: float | None = None
     for it in range(1, max_iterations + 1):
         if cost == 0.0:
             return LsqResult(x, cost, len(r), it - 1, True, "gradient")
@@ -96,15 +97,25 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
             x = canon(x + step0)
             r, J = fun(x, True)
             return LsqResult(x, float(r @ r), len(r), it, True, "step")
-        # a step whose predicted decrease is below what the cost can resolve cannot be judged
-        # by the cost: near the optimum the (convex) model is trusted instead
-        trust_model = -float(g @ step0) <= 1e-13 * cost
+        # a step whose predicted decrease is within a few hundred roundings of the cost (each
+        # residual is good to ~1e-16 of the pixel coordinates, so the cost to ~1e-13 of itself)
+        # cannot be judged by the cost: that close to the optimum the convex model is trusted.
+        # There the steps shrink quadratically down to the rounding floor of the gradient; a
+        # step that no longer shrinks (by half) means the floor is reached: converged.
+        trust_model = -float(g @ step0) <= 1e-10 * cost
+        if trust_model:
+            norm = float(np.linalg.norm(step0))
+            x = canon(x + step0)
+            r, J = fun(x, True)
+            cost = float(r @ r)
+            if abort is not None and abort(x):
+                return LsqResult(x, cost, len(r), it, False, "aborted")
+            if prev_trusted is not None and norm > 0.5 * prev_trusted:
+                return LsqResult(x, cost, len(r), it, True, "floor")
+            prev_trusted = norm
+            continue
+        prev_trusted = None
         while True:
-            if trust_model:
-                step = step0
-                cand = canon(x + step)
-                cc = float(np.sum(fun(cand, False)[0] ** 2))
-                break
             step = step0 if lam == 0.0 else np.linalg.solve(A + lam * np.diag(d), -g)
             cand = canon(x + step)
             rc = fun(cand, False)[0]

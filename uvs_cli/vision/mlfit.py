@@ -36,6 +36,12 @@ def similarity_defect(X: np.ndarray) -> float:
     return float(similarity_defect_grad(X)[0])
 
 
+_EYE = np.eye(3)
+_EYE9 = np.eye(9)
+# ∂²c2/∂X_ij∂X_kl = δij δkl - δjk δil (row-major 9×9)
+_D2C2 = (np.einsum("ij,kl->ijkl", _EYE, _EYE) - np.einsum("jk,il->ijkl", _EYE, _EYE)).reshape(9, 9)
+
+
 def similarity_defect_grad(X: np.ndarray) -> tuple[float, np.ndarray]:
     """s(X) and ∂s/∂X (3,3), from ∂c2/∂X = tr(X) I - Xᵀ, ∂tr/∂X = I, ∂det/∂X = det X⁻ᵀ."""
     det = float(np.linalg.det(X))
@@ -43,7 +49,7 @@ def similarity_defect_grad(X: np.ndarray) -> tuple[float, np.ndarray]:
     tr = float(np.trace(X))
     c2 = 0.5 * (tr * tr - float(np.sum(X * X.T)))
     Xit = np.linalg.inv(X).T
-    eye = np.eye(3)
+    eye = _EYE
     s = c2 / cb ** 2 - tr / cb
     grad = (tr * eye - X.T) / cb ** 2 - (2.0 / 3.0) * (c2 / cb ** 2) * Xit \
         - eye / cb + (1.0 / 3.0) * (tr / cb) * Xit
@@ -58,15 +64,13 @@ def similarity_defect_hessian(X: np.ndarray) -> np.ndarray:
     c2 = 0.5 * (tr * tr - float(np.sum(X * X.T)))
     Xi = np.linalg.inv(X)
     Xit = Xi.T
-    eye = np.eye(3)
-    dc2 = (tr * eye - X.T).ravel()
-    dtr = eye.ravel()
+    dc2 = (tr * _EYE - X.T).ravel()
+    dtr = _EYE.ravel()
     dphi = (-phi / 3.0) * Xit.ravel()
-    # ∂²c2/∂X_ij∂X_kl = δij δkl - δjk δil
-    d2c2 = np.einsum("ij,kl->ijkl", eye, eye) - np.einsum("jk,il->ijkl", eye, eye)
+    d2c2 = _D2C2
     # ∂²φ/∂X_ij∂X_kl = φ/9 Xit_ij Xit_kl + φ/3 Xi_jk Xi_li
-    d2phi = (phi / 9.0) * np.einsum("ij,kl->ijkl", Xit, Xit) + (phi / 3.0) * np.einsum("jk,li->ijkl", Xi, Xi)
-    d2c2, d2phi = d2c2.reshape(9, 9), d2phi.reshape(9, 9)
+    d2phi = (phi / 9.0) * np.outer(Xit.ravel(), Xit.ravel()) \
+        + (phi / 3.0) * np.einsum("jk,li->ijkl", Xi, Xi).reshape(9, 9)
     H = (d2c2 * phi ** 2 + 2 * phi * (np.outer(dc2, dphi) + np.outer(dphi, dc2))
          + 2 * c2 * (np.outer(dphi, dphi) + phi * d2phi)
          - (np.outer(dtr, dphi) + np.outer(dphi, dtr)) - tr * d2phi)
@@ -117,8 +121,20 @@ class _Problem:
         self.cols_hc = self.o_h + 9 * self.IC[:, None] + np.arange(9)
         self.cols_t = (self.o_t + np.arange(3))[None, :].repeat(nc, 0) if rigid else \
             self.o_t + 3 * self.IC[:, None] + np.arange(3)
-        self.rows_c = np.arange(2 * nc).reshape(nc, 2, 1)
-        self.rows_d = 2 * nc + np.arange(2 * nd).reshape(nd, 2, 1)
+        # constant parts of ∂q/∂θ: the translation block of the current corners, and all of
+        # the desired corners' (q* = H*_b b is linear: row i holds b on H*_b[i, :])
+        self._bc = self.BC if rigid else np.column_stack([self.BC[:, :2], np.zeros(nc)])
+        self._n3 = np.arange(nc)[:, None, None]
+        self._i3 = np.arange(3)[None, :, None]
+        self._Jq_const = np.zeros((nc, 3, self.n_par))
+        self._Jq_const[np.arange(nc)[:, None], np.arange(3)[None, :], self.cols_t] = self.BC[:, 2:3]
+        vals = np.zeros((nd, 3, 9))
+        for i in range(3):
+            vals[:, i, 3 * i:3 * i + 3] = self.BD
+        self._Jd = np.zeros((nd, 3, self.n_par))
+        self._Jd[np.arange(nd)[:, None, None], np.arange(3)[None, :, None], self.cols_hd[:, None, :]] = vals
+        self._onehot = (self.IC[:, None] == np.arange(self.nb)).astype(float)
+        self._x_rows = [3 * np.arange(3) + m for m in range(3)]
 
     def unpack(self, x):
         X = x[:9].reshape(3, 3)
@@ -163,54 +179,40 @@ class _Problem:
         r = np.concatenate(parts)
         if not jac:
             return r, None
-        nc = len(qc)
-        J = np.zeros((self.n_res, self.n_par))
-        # current corners: ∂q/∂X[i,m] = (Bd)_m on row i
-        J[self.rows_c, np.arange(9)] = (Dc[:, :, :, None] * Bd[:, None, None, :]).reshape(nc, 2, 9)
-        DX = Dc @ X                                            # (nc,2,3): ∂/∂(H*_b b)
-        bc = self.BC if self.rigid else np.column_stack([self.BC[:, :2], np.zeros(nc)])
-        J[self.rows_c, self.cols_hc[:, None, :]] = (DX[:, :, :, None] * bc[:, None, None, :]).reshape(nc, 2, 9)
-        J[self.rows_c, self.cols_t[:, None, :]] = Dc * self.BC[:, 2, None, None]
-        # desired corners: ∂q*/∂H*_b[i,j] = b_j on row i
-        nd = len(qd)
-        J[self.rows_d, self.cols_hd[:, None, :]] = (Dd[:, :, :, None] * self.BD[:, None, None, :]).reshape(nd, 2, 9)
+        nc, P = len(qc), self.n_par
+        # ∂q/∂θ of the current corners (nc,3,P): X block (H*_b b)_m on row i, H*_b block
+        # X[i,m] b_l, translation block constant
+        Jq = self._Jq_const.copy()
+        for i in range(3):
+            Jq[:, i, 3 * i:3 * i + 3] = Bd
+        Jq[self._n3, self._i3, self.cols_hc[:, None, :]] = \
+            (X[None, :, :, None] * self._bc[:, None, None, :]).reshape(nc, 3, 9)
+        J = np.empty((self.n_res, P))
+        J[:2 * nc] = (Dc @ Jq).reshape(2 * nc, P)
+        J[2 * nc:2 * nc + 2 * len(qd)] = (Dd @ self._Jd).reshape(-1, P)
         if self.w > 0:
+            J[-1] = 0.0
             J[-1, :9] = self.w * grad.ravel()
-        self._last = (x, X, Bd, Dc, Wc, Wd, rc, r[-1] if self.w > 0 else 0.0)
+        self._last = (x, X, Jq, Dc, Wc, Wd, rc, r[-1] if self.w > 0 else 0.0)
         return r, J
 
     def second_order(self, x, r):
         """Σ r_i ∇²r_i (P,P) at the x of the last Jacobian evaluation: the projections'
         curvature through ∂q/∂θ, the bilinear X·H*_b coupling, and the similarity term's."""
-        x_last, X, Bd, Dc, Wc, Wd, rc, r_sim = self._last
+        x_last, X, Jq, Dc, Wc, Wd, rc, r_sim = self._last
         assert x_last is x or np.array_equal(x_last, x)
-        nc, nd, P = len(self.BC), len(self.BD), self.n_par
-        bc = self.BC if self.rigid else np.column_stack([self.BC[:, :2], np.zeros(nc)])
-        # ∂q/∂θ of the current corners (nc,3,P)
-        Jq = np.zeros((nc, 3, P))
-        for i in range(3):
-            Jq[:, i, 3 * i:3 * i + 3] = Bd
-        Jq[np.arange(nc)[:, None, None], np.arange(3)[None, :, None], self.cols_hc[:, None, :]] = \
-            (X[None, :, :, None] * bc[:, None, None, :]).reshape(nc, 3, 9)
-        Jq[np.arange(nc)[:, None], np.arange(3)[None, :], self.cols_t] = self.BC[:, 2:3]
-        # ∂q*/∂θ of the desired corners (nd,3,P): row i holds b on H*_b[i, :]
-        Jd = np.zeros((nd, 3, P))
-        vals = np.zeros((nd, 3, 9))
-        for i in range(3):
-            vals[:, i, 3 * i:3 * i + 3] = self.BD
-        Jd[np.arange(nd)[:, None, None], np.arange(3)[None, :, None], self.cols_hd[:, None, :]] = vals
-        Jc2 = (Wc @ Jq).reshape(-1, P)
-        Jd2 = (Wd @ Jd).reshape(-1, P)
-        S = Jq.reshape(-1, P).T @ Jc2 + Jd.reshape(-1, P).T @ Jd2
+        nc, P = len(self.BC), self.n_par
+        bc = self._bc
+        S = Jq.reshape(-1, P).T @ (Wc @ Jq).reshape(-1, P) \
+            + self._Jd.reshape(-1, P).T @ (Wd @ self._Jd).reshape(-1, P)
         # bilinear q = X (H*_b b): ∂²q_i/∂X[i,m]∂H*_b[m,l] = b_l, weighted by g = Σ_k r_k ∂r_k/∂q
         g = np.einsum("nk,nki->ni", rc.reshape(nc, 2), Dc)
-        onehot = (self.IC[:, None] == np.arange(self.nb)).astype(float)
-        M = np.einsum("nb,ni,nl->bil", onehot, g, bc)
+        M = np.einsum("nb,ni,nl->bil", self._onehot, g, bc)
         for b in range(self.nb):
             o = self.o_h + 9 * b
             for m in range(3):
-                S[3 * np.arange(3) + m, o + 3 * m:o + 3 * m + 3] += M[b]
-                S[o + 3 * m:o + 3 * m + 3, 3 * np.arange(3) + m] += M[b].T
+                S[self._x_rows[m], o + 3 * m:o + 3 * m + 3] += M[b]
+                S[o + 3 * m:o + 3 * m + 3, self._x_rows[m]] += M[b].T
         if self.w > 0:
             S[:9, :9] += r_sim * self.w * similarity_defect_hessian(X)
         return S
