@@ -13,6 +13,8 @@ from dataclasses import replace
 import numpy as np
 
 from uvs_cli.geometry.validity import SIGMA_FLOOR_PX, check_rbar
+# one definition of the defect, with its gradient, for the fits and the quality record
+from uvs_cli.vision.mlfit import similarity_defect
 
 __all__ = ["validated", "ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
            "rbar_conditioned", "similarity_defect"]
@@ -52,16 +54,6 @@ class VisionResult:
 
 def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
     return T @ rbar @ np.linalg.inv(T)
-
-
-def similarity_defect(X: np.ndarray) -> float:
-    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
-    polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
-    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom).
-    Necessary, not sufficient: (1, μ, 1/μ) passes too (see geometry.validity)."""
-    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
-          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
-    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
 
 
 def validated(res: VisionResult) -> VisionResult:
