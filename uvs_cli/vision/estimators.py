@@ -31,7 +31,7 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -41,35 +41,17 @@ from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
                                      similarity, vp_conditioning)
+from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
+                                       VisionResult, rbar_conditioned, validated)
+from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
+from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.target import Target
+from uvs_cli.vision.vanishing import measure_points
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
-# Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
-# the reference rig at the benchmark's poses gives 0.1–0.4, a grid axis along the crease < 1e-3.
-VP_CONDITIONING_MIN = 0.02
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
 SIMILARITY_WEIGHT = 1e5
 ML_MAX_RMS_PX = 1.0       # refined/rigid fits worse than this fall back to ``combined``
-
-
-@dataclass(frozen=True)
-class VisionResult:
-    status: str                           # "ok" | "no_target" | "degenerate_vanishing_points" | "bad_depth"
-    rbar: np.ndarray | None               # (3,3)
-    alpha: np.ndarray | None              # (4,)
-    points: np.ndarray | None             # (4,2) O_1..O_4 current
-    points_des: np.ndarray | None         # (4,2)
-    vanishing_points: np.ndarray | None   # (n_families,3) unit homogeneous, target order
-    lines: list[np.ndarray]               # fitted lines (homogeneous 3-vectors) for annotations
-    quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
-    estimator: str = "best"
-    G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
-    tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
 
 
 def _fail(status: str, quality: dict, estimator: str, lines=None, points=None, points_des=None,
@@ -138,140 +120,19 @@ def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np
     return R, cond
 
 
-def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
-    return T @ rbar @ np.linalg.inv(T)
-
-
-def _similarity_defect(X: np.ndarray) -> float:
-    """c2(X) - tr(X) cbrt(det X): zero exactly when X/cbrt(det X) has the characteristic
-    polynomial of a rotation (λ-1)(λ² - 2cosθ λ + 1), i.e. sum of principal 2×2 minors = trace.
-    Every A R A⁻¹ satisfies it; a generic 3×3 of det 1 does not (7 vs 8 degrees of freedom)."""
-    c2 = (X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0] + X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
-          + X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
-    return float(c2 - np.trace(X) * np.cbrt(np.linalg.det(X)))
-
-
 def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
-                  iterations: int = 8, similar_weight: float = 0.0,
+                  iterations: int = 50, similar_weight: float = 0.0,
                   rigid: bool = False) -> tuple[np.ndarray, float]:
-    """Maximum-likelihood R̄ from every corner of both images (Gauss–Newton / Levenberg).
+    """Maximum-likelihood R̄ from every corner of both images (vision.mlfit): R̄ (det 1) and
+    the RMS reprojection error in px. ``iterations`` caps the Levenberg–Marquardt iterations;
+    the fit normally stops earlier, on its convergence test.
 
-    Model: desired corners p* ~ H*_b b, current corners p ~ [μ_b R̄ h*_b1, μ_b R̄ h*_b2, h_b3] b
-    for board points b; unknowns R̄ (with the μ_b folded into the scales of H*_b), H*_b, h_b3.
-    Minimises the pixel reprojection error of all corners in both images, so one board's
-    homography informs the other through the shared R̄. Returns R̄ (det 1) and the RMS px.
-
-    ``rigid``: the boards move as one body, so the third columns are tied too: with
-    H*_b = A [r*1 r*2 t*_b] (its scale a free unknown), H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one
-    vector a = A x_f shared by all boards (X = R X* + x_f, SPEC §1) instead of a free h_b3 each.
+    ``rigid``: the boards move as one body, so H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one a = A x_f
+    for all boards (X = R X* + x_f, SPEC §1) instead of a free third column h_b3 each.
     """
-    nb = len(specs)
-    sc, sd = T_cur[0, 0], T_des[0, 0]
-    Tci = np.linalg.inv(T_cur)
-    X0 = T_cur @ rbar0 @ np.linalg.inv(T_des)
-    data, theta, a_init = [], [X0.ravel()], []
-    bs = 9 if rigid else 12                 # parameters per board
-    for b in range(nb):
-        Hd = T_des @ Hs_des[b]
-        Hc = T_cur @ Hs_cur[b]
-        pred = X0 @ Hd[:, :2]
-        s_b = float(np.sum(pred * Hc[:, :2]) / np.sum(pred * pred))
-        Hd = s_b * Hd                       # same desired projection, absorbs μ_b
-        theta += [Hd.ravel()] if rigid else [Hd.ravel(), Hc[:, 2]]
-        a_init.append(Hc[:, 2] - X0 @ Hd[:, 2])
-        bc = homogeneous(specs[b].corner_xy(cur_boards[b].ids))
-        bd = homogeneous(specs[b].corner_xy(des_boards[b].ids))
-        pc = homogeneous(cur_boards[b].xy) @ T_cur.T
-        pd = homogeneous(des_boards[b].xy) @ T_des.T
-        data.append((bc, pc[:, :2], bd, pd[:, :2]))
-    if rigid:
-        theta.append(np.mean(a_init, axis=0))
-    theta = np.concatenate(theta)
-
-    n_par = len(theta)
-    ia = n_par - 3                          # index of a (rigid only)
-
-    def residuals(th: np.ndarray, jac: bool = False):
-        X = th[:9].reshape(3, 3)
-        out, jrows = [], []
-        for b, (bc, pc, bd, pd) in enumerate(data):
-            o = 9 + bs * b
-            Hd = th[o:o + 9].reshape(3, 3)
-            if rigid:
-                Hc = X @ Hd
-                Hc[:, 2] += th[ia:ia + 3]
-            else:
-                Hc = np.column_stack([X @ Hd[:, :2], th[o + 9:o + 12]])
-            for pts, obs, H, scale, is_cur in ((bc, pc, Hc, sc, True), (bd, pd, Hd, sd, False)):
-                q = pts @ H.T
-                w = 1.0 / q[:, 2]
-                u, v = q[:, 0] * w, q[:, 1] * w
-                out.append((np.column_stack([u, v]) - obs).ravel() / scale)
-                if not jac:
-                    continue
-                n = len(pts)
-                # d(u, v)/d(q): rows [w, 0, -u w] and [0, w, -v w]
-                D = np.zeros((n, 2, 3))
-                D[:, 0, 0] = w
-                D[:, 1, 1] = w
-                D[:, 0, 2] = -u * w
-                D[:, 1, 2] = -v * w
-                J = np.zeros((n, 2, n_par))
-                if is_cur and rigid:
-                    Bd = pts @ Hd.T                                     # (n,3): Σ_m b_m Hd[j,m]
-                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
-                    DX = D @ X
-                    J[:, :, o:o + 9] = (DX[..., None] * pts[:, None, None, :]).reshape(n, 2, 9)
-                    J[:, :, ia:ia + 3] = D
-                elif is_cur:
-                    Bd = pts[:, :2] @ Hd[:, :2].T                       # (n,3): Σ_m b_m Hd[j,m]
-                    J[:, :, :9] = (D[:, :, :, None] * Bd[:, None, None, :]).reshape(n, 2, 9)
-                    DX = D @ X                                          # (n,2,3)
-                    Jhd = np.zeros((n, 2, 3, 3))
-                    Jhd[..., :2] = DX[..., None] * pts[:, None, None, :2]
-                    J[:, :, o:o + 9] = Jhd.reshape(n, 2, 9)
-                    J[:, :, o + 9:o + 12] = D
-                else:
-                    J[:, :, o:o + 9] = (D[:, :, :, None] * pts[:, None, None, :]).reshape(n, 2, 9)
-                jrows.append(J.reshape(2 * n, n_par) / scale)
-        if similar_weight > 0:
-            # conditioned by the same T in both images, X is similar to R̄: impose its invariant
-            out.append(np.array([similar_weight * _similarity_defect(X)]))
-            if jac:
-                jr = np.zeros((1, n_par))
-                f0 = _similarity_defect(X)
-                for j in range(9):
-                    Xp = X.copy().ravel()
-                    hj = 1e-7 * max(abs(Xp[j]), 1e-3)
-                    Xp[j] += hj
-                    jr[0, j] = similar_weight * (_similarity_defect(Xp.reshape(3, 3)) - f0) / hj
-                jrows.append(jr)
-        r = np.concatenate(out)
-        return (r, np.vstack(jrows)) if jac else r
-
-    r = residuals(theta)
-    cost = float(r @ r)
-    lam = 1e-3
-    for _ in range(iterations):
-        _, J = residuals(theta, jac=True)
-        JtJ, g = J.T @ J, J.T @ r
-        improved = False
-        for _ in range(6):
-            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
-            cand = theta + step
-            rc = residuals(cand)
-            cc = float(rc @ rc)
-            if np.isfinite(cc) and cc < cost:
-                improved = cost - cc > 1e-10 * cost
-                theta, r, cost, lam = cand, rc, cc, max(lam / 10, 1e-9)
-                break
-            lam *= 10
-        if not improved:
-            break
-    X = theta[:9].reshape(3, 3)
-    R = Tci @ X @ T_des
-    R = R / np.cbrt(np.linalg.det(R))
-    return R, float(np.sqrt(cost / max(len(r) // 2, 1)))
+    fit = ml_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T_des,
+                  similar_weight, rigid, max_iterations=iterations)
+    return fit.rbar, fit.rms_px
 
 
 _DES_CACHE: dict[tuple, tuple] = {}
@@ -295,10 +156,40 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
 
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
-    """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2)."""
+    """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2), for either
+    target kind, checked by the validity rules of SPEC §2 (measurement.validated)."""
     if getattr(target, "kind", "charuco") == "points":
-        from uvs_cli.vision.vanishing import measure_points  # imports this module
-        return measure_points(target, cur, des, estimator)
+        return validated(measure_points(target, cur, des, estimator))
+    return validated(_measure_charuco(target, cur, des, estimator))
+
+
+def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,
+                       fits_d: list, Hc: list, Hd: list, T_cur: np.ndarray,
+                       T_des: np.ndarray) -> dict:
+    """What measurement.validated reads: the oriented family vanishing points and line points
+    of both images (families fitted in both), and the corner noise measured by each board's
+    homography (SSE = n·rms², 2n − 8 degrees of freedom)."""
+    use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
+    fits = []
+    for H, frame in ((Hc, cur), (Hd, des)):
+        for i, h in enumerate(H):
+            n = len(frame.boards[i])
+            if h is not None and n > 4:
+                fits.append((n * h[1] ** 2, 2 * n - 8))
+    sse, dof = sum(f[0] for f in fits), sum(f[1] for f in fits)
+    return {"vp_c": np.array([fits_c[k].vp for k in use]).reshape(-1, 3),
+            "vp_d": np.array([fits_d[k].vp for k in use]).reshape(-1, 3),
+            "lines_c": [fits_c[k].line_points for k in use],
+            "lines_d": [fits_d[k].line_points for k in use],
+            "T_c": T_cur, "T_d": T_des,
+            "sigma_hat": float(np.sqrt(sse / dof)) if dof else float("nan"), "sigma_dof": int(dof),
+            "names": [f"{target.boards[target.families[k].board_index].name} "
+                      f"{target.families[k].axis}" for k in use]}
+
+
+def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
+                     estimator: str = "best") -> VisionResult:
+    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -371,16 +262,22 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
         if base in ("refined", "rigid"):
             # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
             # a fit that explains the corners worse than a pixel means the model does not hold
-            # (a board moved on the rig, a bad corner): rigid falls back to refined, refined to
-            # the linear estimate, and the quality record says so
+            # (a board moved on the rig, a bad corner), and a rigid fit that does not converge
+            # has run off to its degenerate boundary (no translation left to tie the boards'
+            # scales, see vision.mlfit): rigid falls back to refined, refined to the linear
+            # estimate, and the quality record says so
             for rigid in ((True, False) if base == "rigid" else (False,)):
-                r_ml, rms = _refined_rbar(
+                fit = ml_rbar(
                     [target.boards[i] for i in used], [cur.boards[i] for i in used],
                     [des.boards[i] for i in used], [Hc[i][0] for i in used],
-                    [Hd[i][0] for i in used], rbar, T_des, T_des, iterations=12,
-                    similar_weight=SIMILARITY_WEIGHT, rigid=rigid)
-                if np.all(np.isfinite(r_ml)) and rms < ML_MAX_RMS_PX:
-                    rbar = r_ml
+                    [Hd[i][0] for i in used], rbar, T_des, T_des, SIMILARITY_WEIGHT, rigid)
+                rms = fit.rms_px
+                quality["ml_iterations"] = float(fit.iterations)
+                quality["ml_converged"] = float(fit.converged)
+                if rigid:
+                    quality["ml_scale_ratio"] = fit.scale_ratio
+                if fit.usable and rms < ML_MAX_RMS_PX:
+                    rbar = fit.rbar
                     break
                 quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
@@ -388,7 +285,9 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
     if not np.all(np.isfinite(rbar)):
         return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
 
-    return _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+    res = _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+    return replace(res, checks=_validity_evidence(target, cur, des, fits_c, fits_d, Hc, Hd,
+                                                  T_cur, T_des))
 
 
 def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator) -> VisionResult:
@@ -414,7 +313,6 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
 
 # gains measured on bench/bench_vision.py (0.8, 0.5 was the best of the pairs tried)
 FILTER_GAINS = (0.8, 0.5)
-FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
 
 
 def _expm(X: np.ndarray) -> np.ndarray:
@@ -501,9 +399,6 @@ def filter_for(estimator: str) -> RbarFilter | None:
     """The causal filter the pipeline should run after ``measure`` for this estimator name
     (None: use the per-frame result as it is)."""
     return RbarFilter(FILTER_GAINS[0], FILTER_GAINS[1]) if estimator in FILTERED else None
-
-
-ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)
 
 
 def resolve_estimator(estimator: str) -> str:
