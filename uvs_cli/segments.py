@@ -99,14 +99,16 @@ def _target(path: str) -> Any:
     return _TARGETS[path]
 
 
-def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen], Counts]:
+def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen], Counts, dict]:
     """Decode, track and measure one segment's frames (in a worker, or in the main process
-    with its own ``target``)."""
+    with its own ``target``). Also returns the chunks whose CRC it checked (offset -> '' or why
+    damaged), so the copy of the input need not read them again."""
     import cv2
 
     target = target if target is not None else _target(job.target_path)
+    checked: dict[int, str] = {}
     if seg.locs:
-        pairs = read_located(Path(job.path), list(seg.locs), job.channels, job.validate_crc)
+        pairs = read_located(Path(job.path), list(seg.locs), job.channels, job.validate_crc, checked)
     else:
         pairs = [(raw, "") for raw in seg.raws]
     fe = TrackingFrontend(target, job.max_track_frames)
@@ -130,7 +132,7 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen],
         vr = measure(target, corners, job.des, estimator=job.estimator)
         out.append(Seen(fr.stamp_ns, fr.frame_id, lt, "ok", "", corners, vr,
                         (int(gray.shape[1]), int(gray.shape[0]))))
-    return out, fe.counts
+    return out, fe.counts, checked
 
 
 def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
@@ -161,7 +163,8 @@ def _done(value: Any) -> Future:
 
 
 def run_all(segments: Iterable[Segment], job: Job, target: Any, pool: Any, ready: Callable[[], bool],
-            consume: Callable[[Seen, Segment], None], jobs: int, per_worker: int = 2) -> Counts:
+            consume: Callable[[Seen, Segment], None], jobs: int, per_worker: int = 2,
+            on_segment: Callable[[Segment, dict], None] | None = None) -> Counts:
     """Every segment through the pool or the main process, results consumed in frame order.
 
     A segment goes to the pool when it is up and holds fewer than ``per_worker`` segments a
@@ -175,8 +178,10 @@ def run_all(segments: Iterable[Segment], job: Job, target: Any, pool: Any, ready
     def drain(block: bool) -> None:
         while pending and (block or pending[0][1].done()):
             seg, fut, _ = pending.popleft()
-            seen, c = fut.result()
+            seen, c, checked = fut.result()
             counts.add(c)
+            if on_segment is not None:
+                on_segment(seg, checked)
             for s in seen:
                 consume(s, seg)
 
@@ -230,13 +235,17 @@ def replay_segments(reader: Any, log: Path, topic: str, ow: Any, writer: Any, se
         job = Job("", {}, str(cfg.target), des, estimator, cfg.max_track_frames, des_key=key)
         segs = segments_of_raws(reader.iter_raw(), topic, writer.copy)
 
+    def on_segment(seg: Segment, checked: dict) -> None:
+        """Before a segment's output: the input copied up to the end of its last chunk."""
+        if plan is not None and seg.locs:
+            last = seg.locs[-1]
+            writer.call(ow.note_checked, checked)
+            writer.call(ow.splice_until, last.chunk_offset + last.chunk_length)
+
     def consume(seen: Seen, seg: Segment) -> None:
         if seen.status == "skipped":
             return
-        if seg.locs:
-            last = seg.locs[-1]
-            writer.call(ow.splice_until, last.chunk_offset + last.chunk_length)
         servo.frame(seen.log_time, seen)
         progress()
 
-    return run_all(segs, job, target, pool, ready, consume, jobs)
+    return run_all(segs, job, target, pool, ready, consume, jobs, on_segment=on_segment)

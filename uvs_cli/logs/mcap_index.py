@@ -19,7 +19,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
-from .reader import RawMessage, _inflate_chunk, at_or_after, chunks_overlap, names_everything, raw_of
+from .reader import RawMessage, _inflate_chunk, _reason, at_or_after, chunks_overlap, names_everything, raw_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,10 +166,12 @@ def channel_records(summary, ids) -> dict:
     return {cid: (summary.channels[cid], summary.schemas.get(summary.channels[cid].schema_id)) for cid in ids}
 
 
-def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: bool = True):
+def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: bool = True,
+                 checked: dict | None = None):
     """(RawMessage or None, reason) for each of ``locs`` in order; None with the reason when its
     chunk is damaged (the sequential read skips such a chunk, with a warning). Consecutive
-    messages of one chunk decompress it once."""
+    messages of one chunk decompress it once. ``checked`` (when CRCs are validated) gets each
+    chunk's offset -> '' or why it is damaged."""
     cache: tuple[int, bytes | None, str] = (-1, None, "")
     out = []
     with open(path, "rb") as f:
@@ -179,8 +181,10 @@ def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: 
                     f.seek(loc.chunk_offset + 1 + 8)
                     data, why = _inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data, ""
                 except Exception as exc:  # noqa: BLE001 - damaged chunk
-                    data, why = None, str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    data, why = None, _reason(exc)
                 cache = (loc.chunk_offset, data, why)
+                if checked is not None and validate_crc:
+                    checked[loc.chunk_offset] = why
             data = cache[1]
             if data is None:
                 out.append((None, cache[2]))

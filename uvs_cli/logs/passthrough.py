@@ -21,6 +21,7 @@ through its private state (name-mangled attributes of mcap 1.6, pinned in constr
 
 from __future__ import annotations
 
+import os
 import struct
 from collections import Counter
 from dataclasses import dataclass, replace
@@ -29,7 +30,6 @@ from typing import Callable
 
 from mcap.opcode import Opcode
 
-from .crc import crc32
 from .mcap_index import _entries
 
 _PRIVATE = ("_Writer__channels", "_Writer__schemas", "_Writer__statistics", "_Writer__chunk_indices",
@@ -87,25 +87,37 @@ def plan(path: Path, summary, writer=None) -> Plan | None:
 
 
 def _chunk_ok(record: bytes) -> str:
-    """'' when a Chunk record's data decompresses and matches its CRC, else the reason."""
-    from .reader import _inflate_chunk
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import Chunk
+    """'' when a Chunk record's data decompresses and matches its CRC, else the reason, worded
+    as the reader words it (the same warning either way)."""
     import io
 
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    from .reader import _inflate_chunk, _reason
+
     try:
-        body = memoryview(record)[9:]
-        start, end, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
-        comp = bytes(body[32:32 + clen]).decode()
-        data = body[32 + clen + 8:]
-        if comp == "":
-            if crc != 0 and crc32(data) != crc:
-                return f"CRC mismatch in chunk (expected {crc})"
-            return ""
-        _inflate_chunk(Chunk.read(ReadDataStream(io.BytesIO(record[9:]))), True)
+        _inflate_chunk(Chunk.read(ReadDataStream(io.BytesIO(memoryview(record)[9:]))), True)
         return ""
     except Exception as exc:  # noqa: BLE001
-        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return _reason(exc)
+
+
+def _copy_range(src: int, offset: int, dst: int, length: int) -> None:
+    """``length`` bytes of file ``src`` from ``offset`` appended to ``dst`` (at its position),
+    copied in the kernel; plain reads and writes where copy_file_range is not available."""
+    while length > 0:
+        try:
+            n = os.copy_file_range(src, dst, length, offset)
+        except (AttributeError, OSError):
+            n = 0
+        if n <= 0:
+            data = os.pread(src, min(length, COPY_BLOCK), offset)
+            if not data:
+                raise EOFError("the log ended inside a record")
+            n = os.write(dst, data)
+        offset += n
+        length -= n
 
 
 class Splicer:
@@ -126,6 +138,13 @@ class Splicer:
         self._f = open(p.path, "rb")
         self._f.seek(p.data_start)
         self.count = 0
+        self.checked: dict[int, str] = {}  # chunk offset -> '' or why damaged, by the frame readers
+
+    def note_checked(self, checked: dict[int, str]) -> None:
+        """Chunks whose CRC the replay's frame readers checked already (offset -> '' when
+        intact, else the reason): they are copied by the kernel (os.copy_file_range) without
+        being read here again, or left out."""
+        self.checked.update(checked)
 
     def copy_until(self, offset: int) -> None:
         """Copy every input record that starts before ``offset``."""
@@ -136,10 +155,24 @@ class Splicer:
             head = f.read(9)
             op, length = struct.unpack("<BQ", head)
             self.pos = pos + 9 + length
+            if op == Opcode.CHUNK and self.checked.get(pos) == "" and pos in self.chunks:
+                self.copied.update(self.p.per_chunk.get(pos, {}))
+                self.kept_times += self.p.times.get(pos, [])
+                stream.flush()
+                self.moved[pos] = stream.tell()
+                _copy_range(f.fileno(), pos, stream.fileno(), 9 + length)
+                stream.seek(0, 2)
+                f.seek(self.pos)
+                continue
             if op == Opcode.CHUNK:
-                record = head + f.read(length)
                 ci = self.chunks.get(pos)
-                why = _chunk_ok(record) if ci is not None else "not in the index"
+                known = self.checked.get(pos)
+                if known:
+                    f.seek(length, 1)
+                    record, why = b"", known
+                else:
+                    record = head + f.read(length)
+                    why = _chunk_ok(record) if ci is not None else "not in the index"
                 if why:
                     self.warn(f"{self.p.path}: skipped a damaged chunk at log time "
                               f"{ci.message_start_time if ci else '?'} ({why})")

@@ -264,6 +264,11 @@ class OutputWriter:
         self._splicer = Splicer(self._writer, self._file, plan, warn)
         return self._splicer
 
+    def note_checked(self, checked: dict) -> None:
+        """Chunks of the input whose CRC was checked already (see Splicer.note_checked)."""
+        if self._splicer is not None:
+            self._splicer.note_checked(checked)
+
     def splice_until(self, offset: int) -> None:
         """Copy the input's records that start before ``offset`` (after ``copy_as_is``)."""
         if self._splicer.pos >= min(offset, self._splicer.p.data_end):
