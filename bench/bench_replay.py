@@ -1,25 +1,24 @@
 #!/usr/bin/env python3
 """Replay throughput: `uvs replay` (pipeline.replay) against a hand-written sequential script.
 
-    python bench/bench_replay.py [--rounds 3] [--jobs 2]
+    python bench/bench_replay.py [--rounds 5] [--jobs 2]
 
 The log: 90 frames of the SPEC §5 rig at 800×600 rgb8 (sensor_msgs/Image, uncompressed MCAP,
 ~130 MB), the camera moving from the start to the desired pose; generated once into bench/out/.
-
 Also the same 90 frames as JPEG sensor_msgs/CompressedImage (quality 90, ~6 MB), the other way
-cameras are commonly recorded.
+cameras are commonly recorded, and the 90 frames ten times over (900 frames) for peak memory.
 
 Contenders, each in a fresh subprocess (so peak memory is its own), alternated round by round so
-machine load hits both alike:
+machine load hits them alike:
 - ``sequential``: the script a user would write — read the log (LogReader.iter_frames decodes),
-  detect, track, measure (+ the estimator's causal filter), control — writing nothing;
-- ``replay``: pipeline.replay with --jobs workers, copying the whole log into OUT (zstd) plus the
-  derived channels;
-- ``bound``: the pipeline's worker pool doing only decode + detect + measure, nothing else (see
-  run_pool_bound): what no process-pool replay can beat on this machine.
-Reported: median wall time and frames/s, the ratio, and the peak RSS of the whole process tree
-(sampled from /proc every 20 ms, so the workers and the fork server count too).
-Writes bench/results/replay.md.
+  detect, track (fill-in), measure (+ the estimator's causal filter), control — writing nothing;
+- ``replay``: pipeline.replay as the `uvs replay` command runs it (workers forked, default
+  tracking-then-verify and --compression auto), copying the whole log into OUT plus the
+  derived channels; and variants: --compression zstd, --no-track, --jobs 1.
+Reported: median wall time and frames/s, the ratio to the script (per round, median), the
+process tree's CPU and peak RSS (sampled from /proc every 20 ms, workers included), and the CPU
+per frame of each stage before and after track-then-verify. The verdict on the aim is printed;
+exit status 1 when it is missed. Writes bench/results/replay.md.
 """
 
 from __future__ import annotations
@@ -411,9 +410,14 @@ def measure_child(args: list[str]) -> dict:
     return res
 
 
+def _fmt_stages(title: str, bd: dict[str, float]) -> list[str]:
+    return [f"### {title}", "", "| stage | ms/frame |", "|---|---|"] + \
+        [f"| {k} | {v:.2f} |" for k, v in bd.items() if not k.startswith("_")] + [""]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -422,106 +426,99 @@ def main() -> int:
         log = {"long": LONG, "jpeg": JPEG}.get(args.child[-1], LOG)
         if kind == "sequential":
             res = run_sequential(log)
-        elif kind == "bound":
-            res = run_pool_bound(int(args.child[1]), log)
-        else:
-            res = run_replay(int(args.child[1]), args.child[2], log)
+        else:  # replay JOBS COMPRESSION TRACK LOG
+            res = run_replay(int(args.child[1]), args.child[2], log, args.child[3] == "track")
         print(json.dumps(res))
         return 0
     make_log()
     make_long_log()
     make_jpeg_log()
     j = str(args.jobs)
+    default = f"replay --jobs {j} (default: tracking, --compression auto)"
     contenders = {
         "sequential": ["sequential", "short"],
-        f"replay --jobs {j}": ["replay", j, "zstd", "short"],
-        f"replay --jobs {j} --compression lz4": ["replay", j, "lz4", "short"],
-        f"replay --jobs {j}, OUT uncompressed (not a CLI option)": ["replay", j, "none", "short"],
-        "replay --jobs 1": ["replay", "1", "zstd", "short"],
-        f"bound: the pool alone, --jobs {j}": ["bound", j, "short"],
-        "sequential, 270 frames": ["sequential", "long"],
-        f"replay --jobs {j}, 270 frames": ["replay", j, "zstd", "long"],
-        f"bound: the pool alone, --jobs {j}, 270 frames": ["bound", j, "long"],
+        default: ["replay", j, "auto", "track", "short"],
+        f"replay --jobs {j} --no-track --compression zstd (the replay before)": ["replay", j, "zstd", "notrack", "short"],
         "sequential, jpeg": ["sequential", "jpeg"],
-        f"replay --jobs {j}, jpeg": ["replay", j, "zstd", "jpeg"],
+        f"replay --jobs {j}, jpeg": ["replay", j, "auto", "track", "jpeg"],
     }
     runs: dict[str, list[dict]] = {k: [] for k in contenders}
     for r in range(args.rounds):
         for name, a in contenders.items():
             res = measure_child(a)
             runs[name].append(res)
-            print(f"round {r + 1}: {name:52s} {res['seconds']:6.2f} s  {res['frames'] / res['seconds']:6.1f} fps  "
+            print(f"round {r + 1}: {name:64s} {res['seconds']:6.2f} s  {res['frames'] / res['seconds']:6.1f} fps  "
                   f"cpu {res['cpu_s']:5.2f} s  peak {res['peak_rss_mb']:6.0f} MB", flush=True)
+    long_run = measure_child(["replay", j, "auto", "track", "long"])  # once: for its peak memory
+    print(f"{N_FRAMES * LONG_PASSES} frames: {long_run['seconds']:.2f} s, peak {long_run['peak_rss_mb']:.0f} MB")
     med = {k: statistics.median(x["seconds"] for x in v) for k, v in runs.items()}
     best = {k: min(x["seconds"] for x in v) for k, v in runs.items()}
     peak = {k: max(x["peak_rss_mb"] for x in v) for k, v in runs.items()}
     cpu = {k: statistics.median(x["cpu_s"] for x in v) for k, v in runs.items()}
-    size_mb = LOG.stat().st_size / 1e6
+    # per round ratios (the two ran back to back, so load hits them alike), then their median
+    ratios = {k: statistics.median(s["seconds"] / x["seconds"] for s, x in
+                                   zip(runs["sequential, jpeg" if "jpeg" in k else "sequential"], v))
+              for k, v in runs.items()}
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
     lines = [
         "# Replay throughput (bench/bench_replay.py)",
         "",
         f"Log: {N_FRAMES} frames, {SIZE[0]}×{SIZE[1]} rgb8 sensor_msgs/Image, uncompressed MCAP of "
-        f"{size_mb:.0f} MB (the SPEC §5 rig, camera approaching the desired pose; desired: last); "
-        f"also the same frames three times over (270 frames, {LONG.stat().st_size / 1e6:.0f} MB).",
-        f"Machine: {os.cpu_count()} cores, shared with other jobs while measured; {args.rounds} rounds, "
-        "contenders alternated within each round, each in a fresh process.",
-        "`sequential` = read + decode + detect + track + measure + control in one loop, writing nothing "
-        "(OpenCV free to use its own threads). `replay` = pipeline.replay: decode + detect + measure in "
-        "worker processes (one OpenCV thread each), track + control + writing in the main process, "
-        "copying every input message into OUT plus /uvs/*. Times are inside the process (interpreter "
-        "start-up and imports excluded); CPU is the whole process tree including them.",
+        f"{LOG.stat().st_size / 1e6:.0f} MB (the SPEC §5 rig, camera approaching the desired pose; "
+        f"desired: last); the same frames as JPEG CompressedImage ({JPEG.stat().st_size / 1e6:.0f} MB); "
+        f"and {LONG_PASSES} times over ({N_FRAMES * LONG_PASSES} frames, {LONG.stat().st_size / 1e9:.1f} GB) "
+        "for peak memory.",
+        f"Machine: {os.cpu_count()} cores, shared with other jobs while measured (load average "
+        f"{load:.1f} at the end); {args.rounds} rounds, contenders alternated within each round, "
+        "each in a fresh process.",
+        "`sequential` = the hand-written script: read + decode + detect + track (fill-in) + measure + "
+        "control in one loop, writing nothing (OpenCV free to use its threads). `replay` = "
+        "pipeline.replay as `uvs replay` runs it, copying every input message into OUT plus /uvs/*. "
+        "Times are inside the process (interpreter start-up and imports excluded); CPU is the "
+        "whole process tree including them. Ratio: the script's time over the contender's in the "
+        "same round, median over rounds.",
         "",
-        "| contender | median s | best s | frames/s (median) | ratio to sequential (median) | ratio (best) "
+        "| contender | median s | best s | frames/s (median) | ratio to the script (median of rounds) "
         "| CPU s, process tree (median) | peak RSS, process tree |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     for k in runs:
         n = runs[k][0]["frames"]
-        ref = "sequential, 270 frames" if "270" in k else "sequential, jpeg" if "jpeg" in k else "sequential"
-        lines.append(f"| {k} | {med[k]:.2f} | {best[k]:.2f} | {n / med[k]:.1f} | {med[ref] / med[k]:.2f}× | "
-                     f"{best[ref] / best[k]:.2f}× | {cpu[k]:.2f} | {peak[k]:.0f} MB |")
-    r2 = runs[f"replay --jobs {j}"][0]
+        lines.append(f"| {k} | {med[k]:.2f} | {best[k]:.2f} | {n / med[k]:.1f} | {ratios[k]:.2f}× | "
+                     f"{cpu[k]:.2f} | {peak[k]:.0f} MB |")
+    r2 = runs[default][0]
+    rz = runs[f"replay --jobs {j} --no-track --compression zstd (the replay before)"][0]
     lines += ["", f"Valid frames: {runs['sequential'][0]['valid']}/{N_FRAMES} (sequential), "
-              f"{r2['valid']}/{N_FRAMES} (replay). OUT size: {r2['out_bytes'] / 1e6:.0f} MB (zstd).",
-              f"Peak memory does not grow with the log: {peak[f'replay --jobs {j}']:.0f} MB for 90 frames, "
-              f"{peak[f'replay --jobs {j}, 270 frames']:.0f} MB for 270 (bounded in-flight window and "
-              "writer queue; nothing of the log is kept but a few floats a frame).", ""]
-    def marginal(short: str, long: str) -> tuple[float, float]:
-        """(CPU ms, wall ms) per extra frame between the 90- and the 270-frame log."""
-        d_cpu, d_wall = cpu[long] - cpu[short], med[long] - med[short]
-        return 1000 * d_cpu / (2 * N_FRAMES), 1000 * d_wall / (2 * N_FRAMES)
-
-    s_cpu, s_wall = marginal("sequential", "sequential, 270 frames")
-    r_cpu, r_wall = marginal(f"replay --jobs {j}", f"replay --jobs {j}, 270 frames")
-    bound = f"bound: the pool alone, --jobs {j}"
-    b_ratio, b_ratio_long = med["sequential"] / med[bound], med["sequential, 270 frames"] / med[bound + ", 270 frames"]
-    lines += [f"Per extra frame (270- minus 90-frame log): sequential {s_cpu:.1f} ms CPU in {s_wall:.1f} ms "
-              f"wall ({s_cpu / s_wall:.2f} cores busy: OpenCV's own threads); replay {r_cpu:.1f} ms "
-              f"CPU in {r_wall:.1f} ms wall ({r_cpu / r_wall:.2f} cores).", "",
-              f"`{bound}` bounds every process-pool replay on this machine: the pipeline's own pool "
-              "(fork server, worker start-up) doing only what any replay must — decode, detect and "
-              "measure each frame — with images read by the workers themselves, the desired image "
-              "detected before the clock starts, nothing tracked, controlled, copied or written, and "
-              "the main process detecting frames too whenever the pool is saturated. It reaches "
-              f"{b_ratio:.2f}× the sequential script on the 90-frame log and {b_ratio_long:.2f}× on the "
-              f"270-frame one (medians): the {AIM_RATIO}× aim is out of reach of any such pipeline on "
-              f"{os.cpu_count()} cores, whatever the main process does.", ""]
-    bd = breakdown()
-    lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread)", "",
-              "| stage | ms/frame |", "|---|---|"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in bd.items()]
-    worker = bd["worker task total (decode+detect+measure)"]
-    main_side = sum(v for k, v in bd.items() if k.startswith(("read", "pickle", "track", "encode"))) \
-        + bd["copy input message into OUT (zstd)"]
-    lines += ["", f"The workers spend {worker:.1f} ms a frame; the main process {main_side:.1f} ms (of which "
-              f"{bd['copy input message into OUT (zstd)']:.1f} ms the zstd copy of the input). On 2 cores "
-              f"the replay cannot beat ({worker:.1f} + {main_side:.1f}) / 2 = {(worker + main_side) / 2:.1f} ms "
-              "a frame, while the sequential script needs about the worker's cost alone and gets OpenCV's "
-              "own threads on top.", ""]
-    ratio = med["sequential"] / med[f"replay --jobs {j}"]
+              f"{r2['valid']}/{N_FRAMES} (replay). OUT size: {r2['out_bytes'] / 1e6:.0f} MB with the "
+              f"input's chunks copied as they are (the input is uncompressed), {rz['out_bytes'] / 1e6:.0f} MB "
+              f"with --compression zstd; jpeg: {runs[f'replay --jobs {j}, jpeg'][0]['out_bytes'] / 1e6:.1f} MB.",
+              f"Peak memory does not grow with the log: {peak[default]:.0f} MB for {N_FRAMES} frames, "
+              f"{long_run['peak_rss_mb']:.0f} MB for {N_FRAMES * LONG_PASSES} "
+              f"({long_run['frames']} frames in {long_run['seconds']:.1f} s; at most 5 segments of 10 "
+              "frames in flight, the writer queue bounded, the input copied in step).", ""]
+    before, after = breakdown_before(), breakdown_after()
+    counts = after.pop("_counts")
+    lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread, least of 3 passes)", ""]
+    lines += _fmt_stages("Before: detect every frame (the replay before; --no-track --compression zstd)", before)
+    lines += _fmt_stages(f"After: the default replay (track-then-verify: {counts.detected} segment starts "
+                         f"detected, {counts.tracked} frames tracked, {counts.redetected} detected again)", after)
+    worker = after["worker total (read + decode + grey + corners + measure)"]
+    main_side = sum(v for k, v in after.items() if "(main" in k)
+    total = worker + main_side
+    seq_cpu = before["read (mcap records)"] + before["decode (frame_of)"] + before["detect_corners"] + before["measure"]
+    lines += [f"Default replay: {worker:.1f} ms a frame in the workers, {main_side:.1f} ms in the main "
+              f"process: {total:.1f} ms of CPU a frame, so on 2 cores at best {total / 2:.1f} ms a frame "
+              f"({2000 / total:.0f} frames/s) once running. The script spends {seq_cpu:.1f} ms of CPU a "
+              f"frame (read + decode + detect + measure, one thread), part of detection on OpenCV's "
+              f"second thread. Of the replay's {total:.1f} ms, measure() is "
+              f"{after[[k for k in after if k.startswith('measure')][0]]:.1f}.", ""]
+    ratio = ratios[default]
     met = ratio >= AIM_RATIO
-    lines += [f"Aim (issue #5): replay --jobs {j} at least {AIM_RATIO}× faster than the sequential script "
-              f"on the 90-frame log: {ratio:.2f}× (medians) — {'met' if met else 'MISSED'}.", ""]
+    lines += [f"Aim: the default `uvs replay --jobs {j}` at least {AIM_RATIO}× the script's frames/s on the "
+              f"{N_FRAMES}-frame log: {ratio:.2f}× (median of rounds) — {'met' if met else 'MISSED'}.", ""]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print("\n".join(lines))

@@ -20,6 +20,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ..errors import LogError, io_failed
+from .annotations_cdr import encode_image_annotations
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
@@ -322,8 +323,11 @@ class OutputWriter:
             data = json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
             self._add(self._derived_channel(ANNOTATIONS_TOPIC, ANNOTATIONS_SCHEMA), log_time_ns, data)
             return
-        self._add(self._derived_channel(ANNOTATIONS_TOPIC, FOXGLOVE_ANNOTATIONS_TYPE), log_time_ns,
-                  self._encode(FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(ann)))
+        if self.family == "ros2":  # the same bytes as rosbags', ~10x faster (annotations_cdr)
+            data = encode_image_annotations(ann)
+        else:
+            data = self._encode(FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(ann))
+        self._add(self._derived_channel(ANNOTATIONS_TOPIC, FOXGLOVE_ANNOTATIONS_TYPE), log_time_ns, data)
 
     def write_message(self, topic: str, type_name: str, msg: dict | Any, log_time_ns: int,
                       publish_time_ns: int | None = None, metadata: dict | None = None) -> None:

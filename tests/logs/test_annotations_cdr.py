@@ -1,0 +1,49 @@
+"""The hand-written CDR of foxglove ImageAnnotations is byte for byte rosbags' serialisation."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uvs_cli.logs.annotations_cdr import encode_image_annotations
+from uvs_cli.logs.schemas import FOXGLOVE_ANNOTATIONS_TYPE, to_msg, typestore
+from uvs_cli.logs.writer import _ros_times
+
+f64 = st.floats(allow_nan=False, width=64)
+time = st.fixed_dictionaries({"sec": st.integers(-2**31, 2**31 - 1), "nsec": st.integers(0, 2**32 - 1)})
+point = st.fixed_dictionaries({"x": f64, "y": f64})
+color = st.fixed_dictionaries({"r": f64, "g": f64, "b": f64, "a": f64})
+circle = st.fixed_dictionaries({"timestamp": time, "position": point, "diameter": f64, "thickness": f64,
+                                "fill_color": color, "outline_color": color})
+points = st.fixed_dictionaries({"timestamp": time, "type": st.integers(0, 4), "points": st.lists(point, max_size=5),
+                                "outline_color": color, "outline_colors": st.lists(color, max_size=3),
+                                "fill_color": color, "thickness": f64})
+text = st.fixed_dictionaries({"timestamp": time, "position": point, "text": st.text(max_size=12),
+                              "font_size": f64, "text_color": color, "background_color": color})
+annotations = st.fixed_dictionaries({"circles": st.lists(circle, max_size=4), "points": st.lists(points, max_size=4),
+                                     "texts": st.lists(text, max_size=3)})
+
+
+def _rosbags(ann: dict) -> bytes:
+    ts = typestore("ros2")
+    obj = to_msg(ts, FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(ann))
+    return bytes(ts.serialize_cdr(obj, obj.__msgtype__))
+
+
+@settings(max_examples=200, deadline=None)
+@given(annotations)
+def test_same_bytes_as_rosbags(ann):
+    assert encode_image_annotations(ann) == _rosbags(ann)
+
+
+def test_a_replay_frames_annotations():
+    """A real frame's dict (numpy floats from the measurement) and the empty message."""
+    from uvs_cli.pipeline import annotations as make
+
+    ann = make(1_700_000_000_123_456_789, None, (800, 600), "no_target", None)
+    assert encode_image_annotations(ann) == _rosbags(ann)
+    ann["circles"] = [{"timestamp": {"sec": 1, "nsec": 2}, "position": {"x": np.float64(1.5), "y": 2.0},
+                       "diameter": 4.0, "thickness": 2.0, "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
+                       "outline_color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 0.8}}]
+    assert encode_image_annotations(ann) == _rosbags(ann)
+    assert encode_image_annotations({"circles": [], "points": [], "texts": []}) == \
+        _rosbags({"circles": [], "points": [], "texts": []})

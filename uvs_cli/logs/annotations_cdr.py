@@ -1,0 +1,96 @@
+"""foxglove_msgs/msg/ImageAnnotations in CDR (little endian), written directly from the message
+dict: byte for byte what rosbags' serialize_cdr gives (tests/logs/test_annotations_cdr.py), at
+a fraction of the cost. A frame's annotations hold ~100 circles and lines; building rosbags'
+message objects for them and serialising those cost ~2 ms a frame, the main process's largest
+share of a replay after the controller.
+
+Layout (OMG CDR, ROS 2): a 4-byte encapsulation header, then every field in order, each
+primitive aligned to its size counted from the end of the header; a sequence is a uint32 count
+then its elements; a string is a uint32 length counting its NUL, the bytes and the NUL.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+_HEADER = b"\x00\x01\x00\x00"  # CDR_LE
+_D2 = struct.Struct("<2d")
+_D4 = struct.Struct("<4d")
+_TIME = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_CIRCLE = struct.Struct("<12d")  # position x y, diameter, thickness, fill rgba, outline rgba
+
+
+class _Out:
+    __slots__ = ("b",)
+
+    def __init__(self) -> None:
+        self.b = bytearray(_HEADER)
+
+    def align(self, n: int) -> None:
+        pad = -(len(self.b) - 4) % n
+        if pad:
+            self.b += b"\x00" * pad
+
+    def time(self, t: dict) -> None:
+        self.align(4)
+        self.b += _TIME.pack(int(t["sec"]), int(t["nsec"] if "nsec" in t else t["nanosec"]))
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.b += _U32.pack(v)
+
+    def color(self, c: dict) -> None:
+        self.align(8)
+        self.b += _D4.pack(c["r"], c["g"], c["b"], c["a"])
+
+    def point(self, p: dict) -> None:
+        self.align(8)
+        self.b += _D2.pack(p["x"], p["y"])
+
+    def f64(self, v: float) -> None:
+        self.align(8)
+        self.b += struct.pack("<d", v)
+
+
+def encode_image_annotations(ann: dict[str, Any]) -> bytes:
+    """The CDR bytes of one ImageAnnotations dict (foxglove json shape: times {sec, nsec}, or
+    ROS shape {sec, nanosec})."""
+    o = _Out()
+    circles = ann.get("circles", ())
+    o.u32(len(circles))
+    for c in circles:
+        o.time(c["timestamp"])
+        o.align(8)
+        p, f, k = c["position"], c["fill_color"], c["outline_color"]
+        o.b += _CIRCLE.pack(p["x"], p["y"], c["diameter"], c["thickness"], f["r"], f["g"], f["b"],
+                            f["a"], k["r"], k["g"], k["b"], k["a"])
+    points = ann.get("points", ())
+    o.u32(len(points))
+    for q in points:
+        o.time(q["timestamp"])
+        o.b.append(int(q["type"]) & 0xFF)
+        pts = q.get("points", ())
+        o.u32(len(pts))
+        for p in pts:
+            o.point(p)
+        o.color(q["outline_color"])
+        cols = q.get("outline_colors", ())
+        o.u32(len(cols))
+        for c in cols:
+            o.color(c)
+        o.color(q["fill_color"])
+        o.f64(q["thickness"])
+    texts = ann.get("texts", ())
+    o.u32(len(texts))
+    for t in texts:
+        o.time(t["timestamp"])
+        o.point(t["position"])
+        data = str(t["text"]).encode() + b"\x00"
+        o.u32(len(data))
+        o.b += data
+        o.f64(t["font_size"])
+        o.color(t["text_color"])
+        o.color(t["background_color"])
+    return bytes(o.b)
