@@ -73,6 +73,21 @@ def test_chunks_copied_as_they_are_keep_every_message(tmp_path, compression):
     assert res.returncode == 0, res.stdout + res.stderr
 
 
+def test_derived_channels_take_ids_after_the_inputs(tmp_path):
+    """approach.mcap has 4 channels on 3 schemas: the derived ones must not reuse their ids."""
+    s = _replay(LOG, tmp_path / "out.mcap")
+    with open(LOG, "rb") as f:
+        src = make_reader(f).get_summary()
+    with open(s.out, "rb") as f:
+        out = make_reader(f).get_summary()
+    for cid, ch in src.channels.items():
+        assert out.channels[cid].topic == ch.topic
+        assert out.schemas[out.channels[cid].schema_id].name == src.schemas[ch.schema_id].name
+    counts = out.statistics.channel_message_counts
+    assert all(counts[cid] == n for cid, n in src.statistics.channel_message_counts.items())
+    assert _input_messages(s.out) == _input_messages(LOG)
+
+
 def test_explicit_compression_writes_every_chunk_anew(tmp_path):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, CompressionType.NONE)

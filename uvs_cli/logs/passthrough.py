@@ -200,7 +200,7 @@ class Splicer:
         self.copy_until(self.p.data_end)
         self._f.close()
         w, s = self.writer, self.p.summary
-        schemas, channels, stats = (getattr(w, a) for a in _PRIVATE[:3])
+        channels, schemas, stats = (getattr(w, a) for a in _PRIVATE[:3])
         for sid in sorted(s.schemas):
             schemas.setdefault(sid, s.schemas[sid])
         for cid in sorted(s.channels):
@@ -242,7 +242,7 @@ class Splicer:
 def reserve_ids(writer, p: Plan) -> None:
     """Give the writer the input's schemas and channels (ids 1..n) before anything else, so the
     derived ones are numbered after them; their records are in the copied chunks already."""
-    schemas, channels, stats = (getattr(writer, a) for a in _PRIVATE[:3])
+    channels, schemas, stats = (getattr(writer, a) for a in _PRIVATE[:3])
     s = p.summary
     for sid in sorted(s.schemas):
         schemas[sid] = s.schemas[sid]
