@@ -43,8 +43,10 @@ def test_replay_of_a_simulated_log_keeps_its_uvs_channels_on_input_topics(tmp_pa
     sim, out = tmp_path / "sim.mcap", tmp_path / "out.mcap"
     subprocess.run(["uvs", "simulate", "-c", str(_short_sim_config(tmp_path)), "-o", str(sim)],
                    check=True, capture_output=True, timeout=300)
-    subprocess.run(["uvs", "replay", str(sim), "-c", str(_replay_config(tmp_path)), "-o", str(out), "-j", "1"],
-                   check=True, capture_output=True, timeout=300)
+    # --no-track: the simulator's servo loop detects every frame; the replay reproduces it
+    # exactly when it does the same
+    subprocess.run(["uvs", "replay", str(sim), "-c", str(_replay_config(tmp_path)), "-o", str(out), "-j", "1",
+                    "--no-track"], check=True, capture_output=True, timeout=300)
     inp, got = _messages(sim), _messages(out)
     n_frames = sum(1 for t, _, _ in inp if t == "/uvs/state")
     assert n_frames > 0

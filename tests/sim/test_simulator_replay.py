@@ -37,7 +37,9 @@ def sim_log(cfg, tmp_path_factory):
 
 
 def _replay(log: Path, cfg, out: Path, jobs: int = 2) -> Path:
-    replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs))
+    # --no-track: the simulator's own servo loop detects every frame, and the replay reproduces
+    # it exactly when it does the same (tracking carries corners ~0.02 px from detected ones)
+    replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, track=False))
     return out
 
 
