@@ -358,7 +358,8 @@ def servo_state(stamp_ns: int, frame_id: str, out: ControlOutput, vr: Any, n_fam
 _QUALITY_KEYS = (
     "n_corners", "n_tracked", "n_corners_des", "n_families", "line_rms_px", "g_rms_px",
     "refined_rms_px", "corner_sigma_px", "sigma_used_px", "line_residual_px",
-    "line_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
+    "line_residual_bound_px", "line_residual_max_z", "line_residual_z_bound",
+    "corner_residual_max_px", "corner_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
     "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
@@ -398,6 +399,8 @@ def quality_status(out: ControlOutput, vr: Any, reason: str, estimator: str,
     values = [("status", status), ("valid", "true" if out.valid else "false"),
               ("estimator", estimator)]
     values.append(("failed_check", status if status in VALIDITY_STATUSES else ""))
+    failed = (getattr(vr, "checks", None) or {}).get("failed", ()) if vr is not None else ()
+    values.append(("failed_rules", ", ".join(failed)))
     for k in _QUALITY_KEYS:
         if k in q:
             values.append((k, _fmt(q[k])))

@@ -124,13 +124,61 @@ def test_a_consistent_non_rotation_is_refused_by_the_eigenvalue_rule():
     assert nu and np.abs(r).max() < 1e-6
 
 
+def _rho(sigma, n=40, seed=0):
+    """Residual norms of n corners with 2-D Gaussian noise σ."""
+    return np.linalg.norm(np.random.default_rng(seed).normal(0, sigma, (n, 2)), axis=1)
+
+
 def test_corners_off_their_planes_and_lines_off_the_vanishing_points_are_bad_fits():
     R = _rot([0.2, 1, 0.1], 25)
     (vd, ld), (vc, lc) = _scene(R)
     rbar = A @ R @ np.linalg.inv(A)
-    v = check_rbar(rbar, vc, vd, lc, ld, _T(lc), _T(ld), 3.0, 30)
-    assert v.status == "bad_fit" and "planes" in v.reason
+    Tc, Td = _T(lc), _T(ld)
+    assert check_rbar(rbar, vc, vd, lc, ld, Tc, Td, _rho(0.1), 72).ok
+    # every corner 3 px off: no sub-pixel detector does that
+    v = check_rbar(rbar, vc, vd, lc, ld, Tc, Td, _rho(3.0), 72)
+    assert v.status == "bad_fit" and "corner_noise" in v.failed
+    # one corner 5 px off among good ones: the robust σ̂ stays small and the outlier shows
+    rho = _rho(0.1)
+    rho[7] = 5.0
+    v = check_rbar(rbar, vc, vd, lc, ld, Tc, Td, rho, 72)
+    assert v.status == "bad_fit" and v.failed == ("corner_outlier",) and "5.00 px" in v.reason
+    assert v.values["corner_sigma_px"] < 0.15
+    # a line point 5 px off its line
     lc2 = [[P.copy() for P in fam] for fam in lc]
-    lc2[1][0][2] += [4.0, -3.0]                      # a point 5 px off its line
-    v = check_rbar(rbar, vc, vd, lc2, ld, _T(lc), _T(ld), 0.1, 30)
-    assert v.status == "bad_fit" and "px" in v.reason
+    P = lc2[1][0]
+    d = (P[2] - P[0]) / np.linalg.norm(P[2] - P[0])
+    P[2] += 10.0 * np.array([-d[1], d[0]])         # 10 px across its line
+    v = check_rbar(rbar, vc, vd, lc2, ld, Tc, Td, _rho(0.1), 72)
+    assert v.status == "bad_fit" and v.failed[0] == "line_residual" and "px" in v.reason
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_noisy_lines_of_a_true_rotation_pass(seed):
+    """Corner noise σ on every line point of both images, R̄ the DLT of the noisy vanishing
+    points (the estimate's own error included): the rules accept it (P_FALSE = 1e-6 per rule)."""
+    from uvs_cli.geometry.lines import common_point
+    from uvs_cli.geometry.rbar import rbar_from_vanishing_points
+
+    rng = np.random.default_rng(seed)
+    R = _rot(rng.normal(size=3), rng.uniform(5, 40))
+    (vd, ld), (vc, lc) = _scene(R)
+    sigma = 0.3
+    lc = [[P + rng.normal(0, sigma, P.shape) for P in fam] for fam in lc]
+    ld = [[P + rng.normal(0, sigma, P.shape) for P in fam] for fam in ld]
+
+    def fam_vp(lines, v_ref):
+        rows = []
+        for P in lines:
+            c = P.mean(0)
+            _, _, vt = np.linalg.svd(P - c)
+            n = vt[-1]
+            rows.append([n[0], n[1], -n @ c])
+        v = common_point(np.array(rows)).point
+        return v if v @ v_ref > 0 else -v
+
+    vc2 = np.array([fam_vp(f, v) for f, v in zip(lc, vc)])
+    vd2 = np.array([fam_vp(f, v) for f, v in zip(ld, vd)])
+    rbar = rbar_from_vanishing_points(vc2, vd2)
+    v = check_rbar(rbar, vc2, vd2, lc, ld, _T(lc), _T(ld), _rho(sigma, seed=seed), 72)
+    assert v.ok, (v.failed, v.reason)

@@ -57,9 +57,9 @@ import numpy as np
 
 from .rbar import rbar_from_vanishing_points
 
-__all__ = ["Verdict", "check_rbar", "chi2_quantile", "eigen_defect", "pooled_sigma",
+__all__ = ["RULES", "Verdict", "check_rbar", "chi2_quantile", "eigen_defect", "pooled_sigma",
            "vp_covariance", "rbar_noise", "orientation_cosines", "line_residuals",
-           "SIGMA_FLOOR_PX", "SIGMA_PRIOR_PX", "SIGMA_MAX_PX", "Z", "MARGIN"]
+           "SIGMA_FLOOR_PX", "SIGMA_PRIOR_PX", "SIGMA_MAX_PX", "RESIDUAL_FLOOR_PX", "Z", "MARGIN"]
 
 # Corner noise below which no detector is believed (exact synthetic corners measure ~1e-10 px,
 # and a zero σ would make every tolerance zero).
@@ -71,9 +71,17 @@ SIGMA_PRIOR_PX = 0.5
 # detector or tracker delivers well below a pixel (the refined estimators refuse their own fits
 # beyond the same 1 px).
 SIGMA_MAX_PX = 1.0
+# The least σ believed for a single corner against its plane's homography: the median of the
+# residuals (σ̂) describes most corners, but a real detector's single corners carry errors of a
+# quarter pixel σ that a median does not see (blur, a corner handed over to the tracker: the
+# blurred frames of the faults fixture reach 1.5 px with σ̂ = 0.05 px).
+RESIDUAL_FLOOR_PX = 0.25
 Z = 4.75           # one-sided normal quantile of 1e-6: a good frame fails by chance 1 in 10⁶
 MARGIN = 1.5       # on top of Z, for what first-order propagation leaves out
-EIG_TOL_FALLBACK = 0.05   # no lines to propagate through (fewer than four fitted families)
+EIG_TOL_FALLBACK = 0.05
+RULES = ("corner_noise", "corner_outlier", "line_residual", "eigenvalues", "orientation",
+         "unit_quaternion")
+P_FALSE = 1e-6     # the chance a good frame may fail one rule (the 1e-6 of Z)   # no lines to propagate through (fewer than four fitted families)
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,8 @@ class Verdict:
     status: str                      # "ok" | "bad_fit" | "not_a_rotation" | "flipped_vanishing_point"
     reason: str                      # in words, "" when ok
     values: dict[str, float] = field(default_factory=dict)
+    failed: tuple[str, ...] = ()     # every rule that failed: corner_noise, line_residual,
+                                     # eigenvalues, orientation, unit_quaternion
 
     @property
     def ok(self) -> bool:
@@ -248,38 +258,47 @@ def line_residuals(rbar: np.ndarray, vp_d: np.ndarray, lines_c: list[list[np.nda
 
 def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
                lines_c: list[list[np.ndarray]], lines_d: list[list[np.ndarray]],
-               T_c: np.ndarray, T_d: np.ndarray, sigma_hat: float = float("nan"),
+               T_c: np.ndarray, T_d: np.ndarray, corner_residuals: np.ndarray = np.zeros(0),
                sigma_dof: int = 0, names: list[str] | None = None,
-               sigma_floor: float = SIGMA_FLOOR_PX) -> Verdict:
+               sigma_floor: float = SIGMA_FLOOR_PX,
+               residual_floor: float = RESIDUAL_FLOOR_PX) -> Verdict:
     """The SPEC §2 rules for one frame (module docstring). ``vp_c``/``vp_d`` (k,3): oriented
     vanishing points (pixels) of the k families; ``lines_c``/``lines_d``: per family, the (m,2)
     pixel points of each of its lines; ``T_c``/``T_d``: the images' conditionings (X is
-    conditioned by T_d, as the estimators do); ``sigma_hat``/``sigma_dof``: measured corner noise;
-    ``names``: the families' names for the reasons; ``sigma_floor``: the least σ believed
-    (``SIGMA_FLOOR_PX`` for printed corners, ``SIGMA_PRIOR_PX`` for clicked points, whose error
-    against the true 3-D structure a homography between two frames cannot see)."""
+    conditioned by T_d, as the estimators do); ``corner_residuals``: each corner's distance (px,
+    in units of one image's noise) to its plane's fitted homography, ``sigma_dof`` their degrees
+    of freedom; ``names``: the families' names for the reasons; ``sigma_floor``: the least σ
+    believed for the lines (``SIGMA_FLOOR_PX`` for printed corners, ``SIGMA_PRIOR_PX`` for
+    clicked points, whose error against the true 3-D structure no homography between two frames
+    can see); ``residual_floor``: the least σ believed for the homography residuals."""
     rbar = np.asarray(rbar, float)
     vp_c, vp_d = np.asarray(vp_c, float).reshape(-1, 3), np.asarray(vp_d, float).reshape(-1, 3)
+    rho = np.asarray(corner_residuals, float).reshape(-1)
     values: dict[str, float] = {}
-    measured = sigma_dof > 0 and np.isfinite(sigma_hat)
+    measured = sigma_dof > 0 and rho.size >= 3
+    # robust: the median of 2-D residual norms is σ √(2 ln 2), and one bad corner cannot move it
+    sigma_hat = (float(np.median(rho)) / np.sqrt(2 * np.log(2)) * np.sqrt(2 * rho.size / sigma_dof)
+                 if measured else float("nan"))
     sigma = max(sigma_hat, sigma_floor) if measured else max(SIGMA_PRIOR_PX, sigma_floor)
-    values["corner_sigma_px"] = float(sigma_hat) if measured else float("nan")
+    values["corner_sigma_px"] = sigma_hat
     values["corner_sigma_dof"] = float(sigma_dof)
     values["sigma_used_px"] = float(sigma)
+    # every rule is evaluated (their numbers all go to /uvs/quality); the first that fails, in
+    # the order of the module docstring, gives the status and the reason
+    failed: list[tuple[str, str, str]] = []     # (rule, status, reason)
     if measured and sigma_hat > SIGMA_MAX_PX:
-        return Verdict("bad_fit", f"corners fit their planes to {sigma_hat:.2f} px RMS, above the "
-                       f"{SIGMA_MAX_PX:g} px of corner noise: a corner is not where its plane "
-                       f"puts it", values)
-
-    r, nu = line_residuals(rbar, vp_d, lines_c)
-    if nu:
-        rms = float(np.sqrt(np.mean(r ** 2)))
-        bound = MARGIN * sigma * float(np.sqrt(chi2_quantile(nu) / nu))
-        values["line_residual_px"], values["line_residual_bound_px"] = rms, bound
-        if rms > bound:
-            return Verdict("bad_fit", f"family lines miss R̄'s vanishing points by {rms:.2f} px "
-                           f"RMS, above the {bound:.2f} px that corner noise of {sigma:.2f} px "
-                           f"explains", values)
+        failed.append(("corner_noise", "bad_fit",
+                       f"corners fit their planes to {sigma_hat:.2f} px, above the "
+                       f"{SIGMA_MAX_PX:g} px of corner noise a detector or tracker delivers"))
+    if measured:
+        s_res = max(sigma_hat, residual_floor)
+        bound = MARGIN * s_res * float(np.sqrt(-2.0 * np.log(P_FALSE / rho.size)))
+        values["corner_residual_max_px"], values["corner_residual_bound_px"] = float(rho.max()), bound
+        if rho.max() > bound:
+            failed.append(("corner_outlier", "bad_fit",
+                           f"a corner is {rho.max():.2f} px off its plane's homography, above the "
+                           f"{bound:.2f} px that corner noise of {s_res:.2f} px explains "
+                           f"(a drifted or mislabelled corner)"))
 
     X = _det1(T_d @ rbar @ np.linalg.inv(T_d))
     defect, kappa, _ = eigen_defect(X)
@@ -295,32 +314,68 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
             dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T_d)
         except (np.linalg.LinAlgError, ValueError):
             dX = None
+
+    r, nu = line_residuals(rbar, vp_d, lines_c)
+    if nu:
+        # each residual's variance: the point's own noise σ² plus the prediction's, carried from
+        # the one-sigma changes of X (the estimate's uncertainty: large when R̄ is ill-determined)
+        # a single line point is held to the per-corner floor as in corner_outlier (blur and
+        # tracking displace some corners beyond what the median residual σ̂ says)
+        sigma_l = max(sigma, residual_floor)
+        var = np.full(nu, sigma_l ** 2)
+        if dX is not None:
+            Tdi, h = np.linalg.inv(T_d), 1e-3
+            for d in dX:
+                rp, _ = line_residuals(Tdi @ (X + h * d) @ T_d, vp_d, lines_c)
+                rm, _ = line_residuals(Tdi @ (X - h * d) @ T_d, vp_d, lines_c)
+                if rp.size == nu and rm.size == nu:
+                    var += ((rp - rm) / (2 * h)) ** 2
+        z2 = r ** 2 / var
+        rms = float(np.sqrt(np.mean(r ** 2)))
+        scale = MARGIN * float(np.sqrt(chi2_quantile(nu) / nu))
+        values["line_residual_px"] = rms
+        values["line_residual_bound_px"] = scale * float(np.sqrt(np.mean(var)))
+        z_max = MARGIN * float(np.sqrt(-2.0 * np.log(P_FALSE / nu)))
+        values["line_residual_max_z"], values["line_residual_z_bound"] = float(np.sqrt(z2.max())), z_max
+        if not float(np.mean(z2)) <= scale ** 2:
+            failed.append(("line_residual", "bad_fit",
+                           f"family lines miss R̄'s vanishing points by {rms:.2f} px RMS, more "
+                           f"than corner noise of {sigma_l:.2f} px and R̄'s own uncertainty explain"))
+        elif not np.sqrt(z2.max()) <= z_max:
+            k = int(np.argmax(z2))
+            failed.append(("line_residual", "bad_fit",
+                           f"a line point is {abs(r[k]):.2f} px off the line towards R̄'s vanishing "
+                           f"point ({np.sqrt(z2[k]):.1f} σ, {z_max:.1f} allowed)"))
+
     if dX is not None:
         sigma_x = float(np.sqrt(sum(float(np.sum(d * d)) for d in dX)))
-        eig_sd = float(np.max(spread(_moduli, X, dX)))
-        eig_tol = Z * MARGIN * eig_sd
+        eig_tol = Z * MARGIN * float(np.max(spread(_moduli, X, dX)))
         q_tol = Z * MARGIN * float(np.max(spread(_qsigned, X, dX)))
     else:
         sigma_x, eig_tol, q_tol = float("nan"), EIG_TOL_FALLBACK, EIG_TOL_FALLBACK
     values["eigen_defect"], values["eigen_tolerance"] = defect, float(eig_tol)
     values["eigen_condition"], values["rbar_noise"] = kappa, sigma_x
     if not defect <= max(eig_tol, 1e-9):
-        return Verdict("not_a_rotation", f"R̄ is not similar to a rotation: its eigenvalue "
-                       f"moduli are off by {defect:.3g} (noise allows {eig_tol:.3g})", values)
+        failed.append(("eigenvalues", "not_a_rotation",
+                       f"R̄ is not similar to a rotation: its eigenvalue moduli are off by "
+                       f"{defect:.3g} (noise allows {eig_tol:.3g})"))
 
     cos = orientation_cosines(rbar, vp_c, vp_d, T_c)
     values["orientation_min_cos"] = float(np.min(cos)) if cos.size else float("nan")
     if cos.size and not np.all(cos > 0):
         k = int(np.argmin(cos))
         name = names[k] if names and k < len(names) else f"family {k + 1}"
-        values["flipped_family"] = float(k)
-        return Verdict("flipped_vanishing_point", f"R̄ sends the vanishing point of {name} to "
-                       f"its opposite (cos {cos[k]:.2f})", values)
+        failed.append(("orientation", "flipped_vanishing_point",
+                       f"R̄ sends the vanishing point of {name} to its opposite (cos {cos[k]:.2f})"))
 
     qdef = quaternion_defect(X)
     values["quaternion_norm_defect"] = float(qdef)
     values["quaternion_tolerance"] = float(q_tol)
     if not qdef <= max(q_tol, 1e-9):
-        return Verdict("not_a_rotation", f"q̄ is a unit quaternion only after clamping "
-                       f"{qdef:.3g} away (noise allows {q_tol:.3g})", values)
-    return Verdict("ok", "", values)
+        failed.append(("unit_quaternion", "not_a_rotation",
+                       f"q̄ is a unit quaternion only after clamping {qdef:.3g} away "
+                       f"(noise allows {q_tol:.3g})"))
+    if not failed:
+        return Verdict("ok", "", values)
+    rules = tuple(f[0] for f in failed)
+    return Verdict(failed[0][1], failed[0][2], values, rules)

@@ -274,22 +274,23 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
                        fits_d: list, Hc: list, Hd: list, T_cur: np.ndarray,
                        T_des: np.ndarray) -> dict:
     """What measurement.validated reads: the oriented family vanishing points and line points
-    of both images (families fitted in both), and the corner noise measured by each board's
-    homography (SSE = n·rms², 2n − 8 degrees of freedom)."""
+    of both images (families fitted in both), and every corner's residual against its board's
+    homography (n corners, 2n − 8 degrees of freedom a board), which measure the corner noise."""
     use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
-    fits = []
+    res, dof = [], 0
     for H, frame in ((Hc, cur), (Hd, des)):
         for i, h in enumerate(H):
             n = len(frame.boards[i])
             if h is not None and n > 4:
-                fits.append((n * h[1] ** 2, 2 * n - 8))
-    sse, dof = sum(f[0] for f in fits), sum(f[1] for f in fits)
+                p = homogeneous(target.boards[i].corner_xy(frame.boards[i].ids)) @ h[0].T
+                res.append(np.linalg.norm(p[:, :2] / p[:, 2:3] - frame.boards[i].xy, axis=1))
+                dof += 2 * n - 8
     return {"vp_c": np.array([fits_c[k].vp for k in use]).reshape(-1, 3),
             "vp_d": np.array([fits_d[k].vp for k in use]).reshape(-1, 3),
             "lines_c": [fits_c[k].line_points for k in use],
             "lines_d": [fits_d[k].line_points for k in use],
             "T_c": T_cur, "T_d": T_des,
-            "sigma_hat": float(np.sqrt(sse / dof)) if dof else float("nan"), "sigma_dof": int(dof),
+            "corner_residuals": np.concatenate(res) if res else np.zeros(0), "sigma_dof": int(dof),
             "names": [f"{target.boards[target.families[k].board_index].name} "
                       f"{target.families[k].axis}" for k in use]}
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from uvs_cli.geometry.validity import SIGMA_FLOOR_PX, check_rbar
+from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX, check_rbar
 
 __all__ = ["validated", "ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
            "rbar_conditioned", "similarity_defect"]
@@ -74,10 +74,13 @@ def validated(res: VisionResult) -> VisionResult:
     if res.status != "ok" or res.rbar is None or not ch or len(ch.get("vp_c", ())) == 0:
         return res
     v = check_rbar(res.rbar, ch["vp_c"], ch["vp_d"], ch["lines_c"], ch["lines_d"], ch["T_c"],
-                   ch["T_d"], ch.get("sigma_hat", float("nan")), ch.get("sigma_dof", 0),
-                   ch.get("names"), ch.get("sigma_floor", SIGMA_FLOOR_PX))
+                   ch["T_d"], ch.get("corner_residuals", np.zeros(0)), ch.get("sigma_dof", 0),
+                   ch.get("names"), ch.get("sigma_floor", SIGMA_FLOOR_PX),
+                   ch.get("residual_floor", RESIDUAL_FLOOR_PX))
     quality = dict(res.quality)
     quality.update(v.values)
+    checks = dict(ch, failed=v.failed)
     if v.ok:
-        return replace(res, quality=quality)
-    return replace(res, status=v.status, alpha=None, quality=quality, reason=v.reason)
+        return replace(res, quality=quality, checks=checks)
+    return replace(res, status=v.status, alpha=None, quality=quality, reason=v.reason,
+                   checks=checks)

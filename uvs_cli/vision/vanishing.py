@@ -238,15 +238,15 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
         return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, est, G, tracked)
-    # corner noise from G's redundancy (more than four coplanar points): the transfer residual
-    # carries the noise of both images, so its variance is about 2σ² per coordinate
+    # corner noise from G's redundancy (more than four coplanar points): a transfer residual
+    # carries the noise of both images, about √2 σ a coordinate, so it is divided by √2
     n_pl = len(plane)
-    sse = n_pl * quality["g_rms_px"] ** 2 / 2.0
+    res_pl = np.linalg.norm(p[:, :2] / p[:, 2:3] - xy_c[plane], axis=1) / np.sqrt(2.0)
     checks = {"vp_c": vp_c, "vp_d": vp_d,
               "lines_c": [fits_c[k].line_points for k in use],
               "lines_d": [fits_d[k].line_points for k in use],
               "T_c": T_cur, "T_d": T_des,
-              "sigma_hat": float(np.sqrt(sse / (2 * n_pl - 8))) if n_pl > 4 else float("nan"),
+              "corner_residuals": res_pl if n_pl > 4 else np.zeros(0),
               "sigma_dof": max(2 * n_pl - 8, 0),
               "names": [_family_name(target, k) for k in use], "sigma_floor": SIGMA_PRIOR_PX}
     return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked,
