@@ -1,7 +1,9 @@
 """Result files (report and compare plots, CSV, summaries, JSON, gains) written as every uvs
 output is: to a temporary file beside the target, renamed onto it only when complete, so a
 failed or interrupted write leaves nothing half-written; a full disk or an I/O error is one line
-naming the file (exit 2), not an internal error."""
+naming the file (exit 2), not an internal error. The file gets the mode a plain ``open()`` would
+give it (0666 less the umask), not mkstemp's private 0600, which broke CI artefacts and shared
+volumes."""
 
 from __future__ import annotations
 
@@ -14,6 +16,34 @@ from typing import Iterator
 from uvs_cli.errors import io_failed
 
 
+def umask() -> int:
+    """The process's umask. Read from /proc where it is shown (no change, so no race with other
+    threads), else set and restored at once."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def open_mode() -> int:
+    """The mode a new file gets from ``open()``: 0666 less the umask."""
+    return 0o666 & ~umask()
+
+
+def widen_mode(fd_or_path: int | Path | str) -> None:
+    """Give a temporary file from mkstemp (0600) the mode ``open()`` would have given it."""
+    if isinstance(fd_or_path, int):
+        os.fchmod(fd_or_path, open_mode())
+    else:
+        os.chmod(fd_or_path, open_mode())
+
+
 @contextmanager
 def replacing(path: Path | str) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix, so matplotlib picks the format from it)
@@ -23,7 +53,10 @@ def replacing(path: Path | str) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-        os.close(fd)
+        try:
+            widen_mode(fd)
+        finally:
+            os.close(fd)
         tmp = Path(name)
         yield tmp
         os.replace(tmp, path)

@@ -20,6 +20,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ..errors import LogError, io_failed
+from ..files import widen_mode
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
@@ -134,6 +135,7 @@ class OutputWriter:
                 fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
                 self._tmp = Path(tmp)
                 self._file = os.fdopen(fd, "wb")
+                widen_mode(fd)  # the mode open() would give OUT, not mkstemp's 0600
                 self._writer = Writer(self._file, chunk_size=self._chunk_size,
                                       compression=_COMPRESSION[self.compression])
                 self._writer.start(profile=self._profile, library=f"uvs {_uvs_version()}")
