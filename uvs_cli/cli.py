@@ -228,6 +228,16 @@ class Compression(str, Enum):
     lz4 = "lz4"
 
 
+def _jobs(jobs: int | None) -> int:
+    """-j capped at the core count, with a note on stderr when it was cut."""
+    from uvs_cli.workers import capped_jobs
+
+    n, note = capped_jobs(jobs)
+    if note:
+        typer.echo(f"uvs: note: {note}", err=True)
+    return n
+
+
 def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
     from uvs_cli.config import load_config
 
@@ -259,7 +269,7 @@ def replay(
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
 
     opts = ReplayOptions(
-        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator
+        log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator
     )
     if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
@@ -530,7 +540,7 @@ def compare(
     """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
     from uvs_cli.compare.command import compare_command
 
-    raise typer.Exit(compare_command(config, out, jobs))
+    raise typer.Exit(compare_command(config, out, _jobs(jobs)))
 
 
 # ----------------------------------------------------------------------------------- annotate

@@ -16,7 +16,6 @@ interrupted run — Ctrl-C included, which also stops the workers — leaves no 
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 import time
@@ -40,7 +39,7 @@ from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import capped_jobs, forkserver_context, stop_pool, worker_started
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -50,7 +49,7 @@ class ReplayOptions:
     log: Path
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
-    jobs: int | None = None  # default os.cpu_count()
+    jobs: int | None = None  # default: one per core, never more than the cores
     compression: str = "zstd"  # or "lz4"
     estimator: str | None = None  # overrides config.estimator
 
@@ -624,13 +623,15 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     out = Path(opts.out) if opts.out is not None else default_out_path(log)
     _check_out_path(log, out)
     estimator = opts.estimator or cfg.estimator
-    jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
+    jobs, _ = capped_jobs(opts.jobs)
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
+    # Bad input is found here, in the main process, before any worker starts: a worker's failing
+    # initializer prints its own traceback, one per worker, above the one-line message.
+    target = cfg.load_target()
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
     with _worker_pool(jobs, cfg.target) as (pool, warm):
-        reader = open_log(log)
-        topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)
-        target = cfg.load_target()
         if getattr(target, "kind", "charuco") == "points":
             target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
         else:

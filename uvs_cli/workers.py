@@ -24,6 +24,28 @@ from typing import Sequence
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+def core_count() -> int:
+    """The cores this process may run on (its CPU affinity, as a container or taskset limits
+    it), else the machine's."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def capped_jobs(jobs: int | None) -> tuple[int, str | None]:
+    """(worker count, note or None): ``jobs`` (default: one per core) capped at the core count.
+    More processes than cores only share them and multiply the start-up and memory cost (-j 1000
+    once started ~80 workers and ran 5× slower); the note says when the request was cut."""
+    cores = core_count()
+    if jobs is None:
+        return cores, None
+    jobs = max(1, int(jobs))
+    if jobs > cores:
+        return cores, f"-j {jobs}: capped at {cores}, the number of cores"
+    return jobs, None
+
+
 def forkserver_context(preload: Sequence[str] = ()):
     """The forkserver context, its server running (started now if need be, with WORKER_ENV
     where the user set none of it, and ``preload`` imported once there for every worker). The

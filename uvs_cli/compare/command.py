@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -18,7 +17,7 @@ import numpy as np
 
 from ..errors import WorkerDied, io_failed
 from ..files import replacing, write_text
-from ..workers import forkserver_context, stop_pool, worker_started
+from ..workers import capped_jobs, forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
@@ -32,7 +31,7 @@ def run_study(study: Study, jobs: int | None = None,
               on_progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
     """Every case of the study, in CSV order (independent of ``jobs``)."""
     todo = cases(study)
-    jobs = max(1, int(jobs or os.cpu_count() or 1))
+    jobs, _ = capped_jobs(jobs)
     results: list[RunResult] = []
     if jobs == 1:
         import cv2
