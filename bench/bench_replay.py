@@ -175,7 +175,7 @@ def run_replay(jobs: int, compression: str = "zstd", log: Path = LOG) -> dict:
     cfg = load_config(CONFIG)
     out = OUT / f"rig_replay_j{jobs}.uvs.mcap"
     t0 = time.perf_counter()
-    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, compression=compression))
+    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=jobs, compression=compression, force=True))
     dt = time.perf_counter() - t0
     size = out.stat().st_size
     out.unlink()

@@ -79,7 +79,7 @@ def _simulate_recording(cfg, setup, out: Path, full: Path | None = None):
     from uvs_cli.sim.simulator import run_simulation
 
     sim = full or out.with_name(out.stem + ".sim.mcap")
-    summary = run_simulation(setup, cfg, sim, fmt="mcap", seed=SEED, compressed=True)
+    summary = run_simulation(setup, cfg, sim, fmt="mcap", seed=SEED, compressed=True, force=True)
     rewrite_mcap(sim, out, drop=lambda topic: topic.startswith(DERIVED_PREFIX))
     if full is None:
         sim.unlink()

@@ -29,7 +29,7 @@ from rich.table import Table
 
 from uvs_cli import __version__
 from uvs_cli.errors import UvsError, WorkerDied
-from uvs_cli.files import write_text
+from uvs_cli.files import refuse_existing, write_text
 
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -186,6 +186,13 @@ def _dict_table(title: str, d: dict[str, Any]) -> Table:
     return table
 
 
+def _out_alias(out: Optional[Path], alias: Optional[Path]) -> Optional[Path]:
+    """-o/--out, or the older spelling --output (hidden, still accepted)."""
+    if out is not None and alias is not None:
+        raise UvsError("give -o/--out once (--output is the same option)")
+    return out if out is not None else alias
+
+
 def _write_json(path: Path, data: Any) -> None:
     write_text(path, json.dumps(data, indent=2, default=str) + "\n")
 
@@ -223,6 +230,12 @@ def info(
 # ------------------------------------------------------------------------------------- replay
 
 
+class OutFormat(str, Enum):
+    mcap = "mcap"
+    rosbag1 = "rosbag1"
+    rosbag2 = "rosbag2"
+
+
 class Compression(str, Enum):
     zstd = "zstd"
     lz4 = "lz4"
@@ -257,8 +270,10 @@ def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
 def replay(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5)."),
-    out: Optional[Path] = typer.Option(None, "-o", "--out", metavar="OUT.mcap", help="Output MCAP [default: <LOG stem>.uvs.mcap beside LOG]."),
-    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default: CPU count]."),
+    out: Optional[str] = typer.Option(None, "-o", "--out", metavar="OUT", help="OUT.mcap (MCAP), OUT.bag (ROS 1 bag) or a folder OUT/ (ROS 2 bag, MCAP storage) [default: <LOG stem>.uvs.mcap beside LOG]."),
+    out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default and most: the number of cores]."),
     compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of OUT."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
@@ -266,10 +281,12 @@ def replay(
 ) -> None:
     """The main job: detect → reconstruct → control for every frame of LOG; writes OUT."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
+    refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
 
     opts = ReplayOptions(
-        log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator
+        log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
+        force=force, out_format=out_format.value if out_format else None,
     )
     if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
@@ -382,12 +399,16 @@ def calibrate_bounds(
     k22: Optional[float] = typer.Option(None, "--k22", metavar="K", help="kω22 [default: the config's, else 1]."),
     k33: Optional[float] = typer.Option(None, "--k33", metavar="K", help="kω33 [default: the config's, else 1]."),
     margin: Optional[float] = typer.Option(None, "--margin", metavar="M", help="Each damping gain = margin × its (31) lower bound, margin > 1 [default: the config's, else 1.1]."),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
+    output: Optional[Path] = typer.Option(None, "-o", "--out", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
+    output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
+    force: bool = typer.Option(False, "--force", help="Replace GAINS.yaml if it exists."),
     check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) instead: exit 1 on a violation."),
 ) -> None:
     """Damping gains kω21, kω31, kω32 satisfying (31) for the bounds of Assumption 1, or, with --check, whether a config's gains do; every inequality is printed with its numbers."""
     from uvs_cli import config as cfgmod
     from uvs_cli.control.gains import check_gains, damping_gains_from_bounds
+
+    output = _out_alias(output, output_alias)
 
     if check is not None:
         if output is not None or any(v is not None for v in (k11, k22, k33, margin)):
@@ -418,6 +439,7 @@ def calibrate_bounds(
     for path in (bounds_file, config):
         if output is not None and path is not None and _same_file(output, path):
             raise UvsError(f"{output}: -o would overwrite the input file")
+    refuse_existing(output, force=force)
 
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
@@ -477,8 +499,9 @@ class SimFormat(str, Enum):
 @_errors
 def simulate(
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML with a `simulation:` section."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write."),
-    fmt: SimFormat = typer.Option(SimFormat.mcap, "--format", help="Log format of LOG."),
+    out: str = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write: LOG.mcap, LOG.bag (ROS 1) or a folder LOG/ (ROS 2 bag, MCAP storage)."),
+    fmt: Optional[SimFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
+    force: bool = typer.Option(False, "--force", help="Replace LOG if it exists."),
     seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
     compressed: bool = typer.Option(False, "--compressed", help="Write sensor_msgs/CompressedImage instead of raw images."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
@@ -490,7 +513,10 @@ def simulate(
 
     if seed is None:
         seed = sim.seed if sim.seed is not None else 0
-    summary = run_simulate(cfg, out, fmt=fmt.value, seed=seed, compressed=compressed)
+    from uvs_cli.logs.outputs import output_format
+
+    fmt_name = output_format(out, fmt.value if fmt else None)
+    summary = run_simulate(cfg, Path(out), fmt=fmt_name, seed=seed, compressed=compressed, force=force)
     data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
     _console().print(_dict_table("uvs simulate", data))
 
@@ -502,10 +528,17 @@ def simulate(
 @_errors
 def report(
     out_mcap: Path = typer.Argument(..., metavar="OUT.mcap", help="An output of uvs replay (or uvs simulate)."),
-    png: Path = typer.Option(..., "-o", "--output", metavar="REPORT.png", help="The PNG to write."),
+    png: Optional[Path] = typer.Option(None, "-o", "--out", metavar="REPORT.png", help="The PNG to write (required)."),
+    output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
+    force: bool = typer.Option(False, "--force", help="Replace REPORT.png if it exists."),
 ) -> None:
     """Plots of the traces of an output (needs the [plot] extra: matplotlib)."""
     from uvs_cli.report import make_report
+
+    png = _out_alias(png, output_alias)
+    if png is None:
+        raise UvsError("report: missing option -o/--out REPORT.png")
+    refuse_existing(png, force=force)
 
     make_report(out_mcap, png)
     _console().print(f"wrote {png}")
@@ -535,12 +568,13 @@ def diff(
 def compare(
     config: Path = typer.Option(..., "-c", "--config", metavar="COMPARE.yaml", help="Study configuration (e.g. fixtures/compare/study.yaml)."),
     out: Path = typer.Option(Path("results"), "-o", "--out", metavar="DIR", help="Writes runs.csv, summary.md, final_error.png, trajectories.png."),
-    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default: CPU count]."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default and most: the number of cores]."),
+    force: bool = typer.Option(False, "--force", help="Replace the results already in DIR."),
 ) -> None:
     """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
     from uvs_cli.compare.command import compare_command
 
-    raise typer.Exit(compare_command(config, out, _jobs(jobs)))
+    raise typer.Exit(compare_command(config, out, _jobs(jobs), force=force))
 
 
 # ----------------------------------------------------------------------------------- annotate

@@ -13,7 +13,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from uvs_cli.errors import io_failed
+from uvs_cli.errors import UvsError, io_failed
+
+
+def refuse_existing(*paths: Path | str, force: bool = False) -> None:
+    """Before any work: a result file that exists is kept unless ``force`` (exit 2, one line),
+    so that a second run never silently replaces the first one's results."""
+    if force:
+        return
+    for path in paths:
+        if path is not None and (Path(path).exists() or Path(path).is_symlink()):
+            raise UvsError(f"{path}: already exists (use --force to replace it)")
 
 
 def umask() -> int:

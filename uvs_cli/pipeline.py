@@ -34,6 +34,7 @@ from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
+from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
@@ -52,6 +53,8 @@ class ReplayOptions:
     jobs: int | None = None  # default: one per core, never more than the cores
     compression: str = "zstd"  # or "lz4"
     estimator: str | None = None  # overrides config.estimator
+    force: bool = False  # replace an existing OUT
+    out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
 
 
 @dataclass
@@ -75,19 +78,16 @@ class ReplaySummary:
 
 # ---------------------------------------------------------------- output path rules (SPEC §6–7)
 
-def default_out_path(log: Path) -> Path:
+def default_out_path(log: Path, fmt: str = "mcap") -> Path:
     """`<LOG stem>.uvs.mcap` beside LOG; a ROS 2 bag directory gets it beside the directory."""
-    log = Path(log)
-    if log.is_dir():
-        return log.parent / f"{log.name}.uvs.mcap"
-    return log.with_name(f"{log.stem}.uvs.mcap")
+    return default_out(log, fmt)
 
 
-def _check_out_path(log: Path, out: Path) -> None:
-    """Before any work: the writer's own refusals (see check_output_path), and OUT a directory."""
+def _check_out_path(log: Path, out: Path, fmt: str = "mcap", force: bool = False) -> None:
+    """Before any work: the writer's own refusals (see check_output_path), OUT a directory, an
+    existing OUT without ``force``."""
     check_output_path(out, log)
-    if Path(out).resolve().is_dir():
-        raise UvsError(f"{out}: OUT is a directory")
+    refuse_existing(out, fmt, force)
 
 
 # ---------------------------------------------------------------- worker side
@@ -620,8 +620,9 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     t_start = time.perf_counter()
     cfg = opts.config
     log = Path(opts.log)
-    out = Path(opts.out) if opts.out is not None else default_out_path(log)
-    _check_out_path(log, out)
+    fmt = output_format(opts.out, opts.out_format)
+    out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
+    _check_out_path(log, out, fmt, opts.force)
     estimator = opts.estimator or cfg.estimator
     jobs, _ = capped_jobs(opts.jobs)
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
@@ -630,6 +631,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     target = cfg.load_target()
     reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
+    check_family(out, fmt, reader.family)
     with _worker_pool(jobs, cfg.target) as (pool, warm):
         total = _frame_count(reader, topic)
         if getattr(target, "kind", "charuco") == "points":
@@ -646,7 +648,9 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
-        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as ow, \
+        with output_log(out, fmt, opts.force) as (mcap_out, notes), \
+                OutputWriter(mcap_out, reader.family, compression=opts.compression, log=log,
+                             shown_as=out) as ow, \
                 _writer_thread(ow) as writer:
             servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
             pending: deque = deque()
@@ -673,7 +677,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                         finish_one()
             while pending:
                 finish_one()
-    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings))
+    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes)
 
 
 def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str]) -> ReplaySummary:

@@ -104,7 +104,8 @@ def test_from_config_uses_its_k_and_margin(tmp_path):
     assert r.exit_code == 0, r.output
     assert_close(yaml.safe_load(out.read_text())["gains"]["rotation"], paper_gains(SPEC_BOUNDS, 3.0, 2.0, 0.5, 2.0))
     # options override the config's values
-    r = runner.invoke(app, ["calibrate-bounds", "-c", str(cfg), "--margin", "1.25", "--k22", "9", "-o", str(out)])
+    r = runner.invoke(app, ["calibrate-bounds", "-c", str(cfg), "--margin", "1.25", "--k22", "9", "-o", str(out),
+                            "--force"])
     assert r.exit_code == 0, r.output
     assert_close(yaml.safe_load(out.read_text())["gains"]["rotation"], paper_gains(SPEC_BOUNDS, 3.0, 9.0, 0.5, 1.25))
 

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import WorkerDied, io_failed
-from ..files import replacing, write_text
+from ..files import refuse_existing, replacing, write_text
 from ..workers import capped_jobs, forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
@@ -142,12 +142,17 @@ def print_summary(summary: list[dict], study: Study) -> None:
     console.print(table)
 
 
-def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -> int:
-    """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0."""
+RESULT_FILES = ("runs.csv", "summary.md", "final_error.png", "trajectories.png")
+
+
+def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, force: bool = False) -> int:
+    """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0.
+    Results already in ``out_dir`` are refused unless ``force``."""
     from .plots import plot_final_error, plot_trajectories
 
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
+    refuse_existing(*(out_dir / name for name in RESULT_FILES), force=force)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -16,8 +16,9 @@ from .reader import open_log
 from .schemas import full_name, typestore_from_schema
 
 
-def mcap_to_rosbag1(src: Path | str, dst: Path | str) -> int:
-    """Write every ROS message of ``src`` into the ROS 1 bag ``dst``; returns the number skipped."""
+def mcap_to_rosbag1(src: Path | str, dst: Path | str, shown_as: Path | str | None = None) -> int:
+    """Write every ROS message of ``src`` into the ROS 1 bag ``dst``; returns the number skipped.
+    ``shown_as``: the name write errors give, when ``dst`` is a staging path the user never named."""
     from rosbags.rosbag1 import Writer
 
     src, dst = Path(src), Path(dst)
@@ -52,12 +53,14 @@ def mcap_to_rosbag1(src: Path | str, dst: Path | str) -> int:
         tmp.replace(dst)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)
-        _raise_write_error(dst, exc)
+        _raise_write_error(Path(shown_as or dst), exc)
     return skipped
 
 
-def mcap_to_rosbag2(src: Path | str, dst_dir: Path | str, storage: str = "sqlite3") -> int:
-    """Write every cdr message of ``src`` into a ROS 2 bag directory (sqlite3 or mcap storage)."""
+def mcap_to_rosbag2(src: Path | str, dst_dir: Path | str, storage: str = "sqlite3",
+                    shown_as: Path | str | None = None) -> int:
+    """Write every cdr message of ``src`` into a ROS 2 bag directory (sqlite3 or mcap storage);
+    returns the number skipped. ``shown_as`` as for :func:`mcap_to_rosbag1`."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     src, dst_dir = Path(src), Path(dst_dir)
@@ -83,7 +86,7 @@ def mcap_to_rosbag2(src: Path | str, dst_dir: Path | str, storage: str = "sqlite
                 writer.write(conns[key], raw.log_time, raw.data)
     except BaseException as exc:
         shutil.rmtree(dst_dir, ignore_errors=True)
-        _raise_write_error(dst_dir, exc)
+        _raise_write_error(Path(shown_as or dst_dir), exc)
     return skipped
 
 

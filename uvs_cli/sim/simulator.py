@@ -11,8 +11,6 @@ controller path reads it (guarded by tests/sim/test_simulator_replay.py).
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,7 +19,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from uvs_cli.errors import ConfigError, io_failed
+from uvs_cli.errors import ConfigError
 from uvs_cli.geometry.se3 import integrate_pose
 from uvs_cli.sim.scenario import (
     WorldPose,
@@ -214,12 +212,14 @@ def run_simulation(
     seed: int = 0,
     compressed: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
+    force: bool = False,
 ) -> SimSummary:
     """The closed loop; ``config`` is the loaded Config (controller gains, estimator, ...).
 
     Per frame k (t_k = k / rate): render at the true pose, write the image, run the replay's
     step on the written message, write /sim/camera_pose, then integrate (v_c, ω_c) over 1/rate.
     """
+    from uvs_cli.logs.outputs import output_log, refuse_existing
     from uvs_cli.logs.writer import OutputWriter
     from uvs_cli.sim.servo import ServoLoop, raw_message
 
@@ -255,9 +255,8 @@ def run_simulation(
     metadata = {"estimator": estimator, "config_sha256": _get(config, "sha256", ""),
                 "target_sha256": getattr(setup.target, "sha256", ""), "desired": DESIRED_TOPIC,
                 "topic": topic, "simulated": f"seed={seed}"}
-    work = None if fmt == "mcap" else _work_dir(out)
-    mcap_path = out if work is None else work / "sim.mcap"
-    try:
+    refuse_existing(out, fmt, force)
+    with output_log(out, fmt, force) as (mcap_path, _):
         with OutputWriter(mcap_path, family, shown_as=out) as w:
             loop = ServoLoop(config, setup.target, w, estimator, metadata)
             t0_ns = times[0][1]
@@ -288,16 +287,6 @@ def run_simulation(
                                                 np.asarray(res.omega, float), 1.0 / setup.rate)
                 if on_progress:
                     on_progress(k + 1, len(times))
-        if work is not None:
-            from uvs_cli.logs import convert
-
-            if fmt == "rosbag1":
-                convert.mcap_to_rosbag1(mcap_path, out)
-            else:
-                convert.mcap_to_rosbag2(mcap_path, out)
-    finally:
-        if work is not None:
-            shutil.rmtree(work, ignore_errors=True)
     return SimSummary(
         out=out, format=fmt, seed=seed, frames=frames, valid=valid,
         final_rotation_error_deg=errors[0], final_translation_error_m=errors[1],
@@ -307,22 +296,13 @@ def run_simulation(
     )
 
 
-def _work_dir(out: Path) -> Path:
-    """Where a bag's intermediate MCAP is written: beside OUT, on the file system OUT is for."""
-    if not out.parent.is_dir():
-        raise ConfigError(f"{out}: output folder {out.parent} does not exist")
-    try:
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    except OSError as exc:
-        raise io_failed(out, "cannot write", exc) from None
-
-
 def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False,
-             on_progress: Callable[[int, int], None] | None = None) -> SimSummary:
+             on_progress: Callable[[int, int], None] | None = None, force: bool = False) -> SimSummary:
     """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6).
 
     ``on_progress(done, total)`` after every simulated frame (for the CLI's progress bar)."""
-    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed, on_progress)
+    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed, on_progress,
+                          force=force)
 
 
 # ---------------------------------------------------------------------------- ground truth helpers
