@@ -18,7 +18,7 @@ import os
 import signal
 import threading
 import time
-from multiprocessing import forkserver, resource_tracker
+from multiprocessing import forkserver, resource_tracker, spawn
 from typing import Sequence
 
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -46,12 +46,44 @@ def capped_jobs(jobs: int | None) -> tuple[int, str | None]:
     return jobs, None
 
 
+_WORKER_PREFIX = "UvsWorker"
+
+
+class UvsWorker(mp.get_context("forkserver").Process):  # type: ignore[misc,name-defined]
+    """A pool worker of uvs: a forkserver process that does not run the caller's ``__main__``.
+    Python's non-fork start methods import the main script again in every child, as
+    ``__mp_main__``; a script that calls uvs without an ``if __name__ == "__main__":`` guard
+    would then start its replay again in each worker, which dies (WorkerDied). Our workers only
+    run uvs_cli functions, so they never need that script: see _preparation_data."""
+
+
+def _preparation_data(name: str) -> dict:
+    """multiprocessing.spawn.get_preparation_data, less the main module for uvs workers."""
+    data = _STDLIB_PREPARATION_DATA(name)
+    if str(name).startswith(_WORKER_PREFIX):
+        data.pop("init_main_from_path", None)
+        data.pop("init_main_from_name", None)
+    return data
+
+
+_STDLIB_PREPARATION_DATA = spawn.get_preparation_data
+spawn.get_preparation_data = _preparation_data  # only processes named UvsWorker-N are changed
+
+
+class _UvsForkServerContext(type(mp.get_context("forkserver"))):  # type: ignore[misc]
+    Process = UvsWorker
+
+
+_CONTEXT = _UvsForkServerContext()
+
+
 def forkserver_context(preload: Sequence[str] = ()):
     """The forkserver context, its server running (started now if need be, with WORKER_ENV
     where the user set none of it, and ``preload`` imported once there for every worker). The
-    caller's environment is left as it was. A script using it needs the
-    ``if __name__ == "__main__":`` guard, as with any non-fork start method."""
-    ctx = mp.get_context("forkserver")
+    caller's environment is left as it was. Its processes (UvsWorker) never import the caller's
+    ``__main__``, so a script or a notebook calling uvs needs no ``if __name__ == "__main__":``
+    guard."""
+    ctx = _CONTEXT
     if preload:
         ctx.set_forkserver_preload(list(preload))
     saved = {k: os.environ.get(k) for k in WORKER_ENV}

@@ -1,0 +1,52 @@
+"""The Python API: `from uvs_cli import replay, ReplayOptions, load_config`, callable from a plain
+script with no `if __name__ == "__main__":` guard (the worker processes used to import the script
+again, start its replay again, and die: WorkerDied), and from code piped to the interpreter as a
+notebook runs it (no __main__ file)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from uvs_testing import ROOT, run_spec_check
+
+LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
+CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+
+SCRIPT = textwrap.dedent(f"""
+    from uvs_cli import ReplayOptions, load_config, replay
+
+    print("started")  # printed again by every worker that imports this script
+    summary = replay(ReplayOptions(log={str(LOG)!r}, config=load_config({str(CFG)!r}),
+                                   out="out.mcap", jobs=2))
+    print("frames", summary.frames, "valid", summary.valid, "out", summary.out)
+""")
+
+
+@pytest.mark.parametrize("how", ["script", "stdin"])
+def test_replay_from_a_script_without_a_main_guard(tmp_path, how):
+    if how == "script":
+        (tmp_path / "run.py").write_text(SCRIPT)
+        r = subprocess.run([sys.executable, "run.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    else:
+        r = subprocess.run([sys.executable, "-"], input=SCRIPT, cwd=tmp_path, capture_output=True, text=True,
+                           timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.splitlines() == ["started", "frames 101 valid 101 out out.mcap"], r.stdout
+    assert r.stderr == ""
+    check = run_spec_check(tmp_path / "out.mcap", LOG)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_import_uvs_cli_stays_light():
+    code = "import sys, uvs_cli; assert 'uvs_cli.pipeline' not in sys.modules and 'cv2' not in sys.modules"
+    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
+    import uvs_cli
+
+    assert uvs_cli.replay is __import__("uvs_cli.pipeline", fromlist=["replay"]).replay
+    assert set(uvs_cli.__all__) <= set(dir(uvs_cli))
+    with pytest.raises(AttributeError):
+        uvs_cli.no_such_name  # noqa: B018
