@@ -193,11 +193,36 @@ def _out_alias(out: Optional[Path], alias: Optional[Path]) -> Optional[Path]:
     return out if out is not None else alias
 
 
+def _jsonable(x: Any) -> Any:
+    """JSON has no NaN or infinity: they become null (a reader's json.loads would choke)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _print_json(data: Any) -> None:
+    typer.echo(json.dumps(_jsonable(data), indent=2, default=str))
+
+
 def _write_json(path: Path, data: Any) -> None:
-    write_text(path, json.dumps(data, indent=2, default=str) + "\n")
+    write_text(path, json.dumps(_jsonable(data), indent=2, default=str) + "\n")
 
 
 # --------------------------------------------------------------------------------------- info
+
+
+def _size(n: int | None) -> str:
+    if n is None:
+        return "-"
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"
 
 
 @app.command(short_help="Topics, types, counts, image sizes, duration of a log.")
@@ -215,11 +240,15 @@ def info(
         return
     con = _console()
     dur = data.get("duration_s")
-    con.print(f"[bold]{data.get('path', log)}[/bold]  duration {_fmt(dur)} s")
+    con.print(f"[bold]{data.get('path', log)}[/bold]  {data.get('format')}, {_size(data.get('size_bytes'))}, "
+              f"profile {data.get('profile') or '-'}, message encodings "
+              f"{', '.join(data.get('message_encodings') or []) or '-'}")
+    con.print(f"{data.get('start') or '-'} to {data.get('end') or '-'} (UTC), duration {_fmt(dur)} s")
     table = Table()
-    cols = ("topic", "type", "count", "frequency_hz", "width", "height", "encoding")
+    cols = ("topic", "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding")
+    titles = {"message_encoding": "msg enc", "frequency_hz": "Hz"}  # narrow: topic names stay whole
     for c in cols:
-        table.add_column(c, justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
+        table.add_column(titles.get(c, c), justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
     for t in data.get("topics", []):
         table.add_row(*(_fmt(t.get(c)) for c in cols))
     con.print(table)
@@ -276,7 +305,8 @@ def replay(
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default and most: the number of cores]."),
     compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of OUT."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
-    summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
+    summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the run summary as JSON instead of the table."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
 ) -> None:
     """The main job: detect → reconstruct → control for every frame of LOG; writes OUT."""
@@ -288,14 +318,18 @@ def replay(
         log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
         force=force, out_format=out_format.value if out_format else None,
     )
-    if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
+    to_stdout = as_json or summary_json == Path("-")
+    if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
     else:
         summary = run_replay(opts)
     data = summary.to_dict()
-    if summary_json is not None:
+    if summary_json is not None and summary_json != Path("-"):
         _write_json(summary_json, data)
-    _console().print(_dict_table("uvs replay", data))
+    if to_stdout:
+        _print_json(data)
+    else:
+        _console().print(_dict_table("uvs replay", data))
     for w in data.get("warnings", []) or []:
         typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
 
@@ -346,6 +380,20 @@ def _print_gain_report(source: Any, preconditioned: bool, bounds: Any, title: st
     for line in _gains_lines(gains):
         con.print(line)
     return con
+
+
+def _gain_report(source: Any, preconditioned: bool, bounds: Any, gains: Any, conditions: list[Any],
+                 **extra: Any) -> dict:
+    """What --json prints for calibrate-bounds and --check: the same numbers as the tables."""
+    return {
+        "source": str(source), "preconditioned": bool(preconditioned),
+        "bounds": {"a11": list(bounds.a11), "a22": list(bounds.a22), "a12_max": bounds.a12_max,
+                   "a13_max": bounds.a13_max, "a23_max": bounds.a23_max},
+        "conditions": [{"gain": c.name, "value": c.value, "lower_bound": c.lower_bound,
+                        "formula": c.formula, "ok": bool(c.ok)} for c in conditions],
+        "gains": {k: float(getattr(gains, k)) for k in ("k11", "k22", "k33", "k21", "k31", "k32", "k1", "k2", "k3")},
+        **extra,
+    }
 
 
 def _gains_lines(g: Any) -> list[str]:
@@ -402,6 +450,7 @@ def calibrate_bounds(
     output: Optional[Path] = typer.Option(None, "-o", "--out", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
     output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
     force: bool = typer.Option(False, "--force", help="Replace GAINS.yaml if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the bounds, each (31) inequality and the gains as JSON."),
     check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) instead: exit 1 on a violation."),
 ) -> None:
     """Damping gains kω21, kω31, kω32 satisfying (31) for the bounds of Assumption 1, or, with --check, whether a config's gains do; every inequality is printed with its numbers."""
@@ -413,7 +462,7 @@ def calibrate_bounds(
     if check is not None:
         if output is not None or any(v is not None for v in (k11, k22, k33, margin)):
             raise UvsError("--check takes its gains from CONFIG: do not combine it with -o, --k11, --k22, --k33 or --margin")
-        _check(check, bounds_file or config, cfgmod)
+        _check(check, bounds_file or config, cfgmod, as_json)
         return
     if (bounds_file is None) == (config is None):
         raise UvsError("give exactly one of BOUNDS.yaml or -c CONFIG (see uvs calibrate-bounds --help)")
@@ -443,7 +492,10 @@ def calibrate_bounds(
 
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
-    con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
+    if as_json:
+        con = _console(stderr=True)  # stdout holds the JSON only
+    else:
+        con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
     bad = [c for c in conditions if not c.ok]
     if bad:
         c = bad[0]
@@ -453,10 +505,14 @@ def calibrate_bounds(
         )
     if output is not None:
         _write_gains_yaml(output, gains, source, margin)
-        con.print(f"wrote {output}")
+        if not as_json:
+            con.print(f"wrote {output}")
+    if as_json:
+        _print_json(_gain_report(source, bool(pre), bounds, gains, conditions, margin=margin,
+                                 out=str(output) if output is not None else None))
 
 
-def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
+def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool = False) -> None:
     """--check: the gains of CONFIG against (31) for its bounds (or those of BOUNDS/-c)."""
     from uvs_cli.control.gains import preconditioned_bounds
 
@@ -471,6 +527,13 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
     )  # fmt: skip
     gains, conditions = cfgmod.resolve_rotation_gains(spec, bounds)
     how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:g}"
+    bad = [c for c in conditions if not c.ok]
+    if as_json:
+        _print_json(_gain_report(where, inputs.preconditioning is not None, bounds, gains, conditions,
+                                 check=str(check), gains_from=how, ok=not bad))
+        if bad:
+            raise typer.Exit(EXIT_CHECK_FAILED)
+        return
     con = _print_gain_report(where, inputs.preconditioning is not None, bounds,
                              f"(31) for the gains of {check} ({how})", gains, conditions)
     bad = [c for c in conditions if not c.ok]
@@ -502,6 +565,7 @@ def simulate(
     out: str = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write: LOG.mcap, LOG.bag (ROS 1) or a folder LOG/ (ROS 2 bag, MCAP storage)."),
     fmt: Optional[SimFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
     force: bool = typer.Option(False, "--force", help="Replace LOG if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
     compressed: bool = typer.Option(False, "--compressed", help="Write sensor_msgs/CompressedImage instead of raw images."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
@@ -518,6 +582,9 @@ def simulate(
     fmt_name = output_format(out, fmt.value if fmt else None)
     summary = run_simulate(cfg, Path(out), fmt=fmt_name, seed=seed, compressed=compressed, force=force)
     data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
+    if as_json:
+        _print_json(data)
+        return
     _console().print(_dict_table("uvs simulate", data))
 
 
@@ -531,6 +598,7 @@ def report(
     png: Optional[Path] = typer.Option(None, "-o", "--out", metavar="REPORT.png", help="The PNG to write (required)."),
     output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
     force: bool = typer.Option(False, "--force", help="Replace REPORT.png if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print {\"out\": REPORT.png} as JSON."),
 ) -> None:
     """Plots of the traces of an output (needs the [plot] extra: matplotlib)."""
     from uvs_cli.report import make_report
@@ -541,6 +609,9 @@ def report(
     refuse_existing(png, force=force)
 
     make_report(out_mcap, png)
+    if as_json:
+        _print_json({"out": str(png), "input": str(out_mcap)})
+        return
     _console().print(f"wrote {png}")
 
 
@@ -570,11 +641,12 @@ def compare(
     out: Path = typer.Option(Path("results"), "-o", "--out", metavar="DIR", help="Writes runs.csv, summary.md, final_error.png, trajectories.png."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default and most: the number of cores]."),
     force: bool = typer.Option(False, "--force", help="Replace the results already in DIR."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
 ) -> None:
     """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
     from uvs_cli.compare.command import compare_command
 
-    raise typer.Exit(compare_command(config, out, _jobs(jobs), force=force))
+    raise typer.Exit(compare_command(config, out, _jobs(jobs), force=force, as_json=as_json))
 
 
 # ----------------------------------------------------------------------------------- annotate

@@ -145,9 +145,11 @@ def print_summary(summary: list[dict], study: Study) -> None:
 RESULT_FILES = ("runs.csv", "summary.md", "final_error.png", "trajectories.png")
 
 
-def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, force: bool = False) -> int:
+def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, force: bool = False,
+                    as_json: bool = False) -> int:
     """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0.
-    Results already in ``out_dir`` are refused unless ``force``."""
+    Results already in ``out_dir`` are refused unless ``force``. ``as_json``: the summary is
+    printed as JSON (``{"out", "runs", "files", "summary"}``) instead of the table."""
     from .plots import plot_final_error, plot_trajectories
 
     study = load_study(Path(config_path))
@@ -157,13 +159,22 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, f
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise io_failed(out_dir, "cannot create the output folder", exc) from None
-    results = _run_with_progress(study, jobs) if sys.stdout.isatty() else run_study(study, jobs)
+    results = _run_with_progress(study, jobs) if sys.stdout.isatty() and not as_json else run_study(study, jobs)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)
     write_text(out_dir / "summary.md", summary_markdown(summary))
-    print_summary(summary, study)
+    if not as_json:
+        print_summary(summary, study)
     plot_final_error(study, results, out_dir / "final_error.png")
     plot_trajectories(study, results, out_dir / "trajectories.png")
+    if as_json:
+        import json
+
+        doc = {"out": str(out_dir), "runs": len(results), "files": [str(out_dir / n) for n in RESULT_FILES],
+               "summary": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in s.items()}
+                           for s in summary]}
+        print(json.dumps(doc, indent=2))
+        return 0
     print(f"wrote {out_dir / 'runs.csv'} ({len(results)} runs), summary.md, final_error.png, trajectories.png")
     return 0
 

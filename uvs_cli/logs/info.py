@@ -8,9 +8,37 @@ from .images import image_kind, parse_image_message, pixels
 from .reader import open_log
 
 
+def _size_bytes(path: Path) -> int:
+    """The bytes a log takes: the file, or every file of a ROS 2 bag directory."""
+    path = Path(path)
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _log_format(path: Path) -> str:
+    path = Path(path)
+    if path.is_dir():
+        return "rosbag2"
+    with open(path, "rb") as f:
+        head = f.read(13)
+    return "rosbag1" if head.startswith(b"#ROSBAG V2.0") else "mcap"
+
+
+def _utc(ns: int | None) -> str | None:
+    """ISO 8601 UTC of a log time, to the nanosecond (log times are ns since the Unix epoch)."""
+    if ns is None:
+        return None
+    from datetime import datetime, timezone
+
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return datetime.fromtimestamp(sec, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S") + f".{nsec:09d}Z"
+
+
 def log_info(path: Path) -> dict:
-    """{"path", "duration_s", "start_ns", "end_ns", "profile", "warnings", "topics": [{"topic",
-    "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding"}]}.
+    """{"path", "format", "size_bytes", "profile", "message_encodings", "duration_s", "start_ns",
+    "end_ns", "start", "end" (ISO 8601 UTC), "warnings", "topics": [{"topic", "type",
+    "message_encoding", "count", "frequency_hz", "width", "height", "encoding"}]}.
 
     Image size and encoding come from the topic's first message (for compressed images the
     encoding is the format string and the size that of the decoded first frame). Frequency is
@@ -54,9 +82,14 @@ def log_info(path: Path) -> dict:
     end = max((v[1] for v in times.values()), default=None)
     return {
         "path": str(path),
+        "format": _log_format(path),
+        "size_bytes": _size_bytes(path),
         "profile": reader.profile,
+        "message_encodings": sorted({t["message_encoding"] for t in topics.values()}),
         "start_ns": start,
         "end_ns": end,
+        "start": _utc(start),
+        "end": _utc(end),
         "duration_s": (end - start) * 1e-9 if start is not None else 0.0,
         "topics": sorted(topics.values(), key=lambda t: t["topic"]),
         "warnings": list(reader.warnings),
