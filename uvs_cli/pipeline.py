@@ -36,7 +36,7 @@ from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
-from uvs_cli.vision.detect import detect_corners
+from uvs_cli.vision.detect import detect_corners, explain_missing_target
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
@@ -634,17 +634,19 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     check_family(out, fmt, reader.family)
     with _worker_pool(jobs, cfg.target) as (pool, warm):
         total = _frame_count(reader, topic)
+        des_gray = None
         if getattr(target, "kind", "charuco") == "points":
             target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
         else:
-            _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+            des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: the target is not "
-                           f"fully visible there")
+            why = ("the target is not fully visible there" if des_gray is None
+                   else explain_missing_target(target, des_gray))  # e.g. a wrong dictionary
+            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}

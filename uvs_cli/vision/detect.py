@@ -110,3 +110,62 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
         boards.append(BoardCorners(ids[order], cc.reshape(-1, 2).astype(np.float64)[order],
                                    np.zeros(len(ids), bool)))
     return FrameCorners(tuple(boards), (int(gray.shape[1]), int(gray.shape[0])), tuple(counts))
+
+
+def _predefined_dictionaries() -> list[str]:
+    return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_") and isinstance(getattr(cv2.aruco, n), int))
+
+
+def explain_missing_target(target: Target, gray: np.ndarray) -> str:
+    """Why a ChArUco target gave too few corners in ``gray``, in words a user can act on: no
+    marker of the target's dictionary but markers of another (a wrong ``dictionary:``), markers
+    of the dictionary whose ids belong to no board (wrong ``first_marker_id``), or the rig only
+    partly in view. Tries every predefined dictionary, so only for a failure (one image)."""
+    gray = _as_gray(np.asarray(gray))
+    fallback = "the target is not fully visible there"
+    if getattr(target, "kind", "charuco") == "points":
+        return fallback
+    wanted = sorted({spec.dictionary for spec in target.boards})
+    found: dict[str, np.ndarray] = {}
+    for name in wanted:
+        _, mi, _ = _marker_detector(name).detectMarkers(gray)
+        found[name] = np.zeros(0, int) if mi is None else mi.ravel()
+    if not any(len(v) for v in found.values()):
+        others = []
+        for name in _predefined_dictionaries():
+            if name in wanted:
+                continue
+            _, mi, _ = _marker_detector(name).detectMarkers(gray)
+            if mi is not None and len(mi):
+                others.append((len(mi), name))
+        own = " or ".join(wanted)
+        if others:
+            # nested dictionaries (DICT_5X5_50 ⊂ _100 ⊂ _250 ⊂ _1000) find the same markers: name them all
+            n = max(k for k, _ in others)
+            best = " / ".join(sorted((name for k, name in others if k == n), key=_natural))
+            return (f"no marker of the target's dictionary {own} found, but {n} marker(s) of {best}: "
+                    f"is the target's dictionary right?")
+        return f"no ArUco marker found (of the target's dictionary {own}, or of any other)"
+    on_boards = 0
+    for spec in target.boards:
+        ids = found[spec.dictionary]
+        on_boards += int(np.sum((ids >= spec.first_marker_id) & (ids < spec.first_marker_id + spec.n_markers)))
+    if on_boards == 0:
+        ids = np.unique(np.concatenate([v for v in found.values() if len(v)]))
+        ranges = ", ".join(f"{s.name}: {s.first_marker_id}..{s.first_marker_id + s.n_markers - 1}"
+                           for s in target.boards)
+        return (f"markers of {' / '.join(wanted)} found (ids {_id_span(ids)}), but none with the ids of the "
+                f"target's boards ({ranges}): is first_marker_id right?")
+    return fallback
+
+
+def _natural(name: str) -> tuple:
+    """DICT_5X5_50 before DICT_5X5_100: the numbers compared as numbers."""
+    import re
+
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name))
+
+
+def _id_span(ids: np.ndarray) -> str:
+    ids = [int(i) for i in ids]
+    return ", ".join(map(str, ids)) if len(ids) <= 6 else f"{ids[0]}..{ids[-1]}"
