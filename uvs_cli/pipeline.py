@@ -223,14 +223,17 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     def pt(p: Any) -> dict:
         return {"x": float(p[0]), "y": float(p[1])}
 
-    def circle(p: Any, color: dict, d: float) -> dict:
-        return {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
-                "fill_color": _CLEAR, "outline_color": color}
+    def circle(p: Any, color: dict, d: float, name: str | None = None) -> dict:
+        c = {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
+             "fill_color": _CLEAR, "outline_color": color, "metadata": []}
+        if name:
+            c["metadata"] = [{"key": "point", "value": name}]
+        return c
 
     def poly(kind: int, points: list, color: dict, thickness: float) -> dict:
         return {"timestamp": ts, "type": kind, "points": [pt(p) for p in points],
                 "outline_color": color, "outline_colors": [], "fill_color": _CLEAR,
-                "thickness": thickness}
+                "thickness": thickness, "metadata": []}
 
     circles: list[dict] = []
     polys: list[dict] = []
@@ -241,10 +244,10 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     cur = getattr(vr, "points", None) if vr is not None else None
     des = getattr(vr, "points_des", None) if vr is not None else None
     if des is not None:
-        circles += [circle(p, _CYAN, 10.0) for p in np.asarray(des)]
+        circles += [circle(p, _CYAN, 10.0, f"O{i + 1} desired") for i, p in enumerate(np.asarray(des))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(des)), _CYAN, 1.0))
     if cur is not None:
-        circles += [circle(p, _GREEN, 12.0) for p in np.asarray(cur)]
+        circles += [circle(p, _GREEN, 12.0, f"O{i + 1}") for i, p in enumerate(np.asarray(cur))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(cur)), _GREEN, 2.0))
         if des is not None:
             seg = [q for pair in zip(np.asarray(cur), np.asarray(des)) for q in pair]
@@ -259,8 +262,13 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
             polys.append(poly(_LINE_LIST, segs, _ORANGE, 1.0))
     text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
     texts = [{"timestamp": ts, "position": {"x": 8.0, "y": 20.0}, "text": text, "font_size": 16.0,
-              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK}]
-    return {"circles": circles, "points": polys, "texts": texts}
+              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK,
+              "metadata": []}]
+    meta = [{"key": "status", "value": status}]
+    if e_norm is not None:
+        meta.append({"key": "e_norm", "value": f"{e_norm:.6g}"})
+    # foxglove.ImageAnnotations of Foxglove schemas 2.1: root timestamp and metadata
+    return {"timestamp": ts, "circles": circles, "points": polys, "texts": texts, "metadata": meta}
 
 
 # ---------------------------------------------------------------- summary helpers

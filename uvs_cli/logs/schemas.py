@@ -50,12 +50,16 @@ FOXGLOVE_ANNOTATIONS_TYPE = "foxglove_msgs/msg/ImageAnnotations"
 
 
 def _foxglove_msgs(ros1: bool) -> dict:
-    """foxglove_msgs ImageAnnotations and its parts, from the embedded .msg texts."""
+    """foxglove_msgs ImageAnnotations and its parts, from the embedded .msg texts: the current
+    definitions (Foxglove schemas 2.1: a root ``timestamp`` and ``metadata`` key-value lists on
+    the message and on each annotation), so that a bag played against the current foxglove_msgs
+    package has the types it expects."""
     from importlib import resources
 
     types: dict = {}
     folder = resources.files("uvs_cli.logs").joinpath("msgs")
-    for name in ("Color", "Point2", "CircleAnnotation", "PointsAnnotation", "TextAnnotation", "ImageAnnotations"):
+    for name in ("Color", "Point2", "KeyValuePair", "CircleAnnotation", "PointsAnnotation", "TextAnnotation",
+                 "ImageAnnotations"):
         text = folder.joinpath(f"foxglove_msgs_{name}.msg").read_text()
         if ros1:
             text = text.replace("builtin_interfaces/Time", "time")

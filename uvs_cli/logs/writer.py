@@ -328,21 +328,22 @@ def make_annotations(stamp_ns: int, points: np.ndarray | None, lines: Sequence[n
     """
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     t = {"sec": sec, "nsec": nsec}
-    ann: dict = {"circles": [], "points": [], "texts": []}
+    ann: dict = {"timestamp": t, "circles": [], "points": [], "texts": [], "metadata": []}
     if points is not None:
         for k, (u, v) in enumerate(np.asarray(points, float).reshape(-1, 2)):
             ann["circles"].append({"timestamp": t, "position": {"x": u, "y": v}, "diameter": 8.0,
                                    "thickness": 2.0, "fill_color": _color(0, 0, 0, 0),
-                                   "outline_color": _color(1, 0.2, 0.2)})
+                                   "outline_color": _color(1, 0.2, 0.2),
+                                   "metadata": [{"key": "point", "value": f"O{k + 1}"}]})
             ann["texts"].append({"timestamp": t, "position": {"x": u + 6, "y": v - 6}, "text": f"O{k + 1}",
                                  "font_size": 12.0, "text_color": _color(1, 1, 0.2),
-                                 "background_color": _color(0, 0, 0, 0.5)})
+                                 "background_color": _color(0, 0, 0, 0.5), "metadata": []})
     if size is not None and len(lines):
         seg = [p for line in lines for p in _clip_line(np.asarray(line, float), size)]
         if seg:
             ann["points"].append({"timestamp": t, "type": 4, "points": seg,
                                   "outline_color": _color(0.2, 0.8, 1.0), "outline_colors": [],
-                                  "fill_color": _color(0, 0, 0, 0), "thickness": 1.0})
+                                  "fill_color": _color(0, 0, 0, 0), "thickness": 1.0, "metadata": []})
     return ann
 
 

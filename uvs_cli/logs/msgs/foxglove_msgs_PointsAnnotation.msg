@@ -10,3 +10,4 @@ foxglove_msgs/Color outline_color
 foxglove_msgs/Color[] outline_colors
 foxglove_msgs/Color fill_color
 float64 thickness
+foxglove_msgs/KeyValuePair[] metadata

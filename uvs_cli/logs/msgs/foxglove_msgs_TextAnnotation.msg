@@ -4,3 +4,4 @@ string text
 float64 font_size
 foxglove_msgs/Color text_color
 foxglove_msgs/Color background_color
+foxglove_msgs/KeyValuePair[] metadata
