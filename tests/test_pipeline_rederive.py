@@ -41,7 +41,8 @@ def _replay_config(tmp: Path) -> Path:
 
 def test_replay_of_a_simulated_log_keeps_its_uvs_channels_on_input_topics(tmp_path: Path) -> None:
     sim, out = tmp_path / "sim.mcap", tmp_path / "out.mcap"
-    subprocess.run(["uvs", "simulate", "-c", str(_short_sim_config(tmp_path)), "-o", str(sim)],
+    subprocess.run(["uvs", "simulate", "-c", str(_short_sim_config(tmp_path)), "-o", str(sim),
+                    "--compressed"],
                    check=True, capture_output=True, timeout=300)
     subprocess.run(["uvs", "replay", str(sim), "-c", str(_replay_config(tmp_path)), "-o", str(out), "-j", "1"],
                    check=True, capture_output=True, timeout=300)

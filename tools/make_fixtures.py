@@ -79,7 +79,10 @@ def _simulate_recording(cfg, setup, out: Path, full: Path | None = None):
     from uvs_cli.sim.simulator import run_simulation
 
     sim = full or out.with_name(out.stem + ".sim.mcap")
-    summary = run_simulation(setup, cfg, sim, fmt="mcap", seed=SEED, compressed=True)
+    # camera_info=False: the shipped recordings predate the simulator's /camera/camera_info topic
+    # and stay byte for byte what they were (their replays and golden files do not change)
+    summary = run_simulation(setup, cfg, sim, fmt="mcap", seed=SEED, compressed=True,
+                             camera_info=False)
     rewrite_mcap(sim, out, drop=lambda topic: topic.startswith(DERIVED_PREFIX))
     if full is None:
         sim.unlink()

@@ -483,6 +483,13 @@ def simulate(
     summary = run_simulate(cfg, out, fmt=fmt.value, seed=seed, compressed=compressed)
     data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
     _console().print(_dict_table("uvs simulate", data))
+    if cfg.topic and data.get("topic") and data["topic"] != cfg.topic:
+        typer.echo(
+            f"uvs: note: images written on {data['topic']} ({'compressed' if compressed else 'raw'} "
+            f"images), not on the config's topic {cfg.topic}; replay with `topic: {data['topic']}` "
+            "or make a config with `uvs init`",
+            err=True,
+        )
 
 
 # ------------------------------------------------------------------------------ report, diff

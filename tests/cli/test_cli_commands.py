@@ -27,6 +27,7 @@ def tiny(tmp_path_factory) -> dict[str, Path]:
     doc = yaml.safe_load(APPROACH.read_text())
     doc["target"] = str((APPROACH.parent / doc["target"]).resolve())
     doc["simulation"].update(rate=5, duration=1)
+    doc["topic"] = "/camera/image_raw"  # raw images: simulate names the topic by what it holds
     cfg = d / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
     log = d / "tiny.mcap"

@@ -40,6 +40,8 @@ COMPRESSED_TOPIC = "/camera/image_raw/compressed"
 POSE_TOPIC = "/sim/camera_pose"
 INTRINSICS_TOPIC = "/sim/intrinsics"
 DESIRED_TOPIC = "/sim/desired_image"
+CAMERA_INFO_NAME = "camera_info"
+COMPRESSED_SUFFIX = "/compressed"
 FRAME_ID = "camera"
 # a fixed, plausible epoch so logs are byte-reproducible (2023-11-14T22:13:20Z)
 T0_NS = 1_700_000_000 * 1_000_000_000
@@ -90,6 +92,8 @@ class SimSummary:
     final_e_norm: float | None
     final_qv_norm: float | None
     seconds: float
+    topic: str = ""              # the image topic written
+    camera_info_topic: str = ""  # its CameraInfo beside it ("" when not written)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -186,6 +190,21 @@ def _intrinsics_msg(A: np.ndarray, size: tuple[int, int], stamp_ns: int) -> dict
             "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
 
 
+def image_topic_for(topic: str, compressed: bool) -> str:
+    """The image topic named by what it holds (image_transport's convention): raw images never on
+    a ``.../compressed`` topic, compressed ones always on one. ``topic`` is the config's."""
+    base = topic[: -len(COMPRESSED_SUFFIX)] if topic.endswith(COMPRESSED_SUFFIX) else topic
+    return base + COMPRESSED_SUFFIX if compressed else base
+
+
+def camera_info_topic(image_topic: str) -> str:
+    """``<namespace>/camera_info`` beside ``<namespace>/image_raw[/compressed]``, as a camera
+    driver publishes it (``/camera/image_raw/compressed`` -> ``/camera/camera_info``)."""
+    base = image_topic_for(image_topic, False)
+    namespace = base.rsplit("/", 1)[0]
+    return f"{namespace}/{CAMERA_INFO_NAME}"
+
+
 # ---------------------------------------------------------------------------- the loop
 
 
@@ -214,8 +233,12 @@ def run_simulation(
     seed: int = 0,
     compressed: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
+    camera_info: bool = True,
 ) -> SimSummary:
     """The closed loop; ``config`` is the loaded Config (controller gains, estimator, ...).
+
+    ``camera_info``: also write the true K on ``<namespace>/camera_info`` beside every image (a
+    camera driver's CameraInfo); the controller never reads it, ``uvs init`` turns it into bounds.
 
     Per frame k (t_k = k / rate): render at the true pose, write the image, run the replay's
     step on the written message, write /sim/camera_pose, then integrate (v_c, ω_c) over 1/rate.
@@ -236,8 +259,10 @@ def run_simulation(
         topic, type_name = COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage"
     else:
         topic, type_name = IMAGE_TOPIC, "sensor_msgs/msg/Image"
-    # the config's topic, when it names one, so that `uvs replay` with the same config finds it
-    topic = str(_get(config, "topic", None) or topic)
+    # the config's topic, when it names one, so that `uvs replay` with the same config finds it;
+    # with /compressed added or removed so that the name says what the topic holds
+    topic = image_topic_for(str(_get(config, "topic", None) or topic), compressed)
+    info_topic = camera_info_topic(topic)
 
     def image_msg(gray: np.ndarray, stamp_ns: int, corrupt: bool = False) -> dict:
         if not compressed:
@@ -277,6 +302,9 @@ def run_simulation(
                         gray = cv2.GaussianBlur(gray, (0, 0), sigma)
                 msg = image_msg(gray, stamp_ns, corrupt=k in corrupt_k)
                 w.write_message(topic, type_name, msg, stamp_ns)
+                if camera_info:  # one per image, as a driver does; only `uvs init` reads it
+                    w.write_message(info_topic, "sensor_msgs/msg/CameraInfo",
+                                    _intrinsics_msg(setup.A, setup.size, stamp_ns), stamp_ns)
                 w.write_message(POSE_TOPIC, "geometry_msgs/msg/PoseStamped",
                                 _pose_msg(R_cur_des, x_f, stamp_ns), stamp_ns)
                 res, _ = loop.step(raw_message(w, topic, type_name, msg, stamp_ns, frames))
@@ -294,7 +322,7 @@ def run_simulation(
             if fmt == "rosbag1":
                 convert.mcap_to_rosbag1(mcap_path, out)
             else:
-                convert.mcap_to_rosbag2(mcap_path, out)
+                convert.mcap_to_rosbag2(mcap_path, out, storage="mcap")  # ROS 2's default
     finally:
         if work is not None:
             shutil.rmtree(work, ignore_errors=True)
@@ -304,6 +332,7 @@ def run_simulation(
         final_e_norm=float(np.linalg.norm(last.e)) if last is not None and last.valid else None,
         final_qv_norm=float(np.linalg.norm(last.qv)) if last is not None and last.valid else None,
         seconds=time.perf_counter() - t_start,
+        topic=topic, camera_info_topic=info_topic if camera_info else "",
     )
 
 
