@@ -543,25 +543,36 @@ def compare(
 # ----------------------------------------------------------------------------------- annotate
 
 
-@app.command(short_help="Start a kind: points target from the strongest corners of one frame.")
+@app.command(short_help="Start a kind: points target from the corners (or your clicks) of one frame.")
 @_errors
 def annotate(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
-    frame: str = typer.Option("first", "--frame", metavar="first|SECONDS", help="The frame: first, or seconds from the log start."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the named corners are drawn on TARGET.png beside it."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the only one]."),
-    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many of the strongest corners to keep."),
+    frame: str = typer.Option("first", "--frame", metavar="first|last|SECONDS", help="The frame: first, last, or the first at or after SECONDS from the log start."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the numbered points are drawn on TARGET.png beside it."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners to propose."),
+    roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Propose corners only inside this region (pixels)."),
+    points: Optional[Path] = typer.Option(None, "--points", metavar="POINTS.csv", help="Name your own points instead: rows name,u,v (pixels, e.g. read off any image viewer); each is refined to the corner nearby."),
 ) -> None:
-    """Write a starting kind: points target (named corners of one frame) and a PNG showing them."""
+    """Write a starting kind: points target (named, sub-pixel corners of one frame) and a PNG
+    with the points numbered and a legend; fill in coplanar_points and vanishing_families."""
+    from uvs_cli.logs.choose import guess_image_topic, pick_frame
     from uvs_cli.logs.reader import open_log
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.annotate import annotate as run_annotate
-    from uvs_cli.vision.points import timed_grays
 
-    reader = open_log(log)
-    chosen = reader.choose_topic(topic)
-    res = run_annotate(timed_grays(reader.iter_all(chosen), to_gray), frame, out, max_corners, source=str(log))
-    _console().print(f"wrote {res.yaml} ({res.n_points} points, frame at {res.t:.3f} s of {chosen}) and {res.png}")
+    with open_log(log) as reader:
+        choice = guess_image_topic(reader, topic)
+        picked = pick_frame(reader, choice.topic, frame)
+    label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
+    res = run_annotate(to_gray(picked.image), out, frame_seconds=picked.seconds, frame_label=label,
+                       max_corners=max_corners, roi=roi, points_csv=points, source=str(log))
+    con = _console()
+    if topic is None:
+        con.print(f"topic {choice.topic}: {choice.reason}")
+    failed = f", {res.n_failed} not refined (marked in the YAML)" if res.n_failed else ""
+    con.print(f"wrote {res.yaml} ({res.n_points} points{failed}, frame {picked.index} at "
+              f"{picked.seconds:.3f} s of {choice.topic}) and {res.png}")
 
 
 def run() -> None:

@@ -53,7 +53,7 @@ def test_annotate_writes_named_subpixel_corners_and_a_png(log, tmp_path, frame, 
     assert r.returncode == 0, r.stderr
     assert "target.png" in r.stdout
     doc = yaml.safe_load(out.read_text())
-    assert doc["kind"] == "points" and str(doc["frame"]) == frame
+    assert doc["kind"] == "points" and doc["frame"] == pytest.approx(index / 30)  # 30 Hz log
     names = list(doc["points"])
     assert names[:3] == ["p00", "p01", "p02"] and len(names) == 30
     xy = np.array(list(doc["points"].values()), float)
@@ -64,8 +64,9 @@ def test_annotate_writes_named_subpixel_corners_and_a_png(log, tmp_path, frame, 
     if index:
         assert np.sum(_near(xy, _true_corners(0)) < 0.3) < np.sum(d < 0.3) / 2
     png = cv2.imread(str(tmp_path / "target.png"))
-    assert png is not None and png.shape == (SIZE[1], SIZE[0], 3)
-    yellow = (png[:, :, 2] > 200) & (png[:, :, 1] > 200) & (png[:, :, 0] < 80)   # the names
+    # the frame scaled up to a legible size, and a legend beside it
+    assert png is not None and png.shape[0] >= SIZE[1] * 2 and png.shape[1] > png.shape[0] * SIZE[0] / SIZE[1]
+    yellow = (png[:, :, 2] > 200) & (png[:, :, 1] > 200) & (png[:, :, 0] < 80)   # the numbers
     assert yellow.sum() > 30 * 10
     # as written it is a template: loading it says what the user still has to fill in
     with pytest.raises(TargetError, match="coplanar_points"):

@@ -1,29 +1,52 @@
-"""`uvs annotate LOG --frame first -o target.yaml`: a starting ``kind: points`` target (issue #8).
+"""`uvs annotate LOG -o target.yaml`: a starting ``kind: points`` target from one frame.
 
-The strongest corners of one frame (cv2.goodFeaturesToTrack, then cv2.cornerSubPix) are written
-as named points ``p00, p01, ...`` (strongest first) into a target YAML, and drawn with their names
-on a PNG next to it. The user keeps the points wanted and fills in ``coplanar_points`` and
-``vanishing_families`` (left as commented templates: the file says what is missing until then)
-— no GUI needed. The log side (finding and decoding the frame) is the caller's: this module takes
-(seconds from log start, grey image) pairs, e.g. vision.points.timed_grays.
+Points are either proposed (Shi–Tomasi corners spread over a region of interest: the minimum
+distance between two proposals grows with the region's area over their number, so they do not
+cluster on the one most textured patch) or named by the user in a CSV of clicks (``name,u,v``,
+from any image viewer). Every point is then refined to the sub-pixel corner nearby
+(cv2.cornerSubPix). A refinement that fails (it runs off further than the window allows, or there
+is no corner where it lands) keeps the whole-pixel position and says so on the point's line of
+the YAML, never silently.
+
+The PNG beside the YAML shows the frame (scaled up when small) with a numbered marker on every
+point, each number placed where it overlaps no other number or marker (with a leader line when it
+had to move away), and a side legend ``number  name  (u, v)``; a failed refinement is drawn in
+red. ``coplanar_points`` and ``vanishing_families`` are left as commented templates: loading the
+file says what is missing until the user fills them in. The log side (finding and decoding the
+frame) is the caller's: this module takes one grey image.
 """
 
 from __future__ import annotations
 
+import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 import cv2
 import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.points import at_or_after, recentre
 
 MAX_CORNERS = 40
-QUALITY_LEVEL = 0.05      # of the strongest corner's score
-MIN_DISTANCE_PX = 10.0
+QUALITY_LEVEL = 0.02      # of the strongest corner's score
+MIN_DISTANCE_PX = 8.0     # the least spacing of proposals, however many are asked for
+SPREAD = 0.7              # spacing starts at SPREAD * sqrt(ROI area / number asked for)
+SUBPIX_WIN = 5            # half-size of cornerSubPix's window (an 11x11 patch)
+SUBPIX_MAX_SHIFT = 2.0    # a proposal refined further than this found another corner
+CLICK_MAX_SHIFT = 5.0     # a click may be this far off its corner
+CORNER_QUALITY = 0.02     # a refined point whose corner score is below this x the frame's best: no corner
+CANDIDATES = 10          # candidates per proposal kept: those that refine to a sub-pixel corner win
+_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
+
+
+@dataclass(frozen=True)
+class Roi:
+    x: int
+    y: int
+    w: int
+    h: int
 
 
 @dataclass(frozen=True)
@@ -31,30 +54,130 @@ class AnnotateResult:
     yaml: Path
     png: Path
     n_points: int
-    t: float            # seconds from the log start of the annotated frame
+    n_failed: int        # points whose sub-pixel refinement failed (whole-pixel positions)
     size: tuple[int, int]
 
 
-def parse_frame(value: str | float) -> str | float:
-    """``first`` or seconds >= 0 from the log start (the target file's ``frame`` key)."""
-    if isinstance(value, str) and value.strip() == "first":
-        return "first"
+def parse_roi(text: str | None, size: tuple[int, int]) -> Roi:
+    """``x,y,w,h`` in pixels, inside the (w, h) image; the whole image when None."""
+    W, H = size
+    if text is None:
+        return Roi(0, 0, W, H)
+    parts = [p.strip() for p in str(text).split(",")]
     try:
-        t = float(value)
-    except (TypeError, ValueError):
-        raise UvsError(f"--frame: must be first or seconds from the log start, got {value!r}") from None
-    if not np.isfinite(t) or t < 0:
-        raise UvsError(f"--frame: must be first or seconds >= 0 from the log start, got {value!r}")
-    return t
+        x, y, w, h = (int(round(float(p))) for p in parts)
+    except ValueError:
+        raise UvsError(f"--roi: must be x,y,w,h in pixels, got {text!r}") from None
+    if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > W or y + h > H:
+        raise UvsError(f"--roi: {x},{y},{w},{h} is not a region inside the {W}x{H} image")
+    return Roi(x, y, w, h)
 
 
-def strongest_corners(gray: np.ndarray, max_corners: int = MAX_CORNERS) -> np.ndarray:
-    """(k,2) sub-pixel corners, strongest first (Shi–Tomasi score)."""
-    c = cv2.goodFeaturesToTrack(gray, maxCorners=int(max_corners), qualityLevel=QUALITY_LEVEL,
-                                minDistance=MIN_DISTANCE_PX, blockSize=7)
-    if c is None:
-        return np.zeros((0, 2))
-    return recentre(gray, c.reshape(-1, 2).astype(np.float64))
+def read_points_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    """Named clicks: rows ``name,u,v`` (or ``u,v``, named p00, p01, ...), an optional header
+    row, ``#`` comments. UvsError naming the file and the row on anything else."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise UvsError(f"{path}: cannot read ({exc.strerror})") from None
+    names: list[str] = []
+    xy: list[tuple[float, float]] = []
+    first = True
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        row = [c.strip() for c in row]
+        if not row or not any(row) or row[0].startswith("#"):
+            continue
+        header, first = first, False
+        if len(row) not in (2, 3):
+            raise UvsError(f"{path}: row {lineno}: expected name,u,v or u,v, got {','.join(row)!r}")
+        try:
+            u, v = float(row[-2]), float(row[-1])
+        except ValueError:
+            if header:
+                continue  # a header row (name,u,v / x,y)
+            raise UvsError(f"{path}: row {lineno}: u and v must be numbers, got {row[-2]!r}, {row[-1]!r}") from None
+        if not (math.isfinite(u) and math.isfinite(v)):
+            raise UvsError(f"{path}: row {lineno}: u and v must be finite")
+        name = row[0] if len(row) == 3 else ""
+        names.append(name)
+        xy.append((u, v))
+    if not xy:
+        raise UvsError(f"{path}: no points (rows name,u,v)")
+    default = point_names(len(xy))
+    names = [n or d for n, d in zip(names, default)]
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            raise UvsError(f"{path}: point {n!r} is named twice")
+        seen.add(n)
+    return names, np.asarray(xy, float)
+
+
+def candidate_corners(gray: np.ndarray, max_corners: int, roi: Roi) -> np.ndarray:
+    """(k,2) whole-pixel Shi–Tomasi corners inside ``roi``, strongest first, up to CANDIDATES x
+    ``max_corners``, MIN_DISTANCE_PX apart."""
+    mask = np.zeros(gray.shape[:2], np.uint8)
+    mask[roi.y: roi.y + roi.h, roi.x: roi.x + roi.w] = 255
+    c = cv2.goodFeaturesToTrack(gray, maxCorners=max(int(max_corners), 1) * CANDIDATES,
+                                qualityLevel=QUALITY_LEVEL, minDistance=MIN_DISTANCE_PX, mask=mask,
+                                blockSize=7)
+    return np.zeros((0, 2)) if c is None else c.reshape(-1, 2).astype(np.float64)
+
+
+def spread_pick(xy: np.ndarray, preferred: np.ndarray, n: int, roi: Roi) -> np.ndarray:
+    """Indices of ``n`` of the points (given strongest first), as far apart as still gives
+    ``n``: the spacing starts at SPREAD * sqrt(area / n) and shrinks by a fifth (to
+    MIN_DISTANCE_PX at least) while fewer than ``n`` are that far apart. The others join only
+    when the ``preferred`` ones are too few even at the least spacing."""
+    start = max(MIN_DISTANCE_PX, SPREAD * math.sqrt(roi.w * roi.h / max(n, 1)))
+
+    def pick(order: np.ndarray, picked: list[int], spacing: float) -> list[int]:
+        picked = list(picked)
+        for i in order:
+            if len(picked) == n:
+                break
+            if all(np.hypot(*(xy[i] - xy[j])) >= spacing for j in picked):
+                picked.append(int(i))
+        return picked
+
+    spacing = start
+    while True:
+        picked = pick(np.flatnonzero(preferred), [], spacing)
+        if len(picked) == n or spacing <= MIN_DISTANCE_PX:
+            break
+        spacing = max(MIN_DISTANCE_PX, spacing * 0.8)
+    if len(picked) < n:
+        picked = pick(np.flatnonzero(~preferred), picked, MIN_DISTANCE_PX)
+    return np.asarray(picked, int)
+
+
+def refine(gray: np.ndarray, xy: np.ndarray, max_shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """(refined (k,2), ok (k,) bool). A point whose refinement moves further than ``max_shift``,
+    leaves the image, or lands where the corner score is below CORNER_QUALITY of the frame's
+    strongest keeps its given position with ok False."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    if len(xy) == 0:
+        return xy, np.zeros(0, bool)
+    h, w = gray.shape[:2]
+    inside = ((xy[:, 0] >= SUBPIX_WIN) & (xy[:, 0] < w - SUBPIX_WIN)
+              & (xy[:, 1] >= SUBPIX_WIN) & (xy[:, 1] < h - SUBPIX_WIN))
+    ref = xy.copy()
+    if inside.any():
+        win = (SUBPIX_WIN, SUBPIX_WIN)
+        r = cv2.cornerSubPix(gray, xy[inside].astype(np.float32).reshape(-1, 1, 2).copy(), win,
+                             (-1, -1), _SUBPIX_CRIT)
+        ref[inside] = r.reshape(-1, 2)
+    score = cv2.cornerMinEigenVal(gray, 7)
+    best = float(score.max()) if score.size else 0.0
+    moved = np.linalg.norm(ref - xy, axis=1)
+    # cornerSubPix hands back the start point unchanged when it ran off further than its
+    # window: a refined point never lands exactly on its start
+    ok = inside & np.isfinite(ref).all(axis=1) & (moved <= max_shift) & (moved > 0)
+    for i in np.flatnonzero(ok):
+        u, v = int(round(ref[i, 0])), int(round(ref[i, 1]))
+        ok[i] = 0 <= u < w and 0 <= v < h and best > 0 and score[v, u] >= CORNER_QUALITY * best
+    return np.where(ok[:, None], ref, xy), ok
 
 
 def point_names(n: int) -> list[str]:
@@ -62,68 +185,210 @@ def point_names(n: int) -> list[str]:
     return [f"p{i:0{width}d}" for i in range(n)]
 
 
-def target_yaml(names: list[str], xy: np.ndarray, frame: str | float, source: str, png: str) -> str:
+def _family_template(names: list[str]) -> list[str]:
+    """Commented example families from the file's own names: three pairs each when there are
+    six points or more (three lines make a vanishing point checkable), else two."""
+    pairs = 3 if len(names) >= 6 else 2
+    ex = names if len(names) >= 2 * pairs else names + [f"pX{i}" for i in range(2 * pairs - len(names))]
+    lines = []
+    for f in range(2):
+        chosen = [ex[(f + 2 * k) % len(ex)] for k in range(2 * pairs)] if f else ex[: 2 * pairs]
+        body = ", ".join(f"[{chosen[2 * k]}, {chosen[2 * k + 1]}]" for k in range(pairs))
+        lines.append(f"#   - [{body}]")
+    return lines
+
+
+def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds: float,
+                frame_label: str, source: str, png: str, how: str) -> str:
     """The starting target file: points filled in, the rest as commented templates."""
+    failed = int(np.count_nonzero(~ok))
     lines = [
-        f"# uvs annotate: the {len(names)} strongest corners of {source} at frame {frame}",
-        f"# (drawn with their names on {png}). Keep the points you want, then fill in",
+        f"# uvs annotate: {len(names)} {how} of {source}, the {frame_label} frame "
+        f"({frame_seconds:.3f} s from the log start),",
+        f"# numbered on {png} (legend at its side). Keep the points you want, then fill in",
         "# coplanar_points (O_1..O_4 first, on one plane; more points of that plane may follow)",
-        "# and four or more vanishing_families (each: two or more point pairs on lines parallel",
-        "# in 3-D; no three of the families' directions on one plane).",
-        "kind: points",
-        f"frame: {frame}",
-        "points:",
+        "# and four or more vanishing_families (each: pairs of points on lines parallel in 3-D,",
+        "# three pairs or more where you can; no three of the families' directions on one plane).",
     ]
-    lines += [f"  {n}: [{u:.2f}, {v:.2f}]" for n, (u, v) in zip(names, xy)]
+    if failed:
+        lines.append(f"# {failed} point(s) could not be refined to a sub-pixel corner: their lines say so;")
+        lines.append("# they are whole-pixel positions, move or drop them.")
+    lines += ["kind: points", f"frame: {frame_seconds:.9f}", "points:"]
+    for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
+        note = f"  # {i}" if good else f"  # {i}: refinement failed, whole-pixel position"
+        lines.append(f"  {n}: [{u:.2f}, {v:.2f}]{note}")
     ex = names + ["pA", "pB", "pC", "pD"]
-    lines += [
-        f"# coplanar_points: [{ex[0]}, {ex[1]}, {ex[2]}, {ex[3]}]",
-        "# vanishing_families:",
-        f"#   - [[{ex[0]}, {ex[1]}], [{ex[3]}, {ex[2]}]]",
-        f"#   - [[{ex[0]}, {ex[3]}], [{ex[1]}, {ex[2]}]]",
-        "#   - ...",
-        "",
-    ]
+    lines += [f"# coplanar_points: [{ex[0]}, {ex[1]}, {ex[2]}, {ex[3]}]", "# vanishing_families:"]
+    lines += _family_template(names)
+    lines += ["#   - ...", ""]
     return "\n".join(lines)
 
 
-def draw_points(gray: np.ndarray, names: list[str], xy: np.ndarray) -> np.ndarray:
-    """BGR image with each point circled and its name written beside it."""
-    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-    for n, (u, v) in zip(names, xy):
+# ------------------------------------------------------------------------------------ the PNG
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_SCALE = 0.45
+_THICK = 1
+LEGEND_ROW = 16
+MIN_WIDTH = 800           # frames narrower than this are scaled up in the PNG
+MARKER_R = 3
+
+
+def _text_size(text: str) -> tuple[int, int]:
+    (w, h), base = cv2.getTextSize(text, _FONT, _SCALE, _THICK)
+    return w + 2, h + base + 2
+
+
+def _overlaps(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def place_labels(xy: np.ndarray, texts: list[str], canvas: tuple[int, int]
+                 ) -> list[tuple[int, int, int, int]] | None:
+    """Rectangles (x0, y0, x1, y1), one per label, inside ``canvas`` (w, h), overlapping no other
+    label and no marker; searched on rings of growing radius around each point. None when some
+    label finds no room (the caller scales the canvas up)."""
+    W, H = canvas
+    markers = [(int(u) - MARKER_R - 1, int(v) - MARKER_R - 1, int(u) + MARKER_R + 2, int(v) + MARKER_R + 2)
+               for u, v in xy]
+    placed: list[tuple[int, int, int, int]] = []
+    # a grid of buckets keeps the overlap test local at any density
+    cell = 32
+    buckets: dict[tuple[int, int], list[tuple[int, int, int, int]]] = {}
+
+    def add(r):
+        for gx in range(r[0] // cell, r[2] // cell + 1):
+            for gy in range(r[1] // cell, r[3] // cell + 1):
+                buckets.setdefault((gx, gy), []).append(r)
+
+    def free(r) -> bool:
+        for gx in range(r[0] // cell, r[2] // cell + 1):
+            for gy in range(r[1] // cell, r[3] // cell + 1):
+                if any(_overlaps(r, o) for o in buckets.get((gx, gy), ())):
+                    return False
+        return True
+
+    for m in markers:
+        add(m)
+    radii = [6, 10, 16, 24, 34, 46, 60, 80, 105, 135, 170]
+    for (u, v), text in zip(xy, texts):
+        tw, th = _text_size(text)
+        found = None
+        for r in radii:
+            n_angles = max(8, int(2 * math.pi * r / 8))
+            for k in range(n_angles):
+                a = -math.pi / 4 + 2 * math.pi * k / n_angles
+                cx, cy = u + r * math.cos(a), v + r * math.sin(a)
+                x0 = int(round(cx - tw / 2))
+                y0 = int(round(cy - th / 2))
+                rect = (x0, y0, x0 + tw, y0 + th)
+                if rect[0] < 0 or rect[1] < 0 or rect[2] > W or rect[3] > H:
+                    continue
+                if free(rect):
+                    found = rect
+                    break
+            if found:
+                break
+        if found is None:
+            return None
+        placed.append(found)
+        add(found)
+    return placed
+
+
+def draw_points(gray: np.ndarray, names: list[str], xy: np.ndarray, ok: np.ndarray | None = None,
+                roi: Roi | None = None) -> np.ndarray:
+    """BGR image: the frame (scaled up when small, more when the labels need room) with numbered
+    markers, and a side legend "number  name  (u, v)"; failed refinements in red."""
+    ok = np.ones(len(names), bool) if ok is None else np.asarray(ok, bool)
+    h, w = gray.shape[:2]
+    texts = [str(i) for i in range(len(names))]
+    scale = max(1, math.ceil(MIN_WIDTH / w))
+    for _ in range(6):
+        canvas = (w * scale, h * scale)
+        pts = (np.asarray(xy, float).reshape(-1, 2) + 0.5) * scale - 0.5
+        rects = place_labels(pts, texts, canvas)
+        if rects is not None:
+            break
+        scale *= 2
+    else:  # pragma: no cover - six doublings give every label room at any point count
+        raise UvsError("too many points to draw legibly")
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
+    img = cv2.resize(img, canvas, interpolation=cv2.INTER_NEAREST if scale > 1 else cv2.INTER_LINEAR)
+    if roi is not None:
+        cv2.rectangle(img, (roi.x * scale, roi.y * scale),
+                      ((roi.x + roi.w) * scale - 1, (roi.y + roi.h) * scale - 1), (255, 160, 0), 1)
+    for (u, v), rect, text, good in zip(pts, rects, texts, ok):
+        colour = (0, 220, 255) if good else (0, 0, 255)
         c = (int(round(u)), int(round(v)))
-        cv2.circle(img, c, 4, (0, 0, 255), 1, cv2.LINE_AA)
-        for colour, thick in (((0, 0, 0), 3), ((0, 255, 255), 1)):
-            cv2.putText(img, n, (c[0] + 5, c[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, thick,
-                        cv2.LINE_AA)
-    return img
+        x0, y0, x1, y1 = rect
+        lc = (min(max(c[0], x0), x1), min(max(c[1], y0), y1))
+        if abs(lc[0] - c[0]) + abs(lc[1] - c[1]) > MARKER_R + 3:
+            cv2.line(img, c, lc, colour, 1, cv2.LINE_AA)
+        cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), (0, 0, 0), -1)
+        cv2.putText(img, text, (x0 + 1, y1 - 4), _FONT, _SCALE, colour, _THICK, cv2.LINE_AA)
+        cv2.circle(img, c, MARKER_R, colour, 1, cv2.LINE_AA)
+    return np.hstack([img, _legend(names, xy, ok, canvas[1])])
 
 
-def annotate(frames: Iterable[tuple[float, np.ndarray]], frame: str | float, out: Path,
-             max_corners: int = MAX_CORNERS, source: str = "the log") -> AnnotateResult:
-    """Write ``out`` (target YAML) and ``out`` with suffix .png for the chosen frame.
+def _legend(names: list[str], xy: np.ndarray, ok: np.ndarray, height: int) -> np.ndarray:
+    rows = [f"{i:>3} {n} ({u:.1f}, {v:.1f}){'' if g else ' !'}"
+            for i, (n, (u, v), g) in enumerate(zip(names, xy, ok))]
+    per_col = max(1, (height - 8) // LEGEND_ROW)
+    cols = [rows[i: i + per_col] for i in range(0, len(rows), per_col)] or [[]]
+    col_w = max([_text_size(r)[0] for r in rows] + [60]) + 12
+    panel = np.full((height, col_w * len(cols), 3), 255, np.uint8)
+    k = 0
+    for c, col in enumerate(cols):
+        for r, row in enumerate(col):
+            colour = (0, 0, 0) if ok[k] else (0, 0, 200)
+            cv2.putText(panel, row, (c * col_w + 6, 8 + (r + 1) * LEGEND_ROW - 4), _FONT, _SCALE,
+                        colour, _THICK, cv2.LINE_AA)
+            k += 1
+    return panel
 
-    ``frames``: (seconds from log start, grey) in time order; ``frame``: "first" or seconds (the
-    first frame at or after it). UvsError when there is no such frame or no corner."""
+
+# ------------------------------------------------------------------------------------ entry
+
+
+def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
+             max_corners: int = MAX_CORNERS, roi: str | None = None,
+             points_csv: Path | None = None, source: str = "the log") -> AnnotateResult:
+    """Write ``out`` (target YAML) and ``out`` with suffix .png for one grey frame.
+
+    ``frame_label``: first / last / "at <s> s", for the YAML's comment; the YAML's ``frame`` is
+    ``frame_seconds`` (so a replay tracks the points from this very frame)."""
     out = Path(out)
     png = out.with_suffix(".png")
-    frame = parse_frame(frame)
     src = Path(source)
     for path in (out, png):
         if src.exists() and (path.resolve() == src.resolve() or src.resolve() in path.resolve().parents):
             raise UvsError(f"{path}: may not overwrite or go inside the input log {source}")
-    for t, gray in frames:
-        if frame == "first" or at_or_after(t, frame):
-            break
+    size = (int(gray.shape[1]), int(gray.shape[0]))
+    region = parse_roi(roi, size)
+    if points_csv is not None:
+        names, clicks = read_points_csv(points_csv)
+        outside = [n for n, (u, v) in zip(names, clicks) if not (0 <= u < size[0] and 0 <= v < size[1])]
+        if outside:
+            raise UvsError(f"{points_csv}: point {outside[0]} is outside the {size[0]}x{size[1]} image")
+        xy, ok = refine(gray, clicks, CLICK_MAX_SHIFT)
+        how = f"points named in {Path(points_csv).name}"
     else:
-        raise UvsError(f"{source}: no frame at {frame} s to annotate (the log is shorter or has no images)")
-    xy = strongest_corners(gray, max_corners)
-    if len(xy) == 0:
-        raise UvsError(f"{source}: no corner found in the frame at {t:.3f} s")
-    names = point_names(len(xy))
-    text = target_yaml(names, xy, frame, source, png.name)
+        xy = candidate_corners(gray, max_corners, region)
+        if len(xy) == 0:
+            raise UvsError(f"{source}: no corner found in the {frame_label} frame"
+                           + (f" inside --roi {roi}" if roi else ""))
+        xy, ok = refine(gray, xy, SUBPIX_MAX_SHIFT)
+        # spread over the region, those that refine first (a texture blob is strong but has no
+        # sub-pixel corner), the others only where too few do, marked
+        keep = spread_pick(xy, ok, int(max_corners), region)
+        xy, ok = xy[keep], ok[keep]
+        names = point_names(len(xy))
+        how = "corners proposed" + (f" inside --roi {roi}" if roi else "")
+    text = target_yaml(names, xy, ok, frame_seconds, frame_label, source, png.name, how)
+    image = draw_points(gray, names, xy, ok, region if roi else None)
     write_text(out, text)
     with replacing(png) as tmp:
-        if not cv2.imwrite(str(tmp), draw_points(gray, names, xy)):
+        if not cv2.imwrite(str(tmp), image):
             raise OSError("cv2.imwrite failed")
-    return AnnotateResult(out, png, len(xy), float(t), (int(gray.shape[1]), int(gray.shape[0])))
+    return AnnotateResult(out, png, len(xy), int(np.count_nonzero(~ok)), size)
