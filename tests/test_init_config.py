@@ -1,0 +1,139 @@
+"""`uvs init LOG` → `uvs replay LOG -c CONFIG` with no hand editing, on simulated logs whose true
+camera and rig are known: the bounds hold the true K, the recognised rig is the one rendered, and
+the replay is valid on every frame. Also: no camera_info (bounds from the image size), no rig
+(a points template, and replay says what is missing)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uvs_cli.init_config import bounds_from_k, bounds_from_size
+
+ROOT = Path(__file__).resolve().parents[1]
+APPROACH = ROOT / "fixtures" / "configs" / "approach.yaml"
+TRUE_A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
+
+
+def _uvs(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "uvs_cli", *args], capture_output=True, text=True,
+                          timeout=600, cwd=cwd)
+
+
+def _holds(bounds: dict, A: np.ndarray) -> bool:
+    return (bounds["a11"][0] < A[0, 0] < bounds["a11"][1] and bounds["a22"][0] < A[1, 1] < bounds["a22"][1]
+            and abs(A[0, 1]) < bounds["a12_max"] and abs(A[0, 2]) < bounds["a13_max"]
+            and abs(A[1, 2]) < bounds["a23_max"])
+
+
+def test_bounds_from_k_map_fx_fy_skew_cx_cy():
+    K = np.array([[512.0, -3.0, 300.0], [0.0, 498.0, 201.0], [0.0, 0.0, 1.0]])
+    b = bounds_from_k(K, 0.1)
+    assert b["a11"] == pytest.approx([460.8, 563.2]) and b["a22"] == pytest.approx([448.2, 547.8])
+    assert b["a12_max"] == pytest.approx(5.12)      # 1 % of fx beats 1.1 x |skew| = 3.3
+    assert b["a13_max"] == pytest.approx(330.0) and b["a23_max"] == pytest.approx(221.1)
+    assert _holds(b, K)
+
+
+def test_bounds_from_size_span_the_field_of_view_range():
+    b = bounds_from_size(640, 480)
+    # 100 degrees: fx = 320 / tan(50°); 40 degrees: 320 / tan(20°)
+    assert b["a11"] == pytest.approx([320 / math.tan(math.radians(50)), 320 / math.tan(math.radians(20))], rel=1e-5)
+    assert _holds(b, TRUE_A) and b["a12_max"] > 0
+
+
+def _sim_config(tmp: Path, target: Path | None = None, rig: dict | None = None, duration: float = 3) -> Path:
+    doc = yaml.safe_load(APPROACH.read_text())
+    doc["target"] = str(target or (APPROACH.parent / doc["target"]).resolve())
+    doc["simulation"]["duration"] = duration
+    if rig is not None:
+        doc["simulation"]["rig"] = rig
+    p = tmp / "sim.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def _init_then_replay(tmp: Path, log: str) -> tuple[dict, dict, dict]:
+    r = _uvs("init", log, "-o", "my.yaml", cwd=tmp)
+    assert r.returncode == 0, r.stderr
+    assert "still missing" not in r.stdout
+    for word in ("topic:", "bounds:", "desired: last", "target:", "a11 = fx"):
+        assert word in r.stdout, r.stdout
+    summary = tmp / "summary.json"
+    r = _uvs("replay", log, "-c", "my.yaml", "-o", "out.mcap", "-j", "1", "--summary-json", str(summary), cwd=tmp)
+    assert r.returncode == 0, r.stderr
+    cfg = yaml.safe_load((tmp / "my.yaml").read_text())
+    target = yaml.safe_load((tmp / "my.target.yaml").read_text())
+    return json.loads(summary.read_text()), cfg, target
+
+
+@pytest.mark.parametrize("fmt, name", [("rosbag1", "my.bag"), ("rosbag2", "my_ros2")])
+def test_init_then_replay_is_valid_on_every_frame(tmp_path, fmt, name):
+    sim = _sim_config(tmp_path)
+    r = _uvs("simulate", "-c", str(sim), "-o", name, "--format", fmt, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary, cfg, target = _init_then_replay(tmp_path, name)
+    assert summary["frames"] == 31 and summary["valid"] == 31, summary
+    assert cfg["topic"] == "/camera/image_raw" and cfg["desired"] == "last"
+    assert _holds(cfg["bounds"], TRUE_A)
+    # the rig that was rendered: fixtures/targets/two_face_charuco.yaml
+    assert [(b["squares"], b["first_marker_id"]) for b in target["boards"]] == [([6, 6], 0), ([6, 6], 18)]
+    assert target["dictionary"].startswith("DICT_5X5_")
+    for b in target["boards"]:
+        assert b["marker_length"] / b["square_length"] == pytest.approx(0.022 / 0.030, abs=0.05)
+
+
+def test_init_recognises_another_rig_layout(tmp_path):
+    """A rig init has never seen: 6x6-bit markers, 5x4 and 4x6 boards, ids 0..9 and 10..21."""
+    rig_target = tmp_path / "rig.yaml"
+    rig_target.write_text(yaml.safe_dump({
+        "dictionary": "DICT_6X6_250",
+        "boards": [{"name": "L", "squares": [5, 4], "square_length": 0.04, "marker_length": 0.024, "first_marker_id": 0},
+                   {"name": "R", "squares": [4, 6], "square_length": 0.035, "marker_length": 0.021, "first_marker_id": 10}],
+        "coplanar_points": {"board": "L", "corner_ids": [0, 3, 11, 8]},
+        "vanishing_families": [{"board": "L", "axis": "rows"}, {"board": "L", "axis": "cols"},
+                               {"board": "R", "axis": "rows"}, {"board": "R", "axis": "cols"}]}))
+    rig = {"L": {"center": [0.16, 0, 0], "x_axis": [0.707, 0.707, 0], "y_axis": [0.707, -0.707, 0]},
+           "R": {"center": [0, 0, 0.16], "x_axis": [0, 0.707, 0.707], "y_axis": [0, 0.707, -0.707]}}
+    sim = _sim_config(tmp_path, rig_target, rig, duration=1)
+    r = _uvs("simulate", "-c", str(sim), "-o", "rig.mcap", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = _uvs("init", "rig.mcap", "-o", "my.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    target = yaml.safe_load((tmp_path / "my.target.yaml").read_text())
+    assert target["dictionary"] == "DICT_6X6_50"
+    assert [(b["squares"], b["first_marker_id"]) for b in target["boards"]] == [([5, 4], 0), ([4, 6], 10)]
+    assert target["boards"][0]["marker_length"] / target["boards"][0]["square_length"] == pytest.approx(0.6, abs=0.05)
+
+
+def test_without_camera_info_the_bounds_come_from_the_image_size(tmp_path):
+    """The shipped approach.mcap has no camera_info (and the simulator's /sim/intrinsics is
+    ground truth, not a driver's topic): the bounds are the field-of-view range, said so."""
+    r = _uvs("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "a.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "no camera_info topic" in r.stdout and "640x480" in r.stdout
+    cfg = yaml.safe_load((tmp_path / "a.yaml").read_text())
+    assert cfg["bounds"] == bounds_from_size(640, 480) and _holds(cfg["bounds"], TRUE_A)
+
+
+def test_without_a_rig_init_writes_a_points_template_and_replay_says_what_is_missing(tmp_path):
+    from uvs_cli.sim.render_box import orbit_poses, write_box_log
+
+    A = np.array([[400.0, 2.0, 160.0], [0.0, 390.0, 120.0], [0.0, 0.0, 1.0]])
+    write_box_log(tmp_path / "cube.mcap", orbit_poses(4, sweep_deg=10), A, (320, 240))
+    r = _uvs("init", "cube.mcap", "-o", "c.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "points template" in r.stdout and "still missing" in r.stdout and "coplanar_points" in r.stdout
+    assert (tmp_path / "c.target.png").is_file()
+    r = _uvs("replay", "cube.mcap", "-c", "c.yaml", cwd=tmp_path)
+    assert r.returncode == 2 and "c.target.yaml" in r.stderr and "coplanar_points" in r.stderr
+    # and init does not replace what it wrote unless told to
+    r = _uvs("init", "cube.mcap", "-o", "c.yaml", cwd=tmp_path)
+    assert r.returncode == 2 and "--force" in r.stderr
