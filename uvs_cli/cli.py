@@ -606,6 +606,32 @@ def init(
         con.print(f"next: uvs replay {log} -c {res.config}")
 
 
+# ---------------------------------------------------------------------------------------- rig
+
+rig_app = typer.Typer(help="The ChArUco rig of a target file.", no_args_is_help=True, rich_markup_mode=None)
+app.add_typer(rig_app, name="rig", short_help="The ChArUco rig of a target: print it at true scale.")
+
+
+@rig_app.command("print", short_help="Printable boards at true scale (PDF or PNG).")
+@_errors
+def rig_print(
+    target: Path = typer.Argument(..., metavar="TARGET", help="A ChArUco target YAML."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="RIG.pdf|RIG.png", help="A PDF (one page per board; needs the plot extra) or PNG (one file per board)."),
+    dpi: float = typer.Option(300.0, "--dpi", metavar="DPI", help="Resolution of the drawing."),
+) -> None:
+    """Every board of TARGET at true scale, with the sizes to measure after printing."""
+    from uvs_cli.vision.rig_print import print_rig
+    from uvs_cli.vision.target import load_target
+
+    boards = print_rig(load_target(target), out, dpi)
+    con = _console()
+    for b in boards:
+        con.print(f"wrote {b.path}: board {b.name}, page {b.width_mm:.1f} x {b.height_mm:.1f} mm "
+                  "(print at 100 %, not fit to page)", highlight=False)
+        for line in b.lines[1:]:
+            con.print(f"  {line}", highlight=False)
+
+
 def run() -> None:
     """The `uvs` console script. SIGTERM is handled as Ctrl-C is (exit 143). After either (the
     work already cleaned up) it leaves with os._exit: a normal interpreter exit joins the worker
