@@ -37,6 +37,7 @@ def test_replay_of_a_cut_recording(tmp_path):
     doc = yaml.safe_load(APPROACH.read_text())
     doc["target"] = str((APPROACH.parent / doc["target"]).resolve())
     doc["simulation"].update(rate=5, duration=2)
+    doc["topic"] = "/camera/image_raw"  # raw images: simulate names the topic by what it holds
     cfg_path = tmp_path / "tiny.yaml"
     cfg_path.write_text(yaml.safe_dump(doc, sort_keys=False))
     cfg = load_config(cfg_path)
