@@ -137,3 +137,12 @@ def test_without_a_rig_init_writes_a_points_template_and_replay_says_what_is_mis
     # and init does not replace what it wrote unless told to
     r = _uvs("init", "cube.mcap", "-o", "c.yaml", cwd=tmp_path)
     assert r.returncode == 2 and "--force" in r.stderr
+
+
+def test_json_lists_every_guess_with_its_reason(tmp_path):
+    r = _uvs("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "a.yaml", "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["config"] == "a.yaml" and data["missing"] is None
+    assert [g["guess"].split(":")[0] for g in data["guesses"]] == ["topic", "bounds", "desired", "target"]
+    assert all(g["reason"] for g in data["guesses"])

@@ -588,6 +588,7 @@ def init(
     target: Optional[Path] = typer.Option(None, "--target", metavar="TARGET.yaml", help="Use this target instead of recognising one."),
     margin: float = typer.Option(0.2, "--margin", metavar="M", help="Bounds of A are camera_info's K ± this fraction."),
     force: bool = typer.Option(False, "--force", help="Replace CONFIG and its target if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the guesses and the files written as JSON."),
 ) -> None:
     """Guess the camera topic, the bounds of A (from camera_info when there is one), the desired
     image and the target (a ChArUco rig, else a points template to complete), print every guess
@@ -595,6 +596,11 @@ def init(
     from uvs_cli.init_config import init_config
 
     res = init_config(log, out, topic=topic, desired=desired, target=target, margin=margin, force=force)
+    if as_json:
+        typer.echo(json.dumps({"config": str(res.config), "target": str(res.target), "topic": res.topic,
+                               "guesses": [{"guess": w, "reason": r} for w, r in res.guesses],
+                               "missing": res.missing}, indent=2))
+        return
     con = _console()
     for what, why in res.guesses:
         con.print(f"[bold]{what}[/bold]\n  {why}", highlight=False)
@@ -618,12 +624,17 @@ def rig_print(
     target: Path = typer.Argument(..., metavar="TARGET", help="A ChArUco target YAML."),
     out: Path = typer.Option(..., "-o", "--out", metavar="RIG.pdf|RIG.png", help="A PDF (one page per board; needs the plot extra) or PNG (one file per board)."),
     dpi: float = typer.Option(300.0, "--dpi", metavar="DPI", help="Resolution of the drawing."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written and their sizes as JSON."),
 ) -> None:
     """Every board of TARGET at true scale, with the sizes to measure after printing."""
     from uvs_cli.vision.rig_print import print_rig
     from uvs_cli.vision.target import load_target
 
     boards = print_rig(load_target(target), out, dpi)
+    if as_json:
+        typer.echo(json.dumps([{"board": b.name, "path": str(b.path), "page_mm": [round(b.width_mm, 2), round(b.height_mm, 2)],
+                                "measure": list(b.lines)} for b in boards], indent=2))
+        return
     con = _console()
     for b in boards:
         con.print(f"wrote {b.path}: board {b.name}, page {b.width_mm:.1f} x {b.height_mm:.1f} mm "

@@ -68,3 +68,13 @@ def test_points_targets_and_other_suffixes_are_refused(tmp_path):
     assert r.returncode == 2 and "no boards" in r.stderr
     r = _uvs("rig", "print", str(RIG), "-o", "x.svg", cwd=tmp_path)
     assert r.returncode == 2 and ".pdf or .png" in r.stderr
+
+
+def test_json_names_the_files_and_sizes(tmp_path):
+    import json
+
+    r = _uvs("rig", "print", str(RIG), "-o", "rig.png", "--dpi", "100", "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert [d["board"] for d in data] == ["A", "B"] and all((tmp_path / d["path"]).is_file() for d in data)
+    assert data[0]["page_mm"][0] == pytest.approx(200, abs=0.5)
