@@ -146,3 +146,22 @@ def test_json_lists_every_guess_with_its_reason(tmp_path):
     assert data["config"] == "a.yaml" and data["missing"] is None
     assert [g["guess"].split(":")[0] for g in data["guesses"]] == ["topic", "bounds", "desired", "target"]
     assert all(g["reason"] for g in data["guesses"])
+
+
+def test_board_axes_along_the_crease_get_diagonal_families(tmp_path):
+    """Boards turned so that a grid axis runs along the crease between them: rows and columns
+    would put three vanishing directions on one plane (degenerate), so init picks the diagonals,
+    and the replay is valid on every frame."""
+    rig_target = tmp_path / "rig.yaml"
+    doc = yaml.safe_load((ROOT / "fixtures" / "targets" / "two_face_charuco.yaml").read_text())
+    doc["vanishing_families"] = [{"board": b, "axis": ax} for b in ("A", "B") for ax in ("diag", "antidiag")]
+    rig_target.write_text(yaml.safe_dump(doc))
+    rig = {"A": {"center": [0.16, 0, 0], "x_axis": [0, 1, 0], "y_axis": [1, 0, 0]},
+           "B": {"center": [0, 0, 0.16], "x_axis": [0, 1, 0], "y_axis": [0, 0, -1]}}
+    sim = _sim_config(tmp_path, rig_target, rig, duration=2)
+    r = _uvs("simulate", "-c", str(sim), "-o", "crease.mcap", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary, cfg, target = _init_then_replay(tmp_path, "crease.mcap")
+    axes = {(f["board"], f["axis"]) for f in target["vanishing_families"]}
+    assert axes == {("A", "diag"), ("A", "antidiag"), ("B", "diag"), ("B", "antidiag")}
+    assert summary["valid"] == summary["frames"] == 21

@@ -143,10 +143,8 @@ def charuco_target_doc(rig, grays: list[np.ndarray]) -> tuple[dict | None, str]:
     specs = tuple(BoardSpec(n, b.squares, NOMINAL, round(NOMINAL * b.marker_ratio, 4), b.first_marker_id,
                             rig.dictionary) for n, b in zip(names, rig.boards))
     probe = Target("", specs, Coplanar(0, (0, 1, 2, 3)), (), "")
-    seen = np.zeros(len(specs))
-    for g in grays:
-        fc = detect_corners(probe, g)
-        seen += [len(b) for b in fc.boards]
+    per_frame = [detect_corners(probe, g) for g in grays]
+    seen = np.array([sum(len(fc.boards[i]) for fc in per_frame) for i in range(len(specs))])
     order = [int(i) for i in np.argsort(-seen, kind="stable") if seen[i] > 0]
     boards_doc = [{"name": s.name, "squares": list(s.squares), "square_length": s.square_length,
                    "marker_length": s.marker_length, "first_marker_id": s.first_marker_id}
@@ -154,20 +152,62 @@ def charuco_target_doc(rig, grays: list[np.ndarray]) -> tuple[dict | None, str]:
     if len(order) < 2:
         return None, (f"{len(order)} board(s) of {rig.dictionary} seen; four vanishing points need "
                       "two boards on non-parallel planes")
-    a, b = order[0], order[1]
+    (a, b), axes, score = _best_families(specs, per_frame, order)
+    if score < MIN_CONDITIONING:
+        return None, (f"the boards' vanishing points are nearly degenerate in every choice of "
+                      f"families (conditioning {score:.2g} < {MIN_CONDITIONING}): are two boards on "
+                      "parallel planes?")
     doc = {
         "dictionary": rig.dictionary,
         "boards": boards_doc,
         "coplanar_points": {"board": names[a], "corner_ids": _corner_square(specs[a].squares)},
-        "vanishing_families": [{"board": names[i], "axis": ax} for i in (a, b) for ax in ("rows", "cols")],
+        "vanishing_families": [{"board": names[i], "axis": ax} for i, pair in zip((a, b), axes) for ax in pair],
     }
-    why = (f"boards " + ", ".join(f"{n} {s.squares[0]}x{s.squares[1]} squares, marker ids "
-                                  f"{s.first_marker_id}..{s.first_marker_id + s.n_markers - 1}, "
-                                  f"marker/square {rig.boards[i].marker_ratio:.3g}"
-                                  for i, (n, s) in enumerate(zip(names, specs)))
-           + f"; O_1..O_4 on board {names[a]} (the most corners seen), the rows and columns of "
-             f"boards {names[a]} and {names[b]} as vanishing families")
+    why = ("boards " + ", ".join(f"{n} {s.squares[0]}x{s.squares[1]} squares, marker ids "
+                                 f"{s.first_marker_id}..{s.first_marker_id + s.n_markers - 1}, "
+                                 f"marker/square {rig.boards[i].marker_ratio:.3g}"
+                                 for i, (n, s) in enumerate(zip(names, specs)))
+           + f"; O_1..O_4 on board {names[a]} (the most corners seen); vanishing families "
+             f"{names[a]} {'+'.join(axes[0])} and {names[b]} {'+'.join(axes[1])}, the best "
+             f"conditioned in the frames (median {score:.2g} of 1; rows+cols unless they are far worse)")
     return doc, why
+
+
+AXIS_PAIRS = (("rows", "cols"), ("diag", "antidiag"))
+MIN_CONDITIONING = 1e-3
+PREFER_ROWS_COLS = 0.5   # rows+cols stay unless another choice is conditioned twice as well
+
+
+def _best_families(specs, per_frame, order) -> tuple[tuple[int, int], tuple, float]:
+    """Two boards and an axis pair on each whose four vanishing points are best conditioned
+    (vision.features.vp_conditioning, median over the frames showing both boards). A board axis
+    along the crease between two boards makes three directions coplanar: its score is ~0."""
+    from itertools import combinations, product
+
+    from uvs_cli.vision.features import board_homography, homography_vp, similarity, vp_conditioning
+
+    best = None
+    for a, b in combinations(order[:4], 2):
+        for axes in product(AXIS_PAIRS, AXIS_PAIRS):
+            scores = []
+            for fc in per_frame:
+                Ha, Hb = board_homography(specs[a], fc.boards[a]), board_homography(specs[b], fc.boards[b])
+                if Ha is None or Hb is None:
+                    continue
+                vps = np.array([homography_vp(specs[a], Ha[0], ax) for ax in axes[0]]
+                               + [homography_vp(specs[b], Hb[0], ax) for ax in axes[1]])
+                T = similarity(np.vstack([fc.boards[a].xy, fc.boards[b].xy]))
+                scores.append(vp_conditioning(vps, T))
+            if not scores:
+                continue
+            score = float(np.median(scores))
+            weight = 1.0 if axes == (AXIS_PAIRS[0], AXIS_PAIRS[0]) else PREFER_ROWS_COLS
+            key = score * weight
+            if best is None or key > best[0]:
+                best = (key, (a, b), axes, score)
+    if best is None:
+        return (order[0], order[1]), (AXIS_PAIRS[0], AXIS_PAIRS[0]), 0.0
+    return best[1], best[2], best[3]
 
 
 NOMINAL = 0.030
