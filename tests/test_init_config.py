@@ -74,6 +74,7 @@ def _init_then_replay(tmp: Path, log: str) -> tuple[dict, dict, dict]:
     return json.loads(summary.read_text()), cfg, target
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt, name", [("rosbag1", "my.bag"), ("rosbag2", "my_ros2")])
 def test_init_then_replay_is_valid_on_every_frame(tmp_path, fmt, name):
     sim = _sim_config(tmp_path)
@@ -90,6 +91,7 @@ def test_init_then_replay_is_valid_on_every_frame(tmp_path, fmt, name):
         assert b["marker_length"] / b["square_length"] == pytest.approx(0.022 / 0.030, abs=0.05)
 
 
+@pytest.mark.slow
 def test_init_recognises_another_rig_layout(tmp_path):
     """A rig init has never seen: 6x6-bit markers, 5x4 and 4x6 boards, ids 0..9 and 10..21."""
     rig_target = tmp_path / "rig.yaml"
@@ -148,6 +150,7 @@ def test_json_lists_every_guess_with_its_reason(tmp_path):
     assert all(g["reason"] for g in data["guesses"])
 
 
+@pytest.mark.slow
 def test_board_axes_along_the_crease_get_diagonal_families(tmp_path):
     """Boards turned so that a grid axis runs along the crease between them: rows and columns
     would put three vanishing directions on one plane (degenerate), so init picks the diagonals,
@@ -165,3 +168,36 @@ def test_board_axes_along_the_crease_get_diagonal_families(tmp_path):
     axes = {(f["board"], f["axis"]) for f in target["vanishing_families"]}
     assert axes == {("A", "diag"), ("A", "antidiag"), ("B", "diag"), ("B", "antidiag")}
     assert summary["valid"] == summary["frames"] == 21
+
+
+def test_a_foxglove_camera_calibration_gives_the_bounds(tmp_path):
+    """json-family logs (Foxglove's schemas) carry K in foxglove.CameraCalibration."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    src = ROOT / "fixtures" / "logs" / "approach_foxglove.mcap"
+    dst = tmp_path / "fox.mcap"
+    K = [700.0, 0.0, 318.0, 0.0, 705.0, 242.0, 0.0, 0.0, 1.0]
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        w = Writer(g)
+        w.start("", "")
+        ids: dict[int, int] = {}
+        cal_schema = w.register_schema("foxglove.CameraCalibration", "jsonschema",
+                                       json.dumps({"type": "object"}).encode())
+        cal = w.register_channel("/camera/calibration", "json", cal_schema)
+        for schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid, channel.metadata)
+            w.add_message(ids[channel.id], msg.log_time, msg.data, msg.publish_time)
+            if channel.topic == "/camera/image_raw/compressed":
+                body = {"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "camera", "width": 640, "height": 480,
+                        "distortion_model": "plumb_bob", "D": [0.0] * 5, "K": K, "R": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                        "P": K[:3] + [0.0] + K[3:6] + [0.0] + K[6:] + [0.0]}
+                w.add_message(cal, msg.log_time, json.dumps(body).encode(), msg.log_time)
+        w.finish()
+    r = _uvs("init", str(dst), "-o", "f.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "from K of /camera/calibration" in r.stdout and "a11 = fx = 700" in r.stdout
+    cfg = yaml.safe_load((tmp_path / "f.yaml").read_text())
+    assert cfg["bounds"] == bounds_from_k(np.reshape(K, (3, 3)))

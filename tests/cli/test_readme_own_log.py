@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 SECTION = "## Use it on your own log"
 
@@ -23,6 +25,7 @@ def _commands() -> list[str]:
     return [ln.strip() for b in blocks for ln in b.splitlines() if ln.strip() and not ln.strip().startswith("#")]
 
 
+@pytest.mark.slow
 def test_the_own_log_section_runs_as_written(tmp_path):
     cmds = _commands()
     assert [c.split()[:2] for c in cmds] == [["uvs", "simulate"], ["uvs", "init"], ["uvs", "replay"]]
