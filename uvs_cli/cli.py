@@ -595,6 +595,13 @@ def simulate(
         _print_json(data)
         return
     _console().print(_dict_table("uvs simulate", data))
+    if cfg.topic and data.get("topic") and data["topic"] != cfg.topic:
+        typer.echo(
+            f"uvs: note: images written on {data['topic']} ({'compressed' if compressed else 'raw'} "
+            f"images), not on the config's topic {cfg.topic}; replay with `topic: {data['topic']}` "
+            "or make a config with `uvs init`",
+            err=True,
+        )
 
 
 # ------------------------------------------------------------------------------ report, diff
@@ -661,25 +668,104 @@ def compare(
 # ----------------------------------------------------------------------------------- annotate
 
 
-@app.command(short_help="Start a kind: points target from the strongest corners of one frame.")
+@app.command(short_help="Start a kind: points target from the corners (or your clicks) of one frame.")
 @_errors
 def annotate(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
-    frame: str = typer.Option("first", "--frame", metavar="first|SECONDS", help="The frame: first, or seconds from the log start."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the named corners are drawn on TARGET.png beside it."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the only one]."),
-    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many of the strongest corners to keep."),
+    frame: str = typer.Option("first", "--frame", metavar="first|last|SECONDS", help="The frame: first, last, or the first at or after SECONDS from the log start."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the numbered points are drawn on TARGET.png beside it."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners to propose."),
+    roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Propose corners only inside this region (pixels)."),
+    points: Optional[Path] = typer.Option(None, "--points", metavar="POINTS.csv", help="Name your own points instead: rows name,u,v (pixels, e.g. read off any image viewer); each is refined to the corner nearby."),
 ) -> None:
-    """Write a starting kind: points target (named corners of one frame) and a PNG showing them."""
+    """Write a starting kind: points target (named, sub-pixel corners of one frame) and a PNG
+    with the points numbered and a legend; fill in coplanar_points and vanishing_families."""
+    from uvs_cli.logs.choose import guess_image_topic, pick_frame
     from uvs_cli.logs.reader import open_log
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.annotate import annotate as run_annotate
-    from uvs_cli.vision.points import timed_grays
 
-    reader = open_log(log)
-    chosen = reader.choose_topic(topic)
-    res = run_annotate(timed_grays(reader.iter_all(chosen), to_gray), frame, out, max_corners, source=str(log))
-    _console().print(f"wrote {res.yaml} ({res.n_points} points, frame at {res.t:.3f} s of {chosen}) and {res.png}")
+    with open_log(log) as reader:
+        choice = guess_image_topic(reader, topic)
+        picked = pick_frame(reader, choice.topic, frame)
+    label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
+    res = run_annotate(to_gray(picked.image), out, frame_seconds=picked.seconds, frame_label=label,
+                       max_corners=max_corners, roi=roi, points_csv=points, source=str(log))
+    con = _console()
+    if topic is None:
+        con.print(f"topic {choice.topic}: {choice.reason}")
+    failed = f", {res.n_failed} not refined (marked in the YAML)" if res.n_failed else ""
+    con.print(f"wrote {res.yaml} ({res.n_points} points{failed}, frame {picked.index} at "
+              f"{picked.seconds:.3f} s of {choice.topic}) and {res.png}")
+
+
+# --------------------------------------------------------------------------------------- init
+
+
+@app.command(short_help="A starting config (and target) from a log, every guess explained.")
+@_errors
+def init(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    out: Path = typer.Option(Path("uvs.yaml"), "-o", "--out", metavar="CONFIG", help="The config to write; the target goes beside it as <CONFIG stem>.target.yaml."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    desired: str = typer.Option("last", "--desired", metavar="D", help="The desired image: first, last, seconds, an image file or a topic."),
+    target: Optional[Path] = typer.Option(None, "--target", metavar="TARGET.yaml", help="Use this target instead of recognising one."),
+    margin: float = typer.Option(0.2, "--margin", metavar="M", help="Bounds of A are camera_info's K ± this fraction."),
+    force: bool = typer.Option(False, "--force", help="Replace CONFIG and its target if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the guesses and the files written as JSON."),
+) -> None:
+    """Guess the camera topic, the bounds of A (from camera_info when there is one), the desired
+    image and the target (a ChArUco rig, else a points template to complete), print every guess
+    with its reason, and write CONFIG for `uvs replay LOG -c CONFIG`."""
+    from uvs_cli.init_config import init_config
+
+    res = init_config(log, out, topic=topic, desired=desired, target=target, margin=margin, force=force)
+    if as_json:
+        typer.echo(json.dumps({"config": str(res.config), "target": str(res.target), "topic": res.topic,
+                               "guesses": [{"guess": w, "reason": r} for w, r in res.guesses],
+                               "missing": res.missing}, indent=2))
+        return
+    con = _console()
+    for what, why in res.guesses:
+        con.print(f"[bold]{what}[/bold]\n  {why}", highlight=False)
+    con.print(f"wrote {res.config}" + ("" if target is not None else f" and {res.target}"))
+    if res.missing:
+        con.print(f"[bold]still missing[/bold]: {res.missing}", highlight=False)
+        con.print(f"then: uvs replay {log} -c {res.config}")
+    else:
+        con.print(f"next: uvs replay {log} -c {res.config}")
+
+
+# ---------------------------------------------------------------------------------------- rig
+
+rig_app = typer.Typer(help="The ChArUco rig of a target file.", no_args_is_help=True, rich_markup_mode=None)
+app.add_typer(rig_app, name="rig", short_help="The ChArUco rig of a target: print it at true scale.")
+
+
+@rig_app.command("print", short_help="Printable boards at true scale (PDF or PNG).")
+@_errors
+def rig_print(
+    target: Path = typer.Argument(..., metavar="TARGET", help="A ChArUco target YAML."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="RIG.pdf|RIG.png", help="A PDF (one page per board; needs the plot extra) or PNG (one file per board)."),
+    dpi: float = typer.Option(300.0, "--dpi", metavar="DPI", help="Resolution of the drawing."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written and their sizes as JSON."),
+) -> None:
+    """Every board of TARGET at true scale, with the sizes to measure after printing."""
+    from uvs_cli.vision.rig_print import print_rig
+    from uvs_cli.vision.target import load_target
+
+    boards = print_rig(load_target(target), out, dpi)
+    if as_json:
+        typer.echo(json.dumps([{"board": b.name, "path": str(b.path), "page_mm": [round(b.width_mm, 2), round(b.height_mm, 2)],
+                                "measure": list(b.lines)} for b in boards], indent=2))
+        return
+    con = _console()
+    for b in boards:
+        con.print(f"wrote {b.path}: board {b.name}, page {b.width_mm:.1f} x {b.height_mm:.1f} mm "
+                  "(print at 100 %, not fit to page)", highlight=False)
+        for line in b.lines[1:]:
+            con.print(f"  {line}", highlight=False)
 
 
 def run() -> None:
