@@ -1,6 +1,8 @@
 """Tracking the named points of a ``kind: points`` target through a log (issue #8).
 
-The points are given once, in one frame. From there each point is carried frame to frame by
+The points are given once, in one frame, and there each is pulled onto the nearest corner within
+``CLICK_MAX_PX`` (``snap_to_corners``); a point with no corner that near, or two about as near,
+is refused with a ValueError naming it. From there each point is carried frame to frame by
 pyramidal Lucas–Kanade (cv2.calcOpticalFlowPyrLK) and checked:
 
 - forward–backward: tracking the result back to the previous frame must land within
@@ -46,16 +48,24 @@ PLANE_MAX_PX = 2.0       # coplanar point further than this from its plane's pre
 RECOVER_PLANE_PX = 3.0   # a recovered point must land this close to its prediction ...
 RECOVER_MOTION_PX = 8.0  # ... or this close when predicted by the common motion
 
-REASONS = ("forward_backward", "out_of_image", "appearance", "off_plane", "not_seen")
+CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
+CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
+CORNER_QUALITY = 0.01    # a corner: min-eigenvalue response >= this x the frame's strongest
+_PEAK_SUBPIX = ((5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001))
+
+REASONS = ("forward_backward", "out_of_image", "appearance", "off_plane", "off_structure", "not_seen")
+STATES = ("tracked", "redetected", "lost")
 
 
 @dataclass(frozen=True)
 class PointCorners(FrameCorners):
     """Tracked points of one frame as a FrameCorners with one pseudo-board: ids are point
     indices (target order) of the points tracked in this frame; ``lost[i]`` says why point i is
-    not ("" when tracked)."""
+    not ("" when tracked); ``state[i]`` is "tracked" (carried from the previous frame),
+    "redetected" (found again this frame, where the others put it) or "lost"."""
 
     lost: tuple[str, ...] = ()
+    state: tuple[str, ...] = ()
 
     @property
     def points(self) -> BoardCorners:
@@ -73,6 +83,7 @@ class PointCorners(FrameCorners):
 class _Point:
     xy: np.ndarray | None            # current position; None while lost
     reason: str = ""                 # why lost
+    state: str = "tracked"           # STATES
     ref_gray: np.ndarray | None = None   # the last frame it was tracked in ...
     ref_xy: np.ndarray | None = None     # ... its position there
     ref_all: np.ndarray | None = None    # ... and every point's position there (NaN = lost)
@@ -131,6 +142,58 @@ def recentre(gray: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return np.where((moved <= SUBPIX_MAX_SHIFT)[:, None] & np.isfinite(ref), ref, xy)
 
 
+def _corner_peaks(lam: np.ndarray, xy: np.ndarray, floor: float) -> np.ndarray:
+    """(k,2) pixel positions of the local maxima of the corner response ``lam`` within
+    CLICK_MAX_PX of ``xy`` and at least ``floor``."""
+    h, w = lam.shape
+    r = int(np.ceil(CLICK_MAX_PX)) + 1
+    x0, y0 = int(round(xy[0])), int(round(xy[1]))
+    ya, yb, xa, xb = max(0, y0 - r), min(h, y0 + r + 1), max(0, x0 - r), min(w, x0 + r + 1)
+    win = lam[ya:yb, xa:xb]
+    ys, xs = np.mgrid[ya:yb, xa:xb]
+    peak = (win >= cv2.dilate(win, np.ones((3, 3), np.uint8))) & (win >= floor)
+    peak &= np.hypot(xs - xy[0], ys - xy[1]) <= CLICK_MAX_PX
+    return np.column_stack([xs[peak], ys[peak]]).astype(np.float64)
+
+
+def snap_to_corners(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Pull each given point onto the nearest corner within CLICK_MAX_PX: ((k,2) positions,
+    per point "" or why it was refused).
+
+    A corner is a local maximum of the min-eigenvalue response (cv2.cornerMinEigenVal) of at
+    least CORNER_QUALITY x the frame's strongest, refined by cv2.cornerSubPix in the 11x11
+    window of the tracking's re-centring; maxima converging to within 1.5 px are one corner. A point with no corner that near, or with two corners within
+    CLICK_AMBIGUOUS_PX of equally near, is refused rather than guessed."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    lam = cv2.cornerMinEigenVal(gray, 5, 3)
+    floor = CORNER_QUALITY * float(lam.max())
+    out, why = xy.copy(), []
+    for k, p in enumerate(xy):
+        peaks = _corner_peaks(lam, p, floor)
+        if len(peaks) == 0:
+            why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
+            continue
+        ref = cv2.cornerSubPix(gray, peaks.astype(np.float32).reshape(-1, 1, 2).copy(), *_PEAK_SUBPIX)
+        ref = ref.reshape(-1, 2).astype(np.float64)
+        ref = ref[np.isfinite(ref).all(axis=1) & (np.linalg.norm(ref - p, axis=1) <= CLICK_MAX_PX + 1.0)]
+        corners: list[np.ndarray] = []
+        for q in ref[np.argsort(np.linalg.norm(ref - p, axis=1))]:
+            if all(np.linalg.norm(q - c) > 1.5 for c in corners):
+                corners.append(q)
+        if not corners:
+            why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
+            continue
+        d = [float(np.linalg.norm(c - p)) for c in corners]
+        if len(d) > 1 and d[1] - d[0] < CLICK_AMBIGUOUS_PX:
+            a, b = corners[0], corners[1]
+            why.append(f"two corners about as near, at ({a[0]:.1f}, {a[1]:.1f}) and ({b[0]:.1f}, {b[1]:.1f}); "
+                       f"give the point closer to the one you mean")
+            continue
+        out[k] = corners[0]
+        why.append("")
+    return out, why
+
+
 class PointTracker:
     """Track a PointsTarget's points; call ``update(gray)`` on every frame in time order.
 
@@ -172,7 +235,8 @@ class PointTracker:
         ids = np.array([i for i, p in enumerate(pts) if p.xy is not None], int)
         xy = np.array([pts[i].xy for i in ids], float).reshape(-1, 2)
         return PointCorners((BoardCorners(ids, xy, np.ones(len(ids), bool)),), size, (),
-                            tuple("" if p.xy is not None else p.reason for p in pts))
+                            tuple("" if p.xy is not None else p.reason for p in pts),
+                            tuple(p.state if p.xy is not None else "lost" for p in pts))
 
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         if self._start is not None and self._start.points:
@@ -183,8 +247,14 @@ class PointTracker:
         inside = _inside(xy, size)
         ref = xy.copy()
         if inside.any():
-            ref[inside] = recentre(gray, xy[inside])
-        self.state.points = [_Point(ref[i].copy()) if inside[i] else _Point(None, "out_of_image")
+            idx = np.flatnonzero(inside)
+            snapped, why = snap_to_corners(gray, xy[idx])
+            for k, i in enumerate(idx):
+                if why[k]:
+                    u, v = xy[i]
+                    raise ValueError(f"point {self.target.names[i]!r} at ({u:.1f}, {v:.1f}): {why[k]}")
+            ref[idx] = recentre(gray, snapped)
+        self.state.points = [_Point(ref[i].copy()) if inside[i] else _Point(None, "out_of_image", "lost")
                              for i in range(self.n)]
 
     def _carry(self, gray: np.ndarray, size: tuple[int, int]) -> None:
@@ -210,7 +280,7 @@ class PointTracker:
         if good.any():
             p1[good] = recentre(gray, p1[good])
             for k in np.flatnonzero(good):
-                pts[idx[k]].xy = p1[k]
+                pts[idx[k]].xy, pts[idx[k]].state = p1[k], "tracked"
 
     def _plane_check(self, gray: np.ndarray) -> None:
         """Frame-to-frame homography of the coplanar points; with five or more (four fix it
@@ -268,7 +338,7 @@ class PointTracker:
                 continue
             if np.linalg.norm(q - pred) > tol or _ncc(p.ref_gray, p.ref_xy, gray, q) < NCC_MIN:
                 continue
-            p.xy, p.reason = recentre(gray, q[None])[0], ""
+            p.xy, p.reason, p.state = recentre(gray, q[None])[0], "", "redetected"
 
     # -- bookkeeping -----------------------------------------------------------------------------
     def _all(self) -> np.ndarray:
