@@ -9,8 +9,13 @@ pyramidal Lucas–Kanade (cv2.calcOpticalFlowPyrLK) and checked:
   ``FB_MAX_PX`` of where it started (LK's own failure flag counts as this failure too);
 - it must stay inside the image (``BORDER_PX`` from the edge, room for the re-centring window);
 - appearance: the patches around it in both frames must correlate (NCC >= ``NCC_MIN``);
-- on the plane: a coplanar point must agree with the frame-to-frame homography of the other
-  coplanar points (RANSAC, ``PLANE_MAX_PX``) when there are enough of them to say.
+- on the structure: every point must stay within ``STRUCT_MAX_PX`` of where the rigid structure
+  of the others puts it (``Structure``: plane + parallax against the frame the points were given
+  in): a coplanar point through the homography of the coplanar points (RANSAC, five or more),
+  any other through that homography plus its parallax along the epipole, its parallax
+  constant ρ learnt while it was tracked. Drift against the given frame therefore cannot build
+  up past that bound, and a point that slid onto an occluding edge or the background is caught
+  however alike the patches look.
 
 A point that passes is re-centred on the nearest corner (cv2.cornerSubPix in a small window) so
 its error does not accumulate. A point that fails is lost, with the reason. Every frame a lost
@@ -47,10 +52,12 @@ SUBPIX_MAX_SHIFT = 2.0   # a re-centring moving further than this found another 
 PLANE_MAX_PX = 2.0       # coplanar point further than this from its plane's prediction: outlier
 RECOVER_PLANE_PX = 3.0   # a recovered point must land this close to its prediction ...
 RECOVER_MOTION_PX = 8.0  # ... or this close when predicted by the common motion
+REDETECT_SNAP_PX = 1.5   # a corner this close to the structure's prediction ...
+REDETECT_NCC_MIN = 0.8   # ... that correlates this well with the point as given: found again
 
 CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
 CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
-CORNER_QUALITY = 0.01    # a corner: min-eigenvalue response >= this x the frame's strongest
+CORNER_QUALITY = 0.003   # a corner: min-eigenvalue response >= this x the frame's strongest
 _PEAK_SUBPIX = ((5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001))
 
 REASONS = ("forward_backward", "out_of_image", "appearance", "off_plane", "off_structure", "not_seen")
@@ -87,6 +94,8 @@ class _Point:
     ref_gray: np.ndarray | None = None   # the last frame it was tracked in ...
     ref_xy: np.ndarray | None = None     # ... its position there
     ref_all: np.ndarray | None = None    # ... and every point's position there (NaN = lost)
+    anchor_gray: np.ndarray | None = None  # the frame it was given in, and its position there
+    anchor_xy: np.ndarray | None = None
 
 
 @dataclass
@@ -95,9 +104,11 @@ class TrackState:
 
     prev: np.ndarray | None = None
     points: list[_Point] = field(default_factory=list)
+    structure: "Structure | None" = None
 
     def clone(self) -> "TrackState":
-        return TrackState(self.prev, [copy.copy(p) for p in self.points])
+        return TrackState(self.prev, [copy.copy(p) for p in self.points],
+                          self.structure.clone() if self.structure is not None else None)
 
 
 def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -176,6 +187,11 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, list[
         ref = cv2.cornerSubPix(gray, peaks.astype(np.float32).reshape(-1, 1, 2).copy(), *_PEAK_SUBPIX)
         ref = ref.reshape(-1, 2).astype(np.float64)
         ref = ref[np.isfinite(ref).all(axis=1) & (np.linalg.norm(ref - p, axis=1) <= CLICK_MAX_PX + 1.0)]
+        if len(ref):
+            # a corner at least a quarter as strong as the strongest near the click counts
+            # (weaker maxima are the flanks of an edge or noise)
+            lam_ref = np.array([float(cv2.getRectSubPix(lam, (1, 1), (float(x), float(y)))[0, 0]) for x, y in ref])
+            ref = ref[lam_ref >= 0.25 * lam_ref.max()]
         corners: list[np.ndarray] = []
         for q in ref[np.argsort(np.linalg.norm(ref - p, axis=1))]:
             if all(np.linalg.norm(q - c) > 1.5 for c in corners):
@@ -192,6 +208,175 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, list[
         out[k] = corners[0]
         why.append("")
     return out, why
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+# ----------------------------------------------------------------------------------------------
+# the rigid structure of the points: plane + parallax against one base frame
+
+STRUCT_MAX_PX = 2.0      # a tracked point further than this from where the structure puts it: off
+BOOT_PARALLAX_PX = 4.0   # median parallax of the off-plane points that starts the structure (ρ's
+BOOT_MIN_POINTS = 3      # gauge; at least this many of them), and a point's ρ predicts it once
+                         # it has been seen with that much parallax (root of the summed squares)
+FREEZE_PARALLAX_PX = 15.0  # ... and ρ is learnt no further once seen with this much: a track
+                           # that drifts slowly would otherwise teach its ρ the drift
+
+
+@dataclass
+class Structure:
+    """Plane + parallax of every point against a base frame: p_i ~ G p°_i + ρ_i e (homogeneous,
+    pixels scaled by ``scale`` about the image centre), G the homography of the coplanar points
+    from the base frame to the current one, e the epipole scaled by the camera's translation,
+    ρ_i a constant of point i (its height over the plane over its depth, in a gauge fixed by the
+    first frame with parallax). The points of one rigid object keep their ρ: a point that
+    leaves its prediction has left the object (occluded, slid onto the background)."""
+
+    base: np.ndarray            # (n,2) positions in the base frame, NaN unknown
+    centre: np.ndarray          # (2,) and scale of the pixel conditioning
+    scale: float
+    rho_num: np.ndarray         # Σ w μ and Σ w per point: ρ = num / den, least squares over the
+    rho_den: np.ndarray         # frames (w = the squared sensitivity of the pixel to ρ)
+    seen: np.ndarray            # Σ (median parallax of the frame, px)² over the frames it was in
+
+    def clone(self) -> "Structure":
+        return Structure(self.base.copy(), self.centre, self.scale, self.rho_num.copy(),
+                         self.rho_den.copy(), self.seen.copy())
+
+    @property
+    def rho(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = (self.seen >= BOOT_PARALLAX_PX ** 2) & (self.rho_den > 0)
+            return np.where(ok, self.rho_num / np.where(ok, self.rho_den, 1.0), np.nan)
+
+    def _h(self, xy: np.ndarray) -> np.ndarray:
+        return np.column_stack([(np.asarray(xy, float).reshape(-1, 2) - self.centre) / self.scale,
+                                np.ones(len(np.asarray(xy).reshape(-1, 2)))])
+
+    def _px(self, q: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return q[:, :2] / q[:, 2:3] * self.scale + self.centre
+
+
+@dataclass
+class StructureFit:
+    pred: np.ndarray            # (n,2) where the structure puts every point, NaN where it cannot
+    Gn: np.ndarray | None       # base -> current homography (conditioned coordinates)
+    e: np.ndarray | None        # scaled epipole (conditioned), None before the gauge is set
+
+
+def new_structure(base: np.ndarray, size: tuple[int, int]) -> Structure:
+    n = len(base)
+    return Structure(np.asarray(base, float).copy(), np.array([size[0] / 2, size[1] / 2], float),
+                     max(size) / 2.0, np.zeros(n), np.zeros(n), np.zeros(n))
+
+
+def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> tuple[np.ndarray | None, np.ndarray]:
+    """(H, inlier mask): RANSAC with STRUCT_MAX_PX, then least squares on the inliers."""
+    inl = np.ones(len(src), bool)
+    if robust and len(src) >= 5:
+        H, m = cv2.findHomography(src, dst, cv2.RANSAC, STRUCT_MAX_PX)
+        if H is None:
+            return None, ~inl
+        inl = m.ravel().astype(bool)
+        if inl.sum() < 4:
+            return None, ~inl
+    H, _ = cv2.findHomography(src[inl], dst[inl], 0)
+    return H, inl
+
+
+def _epipole(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """e minimising Σ |a_i + ρ_i [p_i]× e|²: rows b_i = ρ_i [p_i]×, a_i = [p_i]× G p°_i."""
+    return np.linalg.lstsq(np.vstack(b), -np.concatenate(a), rcond=None)[0]
+
+
+def fit_structure(S: Structure, cur: np.ndarray, plane: np.ndarray) -> StructureFit:
+    """Where the structure puts every point given the current positions ``cur`` (n,2; NaN where
+    not tracked): G robustly from the coplanar points, e robustly (pairs, RANSAC) from the
+    off-plane points whose ρ is known. Points on neither get NaN."""
+    n = len(cur)
+    pred = np.full((n, 2), np.nan)
+    known = np.isfinite(S.base).all(axis=1)
+    here = known & np.isfinite(cur).all(axis=1)
+    on_plane = np.zeros(n, bool)
+    on_plane[plane] = True
+    sel = np.flatnonzero(here & on_plane)
+    if len(sel) < 4:
+        return StructureFit(pred, None, None)
+    bn, cn = S._h(S.base), S._h(np.where(np.isfinite(cur), cur, 0.0))
+    H, _ = _homography(S.base[sel].astype(np.float64), cur[sel].astype(np.float64), True)
+    if H is None:
+        return StructureFit(pred, None, None)
+    T = np.array([[1 / S.scale, 0, -S.centre[0] / S.scale], [0, 1 / S.scale, -S.centre[1] / S.scale], [0, 0, 1]])
+    Gn = T @ H @ np.linalg.inv(T)
+    h = bn @ Gn.T                                    # G p°_i of every point
+    pred[known & on_plane] = S._px(h[known & on_plane])
+    rho = S.rho
+    off = np.flatnonzero(here & ~on_plane & np.isfinite(rho))
+    if len(off) < 2:
+        return StructureFit(pred, Gn, None)
+    A_ = [_skew(cn[i]) @ h[i] for i in off]
+    B_ = [rho[i] * _skew(cn[i]) for i in off]
+
+    def predict(e: np.ndarray, idx) -> np.ndarray:
+        return S._px(h[idx] + rho[idx, None] * e[None])
+
+    best, best_in = None, None
+    pairs = [(a, b) for a in range(len(off)) for b in range(a + 1, len(off))]
+    if len(pairs) > 150:
+        pairs = [pairs[k] for k in np.random.default_rng(0).choice(len(pairs), 150, replace=False)]
+    for a, b in pairs:
+        e = _epipole([A_[a], A_[b]], [B_[a], B_[b]])
+        err = np.linalg.norm(predict(e, off) - cur[off], axis=1)
+        inl = err < STRUCT_MAX_PX
+        if best_in is None or inl.sum() > best_in.sum() or (inl.sum() == best_in.sum() and err[inl].sum() < best[1]):
+            best, best_in = (e, err[inl].sum()), inl
+    if best_in.sum() < 2:
+        return StructureFit(pred, Gn, None)
+    e = _epipole([A_[k] for k in np.flatnonzero(best_in)], [B_[k] for k in np.flatnonzero(best_in)])
+    idx = np.flatnonzero(known & ~on_plane & np.isfinite(rho))
+    pred[idx] = predict(e, idx)
+    return StructureFit(pred, Gn, e)
+
+
+def learn_structure(S: Structure, fit: StructureFit, cur: np.ndarray, plane: np.ndarray) -> None:
+    """Add this frame's evidence on ρ of the off-plane points at ``cur`` (those that passed every
+    check). Before the gauge is set, the first frame where BOOT_MIN_POINTS of them show
+    BOOT_PARALLAX_PX sets it: e there is the unit epipole direction of their parallax lines."""
+    if fit.Gn is None:
+        return
+    n = len(cur)
+    on_plane = np.zeros(n, bool)
+    on_plane[plane] = True
+    idx = np.flatnonzero(np.isfinite(S.base).all(axis=1) & np.isfinite(cur).all(axis=1) & ~on_plane)
+    if len(idx) == 0:
+        return
+    h = S._h(S.base[idx]) @ fit.Gn.T
+    c = S._h(cur[idx])
+    par = np.linalg.norm(S._px(h) - cur[idx], axis=1)
+    strength = float(np.median(par))
+    e = fit.e
+    if e is None:
+        if np.any(S.seen > 0):
+            return        # the gauge is set, but too few known points agree this frame
+        if len(idx) < BOOT_MIN_POINTS or strength < BOOT_PARALLAX_PX:
+            return
+        lines = np.cross(c, h)
+        lines = lines / np.maximum(np.linalg.norm(lines, axis=1, keepdims=True), 1e-12)
+        e = np.linalg.svd(lines * par[:, None])[2][-1]
+    for k, i in enumerate(idx):
+        if S.seen[i] >= FREEZE_PARALLAX_PX ** 2:
+            continue
+        a = _skew(c[k]) @ h[k]
+        b = _skew(c[k]) @ e
+        bb = float(b @ b)
+        if bb <= 0:
+            continue
+        S.rho_num[i] += -float(a @ b)        # w μ with w = |b|², μ = -(a·b)/|b|²
+        S.rho_den[i] += bb
+        S.seen[i] += strength ** 2
 
 
 class PointTracker:
@@ -225,8 +410,10 @@ class PointTracker:
             self._begin(gray, size)
         else:
             self._carry(gray, size)
-            self._plane_check(gray)
-            self._recover(gray, size)
+            fit = self._structure_check()
+            self._recover(gray, size, fit)
+            if self.state.structure is not None:
+                learn_structure(self.state.structure, fit, self._all(), self.plane)
         self._remember(gray)
         return self.corners(size)
 
@@ -256,6 +443,10 @@ class PointTracker:
             ref[idx] = recentre(gray, snapped)
         self.state.points = [_Point(ref[i].copy()) if inside[i] else _Point(None, "out_of_image", "lost")
                              for i in range(self.n)]
+        self.state.structure = new_structure(np.where(inside[:, None], ref, np.nan), size)
+        for p in self.state.points:
+            if p.xy is not None:
+                p.anchor_gray, p.anchor_xy = gray, p.xy.copy()
 
     def _carry(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         pts, prev = self.state.points, self.state.prev
@@ -282,23 +473,23 @@ class PointTracker:
             for k in np.flatnonzero(good):
                 pts[idx[k]].xy, pts[idx[k]].state = p1[k], "tracked"
 
-    def _plane_check(self, gray: np.ndarray) -> None:
-        """Frame-to-frame homography of the coplanar points; with five or more (four fix it
-        exactly) an outlier among them is lost as ``off_plane``."""
-        pts, prev_all = self.state.points, self._prev_all
-        sel = [i for i in self.plane if pts[i].xy is not None and np.all(np.isfinite(prev_all[i]))]
-        if len(sel) < 5:
-            return
-        src = prev_all[sel].astype(np.float32)
-        dst = np.array([pts[i].xy for i in sel], np.float32)
-        H, _ = cv2.findHomography(src, dst, cv2.RANSAC, PLANE_MAX_PX)
-        if H is None:
-            return
-        pred = cv2.perspectiveTransform(src.reshape(-1, 1, 2), H).reshape(-1, 2)
-        err = np.linalg.norm(pred - dst, axis=1)
-        for i, e in zip(sel, err):
-            if not e <= PLANE_MAX_PX:
-                pts[i].xy, pts[i].reason = None, "off_plane"
+    def _structure_check(self) -> StructureFit | None:
+        """A tracked point the rigid structure puts more than STRUCT_MAX_PX elsewhere is lost:
+        ``off_plane`` for a coplanar point (RANSAC on G needs five), ``off_structure`` for
+        another. Returns the structure refitted without them (for the recovery)."""
+        S = self.state.structure
+        if S is None:
+            return None
+        pts = self.state.points
+        fit = fit_structure(S, self._all(), self.plane)
+        on_plane = set(self.plane.tolist())
+        dropped = False
+        for i, p in enumerate(pts):
+            if p.xy is None or not np.all(np.isfinite(fit.pred[i])):
+                continue
+            if not np.linalg.norm(p.xy - fit.pred[i]) <= STRUCT_MAX_PX:
+                p.xy, p.reason, dropped = None, "off_plane" if i in on_plane else "off_structure", True
+        return fit_structure(S, self._all(), self.plane) if dropped else fit
 
     def _predict(self, i: int, cur_all: np.ndarray) -> tuple[np.ndarray | None, float]:
         """Where lost point i should be now, and how close a recovery must land."""
@@ -318,27 +509,45 @@ class PointTracker:
             return p.ref_xy + np.median(cur_all[both] - then[both], axis=0), RECOVER_MOTION_PX
         return None, 0.0
 
-    def _recover(self, gray: np.ndarray, size: tuple[int, int]) -> None:
+    def _recover(self, gray: np.ndarray, size: tuple[int, int], fit: StructureFit | None) -> None:
         """Track each lost point again from the last frame it was seen in, starting where the
-        others predict it; it keeps its reason until it passes every check there."""
+        structure (or, lacking it, the others) predicts it; it keeps its reason until it passes
+        every check there."""
         pts = self.state.points
         cur_all = self._all()
         for i, p in enumerate(pts):
             if p.xy is not None or p.ref_gray is None:
                 continue
-            pred, tol = self._predict(i, cur_all)
+            if fit is not None and np.all(np.isfinite(fit.pred[i])):
+                pred, tol = fit.pred[i], STRUCT_MAX_PX
+            else:
+                pred, tol = self._predict(i, cur_all)
             if pred is None:
                 continue
             if not _inside(pred, size)[0]:
                 p.reason = "out_of_image"
                 continue
-            p1, ok, fb = _lk(p.ref_gray, gray, p.ref_xy[None], pred[None])
-            q = p1[0]
-            if not (ok[0] and fb[0] <= FB_MAX_PX and _inside(q, size)[0]):
-                continue
-            if np.linalg.norm(q - pred) > tol or _ncc(p.ref_gray, p.ref_xy, gray, q) < NCC_MIN:
-                continue
-            p.xy, p.reason, p.state = recentre(gray, q[None])[0], "", "redetected"
+            # from the last frame it was seen in, then (its look there may have been spoilt by
+            # a grazing view or a part occlusion) from the frame it was given in
+            for g0, x0 in ((p.ref_gray, p.ref_xy), (p.anchor_gray, p.anchor_xy)):
+                if g0 is None:
+                    continue
+                p1, ok, fb = _lk(g0, gray, x0[None], pred[None])
+                q = p1[0]
+                if not (ok[0] and fb[0] <= FB_MAX_PX and _inside(q, size)[0]):
+                    continue
+                if np.linalg.norm(q - pred) > tol or _ncc(g0, x0, gray, q) < NCC_MIN:
+                    continue
+                p.xy, p.reason, p.state = recentre(gray, q[None])[0], "", "redetected"
+                break
+            else:
+                # the structure's prediction (sub-pixel on a rigid object) on a corner that
+                # looks like the one given: found again even where LK cannot bridge the view
+                q = recentre(gray, pred[None])[0]
+                if (p.anchor_gray is not None and fit is not None and tol == STRUCT_MAX_PX
+                        and 0 < np.linalg.norm(q - pred) <= REDETECT_SNAP_PX
+                        and _ncc(p.anchor_gray, p.anchor_xy, gray, q) >= REDETECT_NCC_MIN):
+                    p.xy, p.reason, p.state = q, "", "redetected"
 
     # -- bookkeeping -----------------------------------------------------------------------------
     def _all(self) -> np.ndarray:
