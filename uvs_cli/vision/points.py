@@ -43,7 +43,8 @@ from uvs_cli.vision.target import PointsTarget
 
 _LK = dict(winSize=(21, 21), maxLevel=3,
            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-_SUBPIX = ((5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001))
+_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
+SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
 FB_MAX_PX = 1.0          # forward–backward disagreement above this: LK lost the point
 NCC_MIN = 0.7            # patch correlation below this: it is not the same thing any more
 PATCH = 11               # side of the correlated patch (pixels)
@@ -58,7 +59,8 @@ REDETECT_NCC_MIN = 0.8   # ... that correlates this well with the point as given
 CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
 CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
 CORNER_QUALITY = 0.003   # a corner: min-eigenvalue response >= this x the frame's strongest
-_PEAK_SUBPIX = ((5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001))
+_PEAK_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
+SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
 
 REASONS = ("forward_backward", "out_of_image", "appearance", "off_plane", "off_structure", "not_seen")
 STATES = ("tracked", "redetected", "lost")
@@ -141,14 +143,37 @@ def _lk(g0: np.ndarray, g1: np.ndarray, p0: np.ndarray, guess: np.ndarray | None
     return p1.reshape(-1, 2).astype(np.float64), ok, fb
 
 
-def recentre(gray: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Re-centre on the nearest corner (cv2.cornerSubPix); a point whose refinement runs off
-    further than SUBPIX_MAX_SHIFT keeps its position (it did not sit on a corner)."""
+def half_windows(xy: np.ndarray) -> np.ndarray:
+    """Per point, the cornerSubPix window half-size: SUBPIX_HALF_MAX, or less where another
+    point is nearer than two windows (a neighbouring corner inside the window pulls the
+    refinement off), at least 2."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    d = np.where(np.isfinite(d), d, np.inf).min(axis=1) if len(xy) > 1 else np.full(len(xy), np.inf)
+    return np.clip(np.floor((d - 1) / 2), 2, SUBPIX_HALF_MAX).astype(int)
+
+
+def _subpix(gray: np.ndarray, xy: np.ndarray, half) -> np.ndarray:
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    half = np.broadcast_to(np.asarray(half, int), (len(xy),))
+    out = xy.copy()
+    for h in np.unique(half):
+        sel = half == h
+        ref = cv2.cornerSubPix(gray, xy[sel].astype(np.float32).reshape(-1, 1, 2).copy(),
+                               (int(h), int(h)), (-1, -1), _SUBPIX_CRIT)
+        out[sel] = ref.reshape(-1, 2)
+    return out
+
+
+def recentre(gray: np.ndarray, xy: np.ndarray, half=SUBPIX_HALF_MAX) -> np.ndarray:
+    """Re-centre on the nearest corner (cv2.cornerSubPix, window half-size ``half`` per point);
+    a point whose refinement runs off further than SUBPIX_MAX_SHIFT keeps its position (it did
+    not sit on a corner)."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     if len(xy) == 0:
         return xy
-    ref = cv2.cornerSubPix(gray, xy.astype(np.float32).reshape(-1, 1, 2).copy(), *_SUBPIX)
-    ref = ref.reshape(-1, 2).astype(np.float64)
+    ref = _subpix(gray, xy, half)
     moved = np.linalg.norm(ref - xy, axis=1)
     return np.where((moved <= SUBPIX_MAX_SHIFT)[:, None] & np.isfinite(ref), ref, xy)
 
@@ -167,15 +192,17 @@ def _corner_peaks(lam: np.ndarray, xy: np.ndarray, floor: float) -> np.ndarray:
     return np.column_stack([xs[peak], ys[peak]]).astype(np.float64)
 
 
-def snap_to_corners(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, list[str]]:
+def snap_to_corners(gray: np.ndarray, xy: np.ndarray, half=None) -> tuple[np.ndarray, list[str]]:
     """Pull each given point onto the nearest corner within CLICK_MAX_PX: ((k,2) positions,
     per point "" or why it was refused).
 
     A corner is a local maximum of the min-eigenvalue response (cv2.cornerMinEigenVal) of at
-    least CORNER_QUALITY x the frame's strongest, refined by cv2.cornerSubPix in the 11x11
-    window of the tracking's re-centring; maxima converging to within 1.5 px are one corner. A point with no corner that near, or with two corners within
+    least CORNER_QUALITY x the frame's strongest, refined by cv2.cornerSubPix in the
+    re-centring's window (``half``: per point, default ``half_windows``); maxima converging to
+    within 1.5 px are one corner. A point with no corner that near, or with two corners within
     CLICK_AMBIGUOUS_PX of equally near, is refused rather than guessed."""
     xy = np.asarray(xy, float).reshape(-1, 2)
+    half = np.broadcast_to(np.asarray(half_windows(xy) if half is None else half, int), (len(xy),))
     lam = cv2.cornerMinEigenVal(gray, 5, 3)
     floor = CORNER_QUALITY * float(lam.max())
     out, why = xy.copy(), []
@@ -184,8 +211,7 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, list[
         if len(peaks) == 0:
             why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
             continue
-        ref = cv2.cornerSubPix(gray, peaks.astype(np.float32).reshape(-1, 1, 2).copy(), *_PEAK_SUBPIX)
-        ref = ref.reshape(-1, 2).astype(np.float64)
+        ref = _subpix(gray, peaks, half[k])
         ref = ref[np.isfinite(ref).all(axis=1) & (np.linalg.norm(ref - p, axis=1) <= CLICK_MAX_PX + 1.0)]
         if len(ref):
             # a corner at least a quarter as strong as the strongest near the click counts
@@ -435,12 +461,13 @@ class PointTracker:
         ref = xy.copy()
         if inside.any():
             idx = np.flatnonzero(inside)
-            snapped, why = snap_to_corners(gray, xy[idx])
+            half = half_windows(xy)[idx]
+            snapped, why = snap_to_corners(gray, xy[idx], half)
             for k, i in enumerate(idx):
                 if why[k]:
                     u, v = xy[i]
                     raise ValueError(f"point {self.target.names[i]!r} at ({u:.1f}, {v:.1f}): {why[k]}")
-            ref[idx] = recentre(gray, snapped)
+            ref[idx] = recentre(gray, snapped, half)
         self.state.points = [_Point(ref[i].copy()) if inside[i] else _Point(None, "out_of_image", "lost")
                              for i in range(self.n)]
         self.state.structure = new_structure(np.where(inside[:, None], ref, np.nan), size)
@@ -469,7 +496,9 @@ class PointTracker:
                 continue
             pts[i].xy, pts[i].reason = None, reason
         if good.any():
-            p1[good] = recentre(gray, p1[good])
+            near = self._all()
+            near[idx] = np.where(good[:, None], p1, np.nan)
+            p1[good] = recentre(gray, p1[good], half_windows(near)[np.array(idx)[good]])
             for k in np.flatnonzero(good):
                 pts[idx[k]].xy, pts[idx[k]].state = p1[k], "tracked"
 
@@ -518,6 +547,7 @@ class PointTracker:
         for i, p in enumerate(pts):
             if p.xy is not None or p.ref_gray is None:
                 continue
+            crowd = cur_all.copy()
             if fit is not None and np.all(np.isfinite(fit.pred[i])):
                 pred, tol = fit.pred[i], STRUCT_MAX_PX
             else:
@@ -538,12 +568,14 @@ class PointTracker:
                     continue
                 if np.linalg.norm(q - pred) > tol or _ncc(g0, x0, gray, q) < NCC_MIN:
                     continue
-                p.xy, p.reason, p.state = recentre(gray, q[None])[0], "", "redetected"
+                crowd[i] = q
+                p.xy, p.reason, p.state = recentre(gray, q[None], half_windows(crowd)[i])[0], "", "redetected"
                 break
             else:
                 # the structure's prediction (sub-pixel on a rigid object) on a corner that
                 # looks like the one given: found again even where LK cannot bridge the view
-                q = recentre(gray, pred[None])[0]
+                crowd[i] = pred
+                q = recentre(gray, pred[None], half_windows(crowd)[i])[0]
                 if (p.anchor_gray is not None and fit is not None and tol == STRUCT_MAX_PX
                         and 0 < np.linalg.norm(q - pred) <= REDETECT_SNAP_PX
                         and _ncc(p.anchor_gray, p.anchor_xy, gray, q) >= REDETECT_NCC_MIN):
