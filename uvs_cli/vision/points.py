@@ -313,11 +313,6 @@ def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> tuple[np.ndar
     return H, inl
 
 
-def _epipole(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """e minimising Σ |a_i + ρ_i [p_i]× e|²: rows b_i = ρ_i [p_i]×, a_i = [p_i]× G p°_i."""
-    return np.linalg.lstsq(np.vstack(b), -np.concatenate(a), rcond=None)[0]
-
-
 def fit_structure(S: Structure, cur: np.ndarray, plane: np.ndarray) -> StructureFit:
     """Where the structure puts every point given the current positions ``cur`` (n,2; NaN where
     not tracked): G robustly from the coplanar points, e robustly (pairs, RANSAC) from the
@@ -343,25 +338,35 @@ def fit_structure(S: Structure, cur: np.ndarray, plane: np.ndarray) -> Structure
     off = np.flatnonzero(here & ~on_plane & np.isfinite(rho))
     if len(off) < 2:
         return StructureFit(pred, Gn, None)
-    A_ = [_skew(cn[i]) @ h[i] for i in off]
-    B_ = [rho[i] * _skew(cn[i]) for i in off]
+    # each point: rho_i [c_i]x e = -[c_i]x G p°_i; normal equations per point, summed per pair
+    K = np.array([_skew(cn[i]) for i in off])                       # (k,3,3)
+    a_ = np.einsum("kij,kj->ki", K, h[off])
+    BtB = rho[off, None, None] ** 2 * np.einsum("kji,kjl->kil", K, K)
+    BtA = rho[off, None] * np.einsum("kji,kj->ki", K, a_)
 
     def predict(e: np.ndarray, idx) -> np.ndarray:
         return S._px(h[idx] + rho[idx, None] * e[None])
 
-    best, best_in = None, None
-    pairs = [(a, b) for a in range(len(off)) for b in range(a + 1, len(off))]
-    if len(pairs) > 150:
-        pairs = [pairs[k] for k in np.random.default_rng(0).choice(len(pairs), 150, replace=False)]
-    for a, b in pairs:
-        e = _epipole([A_[a], A_[b]], [B_[a], B_[b]])
-        err = np.linalg.norm(predict(e, off) - cur[off], axis=1)
-        inl = err < STRUCT_MAX_PX
-        if best_in is None or inl.sum() > best_in.sum() or (inl.sum() == best_in.sum() and err[inl].sum() < best[1]):
-            best, best_in = (e, err[inl].sum()), inl
+    pa, pb = np.triu_indices(len(off), 1)
+    if len(pa) > 150:
+        keep = np.random.default_rng(0).choice(len(pa), 150, replace=False)
+        pa, pb = pa[keep], pb[keep]
+    M = BtB[pa] + BtB[pb]
+    ok = np.abs(np.linalg.det(M)) > 1e-18
+    if not ok.any():
+        return StructureFit(pred, Gn, None)
+    E = np.linalg.solve(M[ok], -(BtA[pa] + BtA[pb])[ok][..., None])[..., 0]      # (P,3)
+    q = h[off][None] + rho[off][None, :, None] * E[:, None, :]                    # (P,k,3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        px = q[..., :2] / q[..., 2:3] * S.scale + S.centre
+    err = np.linalg.norm(px - cur[off][None], axis=2)
+    inl = err < STRUCT_MAX_PX
+    score = inl.sum(axis=1) - np.where(inl, err, 0).sum(axis=1) / (STRUCT_MAX_PX * len(off) + 1)
+    best_in = inl[int(np.argmax(score))]
     if best_in.sum() < 2:
         return StructureFit(pred, Gn, None)
-    e = _epipole([A_[k] for k in np.flatnonzero(best_in)], [B_[k] for k in np.flatnonzero(best_in)])
+    sel = np.flatnonzero(best_in)
+    e = np.linalg.lstsq(BtB[sel].sum(axis=0), -BtA[sel].sum(axis=0), rcond=None)[0]
     idx = np.flatnonzero(known & ~on_plane & np.isfinite(rho))
     pred[idx] = predict(e, idx)
     return StructureFit(pred, Gn, e)
