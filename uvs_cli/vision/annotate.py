@@ -19,7 +19,7 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.points import at_or_after, recentre
+from uvs_cli.vision.points import at_or_after, snap_to_corners
 
 MAX_CORNERS = 40
 QUALITY_LEVEL = 0.05      # of the strongest corner's score
@@ -49,12 +49,19 @@ def parse_frame(value: str | float) -> str | float:
 
 
 def strongest_corners(gray: np.ndarray, max_corners: int = MAX_CORNERS) -> np.ndarray:
-    """(k,2) sub-pixel corners, strongest first (Shi–Tomasi score)."""
-    c = cv2.goodFeaturesToTrack(gray, maxCorners=int(max_corners), qualityLevel=QUALITY_LEVEL,
+    """(k,2) sub-pixel corners, strongest first (Shi–Tomasi score). Only corners the tracker
+    would accept as given points are kept (vision.points.snap_to_corners), each once: up to
+    ``max_corners`` of twice as many candidates."""
+    c = cv2.goodFeaturesToTrack(gray, maxCorners=2 * int(max_corners), qualityLevel=QUALITY_LEVEL,
                                 minDistance=MIN_DISTANCE_PX, blockSize=7)
     if c is None:
         return np.zeros((0, 2))
-    return recentre(gray, c.reshape(-1, 2).astype(np.float64))
+    xy, why = snap_to_corners(gray, c.reshape(-1, 2).astype(np.float64))
+    keep: list[np.ndarray] = []
+    for q, w in zip(xy, why):
+        if not w and all(np.linalg.norm(q - k) >= MIN_DISTANCE_PX / 2 for k in keep):
+            keep.append(q)
+    return np.array(keep[:int(max_corners)]).reshape(-1, 2)
 
 
 def point_names(n: int) -> list[str]:

@@ -58,7 +58,7 @@ REDETECT_NCC_MIN = 0.8   # ... that correlates this well with the point as given
 
 CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
 CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
-CORNER_QUALITY = 0.003   # a corner: min-eigenvalue response >= this x the frame's strongest
+CORNER_QUALITY = 0.001   # a corner: min-eigenvalue response >= this x the frame's strongest
 _PEAK_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
 
