@@ -28,6 +28,7 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
+from uvs_cli.vision.points import snap_to_corners
 
 MAX_CORNERS = 40
 QUALITY_LEVEL = 0.02      # of the strongest corner's score
@@ -178,6 +179,15 @@ def refine(gray: np.ndarray, xy: np.ndarray, max_shift: float) -> tuple[np.ndarr
         u, v = int(round(ref[i, 0])), int(round(ref[i, 1]))
         ok[i] = 0 <= u < w and 0 <= v < h and best > 0 and score[v, u] >= CORNER_QUALITY * best
     return np.where(ok[:, None], ref, xy), ok
+
+
+def tracker_accepts(gray: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(k,) bool: the points tracker would take each point as given (vision.points
+    snap_to_corners finds one clear corner there), so a written target does not stop a replay."""
+    if len(xy) == 0:
+        return np.zeros(0, bool)
+    _, why = snap_to_corners(gray, xy)
+    return np.array([not w for w in why], bool)
 
 
 def point_names(n: int) -> list[str]:
@@ -372,6 +382,7 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
         if outside:
             raise UvsError(f"{points_csv}: point {outside[0]} is outside the {size[0]}x{size[1]} image")
         xy, ok = refine(gray, clicks, CLICK_MAX_SHIFT)
+        ok &= tracker_accepts(gray, xy)
         how = f"points named in {Path(points_csv).name}"
     else:
         xy = candidate_corners(gray, max_corners, region)
@@ -379,6 +390,7 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
             raise UvsError(f"{source}: no corner found in the {frame_label} frame"
                            + (f" inside --roi {roi}" if roi else ""))
         xy, ok = refine(gray, xy, SUBPIX_MAX_SHIFT)
+        ok &= tracker_accepts(gray, xy)
         # spread over the region, those that refine first (a texture blob is strong but has no
         # sub-pixel corner), the others only where too few do, marked
         keep = spread_pick(xy, ok, int(max_corners), region)
