@@ -533,6 +533,105 @@ def compare(
     raise typer.Exit(compare_command(config, out, jobs))
 
 
+# -------------------------------------------------------------------------------------- batch
+
+
+@app.command(short_help="Replay many logs (locally or on a Dask cluster); batch.csv/json; --golden.")
+@_errors
+def batch(
+    logs: list[str] = typer.Argument(..., metavar="LOG...", help="Logs, quoted globs ('corpus/**/*.mcap'), @list.txt (one a line), or fsspec URLs."),
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5), the same for every log."),
+    out_dir: Path = typer.Option(..., "-o", "--out-dir", metavar="OUT_DIR", help="Folder for every <LOG stem>.uvs.mcap, batch.csv and batch.json."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the tasks on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster here) [default: this machine's process pool]. Needs the [cluster] extra."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Logs replayed at once on this machine [default: CPU count]."),
+    golden: Optional[Path] = typer.Option(None, "--golden", metavar="DIR", help="Compare each output with its golden file in DIR (same name, or <stem>.golden.mcap), by the uvs diff rules; a difference or a missing golden file exits 1."),
+    min_valid: float = typer.Option(0.5, "--min-valid", metavar="F", help="A log with fewer valid frames than this share exits 1 (its OUT is still written)."),
+    retries: int = typer.Option(2, "--retries", min=0, metavar="N", help="Tries more for a log whose worker died or crashed (a bad log is not retried)."),
+    force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
+    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT."),
+    estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config."),
+    allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),
+) -> None:
+    """Replay every LOG with CONFIG, one task per log, into OUT_DIR; a log that fails never stops the others. Exit 0 when every log is ok; 1 when any failed, fell below --min-valid, or differs from its golden file; 2 for bad usage."""
+    _load_config(config, allow_unsafe_gains)  # config errors first, once, before any task
+    from uvs_cli.batch.command import BatchOptions, run_batch
+
+    opts = BatchOptions(logs=list(logs), config=config, out_dir=out_dir, scheduler=scheduler, jobs=jobs,
+                        golden=golden, min_valid=min_valid, retries=retries, force=force,
+                        allow_unsafe_gains=allow_unsafe_gains, compression=compression.value,
+                        estimator=estimator)
+    note = lambda text: typer.echo(f"uvs: {_one_line(text)}", err=True)  # noqa: E731
+    if sys.stderr.isatty():
+        outcome = _batch_with_progress(run_batch, opts, note)
+    else:
+        outcome = run_batch(opts, on_progress=_batch_lines(), on_note=note)
+    if as_json:
+        typer.echo(json.dumps(outcome.summary, indent=2, default=str))
+    else:
+        _print_batch(outcome)
+    raise typer.Exit(outcome.exit_code)
+
+
+def _batch_lines() -> Callable[..., None]:
+    """Off a terminal (CI logs): one line per finished log on stderr, with the time left."""
+    import time
+
+    from uvs_cli.batch.command import eta_s
+
+    t0 = time.perf_counter()
+
+    def on_progress(done: int, total: int, res: Any) -> None:
+        left = eta_s(done, total, time.perf_counter() - t0)
+        what = res.error or res.golden_diff if res.status != "ok" else f"{res.valid}/{res.frames} valid"
+        typer.echo(f"uvs batch: {done}/{total} done, ~{_fmt_s(left)} left: {res.log}: {res.status}"
+                   f" ({_one_line(what)})", err=True)
+
+    return on_progress
+
+
+def _fmt_s(s: float | None) -> str:
+    if s is None:
+        return "?"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _batch_with_progress(run_batch: Callable[..., Any], opts: Any, note: Callable[[str], None]) -> Any:
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    with Progress(
+        TextColumn("batch"), BarColumn(), MofNCompleteColumn(), TextColumn("logs"),
+        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), TextColumn("{task.description}"),
+        console=_console(stderr=True), transient=True,
+    ) as progress:  # fmt: skip
+        task = progress.add_task("", total=None)
+
+        def on_progress(done: int, total: int, res: Any) -> None:
+            bad = "" if res.status == "ok" else f"last: {res.log} {res.status}"
+            progress.update(task, completed=done, total=total, description=bad)
+
+        return run_batch(opts, on_progress=on_progress, on_note=note)
+
+
+def _print_batch(outcome: Any) -> None:
+    con = _console()
+    table = Table(title=f"uvs batch ({outcome.engine}, {outcome.seconds:.1f} s)", title_justify="left")
+    for c in ("log", "status", "frames", "valid", "converged", "seconds", "tries", "detail"):
+        table.add_column(c, justify="right" if c in ("frames", "valid", "seconds", "tries") else "left")
+    for r in outcome.results:
+        detail = r.error or (r.golden_diff if r.status != "ok" else "")
+        if r.status == "below_min_valid":
+            detail = f"{r.valid_fraction:.0%} valid < --min-valid"
+        table.add_row(r.log, r.status if r.status == "ok" else f"[bold red]{r.status}[/bold red]",
+                      _fmt(r.frames), _fmt(r.valid), _fmt(None if r.converged is None else ("yes" if r.converged else "no")),
+                      f"{r.seconds:.1f}", str(r.attempts), _one_line(detail))
+    con.print(table)
+    counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
+    con.print(f"{len(outcome.results)} logs: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
+
+
 # ----------------------------------------------------------------------------------- annotate
 
 

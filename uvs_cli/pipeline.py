@@ -50,7 +50,7 @@ class ReplayOptions:
     log: Path
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
-    jobs: int | None = None  # default os.cpu_count()
+    jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
     compression: str = "zstd"  # or "lz4"
     estimator: str | None = None  # overrides config.estimator
 
@@ -427,6 +427,18 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
         pool.shutdown(wait=True)
 
 
+@contextmanager
+def _no_pool() -> Iterator[tuple[None, "_WarmUp"]]:
+    """jobs=0: no workers. A warm-up that is never ready makes the main process detect every
+    frame itself: the same function, so the same numbers (a batch task, or a Dask worker, whose
+    processes may not start children of their own)."""
+    yield None, _NeverReady()
+
+
+class _NeverReady:
+    ready = False
+
+
 def _ping() -> None:
     """A no-op task: submitting it starts a worker (and the fork server) ahead of need."""
 
@@ -624,9 +636,10 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     out = Path(opts.out) if opts.out is not None else default_out_path(log)
     _check_out_path(log, out)
     estimator = opts.estimator or cfg.estimator
-    jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
+    inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
+    jobs = 1 if inline else max(1, int(opts.jobs or os.cpu_count() or 1))
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
-    with _worker_pool(jobs, cfg.target) as (pool, warm):
+    with (_no_pool() if inline else _worker_pool(jobs, cfg.target)) as (pool, warm):
         reader = open_log(log)
         topic = reader.choose_topic(cfg.topic)
         total = _frame_count(reader, topic)

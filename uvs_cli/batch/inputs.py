@@ -1,0 +1,159 @@
+"""The logs of a batch, from the command line's LOG arguments, and the name of each one's OUT.
+
+A LOG argument is a log (a .mcap file, a ROS 1 .bag, a ROS 2 bag directory), a glob of them
+(quoted, so that uvs expands it: ``'corpus/**/*.mcap'``), a list file (``@list.txt``, or any
+``*.txt`` / ``*.list`` file: one log or glob a line, ``#`` comments, paths relative to the
+current folder), or an fsspec URL (``s3://bucket/x.mcap``, needs fsspec and its backend).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from uvs_cli.errors import UvsError
+
+LIST_SUFFIXES = (".txt", ".list")
+OUT_SUFFIX = ".uvs.mcap"
+_GLOB_CHARS = set("*?[")
+
+
+@dataclass(frozen=True)
+class LogInput:
+    source: str  # as the workers open it: an absolute path, or a URL
+    shown: str  # as the user gave it (messages, batch.csv)
+    name: str  # the OUT file name inside OUT_DIR
+    is_url: bool = False
+
+
+def is_url(arg: str) -> bool:
+    return "://" in arg and not arg.startswith("file://")
+
+
+def _fsspec():
+    try:
+        import fsspec
+    except ImportError:
+        raise UvsError("a LOG URL needs fsspec: pip install 'uvs-cli[cluster]' (and the "
+                       "backend of its protocol, e.g. s3fs)") from None
+    return fsspec
+
+
+def _url_logs(arg: str) -> list[str]:
+    fs, path = _fsspec().core.url_to_fs(arg)
+    paths = sorted(fs.glob(path)) if _GLOB_CHARS & set(path) else [path]
+    if not paths:
+        raise UvsError(f"{arg}: no log matches")
+    protocol = arg.split("://", 1)[0]
+    return [p if "://" in p else f"{protocol}://{p}" for p in paths]
+
+
+def _list_file(path: Path) -> list[str]:
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UvsError(f"{path}: cannot read the list of logs ({getattr(exc, 'strerror', None) or exc})") from None
+    entries = [ln.strip() for ln in lines]
+    entries = [e for e in entries if e and not e.startswith("#")]
+    if not entries:
+        raise UvsError(f"{path}: the list of logs is empty")
+    return entries
+
+
+def _is_list_file(arg: str) -> bool:
+    return arg.startswith("@") or (Path(arg).suffix.lower() in LIST_SUFFIXES and Path(arg).is_file())
+
+
+def _check_log(path: Path, shown: str) -> None:
+    if not path.exists():
+        raise UvsError(f"{shown}: no such file or directory")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise UvsError(f"{shown}: a folder but not a ROS 2 bag (no metadata.yaml); give its logs "
+                       f"or a glob such as '{shown.rstrip('/')}/*.mcap'")
+
+
+def _expand(arg: str, depth: int = 0) -> tuple[list[tuple[str, str]], list[str]]:
+    """[(source, shown)] of one argument, and notes for the user."""
+    notes: list[str] = []
+    if arg.startswith("file://"):
+        arg = arg[len("file://"):]
+    if _is_list_file(arg):
+        if depth > 0:
+            raise UvsError(f"{arg}: a list of logs may not name another list")
+        path = Path(arg[1:] if arg.startswith("@") else arg)
+        out: list[tuple[str, str]] = []
+        for entry in _list_file(path):
+            got, more = _expand(entry, depth + 1)
+            out += got
+            notes += more
+        return out, notes
+    if is_url(arg):
+        return [(u, u) for u in _url_logs(arg)], notes
+    if _GLOB_CHARS & set(arg) and not Path(arg).exists():
+        matches = sorted(glob.glob(arg, recursive=True))
+        kept = [m for m in matches if not m.endswith(OUT_SUFFIX)]
+        if len(kept) < len(matches):
+            notes.append(f"{arg}: left out {len(matches) - len(kept)} uvs output(s) (*{OUT_SUFFIX})")
+        if not kept:
+            raise UvsError(f"{arg}: no log matches")
+        for m in kept:
+            _check_log(Path(m), m)
+        return [(str(Path(m).resolve()), m) for m in kept], notes
+    _check_log(Path(arg), arg)
+    return [(str(Path(arg).resolve()), arg)], notes
+
+
+def out_stem(source: str) -> str:
+    """replay's rule: `<LOG stem>.uvs.mcap`, a ROS 2 bag directory by its own name."""
+    base = source.rstrip("/").rsplit("/", 1)[-1]
+    if is_url(source) or not Path(source).is_dir():
+        base = Path(base).stem if Path(base).suffix else base
+    return base
+
+
+def _unique_names(sources: list[tuple[str, str]]) -> tuple[list[str], list[str]]:
+    """OUT names in input order; a stem already taken gets the whole file name
+    (approach.bag.uvs.mcap), then a number (approach-2.uvs.mcap)."""
+    names: list[str] = []
+    notes: list[str] = []
+    taken: set[str] = set()
+    for src, shown in sources:
+        stem = out_stem(src)
+        name = stem + OUT_SUFFIX
+        if name in taken:
+            full = src.rstrip("/").rsplit("/", 1)[-1]
+            candidates = [full + OUT_SUFFIX] + [f"{stem}-{k}{OUT_SUFFIX}" for k in range(2, len(sources) + 2)]
+            first = name
+            name = next(c for c in candidates if c not in taken)
+            notes.append(f"{shown}: its OUT name {first} is taken by another log: writing {name}")
+        taken.add(name)
+        names.append(name)
+    return names, notes
+
+
+def expand_logs(args: list[str]) -> tuple[list[LogInput], list[str]]:
+    """Every log the arguments name, once each, in the order given (globs sorted), with its OUT
+    name; and notes (outputs left out of a glob, logs named twice, OUT names made unique)."""
+    if not args:
+        raise UvsError("no LOG given (paths, globs or @list.txt)")
+    found: list[tuple[str, str]] = []
+    notes: list[str] = []
+    for arg in args:
+        got, more = _expand(arg)
+        found += got
+        notes += more
+    seen: set[str] = set()
+    unique: list[tuple[str, str]] = []
+    for src, shown in found:
+        key = src if is_url(src) else os.path.realpath(src)
+        if key in seen:
+            notes.append(f"{shown}: named more than once, replayed once")
+            continue
+        seen.add(key)
+        unique.append((src, shown))
+    names, more = _unique_names(unique)
+    notes += more
+    logs = [LogInput(src, shown, name, is_url(src)) for (src, shown), name in zip(unique, names)]
+    return logs, notes
