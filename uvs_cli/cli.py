@@ -526,11 +526,12 @@ def compare(
     config: Path = typer.Option(..., "-c", "--config", metavar="COMPARE.yaml", help="Study configuration (e.g. fixtures/compare/study.yaml)."),
     out: Path = typer.Option(Path("results"), "-o", "--out", metavar="DIR", help="Writes runs.csv, summary.md, final_error.png, trajectories.png."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default: CPU count]."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the closed loops on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster of -j workers); the same results. Needs the [cluster] extra."),
 ) -> None:
     """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
     from uvs_cli.compare.command import compare_command
 
-    raise typer.Exit(compare_command(config, out, jobs))
+    raise typer.Exit(compare_command(config, out, jobs, scheduler))
 
 
 # -------------------------------------------------------------------------------------- batch
@@ -628,6 +629,10 @@ def _print_batch(outcome: Any) -> None:
                       _fmt(r.frames), _fmt(r.valid), _fmt(None if r.converged is None else ("yes" if r.converged else "no")),
                       f"{r.seconds:.1f}", str(r.attempts), _one_line(detail))
     con.print(table)
+    for r in outcome.results:  # whole, unwrapped: what a CI log reader greps for
+        if r.status != "ok":
+            detail = r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid"
+            con.print(f"{r.status}: {r.log}: {_one_line(detail)}", markup=False, highlight=False)
     counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
     con.print(f"{len(outcome.results)} logs: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
 

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import WorkerDied, io_failed
+from ..errors import UvsError, WorkerDied, io_failed
 from ..files import replacing, write_text
 from ..workers import forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
@@ -29,8 +29,14 @@ def _run(args: tuple[Study, Case]) -> RunResult:
 
 
 def run_study(study: Study, jobs: int | None = None,
-              on_progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Every case of the study, in CSV order (independent of ``jobs``)."""
+              on_progress: Callable[[int, int], None] | None = None,
+              scheduler: str | None = None) -> list[RunResult]:
+    """Every case of the study, in CSV order (independent of ``jobs``, and of ``scheduler``:
+    the Dask cluster that runs them instead of this machine's pool)."""
+    if scheduler is not None:
+        from .on_cluster import run_study_on_cluster
+
+        return run_study_on_cluster(study, scheduler, jobs, on_progress=on_progress)
     todo = cases(study)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     results: list[RunResult] = []
@@ -143,17 +149,29 @@ def print_summary(summary: list[dict], study: Study) -> None:
     console.print(table)
 
 
-def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -> int:
+def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None,
+                    scheduler: str | None = None) -> int:
     """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0."""
     from .plots import plot_final_error, plot_trajectories
 
+    if scheduler is not None:  # bad usage before the study is even read
+        from ..cluster import check_address, require_dask
+
+        check_address(scheduler)
+        require_dask()
+        if jobs is not None and scheduler != "local":
+            raise UvsError("-j sets the processes of a run on this machine; with --scheduler "
+                           "ADDRESS the cluster's workers do the work")
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise io_failed(out_dir, "cannot create the output folder", exc) from None
-    results = _run_with_progress(study, jobs) if sys.stdout.isatty() else run_study(study, jobs)
+    if sys.stdout.isatty():
+        results = _run_with_progress(study, jobs, scheduler)
+    else:
+        results = run_study(study, jobs, scheduler=scheduler)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)
     write_text(out_dir / "summary.md", summary_markdown(summary))
@@ -164,9 +182,10 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None) -
     return 0
 
 
-def _run_with_progress(study: Study, jobs: int | None) -> list[RunResult]:
+def _run_with_progress(study: Study, jobs: int | None, scheduler: str | None = None) -> list[RunResult]:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("compare"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as progress:
         task = progress.add_task("compare", total=None)
-        return run_study(study, jobs, lambda done, total: progress.update(task, completed=done, total=total))
+        return run_study(study, jobs, lambda done, total: progress.update(task, completed=done, total=total),
+                         scheduler)

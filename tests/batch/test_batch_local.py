@@ -1,0 +1,165 @@
+"""`uvs batch` on this machine's process pool, end to end through the console script: real
+fixture logs, a corrupt one, golden files, --min-valid, and the usage errors (exit 2)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uvs_testing import ROOT, make_golden, uvs_cmd
+
+LOGS = ROOT / "fixtures" / "logs"
+CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+
+
+def _batch(*args, env=None, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run(uvs_cmd() + ["batch", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+
+
+def _rows(out_dir: Path) -> dict[str, dict]:
+    with open(out_dir / "batch.csv", newline="") as f:
+        return {Path(r["log"]).name: r for r in csv.DictReader(f)}
+
+
+def _replay(log: Path, out: Path, config: Path = CONFIG) -> Path:
+    r = subprocess.run(uvs_cmd() + ["replay", str(log), "-c", str(config), "-o", str(out), "-j", "1"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def _same(a: Path, b: Path) -> None:
+    r = subprocess.run(uvs_cmd() + ["diff", str(a), str(b)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _no_leftovers(out_dir: Path) -> None:
+    left = [p.name for p in out_dir.iterdir() if p.name.startswith(".") or p.name.endswith(".tmp")]
+    assert left == [], f"left in OUT_DIR: {left}"
+
+
+def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path):
+    bad = tmp_path / "logs" / "corrupt.mcap"
+    bad.parent.mkdir()
+    bad.write_bytes((LOGS / "approach.mcap").read_bytes()[:4096] + os.urandom(20000))
+    out = tmp_path / "out"
+    r = _batch(bad, LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "-j", "2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    rows = _rows(out)
+    assert rows["corrupt.mcap"]["status"] == "failed"
+    assert "corrupt.mcap" in rows["corrupt.mcap"]["error"]
+    assert rows["corrupt.mcap"]["out"] == ""
+    assert rows["approach.mcap"]["status"] == "ok" and rows["approach.mcap"]["error"] == ""
+    assert "corrupt.mcap" in r.stdout and "failed" in r.stdout
+    summary = json.loads((out / "batch.json").read_text())
+    assert summary["exit_code"] == 1 and summary["counts"] == {"failed": 1, "ok": 1}
+    assert sorted(p.name for p in out.iterdir()) == ["approach.uvs.mcap", "batch.csv", "batch.json"]
+    _same(out / "approach.uvs.mcap", _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap"))
+
+
+def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path):
+    golden = tmp_path / "golden"
+    golden.mkdir()
+    _replay(LOGS / "approach.mcap", golden / "approach.golden.mcap")  # matches (<stem>.golden.mcap)
+    # approach.bag's OUT is approach.bag.uvs.mcap (approach.uvs.mcap is taken): a wrong golden file
+    shutil.copy(ROOT / "fixtures" / "golden" / "faults.golden.mcap", golden / "approach.bag.uvs.mcap")
+    out = tmp_path / "out"
+    r = _batch(LOGS / "approach.mcap", LOGS / "approach.bag", LOGS / "approach_ros2",
+               LOGS / "faults.mcap", "-c", CONFIG, "-o", out, "--golden", golden,
+               "--min-valid", "0.995", "--json")
+    assert r.returncode == 1, r.stdout + r.stderr
+    summary = json.loads(r.stdout)
+    status = {Path(x["log"]).name: x["status"] for x in summary["results"]}
+    assert status == {"approach.mcap": "ok", "approach.bag": "differs",
+                      "approach_ros2": "no_golden", "faults.mcap": "below_min_valid"}
+    by_log = {Path(x["log"]).name: x for x in summary["results"]}
+    assert "/uvs/" in by_log["approach.bag"]["golden_diff"]
+    assert "approach_ros2.golden.mcap" in by_log["approach_ros2"]["golden_diff"]
+    assert by_log["faults.mcap"]["frames"] == 93 and by_log["faults.mcap"]["valid"] == 92
+    # below --min-valid the OUT is still written (as replay does); every log has its own OUT
+    assert {p.name for p in out.glob("*.uvs.mcap")} == {
+        "approach.uvs.mcap", "approach.bag.uvs.mcap", "approach_ros2.uvs.mcap", "faults.uvs.mcap"}
+    assert "approach.uvs.mcap is taken by another log" in r.stderr
+    _no_leftovers(out)
+
+    r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out / "again", "--golden", golden)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{logs}/nothing*.mcap"], "no log matches"),
+    (["{logs}/approach.mcap", "--scheduler", "somehost:8786"], "give the scheduler's address as tcp://HOST:PORT"),
+    (["{logs}/approach.mcap", "--scheduler", "tcp://127.0.0.1:1", "-j", "2"], "-j sets the processes"),
+    (["{logs}/approach.mcap", "--min-valid", "1.5"], "--min-valid: must be in [0, 1]"),
+    (["{logs}/approach.mcap", "--golden", "{tmp}/none"], "--golden must be a folder"),
+])
+def test_bad_usage_exits_2_with_one_line(tmp_path, args, message):
+    r = _batch(*[a.format(logs=LOGS, tmp=tmp_path) for a in args], "-c", CONFIG, "-o", tmp_path / "out")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
+
+
+def test_an_existing_output_is_refused_without_force(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "approach.uvs.mcap").write_bytes(b"old")
+    r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out)
+    assert r.returncode == 2 and "approach.uvs.mcap: exists" in r.stderr and "--force" in r.stderr
+    assert (out / "approach.uvs.mcap").read_bytes() == b"old"
+    _no_leftovers(out)
+
+
+def test_scheduler_without_dask_says_what_to_install(tmp_path):
+    # a Python where `import distributed` fails, as in an install without the cluster extra
+    shadow = tmp_path / "shadow"
+    shadow.mkdir()
+    (shadow / "distributed.py").write_text("raise ImportError('No module named distributed')\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shadow), os.environ.get("PYTHONPATH", "")]))
+    for cmd in (["batch", LOGS / "approach.mcap", "-c", CONFIG, "-o", tmp_path / "out"],
+                ["compare", "-c", ROOT / "fixtures" / "compare" / "tiny.yaml", "-o", tmp_path / "cmp"]):
+        r = subprocess.run(uvs_cmd() + [*map(str, cmd), "--scheduler", "tcp://127.0.0.1:8786"],
+                           capture_output=True, text=True, env=env, timeout=60)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert r.stderr == "uvs: --scheduler needs Dask: pip install 'uvs-cli[cluster]'\n"
+
+
+def test_ctrl_c_stops_the_batch_and_leaves_only_complete_outputs(tmp_path):
+    mg = make_golden()
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    log = mg.render_log(logs / "long0.mcap", n=4, repeat=60, extra_topic=False).path
+    for k in range(1, 4):
+        shutil.copy(log, logs / f"long{k}.mcap")
+    cfg = mg.write_config(tmp_path / "config.yaml", desired="first")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(cfg), "-o", str(out), "-j", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if any(p.stat().st_size > 0 for p in out.glob(".uvs-batch-*/*/*.tmp")):
+            break  # a worker is writing an OUT
+        time.sleep(0.02)
+    assert proc.poll() is None, "the batch ended before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C at a terminal reaches every process
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("the batch did not stop within 60 s of Ctrl-C")
+    assert proc.returncode == 130, err
+    assert err.decode().strip().endswith("uvs: interrupted")
+    _no_leftovers(out)
+    assert not (out / "batch.csv").exists()
+    for p in out.glob("*.uvs.mcap"):  # finished before the interrupt: complete
+        _same(p, _replay(logs / p.name.replace(".uvs.mcap", ".mcap"), tmp_path / f"ref-{p.name}", cfg))
