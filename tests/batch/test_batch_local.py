@@ -3,13 +3,11 @@ fixture logs, a corrupt one, golden files, --min-valid, and the usage errors (ex
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,35 +15,7 @@ import pytest
 
 from uvs_testing import ROOT, make_golden, uvs_cmd
 
-LOGS = ROOT / "fixtures" / "logs"
-CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
-
-
-def _batch(*args, env=None, timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run(uvs_cmd() + ["batch", *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=timeout)
-
-
-def _rows(out_dir: Path) -> dict[str, dict]:
-    with open(out_dir / "batch.csv", newline="") as f:
-        return {Path(r["log"]).name: r for r in csv.DictReader(f)}
-
-
-def _replay(log: Path, out: Path, config: Path = CONFIG) -> Path:
-    r = subprocess.run(uvs_cmd() + ["replay", str(log), "-c", str(config), "-o", str(out), "-j", "1"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    return out
-
-
-def _same(a: Path, b: Path) -> None:
-    r = subprocess.run(uvs_cmd() + ["diff", str(a), str(b)], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stdout + r.stderr
-
-
-def _no_leftovers(out_dir: Path) -> None:
-    left = [p.name for p in out_dir.iterdir() if p.name.startswith(".") or p.name.endswith(".tmp")]
-    assert left == [], f"left in OUT_DIR: {left}"
+from batch_testing import CONFIG, LOGS, _batch, _no_leftovers, _replay, _rows, _same
 
 
 def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path):

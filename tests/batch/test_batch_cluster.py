@@ -1,0 +1,159 @@
+"""`uvs batch --scheduler` against a real Dask scheduler and two workers (separate processes on
+127.0.0.1): the outputs equal a local `uvs replay` of every shipped fixture log (uvs diff); a
+worker killed mid-batch costs nothing but time; a corrupt log is reported; Ctrl-C cancels the
+cluster's tasks."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from dask_testing import dask_cluster
+from batch_testing import CONFIG, LOGS, _batch, _no_leftovers, _replay, _rows, _same
+from uvs_testing import ROOT, uvs_cmd
+
+pytestmark = pytest.mark.cluster
+
+FIXTURES = [("approach.mcap", CONFIG), ("approach_foxglove.mcap", CONFIG), ("faults.mcap", CONFIG),
+            ("approach.bag", CONFIG), ("approach_ros2", CONFIG),
+            ("approach_foxglove_pb.mcap", ROOT / "fixtures" / "configs" / "approach_foxglove_pb.yaml")]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    with dask_cluster(tmp_path_factory.mktemp("dask")) as c:
+        yield c
+
+
+class _LocalReplays(dict):
+    """`uvs replay` of a fixture log on this machine, made when first asked for: the reference."""
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__()
+        self.folder = folder
+
+    def __missing__(self, log: str) -> Path:
+        cfg = dict(FIXTURES)[log]
+        self[log] = _replay(LOGS / log, self.folder / f"{log}.uvs.mcap", cfg)
+        return self[log]
+
+
+@pytest.fixture(scope="module")
+def local_replays(tmp_path_factory):
+    return _LocalReplays(tmp_path_factory.mktemp("ref"))
+
+
+def _equal(a: Path, b: Path) -> None:
+    """uvs diff's comparison, in this process (the CLI's own test is the first one here)."""
+    from uvs_cli.diff import diff_outputs
+
+    result = diff_outputs(a, b)
+    assert result.equal, f"{a} vs {b}: {result.message}"
+
+
+def test_every_fixture_log_on_the_cluster_equals_its_local_replay(cluster, local_replays, tmp_path):
+    out = tmp_path / "out"
+    same_config = [LOGS / log for log, cfg in FIXTURES if cfg == CONFIG]
+    r = _batch(*same_config, "-c", CONFIG, "-o", out, "--scheduler", cluster.address)
+    assert r.returncode == 0, r.stdout + r.stderr
+    pb = [log for log, cfg in FIXTURES if cfg != CONFIG]
+    r = _batch(*(LOGS / log for log in pb), "-c", FIXTURES[-1][1], "-o", out / "pb", "--scheduler", cluster.address)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "batch.json").read_text())
+    assert summary["engine"] == f"Dask at {cluster.address}"
+    workers = {x["worker"] for x in summary["results"]}
+    assert len(workers) == 2, f"both workers should have had a log: {workers}"
+    for x in summary["results"] + json.loads((out / "pb" / "batch.json").read_text())["results"]:
+        assert x["status"] == "ok", x
+        _same(Path(x["out"]), local_replays[Path(x["log"]).name])
+    _no_leftovers(out)
+
+
+def _copies(tmp_path: Path, n: int) -> Path:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for k in range(n):
+        shutil.copy(LOGS / "approach.mcap", logs / f"run{k}.mcap")
+    return logs
+
+
+def _writing_attempt(out: Path, proc: subprocess.Popen, timeout: float = 180) -> Path:
+    """An attempt folder whose worker has begun writing its OUT."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        for tmp in out.glob(".uvs-batch-*/*/.*.tmp"):
+            try:
+                if tmp.stat().st_size > 0 and (tmp.parent / "worker").exists():
+                    return tmp.parent
+            except FileNotFoundError:
+                continue
+        time.sleep(0.02)
+    proc.kill()
+    pytest.fail("no worker was writing an output: " + proc.communicate(timeout=30)[1].decode())
+
+
+def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(cluster, local_replays, tmp_path):
+    logs = _copies(tmp_path, 4)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out),
+                                         "--scheduler", cluster.address, "--retries", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    attempt = _writing_attempt(out, proc)
+    pid = int((attempt / "worker").read_text().rsplit(":", 1)[1])
+    assert pid in cluster.worker_pids()
+    os.kill(pid, signal.SIGKILL)  # as the out-of-memory killer would, mid-task
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stdout.decode() + stderr.decode()
+    summary = json.loads((out / "batch.json").read_text())
+    killed = [x for x in summary["results"] if x["attempts"] >= 2]
+    assert killed, "the killed worker's log should have been tried again"
+    assert all(x["worker"] != f"{x['worker'].rsplit(':', 1)[0]}:{pid}" for x in killed)
+    assert sorted(p.name for p in out.iterdir()) == ["batch.csv", "batch.json"] + [f"run{k}.uvs.mcap" for k in range(4)]
+    for x in summary["results"]:
+        assert x["status"] == "ok", x
+        _equal(Path(x["out"]), local_replays["approach.mcap"])
+    _no_leftovers(out)
+    cluster.wait_for_workers(2)  # the nanny restarts it, for the tests after this one
+
+
+def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, local_replays, tmp_path):
+    logs = _copies(tmp_path, 2)
+    (logs / "broken.mcap").write_bytes((LOGS / "approach.mcap").read_bytes()[:3000] + b"\0" * 5000)
+    out = tmp_path / "out"
+    r = _batch(logs / "run0.mcap", logs / "broken.mcap", logs / "run1.mcap", "-c", CONFIG, "-o", out,
+               "--scheduler", cluster.address)
+    assert r.returncode == 1, r.stdout + r.stderr
+    rows = _rows(out)
+    assert rows["broken.mcap"]["status"] == "failed" and "broken.mcap" in rows["broken.mcap"]["error"]
+    assert rows["broken.mcap"]["attempts"] == "1"  # bad input is not retried
+    assert "failed: " + str(logs / "broken.mcap") in r.stdout
+    for name in ("run0.mcap", "run1.mcap"):
+        assert rows[name]["status"] == "ok"
+        _equal(Path(rows[name]["out"]), local_replays["approach.mcap"])
+    _no_leftovers(out)
+
+
+def test_ctrl_c_cancels_the_clusters_tasks(cluster, tmp_path):
+    logs = _copies(tmp_path, 6)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out),
+                                         "--scheduler", cluster.address],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _writing_attempt(out, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    assert err.decode().strip().endswith("uvs: interrupted")
+    deadline = time.monotonic() + 30
+    while cluster.tasks_on_scheduler() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert cluster.tasks_on_scheduler() == 0, "tasks of the interrupted batch still on the scheduler"
+    _no_leftovers(out)
+    assert len(list(out.glob("*.uvs.mcap"))) < 6
