@@ -51,7 +51,7 @@ class ReplayOptions:
     log: Path
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
-    jobs: int | None = None  # default: one per core, never more than the cores
+    jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
     compression: str = "zstd"  # or "lz4"
     estimator: str | None = None  # overrides config.estimator
     min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
@@ -527,6 +527,18 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
         pool.shutdown(wait=True)
 
 
+@contextmanager
+def _no_pool() -> Iterator[tuple[None, "_WarmUp"]]:
+    """jobs=0: no workers. A warm-up that is never ready makes the main process detect every
+    frame itself: the same function, so the same numbers (a batch task, or a Dask worker, whose
+    processes may not start children of their own)."""
+    yield None, _NeverReady()
+
+
+class _NeverReady:
+    ready = False
+
+
 def _ping() -> None:
     """A no-op task: submitting it starts a worker (and the fork server) ahead of need."""
 
@@ -753,7 +765,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
     _check_out_path(log, out, fmt, opts.force)
     estimator = opts.estimator or cfg.estimator
-    jobs, _ = capped_jobs(opts.jobs)
+    inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
+    jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
     # Bad input is found here, in the main process, before any worker starts: a worker's failing
     # initializer prints its own traceback, one per worker, above the one-line message.
@@ -761,7 +774,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
     check_family(out, fmt, reader.family)
-    with _worker_pool(jobs, cfg.target) as (pool, warm):
+    with (_no_pool() if inline else _worker_pool(jobs, cfg.target)) as (pool, warm):
         total = _frame_count(reader, topic)
         des_gray = None
         if getattr(target, "kind", "charuco") == "points":
