@@ -1,0 +1,331 @@
+"""Real-image benchmark: uvs on the ViSP castle sequence (mbt-depth/castel) against a calibrated
+reference built independently of uvs.
+
+Data: the public ViSP data set (GPL-2), read at run time from the path given by
+``--visp-images`` or the environment variable ``VISP_INPUT_IMAGE_PATH`` (the folder that holds
+``mbt-depth/``); nothing of it is copied. Uses 30 real 640×480 frames of a model castle, the
+intrinsics of ``chateau.xml`` (no distortion), the CAD model ``chateau_parts/*.cao`` and the
+first pose ``chateau.0.pos``.
+
+Reference (uses the true A and the CAD model; uvs never sees either):
+  up to 400 corner features inside the CAD faces of the tower, the terrace and the front wall in
+  frame 0 are back-projected onto their CAD planes through the first pose, tracked frame to frame
+  by pyramidal LK (forward–backward < 0.3 px), and every frame's pose is solved by PnP (RANSAC,
+  then Levenberg–Marquardt) with the true A. Its resolution: reprojection RMS, the rotation's
+  standard deviation from the Gauss–Newton covariance, and the change in the relative rotations
+  when the first pose is perturbed by 0.5° / 3 mm (the CAD-to-image registration).
+
+uvs, as a user would run it: a ``kind: points`` target on the tower corners seen in frame 0,
+tracked through the frames by uvs's own tracker (vision.track.Tracker, as ``uvs replay`` runs it),
+then ``measure`` for every estimator, each frame against a desired frame (frame 0, then frame 29).
+Calibrated PnP with the true A on uvs's own tracked points (against the CAD corners) is scored the
+same way.
+
+Run:  python bench/bench_real.py [--visp-images PATH]
+Writes bench/results/real.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from uvs_cli.vision.estimators import measure
+from uvs_cli.vision.target import load_target
+from uvs_cli.vision.track import Tracker
+from uvs_cli.vision.vanishing import POINTS_ESTIMATORS
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_scenes import project_so3, rot_angle_deg  # noqa: E402
+
+
+# ---------------------------------------------------------------------------------------------
+# data set readers
+
+def read_visp_camera(path: Path) -> np.ndarray:
+    import xml.etree.ElementTree as ET
+    cam = ET.parse(path).getroot().find("camera")
+    v = {k: float(cam.find(k).text) for k in ("px", "py", "u0", "v0")}
+    return np.array([[v["px"], 0.0, v["u0"]], [0.0, v["py"], v["v0"]], [0.0, 0.0, 1.0]])
+
+
+def read_cao(path: Path) -> tuple[np.ndarray, list[tuple[str, list[int]]]]:
+    """Points and named face polygons of a ViSP .cao part file (V1, points + face points)."""
+    rows = [ln.split("#")[0].split() for ln in path.read_text().splitlines()]
+    rows = [r for r in rows if r]
+    k = 1
+    n = int(rows[k][0])
+    pts = np.array([[float(x) for x in r[:3]] for r in rows[k + 1:k + 1 + n]])
+    k += 1 + n
+    k += 1 + int(rows[k][0])          # segments
+    k += 1 + int(rows[k][0])          # faces made of segments
+    nf = int(rows[k][0])
+    faces = []
+    for r in rows[k + 1:k + 1 + nf]:
+        m = int(r[0])
+        idx = [int(x) for x in r[1:1 + m]]
+        name = next((x.split("=")[1] for x in r[1 + m:] if x.startswith("name=")), f"face{len(faces)}")
+        faces.append((name, idx))
+    return pts, faces
+
+
+def read_pos(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """ViSP .pos: t (3) then θu (3) of cMo → (R_cam_obj, t_cam_obj)."""
+    v = np.loadtxt(path)
+    return cv2.Rodrigues(v[3:6].reshape(3, 1))[0], v[:3].copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# the reference
+
+LK = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.003))
+FB_MAX = 0.3
+
+
+def _polygon_mask(shape, uv: np.ndarray, shrink: int) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.round(uv).astype(np.int32)], 255)
+    if shrink > 0:
+        m = cv2.erode(m, np.ones((2 * shrink + 1, 2 * shrink + 1), np.uint8))
+    return m
+
+
+def backproject(uv: np.ndarray, A: np.ndarray, R: np.ndarray, t: np.ndarray, plane_pts: np.ndarray) -> np.ndarray:
+    """Object-frame 3-D points where the pixel rays meet the plane through ``plane_pts``."""
+    n = np.cross(plane_pts[1] - plane_pts[0], plane_pts[2] - plane_pts[0])
+    n /= np.linalg.norm(n)
+    n_c, d_c = R @ n, float((R @ n) @ (R @ plane_pts[0] + t))
+    rays = np.column_stack([uv, np.ones(len(uv))]) @ np.linalg.inv(A).T
+    X_c = rays * (d_c / (rays @ n_c))[:, None]
+    return (X_c - t) @ R                     # R^T (X_c - t)
+
+
+def pose_covariance_deg(obj, img, A, rvec, tvec) -> float:
+    """1-σ rotation uncertainty (deg, RMS over axes) from the Gauss–Newton covariance σ² (JᵀJ)⁻¹."""
+    proj, J = cv2.projectPoints(obj, rvec, tvec, A, None)
+    r = (proj.reshape(-1, 2) - img).ravel()
+    J = J[:, :6]
+    s2 = float(r @ r) / max(len(r) - 6, 1)
+    C = s2 * np.linalg.inv(J.T @ J)
+    return float(np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)))
+
+
+def build_reference(frames: list[np.ndarray], A: np.ndarray, pose0, parts: list[tuple[np.ndarray, list]],
+                    use_faces: set[str], max_features: int = 400) -> dict:
+    R0, t0 = pose0
+    g0 = frames[0]
+    obj, uv0 = [], []
+    for pts, faces in parts:
+        for name, idx in faces:
+            if name not in use_faces:
+                continue
+            P = pts[idx]
+            uvf = cv2.projectPoints(P, cv2.Rodrigues(R0)[0], t0, A, None)[0].reshape(-1, 2)
+            m = _polygon_mask(g0.shape, uvf, 8)
+            f = cv2.goodFeaturesToTrack(g0, max_features // len(use_faces), 0.01, 7, mask=m, blockSize=7)
+            if f is None:
+                continue
+            f = cv2.cornerSubPix(g0, f.astype(np.float32), (5, 5), (-1, -1),
+                                 (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)).reshape(-1, 2)
+            obj.append(backproject(f, A, R0, t0, P))
+            uv0.append(f)
+    obj, cur = np.vstack(obj), np.vstack(uv0).astype(np.float32)
+    alive = np.ones(len(obj), bool)
+    poses, rms, sig, n_used = [], [], [], []
+    rvec, tvec = cv2.Rodrigues(R0)[0], t0.reshape(3, 1).copy()
+    tracks = [cur.copy()]
+    for k, g in enumerate(frames):
+        if k > 0:
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(frames[k - 1], g, cur, None, **LK)
+            pb, stb, _ = cv2.calcOpticalFlowPyrLK(g, frames[k - 1], p1, None, **LK)
+            fb = np.linalg.norm((pb - cur).reshape(-1, 2), axis=1)
+            alive &= (st.ravel() == 1) & (stb.ravel() == 1) & (fb < FB_MAX)
+            cur = p1.reshape(-1, 2)
+            tracks.append(cur.copy())
+        o, im = obj[alive], cur[alive].astype(np.float64)
+        ok, rv, tv, inl = cv2.solvePnPRansac(o, im, A, None, rvec.copy(), tvec.copy(), True,
+                                             500, 2.0, 0.999, flags=cv2.SOLVEPNP_ITERATIVE)
+        sel = inl.ravel() if ok and inl is not None else np.arange(len(o))
+        rv, tv = cv2.solvePnPRefineLM(o[sel], im[sel], A, None, rv, tv)
+        rvec, tvec = rv, tv
+        pr = cv2.projectPoints(o[sel], rv, tv, A, None)[0].reshape(-1, 2)
+        rms.append(float(np.sqrt(np.mean(np.sum((pr - im[sel]) ** 2, axis=1)))))
+        sig.append(pose_covariance_deg(o[sel], im[sel], A, rv, tv))
+        n_used.append(len(sel))
+        poses.append((cv2.Rodrigues(rv)[0], tv.ravel().copy()))
+    return dict(poses=poses, rms=np.array(rms), sigma_deg=np.array(sig), n=np.array(n_used), n0=len(obj))
+
+
+# ---------------------------------------------------------------------------------------------
+# uvs on the tower corners
+
+TOWER_VISIBLE = ["t0", "t1", "t2", "t3", "t4", "t5"]   # CAD tower points 0..5 (7 and 6 are hidden)
+
+
+def tower_target(uv0: dict[str, np.ndarray], tmp: Path) -> Path:
+    """What a user can write for the tower: its six visible corners (front face t0 t1 t2 t3,
+    left face t1 t0 t5 t4), O_1..O_4 the front face, and every set of parallel edges the tower
+    has: verticals, the front face's horizontals, the left face's horizontals and the
+    horizontal diagonals of the top and bottom squares."""
+    doc = {"kind": "points", "frame": "first",
+           "points": {n: [round(float(uv0[n][0]), 2), round(float(uv0[n][1]), 2)] for n in TOWER_VISIBLE},
+           "coplanar_points": ["t0", "t1", "t2", "t3"],
+           "vanishing_families": [
+               [["t1", "t0"], ["t2", "t3"], ["t4", "t5"]],      # vertical (CAD +y)
+               [["t1", "t2"], ["t0", "t3"]],                    # front horizontals (CAD +x)
+               [["t1", "t4"], ["t0", "t5"]],                    # left horizontals (CAD -z)
+               [["t4", "t2"], ["t5", "t3"]],                    # horizontal diagonals
+           ]}
+    p = tmp / "tower.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def run_uvs(frames, target_path: Path, desired: list[int], A: np.ndarray, ref_poses, tower_obj: np.ndarray):
+    target = load_target(target_path)
+    tracker = Tracker(target)
+    tracked = [tracker.update(g, None) for g in frames]
+    n = target.n_points
+    pos = np.array([c.positions(n) for c in tracked])
+    ests = list(POINTS_ESTIMATORS)
+    out = {e: [] for e in ests + ["pnp_true_A"]}
+    statuses = {e: {} for e in ests}
+    for d in desired:
+        Rd = ref_poses[d][0]
+        for k in range(len(frames)):
+            if k == d:
+                continue
+            R_ref = ref_poses[k][0] @ Rd.T
+            true = rot_angle_deg(R_ref)
+            for e in ests:
+                vr = measure(target, tracked[k], tracked[d], e)
+                statuses[e][vr.status] = statuses[e].get(vr.status, 0) + 1
+                err = rot_angle_deg(project_so3(np.linalg.inv(A) @ vr.rbar @ A).T @ R_ref) if vr.ok else None
+                out[e].append((d, k, true, err, vr.status))
+            Rs = []
+            for j in (d, k):
+                ok = np.isfinite(pos[j]).all(axis=1)
+                if ok.sum() < 4:
+                    Rs.append(None)
+                    continue
+                _, rv, tv = cv2.solvePnP(tower_obj[ok], pos[j][ok], A, None, flags=cv2.SOLVEPNP_SQPNP)
+                rv, tv = cv2.solvePnPRefineLM(tower_obj[ok], pos[j][ok], A, None, rv, tv)
+                Rs.append(cv2.Rodrigues(rv)[0])
+            err = rot_angle_deg((Rs[1] @ Rs[0].T).T @ R_ref) if all(r is not None for r in Rs) else None
+            out["pnp_true_A"].append((d, k, true, err, "ok" if err is not None else "lost"))
+    return out, statuses, pos
+
+
+def castel(root: Path) -> dict:
+    D = root / "mbt-depth" / "castel"
+    if not (D / "castel").is_dir():
+        raise SystemExit(f"{D}: no castel/ image folder (is --visp-images the visp-images folder?)")
+    A = read_visp_camera(D / "chateau.xml")
+    frames = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((D / "castel").glob("image_*.png"))]
+    pose0 = read_pos(D / "chateau.0.pos")
+    parts = [read_cao(p) for p in sorted((D / "chateau_parts").glob("*.cao"))]
+    faces = {"tower_front", "tower_left", "floor", "front_door"}
+    ref = build_reference(frames, A, pose0, parts, faces)
+    # sensitivity of the relative rotations to the registration of the CAD in frame 0
+    rng = np.random.default_rng(0)
+    drift = []
+    for _ in range(3):
+        dR = cv2.Rodrigues(rng.normal(size=3) * np.radians(0.5) / np.sqrt(3))[0]
+        p = (dR @ pose0[0], pose0[1] + rng.normal(size=3) * 0.003 / np.sqrt(3))
+        alt = build_reference(frames, A, p, parts, faces)
+        for k in range(1, len(frames)):
+            Ra = ref["poses"][k][0] @ ref["poses"][0][0].T
+            Rb = alt["poses"][k][0] @ alt["poses"][0][0].T
+            drift.append(rot_angle_deg(Ra.T @ Rb))
+    ref["registration_deg"] = np.array(drift)
+    tower_pts, _ = read_cao(D / "chateau_parts" / "chateau_tower.cao")
+    R0, t0 = ref["poses"][0]
+    uv0 = cv2.projectPoints(tower_pts, cv2.Rodrigues(R0)[0], t0, A, None)[0].reshape(-1, 2)
+    uv = {f"t{i}": uv0[i] for i in range(6)}
+    with tempfile.TemporaryDirectory() as tmp:
+        tp = tower_target(uv, Path(tmp))
+        res, statuses, pos = run_uvs(frames, tp, [0, len(frames) - 1], A, ref["poses"], tower_pts[:6])
+    # tracking error of uvs's tracker against the reference's projection of the CAD corners
+    trk = []
+    for k, (R, t) in enumerate(ref["poses"]):
+        p = cv2.projectPoints(tower_pts[:6], cv2.Rodrigues(R)[0], t, A, None)[0].reshape(-1, 2)
+        trk.append(np.linalg.norm(pos[k] - p, axis=1))
+    true = [rot_angle_deg(ref["poses"][k][0] @ ref["poses"][0][0].T) for k in range(len(frames))]
+    return dict(name="castel", A=A, ref=ref, res=res, statuses=statuses, n_frames=len(frames),
+                track_px=np.array(trk), true_from0=np.array(true))
+
+
+# ---------------------------------------------------------------------------------------------
+
+def _q(x, p):
+    return float(np.percentile(x, p)) if len(x) else float("nan")
+
+
+def write(runs: list[dict]) -> str:
+    L = ["# Real images (bench/bench_real.py)", "",
+         "Public ViSP data set (GPL-2), read from the path given at run time; nothing of it is in this "
+         "repository. Rotation error: angle of SO(3)-projected A⁻¹R̄A against the reference's R = "
+         "R_k R_dᵀ (the true A is used only to score and by the reference and PnP). Every frame is "
+         "scored against a desired frame d ∈ {first, last}. 'worse than R': accepted frames whose "
+         "error exceeds the true rotation itself (\"no rotation\" would have been closer).", ""]
+    for r in runs:
+        ref = r["ref"]
+        L += [f"## {r['name']}: {r['n_frames']} frames, A = {np.round(r['A'], 2).tolist()}", "",
+              "Reference (calibrated, independent of uvs):", "",
+              f"- {ref['n0']} features in frame 0 on the CAD faces, {int(ref['n'].min())}–{int(ref['n'].max())} "
+              f"PnP inliers per frame",
+              f"- reprojection RMS: median {np.median(ref['rms']):.2f} px, max {ref['rms'].max():.2f} px",
+              f"- rotation 1-σ from the PnP covariance: median {np.median(ref['sigma_deg']):.3f}°, "
+              f"max {ref['sigma_deg'].max():.3f}°",
+              f"- change of the relative rotations when the CAD registration in frame 0 moves by 0.5° / 3 mm: "
+              f"median {np.median(ref['registration_deg']):.3f}°, max {ref['registration_deg'].max():.3f}°",
+              f"- true rotation from frame 0: median {np.median(r['true_from0'][1:]):.1f}°, "
+              f"max {r['true_from0'].max():.1f}°", "",
+              f"uvs tracker on the tower corners, distance to the reference's projection of the CAD corners: "
+              f"median {np.nanmedian(r['track_px']):.1f} px, p90 {np.nanpercentile(r['track_px'], 90):.1f} px, "
+              f"lost {int(np.sum(~np.isfinite(r['track_px'])))} of {r['track_px'].size} point-frames "
+              "(this includes the CAD model's own error at the corners).", "",
+              "| estimator | median ° | p90 ° | max ° | accepted | worse than R | statuses |",
+              "|---|---|---|---|---|---|---|"]
+        for e, rows in r["res"].items():
+            errs = np.array([x[3] for x in rows if x[3] is not None])
+            worse = sum(1 for x in rows if x[3] is not None and x[3] > x[2])
+            st: dict[str, int] = {}
+            for x in rows:
+                st[x[4]] = st.get(x[4], 0) + 1
+            sts = ", ".join(f"{k} {v}" for k, v in sorted(st.items()))
+            label = "PnP, true A, uvs's tracked points" if e == "pnp_true_A" else e
+            if len(errs):
+                L.append(f"| {label} | {np.median(errs):.2f} | {_q(errs, 90):.2f} | {errs.max():.2f} | "
+                         f"{len(errs)}/{len(rows)} | {worse} | {sts} |")
+            else:
+                L.append(f"| {label} | – | – | – | 0/{len(rows)} | 0 | {sts} |")
+        L.append("")
+    return "\n".join(L)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--visp-images", type=Path, default=os.environ.get("VISP_INPUT_IMAGE_PATH"),
+                    help="the visp-images folder (default: $VISP_INPUT_IMAGE_PATH)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "real.md")
+    a = ap.parse_args()
+    if a.visp_images is None:
+        raise SystemExit("give --visp-images PATH or set VISP_INPUT_IMAGE_PATH")
+    runs = [castel(Path(a.visp_images))]
+    text = write(runs)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
