@@ -118,11 +118,13 @@ def pose_covariance_deg(obj, img, A, rvec, tvec) -> float:
     return float(np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)))
 
 
-def build_reference(frames: list[np.ndarray], A: np.ndarray, pose0, parts: list[tuple[np.ndarray, list]],
-                    use_faces: set[str], max_features: int = 400) -> dict:
+def track_features(frames: list[np.ndarray], A: np.ndarray, pose0, parts: list[tuple[np.ndarray, list]],
+                   use_faces: set[str], max_features: int = 400) -> dict:
+    """Corner features inside the CAD faces (seen through ``pose0`` in frame 0, 8 px inside their
+    outlines), each with its face's plane, LK-tracked frame to frame with a forward–backward check."""
     R0, t0 = pose0
     g0 = frames[0]
-    obj, uv0 = [], []
+    planes, uv0 = [], []
     for pts, faces in parts:
         for name, idx in faces:
             if name not in use_faces:
@@ -135,33 +137,117 @@ def build_reference(frames: list[np.ndarray], A: np.ndarray, pose0, parts: list[
                 continue
             f = cv2.cornerSubPix(g0, f.astype(np.float32), (5, 5), (-1, -1),
                                  (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)).reshape(-1, 2)
-            obj.append(backproject(f, A, R0, t0, P))
+            planes += [P] * len(f)
             uv0.append(f)
-    obj, cur = np.vstack(obj), np.vstack(uv0).astype(np.float32)
-    alive = np.ones(len(obj), bool)
-    poses, rms, sig, n_used = [], [], [], []
-    rvec, tvec = cv2.Rodrigues(R0)[0], t0.reshape(3, 1).copy()
-    tracks = [cur.copy()]
-    for k, g in enumerate(frames):
-        if k > 0:
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(frames[k - 1], g, cur, None, **LK)
-            pb, stb, _ = cv2.calcOpticalFlowPyrLK(g, frames[k - 1], p1, None, **LK)
-            fb = np.linalg.norm((pb - cur).reshape(-1, 2), axis=1)
-            alive &= (st.ravel() == 1) & (stb.ravel() == 1) & (fb < FB_MAX)
-            cur = p1.reshape(-1, 2)
-            tracks.append(cur.copy())
-        o, im = obj[alive], cur[alive].astype(np.float64)
-        ok, rv, tv, inl = cv2.solvePnPRansac(o, im, A, None, rvec.copy(), tvec.copy(), True,
-                                             500, 2.0, 0.999, flags=cv2.SOLVEPNP_ITERATIVE)
-        sel = inl.ravel() if ok and inl is not None else np.arange(len(o))
-        rv, tv = cv2.solvePnPRefineLM(o[sel], im[sel], A, None, rv, tv)
+    cur = np.vstack(uv0).astype(np.float32)
+    alive = np.ones(len(cur), bool)
+    tracks, masks = [cur.copy()], [alive.copy()]
+    for k in range(1, len(frames)):
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(frames[k - 1], frames[k], cur, None, **LK)
+        pb, stb, _ = cv2.calcOpticalFlowPyrLK(frames[k], frames[k - 1], p1, None, **LK)
+        fb = np.linalg.norm((pb - cur).reshape(-1, 2), axis=1)
+        alive &= (st.ravel() == 1) & (stb.ravel() == 1) & (fb < FB_MAX)
+        cur = p1.reshape(-1, 2)
+        tracks.append(cur.copy())
+        masks.append(alive.copy())
+    return dict(planes=planes, tracks=tracks, masks=masks)
+
+
+def _structure(feat: dict, A, pose0) -> np.ndarray:
+    R0, t0 = pose0
+    uv = feat["tracks"][0].astype(np.float64)
+    return np.array([backproject(uv[i:i + 1], A, R0, t0, P)[0] for i, P in enumerate(feat["planes"])])
+
+
+def solve_poses(feat: dict, A, pose0, inliers: list[np.ndarray] | None = None) -> dict:
+    """Every frame's pose by PnP (RANSAC, then LM) on the back-projected features, true A."""
+    obj = _structure(feat, A, pose0)
+    rvec, tvec = cv2.Rodrigues(pose0[0])[0], pose0[1].reshape(3, 1).copy()
+    poses, rms, sig, n_used, sels, cost = [], [], [], [], [], 0.0
+    for k, (uv, alive) in enumerate(zip(feat["tracks"], feat["masks"])):
+        idx = np.flatnonzero(alive)
+        o, im = obj[idx], uv[idx].astype(np.float64)
+        if inliers is None:
+            ok, rv, tv, inl = cv2.solvePnPRansac(o, im, A, None, rvec.copy(), tvec.copy(), True,
+                                                 500, 2.0, 0.999, flags=cv2.SOLVEPNP_ITERATIVE)
+            sel = idx[inl.ravel()] if ok and inl is not None else idx
+        else:
+            sel, rv, tv = inliers[k], rvec, tvec
+        rv, tv = cv2.solvePnPRefineLM(obj[sel], uv[sel].astype(np.float64), A, None, rv, tv)
         rvec, tvec = rv, tv
-        pr = cv2.projectPoints(o[sel], rv, tv, A, None)[0].reshape(-1, 2)
-        rms.append(float(np.sqrt(np.mean(np.sum((pr - im[sel]) ** 2, axis=1)))))
-        sig.append(pose_covariance_deg(o[sel], im[sel], A, rv, tv))
+        pr = cv2.projectPoints(obj[sel], rv, tv, A, None)[0].reshape(-1, 2)
+        r2 = np.sum((pr - uv[sel]) ** 2, axis=1)
+        cost += float(r2.sum())
+        rms.append(float(np.sqrt(r2.mean())))
+        sig.append(pose_covariance_deg(obj[sel], uv[sel].astype(np.float64), A, rv, tv))
         n_used.append(len(sel))
+        sels.append(sel)
         poses.append((cv2.Rodrigues(rv)[0], tv.ravel().copy()))
-    return dict(poses=poses, rms=np.array(rms), sigma_deg=np.array(sig), n=np.array(n_used), n0=len(obj))
+    return dict(poses=poses, rms=np.array(rms), sigma_deg=np.array(sig), n=np.array(n_used),
+                n0=len(obj), inliers=sels, cost=cost)
+
+
+def refine_registration(feat: dict, A, pose0, inliers, iterations: int = 300):
+    """The CAD-to-image registration of frame 0 that makes the back-projected structure agree
+    best with every later frame (sum of squared PnP residuals over all frames): a bundle
+    adjustment with the structure tied to the CAD planes, by Nelder–Mead on 6 parameters
+    (rotation in degrees, translation in mm, about the given first pose)."""
+    R0, t0 = pose0
+
+    def pose(x):
+        return cv2.Rodrigues(np.radians(x[:3]).reshape(3, 1))[0] @ R0, t0 + x[3:] * 1e-3
+
+    def f(x):
+        return solve_poses(feat, A, pose(x), inliers)["cost"]
+
+    x = np.zeros(6)
+    simplex = [x] + [x + np.eye(6)[i] * (0.5 if i < 3 else 3.0) for i in range(6)]
+    vals = [f(v) for v in simplex]
+    for _ in range(iterations):
+        o = np.argsort(vals)
+        simplex, vals = [simplex[i] for i in o], [vals[i] for i in o]
+        c = np.mean(simplex[:-1], axis=0)
+        xr = c + (c - simplex[-1])
+        fr = f(xr)
+        if fr < vals[0]:
+            xe = c + 2 * (c - simplex[-1])
+            fe = f(xe)
+            simplex[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < vals[-2]:
+            simplex[-1], vals[-1] = xr, fr
+        else:
+            xc = c + 0.5 * (simplex[-1] - c)
+            fc = f(xc)
+            if fc < vals[-1]:
+                simplex[-1], vals[-1] = xc, fc
+            else:
+                simplex = [simplex[0]] + [simplex[0] + 0.5 * (v - simplex[0]) for v in simplex[1:]]
+                vals = [vals[0]] + [f(v) for v in simplex[1:]]
+    best = simplex[int(np.argmin(vals))]
+    return pose(best), best
+
+
+def build_reference(frames, A, pose0, parts, use_faces) -> dict:
+    feat = track_features(frames, A, pose0, parts, use_faces)
+    ref = first = solve_poses(feat, A, pose0)
+    pose_r = pose0
+    # refine_registration (a bundle adjustment tied to the CAD planes) lowers the RMS from
+    # 0.66 to 0.57 px but slides 4 cm along a weakly observed direction, after which the CAD
+    # tower corners project 18 px from the image corners (0.7 px with the data set's pose): the
+    # reference keeps chateau.0.pos and reports its sensitivity instead
+    # sensitivity of the relative rotations to the registration: a 0.2° / 1 mm change of it
+    rng = np.random.default_rng(0)
+    drift = []
+    for _ in range(4):
+        dR = cv2.Rodrigues(rng.normal(size=3) * np.radians(0.2) / np.sqrt(3))[0]
+        alt = solve_poses(feat, A, (dR @ pose_r[0], pose_r[1] + rng.normal(size=3) * 0.001 / np.sqrt(3)),
+                          first["inliers"])
+        for k in range(1, len(frames)):
+            Ra = ref["poses"][k][0] @ ref["poses"][0][0].T
+            Rb = alt["poses"][k][0] @ alt["poses"][0][0].T
+            drift.append(rot_angle_deg(Ra.T @ Rb))
+    ref["registration_deg"] = np.array(drift)
+    return ref
 
 
 # ---------------------------------------------------------------------------------------------
@@ -234,21 +320,10 @@ def castel(root: Path) -> dict:
     parts = [read_cao(p) for p in sorted((D / "chateau_parts").glob("*.cao"))]
     faces = {"tower_front", "tower_left", "floor", "front_door"}
     ref = build_reference(frames, A, pose0, parts, faces)
-    # sensitivity of the relative rotations to the registration of the CAD in frame 0
-    rng = np.random.default_rng(0)
-    drift = []
-    for _ in range(3):
-        dR = cv2.Rodrigues(rng.normal(size=3) * np.radians(0.5) / np.sqrt(3))[0]
-        p = (dR @ pose0[0], pose0[1] + rng.normal(size=3) * 0.003 / np.sqrt(3))
-        alt = build_reference(frames, A, p, parts, faces)
-        for k in range(1, len(frames)):
-            Ra = ref["poses"][k][0] @ ref["poses"][0][0].T
-            Rb = alt["poses"][k][0] @ alt["poses"][0][0].T
-            drift.append(rot_angle_deg(Ra.T @ Rb))
-    ref["registration_deg"] = np.array(drift)
     tower_pts, _ = read_cao(D / "chateau_parts" / "chateau_tower.cao")
-    R0, t0 = ref["poses"][0]
-    uv0 = cv2.projectPoints(tower_pts, cv2.Rodrigues(R0)[0], t0, A, None)[0].reshape(-1, 2)
+    # the user's clicks: the tower corners where the data set's own first pose puts them (they
+    # sit on the image corners within a few pixels)
+    uv0 = cv2.projectPoints(tower_pts, cv2.Rodrigues(pose0[0])[0], pose0[1], A, None)[0].reshape(-1, 2)
     uv = {f"t{i}": uv0[i] for i in range(6)}
     with tempfile.TemporaryDirectory() as tmp:
         tp = tower_target(uv, Path(tmp))
@@ -285,7 +360,8 @@ def write(runs: list[dict]) -> str:
               f"- reprojection RMS: median {np.median(ref['rms']):.2f} px, max {ref['rms'].max():.2f} px",
               f"- rotation 1-σ from the PnP covariance: median {np.median(ref['sigma_deg']):.3f}°, "
               f"max {ref['sigma_deg'].max():.3f}°",
-              f"- change of the relative rotations when the CAD registration in frame 0 moves by 0.5° / 3 mm: "
+              f"- change of the relative rotations when the CAD registration of frame 0 (chateau.0.pos) moves by "
+              f"0.2° / 1 mm (uvs's tracked tower corners sit 0.7 px median from the registered CAD corners): "
               f"median {np.median(ref['registration_deg']):.3f}°, max {ref['registration_deg'].max():.3f}°",
               f"- true rotation from frame 0: median {np.median(r['true_from0'][1:]):.1f}°, "
               f"max {r['true_from0'].max():.1f}°", "",
@@ -293,10 +369,16 @@ def write(runs: list[dict]) -> str:
               f"median {np.nanmedian(r['track_px']):.1f} px, p90 {np.nanpercentile(r['track_px'], 90):.1f} px, "
               f"lost {int(np.sum(~np.isfinite(r['track_px'])))} of {r['track_px'].size} point-frames "
               "(this includes the CAD model's own error at the corners).", "",
-              "| estimator | median ° | p90 ° | max ° | accepted | worse than R | statuses |",
-              "|---|---|---|---|---|---|---|"]
+              "| estimator | median ° | p90 ° | max ° | accepted | worse than R | > 2× PnP (same frame) | "
+              "PnP median on its accepted frames | statuses |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        pnp = {(x[0], x[1]): x[3] for x in r["res"]["pnp_true_A"]}
         for e, rows in r["res"].items():
             errs = np.array([x[3] for x in rows if x[3] is not None])
+            over2 = sum(1 for x in rows if x[3] is not None and pnp.get((x[0], x[1])) is not None
+                        and x[3] > 2 * pnp[(x[0], x[1])])
+            pm = [pnp[(x[0], x[1])] for x in rows if x[3] is not None and pnp.get((x[0], x[1])) is not None]
+            pms = f"{np.median(pm):.2f}" if pm else "–"
             worse = sum(1 for x in rows if x[3] is not None and x[3] > x[2])
             st: dict[str, int] = {}
             for x in rows:
@@ -305,9 +387,9 @@ def write(runs: list[dict]) -> str:
             label = "PnP, true A, uvs's tracked points" if e == "pnp_true_A" else e
             if len(errs):
                 L.append(f"| {label} | {np.median(errs):.2f} | {_q(errs, 90):.2f} | {errs.max():.2f} | "
-                         f"{len(errs)}/{len(rows)} | {worse} | {sts} |")
+                         f"{len(errs)}/{len(rows)} | {worse} | {over2 if e != 'pnp_true_A' else '–'} | {pms} | {sts} |")
             else:
-                L.append(f"| {label} | – | – | – | 0/{len(rows)} | 0 | {sts} |")
+                L.append(f"| {label} | – | – | – | 0/{len(rows)} | 0 | 0 | – | {sts} |")
         L.append("")
     return "\n".join(L)
 

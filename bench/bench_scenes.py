@@ -426,11 +426,11 @@ def write(res: dict, families: list[Family], n_scenes: int, seed: int) -> str:
          f"{n_scenes} random scenes per family (one desired and one current image each, 3–30° apart), seed {seed}. "
          "Rotation error: angle of SO(3)-projected A⁻¹R̄A against the true R (the true A is used only to "
          "score). PnP: cv2.solvePnP (SQPnP + LM) with the true A on the same detected or tracked corners of "
-         "both images. ratio = estimator median / PnP median. '> 1°': accepted scenes with an error above 1°; "
+         "both images. ratio = estimator median / PnP median over the same (accepted) scenes. '> 1°': accepted scenes with an error above 1°; "
          "'> max(1°, R)': above 1° and above the true rotation. α: largest relative error of the four α_i, "
          "median over accepted scenes.", ""]
-    summary = ["## Summary: median rotation error ° (ratio to PnP with the true A)", "",
-               "| family | PnP, true A | " + " | ".join(_summary_names(res, families)) + " |",
+    summary = ["## Summary: median rotation error ° of accepted scenes (ratio to PnP with the true A on those scenes)", "",
+               "| family | PnP, true A (all scenes) | " + " | ".join(_summary_names(res, families)) + " |",
                "|---|---|" + "---|" * len(_summary_names(res, families))]
     for fam in families:
         sc = res[fam.name]
@@ -454,9 +454,10 @@ def write(res: dict, families: list[Family], n_scenes: int, seed: int) -> str:
                 if s["est"][est][0] != "ok":
                     st[s["est"][est][0]] = st.get(s["est"][est][0], 0) + 1
             refused = ", ".join(f"{k} {v}" for k, v in sorted(st.items())) or "–"
+            paired = [s["pnp"] for s in sc if s["est"][est][1] is not None and s["pnp"] is not None]
             if len(e):
                 L.append(f"| {est} | {np.median(e):.3f} | {_q(e, 90):.3f} | {e.max():.3f} | "
-                         f"{np.median(e) / pm:.2f} | {len(e)}/{len(sc)} | {over1} | {bad} | {100 * np.median(a):.2f} % | {refused} |")
+                         f"{np.median(e) / np.median(paired):.2f} | {len(e)}/{len(sc)} | {over1} | {bad} | {100 * np.median(a):.2f} % | {refused} |")
             else:
                 L.append(f"| {est} | – | – | – | – | 0/{len(sc)} | 0 | 0 | – | {refused} |")
         if len(pnp_e):
@@ -465,8 +466,9 @@ def write(res: dict, families: list[Family], n_scenes: int, seed: int) -> str:
         L.append("")
         cells = []
         for est in _summary_names(res, families):
-            e = [s["est"][est][1] for s in sc if est in s["est"] and s["est"][est][1] is not None]
-            cells.append(f"{np.median(e):.3f} ({np.median(e) / pm:.1f}×)" if e else "–")
+            acc = [s for s in sc if est in s["est"] and s["est"][est][1] is not None and s["pnp"] is not None]
+            e = [s["est"][est][1] for s in acc]
+            cells.append(f"{np.median(e):.3f} ({np.median(e) / np.median([s['pnp'] for s in acc]):.1f}×)" if e else "–")
         summary.append(f"| {fam.name} | {pm:.3f} | " + " | ".join(cells) + " |")
     return "\n".join(L[:3] + summary + [""] + L[3:])
 
