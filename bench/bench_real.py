@@ -17,7 +17,8 @@ Reference (uses the true A and the CAD model; uvs never sees either):
 
 uvs, as a user would run it: a ``kind: points`` target on the tower corners seen in frame 0,
 tracked through the frames by uvs's own tracker (vision.track.Tracker, as ``uvs replay`` runs it),
-then ``measure`` for every estimator, each frame against a desired frame (frame 0, then frame 29).
+then ``measure`` for every estimator, each frame against a desired frame (frame 0, then frame 15).
+The clicks are the strongest image corner within 5 px of the registered CAD corner.
 Calibrated PnP with the true A on uvs's own tracked points (against the CAD corners) is scored the
 same way.
 
@@ -298,7 +299,7 @@ def run_uvs(frames, target_path: Path, desired: list[int], A: np.ndarray, ref_po
                 out[e].append((d, k, true, err, vr.status))
             Rs = []
             for j in (d, k):
-                ok = np.isfinite(pos[j]).all(axis=1)
+                ok = np.isfinite(pos[j]).all(axis=1) & np.isfinite(tower_obj).all(axis=1)
                 if ok.sum() < 4:
                     Rs.append(None)
                     continue
@@ -308,6 +309,33 @@ def run_uvs(frames, target_path: Path, desired: list[int], A: np.ndarray, ref_po
             err = rot_angle_deg((Rs[1] @ Rs[0].T).T @ R_ref) if all(r is not None for r in Rs) else None
             out["pnp_true_A"].append((d, k, true, err, "ok" if err is not None else "lost"))
     return out, statuses, pos
+
+
+DESIRED = [0, 15]          # desired frames: the first, and one mid-sequence
+
+
+def snap_click(gray: np.ndarray, uv: np.ndarray, radius: int = 5) -> np.ndarray:
+    """Where a user clicks for a model corner: the strongest image corner within ``radius`` px
+    of where the registered CAD model puts it (the CAD position itself if there is none)."""
+    m = np.zeros(gray.shape, np.uint8)
+    cv2.circle(m, (int(round(uv[0])), int(round(uv[1]))), radius, 255, -1)
+    f = cv2.goodFeaturesToTrack(gray, 1, 0.01, 3, mask=m, blockSize=5)
+    return uv if f is None else f.reshape(2).astype(float)
+
+
+def reclick(message: str, uv: dict, meant) -> dict:
+    """``meant``: where the user means each point (a dict by name, or an array by tower index)."""
+    import re
+    m = re.search(r"point '(\w+)' at .*?at \(([-\d.]+), ([-\d.]+)\) and \(([-\d.]+), ([-\d.]+)\)", message)
+    if not m:
+        raise ValueError(message)
+    name = m.group(1)
+    a = np.array([float(m.group(2)), float(m.group(3))])
+    b = np.array([float(m.group(4)), float(m.group(5))])
+    c = meant[name] if isinstance(meant, dict) else meant[int(name[1:])]
+    out = dict(uv)
+    out[name] = a if np.linalg.norm(a - c) <= np.linalg.norm(b - c) else b
+    return out
 
 
 def castel(root: Path) -> dict:
@@ -324,18 +352,169 @@ def castel(root: Path) -> dict:
     # the user's clicks: the tower corners where the data set's own first pose puts them (they
     # sit on the image corners within a few pixels)
     uv0 = cv2.projectPoints(tower_pts, cv2.Rodrigues(pose0[0])[0], pose0[1], A, None)[0].reshape(-1, 2)
-    uv = {f"t{i}": uv0[i] for i in range(6)}
+    uv = {f"t{i}": snap_click(frames[0], uv0[i]) for i in range(6)}
     with tempfile.TemporaryDirectory() as tmp:
-        tp = tower_target(uv, Path(tmp))
-        res, statuses, pos = run_uvs(frames, tp, [0, len(frames) - 1], A, ref["poses"], tower_pts[:6])
+        for _ in range(6):
+            tp = tower_target(uv, Path(tmp))
+            try:
+                res, statuses, pos = run_uvs(frames, tp, DESIRED, A, ref["poses"], tower_pts[:6])
+                break
+            except ValueError as exc:
+                # the tracker refuses a click between two corners and names both; a user clicks
+                # again on the one nearer the tower corner they meant
+                uv = reclick(str(exc), uv, uv0)
     # tracking error of uvs's tracker against the reference's projection of the CAD corners
     trk = []
     for k, (R, t) in enumerate(ref["poses"]):
         p = cv2.projectPoints(tower_pts[:6], cv2.Rodrigues(R)[0], t, A, None)[0].reshape(-1, 2)
         trk.append(np.linalg.norm(pos[k] - p, axis=1))
     true = [rot_angle_deg(ref["poses"][k][0] @ ref["poses"][0][0].T) for k in range(len(frames))]
-    return dict(name="castel", A=A, ref=ref, res=res, statuses=statuses, n_frames=len(frames),
-                track_px=np.array(trk), true_from0=np.array(true))
+    return dict(name="mbt-depth/castel", A=A, ref=ref, res=res, statuses=statuses, n_frames=len(frames),
+                track_px=np.array(trk), true_from0=np.array(true), what="tower corners",
+                ref_what="corner features on the CAD faces of the tower, terrace and front wall, back-projected "
+                         "through chateau.0.pos, LK-tracked, PnP (RANSAC + LM)",
+                registration_note="the CAD tower corners sit 0.7 px median from uvs's tracked ones",
+                about="A model castle; target: the six visible corners of the box-shaped tower (front face "
+                      "O_1..O_4), families: verticals, the two faces' horizontals, the top/bottom horizontal "
+                      "diagonals. The tower offers only three independent directions (every other parallel set "
+                      "is horizontal), so any four families have three coplanar directions.")
+
+
+# ---------------------------------------------------------------------------------------------
+# rbt/sequence: a hand-held RGB camera in an office, an AprilTag board on the wall, a 2x2 puzzle cube
+
+# the cube's front face as a user clicks it in frame 0: its 3x3 grid of vertices, seam ends and
+# centre (col i left to right, row j top to bottom)
+CUBE_CLICKS = {"g00": (245, 254), "g10": (293, 253), "g20": (339, 254),
+               "g01": (244, 309), "g11": (291, 309), "g21": (337, 308),
+               "g02": (241, 366), "g12": (288, 361), "g22": (333, 357)}
+
+
+def _tag_detector() -> cv2.aruco.ArucoDetector:
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    p.cornerRefinementMinAccuracy = 0.01
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), p)
+
+
+def detect_tags(gray: np.ndarray) -> dict[int, np.ndarray]:
+    c, ids, _ = _tag_detector().detectMarkers(gray)
+    return {} if ids is None else {int(i): cc.reshape(4, 2).astype(float) for i, cc in zip(ids.ravel(), c)}
+
+
+def tag_reference(frames, A, size: float) -> dict:
+    """The tag board's layout (corners in tag 0's frame, averaged over the frames that see
+    every tag, each tag's pose by IPPE), then every frame's camera pose by PnP on all its tag
+    corners with the true A."""
+    s = size / 2
+    square = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], float)
+    dets = [detect_tags(g) for g in frames]
+    # the tags of frame 0 that detection finds in at least 80 % of the frames (motion blur
+    # loses some tags in some frames; tracking in uvs does not depend on it)
+    ids = sorted(i for i in dets[0] if sum(i in d for d in dets) >= 0.8 * len(dets))
+    acc = {i: [] for i in ids}
+    for d in dets:
+        if not all(i in d for i in ids):
+            continue
+        poses = {}
+        for i in ids:
+            ok, rv, tv = cv2.solvePnP(square, d[i], A, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            poses[i] = (cv2.Rodrigues(rv)[0], tv.ravel())
+        R0, t0 = poses[ids[0]]
+        for i in ids:
+            R, t = poses[i]
+            acc[i].append(((square @ R.T + t) - t0) @ R0)
+    layout = {i: np.mean(acc[i], axis=0) for i in ids}
+    poses, rms, sig = [], [], []
+    for d in dets:
+        use = [i for i in ids if i in d]
+        if len(use) < 2:
+            poses.append(poses[-1] if poses else (np.eye(3), np.zeros(3)))
+            rms.append(np.nan)
+            sig.append(np.nan)
+            continue
+        obj = np.vstack([layout[i] for i in use])
+        img = np.vstack([d[i] for i in use])
+        ok, rv, tv = cv2.solvePnP(obj, img, A, None, flags=cv2.SOLVEPNP_SQPNP)
+        rv, tv = cv2.solvePnPRefineLM(obj, img, A, None, rv, tv)
+        pr = cv2.projectPoints(obj, rv, tv, A, None)[0].reshape(-1, 2)
+        rms.append(float(np.sqrt(np.mean(np.sum((pr - img) ** 2, axis=1)))))
+        sig.append(pose_covariance_deg(obj, img, A, rv, tv))
+        poses.append((cv2.Rodrigues(rv)[0], tv.ravel()))
+    return dict(poses=poses, rms=np.array(rms), sigma_deg=np.array(sig), layout=layout, ids=ids,
+                n=np.array([4 * sum(i in d for i in ids) for d in dets]), n0=4 * len(ids), dets=dets)
+
+
+def board_cube_target(tags: dict[int, np.ndarray], ids: list[int], clicks: dict, tmp: Path) -> Path:
+    """Points: every tag corner and the cube's front-face grid. O_1..O_4: the outer corners of
+    the tag block (then every tag corner). Families: each tag's two edge directions and one
+    diagonal (parallel across tags), the cube face's rows, columns and diagonals."""
+    pts = {}
+    for i in ids:
+        for c in range(4):
+            pts[f"k{i}_{c}"] = [round(float(tags[i][c][0]), 2), round(float(tags[i][c][1]), 2)]
+    pts.update({k: [float(u), float(v)] for k, (u, v) in clicks.items()})
+    allk = np.array([tags[i] for i in ids]).reshape(-1, 2)
+    names = [f"k{i}_{c}" for i in ids for c in range(4)]
+    ctr = allk.mean(axis=0)
+    # outer corners: extreme in the four diagonal directions
+    o4 = [names[int(np.argmax(allk @ np.array(d)))] for d in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    fams = [[[f"k{i}_1", f"k{i}_0"] for i in ids], [[f"k{i}_2", f"k{i}_3"] for i in ids][:0] +
+            [[f"k{i}_1", f"k{i}_2"] for i in ids], [[f"k{i}_0", f"k{i}_2"] for i in ids],
+            [["g00", "g20"], ["g01", "g21"], ["g02", "g22"]],
+            [["g00", "g02"], ["g10", "g12"], ["g20", "g22"]],
+            [["g00", "g22"], ["g10", "g21"], ["g01", "g12"]]]
+    del ctr
+    doc = {"kind": "points", "frame": "first", "points": pts,
+           "coplanar_points": o4 + [n for n in names if n not in o4], "vanishing_families": fams}
+    p = tmp / "board_cube.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def rbt(root: Path) -> dict:
+    import json
+    D = root / "rbt" / "sequence"
+    if not D.is_dir():
+        raise SystemExit(f"{D}: missing (is --visp-images the visp-images folder?)")
+    cam = json.loads((D / "cam.json").read_text())
+    A = np.array([[cam["px"], 0.0, cam["u0"]], [0.0, cam["py"], cam["v0"]], [0.0, 0.0, 1.0]])
+    size = float(json.loads((D / "apriltag_data.json").read_text())["tag_size"])
+    frames = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2GRAY) for p in sorted(D.glob("color_image_*.png"))]
+    ref = tag_reference(frames, A, size)
+    ref["registration_deg"] = np.zeros(1)
+    ids = ref["ids"]
+    clicks = dict(CUBE_CLICKS)
+    obj = np.vstack([ref["layout"][i] for i in ids])
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(12):
+            tp = board_cube_target(ref["dets"][0], ids, clicks, Path(tmp))
+            try:
+                t = load_target(tp)
+                n_tag = 4 * len(ids)
+                res, statuses, pos = run_uvs(frames, tp, RBT_DESIRED, A, ref["poses"],
+                                             np.vstack([obj, np.full((t.n_points - n_tag, 3), np.nan)]))
+                break
+            except ValueError as exc:
+                clicks = {k: v for k, v in reclick(str(exc), {**clicks}, CUBE_CLICKS).items()}
+    trk = []
+    for k, (R, tv) in enumerate(ref["poses"]):
+        p = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], tv, A, None)[0].reshape(-1, 2)
+        trk.append(np.linalg.norm(pos[k][:len(obj)] - p, axis=1))
+    true = [rot_angle_deg(ref["poses"][k][0] @ ref["poses"][0][0].T) for k in range(len(frames))]
+    return dict(name="rbt/sequence", A=A, ref=ref, res=res, statuses=statuses, n_frames=len(frames),
+                track_px=np.array(trk), true_from0=np.array(true), what="tag corners",
+                ref_what="AprilTag 36h11 corners detected by cv2.aruco, board layout from per-tag IPPE poses "
+                         "averaged over the frames, PnP (SQPnP + LM)",
+                about="A hand-held RGB-D camera in an office: an AprilTag board on the wall and a 2×2 puzzle "
+                      "cube (≈140 px) on the desk. Target: the 28 corners of the 7 tags (coplanar, O_1..O_4 the "
+                      "block's outer corners) and the 3×3 vertex/seam grid of the cube's front face (clicked in "
+                      "frame 0); families: the tags' two edge directions and diagonal, the cube face's rows, "
+                      "columns and diagonals. The cube face is seen at a small angle to the wall, so the "
+                      "vanishing-point conditioning is weak.")
+
+
+RBT_DESIRED = [0, 49]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,26 +528,26 @@ def write(runs: list[dict]) -> str:
          "Public ViSP data set (GPL-2), read from the path given at run time; nothing of it is in this "
          "repository. Rotation error: angle of SO(3)-projected A⁻¹R̄A against the reference's R = "
          "R_k R_dᵀ (the true A is used only to score and by the reference and PnP). Every frame is "
-         "scored against a desired frame d ∈ {first, last}. 'worse than R': accepted frames whose "
+         "scored against a desired frame d ∈ {0, 15}. 'worse than R': accepted frames whose "
          "error exceeds the true rotation itself (\"no rotation\" would have been closer).", ""]
     for r in runs:
         ref = r["ref"]
         L += [f"## {r['name']}: {r['n_frames']} frames, A = {np.round(r['A'], 2).tolist()}", "",
-              "Reference (calibrated, independent of uvs):", "",
-              f"- {ref['n0']} features in frame 0 on the CAD faces, {int(ref['n'].min())}–{int(ref['n'].max())} "
-              f"PnP inliers per frame",
-              f"- reprojection RMS: median {np.median(ref['rms']):.2f} px, max {ref['rms'].max():.2f} px",
-              f"- rotation 1-σ from the PnP covariance: median {np.median(ref['sigma_deg']):.3f}°, "
-              f"max {ref['sigma_deg'].max():.3f}°",
-              f"- change of the relative rotations when the CAD registration of frame 0 (chateau.0.pos) moves by "
-              f"0.2° / 1 mm (uvs's tracked tower corners sit 0.7 px median from the registered CAD corners): "
-              f"median {np.median(ref['registration_deg']):.3f}°, max {ref['registration_deg'].max():.3f}°",
-              f"- true rotation from frame 0: median {np.median(r['true_from0'][1:]):.1f}°, "
+              r["about"], "", "Reference (calibrated, independent of uvs):", "",
+              f"- {r['ref_what']}: {ref['n0']} points in frame 0, {int(np.nanmin(ref['n']))}–{int(np.nanmax(ref['n']))} "
+              f"per frame",
+              f"- reprojection RMS: median {np.nanmedian(ref['rms']):.2f} px, max {np.nanmax(ref['rms']):.2f} px",
+              f"- rotation 1-σ of one frame's pose from the PnP covariance: median {np.nanmedian(ref['sigma_deg']):.3f}°, "
+              f"max {np.nanmax(ref['sigma_deg']):.3f}°"]
+        if "registration_note" in r:
+            L.append(f"- change of the relative rotations when the CAD registration of frame 0 (chateau.0.pos) "
+                     f"moves by 0.2° / 1 mm: median {np.median(ref['registration_deg']):.3f}°, "
+                     f"max {ref['registration_deg'].max():.3f}° ({r['registration_note']})")
+        L += [f"- true rotation from frame 0: median {np.median(r['true_from0'][1:]):.1f}°, "
               f"max {r['true_from0'].max():.1f}°", "",
-              f"uvs tracker on the tower corners, distance to the reference's projection of the CAD corners: "
+              f"uvs's tracker on the {r['what']}: distance to the reference's projection of the model points "
               f"median {np.nanmedian(r['track_px']):.1f} px, p90 {np.nanpercentile(r['track_px'], 90):.1f} px, "
-              f"lost {int(np.sum(~np.isfinite(r['track_px'])))} of {r['track_px'].size} point-frames "
-              "(this includes the CAD model's own error at the corners).", "",
+              f"lost {int(np.sum(~np.isfinite(r['track_px'])))} of {r['track_px'].size} point-frames.", "",
               "| estimator | median ° | p90 ° | max ° | accepted | worse than R | > 2× PnP (same frame) | "
               "PnP median on its accepted frames | statuses |",
               "|---|---|---|---|---|---|---|---|---|"]
@@ -402,7 +581,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.visp_images is None:
         raise SystemExit("give --visp-images PATH or set VISP_INPUT_IMAGE_PATH")
-    runs = [castel(Path(a.visp_images))]
+    runs = [castel(Path(a.visp_images)), rbt(Path(a.visp_images))]
     text = write(runs)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)

@@ -162,6 +162,15 @@ FAMILIES = (
 # ChArUco scenes
 
 def charuco_scene(fam: Family, rng: np.random.Generator, tmp: Path, idx: int):
+    """A random target (boards) and rig placement, a true A and a (desired, current) pose pair."""
+    for _ in range(20):
+        scene = _charuco_scene_once(fam, rng, tmp, idx)
+        if scene is not None:
+            return scene
+    raise RuntimeError(f"{fam.name}: no scene found")
+
+
+def _charuco_scene_once(fam: Family, rng: np.random.Generator, tmp: Path, idx: int):
     dname = str(rng.choice(fam.dictionaries))
     nb = int(rng.integers(fam.n_boards[0], fam.n_boards[1] + 1))
     side = rng.uniform(*fam.board_m)
@@ -184,7 +193,7 @@ def charuco_scene(fam: Family, rng: np.random.Generator, tmp: Path, idx: int):
     target = load_target(path)
 
     A = random_A(fam, rng)
-    for _ in range(400):
+    for _ in range(100):
         # viewing direction of the desired camera from the rig (elevation 10–60°)
         az, el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(10, 60))
         v = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
@@ -222,7 +231,7 @@ def charuco_scene(fam: Family, rng: np.random.Generator, tmp: Path, idx: int):
             ang = rot_angle_deg(R_c @ R_d.T)
             if 3 <= ang <= 30 and _rig_ok(target, place, A, R_c, t_c, fam):
                 return target, place, A, (R_d, t_d), (R_c, t_c)
-    raise RuntimeError(f"{fam.name}: no scene found")
+    return None
 
 
 def _rig_ok(target, place, A, R, t, fam: Family, margin: float = 12) -> bool:
@@ -248,8 +257,14 @@ def _rig_ok(target, place, A, R, t, fam: Family, margin: float = 12) -> bool:
 
 
 def run_charuco(fam: Family, rng: np.random.Generator, tmp: Path, idx: int) -> dict:
-    target, place, A, (R_d, t_d), (R_c, t_c) = charuco_scene(fam, rng, tmp, idx)
-    imgs = [degrade(render_rig(target, place, A, R, t, fam.size), fam, rng) for R, t in ((R_d, t_d), (R_c, t_c))]
+    for _ in range(20):
+        target, place, A, (R_d, t_d), (R_c, t_c) = charuco_scene(fam, rng, tmp, idx)
+        try:
+            imgs = [degrade(render_rig(target, place, A, R, t, fam.size), fam, rng) for R, t in ((R_d, t_d), (R_c, t_c))]
+            break
+        except cv2.error:
+            # CharucoBoard.generateImage rejects some coarse texture sizes (marker ROI rounding); draw again
+            continue
     des, cur = (detect_corners(target, im) for im in imgs)
     R_true = R_c @ R_d.T
     bi, ids = target.coplanar
