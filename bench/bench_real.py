@@ -18,7 +18,8 @@ Reference (uses the true A and the CAD model; uvs never sees either):
 uvs, as a user would run it: a ``kind: points`` target on the tower corners seen in frame 0,
 tracked through the frames by uvs's own tracker (vision.track.Tracker, as ``uvs replay`` runs it),
 then ``measure`` for every estimator, each frame against a desired frame (frame 0, then frame 15).
-The clicks are the strongest image corner within 5 px of the registered CAD corner.
+The clicks are the registered CAD corners (when the tracker refuses one as lying between two
+image corners, the bench clicks again on the one nearer the CAD corner, as a user would).
 Calibrated PnP with the true A on uvs's own tracked points (against the CAD corners) is scored the
 same way.
 
@@ -314,15 +315,6 @@ def run_uvs(frames, target_path: Path, desired: list[int], A: np.ndarray, ref_po
 DESIRED = [0, 15]          # desired frames: the first, and one mid-sequence
 
 
-def snap_click(gray: np.ndarray, uv: np.ndarray, radius: int = 5) -> np.ndarray:
-    """Where a user clicks for a model corner: the strongest image corner within ``radius`` px
-    of where the registered CAD model puts it (the CAD position itself if there is none)."""
-    m = np.zeros(gray.shape, np.uint8)
-    cv2.circle(m, (int(round(uv[0])), int(round(uv[1]))), radius, 255, -1)
-    f = cv2.goodFeaturesToTrack(gray, 1, 0.01, 3, mask=m, blockSize=5)
-    return uv if f is None else f.reshape(2).astype(float)
-
-
 def reclick(message: str, uv: dict, meant) -> dict:
     """``meant``: where the user means each point (a dict by name, or an array by tower index)."""
     import re
@@ -352,7 +344,7 @@ def castel(root: Path) -> dict:
     # the user's clicks: the tower corners where the data set's own first pose puts them (they
     # sit on the image corners within a few pixels)
     uv0 = cv2.projectPoints(tower_pts, cv2.Rodrigues(pose0[0])[0], pose0[1], A, None)[0].reshape(-1, 2)
-    uv = {f"t{i}": snap_click(frames[0], uv0[i]) for i in range(6)}
+    uv = {f"t{i}": uv0[i] for i in range(6)}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(6):
             tp = tower_target(uv, Path(tmp))
@@ -363,6 +355,7 @@ def castel(root: Path) -> dict:
                 # the tracker refuses a click between two corners and names both; a user clicks
                 # again on the one nearer the tower corner they meant
                 uv = reclick(str(exc), uv, uv0)
+        replay = {e: replay_check(frames, tp, A, ref["poses"], Path(tmp), e) for e in ("best", "paper")}
     # tracking error of uvs's tracker against the reference's projection of the CAD corners
     trk = []
     for k, (R, t) in enumerate(ref["poses"]):
@@ -373,7 +366,7 @@ def castel(root: Path) -> dict:
                 track_px=np.array(trk), true_from0=np.array(true), what="tower corners",
                 ref_what="corner features on the CAD faces of the tower, terrace and front wall, back-projected "
                          "through chateau.0.pos, LK-tracked, PnP (RANSAC + LM)",
-                registration_note="the CAD tower corners sit 0.7 px median from uvs's tracked ones",
+                replay=replay, registration_note="the CAD tower corners sit 0.7 px median from uvs's tracked ones",
                 about="A model castle; target: the six visible corners of the box-shaped tower (front face "
                       "O_1..O_4), families: verticals, the two faces' horizontals, the top/bottom horizontal "
                       "diagonals. The tower offers only three independent directions (every other parallel set "
@@ -497,13 +490,14 @@ def rbt(root: Path) -> dict:
                 break
             except ValueError as exc:
                 clicks = {k: v for k, v in reclick(str(exc), {**clicks}, CUBE_CLICKS).items()}
+        replay = {e: replay_check(frames, tp, A, ref["poses"], Path(tmp), e) for e in ("best", "paper")}
     trk = []
     for k, (R, tv) in enumerate(ref["poses"]):
         p = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], tv, A, None)[0].reshape(-1, 2)
         trk.append(np.linalg.norm(pos[k][:len(obj)] - p, axis=1))
     true = [rot_angle_deg(ref["poses"][k][0] @ ref["poses"][0][0].T) for k in range(len(frames))]
     return dict(name="rbt/sequence", A=A, ref=ref, res=res, statuses=statuses, n_frames=len(frames),
-                track_px=np.array(trk), true_from0=np.array(true), what="tag corners",
+                track_px=np.array(trk), true_from0=np.array(true), what="tag corners", replay=replay,
                 ref_what="AprilTag 36h11 corners detected by cv2.aruco, board layout from per-tag IPPE poses "
                          "averaged over the frames, PnP (SQPnP + LM)",
                 about="A hand-held RGB-D camera in an office: an AprilTag board on the wall and a 2×2 puzzle "
@@ -518,6 +512,51 @@ RBT_DESIRED = [0, 49]
 
 
 # ---------------------------------------------------------------------------------------------
+# the same run through `uvs replay`, as a user runs it
+
+def replay_check(frames: list[np.ndarray], target_path: Path, A: np.ndarray, ref_poses, tmp: Path,
+                 estimator: str = "best", rate: float = 30.0) -> dict:
+    """Write the frames as a small ROS 2 MCAP (mono8 sensor_msgs/Image), run ``uvs replay`` on it
+    with ``desired: first``, read /uvs/state back and score its R̄ against the reference."""
+    import subprocess
+    from uvs_cli.logs.readback import read_derived
+    from uvs_cli.logs.writer import OutputWriter
+
+    log = tmp / "seq.mcap"
+    with OutputWriter(log, "ros2", compression="zstd") as w:
+        for k, img in enumerate(frames):
+            stamp = 1_700_000_000_000_000_000 + int(round(k * 1e9 / rate))
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
+                            {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
+                             "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
+                             "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}, stamp)
+    f = float(A[0, 0])
+    cfg = {"target": str(target_path), "topic": "/camera/image_raw", "desired": "first",
+           "bounds": {"a11": [0.7 * f, 1.3 * f], "a22": [0.7 * f, 1.3 * f], "a12_max": 10.0,
+                      "a13_max": 1.3 * float(A[0, 2]), "a23_max": 1.3 * float(A[1, 2])},
+           "estimator": estimator}
+    cp = tmp / f"replay_{estimator}.yaml"
+    cp.write_text(yaml.safe_dump(cfg))
+    out = tmp / f"out_{estimator}.mcap"
+    run = subprocess.run(["uvs", "replay", str(log), "-c", str(cp), "-o", str(out), "-j", "1"],
+                         capture_output=True, text=True)
+    if not out.exists():
+        return {"rc": run.returncode, "error": (run.stderr or run.stdout).strip().splitlines()[-1:]}
+    states = read_derived(out)["/uvs/state"]
+    rows = []
+    Rd = ref_poses[0][0]
+    for k, st in enumerate(states[1:], start=1):
+        R_ref = ref_poses[k][0] @ Rd.T
+        err = None
+        if st["valid"]:
+            rbar = np.array(st["rbar"], float).reshape(3, 3)
+            err = rot_angle_deg(project_so3(np.linalg.inv(A) @ rbar @ A).T @ R_ref)
+        rows.append((0, k, rot_angle_deg(R_ref), err, st["status"]))
+    return {"rc": run.returncode, "rows": rows}
+
+
+# ---------------------------------------------------------------------------------------------
 
 def _q(x, p):
     return float(np.percentile(x, p)) if len(x) else float("nan")
@@ -528,7 +567,7 @@ def write(runs: list[dict]) -> str:
          "Public ViSP data set (GPL-2), read from the path given at run time; nothing of it is in this "
          "repository. Rotation error: angle of SO(3)-projected A⁻¹R̄A against the reference's R = "
          "R_k R_dᵀ (the true A is used only to score and by the reference and PnP). Every frame is "
-         "scored against a desired frame d ∈ {0, 15}. 'worse than R': accepted frames whose "
+         "scored against two desired frames d: the first and one mid-sequence. 'worse than R': accepted frames whose "
          "error exceeds the true rotation itself (\"no rotation\" would have been closer).", ""]
     for r in runs:
         ref = r["ref"]
@@ -569,6 +608,26 @@ def write(runs: list[dict]) -> str:
                          f"{len(errs)}/{len(rows)} | {worse} | {over2 if e != 'pnp_true_A' else '–'} | {pms} | {sts} |")
             else:
                 L.append(f"| {label} | – | – | – | 0/{len(rows)} | 0 | 0 | – | {sts} |")
+        L += ["", "The same target through `uvs replay` (a ROS 2 MCAP written from the frames, `desired: first`, "
+              "R̄ read back from /uvs/state):", "",
+              "| estimator | exit | median ° | p90 ° | max ° | accepted | worse than R | statuses |",
+              "|---|---|---|---|---|---|---|---|"]
+        for e, rp in r.get("replay", {}).items():
+            if "rows" not in rp:
+                L.append(f"| {e} | {rp['rc']} | – | – | – | – | – | {' '.join(rp['error'])} |")
+                continue
+            rows = rp["rows"]
+            errs = np.array([x[3] for x in rows if x[3] is not None])
+            worse = sum(1 for x in rows if x[3] is not None and x[3] > x[2])
+            st: dict[str, int] = {}
+            for x in rows:
+                st[x[4]] = st.get(x[4], 0) + 1
+            sts = ", ".join(f"{k} {v}" for k, v in sorted(st.items()))
+            if len(errs):
+                L.append(f"| {e} | {rp['rc']} | {np.median(errs):.2f} | {_q(errs, 90):.2f} | {errs.max():.2f} | "
+                         f"{len(errs)}/{len(rows)} | {worse} | {sts} |")
+            else:
+                L.append(f"| {e} | {rp['rc']} | – | – | – | 0/{len(rows)} | 0 | {sts} |")
         L.append("")
     return "\n".join(L)
 
