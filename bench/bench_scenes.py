@@ -158,6 +158,27 @@ FAMILIES = (
 )
 
 
+CRASH_DIR = Path(tempfile.gettempdir()) / "uvs_bench_scenes_crashes"
+
+
+def _score(target, cur, des, est, A, R_true, alpha_true, where) -> tuple:
+    """(status, rotation error °, largest α error) of one estimator; an exception is counted as
+    the status ``crash:<type>`` and the inputs are saved (pickle) for a reproduction."""
+    try:
+        vr = measure(target, cur, des, est)
+    except Exception as exc:  # noqa: BLE001 - a crash is a result of the benchmark
+        import pickle
+        CRASH_DIR.mkdir(exist_ok=True)
+        f = CRASH_DIR / f"{where[0]}_{where[1]}_{est}.pkl"
+        f.write_bytes(pickle.dumps({"target_yaml": Path(target.path).read_text(), "cur": cur, "des": des,
+                                    "estimator": est, "error": repr(exc)}))
+        print(f"  {where}: {est} raised {exc!r}; inputs saved to {f}", flush=True)
+        return (f"crash:{type(exc).__name__}", None, None)
+    e = rbar_error_deg(vr.rbar, A, R_true) if vr.ok else None
+    a = float(np.max(np.abs(vr.alpha / alpha_true - 1))) if vr.ok else None
+    return (vr.status, e, a)
+
+
 # ---------------------------------------------------------------------------------------------
 # ChArUco scenes
 
@@ -272,10 +293,7 @@ def run_charuco(fam: Family, rng: np.random.Generator, tmp: Path, idx: int) -> d
     alpha_true = corner_depths(target, place, bi, R_d, t_d)[ids] / corner_depths(target, place, bi, R_c, t_c)[ids]
     out = {"true_deg": rot_angle_deg(R_true), "est": {}}
     for est in ESTIMATORS:
-        vr = measure(target, cur, des, est)
-        e = rbar_error_deg(vr.rbar, A, R_true) if vr.ok else None
-        a = float(np.max(np.abs(vr.alpha / alpha_true - 1))) if vr.ok else None
-        out["est"][est] = (vr.status, e, a)
+        out["est"][est] = _score(target, cur, des, est, A, R_true, alpha_true, (fam.name, idx))
     Rs = []
     for fc, (R, t) in ((des, (R_d, t_d)), (cur, (R_c, t_c))):
         obj = [rig_points_world(target, place, i, b.ids) for i, b in enumerate(fc.boards) if len(b)]
@@ -400,10 +418,7 @@ def _run_box(fam, rng, box, target, A, Pd, Pc, n_frames) -> dict:
     alpha_true = point_depths(box, names, R_d, t_d)[o] / point_depths(box, names, R_c, t_c)[o]
     out = {"true_deg": rot_angle_deg(R_true), "est": {}}
     for est in ("paper", "best"):
-        vr = measure(target, cur, des, est)
-        e = rbar_error_deg(vr.rbar, A, R_true) if vr.ok else None
-        a = float(np.max(np.abs(vr.alpha / alpha_true - 1))) if vr.ok else None
-        out["est"][est] = (vr.status, e, a)
+        out["est"][est] = _score(target, cur, des, est, A, R_true, alpha_true, (fam.name, "box"))
     X = points_world(box, names)
     pd, pc = des.positions(len(names)), cur.positions(len(names))
     Rs = [pnp(X, pd, A), pnp(X, pc, A)]
