@@ -266,8 +266,10 @@ class OutFormat(str, Enum):
 
 
 class Compression(str, Enum):
+    auto = "auto"
     zstd = "zstd"
     lz4 = "lz4"
+    none = "none"
 
 
 def _jobs(jobs: int | None) -> int:
@@ -303,7 +305,8 @@ def replay(
     out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default and most: the number of cores]."),
-    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of OUT."),
+    compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included), the rest is zstd; zstd, lz4, none: every chunk written anew."),
+    track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 10 frames; --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
     as_json: bool = typer.Option(False, "--json", help="Print the run summary as JSON instead of the table."),
@@ -317,11 +320,15 @@ def replay(
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
     refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
+    from uvs_cli.workers import allow_fork
+
+    allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
 
     opts = ReplayOptions(
         log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
         force=force, out_format=out_format.value if out_format else None,
         min_valid=min_valid,
+        track=None if track else False,
     )
     to_stdout = as_json or summary_json == Path("-")
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise

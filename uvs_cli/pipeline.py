@@ -36,12 +36,14 @@ from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
-from uvs_cli.vision.detect import detect_corners, explain_missing_target
+from uvs_cli.segments import replay_segments
+from uvs_cli.vision.detect import detect_corners, explain_missing_target, to_gray
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import capped_jobs, forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import (capped_jobs, fork_context, fork_is_safe, forkserver_context, stop_pool,
+                             worker_started)
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -52,7 +54,8 @@ class ReplayOptions:
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
     jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
-    compression: str = "zstd"  # or "lz4"
+    compression: str = "auto"  # input chunks as they are where possible, else zstd; or zstd, lz4, none
+    track: bool | None = None  # track-then-verify (segments.py); None: UVS_TRACK, default on
     estimator: str | None = None  # overrides config.estimator
     min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
     force: bool = False  # replace an existing OUT
@@ -109,22 +112,6 @@ def _worker_init(target_path: str) -> None:
     global _WORKER_TARGET
     worker_started()
     _WORKER_TARGET = load_target(Path(target_path))
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
-    import cv2
-    img = image
-    if img.dtype != np.uint8:  # integer: full range to 0..255; float: 0..1 to 0..255
-        scale = 255.0 / np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 255.0
-        img = cv2.convertScaleAbs(img, alpha=scale)
-    if img.ndim == 3 and img.shape[2] == 3:
-        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim == 3 and img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
-    if img.ndim == 3:
-        return np.ascontiguousarray(img[:, :, 0])
-    return img
 
 
 @dataclass
@@ -499,9 +486,9 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
 
 
 def _mp_context():
-    """The workers' start method: see uvs_cli.workers (fork server, one BLAS thread); the fork
-    server imports WORKER_PRELOAD once for them all."""
-    return forkserver_context(WORKER_PRELOAD)
+    """The workers' start method: see uvs_cli.workers (fork when fork_is_safe, else the fork
+    server, one BLAS thread, importing WORKER_PRELOAD once for them all)."""
+    return fork_context() if fork_is_safe() else forkserver_context(WORKER_PRELOAD)
 
 
 @contextmanager
@@ -552,6 +539,13 @@ class _WarmUp:
     def __init__(self, pool: ProcessPoolExecutor, jobs: int) -> None:
         self._pings: list = []
         self._ready = False
+        if getattr(pool, "_mp_context", None) is not None and pool._mp_context.get_start_method() == "fork":
+            # forked now, from this thread (a fork from another thread could copy a lock this
+            # one holds): the first submit starts every worker, in milliseconds
+            self._pings = [pool.submit(_ping) for _ in range(jobs)]
+            self._thread = threading.Thread(target=lambda: None, name="uvs-pool-warm-up")
+            self._thread.start()
+            return
 
         def run() -> None:
             try:
@@ -624,6 +618,10 @@ class _WriterThread:
 
     def copy(self, raw: RawMessage) -> None:
         self._call(self._w.copy, raw)
+
+    def call(self, fn: Callable, *args: Any) -> None:
+        """Any call on the writer, in order with the others (the input copied as it is)."""
+        self._call(fn, *args)
 
     def write_cmd(self, *args: Any) -> None:
         self._call(self._w.write_cmd, *args)
@@ -701,7 +699,16 @@ class _Servo:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
         t = stamp_ns * 1e-9
         vr = corners = None
-        if det.gray is None:
+        if getattr(det, "final", False) and det.vision is not None:
+            corners, vr = det.corners, det.vision  # tracked and measured already (segments)
+            if self.rbar_filter is not None:
+                vr = self.rbar_filter.update(vr, t)
+            if vr.status == "ok":
+                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
+                                                 points_des=vr.points_des), t, "ok")
+            else:
+                out = self.ctrl.step(None, t, vr.status)
+        elif det.gray is None:
             out = self.ctrl.step(None, t, det.status)
         else:
             corners = self.tracker.update(det.gray, det.corners)
@@ -722,7 +729,8 @@ class _Servo:
         reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None
                                        else getattr(det, "reason", ""))
         trivial = self._is_desired(corners)
-        self.trace.add(t, out, reason, log_time_ns, det.gray is not None, trivial)
+        decoded = det.gray is not None or (getattr(det, "final", False) and det.vision is not None)
+        self.trace.add(t, out, reason, log_time_ns, decoded, trivial)
         marks = None
         states = None
         if self.points_kind and corners is not None:
@@ -740,7 +748,7 @@ class _Servo:
                       servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
         w.write_quality(log_time_ns, quality_status(out, vr, reason, self.metadata.get("estimator", ""),
                                                     states, trivial))
-        size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
+        size = getattr(det, "size", None) if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
         e_norm = float(np.linalg.norm(out.e)) if out.valid else None
         w.write_annotations(stamp_ns, log_time_ns,
                             annotations(stamp_ns, vr, size, out.status, e_norm, corners, marks))
@@ -801,6 +809,16 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             pending: deque = deque()
             done = 0
 
+            def progressed() -> None:
+                nonlocal done
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total)
+
+            segmented = replay_segments(reader, log, topic, ow, writer, servo, pool, lambda: warm.ready,
+                                        target, des_corners, estimator, cfg, opts.compression, jobs,
+                                        progressed, opts.track, des_gray)
+
             def finish_one() -> None:
                 nonlocal done
                 log_time_ns, res = pending.popleft()
@@ -809,7 +827,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                 if on_progress is not None:
                     on_progress(done, total)
 
-            for raw in reader.iter_raw():
+            for raw in (() if segmented is not None else reader.iter_raw()):
                 writer.copy(raw)
                 if raw.topic == topic:
                     guess = des_corners if servo.speculate else None
