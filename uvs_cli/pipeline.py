@@ -16,7 +16,6 @@ interrupted run — Ctrl-C included, which also stops the workers — leaves no 
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 import time
@@ -35,13 +34,16 @@ from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
+from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
-from uvs_cli.vision.detect import detect_corners
+from uvs_cli.segments import replay_segments
+from uvs_cli.vision.detect import detect_corners, explain_missing_target, to_gray
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import (capped_jobs, fork_context, fork_is_safe, forkserver_context, stop_pool,
+                             worker_started)
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -51,10 +53,13 @@ class ReplayOptions:
     log: Path
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
-    jobs: int | None = None  # default os.cpu_count()
-    compression: str = "zstd"  # or "lz4"
+    jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
+    compression: str = "auto"  # input chunks as they are where possible, else zstd; or zstd, lz4, none
+    track: bool | None = None  # track-then-verify (segments.py); None: UVS_TRACK, default on
     estimator: str | None = None  # overrides config.estimator
     min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
+    force: bool = False  # replace an existing OUT
+    out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
 
 
 @dataclass
@@ -85,19 +90,16 @@ class ReplaySummary:
 
 # ---------------------------------------------------------------- output path rules (SPEC §6–7)
 
-def default_out_path(log: Path) -> Path:
+def default_out_path(log: Path, fmt: str = "mcap") -> Path:
     """`<LOG stem>.uvs.mcap` beside LOG; a ROS 2 bag directory gets it beside the directory."""
-    log = Path(log)
-    if log.is_dir():
-        return log.parent / f"{log.name}.uvs.mcap"
-    return log.with_name(f"{log.stem}.uvs.mcap")
+    return default_out(log, fmt)
 
 
-def _check_out_path(log: Path, out: Path) -> None:
-    """Before any work: the writer's own refusals (see check_output_path), and OUT a directory."""
+def _check_out_path(log: Path, out: Path, fmt: str = "mcap", force: bool = False) -> None:
+    """Before any work: the writer's own refusals (see check_output_path), OUT a directory, an
+    existing OUT without ``force``."""
     check_output_path(out, log)
-    if Path(out).resolve().is_dir():
-        raise UvsError(f"{out}: OUT is a directory")
+    refuse_existing(out, fmt, force)
 
 
 # ---------------------------------------------------------------- worker side
@@ -110,22 +112,6 @@ def _worker_init(target_path: str) -> None:
     global _WORKER_TARGET
     worker_started()
     _WORKER_TARGET = load_target(Path(target_path))
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """8-bit grey of a decoded image (decode_image gives grey, BGR or BGRA, 8 or 16 bit)."""
-    import cv2
-    img = image
-    if img.dtype != np.uint8:  # integer: full range to 0..255; float: 0..1 to 0..255
-        scale = 255.0 / np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 255.0
-        img = cv2.convertScaleAbs(img, alpha=scale)
-    if img.ndim == 3 and img.shape[2] == 3:
-        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim == 3 and img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
-    if img.ndim == 3:
-        return np.ascontiguousarray(img[:, :, 0])
-    return img
 
 
 @dataclass
@@ -234,14 +220,17 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     def pt(p: Any) -> dict:
         return {"x": float(p[0]), "y": float(p[1])}
 
-    def circle(p: Any, color: dict, d: float) -> dict:
-        return {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
-                "fill_color": _CLEAR, "outline_color": color}
+    def circle(p: Any, color: dict, d: float, name: str | None = None) -> dict:
+        c = {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
+             "fill_color": _CLEAR, "outline_color": color, "metadata": []}
+        if name:
+            c["metadata"] = [{"key": "point", "value": name}]
+        return c
 
     def poly(kind: int, points: list, color: dict, thickness: float) -> dict:
         return {"timestamp": ts, "type": kind, "points": [pt(p) for p in points],
                 "outline_color": color, "outline_colors": [], "fill_color": _CLEAR,
-                "thickness": thickness}
+                "thickness": thickness, "metadata": []}
 
     circles: list[dict] = []
     polys: list[dict] = []
@@ -252,10 +241,10 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     cur = getattr(vr, "points", None) if vr is not None else None
     des = getattr(vr, "points_des", None) if vr is not None else None
     if des is not None:
-        circles += [circle(p, _CYAN, 10.0) for p in np.asarray(des)]
+        circles += [circle(p, _CYAN, 10.0, f"O{i + 1} desired") for i, p in enumerate(np.asarray(des))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(des)), _CYAN, 1.0))
     if cur is not None:
-        circles += [circle(p, _GREEN, 12.0) for p in np.asarray(cur)]
+        circles += [circle(p, _GREEN, 12.0, f"O{i + 1}") for i, p in enumerate(np.asarray(cur))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(cur)), _GREEN, 2.0))
         if des is not None:
             seg = [q for pair in zip(np.asarray(cur), np.asarray(des)) for q in pair]
@@ -277,11 +266,17 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
         label = name if state == "tracked" else f"{name} {state}" + (f" ({why})" if why else "")
         texts_pts.append({"timestamp": ts, "position": {"x": float(xy[0]) + 5.0, "y": float(xy[1]) - 5.0},
                           "text": label, "font_size": 10.0, "text_color": color,
-                          "background_color": _BLACK})
+                          "background_color": _BLACK,
+                          "metadata": [{"key": "point", "value": name}, {"key": "state", "value": state}]})
     text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
     texts = [{"timestamp": ts, "position": {"x": 8.0, "y": 20.0}, "text": text, "font_size": 16.0,
-              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK}]
-    return {"circles": circles, "points": polys, "texts": texts + texts_pts}
+              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK,
+              "metadata": []}]
+    meta = [{"key": "status", "value": status}]
+    if e_norm is not None:
+        meta.append({"key": "e_norm", "value": f"{e_norm:.6g}"})
+    # foxglove.ImageAnnotations of Foxglove schemas 2.1: root timestamp and metadata
+    return {"timestamp": ts, "circles": circles, "points": polys, "texts": texts + texts_pts, "metadata": meta}
 
 
 # ---------------------------------------------------------------- summary helpers
@@ -494,9 +489,9 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
 
 
 def _mp_context():
-    """The workers' start method: see uvs_cli.workers (fork server, one BLAS thread); the fork
-    server imports WORKER_PRELOAD once for them all."""
-    return forkserver_context(WORKER_PRELOAD)
+    """The workers' start method: see uvs_cli.workers (fork when fork_is_safe, else the fork
+    server, one BLAS thread, importing WORKER_PRELOAD once for them all)."""
+    return fork_context() if fork_is_safe() else forkserver_context(WORKER_PRELOAD)
 
 
 @contextmanager
@@ -522,6 +517,18 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
         pool.shutdown(wait=True)
 
 
+@contextmanager
+def _no_pool() -> Iterator[tuple[None, "_WarmUp"]]:
+    """jobs=0: no workers. A warm-up that is never ready makes the main process detect every
+    frame itself: the same function, so the same numbers (a batch task, or a Dask worker, whose
+    processes may not start children of their own)."""
+    yield None, _NeverReady()
+
+
+class _NeverReady:
+    ready = False
+
+
 def _ping() -> None:
     """A no-op task: submitting it starts a worker (and the fork server) ahead of need."""
 
@@ -535,6 +542,13 @@ class _WarmUp:
     def __init__(self, pool: ProcessPoolExecutor, jobs: int) -> None:
         self._pings: list = []
         self._ready = False
+        if getattr(pool, "_mp_context", None) is not None and pool._mp_context.get_start_method() == "fork":
+            # forked now, from this thread (a fork from another thread could copy a lock this
+            # one holds): the first submit starts every worker, in milliseconds
+            self._pings = [pool.submit(_ping) for _ in range(jobs)]
+            self._thread = threading.Thread(target=lambda: None, name="uvs-pool-warm-up")
+            self._thread.start()
+            return
 
         def run() -> None:
             try:
@@ -607,6 +621,10 @@ class _WriterThread:
 
     def copy(self, raw: RawMessage) -> None:
         self._call(self._w.copy, raw)
+
+    def call(self, fn: Callable, *args: Any) -> None:
+        """Any call on the writer, in order with the others (the input copied as it is)."""
+        self._call(fn, *args)
 
     def write_cmd(self, *args: Any) -> None:
         self._call(self._w.write_cmd, *args)
@@ -684,7 +702,16 @@ class _Servo:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
         t = stamp_ns * 1e-9
         vr = corners = None
-        if det.gray is None:
+        if getattr(det, "final", False) and det.vision is not None:
+            corners, vr = det.corners, det.vision  # tracked and measured already (segments)
+            if self.rbar_filter is not None:
+                vr = self.rbar_filter.update(vr, t)
+            if vr.status == "ok":
+                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
+                                                 points_des=vr.points_des), t, "ok")
+            else:
+                out = self.ctrl.step(None, t, vr.status)
+        elif det.gray is None:
             out = self.ctrl.step(None, t, det.status)
         else:
             corners = self.tracker.update(det.gray, det.corners)
@@ -705,7 +732,8 @@ class _Servo:
         reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None
                                        else getattr(det, "reason", ""))
         trivial = self._is_desired(corners)
-        self.trace.add(t, out, reason, log_time_ns, det.gray is not None, trivial)
+        decoded = det.gray is not None or (getattr(det, "final", False) and det.vision is not None)
+        self.trace.add(t, out, reason, log_time_ns, decoded, trivial)
         marks = None
         states = None
         if self.points_kind and corners is not None:
@@ -723,7 +751,7 @@ class _Servo:
                       servo_state(stamp_ns, det.frame_id, out, vr, self.n_families), self.metadata)
         w.write_quality(log_time_ns, quality_status(out, vr, reason, self.metadata.get("estimator", ""),
                                                     states, trivial))
-        size = None if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
+        size = getattr(det, "size", None) if det.gray is None else (det.gray.shape[1], det.gray.shape[0])
         e_norm = float(np.linalg.norm(out.e)) if out.valid else None
         w.write_annotations(stamp_ns, log_time_ns,
                             annotations(stamp_ns, vr, size, out.status, e_norm, corners, marks))
@@ -744,35 +772,55 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     t_start = time.perf_counter()
     cfg = opts.config
     log = Path(opts.log)
-    out = Path(opts.out) if opts.out is not None else default_out_path(log)
-    _check_out_path(log, out)
+    fmt = output_format(opts.out, opts.out_format)
+    out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
+    _check_out_path(log, out, fmt, opts.force)
     estimator = opts.estimator or cfg.estimator
-    jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
+    inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
+    jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
-    with _worker_pool(jobs, cfg.target) as (pool, warm):
-        reader = open_log(log)
-        topic = reader.choose_topic(cfg.topic)
+    # Bad input is found here, in the main process, before any worker starts: a worker's failing
+    # initializer prints its own traceback, one per worker, above the one-line message.
+    target = cfg.load_target()
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
+    check_family(out, fmt, reader.family)
+    with (_no_pool() if inline else _worker_pool(jobs, cfg.target)) as (pool, warm):
         total = _frame_count(reader, topic)
-        target = cfg.load_target()
+        des_gray = None
         if getattr(target, "kind", "charuco") == "points":
             target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
         else:
-            _, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+            des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            why = explain(target, des_corners, check) or "the target is not fully visible there"
+            why = explain(target, des_corners, check) or (
+                "the target is not fully visible there" if des_gray is None
+                else explain_missing_target(target, des_gray))  # e.g. a wrong dictionary
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
-        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as ow, \
+        with output_log(out, fmt, opts.force) as (mcap_out, notes), \
+                OutputWriter(mcap_out, reader.family, compression=opts.compression, log=log,
+                             shown_as=out) as ow, \
                 _writer_thread(ow) as writer:
             servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
             pending: deque = deque()
             done = 0
+
+            def progressed() -> None:
+                nonlocal done
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total)
+
+            segmented = replay_segments(reader, log, topic, ow, writer, servo, pool, lambda: warm.ready,
+                                        target, des_corners, estimator, cfg, opts.compression, jobs,
+                                        progressed, opts.track, des_gray)
 
             def finish_one() -> None:
                 nonlocal done
@@ -782,7 +830,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                 if on_progress is not None:
                     on_progress(done, total)
 
-            for raw in reader.iter_raw():
+            for raw in (() if segmented is not None else reader.iter_raw()):
                 writer.copy(raw)
                 if raw.topic == topic:
                     guess = des_corners if servo.speculate else None
@@ -795,8 +843,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                         finish_one()
             while pending:
                 finish_one()
-    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings),
-                    opts.min_valid)
+    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start,
+                    list(reader.warnings) + notes, opts.min_valid)
 
 
 def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str],

@@ -1,0 +1,133 @@
+"""Levenberg–Marquardt for the small nonlinear least-squares fits of the vision layer.
+
+Every fit that uses it supplies an exact Jacobian, the directions of its gauge (parameter
+changes that leave every residual unchanged, such as the common scale of homogeneous
+quantities) and a map to its canonical gauge. The solver then
+
+- steps only across the gauge: the normal equations get Q Qᵀ (Q an orthonormal basis of the
+  gauge directions, scaled like JᵀJ) added, which makes them regular without changing the step
+  in any other direction, and after each step the parameters are moved back to the canonical
+  gauge, so the parameters (not only the residuals) have one well-defined optimum;
+- stops on a convergence test, not only on the iteration cap: when the undamped (Newton, or
+  Gauss–Newton) step, the solver's own estimate of the distance to the optimum, is below
+  ``xtol`` relative to the parameters; that step is then taken. With the exact Hessian term
+  the convergence is quadratic, so the optimum is then reached to rounding level. A test on
+  the gradient's size alone would not do: along a weakly determined direction the gradient
+  is tiny while the parameters are still far off. The result says why it stopped
+  (``converged``), so a fit that ran out of iterations is never mistaken for an optimum.
+
+Iterating to a tight tolerance is what makes the answer independent of the path taken: two
+machines whose BLAS round differently take different steps, but arrive at the same optimum to
+within its conditioning instead of wherever an iteration cap stopped them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+
+
+@dataclass(frozen=True)
+class LsqResult:
+    x: np.ndarray
+    cost: float            # Σ r²
+    n_residuals: int
+    iterations: int
+    converged: bool
+    reason: str            # "gradient" (zero residual) | "step" | "floor" | "no_decrease" |
+                           # "max_iterations" | "aborted" | "not_finite"
+
+
+def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
+                        gauge: Callable[[np.ndarray], np.ndarray] | None = None,
+                        canonical: Callable[[np.ndarray], np.ndarray] | None = None,
+                        second_order: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                        abort: Callable[[np.ndarray], bool] | None = None,
+                        max_iterations: int = 50, xtol: float = 1e-10,
+                        lam0: float = 1e-4) -> LsqResult:
+    """Minimise ‖r(x)‖² where ``fun(x, jac)`` returns (r, J or None).
+
+    ``gauge(x)``: (k, n) rows spanning the gauge directions at x (J gᵀ = 0 exactly);
+    ``canonical(x)``: the same point of the orbit in the canonical gauge;
+    ``second_order(x, r)``: Σ r_i ∇²r_i at the x last evaluated with its Jacobian, which makes
+    the steps Newton's (quadratic convergence where Gauss–Newton creeps: weakly determined
+    directions with non-zero residuals). Where it makes the model indefinite (far from the
+    optimum), Gauss–Newton is used for that iteration.
+    """
+    canon = canonical or (lambda v: v)
+    x = canon(np.asarray(x0, float).copy())
+    r, J = fun(x, True)
+    cost = float(r @ r)
+    if not np.isfinite(cost):
+        return LsqResult(x, cost, len(r), 0, False, "not_finite")
+    lam = lam0
+    n = len(x)
+    prev_trusted: float | None = None
+    for it in range(1, max_iterations + 1):
+        if cost == 0.0:
+            return LsqResult(x, cost, len(r), it - 1, True, "gradient")
+        g = J.T @ r
+        JtJ = J.T @ J
+        d = np.diag(JtJ).copy()
+        P = 0.0
+        if gauge is not None:
+            Q, _ = np.linalg.qr(np.asarray(gauge(x), float).T)
+            P = (np.trace(JtJ) / n) * (Q @ Q.T)
+        A = JtJ + P
+        step0 = None
+        if second_order is not None:
+            A2 = A + second_order(x, r)
+            try:                                       # Newton where its model is convex
+                L = np.linalg.cholesky(A2)
+                step0 = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+                A = A2
+            except np.linalg.LinAlgError:
+                step0 = None
+        if step0 is None:
+            step0 = np.linalg.solve(A, -g)             # Gauss–Newton step (across the gauge)
+        if not np.all(np.isfinite(step0)):
+            return LsqResult(x, cost, len(r), it - 1, False, "not_finite")
+        if np.linalg.norm(step0) <= xtol * (np.linalg.norm(x) + xtol):
+            # the undamped step estimates the distance to the optimum: within xtol, take it
+            # (its cost change is below what the cost can resolve) and stop
+            x = canon(x + step0)
+            r, J = fun(x, True)
+            return LsqResult(x, float(r @ r), len(r), it, True, "step")
+        # a step whose predicted decrease is within a few hundred roundings of the cost (each
+        # residual is good to ~1e-16 of the pixel coordinates, so the cost to ~1e-13 of itself)
+        # cannot be judged by the cost: that close to the optimum the convex model is trusted.
+        # There the steps shrink quadratically down to the rounding floor of the gradient; a
+        # step that no longer shrinks (by half) means the floor is reached: converged.
+        trust_model = -float(g @ step0) <= 1e-10 * cost
+        if trust_model:
+            norm = float(np.linalg.norm(step0))
+            x = canon(x + step0)
+            r, J = fun(x, True)
+            cost = float(r @ r)
+            if abort is not None and abort(x):
+                return LsqResult(x, cost, len(r), it, False, "aborted")
+            if prev_trusted is not None and norm > 0.5 * prev_trusted:
+                return LsqResult(x, cost, len(r), it, True, "floor")
+            prev_trusted = norm
+            continue
+        prev_trusted = None
+        while True:
+            step = step0 if lam == 0.0 else np.linalg.solve(A + lam * np.diag(d), -g)
+            cand = canon(x + step)
+            rc = fun(cand, False)[0]
+            cc = float(rc @ rc)
+            if np.isfinite(cc) and cc <= cost:
+                break
+            lam = max(lam * 10.0, 1e-8)
+            if lam > 1e8:                              # no step lowers the cost
+                return LsqResult(x, cost, len(r), it, False, "no_decrease")
+        x, cost = cand, cc
+        lam = lam / 10.0 if lam > 1e-10 else 0.0
+        r, J = fun(x, True)
+        if abort is not None and abort(x):
+            return LsqResult(x, cost, len(r), it, False, "aborted")
+    return LsqResult(x, cost, len(r), max_iterations, False, "max_iterations")
