@@ -797,9 +797,12 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            why = explain(target, des_corners, check) or (
-                "the target is not fully visible there" if des_gray is None
-                else explain_missing_target(target, des_gray))  # e.g. a wrong dictionary
+            # nothing of the target found: what detection saw says more (e.g. a wrong
+            # dictionary); otherwise the lost point, the short family, the missing board
+            none_found = getattr(des_corners, "n_corners", 1) == 0
+            parts = [explain_missing_target(target, des_gray)] if des_gray is not None and none_found else []
+            parts += [w for w in [explain(target, des_corners, check)] if w]
+            why = "; ".join(p for p in parts if p) or "the target is not fully visible there"
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
