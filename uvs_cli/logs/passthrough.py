@@ -209,7 +209,7 @@ class Splicer:
 def reserve_ids(writer, p: Plan) -> None:
     """Give the writer the input's schemas and channels (ids 1..n) before anything else, so the
     derived ones are numbered after them; their records are in the copied chunks already."""
-    schemas, channels, stats = (getattr(writer, a) for a in _PRIVATE[:3])
+    channels, schemas, stats = (getattr(writer, a) for a in _PRIVATE[:3])  # _PRIVATE order
     s = p.summary
     for sid in sorted(s.schemas):
         schemas[sid] = s.schemas[sid]
