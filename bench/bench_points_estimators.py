@@ -33,6 +33,9 @@ SETUPS = {
     "~250 px (800×600)": ((800, 600), np.array([[900.0, 3.0, 410.0], [0.0, 880.0, 290.0], [0.0, 0.0, 1.0]])),
 }
 SIGMAS = (0.1, 0.3, 0.5, 1.0)
+# (σ, share of points off by 3-12 px in a random direction): the drift the frame-to-frame
+# tracker showed on a real sequence (a quarter of the point-frames more than 3 px off)
+OUTLIERS = ((0.5, 0.25),)
 ESTIMATORS = ("paper", "plane_parallax")
 
 
@@ -60,18 +63,25 @@ def run(frames: int, seed: int) -> dict:
             names = list(target.names)
             truth = [project_points(BOX, names, A, *ps) for ps in poses]
             R0 = poses[0][0]
-            for sigma in SIGMAS:
-                des = corners(truth[0] + rng.normal(0, sigma, truth[0].shape), size)
+            for sigma, share in [(s_, 0.0) for s_ in SIGMAS] + list(OUTLIERS):
+                def noisy(xy):
+                    out = xy + rng.normal(0, sigma, xy.shape)
+                    bad = rng.random(len(xy)) < share
+                    ang = rng.uniform(0, 2 * np.pi, bad.sum())
+                    out[bad] += rng.uniform(3, 12, bad.sum())[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+                    return out
+                des = corners(noisy(truth[0]), size)
                 res = {e: [] for e in ESTIMATORS}
                 true_rot = []
                 for k in range(1, frames):
-                    cur = corners(truth[k] + rng.normal(0, sigma, truth[k].shape), size)
+                    cur = corners(noisy(truth[k]), size)
                     R_true = poses[k][0] @ R0.T
                     true_rot.append(rot_err(np.eye(3), R_true, A))
                     for e in ESTIMATORS:
                         vr = measure(target, cur, des, e)
                         res[e].append(rot_err(vr.rbar, R_true, A) if vr.ok else np.nan)
-                out[(name, sigma)] = (res, np.array(true_rot))
+                out[(name, sigma if not share else f"{sigma} + {share:.0%} of points 3-12 px off")] = \
+                    (res, np.array(true_rot))
     return out
 
 
