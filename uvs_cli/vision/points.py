@@ -378,10 +378,12 @@ def fit_structure(S: Structure, cur: np.ndarray, plane: np.ndarray) -> Structure
     # a point that helped fit e is predicted by the e of the others (leave one out): a point
     # with a large ρ would otherwise pull e, and so its own prediction, after itself
     if len(sel) >= 3:
-        for k in sel:
-            M = Msum - BtB[k]
-            if np.linalg.cond(M) < 1e12:
-                pred[off[k]] = predict(np.linalg.solve(M, -(rsum - BtA[k])), [off[k]])[0]
+        Ms = Msum[None] - BtB[sel]
+        well = np.linalg.cond(Ms) < 1e12
+        if well.any():
+            Es = np.linalg.solve(Ms[well], -(rsum[None] - BtA[sel])[well][..., None])[..., 0]
+            ks = off[sel[well]]
+            pred[ks] = S._px(h[ks] + rho[ks, None] * Es)
     return StructureFit(pred, Gn, e)
 
 
