@@ -4,6 +4,8 @@ with one field changed (through rosbags and the mcap writer, not by patching byt
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
 from pathlib import Path
 from typing import Callable
 
@@ -15,6 +17,7 @@ from mcap.writer import CompressionType, Writer
 from uvs_cli.diff import diff_outputs
 from uvs_cli.errors import UvsError
 from uvs_cli.logs.schemas import full_name, typestore_from_schema
+from uvs_testing import uvs_cmd
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "fixtures" / "golden" / "faults.golden.mcap"
@@ -47,6 +50,14 @@ def _rewrite(src: Path, dst: Path, topic: str, index: int,
         w.finish()
 
 
+def _offset(field: str, i: int, delta: float):
+    def change(msg):
+        arr = np.array(getattr(msg, field), dtype=float)
+        arr[i] += delta
+        return dataclasses.replace(msg, **{field: arr})
+    return change
+
+
 def _scaled(field: str, i: int, factor: float):
     def change(msg):
         arr = np.array(getattr(msg, field), dtype=float)
@@ -58,39 +69,77 @@ def _scaled(field: str, i: int, factor: float):
 
 def test_an_output_equals_itself():
     r = diff_outputs(GOLDEN, GOLDEN)
-    assert r.equal, r.message
+    assert r.equal and r.same, r.message
+    assert r.counts["/uvs/state"] == (93, 93)
 
 
-def test_a_changed_number_is_named_by_topic_index_and_field(tmp_path):
+def test_a_changed_number_is_named_by_channel_field_frame_and_time(tmp_path):
     out = tmp_path / "changed.mcap"
     _rewrite(GOLDEN, out, "/uvs/state", 12, _scaled("alpha", 2, 1.01))
     r = diff_outputs(GOLDEN, out)
     assert not r.equal
-    assert r.message.startswith("/uvs/state[12].alpha[2]: "), r.message
-    a, b = (float(x) for x in r.message.split(": ")[1].split(" != "))
-    assert b == pytest.approx(1.01 * a, rel=1e-12)
+    (d,) = r.differences
+    assert (d.channel, d.field, d.messages, d.frame) == ("/uvs/state", "alpha", 1, 12)
+    assert d.b == pytest.approx(1.01 * d.a, rel=1e-12) and d.largest == pytest.approx(0.01 * d.a, rel=1e-9)
+    assert d.time == pytest.approx(1.2, abs=1e-6)    # 10 Hz fixture: frame 12 is 1.2 s in
+    assert "/uvs/state alpha: 1 message(s) differ" in r.message and "frame 12" in r.message
 
 
-def test_tolerances_are_those_of_np_isclose(tmp_path):
-    out = tmp_path / "tiny.mcap"
-    _rewrite(GOLDEN, out, "/uvs/state", 12, _scaled("alpha", 2, 1 + 1e-11))
-    assert diff_outputs(GOLDEN, out).equal  # |Δ| = 1e-11 |a| <= rtol |b| with rtol 1e-9
-    strict = diff_outputs(GOLDEN, out, rtol=1e-12, atol=0.0)
-    assert not strict.equal and strict.message.startswith("/uvs/state[12].alpha[2]")
+def test_every_differing_field_is_listed_not_only_the_first(tmp_path):
+    one, two = tmp_path / "one.mcap", tmp_path / "two.mcap"
+    _rewrite(GOLDEN, one, "/uvs/state", 12, _scaled("alpha", 2, 1.01))
+    _rewrite(one, two, "/uvs/state", 20, _scaled("phi1", 0, 1.5))
+    r = diff_outputs(GOLDEN, two)
+    assert {(d.channel, d.field) for d in r.differences} == {("/uvs/state", "alpha"), ("/uvs/state", "phi1")}
+    js = json.loads(r.to_json())
+    assert js["equal"] is False and {d["field"] for d in js["differences"]} == {"alpha", "phi1"}
+
+
+def test_default_tolerances_are_physical_per_field(tmp_path):
+    """α to 1e-7 (dimensionless): a change of 1e-8 passes, 1e-6 fails; a tolerance file widens it."""
+    small, big = tmp_path / "small.mcap", tmp_path / "big.mcap"
+    _rewrite(GOLDEN, small, "/uvs/state", 12, _offset("alpha", 2, 1e-8))
+    _rewrite(GOLDEN, big, "/uvs/state", 12, _offset("alpha", 2, 1e-6))
+    assert diff_outputs(GOLDEN, small).equal
+    assert not diff_outputs(GOLDEN, big).equal
+    tol = tmp_path / "tol.yaml"
+    tol.write_text("/uvs/state:\n  alpha: {tol: 1.0e-5}\n")
+    assert diff_outputs(GOLDEN, big, tol).equal
+    strict = diff_outputs(GOLDEN, small, rtol=0.0, atol=0.0)   # bit for bit
+    assert not strict.equal and strict.differences[0].field == "alpha"
+
+
+def test_rbar_is_compared_as_a_rotation(tmp_path):
+    """R̄ -> exp(θ K) R̄ with K = A ω^× A⁻¹ like a true rotation: the angle θ is what is reported
+    (in rad), whatever the pixel scale of R̄'s entries."""
+    A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
+    theta = 1e-5
+    w = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    Rw = np.eye(3) + np.sin(theta) * W + (1 - np.cos(theta)) * W @ W
+    M = A @ Rw @ np.linalg.inv(A)
+
+    def change(msg):
+        R = np.reshape(np.array(msg.rbar, float), (3, 3))
+        return dataclasses.replace(msg, rbar=(M @ R).ravel())
+    out = tmp_path / "rot.mcap"
+    _rewrite(GOLDEN, out, "/uvs/state", 12, change)
+    (d,) = diff_outputs(GOLDEN, out).differences
+    assert d.field == "rbar" and d.unit == "rad" and d.largest == pytest.approx(theta, rel=1e-4)
 
 
 def test_strings_compare_exactly(tmp_path):
     out = tmp_path / "status.mcap"
     _rewrite(GOLDEN, out, "/uvs/state", 3, lambda m: dataclasses.replace(m, status=m.status + "!"))
     r = diff_outputs(GOLDEN, out)
-    assert not r.equal and r.message.startswith("/uvs/state[3].status: "), r.message
+    assert not r.equal and [d.field for d in r.differences] == ["status"], r.message
 
 
 def test_a_missing_message_is_a_count_difference(tmp_path):
     out = tmp_path / "short.mcap"
     _rewrite(GOLDEN, out, "/uvs/cmd", 7, None)
     r = diff_outputs(GOLDEN, out)
-    assert not r.equal and r.message.startswith("/uvs/cmd: 93 messages != 92"), r.message
+    assert not r.equal and "/uvs/cmd (message count)" in r.message and "93 messages != 92 messages" in r.message
 
 
 def test_not_an_output_is_bad_input(tmp_path):
@@ -98,3 +147,29 @@ def test_not_an_output_is_bad_input(tmp_path):
     bad.write_bytes(b"not an mcap at all")
     with pytest.raises(UvsError):
         diff_outputs(GOLDEN, bad)
+    with pytest.raises(UvsError, match="not a uvs replay output"):
+        diff_outputs(GOLDEN, ROOT / "fixtures" / "logs" / "faults.mcap")
+
+
+@pytest.mark.parametrize("text, problem", [("[1, 2]", "mapping"), ("/uvs/state: {alpha: -1}", "tolerance >= 0"),
+                                           ("/uvs/state: {alpha: {tol: 1, kind: cubic}}", "kind must be")])
+def test_a_bad_tolerance_file_is_bad_input(tmp_path, text, problem):
+    tol = tmp_path / "tol.yaml"
+    tol.write_text(text)
+    with pytest.raises(UvsError, match=problem):
+        diff_outputs(GOLDEN, GOLDEN, tol)
+
+
+def test_cli_exit_codes_and_json(tmp_path):
+    out = tmp_path / "changed.mcap"
+    _rewrite(GOLDEN, out, "/uvs/cmd", 5, lambda m: dataclasses.replace(
+        m, twist=dataclasses.replace(m.twist, linear=dataclasses.replace(m.twist.linear, x=m.twist.linear.x + 1e-3))))
+    run = lambda *a: subprocess.run(uvs_cmd() + ["diff", *map(str, a)], capture_output=True, text=True)
+    assert run(GOLDEN, GOLDEN).returncode == 0
+    r = run(GOLDEN, out, "--json")
+    assert r.returncode == 1
+    (d,) = json.loads(r.stdout)["differences"]
+    assert (d["channel"], d["field"], d["frame"], d["unit"]) == ("/uvs/cmd", "twist.linear", 5, "m/s")
+    assert d["largest"] == pytest.approx(1e-3, rel=1e-6)
+    r = run(GOLDEN, ROOT / "fixtures" / "logs" / "faults.mcap")
+    assert r.returncode == 2 and "not a uvs replay output" in r.stderr and "Traceback" not in r.stderr

@@ -506,16 +506,25 @@ def report(
 def diff(
     a: Path = typer.Argument(..., metavar="A.mcap"),
     b: Path = typer.Argument(..., metavar="B.mcap"),
-    rtol: float = typer.Option(1e-9, "--rtol", metavar="R", help="Relative tolerance on numbers."),
-    atol: float = typer.Option(1e-12, "--atol", metavar="A", help="Absolute tolerance on numbers."),
+    tolerances: Optional[Path] = typer.Option(None, "--tolerances", metavar="FILE.yaml", help="Per-field tolerances overriding the defaults (docs/golden-ci.md)."),
+    json_out: bool = typer.Option(False, "--json", help="The report as JSON on stdout."),
+    rtol: Optional[float] = typer.Option(None, "--rtol", metavar="R", help="Instead of the per-field tolerances: one relative tolerance for every number."),
+    atol: Optional[float] = typer.Option(None, "--atol", metavar="A", help="Instead of the per-field tolerances: one absolute tolerance for every number."),
 ) -> None:
-    """Compare the derived channels (/uvs/*) of two outputs: exit 1 on a difference."""
+    """Compare the derived channels (/uvs/*) of two outputs with physical per-field tolerances;
+    list every differing field (messages, largest difference, frame and time): exit 1 on a
+    difference, 2 when a file is not a uvs output."""
     from uvs_cli.diff import diff_outputs
 
-    if not (rtol >= 0 and atol >= 0):
-        raise UvsError(f"--rtol/--atol: must be >= 0, got {rtol:g}, {atol:g}")
-    result = diff_outputs(a, b, rtol=rtol, atol=atol)
-    typer.echo(result.message)
+    if (rtol is not None and not rtol >= 0) or (atol is not None and not atol >= 0):
+        raise UvsError(f"--rtol/--atol: must be >= 0, got {rtol}, {atol}")
+    if tolerances is not None and (rtol is not None or atol is not None):
+        raise UvsError("--tolerances and --rtol/--atol: give one or the other")
+    if rtol is not None or atol is not None:
+        result = diff_outputs(a, b, rtol=rtol or 0.0, atol=atol or 0.0)
+    else:
+        result = diff_outputs(a, b, tolerances)
+    typer.echo(result.to_json() if json_out else result.message)
     if not result.equal:
         raise typer.Exit(EXIT_CHECK_FAILED)
 
