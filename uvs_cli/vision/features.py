@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 
-import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt, normalize_h
+from uvs_cli.geometry.lsq import levenberg_marquardt
 from uvs_cli.vision.detect import BoardCorners
 from uvs_cli.vision.target import BoardSpec
 
@@ -99,18 +99,46 @@ def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray
         res = p[:, :2] / p[:, 2:3] - corners.xy
         return float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
 
-    # the conditioned DLT (exact on exact data), and OpenCV's least squares + Levenberg–Marquardt
-    # on the reprojection error (better with noise, but it stops ~1e-6 px short): keep the better
-    H = dlt(b, homogeneous(corners.xy))
-    H_lm, _ = cv2.findHomography(b[:, :2], corners.xy, 0)
+    # the conditioned DLT (exact on exact data), refined to the maximum-likelihood H (least
+    # squares on the pixel reprojection error). The refinement is our own Gauss–Newton with a
+    # convergence test, not cv2.findHomography: OpenCV's LM stops short of the optimum at a point
+    # that depends on its SIMD code path, and choosing between it and the DLT by their residuals
+    # was a discrete decision that flipped between machines.
+    H = refine_homography(b, np.asarray(corners.xy, float), dlt(b, homogeneous(corners.xy)))
     err = rms(H)
-    if H_lm is not None and np.all(np.isfinite(H_lm)):
-        err_lm = rms(H_lm)
-        if err_lm < err:
-            H, err = H_lm, err_lm
     if np.sum(b @ H[2]) < 0:
         H = -H
     return H / np.linalg.norm(H[:, :2]), err
+
+
+def refine_homography(b: np.ndarray, xy: np.ndarray, H0: np.ndarray) -> np.ndarray:
+    """The H minimising Σ ‖π(H b_i) - xy_i‖² from H0 (Gauss–Newton, analytic Jacobian, gauge
+    ‖H‖ = 1 fixed, vision.lsq's convergence test); H0 when the fit fails. Pixels are
+    conditioned by their Hartley similarity so the Jacobian is well scaled."""
+    if len(b) < 5:          # 4 points: the DLT interpolates them exactly
+        return H0
+    T = similarity(xy)
+    obs = (homogeneous(xy) @ T.T)[:, :2]
+    n = len(b)
+
+    def fun(h: np.ndarray, jac: bool):
+        q = b @ h.reshape(3, 3).T
+        w = 1.0 / q[:, 2]
+        uv = q[:, :2] * w[:, None]
+        r = (uv - obs).ravel()
+        if not jac:
+            return r, None
+        D = np.zeros((n, 2, 3))
+        D[:, 0, 0] = D[:, 1, 1] = w
+        D[:, :, 2] = -uv * w[:, None]
+        return r, (D[:, :, :, None] * b[:, None, None, :]).reshape(2 * n, 9)
+
+    h0 = (T @ H0).ravel()
+    res = levenberg_marquardt(fun, h0, gauge=lambda h: h[None, :], canonical=lambda h: h / np.linalg.norm(h),
+                              max_iterations=30)
+    if not np.all(np.isfinite(res.x)) or res.cost > float(np.sum(fun(h0 / np.linalg.norm(h0), False)[0] ** 2)):
+        return H0
+    return np.linalg.solve(T, res.x.reshape(3, 3))
 
 
 def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:
