@@ -1,9 +1,12 @@
 """The committed fixtures/logs/approach.mcap and faults.mcap are what tools/make_fixtures.py
-makes today.
+makes today, on any CPU.
 
-Remakes each into tmp_path and checks: every message the same (images byte for byte, ground truth
-to 1e-9), and the simulator's own derived channels of the remake equal, through diff_outputs,
-a `uvs replay` of the committed file. So the fixture cannot drift from the code that made it,
+Remakes each into tmp_path and checks: the same messages at the same times; every image's
+decoded pixels within one grey level of the committed one (rendering on another SIMD path may
+round a pixel the other way; JPEG's integer DCT in libjpeg-turbo is bit-exact across its SIMD
+paths, so where the decoded pixels are identical the JPEG bytes must be too); the ground truth
+to 1e-9; and the simulator's own derived channels equal, within uvs diff's default tolerances,
+a `uvs replay` of the remade recording. So the fixture cannot drift from the code that made it,
 and what the simulator did is what a replay of its recording does.
 """
 
@@ -12,6 +15,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -52,19 +56,46 @@ def test_fixture_is_reproducible(tmp_path, name):
     assert [(t, s, lt) for t, s, lt, _ in a] == [(t, s, lt) for t, s, lt, _ in b]
     images = [(x, y) for x, y in zip(a, b) if x[1].endswith("Image")]
     assert len(images) == n_frames + 1  # camera frames + the desired image
-    for x, y in images:
-        assert x[3] == y[3], f"{x[0]} at {x[2]}: image bytes differ"
+    same_pixels = 0
+    for (x, y), pa, pb in zip(images, _images(committed), _images(remade)):
+        if pa is None or pb is None:        # the deliberately corrupt frame: corrupt in both
+            assert (pa is None) == (pb is None) and x[3] == y[3], f"{x[0]} at {x[2]}: corrupt frame differs"
+            continue
+        assert pa.shape == pb.shape
+        worst = int(np.max(np.abs(pa.astype(int) - pb.astype(int))))
+        assert worst <= 1, f"{x[0]} at {x[2]}: decoded pixels differ by {worst} grey levels"
+        if worst == 0:
+            same_pixels += 1
+            assert x[3] == y[3], f"{x[0]} at {x[2]}: identical pixels but different JPEG bytes"
     for topic in ("/sim/camera_pose", "/sim/intrinsics"):
         pa, pb = read_derived(committed)[topic], read_derived(remade)[topic]
         assert len(pa) == len(pb) > 0
         for ma, mb in zip(pa, pb):
             _close(ma, mb, topic)
-    # derived channels: the simulator's own, against a replay of the committed recording
+    # derived channels: the simulator's own, against a replay of its recording
     cfg = load_config(CONFIGS / config)
-    out = tmp_path / "committed.uvs.mcap"
-    replay(ReplayOptions(log=committed, config=cfg, out=out, jobs=2))
-    res = diff_outputs(full, out, rtol=1e-9, atol=1e-12)
+    out = tmp_path / "remade.uvs.mcap"
+    replay(ReplayOptions(log=remade, config=cfg, out=out, jobs=2))
+    res = diff_outputs(full, out)
     assert res.equal, res.message
+
+
+def _images(path: Path) -> list[np.ndarray | None]:
+    """Decoded grey pixels of every image message (CompressedImage or Image) in log-time order,
+    None for an undecodable one."""
+    from uvs_cli.logs.readback import decode_message
+
+    out = []
+    with open(path, "rb") as f:
+        for sch, ch, m in make_reader(f).iter_messages(log_time_order=True):
+            if not (sch and sch.name.endswith("Image")):
+                continue
+            d = decode_message(sch.name, sch.encoding, sch.data, ch.message_encoding, m.data)
+            if "format" in d:
+                out.append(cv2.imdecode(np.frombuffer(bytes(d["data"]), np.uint8), cv2.IMREAD_UNCHANGED))
+            else:
+                out.append(np.frombuffer(bytes(d["data"]), np.uint8).reshape(d["height"], -1))
+    return out
 
 
 def _close(a, b, path):

@@ -1,21 +1,30 @@
-"""Golden files: replaying the shipped fixture logs reproduces fixtures/golden/* (through `uvs diff`).
+"""Golden files: replaying the shipped fixture logs reproduces fixtures/golden/* (through `uvs diff`
+with the tolerances written beside each golden file), on any CPU.
 
 The golden files are made by tools/make_golden.py only; a failure here means the numbers changed:
-if that was deliberate, regenerate them and say why in the commit.
+if that was deliberate, regenerate them and say why in the commit. The same tolerances must
+still catch a real change: 0.1 % of one gain, or 0.01 px of the corners of one frame.
+CI also runs this file under other CPU dispatch variants (tools/dispatch.py, .ci/run).
 """
 
 from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 from uvs_testing import ROOT, make_golden, uvs_cmd
 
 
 MG = make_golden()
+sys.path.insert(0, str(ROOT / "tools"))
+import dispatch  # noqa: E402
 
 
 @pytest.mark.parametrize("name", sorted(MG.FIXTURES))
@@ -23,8 +32,102 @@ def test_replay_of_fixture_matches_golden(name, tmp_path):
     golden = MG.golden_out(name)
     assert golden.exists(), f"{golden} missing: run tools/make_golden.py"
     s = MG.replay_fixture(name, tmp_path / f"{name}.uvs.mcap")
-    r = subprocess.run(uvs_cmd() + ["diff", str(golden), str(s.out)], capture_output=True, text=True)
+    r = subprocess.run(uvs_cmd() + ["diff", str(golden), str(s.out), "--tolerances", str(MG.golden_meta(name))],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_golden_files_record_their_tolerances_and_variants():
+    for name in MG.FIXTURES:
+        meta = yaml.safe_load(MG.golden_meta(name).read_text())
+        assert meta["golden"] == MG.golden_out(name).name
+        assert meta["tolerances"]["/uvs/state"]["rbar"]["kind"] == "rotation"
+        held = {v for v, r in meta["variants"].items() if r["result"] == "held"}
+        assert {"default", "openblas-prescott", "opencv-no-sse4"} <= held, meta["variants"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(MG.FIXTURES))
+def test_replays_under_two_dispatch_variants_agree_within_the_default_tolerances(name, tmp_path):
+    """OpenBLAS's SSE3 kernels and OpenCV without SSE4/AVX against the default build: the
+    replays differ in their last bits only, far inside uvs diff's default tolerances."""
+    outs = []
+    for variant in ("openblas-prescott", "opencv-no-sse4"):
+        outs.append(tmp_path / f"{variant}.mcap")
+        MG.replay_under(name, variant, outs[-1])
+    r = subprocess.run(uvs_cmd() + ["diff", *map(str, outs)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _config_with(tmp_path: Path, change) -> Path:
+    src = ROOT / MG.FIXTURES["approach"][1]
+    cfg = yaml.safe_load(src.read_text())
+    cfg["target"] = str((src.parent / cfg["target"]).resolve())
+    change(cfg["gains"])
+    out = tmp_path / "changed.yaml"
+    out.write_text(yaml.safe_dump(cfg))
+    return out
+
+
+def _scale(keys: tuple, index: int | None = None, factor: float = 1.001):
+    def change(gains):
+        d = gains
+        for k in keys[:-1]:
+            d = d[k]
+        if index is None:
+            d[keys[-1]] = d[keys[-1]] * factor
+        else:
+            d[keys[-1]][index] = d[keys[-1]][index] * factor
+    return change
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("keys, index, channel, field", [
+    (("rotation", "k11"), None, "/uvs/cmd", "twist.angular"),
+    (("translation", "kv"), 0, "/uvs/cmd", "twist.linear"),
+    (("translation", "kv"), 2, "/uvs/cmd", "twist.linear"),
+    (("adaptation", "gamma1"), None, "/uvs/state", "phi1"),
+    (("adaptation", "gamma2"), None, "/uvs/state", "phi2"),
+    (("adaptation", "gamma3"), None, "/uvs/state", "phi3"),
+])
+def test_a_gain_changed_by_a_tenth_of_a_percent_fails_naming_the_channel(tmp_path, keys, index, channel, field):
+    cfg = _config_with(tmp_path, _scale(keys, index))
+    out = tmp_path / "changed.uvs.mcap"
+    subprocess.run(uvs_cmd() + ["replay", str(ROOT / MG.FIXTURES["approach"][0]), "-c", str(cfg), "-o", str(out)],
+                   check=True, capture_output=True)
+    r = subprocess.run(uvs_cmd() + ["diff", str(MG.golden_out("approach")), str(out), "--tolerances",
+                                    str(MG.golden_meta("approach")), "--json"], capture_output=True, text=True)
+    assert r.returncode == 1, r.stdout + r.stderr
+    import json
+    found = {(d["channel"], d["field"]) for d in json.loads(r.stdout)["differences"]}
+    assert (channel, field) in found, found
+
+
+def test_a_hundredth_of_a_pixel_on_one_frame_fails_naming_the_channel(tmp_path, monkeypatch):
+    """Every detected corner of frame 30 moved by 0.01 px: the golden comparison must see it."""
+    from uvs_cli import pipeline
+    from uvs_cli.config import load_config
+    from uvs_cli.diff import diff_outputs
+
+    frame_fn, seen = pipeline._Servo.frame, [0]
+
+    def frame(self, log_time_ns, det):
+        k = seen[0]
+        seen[0] += 1
+        if k == 30 and det.corners is not None:
+            boards = tuple(replace(b, xy=np.asarray(b.xy, float) + [0.01, 0.0]) for b in det.corners.boards)
+            det = replace(det, corners=replace(det.corners, boards=boards), vision=None)
+        return frame_fn(self, log_time_ns, det)
+
+    monkeypatch.setattr(pipeline._Servo, "frame", frame)
+    log, cfg = MG.FIXTURES["approach"]
+    s = pipeline.replay(pipeline.ReplayOptions(log=ROOT / log, config=load_config(ROOT / cfg),
+                                               out=tmp_path / "shifted.uvs.mcap", jobs=2))
+    res = diff_outputs(MG.golden_out("approach"), s.out, MG.golden_meta("approach"))
+    assert not res.equal
+    fields = {(d.channel, d.field) for d in res.differences}
+    assert ("/uvs/state", "points") in fields and ("/uvs/cmd", "twist.linear") in fields, res.message
+    assert min(d.frame for d in res.differences) == 30, res.message
 
 
 def test_uvs_diff_exits_1_naming_the_difference():

@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """Regenerate the golden replay fixtures — run explicitly, never from the tests.
 
-    python tools/make_golden.py [approach faults]
+    python tools/make_golden.py [approach faults] [--no-variants]
 
 For each shipped fixture log (FIXTURES: the simulator's fixtures/logs/*.mcap and the config each is
 replayed with) this writes ``fixtures/golden/<name>.golden.mcap``: the derived /uvs/* channels of
-its replay. tests/test_pipeline_golden.py replays the same log with the same config and compares
-through ``uvs diff`` (diff_outputs). Regenerate only after a deliberate change of the numbers, and
-say why in the commit message.
+its replay, and beside it ``<name>.golden.yaml``: the tolerances it was checked with (uvs diff's
+defaults) and the CPU dispatch variants (tools/dispatch.py) under which a fresh replay matched it
+within them. A variant that does not hold makes it exit 1. tests/test_pipeline_golden.py replays
+the same log with the same config and compares through ``uvs diff --tolerances <name>.golden.yaml``.
+Regenerate only after a deliberate change of the numbers, and say why in the commit message.
 
 ``render_log`` is also the tests' way of making small logs with known ground truth: the camera
 moves on a straight line of eye/look-at points (SPEC §5 conventions) from ``start`` to ``goal``,
@@ -147,6 +149,65 @@ def golden_out(name: str) -> Path:
     return GOLDEN / f"{name}.golden.mcap"
 
 
+def golden_meta(name: str) -> Path:
+    """The tolerances and dispatch variants the golden file was checked with."""
+    return GOLDEN / f"{name}.golden.yaml"
+
+
+def replay_under(name: str, variant: str, out: Path) -> None:
+    """Replay fixture ``name`` into ``out`` in a fresh process under dispatch ``variant``."""
+    import subprocess
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import dispatch
+
+    log, cfg = FIXTURES[name]
+    r = subprocess.run([sys.executable, "-m", "uvs_cli", "replay", str(ROOT / log), "-c", str(ROOT / cfg),
+                        "-o", str(out)], env=dispatch.environ(variant), capture_output=True, text=True)
+    if r.returncode not in (0, 1):
+        raise RuntimeError(f"replay of {name} under {variant} failed: {r.stderr.strip()}")
+
+
+def check_variants(name: str, golden: Path, workdir: Path) -> dict[str, str]:
+    """{variant: "held" | the diff report} for every dispatch variant this CPU can force."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import dispatch
+    from uvs_cli.diff import diff_outputs
+
+    out = {}
+    for variant in dispatch.available():
+        path = workdir / f"{name}.{variant}.mcap"
+        replay_under(name, variant, path)
+        res = diff_outputs(golden, path)
+        out[variant] = "held" if res.equal else res.message
+    return out
+
+
+def write_meta(name: str, variants: dict[str, str]) -> None:
+    import platform
+
+    import cv2
+    import yaml
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import dispatch
+    from uvs_cli import __version__
+    from uvs_cli.diff import DEFAULT_TOLERANCES
+
+    meta = {
+        "golden": golden_out(name).name,
+        "made_with": {"uvs": __version__, "numpy": np.__version__, "opencv": cv2.__version__,
+                      "python": platform.python_version(), "machine": platform.machine()},
+        "tolerances": DEFAULT_TOLERANCES,
+        "variants": {v: {"env": dispatch.VARIANTS[v], "result": r} for v, r in variants.items()},
+    }
+    golden_meta(name).write_text(
+        "# Written by tools/make_golden.py: the tolerances this golden file was checked with (the\n"
+        "# defaults of uvs diff, in each field's units) and the CPU dispatch variants under which a\n"
+        "# fresh replay matched it within them. `uvs diff --tolerances` reads the tolerances key.\n"
+        + yaml.safe_dump(meta, sort_keys=False, allow_unicode=True))
+
+
 def derived_only(src: Path, dst: Path) -> None:
     """Copy the /uvs/* channels (with their schemas and channel metadata) of a replay output:
     all that `uvs diff` compares, without a second copy of the fixture's images in git."""
@@ -185,16 +246,24 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", default=list(FIXTURES), help="fixtures to regenerate")
+    ap.add_argument("--no-variants", action="store_true",
+                    help="skip the replays under the other CPU dispatch variants")
     args = ap.parse_args(argv)
     GOLDEN.mkdir(parents=True, exist_ok=True)
+    status = 0
     for name in args.names:
         with tempfile.TemporaryDirectory() as d:
             s = replay_fixture(name, Path(d) / f"{name}.mcap")
             derived_only(s.out, golden_out(name))
+            variants = {"default": "held"} if args.no_variants else check_variants(name, golden_out(name), Path(d))
+        write_meta(name, variants)
         print(f"{golden_out(name).relative_to(ROOT)}: {s.frames} frames, {s.valid} valid, "
               f"invalid {s.invalid_by_status or '-'}, final |e| {s.final_e_norm}, "
               f"|qv| {s.final_qv_norm}")
-    return 0
+        for v, r in variants.items():
+            print(f"  {v}: {r}")
+            status |= r != "held"
+    return status
 
 
 if __name__ == "__main__":

@@ -150,7 +150,8 @@ def _fmt(x: Any) -> str:
 
 def load_tolerances(path: Path | None) -> dict:
     """DEFAULT_TOLERANCES updated from a YAML file ``{channel: {field: {tol, kind?, unit?}}}``
-    (a bare number is the tolerance); UvsError naming the file on anything else."""
+    (a bare number is the tolerance), or from its ``tolerances`` key (the .golden.yaml beside a
+    golden file); UvsError naming the file on anything else."""
     import copy
 
     tol = copy.deepcopy(DEFAULT_TOLERANCES)
@@ -166,6 +167,8 @@ def load_tolerances(path: Path | None) -> dict:
         raise UvsError(f"{path}: cannot read tolerances ({str(exc).splitlines()[0]})") from None
     if data is None:
         return tol
+    if isinstance(data, dict) and isinstance(data.get("tolerances"), dict):
+        data = data["tolerances"]         # a golden file's .golden.yaml (tools/make_golden.py)
     if not isinstance(data, dict):
         raise UvsError(f"{path}: tolerances must be a mapping channel -> field -> tolerance")
     for ch, fields in data.items():

@@ -181,9 +181,40 @@ def render_rig(target: Target, placements: dict[str, BoardPlacement], A: np.ndar
         ppm = ppsq / spec.square_length
         T_tex = np.array([[ppm, 0, -0.5], [0, ppm, -0.5], [0, 0, 1.0]])
         M = H_px @ np.linalg.inv(T_tex)
-        cv2.warpPerspective(tex, M, (w * s, h * s), dst=canvas, flags=cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_TRANSPARENT)
+        warp_into(canvas, tex, M)
     return finish_render(canvas, s, noise_sigma, rng, "render_rig")
+
+
+def warp_into(canvas: np.ndarray, tex: np.ndarray, M: np.ndarray) -> None:
+    """canvas[p] = tex(M⁻¹ p) bilinearly where M⁻¹ p falls inside tex (else unchanged), as
+    cv2.warpPerspective(..., INTER_LINEAR, BORDER_TRANSPARENT) but the same on every CPU: the
+    source coordinates are computed here in float64 and rounded to OpenCV's 1/32-pixel grid,
+    and cv2.remap's fixed-point bilinear interpolation of 8-bit images is integer arithmetic.
+    (warpPerspective computes the coordinates on its SIMD path, which rounded a few pixels of
+    a render differently with and without AVX2.) Only the board's bounding box is mapped."""
+    h, w = canvas.shape
+    th, tw = tex.shape
+    box = np.array([[0, 0, 1], [tw, 0, 1], [tw, th, 1], [0, th, 1]], float) @ np.asarray(M, float).T
+    if np.any(box[:, 2] <= 0):
+        x0, y0, x1, y1 = 0, 0, w, h
+    else:
+        uv = box[:, :2] / box[:, 2:3]
+        x0, y0 = (max(0, int(np.floor(v)) - 1) for v in uv.min(axis=0))
+        x1, y1 = min(w, int(np.ceil(uv[:, 0].max())) + 2), min(h, int(np.ceil(uv[:, 1].max())) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return
+    Minv = np.linalg.inv(np.asarray(M, float))
+    xs, ys = np.meshgrid(np.arange(x0, x1, dtype=float), np.arange(y0, y1, dtype=float))
+    q = Minv[:, 0, None, None] * xs + Minv[:, 1, None, None] * ys + Minv[:, 2, None, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fx, fy = q[0] / q[2], q[1] / q[2]
+    bad = ~(np.isfinite(fx) & np.isfinite(fy)) | (np.abs(fx) > 3e4) | (np.abs(fy) > 3e4)
+    ix = np.where(bad, -64.0, np.floor(fx * 32.0 + 0.5)).astype(np.int64)
+    iy = np.where(bad, -64.0, np.floor(fy * 32.0 + 0.5)).astype(np.int64)
+    map1 = np.stack([ix >> 5, iy >> 5], axis=-1).astype(np.int16)
+    map2 = ((iy & 31) * 32 + (ix & 31)).astype(np.uint16)
+    roi = canvas[y0:y1, x0:x1]
+    cv2.remap(tex, map1, map2, cv2.INTER_LINEAR, dst=roi, borderMode=cv2.BORDER_TRANSPARENT)
 
 
 def finish_render(canvas: np.ndarray, supersample: int, noise_sigma: float,
