@@ -17,7 +17,8 @@ Estimators of R̄ for a points target (``measure_points``):
   term through the epipole: R̄ ∝ G + e' wᵀ, e' ∝ A x_f (X = R X* + x_f, SPEC §1). G comes from all
   the coplanar points, e' from the plane parallax of every other point (p_i, G p*_i and e' are
   collinear), so only w (3 numbers) is left to the vanishing points, fitted by least squares
-  with R̄ constrained to be similar to a rotation (as estimators.refined). On the cube benchmark
+  with R̄ constrained to be similar to a rotation (as estimators.refined; analytic Jacobian and
+  Hessian of that term, Newton steps with a convergence test, geometry.lsq). On the cube benchmark
   (bench/results/points.md) this is several times more accurate than the DLT.
 """
 
@@ -30,8 +31,9 @@ import numpy as np
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.vision.estimators import (ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult,
-                                      _similarity_defect)
+from uvs_cli.geometry.lsq import levenberg_marquardt
+from uvs_cli.vision.estimators import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
+from uvs_cli.vision.mlfit import similarity_defect_grad, similarity_defect_hessian
 from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
 from uvs_cli.vision.target import PointsTarget
 
@@ -95,7 +97,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 def plane_parallax_rbar(xy_c: np.ndarray, xy_d: np.ndarray, plane: list[int], off: list[int],
                         vp_c: np.ndarray, vp_d: np.ndarray, T_cur: np.ndarray, T_des: np.ndarray,
-                        iterations: int = 20) -> np.ndarray | None:
+                        iterations: int = 50) -> np.ndarray | None:
     """R̄ ∝ G + e' wᵀ (see the module docstring), det 1. ``plane``/``off``: indices of points on
     G's plane / all others, tracked in both images; vp_c, vp_d (k,3) the families' vanishing
     points. None with fewer than two off-plane points (no epipole)."""
@@ -120,31 +122,34 @@ def plane_parallax_rbar(xy_c: np.ndarray, xy_d: np.ndarray, plane: list[int], of
         L.append(_skew(c) @ np.outer(e, d))
         b.append(-_skew(c) @ Gc @ d)
     L, b = np.vstack(L), np.concatenate(b)
-    w = np.linalg.lstsq(L, b, rcond=None)[0]
+    w0 = np.linalg.lstsq(L, b, rcond=None)[0]
     Tci = np.linalg.inv(T_cur)
+    # X(w) = T_des R̄(w) T_des⁻¹ ∝ K (Gc + e wᵀ) with K = T_des T_cur⁻¹; the similarity defect is
+    # scale-free, so ∂X/∂w_k = K e e_kᵀ and ∂s/∂w = (K e)ᵀ ∂s/∂X (analytic; no gauge: w is 3 free
+    # numbers)
+    K = T_des @ Tci
+    Ke = K @ e
+    wt = PARALLAX_SIMILARITY_WEIGHT
+    state: dict = {}
 
-    def rbar(w: np.ndarray) -> np.ndarray:
-        R = Tci @ (Gc + np.outer(e, w)) @ T_des
-        return R / np.cbrt(np.linalg.det(R))
+    def fun(w: np.ndarray, jac: bool):
+        X = K @ (Gc + np.outer(e, w))
+        sd, grad = similarity_defect_grad(X)
+        r = np.concatenate([L @ w - b, [wt * sd]])
+        if not jac:
+            return r, None
+        state["X"], state["r"] = X, r[-1]
+        return r, np.vstack([L, wt * (Ke @ grad)])
 
-    def res(w: np.ndarray) -> np.ndarray:
-        X = T_des @ rbar(w) @ Tdi
-        return np.concatenate([L @ w - b, [PARALLAX_SIMILARITY_WEIGHT * _similarity_defect(X)]])
+    def second_order(w: np.ndarray, r: np.ndarray) -> np.ndarray:
+        H = similarity_defect_hessian(state["X"]).reshape(3, 3, 3, 3)
+        return state["r"] * wt * np.einsum("ikml,i,m->kl", H, Ke, Ke)
 
-    for _ in range(iterations):      # Gauss–Newton on 3 unknowns, numerical Jacobian
-        r = res(w)
-        J = np.empty((len(r), 3))
-        for j in range(3):
-            dw = np.zeros(3)
-            dw[j] = 1e-7
-            J[:, j] = (res(w + dw) - r) / 1e-7
-        step = np.linalg.lstsq(J, -r, rcond=None)[0]
-        w = w + step
-        if not np.all(np.isfinite(w)):
-            return None
-        if np.linalg.norm(step) < 1e-12:
-            break
-    R = rbar(w)
+    res = levenberg_marquardt(fun, w0, second_order=second_order, max_iterations=iterations)
+    if not np.all(np.isfinite(res.x)):
+        return None
+    R = Tci @ (Gc + np.outer(e, res.x)) @ T_des
+    R = R / np.cbrt(np.linalg.det(R))
     return R if np.all(np.isfinite(R)) else None
 
 
