@@ -4,7 +4,7 @@
 # test command under each variant, and a summary table at the end.
 #
 #   tools/dispatch_variants.sh            # the whole suite (python -m pytest -q -n 2) per variant
-#   tools/dispatch_variants.sh --quick    # only the golden-file, reproducibility and diff tests
+#   tools/dispatch_variants.sh --quick    # only the golden-file replays and the fixture remakes
 #   tools/dispatch_variants.sh [--quick] openblas-prescott opencv-no-sse4   # some variants
 #
 # Env: PYTHON (default python3), KEEP=1 keeps the clone and venv (printed at the end).
@@ -28,7 +28,10 @@ python -c "import numpy, cv2; print('numpy', numpy.__version__, '| opencv', cv2.
 
 if [ "$#" -gt 0 ]; then VARIANTS=("$@"); else mapfile -t VARIANTS < <(python tools/dispatch.py | awk '{print $1}'); fi
 if [ "$QUICK" = 1 ]; then
-    TESTS=(tests/test_pipeline_golden.py tests/test_fixtures_remake.py tests/test_diff.py)
+    # the golden replays (the closed-loop gain tests are marked slow: their comparisons are the
+    # same under every variant) and the fixture remakes
+    TESTS=(tests/test_pipeline_golden.py tests/test_fixtures_remake.py
+           -k "not gain_changed and not two_dispatch_variants")
 else
     TESTS=()
 fi
