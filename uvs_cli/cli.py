@@ -678,6 +678,8 @@ def annotate(
     max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners to propose."),
     roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Propose corners only inside this region (pixels)."),
     points: Optional[Path] = typer.Option(None, "--points", metavar="POINTS.csv", help="Name your own points instead: rows name,u,v (pixels, e.g. read off any image viewer); each is refined to the corner nearby."),
+    force: bool = typer.Option(False, "--force", help="Replace TARGET.yaml and TARGET.png if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written, the points and the frame as JSON."),
 ) -> None:
     """Write a starting kind: points target (named, sub-pixel corners of one frame) and a PNG
     with the points numbered and a legend; fill in coplanar_points and vanishing_families."""
@@ -686,12 +688,20 @@ def annotate(
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.annotate import annotate as run_annotate
 
+    # the input itself is refused below, with the message that says so
+    refuse_existing(*(p for p in (out, Path(out).with_suffix(".png")) if not _same_file(p, log)), force=force)
     with open_log(log) as reader:
         choice = guess_image_topic(reader, topic)
         picked = pick_frame(reader, choice.topic, frame)
     label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
     res = run_annotate(to_gray(picked.image), out, frame_seconds=picked.seconds, frame_label=label,
                        max_corners=max_corners, roi=roi, points_csv=points, source=str(log))
+    if as_json:
+        _print_json({"out": str(res.yaml), "png": str(res.png), "points": res.n_points,
+                     "not_refined": res.n_failed, "topic": choice.topic,
+                     "topic_reason": None if topic is not None else choice.reason,
+                     "frame_index": picked.index, "frame_seconds": picked.seconds})
+        return
     con = _console()
     if topic is None:
         con.print(f"topic {choice.topic}: {choice.reason}")
@@ -749,13 +759,16 @@ def rig_print(
     target: Path = typer.Argument(..., metavar="TARGET", help="A ChArUco target YAML."),
     out: Path = typer.Option(..., "-o", "--out", metavar="RIG.pdf|RIG.png", help="A PDF (one page per board; needs the plot extra) or PNG (one file per board)."),
     dpi: float = typer.Option(300.0, "--dpi", metavar="DPI", help="Resolution of the drawing."),
+    force: bool = typer.Option(False, "--force", help="Replace the files if they exist."),
     as_json: bool = typer.Option(False, "--json", help="Print the files written and their sizes as JSON."),
 ) -> None:
     """Every board of TARGET at true scale, with the sizes to measure after printing."""
-    from uvs_cli.vision.rig_print import print_rig
+    from uvs_cli.vision.rig_print import output_paths, print_rig
     from uvs_cli.vision.target import load_target
 
-    boards = print_rig(load_target(target), out, dpi)
+    rig = load_target(target)
+    refuse_existing(*output_paths(rig, out), force=force)
+    boards = print_rig(rig, out, dpi)
     if as_json:
         typer.echo(json.dumps([{"board": b.name, "path": str(b.path), "page_mm": [round(b.width_mm, 2), round(b.height_mm, 2)],
                                 "measure": list(b.lines)} for b in boards], indent=2))

@@ -98,3 +98,13 @@ def test_compare_json(tmp_path):
     assert all(Path(tmp_path, f).is_file() for f in data["files"])
     r = _uvs("compare", "-c", str(ROOT / "fixtures/compare/tiny.yaml"), "-o", "res", "-j", "1", cwd=tmp_path)
     assert r.returncode == 2 and "already exists (use --force" in r.stderr
+
+
+def test_annotate_json(tmp_path):
+    r = _uvs("annotate", str(LOGS / "approach.mcap"), "--topic", "/camera/image_raw/compressed",
+             "--max-corners", "8", "-o", "t.yaml", "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["out"] == "t.yaml" and data["png"] == "t.png" and 0 < data["points"] <= 8
+    assert data["topic"] == "/camera/image_raw/compressed" and data["frame_index"] == 0
+    assert (tmp_path / "t.yaml").is_file() and (tmp_path / "t.png").is_file()

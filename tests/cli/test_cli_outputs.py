@@ -147,3 +147,24 @@ def test_report_and_gains_refuse_an_existing_file(tmp_path):
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert _uvs("calibrate-bounds", "-c", str(SIM_CFG), "--output", str(gains), "--force").returncode == 0
     assert "gains" in yaml.safe_load(gains.read_text())
+
+
+def test_annotate_and_rig_print_refuse_existing_files(tmp_path):
+    target = tmp_path / "t.yaml"
+    (tmp_path / "t.png").write_bytes(b"old")  # the PNG beside the target counts too
+    r = _uvs("annotate", str(LOGS / "approach.mcap"), "--topic", "/camera/image_raw/compressed",
+             "--max-corners", "8", "-o", str(target))
+    assert r.returncode == 2 and "t.png: already exists (use --force" in r.stderr, r.stderr
+    assert not target.exists() and (tmp_path / "t.png").read_bytes() == b"old"
+    r = _uvs("annotate", str(LOGS / "approach.mcap"), "--topic", "/camera/image_raw/compressed",
+             "--max-corners", "8", "-o", str(target), "--force")
+    assert r.returncode == 0, r.stderr
+    rig = ROOT / "fixtures" / "targets" / "two_face_charuco.yaml"
+    board_a = tmp_path / "rig-A.png"
+    board_a.write_bytes(b"old")
+    r = _uvs("rig", "print", str(rig), "-o", str(tmp_path / "rig.png"), "--dpi", "50")
+    assert r.returncode == 2 and "rig-A.png: already exists" in r.stderr, r.stderr
+    assert board_a.read_bytes() == b"old" and not (tmp_path / "rig-B.png").exists()
+    r = _uvs("rig", "print", str(rig), "-o", str(tmp_path / "rig.png"), "--dpi", "50", "--force")
+    assert r.returncode == 0, r.stderr
+    assert board_a.read_bytes()[:4] == b"\x89PNG"

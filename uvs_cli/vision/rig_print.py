@@ -113,10 +113,23 @@ def print_rig(target: Target, out: Path, dpi: float = 300.0) -> list[PrintedBoar
     return _write_pdf(pages, out, dpi)
 
 
+def output_paths(target: Target, out: Path) -> list[Path]:
+    """The files print_rig writes for ``out``: the PDF, or one PNG per board."""
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        return [out]
+    boards = list(getattr(target, "boards", ()) or ())
+    return [_png_path(out, spec, len(boards)) for spec in boards] or [out]
+
+
+def _png_path(out: Path, spec, n_boards: int) -> Path:
+    return out if n_boards == 1 else out.with_name(f"{out.stem}-{spec.name}{out.suffix}")
+
+
 def _write_pngs(pages, out: Path, dpi: float) -> list[PrintedBoard]:
     done = []
     for spec, page, lines in pages:
-        path = out if len(pages) == 1 else out.with_name(f"{out.stem}-{spec.name}{out.suffix}")
+        path = _png_path(out, spec, len(pages))
         with replacing(path) as tmp:
             Path(tmp).write_bytes(_png_with_dpi(page, dpi))
         done.append(PrintedBoard(spec.name, path, page.shape[1] / dpi * MM_PER_INCH,
