@@ -294,7 +294,7 @@ def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
     return config
 
 
-@app.command(short_help="Run the controller over a log; write OUT.mcap.")
+@app.command(short_help="Run the controller over a log; write OUT (MCAP, ROS 1 or ROS 2 bag).")
 @_errors
 def replay(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
