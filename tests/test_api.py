@@ -50,3 +50,15 @@ def test_import_uvs_cli_stays_light():
     assert set(uvs_cli.__all__) <= set(dir(uvs_cli))
     with pytest.raises(AttributeError):
         uvs_cli.no_such_name  # noqa: B018
+
+
+def test_the_documented_example_runs(tmp_path):
+    """docs/python-api.md's example, as written (its fixture paths made absolute), from a script."""
+    text = (ROOT / "docs" / "python-api.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    code = code.replace('"fixtures/', f'"{ROOT}/fixtures/')
+    (tmp_path / "example.py").write_text(code)
+    r = subprocess.run([sys.executable, "example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith("101 of 101 frames valid; converged after ")
+    assert (tmp_path / "approach.uvs.mcap").is_file()
