@@ -36,7 +36,7 @@ from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
-from uvs_cli.vision.detect import detect_corners, explain_missing_target
+from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners, explain_missing_target
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
@@ -773,9 +773,16 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            why = explain(target, des_corners, check) or (
-                "the target is not fully visible there" if des_gray is None
-                else explain_missing_target(target, des_gray))  # e.g. a wrong dictionary
+            # a wrong dictionary or marker ids say more than which corners are missing; an image
+            # with no marker at all gets both
+            which = explain(target, des_corners, check)
+            cause = explain_missing_target(target, des_gray) if des_gray is not None else NOT_FULLY_VISIBLE
+            if cause == NOT_FULLY_VISIBLE:
+                why = which or cause
+            elif cause.startswith(NO_MARKER_AT_ALL) and which:
+                why = f"{which}; {cause}"
+            else:
+                why = cause
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,

@@ -112,6 +112,10 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
     return FrameCorners(tuple(boards), (int(gray.shape[1]), int(gray.shape[0])), tuple(counts))
 
 
+NOT_FULLY_VISIBLE = "the target is not fully visible there"
+NO_MARKER_AT_ALL = "no ArUco marker found"
+
+
 def _predefined_dictionaries() -> list[str]:
     return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_") and isinstance(getattr(cv2.aruco, n), int))
 
@@ -122,7 +126,7 @@ def explain_missing_target(target: Target, gray: np.ndarray) -> str:
     of the dictionary whose ids belong to no board (wrong ``first_marker_id``), or the rig only
     partly in view. Tries every predefined dictionary, so only for a failure (one image)."""
     gray = _as_gray(np.asarray(gray))
-    fallback = "the target is not fully visible there"
+    fallback = NOT_FULLY_VISIBLE
     if getattr(target, "kind", "charuco") == "points":
         return fallback
     wanted = sorted({spec.dictionary for spec in target.boards})
@@ -145,7 +149,7 @@ def explain_missing_target(target: Target, gray: np.ndarray) -> str:
             best = " / ".join(sorted((name for k, name in others if k == n), key=_natural))
             return (f"no marker of the target's dictionary {own} found, but {n} marker(s) of {best}: "
                     f"is the target's dictionary right?")
-        return f"no ArUco marker found (of the target's dictionary {own}, or of any other)"
+        return f"{NO_MARKER_AT_ALL} (of the target's dictionary {own}, or of any other)"
     on_boards = 0
     for spec in target.boards:
         ids = found[spec.dictionary]
