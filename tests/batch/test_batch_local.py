@@ -133,3 +133,50 @@ def test_ctrl_c_stops_the_batch_and_leaves_only_complete_outputs(tmp_path):
     assert not (out / "batch.csv").exists()
     for p in out.glob("*.uvs.mcap"):  # finished before the interrupt: complete
         _same(p, _replay(logs / p.name.replace(".uvs.mcap", ".mcap"), tmp_path / f"ref-{p.name}", cfg))
+
+
+def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path):
+    """The out-of-memory killer takes one worker of the local pool: its log is run again, the
+    log of the other worker (terminated with the broken pool) too, each ends with one correct
+    OUT and nothing else is left."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for k in range(3):
+        shutil.copy(LOGS / "approach.mcap", logs / f"run{k}.mcap")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out), "-j", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 180
+    victim = None
+    while victim is None and time.monotonic() < deadline and proc.poll() is None:
+        for tmp in out.glob(".uvs-batch-*/*/.*.tmp"):
+            try:
+                if tmp.stat().st_size > 0:
+                    victim = int((tmp.parent / "worker").read_text().rsplit(":", 1)[1])
+                    break
+            except (FileNotFoundError, ValueError, IndexError):
+                continue
+        time.sleep(0.02)
+    assert victim is not None and victim != proc.pid, "no worker was writing an output"
+    os.kill(victim, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stdout.decode() + stderr.decode()
+    summary = json.loads((out / "batch.json").read_text())
+    again = [x for x in summary["results"] if x["attempts"] >= 2]
+    assert again and all(not x["worker"].endswith(f":{victim}") for x in again), summary["results"]
+    assert sorted(p.name for p in out.iterdir()) == ["batch.csv", "batch.json"] + [f"run{k}.uvs.mcap" for k in range(3)]
+    ref = _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap")
+    for x in summary["results"]:
+        assert x["status"] == "ok", x
+        _same(Path(x["out"]), ref)
+
+
+def test_logs_given_as_fsspec_urls(tmp_path):
+    pytest.importorskip("fsspec")
+    out = tmp_path / "out"
+    r = _batch(f"local://{LOGS}/approach.mcap", f"local://{LOGS}/approach_ros2", "-c", CONFIG, "-o", out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert {p.name for p in out.glob("*.uvs.mcap")} == {"approach.uvs.mcap", "approach_ros2.uvs.mcap"}
+    ref = _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap")
+    for name in ("approach.uvs.mcap", "approach_ros2.uvs.mcap"):
+        _same(out / name, ref)  # the same frames from the MCAP and from the ROS 2 bag
