@@ -619,22 +619,24 @@ def _batch_with_progress(run_batch: Callable[..., Any], opts: Any, note: Callabl
 def _print_batch(outcome: Any) -> None:
     con = _console()
     table = Table(title=f"uvs batch ({outcome.engine}, {outcome.seconds:.1f} s)", title_justify="left")
-    for c in ("log", "status", "frames", "valid", "converged", "seconds", "tries", "detail"):
-        table.add_column(c, justify="right" if c in ("frames", "valid", "seconds", "tries") else "left")
+    for c in ("log", "status", "frames", "valid", "converged", "seconds", "tries"):
+        table.add_column(c, justify="left" if c in ("log", "status", "converged") else "right",
+                         overflow="fold" if c == "log" else "ellipsis")
     for r in outcome.results:
-        detail = r.error or (r.golden_diff if r.status != "ok" else "")
-        if r.status == "below_min_valid":
-            detail = f"{r.valid_fraction:.0%} valid < --min-valid"
         table.add_row(r.log, r.status if r.status == "ok" else f"[bold red]{r.status}[/bold red]",
                       _fmt(r.frames), _fmt(r.valid), _fmt(None if r.converged is None else ("yes" if r.converged else "no")),
-                      f"{r.seconds:.1f}", str(r.attempts), _one_line(detail))
+                      f"{r.seconds:.1f}", str(r.attempts))
     con.print(table)
     for r in outcome.results:  # whole, unwrapped: what a CI log reader greps for
         if r.status != "ok":
-            detail = r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid"
-            con.print(f"{r.status}: {r.log}: {_one_line(detail)}", markup=False, highlight=False)
+            detail = _one_line(r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid")
+            if r.status == "below_min_valid":
+                detail = f"{r.valid}/{r.frames} frames valid, below --min-valid"
+            line = f"{r.status}: {detail}" if detail.startswith(r.log) else f"{r.status}: {r.log}: {detail}"
+            con.print(line, markup=False, highlight=False)
     counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
-    con.print(f"{len(outcome.results)} logs: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
+    n = len(outcome.results)
+    con.print(f"{n} log{'s' if n != 1 else ''}: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
 
 
 # ----------------------------------------------------------------------------------- annotate

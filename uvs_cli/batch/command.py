@@ -222,7 +222,8 @@ def _run(tasks: list[LogTask], opts: BatchOptions, jobs: int, stage: Path,
         from uvs_cli.batch.engines import local_pool
 
         local_pool(tasks, min(jobs, len(tasks)), opts.retries, on_result)
-        return f"local pool, {min(jobs, len(tasks))} processes"
+        n = min(jobs, len(tasks))
+        return f"local pool, {n} process{'es' if n != 1 else ''}"
     from uvs_cli.batch.engines import dask_engine
     from uvs_cli.cluster import LOCAL, dask_client
 
@@ -230,7 +231,8 @@ def _run(tasks: list[LogTask], opts: BatchOptions, jobs: int, stage: Path,
     with dask_client(opts.scheduler, local_workers=min(jobs, len(tasks)) if local else None,
                      allowed_failures=opts.retries if local else None) as client:
         dask_engine(tasks, client, stage.name[len(STAGE_PREFIX):], opts.retries, on_result)
-    return f"Dask LocalCluster, {min(jobs, len(tasks))} workers" if local else f"Dask at {opts.scheduler}"
+    n = min(jobs, len(tasks))
+    return f"Dask LocalCluster, {n} worker{'s' if n != 1 else ''}" if local else f"Dask at {opts.scheduler}"
 
 
 def _cell(v: Any) -> str:
