@@ -18,18 +18,72 @@ import os
 import signal
 import threading
 import time
-from multiprocessing import forkserver, resource_tracker
+from multiprocessing import forkserver, resource_tracker, spawn
 from typing import Sequence
 
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+def core_count() -> int:
+    """The cores this process may run on (its CPU affinity, as a container or taskset limits
+    it), else the machine's."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def capped_jobs(jobs: int | None) -> tuple[int, str | None]:
+    """(worker count, note or None): ``jobs`` (default: one per core) capped at the core count.
+    More processes than cores only share them and multiply the start-up and memory cost (-j 1000
+    once started ~80 workers and ran 5× slower); the note says when the request was cut."""
+    cores = core_count()
+    if jobs is None:
+        return cores, None
+    jobs = max(1, int(jobs))
+    if jobs > cores:
+        return cores, f"-j {jobs}: capped at {cores}, the number of cores"
+    return jobs, None
+
+
+_WORKER_PREFIX = "UvsWorker"
+
+
+class UvsWorker(mp.get_context("forkserver").Process):  # type: ignore[misc,name-defined]
+    """A pool worker of uvs: a forkserver process that does not run the caller's ``__main__``.
+    Python's non-fork start methods import the main script again in every child, as
+    ``__mp_main__``; a script that calls uvs without an ``if __name__ == "__main__":`` guard
+    would then start its replay again in each worker, which dies (WorkerDied). Our workers only
+    run uvs_cli functions, so they never need that script: see _preparation_data."""
+
+
+def _preparation_data(name: str) -> dict:
+    """multiprocessing.spawn.get_preparation_data, less the main module for uvs workers."""
+    data = _STDLIB_PREPARATION_DATA(name)
+    if str(name).startswith(_WORKER_PREFIX):
+        data.pop("init_main_from_path", None)
+        data.pop("init_main_from_name", None)
+    return data
+
+
+_STDLIB_PREPARATION_DATA = spawn.get_preparation_data
+spawn.get_preparation_data = _preparation_data  # only processes named UvsWorker-N are changed
+
+
+class _UvsForkServerContext(type(mp.get_context("forkserver"))):  # type: ignore[misc]
+    Process = UvsWorker
+
+
+_CONTEXT = _UvsForkServerContext()
+
+
 def forkserver_context(preload: Sequence[str] = ()):
     """The forkserver context, its server running (started now if need be, with WORKER_ENV
     where the user set none of it, and ``preload`` imported once there for every worker). The
-    caller's environment is left as it was. A script using it needs the
-    ``if __name__ == "__main__":`` guard, as with any non-fork start method."""
-    ctx = mp.get_context("forkserver")
+    caller's environment is left as it was. Its processes (UvsWorker) never import the caller's
+    ``__main__``, so a script or a notebook calling uvs needs no ``if __name__ == "__main__":``
+    guard."""
+    ctx = _CONTEXT
     if preload:
         ctx.set_forkserver_preload(list(preload))
     saved = {k: os.environ.get(k) for k in WORKER_ENV}
@@ -48,6 +102,49 @@ def forkserver_context(preload: Sequence[str] = ()):
             if v is None:
                 os.environ.pop(k, None)
     return ctx
+
+
+def _native_threads() -> int:
+    """Threads of this process that Python did not start (OpenBLAS's, OpenCV's pool, ...)."""
+    try:
+        return len(os.listdir("/proc/self/task")) - threading.active_count()
+    except OSError:
+        return -1
+
+
+# Taken when this module is first imported, after numpy and OpenCV are (pipeline imports them
+# first): OpenBLAS's threads exist from numpy's import on, and its fork handler parks them.
+# OpenCV starts its pool only with its first parallel call, and has no fork handler.
+_NATIVE_AT_IMPORT = _native_threads()
+
+
+_FORK_ALLOWED = False
+
+
+def allow_fork() -> None:
+    """The process says it has not run OpenCV (a fresh ``uvs`` command): replay's pool may be
+    forked from it when fork_is_safe. A library caller gets the fork server unless it says so."""
+    global _FORK_ALLOWED
+    _FORK_ALLOWED = True
+
+
+def fork_is_safe() -> bool:
+    """May this process fork workers now? Only from the main thread, with no other Python thread
+    running (a lock one of them holds would stay held in the child forever), and no native
+    thread started since import (OpenCV's pool above all: a child calling into OpenCV after a
+    fork from a process whose pool runs hangs). Otherwise the fork server, which never ran
+    OpenCV. ``UVS_FORKSERVER=1`` always takes the fork server."""
+    if not _FORK_ALLOWED or os.environ.get("UVS_FORKSERVER", "").strip() not in ("", "0"):
+        return False
+    if threading.current_thread() is not threading.main_thread() or threading.active_count() != 1:
+        return False
+    return _NATIVE_AT_IMPORT >= 0 and _native_threads() == _NATIVE_AT_IMPORT
+
+
+def fork_context():
+    """The fork context: workers that start in milliseconds with everything imported (the fork
+    server costs ~0.3 s of a core importing the preload, a fifth of a 90-frame replay)."""
+    return mp.get_context("fork")
 
 
 def worker_started() -> None:

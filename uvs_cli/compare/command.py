@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -17,8 +16,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import UvsError, WorkerDied, io_failed
-from ..files import replacing, write_text
-from ..workers import forkserver_context, stop_pool, worker_started
+from ..files import refuse_existing, replacing, write_text
+from ..workers import capped_jobs, forkserver_context, stop_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
@@ -38,7 +37,7 @@ def run_study(study: Study, jobs: int | None = None,
 
         return run_study_on_cluster(study, scheduler, jobs, on_progress=on_progress)
     todo = cases(study)
-    jobs = max(1, int(jobs or os.cpu_count() or 1))
+    jobs, _ = capped_jobs(jobs)
     results: list[RunResult] = []
     if jobs == 1:
         import cv2
@@ -149,9 +148,15 @@ def print_summary(summary: list[dict], study: Study) -> None:
     console.print(table)
 
 
-def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None,
-                    scheduler: str | None = None) -> int:
-    """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0."""
+RESULT_FILES = ("runs.csv", "summary.md", "final_error.png", "trajectories.png")
+
+
+def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, force: bool = False,
+                    as_json: bool = False, scheduler: str | None = None) -> int:
+    """`uvs compare`: runs.csv, summary.md, final_error.png, trajectories.png in ``out_dir``; returns 0.
+    Results already in ``out_dir`` are refused unless ``force``. ``as_json``: the summary is
+    printed as JSON (``{"out", "runs", "files", "summary"}``) instead of the table.
+    ``scheduler``: a Dask scheduler address; the study's runs go to that cluster."""
     from .plots import plot_final_error, plot_trajectories
 
     if scheduler is not None:  # bad usage before the study is even read
@@ -164,20 +169,30 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None,
                            "ADDRESS the cluster's workers do the work")
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
+    refuse_existing(*(out_dir / name for name in RESULT_FILES), force=force)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise io_failed(out_dir, "cannot create the output folder", exc) from None
-    if sys.stdout.isatty():
+    if sys.stdout.isatty() and not as_json:
         results = _run_with_progress(study, jobs, scheduler)
     else:
         results = run_study(study, jobs, scheduler=scheduler)
     write_csv(results, out_dir / "runs.csv")
     summary = summarize(study, results)
     write_text(out_dir / "summary.md", summary_markdown(summary))
-    print_summary(summary, study)
+    if not as_json:
+        print_summary(summary, study)
     plot_final_error(study, results, out_dir / "final_error.png")
     plot_trajectories(study, results, out_dir / "trajectories.png")
+    if as_json:
+        import json
+
+        doc = {"out": str(out_dir), "runs": len(results), "files": [str(out_dir / n) for n in RESULT_FILES],
+               "summary": [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in s.items()}
+                           for s in summary]}
+        print(json.dumps(doc, indent=2))
+        return 0
     print(f"wrote {out_dir / 'runs.csv'} ({len(results)} runs), summary.md, final_error.png, trajectories.png")
     return 0
 

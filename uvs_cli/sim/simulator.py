@@ -11,8 +11,6 @@ controller path reads it (guarded by tests/sim/test_simulator_replay.py).
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,7 +19,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from uvs_cli.errors import ConfigError, io_failed
+from uvs_cli.errors import ConfigError
 from uvs_cli.geometry.se3 import integrate_pose
 from uvs_cli.sim.scenario import (
     WorldPose,
@@ -40,6 +38,8 @@ COMPRESSED_TOPIC = "/camera/image_raw/compressed"
 POSE_TOPIC = "/sim/camera_pose"
 INTRINSICS_TOPIC = "/sim/intrinsics"
 DESIRED_TOPIC = "/sim/desired_image"
+CAMERA_INFO_NAME = "camera_info"
+COMPRESSED_SUFFIX = "/compressed"
 FRAME_ID = "camera"
 # a fixed, plausible epoch so logs are byte-reproducible (2023-11-14T22:13:20Z)
 T0_NS = 1_700_000_000 * 1_000_000_000
@@ -90,6 +90,8 @@ class SimSummary:
     final_e_norm: float | None
     final_qv_norm: float | None
     seconds: float
+    topic: str = ""              # the image topic written
+    camera_info_topic: str = ""  # its CameraInfo beside it ("" when not written)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -186,6 +188,21 @@ def _intrinsics_msg(A: np.ndarray, size: tuple[int, int], stamp_ns: int) -> dict
             "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
 
 
+def image_topic_for(topic: str, compressed: bool) -> str:
+    """The image topic named by what it holds (image_transport's convention): raw images never on
+    a ``.../compressed`` topic, compressed ones always on one. ``topic`` is the config's."""
+    base = topic[: -len(COMPRESSED_SUFFIX)] if topic.endswith(COMPRESSED_SUFFIX) else topic
+    return base + COMPRESSED_SUFFIX if compressed else base
+
+
+def camera_info_topic(image_topic: str) -> str:
+    """``<namespace>/camera_info`` beside ``<namespace>/image_raw[/compressed]``, as a camera
+    driver publishes it (``/camera/image_raw/compressed`` -> ``/camera/camera_info``)."""
+    base = image_topic_for(image_topic, False)
+    namespace = base.rsplit("/", 1)[0]
+    return f"{namespace}/{CAMERA_INFO_NAME}"
+
+
 # ---------------------------------------------------------------------------- the loop
 
 
@@ -214,12 +231,18 @@ def run_simulation(
     seed: int = 0,
     compressed: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
+    force: bool = False,
+    camera_info: bool = True,
 ) -> SimSummary:
     """The closed loop; ``config`` is the loaded Config (controller gains, estimator, ...).
+
+    ``camera_info``: also write the true K on ``<namespace>/camera_info`` beside every image (a
+    camera driver's CameraInfo); the controller never reads it, ``uvs init`` turns it into bounds.
 
     Per frame k (t_k = k / rate): render at the true pose, write the image, run the replay's
     step on the written message, write /sim/camera_pose, then integrate (v_c, ω_c) over 1/rate.
     """
+    from uvs_cli.logs.outputs import output_log, refuse_existing
     from uvs_cli.logs.writer import OutputWriter
     from uvs_cli.sim.servo import ServoLoop, raw_message
 
@@ -236,8 +259,10 @@ def run_simulation(
         topic, type_name = COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage"
     else:
         topic, type_name = IMAGE_TOPIC, "sensor_msgs/msg/Image"
-    # the config's topic, when it names one, so that `uvs replay` with the same config finds it
-    topic = str(_get(config, "topic", None) or topic)
+    # the config's topic, when it names one, so that `uvs replay` with the same config finds it;
+    # with /compressed added or removed so that the name says what the topic holds
+    topic = image_topic_for(str(_get(config, "topic", None) or topic), compressed)
+    info_topic = camera_info_topic(topic)
 
     def image_msg(gray: np.ndarray, stamp_ns: int, corrupt: bool = False) -> dict:
         if not compressed:
@@ -255,9 +280,8 @@ def run_simulation(
     metadata = {"estimator": estimator, "config_sha256": _get(config, "sha256", ""),
                 "target_sha256": getattr(setup.target, "sha256", ""), "desired": DESIRED_TOPIC,
                 "topic": topic, "simulated": f"seed={seed}"}
-    work = None if fmt == "mcap" else _work_dir(out)
-    mcap_path = out if work is None else work / "sim.mcap"
-    try:
+    refuse_existing(out, fmt, force)
+    with output_log(out, fmt, force) as (mcap_path, _):
         with OutputWriter(mcap_path, family, shown_as=out) as w:
             loop = ServoLoop(config, setup.target, w, estimator, metadata)
             t0_ns = times[0][1]
@@ -277,6 +301,9 @@ def run_simulation(
                         gray = cv2.GaussianBlur(gray, (0, 0), sigma)
                 msg = image_msg(gray, stamp_ns, corrupt=k in corrupt_k)
                 w.write_message(topic, type_name, msg, stamp_ns)
+                if camera_info:  # one per image, as a driver does; only `uvs init` reads it
+                    w.write_message(info_topic, "sensor_msgs/msg/CameraInfo",
+                                    _intrinsics_msg(setup.A, setup.size, stamp_ns), stamp_ns)
                 w.write_message(POSE_TOPIC, "geometry_msgs/msg/PoseStamped",
                                 _pose_msg(R_cur_des, x_f, stamp_ns), stamp_ns)
                 res, _ = loop.step(raw_message(w, topic, type_name, msg, stamp_ns, frames))
@@ -288,41 +315,23 @@ def run_simulation(
                                                 np.asarray(res.omega, float), 1.0 / setup.rate)
                 if on_progress:
                     on_progress(k + 1, len(times))
-        if work is not None:
-            from uvs_cli.logs import convert
-
-            if fmt == "rosbag1":
-                convert.mcap_to_rosbag1(mcap_path, out)
-            else:
-                convert.mcap_to_rosbag2(mcap_path, out)
-    finally:
-        if work is not None:
-            shutil.rmtree(work, ignore_errors=True)
     return SimSummary(
         out=out, format=fmt, seed=seed, frames=frames, valid=valid,
         final_rotation_error_deg=errors[0], final_translation_error_m=errors[1],
         final_e_norm=float(np.linalg.norm(last.e)) if last is not None and last.valid else None,
         final_qv_norm=float(np.linalg.norm(last.qv)) if last is not None and last.valid else None,
         seconds=time.perf_counter() - t_start,
+        topic=topic, camera_info_topic=info_topic if camera_info else "",
     )
 
 
-def _work_dir(out: Path) -> Path:
-    """Where a bag's intermediate MCAP is written: beside OUT, on the file system OUT is for."""
-    if not out.parent.is_dir():
-        raise ConfigError(f"{out}: output folder {out.parent} does not exist")
-    try:
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    except OSError as exc:
-        raise io_failed(out, "cannot write", exc) from None
-
-
 def simulate(config: Any, out: Path, fmt: str = "mcap", seed: int = 0, compressed: bool = False,
-             on_progress: Callable[[int, int], None] | None = None) -> SimSummary:
+             on_progress: Callable[[int, int], None] | None = None, force: bool = False) -> SimSummary:
     """`uvs simulate -c CONFIG -o LOG [--format] [--seed] [--compressed]` (SPEC §6).
 
     ``on_progress(done, total)`` after every simulated frame (for the CLI's progress bar)."""
-    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed, on_progress)
+    return run_simulation(setup_from_config(config), config, Path(out), fmt, seed, compressed, on_progress,
+                          force=force)
 
 
 # ---------------------------------------------------------------------------- ground truth helpers
