@@ -726,7 +726,8 @@ def _batch_lines() -> Callable[..., None]:
 
     def on_progress(done: int, total: int, res: Any) -> None:
         left = eta_s(done, total, time.perf_counter() - t0)
-        what = res.error or res.golden_diff if res.status != "ok" else f"{res.valid}/{res.frames} valid"
+        what = (res.error or res.golden_diff) if res.status not in ("ok", "below_min_valid") \
+            else f"{res.valid}/{res.frames} valid"
         typer.echo(f"uvs batch: {done}/{total} done, ~{_fmt_s(left)} left: {res.log}: {res.status}"
                    f" ({_one_line(what)})", err=True)
 

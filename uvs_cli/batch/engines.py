@@ -89,8 +89,11 @@ def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResul
             procs = dict(getattr(pool, "_processes", None) or {})
             stop_pool(pool, 5.0, interrupted=False)  # waits for the exit codes of the rest
             killed = _killed_pids(procs)
+            victims = [t for t in running.values() if _ran_in(t.stage, t) in killed]
+            if not victims:  # no attempt to blame (killed between logs?): charge them all, so
+                victims = list(running.values())  # that a pool that keeps breaking ends
             for t in running.values():
-                if _ran_in(t.stage, t) in killed:
+                if t in victims:
                     charged[t.index] += 1
                     why = f"{t.log.shown}: its worker process was killed (out of memory?)"
                     _retry_or_fail(t, why, charged, retries, todo, on_result, front=True)
@@ -133,7 +136,10 @@ def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
                 res.attempts = attempts_of(t.stage, t.index)
                 on_result(res)
                 continue
-            exc = f.exception()
+            try:
+                exc = f.exception()
+            except Exception as cancelled:  # noqa: BLE001 - cancelled on the scheduler's side
+                exc = cancelled
             n = attempts_of(t.stage, t.index)
             if isinstance(exc, KilledWorker):
                 if n <= retries:

@@ -31,10 +31,11 @@ def run_study_on_cluster(study: Study, address: str, jobs: int | None = None, re
         chunks = [todo[i:i + size] for i in range(0, len(todo), size)]
         shared = client.scatter(study, broadcast=True, hash=False)
         futures = [client.submit(_run_chunk, shared, ch, retries=retries, pure=False) for ch in chunks]
+        chunk_of = {f.key: ch for f, ch in zip(futures, chunks)}
         out: dict[int, RunResult] = {}
         try:
             for f in as_completed(futures):
-                for r, c in zip(f.result(), chunks[futures.index(f)]):
+                for r, c in zip(f.result(), chunk_of[f.key]):
                     out[c.index] = r
                 if on_progress:
                     on_progress(len(out), len(todo))
