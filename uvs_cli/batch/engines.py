@@ -77,11 +77,10 @@ def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResul
                         res = f.result()
                         res.attempts = attempts_of(t.stage, t.index)
                         on_result(res)
-                    elif isinstance(exc, TaskCrashed):
+                    else:  # TaskCrashed, or the attempt could not even start (OUT_DIR gone?)
                         charged[t.index] += 1
-                        _retry_or_fail(t, str(exc), charged, retries, todo, on_result)
-                    else:
-                        raise exc
+                        why = str(exc) if isinstance(exc, TaskCrashed) else f"{t.log.shown}: {type(exc).__name__}: {exc}"
+                        _retry_or_fail(t, why, charged, retries, todo, on_result)
                 if broken:
                     raise BrokenProcessPool()
             pool.shutdown(wait=True)
