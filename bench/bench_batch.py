@@ -7,8 +7,9 @@ against a shell loop of `uvs replay`.
 The corpus: ``--copies`` copies of fixtures/logs/approach.mcap (101 frames, 640×480 JPEG,
 2.6 MB), replayed with fixtures/configs/replay_approach.yaml. Contenders, one after the other,
 each a fresh `uvs` process (interpreter start-up and imports count: a user pays them):
-- ``shell loop``: ``for f in logs/*.mcap; do uvs replay "$f" -c CONFIG -o out/...; done``, with
-  replay's default --jobs (one detection worker per core);
+- ``shell loop``: ``for f in logs/*.mcap; do uvs replay "$f" -c CONFIG -o out/... --compression
+  zstd; done``, with replay's default --jobs (one detection worker per core); zstd, as batch
+  writes (every chunk written anew);
 - ``batch -j N``: uvs batch on this machine's fork-server pool, N logs at once;
 - ``batch --scheduler local -j N``: a Dask LocalCluster of N single-threaded workers, started
   by uvs batch (its start-up counts);
@@ -61,7 +62,7 @@ def corpus(folder: Path, copies: int) -> Path:
 def shell_loop(logs: Path, out: Path) -> dict:
     out.mkdir()
     script = ('for f in "$1"/*.mcap; do b=$(basename "$f" .mcap); '
-              '"$2" replay "$f" -c "$3" -o "$4/$b.uvs.mcap" --summary-json "$4/$b.json" >/dev/null || exit 1; done')
+              '"$2" replay "$f" -c "$3" -o "$4/$b.uvs.mcap" --compression zstd --summary-json "$4/$b.json" >/dev/null || exit 1; done')
     t0 = time.perf_counter()
     subprocess.run(["bash", "-c", script, "loop", str(logs), _uvs()[0], str(CONFIG), str(out)], check=True)
     wall = time.perf_counter() - t0

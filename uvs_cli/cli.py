@@ -691,7 +691,7 @@ def batch(
     min_valid: float = typer.Option(0.5, "--min-valid", metavar="F", help="A log with fewer valid frames than this share exits 1 (its OUT is still written)."),
     retries: int = typer.Option(2, "--retries", min=0, metavar="N", help="Tries more for a log whose worker died or crashed (a bad log is not retried)."),
     force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
-    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT."),
+    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT (auto: as replay's auto)."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),

@@ -23,7 +23,8 @@ def _rows(out_dir: Path) -> dict[str, dict]:
 
 
 def _replay(log: Path, out: Path, config: Path = CONFIG) -> Path:
-    r = subprocess.run(uvs_cmd() + ["replay", str(log), "-c", str(config), "-o", str(out), "-j", "1"],
+    r = subprocess.run(uvs_cmd() + ["replay", str(log), "-c", str(config), "-o", str(out), "-j", "1",
+                                     "--compression", "zstd"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     return out
