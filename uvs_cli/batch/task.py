@@ -171,8 +171,8 @@ def _fill(res: LogResult, summary: Any, task: LogTask) -> None:
 
 
 def _check(res: LogResult, task: LogTask) -> None:
-    """The status: below --min-valid first (the output is still written, as replay does), then
-    the golden file."""
+    """The status: below --min-valid first (fewer valid frames than that share, or none; the
+    output is still written, as replay does), then the golden file."""
     res.status = OK
     if task.golden is not None:
         res.golden = task.golden
@@ -185,5 +185,5 @@ def _check(res: LogResult, task: LogTask) -> None:
             res.status = DIFFERS
     elif task.golden_missing:
         res.status, res.golden_diff = NO_GOLDEN, task.golden_missing
-    if (res.valid_fraction or 0.0) < task.min_valid:
+    if (res.valid_fraction or 0.0) < task.min_valid or not res.valid:  # replay's rule: or none
         res.status = BELOW_MIN_VALID
