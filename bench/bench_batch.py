@@ -64,10 +64,26 @@ def shell_loop(logs: Path, out: Path) -> dict:
     script = ('for f in "$1"/*.mcap; do b=$(basename "$f" .mcap); '
               '"$2" replay "$f" -c "$3" -o "$4/$b.uvs.mcap" --compression zstd --summary-json "$4/$b.json" >/dev/null || exit 1; done')
     t0 = time.perf_counter()
-    subprocess.run(["bash", "-c", script, "loop", str(logs), _uvs()[0], str(CONFIG), str(out)], check=True)
+    _run_group(["bash", "-c", script, "loop", str(logs), _uvs()[0], str(CONFIG), str(out)])
     wall = time.perf_counter() - t0
     secs = [json.loads(p.read_text())["seconds"] for p in sorted(out.glob("*.json"))]
     return {"wall": wall, "task_s": secs, "slots": 1}
+
+
+def _run_group(cmd: list[str]) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in its own process group, all of which is killed if the bench is stopped."""
+    import signal
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate()
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)}: exit {proc.returncode}\n{out}\n{err}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def batch(logs: Path, out: Path, jobs: int, scheduler: str | None) -> dict:
@@ -75,10 +91,8 @@ def batch(logs: Path, out: Path, jobs: int, scheduler: str | None) -> dict:
     cmd += ["--scheduler", scheduler] if scheduler else []
     cmd += ["-j", str(jobs)] if scheduler in (None, "local") else []
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    _run_group(cmd)
     wall = time.perf_counter() - t0
-    if r.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)}: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
     summary = json.loads((out / "batch.json").read_text())
     return {"wall": wall, "task_s": [x["seconds"] for x in summary["results"]], "slots": jobs,
             "engine": summary["engine"]}
