@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -435,8 +436,8 @@ def _run_box(fam, rng, box, target, A, Pd, Pc, n_frames) -> dict:
 def run(families: list[Family], n_scenes: int, seed: int) -> dict:
     res = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for fi, fam in enumerate(families):
-            rng = np.random.default_rng([seed, fi])
+        for fam in families:
+            rng = np.random.default_rng([seed, zlib.crc32(fam.name.encode())])   # per family: runs alone alike
             t0 = time.perf_counter()
             scenes = []
             for i in range(n_scenes):
@@ -493,14 +494,33 @@ def write(res: dict, families: list[Family], n_scenes: int, seed: int) -> str:
         if len(pnp_e):
             L.append(f"| PnP, true A | {pm:.3f} | {_q(pnp_e, 90):.3f} | {pnp_e.max():.3f} | 1.00 | "
                      f"{len(pnp_e)}/{len(sc)} | – | – | – | – |")
-        L.append("")
+        bins = []
+        for lo, hi in ((0, 10), (10, 20), (20, 31)):
+            e = [s["est"]["best"][1] for s in sc if s["est"]["best"][1] is not None and lo <= s["true_deg"] < hi]
+            p = [s["pnp"] for s in sc if s["est"]["best"][1] is not None and lo <= s["true_deg"] < hi and s["pnp"] is not None]
+            if e:
+                bins.append(f"{lo}–{hi}°: {np.median(e):.3f}° (PnP {np.median(p):.3f}°, {len(e)} scenes)")
+        L += ["", "best by true rotation: " + "; ".join(bins), ""]
         cells = []
         for est in _summary_names(res, families):
             acc = [s for s in sc if est in s["est"] and s["est"][est][1] is not None and s["pnp"] is not None]
             e = [s["est"][est][1] for s in acc]
             cells.append(f"{np.median(e):.3f} ({np.median(e) / np.median([s['pnp'] for s in acc]):.1f}×)" if e else "–")
         summary.append(f"| {fam.name} | {pm:.3f} | " + " | ".join(cells) + " |")
-    return "\n".join(L[:3] + summary + [""] + L[3:])
+    checks = ["## Targets, default estimator (`best`)", "",
+              "| family | median / PnP (same scenes) | ≤ 1.5× | accepted | accepted > 1° | accepted > max(1°, R) |",
+              "|---|---|---|---|---|---|"]
+    for fam in families:
+        sc = res[fam.name]
+        acc = [s for s in sc if s["est"]["best"][1] is not None and s["pnp"] is not None]
+        if not acc:
+            checks.append(f"| {fam.name} | – | – | 0/{len(sc)} | 0 | 0 |")
+            continue
+        ratio = np.median([s["est"]["best"][1] for s in acc]) / np.median([s["pnp"] for s in acc])
+        o1 = sum(s["est"]["best"][1] > 1.0 for s in acc)
+        oR = sum(s["est"]["best"][1] > max(1.0, s["true_deg"]) for s in acc)
+        checks.append(f"| {fam.name} | {ratio:.2f} | {'yes' if ratio <= 1.5 else 'no'} | {len(acc)}/{len(sc)} | {o1} | {oR} |")
+    return "\n".join(L[:3] + summary + [""] + checks + [""] + L[3:])
 
 
 def _summary_names(res: dict, families: list[Family]) -> list[str]:
