@@ -402,16 +402,46 @@ def _interp_pose(P0, P1, s: float):
     return R, -R @ e
 
 
+def two_corners(message: str) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """(point, corner a, corner b) when the tracker refuses a click between two image corners."""
+    import re
+    m = re.search(r"point '(\w+)' at .*?at \(([-\d.]+), ([-\d.]+)\) and \(([-\d.]+), ([-\d.]+)\)", message)
+    if not m:
+        return None
+    return m.group(1), np.array([float(m.group(2)), float(m.group(3))]), np.array([float(m.group(4)), float(m.group(5))])
+
+
+def _reclicked(target, message: str, truth: dict[str, np.ndarray]):
+    """The target with the refused click moved onto the named corner nearer the true one (what
+    a user does when told a click lies between two corners); None if the message is another."""
+    got = two_corners(message)
+    if got is None:
+        return None
+    name, a, b = got
+    doc = yaml.safe_load(Path(target.path).read_text())
+    c = a if np.linalg.norm(a - truth[name]) <= np.linalg.norm(b - truth[name]) else b
+    doc["points"][name] = [round(float(c[0]), 3), round(float(c[1]), 3)]
+    Path(target.path).write_text(yaml.safe_dump(doc, sort_keys=False))
+    return load_target(target.path)
+
+
 def _run_box(fam, rng, box, target, A, Pd, Pc, n_frames) -> dict:
     names = list(target.names)
-    tracker = Tracker(target)
-    des = cur = None
-    for k in range(n_frames):
-        R, t = _interp_pose(Pd, Pc, k / (n_frames - 1))
-        img = degrade(render_box(box, A, R, t, fam.size), fam, rng)
-        c = tracker.update(img, None)
-        des = c if des is None else des
-        cur = c
+    truth = dict(zip(names, project_points(box, names, A, *Pd)))
+    imgs = [degrade(render_box(box, A, *_interp_pose(Pd, Pc, k / (n_frames - 1)), fam.size), fam, rng)
+            for k in range(n_frames)]
+    for _ in range(10):
+        tracker = Tracker(target)
+        try:
+            des = tracker.update(imgs[0], None)
+            break
+        except ValueError as exc:
+            target = _reclicked(target, str(exc), truth)
+            if target is None:
+                raise
+    cur = des
+    for img in imgs[1:]:
+        cur = tracker.update(img, None)
     R_d, t_d = Pd
     R_c, t_c = Pc
     R_true = R_c @ R_d.T
