@@ -366,7 +366,9 @@ def castel(root: Path) -> dict:
                 track_px=np.array(trk), true_from0=np.array(true), what="tower corners",
                 ref_what="corner features on the CAD faces of the tower, terrace and front wall, back-projected "
                          "through chateau.0.pos, LK-tracked, PnP (RANSAC + LM)",
-                replay=replay, registration_note="the CAD tower corners sit 0.7 px median from uvs's tracked ones",
+                replay=replay,
+                registration_note=f"in frame 0 uvs's tracked tower corners sit {np.nanmedian(trk[0]):.1f} px "
+                                  "median from the registered CAD corners",
                 about="A model castle; target: the six visible corners of the box-shaped tower (front face "
                       "O_1..O_4), families: verticals, the two faces' horizontals, the top/bottom horizontal "
                       "diagonals. The tower offers only three independent directions (every other parallel set "
