@@ -5,6 +5,9 @@ additive noise σ = 2 grey levels, a skewed true A, camera 0.6–0.8 m from the 
 starting 10–25° and 0.1–0.2 m from the desired pose and moving towards it (30 Hz). The true A is
 used only to score: error = angle of A⁻¹ R̄ A (projected onto SO(3)) against the true R.
 
+This is one scene designed with the estimators: its accuracy figures are not representative.
+bench/bench_scenes.py measures accuracy on random scene families against calibrated PnP.
+
 Run:  python bench/bench_vision.py [--sequences 4] [--frames 30] [--seed 0]
 Writes bench/results/vision.md.
 """
