@@ -12,15 +12,19 @@ f64 = st.floats(allow_nan=False, width=64)
 time = st.fixed_dictionaries({"sec": st.integers(-2**31, 2**31 - 1), "nsec": st.integers(0, 2**32 - 1)})
 point = st.fixed_dictionaries({"x": f64, "y": f64})
 color = st.fixed_dictionaries({"r": f64, "g": f64, "b": f64, "a": f64})
+# Foxglove schemas 2.1: metadata key-value lists on the message and on every annotation
+metadata = st.lists(st.fixed_dictionaries({"key": st.text(max_size=6), "value": st.text(max_size=8)}), max_size=3)
 circle = st.fixed_dictionaries({"timestamp": time, "position": point, "diameter": f64, "thickness": f64,
-                                "fill_color": color, "outline_color": color})
+                                "fill_color": color, "outline_color": color, "metadata": metadata})
 points = st.fixed_dictionaries({"timestamp": time, "type": st.integers(0, 4), "points": st.lists(point, max_size=5),
                                 "outline_color": color, "outline_colors": st.lists(color, max_size=3),
-                                "fill_color": color, "thickness": f64})
+                                "fill_color": color, "thickness": f64, "metadata": metadata})
 text = st.fixed_dictionaries({"timestamp": time, "position": point, "text": st.text(max_size=12),
-                              "font_size": f64, "text_color": color, "background_color": color})
-annotations = st.fixed_dictionaries({"circles": st.lists(circle, max_size=4), "points": st.lists(points, max_size=4),
-                                     "texts": st.lists(text, max_size=3)})
+                              "font_size": f64, "text_color": color, "background_color": color,
+                              "metadata": metadata})
+annotations = st.fixed_dictionaries({"timestamp": time, "circles": st.lists(circle, max_size=4),
+                                     "points": st.lists(points, max_size=4), "texts": st.lists(text, max_size=3),
+                                     "metadata": metadata})
 
 
 def _rosbags(ann: dict) -> bytes:
@@ -43,7 +47,7 @@ def test_a_replay_frames_annotations():
     assert encode_image_annotations(ann) == _rosbags(ann)
     ann["circles"] = [{"timestamp": {"sec": 1, "nsec": 2}, "position": {"x": np.float64(1.5), "y": 2.0},
                        "diameter": 4.0, "thickness": 2.0, "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
-                       "outline_color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 0.8}}]
+                       "outline_color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 0.8}, "metadata": []}]
     assert encode_image_annotations(ann) == _rosbags(ann)
     assert encode_image_annotations({"circles": [], "points": [], "texts": []}) == \
         _rosbags({"circles": [], "points": [], "texts": []})

@@ -1,5 +1,6 @@
 """foxglove_msgs/msg/ImageAnnotations in CDR (little endian), written directly from the message
-dict: byte for byte what rosbags' serialize_cdr gives (tests/logs/test_annotations_cdr.py), at
+dict (Foxglove schemas 2.1: a root timestamp, metadata lists): byte for byte what rosbags'
+serialize_cdr gives (tests/logs/test_annotations_cdr.py), at
 a fraction of the cost. A frame's annotations hold ~100 circles and lines; building rosbags'
 message objects for them and serialising those cost ~2 ms a frame, the main process's largest
 share of a replay after the controller.
@@ -53,11 +54,25 @@ class _Out:
         self.align(8)
         self.b += struct.pack("<d", v)
 
+    def string(self, text: Any) -> None:
+        data = str(text).encode() + b"\x00"
+        self.u32(len(data))
+        self.b += data
+
+    def metadata(self, pairs: Any) -> None:
+        """foxglove_msgs/KeyValuePair[] (Foxglove schemas 2.1): a count, then key, value each."""
+        pairs = pairs or ()
+        self.u32(len(pairs))
+        for kv in pairs:
+            self.string(kv["key"])
+            self.string(kv["value"])
+
 
 def encode_image_annotations(ann: dict[str, Any]) -> bytes:
     """The CDR bytes of one ImageAnnotations dict (foxglove json shape: times {sec, nsec}, or
     ROS shape {sec, nanosec})."""
     o = _Out()
+    o.time(ann.get("timestamp", {"sec": 0, "nsec": 0}))
     circles = ann.get("circles", ())
     o.u32(len(circles))
     for c in circles:
@@ -66,6 +81,7 @@ def encode_image_annotations(ann: dict[str, Any]) -> bytes:
         p, f, k = c["position"], c["fill_color"], c["outline_color"]
         o.b += _CIRCLE.pack(p["x"], p["y"], c["diameter"], c["thickness"], f["r"], f["g"], f["b"],
                             f["a"], k["r"], k["g"], k["b"], k["a"])
+        o.metadata(c.get("metadata"))
     points = ann.get("points", ())
     o.u32(len(points))
     for q in points:
@@ -82,15 +98,16 @@ def encode_image_annotations(ann: dict[str, Any]) -> bytes:
             o.color(c)
         o.color(q["fill_color"])
         o.f64(q["thickness"])
+        o.metadata(q.get("metadata"))
     texts = ann.get("texts", ())
     o.u32(len(texts))
     for t in texts:
         o.time(t["timestamp"])
         o.point(t["position"])
-        data = str(t["text"]).encode() + b"\x00"
-        o.u32(len(data))
-        o.b += data
+        o.string(t["text"])
         o.f64(t["font_size"])
         o.color(t["text_color"])
         o.color(t["background_color"])
+        o.metadata(t.get("metadata"))
+    o.metadata(ann.get("metadata"))
     return bytes(o.b)
