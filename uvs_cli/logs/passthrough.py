@@ -200,7 +200,7 @@ class Splicer:
         self.copy_until(self.p.data_end)
         self._f.close()
         w, s = self.writer, self.p.summary
-        schemas, channels, stats = (getattr(w, a) for a in _PRIVATE[:3])
+        channels, schemas, stats = (getattr(w, a) for a in _PRIVATE[:3])
         for sid in sorted(s.schemas):
             schemas.setdefault(sid, s.schemas[sid])
         for cid in sorted(s.channels):
