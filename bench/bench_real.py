@@ -545,7 +545,7 @@ def replay_check(frames: list[np.ndarray], target_path: Path, A: np.ndarray, ref
                          capture_output=True, text=True)
     if not out.exists():
         return {"rc": run.returncode, "error": (run.stderr or run.stdout).strip().splitlines()[-1:]}
-    states = read_derived(out)["/uvs/state"]
+    states = read_derived(out, prefixes=("/uvs/state",))["/uvs/state"]
     rows = []
     Rd = ref_poses[0][0]
     for k, st in enumerate(states[1:], start=1):
