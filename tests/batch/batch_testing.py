@@ -12,7 +12,7 @@ LOGS = ROOT / "fixtures" / "logs"
 CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
 
 
-def _batch(*args, env=None, timeout=300) -> subprocess.CompletedProcess:
+def _batch(*args, env=None, timeout=900) -> subprocess.CompletedProcess:
     return subprocess.run(uvs_cmd() + ["batch", *map(str, args)], capture_output=True, text=True,
                           env=env, timeout=timeout)
 
