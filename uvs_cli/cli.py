@@ -29,7 +29,7 @@ from rich.table import Table
 
 from uvs_cli import __version__
 from uvs_cli.errors import UvsError, WorkerDied
-from uvs_cli.files import write_text
+from uvs_cli.files import refuse_existing, write_text
 
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -186,11 +186,43 @@ def _dict_table(title: str, d: dict[str, Any]) -> Table:
     return table
 
 
+def _out_alias(out: Optional[Path], alias: Optional[Path]) -> Optional[Path]:
+    """-o/--out, or the older spelling --output (hidden, still accepted)."""
+    if out is not None and alias is not None:
+        raise UvsError("give -o/--out once (--output is the same option)")
+    return out if out is not None else alias
+
+
+def _jsonable(x: Any) -> Any:
+    """JSON has no NaN or infinity: they become null (a reader's json.loads would choke)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _print_json(data: Any) -> None:
+    typer.echo(json.dumps(_jsonable(data), indent=2, default=str))
+
+
 def _write_json(path: Path, data: Any) -> None:
-    write_text(path, json.dumps(data, indent=2, default=str) + "\n")
+    write_text(path, json.dumps(_jsonable(data), indent=2, default=str) + "\n")
 
 
 # --------------------------------------------------------------------------------------- info
+
+
+def _size(n: int | None) -> str:
+    if n is None:
+        return "-"
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"
 
 
 @app.command(short_help="Topics, types, counts, image sizes, duration of a log.")
@@ -208,11 +240,15 @@ def info(
         return
     con = _console()
     dur = data.get("duration_s")
-    con.print(f"[bold]{data.get('path', log)}[/bold]  duration {_fmt(dur)} s")
+    con.print(f"[bold]{data.get('path', log)}[/bold]  {data.get('format')}, {_size(data.get('size_bytes'))}, "
+              f"profile {data.get('profile') or '-'}, message encodings "
+              f"{', '.join(data.get('message_encodings') or []) or '-'}")
+    con.print(f"{data.get('start') or '-'} to {data.get('end') or '-'} (UTC), duration {_fmt(dur)} s")
     table = Table()
-    cols = ("topic", "type", "count", "frequency_hz", "width", "height", "encoding")
+    cols = ("topic", "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding")
+    titles = {"message_encoding": "msg enc", "frequency_hz": "Hz"}  # narrow: topic names stay whole
     for c in cols:
-        table.add_column(c, justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
+        table.add_column(titles.get(c, c), justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
     for t in data.get("topics", []):
         table.add_row(*(_fmt(t.get(c)) for c in cols))
     con.print(table)
@@ -223,11 +259,27 @@ def info(
 # ------------------------------------------------------------------------------------- replay
 
 
+class OutFormat(str, Enum):
+    mcap = "mcap"
+    rosbag1 = "rosbag1"
+    rosbag2 = "rosbag2"
+
+
 class Compression(str, Enum):
     auto = "auto"
     zstd = "zstd"
     lz4 = "lz4"
     none = "none"
+
+
+def _jobs(jobs: int | None) -> int:
+    """-j capped at the core count, with a note on stderr when it was cut."""
+    from uvs_cli.workers import capped_jobs
+
+    n, note = capped_jobs(jobs)
+    if note:
+        typer.echo(f"uvs: note: {note}", err=True)
+    return n
 
 
 def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
@@ -244,17 +296,20 @@ def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
     return config
 
 
-@app.command(short_help="Run the controller over a log; write OUT.mcap.")
+@app.command(short_help="Run the controller over a log; write OUT (MCAP, ROS 1 or ROS 2 bag).")
 @_errors
 def replay(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5)."),
-    out: Optional[Path] = typer.Option(None, "-o", "--out", metavar="OUT.mcap", help="Output MCAP [default: <LOG stem>.uvs.mcap beside LOG]."),
-    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default: CPU count]."),
+    out: Optional[str] = typer.Option(None, "-o", "--out", metavar="OUT", help="OUT.mcap (MCAP), OUT.bag (ROS 1 bag) or a folder OUT/ (ROS 2 bag, MCAP storage) [default: <LOG stem>.uvs.mcap beside LOG]."),
+    out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default and most: the number of cores]."),
     compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included), the rest is zstd; zstd, lz4, none: every chunk written anew."),
     track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 10 frames; --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
-    summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file."),
+    summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the run summary as JSON instead of the table."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
     min_valid: float = typer.Option(0.5, "--min-valid", min=0.0, max=1.0, metavar="F", help="Exit 1 when fewer than this share of the frames gave a valid measurement (OUT is still written)."),
 ) -> None:
@@ -263,23 +318,30 @@ def replay(
     Exit 1 when fewer than --min-valid of the frames were valid (or none was): OUT is still
     written and the summary says why."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
+    refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.pipeline import ReplayOptions, replay as run_replay
     from uvs_cli.workers import allow_fork
 
     allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
 
     opts = ReplayOptions(
-        log=log, config=cfg, out=out, jobs=jobs, compression=compression.value, estimator=estimator,
-        track=None if track else False, min_valid=min_valid,
+        log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
+        force=force, out_format=out_format.value if out_format else None,
+        min_valid=min_valid,
+        track=None if track else False,
     )
-    if sys.stdout.isatty():  # a bar in a pipe or a CI log would only be noise
+    to_stdout = as_json or summary_json == Path("-")
+    if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
     else:
         summary = run_replay(opts)
     data = summary.to_dict()
-    if summary_json is not None:
+    if summary_json is not None and summary_json != Path("-"):
         _write_json(summary_json, data)
-    _console().print(_dict_table("uvs replay", data))
+    if to_stdout:
+        _print_json(data)
+    else:
+        _console().print(_dict_table("uvs replay", data))
     for w in data.get("warnings", []) or []:
         if w != summary.verdict:
             typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
@@ -336,6 +398,20 @@ def _print_gain_report(source: Any, preconditioned: bool, bounds: Any, title: st
     return con
 
 
+def _gain_report(source: Any, preconditioned: bool, bounds: Any, gains: Any, conditions: list[Any],
+                 **extra: Any) -> dict:
+    """What --json prints for calibrate-bounds and --check: the same numbers as the tables."""
+    return {
+        "source": str(source), "preconditioned": bool(preconditioned),
+        "bounds": {"a11": list(bounds.a11), "a22": list(bounds.a22), "a12_max": bounds.a12_max,
+                   "a13_max": bounds.a13_max, "a23_max": bounds.a23_max},
+        "conditions": [{"gain": c.name, "value": c.value, "lower_bound": c.lower_bound,
+                        "formula": c.formula, "ok": bool(c.ok)} for c in conditions],
+        "gains": {k: float(getattr(gains, k)) for k in ("k11", "k22", "k33", "k21", "k31", "k32", "k1", "k2", "k3")},
+        **extra,
+    }
+
+
 def _gains_lines(g: Any) -> list[str]:
     return [
         f"k11 = {g.k11:.10g}, k22 = {g.k22:.10g}, k33 = {g.k33:.10g}",
@@ -387,17 +463,22 @@ def calibrate_bounds(
     k22: Optional[float] = typer.Option(None, "--k22", metavar="K", help="kω22 [default: the config's, else 1]."),
     k33: Optional[float] = typer.Option(None, "--k33", metavar="K", help="kω33 [default: the config's, else 1]."),
     margin: Optional[float] = typer.Option(None, "--margin", metavar="M", help="Each damping gain = margin × its (31) lower bound, margin > 1 [default: the config's, else 1.1]."),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
+    output: Optional[Path] = typer.Option(None, "-o", "--out", metavar="GAINS.yaml", help="Write gains: {rotation: {k11, k22, k33, k21, k31, k32, k1, k2, k3}} here."),
+    output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
+    force: bool = typer.Option(False, "--force", help="Replace GAINS.yaml if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the bounds, each (31) inequality and the gains as JSON."),
     check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) instead: exit 1 on a violation."),
 ) -> None:
     """Damping gains kω21, kω31, kω32 satisfying (31) for the bounds of Assumption 1, or, with --check, whether a config's gains do; every inequality is printed with its numbers."""
     from uvs_cli import config as cfgmod
     from uvs_cli.control.gains import check_gains, damping_gains_from_bounds
 
+    output = _out_alias(output, output_alias)
+
     if check is not None:
         if output is not None or any(v is not None for v in (k11, k22, k33, margin)):
             raise UvsError("--check takes its gains from CONFIG: do not combine it with -o, --k11, --k22, --k33 or --margin")
-        _check(check, bounds_file or config, cfgmod)
+        _check(check, bounds_file or config, cfgmod, as_json)
         return
     if (bounds_file is None) == (config is None):
         raise UvsError("give exactly one of BOUNDS.yaml or -c CONFIG (see uvs calibrate-bounds --help)")
@@ -423,10 +504,14 @@ def calibrate_bounds(
     for path in (bounds_file, config):
         if output is not None and path is not None and _same_file(output, path):
             raise UvsError(f"{output}: -o would overwrite the input file")
+    refuse_existing(output, force=force)
 
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
-    con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
+    if as_json:
+        con = _console(stderr=True)  # stdout holds the JSON only
+    else:
+        con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
     bad = [c for c in conditions if not c.ok]
     if bad:
         c = bad[0]
@@ -436,10 +521,14 @@ def calibrate_bounds(
         )
     if output is not None:
         _write_gains_yaml(output, gains, source, margin)
-        con.print(f"wrote {output}")
+        if not as_json:
+            con.print(f"wrote {output}")
+    if as_json:
+        _print_json(_gain_report(source, bool(pre), bounds, gains, conditions, margin=margin,
+                                 out=str(output) if output is not None else None))
 
 
-def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
+def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool = False) -> None:
     """--check: the gains of CONFIG against (31) for its bounds (or those of BOUNDS/-c)."""
     from uvs_cli.control.gains import preconditioned_bounds
 
@@ -454,6 +543,13 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any) -> None:
     )  # fmt: skip
     gains, conditions = cfgmod.resolve_rotation_gains(spec, bounds)
     how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:g}"
+    bad = [c for c in conditions if not c.ok]
+    if as_json:
+        _print_json(_gain_report(where, inputs.preconditioning is not None, bounds, gains, conditions,
+                                 check=str(check), gains_from=how, ok=not bad))
+        if bad:
+            raise typer.Exit(EXIT_CHECK_FAILED)
+        return
     con = _print_gain_report(where, inputs.preconditioning is not None, bounds,
                              f"(31) for the gains of {check} ({how})", gains, conditions)
     bad = [c for c in conditions if not c.ok]
@@ -482,8 +578,10 @@ class SimFormat(str, Enum):
 @_errors
 def simulate(
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML with a `simulation:` section."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write."),
-    fmt: SimFormat = typer.Option(SimFormat.mcap, "--format", help="Log format of LOG."),
+    out: str = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write: LOG.mcap, LOG.bag (ROS 1) or a folder LOG/ (ROS 2 bag, MCAP storage)."),
+    fmt: Optional[SimFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
+    force: bool = typer.Option(False, "--force", help="Replace LOG if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
     compressed: bool = typer.Option(False, "--compressed", help="Write sensor_msgs/CompressedImage instead of raw images."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
@@ -495,9 +593,22 @@ def simulate(
 
     if seed is None:
         seed = sim.seed if sim.seed is not None else 0
-    summary = run_simulate(cfg, out, fmt=fmt.value, seed=seed, compressed=compressed)
+    from uvs_cli.logs.outputs import output_format
+
+    fmt_name = output_format(out, fmt.value if fmt else None)
+    summary = run_simulate(cfg, Path(out), fmt=fmt_name, seed=seed, compressed=compressed, force=force)
     data = summary.to_dict() if hasattr(summary, "to_dict") else dict(summary)
+    if as_json:
+        _print_json(data)
+        return
     _console().print(_dict_table("uvs simulate", data))
+    if cfg.topic and data.get("topic") and data["topic"] != cfg.topic:
+        typer.echo(
+            f"uvs: note: images written on {data['topic']} ({'compressed' if compressed else 'raw'} "
+            f"images), not on the config's topic {cfg.topic}; replay with `topic: {data['topic']}` "
+            "or make a config with `uvs init`",
+            err=True,
+        )
 
 
 # ------------------------------------------------------------------------------ report, diff
@@ -507,12 +618,23 @@ def simulate(
 @_errors
 def report(
     out_mcap: Path = typer.Argument(..., metavar="OUT.mcap", help="An output of uvs replay (or uvs simulate)."),
-    png: Path = typer.Option(..., "-o", "--output", metavar="REPORT.png", help="The PNG to write."),
+    png: Optional[Path] = typer.Option(None, "-o", "--out", metavar="REPORT.png", help="The PNG to write (required)."),
+    output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
+    force: bool = typer.Option(False, "--force", help="Replace REPORT.png if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print {\"out\": REPORT.png} as JSON."),
 ) -> None:
     """Plots of the traces of an output (needs the [plot] extra: matplotlib)."""
     from uvs_cli.report import make_report
 
+    png = _out_alias(png, output_alias)
+    if png is None:
+        raise UvsError("report: missing option -o/--out REPORT.png")
+    refuse_existing(png, force=force)
+
     make_report(out_mcap, png)
+    if as_json:
+        _print_json({"out": str(png), "input": str(out_mcap)})
+        return
     _console().print(f"wrote {png}")
 
 
@@ -521,16 +643,25 @@ def report(
 def diff(
     a: Path = typer.Argument(..., metavar="A.mcap"),
     b: Path = typer.Argument(..., metavar="B.mcap"),
-    rtol: float = typer.Option(1e-9, "--rtol", metavar="R", help="Relative tolerance on numbers."),
-    atol: float = typer.Option(1e-12, "--atol", metavar="A", help="Absolute tolerance on numbers."),
+    tolerances: Optional[Path] = typer.Option(None, "--tolerances", metavar="FILE.yaml", help="Per-field tolerances overriding the defaults (docs/golden-ci.md)."),
+    json_out: bool = typer.Option(False, "--json", help="The report as JSON on stdout."),
+    rtol: Optional[float] = typer.Option(None, "--rtol", metavar="R", help="Instead of the per-field tolerances: one relative tolerance for every number."),
+    atol: Optional[float] = typer.Option(None, "--atol", metavar="A", help="Instead of the per-field tolerances: one absolute tolerance for every number."),
 ) -> None:
-    """Compare the derived channels (/uvs/*) of two outputs: exit 1 on a difference."""
+    """Compare the derived channels (/uvs/*) of two outputs with physical per-field tolerances;
+    list every differing field (messages, largest difference, frame and time): exit 1 on a
+    difference, 2 when a file is not a uvs output."""
     from uvs_cli.diff import diff_outputs
 
-    if not (rtol >= 0 and atol >= 0):
-        raise UvsError(f"--rtol/--atol: must be >= 0, got {rtol:g}, {atol:g}")
-    result = diff_outputs(a, b, rtol=rtol, atol=atol)
-    typer.echo(result.message)
+    if (rtol is not None and not rtol >= 0) or (atol is not None and not atol >= 0):
+        raise UvsError(f"--rtol/--atol: must be >= 0, got {rtol}, {atol}")
+    if tolerances is not None and (rtol is not None or atol is not None):
+        raise UvsError("--tolerances and --rtol/--atol: give one or the other")
+    if rtol is not None or atol is not None:
+        result = diff_outputs(a, b, rtol=rtol or 0.0, atol=atol or 0.0)
+    else:
+        result = diff_outputs(a, b, tolerances)
+    typer.echo(result.to_json() if json_out else result.message)
     if not result.equal:
         raise typer.Exit(EXIT_CHECK_FAILED)
 
@@ -540,36 +671,240 @@ def diff(
 def compare(
     config: Path = typer.Option(..., "-c", "--config", metavar="COMPARE.yaml", help="Study configuration (e.g. fixtures/compare/study.yaml)."),
     out: Path = typer.Option(Path("results"), "-o", "--out", metavar="DIR", help="Writes runs.csv, summary.md, final_error.png, trajectories.png."),
-    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default: CPU count]."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes, one run each [default and most: the number of cores]."),
+    force: bool = typer.Option(False, "--force", help="Replace the results already in DIR."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the closed loops on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster of -j workers); the same results. Needs the [cluster] extra."),
 ) -> None:
     """One closed-loop simulation per (controller, calibration error, start, seed); CSV, table and plots."""
     from uvs_cli.compare.command import compare_command
 
-    raise typer.Exit(compare_command(config, out, jobs))
+    # on a cluster, -j is only for a 'local' one, and absent means the cluster's own workers
+    n_jobs = _jobs(jobs) if jobs is not None or scheduler is None else None
+    raise typer.Exit(compare_command(config, out, n_jobs, force=force,
+                                     as_json=as_json, scheduler=scheduler))
+
+
+# -------------------------------------------------------------------------------------- batch
+
+
+@app.command(short_help="Replay many logs (locally or on a Dask cluster); batch.csv/json; --golden.")
+@_errors
+def batch(
+    logs: list[str] = typer.Argument(..., metavar="LOG...", help="Logs, quoted globs ('corpus/**/*.mcap'), @list.txt (one a line), or fsspec URLs."),
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5), the same for every log."),
+    out_dir: Path = typer.Option(..., "-o", "--out-dir", metavar="OUT_DIR", help="Folder for every <LOG stem>.uvs.mcap, batch.csv and batch.json."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the tasks on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster here) [default: this machine's process pool]. Needs the [cluster] extra."),
+    jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Logs replayed at once on this machine [default: CPU count]."),
+    golden: Optional[Path] = typer.Option(None, "--golden", metavar="DIR", help="Compare each output with its golden file in DIR (same name, or <stem>.golden.mcap), by the uvs diff rules; a difference or a missing golden file exits 1."),
+    min_valid: float = typer.Option(0.5, "--min-valid", metavar="F", help="A log with fewer valid frames than this share exits 1 (its OUT is still written)."),
+    retries: int = typer.Option(2, "--retries", min=0, metavar="N", help="Tries more for a log whose worker died or crashed (a bad log is not retried)."),
+    force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
+    compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT (auto: as replay's auto)."),
+    estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config."),
+    allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),
+) -> None:
+    """Replay every LOG with CONFIG, one task per log, into OUT_DIR; a log that fails never stops the others. Exit 0 when every log is ok; 1 when any failed, fell below --min-valid, or differs from its golden file; 2 for bad usage."""
+    _load_config(config, allow_unsafe_gains)  # config errors first, once, before any task
+    from uvs_cli.batch.command import BatchOptions, run_batch
+
+    opts = BatchOptions(logs=list(logs), config=config, out_dir=out_dir, scheduler=scheduler, jobs=jobs,
+                        golden=golden, min_valid=min_valid, retries=retries, force=force,
+                        allow_unsafe_gains=allow_unsafe_gains, compression=compression.value,
+                        estimator=estimator)
+    note = lambda text: typer.echo(f"uvs: {_one_line(text)}", err=True)  # noqa: E731
+    if sys.stderr.isatty():
+        outcome = _batch_with_progress(run_batch, opts, note)
+    else:
+        outcome = run_batch(opts, on_progress=_batch_lines(), on_note=note)
+    if as_json:
+        typer.echo(json.dumps(outcome.summary, indent=2, default=str))
+    else:
+        _print_batch(outcome)
+    raise typer.Exit(outcome.exit_code)
+
+
+def _batch_lines() -> Callable[..., None]:
+    """Off a terminal (CI logs): one line per finished log on stderr, with the time left."""
+    import time
+
+    from uvs_cli.batch.command import eta_s
+
+    t0 = time.perf_counter()
+
+    def on_progress(done: int, total: int, res: Any) -> None:
+        left = eta_s(done, total, time.perf_counter() - t0)
+        what = (res.error or res.golden_diff) if res.status not in ("ok", "below_min_valid") \
+            else f"{res.valid}/{res.frames} valid"
+        typer.echo(f"uvs batch: {done}/{total} done, ~{_fmt_s(left)} left: {res.log}: {res.status}"
+                   f" ({_one_line(what)})", err=True)
+
+    return on_progress
+
+
+def _fmt_s(s: float | None) -> str:
+    if s is None:
+        return "?"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _batch_with_progress(run_batch: Callable[..., Any], opts: Any, note: Callable[[str], None]) -> Any:
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    with Progress(
+        TextColumn("batch"), BarColumn(), MofNCompleteColumn(), TextColumn("logs"),
+        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), TextColumn("{task.description}"),
+        console=_console(stderr=True), transient=True,
+    ) as progress:  # fmt: skip
+        task = progress.add_task("", total=None)
+
+        def on_progress(done: int, total: int, res: Any) -> None:
+            bad = "" if res.status == "ok" else f"last: {res.log} {res.status}"
+            progress.update(task, completed=done, total=total, description=bad)
+
+        return run_batch(opts, on_progress=on_progress, on_note=note)
+
+
+def _print_batch(outcome: Any) -> None:
+    con = _console()
+    table = Table(title=f"uvs batch ({outcome.engine}, {outcome.seconds:.1f} s)", title_justify="left")
+    for c in ("log", "status", "frames", "valid", "converged", "seconds", "tries"):
+        table.add_column(c, justify="left" if c in ("log", "status", "converged") else "right",
+                         overflow="fold" if c == "log" else "ellipsis")
+    for r in outcome.results:
+        table.add_row(r.log, r.status if r.status == "ok" else f"[bold red]{r.status}[/bold red]",
+                      _fmt(r.frames), _fmt(r.valid), _fmt(None if r.converged is None else ("yes" if r.converged else "no")),
+                      f"{r.seconds:.1f}", str(r.attempts))
+    con.print(table)
+    for r in outcome.results:  # whole, unwrapped: what a CI log reader greps for
+        if r.status != "ok":
+            detail = _one_line(r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid")
+            if r.status == "below_min_valid":
+                detail = f"{r.valid}/{r.frames} frames valid, below --min-valid"
+            line = f"{r.status}: {detail}" if detail.startswith(r.log) else f"{r.status}: {r.log}: {detail}"
+            con.print(line, markup=False, highlight=False)
+    counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
+    n = len(outcome.results)
+    con.print(f"{n} log{'s' if n != 1 else ''}: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
 
 
 # ----------------------------------------------------------------------------------- annotate
 
 
-@app.command(short_help="Start a kind: points target from the strongest corners of one frame.")
+@app.command(short_help="Start a kind: points target from the corners (or your clicks) of one frame.")
 @_errors
 def annotate(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
-    frame: str = typer.Option("first", "--frame", metavar="first|SECONDS", help="The frame: first, or seconds from the log start."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the named corners are drawn on TARGET.png beside it."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the only one]."),
-    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many of the strongest corners to keep."),
+    frame: str = typer.Option("first", "--frame", metavar="first|last|SECONDS", help="The frame: first, last, or the first at or after SECONDS from the log start."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the numbered points are drawn on TARGET.png beside it."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners to propose."),
+    roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Propose corners only inside this region (pixels)."),
+    points: Optional[Path] = typer.Option(None, "--points", metavar="POINTS.csv", help="Name your own points instead: rows name,u,v (pixels, e.g. read off any image viewer); each is refined to the corner nearby."),
+    force: bool = typer.Option(False, "--force", help="Replace TARGET.yaml and TARGET.png if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written, the points and the frame as JSON."),
 ) -> None:
-    """Write a starting kind: points target (named corners of one frame) and a PNG showing them."""
+    """Write a starting kind: points target (named, sub-pixel corners of one frame) and a PNG
+    with the points numbered and a legend; fill in coplanar_points and vanishing_families."""
+    from uvs_cli.logs.choose import guess_image_topic, pick_frame
     from uvs_cli.logs.reader import open_log
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.annotate import annotate as run_annotate
-    from uvs_cli.vision.points import timed_grays
 
-    reader = open_log(log)
-    chosen = reader.choose_topic(topic)
-    res = run_annotate(timed_grays(reader.iter_all(chosen), to_gray), frame, out, max_corners, source=str(log))
-    _console().print(f"wrote {res.yaml} ({res.n_points} points, frame at {res.t:.3f} s of {chosen}) and {res.png}")
+    # the input itself is refused below, with the message that says so
+    refuse_existing(*(p for p in (out, Path(out).with_suffix(".png")) if not _same_file(p, log)), force=force)
+    with open_log(log) as reader:
+        choice = guess_image_topic(reader, topic)
+        picked = pick_frame(reader, choice.topic, frame)
+    label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
+    res = run_annotate(to_gray(picked.image), out, frame_seconds=picked.seconds, frame_label=label,
+                       max_corners=max_corners, roi=roi, points_csv=points, source=str(log))
+    if as_json:
+        _print_json({"out": str(res.yaml), "png": str(res.png), "points": res.n_points,
+                     "not_refined": res.n_failed, "topic": choice.topic,
+                     "topic_reason": None if topic is not None else choice.reason,
+                     "frame_index": picked.index, "frame_seconds": picked.seconds})
+        return
+    con = _console()
+    if topic is None:
+        con.print(f"topic {choice.topic}: {choice.reason}")
+    failed = f", {res.n_failed} not refined (marked in the YAML)" if res.n_failed else ""
+    con.print(f"wrote {res.yaml} ({res.n_points} points{failed}, frame {picked.index} at "
+              f"{picked.seconds:.3f} s of {choice.topic}) and {res.png}")
+
+
+# --------------------------------------------------------------------------------------- init
+
+
+@app.command(short_help="A starting config (and target) from a log, every guess explained.")
+@_errors
+def init(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    out: Path = typer.Option(Path("uvs.yaml"), "-o", "--out", metavar="CONFIG", help="The config to write; the target goes beside it as <CONFIG stem>.target.yaml."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    desired: str = typer.Option("last", "--desired", metavar="D", help="The desired image: first, last, seconds, an image file or a topic."),
+    target: Optional[Path] = typer.Option(None, "--target", metavar="TARGET.yaml", help="Use this target instead of recognising one."),
+    margin: float = typer.Option(0.2, "--margin", metavar="M", help="Bounds of A are camera_info's K ± this fraction."),
+    force: bool = typer.Option(False, "--force", help="Replace CONFIG and its target if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the guesses and the files written as JSON."),
+) -> None:
+    """Guess the camera topic, the bounds of A (from camera_info when there is one), the desired
+    image and the target (a ChArUco rig, else a points template to complete), print every guess
+    with its reason, and write CONFIG for `uvs replay LOG -c CONFIG`."""
+    from uvs_cli.init_config import init_config
+
+    res = init_config(log, out, topic=topic, desired=desired, target=target, margin=margin, force=force)
+    if as_json:
+        typer.echo(json.dumps({"config": str(res.config), "target": str(res.target), "topic": res.topic,
+                               "guesses": [{"guess": w, "reason": r} for w, r in res.guesses],
+                               "missing": res.missing}, indent=2))
+        return
+    con = _console()
+    for what, why in res.guesses:
+        con.print(f"[bold]{what}[/bold]\n  {why}", highlight=False)
+    con.print(f"wrote {res.config}" + ("" if target is not None else f" and {res.target}"))
+    if res.missing:
+        con.print(f"[bold]still missing[/bold]: {res.missing}", highlight=False)
+        con.print(f"then: uvs replay {log} -c {res.config}")
+    else:
+        con.print(f"next: uvs replay {log} -c {res.config}")
+
+
+# ---------------------------------------------------------------------------------------- rig
+
+rig_app = typer.Typer(help="The ChArUco rig of a target file.", no_args_is_help=True, rich_markup_mode=None)
+app.add_typer(rig_app, name="rig", short_help="The ChArUco rig of a target: print it at true scale.")
+
+
+@rig_app.command("print", short_help="Printable boards at true scale (PDF or PNG).")
+@_errors
+def rig_print(
+    target: Path = typer.Argument(..., metavar="TARGET", help="A ChArUco target YAML."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="RIG.pdf|RIG.png", help="A PDF (one page per board; needs the plot extra) or PNG (one file per board)."),
+    dpi: float = typer.Option(300.0, "--dpi", metavar="DPI", help="Resolution of the drawing."),
+    force: bool = typer.Option(False, "--force", help="Replace the files if they exist."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written and their sizes as JSON."),
+) -> None:
+    """Every board of TARGET at true scale, with the sizes to measure after printing."""
+    from uvs_cli.vision.rig_print import output_paths, print_rig
+    from uvs_cli.vision.target import load_target
+
+    rig = load_target(target)
+    refuse_existing(*output_paths(rig, out), force=force)
+    boards = print_rig(rig, out, dpi)
+    if as_json:
+        typer.echo(json.dumps([{"board": b.name, "path": str(b.path), "page_mm": [round(b.width_mm, 2), round(b.height_mm, 2)],
+                                "measure": list(b.lines)} for b in boards], indent=2))
+        return
+    con = _console()
+    for b in boards:
+        con.print(f"wrote {b.path}: board {b.name}, page {b.width_mm:.1f} x {b.height_mm:.1f} mm "
+                  "(print at 100 %, not fit to page)", highlight=False)
+        for line in b.lines[1:]:
+            con.print(f"  {line}", highlight=False)
 
 
 def run() -> None:

@@ -16,7 +16,6 @@ interrupted run — Ctrl-C included, which also stops the workers — leaves no 
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 import time
@@ -35,14 +34,17 @@ from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.logs.reader import RawMessage, frame_of, open_log
+from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.writer import OutputWriter, check_output_path
 from uvs_cli.segments import replay_segments
-from uvs_cli.vision.detect import detect_corners, to_gray
+from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
+                                    explain_missing_target, to_gray)
 from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
-from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import (capped_jobs, fork_context, fork_is_safe, forkserver_context, stop_pool,
+                             worker_started)
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -52,11 +54,13 @@ class ReplayOptions:
     log: Path
     config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
     out: Path | None = None  # default <stem>.uvs.mcap beside log
-    jobs: int | None = None  # default os.cpu_count()
+    jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
     compression: str = "auto"  # input chunks as they are where possible, else zstd; or zstd, lz4, none
     track: bool | None = None  # track-then-verify (segments.py); None: UVS_TRACK, default on
     estimator: str | None = None  # overrides config.estimator
     min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
+    force: bool = False  # replace an existing OUT
+    out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
 
 
 @dataclass
@@ -87,19 +91,16 @@ class ReplaySummary:
 
 # ---------------------------------------------------------------- output path rules (SPEC §6–7)
 
-def default_out_path(log: Path) -> Path:
+def default_out_path(log: Path, fmt: str = "mcap") -> Path:
     """`<LOG stem>.uvs.mcap` beside LOG; a ROS 2 bag directory gets it beside the directory."""
-    log = Path(log)
-    if log.is_dir():
-        return log.parent / f"{log.name}.uvs.mcap"
-    return log.with_name(f"{log.stem}.uvs.mcap")
+    return default_out(log, fmt)
 
 
-def _check_out_path(log: Path, out: Path) -> None:
-    """Before any work: the writer's own refusals (see check_output_path), and OUT a directory."""
+def _check_out_path(log: Path, out: Path, fmt: str = "mcap", force: bool = False) -> None:
+    """Before any work: the writer's own refusals (see check_output_path), OUT a directory, an
+    existing OUT without ``force``."""
     check_output_path(out, log)
-    if Path(out).resolve().is_dir():
-        raise UvsError(f"{out}: OUT is a directory")
+    refuse_existing(out, fmt, force)
 
 
 # ---------------------------------------------------------------- worker side
@@ -220,14 +221,17 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     def pt(p: Any) -> dict:
         return {"x": float(p[0]), "y": float(p[1])}
 
-    def circle(p: Any, color: dict, d: float) -> dict:
-        return {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
-                "fill_color": _CLEAR, "outline_color": color}
+    def circle(p: Any, color: dict, d: float, name: str | None = None) -> dict:
+        c = {"timestamp": ts, "position": pt(p), "diameter": d, "thickness": 2.0,
+             "fill_color": _CLEAR, "outline_color": color, "metadata": []}
+        if name:
+            c["metadata"] = [{"key": "point", "value": name}]
+        return c
 
     def poly(kind: int, points: list, color: dict, thickness: float) -> dict:
         return {"timestamp": ts, "type": kind, "points": [pt(p) for p in points],
                 "outline_color": color, "outline_colors": [], "fill_color": _CLEAR,
-                "thickness": thickness}
+                "thickness": thickness, "metadata": []}
 
     circles: list[dict] = []
     polys: list[dict] = []
@@ -238,10 +242,10 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
     cur = getattr(vr, "points", None) if vr is not None else None
     des = getattr(vr, "points_des", None) if vr is not None else None
     if des is not None:
-        circles += [circle(p, _CYAN, 10.0) for p in np.asarray(des)]
+        circles += [circle(p, _CYAN, 10.0, f"O{i + 1} desired") for i, p in enumerate(np.asarray(des))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(des)), _CYAN, 1.0))
     if cur is not None:
-        circles += [circle(p, _GREEN, 12.0) for p in np.asarray(cur)]
+        circles += [circle(p, _GREEN, 12.0, f"O{i + 1}") for i, p in enumerate(np.asarray(cur))]
         polys.append(poly(_LINE_LOOP, list(np.asarray(cur)), _GREEN, 2.0))
         if des is not None:
             seg = [q for pair in zip(np.asarray(cur), np.asarray(des)) for q in pair]
@@ -263,11 +267,17 @@ def annotations(stamp_ns: int, vr: Any, size: tuple[int, int] | None, status: st
         label = name if state == "tracked" else f"{name} {state}" + (f" ({why})" if why else "")
         texts_pts.append({"timestamp": ts, "position": {"x": float(xy[0]) + 5.0, "y": float(xy[1]) - 5.0},
                           "text": label, "font_size": 10.0, "text_color": color,
-                          "background_color": _BLACK})
+                          "background_color": _BLACK,
+                          "metadata": [{"key": "point", "value": name}, {"key": "state", "value": state}]})
     text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
     texts = [{"timestamp": ts, "position": {"x": 8.0, "y": 20.0}, "text": text, "font_size": 16.0,
-              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK}]
-    return {"circles": circles, "points": polys, "texts": texts + texts_pts}
+              "text_color": _GREEN if status in ("ok", "gap") else _RED, "background_color": _BLACK,
+              "metadata": []}]
+    meta = [{"key": "status", "value": status}]
+    if e_norm is not None:
+        meta.append({"key": "e_norm", "value": f"{e_norm:.6g}"})
+    # foxglove.ImageAnnotations of Foxglove schemas 2.1: root timestamp and metadata
+    return {"timestamp": ts, "circles": circles, "points": polys, "texts": texts + texts_pts, "metadata": meta}
 
 
 # ---------------------------------------------------------------- summary helpers
@@ -344,7 +354,8 @@ def servo_state(stamp_ns: int, frame_id: str, out: ControlOutput, vr: Any, n_fam
 _QUALITY_KEYS = (
     "n_corners", "n_tracked", "n_corners_des", "n_families", "line_rms_px", "g_rms_px",
     "refined_rms_px", "corner_sigma_px", "sigma_used_px", "line_residual_px",
-    "line_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
+    "line_residual_bound_px", "line_residual_max_z", "line_residual_z_bound",
+    "corner_residual_max_px", "corner_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
     "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
@@ -384,6 +395,8 @@ def quality_status(out: ControlOutput, vr: Any, reason: str, estimator: str,
     values = [("status", status), ("valid", "true" if out.valid else "false"),
               ("estimator", estimator)]
     values.append(("failed_check", status if status in VALIDITY_STATUSES else ""))
+    failed = (getattr(vr, "checks", None) or {}).get("failed", ()) if vr is not None else ()
+    values.append(("failed_rules", ", ".join(failed)))
     for k in _QUALITY_KEYS:
         if k in q:
             values.append((k, _fmt(q[k])))
@@ -503,6 +516,18 @@ def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExec
         raise
     else:
         pool.shutdown(wait=True)
+
+
+@contextmanager
+def _no_pool() -> Iterator[tuple[None, "_WarmUp"]]:
+    """jobs=0: no workers. A warm-up that is never ready makes the main process detect every
+    frame itself: the same function, so the same numbers (a batch task, or a Dask worker, whose
+    processes may not start children of their own)."""
+    yield None, _NeverReady()
+
+
+class _NeverReady:
+    ready = False
 
 
 def _ping() -> None:
@@ -748,16 +773,21 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     t_start = time.perf_counter()
     cfg = opts.config
     log = Path(opts.log)
-    out = Path(opts.out) if opts.out is not None else default_out_path(log)
-    _check_out_path(log, out)
+    fmt = output_format(opts.out, opts.out_format)
+    out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
+    _check_out_path(log, out, fmt, opts.force)
     estimator = opts.estimator or cfg.estimator
-    jobs = max(1, int(opts.jobs or os.cpu_count() or 1))
+    inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
+    jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     window = 2 * jobs + 2  # enough to keep every worker busy while the main process catches up
-    with _worker_pool(jobs, cfg.target) as (pool, warm):
-        reader = open_log(log)
-        topic = reader.choose_topic(cfg.topic)
+    # Bad input is found here, in the main process, before any worker starts: a worker's failing
+    # initializer prints its own traceback, one per worker, above the one-line message.
+    target = cfg.load_target()
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
+    check_family(out, fmt, reader.family)
+    with (_no_pool() if inline else _worker_pool(jobs, cfg.target)) as (pool, warm):
         total = _frame_count(reader, topic)
-        target = cfg.load_target()
         des_gray = None
         if getattr(target, "kind", "charuco") == "points":
             target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
@@ -768,12 +798,23 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
         except ValueError as ex:  # an unknown estimator name
             raise UvsError(f"{cfg.path}: estimator: {ex}") from None
         if check.status != "ok":
-            why = explain(target, des_corners, check) or "the target is not fully visible there"
+            # a wrong dictionary or marker ids say more than which corners are missing; an image
+            # with no marker at all gets both
+            which = explain(target, des_corners, check)
+            cause = explain_missing_target(target, des_gray) if des_gray is not None else NOT_FULLY_VISIBLE
+            if cause == NOT_FULLY_VISIBLE:
+                why = which or cause
+            elif cause.startswith(NO_MARKER_AT_ALL) and which:
+                why = f"{which}; {cause}"
+            else:
+                why = cause
             raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
         metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
                     "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
                     "desired": des_what, "topic": topic}
-        with OutputWriter(out, reader.family, compression=opts.compression, log=log) as ow, \
+        with output_log(out, fmt, opts.force) as (mcap_out, notes), \
+                OutputWriter(mcap_out, reader.family, compression=opts.compression, log=log,
+                             shown_as=out) as ow, \
                 _writer_thread(ow) as writer:
             servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
             pending: deque = deque()
@@ -810,8 +851,8 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                         finish_one()
             while pending:
                 finish_one()
-    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start, list(reader.warnings),
-                    opts.min_valid)
+    return _summary(out, servo.trace, cfg, time.perf_counter() - t_start,
+                    list(reader.warnings) + notes, opts.min_valid)
 
 
 def _summary(out: Path, tr: _Trace, cfg: Any, seconds: float, warnings: list[str],
