@@ -59,10 +59,14 @@ class Seen:
 
 @dataclass(frozen=True)
 class Segment:
-    """Frames of one segment: located in the input file, or the raw messages themselves."""
+    """Frames of one segment: located in the input file, or the raw messages themselves; with
+    the frame just before it (``lead_*``, None for the first segment), which is read only when
+    the segment's first frame shows no target."""
     index: int
     locs: tuple[Located, ...] = ()
     raws: tuple[RawMessage, ...] = ()
+    lead_loc: Located | None = None
+    lead_raw: RawMessage | None = None
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,24 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen],
         pairs = [(raw, "") for raw in seg.raws]
     fe = TrackingFrontend(target, job.max_track_frames)
     out: list[Seen] = []
+
+    def lead_in(gray: Any) -> Any:
+        """The first frame's corners carried from the frame before the segment, when detection
+        found nothing in the first frame (a blurred frame on a segment boundary): as a
+        frame-by-frame replay would carry them, since tracking is what such a frame needs."""
+        nonlocal fe
+        lead = seg.lead_raw
+        if seg.lead_loc is not None:
+            lead = read_located(Path(job.path), [seg.lead_loc], job.channels, job.validate_crc)[0][0]
+        fr0 = frame_of(lead, decode=True) if lead is not None else None
+        if fr0 is None or fr0.image is None:
+            return None
+        fe2 = TrackingFrontend(target, job.max_track_frames)
+        if fe2.update(to_gray(fr0.image)).n_corners == 0:
+            return None
+        fe = fe2
+        return fe.update(gray)
+
     for k, (raw, why) in enumerate(pairs):
         if raw is None:  # its chunk is damaged: the copy leaves it out, and so does the replay
             out.append(Seen(0, "", seg.locs[k].log_time, "skipped", why))
@@ -124,7 +146,10 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen],
             continue
         try:
             gray = to_gray(fr.image)
-            corners = fe.update(gray, detect=job.des_key is not None and image_key(gray) == job.des_key)
+            desired = job.des_key is not None and image_key(gray) == job.des_key
+            corners = fe.update(gray, detect=desired)
+            if k == 0 and not desired and corners.n_corners == 0:
+                corners = lead_in(gray) or corners
         except cv2.error as ex:
             reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
             out.append(Seen(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason))
@@ -137,23 +162,24 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen],
 
 def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
     for i in range(0, len(locs), every):
-        yield Segment(i // every, locs=tuple(locs[i:i + every]))
+        yield Segment(i // every, locs=tuple(locs[i:i + every]), lead_loc=locs[i - 1] if i else None)
 
 
 def segments_of_raws(raws: Iterable[RawMessage], topic: str, copy: Callable[[RawMessage], None],
                      every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
     """Segments of the frames on ``topic`` while every message is handed to ``copy`` as read."""
     batch: list[RawMessage] = []
+    lead: RawMessage | None = None
     k = 0
     for raw in raws:
         copy(raw)
         if raw.topic == topic:
             batch.append(raw)
             if len(batch) == every:
-                yield Segment(k, raws=tuple(batch))
-                batch, k = [], k + 1
+                yield Segment(k, raws=tuple(batch), lead_raw=lead)
+                batch, k, lead = [], k + 1, batch[-1]
     if batch:
-        yield Segment(k, raws=tuple(batch))
+        yield Segment(k, raws=tuple(batch), lead_raw=lead)
 
 
 def _done(value: Any) -> Future:
