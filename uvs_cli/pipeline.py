@@ -699,19 +699,23 @@ class _Servo:
         were (a points target, which only tracking fills, never does: no wasted work there)."""
         return len(self._untouched) < self._untouched.maxlen or any(self._untouched)
 
+    def _control(self, vr: Any, t: float) -> tuple[Any, Any]:
+        """The causal R̄ filter (when the estimator has one), then one controller step on the
+        measurement, or on its status when it is not ok."""
+        if self.rbar_filter is not None:
+            vr = self.rbar_filter.update(vr, t)
+        if vr.status == "ok":
+            m = Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points, points_des=vr.points_des)
+            return vr, self.ctrl.step(m, t, "ok")
+        return vr, self.ctrl.step(None, t, vr.status)
+
     def frame(self, log_time_ns: int, det: _Detected) -> None:
         stamp_ns = int(det.stamp_ns)  # frame_of already falls back to log time
         t = stamp_ns * 1e-9
         vr = corners = None
         if getattr(det, "final", False) and det.vision is not None:
             corners, vr = det.corners, det.vision  # tracked and measured already (segments)
-            if self.rbar_filter is not None:
-                vr = self.rbar_filter.update(vr, t)
-            if vr.status == "ok":
-                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
-                                                 points_des=vr.points_des), t, "ok")
-            else:
-                out = self.ctrl.step(None, t, vr.status)
+            vr, out = self._control(vr, t)
         elif det.gray is None:
             out = self.ctrl.step(None, t, det.status)
         else:
@@ -723,13 +727,7 @@ class _Servo:
                 self.reused += 1
             else:
                 vr = measure(self.target, corners, self.des, estimator=self.estimator)
-            if self.rbar_filter is not None:
-                vr = self.rbar_filter.update(vr, t)
-            if vr.status == "ok":
-                out = self.ctrl.step(Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points,
-                                                 points_des=vr.points_des), t, "ok")
-            else:
-                out = self.ctrl.step(None, t, vr.status)
+            vr, out = self._control(vr, t)
         reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None
                                        else getattr(det, "reason", ""))
         trivial = self._is_desired(corners)
