@@ -300,7 +300,7 @@ def _load_config(path: Path, allow_unsafe_gains: bool = False):  # -> Config
 @_errors
 def replay(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
-    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5)."),
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (see docs/reference.md)."),
     out: Optional[str] = typer.Option(None, "-o", "--out", metavar="OUT", help="OUT.mcap (MCAP), OUT.bag (ROS 1 bag) or a folder OUT/ (ROS 2 bag, MCAP storage) [default: <LOG stem>.uvs.mcap beside LOG]."),
     out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
@@ -457,7 +457,7 @@ def _write_gains_yaml(path: Path, gains: Any, source: Path, margin: float) -> No
 @app.command("calibrate-bounds", short_help="Damping gains from the bounds of A, (31); --check.")
 @_errors
 def calibrate_bounds(
-    bounds_file: Optional[Path] = typer.Argument(None, metavar="[BOUNDS.yaml]", help="YAML holding a `bounds:` mapping (SPEC §5)."),
+    bounds_file: Optional[Path] = typer.Argument(None, metavar="[BOUNDS.yaml]", help="YAML holding a `bounds:` mapping, as in a config."),
     config: Optional[Path] = typer.Option(None, "-c", "--config", metavar="CONFIG", help="Take bounds (and k11, k22, k33, margin) from this config instead; only its bounds and gains are read."),
     k11: Optional[float] = typer.Option(None, "--k11", metavar="K", help="kω11 [default: the config's, else 1]."),
     k22: Optional[float] = typer.Option(None, "--k22", metavar="K", help="kω22 [default: the config's, else 1]."),
@@ -692,7 +692,7 @@ def compare(
 @_errors
 def batch(
     logs: list[str] = typer.Argument(..., metavar="LOG...", help="Logs, quoted globs ('corpus/**/*.mcap'), @list.txt (one a line), or fsspec URLs."),
-    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (SPEC §5), the same for every log."),
+    config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML, the same for every log."),
     out_dir: Path = typer.Option(..., "-o", "--out-dir", metavar="OUT_DIR", help="Folder for every <LOG stem>.uvs.mcap, batch.csv and batch.json."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the tasks on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster here) [default: this machine's process pool]. Needs the [cluster] extra."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Logs replayed at once on this machine [default: CPU count]."),

@@ -662,7 +662,7 @@ def _camera_pose(ctx: _Ctx, key: str, raw: Any) -> CameraPoseSpec:
     if np.linalg.norm(z) < 1e-9:
         raise ctx.err(f"{key}.look_at", "must differ from eye")
     if np.linalg.norm(np.cross(z / np.linalg.norm(z), [0.0, 0.0, 1.0])) < 1e-6:
-        raise ctx.err(key, "view direction is vertical: x = unit(z × up) is undefined (SPEC §5)")
+        raise ctx.err(key, "view direction is vertical: x = unit(z × up) is undefined (up is world +z)")
     roll = _number(ctx, f"{key}.roll", m.get("roll", 0.0))
     return CameraPoseSpec(eye=eye, look_at=look_at, roll=roll)
 
