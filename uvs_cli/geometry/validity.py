@@ -237,23 +237,41 @@ def orientation_cosines(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
     return np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
 
 
+class _LinePoints:
+    """Every current line point, grouped once per frame: its line's centroid, its offset from
+    it, and the line's family. Rule 1 evaluates the residuals for R̄ and for every one-sigma
+    change of it (2 × 24 times a frame), so they are computed for all lines at once."""
+
+    def __init__(self, lines_c: list[list[np.ndarray]]) -> None:
+        centroids, offsets, family, line_of = [], [], [], []
+        for f, lines in enumerate(lines_c):
+            for P in lines:
+                P = np.asarray(P, float)
+                c = P.mean(axis=0)
+                line_of.append(np.full(len(P), len(centroids)))
+                centroids.append(c)
+                offsets.append(P - c)
+                family.append(f)
+        self.c = np.asarray(centroids, float).reshape(-1, 2)
+        self.family = np.asarray(family, int)
+        self.offsets = np.concatenate(offsets) if offsets else np.zeros((0, 2))
+        self.line_of = np.concatenate(line_of).astype(int) if line_of else np.zeros(0, int)
+
+    def residuals(self, rbar: np.ndarray, vp_d: np.ndarray) -> tuple[np.ndarray, int]:
+        v = (np.asarray(rbar, float) @ np.asarray(vp_d, float).T).T[self.family]   # (lines, 3)
+        w = v[:, :2] - v[:, 2:3] * self.c
+        nw = np.linalg.norm(w, axis=1)
+        ok = nw > 0                      # a line whose predicted direction is undefined is left out
+        n = np.stack([-w[:, 1], w[:, 0]], axis=1) / np.where(ok, nw, 1.0)[:, None]
+        r = np.sum(self.offsets * n[self.line_of], axis=1)[ok[self.line_of]]
+        return r, int(r.size)
+
+
 def line_residuals(rbar: np.ndarray, vp_d: np.ndarray, lines_c: list[list[np.ndarray]]
                    ) -> tuple[np.ndarray, int]:
     """Perpendicular distances (px) of every current line point to the line through its line's
     centroid towards v̂ = R̄ vp* (rule 1), and ν = the number of points."""
-    res = []
-    for v_d, lines in zip(np.asarray(vp_d, float), lines_c):
-        v = rbar @ v_d
-        for P in lines:
-            c = P.mean(axis=0)
-            w = v[:2] - v[2] * c
-            nw = np.linalg.norm(w)
-            if not nw > 0:
-                continue
-            n = np.array([-w[1], w[0]]) / nw
-            res.append((P - c) @ n)
-    r = np.concatenate(res) if res else np.zeros(0)
-    return r, int(r.size)
+    return _LinePoints(lines_c).residuals(rbar, vp_d)
 
 
 def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
@@ -315,7 +333,8 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
         except (np.linalg.LinAlgError, ValueError):
             dX = None
 
-    r, nu = line_residuals(rbar, vp_d, lines_c)
+    line_points = _LinePoints(lines_c)
+    r, nu = line_points.residuals(rbar, vp_d)
     if nu:
         # each residual's variance: the point's own noise σ² plus the prediction's, carried from
         # the one-sigma changes of X (the estimate's uncertainty: large when R̄ is ill-determined)
@@ -326,8 +345,8 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
         if dX is not None:
             Tdi, h = np.linalg.inv(T_d), 1e-3
             for d in dX:
-                rp, _ = line_residuals(Tdi @ (X + h * d) @ T_d, vp_d, lines_c)
-                rm, _ = line_residuals(Tdi @ (X - h * d) @ T_d, vp_d, lines_c)
+                rp, _ = line_points.residuals(Tdi @ (X + h * d) @ T_d, vp_d)
+                rm, _ = line_points.residuals(Tdi @ (X - h * d) @ T_d, vp_d)
                 if rp.size == nu and rm.size == nu:
                     var += ((rp - rm) / (2 * h)) ** 2
         z2 = r ** 2 / var
