@@ -72,10 +72,11 @@ def test_fixture_is_reproducible(tmp_path, name):
         assert len(pa) == len(pb) > 0
         for ma, mb in zip(pa, pb):
             _close(ma, mb, topic)
-    # derived channels: the simulator's own, against a replay of its recording
+    # derived channels: the simulator's own, against a replay of its recording; the simulator
+    # detects every frame, so the replay does too (tracking moves corners by ~0.02 px)
     cfg = load_config(CONFIGS / config)
     out = tmp_path / "remade.uvs.mcap"
-    replay(ReplayOptions(log=remade, config=cfg, out=out, jobs=2))
+    replay(ReplayOptions(log=remade, config=cfg, out=out, jobs=2, track=False))
     res = diff_outputs(full, out)
     assert res.equal, res.message
 

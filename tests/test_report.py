@@ -76,4 +76,10 @@ def test_quality_panel_reads_levels_and_thresholds(tmp_path):
     make_report(s.out, tmp_path / "r.png")
     assert (tmp_path / "r.png").stat().st_size > 10_000
     # an output written before /uvs/quality existed still gets its report
-    assert load_traces(FAULTS).level is None
+    from uvs_cli.sim.logtools import rewrite_mcap
+
+    old = tmp_path / "old.mcap"
+    rewrite_mcap(s.out, old, drop=lambda topic: topic == "/uvs/quality")
+    assert load_traces(old).level is None
+    make_report(old, tmp_path / "old.png")
+    assert (tmp_path / "old.png").stat().st_size > 10_000
