@@ -25,7 +25,7 @@ def run_spec_check(*paths: Path | str) -> subprocess.CompletedProcess:
     there (a clone without shared/ beside it), but fails under UVS_REQUIRE_SPEC_CHECK (CI)."""
     if not SPEC_CHECK.is_file():
         msg = f"spec_check.py not found at {SPEC_CHECK} (set UVS_SPEC_CHECK)"
-        if os.environ.get("UVS_REQUIRE_SPEC_CHECK"):
+        if os.environ.get("UVS_REQUIRE_SPEC_CHECK", "").strip().lower() not in ("", "0", "false", "no"):
             pytest.fail(msg)
         pytest.skip(msg)
     return subprocess.run([sys.executable, str(SPEC_CHECK), *map(str, paths)], capture_output=True, text=True)

@@ -35,6 +35,10 @@ if [ "$QUICK" = 1 ]; then
 else
     TESTS=()
 fi
+# the clone lies in a temporary folder: point the SPEC §7 checks at the shared/ beside the source
+if [ -z "${UVS_SPEC_CHECK:-}" ] && [ -f "$SRC/../shared/tools/spec_check.py" ]; then
+    export UVS_SPEC_CHECK="$SRC/../shared/tools/spec_check.py"
+fi
 export UVS_REQUIRE_SPEC_CHECK="${UVS_REQUIRE_SPEC_CHECK:-0}"
 
 declare -a SUMMARY
