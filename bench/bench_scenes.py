@@ -23,6 +23,7 @@ Writes bench/results/scenes.md.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 import zlib
@@ -33,6 +34,9 @@ import cv2
 import numpy as np
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_vision import project_so3, rot_angle_deg  # noqa: E402  (one scoring for both benches)
 from uvs_cli.sim.render import BoardPlacement, corner_depths, project_corners, render_rig, rig_points_world
 from uvs_cli.sim.render_box import Box, FaceTexture, face_grid, point_depths, point_name, points_world, \
     project_points, render_box, visible_faces
@@ -46,16 +50,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # ---------------------------------------------------------------------------------------------
 # geometry helpers (scoring only)
-
-def rot_angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
-
-
-def project_so3(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    R = U @ Vt
-    return R if np.linalg.det(R) > 0 else U @ np.diag([1, 1, -1]) @ Vt
-
 
 def rbar_error_deg(rbar: np.ndarray, A: np.ndarray, R_true: np.ndarray) -> float:
     return rot_angle_deg(project_so3(np.linalg.inv(A) @ rbar @ A).T @ R_true)
