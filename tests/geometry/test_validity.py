@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from uvs_cli.geometry.validity import (check_rbar, chi2_quantile, eigen_defect, line_residuals,
-                                       vp_covariance)
+                                       vp_covariance, vp_covariances)
 from uvs_cli.vision.measurement import similarity_defect
 
 A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
@@ -182,3 +182,39 @@ def test_noisy_lines_of_a_true_rotation_pass(seed):
     rbar = rbar_from_vanishing_points(vc2, vd2)
     v = check_rbar(rbar, vc2, vd2, lc, ld, _T(lc), _T(ld), _rho(sigma, seed=seed), 72)
     assert v.ok, (v.failed, v.reason)
+
+
+def test_vp_covariances_of_many_families_are_each_familys_own():
+    """All families in one pass (as check_rbar calls it) equal each family alone, and each
+    alone equals the closed form of the module docstring computed line by line with an SVD."""
+    rng = np.random.default_rng(7)
+    fams, V, sig = [], [], []
+    for f in range(5):
+        v = np.r_[rng.normal(size=2) * 3, rng.choice([0.0, 1.0])]     # finite or at infinity
+        lines = []
+        for _ in range(rng.integers(2, 6)):
+            m = int(rng.integers(2, 7))
+            c = rng.normal(size=2)
+            d = v[:2] - v[2] * c
+            t = np.sort(rng.uniform(-1, 1, m))
+            lines.append(c + t[:, None] * d / np.linalg.norm(d) + rng.normal(0, 1e-3, (m, 2)))
+        fams.append(lines)
+        V.append(v)
+        sig.append(rng.uniform(1e-4, 1e-2))
+    C = vp_covariances(fams, np.array(V), np.array(sig))
+    for lines, v, s, Cf in zip(fams, V, sig, C):
+        np.testing.assert_allclose(Cf, vp_covariance(lines, v, s), rtol=1e-9, atol=1e-18)
+        u = v / np.linalg.norm(v)
+        rows, var = [], []
+        for P in lines:
+            c = P.mean(axis=0)
+            d = np.linalg.svd(P - c)[2][0]
+            n = np.array([-d[1], d[0]])
+            rows.append(np.r_[n, -n @ c])
+            var.append(s ** 2 * (u[2] ** 2 / len(P) + (d @ (u[:2] - u[2] * c)) ** 2
+                                 / np.sum(((P - c) @ d) ** 2)))
+        L = np.array(rows)
+        Pv = np.eye(3) - np.outer(u, u)
+        Mp = np.linalg.pinv(Pv @ L.T @ L @ Pv, rcond=1e-12)
+        np.testing.assert_allclose(Cf, Mp @ L.T @ np.diag(var) @ L @ Mp, rtol=1e-7,
+                                   atol=1e-12 * np.abs(Cf).max())

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dlt", "normalize_h", "conditioning", "inv3"]
+__all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
 _FINITE_TOL = 1e-9
@@ -129,3 +129,49 @@ def dlt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     Td_inv = np.array([[1.0 / s, 0.0, -tx / s], [0.0, 1.0 / s, -ty / s], [0.0, 0.0, 1.0]])
     H = Td_inv @ Hn @ Ts
     return H / np.sqrt(np.einsum("ij,ij->", H, H))
+
+
+def _bases_batch(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_basis_inv_and_basis` of K point sets (K,4,3): (B, B⁻¹, usable) with the same
+    degeneracy tests (an unusable set has arbitrary B)."""
+    x1, x2, x3, x4 = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
+    inv = np.stack([np.cross(x2, x3), np.cross(x3, x1), np.cross(x1, x2)], axis=1)  # rows
+    det = np.einsum("ki,ki->k", x1, inv[:, 0])
+    norms = np.sqrt(np.einsum("kni,kni->kn", x, x))
+    ok = np.abs(det) >= _BASIS_TOL * norms[:, 0] * norms[:, 1] * norms[:, 2]
+    inv = inv / np.where(ok, det, 1.0)[:, None, None]
+    lam = np.einsum("kij,kj->ki", inv, x4)
+    ok &= np.min(np.abs(lam) * norms[:, :3], axis=1) >= _BASIS_TOL * norms[:, 3]
+    lam = np.where(ok[:, None], lam, 1.0)
+    B = x[:, :3].transpose(0, 2, 1) * lam[:, None, :]
+    return B, inv / lam[:, :, None], ok
+
+
+def dlt4_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 4-point closed form of :func:`dlt` for K sets (K,4,3) at once: (H (K,3,3) with unit
+    Frobenius norm, usable (K,)); a set that is not usable needs :func:`dlt` itself."""
+    Bs, Bs_inv, ok_s = _bases_batch(np.asarray(src, float))
+    Bd, _, ok_d = _bases_batch(np.asarray(dst, float))
+    H = Bd @ Bs_inv
+    return H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None], ok_s & ok_d
+
+
+def dlt_batch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """:func:`dlt` (least squares, n > 4 points) of K sets (K,n,3) at once."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    Ts = np.array([conditioning(s) for s in src])
+    Td = np.array([conditioning(d) for d in dst])
+    sn = src @ Ts.transpose(0, 2, 1)
+    dn = dst @ Td.transpose(0, 2, 1)
+    sn = sn / np.sqrt(np.einsum("kni,kni->kn", sn, sn))[:, :, None]
+    dn = dn / np.sqrt(np.einsum("kni,kni->kn", dn, dn))[:, :, None]
+    K, n = src.shape[:2]
+    S = sn.transpose(0, 2, 1) @ sn
+    P = (dn[:, :, :, None] * sn[:, :, None, :]).reshape(K, n, 9)
+    N = -(P.transpose(0, 2, 1) @ P)
+    for k in (0, 3, 6):
+        N[:, k:k + 3, k:k + 3] += S
+    _, vecs = np.linalg.eigh(N)
+    Hn = vecs[:, :, 0].reshape(K, 3, 3)
+    H = np.linalg.inv(Td) @ Hn @ Ts
+    return H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]

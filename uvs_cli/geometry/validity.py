@@ -55,10 +55,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rbar import rbar_from_vanishing_points
+from .rbar import rbar_from_vanishing_points_batch
 
 __all__ = ["RULES", "Verdict", "check_rbar", "chi2_quantile", "eigen_defect", "pooled_sigma",
-           "vp_covariance", "rbar_noise", "orientation_cosines", "line_residuals",
+           "vp_covariance", "vp_covariances", "rbar_noise", "orientation_cosines", "line_residuals",
            "SIGMA_FLOOR_PX", "SIGMA_PRIOR_PX", "SIGMA_MAX_PX", "RESIDUAL_FLOOR_PX", "Z", "MARGIN"]
 
 # Corner noise below which no detector is believed (exact synthetic corners measure ~1e-10 px,
@@ -112,7 +112,8 @@ def pooled_sigma(fits: list[tuple[float, int]]) -> tuple[float, int]:
 
 
 def _det1(X: np.ndarray) -> np.ndarray:
-    return X / np.cbrt(np.linalg.det(X))
+    """X / cbrt(det X), for one (3,3) or a stack (K,3,3)."""
+    return X / np.cbrt(np.linalg.det(X))[..., None, None]
 
 
 def eigen_defect(X: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -134,25 +135,49 @@ def eigen_defect(X: np.ndarray) -> tuple[float, float, np.ndarray]:
 def vp_covariance(lines: list[np.ndarray], v: np.ndarray, sigma_c: float) -> np.ndarray:
     """(3,3) covariance of the unit common point ``v`` of ``lines`` (each (m,2) conditioned
     points, m ≥ 2), corner noise ``sigma_c`` per coordinate (module docstring)."""
-    v = np.asarray(v, float) / np.linalg.norm(v)
-    rows, var = [], []
-    for P in lines:
-        c = P.mean(axis=0)
-        _, _, vt = np.linalg.svd(P - c, full_matrices=False)
-        d = vt[0]
-        n = np.array([-d[1], d[0]])
-        t2 = float(np.sum(((P - c) @ d) ** 2))
-        rows.append(np.array([n[0], n[1], -n @ c]))
-        w = v[:2] - v[2] * c
-        var.append(sigma_c ** 2 * (v[2] ** 2 / len(P) + (d @ w) ** 2 / max(t2, 1e-300)))
-    L = np.array(rows)
-    Pv = np.eye(3) - np.outer(v, v)
-    Mp = np.linalg.pinv(Pv @ L.T @ L @ Pv, rcond=1e-12)
-    return Mp @ L.T @ np.diag(var) @ L @ Mp
+    return vp_covariances([lines], np.asarray(v, float)[None], np.array([sigma_c]))[0]
+
+
+def vp_covariances(families: list[list[np.ndarray]], V: np.ndarray, sigma_c: np.ndarray) -> np.ndarray:
+    """:func:`vp_covariance` of k families at once: (k,3,3) for the lines of each family, its
+    common point V[f] and its noise sigma_c[f] (every line of every family in one pass: a
+    frame has some forty lines, and numpy's cost is per call, not per line)."""
+    V = np.asarray(V, float)
+    V = V / np.linalg.norm(V, axis=1)[:, None]
+    counts = [len(p) for lines in families for p in lines]
+    fam = np.repeat(np.arange(len(families)), [len(lines) for lines in families])   # of each line
+    pts = np.concatenate([p for lines in families for p in lines]).astype(float, copy=False)
+    line = np.repeat(np.arange(len(counts)), counts)
+    m = np.asarray(counts, float)
+    c = np.stack([np.bincount(line, pts[:, 0]), np.bincount(line, pts[:, 1])], axis=1) / m[:, None]
+    off = pts - c[line]                                              # offsets from the centroids
+    # each line's direction d: the principal axis of its scatter (what an SVD of P − c gives)
+    S = np.empty((len(counts), 2, 2))
+    S[:, 0, 0] = np.bincount(line, off[:, 0] * off[:, 0])
+    S[:, 1, 1] = np.bincount(line, off[:, 1] * off[:, 1])
+    S[:, 0, 1] = S[:, 1, 0] = np.bincount(line, off[:, 0] * off[:, 1])
+    d = np.linalg.eigh(S)[1][:, :, 1]
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    t2 = np.bincount(line, np.einsum("ij,ij->i", off, d[line]) ** 2, minlength=len(counts))
+    L = np.column_stack([n, -np.einsum("ij,ij->i", n, c)])          # (lines,3)
+    v = V[fam]
+    w = v[:, :2] - v[:, 2:3] * c
+    var = np.asarray(sigma_c, float)[fam] ** 2 * (
+        v[:, 2] ** 2 / m + np.einsum("ij,ij->i", d, w) ** 2 / np.maximum(t2, 1e-300))
+    # per family: M = Pv Lᵀ L Pv and Lᵀ diag(var) L, summed over its lines
+    k = len(families)
+    LL = np.zeros((k, 3, 3))
+    LvL = np.zeros((k, 3, 3))
+    np.add.at(LL, fam, L[:, :, None] * L[:, None, :])
+    np.add.at(LvL, fam, var[:, None, None] * L[:, :, None] * L[:, None, :])
+    Pv = np.eye(3) - V[:, :, None] * V[:, None, :]
+    Mp = np.linalg.pinv(Pv @ LL @ Pv, rcond=1e-12)
+    return Mp @ LvL @ Mp
 
 
 def _conditioned_x(vp_c: np.ndarray, vp_d: np.ndarray, T: np.ndarray) -> np.ndarray:
-    R = rbar_from_vanishing_points(vp_c, vp_d)
+    """X = T R̄ T⁻¹ (det 1) of the DLT, for K sets of vanishing points (K,n,3) at once."""
+    R = rbar_from_vanishing_points_batch(vp_c, vp_d)
     return _det1(T @ R @ np.linalg.inv(T))
 
 
@@ -161,27 +186,30 @@ def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarra
                        h: float = 1e-3) -> list[np.ndarray]:
     """One-standard-deviation changes δX of X = T R̄ T⁻¹ (det 1) for the DLT of (11)–(16), one per
     principal axis of each vanishing point's covariance (given in the conditioned frames T_c,
-    T_d): a numerical Jacobian by central differences. Independent, so E‖δX‖² = Σ ‖δX_k‖²."""
-    vc_n = (T_c @ np.asarray(vp_c, float).T).T
-    vd_n = (T_d @ np.asarray(vp_d, float).T).T
-    Tci, Tdi = np.linalg.inv(T_c), np.linalg.inv(T_d)
-    out = []
-    for which, (V, covs, Ti) in enumerate(((vc_n, cov_c, Tci), (vd_n, cov_d, Tdi))):
+    T_d): a numerical Jacobian by central differences, every perturbed DLT solved in one batch.
+    Independent, so E‖δX‖² = Σ ‖δX_k‖²."""
+    vp_c, vp_d = np.asarray(vp_c, float), np.asarray(vp_d, float)
+    vn = ((T_c @ vp_c.T).T, (T_d @ vp_d.T).T)
+    Ti = (np.linalg.inv(T_c), np.linalg.inv(T_d))
+    sets_c, sets_d = [], []
+    for which, covs in enumerate((cov_c, cov_d)):
+        V = vn[which]
         for i, C in enumerate(covs):
             ev, E = np.linalg.eigh(0.5 * (C + C.T))
             for lam_k, e in zip(ev, E.T):
                 if lam_k <= 0:
                     continue
                 step = h * np.sqrt(lam_k) * np.linalg.norm(V[i]) * e
-                Xs = []
                 for sgn in (1.0, -1.0):
                     W = V.copy()
                     W[i] = W[i] + sgn * step
-                    px = (Ti @ W.T).T
-                    Xs.append(_conditioned_x(px, vp_d, T) if which == 0
-                              else _conditioned_x(vp_c, px, T))
-                out.append((Xs[0] - Xs[1]) / (2 * h))
-    return out
+                    px = (Ti[which] @ W.T).T
+                    sets_c.append(px if which == 0 else vp_c)
+                    sets_d.append(vp_d if which == 0 else px)
+    if not sets_c:
+        return []
+    X = _conditioned_x(np.array(sets_c), np.array(sets_d), T)
+    return list((X[0::2] - X[1::2]) / (2 * h))
 
 
 def rbar_noise(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T) -> float:
@@ -192,11 +220,13 @@ def rbar_noise(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T) -> float:
 
 def _moduli(X: np.ndarray) -> np.ndarray:
     """The quantities whose departure from 1 is the eigen defect: sorted |λ_i| and the real
-    eigenvalue nearest 1."""
+    eigenvalue nearest 1; for a stack (K,3,3), one row of 4 each."""
     lam = np.linalg.eigvals(_det1(X))
-    real = lam[np.abs(lam.imag) <= 1e-9 * np.maximum(np.abs(lam), 1.0)].real
-    near = real[np.argmin(np.abs(real - 1.0))] if real.size else 1.0
-    return np.concatenate([np.sort(np.abs(lam)), [near]])
+    real = np.abs(lam.imag) <= 1e-9 * np.maximum(np.abs(lam), 1.0)
+    gap = np.where(real, np.abs(lam.real - 1.0), np.inf)
+    k = np.argmin(gap, axis=-1)
+    near = np.where(np.any(real, axis=-1), np.take_along_axis(lam.real, k[..., None], -1)[..., 0], 1.0)
+    return np.concatenate([np.sort(np.abs(lam), axis=-1), near[..., None]], axis=-1)
 
 
 def quaternion_defect(X: np.ndarray) -> float:
@@ -211,22 +241,26 @@ def quaternion_defect(X: np.ndarray) -> float:
 
 
 def _qsigned(X: np.ndarray) -> np.ndarray:
-    """The signed quantities of quaternion_defect, smooth in X (for its noise)."""
+    """The signed quantities of quaternion_defect, smooth in X (for its noise); for a stack
+    (K,3,3), one row of 2 each."""
     M = np.asarray(X, float) - np.eye(3)
-    tr = float(np.trace(M)) + 3.0
-    e2 = float(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] + M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
-               + M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-    return np.array([tr, e2]) / 4.0
+    m = lambda i, j: M[..., i, j]          # noqa: E731
+    tr = m(0, 0) + m(1, 1) + m(2, 2) + 3.0
+    e2 = (m(0, 0) * m(1, 1) - m(0, 1) * m(1, 0) + m(0, 0) * m(2, 2) - m(0, 2) * m(2, 0)
+          + m(1, 1) * m(2, 2) - m(1, 2) * m(2, 1))
+    return np.stack([tr, e2], axis=-1) / 4.0
 
 
 def spread(f, X: np.ndarray, dX: list[np.ndarray], h: float = 1e-2) -> np.ndarray:
     """First-order standard deviation of f(X) (vector valued) under the independent
-    one-sigma changes dX (central differences with a step of h sigma)."""
+    one-sigma changes dX (central differences with a step of h sigma); f takes a stack
+    (K,3,3) and returns one row per matrix, so every change is evaluated in one call."""
     f0 = np.atleast_1d(np.asarray(f(X), float))
-    var = np.zeros_like(f0)
-    for d in dX:
-        var += ((np.atleast_1d(f(X + h * d)) - np.atleast_1d(f(X - h * d))) / (2 * h)) ** 2
-    return np.sqrt(var)
+    if not len(dX):
+        return np.zeros_like(f0)
+    D = np.asarray(dX, float)
+    fp, fm = f(X + h * D), f(X - h * D)
+    return np.sqrt(np.sum(((fp - fm) / (2 * h)) ** 2, axis=0))
 
 
 def orientation_cosines(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
@@ -258,13 +292,20 @@ class _LinePoints:
         self.line_of = np.concatenate(line_of).astype(int) if line_of else np.zeros(0, int)
 
     def residuals(self, rbar: np.ndarray, vp_d: np.ndarray) -> tuple[np.ndarray, int]:
-        v = (np.asarray(rbar, float) @ np.asarray(vp_d, float).T).T[self.family]   # (lines, 3)
-        w = v[:, :2] - v[:, 2:3] * self.c
-        nw = np.linalg.norm(w, axis=1)
-        ok = nw > 0                      # a line whose predicted direction is undefined is left out
-        n = np.stack([-w[:, 1], w[:, 0]], axis=1) / np.where(ok, nw, 1.0)[:, None]
-        r = np.sum(self.offsets * n[self.line_of], axis=1)[ok[self.line_of]]
+        r, ok = self.residuals_batch(np.asarray(rbar, float)[None], vp_d)
+        r = r[0][ok[0][self.line_of]]
         return r, int(r.size)
+
+    def residuals_batch(self, rbars: np.ndarray, vp_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals of every point for K R̄ at once: (K, points) and which lines have a
+        defined predicted direction (K, lines); a point of an undefined line reads 0."""
+        v = np.einsum("kij,nj->kni", rbars, np.asarray(vp_d, float))[:, self.family]   # (K,lines,3)
+        w = v[..., :2] - v[..., 2:3] * self.c
+        nw = np.sqrt(np.einsum("kli,kli->kl", w, w))
+        ok = nw > 0                      # a line whose predicted direction is undefined is left out
+        n = np.stack([-w[..., 1], w[..., 0]], axis=-1) / np.where(ok, nw, 1.0)[..., None]
+        r = np.einsum("pi,kpi->kp", self.offsets, n[:, self.line_of])
+        return r, ok
 
 
 def line_residuals(rbar: np.ndarray, vp_d: np.ndarray, lines_c: list[list[np.ndarray]]
@@ -325,16 +366,22 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
               and all(len(l) >= 2 for l in lines_c) and all(len(l) >= 2 for l in lines_d))
     if usable:
         try:
-            cov_c = [vp_covariance([(np.c_[P, np.ones(len(P))] @ T_c.T)[:, :2] for P in lines],
-                                   T_c @ v, sigma * T_c[0, 0]) for lines, v in zip(lines_c, vp_c)]
-            cov_d = [vp_covariance([(np.c_[P, np.ones(len(P))] @ T_d.T)[:, :2] for P in lines],
-                                   T_d @ v, sigma * T_d[0, 0]) for lines, v in zip(lines_d, vp_d)]
+            # the conditioned line points (the first two rows of T applied to (x, y, 1))
+            fams = [[np.asarray(P, float) @ T[:2, :2].T + T[:2, 2] for P in lines]
+                    for T, fam in ((T_c, lines_c), (T_d, lines_d)) for lines in fam]
+            V = np.vstack([vp_c @ T_c.T, vp_d @ T_d.T])
+            s_c = np.repeat([sigma * T_c[0, 0], sigma * T_d[0, 0]], [len(lines_c), len(lines_d)])
+            cov = vp_covariances(fams, V, s_c)
+            cov_c, cov_d = list(cov[:len(lines_c)]), list(cov[len(lines_c):])
             dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T_d)
         except (np.linalg.LinAlgError, ValueError):
             dX = None
 
     line_points = _LinePoints(lines_c)
-    r, nu = line_points.residuals(rbar, vp_d)
+    r0, ok0 = line_points.residuals_batch(rbar[None], vp_d)
+    ok_lines = ok0[0]
+    r = r0[0][ok_lines[line_points.line_of]]
+    nu = int(r.size)
     if nu:
         # each residual's variance: the point's own noise σ² plus the prediction's, carried from
         # the one-sigma changes of X (the estimate's uncertainty: large when R̄ is ill-determined)
@@ -342,13 +389,15 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
         # tracking displace some corners beyond what the median residual σ̂ says)
         sigma_l = max(sigma, residual_floor)
         var = np.full(nu, sigma_l ** 2)
-        if dX is not None:
+        if dX is not None and len(dX):
             Tdi, h = np.linalg.inv(T_d), 1e-3
-            for d in dX:
-                rp, _ = line_points.residuals(Tdi @ (X + h * d) @ T_d, vp_d)
-                rm, _ = line_points.residuals(Tdi @ (X - h * d) @ T_d, vp_d)
-                if rp.size == nu and rm.size == nu:
-                    var += ((rp - rm) / (2 * h)) ** 2
+            D = np.asarray(dX, float)
+            rp, okp = line_points.residuals_batch(Tdi @ (X + h * D) @ T_d, vp_d)
+            rm, okm = line_points.residuals_batch(Tdi @ (X - h * D) @ T_d, vp_d)
+            # a change that leaves some line's direction undefined is left out, as a whole
+            full = np.all(okp == ok_lines, axis=1) & np.all(okm == ok_lines, axis=1)
+            used = ok_lines[line_points.line_of]
+            var += np.sum(((rp[full][:, used] - rm[full][:, used]) / (2 * h)) ** 2, axis=0)
         z2 = r ** 2 / var
         rms = float(np.sqrt(np.mean(r ** 2)))
         scale = MARGIN * float(np.sqrt(chi2_quantile(nu) / nu))
