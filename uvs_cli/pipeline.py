@@ -612,6 +612,8 @@ class _WriterThread:
             fn, args = item
             try:
                 fn(*args)
+                if self._q.empty():
+                    self._w.sync_some()     # idle: put the file on disk so far (OutputWriter)
             except BaseException as ex:  # noqa: BLE001 - re-raised in the main thread
                 self._error = ex
 

@@ -292,3 +292,28 @@ def test_unknown_fields_are_refused(tmp_path):
     with OutputWriter(tmp_path / "o.mcap", "ros2") as w:
         with pytest.raises(ValueError, match="no field 'positon'"):
             w.write_message("/sim/p", "geometry_msgs/msg/PoseStamped", {"pose": {"positon": {"x": 1.0}}}, 1)
+
+
+def test_output_is_put_on_disk_as_it_grows_and_is_whole(tmp_path, monkeypatch):
+    """sync_some puts the temporary file on disk in steps while it is written (so the fsync
+    before the rename has only the tail left), and the file is the same MCAP either way."""
+    import os
+
+    import uvs_cli.logs.writer as writer_mod
+
+    synced: list[int] = []
+    real = os.fdatasync
+
+    def counting(fd):
+        synced.append(os.fstat(fd).st_size)
+        return real(fd)
+
+    monkeypatch.setattr(writer_mod.os, "fdatasync", counting)
+    log = write_log("mcap-ros2", tmp_path / "in.mcap", make_image("rgb8", w=160, h=120), n=40)
+    out = tmp_path / "out.mcap"
+    with OutputWriter(out, "ros2", compression="none", log=log, chunk_size=128 * 1024) as ow:
+        for raw in open_log(log).iter_raw():
+            ow.copy(raw)
+            ow.sync_some(every=100 * 1024)
+    assert len(synced) >= 2 and synced == sorted(synced) and synced[0] >= 100 * 1024
+    assert digests(log, False) == digests(out, True)

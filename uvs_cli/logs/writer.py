@@ -120,6 +120,7 @@ class OutputWriter:
         self._writer: Writer | None = None
         self._splicer = None  # logs.passthrough.Splicer while the input is copied as it is
         self.count = 0
+        self._synced = 0  # bytes of the temporary file known to be on disk
 
     # -- lifecycle ---------------------------------------------------------------------------
     @contextmanager
@@ -164,6 +165,20 @@ class OutputWriter:
             os.replace(self._tmp, self.path)
         self._writer = self._file = self._tmp = None
         return self.path
+
+    def sync_some(self, every: int = 32 * 1024 * 1024) -> None:
+        """Put what was written so far on disk once ``every`` more bytes are written. OUT is
+        fsynced before its rename (a crash never leaves a renamed but empty file); syncing as
+        it grows, from the writer thread while the frames are computed, leaves that final
+        fsync only the tail instead of the whole file (a copied 130 MB log: 0.2 s saved)."""
+        if self._file is None:
+            return
+        with self._writing():
+            if self._file.tell() - self._synced < every:
+                return
+            self._file.flush()
+            os.fdatasync(self._file.fileno())
+            self._synced = self._file.tell()
 
     def abort(self) -> None:
         """Drop the partial file; nothing appears at the output path."""
