@@ -148,16 +148,21 @@ def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 180
     victim = None
+    # a worker is mid-log while its attempt's temporary OUT exists (opened before the first
+    # frame, renamed after the last); its bytes reach the disk only as whole chunks, near the
+    # end, so waiting for a non-empty one could catch the last log's rename and a worker that
+    # the finished batch has already stopped
     while victim is None and time.monotonic() < deadline and proc.poll() is None:
         for tmp in out.glob(".uvs-batch-*/*/.*.tmp"):
             try:
-                if tmp.stat().st_size > 0:
-                    victim = int((tmp.parent / "worker").read_text().rsplit(":", 1)[1])
-                    break
+                victim = int((tmp.parent / "worker").read_text().rsplit(":", 1)[1])
+                break
             except (FileNotFoundError, ValueError, IndexError):
                 continue
         time.sleep(0.02)
     assert victim is not None and victim != proc.pid, "no worker was writing an output"
+    time.sleep(0.5)  # into its replay (a log takes seconds)
+    assert any(out.glob(".uvs-batch-*/*/.*.tmp")), "the log ended before the worker was killed"
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stdout.decode() + stderr.decode()
