@@ -27,3 +27,28 @@ def test_fork_only_before_opencv_starts_its_threads():
     out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "True", "False", "False"]
+
+
+PRELOAD = """
+import sys
+import uvs_cli.pipeline as p
+from uvs_cli import workers
+workers.allow_fork()
+before = {m for m in p.WORKER_PRELOAD if m in sys.modules}
+ctx = p._mp_context("ros2")
+after = {m for m in p.WORKER_PRELOAD if m in sys.modules}
+print(ctx.get_start_method(), sorted(after - before))
+"""
+
+
+def test_forked_workers_inherit_the_modules_a_first_frame_needs():
+    """Forked workers get what the main process imported before the fork: the rosbags store of
+    the log's family and numpy.ma are imported first (each worker paid ~0.25 s of a core for
+    them on its first frame), the other family's store is not."""
+    out = subprocess.run([sys.executable, "-c", PRELOAD], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    method, rest = out.stdout.split(" ", 1)
+    assert method == "fork"
+    imported = eval(rest)  # noqa: S307 - a list literal this test printed
+    assert "rosbags.typesys.stores.ros2_humble" in imported and "numpy.ma" in imported
+    assert "rosbags.typesys.stores.ros1_noetic" not in imported

@@ -489,21 +489,36 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
                   "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives", "numpy.ma")
 
 
-def _mp_context():
+def _mp_context(family: str | None = None):
     """The workers' start method: see uvs_cli.workers (fork when fork_is_safe, else the fork
-    server, one BLAS thread, importing WORKER_PRELOAD once for them all)."""
-    return fork_context() if fork_is_safe() else forkserver_context(WORKER_PRELOAD)
+    server, one BLAS thread, importing WORKER_PRELOAD once for them all). Forked workers get
+    what the main process has imported: the modules of WORKER_PRELOAD that a log of ``family``
+    needs are imported here first, once, instead of in every worker on its first frame (the
+    main process decodes frames too, so it would import them anyway)."""
+    if not fork_is_safe():
+        return forkserver_context(WORKER_PRELOAD)
+    import importlib
+
+    skip = {"ros1": "ros2_humble", "ros2": "ros1_noetic"}.get(family or "", "")
+    for name in WORKER_PRELOAD:
+        if not skip or not name.endswith(skip):
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass
+    return fork_context()
 
 
 @contextmanager
-def _worker_pool(jobs: int, target_path: Path) -> Iterator[tuple[ProcessPoolExecutor, "_WarmUp"]]:
+def _worker_pool(jobs: int, target_path: Path, family: str | None = None
+                 ) -> Iterator[tuple[ProcessPoolExecutor, "_WarmUp"]]:
     """A process pool that stops promptly on any exception (Ctrl-C and SIGTERM included):
     queued work is cancelled and the frames already handed to a worker (at most two each) are
     finished. Only a worker still busy STOP_GRACE_S later is killed (stop_pool): one killed while
     sending its result leaves half a message in the result pipe, and the executor's manager
     thread then blocks a normal interpreter exit forever.
     A worker that dies (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(),
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(family),
                                initializer=_worker_init, initargs=(str(target_path),))
     warm = _WarmUp(pool, jobs)
     try:
@@ -786,7 +801,7 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
     check_family(out, fmt, reader.family)
-    with (_no_pool() if inline else _worker_pool(jobs, cfg.target)) as (pool, warm):
+    with (_no_pool() if inline else _worker_pool(jobs, cfg.target, reader.family)) as (pool, warm):
         total = _frame_count(reader, topic)
         des_gray = None
         if getattr(target, "kind", "charuco") == "points":
