@@ -185,3 +185,34 @@ def test_logs_given_as_fsspec_urls(tmp_path):
     ref = _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap")
     for name in ("approach.uvs.mcap", "approach_ros2.uvs.mcap"):
         _same(out / name, ref)  # the same frames from the MCAP and from the ROS 2 bag
+
+
+def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path):
+    """A worker dies while the pool's other log completes: the next log is then submitted to a
+    broken pool, which refuses it. That log must go back to the queue (it once vanished from the
+    batch: an internal error, KeyError, at the summary), and every log ends with one result."""
+    import uvs_cli.batch.engines as engines
+    from uvs_cli.batch.inputs import LogInput
+    from uvs_cli.batch.task import LogTask
+
+    stage = tmp_path / "stage"
+    stage.mkdir()
+    tasks = []
+    for k in range(3):
+        log = tmp_path / f"run{k}.mcap"
+        shutil.copy(LOGS / "approach.mcap", log)
+        tasks.append(LogTask(k, LogInput(str(log), str(log), f"run{k}.uvs.mcap"), str(CONFIG), str(stage)))
+    results = {}
+
+    def on_result(res):
+        results.setdefault(res.index, []).append(res)
+        if len(results) == 1:  # the first log done: kill the worker of the other running one
+            other = next(t for t in tasks[:2] if t.index != res.index)
+            pid = engines._ran_in(str(stage), other)
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
+            time.sleep(1.0)  # the executor notices: the next submit() raises BrokenProcessPool
+
+    engines.local_pool(tasks, 2, retries=2, on_result=on_result)
+    assert sorted(results) == [0, 1, 2]
+    assert all(len(v) == 1 and v[0].status == "ok" for v in results.values()), results

@@ -64,7 +64,11 @@ def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResul
             while todo or running:
                 while todo and len(running) < jobs:
                     t = todo.popleft()
-                    running[pool.submit(run_log, t)] = t
+                    try:
+                        running[pool.submit(run_log, t)] = t
+                    except BrokenProcessPool:  # a worker died since the last wait: t never ran
+                        todo.appendleft(t)
+                        raise
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken = False
                 for f in done:
