@@ -85,15 +85,17 @@ def _copies(tmp_path: Path, n: int) -> Path:
 
 
 def _writing_attempt(out: Path, proc: subprocess.Popen, timeout: float = 180) -> Path:
-    """An attempt folder whose worker has begun writing its OUT."""
+    """An attempt folder whose worker is half a second into writing its OUT. Its temporary
+    file exists from the first frame to the rename; its bytes reach the disk only as whole
+    chunks, near the end, so a non-empty one can be the last log's, just before the batch
+    ends (a signal sent then finds the batch done)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
         for tmp in out.glob(".uvs-batch-*/*/.*.tmp"):
-            try:
-                if tmp.stat().st_size > 0 and (tmp.parent / "worker").exists():
+            if (tmp.parent / "worker").exists():
+                time.sleep(0.5)
+                if tmp.exists():
                     return tmp.parent
-            except FileNotFoundError:
-                continue
         time.sleep(0.02)
     proc.kill()
     pytest.fail("no worker was writing an output: " + proc.communicate(timeout=30)[1].decode())
