@@ -163,10 +163,11 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, f
         from ..cluster import check_address, require_dask
 
         check_address(scheduler)
-        require_dask()
+        # a wrong command line is wrong with or without the cluster extra: said first
         if jobs is not None and scheduler != "local":
             raise UvsError("-j sets the processes of a run on this machine; with --scheduler "
                            "ADDRESS the cluster's workers do the work")
+        require_dask()
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
     refuse_existing(*(out_dir / name for name in RESULT_FILES), force=force)
