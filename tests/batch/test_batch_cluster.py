@@ -145,9 +145,12 @@ def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, l
 def test_ctrl_c_cancels_the_clusters_tasks(cluster, tmp_path):
     logs = _copies(tmp_path, 6)
     out = tmp_path / "out"
+    # SIGINT as a terminal delivers it: a pytest-xdist worker ignores SIGINT, and its children
+    # would inherit that (Python installs no KeyboardInterrupt where SIGINT starts ignored)
     proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out),
                                          "--scheduler", cluster.address],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _writing_attempt(out, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
