@@ -69,15 +69,15 @@ def _dlt_lstsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     when a dst row has third coordinate 0. The stacked 3n×9 system M never needs forming: with
     unit d_i, MᵀM = Σ_i (I - d_i d_iᵀ) ⊗ s_i s_iᵀ, so h is the eigenvector of that 9×9 matrix
     for its smallest eigenvalue (cost independent of n; the rows are conditioned, so squaring
-    the condition number of M costs no useful accuracy).
+    the condition number of M costs no useful accuracy). Also for stacks (K,n,3) -> (K,3,3).
     """
-    S = src.T @ src
-    P = (dst[:, :, None] * src[:, None, :]).reshape(-1, 9)  # rows d_a s_b, index 3a + b
-    N = -(P.T @ P)
+    S = np.swapaxes(src, -1, -2) @ src
+    P = (dst[..., :, :, None] * src[..., :, None, :]).reshape(*src.shape[:-2], -1, 9)  # d_a s_b
+    N = -(np.swapaxes(P, -1, -2) @ P)
     for k in (0, 3, 6):
-        N[k:k + 3, k:k + 3] += S
+        N[..., k:k + 3, k:k + 3] += S
     _, vecs = np.linalg.eigh(N)
-    return vecs[:, 0].reshape(3, 3)
+    return vecs[..., :, 0].reshape(*src.shape[:-2], 3, 3)
 
 
 def _basis_inv_and_basis(x: list[list[float]]):
@@ -165,13 +165,5 @@ def dlt_batch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     dn = dst @ Td.transpose(0, 2, 1)
     sn = sn / np.sqrt(np.einsum("kni,kni->kn", sn, sn))[:, :, None]
     dn = dn / np.sqrt(np.einsum("kni,kni->kn", dn, dn))[:, :, None]
-    K, n = src.shape[:2]
-    S = sn.transpose(0, 2, 1) @ sn
-    P = (dn[:, :, :, None] * sn[:, :, None, :]).reshape(K, n, 9)
-    N = -(P.transpose(0, 2, 1) @ P)
-    for k in (0, 3, 6):
-        N[:, k:k + 3, k:k + 3] += S
-    _, vecs = np.linalg.eigh(N)
-    Hn = vecs[:, :, 0].reshape(K, 3, 3)
-    H = np.linalg.inv(Td) @ Hn @ Ts
+    H = np.linalg.inv(Td) @ _dlt_lstsq(sn, dn) @ Ts
     return H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]
