@@ -210,12 +210,23 @@ def stop_pool(pool, grace_s: float, interrupted: bool) -> list[int | None]:
     if interrupted:
         keep_until_exit(getattr(pool, "_call_queue", None), getattr(pool, "_result_queue", None))
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    # The executor's manager thread joins the workers itself once the pool is broken or shut
+    # down. Joining them here at the same time races it: two threads reading one worker's exit
+    # status, the loser reads nothing (a fork-server worker then reports 255, a forked one
+    # None), and a worker killed by SIGKILL would be reported as having "ended abruptly". So
+    # wait for that thread first, and join the workers here only if it is wedged.
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     deadline = time.monotonic() + grace_s
-    for proc in procs:
-        proc.join(max(0.0, deadline - time.monotonic()))
+    if manager is not None:
+        manager.join(max(0.0, deadline - time.monotonic()))
     for proc in procs:
         if proc.is_alive():
             proc.kill()
-            proc.join(1.0)
+    if manager is not None:
+        manager.join(1.0)
+    if manager is None or not manager.is_alive():
+        return [proc.exitcode for proc in procs]
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()) + 1.0)
     return [proc.exitcode for proc in procs]
