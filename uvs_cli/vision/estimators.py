@@ -21,6 +21,9 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 - ``rigid``: ``refined`` with the boards moving as one rigid body, so each board's third
   homography column is tied to R̄ as well: H_b ~ R̄ H*_b + (A x_f) e3ᵀ with one a = A x_f for
   all boards (exact for X = R X* + x_f). Needs no A and no rig geometry.
+- ``pinhole``: maximum likelihood of the physical two-view model (vision.pinhole): one
+  upper-triangular A for both images, each board's pose, the motion; R̄ = Â R̂ Â⁻¹. Falls back
+  to ``rigid`` with fewer than two boards or when its fit does not hold.
 - ``best`` (default): ``rigid``, the most accurate on bench/bench_vision.py.
 - ``paper_filtered`` / ``refined_filtered`` / ``rigid_filtered``: the same per-frame estimate, then the causal
   alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
@@ -45,6 +48,7 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
                                        VisionResult, rbar_conditioned, validated)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
+from uvs_cli.vision.pinhole import pinhole_fit
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 
@@ -260,27 +264,8 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
-        if base in ("refined", "rigid"):
-            # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
-            # a fit that explains the corners worse than a pixel means the model does not hold
-            # (a board moved on the rig, a bad corner), and a rigid fit that does not converge
-            # has run off to its degenerate boundary (no translation left to tie the boards'
-            # scales, see vision.mlfit): rigid falls back to refined, refined to the linear
-            # estimate, and the quality record says so
-            for rigid in ((True, False) if base == "rigid" else (False,)):
-                fit = ml_rbar(
-                    [target.boards[i] for i in used], [cur.boards[i] for i in used],
-                    [des.boards[i] for i in used], [Hc[i][0] for i in used],
-                    [Hd[i][0] for i in used], rbar, T_des, T_des, SIMILARITY_WEIGHT, rigid)
-                rms = fit.rms_px
-                quality["ml_iterations"] = float(fit.iterations)
-                quality["ml_converged"] = float(fit.converged)
-                if rigid:
-                    quality["ml_scale_ratio"] = fit.scale_ratio
-                if fit.usable and rms < ML_MAX_RMS_PX:
-                    rbar = fit.rbar
-                    break
-                quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0
+        if base in ("refined", "rigid", "pinhole"):
+            rbar, rms = _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality)
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
@@ -289,6 +274,42 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     res = _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
     return replace(res, checks=_validity_evidence(target, cur, des, fits_c, fits_d, Hc, Hd,
                                                   T_cur, T_des))
+
+
+def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorners, Hc: list, Hd: list,
+            rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict) -> tuple[np.ndarray, float]:
+    """R̄ and its fit's RMS reprojection error (px) of the maximum-likelihood estimators, started
+    from ``combined``'s R̄. A fit that explains the corners worse than a pixel means its model
+    does not hold (a board moved on the rig, a bad corner), and a rigid fit that does not
+    converge has run off to its degenerate boundary (no translation left to tie the boards'
+    scales, see vision.mlfit): pinhole falls back to rigid, rigid to refined, refined to the
+    linear estimate, and the quality record says so."""
+    specs = [target.boards[i] for i in used]
+    cur_b, des_b = [cur.boards[i] for i in used], [des.boards[i] for i in used]
+    H_c, H_d = [Hc[i][0] for i in used], [Hd[i][0] for i in used]
+    rms = float("nan")
+    if base == "pinhole":
+        fit = pinhole_fit(specs, cur_b, des_b, H_c, H_d)
+        if fit is not None:
+            quality["pinhole_iterations"] = float(fit.iterations)
+            quality["pinhole_converged"] = float(fit.converged)
+            quality["pinhole_rms_px"] = fit.rms_px
+        if fit is not None and fit.converged and fit.rms_px < ML_MAX_RMS_PX:
+            return fit.rbar, fit.rms_px
+        quality["pinhole_rejected"] = 1.0
+        base = "rigid"
+    # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
+    for rigid in ((True, False) if base == "rigid" else (False,)):
+        fit = ml_rbar(specs, cur_b, des_b, H_c, H_d, rbar, T_des, T_des, SIMILARITY_WEIGHT, rigid)
+        rms = fit.rms_px
+        quality["ml_iterations"] = float(fit.iterations)
+        quality["ml_converged"] = float(fit.converged)
+        if rigid:
+            quality["ml_scale_ratio"] = fit.scale_ratio
+        if fit.usable and rms < ML_MAX_RMS_PX:
+            return fit.rbar, rms
+        quality["ml_rejected"] = quality.get("ml_rejected", 0.0) + 1.0
+    return rbar, rms
 
 
 def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator) -> VisionResult:

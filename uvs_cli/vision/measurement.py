@@ -19,7 +19,7 @@ from uvs_cli.vision.mlfit import similarity_defect
 __all__ = ["validated", "ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
            "rbar_conditioned", "similarity_defect"]
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid")
+ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid", "pinhole")
 # the causally filtered names and the per-frame estimator each filters (see estimators.RbarFilter)
 FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
 ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)

@@ -1,0 +1,148 @@
+"""The ``pinhole`` estimator (vision.pinhole): exact derivatives, Zhang's closed form, and the
+fit against ground truth on random cameras and poses, down to four corners a board."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from uvs_cli.sim.render import look_at, project_corners
+from uvs_cli.vision import pinhole
+from uvs_cli.vision.detect import BoardCorners, FrameCorners
+from uvs_cli.vision.estimators import measure
+from uvs_cli.vision.features import board_homography, similarity
+
+from conftest import A_SKEW
+
+
+def _frame(target, rig, A, pose, ids=None, noise=0.0, rng=None):
+    gt = project_corners(target, rig, A, *pose)
+    boards = []
+    for u in gt:
+        keep = np.arange(len(u)) if ids is None else np.asarray(ids)
+        xy = u[keep] + (noise * rng.normal(size=(len(keep), 2)) if noise else 0.0)
+        boards.append(BoardCorners(keep, xy, np.zeros(len(keep), bool)))
+    return FrameCorners(tuple(boards), (640, 480))
+
+
+def _fit(target, cur, des):
+    Hc = [board_homography(target.boards[i], cur.boards[i])[0] for i in range(len(target.boards))]
+    Hd = [board_homography(target.boards[i], des.boards[i])[0] for i in range(len(target.boards))]
+    return pinhole.pinhole_fit(target.boards, cur.boards, des.boards, Hc, Hd), Hc, Hd
+
+
+def _rbar_true(A, poses):
+    (R_c, _), (R_d, _) = poses
+    return A @ R_c @ R_d.T @ np.linalg.inv(A)
+
+
+def test_so3_left_jacobian_is_the_derivative_of_exp():
+    rng = np.random.default_rng(0)
+    for w in (rng.normal(size=3) * 0.7, np.array([1e-9, 0, 0]), np.zeros(3)):
+        for j in range(3):
+            h = 1e-6
+            e = np.eye(3)[j] * h
+            D = (pinhole.so3_exp(w + e) - pinhole.so3_exp(w - e)) / (2 * h) @ pinhole.so3_exp(w).T
+            expected = pinhole._hat(pinhole.so3_left_jacobian(w)[:, j])
+            assert np.abs(D - expected).max() < 1e-8
+
+
+def test_the_jacobian_is_exact(target, rig, poses):
+    rng = np.random.default_rng(1)
+    cur = _frame(target, rig, A_SKEW, poses[0], noise=0.3, rng=rng)
+    des = _frame(target, rig, A_SKEW, poses[1], noise=0.3, rng=rng)
+    fit, Hc, Hd = _fit(target, cur, des)
+    assert fit is not None
+    # rebuild the model at a point off its start, with rotations off zero (J_l ≠ I)
+    A0 = pinhole.zhang_intrinsics(Hd + Hc, similarity(np.vstack([b.xy for b in cur.boards + des.boards])))
+    dp = [pinhole.plane_pose(A0, H) for H in Hd]
+    grids = tuple((np.column_stack([s.corner_xy(d.ids), np.zeros(len(d))]), d.xy,
+                   np.column_stack([s.corner_xy(c.ids), np.zeros(len(c))]), c.xy)
+                  for s, c, d in zip(target.boards, cur.boards, des.boards))
+    model = pinhole._Model(800.0, fit.R, tuple(R for R, _ in dp), grids)
+    x = np.concatenate([[1.0, 0.97, 0.01, 0.41, 0.29], [0.02, -0.03, 0.01], fit.x_f]
+                       + [np.concatenate([[0.01, 0.02, -0.02], t]) for _, t in dp])
+    r, J = model(x, True)
+    Jn = np.zeros_like(J)
+    for j in range(len(x)):
+        h = 1e-7 * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        Jn[:, j] = (model(xp, False)[0] - model(xm, False)[0]) / (2 * h)
+    assert np.max(np.abs(J - Jn) / np.abs(J).max(axis=0)) < 1e-6
+
+
+def test_zhang_recovers_a_skewed_camera_exactly(target, rig, poses):
+    cur = _frame(target, rig, A_SKEW, poses[0])
+    des = _frame(target, rig, A_SKEW, poses[1])
+    _, Hc, Hd = _fit(target, cur, des)
+    T = similarity(np.vstack([b.xy for b in cur.boards + des.boards]))
+    A = pinhole.zhang_intrinsics(Hd + Hc, T)
+    np.testing.assert_allclose(A, A_SKEW, rtol=0, atol=1e-6 * A_SKEW[0, 0])
+    assert pinhole.zhang_intrinsics(Hd[:1] + Hc[:1], T) is None        # two homographies: 4 < 5
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(f=st.floats(450, 1400), aspect=st.floats(0.9, 1.1), skew=st.floats(-8, 8),
+       cx=st.floats(250, 400), cy=st.floats(180, 300),
+       eye_c=st.tuples(st.floats(0.45, 0.9), st.floats(-0.3, 0.3), st.floats(0.4, 0.8)),
+       eye_d=st.tuples(st.floats(0.45, 0.9), st.floats(-0.3, 0.3), st.floats(0.4, 0.8)),
+       four=st.booleans())
+def test_the_fit_is_exact_on_exact_corners_of_random_cameras(target, rig, f, aspect, skew, cx, cy,
+                                                             eye_c, eye_d, four):
+    """Any camera, any two views of the rig; with ``four`` only four corners a board (the least
+    a homography takes): R̄ is A R A⁻¹ to rounding, and the fit says it converged."""
+    A = np.array([[f, skew, cx], [0.0, aspect * f, cy], [0.0, 0.0, 1.0]])
+    ps = (look_at(list(eye_c), [0.05, 0.02, 0.1]), look_at(list(eye_d), [0.08, 0.0, 0.08]))
+    ids = [0, 3, 12, 15] if four else None
+    n = min(len(project_corners(target, rig, A, *ps[0])[i]) for i in range(2))
+    ids = [i for i in (ids or range(n)) if i < n]
+    cur, des = _frame(target, rig, A, ps[0], ids), _frame(target, rig, A, ps[1], ids)
+    fit, _, _ = _fit(target, cur, des)
+    assert fit is not None and fit.converged
+    R = _rbar_true(A, ps)
+    assert np.abs(fit.rbar - R).max() < 1e-7 * np.abs(R).max()
+    assert np.abs(fit.A - A).max() < 1e-6 * f
+    assert fit.rms_px < 1e-6
+
+
+def test_noise_is_not_amplified(target, rig, poses):
+    """With 0.1 px of corner noise, the rotation of A⁻¹R̄A is within the few hundredths of a
+    degree a calibrated PnP gets from the same corners (bench/results/scenes.md), far from the
+    degree that would show a mistake."""
+    rng = np.random.default_rng(3)
+    errs = []
+    for _ in range(10):
+        cur = _frame(target, rig, A_SKEW, poses[0], noise=0.1, rng=rng)
+        des = _frame(target, rig, A_SKEW, poses[1], noise=0.1, rng=rng)
+        fit, _, _ = _fit(target, cur, des)
+        M = np.linalg.inv(A_SKEW) @ fit.rbar @ A_SKEW
+        (R_c, _), (R_d, _) = poses
+        E = M @ (R_c @ R_d.T).T
+        errs.append(np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1, 1))))
+    assert np.median(errs) < 0.1
+
+
+def test_measure_with_pinhole_and_its_fallback(target, rig, poses):
+    cur = _frame(target, rig, A_SKEW, poses[0])
+    des = _frame(target, rig, A_SKEW, poses[1])
+    vr = measure(target, cur, des, "pinhole")
+    assert vr.status == "ok" and vr.quality["pinhole_converged"] == 1.0
+    assert "pinhole_rejected" not in vr.quality
+    np.testing.assert_allclose(vr.rbar, _rbar_true(A_SKEW, poses), atol=1e-7)
+    # one board moved on the rig between the two images: by 8 px in the current image the
+    # physical model still fits to under a pixel, but far above the corners' noise, so the
+    # SPEC §2 residual rule refuses the frame; by 20 px it does not fit at all, and the answer
+    # is rigid's (itself falling back), with the quality record saying so
+    b1 = cur.boards[1]
+    for shift, status in ((8.0, "bad_fit"), (20.0, None)):
+        moved = FrameCorners((cur.boards[0], BoardCorners(b1.ids, b1.xy + [shift, 0.0], b1.tracked)), cur.size)
+        fb, rigid = measure(target, moved, des, "pinhole"), measure(target, moved, des, "rigid")
+        if status is not None:
+            assert fb.status == status and "pinhole_rejected" not in fb.quality
+            continue
+        assert fb.quality["pinhole_rejected"] == 1.0 and fb.quality["pinhole_rms_px"] > 1.0
+        assert fb.status == rigid.status
+        np.testing.assert_array_equal(fb.rbar, rigid.rbar)
+    assert pinhole.pinhole_fit(target.boards[:1], cur.boards[:1], des.boards[:1], [np.eye(3)], [np.eye(3)]) is None

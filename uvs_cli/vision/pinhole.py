@@ -1,0 +1,236 @@
+"""The ``pinhole`` estimator: R̄ = Â R̂ Â⁻¹ from a two-view fit of a pinhole camera to the boards.
+
+What uvs knows about a ChArUco target is each board's metric grid, not where the boards sit on
+the rig, and not the calibration A. The rigid ML model (vision.mlfit) uses only part of that:
+its X need only be similar to a rotation and each board's H*_b is a free homography. Here the
+model is the physical one instead:
+
+- one camera matrix A, upper triangular (fx, fy, skew, cx, cy), shared by both images;
+- each board's pose (R_b, t_b) in the desired camera (6 each, the rig's layout unknown);
+- the camera motion X = R X* + x_f (SPEC §1) between the desired and the current image (6);
+- residuals: the reprojection error, in pixels, of every detected corner of both images.
+
+Metric boards fix the scale, so the model has no gauge freedom; with at least two boards that
+are not parallel, the Fisher information is regular (bench/bench_crb.py, "crb_boards": this is
+the model whose Cramér–Rao bound that is). The fit starts from Zhang's closed-form calibration
+of the four or more plane-to-image homographies (both images, every board), with the poses
+read off them, and is then refined by Levenberg–Marquardt (geometry.lsq) with an exact
+Jacobian and its convergence test.
+
+The controller never sees Â: only R̄ = Â R̂ Â⁻¹, as with every other estimator, so an error
+of Â shows only through R̄, and the SPEC §2 rules check R̄ the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from uvs_cli.geometry.lsq import levenberg_marquardt
+from uvs_cli.vision.features import homogeneous, similarity
+
+MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
+
+
+@dataclass(frozen=True)
+class PinholeFit:
+    A: np.ndarray                     # (3,3) the estimated camera matrix, A[2,2] = 1
+    R: np.ndarray                     # (3,3) rotation of the current camera w.r.t. the desired one
+    x_f: np.ndarray                   # (3,) X = R X* + x_f, metres
+    poses: tuple                      # ((R_b, t_b), ...) each board in the desired camera
+    rms_px: float
+    iterations: int
+    converged: bool
+
+    @property
+    def rbar(self) -> np.ndarray:
+        """R̄ = A R A⁻¹ (eq. 16's matrix, det 1)."""
+        return self.A @ self.R @ np.linalg.inv(self.A)
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _hat_rows(p: np.ndarray) -> np.ndarray:
+    """(n,3,3) [p_i]× for points (n,3)."""
+    out = np.zeros((len(p), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -p[:, 2], p[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = p[:, 2], -p[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -p[:, 1], p[:, 0]
+    return out
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """exp([w]×) (Rodrigues)."""
+    th = float(np.linalg.norm(w))
+    K = _hat(w)
+    if th < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th ** 2 * K @ K
+
+
+def so3_left_jacobian(w: np.ndarray) -> np.ndarray:
+    """J_l(w): d exp([w]×) = [J_l(w) dw]× exp([w]×), exact."""
+    th = float(np.linalg.norm(w))
+    K = _hat(w)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return np.eye(3) + (1.0 - np.cos(th)) / th ** 2 * K + (th - np.sin(th)) / th ** 3 * K @ K
+
+
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def zhang_intrinsics(Hs: Sequence[np.ndarray], T: np.ndarray) -> np.ndarray | None:
+    """A (A[2,2] = 1) from three or more plane-to-image homographies H ~ A [r1 r2 t] (Zhang's
+    closed form: h1ᵀ B h2 = 0 and h1ᵀ B h1 = h2ᵀ B h2 for B = A⁻ᵀ A⁻¹), on the pixels
+    conditioned by T (a similarity, so T A stays upper triangular).
+    None when the homographies do not determine a positive definite B (too few, or the planes
+    too close to parallel for the noise)."""
+    if len(Hs) < 3:
+        return None
+    rows = []
+    for H in Hs:
+        G = T @ H
+        G = G / np.linalg.norm(G[:, :2])
+
+        def v(i: int, j: int) -> np.ndarray:
+            a, b = G[:, i], G[:, j]
+            return np.array([a[0] * b[0], a[0] * b[1] + a[1] * b[0], a[1] * b[1],
+                             a[2] * b[0] + a[0] * b[2], a[2] * b[1] + a[1] * b[2], a[2] * b[2]])
+        rows += [v(0, 1), v(0, 0) - v(1, 1)]
+    _, sv, vt = np.linalg.svd(np.array(rows))
+    if sv[-2] <= 0:
+        return None
+    b = vt[-1]
+    B = np.array([[b[0], b[1], b[3]], [b[1], b[2], b[4]], [b[3], b[4], b[5]]])
+    if B[0, 0] < 0:
+        B = -B
+    try:
+        L = np.linalg.cholesky(B)            # B = L Lᵀ, so A⁻¹ ∝ Lᵀ (upper triangular)
+    except np.linalg.LinAlgError:
+        return None
+    A_T = np.linalg.inv(L.T)
+    A = np.linalg.solve(T, A_T)
+    A = A / A[2, 2]
+    if A[0, 0] <= 0 or A[1, 1] <= 0:
+        return None
+    return A
+
+
+def plane_pose(A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_b, t_b) of a plane seen through H ~ A [r1 r2 t], in front of the camera."""
+    M = np.linalg.solve(A, H)
+    lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
+    if M[2, 2] * lam < 0:
+        lam = -lam
+    r1, r2 = lam * M[:, 0], lam * M[:, 1]
+    R = _nearest_rotation(np.column_stack([r1, r2, np.cross(r1, r2)]))
+    return R, lam * M[:, 2]
+
+
+@dataclass(frozen=True)
+class _Model:
+    """Residuals and exact Jacobian of the two-view pinhole model, for geometry.lsq.
+
+    Parameters x = [fx, fy, skew, cx, cy] / f0, ω (R = exp([ω]×) R0), x_f, then per board
+    ω_b (R_b = exp([ω_b]×) R_b0), t_b: absolute where they are vectors, so the solver's
+    relative step test sees quantities of order one."""
+    f0: float
+    R0: np.ndarray
+    Rb0: tuple
+    grids: tuple            # per board: (board xy (n,3) with z = 0 | desired obs (n,2) | cur grid, cur obs)
+
+    @property
+    def n_par(self) -> int:
+        return 11 + 6 * len(self.Rb0)
+
+    def unpack(self, x: np.ndarray):
+        f0 = self.f0
+        A = np.array([[x[0], x[2], x[3]], [0.0, x[1], x[4]], [0.0, 0.0, 1.0 / f0]]) * f0
+        R = so3_exp(x[5:8]) @ self.R0
+        poses = []
+        for b, Rb0 in enumerate(self.Rb0):
+            o = 11 + 6 * b
+            poses.append((so3_exp(x[o:o + 3]) @ Rb0, x[o + 3:o + 6].copy()))
+        return A, R, x[8:11].copy(), poses
+
+    def __call__(self, x: np.ndarray, jac: bool):
+        A, R, xf, poses = self.unpack(x)
+        f0 = self.f0
+        Jl = so3_left_jacobian(x[5:8])
+        res, rows = [], []
+        for b, ((Rb, tb), (gd, od, gc, oc)) in enumerate(zip(poses, self.grids)):
+            Jlb = so3_left_jacobian(x[11 + 6 * b:14 + 6 * b])
+            for cur, g, obs in ((False, gd, od), (True, gc, oc)):
+                if len(g) == 0:
+                    continue
+                P = g @ Rb.T                       # R_b p (board point in desired camera, minus t)
+                Xd = P + tb
+                Xc = Xd @ R.T + xf if cur else Xd
+                q = Xc @ A.T
+                w = 1.0 / q[:, 2]
+                uv = q[:, :2] * w[:, None]
+                res.append((uv - obs).ravel())
+                if not jac:
+                    continue
+                n = len(g)
+                Duq = np.zeros((n, 2, 3))
+                Duq[:, 0, 0] = Duq[:, 1, 1] = w
+                Duq[:, :, 2] = -uv * w[:, None]
+                J = np.zeros((n, 2, self.n_par))
+                dq = np.zeros((n, 3, 5))
+                dq[:, 0, 0], dq[:, 1, 1], dq[:, 0, 2] = Xc[:, 0], Xc[:, 1], Xc[:, 1]
+                dq[:, 0, 3], dq[:, 1, 4] = Xc[:, 2], Xc[:, 2]
+                J[:, :, 0:5] = f0 * (Duq @ dq)
+                DA = Duq @ A                                   # ∂uv/∂Xc (n,2,3)
+                o = 11 + 6 * b
+                if cur:
+                    # Xc = exp(ω)R0 Xd + x_f: ∂/∂ω = −[R Xd]× J_l(ω)
+                    J[:, :, 5:8] = DA @ (-_hat_rows(Xd @ R.T) @ Jl)
+                    J[:, :, 8:11] = DA
+                    DAR = DA @ R
+                else:
+                    DAR = DA
+                # Xd = exp(ω_b)R_b0 p + t_b: ∂/∂ω_b = −[R_b p]× J_l(ω_b), ∂/∂t_b = I
+                J[:, :, o:o + 3] = DAR @ (-_hat_rows(P) @ Jlb)
+                J[:, :, o + 3:o + 6] = DAR
+                rows.append(J.reshape(2 * n, self.n_par))
+        r = np.concatenate(res)
+        return r, (np.vstack(rows) if jac else None)
+
+
+def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
+                Hs_cur: Sequence[np.ndarray], Hs_des: Sequence[np.ndarray],
+                max_iterations: int = 50) -> PinholeFit | None:
+    """The two-view pinhole fit over the boards seen in both images (each with its
+    plane-to-image homographies): None when the closed-form start is not available (fewer than
+    MIN_BOARDS boards, or no positive definite calibration)."""
+    if len(specs) < MIN_BOARDS:
+        return None
+    T = similarity(np.vstack([np.asarray(b.xy, float) for b in list(cur_boards) + list(des_boards)]))
+    A0 = zhang_intrinsics(list(Hs_des) + list(Hs_cur), T)
+    if A0 is None:
+        return None
+    des_poses = [plane_pose(A0, H) for H in Hs_des]
+    cur_poses = [plane_pose(A0, H) for H in Hs_cur]
+    R0 = _nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
+    xf0 = np.mean([tc - R0 @ td for (_, td), (_, tc) in zip(des_poses, cur_poses)], axis=0)
+    f0 = float(0.5 * (A0[0, 0] + A0[1, 1]))
+    grids = []
+    for spec, c, d in zip(specs, cur_boards, des_boards):
+        gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
+        gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
+        grids.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
+    model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids))
+    x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
+                         np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
+    fit = levenberg_marquardt(model, x0, max_iterations=max_iterations)
+    A, R, xf, poses = model.unpack(fit.x)
+    rms = float(np.sqrt(fit.cost / max(1, fit.n_residuals // 2)))
+    return PinholeFit(A, R, xf, tuple(poses), rms, fit.iterations, bool(fit.converged))
