@@ -75,11 +75,19 @@ def camera_looking(eye: np.ndarray, centre: np.ndarray, roll: float) -> tuple[np
 
 
 def pnp(obj: np.ndarray, img: np.ndarray, A: np.ndarray) -> np.ndarray | None:
-    """R_cam_world by SQPnP + LM with the true A (None below 6 points)."""
+    """R_cam_world by SQPnP + LM with the true A (None below 6 points).
+
+    OpenCV's camera model has no skew (cv2.projectPoints of a skewed A differs from A·X by
+    skew·y/z), so the pixels are first mapped through A₀A⁻¹, A₀ = A without its skew: exactly
+    the image a camera A₀ would see, where PnP with A₀ is the calibrated PnP of A."""
     ok = np.all(np.isfinite(img), axis=1)
     obj, img = obj[ok], img[ok]
     if len(obj) < 6:
         return None
+    A0 = A.copy()
+    A0[0, 1] = 0.0
+    q = np.column_stack([img, np.ones(len(img))]) @ (A0 @ np.linalg.inv(A)).T
+    img, A = np.ascontiguousarray(q[:, :2] / q[:, 2:3]), A0
     okp, rvec, tvec = cv2.solvePnP(obj, img, A, None, flags=cv2.SOLVEPNP_SQPNP)
     if not okp:
         return None
