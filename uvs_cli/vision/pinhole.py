@@ -23,7 +23,7 @@ of Â shows only through R̄, and the SPEC §2 rules check R̄ the same way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -145,6 +145,7 @@ class _Model:
     R0: np.ndarray
     Rb0: tuple
     grids: tuple            # per board: (board xy (n,3) with z = 0 | desired obs (n,2) | cur grid, cur obs)
+    weights: tuple = (1.0, 1.0)   # per image (desired, current): 1/σ of its corners
 
     @property
     def n_par(self) -> int:
@@ -170,13 +171,14 @@ class _Model:
             for cur, g, obs in ((False, gd, od), (True, gc, oc)):
                 if len(g) == 0:
                     continue
+                wt = self.weights[int(cur)]
                 P = g @ Rb.T                       # R_b p (board point in desired camera, minus t)
                 Xd = P + tb
                 Xc = Xd @ R.T + xf if cur else Xd
                 q = Xc @ A.T
                 w = 1.0 / q[:, 2]
                 uv = q[:, :2] * w[:, None]
-                res.append((uv - obs).ravel())
+                res.append(wt * (uv - obs).ravel())
                 if not jac:
                     continue
                 n = len(g)
@@ -200,9 +202,27 @@ class _Model:
                 # Xd = exp(ω_b)R_b0 p + t_b: ∂/∂ω_b = −[R_b p]× J_l(ω_b), ∂/∂t_b = I
                 J[:, :, o:o + 3] = DAR @ (-_hat_rows(P) @ Jlb)
                 J[:, :, o + 3:o + 6] = DAR
-                rows.append(J.reshape(2 * n, self.n_par))
+                rows.append(wt * J.reshape(2 * n, self.n_par))
         r = np.concatenate(res)
         return r, (np.vstack(rows) if jac else None)
+
+
+SIGMA_FLOOR_PX = 1e-3    # below any real corner noise: exact corners weigh both images alike
+
+
+def _image_sigma(grids: Sequence, Hs: Sequence[np.ndarray], k: int) -> float:
+    """Per-axis σ (px) of one image's corners (k = 0 desired, 1 current), from their residuals
+    to each board's homography (2n − 8 degrees of freedom a board). The two images are weighed
+    by it: their noise, blur and compression differ, and a fit that treats a noisy image like
+    a clean one is not the maximum-likelihood one."""
+    ss, dof = 0.0, 0
+    for (gd, od, gc, oc), H in zip(grids, Hs):
+        g, obs = (gd, od) if k == 0 else (gc, oc)
+        if len(g) > 4:
+            q = homogeneous(g[:, :2]) @ H.T
+            ss += float(np.sum((q[:, :2] / q[:, 2:3] - obs) ** 2))
+            dof += 2 * len(g) - 8
+    return max(SIGMA_FLOOR_PX, float(np.sqrt(ss / dof)) if dof else SIGMA_FLOOR_PX)
 
 
 def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
@@ -227,10 +247,12 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
         gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
         gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
         grids.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
-    model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids))
+    weights = tuple(1.0 / _image_sigma(grids, Hs, k) for k, Hs in enumerate((Hs_des, Hs_cur)))
+    model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
     fit = levenberg_marquardt(model, x0, max_iterations=max_iterations)
     A, R, xf, poses = model.unpack(fit.x)
-    rms = float(np.sqrt(fit.cost / max(1, fit.n_residuals // 2)))
+    r = replace(model, weights=(1.0, 1.0))(fit.x, False)[0]
+    rms = float(np.sqrt(r @ r / max(1, len(r) // 2)))
     return PinholeFit(A, R, xf, tuple(poses), rms, fit.iterations, bool(fit.converged))
