@@ -68,9 +68,16 @@ def run(log: Path, config: Path, delta: float, out: Path, seed: int = 0) -> tupl
     def frame(self, log_time_ns, det):
         k = count[0]
         count[0] += 1
-        det = replace(det, corners=_perturbed(det.corners, delta, seed, k), vision=None)
         inside[0] = k
         try:
+            corners = _perturbed(det.corners, delta, seed, k)
+            if getattr(det, "final", False) and det.vision is not None:
+                # tracked and measured in a worker already (the default track-then-verify
+                # replay): measure the moved corners here, as the worker would have
+                det = replace(det, corners=corners,
+                              vision=measure(self.target, corners, self.des, estimator=self.estimator))
+            else:
+                det = replace(det, corners=corners, vision=None)
             return frame_fn(self, log_time_ns, det)
         finally:
             inside[0] = None
