@@ -1,11 +1,11 @@
-"""integrate_pose is the exact flow of Ẋ = -v_c - ω_c × X (SPEC §1)."""
+"""integrate_pose is the exact flow of Ẋ = -v_c - ω_c × X (SPEC §1); the SO(3) left Jacobian is exp's derivative."""
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import random_rotation
-from uvs_cli.geometry.se3 import exp_so3, integrate_pose, skew
+from uvs_cli.geometry.se3 import exp_so3, integrate_pose, left_jacobian_so3, skew
 
 
 def _flow_point(X, v, w, T):
@@ -41,3 +41,14 @@ def test_exp_so3_and_skew():
     np.testing.assert_allclose(E @ w, w, atol=1e-15)
     np.testing.assert_allclose(exp_so3(w * 1e-9), np.eye(3) + skew(w * 1e-9), atol=1e-18)
     assert abs(np.trace(E) - (1 + 2 * np.cos(np.linalg.norm(w)))) < 1e-14
+
+
+def test_the_so3_left_jacobian_is_the_derivative_of_exp():
+    rng = np.random.default_rng(0)
+    for w in (rng.normal(size=3) * 0.7, np.array([2e-4, -1e-4, 3e-4]), np.array([1e-9, 0, 0]), np.zeros(3)):  # series branch too
+        for j in range(3):
+            h = 1e-6
+            e = np.eye(3)[j] * h
+            D = (exp_so3(w + e) - exp_so3(w - e)) / (2 * h) @ exp_so3(w).T
+            expected = skew(left_jacobian_so3(w)[:, j])
+            assert np.abs(D - expected).max() < 1e-8

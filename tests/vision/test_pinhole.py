@@ -36,17 +36,6 @@ def _rbar_true(A, poses):
     return A @ R_c @ R_d.T @ np.linalg.inv(A)
 
 
-def test_so3_left_jacobian_is_the_derivative_of_exp():
-    rng = np.random.default_rng(0)
-    for w in (rng.normal(size=3) * 0.7, np.array([1e-9, 0, 0]), np.zeros(3)):
-        for j in range(3):
-            h = 1e-6
-            e = np.eye(3)[j] * h
-            D = (pinhole.so3_exp(w + e) - pinhole.so3_exp(w - e)) / (2 * h) @ pinhole.so3_exp(w).T
-            expected = pinhole._hat(pinhole.so3_left_jacobian(w)[:, j])
-            assert np.abs(D - expected).max() < 1e-8
-
-
 def test_the_jacobian_is_exact(target, rig, poses):
     rng = np.random.default_rng(1)
     cur = _frame(target, rig, A_SKEW, poses[0], noise=0.3, rng=rng)

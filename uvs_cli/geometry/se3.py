@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["skew", "exp_so3", "integrate_pose"]
+__all__ = ["skew", "exp_so3", "left_jacobian_so3", "integrate_pose"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -28,6 +28,14 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     a, b, _ = _so3_coeffs(float(np.linalg.norm(w)))
     W = skew(w)
     return np.eye(3) + a * W + b * (W @ W)
+
+
+def left_jacobian_so3(w: np.ndarray) -> np.ndarray:
+    """J_l(w), with d exp(w^×) = (J_l(w) dw)^× exp(w^×): I + (1-cos θ)/θ² w^× + (θ - sin θ)/θ³ (w^×)²."""
+    w = np.asarray(w, dtype=float)
+    _, b, c = _so3_coeffs(float(np.linalg.norm(w)))
+    W = skew(w)
+    return np.eye(3) + b * W + c * (W @ W)
 
 
 def integrate_pose(

@@ -29,6 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt
+from uvs_cli.geometry.se3 import exp_so3, left_jacobian_so3
 from uvs_cli.vision.features import homogeneous, similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
@@ -50,10 +51,6 @@ class PinholeFit:
         return self.A @ self.R @ np.linalg.inv(self.A)
 
 
-def _hat(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _hat_rows(p: np.ndarray) -> np.ndarray:
     """(n,3,3) [p_i]× for points (n,3)."""
     out = np.zeros((len(p), 3, 3))
@@ -61,24 +58,6 @@ def _hat_rows(p: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = p[:, 2], -p[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -p[:, 1], p[:, 0]
     return out
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """exp([w]×) (Rodrigues)."""
-    th = float(np.linalg.norm(w))
-    K = _hat(w)
-    if th < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th ** 2 * K @ K
-
-
-def so3_left_jacobian(w: np.ndarray) -> np.ndarray:
-    """J_l(w): d exp([w]×) = [J_l(w) dw]× exp([w]×), exact."""
-    th = float(np.linalg.norm(w))
-    K = _hat(w)
-    if th < 1e-6:
-        return np.eye(3) + 0.5 * K + K @ K / 6.0
-    return np.eye(3) + (1.0 - np.cos(th)) / th ** 2 * K + (th - np.sin(th)) / th ** 3 * K @ K
 
 
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -154,20 +133,20 @@ class _Model:
     def unpack(self, x: np.ndarray):
         f0 = self.f0
         A = np.array([[x[0], x[2], x[3]], [0.0, x[1], x[4]], [0.0, 0.0, 1.0 / f0]]) * f0
-        R = so3_exp(x[5:8]) @ self.R0
+        R = exp_so3(x[5:8]) @ self.R0
         poses = []
         for b, Rb0 in enumerate(self.Rb0):
             o = 11 + 6 * b
-            poses.append((so3_exp(x[o:o + 3]) @ Rb0, x[o + 3:o + 6].copy()))
+            poses.append((exp_so3(x[o:o + 3]) @ Rb0, x[o + 3:o + 6].copy()))
         return A, R, x[8:11].copy(), poses
 
     def __call__(self, x: np.ndarray, jac: bool):
         A, R, xf, poses = self.unpack(x)
         f0 = self.f0
-        Jl = so3_left_jacobian(x[5:8])
+        Jl = left_jacobian_so3(x[5:8])
         res, rows = [], []
         for b, ((Rb, tb), (gd, od, gc, oc)) in enumerate(zip(poses, self.grids)):
-            Jlb = so3_left_jacobian(x[11 + 6 * b:14 + 6 * b])
+            Jlb = left_jacobian_so3(x[11 + 6 * b:14 + 6 * b])
             for cur, g, obs in ((False, gd, od), (True, gc, oc)):
                 if len(g) == 0:
                     continue
