@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from ..geometry.depth import pixel_homography
+from ..geometry.se3 import nearest_rotation
 from .rig import RigModel
 
 __all__ = [
@@ -191,9 +192,7 @@ class TwoHalfD:
         # (R, t, n) and (R, -t, -n) give the same H, so only |n·n̂*| matters; near the goal
         # (t -> 0) n is ill-defined but every solution's R is then the same
         k = int(np.argmax([abs(float(n.ravel() @ self.n_des)) for n in ns]))
-        U, _, Vt = np.linalg.svd(Rs[k])
-        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt  # nearest rotation
-        best = (R, Rs[k] + ts[k].reshape(3, 1) @ ns[k].reshape(1, 3))
+        best = (nearest_rotation(Rs[k]), Rs[k] + ts[k].reshape(3, 1) @ ns[k].reshape(1, 3))
         return best
 
     def step(self, view: View, t: float) -> Command:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["skew", "exp_so3", "left_jacobian_so3", "integrate_pose"]
+__all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -36,6 +36,12 @@ def left_jacobian_so3(w: np.ndarray) -> np.ndarray:
     _, b, c = _so3_coeffs(float(np.linalg.norm(w)))
     W = skew(w)
     return np.eye(3) + b * W + c * (W @ W)
+
+
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation closest to M in the Frobenius norm (its polar factor, det +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def integrate_pose(
