@@ -26,9 +26,10 @@ def _frame(target, rig, A, pose, ids=None, noise=0.0, rng=None):
 
 
 def _fit(target, cur, des):
-    Hc = [board_homography(target.boards[i], cur.boards[i])[0] for i in range(len(target.boards))]
-    Hd = [board_homography(target.boards[i], des.boards[i])[0] for i in range(len(target.boards))]
-    return pinhole.pinhole_fit(target.boards, cur.boards, des.boards, Hc, Hd), Hc, Hd
+    hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(len(target.boards))]
+    hd = [board_homography(target.boards[i], des.boards[i]) for i in range(len(target.boards))]
+    fit = pinhole.pinhole_fit(target.boards, cur.boards, des.boards, hc, hd)
+    return fit, [h for h, _ in hc], [h for h, _ in hd]
 
 
 def _rbar_true(A, poses):
@@ -134,4 +135,5 @@ def test_measure_with_pinhole_and_its_fallback(target, rig, poses):
         assert fb.quality["pinhole_rejected"] == 1.0 and fb.quality["pinhole_rms_px"] > 1.0
         assert fb.status == rigid.status
         np.testing.assert_array_equal(fb.rbar, rigid.rbar)
-    assert pinhole.pinhole_fit(target.boards[:1], cur.boards[:1], des.boards[:1], [np.eye(3)], [np.eye(3)]) is None
+    one = [(np.eye(3), 0.0)]
+    assert pinhole.pinhole_fit(target.boards[:1], cur.boards[:1], des.boards[:1], one, one) is None

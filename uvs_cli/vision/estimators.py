@@ -289,7 +289,7 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     H_c, H_d = [Hc[i][0] for i in used], [Hd[i][0] for i in used]
     rms = float("nan")
     if base == "pinhole":
-        fit = pinhole_fit(specs, cur_b, des_b, H_c, H_d)
+        fit = pinhole_fit(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
         if fit is not None:
             quality["pinhole_iterations"] = float(fit.iterations)
             quality["pinhole_converged"] = float(fit.converged)

@@ -29,8 +29,8 @@ from typing import Sequence
 import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt
-from uvs_cli.geometry.se3 import exp_so3, left_jacobian_so3
-from uvs_cli.vision.features import homogeneous, similarity
+from uvs_cli.geometry.se3 import exp_so3, left_jacobian_so3, nearest_rotation
+from uvs_cli.vision.features import similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
 
@@ -58,11 +58,6 @@ def _hat_rows(p: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = p[:, 2], -p[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -p[:, 1], p[:, 0]
     return out
-
-
-def _nearest_rotation(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def zhang_intrinsics(Hs: Sequence[np.ndarray], T: np.ndarray) -> np.ndarray | None:
@@ -109,7 +104,7 @@ def plane_pose(A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if M[2, 2] * lam < 0:
         lam = -lam
     r1, r2 = lam * M[:, 0], lam * M[:, 1]
-    R = _nearest_rotation(np.column_stack([r1, r2, np.cross(r1, r2)]))
+    R = nearest_rotation(np.column_stack([r1, r2, np.cross(r1, r2)]))
     return R, lam * M[:, 2]
 
 
@@ -189,36 +184,36 @@ class _Model:
 SIGMA_FLOOR_PX = 1e-3    # below any real corner noise: exact corners weigh both images alike
 
 
-def _image_sigma(grids: Sequence, Hs: Sequence[np.ndarray], k: int) -> float:
-    """Per-axis σ (px) of one image's corners (k = 0 desired, 1 current), from their residuals
-    to each board's homography (2n − 8 degrees of freedom a board). The two images are weighed
-    by it: their noise, blur and compression differ, and a fit that treats a noisy image like
-    a clean one is not the maximum-likelihood one."""
+def _image_sigma(boards: Sequence, rms_px: Sequence[float]) -> float:
+    """Per-axis σ (px) of one image's corners, from their RMS residual to each board's
+    homography (board_homography's, over n corners: 2n − 8 degrees of freedom a board). The two
+    images are weighed by it: their noise, blur and compression differ, and a fit that treats a
+    noisy image like a clean one is not the maximum-likelihood one."""
     ss, dof = 0.0, 0
-    for (gd, od, gc, oc), H in zip(grids, Hs):
-        g, obs = (gd, od) if k == 0 else (gc, oc)
-        if len(g) > 4:
-            q = homogeneous(g[:, :2]) @ H.T
-            ss += float(np.sum((q[:, :2] / q[:, 2:3] - obs) ** 2))
-            dof += 2 * len(g) - 8
+    for b, rms in zip(boards, rms_px):
+        if len(b) > 4:
+            ss += len(b) * rms ** 2
+            dof += 2 * len(b) - 8
     return max(SIGMA_FLOOR_PX, float(np.sqrt(ss / dof)) if dof else SIGMA_FLOOR_PX)
 
 
 def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
-                Hs_cur: Sequence[np.ndarray], Hs_des: Sequence[np.ndarray],
+                homs_cur: Sequence[tuple[np.ndarray, float]], homs_des: Sequence[tuple[np.ndarray, float]],
                 max_iterations: int = 50) -> PinholeFit | None:
-    """The two-view pinhole fit over the boards seen in both images (each with its
-    plane-to-image homographies): None when the closed-form start is not available (fewer than
-    MIN_BOARDS boards, or no positive definite calibration)."""
+    """The two-view pinhole fit over the boards seen in both images, each with its
+    plane-to-image homography and that homography's RMS residual (board_homography's pair):
+    None when the closed-form start is not available (fewer than MIN_BOARDS boards, or no
+    positive definite calibration)."""
     if len(specs) < MIN_BOARDS:
         return None
+    Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
     T = similarity(np.vstack([np.asarray(b.xy, float) for b in list(cur_boards) + list(des_boards)]))
     A0 = zhang_intrinsics(list(Hs_des) + list(Hs_cur), T)
     if A0 is None:
         return None
     des_poses = [plane_pose(A0, H) for H in Hs_des]
     cur_poses = [plane_pose(A0, H) for H in Hs_cur]
-    R0 = _nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
+    R0 = nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
     xf0 = np.mean([tc - R0 @ td for (_, td), (_, tc) in zip(des_poses, cur_poses)], axis=0)
     f0 = float(0.5 * (A0[0, 0] + A0[1, 1]))
     grids = []
@@ -226,7 +221,8 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
         gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
         gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
         grids.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
-    weights = tuple(1.0 / _image_sigma(grids, Hs, k) for k, Hs in enumerate((Hs_des, Hs_cur)))
+    weights = (1.0 / _image_sigma(des_boards, [e for _, e in homs_des]),
+               1.0 / _image_sigma(cur_boards, [e for _, e in homs_cur]))
     model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
