@@ -42,13 +42,33 @@ class LsqResult:
                            # "max_iterations" | "aborted" | "not_finite"
 
 
+GEODESIC_H = 0.1          # finite-difference step along the velocity, as a fraction of it
+GEODESIC_MAX_RATIO = 0.75  # Transtrum's α: an acceleration larger than this share of the step
+                           # means the quadratic model of the path does not hold there: not used
+
+
+def _geodesic_half(fun: ResidualFn, x: np.ndarray, r: np.ndarray, J: np.ndarray, M: np.ndarray,
+                   v: np.ndarray) -> np.ndarray:
+    """½ a, the geodesic acceleration's share of the step, for the velocity v (the damped
+    step) and the damped normal matrix M: a = −M⁻¹ Jᵀ r_vv, with r_vv the second directional
+    derivative of the residuals along v, (2/h)((r(x + h v) − r(x))/h − J v). Zero where it is
+    not finite or not small against v."""
+    h = GEODESIC_H
+    rv = fun(x + h * v, False)[0]
+    rvv = (2.0 / h) * ((rv - r) / h - J @ v)
+    a = np.linalg.solve(M, -(J.T @ rvv))
+    if not np.all(np.isfinite(a)) or np.linalg.norm(a) > GEODESIC_MAX_RATIO * np.linalg.norm(v):
+        return np.zeros_like(v)
+    return 0.5 * a
+
+
 def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
                         gauge: Callable[[np.ndarray], np.ndarray] | None = None,
                         canonical: Callable[[np.ndarray], np.ndarray] | None = None,
                         second_order: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
                         abort: Callable[[np.ndarray], bool] | None = None,
                         max_iterations: int = 50, xtol: float = 1e-10,
-                        lam0: float = 1e-4) -> LsqResult:
+                        lam0: float = 1e-4, geodesic: bool = False) -> LsqResult:
     """Minimise ‖r(x)‖² where ``fun(x, jac)`` returns (r, J or None).
 
     ``gauge(x)``: (k, n) rows spanning the gauge directions at x (J gᵀ = 0 exactly);
@@ -116,7 +136,10 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
             continue
         prev_trusted = None
         while True:
-            step = step0 if lam == 0.0 else np.linalg.solve(A + lam * np.diag(d), -g)
+            M = A if lam == 0.0 else A + lam * np.diag(d)
+            step = step0 if lam == 0.0 else np.linalg.solve(M, -g)
+            if geodesic:
+                step = step + _geodesic_half(fun, x, r, J, M, step)
             cand = canon(x + step)
             rc = fun(cand, False)[0]
             cc = float(rc @ rc)
