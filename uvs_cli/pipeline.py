@@ -357,7 +357,7 @@ _QUALITY_KEYS = (
     "line_residual_bound_px", "line_residual_max_z", "line_residual_z_bound",
     "corner_residual_max_px", "corner_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
     "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
-    "pinhole_iterations", "pinhole_rejected",   # estimator: pinhole only (its fit, its fallback)
+    "pinhole_iterations", "pinhole_sigma_f", "pinhole_rejected",   # pinhole only (its fit, its fallback)
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
 

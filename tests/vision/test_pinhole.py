@@ -6,6 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from uvs_cli.geometry.se3 import nearest_rotation
 from uvs_cli.sim.render import look_at, project_corners
 from uvs_cli.vision import pinhole
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
@@ -137,3 +138,37 @@ def test_measure_with_pinhole_and_its_fallback(target, rig, poses):
         np.testing.assert_array_equal(fb.rbar, rigid.rbar)
     one = [(np.eye(3), 0.0)]
     assert pinhole.pinhole_fit(target.boards[:1], cur.boards[:1], des.boards[:1], one, one) is None
+
+
+def test_views_that_leave_a_undetermined_fall_back_to_rigid(target, rig):
+    """Two views of the rig 0.15° apart, 0.1 px of noise: they carry the rotation but not A (its
+    predicted σ is far above MAX_SIGMA_F), so the fit is not run and the answer is rigid's, with
+    the fallback in the quality record. 2° apart the same noise leaves A determined to a few
+    per cent, and the fit converges quickly, to R̄ within the noise's few hundredths of a degree
+    of the truth (as rigid's, on this small rig)."""
+    rng = np.random.default_rng(5)
+    des_pose = look_at([0.62, 0.0, 0.62], [0.08, 0.0, 0.08])
+    for d, determined in ((0.002, False), (0.03, True)):
+        cur_pose = look_at([0.62 + d, d / 2, 0.62], [0.08, 0.0, 0.08])
+        for _ in range(3):
+            cur = _frame(target, rig, A_SKEW, cur_pose, noise=0.1, rng=rng)
+            des = _frame(target, rig, A_SKEW, des_pose, noise=0.1, rng=rng)
+            fit, _, _ = _fit(target, cur, des)
+            vr, rigid = measure(target, cur, des, "pinhole"), measure(target, cur, des, "rigid")
+            # (no closed-form start at all is the same answer: Zhang's B not positive definite)
+            assert (fit is not None and fit.determined) == determined and vr.status == "ok"
+            assert ("pinhole_rejected" in vr.quality) == (not determined)
+            if not determined:
+                assert fit is None or (fit.sigma_f > 2 * pinhole.MAX_SIGMA_F and fit.iterations == 0)
+                np.testing.assert_array_equal(vr.rbar, rigid.rbar)
+                continue
+            assert fit.sigma_f < 0.6 * pinhole.MAX_SIGMA_F
+            assert fit.converged and fit.iterations <= 25
+            M = nearest_rotation(np.linalg.inv(A_SKEW) @ fit.rbar @ A_SKEW)
+            E = M @ (cur_pose[0] @ des_pose[0].T).T
+            assert np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1, 1))) < 0.25
+
+
+def test_best_is_pinhole():
+    from uvs_cli.vision.estimators import resolve_estimator
+    assert resolve_estimator("best") == "pinhole"

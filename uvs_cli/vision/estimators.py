@@ -23,8 +23,11 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
   all boards (exact for X = R X* + x_f). Needs no A and no rig geometry.
 - ``pinhole``: maximum likelihood of the physical two-view model (vision.pinhole): one
   upper-triangular A for both images, each board's pose, the motion; R̄ = Â R̂ Â⁻¹. Falls back
-  to ``rigid`` with fewer than two boards or when its fit does not hold.
-- ``best`` (default): ``rigid``, the most accurate on bench/bench_vision.py.
+  to ``rigid`` with fewer than two boards, where the two views leave A undetermined (close to
+  the goal), or when its fit does not hold.
+- ``best`` (default): ``pinhole``, the most accurate on bench/bench_scenes.py's random scene
+  families (1.1–1.5× calibrated PnP with the true A, against 1.8–2.7× for ``rigid``), with its
+  per-frame fallback to ``rigid`` where the views do not determine A (near the goal).
 - ``paper_filtered`` / ``refined_filtered`` / ``rigid_filtered``: the same per-frame estimate, then the causal
   alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
   names the pipeline holds ``filter_for(name)`` and calls its ``update(result, t)`` on the
@@ -49,6 +52,8 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.pinhole import pinhole_fit
+
+BEST = "pinhole"   # what "best" runs (bench/results/scenes.md)
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 
@@ -199,7 +204,7 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
     if base == "best":
-        base = "rigid"
+        base = BEST
     nb = len(target.boards)
     quality: dict[str, float] = {
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
@@ -292,6 +297,7 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
         fit = pinhole_fit(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
         if fit is not None:
             quality["pinhole_iterations"] = float(fit.iterations)
+            quality["pinhole_sigma_f"] = fit.sigma_f
             quality["pinhole_converged"] = float(fit.converged)
             quality["pinhole_rms_px"] = fit.rms_px
         if fit is not None and fit.converged and fit.rms_px < ML_MAX_RMS_PX:
@@ -424,8 +430,8 @@ def filter_for(estimator: str) -> RbarFilter | None:
 
 
 def resolve_estimator(estimator: str) -> str:
-    """The concrete per-frame estimator behind a name ("best" -> "rigid"), for output metadata;
+    """The concrete per-frame estimator behind a name ("best" -> BEST), for output metadata;
     a ``*_filtered`` name keeps its suffix. ValueError for an unknown name."""
     if estimator not in ALL_ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ALL_ESTIMATORS)}")
-    return "rigid" if estimator == "best" else estimator
+    return BEST if estimator == "best" else estimator

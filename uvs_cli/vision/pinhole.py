@@ -33,6 +33,17 @@ from uvs_cli.geometry.se3 import exp_so3, left_jacobian_so3, nearest_rotation
 from uvs_cli.vision.features import similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
+# Largest predicted relative σ of the focal lengths (Cramér–Rao, at the closed-form start) for
+# which the fit is run. Two nearly identical views of two boards leave one direction of A all but
+# free: the views then carry the rotation but not A, the fit wanders along that valley (fx from
+# 800 to 350 px at 0.03° from the goal, at a slowly falling cost) and R̄ = Â R̂ Â⁻¹ is no better
+# than the rigid fit's, which needs no A: an error ε of Â turns into an error of about ε·θ of a
+# rotation θ, which at ε = 5 % and θ = 0.7° is already the rigid fit's few hundredths of a
+# degree. On bench_scenes' families (3–30° apart) the σ is 0.02–2 %, and those fits take 7–14
+# iterations; on the shipped approach log it is 2–9 % up to 0.6° from the goal and 29 % or
+# more closer in, where the rigid fit takes over.
+MAX_SIGMA_F = 0.05
+MAX_ITERATIONS = 100  # with the geodesic acceleration the fits that pass MAX_SIGMA_F take 7–25
 
 
 @dataclass(frozen=True)
@@ -44,6 +55,12 @@ class PinholeFit:
     rms_px: float
     iterations: int
     converged: bool
+    sigma_f: float                    # predicted relative σ of fx, fy at the start (MAX_SIGMA_F)
+
+    @property
+    def determined(self) -> bool:
+        """Whether the views determine A well enough for the fit to be run (MAX_SIGMA_F)."""
+        return self.sigma_f <= MAX_SIGMA_F
 
     @property
     def rbar(self) -> np.ndarray:
@@ -199,11 +216,12 @@ def _image_sigma(boards: Sequence, rms_px: Sequence[float]) -> float:
 
 def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
                 homs_cur: Sequence[tuple[np.ndarray, float]], homs_des: Sequence[tuple[np.ndarray, float]],
-                max_iterations: int = 50) -> PinholeFit | None:
+                max_iterations: int = MAX_ITERATIONS) -> PinholeFit | None:
     """The two-view pinhole fit over the boards seen in both images, each with its
     plane-to-image homography and that homography's RMS residual (board_homography's pair):
     None when the closed-form start is not available (fewer than MIN_BOARDS boards, or no
-    positive definite calibration)."""
+    positive definite calibration). Where the views leave A undetermined (MAX_SIGMA_F) the fit is
+    not run: the result is the start, with ``determined`` false and ``converged`` false."""
     if len(specs) < MIN_BOARDS:
         return None
     Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
@@ -226,8 +244,26 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
     model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
-    fit = levenberg_marquardt(model, x0, max_iterations=max_iterations)
-    A, R, xf, poses = model.unpack(fit.x)
-    r = replace(model, weights=(1.0, 1.0))(fit.x, False)[0]
+    sigma_f = focal_sigma(model, x0)
+    if sigma_f > MAX_SIGMA_F:
+        x, iterations, converged = x0, 0, False
+    else:
+        fit = levenberg_marquardt(model, x0, max_iterations=max_iterations, geodesic=True)
+        x, iterations, converged = fit.x, fit.iterations, bool(fit.converged)
+    A, R, xf, poses = model.unpack(x)
+    r = replace(model, weights=(1.0, 1.0))(x, False)[0]
     rms = float(np.sqrt(r @ r / max(1, len(r) // 2)))
-    return PinholeFit(A, R, xf, tuple(poses), rms, fit.iterations, bool(fit.converged))
+    return PinholeFit(A, R, xf, tuple(poses), rms, iterations, converged, sigma_f)
+
+
+def focal_sigma(model: _Model, x: np.ndarray) -> float:
+    """The Cramér–Rao σ of fx/f0 and fy/f0 at x, the larger of the two: the residuals are
+    weighted by 1/σ of each image's corners, so (JᵀJ)⁻¹ is the parameters' covariance. inf where
+    the information is singular."""
+    J = model(x, True)[1]
+    try:
+        C = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return float("inf")
+    s = float(np.sqrt(max(C[0, 0], C[1, 1])))
+    return s if np.isfinite(s) and min(C[0, 0], C[1, 1]) > 0 else float("inf")
