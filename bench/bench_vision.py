@@ -25,7 +25,7 @@ from uvs_cli.geometry.se3 import exp_so3
 from uvs_cli.sim.render import (corner_depths, look_at, project_corners, reference_placements,
                                 render_rig, rig_points_world)
 from uvs_cli.vision.detect import detect_corners
-from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, filter_for, measure
+from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 from uvs_cli.vision.track import Tracker
@@ -235,7 +235,8 @@ def run_tracking(n_frames: int, seed: int) -> dict:
 
 LABELS = {
     "paper": "(a) paper: family vanishing points → DLT (11)–(16)",
-    "best": "(b) best (default) = rigid",
+    "best": f"(b) best (default) = {resolve_estimator('best')}",
+    "pinhole": "pinhole: one camera matrix for both images, each board's pose, the motion",
     "refined": "refined: ML over all corners of both images, R̄ similar to a rotation",
     "rigid": "rigid: refined + the boards move as one rigid body",
     "rigid_filtered": "rigid + causal RbarFilter (α-β)",
@@ -261,7 +262,7 @@ def report(r: dict, args) -> str:
         "| estimator | median ° | p90 ° | frames ok |", "|---|---|---|---|",
     ]
     order = ["paper", "best", "naive", "pnp_true_A", "pnp_A_off", "homography", "combined",
-             "refined", "rigid", "rigid_filtered", "paper_filtered", "best_tv", "paper_tv"]
+             "refined", "rigid", "pinhole", "rigid_filtered", "paper_filtered", "best_tv", "paper_tv"]
     for n in order:
         e = np.array(r["errs"][n])
         ok = r["status"][n].get("ok", 0)
