@@ -119,8 +119,20 @@ def decisions(qa: list[dict], qb: list[dict]) -> list[str]:
 
     lines = []
     flips = [k for k, (x, y) in enumerate(zip(qa, qb))
-             if x["status"] != y["status"] or x.get("ml_rejected") != y.get("ml_rejected")]
-    lines.append(f"- frames whose status or ML fallback differs: {len(flips)} {flips[:10]}")
+             if x["status"] != y["status"] or x.get("ml_rejected") != y.get("ml_rejected")
+             or x.get("pinhole_rejected") != y.get("pinhole_rejected")]
+    lines.append(f"- frames whose status or ML / pinhole fallback differs: {len(flips)} {flips[:10]}")
+    from uvs_cli.vision.pinhole import MAX_SIGMA_F
+    sig = [q["pinhole_sigma_f"] for q in qa if "pinhole_sigma_f" in q]
+    if sig:
+        run_ = [s for s in sig if s <= MAX_SIGMA_F]
+        lines.append(f"- pinhole gate: largest σ_f run {max(run_, default=float('nan')):.3g}, smallest left to "
+                     f"rigid {min((s for s in sig if s > MAX_SIGMA_F), default=float('nan')):.3g} "
+                     f"(threshold {MAX_SIGMA_F:g}); {len(run_)}/{len(sig)} run")
+        its = [q["pinhole_iterations"] for q in qa if q.get("pinhole_iterations", 0) > 0]
+        if its:
+            lines.append(f"- pinhole fit: iterations {int(min(its))}–{int(max(its))}, "
+                         f"{sum(1 for q in qa if 'pinhole_iterations' in q and q['pinhole_iterations'] > 0 and 'pinhole_rejected' not in q)} used")
     rms = [q["refined_rms_px"] for q in qa if "refined_rms_px" in q]
     if rms:
         lines.append(f"- refined_rms_px: largest {max(rms):.3g} px against the fallback threshold "
