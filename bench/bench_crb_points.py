@@ -26,7 +26,7 @@ Both bounds scale with σ, so their ratio does not depend on it. Every Jacobian 
 checked against central differences on the first scene; the true parameters satisfy every
 constraint and reproduce every corner (printed).
 
-Run:  python bench/bench_crb_points.py [--scenes 40] [--seed 0]
+Run:  python bench/bench_crb_points.py [--scenes 120] [--seed 0]
 Writes bench/results/crb_points.md. On demand, not a test.
 """
 
@@ -336,7 +336,7 @@ def write(rows: list[dict], n_scenes: int, seed: int) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=40)
+    ap.add_argument("--scenes", type=int, default=120)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "crb_points.md")
     a = ap.parse_args()

@@ -16,7 +16,7 @@ only to score): rotation error = angle of SO(3)-projected A⁻¹R̄A against the
 relative; "PnP" = cv2.solvePnP (SQPnP + LM) with the TRUE A on the same detected (or tracked)
 corners of both images, R = R_cur R_desᵀ.
 
-Run:  python bench/bench_scenes.py [--scenes 24] [--seed 0] [--families a,b]
+Run:  python bench/bench_scenes.py [--scenes 120] [--seed 0] [--families a,b]
 Writes bench/results/scenes.md.
 """
 
@@ -566,7 +566,7 @@ def _summary_names(res: dict, families: list[Family]) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=24)
+    ap.add_argument("--scenes", type=int, default=120)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--families", default=",".join(f.name for f in FAMILIES))
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "scenes.md")

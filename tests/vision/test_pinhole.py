@@ -172,3 +172,30 @@ def test_views_that_leave_a_undetermined_fall_back_to_rigid(target, rig):
 def test_best_is_pinhole():
     from uvs_cli.vision.estimators import resolve_estimator
     assert resolve_estimator("best") == "pinhole"
+
+
+def test_each_board_is_weighed_by_its_own_noise(target, rig, poses):
+    """A board whose corners are 5× noisier gets a fraction of the other's weight (not all of
+    the 5×: each board's σ is shrunk towards the image's pooled one); a board of five corners
+    (2 degrees of freedom) is pulled most of the way to the pooled σ."""
+    rng = np.random.default_rng(11)
+    cur = _frame(target, rig, A_SKEW, poses[0])
+    b0, b1 = cur.boards
+    noisy = FrameCorners((BoardCorners(b0.ids, b0.xy + 0.05 * rng.normal(size=b0.xy.shape), b0.tracked),
+                          BoardCorners(b1.ids, b1.xy + 0.25 * rng.normal(size=b1.xy.shape), b1.tracked)), cur.size)
+    homs = [board_homography(target.boards[i], noisy.boards[i]) for i in range(2)]
+    w0, w1 = pinhole._board_weights(noisy.boards, [e for _, e in homs])
+    assert 2.5 < w0 / w1 < 5.0
+    pooled = pinhole._image_sigma(noisy.boards, [e for _, e in homs])
+    for w, (_, rms), b, true in zip((w0, w1), homs, noisy.boards, (0.05, 0.25)):
+        own = np.sqrt(len(b) * rms ** 2 / (2 * len(b) - 8))
+        assert abs(own - true) < 0.3 * true                       # the board's own σ is right
+        assert min(own, pooled) <= 1.0 / w <= max(own, pooled)    # and the weight is between
+    k = [0, 3, 5, 12, 15]                                 # five corners, not on one line
+    five = FrameCorners((BoardCorners(b0.ids[k], noisy.boards[0].xy[k], b0.tracked[k]), noisy.boards[1]), cur.size)
+    homs5 = [board_homography(target.boards[i], five.boards[i]) for i in range(2)]
+    pooled = pinhole._image_sigma(five.boards, [e for _, e in homs5])
+    own = np.sqrt(5 * homs5[0][1] ** 2 / 2)
+    s5 = 1.0 / pinhole._board_weights(five.boards, [e for _, e in homs5])[0]
+    assert min(own, pooled) < s5 < max(own, pooled)
+    assert abs(s5 - pooled) < abs(s5 - own)      # 8 prior degrees of freedom against 2

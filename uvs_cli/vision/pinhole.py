@@ -136,7 +136,7 @@ class _Model:
     R0: np.ndarray
     Rb0: tuple
     grids: tuple            # per board: (board xy (n,3) with z = 0 | desired obs (n,2) | cur grid, cur obs)
-    weights: tuple = (1.0, 1.0)   # per image (desired, current): 1/σ of its corners
+    weights: tuple = ()     # per image (desired, current), per board: 1/σ of its corners (() = 1)
 
     @property
     def n_par(self) -> int:
@@ -162,7 +162,7 @@ class _Model:
             for cur, g, obs in ((False, gd, od), (True, gc, oc)):
                 if len(g) == 0:
                     continue
-                wt = self.weights[int(cur)]
+                wt = self.weights[int(cur)][b] if self.weights else 1.0
                 P = g @ Rb.T                       # R_b p (board point in desired camera, minus t)
                 Xd = P + tb
                 Xc = Xd @ R.T + xf if cur else Xd
@@ -214,6 +214,24 @@ def _image_sigma(boards: Sequence, rms_px: Sequence[float]) -> float:
     return max(SIGMA_FLOOR_PX, float(np.sqrt(ss / dof)) if dof else SIGMA_FLOOR_PX)
 
 
+PRIOR_DOF = 8      # the pooled σ counts as this many degrees of freedom in each board's own σ
+
+
+def _board_weights(boards: Sequence, rms_px: Sequence[float]) -> tuple[float, ...]:
+    """1/σ of each board's corners in one image. Boards differ in size, blur and slant, and so
+    in their corners' noise; a board's own σ from its 2n − 8 degrees of freedom is itself noisy
+    when it has few corners, so it is shrunk towards the image's pooled σ (_image_sigma), which
+    counts as PRIOR_DOF more. On bench_scenes' four ChArUco families (120 scenes each) this takes
+    the median error from 1.14–1.42× calibrated PnP (one σ per image) to 1.04–1.38×."""
+    pooled = _image_sigma(boards, rms_px)
+    out = []
+    for b, rms in zip(boards, rms_px):
+        dof = max(0, 2 * len(b) - 8)
+        s2 = (len(b) * rms ** 2 * (dof > 0) + PRIOR_DOF * pooled ** 2) / (dof + PRIOR_DOF)
+        out.append(1.0 / max(SIGMA_FLOOR_PX, float(np.sqrt(s2))))
+    return tuple(out)
+
+
 def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
                 homs_cur: Sequence[tuple[np.ndarray, float]], homs_des: Sequence[tuple[np.ndarray, float]],
                 max_iterations: int = MAX_ITERATIONS) -> PinholeFit | None:
@@ -239,8 +257,8 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
         gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
         gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
         grids.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
-    weights = (1.0 / _image_sigma(des_boards, [e for _, e in homs_des]),
-               1.0 / _image_sigma(cur_boards, [e for _, e in homs_cur]))
+    weights = (_board_weights(des_boards, [e for _, e in homs_des]),
+               _board_weights(cur_boards, [e for _, e in homs_cur]))
     model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
@@ -251,7 +269,7 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
         fit = levenberg_marquardt(model, x0, max_iterations=max_iterations, geodesic=True)
         x, iterations, converged = fit.x, fit.iterations, bool(fit.converged)
     A, R, xf, poses = model.unpack(x)
-    r = replace(model, weights=(1.0, 1.0))(x, False)[0]
+    r = replace(model, weights=())(x, False)[0]
     rms = float(np.sqrt(r @ r / max(1, len(r) // 2)))
     return PinholeFit(A, R, xf, tuple(poses), rms, iterations, converged, sigma_f)
 
