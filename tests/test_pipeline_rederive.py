@@ -26,6 +26,7 @@ def _short_sim_config(tmp: Path) -> Path:
     cfg = yaml.safe_load((ROOT / "fixtures/configs/approach.yaml").read_text())
     cfg["target"] = str(ROOT / "fixtures/targets/two_face_charuco.yaml")
     cfg["simulation"]["duration"] = 0.6
+    cfg["estimator"] = "best"   # simulated and replayed with the same (default) estimator
     path = tmp / "sim.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
