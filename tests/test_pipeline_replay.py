@@ -173,6 +173,12 @@ def test_corrupt_image_is_bad_image_and_the_run_carries_on(run):
     assert quality[0]["level"] == 0 and quality[0]["name"] == "uvs"
     keys = {kv["key"] for kv in quality[0]["values"]}
     assert {"n_corners", "eigen_defect", "vp_conditioning", "line_residual_px", "failed_check"} <= keys
+    # each frame names the estimator whose R̄ it carries: pinhole (best), or rigid where the
+    # views left A undetermined (the frames near the goal, the desired image itself)
+    used = [({kv["key"]: kv["value"] for kv in q["values"]}) for q in quality]
+    ran = [(u["estimator"], "pinhole_rejected" in u) for u, st in zip(used, states) if st["valid"]]
+    assert all(e == ("rigid" if rejected else "pinhole") for e, rejected in ran)
+    assert ran[0] == ("pinhole", False) and ran[-1] == ("rigid", True)
 
 
 def _messages(path, skip_derived):

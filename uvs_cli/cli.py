@@ -307,7 +307,9 @@ def replay(
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection [default and most: the number of cores]."),
     compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included), the rest is zstd; zstd, lz4, none: every chunk written anew."),
     track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 10 frames; --no-track detects every frame."),
-    estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config (paper, best, ...)."),
+    estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config: best (the default: pinhole for a ChArUco rig, "
+                                                    "plane_parallax for a points target), pinhole, rigid, refined, combined, "
+                                                    "homography, naive, paper, or rigid/refined/paper_filtered."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
     as_json: bool = typer.Option(False, "--json", help="Print the run summary as JSON instead of the table."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),

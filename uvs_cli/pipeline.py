@@ -39,7 +39,7 @@ from uvs_cli.logs.writer import OutputWriter, check_output_path
 from uvs_cli.segments import replay_segments
 from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
                                     explain_missing_target, to_gray)
-from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
+from uvs_cli.vision.estimators import estimator_used, filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
@@ -394,7 +394,7 @@ def quality_status(out: ControlOutput, vr: Any, reason: str, estimator: str,
     if trivial:
         message += " (this is the desired image itself: trivially at the goal)"
     values = [("status", status), ("valid", "true" if out.valid else "false"),
-              ("estimator", estimator)]
+              ("estimator", estimator_used(estimator, q) if q else estimator)]
     values.append(("failed_check", status if status in VALIDITY_STATUSES else ""))
     failed = (getattr(vr, "checks", None) or {}).get("failed", ()) if vr is not None else ()
     values.append(("failed_rules", ", ".join(failed)))
@@ -811,8 +811,9 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
             des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
         try:
             check = measure(target, des_corners, des_corners, estimator=estimator)
-        except ValueError as ex:  # an unknown estimator name
-            raise UvsError(f"{cfg.path}: estimator: {ex}") from None
+        except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
+            where = "--estimator" if opts.estimator else f"{cfg.path}: estimator"
+            raise UvsError(f"{where}: {ex}") from None
         if check.status != "ok":
             # a wrong dictionary or marker ids say more than which corners are missing; an image
             # with no marker at all gets both

@@ -168,3 +168,18 @@ def test_annotate_and_rig_print_refuse_existing_files(tmp_path):
     r = _uvs("rig", "print", str(rig), "-o", str(tmp_path / "rig.png"), "--dpi", "50", "--force")
     assert r.returncode == 0, r.stderr
     assert board_a.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_bad_estimator_name_is_blamed_on_where_it_came_from(tmp_path):
+    """--estimator on the command line is named as the culprit, not the config (which may have
+    no estimator key at all); a bad name in the config names the config file."""
+    r = _replay(LOGS / "approach.mcap", str(tmp_path / "o.mcap"), "--estimator", "pinhol")
+    assert r.returncode == 2 and r.stderr.splitlines() == [r.stderr.strip()], r.stderr
+    assert r.stderr.startswith("uvs: --estimator: unknown estimator 'pinhol'"), r.stderr
+    cfg = yaml.safe_load(CFG.read_text())
+    cfg["estimator"], cfg["target"] = "pinhol", str(ROOT / "fixtures" / "targets" / "two_face_charuco.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(cfg))
+    r = _uvs("replay", str(LOGS / "approach.mcap"), "-c", str(bad), "-o", str(tmp_path / "p.mcap"))
+    assert r.returncode == 2 and f"{bad}: estimator: unknown estimator 'pinhol'" in r.stderr, r.stderr
+    assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "p.mcap").exists()

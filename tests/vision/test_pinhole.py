@@ -169,9 +169,15 @@ def test_views_that_leave_a_undetermined_fall_back_to_rigid(target, rig):
             assert np.degrees(np.arccos(np.clip((np.trace(E) - 1) / 2, -1, 1))) < 0.25
 
 
-def test_best_is_pinhole():
-    from uvs_cli.vision.estimators import resolve_estimator
+def test_best_is_pinhole_and_each_frame_names_what_ran():
+    from uvs_cli.vision.estimators import estimator_used, resolve_estimator
     assert resolve_estimator("best") == "pinhole"
+    assert estimator_used("best", {}) == "pinhole"
+    assert estimator_used("best", {"pinhole_rejected": 1.0}) == "rigid"
+    assert estimator_used("pinhole", {"pinhole_rejected": 1.0, "ml_rejected": 1.0}) == "refined"
+    assert estimator_used("rigid", {"ml_rejected": 2.0}) == "combined"
+    assert estimator_used("rigid_filtered", {"ml_rejected": 1.0}) == "refined_filtered"
+    assert estimator_used("plane_parallax", {}) == "plane_parallax"   # a points target's
 
 
 def test_each_board_is_weighed_by_its_own_noise(target, rig, poses):

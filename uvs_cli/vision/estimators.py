@@ -429,6 +429,22 @@ def filter_for(estimator: str) -> RbarFilter | None:
     return RbarFilter(FILTER_GAINS[0], FILTER_GAINS[1]) if estimator in FILTERED else None
 
 
+# each estimator's fallback when its fit does not hold (_refine), to the linear estimate
+FALLBACK = {"pinhole": "rigid", "rigid": "refined", "refined": "combined"}
+
+
+def estimator_used(estimator: str, quality: dict) -> str:
+    """The estimator whose R̄ a frame carries: the run's (resolved) estimator, or the one its
+    fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected)."""
+    name = resolve_estimator(estimator) if estimator in ALL_ESTIMATORS else estimator
+    base = FILTERED.get(name, name)
+    if base == "pinhole" and quality.get("pinhole_rejected"):
+        base = "rigid"
+    for _ in range(int(quality.get("ml_rejected", 0.0))):
+        base = FALLBACK.get(base, base)
+    return base + ("_filtered" if name in FILTERED else "")
+
+
 def resolve_estimator(estimator: str) -> str:
     """The concrete per-frame estimator behind a name ("best" -> BEST), for output metadata;
     a ``*_filtered`` name keeps its suffix. ValueError for an unknown name."""
