@@ -66,7 +66,16 @@ def vee(S: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # 1. calibrated PnP
 
-def crb_pnp(X: np.ndarray, A: np.ndarray, Pd, Pc) -> float:
+def whiten(J: np.ndarray, rho: float) -> np.ndarray:
+    """Rows [desired (2n) | current (2n)] of a Jacobian, whitened for noise whose error of one
+    corner coordinate in the current image correlates by ρ with the same one in the desired
+    image (covariance [[1, ρ], [ρ, 1]] per pair): L⁻¹ J, L the pair's Cholesky factor."""
+    m = len(J) // 2
+    Jd, Jc = J[:m], J[m:]
+    return np.vstack([Jd, (Jc - rho * Jd) / np.sqrt(1.0 - rho ** 2)])
+
+
+def crb_pnp(X: np.ndarray, A: np.ndarray, Pd, Pc, rho: float = 0.0) -> float:
     """RMS rotation bound (rad, σ = 1 px) of calibrated PnP on both images."""
     blocks = []
     for R, t in (Pd, Pc):
@@ -77,6 +86,7 @@ def crb_pnp(X: np.ndarray, A: np.ndarray, Pd, Pc) -> float:
     n = len(X)
     J = np.zeros((4 * n, 12))
     J[:2 * n, :6], J[2 * n:, 6:] = blocks
+    J = whiten(J, rho)
     C = np.linalg.inv(J.T @ J)
     R = Pc[0] @ Pd[0].T
     G = np.zeros((3, 12))
@@ -197,9 +207,9 @@ class PointsModel:
         return G
 
 
-def crb_points(model: PointsModel, th: np.ndarray, A: np.ndarray, R: np.ndarray) -> float:
+def crb_points(model: PointsModel, th: np.ndarray, A: np.ndarray, R: np.ndarray, rho: float = 0.0) -> float:
     """RMS rotation bound (rad, σ = 1 px) of any unbiased estimator with the target's knowledge."""
-    J = model.jacobian(th)
+    J = whiten(model.jacobian(th), rho)
     _, C = model.constraints(th, (model.split(th)[0], model.split(th)[3]))
     _, sv, vt = np.linalg.svd(C)
     rank = int(np.sum(sv > 1e-9 * sv[0]))
@@ -281,6 +291,10 @@ def run(n_scenes: int, seed: int) -> list[dict]:
                        "measured_best": out["est"]["best"][1],
                        "measured_pnp": out["pnp"], "corner_px": out["corner_px"],
                        "error_corr": float(np.corrcoef(ed[ok].ravel(), ec[ok].ravel())[0, 1])}
+                # the same bounds for the noise as the tracker makes it: correlated between the
+                # two images by this scene's measured ρ
+                row["pnp_corr"] = crb_pnp(X, A, Pd, Pc, row["error_corr"])
+                row["points_corr"] = crb_points(model, th, A, R, row["error_corr"])
                 if i == 0:
                     row["check"] = check(model, th, obs)
                 rows.append(row)
@@ -293,6 +307,7 @@ def run(n_scenes: int, seed: int) -> list[dict]:
 
 def write(rows: list[dict], n_scenes: int, seed: int) -> str:
     ratio = np.array([r["points"] / r["pnp"] for r in rows])
+    ratio_c = np.array([r["points_corr"] / r["pnp_corr"] for r in rows])
     e = np.concatenate([r["corner_px"] for r in rows])
     sigma = float(np.sqrt(np.mean(e ** 2) / 2))          # per axis, pooled
     res, con, jerr = rows[0]["check"]
@@ -312,6 +327,8 @@ def write(rows: list[dict], n_scenes: int, seed: int) -> str:
         "|---|---|---|---|---|",
         f"| bound ratio target / PnP | {np.median(ratio):.2f} | {np.quantile(ratio, 0.1):.2f} | "
         f"{np.quantile(ratio, 0.9):.2f} | {ratio.min():.2f} |",
+        f"| bound ratio, noise correlated between the images (each scene's measured ρ) | "
+        f"{np.median(ratio_c):.2f} | {np.quantile(ratio_c, 0.1):.2f} | {np.quantile(ratio_c, 0.9):.2f} | {ratio_c.min():.2f} |",
         f"| PnP bound ° (σ = {sigma:.3f} px) | {np.degrees(np.median([r['pnp'] for r in rows])) * sigma:.4f} | | | |",
         f"| target bound ° (σ = {sigma:.3f} px) | {np.degrees(np.median([r['points'] for r in rows])) * sigma:.4f} | | | |",
         f"| measured `best` ° (bench_scenes) | {np.median([b for b, _ in mb]):.4f} | | | |",
@@ -324,8 +341,9 @@ def write(rows: list[dict], n_scenes: int, seed: int) -> str:
         f"{np.median([r['error_corr'] for r in rows]):.2f} over the scenes), so much of it is the "
         "same in both images and cancels in PnP's R_cur R_desᵀ, which lands below its own "
         "bound. Measured against the same-σ bound, `best` is close to what the target's "
-        f"knowledge allows; no scene's bound ratio is below {ratio.min():.2f}, so 1.5× calibrated "
-        "PnP is out of reach of any unbiased estimator on these targets.",
+        f"knowledge allows; no scene's bound ratio is below {ratio.min():.2f} for independent "
+        f"noise, nor below {ratio_c.min():.2f} for noise correlated as measured, so 1.5× "
+        "calibrated PnP is out of reach of any unbiased estimator on these targets.",
         "",
         f"Checks (first scene): largest residual at the truth {res:.1e} px; largest constraint "
         f"at the truth {con:.1e} (relative); analytic Jacobians against central differences "
