@@ -52,10 +52,10 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.pinhole import pinhole_fit
-
-BEST = "pinhole"   # what "best" runs (bench/results/scenes.md)
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
+
+BEST = "pinhole"   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
 
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
