@@ -15,6 +15,7 @@ from functools import lru_cache
 from typing import Any, Callable
 
 import numpy as np
+from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
@@ -103,6 +104,38 @@ def parse_idl_schema_text(text: str) -> dict:
     return types
 
 
+def _referenced(types: dict) -> set[str]:
+    """The type names the fields of ``types`` refer to (through arrays and sequences too)."""
+    out: set[str] = set()
+
+    def walk(desc: tuple) -> None:
+        kind, detail = desc
+        if kind == Nodetype.NAME:
+            out.add(detail)
+        elif kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            walk(detail[0])
+
+    for _, fields in types.values():
+        for _, desc in fields:
+            walk(desc)
+    return out
+
+
+def _self_contained(types: dict):
+    """A store of exactly ``types`` when they define everything they refer to (what a
+    recorder writes: the message and each dependency), else None. Building the stock ROS
+    store costs ~0.1 s (rosbags builds it from every older distribution's module), once per
+    process: for most logs it is not needed."""
+    ts = get_typestore(Stores.EMPTY)
+    known = set(ts.fielddefs)
+    if not _referenced(types) <= known | set(types):
+        return None
+    if any(k in known and ts.fielddefs[k] != v for k, v in types.items()):
+        return None
+    ts.register({k: v for k, v in types.items() if k not in known})
+    return ts
+
+
 @lru_cache(maxsize=64)
 def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool, schema_encoding: str = ""):
     """A store that knows ``schema_name`` exactly as the file's own schema text defines it.
@@ -111,14 +144,17 @@ def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool, sche
     the file's definitions win where they differ (they are what the bytes were written with).
     An empty schema (e.g. an old ROS 2 bag) falls back to the stock definition.
     """
-    stock = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     text = schema_data.decode("utf-8", "replace")
     if not text.strip():
-        return stock
+        return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     if schema_encoding == "ros2idl":
         types = parse_idl_schema_text(text)
     else:
         types = parse_schema_text(schema_name, text)
+    own = _self_contained(types)
+    if own is not None:
+        return own
+    stock = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     changed = {k for k, v in types.items() if k in stock.fielddefs and stock.fielddefs[k] != v}
     if not changed:
         stock.register({k: v for k, v in types.items() if k not in stock.fielddefs})
