@@ -7,6 +7,7 @@ from __future__ import annotations
 import resource
 import signal
 import subprocess
+import sys
 
 import pytest
 
@@ -40,6 +41,10 @@ def _run_limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProce
 def test_a_failed_write_is_one_line_and_leaves_nothing(tmp_path, name, args, limit):
     out = tmp_path / "results" / name
     out.parent.mkdir()
+    if name.endswith(".png"):
+        # matplotlib builds its font cache on its first run in a fresh environment, and warns
+        # on stderr when it cannot write it: built first, as any earlier plot would have
+        subprocess.run([sys.executable, "-c", "import matplotlib.font_manager"], check=True, timeout=300)
     r = _run_limited([a.replace("{out}", str(out)) for a in args], limit)
     assert r.returncode == 2, r.stdout + r.stderr
     lines = [x for x in r.stderr.splitlines() if not x.startswith("uvs: warning")]
