@@ -54,7 +54,8 @@ def test_a_lost_wake_up_does_not_hang_the_writer(tmp_path):
         while ow.count < 1 and time.monotonic() < deadline:  # the thread is idle, waiting
             time.sleep(0.01)
         time.sleep(0.05)
-        w._q.queue.append((ow.copy, (_raw(1),)))  # enqueued behind the Condition's back
+        assert w._room[True].acquire(timeout=1.0)  # as _call does, then
+        w._q.queue.append((ow.copy, (_raw(1),), True))  # enqueued behind the Condition's back
         w._q.queue.append(None)  # ... and so is the end: finish() must return all the same
         w._thread.join(5.0)
         assert not w._thread.is_alive()
@@ -63,16 +64,17 @@ def test_a_lost_wake_up_does_not_hang_the_writer(tmp_path):
 
 
 def test_after_an_interrupt_with_a_full_queue_the_writer_is_left_promptly(tmp_path):
-    """On the exception path finish(discard=True) returns without putting into a full queue
-    (run in a thread so that a regression fails here instead of hanging the suite)."""
+    """On the exception path finish(discard=True) returns without waiting for room in the
+    queue (run in a thread so that a regression fails here instead of hanging the suite)."""
     out = tmp_path / "o.mcap"
     caught: list = []
 
     def run() -> None:
         try:
             with OutputWriter(out, "json") as ow, _writer_thread(ow) as w:
-                while not w._q.full():  # as if the writer thread had missed every wake-up
-                    w._q.queue.append((lambda: None, ()))
+                for heavy in (True, False):  # every slot taken, as if the writer had missed
+                    while w._room[heavy].acquire(blocking=False):  # every wake-up
+                        w._q.queue.append((lambda: None, (), heavy))
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
             caught.append(True)
@@ -82,3 +84,34 @@ def test_after_an_interrupt_with_a_full_queue_the_writer_is_left_promptly(tmp_pa
     th.join(20.0)
     assert not th.is_alive() and caught == [True]
     assert not out.exists()
+
+
+def test_derived_messages_do_not_wait_for_a_busy_writer_but_input_copies_do(tmp_path):
+    """While the writer is stuck in a slow call (a disk sync, a chunk copy), the servo loop can
+    still hand it the derived messages of many frames: it must not stop handing out work to
+    the workers. Copies of input messages (a raw image each) are bounded at 16 waiting."""
+    out = tmp_path / "o.mcap"
+    gate = threading.Event()
+    copied: list[int] = []
+    with OutputWriter(out, "json") as ow, _writer_thread(ow) as w:
+        w.call(gate.wait, 10.0)              # the writer is busy until the gate opens
+        t0 = time.monotonic()
+        for k in range(500):                 # 500 frames' commands, a few hundred bytes each
+            w.write_cmd(1000 + k, 1000 + k, "cam", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        assert time.monotonic() - t0 < 5.0 and gate.is_set() is False
+
+        def copy_many() -> None:
+            for k in range(20):
+                w.copy(_raw(k))
+                copied.append(k)
+
+        th = threading.Thread(target=copy_many, daemon=True)
+        th.start()
+        th.join(1.0)
+        assert th.is_alive() and len(copied) == 16  # the 17th waits for room
+        gate.set()
+        th.join(10.0)
+        assert not th.is_alive() and len(copied) == 20
+    with open(out, "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)]
+    assert topics.count("/uvs/cmd") == 500 and topics.count("/t") == 20

@@ -52,3 +52,46 @@ def test_forked_workers_inherit_the_modules_a_first_frame_needs():
     imported = eval(rest)  # noqa: S307 - a list literal this test printed
     assert "rosbags.typesys.stores.ros2_humble" in imported and "numpy.ma" in imported
     assert "rosbags.typesys.stores.ros1_noetic" not in imported
+
+
+ORDER = """
+import sys, tempfile
+from pathlib import Path
+import cv2
+import uvs_cli.pipeline as p
+from uvs_cli import workers
+from uvs_cli.config import load_config
+from uvs_cli.logs import schemas
+workers.allow_fork()
+threads = cv2.getNumThreads()
+seen = []
+mp_context = p._mp_context
+def recording(*a, **k):
+    ctx = mp_context(*a, **k)
+    seen.append((ctx.get_start_method(), schemas.typestore_from_schema.cache_info().currsize,
+                 cv2.getNumThreads()))
+    return ctx
+p._mp_context = recording
+root = Path(sys.argv[1])
+cfg = load_config(root / "fixtures" / "configs" / "replay_approach.yaml")
+with tempfile.TemporaryDirectory() as d:
+    s = p.replay(p.ReplayOptions(log=root / "fixtures" / "logs" / "approach.mcap", config=cfg,
+                                 out=Path(d) / "o.mcap", jobs=2))
+print(seen, s.frames, cv2.getNumThreads() == threads)
+"""
+
+
+def test_workers_are_forked_once_the_desired_image_is_found():
+    """The main process finds the desired image before it forks the workers, so they inherit
+    what that warmed up (the log's type store and decoder above all) instead of each building it
+    on its first frame; with one OpenCV thread meanwhile, so that the fork stays safe, and the
+    caller's thread count back afterwards."""
+    from uvs_testing import ROOT
+
+    out = subprocess.run([sys.executable, "-c", ORDER, str(ROOT)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    seen, frames, restored = out.stdout.rsplit(" ", 2)
+    (method, stores, threads), = eval(seen)  # noqa: S307 - a literal this test printed
+    assert method == "fork" and stores >= 1 and threads == 1
+    assert int(frames) == 101 and restored.strip() == "True"

@@ -16,6 +16,7 @@ interrupted run — Ctrl-C included, which also stops the workers — leaves no 
 
 from __future__ import annotations
 
+import gc
 import queue
 import threading
 import time
@@ -490,28 +491,32 @@ WORKER_PRELOAD = ("uvs_cli.pipeline", "rosbags.typesys.stores.ros2_humble",
                   "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives", "numpy.ma")
 
 
-def _mp_context(family: str | None = None):
+def _mp_context(family: str | None = None, warmed: bool = False):
     """The workers' start method: see uvs_cli.workers (fork when fork_is_safe, else the fork
     server, one BLAS thread, importing WORKER_PRELOAD once for them all). Forked workers get
-    what the main process has imported: the modules of WORKER_PRELOAD that a log of ``family``
-    needs are imported here first, once, instead of in every worker on its first frame (the
-    main process decodes frames too, so it would import them anyway)."""
+    what the main process has imported: unless it has decoded and measured a frame already
+    (``warmed``: what that needed is what the workers need), the modules of WORKER_PRELOAD that
+    a log of ``family`` needs are imported here first, once, instead of in every worker on its
+    first frame."""
     if not fork_is_safe():
         return forkserver_context(WORKER_PRELOAD)
     import importlib
 
     skip = {"ros1": "ros2_humble", "ros2": "ros1_noetic"}.get(family or "", "")
-    for name in WORKER_PRELOAD:
+    for name in () if warmed else WORKER_PRELOAD:
         if not skip or not name.endswith(skip):
             try:
                 importlib.import_module(name)
             except ImportError:
                 pass
+    # Objects that exist now are shared with the workers page by page; the cyclic collector
+    # would otherwise visit (and so write, and so copy) every one of them in each process
+    gc.freeze()
     return fork_context()
 
 
 @contextmanager
-def _worker_pool(jobs: int, target_path: Path, family: str | None = None
+def _worker_pool(jobs: int, target_path: Path, family: str | None = None, warmed: bool = False
                  ) -> Iterator[tuple[ProcessPoolExecutor, "_WarmUp"]]:
     """A process pool that stops promptly on any exception (Ctrl-C and SIGTERM included):
     queued work is cancelled and the frames already handed to a worker (at most two each) are
@@ -519,7 +524,7 @@ def _worker_pool(jobs: int, target_path: Path, family: str | None = None
     sending its result leaves half a message in the result pipe, and the executor's manager
     thread then blocks a normal interpreter exit forever.
     A worker that dies (or fails to start) surfaces as BrokenProcessPool instead of a hang."""
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(family),
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(family, warmed),
                                initializer=_worker_init, initargs=(str(target_path),))
     warm = _WarmUp(pool, jobs)
     try:
@@ -600,11 +605,16 @@ def _done(value: Any) -> Future:
 class _WriterThread:
     """OutputWriter calls run in one thread, in call order, so the chunk compression (zstd/lz4
     release the GIL) and message encoding overlap with the servo loop instead of adding to it.
-    The queue is bounded: at most ``maxsize`` messages wait, however long the log."""
+    What may wait is bounded, however long the log: at most ``heavy`` copies of input messages
+    (a raw image each) and ``light`` other calls (the derived messages, a few kB each). The
+    derived messages get their own, larger bound so that the servo loop never stops for the
+    writer while the writer copies the input or syncs the file: it would stop handing out work
+    to the workers meanwhile."""
 
-    def __init__(self, writer: OutputWriter, maxsize: int = 16) -> None:
+    def __init__(self, writer: OutputWriter, heavy: int = 16, light: int = 4096) -> None:
         self._w = writer
-        self._q: queue.Queue = queue.Queue(maxsize)
+        self._q: queue.Queue = queue.Queue()
+        self._room = {True: threading.BoundedSemaphore(heavy), False: threading.BoundedSemaphore(light)}
         self._error: BaseException | None = None
         self._discard = False
         self._thread = threading.Thread(target=self._run, name="uvs-writer", daemon=True)
@@ -623,23 +633,28 @@ class _WriterThread:
                 continue
             if item is None:
                 return
+            fn, args, heavy = item
+            self._room[heavy].release()
             if self._error is not None or self._discard:
                 continue
-            fn, args = item
             try:
                 fn(*args)
-                if self._q.empty():
-                    self._w.sync_some()     # idle: put the file on disk so far (OutputWriter)
+                self._w.sync_some()     # put the file on disk as it grows (OutputWriter)
             except BaseException as ex:  # noqa: BLE001 - re-raised in the main thread
                 self._error = ex
 
-    def _call(self, fn: Callable, *args: Any) -> None:
-        if self._error is not None:
-            raise self._error
-        self._q.put((fn, args))
+    def _call(self, fn: Callable, *args: Any, heavy: bool = False) -> None:
+        room = self._room[heavy]
+        while True:
+            if self._error is not None:
+                raise self._error
+            # polled, as in _run: the writer may fail (and stop taking calls) meanwhile
+            if room.acquire(timeout=0.1):
+                break
+        self._q.put((fn, args, heavy))
 
     def copy(self, raw: RawMessage) -> None:
-        self._call(self._w.copy, raw)
+        self._call(self._w.copy, raw, heavy=True)
 
     def call(self, fn: Callable, *args: Any) -> None:
         """Any call on the writer, in order with the others (the input copied as it is)."""
@@ -660,9 +675,8 @@ class _WriterThread:
     def finish(self, discard: bool = False) -> None:
         """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
         self._discard = discard
-        if discard:  # after an exception: never wait on a queue an interrupt may have left full
-            with suppress(queue.Full):
-                self._q.put_nowait(None)
+        if discard:  # after an exception: never wait on the writer
+            self._q.put_nowait(None)
             self._thread.join(DISCARD_JOIN_S)
             return
         self._q.put(None)
@@ -802,72 +816,126 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
     reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
     check_family(out, fmt, reader.family)
-    with (_no_pool() if inline else _worker_pool(jobs, cfg.target, reader.family)) as (pool, warm):
-        total = _frame_count(reader, topic)
-        des_gray = None
-        if getattr(target, "kind", "charuco") == "points":
-            target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
-        else:
-            des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+    # Forked workers inherit what the main process has warmed up (the log's type store and
+    # decoder, the detectors, numpy's lazily imported modules, the desired image's features):
+    # the desired image is found first, with one OpenCV thread so that the fork stays safe
+    # (OpenCV's own pool would make it unsafe). Workers from the fork server start slowly, so
+    # they are started first, to overlap with this.
+    early = not inline and getattr(target, "kind", "charuco") != "points" and fork_is_safe()
+    with _opencv_threads(1 if early else None):
+        found = _find_desired(reader, topic, target, cfg, log, estimator, opts) if early else None
+        with (_no_pool() if inline else _worker_pool(jobs, cfg.target, reader.family, early)) as (pool, warm):
+            if found is None:
+                found = _find_desired(reader, topic, target, cfg, log, estimator, opts)
+            return _replay_loop(opts, cfg, reader, topic, out, fmt, estimator, jobs, window, pool,
+                                warm, found, on_progress, t_start)
+
+
+def _opencv_threads(n: int | None):
+    """OpenCV limited to ``n`` threads inside the block (None: left as it is)."""
+    import cv2
+
+    @contextmanager
+    def limit() -> Iterator[None]:
+        if n is None:
+            yield
+            return
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(n)
         try:
-            check = measure(target, des_corners, des_corners, estimator=estimator)
-        except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
-            where = "--estimator" if opts.estimator else f"{cfg.path}: estimator"
-            raise UvsError(f"{where}: {ex}") from None
-        if check.status != "ok":
-            # a wrong dictionary or marker ids say more than which corners are missing; an image
-            # with no marker at all gets both
-            which = explain(target, des_corners, check)
-            cause = explain_missing_target(target, des_gray) if des_gray is not None else NOT_FULLY_VISIBLE
-            if cause == NOT_FULLY_VISIBLE:
-                why = which or cause
-            elif cause.startswith(NO_MARKER_AT_ALL) and which:
-                why = f"{which}; {cause}"
-            else:
-                why = cause
-            raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
-        metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
-                    "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
-                    "desired": des_what, "topic": topic}
-        with output_log(out, fmt, opts.force) as (mcap_out, notes), \
-                OutputWriter(mcap_out, reader.family, compression=opts.compression, log=log,
-                             shown_as=out) as ow, \
-                _writer_thread(ow) as writer:
-            servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
-            pending: deque = deque()
-            done = 0
+            yield
+        finally:
+            cv2.setNumThreads(before)
+    return limit()
 
-            def progressed() -> None:
-                nonlocal done
-                done += 1
-                if on_progress is not None:
-                    on_progress(done, total)
 
-            segmented = replay_segments(reader, log, topic, ow, writer, servo, pool, lambda: warm.ready,
-                                        target, des_corners, estimator, cfg, opts.compression, jobs,
-                                        progressed, opts.track, des_gray)
+@dataclass(frozen=True)
+class _Desired:
+    target: Any          # for a points target, seeded for tracking from the first frame
+    gray: Any            # the grey desired image (None for a points target)
+    corners: Any
+    what: str
 
-            def finish_one() -> None:
-                nonlocal done
-                log_time_ns, res = pending.popleft()
-                servo.frame(log_time_ns, res.result())
-                done += 1
-                if on_progress is not None:
-                    on_progress(done, total)
 
-            for raw in (() if segmented is not None else reader.iter_raw()):
-                writer.copy(raw)
-                if raw.topic == topic:
-                    guess = des_corners if servo.speculate else None
-                    if warm.ready:
-                        job = pool.submit(_safe_decode_detect, raw, guess, estimator)
-                    else:
-                        job = _done(decode_detect(target, raw, guess, estimator))
-                    pending.append((int(raw.log_time), job))
-                    if len(pending) >= window:
-                        finish_one()
-            while pending:
-                finish_one()
+def _find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, estimator: str,
+                  opts: ReplayOptions) -> _Desired:
+    """The desired image and its corners, checked: UvsError (exit 2) when it does not show the
+    target well enough to measure, or when the estimator's name is unknown."""
+    des_gray = None
+    if getattr(target, "kind", "charuco") == "points":
+        target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
+    else:
+        des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+    try:
+        check = measure(target, des_corners, des_corners, estimator=estimator)
+    except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
+        where = "--estimator" if opts.estimator else f"{cfg.path}: estimator"
+        raise UvsError(f"{where}: {ex}") from None
+    if check.status != "ok":
+        # a wrong dictionary or marker ids say more than which corners are missing; an image
+        # with no marker at all gets both
+        which = explain(target, des_corners, check)
+        cause = explain_missing_target(target, des_gray) if des_gray is not None else NOT_FULLY_VISIBLE
+        if cause == NOT_FULLY_VISIBLE:
+            why = which or cause
+        elif cause.startswith(NO_MARKER_AT_ALL) and which:
+            why = f"{which}; {cause}"
+        else:
+            why = cause
+        raise UvsError(f"{log}: desired image ({des_what}): {check.status}: {why}")
+    return _Desired(target, des_gray, des_corners, des_what)
+
+
+def _replay_loop(opts: ReplayOptions, cfg: Any, reader: Any, topic: str, out: Path, fmt: str,
+                 estimator: str, jobs: int, window: int, pool: Any, warm: Any, found: _Desired,
+                 on_progress: Callable[[int, int | None], None] | None,
+                 t_start: float) -> ReplaySummary:
+    """Every frame through the servo loop, and OUT written (inside the worker pool)."""
+    log = Path(opts.log)
+    total = _frame_count(reader, topic)
+    target, des_gray, des_corners, des_what = found.target, found.gray, found.corners, found.what
+    metadata = {"estimator": _estimator_ran(target, estimator), "config_sha256": cfg.sha256,
+                "target_sha256": getattr(target, "sha256", ""), "uvs_version": __version__,
+                "desired": des_what, "topic": topic}
+    with output_log(out, fmt, opts.force) as (mcap_out, notes), \
+            OutputWriter(mcap_out, reader.family, compression=opts.compression, log=log,
+                         shown_as=out) as ow, \
+            _writer_thread(ow) as writer:
+        servo = _Servo(cfg, target, des_corners, estimator, writer, metadata)
+        pending: deque = deque()
+        done = 0
+
+        def progressed() -> None:
+            nonlocal done
+            done += 1
+            if on_progress is not None:
+                on_progress(done, total)
+
+        segmented = replay_segments(reader, log, topic, ow, writer, servo, pool, lambda: warm.ready,
+                                    target, des_corners, estimator, cfg, opts.compression, jobs,
+                                    progressed, opts.track, des_gray)
+
+        def finish_one() -> None:
+            nonlocal done
+            log_time_ns, res = pending.popleft()
+            servo.frame(log_time_ns, res.result())
+            done += 1
+            if on_progress is not None:
+                on_progress(done, total)
+
+        for raw in (() if segmented is not None else reader.iter_raw()):
+            writer.copy(raw)
+            if raw.topic == topic:
+                guess = des_corners if servo.speculate else None
+                if warm.ready:
+                    job = pool.submit(_safe_decode_detect, raw, guess, estimator)
+                else:
+                    job = _done(decode_detect(target, raw, guess, estimator))
+                pending.append((int(raw.log_time), job))
+                if len(pending) >= window:
+                    finish_one()
+        while pending:
+            finish_one()
     return _summary(out, servo.trace, cfg, time.perf_counter() - t_start,
                     list(reader.warnings) + notes, opts.min_valid)
 

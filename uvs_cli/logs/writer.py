@@ -166,11 +166,12 @@ class OutputWriter:
         self._writer = self._file = self._tmp = None
         return self.path
 
-    def sync_some(self, every: int = 32 * 1024 * 1024) -> None:
+    def sync_some(self, every: int = 8 * 1024 * 1024) -> None:
         """Put what was written so far on disk once ``every`` more bytes are written. OUT is
         fsynced before its rename (a crash never leaves a renamed but empty file); syncing as
         it grows, from the writer thread while the frames are computed, leaves that final
-        fsync only the tail instead of the whole file (a copied 130 MB log: 0.2 s saved)."""
+        fsync only the last few MB instead of the whole file (a copied 130 MB log: 0.2 s
+        saved). The disk works meanwhile; the writer thread waits, the servo loop does not."""
         if self._file is None:
             return
         with self._writing():
