@@ -5,7 +5,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import random_rotation
-from uvs_cli.geometry.se3 import exp_so3, integrate_pose, left_jacobian_so3, skew
+from uvs_cli.geometry.se3 import (exp_so3, exp_so3_batch, integrate_pose, left_jacobian_so3,
+                                  left_jacobian_so3_batch, skew, skew_batch)
 
 
 def _flow_point(X, v, w, T):
@@ -52,3 +53,17 @@ def test_the_so3_left_jacobian_is_the_derivative_of_exp():
             D = (exp_so3(w + e) - exp_so3(w - e)) / (2 * h) @ exp_so3(w).T
             expected = skew(left_jacobian_so3(w)[:, j])
             assert np.abs(D - expected).max() < 1e-8
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=6),
+       st.sampled_from([1.0, 1e-4, 1e-9, 0.0]))
+def test_the_batched_forms_are_the_single_ones(ws, scale):
+    """exp_so3_batch / left_jacobian_so3_batch / skew_batch equal the single forms row by row,
+    on both sides of the series' threshold (θ < 1e-3) and at θ = 0."""
+    w = scale * np.array(ws, float)
+    E, L, S = exp_so3_batch(w), left_jacobian_so3_batch(w), skew_batch(w)
+    for i in range(len(w)):
+        np.testing.assert_allclose(E[i], exp_so3(w[i]), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(L[i], left_jacobian_so3(w[i]), rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(S[i], skew(w[i]))

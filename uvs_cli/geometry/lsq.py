@@ -154,3 +154,127 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
         if abort is not None and abort(x):
             return LsqResult(x, cost, len(r), it, False, "aborted")
     return LsqResult(x, cost, len(r), max_iterations, False, "max_iterations")
+
+
+BatchResidualFn = Callable[[np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+
+
+def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iterations: int = 50,
+                              xtol: float = 1e-10, lam0: float = 1e-4,
+                              geodesic: bool = False) -> list[LsqResult]:
+    """levenberg_marquardt (no gauge, no second-order term, no abort) on k independent
+    problems at once: ``fun(X, idx, jac)`` returns the residuals (len(idx), m) and Jacobians
+    (len(idx), m, n) of problems ``idx`` at their parameters X (len(idx), n), every problem
+    with the same m (pad with zero rows).
+
+    Each problem takes exactly the decisions it takes alone (the same damping, accepted and
+    refused steps, convergence test and iteration count); only the arithmetic is shared, so a
+    problem's answer differs from levenberg_marquardt's by rounding alone. What it saves is
+    the interpreter's overhead, which is most of the cost of a small fit: k problems of ~400
+    residuals and ~20 parameters cost about as much as two or three alone."""
+    X = np.array(X0, dtype=float, copy=True)
+    k, n = X.shape
+    every = np.arange(k)
+    R, J = fun(X, every, True)
+    cost = np.einsum("km,km->k", R, R)
+    lam = np.full(k, float(lam0))
+    prev = np.full(k, np.nan)            # the last trusted step's norm (nan: none)
+    it = np.zeros(k, int)
+    out: list[LsqResult | None] = [None] * k
+    for i in np.flatnonzero(~np.isfinite(cost)):
+        out[i] = LsqResult(X[i].copy(), float(cost[i]), R.shape[1], 0, False, "not_finite")
+    start = np.array([o is None for o in out])   # at the start of an iteration
+    retry = np.zeros(k, bool)                    # trying damped steps
+    G = np.zeros((k, n))
+    A = np.zeros((k, n, n))
+    D = np.zeros((k, n))
+    S0 = np.zeros((k, n))
+    kind = np.zeros(k, int)                      # why a Jacobian is wanted: 1 step, 2 trusted, 3 accepted
+
+    def done(i: int, iterations: int, converged: bool, reason: str) -> None:
+        out[i] = LsqResult(X[i].copy(), float(cost[i]), R.shape[1], iterations, converged, reason)
+        start[i] = retry[i] = False
+
+    while start.any() or retry.any():
+        need = np.zeros(k, bool)
+        s = np.flatnonzero(start)
+        if s.size:
+            it[s] += 1
+            for i in s[it[s] > max_iterations]:
+                done(i, max_iterations, False, "max_iterations")
+            s = s[it[s] <= max_iterations]
+            for i in s[cost[s] == 0.0]:
+                done(i, int(it[i]) - 1, True, "gradient")
+            s = s[cost[s] != 0.0]
+        if s.size:
+            Js, rs = J[s], R[s]
+            Jt = Js.transpose(0, 2, 1)
+            G[s] = (Jt @ rs[..., None])[..., 0]
+            A[s] = Jt @ Js
+            D[s] = np.diagonal(A[s], axis1=1, axis2=2)
+            S0[s] = np.linalg.solve(A[s], -G[s][..., None])[..., 0]
+            start[s] = False
+            bad = ~np.all(np.isfinite(S0[s]), axis=1)
+            for i in s[bad]:
+                done(i, int(it[i]) - 1, False, "not_finite")
+            s = s[~bad]
+            norm0 = np.linalg.norm(S0[s], axis=1)
+            small = norm0 <= xtol * (np.linalg.norm(X[s], axis=1) + xtol)
+            trust = ~small & (-np.einsum("kn,kn->k", G[s], S0[s]) <= 1e-10 * cost[s])
+            for sel, code in ((small, 1), (trust, 2)):
+                idx = s[sel]
+                X[idx] = X[idx] + S0[idx]
+                need[idx], kind[idx] = True, code
+            tr = s[trust]
+            floor = tr[np.isfinite(prev[tr]) & (norm0[trust] > 0.5 * prev[tr])]
+            prev[tr] = norm0[trust]
+            kind[floor] = 4                      # trusted, and the steps stopped shrinking
+            rest = s[~small & ~trust]
+            prev[rest] = np.nan
+            retry[rest] = True
+        t = np.flatnonzero(retry)
+        if t.size:
+            M = A[t] + (lam[t][:, None, None] * (D[t][:, :, None] * np.eye(n)))
+            undamped = lam[t] == 0.0
+            M[undamped] = A[t][undamped]
+            step = np.linalg.solve(M, -G[t][..., None])[..., 0]
+            step[undamped] = S0[t][undamped]
+            if geodesic:
+                step = step + _geodesic_half_batch(fun, X[t], t, R[t], J[t], M, step)
+            cand = X[t] + step
+            rc = fun(cand, t, False)[0]
+            cc = np.einsum("km,km->k", rc, rc)
+            ok = np.isfinite(cc) & (cc <= cost[t])
+            acc = t[ok]
+            X[acc], cost[acc] = cand[ok], cc[ok]
+            lam[acc] = np.where(lam[acc] > 1e-10, lam[acc] / 10.0, 0.0)
+            retry[acc] = False
+            need[acc], kind[acc] = True, 3
+            rej = t[~ok]
+            lam[rej] = np.maximum(lam[rej] * 10.0, 1e-8)
+            for i in rej[lam[rej] > 1e8]:
+                done(i, int(it[i]), False, "no_decrease")
+        q = np.flatnonzero(need)
+        if q.size:
+            R[q], J[q] = fun(X[q], q, True)
+            for i in q:
+                if kind[i] in (1, 2, 4):
+                    cost[i] = float(R[i] @ R[i])
+                if kind[i] == 1:
+                    done(i, int(it[i]), True, "step")
+                elif kind[i] == 4:
+                    done(i, int(it[i]), True, "floor")
+                else:
+                    start[i] = True
+    return [o for o in out]  # type: ignore[misc]
+
+
+def _geodesic_half_batch(fun: BatchResidualFn, X: np.ndarray, idx: np.ndarray, R: np.ndarray,
+                         J: np.ndarray, M: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """_geodesic_half of each problem ``idx`` (rows of X, R, J, M, V)."""
+    h = GEODESIC_H
+    rv = fun(X + h * V, idx, False)[0]
+    rvv = (2.0 / h) * ((rv - R) / h - (J @ V[..., None])[..., 0])
+    a = np.linalg.solve(M, -(J.transpose(0, 2, 1) @ rvv[..., None]))[..., 0]
+    keep = np.all(np.isfinite(a), axis=1) & (np.linalg.norm(a, axis=1) <= GEODESIC_MAX_RATIO * np.linalg.norm(V, axis=1))
+    return np.where(keep[:, None], 0.5 * a, 0.0)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose"]
+__all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose", "skew_batch",
+           "exp_so3_batch", "left_jacobian_so3_batch"]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -60,3 +61,44 @@ def integrate_pose(
     E = np.eye(3) + a * W + b * W2
     V = np.eye(3) + b * W + c * W2
     return E @ R_cur_des, E @ np.asarray(x_f, dtype=float) - V @ (np.asarray(v_c, dtype=float) * dt)
+
+
+# -- batched forms: the same formulas over the leading axis of (k, 3) arrays ----------------------
+
+def skew_batch(v: np.ndarray) -> np.ndarray:
+    """(k,3,3) v_i^× for v (k,3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _so3_coeffs_batch(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """_so3_coeffs of each θ (the series below 1e-3, the closed forms above)."""
+    small = theta < 1e-3
+    t = np.where(small, 1.0, theta)             # any non-zero value where the series is used
+    t2 = theta * theta
+    t4 = t2 * t2
+    s, c = np.sin(t), np.cos(t)
+    a = np.where(small, 1.0 - t2 / 6.0 + t4 / 120.0, s / t)
+    b = np.where(small, 0.5 - t2 / 24.0 + t4 / 720.0, (1.0 - c) / t**2)
+    cc = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0, (t - s) / t**3)
+    return a, b, cc
+
+
+def exp_so3_batch(w: np.ndarray) -> np.ndarray:
+    """(k,3,3) exp(w_i^×) for w (k,3): exp_so3 of each."""
+    w = np.asarray(w, dtype=float)
+    a, b, _ = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
+    W = skew_batch(w)
+    return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def left_jacobian_so3_batch(w: np.ndarray) -> np.ndarray:
+    """(k,3,3) J_l(w_i) for w (k,3): left_jacobian_so3 of each."""
+    w = np.asarray(w, dtype=float)
+    _, b, c = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
+    W = skew_batch(w)
+    return np.eye(3) + b[..., None, None] * W + c[..., None, None] * (W @ W)
