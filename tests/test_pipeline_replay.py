@@ -251,13 +251,15 @@ def test_convergence_time_is_when_errors_stay_below_thresholds():
 def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     """The replay's output must be exactly that of one in-order loop: decode → corners → measure
     → filter → control. Corners: with ``track``, a TrackingFrontend started afresh every
-    KEYFRAME_EVERY frames (and a fresh detection on the desired image itself); without, detection
-    of every frame with the Tracker's fill-in."""
+    KEYFRAME_EVERY frames (and a fresh detection on the desired image itself), and each such
+    segment's frames measured together (measure_many, which equals measure frame by frame to
+    rounding: tests/vision/test_vision_measure.py); without, detection of every frame with the
+    Tracker's fill-in, and measure."""
     from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.reader import open_log
     from uvs_cli.pipeline import to_gray
     from uvs_cli.vision.detect import detect_corners
-    from uvs_cli.vision.estimators import filter_for, measure
+    from uvs_cli.vision.estimators import filter_for, measure, measure_many
     from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend
     from uvs_cli.vision.track import Tracker
 
@@ -268,19 +270,29 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     tracker, filt = Tracker(target, cfg.max_track_frames), filter_for(cfg.estimator)
     ctrl = Controller(cfg.controller_config())
     fe = None
+    corners: dict[int, object] = {}
     for k, fr in enumerate(frames):
-        t = fr.stamp_ns * 1e-9
         if k % KEYFRAME_EVERY == 0:
             fe = TrackingFrontend(target, cfg.max_track_frames)
+        if fr.image is not None:
+            gray = to_gray(fr.image)
+            if track:
+                corners[k] = fe.update(gray, detect=np.array_equal(gray, des_gray))
+            else:
+                corners[k] = tracker.update(gray, detect_corners(target, gray))
+    vision: dict[int, object] = {}
+    if track:
+        for k0 in range(0, len(frames), KEYFRAME_EVERY):
+            seg = [k for k in range(k0, k0 + KEYFRAME_EVERY) if k in corners]
+            vision.update(zip(seg, measure_many(target, [corners[k] for k in seg], des, cfg.estimator)))
+    else:
+        vision = {k: measure(target, c, des, estimator=cfg.estimator) for k, c in corners.items()}
+    for k, fr in enumerate(frames):
+        t = fr.stamp_ns * 1e-9
         if fr.image is None:
             out = ctrl.step(None, t, fr.status)
         else:
-            gray = to_gray(fr.image)
-            if track:
-                corners = fe.update(gray, detect=np.array_equal(gray, des_gray))
-            else:
-                corners = tracker.update(gray, detect_corners(target, gray))
-            vr = measure(target, corners, des, estimator=cfg.estimator)
+            vr = vision[k]
             vr = filt.update(vr, t) if filt is not None else vr
             meas = Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des) if vr.status == "ok" else None
             out = ctrl.step(meas, t, vr.status)

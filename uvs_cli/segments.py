@@ -28,7 +28,7 @@ from typing import Any, Callable, Iterable, Iterator
 from uvs_cli.logs.mcap_index import Located, read_located
 from uvs_cli.logs.reader import RawMessage, frame_of
 from uvs_cli.vision.detect import to_gray
-from uvs_cli.vision.estimators import measure
+from uvs_cli.vision.estimators import measure_many
 from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 from uvs_cli.vision.target import load_target
 
@@ -154,9 +154,12 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> tuple[list[Seen],
             reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
             out.append(Seen(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason))
             continue
-        vr = measure(target, corners, job.des, estimator=job.estimator)
-        out.append(Seen(fr.stamp_ns, fr.frame_id, lt, "ok", "", corners, vr,
+        out.append(Seen(fr.stamp_ns, fr.frame_id, lt, "ok", "", corners, None,
                         (int(gray.shape[1]), int(gray.shape[0]))))
+    # the segment's frames measured together: the same numbers as one by one, for less work
+    seen = [s for s in out if s.status == "ok"]
+    for s, vr in zip(seen, measure_many(target, [s.corners for s in seen], job.des, job.estimator)):
+        s.vision = vr
     return out, fe.counts, checked
 
 

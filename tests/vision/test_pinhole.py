@@ -205,3 +205,54 @@ def test_each_board_is_weighed_by_its_own_noise(target, rig, poses):
     s5 = 1.0 / pinhole._board_weights(five.boards, [e for _, e in homs5])[0]
     assert min(own, pooled) < s5 < max(own, pooled)
     assert abs(s5 - pooled) < abs(s5 - own)      # 8 prior degrees of freedom against 2
+
+
+def _start(target, cur, des):
+    hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(len(target.boards))]
+    hd = [board_homography(target.boards[i], des.boards[i]) for i in range(len(target.boards))]
+    return pinhole.pinhole_start(target.boards, cur.boards, des.boards, hc, hd)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), k=st.integers(2, 5))
+def test_fits_run_together_are_each_fits_own(target, rig, seed, k):
+    """Frames with different corner subsets (down to four a board), noise and motions, one of
+    them nearly the desired view (the gate leaves it alone): fitted together
+    (_BatchModel, levenberg_marquardt_batch), each has its own cost, gradient and normal matrix
+    at any point, and ends where it ends alone: the same gate, iterations and verdict, R̄ and
+    RMS to rounding."""
+    rng = np.random.default_rng(seed)
+    des_pose = look_at([0.62, 0.0, 0.62], [0.08, 0.0, 0.08])
+    n = min(len(project_corners(target, rig, A_SKEW, *des_pose)[i]) for i in range(2))
+    des = _frame(target, rig, A_SKEW, des_pose, noise=0.1, rng=rng)
+    starts = []
+    for j in range(k):
+        d = 0.001 if j == 0 else rng.uniform(0.03, 0.2)
+        pose = look_at([0.62 + d, rng.uniform(-d, d), 0.62 - d / 2], [0.08, 0.0, 0.08])
+        ids = np.sort(rng.choice(n, size=int(rng.choice([4, 7, n])), replace=False))
+        cur = _frame(target, rig, A_SKEW, pose, ids=ids, noise=0.1, rng=rng)
+        st0 = _start(target, cur, _frame(target, rig, A_SKEW, des_pose, ids=ids, noise=0.1, rng=rng)
+                     if j % 2 else des)
+        if st0 is not None:
+            starts.append(st0)
+    groups: dict = {}
+    for s in starts:
+        groups.setdefault((s.model.n_par, s.model.shape), []).append(s)
+    for group in groups.values():
+        batch = pinhole._BatchModel.of([s.model for s in group])
+        X = np.array([s.x0 for s in group]) + 1e-3 * rng.normal(size=(len(group), len(group[0].x0)))
+        R, J = batch(X, np.arange(len(group)), True)
+        for i, s in enumerate(group):
+            r1, J1 = s.model(X[i], True)
+            assert R[i] @ R[i] == pytest.approx(r1 @ r1, rel=1e-12)
+            np.testing.assert_allclose(J[i].T @ R[i], J1.T @ r1, rtol=1e-9, atol=1e-9 * np.abs(J1.T @ r1).max())
+            np.testing.assert_allclose(J[i].T @ J[i], J1.T @ J1, rtol=1e-9, atol=1e-12 * np.abs(J1.T @ J1).max())
+    together = pinhole.pinhole_solve(starts)
+    for s, a in zip(starts, together):
+        b = pinhole.pinhole_solve([s])[0]
+        assert (a.iterations, a.converged, a.determined) == (b.iterations, b.converged, b.determined)
+        # (JᵀJ)⁻¹ amplifies rounding by its condition number, as another CPU's would
+        assert a.sigma_f == pytest.approx(b.sigma_f, rel=1e-6)
+        assert a.rms_px == pytest.approx(b.rms_px, rel=1e-9, abs=1e-12)
+        # both within the convergence test's 1e-10 of the parameters, times their conditioning
+        np.testing.assert_allclose(a.rbar, b.rbar, rtol=0, atol=1e-8 * np.abs(b.rbar).max())

@@ -162,3 +162,40 @@ def test_rigid_falls_back_when_a_board_moved_on_the_rig(target, rig, poses):
     assert res.status == "ok" and res.quality.get("ml_rejected") == 1.0
     (Rc, _), (Rd, _) = poses
     assert _angle_deg(np.linalg.inv(A_SKEW) @ res.rbar @ A_SKEW, Rc @ Rd.T) < 1e-6  # still exact
+
+
+def test_frames_measured_together_are_measured_as_alone(target, rig, poses, frames):
+    """measure_many (a replay segment's frames at once) against measure on each frame: rendered
+    frames along a path to the goal, the goal itself (the pinhole gate leaves it to rigid), a
+    frame with one board hidden (no pinhole start: rigid), one with no target, and every
+    estimator. The same status, estimator and quality record, R̄ and α to rounding."""
+    from uvs_cli.geometry.se3 import exp_so3
+    from uvs_cli.vision.estimators import measure_many
+
+    (R0, t0), des_pose = poses
+    rng = np.random.default_rng(7)
+    cur = []
+    for s in (1.0, 0.6, 0.3, 0.1, 0.02):
+        R = exp_so3(s * np.array([0.05, -0.08, 0.04])) @ des_pose[0]
+        t = des_pose[1] + s * (t0 - des_pose[1])
+        cur.append(detect_corners(target, render_rig(target, rig, A_SKEW, R, t, SIZE, 1.0, rng)))
+    des = frames[1]
+    hidden = FrameCorners((cur[0].boards[0], BoardCorners.empty()), SIZE)
+    empty = FrameCorners((BoardCorners.empty(), BoardCorners.empty()), SIZE)
+    batch = cur + [des, hidden, empty, cur[1]]
+    for estimator in ("best", "rigid", "paper"):
+        together = measure_many(target, batch, des, estimator)
+        alone = [measure(target, f, des, estimator) for f in batch]
+        for a, b in zip(together, alone):
+            assert (a.status, a.estimator) == (b.status, b.estimator)
+            assert a.quality.keys() == b.quality.keys()
+            for key, v in b.quality.items():
+                assert a.quality[key] == pytest.approx(v, rel=1e-6, abs=1e-9), key
+            if b.rbar is not None:
+                np.testing.assert_allclose(a.rbar, b.rbar, rtol=0, atol=1e-9 * np.abs(b.rbar).max())
+            if b.alpha is not None:
+                np.testing.assert_allclose(a.alpha, b.alpha, rtol=1e-9)
+        if estimator == "best":
+            q = [r.quality for r in together]
+            assert "pinhole_rejected" not in q[0] and q[5].get("pinhole_rejected") == 1.0
+            assert together[7].status == "no_target"

@@ -38,6 +38,7 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any, Generator, Sequence
 
 import numpy as np
 
@@ -51,7 +52,7 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
                                        VisionResult, rbar_conditioned, validated)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
-from uvs_cli.vision.pinhole import pinhole_fit
+from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, pinhole_solve, pinhole_start
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 
@@ -167,9 +168,36 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
             estimator: str = "best") -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2), for either
     target kind, checked by the validity rules of SPEC §2 (measurement.validated)."""
+    return measure_many(target, [cur], des, estimator)[0]
+
+
+def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorners,
+                 estimator: str = "best") -> list[VisionResult]:
+    """``measure`` of each of ``frames`` against the same desired image, each frame on its own
+    (the results do not depend on which frames go together), with the pinhole fits of all of
+    them run at once (vision.pinhole.pinhole_solve: each takes the steps it takes alone, and
+    only the arithmetic is shared). For the frames of a replay segment this saves most of the
+    fits' interpreter overhead, which is most of their cost."""
     if getattr(target, "kind", "charuco") == "points":
-        return validated(measure_points(target, cur, des, estimator))
-    return validated(_measure_charuco(target, cur, des, estimator))
+        return [validated(measure_points(target, cur, des, estimator)) for cur in frames]
+    runs = [_measure_charuco(target, cur, des, estimator) for cur in frames]
+    results: list[VisionResult | None] = [None] * len(runs)
+    asked: dict[int, Any] = {}
+
+    def advance(i: int, answer: Any) -> None:
+        try:
+            asked[i] = runs[i].send(answer)
+        except StopIteration as stop:
+            results[i] = stop.value
+
+    for i in range(len(runs)):
+        advance(i, None)
+    while asked:
+        order = sorted(asked)
+        fits = pinhole_solve([asked.pop(i) for i in order])
+        for i, fit in zip(order, fits):
+            advance(i, fit)
+    return [validated(r) for r in results]  # type: ignore[arg-type]
 
 
 def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,
@@ -198,8 +226,9 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
-                     estimator: str = "best") -> VisionResult:
-    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules."""
+                     estimator: str = "best") -> Generator[PinholeStart, PinholeFit, VisionResult]:
+    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules. A generator: it
+    yields its pinhole fit's start (pinhole_start) and is sent the fit back (measure_many)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -270,7 +299,7 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
         if base in ("refined", "rigid", "pinhole"):
-            rbar, rms = _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality)
+            rbar, rms = yield from _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality)
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
@@ -282,7 +311,8 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
 
 
 def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorners, Hc: list, Hd: list,
-            rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict) -> tuple[np.ndarray, float]:
+            rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict
+            ) -> Generator[PinholeStart, PinholeFit, tuple[np.ndarray, float]]:
     """R̄ and its fit's RMS reprojection error (px) of the maximum-likelihood estimators, started
     from ``combined``'s R̄. A fit that explains the corners worse than a pixel means its model
     does not hold (a board moved on the rig, a bad corner), and a rigid fit that does not
@@ -294,7 +324,8 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     H_c, H_d = [Hc[i][0] for i in used], [Hd[i][0] for i in used]
     rms = float("nan")
     if base == "pinhole":
-        fit = pinhole_fit(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
+        start = pinhole_start(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
+        fit = (yield start) if start is not None else None   # the fit, by whoever drives us
         if fit is not None:
             quality["pinhole_iterations"] = float(fit.iterations)
             quality["pinhole_sigma_f"] = fit.sigma_f

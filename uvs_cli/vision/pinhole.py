@@ -28,8 +28,9 @@ from typing import Sequence
 
 import numpy as np
 
-from uvs_cli.geometry.lsq import levenberg_marquardt
-from uvs_cli.geometry.se3 import exp_so3, left_jacobian_so3, nearest_rotation
+from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
+from uvs_cli.geometry.se3 import (exp_so3, exp_so3_batch, left_jacobian_so3, left_jacobian_so3_batch,
+                                  nearest_rotation, skew_batch)
 from uvs_cli.vision.features import similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
@@ -142,6 +143,11 @@ class _Model:
     def n_par(self) -> int:
         return 11 + 6 * len(self.Rb0)
 
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Which (board, image) blocks have corners: models alike in it can be batched."""
+        return tuple(int(len(g) > 0) for grid in self.grids for g in (grid[0], grid[2]))
+
     def unpack(self, x: np.ndarray):
         f0 = self.f0
         A = np.array([[x[0], x[2], x[3]], [0.0, x[1], x[4]], [0.0, 0.0, 1.0 / f0]]) * f0
@@ -198,6 +204,90 @@ class _Model:
         return r, (np.vstack(rows) if jac else None)
 
 
+@dataclass(frozen=True)
+class _BatchModel:
+    """_Model of k problems alike in shape (the same boards, each seen in the same images),
+    evaluated together for geometry.lsq.levenberg_marquardt_batch. Each (board, image) block
+    is padded to its largest corner count with copies of a real corner of the same problem
+    (finite wherever that problem is) weighted zero, so a problem's cost, gradient and normal
+    matrix are exactly its own."""
+    f0: np.ndarray          # (k,)
+    R0: np.ndarray          # (k,3,3)
+    Rb0: np.ndarray         # (k,b,3,3)
+    blocks: tuple           # per (board, image): (grid (k,n,3), obs (k,n,2), weight·mask (k,n), cur?, board)
+    n_par: int
+
+    @classmethod
+    def of(cls, models: Sequence[_Model]) -> "_BatchModel":
+        m0 = models[0]
+        blocks = []
+        for b in range(len(m0.Rb0)):
+            for cur in (False, True):
+                parts = [(mod.grids[b][2 * cur], mod.grids[b][2 * cur + 1],
+                          mod.weights[int(cur)][b] if mod.weights else 1.0) for mod in models]
+                n = max(len(g) for g, _, _ in parts)
+                if n == 0:
+                    continue
+                k = len(models)
+                G, O, W = np.zeros((k, n, 3)), np.zeros((k, n, 2)), np.zeros((k, n))
+                for i, (g, o, w) in enumerate(parts):
+                    G[i], O[i] = g[0], o[0]
+                    G[i, :len(g)], O[i, :len(g)], W[i, :len(g)] = g, o, w
+                blocks.append((G, O, W, cur, b))
+        return cls(np.array([mod.f0 for mod in models]), np.array([mod.R0 for mod in models]),
+                   np.array([mod.Rb0 for mod in models]), tuple(blocks), m0.n_par)
+
+    def __call__(self, x: np.ndarray, idx: np.ndarray, jac: bool):
+        k = len(idx)
+        f0 = self.f0[idx]
+        A = np.zeros((k, 3, 3))
+        A[:, 0, 0], A[:, 1, 1], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2] = (x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4])
+        A = A * f0[:, None, None]
+        A[:, 2, 2] = 1.0
+        R = exp_so3_batch(x[:, 5:8]) @ self.R0[idx]
+        xf = x[:, 8:11]
+        Jl = left_jacobian_so3_batch(x[:, 5:8]) if jac else None
+        poses = {}
+        res, rows = [], []
+        for G, O, W, cur, b in self.blocks:
+            o = 11 + 6 * b
+            if b not in poses:
+                Rb = exp_so3_batch(x[:, o:o + 3]) @ self.Rb0[idx, b]
+                poses[b] = (Rb, x[:, o + 3:o + 6], left_jacobian_so3_batch(x[:, o:o + 3]) if jac else None)
+            Rb, tb, Jlb = poses[b]
+            g, obs, wm = G[idx], O[idx], W[idx]
+            P = g @ Rb.transpose(0, 2, 1)
+            Xd = P + tb[:, None, :]
+            Xc = Xd @ R.transpose(0, 2, 1) + xf[:, None, :] if cur else Xd
+            q = Xc @ A.transpose(0, 2, 1)
+            w = 1.0 / q[..., 2]
+            uv = q[..., :2] * w[..., None]
+            res.append((wm[..., None] * (uv - obs)).reshape(k, -1))
+            if not jac:
+                continue
+            n = g.shape[1]
+            Jb = np.zeros((k, n, 2, self.n_par))
+            # ∂uv/∂(fx, fy, skew, cx, cy) = f0 [[w X, 0, w Y, w Z, 0], [0, w Y, 0, 0, w Z]]
+            fw = f0[:, None] * w
+            Jb[..., 0, 0], Jb[..., 1, 1], Jb[..., 0, 2] = fw * Xc[..., 0], fw * Xc[..., 1], fw * Xc[..., 1]
+            Jb[..., 0, 3], Jb[..., 1, 4] = fw * Xc[..., 2], fw * Xc[..., 2]
+            # ∂uv/∂Xc = w (A's first two rows − uv ⊗ A's last row, which is e3)
+            DA = np.broadcast_to(A[:, None, :2, :], (k, n, 2, 3)).copy()
+            DA[..., 2] -= uv
+            DA *= w[..., None, None]
+            if cur:
+                Jb[..., 5:8] = DA @ (-skew_batch(Xd @ R.transpose(0, 2, 1)) @ Jl[:, None])
+                Jb[..., 8:11] = DA
+                DAR = DA @ R[:, None]
+            else:
+                DAR = DA
+            Jb[..., o:o + 3] = DAR @ (-skew_batch(P) @ Jlb[:, None])
+            Jb[..., o + 3:o + 6] = DAR
+            rows.append((wm[..., None, None] * Jb).reshape(k, 2 * n, self.n_par))
+        r = np.concatenate(res, axis=1)
+        return r, (np.concatenate(rows, axis=1) if jac else None)
+
+
 SIGMA_FLOOR_PX = 1e-3    # below any real corner noise: exact corners weigh both images alike
 
 
@@ -232,14 +322,18 @@ def _board_weights(boards: Sequence, rms_px: Sequence[float]) -> tuple[float, ..
     return tuple(out)
 
 
-def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
-                homs_cur: Sequence[tuple[np.ndarray, float]], homs_des: Sequence[tuple[np.ndarray, float]],
-                max_iterations: int = MAX_ITERATIONS) -> PinholeFit | None:
-    """The two-view pinhole fit over the boards seen in both images, each with its
-    plane-to-image homography and that homography's RMS residual (board_homography's pair):
-    None when the closed-form start is not available (fewer than MIN_BOARDS boards, or no
-    positive definite calibration). Where the views leave A undetermined (MAX_SIGMA_F) the fit is
-    not run: the result is the start, with ``determined`` false and ``converged`` false."""
+@dataclass(frozen=True)
+class PinholeStart:
+    """A pinhole fit set up (pinhole_start), before the gate and Levenberg–Marquardt."""
+    model: _Model
+    x0: np.ndarray
+
+
+def pinhole_start(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
+                  homs_cur: Sequence[tuple[np.ndarray, float]],
+                  homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart | None:
+    """The model and its closed-form start (see pinhole_fit); None when the closed-form start
+    is not available."""
     if len(specs) < MIN_BOARDS:
         return None
     Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
@@ -262,23 +356,85 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
     model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
-    sigma_f = focal_sigma(model, x0)
-    if sigma_f > MAX_SIGMA_F:
-        x, iterations, converged = x0, 0, False
-    else:
-        fit = levenberg_marquardt(model, x0, max_iterations=max_iterations, geodesic=True)
-        x, iterations, converged = fit.x, fit.iterations, bool(fit.converged)
+    return PinholeStart(model, x0)
+
+
+def pinhole_finish(start: PinholeStart, x: np.ndarray, iterations: int, converged: bool,
+                   sigma_f: float, rms_px: float | None = None) -> PinholeFit:
+    """The PinholeFit at x, reached by ``iterations`` steps of the fit from ``start``; its RMS
+    reprojection error (px, unweighted) computed here unless given."""
+    model = start.model
     A, R, xf, poses = model.unpack(x)
-    r = replace(model, weights=())(x, False)[0]
-    rms = float(np.sqrt(r @ r / max(1, len(r) // 2)))
-    return PinholeFit(A, R, xf, tuple(poses), rms, iterations, converged, sigma_f)
+    if rms_px is None:
+        r = replace(model, weights=())(x, False)[0]
+        rms_px = float(np.sqrt(r @ r / max(1, len(r) // 2)))
+    return PinholeFit(A, R, xf, tuple(poses), rms_px, iterations, converged, sigma_f)
+
+
+def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
+                homs_cur: Sequence[tuple[np.ndarray, float]], homs_des: Sequence[tuple[np.ndarray, float]],
+                max_iterations: int = MAX_ITERATIONS) -> PinholeFit | None:
+    """The two-view pinhole fit over the boards seen in both images, each with its
+    plane-to-image homography and that homography's RMS residual (board_homography's pair):
+    None when the closed-form start is not available (fewer than MIN_BOARDS boards, or no
+    positive definite calibration). Where the views leave A undetermined (MAX_SIGMA_F) the fit is
+    not run: the result is the start, with ``determined`` false and ``converged`` false."""
+    start = pinhole_start(specs, cur_boards, des_boards, homs_cur, homs_des)
+    if start is None:
+        return None
+    return pinhole_solve([start], max_iterations)[0]
+
+
+def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITERATIONS) -> list[PinholeFit]:
+    """The fits of ``starts`` (pinhole_start's): each gated by the σ of its focal lengths at
+    the start (MAX_SIGMA_F; a start the gate does not pass stays where it is, 0 iterations,
+    not converged), then fitted. Starts of the same shape are gated and fitted at once
+    (_BatchModel, geometry.lsq.levenberg_marquardt_batch: the same steps each would take
+    alone, only the arithmetic shared); a start alone takes the one-problem path."""
+    out: list[PinholeFit | None] = [None] * len(starts)
+    groups: dict[tuple, list[int]] = {}
+    for i, st in enumerate(starts):
+        groups.setdefault((st.model.n_par, st.model.shape), []).append(i)
+    for idx in groups.values():
+        if len(idx) == 1:
+            st = starts[idx[0]]
+            sigma_f = focal_sigma(st.model, st.x0)
+            if sigma_f > MAX_SIGMA_F:
+                out[idx[0]] = pinhole_finish(st, st.x0, 0, False, sigma_f)
+                continue
+            fit = levenberg_marquardt(st.model, st.x0, max_iterations=max_iterations, geodesic=True)
+            out[idx[0]] = pinhole_finish(st, fit.x, fit.iterations, bool(fit.converged), sigma_f)
+            continue
+        group = [starts[i] for i in idx]
+        batch = _BatchModel.of([st.model for st in group])
+        X = np.array([st.x0 for st in group])
+        every = np.arange(len(group))
+        sigma = [_sigma_from_jacobian(J) for J in batch(X, every, True)[1]]
+        iters, conv = np.zeros(len(group), int), np.zeros(len(group), bool)
+        run = np.array([j for j in every if sigma[j] <= MAX_SIGMA_F], int)
+        if run.size:
+            fits = levenberg_marquardt_batch(lambda x, q, jac: batch(x, run[q], jac), X[run],
+                                             max_iterations=max_iterations, geodesic=True)
+            for j, fit in zip(run, fits):
+                X[j], iters[j], conv[j] = fit.x, fit.iterations, bool(fit.converged)
+        plain = _BatchModel.of([replace(st.model, weights=()) for st in group])
+        r = plain(X, every, False)[0]
+        for j, st in enumerate(group):
+            n = sum(len(g[0]) + len(g[2]) for g in st.model.grids)   # corners (padding is zero)
+            rms = float(np.sqrt(r[j] @ r[j] / max(1, n)))
+            out[idx[j]] = pinhole_finish(st, X[j], int(iters[j]), bool(conv[j]), sigma[j], rms)
+    return out  # type: ignore[return-value]
 
 
 def focal_sigma(model: _Model, x: np.ndarray) -> float:
     """The Cramér–Rao σ of fx/f0 and fy/f0 at x, the larger of the two: the residuals are
     weighted by 1/σ of each image's corners, so (JᵀJ)⁻¹ is the parameters' covariance. inf where
     the information is singular."""
-    J = model(x, True)[1]
+    return _sigma_from_jacobian(model(x, True)[1])
+
+
+def _sigma_from_jacobian(J: np.ndarray) -> float:
+    """focal_sigma from the weighted Jacobian J at the point."""
     try:
         C = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
