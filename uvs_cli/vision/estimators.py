@@ -46,8 +46,8 @@ from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
-from uvs_cli.vision.features import (board_homography, fit_family, homogeneous, homography_vp,
-                                     similarity, vp_conditioning)
+from uvs_cli.vision.features import (board_homography, fit_families, fit_family, homogeneous,
+                                     homography_vp, similarity, vp_conditioning)
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
                                        VisionResult, rbar_conditioned, validated)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
@@ -180,7 +180,12 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     fits' interpreter overhead, which is most of their cost."""
     if getattr(target, "kind", "charuco") == "points":
         return [validated(measure_points(target, cur, des, estimator)) for cur in frames]
-    runs = [_measure_charuco(target, cur, des, estimator) for cur in frames]
+    # every frame's family lines in one pass (features.fit_families)
+    nf = len(target.families)
+    fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
+                         for cur in frames for f in target.families])
+    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)])
+            for i, cur in enumerate(frames)]
     results: list[VisionResult | None] = [None] * len(runs)
     asked: dict[int, Any] = {}
 
@@ -226,9 +231,11 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
-                     estimator: str = "best") -> Generator[PinholeStart, PinholeFit, VisionResult]:
+                     estimator: str = "best", fits_c: list | None = None
+                     ) -> Generator[PinholeStart, PinholeFit, VisionResult]:
     """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules. A generator: it
-    yields its pinhole fit's start (pinhole_start) and is sent the fit back (measure_many)."""
+    yields its pinhole fit's start (pinhole_start) and is sent the fit back (measure_many).
+    ``fits_c``: the current image's family fits, when made already (fit_families)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -248,8 +255,9 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     pts = _four_points(target, cur.boards[bi], None if Hc[bi] is None else Hc[bi][0])
     pts_des = _four_points(target, des.boards[bi], None if Hd[bi] is None else Hd[bi][0])
 
-    fits_c = [fit_family(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
-              for f in target.families]
+    if fits_c is None:
+        fits_c = [fit_family(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
+                  for f in target.families]
     lines = [l for ff in fits_c if ff is not None for l in ff.lines]
     if any(ff is not None for ff in fits_c):
         quality["line_rms_px"] = float(max(ff.line_rms_px for ff in fits_c if ff is not None))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import combinations
+from typing import Sequence
 
 import numpy as np
 
@@ -87,6 +88,68 @@ def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool
     vp_rms = cp.residual / np.sqrt(len(rows))
     return FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))), vp_rms,
                      line_points)
+
+
+def fit_families(items: Sequence[tuple[BoardSpec, BoardCorners, str]]) -> list[FamilyFit | None]:
+    """fit_family (weighted, conditioned: its defaults) of each (spec, corners, axis), with every line of every item
+    fitted in one pass: a line's direction is the principal axis of its points' scatter, its
+    residual the scatter's smaller eigenvalue (what the SVD of the centred points gives, to
+    rounding; a line's sign is arbitrary either way). A replay segment's frames have some
+    two hundred lines, and numpy's cost is per call, not per line."""
+    prep, sels, pts_all = [], [], []
+    for spec, corners, axis in items:
+        if len(corners) < 4:
+            prep.append(None)
+            continue
+        T = similarity(corners.xy)
+        xy_c = homogeneous(corners.xy) @ T.T
+        idx = spec.line_index(corners.ids, axis)
+        along = spec.corner_xy(corners.ids) @ spec.axis_direction(axis)
+        order = np.argsort(idx, kind="stable")
+        bounds = np.flatnonzero(np.diff(idx[order])) + 1
+        groups = [g for g in np.split(order, bounds) if len(g) >= 2]
+        prep.append((T, corners, along, len(sels), len(groups)))
+        for g in groups:
+            sels.append(g)
+            pts_all.append(xy_c[g, :2])
+    if sels:
+        counts = np.array([len(g) for g in sels])
+        line = np.repeat(np.arange(len(sels)), counts)
+        pts = np.concatenate(pts_all)
+        c = np.stack([np.bincount(line, pts[:, 0]), np.bincount(line, pts[:, 1])], axis=1) / counts[:, None]
+        off = pts - c[line]
+        S = np.empty((len(sels), 2, 2))
+        S[:, 0, 0] = np.bincount(line, off[:, 0] * off[:, 0])
+        S[:, 1, 1] = np.bincount(line, off[:, 1] * off[:, 1])
+        S[:, 0, 1] = S[:, 1, 0] = np.bincount(line, off[:, 0] * off[:, 1])
+        normal = np.linalg.eigh(S)[1][:, :, 0]               # the smaller eigenvalue's axis
+        lines_c = np.column_stack([normal, -np.einsum("ij,ij->i", normal, c)])
+        # the residual from the points themselves, not as the eigenvalue (which is only good
+        # to rounding of the larger one: 1e-7 px where the points are exactly on their line)
+        sq = np.bincount(line, np.einsum("ij,ij->i", off, normal[line]) ** 2, minlength=len(sels))
+    out: list[FamilyFit | None] = []
+    for p in prep:
+        if p is None or p[4] < 2:
+            out.append(None)
+            continue
+        T, corners, along, first, n_lines = p
+        rows, lines, segs, line_points = [], [], [], []
+        sq_res, n_res = 0.0, 0
+        for j in range(first, first + n_lines):
+            sel, line_c = sels[j], lines_c[j]
+            rows.append(np.sqrt(len(sel)) * line_c)
+            line_px = line_c @ T
+            lines.append(line_px / np.linalg.norm(line_px))
+            sq_res += float(sq[j]) / T[0, 0] ** 2
+            n_res += len(sel)
+            o = sel[np.argsort(along[sel])]
+            segs.append((corners.xy[o[0]], corners.xy[o[-1]]))
+            line_points.append(corners.xy[o])
+        cp = common_point(np.array(rows))
+        vp = normalize_h(np.linalg.solve(T, cp.point))
+        out.append(FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))),
+                             cp.residual / np.sqrt(len(rows)), line_points))
+    return out
 
 
 def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray, float] | None:
