@@ -160,19 +160,23 @@ BatchResidualFn = Callable[[np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.
 
 
 def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iterations: int = 50,
-                              xtol: float = 1e-10, lam0: float = 1e-4,
-                              geodesic: bool = False) -> list[LsqResult]:
-    """levenberg_marquardt (no gauge, no second-order term, no abort) on k independent
-    problems at once: ``fun(X, idx, jac)`` returns the residuals (len(idx), m) and Jacobians
+                              xtol: float = 1e-10, lam0: float = 1e-4, geodesic: bool = False,
+                              gauge: Callable[[np.ndarray], np.ndarray] | None = None,
+                              canonical: Callable[[np.ndarray], np.ndarray] | None = None
+                              ) -> list[LsqResult]:
+    """levenberg_marquardt (no second-order term, no abort) on k independent problems at
+    once: ``fun(X, idx, jac)`` returns the residuals (len(idx), m) and Jacobians
     (len(idx), m, n) of problems ``idx`` at their parameters X (len(idx), n), every problem
-    with the same m (pad with zero rows).
+    with the same m (pad with zero rows); ``gauge(X)`` (k, g, n) the gauge directions of each
+    and ``canonical(X)`` each one's canonical point, as levenberg_marquardt's, for rows of X.
 
     Each problem takes exactly the decisions it takes alone (the same damping, accepted and
     refused steps, convergence test and iteration count); only the arithmetic is shared, so a
     problem's answer differs from levenberg_marquardt's by rounding alone. What it saves is
     the interpreter's overhead, which is most of the cost of a small fit: k problems of ~400
     residuals and ~20 parameters cost about as much as two or three alone."""
-    X = np.array(X0, dtype=float, copy=True)
+    canon = canonical or (lambda v: v)
+    X = canon(np.array(X0, dtype=float, copy=True))
     k, n = X.shape
     every = np.arange(k)
     R, J = fun(X, every, True)
@@ -212,6 +216,9 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
             G[s] = (Jt @ rs[..., None])[..., 0]
             A[s] = Jt @ Js
             D[s] = np.diagonal(A[s], axis1=1, axis2=2)
+            if gauge is not None:                # across the gauge only, as levenberg_marquardt
+                Q = np.linalg.qr(np.asarray(gauge(X[s]), float).transpose(0, 2, 1))[0]
+                A[s] = A[s] + (np.trace(A[s], axis1=1, axis2=2) / n)[:, None, None] * (Q @ Q.transpose(0, 2, 1))
             S0[s] = np.linalg.solve(A[s], -G[s][..., None])[..., 0]
             start[s] = False
             bad = ~np.all(np.isfinite(S0[s]), axis=1)
@@ -223,7 +230,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
             trust = ~small & (-np.einsum("kn,kn->k", G[s], S0[s]) <= 1e-10 * cost[s])
             for sel, code in ((small, 1), (trust, 2)):
                 idx = s[sel]
-                X[idx] = X[idx] + S0[idx]
+                X[idx] = canon(X[idx] + S0[idx])
                 need[idx], kind[idx] = True, code
             tr = s[trust]
             floor = tr[np.isfinite(prev[tr]) & (norm0[trust] > 0.5 * prev[tr])]
@@ -241,7 +248,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
             step[undamped] = S0[t][undamped]
             if geodesic:
                 step = step + _geodesic_half_batch(fun, X[t], t, R[t], J[t], M, step)
-            cand = X[t] + step
+            cand = canon(X[t] + step)
             rc = fun(cand, t, False)[0]
             cc = np.einsum("km,km->k", rc, rc)
             ok = np.isfinite(cc) & (cc <= cost[t])

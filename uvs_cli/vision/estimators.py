@@ -46,8 +46,8 @@ from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
-from uvs_cli.vision.features import (board_homography, fit_families, fit_family, homogeneous,
-                                     homography_vp, similarity, vp_conditioning)
+from uvs_cli.vision.features import (board_homographies, board_homography, fit_families, fit_family,
+                                     homogeneous, homography_vp, similarity, vp_conditioning)
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
                                        VisionResult, rbar_conditioned, validated)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
@@ -180,11 +180,12 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     fits' interpreter overhead, which is most of their cost."""
     if getattr(target, "kind", "charuco") == "points":
         return [validated(measure_points(target, cur, des, estimator)) for cur in frames]
-    # every frame's family lines in one pass (features.fit_families)
-    nf = len(target.families)
+    # every frame's family lines and board homographies in one pass each
+    nf, nb = len(target.families), len(target.boards)
     fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
                          for cur in frames for f in target.families])
-    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)])
+    homs = board_homographies([(target.boards[b], cur.boards[b]) for cur in frames for b in range(nb)])
+    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], homs[nb * i:nb * (i + 1)])
             for i, cur in enumerate(frames)]
     results: list[VisionResult | None] = [None] * len(runs)
     asked: dict[int, Any] = {}
@@ -231,11 +232,12 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
-                     estimator: str = "best", fits_c: list | None = None
+                     estimator: str = "best", fits_c: list | None = None, Hc: list | None = None
                      ) -> Generator[PinholeStart, PinholeFit, VisionResult]:
     """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules. A generator: it
     yields its pinhole fit's start (pinhole_start) and is sent the fit back (measure_many).
-    ``fits_c``: the current image's family fits, when made already (fit_families)."""
+    ``fits_c``, ``Hc``: the current image's family fits and board homographies, when made
+    already (fit_families, board_homographies)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -246,7 +248,8 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
         "n_tracked": float(sum(int(np.sum(b.tracked)) for b in cur.boards)),
     }
-    Hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(nb)]
+    if Hc is None:
+        Hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(nb)]
     Hd, fits_d = _desired_features(target, des)
     for i in range(nb):
         if Hc[i] is not None:

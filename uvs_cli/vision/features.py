@@ -16,7 +16,7 @@ import numpy as np
 
 from uvs_cli.geometry.homography import dlt, normalize_h
 from uvs_cli.geometry.lines import common_point
-from uvs_cli.geometry.lsq import levenberg_marquardt
+from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
 from uvs_cli.vision.detect import BoardCorners
 from uvs_cli.vision.target import BoardSpec
 
@@ -205,6 +205,87 @@ def refine_homography(b: np.ndarray, xy: np.ndarray, H0: np.ndarray) -> np.ndarr
     if not np.all(np.isfinite(res.x)) or res.cost > float(np.sum(fun(h0 / np.linalg.norm(h0), False)[0] ** 2)):
         return H0
     return np.linalg.solve(T, res.x.reshape(3, 3))
+
+
+def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
+                       ) -> list[tuple[np.ndarray, float] | None]:
+    """board_homography of each (spec, corners), the refinements of all of them at once
+    (refine_homographies)."""
+    prep = []
+    for spec, corners in items:
+        if len(corners) < 4:
+            prep.append(None)
+            continue
+        b = homogeneous(spec.corner_xy(corners.ids))
+        xy = np.asarray(corners.xy, float)
+        prep.append((b, xy, dlt(b, homogeneous(xy))))
+    live = [p for p in prep if p is not None]
+    refined = iter(refine_homographies(live))
+    out: list[tuple[np.ndarray, float] | None] = []
+    for p in prep:
+        if p is None:
+            out.append(None)
+            continue
+        b, xy, _ = p
+        H = next(refined)
+        q = b @ H.T
+        err = float(np.sqrt(np.mean(np.sum((q[:, :2] / q[:, 2:3] - xy) ** 2, axis=1))))
+        if np.sum(b @ H[2]) < 0:
+            H = -H
+        out.append((H / np.linalg.norm(H[:, :2]), err))
+    return out
+
+
+def refine_homographies(problems: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """refine_homography of each (b, xy, H0), the fits of five points or more run together
+    (geometry.lsq.levenberg_marquardt_batch, with the same gauge: each takes the steps it takes
+    alone). Points are padded to the largest count with copies of a real one, weighted zero."""
+    out: list[np.ndarray | None] = [None] * len(problems)
+    fit = [i for i, (b, _, _) in enumerate(problems) if len(b) >= 5]
+    for i, (b, _, H0) in enumerate(problems):
+        if len(b) < 5:
+            out[i] = H0
+    if len(fit) == 1:
+        out[fit[0]] = refine_homography(*problems[fit[0]])
+    if len(fit) < 2:
+        return out  # type: ignore[return-value]
+    m = max(len(problems[i][0]) for i in fit)
+    k = len(fit)
+    B, O, W = np.zeros((k, m, 3)), np.zeros((k, m, 2)), np.zeros((k, m))
+    Ts, h0 = [], []
+    for j, i in enumerate(fit):
+        b, xy, H0 = problems[i]
+        T = similarity(xy)
+        obs = (homogeneous(xy) @ T.T)[:, :2]
+        B[j], O[j] = b[0], obs[0]
+        B[j, :len(b)], O[j, :len(b)], W[j, :len(b)] = b, obs, 1.0
+        Ts.append(T)
+        h0.append((T @ H0).ravel())
+
+    def fun(X: np.ndarray, idx: np.ndarray, jac: bool):
+        b, w8 = B[idx], W[idx]
+        q = b @ X.reshape(-1, 3, 3).transpose(0, 2, 1)
+        w = 1.0 / q[..., 2]
+        uv = q[..., :2] * w[..., None]
+        r = (w8[..., None] * (uv - O[idx])).reshape(len(idx), -1)
+        if not jac:
+            return r, None
+        D = np.zeros(q.shape[:2] + (2, 3))
+        D[..., 0, 0] = D[..., 1, 1] = w
+        D[..., :, 2] = -uv * w[..., None]
+        D *= w8[..., None, None]
+        return r, (D[..., :, :, None] * b[..., None, None, :]).reshape(len(idx), -1, 9)
+
+    H0n = np.array(h0)
+    res = levenberg_marquardt_batch(fun, H0n, max_iterations=30, gauge=lambda X: X[:, None, :],
+                                    canonical=lambda X: X / np.linalg.norm(X, axis=1)[:, None])
+    start = fun(H0n / np.linalg.norm(H0n, axis=1)[:, None], np.arange(k), False)[0]
+    for j, (i, r) in enumerate(zip(fit, res)):
+        if not np.all(np.isfinite(r.x)) or r.cost > float(np.sum(start[j] ** 2)):
+            out[i] = problems[i][2]
+        else:
+            out[i] = np.linalg.solve(Ts[j], r.x.reshape(3, 3))
+    return out  # type: ignore[return-value]
 
 
 def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:

@@ -433,11 +433,17 @@ def focal_sigma(model: _Model, x: np.ndarray) -> float:
     return _sigma_from_jacobian(model(x, True)[1])
 
 
+SIGMA_F_UNDETERMINED = 1.0  # a σ above 100 % is reported as inf: A is not determined at all
+
+
 def _sigma_from_jacobian(J: np.ndarray) -> float:
-    """focal_sigma from the weighted Jacobian J at the point."""
+    """focal_sigma from the weighted Jacobian J at the point. inf above SIGMA_F_UNDETERMINED:
+    there the information matrix is (nearly) singular, and whether its inverse exists, and how
+    large it is, depends on rounding (another CPU's, or the arithmetic of a batch)."""
     try:
         C = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         return float("inf")
-    s = float(np.sqrt(max(C[0, 0], C[1, 1])))
-    return s if np.isfinite(s) and min(C[0, 0], C[1, 1]) > 0 else float("inf")
+    s = float(np.sqrt(max(C[0, 0], C[1, 1], 0.0)))
+    ok = np.isfinite(s) and min(C[0, 0], C[1, 1]) > 0 and s <= SIGMA_F_UNDETERMINED
+    return s if ok else float("inf")
