@@ -218,3 +218,67 @@ def test_vp_covariances_of_many_families_are_each_familys_own():
         Mp = np.linalg.pinv(Pv @ L.T @ L @ Pv, rcond=1e-12)
         np.testing.assert_allclose(Cf, Mp @ L.T @ np.diag(var) @ L @ Mp, rtol=1e-7,
                                    atol=1e-12 * np.abs(Cf).max())
+
+
+def test_frames_checked_together_get_each_their_own_verdict():
+    """check_rbar_many on a mix of frames (a true R̄, a flipped vanishing point, a stretched R̄,
+    corners off their planes, an outlier, a line point off its line, noisy lines, and a frame
+    with too few families for the propagation): each verdict, failing rules, reason and number
+    is the one check_rbar gives the frame alone."""
+    from uvs_cli.geometry.validity import check_rbar_many
+
+    rng = np.random.default_rng(4)
+    frames = []
+    for deg, axis in ((25, [0.2, 1, 0.1]), (8, [1, 0, 0.3]), (40, [0.1, 0.2, 1])):
+        R = _rot(axis, deg)
+        (vd, ld), (vc, lc) = _scene(R)
+        rbar = A @ R @ np.linalg.inv(A)
+        base = dict(rbar=rbar, vp_c=vc, vp_d=vd, lines_c=lc, lines_d=ld, T_c=_T(lc), T_d=_T(ld),
+                    corner_residuals=_rho(0.1, seed=deg), sigma_dof=72)
+        frames.append(base)
+        flipped = vc.copy()
+        flipped[1] = -flipped[1]
+        frames.append(dict(base, vp_c=flipped))
+        S = A @ _rot([1, 2, 3], 30)
+        frames.append(dict(base, rbar=S @ np.diag([1.35, 1.0, 0.74]) @ np.linalg.inv(S) @ rbar))
+        frames.append(dict(base, corner_residuals=_rho(3.0)))
+        out = _rho(0.1)
+        out[3] = 5.0
+        frames.append(dict(base, corner_residuals=out))
+        lc2 = [[P.copy() for P in fam] for fam in lc]
+        lc2[0][1][1] += 8.0
+        frames.append(dict(base, lines_c=lc2))
+        noisy_c = [[P + rng.normal(0, 0.3, P.shape) for P in fam] for fam in lc]
+        frames.append(dict(base, lines_c=noisy_c, T_c=_T(noisy_c)))
+        frames.append(dict(base, vp_c=vc[:3], vp_d=vd[:3], lines_c=lc[:3], lines_d=ld[:3]))
+    together = check_rbar_many(frames)
+    assert len({v.status for v in together}) >= 3          # the mix exercises several rules
+    for kw, got in zip(frames, together):
+        alone = check_rbar(**kw)
+        assert (got.status, got.failed, got.reason) == (alone.status, alone.failed, alone.reason)
+        assert got.values.keys() == alone.values.keys()
+        for k, v in alone.values.items():
+            assert got.values[k] == pytest.approx(v, rel=1e-9, abs=1e-12, nan_ok=True), k
+
+
+def test_a_frame_whose_propagation_fails_does_not_fail_the_others():
+    """A frame whose vanishing point covariance cannot be computed (a vanishing point of NaNs:
+    the SVD does not converge) is checked without propagation, as alone; the frames checked
+    with it keep their own verdicts."""
+    from uvs_cli.geometry.validity import check_rbar_many
+
+    R = _rot([0.2, 1, 0.1], 25)
+    (vd, ld), (vc, lc) = _scene(R)
+    good = dict(rbar=A @ R @ np.linalg.inv(A), vp_c=vc, vp_d=vd, lines_c=lc, lines_d=ld, T_c=_T(lc),
+                T_d=_T(ld), corner_residuals=_rho(0.1), sigma_dof=72)
+    broken = vc.copy()
+    broken[0] = np.nan
+    frames = [good, dict(good, vp_c=broken), good]
+    with np.errstate(invalid="ignore"):
+        alone = [check_rbar(**kw) for kw in frames]
+        together = check_rbar_many(frames)
+    assert np.isnan(alone[1].values["rbar_noise"]) and alone[0].ok
+    for a, b in zip(alone, together):
+        assert (a.status, a.failed) == (b.status, b.failed)
+        for k, v in a.values.items():
+            assert b.values[k] == pytest.approx(v, rel=1e-9, abs=1e-12, nan_ok=True), k

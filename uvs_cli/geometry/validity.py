@@ -188,6 +188,16 @@ def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarra
     principal axis of each vanishing point's covariance (given in the conditioned frames T_c,
     T_d): a numerical Jacobian by central differences, every perturbed DLT solved in one batch.
     Independent, so E‖δX‖² = Σ ‖δX_k‖²."""
+    sets_c, sets_d = _perturbed_sets(vp_c, vp_d, cov_c, cov_d, T_c, T_d, h)
+    if not sets_c:
+        return []
+    return _central(_conditioned_x(np.array(sets_c), np.array(sets_d), T), h)
+
+
+def _perturbed_sets(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarray],
+                    cov_d: list[np.ndarray], T_c: np.ndarray, T_d: np.ndarray,
+                    h: float = 1e-3) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The vanishing point sets of rbar_perturbations' central differences, + and − in turn."""
     vp_c, vp_d = np.asarray(vp_c, float), np.asarray(vp_d, float)
     vn = ((T_c @ vp_c.T).T, (T_d @ vp_d.T).T)
     Ti = (np.linalg.inv(T_c), np.linalg.inv(T_d))
@@ -206,9 +216,11 @@ def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarra
                     px = (Ti[which] @ W.T).T
                     sets_c.append(px if which == 0 else vp_c)
                     sets_d.append(vp_d if which == 0 else px)
-    if not sets_c:
-        return []
-    X = _conditioned_x(np.array(sets_c), np.array(sets_d), T)
+    return sets_c, sets_d
+
+
+def _central(X: np.ndarray, h: float = 1e-3) -> list[np.ndarray]:
+    """The central differences of rbar_perturbations from its perturbed X (+, − in turn)."""
     return list((X[0::2] - X[1::2]) / (2 * h))
 
 
@@ -321,6 +333,99 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
                sigma_dof: int = 0, names: list[str] | None = None,
                sigma_floor: float = SIGMA_FLOOR_PX,
                residual_floor: float = RESIDUAL_FLOOR_PX) -> Verdict:
+    """The SPEC §2 rules for one frame (see _check_steps for the arguments)."""
+    return check_rbar_many([dict(rbar=rbar, vp_c=vp_c, vp_d=vp_d, lines_c=lines_c, lines_d=lines_d,
+                                 T_c=T_c, T_d=T_d, corner_residuals=corner_residuals,
+                                 sigma_dof=sigma_dof, names=names, sigma_floor=sigma_floor,
+                                 residual_floor=residual_floor)])[0]
+
+
+def check_rbar_many(frames: list[dict]) -> list[Verdict]:
+    """check_rbar of each frame (its keyword arguments), with the vectorised steps of all the
+    frames run together (vanishing point covariances, perturbed DLTs, the spreads of the
+    eigenvalue and quaternion quantities): each frame's verdict is its own, only numpy's
+    per-call cost is shared."""
+    runs = [_check_steps(**kw) for kw in frames]
+    out: list[Verdict | None] = [None] * len(runs)
+    asked: dict[int, tuple] = {}
+
+    def advance(i: int, answer) -> None:
+        try:
+            asked[i] = runs[i].send(answer)
+        except StopIteration as stop:
+            out[i] = stop.value
+
+    for i in range(len(runs)):
+        advance(i, None)
+    while asked:
+        kinds: dict = {}
+        for i in sorted(asked):
+            req = asked.pop(i)
+            kinds.setdefault(req[0] if req[0] != "spread" else ("spread", req[1]), []).append((i, req))
+        for kind, reqs in kinds.items():
+            try:
+                answers = _answer(kind, [r for _, r in reqs])
+            except (np.linalg.LinAlgError, ValueError):
+                answers = None            # one frame's trouble: each on its own, as alone
+            for j, (i, req) in enumerate(reqs):
+                if answers is not None:
+                    advance(i, answers[j])
+                    continue
+                try:
+                    answer = _answer(kind, [req])[0]
+                except (np.linalg.LinAlgError, ValueError) as exc:
+                    try:
+                        asked[i] = runs[i].throw(exc)
+                    except StopIteration as stop:
+                        out[i] = stop.value
+                    continue
+                advance(i, answer)
+    return out  # type: ignore[return-value]
+
+
+def _answer(kind, reqs: list[tuple]) -> list:
+    """The answers to requests of one kind from several frames, computed together."""
+    if kind == "vp_cov":
+        fams = [f for _, fs, _, _ in reqs for f in fs]
+        cov = vp_covariances(fams, np.vstack([V for _, _, V, _ in reqs]), np.concatenate([s for _, _, _, s in reqs]))
+        cuts = np.cumsum([len(fs) for _, fs, _, _ in reqs])[:-1]
+        return np.split(cov, cuts)
+    if kind == "cond_x":
+        out: list = [None] * len(reqs)
+        by_n: dict[int, list[int]] = {}
+        for j, (_, sc, _, _) in enumerate(reqs):
+            by_n.setdefault(sc.shape[1:], []).append(j)
+        for js in by_n.values():
+            sc = np.concatenate([reqs[j][1] for j in js])
+            sd = np.concatenate([reqs[j][2] for j in js])
+            T = np.concatenate([np.broadcast_to(reqs[j][3], (len(reqs[j][1]), 3, 3)) for j in js])
+            X = _conditioned_x(sc, sd, T)
+            for j, part in zip(js, np.split(X, np.cumsum([len(reqs[j][1]) for j in js])[:-1])):
+                out[j] = part
+        return out
+    f = kind[1]                                  # ("spread", f): f(X), f(X ± h dX) of every frame
+    h = 1e-2
+    X0 = np.array([X for _, _, X, _ in reqs])
+    D = [np.asarray(dX, float).reshape(-1, 3, 3) for _, _, _, dX in reqs]
+    n = [len(d) for d in D]
+    f0 = np.asarray(f(X0), float).reshape(len(reqs), -1)
+    if not sum(n):
+        return [np.zeros_like(row) for row in f0]
+    Xs = np.repeat(X0, n, axis=0)
+    Dall = np.concatenate(D)
+    fp, fm = np.asarray(f(Xs + h * Dall), float), np.asarray(f(Xs - h * Dall), float)
+    g = ((fp - fm) / (2 * h)).reshape(sum(n), -1)
+    cuts = np.cumsum(n)[:-1]
+    return [np.sqrt(np.sum(part ** 2, axis=0)) if len(part) else np.zeros_like(f0[j])
+            for j, part in enumerate(np.split(g, cuts))]
+
+
+def _check_steps(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
+                 lines_c: list[list[np.ndarray]], lines_d: list[list[np.ndarray]],
+                 T_c: np.ndarray, T_d: np.ndarray, corner_residuals: np.ndarray = np.zeros(0),
+                 sigma_dof: int = 0, names: list[str] | None = None,
+                 sigma_floor: float = SIGMA_FLOOR_PX,
+                 residual_floor: float = RESIDUAL_FLOOR_PX):
     """The SPEC §2 rules for one frame (module docstring). ``vp_c``/``vp_d`` (k,3): oriented
     vanishing points (pixels) of the k families; ``lines_c``/``lines_d``: per family, the (m,2)
     pixel points of each of its lines; ``T_c``/``T_d``: the images' conditionings (X is
@@ -371,9 +476,10 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
                     for T, fam in ((T_c, lines_c), (T_d, lines_d)) for lines in fam]
             V = np.vstack([vp_c @ T_c.T, vp_d @ T_d.T])
             s_c = np.repeat([sigma * T_c[0, 0], sigma * T_d[0, 0]], [len(lines_c), len(lines_d)])
-            cov = vp_covariances(fams, V, s_c)
+            cov = yield ("vp_cov", fams, V, s_c)
             cov_c, cov_d = list(cov[:len(lines_c)]), list(cov[len(lines_c):])
-            dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T_d)
+            sets_c, sets_d = _perturbed_sets(vp_c, vp_d, cov_c, cov_d, T_c, T_d)
+            dX = _central((yield ("cond_x", np.array(sets_c), np.array(sets_d), T_d))) if sets_c else []
         except (np.linalg.LinAlgError, ValueError):
             dX = None
 
@@ -417,8 +523,8 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
 
     if dX is not None:
         sigma_x = float(np.sqrt(sum(float(np.sum(d * d)) for d in dX)))
-        eig_tol = Z * MARGIN * float(np.max(spread(_moduli, X, dX)))
-        q_tol = Z * MARGIN * float(np.max(spread(_qsigned, X, dX)))
+        eig_tol = Z * MARGIN * float(np.max((yield ("spread", _moduli, X, dX))))
+        q_tol = Z * MARGIN * float(np.max((yield ("spread", _qsigned, X, dX))))
     else:
         sigma_x, eig_tol, q_tol = float("nan"), EIG_TOL_FALLBACK, EIG_TOL_FALLBACK
     values["eigen_defect"], values["eigen_tolerance"] = defect, float(eig_tol)

@@ -49,7 +49,7 @@ from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homographies, board_homography, fit_families, fit_family,
                                      homogeneous, homography_vp, similarity, vp_conditioning)
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
-                                       VisionResult, rbar_conditioned, validated)
+                                       VisionResult, rbar_conditioned, validated, validated_many)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, pinhole_solve, pinhole_start
@@ -203,7 +203,7 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
         fits = pinhole_solve([asked.pop(i) for i in order])
         for i, fit in zip(order, fits):
             advance(i, fit)
-    return [validated(r) for r in results]  # type: ignore[arg-type]
+    return validated_many(results)  # type: ignore[arg-type]
 
 
 def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX, check_rbar
+from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX, check_rbar_many
 # one definition of the defect, with its gradient, for the fits and the quality record
 from uvs_cli.vision.mlfit import similarity_defect
 
@@ -62,13 +62,36 @@ def validated(res: VisionResult) -> VisionResult:
     of ``estimators.measure``. A refused frame keeps its R̄ (it says what went wrong) but gets
     no α, the failing rule's status and the reason in words; the rules' numbers join
     ``quality``."""
+    return validated_many([res])[0]
+
+
+def _checked(res: VisionResult) -> bool:
     ch = res.checks
-    if res.status != "ok" or res.rbar is None or not ch or len(ch.get("vp_c", ())) == 0:
-        return res
-    v = check_rbar(res.rbar, ch["vp_c"], ch["vp_d"], ch["lines_c"], ch["lines_d"], ch["T_c"],
-                   ch["T_d"], ch.get("corner_residuals", np.zeros(0)), ch.get("sigma_dof", 0),
-                   ch.get("names"), ch.get("sigma_floor", SIGMA_FLOOR_PX),
-                   ch.get("residual_floor", RESIDUAL_FLOOR_PX))
+    return res.status == "ok" and res.rbar is not None and bool(ch) and len(ch.get("vp_c", ())) > 0
+
+
+def validated_many(results: list[VisionResult]) -> list[VisionResult]:
+    """validated of each result, the rules of all of them checked together
+    (geometry.validity.check_rbar_many: each verdict is the frame's own)."""
+    todo = [i for i, r in enumerate(results) if _checked(r)]
+    verdicts = check_rbar_many([_rule_args(results[i]) for i in todo])
+    out = list(results)
+    for i, v in zip(todo, verdicts):
+        out[i] = _with_verdict(results[i], v)
+    return out
+
+
+def _rule_args(res: VisionResult) -> dict:
+    ch = res.checks
+    return dict(rbar=res.rbar, vp_c=ch["vp_c"], vp_d=ch["vp_d"], lines_c=ch["lines_c"],
+                lines_d=ch["lines_d"], T_c=ch["T_c"], T_d=ch["T_d"],
+                corner_residuals=ch.get("corner_residuals", np.zeros(0)), sigma_dof=ch.get("sigma_dof", 0),
+                names=ch.get("names"), sigma_floor=ch.get("sigma_floor", SIGMA_FLOOR_PX),
+                residual_floor=ch.get("residual_floor", RESIDUAL_FLOOR_PX))
+
+
+def _with_verdict(res: VisionResult, v) -> VisionResult:
+    ch = res.checks
     quality = dict(res.quality)
     quality.update(v.values)
     checks = dict(ch, failed=v.failed)
