@@ -68,6 +68,14 @@ def _foxglove_msgs(ros1: bool) -> dict:
     return types
 
 
+def store_for(family: str, type_name: str):
+    """The derived channels' own store when it has ``type_name`` (logs.derived_store: no stock
+    store built just to write OUT), else the family's stock store."""
+    from .derived_store import derived_typestore, knows
+
+    return derived_typestore(family) if knows(family, type_name) else typestore(family)
+
+
 @lru_cache(maxsize=None)
 def typestore(family: str):
     """The rosbags store of a family (json uses the ROS 2 field structure), with ServoState and
@@ -174,7 +182,7 @@ def schema_record(type_name: str, family: str) -> tuple[str, str, bytes]:
     name = full_name(type_name)
     if family == "json":
         return name, "jsonschema", json.dumps(json_schema(name)).encode()
-    ts = typestore(family)
+    ts = store_for(family, name)
     text, _ = ts.generate_msgdef(name, ros_version=1 if family == "ros1" else 2)
     return (short_name(name) if family == "ros1" else name), ENCODINGS[family][0], text.encode()
 
@@ -274,8 +282,8 @@ def to_plain(obj: Any, b64: bool = False) -> Any:
 @lru_cache(maxsize=None)
 def json_schema(type_name: str) -> dict:
     """A JSON Schema of a ROS type with the ROS 2 field structure (uint8[] as base64 text)."""
-    ts = typestore("json")
     name = full_name(type_name)
+    ts = store_for("json", name)
     schema = _json_type(ts, 2, name)
     schema["title"] = name
     schema["$schema"] = "http://json-schema.org/draft-07/schema#"

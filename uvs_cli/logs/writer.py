@@ -24,7 +24,8 @@ from ..files import widen_mode
 from .annotations_cdr import encode_image_annotations
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
-from .schemas import ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, schema_record, to_msg, to_plain, typestore
+from .schemas import (ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, full_name, schema_record, store_for, to_msg,
+                      to_plain)
 
 DERIVED_PREFIX = "/uvs/"
 INPUT_PREFIX = "/input"
@@ -251,7 +252,7 @@ class OutputWriter:
         return self._encode(type_name, msg)
 
     def _encode(self, type_name: str, msg: dict | Any) -> bytes:
-        ts = typestore(self.family)
+        ts = store_for(self.family, full_name(type_name))
         obj = to_msg(ts, type_name, msg)
         if self.family == "ros2":
             return bytes(ts.serialize_cdr(obj, obj.__msgtype__))

@@ -1,0 +1,57 @@
+"""The type store of the derived channels alone (/uvs/cmd, /uvs/state, /uvs/quality,
+/uvs/annotations), built from the few standard definitions they use.
+
+rosbags' stock ROS stores are built from every distribution's module: ~0.2 s of a core the
+first time a process serialises anything. Writing OUT needs only these types, so OutputWriter
+takes them from here; every other type (a simulated camera's images, a bag conversion of the
+input) still comes from the stock store (schemas.typestore). tests/logs/test_derived_store.py
+checks that these definitions are the stock ones, field for field, and that the schema texts
+and message bytes written are the same either way.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.msg import get_types_from_msg
+
+# the standard definitions (common_interfaces), as .msg texts; ROS 1's Header has a seq and
+# its time is the built-in one
+_COMMON = {
+    "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+    "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\ngeometry_msgs/Twist twist\n",
+    "diagnostic_msgs/msg/KeyValue": "string key\nstring value\n",
+    "diagnostic_msgs/msg/DiagnosticStatus": ("byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\n"
+                                             "byte level\nstring name\nstring message\n"
+                                             "string hardware_id\ndiagnostic_msgs/KeyValue[] values\n"),
+}
+_HEADER = {"ros2": "builtin_interfaces/Time stamp\nstring frame_id\n",
+           "ros1": "uint32 seq\ntime stamp\nstring frame_id\n"}
+
+DERIVED_TYPES = ("geometry_msgs/msg/TwistStamped", "diagnostic_msgs/msg/DiagnosticStatus")
+
+
+@lru_cache(maxsize=None)
+def derived_typestore(family: str):
+    """A store of the derived channels' types for ``family`` (json: ROS 2's field structure),
+    with ServoState and foxglove_msgs/ImageAnnotations as schemas.typestore registers them."""
+    from .messages import SERVO_STATE_MSG, SERVO_STATE_TYPE
+    from .schemas import _foxglove_msgs
+
+    ros1 = family == "ros1"
+    ts = get_typestore(Stores.EMPTY)
+    types: dict = {}
+    types.update(get_types_from_msg(_HEADER["ros1" if ros1 else "ros2"], "std_msgs/msg/Header"))
+    for name, text in _COMMON.items():
+        types.update(get_types_from_msg(text, name))
+    ts.register(types)
+    ts.register(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
+    ts.register(_foxglove_msgs(ros1))
+    return ts
+
+
+def knows(family: str, type_name: str) -> bool:
+    """Whether the derived store has ``type_name`` (pkg/msg/Type)."""
+    return type_name in derived_typestore(family).fielddefs
