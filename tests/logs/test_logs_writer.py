@@ -317,3 +317,32 @@ def test_output_is_put_on_disk_as_it_grows_and_is_whole(tmp_path, monkeypatch):
             ow.sync_some(every=100 * 1024)
     assert len(synced) >= 2 and synced == sorted(synced) and synced[0] >= 100 * 1024
     assert digests(log, False) == digests(out, True)
+
+
+def test_a_slow_disk_sync_does_not_hold_up_the_writer(tmp_path, monkeypatch):
+    """sync_some hands the fdatasync to a thread of its own: the caller goes on writing while
+    the disk works (one sync at a time), and close waits for it before the final fsync."""
+    import os
+    import time
+
+    import uvs_cli.logs.writer as writer_mod
+
+    real, calls = os.fdatasync, []
+
+    def slow(fd):
+        calls.append(time.monotonic())
+        time.sleep(0.5)
+        return real(fd)
+
+    monkeypatch.setattr(writer_mod.os, "fdatasync", slow)
+    log = write_log("mcap-ros2", tmp_path / "in.mcap", make_image("rgb8", w=160, h=120), n=40)
+    out = tmp_path / "out.mcap"
+    t0 = time.monotonic()
+    with OutputWriter(out, "ros2", compression="none", log=log, chunk_size=128 * 1024) as ow:
+        for raw in open_log(log).iter_raw():
+            ow.copy(raw)
+            ow.sync_some(every=100 * 1024)
+        written = time.monotonic() - t0
+    assert calls and written < 0.4          # forty frames written while the first sync slept
+    assert time.monotonic() - t0 >= 0.5      # close waited for it
+    assert digests(log, False) == digests(out, True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import threading
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
@@ -69,6 +70,15 @@ def check_output_path(out: Path, log: Path) -> None:
         raise LogError(f"{out}: OUT may not be inside the input bag directory {log}")
 
 
+def _fdatasync_quietly(fd: int) -> None:
+    """fdatasync for OutputWriter.sync_some's thread: a failure here is not OUT's verdict (the
+    final fsync before the rename is, in the writer's own thread, and raises)."""
+    try:
+        os.fdatasync(fd)
+    except OSError:
+        pass
+
+
 class OutputWriter:
     """Context manager writing one output MCAP (SPEC §7).
 
@@ -121,7 +131,8 @@ class OutputWriter:
         self._writer: Writer | None = None
         self._splicer = None  # logs.passthrough.Splicer while the input is copied as it is
         self.count = 0
-        self._synced = 0  # bytes of the temporary file known to be on disk
+        self._synced = 0  # bytes of the temporary file handed to the disk (sync_some)
+        self._syncer: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
     @contextmanager
@@ -154,6 +165,7 @@ class OutputWriter:
     def close(self) -> Path:
         """Finish the MCAP (summary, footer) and rename it onto the output path."""
         assert self._writer is not None and self._file is not None and self._tmp is not None
+        self._join_syncer()
         with self._writing():
             if self._splicer is not None:
                 self._writer.flush()
@@ -168,22 +180,31 @@ class OutputWriter:
         return self.path
 
     def sync_some(self, every: int = 8 * 1024 * 1024) -> None:
-        """Put what was written so far on disk once ``every`` more bytes are written. OUT is
-        fsynced before its rename (a crash never leaves a renamed but empty file); syncing as
-        it grows, from the writer thread while the frames are computed, leaves that final
-        fsync only the last few MB instead of the whole file (a copied 130 MB log: 0.2 s
-        saved). The disk works meanwhile; the writer thread waits, the servo loop does not."""
-        if self._file is None:
+        """Start putting what was written so far on disk once ``every`` more bytes are written.
+        OUT is fsynced before its rename (a crash never leaves a renamed but empty file);
+        syncing as it grows, while the frames are computed, leaves that final fsync only the
+        last few MB instead of the whole file (a copied 130 MB log: 0.2 s saved). The sync runs
+        in a thread of its own, one at a time: the disk works while this thread goes on
+        writing (a 130 MB copy spends some 0.25 s waiting on it)."""
+        if self._file is None or (self._syncer is not None and self._syncer.is_alive()):
             return
         with self._writing():
             if self._file.tell() - self._synced < every:
                 return
             self._file.flush()
-            os.fdatasync(self._file.fileno())
             self._synced = self._file.tell()
+            fd = self._file.fileno()
+        self._syncer = threading.Thread(target=_fdatasync_quietly, args=(fd,), name="uvs-sync", daemon=True)
+        self._syncer.start()
+
+    def _join_syncer(self) -> None:
+        if self._syncer is not None:
+            self._syncer.join()
+            self._syncer = None
 
     def abort(self) -> None:
         """Drop the partial file; nothing appears at the output path."""
+        self._join_syncer()  # before the file (and its descriptor number) goes
         if self._splicer is not None:
             self._splicer.close()
             self._splicer = None
