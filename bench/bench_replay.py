@@ -268,7 +268,7 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
     from uvs_cli.logs.writer import OutputWriter
     from uvs_cli.pipeline import annotations, servo_state
     from uvs_cli.vision.detect import detect_corners, to_gray
-    from uvs_cli.vision.estimators import measure
+    from uvs_cli.vision.estimators import measure, measure_many
     from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 
     cv2.setNumThreads(1)
@@ -311,9 +311,12 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
                for c in seg]
     cost("corners: detect_corners every frame, for comparison",
          lambda gs: [detect_corners(target, g) for g in gs], grays, repeat=1)
-    vrs = cost(f"measure ({cfg.estimator})", lambda cs: [measure(target, c, des, estimator=cfg.estimator)
-                                                         for c in cs], corners)
-    worker = sum(v for k, v in out.items() if not k.startswith("corners: detect"))
+    vrs = [v for seg in cost(f"measure ({cfg.estimator}): a segment's frames together (measure_many)",
+                             by_segment(lambda cs: measure_many(target, cs, des, estimator=cfg.estimator)),
+                             corners) for v in seg]
+    cost(f"measure ({cfg.estimator}) frame by frame, as the script does, for comparison",
+         lambda cs: [measure(target, c, des, estimator=cfg.estimator) for c in cs], corners)
+    worker = sum(v for k, v in out.items() if not k.startswith("corners: detect") and "for comparison" not in k)
     out["worker total (read + decode + grey + corners + measure)"] = worker
     ctrl = Controller(cfg.controller_config())
 
@@ -506,15 +509,16 @@ def main() -> int:
     lines += _fmt_stages(f"After: the default replay (track-then-verify: {counts.detected} segment starts "
                          f"detected, {counts.tracked} frames tracked, {counts.redetected} detected again)", after)
     worker = after["worker total (read + decode + grey + corners + measure)"]
-    main_side = sum(v for k, v in after.items() if "(main" in k)
+    main_side = sum(v for k, v in after.items() if "(main" in k or "main's writer thread" in k)
     total = worker + main_side
     seq_cpu = before["read (mcap records)"] + before["decode (frame_of)"] + before["detect_corners"] + before["measure"]
     lines += [f"Default replay: {worker:.1f} ms a frame in the workers, {main_side:.1f} ms in the main "
               f"process: {total:.1f} ms of CPU a frame, so on 2 cores at best {total / 2:.1f} ms a frame "
               f"({2000 / total:.0f} frames/s) once running. The script spends {seq_cpu:.1f} ms of CPU a "
               f"frame (read + decode + detect + measure, one thread), part of detection on OpenCV's "
-              f"second thread. Of the replay's {total:.1f} ms, measure() is "
-              f"{after[[k for k in after if k.startswith('measure')][0]]:.1f}.", ""]
+              f"second thread. Of the replay's {total:.1f} ms, measuring is "
+              f"{after[[k for k in after if k.startswith('measure')][0]]:.1f} (frame by frame it "
+              f"would be {after[[k for k in after if 'frame by frame' in k][0]]:.1f}).", ""]
     ratio = ratios[default]
     met = ratio >= AIM_RATIO
     lines += [f"Aim: the default `uvs replay --jobs {j}` at least {AIM_RATIO}× the script's frames/s on the "
