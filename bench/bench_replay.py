@@ -347,6 +347,46 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
     return res
 
 
+def accuracy() -> dict[str, dict[str, float]]:
+    """R̄ and α of the replay's own output against the rendered truth of the bench log (the true
+    A and poses, used only to score), with track-then-verify (the default) and without: what
+    the replay writes, segments measured together included."""
+    from uvs_cli.config import load_config
+    from uvs_cli.logs.readback import read_derived
+    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.sim.render import corner_depths
+    from uvs_cli.workers import allow_fork
+
+    allow_fork()
+    mg = _tools()
+    cfg = load_config(CONFIG)
+    target = cfg.load_target()
+    poses = mg.trajectory(N_FRAMES)
+    R_d, t_d = poses[-1]
+    ids = list(target.coplanar.corner_ids)
+    bi = target.coplanar.board_index
+    z_d = corner_depths(target, mg.placements(), bi, R_d, t_d)[ids]
+    Ai = np.linalg.inv(A_BENCH)
+    out: dict[str, dict[str, float]] = {}
+    for name, track in (("track-then-verify (default)", None), ("--no-track", False)):
+        path = OUT / "accuracy.uvs.mcap"
+        replay(ReplayOptions(log=LOG, config=cfg, out=path, jobs=2, force=True, track=track))
+        rot, alpha = [], []
+        for k, st in enumerate(read_derived(path)["/uvs/state"][:-1]):   # the last is the goal itself
+            if not st["valid"]:
+                continue
+            U, _, Vt = np.linalg.svd(Ai @ np.asarray(st["rbar"]).reshape(3, 3) @ A_BENCH)
+            chord = np.linalg.norm(U @ Vt - poses[k][0] @ R_d.T) / (2 * np.sqrt(2))
+            rot.append(np.degrees(2 * np.arcsin(min(chord, 1.0))))
+            z_c = corner_depths(target, mg.placements(), bi, *poses[k])[ids]
+            alpha.extend(np.abs(np.asarray(st["alpha"]) / (z_d / z_c) - 1.0) * 100)
+        path.unlink()
+        out[name] = {"frames": len(rot), "rot_median": float(np.median(rot)), "rot_p90": float(np.percentile(rot, 90)),
+                     "rot_max": float(np.max(rot)), "alpha_median": float(np.median(alpha)),
+                     "alpha_p90": float(np.percentile(alpha, 90))}
+    return out
+
+
 # ------------------------------------------------------------------ parent: timing + memory
 
 _TICK = os.sysconf("SC_CLK_TCK")
@@ -502,6 +542,15 @@ def main() -> int:
               f"{long_run['peak_rss_mb']:.0f} MB for {N_FRAMES * LONG_PASSES} "
               f"({long_run['frames']} frames in {long_run['seconds']:.1f} s; at most 5 segments of 10 "
               "frames in flight, the writer queue bounded, the input copied in step).", ""]
+    acc = accuracy()
+    lines += ["## Accuracy of what the replay writes (R̄ and α of OUT against the rendered truth)", "",
+              "| corners | frames | R̄ error median ° | p90 ° | max ° | α error median % | p90 % |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {k} | {v['frames']} | {v['rot_median']:.4f} | {v['rot_p90']:.4f} | {v['rot_max']:.4f} | "
+              f"{v['alpha_median']:.3f} | {v['alpha_p90']:.3f} |" for k, v in acc.items()]
+    lines += ["", "(The true A and poses score only; the desired image itself, exact by construction, "
+              "is left out. bench/bench_vision.py and bench/bench_scenes.py measure the estimators "
+              "on other scenes.)", ""]
     before, after = breakdown_before(), breakdown_after()
     counts = after.pop("_counts")
     lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread, least of 3 passes)", ""]
