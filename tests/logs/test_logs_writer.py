@@ -315,6 +315,7 @@ def test_output_is_put_on_disk_as_it_grows_and_is_whole(tmp_path, monkeypatch):
         for raw in open_log(log).iter_raw():
             ow.copy(raw)
             ow.sync_some(every=100 * 1024)
+            ow._join_syncer()  # one sync runs at a time: let each finish, whatever the disk's speed
     assert len(synced) >= 2 and synced == sorted(synced) and synced[0] >= 100 * 1024
     assert digests(log, False) == digests(out, True)
 
