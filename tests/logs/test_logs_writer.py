@@ -322,7 +322,8 @@ def test_output_is_put_on_disk_as_it_grows_and_is_whole(tmp_path, monkeypatch):
 
 def test_a_slow_disk_sync_does_not_hold_up_the_writer(tmp_path, monkeypatch):
     """sync_some hands the fdatasync to a thread of its own: the caller goes on writing while
-    the disk works (one sync at a time), and close waits for it before the final fsync."""
+    the disk works (one sync at a time), and close waits for it before the final fsync. (Forty
+    small frames take milliseconds; the margin is for a loaded machine.)"""
     import os
     import time
 
@@ -332,7 +333,7 @@ def test_a_slow_disk_sync_does_not_hold_up_the_writer(tmp_path, monkeypatch):
 
     def slow(fd):
         calls.append(time.monotonic())
-        time.sleep(0.5)
+        time.sleep(1.5)
         return real(fd)
 
     monkeypatch.setattr(writer_mod.os, "fdatasync", slow)
@@ -344,6 +345,6 @@ def test_a_slow_disk_sync_does_not_hold_up_the_writer(tmp_path, monkeypatch):
             ow.copy(raw)
             ow.sync_some(every=100 * 1024)
         written = time.monotonic() - t0
-    assert calls and written < 0.4          # forty frames written while the first sync slept
-    assert time.monotonic() - t0 >= 0.5      # close waited for it
+    assert calls and written < 1.2          # forty frames written while the first sync slept
+    assert time.monotonic() - t0 >= 1.5      # close waited for it
     assert digests(log, False) == digests(out, True)
