@@ -21,9 +21,9 @@ import queue
 import threading
 import time
 from collections import deque
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -481,6 +481,7 @@ def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
 # ---------------------------------------------------------------- the replay
 
 STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their current frame
+FORK_READY_S = 1.0  # how long the main process waits for its first forked worker to answer
 DISCARD_JOIN_S = 5.0  # after an exception, how long the writer thread may take to notice
 
 
@@ -570,6 +571,9 @@ class _WarmUp:
             self._pings = [pool.submit(_ping) for _ in range(jobs)]
             self._thread = threading.Thread(target=lambda: None, name="uvs-pool-warm-up")
             self._thread.start()
+            # a forked worker answers within milliseconds: wait for it, or the main process
+            # takes the first segment itself and the workers idle through it (0.16-0.3 s)
+            wait(self._pings, timeout=FORK_READY_S, return_when=FIRST_COMPLETED)
             return
 
         def run() -> None:

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .batched import Failed, drive
 from .rbar import rbar_from_vanishing_points_batch
 
 __all__ = ["RULES", "Verdict", "check_rbar", "chi2_quantile", "eigen_defect", "pooled_sigma",
@@ -263,18 +264,6 @@ def _qsigned(X: np.ndarray) -> np.ndarray:
     return np.stack([tr, e2], axis=-1) / 4.0
 
 
-def spread(f, X: np.ndarray, dX: list[np.ndarray], h: float = 1e-2) -> np.ndarray:
-    """First-order standard deviation of f(X) (vector valued) under the independent
-    one-sigma changes dX (central differences with a step of h sigma); f takes a stack
-    (K,3,3) and returns one row per matrix, so every change is evaluated in one call."""
-    f0 = np.atleast_1d(np.asarray(f(X), float))
-    if not len(dX):
-        return np.zeros_like(f0)
-    D = np.asarray(dX, float)
-    fp, fm = f(X + h * D), f(X - h * D)
-    return np.sqrt(np.sum(((fp - fm) / (2 * h)) ** 2, axis=0))
-
-
 def orientation_cosines(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
                         T_c: np.ndarray) -> np.ndarray:
     """cos(T vp_i, T R̄ vp*_i) for each family (rule 3): +1 when R̄ keeps the direction."""
@@ -345,42 +334,27 @@ def check_rbar_many(frames: list[dict]) -> list[Verdict]:
     frames run together (vanishing point covariances, perturbed DLTs, the spreads of the
     eigenvalue and quaternion quantities): each frame's verdict is its own, only numpy's
     per-call cost is shared."""
-    runs = [_check_steps(**kw) for kw in frames]
-    out: list[Verdict | None] = [None] * len(runs)
-    asked: dict[int, tuple] = {}
+    return drive([_check_steps(**kw) for kw in frames], _answer_all)
 
-    def advance(i: int, answer) -> None:
+
+def _answer_all(reqs: list[tuple]) -> list:
+    """The answers to one round's requests: those of a kind together; where that fails, each
+    on its own, and the one that fails gets its exception, as check_rbar alone would."""
+    kinds: dict = {}
+    for j, req in enumerate(reqs):
+        kinds.setdefault(req[0] if req[0] != "spread" else ("spread", req[1]), []).append(j)
+    out: list = [None] * len(reqs)
+    for kind, js in kinds.items():
         try:
-            asked[i] = runs[i].send(answer)
-        except StopIteration as stop:
-            out[i] = stop.value
-
-    for i in range(len(runs)):
-        advance(i, None)
-    while asked:
-        kinds: dict = {}
-        for i in sorted(asked):
-            req = asked.pop(i)
-            kinds.setdefault(req[0] if req[0] != "spread" else ("spread", req[1]), []).append((i, req))
-        for kind, reqs in kinds.items():
-            try:
-                answers = _answer(kind, [r for _, r in reqs])
-            except (np.linalg.LinAlgError, ValueError):
-                answers = None            # one frame's trouble: each on its own, as alone
-            for j, (i, req) in enumerate(reqs):
-                if answers is not None:
-                    advance(i, answers[j])
-                    continue
+            for j, a in zip(js, _answer(kind, [reqs[j] for j in js])):
+                out[j] = a
+        except (np.linalg.LinAlgError, ValueError):      # one frame's trouble
+            for j in js:
                 try:
-                    answer = _answer(kind, [req])[0]
+                    out[j] = _answer(kind, [reqs[j]])[0]
                 except (np.linalg.LinAlgError, ValueError) as exc:
-                    try:
-                        asked[i] = runs[i].throw(exc)
-                    except StopIteration as stop:
-                        out[i] = stop.value
-                    continue
-                advance(i, answer)
-    return out  # type: ignore[return-value]
+                    out[j] = Failed(exc)
+    return out
 
 
 def _answer(kind, reqs: list[tuple]) -> list:
@@ -403,7 +377,10 @@ def _answer(kind, reqs: list[tuple]) -> list:
             for j, part in zip(js, np.split(X, np.cumsum([len(reqs[j][1]) for j in js])[:-1])):
                 out[j] = part
         return out
-    f = kind[1]                                  # ("spread", f): f(X), f(X ± h dX) of every frame
+    # ("spread", f): the first-order standard deviation of f(X) (vector valued) under each frame's
+    # independent one-sigma changes dX, by central differences with a step of h sigma; f takes a
+    # stack (K,3,3) and returns a row each, so f(X), f(X ± h dX) of every frame are three calls
+    f = kind[1]
     h = 1e-2
     X0 = np.array([X for _, _, X, _ in reqs])
     D = [np.asarray(dX, float).reshape(-1, 3, 3) for _, _, _, dX in reqs]

@@ -38,10 +38,11 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, Generator, Sequence
+from typing import Generator, Sequence
 
 import numpy as np
 
+from uvs_cli.geometry.batched import drive
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
@@ -187,22 +188,7 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     homs = board_homographies([(target.boards[b], cur.boards[b]) for cur in frames for b in range(nb)])
     runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], homs[nb * i:nb * (i + 1)])
             for i, cur in enumerate(frames)]
-    results: list[VisionResult | None] = [None] * len(runs)
-    asked: dict[int, Any] = {}
-
-    def advance(i: int, answer: Any) -> None:
-        try:
-            asked[i] = runs[i].send(answer)
-        except StopIteration as stop:
-            results[i] = stop.value
-
-    for i in range(len(runs)):
-        advance(i, None)
-    while asked:
-        order = sorted(asked)
-        fits = pinhole_solve([asked.pop(i) for i in order])
-        for i, fit in zip(order, fits):
-            advance(i, fit)
+    results = drive(runs, pinhole_solve)
     return validated_many(results)  # type: ignore[arg-type]
 
 
