@@ -538,6 +538,9 @@ def _worker_pool(jobs: int, target_path: Path, family: str | None = None, warmed
         raise
     else:
         pool.shutdown(wait=True)
+    finally:
+        if pool._mp_context.get_start_method() == "fork":
+            gc.unfreeze()  # what _mp_context froze for the forked workers is collectable again
 
 
 @contextmanager
