@@ -50,7 +50,7 @@ from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homographies, board_homography, fit_families, fit_family,
                                      homogeneous, homography_vp, similarity, vp_conditioning)
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
-                                       VisionResult, rbar_conditioned, validated, validated_many)
+                                       VisionResult, rbar_conditioned, validated_many)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, pinhole_solve, pinhole_start
@@ -175,12 +175,13 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
 def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorners,
                  estimator: str = "best") -> list[VisionResult]:
     """``measure`` of each of ``frames`` against the same desired image, each frame on its own
-    (the results do not depend on which frames go together), with the pinhole fits of all of
-    them run at once (vision.pinhole.pinhole_solve: each takes the steps it takes alone, and
-    only the arithmetic is shared). For the frames of a replay segment this saves most of the
-    fits' interpreter overhead, which is most of their cost."""
+    (the results do not depend on which frames go together), with the family lines, board
+    homographies, pinhole fits and validity rules of all of them run at once (fit_families,
+    board_homographies, pinhole_solve, validated_many: each frame takes the steps it takes
+    alone, only the arithmetic is shared). For the frames of a replay segment this saves most
+    of the interpreter's overhead, which is most of their cost."""
     if getattr(target, "kind", "charuco") == "points":
-        return [validated(measure_points(target, cur, des, estimator)) for cur in frames]
+        return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
     # every frame's family lines and board homographies in one pass each
     nf, nb = len(target.families), len(target.boards)
     fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
@@ -218,12 +219,12 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
-                     estimator: str = "best", fits_c: list | None = None, Hc: list | None = None
+                     estimator: str, fits_c: list, Hc: list
                      ) -> Generator[PinholeStart, PinholeFit, VisionResult]:
-    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules. A generator: it
-    yields its pinhole fit's start (pinhole_start) and is sent the fit back (measure_many).
-    ``fits_c``, ``Hc``: the current image's family fits and board homographies, when made
-    already (fit_families, board_homographies)."""
+    """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules, from the current
+    image's family fits and board homographies (fit_families, board_homographies). A
+    generator: it yields its pinhole fit's start (pinhole_start) and is sent the fit back
+    (measure_many)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
@@ -234,8 +235,6 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
         "n_tracked": float(sum(int(np.sum(b.tracked)) for b in cur.boards)),
     }
-    if Hc is None:
-        Hc = [board_homography(target.boards[i], cur.boards[i]) for i in range(nb)]
     Hd, fits_d = _desired_features(target, des)
     for i in range(nb):
         if Hc[i] is not None:
@@ -244,9 +243,6 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     pts = _four_points(target, cur.boards[bi], None if Hc[bi] is None else Hc[bi][0])
     pts_des = _four_points(target, des.boards[bi], None if Hd[bi] is None else Hd[bi][0])
 
-    if fits_c is None:
-        fits_c = [fit_family(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
-                  for f in target.families]
     lines = [l for ff in fits_c if ff is not None for l in ff.lines]
     if any(ff is not None for ff in fits_c):
         quality["line_rms_px"] = float(max(ff.line_rms_px for ff in fits_c if ff is not None))
