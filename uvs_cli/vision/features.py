@@ -156,25 +156,7 @@ def board_homography(spec: BoardSpec, corners: BoardCorners) -> tuple[np.ndarray
     """H (3,3) mapping board metres (x, y, 1) to pixels, fitted through all the board's corners,
     scaled so that visible points have a positive third coordinate (H = λ A [r1 r2 t], λ > 0)
     and ‖[h1 h2]‖ = 1; with the RMS reprojection residual in pixels. None below 4 corners."""
-    if len(corners) < 4:
-        return None
-    b = homogeneous(spec.corner_xy(corners.ids))
-
-    def rms(H: np.ndarray) -> float:
-        p = b @ H.T
-        res = p[:, :2] / p[:, 2:3] - corners.xy
-        return float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
-
-    # the conditioned DLT (exact on exact data), refined to the maximum-likelihood H (least
-    # squares on the pixel reprojection error). The refinement is our own Gauss–Newton with a
-    # convergence test, not cv2.findHomography: OpenCV's LM stops short of the optimum at a point
-    # that depends on its SIMD code path, and choosing between it and the DLT by their residuals
-    # was a discrete decision that flipped between machines.
-    H = refine_homography(b, np.asarray(corners.xy, float), dlt(b, homogeneous(corners.xy)))
-    err = rms(H)
-    if np.sum(b @ H[2]) < 0:
-        H = -H
-    return H / np.linalg.norm(H[:, :2]), err
+    return board_homographies([(spec, corners)])[0]
 
 
 def refine_homography(b: np.ndarray, xy: np.ndarray, H0: np.ndarray) -> np.ndarray:
@@ -210,7 +192,11 @@ def refine_homography(b: np.ndarray, xy: np.ndarray, H0: np.ndarray) -> np.ndarr
 def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
                        ) -> list[tuple[np.ndarray, float] | None]:
     """board_homography of each (spec, corners), the refinements of all of them at once
-    (refine_homographies)."""
+    (refine_homographies). Each is the conditioned DLT (exact on exact data) refined to the
+    maximum-likelihood H (least squares on the pixel reprojection error). The refinement is our
+    own Gauss–Newton with a convergence test, not cv2.findHomography: OpenCV's LM stops short of
+    the optimum at a point that depends on its SIMD code path, and choosing between it and the
+    DLT by their residuals was a discrete decision that flipped between machines."""
     prep = []
     for spec, corners in items:
         if len(corners) < 4:
