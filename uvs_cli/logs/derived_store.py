@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
 # the standard definitions (common_interfaces), as .msg texts; ROS 1's Header has a seq and
@@ -30,25 +29,22 @@ _COMMON = {
 _HEADER = {"ros2": "builtin_interfaces/Time stamp\nstring frame_id\n",
            "ros1": "uint32 seq\ntime stamp\nstring frame_id\n"}
 
-DERIVED_TYPES = ("geometry_msgs/msg/TwistStamped", "diagnostic_msgs/msg/DiagnosticStatus")
-
-
 @lru_cache(maxsize=None)
 def derived_typestore(family: str):
     """A store of the derived channels' types for ``family`` (json: ROS 2's field structure),
     with ServoState and foxglove_msgs/ImageAnnotations as schemas.typestore registers them."""
     from .messages import SERVO_STATE_MSG, SERVO_STATE_TYPE
-    from .schemas import _foxglove_msgs
+    from .schemas import _foxglove_msgs, _self_contained
 
     ros1 = family == "ros1"
-    ts = get_typestore(Stores.EMPTY)
-    types: dict = {}
-    types.update(get_types_from_msg(_HEADER["ros1" if ros1 else "ros2"], "std_msgs/msg/Header"))
+    types: dict = dict(get_types_from_msg(_HEADER["ros1" if ros1 else "ros2"], "std_msgs/msg/Header"))
     for name, text in _COMMON.items():
         types.update(get_types_from_msg(text, name))
-    ts.register(types)
-    ts.register(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
-    ts.register(_foxglove_msgs(ros1))
+    types.update(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
+    types.update(_foxglove_msgs(ros1))
+    ts = _self_contained(types)   # the same store a log's own complete schemas decode with
+    if ts is None:
+        raise RuntimeError("the derived channels' types refer to a type they do not define")
     return ts
 
 
