@@ -838,22 +838,20 @@ def replay(opts: ReplayOptions, on_progress: Callable[[int, int | None], None] |
                                 warm, found, on_progress, t_start)
 
 
-def _opencv_threads(n: int | None):
+@contextmanager
+def _opencv_threads(n: int | None) -> Iterator[None]:
     """OpenCV limited to ``n`` threads inside the block (None: left as it is)."""
+    if n is None:
+        yield
+        return
     import cv2
 
-    @contextmanager
-    def limit() -> Iterator[None]:
-        if n is None:
-            yield
-            return
-        before = cv2.getNumThreads()
-        cv2.setNumThreads(n)
-        try:
-            yield
-        finally:
-            cv2.setNumThreads(before)
-    return limit()
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 @dataclass(frozen=True)
