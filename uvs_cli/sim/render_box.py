@@ -46,6 +46,25 @@ class FaceTexture:
     light: int
 
 
+@dataclass(frozen=True)
+class NoiseTexture:
+    """Random smooth texture (faces targets, vision.faces): grey levels of a ``cells`` x
+    ``cells`` grid of uniform random values from ``seed``, plus a second octave at twice the
+    resolution and half the amplitude, interpolated bilinearly to the texture's pixels and
+    spread over [dark, light]. Blob-like at every scale a face is seen at, with no repeating
+    structure that a tracker could slip along."""
+
+    cells: int = 16
+    seed: int = 0
+    dark: int = 25
+    light: int = 230
+
+
+def noise_textures(faces=tuple(FACES), cells: int = 16, seed: int = 0) -> tuple[tuple[str, NoiseTexture], ...]:
+    """A Box's ``textures``: a different random texture on every face."""
+    return tuple((f, NoiseTexture(cells, seed + 101 * k)) for k, f in enumerate(faces))
+
+
 DEFAULT_TEXTURES: dict[str, FaceTexture] = {
     "top": FaceTexture(5, 30, 225), "front": FaceTexture(4, 55, 200),
     "right": FaceTexture(4, 20, 175), "back": FaceTexture(3, 70, 230),
@@ -114,6 +133,24 @@ def camera_centre(R_cam_world: np.ndarray, t_cam_world: np.ndarray) -> np.ndarra
     return -np.asarray(R_cam_world).T @ np.asarray(t_cam_world)
 
 
+def face_to_image(box: Box, face: str, A: np.ndarray, R_cam_world: np.ndarray,
+                  t_cam_world: np.ndarray) -> np.ndarray:
+    """H (3,3): a face's metric frame -> pixels, for a ``kind: faces`` target of the cube: the
+    face's corners in the order O, O+U, O+U+V, O+V at (0,0), (side,0), (side,side), (0,side)."""
+    O, U, V = box.face_world(face)
+    R, t = np.asarray(R_cam_world, float), np.asarray(t_cam_world, float)
+    return np.asarray(A, float) @ np.column_stack([R @ U / box.side, R @ V / box.side, R @ O + t])
+
+
+def face_corners_px(box: Box, face: str, A: np.ndarray, R_cam_world: np.ndarray,
+                    t_cam_world: np.ndarray) -> np.ndarray:
+    """(4,2) true pixels of a face's corners, in face_to_image's order."""
+    H = face_to_image(box, face, A, R_cam_world, t_cam_world)
+    s = box.side
+    q = np.array([[0, 0, 1], [s, 0, 1], [s, s, 1], [0, s, 1.0]]) @ H.T
+    return q[:, :2] / q[:, 2:3]
+
+
 def visible_faces(box: Box, R_cam_world: np.ndarray, t_cam_world: np.ndarray) -> list[str]:
     eye = camera_centre(R_cam_world, t_cam_world)
     out = []
@@ -124,8 +161,32 @@ def visible_faces(box: Box, R_cam_world: np.ndarray, t_cam_world: np.ndarray) ->
     return out
 
 
+def _interp_matrix(n: int, px: int) -> np.ndarray:
+    """(px, n) bilinear weights from n grid values (at cell centres) to px texture pixels."""
+    x = np.clip((np.arange(px) + 0.5) * n / px - 0.5, 0, n - 1)
+    i0 = np.minimum(np.floor(x).astype(int), n - 2)
+    f = x - i0
+    M = np.zeros((px, n))
+    M[np.arange(px), i0] = 1 - f
+    M[np.arange(px), i0 + 1] = f
+    return M
+
+
+def _noise_texture(tex: NoiseTexture, px: int) -> np.ndarray:
+    rng = np.random.default_rng(tex.seed)
+    img = np.zeros((px, px))
+    for n, amp in ((tex.cells, 1.0), (2 * tex.cells, 0.5)):
+        M = _interp_matrix(n, px)
+        img += amp * (M @ rng.uniform(-1, 1, (n, n)) @ M.T)
+    lo, hi = img.min(), img.max()
+    img = (img - lo) / (hi - lo) if hi > lo else img * 0
+    return np.rint(tex.dark + (tex.light - tex.dark) * img).astype(np.uint8)
+
+
 @lru_cache(maxsize=64)
-def _texture(tex: FaceTexture, px: int) -> np.ndarray:
+def _texture(tex, px: int) -> np.ndarray:
+    if isinstance(tex, NoiseTexture):
+        return _noise_texture(tex, px)
     n = tex.cells
     cell = px // n
     k = (np.arange(n * cell) // cell)
@@ -266,3 +327,39 @@ def write_box_log(path, poses: list, A: np.ndarray, size: tuple[int, int], noise
             w.write_message(topic, "sensor_msgs/msg/Image", msg, stamp)
             stamps.append(stamp)
     return stamps
+
+
+# ---------------------------------------------------------------------------------------------
+# the cube as a ``kind: faces`` target (tests/vision/test_faces.py, bench/bench_faces.py)
+
+def turn_poses(n: int, start_deg: float = 15.0, end_deg: float = 75.0, elevation_deg: float = 35.0,
+               distance: float = 0.85, box: Box = Box()) -> list[tuple[np.ndarray, np.ndarray]]:
+    """n cameras on a horizontal arc around the cube, looking at its centre from ``distance``
+    m at ``elevation_deg``, the azimuth (from world +x, towards +y) going from ``start_deg`` to
+    ``end_deg`` at constant speed: the front (+x) face turns away and the right (+y) face into
+    view."""
+    from uvs_cli.sim.render import look_at
+
+    c = np.asarray(box.center, float)
+    e = np.radians(elevation_deg)
+    out = []
+    for k in range(n):
+        a = np.radians(start_deg + (end_deg - start_deg) * k / max(n - 1, 1))
+        out.append(look_at(c + distance * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]), c))
+    return out
+
+
+def faces_target_dict(box: Box, A: np.ndarray, R_cam_world: np.ndarray, t_cam_world: np.ndarray,
+                      faces: tuple[str, ...] = ("top", "front", "right"), frame: str | float = "first") -> dict:
+    """A ``kind: faces`` target of the cube's faces at their true corners in the given view
+    (rounded to 0.001 px, as a script would write them); O_1..O_4 the top face's corners;
+    families: the rows and columns of every face."""
+    return {
+        "kind": "faces",
+        "frame": frame,
+        "faces": [{"name": f, "corners": [[round(float(u), 3), round(float(v), 3)]
+                                          for u, v in face_corners_px(box, f, A, R_cam_world, t_cam_world)],
+                   "size": [box.side, box.side]} for f in faces],
+        "coplanar_points": {"face": faces[0]},
+        "vanishing_families": [{"face": f, "axis": a} for f in faces for a in ("rows", "cols")],
+    }

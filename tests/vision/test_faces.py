@@ -1,0 +1,121 @@
+"""Faces of a textured box tracked by their texture (vision.faces) against the renderer's truth.
+
+The cube (sim.render_box, a different random texture on every face) is seen by a skewed camera
+turning 60° around it: the front face turns away until it is too oblique and is dropped, the
+right face, too oblique to track in the frame the target is given in, turns into view and is
+picked up from the faces already tracked. Every tracked face's corners must stay within 0.5 px
+of their true projections."""
+
+import numpy as np
+import pytest
+
+from uvs_cli.sim.render_box import Box, face_corners_px, face_to_image, faces_target_dict, noise_textures, \
+    render_box, turn_poses
+from uvs_cli.vision.faces import FaceTracker, face_vanishing_point, foreshortening
+from uvs_cli.vision.faces_target import parse_faces_target
+
+A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
+SIZE = (640, 480)
+N_FRAMES = 31                      # 2° a frame
+CORNER_TOL_PX = 0.5
+
+
+@pytest.fixture(scope="module")
+def scene():
+    box = Box(textures=noise_textures())
+    poses = turn_poses(N_FRAMES, 15.0, 75.0, box=box)
+    images = [render_box(box, A, R, t, SIZE, 1.0, np.random.default_rng(100 + k), 2)
+              for k, (R, t) in enumerate(poses)]
+    target = parse_faces_target("box_faces.yaml", faces_target_dict(box, A, *poses[0]), "0" * 64)
+    return box, poses, images, target
+
+
+def _run(target, images):
+    tr = FaceTracker(target)
+    return [tr.update(img) for img in images]
+
+
+def _errors(box, poses, frames):
+    """{face: [(frame, max corner error px)]} over the frames where the face is tracked."""
+    out = {}
+    for k, (fr, (R, t)) in enumerate(zip(frames, poses)):
+        for f in fr.faces:
+            if f.H is not None:
+                err = np.linalg.norm(f.corners - face_corners_px(box, f.name, A, R, t), axis=1).max()
+                out.setdefault(f.name, []).append((k, float(err)))
+    return out
+
+
+def test_turn_tracks_faces_to_half_a_pixel_with_one_leaving_and_one_entering(scene):
+    box, poses, images, target = scene
+    frames = _run(target, images)
+    states = {name: [fr.faces[i] for fr in frames] for i, name in enumerate(target.names)}
+    # the top face is tracked throughout
+    assert all(f.state == "tracked" for f in states["top"])
+    # the front face leaves: tracked at first, then dropped as oblique and not taken back
+    front = [f.state for f in states["front"]]
+    k_drop = front.index("lost")
+    assert k_drop > 5 and all(s == "tracked" for s in front[:k_drop])
+    assert all(f.reason == "oblique" for f in states["front"][k_drop:])
+    # the right face enters: too oblique in the given frame, picked up, then tracked to the end
+    right = states["right"]
+    assert right[0].state == "lost" and right[0].reason == "oblique"
+    k_pick = [f.state for f in right].index("picked_up")
+    assert 0 < k_pick < N_FRAMES // 2
+    assert all(f.state == "tracked" for f in right[k_pick + 1:])
+    # accuracy on every frame where a face is tracked
+    errs = _errors(box, poses, frames)
+    worst = {name: max(e for _, e in v) for name, v in errs.items()}
+    assert set(worst) == {"top", "front", "right"}
+    assert max(worst.values()) <= CORNER_TOL_PX, worst
+    # the hysteresis: a face is dropped below the drop threshold, taken above the pick-up one
+    assert min(f.foreshortening for f in states["front"][:k_drop]) >= 0.25
+    assert right[k_pick].foreshortening >= 0.35
+
+
+def test_vanishing_points_of_a_face_are_its_homography_columns(scene):
+    box, poses, images, target = scene
+    frames = _run(target, images[:3])
+    R, t = poses[2]
+    for i, f in enumerate(frames[2].faces):
+        if f.H is None:
+            continue
+        spec = target.faces[i]
+        H_true = face_to_image(box, f.name, A, R, t)
+        for axis in ("rows", "cols", "diag", "antidiag"):
+            v = face_vanishing_point(spec, f.H, axis)
+            v_true = face_vanishing_point(spec, H_true, axis)      # = A R (metric d, 0)
+            cos = v @ v_true / np.linalg.norm(v) / np.linalg.norm(v_true)
+            assert cos > 1 - 1e-6, (f.name, axis, cos)             # same point, same sign
+
+
+def test_faces_lost_together_are_found_again_by_descriptors(scene):
+    box, poses, images, target = scene
+    k_blank = 8
+    seq = list(images[:12])
+    seq[k_blank] = np.full_like(seq[k_blank], 128)        # the camera blinded for one frame
+    frames = _run(target, seq)
+    assert all(f.state == "lost" for f in frames[k_blank].faces if f.name != "right")
+    again = frames[k_blank + 1]
+    R, t = poses[k_blank + 1]
+    for name in ("top", "front"):
+        f = again.faces[target.names.index(name)]
+        assert f.state == "reacquired", (name, f.state, f.reason)
+        assert np.linalg.norm(f.corners - face_corners_px(box, name, A, R, t), axis=1).max() <= CORNER_TOL_PX
+
+
+def test_foreshortening_is_one_frontal_and_falls_with_tilt():
+    from uvs_cli.vision.faces_target import FaceSpec
+    spec = FaceSpec("f", ((0, 0), (1, 0), (1, 1), (0, 1)), (0.2, 0.2))
+    K = np.diag([800.0, 800.0, 1.0])
+    K[:2, 2] = 320, 240
+    values = []
+    for deg in (0, 30, 60, 80):
+        a = np.radians(deg)
+        R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        t = np.array([-0.1, -0.1, 1.0]) - R @ np.array([0.1, 0.1, 0])     # centre on the axis
+        t = np.array([0, 0, 1.0]) - R @ np.array([0.1, 0.1, 0.0])
+        values.append(foreshortening(K @ np.column_stack([R[:, 0], R[:, 1], t]), spec))
+    assert values[0] == pytest.approx(1.0)
+    assert np.all(np.diff(values) < 0)
+    assert values[2] == pytest.approx(0.5, abs=0.02) and values[3] == pytest.approx(np.cos(np.radians(80)), abs=0.02)

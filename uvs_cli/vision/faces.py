@@ -1,0 +1,439 @@
+"""Tracking the faces of a ``kind: faces`` target (SPEC §4) by their texture.
+
+Each face is followed frame to frame in four steps:
+
+1. **KLT**: up to ``FEATURES`` corners inside the face (cv2.goodFeaturesToTrack in its inset
+   mask) are carried by pyramidal Lucas–Kanade, each checked forward–backward (``FB_MAX_PX``);
+2. **RANSAC**: a homography of the previous frame to this one through them
+   (cv2.findHomography, ``RANSAC_PX``), which predicts the face's warp;
+3. **refinement** against the face's own template, the face as first seen
+   (vision.faces_align: inverse-compositional Gauss–Newton on a subset of its pixels, with
+   gain, bias and Huber weights). Tracking against the template rather than the previous frame
+   is what keeps the corners from drifting; the template is taken again only when the face is
+   seen much larger than in it (``REGRAB_SCALE``);
+4. **checks**: the refined face must correlate with its template (NCC >= ``NCC_MIN``), keep
+   most of its texture inside the image, and not be seen too obliquely: the foreshortening of
+   its homography at its centre (smaller over larger singular value of the metre-to-pixel
+   Jacobian; cos of the viewing angle for square pixels) below ``DROP_FORESHORTENING`` drops
+   it (``oblique``), and only above ``PICKUP_FORESHORTENING`` is it taken (hysteresis).
+
+When the inliers run out, a face is found again where the faces still tracked predict it, or,
+lacking that, by SIFT descriptors matched against its template (``reacquired``; SIFT rather
+than ORB: ORB found 8 consistent matches where SIFT found 88 on the rendered box 18° of turn
+from the template). A face that was never seen well enough (too oblique, out of view in
+the frame the target was given in) is picked up once the faces tracked predict it in good view
+(vision.faces_structure); its template is then taken from that frame (``picked_up``).
+
+The first image given to ``FaceTracker.update`` must be the frame the corners were given in.
+Output per face: its homography H (metres -> pixels, scaled so that its points have a positive
+third coordinate and ‖[h1 h2]‖ = 1), its four corners, its state and, when lost, the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from uvs_cli.geometry.homography import dlt
+from uvs_cli.vision.detect import BoardCorners, _as_gray
+from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
+from uvs_cli.vision.faces_structure import FaceStructure
+from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
+
+LK_WIN, LK_LEVELS = (15, 15), 3
+LK_MARGIN = 80              # px around the KLT corners' bounding box that LK is given
+_LK = dict(winSize=LK_WIN, maxLevel=LK_LEVELS,
+           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+FEATURES = 60               # KLT corners kept per face ...
+FEATURES_MIN = 30           # ... detected again below this many
+FEATURE_QUALITY = 0.01
+FEATURE_SPACING = 7
+FB_MAX_PX = 1.0             # forward–backward disagreement above this: the corner is lost
+RANSAC_PX = 1.5
+MIN_INLIERS = 12            # fewer KLT inliers: the face is looked for by descriptors
+NCC_MIN = 0.75              # refined face against its template
+INSIDE_MIN = 0.5            # fraction of the template's samples that must fall in the image
+MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to track
+DROP_FORESHORTENING = 0.25  # about 75.5° from frontal: dropped as oblique ...
+PICKUP_FORESHORTENING = 0.35  # ... about 69.5°: taken (picked up, found again)
+TEMPLATE_FORESHORTENING = 0.12  # a face given more obliquely than this has no template there
+ANCHOR_FRAMES = 1000          # a picked-up face's metric frame: the mean of this many predictions
+REGRAB_SCALE = 1.6          # seen this much larger (linear) than in its template, or ...
+REGRAB_FORESHORTENING = 0.1  # ... this much less foreshortened: its template is taken again
+DESCRIPTOR_RATIO = 0.8      # Lowe's ratio test of the SIFT matches
+DESCRIPTOR_MIN_INLIERS = 15
+REACQUIRE_MAX_PX = 8.0      # a face found by descriptors must be this near its prediction (when
+                            # there is one), corner by corner
+
+STATES = ("tracked", "picked_up", "reacquired", "lost")
+REASONS = ("oblique", "out_of_image", "too_small", "few_inliers", "appearance", "not_seen")
+
+
+@dataclass(frozen=True)
+class FaceTrack:
+    """One face in one frame. ``H``/``corners`` are None when lost; ``reason`` says why."""
+
+    name: str
+    state: str
+    reason: str = ""
+    H: np.ndarray | None = None
+    corners: np.ndarray | None = None
+    n_inliers: int = 0
+    ncc: float = 0.0
+    foreshortening: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.state != "lost"
+
+
+@dataclass(frozen=True)
+class FacesFrame:
+    faces: tuple[FaceTrack, ...]
+    size: tuple[int, int]
+
+    def homographies(self) -> list[np.ndarray | None]:
+        return [f.H for f in self.faces]
+
+
+def normalized(H: np.ndarray, spec: FaceSpec) -> np.ndarray:
+    """H scaled so that the face's centre has a positive third coordinate and ‖[h1 h2]‖ = 1
+    (the convention of features.board_homographies, which the estimators read)."""
+    c = spec.corners_m.mean(axis=0)
+    H = np.asarray(H, float)
+    if H[2] @ np.array([c[0], c[1], 1.0]) < 0:
+        H = -H
+    return H / np.linalg.norm(H[:, :2])
+
+
+def corners_of(H: np.ndarray, spec: FaceSpec) -> np.ndarray:
+    q = np.column_stack([spec.corners_m, np.ones(4)]) @ np.asarray(H, float).T
+    return q[:, :2] / q[:, 2:3]
+
+
+def given_homography(spec: FaceSpec) -> np.ndarray:
+    """The face's homography in the frame it was given in: exact through its four corners."""
+    return normalized(dlt(np.column_stack([spec.corners_m, np.ones(4)]),
+                          np.column_stack([spec.corners_px, np.ones(4)])), spec)
+
+
+def foreshortening(H: np.ndarray, spec: FaceSpec) -> float:
+    """σ_min / σ_max of the metre-to-pixel Jacobian of H at the face's centre (1 frontal, 0
+    edge-on; cos of the viewing angle when pixels are square)."""
+    c = spec.corners_m.mean(axis=0)
+    q = np.asarray(H, float) @ np.array([c[0], c[1], 1.0])
+    if not q[2] > 0:
+        return 0.0
+    J = (H[:2, :2] - np.outer(q[:2] / q[2], H[2, :2])) / q[2]
+    s = np.linalg.svd(J, compute_uv=False)
+    return float(s[1] / s[0]) if s[0] > 0 else 0.0
+
+
+def face_vanishing_point(spec: FaceSpec, H: np.ndarray, axis: str) -> np.ndarray:
+    """Vanishing point of in-plane direction ``axis`` of a face: H (d, 0) (SPEC §4; sign kept,
+    not unit: v = λ A R d with λ > 0 for H normalised as ``normalized``)."""
+    return np.asarray(H, float)[:, :2] @ spec.axis_direction(axis)
+
+
+def face_board_corners(spec: FaceSpec, H: np.ndarray) -> BoardCorners:
+    """The face as a board for the board estimators: its GRID x GRID lattice through H."""
+    ids = np.arange(spec.n_corners)
+    q = np.column_stack([spec.corner_xy(ids), np.ones(len(ids))]) @ np.asarray(H, float).T
+    return BoardCorners(ids, q[:, :2] / q[:, 2:3], np.ones(len(ids), bool))
+
+
+def _visibility(H: np.ndarray, spec: FaceSpec, size: tuple[int, int], threshold: float) -> str:
+    """"" when the face is seen well enough through H, else the reason."""
+    c = corners_of(H, spec)
+    if not np.all(np.isfinite(c)):
+        return "out_of_image"
+    if foreshortening(H, spec) < threshold:
+        return "oblique"
+    if abs(cv2.contourArea(c.astype(np.float32))) < MIN_AREA_PX:
+        return "too_small"
+    w, h = size
+    clipped, _ = cv2.intersectConvexConvex(c.astype(np.float32),
+                                           np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32))
+    if clipped < INSIDE_MIN * abs(cv2.contourArea(c.astype(np.float32))):
+        return "out_of_image"
+    return ""
+
+
+@dataclass
+class _Face:
+    spec: FaceSpec
+    template: Template | None = None
+    keys: tuple | None = None                # (keypoints xy (n,2), descriptors) of the template
+    H: np.ndarray | None = None              # current (None while lost)
+    reason: str = "not_seen"
+    state: str = "lost"
+    pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # KLT corners, last frame
+    n_inliers: int = 0
+    ncc: float = 0.0
+    template_fs: float = 0.0                 # foreshortening where the template was taken
+    anchor: list = field(default_factory=list)   # a picked-up face's corners in its template
+                                                  # as predicted frame by frame (ANCHOR_FRAMES)
+
+
+class FaceTracker:
+    """Tracks every face of a FacesTarget; ``update(gray)`` per frame, the first one being the
+    frame the corners were given in."""
+
+    def __init__(self, target: FacesTarget):
+        self.target = target
+        self.faces = [_Face(s) for s in target.faces]
+        self.given = [given_homography(s) for s in target.faces]
+        self.prev: np.ndarray | None = None
+        self.structure: FaceStructure | None = None
+        self._sift = cv2.SIFT_create()
+        self._frame_keys: tuple | None = None    # this frame's SIFT keypoints, once computed
+
+    # -- per frame -----------------------------------------------------------------------------
+    def update(self, image: np.ndarray) -> FacesFrame:
+        gray = _as_gray(np.asarray(image))
+        size = (gray.shape[1], gray.shape[0])
+        if self.prev is None:
+            self._begin(gray, size)
+        else:
+            live = [f for f in self.faces if f.H is not None]
+            for f, F in zip(live, self._klt(live, gray)):
+                self._track(f, F, gray, size)
+            self._find_lost(gray, size)
+            for f in self.faces:
+                if f.H is not None and len(f.pts) < FEATURES_MIN:
+                    f.pts = self._features(gray, f)
+            self._anchor()
+        tracked = {k: f.H for k, f in enumerate(self.faces) if f.H is not None}
+        if self.structure is not None:
+            self.structure.add(tracked)
+        self.prev = gray
+        return self.frame(size)
+
+    def frame(self, size: tuple[int, int]) -> FacesFrame:
+        out = []
+        for f in self.faces:
+            if f.H is None:
+                out.append(FaceTrack(f.spec.name, "lost", f.reason))
+            else:
+                out.append(FaceTrack(f.spec.name, f.state, "", f.H.copy(), corners_of(f.H, f.spec),
+                                     f.n_inliers, f.ncc, foreshortening(f.H, f.spec)))
+        return FacesFrame(tuple(out), size)
+
+    # -- the frame the corners were given in ---------------------------------------------------
+    def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
+        self.structure = FaceStructure(list(self.given), size, [np.array(f.spec.size) for f in self.faces])
+        for f, H in zip(self.faces, self.given):
+            why = _visibility(H, f.spec, size, PICKUP_FORESHORTENING)
+            if why:
+                f.H, f.reason, f.state = None, why, "lost"
+                if why == "oblique" and not _visibility(H, f.spec, size, TEMPLATE_FORESHORTENING):
+                    # too oblique to track, but its texture as given is what it is picked up
+                    # with later: its corners as given define the face, a prediction does not
+                    self._take(f, gray, H, "lost")
+                    f.H, f.reason, f.state = None, why, "lost"
+                continue
+            self._take(f, gray, H, "tracked")
+            if f.H is None:
+                f.reason = "appearance"
+
+    def _take(self, f: _Face, gray: np.ndarray, H: np.ndarray, state: str) -> None:
+        """Start (or restart) tracking f at H in this frame, with a template taken here."""
+        t = make_template(gray, H, corners_of(H, f.spec))
+        if t is None:
+            f.H = None
+            return
+        f.template, f.H, f.state, f.reason, f.ncc = t, H, state, "", 1.0
+        f.template_fs = foreshortening(H, f.spec)
+        f.anchor = [t.corners.copy()] if state == "picked_up" else []
+        f.keys = self._keys_of(t.gray, face_mask(t.gray.shape, t.corners, 0.0))
+        f.pts = self._features(gray, f)
+        f.n_inliers = len(f.pts)
+
+    def _anchor(self) -> None:
+        """A face picked up from a prediction is where its texture says it went since, but its
+        metric frame (which template pixels its corners are) is the prediction's: one frame's
+        prediction carries that frame's noise of the other faces' poses (a few tenths of a pixel
+        at an oblique face), so the frame is the mean of the predictions of its first
+        ANCHOR_FRAMES frames, each moved back into the template by the tracked warp."""
+        todo = [k for k, f in enumerate(self.faces) if f.H is not None and 0 < len(f.anchor) < ANCHOR_FRAMES]
+        if not todo:
+            return
+        now = {k: f.H for k, f in enumerate(self.faces) if f.H is not None and k not in todo}
+        pred = self.structure.predict(now, todo) if self.structure is not None else {}
+        for k in todo:
+            f = self.faces[k]
+            if k not in pred:
+                continue
+            t = f.template
+            W = f.H @ np.linalg.inv(t.H)                  # template px -> image px (tracked)
+            f.anchor.append(corners_of(np.linalg.solve(W, pred[k]), f.spec))
+            mean = np.mean(f.anchor, axis=0)
+            Ht = dlt(np.column_stack([f.spec.corners_m, np.ones(4)]), np.column_stack([mean, np.ones(4)]))
+            f.template = replace(t, H=Ht)
+            f.H = normalized(W @ Ht, f.spec)
+
+    def _features(self, gray: np.ndarray, f: _Face) -> np.ndarray:
+        c = corners_of(f.H, f.spec)
+        h, w = gray.shape
+        x0, y0 = (min(max(0, int(np.floor(v))), n - 1) for v, n in zip(c.min(axis=0), (w, h)))
+        x1, y1 = (min(n, max(0, int(np.ceil(v)) + 1)) for v, n in zip(c.max(axis=0), (w, h)))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return np.zeros((0, 2))
+        crop = gray[y0:y1, x0:x1]
+        mask = face_mask(crop.shape, c - [x0, y0])
+        p = cv2.goodFeaturesToTrack(crop, FEATURES, FEATURE_QUALITY, FEATURE_SPACING, mask=mask)
+        return np.zeros((0, 2)) if p is None else p.reshape(-1, 2).astype(np.float64) + [x0, y0]
+
+    def _keys_of(self, gray: np.ndarray, mask: np.ndarray | None) -> tuple | None:
+        kp, des = self._sift.detectAndCompute(gray, mask)
+        if des is None or len(kp) < DESCRIPTOR_MIN_INLIERS:
+            return None
+        return np.array([k.pt for k in kp], np.float64), des
+
+    # -- carrying a tracked face ---------------------------------------------------------------
+    def _klt(self, faces: list[_Face], gray: np.ndarray) -> list[np.ndarray | None]:
+        """Per face, the previous-frame -> this-frame homography of its KLT corners (RANSAC;
+        None: too few inliers). The corners of every face go through LK together."""
+        counts = [len(f.pts) for f in faces]
+        if sum(counts) == 0:
+            return [None] * len(faces)
+        p0 = np.vstack([f.pts for f in faces]).astype(np.float32).reshape(-1, 1, 2)
+        # LK builds both images' pyramids on every call: on the corners' bounding box only
+        h, w = gray.shape
+        x0, y0 = (max(0, int(v) - LK_MARGIN) for v in p0.reshape(-1, 2).min(axis=0))
+        x1, y1 = (int(v) + LK_MARGIN for v in p0.reshape(-1, 2).max(axis=0))
+        x1, y1 = min(w, x1), min(h, y1)
+        a_img, b_img = self.prev[y0:y1, x0:x1], gray[y0:y1, x0:x1]
+        off = np.array([x0, y0], np.float32)
+        q0 = p0 - off
+        q1, st, _ = cv2.calcOpticalFlowPyrLK(a_img, b_img, q0, None, **_LK)
+        qb, stb, _ = cv2.calcOpticalFlowPyrLK(b_img, a_img, q1, q0.copy(),
+                                              flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **_LK)
+        p1 = q1 + off
+        fb = np.linalg.norm((qb - q0).reshape(-1, 2), axis=1)
+        ok = (st.ravel() == 1) & (stb.ravel() == 1) & (fb <= FB_MAX_PX)
+        out, start = [], 0
+        for f, n in zip(faces, counts):
+            sel = slice(start, start + n)
+            start += n
+            a, b = p0.reshape(-1, 2)[sel][ok[sel]], p1.reshape(-1, 2)[sel][ok[sel]]
+            f.pts, f.n_inliers = b.astype(np.float64), len(b)
+            if len(a) < MIN_INLIERS:
+                out.append(None)
+                continue
+            F, inl = cv2.findHomography(a, b, cv2.RANSAC, RANSAC_PX)
+            if F is None or int(inl.sum()) < MIN_INLIERS:
+                out.append(None)
+                continue
+            keep = inl.ravel() > 0
+            f.pts, f.n_inliers = b[keep].astype(np.float64), int(keep.sum())
+            out.append(F)
+        return out
+
+    def _refine(self, f: _Face, gray: np.ndarray, H0: np.ndarray, size: tuple[int, int],
+                threshold: float) -> tuple[np.ndarray | None, str]:
+        """Refine H0 against f's template; (H, "") or (None, why not)."""
+        t = f.template
+        al = align(t, gray, H0 @ np.linalg.inv(t.H))
+        if not (al.ncc >= NCC_MIN and al.inside >= INSIDE_MIN):
+            return None, "appearance" if al.inside >= INSIDE_MIN else "out_of_image"
+        H = normalized(al.W @ t.H, f.spec)
+        why = _visibility(H, f.spec, size, threshold)
+        if why:
+            return None, why
+        f.ncc = al.ncc
+        return H, ""
+
+    def _track(self, f: _Face, F: np.ndarray | None, gray: np.ndarray, size: tuple[int, int]) -> None:
+        if F is None:
+            f.H, f.reason, f.state = None, "few_inliers", "lost"
+            return
+        H, why = self._refine(f, gray, F @ f.H, size, DROP_FORESHORTENING)
+        if H is None:
+            f.H, f.reason, f.state = None, why, "lost"
+            return
+        f.H, f.state = H, "tracked"
+        # a template seen more obliquely or smaller than the face is now has too few pixels
+        # across it for the view it is compared with
+        if 0 < len(f.anchor) < ANCHOR_FRAMES:
+            return                      # its metric frame is still being settled in this template
+        if (_scale(f.template, H, f.spec) > REGRAB_SCALE
+                or foreshortening(H, f.spec) > f.template_fs + REGRAB_FORESHORTENING):
+            self._take(f, gray, H, "tracked")
+
+    # -- faces not tracked ---------------------------------------------------------------------
+    def _find_lost(self, gray: np.ndarray, size: tuple[int, int]) -> None:
+        """Look for every face not tracked; a face found lets the others be predicted, so the
+        search is run again while it finds faces."""
+        self._frame_keys = None
+        while True:
+            lost = [k for k, f in enumerate(self.faces) if f.H is None]
+            self._look_for(lost, gray, size)
+            if all(self.faces[k].H is None for k in lost):
+                return
+
+    def _look_for(self, lost: list[int], gray: np.ndarray, size: tuple[int, int]) -> None:
+        if not lost:
+            return
+        now = {k: f.H for k, f in enumerate(self.faces) if f.H is not None}
+        pred = self.structure.predict(now, lost) if self.structure is not None else {}
+        for k in lost:
+            f, Hp = self.faces[k], pred.get(k)
+            if Hp is not None:
+                why = _visibility(Hp, f.spec, size, PICKUP_FORESHORTENING)
+                if why:
+                    f.reason = why          # predicted out of good view: not looked for
+                    continue
+            if f.template is None:
+                if Hp is not None:
+                    self._take(f, gray, Hp, "picked_up")
+                continue
+            H = self._reacquire(f, gray, size, Hp)
+            if H is not None:
+                f.H, f.state = H, "reacquired"
+                f.pts = self._features(gray, f)
+                f.n_inliers = len(f.pts)
+
+    def _reacquire(self, f: _Face, gray: np.ndarray, size: tuple[int, int],
+                   Hp: np.ndarray | None) -> np.ndarray | None:
+        """f found again: from the prediction when there is one, else (or when that fails) by
+        SIFT descriptors matched against its template, each refined against the template."""
+        if Hp is not None:
+            H, _ = self._refine(f, gray, Hp, size, PICKUP_FORESHORTENING)
+            if H is not None and _near(H, Hp, f.spec):
+                return H
+        if f.keys is None:
+            return None
+        if self._frame_keys is None:            # once a frame, for every face looked for
+            self._frame_keys = self._keys_of(gray, None) or ()
+        if not self._frame_keys:
+            return None
+        xy, des = self._frame_keys
+        matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(f.keys[1], des, k=2)
+        good = [m[0] for m in matches if len(m) == 2 and m[0].distance < DESCRIPTOR_RATIO * m[1].distance]
+        if len(good) < DESCRIPTOR_MIN_INLIERS:
+            return None
+        src = np.array([f.keys[0][m.queryIdx] for m in good])
+        dst = np.array([xy[m.trainIdx] for m in good])
+        W, inl = cv2.findHomography(src, dst, cv2.RANSAC, 3.0)
+        if W is None or int(inl.sum()) < DESCRIPTOR_MIN_INLIERS:
+            return None
+        H, _ = self._refine(f, gray, W @ f.template.H, size, PICKUP_FORESHORTENING)
+        if H is None or (Hp is not None and not _near(H, Hp, f.spec)):
+            return None
+        return H
+
+
+def _area(c: np.ndarray) -> float:
+    return abs(float(cv2.contourArea(np.asarray(c, np.float32))))
+
+
+def _scale(t: Template, H: np.ndarray, spec: FaceSpec) -> float:
+    """How much larger (linear) the face is seen through H than in its template."""
+    return float(np.sqrt(_area(corners_of(H, spec)) / max(_area(t.corners), 1e-9)))
+
+
+def _near(H: np.ndarray, Hp: np.ndarray, spec: FaceSpec) -> bool:
+    return bool(np.max(np.linalg.norm(corners_of(H, spec) - corners_of(Hp, spec), axis=1)) <= REACQUIRE_MAX_PX)

@@ -1,0 +1,114 @@
+"""Where a face that is not tracked should be: the rigid layout of a target's faces, from the
+faces that are (vision.faces picks a face up with this once it comes into view).
+
+Every face is a metric plane: H_f = λ A [r1 r2 t]_f. The faces' homographies in the frame the
+target was given in (from the given corners), together with those tracked since, determine the
+camera matrix A by Zhang's closed form (vision.pinhole.zhang_intrinsics: three homographies or
+more, of planes not all parallel or of views that differ). With A, the given homographies give
+each face's pose in the given frame's camera, and the tracked faces give the camera's motion
+since: a face that is not tracked is then predicted as H_f = A [R r1_f, R r2_f, R t_f + t].
+A enters only the prediction, never a measurement: what is measured of a face is its own
+texture once it has been picked up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from uvs_cli.geometry.se3 import nearest_rotation
+from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
+
+KEYFRAMES = 24          # tracked frames kept for the calibration (the latest, spaced out)
+KEY_SPACING = 3         # frames between kept frames
+# the lattice of a face (unit square, scaled by its size) whose reprojection fits the motion
+LATTICE = np.array([[x, y] for y in (0.0, 0.5, 1.0) for x in (0.0, 0.5, 1.0)])
+
+
+def _conditioning(size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    s = 2.0 / max(w, h)
+    return np.array([[s, 0, -s * w / 2], [0, s, -s * h / 2], [0, 0, 1.0]])
+
+
+@dataclass
+class FaceStructure:
+    """The given homographies H0 (per face, metres -> pixels of the given frame) and a few
+    tracked frames' homographies ({face: H}), for ``predict``."""
+
+    given: list[np.ndarray]
+    size: tuple[int, int]
+    extent: list[np.ndarray]            # per face, its size (w, h) in metres
+    frames: list[dict[int, np.ndarray]] = field(default_factory=list)
+    _count: int = 0
+
+    def add(self, tracked: dict[int, np.ndarray]) -> None:
+        """Remember a frame's tracked homographies (every KEY_SPACING-th frame, the last
+        KEYFRAMES of them)."""
+        self._count += 1
+        if not tracked or self._count % KEY_SPACING:
+            return
+        self.frames.append(dict(tracked))
+        if len(self.frames) > KEYFRAMES:
+            del self.frames[0]
+
+    def camera(self, now: dict[int, np.ndarray]) -> np.ndarray | None:
+        """A (A[2,2] = 1) by Zhang's closed form over the given, kept and current homographies;
+        None when they do not determine it."""
+        Hs = list(self.given) + [H for f in self.frames for H in f.values()] + list(now.values())
+        return zhang_intrinsics(Hs, _conditioning(self.size))
+
+    def _motion(self, A: np.ndarray, now: dict[int, np.ndarray], poses0: dict, R: np.ndarray,
+                t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's motion since the given frame fitted to every tracked face at once: the
+        reprojection error of each face's corner lattice (its pixels through the tracked H),
+        the lattice placed by the face's given pose (cv2.solvePnP, Levenberg–Marquardt from
+        (R, t), on A⁻¹-normalised pixels so that A's skew is honoured). One face's pose from
+        its homography alone is poorly determined about its own normal when seen obliquely;
+        together the faces pin each other's. (R, t) unchanged when the fit fails."""
+        obj, img = [], []
+        Ai = np.linalg.inv(A)
+        for k, H in now.items():
+            m = LATTICE
+            X0 = np.column_stack([m, np.zeros(len(m))])
+            Rf, tf = poses0[k]
+            spec_scale = self.extent[k]
+            P = (X0 * np.r_[spec_scale, 1.0]) @ Rf.T + tf
+            q = np.column_stack([m * spec_scale, np.ones(len(m))]) @ H.T
+            x = q @ Ai.T
+            obj.append(P)
+            img.append(x[:, :2] / x[:, 2:3])
+        obj, img = np.vstack(obj), np.vstack(img)
+        rvec, _ = cv2.Rodrigues(R)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, np.eye(3), None, rvec.copy(), t.reshape(3, 1).copy(),
+                                      useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok or not np.all(np.isfinite(tvec)):
+            return R, t
+        return cv2.Rodrigues(rvec)[0], tvec.ravel()
+
+    def predict(self, now: dict[int, np.ndarray], faces: list[int]) -> dict[int, np.ndarray]:
+        """Predicted homographies (metres -> current pixels) of ``faces`` from the faces tracked
+        ``now`` ({face: H}); {} when nothing is tracked or A is not determined."""
+        if not now or not faces:
+            return {}
+        A = self.camera(now)
+        if A is None:
+            return {}
+        poses0 = {k: plane_pose(A, self.given[k]) for k in set(now) | set(faces)}
+        Rs, ts = [], []
+        for k, H in now.items():
+            Rc, tc = plane_pose(A, H)
+            R0, t0 = poses0[k]
+            Rs.append(Rc @ R0.T)
+            ts.append((Rc @ R0.T, tc, t0))
+        R = nearest_rotation(sum(Rs))
+        t = np.mean([tc - R @ t0 for _, tc, t0 in ts], axis=0)
+        R, t = self._motion(A, now, poses0, R, t)
+        out = {}
+        for k in faces:
+            Rf, tf = poses0[k]
+            H = A @ np.column_stack([R @ Rf[:, 0], R @ Rf[:, 1], R @ tf + t])
+            out[k] = H / np.linalg.norm(H[:, :2])
+        return out
