@@ -30,6 +30,12 @@ def scene():
     return box, poses, images, target
 
 
+@pytest.fixture(scope="module")
+def tracked(scene):
+    _, _, images, target = scene
+    return _run(target, images)
+
+
 def _run(target, images):
     tr = FaceTracker(target)
     return [tr.update(img) for img in images]
@@ -46,9 +52,9 @@ def _errors(box, poses, frames):
     return out
 
 
-def test_turn_tracks_faces_to_half_a_pixel_with_one_leaving_and_one_entering(scene):
+def test_turn_tracks_faces_to_half_a_pixel_with_one_leaving_and_one_entering(scene, tracked):
     box, poses, images, target = scene
-    frames = _run(target, images)
+    frames = tracked
     states = {name: [fr.faces[i] for fr in frames] for i, name in enumerate(target.names)}
     # the top face is tracked throughout
     assert all(f.state == "tracked" for f in states["top"])
@@ -119,3 +125,33 @@ def test_foreshortening_is_one_frontal_and_falls_with_tilt():
     assert values[0] == pytest.approx(1.0)
     assert np.all(np.diff(values) < 0)
     assert values[2] == pytest.approx(0.5, abs=0.02) and values[3] == pytest.approx(np.cos(np.radians(80)), abs=0.02)
+
+
+def _rot_error_deg(rbar, R_true):
+    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
+    R = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
+
+
+def test_faces_as_boards_give_rbar(scene, tracked):
+    """The faces tracked in both frames, fed to the pinhole estimator as boards, give R̄ =
+    A R A⁻¹ of the true rotation; the paper's DLT of their vanishing points too, coarser."""
+    from uvs_cli.vision.faces_measure import faces_paper, faces_pinhole
+    from uvs_cli.vision.faces_target import FaceFamily
+    from dataclasses import replace as dc_replace
+    box, poses, images, target = scene
+    # directions with no three coplanar: top x and x+y, front z and y+z
+    tgt = dc_replace(target, families=(FaceFamily(0, "rows"), FaceFamily(0, "diag"), FaceFamily(1, "cols"),
+                                       FaceFamily(1, "diag")))
+    R0 = poses[0][0]
+    for k in (10, 20):
+        R_true = poses[k][0] @ R0.T
+        assert _rot_error_deg(np.eye(3) * 1.0, R_true) > 15.0
+        fit = faces_pinhole(tgt, tracked[k], tracked[0])
+        assert fit is not None and fit.determined and fit.converged
+        assert _rot_error_deg(fit.rbar, R_true) < 0.1
+        assert np.allclose(fit.A, A, rtol=0.02, atol=2.0)
+        assert _rot_error_deg(faces_paper(tgt, tracked[k], tracked[0]), R_true) < 0.3
+    # the default families of the target (rows and cols of each face) repeat a direction
+    # (top cols and front rows are both y): the DLT of them is refused, not guessed
+    assert faces_paper(target, tracked[10], tracked[0]) is None
