@@ -39,7 +39,7 @@ import numpy as np
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.detect import BoardCorners, _as_gray
 from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
-from uvs_cli.vision.faces_structure import FaceStructure
+from uvs_cli.vision.faces_structure import FaceStructure, lattice
 from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
 
 LK_WIN, LK_LEVELS = (15, 15), 3
@@ -59,7 +59,8 @@ MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to tr
 DROP_FORESHORTENING = 0.25  # about 75.5° from frontal: dropped as oblique ...
 PICKUP_FORESHORTENING = 0.35  # ... about 69.5°: taken (picked up, found again)
 TEMPLATE_FORESHORTENING = 0.12  # a face given more obliquely than this has no template there
-ANCHOR_FRAMES = 1000          # a picked-up face's metric frame: the mean of this many predictions
+ANCHOR_ML_ENOUGH = 3        # ... of which, once this many come from the pinhole fit, no others
+ANCHOR_FRAMES = 24          # a picked-up face's metric frame: the mean of this many predictions
 REGRAB_SCALE = 1.6          # seen this much larger (linear) than in its template, or ...
 REGRAB_FORESHORTENING = 0.1  # ... this much less foreshortened: its template is taken again
 DESCRIPTOR_RATIO = 0.8      # Lowe's ratio test of the SIFT matches
@@ -139,9 +140,7 @@ def face_vanishing_point(spec: FaceSpec, H: np.ndarray, axis: str) -> np.ndarray
 
 def face_board_corners(spec: FaceSpec, H: np.ndarray) -> BoardCorners:
     """The face as a board for the board estimators: its GRID x GRID lattice through H."""
-    ids = np.arange(spec.n_corners)
-    q = np.column_stack([spec.corner_xy(ids), np.ones(len(ids))]) @ np.asarray(H, float).T
-    return BoardCorners(ids, q[:, :2] / q[:, 2:3], np.ones(len(ids), bool))
+    return lattice(spec, H)
 
 
 def _visibility(H: np.ndarray, spec: FaceSpec, size: tuple[int, int], threshold: float) -> str:
@@ -175,6 +174,7 @@ class _Face:
     template_fs: float = 0.0                 # foreshortening where the template was taken
     anchor: list = field(default_factory=list)   # a picked-up face's corners in its template
                                                   # as predicted frame by frame (ANCHOR_FRAMES)
+    anchor_ml: int = 0                           # how many of them from the pinhole fit
 
 
 class FaceTracker:
@@ -223,7 +223,7 @@ class FaceTracker:
 
     # -- the frame the corners were given in ---------------------------------------------------
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
-        self.structure = FaceStructure(list(self.given), size, [np.array(f.spec.size) for f in self.faces])
+        self.structure = FaceStructure(list(self.given), size, list(self.target.faces))
         for f, H in zip(self.faces, self.given):
             why = _visibility(H, f.spec, size, PICKUP_FORESHORTENING)
             if why:
@@ -247,6 +247,7 @@ class FaceTracker:
         f.template, f.H, f.state, f.reason, f.ncc = t, H, state, "", 1.0
         f.template_fs = foreshortening(H, f.spec)
         f.anchor = [t.corners.copy()] if state == "picked_up" else []
+        f.anchor_ml = 0
         f.keys = self._keys_of(t.gray, face_mask(t.gray.shape, t.corners, 0.0))
         f.pts = self._features(gray, f)
         f.n_inliers = len(f.pts)
@@ -261,11 +262,18 @@ class FaceTracker:
         if not todo:
             return
         now = {k: f.H for k, f in enumerate(self.faces) if f.H is not None and k not in todo}
-        pred = self.structure.predict(now, todo) if self.structure is not None else {}
+        if self.structure is None:
+            return
+        best = self.structure.predict(now, todo, pinhole_only=True)
+        pred = best or self.structure.predict(now, todo)
         for k in todo:
             f = self.faces[k]
             if k not in pred:
                 continue
+            if best:
+                f.anchor_ml += 1
+            elif f.anchor_ml >= ANCHOR_ML_ENOUGH:
+                continue            # the closed-form predictions would only add their bias
             t = f.template
             W = f.H @ np.linalg.inv(t.H)                  # template px -> image px (tracked)
             f.anchor.append(corners_of(np.linalg.solve(W, pred[k]), f.spec))
@@ -378,7 +386,14 @@ class FaceTracker:
         if not lost:
             return
         now = {k: f.H for k, f in enumerate(self.faces) if f.H is not None}
-        pred = self.structure.predict(now, lost) if self.structure is not None else {}
+        pred = {}
+        if self.structure is not None:
+            # a first look in closed form; the faces it puts in good view are predicted again
+            # by the pinhole fit, the better prediction where it holds
+            pred = self.structure.predict(now, lost, closed_form=True)
+            near = [k for k in lost if k in pred and not _visibility(pred[k], self.faces[k].spec, size,
+                                                                      PICKUP_FORESHORTENING)]
+            pred.update(self.structure.predict(now, near) if near else {})
         for k in lost:
             f, Hp = self.faces[k], pred.get(k)
             if Hp is not None:

@@ -19,12 +19,15 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.se3 import nearest_rotation
-from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
+from uvs_cli.vision.detect import BoardCorners
+from uvs_cli.vision.faces_target import FaceSpec
+from uvs_cli.vision.pinhole import pinhole_fit, plane_pose, zhang_intrinsics
 
 KEYFRAMES = 24          # tracked frames kept for the calibration (the latest, spaced out)
 KEY_SPACING = 3         # frames between kept frames
-# the lattice of a face (unit square, scaled by its size) whose reprojection fits the motion
-LATTICE = np.array([[x, y] for y in (0.0, 0.5, 1.0) for x in (0.0, 0.5, 1.0)])
+# nominal σ (px) of a tracked face's lattice points for the pinhole fit's gate (bench_faces
+# measures 0.05–0.3 px corner errors); the points are exact on H, so no residual says it
+LATTICE_SIGMA_PX = 0.1
 
 
 def _conditioning(size: tuple[int, int]) -> np.ndarray:
@@ -40,7 +43,7 @@ class FaceStructure:
 
     given: list[np.ndarray]
     size: tuple[int, int]
-    extent: list[np.ndarray]            # per face, its size (w, h) in metres
+    specs: list[FaceSpec]
     frames: list[dict[int, np.ndarray]] = field(default_factory=list)
     _count: int = 0
 
@@ -71,12 +74,10 @@ class FaceStructure:
         obj, img = [], []
         Ai = np.linalg.inv(A)
         for k, H in now.items():
-            m = LATTICE
-            X0 = np.column_stack([m, np.zeros(len(m))])
+            m = self.specs[k].corner_xy()
             Rf, tf = poses0[k]
-            spec_scale = self.extent[k]
-            P = (X0 * np.r_[spec_scale, 1.0]) @ Rf.T + tf
-            q = np.column_stack([m * spec_scale, np.ones(len(m))]) @ H.T
+            P = np.column_stack([m, np.zeros(len(m))]) @ Rf.T + tf
+            q = np.column_stack([m, np.ones(len(m))]) @ H.T
             x = q @ Ai.T
             obj.append(P)
             img.append(x[:, :2] / x[:, 2:3])
@@ -88,27 +89,65 @@ class FaceStructure:
             return R, t
         return cv2.Rodrigues(rvec)[0], tvec.ravel()
 
-    def predict(self, now: dict[int, np.ndarray], faces: list[int]) -> dict[int, np.ndarray]:
+    def _pinhole(self, now: dict[int, np.ndarray]):
+        """The two-view pinhole fit (vision.pinhole) of the faces tracked now against the given
+        frame, as boards: (A, R, t) when the views determine A and the fit converged, else None.
+        Where it holds it is the better of the two (maximum likelihood over both views, where
+        Zhang's closed form weighs every homography alike)."""
+        ids = sorted(now)
+        if len(ids) < 2:
+            return None
+        specs = [self.specs[k] for k in ids]
+        fit = pinhole_fit(specs, [lattice(s, now[k]) for s, k in zip(specs, ids)],
+                          [lattice(s, self.given[k]) for s, k in zip(specs, ids)],
+                          [(now[k], LATTICE_SIGMA_PX) for k in ids],
+                          [(self.given[k], LATTICE_SIGMA_PX) for k in ids])
+        if fit is None or not (fit.determined and fit.converged):
+            return None
+        return fit.A, fit.R, fit.x_f
+
+    def predict(self, now: dict[int, np.ndarray], faces: list[int], pinhole_only: bool = False,
+                closed_form: bool = False) -> dict[int, np.ndarray]:
         """Predicted homographies (metres -> current pixels) of ``faces`` from the faces tracked
-        ``now`` ({face: H}); {} when nothing is tracked or A is not determined."""
+        ``now`` ({face: H}); {} when nothing is tracked or A is not determined. The camera and
+        its motion come from the pinhole fit where the views determine it, else (unless
+        ``pinhole_only``) from Zhang's A and a pose fit of the tracked faces (``_motion``);
+        ``closed_form``: that one only (a fifth of the cost, for a first look)."""
         if not now or not faces:
             return {}
-        A = self.camera(now)
-        if A is None:
+        fit = None if closed_form else self._pinhole(now)
+        if fit is not None:
+            A, R, t = fit
+        elif pinhole_only:
             return {}
-        poses0 = {k: plane_pose(A, self.given[k]) for k in set(now) | set(faces)}
+        else:
+            A = self.camera(now)
+            if A is None:
+                return {}
+            R, t = self._zhang_motion(A, now)
+        out = {}
+        for k in faces:
+            Rf, tf = plane_pose(A, self.given[k])
+            H = A @ np.column_stack([R @ Rf[:, 0], R @ Rf[:, 1], R @ tf + t])
+            out[k] = H / np.linalg.norm(H[:, :2])
+        return out
+
+    def _zhang_motion(self, A: np.ndarray, now: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        poses0 = {k: plane_pose(A, self.given[k]) for k in now}
         Rs, ts = [], []
         for k, H in now.items():
             Rc, tc = plane_pose(A, H)
             R0, t0 = poses0[k]
             Rs.append(Rc @ R0.T)
-            ts.append((Rc @ R0.T, tc, t0))
+            ts.append((tc, t0))
         R = nearest_rotation(sum(Rs))
-        t = np.mean([tc - R @ t0 for _, tc, t0 in ts], axis=0)
-        R, t = self._motion(A, now, poses0, R, t)
-        out = {}
-        for k in faces:
-            Rf, tf = poses0[k]
-            H = A @ np.column_stack([R @ Rf[:, 0], R @ Rf[:, 1], R @ tf + t])
-            out[k] = H / np.linalg.norm(H[:, :2])
-        return out
+        t = np.mean([tc - R @ t0 for tc, t0 in ts], axis=0)
+        return self._motion(A, now, poses0, R, t)
+
+
+def lattice(spec: FaceSpec, H: np.ndarray) -> BoardCorners:
+    """The face's GRID x GRID lattice of points (FaceSpec.corner_xy) through H, as a board's
+    corners."""
+    ids = np.arange(spec.n_corners)
+    q = np.column_stack([spec.corner_xy(ids), np.ones(len(ids))]) @ np.asarray(H, float).T
+    return BoardCorners(ids, q[:, :2] / q[:, 2:3], np.ones(len(ids), bool))
