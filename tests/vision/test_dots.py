@@ -1,0 +1,98 @@
+"""Dots (vision.dots): sub-pixel centroids of rendered dots against their true centres, and the
+polarity, size and shape checks."""
+
+import cv2
+import numpy as np
+import pytest
+
+from uvs_cli.vision.dots import DotTracker, find_dot
+
+SS = 8                       # supersampling of the renderer
+
+
+def render_dots(centres, axes, angles, size=(320, 240), dark=40, light=210, noise=1.0, seed=0):
+    """Grey image of filled ellipses (anti-aliased, drawn on an SS× canvas to 1/256 canvas pixel
+    and area-averaged down, as sim.render does): true centres ``centres`` (n,2) image px, semi-
+    axes ``axes`` (n,2) px, rotations ``angles`` (deg). An ellipse's centroid is its centre, and
+    the affine image of a disc is an ellipse, so the truth is exact."""
+    w, h = size
+    canvas = np.full((h * SS, w * SS), light, np.uint8)
+    for (u, v), (a, b), ang in zip(centres, axes, angles):
+        c = (int(round((SS * u + (SS - 1) / 2) * 256)), int(round((SS * v + (SS - 1) / 2) * 256)))
+        ax = (int(round(SS * a * 256)), int(round(SS * b * 256)))
+        cv2.ellipse(canvas, c, ax, float(ang), 0, 360, dark, -1, cv2.LINE_AA, 8)
+    img = cv2.resize(canvas, size, interpolation=cv2.INTER_AREA).astype(np.float64)
+    img += np.random.default_rng(seed).normal(0, noise, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def _grid(seed=0):
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(6) * 45.0 + 45, np.arange(4) * 45.0 + 50)
+    centres = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-0.5, 0.5, (24, 2))
+    r = rng.uniform(4.0, 9.0, 24)
+    axes = np.column_stack([r, r * rng.uniform(0.6, 1.0, 24)])      # discs seen obliquely
+    angles = rng.uniform(0, 180, 24)
+    return centres, axes, angles
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dot_grid_centroids_within_five_hundredths_of_a_pixel(seed):
+    centres, axes, angles = _grid(seed)
+    img = render_dots(centres, axes, angles, seed=seed)
+    guesses = centres + np.random.default_rng(seed + 10).uniform(-3, 3, centres.shape)   # clicks
+    err = []
+    for c, g in zip(centres, guesses):
+        r = find_dot(img, g, "dark", (10.0, 400.0))
+        assert r.dot is not None, r.reason
+        err.append(np.linalg.norm(r.dot.xy - c))
+    assert max(err) <= 0.05, max(err)
+
+
+def test_the_rim_matters(monkeypatch):
+    """Without the anti-aliased rim (the moments over the thresholded component only) the same
+    dots are off by up to ~0.1 px: the bound above is not met by accident."""
+    import uvs_cli.vision.dots as dots
+    centres, axes, angles = _grid(0)
+    img = render_dots(centres, axes, angles, seed=0)
+    monkeypatch.setattr(dots, "GROW_PX", 0)
+    err = [np.linalg.norm(find_dot(img, c, "dark", (10.0, 400.0)).dot.xy - c) for c in centres]
+    assert max(err) > 0.05
+
+
+def test_bright_dots_and_polarity():
+    centres, axes, angles = _grid(3)
+    img = 255 - render_dots(centres, axes, angles, seed=3)
+    r = find_dot(img, centres[0] + 1.0, "bright", (10.0, 400.0))
+    assert r.dot is not None and np.linalg.norm(r.dot.xy - centres[0]) <= 0.05
+    assert find_dot(img, centres[0], "dark", (10.0, 400.0)).reason == "polarity"
+
+
+def test_size_shape_border_and_contrast_are_refused():
+    img = render_dots([[60.0, 60.0], [160.0, 60.0]], [[6.0, 6.0], [12.0, 1.5]], [0.0, 30.0])
+    assert find_dot(img, (60, 60), "dark", (200.0, 2000.0)).reason == "size"          # too small
+    assert find_dot(img, (160, 60), "dark", (10.0, 400.0)).reason == "shape"          # a bar
+    assert find_dot(img, (60, 60), "dark", (10.0, 400.0), half=5).reason == "border"  # cut off
+    assert find_dot(img, (250, 180), "dark", (10.0, 400.0)).reason == "no_contrast"   # nothing
+    assert find_dot(img, (1, 3), "dark").reason == "out_of_image"
+    cut = render_dots([[3.0, 60.0]], [[6.0, 6.0]], [0.0])
+    assert find_dot(cut, (5, 60), "dark", (10.0, 400.0)).reason == "border"           # cut by the edge
+
+
+def test_tracker_follows_moving_dots_and_takes_back_an_occluded_one():
+    centres, axes, angles = _grid(4)
+    tr = DotTracker(centres + 1.5, "dark", (10.0, 400.0))
+    for k in range(6):
+        shift = np.array([2.0 * k, 1.3 * k])
+        img = render_dots(centres + shift, axes, angles, seed=20 + k)
+        if k == 3:                                     # dot 5 hidden under a patch for a frame
+            u, v = (centres[5] + shift).astype(int)
+            img[v - 12:v + 13, u - 12:u + 13] = 210
+        xy, why = tr.update(img)
+        if k == 3:
+            assert why[5] and np.isnan(xy[5]).all()
+            ok = [i for i in range(len(centres)) if i != 5]
+        else:
+            assert not any(why), why
+            ok = list(range(len(centres)))
+        assert np.abs(xy[ok] - (centres + shift)[ok]).max() <= 0.06
