@@ -155,3 +155,43 @@ def test_faces_as_boards_give_rbar(scene, tracked):
     # the default families of the target (rows and cols of each face) repeat a direction
     # (top cols and front rows are both y): the DLT of them is refused, not guessed
     assert faces_paper(target, tracked[10], tracked[0]) is None
+
+
+def test_face_sliding_out_of_the_image_is_dropped_and_an_occluded_face_holds(scene):
+    """The camera pans so that the box slides off the image's left edge: every face is tracked
+    to 0.5 px while at least half of it is in view, then dropped as out_of_image. A disc over
+    part of the top face for a few frames (a hand) neither loses nor moves it."""
+    from uvs_cli.sim.render import look_at
+    box, _, _, _ = scene
+    c = np.asarray(box.center)
+    a, e = np.radians(30.0), np.radians(35.0)
+    eye = c + 0.85 * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    R0, _ = look_at(eye, c)
+    poses = [look_at(eye, c + R0[0] * 0.02 * k) for k in range(22)]
+    images = []
+    for k, (R, t) in enumerate(poses):
+        top = face_corners_px(box, "top", A, R, t).mean(axis=0)
+        disc = [(top[0] + 10, top[1], 22.0)] if 4 <= k <= 7 else []
+        images.append(render_box(box, A, R, t, SIZE, 1.0, np.random.default_rng(300 + k), 2, disc))
+    target = parse_faces_target("box_faces.yaml", faces_target_dict(box, A, *poses[0]), "0" * 64)
+    frames = _run(target, images)
+    top = [fr.faces[0] for fr in frames]
+    assert all(f.H is not None for f in top[:9])                      # through the occlusion
+    for name in ("top", "front"):
+        i = target.names.index(name)
+        states = [fr.faces[i] for fr in frames]
+        k_out = [f.state for f in states].index("lost")
+        assert states[k_out].reason == "out_of_image", (name, states[k_out].reason)
+        R, t = poses[k_out - 1]
+        inside = _inside_fraction(face_corners_px(box, name, A, R, t))
+        assert 0.4 <= inside <= 0.6, (name, inside)              # dropped at half out
+    errs = _errors(box, poses, frames)
+    assert max(max(e for _, e in v) for v in errs.values()) <= CORNER_TOL_PX
+
+
+def _inside_fraction(c):
+    import cv2
+    w, h = SIZE
+    area = abs(cv2.contourArea(c.astype(np.float32)))
+    clipped, _ = cv2.intersectConvexConvex(c.astype(np.float32), np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32))
+    return clipped / area

@@ -54,17 +54,21 @@ FB_MAX_PX = 1.0             # forward–backward disagreement above this: the co
 RANSAC_PX = 1.5
 MIN_INLIERS = 12            # fewer KLT inliers: the face is looked for by descriptors
 NCC_MIN = 0.75              # refined face against its template
-INSIDE_MIN = 0.5            # fraction of the template's samples that must fall in the image
-MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to track
+INSIDE_MIN = 0.5            # fraction of a face (and of its template's samples) in the image ...
+INSIDE_PICKUP = 0.7         # ... and the fraction needed to take it
+MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to track ...
+PICKUP_AREA_FACTOR = 1.5    # ... and needs this much more to be taken
 DROP_FORESHORTENING = 0.25  # about 75.5° from frontal: dropped as oblique ...
 PICKUP_FORESHORTENING = 0.35  # ... about 69.5°: taken (picked up, found again)
-TEMPLATE_FORESHORTENING = 0.12  # a face given more obliquely than this has no template there
 ANCHOR_ML_ENOUGH = 3        # ... of which, once this many come from the pinhole fit, no others
 ANCHOR_FRAMES = 24          # a picked-up face's metric frame: the mean of this many predictions
 REGRAB_SCALE = 1.6          # seen this much larger (linear) than in its template, or ...
 REGRAB_FORESHORTENING = 0.1  # ... this much less foreshortened: its template is taken again
 DESCRIPTOR_RATIO = 0.8      # Lowe's ratio test of the SIFT matches
 DESCRIPTOR_MIN_INLIERS = 15
+DESCRIPTOR_EVERY = 3        # after DESCRIPTOR_EVERY failed descriptor searches, one every this
+                            # many frames (each costs the frame's SIFT keypoints, several times
+                            # a tracked frame)
 REACQUIRE_MAX_PX = 8.0      # a face found by descriptors must be this near its prediction (when
                             # there is one), corner by corner
 
@@ -144,18 +148,22 @@ def face_board_corners(spec: FaceSpec, H: np.ndarray) -> BoardCorners:
 
 
 def _visibility(H: np.ndarray, spec: FaceSpec, size: tuple[int, int], threshold: float) -> str:
-    """"" when the face is seen well enough through H, else the reason."""
+    """"" when the face is seen well enough through H, else the reason. ``threshold``: the
+    foreshortening needed, DROP_ or PICKUP_FORESHORTENING; with the pick-up one the face must
+    also be more inside the image and larger than it must stay (hysteresis on every test)."""
+    pickup = threshold >= PICKUP_FORESHORTENING
     c = corners_of(H, spec)
     if not np.all(np.isfinite(c)):
         return "out_of_image"
     if foreshortening(H, spec) < threshold:
         return "oblique"
-    if abs(cv2.contourArea(c.astype(np.float32))) < MIN_AREA_PX:
+    area = abs(cv2.contourArea(c.astype(np.float32)))
+    if area < MIN_AREA_PX * (PICKUP_AREA_FACTOR if pickup else 1.0):
         return "too_small"
     w, h = size
     clipped, _ = cv2.intersectConvexConvex(c.astype(np.float32),
                                            np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32))
-    if clipped < INSIDE_MIN * abs(cv2.contourArea(c.astype(np.float32))):
+    if clipped < (INSIDE_PICKUP if pickup else INSIDE_MIN) * area:
         return "out_of_image"
     return ""
 
@@ -175,6 +183,7 @@ class _Face:
     anchor: list = field(default_factory=list)   # a picked-up face's corners in its template
                                                   # as predicted frame by frame (ANCHOR_FRAMES)
     anchor_ml: int = 0                           # how many of them from the pinhole fit
+    misses: int = 0                              # descriptor searches failed in a row
 
 
 class FaceTracker:
@@ -189,6 +198,7 @@ class FaceTracker:
         self.structure: FaceStructure | None = None
         self._sift = cv2.SIFT_create()
         self._frame_keys: tuple | None = None    # this frame's SIFT keypoints, once computed
+        self._n = 0                              # frames seen
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, image: np.ndarray) -> FacesFrame:
@@ -209,6 +219,7 @@ class FaceTracker:
         if self.structure is not None:
             self.structure.add(tracked)
         self.prev = gray
+        self._n += 1
         return self.frame(size)
 
     def frame(self, size: tuple[int, int]) -> FacesFrame:
@@ -227,12 +238,9 @@ class FaceTracker:
         for f, H in zip(self.faces, self.given):
             why = _visibility(H, f.spec, size, PICKUP_FORESHORTENING)
             if why:
+                # no template from a view this poor: the face is picked up from the faces
+                # tracked once they predict it in good view, its template taken there
                 f.H, f.reason, f.state = None, why, "lost"
-                if why == "oblique" and not _visibility(H, f.spec, size, TEMPLATE_FORESHORTENING):
-                    # too oblique to track, but its texture as given is what it is picked up
-                    # with later: its corners as given define the face, a prediction does not
-                    self._take(f, gray, H, "lost")
-                    f.H, f.reason, f.state = None, why, "lost"
                 continue
             self._take(f, gray, H, "tracked")
             if f.H is None:
@@ -419,8 +427,14 @@ class FaceTracker:
             H, _ = self._refine(f, gray, Hp, size, PICKUP_FORESHORTENING)
             if H is not None and _near(H, Hp, f.spec):
                 return H
-        if f.keys is None:
+        if f.keys is None or (f.misses >= DESCRIPTOR_EVERY and self._n % DESCRIPTOR_EVERY):
             return None
+        H = self._by_descriptors(f, gray, size, Hp)
+        f.misses = 0 if H is not None else f.misses + 1
+        return H
+
+    def _by_descriptors(self, f: _Face, gray: np.ndarray, size: tuple[int, int],
+                        Hp: np.ndarray | None) -> np.ndarray | None:
         if self._frame_keys is None:            # once a frame, for every face looked for
             self._frame_keys = self._keys_of(gray, None) or ()
         if not self._frame_keys:
