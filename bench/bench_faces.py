@@ -45,6 +45,30 @@ def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
 
 
+STAGES: dict[str, float] = {}
+
+
+def _timed(name: str, fn):
+    """fn, its process time added to STAGES[name] (for the cost breakdown)."""
+    def wrapped(*a, **k):
+        c0 = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            STAGES[name] = STAGES.get(name, 0.0) + time.process_time() - c0
+    return wrapped
+
+
+def instrument() -> None:
+    import uvs_cli.vision.faces as faces
+    faces.FaceTracker._klt = _timed("KLT forward–backward + RANSAC", faces.FaceTracker._klt)
+    faces.align = _timed("refinement against the template (inverse compositional)", faces.align)
+    faces.FaceTracker._features = _timed("KLT corners detected (goodFeaturesToTrack)", faces.FaceTracker._features)
+    faces.FaceTracker._look_for = _timed("faces not tracked: prediction, pick-up, re-acquisition",
+                                         faces.FaceTracker._look_for)
+    faces.FaceTracker._anchor = _timed("a picked-up face's metric frame (pinhole fit)", faces.FaceTracker._anchor)
+
+
 def run_sequence(seed: int, n: int) -> dict:
     box = Box(textures=noise_textures(seed=17 * seed))
     poses = turn_poses(n, 15.0, 75.0, box=box)
@@ -106,7 +130,9 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "faces.md"))
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    instrument()
     runs = [run_sequence(s, args.frames) for s in range(args.sequences)]
+    n_updates = sum(r["n"] for r in runs)
     load = os.getloadavg()[0]
     lines = ["# Faces benchmark (bench/bench_faces.py)", "",
              f"{args.sequences} sequences × {args.frames} frames, 640×480, noise σ = 1 grey level, a 0.2 m cube "
@@ -136,6 +162,13 @@ def main() -> None:
               f"{np.median([r['cpu'][0] for r in runs]):.1f} ms; a pick-up or a template taken again "
               "costs one such face. Frames with a face that was picked up cost more while its metric "
               "frame is settled (a pose fit each frame, vision.faces_structure).", "",
+              "Where the time goes (mean per frame over every frame, nested stages counted in their own "
+              "line and in the one that calls them):", "",
+              "| stage | ms/frame |", "|---|---|"]
+    total = sum(sum(r["cpu"]) for r in runs) / n_updates
+    for name, secs in STAGES.items():
+        lines.append(f"| {name} | {1e3 * secs / n_updates:.2f} |")
+    lines += [f"| total FaceTracker.update | {total:.2f} |", "",
               "R̄ from the faces tracked in both frames (frames 1.. against frame 0): angle of the "
               "SO(3)-projected A⁻¹R̄A against the true rotation (true A used only to score):", "",
               "| estimator | median ° | p90 ° | max ° | frames |", "|---|---|---|---|---|"]

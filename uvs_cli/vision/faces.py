@@ -45,9 +45,9 @@ from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
 LK_WIN, LK_LEVELS = (15, 15), 3
 LK_MARGIN = 80              # px around the KLT corners' bounding box that LK is given
 _LK = dict(winSize=LK_WIN, maxLevel=LK_LEVELS,
-           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-FEATURES = 60               # KLT corners kept per face ...
-FEATURES_MIN = 30           # ... detected again below this many
+           criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+FEATURES = 40               # KLT corners kept per face ...
+FEATURES_MIN = 20           # ... detected again below this many
 FEATURE_QUALITY = 0.01
 FEATURE_SPACING = 7
 FB_MAX_PX = 1.0             # forward–backward disagreement above this: the corner is lost

@@ -26,12 +26,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-SAMPLES = 1000          # pixels kept per level (most gradient, spread over a grid)
+SAMPLES = 700          # pixels kept per level (most gradient, spread over a grid)
 GRID_CELLS = 12         # per side of the face's bounding box, for the spread
 BORDER_FRACTION = 0.06  # of the face's size: pixels nearer its border than this are not used
 MIN_SAMPLES = 60        # fewer usable pixels than this at a level: the level is not used
 LEVELS = 3
-STEP_TOL_PX = 1e-3      # converged when no face corner moves more than this
+STEP_TOL_PX = 5e-3      # converged when no face corner moves more than this (px)
 MAX_ITERATIONS = 40
 HUBER_K = 1.345         # Huber threshold, in σ (from the mean absolute residual)
 
