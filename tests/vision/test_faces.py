@@ -91,8 +91,10 @@ def test_vanishing_points_of_a_face_are_its_homography_columns(scene):
         for axis in ("rows", "cols", "diag", "antidiag"):
             v = face_vanishing_point(spec, f.H, axis)
             v_true = face_vanishing_point(spec, H_true, axis)      # = A R (metric d, 0)
-            cos = v @ v_true / np.linalg.norm(v) / np.linalg.norm(v_true)
-            assert cos > 1 - 1e-6, (f.name, axis, cos)             # same point, same sign
+            # as 3-D directions in the camera (true A to score): the same, with the same sign
+            d, d_true = np.linalg.solve(A, v), np.linalg.solve(A, v_true)
+            cos = d @ d_true / np.linalg.norm(d) / np.linalg.norm(d_true)
+            assert np.degrees(np.arccos(min(cos, 1.0))) < 0.2, (f.name, axis, cos)
 
 
 def test_faces_lost_together_are_found_again_by_descriptors(scene):
