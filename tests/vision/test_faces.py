@@ -197,3 +197,45 @@ def _inside_fraction(c):
     area = abs(cv2.contourArea(c.astype(np.float32)))
     clipped, _ = cv2.intersectConvexConvex(c.astype(np.float32), np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32))
     return clipped / area
+
+
+_TRACK_SCRIPT = """
+import sys, numpy as np, yaml
+from uvs_cli.vision.faces import FaceTracker
+from uvs_cli.vision.faces_target import parse_faces_target
+d = np.load(sys.argv[1])
+target = parse_faces_target("t", yaml.safe_load(open(sys.argv[2]).read()), "0")
+tr = FaceTracker(target)
+states, corners = [], []
+for img in d["images"]:
+    fr = tr.update(img)
+    states.append([f.state + "/" + f.reason for f in fr.faces])
+    corners.append([np.full((4, 2), np.nan) if f.corners is None else f.corners for f in fr.faces])
+np.savez(sys.argv[3], states=np.array(states), corners=np.array(corners))
+"""
+
+
+@pytest.mark.slow
+def test_tracking_is_the_same_under_two_dispatch_variants(scene, tmp_path):
+    """OpenBLAS's SSE3 kernels and OpenCV without SSE4/AVX: every face's state and reason the
+    same on every frame, the corners the same to far below any tolerance (last bits only)."""
+    import subprocess
+    import sys
+    import yaml
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    sys.path.insert(0, str(root))
+    from tools.dispatch import environ
+    box, poses, images, _ = scene
+    np.savez(tmp_path / "in.npz", images=np.array(images[:20]))
+    (tmp_path / "t.yaml").write_text(yaml.safe_dump(faces_target_dict(box, A, *poses[0])))
+    outs = []
+    for variant in ("openblas-prescott", "opencv-no-sse4"):
+        out = tmp_path / f"{variant}.npz"
+        subprocess.run([sys.executable, "-c", _TRACK_SCRIPT, str(tmp_path / "in.npz"), str(tmp_path / "t.yaml"),
+                        str(out)], check=True, env=environ(variant), cwd=root)
+        outs.append(np.load(out))
+    a, b = outs
+    assert (a["states"] == b["states"]).all()
+    assert np.array_equal(np.isnan(a["corners"]), np.isnan(b["corners"]))
+    assert np.nanmax(np.abs(a["corners"] - b["corners"])) < 1e-5
