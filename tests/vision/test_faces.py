@@ -239,3 +239,43 @@ def test_tracking_is_the_same_under_two_dispatch_variants(scene, tmp_path):
     assert (a["states"] == b["states"]).all()
     assert np.array_equal(np.isnan(a["corners"]), np.isnan(b["corners"]))
     assert np.nanmax(np.abs(a["corners"] - b["corners"])) < 1e-5
+
+
+def test_a_face_hidden_for_a_moment_is_found_again_where_the_others_put_it(scene):
+    """The front face covered (plain grey) for two frames: it is lost, and found again where the
+    top face predicts it (no descriptors needed), to 0.5 px."""
+    from dataclasses import replace as dc_replace
+    from uvs_cli.sim.render_box import FaceTexture
+    box, poses, _, target = scene
+    covered = dc_replace(box, textures=tuple((f, FaceTexture(1, 150, 150) if f == "front" else tex)
+                                             for f, tex in box.textures))
+    images = [render_box(covered if k in (4, 5) else box, A, R, t, SIZE, 1.0, np.random.default_rng(500 + k), 2)
+              for k, (R, t) in enumerate(poses[:10])]
+    frames = _run(target, images)
+    i = target.names.index("front")
+    states = [fr.faces[i].state for fr in frames]
+    assert states[:4] == ["tracked"] * 4 and states[4] == "lost"
+    k_back = states.index("reacquired")
+    assert k_back in (6, 7) and all(s == "tracked" for s in states[k_back + 1:])
+    assert frames[0].faces[0].state == "tracked" and all(fr.faces[0].H is not None for fr in frames)
+    errs = _errors(box, poses[:10], frames)
+    assert max(e for _, e in errs["front"]) <= CORNER_TOL_PX
+
+
+def test_a_third_of_a_face_covered_keeps_it_tracked(scene):
+    """A disc over about a third of the top face for four frames (a hand): the covered samples
+    weigh nothing in the refinement and in its verdict, so the face stays tracked to 0.5 px
+    (with the residuals weighed alike and judged over every sample it was lost)."""
+    import cv2
+    box, poses, _, target = scene
+    images, covered = [], []
+    for k, (R, t) in enumerate(poses[:10]):
+        top = face_corners_px(box, "top", A, R, t)
+        r = 45.0
+        covered.append(np.pi * r * r / abs(cv2.contourArea(top.astype(np.float32))))
+        disc = [(*top.mean(axis=0), r)] if 3 <= k <= 6 else []
+        images.append(render_box(box, A, R, t, SIZE, 1.0, np.random.default_rng(700 + k), 2, disc))
+    assert 0.25 < min(covered) and max(covered) < 0.4
+    frames = _run(target, images)
+    assert all(fr.faces[0].state == "tracked" for fr in frames)
+    assert max(e for _, e in _errors(box, poses[:10], frames)["top"]) <= CORNER_TOL_PX

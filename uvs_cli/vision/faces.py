@@ -53,7 +53,8 @@ FEATURE_SPACING = 7
 FB_MAX_PX = 1.0             # forward–backward disagreement above this: the corner is lost
 RANSAC_PX = 1.5
 MIN_INLIERS = 12            # fewer KLT inliers: the face is looked for by descriptors
-NCC_MIN = 0.75              # refined face against its template
+NCC_MIN = 0.75              # refined face against its template (the samples that match) ...
+MATCH_MIN = 0.5             # ... and the fraction of them that must match (the rest: covered)
 INSIDE_MIN = 0.5            # fraction of a face (and of its template's samples) in the image ...
 INSIDE_PICKUP = 0.7         # ... and the fraction needed to take it
 MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to track ...
@@ -353,8 +354,10 @@ class FaceTracker:
         """Refine H0 against f's template; (H, "") or (None, why not)."""
         t = f.template
         al = align(t, gray, H0 @ np.linalg.inv(t.H))
-        if not (al.ncc >= NCC_MIN and al.inside >= INSIDE_MIN):
-            return None, "appearance" if al.inside >= INSIDE_MIN else "out_of_image"
+        if al.inside < INSIDE_MIN:
+            return None, "out_of_image"
+        if not (al.ncc >= NCC_MIN and al.inliers >= MATCH_MIN):
+            return None, "appearance"
         H = normalized(al.W @ t.H, f.spec)
         why = _visibility(H, f.spec, size, threshold)
         if why:

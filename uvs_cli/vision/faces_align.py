@@ -9,8 +9,9 @@ inverse-compositional update (Baker & Matthews 2004) W <- W ∘ ΔW(Δp)⁻¹ ha
 depends on the template alone, so each iteration only samples the image at the warped pixels:
 with ~1500 samples an iteration costs a few tens of microseconds, against the milliseconds of
 cv2.findTransformECC over every pixel of the face. Gain and bias between template and image are
-fitted in closed form each iteration (the image is normalised to the template), and the
-residuals are Huber-weighted (a highlight, an occluding finger). ΔW is parameterised in the
+fitted each iteration with the samples' weights of the previous one (the image is normalised
+to the template), and the residuals are weighted by Tukey's biweight (a highlight, an occluding
+hand weigh nothing); the verdict (NCC) is on the samples that match, with their fraction. ΔW is parameterised in the
 template's own conditioned coordinates (centred, unit RMS radius), so the eight parameters are
 of like scale and the convergence test (every face corner moves less than ``STEP_TOL_PX``) is
 in pixels.
@@ -33,7 +34,7 @@ MIN_SAMPLES = 60        # fewer usable pixels than this at a level: the level is
 LEVELS = 3
 STEP_TOL_PX = 5e-3      # converged when no face corner moves more than this (px)
 MAX_ITERATIONS = 40
-HUBER_K = 1.345         # Huber threshold, in σ (from the mean absolute residual)
+TUKEY_C = 4.685         # Tukey biweight threshold, in robust σ (from the median |residual|)
 
 
 @dataclass(frozen=True)
@@ -147,12 +148,13 @@ def make_template(gray: np.ndarray, H: np.ndarray, corners: np.ndarray) -> Templ
 @dataclass(frozen=True)
 class Alignment:
     W: np.ndarray           # (3,3) template pixels -> image pixels
-    ncc: float              # normalised correlation of the samples at the solution
+    ncc: float              # normalised correlation of the matching samples at the solution
     rms: float              # RMS residual (grey levels, after gain and bias)
     inside: float           # fraction of the samples that fell inside the image
     iterations: int
     converged: bool
     level: int
+    inliers: float = 0.0    # fraction of the inside samples that match (Tukey weight > 0)
 
 
 def _pick_level(t: Template, W: np.ndarray) -> int:
@@ -195,6 +197,7 @@ def align(t: Template, image: np.ndarray, W0: np.ndarray, level: int | None = No
     h, w = img.shape
     X = np.column_stack([lv.xy, np.ones(len(lv.xy))])
     Cn = np.column_stack([lv.corners, np.ones(4)])
+    prior = np.ones(len(lv.xy))          # each sample's weight of the previous iteration
     converged, it = False, 0
     for it in range(1, max_iterations + 1):
         q = X @ W.T
@@ -204,16 +207,11 @@ def align(t: Template, image: np.ndarray, W0: np.ndarray, level: int | None = No
             break
         I = _sample(img, y[inside])
         T = lv.values[inside]
-        # image normalised to the template: I ≈ g T + b
-        Tm, Im = T.mean(), I.mean()
-        var_t = float(np.sum((T - Tm) ** 2))
-        g = float(np.sum((T - Tm) * (I - Im))) / var_t if var_t > 0 else 1.0
-        if not g > 1e-3:
+        e = _photometric_residual(I, T, prior[inside])
+        if e is None:
             break
-        e = (I - Im) / g + Tm - T
-        sigma = 1.2533 * float(np.mean(np.abs(e))) + 1e-6    # robust enough, and no sort
-        a = np.abs(e) / (HUBER_K * sigma)
-        wt = np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-12))
+        wt = _tukey(e)
+        prior[inside] = wt
         sd = lv.sd[inside]
         Hs = sd.T @ (sd * wt[:, None])
         try:
@@ -232,12 +230,50 @@ def align(t: Template, image: np.ndarray, W0: np.ndarray, level: int | None = No
     y = q[:, :2] / q[:, 2:3]
     inside = (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
     ncc, rms = 0.0, float("inf")
+    # the verdict on the samples that match (a covered part of the face is not held against
+    # the rest), with the fraction of them
     if inside.sum() >= MIN_SAMPLES:
         I, T = _sample(img, y[inside]), lv.values[inside]
-        Ic, Tc = I - I.mean(), T - T.mean()
-        d = float(np.sqrt(np.sum(Ic ** 2) * np.sum(Tc ** 2)))
-        ncc = float(np.sum(Ic * Tc) / d) if d > 0 else 0.0
-        g = float(np.sum(Ic * Tc) / np.sum(Tc ** 2)) if np.sum(Tc ** 2) > 0 else 1.0
-        rms = float(np.sqrt(np.mean((Ic / g - Tc) ** 2))) if g > 1e-3 else float("inf")
+        e = _photometric_residual(I, T, prior[inside])
+        keep = _tukey(e) > 0 if e is not None else np.zeros(len(I), bool)
+        ncc, rms = _match(I[keep], T[keep]) if keep.sum() >= MIN_SAMPLES else (0.0, float("inf"))
+        inliers = float(keep.mean())
+    else:
+        inliers = 0.0
     Wt = W @ np.linalg.inv(S)
-    return Alignment(Wt / np.linalg.norm(Wt), ncc, rms, float(inside.mean()), it, converged, k)
+    return Alignment(Wt / np.linalg.norm(Wt), ncc, rms, float(inside.mean()), it, converged, k, inliers)
+
+
+def _photometric_residual(I: np.ndarray, T: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+    """I normalised to the template (I ≈ g T + b, g and b fitted with the samples' weights w of
+    the previous iteration, so that a covered part does not bend them) minus T; None when the
+    fit has no positive gain."""
+    sw = float(w.sum())
+    if not sw > 0:
+        return None
+    Tm, Im = float(w @ T) / sw, float(w @ I) / sw
+    Tc, Ic = T - Tm, I - Im
+    var_t = float(w @ (Tc * Tc))
+    g = float(w @ (Tc * Ic)) / var_t if var_t > 0 else 0.0
+    if not g > 1e-3:
+        return None
+    return Ic / g - Tc
+
+
+def _tukey(e: np.ndarray) -> np.ndarray:
+    """Tukey's biweight of residuals e, scale from their median absolute value: a sample
+    beyond TUKEY_C robust σ (a covered part of the face, a highlight) weighs nothing."""
+    sigma = 1.4826 * float(np.median(np.abs(e))) + 1e-6
+    u = e / (TUKEY_C * sigma)
+    return np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+
+
+def _match(I: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+    """(NCC, RMS residual after gain and bias) of matching samples."""
+    Ic, Tc = I - I.mean(), T - T.mean()
+    st, si = float(np.sum(Tc ** 2)), float(np.sum(Ic ** 2))
+    d = np.sqrt(st * si)
+    ncc = float(np.sum(Ic * Tc) / d) if d > 0 else 0.0
+    g = float(np.sum(Ic * Tc) / st) if st > 0 else 0.0
+    rms = float(np.sqrt(np.mean((Ic / g - Tc) ** 2))) if g > 1e-3 else float("inf")
+    return ncc, rms
