@@ -8,21 +8,27 @@ Each face is followed frame to frame in four steps:
    (cv2.findHomography, ``RANSAC_PX``), which predicts the face's warp;
 3. **refinement** against the face's own template, the face as first seen
    (vision.faces_align: inverse-compositional Gauss–Newton on a subset of its pixels, with
-   gain, bias and Huber weights). Tracking against the template rather than the previous frame
+   gain, bias and Tukey weights). Tracking against the template rather than the previous frame
    is what keeps the corners from drifting; the template is taken again only when the face is
-   seen much larger than in it (``REGRAB_SCALE``);
-4. **checks**: the refined face must correlate with its template (NCC >= ``NCC_MIN``), keep
-   most of its texture inside the image, and not be seen too obliquely: the foreshortening of
-   its homography at its centre (smaller over larger singular value of the metre-to-pixel
-   Jacobian; cos of the viewing angle for square pixels) below ``DROP_FORESHORTENING`` drops
-   it (``oblique``), and only above ``PICKUP_FORESHORTENING`` is it taken (hysteresis).
+   seen much larger or much less obliquely than in it (``REGRAB_SCALE``,
+   ``REGRAB_FORESHORTENING``);
+4. **checks**: the refined face must correlate with its template (NCC >= ``NCC_MIN`` over the
+   samples that match, at least ``MATCH_MIN`` of them), keep half of itself inside the image,
+   and not be seen too obliquely: the foreshortening of its homography at its centre (smaller
+   over larger singular value of the metre-to-pixel Jacobian; cos of the viewing angle for
+   square pixels) below ``DROP_FORESHORTENING`` drops it (``oblique``). Taking a face needs
+   more than keeping it (``PICKUP_FORESHORTENING``, ``INSIDE_PICKUP``, ``PICKUP_AREA_FACTOR``:
+   hysteresis on every test).
 
 When the inliers run out, a face is found again where the faces still tracked predict it, or,
 lacking that, by SIFT descriptors matched against its template (``reacquired``; SIFT rather
 than ORB: ORB found 8 consistent matches where SIFT found 88 on the rendered box 18° of turn
 from the template). A face that was never seen well enough (too oblique, out of view in
 the frame the target was given in) is picked up once the faces tracked predict it in good view
-(vision.faces_structure); its template is then taken from that frame (``picked_up``).
+(vision.faces_structure); its template is then taken from that frame (``picked_up``). Where
+its corners are, in that template, is the mean of the predictions of its first
+``ANCHOR_FRAMES`` frames (``_anchor``): one prediction carries the noise of the other faces'
+poses; on the rendered turn this takes the entering face from 0.44 px to 0.29 px worst.
 
 The first image given to ``FaceTracker.update`` must be the frame the corners were given in.
 Output per face: its homography H (metres -> pixels, scaled so that its points have a positive

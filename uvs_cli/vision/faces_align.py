@@ -6,18 +6,18 @@ pyramid levels. At each level only the pixels of strongest gradient are kept, sp
 face by a grid (about ``SAMPLES`` of them), away from the face's border, where the background
 shows through. The warp W maps template pixels to image pixels, a homography; the
 inverse-compositional update (Baker & Matthews 2004) W <- W ∘ ΔW(Δp)⁻¹ has a Jacobian that
-depends on the template alone, so each iteration only samples the image at the warped pixels:
-with ~1500 samples an iteration costs a few tens of microseconds, against the milliseconds of
-cv2.findTransformECC over every pixel of the face. Gain and bias between template and image are
-fitted each iteration with the samples' weights of the previous one (the image is normalised
-to the template), and the residuals are weighted by Tukey's biweight (a highlight, an occluding
-hand weigh nothing); the verdict (NCC) is on the samples that match, with their fraction. ΔW is parameterised in the
-template's own conditioned coordinates (centred, unit RMS radius), so the eight parameters are
-of like scale and the convergence test (every face corner moves less than ``STEP_TOL_PX``) is
-in pixels.
+depends on the template alone, so each iteration only samples the image at the warped pixels
+(a fraction of a millisecond for ``SAMPLES`` of them, where cv2.findTransformECC works over
+every pixel of the face and of an image pyramid). ΔW is parameterised in the template's own
+conditioned coordinates (centred, unit RMS radius), so the eight parameters are of like scale;
+the convergence test is in pixels (no face corner moves more than ``STEP_TOL_PX``).
 
-The level used is the one whose pixels are nearest in size to the image's at the face (the
-template is taken from one view; the face may now be seen larger or smaller).
+Gain and bias between template and image are fitted each iteration with the samples' weights
+of the previous one (the image is normalised to the template), and the residuals are weighted
+by Tukey's biweight, so a highlight or an occluding hand weighs nothing; the verdict (NCC) is
+on the samples that match, with their fraction. The level used is the one whose pixels are
+nearest in size to the image's at the face (the template is taken from one view; the face may
+now be seen larger or smaller).
 """
 
 from __future__ import annotations
