@@ -28,7 +28,8 @@ the frame the target was given in) is picked up once the faces tracked predict i
 (vision.faces_structure); its template is then taken from that frame (``picked_up``). Where
 its corners are, in that template, is the mean of the predictions of its first
 ``ANCHOR_FRAMES`` frames (``_anchor``): one prediction carries the noise of the other faces'
-poses; on the rendered turn this takes the entering face from 0.44 px to 0.29 px worst.
+poses (a few tenths of a pixel at an oblique face); on the rendered turn of bench_faces the
+entering face then stays within 0.3 px of the truth.
 
 The first image given to ``FaceTracker.update`` must be the frame the corners were given in.
 Output per face: its homography H (metres -> pixels, scaled so that its points have a positive
