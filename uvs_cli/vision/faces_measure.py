@@ -6,8 +6,9 @@ functions of H, so any estimator that reads a board's metric grid and its pixels
 Two of them here, each on the faces tracked in both images:
 
 - ``faces_pinhole``: the two-view pinhole fit (vision.pinhole: one A, each face's pose, the
-  motion; R̄ = Â R̂ Â⁻¹). The lattice points are exact on H, so the per-board residual is
-  zero and every face weighs alike.
+  motion; R̄ = Â R̂ Â⁻¹). The lattice points are exact on H, so no residual measures their
+  noise: every face is given the nominal σ ``LATTICE_SIGMA_PX`` (so they weigh alike, and the
+  fit's gate on the σ of the focal lengths means what it says).
 - ``faces_paper``: the paper's estimator (11)–(16): the target's families' vanishing points,
   each H (d, 0) (SPEC §4), then the DLT; refused when they are degenerate (three directions
   of one plane, features.vp_conditioning).
@@ -20,6 +21,7 @@ import numpy as np
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.vision.faces import FacesFrame, face_board_corners, face_vanishing_point
+from uvs_cli.vision.faces_structure import LATTICE_SIGMA_PX
 from uvs_cli.vision.faces_target import FacesTarget
 from uvs_cli.vision.features import similarity, vp_conditioning
 from uvs_cli.vision.measurement import VP_CONDITIONING_MIN
@@ -40,8 +42,8 @@ def faces_pinhole(target: FacesTarget, cur: FacesFrame, des: FacesFrame) -> Pinh
     specs = [target.faces[k] for k in ids]
     cb = [face_board_corners(s, cur.faces[k].H) for s, k in zip(specs, ids)]
     db = [face_board_corners(s, des.faces[k].H) for s, k in zip(specs, ids)]
-    return pinhole_fit(specs, cb, db, [(cur.faces[k].H, 0.0) for k in ids],
-                       [(des.faces[k].H, 0.0) for k in ids])
+    return pinhole_fit(specs, cb, db, [(cur.faces[k].H, LATTICE_SIGMA_PX) for k in ids],
+                       [(des.faces[k].H, LATTICE_SIGMA_PX) for k in ids])
 
 
 def faces_paper(target: FacesTarget, cur: FacesFrame, des: FacesFrame) -> np.ndarray | None:
