@@ -69,6 +69,21 @@ def instrument() -> None:
     faces.FaceTracker._anchor = _timed("a picked-up face's metric frame (pinhole fit)", faces.FaceTracker._anchor)
 
 
+def calibrated_rotation(box: Box, target, frame, faces: list[int]) -> np.ndarray:
+    """R_cam_world by cv2.solvePnP with the true A (zero skew is all OpenCV's model has, so the
+    pixels are first mapped through A⁻¹) on the 3-D lattice points of ``faces``."""
+    obj, img = [], []
+    for i in faces:
+        spec = target.faces[i]
+        O, U, V = box.face_world(spec.name)
+        m = spec.corner_xy()
+        obj.append(O + np.outer(m[:, 0] / box.side, U) + np.outer(m[:, 1] / box.side, V))
+        q = np.column_stack([m, np.ones(len(m))]) @ frame.faces[i].H.T @ np.linalg.inv(A_TRUE).T
+        img.append(q[:, :2] / q[:, 2:3])
+    ok, rvec, _ = cv2.solvePnP(np.vstack(obj), np.vstack(img), np.eye(3), None, flags=cv2.SOLVEPNP_ITERATIVE)
+    return cv2.Rodrigues(rvec)[0]
+
+
 def run_sequence(seed: int, n: int) -> dict:
     box = Box(textures=noise_textures(seed=17 * seed))
     poses = turn_poses(n, 15.0, 75.0, box=box)
@@ -99,7 +114,7 @@ def run_sequence(seed: int, n: int) -> dict:
     cpu = [1e3 * c for c in cpu]
     plain = [c for k, c in enumerate(cpu) if k and n_tracked[k] == 2
              and not any(f.state == "picked_up" for f in frames[k].faces)]
-    rot = {"pinhole": [], "paper": []}
+    rot = {"pinhole": [], "paper": [], "calibrated": []}
     undetermined, one_face = 0, 0
     R0 = poses[0][0]
     for k in range(1, n):
@@ -112,6 +127,11 @@ def run_sequence(seed: int, n: int) -> dict:
             rot["pinhole"].append(rot_error_deg(fit.rbar, R_true))
         else:
             undetermined += 1
+        # the reference a calibrated camera gives: PnP (true A, the cube's 3-D model) of the
+        # common faces' lattices in each frame, through their tracked homographies
+        common = common_faces(frames[k], frames[0])
+        Rk, R0_hat = (calibrated_rotation(box, target, frames[j], common) for j in (k, 0))
+        rot["calibrated"].append(rot_error_deg(A_TRUE @ Rk @ R0_hat.T @ np.linalg.inv(A_TRUE), R_true))
         rb = faces_paper(target, frames[k], frames[0])
         if rb is not None:
             rot["paper"].append(rot_error_deg(rb, R_true))
@@ -172,7 +192,8 @@ def main() -> None:
               "R̄ from the faces tracked in both frames (frames 1.. against frame 0): angle of the "
               "SO(3)-projected A⁻¹R̄A against the true rotation (true A used only to score):", "",
               "| estimator | median ° | p90 ° | max ° | frames |", "|---|---|---|---|---|"]
-    for est, label in (("pinhole", "pinhole (faces as boards: one A, poses, motion)"),
+    for est, label in (("calibrated", "calibrated PnP reference (true A and 3-D model, same tracked faces)"),
+                       ("pinhole", "pinhole (faces as boards: one A, poses, motion)"),
                        ("paper", "paper (face vanishing points H·(d,0) → DLT (11)–(16))")):
         v = np.concatenate([r["rot"][est] for r in runs])
         lines.append(f"| {label} | {_q(v, 50):.3f} | {_q(v, 90):.3f} | {v.max() if len(v) else float('nan'):.3f} | "
