@@ -279,3 +279,26 @@ def test_a_third_of_a_face_covered_keeps_it_tracked(scene):
     frames = _run(target, images)
     assert all(fr.faces[0].state == "tracked" for fr in frames)
     assert max(e for _, e in _errors(box, poses[:10], frames)["top"]) <= CORNER_TOL_PX
+
+
+def test_target_given_in_the_last_frame(scene):
+    """The target given in the last frame of the turn (frame: last): tracked back to the first
+    frame, then forwards, every face within 0.5 px; the desired faces are the last frame's."""
+    from uvs_cli.vision.faces_prepass import prepare_faces
+    box, poses, images, _ = scene
+    doc = faces_target_dict(box, A, *poses[-1], frame="last")
+    target = parse_faces_target("box_faces.yaml", doc, "0" * 64)
+    timed = [(k / 30.0, img) for k, img in enumerate(images)]
+    start, desired = prepare_faces(target, timed, "last")
+    R, t = poses[-1]
+    for name in ("top", "right"):
+        f = desired.faces[target.names.index(name)]
+        assert f.H is not None
+        assert np.linalg.norm(f.corners - face_corners_px(box, name, A, R, t), axis=1).max() <= CORNER_TOL_PX
+    frames = [start.update(img) for img in images]
+    # forwards from the first frame: the front face (too oblique in the given frame, picked up
+    # on the way back) is tracked at first, the right one taken once in good view
+    assert frames[0].faces[target.names.index("front")].H is not None
+    assert frames[-1].faces[target.names.index("right")].H is not None
+    errs = _errors(box, poses, frames)
+    assert max(max(e for _, e in v) for v in errs.values()) <= CORNER_TOL_PX, errs

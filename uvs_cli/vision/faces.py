@@ -38,6 +38,7 @@ third coordinate and ‖[h1 h2]‖ = 1), its four corners, its state and, when l
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -207,6 +208,15 @@ class FaceTracker:
         self._sift = cv2.SIFT_create()
         self._frame_keys: tuple | None = None    # this frame's SIFT keypoints, once computed
         self._n = 0                              # frames seen
+
+    def clone(self) -> "FaceTracker":
+        """An independent copy of the tracker's state (templates, which never change, shared)."""
+        new = copy.copy(self)
+        new.faces = [replace(f, anchor=list(f.anchor)) for f in self.faces]
+        if self.structure is not None:
+            new.structure = replace(self.structure, frames=list(self.structure.frames))
+        new._frame_keys = None
+        return new
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, image: np.ndarray) -> FacesFrame:
