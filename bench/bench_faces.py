@@ -200,8 +200,8 @@ def main() -> None:
                      f"{len(v)}/{sum(r['n'] - 1 for r in runs)} |")
     und, one = sum(r["undetermined"] for r in runs), sum(r["one_face"] for r in runs)
     lines += ["", f"Frames with one face in common with frame 0 (the front face dropped, the right one not "
-              f"seen in frame 0), so no R̄ from either: {one}. Pinhole frames left out besides: {und} "
-              "(A not determined by the two views: near frame 0 the views are alike).", "",
+              f"seen in frame 0), so no R̄ from either: {one}. Pinhole frames left out besides (the two "
+              f"views do not determine A, or the fit did not converge): {und}.", "",
               f"Rendering took {np.mean([r['render_s'] / r['n'] for r in runs]) * 1e3:.0f} ms a frame (wall)."]
     Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
