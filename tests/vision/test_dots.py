@@ -96,3 +96,25 @@ def test_tracker_follows_moving_dots_and_takes_back_an_occluded_one():
             assert not any(why), why
             ok = list(range(len(centres)))
         assert np.abs(xy[ok] - (centres + shift)[ok]).max() <= 0.06
+
+
+def test_dots_of_a_plane_found_through_its_homography():
+    """A plate of dots seen through an affine map (whose image of a disc's centre is the
+    centroid of its image, so the truth is exact): every dot found where H puts it, to 0.05 px,
+    from a H that is itself 1.5 px off; a dot the plate lacks is not made up."""
+    from uvs_cli.vision.dots import find_dots_through
+    M = np.array([[900.0, 250.0, 70.0], [-120.0, 700.0, 40.0], [0.0, 0.0, 1.0]])   # metres -> px
+    gx, gy = np.meshgrid(np.arange(5) * 0.04 + 0.02, np.arange(4) * 0.04 + 0.02)
+    xy_m = np.column_stack([gx.ravel(), gy.ravel()])
+    r_m = 0.006
+    centres = xy_m @ M[:2, :2].T + M[:2, 2]
+    # each disc's image: the ellipse M maps it to (semi-axes and angle from M's 2x2 part)
+    U, sv, _ = np.linalg.svd(M[:2, :2])
+    angle = np.degrees(np.arctan2(U[1, 0], U[0, 0]))
+    img = render_dots(centres, np.tile(sv * r_m, (len(centres), 1)), np.full(len(centres), angle), seed=7)
+    H_off = M.copy()
+    H_off[:2, 2] += [1.5, -1.0]
+    found = find_dots_through(img, H_off, np.vstack([xy_m, [[0.22, 0.06]]]), r_m)
+    assert all(r.dot is not None for r in found[:-1]), [r.reason for r in found]
+    assert max(np.linalg.norm(r.dot.xy - c) for r, c in zip(found, centres)) <= 0.05
+    assert found[-1].dot is None and found[-1].reason == "no_contrast"

@@ -163,3 +163,26 @@ class DotTracker:
         ok = np.isfinite(out).all(axis=1)
         self.last[ok] = out[ok]
         return out, list(self.reasons)
+
+
+AREA_TOLERANCE = 2.0     # a dot's expected area (through H) may be off by this factor either way
+
+
+def find_dots_through(gray: np.ndarray, H: np.ndarray, xy_m: np.ndarray, radius_m: float,
+                      polarity: str = "dark") -> list[DotResult]:
+    """Dots printed at ``xy_m`` (k,2, metres in a plane, radius ``radius_m``) on a plane seen
+    through H (metres -> pixels, e.g. a tracked face's): each looked for where H puts its
+    centre, with the area H gives a disc there (|det| of H's Jacobian × π r²) within
+    AREA_TOLERANCE, in a window sized from it."""
+    H = np.asarray(H, float)
+    out = []
+    for x, y in np.asarray(xy_m, float).reshape(-1, 2):
+        q = H @ np.array([x, y, 1.0])
+        if not q[2] > 0:
+            out.append(DotResult(None, "out_of_image"))
+            continue
+        p = q[:2] / q[2]
+        J = (H[:2, :2] - np.outer(p, H[2, :2])) / q[2]
+        area = abs(float(np.linalg.det(J))) * np.pi * radius_m ** 2
+        out.append(find_dot(gray, p, polarity, (area / AREA_TOLERANCE, area * AREA_TOLERANCE)))
+    return out
