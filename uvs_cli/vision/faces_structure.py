@@ -1,12 +1,14 @@
 """Where a face that is not tracked should be: the rigid layout of a target's faces, from the
 faces that are (vision.faces picks a face up with this once it comes into view).
 
-Every face is a metric plane: H_f = λ A [r1 r2 t]_f. The faces' homographies in the frame the
-target was given in (from the given corners), together with those tracked since, determine the
-camera matrix A by Zhang's closed form (vision.pinhole.zhang_intrinsics: three homographies or
-more, of planes not all parallel or of views that differ). With A, the given homographies give
-each face's pose in the given frame's camera, and the tracked faces give the camera's motion
-since: a face that is not tracked is then predicted as H_f = A [R r1_f, R r2_f, R t_f + t].
+Every face is a metric plane: H_f = λ A [r1 r2 t]_f. The camera matrix A and the camera's
+motion (R, t) since the frame the target was given in come from the faces tracked now, seen
+there and here: by the two-view pinhole fit of vision.pinhole where the views determine A (two
+faces or more), else by Zhang's closed form over the given and some tracked homographies
+(vision.pinhole.zhang_intrinsics: three or more, of planes not all parallel or of views that
+differ) and a pose fit of the tracked faces. With A, a face's given homography gives its pose
+in the given frame's camera, and a face that is not tracked is predicted as
+H_f = A [R r1_f, R r2_f, R t_f + t].
 A enters only the prediction, never a measurement: what is measured of a face is its own
 texture once it has been picked up.
 """
