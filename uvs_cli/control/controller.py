@@ -7,10 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.arrays import FloatArray
 from ..geometry.quaternion import measurable_quaternion
 from .gains import RotationGains
 from .regressors import N1, N2, N3
-from .translation import linear_velocity, update_phi
+from .translation import Phi, linear_velocity, update_phi
 
 __all__ = ["Measurement", "ControllerConfig", "ControlOutput", "Controller"]
 
@@ -19,20 +20,23 @@ __all__ = ["Measurement", "ControllerConfig", "ControlOutput", "Controller"]
 class Measurement:
     """What vision hands the controller for one frame (pixel coordinates)."""
 
-    rbar: np.ndarray        # (3,3) R̄ = A R A⁻¹ estimate
-    alpha: np.ndarray       # (4,) depth ratios z*/z_i of O_1..O_4
-    points: np.ndarray      # (4,2) current pixels of O_1..O_4
-    points_des: np.ndarray  # (4,2) desired pixels of O_1..O_4
+    rbar: FloatArray        # (3,3) R̄ = A R A⁻¹ estimate
+    alpha: FloatArray       # (4,) depth ratios z*/z_i of O_1..O_4
+    points: FloatArray      # (4,2) current pixels of O_1..O_4
+    points_des: FloatArray  # (4,2) desired pixels of O_1..O_4
+
+
+Gamma = FloatArray | float   # a diagonal of Γ_i, or one value for all of it
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     gains: RotationGains
-    kv: np.ndarray                                          # (3,) of (40)
-    gamma: tuple[np.ndarray, np.ndarray, np.ndarray]        # diagonals of Γ1 (15,), Γ2 (13,), Γ3 (5,)
+    kv: FloatArray                                          # (3,) of (40)
+    gamma: tuple[Gamma, Gamma, Gamma]                       # diagonals of Γ1 (15,), Γ2 (13,), Γ3 (5,)
     feature_index: int = 1                                  # 1-based index of the point used in e
     max_gap: float = 0.5                                    # s; longer gaps skip the update (41)
-    T: np.ndarray | None = None                             # optional preconditioning (SPEC §3)
+    T: FloatArray | None = None                             # optional preconditioning (SPEC §3)
 
 
 @dataclass(frozen=True)
@@ -41,42 +45,43 @@ class ControlOutput:
 
     valid: bool
     status: str
-    omega: np.ndarray
-    v: np.ndarray
-    e: np.ndarray
+    omega: FloatArray
+    v: FloatArray
+    e: FloatArray
     q0: float
-    qv: np.ndarray
-    rbar: np.ndarray
-    alpha: np.ndarray
-    points: np.ndarray
-    phi1: np.ndarray
-    phi2: np.ndarray
-    phi3: np.ndarray
+    qv: FloatArray
+    rbar: FloatArray
+    alpha: FloatArray
+    points: FloatArray
+    phi1: FloatArray
+    phi2: FloatArray
+    phi3: FloatArray
 
 
-def _gamma_diag(g, n: int) -> np.ndarray:
-    g = np.asarray(g, dtype=float)
+def _gamma_diag(gamma: Gamma, n: int) -> FloatArray:
+    g = np.asarray(gamma, dtype=float)
     return np.full(n, float(g)) if g.ndim == 0 else g.reshape(n)
 
 
 class Controller:
     """Robust adaptive uncalibrated visual servo controller of the paper, one frame at a time."""
 
-    def __init__(self, config: ControllerConfig, phi0=None):
+    def __init__(self, config: ControllerConfig, phi0: Phi | None = None) -> None:
         self.config = config
         self._kv = np.asarray(config.kv, dtype=float).reshape(3)
-        self._gammas = tuple(_gamma_diag(g, n) for g, n in zip(config.gamma, (N1, N2, N3)))
+        g1, g2, g3 = (_gamma_diag(g, n) for g, n in zip(config.gamma, (N1, N2, N3)))
+        self._gammas: Phi = (g1, g2, g3)
         self._k = config.gains.diag()
         self._i = config.feature_index - 1
         if not 0 <= self._i < 4:
             raise ValueError(f"feature_index must be 1..4, got {config.feature_index}")
+        self._T: FloatArray | None = None
         if config.T is not None:
             self._T = np.asarray(config.T, dtype=float).reshape(3, 3)
-        else:
-            self._T = None
         if phi0 is None:
             phi0 = (np.zeros(N1), np.zeros(N2), np.zeros(N3))
-        self.phi_hat = tuple(np.array(p, dtype=float).reshape(n) for p, n in zip(phi0, (N1, N2, N3)))
+        p1, p2, p3 = (np.array(p, dtype=float).reshape(n) for p, n in zip(phi0, (N1, N2, N3)))
+        self.phi_hat: Phi = (p1, p2, p3)
         for a in self.phi_hat:
             a.flags.writeable = False
         self.t_prev: float | None = None

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.arrays import FloatArray
+
 __all__ = [
     "Bounds",
     "RotationGains",
@@ -56,7 +58,7 @@ class RotationGains:
     def k3(self) -> float:
         return self.k31 + self.k32 + self.k33
 
-    def diag(self) -> np.ndarray:
+    def diag(self) -> FloatArray:
         """(k1, k2, k3) of (30)."""
         return np.array([self.k1, self.k2, self.k3])
 
@@ -127,12 +129,12 @@ def check_gains(bounds: Bounds, gains: RotationGains) -> list[GainCondition]:
     ]
 
 
-def preconditioner(s: float, cx: float, cy: float) -> np.ndarray:
+def preconditioner(s: float, cx: float, cy: float) -> FloatArray:
     """T = [[s,0,-s cx],[0,s,-s cy],[0,0,1]] of SPEC §3 (pixels p -> T p)."""
     return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
 
 
-def preconditioned_bounds(bounds: Bounds, T: np.ndarray) -> Bounds:
+def preconditioned_bounds(bounds: Bounds, T: FloatArray) -> Bounds:
     """Bounds of T·A from those of A, for any upper-triangular T with T33 = 1, T11, T22 > 0.
 
     (T A)11 = t11 a11, (T A)22 = t22 a22, (T A)12 = t11 a12 + t12 a22,

@@ -8,18 +8,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.arrays import FloatArray
+
 __all__ = ["y1", "y2", "y3", "true_phi", "N1", "N2", "N3"]
 
 N1, N2, N3 = 15, 13, 5
 
 
-def y3(u: float, v: float, w: np.ndarray) -> np.ndarray:
+def y3(u: float, v: float, w: FloatArray) -> FloatArray:
     """Y3 (5,): u·w2, v·w1, v·w2, w1, w2."""
     w1, w2 = w[0], w[1]
     return np.array([u * w2, v * w1, v * w2, w1, w2])
 
 
-def y2(u: float, v: float, w: np.ndarray, alpha: float, vc3: float) -> np.ndarray:
+def y2(u: float, v: float, w: FloatArray, alpha: float, vc3: float) -> FloatArray:
     """Y2 (13,): u·v·w2, u·w2, u·w3, v²·w1, v²·w2, α·v·v_c3, v·w1, v·w2, v·w3, α·v_c3, w1, w2, w3."""
     w1, w2, w3 = w[0], w[1], w[2]
     av3 = alpha * vc3
@@ -27,7 +29,7 @@ def y2(u: float, v: float, w: np.ndarray, alpha: float, vc3: float) -> np.ndarra
                      v * w1, v * w2, v * w3, av3, w1, w2, w3])
 
 
-def y1(u: float, v: float, w: np.ndarray, alpha: float, vc2: float, vc3: float) -> np.ndarray:
+def y1(u: float, v: float, w: FloatArray, alpha: float, vc2: float, vc3: float) -> FloatArray:
     """Y1 (15,): u²·w2, u·v·w1, u·v·w2, α·u·v_c3, u·w1, u·w2, u·w3, v·w1, v·w2, v·w3,
     α·v_c2, α·v_c3, w1, w2, w3."""
     w1, w2, w3 = w[0], w[1], w[2]
@@ -35,7 +37,7 @@ def y1(u: float, v: float, w: np.ndarray, alpha: float, vc2: float, vc3: float) 
                      v * w1, v * w2, v * w3, alpha * vc2, alpha * vc3, w1, w2, w3])
 
 
-def true_phi(A: np.ndarray, z_star: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def true_phi(A: FloatArray, z_star: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(φ1, φ2, φ3) of (39) for intrinsics A (5) and desired depth z* (SPEC §3 formulas)."""
     a11, a12, a13, a22, a23 = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2]
     z = z_star

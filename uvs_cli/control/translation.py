@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.arrays import FloatArray
 from .regressors import y1, y2, y3
 
 __all__ = ["linear_velocity", "update_phi"]
 
-Phi = tuple[np.ndarray, np.ndarray, np.ndarray]
+Phi = tuple[FloatArray, FloatArray, FloatArray]
 
 
 def linear_velocity(
-    e: np.ndarray, alpha: float, u: float, v: float, w: np.ndarray, phi_hat: Phi, kv: np.ndarray
-) -> tuple[np.ndarray, Phi]:
+    e: FloatArray, alpha: float, u: float, v: float, w: FloatArray, phi_hat: Phi, kv: FloatArray
+) -> tuple[FloatArray, Phi]:
     """v_c of (40), computed v_c3 → v_c2 (uses v_c3) → v_c1 (uses v_c2, v_c3); also (Y1, Y2, Y3)."""
     # python floats: numpy scalar arithmetic dominated this per-frame path
     e0, e1, e2 = np.asarray(e, dtype=float).tolist()
@@ -29,7 +30,7 @@ def linear_velocity(
     return np.array([vc1, vc2, vc3]), (Y1, Y2, Y3)
 
 
-def update_phi(phi_hat: Phi, Ys: Phi, e: np.ndarray, gammas: Phi, dt: float) -> Phi:
+def update_phi(phi_hat: Phi, Ys: Phi, e: FloatArray, gammas: Phi, dt: float) -> Phi:
     """(41) discretised: φ̂_i + Γ_i Y_iᵀ e_i Δt with diagonal Γ_i given by its diagonal gammas[i]."""
     e0, e1, e2 = np.asarray(e, dtype=float).tolist()
     return (

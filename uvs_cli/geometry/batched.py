@@ -17,7 +17,7 @@ class Failed:
         self.exc = exc
 
 
-def drive(runs: Sequence[Generator], answer: Callable[[list[Any]], list[Any]]) -> list[Any]:
+def drive(runs: Sequence[Generator[Any, Any, Any]], answer: Callable[[list[Any]], list[Any]]) -> list[Any]:
     """The return values of ``runs``. Each round, every generator still running has asked one
     request; ``answer`` gets them all (in the order of ``runs``) and returns one answer each
     (a Failed to raise an exception in that generator)."""

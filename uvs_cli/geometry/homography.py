@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import BoolArray, FloatArray
+
 __all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
@@ -16,15 +18,17 @@ _FINITE_TOL = 1e-9
 _BASIS_TOL = 1e-10
 
 
-def normalize_h(v: np.ndarray) -> np.ndarray:
+def normalize_h(v: FloatArray) -> FloatArray:
     """Unit-norm rows (homogeneous vectors up to scale); a single vector is normalised too."""
     v = np.asarray(v, dtype=float)
     if v.ndim == 1:
-        return v / np.sqrt(v @ v)
-    return v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        unit: FloatArray = v / np.sqrt(v @ v)
+        return unit
+    rows: FloatArray = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+    return rows
 
 
-def inv3(m: np.ndarray) -> np.ndarray:
+def inv3(m: FloatArray) -> FloatArray:
     """Inverse of a 3x3 matrix by the adjugate (small-matrix fast path; no pivoting needed for
     the well-scaled matrices used here)."""
     (a, b, c), (d, e, f), (g, h, i) = m.tolist()
@@ -41,7 +45,7 @@ def _median(x: list[float]) -> float:
     return s[k] if len(s) % 2 else 0.5 * (s[k - 1] + s[k])
 
 
-def conditioning(x: np.ndarray) -> np.ndarray:
+def conditioning(x: FloatArray) -> FloatArray:
     """Hartley-style similarity T for homogeneous rows x (n,3), robust to points at infinity.
 
     Translation and scale come from the finite rows only, with medians so that a few very far
@@ -62,7 +66,7 @@ def conditioning(x: np.ndarray) -> np.ndarray:
     return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
 
 
-def _dlt_lstsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+def _dlt_lstsq(src: FloatArray, dst: FloatArray) -> FloatArray:
     """Unconditioned DLT on unit rows: least-squares h of dst_i × (H src_i) = 0, all three rows.
 
     Using all three cross-product rows (instead of Hartley's two) keeps the system full rank
@@ -80,7 +84,10 @@ def _dlt_lstsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return vecs[..., :, 0].reshape(*src.shape[:-2], 3, 3)
 
 
-def _basis_inv_and_basis(x: list[list[float]]):
+Basis = list[list[float]]
+
+
+def _basis_inv_and_basis(x: list[list[float]]) -> tuple[Basis, Basis] | None:
     """Projective basis B of 4 homogeneous points (B e_i ~ x_i, B (1,1,1)ᵀ ~ x_4) as python floats.
 
     Returns (B, B⁻¹) as nested lists, or None when three of the points are (nearly) collinear,
@@ -104,7 +111,7 @@ def _basis_inv_and_basis(x: list[list[float]]):
     return B, Binv
 
 
-def dlt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+def dlt(src: FloatArray, dst: FloatArray) -> FloatArray:
     """H (3,3) with dst_i ~ H src_i for n >= 4 homogeneous correspondences (least squares n > 4).
 
     Conditioned: H = T_dst⁻¹ · DLT(T_src src, T_dst dst) · T_src, each conditioned row
@@ -120,18 +127,20 @@ def dlt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     if src.shape[0] == 4:
         bs, bd = _basis_inv_and_basis(src.tolist()), _basis_inv_and_basis(dst.tolist())
         if bs is not None and bd is not None:
-            H = np.array(bd[0]) @ np.array(bs[1])
-            return H / np.sqrt(np.einsum("ij,ij->", H, H))
+            H4: FloatArray = np.array(bd[0]) @ np.array(bs[1])
+            unit4: FloatArray = H4 / np.sqrt(np.einsum("ij,ij->", H4, H4))
+            return unit4
     Ts, Td = conditioning(src), conditioning(dst)
     Hn = _dlt_lstsq(normalize_h(src @ Ts.T), normalize_h(dst @ Td.T))
     # T_dst⁻¹ for a similarity [[s,0,tx],[0,s,ty],[0,0,1]] is closed form
     s, tx, ty = Td[0, 0], Td[0, 2], Td[1, 2]
     Td_inv = np.array([[1.0 / s, 0.0, -tx / s], [0.0, 1.0 / s, -ty / s], [0.0, 0.0, 1.0]])
-    H = Td_inv @ Hn @ Ts
-    return H / np.sqrt(np.einsum("ij,ij->", H, H))
+    H: FloatArray = Td_inv @ Hn @ Ts
+    unit: FloatArray = H / np.sqrt(np.einsum("ij,ij->", H, H))
+    return unit
 
 
-def _bases_batch(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _bases_batch(x: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
     """:func:`_basis_inv_and_basis` of K point sets (K,4,3): (B, B⁻¹, usable) with the same
     degeneracy tests (an unusable set has arbitrary B)."""
     x1, x2, x3, x4 = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
@@ -147,16 +156,17 @@ def _bases_batch(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return B, inv / lam[:, :, None], ok
 
 
-def dlt4_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def dlt4_batch(src: FloatArray, dst: FloatArray) -> tuple[FloatArray, BoolArray]:
     """The 4-point closed form of :func:`dlt` for K sets (K,4,3) at once: (H (K,3,3) with unit
     Frobenius norm, usable (K,)); a set that is not usable needs :func:`dlt` itself."""
     Bs, Bs_inv, ok_s = _bases_batch(np.asarray(src, float))
     Bd, _, ok_d = _bases_batch(np.asarray(dst, float))
     H = Bd @ Bs_inv
-    return H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None], ok_s & ok_d
+    units: FloatArray = H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]
+    return units, ok_s & ok_d
 
 
-def dlt_batch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+def dlt_batch(src: FloatArray, dst: FloatArray) -> FloatArray:
     """:func:`dlt` (least squares, n > 4 points) of K sets (K,n,3) at once."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     Ts = np.array([conditioning(s) for s in src])
@@ -165,5 +175,6 @@ def dlt_batch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     dn = dst @ Td.transpose(0, 2, 1)
     sn = sn / np.sqrt(np.einsum("kni,kni->kn", sn, sn))[:, :, None]
     dn = dn / np.sqrt(np.einsum("kni,kni->kn", dn, dn))[:, :, None]
-    H = np.linalg.inv(Td) @ _dlt_lstsq(sn, dn) @ Ts
-    return H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]
+    H: FloatArray = np.linalg.inv(Td) @ _dlt_lstsq(sn, dn) @ Ts
+    units: FloatArray = H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]
+    return units

@@ -13,13 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import FloatArray
+
 __all__ = ["CommonPoint", "common_point"]
 
 
 @dataclass(frozen=True)
 class CommonPoint:
-    point: np.ndarray     # (3,) unit homogeneous; sign arbitrary (callers orient it)
-    sv: np.ndarray        # (3,) singular values of the stack, descending (0 padded for k = 2)
+    point: FloatArray     # (3,) unit homogeneous; sign arbitrary (callers orient it)
+    sv: FloatArray        # (3,) singular values of the stack, descending (0 padded for k = 2)
 
     @property
     def distinct(self) -> float:
@@ -32,7 +34,7 @@ class CommonPoint:
         return float(self.sv[2])
 
 
-def common_point(rows: np.ndarray) -> CommonPoint:
+def common_point(rows: FloatArray) -> CommonPoint:
     """Least-squares common point of the lines ``rows`` (k,3), k >= 2 (ValueError below)."""
     L = np.asarray(rows, float)
     if L.ndim != 2 or L.shape[1] != 3 or L.shape[0] < 2:

@@ -24,16 +24,20 @@ within its conditioning instead of wherever an iteration cap stopped them.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable, cast
 
 import numpy as np
+import numpy.typing as npt
 
-ResidualFn = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+from .arrays import FloatArray, IntArray
+
+ResidualFn = Callable[[FloatArray, bool], tuple[FloatArray, FloatArray | None]]
+BatchResidualFn = Callable[[FloatArray, IntArray, bool], tuple[FloatArray, FloatArray | None]]
 
 
 @dataclass(frozen=True)
 class LsqResult:
-    x: np.ndarray
+    x: FloatArray
     cost: float            # Σ r²
     n_residuals: int
     iterations: int
@@ -42,13 +46,34 @@ class LsqResult:
                            # "max_iterations" | "aborted" | "not_finite"
 
 
+def _solve(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
+    """np.linalg.solve, whose float64 result numpy's stubs widen to any floating type."""
+    return cast(FloatArray, np.linalg.solve(A, b))
+
+
+def _with_jacobian(fun: ResidualFn, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(r, J) at x: a residual function asked for its Jacobian must give one."""
+    r, J = fun(x, True)
+    if J is None:
+        raise TypeError("a residual function asked for its Jacobian returned None")
+    return r, J
+
+
+def _with_jacobians(fun: BatchResidualFn, X: FloatArray, idx: IntArray) -> tuple[FloatArray, FloatArray]:
+    """_with_jacobian of the problems ``idx`` at X."""
+    R, J = fun(X, idx, True)
+    if J is None:
+        raise TypeError("a residual function asked for its Jacobians returned None")
+    return R, J
+
+
 GEODESIC_H = 0.1          # finite-difference step along the velocity, as a fraction of it
 GEODESIC_MAX_RATIO = 0.75  # Transtrum's α: an acceleration larger than this share of the step
                            # means the quadratic model of the path does not hold there: not used
 
 
-def _geodesic_half(fun: ResidualFn, x: np.ndarray, r: np.ndarray, J: np.ndarray, M: np.ndarray,
-                   v: np.ndarray) -> np.ndarray:
+def _geodesic_half(fun: ResidualFn, x: FloatArray, r: FloatArray, J: FloatArray, M: FloatArray,
+                   v: FloatArray) -> FloatArray:
     """½ a, the geodesic acceleration's share of the step, for the velocity v (the damped
     step) and the damped normal matrix M: a = −M⁻¹ Jᵀ r_vv, with r_vv the second directional
     derivative of the residuals along v, (2/h)((r(x + h v) − r(x))/h − J v). Zero where it is
@@ -62,11 +87,11 @@ def _geodesic_half(fun: ResidualFn, x: np.ndarray, r: np.ndarray, J: np.ndarray,
     return 0.5 * a
 
 
-def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
-                        gauge: Callable[[np.ndarray], np.ndarray] | None = None,
-                        canonical: Callable[[np.ndarray], np.ndarray] | None = None,
-                        second_order: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-                        abort: Callable[[np.ndarray], bool] | None = None,
+def levenberg_marquardt(fun: ResidualFn, x0: FloatArray,
+                        gauge: Callable[[FloatArray], FloatArray] | None = None,
+                        canonical: Callable[[FloatArray], FloatArray] | None = None,
+                        second_order: Callable[[FloatArray, FloatArray], FloatArray] | None = None,
+                        abort: Callable[[FloatArray], bool] | None = None,
                         max_iterations: int = 50, xtol: float = 1e-10,
                         lam0: float = 1e-4, geodesic: bool = False) -> LsqResult:
     """Minimise ‖r(x)‖² where ``fun(x, jac)`` returns (r, J or None).
@@ -80,7 +105,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
     """
     canon = canonical or (lambda v: v)
     x = canon(np.asarray(x0, float).copy())
-    r, J = fun(x, True)
+    r, J = _with_jacobian(fun, x)
     cost = float(r @ r)
     if not np.isfinite(cost):
         return LsqResult(x, cost, len(r), 0, False, "not_finite")
@@ -98,24 +123,24 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
             Q, _ = np.linalg.qr(np.asarray(gauge(x), float).T)
             P = (np.trace(JtJ) / n) * (Q @ Q.T)
         A = JtJ + P
-        step0 = None
+        step0: FloatArray | None = None
         if second_order is not None:
             A2 = A + second_order(x, r)
             try:                                       # Newton where its model is convex
                 L = np.linalg.cholesky(A2)
-                step0 = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+                step0 = -_solve(L.T, _solve(L, g))
                 A = A2
             except np.linalg.LinAlgError:
                 step0 = None
         if step0 is None:
-            step0 = np.linalg.solve(A, -g)             # Gauss–Newton step (across the gauge)
+            step0 = _solve(A, -g)                      # Gauss–Newton step (across the gauge)
         if not np.all(np.isfinite(step0)):
             return LsqResult(x, cost, len(r), it - 1, False, "not_finite")
         if np.linalg.norm(step0) <= xtol * (np.linalg.norm(x) + xtol):
             # the undamped step estimates the distance to the optimum: within xtol, take it
             # (its cost change is below what the cost can resolve) and stop
             x = canon(x + step0)
-            r, J = fun(x, True)
+            r, J = _with_jacobian(fun, x)
             return LsqResult(x, float(r @ r), len(r), it, True, "step")
         # a step whose predicted decrease is within a few hundred roundings of the cost (each
         # residual is good to ~1e-16 of the pixel coordinates, so the cost to ~1e-13 of itself)
@@ -126,7 +151,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
         if trust_model:
             norm = float(np.linalg.norm(step0))
             x = canon(x + step0)
-            r, J = fun(x, True)
+            r, J = _with_jacobian(fun, x)
             cost = float(r @ r)
             if abort is not None and abort(x):
                 return LsqResult(x, cost, len(r), it, False, "aborted")
@@ -137,7 +162,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
         prev_trusted = None
         while True:
             M = A if lam == 0.0 else A + lam * np.diag(d)
-            step = step0 if lam == 0.0 else np.linalg.solve(M, -g)
+            step = step0 if lam == 0.0 else _solve(M, -g)
             if geodesic:
                 step = step + _geodesic_half(fun, x, r, J, M, step)
             cand = canon(x + step)
@@ -150,19 +175,16 @@ def levenberg_marquardt(fun: ResidualFn, x0: np.ndarray,
                 return LsqResult(x, cost, len(r), it, False, "no_decrease")
         x, cost = cand, cc
         lam = lam / 10.0 if lam > 1e-10 else 0.0
-        r, J = fun(x, True)
+        r, J = _with_jacobian(fun, x)
         if abort is not None and abort(x):
             return LsqResult(x, cost, len(r), it, False, "aborted")
     return LsqResult(x, cost, len(r), max_iterations, False, "max_iterations")
 
 
-BatchResidualFn = Callable[[np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
-
-
-def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iterations: int = 50,
+def levenberg_marquardt_batch(fun: BatchResidualFn, X0: FloatArray, max_iterations: int = 50,
                               xtol: float = 1e-10, lam0: float = 1e-4, geodesic: bool = False,
-                              gauge: Callable[[np.ndarray], np.ndarray] | None = None,
-                              canonical: Callable[[np.ndarray], np.ndarray] | None = None
+                              gauge: Callable[[FloatArray], FloatArray] | None = None,
+                              canonical: Callable[[FloatArray], FloatArray] | None = None
                               ) -> list[LsqResult]:
     """levenberg_marquardt (no second-order term, no abort) on k independent problems at
     once: ``fun(X, idx, jac)`` returns the residuals (len(idx), m) and Jacobians
@@ -179,7 +201,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
     X = canon(np.array(X0, dtype=float, copy=True))
     k, n = X.shape
     every = np.arange(k)
-    R, J = fun(X, every, True)
+    R, J = _with_jacobians(fun, X, every)
     cost = np.einsum("km,km->k", R, R)
     lam = np.full(k, float(lam0))
     prev = np.full(k, np.nan)            # the last trusted step's norm (nan: none)
@@ -195,7 +217,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
     S0 = np.zeros((k, n))
     kind = np.zeros(k, int)                      # why a Jacobian is wanted: 1 step, 2 trusted, 3 accepted
 
-    def done(i: int, iterations: int, converged: bool, reason: str) -> None:
+    def done(i: int | np.intp, iterations: int, converged: bool, reason: str) -> None:
         out[i] = LsqResult(X[i].copy(), float(cost[i]), R.shape[1], iterations, converged, reason)
         start[i] = retry[i] = False
 
@@ -263,7 +285,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
                 done(i, int(it[i]), False, "no_decrease")
         q = np.flatnonzero(need)
         if q.size:
-            R[q], J[q] = fun(X[q], q, True)
+            R[q], J[q] = _with_jacobians(fun, X[q], q)
             for i in q:
                 if kind[i] in (1, 2, 4):
                     cost[i] = float(R[i] @ R[i])
@@ -273,11 +295,13 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: np.ndarray, max_iteratio
                     done(i, int(it[i]), True, "floor")
                 else:
                     start[i] = True
-    return [o for o in out]  # type: ignore[misc]
+    finished = [o for o in out if o is not None]
+    assert len(finished) == k      # every problem ends in done() or as not_finite
+    return finished
 
 
-def _geodesic_half_batch(fun: BatchResidualFn, X: np.ndarray, idx: np.ndarray, R: np.ndarray,
-                         J: np.ndarray, M: np.ndarray, V: np.ndarray) -> np.ndarray:
+def _geodesic_half_batch(fun: BatchResidualFn, X: FloatArray, idx: IntArray, R: FloatArray,
+                         J: FloatArray, M: FloatArray, V: FloatArray) -> FloatArray:
     """_geodesic_half of each problem ``idx`` (rows of X, R, J, M, V)."""
     h = GEODESIC_H
     rv = fun(X + h * V, idx, False)[0]

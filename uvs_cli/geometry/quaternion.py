@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import FloatArray
 from .homography import inv3
 
 __all__ = [
@@ -27,7 +28,7 @@ def _adjugate(m: list[list[float]]) -> list[list[float]]:
             [d * h - e * g, b * g - a * h, a * e - b * d]]
 
 
-def smallest_right_singular_vector(M: np.ndarray) -> np.ndarray:
+def smallest_right_singular_vector(M: FloatArray) -> FloatArray:
     """Unit v minimising |M v| for a 3x3 M (the last right singular vector; sign arbitrary).
 
     With M = U Σ Vᵀ, adj(M) = ±V adj(Σ) Uᵀ, so the smallest right singular vector of M is the
@@ -42,7 +43,8 @@ def smallest_right_singular_vector(M: np.ndarray) -> np.ndarray:
              c02 * c02 + c12 * c12 + c22 * c22]
     k = max(range(3), key=norms.__getitem__)
     if not norms[k] > 0.0:
-        return np.linalg.svd(M)[2][2]
+        v: FloatArray = np.linalg.svd(M)[2][2]
+        return v
     n = norms[k] ** 0.5
     y0, y1, y2 = C[0][k] / n, C[1][k] / n, C[2][k] / n
     for _ in range(_POWER_STEPS):
@@ -59,17 +61,17 @@ def smallest_right_singular_vector(M: np.ndarray) -> np.ndarray:
     return np.array(y)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+def _skew(v: FloatArray) -> FloatArray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def rotation_from_quaternion(q0: float, qv: np.ndarray) -> np.ndarray:
+def rotation_from_quaternion(q0: float, qv: FloatArray) -> FloatArray:
     """R(q), (17)."""
     qv = np.asarray(qv, dtype=float)
     return (q0 * q0 - qv @ qv) * np.eye(3) + 2.0 * np.outer(qv, qv) - 2.0 * q0 * _skew(qv)
 
 
-def quaternion_from_rotation(R: np.ndarray) -> tuple[float, np.ndarray]:
+def quaternion_from_rotation(R: FloatArray) -> tuple[float, FloatArray]:
     """(q0, q_v) of a true rotation, (18)–(19), q0 >= 0 (Shepperd's method for robustness).
 
     From (17): R - Rᵀ = -4 q0 q_v^× and R + Rᵀ = 2(q0² - |q_v|²) I + 4 q_v q_vᵀ.
@@ -98,7 +100,7 @@ def quaternion_from_rotation(R: np.ndarray) -> tuple[float, np.ndarray]:
     return float(q0 / n), qv / n
 
 
-def measurable_quaternion(rbar: np.ndarray) -> tuple[float, np.ndarray]:
+def measurable_quaternion(rbar: FloatArray) -> tuple[float, FloatArray]:
     """(q̄0, q̄_v) of R̄, (21)–(22), with the sign rule of SPEC §2 so that q̄_v = γ A q_v, γ > 0 (23).
 
     q̄0 = ½√(1 + tr R̄) and q̄_v = ½ ū √(3 - tr R̄), tr R̄ clamped to [-1, 3]; for |q̄_v| the

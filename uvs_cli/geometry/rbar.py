@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import FloatArray
 from .homography import dlt, dlt4_batch, dlt_batch
 
 __all__ = ["rbar_from_vanishing_points", "rbar_from_vanishing_points_batch"]
 
 
-def rbar_from_vanishing_points(vp_cur: np.ndarray, vp_des: np.ndarray) -> np.ndarray:
+def rbar_from_vanishing_points(vp_cur: FloatArray, vp_des: FloatArray) -> FloatArray:
     """R̄ (3,3) from n >= 4 vanishing-point pairs vp_cur_i ~ R̄ vp_des_i, (11)–(16).
 
     The DLT (11)–(12) gives R̄ up to scale; (13) normalises by R̄33, then (16) divides by
@@ -21,10 +22,11 @@ def rbar_from_vanishing_points(vp_cur: np.ndarray, vp_des: np.ndarray) -> np.nda
         H = H / H[2, 2]
     (a, b, c), (d, e, f), (g, h, i) = H.tolist()
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-    return H / np.cbrt(det)
+    rbar: FloatArray = H / np.cbrt(det)
+    return rbar
 
 
-def rbar_from_vanishing_points_batch(vp_cur: np.ndarray, vp_des: np.ndarray) -> np.ndarray:
+def rbar_from_vanishing_points_batch(vp_cur: FloatArray, vp_des: FloatArray) -> FloatArray:
     """:func:`rbar_from_vanishing_points` of K sets at once: (K,n,3), (K,n,3) -> (K,3,3).
 
     The same arithmetic, vectorised over K (the validity rules differentiate the DLT along some
@@ -46,4 +48,5 @@ def rbar_from_vanishing_points_batch(vp_cur: np.ndarray, vp_des: np.ndarray) -> 
     H = np.where((np.abs(h33) > 1e-12)[:, None, None], H / np.where(h33 == 0, 1.0, h33)[:, None, None], H)
     (a, b, c), (d, e, f), (g, h, i) = H.transpose(1, 2, 0)      # as the single-set formula
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-    return H / np.cbrt(det)[:, None, None]
+    rbars: FloatArray = H / np.cbrt(det)[:, None, None]
+    return rbars

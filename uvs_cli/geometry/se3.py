@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import FloatArray
+
 __all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose", "skew_batch",
            "exp_so3_batch", "left_jacobian_so3_batch"]
 
 
-def skew(v: np.ndarray) -> np.ndarray:
+def skew(v: FloatArray) -> FloatArray:
     """v^× with v^× y = v × y (the matrix below (17))."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
@@ -23,7 +25,7 @@ def _so3_coeffs(theta: float) -> tuple[float, float, float]:
     return s / theta, (1.0 - c) / theta**2, (theta - s) / theta**3
 
 
-def exp_so3(w: np.ndarray) -> np.ndarray:
+def exp_so3(w: FloatArray) -> FloatArray:
     """exp(w^×) (Rodrigues)."""
     w = np.asarray(w, dtype=float)
     a, b, _ = _so3_coeffs(float(np.linalg.norm(w)))
@@ -31,7 +33,7 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * W + b * (W @ W)
 
 
-def left_jacobian_so3(w: np.ndarray) -> np.ndarray:
+def left_jacobian_so3(w: FloatArray) -> FloatArray:
     """J_l(w), with d exp(w^×) = (J_l(w) dw)^× exp(w^×): I + (1-cos θ)/θ² w^× + (θ - sin θ)/θ³ (w^×)²."""
     w = np.asarray(w, dtype=float)
     _, b, c = _so3_coeffs(float(np.linalg.norm(w)))
@@ -39,15 +41,16 @@ def left_jacobian_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + b * W + c * (W @ W)
 
 
-def nearest_rotation(M: np.ndarray) -> np.ndarray:
+def nearest_rotation(M: FloatArray) -> FloatArray:
     """The rotation closest to M in the Frobenius norm (its polar factor, det +1)."""
     U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    R: FloatArray = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return R
 
 
 def integrate_pose(
-    R_cur_des: np.ndarray, x_f: np.ndarray, v_c: np.ndarray, w_c: np.ndarray, dt: float
-) -> tuple[np.ndarray, np.ndarray]:
+    R_cur_des: FloatArray, x_f: FloatArray, v_c: FloatArray, w_c: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
     """Exact pose after dt of constant (v_c, ω_c) expressed in the moving frame F.
 
     A static point obeys Ẋ = -v_c - ω_c × X, i.e. d/dt [X;1] = ξ [X;1] with
@@ -65,7 +68,7 @@ def integrate_pose(
 
 # -- batched forms: the same formulas over the leading axis of (k, 3) arrays ----------------------
 
-def skew_batch(v: np.ndarray) -> np.ndarray:
+def skew_batch(v: FloatArray) -> FloatArray:
     """(k,3,3) v_i^× for v (k,3)."""
     v = np.asarray(v, dtype=float)
     out = np.zeros(v.shape[:-1] + (3, 3))
@@ -75,7 +78,7 @@ def skew_batch(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _so3_coeffs_batch(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _so3_coeffs_batch(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """_so3_coeffs of each θ (the series below 1e-3, the closed forms above)."""
     small = theta < 1e-3
     t = np.where(small, 1.0, theta)             # any non-zero value where the series is used
@@ -88,7 +91,7 @@ def _so3_coeffs_batch(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     return a, b, cc
 
 
-def exp_so3_batch(w: np.ndarray) -> np.ndarray:
+def exp_so3_batch(w: FloatArray) -> FloatArray:
     """(k,3,3) exp(w_i^×) for w (k,3): exp_so3 of each."""
     w = np.asarray(w, dtype=float)
     a, b, _ = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
@@ -96,7 +99,7 @@ def exp_so3_batch(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
 
 
-def left_jacobian_so3_batch(w: np.ndarray) -> np.ndarray:
+def left_jacobian_so3_batch(w: FloatArray) -> FloatArray:
     """(k,3,3) J_l(w_i) for w (k,3): left_jacobian_so3 of each."""
     w = np.asarray(w, dtype=float)
     _, b, c = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))

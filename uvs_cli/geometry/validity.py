@@ -52,9 +52,11 @@ Cov v = M⁺ Lᵀ diag(var r) L M⁺.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Callable, Generator
 
 import numpy as np
 
+from .arrays import FloatArray, IntArray
 from .batched import Failed, drive
 from .rbar import rbar_from_vanishing_points_batch
 
@@ -112,12 +114,13 @@ def pooled_sigma(fits: list[tuple[float, int]]) -> tuple[float, int]:
     return (float(np.sqrt(sse / dof)), int(dof)) if dof > 0 else (float("nan"), 0)
 
 
-def _det1(X: np.ndarray) -> np.ndarray:
+def _det1(X: FloatArray) -> FloatArray:
     """X / cbrt(det X), for one (3,3) or a stack (K,3,3)."""
-    return X / np.cbrt(np.linalg.det(X))[..., None, None]
+    X1: FloatArray = X / np.cbrt(np.linalg.det(X))[..., None, None]
+    return X1
 
 
-def eigen_defect(X: np.ndarray) -> tuple[float, float, np.ndarray]:
+def eigen_defect(X: FloatArray) -> tuple[float, float, FloatArray]:
     """(defect, max eigenvalue condition κ, eigenvalues) of X scaled to det 1 (rule 2)."""
     Xn = _det1(np.asarray(X, float))
     lam, V = np.linalg.eig(Xn)
@@ -133,13 +136,14 @@ def eigen_defect(X: np.ndarray) -> tuple[float, float, np.ndarray]:
     return defect, kappa, lam
 
 
-def vp_covariance(lines: list[np.ndarray], v: np.ndarray, sigma_c: float) -> np.ndarray:
+def vp_covariance(lines: list[FloatArray], v: FloatArray, sigma_c: float) -> FloatArray:
     """(3,3) covariance of the unit common point ``v`` of ``lines`` (each (m,2) conditioned
     points, m ≥ 2), corner noise ``sigma_c`` per coordinate (module docstring)."""
-    return vp_covariances([lines], np.asarray(v, float)[None], np.array([sigma_c]))[0]
+    cov: FloatArray = vp_covariances([lines], np.asarray(v, float)[None], np.array([sigma_c]))[0]
+    return cov
 
 
-def vp_covariances(families: list[list[np.ndarray]], V: np.ndarray, sigma_c: np.ndarray) -> np.ndarray:
+def vp_covariances(families: list[list[FloatArray]], V: FloatArray, sigma_c: FloatArray) -> FloatArray:
     """:func:`vp_covariance` of k families at once: (k,3,3) for the lines of each family, its
     common point V[f] and its noise sigma_c[f] (every line of every family in one pass: a
     frame has some forty lines, and numpy's cost is per call, not per line)."""
@@ -176,15 +180,15 @@ def vp_covariances(families: list[list[np.ndarray]], V: np.ndarray, sigma_c: np.
     return Mp @ LvL @ Mp
 
 
-def _conditioned_x(vp_c: np.ndarray, vp_d: np.ndarray, T: np.ndarray) -> np.ndarray:
+def _conditioned_x(vp_c: FloatArray, vp_d: FloatArray, T: FloatArray) -> FloatArray:
     """X = T R̄ T⁻¹ (det 1) of the DLT, for K sets of vanishing points (K,n,3) at once."""
     R = rbar_from_vanishing_points_batch(vp_c, vp_d)
     return _det1(T @ R @ np.linalg.inv(T))
 
 
-def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarray],
-                       cov_d: list[np.ndarray], T_c: np.ndarray, T_d: np.ndarray, T: np.ndarray,
-                       h: float = 1e-3) -> list[np.ndarray]:
+def rbar_perturbations(vp_c: FloatArray, vp_d: FloatArray, cov_c: list[FloatArray],
+                       cov_d: list[FloatArray], T_c: FloatArray, T_d: FloatArray, T: FloatArray,
+                       h: float = 1e-3) -> list[FloatArray]:
     """One-standard-deviation changes δX of X = T R̄ T⁻¹ (det 1) for the DLT of (11)–(16), one per
     principal axis of each vanishing point's covariance (given in the conditioned frames T_c,
     T_d): a numerical Jacobian by central differences, every perturbed DLT solved in one batch.
@@ -195,9 +199,9 @@ def rbar_perturbations(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarra
     return _central(_conditioned_x(np.array(sets_c), np.array(sets_d), T), h)
 
 
-def _perturbed_sets(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarray],
-                    cov_d: list[np.ndarray], T_c: np.ndarray, T_d: np.ndarray,
-                    h: float = 1e-3) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _perturbed_sets(vp_c: FloatArray, vp_d: FloatArray, cov_c: list[FloatArray],
+                    cov_d: list[FloatArray], T_c: FloatArray, T_d: FloatArray,
+                    h: float = 1e-3) -> tuple[list[FloatArray], list[FloatArray]]:
     """The vanishing point sets of rbar_perturbations' central differences, + and − in turn."""
     vp_c, vp_d = np.asarray(vp_c, float), np.asarray(vp_d, float)
     vn = ((T_c @ vp_c.T).T, (T_d @ vp_d.T).T)
@@ -220,18 +224,19 @@ def _perturbed_sets(vp_c: np.ndarray, vp_d: np.ndarray, cov_c: list[np.ndarray],
     return sets_c, sets_d
 
 
-def _central(X: np.ndarray, h: float = 1e-3) -> list[np.ndarray]:
+def _central(X: FloatArray, h: float = 1e-3) -> list[FloatArray]:
     """The central differences of rbar_perturbations from its perturbed X (+, − in turn)."""
     return list((X[0::2] - X[1::2]) / (2 * h))
 
 
-def rbar_noise(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T) -> float:
+def rbar_noise(vp_c: FloatArray, vp_d: FloatArray, cov_c: list[FloatArray], cov_d: list[FloatArray],
+               T_c: FloatArray, T_d: FloatArray, T: FloatArray) -> float:
     """σ_X = √E‖δX‖²_F (see :func:`rbar_perturbations`)."""
     dX = rbar_perturbations(vp_c, vp_d, cov_c, cov_d, T_c, T_d, T)
     return float(np.sqrt(sum(float(np.sum(d * d)) for d in dX)))
 
 
-def _moduli(X: np.ndarray) -> np.ndarray:
+def _moduli(X: FloatArray) -> FloatArray:
     """The quantities whose departure from 1 is the eigen defect: sorted |λ_i| and the real
     eigenvalue nearest 1; for a stack (K,3,3), one row of 4 each."""
     lam = np.linalg.eigvals(_det1(X))
@@ -239,10 +244,11 @@ def _moduli(X: np.ndarray) -> np.ndarray:
     gap = np.where(real, np.abs(lam.real - 1.0), np.inf)
     k = np.argmin(gap, axis=-1)
     near = np.where(np.any(real, axis=-1), np.take_along_axis(lam.real, k[..., None], -1)[..., 0], 1.0)
-    return np.concatenate([np.sort(np.abs(lam), axis=-1), near[..., None]], axis=-1)
+    rows: FloatArray = np.concatenate([np.sort(np.abs(lam), axis=-1), near[..., None]], axis=-1)
+    return rows
 
 
-def quaternion_defect(X: np.ndarray) -> float:
+def quaternion_defect(X: FloatArray) -> float:
     """How far (21)–(22) had to clamp to give a unit q̄: q̄0² = (1 + tr)/4 and |q̄_v|² = E2/4
     (E2 the sum of the principal 2×2 minors of R̄ − I, = 3 − tr for any R̄ similar to a
     rotation) are clamped to [0, 1]; the amount clamped away, / 4."""
@@ -253,23 +259,25 @@ def quaternion_defect(X: np.ndarray) -> float:
     return max(0.0, tr - 3.0, -1.0 - tr, -e2, e2 - 4.0) / 4.0
 
 
-def _qsigned(X: np.ndarray) -> np.ndarray:
+def _qsigned(X: FloatArray) -> FloatArray:
     """The signed quantities of quaternion_defect, smooth in X (for its noise); for a stack
     (K,3,3), one row of 2 each."""
     M = np.asarray(X, float) - np.eye(3)
-    m = lambda i, j: M[..., i, j]          # noqa: E731
+    m: Callable[[int, int], FloatArray] = lambda i, j: M[..., i, j]          # noqa: E731
     tr = m(0, 0) + m(1, 1) + m(2, 2) + 3.0
     e2 = (m(0, 0) * m(1, 1) - m(0, 1) * m(1, 0) + m(0, 0) * m(2, 2) - m(0, 2) * m(2, 0)
           + m(1, 1) * m(2, 2) - m(1, 2) * m(2, 1))
-    return np.stack([tr, e2], axis=-1) / 4.0
+    rows: FloatArray = np.stack([tr, e2], axis=-1) / 4.0
+    return rows
 
 
-def orientation_cosines(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
-                        T_c: np.ndarray) -> np.ndarray:
+def orientation_cosines(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
+                        T_c: FloatArray) -> FloatArray:
     """cos(T vp_i, T R̄ vp*_i) for each family (rule 3): +1 when R̄ keeps the direction."""
     a = (T_c @ np.asarray(vp_c, float).T).T
     b = (T_c @ rbar @ np.asarray(vp_d, float).T).T
-    return np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    cos: FloatArray = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return cos
 
 
 class _LinePoints:
@@ -277,8 +285,11 @@ class _LinePoints:
     it, and the line's family. Rule 1 evaluates the residuals for R̄ and for every one-sigma
     change of it (2 × 24 times a frame), so they are computed for all lines at once."""
 
-    def __init__(self, lines_c: list[list[np.ndarray]]) -> None:
-        centroids, offsets, family, line_of = [], [], [], []
+    def __init__(self, lines_c: list[list[FloatArray]]) -> None:
+        centroids: list[FloatArray] = []
+        offsets: list[FloatArray] = []
+        family: list[int] = []
+        line_of: list[IntArray] = []
         for f, lines in enumerate(lines_c):
             for P in lines:
                 P = np.asarray(P, float)
@@ -292,12 +303,12 @@ class _LinePoints:
         self.offsets = np.concatenate(offsets) if offsets else np.zeros((0, 2))
         self.line_of = np.concatenate(line_of).astype(int) if line_of else np.zeros(0, int)
 
-    def residuals(self, rbar: np.ndarray, vp_d: np.ndarray) -> tuple[np.ndarray, int]:
+    def residuals(self, rbar: FloatArray, vp_d: FloatArray) -> tuple[FloatArray, int]:
         r, ok = self.residuals_batch(np.asarray(rbar, float)[None], vp_d)
         r = r[0][ok[0][self.line_of]]
         return r, int(r.size)
 
-    def residuals_batch(self, rbars: np.ndarray, vp_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def residuals_batch(self, rbars: FloatArray, vp_d: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Residuals of every point for K R̄ at once: (K, points) and which lines have a
         defined predicted direction (K, lines); a point of an undefined line reads 0."""
         v = np.einsum("kij,nj->kni", rbars, np.asarray(vp_d, float))[:, self.family]   # (K,lines,3)
@@ -309,16 +320,16 @@ class _LinePoints:
         return r, ok
 
 
-def line_residuals(rbar: np.ndarray, vp_d: np.ndarray, lines_c: list[list[np.ndarray]]
-                   ) -> tuple[np.ndarray, int]:
+def line_residuals(rbar: FloatArray, vp_d: FloatArray, lines_c: list[list[FloatArray]]
+                   ) -> tuple[FloatArray, int]:
     """Perpendicular distances (px) of every current line point to the line through its line's
     centroid towards v̂ = R̄ vp* (rule 1), and ν = the number of points."""
     return _LinePoints(lines_c).residuals(rbar, vp_d)
 
 
-def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
-               lines_c: list[list[np.ndarray]], lines_d: list[list[np.ndarray]],
-               T_c: np.ndarray, T_d: np.ndarray, corner_residuals: np.ndarray = np.zeros(0),
+def check_rbar(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
+               lines_c: list[list[FloatArray]], lines_d: list[list[FloatArray]],
+               T_c: FloatArray, T_d: FloatArray, corner_residuals: FloatArray = np.zeros(0),
                sigma_dof: int = 0, names: list[str] | None = None,
                sigma_floor: float = SIGMA_FLOOR_PX,
                residual_floor: float = RESIDUAL_FLOOR_PX) -> Verdict:
@@ -329,7 +340,7 @@ def check_rbar(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
                                  residual_floor=residual_floor)])[0]
 
 
-def check_rbar_many(frames: list[dict]) -> list[Verdict]:
+def check_rbar_many(frames: list[dict[str, Any]]) -> list[Verdict]:
     """check_rbar of each frame (its keyword arguments), with the vectorised steps of all the
     frames run together (vanishing point covariances, perturbed DLTs, the spreads of the
     eigenvalue and quaternion quantities): each frame's verdict is its own, only numpy's
@@ -337,13 +348,20 @@ def check_rbar_many(frames: list[dict]) -> list[Verdict]:
     return drive([_check_steps(**kw) for kw in frames], _answer_all)
 
 
-def _answer_all(reqs: list[tuple]) -> list:
+# What a frame's _check_steps asks (module-private; the answer's type follows the request):
+# ("vp_cov", families, V, sigma_c) -> its (k,3,3) covariances; ("cond_x", sets_c, sets_d, T_d) ->
+# the perturbed X (K,3,3); ("spread", f, X, dX) -> the standard deviation of f's row at X.
+Request = tuple[Any, ...]
+Kind = str | tuple[str, Callable[[FloatArray], FloatArray]]
+
+
+def _answer_all(reqs: list[Request]) -> list[Any]:
     """The answers to one round's requests: those of a kind together; where that fails, each
     on its own, and the one that fails gets its exception, as check_rbar alone would."""
-    kinds: dict = {}
+    kinds: dict[Kind, list[int]] = {}
     for j, req in enumerate(reqs):
         kinds.setdefault(req[0] if req[0] != "spread" else ("spread", req[1]), []).append(j)
-    out: list = [None] * len(reqs)
+    out: list[Any] = [None] * len(reqs)
     for kind, js in kinds.items():
         try:
             for j, a in zip(js, _answer(kind, [reqs[j] for j in js])):
@@ -357,7 +375,7 @@ def _answer_all(reqs: list[tuple]) -> list:
     return out
 
 
-def _answer(kind, reqs: list[tuple]) -> list:
+def _answer(kind: Kind, reqs: list[Request]) -> list[Any]:
     """The answers to requests of one kind from several frames, computed together."""
     if kind == "vp_cov":
         fams = [f for _, fs, _, _ in reqs for f in fs]
@@ -365,8 +383,8 @@ def _answer(kind, reqs: list[tuple]) -> list:
         cuts = np.cumsum([len(fs) for _, fs, _, _ in reqs])[:-1]
         return np.split(cov, cuts)
     if kind == "cond_x":
-        out: list = [None] * len(reqs)
-        by_n: dict[int, list[int]] = {}
+        out: list[Any] = [None] * len(reqs)
+        by_n: dict[tuple[int, ...], list[int]] = {}
         for j, (_, sc, _, _) in enumerate(reqs):
             by_n.setdefault(sc.shape[1:], []).append(j)
         for js in by_n.values():
@@ -380,6 +398,7 @@ def _answer(kind, reqs: list[tuple]) -> list:
     # ("spread", f): the first-order standard deviation of f(X) (vector valued) under each frame's
     # independent one-sigma changes dX, by central differences with a step of h sigma; f takes a
     # stack (K,3,3) and returns a row each, so f(X), f(X ± h dX) of every frame are three calls
+    assert not isinstance(kind, str)       # the only kinds named by a pair are spreads
     f = kind[1]
     h = 1e-2
     X0 = np.array([X for _, _, X, _ in reqs])
@@ -397,12 +416,12 @@ def _answer(kind, reqs: list[tuple]) -> list:
             for j, part in enumerate(np.split(g, cuts))]
 
 
-def _check_steps(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
-                 lines_c: list[list[np.ndarray]], lines_d: list[list[np.ndarray]],
-                 T_c: np.ndarray, T_d: np.ndarray, corner_residuals: np.ndarray = np.zeros(0),
+def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
+                 lines_c: list[list[FloatArray]], lines_d: list[list[FloatArray]],
+                 T_c: FloatArray, T_d: FloatArray, corner_residuals: FloatArray = np.zeros(0),
                  sigma_dof: int = 0, names: list[str] | None = None,
                  sigma_floor: float = SIGMA_FLOOR_PX,
-                 residual_floor: float = RESIDUAL_FLOOR_PX):
+                 residual_floor: float = RESIDUAL_FLOOR_PX) -> Generator[Request, Any, Verdict]:
     """The SPEC §2 rules for one frame (module docstring). ``vp_c``/``vp_d`` (k,3): oriented
     vanishing points (pixels) of the k families; ``lines_c``/``lines_d``: per family, the (m,2)
     pixel points of each of its lines; ``T_c``/``T_d``: the images' conditionings (X is
@@ -443,7 +462,7 @@ def _check_steps(rbar: np.ndarray, vp_c: np.ndarray, vp_d: np.ndarray,
 
     X = _det1(T_d @ rbar @ np.linalg.inv(T_d))
     defect, kappa, _ = eigen_defect(X)
-    dX: list[np.ndarray] | None = None
+    dX: list[FloatArray] | None = None
     usable = (len(vp_c) >= 4 and len(lines_c) == len(vp_c) == len(lines_d)
               and all(len(l) >= 2 for l in lines_c) and all(len(l) >= 2 for l in lines_d))
     if usable:
