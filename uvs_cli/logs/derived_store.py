@@ -15,6 +15,9 @@ from functools import lru_cache
 
 from rosbags.typesys.msg import get_types_from_msg
 
+from .messages import SERVO_STATE_MSG, SERVO_STATE_TYPE
+from .msg_types import foxglove_msgs, self_contained
+
 # the standard definitions (common_interfaces), as .msg texts; ROS 1's Header has a seq and
 # its time is the built-in one
 _COMMON = {
@@ -33,16 +36,13 @@ _HEADER = {"ros2": "builtin_interfaces/Time stamp\nstring frame_id\n",
 def derived_typestore(family: str):
     """A store of the derived channels' types for ``family`` (json: ROS 2's field structure),
     with ServoState and foxglove_msgs/ImageAnnotations as schemas.typestore registers them."""
-    from .messages import SERVO_STATE_MSG, SERVO_STATE_TYPE
-    from .schemas import _foxglove_msgs, _self_contained
-
     ros1 = family == "ros1"
     types: dict = dict(get_types_from_msg(_HEADER["ros1" if ros1 else "ros2"], "std_msgs/msg/Header"))
     for name, text in _COMMON.items():
         types.update(get_types_from_msg(text, name))
     types.update(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
-    types.update(_foxglove_msgs(ros1))
-    ts = _self_contained(types)   # the same store a log's own complete schemas decode with
+    types.update(foxglove_msgs(ros1))
+    ts = self_contained(types)   # the same store a log's own complete schemas decode with
     if ts is None:
         raise RuntimeError("the derived channels' types refer to a type they do not define")
     return ts

@@ -2,7 +2,7 @@
 that holds it is read. `desired: last` on a long log would otherwise read the whole log once
 more before the replay starts.
 
-The answer is the one the sequential read (reader._iter_mcap / _iter_mcap_merged) would give:
+The answer is the one the sequential read (logs.reader) would give:
 chunks in file order, or by start time when they overlap, and within a chunk by log time in
 record order. Whenever the index cannot answer exactly that — no summary (a cut file), messages
 outside chunks, a damaged chunk to be read — it says so (None) and the caller reads the log.
@@ -19,11 +19,11 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
-from .reader import RawMessage, _inflate_chunk, _reason, at_or_after, chunks_overlap, names_everything, raw_of
+from .mcap_chunks import RawMessage, at_or_after, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
 
 
 @dataclass(frozen=True, slots=True)
-class _Entry:
+class IndexEntry:
     """One message as the index knows it."""
     key: tuple            # its place in the sequential read order
     log_time: int
@@ -43,7 +43,7 @@ def find_indexed(path: Path, summary, topic: str, kind: str, seconds: float | No
     answer and the log must be read. ``summary``: the file's summary section (None: cut short)."""
     try:
         with open(path, "rb") as f:
-            entries = _entries(f, summary)
+            entries = indexed_entries(f, summary)
             wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
             hit = _pick(sorted(entries, key=lambda e: e.key), wanted, kind, seconds, f, validate_crc)
             return (None if hit is None else _read(f, summary, hit, validate_crc),)
@@ -51,8 +51,9 @@ def find_indexed(path: Path, summary, topic: str, kind: str, seconds: float | No
         return None    # the index only saves time, and the read handles damage with warnings
 
 
-def _entries(f, summary) -> list[_Entry]:
-    """Every indexed message of an intact file whose messages all sit in chunks."""
+def indexed_entries(f, summary) -> list[IndexEntry]:
+    """Every indexed message of an intact file whose messages all sit in chunks (sorted by .key they are in the read order);
+    raises when the index cannot say that (see find_indexed)."""
     if summary is None or not summary.chunk_indexes or summary.statistics is None:
         raise _NoAnswer
     if not names_everything(summary):  # (repeat_channels / repeat_schemas off): only the
@@ -61,11 +62,11 @@ def _entries(f, summary) -> list[_Entry]:
     overlapping = chunks_overlap(chunks)
     if overlapping:  # the merged read opens chunks by start time
         chunks = sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))
-    entries: list[_Entry] = []
+    entries: list[IndexEntry] = []
     for rank, ci in enumerate(chunks):
         for cid, (log_time, offset) in _chunk_index_entries(f, ci):
             key = (log_time, rank, offset) if overlapping else (rank, log_time, offset)
-            entries.append(_Entry(key, log_time, cid, ci, offset))
+            entries.append(IndexEntry(key, log_time, cid, ci, offset))
     if len(entries) != summary.statistics.message_count:  # some messages outside chunks
         raise _NoAnswer
     return entries
@@ -92,8 +93,8 @@ def _chunk_index_entries(f, ci: ChunkIndex) -> list[tuple[int, tuple[int, int]]]
     return out
 
 
-def _pick(entries: list[_Entry], wanted: set[int], kind: str, seconds: float | None,
-          f, validate_crc: bool) -> _Entry | None:
+def _pick(entries: list[IndexEntry], wanted: set[int], kind: str, seconds: float | None,
+          f, validate_crc: bool) -> IndexEntry | None:
     on_topic = [e for e in entries if e.channel_id in wanted]
     if not on_topic:
         return None
@@ -111,12 +112,12 @@ def _pick(entries: list[_Entry], wanted: set[int], kind: str, seconds: float | N
 def _chunk_records(f, ci: ChunkIndex, validate_crc: bool) -> bytes:
     try:
         f.seek(ci.chunk_start_offset + 1 + 8)  # opcode + record length
-        return _inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data
+        return inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data
     except Exception:  # noqa: BLE001 - damaged: the read skips it with a warning, so read
         raise _NoAnswer from None
 
 
-def _read(f, summary, e: _Entry, validate_crc: bool) -> RawMessage:
+def _read(f, summary, e: IndexEntry, validate_crc: bool) -> RawMessage:
     data = _chunk_records(f, e.chunk, validate_crc)
     try:
         opcode, length = data[e.offset], struct.unpack_from("<Q", data, e.offset + 1)[0]
@@ -153,7 +154,7 @@ def locate(path: Path, summary, topic: str) -> list[Located] | None:
     say exactly that (see find_indexed)."""
     try:
         with open(path, "rb") as f:
-            entries = _entries(f, summary)
+            entries = indexed_entries(f, summary)
     except Exception:  # noqa: BLE001 - as in find_indexed: the read handles whatever this cannot
         return None
     wanted = {cid for cid, ch in summary.channels.items() if ch.topic == topic}
@@ -179,9 +180,9 @@ def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: 
             if cache[0] != loc.chunk_offset:
                 try:
                     f.seek(loc.chunk_offset + 1 + 8)
-                    data, why = _inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data, ""
+                    data, why = inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crc).data, ""
                 except Exception as exc:  # noqa: BLE001 - damaged chunk
-                    data, why = None, _reason(exc)
+                    data, why = None, reason_of(exc)
                 cache = (loc.chunk_offset, data, why)
                 if checked is not None and validate_crc:
                     checked[loc.chunk_offset] = why

@@ -30,7 +30,7 @@ from typing import Callable
 
 from mcap.opcode import Opcode
 
-from .mcap_index import _entries
+from .mcap_index import indexed_entries
 
 _PRIVATE = ("_Writer__channels", "_Writer__schemas", "_Writer__statistics", "_Writer__chunk_indices",
             "_Writer__attachment_indexes", "_Writer__metadata_indexes")
@@ -62,7 +62,7 @@ def plan(path: Path, summary, writer=None) -> Plan | None:
         if sorted(summary.schemas) != list(range(1, len(summary.schemas) + 1)):
             return None
         with open(path, "rb") as f:
-            entries = _entries(f, summary)  # every message in an indexed chunk, or it raises
+            entries = indexed_entries(f, summary)  # every message in an indexed chunk, or it raises
             f.seek(8)
             op, length = struct.unpack("<BQ", f.read(9))
             if op != Opcode.HEADER:
@@ -94,13 +94,13 @@ def _chunk_ok(record: bytes) -> str:
     from mcap.data_stream import ReadDataStream
     from mcap.records import Chunk
 
-    from .reader import _inflate_chunk, _reason
+    from .mcap_chunks import inflate_chunk, reason_of
 
     try:
-        _inflate_chunk(Chunk.read(ReadDataStream(io.BytesIO(memoryview(record)[9:]))), True)
+        inflate_chunk(Chunk.read(ReadDataStream(io.BytesIO(memoryview(record)[9:]))), True)
         return ""
     except Exception as exc:  # noqa: BLE001
-        return _reason(exc)
+        return reason_of(exc)
 
 
 def _copy_range(src: int, offset: int, dst: int, length: int) -> None:

@@ -21,29 +21,13 @@ import numpy as np
 import yaml
 
 from ..errors import LogError
-from .crc import crc32
 from .images import BAD, OK, image_kind, parse_image_message, pixels
+from .mcap_chunks import RawMessage, at_or_after, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
 from .schemas import schema_record, short_name
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 BAG_MAGIC = b"#ROSBAG V2.0\n"
-
-
-@dataclass(frozen=True, slots=True)
-class RawMessage:
-    """One message exactly as stored, with what is needed to copy it byte for byte."""
-
-    topic: str
-    schema_name: str
-    schema_encoding: str
-    schema_data: bytes
-    message_encoding: str
-    channel_metadata: dict
-    data: bytes
-    log_time: int
-    publish_time: int
-    sequence: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,12 +76,7 @@ def decode_image(raw: RawMessage) -> tuple[np.ndarray | None, str, str]:
                                   raw.message_encoding, raw.data, raw.log_time)
         return pixels(msg), OK, ""
     except Exception as exc:  # noqa: BLE001 - any undecodable frame is a bad_image, not a crash
-        return None, BAD, _reason(exc)
-
-
-def _reason(exc: Exception) -> str:
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    return text[:200]
+        return None, BAD, reason_of(exc)
 
 
 def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
@@ -106,13 +85,13 @@ def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
         msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
                                   raw.message_encoding, raw.data, raw.log_time)
     except Exception as exc:  # noqa: BLE001
-        return Frame(raw.log_time, raw.log_time, None, "", BAD, _reason(exc), raw)
+        return Frame(raw.log_time, raw.log_time, None, "", BAD, reason_of(exc), raw)
     if not decode:
         return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, OK, "", raw)
     try:
         return Frame(msg.stamp_ns, raw.log_time, pixels(msg), msg.frame_id, OK, "", raw)
     except Exception as exc:  # noqa: BLE001
-        return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, BAD, _reason(exc), raw)
+        return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, BAD, reason_of(exc), raw)
 
 
 # -- sources -----------------------------------------------------------------------------------
@@ -188,59 +167,10 @@ def _mcap_profile(f, path: Path) -> str:
     try:
         rec = next(StreamReader(f).records)
     except Exception as exc:  # noqa: BLE001
-        raise LogError(f"{path}: MCAP header does not read ({_reason(exc)})") from None
+        raise LogError(f"{path}: MCAP header does not read ({reason_of(exc)})") from None
     if not isinstance(rec, Header):
         raise LogError(f"{path}: MCAP does not start with a header record")
     return rec.profile
-
-
-def raw_of(channel, schema, message) -> RawMessage:
-    """The RawMessage of an mcap Message record on ``channel`` (``schema`` None: schemaless)."""
-    return RawMessage(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
-                      schema.data if schema else b"", channel.message_encoding, channel.metadata,
-                      message.data, message.log_time, message.publish_time, message.sequence)
-
-
-def at_or_after(elapsed_ns: int, seconds: float) -> bool:
-    """``desired: <seconds>``: is a message ``elapsed_ns`` after the log start at or after
-    ``seconds``? Compared in whole nanoseconds, by the scan and the index alike."""
-    return elapsed_ns >= round(seconds * 1e9)
-
-
-def chunks_overlap(chunk_indexes) -> bool:
-    """Do the chunks, in file order, overlap in log time (so file order is not log-time order)?"""
-    latest = None
-    for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if latest is not None and ci.message_start_time < latest:
-            return True
-        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
-    return False
-
-
-def _inflate_chunk(chunk, validate_crc: bool = True):
-    """The chunk decompressed and CRC-checked, as an uncompressed Chunk (runs in the read-ahead
-    thread, one chunk ahead of the consumer). Splitting the records is pure Python and stays with
-    the consumer, so the thread holds the GIL as little as possible. The CRC is zlib-ng's (see
-    .crc): with the standard library's it cost the reader ~1.3× bare iteration."""
-    from dataclasses import replace
-
-    from mcap.stream_reader import CRCValidationError
-
-    if chunk.compression == "zstd":
-        import zstandard
-        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-    if validate_crc and chunk.uncompressed_crc != 0:
-        crc = crc32(data)
-        if crc != chunk.uncompressed_crc:
-            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
-    return replace(chunk, compression="", data=data)
 
 
 def _split_chunk(chunk) -> list:
@@ -290,7 +220,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                 inner = _split_chunk(fut.result())
             except Exception as exc:  # noqa: BLE001 - CRC or decompression error
                 warn(f"{path}: skipped a damaged chunk at log time {chunk.message_start_time} "
-                     f"({_reason(exc)})")
+                     f"({reason_of(exc)})")
                 continue
             for r in inner:
                 if not isinstance(r, Message):
@@ -312,11 +242,11 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    warn(f"{path}: truncated or damaged MCAP ({_reason(exc)}): recovered {count} messages "
+                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} messages "
                          "up to the last intact record")
                     break
                 if isinstance(rec, Chunk):
-                    pending.append((rec, pool.submit(_inflate_chunk, rec, validate_crcs)))
+                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
                 elif isinstance(rec, (Message, Schema, Channel)):
                     yield from drain(0)
@@ -352,19 +282,6 @@ def _overlapping(summary):
     return summary if chunks_overlap(summary.chunk_indexes) else None
 
 
-def names_everything(summary) -> bool:
-    """Does the summary hold the channel (and schema) record of every message it counts or
-    indexes? Without statistics or message indexes nothing says which channels exist: no."""
-    ids = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
-    if summary.statistics is not None:
-        ids |= {cid for cid, n in summary.statistics.channel_message_counts.items() if n}
-    elif not ids:
-        return False
-    if any(cid not in summary.channels for cid in ids):
-        return False
-    return all(ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values())
-
-
 def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
                       validate_crcs: bool = True) -> Iterator[RawMessage]:
     """Log-time order across overlapping chunks: chunks are opened by start time and a message
@@ -383,10 +300,10 @@ def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callab
                 ci = chunks[k]
                 try:
                     f.seek(ci.chunk_start_offset + 1 + 8)
-                    records = _split_chunk(_inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
+                    records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
                 except Exception as exc:  # noqa: BLE001
                     warn(f"{path}: skipped a damaged chunk at log time {ci.message_start_time} "
-                         f"({_reason(exc)})")
+                         f"({reason_of(exc)})")
                     records = []
                 for i, r in enumerate(records):
                     if isinstance(r, Message):
@@ -411,10 +328,10 @@ class _Bag1Source:
             self._reader = Reader(path)
             self._reader.open()
         except ReaderError as exc:
-            raise LogError(f"{path}: ROS 1 bag index is damaged or missing ({_reason(exc)}); "
+            raise LogError(f"{path}: ROS 1 bag index is damaged or missing ({reason_of(exc)}); "
                            "rosbags cannot recover it: run `rosbag reindex` first") from None
         except Exception as exc:  # noqa: BLE001
-            raise LogError(f"{path}: ROS 1 bag does not open ({_reason(exc)})") from None
+            raise LogError(f"{path}: ROS 1 bag does not open ({reason_of(exc)})") from None
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
@@ -442,7 +359,7 @@ def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str]
             yield rec
             count += 1
     except Exception as exc:  # noqa: BLE001 - see above
-        warn(f"{path}: {kind} bag is damaged ({_reason(exc) or type(exc).__name__}): "
+        warn(f"{path}: {kind} bag is damaged ({reason_of(exc) or type(exc).__name__}): "
              f"recovered {count} messages up to the damage")
 
 
@@ -460,7 +377,7 @@ class _Bag2RosbagsSource:
             self._reader = Reader(path)
             self._reader.open()
         except Exception as exc:  # noqa: BLE001
-            raise LogError(f"{path}: ROS 2 bag does not open ({_reason(exc)})") from None
+            raise LogError(f"{path}: ROS 2 bag does not open ({reason_of(exc)})") from None
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
@@ -503,7 +420,7 @@ def _bag2_source(path: Path, warn: Callable[[str], None]):
         storage = meta["storage_identifier"]
         files = [path / p for p in meta["relative_file_paths"]]
     except Exception as exc:  # noqa: BLE001
-        raise LogError(f"{meta_path}: not a ROS 2 bag metadata file ({_reason(exc)})") from None
+        raise LogError(f"{meta_path}: not a ROS 2 bag metadata file ({reason_of(exc)})") from None
     if storage == "mcap":
         missing = [p for p in files if not p.is_file()]
         if missing:
@@ -632,7 +549,7 @@ class LogReader:
         is read up to the answer. Nothing is decoded."""
         paths = getattr(self._source, "paths", None)
         if paths is not None and len(paths) == 1:
-            from .mcap_index import find_indexed  # it builds on this module: imported here
+            from .mcap_index import find_indexed  # only for `desired: last` or a time: imported when asked
 
             found = find_indexed(paths[0], self._source.summary(paths[0]), topic, kind, seconds,
                                  self._source.validate_crcs)

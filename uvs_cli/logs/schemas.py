@@ -15,11 +15,12 @@ from functools import lru_cache
 from typing import Any, Callable
 
 import numpy as np
-from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import get_types_from_msg
 
+from .derived_store import derived_typestore, knows
 from .messages import SERVO_STATE_MSG, SERVO_STATE_TYPE
+from .msg_types import foxglove_msgs, self_contained
 
 FAMILIES = ("ros2", "ros1", "json")
 SEPARATOR = "=" * 80
@@ -50,29 +51,9 @@ def short_name(name: str) -> str:
 FOXGLOVE_ANNOTATIONS_TYPE = "foxglove_msgs/msg/ImageAnnotations"
 
 
-def _foxglove_msgs(ros1: bool) -> dict:
-    """foxglove_msgs ImageAnnotations and its parts, from the embedded .msg texts: the current
-    definitions (Foxglove schemas 2.1: a root ``timestamp`` and ``metadata`` key-value lists on
-    the message and on each annotation), so that a bag played against the current foxglove_msgs
-    package has the types it expects."""
-    from importlib import resources
-
-    types: dict = {}
-    folder = resources.files("uvs_cli.logs").joinpath("msgs")
-    for name in ("Color", "Point2", "KeyValuePair", "CircleAnnotation", "PointsAnnotation", "TextAnnotation",
-                 "ImageAnnotations"):
-        text = folder.joinpath(f"foxglove_msgs_{name}.msg").read_text()
-        if ros1:
-            text = text.replace("builtin_interfaces/Time", "time")
-        types.update(get_types_from_msg(text, f"foxglove_msgs/msg/{name}"))
-    return types
-
-
 def store_for(family: str, type_name: str):
     """The derived channels' own store when it has ``type_name`` (logs.derived_store: no stock
     store built just to write OUT), else the family's stock store."""
-    from .derived_store import derived_typestore, knows
-
     return derived_typestore(family) if knows(family, type_name) else typestore(family)
 
 
@@ -82,7 +63,7 @@ def typestore(family: str):
     foxglove_msgs/ImageAnnotations registered from the embedded texts."""
     ts = get_typestore(Stores.ROS1_NOETIC if family == "ros1" else Stores.ROS2_HUMBLE)
     ts.register(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
-    ts.register(_foxglove_msgs(family == "ros1"))
+    ts.register(foxglove_msgs(family == "ros1"))
     return ts
 
 
@@ -112,38 +93,6 @@ def parse_idl_schema_text(text: str) -> dict:
     return types
 
 
-def _referenced(types: dict) -> set[str]:
-    """The type names the fields of ``types`` refer to (through arrays and sequences too)."""
-    out: set[str] = set()
-
-    def walk(desc: tuple) -> None:
-        kind, detail = desc
-        if kind == Nodetype.NAME:
-            out.add(detail)
-        elif kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
-            walk(detail[0])
-
-    for _, fields in types.values():
-        for _, desc in fields:
-            walk(desc)
-    return out
-
-
-def _self_contained(types: dict):
-    """A store of exactly ``types`` when they define everything they refer to (what a
-    recorder writes: the message and each dependency), else None. Building the stock ROS
-    store costs ~0.1 s (rosbags builds it from every older distribution's module), once per
-    process: for most logs it is not needed."""
-    ts = get_typestore(Stores.EMPTY)
-    known = set(ts.fielddefs)
-    if not _referenced(types) <= known | set(types):
-        return None
-    if any(k in known and ts.fielddefs[k] != v for k, v in types.items()):
-        return None
-    ts.register({k: v for k, v in types.items() if k not in known})
-    return ts
-
-
 @lru_cache(maxsize=64)
 def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool, schema_encoding: str = ""):
     """A store that knows ``schema_name`` exactly as the file's own schema text defines it.
@@ -159,7 +108,7 @@ def typestore_from_schema(schema_name: str, schema_data: bytes, ros1: bool, sche
         types = parse_idl_schema_text(text)
     else:
         types = parse_schema_text(schema_name, text)
-    own = _self_contained(types)
+    own = self_contained(types)
     if own is not None:
         return own
     stock = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)

@@ -1,0 +1,93 @@
+"""What reading MCAP chunks needs, below both the sequential read (logs.reader) and the indexed
+one (logs.mcap_index): the RawMessage of a Message record, a chunk decompressed and CRC-checked,
+why a record failed to read, and what a summary section says about the read order."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .crc import crc32
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """One message exactly as stored, with what is needed to copy it byte for byte."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    channel_metadata: dict
+    data: bytes
+    log_time: int
+    publish_time: int
+    sequence: int = 0
+
+
+def reason_of(exc: Exception) -> str:
+    """The first line of what ``exc`` says (its type when it says nothing), at most 200 characters."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return text[:200]
+
+
+def raw_of(channel, schema, message) -> RawMessage:
+    """The RawMessage of an mcap Message record on ``channel`` (``schema`` None: schemaless)."""
+    return RawMessage(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
+                      schema.data if schema else b"", channel.message_encoding, channel.metadata,
+                      message.data, message.log_time, message.publish_time, message.sequence)
+
+
+def at_or_after(elapsed_ns: int, seconds: float) -> bool:
+    """``desired: <seconds>``: is a message ``elapsed_ns`` after the log start at or after
+    ``seconds``? Compared in whole nanoseconds, by the scan and the index alike."""
+    return elapsed_ns >= round(seconds * 1e9)
+
+
+def chunks_overlap(chunk_indexes) -> bool:
+    """Do the chunks, in file order, overlap in log time (so file order is not log-time order)?"""
+    latest = None
+    for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if latest is not None and ci.message_start_time < latest:
+            return True
+        latest = ci.message_end_time if latest is None else max(latest, ci.message_end_time)
+    return False
+
+
+def inflate_chunk(chunk, validate_crc: bool = True):
+    """The chunk decompressed and CRC-checked, as an uncompressed Chunk (runs in the read-ahead
+    thread, one chunk ahead of the consumer). Splitting the records is pure Python and stays with
+    the consumer, so the thread holds the GIL as little as possible. The CRC is zlib-ng's (see
+    .crc): with the standard library's it cost the reader ~1.3× bare iteration."""
+    from dataclasses import replace
+
+    from mcap.stream_reader import CRCValidationError
+
+    if chunk.compression == "zstd":
+        import zstandard
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+    if validate_crc and chunk.uncompressed_crc != 0:
+        crc = crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return replace(chunk, compression="", data=data)
+
+
+def names_everything(summary) -> bool:
+    """Does the summary hold the channel (and schema) record of every message it counts or
+    indexes? Without statistics or message indexes nothing says which channels exist: no."""
+    ids = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
+    if summary.statistics is not None:
+        ids |= {cid for cid, n in summary.statistics.channel_message_counts.items() if n}
+    elif not ids:
+        return False
+    if any(cid not in summary.channels for cid in ids):
+        return False
+    return all(ch.schema_id == 0 or ch.schema_id in summary.schemas for ch in summary.channels.values())
