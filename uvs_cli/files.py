@@ -16,14 +16,19 @@ from typing import Iterator
 from uvs_cli.errors import UvsError, io_failed
 
 
-def refuse_existing(*paths: Path | str, force: bool = False) -> None:
+def refuse_existing(*paths: Path | str | None, force: bool = False, folders_exist: bool = True) -> None:
     """Before any work: a result file that exists is kept unless ``force`` (exit 2, one line),
-    so that a second run never silently replaces the first one's results."""
-    if force:
-        return
+    so that a second run never silently replaces the first one's results. With
+    ``folders_exist`` each file's folder must exist too, as replay's OUT's must: uvs makes no
+    folder the user did not ask for (a typo in a path would leave a stray folder)."""
     for path in paths:
-        if path is not None and (Path(path).exists() or Path(path).is_symlink()):
+        if path is None:
+            continue
+        if not force and (Path(path).exists() or Path(path).is_symlink()):
             raise UvsError(f"{path}: already exists (use --force to replace it)")
+        folder = Path(path).parent
+        if folders_exist and not folder.is_dir():
+            raise UvsError(f"{path}: output folder {folder} does not exist")
 
 
 def umask() -> int:

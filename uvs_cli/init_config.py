@@ -250,7 +250,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
         if p.resolve() == log.resolve() or log.resolve() in p.resolve().parents:
             raise UvsError(f"{p}: may not overwrite or go inside the input log {log}")
     if not out.parent.is_dir():
-        raise UvsError(f"{out}: folder {out.parent} does not exist")
+        raise UvsError(f"{out}: output folder {out.parent} does not exist")
     guesses: list[tuple[str, str]] = []
     with open_log(log) as reader:
         choice = guess_image_topic(reader, topic)

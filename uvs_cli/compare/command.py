@@ -170,7 +170,7 @@ def compare_command(config_path: Path, out_dir: Path, jobs: int | None = None, f
         require_dask()
     study = load_study(Path(config_path))
     out_dir = Path(out_dir)
-    refuse_existing(*(out_dir / name for name in RESULT_FILES), force=force)
+    refuse_existing(*(out_dir / name for name in RESULT_FILES), force=force, folders_exist=False)  # made below
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
