@@ -24,9 +24,11 @@ def run_spec_check(*paths: Path | str) -> subprocess.CompletedProcess:
     """`spec_check.py OUT [INPUT]` (SPEC §7 shape check). Skips the test where the script is not
     there (a clone without shared/ beside it), but fails under UVS_REQUIRE_SPEC_CHECK (CI)."""
     if not SPEC_CHECK.is_file():
-        msg = f"spec_check.py not found at {SPEC_CHECK} (set UVS_SPEC_CHECK)"
+        msg = ("SPEC output-shape check: its checker is not available in this checkout (it is not part "
+               "of the repository; looked for it at " + str(SPEC_CHECK) + "); to run it, "
+               "set UVS_SPEC_CHECK=/path/to/spec_check.py")
         if os.environ.get("UVS_REQUIRE_SPEC_CHECK", "").strip().lower() not in ("", "0", "false", "no"):
-            pytest.fail(msg)
+            pytest.fail(msg + " (UVS_REQUIRE_SPEC_CHECK is set, so its absence fails)")
         pytest.skip(msg)
     return subprocess.run([sys.executable, str(SPEC_CHECK), *map(str, paths)], capture_output=True, text=True)
 
