@@ -605,10 +605,12 @@ def simulate(
         return
     _console().print(_dict_table("uvs simulate", data))
     if cfg.topic and data.get("topic") and data["topic"] != cfg.topic:
+        kind, other = (("compressed", "raw images (`uvs simulate` without --compressed)") if compressed
+                       else ("raw", "compressed images (`uvs simulate --compressed`)"))
         typer.echo(
-            f"uvs: note: images written on {data['topic']} ({'compressed' if compressed else 'raw'} "
-            f"images), not on the config's topic {cfg.topic}; replay with `topic: {data['topic']}` "
-            "or make a config with `uvs init`",
+            f"uvs: note: {config.name}'s topic {cfg.topic} is for {other}; these are {kind} images, "
+            f"so they are on {data['topic']}. To replay {out}, use a config with "
+            f"`topic: {data['topic']}`, such as the one `uvs init {out}` writes",
             err=True,
         )
 
