@@ -117,3 +117,14 @@ def test_the_annotate_examples_of_your_own_log_md_run_one_after_the_other(tmp_pa
         assert r.returncode == 0, f"{cmd}\n{r.stderr}"
         outs.append(args[args.index("-o") + 1])
     assert len(set(outs)) == 3 and all((tmp_path / o).is_file() for o in outs)
+
+
+# ------------------------------------------------------------------------------ README.md
+
+def test_the_readme_says_where_an_inputs_own_uvs_topics_go():
+    from uvs_cli.logs.writer import copied_topic
+
+    body = _section((ROOT / "README.md").read_text(), "## What OUT holds")
+    moved = copied_topic("/uvs/cmd")
+    assert moved != "/uvs/cmd"
+    assert moved.replace("/cmd", "/*") in body

@@ -43,6 +43,20 @@ def copied_topic(topic: str) -> str:
     return INPUT_PREFIX + topic if topic.startswith(DERIVED_PREFIX) else topic
 
 
+def renaming_note(renamed: dict[str, str]) -> str | None:
+    """The line a run prints when it moved input topics (``OutputWriter.renamed``), None when
+    it moved none: a user looking for the input's /uvs/cmd finds it under its new name."""
+    if not renamed:
+        return None
+    old = sorted(renamed)
+    return (f"the input's own {_words(old)} {'is' if len(old) == 1 else 'are'} copied onto "
+            f"{_words([renamed[t] for t in old])}, so that OUT's {DERIVED_PREFIX}* are this run's alone")
+
+
+def _words(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
 ANNOTATIONS_SCHEMA = "foxglove.ImageAnnotations"
 ANNOTATIONS_JSONSCHEMA: bytes = (
     resources.files("uvs_cli.logs").joinpath("msgs/ImageAnnotations.json").read_bytes()
@@ -130,6 +144,7 @@ class OutputWriter:
         self._file = None
         self._writer: Writer | None = None
         self._splicer = None  # logs.passthrough.Splicer while the input is copied as it is
+        self.renamed: dict[str, str] = {}  # input topic -> the topic it was copied onto, where they differ
         self.count = 0
         self._synced = 0  # bytes of the temporary file handed to the disk (sync_some)
         self._syncer: threading.Thread | None = None
@@ -289,7 +304,10 @@ class OutputWriter:
         them moved to ``/input/uvs/...`` (see ``copied_topic``): bytes, schema, metadata and times are
         kept, and this run's ``/uvs/*`` stay the only ones a reader, ``uvs diff`` or Foxglove sees."""
         sid = self._schema_id(raw.schema_name or "", raw.schema_encoding or "", raw.schema_data or b"")
-        cid = self._channel_id(copied_topic(raw.topic), sid, raw.message_encoding, dict(raw.channel_metadata or {}))
+        topic = copied_topic(raw.topic)
+        if topic != raw.topic:
+            self.renamed[raw.topic] = topic
+        cid = self._channel_id(topic, sid, raw.message_encoding, dict(raw.channel_metadata or {}))
         with self._writing():
             self._writer.add_message(channel_id=cid, log_time=int(raw.log_time), data=bytes(raw.data),
                                      publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
