@@ -262,7 +262,7 @@ def make_gallery(frame: int = 1) -> None:
 
     from uvs_cli.config import load_config
     from uvs_cli.logs.readback import read_derived
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
     from uvs_cli.report import make_report
 
     img_dir = ROOT / "docs" / "img"

@@ -235,7 +235,7 @@ def derived_only(src: Path, dst: Path) -> None:
 def replay_fixture(name: str, out: Path, jobs: int = 2):
     """Replay fixture ``name`` into ``out`` exactly as the golden file was made."""
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     log, cfg = FIXTURES[name]
     return replay(ReplayOptions(log=ROOT / log, config=load_config(ROOT / cfg), out=out, jobs=jobs))

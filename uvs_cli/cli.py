@@ -321,7 +321,7 @@ def replay(
     written and the summary says why."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
     refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
-    from uvs_cli.pipeline import ReplayOptions, replay as run_replay
+    from uvs_cli.replay.run import ReplayOptions, replay as run_replay
     from uvs_cli.workers import allow_fork
 
     allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
@@ -813,7 +813,7 @@ def annotate(
     with the points numbered and a legend; fill in coplanar_points and vanishing_families."""
     from uvs_cli.logs.choose import guess_image_topic, pick_frame
     from uvs_cli.logs.reader import open_log
-    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.annotate import annotate as run_annotate
 
     # the input itself is refused below, with the message that says so

@@ -104,7 +104,7 @@ def _read_k(reader: LogReader, topic: str) -> tuple[np.ndarray, int, int]:
 
 
 def _sample_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
-    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import to_gray
 
     count = next(t.count for t in reader.topics() if t.topic == topic)
     want = set(np.unique(np.linspace(0, max(count - 1, 0), min(n, count)).round().astype(int)).tolist())
@@ -236,7 +236,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
                 target: Path | None = None, margin: float = MARGIN, force: bool = False) -> InitResult:
     """Write ``out`` (config) and, unless ``target`` is given, ``<out stem>.target.yaml``."""
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.annotate import annotate
     from uvs_cli.vision.rig_guess import guess_rig
 

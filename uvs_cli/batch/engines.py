@@ -52,7 +52,7 @@ def _ran_in(stage: str, task: LogTask) -> int | None:
 
 
 def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResult) -> None:
-    from uvs_cli.pipeline import WORKER_PRELOAD
+    from uvs_cli.replay.frames import WORKER_PRELOAD
 
     ctx = forkserver_context(WORKER_PRELOAD + ("uvs_cli.batch.task", "uvs_cli.diff"))
     todo = deque(tasks)

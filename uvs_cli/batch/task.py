@@ -141,7 +141,7 @@ def run_log(task: LogTask) -> LogResult:
         import cv2
 
         from uvs_cli.config import load_config
-        from uvs_cli.pipeline import ReplayOptions, replay
+        from uvs_cli.replay.run import ReplayOptions, replay
 
         cv2.setNumThreads(1)  # one log per process: the processes are the parallelism
         cfg = load_config(Path(task.config_path), allow_unsafe_gains=task.allow_unsafe_gains)

@@ -15,7 +15,7 @@ import struct
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import yaml
@@ -552,6 +552,29 @@ class LogReader:
     def _warn(self, text: str) -> None:
         if text not in self.warnings:
             self.warnings.append(text)
+
+    def warn(self, text: str) -> None:
+        """Add a warning about this log (once), as the reader's own findings are added."""
+        self._warn(text)
+
+    @property
+    def mcap_path(self) -> Path | None:
+        """The one MCAP file this log is read from (a .mcap, or a ROS 2 bag of one MCAP file),
+        or None: another storage, or several files. What indexed reading (logs.mcap_index) and
+        the copy of chunks as they are (logs.passthrough) can work on."""
+        paths = getattr(self._source, "paths", None) or []
+        return Path(paths[0]) if len(paths) == 1 else None
+
+    def mcap_summary(self) -> Any:
+        """The summary section of :attr:`mcap_path` (read once), or None when there is no such
+        file or it has no summary (a recording cut short)."""
+        path = self.mcap_path
+        return self._source.summary(path) if path is not None else None
+
+    @property
+    def validate_crcs(self) -> bool:
+        """Whether chunk CRCs are checked while reading."""
+        return bool(getattr(self._source, "validate_crcs", True))
 
     # topics
     def topics(self) -> list[TopicInfo]:

@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 from ..errors import LogError, io_failed
 from ..files import widen_mode
 from .annotations_cdr import encode_image_annotations
+from .image_annotations import image_annotations
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import (ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, full_name, schema_record, store_for, to_msg,
@@ -295,6 +296,13 @@ class OutputWriter:
                                      publish_time=int(raw.publish_time), sequence=int(raw.sequence) & 0xFFFFFFFF)
         self.count += 1
 
+    def plan_copy_as_is(self, path: Path, summary: Any) -> Any:
+        """How to copy the MCAP ``path`` (with its ``summary``) as it is, chunks and all
+        (logs.passthrough.plan), or None when that input, or this writer, does not allow it."""
+        from .passthrough import plan
+
+        return plan(path, summary, self._writer)
+
     def copy_as_is(self, plan, warn):
         """Start copying the whole input of ``plan`` (logs.passthrough.plan) as it is, chunks
         and all: before anything else is written. Returns the Splicer: ``copy_until(offset)``
@@ -398,54 +406,12 @@ def _json_default(x):
     raise TypeError(f"not JSON serializable: {type(x).__name__}")
 
 
-def _color(r: float, g: float, b: float, a: float = 1.0) -> dict:
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
 def make_annotations(stamp_ns: int, points: np.ndarray | None, lines: Sequence[np.ndarray] = (),
                      size: tuple[int, int] | None = None) -> dict:
-    """foxglove.ImageAnnotations of the four points O_1..O_4 (numbered circles) and fitted lines.
+    """foxglove.ImageAnnotations of the four points O_1..O_4 and fitted lines, drawn as the
+    replay draws them (logs.image_annotations, the one builder of that message).
 
     ``lines`` are homogeneous 3-vectors l (lᵀp = 0); each is clipped to the image ``size``
     (w, h) and drawn as a segment of a LINE_LIST. Without ``size`` lines are skipped.
     """
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    t = {"sec": sec, "nsec": nsec}
-    ann: dict = {"timestamp": t, "circles": [], "points": [], "texts": [], "metadata": []}
-    if points is not None:
-        for k, (u, v) in enumerate(np.asarray(points, float).reshape(-1, 2)):
-            ann["circles"].append({"timestamp": t, "position": {"x": u, "y": v}, "diameter": 8.0,
-                                   "thickness": 2.0, "fill_color": _color(0, 0, 0, 0),
-                                   "outline_color": _color(1, 0.2, 0.2),
-                                   "metadata": [{"key": "point", "value": f"O{k + 1}"}]})
-            ann["texts"].append({"timestamp": t, "position": {"x": u + 6, "y": v - 6}, "text": f"O{k + 1}",
-                                 "font_size": 12.0, "text_color": _color(1, 1, 0.2),
-                                 "background_color": _color(0, 0, 0, 0.5), "metadata": []})
-    if size is not None and len(lines):
-        seg = [p for line in lines for p in _clip_line(np.asarray(line, float), size)]
-        if seg:
-            ann["points"].append({"timestamp": t, "type": 4, "points": seg,
-                                  "outline_color": _color(0.2, 0.8, 1.0), "outline_colors": [],
-                                  "fill_color": _color(0, 0, 0, 0), "thickness": 1.0, "metadata": []})
-    return ann
-
-
-def _clip_line(line: np.ndarray, size: tuple[int, int]) -> list[dict]:
-    """End points of the homogeneous line inside [0, w] x [0, h], or [] when it misses."""
-    w, h = size
-    a, b, c = line
-    hits = []
-    for x in (0.0, float(w)):
-        if abs(b) > 1e-12:
-            y = -(a * x + c) / b
-            if 0 <= y <= h:
-                hits.append((x, y))
-    for y in (0.0, float(h)):
-        if abs(a) > 1e-12:
-            x = -(b * y + c) / a
-            if 0 <= x <= w:
-                hits.append((x, y))
-    if len(hits) < 2:
-        return []
-    p, q = max(((p, q) for p in hits for q in hits), key=lambda pq: (pq[0][0] - pq[1][0]) ** 2 + (pq[0][1] - pq[1][1]) ** 2)
-    return [{"x": p[0], "y": p[1]}, {"x": q[0], "y": q[1]}]
+    return image_annotations(stamp_ns, points=points, lines=lines, size=size)

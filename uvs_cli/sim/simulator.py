@@ -311,8 +311,8 @@ def run_simulation(
                 valid += int(res.valid)
                 last = res
                 errors = pose_errors(R_cur_des, x_f)
-                R_cur_des, x_f = integrate_pose(R_cur_des, x_f, np.asarray(res.v, float),
-                                                np.asarray(res.omega, float), 1.0 / setup.rate)
+                R_cur_des, x_f = integrate_pose(R_cur_des, x_f, np.asarray(res.v_c, float),
+                                                np.asarray(res.omega_c, float), 1.0 / setup.rate)
                 if on_progress:
                     on_progress(k + 1, len(times))
     return SimSummary(

@@ -1,0 +1,87 @@
+"""The desired image of a replay (SPEC §5 ``desired``): an image file, a topic's first message,
+or a frame of the log, with its corners; or, for a points target, the desired points that
+tracking through the log gives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvs_cli.errors import UvsError
+from uvs_cli.replay.frames import decode_detect
+from uvs_cli.replay.step import Goal, desired_problem
+from uvs_cli.vision.detect import detect_corners, to_gray
+
+__all__ = ["find_desired"]
+
+
+def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
+    """(grey image, FrameCorners, description) of the desired image. Decoded and detected in
+    the main process while the workers are still starting (detection does not depend on the
+    number of OpenCV threads: the golden tests would see it)."""
+    kind = spec.kind
+    if kind == "image":
+        import cv2
+        path = Path(spec.path)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise UvsError(f"{path}: desired image cannot be read as an image")
+        gray = to_gray(img)
+        return gray, detect_corners(target, gray), str(path)
+    if kind == "topic":
+        raw = reader.find_raw(spec.topic, "first")
+        what = f"first message of {spec.topic}"
+        if raw is None:
+            raise UvsError(f"{log}: desired: topic {spec.topic} has no messages in this log")
+    else:
+        raw = reader.find_raw(topic, kind, spec.seconds)
+        what = {"first": "first frame", "last": "last frame"}.get(kind, f"frame at {spec.seconds} s")
+        what = f"{what} of {topic}"
+        if raw is None:
+            raise UvsError(f"{log}: desired: no {what} (the log is shorter)")
+    det = decode_detect(target, raw)
+    if det.gray is None:
+        raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
+    return det.gray, det.corners, what
+
+
+def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
+                    log: Path) -> tuple[Any, Any, str]:
+    """(target seeded for tracking from the first frame, desired PointCorners, description) for
+    a ``kind: points`` target: its points exist only where tracking carries them, so the desired
+    positions come from the vision pre-pass over this very log (the replay's tracker then sees
+    exactly those frames again)."""
+    from uvs_cli.vision.points import prepare_points, timed_grays
+
+    if spec.kind not in ("first", "last", "time"):
+        raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the points target "
+                       f"{Path(target.path).name} is tracked through the log, so desired must be "
+                       f"first, last or <seconds>")
+    try:
+        seeded, des = prepare_points(target, timed_grays(reader.iter_all(topic), to_gray),
+                                     spec.kind, spec.seconds)
+    except ValueError as ex:
+        raise UvsError(f"{log}: {Path(target.path).name}: {ex}") from None
+    what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
+    return seeded, des, f"{what} of {topic} (tracked points)"
+
+
+def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, estimator: str,
+                 estimator_from_cli: bool) -> Goal:
+    """The desired image and its corners, checked: UvsError (exit 2) when it does not show the
+    target well enough to measure, or when the estimator's name is unknown."""
+    des_gray = None
+    if getattr(target, "kind", "charuco") == "points":
+        target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
+    else:
+        des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+    try:
+        problem = desired_problem(target, des_gray, des_corners, estimator)
+    except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
+        where = "--estimator" if estimator_from_cli else f"{cfg.path}: estimator"
+        raise UvsError(f"{where}: {ex}") from None
+    if problem:
+        raise UvsError(f"{log}: desired image ({des_what}): {problem}")
+    return Goal(target, des_gray, des_corners, des_what)

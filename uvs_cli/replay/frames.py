@@ -1,0 +1,218 @@
+"""The replay's worker side: decode an image message, detect or track its corners, measure.
+
+Two ways, both giving :class:`~uvs_cli.replay.step.FrameInput` for the sequential step:
+
+- frame by frame (:func:`decode_detect`): one frame per task, its corners detected; the step
+  carries corners from the previous frame into them itself. With ``des``, the worker also
+  measures the detected corners, which the step reuses whenever tracking leaves them as they
+  were (most frames), so the costly reconstruction runs in parallel without changing a number.
+- in segments (:func:`run_segment`): KEYFRAME_EVERY consecutive frames tracked and measured from
+  the segment's own first frame (replay.tracking). A segment depends on nothing outside itself,
+  so segments run in any process and any order and give the same numbers: the output does not
+  depend on --jobs or on the machine's timing. Each worker reads its segment's frames itself,
+  from the input file, when the MCAP's index says where they are (logs.mcap_index.locate): the
+  main process sends it a few numbers per frame, never the pixels. For other logs the main
+  process reads the frames and sends them.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, ContextManager, Iterable, Iterator
+
+import numpy as np
+
+from uvs_cli.logs.mcap_index import Located, read_located
+from uvs_cli.logs.reader import RawMessage, frame_of
+from uvs_cli.replay.step import FrameInput
+from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend
+from uvs_cli.vision.detect import detect_corners, to_gray
+from uvs_cli.vision.estimators import measure, measure_many
+from uvs_cli.vision.frontend import Counts
+from uvs_cli.vision.target import load_target
+
+if TYPE_CHECKING:
+    from uvs_cli.replay.execution import WarmUp
+
+__all__ = ["decode_detect", "detect_in_worker", "run_segment", "Segment", "Job", "frame_pool",
+           "segments_of_locs", "segments_of_raws", "tracking_enabled", "TRACK_ENV", "WORKER_PRELOAD"]
+
+TRACK_ENV = "UVS_TRACK"  # "0": detect every frame (the detect-then-fill-in replay)
+
+# Imported once in the fork server, so no worker pays for them on its first frame (~0.1 s each:
+# rosbags builds its ROS 2 store from the older distributions' modules, and measure() pulls in
+# numpy.ma). A module missing here is only imported later, never an error.
+WORKER_PRELOAD = ("uvs_cli.replay.frames", "rosbags.typesys.stores.ros2_humble",
+                  "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives", "numpy.ma")
+
+
+def tracking_enabled(option: bool | None = None) -> bool:
+    """Track-then-verify on? The option when given, else UVS_TRACK (default on)."""
+    if option is not None:
+        return bool(option)
+    return os.environ.get(TRACK_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+# ---------------------------------------------------------------- the worker processes
+
+_TARGETS: dict[str, Any] = {}
+
+
+def _target(path: str) -> Any:
+    """The target of ``path``, loaded once per process."""
+    if path not in _TARGETS:
+        _TARGETS[path] = load_target(Path(path))
+    return _TARGETS[path]
+
+
+def worker_init(target_path: str) -> None:
+    """Each worker loads the target once (signals, parent watch, threads: workers)."""
+    from uvs_cli.workers import worker_started
+
+    worker_started()
+    _TARGETS.clear()
+    _TARGETS[""] = _target(target_path)
+
+
+def frame_pool(jobs: int, target_path: Path, family: str | None = None, warmed: bool = False
+               ) -> ContextManager[tuple[Any, "WarmUp"]]:
+    """The replay's pool of ``jobs`` workers, each with the target of ``target_path`` loaded."""
+    from uvs_cli.replay import execution
+
+    return execution.worker_pool(jobs, worker_init, (str(target_path),), WORKER_PRELOAD, family, warmed)
+
+
+def detect_in_worker(raw: RawMessage, des: Any = None, estimator: str | None = None) -> FrameInput:
+    """:func:`decode_detect` with the worker's target (see worker_init)."""
+    return decode_detect(_TARGETS[""], raw, des, estimator)
+
+
+def decode_detect(target: Any, raw: RawMessage, des: Any = None,
+                  estimator: str | None = None) -> FrameInput:
+    """Header, pixels and detected corners of one image message; with ``des``, also measure()
+    of those corners (a guess the step reuses when tracking leaves them as they were). A frame
+    OpenCV chokes on is a bad image of the log, not a crash of the run."""
+    import cv2
+
+    fr = frame_of(raw, decode=True)
+    lt = int(raw.log_time)
+    if fr.image is None:
+        return FrameInput(fr.stamp_ns, fr.frame_id, lt, fr.status or "bad_image", fr.reason)
+    try:
+        gray = to_gray(fr.image)
+        corners = detect_corners(target, gray)
+    except cv2.error as ex:
+        reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+        return FrameInput(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason)
+    vision = None
+    if des is not None:
+        try:
+            vision = measure(target, corners, des, estimator=estimator)
+        except Exception:  # noqa: BLE001 - only a guess: the step measures for real
+            vision = None
+    return FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
+                      gray=gray, corners=corners, vision=vision)
+
+
+# ---------------------------------------------------------------- segments
+
+@dataclass(frozen=True)
+class Segment:
+    """Frames of one segment: located in the input file, or the raw messages themselves; with
+    the frame just before it (``lead_*``, None for the first segment), which is read only when
+    the segment's first frame shows no target."""
+    index: int
+    locs: tuple[Located, ...] = ()
+    raws: tuple[RawMessage, ...] = ()
+    lead_loc: Located | None = None
+    lead_raw: RawMessage | None = None
+
+
+@dataclass(frozen=True)
+class Job:
+    """What every segment needs besides its frames (small, picklable)."""
+    path: str
+    channels: dict[int, Any]
+    target_path: str
+    des: Any
+    estimator: str
+    max_track_frames: int
+    validate_crc: bool = True
+    des_key: ImageKey | None = None  # image_key of the desired image, when it is one of the log's
+
+
+SegmentResult = tuple[list[FrameInput], Counts, dict[int, str]]
+
+
+def _lead_gray(job: Job, seg: Segment) -> np.ndarray | None:
+    """The grey frame just before ``seg``, or None (none, or it cannot be decoded)."""
+    lead = seg.lead_raw
+    if seg.lead_loc is not None:
+        lead = read_located(Path(job.path), [seg.lead_loc], job.channels, job.validate_crc)[0][0]
+    fr0 = frame_of(lead, decode=True) if lead is not None else None
+    if fr0 is None or fr0.image is None:
+        return None
+    return to_gray(fr0.image)
+
+
+def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
+    """Decode, track and measure one segment's frames (in a worker, or in the main process
+    with its own ``target``). Also returns the chunks whose CRC it checked (offset -> '' or why
+    damaged), so the copy of the input need not read them again."""
+    import cv2
+
+    target = target if target is not None else _target(job.target_path)
+    checked: dict[int, str] = {}
+    if seg.locs:
+        pairs = read_located(Path(job.path), list(seg.locs), job.channels, job.validate_crc, checked)
+    else:
+        pairs = [(raw, "") for raw in seg.raws]
+    fe = SegmentFrontend(target, job.max_track_frames, job.des_key, lambda: _lead_gray(job, seg))
+    out: list[FrameInput] = []
+    for k, (raw, why) in enumerate(pairs):
+        if raw is None:  # its chunk is damaged: the copy leaves it out, and so does the replay
+            out.append(FrameInput(0, "", seg.locs[k].log_time, "skipped", why))
+            continue
+        fr = frame_of(raw, decode=True)
+        lt = int(raw.log_time)
+        if fr.image is None:
+            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, fr.status or "bad_image", fr.reason))
+            continue
+        try:
+            gray = to_gray(fr.image)
+            corners = fe.update(gray, first=k == 0)
+        except cv2.error as ex:
+            reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason))
+            continue
+        out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
+                              corners=corners))
+    # the segment's frames measured together: the same numbers as one by one, for less work
+    ok = [i for i, s in enumerate(out) if s.status == "ok"]
+    for i, vr in zip(ok, measure_many(target, [out[i].corners for i in ok], job.des, job.estimator)):
+        out[i] = replace(out[i], vision=vr)
+    return out, fe.counts, checked
+
+
+def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
+    for i in range(0, len(locs), every):
+        yield Segment(i // every, locs=tuple(locs[i:i + every]), lead_loc=locs[i - 1] if i else None)
+
+
+def segments_of_raws(raws: Iterable[RawMessage], topic: str, copy: Callable[[RawMessage], None],
+                     every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
+    """Segments of the frames on ``topic`` while every message is handed to ``copy`` as read."""
+    batch: list[RawMessage] = []
+    lead: RawMessage | None = None
+    k = 0
+    for raw in raws:
+        copy(raw)
+        if raw.topic == topic:
+            batch.append(raw)
+            if len(batch) == every:
+                yield Segment(k, raws=tuple(batch), lead_raw=lead)
+                batch, k, lead = [], k + 1, batch[-1]
+    if batch:
+        yield Segment(k, raws=tuple(batch), lead_raw=lead)

@@ -1,0 +1,228 @@
+"""`uvs replay LOG -c CONFIG`: every frame of a log through the servo step, and OUT (SPEC §6–7).
+
+The loop is ``for inp in frames: write(step.step(inp))``: a frame source (replay.frames, in
+segments or frame by frame, through the worker pool of replay.execution) yields one
+FrameInput per image in log order; the ServoStep (replay.step) turns it into commands; the
+derived channels (replay.channels) follow each frame. Every input message is copied byte for
+byte into OUT as it is read; a writer thread encodes and compresses. OUT is written through a
+temporary file renamed at the very end (logs.OutputWriter), so an interrupted run — Ctrl-C
+included, which also stops the workers — leaves no OUT.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+# numpy and OpenCV before uvs_cli.workers (replay.execution): workers counts the native threads
+# that exist when it is imported, and forks only while no more have started
+from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker, frame_pool,
+                                   run_segment, segments_of_locs, segments_of_raws, tracking_enabled)
+from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
+from uvs_cli.replay.tracking import image_key
+
+from uvs_cli import __version__
+from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
+from uvs_cli.logs.reader import open_log
+from uvs_cli.logs.writer import OutputWriter, check_output_path
+from uvs_cli.replay.channels import write_frame
+from uvs_cli.replay.desired import find_desired
+from uvs_cli.replay.execution import Task, WriterThread, no_pool, ordered_map, writer_thread
+from uvs_cli.replay.summary import ReplaySummary, Trace, summarize
+from uvs_cli.workers import capped_jobs, fork_is_safe
+
+__all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path"]
+
+Progress = Callable[[int, "int | None"], None]
+
+
+@dataclass
+class ReplayOptions:
+    log: Path
+    config: Any  # uvs_cli.config.Config (not imported: config sits beside us, not below)
+    out: Path | None = None  # default <stem>.uvs.mcap beside log
+    jobs: int | None = None  # default os.cpu_count(); 0: no pool, every frame in this process
+    compression: str = "auto"  # input chunks as they are where possible, else zstd; or zstd, lz4, none
+    track: bool | None = None  # track-then-verify (replay.tracking); None: UVS_TRACK, default on
+    estimator: str | None = None  # overrides config.estimator
+    min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
+    force: bool = False  # replace an existing OUT
+    out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
+
+
+def default_out_path(log: Path, fmt: str = "mcap") -> Path:
+    """`<LOG stem>.uvs.mcap` beside LOG; a ROS 2 bag directory gets it beside the directory."""
+    return default_out(log, fmt)
+
+
+@dataclass
+class _Run:
+    """What the frame sources share: the open log and output, the pool, the step."""
+    opts: ReplayOptions
+    reader: Any
+    topic: str
+    ow: OutputWriter
+    writer: WriterThread
+    pool: Any
+    warm: Any
+    jobs: int
+    goal: Goal
+    step: ServoStep
+
+
+def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySummary:
+    """Run the servo loop over every frame of ``opts.log`` and write OUT (SPEC §6–7).
+
+    Raises UvsError on bad input (exit 2). KeyboardInterrupt propagates after the workers are
+    terminated and the temporary output is deleted.
+    """
+    t_start = time.perf_counter()
+    cfg = opts.config
+    log = Path(opts.log)
+    fmt = output_format(opts.out, opts.out_format)
+    out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
+    check_output_path(out, log)  # before any work: OUT the input, inside it, a directory, ...
+    refuse_existing(out, fmt, opts.force)
+    estimator = opts.estimator or cfg.estimator
+    inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
+    jobs = 1 if inline else capped_jobs(opts.jobs)[0]
+    # Bad input is found here, in the main process, before any worker starts: a worker's failing
+    # initializer prints its own traceback, one per worker, above the one-line message.
+    target = cfg.load_target()
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
+    check_family(out, fmt, reader.family)
+    # Forked workers inherit what the main process has warmed up (the log's type store and
+    # decoder, the detectors, numpy's lazily imported modules, the desired image's features):
+    # the desired image is found first, with one OpenCV thread so that the fork stays safe
+    # (OpenCV's own pool would make it unsafe). Workers from the fork server start slowly, so
+    # they are started first, to overlap with this.
+    early = not inline and getattr(target, "kind", "charuco") != "points" and fork_is_safe()
+    find = partial(find_desired, reader, topic, target, cfg, log, estimator, bool(opts.estimator))
+    with _opencv_threads(1 if early else None):
+        goal = find() if early else None
+        pool_cm = no_pool() if inline else frame_pool(jobs, cfg.target, reader.family, early)
+        with pool_cm as (pool, warm):
+            goal = goal if goal is not None else find()
+            trace, notes = _run(opts, reader, topic, out, fmt, pool, warm, jobs, goal, estimator, on_progress)
+    return summarize(out, trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes,
+                     opts.min_valid)
+
+
+@contextmanager
+def _opencv_threads(n: int | None) -> Iterator[None]:
+    """OpenCV limited to ``n`` threads inside the block (None: left as it is)."""
+    if n is None:
+        yield
+        return
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
+def _metadata(cfg: Any, goal: Goal, estimator: str, topic: str) -> dict[str, str]:
+    """The output's /uvs/state channel metadata (SPEC §7)."""
+    return {"estimator": estimator_label(goal.target, estimator), "config_sha256": cfg.sha256,
+            "target_sha256": getattr(goal.target, "sha256", ""), "uvs_version": __version__,
+            "desired": goal.what, "topic": topic}
+
+
+def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool: Any, warm: Any,
+         jobs: int, goal: Goal, estimator: str, on_progress: Progress | None) -> tuple[Trace, list[str]]:
+    """Every frame through the step, and OUT written (inside the worker pool)."""
+    cfg = opts.config
+    total = _frame_count(reader, topic)
+    metadata = _metadata(cfg, goal, estimator, topic)
+    track = tracking_enabled(opts.track) and getattr(goal.target, "kind", "charuco") != "points"
+    step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"])
+    trace = Trace()
+    with output_log(out, fmt, opts.force) as (mcap_out, notes), \
+            OutputWriter(mcap_out, reader.family, compression=opts.compression, log=Path(opts.log),
+                         shown_as=out) as ow, \
+            writer_thread(ow) as writer:
+        run = _Run(opts, reader, topic, ow, writer, pool, warm, jobs, goal, step)
+        frames = _in_segments(run) if track else _one_by_one(run)
+        for done, inp in enumerate(frames, 1):
+            result = step.step(inp)
+            trace.add(result)
+            write_frame(writer, result, inp.log_time_ns, metadata)
+            if on_progress is not None:
+                on_progress(done, total)
+    return trace, notes
+
+
+def _one_by_one(run: _Run) -> Iterator[FrameInput]:
+    """Frames detected one by one in the workers (the step tracks them itself), while every
+    input message is copied as read. The workers also measure a frame's detected corners
+    while the step lately reused such guesses."""
+    target, estimator = run.goal.target, run.step.estimator
+
+    def tasks() -> Iterator[Task]:
+        for raw in run.reader.iter_raw():
+            run.writer.copy(raw)
+            if raw.topic == run.topic:
+                guess = run.goal.corners if run.step.speculate else None
+                yield Task(detect_in_worker, partial(decode_detect, target), (raw, guess, estimator))
+
+    yield from ordered_map(tasks(), run.pool, run.warm, window=2 * run.jobs + 2)
+
+
+def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
+    """Frames tracked and measured in segments (replay.frames). ``compression`` "auto" copies an
+    intact MCAP's chunks as they are (logs.passthrough), in step with the frames, so OUT stays
+    in log-time order chunk by chunk; any other value, or a log that does not qualify, copies
+    message by message through the writer."""
+    from uvs_cli.logs.mcap_index import channel_records, locate
+
+    opts, reader, cfg = run.opts, run.reader, run.opts.config
+    key = image_key(run.goal.gray) if run.goal.gray is not None else None
+    path, summary = reader.mcap_path, reader.mcap_summary()
+    locs = locate(path, summary, run.topic) if path is not None and summary is not None else None
+    plan = run.ow.plan_copy_as_is(path, summary) if locs is not None and opts.compression == "auto" else None
+    segs: Iterable[Segment]
+    if plan is not None:
+        channels = channel_records(summary, {loc.channel_id for loc in locs})
+        job = Job(str(path), channels, str(cfg.target), run.goal.corners, run.step.estimator,
+                  cfg.max_track_frames, reader.validate_crcs, key)
+        run.writer.call(run.ow.copy_as_is, plan, reader.warn)
+        segs = segments_of_locs(locs)
+    else:
+        job = Job("", {}, str(cfg.target), run.goal.corners, run.step.estimator, cfg.max_track_frames,
+                  des_key=key)
+        segs = segments_of_raws(reader.iter_raw(), run.topic, run.writer.copy)
+    sent: deque[Segment] = deque()
+
+    def tasks() -> Iterator[Task]:
+        for seg in segs:
+            sent.append(seg)
+            yield Task(run_segment, partial(run_segment, target=run.goal.target), (job, seg))
+
+    window = run.jobs * per_worker + 2
+    for frames, _, checked in ordered_map(tasks(), run.pool, run.warm, window, run.jobs * per_worker):
+        seg = sent.popleft()
+        if plan is not None and seg.locs:  # the input copied up to the end of the segment's last chunk
+            last = seg.locs[-1]
+            run.writer.call(run.ow.note_checked, checked)
+            run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
+        yield from (f for f in frames if f.status != "skipped")
+
+
+def _frame_count(reader: Any, topic: str) -> int | None:
+    try:
+        for info in reader.topics():
+            if info.topic == topic:
+                n = getattr(info, "count", None)
+                return int(n) if n else None
+    except Exception:  # noqa: BLE001 - the count only feeds the progress bar
+        return None
+    return None

@@ -1,0 +1,301 @@
+"""The controller's step for one frame: corners → R̄, α, points → commands (30), (40), update (41).
+
+:class:`ServoStep` is the whole sequential part of `uvs replay`: the corner tracking that needs
+the previous frame, the causal R̄ filter, and the controller, whose φ̂ integrates (41) over
+time. It holds that state, so a script or a robot's own loop calls ``step.frame(image,
+stamp_ns)`` once per image and sends ``result.v_c``, ``result.omega_c``. The replay drives the
+very same object with frames its workers have decoded, detected or tracked, and measured
+(:meth:`ServoStep.step` on a :class:`FrameInput`): a loop over a log's images gives the
+replay's commands, frame by frame (SPEC §8).
+
+Imports vision and control only: no log, writer, pool or summary.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from uvs_cli.control.controller import ControlOutput, Controller, Measurement
+from uvs_cli.errors import UvsError
+from uvs_cli.replay.quality import quality_status
+from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, same_value
+from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
+                                    explain_missing_target, to_gray)
+from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
+from uvs_cli.vision.explain import explain, point_states, present
+from uvs_cli.vision.track import Tracker
+
+__all__ = ["ServoStep", "FrameInput", "FrameResult", "Goal", "desired_problem", "estimator_label"]
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """One frame as the step gets it. Three kinds, told apart by what is set:
+
+    - ``gray`` set: the pixels and the corners detected in them (``corners``); the step carries
+      corners from the previous frame into them (vision.track). ``vision`` may hold measure()
+      of exactly the detected corners, reused when tracking leaves them as they were.
+    - ``gray`` None, ``corners`` set: corners tracked and verified already (a segment of
+      replay.tracking); ``vision`` is their measure(), or None to have the step measure them.
+    - neither: the image could not be used; ``status`` says why ("bad_image", ...) and
+      ``reason`` in words.
+    """
+    stamp_ns: int                       # header stamp (log time where there is no header)
+    frame_id: str = ""
+    log_time_ns: int = 0
+    status: str = "ok"
+    reason: str = ""
+    size: tuple[int, int] | None = None  # (width, height) of the image, when decoded
+    gray: np.ndarray | None = None
+    corners: Any = None                  # vision FrameCorners
+    vision: Any = None                   # vision VisionResult of exactly ``corners``
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What one frame gives: the command (SPEC §7 /uvs/cmd), the state (/uvs/state) and the
+    quality record (/uvs/quality). Invalid frames have zero commands and zero e, q̄, R̄, α;
+    φ̂ is then unchanged. Pixel quantities are in raw image coordinates."""
+    stamp_ns: int
+    frame_id: str
+    valid: bool
+    status: str            # "ok", "gap" (valid, φ̂ not updated), or why the frame is invalid
+    reason: str            # the invalid status in words ("" when valid)
+    v_c: np.ndarray        # (3,) linear velocity command, camera frame (30)
+    omega_c: np.ndarray    # (3,) angular velocity command, camera frame (40)
+    rbar: np.ndarray       # (3,3) R̄ = A R A⁻¹
+    alpha: np.ndarray      # (4,) depth ratios z*/z_i
+    e: np.ndarray          # (3,) translation error
+    q0: float              # scalar part of q̄
+    qv: np.ndarray         # (3,) vector part of q̄ (exactly 0 when R̄ is below the noise level)
+    points: np.ndarray     # (4,2) pixels of O_1..O_4
+    phi1: np.ndarray       # φ̂ after this frame's update (41)
+    phi2: np.ndarray
+    phi3: np.ndarray
+    vanishing_points: np.ndarray  # (3·families,) homogeneous, zeros when vision got none
+    quality: dict[str, Any]       # diagnostic_msgs/DiagnosticStatus of /uvs/quality
+    corners: Any                  # FrameCorners vision used, or None
+    vision: Any = None            # VisionResult (after the R̄ filter), or None
+    size: tuple[int, int] | None = None
+    trivial: bool = False         # the frame is the desired image itself (e = 0 by construction)
+    point_marks: tuple[tuple[Any, str, str, str], ...] | None = None  # points target: (xy, name, state, why)
+
+    @property
+    def e_norm(self) -> float | None:
+        return float(np.linalg.norm(self.e)) if self.valid else None
+
+
+@dataclass(frozen=True)
+class Goal:
+    """The desired image as the step needs it."""
+    target: Any          # for a points target, seeded for tracking (vision.points)
+    gray: Any            # the grey desired image (None for a points target)
+    corners: Any         # its FrameCorners
+    what: str = "desired image"
+
+
+def estimator_label(target: Any, estimator: str) -> str:
+    """The concrete estimator behind a config/CLI name (ValueError for an unknown one)."""
+    if getattr(target, "kind", "charuco") == "points":
+        from uvs_cli.vision.vanishing import points_estimator
+        return points_estimator(estimator)
+    return resolve_estimator(estimator)
+
+
+def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str | None:
+    """Why the desired image cannot serve (it does not show the target well enough to
+    measure), in words, or None. ValueError for an unknown estimator name."""
+    check = measure(target, corners, corners, estimator=estimator)
+    if check.status == "ok":
+        return None
+    # a wrong dictionary or marker ids say more than which corners are missing; an image
+    # with no marker at all gets both
+    which = explain(target, corners, check)
+    cause = explain_missing_target(target, gray) if gray is not None else NOT_FULLY_VISIBLE
+    if cause == NOT_FULLY_VISIBLE:
+        why = which or cause
+    elif cause.startswith(NO_MARKER_AT_ALL) and which:
+        why = f"{which}; {cause}"
+    else:
+        why = cause
+    return f"{check.status}: {why}"
+
+
+def _zeros_if_none(x: Any, n: int) -> np.ndarray:
+    return np.zeros(n) if x is None else np.asarray(x, float).reshape(-1)
+
+
+class ServoStep:
+    """The controller's step, one frame at a time, with its adaptive state and the tracking.
+
+    ``ServoStep(config, desired)``: ``config`` is what ``load_config`` returns, ``desired`` the
+    desired image (numpy array, grey or BGR). ``track`` False detects the target in every frame
+    (as ``uvs replay --no-track``). Raises UvsError when the desired image does not show the
+    target well enough to measure, or for a ``kind: points`` target (whose desired points come
+    from tracking through a whole log: use ``replay``)."""
+
+    def __init__(self, config: Any, desired: np.ndarray, *, estimator: str | None = None,
+                 track: bool = True) -> None:
+        target = config.load_target()
+        if getattr(target, "kind", "charuco") == "points":
+            raise UvsError(f"{target.path}: a points target is tracked through a whole log to find "
+                           f"its desired points: use replay() for it")
+        estimator = estimator or config.estimator
+        gray = to_gray(np.asarray(desired))
+        corners = detect_corners(target, gray)
+        try:
+            problem = desired_problem(target, gray, corners, estimator)
+        except ValueError as ex:
+            raise UvsError(f"estimator: {ex}") from None
+        if problem:
+            raise UvsError(f"desired image: {problem}")
+        self._setup(config, Goal(target, gray, corners), estimator, track, None)
+
+    @classmethod
+    def for_goal(cls, config: Any, goal: Goal, estimator: str, *, track: bool = True,
+                 label: str | None = None) -> "ServoStep":
+        """A step towards a desired image found already (the replay's), measuring with
+        ``estimator``; ``label`` is the estimator name the quality record gives."""
+        step = cls.__new__(cls)
+        step._setup(config, goal, estimator, track, label)
+        return step
+
+    def _setup(self, cfg: Any, goal: Goal, estimator: str, track: bool, label: str | None) -> None:
+        self.target, self.desired, self.estimator = goal.target, goal.corners, estimator
+        self.points_kind = getattr(goal.target, "kind", "charuco") == "points"
+        self.label = label if label is not None else estimator_label(goal.target, estimator)
+        self.max_track_frames = int(cfg.max_track_frames)
+        self.tracker = Tracker(goal.target, max_track_frames=self.max_track_frames)
+        self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
+        self.ctrl = Controller(cfg.controller_config())
+        self.n_families = len(goal.target.families)
+        self.reused = 0                     # worker measurements reused (frame by frame)
+        self.track = bool(track) and not self.points_kind
+        self._des_key = image_key(goal.gray) if goal.gray is not None else None
+        self._k = 0                         # frames given to frame() so far
+        self._segment: SegmentFrontend | None = None
+        self._prev_gray: np.ndarray | None = None
+        self._held: set[int] | None = None          # points held in the previous frame
+        self._last_xy: dict[int, np.ndarray] = {}  # last position of every point seen
+        self._untouched: deque[bool] = deque(maxlen=8)  # did tracking leave detections as they were?
+
+    # -- one image (a live loop) --------------------------------------------------------------
+    def frame(self, image: np.ndarray, stamp_ns: int, frame_id: str = "") -> FrameResult:
+        """One image taken at ``stamp_ns`` (ns): its corners (tracked, or detected), then
+        :meth:`step`. Frames must come in time order."""
+        return self.step(self.input_of(image, stamp_ns, frame_id))
+
+    def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
+                 reason: str = "") -> FrameInput:
+        """The FrameInput of one image (None: it could not be decoded, ``reason`` says why),
+        with this step's corner tracking: segments of KEYFRAME_EVERY frames, as the replay."""
+        import cv2
+
+        first = self._k % KEYFRAME_EVERY == 0
+        self._k += 1
+        prev, self._prev_gray = self._prev_gray, None
+        if self.track and (first or self._segment is None):  # a segment starts, usable or not
+            self._segment = SegmentFrontend(self.target, self.max_track_frames, self._des_key,
+                                            lead=lambda: prev)
+        if image is None:
+            return FrameInput(int(stamp_ns), frame_id, status="bad_image", reason=reason)
+        try:
+            gray = to_gray(np.asarray(image))
+            size = (int(gray.shape[1]), int(gray.shape[0]))
+            if not self.track:
+                return FrameInput(int(stamp_ns), frame_id, size=size, gray=gray,
+                                  corners=detect_corners(self.target, gray))
+            assert self._segment is not None
+            corners = self._segment.update(gray, first)
+        except cv2.error as ex:
+            why = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+            return FrameInput(int(stamp_ns), frame_id, status="bad_image", reason=why)
+        self._prev_gray = gray
+        return FrameInput(int(stamp_ns), frame_id, size=size, corners=corners)
+
+    # -- one prepared frame (the replay, and frame()) ---------------------------------------------
+    @property
+    def speculate(self) -> bool:
+        """Worth measuring in the workers: tracking lately kept the detected corners as they
+        were (a points target, which only tracking fills, never does: no wasted work there)."""
+        maxlen = self._untouched.maxlen or 0
+        return len(self._untouched) < maxlen or any(self._untouched)
+
+    def step(self, inp: FrameInput) -> FrameResult:
+        """The frame's measurement and command: the corners tracked into ``inp.gray`` when it is
+        given, measured (unless ``inp.vision`` holds that already), the R̄ filter, the
+        controller; then the frame's quality record."""
+        t = int(inp.stamp_ns) * 1e-9
+        vr: Any = None
+        corners: Any = None
+        if inp.gray is not None:
+            corners = self.tracker.update(inp.gray, inp.corners)
+            vr = self._reuse_or_measure(inp, corners)
+            vr, out = self._control(vr, t)
+        elif inp.corners is not None:
+            corners = inp.corners
+            vr = inp.vision if inp.vision is not None else self._measure(corners)
+            vr, out = self._control(vr, t)
+        else:
+            out = self.ctrl.step(None, t, inp.status)
+        return self._result(inp, out, vr, corners)
+
+    def _measure(self, corners: Any) -> Any:
+        return measure(self.target, corners, self.desired, estimator=self.estimator)
+
+    def _reuse_or_measure(self, inp: FrameInput, corners: Any) -> Any:
+        """A worker's measurement when tracking left its corners exactly as detected (the same
+        numbers measure() gives), else measure() here."""
+        untouched = same_value(corners, inp.corners)
+        self._untouched.append(untouched)
+        if inp.vision is not None and untouched:
+            self.reused += 1
+            return inp.vision
+        return self._measure(corners)
+
+    def _control(self, vr: Any, t: float) -> tuple[Any, ControlOutput]:
+        """The causal R̄ filter (when the estimator has one), then one controller step on the
+        measurement, or on its status when it is not ok."""
+        if self.rbar_filter is not None:
+            vr = self.rbar_filter.update(vr, t)
+        if vr.status == "ok":
+            m = Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points, points_des=vr.points_des)
+            return vr, self.ctrl.step(m, t, "ok")
+        return vr, self.ctrl.step(None, t, vr.status)
+
+    def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None, tuple | None]:
+        """A points target's per-point states (tracked / redetected / lost) and their marks."""
+        if not self.points_kind or corners is None:
+            return None, None
+        states = point_states(self.target, corners, self._held)
+        held = present(corners)
+        b = corners.boards[0] if corners.boards else None
+        if b is not None:
+            for i, xy in zip(np.asarray(b.ids, int).tolist(), np.asarray(b.xy, float)):
+                self._last_xy[i] = xy
+        marks = tuple((self._last_xy.get(i), n, st, why) for i, (n, st, why) in enumerate(states))
+        self._held = held
+        return states, marks
+
+    def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any) -> FrameResult:
+        reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None else inp.reason)
+        trivial = corners is not None and same_value(corners, self.desired)
+        states, marks = self._marks(corners)
+        size = inp.size if inp.gray is None else (int(inp.gray.shape[1]), int(inp.gray.shape[0]))
+        vp = getattr(vr, "vanishing_points", None) if vr is not None else None
+        return FrameResult(
+            stamp_ns=int(inp.stamp_ns), frame_id=inp.frame_id, valid=bool(out.valid),
+            status=out.status, reason=reason,
+            v_c=np.asarray(out.v, float), omega_c=np.asarray(out.omega, float),
+            rbar=np.asarray(out.rbar, float), alpha=np.asarray(out.alpha, float),
+            e=np.asarray(out.e, float), q0=float(out.q0), qv=np.asarray(out.qv, float),
+            points=np.asarray(out.points, float),
+            phi1=np.asarray(out.phi1, float), phi2=np.asarray(out.phi2, float),
+            phi3=np.asarray(out.phi3, float),
+            vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
+            quality=quality_status(out, vr, reason, self.label, states, trivial),
+            corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks)

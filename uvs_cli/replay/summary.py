@@ -1,0 +1,159 @@
+"""What a replay sums up to (SPEC §6): frames, invalid frames by status, convergence, the final
+errors and the --min-valid verdict, from a few numbers kept per frame (:class:`Trace`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvs_cli.replay.step import FrameResult
+
+__all__ = ["ReplaySummary", "Trace", "convergence_time", "summarize", "percent"]
+
+
+@dataclass
+class ReplaySummary:
+    out: Path
+    frames: int
+    valid: int
+    invalid_by_status: dict[str, int]
+    time_to_convergence: float | None      # None unless ``converged``
+    final_e_norm: float | None
+    final_qv_norm: float | None
+    seconds: float
+    fps: float
+    warnings: list[str] = field(default_factory=list)
+    valid_fraction: float = 0.0            # valid / frames (0 for an empty log)
+    min_valid: float = 0.5                 # the --min-valid threshold applied
+    min_valid_ok: bool = True              # valid_fraction >= min_valid (and some frame valid)
+    verdict: str = "ok"                    # "ok", or why the run fails its check, in words
+    converged: bool = False                # ended converged over its valid frames, and enough were valid
+    desired_frame: int | None = None       # index (from 0) of the desired image in the log, when it is one
+    reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its first reason
+    rotation_below_noise: int = 0          # valid frames with q̄_v = 0 exactly: no rotation command
+    notes: list[str] = field(default_factory=list)  # what the numbers above mean, in words
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+
+def convergence_time(t: np.ndarray, valid: np.ndarray, e_norm: np.ndarray, qv_norm: np.ndarray,
+                     e_tol: float, qv_tol: float) -> float | None:
+    """First time (s since the first frame) from which every valid frame has ‖e‖ ≤ e_tol and
+    ‖q̄_v‖ ≤ qv_tol up to the end of the log; None when the run does not end converged.
+
+    Invalid frames neither break nor make convergence: they carry no measurement.
+    """
+    ok = valid & (e_norm <= e_tol) & (qv_norm <= qv_tol)
+    bad = valid & ~ok
+    if not ok.any():
+        return None
+    last_bad = int(np.flatnonzero(bad)[-1]) if bad.any() else -1
+    after = np.flatnonzero(ok[last_bad + 1:])
+    if after.size == 0:
+        return None
+    k = last_bad + 1 + int(after[0])
+    return float(t[k] - t[0])
+
+
+@dataclass
+class Trace:
+    """Per-frame scalars kept for the summary (a few floats a frame: bounded enough)."""
+    t: list[float] = field(default_factory=list)
+    valid: list[bool] = field(default_factory=list)
+    e_norm: list[float] = field(default_factory=list)
+    qv_norm: list[float] = field(default_factory=list)
+    status: dict[str, int] = field(default_factory=dict)
+    reasons: dict[str, str] = field(default_factory=dict)
+    gaps: int = 0
+    trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
+
+    def add(self, r: FrameResult) -> None:
+        self.trivial.append(bool(r.trivial))
+        if not r.valid and r.reason and r.status not in self.reasons:
+            self.reasons[r.status] = r.reason
+        self.t.append(int(r.stamp_ns) * 1e-9)
+        self.valid.append(bool(r.valid))
+        self.e_norm.append(float(np.linalg.norm(r.e)) if r.valid else np.nan)
+        self.qv_norm.append(float(np.linalg.norm(r.qv)) if r.valid else np.nan)
+        if not r.valid:
+            self.status[r.status] = self.status.get(r.status, 0) + 1
+        elif r.status == "gap":
+            self.gaps += 1
+
+
+def percent(frac: float) -> str:
+    """A share in per cent that never reads as 0 when it is not, nor rounds up past its value:
+    "0.44 %" for 16 of 3600, "49.9 %" for 0.4999."""
+    pct = 100.0 * frac
+    if pct == 0.0 or pct >= 1.0:
+        return f"{math.floor(pct * 10) / 10:.1f} %"
+    return f"{pct:.2g} %"
+
+
+def _verdict(tr: Trace, n: int, n_valid: int, frac: float, ok: bool, min_valid: float) -> str:
+    if n == 0:
+        return "the log has no frame on the image topic"
+    if n_valid == 0:
+        top = max(tr.status.items(), key=lambda kv: kv[1])[0] if tr.status else "no_target"
+        why = tr.reasons.get(top, "")
+        return f"no frame gave a valid measurement (mostly {top}" + (f": {why}" if why else "") + ")"
+    if not ok:
+        parts = ", ".join(f"{k} {v}" for k, v in sorted(tr.status.items(), key=lambda kv: -kv[1]))
+        return (f"only {n_valid} of {n} frames ({percent(frac)}) were valid, fewer than "
+                f"--min-valid {min_valid:g}; invalid: {parts}")
+    return "ok"
+
+
+def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str],
+              min_valid: float = 0.5) -> ReplaySummary:
+    """The run's outcome (SPEC §6): frames, invalid frames by status (with the first reason of
+    each), convergence and the final ‖e‖, ‖q̄_v‖ over the valid frames other than the desired
+    image itself (whose error is zero by construction), and the --min-valid verdict. A run
+    converges when its valid frames end within the tolerances and enough frames were valid."""
+    t = np.asarray(tr.t, float)
+    valid = np.asarray(tr.valid, bool)
+    trivial = np.asarray(tr.trivial, bool) if len(tr.trivial) == t.size else np.zeros(t.size, bool)
+    e_n, q_n = np.asarray(tr.e_norm, float), np.asarray(tr.qv_norm, float)
+    evidence = valid & ~trivial
+    conv = cfg.convergence
+    ttc = convergence_time(t, evidence, e_n, q_n, conv.e, conv.qv) if t.size else None
+    last = np.flatnonzero(evidence)
+    desired = int(np.flatnonzero(trivial)[0]) if trivial.any() else None
+    n = int(t.size)
+    n_valid = int(valid.sum())
+    frac = n_valid / n if n else 0.0
+    ok = n_valid > 0 and frac >= min_valid
+    still = int((evidence & (q_n == 0.0)).sum())
+    if tr.gaps:
+        warnings.append(f"{tr.gaps} frame(s) more than max_gap after the previous frame: "
+                        f"φ̂ update skipped there")
+    if desired is not None:
+        warnings.append(f"the desired image is frame {desired} of this log (desired_frame, counted "
+                        f"from 0): that frame is at the goal trivially (e = 0, q̄_v = 0), so "
+                        f"convergence and the final ‖e‖, ‖q̄_v‖ are taken over the other frames")
+    notes: list[str] = []
+    if still:
+        notes.append(f"{still} of {int(evidence.sum())} valid frames had a rotation below the noise "
+                        f"level of R̄ (q̄_v = 0 exactly): they got no rotation command")
+    if ttc is not None and not ok:
+        notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
+                        f"on, but too few frames were valid to call the run converged")
+    verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
+    if verdict != "ok":
+        warnings.append(verdict)
+    return ReplaySummary(
+        out=out, frames=n, valid=n_valid, invalid_by_status=dict(tr.status),
+        time_to_convergence=ttc if ok else None,
+        final_e_norm=float(e_n[last[-1]]) if last.size else None,
+        final_qv_norm=float(q_n[last[-1]]) if last.size else None,
+        seconds=seconds, fps=(t.size / seconds) if seconds > 0 else 0.0, warnings=warnings,
+        valid_fraction=float(frac), min_valid=float(min_valid), min_valid_ok=bool(ok),
+        verdict=verdict, converged=ttc is not None and ok, desired_frame=desired,
+        reasons=dict(tr.reasons), rotation_below_noise=still, notes=notes)
