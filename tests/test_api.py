@@ -42,11 +42,14 @@ def test_replay_from_a_script_without_a_main_guard(tmp_path, how):
 
 
 def test_import_uvs_cli_stays_light():
-    code = "import sys, uvs_cli; assert 'uvs_cli.pipeline' not in sys.modules and 'cv2' not in sys.modules"
+    code = "import sys, uvs_cli; assert 'uvs_cli.replay.run' not in sys.modules and 'cv2' not in sys.modules"
     assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
     import uvs_cli
 
-    assert uvs_cli.replay is __import__("uvs_cli.pipeline", fromlist=["replay"]).replay
+    import importlib
+
+    assert uvs_cli.replay is importlib.import_module("uvs_cli.replay") and callable(uvs_cli.replay)
+    assert uvs_cli.ServoStep is importlib.import_module("uvs_cli.replay.step").ServoStep
     assert set(uvs_cli.__all__) <= set(dir(uvs_cli))
     with pytest.raises(AttributeError):
         uvs_cli.no_such_name  # noqa: B018

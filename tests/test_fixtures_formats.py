@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from uvs_cli.config import load_config
 from uvs_cli.diff import diff_outputs
 from uvs_cli.logs.readback import read_derived
-from uvs_cli.pipeline import ReplayOptions, replay
+from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.vision.detect import detect_corners
 
 ROOT = Path(__file__).resolve().parents[1]

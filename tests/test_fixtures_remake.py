@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from uvs_cli.config import load_config
 from uvs_cli.diff import diff_outputs
 from uvs_cli.logs.readback import read_derived
-from uvs_cli.pipeline import ReplayOptions, replay
+from uvs_cli.replay.run import ReplayOptions, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "fixtures" / "logs"

@@ -105,24 +105,25 @@ def test_a_gain_changed_by_a_tenth_of_a_percent_fails_naming_the_channel(tmp_pat
 
 def test_a_hundredth_of_a_pixel_on_one_frame_fails_naming_the_channel(tmp_path, monkeypatch):
     """Every detected corner of frame 30 moved by 0.01 px: the golden comparison must see it."""
-    from uvs_cli import pipeline
     from uvs_cli.config import load_config
     from uvs_cli.diff import diff_outputs
+    from uvs_cli.replay.run import ReplayOptions, replay
+    from uvs_cli.replay.step import ServoStep
 
-    frame_fn, seen = pipeline._Servo.frame, [0]
+    frame_fn, seen = ServoStep.step, [0]
 
-    def frame(self, log_time_ns, det):
+    def frame(self, det):
         k = seen[0]
         seen[0] += 1
         if k == 30 and det.corners is not None:
             boards = tuple(replace(b, xy=np.asarray(b.xy, float) + [0.01, 0.0]) for b in det.corners.boards)
             det = replace(det, corners=replace(det.corners, boards=boards), vision=None)
-        return frame_fn(self, log_time_ns, det)
+        return frame_fn(self, det)
 
-    monkeypatch.setattr(pipeline._Servo, "frame", frame)
+    monkeypatch.setattr(ServoStep, "step", frame)
     log, cfg = MG.FIXTURES["approach"]
-    s = pipeline.replay(pipeline.ReplayOptions(log=ROOT / log, config=load_config(ROOT / cfg),
-                                               out=tmp_path / "shifted.uvs.mcap", jobs=2))
+    s = replay(ReplayOptions(log=ROOT / log, config=load_config(ROOT / cfg),
+                             out=tmp_path / "shifted.uvs.mcap", jobs=2))
     res = diff_outputs(MG.golden_out("approach"), s.out, MG.golden_meta("approach"))
     assert not res.equal
     fields = {(d.channel, d.field) for d in res.differences}
@@ -142,7 +143,7 @@ def test_same_images_from_any_log_format_give_the_golden_output(log, tmp_path):
     """ROS 1 bag, ROS 2 bag directory (default OUT beside it) and a json-family MCAP of the same
     frames: the derived channels equal the MCAP's golden file (diff decodes each with its schema)."""
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     src = ROOT / "fixtures" / "logs" / log
     work = tmp_path / log
@@ -181,7 +182,7 @@ def test_ros2_bag_with_mcap_storage_and_rosbag2_compression_gives_the_golden_out
     rosbags' decompression, replay to the MCAP fixture's golden file."""
     from uvs_cli.config import load_config
     from uvs_cli.logs.reader import open_log
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     bag = tmp_path / f"bag_{mode}"
     _rewrite_ros2_bag(ROOT / "fixtures" / "logs" / "approach_ros2", bag, mode)

@@ -14,7 +14,7 @@ def _replay_in(log: str, cfg: str, out: str, q) -> None:
     from multiprocessing import forkserver
 
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     try:
         s = replay(ReplayOptions(log=Path(log), config=load_config(Path(cfg)), out=Path(out), jobs=0))
@@ -26,7 +26,7 @@ def _replay_in(log: str, cfg: str, out: str, q) -> None:
 def test_jobs_0_starts_no_process_and_matches_a_pool(tmp_path):
     from uvs_cli.config import load_config
     from uvs_cli.diff import diff_outputs
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     mg = make_golden()
     log = mg.render_log(tmp_path / "short.mcap", n=6).path

@@ -15,7 +15,7 @@ from uvs_cli.workers import WORKER_ENV
 TARGET = Path(__file__).resolve().parents[1] / "fixtures" / "targets" / "two_face_charuco.yaml"
 PROBE = f"""
 import json, os
-from uvs_cli.pipeline import _worker_pool
+from uvs_cli.replay.frames import frame_pool as _worker_pool
 if __name__ == "__main__":
     before = dict(os.environ)
     with _worker_pool(1, {str(TARGET)!r}) as (pool, _):
@@ -48,7 +48,7 @@ def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
     import threading
     import time
 
-    from uvs_cli.pipeline import _worker_pool
+    from uvs_cli.replay.frames import frame_pool as _worker_pool
 
     before = set(threading.enumerate())
     with _worker_pool(1, TARGET) as (_, warm):
@@ -64,7 +64,7 @@ def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
 
 INTERRUPT_PROBE = f"""
 import json, os, time, weakref
-from uvs_cli.pipeline import _worker_pool
+from uvs_cli.replay.frames import frame_pool as _worker_pool
 from uvs_cli.workers import release_semaphores
 if __name__ == "__main__":
     try:

@@ -18,7 +18,8 @@ from uvs_cli.config import load_config
 from uvs_cli.diff import diff_outputs
 from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
-from uvs_cli.pipeline import ReplayOptions, convergence_time, default_out_path, replay
+from uvs_cli.replay.run import ReplayOptions, default_out_path, replay
+from uvs_cli.replay.summary import convergence_time
 
 from uvs_testing import make_golden, run_spec_check
 
@@ -257,7 +258,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     Tracker's fill-in, and measure."""
     from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.reader import open_log
-    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.detect import detect_corners
     from uvs_cli.vision.estimators import filter_for, measure, measure_many
     from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 
 from uvs_cli.logs.reader import RawMessage
 from uvs_cli.logs.writer import OutputWriter
-from uvs_cli.pipeline import _writer_thread
+from uvs_cli.replay.execution import writer_thread as _writer_thread
 
 
 def _raw(k: int, data: bytes | None = None) -> RawMessage:

@@ -60,7 +60,7 @@ def test_quality_panel_reads_levels_and_thresholds(tmp_path):
     """A fresh replay of the faults log: /uvs/quality levels (the bad image is ERROR, the frame
     after the hole WARN) and each rule's value against its threshold, as the panel plots them."""
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     cfg = load_config(ROOT / "fixtures" / "configs" / "faults.yaml")
     s = replay(ReplayOptions(log=ROOT / "fixtures" / "logs" / "faults.mcap", config=cfg,

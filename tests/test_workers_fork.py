@@ -6,7 +6,7 @@ import sys
 SCRIPT = """
 import threading
 import numpy as np
-import uvs_cli.pipeline  # imports numpy and OpenCV, then uvs_cli.workers
+import uvs_cli.replay.run  # imports numpy and OpenCV, then uvs_cli.workers
 from uvs_cli import workers
 print(workers.fork_is_safe())                  # not allowed: a library caller
 workers.allow_fork()
@@ -31,12 +31,13 @@ def test_fork_only_before_opencv_starts_its_threads():
 
 PRELOAD = """
 import sys
-import uvs_cli.pipeline as p
+import uvs_cli.replay.execution as p
+from uvs_cli.replay.frames import WORKER_PRELOAD
 from uvs_cli import workers
 workers.allow_fork()
-before = {m for m in p.WORKER_PRELOAD if m in sys.modules}
-ctx = p._mp_context("ros2")
-after = {m for m in p.WORKER_PRELOAD if m in sys.modules}
+before = {m for m in WORKER_PRELOAD if m in sys.modules}
+ctx = p._mp_context(WORKER_PRELOAD, "ros2")
+after = {m for m in WORKER_PRELOAD if m in sys.modules}
 print(ctx.get_start_method(), sorted(after - before))
 """
 
@@ -58,7 +59,8 @@ ORDER = """
 import sys, tempfile
 from pathlib import Path
 import cv2
-import uvs_cli.pipeline as p
+import uvs_cli.replay.execution as p
+import uvs_cli.replay.run as run
 from uvs_cli import workers
 from uvs_cli.config import load_config
 from uvs_cli.logs import schemas
@@ -75,7 +77,7 @@ p._mp_context = recording
 root = Path(sys.argv[1])
 cfg = load_config(root / "fixtures" / "configs" / "replay_approach.yaml")
 with tempfile.TemporaryDirectory() as d:
-    s = p.replay(p.ReplayOptions(log=root / "fixtures" / "logs" / "approach.mcap", config=cfg,
+    s = run.replay(run.ReplayOptions(log=root / "fixtures" / "logs" / "approach.mcap", config=cfg,
                                  out=Path(d) / "o.mcap", jobs=2))
 print(seen, s.frames, cv2.getNumThreads() == threads)
 """

@@ -19,7 +19,7 @@ import yaml
 
 from uvs_cli.logs.choose import pick_frame
 from uvs_cli.logs.reader import open_log
-from uvs_cli.pipeline import to_gray
+from uvs_cli.vision.detect import to_gray
 from uvs_cli.sim.render_box import Box, face_grid, orbit_poses, project_points, visible_faces, write_box_log
 
 ROOT = Path(__file__).resolve().parents[2]

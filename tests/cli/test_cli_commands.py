@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from uvs_cli.cli import app
 
-pytest.importorskip("uvs_cli.pipeline")
+pytest.importorskip("uvs_cli.replay.run")
 pytest.importorskip("uvs_cli.sim.simulator")
 
 ROOT = Path(__file__).resolve().parents[2]

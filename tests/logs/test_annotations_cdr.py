@@ -41,9 +41,9 @@ def test_same_bytes_as_rosbags(ann):
 
 def test_a_replay_frames_annotations():
     """A real frame's dict (numpy floats from the measurement) and the empty message."""
-    from uvs_cli.pipeline import annotations as make
+    from uvs_cli.logs.image_annotations import image_annotations
 
-    ann = make(1_700_000_000_123_456_789, None, (800, 600), "no_target", None)
+    ann = image_annotations(1_700_000_000_123_456_789, size=(800, 600), status="no_target")
     assert encode_image_annotations(ann) == _rosbags(ann)
     ann["circles"] = [{"timestamp": {"sec": 1, "nsec": 2}, "position": {"x": np.float64(1.5), "y": 2.0},
                        "diameter": 4.0, "thickness": 2.0, "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},

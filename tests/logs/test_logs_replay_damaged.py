@@ -11,7 +11,7 @@ from uvs_testing import run_spec_check
 
 from uvs_cli.logs.reader import open_log
 
-pipeline = pytest.importorskip("uvs_cli.pipeline")
+pipeline = pytest.importorskip("uvs_cli.replay.run")
 simulator = pytest.importorskip("uvs_cli.sim.simulator")
 from uvs_cli.config import load_config  # noqa: E402
 

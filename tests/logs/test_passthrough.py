@@ -11,7 +11,7 @@ from uvs_testing import run_spec_check
 
 from uvs_cli.logs.reader import open_log
 
-pipeline = pytest.importorskip("uvs_cli.pipeline")
+pipeline = pytest.importorskip("uvs_cli.replay.run")
 from uvs_cli.config import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]

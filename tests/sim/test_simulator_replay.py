@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from uvs_cli.config import load_config
 from uvs_cli.diff import diff_outputs
 from uvs_cli.logs.readback import read_derived
-from uvs_cli.pipeline import ReplayOptions, replay
+from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.logtools import DERIVED_PREFIX, rewrite_mcap
 from uvs_cli.sim.simulator import INTRINSICS_TOPIC, run_simulation, setup_from_config
 
@@ -96,6 +96,6 @@ def test_no_controller_path_module_names_the_intrinsics_topic():
     """Belt and braces: geometry, control, vision and the pipeline never name the topic."""
     pkg = ROOT / "uvs_cli"
     files = [*(pkg / "geometry").rglob("*.py"), *(pkg / "control").rglob("*.py"),
-             *(pkg / "vision").rglob("*.py"), pkg / "pipeline.py"]
+             *(pkg / "vision").rglob("*.py"), *(pkg / "replay").rglob("*.py")]
     assert len(files) > 5
     assert [p.name for p in files if "/sim/intrinsics" in p.read_text()] == []

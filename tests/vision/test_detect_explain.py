@@ -50,7 +50,7 @@ def test_no_marker_at_all_and_a_partial_view():
     # the real desired image with its right half blanked: markers of the right ids are there,
     # the rig is only partly in view, which is the plain message
     from uvs_cli.logs.reader import frame_of, open_log
-    from uvs_cli.pipeline import to_gray
+    from uvs_cli.vision.detect import to_gray
 
     raw = open_log(LOG).find_raw("/sim/desired_image", "first")
     gray = to_gray(frame_of(raw, decode=True).image).copy()

@@ -10,7 +10,8 @@ import yaml
 
 from uvs_cli.config import load_config
 from uvs_cli.errors import UvsError
-from uvs_cli.pipeline import ReplayOptions, annotations, replay
+from uvs_cli.logs.image_annotations import image_annotations
+from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import project_points, reference_target_dict
 from uvs_cli.vision.detect import BoardCorners
 from uvs_cli.vision.estimators import measure
@@ -73,7 +74,7 @@ def test_point_states_and_their_annotations(target):
     assert states[5] == (names[5], "redetected", "")
     assert states[0] == (names[0], "tracked", "")
     marks = [(xy[i], n, st, why) for i, (n, st, why) in enumerate(states)]
-    ann = annotations(0, None, (320, 240), "ok", None, cur, marks)
+    ann = image_annotations(0, size=(320, 240), status="ok", corners=cur, point_marks=marks)
     labels = [t["text"] for t in ann["texts"]]
     assert names[0] in labels and f"{names[3]} lost (appearance)" in labels
     assert f"{names[5]} redetected" in labels

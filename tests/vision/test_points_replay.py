@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from uvs_cli.config import load_config
 from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
-from uvs_cli.pipeline import ReplayOptions, replay
+from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import reference_target_dict, write_box_log
 
 from points_scene import A, BOX, SIZE, poses, rot_error_deg
