@@ -19,6 +19,7 @@ import json
 import math
 import os
 import sys
+import time
 from enum import Enum
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Optional
@@ -335,8 +336,8 @@ def replay(
     to_stdout = as_json or summary_json == Path("-")
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
-    else:
-        summary = run_replay(opts)
+    else:  # a line now and then instead, so that a long run in CI is seen to progress
+        summary = run_replay(opts, on_progress=progress_lines(sys.stderr))
     data = summary.to_dict()
     if summary_json is not None and summary_json != Path("-"):
         _write_json(summary_json, data)
@@ -350,6 +351,29 @@ def replay(
     if not summary.min_valid_ok:
         typer.echo(f"uvs: {summary.out}: {_one_line(summary.verdict)}", err=True)
         raise typer.Exit(EXIT_CHECK_FAILED)
+
+
+PROGRESS_EVERY_S = 10.0  # without a terminal: one progress line at most this often
+
+
+def progress_lines(stream: Any, every_s: float = PROGRESS_EVERY_S,
+                   clock: Callable[[], float] = time.monotonic) -> Callable[[int, int | None], None]:
+    """An ``on_progress(done, total)`` that writes one line to ``stream`` when ``every_s``
+    seconds have passed since the start or the last line: "uvs: replay: 1200 of 3600 frames
+    (33 %), 40 s". A run shorter than that prints nothing."""
+    start = last = clock()
+
+    def on_progress(done: int, total: int | None) -> None:
+        nonlocal last
+        now = clock()
+        if now - last < every_s:
+            return
+        last = now
+        of = f" of {total} frames ({100 * done / total:.0f} %)" if total else " frames"
+        stream.write(f"uvs: replay: {done}{of}, {now - start:.0f} s\n")
+        stream.flush()
+
+    return on_progress
 
 
 def _replay_with_progress(run_replay: Callable[..., Any], opts: Any) -> Any:

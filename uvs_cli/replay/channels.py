@@ -11,7 +11,7 @@ from uvs_cli.logs.image_annotations import image_annotations
 from uvs_cli.logs.messages import ServoState
 from uvs_cli.replay.step import FrameResult
 
-__all__ = ["servo_state", "annotations", "write_frame", "ChannelWriter"]
+__all__ = ["servo_state", "frame_annotations", "write_frame", "ChannelWriter"]
 
 
 class ChannelWriter(Protocol):
@@ -42,7 +42,7 @@ def servo_state(r: FrameResult) -> ServoState:
     return st
 
 
-def annotations(r: FrameResult) -> dict[str, Any]:
+def frame_annotations(r: FrameResult) -> dict[str, Any]:
     """foxglove.ImageAnnotations of one frame (logs.image_annotations): the corners vision used,
     O_1..O_4 and their desired positions, the fitted lines, a points target's points, the status."""
     vr = r.vision
@@ -58,4 +58,4 @@ def write_frame(w: ChannelWriter, r: FrameResult, log_time_ns: int, metadata: di
     w.write_cmd(r.stamp_ns, log_time_ns, r.frame_id, r.v_c, r.omega_c)
     w.write_state(r.stamp_ns, log_time_ns, r.frame_id, servo_state(r), metadata)
     w.write_quality(log_time_ns, r.quality)
-    w.write_annotations(r.stamp_ns, log_time_ns, annotations(r))
+    w.write_annotations(r.stamp_ns, log_time_ns, frame_annotations(r))

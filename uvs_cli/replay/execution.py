@@ -101,7 +101,7 @@ def _mp_context(preload: Sequence[str] = (), family: str | None = None, warmed: 
     # Objects that exist now are shared with the workers page by page; the cyclic collector
     # would otherwise visit (and so write, and so copy) every one of them in each process
     gc.freeze()
-    return fork_context()
+    return fork_context()  # type: ignore[no-untyped-call]  # uvs_cli.workers is not typed yet
 
 
 @contextmanager

@@ -84,13 +84,13 @@ def frame_pool(jobs: int, target_path: Path, family: str | None = None, warmed: 
     return execution.worker_pool(jobs, worker_init, (str(target_path),), WORKER_PRELOAD, family, warmed)
 
 
-def detect_in_worker(raw: RawMessage, des: Any = None, estimator: str | None = None) -> FrameInput:
+def detect_in_worker(raw: RawMessage, des: Any = None, estimator: str = "best") -> FrameInput:
     """:func:`decode_detect` with the worker's target (see worker_init)."""
     return decode_detect(_TARGETS[""], raw, des, estimator)
 
 
 def decode_detect(target: Any, raw: RawMessage, des: Any = None,
-                  estimator: str | None = None) -> FrameInput:
+                  estimator: str = "best") -> FrameInput:
     """Header, pixels and detected corners of one image message; with ``des``, also measure()
     of those corners (a guess the step reuses when tracking leaves them as they were). A frame
     OpenCV chokes on is a bad image of the log, not a crash of the run."""

@@ -190,7 +190,7 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
     locs = locate(path, summary, run.topic) if path is not None and summary is not None else None
     plan = run.ow.plan_copy_as_is(path, summary) if locs is not None and opts.compression == "auto" else None
     segs: Iterable[Segment]
-    if plan is not None:
+    if plan is not None and locs is not None:
         channels = channel_records(summary, {loc.channel_id for loc in locs})
         job = Job(str(path), channels, str(cfg.target), run.goal.corners, run.step.estimator,
                   cfg.max_track_frames, reader.validate_crcs, key)

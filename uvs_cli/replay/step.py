@@ -184,10 +184,12 @@ class ServoStep:
         self._untouched: deque[bool] = deque(maxlen=8)  # did tracking leave detections as they were?
 
     # -- one image (a live loop) --------------------------------------------------------------
-    def frame(self, image: np.ndarray, stamp_ns: int, frame_id: str = "") -> FrameResult:
-        """One image taken at ``stamp_ns`` (ns): its corners (tracked, or detected), then
-        :meth:`step`. Frames must come in time order."""
-        return self.step(self.input_of(image, stamp_ns, frame_id))
+    def frame(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
+              reason: str = "") -> FrameResult:
+        """One image (grey or BGR) taken at ``stamp_ns`` (ns): its corners (tracked, or
+        detected), then :meth:`step`. Frames must come in time order. ``image`` None: a frame
+        that could not be decoded (``reason`` says why); it gives an invalid result."""
+        return self.step(self.input_of(image, stamp_ns, frame_id, reason))
 
     def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
                  reason: str = "") -> FrameInput:
@@ -267,7 +269,8 @@ class ServoStep:
             return vr, self.ctrl.step(m, t, "ok")
         return vr, self.ctrl.step(None, t, vr.status)
 
-    def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None, tuple | None]:
+    def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None,
+                                           tuple[tuple[Any, str, str, str], ...] | None]:
         """A points target's per-point states (tracked / redetected / lost) and their marks."""
         if not self.points_kind or corners is None:
             return None, None

@@ -25,7 +25,7 @@ def image_key(gray: np.ndarray) -> ImageKey:
     tracked, so it gets the desired corners exactly and e = 0 there. (A CRC collision would
     only cost one detection.)"""
     g = np.ascontiguousarray(gray)
-    return (tuple(g.shape), zlib.crc32(memoryview(g).cast("B")))
+    return (tuple(g.shape), zlib.crc32(g.data.cast("B")))
 
 
 def same_value(a: Any, b: Any) -> bool:

@@ -1,0 +1,114 @@
+"""`ServoStep` driven by a plain Python loop over a log's images gives `uvs replay`'s /uvs/cmd and
+/uvs/state, frame by frame and bit for bit (SPEC §8): the replay is that loop, run in parallel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uvs_cli import FrameResult, ServoStep, UvsError
+from uvs_cli.config import load_config
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.logs.reader import open_log
+from uvs_cli.replay.run import ReplayOptions, replay
+
+ROOT = Path(__file__).resolve().parents[2]
+CASES = {
+    "approach": ("fixtures/logs/approach.mcap", "fixtures/configs/replay_approach.yaml"),
+    # blurred frames (tracking carries the corners), a gap > max_gap, one corrupt jpeg
+    "faults": ("fixtures/logs/faults.mcap", "fixtures/configs/faults.yaml"),
+}
+
+
+def _loop(log: Path, cfg, track: bool) -> list[FrameResult]:
+    """The loop a user writes: the desired image, then every image of the topic, in order."""
+    reader = open_log(log)
+    desired = next(reader.iter_frames(cfg.desired.topic)).image
+    step = ServoStep(cfg, desired, track=track)
+    return [step.frame(fr.image, fr.stamp_ns, fr.frame_id, fr.reason)
+            for fr in reader.iter_frames(cfg.topic)]
+
+
+def _vec(d: dict) -> list[float]:
+    return [d["x"], d["y"], d["z"]]
+
+
+def _same(a, b, rtol: float) -> bool:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.array_equal(a, b) if rtol == 0 else np.allclose(a, b, rtol=rtol, atol=1e-12)
+
+
+# Frame by frame (--no-track) the replay measures each frame alone, as the loop does: equal bit
+# for bit. In segments the replay measures a segment's frames together (measure_many), whose
+# batched pinhole fit rounds differently from a lone frame's in the last bits (~1e-13 relative,
+# tests/replay/test_step.py::test_batched_and_lone_measurements_differ_only_in_rounding).
+@pytest.mark.parametrize("case, track, rtol", [("approach", False, 0.0), ("faults", False, 0.0),
+                                               ("approach", True, 1e-9), ("faults", True, 1e-9)])
+def test_a_plain_loop_gives_the_replays_commands_and_states(case, track, rtol, tmp_path):
+    log, config = (ROOT / p for p in CASES[case])
+    cfg = load_config(config)
+    out = tmp_path / "out.mcap"
+    replay(ReplayOptions(log=log, config=cfg, out=out, jobs=2, track=track))
+    derived = read_derived(out)
+    cmds, states = derived["/uvs/cmd"], derived["/uvs/state"]
+    results = _loop(log, cfg, track)
+    assert len(results) == len(cmds) == len(states) > 50
+    for k, (r, cmd, st) in enumerate(zip(results, cmds, states)):
+        assert _same(_vec(cmd["twist"]["linear"]), r.v_c, rtol), k
+        assert _same(_vec(cmd["twist"]["angular"]), r.omega_c, rtol), k
+        assert (st["valid"], st["status"]) == (r.valid, r.status), k
+        for name in ("phi1", "phi2", "phi3", "vanishing_points"):
+            assert _same(st[name], getattr(r, name), rtol), (k, name)
+        if r.valid:
+            assert _same(st["e"], r.e, rtol) and _same(st["q0"], r.q0, rtol), k
+            assert _same(st["qv"], r.qv, rtol), k
+            assert _same(st["rbar"], r.rbar.reshape(9), rtol), k
+            assert _same(st["alpha"], r.alpha, rtol), k
+    # not vacuous: the loop servoed, and the faults log has invalid frames
+    assert sum(r.valid for r in results) > 0.5 * len(results)
+    assert max(np.linalg.norm(r.omega_c) for r in results) > 0
+    if case == "faults":
+        assert any(not r.valid for r in results)
+
+
+def test_batched_and_lone_measurements_differ_only_in_rounding():
+    """Why the segmented comparison above has a tolerance: measure_many of a segment and
+    measure of one frame give the same R̄ but for rounding; a batch's results do not depend on
+    which frames go with it."""
+    from uvs_cli.vision.estimators import measure, measure_many
+
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    reader = open_log(log)
+    step = ServoStep(cfg, next(reader.iter_frames(cfg.desired.topic)).image)
+    frames = [step.input_of(fr.image, fr.stamp_ns).corners for _, fr in zip(range(4), reader.iter_frames(cfg.topic))]
+    many = measure_many(step.target, frames, step.desired, step.estimator)
+    pair = measure_many(step.target, [frames[0], frames[0]], step.desired, step.estimator)
+    lone = measure(step.target, frames[0], step.desired, step.estimator)
+    assert np.array_equal(many[0].rbar, pair[0].rbar)
+    assert np.allclose(lone.rbar, many[0].rbar, rtol=1e-11, atol=1e-12)
+
+
+def test_a_frame_result_is_frozen_and_says_what_the_channels_carry():
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    reader = open_log(log)
+    desired = next(reader.iter_frames(cfg.desired.topic)).image
+    step = ServoStep(cfg, desired)
+    fr = next(reader.iter_frames(cfg.topic))
+    r = step.frame(fr.image, fr.stamp_ns)
+    assert r.valid and r.status == "ok" and r.v_c.shape == r.omega_c.shape == (3,)
+    assert r.quality["level"] == 0 and {"key": "valid", "value": "true"} in r.quality["values"]
+    assert r.corners is not None and r.corners.n_corners > 0
+    with pytest.raises(AttributeError):
+        r.valid = False  # type: ignore[misc]
+    bad = step.frame(None, fr.stamp_ns + 100_000_000, reason="cannot decode")
+    assert not bad.valid and bad.status == "bad_image" and not bad.v_c.any()
+
+
+def test_a_desired_image_without_the_target_is_refused():
+    cfg = load_config(ROOT / CASES["approach"][1])
+    with pytest.raises(UvsError, match="desired image"):
+        ServoStep(cfg, np.full((480, 640), 128, np.uint8))
