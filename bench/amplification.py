@@ -57,28 +57,24 @@ def _perturbed(corners, delta: float, rng_seed: int, frame: int):
 
 def run(log: Path, config: Path, delta: float, out: Path, seed: int = 0) -> tuple[dict, list]:
     """Replay ``log`` with corners moved by ``delta``; returns (derived channels, quality per frame)."""
-    from uvs_cli import pipeline
     from uvs_cli.config import load_config
     from uvs_cli.logs.readback import read_derived
+    from uvs_cli.replay import step as step_module
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     qualities: dict[int, dict] = {}
-    frame_fn, measure_fn = pipeline._Servo.frame, pipeline.measure
+    frame_fn, measure_fn = step_module.ServoStep.step, step_module.measure
     count, inside = [0], [None]
 
-    def frame(self, log_time_ns, det):
+    def frame(self, det):
         k = count[0]
         count[0] += 1
         inside[0] = k
         try:
-            corners = _perturbed(det.corners, delta, seed, k)
-            if getattr(det, "final", False) and det.vision is not None:
-                # tracked and measured in a worker already (the default track-then-verify
-                # replay): measure the moved corners here, as the worker would have
-                det = replace(det, corners=corners,
-                              vision=measure(self.target, corners, self.des, estimator=self.estimator))
-            else:
-                det = replace(det, corners=corners, vision=None)
-            return frame_fn(self, log_time_ns, det)
+            # without a measurement, the step measures the moved corners itself (whether the
+            # workers tracked them already or the step tracks them)
+            det = replace(det, corners=_perturbed(det.corners, delta, seed, k), vision=None)
+            return frame_fn(self, det)
         finally:
             inside[0] = None
 
@@ -88,11 +84,11 @@ def run(log: Path, config: Path, delta: float, out: Path, seed: int = 0) -> tupl
             qualities[inside[0]] = {"status": vr.status, **vr.quality}
         return vr
 
-    pipeline._Servo.frame, pipeline.measure = frame, measure
+    step_module.ServoStep.step, step_module.measure = frame, measure
     try:
-        pipeline.replay(pipeline.ReplayOptions(log=log, config=load_config(config), out=out, jobs=2))
+        replay(ReplayOptions(log=log, config=load_config(config), out=out, jobs=2))
     finally:
-        pipeline._Servo.frame, pipeline.measure = frame_fn, measure_fn
+        step_module.ServoStep.step, step_module.measure = frame_fn, measure_fn
     return read_derived(out), [qualities.get(k, {"status": "no_image"}) for k in range(count[0])]
 
 

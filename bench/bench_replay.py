@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Replay throughput: `uvs replay` (pipeline.replay) against a hand-written sequential script.
+"""Replay throughput: `uvs replay` (uvs_cli.replay) against a hand-written sequential script.
 
     python bench/bench_replay.py [--rounds 5] [--jobs 2]
 
@@ -12,7 +12,7 @@ Contenders, each in a fresh subprocess (so peak memory is its own), alternated r
 machine load hits them alike:
 - ``sequential``: the script a user would write — read the log (LogReader.iter_frames decodes),
   detect, track (fill-in), measure (+ the estimator's causal filter), control — writing nothing;
-- ``replay``: pipeline.replay as the `uvs replay` command runs it (workers forked, default
+- ``replay``: uvs_cli.replay as the `uvs replay` command runs it (workers forked, default
   tracking-then-verify and --compression auto), copying the whole log into OUT plus the
   derived channels; and variants: --compression zstd, --no-track, --jobs 1.
 Reported: median wall time and frames/s, the ratio to the script (per round, median), the
@@ -135,8 +135,7 @@ def run_sequential(log: Path = LOG) -> dict:
     from uvs_cli.config import load_config
     from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.reader import decode_image, open_log
-    from uvs_cli.pipeline import to_gray
-    from uvs_cli.vision.detect import detect_corners
+    from uvs_cli.vision.detect import detect_corners, to_gray
     from uvs_cli.vision.estimators import filter_for, measure
     from uvs_cli.vision.track import Tracker
 
@@ -169,9 +168,9 @@ def run_sequential(log: Path = LOG) -> dict:
 
 
 def run_replay(jobs: int, compression: str = "auto", log: Path = LOG, track: bool = True) -> dict:
-    """pipeline.replay as `uvs replay` runs it (default: --compression auto, tracking on)."""
+    """uvs_cli.replay as `uvs replay` runs it (default: --compression auto, tracking on)."""
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
     from uvs_cli.workers import allow_fork
 
     allow_fork()  # as the `uvs replay` command does: nothing ran OpenCV in this fresh process
@@ -195,13 +194,13 @@ def breakdown_before(n: int = 45) -> dict[str, float]:
     import cv2
 
     from uvs_cli.config import load_config
-    from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.reader import frame_of, open_log
     from uvs_cli.logs.writer import OutputWriter
-    from uvs_cli.pipeline import annotations, decode_detect, same_value, servo_state, to_gray
-    from uvs_cli.vision.detect import detect_corners
+    from uvs_cli.replay.channels import frame_annotations, servo_state
+    from uvs_cli.replay.frames import decode_detect
+    from uvs_cli.replay.step import Goal, ServoStep
+    from uvs_cli.vision.detect import detect_corners, to_gray
     from uvs_cli.vision.estimators import measure
-    from uvs_cli.vision.track import Tracker
 
     cv2.setNumThreads(1)
     cfg = load_config(CONFIG)
@@ -230,15 +229,11 @@ def breakdown_before(n: int = 45) -> dict[str, float]:
     dets = cost("worker task total (decode+detect+measure)", lambda r: decode_detect(target, r, des, cfg.estimator), raws)
     cost("pickle raw + result (IPC)", lambda x: (pickle.loads(pickle.dumps(x[0])), pickle.loads(pickle.dumps(x[1]))),
          list(zip(raws, dets)))
-    tracker, ctrl = Tracker(target, cfg.max_track_frames), Controller(cfg.controller_config())
+    step = ServoStep.for_goal(cfg, Goal(target, None, des), cfg.estimator, track=False)
 
     def servo(d):
-        c = tracker.update(d.gray, d.corners)
-        assert same_value(c, d.corners)
-        vr = d.vision
-        o = ctrl.step(Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des), d.stamp_ns * 1e-9, "ok")
-        return o, servo_state(d.stamp_ns, "", o, vr, len(target.families)), \
-            annotations(d.stamp_ns, vr, d.gray.shape[::-1], o.status, 0.0, c)
+        r = step.step(d)  # the tracker, the worker's measurement reused, the controller
+        return r, servo_state(r), frame_annotations(r)
 
     outs = cost("track + control + state/annotation dicts", servo, dets, repeat=1)  # stateful
     for comp in ("zstd", "lz4"):
@@ -246,7 +241,7 @@ def breakdown_before(n: int = 45) -> dict[str, float]:
             cost(f"copy input message into OUT ({comp})", w.copy, raws)
             if comp == "zstd":
                 cost("encode + write /uvs/cmd, /uvs/state, /uvs/annotations",
-                     lambda x: (w.write_cmd(x[0].stamp_ns, x[0].stamp_ns, "", x[1][0].v, x[1][0].omega),
+                     lambda x: (w.write_cmd(x[0].stamp_ns, x[0].stamp_ns, "", x[1][0].v_c, x[1][0].omega_c),
                                 w.write_state(x[0].stamp_ns, x[0].stamp_ns, "", x[1][1], {}),
                                 w.write_annotations(x[0].stamp_ns, x[0].stamp_ns, x[1][2])), list(zip(dets, outs)),
                      repeat=1)
@@ -261,12 +256,11 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
     import cv2
 
     from uvs_cli.config import load_config
-    from uvs_cli.control.controller import Controller, Measurement
     from uvs_cli.logs.mcap_index import channel_records, locate, read_located
-    from uvs_cli.logs.passthrough import plan
     from uvs_cli.logs.reader import frame_of, open_log
     from uvs_cli.logs.writer import OutputWriter
-    from uvs_cli.pipeline import annotations, servo_state
+    from uvs_cli.replay.channels import frame_annotations, servo_state
+    from uvs_cli.replay.step import FrameInput, Goal, ServoStep
     from uvs_cli.vision.detect import detect_corners, to_gray
     from uvs_cli.vision.estimators import measure, measure_many
     from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
@@ -276,7 +270,7 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
     target = cfg.load_target()
     reader = open_log(LOG)
     topic = reader.choose_topic(cfg.topic)
-    summary = reader._source.summary(LOG)
+    summary = reader.mcap_summary()
     locs = locate(LOG, summary, topic)[:n]
     chans = channel_records(summary, {loc.channel_id for loc in locs})
     out: dict[str, float] = {}
@@ -318,25 +312,24 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
          lambda cs: [measure(target, c, des, estimator=cfg.estimator) for c in cs], corners)
     worker = sum(v for k, v in out.items() if not k.startswith("corners: detect") and "for comparison" not in k)
     out["worker total (read + decode + grey + corners + measure)"] = worker
-    ctrl = Controller(cfg.controller_config())
+    step = ServoStep.for_goal(cfg, Goal(target, None, des), cfg.estimator)
 
     def servo(items):
         res = []
         for fr, vr, c in items:
-            o = ctrl.step(Measurement(vr.rbar, vr.alpha, vr.points, vr.points_des), fr.stamp_ns * 1e-9, "ok")
-            res.append((o, servo_state(fr.stamp_ns, "", o, vr, len(target.families)),
-                        annotations(fr.stamp_ns, vr, (800, 600), o.status, 0.0, c)))
+            r = step.step(FrameInput(fr.stamp_ns, size=(800, 600), corners=c, vision=vr))
+            res.append((r, servo_state(r), frame_annotations(r)))
         return res
 
     outs = cost("control + state/annotation dicts (main)", servo, list(zip(frames, vrs, corners)), repeat=1)
     with OutputWriter(OUT / "breakdown.mcap", reader.family) as w:
         cost("encode + write /uvs/cmd, /uvs/state, /uvs/annotations (main's writer thread)",
-             lambda items: [(w.write_cmd(f.stamp_ns, f.log_time_ns, "", o[0].v, o[0].omega),
+             lambda items: [(w.write_cmd(f.stamp_ns, f.log_time_ns, "", o[0].v_c, o[0].omega_c),
                              w.write_state(f.stamp_ns, f.log_time_ns, "", o[1], {}),
                              w.write_annotations(f.stamp_ns, f.log_time_ns, o[2]))
                             for f, o in items], list(zip(frames, outs)), repeat=1)
     with OutputWriter(OUT / "breakdown.mcap", reader.family) as w:
-        p = plan(LOG, summary, w._writer)
+        p = w.plan_copy_as_is(LOG, summary)
         t0 = time.process_time()
         w.copy_as_is(p, lambda _: None)
         w.splice_until(p.data_end)
@@ -353,7 +346,7 @@ def accuracy() -> dict[str, dict[str, float]]:
     the replay writes, segments measured together included."""
     from uvs_cli.config import load_config
     from uvs_cli.logs.readback import read_derived
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
     from uvs_cli.sim.render import corner_depths
     from uvs_cli.workers import allow_fork
 
@@ -519,7 +512,7 @@ def main() -> int:
         "each in a fresh process.",
         "`sequential` = the hand-written script: read + decode + detect + track (fill-in) + measure + "
         "control in one loop, writing nothing (OpenCV free to use its threads). `replay` = "
-        "pipeline.replay as `uvs replay` runs it, copying every input message into OUT plus /uvs/*. "
+        "uvs_cli.replay as `uvs replay` runs it, copying every input message into OUT plus /uvs/*. "
         "Times are inside the process (interpreter start-up and imports excluded); CPU is the "
         "whole process tree including them. Ratio: the script's time over the contender's in the "
         "same round, median over rounds.",

@@ -31,6 +31,7 @@ def test_fork_only_before_opencv_starts_its_threads():
 
 PRELOAD = """
 import sys
+import uvs_cli.replay.run  # imports numpy and OpenCV, then uvs_cli.workers
 import uvs_cli.replay.execution as p
 from uvs_cli.replay.frames import WORKER_PRELOAD
 from uvs_cli import workers
