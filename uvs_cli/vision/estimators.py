@@ -28,6 +28,9 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 - ``best`` (default): ``pinhole``, the most accurate on bench/bench_scenes.py's random scene
   families (1.1–1.5× calibrated PnP with the true A, against 1.8–2.7× for ``rigid``), with its
   per-frame fallback to ``rigid`` where the views do not determine A (near the goal).
+- ``known_camera`` (internal, not a configuration choice): ``pinhole``'s model with A known
+  (``measure_many(..., camera=A)``, used by vision.camera.measure_with_camera once the log's
+  own camera estimate is determined): only the poses are fitted, from one board up.
 - ``paper_filtered`` / ``refined_filtered`` / ``rigid_filtered``: the same per-frame estimate, then the causal
   alpha–beta filter ``RbarFilter`` (past frames only). ``measure`` is stateless, so for these
   names the pipeline holds ``filter_for(name)`` and calls its ``update(result, t)`` on the
@@ -53,11 +56,14 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
                                        VisionResult, rbar_conditioned, validated_many)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ml_rbar
-from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, pinhole_solve, pinhole_start
+from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, known_camera_start, pinhole_solve, pinhole_start
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 
 BEST = "pinhole"   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
+# internal, not a config choice: the pinhole model with a known A (vision.camera), falling back
+# to ``rigid`` like ``pinhole`` when its fit does not hold
+KNOWN_CAMERA = "known_camera"
 
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
@@ -173,13 +179,14 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
 
 
 def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorners,
-                 estimator: str = "best") -> list[VisionResult]:
+                 estimator: str = "best", camera: np.ndarray | None = None) -> list[VisionResult]:
     """``measure`` of each of ``frames`` against the same desired image, each frame on its own
     (the results do not depend on which frames go together), with the family lines, board
     homographies, pinhole fits and validity rules of all of them run at once (fit_families,
     board_homographies, pinhole_solve, validated_many: each frame takes the steps it takes
     alone, only the arithmetic is shared). For the frames of a replay segment this saves most
-    of the interpreter's overhead, which is most of their cost."""
+    of the interpreter's overhead, which is most of their cost. ``camera``: the known A that
+    the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera)."""
     if getattr(target, "kind", "charuco") == "points":
         return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
     # every frame's family lines and board homographies in one pass each
@@ -187,7 +194,8 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
                          for cur in frames for f in target.families])
     homs = board_homographies([(target.boards[b], cur.boards[b]) for cur in frames for b in range(nb)])
-    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], homs[nb * i:nb * (i + 1)])
+    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], homs[nb * i:nb * (i + 1)],
+                             camera)
             for i, cur in enumerate(frames)]
     results = drive(runs, pinhole_solve)
     return validated_many(results)  # type: ignore[arg-type]
@@ -219,13 +227,15 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
-                     estimator: str, fits_c: list, Hc: list
+                     estimator: str, fits_c: list, Hc: list, camera: np.ndarray | None = None
                      ) -> Generator[PinholeStart, PinholeFit, VisionResult]:
     """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules, from the current
     image's family fits and board homographies (fit_families, board_homographies). A
     generator: it yields its pinhole fit's start (pinhole_start) and is sent the fit back
     (measure_many)."""
-    if estimator not in ESTIMATORS and estimator not in FILTERED:
+    if estimator == KNOWN_CAMERA and camera is None:
+        raise ValueError(f"estimator {KNOWN_CAMERA!r} needs the camera matrix")
+    if estimator not in ESTIMATORS and estimator not in FILTERED and estimator != KNOWN_CAMERA:
         raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
     base = FILTERED.get(estimator, estimator)
     if base == "best":
@@ -291,8 +301,8 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
-        if base in ("refined", "rigid", "pinhole"):
-            rbar, rms = yield from _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality)
+        if base in ("refined", "rigid", "pinhole", KNOWN_CAMERA):
+            rbar, rms = yield from _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality, camera)
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
@@ -304,7 +314,7 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
 
 
 def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorners, Hc: list, Hd: list,
-            rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict
+            rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict, camera: np.ndarray | None = None
             ) -> Generator[PinholeStart, PinholeFit, tuple[np.ndarray, float]]:
     """R̄ and its fit's RMS reprojection error (px) of the maximum-likelihood estimators, started
     from ``combined``'s R̄. A fit that explains the corners worse than a pixel means its model
@@ -316,17 +326,20 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     cur_b, des_b = [cur.boards[i] for i in used], [des.boards[i] for i in used]
     H_c, H_d = [Hc[i][0] for i in used], [Hd[i][0] for i in used]
     rms = float("nan")
-    if base == "pinhole":
-        start = pinhole_start(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
+    if base in ("pinhole", KNOWN_CAMERA):
+        homs = ([Hc[i] for i in used], [Hd[i] for i in used])
+        start = (pinhole_start(specs, cur_b, des_b, *homs) if base == "pinhole"
+                 else known_camera_start(camera, specs, cur_b, des_b, *homs))
         fit = (yield start) if start is not None else None   # the fit, by whoever drives us
         if fit is not None:
-            quality["pinhole_iterations"] = float(fit.iterations)
-            quality["pinhole_sigma_f"] = fit.sigma_f
-            quality["pinhole_converged"] = float(fit.converged)
-            quality["pinhole_rms_px"] = fit.rms_px
+            quality[f"{base}_iterations"] = float(fit.iterations)
+            if base == "pinhole":
+                quality["pinhole_sigma_f"] = fit.sigma_f
+            quality[f"{base}_converged"] = float(fit.converged)
+            quality[f"{base}_rms_px"] = fit.rms_px
         if fit is not None and fit.converged and fit.rms_px < ML_MAX_RMS_PX:
             return fit.rbar, fit.rms_px
-        quality["pinhole_rejected"] = 1.0
+        quality[f"{base}_rejected"] = 1.0
         base = "rigid"
     # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
     for rigid in ((True, False) if base == "rigid" else (False,)):
@@ -462,7 +475,7 @@ def estimator_used(estimator: str, quality: dict) -> str:
     fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected)."""
     name = resolve_estimator(estimator) if estimator in ALL_ESTIMATORS else estimator
     base = FILTERED.get(name, name)
-    if base == "pinhole" and quality.get("pinhole_rejected"):
+    if base in ("pinhole", KNOWN_CAMERA) and quality.get(f"{base}_rejected"):
         base = "rigid"
     for _ in range(int(quality.get("ml_rejected", 0.0))):
         base = FALLBACK.get(base, base)

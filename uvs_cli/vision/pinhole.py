@@ -324,9 +324,11 @@ def _board_weights(boards: Sequence, rms_px: Sequence[float]) -> tuple[float, ..
 
 @dataclass(frozen=True)
 class PinholeStart:
-    """A pinhole fit set up (pinhole_start), before the gate and Levenberg–Marquardt."""
+    """A pinhole fit set up (pinhole_start), before the gate and Levenberg–Marquardt.
+    ``A_fixed``: the camera matrix is known (known_camera_start): only the poses are fitted."""
     model: _Model
     x0: np.ndarray
+    A_fixed: np.ndarray | None = None
 
 
 def pinhole_start(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
@@ -341,6 +343,26 @@ def pinhole_start(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
     A0 = zhang_intrinsics(list(Hs_des) + list(Hs_cur), T)
     if A0 is None:
         return None
+    return _start_at(A0, specs, cur_boards, des_boards, homs_cur, homs_des)
+
+
+def known_camera_start(A: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
+                       homs_cur: Sequence[tuple[np.ndarray, float]],
+                       homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart | None:
+    """The two-view model with the camera matrix A known (A[2,2] = 1): only each board's pose in
+    the desired camera and the motion are fitted, started from each homography's pose under A.
+    One board seen in both images is enough (a pose problem); None with none."""
+    if len(specs) < 1:
+        return None
+    A = np.asarray(A, float) / float(A[2, 2])
+    return replace(_start_at(A, specs, cur_boards, des_boards, homs_cur, homs_des), A_fixed=A)
+
+
+def _start_at(A0: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
+              homs_cur: Sequence[tuple[np.ndarray, float]],
+              homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart:
+    """The model, with the poses of the boards and the motion read off the homographies under A0."""
+    Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
     des_poses = [plane_pose(A0, H) for H in Hs_des]
     cur_poses = [plane_pose(A0, H) for H in Hs_cur]
     R0 = nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
@@ -394,8 +416,12 @@ def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITER
     out: list[PinholeFit | None] = [None] * len(starts)
     groups: dict[tuple, list[int]] = {}
     for i, st in enumerate(starts):
-        groups.setdefault((st.model.n_par, st.model.shape), []).append(i)
-    for idx in groups.values():
+        groups.setdefault((st.model.n_par, st.model.shape, st.A_fixed is not None), []).append(i)
+    for key, idx in groups.items():
+        if key[2]:
+            for i, fit in zip(idx, _solve_known([starts[i] for i in idx], max_iterations)):
+                out[i] = fit
+            continue
         if len(idx) == 1:
             st = starts[idx[0]]
             sigma_f = focal_sigma(st.model, st.x0)
@@ -424,6 +450,34 @@ def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITER
             rms = float(np.sqrt(r[j] @ r[j] / max(1, n)))
             out[idx[j]] = pinhole_finish(st, X[j], int(iters[j]), bool(conv[j]), sigma[j], rms)
     return out  # type: ignore[return-value]
+
+
+def _solve_known(group: Sequence[PinholeStart], max_iterations: int) -> list[PinholeFit]:
+    """The fits of starts alike in shape whose A is known: the same model (and its exact
+    Jacobian) with the five parameters of A held, so only the poses and the motion move; all at
+    once (levenberg_marquardt_batch), with its convergence test. ``sigma_f`` is 0: A is given."""
+    batch = _BatchModel.of([st.model for st in group])
+    a = np.array([st.x0[:5] for st in group])
+
+    def fun(y: np.ndarray, q: np.ndarray, jac: bool):
+        r, J = batch(np.concatenate([a[q], y], axis=1), q, jac)
+        return r, (J[..., 5:] if jac else None)
+    fits = levenberg_marquardt_batch(fun, np.array([st.x0[5:] for st in group]),
+                                     max_iterations=max_iterations, geodesic=True)
+    X = np.concatenate([a, np.array([f.x for f in fits])], axis=1)
+    r = _BatchModel.of([replace(st.model, weights=()) for st in group])(X, np.arange(len(group)), False)[0]
+    out = []
+    for j, (st, fit) in enumerate(zip(group, fits)):
+        n = sum(len(g[0]) + len(g[2]) for g in st.model.grids)
+        out.append(pinhole_finish(st, X[j], fit.iterations, bool(fit.converged), 0.0,
+                                  float(np.sqrt(r[j] @ r[j] / max(1, n)))))
+    return out
+
+
+def board_weights(boards: Sequence, rms_px: Sequence[float]) -> tuple[float, ...]:
+    """1/σ of each board's corners in one image (see _board_weights), for other fits of the
+    same corners."""
+    return _board_weights(boards, rms_px)
 
 
 def focal_sigma(model: _Model, x: np.ndarray) -> float:

@@ -1,0 +1,145 @@
+"""The log's own camera estimate (vision.selfcal, vision.camera) against ground truth.
+
+- exact views (projected corners, no noise): A and the rig exactly;
+- a rendered log with skew (the SPEC §5 approach, detected corners): Â at the last frame within
+  1 % of the true fx, fy and 3 px of cx, cy and the skew, and within a few of its own 1σ;
+- the refit schedule depends on the views alone;
+- measuring with a known camera: SPEC §2's rules still run, a known A beats the per-frame fit
+  on the same frames, and an undetermined camera falls back to the per-frame estimator.
+"""
+
+import numpy as np
+import pytest
+
+from uvs_cli.geometry.homography import dlt
+from uvs_cli.sim.render import board_pose_cam, look_at, render_rig
+from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera
+from uvs_cli.vision.detect import detect_corners
+from uvs_cli.vision.estimators import measure
+from uvs_cli.vision.selfcal import CameraView, ViewBoard, selfcal_fit
+
+A_TRUE = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])   # SPEC §5, skew 4
+START = dict(eye=(0.75, 0.18, 0.55), look_at=(0.05, 0.03, 0.10))
+GOAL = dict(eye=(0.62, 0.0, 0.62), look_at=(0.08, 0.0, 0.08))
+SIZE = (640, 480)
+
+
+def _pose(s: float):
+    """The camera at s ∈ [0, 1] of the way from the goal to the start."""
+    eye = (1 - s) * np.array(GOAL["eye"]) + s * np.array(START["eye"])
+    at = (1 - s) * np.array(GOAL["look_at"]) + s * np.array(START["look_at"])
+    return look_at(eye, at)
+
+
+def _rotation_error_deg(M: np.ndarray) -> float:
+    """The angle of the rotation nearest M (chord formula: exact near 0, where arccos is not)."""
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    return float(np.degrees(2 * np.arcsin(min(1.0, np.linalg.norm(R - np.eye(3)) / (2 * np.sqrt(2))))))
+
+
+def _exact_view(target, rig, R, t) -> CameraView:
+    boards = []
+    for i, spec in enumerate(target.boards):
+        Rb, tb = board_pose_cam(spec, rig[spec.name], R, t)
+        xy = spec.corner_xy()
+        g = np.column_stack([xy, np.zeros(len(xy))])
+        q = (g @ Rb.T + tb) @ A_TRUE.T
+        uv = q[:, :2] / q[:, 2:3]
+        H = dlt(np.column_stack([xy, np.ones(len(xy))]), np.column_stack([uv, np.ones(len(xy))]))
+        H = H * np.sign(H[2, 2])
+        boards.append(ViewBoard(i, g, uv, H, 1.0))
+    return CameraView(tuple(boards))
+
+
+def test_exact_views_give_the_exact_camera_and_rig(target, rig):
+    views = [_exact_view(target, rig, *_pose(s)) for s in np.linspace(0.0, 1.0, 6)]
+    fit = selfcal_fit(views)
+    assert fit is not None and fit.converged
+    np.testing.assert_allclose(fit.A, A_TRUE, rtol=0, atol=1e-7)
+    # the rig: board B in board A's frame, from the placements
+    ref, other = fit.boards
+    R0, t0 = board_pose_cam(target.boards[ref], rig[target.boards[ref].name], *_pose(0.0))
+    R1, t1 = board_pose_cam(target.boards[other], rig[target.boards[other].name], *_pose(0.0))
+    Rb, tb = fit.rig[other]
+    np.testing.assert_allclose(Rb, R0.T @ R1, atol=1e-9)
+    np.testing.assert_allclose(tb, R0.T @ (t1 - t0), atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def rendered_log(target, rig):
+    """The desired image (at the goal) and 16 frames from the start towards it, σ = 1 grey
+    level of noise, detected corners, with each frame's true rotation to the desired camera."""
+    rng = np.random.default_rng(7)
+    R_d, t_d = _pose(0.0)
+    des = detect_corners(target, render_rig(target, rig, A_TRUE, R_d, t_d, SIZE, 1.0, rng))
+    frames = []
+    for s in np.linspace(1.0, 0.0, 16):
+        R, t = _pose(float(s))
+        cur = detect_corners(target, render_rig(target, rig, A_TRUE, R, t, SIZE, 1.0, rng))
+        frames.append((cur, R @ R_d.T))
+    return des, frames
+
+
+@pytest.fixture(scope="module")
+def causal(target, rendered_log):
+    des, frames = rendered_log
+    est = CameraEstimate()
+    est.add(camera_view(target, des))
+    history = []
+    for cur, _ in frames:
+        est.add(camera_view(target, cur))
+        history.append(est.current)
+    return est, history
+
+
+def test_causal_estimate_at_the_last_frame_is_within_the_aim(causal):
+    est, _ = causal
+    cam = est.current
+    assert cam is not None and cam.converged and cam.determined
+    A = cam.A
+    assert abs(A[0, 0] / A_TRUE[0, 0] - 1) < 0.01 and abs(A[1, 1] / A_TRUE[1, 1] - 1) < 0.01, A
+    assert abs(A[0, 1] - A_TRUE[0, 1]) < 3 and abs(A[0, 2] - A_TRUE[0, 2]) < 3 and abs(A[1, 2] - A_TRUE[1, 2]) < 3, A
+    err = np.array([A[0, 0], A[1, 1], A[0, 1], A[0, 2], A[1, 2]]) - np.array(
+        [A_TRUE[0, 0], A_TRUE[1, 1], A_TRUE[0, 1], A_TRUE[0, 2], A_TRUE[1, 2]])
+    assert np.all(np.abs(err) < 5 * cam.sigma), (err, cam.sigma)
+    assert 2 <= len(est.refits) <= 12, est.refits
+
+
+def test_refit_schedule_depends_on_the_views_only(target, rendered_log, causal):
+    est, _ = causal
+    des, frames = rendered_log
+    again = CameraEstimate()
+    again.add(camera_view(target, des))
+    for cur, _ in frames:
+        again.add(camera_view(target, cur))
+    assert again.refits == est.refits
+    np.testing.assert_array_equal(again.current.A, est.current.A)
+
+
+def test_known_camera_measures_better_than_the_per_frame_fit(target, rendered_log):
+    des, frames = rendered_log
+    cam = CameraModel(A_TRUE, np.zeros(5), 1, 1, True, 0.0)
+    known, best = [], []
+    for cur, R_true in frames[:-1]:
+        r = measure_with_camera(target, cur, des, cam)
+        assert r.ok and r.quality["camera_used"] == 1.0 and "failed" in r.checks   # SPEC §2 rules ran
+        assert r.estimator == "known_camera"
+        b = measure(target, cur, des, "best")
+        Ai = np.linalg.inv(A_TRUE)
+        known.append(_rotation_error_deg((Ai @ r.rbar @ A_TRUE) @ R_true.T))
+        best.append(_rotation_error_deg((Ai @ b.rbar @ A_TRUE) @ R_true.T))
+        assert np.all(r.alpha > 0)
+    assert np.median(known) < np.median(best), (np.median(known), np.median(best))
+
+
+def test_undetermined_camera_falls_back_to_the_per_frame_estimator(target, rendered_log):
+    des, frames = rendered_log
+    cur = frames[3][0]
+    vague = CameraModel(A_TRUE, np.full(5, 50.0), 2, 1, True, 0.1)
+    for cam in (None, vague):
+        r = measure_with_camera(target, cur, des, cam)
+        ref = measure(target, cur, des, "best")
+        assert r.quality["camera_used"] == 0.0 and r.quality["camera_undetermined"] == 1.0
+        np.testing.assert_array_equal(r.rbar, ref.rbar)
+        assert r.status == ref.status

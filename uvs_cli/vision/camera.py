@@ -1,0 +1,165 @@
+"""The log's own camera: one A estimated from the views seen so far, and frames measured with it.
+
+A is the same in every frame of a log (one camera, not refocused), so the views accumulate:
+``CameraEstimate.add(view)`` takes each image's boards in time order (the desired image first)
+and refits A (vision.selfcal: Zhang's model over every view, the boards as one rig) on a
+schedule that depends only on the data. The estimate at frame k comes from the desired image
+and frames ≤ k only (causal: what a controller running online could know).
+
+Refits: the information the views carry on A is tracked as they arrive (each new view's pose
+fitted under the current A and rig and marginalised, vision.selfcal.view_information), and A
+is refitted over all the views when the trace of its marginal covariance has fallen by
+REFIT_FACTOR since the last fit (about each doubling of the information). Before the first
+fit, a fit is tried on each view until Zhang's closed form exists. Nothing depends on timing,
+the number of workers or the order in which anything but the views arrived.
+
+The controller never sees Â: ``measure_with_camera`` returns, like every estimator, R̄ = Â R̂ Â⁻¹
+(R̂ from the poses of the current and desired views fitted under Â in one problem), α and the
+four points, checked by the same SPEC §2 validity rules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from uvs_cli.vision.detect import FrameCorners
+from uvs_cli.vision.estimators import KNOWN_CAMERA, measure_many
+from uvs_cli.vision.features import board_homographies
+from uvs_cli.vision.measurement import VisionResult
+from uvs_cli.vision.pinhole import board_weights
+from uvs_cli.vision.selfcal import CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information
+from uvs_cli.vision.target import Target
+
+__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
+           "REFIT_FACTOR", "DETERMINED_SIGMA"]
+
+MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
+REFIT_FACTOR = 2.0       # refit when tr Cov(Â) has fallen by this factor since the last fit
+# Â is used for measuring once the 1σ of each of its five parameters is below this share of the
+# focal length: an error ε of Â becomes an error of about ε·θ of a rotation θ, and 0.3 % at 10°
+# is 0.03°, below what two views of the boards determine (bench/results/camera.md)
+DETERMINED_SIGMA = 0.003
+PARAMETERS = ("fx", "fy", "skew", "cx", "cy")
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """One estimate of A (what measure_with_camera needs; pickles to workers)."""
+    A: np.ndarray              # (3,3), A[2,2] = 1
+    sigma: np.ndarray          # (5,) 1σ of fx, fy, skew, cx, cy in px (inf: not determined)
+    n_views: int               # views the fit used
+    version: int               # 1 for the first fit, +1 at each refit
+    converged: bool
+    rms_px: float
+
+    @property
+    def determined(self) -> bool:
+        """Whether Â is good enough to measure with (DETERMINED_SIGMA)."""
+        f = 0.5 * (self.A[0, 0] + self.A[1, 1])
+        return bool(self.converged and np.all(np.isfinite(self.sigma))
+                    and np.max(self.sigma) <= DETERMINED_SIGMA * f)
+
+    def describe(self) -> dict[str, float]:
+        """{fx, fy, skew, cx, cy and their sigma_*} in px, for the quality record."""
+        a = (self.A[0, 0], self.A[1, 1], self.A[0, 1], self.A[0, 2], self.A[1, 2])
+        out = {k: float(v) for k, v in zip(PARAMETERS, a)}
+        out.update({f"sigma_{k}": float(s) for k, s in zip(PARAMETERS, self.sigma)})
+        return out
+
+
+def camera_view(target: Target, corners: FrameCorners,
+                homs: Sequence[tuple[np.ndarray, float] | None] | None = None) -> CameraView:
+    """One image's boards for the camera fit: each board with MIN_CORNERS corners or more, its
+    homography (board_homographies', or ``homs`` when already computed) and the 1σ of its
+    corners (vision.pinhole.board_weights, from the homography residuals)."""
+    nb = len(target.boards)
+    if homs is None:
+        homs = board_homographies([(target.boards[i], corners.boards[i]) for i in range(nb)])
+    seen = [i for i in range(nb) if homs[i] is not None and len(corners.boards[i]) >= MIN_CORNERS]
+    w = board_weights([corners.boards[i] for i in seen], [homs[i][1] for i in seen]) if seen else ()
+    out = []
+    for i, wt in zip(seen, w):
+        c = corners.boards[i]
+        g = np.column_stack([target.boards[i].corner_xy(c.ids), np.zeros(len(c))])
+        out.append(ViewBoard(i, g, np.asarray(c.xy, float), homs[i][0], float(wt)))
+    return CameraView(tuple(out))
+
+
+class CameraEstimate:
+    """The causal estimate of A over a log's views (module docstring). ``add`` the desired
+    image's view first, then each frame's in time order; ``current`` is the estimate to measure
+    that frame with (None before the first fit)."""
+
+    def __init__(self, refit_factor: float = REFIT_FACTOR) -> None:
+        self.refit_factor = refit_factor
+        self.views: list[CameraView] = []
+        self.fit: SelfCalFit | None = None
+        self.current: CameraModel | None = None
+        self._info: np.ndarray | None = None        # information on θ of every view so far
+        self._trace_at_fit = np.inf                 # tr Cov(Â) at the last fit
+        self.refits: list[int] = []                 # the number of views at each fit
+
+    def add(self, view: CameraView) -> bool:
+        """Take one more view; True when A was refitted (``current`` changed)."""
+        self.views.append(view)
+        if not view.boards:
+            return False
+        if self.fit is None:
+            return self.refit()
+        info, _ = view_information(self.fit, view)
+        if info is not None:
+            self._info = info if self._info is None else self._info + info
+        if self.trace() <= self._trace_at_fit / self.refit_factor:
+            return self.refit()
+        return False
+
+    def trace(self) -> float:
+        """tr Cov(Â) (px²) of the views so far, at the last fit's A and rig."""
+        if self._info is None or self.fit is None:
+            return float("inf")
+        return float(np.trace(a_covariance(self._info, self.fit.f0)))
+
+    def refit(self) -> bool:
+        """Fit A over every view so far (also what a whole-log estimate calls at the end);
+        False when Zhang's closed form is not available yet."""
+        fit = selfcal_fit(self.views)
+        if fit is None:
+            return False
+        self.fit = fit
+        self._info = fit.info
+        self._trace_at_fit = self.trace()
+        self.refits.append(len(self.views))
+        sigma = np.sqrt(np.diag(fit.covariance_A()))
+        self.current = CameraModel(fit.A, sigma, sum(p is not None for p in fit.poses), len(self.refits),
+                                   fit.converged, fit.rms_px)
+        return True
+
+
+def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCorners,
+                        camera: CameraModel | CameraEstimate | None,
+                        fallback: str = "best") -> VisionResult:
+    """R̄, α and the four points of one frame measured with a known camera (SPEC §2's rules
+    applied as for every estimator): R̂ from the poses of the boards in the current and the
+    desired image fitted under Â in one problem (vision.pinhole's model with A held), R̄ =
+    Â R̂ Â⁻¹, α from the pixel homography and R̄ as always. Where there is no camera yet, or it is
+    not determined, today's ``fallback`` estimator measures the frame; the quality record says
+    which (``camera_used`` 1 or 0, ``camera_undetermined`` 1 when it was not determined) and
+    gives Â with its 1σ."""
+    model = camera.current if isinstance(camera, CameraEstimate) else camera
+    if model is None or not model.determined:
+        res = measure_many(target, [corners], desired, fallback)[0]
+        q = dict(res.quality, camera_used=0.0, camera_undetermined=1.0)
+        if model is not None:
+            q.update({f"camera_{k}": v for k, v in model.describe().items()})
+        return _with_quality(res, q)
+    res = measure_many(target, [corners], desired, KNOWN_CAMERA, camera=model.A)[0]
+    q = dict(res.quality, camera_used=1.0, camera_undetermined=0.0)
+    q.update({f"camera_{k}": v for k, v in model.describe().items()})
+    return _with_quality(res, q)
+
+
+def _with_quality(res: VisionResult, quality: dict) -> VisionResult:
+    return replace(res, quality=quality)
