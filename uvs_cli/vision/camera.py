@@ -33,7 +33,7 @@ from uvs_cli.vision.pinhole import board_weights
 from uvs_cli.vision.selfcal import CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information
 from uvs_cli.vision.target import Target
 
-__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
+__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera", "whole_log_estimate",
            "REFIT_FACTOR", "DETERMINED_SIGMA"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
@@ -112,6 +112,9 @@ class CameraEstimate:
         info, _ = view_information(self.fit, view)
         if info is not None:
             self._info = info if self._info is None else self._info + info
+        # a discrete decision on a quantity of the data: each view moves the trace by percents,
+        # so rounding (another CPU's BLAS) flips it only for a view landing within ~1e-12 of
+        # the threshold
         if self.trace() <= self._trace_at_fit / self.refit_factor:
             return self.refit()
         return False
@@ -128,14 +131,29 @@ class CameraEstimate:
         fit = selfcal_fit(self.views)
         if fit is None:
             return False
+        self.refits.append(len(self.views))
+        if not fit.converged and self.current is not None and self.current.converged:
+            # keep measuring with the last converged estimate; the schedule moves on all the
+            # same (the next refit waits for the information to grow again), so a fit that
+            # does not converge is not retried on every frame
+            self._trace_at_fit = float(np.trace(a_covariance(fit.info, fit.f0)))
+            return False
         self.fit = fit
         self._info = fit.info
         self._trace_at_fit = self.trace()
-        self.refits.append(len(self.views))
         sigma = np.sqrt(np.diag(fit.covariance_A()))
         self.current = CameraModel(fit.A, sigma, sum(p is not None for p in fit.poses), len(self.refits),
                                    fit.converged, fit.rms_px)
         return True
+
+
+def whole_log_estimate(views: Sequence[CameraView]) -> CameraModel | None:
+    """One fit over every view of a log (offline analysis, not causal); None when Zhang's
+    closed form is not available on them."""
+    est = CameraEstimate()
+    est.views = list(views)
+    est.refit()
+    return est.current
 
 
 def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCorners,

@@ -89,9 +89,10 @@ def a_covariance(info: np.ndarray, f0: float) -> np.ndarray:
 
 
 def _boards_in_fit(views: Sequence[CameraView]) -> tuple[int, tuple[int, ...]]:
-    """The reference board (the first view's board with the most corners) and the boards seen
-    in some view together with it: only those have a rig pose the views determine."""
-    first = views[0].boards
+    """The reference board (the first view's board with the most corners, the desired image's
+    for a log) and the boards seen in some view together with it: only those have a rig pose
+    the views determine."""
+    first = next(v.boards for v in views if v.boards)
     ref = max(first, key=lambda b: (len(b.grid), -b.index)).index
     linked = {ref}
     for v in views:
@@ -267,7 +268,7 @@ def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATION
     """The maximum-likelihood A, rig and view poses of ``views`` (module docstring); None when
     the closed-form start is not available (too few views, or the planes too close to parallel).
     Views with no board in the fit are left out (their pose None)."""
-    if not views:
+    if not any(v.boards for v in views):
         return None
     ref, slots = _boards_in_fit(views)
     used = [i for i, v in enumerate(views) if any(b.index in slots for b in v.boards)]
