@@ -165,11 +165,15 @@ def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCor
     Â R̂ Â⁻¹, α from the pixel homography and R̄ as always. Where there is no camera yet, or it is
     not determined, today's ``fallback`` estimator measures the frame; the quality record says
     which (``camera_used`` 1 or 0, ``camera_undetermined`` 1 when it was not determined) and
-    gives Â with its 1σ."""
+    gives Â with its 1σ. A points target (no metric plane) is always measured by ``fallback``
+    (``camera_no_metric_plane``)."""
     model = camera.current if isinstance(camera, CameraEstimate) else camera
-    if model is None or not model.determined:
+    points = getattr(target, "kind", "charuco") == "points"     # named points: no metric plane
+    if points or model is None or not model.determined:
         res = measure_many(target, [corners], desired, fallback)[0]
-        q = dict(res.quality, camera_used=0.0, camera_undetermined=1.0)
+        q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
+        if points:
+            q["camera_no_metric_plane"] = 1.0
         if model is not None:
             q.update({f"camera_{k}": v for k, v in model.describe().items()})
         return _with_quality(res, q)
