@@ -169,7 +169,7 @@ def write(res: dict, args) -> str:
     for name, r in res.items():
         for e, rf in zip(r["A_err"], r["refits"]):
             lines.append(f"- {name}: " + ", ".join(f"{k} {v:+.3f}" for k, v in e.items()) + f"; refits at {rf}")
-    lines += ["", "CPU per frame of the camera path (add the view, refit when due, measure): " +
+    lines += ["", "Wall time per frame of the camera path (add the view, refit when due, measure): " +
               ", ".join(f"{k} {1000 * r['t_cam']:.0f} ms" for k, r in res.items()) +
               " (the machine was shared; indicative only).", ""]
     return "\n".join(lines)
