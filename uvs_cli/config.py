@@ -33,6 +33,7 @@ from uvs_cli.control.gains import (
     preconditioner,
 )
 from uvs_cli.errors import ConfigError, shown
+from uvs_cli.status import DesiredKind, Estimator
 
 if TYPE_CHECKING:  # imported lazily at run time: calibrate-bounds must not need them
     from uvs_cli.control.controller import ControllerConfig
@@ -71,7 +72,7 @@ PHI_SIZES = (15, 13, 5)  # n_1, n_2, n_3 of the SPEC §3 regressor table
 DEFAULT_CONVERGENCE = {"e": 1.0, "qv": 0.005}
 DEFAULT_MAX_TRACK_FRAMES = 10
 DEFAULT_MAX_GAP = 0.5
-DEFAULT_ESTIMATOR = "best"
+DEFAULT_ESTIMATOR = Estimator.BEST
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"}
 
 TOP_LEVEL_KEYS = (
@@ -93,7 +94,7 @@ class DesiredSpec:
     e.g. ``/sim/desired_image`` written by ``uvs simulate``).
     """
 
-    kind: str
+    kind: DesiredKind
     seconds: float | None = None
     path: Path | None = None
     topic: str | None = None
@@ -213,7 +214,7 @@ class Config:
     bounds: Bounds
     gains: Gains
     topic: str | None = None
-    desired: DesiredSpec = field(default_factory=lambda: DesiredSpec("last"))
+    desired: DesiredSpec = field(default_factory=lambda: DesiredSpec(DesiredKind.LAST))
     feature_index: int = 1  # 1-based, O_1..O_4
     max_gap: float = DEFAULT_MAX_GAP
     estimator: str = DEFAULT_ESTIMATOR
@@ -565,35 +566,35 @@ def _gains(ctx: _Ctx, raw: Any, bounds: Bounds, pre: Preconditioning | None, all
 def _desired(ctx: _Ctx, raw: Any) -> DesiredSpec:
     key = "desired"
     if raw is None:
-        return DesiredSpec("last")
+        return DesiredSpec(DesiredKind.LAST)
     if isinstance(raw, bool):
         raise ctx.err(key, "must be first, last, seconds, an image file or a topic, got a boolean")
     if isinstance(raw, (int, float)):
         t = _nonneg(ctx, key, raw)
-        return DesiredSpec("time", seconds=t)
+        return DesiredSpec(DesiredKind.TIME, seconds=t)
     if isinstance(raw, dict):
         m = _mapping(ctx, key, raw, ("time", "image", "topic"))
         if len(m) != 1:
             raise ctx.err(key, "a mapping must hold exactly one of time, image, topic")
         (kind, value), = m.items()
-        if kind == "time":
-            return DesiredSpec("time", seconds=_nonneg(ctx, f"{key}.time", value))
-        if kind == "topic":
-            return DesiredSpec("topic", topic=_string(ctx, f"{key}.topic", value))
+        if kind == DesiredKind.TIME:
+            return DesiredSpec(DesiredKind.TIME, seconds=_nonneg(ctx, f"{key}.time", value))
+        if kind == DesiredKind.TOPIC:
+            return DesiredSpec(DesiredKind.TOPIC, topic=_string(ctx, f"{key}.topic", value))
         return _desired_image(ctx, f"{key}.image", _string(ctx, f"{key}.image", value))
     s = _string(ctx, key, raw)
-    if s in ("first", "last"):
-        return DesiredSpec(s)
+    if s in (DesiredKind.FIRST, DesiredKind.LAST):
+        return DesiredSpec(DesiredKind(s))
     try:
         t = float(s)
     except ValueError:
         pass
     else:
-        return DesiredSpec("time", seconds=_nonneg(ctx, key, t))
+        return DesiredSpec(DesiredKind.TIME, seconds=_nonneg(ctx, key, t))
     if Path(s).suffix.lower() in IMAGE_SUFFIXES:
         return _desired_image(ctx, key, s)
     if s.startswith("/"):
-        return DesiredSpec("topic", topic=s)  # a topic of the log, e.g. /sim/desired_image
+        return DesiredSpec(DesiredKind.TOPIC, topic=s)  # a topic of the log, e.g. /sim/desired_image
     raise ctx.err(key, f"must be first, last, seconds, an image file or a /topic, got {s!r}")
 
 
@@ -601,7 +602,7 @@ def _desired_image(ctx: _Ctx, key: str, s: str) -> DesiredSpec:
     p = _resolve(ctx, s)
     if not p.is_file():
         raise ctx.err(key, f"no such image file: {p}")
-    return DesiredSpec("image", path=p)
+    return DesiredSpec(DesiredKind.IMAGE, path=p)
 
 
 def _resolve(ctx: _Ctx, s: str) -> Path:

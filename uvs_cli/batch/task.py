@@ -21,11 +21,13 @@ from typing import Any, Iterator
 from uvs_cli import __version__
 from uvs_cli.batch.inputs import LogInput
 from uvs_cli.errors import UvsError
+from uvs_cli.status import BatchStatus
 
 WORKER_FILE = "worker"  # in each attempt folder: host:pid of the process running the attempt
 DEFAULT_MIN_VALID = 0.5  # SPEC §6, as replay's --min-valid
 
-OK, BELOW_MIN_VALID, DIFFERS, NO_GOLDEN, FAILED = "ok", "below_min_valid", "differs", "no_golden", "failed"
+OK, BELOW_MIN_VALID, DIFFERS, NO_GOLDEN, FAILED = (BatchStatus.OK, BatchStatus.BELOW_MIN_VALID, BatchStatus.DIFFERS,
+                                                   BatchStatus.NO_GOLDEN, BatchStatus.FAILED)
 
 
 class TaskCrashed(RuntimeError):

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..geometry.depth import pixel_homography
 from ..geometry.se3 import nearest_rotation
+from ..status import Status
 from .rig import RigModel
 
 __all__ = [
@@ -48,13 +49,13 @@ class Command:
     v: np.ndarray  # (3,) m/s in F
     omega: np.ndarray  # (3,) rad/s in F
     valid: bool = True
-    status: str = "ok"
+    status: Status = Status.OK
 
 
 _LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 50, 1e-12)
 
 
-def _stop(status: str) -> Command:
+def _stop(status: Status) -> Command:
     return Command(np.zeros(3), np.zeros(3), False, status)
 
 
@@ -121,7 +122,7 @@ class PBVS:
     def step(self, view: View, t: float) -> Command:
         pose = self.estimate_pose(view)
         if pose is None:
-            return _stop("pnp_failed")
+            return _stop(Status.PNP_FAILED)
         R_cur_world, t_cur_world = pose
         R_cur_des = R_cur_world @ self.R_des_world.T
         x_f = t_cur_world - R_cur_des @ self.t_des_world
@@ -198,11 +199,11 @@ class TwoHalfD:
     def step(self, view: View, t: float) -> Command:
         rot = self.rotation(view)
         if rot is None or not np.isfinite(view.corners[self.feature]).all():
-            return _stop("no_homography")
+            return _stop(Status.NO_HOMOGRAPHY)
         R_cur_des, H = rot
         alpha = 1.0 / float(H[2] @ self.m_des)
         if not alpha > 0:
-            return _stop("negative_depth")
+            return _stop(Status.NEGATIVE_DEPTH)
         m = _normalized(self.A_hat, view.corners[[self.feature]])[0]
         e = np.array([m[0] - self.m_des[0], m[1] - self.m_des[1], -np.log(alpha)])
         L = point_interaction(m[0], m[1], self.z_des / alpha)
@@ -236,7 +237,7 @@ class IBVS:
     def step(self, view: View, t: float) -> Command:
         p = view.corners[self.idx]
         if not np.isfinite(p).all():
-            return _stop("points_lost")
+            return _stop(Status.POINTS_LOST)
         s = _normalized(self.A_hat, p)[:, :2]
         if self.interaction == "desired":
             L = self.L_des
@@ -272,7 +273,7 @@ def paper_measurement(rig: RigModel, view: View, view_des: View, vp_des: np.ndar
 
     vp = _vanishing_points(rig, view)
     if vp is None:
-        return None, "no_target"
+        return None, Status.NO_TARGET
     rbar = rbar_from_vanishing_points(vp, vp_des)
     sl = rig.board_slice(rig.coplanar_board)
     seen = np.isfinite(view.corners[sl]).all(axis=1)
@@ -280,9 +281,9 @@ def paper_measurement(rig: RigModel, view: View, view_des: View, vp_des: np.ndar
     idx = rig.coplanar_index
     alpha = depth_ratios(G, rbar, view_des.corners[idx])
     if not np.all(alpha > 0) or not np.isfinite(view.corners[idx]).all():
-        return None, "bad_depth"
+        return None, Status.BAD_DEPTH
     return Measurement(rbar=rbar, alpha=alpha, points=view.corners[idx].copy(),
-                       points_des=view_des.corners[idx].copy()), "ok"
+                       points_des=view_des.corners[idx].copy()), Status.OK
 
 
 class Uncalibrated:

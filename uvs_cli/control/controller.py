@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.arrays import FloatArray
+from ..status import Status
 from ..geometry.quaternion import measurable_quaternion
 from .gains import RotationGains
 from .regressors import N1, N2, N3
@@ -44,7 +45,7 @@ class ControlOutput:
     """One frame's command and state. e, q̄ and R̄ are in raw pixel coordinates even with T."""
 
     valid: bool
-    status: str
+    status: Status
     omega: FloatArray
     v: FloatArray
     e: FloatArray
@@ -86,16 +87,16 @@ class Controller:
             a.flags.writeable = False
         self.t_prev: float | None = None
 
-    def _invalid(self, status: str) -> ControlOutput:
+    def _invalid(self, status: Status) -> ControlOutput:
         z3 = np.zeros(3)
         return ControlOutput(False, status, z3, z3.copy(), z3.copy(), 0.0, z3.copy(), np.zeros((3, 3)),
                              np.zeros(4), np.zeros((4, 2)), *(p.copy() for p in self.phi_hat))
 
-    def step(self, meas: Measurement | None, t: float, status: str = "ok") -> ControlOutput:
+    def step(self, meas: Measurement | None, t: float, status: Status = Status.OK) -> ControlOutput:
         """Commands (30) then (40) for this frame, then the update (41) with Δt from the previous frame.
 
         meas None -> valid False, zero command, φ̂ unchanged, ``status`` passed through.
-        A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status "gap".
+        A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status GAP.
         """
         # Δt_k = t_k - t_{k-1} counts from the previous frame, valid or not (SPEC §3): a frame
         # without a measurement updates nothing, and is no gap in the log either
@@ -108,11 +109,11 @@ class Controller:
         a_i = float(alpha[i])
         if not (math.isfinite(a_i) and a_i > 0):
             self.t_prev = t
-            return self._invalid("bad_depth")
+            return self._invalid(Status.BAD_DEPTH)
         rbar = np.asarray(meas.rbar, dtype=float)
         if not math.isfinite(sum(rbar.ravel().tolist())):
             self.t_prev = t
-            return self._invalid("bad_rbar")
+            return self._invalid(Status.BAD_RBAR)
         p, p_des = np.asarray(meas.points, dtype=float), np.asarray(meas.points_des, dtype=float)
         q0, qv = measurable_quaternion(rbar)
         (u, v), (u_d, v_d) = p[i].tolist(), p_des[i].tolist()
@@ -132,7 +133,7 @@ class Controller:
         vel, Ys = linear_velocity(e_c, a_i, uc, vc, omega, self.phi_hat, self._kv)
         out_status = status
         if dt > self.config.max_gap or dt < 0:
-            out_status = "gap"
+            out_status = Status.GAP
         else:
             self.phi_hat = update_phi(self.phi_hat, Ys, e_c, self._gammas, dt)
             for a in self.phi_hat:  # shared with the outputs, so never mutable in place

@@ -56,6 +56,7 @@ from typing import Any, Callable, Generator
 
 import numpy as np
 
+from ..status import Status
 from .arrays import FloatArray, IntArray
 from .batched import Failed, drive
 from .rbar import rbar_from_vanishing_points_batch
@@ -89,7 +90,7 @@ P_FALSE = 1e-6     # the chance a good frame may fail one rule (the 1e-6 of Z)  
 
 @dataclass(frozen=True)
 class Verdict:
-    status: str                      # "ok" | "bad_fit" | "not_a_rotation" | "flipped_vanishing_point"
+    status: Status                   # OK | BAD_FIT | NOT_A_ROTATION | FLIPPED_VANISHING_POINT
     reason: str                      # in words, "" when ok
     values: dict[str, float] = field(default_factory=dict)
     failed: tuple[str, ...] = ()     # every rule that failed: corner_noise, line_residual,
@@ -97,7 +98,7 @@ class Verdict:
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == Status.OK
 
 
 def chi2_quantile(nu: int, z: float = Z) -> float:
@@ -445,9 +446,9 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
     values["sigma_used_px"] = float(sigma)
     # every rule is evaluated (their numbers all go to /uvs/quality); the first that fails, in
     # the order of the module docstring, gives the status and the reason
-    failed: list[tuple[str, str, str]] = []     # (rule, status, reason)
+    failed: list[tuple[str, Status, str]] = []  # (rule, status, reason)
     if measured and sigma_hat > SIGMA_MAX_PX:
-        failed.append(("corner_noise", "bad_fit",
+        failed.append(("corner_noise", Status.BAD_FIT,
                        f"corners fit their planes to {sigma_hat:.2f} px, above the "
                        f"{SIGMA_MAX_PX:g} px of corner noise a detector or tracker delivers"))
     if measured:
@@ -455,7 +456,7 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
         bound = MARGIN * s_res * float(np.sqrt(-2.0 * np.log(P_FALSE / rho.size)))
         values["corner_residual_max_px"], values["corner_residual_bound_px"] = float(rho.max()), bound
         if rho.max() > bound:
-            failed.append(("corner_outlier", "bad_fit",
+            failed.append(("corner_outlier", Status.BAD_FIT,
                            f"a corner is {rho.max():.2f} px off its plane's homography, above the "
                            f"{bound:.2f} px that corner noise of {s_res:.2f} px explains "
                            f"(a drifted or mislabelled corner)"))
@@ -508,12 +509,12 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
         z_max = MARGIN * float(np.sqrt(-2.0 * np.log(P_FALSE / nu)))
         values["line_residual_max_z"], values["line_residual_z_bound"] = float(np.sqrt(z2.max())), z_max
         if not float(np.mean(z2)) <= scale ** 2:
-            failed.append(("line_residual", "bad_fit",
+            failed.append(("line_residual", Status.BAD_FIT,
                            f"family lines miss R̄'s vanishing points by {rms:.2f} px RMS, more "
                            f"than corner noise of {sigma_l:.2f} px and R̄'s own uncertainty explain"))
         elif not np.sqrt(z2.max()) <= z_max:
             k = int(np.argmax(z2))
-            failed.append(("line_residual", "bad_fit",
+            failed.append(("line_residual", Status.BAD_FIT,
                            f"a line point is {abs(r[k]):.2f} px off the line towards R̄'s vanishing "
                            f"point ({np.sqrt(z2[k]):.1f} σ, {z_max:.1f} allowed)"))
 
@@ -526,7 +527,7 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
     values["eigen_defect"], values["eigen_tolerance"] = defect, float(eig_tol)
     values["eigen_condition"], values["rbar_noise"] = kappa, sigma_x
     if not defect <= max(eig_tol, 1e-9):
-        failed.append(("eigenvalues", "not_a_rotation",
+        failed.append(("eigenvalues", Status.NOT_A_ROTATION,
                        f"R̄ is not similar to a rotation: its eigenvalue moduli are off by "
                        f"{defect:.3g} (noise allows {eig_tol:.3g})"))
 
@@ -535,17 +536,17 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
     if cos.size and not np.all(cos > 0):
         k = int(np.argmin(cos))
         name = names[k] if names and k < len(names) else f"family {k + 1}"
-        failed.append(("orientation", "flipped_vanishing_point",
+        failed.append(("orientation", Status.FLIPPED_VANISHING_POINT,
                        f"R̄ sends the vanishing point of {name} to its opposite (cos {cos[k]:.2f})"))
 
     qdef = quaternion_defect(X)
     values["quaternion_norm_defect"] = float(qdef)
     values["quaternion_tolerance"] = float(q_tol)
     if not qdef <= max(q_tol, 1e-9):
-        failed.append(("unit_quaternion", "not_a_rotation",
+        failed.append(("unit_quaternion", Status.NOT_A_ROTATION,
                        f"q̄ is a unit quaternion only after clamping {qdef:.3g} away "
                        f"(noise allows {q_tol:.3g})"))
     if not failed:
-        return Verdict("ok", "", values)
+        return Verdict(Status.OK, "", values)
     rules = tuple(f[0] for f in failed)
     return Verdict(failed[0][1], failed[0][2], values, rules)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LogError
+from ..status import DesiredKind
 from .reader import LogReader, RawMessage, decode_image
 
 CAMERA_NAMES = ("image_raw", "compressed", "image_rect", "image_color", "image_mono")
@@ -78,7 +79,7 @@ def guess_image_topic(reader: LogReader, topic: str | None = None) -> TopicChoic
 
 def parse_frame(value: str | float) -> str | float:
     """``first``, ``last`` or seconds >= 0 from the log start."""
-    if isinstance(value, str) and value.strip() in ("first", "last"):
+    if isinstance(value, str) and value.strip() in (DesiredKind.FIRST, DesiredKind.LAST):
         return value.strip()
     try:
         t = float(value)
@@ -103,15 +104,15 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float) -> PickedFrame
         if raw.topic != topic:
             continue
         n += 1
-        if frame == "last":
+        if frame == DesiredKind.LAST:
             chosen = (raw, n - 1)
             continue
-        if frame == "first" or round((raw.log_time - start)) >= round(float(frame) * 1e9):
+        if frame == DesiredKind.FIRST or round((raw.log_time - start)) >= round(float(frame) * 1e9):
             image, status, _ = decode_image(raw)
             if image is not None:
                 return PickedFrame((raw.log_time - start) * 1e-9, image, raw, n - 1, n)
             bad.append((raw, n - 1))
-    if frame == "last" and chosen is not None:
+    if frame == DesiredKind.LAST and chosen is not None:
         image, _, reason = decode_image(chosen[0])
         if image is None:
             raise LogError(f"{reader.path}: the last image on {topic} cannot be decoded ({reason})")

@@ -24,9 +24,10 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from ..status import Status
 from .schemas import full_name, typestore_from_schema
 
-OK, BAD = "ok", "bad_image"
+OK, BAD = Status.OK, Status.BAD_IMAGE
 
 
 @dataclass(frozen=True)

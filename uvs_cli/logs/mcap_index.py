@@ -19,6 +19,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
+from ..status import DesiredKind
 from .reader import RawMessage, _inflate_chunk, _reason, at_or_after, chunks_overlap, names_everything, raw_of
 
 
@@ -97,11 +98,11 @@ def _pick(entries: list[_Entry], wanted: set[int], kind: str, seconds: float | N
     on_topic = [e for e in entries if e.channel_id in wanted]
     if not on_topic:
         return None
-    if kind == "first":
+    if kind == DesiredKind.FIRST:
         return on_topic[0]
-    if kind == "last":
+    if kind == DesiredKind.LAST:
         return on_topic[-1]
-    if kind != "time" or seconds is None:
+    if kind != DesiredKind.TIME or seconds is None:
         raise _NoAnswer
     start = entries[0]
     _chunk_records(f, start.chunk, validate_crc)  # the log start must be intact, as in the read

@@ -11,6 +11,8 @@ from importlib import resources
 
 import numpy as np
 
+from ..status import Status
+
 SERVO_STATE_TYPE = "uvs_msgs/msg/ServoState"
 SERVO_STATE_MSG: str = resources.files("uvs_cli.logs").joinpath("msgs/ServoState.msg").read_text()
 
@@ -36,7 +38,7 @@ class ServoState:
     stamp_ns: int
     frame_id: str = ""
     valid: bool = False
-    status: str = "ok"
+    status: str = Status.OK
     e: np.ndarray = _zeros(3)
     q0: float = 0.0
     qv: np.ndarray = _zeros(3)

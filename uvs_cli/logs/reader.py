@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from ..errors import LogError
+from ..status import DesiredKind
 from .crc import crc32
 from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .schemas import schema_record, short_name
@@ -648,12 +649,12 @@ class LogReader:
                 start = int(raw.log_time)
             if raw.topic != topic:
                 continue
-            if kind == "first":
+            if kind == DesiredKind.FIRST:
                 return raw
-            if kind == "time" and at_or_after(raw.log_time - start, seconds):
+            if kind == DesiredKind.TIME and at_or_after(raw.log_time - start, seconds):
                 return raw
             last = raw
-        return last if kind == "last" else None
+        return last if kind == DesiredKind.LAST else None
 
     def iter_all(self, topic: str, decode: bool = True) -> Iterator[tuple[RawMessage, Frame | None]]:
         """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay."""

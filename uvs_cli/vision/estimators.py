@@ -46,6 +46,7 @@ from uvs_cli.geometry.batched import drive
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
+from uvs_cli.status import Estimator, Status
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homographies, board_homography, fit_families, fit_family,
                                      homogeneous, homography_vp, similarity, vp_conditioning)
@@ -57,7 +58,7 @@ from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, pinhole_solve, pinh
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 
-BEST = "pinhole"   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
+BEST = Estimator.PINHOLE   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
 
 # Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
 # ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
@@ -65,7 +66,7 @@ SIMILARITY_WEIGHT = 1e5
 ML_MAX_RMS_PX = 1.0       # refined/rigid fits worse than this fall back to ``combined``
 
 
-def _fail(status: str, quality: dict, estimator: str, lines=None, points=None, points_des=None,
+def _fail(status: Status, quality: dict, estimator: str, lines=None, points=None, points_des=None,
           vps=None) -> VisionResult:
     return VisionResult(status, None, None, points, points_des, vps, lines or [], quality, estimator)
 
@@ -166,14 +167,14 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
 
 
 def measure(target: Target, cur: FrameCorners, des: FrameCorners,
-            estimator: str = "best") -> VisionResult:
+            estimator: str = Estimator.BEST) -> VisionResult:
     """R̄, α and O_1..O_4 of the current image against the desired one (SPEC §2), for either
     target kind, checked by the validity rules of SPEC §2 (measurement.validated)."""
     return measure_many(target, [cur], des, estimator)[0]
 
 
 def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorners,
-                 estimator: str = "best") -> list[VisionResult]:
+                 estimator: str = Estimator.BEST) -> list[VisionResult]:
     """``measure`` of each of ``frames`` against the same desired image, each frame on its own
     (the results do not depend on which frames go together), with the family lines, board
     homographies, pinhole fits and validity rules of all of them run at once (fit_families,
@@ -226,9 +227,9 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     generator: it yields its pinhole fit's start (pinhole_start) and is sent the fit back
     (measure_many)."""
     if estimator not in ESTIMATORS and estimator not in FILTERED:
-        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ESTIMATORS) + list(FILTERED)}")
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {[str(e) for e in ESTIMATORS + tuple(FILTERED)]}")
     base = FILTERED.get(estimator, estimator)
-    if base == "best":
+    if base == Estimator.BEST:
         base = BEST
     nb = len(target.boards)
     quality: dict[str, float] = {
@@ -250,26 +251,26 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         quality["n_points_from_homography"] = float(
             4 - int(cur.boards[bi].lookup(np.array(ids))[0].sum()))
     if pts is None or pts_des is None:
-        return _fail("no_target", quality, estimator, lines, pts, pts_des)
+        return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des)
 
     fam_boards = [f.board_index for f in target.families]
-    if base in ("paper",):
+    if base in (Estimator.PAPER,):
         if any(f is None for f in fits_c) or any(f is None for f in fits_d):
-            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+            return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des)
         vp_c = np.array([f.vp for f in fits_c])
         vp_d = np.array([f.vp for f in fits_d])
         quality["vp_rms"] = float(max(f.vp_rms for f in fits_c))
-    elif base == "naive":
+    elif base == Estimator.NAIVE:
         fams = [(b, a) for b in range(nb) for a in ("rows", "cols")]
         vc = [_naive_vp(cur.boards[b], target.boards[b], a) for b, a in fams]
         vd = [_naive_vp(des.boards[b], target.boards[b], a) for b, a in fams]
         if any(v is None for v in vc) or any(v is None for v in vd):
-            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+            return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des)
         vp_c, vp_d = np.array(vc), np.array(vd)
         fam_boards = [b for b, _ in fams]
     else:
         if any(Hc[f.board_index] is None or Hd[f.board_index] is None for f in target.families):
-            return _fail("no_target", quality, estimator, lines, pts, pts_des)
+            return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des)
         vp_c = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hc[f.board_index][0], f.axis)
                                      for f in target.families]))
         vp_d = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hd[f.board_index][0], f.axis)
@@ -280,23 +281,23 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     cond = min(vp_conditioning(vp_c, T_cur, fam_boards), vp_conditioning(vp_d, T_des, fam_boards))
     quality["vp_conditioning"] = cond
     vps_out = vp_c
-    if base == "naive":     # its own families are every row/col; report the target's families
+    if base == Estimator.NAIVE:     # its own families are every row/col; report the target's families
         vps_out = None if any(f is None for f in fits_c) else np.array([f.vp for f in fits_c])
     if cond < VP_CONDITIONING_MIN:
-        return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
+        return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, estimator, lines, pts, pts_des, vps_out)
 
-    if base in ("paper", "naive", "homography"):
+    if base in (Estimator.PAPER, Estimator.NAIVE, Estimator.HOMOGRAPHY):
         rbar = rbar_from_vanishing_points(vp_c, vp_d)
     else:
         used = [i for i in range(nb) if Hc[i] is not None and Hd[i] is not None]
         rbar, c2 = _combined_rbar([Hc[i][0] for i in used], [Hd[i][0] for i in used], T_cur, T_des)
         quality["combined_conditioning"] = c2
-        if base in ("refined", "rigid", "pinhole"):
+        if base in (Estimator.REFINED, Estimator.RIGID, Estimator.PINHOLE):
             rbar, rms = yield from _refine(target, used, cur, des, Hc, Hd, rbar, T_des, base, quality)
             quality["similarity_defect"] = abs(_similarity_defect(rbar_conditioned(rbar, T_des)))
             quality["refined_rms_px"] = rms
     if not np.all(np.isfinite(rbar)):
-        return _fail("degenerate_vanishing_points", quality, estimator, lines, pts, pts_des, vps_out)
+        return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, estimator, lines, pts, pts_des, vps_out)
 
     res = _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
     return replace(res, checks=_validity_evidence(target, cur, des, fits_c, fits_d, Hc, Hd,
@@ -316,7 +317,7 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     cur_b, des_b = [cur.boards[i] for i in used], [des.boards[i] for i in used]
     H_c, H_d = [Hc[i][0] for i in used], [Hd[i][0] for i in used]
     rms = float("nan")
-    if base == "pinhole":
+    if base == Estimator.PINHOLE:
         start = pinhole_start(specs, cur_b, des_b, [Hc[i] for i in used], [Hd[i] for i in used])
         fit = (yield start) if start is not None else None   # the fit, by whoever drives us
         if fit is not None:
@@ -327,9 +328,9 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
         if fit is not None and fit.converged and fit.rms_px < ML_MAX_RMS_PX:
             return fit.rbar, fit.rms_px
         quality["pinhole_rejected"] = 1.0
-        base = "rigid"
+        base = Estimator.RIGID
     # one conditioning for both images, so that X = T R̄ T⁻¹ stays similar to R̄
-    for rigid in ((True, False) if base == "rigid" else (False,)):
+    for rigid in ((True, False) if base == Estimator.RIGID else (False,)):
         fit = ml_rbar(specs, cur_b, des_b, H_c, H_d, rbar, T_des, T_des, SIMILARITY_WEIGHT, rigid)
         rms = fit.rms_px
         quality["ml_iterations"] = float(fit.iterations)
@@ -348,7 +349,7 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
     c, d = cur.boards[bi], des.boards[bi]
     common = np.intersect1d(c.ids, d.ids)
     if len(common) < 4:
-        return _fail("no_target", quality, estimator, lines, pts, pts_des, vps)
+        return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des, vps)
     _, xy_c = c.lookup(common)
     _, xy_d = d.lookup(common)
     G = pixel_homography(xy_d, xy_c)
@@ -356,8 +357,8 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
     quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c) ** 2, axis=1))))
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
-        return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, estimator, G)
-    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, estimator, G)
+        return VisionResult(Status.BAD_DEPTH, rbar, None, pts, pts_des, vps, lines, quality, estimator, G)
+    return VisionResult(Status.OK, rbar, alpha, pts, pts_des, vps, lines, quality, estimator, G)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -419,7 +420,7 @@ class RbarFilter:
         self.rbar, self.rate, self.t, self._n = None, np.zeros((3, 3)), None, 0
 
     def update(self, res: VisionResult, t: float) -> VisionResult:
-        if res.status != "ok" or res.rbar is None:
+        if res.status != Status.OK or res.rbar is None:
             return res
         if self.rbar is None or self.t is None or not (0 < t - self.t <= self.max_gap):
             self.rbar, self.rate, self.t, self._n = res.rbar.copy(), np.zeros((3, 3)), t, 1
@@ -454,7 +455,8 @@ def filter_for(estimator: str) -> RbarFilter | None:
 
 
 # each estimator's fallback when its fit does not hold (_refine), to the linear estimate
-FALLBACK = {"pinhole": "rigid", "rigid": "refined", "refined": "combined"}
+FALLBACK: dict[str, Estimator] = {Estimator.PINHOLE: Estimator.RIGID, Estimator.RIGID: Estimator.REFINED,
+                                  Estimator.REFINED: Estimator.COMBINED}
 
 
 def estimator_used(estimator: str, quality: dict) -> str:
@@ -462,8 +464,8 @@ def estimator_used(estimator: str, quality: dict) -> str:
     fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected)."""
     name = resolve_estimator(estimator) if estimator in ALL_ESTIMATORS else estimator
     base = FILTERED.get(name, name)
-    if base == "pinhole" and quality.get("pinhole_rejected"):
-        base = "rigid"
+    if base == Estimator.PINHOLE and quality.get("pinhole_rejected"):
+        base = Estimator.RIGID
     for _ in range(int(quality.get("ml_rejected", 0.0))):
         base = FALLBACK.get(base, base)
     return base + ("_filtered" if name in FILTERED else "")
@@ -473,5 +475,5 @@ def resolve_estimator(estimator: str) -> str:
     """The concrete per-frame estimator behind a name ("best" -> BEST), for output metadata;
     a ``*_filtered`` name keeps its suffix. ValueError for an unknown name."""
     if estimator not in ALL_ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; choose from {list(ALL_ESTIMATORS)}")
-    return BEST if estimator == "best" else estimator
+        raise ValueError(f"unknown estimator {estimator!r}; choose from {[str(e) for e in ALL_ESTIMATORS]}")
+    return BEST if estimator == Estimator.BEST else estimator

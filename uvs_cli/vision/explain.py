@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from uvs_cli.status import PointState, Status
 from uvs_cli.vision.measurement import VP_CONDITIONING_MIN, VisionResult
 
 __all__ = ["explain", "point_states", "present"]
@@ -63,7 +64,7 @@ def _points_reason(target: Any, corners: Any, vr: VisionResult) -> str:
         a, b = target.families[k][0]
         what = f"family {k + 1} ({target.names[a]}-{target.names[b]}, …)"
         bits.append(f"{what} has fewer than two lines" + (f" (lost {_lost_words(target, corners, gone)})" if gone else ""))
-    if vr.status == "degenerate_vanishing_points" and "vp_conditioning" in vr.quality:
+    if vr.status == Status.DEGENERATE_VANISHING_POINTS and "vp_conditioning" in vr.quality:
         bits.append(f"vanishing-point conditioning {vr.quality['vp_conditioning']:.3g} < "
                     f"{VP_CONDITIONING_MIN:g} (three directions nearly coplanar)")
     if not bits and len(pos) < n:
@@ -84,7 +85,7 @@ def _charuco_reason(target: Any, corners: Any, vr: VisionResult) -> str:
         if not mask.all() and len(boards[bi]) < 8:
             gone = [f"O_{k + 1} (corner {ids[k]})" for k in range(4) if not mask[k]]
             bits.append(f"{', '.join(gone)} of board {target.boards[bi].name} not found")
-    if vr.status == "degenerate_vanishing_points" and "vp_conditioning" in vr.quality:
+    if vr.status == Status.DEGENERATE_VANISHING_POINTS and "vp_conditioning" in vr.quality:
         bits.append(f"vanishing-point conditioning {vr.quality['vp_conditioning']:.3g} < "
                     f"{VP_CONDITIONING_MIN:g} (three directions nearly coplanar)")
     return "; ".join(bits)
@@ -96,7 +97,7 @@ def explain(target: Any, corners: Any, vr: VisionResult | None, status: str = ""
         return ""
     if vr.reason:
         return vr.reason
-    if vr.status == "bad_depth":
+    if vr.status == Status.BAD_DEPTH:
         return "a depth ratio α_i is not positive (the points are not in front of the camera)"
     if corners is None:
         return ""
@@ -129,10 +130,10 @@ def point_states(target: Any, corners: Any, before: set[int] | None = None
         if states is not None and i < len(states) and states[i]:
             st = str(states[i])
         elif i not in now:
-            st = "lost"
+            st = PointState.LOST
         elif before is not None and i not in before:
-            st = "redetected"
+            st = PointState.REDETECTED
         else:
-            st = "tracked"
-        out.append((target.names[i], st, (why or "not tracked") if st == "lost" else ""))
+            st = PointState.TRACKED
+        out.append((target.names[i], st, (why or "not tracked") if st == PointState.LOST else ""))
     return out

@@ -197,7 +197,7 @@ def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
     own Gauss–Newton with a convergence test, not cv2.findHomography: OpenCV's LM stops short of
     the optimum at a point that depends on its SIMD code path, and choosing between it and the
     DLT by their residuals was a discrete decision that flipped between machines."""
-    prep = []
+    prep: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = []
     for spec, corners in items:
         if len(corners) < 4:
             prep.append(None)

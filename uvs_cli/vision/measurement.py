@@ -13,15 +13,19 @@ from dataclasses import replace
 import numpy as np
 
 from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX, check_rbar_many
+from uvs_cli.status import Estimator, Status
 # one definition of the defect, with its gradient, for the fits and the quality record
 from uvs_cli.vision.mlfit import similarity_defect
 
 __all__ = ["validated", "ALL_ESTIMATORS", "ESTIMATORS", "FILTERED", "VP_CONDITIONING_MIN", "VisionResult",
            "rbar_conditioned", "similarity_defect"]
 
-ESTIMATORS = ("best", "paper", "naive", "homography", "combined", "refined", "rigid", "pinhole")
+ESTIMATORS = (Estimator.BEST, Estimator.PAPER, Estimator.NAIVE, Estimator.HOMOGRAPHY, Estimator.COMBINED,
+              Estimator.REFINED, Estimator.RIGID, Estimator.PINHOLE)
 # the causally filtered names and the per-frame estimator each filters (see estimators.RbarFilter)
-FILTERED = {"rigid_filtered": "rigid", "refined_filtered": "refined", "paper_filtered": "paper"}
+FILTERED: dict[str, Estimator] = {Estimator.RIGID_FILTERED: Estimator.RIGID,
+                                  Estimator.REFINED_FILTERED: Estimator.REFINED,
+                                  Estimator.PAPER_FILTERED: Estimator.PAPER}
 ALL_ESTIMATORS = ESTIMATORS + tuple(FILTERED)
 
 # Smallest |det| of three conditioned unit vanishing points (not all of one board) accepted;
@@ -31,7 +35,7 @@ VP_CONDITIONING_MIN = 0.02
 
 @dataclass(frozen=True)
 class VisionResult:
-    status: str                           # "ok" | "no_target" | "degenerate_vanishing_points" | …
+    status: Status                        # OK, NO_TARGET, DEGENERATE_VANISHING_POINTS, …
     rbar: np.ndarray | None               # (3,3)
     alpha: np.ndarray | None              # (4,)
     points: np.ndarray | None             # (4,2) O_1..O_4 current
@@ -39,7 +43,7 @@ class VisionResult:
     vanishing_points: np.ndarray | None   # (n_families,3) unit homogeneous, target order
     lines: list[np.ndarray]               # fitted lines (homogeneous 3-vectors) for annotations
     quality: dict[str, float]             # n_corners, fit residuals, vp conditioning
-    estimator: str = "best"
+    estimator: str = Estimator.BEST
     G: np.ndarray | None = None           # pixel homography p_cur ~ G p_des of the coplanar board
     tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
     reason: str = ""                      # why the frame is not ok, in words ("" when ok)
@@ -49,7 +53,7 @@ class VisionResult:
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == Status.OK
 
 
 def rbar_conditioned(rbar: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -67,7 +71,7 @@ def validated(res: VisionResult) -> VisionResult:
 
 def _checked(res: VisionResult) -> bool:
     ch = res.checks
-    return res.status == "ok" and res.rbar is not None and bool(ch) and len(ch.get("vp_c", ())) > 0
+    return res.status == Status.OK and res.rbar is not None and bool(ch) and len(ch.get("vp_c", ())) > 0
 
 
 def validated_many(results: list[VisionResult]) -> list[VisionResult]:

@@ -43,6 +43,7 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
+from uvs_cli.status import DesiredKind, LostReason, PointState
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray
 from uvs_cli.vision.target import PointsTarget
 
@@ -67,8 +68,8 @@ CORNER_QUALITY = 0.001   # a corner: min-eigenvalue response >= this x the frame
 _PEAK_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
 
-REASONS = ("forward_backward", "out_of_image", "appearance", "off_plane", "off_structure", "not_seen")
-STATES = ("tracked", "redetected", "lost")
+REASONS = tuple(LostReason)
+STATES = tuple(PointState)
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,7 @@ class PointCorners(FrameCorners):
 class _Point:
     xy: np.ndarray | None            # current position; None while lost
     reason: str = ""                 # why lost
-    state: str = "tracked"           # STATES
+    state: PointState = PointState.TRACKED
     ref_gray: np.ndarray | None = None   # the last frame it was tracked in ...
     ref_xy: np.ndarray | None = None     # ... its position there
     ref_all: np.ndarray | None = None    # ... and every point's position there (NaN = lost)
@@ -571,7 +572,7 @@ class PointTracker:
         xy = np.array([pts[i].xy for i in ids], float).reshape(-1, 2)
         return PointCorners((BoardCorners(ids, xy, np.ones(len(ids), bool)),), size, (),
                             tuple("" if p.xy is not None else p.reason for p in pts),
-                            tuple(p.state if p.xy is not None else "lost" for p in pts))
+                            tuple(p.state if p.xy is not None else PointState.LOST for p in pts))
 
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         if self._start is not None and self._start.points:
@@ -590,7 +591,8 @@ class PointTracker:
                     u, v = xy[i]
                     raise ValueError(f"point {self.target.names[i]!r} at ({u:.1f}, {v:.1f}): {why[k]}")
             ref[idx] = recentre(gray, snapped, half)
-        self.state.points = [_Point(ref[i].copy()) if inside[i] else _Point(None, "out_of_image", "lost")
+        self.state.points = [_Point(ref[i].copy()) if inside[i]
+                             else _Point(None, LostReason.OUT_OF_IMAGE, PointState.LOST)
                              for i in range(self.n)]
         self.state.structure = new_structure(np.where(inside[:, None], ref, np.nan), size)
         for p in self.state.points:
@@ -608,11 +610,11 @@ class PointTracker:
         good = np.zeros(len(idx), bool)
         for k, i in enumerate(idx):
             if not inside[k]:
-                reason = "out_of_image"
+                reason = LostReason.OUT_OF_IMAGE
             elif not ok[k] or fb[k] > FB_MAX_PX:
-                reason = "forward_backward"
+                reason = LostReason.FORWARD_BACKWARD
             elif _ncc(prev, p0[k], gray, p1[k]) < NCC_MIN:
-                reason = "appearance"
+                reason = LostReason.APPEARANCE
             else:
                 good[k] = True
                 continue
@@ -622,7 +624,7 @@ class PointTracker:
             near[idx] = np.where(good[:, None], p1, np.nan)
             p1[good] = recentre(gray, p1[good], half_windows(near)[np.array(idx)[good]])
             for k in np.flatnonzero(good):
-                pts[idx[k]].xy, pts[idx[k]].state = p1[k], "tracked"
+                pts[idx[k]].xy, pts[idx[k]].state = p1[k], PointState.TRACKED
 
     def _warps(self, fit: StructureFit | None, cur: np.ndarray) -> list:
         """Per point, the given frame -> current map of its neighbourhood: G for a coplanar
@@ -654,7 +656,7 @@ class PointTracker:
                 continue
             if fit is None and p.xy is not None:
                 todo.append(i), guess.append(p.xy)
-            elif fit is not None and p.xy is None and p.reason != "out_of_image" and i in on_plane \
+            elif fit is not None and p.xy is None and p.reason != LostReason.OUT_OF_IMAGE and i in on_plane \
                     and np.all(np.isfinite(fit.pred[i])) and _inside(fit.pred[i], size)[0]:
                 # only through G: the neighbours left to a lost off-plane point may all be on
                 # another face, whose local map would warp its look wrongly
@@ -675,7 +677,7 @@ class PointTracker:
                 if np.linalg.norm(q - p.xy) <= SUBPIX_MAX_SHIFT:
                     p.xy = q
             elif np.linalg.norm(q - guess[k]) <= STRUCT_MAX_PX:
-                p.xy, p.reason, p.state = q, "", "redetected"
+                p.xy, p.reason, p.state = q, "", PointState.REDETECTED
 
     def _fit_now(self) -> StructureFit | None:
         S = self.state.structure
@@ -696,7 +698,7 @@ class PointTracker:
             if p.xy is None or not np.all(np.isfinite(fit.pred[i])):
                 continue
             if not np.linalg.norm(p.xy - fit.pred[i]) <= STRUCT_MAX_PX:
-                p.xy, p.reason, dropped = None, "off_plane" if i in on_plane else "off_structure", True
+                p.xy, p.reason, dropped = None, LostReason.OFF_PLANE if i in on_plane else LostReason.OFF_STRUCTURE, True
         return fit_structure(S, self._all(), self.plane) if dropped else fit
 
     def _predict(self, i: int, cur_all: np.ndarray) -> tuple[np.ndarray | None, float]:
@@ -734,7 +736,7 @@ class PointTracker:
             if pred is None:
                 continue
             if not _inside(pred, size)[0]:
-                p.reason = "out_of_image"
+                p.reason = LostReason.OUT_OF_IMAGE
                 continue
             # from the last frame it was seen in, then (its look there may have been spoilt by
             # a grazing view or a part occlusion) from the frame it was given in
@@ -748,7 +750,7 @@ class PointTracker:
                 if np.linalg.norm(q - pred) > tol or _ncc(g0, x0, gray, q) < NCC_MIN:
                     continue
                 crowd[i] = q
-                p.xy, p.reason, p.state = recentre(gray, q[None], half_windows(crowd)[i])[0], "", "redetected"
+                p.xy, p.reason, p.state = recentre(gray, q[None], half_windows(crowd)[i])[0], "", PointState.REDETECTED
                 break
             else:
                 # the structure's prediction (sub-pixel on a rigid object) on a corner that
@@ -758,7 +760,7 @@ class PointTracker:
                 if (p.anchor_gray is not None and fit is not None and tol == STRUCT_MAX_PX
                         and 0 < np.linalg.norm(q - pred) <= REDETECT_SNAP_PX
                         and _ncc(p.anchor_gray, p.anchor_xy, gray, q) >= REDETECT_NCC_MIN):
-                    p.xy, p.reason, p.state = q, "", "redetected"
+                    p.xy, p.reason, p.state = q, "", PointState.REDETECTED
 
     # -- bookkeeping -----------------------------------------------------------------------------
     def _all(self) -> np.ndarray:
@@ -806,11 +808,11 @@ def at_or_after(t: float, seconds: float) -> bool:
 
 
 def _at(kind: str, seconds: float | None, t: float) -> bool:
-    return kind == "first" or (kind == "time" and at_or_after(t, seconds))
+    return kind == DesiredKind.FIRST or (kind == DesiredKind.TIME and at_or_after(t, seconds))
 
 
 def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
-                   desired_kind: str = "first", desired_seconds: float | None = None
+                   desired_kind: str = DesiredKind.FIRST, desired_seconds: float | None = None
                    ) -> tuple[PointsTarget, PointCorners]:
     """(target to track with from the log's first frame, tracked points of the desired frame).
 
@@ -823,7 +825,7 @@ def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarra
     it = iter(frames)
     buffered: list[tuple[float, np.ndarray]] = []
     seeded = target
-    if target.frame != "first":
+    if target.frame != DesiredKind.FIRST:
         for t, g in it:
             buffered.append((t, g))
             if at_or_after(t, target.frame):
@@ -846,9 +848,9 @@ def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarra
     last = None
     for t, g in stream():
         last = fwd.update(g)
-        if desired_kind != "last" and _at(desired_kind, desired_seconds, t):
+        if desired_kind != DesiredKind.LAST and _at(desired_kind, desired_seconds, t):
             return seeded, last
-    if desired_kind == "last" and last is not None:
+    if desired_kind == DesiredKind.LAST and last is not None:
         return seeded, last
-    what = "frame" if desired_kind != "time" else f"frame at {desired_seconds} s"
+    what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
     raise ValueError(f"no {what} to take the desired points from (the log is shorter)")

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from uvs_cli.errors import TargetError, first_key
+from uvs_cli.status import DesiredKind, TargetKindName
 
 AXES = ("rows", "cols", "diag", "antidiag")
 
@@ -96,7 +97,7 @@ class Target:
     families: tuple[Family, ...]
     sha256: str
 
-    kind: ClassVar[str] = "charuco"
+    kind: ClassVar[str] = TargetKindName.CHARUCO
 
     def board_index(self, name: str) -> int:
         return [b.name for b in self.boards].index(name)
@@ -260,9 +261,9 @@ def load_target(path: str | Path) -> "Target | PointsTarget":
     if not isinstance(raw, dict):
         raise TargetError(f"{p}: target file must be a YAML mapping")
     kind = raw.get("kind", "charuco")
-    if kind == "points":
+    if kind == TargetKindName.POINTS:
         return _points_target(p, raw, hashlib.sha256(data_bytes).hexdigest())
-    if kind != "charuco":
+    if kind != TargetKindName.CHARUCO:
         raise _fail(p, "kind", f"must be charuco or points, got {kind!r}")
     unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
     if unknown:
@@ -314,7 +315,7 @@ class PointsTarget:
     sha256: str
     start: Any = field(default=None, repr=False)
 
-    kind: ClassVar[str] = "points"
+    kind: ClassVar[str] = TargetKindName.POINTS
     boards: ClassVar[tuple] = ()       # no ChArUco boards (config's simulation checks read this)
 
     @property
@@ -360,7 +361,7 @@ def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
     if unknown:
         raise _fail(p, first_key(unknown), "unknown key (kind: points)")
     frame = raw.get("frame", "first")
-    if frame != "first":
+    if frame != DesiredKind.FIRST:
         if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
                 or frame < 0:
             raise _fail(p, "frame", f"must be first or seconds >= 0 from the log start, got {frame!r}")

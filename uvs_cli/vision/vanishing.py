@@ -34,6 +34,7 @@ from uvs_cli.geometry.lines import common_point
 from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.geometry.lsq import levenberg_marquardt
+from uvs_cli.status import Estimator, Status, lost_status
 from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
 from uvs_cli.vision.mlfit import similarity_defect_grad, similarity_defect_hessian
 from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
@@ -42,16 +43,16 @@ from uvs_cli.vision.target import PointsTarget
 # lines of a family closer than this to one line (σ2/σ1 of the stacked unit lines) share no
 # defined common point
 LINES_DISTINCT_MIN = 1e-6
-POINTS_ESTIMATORS = ("paper", "plane_parallax")
+POINTS_ESTIMATORS = (Estimator.PAPER, Estimator.PLANE_PARALLAX)
 PARALLAX_SIMILARITY_WEIGHT = 1e3   # swept 1e1..1e5 on the cube: flat above 1e2
 
 
-def points_estimator(estimator: str) -> str:
+def points_estimator(estimator: str) -> Estimator:
     """The estimator a points target runs for a config/CLI name; ValueError for unknown names."""
     if estimator not in ALL_ESTIMATORS and estimator not in POINTS_ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; choose from "
-                         f"{list(ALL_ESTIMATORS) + ['plane_parallax']}")
-    return "paper" if estimator in ("paper", "paper_filtered") else "plane_parallax"
+                         f"{[str(e) for e in (*ALL_ESTIMATORS, Estimator.PLANE_PARALLAX)]}")
+    return Estimator.PAPER if estimator in (Estimator.PAPER, Estimator.PAPER_FILTERED) else Estimator.PLANE_PARALLAX
 
 
 @dataclass(frozen=True)
@@ -158,16 +159,16 @@ def plane_parallax_rbar(xy_c: np.ndarray, xy_d: np.ndarray, plane: list[int], of
 
 
 def _fail(status, quality, lines=None, points=None, points_des=None, vps=None, tracked=None,
-          estimator="plane_parallax"):
+          estimator=Estimator.PLANE_PARALLAX):
     return VisionResult(status, None, None, points, points_des, vps, lines or [], quality,
                         estimator, None, tracked)
 
 
-def _first_lost(cur, indices) -> str | None:
+def _first_lost(cur, indices) -> Status | None:
     lost = getattr(cur, "lost", ())
     for i in indices:
         if lost and lost[i]:
-            return "lost_" + lost[i]
+            return lost_status(lost[i])
     return None
 
 
@@ -181,7 +182,7 @@ def _positions(corners, n: int) -> np.ndarray:
     return out
 
 
-def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> VisionResult:
+def measure_points(target: PointsTarget, cur, des, estimator: str = Estimator.BEST) -> VisionResult:
     """R̄, α and O_1..O_4 of the current frame's tracked points against the desired frame's.
 
     Statuses: ``lost_<reason>`` (vision.points.REASONS) when a coplanar point O_1..O_4 is lost,
@@ -193,7 +194,7 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     xy_c, xy_d = _positions(cur, n), _positions(des, n)
     ok_c = np.isfinite(xy_c).all(axis=1)
     if not np.isfinite(xy_d).all(axis=1).any():
-        return _fail("no_target", {}, estimator=est)
+        return _fail(Status.NO_TARGET, {}, estimator=est)
     tracked = xy_c[ok_c]
     quality = {"n_corners": float(ok_c.sum()), "n_corners_des": float(np.isfinite(xy_d).all(axis=1).sum()),
                "n_tracked": float(ok_c.sum())}
@@ -207,9 +208,9 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     lines = [l for f in fits_c if f is not None for l in f.lines]
     vps = np.array([f.vp if f is not None else np.zeros(3) for f in fits_c])
     if pts is None:
-        return _fail(_first_lost(cur, o4) or "no_target", quality, lines, pts, pts_des, vps, tracked, est)
+        return _fail(_first_lost(cur, o4) or Status.NO_TARGET, quality, lines, pts, pts_des, vps, tracked, est)
     if pts_des is None:
-        return _fail("no_target", quality, lines, pts, pts_des, vps, tracked, est)
+        return _fail(Status.NO_TARGET, quality, lines, pts, pts_des, vps, tracked, est)
     use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
     quality["n_families"] = float(len(use))
     if len(use) < 4:
@@ -223,11 +224,11 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     cond = min(vp_conditioning(vp_c, T_cur), vp_conditioning(vp_d, T_des))
     quality["vp_conditioning"] = cond
     if cond < VP_CONDITIONING_MIN:
-        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked, est)
+        return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, lines, pts, pts_des, vps, tracked, est)
     both = np.isfinite(xy_d).all(axis=1) & ok_c
     plane = [i for i in target.coplanar if both[i]]
     rbar = None
-    if est == "plane_parallax":
+    if est == Estimator.PLANE_PARALLAX:
         on_plane = set(target.coplanar)
         off = [i for i in range(n) if both[i] and i not in on_plane]
         rbar = plane_parallax_rbar(xy_c, xy_d, plane, off, vp_c, vp_d, T_cur, T_des)
@@ -236,13 +237,13 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
     if rbar is None:
         rbar = rbar_from_vanishing_points(vp_c, vp_d)
     if not np.all(np.isfinite(rbar)):
-        return _fail("degenerate_vanishing_points", quality, lines, pts, pts_des, vps, tracked, est)
+        return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, lines, pts, pts_des, vps, tracked, est)
     G = pixel_homography(xy_d[plane], xy_c[plane])
     p = homogeneous(xy_d[plane]) @ G.T
     quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c[plane]) ** 2, axis=1))))
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
-        return VisionResult("bad_depth", rbar, None, pts, pts_des, vps, lines, quality, est, G, tracked)
+        return VisionResult(Status.BAD_DEPTH, rbar, None, pts, pts_des, vps, lines, quality, est, G, tracked)
     # corner noise from G's redundancy (more than four coplanar points): a transfer residual
     # carries the noise of both images, about √2 σ a coordinate, so it is divided by √2
     n_pl = len(plane)
@@ -254,7 +255,7 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = "best") -> V
               "corner_residuals": res_pl if n_pl > 4 else np.zeros(0),
               "sigma_dof": max(2 * n_pl - 8, 0),
               "names": [_family_name(target, k) for k in use], "sigma_floor": SIGMA_PRIOR_PX}
-    return VisionResult("ok", rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked,
+    return VisionResult(Status.OK, rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked,
                         checks=checks)
 
 
