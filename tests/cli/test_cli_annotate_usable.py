@@ -153,7 +153,7 @@ def test_clicks_from_a_csv_are_named_refined_and_failures_marked(cube, tmp_path)
 
 def test_family_template_uses_three_pairs_when_the_points_allow(cube, tmp_path):
     out = tmp_path / "t.yaml"
-    assert _uvs("annotate", str(cube), "-o", str(out), "--max-corners", "12").returncode == 0
+    assert _uvs("annotate", str(cube), "-o", str(out), "--max-corners", "30").returncode == 0
     fams = [yaml.safe_load(ln.lstrip("#").strip()[2:]) for ln in out.read_text().splitlines()
             if re.match(r"#\s+- \[\[", ln)]
     assert fams and all(len(f) >= 3 for f in fams), fams

@@ -29,6 +29,7 @@ import numpy as np
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.points import snap_to_corners
+from uvs_cli.vision.template_examples import example_lines
 
 MAX_CORNERS = 40
 QUALITY_LEVEL = 0.02      # of the strongest corner's score
@@ -195,19 +196,6 @@ def point_names(n: int) -> list[str]:
     return [f"p{i:0{width}d}" for i in range(n)]
 
 
-def _family_template(names: list[str]) -> list[str]:
-    """Commented example families from the file's own names: three pairs each when there are
-    six points or more (three lines make a vanishing point checkable), else two."""
-    pairs = 3 if len(names) >= 6 else 2
-    ex = names if len(names) >= 2 * pairs else names + [f"pX{i}" for i in range(2 * pairs - len(names))]
-    lines = []
-    for f in range(2):
-        chosen = [ex[(f + 2 * k) % len(ex)] for k in range(2 * pairs)] if f else ex[: 2 * pairs]
-        body = ", ".join(f"[{chosen[2 * k]}, {chosen[2 * k + 1]}]" for k in range(pairs))
-        lines.append(f"#   - [{body}]")
-    return lines
-
-
 def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds: float,
                 frame_label: str, source: str, png: str, how: str) -> str:
     """The starting target file: points filled in, the rest as commented templates."""
@@ -227,10 +215,7 @@ def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds:
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
         note = f"  # {i}" if good else f"  # {i}: refinement failed, whole-pixel position"
         lines.append(f"  {n}: [{u:.2f}, {v:.2f}]{note}")
-    ex = names + ["pA", "pB", "pC", "pD"]
-    lines += [f"# coplanar_points: [{ex[0]}, {ex[1]}, {ex[2]}, {ex[3]}]", "# vanishing_families:"]
-    lines += _family_template(names)
-    lines += ["#   - ...", ""]
+    lines += example_lines(names, xy, ok) + [""]
     return "\n".join(lines)
 
 
