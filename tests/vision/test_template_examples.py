@@ -109,12 +109,12 @@ def test_annotate_proposals_on_the_cube_give_right_examples(cube, tmp_path):
 def test_annotate_on_the_two_board_log_keeps_o1_to_o4_on_one_board(tmp_path):
     from uvs_cli.logs.choose import pick_frame
     from uvs_cli.logs.reader import open_log
-    from uvs_cli.pipeline import to_gray
 
     text = _annotate(str(APPROACH), "--topic", CAMERA, "--frame", "last", "-o", str(tmp_path / "t.yaml"))
     points = yaml.safe_load(text)["points"]
     cop, fams = _examples(text)
-    gray = to_gray(pick_frame(open_log(APPROACH), CAMERA, "last").image)
+    image = pick_frame(open_log(APPROACH), CAMERA, "last").image
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100)
     board_of = {}
     for first in (0, 18):   # the rig's two boards, as the target file gives them
