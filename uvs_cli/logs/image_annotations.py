@@ -106,24 +106,27 @@ def _point_marks(d: _Draw, marks: Sequence[PointMark]) -> tuple[list[dict], list
 def image_annotations(stamp_ns: int, *, points: Any = None, points_des: Any = None,
                       lines: Sequence[Any] = (), size: tuple[int, int] | None = None,
                       status: str | None = None, e_norm: float | None = None, corners: Any = None,
-                      point_marks: Sequence[PointMark] | None = None) -> dict:
+                      point_marks: Sequence[PointMark] | None = None, outline: bool = True) -> dict:
     """foxglove.ImageAnnotations (json dict) of one frame: the corners vision used (``corners``,
     FrameCorners-like), O_1..O_4 (``points``, green), their desired positions (cyan) joined by
     the pixel error, the coplanar quadrilateral, the fitted family lines (orange; homogeneous,
     clipped to ``size`` = (w, h), skipped without it), the points of a points target, and, with
-    ``status``, a status text and metadata."""
+    ``status``, a status text and metadata. ``outline`` False leaves out the quadrilaterals and
+    the error segments (the points alone are circled)."""
     d = _Draw(stamp_ns)
     circles = _corner_circles(d, corners)
     polys: list[dict] = []
     if points_des is not None:
         des = np.asarray(points_des)
         circles += [d.circle(p, CYAN, 10.0, f"O{i + 1} desired") for i, p in enumerate(des)]
-        polys.append(d.poly(LINE_LOOP, list(des), CYAN, 1.0))
+        if outline:
+            polys.append(d.poly(LINE_LOOP, list(des), CYAN, 1.0))
     if points is not None:
         cur = np.asarray(points).reshape(-1, 2)
         circles += [d.circle(p, GREEN, 12.0, f"O{i + 1}") for i, p in enumerate(cur)]
-        polys.append(d.poly(LINE_LOOP, list(cur), GREEN, 2.0))
-        if points_des is not None:
+        if outline:
+            polys.append(d.poly(LINE_LOOP, list(cur), GREEN, 2.0))
+        if outline and points_des is not None:
             seg = [q for pair in zip(cur, np.asarray(points_des)) for q in pair]
             polys.append(d.poly(LINE_LIST, seg, RED, 1.5))
     if size is not None:

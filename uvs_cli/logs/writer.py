@@ -414,4 +414,4 @@ def make_annotations(stamp_ns: int, points: np.ndarray | None, lines: Sequence[n
     ``lines`` are homogeneous 3-vectors l (lᵀp = 0); each is clipped to the image ``size``
     (w, h) and drawn as a segment of a LINE_LIST. Without ``size`` lines are skipped.
     """
-    return image_annotations(stamp_ns, points=points, lines=lines, size=size)
+    return image_annotations(stamp_ns, points=points, lines=lines, size=size, outline=False)
