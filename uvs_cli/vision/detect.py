@@ -13,6 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import BoardSpec, Target, _cv_board
 
 
@@ -107,8 +108,9 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
             continue
         ids = ci.ravel().astype(int)
         order = np.argsort(ids)
-        boards.append(BoardCorners(ids[order], cc.reshape(-1, 2).astype(np.float64)[order],
-                                   np.zeros(len(ids), bool)))
+        # the detector's sub-pixel step run to convergence, as for tracked corners (vision.subpix)
+        xy = refine_corners(gray, spec, ids[order], cc.reshape(-1, 2).astype(np.float64)[order])
+        boards.append(BoardCorners(ids[order], xy, np.zeros(len(ids), bool)))
     return FrameCorners(tuple(boards), (int(gray.shape[1]), int(gray.shape[0])), tuple(counts))
 
 

@@ -2,8 +2,9 @@
 
 A segment of consecutive frames starts with a full ChArUco detection (``detect_corners``). In
 each later frame every known corner is carried by pyramidal Lucas–Kanade from the previous
-frame , refined
-with cv2.cornerSubPix, and the result is accepted only when every board passes all of:
+frame, refined as detection refines its corners (vision.subpix: the detector's cornerSubPix
+windows, run to convergence, so a carried corner lands where detection would put it in the
+same image), and the result is accepted only when every board passes all of:
 
 - LK converged for every corner, forwards and backwards (forward–backward error < FB_MAX_PX);
 - every corner stays inside the image;
@@ -33,6 +34,7 @@ import numpy as np
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray, detect_corners
 from uvs_cli.vision.features import homogeneous
+from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.track import Tracker
 
@@ -47,11 +49,6 @@ LK_MARGIN_PX = 40          # LK runs on the carried corners' box plus this margi
 _WIN = (11, 11)            # with 2 pyramid levels LK follows ~20 px a frame: more fails a check
 _LEVELS = 2
 _LK_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-# cornerSubPix half-window: this fraction of a square, within [2, 8] px. The saddle's own
-# neighbourhood only: 0.12 matched detection's corner error on bench/bench_vision.py's renders
-# (a fixed 3 px gave 0.047 px RMS against 0.043 for detection; 0.12 of a square 0.045)
-SUBPIX_SQUARES = 0.12
-_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 
 
 @dataclass
@@ -80,13 +77,6 @@ def _square_px(spec, H: np.ndarray, board_xy: np.ndarray) -> float:
         q = q[:, :2] / q[:, 2:3]
         out = min(out, float(np.min(np.linalg.norm(q - p, axis=1))))
     return out
-
-
-def _spacing_px(xy: np.ndarray) -> float:
-    """Median distance from each corner to its nearest neighbour: about one square, in pixels."""
-    d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
-    np.fill_diagonal(d, np.inf)
-    return float(np.median(d.min(axis=1)))
 
 
 class TrackingFrontend:
@@ -166,9 +156,7 @@ class TrackingFrontend:
             if n == 0:
                 boards.append(b)
                 continue
-            half = int(np.clip(round(SUBPIX_SQUARES * _spacing_px(b.xy)), 2, 8))
-            xy = cv2.cornerSubPix(gray, q[k:k + n].reshape(-1, 1, 2).copy(), (half, half), (-1, -1),
-                                  _SUBPIX_CRIT).reshape(-1, 2).astype(np.float64)
+            xy = refine_corners(gray, spec, b.ids, q[k:k + n])
             xy0 = b.xy
             k += n
             if not self._verified(spec, b.ids, xy0, xy):

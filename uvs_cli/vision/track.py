@@ -2,9 +2,9 @@
 
 Per frame, detection (stateless, possibly from a worker) re-anchors every corner it finds. A
 corner known from the previous frame but not detected now is carried by
-cv2.calcOpticalFlowPyrLK (with a forward–backward check), sub-pixel refined, and kept only if it
-agrees with the board's plane-to-image homography fitted to the frame's other corners. Carried
-corners are flagged ``tracked`` and forgotten after ``max_track_frames`` frames without a
+cv2.calcOpticalFlowPyrLK (with a forward–backward check), sub-pixel refined as detection refines
+its corners (vision.subpix), and kept only if it agrees with the board's plane-to-image
+homography fitted to the frame's other corners. Carried corners are flagged ``tracked`` and forgotten after ``max_track_frames`` frames without a
 detection.
 """
 
@@ -15,6 +15,7 @@ import numpy as np
 
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray
 from uvs_cli.vision.points import PointTracker
+from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
 
 _LK = dict(winSize=(21, 21), maxLevel=3,
@@ -86,15 +87,17 @@ class Tracker:
         fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
         good = (st.ravel() == 1) & (stb.ravel() == 1) & (fb < _FB_MAX_PX)
         h, w = gray.shape
-        p1 = p1.reshape(-1, 2)
+        p1 = p1.reshape(-1, 2).astype(np.float64)
         inside = (p1[:, 0] >= 3) & (p1[:, 1] >= 3) & (p1[:, 0] < w - 4) & (p1[:, 1] < h - 4)
         good &= inside
-        if good.any():
-            ref = p1[good].reshape(-1, 1, 2).copy()
-            # LK drifts by fractions of a pixel per frame; the saddle point re-anchors it
-            ref = cv2.cornerSubPix(gray, ref, (3, 3), (-1, -1),
-                                   (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
-            p1[good] = ref.reshape(-1, 2)
+        # LK drifts by fractions of a pixel per frame; the saddle point re-anchors it, found as
+        # detection finds it (vision.subpix), among the board's corners detected in this frame
+        for bi in sorted({t[0] for t, ok in zip(todo, good) if ok}):
+            sel = np.array([j for j, (t, ok) in enumerate(zip(todo, good)) if ok and t[0] == bi])
+            det = detected.boards[bi]
+            ids = np.concatenate([det.ids, [todo[j][1] for j in sel]]).astype(int)
+            xy = refine_corners(gray, self.target.boards[bi], ids, np.vstack([det.xy.reshape(-1, 2), p1[sel]]))
+            p1[sel] = xy[len(det):]
         for (bi, k, _, age), ok, xy in zip(todo, good, p1):
             if ok:
                 out[bi][k] = (xy.astype(np.float64), age + 1)

@@ -1,0 +1,133 @@
+"""One sub-pixel refinement for every ChArUco corner, detected or carried by tracking.
+
+cv2.aruco.CharucoDetector.detectBoard (without a camera matrix) interpolates each chessboard
+corner from the homographies of its two nearest markers, then runs cv2.cornerSubPix with a
+half-window of int(d - 2) px clipped to [1, 10], d the image distance from the corner to the
+nearest corner of those markers (so no marker edge enters the window), and stops once a step is
+under ``cornerRefinementMinAccuracy`` (0.1 px; at most ``cornerRefinementMaxIterations``, 30).
+Stopped that early, a corner still depends on where its refinement started: 0.01–0.02 px, three
+times the frame-to-frame noise of a resting camera. A corner carried by Lucas–Kanade starts
+elsewhere, so refined any other way it lands elsewhere, by an offset that is the same in every
+frame of that pose; near the goal that offset is the whole difference between the current and
+the desired image (the default replay was 4x --no-track's rotation error at rest).
+
+So every corner, in every image, goes through ``refine_corners``: the detector's own windows
+and step, started where the board's plane-to-image homography (fitted to all its corners) puts
+the corner, twice, the second time from the homography of the first pass's corners. The start
+then depends on the board's corners together, refined alike, not on how one corner got there:
+a carried corner lands where detection puts it in the same image (0.0004 px RMS at rest, against
+0.004 px of noise). Run to convergence instead, the step's own fixed point is start-free too but
+worse against the rendered truth for the smallest windows (0.11 px median for 3x3, from 0.06).
+A corner further than START_MAX_PX from the homography's prediction (lens distortion, a bent
+board) starts from its own position, as the detector's step would.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from uvs_cli.vision.target import BoardSpec, _cv_board
+
+WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
+WIN_MIN, WIN_MAX = 1, 10    # within [1, 10] (half-sizes; CharucoDetector's getMaximumSubPixWindowSizes)
+START_MAX_PX = 1.0          # homography prediction this far from the corner: not a start (rendered: < 0.4)
+PASSES = 2                  # the second pass starts from the homography of refined corners
+
+
+@lru_cache(maxsize=1)
+def _detector_params() -> tuple[int, tuple]:
+    """(default half-window, cornerSubPix criteria) of the detector: DetectorParameters'
+    cornerRefinementWinSize (for a corner without a marker to measure against),
+    cornerRefinementMaxIterations and cornerRefinementMinAccuracy, as CharucoDetector uses them."""
+    p = cv2.aruco.DetectorParameters()
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(p.cornerRefinementMaxIterations),
+            float(p.cornerRefinementMinAccuracy))
+    return int(p.cornerRefinementWinSize), crit
+
+
+@lru_cache(maxsize=64)
+def _nearest_marker_corners(spec: BoardSpec) -> np.ndarray:
+    """(n_corners, 2, 2) board metres: per chessboard corner, the nearest corner of each of its
+    nearest markers, chosen as cv2.aruco.CharucoBoard chooses them (markers whose centre is
+    nearest, ties within 1 % of a square; a border corner repeats its single marker)."""
+    obj = np.asarray(_cv_board(spec).getObjPoints(), float)[:, :, :2]
+    centres = obj.mean(axis=1)
+    out = np.zeros((spec.n_corners, 2, 2))
+    for i, c in enumerate(spec.corner_xy()):
+        d2 = np.sum((centres - c) ** 2, axis=1)
+        near = np.flatnonzero(np.abs(d2 - d2.min()) < (0.01 * spec.square_length) ** 2)[:2]
+        pts = [obj[j][int(np.argmin(np.sum((obj[j] - c) ** 2, axis=1)))] for j in near]
+        out[i] = pts if len(pts) == 2 else [pts[0], pts[0]]
+    return out
+
+
+def _homography(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
+    """Least-squares plane-to-image homography of one board's corners (None below 4)."""
+    if len(ids) < 4:
+        return None
+    H, _ = cv2.findHomography(spec.corner_xy(ids).astype(np.float64), xy, 0)
+    return H if H is not None and np.all(np.isfinite(H)) else None
+
+
+def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    p = np.concatenate([pts, np.ones(pts.shape[:-1] + (1,))], axis=-1) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return p[..., :2] / p[..., 2:3]
+
+
+def detector_windows(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(k,) cornerSubPix half-windows the detector would use for these corners of one board.
+
+    The distances are measured through the board's homography fitted to ``xy`` (marker corners
+    and the corner itself both projected), not from one noisy corner: the same windows in two
+    images of one pose, whether the corners were detected or carried."""
+    ids = np.asarray(ids, int)
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    default = _detector_params()[0]
+    H = _homography(spec, ids, xy)
+    if H is None:
+        return np.full(len(ids), default, int)
+    pts = np.concatenate([spec.corner_xy(ids)[:, None, :], _nearest_marker_corners(spec)[ids]], axis=1)
+    uv = _project(H, pts)                                           # (k, 3, 2)
+    d = np.min(np.linalg.norm(uv[:, 1:] - uv[:, :1], axis=2), axis=1)
+    d = np.where(np.isfinite(d), d, default + WIN_MARGIN_PX)
+    return np.clip(np.floor(d - WIN_MARGIN_PX), WIN_MIN, WIN_MAX).astype(int)
+
+
+def detector_step(gray: np.ndarray, xy: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """cv2.cornerSubPix from ``xy`` with each corner's half-window and the detector's criteria."""
+    crit = _detector_params()[1]
+    out = np.asarray(xy, np.float64).reshape(-1, 2).copy()
+    windows = np.asarray(windows, int)
+    for w in np.unique(windows):
+        m = windows == w
+        p = out[m].astype(np.float32).reshape(-1, 1, 2)
+        out[m] = cv2.cornerSubPix(gray, p, (int(w), int(w)), (-1, -1), crit).reshape(-1, 2)
+    return out
+
+
+def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Where the board's homography puts each corner; its own position where that is further
+    than START_MAX_PX (or there is no homography)."""
+    H = _homography(spec, ids, xy)
+    if H is None:
+        return xy
+    pred = _project(H, spec.corner_xy(ids).astype(np.float64))
+    near = np.linalg.norm(pred - xy, axis=1) <= START_MAX_PX
+    return np.where(near[:, None], pred, xy)
+
+
+def refine_corners(gray: np.ndarray, spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(k,2) float64: these corners of one board (ids, image positions) refined as every corner
+    is (module docstring)."""
+    ids = np.asarray(ids, int)
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if len(ids) == 0:
+        return np.zeros((0, 2))
+    windows = detector_windows(spec, ids, xy)
+    for _ in range(PASSES):
+        xy = detector_step(gray, _start(spec, ids, xy), windows)
+    return xy
