@@ -78,16 +78,14 @@ def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
         return p[..., :2] / p[..., 2:3]
 
 
-def detector_windows(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def detector_windows(spec: BoardSpec, ids: np.ndarray, H: np.ndarray | None) -> np.ndarray:
     """(k,) cornerSubPix half-windows the detector would use for these corners of one board.
 
-    The distances are measured through the board's homography fitted to ``xy`` (marker corners
-    and the corner itself both projected), not from one noisy corner: the same windows in two
-    images of one pose, whether the corners were detected or carried."""
+    The distances are measured through the board's homography ``H`` (marker corners and the
+    corner itself both projected), not from one noisy corner: the same windows in two images of
+    one pose, whether the corners were detected or carried."""
     ids = np.asarray(ids, int)
-    xy = np.asarray(xy, np.float64).reshape(-1, 2)
     default = _detector_params()[0]
-    H = _homography(spec, ids, xy)
     if H is None:
         return np.full(len(ids), default, int)
     pts = np.concatenate([spec.corner_xy(ids)[:, None, :], _nearest_marker_corners(spec)[ids]], axis=1)
@@ -109,10 +107,9 @@ def detector_step(gray: np.ndarray, xy: np.ndarray, windows: np.ndarray) -> np.n
     return out
 
 
-def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray, H: np.ndarray | None) -> np.ndarray:
     """Where the board's homography puts each corner; its own position where that is further
     than START_MAX_PX (or there is no homography)."""
-    H = _homography(spec, ids, xy)
     if H is None:
         return xy
     pred = _project(H, spec.corner_xy(ids).astype(np.float64))
@@ -127,7 +124,10 @@ def refine_corners(gray: np.ndarray, spec: BoardSpec, ids: np.ndarray, xy: np.nd
     xy = np.asarray(xy, np.float64).reshape(-1, 2)
     if len(ids) == 0:
         return np.zeros((0, 2))
-    windows = detector_windows(spec, ids, xy)
-    for _ in range(PASSES):
-        xy = detector_step(gray, _start(spec, ids, xy), windows)
+    H = _homography(spec, ids, xy)
+    windows = detector_windows(spec, ids, H)
+    for k in range(PASSES):
+        if k:
+            H = _homography(spec, ids, xy)
+        xy = detector_step(gray, _start(spec, ids, xy, H), windows)
     return xy
