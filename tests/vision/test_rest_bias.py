@@ -95,8 +95,8 @@ def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
     assert np.all(n_tracked[rest] > 0), n_tracked      # the default replay really tracks there
     rest_trk, rest_det = np.median(trk[rest]), np.median(det[rest])
     assert abs(rest_trk - rest_det) <= 0.01, (rest_trk, rest_det, trk[rest], det[rest])
-    all_trk, all_det = np.median(trk), np.median(det)
-    assert abs(all_trk - all_det) <= 0.05 * all_det, (all_trk, all_det)
+    all_trk, all_det = np.median(trk), np.median(det)   # tracking may be the luckier one
+    assert all_trk <= 1.05 * all_det, (all_trk, all_det)
 
 
 def test_tracked_corners_at_rest_are_where_detection_puts_them(target, rig):

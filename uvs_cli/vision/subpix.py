@@ -29,6 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.target import BoardSpec, _cv_board
 
 WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
@@ -65,11 +66,14 @@ def _nearest_marker_corners(spec: BoardSpec) -> np.ndarray:
 
 
 def _homography(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
-    """Least-squares plane-to-image homography of one board's corners (None below 4)."""
+    """Least-squares plane-to-image homography of one board's corners (None below 4): the
+    conditioned DLT in numpy, whose last bits, unlike cv2.findHomography's, do not change with
+    OpenCV's SIMD dispatch (enough to move a corner by a float32 step of cornerSubPix)."""
     if len(ids) < 4:
         return None
-    H, _ = cv2.findHomography(spec.corner_xy(ids).astype(np.float64), xy, 0)
-    return H if H is not None and np.all(np.isfinite(H)) else None
+    one = np.ones((len(ids), 1))
+    H = dlt(np.hstack([spec.corner_xy(ids).astype(np.float64), one]), np.hstack([xy, one]))
+    return H if np.all(np.isfinite(H)) else None
 
 
 def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
