@@ -2,11 +2,14 @@
 """Replay throughput: `uvs replay` (pipeline.replay) against a hand-written sequential script.
 
     python bench/bench_replay.py [--rounds 5] [--jobs 2]
+    python bench/bench_replay.py --accuracy     # the accuracy table only, updated in place
 
 The log: 90 frames of the SPEC §5 rig at 800×600 rgb8 (sensor_msgs/Image, uncompressed MCAP,
 ~130 MB), the camera moving from the start to the desired pose; generated once into bench/out/.
 Also the same 90 frames as JPEG sensor_msgs/CompressedImage (quality 90, ~6 MB), the other way
 cameras are commonly recorded, and the 90 frames ten times over (900 frames) for peak memory.
+The accuracy table also scores a resting scene (the same approach in 72 frames, then 18 frames at
+the goal that differ by noise only), where tracked corners must land where detection puts them.
 
 Contenders, each in a fresh subprocess (so peak memory is its own), alternated round by round so
 machine load hits them alike:
@@ -43,6 +46,8 @@ LOG = OUT / "rig_800x600_rgb8.mcap"
 LONG = OUT / "rig_800x600_rgb8_x10.mcap"  # 900 frames: peak memory must not grow with the log
 LONG_PASSES = 10
 JPEG = OUT / "rig_800x600_jpeg.mcap"  # the same frames as sensor_msgs/CompressedImage (jpeg 90)
+REST = OUT / "rig_800x600_rest.mcap"  # the approach in 80 % of the frames, then at the goal: noise only
+REST_FRACTION = 0.2
 CONFIG = OUT / "replay_bench.yaml"
 N_FRAMES, SIZE = 90, (800, 600)
 AIM_RATIO = 2.0  # the default replay at least 2x the sequential script's frames/s (exit 1 when missed)
@@ -56,15 +61,23 @@ def _tools():
     return make_golden
 
 
-def make_log() -> None:
-    """Render the bench log (once) and its config."""
+def rest_poses() -> list:
+    """The resting scene: the bench approach in the first 80 % of the frames, then the goal."""
+    mg = _tools()
+    n_rest = int(round(REST_FRACTION * N_FRAMES))
+    moving = mg.trajectory(N_FRAMES - n_rest)
+    return moving + [moving[-1]] * n_rest
+
+
+def make_log(log: Path = LOG, poses: list | None = None) -> None:
+    """Render the bench log (once; ``poses``: another scene's) and its config."""
     OUT.mkdir(parents=True, exist_ok=True)
     mg = _tools()
     if not CONFIG.exists():
         mg.write_config(CONFIG, target=mg.TARGET.resolve(),
                         bounds={"a11": [700, 1300], "a22": [700, 1300], "a12_max": 10,
                                 "a13_max": 500, "a23_max": 400})
-    if LOG.exists():
+    if log.exists():
         return
     import cv2
 
@@ -74,15 +87,15 @@ def make_log() -> None:
 
     target = load_target(mg.TARGET)
     rng = np.random.default_rng(1)
-    tmp = LOG.with_suffix(".part")
+    tmp = log.with_suffix(".part")
     with OutputWriter(tmp, "ros2", compression="none") as w:
-        for k, (R, t) in enumerate(mg.trajectory(N_FRAMES)):
+        for k, (R, t) in enumerate(poses or mg.trajectory(N_FRAMES)):
             gray = render_rig(target, mg.placements(), A_BENCH, R, t, SIZE, 1.0, rng)
             rgb = cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB)
             stamp = mg.STAMP0_NS + int(round(k * 1e9 / 30))
             w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
                             mg.image_msg(rgb, stamp, "rgb8"), stamp)
-    tmp.rename(LOG)
+    tmp.rename(log)
 
 
 def make_long_log() -> None:
@@ -348,9 +361,11 @@ def breakdown_after(n: int = N_FRAMES) -> dict[str, float]:
 
 
 def accuracy() -> dict[str, dict[str, float]]:
-    """R̄ and α of the replay's own output against the rendered truth of the bench log (the true
-    A and poses, used only to score), with track-then-verify (the default) and without: what
-    the replay writes, segments measured together included."""
+    """R̄ and α of the replay's own output against the rendered truth (the true A and poses, used
+    only to score), with track-then-verify (the default) and without: what the replay writes,
+    segments measured together included. On the bench log, and on the resting scene (REST),
+    whose last 20 % of frames differ from the desired image by noise only: there a corner
+    refined differently when tracked than when detected shows as a rotation --no-track has not."""
     from uvs_cli.config import load_config
     from uvs_cli.logs.readback import read_derived
     from uvs_cli.pipeline import ReplayOptions, replay
@@ -359,32 +374,71 @@ def accuracy() -> dict[str, dict[str, float]]:
 
     allow_fork()
     mg = _tools()
+    make_log(REST, rest_poses())
     cfg = load_config(CONFIG)
     target = cfg.load_target()
-    poses = mg.trajectory(N_FRAMES)
-    R_d, t_d = poses[-1]
     ids = list(target.coplanar.corner_ids)
     bi = target.coplanar.board_index
-    z_d = corner_depths(target, mg.placements(), bi, R_d, t_d)[ids]
     Ai = np.linalg.inv(A_BENCH)
+    n_rest = int(round(REST_FRACTION * N_FRAMES))
     out: dict[str, dict[str, float]] = {}
-    for name, track in (("track-then-verify (default)", None), ("--no-track", False)):
-        path = OUT / "accuracy.uvs.mcap"
-        replay(ReplayOptions(log=LOG, config=cfg, out=path, jobs=2, force=True, track=track))
-        rot, alpha = [], []
-        for k, st in enumerate(read_derived(path)["/uvs/state"][:-1]):   # the last is the goal itself
-            if not st["valid"]:
-                continue
-            U, _, Vt = np.linalg.svd(Ai @ np.asarray(st["rbar"]).reshape(3, 3) @ A_BENCH)
-            chord = np.linalg.norm(U @ Vt - poses[k][0] @ R_d.T) / (2 * np.sqrt(2))
-            rot.append(np.degrees(2 * np.arcsin(min(chord, 1.0))))
-            z_c = corner_depths(target, mg.placements(), bi, *poses[k])[ids]
-            alpha.extend(np.abs(np.asarray(st["alpha"]) / (z_d / z_c) - 1.0) * 100)
-        path.unlink()
-        out[name] = {"frames": len(rot), "rot_median": float(np.median(rot)), "rot_p90": float(np.percentile(rot, 90)),
-                     "rot_max": float(np.max(rot)), "alpha_median": float(np.median(alpha)),
-                     "alpha_p90": float(np.percentile(alpha, 90))}
+    for scene, log, poses in (("", LOG, mg.trajectory(N_FRAMES)), ("resting scene, ", REST, rest_poses())):
+        R_d, t_d = poses[-1]
+        z_d = corner_depths(target, mg.placements(), bi, R_d, t_d)[ids]
+        for name, track in (("track-then-verify (default)", None), ("--no-track", False)):
+            path = OUT / "accuracy.uvs.mcap"
+            replay(ReplayOptions(log=log, config=cfg, out=path, jobs=2, force=True, track=track))
+            rot, alpha, rest = [], [], []
+            for k, st in enumerate(read_derived(path)["/uvs/state"][:-1]):   # the last is the goal itself
+                if not st["valid"]:
+                    continue
+                U, _, Vt = np.linalg.svd(Ai @ np.asarray(st["rbar"]).reshape(3, 3) @ A_BENCH)
+                chord = np.linalg.norm(U @ Vt - poses[k][0] @ R_d.T) / (2 * np.sqrt(2))
+                rot.append(np.degrees(2 * np.arcsin(min(chord, 1.0))))
+                if k >= N_FRAMES - n_rest:
+                    rest.append(rot[-1])
+                z_c = corner_depths(target, mg.placements(), bi, *poses[k])[ids]
+                alpha.extend(np.abs(np.asarray(st["alpha"]) / (z_d / z_c) - 1.0) * 100)
+            path.unlink()
+            out[scene + name] = {
+                "frames": len(rot), "rot_median": float(np.median(rot)), "rot_p90": float(np.percentile(rot, 90)),
+                "rot_max": float(np.max(rot)), "alpha_median": float(np.median(alpha)),
+                "alpha_p90": float(np.percentile(alpha, 90)),
+                "rest_median": float(np.median(rest)) if scene and rest else float("nan")}
     return out
+
+
+def accuracy_lines(acc: dict[str, dict[str, float]]) -> list[str]:
+    n_rest = int(round(REST_FRACTION * N_FRAMES))
+    lines = ["## Accuracy of what the replay writes (R̄ and α of OUT against the rendered truth)", "",
+             "| corners | frames | R̄ error median ° | p90 ° | max ° | median ° at rest | α error median % | p90 % |",
+             "|---|---|---|---|---|---|---|---|"]
+    for k, v in acc.items():
+        at_rest = "—" if np.isnan(v["rest_median"]) else f"{v['rest_median']:.4f}"
+        lines.append(f"| {k} | {v['frames']} | {v['rot_median']:.4f} | {v['rot_p90']:.4f} | {v['rot_max']:.4f} | "
+                     f"{at_rest} | {v['alpha_median']:.3f} | {v['alpha_p90']:.3f} |")
+    lines += ["", "(The true A and poses score only; the desired image itself, exact by construction, "
+              "is left out. The resting scene: the same approach in "
+              f"{N_FRAMES - n_rest} frames, then {n_rest} frames at the goal that differ from the desired "
+              "image (the last) by noise only; 'at rest' scores those. bench/bench_vision.py and "
+              "bench/bench_scenes.py measure the estimators on other scenes.)", ""]
+    return lines
+
+
+def write_accuracy_only() -> None:
+    """Re-run the accuracy table alone and replace it in RESULTS (the timing sections stay)."""
+    make_log()
+    lines = accuracy_lines(accuracy())
+    print("\n".join(lines))
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    head = "## Accuracy of what the replay writes"
+    if head in text:
+        a = text.index(head)
+        b = text.find("\n## ", a + len(head))
+        text = text[:a] + "\n".join(lines) + ("\n" + text[b + 1:] if b >= 0 else "\n")
+    else:
+        text += "\n" + "\n".join(lines) + "\n"
+    RESULTS.write_text(text)
 
 
 # ------------------------------------------------------------------ parent: timing + memory
@@ -463,7 +517,11 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--accuracy", action="store_true", help="only the accuracy table, updated in place")
     args = ap.parse_args()
+    if args.accuracy:
+        write_accuracy_only()
+        return 0
     if args.child:
         kind = args.child[0]
         log = {"long": LONG, "jpeg": JPEG}.get(args.child[-1], LOG)
@@ -542,15 +600,7 @@ def main() -> int:
               f"{long_run['peak_rss_mb']:.0f} MB for {N_FRAMES * LONG_PASSES} "
               f"({long_run['frames']} frames in {long_run['seconds']:.1f} s; at most 5 segments of 10 "
               "frames in flight, the writer queue bounded, the input copied in step).", ""]
-    acc = accuracy()
-    lines += ["## Accuracy of what the replay writes (R̄ and α of OUT against the rendered truth)", "",
-              "| corners | frames | R̄ error median ° | p90 ° | max ° | α error median % | p90 % |",
-              "|---|---|---|---|---|---|---|"]
-    lines += [f"| {k} | {v['frames']} | {v['rot_median']:.4f} | {v['rot_p90']:.4f} | {v['rot_max']:.4f} | "
-              f"{v['alpha_median']:.3f} | {v['alpha_p90']:.3f} |" for k, v in acc.items()]
-    lines += ["", "(The true A and poses score only; the desired image itself, exact by construction, "
-              "is left out. bench/bench_vision.py and bench/bench_scenes.py measure the estimators "
-              "on other scenes.)", ""]
+    lines += accuracy_lines(accuracy())
     before, after = breakdown_before(), breakdown_after()
     counts = after.pop("_counts")
     lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread, least of 3 passes)", ""]
