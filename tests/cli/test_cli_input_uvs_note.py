@@ -15,8 +15,6 @@ from uvs_testing import ROOT, uvs_cmd
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the replay does not yet add logs.writer.renaming_note(ow.renamed) "
-                                       "to its summary's warnings")
 def test_a_replay_says_the_input_uvs_topics_moved(tmp_path):
     doc = yaml.safe_load((ROOT / "fixtures/configs/approach.yaml").read_text())
     doc["target"] = str(ROOT / "fixtures/targets/two_face_charuco.yaml")

@@ -29,7 +29,7 @@ from uvs_cli.replay.tracking import image_key
 from uvs_cli import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
-from uvs_cli.logs.writer import OutputWriter, check_output_path
+from uvs_cli.logs.writer import OutputWriter, check_output_path, renaming_note
 from uvs_cli.replay.channels import write_frame
 from uvs_cli.replay.desired import find_desired
 from uvs_cli.replay.execution import Task, WriterThread, no_pool, ordered_map, writer_thread
@@ -158,7 +158,8 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
             write_frame(writer, result, inp.log_time_ns, metadata)
             if on_progress is not None:
                 on_progress(done, total)
-    return trace, notes
+    renamed = renaming_note(ow.renamed)  # the input's own /uvs/* moved aside: say where
+    return trace, notes + ([renamed] if renamed else [])
 
 
 def _one_by_one(run: _Run) -> Iterator[FrameInput]:
