@@ -45,7 +45,7 @@ from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
 from uvs_cli.workers import (capped_jobs, fork_context, fork_is_safe, forkserver_context, stop_pool,
-                             worker_started)
+                             watch_pool, worker_started)
 
 __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path", "convergence_time"]
 
@@ -528,6 +528,7 @@ def _worker_pool(jobs: int, target_path: Path, family: str | None = None, warmed
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(family, warmed),
                                initializer=_worker_init, initargs=(str(target_path),))
     warm = _WarmUp(pool, jobs)
+    watch_pool(pool)  # after the warm-up's first submit: a fork pool has forked its workers
     try:
         yield pool, warm
     except BaseException as exc:

@@ -200,6 +200,87 @@ def release_semaphores() -> None:
         pass
 
 
+WEDGE_S = 1.0  # how long the executor may take to notice a dead worker before watch_pool steps in
+
+
+def watch_pool(pool) -> None:
+    """Make sure a worker that dies mid-run breaks ``pool`` (a ProcessPoolExecutor) instead of
+    hanging it. Call once its workers are started (a fork pool: after its first submit, so that
+    no thread of ours exists while it forks).
+
+    Why: a worker sends each result to the executor's manager thread through one pipe, a
+    result over 16 kB as two writes (its length, then the bytes, in pieces when over the pipe's
+    64 kB). A worker killed in between (the out-of-memory killer, kill -9) leaves a truncated
+    message there, and the manager thread, which reads a ready pipe before it looks at the
+    workers' sentinels, waits in recv() for the rest forever: the main process and the other
+    worker still hold the pipe's write end, so no end of file ever comes. Then no future ever
+    fails (the replay waits in Future.result()), the other worker waits on the pipe's write lock
+    the dead one held, and interpreter exit joins the manager thread forever. So a daemon
+    thread waits on the workers' sentinels: once one has ended and the manager thread is still
+    running WEDGE_S later, it ends the other workers (SIGTERM, then SIGKILL) and closes this
+    process's copy of the pipe's write end. The manager's recv() then gets end of file, and the
+    executor breaks the pool as for any dead worker (BrokenProcessPool for every pending future).
+    A healthy manager has ended by then: the thread only ever signals workers and closes that
+    copy, never reaps a worker (stop_pool reads their exit codes)."""
+    threading.Thread(target=_watch, args=(pool,), name="uvs-pool-watch", daemon=True).start()
+
+
+def _watch(pool) -> None:
+    from multiprocessing.connection import wait
+
+    procs = pool._processes       # the dict the manager thread holds; shutdown() drops the pool's
+    results = pool._result_queue  # references to both, so they are taken now
+    manager = None
+    ended_at = None
+    while True:
+        manager = manager or pool._executor_manager_thread
+        if manager is not None and not manager.is_alive():
+            return
+        if manager is None and pool._shutdown_thread:
+            return  # shut down before any work was submitted
+        if ended_at is None:
+            if _ended(wait, list(procs.values()), 0.1):
+                ended_at = time.monotonic()
+        elif time.monotonic() - ended_at < WEDGE_S or manager is None:
+            time.sleep(0.05)
+        else:  # the manager thread has not dealt with a dead worker in WEDGE_S: it is wedged
+            _end_all(wait, list(procs.values()))
+            if manager.is_alive():
+                results._writer.close()
+            return
+
+
+def _ended(wait, procs: list, timeout: float) -> list:
+    """The sentinels of ``procs`` that are ready (their worker has ended), waiting up to
+    ``timeout`` for one."""
+    try:
+        if procs:
+            return wait([p.sentinel for p in procs], timeout)
+    except (OSError, ValueError):  # a sentinel closed meanwhile: the pool is being cleaned up
+        pass
+    time.sleep(timeout)
+    return []
+
+
+def _end_all(wait, procs: list) -> None:
+    """SIGTERM the workers still running (as the executor does to a broken pool's), SIGKILL those
+    still there WEDGE_S later, and wait (WEDGE_S more at most) for them to end."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        ready = set(_ended(wait, procs, 0))
+        running = [p for p in procs if p.sentinel not in ready]
+        for p in running:
+            try:
+                os.kill(p.pid, sig)  # not yet ended, so not yet reaped: the pid is still its own
+            except (ProcessLookupError, TypeError):
+                pass
+        deadline = time.monotonic() + WEDGE_S
+        while running and time.monotonic() < deadline:
+            ready = set(_ended(wait, running, deadline - time.monotonic()))
+            running = [p for p in running if p.sentinel not in ready]
+        if not running:
+            return
+
+
 def stop_pool(pool, grace_s: float, interrupted: bool) -> list[int | None]:
     """Stop a ProcessPoolExecutor after an exception without ever hanging: cancel its queue,
     give the workers ``grace_s`` to finish the task they hold, then kill the rest. (Under load
