@@ -1,16 +1,17 @@
 """Ctrl-C or SIGTERM in the middle of a real `uvs replay` leaves no OUT, no temporary file, no
-worker, and one line on stderr; so does a worker killed mid-run."""
+worker, and one line on stderr; so does a worker killed mid-run, at any moment."""
 
 from __future__ import annotations
 
 import os
+import random
 import signal
 import subprocess
 import time
 
 import pytest
 
-from uvs_testing import WORKER_KILLED, make_golden, pool_workers, signal_and_wait, uvs_cmd
+from uvs_testing import ROOT, WORKER_KILLED, make_golden, pool_workers, signal_and_wait, uvs_cmd
 
 
 def _group_alive(pgid: int) -> bool:
@@ -98,3 +99,53 @@ def test_a_worker_killed_mid_run_ends_the_replay_in_one_line(tmp_path):
     assert _stderr_and_group_gone(proc).decode().splitlines() == [WORKER_KILLED]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.fixture(scope="module")
+def approach_span(tmp_path_factory):
+    """Seconds from pool start (both workers up) to the end of an unkilled replay of the
+    approach fixture, timed here, under whatever load the machine has now."""
+    proc, _ = _start_approach(tmp_path_factory.mktemp("span"))
+    assert _both_workers(proc), proc.communicate(timeout=60)[1].decode()
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err.decode()
+    return time.monotonic() - t0
+
+
+def _start_approach(tmp_path):
+    out = tmp_path / "approach.uvs.mcap"
+    proc = subprocess.Popen(uvs_cmd() + ["replay", str(ROOT / "fixtures" / "logs" / "approach.mcap"),
+                                         "-c", str(ROOT / "fixtures" / "configs" / "replay_approach.yaml"),
+                                         "-o", str(out), "--jobs", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    return proc, out
+
+
+def _both_workers(proc) -> list[int]:
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        if len(workers := pool_workers(proc.pid)) >= 2:
+            return workers
+        time.sleep(0.005)
+    return []
+
+
+def test_a_worker_killed_at_any_moment_ends_the_replay(tmp_path, approach_span):
+    """One worker SIGKILLed at a random moment from pool start to the last frame (a result
+    half sent included, which once hung the replay forever): the replay ends either way, in one
+    line with nothing written, or, killed after every frame was done, with OUT complete.
+    tools/kill_worker_loop.py repeats this (and the test above) as often as wanted."""
+    proc, out = _start_approach(tmp_path)
+    workers = _both_workers(proc)
+    assert len(workers) == 2, proc.communicate(timeout=60)[1].decode()
+    delay = random.uniform(0.0, approach_span)
+    time.sleep(delay)
+    victim = random.choice(pool_workers(proc.pid) or workers)
+    code = signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=victim)
+    lines = _stderr_and_group_gone(proc).decode().splitlines()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    if code == 0:  # the kill came once the work was done: the replay is complete
+        assert out.exists(), f"killed {delay:.3f} s after pool start: exit 0 without OUT"
+    else:
+        assert (code, lines, out.exists()) == (3, [WORKER_KILLED], False), f"killed {delay:.3f} s after pool start"
