@@ -10,7 +10,6 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -88,4 +87,6 @@ def test_without_the_watch_the_executor_waits_forever():
     thread (which interpreter exit joins) is still waiting on the pipe."""
     out = subprocess.run([sys.executable, "-c", UNWATCHED, os.path.dirname(__file__)],
                          capture_output=True, text=True, timeout=120)
+    if out.stdout.split() == ["no"]:
+        pytest.skip("this Python's executor no longer waits forever on a half-sent result")
     assert out.stdout.split() == ["hung", "True"], out.stderr
