@@ -19,7 +19,10 @@ import signal
 import threading
 import time
 from multiprocessing import forkserver, resource_tracker, spawn
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, Sequence
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -203,7 +206,7 @@ def release_semaphores() -> None:
 WEDGE_S = 1.0  # how long the executor may take to notice a dead worker before watch_pool steps in
 
 
-def watch_pool(pool) -> None:
+def watch_pool(pool: "ProcessPoolExecutor") -> None:
     """Make sure a worker that dies mid-run breaks ``pool`` (a ProcessPoolExecutor) instead of
     hanging it. Call once its workers are started (a fork pool: after its first submit, so that
     no thread of ours exists while it forks).
@@ -225,9 +228,10 @@ def watch_pool(pool) -> None:
     threading.Thread(target=_watch, args=(pool,), name="uvs-pool-watch", daemon=True).start()
 
 
-def _watch(pool) -> None:
+def _watch(executor: "ProcessPoolExecutor") -> None:
     from multiprocessing.connection import wait
 
+    pool: Any = executor          # its private fields, which typeshed gets wrong
     procs = pool._processes       # the dict the manager thread holds; shutdown() drops the pool's
     results = pool._result_queue  # references to both, so they are taken now
     manager = None
