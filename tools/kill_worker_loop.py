@@ -146,6 +146,23 @@ def one_run(mode: str, span: float, timeout: float, keep: Path) -> tuple[bool, s
             shutil.rmtree(work, ignore_errors=True)
 
 
+def _loop(a: argparse.Namespace, modes: list[str], span: float, passed: dict, failed: dict,
+          late: dict) -> None:
+    for i in range(a.runs):
+        for m in modes:
+            ok, what = one_run(m, span, a.timeout, a.keep)
+            passed[m] += ok
+            failed[m] += not ok
+            late[m] += "after the last frame" in what
+            if not ok or (i + 1) % 20 == 0:
+                print(f"[{m} {i + 1}/{a.runs}] {'ok' if ok else 'FAIL'}: {what} "
+                      f"(load average {_load()})", flush=True)
+            if not ok and a.stop_on_failure:
+                break
+        if a.stop_on_failure and sum(failed.values()):
+            break
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=200, help="runs per mode")
@@ -168,19 +185,10 @@ def main() -> int:
         failed = {m: 0 for m in modes}
         late = {m: 0 for m in modes}
         t0 = time.monotonic()
-        for i in range(a.runs):
-            for m in modes:
-                ok, what = one_run(m, span, a.timeout, a.keep)
-                passed[m] += ok
-                failed[m] += not ok
-                late[m] += "after the last frame" in what
-                if not ok or (i + 1) % 20 == 0:
-                    print(f"[{m} {i + 1}/{a.runs}] {'ok' if ok else 'FAIL'}: {what} "
-                          f"(load average {_load()})", flush=True)
-                if not ok and a.stop_on_failure:
-                    break
-            if a.stop_on_failure and sum(failed.values()):
-                break
+        try:
+            _loop(a, modes, span, passed, failed, late)
+        except KeyboardInterrupt:  # Ctrl-C: the counts so far
+            print("interrupted", flush=True)
         for m in modes:
             print(f"{m}: {passed[m]}/{passed[m] + failed[m]} ended as they must ({late[m]} killed "
                   f"after the last frame, exit 0)", flush=True)
