@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 from uvs_cli.batch.task import (FAILED, WORKER_FILE, LogResult, LogTask, TaskCrashed, attempts_of,
                                run_log)
-from uvs_cli.workers import forkserver_context, stop_pool, worker_started
+from uvs_cli.workers import forkserver_context, stop_pool, watch_pool, worker_started
 
 OnResult = Callable[[LogResult], None]
 
@@ -60,6 +60,7 @@ def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResul
     while todo:
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_started)
         running: dict[Future, LogTask] = {}
+        watched = False
         try:
             while todo or running:
                 while todo and len(running) < jobs:
@@ -69,6 +70,9 @@ def local_pool(tasks: list[LogTask], jobs: int, retries: int, on_result: OnResul
                     except BrokenProcessPool:  # a worker died since the last wait: t never ran
                         todo.appendleft(t)
                         raise
+                if not watched:  # the workers exist once something was submitted
+                    watch_pool(pool)  # a worker killed mid-result breaks the pool, not hangs it
+                    watched = True
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken = False
                 for f in done:

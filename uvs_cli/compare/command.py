@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import UvsError, WorkerDied, io_failed
 from ..files import refuse_existing, replacing, write_text
-from ..workers import capped_jobs, forkserver_context, stop_pool, worker_started
+from ..workers import capped_jobs, forkserver_context, stop_pool, watch_pool, worker_started
 from .study import CSV_COLUMNS, Case, RunResult, Study, cases, load_study, run_case
 
 __all__ = ["run_study", "write_csv", "summarize", "compare_command"]
@@ -51,7 +51,9 @@ def run_study(study: Study, jobs: int | None = None,
     ctx = forkserver_context()  # not fork: the parent's OpenCV threads would hang the children
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_started)
     try:
-        for r in pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs))):
+        mapped = pool.map(_run, [(study, c) for c in todo], chunksize=max(1, len(todo) // (8 * jobs)))
+        watch_pool(pool)  # a worker killed mid-result breaks the pool instead of hanging it
+        for r in mapped:
             results.append(r)
             if on_progress:
                 on_progress(len(results), len(todo))

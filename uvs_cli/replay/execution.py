@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from uvs_cli.errors import WorkerDied
-from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool
+from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool, watch_pool
 
 __all__ = ["Task", "ordered_map", "worker_pool", "no_pool", "WarmUp", "WriterThread", "writer_thread",
            "STOP_GRACE_S"]
@@ -118,6 +118,7 @@ def worker_pool(jobs: int, initializer: Callable[..., None], initargs: tuple[Any
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=initializer,
                                initargs=initargs)
     warm = WarmUp(pool, jobs, forked=ctx.get_start_method() == "fork")
+    watch_pool(pool)  # after WarmUp's first submit: a fork pool has forked before this thread
     try:
         yield pool, warm
     except BaseException as exc:
