@@ -52,6 +52,7 @@ class Status(StrEnum):
     OK = "ok"
     GAP = "gap"                                        # valid, but Δt too long for the update (41)
     BAD_IMAGE = "bad_image"                            # the image message does not decode
+    SKIPPED = "skipped"                                # its chunk of the log is damaged: left out
     NO_TARGET = "no_target"
     DEGENERATE_VANISHING_POINTS = "degenerate_vanishing_points"
     BAD_FIT = "bad_fit"                                # validity rule 1 (geometry.validity)

@@ -25,8 +25,10 @@ from typing import TYPE_CHECKING, Any, Callable, ContextManager, Iterable, Itera
 import numpy as np
 
 from uvs_cli.logs.mcap_index import Located, read_located
-from uvs_cli.logs.reader import RawMessage, frame_of
+from uvs_cli.logs.mcap_chunks import RawMessage
+from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import FrameInput
+from uvs_cli.status import Status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend
 from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.estimators import measure, measure_many
@@ -99,13 +101,13 @@ def decode_detect(target: Any, raw: RawMessage, des: Any = None,
     fr = frame_of(raw, decode=True)
     lt = int(raw.log_time)
     if fr.image is None:
-        return FrameInput(fr.stamp_ns, fr.frame_id, lt, fr.status or "bad_image", fr.reason)
+        return FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason)
     try:
         gray = to_gray(fr.image)
         corners = detect_corners(target, gray)
     except cv2.error as ex:
         reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
-        return FrameInput(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason)
+        return FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, reason)
     vision = None
     if des is not None:
         try:
@@ -173,24 +175,24 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
     out: list[FrameInput] = []
     for k, (raw, why) in enumerate(pairs):
         if raw is None:  # its chunk is damaged: the copy leaves it out, and so does the replay
-            out.append(FrameInput(0, "", seg.locs[k].log_time, "skipped", why))
+            out.append(FrameInput(0, "", seg.locs[k].log_time, Status.SKIPPED, why))
             continue
         fr = frame_of(raw, decode=True)
         lt = int(raw.log_time)
         if fr.image is None:
-            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, fr.status or "bad_image", fr.reason))
+            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason))
             continue
         try:
             gray = to_gray(fr.image)
             corners = fe.update(gray, first=k == 0)
         except cv2.error as ex:
             reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
-            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, "bad_image", reason))
+            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, reason))
             continue
         out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
                               corners=corners))
     # the segment's frames measured together: the same numbers as one by one, for less work
-    ok = [i for i, s in enumerate(out) if s.status == "ok"]
+    ok = [i for i, s in enumerate(out) if s.status == Status.OK]
     for i, vr in zip(ok, measure_many(target, [out[i].corners for i in ok], job.des, job.estimator)):
         out[i] = replace(out[i], vision=vr)
     return out, fe.counts, checked

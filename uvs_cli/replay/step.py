@@ -21,6 +21,7 @@ import numpy as np
 
 from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError
+from uvs_cli.status import Status
 from uvs_cli.replay.quality import quality_status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, same_value
 from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
@@ -47,7 +48,7 @@ class FrameInput:
     stamp_ns: int                       # header stamp (log time where there is no header)
     frame_id: str = ""
     log_time_ns: int = 0
-    status: str = "ok"
+    status: Status = Status.OK
     reason: str = ""
     size: tuple[int, int] | None = None  # (width, height) of the image, when decoded
     gray: np.ndarray | None = None
@@ -110,7 +111,7 @@ def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str
     """Why the desired image cannot serve (it does not show the target well enough to
     measure), in words, or None. ValueError for an unknown estimator name."""
     check = measure(target, corners, corners, estimator=estimator)
-    if check.status == "ok":
+    if check.status == Status.OK:
         return None
     # a wrong dictionary or marker ids say more than which corners are missing; an image
     # with no marker at all gets both
@@ -204,7 +205,7 @@ class ServoStep:
             self._segment = SegmentFrontend(self.target, self.max_track_frames, self._des_key,
                                             lead=lambda: prev)
         if image is None:
-            return FrameInput(int(stamp_ns), frame_id, status="bad_image", reason=reason)
+            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE, reason=reason)
         try:
             gray = to_gray(np.asarray(image))
             size = (int(gray.shape[1]), int(gray.shape[0]))
@@ -215,7 +216,7 @@ class ServoStep:
             corners = self._segment.update(gray, first)
         except cv2.error as ex:
             why = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
-            return FrameInput(int(stamp_ns), frame_id, status="bad_image", reason=why)
+            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE, reason=why)
         self._prev_gray = gray
         return FrameInput(int(stamp_ns), frame_id, size=size, corners=corners)
 
@@ -264,10 +265,10 @@ class ServoStep:
         measurement, or on its status when it is not ok."""
         if self.rbar_filter is not None:
             vr = self.rbar_filter.update(vr, t)
-        if vr.status == "ok":
+        if vr.status == Status.OK:
             m = Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points, points_des=vr.points_des)
-            return vr, self.ctrl.step(m, t, "ok")
-        return vr, self.ctrl.step(None, t, vr.status)
+            return vr, self.ctrl.step(m, t, Status.OK)
+        return vr, self.ctrl.step(None, t, Status(vr.status))
 
     def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None,
                                            tuple[tuple[Any, str, str, str], ...] | None]:
