@@ -13,3 +13,16 @@ from hypothesis import settings
 settings.register_profile("fixed", derandomize=True, print_blob=True)
 settings.register_profile("explore", print_blob=True)
 settings.load_profile("explore" if os.environ.get("UVS_HYPOTHESIS_EXPLORE") else "fixed")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def short_logs(tmp_path_factory):
+    """``short_logs(fmt="mcap")``: the path of a short copy of the approach fixture (uvs_testing.
+    short_log), made once per test process and shared by every test that reads it."""
+    from uvs_testing import short_log
+
+    directory = tmp_path_factory.mktemp("short_logs")
+    return lambda fmt="mcap": short_log(directory, fmt)

@@ -31,6 +31,23 @@ def run_spec_check(*paths: Path | str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(SPEC_CHECK), *map(str, paths)], capture_output=True, text=True)
 
 
+def short_sim_config(directory: Path, duration: float = 1.0, **changes) -> Path:
+    """fixtures/configs/approach.yaml (the shipped approach scene) as ``directory``/short_sim.yaml,
+    simulated for ``duration`` s instead of 10 (11 frames at 10 Hz by default): what a test of
+    simulate's outputs (format, mode, refusals) needs, at a tenth of the rendering. ``changes``
+    replace top-level keys."""
+    import yaml
+
+    src = ROOT / "fixtures" / "configs" / "approach.yaml"
+    doc = yaml.safe_load(src.read_text())
+    doc["target"] = str((src.parent / doc["target"]).resolve())
+    doc["simulation"]["duration"] = duration
+    doc.update(changes)
+    path = Path(directory) / "short_sim.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
 def uvs_cmd() -> list[str]:
     """The console script of the interpreter running the tests (python -m uvs_cli as a fallback)."""
     exe = shutil.which("uvs", path=str(Path(sys.executable).parent)) or shutil.which("uvs")
@@ -102,3 +119,53 @@ def pool_workers(main_pid: int) -> list[int]:
 # what a run says when the out-of-memory killer (here: the test) SIGKILLs one of its workers
 WORKER_KILLED = ("uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: "
                  "fewer --jobs need less memory); nothing was written")
+
+
+# frames of the short copies of the approach fixture (short_log): every frame valid, the
+# desired image and /sim/intrinsics kept, a few hundred kB of images in all
+SHORT_FRAMES = 12
+
+
+def short_log(directory: Path, fmt: str = "mcap", frames: int = SHORT_FRAMES,
+              src: Path = ROOT / "fixtures" / "logs" / "approach.mcap") -> Path:
+    """The first ``frames`` frames of a fixture MCAP (default: the shipped approach), every
+    message up to the last of them, in ``directory`` as ``fmt``: ``mcap`` (same schemas, channel
+    ids, profile and zstd chunks), ``rosbag1`` (``<stem>.bag``) or ``rosbag2`` (``<stem>_ros2/``,
+    sqlite3, as fixtures/logs/approach_ros2 is). What a test of the tool's handling of a log (its
+    outputs, formats, refusals) needs, without replaying 101 frames each time. Made once per
+    directory and format; the caller copies it before changing it."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from uvs_cli.logs.convert import mcap_to_rosbag1, mcap_to_rosbag2
+
+    directory = Path(directory)
+    mcap = directory / f"{src.stem}.mcap"
+    if not mcap.exists():
+        tmp = directory / f".{mcap.name}.tmp"
+        with open(src, "rb") as f, open(tmp, "wb") as g:
+            r = make_reader(f)
+            summary = r.get_summary()
+            w = Writer(g, compression=CompressionType.ZSTD)
+            w.start(r.get_header().profile, "tests/uvs_testing.py")
+            schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in sorted(summary.schemas.items())}
+            ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+                   for cid, c in sorted(summary.channels.items())}
+            images = [c.id for c in summary.channels.values() if c.topic == "/camera/image_raw/compressed"]
+            seen, last = 0, None
+            for _, ch, m in r.iter_messages(log_time_order=True):
+                if last is not None and m.log_time > last:
+                    break
+                w.add_message(ids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+                if ch.id in images:
+                    seen += 1
+                    if seen == frames:
+                        last = m.log_time
+            w.finish()
+        tmp.replace(mcap)
+    if fmt == "mcap":
+        return mcap
+    out = directory / (f"{src.stem}.bag" if fmt == "rosbag1" else f"{src.stem}_ros2")
+    if not out.exists():
+        (mcap_to_rosbag1 if fmt == "rosbag1" else mcap_to_rosbag2)(mcap, out)
+    return out

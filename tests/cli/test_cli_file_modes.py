@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from uvs_testing import ROOT, uvs_cmd
+from uvs_testing import ROOT, short_sim_config, uvs_cmd
 
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 REPLAY_CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
@@ -28,9 +28,9 @@ def _mode(path) -> int:
 
 
 @pytest.mark.parametrize("mask", [0o002, 0o027])
-def test_replay_out_and_summary_get_the_umask_mode(tmp_path, mask):
+def test_replay_out_and_summary_get_the_umask_mode(tmp_path, short_logs, mask):
     out, js = tmp_path / "out.mcap", tmp_path / "summary.json"
-    r = _run(["replay", str(LOG), "-c", str(REPLAY_CFG), "-o", str(out), "-j", "1",
+    r = _run(["replay", str(short_logs()), "-c", str(REPLAY_CFG), "-o", str(out), "-j", "1",
               "--summary-json", str(js)], mask)
     assert r.returncode == 0, r.stderr
     assert _mode(out) == 0o666 & ~mask
@@ -40,13 +40,14 @@ def test_replay_out_and_summary_get_the_umask_mode(tmp_path, mask):
 @pytest.mark.parametrize("name, args", [
     ("report.png", ["report", str(GOLDEN), "-o", "{out}"]),
     ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"]),
-    ("sim.mcap", ["simulate", "-c", str(SIM_CFG), "-o", "{out}"]),
-    ("sim.bag", ["simulate", "-c", str(SIM_CFG), "-o", "{out}", "--format", "rosbag1"]),
+    ("sim.mcap", ["simulate", "-c", "{short_sim}", "-o", "{out}"]),
+    ("sim.bag", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag1"]),
 ])
 def test_result_files_get_the_umask_mode(tmp_path, name, args):
     if name == "report.png":
         pytest.importorskip("matplotlib")
     out = tmp_path / name
-    r = _run([a.replace("{out}", str(out)) for a in args], 0o002)
+    sim = str(short_sim_config(tmp_path)) if "{short_sim}" in args else ""  # 1 s of the scene
+    r = _run([a.replace("{out}", str(out)).replace("{short_sim}", sim) for a in args], 0o002)
     assert r.returncode == 0, r.stderr
     assert _mode(out) == 0o664

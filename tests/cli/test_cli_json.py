@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from uvs_testing import ROOT, uvs_cmd
+from uvs_testing import ROOT, SHORT_FRAMES, short_sim_config, uvs_cmd
 
 LOGS = ROOT / "fixtures" / "logs"
 CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
@@ -25,21 +25,21 @@ def _uvs(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("flags", [["--json"], ["--summary-json", "-"]])
-def test_replay_summary_as_json_on_stdout(tmp_path, flags):
-    r = _uvs("replay", str(LOGS / "approach.mcap"), "-c", str(CFG), "-o", "out.mcap", "-j", "2", *flags,
+def test_replay_summary_as_json_on_stdout(tmp_path, short_logs, flags):
+    r = _uvs("replay", str(short_logs()), "-c", str(CFG), "-o", "out.mcap", "-j", "2", *flags,
              cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)  # the whole of stdout is the JSON document
-    assert data["frames"] == 101 and data["valid"] == 101 and data["out"] == "out.mcap"
+    assert data["frames"] == SHORT_FRAMES and data["valid"] == SHORT_FRAMES and data["out"] == "out.mcap"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap"]  # no file named '-'
 
 
-def test_summary_json_file_and_table(tmp_path):
-    r = _uvs("replay", str(LOGS / "approach.mcap"), "-c", str(CFG), "-o", "out.mcap", "-j", "2",
+def test_summary_json_file_and_table(tmp_path, short_logs):
+    r = _uvs("replay", str(short_logs()), "-c", str(CFG), "-o", "out.mcap", "-j", "2",
              "--summary-json", "s.json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "uvs replay" in r.stdout  # the table still goes to stdout
-    assert json.loads((tmp_path / "s.json").read_text())["frames"] == 101
+    assert json.loads((tmp_path / "s.json").read_text())["frames"] == SHORT_FRAMES
 
 
 def test_calibrate_bounds_json(tmp_path):
@@ -58,7 +58,7 @@ def test_calibrate_bounds_json(tmp_path):
 
 
 def test_simulate_report_and_info_json(tmp_path):
-    r = _uvs("simulate", "-c", str(SIM_CFG), "-o", "sim.mcap", "--json", cwd=tmp_path)
+    r = _uvs("simulate", "-c", str(short_sim_config(tmp_path)), "-o", "sim.mcap", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     sim = json.loads(r.stdout)
     assert sim["frames"] > 0 and sim["out"] == "sim.mcap"

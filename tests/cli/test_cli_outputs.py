@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from uvs_testing import ROOT, uvs_cmd
+from uvs_testing import ROOT, SHORT_FRAMES, short_sim_config, uvs_cmd
 
 LOGS = ROOT / "fixtures" / "logs"
 CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
@@ -47,25 +47,26 @@ def _derived(path: Path) -> dict[str, int]:
     return counts
 
 
-@pytest.mark.parametrize("log", ["approach.mcap", "approach.bag"])
-def test_a_bag_name_writes_a_ros1_bag(tmp_path, log):
+# the logs replayed here are the first SHORT_FRAMES frames of the approach fixture, in its formats
+@pytest.mark.parametrize("fmt", ["mcap", "rosbag1"])
+def test_a_bag_name_writes_a_ros1_bag(tmp_path, short_logs, fmt):
     out = tmp_path / "out.bag"
-    r = _replay(LOGS / log, str(out))
+    r = _replay(short_logs(fmt), str(out))
     assert r.returncode == 0, r.stderr
     assert out.read_bytes()[:13] == b"#ROSBAG V2.0\n"
     counts = _derived(out)
-    assert counts["/uvs/cmd"] == counts["/uvs/state"] == counts["/uvs/annotations"] == 101
+    assert counts["/uvs/cmd"] == counts["/uvs/state"] == counts["/uvs/annotations"] == SHORT_FRAMES
 
 
-@pytest.mark.parametrize("log", ["approach.mcap", "approach_ros2"])
-def test_a_folder_name_writes_a_ros2_bag_with_mcap_storage(tmp_path, log):
+@pytest.mark.parametrize("fmt", ["mcap", "rosbag2"])
+def test_a_folder_name_writes_a_ros2_bag_with_mcap_storage(tmp_path, short_logs, fmt):
     out = tmp_path / "out"
-    r = _replay(LOGS / log, f"{out}/")
+    r = _replay(short_logs(fmt), f"{out}/")
     assert r.returncode == 0, r.stderr
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["storage_identifier"] == "mcap"
     counts = _derived(out)
-    assert counts["/uvs/cmd"] == counts["/uvs/state"] == 101
+    assert counts["/uvs/cmd"] == counts["/uvs/state"] == SHORT_FRAMES
 
 
 def test_a_ros1_log_into_a_ros2_bag_is_refused(tmp_path):
@@ -88,26 +89,26 @@ def test_out_format_must_agree_with_the_name(tmp_path):
     assert r.returncode == 2 and "--out-format rosbag1 needs a .bag name" in r.stderr, r.stderr
 
 
-def test_a_bag_input_still_defaults_to_mcap(tmp_path):
+def test_a_bag_input_still_defaults_to_mcap(tmp_path, short_logs):
     log = tmp_path / "approach.bag"
-    shutil.copy(LOGS / "approach.bag", log)
+    shutil.copy(short_logs("rosbag1"), log)
     r = _uvs("replay", str(log), "-c", str(CFG), "-j", "2")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "approach.uvs.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
 @pytest.mark.parametrize("name", ["out.mcap", "out.bag", "out"])
-def test_an_existing_out_is_refused_unless_force(tmp_path, name):
-    out = tmp_path / name
-    assert _replay(LOGS / "approach.mcap", str(out)).returncode == 0
+def test_an_existing_out_is_refused_unless_force(tmp_path, short_logs, name):
+    out, log = tmp_path / name, short_logs()
+    assert _replay(log, str(out)).returncode == 0
     before = sorted(p.stat().st_mtime_ns for p in [out, *out.glob("*")])
-    r = _replay(LOGS / "approach.mcap", str(out))
+    r = _replay(log, str(out))
     assert r.returncode == 2, r.stderr
     assert r.stderr.splitlines() == [f"uvs: {out}: already exists (use --force to replace it)"]
     assert sorted(p.stat().st_mtime_ns for p in [out, *out.glob("*")]) == before
-    r = _replay(LOGS / "approach.mcap", str(out), "--force")
+    r = _replay(log, str(out), "--force")
     assert r.returncode == 0, r.stderr
-    assert _derived(out)["/uvs/state"] == 101 if name != "out.mcap" else out.stat().st_size > 0
+    assert _derived(out)["/uvs/state"] == SHORT_FRAMES if name != "out.mcap" else out.stat().st_size > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # no work folder left behind
 
 
@@ -122,13 +123,14 @@ def test_force_never_removes_a_folder_that_is_not_a_bag(tmp_path):
 
 def test_simulate_refuses_an_existing_log_and_writes_a_bag_for_a_bag_name(tmp_path):
     out = tmp_path / "sim.bag"
-    r = _uvs("simulate", "-c", str(SIM_CFG), "-o", str(out))
+    sim_cfg = short_sim_config(tmp_path)  # 1 s of the approach scene
+    r = _uvs("simulate", "-c", str(sim_cfg), "-o", str(out))
     assert r.returncode == 0, r.stderr
     assert out.read_bytes()[:13] == b"#ROSBAG V2.0\n"  # no longer MCAP bytes under a .bag name
-    r = _uvs("simulate", "-c", str(SIM_CFG), "-o", str(out))
+    r = _uvs("simulate", "-c", str(sim_cfg), "-o", str(out))
     assert r.returncode == 2 and "already exists (use --force" in r.stderr, r.stderr
-    assert _uvs("simulate", "-c", str(SIM_CFG), "-o", str(out), "--force").returncode == 0
-    r = _uvs("simulate", "-c", str(SIM_CFG), "-o", str(tmp_path / "sim2"))
+    assert _uvs("simulate", "-c", str(sim_cfg), "-o", str(out), "--force").returncode == 0
+    r = _uvs("simulate", "-c", str(sim_cfg), "-o", str(tmp_path / "sim2"))
     assert r.returncode == 0, r.stderr
     meta = yaml.safe_load((tmp_path / "sim2" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["storage_identifier"] == "mcap"
