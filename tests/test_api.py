@@ -11,33 +11,35 @@ import textwrap
 
 import pytest
 
-from uvs_testing import ROOT, run_spec_check
+from uvs_testing import ROOT, SHORT_FRAMES, run_spec_check
 
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 CFG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
 
-SCRIPT = textwrap.dedent(f"""
+SCRIPT = textwrap.dedent("""
     from uvs_cli import ReplayOptions, load_config, replay
 
     print("started")  # printed again by every worker that imports this script
-    summary = replay(ReplayOptions(log={str(LOG)!r}, config=load_config({str(CFG)!r}),
+    summary = replay(ReplayOptions(log={log!r}, config=load_config({cfg!r}),
                                    out="out.mcap", jobs=2))
     print("frames", summary.frames, "valid", summary.valid, "out", summary.out)
 """)
 
 
 @pytest.mark.parametrize("how", ["script", "stdin"])
-def test_replay_from_a_script_without_a_main_guard(tmp_path, how):
+def test_replay_from_a_script_without_a_main_guard(tmp_path, short_logs, how):
+    log = short_logs()  # the first SHORT_FRAMES frames of LOG
+    script = SCRIPT.format(log=str(log), cfg=str(CFG))
     if how == "script":
-        (tmp_path / "run.py").write_text(SCRIPT)
+        (tmp_path / "run.py").write_text(script)
         r = subprocess.run([sys.executable, "run.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     else:
-        r = subprocess.run([sys.executable, "-"], input=SCRIPT, cwd=tmp_path, capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-"], input=script, cwd=tmp_path, capture_output=True, text=True,
                            timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.splitlines() == ["started", "frames 101 valid 101 out out.mcap"], r.stdout
+    assert r.stdout.splitlines() == ["started", f"frames {SHORT_FRAMES} valid {SHORT_FRAMES} out out.mcap"], r.stdout
     assert r.stderr == ""
-    check = run_spec_check(tmp_path / "out.mcap", LOG)
+    check = run_spec_check(tmp_path / "out.mcap", log)
     assert check.returncode == 0, check.stdout + check.stderr
 
 

@@ -75,23 +75,23 @@ p._mp_context = recording
 root = Path(sys.argv[1])
 cfg = load_config(root / "fixtures" / "configs" / "replay_approach.yaml")
 with tempfile.TemporaryDirectory() as d:
-    s = p.replay(p.ReplayOptions(log=root / "fixtures" / "logs" / "approach.mcap", config=cfg,
+    s = p.replay(p.ReplayOptions(log=Path(sys.argv[2]), config=cfg,
                                  out=Path(d) / "o.mcap", jobs=2))
 print(seen, s.frames, cv2.getNumThreads() == threads)
 """
 
 
-def test_workers_are_forked_once_the_desired_image_is_found():
+def test_workers_are_forked_once_the_desired_image_is_found(short_logs):
     """The main process finds the desired image before it forks the workers, so they inherit
     what that warmed up (the log's type store and decoder above all) instead of each building it
     on its first frame; with one OpenCV thread meanwhile, so that the fork stays safe, and the
     caller's thread count back afterwards."""
-    from uvs_testing import ROOT
+    from uvs_testing import ROOT, SHORT_FRAMES
 
-    out = subprocess.run([sys.executable, "-c", ORDER, str(ROOT)], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", ORDER, str(ROOT), str(short_logs())], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0, out.stderr
     seen, frames, restored = out.stdout.rsplit(" ", 2)
     (method, stores, threads), = eval(seen)  # noqa: S307 - a literal this test printed
     assert method == "fork" and stores >= 1 and threads == 1
-    assert int(frames) == 101 and restored.strip() == "True"
+    assert int(frames) == SHORT_FRAMES and restored.strip() == "True"

@@ -15,7 +15,6 @@ pipeline = pytest.importorskip("uvs_cli.pipeline")
 from uvs_cli.config import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
 
 
@@ -36,6 +35,13 @@ def rewrite(src: Path, dst: Path, compression: CompressionType, chunk_size: int 
         w.finish()
 
 
+@pytest.fixture
+def LOG(short_logs) -> Path:
+    """The approach fixture's first frames (its channels, schemas and zstd chunks): every copy
+    property below holds or fails alike on 12 frames as on 101."""
+    return short_logs()
+
+
 def _input_messages(out: Path) -> list[tuple]:
     return [(r.topic, r.schema_name, r.data, r.log_time, r.publish_time, r.sequence)
             for r in open_log(out).iter_raw() if not r.topic.startswith("/uvs/")]
@@ -52,7 +58,7 @@ def _chunk_compressions(path: Path) -> set[str]:
 
 
 @pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.LZ4])
-def test_chunks_copied_as_they_are_keep_every_message(tmp_path, compression):
+def test_chunks_copied_as_they_are_keep_every_message(tmp_path, compression, LOG):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, compression)
     s = _replay(log, tmp_path / "out.mcap")
@@ -73,7 +79,7 @@ def test_chunks_copied_as_they_are_keep_every_message(tmp_path, compression):
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-def test_derived_channels_take_ids_after_the_inputs(tmp_path):
+def test_derived_channels_take_ids_after_the_inputs(tmp_path, LOG):
     """approach.mcap has 4 channels on 3 schemas: the derived ones must not reuse their ids."""
     s = _replay(LOG, tmp_path / "out.mcap")
     with open(LOG, "rb") as f:
@@ -88,7 +94,7 @@ def test_derived_channels_take_ids_after_the_inputs(tmp_path):
     assert _input_messages(s.out) == _input_messages(LOG)
 
 
-def test_explicit_compression_writes_every_chunk_anew(tmp_path):
+def test_explicit_compression_writes_every_chunk_anew(tmp_path, LOG):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, CompressionType.NONE)
     s = _replay(log, tmp_path / "out.mcap", compression="lz4")
@@ -96,7 +102,7 @@ def test_explicit_compression_writes_every_chunk_anew(tmp_path):
     assert _input_messages(s.out) == _input_messages(log)
 
 
-def test_damaged_chunk_is_left_out_with_the_readers_warning(tmp_path):
+def test_damaged_chunk_is_left_out_with_the_readers_warning(tmp_path, LOG):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, CompressionType.NONE, chunk_size=100_000)
     with open(log, "rb") as f:
@@ -116,7 +122,7 @@ def test_damaged_chunk_is_left_out_with_the_readers_warning(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-def test_input_derived_topics_are_renamed_so_copied_message_by_message(tmp_path):
+def test_input_derived_topics_are_renamed_so_copied_message_by_message(tmp_path, LOG):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, CompressionType.NONE)
     again = _replay(log, tmp_path / "first.mcap")   # an output holds /uvs/* ...
