@@ -133,13 +133,14 @@ def short_log(directory: Path, fmt: str = "mcap", frames: int = SHORT_FRAMES,
     ids, profile and zstd chunks), ``rosbag1`` (``<stem>.bag``) or ``rosbag2`` (``<stem>_ros2/``,
     sqlite3, as fixtures/logs/approach_ros2 is). What a test of the tool's handling of a log (its
     outputs, formats, refusals) needs, without replaying 101 frames each time. Made once per
-    directory and format; the caller copies it before changing it."""
+    directory, length and format; the caller copies it before changing it."""
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
     from uvs_cli.logs.convert import mcap_to_rosbag1, mcap_to_rosbag2
 
-    directory = Path(directory)
+    directory = Path(directory) / f"first{frames}"  # the fixture's own names, one folder per length
+    directory.mkdir(parents=True, exist_ok=True)
     mcap = directory / f"{src.stem}.mcap"
     if not mcap.exists():
         tmp = directory / f".{mcap.name}.tmp"

@@ -18,12 +18,17 @@ from uvs_testing import ROOT, make_golden, uvs_cmd
 from batch_testing import CONFIG, LOGS, _batch, _no_leftovers, _replay, _rows, _same
 
 
-def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path):
+# short_logs: the first frames of the approach fixture as approach.mcap, approach.bag and
+# approach_ros2/, which the batch tests below replay where the length of a log does not matter
+
+
+def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path, short_logs):
     bad = tmp_path / "logs" / "corrupt.mcap"
     bad.parent.mkdir()
     bad.write_bytes((LOGS / "approach.mcap").read_bytes()[:4096] + os.urandom(20000))
     out = tmp_path / "out"
-    r = _batch(bad, LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "-j", "2")
+    approach = short_logs()
+    r = _batch(bad, approach, "-c", CONFIG, "-o", out, "-j", "2")
     assert r.returncode == 1, r.stdout + r.stderr
     rows = _rows(out)
     assert rows["corrupt.mcap"]["status"] == "failed"
@@ -34,17 +39,17 @@ def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path):
     summary = json.loads((out / "batch.json").read_text())
     assert summary["exit_code"] == 1 and summary["counts"] == {"failed": 1, "ok": 1}
     assert sorted(p.name for p in out.iterdir()) == ["approach.uvs.mcap", "batch.csv", "batch.json"]
-    _same(out / "approach.uvs.mcap", _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap"))
+    _same(out / "approach.uvs.mcap", _replay(approach, tmp_path / "ref.uvs.mcap"))
 
 
-def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path):
+def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path, short_logs):
     golden = tmp_path / "golden"
     golden.mkdir()
-    _replay(LOGS / "approach.mcap", golden / "approach.golden.mcap")  # matches (<stem>.golden.mcap)
+    _replay(short_logs(), golden / "approach.golden.mcap")  # matches (<stem>.golden.mcap)
     # approach.bag's OUT is approach.bag.uvs.mcap (approach.uvs.mcap is taken): a wrong golden file
     shutil.copy(ROOT / "fixtures" / "golden" / "faults.golden.mcap", golden / "approach.bag.uvs.mcap")
     out = tmp_path / "out"
-    r = _batch(LOGS / "approach.mcap", LOGS / "approach.bag", LOGS / "approach_ros2",
+    r = _batch(short_logs(), short_logs("rosbag1"), short_logs("rosbag2"),
                LOGS / "faults.mcap", "-c", CONFIG, "-o", out, "--golden", golden,
                "--min-valid", "0.995", "--json")
     assert r.returncode == 1, r.stdout + r.stderr
@@ -62,7 +67,7 @@ def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path):
     assert "approach.uvs.mcap is taken by another log" in r.stderr
     _no_leftovers(out)
 
-    r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out / "again", "--golden", golden)
+    r = _batch(short_logs(), "-c", CONFIG, "-o", out / "again", "--golden", golden)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
@@ -135,14 +140,19 @@ def test_ctrl_c_stops_the_batch_and_leaves_only_complete_outputs(tmp_path):
         _same(p, _replay(logs / p.name.replace(".uvs.mcap", ".mcap"), tmp_path / f"ref-{p.name}", cfg))
 
 
-def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path):
+# the logs a worker is killed in: long enough (seconds) for a log to be caught mid-replay
+KILL_FRAMES = 40
+
+
+def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path, short_logs):
     """The out-of-memory killer takes one worker of the local pool: its log is run again, the
     log of the other worker (terminated with the broken pool) too, each ends with one correct
     OUT and nothing else is left."""
     logs = tmp_path / "logs"
     logs.mkdir()
+    approach = short_logs(frames=KILL_FRAMES)
     for k in range(3):
-        shutil.copy(LOGS / "approach.mcap", logs / f"run{k}.mcap")
+        shutil.copy(approach, logs / f"run{k}.mcap")
     out = tmp_path / "out"
     proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out), "-j", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -170,24 +180,24 @@ def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path):
     again = [x for x in summary["results"] if x["attempts"] >= 2]
     assert again and all(not x["worker"].endswith(f":{victim}") for x in again), summary["results"]
     assert sorted(p.name for p in out.iterdir()) == ["batch.csv", "batch.json"] + [f"run{k}.uvs.mcap" for k in range(3)]
-    ref = _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap")
+    ref = _replay(approach, tmp_path / "ref.uvs.mcap")
     for x in summary["results"]:
         assert x["status"] == "ok", x
         _same(Path(x["out"]), ref)
 
 
-def test_logs_given_as_fsspec_urls(tmp_path):
+def test_logs_given_as_fsspec_urls(tmp_path, short_logs):
     pytest.importorskip("fsspec")
     out = tmp_path / "out"
-    r = _batch(f"local://{LOGS}/approach.mcap", f"local://{LOGS}/approach_ros2", "-c", CONFIG, "-o", out)
+    r = _batch(f"local://{short_logs()}", f"local://{short_logs('rosbag2')}", "-c", CONFIG, "-o", out)
     assert r.returncode == 0, r.stdout + r.stderr
     assert {p.name for p in out.glob("*.uvs.mcap")} == {"approach.uvs.mcap", "approach_ros2.uvs.mcap"}
-    ref = _replay(LOGS / "approach.mcap", tmp_path / "ref.uvs.mcap")
+    ref = _replay(short_logs(), tmp_path / "ref.uvs.mcap")
     for name in ("approach.uvs.mcap", "approach_ros2.uvs.mcap"):
         _same(out / name, ref)  # the same frames from the MCAP and from the ROS 2 bag
 
 
-def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path):
+def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path, short_logs):
     """A worker dies while the pool's other log completes: the next log is then submitted to a
     broken pool, which refuses it. That log must go back to the queue (it once vanished from the
     batch: an internal error, KeyError, at the summary), and every log ends with one result."""
@@ -200,7 +210,7 @@ def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path):
     tasks = []
     for k in range(3):
         log = tmp_path / f"run{k}.mcap"
-        shutil.copy(LOGS / "approach.mcap", log)
+        shutil.copy(short_logs(frames=KILL_FRAMES), log)
         tasks.append(LogTask(k, LogInput(str(log), str(log), f"run{k}.uvs.mcap"), str(CONFIG), str(stage)))
     results = {}
 
