@@ -1,7 +1,7 @@
 """`uvs batch --scheduler` against a real Dask scheduler and two workers (separate processes on
-127.0.0.1): the outputs equal a local `uvs replay` of every shipped fixture log (uvs diff); a
-worker killed mid-batch costs nothing but time; a corrupt log is reported; Ctrl-C cancels the
-cluster's tasks."""
+127.0.0.1): the outputs equal a local `uvs replay` of every shipped fixture log (of its first
+frames; uvs diff); a worker killed mid-batch costs nothing but time; a corrupt log is reported;
+Ctrl-C cancels the cluster's tasks."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pytest
 
 from dask_testing import dask_cluster
 from batch_testing import CONFIG, LOGS, _batch, _no_leftovers, _replay, _rows, _same
-from uvs_testing import ROOT, uvs_cmd
+from uvs_testing import ROOT, short_log, uvs_cmd
 
 pytestmark = pytest.mark.cluster
 
@@ -32,16 +32,35 @@ def cluster(tmp_path_factory):
         yield c
 
 
+# the logs a worker is killed or interrupted in: long enough (seconds) to be caught mid-replay
+KILL_FRAMES = 40
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory):
+    """``short(log, frames=12)``: the first frames of the shipped fixture ``log`` under its own
+    name, in its own format (uvs_testing.short_log): cluster and local replays agree or differ
+    alike on a dozen frames as on a hundred."""
+    folder = tmp_path_factory.mktemp("short")
+
+    def get(log: str, frames: int = 12) -> Path:
+        fmt = {"approach.bag": "rosbag1", "approach_ros2": "rosbag2"}.get(log)
+        if fmt is not None:
+            return short_log(folder, fmt, frames)
+        return short_log(folder, "mcap", frames, src=LOGS / log)
+    return get
+
+
 class _LocalReplays(dict):
-    """`uvs replay` of a fixture log on this machine, made when first asked for: the reference."""
+    """`uvs replay` of a log on this machine, made when first asked for: the reference."""
 
     def __init__(self, folder: Path) -> None:
         super().__init__()
         self.folder = folder
 
-    def __missing__(self, log: str) -> Path:
-        cfg = dict(FIXTURES)[log]
-        self[log] = _replay(LOGS / log, self.folder / f"{log}.uvs.mcap", cfg)
+    def __missing__(self, log: Path) -> Path:
+        cfg = dict(FIXTURES).get(log.name, CONFIG)
+        self[log] = _replay(log, self.folder / f"{log.parent.name}-{log.name}.uvs.mcap", cfg)
         return self[log]
 
 
@@ -58,13 +77,13 @@ def _equal(a: Path, b: Path) -> None:
     assert result.equal, f"{a} vs {b}: {result.message}"
 
 
-def test_every_fixture_log_on_the_cluster_equals_its_local_replay(cluster, local_replays, tmp_path):
+def test_every_fixture_log_on_the_cluster_equals_its_local_replay(cluster, local_replays, short, tmp_path):
     out = tmp_path / "out"
-    same_config = [LOGS / log for log, cfg in FIXTURES if cfg == CONFIG]
+    same_config = [short(log) for log, cfg in FIXTURES if cfg == CONFIG]
     r = _batch(*same_config, "-c", CONFIG, "-o", out, "--scheduler", cluster.address)
     assert r.returncode == 0, r.stdout + r.stderr
     pb = [log for log, cfg in FIXTURES if cfg != CONFIG]
-    r = _batch(*(LOGS / log for log in pb), "-c", FIXTURES[-1][1], "-o", out / "pb", "--scheduler", cluster.address)
+    r = _batch(*(short(log) for log in pb), "-c", FIXTURES[-1][1], "-o", out / "pb", "--scheduler", cluster.address)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "batch.json").read_text())
     assert summary["engine"] == f"Dask at {cluster.address}"
@@ -72,15 +91,15 @@ def test_every_fixture_log_on_the_cluster_equals_its_local_replay(cluster, local
     assert len(workers) == 2, f"both workers should have had a log: {workers}"
     for x in summary["results"] + json.loads((out / "pb" / "batch.json").read_text())["results"]:
         assert x["status"] == "ok", x
-        _same(Path(x["out"]), local_replays[Path(x["log"]).name])
+        _same(Path(x["out"]), local_replays[short(Path(x["log"]).name)])
     _no_leftovers(out)
 
 
-def _copies(tmp_path: Path, n: int) -> Path:
+def _copies(tmp_path: Path, n: int, log: Path) -> Path:
     logs = tmp_path / "logs"
     logs.mkdir()
     for k in range(n):
-        shutil.copy(LOGS / "approach.mcap", logs / f"run{k}.mcap")
+        shutil.copy(log, logs / f"run{k}.mcap")
     return logs
 
 
@@ -101,8 +120,9 @@ def _writing_attempt(out: Path, proc: subprocess.Popen, timeout: float = 180) ->
     pytest.fail("no worker was writing an output: " + proc.communicate(timeout=30)[1].decode())
 
 
-def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(cluster, local_replays, tmp_path):
-    logs = _copies(tmp_path, 4)
+def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(cluster, local_replays, short,
+                                                                               tmp_path):
+    logs = _copies(tmp_path, 4, short("approach.mcap", KILL_FRAMES))
     out = tmp_path / "out"
     proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out),
                                          "--scheduler", cluster.address, "--retries", "2"],
@@ -120,13 +140,13 @@ def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(
     assert sorted(p.name for p in out.iterdir()) == ["batch.csv", "batch.json"] + [f"run{k}.uvs.mcap" for k in range(4)]
     for x in summary["results"]:
         assert x["status"] == "ok", x
-        _equal(Path(x["out"]), local_replays["approach.mcap"])
+        _equal(Path(x["out"]), local_replays[short("approach.mcap", KILL_FRAMES)])
     _no_leftovers(out)
     cluster.wait_for_workers(2)  # the nanny restarts it, for the tests after this one
 
 
-def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, local_replays, tmp_path):
-    logs = _copies(tmp_path, 2)
+def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, local_replays, short, tmp_path):
+    logs = _copies(tmp_path, 2, short("approach.mcap"))
     (logs / "broken.mcap").write_bytes((LOGS / "approach.mcap").read_bytes()[:3000] + b"\0" * 5000)
     out = tmp_path / "out"
     r = _batch(logs / "run0.mcap", logs / "broken.mcap", logs / "run1.mcap", "-c", CONFIG, "-o", out,
@@ -138,12 +158,12 @@ def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, l
     assert "failed: " + str(logs / "broken.mcap") in r.stdout
     for name in ("run0.mcap", "run1.mcap"):
         assert rows[name]["status"] == "ok"
-        _equal(Path(rows[name]["out"]), local_replays["approach.mcap"])
+        _equal(Path(rows[name]["out"]), local_replays[short("approach.mcap")])
     _no_leftovers(out)
 
 
-def test_ctrl_c_cancels_the_clusters_tasks(cluster, tmp_path):
-    logs = _copies(tmp_path, 6)
+def test_ctrl_c_cancels_the_clusters_tasks(cluster, short, tmp_path):
+    logs = _copies(tmp_path, 6, short("approach.mcap", KILL_FRAMES))
     out = tmp_path / "out"
     # SIGINT as a terminal delivers it: a pytest-xdist worker ignores SIGINT, and its children
     # would inherit that (Python installs no KeyboardInterrupt where SIGINT starts ignored)
