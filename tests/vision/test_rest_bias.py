@@ -75,7 +75,7 @@ def _rotation_errors(out, poses) -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture(scope="module")
 def replays(resting_log, tmp_path_factory):
     from uvs_cli.config import load_config
-    from uvs_cli.pipeline import ReplayOptions, replay
+    from uvs_cli.replay.run import ReplayOptions, replay
 
     log, cfg_path, poses = resting_log
     cfg, d = load_config(cfg_path), tmp_path_factory.mktemp("rest_out")
