@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__version__ = "0.1.0"
+from uvs_cli.version import __version__
 
 __all__ = ["replay", "ReplayOptions", "ReplaySummary", "ServoStep", "FrameResult", "load_config",
            "Config", "UvsError", "__version__"]

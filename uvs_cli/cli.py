@@ -28,7 +28,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from uvs_cli import __version__
+from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError, WorkerDied
 from uvs_cli.files import refuse_existing, write_text
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from contextlib import contextmanager
 from typing import Any, Iterator
 
-from uvs_cli import __version__
+from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError
 
 INSTALL_HINT = "--scheduler needs Dask: pip install 'uvs-cli[cluster]'"

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from uvs_cli import __version__
+from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError
 from uvs_cli.files import write_text
 from uvs_cli.logs.choose import guess_image_topic, pick_frame

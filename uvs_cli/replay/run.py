@@ -26,7 +26,7 @@ from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker
 from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 
-from uvs_cli import __version__
+from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path, renaming_note
