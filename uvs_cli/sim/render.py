@@ -20,7 +20,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from uvs_cli.vision.target import BoardSpec, Target, _cv_board
+from uvs_cli.vision.target import BoardSpec, Target, cv_board
 
 BACKGROUND = 128      # mid-grey
 BOARD_BACK = 170      # a board seen from behind: plain backing, nothing detectable
@@ -121,7 +121,7 @@ def corner_depths(target: Target, placements: dict[str, BoardPlacement], board_i
 @lru_cache(maxsize=64)
 def _texture(spec: BoardSpec, px_per_square: int) -> np.ndarray:
     sx, sy = spec.squares
-    board = _cv_board(spec)
+    board = cv_board(spec)
     return board.generateImage((sx * px_per_square, sy * px_per_square), marginSize=0, borderBits=1)
 
 

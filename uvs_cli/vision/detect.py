@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.vision.subpix import refine_corners
-from uvs_cli.vision.target import BoardSpec, Target, _cv_board
+from uvs_cli.vision.target import BoardSpec, Target, cv_board
 
 
 @dataclass(frozen=True)
@@ -64,10 +64,10 @@ def _marker_detector(dictionary: str) -> cv2.aruco.ArucoDetector:
 
 @lru_cache(maxsize=64)
 def _charuco_detector(spec: BoardSpec) -> cv2.aruco.CharucoDetector:
-    return cv2.aruco.CharucoDetector(_cv_board(spec))
+    return cv2.aruco.CharucoDetector(cv_board(spec))
 
 
-def _as_gray(image: np.ndarray) -> np.ndarray:
+def as_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 3:
         code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
         image = cv2.cvtColor(image, code)
@@ -84,7 +84,7 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
 
     A ``kind: points`` target has nothing to detect (its points are tracked from a given frame,
     vision.points): one empty pseudo-board, so workers stay cheap."""
-    gray = _as_gray(np.asarray(gray))
+    gray = as_gray(np.asarray(gray))
     if getattr(target, "kind", "charuco") == "points":
         return FrameCorners((BoardCorners.empty(),), (int(gray.shape[1]), int(gray.shape[0])), ())
     markers: dict[str, tuple] = {}
@@ -127,7 +127,7 @@ def explain_missing_target(target: Target, gray: np.ndarray) -> str:
     marker of the target's dictionary but markers of another (a wrong ``dictionary:``), markers
     of the dictionary whose ids belong to no board (wrong ``first_marker_id``), or the rig only
     partly in view. Tries every predefined dictionary, so only for a failure (one image)."""
-    gray = _as_gray(np.asarray(gray))
+    gray = as_gray(np.asarray(gray))
     fallback = NOT_FULLY_VISIBLE
     if getattr(target, "kind", "charuco") == "points":
         return fallback

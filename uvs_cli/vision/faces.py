@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt
-from uvs_cli.vision.detect import BoardCorners, _as_gray
+from uvs_cli.vision.detect import BoardCorners, as_gray
 from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
 from uvs_cli.vision.faces_structure import FaceStructure, lattice
 from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
@@ -220,7 +220,7 @@ class FaceTracker:
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, image: np.ndarray) -> FacesFrame:
-        gray = _as_gray(np.asarray(image))
+        gray = as_gray(np.asarray(image))
         size = (gray.shape[1], gray.shape[0])
         if self.prev is None:
             self._begin(gray, size)

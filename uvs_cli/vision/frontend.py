@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt
-from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray, detect_corners
+from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray, detect_corners
 from uvs_cli.vision.features import homogeneous
 from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
@@ -98,7 +98,7 @@ class TrackingFrontend:
     def update(self, gray: np.ndarray, detect: bool = False) -> FrameCorners:
         """This frame's corners. ``detect``: detect afresh, nothing carried into the frame
         (the replay asks so of a frame equal to the desired image: the same corners, so e = 0)."""
-        gray = _as_gray(np.asarray(gray))
+        gray = as_gray(np.asarray(gray))
         if detect or (self._last is not None and self._last.size != (gray.shape[1], gray.shape[0])):
             self._prev, self._last = None, None
             self.fill.reset()

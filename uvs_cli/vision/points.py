@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.status import DesiredKind, LostReason, PointState
-from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray
+from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
 from uvs_cli.vision.target import PointsTarget
 
 _LK = dict(winSize=(21, 21), maxLevel=3,
@@ -547,7 +547,7 @@ class PointTracker:
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, gray: np.ndarray) -> PointCorners:
-        gray = _as_gray(np.asarray(gray))
+        gray = as_gray(np.asarray(gray))
         size = (gray.shape[1], gray.shape[0])
         st = self.state
         if st.prev is not None and st.prev.shape != gray.shape:
@@ -786,7 +786,7 @@ class PointTracker:
 # ----------------------------------------------------------------------------------------------
 # pre-pass for the pipeline: start at the target's frame, find the desired positions
 
-def timed_grays(pairs: Iterable, to_gray=_as_gray) -> Iterator[tuple[float, np.ndarray]]:
+def timed_grays(pairs: Iterable, to_gray=as_gray) -> Iterator[tuple[float, np.ndarray]]:
     """(seconds from the log start, grey image) of every decodable frame of the chosen topic.
 
     ``pairs``: what LogReader.iter_all(topic) yields, (raw message, Frame | None): the log start

@@ -22,7 +22,7 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing
-from uvs_cli.vision.target import BoardSpec, Target, _cv_board
+from uvs_cli.vision.target import BoardSpec, Target, cv_board
 
 MM_PER_INCH = 25.4
 SCALE_BAR_MM = 100.0
@@ -60,7 +60,7 @@ def _board_image(spec: BoardSpec, dpi: float) -> tuple[np.ndarray, int]:
     margin = int(round(min(sq_px, MARGIN_MM * px_per_mm)))
     w = int(round(spec.squares[0] * sq_px)) + 2 * margin
     h = int(round(spec.squares[1] * sq_px)) + 2 * margin
-    img = _cv_board(spec).generateImage((w, h), marginSize=margin, borderBits=1)
+    img = cv_board(spec).generateImage((w, h), marginSize=margin, borderBits=1)
     return img, margin
 
 

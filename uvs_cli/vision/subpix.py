@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt
-from uvs_cli.vision.target import BoardSpec, _cv_board
+from uvs_cli.vision.target import BoardSpec, cv_board
 
 WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
 WIN_MIN, WIN_MAX = 1, 10    # within [1, 10] (half-sizes; CharucoDetector's getMaximumSubPixWindowSizes)
@@ -54,7 +54,7 @@ def _nearest_marker_corners(spec: BoardSpec) -> np.ndarray:
     """(n_corners, 2, 2) board metres: per chessboard corner, the nearest corner of each of its
     nearest markers, chosen as cv2.aruco.CharucoBoard chooses them (markers whose centre is
     nearest, ties within 1 % of a square; a border corner repeats its single marker)."""
-    obj = np.asarray(_cv_board(spec).getObjPoints(), float)[:, :, :2]
+    obj = np.asarray(cv_board(spec).getObjPoints(), float)[:, :, :2]
     centres = obj.mean(axis=1)
     out = np.zeros((spec.n_corners, 2, 2))
     for i, c in enumerate(spec.corner_xy()):

@@ -103,11 +103,11 @@ class Target:
         return [b.name for b in self.boards].index(name)
 
     def cv_board(self, i: int) -> cv2.aruco.CharucoBoard:
-        return _cv_board(self.boards[i])
+        return cv_board(self.boards[i])
 
 
 @lru_cache(maxsize=64)
-def _cv_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:
+def cv_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary))
     ids = np.arange(spec.first_marker_id, spec.first_marker_id + spec.n_markers, dtype=np.int32)
     return cv2.aruco.CharucoBoard(spec.squares, spec.square_length, spec.marker_length,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from uvs_cli.vision.detect import BoardCorners, FrameCorners, _as_gray
+from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
 from uvs_cli.vision.points import PointTracker
 from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
@@ -45,7 +45,7 @@ class Tracker:
     def update(self, gray: np.ndarray, detected: FrameCorners) -> FrameCorners:
         if self._points is not None:
             return self._points.update(gray)
-        gray = _as_gray(np.asarray(gray))
+        gray = as_gray(np.asarray(gray))
         if self._prev is not None and self._prev.shape != gray.shape:
             self.reset()
         carried = self._carry(gray, detected)
@@ -60,7 +60,7 @@ class Tracker:
         """Take ``corners`` as this frame's, carried from the previous frame by someone else
         (vision.frontend): each corner one frame older than in ``ages`` (id -> frames since it
         was last detected), so the next ``update`` fills in from here as after any frame."""
-        self._prev = _as_gray(np.asarray(gray))
+        self._prev = as_gray(np.asarray(gray))
         self._state = [{int(k): (xy, ages[bi].get(int(k), 0) + 1) for k, xy in zip(b.ids, b.xy)}
                        for bi, b in enumerate(corners.boards)]
 
