@@ -40,12 +40,11 @@ def _same(a, b, rtol: float) -> bool:
     return np.array_equal(a, b) if rtol == 0 else np.allclose(a, b, rtol=rtol, atol=1e-12)
 
 
-# Frame by frame (--no-track) the replay measures each frame alone, as the loop does: equal bit
-# for bit. In segments the replay measures a segment's frames together (measure_many), whose
-# batched pinhole fit rounds differently from a lone frame's in the last bits (~1e-13 relative,
-# tests/replay/test_step.py::test_batched_and_lone_measurements_differ_only_in_rounding).
+# Frame by frame (--no-track) the replay measures each frame alone, as the loop does; in
+# segments it measures a segment's frames together (measure_many), and a lone frame takes the
+# same batched pinhole path (test_batched_and_lone_measurements_are_equal): equal bit for bit.
 @pytest.mark.parametrize("case, track, rtol", [("approach", False, 0.0), ("faults", False, 0.0),
-                                               ("approach", True, 1e-9), ("faults", True, 1e-9)])
+                                               ("approach", True, 0.0), ("faults", True, 0.0)])
 def test_a_plain_loop_gives_the_replays_commands_and_states(case, track, rtol, tmp_path):
     log, config = (ROOT / p for p in CASES[case])
     cfg = load_config(config)
@@ -73,9 +72,9 @@ def test_a_plain_loop_gives_the_replays_commands_and_states(case, track, rtol, t
         assert any(not r.valid for r in results)
 
 
-def test_batched_and_lone_measurements_differ_only_in_rounding():
-    """Why the segmented comparison above has a tolerance: measure_many of a segment and
-    measure of one frame give the same R̄ but for rounding; a batch's results do not depend on
+def test_batched_and_lone_measurements_are_equal():
+    """Why the segmented comparison above needs no tolerance: measure_many of a segment and
+    measure of one frame give the same R̄ to the last bit; a batch's results do not depend on
     which frames go with it."""
     from uvs_cli.vision.estimators import measure, measure_many
 
@@ -88,7 +87,7 @@ def test_batched_and_lone_measurements_differ_only_in_rounding():
     pair = measure_many(step.target, [frames[0], frames[0]], step.desired, step.estimator)
     lone = measure(step.target, frames[0], step.desired, step.estimator)
     assert np.array_equal(many[0].rbar, pair[0].rbar)
-    assert np.allclose(lone.rbar, many[0].rbar, rtol=1e-11, atol=1e-12)
+    assert np.array_equal(lone.rbar, many[0].rbar)
 
 
 def test_a_frame_result_is_frozen_and_says_what_the_channels_carry():

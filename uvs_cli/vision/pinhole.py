@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
+from uvs_cli.geometry.lsq import levenberg_marquardt_batch
 from uvs_cli.geometry.se3 import (exp_so3, exp_so3_batch, left_jacobian_so3, left_jacobian_so3_batch,
                                   nearest_rotation, skew_batch)
 from uvs_cli.vision.features import similarity
@@ -412,7 +412,9 @@ def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITER
     the start (MAX_SIGMA_F; a start the gate does not pass stays where it is, 0 iterations,
     not converged), then fitted. Starts of the same shape are gated and fitted at once
     (_BatchModel, geometry.lsq.levenberg_marquardt_batch: the same steps each would take
-    alone, only the arithmetic shared); a start alone takes the one-problem path."""
+    alone, only the arithmetic shared). A start alone takes the same batched path, so a frame
+    measured alone (ServoStep.frame, measure) and with its segment (measure_many) agree to the
+    last bit."""
     out: list[PinholeFit | None] = [None] * len(starts)
     groups: dict[tuple, list[int]] = {}
     for i, st in enumerate(starts):
@@ -421,15 +423,6 @@ def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITER
         if key[2]:
             for i, fit in zip(idx, _solve_known([starts[i] for i in idx], max_iterations)):
                 out[i] = fit
-            continue
-        if len(idx) == 1:
-            st = starts[idx[0]]
-            sigma_f = focal_sigma(st.model, st.x0)
-            if sigma_f > MAX_SIGMA_F:
-                out[idx[0]] = pinhole_finish(st, st.x0, 0, False, sigma_f)
-                continue
-            fit = levenberg_marquardt(st.model, st.x0, max_iterations=max_iterations, geodesic=True)
-            out[idx[0]] = pinhole_finish(st, fit.x, fit.iterations, bool(fit.converged), sigma_f)
             continue
         group = [starts[i] for i in idx]
         batch = _BatchModel.of([st.model for st in group])
