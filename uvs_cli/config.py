@@ -72,11 +72,14 @@ DEFAULT_CONVERGENCE = {"e": 1.0, "qv": 0.005}
 DEFAULT_MAX_TRACK_FRAMES = 10
 DEFAULT_MAX_GAP = 0.5
 DEFAULT_ESTIMATOR = "best"
+# where the camera matrix Â used to measure R̄ comes from (replay.calibration)
+CALIBRATION_MODES = ("causal", "whole-log", "per-frame")
+DEFAULT_CALIBRATION = "causal"
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"}
 
 TOP_LEVEL_KEYS = (
     "target", "topic", "desired", "feature_index", "bounds", "gains", "max_gap", "estimator",
-    "preconditioning", "convergence", "max_track_frames", "simulation",
+    "preconditioning", "convergence", "max_track_frames", "simulation", "calibration",
 )  # fmt: skip
 
 
@@ -217,6 +220,7 @@ class Config:
     feature_index: int = 1  # 1-based, O_1..O_4
     max_gap: float = DEFAULT_MAX_GAP
     estimator: str = DEFAULT_ESTIMATOR
+    calibration: str = DEFAULT_CALIBRATION
     preconditioning: Preconditioning | None = None
     convergence: Convergence = field(default_factory=Convergence)
     max_track_frames: int = DEFAULT_MAX_TRACK_FRAMES
@@ -403,6 +407,14 @@ def _require(ctx: _Ctx, key: str, mapping: dict[str, Any], name: str) -> Any:
 
 # ---------------------------------------------------------------------------------------------
 # sections
+
+
+def _calibration(ctx: _Ctx, raw: Any) -> str:
+    """``calibration:`` one of CALIBRATION_MODES."""
+    v = _string(ctx, "calibration", raw)
+    if v not in CALIBRATION_MODES:
+        raise ctx.err("calibration", f"must be one of {', '.join(CALIBRATION_MODES)}, got {v!r}")
+    return v
 
 
 def _bounds(ctx: _Ctx, raw: Any) -> Bounds:
@@ -798,6 +810,7 @@ def load_config(path: Path | str, *, allow_unsafe_gains: bool = False) -> Config
         feature_index=feature_index,
         max_gap=_positive(ctx, "max_gap", doc.get("max_gap", DEFAULT_MAX_GAP)),
         estimator=_string(ctx, "estimator", doc.get("estimator", DEFAULT_ESTIMATOR)),
+        calibration=_calibration(ctx, doc.get("calibration", DEFAULT_CALIBRATION)),
         preconditioning=pre,
         convergence=_convergence(ctx, doc.get("convergence")),
         max_track_frames=max_track_frames,

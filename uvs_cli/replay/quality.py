@@ -9,7 +9,7 @@ import numpy as np
 from uvs_cli.control.controller import ControlOutput
 from uvs_cli.vision.estimators import estimator_used
 
-__all__ = ["quality_status", "VALIDITY_STATUSES", "QUALITY_KEYS"]
+__all__ = ["quality_status", "VALIDITY_STATUSES", "QUALITY_KEYS", "CAMERA_KEYS"]
 
 # quality values written for every frame that has them, in this order (SPEC §7 /uvs/quality)
 QUALITY_KEYS = (
@@ -19,6 +19,14 @@ QUALITY_KEYS = (
     "corner_residual_max_px", "corner_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
     "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
     "pinhole_iterations", "pinhole_sigma_f", "pinhole_rejected",   # pinhole only (its fit, its fallback)
+)
+# the camera estimate's (replay.calibration): whether Â measured the frame, why not, Â and its 1σ
+# (px), and where Â (or its 3σ box) leaves the config's bounds
+CAMERA_KEYS = (
+    "camera_used", "camera_undetermined", "camera_no_metric_plane",
+    "camera_fx", "camera_fy", "camera_skew", "camera_cx", "camera_cy",
+    "camera_sigma_fx", "camera_sigma_fy", "camera_sigma_skew", "camera_sigma_cx", "camera_sigma_cy",
+    "camera_outside_bounds",
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
 _WORDS = {"gap": "valid, but more than max_gap after the previous frame: φ̂ not updated"}
@@ -64,7 +72,7 @@ def quality_status(out: ControlOutput, vr: Any, reason: str, estimator: str,
     values.append(("failed_check", status if status in VALIDITY_STATUSES else ""))
     failed = (getattr(vr, "checks", None) or {}).get("failed", ()) if vr is not None else ()
     values.append(("failed_rules", ", ".join(failed)))
-    values += [(k, _fmt(q[k])) for k in QUALITY_KEYS if k in q]
+    values += [(k, _fmt(q[k])) for k in QUALITY_KEYS + CAMERA_KEYS if k in q]
     values += [(k, _fmt(q[k])) for k in sorted(q) if k.startswith("homography_rms_px_")]
     if points:
         lost = [f"{n} ({why})" for n, st, why in points if st == "lost"]

@@ -21,11 +21,12 @@ import numpy as np
 
 from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError
+from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import quality_status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, same_value
 from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
                                     explain_missing_target, to_gray)
-from uvs_cli.vision.estimators import filter_for, measure, resolve_estimator
+from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure, resolve_estimator
 from uvs_cli.vision.explain import explain, point_states, present
 from uvs_cli.vision.track import Tracker
 
@@ -134,12 +135,14 @@ class ServoStep:
 
     ``ServoStep(config, desired)``: ``config`` is what ``load_config`` returns, ``desired`` the
     desired image (numpy array, grey or BGR). ``track`` False detects the target in every frame
-    (as ``uvs replay --no-track``). Raises UvsError when the desired image does not show the
+    (as ``uvs replay --no-track``). ``calibration`` (default the config's) is where the camera
+    matrix measuring R̄ comes from (replay.calibration: ``causal`` learns it from the desired
+    image and the frames so far; ``per-frame`` does without). Raises UvsError when the desired image does not show the
     target well enough to measure, or for a ``kind: points`` target (whose desired points come
     from tracking through a whole log: use ``replay``)."""
 
     def __init__(self, config: Any, desired: np.ndarray, *, estimator: str | None = None,
-                 track: bool = True) -> None:
+                 track: bool = True, calibration: str | None = None) -> None:
         target = config.load_target()
         if getattr(target, "kind", "charuco") == "points":
             raise UvsError(f"{target.path}: a points target is tracked through a whole log to find "
@@ -153,24 +156,32 @@ class ServoStep:
             raise UvsError(f"estimator: {ex}") from None
         if problem:
             raise UvsError(f"desired image: {problem}")
-        self._setup(config, Goal(target, gray, corners), estimator, track, None)
+        self._setup(config, Goal(target, gray, corners), estimator, track, None, calibration, None)
 
     @classmethod
     def for_goal(cls, config: Any, goal: Goal, estimator: str, *, track: bool = True,
-                 label: str | None = None) -> "ServoStep":
+                 label: str | None = None, calibration: str | None = None,
+                 camera: Any = None) -> "ServoStep":
         """A step towards a desired image found already (the replay's), measuring with
-        ``estimator``; ``label`` is the estimator name the quality record gives."""
+        ``estimator``; ``label`` is the estimator name the quality record gives; ``camera`` the
+        Â of a ``whole-log`` calibration (replay.calibration.whole_log_camera)."""
         step = cls.__new__(cls)
-        step._setup(config, goal, estimator, track, label)
+        step._setup(config, goal, estimator, track, label, calibration, camera)
         return step
 
-    def _setup(self, cfg: Any, goal: Goal, estimator: str, track: bool, label: str | None) -> None:
+    def _setup(self, cfg: Any, goal: Goal, estimator: str, track: bool, label: str | None,
+               calibration: str | None, camera: Any) -> None:
         self.target, self.desired, self.estimator = goal.target, goal.corners, estimator
         self.points_kind = getattr(goal.target, "kind", "charuco") == "points"
         self.label = label if label is not None else estimator_label(goal.target, estimator)
         self.max_track_frames = int(cfg.max_track_frames)
         self.tracker = Tracker(goal.target, max_track_frames=self.max_track_frames)
         self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
+        mode = calibration or getattr(cfg, "calibration", "causal")
+        try:
+            self.camera = StepCamera(goal.target, goal.corners, mode, camera)
+        except ValueError as ex:
+            raise UvsError(str(ex)) from None
         self.ctrl = Controller(cfg.controller_config())
         self.n_families = len(goal.target.families)
         self.reused = 0                     # worker measurements reused (frame by frame)
@@ -224,6 +235,9 @@ class ServoStep:
     def speculate(self) -> bool:
         """Worth measuring in the workers: tracking lately kept the detected corners as they
         were (a points target, which only tracking fills, never does: no wasted work there)."""
+        model = self.camera.model
+        if model is not None and model.determined and not self.camera.points:
+            return False        # Â measures the frames: the estimator's guess would go unused
         maxlen = self._untouched.maxlen or 0
         return len(self._untouched) < maxlen or any(self._untouched)
 
@@ -236,11 +250,14 @@ class ServoStep:
         corners: Any = None
         if inp.gray is not None:
             corners = self.tracker.update(inp.gray, inp.corners)
-            vr = self._reuse_or_measure(inp, corners)
+            self.camera.add(corners)
+            vr = self.camera.measure(corners, lambda: self._reuse_or_measure(inp, corners))
             vr, out = self._control(vr, t)
         elif inp.corners is not None:
             corners = inp.corners
-            vr = inp.vision if inp.vision is not None else self._measure(corners)
+            self.camera.add(corners)
+            vr = self.camera.measure(corners, lambda: inp.vision if inp.vision is not None
+                                     else self._measure(corners))
             vr, out = self._control(vr, t)
         else:
             out = self.ctrl.step(None, t, inp.status)
@@ -284,6 +301,11 @@ class ServoStep:
         self._held = held
         return states, marks
 
+    def _label_of(self, vr: Any) -> str:
+        """The estimator name of the frame's quality record: known_camera when Â measured it."""
+        used = vr is not None and (getattr(vr, "quality", None) or {}).get("camera_used") == 1.0
+        return KNOWN_CAMERA if used else self.label
+
     def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any) -> FrameResult:
         reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None else inp.reason)
         trivial = corners is not None and same_value(corners, self.desired)
@@ -300,5 +322,5 @@ class ServoStep:
             phi1=np.asarray(out.phi1, float), phi2=np.asarray(out.phi2, float),
             phi3=np.asarray(out.phi3, float),
             vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
-            quality=quality_status(out, vr, reason, self.label, states, trivial),
+            quality=quality_status(out, vr, reason, self._label_of(vr), states, trivial),
             corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks)

@@ -1,0 +1,114 @@
+"""The camera estimate in the step (replay.calibration): causal (frame k measured with the Â of
+the desired image and frames ≤ k), the same for any number of workers, and the modes."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uvs_cli import ServoStep
+from uvs_cli.config import load_config
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.logs.reader import open_log
+from uvs_cli.replay.calibration import StepCamera, bounds_violations
+from uvs_cli.replay.run import ReplayOptions, replay
+from uvs_cli.vision.camera import CameraModel
+
+ROOT = Path(__file__).resolve().parents[2]
+LOG = ROOT / "fixtures/logs/approach.mcap"
+CONFIG = ROOT / "fixtures/configs/replay_approach.yaml"
+
+
+def _quality(msg: dict) -> dict[str, str]:
+    return {v["key"]: v["value"] for v in msg["values"]}
+
+
+def _frames(cfg, n: int | None = None):
+    reader = open_log(LOG)
+    desired = next(reader.iter_frames(cfg.desired.topic)).image
+    frames = list(reader.iter_frames(cfg.topic))
+    return desired, frames if n is None else frames[:n]
+
+
+def test_one_and_two_workers_give_identical_outputs_with_the_causal_camera(tmp_path):
+    cfg = load_config(CONFIG)
+    assert cfg.calibration == "causal"          # the default
+    outs = []
+    for jobs in (1, 2):
+        out = tmp_path / f"j{jobs}.mcap"
+        replay(ReplayOptions(log=LOG, config=cfg, out=out, jobs=jobs))
+        outs.append(read_derived(out))
+    a, b = outs
+    for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality"):
+        assert a[topic] == b[topic], topic       # exactly: the camera part runs in one process
+    used = [_quality(q).get("camera_used") for q in a["/uvs/quality"]]
+    assert used.count("1") > 0.9 * len(used)     # Â determined early in this log, then used
+    assert {_quality(q)["estimator"] for q in a["/uvs/quality"] if _quality(q).get("camera_used") == "1"} \
+        == {"known_camera"}
+
+
+def test_frame_k_uses_only_the_desired_image_and_frames_up_to_k():
+    """Cut the log after frame k: frames ≤ k give the very same results (nothing later leaks
+    into them), and the Â they were measured with is the estimate of those frames alone."""
+    cfg = load_config(CONFIG)
+    desired, frames = _frames(cfg)
+    k = 12
+
+    def run(fs):
+        step = ServoStep(cfg, desired, track=False)
+        return step, [step.frame(fr.image, fr.stamp_ns, fr.frame_id, fr.reason) for fr in fs]
+
+    step_all, full = run(frames)
+    step_cut, cut = run(frames[:k])
+    for a, b in zip(full[:k], cut):
+        assert np.array_equal(a.rbar, b.rbar) and np.array_equal(a.v_c, b.v_c)
+        assert a.quality == b.quality
+    # the whole log refitted Â more often than its first k frames: later frames do change Â
+    assert len(step_all.camera.estimate.refits) > len(step_cut.camera.estimate.refits)
+    assert step_cut.camera.estimate.views.__len__() == k + 1      # the desired image + k frames
+
+
+def test_per_frame_is_the_estimator_alone():
+    cfg = replace(load_config(CONFIG), calibration="per-frame")
+    desired, frames = _frames(cfg, 5)
+    step = ServoStep(cfg, desired, track=False)
+    ref = ServoStep(cfg, desired, track=False, calibration="causal")
+    for fr in frames:
+        r = step.frame(fr.image, fr.stamp_ns, fr.frame_id)
+        ref.frame(fr.image, fr.stamp_ns, fr.frame_id)
+        q = {v["key"]: v["value"] for v in r.quality["values"]}
+        assert "camera_used" not in q and q["estimator"] != "known_camera"
+    assert step.camera.model is None and ref.camera.model is not None
+
+
+def test_an_undetermined_camera_falls_back_to_the_per_frame_measurement_and_says_so():
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class V:
+        quality: dict
+
+    cam = StepCamera.__new__(StepCamera)
+    cam.target, cam.desired, cam.mode, cam.points = None, None, "whole-log", False
+    cam.estimate = None
+    cam.fixed = CameraModel(np.diag([800.0, 800.0, 1.0]), np.full(5, np.inf), 2, 1, True, 0.1)
+    vr = cam.measure(None, lambda: V({"n_corners": 50.0}))
+    assert vr.quality["camera_used"] == 0.0 and vr.quality["camera_undetermined"] == 1.0
+    assert vr.quality["n_corners"] == 50.0 and vr.quality["camera_fx"] == 800.0
+
+
+@pytest.mark.parametrize("A, sigma, bad", [
+    (np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]]), np.full(5, 0.5), []),
+    (np.array([[1500.0, 0, 320], [0, 800, 240], [0, 0, 1]]), np.full(5, 0.5), ["fx"]),
+    # inside, but the 3σ box is not: the bounds do not hold for sure
+    (np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]]), np.array([0.5, 0.5, 0.5, 0.5, 40.0]), ["cy"]),
+    (np.array([[800.0, -30, -400], [0, 800, 240], [0, 0, 1]]), np.full(5, 0.5), ["skew", "cx"]),
+])
+def test_bounds_violations_name_the_parameters_outside(A, sigma, bad):
+    from uvs_cli.config import Bounds
+    bounds = Bounds(a11=(600.0, 1000.0), a22=(600.0, 1000.0), a12_max=10.0, a13_max=350.0, a23_max=250.0)
+    model = CameraModel(A, sigma, 10, 1, True, 0.1)
+    assert [name for name, _, _ in bounds_violations(model, bounds)] == bad

@@ -1,0 +1,117 @@
+"""Where the camera matrix Â that measures R̄ comes from, frame by frame (``calibration:``).
+
+- ``causal`` (default): the log's own camera learned as the log goes (vision.camera
+  CameraEstimate): the desired image's boards, then each frame's, in frame order; frame k is
+  measured with the Â of the desired image and frames ≤ k once Â is determined, and by the
+  per-frame estimator before that (the quality record says why: ``camera_undetermined``).
+  What a controller running online could know, so a live loop and the replay agree.
+- ``whole-log``: one Â fitted over the desired image and the log's frames (a pre-pass,
+  :func:`whole_log_camera`), used for every frame: offline analysis, not causal.
+- ``per-frame``: no camera estimate; each frame measured on its own (the estimator's R̄).
+
+The controller never sees Â: it receives R̄ = Â R̂ Â⁻¹ and α as from any estimator, and its
+gains still come from the user's bounds (31). :func:`bounds_violations` says when Â (or its 3σ
+box) leaves those bounds, where the guarantee of (31) does not hold for this camera.
+
+Imports vision only (and the replay's frame functions for the pre-pass).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, Callable
+
+import numpy as np
+
+from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera, whole_log_estimate
+
+__all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "whole_log_camera",
+           "WHOLE_LOG_VIEWS", "BOUNDS_SIGMA"]
+
+CALIBRATION_MODES = ("causal", "whole-log", "per-frame")
+# at most this many frames (evenly spaced by index) in the whole-log fit: views of nearby frames
+# repeat each other, and the fit's cost grows with their number
+WHOLE_LOG_VIEWS = 200
+BOUNDS_SIGMA = 3.0       # the box of Â ± 3σ is checked against the bounds
+
+
+class StepCamera:
+    """The camera part of a ServoStep: ``add`` each frame's corners in frame order, then
+    ``measure`` the frame (with Â once it is determined, else with ``per_frame()``)."""
+
+    def __init__(self, target: Any, desired: Any, mode: str, fixed: CameraModel | None = None) -> None:
+        if mode not in CALIBRATION_MODES:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATION_MODES)}, got {mode!r}")
+        self.target, self.desired, self.mode = target, desired, mode
+        self.points = getattr(target, "kind", "charuco") == "points"   # no metric plane
+        self.estimate = CameraEstimate() if mode == "causal" and not self.points else None
+        self.fixed = fixed if mode == "whole-log" else None
+        self.refitted = False        # the last add() refitted Â
+        if self.estimate is not None:
+            self.refitted = self.estimate.add(camera_view(target, desired))
+
+    @property
+    def active(self) -> bool:
+        return self.mode != "per-frame"
+
+    @property
+    def model(self) -> CameraModel | None:
+        """The Â this frame is measured with (None: not fitted yet, or per-frame)."""
+        if self.estimate is not None:
+            return self.estimate.current
+        return self.fixed
+
+    def add(self, corners: Any) -> bool:
+        """One frame's boards (causal mode); True when Â was refitted on them."""
+        self.refitted = False
+        if self.estimate is not None and corners is not None:
+            self.refitted = self.estimate.add(camera_view(self.target, corners))
+        return self.refitted
+
+    def measure(self, corners: Any, per_frame: Callable[[], Any]) -> Any:
+        """The frame measured with Â when it is determined; else ``per_frame()`` (the
+        estimator's own measurement) with the reason in its quality record."""
+        if not self.active:
+            return per_frame()
+        model = self.model
+        if not self.points and model is not None and model.determined:
+            return measure_with_camera(self.target, corners, self.desired, model)
+        vr = per_frame()
+        q = dict(getattr(vr, "quality", None) or {}, camera_used=0.0, camera_undetermined=float(not self.points))
+        if self.points:
+            q["camera_no_metric_plane"] = 1.0
+        if model is not None:
+            q.update({f"camera_{k}": v for k, v in model.describe().items()})
+        return replace(vr, quality=q)
+
+
+def bounds_violations(model: CameraModel, bounds: Any, n_sigma: float = BOUNDS_SIGMA) -> list[tuple[str, float, str]]:
+    """Where Â or its ``n_sigma`` box leaves the config's bounds (Assumption 1: a11 = fx,
+    a22 = fy in [min, max]; |a12| = |skew|, |a13| = |cx|, |a23| = |cy| below their maxima):
+    [(parameter, estimate, the bound in words)]. Empty: (31)'s guarantee covers this camera."""
+    A, s = model.A, np.where(np.isfinite(model.sigma), model.sigma, 0.0) * n_sigma
+    out: list[tuple[str, float, str]] = []
+    for name, key, value, sd in (("fx", "a11", A[0, 0], s[0]), ("fy", "a22", A[1, 1], s[1])):
+        lo, hi = getattr(bounds, key)
+        if value - sd < lo or value + sd > hi:
+            out.append((name, float(value), f"{key} in [{lo:g}, {hi:g}]"))
+    for name, key, value, sd in (("skew", "a12_max", A[0, 1], s[2]), ("cx", "a13_max", A[0, 2], s[3]),
+                                 ("cy", "a23_max", A[1, 2], s[4])):
+        hi = float(getattr(bounds, key))
+        if abs(value) + sd > hi:
+            out.append((name, float(value), f"|{key[:3]}| <= {hi:g}"))
+    return out
+
+
+def whole_log_camera(inputs: Any, desired: Any, target: Any) -> CameraModel | None:
+    """One Â over the desired image and the frames ``inputs`` yields (FrameInputs with
+    detected corners, of a data-determined subsample of the log): vision.camera's
+    whole_log_estimate. None when Zhang's closed form is not available on them."""
+    views = [camera_view(target, desired)]
+    views += [camera_view(target, inp.corners) for inp in inputs if inp.corners is not None]
+    return whole_log_estimate(views)
+
+
+def subsample_stride(n_frames: int, most: int = WHOLE_LOG_VIEWS) -> int:
+    """Every how many frames the whole-log pre-pass detects (a function of the frame count only)."""
+    return max(1, -(-int(n_frames) // most))
