@@ -311,6 +311,8 @@ def replay(
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config: best (the default: pinhole for a ChArUco rig, "
                                                     "plane_parallax for a points target), pinhole, rigid, refined, combined, "
                                                     "homography, naive, paper, or rigid/refined/paper_filtered."),
+    calibration: Optional[str] = typer.Option(None, "--calibration", metavar="MODE", help="Where the camera matrix that measures R̄ comes from, overriding the config: causal (the default: learned from the desired image and the frames so far), whole-log (one estimate from the whole log, for every frame), per-frame (none: each frame measured alone)."),
+    strict_bounds: bool = typer.Option(False, "--strict-bounds", help="Exit 1 when the camera estimate (or its 3σ box) leaves the config's bounds, where the gains' guarantee (31) does not hold for this camera."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
     as_json: bool = typer.Option(False, "--json", help="Print the run summary as JSON instead of the table."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
@@ -321,6 +323,7 @@ def replay(
     Exit 1 when fewer than --min-valid of the frames were valid (or none was): OUT is still
     written and the summary says why."""
     cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
+    _check_calibration(calibration)
     refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.replay.run import ReplayOptions, replay as run_replay
     from uvs_cli.workers import allow_fork
@@ -331,7 +334,7 @@ def replay(
         log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
         force=force, out_format=out_format.value if out_format else None,
         min_valid=min_valid,
-        track=None if track else False,
+        track=None if track else False, calibration=calibration,
     )
     to_stdout = as_json or summary_json == Path("-")
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
@@ -351,6 +354,17 @@ def replay(
     if not summary.min_valid_ok:
         typer.echo(f"uvs: {summary.out}: {_one_line(summary.verdict)}", err=True)
         raise typer.Exit(EXIT_CHECK_FAILED)
+    if strict_bounds and summary.outside_bounds:
+        typer.echo(f"uvs: {summary.out}: --strict-bounds: the camera estimate leaves the config's bounds", err=True)
+        raise typer.Exit(EXIT_CHECK_FAILED)
+
+
+def _check_calibration(mode: Optional[str]) -> None:
+    """--calibration: one of the config's choices (one line and exit 2 otherwise)."""
+    from uvs_cli.config import CALIBRATION_MODES
+
+    if mode is not None and mode not in CALIBRATION_MODES:
+        raise UvsError(f"--calibration: must be one of {', '.join(CALIBRATION_MODES)}, got {mode!r}")
 
 
 PROGRESS_EVERY_S = 10.0  # without a terminal: one progress line at most this often
@@ -730,17 +744,19 @@ def batch(
     force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
     compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT (auto: as replay's auto)."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config."),
+    calibration: Optional[str] = typer.Option(None, "--calibration", metavar="MODE", help="causal, whole-log or per-frame, overriding the config (as uvs replay)."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),
 ) -> None:
     """Replay every LOG with CONFIG, one task per log, into OUT_DIR; a log that fails never stops the others. Exit 0 when every log is ok; 1 when any failed, fell below --min-valid, or differs from its golden file; 2 for bad usage."""
     _load_config(config, allow_unsafe_gains)  # config errors first, once, before any task
+    _check_calibration(calibration)
     from uvs_cli.batch.command import BatchOptions, run_batch
 
     opts = BatchOptions(logs=list(logs), config=config, out_dir=out_dir, scheduler=scheduler, jobs=jobs,
                         golden=golden, min_valid=min_valid, retries=retries, force=force,
                         allow_unsafe_gains=allow_unsafe_gains, compression=compression.value,
-                        estimator=estimator)
+                        estimator=estimator, calibration=calibration)
     note = lambda text: typer.echo(f"uvs: {_one_line(text)}", err=True)  # noqa: E731
     if sys.stderr.isatty():
         outcome = _batch_with_progress(run_batch, opts, note)

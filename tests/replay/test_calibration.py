@@ -39,7 +39,9 @@ def test_one_and_two_workers_give_identical_outputs_with_the_causal_camera(tmp_p
     outs = []
     for jobs in (1, 2):
         out = tmp_path / f"j{jobs}.mcap"
-        replay(ReplayOptions(log=LOG, config=cfg, out=out, jobs=jobs))
+        summary = replay(ReplayOptions(log=LOG, config=cfg, out=out, jobs=jobs))
+        assert summary.outside_bounds == ""       # the rendered camera is inside the bounds
+        assert not any("bounds" in w for w in summary.warnings)
         outs.append(read_derived(out))
     a, b = outs
     for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality"):

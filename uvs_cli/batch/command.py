@@ -50,6 +50,7 @@ class BatchOptions:
     allow_unsafe_gains: bool = False
     compression: str = "zstd"
     estimator: str | None = None
+    calibration: str | None = None  # overrides the config's calibration:
 
 
 @dataclass
@@ -145,7 +146,8 @@ def plan(opts: BatchOptions) -> tuple[list[LogTask], Path, Path, list[str]]:
         tasks.append(LogTask(index=i, log=log, config_path=str(Path(opts.config).resolve()),
                              stage=str(stage), min_valid=opts.min_valid, golden=golden,
                              golden_missing=missing, allow_unsafe_gains=opts.allow_unsafe_gains,
-                             compression=opts.compression, estimator=opts.estimator))
+                             compression=opts.compression, estimator=opts.estimator,
+                             calibration=opts.calibration))
     return tasks, out_dir, stage, notes
 
 

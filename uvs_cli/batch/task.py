@@ -44,6 +44,7 @@ class LogTask:
     allow_unsafe_gains: bool = False
     compression: str = "zstd"
     estimator: str | None = None
+    calibration: str | None = None
 
 
 @dataclass
@@ -147,7 +148,8 @@ def run_log(task: LogTask) -> LogResult:
         cfg = load_config(Path(task.config_path), allow_unsafe_gains=task.allow_unsafe_gains)
         with local_log(task.log) as log:
             summary = replay(ReplayOptions(log=log, config=cfg, out=folder / task.log.name, jobs=0,
-                                           compression=task.compression, estimator=task.estimator))
+                                           compression=task.compression, estimator=task.estimator,
+                                           calibration=task.calibration))
         _fill(res, summary, task)
         res.staged = str(folder / task.log.name)
         res.out = task.log.name

@@ -39,10 +39,11 @@ class StepCamera:
     """The camera part of a ServoStep: ``add`` each frame's corners in frame order, then
     ``measure`` the frame (with Â once it is determined, else with ``per_frame()``)."""
 
-    def __init__(self, target: Any, desired: Any, mode: str, fixed: CameraModel | None = None) -> None:
+    def __init__(self, target: Any, desired: Any, mode: str, fixed: CameraModel | None = None,
+                 bounds: Any = None) -> None:
         if mode not in CALIBRATION_MODES:
             raise ValueError(f"calibration must be one of {', '.join(CALIBRATION_MODES)}, got {mode!r}")
-        self.target, self.desired, self.mode = target, desired, mode
+        self.target, self.desired, self.mode, self.bounds = target, desired, mode, bounds
         self.points = getattr(target, "kind", "charuco") == "points"   # no metric plane
         self.estimate = CameraEstimate() if mode == "causal" and not self.points else None
         self.fixed = fixed if mode == "whole-log" else None
@@ -75,7 +76,7 @@ class StepCamera:
             return per_frame()
         model = self.model
         if not self.points and model is not None and model.determined:
-            return measure_with_camera(self.target, corners, self.desired, model)
+            return self._checked(measure_with_camera(self.target, corners, self.desired, model), model)
         vr = per_frame()
         q = dict(getattr(vr, "quality", None) or {}, camera_used=0.0, camera_undetermined=float(not self.points))
         if self.points:
@@ -83,6 +84,14 @@ class StepCamera:
         if model is not None:
             q.update({f"camera_{k}": v for k, v in model.describe().items()})
         return replace(vr, quality=q)
+
+    def _checked(self, vr: Any, model: CameraModel) -> Any:
+        """``camera_outside_bounds`` in the quality record: where the determined Â (or its 3σ
+        box) leaves the config's bounds, in words ("" when it does not)."""
+        if self.bounds is None:
+            return vr
+        words = "; ".join(f"{n} = {v:.6g} outside {b}" for n, v, b in bounds_violations(model, self.bounds))
+        return replace(vr, quality=dict(vr.quality, camera_outside_bounds=words))
 
 
 def bounds_violations(model: CameraModel, bounds: Any, n_sigma: float = BOUNDS_SIGMA) -> list[tuple[str, float, str]]:

@@ -30,6 +30,7 @@ from uvs_cli import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path
+from uvs_cli.replay.calibration import subsample_stride, whole_log_camera
 from uvs_cli.replay.channels import write_frame
 from uvs_cli.replay.desired import find_desired
 from uvs_cli.replay.execution import Task, WriterThread, no_pool, ordered_map, writer_thread
@@ -53,6 +54,7 @@ class ReplayOptions:
     min_valid: float = 0.5  # SPEC §6: fewer valid frames than this share fails the run (exit 1)
     force: bool = False  # replace an existing OUT
     out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
+    calibration: str | None = None  # causal, whole-log, per-frame; overrides config.calibration
 
 
 def default_out_path(log: Path, fmt: str = "mcap") -> Path:
@@ -144,7 +146,10 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
     total = _frame_count(reader, topic)
     metadata = _metadata(cfg, goal, estimator, topic)
     track = tracking_enabled(opts.track) and getattr(goal.target, "kind", "charuco") != "points"
-    step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"])
+    calibration = opts.calibration or cfg.calibration
+    camera = _whole_log(reader, topic, goal, pool, warm, jobs) if calibration == "whole-log" else None
+    step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"],
+                              calibration=calibration, camera=camera)
     trace = Trace()
     with output_log(out, fmt, opts.force) as (mcap_out, notes), \
             OutputWriter(mcap_out, reader.family, compression=opts.compression, log=Path(opts.log),
@@ -215,6 +220,29 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
             run.writer.call(run.ow.note_checked, checked)
             run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
         yield from (f for f in frames if f.status != "skipped")
+
+
+def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: int) -> Any:
+    """``calibration: whole-log``: one Â over the desired image and the log's frames, detected
+    in the workers (every ``subsample_stride``-th frame of the topic, a function of the frame
+    count only, so the same frames for any number of workers)."""
+    n = _frame_count(reader, topic)
+    if n is None:
+        n = sum(1 for raw in reader.iter_raw() if raw.topic == topic)
+    stride = subsample_stride(n)
+    target = goal.target
+
+    def tasks() -> Iterator[Task]:
+        k = 0
+        for raw in reader.iter_raw():
+            if raw.topic != topic:
+                continue
+            if k % stride == 0:
+                yield Task(detect_in_worker, partial(decode_detect, target), (raw, None))
+            k += 1
+
+    inputs = ordered_map(tasks(), pool, warm, window=2 * jobs + 2)
+    return whole_log_camera(inputs, goal.corners, target)
 
 
 def _frame_count(reader: Any, topic: str) -> int | None:

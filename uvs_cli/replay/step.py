@@ -179,7 +179,7 @@ class ServoStep:
         self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
         mode = calibration or getattr(cfg, "calibration", "causal")
         try:
-            self.camera = StepCamera(goal.target, goal.corners, mode, camera)
+            self.camera = StepCamera(goal.target, goal.corners, mode, camera, getattr(cfg, "bounds", None))
         except ValueError as ex:
             raise UvsError(str(ex)) from None
         self.ctrl = Controller(cfg.controller_config())

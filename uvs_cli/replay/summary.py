@@ -36,6 +36,7 @@ class ReplaySummary:
     reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its first reason
     rotation_below_noise: int = 0          # valid frames with q̄_v = 0 exactly: no rotation command
     notes: list[str] = field(default_factory=list)  # what the numbers above mean, in words
+    outside_bounds: str = ""               # where the last determined Â leaves the config's bounds
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -73,9 +74,13 @@ class Trace:
     reasons: dict[str, str] = field(default_factory=dict)
     gaps: int = 0
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
+    outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
 
     def add(self, r: FrameResult) -> None:
         self.trivial.append(bool(r.trivial))
+        words = (getattr(r.vision, "quality", None) or {}).get("camera_outside_bounds")
+        if words is not None:
+            self.outside_bounds = words
         if not r.valid and r.reason and r.status not in self.reasons:
             self.reasons[r.status] = r.reason
         self.t.append(int(r.stamp_ns) * 1e-9)
@@ -145,6 +150,9 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
     if ttc is not None and not ok:
         notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
                         f"on, but too few frames were valid to call the run converged")
+    if tr.outside_bounds:
+        warnings.append(f"the camera estimate leaves the config's bounds ({tr.outside_bounds}): "
+                        f"the gains' guarantee (31) does not hold for this camera")
     verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
     if verdict != "ok":
         warnings.append(verdict)
@@ -156,4 +164,5 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
         seconds=seconds, fps=(t.size / seconds) if seconds > 0 else 0.0, warnings=warnings,
         valid_fraction=float(frac), min_valid=float(min_valid), min_valid_ok=bool(ok),
         verdict=verdict, converged=ttc is not None and ok, desired_frame=desired,
-        reasons=dict(tr.reasons), rotation_below_noise=still, notes=notes)
+        reasons=dict(tr.reasons), rotation_below_noise=still, notes=notes,
+        outside_bounds=tr.outside_bounds)

@@ -1,0 +1,70 @@
+"""--calibration and --strict-bounds of `uvs replay`: the modes, their one-line errors, and the
+check of the camera estimate against the config's bounds (where (31) guarantees the gains)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+from typer.testing import CliRunner
+
+from uvs_cli.cli import app
+from uvs_cli.logs.readback import read_derived
+
+ROOT = Path(__file__).resolve().parents[2]
+LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
+CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+runner = CliRunner()
+
+
+def _config(tmp_path: Path, **changes) -> Path:
+    doc = yaml.safe_load(CONFIG.read_text())
+    doc["target"] = str((CONFIG.parent / doc["target"]).resolve())
+    doc.update(changes)
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_an_unknown_mode_is_one_line_and_exit_2(tmp_path):
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(CONFIG), "-o", str(tmp_path / "o.mcap"),
+                            "--calibration", "sometimes"])
+    assert r.exit_code == 2
+    assert "--calibration: must be one of causal, whole-log, per-frame" in r.output
+    bad = _config(tmp_path, calibration="always")
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(bad), "-o", str(tmp_path / "o.mcap")])
+    assert r.exit_code == 2 and "calibration: must be one of" in r.output
+    assert "Traceback" not in r.output
+
+
+def test_a_camera_outside_the_bounds_is_named_and_fails_strict_bounds(tmp_path):
+    """The log was rendered with fx = 800 (tools/make_golden.py A_TRUE); bounds a11 in
+    [850, 1000] exclude it: the summary names fx, its estimate and the bound; the quality
+    record says it; --strict-bounds exits 1 (OUT still written)."""
+    cfg = _config(tmp_path, bounds={"a11": [850, 1000], "a22": [600, 1000], "a12_max": 10,
+                                    "a13_max": 400, "a23_max": 300})
+    out = tmp_path / "o.mcap"
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(cfg), "-o", str(out), "-j", "2",
+                            "--strict-bounds", "--json"])
+    assert r.exit_code == 1, r.output
+    summary = json.loads(r.stdout[r.stdout.index("{"):r.stdout.rindex("}") + 1])
+    assert summary["outside_bounds"].startswith("fx = 80")
+    assert "a11 in [850, 1000]" in summary["outside_bounds"]
+    assert any("(31) does not hold" in w for w in summary["warnings"])
+    assert out.exists()
+    last = {v["key"]: v["value"] for v in read_derived(out)["/uvs/quality"][-1]["values"]}
+    assert "fx = 80" in last["camera_outside_bounds"]
+
+
+def test_whole_log_measures_every_frame_with_one_camera(tmp_path):
+    out = tmp_path / "o.mcap"
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(CONFIG), "-o", str(out), "-j", "2",
+                            "--calibration", "whole-log", "--strict-bounds"])
+    assert r.exit_code == 0, r.output          # inside the bounds: no warning, no failure
+    assert "bounds" not in r.stderr
+    qs = [{v["key"]: v["value"] for v in q["values"]} for q in read_derived(out)["/uvs/quality"]]
+    assert all(q["camera_used"] == "1" for q in qs)
+    assert len({(q["camera_fx"], q["camera_cy"]) for q in qs}) == 1
+    # the estimate is the renderer's camera (A_TRUE: 800, 780, 4, 330, 235) within a few px
+    assert abs(float(qs[0]["camera_fx"]) - 800) < 5 and abs(float(qs[0]["camera_fy"]) - 780) < 5
