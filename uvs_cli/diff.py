@@ -30,7 +30,7 @@ import numpy as np
 from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
 
-DERIVED_TOPICS = ("/uvs/cmd", "/uvs/state", "/uvs/annotations")
+DERIVED_TOPICS = ("/uvs/cmd", "/uvs/state", "/uvs/annotations", "/uvs/camera_info")
 
 # channel -> field path (dotted, list indices dropped; the longest matching prefix wins) ->
 # tolerance. kinds: abs (|a - b| <= tol, in `unit`), rotation (angle of R̄_B R̄_A⁻¹ <= tol rad),
@@ -57,6 +57,12 @@ DEFAULT_TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
         "circles.position": {"kind": "abs", "tol": 1e-4, "unit": "px"},
         "points.points": {"kind": "abs", "tol": 1e-4, "unit": "px"},
         "texts.text": {"kind": "text", "tol": 1e-2, "unit": "relative (|e| is printed to 3 digits)"},
+    },
+    "/uvs/camera_info": {
+        "k": {"kind": "abs", "tol": 1e-4, "unit": "px"},
+        "p": {"kind": "abs", "tol": 1e-4, "unit": "px"},
+        "K": {"kind": "abs", "tol": 1e-4, "unit": "px"},     # foxglove.CameraCalibration (json)
+        "P": {"kind": "abs", "tol": 1e-4, "unit": "px"},
     },
 }
 # numbers a tolerance does not cover (header stamps, sizes, colours): exactly, to rounding

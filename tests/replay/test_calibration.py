@@ -46,6 +46,18 @@ def test_one_and_two_workers_give_identical_outputs_with_the_causal_camera(tmp_p
     a, b = outs
     for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality"):
         assert a[topic] == b[topic], topic       # exactly: the camera part runs in one process
+    assert a["/uvs/camera_info"] == b["/uvs/camera_info"]
+    # /uvs/camera_info: one message per fit of Â, K = Â row-major, P = [Â | 0], the image's size
+    infos = a["/uvs/camera_info"]
+    assert 1 <= len(infos) < len(a["/uvs/state"])
+    last = _quality(a["/uvs/quality"][-1])
+    K = np.asarray(infos[-1]["k"]).reshape(3, 3)
+    assert np.allclose([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]],
+                       [float(last[f"camera_{n}"]) for n in ("fx", "fy", "skew", "cx", "cy")], rtol=1e-5)
+    assert np.array_equal(np.asarray(infos[-1]["p"]).reshape(3, 4), np.hstack([K, np.zeros((3, 1))]))
+    assert (infos[-1]["width"], infos[-1]["height"]) == (640, 480) and list(infos[-1]["d"]) == []
+    # the renderer's camera (tools/make_golden.py A_TRUE), to a few px
+    assert np.allclose(K, [[800, 4, 330], [0, 780, 235], [0, 0, 1]], atol=3)
     used = [_quality(q).get("camera_used") for q in a["/uvs/quality"]]
     assert used.count("1") > 0.9 * len(used)     # Â determined early in this log, then used
     assert {_quality(q)["estimator"] for q in a["/uvs/quality"] if _quality(q).get("camera_used") == "1"} \
@@ -82,6 +94,7 @@ def test_per_frame_is_the_estimator_alone():
         r = step.frame(fr.image, fr.stamp_ns, fr.frame_id)
         ref.frame(fr.image, fr.stamp_ns, fr.frame_id)
         q = {v["key"]: v["value"] for v in r.quality["values"]}
+        assert r.camera is None                  # no /uvs/camera_info
         assert "camera_used" not in q and q["estimator"] != "known_camera"
     assert step.camera.model is None and ref.camera.model is not None
 

@@ -1,5 +1,5 @@
 """The type store of the derived channels alone (/uvs/cmd, /uvs/state, /uvs/quality,
-/uvs/annotations), built from the few standard definitions they use.
+/uvs/annotations, /uvs/camera_info), built from the few standard definitions they use.
 
 rosbags' stock ROS stores are built from every distribution's module: ~0.2 s of a core the
 first time a process serialises anything. Writing OUT needs only these types, so OutputWriter
@@ -29,6 +29,11 @@ _COMMON = {
                                              "byte level\nstring name\nstring message\n"
                                              "string hardware_id\ndiagnostic_msgs/KeyValue[] values\n"),
 }
+# /uvs/camera_info: ROS 1 spells the matrices in capitals
+_CAMERA_INFO = ("std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n"
+                "float64[] {d}\nfloat64[9] {k}\nfloat64[9] {r}\nfloat64[12] {p}\n"
+                "uint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n")
+_ROI = "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
 _HEADER = {"ros2": "builtin_interfaces/Time stamp\nstring frame_id\n",
            "ros1": "uint32 seq\ntime stamp\nstring frame_id\n"}
 
@@ -41,6 +46,9 @@ def derived_typestore(family: str):
     for name, text in _COMMON.items():
         types.update(get_types_from_msg(text, name))
     types.update(get_types_from_msg(SERVO_STATE_MSG, SERVO_STATE_TYPE))
+    types.update(get_types_from_msg(_ROI, "sensor_msgs/msg/RegionOfInterest"))
+    names = dict(d="D", k="K", r="R", p="P") if ros1 else dict(d="d", k="k", r="r", p="p")
+    types.update(get_types_from_msg(_CAMERA_INFO.format(**names), "sensor_msgs/msg/CameraInfo"))
     types.update(foxglove_msgs(ros1))
     ts = self_contained(types)   # the same store a log's own complete schemas decode with
     if ts is None:

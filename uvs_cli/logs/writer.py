@@ -36,6 +36,9 @@ STATE_TOPIC = "/uvs/state"
 ANNOTATIONS_TOPIC = "/uvs/annotations"
 QUALITY_TOPIC = "/uvs/quality"
 QUALITY_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
+CAMERA_INFO_TOPIC = "/uvs/camera_info"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+CALIBRATION_SCHEMA = "foxglove.CameraCalibration"
 
 
 def copied_topic(topic: str) -> str:
@@ -61,6 +64,9 @@ def _words(items: list[str]) -> str:
 ANNOTATIONS_SCHEMA = "foxglove.ImageAnnotations"
 ANNOTATIONS_JSONSCHEMA: bytes = (
     resources.files("uvs_cli.logs").joinpath("msgs/ImageAnnotations.json").read_bytes()
+)
+CALIBRATION_JSONSCHEMA: bytes = (
+    resources.files("uvs_cli.logs").joinpath("msgs/CameraCalibration.json").read_bytes()
 )
 # "auto": zstd for what this writer compresses itself; an input copied as it is keeps its own
 _COMPRESSION = {"auto": CompressionType.ZSTD, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -269,6 +275,9 @@ class OutputWriter:
             if type_name == ANNOTATIONS_SCHEMA:
                 sid = self._schema_id(ANNOTATIONS_SCHEMA, "jsonschema", ANNOTATIONS_JSONSCHEMA)
                 enc = "json"
+            elif type_name == CALIBRATION_SCHEMA:
+                sid = self._schema_id(CALIBRATION_SCHEMA, "jsonschema", CALIBRATION_JSONSCHEMA)
+                enc = "json"
             else:
                 sid = self._schema_id(*schema_record(type_name, self.family))
                 enc = ENCODINGS[self.family][1]
@@ -381,6 +390,30 @@ class OutputWriter:
         no header: the message is tied to its image by log time."""
         self._add(self._derived_channel(QUALITY_TOPIC, QUALITY_TYPE), log_time_ns,
                   self._encode(QUALITY_TYPE, status))
+
+    def write_camera_info(self, stamp_ns: int, log_time_ns: int, frame_id: str, K: Any,
+                          size: tuple[int, int] | None) -> None:
+        """/uvs/camera_info (SPEC §7): the camera matrix uvs estimated, K = Â row-major, no
+        distortion (D empty), P = [Â | 0], of an image ``size`` (width, height):
+        sensor_msgs/CameraInfo in the ROS families, foxglove.CameraCalibration in json."""
+        K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+        k = K.reshape(9).tolist()
+        p = np.hstack([K, np.zeros((3, 1))]).reshape(12).tolist()
+        r = np.eye(3).reshape(9).tolist()
+        w, h = (int(size[0]), int(size[1])) if size is not None else (0, 0)
+        if self.family == "json":
+            msg = {"timestamp": {"sec": int(stamp_ns) // 10**9, "nsec": int(stamp_ns) % 10**9},
+                   "frame_id": frame_id, "width": w, "height": h, "distortion_model": "",
+                   "D": [], "K": k, "R": r, "P": p}
+            self._add(self._derived_channel(CAMERA_INFO_TOPIC, CALIBRATION_SCHEMA), log_time_ns,
+                      json.dumps(msg, separators=(",", ":")).encode())
+            return
+        msg = {"header": header_dict(stamp_ns, frame_id), "height": h, "width": w,
+               "distortion_model": "", "d": np.zeros(0), "k": np.asarray(k), "r": np.asarray(r),
+               "p": np.asarray(p), "binning_x": 0, "binning_y": 0,
+               "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+        self._add(self._derived_channel(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE), log_time_ns,
+                  self._encode(CAMERA_INFO_TYPE, msg))
 
     def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict) -> None:
         """/uvs/annotations foxglove.ImageAnnotations (json in every family). ``ann`` is the

@@ -48,6 +48,7 @@ class StepCamera:
         self.estimate = CameraEstimate() if mode == "causal" and not self.points else None
         self.fixed = fixed if mode == "whole-log" else None
         self.refitted = False        # the last add() refitted Â
+        self._told = 0               # the version of Â changed() last gave
         if self.estimate is not None:
             self.refitted = self.estimate.add(camera_view(target, desired))
 
@@ -68,6 +69,14 @@ class StepCamera:
         if self.estimate is not None and corners is not None:
             self.refitted = self.estimate.add(camera_view(self.target, corners))
         return self.refitted
+
+    def changed(self) -> CameraModel | None:
+        """Â when it differs from the one this last returned (once per fit: /uvs/camera_info)."""
+        model = self.model
+        if model is None or not self.active or model.version == self._told:
+            return None
+        self._told = model.version
+        return model
 
     def measure(self, corners: Any, per_frame: Callable[[], Any]) -> Any:
         """The frame measured with Â when it is determined; else ``per_frame()`` (the

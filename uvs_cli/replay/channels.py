@@ -26,6 +26,9 @@ class ChannelWriter(Protocol):
 
     def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict[str, Any]) -> None: ...
 
+    def write_camera_info(self, stamp_ns: int, log_time_ns: int, frame_id: str, K: Any,
+                          size: tuple[int, int] | None) -> None: ...
+
 
 def servo_state(r: FrameResult) -> ServoState:
     """SPEC §7 ServoState of one frame; invalid frames keep zeros but φ̂ (unchanged) and,
@@ -54,8 +57,11 @@ def frame_annotations(r: FrameResult) -> dict[str, Any]:
 
 
 def write_frame(w: ChannelWriter, r: FrameResult, log_time_ns: int, metadata: dict[str, Any]) -> None:
-    """The four derived messages of one frame, in this order: cmd, state, quality, annotations."""
+    """The derived messages of one frame, in this order: cmd, state, quality, annotations, and
+    /uvs/camera_info when the camera estimate changed at this frame."""
     w.write_cmd(r.stamp_ns, log_time_ns, r.frame_id, r.v_c, r.omega_c)
     w.write_state(r.stamp_ns, log_time_ns, r.frame_id, servo_state(r), metadata)
     w.write_quality(log_time_ns, r.quality)
     w.write_annotations(r.stamp_ns, log_time_ns, frame_annotations(r))
+    if r.camera is not None:
+        w.write_camera_info(r.stamp_ns, log_time_ns, r.frame_id, r.camera.A, r.size)

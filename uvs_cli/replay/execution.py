@@ -267,6 +267,9 @@ class WriterThread:
     def write_quality(self, *args: Any) -> None:
         self._call(self._w.write_quality, *args)
 
+    def write_camera_info(self, *args: Any) -> None:
+        self._call(self._w.write_camera_info, *args)
+
     def finish(self, discard: bool = False) -> None:
         """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
         self._discard = discard

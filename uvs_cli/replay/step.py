@@ -84,6 +84,7 @@ class FrameResult:
     size: tuple[int, int] | None = None
     trivial: bool = False         # the frame is the desired image itself (e = 0 by construction)
     point_marks: tuple[tuple[Any, str, str, str], ...] | None = None  # points target: (xy, name, state, why)
+    camera: Any = None            # the camera estimate (CameraModel) when it changed at this frame
 
     @property
     def e_norm(self) -> float | None:
@@ -323,4 +324,5 @@ class ServoStep:
             phi3=np.asarray(out.phi3, float),
             vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
             quality=quality_status(out, vr, reason, self._label_of(vr), states, trivial),
-            corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks)
+            corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks,
+            camera=self.camera.changed())
