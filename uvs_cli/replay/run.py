@@ -147,7 +147,10 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
     metadata = _metadata(cfg, goal, estimator, topic)
     track = tracking_enabled(opts.track) and getattr(goal.target, "kind", "charuco") != "points"
     calibration = opts.calibration or cfg.calibration
-    camera = _whole_log(reader, topic, goal, pool, warm, jobs) if calibration == "whole-log" else None
+    points = getattr(goal.target, "kind", "charuco") == "points"     # no metric plane: per frame
+    camera = None
+    if calibration == "whole-log" and not points:
+        camera = _whole_log(reader, topic, goal, pool, warm, jobs)
     step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"],
                               calibration=calibration, camera=camera)
     trace = Trace()
