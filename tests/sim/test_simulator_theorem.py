@@ -20,13 +20,18 @@ from uvs_cli.workers import forkserver_context
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "fixtures" / "configs" / "approach.yaml"
 SEEDS = (0, 1, 2, 3, 4)
+# the default: the camera learned from the desired image and the frames so far (approach.yaml
+# pins per-frame only so that its shipped recording stays what it was simulated with)
+CALIBRATION = "causal"
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("theorem1")
     with ProcessPoolExecutor(2, mp_context=forkserver_context()) as ex:
-        return list(ex.map(theorem1_run, SEEDS, [str(CONFIG)] * len(SEEDS), [str(out)] * len(SEEDS)))
+        n = len(SEEDS)
+        return list(ex.map(theorem1_run, SEEDS, [str(CONFIG)] * n, [str(out)] * n, [False] * n,
+                           [False] * n, [CALIBRATION] * n))
 
 
 def _within_bounds(A: np.ndarray, cfg) -> bool:

@@ -47,13 +47,16 @@ def norms_from_log(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def theorem1_run(seed: int, config_path: str, out_dir: str, allow_unsafe_gains: bool = False,
-                 compressed: bool = False) -> TheoremRun:
+                 compressed: bool = False, calibration: str | None = None) -> TheoremRun:
     """Simulate the config's scene with a random A (skew included) and a random start 15–30°
-    and 0.1–0.2 m from the desired pose, σ from the config, for its duration."""
+    and 0.1–0.2 m from the desired pose, σ from the config, for its duration; ``calibration``
+    overrides the config's (where the camera matrix measuring R̄ comes from)."""
     from uvs_cli.config import load_config
     from uvs_cli.sim.simulator import read_camera_poses, rig_visible, run_simulation, setup_from_config
 
     cfg = load_config(config_path, allow_unsafe_gains=allow_unsafe_gains)
+    if calibration is not None:
+        cfg = dataclasses.replace(cfg, calibration=calibration)
     setup = setup_from_config(cfg)
     rng = np.random.default_rng(10_000 + seed)
     A = random_intrinsics(rng, setup.size)
