@@ -13,16 +13,15 @@ A ``FaceSpec`` also serves as the metric grid of a "board" for the estimators th
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from itertools import combinations
 from pathlib import Path
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-import yaml
 
 from uvs_cli.errors import TargetError, first_key, shown
+from uvs_cli.vision.target import read_target_file
 
 AXES = ("rows", "cols", "diag", "antidiag")
 GRID = 3     # virtual "board corners" of a face: a GRID x GRID lattice including its corners
@@ -227,17 +226,7 @@ def parse_faces_target(path: str, raw: dict, sha256: str) -> FacesTarget:
 def load_faces_target(path: str | Path) -> FacesTarget:
     """Read and validate a ``kind: faces`` target file."""
     p = str(path)
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise TargetError(f"{p}: cannot read target file ({exc.strerror or exc})") from None
-    try:
-        raw = yaml.safe_load(data)
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise TargetError(f"{p}: invalid YAML" + (f" at line {line + 1}" if line is not None else "")) from None
-    if not isinstance(raw, dict):
-        raise TargetError(f"{p}: target file must be a YAML mapping")
+    raw, sha = read_target_file(path)
     if raw.get("kind") != "faces":
         raise _fail(p, "kind", f"must be faces, got {raw.get('kind')!r}")
-    return parse_faces_target(p, raw, hashlib.sha256(data).hexdigest())
+    return parse_faces_target(p, raw, sha)

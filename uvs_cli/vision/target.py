@@ -243,10 +243,9 @@ def _families(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> tuple[Fa
     return tuple(fams)
 
 
-def load_target(path: str | Path) -> "Target | PointsTarget":
-    """Load and validate a SPEC §4 target file; every error names the file and the key.
-
-    ``kind: charuco`` (the default) gives a ``Target``, ``kind: points`` a ``PointsTarget``."""
+def read_target_file(path: str | Path) -> tuple[dict, str]:
+    """A target file's YAML mapping and the sha256 of its bytes (TargetError naming the file
+    when it cannot be read, is not YAML, or is not a mapping), for every kind of target."""
     p = str(path)
     try:
         data_bytes = Path(path).read_bytes()
@@ -260,9 +259,18 @@ def load_target(path: str | Path) -> "Target | PointsTarget":
         raise TargetError(f"{p}: invalid YAML{where}") from None
     if not isinstance(raw, dict):
         raise TargetError(f"{p}: target file must be a YAML mapping")
+    return raw, hashlib.sha256(data_bytes).hexdigest()
+
+
+def load_target(path: str | Path) -> "Target | PointsTarget":
+    """Load and validate a SPEC §4 target file; every error names the file and the key.
+
+    ``kind: charuco`` (the default) gives a ``Target``, ``kind: points`` a ``PointsTarget``."""
+    p = str(path)
+    raw, sha = read_target_file(path)
     kind = raw.get("kind", "charuco")
     if kind == TargetKindName.POINTS:
-        return _points_target(p, raw, hashlib.sha256(data_bytes).hexdigest())
+        return _points_target(p, raw, sha)
     if kind != TargetKindName.CHARUCO:
         raise _fail(p, "kind", f"must be charuco or points, got {kind!r}")
     unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
@@ -286,7 +294,7 @@ def load_target(path: str | Path) -> "Target | PointsTarget":
                         f"marker ids overlap those of board {a.name} in {a.dictionary}")
     coplanar = _coplanar(p, raw.get("coplanar_points"), boards)
     families = _families(p, raw.get("vanishing_families"), boards)
-    return Target(p, boards, coplanar, families, hashlib.sha256(data_bytes).hexdigest())
+    return Target(p, boards, coplanar, families, sha)
 
 
 # ----------------------------------------------------------------------------------------------
