@@ -128,7 +128,9 @@ def test_a_hundredth_of_a_pixel_on_one_frame_fails_naming_the_channel(tmp_path, 
     assert not res.equal
     fields = {(d.channel, d.field) for d in res.differences}
     assert ("/uvs/state", "points") in fields and ("/uvs/cmd", "twist.linear") in fields, res.message
-    assert min(d.frame for d in res.differences) == 30, res.message
+    # per frame, the first difference is at frame 30; /uvs/camera_info (one message per fit of
+    # the camera estimate, not per frame) changes at the first fit that saw frame 30
+    assert min(d.frame for d in res.differences if d.channel != "/uvs/camera_info") == 30, res.message
 
 
 def test_uvs_diff_exits_1_naming_the_difference():

@@ -61,8 +61,6 @@ DEFAULT_TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
     "/uvs/camera_info": {
         "k": {"kind": "abs", "tol": 1e-4, "unit": "px"},
         "p": {"kind": "abs", "tol": 1e-4, "unit": "px"},
-        "K": {"kind": "abs", "tol": 1e-4, "unit": "px"},     # foxglove.CameraCalibration (json)
-        "P": {"kind": "abs", "tol": 1e-4, "unit": "px"},
     },
 }
 # numbers a tolerance does not cover (header stamps, sizes, colours): exactly, to rounding
@@ -192,6 +190,25 @@ def load_tolerances(path: Path | None) -> dict:
             tol.setdefault(str(ch), {})[str(f)] = {"kind": kind, "tol": float(spec["tol"]),
                                                    "unit": str(spec.get("unit", old["unit"]))}
     return tol
+
+
+CAMERA_INFO = "/uvs/camera_info"
+
+
+def _camera_info(m: dict) -> dict:
+    """/uvs/camera_info in one shape for every family: foxglove.CameraCalibration (json) and
+    sensor_msgs/CameraInfo (ROS; binning and ROI, which uvs leaves at zero, dropped) as header,
+    size, distortion model and the matrices d, k, r, p."""
+    if "timestamp" in m:
+        t = m["timestamp"]
+        header = {"stamp": {"sec": t.get("sec", 0), "nanosec": t.get("nsec", t.get("nanosec", 0))},
+                  "frame_id": m.get("frame_id", "")}
+    else:
+        header = m.get("header", {})
+    out = {"header": header, "width": m.get("width"), "height": m.get("height"),
+           "distortion_model": m.get("distortion_model", "")}
+    out.update({k: m.get(k, m.get(k.upper(), [])) for k in ("d", "k", "r", "p")})
+    return out
 
 
 def _rule(tolerances: dict, channel: str, path: str) -> tuple[str, dict]:
@@ -372,6 +389,9 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
                 tol.setdefault(ch, {})[f] = {**tol.get(ch, {}).get(f, FALLBACK),
                                              **({"tol": spec} if _is_number(spec) else spec)}
     da, db = read_derived(Path(a)), read_derived(Path(b))
+    for d in (da, db):
+        if CAMERA_INFO in d:
+            d[CAMERA_INFO] = [_camera_info(m) for m in d[CAMERA_INFO]]
     for path, d in ((a, da), (b, db)):
         if not any(t in d for t in DERIVED_TOPICS):
             raise UvsError(f"{path}: no derived /uvs/* channels: not a uvs replay output")
