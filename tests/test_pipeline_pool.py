@@ -57,8 +57,11 @@ def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
             time.sleep(0.01)
         assert warm.ready
         started = set(threading.enumerate()) - before
-    # mp.Queue's feeder thread is a daemon by design; the manager thread joins it before ending
-    daemons = sorted(t.name for t in started if t.daemon and t.name != "QueueFeederThread")
+    # mp.Queue's feeder thread is a daemon by design; the manager thread joins it before ending.
+    # workers.watch_pool's thread is a daemon by design too: it frees no semaphore (it only
+    # signals workers and closes this process's copy of the result pipe's write end)
+    daemons = sorted(t.name for t in started
+                     if t.daemon and t.name not in ("QueueFeederThread", "uvs-pool-watch"))
     assert started and daemons == []
 
 

@@ -35,6 +35,7 @@ def _short_sim_config(tmp: Path) -> Path:
 def _replay_config(tmp: Path) -> Path:
     cfg = yaml.safe_load((ROOT / "fixtures/configs/replay_approach.yaml").read_text())
     cfg["target"] = str(ROOT / "fixtures/targets/two_face_charuco.yaml")
+    cfg["calibration"] = "per-frame"  # as approach.yaml simulates (uvs simulate writes no /uvs/camera_info)
     path = tmp / "replay.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path

@@ -34,7 +34,10 @@ MG = make_golden()
 def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("replay")
     rendered = MG.render_log(d / "scene.mcap", n=N_FRAMES, corrupt={CORRUPT})
-    cfg = load_config(MG.write_config(d / "config.yaml"))
+    # each frame measured on its own (calibration: per-frame): the plain loop below is that
+    # path; the camera learned from the log is checked against a ServoStep loop and across -j
+    # in tests/replay (test_step.py, test_calibration.py)
+    cfg = load_config(MG.write_config(d / "config.yaml", calibration="per-frame"))
     progress = []
     summary = replay(ReplayOptions(log=rendered.path, config=cfg, jobs=2),
                      on_progress=lambda k, n: progress.append((k, n)))
@@ -336,7 +339,7 @@ def test_desired_as_image_file_or_seconds_picks_the_same_desired(run, tmp_path, 
         desired = "desired.png"  # relative to the config file
     else:
         desired = (N_FRAMES - 1) / 30.0 - 0.005  # first frame at or after: the last one
-    cfg = load_config(MG.write_config(tmp_path / "config.yaml", desired=desired))
+    cfg = load_config(MG.write_config(tmp_path / "config.yaml", desired=desired, calibration="per-frame"))
     s = replay(ReplayOptions(log=rendered.path, config=cfg, out=tmp_path / "o.mcap", jobs=2))
     res = diff_outputs(summary.out, s.out, rtol=0.0, atol=0.0)
     assert res.equal, res.message

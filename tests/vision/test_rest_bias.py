@@ -80,9 +80,12 @@ def replays(resting_log, tmp_path_factory):
     log, cfg_path, poses = resting_log
     cfg, d = load_config(cfg_path), tmp_path_factory.mktemp("rest_out")
     out = {}
+    # each frame measured on its own, so that the comparison is of the corners alone (with the
+    # camera learned from the log, the default, see docs/accuracy.md)
     for name, track in (("default", None), ("no-track", False)):
         path = d / f"{name}.uvs.mcap"
-        replay(ReplayOptions(log=log, config=cfg, out=path, jobs=1, force=True, track=track))
+        replay(ReplayOptions(log=log, config=cfg, out=path, jobs=1, force=True, track=track,
+                             calibration="per-frame"))
         out[name] = _rotation_errors(path, poses)
     return out
 
