@@ -11,15 +11,8 @@ import time
 
 import pytest
 
-from uvs_testing import ROOT, WORKER_KILLED, make_golden, pool_workers, signal_and_wait, uvs_cmd
-
-
-def _group_alive(pgid: int) -> bool:
-    try:
-        os.killpg(pgid, 0)
-        return True
-    except ProcessLookupError:
-        return False
+from uvs_testing import (ROOT, WORKER_KILLED, group_alive, make_golden, pool_workers, signal_and_wait,
+                         uvs_cmd)
 
 
 def _start_replay(tmp_path):
@@ -57,9 +50,9 @@ def _stderr_and_group_gone(proc) -> bytes:
         os.killpg(proc.pid, signal.SIGKILL)
         pytest.fail("processes of the replay kept its stderr open 30 s after it ended")
     deadline = time.monotonic() + 15
-    while _group_alive(proc.pid) and time.monotonic() < deadline:
+    while group_alive(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _group_alive(proc.pid)
+    assert not group_alive(proc.pid)
     return err
 
 

@@ -67,6 +67,16 @@ def make_golden() -> ModuleType:
     return mod
 
 
+def group_alive(pgid: int) -> bool:
+    """Is any process of the process group ``pgid`` (a run started with start_new_session)
+    still there?"""
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
 def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: float,
                     pid: int | None = None) -> int:
     """Send ``sig`` to a run started with start_new_session: to its main process, to every

@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from uvs_testing import WORKER_KILLED, pool_workers, uvs_cmd  # noqa: E402
+from uvs_testing import WORKER_KILLED, group_alive, pool_workers, uvs_cmd  # noqa: E402
 
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
@@ -43,14 +43,6 @@ def _load() -> str:
         return Path("/proc/loadavg").read_text().split()[0]
     except OSError:
         return "?"
-
-
-def _alive(pgid: int) -> bool:
-    try:
-        os.killpg(pgid, 0)
-        return True
-    except ProcessLookupError:
-        return False
 
 
 def _start(work: Path) -> tuple[subprocess.Popen, Path]:
@@ -125,9 +117,9 @@ def one_run(mode: str, span: float, timeout: float, keep: Path) -> tuple[bool, s
         took = time.monotonic() - t_kill
         lines = err.decode().splitlines()
         gone = time.monotonic() + 15
-        while _alive(proc.pid) and time.monotonic() < gone:
+        while group_alive(proc.pid) and time.monotonic() < gone:
             time.sleep(0.05)
-        if _alive(proc.pid):
+        if group_alive(proc.pid):
             return False, f"rc={proc.returncode} but processes of the run are left"
         tmp = [p.name for p in work.iterdir() if p.name.endswith(".tmp")]
         if proc.returncode == 3 and lines == [WORKER_KILLED] and not out.exists() and not tmp:
@@ -136,7 +128,7 @@ def one_run(mode: str, span: float, timeout: float, keep: Path) -> tuple[bool, s
             return True, f"killed at {delay:.3f} s, after the last frame: exit 0, OUT written"
         return False, f"killed at {delay:.3f} s: rc={proc.returncode} stderr={lines} out={out.exists()} tmp={tmp}"
     finally:
-        if proc.poll() is None or _alive(proc.pid):
+        if proc.poll() is None or group_alive(proc.pid):
             try:
                 os.killpg(proc.pid, signal.SIGKILL)
             except ProcessLookupError:
