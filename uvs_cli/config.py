@@ -33,7 +33,7 @@ from uvs_cli.control.gains import (
     preconditioner,
 )
 from uvs_cli.errors import ConfigError, shown
-from uvs_cli.status import DesiredKind, Estimator
+from uvs_cli.status import CALIBRATION_MODES, Calibration, DesiredKind, Estimator
 
 if TYPE_CHECKING:  # imported lazily at run time: calibrate-bounds must not need them
     from uvs_cli.control.controller import ControllerConfig
@@ -74,8 +74,7 @@ DEFAULT_MAX_TRACK_FRAMES = 10
 DEFAULT_MAX_GAP = 0.5
 DEFAULT_ESTIMATOR = Estimator.BEST
 # where the camera matrix Â used to measure R̄ comes from (replay.calibration)
-CALIBRATION_MODES = ("causal", "whole-log", "per-frame")
-DEFAULT_CALIBRATION = "causal"
+DEFAULT_CALIBRATION = Calibration.CAUSAL.value
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"}
 
 TOP_LEVEL_KEYS = (

@@ -12,7 +12,7 @@ import sys
 from enum import Enum
 
 __all__ = ["StrEnum", "Status", "LostReason", "PointState", "Estimator", "TargetKindName",
-           "DesiredKind", "BatchStatus", "lost_status"]
+           "DesiredKind", "BatchStatus", "Calibration", "CALIBRATION_MODES", "lost_status"]
 
 if sys.version_info >= (3, 11):
     from enum import StrEnum
@@ -101,6 +101,17 @@ class TargetKindName(StrEnum):
 
     CHARUCO = "charuco"
     POINTS = "points"
+
+
+class Calibration(StrEnum):
+    """Where the camera matrix Â that measures R̄ comes from (``calibration:``, --calibration)."""
+
+    CAUSAL = "causal"          # learned from the desired image and the frames so far
+    WHOLE_LOG = "whole-log"    # one Â over the whole log
+    PER_FRAME = "per-frame"    # none: each frame measured on its own
+
+
+CALIBRATION_MODES = tuple(Calibration)
 
 
 class DesiredKind(StrEnum):

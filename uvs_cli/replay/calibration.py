@@ -23,12 +23,12 @@ from typing import Any, Callable
 
 import numpy as np
 
+from uvs_cli.status import CALIBRATION_MODES
 from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera, whole_log_estimate
 
 __all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "whole_log_camera",
            "WHOLE_LOG_VIEWS", "BOUNDS_SIGMA"]
 
-CALIBRATION_MODES = ("causal", "whole-log", "per-frame")
 # at most this many frames (evenly spaced by index) in the whole-log fit: views of nearby frames
 # repeat each other, and the fit's cost grows with their number
 WHOLE_LOG_VIEWS = 200
