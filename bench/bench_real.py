@@ -1,5 +1,5 @@
-"""Real-image benchmark: uvs on the ViSP castle sequence (mbt-depth/castel) against a calibrated
-reference built independently of uvs.
+"""Real-image benchmark: uvs on the ViSP castle sequence (mbt-depth/castel) and rbt/sequence
+against calibrated references built independently of uvs.
 
 Data: the public ViSP data set (GPL-2), read at run time from the path given by
 ``--visp-images`` or the environment variable ``VISP_INPUT_IMAGE_PATH`` (the folder that holds
@@ -23,8 +23,14 @@ image corners, the bench clicks again on the one nearer the CAD corner, as a use
 Calibrated PnP with the true A on uvs's own tracked points (against the CAD corners) is scored the
 same way.
 
-Run:  python bench/bench_real.py [--visp-images PATH]
-Writes bench/results/real.md.
+The same targets then go through ``uvs replay`` (bench/real_replay.py) once per ``--calibration``
+mode (per-frame: before the camera was learned once per log; causal and whole-log: after), with
+the first, a middle and the last frame as the desired image. ViSP's dot sequences ``cube/`` and
+``mire-2/`` (bench/real_dots.py) have no calibration: consistency checks only, and the result of
+a points target on their dots.
+
+Run:  python bench/bench_real.py [--visp-images PATH] [--sequences castel,rbt,cube,mire-2]
+Writes bench/results/real.md (about four minutes on one core).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ import cv2
 import numpy as np
 import yaml
 
+from uvs_cli.vision.camera import CameraModel, camera_view, measure_with_camera, whole_log_estimate
 from uvs_cli.vision.estimators import measure
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.track import Tracker
@@ -47,6 +54,8 @@ from uvs_cli.vision.vanishing import POINTS_ESTIMATORS
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scenes import project_so3, rot_angle_deg  # noqa: E402
+import real_dots  # noqa: E402
+import real_replay  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------------
@@ -309,7 +318,43 @@ def run_uvs(frames, target_path: Path, desired: list[int], A: np.ndarray, ref_po
                 Rs.append(cv2.Rodrigues(rv)[0])
             err = rot_angle_deg((Rs[1] @ Rs[0].T).T @ R_ref) if all(r is not None for r in Rs) else None
             out["pnp_true_A"].append((d, k, true, err, "ok" if err is not None else "lost"))
+    out["camera_once"] = camera_once_check(target, tracked, desired, A, ests)
     return out, statuses, pos
+
+
+def camera_once_check(target, tracked, desired: list[int], A: np.ndarray, ests) -> dict:
+    """Whether the camera-once path reaches a points target at the measure level: the
+    whole-log self-calibration on its frames (vision.camera.whole_log_estimate over camera_view
+    of every tracked frame), and measure_with_camera given the most favourable camera there is,
+    the true A as a determined estimate, against the per-frame estimator on the same pair."""
+    views = [camera_view(target, c) for c in tracked]
+    est = whole_log_estimate(views)
+    true_cam = CameraModel(A, np.zeros(5), len(tracked), 1, True, 0.0)
+    res = {"whole_log": "none (no boards in any view)" if est is None else "fitted",
+           "boards_per_view": max(len(v.boards) for v in views)}
+    for e in ests:
+        n = same = used = no_plane = 0
+        for d in desired:
+            for k in range(len(tracked)):
+                if k == d:
+                    continue
+                a = measure_with_camera(target, tracked[k], tracked[d], true_cam, fallback=e)
+                b = measure(target, tracked[k], tracked[d], e)
+                n += 1
+                same += a.status == b.status and (not a.ok or np.array_equal(a.rbar, b.rbar))
+                used += a.quality.get("camera_used") == 1.0
+                no_plane += a.quality.get("camera_no_metric_plane") == 1.0
+        res[e] = dict(n=n, same=same, used=used, no_plane=no_plane)
+    return res
+
+
+def replay_runs(frames, tp: Path, A, ref_poses, tmp: Path, desired: list[int]) -> dict:
+    """``uvs replay`` in every calibration mode: the default estimator (best) against the first,
+    the middle and the last frame; the paper's estimator against the first (to keep the run
+    short: each run tracks the whole sequence again)."""
+    runs = real_replay.replay_modes(frames, tp, A, ref_poses, tmp, desired + [len(frames) - 1], ("best",))
+    runs.update(real_replay.replay_modes(frames, tp, A, ref_poses, tmp, desired[:1], ("paper",)))
+    return runs
 
 
 DESIRED = [0, 15]          # desired frames: the first, and one mid-sequence
@@ -355,7 +400,7 @@ def castel(root: Path) -> dict:
                 # the tracker refuses a click between two corners and names both; a user clicks
                 # again on the one nearer the tower corner they meant
                 uv = reclick(str(exc), uv, uv0)
-        replay = {e: replay_check(frames, tp, A, ref["poses"], Path(tmp), e) for e in ("best", "paper")}
+        replay = replay_runs(frames, tp, A, ref["poses"], Path(tmp), DESIRED)
     # tracking error of uvs's tracker against the reference's projection of the CAD corners
     trk = []
     for k, (R, t) in enumerate(ref["poses"]):
@@ -492,7 +537,7 @@ def rbt(root: Path) -> dict:
                 break
             except ValueError as exc:
                 clicks = {k: v for k, v in reclick(str(exc), {**clicks}, CUBE_CLICKS).items()}
-        replay = {e: replay_check(frames, tp, A, ref["poses"], Path(tmp), e) for e in ("best", "paper")}
+        replay = replay_runs(frames, tp, A, ref["poses"], Path(tmp), RBT_DESIRED)
     trk = []
     for k, (R, tv) in enumerate(ref["poses"]):
         p = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], tv, A, None)[0].reshape(-1, 2)
@@ -514,51 +559,6 @@ RBT_DESIRED = [0, 49]
 
 
 # ---------------------------------------------------------------------------------------------
-# the same run through `uvs replay`, as a user runs it
-
-def replay_check(frames: list[np.ndarray], target_path: Path, A: np.ndarray, ref_poses, tmp: Path,
-                 estimator: str = "best", rate: float = 30.0) -> dict:
-    """Write the frames as a small ROS 2 MCAP (mono8 sensor_msgs/Image), run ``uvs replay`` on it
-    with ``desired: first``, read /uvs/state back and score its R̄ against the reference."""
-    import subprocess
-    from uvs_cli.logs.readback import read_derived
-    from uvs_cli.logs.writer import OutputWriter
-
-    log = tmp / "seq.mcap"
-    with OutputWriter(log, "ros2", compression="zstd") as w:
-        for k, img in enumerate(frames):
-            stamp = 1_700_000_000_000_000_000 + int(round(k * 1e9 / rate))
-            sec, nsec = divmod(stamp, 1_000_000_000)
-            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
-                            {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
-                             "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
-                             "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}, stamp)
-    f = float(A[0, 0])
-    cfg = {"target": str(target_path), "topic": "/camera/image_raw", "desired": "first",
-           "bounds": {"a11": [0.7 * f, 1.3 * f], "a22": [0.7 * f, 1.3 * f], "a12_max": 10.0,
-                      "a13_max": 1.3 * float(A[0, 2]), "a23_max": 1.3 * float(A[1, 2])},
-           "estimator": estimator}
-    cp = tmp / f"replay_{estimator}.yaml"
-    cp.write_text(yaml.safe_dump(cfg))
-    out = tmp / f"out_{estimator}.mcap"
-    run = subprocess.run(["uvs", "replay", str(log), "-c", str(cp), "-o", str(out), "-j", "1"],
-                         capture_output=True, text=True)
-    if not out.exists():
-        return {"rc": run.returncode, "error": (run.stderr or run.stdout).strip().splitlines()[-1:]}
-    states = read_derived(out, prefixes=("/uvs/state",))["/uvs/state"]
-    rows = []
-    Rd = ref_poses[0][0]
-    for k, st in enumerate(states[1:], start=1):
-        R_ref = ref_poses[k][0] @ Rd.T
-        err = None
-        if st["valid"]:
-            rbar = np.array(st["rbar"], float).reshape(3, 3)
-            err = rot_angle_deg(project_so3(np.linalg.inv(A) @ rbar @ A).T @ R_ref)
-        rows.append((0, k, rot_angle_deg(R_ref), err, st["status"]))
-    return {"rc": run.returncode, "rows": rows}
-
-
-# ---------------------------------------------------------------------------------------------
 
 def _q(x, p):
     return float(np.percentile(x, p)) if len(x) else float("nan")
@@ -568,9 +568,12 @@ def write(runs: list[dict]) -> str:
     L = ["# Real images (bench/bench_real.py)", "",
          "Public ViSP data set (GPL-2), read from the path given at run time; nothing of it is in this "
          "repository. Rotation error: angle of SO(3)-projected A⁻¹R̄A against the reference's R = "
-         "R_k R_dᵀ (the true A is used only to score and by the reference and PnP). Every frame is "
-         "scored against two desired frames d: the first and one mid-sequence. 'worse than R': accepted frames whose "
-         "error exceeds the true rotation itself (\"no rotation\" would have been closer).", ""]
+         "R_k R_dᵀ (the true A is used only to score and by the reference and PnP). At the measure level every "
+         "frame is scored against two desired frames d, the first and one mid-sequence; through `uvs replay` "
+         "against the first, a middle and the last frame, once per `--calibration` mode: `per-frame` (before: "
+         "each frame measured alone) and `causal` (the default) and `whole-log` (after: the camera matrix "
+         "learned once per log). 'worse than R': accepted frames whose error exceeds the true rotation itself "
+         "(\"no rotation\" would have been closer).", ""]
     for r in runs:
         ref = r["ref"]
         L += [f"## {r['name']}: {r['n_frames']} frames, A = {np.round(r['A'], 2).tolist()}", "",
@@ -594,6 +597,8 @@ def write(runs: list[dict]) -> str:
               "|---|---|---|---|---|---|---|---|---|"]
         pnp = {(x[0], x[1]): x[3] for x in r["res"]["pnp_true_A"]}
         for e, rows in r["res"].items():
+            if e == "camera_once":
+                continue
             errs = np.array([x[3] for x in rows if x[3] is not None])
             over2 = sum(1 for x in rows if x[3] is not None and pnp.get((x[0], x[1])) is not None
                         and x[3] > 2 * pnp[(x[0], x[1])])
@@ -610,28 +615,36 @@ def write(runs: list[dict]) -> str:
                          f"{len(errs)}/{len(rows)} | {worse} | {over2 if e != 'pnp_true_A' else '–'} | {pms} | {sts} |")
             else:
                 L.append(f"| {label} | – | – | – | 0/{len(rows)} | 0 | 0 | – | {sts} |")
-        L += ["", "The same target through `uvs replay` (a ROS 2 MCAP written from the frames, `desired: first`, "
-              "R̄ read back from /uvs/state):", "",
-              "| estimator | exit | median ° | p90 ° | max ° | accepted | worse than R | statuses |",
-              "|---|---|---|---|---|---|---|---|"]
-        for e, rp in r.get("replay", {}).items():
-            if "rows" not in rp:
-                L.append(f"| {e} | {rp['rc']} | – | – | – | – | – | {' '.join(rp['error'])} |")
-                continue
-            rows = rp["rows"]
-            errs = np.array([x[3] for x in rows if x[3] is not None])
-            worse = sum(1 for x in rows if x[3] is not None and x[3] > x[2])
-            st: dict[str, int] = {}
-            for x in rows:
-                st[x[4]] = st.get(x[4], 0) + 1
-            sts = ", ".join(f"{k} {v}" for k, v in sorted(st.items()))
-            if len(errs):
-                L.append(f"| {e} | {rp['rc']} | {np.median(errs):.2f} | {_q(errs, 90):.2f} | {errs.max():.2f} | "
-                         f"{len(errs)}/{len(rows)} | {worse} | {sts} |")
-            else:
-                L.append(f"| {e} | {rp['rc']} | – | – | – | 0/{len(rows)} | 0 | {sts} |")
+        co = r["res"]["camera_once"]
+        L += ["", camera_once_text(co), ""]
+        L += replay_text(r)
         L.append("")
     return "\n".join(L)
+
+
+def camera_once_text(co: dict) -> str:
+    ests = [e for e in co if e not in ("whole_log", "boards_per_view")]
+    parts = [f"{e}: {co[e]['same']}/{co[e]['n']} pairs identical to per-frame, measured with A on "
+             f"{co[e]['used']}, refused as no metric plane on {co[e]['no_plane']}" for e in ests]
+    return ("The camera-once path at the measure level: `whole_log_estimate` over every tracked frame gives "
+            f"{co['whole_log']} (a points target's camera_view holds {co['boards_per_view']} boards: it has no "
+            "plane of known metric shape for Zhang's model); and `measure_with_camera`, given the true A as a "
+            "determined estimate, measures every pair by the per-frame estimator (" + "; ".join(parts) + "). "
+            "So no measure-level before/after table: for this target kind they are the same numbers.")
+
+
+def replay_text(r: dict) -> list[str]:
+    runs = r["replay"]
+    L = ["The same target through `uvs replay` (a ROS 2 MCAP written from the frames at 30 Hz; `desired` the "
+         "first, a middle and the last frame; R̄ read back from /uvs/state; 'measured with Â' counts the "
+         "frames whose /uvs/quality says camera_used = 1; 'vs per-frame' compares R̄ frame by frame with "
+         "the per-frame run of the same desired frame). Before: `--calibration per-frame`; after: "
+         "`causal` (the default) and `whole-log`:", ""]
+    L += real_replay.per_mode(runs)
+    L += ["", real_replay.verdict(runs), "", "Per desired frame:", ""]
+    L += real_replay.table(runs, r["n_frames"])
+    L.append("")
+    return L
 
 
 def main() -> None:
@@ -639,11 +652,21 @@ def main() -> None:
     ap.add_argument("--visp-images", type=Path, default=os.environ.get("VISP_INPUT_IMAGE_PATH"),
                     help="the visp-images folder (default: $VISP_INPUT_IMAGE_PATH)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "real.md")
+    ap.add_argument("--sequences", type=lambda v: v.split(","), default=["castel", "rbt", "cube", "mire-2"],
+                    help="comma-separated subset of castel,rbt,cube,mire-2 (default: all)")
     a = ap.parse_args()
     if a.visp_images is None:
         raise SystemExit("give --visp-images PATH or set VISP_INPUT_IMAGE_PATH")
-    runs = [castel(Path(a.visp_images)), rbt(Path(a.visp_images))]
-    text = write(runs)
+    root = Path(a.visp_images)
+    runs = [f(root) for name, f in (("castel", castel), ("rbt", rbt)) if name in a.sequences]
+    dots = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, f, modes in (("cube", real_dots.cube, ("per-frame", "causal")),
+                               ("mire-2", real_dots.mire, ("causal",))):
+            if name in a.sequences:
+                (Path(tmp) / name).mkdir()
+                dots.append(f(root, Path(tmp) / name, modes))
+    text = write(runs) + "\n".join(real_dots.write_dots(dots))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
     print(text)
