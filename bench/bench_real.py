@@ -330,7 +330,7 @@ def camera_once_check(target, tracked, desired: list[int], A: np.ndarray, ests) 
     views = [camera_view(target, c) for c in tracked]
     est = whole_log_estimate(views)
     true_cam = CameraModel(A, np.zeros(5), len(tracked), 1, True, 0.0)
-    res = {"whole_log": "none (no boards in any view)" if est is None else "fitted",
+    res = {"whole_log": "no estimate" if est is None else "an estimate",
            "boards_per_view": max(len(v.boards) for v in views)}
     for e in ests:
         n = same = used = no_plane = 0
@@ -574,6 +574,7 @@ def write(runs: list[dict]) -> str:
          "each frame measured alone) and `causal` (the default) and `whole-log` (after: the camera matrix "
          "learned once per log). 'worse than R': accepted frames whose error exceeds the true rotation itself "
          "(\"no rotation\" would have been closer).", ""]
+    L += summary_section(runs)
     for r in runs:
         ref = r["ref"]
         L += [f"## {r['name']}: {r['n_frames']} frames, A = {np.round(r['A'], 2).tolist()}", "",
@@ -622,12 +623,51 @@ def write(runs: list[dict]) -> str:
     return "\n".join(L)
 
 
+def summary_section(runs: list[dict]) -> list[str]:
+    """Before and after for every sequence in one table (the per-sequence sections give the
+    runs one by one), and why they agree or not, from the runs' own quality records."""
+    if not runs:
+        return []
+    L = ["## Before and after: the camera learned once per log", "",
+         "Every `uvs replay` run of a sequence, over the desired frames (refused runs write nothing):", ""]
+    for r in runs:
+        rows = real_replay.per_mode(r["replay"])
+        if len(L) == 4:
+            L += ["| sequence " + rows[0], "|---" + rows[1]]
+        L += [f"| {r['name']} " + x for x in rows[2:]]
+    used = no_plane = measured = 0
+    for r in runs:
+        for (_, mode, _), rp in r["replay"].items():
+            if mode == "per-frame":
+                continue
+            for x in rp.get("rows", []):
+                measured += 1
+                used += x[5].get("camera_used") == "1"
+                no_plane += x[5].get("camera_no_metric_plane") == "1"
+    L += ["", f"Of the {measured} frames that the causal and whole-log runs measured, {used} were measured "
+          f"with Â; the quality record of {no_plane} says camera_no_metric_plane. Both sequences use a "
+          "`kind: points` target: named pixels with no plane of known metric shape, so there is nothing for "
+          "Zhang's model (vision.selfcal) to fit A on, and `causal` and `whole-log` measure every frame with the "
+          "per-frame estimator (replay.calibration.StepCamera; the whole-log pre-pass is skipped). The accepted "
+          "fraction, the errors and the frames worse than R are therefore those of per-frame, frame for frame; "
+          "the camera-once change can only show on targets with a metric plane (ChArUco boards: "
+          "bench/results/camera.md).", ""]
+    for r in runs:
+        runs_r = r["replay"]
+        if runs_r and all("rows" not in rp for rp in runs_r.values()):
+            first = {": ".join(rp["error"].split(": ")[-2:])
+                     for (_, _, d), rp in runs_r.items() if d == 0}
+            L += [f"{r['name']}: every run is refused at the desired image, with the same message in every mode "
+                  f"(desired first: {', '.join(sorted(first))}): unchanged from before.", ""]
+    return L
+
+
 def camera_once_text(co: dict) -> str:
     ests = [e for e in co if e not in ("whole_log", "boards_per_view")]
     parts = [f"{e}: {co[e]['same']}/{co[e]['n']} pairs identical to per-frame, measured with A on "
              f"{co[e]['used']}, refused as no metric plane on {co[e]['no_plane']}" for e in ests]
     return ("The camera-once path at the measure level: `whole_log_estimate` over every tracked frame gives "
-            f"{co['whole_log']} (a points target's camera_view holds {co['boards_per_view']} boards: it has no "
+            f"{co['whole_log']}: a points target's camera_view holds {co['boards_per_view']} boards (no "
             "plane of known metric shape for Zhang's model); and `measure_with_camera`, given the true A as a "
             "determined estimate, measures every pair by the per-frame estimator (" + "; ".join(parts) + "). "
             "So no measure-level before/after table: for this target kind they are the same numbers.")

@@ -271,7 +271,10 @@ def write_dots(runs: list[dict]) -> list[str]:
         else:
             L.append(f"- uvs's tracker on a `kind: points` target on the same dots: distance to the dot tracker "
                      f"{_stats(np.nanmedian(u['dist'], axis=1))} (per-frame median over the dots), lost "
-                     f"{u['lost']} of {u['dist'].size} point-frames")
+                     f"{u['lost']} of {u['dist'].size} point-frames; in the first frame, where the clicks are the "
+                     f"dot tracker's centroids, already {np.nanmedian(u['dist'][0]):.2f} px median (max "
+                     f"{np.nanmax(u['dist'][0]):.2f} px): the points tracker moves each click onto an image "
+                     f"corner feature, and a dot's centre is none")
             c = u["vp_conditioning"]
             L.append(f"- vanishing-point conditioning of each frame (the gate is {VP_GATE}): median {np.nanmedian(c):.4f}, "
                      f"max {np.nanmax(c):.4f}, above the gate in {int(np.sum(c > VP_GATE))} of {len(c)} frames "
