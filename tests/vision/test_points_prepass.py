@@ -1,11 +1,11 @@
-"""The pre-pass of a points target (vision.points.prepare_points): points given at a later frame
+"""The pre-pass of a points target (vision.points_prepass.prepare_points): points given at a later frame
 are tracked back to the first; the desired positions are exactly what the replay's tracker
 reaches at the desired frame."""
 
 import numpy as np
 import pytest
 
-from uvs_cli.vision.points import prepare_points
+from uvs_cli.vision.points_prepass import prepare_points
 from uvs_cli.vision.track import Tracker
 
 from points_scene import make_scene
@@ -44,8 +44,12 @@ def test_desired_at_seconds_and_first(scene_frames):
     seeded, des = prepare_points(target, iter(frames), "time", 0.2)
     fwd = _forward(seeded, frames)
     np.testing.assert_array_equal(des.positions(target.n_points), fwd[6].positions(target.n_points))
-    _, des0 = prepare_points(target, iter(frames), "first")
-    np.testing.assert_array_equal(des0.positions(target.n_points), fwd[0].positions(target.n_points))
+    seeded0, des0 = prepare_points(target, iter(frames), "first")
+    np.testing.assert_array_equal(des0.positions(target.n_points), _forward(seeded0, frames)[0].positions(target.n_points))
+    # each desired frame's points are tracked there from the given frame: near the truth
+    for k, d in ((6, des), (0, des0)):
+        err = np.linalg.norm(d.positions(target.n_points) - scene.truth(k, target.names), axis=1)
+        assert np.all(err < 0.5), (k, err.max())
 
 
 def test_a_log_too_short_for_the_given_or_desired_frame_is_an_error(scene_frames):

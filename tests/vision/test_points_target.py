@@ -59,7 +59,7 @@ def test_frame_seconds(tmp_path):
     (lambda d: d["points"].update(c4=[150.0, 101.0]), "coplanar_points", "collinear"),
     (lambda d: d["vanishing_families"].pop(), "vanishing_families", "at least 4 families"),
     (lambda d: d["points"].update(c2=[1.0]), "points.c2", "[u, v]"),
-    (lambda d: d.update(frame=-1), "frame", "first or seconds"),
+    (lambda d: d.update(frame=-1), "frame", "first, last or seconds"),
     (lambda d: d.update(boards=[]), "boards", "unknown key"),
     (lambda d: d.update(coplanar_points=["c1", "c2", "c3"]), "coplanar_points", "at least 4"),
     (lambda d: d["vanishing_families"][0].append(["c2", "c1"]), "vanishing_families[0]", "same pair twice"),

@@ -51,9 +51,9 @@ def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
                     log: Path) -> tuple[Any, Any, str]:
     """(target seeded for tracking from the first frame, desired PointCorners, description) for
     a ``kind: points`` target: its points exist only where tracking carries them, so the desired
-    positions come from the vision pre-pass over this very log (the replay's tracker then sees
-    exactly those frames again)."""
-    from uvs_cli.vision.points import prepare_points, timed_grays
+    positions come from the vision pre-pass over this very log, tracked from the frame they are
+    given in (the replay's tracker then starts from them, carried back to the first frame)."""
+    from uvs_cli.vision.points_prepass import prepare_points, timed_grays
 
     if spec.kind not in ("first", "last", "time"):
         raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the points target "

@@ -30,20 +30,20 @@ tracked again from the last frame it was seen in, starting at the prediction; it
 when it passes the same checks and lands near the prediction.
 
 ``Tracker`` (vision.track) runs a ``PointTracker`` for a points target, so the pipeline's
-sequential loop needs nothing new; ``prepare_points`` is the pre-pass that starts tracking at a
-``frame: <seconds>`` (backwards to the log's first frame) and finds the desired positions.
+sequential loop needs nothing new; ``vision.points_prepass.prepare_points`` is the pre-pass that
+finds the desired positions (from the frame the points are given in) and the state the replay's
+tracker starts from.
 """
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field, replace
-from typing import Iterable, Iterator
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from uvs_cli.status import DesiredKind, LostReason, PointState
+from uvs_cli.status import LostReason, PointState
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
 from uvs_cli.vision.target import PointsTarget
 
@@ -113,10 +113,15 @@ class TrackState:
     prev: np.ndarray | None = None
     points: list[_Point] = field(default_factory=list)
     structure: "Structure | None" = None
+    # the frame whose positions are known (``begin_at``: the desired frame), and those positions:
+    # a frame identical to it gets them exactly, so the error is zero there
+    given_gray: np.ndarray | None = None
+    given_xy: np.ndarray | None = None
 
     def clone(self) -> "TrackState":
         return TrackState(self.prev, [copy.copy(p) for p in self.points],
-                          self.structure.clone() if self.structure is not None else None)
+                          self.structure.clone() if self.structure is not None else None,
+                          self.given_gray, self.given_xy)
 
 
 def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -530,7 +535,8 @@ class PointTracker:
     """Track a PointsTarget's points; call ``update(gray)`` on every frame in time order.
 
     The first frame given is the target's frame (its ``xy``), unless the target carries a
-    ``start`` state from ``prepare_points`` (then the first frame is the log's first frame).
+    ``start`` state from ``prepare_points`` (then the first frame is the log's first frame), or
+    ``begin_at`` started it on a frame with known positions.
     """
 
     def __init__(self, target: PointsTarget, start: TrackState | None = None):
@@ -555,6 +561,9 @@ class PointTracker:
             st = self.state
         if st.prev is None:
             self._begin(gray, size)
+        elif st.given_gray is not None and st.given_gray.shape == gray.shape \
+                and np.array_equal(st.given_gray, gray):
+            self._restore_given()
         else:
             self._carry(gray, size)
             self._reanchor(gray, size, None)
@@ -591,6 +600,33 @@ class PointTracker:
                     u, v = xy[i]
                     raise ValueError(f"point {self.target.names[i]!r} at ({u:.1f}, {v:.1f}): {why[k]}")
             ref[idx] = recentre(gray, snapped, half)
+        self._seed(gray, ref, inside, size)
+
+    def begin_at(self, gray: np.ndarray, xy: np.ndarray) -> PointCorners:
+        """Start on ``gray`` with the points at ``xy`` ((n,2), NaN where not there) as they
+        are, not pulled onto corners (they were found by tracking): this frame becomes the one
+        the points are given in, and a later frame identical to it gets ``xy`` exactly."""
+        gray = as_gray(np.asarray(gray))
+        size = (gray.shape[1], gray.shape[0])
+        xy = np.asarray(xy, float).reshape(self.n, 2)
+        self.reset()
+        self._start = None
+        self._seed(gray, xy, _inside(xy, size), size)
+        self.state.given_gray, self.state.given_xy = gray, xy.copy()
+        self._remember(gray)
+        return self.corners(size)
+
+    def _restore_given(self) -> None:
+        """The frame ``begin_at`` started on, seen again: its points where they were given."""
+        assert self.state.given_xy is not None
+        for p, q in zip(self.state.points, self.state.given_xy):
+            if np.all(np.isfinite(q)):
+                p.xy, p.reason, p.state = q.copy(), "", PointState.TRACKED
+            else:
+                p.xy, p.reason = None, LostReason.OUT_OF_IMAGE
+
+    def _seed(self, gray: np.ndarray, ref: np.ndarray, inside: np.ndarray, size: tuple[int, int]) -> None:
+        """The points at ``ref`` in the frame they are given in (``inside``: in the image)."""
         self.state.points = [_Point(ref[i].copy()) if inside[i]
                              else _Point(None, LostReason.OUT_OF_IMAGE, PointState.LOST)
                              for i in range(self.n)]
@@ -781,76 +817,3 @@ class PointTracker:
                 p.ref_gray, p.ref_xy, p.ref_all = gray, p.xy.copy(), cur_all
         self.state.prev = gray
         self._last_all = cur_all
-
-
-# ----------------------------------------------------------------------------------------------
-# pre-pass for the pipeline: start at the target's frame, find the desired positions
-
-def timed_grays(pairs: Iterable, to_gray=as_gray) -> Iterator[tuple[float, np.ndarray]]:
-    """(seconds from the log start, grey image) of every decodable frame of the chosen topic.
-
-    ``pairs``: what LogReader.iter_all(topic) yields, (raw message, Frame | None): the log start
-    is the first message of any topic (as ``desired: <seconds>`` counts it). Undecodable frames
-    are skipped, as the sequential loop skips them."""
-    start = None
-    for raw, fr in pairs:
-        if start is None:
-            start = int(raw.log_time)
-        if fr is None or getattr(fr, "image", None) is None:
-            continue
-        yield (int(raw.log_time) - start) * 1e-9, to_gray(fr.image)
-
-
-def at_or_after(t: float, seconds: float) -> bool:
-    """Frame time t (s from log start) is at or after ``seconds``, compared in whole
-    nanoseconds as the pipeline's ``desired: <seconds>`` does."""
-    return round(t * 1e9) >= round(float(seconds) * 1e9)
-
-
-def _at(kind: str, seconds: float | None, t: float) -> bool:
-    return kind == DesiredKind.FIRST or (kind == DesiredKind.TIME and at_or_after(t, seconds))
-
-
-def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
-                   desired_kind: str = DesiredKind.FIRST, desired_seconds: float | None = None
-                   ) -> tuple[PointsTarget, PointCorners]:
-    """(target to track with from the log's first frame, tracked points of the desired frame).
-
-    ``frames``: (seconds from log start, grey) for every decodable frame in time order (see
-    ``timed_grays``). ``desired_kind``: "first" | "last" | "time" (``desired_seconds``). With
-    ``frame: <seconds>`` the points are tracked backwards from that frame to the first one, and
-    the returned target carries that state as its ``start``; the desired positions are those a
-    forward PointTracker reaches on the same frames, exactly what the replay's tracker will see.
-    Raises ValueError when the log has no such frame."""
-    it = iter(frames)
-    buffered: list[tuple[float, np.ndarray]] = []
-    seeded = target
-    if target.frame != DesiredKind.FIRST:
-        for t, g in it:
-            buffered.append((t, g))
-            if at_or_after(t, target.frame):
-                break
-        else:
-            raise ValueError(f"no frame at {target.frame} s (the log is shorter)")
-        back = PointTracker(replace(target, start=None))
-        for _, g in reversed(buffered):
-            back.update(g)
-        start = back.state.clone()
-        # the forward tracker begins on the first frame: LK's previous image must be that one
-        start.prev = buffered[0][1]
-        seeded = replace(target, start=start)
-    fwd = PointTracker(seeded)
-
-    def stream() -> Iterator[tuple[float, np.ndarray]]:
-        yield from buffered
-        yield from it
-
-    last = None
-    for t, g in stream():
-        last = fwd.update(g)
-        if desired_kind != DesiredKind.LAST and _at(desired_kind, desired_seconds, t):
-            return seeded, last
-    if desired_kind == DesiredKind.LAST and last is not None:
-        return seeded, last
-    what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
-    raise ValueError(f"no {what} to take the desired points from (the log is shorter)")

@@ -305,13 +305,14 @@ PointPair = tuple[int, int]
 
 @dataclass(frozen=True, eq=False)
 class PointsTarget:
-    """Named points given once in one frame (``frame``: "first" or seconds from the log start).
+    """Named points given once in one frame (``frame``: "first", "last" or seconds from the log
+    start).
 
     ``coplanar`` lists point indices on one 3-D plane: the first four are O_1..O_4 of the paper,
     any further ones join the fit of the pixel homography G (SPEC §2). Each family is a tuple of
     point-index pairs (a, b), each on a 3-D line, all lines of a family parallel in 3-D; a pair's
     order a -> b orients the family's direction. ``start`` is a tracker state at the log's first
-    frame set by a pre-pass (vision.points.prepare_points) when ``frame`` is not the first.
+    frame set by the pre-pass (vision.points_prepass.prepare_points) that found the desired points.
     """
 
     path: str
@@ -369,10 +370,10 @@ def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
     if unknown:
         raise _fail(p, first_key(unknown), "unknown key (kind: points)")
     frame = raw.get("frame", "first")
-    if frame != DesiredKind.FIRST:
+    if frame not in (DesiredKind.FIRST, DesiredKind.LAST):
         if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
                 or frame < 0:
-            raise _fail(p, "frame", f"must be first or seconds >= 0 from the log start, got {frame!r}")
+            raise _fail(p, "frame", f"must be first, last or seconds >= 0 from the log start, got {frame!r}")
         frame = float(frame)
     pts = raw.get("points")
     if not isinstance(pts, dict) or len(pts) < 4:

@@ -1,0 +1,176 @@
+"""The desired points of a kind: points target are tracked from the frame the points were given
+in to the desired frame, forwards or backwards, on rendered cube logs against the render's
+ground truth: points clicked in the last frame serve desired: last although two of them are out
+of view in the first frame, and desired: first (tracked backwards) where they stay in view; a
+point that cannot be followed back to the desired frame is refused in one line naming it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uvs_cli.config import load_config
+from uvs_cli.errors import UvsError
+from uvs_cli.logs.reader import open_log
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.replay.run import ReplayOptions, replay
+from uvs_cli.sim.render import look_at
+from uvs_cli.sim.render_box import project_points, reference_target_dict, write_box_log
+from uvs_cli.vision.detect import to_gray
+from uvs_cli.vision.points_prepass import prepare_points, timed_grays
+from uvs_cli.vision.target import load_target
+
+from points_scene import A, BOX, SIZE, poses as in_view_poses, rot_error_deg
+
+N, RATE = 16, 30.0
+FIRST_IN_VIEW = 5        # pan_poses(N, 0.25): every point in view from this frame on
+TOPIC = "/camera/image_raw"
+
+
+def pan_poses(n: int, away: float = 0.2) -> list:
+    """The camera turns towards the cube while orbiting it: in the first frames the cube is off
+    to the right of the 320x240 image (``away`` 0.2: right_3_2 and right_3_3 outside it; 0.25:
+    nine points, O_4 among them, every point in view from frame 5 on)."""
+    c = np.array([0.0, 0.0, 0.08])
+    e0 = np.array([0.62, 0.42, 0.55]) - c
+    out = []
+    for k in range(n):
+        s = 0.5 - 0.5 * np.cos(np.pi * k / (n - 1))
+        a = np.radians(10.0) * s
+        Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        out.append(look_at(c + Rz @ e0 * (1 - 0.08 * s), c + np.array([0.5, -1.0, 0.0]) * away * (1 - s)))
+    return out
+
+
+def _inside(uv: np.ndarray) -> np.ndarray:
+    return (uv[:, 0] >= 7) & (uv[:, 1] >= 7) & (uv[:, 0] <= SIZE[0] - 8) & (uv[:, 1] <= SIZE[1] - 8)
+
+
+def _target(d: Path, pose, seed: int) -> Path:
+    """Points clicked in the last frame (up to 1 px off their corners), ``frame: last``."""
+    doc = reference_target_dict(BOX, A, *pose, click_error_px=1.0, rng=np.random.default_rng(seed),
+                                frame="last")
+    p = d / "clicked_last.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def _config(d: Path, target: Path, desired: str) -> Path:
+    cfg = {"target": str(target), "desired": desired,
+           "bounds": {"a11": [300, 500], "a22": [300, 500], "a12_max": 10, "a13_max": 250, "a23_max": 200},
+           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
+                     "translation": {"kv": [0.002, 0.002, 1.0]},
+                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
+    p = d / f"config_{desired}.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+def _log(d: Path, name: str, ps: list) -> Path:
+    p = d / f"{name}.mcap"
+    write_box_log(p, ps, A, SIZE, noise=1.0, seed=0, rate=RATE)
+    return p
+
+
+@pytest.fixture(scope="module")
+def pan(tmp_path_factory):
+    """O_4 (top_1_4) and eight other points out of view in the first frame."""
+    d = tmp_path_factory.mktemp("clicked_pan")
+    ps = pan_poses(N, 0.25)
+    return _log(d, "pan", ps), ps, _target(d, ps[-1], 5)
+
+
+@pytest.fixture(scope="module")
+def in_view(tmp_path_factory):
+    d = tmp_path_factory.mktemp("clicked_in_view")
+    ps = in_view_poses(N)
+    return _log(d, "cube", ps), ps, _target(d, ps[-1], 6)
+
+
+def _desired_points(log: Path, target_path: Path, kind: str) -> np.ndarray:
+    target = load_target(target_path)
+    reader = open_log(log)
+    try:
+        _, des = prepare_points(target, timed_grays(reader.iter_all(TOPIC), to_gray), kind)
+    finally:
+        reader.close()
+    return des.positions(target.n_points)
+
+
+def test_the_scene_has_points_out_of_view_in_the_first_frames_only(pan):
+    _, ps, target_path = pan
+    target = load_target(target_path)
+    names = list(target.names)
+    out0 = [n for n, i in zip(names, _inside(project_points(BOX, names, A, *ps[0]))) if not i]
+    assert names[target.o_points[3]] == "top_1_4" and "top_1_4" in out0 and len(out0) == 9, out0
+    assert all(_inside(project_points(BOX, names, A, *ps[k])).all() for k in range(FIRST_IN_VIEW, N))
+
+
+def test_clicked_in_the_last_frame_desired_last(pan, tmp_path):
+    log, ps, target_path = pan
+    target = load_target(target_path)
+    truth = project_points(BOX, list(target.names), A, *ps[-1])
+    err = np.linalg.norm(_desired_points(log, target_path, "last") - truth, axis=1)
+    assert np.all(err < 0.5), (err.max(), target.names[int(np.argmax(err))])
+
+    cfg = load_config(_config(tmp_path, target_path, "last"))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=2))
+    assert s.frames == N
+    states = read_derived(s.out)["/uvs/state"]
+    last = states[-1]
+    assert last["valid"], last["status"]
+    # the replay's tracker reaches the desired frame's points exactly: no error there
+    np.testing.assert_allclose(last["e"], 0.0, atol=1e-9)
+    o_truth = truth[list(target.o_points)]
+    assert np.abs(np.array(last["points"]).reshape(4, 2) - o_truth).max() < 0.5
+    # and tracks the rest of the log from them: every frame with all points in view is measured
+    for k in range(FIRST_IN_VIEW, N):
+        st = states[k]
+        assert st["valid"], (k, st["status"])
+        assert rot_error_deg(np.array(st["rbar"]).reshape(3, 3), ps[k][0] @ ps[-1][0].T) < 2.0, k
+
+
+def test_clicked_in_the_last_frame_desired_first(in_view, tmp_path):
+    log, ps, target_path = in_view
+    target = load_target(target_path)
+    truth0 = project_points(BOX, list(target.names), A, *ps[0])
+    err = np.linalg.norm(_desired_points(log, target_path, "first") - truth0, axis=1)
+    assert np.all(err < 0.5), (err.max(), target.names[int(np.argmax(err))])
+
+    cfg = load_config(_config(tmp_path, target_path, "first"))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert s.valid == N, s.invalid_by_status
+    states = read_derived(s.out)["/uvs/state"]
+    np.testing.assert_allclose(states[0]["e"], 0.0, atol=1e-9)
+    for k in (N // 2, N - 1):
+        assert rot_error_deg(np.array(states[k]["rbar"]).reshape(3, 3), ps[k][0] @ ps[0][0].T) < 2.0, k
+
+
+def test_a_point_that_cannot_be_followed_back_is_refused_in_one_line(pan, tmp_path):
+    log, _, target_path = pan
+    cfg = load_config(_config(tmp_path, target_path, "first"))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    msg = str(ex.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{log}: clicked_last.yaml: point 'top_1_4' cannot be followed"), msg
+    # the frame it was given in, the desired frame, and where and why it was lost
+    assert "(the last frame, 0.500 s)" in msg and "(the first frame, 0.000 s)" in msg, msg
+    assert "out_of_image" in msg and "also lost: " in msg, msg
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_points_lost_on_the_way_that_the_others_do_without_are_only_missing(tmp_path):
+    """Only right_3_2 and right_3_3 leave the view going back: the desired first frame measures
+    without them."""
+    ps = pan_poses(N, 0.2)
+    log, target_path = _log(tmp_path, "pan_small", ps), _target(tmp_path, ps[-1], 5)
+    target = load_target(target_path)
+    des = _desired_points(log, target_path, "first")
+    gone = [n for n, q in zip(target.names, des) if not np.isfinite(q).all()]
+    assert gone == ["right_3_2", "right_3_3"]
+    err = np.linalg.norm(des - project_points(BOX, list(target.names), A, *ps[0]), axis=1)
+    assert np.nanmax(err) < 0.5
