@@ -1,11 +1,12 @@
 """The desired points of a kind: points target are tracked from the frame the points were given
 in to the desired frame, forwards or backwards, on rendered cube logs against the render's
-ground truth: points clicked in the last frame serve desired: last although two of them are out
-of view in the first frame, and desired: first (tracked backwards) where they stay in view; a
+ground truth: points clicked in the last frame serve desired: last although most of them are out
+of view in the first frames, and desired: first (tracked backwards) where they stay in view; a
 point that cannot be followed back to the desired frame is refused in one line naming it."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,14 +27,15 @@ from uvs_cli.vision.target import load_target
 from points_scene import A, BOX, SIZE, poses as in_view_poses, rot_error_deg
 
 N, RATE = 16, 30.0
-FIRST_IN_VIEW = 5        # pan_poses(N, 0.25): every point in view from this frame on
+AWAY = 0.45
+FIRST_IN_VIEW = 9        # pan_poses(N, AWAY): every point in view from this frame on
 TOPIC = "/camera/image_raw"
 
 
 def pan_poses(n: int, away: float = 0.2) -> list:
     """The camera turns towards the cube while orbiting it: in the first frames the cube is off
-    to the right of the 320x240 image (``away`` 0.2: right_3_2 and right_3_3 outside it; 0.25:
-    nine points, O_4 among them, every point in view from frame 5 on)."""
+    to the right of the 320x240 image (``away`` 0.2: right_3_2 and right_3_3 outside it; 0.45:
+    31 of the 34 points, every point in view from frame 9 on)."""
     c = np.array([0.0, 0.0, 0.08])
     e0 = np.array([0.62, 0.42, 0.55]) - c
     out = []
@@ -77,9 +79,9 @@ def _log(d: Path, name: str, ps: list) -> Path:
 
 @pytest.fixture(scope="module")
 def pan(tmp_path_factory):
-    """O_4 (top_1_4) and eight other points out of view in the first frame."""
+    """31 of the 34 points, O_1..O_4 among them, out of view in the first frame."""
     d = tmp_path_factory.mktemp("clicked_pan")
-    ps = pan_poses(N, 0.25)
+    ps = pan_poses(N, AWAY)
     return _log(d, "pan", ps), ps, _target(d, ps[-1], 5)
 
 
@@ -105,7 +107,8 @@ def test_the_scene_has_points_out_of_view_in_the_first_frames_only(pan):
     target = load_target(target_path)
     names = list(target.names)
     out0 = [n for n, i in zip(names, _inside(project_points(BOX, names, A, *ps[0]))) if not i]
-    assert names[target.o_points[3]] == "top_1_4" and "top_1_4" in out0 and len(out0) == 9, out0
+    assert len(out0) == 31 and {names[i] for i in target.o_points} <= set(out0), out0
+    assert not _inside(project_points(BOX, names, A, *ps[FIRST_IN_VIEW - 1])).all()
     assert all(_inside(project_points(BOX, names, A, *ps[k])).all() for k in range(FIRST_IN_VIEW, N))
 
 
@@ -150,16 +153,23 @@ def test_clicked_in_the_last_frame_desired_first(in_view, tmp_path):
 
 
 def test_a_point_that_cannot_be_followed_back_is_refused_in_one_line(pan, tmp_path):
-    log, _, target_path = pan
+    log, ps, target_path = pan
     cfg = load_config(_config(tmp_path, target_path, "first"))
     with pytest.raises(UvsError) as ex:
         replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
     msg = str(ex.value)
     assert "\n" not in msg
-    assert msg.startswith(f"{log}: clicked_last.yaml: point 'top_1_4' cannot be followed"), msg
-    # the frame it was given in, the desired frame, and where and why it was lost
-    assert "(the last frame, 0.500 s)" in msg and "(the first frame, 0.000 s)" in msg, msg
-    assert "out_of_image" in msg and "also lost: " in msg, msg
+    m = re.match(rf"{re.escape(str(log))}: clicked_last\.yaml: point '(\w+)' cannot be followed from the "
+                 r"frame it is given in \(the last frame, 0\.500 s\) to the desired frame \(the first frame, "
+                 r"0\.000 s\): lost at (\d+\.\d+) s \((\w+)\); also lost: ", msg)
+    assert m, msg
+    # the point named is one the desired frame needs (O_1..O_4), truly out of view there, and
+    # lost on the way at a frame of the log
+    target = load_target(target_path)
+    name, t_lost = m.group(1), float(m.group(2))
+    assert name in {target.names[i] for i in target.o_points}, msg
+    assert not _inside(project_points(BOX, [name], A, *ps[0])).all()
+    assert 0 < t_lost < (N - 1) / RATE and abs(t_lost * RATE - round(t_lost * RATE)) < 0.05, msg
     assert not (tmp_path / "out.mcap").exists()
 
 

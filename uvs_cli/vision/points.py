@@ -38,6 +38,7 @@ tracker starts from.
 from __future__ import annotations
 
 import copy
+import zlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -113,15 +114,32 @@ class TrackState:
     prev: np.ndarray | None = None
     points: list[_Point] = field(default_factory=list)
     structure: "Structure | None" = None
-    # the frame whose positions are known (``begin_at``: the desired frame), and those positions:
-    # a frame identical to it gets them exactly, so the error is zero there
-    given_gray: np.ndarray | None = None
-    given_xy: np.ndarray | None = None
 
     def clone(self) -> "TrackState":
         return TrackState(self.prev, [copy.copy(p) for p in self.points],
-                          self.structure.clone() if self.structure is not None else None,
-                          self.given_gray, self.given_xy)
+                          self.structure.clone() if self.structure is not None else None)
+
+
+ImageKey = tuple[tuple[int, ...], int]
+
+
+def image_key(gray: np.ndarray) -> ImageKey:
+    """A grey image's shape and CRC-32: how a frame the pre-pass tracked is known again."""
+    g = np.ascontiguousarray(gray)
+    return (tuple(g.shape), zlib.crc32(g.data.cast("B")))
+
+
+@dataclass
+class Seed:
+    """Where a PointTracker starts when the points were tracked from the desired frame by the
+    pre-pass (vision.points_prepass): the state on the desired frame (``given``, whose image has
+    the key ``given_key``), and the points of the frames before it, tracked back from it
+    (``before``, by image key). A frame with one of these keys gets those points; the frames
+    after the desired one are tracked forwards from ``given``."""
+
+    given: TrackState
+    given_key: ImageKey
+    before: dict[ImageKey, PointCorners] = field(default_factory=dict)
 
 
 def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -535,15 +553,15 @@ class PointTracker:
     """Track a PointsTarget's points; call ``update(gray)`` on every frame in time order.
 
     The first frame given is the target's frame (its ``xy``), unless the target carries a
-    ``start`` state from ``prepare_points`` (then the first frame is the log's first frame), or
+    ``start`` Seed from ``prepare_points`` (then the frames are the log's, from its first), or
     ``begin_at`` started it on a frame with known positions.
     """
 
-    def __init__(self, target: PointsTarget, start: TrackState | None = None):
+    def __init__(self, target: PointsTarget, start: Seed | None = None):
         self.target = target
         self.n = target.n_points
         self.plane = np.array(target.coplanar, int)
-        self._start = start if start is not None else getattr(target, "start", None)
+        self._seed_at: Seed | None = start if start is not None else getattr(target, "start", None)
         self.state = TrackState()
         self._last_all: np.ndarray | None = None   # every position in the previous frame
 
@@ -559,11 +577,23 @@ class PointTracker:
         if st.prev is not None and st.prev.shape != gray.shape:
             self.reset()
             st = self.state
+        if self._seed_at is not None:
+            key = image_key(gray)
+            if key == self._seed_at.given_key:
+                # the desired frame: its points exactly (the error vanishes there), and the
+                # frames after it are tracked on from them
+                self.state = self._seed_at.given.clone()
+                self._last_all = self._all()
+                return self.corners(size)
+            known = self._seed_at.before.get(key)
+            if known is not None:
+                return self._known(gray, known)
+            if not st.points:
+                # before the desired frame, a frame the pre-pass did not see: nothing known
+                return PointCorners((BoardCorners.empty(),), size, (), (LostReason.NOT_SEEN,) * self.n,
+                                    (PointState.LOST,) * self.n)
         if st.prev is None:
             self._begin(gray, size)
-        elif st.given_gray is not None and st.given_gray.shape == gray.shape \
-                and np.array_equal(st.given_gray, gray):
-            self._restore_given()
         else:
             self._carry(gray, size)
             self._reanchor(gray, size, None)
@@ -583,11 +613,20 @@ class PointTracker:
                             tuple("" if p.xy is not None else p.reason for p in pts),
                             tuple(p.state if p.xy is not None else PointState.LOST for p in pts))
 
+    def _known(self, gray: np.ndarray, known: PointCorners) -> PointCorners:
+        """A frame the pre-pass tracked: its points; a tracker already under way (a frame after
+        the desired one that repeats an earlier image) goes on from them."""
+        if self.state.points:
+            xy = known.positions(self.n)
+            for p, q, why, st in zip(self.state.points, xy, known.lost, known.state):
+                if np.all(np.isfinite(q)):
+                    p.xy, p.reason, p.state = q.copy(), "", PointState(st)
+                else:
+                    p.xy, p.reason = None, why
+            self._remember(gray)
+        return known
+
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
-        if self._start is not None and self._start.points:
-            self.state = self._start.clone()
-            self._start = None
-            return
         xy = self.target.points
         inside = _inside(xy, size)
         ref = xy.copy()
@@ -605,25 +644,15 @@ class PointTracker:
     def begin_at(self, gray: np.ndarray, xy: np.ndarray) -> PointCorners:
         """Start on ``gray`` with the points at ``xy`` ((n,2), NaN where not there) as they
         are, not pulled onto corners (they were found by tracking): this frame becomes the one
-        the points are given in, and a later frame identical to it gets ``xy`` exactly."""
+        the points are given in."""
         gray = as_gray(np.asarray(gray))
         size = (gray.shape[1], gray.shape[0])
         xy = np.asarray(xy, float).reshape(self.n, 2)
         self.reset()
-        self._start = None
+        self._seed_at = None
         self._seed(gray, xy, _inside(xy, size), size)
-        self.state.given_gray, self.state.given_xy = gray, xy.copy()
         self._remember(gray)
         return self.corners(size)
-
-    def _restore_given(self) -> None:
-        """The frame ``begin_at`` started on, seen again: its points where they were given."""
-        assert self.state.given_xy is not None
-        for p, q in zip(self.state.points, self.state.given_xy):
-            if np.all(np.isfinite(q)):
-                p.xy, p.reason, p.state = q.copy(), "", PointState.TRACKED
-            else:
-                p.xy, p.reason = None, LostReason.OUT_OF_IMAGE
 
     def _seed(self, gray: np.ndarray, ref: np.ndarray, inside: np.ndarray, size: tuple[int, int]) -> None:
         """The points at ``ref`` in the frame they are given in (``inside``: in the image)."""

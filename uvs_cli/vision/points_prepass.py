@@ -9,10 +9,10 @@ view going back. When points that could not be followed to the desired frame lea
 measure, a ValueError names them and the frame they were lost at; a point lost on the way that
 the others can do without is only missing from the replay.
 
-The replay then tracks the log forwards from its first frame. Its tracker starts from the
-desired frame's points, carried back to the first frame (``PointTracker.begin_at``: the desired
-frame becomes the frame the points are given in), and gets them exactly when it reaches the
-desired frame, so the error vanishes there.
+The replay's tracker then starts from the desired frame's points (``PointTracker.begin_at``:
+the desired frame becomes the frame the points are given in): the frames before the desired
+one get the points tracked back from it here, the desired frame gets them exactly (the error
+vanishes there), and the frames after it are tracked forwards from it as the replay goes.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 
 from uvs_cli.status import DesiredKind, Status
 from uvs_cli.vision.detect import as_gray
-from uvs_cli.vision.points import PointCorners, PointTracker, TrackState
+from uvs_cli.vision.points import PointCorners, PointTracker, Seed, image_key
 from uvs_cli.vision.target import PointsTarget
 from uvs_cli.vision.vanishing import measure_points
 
@@ -114,17 +114,15 @@ def _unfollowed(target: PointsTarget, frames: Frames, k_given: int, since: list[
             f"to the desired frame ({desired}): lost at {frames[k][0]:.3f} s ({why}){also}")
 
 
-def _start_from(target: PointsTarget, frames: Frames, k_des: int, xy: np.ndarray) -> TrackState:
-    """The replay's tracker state at the log's first frame: the desired frame's points carried
-    back to it, with the desired frame as the frame they are given in."""
+def _start_from(target: PointsTarget, frames: Frames, k_des: int, xy: np.ndarray) -> Seed:
+    """Where the replay's tracker starts: the desired frame's points, and those of every frame
+    before it tracked back from them (the desired frame becomes the frame they are given in)."""
     tracker = PointTracker(replace(target, start=None))
     tracker.begin_at(frames[k_des][1], xy)
+    seed = Seed(tracker.state.clone(), image_key(frames[k_des][1]))
     for k in range(k_des - 1, -1, -1):
-        tracker.update(frames[k][1])
-    start = tracker.state.clone()
-    # the replay's tracker begins on the first frame: LK's previous image must be that one
-    start.prev = frames[0][1]
-    return start
+        seed.before[image_key(frames[k][1])] = tracker.update(frames[k][1])
+    return seed
 
 
 def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
@@ -135,8 +133,8 @@ def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarra
     ``frames``: (seconds from log start, grey) for every decodable frame in time order (see
     ``timed_grays``). ``desired_kind``: "first" | "last" | "time" (``desired_seconds``). The
     points are tracked from the target's ``frame`` to the desired one; the returned target
-    carries, as its ``start``, the desired points carried back to the first frame, and a
-    forward PointTracker with it gets the desired points exactly at the desired frame.
+    carries, as its ``start``, a Seed (vision.points) from them, and a forward PointTracker
+    with it gets the desired points exactly at the desired frame.
     Raises ValueError when the log has no such frame, or when points not tracked as far as the
     desired frame leave it unable to measure (O_1..O_4, four families of two lines)."""
     given = target.frame

@@ -311,8 +311,9 @@ class PointsTarget:
     ``coplanar`` lists point indices on one 3-D plane: the first four are O_1..O_4 of the paper,
     any further ones join the fit of the pixel homography G (SPEC §2). Each family is a tuple of
     point-index pairs (a, b), each on a 3-D line, all lines of a family parallel in 3-D; a pair's
-    order a -> b orients the family's direction. ``start`` is a tracker state at the log's first
-    frame set by the pre-pass (vision.points_prepass.prepare_points) that found the desired points.
+    order a -> b orients the family's direction. ``start`` is where tracking starts (a
+    vision.points.Seed), set by the pre-pass that found the desired points
+    (vision.points_prepass.prepare_points).
     """
 
     path: str
