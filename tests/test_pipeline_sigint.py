@@ -135,7 +135,10 @@ def test_a_worker_killed_at_any_moment_ends_the_replay(tmp_path, approach_span):
     delay = random.uniform(0.0, approach_span)
     time.sleep(delay)
     victim = random.choice(pool_workers(proc.pid) or workers)
-    code = signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=victim)
+    try:
+        code = signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=victim)
+    except ProcessLookupError:  # the worker had ended already: the replay was done, or is ending
+        code = proc.wait(timeout=60)
     lines = _stderr_and_group_gone(proc).decode().splitlines()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     if code == 0:  # the kill came once the work was done: the replay is complete

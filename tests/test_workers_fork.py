@@ -98,3 +98,41 @@ def test_workers_are_forked_once_the_desired_image_is_found(short_logs):
     (method, stores, threads), = eval(seen)  # noqa: S307 - a literal this test printed
     assert method == "fork" and stores >= 1 and threads == 1
     assert int(frames) == SHORT_FRAMES and restored.strip() == "True"
+
+
+IN_PROCESS = """
+import sys
+import numpy as np
+import cv2
+cv2.setNumThreads(2)
+img = np.random.default_rng(0).integers(0, 255, (600, 800), dtype=np.uint8)
+for _ in range(3):
+    cv2.GaussianBlur(img, (31, 31), 5)         # OpenCV's pool runs before uvs_cli is imported
+import uvs_cli.replay.execution as p
+from typer.testing import CliRunner
+from uvs_cli.cli import app
+seen = []
+mp_context = p._mp_context
+def recording(*a, **k):
+    ctx = mp_context(*a, **k)
+    seen.append(ctx.get_start_method())
+    return ctx
+p._mp_context = recording
+codes = [CliRunner().invoke(app, ["replay", sys.argv[1], "-c", sys.argv[2], "-o", sys.argv[3], "-j", "2",
+                                  "--force"]).exit_code for _ in range(3)]
+print(codes, seen)
+"""
+
+
+def test_the_replay_command_run_inside_a_callers_process_never_forks(short_logs, tmp_path):
+    """Only the `uvs` console script may fork the workers. The replay command invoked inside a
+    process of the caller's own (a test runner, a notebook) gets the fork server: OpenCV's threads
+    may have started there before uvs_cli counted them, and a child forked then hangs in OpenCV."""
+    from uvs_testing import ROOT
+
+    cfg = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+    out = subprocess.run([sys.executable, "-c", IN_PROCESS, str(short_logs()), str(cfg), str(tmp_path / "o.mcap")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    codes, seen = out.stdout.strip().split("] ", 1)
+    assert codes == "[0, 0, 0" and eval(seen) == ["forkserver"] * 3, out.stdout  # noqa: S307 - printed above

@@ -47,6 +47,11 @@ class Terminated(KeyboardInterrupt):
 
 
 _SIGTERM_SEEN = False
+# Set by run(), the `uvs` console script: this process has run no OpenCV yet, so replay's workers
+# may be forked from it (workers.fork_is_safe still checks). Not for the commands called inside a
+# process of the caller's own (a test runner, a notebook): OpenCV's threads may have started
+# there before uvs_cli.workers took its count of them, and a child forked then hangs in OpenCV.
+_FRESH_PROCESS = False
 
 
 def _on_sigterm(signum: int, frame: Any) -> None:
@@ -326,9 +331,11 @@ def replay(
     _check_calibration(calibration)
     refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.replay.run import ReplayOptions, replay as run_replay
-    from uvs_cli.workers import allow_fork
 
-    allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
+    if _FRESH_PROCESS:
+        from uvs_cli.workers import allow_fork
+
+        allow_fork()  # nothing has run OpenCV in this process: the workers may be forked
 
     opts = ReplayOptions(
         log=log, config=cfg, out=out, jobs=_jobs(jobs), compression=compression.value, estimator=estimator,
@@ -957,6 +964,8 @@ def run() -> None:
     pool's threads, which a worker terminated mid-result can wedge forever."""
     import signal
 
+    global _FRESH_PROCESS
+    _FRESH_PROCESS = True
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app()

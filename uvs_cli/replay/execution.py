@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import queue
+import signal
 import threading
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -162,8 +163,16 @@ class WarmUp:
         self._ready = False
         if forked:
             # forked now, from this thread (a fork from another thread could copy a lock this
-            # one holds): the first submit starts every worker, in milliseconds
-            self._pings = [pool.submit(_ping) for _ in range(jobs)]
+            # one holds): the first submit starts every worker, in milliseconds. With SIGINT and
+            # SIGTERM blocked: a child inherits this process's handlers, and a Ctrl-C to the
+            # process group before its worker_started would raise KeyboardInterrupt in it, a
+            # dead worker (exit 3) instead of an interrupted run (130). worker_started unblocks
+            # SIGTERM; a signal sent to this process meanwhile waits until the mask is restored.
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+            try:
+                self._pings = [pool.submit(_ping) for _ in range(jobs)]
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             self._thread = threading.Thread(target=lambda: None, name="uvs-pool-warm-up")
             self._thread.start()
             # a forked worker answers within milliseconds: wait for it, or the main process
