@@ -24,6 +24,7 @@ from typing import Any, Callable
 import numpy as np
 
 from uvs_cli.status import CALIBRATION_MODES
+from uvs_cli.vision.target_kind import kind_of
 from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera, whole_log_estimate
 
 __all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "whole_log_camera",
@@ -44,7 +45,7 @@ class StepCamera:
         if mode not in CALIBRATION_MODES:
             raise ValueError(f"calibration must be one of {', '.join(CALIBRATION_MODES)}, got {mode!r}")
         self.target, self.desired, self.mode, self.bounds = target, desired, mode, bounds
-        self.points = getattr(target, "kind", "charuco") == "points"   # no metric plane
+        self.points = not kind_of(target).metric_plane   # no metric plane: measured frame by frame
         self.estimate = CameraEstimate() if mode == "causal" and not self.points else None
         self.fixed = fixed if mode == "whole-log" else None
         self.refitted = False        # the last add() refitted Â

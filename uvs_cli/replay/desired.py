@@ -12,7 +12,8 @@ import numpy as np
 from uvs_cli.errors import UvsError
 from uvs_cli.replay.frames import decode_detect
 from uvs_cli.replay.step import Goal, desired_problem
-from uvs_cli.vision.detect import detect_corners, to_gray
+from uvs_cli.vision.detect import to_gray
+from uvs_cli.vision.target_kind import kind_of
 
 __all__ = ["find_desired"]
 
@@ -29,7 +30,7 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
         gray = to_gray(img)
-        return gray, detect_corners(target, gray), str(path)
+        return gray, kind_of(target).detect(gray), str(path)
     if kind == "topic":
         raw = reader.find_raw(spec.topic, "first")
         what = f"first message of {spec.topic}"
@@ -47,25 +48,25 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
     return det.gray, det.corners, what
 
 
-def _desired_points(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
-                    log: Path) -> tuple[Any, Any, str]:
-    """(target seeded for tracking from the first frame, desired PointCorners, description) for
-    a ``kind: points`` target: its points exist only where tracking carries them, so the desired
-    positions come from the vision pre-pass over this very log (the replay's tracker then sees
-    exactly those frames again)."""
-    from uvs_cli.vision.points import prepare_points, timed_grays
+def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
+                     log: Path) -> tuple[Any, Any, str]:
+    """(target seeded for tracking from the first frame, desired corners, description) for a
+    target tracked from the frame it was given in (not ``detected``: points, faces): its corners
+    exist only where tracking carries them, so the desired ones come from the vision pre-pass
+    over this very log (the replay's tracker then sees exactly those frames again)."""
+    from uvs_cli.vision.points import timed_grays
 
+    kind = kind_of(target)
     if spec.kind not in ("first", "last", "time"):
-        raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the points target "
+        raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the {kind.name} target "
                        f"{Path(target.path).name} is tracked through the log, so desired must be "
                        f"first, last or <seconds>")
     try:
-        seeded, des = prepare_points(target, timed_grays(reader.iter_all(topic), to_gray),
-                                     spec.kind, spec.seconds)
+        seeded, des = kind.desired(timed_grays(reader.iter_all(topic), to_gray), spec.kind, spec.seconds)
     except ValueError as ex:
         raise UvsError(f"{log}: {Path(target.path).name}: {ex}") from None
     what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
-    return seeded, des, f"{what} of {topic} (tracked points)"
+    return seeded, des, f"{what} of {topic} (tracked {'points' if kind.named_points else kind.name})"
 
 
 def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, estimator: str,
@@ -73,8 +74,8 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
     """The desired image and its corners, checked: UvsError (exit 2) when it does not show the
     target well enough to measure, or when the estimator's name is unknown."""
     des_gray = None
-    if getattr(target, "kind", "charuco") == "points":
-        target, des_corners, des_what = _desired_points(reader, topic, cfg.desired, target, cfg, log)
+    if not kind_of(target).detected:
+        target, des_corners, des_what = _desired_tracked(reader, topic, cfg.desired, target, cfg, log)
     else:
         des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
     try:

@@ -25,6 +25,7 @@ from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker
                                    run_segment, segments_of_locs, segments_of_raws, tracking_enabled)
 from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
+from uvs_cli.vision.target_kind import kind_of
 
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
@@ -104,7 +105,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     # the desired image is found first, with one OpenCV thread so that the fork stays safe
     # (OpenCV's own pool would make it unsafe). Workers from the fork server start slowly, so
     # they are started first, to overlap with this.
-    early = not inline and getattr(target, "kind", "charuco") != "points" and fork_is_safe()
+    early = not inline and kind_of(target).detected and fork_is_safe()
     find = partial(find_desired, reader, topic, target, cfg, log, estimator, bool(opts.estimator))
     with _opencv_threads(1 if early else None):
         goal = find() if early else None
@@ -145,11 +146,11 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
     cfg = opts.config
     total = _frame_count(reader, topic)
     metadata = _metadata(cfg, goal, estimator, topic)
-    track = tracking_enabled(opts.track) and getattr(goal.target, "kind", "charuco") != "points"
+    kind = kind_of(goal.target)
+    track = tracking_enabled(opts.track) and kind.detected
     calibration = opts.calibration or cfg.calibration
-    points = getattr(goal.target, "kind", "charuco") == "points"     # no metric plane: per frame
     camera = None
-    if calibration == "whole-log" and not points:
+    if calibration == "whole-log" and kind.metric_plane:   # none without a metric plane: per frame
         camera = _whole_log(reader, topic, goal, pool, warm, jobs)
     step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"],
                               calibration=calibration, camera=camera)

@@ -25,11 +25,10 @@ from uvs_cli.status import Status
 from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import quality_status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, same_value
-from uvs_cli.vision.detect import (NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, detect_corners,
-                                    explain_missing_target, to_gray)
-from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure, resolve_estimator
-from uvs_cli.vision.explain import explain, point_states, present
-from uvs_cli.vision.track import Tracker
+from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, explain_missing_target, to_gray
+from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure
+from uvs_cli.vision.explain import point_states, present
+from uvs_cli.vision.target_kind import kind_of
 
 __all__ = ["ServoStep", "FrameInput", "FrameResult", "Goal", "desired_problem", "estimator_label"]
 
@@ -103,10 +102,7 @@ class Goal:
 
 def estimator_label(target: Any, estimator: str) -> str:
     """The concrete estimator behind a config/CLI name (ValueError for an unknown one)."""
-    if getattr(target, "kind", "charuco") == "points":
-        from uvs_cli.vision.vanishing import points_estimator
-        return points_estimator(estimator)
-    return resolve_estimator(estimator)
+    return kind_of(target).estimator_label(estimator)
 
 
 def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str | None:
@@ -117,7 +113,7 @@ def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str
         return None
     # a wrong dictionary or marker ids say more than which corners are missing; an image
     # with no marker at all gets both
-    which = explain(target, corners, check)
+    which = kind_of(target).explain(corners, check)
     cause = explain_missing_target(target, gray) if gray is not None else NOT_FULLY_VISIBLE
     if cause == NOT_FULLY_VISIBLE:
         why = which or cause
@@ -146,12 +142,12 @@ class ServoStep:
     def __init__(self, config: Any, desired: np.ndarray, *, estimator: str | None = None,
                  track: bool = True, calibration: str | None = None) -> None:
         target = config.load_target()
-        if getattr(target, "kind", "charuco") == "points":
-            raise UvsError(f"{target.path}: a points target is tracked through a whole log to find "
-                           f"its desired points: use replay() for it")
+        if not kind_of(target).detected:
+            raise UvsError(f"{target.path}: a {target.kind} target is tracked through a whole log to "
+                           f"find its desired points: use replay() for it")
         estimator = estimator or config.estimator
         gray = to_gray(np.asarray(desired))
-        corners = detect_corners(target, gray)
+        corners = kind_of(target).detect(gray)
         try:
             problem = desired_problem(target, gray, corners, estimator)
         except ValueError as ex:
@@ -174,10 +170,11 @@ class ServoStep:
     def _setup(self, cfg: Any, goal: Goal, estimator: str, track: bool, label: str | None,
                calibration: str | None, camera: Any) -> None:
         self.target, self.desired, self.estimator = goal.target, goal.corners, estimator
-        self.points_kind = getattr(goal.target, "kind", "charuco") == "points"
-        self.label = label if label is not None else estimator_label(goal.target, estimator)
+        self.kind = kind_of(goal.target)
+        self.points_kind = self.kind.named_points
+        self.label = label if label is not None else self.kind.estimator_label(estimator)
         self.max_track_frames = int(cfg.max_track_frames)
-        self.tracker = Tracker(goal.target, max_track_frames=self.max_track_frames)
+        self.tracker = self.kind.make_tracker(self.max_track_frames)
         self.rbar_filter = filter_for(estimator)  # causal (past frames only), or None
         mode = calibration or getattr(cfg, "calibration", "causal")
         try:
@@ -187,7 +184,7 @@ class ServoStep:
         self.ctrl = Controller(cfg.controller_config())
         self.n_families = len(goal.target.families)
         self.reused = 0                     # worker measurements reused (frame by frame)
-        self.track = bool(track) and not self.points_kind
+        self.track = bool(track) and self.kind.detected
         self._des_key = image_key(goal.gray) if goal.gray is not None else None
         self._k = 0                         # frames given to frame() so far
         self._segment: SegmentFrontend | None = None
@@ -223,7 +220,7 @@ class ServoStep:
             size = (int(gray.shape[1]), int(gray.shape[0]))
             if not self.track:
                 return FrameInput(int(stamp_ns), frame_id, size=size, gray=gray,
-                                  corners=detect_corners(self.target, gray))
+                                  corners=self.kind.detect(gray))
             assert self._segment is not None
             corners = self._segment.update(gray, first)
         except cv2.error as ex:
@@ -309,7 +306,7 @@ class ServoStep:
         return KNOWN_CAMERA if used else self.label
 
     def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any) -> FrameResult:
-        reason = "" if out.valid else (explain(self.target, corners, vr) if vr is not None else inp.reason)
+        reason = "" if out.valid else (self.kind.explain(corners, vr) if vr is not None else inp.reason)
         trivial = corners is not None and same_value(corners, self.desired)
         states, marks = self._marks(corners)
         size = inp.size if inp.gray is None else (int(inp.gray.shape[1]), int(inp.gray.shape[0]))

@@ -168,7 +168,7 @@ def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCor
     gives Â with its 1σ. A points target (no metric plane) is always measured by ``fallback``
     (``camera_no_metric_plane``)."""
     model = camera.current if isinstance(camera, CameraEstimate) else camera
-    points = getattr(target, "kind", "charuco") == "points"     # named points: no metric plane
+    points = not target.metric_plane     # named points: no metric plane
     if points or model is None or not model.determined:
         res = measure_many(target, [corners], desired, fallback)[0]
         q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))

@@ -85,7 +85,7 @@ def detect_corners(target: Target, gray: np.ndarray) -> FrameCorners:
     A ``kind: points`` target has nothing to detect (its points are tracked from a given frame,
     vision.points): one empty pseudo-board, so workers stay cheap."""
     gray = as_gray(np.asarray(gray))
-    if getattr(target, "kind", "charuco") == "points":
+    if not target.detected:
         return FrameCorners((BoardCorners.empty(),), (int(gray.shape[1]), int(gray.shape[0])), ())
     markers: dict[str, tuple] = {}
     for spec in target.boards:
@@ -129,7 +129,7 @@ def explain_missing_target(target: Target, gray: np.ndarray) -> str:
     partly in view. Tries every predefined dictionary, so only for a failure (one image)."""
     gray = as_gray(np.asarray(gray))
     fallback = NOT_FULLY_VISIBLE
-    if getattr(target, "kind", "charuco") == "points":
+    if not target.detected:
         return fallback
     wanted = sorted({spec.dictionary for spec in target.boards})
     found: dict[str, np.ndarray] = {}

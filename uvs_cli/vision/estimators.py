@@ -188,7 +188,7 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     alone, only the arithmetic is shared). For the frames of a replay segment this saves most
     of the interpreter's overhead, which is most of their cost. ``camera``: the known A that
     the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera)."""
-    if getattr(target, "kind", "charuco") == "points":
+    if target.named_points:
         return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
     # every frame's family lines and board homographies in one pass each
     nf, nb = len(target.families), len(target.boards)

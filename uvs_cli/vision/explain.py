@@ -15,7 +15,7 @@ __all__ = ["explain", "point_states", "present"]
 
 
 def _is_points(target: Any) -> bool:
-    return getattr(target, "kind", "charuco") == "points"
+    return bool(target.named_points)
 
 
 def _lost(corners: Any) -> tuple[str, ...]:

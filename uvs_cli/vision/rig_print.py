@@ -94,8 +94,8 @@ def _png_with_dpi(img: np.ndarray, dpi: float) -> bytes:
 
 def print_rig(target: Target, out: Path, dpi: float = 300.0) -> list[PrintedBoard]:
     """Write ``out`` (.pdf or .png); see the module docstring."""
-    if getattr(target, "kind", "charuco") != "charuco":
-        raise UvsError(f"{target.path}: a kind: points target has no boards to print")
+    if not isinstance(target, Target):
+        raise UvsError(f"{target.path}: a kind: {target.kind} target has no boards to print")
     if not (dpi > 0 and np.isfinite(dpi)):
         raise UvsError(f"--dpi: must be > 0, got {dpi:g}")
     out = Path(out)

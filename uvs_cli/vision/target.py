@@ -98,6 +98,15 @@ class Target:
     sha256: str
 
     kind: ClassVar[str] = TargetKindName.CHARUCO
+    # what the replay asks of a target kind (vision.target_kind.TargetKind)
+    metric_plane: ClassVar[bool] = True      # boards of known size: the camera can be calibrated
+    detected: ClassVar[bool] = True          # found in each image on its own (no given frame)
+    named_points: ClassVar[bool] = False     # per-point states (tracked / redetected / lost)
+
+    @property
+    def planes(self) -> tuple[BoardSpec, ...]:
+        """The metric planes (each with ``corner_xy``): the boards."""
+        return self.boards
 
     def board_index(self, name: str) -> int:
         return [b.name for b in self.boards].index(name)
@@ -325,6 +334,10 @@ class PointsTarget:
 
     kind: ClassVar[str] = TargetKindName.POINTS
     boards: ClassVar[tuple] = ()       # no ChArUco boards (config's simulation checks read this)
+    planes: ClassVar[tuple] = ()       # no metric plane: pixels only
+    metric_plane: ClassVar[bool] = False
+    detected: ClassVar[bool] = False   # tracked from the frame it was given in
+    named_points: ClassVar[bool] = True
 
     @property
     def n_points(self) -> int:

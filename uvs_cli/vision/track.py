@@ -30,7 +30,7 @@ class Tracker:
     def __init__(self, target: Target, max_track_frames: int = 10):
         self.target = target
         # a kind: points target is tracked from its given frame, not detected (vision.points)
-        self._points = PointTracker(target) if getattr(target, "kind", "charuco") == "points" else None
+        self._points = PointTracker(target) if target.named_points else None
         self.max_track_frames = int(max_track_frames)
         self._prev: np.ndarray | None = None
         # per board: id -> (xy (2,), frames since last detection)

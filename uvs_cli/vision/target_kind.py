@@ -1,0 +1,124 @@
+"""What the replay needs from a target, whatever its ``kind:`` (SPEC §4): the ``TargetKind``
+protocol, and ``kind_of`` giving it for a loaded target.
+
+The replay never asks which kind a target is; it asks what the kind can do:
+
+- ``metric_plane``: the target has planes of known metric size (ChArUco boards, faces), so the
+  camera matrix can be estimated from it (replay.calibration, vision.camera); named points have
+  none and are measured frame by frame;
+- ``detected``: it is found in each image on its own (ChArUco), so the workers can detect and
+  track it in segments and its desired image is one image; otherwise it is tracked from the
+  frame it was given in, and its desired corners come from tracking through the log
+  (``desired``);
+- ``named_points``: its corners are named points with a per-point state (tracked /
+  redetected / lost) shown in /uvs/annotations;
+- ``detect``, ``make_tracker``, ``estimator_label``, ``explain``, ``desired``: one frame's
+  corners, the tracker of a sequence, the estimator that runs for a config name, a refusal in
+  words, the desired frame of a log.
+
+The traits are class attributes of the target records themselves (vision.target,
+vision.faces_target), so that the modules below this one read them without importing it;
+the operations live here, above detection, tracking and measurement.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Protocol
+
+import numpy as np
+
+from uvs_cli.status import TargetKindName
+from uvs_cli.vision.detect import FrameCorners, detect_corners
+from uvs_cli.vision.estimators import resolve_estimator
+from uvs_cli.vision.explain import explain
+from uvs_cli.vision.measurement import VisionResult
+from uvs_cli.vision.track import Tracker
+
+__all__ = ["TargetKind", "CornerTracker", "kind_of"]
+
+TimedGrays = Iterable[tuple[float, np.ndarray]]
+
+
+class CornerTracker(Protocol):
+    """Corners through an image sequence: ``update`` on every frame in time order."""
+
+    def update(self, gray: np.ndarray, detected: FrameCorners) -> FrameCorners: ...
+
+    def reset(self) -> None: ...
+
+
+class TargetKind(Protocol):
+    """A loaded target as the replay uses it (see the module docstring)."""
+
+    target: Any
+    name: str
+    metric_plane: bool
+    detected: bool
+    named_points: bool
+
+    def detect(self, gray: np.ndarray) -> FrameCorners: ...
+
+    def make_tracker(self, max_track_frames: int) -> CornerTracker: ...
+
+    def estimator_label(self, estimator: str) -> str: ...
+
+    def explain(self, corners: Any, vr: VisionResult | None) -> str: ...
+
+    def desired(self, frames: TimedGrays, desired_kind: str,
+                seconds: float | None) -> tuple[Any, FrameCorners]: ...
+
+
+class _Kind:
+    """The traits read off the target record; ``detect`` and ``explain`` as for every kind."""
+
+    def __init__(self, target: Any) -> None:
+        self.target = target
+        self.name = str(target.kind)
+        self.metric_plane = bool(target.metric_plane)
+        self.detected = bool(target.detected)
+        self.named_points = bool(target.named_points)
+
+    def detect(self, gray: np.ndarray) -> FrameCorners:
+        return detect_corners(self.target, gray)
+
+    def make_tracker(self, max_track_frames: int) -> CornerTracker:
+        return Tracker(self.target, max_track_frames=max_track_frames)
+
+    def explain(self, corners: Any, vr: VisionResult | None) -> str:
+        return explain(self.target, corners, vr)
+
+    def desired(self, frames: TimedGrays, desired_kind: str,
+                seconds: float | None) -> tuple[Any, FrameCorners]:
+        raise ValueError(f"a {self.name} target's desired image is one image, found by detection")
+
+
+class CharucoKind(_Kind):
+    """ChArUco rigs (vision.target.Target): detected in every image."""
+
+    def estimator_label(self, estimator: str) -> str:
+        return resolve_estimator(estimator)
+
+
+class PointsKind(_Kind):
+    """Named points (vision.target.PointsTarget): tracked from the frame they were given in."""
+
+    def estimator_label(self, estimator: str) -> str:
+        from uvs_cli.vision.vanishing import points_estimator
+        return points_estimator(estimator)
+
+    def desired(self, frames: TimedGrays, desired_kind: str,
+                seconds: float | None) -> tuple[Any, FrameCorners]:
+        from uvs_cli.vision.points import prepare_points
+        return prepare_points(self.target, frames, desired_kind, seconds)
+
+
+_KINDS: dict[str, type[_Kind]] = {TargetKindName.CHARUCO: CharucoKind, TargetKindName.POINTS: PointsKind}
+
+
+def kind_of(target: Any) -> TargetKind:
+    """The TargetKind of a loaded target (vision.target.load_target's)."""
+    try:
+        cls = _KINDS[target.kind]
+    except (KeyError, AttributeError):
+        raise TypeError(f"not a target of a known kind: {type(target).__name__}") from None
+    return cls(target)
