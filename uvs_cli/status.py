@@ -101,6 +101,8 @@ class TargetKindName(StrEnum):
 
     CHARUCO = "charuco"
     POINTS = "points"
+    FACES = "faces"
+    DOTS = "dots"
 
 
 class Calibration(StrEnum):

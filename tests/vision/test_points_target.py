@@ -51,7 +51,7 @@ def test_frame_seconds(tmp_path):
 
 
 @pytest.mark.parametrize("edit, key, words", [
-    (lambda d: d.update(kind="aruco"), "kind", "charuco or points"),
+    (lambda d: d.update(kind="aruco"), "kind", "charuco, points, dots or faces"),
     (lambda d: d.update(coplanar_points=["c1", "c2", "c3", "zz"]), "coplanar_points", "unknown point 'zz'"),
     (lambda d: d["vanishing_families"].__setitem__(1, [["c1", "c4"]]), "vanishing_families[1]", "two or more point pairs"),
     (lambda d: d["vanishing_families"][0].__setitem__(1, ["c4", "nope"]), "vanishing_families[0][1]", "unknown point 'nope'"),

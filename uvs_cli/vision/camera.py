@@ -74,16 +74,21 @@ def camera_view(target: Target, corners: FrameCorners,
                 homs: Sequence[tuple[np.ndarray, float] | None] | None = None) -> CameraView:
     """One image's boards for the camera fit: each board with MIN_CORNERS corners or more, its
     homography (board_homographies', or ``homs`` when already computed) and the 1σ of its
-    corners (vision.pinhole.board_weights, from the homography residuals)."""
-    nb = len(target.boards)
+    corners (vision.pinhole.board_weights, from the homography residuals). The boards are the
+    target's metric planes (a faces target's faces, whose tracked corners carry their own
+    homographies: ``corners.homographies``)."""
+    planes = target.planes
+    nb = len(planes)
     if homs is None:
-        homs = board_homographies([(target.boards[i], corners.boards[i]) for i in range(nb)])
+        homs = getattr(corners, "homographies", None)
+    if homs is None:
+        homs = board_homographies([(planes[i], corners.boards[i]) for i in range(nb)])
     seen = [i for i in range(nb) if homs[i] is not None and len(corners.boards[i]) >= MIN_CORNERS]
     w = board_weights([corners.boards[i] for i in seen], [homs[i][1] for i in seen]) if seen else ()
     out = []
     for i, wt in zip(seen, w):
         c = corners.boards[i]
-        g = np.column_stack([target.boards[i].corner_xy(c.ids), np.zeros(len(c))])
+        g = np.column_stack([planes[i].corner_xy(c.ids), np.zeros(len(c))])
         out.append(ViewBoard(i, g, np.asarray(c.xy, float), homs[i][0], float(wt)))
     return CameraView(tuple(out))
 

@@ -60,6 +60,8 @@ from uvs_cli.vision.mlfit import ml_rbar
 from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, known_camera_start, pinhole_solve, pinhole_start
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
+from uvs_cli.vision.faces_kind import measure_faces
+from uvs_cli.vision.faces_target import FacesTarget
 
 BEST = Estimator.PINHOLE   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
 # internal, not a config choice: the pinhole model with a known A (vision.camera), falling back
@@ -190,6 +192,9 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera)."""
     if target.named_points:
         return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
+    if isinstance(target, FacesTarget):
+        held = camera if estimator == KNOWN_CAMERA else None
+        return validated_many([measure_faces(target, cur, des, estimator, held) for cur in frames])
     # every frame's family lines and board homographies in one pass each
     nf, nb = len(target.families), len(target.boards)
     fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)

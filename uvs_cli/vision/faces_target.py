@@ -13,15 +13,16 @@ A ``FaceSpec`` also serves as the metric grid of a "board" for the estimators th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from uvs_cli.errors import TargetError, first_key, shown
-from uvs_cli.vision.target import read_target_file
+from uvs_cli.status import TargetKindName
+from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
 
 AXES = ("rows", "cols", "diag", "antidiag")
 GRID = 3     # virtual "board corners" of a face: a GRID x GRID lattice including its corners
@@ -84,9 +85,19 @@ class FacesTarget:
     coplanar: int                      # face whose corners are O_1..O_4
     families: tuple[FaceFamily, ...]
     sha256: str
+    # a FaceTracker at the log's first frame (vision.faces_prepass), when ``frame`` is not it
+    start: Any = field(default=None, repr=False)
 
-    kind: ClassVar[str] = "faces"
+    kind: ClassVar[str] = TargetKindName.FACES
     boards: ClassVar[tuple] = ()       # no ChArUco boards
+    metric_plane: ClassVar[bool] = True   # faces of known size: the camera can be calibrated
+    detected: ClassVar[bool] = False      # tracked from the frame they were given in
+    named_points: ClassVar[bool] = False
+
+    @property
+    def planes(self) -> tuple[FaceSpec, ...]:
+        """The metric planes (each with ``corner_xy``, its lattice): the faces."""
+        return self.faces
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -190,6 +201,9 @@ def _families(path: str, raw: object, names: list[str]) -> tuple[FaceFamily, ...
     # a face's directions share its vanishing line: no three of the four vanishing points of
     # (11)-(16) may come from one face, so at most two count per face
     per_face = [sum(1 for f in fams if f.face_index == k) for k in range(len(names))]
+    if len({f.face_index for f in fams}) == 1:
+        raise _fail(path, "vanishing_families", f"{PLANAR_DIRECTIONS} (families: "
+                    f"{', '.join(f'{names[f.face_index]} {f.axis}' for f in fams)})")
     if sum(min(c, 2) for c in per_face) < 4:
         raise _fail(path, "vanishing_families", "need at least 4 families with at most two counted "
                     "per face (a face's directions have collinear vanishing points), e.g. two "

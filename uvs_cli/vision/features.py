@@ -295,3 +295,13 @@ def vp_conditioning(vps: np.ndarray, T: np.ndarray, boards: list[int] | None = N
     det = {tri: abs(float(np.linalg.det(v[list(tri)]))) for tri in combinations(range(len(v)), 3)}
     return max(min(det[tri] for tri in combinations(quad, 3))
                for quad in combinations(range(len(v)), 4))
+
+
+def all_in_one_plane(vps: np.ndarray, T: np.ndarray, tol: float = 0.02) -> bool:
+    """Whether every vanishing direction lies in one plane, up to noise: no triple of the
+    conditioned unit vanishing points (as vp_conditioning) has |det| above ``tol`` (the
+    conditioning test's own minimum), so no direction lies off the plane of the others."""
+    v = normalize_h(np.asarray(vps, float) @ T.T)
+    if len(v) < 3:
+        return True
+    return max(abs(float(np.linalg.det(v[list(tri)]))) for tri in combinations(range(len(v)), 3)) < tol

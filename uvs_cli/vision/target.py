@@ -10,7 +10,6 @@ pairs on lines parallel in 3-D. ``load_target`` returns a ``PointsTarget`` for t
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import combinations
@@ -19,9 +18,10 @@ from typing import Any, ClassVar, NamedTuple
 
 import cv2
 import numpy as np
-import yaml
 
 from uvs_cli.errors import TargetError, first_key
+from uvs_cli.vision.faces_target import FacesTarget, parse_faces_target
+from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
 from uvs_cli.status import DesiredKind, TargetKindName
 
 AXES = ("rows", "cols", "diag", "antidiag")
@@ -245,6 +245,9 @@ def _families(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> tuple[Fa
     # Directions of one plane share its vanishing line, so at most two per board can sit in a
     # set with no three collinear; four such vanishing points are the minimum of (11)-(16).
     per_board = [sum(1 for f in fams if f.board_index == b) for b in range(len(boards))]
+    if len({f.board_index for f in fams}) == 1:
+        raise _fail(path, "vanishing_families", f"{PLANAR_DIRECTIONS} (families: "
+                    f"{', '.join(f'{boards[f.board_index].name} {f.axis}' for f in fams)})")
     if sum(min(c, 2) for c in per_board) < 4:
         raise _fail(path, "vanishing_families",
                     "need at least 4 families with no three on one board (a board's directions "
@@ -252,36 +255,22 @@ def _families(path: str, raw: object, boards: tuple[BoardSpec, ...]) -> tuple[Fa
     return tuple(fams)
 
 
-def read_target_file(path: str | Path) -> tuple[dict, str]:
-    """A target file's YAML mapping and the sha256 of its bytes (TargetError naming the file
-    when it cannot be read, is not YAML, or is not a mapping), for every kind of target."""
-    p = str(path)
-    try:
-        data_bytes = Path(path).read_bytes()
-    except OSError as exc:
-        raise TargetError(f"{p}: cannot read target file ({exc.strerror or exc})") from None
-    try:
-        raw = yaml.safe_load(data_bytes)
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        where = f" at line {line + 1}" if line is not None else ""
-        raise TargetError(f"{p}: invalid YAML{where}") from None
-    if not isinstance(raw, dict):
-        raise TargetError(f"{p}: target file must be a YAML mapping")
-    return raw, hashlib.sha256(data_bytes).hexdigest()
-
-
-def load_target(path: str | Path) -> "Target | PointsTarget":
+def load_target(path: str | Path) -> "Target | PointsTarget | FacesTarget":
     """Load and validate a SPEC §4 target file; every error names the file and the key.
 
-    ``kind: charuco`` (the default) gives a ``Target``, ``kind: points`` a ``PointsTarget``."""
+    ``kind: charuco`` (the default) gives a ``Target``, ``kind: points`` a ``PointsTarget``,
+    ``kind: dots`` a ``DotsTarget``, ``kind: faces`` a ``FacesTarget`` (vision.faces_target)."""
     p = str(path)
     raw, sha = read_target_file(path)
     kind = raw.get("kind", "charuco")
     if kind == TargetKindName.POINTS:
         return _points_target(p, raw, sha)
+    if kind == TargetKindName.DOTS:
+        return _dots_target(p, raw, sha)
+    if kind == TargetKindName.FACES:
+        return parse_faces_target(p, raw, sha)
     if kind != TargetKindName.CHARUCO:
-        raise _fail(p, "kind", f"must be charuco or points, got {kind!r}")
+        raise _fail(p, "kind", f"must be charuco, points, dots or faces, got {kind!r}")
     unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
     if unknown:
         raise _fail(p, first_key(unknown), "unknown key")
@@ -377,10 +366,10 @@ def _name_list(path: str, key: str, raw: object, index: dict[str, int], minimum:
     return out
 
 
-def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
-    unknown = set(raw) - {"kind", "frame", "points", "coplanar_points", "vanishing_families"}
+def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = frozenset()) -> PointsTarget:
+    unknown = set(raw) - {"kind", "frame", "points", "coplanar_points", "vanishing_families"} - extra
     if unknown:
-        raise _fail(p, first_key(unknown), "unknown key (kind: points)")
+        raise _fail(p, first_key(unknown), f"unknown key (kind: {raw.get('kind')})")
     frame = raw.get("frame", "first")
     if frame != DesiredKind.FIRST:
         if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
@@ -429,3 +418,25 @@ def _points_target(p: str, raw: dict, sha256: str) -> PointsTarget:
         raise _fail(p, "vanishing_families", f"need at least 4 families (four vanishing points), "
                     f"got {len(fams)}")
     return PointsTarget(p, tuple(names), tuple(xy), frame, tuple(cop), tuple(fams), sha256)
+
+
+@dataclass(frozen=True, eq=False)
+class DotsTarget(PointsTarget):
+    """``kind: dots``: a points target whose every point is a dot (a printed disc, a dot of a
+    calibration plate) of one ``polarity`` (dark on light, or light on dark), followed by its
+    grey-level centroid (vision.dots) instead of as a corner. Given in the log's first frame."""
+
+    polarity: str = "dark"
+
+    kind: ClassVar[str] = TargetKindName.DOTS
+
+
+def _dots_target(p: str, raw: dict, sha256: str) -> DotsTarget:
+    polarity = raw.get("polarity", "dark")
+    if polarity not in ("dark", "light"):
+        raise _fail(p, "polarity", f"must be dark or light, got {polarity!r}")
+    if raw.get("frame", "first") != DesiredKind.FIRST:
+        raise _fail(p, "frame", f"must be first for kind: dots (the dots are followed forwards "
+                    f"from where they are given), got {raw.get('frame')!r}")
+    t = _points_target(p, raw, sha256, frozenset({"polarity"}))
+    return DotsTarget(t.path, t.names, t.xy, t.frame, t.coplanar, t.families, t.sha256, polarity=polarity)

@@ -23,14 +23,18 @@ the operations live here, above detection, tracking and measurement.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Iterable, Protocol
 
 import numpy as np
 
 from uvs_cli.status import TargetKindName
 from uvs_cli.vision.detect import FrameCorners, detect_corners
+from uvs_cli.vision.dots import DotsCornerTracker
 from uvs_cli.vision.estimators import resolve_estimator
 from uvs_cli.vision.explain import explain
+from uvs_cli.vision.faces_kind import FacesCornerTracker, face_corners, faces_estimator, faces_reason
+from uvs_cli.vision.faces_prepass import prepare_faces
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.track import Tracker
 
@@ -84,6 +88,9 @@ class _Kind:
     def make_tracker(self, max_track_frames: int) -> CornerTracker:
         return Tracker(self.target, max_track_frames=max_track_frames)
 
+    def estimator_label(self, estimator: str) -> str:
+        raise NotImplementedError
+
     def explain(self, corners: Any, vr: VisionResult | None) -> str:
         return explain(self.target, corners, vr)
 
@@ -112,7 +119,48 @@ class PointsKind(_Kind):
         return prepare_points(self.target, frames, desired_kind, seconds)
 
 
-_KINDS: dict[str, type[_Kind]] = {TargetKindName.CHARUCO: CharucoKind, TargetKindName.POINTS: PointsKind}
+class DotsKind(PointsKind):
+    """Dots (vision.target.DotsTarget): named points followed by their centroids (vision.dots)
+    from the log's first frame, measured as named points."""
+
+    def make_tracker(self, max_track_frames: int) -> CornerTracker:
+        return DotsCornerTracker(self.target)
+
+    def desired(self, frames: TimedGrays, desired_kind: str,
+                seconds: float | None) -> tuple[Any, FrameCorners]:
+        tracker = DotsCornerTracker(self.target)
+        last = None
+        for t, g in frames:
+            last = tracker.update(g)
+            if desired_kind == "first" or (desired_kind == "time" and round(t * 1e9) >= round(float(seconds or 0) * 1e9)):
+                return self.target, last
+        if desired_kind == "last" and last is not None:
+            return self.target, last
+        raise ValueError("no frame to take the desired dots from (the log is shorter)")
+
+
+class FacesKind(_Kind):
+    """Textured faces (vision.faces_target.FacesTarget): tracked by their texture from the frame
+    they were given in; faces have a metric size, so the camera is calibrated from them."""
+
+    def make_tracker(self, max_track_frames: int) -> CornerTracker:
+        return FacesCornerTracker(self.target)
+
+    def estimator_label(self, estimator: str) -> str:
+        return faces_estimator(estimator)
+
+    def explain(self, corners: Any, vr: VisionResult | None) -> str:
+        said = explain(self.target, None, vr)        # the measurement's own reason, if any
+        return said or (faces_reason(self.target, corners, vr) if vr is not None else "")
+
+    def desired(self, frames: TimedGrays, desired_kind: str,
+                seconds: float | None) -> tuple[Any, FrameCorners]:
+        start, des = prepare_faces(self.target, frames, desired_kind, seconds)
+        return replace(self.target, start=start), face_corners(self.target, des)
+
+
+_KINDS: dict[str, type[_Kind]] = {TargetKindName.CHARUCO: CharucoKind, TargetKindName.POINTS: PointsKind,
+                                  TargetKindName.DOTS: DotsKind, TargetKindName.FACES: FacesKind}
 
 
 def kind_of(target: Any) -> TargetKind:

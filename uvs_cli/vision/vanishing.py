@@ -24,7 +24,7 @@ Estimators of R̄ for a points target (``measure_points``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,8 +37,9 @@ from uvs_cli.geometry.lsq import levenberg_marquardt
 from uvs_cli.status import Estimator, Status, lost_status
 from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
 from uvs_cli.vision.mlfit import similarity_defect_grad, similarity_defect_hessian
-from uvs_cli.vision.features import homogeneous, similarity, vp_conditioning
+from uvs_cli.vision.features import all_in_one_plane, homogeneous, similarity, vp_conditioning
 from uvs_cli.vision.target import PointsTarget
+from uvs_cli.vision.target_file import PLANAR_DIRECTIONS
 
 # lines of a family closer than this to one line (σ2/σ1 of the stacked unit lines) share no
 # defined common point
@@ -224,7 +225,11 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = Estimator.BE
     cond = min(vp_conditioning(vp_c, T_cur), vp_conditioning(vp_d, T_des))
     quality["vp_conditioning"] = cond
     if cond < VP_CONDITIONING_MIN:
-        return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, lines, pts, pts_des, vps, tracked, est)
+        res = _fail(Status.DEGENERATE_VANISHING_POINTS, quality, lines, pts, pts_des, vps, tracked, est)
+        if all_in_one_plane(vp_c, T_cur) or all_in_one_plane(vp_d, T_des):
+            names = ", ".join(_family_name(target, k) for k in use)
+            res = replace(res, reason=f"{PLANAR_DIRECTIONS} (families: {names})")
+        return res
     both = np.isfinite(xy_d).all(axis=1) & ok_c
     plane = [i for i in target.coplanar if both[i]]
     rbar = None

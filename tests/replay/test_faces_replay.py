@@ -1,0 +1,105 @@
+"""A kind: faces target (SPEC §4) through `uvs replay` on a rendered textured box, against the
+renderer's ground truth: every frame valid, R̄ = A R A⁻¹ within a small angle of the true
+rotation, for the pinhole estimator (per frame) and for the default causal calibration, which
+learns Â from the faces (they have a metric size) and measures the frames with it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uvs_cli.config import load_config
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.replay.run import ReplayOptions, replay
+from uvs_cli.sim.render_box import Box, faces_target_dict, noise_textures, turn_poses, write_box_log
+from uvs_cli.vision.target import load_target
+from uvs_cli.vision.target_kind import kind_of
+
+A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
+SIZE = (640, 480)
+N = 30
+BOX = Box(textures=noise_textures())
+# measured over the 30 frames, max (median): pinhole per frame 0.023° (0.011°), paper 0.12°
+# (0.049°), causal 0.023° (0.009°); the margins are about 4x that
+ROT_TOL_DEG = {("per-frame", "best"): 0.1, ("per-frame", "paper"): 0.5, ("causal", "best"): 0.1}
+
+
+def _poses():
+    # 20° of turn (front and top faces tracked throughout, the right one too oblique to take)
+    return turn_poses(N, 20.0, 40.0, box=BOX)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("faces_replay")
+    poses = _poses()
+    log = d / "box.mcap"
+    write_box_log(log, poses, A, SIZE, noise=1.0, seed=0, box=BOX, supersample=2)
+    target = d / "box_faces.yaml"
+    doc = faces_target_dict(BOX, A, *poses[0], faces=("top", "front"))
+    # top's cols and front's rows are one 3-D direction: a direction of each face that the
+    # other lacks and one diagonal of each (SPEC §4)
+    doc["vanishing_families"] = [{"face": "top", "axis": "rows"}, {"face": "top", "axis": "diag"},
+                                 {"face": "front", "axis": "cols"}, {"face": "front", "axis": "diag"}]
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return d, log, target, poses
+
+
+def _config(d: Path, target: Path, **extra) -> Path:
+    cfg = {"target": str(target), "desired": "last",
+           "bounds": {"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300},
+           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
+                     "translation": {"kv": [0.002, 0.002, 1.0]},
+                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
+    cfg.update(extra)
+    p = d / f"config_{len(list(d.glob('config_*')))}.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
+    """Angle between the SO(3) projection of A⁻¹ R̄ A (the true A) and the true R."""
+    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
+    R = U @ Vt
+    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
+
+
+def _errors(out: Path, poses) -> list[float]:
+    states = read_derived(out)["/uvs/state"]
+    R_des = poses[-1][0]
+    return [rot_error_deg(np.array(st["rbar"]).reshape(3, 3), poses[k][0] @ R_des.T)
+            for k, st in enumerate(states)]
+
+
+def test_faces_target_loads_with_the_traits_of_its_kind(scene):
+    _, _, target, _ = scene
+    kind = kind_of(load_target(target))
+    assert kind.name == "faces" and kind.metric_plane and not kind.detected and not kind.named_points
+
+
+@pytest.mark.parametrize("calibration, estimator", list(ROT_TOL_DEG))
+def test_replay_of_a_faces_target_matches_the_true_rotation(scene, calibration, estimator):
+    d, log, target, poses = scene
+    cfg = load_config(_config(d, target, calibration=calibration, estimator=estimator))
+    out = d / f"out_{calibration}_{estimator}.mcap"
+    s = replay(ReplayOptions(log=log, config=cfg, out=out, jobs=1, force=True))
+    assert s.frames == N and s.valid == N, s.invalid_by_status
+    err = _errors(s.out, poses)
+    assert max(err) < ROT_TOL_DEG[calibration, estimator], np.round(err, 3)
+    # the true rotation is not small: a measurement stuck at R̄ = I would fail the test above
+    R_des = poses[-1][0]
+    first = np.degrees(np.arccos(np.clip((np.trace(poses[0][0] @ R_des.T) - 1) / 2, -1, 1)))
+    assert first > 10.0
+    quality = read_derived(s.out)["/uvs/quality"]
+    used = [q for q in quality if any(v.get("key") == "camera_used" and float(v["value"]) == 1.0
+                                       for v in q.get("values", []))]
+    if calibration == "causal":
+        assert used, "the camera learned from the faces was never used"
+        values = {v["key"]: float(v["value"]) for v in used[-1]["values"] if v["key"] in ("camera_fx", "camera_fy")}
+        # the learned Â against the true A (measured fx 798.6, fy 788.5 for 800, 790)
+        assert abs(values["camera_fx"] / A[0, 0] - 1) < 0.01 and abs(values["camera_fy"] / A[1, 1] - 1) < 0.01
+    else:
+        assert not used
