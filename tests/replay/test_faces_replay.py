@@ -17,6 +17,7 @@ from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import Box, faces_target_dict, noise_textures, turn_poses, write_box_log
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.target_kind import kind_of
+from uvs_testing import run_spec_check
 
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
@@ -103,3 +104,6 @@ def test_replay_of_a_faces_target_matches_the_true_rotation(scene, calibration, 
         assert abs(values["camera_fx"] / A[0, 0] - 1) < 0.01 and abs(values["camera_fy"] / A[1, 1] - 1) < 0.01
     else:
         assert not used
+    if (calibration, estimator) == ("causal", "best"):
+        chk = run_spec_check(s.out, log)       # SPEC §7: the output's shape, as for any target
+        assert chk.returncode == 0, chk.stdout + chk.stderr
