@@ -1,7 +1,8 @@
 """A kind: faces target (SPEC §4) through `uvs replay` on a rendered textured box, against the
 renderer's ground truth: every frame valid, R̄ = A R A⁻¹ within a small angle of the true
-rotation, for the pinhole estimator (per frame) and for the default causal calibration, which
-learns Â from the faces (they have a metric size) and measures the frames with it."""
+rotation, for the pinhole estimator (per frame), for the default causal calibration, which
+learns Â from the faces (they have a metric size) and measures the frames with it, and for one
+Â over the whole log."""
 
 from __future__ import annotations
 
@@ -24,8 +25,9 @@ SIZE = (640, 480)
 N = 30
 BOX = Box(textures=noise_textures())
 # measured over the 30 frames, max (median): pinhole per frame 0.023° (0.011°), paper 0.12°
-# (0.049°), causal 0.023° (0.009°); the margins are about 4x that
-ROT_TOL_DEG = {("per-frame", "best"): 0.1, ("per-frame", "paper"): 0.5, ("causal", "best"): 0.1}
+# (0.049°), causal 0.023° (0.009°), whole-log 0.023°; the margins are about 4x that
+ROT_TOL_DEG = {("per-frame", "best"): 0.1, ("per-frame", "paper"): 0.5, ("causal", "best"): 0.1,
+               ("whole-log", "best"): 0.1}
 
 
 def _poses():
@@ -97,7 +99,7 @@ def test_replay_of_a_faces_target_matches_the_true_rotation(scene, calibration, 
     quality = read_derived(s.out)["/uvs/quality"]
     used = [q for q in quality if any(v.get("key") == "camera_used" and float(v["value"]) == 1.0
                                        for v in q.get("values", []))]
-    if calibration == "causal":
+    if calibration != "per-frame":
         assert used, "the camera learned from the faces was never used"
         values = {v["key"]: float(v["value"]) for v in used[-1]["values"] if v["key"] in ("camera_fx", "camera_fy")}
         # the learned Â against the true A (measured fx 798.6, fy 788.5 for 800, 790)

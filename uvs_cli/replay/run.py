@@ -151,7 +151,7 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
     calibration = opts.calibration or cfg.calibration
     camera = None
     if calibration == "whole-log" and kind.metric_plane:   # none without a metric plane: per frame
-        camera = _whole_log(reader, topic, goal, pool, warm, jobs)
+        camera = _whole_log(reader, topic, goal, pool, warm, jobs, int(cfg.max_track_frames))
     step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"],
                               calibration=calibration, camera=camera)
     trace = Trace()
@@ -227,15 +227,20 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
         yield from (f for f in frames if f.status != "skipped")
 
 
-def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: int) -> Any:
+def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: int,
+               max_track_frames: int) -> Any:
     """``calibration: whole-log``: one Â over the desired image and the log's frames, detected
     in the workers (every ``subsample_stride``-th frame of the topic, a function of the frame
-    count only, so the same frames for any number of workers)."""
+    count only, so the same frames for any number of workers); a target tracked from a given
+    frame (faces) is tracked through the log for it instead (``_tracked_views``)."""
     n = _frame_count(reader, topic)
     if n is None:
         n = sum(1 for raw in reader.iter_raw() if raw.topic == topic)
     stride = subsample_stride(n)
     target = goal.target
+    if not kind_of(target).detected:
+        return whole_log_camera(_tracked_views(reader, topic, goal, stride, max_track_frames),
+                                goal.corners, target)
 
     def tasks() -> Iterator[Task]:
         k = 0
@@ -248,6 +253,21 @@ def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: 
 
     inputs = ordered_map(tasks(), pool, warm, window=2 * jobs + 2)
     return whole_log_camera(inputs, goal.corners, target)
+
+
+def _tracked_views(reader: Any, topic: str, goal: Goal, stride: int,
+                   max_track_frames: int) -> Iterator[FrameInput]:
+    """Every ``stride``-th frame's corners of a target tracked from a given frame (faces): a
+    tracking pass of its own over the whole log (tracking cannot skip frames), in this process."""
+    from uvs_cli.vision.detect import to_gray
+    from uvs_cli.vision.points import timed_grays
+
+    kind = kind_of(goal.target)
+    tracker = kind.make_tracker(max_track_frames)
+    for k, (_, gray) in enumerate(timed_grays(reader.iter_all(topic), to_gray)):
+        corners = tracker.update(gray, kind.detect(gray))
+        if k % stride == 0:
+            yield FrameInput(0, corners=corners)
 
 
 def _frame_count(reader: Any, topic: str) -> int | None:

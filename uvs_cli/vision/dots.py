@@ -24,14 +24,9 @@ left to the caller's model. ``DotTracker`` follows a set of dots frame to frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import cv2
 import numpy as np
-
-from uvs_cli.status import PointState
-from uvs_cli.vision.detect import BoardCorners, as_gray
-from uvs_cli.vision.points import PointCorners
 
 MIN_CONTRAST = 20.0     # grey levels between the dot's level and the background's
 GROW_PX = 2             # the component grown by this much for the moments (the rim)
@@ -191,25 +186,3 @@ def find_dots_through(gray: np.ndarray, H: np.ndarray, xy_m: np.ndarray, radius_
         area = abs(float(np.linalg.det(J))) * np.pi * radius_m ** 2
         out.append(find_dot(gray, p, polarity, (area / AREA_TOLERANCE, area * AREA_TOLERANCE)))
     return out
-
-
-class DotsCornerTracker:
-    """The dots of a ``kind: dots`` target (vision.target.DotsTarget) through a sequence, as a
-    points target's corners (vision.points.PointCorners): the first frame given is the one the
-    target gives the dots in."""
-
-    def __init__(self, target: Any) -> None:
-        self.target = target
-        self.reset()
-
-    def reset(self) -> None:
-        self._dots = DotTracker(self.target.points, self.target.polarity)
-
-    def update(self, gray: np.ndarray, detected: Any = None) -> PointCorners:
-        g = as_gray(np.asarray(gray))
-        xy, why = self._dots.update(g)
-        ok = np.isfinite(xy).all(axis=1)
-        ids = np.flatnonzero(ok)
-        board = BoardCorners(ids, xy[ok], np.ones(len(ids), bool))
-        state = tuple(str(PointState.TRACKED if k else PointState.LOST) for k in ok)
-        return PointCorners((board,), (int(g.shape[1]), int(g.shape[0])), (), tuple(why), state)

@@ -423,7 +423,7 @@ def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = froze
 @dataclass(frozen=True, eq=False)
 class DotsTarget(PointsTarget):
     """``kind: dots``: a points target whose every point is a dot (a printed disc, a dot of a
-    calibration plate) of one ``polarity`` (dark on light, or light on dark), followed by its
+    calibration plate) of one ``polarity`` (dark on a lighter ground, or bright), followed by its
     grey-level centroid (vision.dots) instead of as a corner. Given in the log's first frame."""
 
     polarity: str = "dark"
@@ -433,8 +433,8 @@ class DotsTarget(PointsTarget):
 
 def _dots_target(p: str, raw: dict, sha256: str) -> DotsTarget:
     polarity = raw.get("polarity", "dark")
-    if polarity not in ("dark", "light"):
-        raise _fail(p, "polarity", f"must be dark or light, got {polarity!r}")
+    if polarity not in ("dark", "bright"):
+        raise _fail(p, "polarity", f"must be dark or bright, got {polarity!r}")
     if raw.get("frame", "first") != DesiredKind.FIRST:
         raise _fail(p, "frame", f"must be first for kind: dots (the dots are followed forwards "
                     f"from where they are given), got {raw.get('frame')!r}")

@@ -30,7 +30,7 @@ import numpy as np
 
 from uvs_cli.status import TargetKindName
 from uvs_cli.vision.detect import FrameCorners, detect_corners
-from uvs_cli.vision.dots import DotsCornerTracker
+from uvs_cli.vision.dots_track import DotsCornerTracker
 from uvs_cli.vision.estimators import resolve_estimator
 from uvs_cli.vision.explain import explain
 from uvs_cli.vision.faces_kind import FacesCornerTracker, face_corners, faces_estimator, faces_reason
