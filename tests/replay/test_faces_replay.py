@@ -109,3 +109,22 @@ def test_replay_of_a_faces_target_matches_the_true_rotation(scene, calibration, 
     if (calibration, estimator) == ("causal", "best"):
         chk = run_spec_check(s.out, log)       # SPEC §7: the output's shape, as for any target
         assert chk.returncode == 0, chk.stdout + chk.stderr
+
+
+def test_faces_given_at_a_later_frame_and_two_workers_give_the_same_output(scene):
+    d, log, _, poses = scene
+    k = 15
+    doc = faces_target_dict(BOX, A, *poses[k], faces=("top", "front"), frame=k / 30)
+    doc["vanishing_families"] = [{"face": "top", "axis": "rows"}, {"face": "top", "axis": "diag"},
+                                 {"face": "front", "axis": "cols"}, {"face": "front", "axis": "diag"}]
+    later = d / "later.yaml"
+    later.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(_config(d, later, desired="first"))
+    outs = [replay(ReplayOptions(log=log, config=cfg, out=d / f"later_j{j}.mcap", jobs=j, force=True))
+            for j in (1, 2)]
+    assert all(s.frames == N and s.valid == N for s in outs), [s.invalid_by_status for s in outs]
+    a, b = (read_derived(s.out)["/uvs/state"] for s in outs)
+    assert a == b                                      # -j 1 and -j 2: the same numbers
+    R_des = poses[0][0]
+    err = [rot_error_deg(np.array(st["rbar"]).reshape(3, 3), poses[i][0] @ R_des.T) for i, st in enumerate(a)]
+    assert max(err) < ROT_TOL_DEG["causal", "best"], np.round(err, 3)     # measured 0.029°
