@@ -56,11 +56,14 @@ def _stderr_and_group_gone(proc) -> bytes:
     return err
 
 
+SLOW = pytest.mark.slow  # a 200-frame replay each: the default run keeps Ctrl-C; CI runs all
+
+
 @pytest.mark.parametrize("sig, group, code, line", [
-    (signal.SIGINT, False, 130, "uvs: interrupted"),   # kill -INT
+    pytest.param(signal.SIGINT, False, 130, "uvs: interrupted", marks=SLOW),   # kill -INT
     (signal.SIGINT, True, 130, "uvs: interrupted"),    # Ctrl-C at a terminal: every process of the run
-    (signal.SIGTERM, False, 143, "uvs: terminated"),   # a cancelled CI job, timeout(1)
-    (signal.SIGTERM, True, 143, "uvs: terminated"),    # docker stop, systemd
+    pytest.param(signal.SIGTERM, False, 143, "uvs: terminated", marks=SLOW),   # a cancelled CI job, timeout(1)
+    pytest.param(signal.SIGTERM, True, 143, "uvs: terminated", marks=SLOW),    # docker stop, systemd
 ])
 def test_a_signal_mid_run_leaves_no_output(tmp_path, sig, group, code, line):
     proc, out = _start_replay(tmp_path)
@@ -124,6 +127,7 @@ def _both_workers(proc) -> list[int]:
     return []
 
 
+@SLOW
 def test_a_worker_killed_at_any_moment_ends_the_replay(tmp_path, approach_span):
     """One worker SIGKILLed at a random moment from pool start to the last frame (a result
     half sent included, which once hung the replay forever): the replay ends either way, in one

@@ -17,7 +17,8 @@ def _nap(seconds: float) -> int:
     return os.getpid()
 
 
-@pytest.mark.parametrize("method", ["fork", "forkserver"])
+# forkserver: twelve fork-server pools, the slow half; CI runs it
+@pytest.mark.parametrize("method", ["fork", pytest.param("forkserver", marks=pytest.mark.slow)])
 def test_a_worker_killed_by_sigkill_is_reported_as_such_every_time(method):
     # The executor's manager thread joins the workers of a broken pool while stop_pool runs.
     # Both reading one worker's status at once left the loser without it (None for a forked

@@ -77,6 +77,7 @@ def _equal(a: Path, b: Path) -> None:
     assert result.equal, f"{a} vs {b}: {result.message}"
 
 
+@pytest.mark.slow  # a whole cluster run per fixture log; CI runs it
 def test_every_fixture_log_on_the_cluster_equals_its_local_replay(cluster, local_replays, short, tmp_path):
     out = tmp_path / "out"
     same_config = [short(log) for log, cfg in FIXTURES if cfg == CONFIG]
@@ -120,6 +121,7 @@ def _writing_attempt(out: Path, proc: subprocess.Popen, timeout: float = 180) ->
     pytest.fail("no worker was writing an output: " + proc.communicate(timeout=30)[1].decode())
 
 
+@pytest.mark.slow  # a whole cluster run per fixture log; CI runs it
 def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(cluster, local_replays, short,
                                                                                tmp_path):
     logs = _copies(tmp_path, 4, short("approach.mcap", KILL_FRAMES))

@@ -144,6 +144,7 @@ def test_ctrl_c_stops_the_batch_and_leaves_only_complete_outputs(tmp_path):
 KILL_FRAMES = 40
 
 
+@pytest.mark.slow  # kills pool workers mid-run; CI runs it
 def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path, short_logs):
     """The out-of-memory killer takes one worker of the local pool: its log is run again, the
     log of the other worker (terminated with the broken pool) too, each ends with one correct
@@ -197,6 +198,7 @@ def test_logs_given_as_fsspec_urls(tmp_path, short_logs):
         _same(out / name, ref)  # the same frames from the MCAP and from the ROS 2 bag
 
 
+@pytest.mark.slow  # kills pool workers mid-run; CI runs it
 def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path, short_logs):
     """A worker dies while the pool's other log completes: the next log is then submitted to a
     broken pool, which refuses it. That log must go back to the queue (it once vanished from the

@@ -114,7 +114,9 @@ def _validate(value, schema) -> None:
 
 @pytest.mark.parametrize("log", ["approach.mcap", "approach_foxglove.mcap"])
 def test_replayed_annotations_carry_the_frame_stamp_and_status(tmp_path, log):
-    src = ROOT / "fixtures" / "logs" / log
+    from uvs_testing import short_log
+
+    src = short_log(tmp_path, src=ROOT / "fixtures" / "logs" / log)  # its first frames are enough
     out = tmp_path / "out.mcap"
     r = subprocess.run(uvs_cmd() + ["replay", str(src), "-c", str(ROOT / "fixtures/configs/replay_approach.yaml"),
                                     "-o", str(out), "-j", "2"], capture_output=True, text=True, timeout=300)
