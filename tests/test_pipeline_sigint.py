@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from uvs_testing import (ROOT, WORKER_KILLED, group_alive, make_golden, pool_workers, signal_and_wait,
+from uvs_testing import (ROOT, WORKER_KILLED, final_lines, group_alive, make_golden, pool_workers, signal_and_wait,
                          uvs_cmd)
 
 
@@ -71,7 +71,7 @@ def test_a_signal_mid_run_leaves_no_output(tmp_path, sig, group, code, line):
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     # one line, and nothing after it: no traceback, no resource tracker 'leaked semaphore' warning
-    assert _stderr_and_group_gone(proc).decode().splitlines() == [line]
+    assert final_lines(_stderr_and_group_gone(proc)) == [line]
 
 
 def test_killed_replay_leaves_no_worker_behind(tmp_path):
@@ -92,7 +92,7 @@ def test_a_worker_killed_mid_run_ends_the_replay_in_one_line(tmp_path):
         time.sleep(0.02)
     assert len(workers) == 2, workers
     assert signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=workers[0]) == 3
-    assert _stderr_and_group_gone(proc).decode().splitlines() == [WORKER_KILLED]
+    assert final_lines(_stderr_and_group_gone(proc)) == [WORKER_KILLED]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
@@ -143,7 +143,7 @@ def test_a_worker_killed_at_any_moment_ends_the_replay(tmp_path, approach_span):
         code = signal_and_wait(proc, signal.SIGKILL, False, timeout=60, pid=victim)
     except ProcessLookupError:  # the worker had ended already: the replay was done, or is ending
         code = proc.wait(timeout=60)
-    lines = _stderr_and_group_gone(proc).decode().splitlines()
+    lines = final_lines(_stderr_and_group_gone(proc))
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     if code == 0:  # the kill came once the work was done: the replay is complete
         assert out.exists(), f"killed {delay:.3f} s after pool start: exit 0 without OUT"

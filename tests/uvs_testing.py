@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -131,6 +132,15 @@ def pool_workers(main_pid: int) -> list[int]:
 # what a run says when the out-of-memory killer (here: the test) SIGKILLs one of its workers
 WORKER_KILLED = ("uvs: a worker process was killed by SIGKILL (as the out-of-memory killer does: "
                  "fewer --jobs need less memory); nothing was written")
+
+# the replay's progress lines without a terminal (every 10 s: a run that long, as under load)
+_PROGRESS = re.compile(r"uvs: replay: \d+( of \d+ frames \(\d+ %\))?( frames)?, \d+ s")
+
+
+def final_lines(err: bytes | str) -> list[str]:
+    """A run's stderr lines less its progress lines: what it said when it ended."""
+    text = err.decode() if isinstance(err, bytes) else err
+    return [line for line in text.splitlines() if not _PROGRESS.fullmatch(line)]
 
 
 # frames of the short copies of the approach fixture (short_log): every frame valid, the

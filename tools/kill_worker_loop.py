@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from uvs_testing import WORKER_KILLED, group_alive, pool_workers, uvs_cmd  # noqa: E402
+from uvs_testing import WORKER_KILLED, final_lines, group_alive, pool_workers, uvs_cmd  # noqa: E402
 
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 CONFIG = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
@@ -115,7 +115,7 @@ def one_run(mode: str, span: float, timeout: float, keep: Path) -> tuple[bool, s
                 dump.write_text(f"killed {victim} {delay:.3f} s after pool start\n{tree}\n{r.stdout}{r.stderr}")
             return False, f"HANG: not ended {timeout:.0f} s after the kill at {delay:.3f} s (stacks: {dump})"
         took = time.monotonic() - t_kill
-        lines = err.decode().splitlines()
+        lines = final_lines(err)
         gone = time.monotonic() + 15
         while group_alive(proc.pid) and time.monotonic() < gone:
             time.sleep(0.05)
