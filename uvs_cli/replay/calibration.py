@@ -33,6 +33,7 @@ __all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "whole_log_ca
 # repeat each other, and the fit's cost grows with their number
 WHOLE_LOG_VIEWS = 200
 BOUNDS_SIGMA = 3.0       # the box of Â ± 3σ is checked against the bounds
+CURRENT: Any = object()  # StepCamera's methods: the Â current now (a frame's own, by default)
 
 
 class StepCamera:
@@ -63,29 +64,47 @@ class StepCamera:
             return self.estimate.current
         return self.fixed
 
-    def add(self, corners: Any) -> bool:
-        """One frame's boards (causal mode); True when Â was refitted on them."""
+    def add(self, corners: Any, view: Any = None) -> bool:
+        """One frame's boards (causal mode); True when Â was refitted on them. ``view``: their
+        camera_view, when a worker computed it already."""
         self.refitted = False
         if self.estimate is not None and corners is not None:
-            self.refitted = self.estimate.add(camera_view(self.target, corners))
+            self.refitted = self.estimate.add(view if view is not None else camera_view(self.target, corners))
         return self.refitted
 
-    def changed(self) -> CameraModel | None:
-        """Â when it differs from the one this last returned (once per fit: /uvs/camera_info)."""
-        model = self.model
+    @property
+    def needs_views(self) -> bool:
+        """Whether add() reads the frames' camera views (causal mode)."""
+        return self.estimate is not None
+
+    def changed(self, model: Any = CURRENT) -> CameraModel | None:
+        """Â (the frame's ``model``, by default the current one) when it differs from the one
+        this last returned (once per fit: /uvs/camera_info)."""
+        model = self.model if model is CURRENT else model
         if model is None or not self.active or model.version == self._told:
             return None
         self._told = model.version
         return model
 
-    def measure(self, corners: Any, per_frame: Callable[[], Any]) -> Any:
-        """The frame measured with Â when it is determined; else ``per_frame()`` (the
-        estimator's own measurement) with the reason in its quality record."""
+    def measures_with(self, model: Any = CURRENT) -> CameraModel | None:
+        """The Â a frame added with ``model`` current is measured with (None: the estimator)."""
+        model = self.model if model is CURRENT else model
+        if not self.active or self.points or model is None or not model.determined:
+            return None
+        return model
+
+    def measure(self, corners: Any, per_frame: Callable[[], Any], model: Any = CURRENT,
+                given: Any = None) -> Any:
+        """The frame measured with Â (the frame's ``model``, by default the current one) when it
+        is determined; else ``per_frame()`` (the estimator's own measurement) with the reason in
+        its quality record. ``given``: measure_with_camera of these corners with this very Â,
+        computed in a worker already (the same numbers)."""
         if not self.active:
             return per_frame()
-        model = self.model
+        model = self.model if model is CURRENT else model
         if not self.points and model is not None and model.determined:
-            return self._checked(measure_with_camera(self.target, corners, self.desired, model), model)
+            vr = given if given is not None else measure_with_camera(self.target, corners, self.desired, model)
+            return self._checked(vr, model)
         vr = per_frame()
         q = dict(getattr(vr, "quality", None) or {}, camera_used=0.0, camera_undetermined=float(not self.points))
         if self.points:

@@ -31,6 +31,7 @@ from uvs_cli.replay.step import FrameInput
 from uvs_cli.status import Status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend
 from uvs_cli.vision.detect import detect_corners, to_gray
+from uvs_cli.vision.camera import camera_view, measure_many_with_camera
 from uvs_cli.vision.estimators import measure, measure_many
 from uvs_cli.vision.frontend import Counts
 from uvs_cli.vision.target import load_target
@@ -38,7 +39,7 @@ from uvs_cli.vision.target import load_target
 if TYPE_CHECKING:
     from uvs_cli.replay.execution import WarmUp
 
-__all__ = ["decode_detect", "detect_in_worker", "run_segment", "Segment", "Job", "frame_pool",
+__all__ = ["decode_detect", "detect_in_worker", "run_segment", "measure_segment", "Segment", "Job", "frame_pool",
            "segments_of_locs", "segments_of_raws", "tracking_enabled", "TRACK_ENV", "WORKER_PRELOAD"]
 
 TRACK_ENV = "UVS_TRACK"  # "0": detect every frame (the detect-then-fill-in replay)
@@ -143,6 +144,12 @@ class Job:
     max_track_frames: int
     validate_crc: bool = True
     des_key: ImageKey | None = None  # image_key of the desired image, when it is one of the log's
+    # how a segment's frames are measured: "estimator" (their measure_many), "camera" (with
+    # ``camera``, when it is determined), "later" (not here: measure_segment, once the causal
+    # camera estimate has reached them); ``views``: their camera_view too
+    measure: str = "estimator"
+    camera: Any = None
+    views: bool = False
 
 
 SegmentResult = tuple[list[FrameInput], Counts, dict[int, str]]
@@ -191,11 +198,31 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
             continue
         out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
                               corners=corners))
-    # the segment's frames measured together: the same numbers as one by one, for less work
     ok = [i for i, s in enumerate(out) if s.status == Status.OK]
-    for i, vr in zip(ok, measure_many(target, [out[i].corners for i in ok], job.des, job.estimator)):
-        out[i] = replace(out[i], vision=vr)
+    if job.views:
+        for i in ok:
+            out[i] = replace(out[i], view=camera_view(target, out[i].corners))
+    if job.measure != "later":
+        camera = job.camera if job.measure == "camera" and job.camera is not None and job.camera.determined else None
+        for i, vr in zip(ok, _measure_together(target, job, [out[i].corners for i in ok], camera)):
+            out[i] = replace(out[i], vision=vr, camera_version=camera.version if camera is not None else 0)
     return out, fe.counts, checked
+
+
+def _measure_together(target: Any, job: Job, corners: list[Any], camera: Any) -> list[Any]:
+    """Frames measured together (the same numbers as one by one, for less work): with
+    ``camera`` (a determined CameraModel), or else by the job's estimator."""
+    if camera is not None:
+        return measure_many_with_camera(target, corners, job.des, camera)
+    return measure_many(target, corners, job.des, job.estimator)
+
+
+def measure_segment(job: Job, groups: list[tuple[Any, list[Any]]], target: Any = None) -> list[list[Any]]:
+    """The second step of a segment under a causal camera estimate (``job.measure`` "later"):
+    each group of its frames' corners measured together with its Â (None: by the estimator),
+    once the estimate has reached them (ServoStep.advance, in frame order in the main process)."""
+    target = target if target is not None else _target(job.target_path)
+    return [_measure_together(target, job, corners, camera) for camera, corners in groups]
 
 
 def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:

@@ -14,14 +14,14 @@ from __future__ import annotations
 import time
 from collections import deque
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 # numpy and OpenCV before uvs_cli.workers (replay.execution): workers counts the native threads
 # that exist when it is imported, and forks only while no more have started
-from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker, frame_pool,
+from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker, frame_pool, measure_segment,
                                    run_segment, segments_of_locs, segments_of_raws, tracking_enabled)
 from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
@@ -199,15 +199,16 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
     locs = locate(path, summary, run.topic) if path is not None and summary is not None else None
     plan = run.ow.plan_copy_as_is(path, summary) if locs is not None and opts.compression == "auto" else None
     segs: Iterable[Segment]
+    how = _measuring(run.step)
     if plan is not None and locs is not None:
         channels = channel_records(summary, {loc.channel_id for loc in locs})
         job = Job(str(path), channels, str(cfg.target), run.goal.corners, run.step.estimator,
-                  cfg.max_track_frames, reader.validate_crcs, key)
+                  cfg.max_track_frames, reader.validate_crcs, key, **how)
         run.writer.call(run.ow.copy_as_is, plan, reader.warn)
         segs = segments_of_locs(locs)
     else:
         job = Job("", {}, str(cfg.target), run.goal.corners, run.step.estimator, cfg.max_track_frames,
-                  des_key=key)
+                  des_key=key, **how)
         segs = segments_of_raws(reader.iter_raw(), run.topic, run.writer.copy)
     sent: deque[Segment] = deque()
 
@@ -216,14 +217,63 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
             sent.append(seg)
             yield Task(run_segment, partial(run_segment, target=run.goal.target), (job, seg))
 
-    window = run.jobs * per_worker + 2
-    for frames, _, checked in ordered_map(tasks(), run.pool, run.warm, window, run.jobs * per_worker):
-        seg = sent.popleft()
+    window, in_pool = run.jobs * per_worker + 2, run.jobs * per_worker
+
+    def tracked() -> Iterator[tuple[list[FrameInput], Any]]:
+        for frames, _, checked in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
+            yield [f for f in frames if f.status != "skipped"], (sent.popleft(), checked)
+
+    stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool)
+    for frames, (seg, checked) in stages:
         if plan is not None and seg.locs:  # the input copied up to the end of the segment's last chunk
             last = seg.locs[-1]
             run.writer.call(run.ow.note_checked, checked)
             run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
-        yield from (f for f in frames if f.status != "skipped")
+        yield from frames
+
+
+def _measuring(step: ServoStep) -> dict[str, Any]:
+    """How the workers measure a segment's frames (frames.Job's ``measure``, ``camera``,
+    ``views``): under a causal camera estimate only once it has reached them (their views go
+    to it first); with the whole log's Â at once; else by the estimator."""
+    if step.camera.needs_views:
+        return {"measure": "later", "views": True}
+    fixed = step.camera.measures_with()
+    return {"measure": "camera", "camera": fixed} if fixed is not None else {}
+
+
+def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInput], Any]], window: int,
+                    in_pool: int) -> Iterator[tuple[list[FrameInput], Any]]:
+    """Segments tracked in the workers, then measured there too with the Â the causal estimate
+    gives each frame: each frame's boards are added to the estimate here, in frame order
+    (ServoStep.advance), and the frames of a segment that share an Â go back to a worker together
+    (frames.measure_segment). The same numbers as measuring each frame in the step."""
+    held: deque[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]] = deque()
+
+    def tasks() -> Iterator[Task]:
+        for frames, tag in segments:
+            groups: list[tuple[Any, list[Any]]] = []
+            where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
+            for i, f in enumerate(frames):
+                if f.gray is not None or f.corners is None:
+                    continue
+                camera = run.step.advance(f)
+                version = camera.version if camera is not None else 0
+                if not where or where[-1][0] != version:
+                    groups.append((camera, []))
+                    where.append((version, []))
+                groups[-1][1].append(f.corners)
+                where[-1][1].append(i)
+            held.append((frames, where, tag))
+            yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups))
+
+    for measured in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
+        frames, where, tag = held.popleft()
+        frames = list(frames)
+        for (version, idx), vrs in zip(where, measured):
+            for i, vr in zip(idx, vrs):
+                frames[i] = replace(frames[i], vision=vr, camera_version=version, view=None)
+        yield frames, tag
 
 
 def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: int) -> Any:

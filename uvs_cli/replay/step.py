@@ -42,7 +42,10 @@ class FrameInput:
       corners from the previous frame into them (vision.track). ``vision`` may hold measure()
       of exactly the detected corners, reused when tracking leaves them as they were.
     - ``gray`` None, ``corners`` set: corners tracked and verified already (a segment of
-      replay.tracking); ``vision`` is their measure(), or None to have the step measure them.
+      replay.tracking); ``vision`` is their measure(), or None to have the step measure them;
+      with ``camera_version`` > 0 it is their measure_with_camera with that version of Â
+      instead, used when the frame is measured with that very Â. ``view``: their camera_view,
+      when computed already.
     - neither: the image could not be used; ``status`` says why ("bad_image", ...) and
       ``reason`` in words.
     """
@@ -55,6 +58,8 @@ class FrameInput:
     gray: np.ndarray | None = None
     corners: Any = None                  # vision FrameCorners
     vision: Any = None                   # vision VisionResult of exactly ``corners``
+    camera_version: int = 0              # the Â version ``vision`` was measured with (0: the estimator)
+    view: Any = None                     # camera_view of ``corners`` (vision.camera), or None
 
 
 @dataclass(frozen=True)
@@ -195,6 +200,8 @@ class ServoStep:
         self._held: set[int] | None = None          # points held in the previous frame
         self._last_xy: dict[int, np.ndarray] = {}  # last position of every point seen
         self._untouched: deque[bool] = deque(maxlen=8)  # did tracking leave detections as they were?
+        self._ahead: deque[Any] = deque()   # Â of the frames advance()d but not stepped yet
+        self._model = self.camera.model     # Â as of the last frame stepped
 
     # -- one image (a live loop) --------------------------------------------------------------
     def frame(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
@@ -243,6 +250,16 @@ class ServoStep:
         maxlen = self._untouched.maxlen or 0
         return len(self._untouched) < maxlen or any(self._untouched)
 
+    def advance(self, inp: FrameInput) -> Any:
+        """Add a frame's boards (``inp.corners``, tracked already) to the camera estimate before
+        its step(), so that it can be measured elsewhere meanwhile: the Â it is to be measured
+        with (vision.camera CameraModel), or None when its estimator measures it. Frames are
+        advanced in the order they are then stepped; step() does not add them again."""
+        self.camera.add(inp.corners, inp.view)
+        model = self.camera.model
+        self._ahead.append(model)
+        return self.camera.measures_with(model)
+
     def step(self, inp: FrameInput) -> FrameResult:
         """The frame's measurement and command: the corners tracked into ``inp.gray`` when it is
         given, measured (unless ``inp.vision`` holds that already), the R̄ filter, the
@@ -253,13 +270,20 @@ class ServoStep:
         if inp.gray is not None:
             corners = self.tracker.update(inp.gray, inp.corners)
             self.camera.add(corners)
+            self._model = self.camera.model
             vr = self.camera.measure(corners, lambda: self._reuse_or_measure(inp, corners))
             vr, out = self._control(vr, t)
         elif inp.corners is not None:
             corners = inp.corners
-            self.camera.add(corners)
-            vr = self.camera.measure(corners, lambda: inp.vision if inp.vision is not None
-                                     else self._measure(corners))
+            if self._ahead:
+                self._model = self._ahead.popleft()
+            else:
+                self.camera.add(corners, inp.view)
+                self._model = self.camera.model
+            own = inp.vision if not inp.camera_version else None
+            given = inp.vision if inp.camera_version and inp.camera_version == getattr(self._model, "version", 0) else None
+            vr = self.camera.measure(corners, lambda: own if own is not None else self._measure(corners),
+                                     self._model, given)
             vr, out = self._control(vr, t)
         else:
             out = self.ctrl.step(None, t, inp.status)
@@ -326,4 +350,4 @@ class ServoStep:
             vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
             quality=quality_status(out, vr, reason, self._label_of(vr), states, trivial),
             corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks,
-            camera=self.camera.changed())
+            camera=self.camera.changed(self._model))

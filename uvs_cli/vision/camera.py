@@ -33,7 +33,8 @@ from uvs_cli.vision.pinhole import board_weights
 from uvs_cli.vision.selfcal import CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information
 from uvs_cli.vision.target import Target
 
-__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera", "whole_log_estimate",
+__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
+           "measure_many_with_camera", "whole_log_estimate",
            "REFIT_FACTOR", "DETERMINED_SIGMA"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
@@ -167,20 +168,29 @@ def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCor
     which (``camera_used`` 1 or 0, ``camera_undetermined`` 1 when it was not determined) and
     gives Â with its 1σ. A points target (no metric plane) is always measured by ``fallback``
     (``camera_no_metric_plane``)."""
+    return measure_many_with_camera(target, [corners], desired, camera, fallback)[0]
+
+
+def measure_many_with_camera(target: Target, frames: Sequence[FrameCorners], desired: FrameCorners,
+                             camera: CameraModel | CameraEstimate | None,
+                             fallback: str = "best") -> list[VisionResult]:
+    """measure_with_camera of each of ``frames`` with the same camera, their fits run at once
+    (estimators.measure_many: each frame takes the steps it takes alone, so the numbers are the
+    same as one by one, for a fraction of the interpreter's work)."""
     model = camera.current if isinstance(camera, CameraEstimate) else camera
     points = getattr(target, "kind", "charuco") == "points"     # named points: no metric plane
+    described = {f"camera_{k}": v for k, v in model.describe().items()} if model is not None else {}
     if points or model is None or not model.determined:
-        res = measure_many(target, [corners], desired, fallback)[0]
-        q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
-        if points:
-            q["camera_no_metric_plane"] = 1.0
-        if model is not None:
-            q.update({f"camera_{k}": v for k, v in model.describe().items()})
-        return _with_quality(res, q)
-    res = measure_many(target, [corners], desired, KNOWN_CAMERA, camera=model.A)[0]
-    q = dict(res.quality, camera_used=1.0, camera_undetermined=0.0)
-    q.update({f"camera_{k}": v for k, v in model.describe().items()})
-    return _with_quality(res, q)
+        out = []
+        for res in measure_many(target, frames, desired, fallback):
+            q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
+            if points:
+                q["camera_no_metric_plane"] = 1.0
+            q.update(described)
+            out.append(_with_quality(res, q))
+        return out
+    return [_with_quality(res, dict(res.quality, camera_used=1.0, camera_undetermined=0.0, **described))
+            for res in measure_many(target, frames, desired, KNOWN_CAMERA, camera=model.A)]
 
 
 def _with_quality(res: VisionResult, quality: dict) -> VisionResult:
