@@ -3,7 +3,9 @@
 - exact views (projected corners, no noise): A and the rig exactly;
 - a rendered log with skew (the SPEC §5 approach, detected corners): Â at the last frame within
   1 % of the true fx, fy and 3 px of cx, cy and the skew, and within a few of its own 1σ;
-- the refit schedule depends on the views alone;
+- the refit schedule depends on the views alone, and adding views together (add_many, the
+  replay's way) gives every frame the very Â one by one gives it, to the last bit, also when the
+  views hold different numbers of corners; so does measuring frames together with one Â;
 - measuring with a known camera: SPEC §2's rules still run, a known A beats the per-frame fit
   on the same frames, and an undetermined camera falls back to the per-frame estimator.
 """
@@ -13,7 +15,8 @@ import pytest
 
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.sim.render import board_pose_cam, look_at, render_rig
-from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera
+from uvs_cli.vision.camera import (CameraEstimate, CameraModel, camera_view, measure_many_with_camera,
+                                  measure_with_camera)
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import measure
 from uvs_cli.vision.selfcal import CameraView, ViewBoard, selfcal_fit
@@ -115,6 +118,46 @@ def test_refit_schedule_depends_on_the_views_only(target, rendered_log, causal):
         again.add(camera_view(target, cur))
     assert again.refits == est.refits
     np.testing.assert_array_equal(again.current.A, est.current.A)
+
+
+def _fewer_corners(view: CameraView, k: int) -> CameraView:
+    """``view`` with k corners fewer on its last board (k = 0: as it is)."""
+    b = view.boards[-1]
+    keep = slice(0, len(b.grid) - k)
+    return CameraView(view.boards[:-1] + (ViewBoard(b.index, b.grid[keep], b.obs[keep], b.H, b.weight),))
+
+
+def test_views_added_together_give_every_frame_the_same_camera(target, rendered_log, causal):
+    des, frames = rendered_log
+    views = [_fewer_corners(camera_view(target, cur), i % 3) for i, (cur, _) in enumerate(frames)]
+    one, many = CameraEstimate(), CameraEstimate()
+    one.add(camera_view(target, des))
+    many.add(camera_view(target, des))
+    history = []
+    for v in views:
+        one.add(v)
+        history.append(one.current)
+    got = [m for i in range(0, len(views), 5) for m in many.add_many(views[i:i + 5])]
+    assert one.refits == many.refits and len(one.refits) >= 2
+    for a, b in zip(history, got):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.version == b.version
+            np.testing.assert_array_equal(a.A, b.A)
+            np.testing.assert_array_equal(a.sigma, b.sigma)
+    np.testing.assert_array_equal(one._info, many._info)
+
+
+def test_frames_measured_together_with_one_camera_as_one_by_one(target, rendered_log, causal):
+    des, frames = rendered_log
+    est, _ = causal
+    for cam in (est.current, None):            # determined, and no camera (the fallback)
+        together = measure_many_with_camera(target, [c for c, _ in frames], des, cam)
+        for (cur, _), r in zip(frames, together):
+            alone = measure_with_camera(target, cur, des, cam)
+            assert alone.status == r.status and alone.quality == r.quality
+            np.testing.assert_array_equal(alone.rbar, r.rbar)
+            np.testing.assert_array_equal(alone.alpha, r.alpha)
 
 
 def test_known_camera_measures_better_than_the_per_frame_fit(target, rendered_log):

@@ -72,6 +72,17 @@ class StepCamera:
             self.refitted = self.estimate.add(view if view is not None else camera_view(self.target, corners))
         return self.refitted
 
+    def add_many(self, corners: list[Any], views: list[Any]) -> list[Any]:
+        """``add`` of each frame's boards in turn (``views``: their camera_view, computed
+        already); the Â current after each (CameraModel or None), the same as one by one."""
+        if self.estimate is None:
+            return [self.model] * len(corners)
+        before = self.estimate.current
+        out = self.estimate.add_many([v if v is not None else camera_view(self.target, c)
+                                      for c, v in zip(corners, views)])
+        self.refitted = bool(out) and out[-1] is not before   # refitted on one of them
+        return out
+
     @property
     def needs_views(self) -> bool:
         """Whether add() reads the frames' camera views (causal mode)."""

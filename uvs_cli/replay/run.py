@@ -254,15 +254,13 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
         for frames, tag in segments:
             groups: list[tuple[Any, list[Any]]] = []
             where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
-            for i, f in enumerate(frames):
-                if f.gray is not None or f.corners is None:
-                    continue
-                camera = run.step.advance(f)
+            ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
+            for i, camera in zip(ready, run.step.advance_many([frames[i] for i in ready])):
                 version = camera.version if camera is not None else 0
                 if not where or where[-1][0] != version:
                     groups.append((camera, []))
                     where.append((version, []))
-                groups[-1][1].append(f.corners)
+                groups[-1][1].append(frames[i].corners)
                 where[-1][1].append(i)
             held.append((frames, where, tag))
             yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups))

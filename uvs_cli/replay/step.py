@@ -255,10 +255,13 @@ class ServoStep:
         its step(), so that it can be measured elsewhere meanwhile: the Â it is to be measured
         with (vision.camera CameraModel), or None when its estimator measures it. Frames are
         advanced in the order they are then stepped; step() does not add them again."""
-        self.camera.add(inp.corners, inp.view)
-        model = self.camera.model
-        self._ahead.append(model)
-        return self.camera.measures_with(model)
+        return self.advance_many([inp])[0]
+
+    def advance_many(self, inputs: list[FrameInput]) -> list[Any]:
+        """advance() of each frame in turn (the camera estimate's work on them shared)."""
+        models = self.camera.add_many([inp.corners for inp in inputs], [inp.view for inp in inputs])
+        self._ahead.extend(models)
+        return [self.camera.measures_with(m) for m in models]
 
     def step(self, inp: FrameInput) -> FrameResult:
         """The frame's measurement and command: the corners tracked into ``inp.gray`` when it is

@@ -30,7 +30,8 @@ from uvs_cli.vision.estimators import KNOWN_CAMERA, measure_many
 from uvs_cli.vision.features import board_homographies
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.pinhole import board_weights
-from uvs_cli.vision.selfcal import CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information
+from uvs_cli.vision.selfcal import (CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information,
+                                    view_informations)
 from uvs_cli.vision.target import Target
 
 __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
@@ -105,12 +106,37 @@ class CameraEstimate:
 
     def add(self, view: CameraView) -> bool:
         """Take one more view; True when A was refitted (``current`` changed)."""
+        if self.fit is None or not view.boards:
+            return self._add(view, None)
+        return self._add(view, view_information(self.fit, view)[0])
+
+    def add_many(self, views: Sequence[CameraView]) -> list[CameraModel | None]:
+        """``add`` of each view in turn, with the same result: ``current`` after each; the
+        information of the views up to the next refit computed together
+        (vision.selfcal.view_informations)."""
+        out: list[CameraModel | None] = []
+        while len(out) < len(views):
+            rest = views[len(out):]
+            if self.fit is None:
+                self._add(rest[0], None)
+                out.append(self.current)
+                continue
+            fit = self.fit
+            infos = view_informations(fit, rest)
+            for view, (info, _) in zip(rest, infos):
+                self._add(view, info)
+                out.append(self.current)
+                if self.fit is not fit:     # refitted: the rest's information is at the new fit
+                    break
+        return out
+
+    def _add(self, view: CameraView, info: np.ndarray | None) -> bool:
+        """``add``, with the view's information at the current fit (None: it adds none)."""
         self.views.append(view)
         if not view.boards:
             return False
         if self.fit is None:
             return self.refit()
-        info, _ = view_information(self.fit, view)
         if info is not None:
             self._info = info if self._info is None else self._info + info
         # a discrete decision on a quantity of the data: each view moves the trace by percents,

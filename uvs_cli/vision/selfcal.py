@@ -302,14 +302,27 @@ def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATION
 def view_information(fit: SelfCalFit, view: CameraView) -> tuple[np.ndarray | None, tuple | None]:
     """The information on θ that one more view adds at the fit's A and rig (its pose fitted
     under them and marginalised), with that pose; (None, None) when it has no board of the fit."""
-    bs = [b for b in view.boards if b.index in fit.boards]
-    if not bs:
-        return None, None
-    b0 = bs[0]
-    Rc, tc = plane_pose(fit.A, b0.H)
-    Rb, tb = fit.rig[b0.index]
-    prob = _problem([view], fit.boards, fit.f0, fit.rig, [(Rc @ Rb.T, tc - Rc @ Rb.T @ tb)])
-    theta = _theta0(fit.A, fit.f0, fit.boards, fit.rig)
-    _, J = prob.reduced(theta, True)
-    return J[0].T @ J[0], (prob.Rv0[0].copy(), prob.tv[0].copy())
+    return view_informations(fit, [view])[0]
 
+
+def view_informations(fit: SelfCalFit, views: Sequence[CameraView]) -> list[tuple[np.ndarray | None, tuple | None]]:
+    """view_information of each of ``views``: the views with as many corners in the fit solved
+    together (one batch, no padding: each takes the steps it takes alone, to the last bit)."""
+    out: list[tuple[np.ndarray | None, tuple | None]] = [(None, None)] * len(views)
+    groups: dict[int, list[int]] = {}
+    starts: dict[int, tuple] = {}
+    for i, view in enumerate(views):
+        bs = [b for b in view.boards if b.index in fit.boards]
+        if not bs:
+            continue
+        Rc, tc = plane_pose(fit.A, bs[0].H)
+        Rb, tb = fit.rig[bs[0].index]
+        starts[i] = (Rc @ Rb.T, tc - Rc @ Rb.T @ tb)
+        groups.setdefault(sum(len(b.grid) for b in bs), []).append(i)
+    theta = _theta0(fit.A, fit.f0, fit.boards, fit.rig)
+    for idx in groups.values():
+        prob = _problem([views[i] for i in idx], fit.boards, fit.f0, fit.rig, [starts[i] for i in idx])
+        _, J = prob.reduced(theta, True)
+        for j, i in enumerate(idx):
+            out[i] = (J[j].T @ J[j], (prob.Rv0[j].copy(), prob.tv[j].copy()))
+    return out
