@@ -33,6 +33,7 @@ from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend
 from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.camera import camera_view, measure_many_with_camera
 from uvs_cli.vision.estimators import measure, measure_many
+from uvs_cli.vision.features import board_homographies
 from uvs_cli.vision.frontend import Counts
 from uvs_cli.vision.target import load_target
 
@@ -199,30 +200,37 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
         out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
                               corners=corners))
     ok = [i for i, s in enumerate(out) if s.status == Status.OK]
-    if job.views:
-        for i in ok:
-            out[i] = replace(out[i], view=camera_view(target, out[i].corners))
+    homs = None
+    if job.views:   # the homographies once, for the views and the measurement alike
+        nb = len(target.boards)
+        flat = board_homographies([(target.boards[b], out[i].corners.boards[b]) for i in ok for b in range(nb)])
+        homs = [flat[nb * j:nb * (j + 1)] for j in range(len(ok))]
+        for i, h in zip(ok, homs):
+            out[i] = replace(out[i], view=camera_view(target, out[i].corners, h), homs=h)
     if job.measure != "later":
         camera = job.camera if job.measure == "camera" and job.camera is not None and job.camera.determined else None
-        for i, vr in zip(ok, _measure_together(target, job, [out[i].corners for i in ok], camera)):
-            out[i] = replace(out[i], vision=vr, camera_version=camera.version if camera is not None else 0)
+        for i, vr in zip(ok, _measure_together(target, job, [out[i].corners for i in ok], camera, homs)):
+            out[i] = replace(out[i], vision=vr, camera_version=camera.version if camera is not None else 0,
+                             homs=None)
     return out, fe.counts, checked
 
 
-def _measure_together(target: Any, job: Job, corners: list[Any], camera: Any) -> list[Any]:
+def _measure_together(target: Any, job: Job, corners: list[Any], camera: Any, homs: Any = None) -> list[Any]:
     """Frames measured together (the same numbers as one by one, for less work): with
-    ``camera`` (a determined CameraModel), or else by the job's estimator."""
+    ``camera`` (a determined CameraModel), or else by the job's estimator; ``homs``: their
+    board homographies, when computed already."""
     if camera is not None:
-        return measure_many_with_camera(target, corners, job.des, camera)
-    return measure_many(target, corners, job.des, job.estimator)
+        return measure_many_with_camera(target, corners, job.des, camera, homs=homs)
+    return measure_many(target, corners, job.des, job.estimator, homs=homs)
 
 
-def measure_segment(job: Job, groups: list[tuple[Any, list[Any]]], target: Any = None) -> list[list[Any]]:
+def measure_segment(job: Job, groups: list[tuple[Any, list[Any], Any]], target: Any = None) -> list[list[Any]]:
     """The second step of a segment under a causal camera estimate (``job.measure`` "later"):
-    each group of its frames' corners measured together with its Â (None: by the estimator),
-    once the estimate has reached them (ServoStep.advance, in frame order in the main process)."""
+    each group of its frames' corners (with their board homographies, or None) measured
+    together with its Â (None: by the estimator), once the estimate has reached them
+    (ServoStep.advance_many, in frame order in the main process)."""
     target = target if target is not None else _target(job.target_path)
-    return [_measure_together(target, job, corners, camera) for camera, corners in groups]
+    return [_measure_together(target, job, corners, camera, homs) for camera, corners, homs in groups]
 
 
 def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:

@@ -252,15 +252,17 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
 
     def tasks() -> Iterator[Task]:
         for frames, tag in segments:
-            groups: list[tuple[Any, list[Any]]] = []
+            groups: list[tuple[Any, list[Any], list[Any] | None]] = []
             where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
             ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
             for i, camera in zip(ready, run.step.advance_many([frames[i] for i in ready])):
                 version = camera.version if camera is not None else 0
                 if not where or where[-1][0] != version:
-                    groups.append((camera, []))
+                    groups.append((camera, [], [] if frames[i].homs is not None else None))
                     where.append((version, []))
                 groups[-1][1].append(frames[i].corners)
+                if groups[-1][2] is not None:
+                    groups[-1][2].append(frames[i].homs)
                 where[-1][1].append(i)
             held.append((frames, where, tag))
             yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups))
@@ -270,7 +272,7 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
         frames = list(frames)
         for (version, idx), vrs in zip(where, measured):
             for i, vr in zip(idx, vrs):
-                frames[i] = replace(frames[i], vision=vr, camera_version=version, view=None)
+                frames[i] = replace(frames[i], vision=vr, camera_version=version, view=None, homs=None)
         yield frames, tag
 
 

@@ -44,8 +44,8 @@ class FrameInput:
     - ``gray`` None, ``corners`` set: corners tracked and verified already (a segment of
       replay.tracking); ``vision`` is their measure(), or None to have the step measure them;
       with ``camera_version`` > 0 it is their measure_with_camera with that version of Â
-      instead, used when the frame is measured with that very Â. ``view``: their camera_view,
-      when computed already.
+      instead, used when the frame is measured with that very Â. ``view``, ``homs``: their
+      camera_view and board homographies, when computed already.
     - neither: the image could not be used; ``status`` says why ("bad_image", ...) and
       ``reason`` in words.
     """
@@ -60,6 +60,7 @@ class FrameInput:
     vision: Any = None                   # vision VisionResult of exactly ``corners``
     camera_version: int = 0              # the Â version ``vision`` was measured with (0: the estimator)
     view: Any = None                     # camera_view of ``corners`` (vision.camera), or None
+    homs: Any = None                     # their board_homographies (vision.features), or None
 
 
 @dataclass(frozen=True)

@@ -199,16 +199,17 @@ def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCor
 
 def measure_many_with_camera(target: Target, frames: Sequence[FrameCorners], desired: FrameCorners,
                              camera: CameraModel | CameraEstimate | None,
-                             fallback: str = "best") -> list[VisionResult]:
+                             fallback: str = "best", homs: Sequence | None = None) -> list[VisionResult]:
     """measure_with_camera of each of ``frames`` with the same camera, their fits run at once
     (estimators.measure_many: each frame takes the steps it takes alone, so the numbers are the
-    same as one by one, for a fraction of the interpreter's work)."""
+    same as one by one, for a fraction of the interpreter's work). ``homs``: each frame's
+    board_homographies, when computed already."""
     model = camera.current if isinstance(camera, CameraEstimate) else camera
     points = getattr(target, "kind", "charuco") == "points"     # named points: no metric plane
     described = {f"camera_{k}": v for k, v in model.describe().items()} if model is not None else {}
     if points or model is None or not model.determined:
         out = []
-        for res in measure_many(target, frames, desired, fallback):
+        for res in measure_many(target, frames, desired, fallback, homs=homs):
             q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
             if points:
                 q["camera_no_metric_plane"] = 1.0
@@ -216,7 +217,7 @@ def measure_many_with_camera(target: Target, frames: Sequence[FrameCorners], des
             out.append(_with_quality(res, q))
         return out
     return [_with_quality(res, dict(res.quality, camera_used=1.0, camera_undetermined=0.0, **described))
-            for res in measure_many(target, frames, desired, KNOWN_CAMERA, camera=model.A)]
+            for res in measure_many(target, frames, desired, KNOWN_CAMERA, camera=model.A, homs=homs)]
 
 
 def _with_quality(res: VisionResult, quality: dict) -> VisionResult:

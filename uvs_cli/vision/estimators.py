@@ -41,7 +41,7 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Generator, Sequence
+from typing import Any, Generator, Sequence
 
 import numpy as np
 
@@ -180,22 +180,27 @@ def measure(target: Target, cur: FrameCorners, des: FrameCorners,
 
 
 def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorners,
-                 estimator: str = Estimator.BEST, camera: np.ndarray | None = None) -> list[VisionResult]:
+                 estimator: str = Estimator.BEST, camera: np.ndarray | None = None,
+                 homs: Sequence[Sequence[Any]] | None = None) -> list[VisionResult]:
     """``measure`` of each of ``frames`` against the same desired image, each frame on its own
     (the results do not depend on which frames go together), with the family lines, board
     homographies, pinhole fits and validity rules of all of them run at once (fit_families,
     board_homographies, pinhole_solve, validated_many: each frame takes the steps it takes
     alone, only the arithmetic is shared). For the frames of a replay segment this saves most
     of the interpreter's overhead, which is most of their cost. ``camera``: the known A that
-    the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera)."""
+    the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera).
+    ``homs``: each frame's board_homographies, when computed already (the same numbers)."""
     if getattr(target, "kind", "charuco") == "points":
         return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
     # every frame's family lines and board homographies in one pass each
     nf, nb = len(target.families), len(target.boards)
     fits = fit_families([(target.boards[f.board_index], cur.boards[f.board_index], f.axis)
                          for cur in frames for f in target.families])
-    homs = board_homographies([(target.boards[b], cur.boards[b]) for cur in frames for b in range(nb)])
-    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], homs[nb * i:nb * (i + 1)],
+    if homs is None:
+        flat = board_homographies([(target.boards[b], cur.boards[b]) for cur in frames for b in range(nb)])
+    else:
+        flat = [h for frame_homs in homs for h in frame_homs]
+    runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], flat[nb * i:nb * (i + 1)],
                              camera)
             for i, cur in enumerate(frames)]
     results = drive(runs, pinhole_solve)
