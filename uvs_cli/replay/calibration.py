@@ -91,18 +91,18 @@ class StepCamera:
     def changed(self, model: Any = CURRENT) -> CameraModel | None:
         """Â (the frame's ``model``, by default the current one) when it differs from the one
         this last returned (once per fit: /uvs/camera_info)."""
-        model = self.model if model is CURRENT else model
-        if model is None or not self.active or model.version == self._told:
+        m: CameraModel | None = self.model if model is CURRENT else model
+        if m is None or not self.active or m.version == self._told:
             return None
-        self._told = model.version
-        return model
+        self._told = m.version
+        return m
 
     def measures_with(self, model: Any = CURRENT) -> CameraModel | None:
         """The Â a frame added with ``model`` current is measured with (None: the estimator)."""
-        model = self.model if model is CURRENT else model
-        if not self.active or self.points or model is None or not model.determined:
+        m: CameraModel | None = self.model if model is CURRENT else model
+        if not self.active or self.points or m is None or not m.determined:
             return None
-        return model
+        return m
 
     def measure(self, corners: Any, per_frame: Callable[[], Any], model: Any = CURRENT,
                 given: Any = None) -> Any:
