@@ -246,7 +246,7 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
                     in_pool: int) -> Iterator[tuple[list[FrameInput], Any]]:
     """Segments tracked in the workers, then measured there too with the Â the causal estimate
     gives each frame: each frame's boards are added to the estimate here, in frame order
-    (ServoStep.advance), and the frames of a segment that share an Â go back to a worker together
+    (ServoStep.advance_many), and the frames of a segment that share an Â go back to a worker together
     (frames.measure_segment). The same numbers as measuring each frame in the step."""
     held: deque[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]] = deque()
 

@@ -201,7 +201,7 @@ class ServoStep:
         self._held: set[int] | None = None          # points held in the previous frame
         self._last_xy: dict[int, np.ndarray] = {}  # last position of every point seen
         self._untouched: deque[bool] = deque(maxlen=8)  # did tracking leave detections as they were?
-        self._ahead: deque[Any] = deque()   # Â of the frames advance()d but not stepped yet
+        self._ahead: deque[Any] = deque()   # Â of the frames advance_many()d but not stepped yet
         self._model = self.camera.model     # Â as of the last frame stepped
 
     # -- one image (a live loop) --------------------------------------------------------------
@@ -251,15 +251,12 @@ class ServoStep:
         maxlen = self._untouched.maxlen or 0
         return len(self._untouched) < maxlen or any(self._untouched)
 
-    def advance(self, inp: FrameInput) -> Any:
-        """Add a frame's boards (``inp.corners``, tracked already) to the camera estimate before
-        its step(), so that it can be measured elsewhere meanwhile: the Â it is to be measured
-        with (vision.camera CameraModel), or None when its estimator measures it. Frames are
-        advanced in the order they are then stepped; step() does not add them again."""
-        return self.advance_many([inp])[0]
-
     def advance_many(self, inputs: list[FrameInput]) -> list[Any]:
-        """advance() of each frame in turn (the camera estimate's work on them shared)."""
+        """Add frames' boards (``inp.corners``, tracked already) to the camera estimate before
+        their step(), so that they can be measured elsewhere meanwhile: for each, the Â it is to
+        be measured with (vision.camera CameraModel), or None when its estimator measures it.
+        Frames are advanced in the order they are then stepped; step() does not add them again.
+        The camera estimate's work on them is shared (CameraEstimate.add_many)."""
         models = self.camera.add_many([inp.corners for inp in inputs], [inp.view for inp in inputs])
         self._ahead.extend(models)
         return [self.camera.measures_with(m) for m in models]
