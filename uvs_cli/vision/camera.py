@@ -30,10 +30,12 @@ from uvs_cli.vision.estimators import KNOWN_CAMERA, measure_many
 from uvs_cli.vision.features import board_homographies
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.pinhole import board_weights
-from uvs_cli.vision.selfcal import CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information
+from uvs_cli.vision.selfcal import (CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information,
+                                    view_informations)
 from uvs_cli.vision.target import Target
 
-__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera", "whole_log_estimate",
+__all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
+           "measure_many_with_camera", "whole_log_estimate",
            "REFIT_FACTOR", "DETERMINED_SIGMA"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
@@ -109,12 +111,37 @@ class CameraEstimate:
 
     def add(self, view: CameraView) -> bool:
         """Take one more view; True when A was refitted (``current`` changed)."""
+        if self.fit is None or not view.boards:
+            return self._add(view, None)
+        return self._add(view, view_information(self.fit, view)[0])
+
+    def add_many(self, views: Sequence[CameraView]) -> list[CameraModel | None]:
+        """``add`` of each view in turn, with the same result: ``current`` after each; the
+        information of the views up to the next refit computed together
+        (vision.selfcal.view_informations)."""
+        out: list[CameraModel | None] = []
+        while len(out) < len(views):
+            rest = views[len(out):]
+            if self.fit is None:
+                self._add(rest[0], None)
+                out.append(self.current)
+                continue
+            fit = self.fit
+            infos = view_informations(fit, rest)
+            for view, (info, _) in zip(rest, infos):
+                self._add(view, info)
+                out.append(self.current)
+                if self.fit is not fit:     # refitted: the rest's information is at the new fit
+                    break
+        return out
+
+    def _add(self, view: CameraView, info: np.ndarray | None) -> bool:
+        """``add``, with the view's information at the current fit (None: it adds none)."""
         self.views.append(view)
         if not view.boards:
             return False
         if self.fit is None:
             return self.refit()
-        info, _ = view_information(self.fit, view)
         if info is not None:
             self._info = info if self._info is None else self._info + info
         # a discrete decision on a quantity of the data: each view moves the trace by percents,
@@ -172,20 +199,30 @@ def measure_with_camera(target: Target, corners: FrameCorners, desired: FrameCor
     which (``camera_used`` 1 or 0, ``camera_undetermined`` 1 when it was not determined) and
     gives Â with its 1σ. A points target (no metric plane) is always measured by ``fallback``
     (``camera_no_metric_plane``)."""
+    return measure_many_with_camera(target, [corners], desired, camera, fallback)[0]
+
+
+def measure_many_with_camera(target: Target, frames: Sequence[FrameCorners], desired: FrameCorners,
+                             camera: CameraModel | CameraEstimate | None,
+                             fallback: str = "best", homs: Sequence | None = None) -> list[VisionResult]:
+    """measure_with_camera of each of ``frames`` with the same camera, their fits run at once
+    (estimators.measure_many: each frame takes the steps it takes alone, so the numbers are the
+    same as one by one, for a fraction of the interpreter's work). ``homs``: each frame's
+    board_homographies, when computed already."""
     model = camera.current if isinstance(camera, CameraEstimate) else camera
     points = not target.metric_plane     # named points: no metric plane
+    described = {f"camera_{k}": v for k, v in model.describe().items()} if model is not None else {}
     if points or model is None or not model.determined:
-        res = measure_many(target, [corners], desired, fallback)[0]
-        q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
-        if points:
-            q["camera_no_metric_plane"] = 1.0
-        if model is not None:
-            q.update({f"camera_{k}": v for k, v in model.describe().items()})
-        return _with_quality(res, q)
-    res = measure_many(target, [corners], desired, KNOWN_CAMERA, camera=model.A)[0]
-    q = dict(res.quality, camera_used=1.0, camera_undetermined=0.0)
-    q.update({f"camera_{k}": v for k, v in model.describe().items()})
-    return _with_quality(res, q)
+        out = []
+        for res in measure_many(target, frames, desired, fallback, homs=homs):
+            q = dict(res.quality, camera_used=0.0, camera_undetermined=float(not points))
+            if points:
+                q["camera_no_metric_plane"] = 1.0
+            q.update(described)
+            out.append(_with_quality(res, q))
+        return out
+    return [_with_quality(res, dict(res.quality, camera_used=1.0, camera_undetermined=0.0, **described))
+            for res in measure_many(target, frames, desired, KNOWN_CAMERA, camera=model.A, homs=homs)]
 
 
 def _with_quality(res: VisionResult, quality: dict) -> VisionResult:
