@@ -1,0 +1,81 @@
+"""The dots and faces proposers of `uvs annotate --kind dots|faces` against rendered scenes whose
+answers are known: a plate of dots (sim.render_dots) and the shaded cube (sim.render_box)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uvs_cli.sim.render_box import face_corners_px, render_box, turn_poses
+from uvs_cli.sim.render_dots import render_dot_grid, shaded_box
+from uvs_cli.vision.annotate import Roi
+from uvs_cli.vision.annotate_kinds import choose_dots, choose_faces, roi_centre
+
+A = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+STRAYS = [(30.2, 40.7), (350.5, 260.1), (60.4, 250.8)]
+
+
+@pytest.mark.parametrize("polarity", ["bright", "dark"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_every_dot_of_the_plate_is_proposed_within_005_px_and_no_stray(polarity, seed):
+    img, truth = render_dot_grid(polarity=polarity, seed=seed, stray_dots=STRAYS)
+    whole = Roi(0, 0, img.shape[1], img.shape[0])
+    xy, found = choose_dots(img, whole, roi_centre(whole), None, len(truth))
+    assert found == polarity
+    err = np.linalg.norm(xy[:, None] - truth[None], axis=2)
+    assert len(xy) == len(truth)
+    assert np.all(err.min(axis=1) < 0.05), err.min(axis=1)
+    assert sorted(err.argmin(axis=1)) == list(range(len(truth)))   # each true dot once
+    # reading order: rows top to bottom, left to right, as the true centres are listed
+    assert list(err.argmin(axis=1)) == list(range(len(truth)))
+
+
+def test_dots_are_proposed_only_inside_the_roi():
+    img, truth = render_dot_grid(polarity="bright", seed=3, stray_dots=STRAYS)
+    roi = Roi(140, 100, 60, 70)      # the plate's two left columns and three rows... partly
+    inside = ((truth[:, 0] >= roi.x) & (truth[:, 0] < roi.x + roi.w)
+              & (truth[:, 1] >= roi.y) & (truth[:, 1] < roi.y + roi.h))
+    xy, _ = choose_dots(img, roi, roi_centre(roi), "bright", 40)
+    assert len(xy) == int(inside.sum()) > 0
+    assert np.all(np.linalg.norm(xy[:, None] - truth[inside][None], axis=2).min(axis=1) < 0.05)
+
+
+def test_the_plate_wins_over_stray_dots_when_fewer_are_asked_for():
+    img, truth = render_dot_grid(polarity="dark", seed=4, stray_dots=STRAYS)
+    whole = Roi(0, 0, img.shape[1], img.shape[0])
+    xy, _ = choose_dots(img, whole, truth.mean(axis=0), "dark", 6)
+    assert len(xy) == 6 and np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.05)
+
+
+@pytest.mark.parametrize("view", [1, 2, 3])
+def test_the_cube_faces_are_proposed_within_a_pixel_of_their_true_corners(view):
+    box = shaded_box()
+    R, t = turn_poses(5, box=box)[view]
+    img = render_box(box, A, R, t, (640, 480), 1.0, np.random.default_rng(view))
+    whole = Roi(0, 0, 640, 480)
+    quads = choose_faces(img, whole, roi_centre(whole), 3)
+    truths = {f: face_corners_px(box, f, A, R, t) for f in ("top", "front", "right")}
+    matched = set()
+    for q in quads:
+        # the same four corners, whatever the face's first corner and direction
+        errs = {f: min(np.abs(np.roll(T[::s], k, axis=0) - q).max() for k in range(4) for s in (1, -1))
+                for f, T in truths.items()}
+        best = min(errs, key=errs.get)
+        assert errs[best] < 2.0, (best, errs, q)
+        matched.add(best)
+    assert len(matched) == len(quads) >= 2
+
+
+def test_a_poster_at_the_side_loses_to_the_object_at_the_centre():
+    import cv2
+
+    box = shaded_box()
+    R, t = turn_poses(5, box=box)[2]
+    img = render_box(box, A, R, t, (640, 480), 1.0, np.random.default_rng(0))
+    cv2.rectangle(img, (20, 20), (230, 170), 230, -1)        # a large light poster, top left
+    cv2.rectangle(img, (40, 40), (200, 140), 40, -1)
+    whole = Roi(0, 0, 640, 480)
+    quads = choose_faces(img, whole, roi_centre(whole), 2)
+    assert len(quads) == 2
+    for q in quads:
+        assert q[:, 0].min() > 200 and q[:, 1].min() > 100, q

@@ -1,0 +1,117 @@
+"""Dots proposed in one frame (``uvs annotate --kind dots``, ``uvs init``): every blob of a
+region that vision.dots would follow, at its grey-level centroid.
+
+1. Candidates: the morphological top-hat of the image with the polarity made bright (a dot is
+   a bright peak narrower than the structuring element, ``KERNEL_PX`` across; anything wider,
+   a lit face or a poster's white margin, is flattened away) thresholded at half the dots'
+   least contrast; each connected component whose area is in the expected range is one guess.
+2. Each guess goes through vision.dots.find_dot, the very test a dots target's tracker makes
+   (contrast over the local background, the polarity, not cut by its window, area, roundness
+   and fill), so a proposal is a dot the replay will follow; its centre is find_dot's
+   sub-pixel centroid.
+   Its expected area is the component's, within ``REFIND`` (the window is sized from it).
+3. Two guesses landing on one dot are one proposal (the one nearer its guess kept).
+
+With no polarity given both are tried and the one giving more dots of a consistent size (within
+``SIZE_SPREAD`` of their median area) wins; ties go to dark. Which dots are kept, when there are
+more than asked for, is the caller's (``nearest``: the ones nearest a point, e.g. the region's
+centre, so the object looked at wins over the background).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from uvs_cli.vision.dots import MIN_CONTRAST, find_dot
+
+AREA_RANGE = (12.0, 2000.0)     # px², as vision.dots' default
+KERNEL_PX = 61                  # top-hat element: wider than the largest dot (2000 px² -> 50 px)
+SIZE_SPREAD = 2.5               # a consistent set: areas within this factor of their median
+REFIND = 1.6                    # a dot's area within this factor of its blob's (the tracker's)
+SAME_DOT_PX = 2.0               # two refined centres this close are one dot
+
+
+@dataclass(frozen=True)
+class ProposedDots:
+    xy: np.ndarray          # (k,2) sub-pixel centres
+    areas: np.ndarray       # (k,) px²
+    polarity: str
+    n_consistent: int       # how many have an area within SIZE_SPREAD of the median
+
+
+def _guesses(gray: np.ndarray, polarity: str, mask: np.ndarray) -> np.ndarray:
+    """(k,3): u, v and area (px²) of each blob of the top-hat."""
+    lit = gray if polarity == "bright" else 255 - gray
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (KERNEL_PX, KERNEL_PX))
+    hat = cv2.morphologyEx(lit, cv2.MORPH_TOPHAT, k)
+    binary = ((hat > MIN_CONTRAST / 2) & (mask > 0)).astype(np.uint8)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    keep = [i for i in range(1, n) if AREA_RANGE[0] / 2 <= stats[i, cv2.CC_STAT_AREA] <= AREA_RANGE[1]]
+    return np.column_stack([cents[keep], stats[keep, cv2.CC_STAT_AREA]]).astype(np.float64).reshape(-1, 3)
+
+
+def find_all_dots(gray: np.ndarray, polarity: str, mask: np.ndarray) -> ProposedDots:
+    """Every dot of ``polarity`` whose centre falls where ``mask`` is non-zero."""
+    g = np.ascontiguousarray(gray, np.uint8)
+    xy: list[np.ndarray] = []
+    areas: list[float] = []
+    h, w = g.shape
+    for guess in _guesses(g, polarity, mask):
+        # the window sized from the blob itself, as the tracker sizes it: one sized for the
+        # largest dot reaches past a small dot's ground, whose level then is not the background's
+        r = find_dot(g, guess[:2], polarity, (guess[2] / REFIND ** 2, guess[2] * REFIND))
+        if r.dot is None:
+            continue
+        c = r.dot.xy
+        u, v = int(round(c[0])), int(round(c[1]))
+        if not (0 <= u < w and 0 <= v < h and mask[v, u]):
+            continue
+        if any(np.hypot(*(c - p)) < SAME_DOT_PX for p in xy):
+            continue
+        xy.append(c)
+        areas.append(r.dot.area)
+    P = np.array(xy, float).reshape(-1, 2)
+    A = np.array(areas, float)
+    consistent = 0
+    if len(A):
+        med = float(np.median(A))
+        consistent = int(np.count_nonzero((A <= med * SIZE_SPREAD) & (A >= med / SIZE_SPREAD)))
+    return ProposedDots(P, A, polarity, consistent)
+
+
+def propose_dots(gray: np.ndarray, mask: np.ndarray, polarity: str | None = None) -> ProposedDots:
+    """The dots inside ``mask`` (uint8, non-zero where to look), of the given polarity or of the
+    one that gives more dots of a consistent size."""
+    if polarity is not None:
+        return find_all_dots(gray, polarity, mask)
+    dark, bright = (find_all_dots(gray, p, mask) for p in ("dark", "bright"))
+    return bright if bright.n_consistent > dark.n_consistent else dark
+
+
+def consistent_only(dots: ProposedDots) -> ProposedDots:
+    """The dots whose area is within SIZE_SPREAD of the median (a target's dots are alike; a
+    stray blob of another size is something else)."""
+    if len(dots.areas) == 0:
+        return dots
+    med = float(np.median(dots.areas))
+    ok = (dots.areas <= med * SIZE_SPREAD) & (dots.areas >= med / SIZE_SPREAD)
+    return ProposedDots(dots.xy[ok], dots.areas[ok], dots.polarity, int(np.count_nonzero(ok)))
+
+
+def nearest(xy: np.ndarray, distance: np.ndarray, n: int) -> np.ndarray:
+    """Indices of the ``n`` points of least ``distance`` (e.g. to the region's centre), in
+    reading order (rows of about a dot's spacing, then left to right) so the names follow the grid."""
+    keep = np.argsort(distance, kind="stable")[: max(int(n), 0)]
+    if len(keep) < 2:
+        return keep
+    P = xy[keep]
+    d = np.linalg.norm(P[:, None] - P[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    gap = float(np.median(d.min(axis=1))) / 2       # half a dot's spacing parts two rows
+    by_v = np.argsort(P[:, 1], kind="stable")
+    rows = np.zeros(len(P), int)
+    rows[by_v] = np.concatenate([[0], np.cumsum(np.diff(P[by_v, 1]) > gap)])
+    return keep[np.lexsort((P[:, 0], rows))]

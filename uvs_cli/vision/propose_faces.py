@@ -1,0 +1,218 @@
+"""Faces proposed in one frame (``uvs annotate --kind faces``, ``uvs init``): the four corners of
+the largest convex quadrilaterals whose four sides are straight edges of the image.
+
+A face of an object seen in perspective is a convex quadrilateral whose sides are edges: the
+object's outline against the background, or the crease where it meets another face (two
+different textures meet along a straight line). Textures have edges too, but short and curved
+ones; only the outline and creases make long straight lines.
+
+1. Line segments (cv2's LSD) inside the region, at least ``MIN_SEGMENT_PX`` long.
+2. Segments on one line (directions within ``MERGE_DEG``, endpoints within ``MERGE_PX`` of it)
+   are one line, fitted to all their endpoints; a crease's gradient changes sign along it (one
+   face lighter here, the other there), which cuts it into several segments.
+3. Every four lines taken in a cyclic order make a quadrilateral: its corners are where
+   consecutive lines meet. It must be convex, inside the image, of ``MIN_AREA_FRACTION`` of the
+   region at least, with every side covered by its line's segments over ``MIN_SUPPORT`` of its
+   length (no side crosses empty image).
+4. Score: area × the least side support² × exp(-(δ / (``CENTRE_REACH`` r))²), δ the distance
+   from the region's centre to the face (0 when the face holds it), r the region's
+   half-diagonal: the object looked at wins over the background's posters.
+   The best are taken greedily; one overlapping a face already taken by more than
+   ``MAX_OVERLAP`` of its area is a part of it, or a face with a neighbour's part, and is left.
+
+Corners are the lines' intersections (sub-pixel, as good as the lines' fits), in order around
+the face, clockwise on screen, the first the one nearest the image's top-left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import cv2
+import numpy as np
+
+MIN_SEGMENT_PX = 5.0
+MERGE_DEG = 10.0        # loose: the endpoints' distance decides (a short piece's direction is noisy)
+MERGE_PX = 2.0
+MAX_LINES = 40          # the lines with most support are combined (40 lines: 91390 fours)
+MIN_SUPPORT = 0.7
+MIN_ANGLE_DEG = 12.0    # consecutive sides this close in direction make no corner
+MIN_AREA_FRACTION = 0.01
+CENTRE_REACH = 0.25     # a face this fraction of the region's half-diagonal from its centre: weight 1/e
+MAX_OVERLAP = 0.2
+
+
+@dataclass
+class Line:
+    """A line n·x = c (|n| = 1) with the segments on it as intervals of t = d·x, d ⟂ n."""
+
+    n: np.ndarray
+    c: float
+    ends: list[np.ndarray]          # the member segments' endpoints (2,2) each
+    intervals: list[tuple[float, float]]
+
+    @property
+    def d(self) -> np.ndarray:
+        return np.array([-self.n[1], self.n[0]])
+
+    def covered(self, t0: float, t1: float) -> float:
+        lo, hi = min(t0, t1), max(t0, t1)
+        total, reach = 0.0, lo
+        for a, b in sorted(self.intervals):
+            a, b = max(a, reach), min(b, hi)
+            if b > a:
+                total += b - a
+                reach = b
+        return total
+
+
+@dataclass(frozen=True)
+class ProposedFace:
+    corners: np.ndarray     # (4,2) px, in order
+    support: float          # least fraction of a side covered by edge segments
+    score: float
+
+
+def _fit(ends: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Total least squares line through the segments' endpoints, each segment weighted by its
+    length (its two ends stand for the whole of it)."""
+    P = np.vstack(ends)
+    w = np.repeat([np.linalg.norm(e[1] - e[0]) for e in ends], 2)
+    m = (w[:, None] * P).sum(axis=0) / w.sum()
+    C = (w[:, None] * (P - m)).T @ (P - m)
+    n = np.linalg.eigh(C)[1][:, 0]
+    return n, float(n @ m)
+
+
+def _segments(gray: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    seg = lsd.detect(np.ascontiguousarray(gray, np.uint8))[0]
+    if seg is None:
+        return np.zeros((0, 2, 2))
+    seg = seg.reshape(-1, 2, 2).astype(np.float64)
+    length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    mid = seg.mean(axis=1)
+    h, w = mask.shape
+    u = np.clip(np.round(mid[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(mid[:, 1]).astype(int), 0, h - 1)
+    keep = (length >= MIN_SEGMENT_PX) & (mask[v, u] > 0)
+    order = np.argsort(-length[keep], kind="stable")
+    return seg[keep][order]
+
+
+def find_lines(gray: np.ndarray, mask: np.ndarray) -> list[Line]:
+    """The image's straight lines inside ``mask``, most covered first (up to MAX_LINES)."""
+    cos_tol = np.cos(np.radians(MERGE_DEG))
+    lines: list[Line] = []
+    for e in _segments(gray, mask):
+        d = (e[1] - e[0]) / np.linalg.norm(e[1] - e[0])
+        for ln in lines:
+            if abs(float(d @ ln.d)) >= cos_tol and np.all(np.abs(e @ ln.n - ln.c) <= MERGE_PX):
+                ln.ends.append(e)
+                ln.n, ln.c = _fit(ln.ends)
+                break
+        else:
+            n = np.array([-d[1], d[0]])
+            lines.append(Line(n, float(n @ e[0]), [e], []))
+    for ln in lines:
+        ln.intervals = [tuple(sorted((float(ln.d @ a), float(ln.d @ b)))) for a, b in ln.ends]
+    lines.sort(key=lambda ln: -ln.covered(-1e9, 1e9))
+    return lines[:MAX_LINES]
+
+
+def _meet(a: Line, b: Line) -> np.ndarray | None:
+    M = np.array([a.n, b.n])
+    if abs(np.linalg.det(M)) < np.sin(np.radians(MIN_ANGLE_DEG)):
+        return None
+    return np.linalg.solve(M, [a.c, b.c])
+
+
+def _convex(q: np.ndarray) -> bool:
+    e = np.roll(q, -1, axis=0) - q
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    return bool(np.all(cross > 0) or np.all(cross < 0))
+
+
+def ordered(q: np.ndarray) -> np.ndarray:
+    """The corners clockwise on screen (y down), the first the one of least u + v."""
+    c = q.mean(axis=0)
+    q = q[np.argsort(np.arctan2(q[:, 1] - c[1], q[:, 0] - c[0]))]
+    return np.roll(q, -int(np.argmin(q.sum(axis=1))), axis=0)
+
+
+def _area(q: np.ndarray) -> float:
+    return 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], -1)) - np.dot(q[:, 1], np.roll(q[:, 0], -1))))
+
+
+def _side_support(lines: list[Line], X: np.ndarray) -> np.ndarray:
+    """S[i, j, k]: the fraction of line i between its meets with lines j and k covered by its
+    segments (0 where a meet is missing)."""
+    n = len(lines)
+    S = np.zeros((n, n, n))
+    for i, ln in enumerate(lines):
+        t = X[i] @ ln.d                      # (n,) where line i meets each other line, along it
+        for j in range(n):
+            for k in range(j + 1, n):
+                if not (np.isfinite(t[j]) and np.isfinite(t[k])) or abs(t[k] - t[j]) < 1.0:
+                    continue
+                S[i, j, k] = S[i, k, j] = ln.covered(t[j], t[k]) / abs(t[k] - t[j])
+    return S
+
+
+def _quads(lines: list[Line], size: tuple[int, int], min_area: float):
+    """(corners (4,2), least side support) of every admissible quadrilateral of four lines."""
+    W, H = size
+    n = len(lines)
+    if n < 4:
+        return
+    X = np.full((n, n, 2), np.nan)
+    for i, j in combinations(range(n), 2):
+        p = _meet(lines[i], lines[j])
+        if p is not None and -1 <= p[0] <= W and -1 <= p[1] <= H:
+            X[i, j] = X[j, i] = p
+    S = _side_support(lines, X)
+    four = np.array(list(combinations(range(n), 4)))
+    cyc = np.concatenate([four[:, [0, 1, 2, 3]], four[:, [0, 1, 3, 2]], four[:, [0, 2, 1, 3]]])
+    a, b, c, d = cyc.T
+    sup = np.stack([S[a, d, b], S[b, a, c], S[c, b, d], S[d, c, a]], axis=1).min(axis=1)
+    for k in np.flatnonzero(sup >= MIN_SUPPORT):
+        ia, ib, ic, id_ = cyc[k]
+        q = np.array([X[id_, ia], X[ia, ib], X[ib, ic], X[ic, id_]])
+        if np.isfinite(q).all() and _convex(q) and _area(q) >= min_area:
+            yield q, float(sup[k])
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> float:
+    """Area of a ∩ b over the smaller one's area."""
+    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+    return float(inter) / max(min(_area(a), _area(b)), 1e-9)
+
+
+def propose_faces(gray: np.ndarray, mask: np.ndarray, centre: tuple[float, float], max_faces: int = 3
+                  ) -> list[ProposedFace]:
+    """Up to ``max_faces`` faces inside ``mask`` (uint8), the best first; ``centre`` (px) is
+    where the object looked at is (the region's centre)."""
+    g = np.ascontiguousarray(gray, np.uint8)
+    h, w = g.shape
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return []
+    region = float(len(xs))
+    reach = max(float(np.hypot(xs.max() - xs.min(), ys.max() - ys.min())) / 2, 1.0)
+    lines = find_lines(g, mask)
+    scored = []
+    for q, support in _quads(lines, (w, h), MIN_AREA_FRACTION * region):
+        # 0 for a face holding the centre: the faces of the object looked at all touch it
+        off = max(-cv2.pointPolygonTest(q.astype(np.float32).reshape(-1, 1, 2),
+                                        (float(centre[0]), float(centre[1])), True), 0.0) / reach
+        weight = float(np.exp(-(off / CENTRE_REACH) ** 2))
+        scored.append((_area(q) * support ** 2 * weight, q, support))
+    scored.sort(key=lambda s: -s[0])
+    picked: list[ProposedFace] = []
+    for score, q, support in scored:
+        if len(picked) == max_faces:
+            break
+        if all(_overlap(q, f.corners) <= MAX_OVERLAP for f in picked):
+            picked.append(ProposedFace(ordered(q), support, score))
+    return picked
