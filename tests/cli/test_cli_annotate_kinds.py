@@ -1,0 +1,120 @@
+"""`uvs annotate --kind dots|faces` through the command line on rendered logs: the templates
+hold the true dot centres / face corners and load with load_target once completed (faces: their
+size filled in), and a points template is still the default."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uvs_cli.errors import TargetError
+from uvs_cli.logs.writer import OutputWriter
+from uvs_cli.sim.render_box import face_corners_px, render_box, turn_poses
+from uvs_cli.sim.render_dots import render_dot_grid, shaded_box
+from uvs_cli.vision.target import load_target
+
+A = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _uvs(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "uvs_cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def _write_log(path: Path, images: list[np.ndarray]) -> None:
+    with OutputWriter(path, "ros2", compression="zstd") as w:
+        for k, img in enumerate(images):
+            stamp = 1_700_000_000_000_000_000 + k * 33_333_333
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
+                            {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
+                             "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
+                             "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}, stamp)
+
+
+@pytest.fixture(scope="module")
+def dots_log(tmp_path_factory):
+    img, truth = render_dot_grid(polarity="bright", seed=5, stray_dots=[(30.2, 40.7), (350.5, 260.1)])
+    p = tmp_path_factory.mktemp("dots") / "plate.mcap"
+    _write_log(p, [img, img])
+    return p, truth
+
+
+@pytest.fixture(scope="module")
+def box_log(tmp_path_factory):
+    box = shaded_box()
+    R, t = turn_poses(5, box=box)[2]
+    img = render_box(box, A, R, t, (640, 480), 1.0, np.random.default_rng(0))
+    p = tmp_path_factory.mktemp("faces") / "box.mcap"
+    _write_log(p, [img, img])
+    return p, {f: face_corners_px(box, f, A, R, t) for f in ("top", "front", "right")}, box.side
+
+
+def test_annotate_dots_writes_the_true_centres_and_loads_once_families_are_given(dots_log, tmp_path):
+    log, truth = dots_log
+    out = tmp_path / "dots.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--max-corners", "12", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "12 dots" in r.stdout and out.with_suffix(".png").exists()
+    doc = yaml.safe_load(out.read_text())
+    assert doc["kind"] == "dots" and doc["polarity"] == "bright" and doc["frame"] == "first"
+    xy = np.array(list(doc["points"].values()), float)
+    assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.05)
+    with pytest.raises(TargetError, match="coplanar_points"):
+        load_target(out)
+    names = list(doc["points"])        # reading order: 3 rows of 4
+    doc["coplanar_points"] = [names[0], names[3], names[11], names[8]]
+    doc["vanishing_families"] = [[[names[0], names[3]], [names[4], names[7]]],
+                                 [[names[0], names[8]], [names[1], names[9]]],
+                                 [[names[0], names[9]], [names[1], names[10]]],
+                                 [[names[3], names[10]], [names[2], names[9]]]]
+    out.write_text(yaml.safe_dump(doc))
+    t = load_target(out)
+    assert t.kind == "dots" and t.polarity == "bright" and len(t.names) == 12
+
+
+def test_annotate_dots_keeps_to_the_roi(dots_log, tmp_path):
+    log, truth = dots_log
+    out = tmp_path / "roi.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--roi", "140,100,60,70", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    xy = np.array(list(yaml.safe_load(out.read_text())["points"].values()), float)
+    assert len(xy) == 6 and np.all((xy[:, 0] >= 140) & (xy[:, 0] < 200) & (xy[:, 1] >= 100) & (xy[:, 1] < 170))
+
+
+def test_annotate_dots_refuses_a_later_frame(dots_log, tmp_path):
+    r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--frame", "last", "-o", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and "first frame" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_annotate_faces_writes_the_true_corners_and_loads_once_the_size_is_filled_in(box_log, tmp_path):
+    log, truths, side = box_log
+    out = tmp_path / "faces.yaml"
+    r = _uvs("annotate", str(log), "--kind", "faces", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "size" in r.stdout and "fill in" in r.stdout
+    text = out.read_text()
+    assert "fill in" in text
+    with pytest.raises(TargetError, match="size"):
+        load_target(out)
+    doc = yaml.safe_load(text)
+    assert doc["kind"] == "faces" and len(doc["faces"]) >= 2
+    for face in doc["faces"]:
+        q = np.array(face["corners"], float)
+        err = min(np.abs(np.roll(T[::s], k, axis=0) - q).max()
+                  for T in truths.values() for k in range(4) for s in (1, -1))
+        assert err < 2.0
+    out.write_text(text.replace("size: [W, H]", f"size: [{side}, {side}]"))
+    t = load_target(out)
+    assert t.kind == "faces" and len(t.faces) == len(doc["faces"])
+
+
+def test_annotate_default_is_still_a_points_template(box_log, tmp_path):
+    out = tmp_path / "p.yaml"
+    r = _uvs("annotate", str(box_log[0]), "--max-corners", "10", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert yaml.safe_load(out.read_text())["kind"] == "points"
