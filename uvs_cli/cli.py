@@ -923,6 +923,7 @@ def init(
     desired: str = typer.Option("last", "--desired", metavar="D", help="The desired image: first, last, seconds, an image file or a topic."),
     target: Optional[Path] = typer.Option(None, "--target", metavar="TARGET.yaml", help="Use this target instead of recognising one."),
     margin: float = typer.Option(0.2, "--margin", metavar="M", help="Bounds of A are camera_info's K ± this fraction."),
+    roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Where the object is in the first frame (pixels), when no ChArUco rig is found [default: what stays nearest the image centre over the log]."),
     force: bool = typer.Option(False, "--force", help="Replace CONFIG and its target if they exist."),
     as_json: bool = typer.Option(False, "--json", help="Print the guesses and the files written as JSON."),
 ) -> None:
@@ -931,7 +932,8 @@ def init(
     with its reason, and write CONFIG for `uvs replay LOG -c CONFIG`."""
     from uvs_cli.init_config import init_config
 
-    res = init_config(log, out, topic=topic, desired=desired, target=target, margin=margin, force=force)
+    res = init_config(log, out, topic=topic, desired=desired, target=target, margin=margin, force=force,
+                      roi=roi)
     if as_json:
         typer.echo(json.dumps({"config": str(res.config), "target": str(res.target), "topic": res.topic,
                                "guesses": [{"guess": w, "reason": r} for w, r in res.guesses],

@@ -10,8 +10,12 @@
    fx = (w/2) / tan(fov/2), the same range for fy, the principal point anywhere in the image.
    The controller never reads camera_info: only these bounds come from it.
 3. The desired image: ``last`` (a recording that ends at the goal) unless told otherwise.
-4. The target: a ChArUco rig recognised in a few frames (vision.rig_guess), else a points
-   template written by annotate on the first frame, which the user completes.
+4. The target: a ChArUco rig recognised in a few frames (vision.rig_guess), else a template of
+   the first frame for the user to complete, of the object looked at (the part of the image that
+   stays nearest the image centre over the log, vision.steady_point, or the centre of --roi):
+   dots when there are ``MIN_DOTS`` of one size there, else corners (kind: points). Faces are
+   left to `uvs annotate --kind faces`: on a checker-textured cube its quadrilaterals can be
+   grid cells straddling a crease, which only the user can tell from the faces.
 
 Then the config is loaded as ``uvs replay`` loads it, so what is still missing is said now.
 """
@@ -233,11 +237,11 @@ def _rel(path: Path, start: Path) -> str:
 
 
 def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str = "last",
-                target: Path | None = None, margin: float = MARGIN, force: bool = False) -> InitResult:
+                target: Path | None = None, margin: float = MARGIN, force: bool = False,
+                roi: str | None = None) -> InitResult:
     """Write ``out`` (config) and, unless ``target`` is given, ``<out stem>.target.yaml``."""
     from uvs_cli.config import load_config
     from uvs_cli.vision.detect import to_gray
-    from uvs_cli.vision.annotate import annotate
     from uvs_cli.vision.rig_guess import guess_rig
 
     log, out = Path(log), Path(out)
@@ -295,13 +299,9 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
                 write_text(target_out, _target_text(doc, log, why_t))
                 guesses.append((f"target: {target_out} (ChArUco, {rig.dictionary})", f"{rig.reason}; {why_t}"))
             else:
-                res = annotate(to_gray(first.image), target_out, frame_seconds=first.seconds,
-                               frame_label="first", source=str(log))
-                png = res.png
-                guesses.append((f"target: {target_out} (points template)",
-                                f"{why_t}; {res.n_points} corners of the first frame proposed, numbered on {res.png}"))
-                missing = (f"fill in coplanar_points and vanishing_families in {target_out} "
-                           f"(the points are numbered on {res.png}), or give a target with --target")
+                png, what, missing, why_k = _propose_target(reader, choice.topic, to_gray(first.image),
+                                                            first.seconds, target_out, log, roi)
+                guesses.append((f"target: {target_out} ({what})", f"{why_t}; {why_k}"))
     target_path = target if target is not None else target_out
     config_doc = {
         "target": _rel(target_path, out.parent),
@@ -318,6 +318,58 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
         except UvsError as exc:
             missing = str(exc)
     return InitResult(out, target_path, choice.topic, guesses, missing, png)
+
+
+STEADY_FRAMES = 60                 # frames followed to find the object looked at
+MIN_DOTS = 8                       # dots of one size this many or more: a dots target
+
+
+def _steady_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
+    """Up to ``n`` frames spread over the log, close enough for frame-to-frame tracking."""
+    from uvs_cli.vision.detect import to_gray
+
+    count = next(t.count for t in reader.topics() if t.topic == topic)
+    stride = max(1, count // n)
+    out, k = [], 0
+    for raw in reader.iter_raw():
+        if raw.topic != topic:
+            continue
+        if k % stride == 0 and len(out) < n:
+            image, _, _ = decode_image(raw)
+            if image is not None:
+                out.append(to_gray(image))
+        k += 1
+    return out
+
+
+def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: float, target_out: Path,
+                    log: Path, roi: str | None) -> tuple[Path, str, str, str]:
+    """With no ChArUco rig: a dots or points template of the first frame, of the object
+    that stays nearest the image centre over the log. (png, what, still missing, why)."""
+    from uvs_cli.vision.annotate import annotate, parse_roi
+    from uvs_cli.vision.annotate_kinds import MAX_DOTS, annotate_dots, choose_dots, region_mask
+    from uvs_cli.vision.steady_point import steady_point
+
+    region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
+    steady = steady_point(_steady_grays(reader, topic, STEADY_FRAMES),
+                          region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
+    where = f"the object looked at is near {steady.why}"
+    kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log))
+    dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS)
+    if len(dots) >= MIN_DOTS:
+        res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
+        return (res.png, "dots template",
+                f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
+                f"numbered on {res.png}), or give a target with --target",
+                f"{where}; {res.n_points} {polarity} dots of one size there (at least {MIN_DOTS}: "
+                f"a dots target, followed by their centroids), numbered on {res.png}")
+    res = annotate(gray, target_out, **kw)
+    return (res.png, "points template",
+            f"fill in coplanar_points and vanishing_families in {target_out} "
+            f"(the points are numbered on {res.png}), or give a target with --target",
+            f"{where}; {len(dots)} dots of one size there (fewer than {MIN_DOTS}): {res.n_points} "
+            f"corners of the first frame proposed, numbered on {res.png} (for a faces target: "
+            f"uvs annotate {log} --kind faces)")
 
 
 def _desired_value(desired: str) -> str | float:

@@ -30,18 +30,20 @@ def render_dot_grid(size: tuple[int, int] = (384, 288), rows: int = 3, cols: int
                     origin: tuple[float, float] = (150.3, 110.6), step: tuple[float, float] = (27.7, 26.9),
                     radius: float = 5.2, polarity: str = "bright", noise_sigma: float = 1.5,
                     blur_sigma: float = 0.7, seed: int = 0, clutter: bool = True,
-                    stray_dots: list[tuple[float, float]] = ()) -> tuple[np.ndarray, np.ndarray]:
+                    stray_dots: list[tuple[float, float]] = (),
+                    background_shift: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """(grey image (h, w) uint8, true centres (rows*cols, 2) row by row). The plate (black under
     bright dots, white under dark ones) spans the grid with a margin of one step; ``clutter``
     adds rectangles of random grey levels around it; ``stray_dots``: more dots, of the plate's
-    polarity, off the plate (on the background)."""
+    polarity, off the plate (on the background); ``background_shift``: px by which the clutter
+    and the stray dots are moved (the background sweeping past as the camera turns)."""
     w, h = size
     s = SUPERSAMPLE
     rng = np.random.default_rng(seed)
     canvas = np.full((h * s, w * s), 128, np.uint8)
     if clutter:
-        for _ in range(25):
-            x0, y0 = rng.uniform(0, w), rng.uniform(0, h)
+        for _ in range(60):
+            x0, y0 = rng.uniform(-w / 2, 1.5 * w) + background_shift[0], rng.uniform(-h / 2, 1.5 * h) + background_shift[1]
             x1, y1 = x0 + rng.uniform(20, 120), y0 + rng.uniform(20, 90)
             cv2.rectangle(canvas, (_sub(x0, s), _sub(y0, s)), (_sub(x1, s), _sub(y1, s)),
                           int(rng.integers(40, 220)), -1, cv2.LINE_AA, shift=4)
@@ -51,7 +53,8 @@ def render_dot_grid(size: tuple[int, int] = (384, 288), rows: int = 3, cols: int
     cv2.rectangle(canvas, (_sub(ox - sx, s), _sub(oy - sy, s)),
                   (_sub(ox + cols * sx, s), _sub(oy + rows * sy, s)), ground, -1, cv2.LINE_AA, shift=4)
     centres = np.array([[ox + c * sx, oy + r * sy] for r in range(rows) for c in range(cols)], float)
-    for u, v in list(centres) + [tuple(p) for p in stray_dots]:
+    strays = [(u + background_shift[0], v + background_shift[1]) for u, v in stray_dots]
+    for u, v in list(centres) + strays:
         cv2.circle(canvas, (_sub(u, s), _sub(v, s)), int(round(radius * s * 16)), ink, -1, cv2.LINE_AA, shift=4)
     img = finish_render(canvas, s, 0.0, None, "render_dot_grid")
     if blur_sigma > 0:

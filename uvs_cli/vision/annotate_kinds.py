@@ -24,7 +24,7 @@ from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.annotate import (AnnotateResult, Roi, draw_points, parse_roi, point_names,
                                      read_points_csv)
-from uvs_cli.vision.propose_dots import consistent_only, nearest, propose_dots
+from uvs_cli.vision.propose_dots import cluster_around, consistent_only, nearest, propose_dots
 from uvs_cli.vision.propose_faces import propose_faces
 from uvs_cli.vision.template_examples import example_lines
 
@@ -63,12 +63,13 @@ def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: 
 
 def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | None,
                 max_dots: int) -> tuple[np.ndarray, str]:
-    """((k,2) dot centres, polarity): the dots of one size inside ``roi``, the ``max_dots``
-    nearest ``centre``, in reading order."""
+    """((k,2) dot centres, polarity): the dots of one size inside ``roi`` linked to the one
+    nearest ``centre`` (propose_dots.cluster_around), the ``max_dots`` nearest it, in reading order."""
     size = (int(gray.shape[1]), int(gray.shape[0]))
     dots = consistent_only(propose_dots(gray, region_mask(size, roi), polarity))
-    keep = nearest(dots.xy, np.linalg.norm(dots.xy - centre, axis=1), max_dots)
-    return dots.xy[keep], dots.polarity
+    xy = dots.xy[cluster_around(dots.xy, centre)]
+    keep = nearest(xy, np.linalg.norm(xy - centre, axis=1), max_dots)
+    return xy[keep], dots.polarity
 
 
 def refine_dot_clicks(gray: np.ndarray, clicks: np.ndarray, polarity: str) -> tuple[np.ndarray, np.ndarray, list[str]]:

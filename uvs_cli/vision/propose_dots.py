@@ -115,3 +115,26 @@ def nearest(xy: np.ndarray, distance: np.ndarray, n: int) -> np.ndarray:
     rows = np.zeros(len(P), int)
     rows[by_v] = np.concatenate([[0], np.cumsum(np.diff(P[by_v, 1]) > gap)])
     return keep[np.lexsort((P[:, 0], rows))]
+
+
+LINK = 1.6      # dots of one target: each within this many spacings of another (a grid's diagonal: 1.41)
+
+
+def cluster_around(xy: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Indices of the dots linked to the one nearest ``centre``: a chain of dots each within
+    LINK of its spacing (its nearest neighbour's distance) of the next. A target's dots are a
+    pattern; a stray blob of the background is further off."""
+    if len(xy) < 2:
+        return np.arange(len(xy))
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    spacing = d.min(axis=1)
+    seed = int(np.argmin(np.linalg.norm(xy - centre, axis=1)))
+    member, todo = {seed}, [seed]
+    while todo:
+        i = todo.pop()
+        for j in np.flatnonzero(d[i] <= LINK * min(spacing[i], spacing[seed] * LINK)):
+            if int(j) not in member:
+                member.add(int(j))
+                todo.append(int(j))
+    return np.array(sorted(member), int)

@@ -13,7 +13,9 @@ ones; only the outline and creases make long straight lines.
 3. Every four lines taken in a cyclic order make a quadrilateral: its corners are where
    consecutive lines meet. It must be convex, inside the image, of ``MIN_AREA_FRACTION`` of the
    region at least, with every side covered by its line's segments over ``MIN_SUPPORT`` of its
-   length (no side crosses empty image).
+   length (no side crosses empty image), and at no corner may both lines go on past it (over
+   ``MAX_THROUGH`` of ``OVERSHOOT`` of the side): a face's sides end at its corners, while a
+   checker's grid lines cross.
 4. Score: area × the least side support² × exp(-(δ / (``CENTRE_REACH`` r))²), δ the distance
    from the region's centre to the face (0 when the face holds it), r the region's
    half-diagonal: the object looked at wins over the background's posters.
@@ -37,6 +39,10 @@ MERGE_DEG = 10.0        # loose: the endpoints' distance decides (a short piece'
 MERGE_PX = 2.0
 MAX_LINES = 40          # the lines with most support are combined (40 lines: 91390 fours)
 MIN_SUPPORT = 0.7
+OVERSHOOT = 0.15        # a side going on past its corner: looked at over this fraction of it
+OVERSHOOT_MIN_PX = 6.0
+OVERSHOOT_GAP_PX = 2.0  # from this far past the corner (the lines' own blur)
+MAX_THROUGH = 0.5       # both lines covered past a corner over this fraction: they cross there
 MIN_ANGLE_DEG = 12.0    # consecutive sides this close in direction make no corner
 MIN_AREA_FRACTION = 0.01
 CENTRE_REACH = 0.25     # a face this fraction of the region's half-diagonal from its centre: weight 1/e
@@ -147,9 +153,11 @@ def _area(q: np.ndarray) -> float:
 
 def _side_support(lines: list[Line], X: np.ndarray) -> np.ndarray:
     """S[i, j, k]: the fraction of line i between its meets with lines j and k covered by its
-    segments (0 where a meet is missing)."""
+    segments (0 where a meet is missing); B[i, j, k]: the fraction covered just beyond its meet
+    with j, away from k (a side that goes on past its corner)."""
     n = len(lines)
     S = np.zeros((n, n, n))
+    B = np.ones((n, n, n))
     for i, ln in enumerate(lines):
         t = X[i] @ ln.d                      # (n,) where line i meets each other line, along it
         for j in range(n):
@@ -157,7 +165,12 @@ def _side_support(lines: list[Line], X: np.ndarray) -> np.ndarray:
                 if not (np.isfinite(t[j]) and np.isfinite(t[k])) or abs(t[k] - t[j]) < 1.0:
                     continue
                 S[i, j, k] = S[i, k, j] = ln.covered(t[j], t[k]) / abs(t[k] - t[j])
-    return S
+                reach = max(OVERSHOOT_MIN_PX, OVERSHOOT * abs(t[k] - t[j]))
+                for a, b in ((j, k), (k, j)):
+                    out = np.sign(t[a] - t[b])
+                    B[i, a, b] = ln.covered(t[a] + out * OVERSHOOT_GAP_PX,
+                                            t[a] + out * (OVERSHOOT_GAP_PX + reach)) / reach
+    return S, B
 
 
 def _quads(lines: list[Line], size: tuple[int, int], min_area: float):
@@ -171,12 +184,17 @@ def _quads(lines: list[Line], size: tuple[int, int], min_area: float):
         p = _meet(lines[i], lines[j])
         if p is not None and -1 <= p[0] <= W and -1 <= p[1] <= H:
             X[i, j] = X[j, i] = p
-    S = _side_support(lines, X)
+    S, B = _side_support(lines, X)
     four = np.array(list(combinations(range(n), 4)))
     cyc = np.concatenate([four[:, [0, 1, 2, 3]], four[:, [0, 1, 3, 2]], four[:, [0, 2, 1, 3]]])
     a, b, c, d = cyc.T
     sup = np.stack([S[a, d, b], S[b, a, c], S[c, b, d], S[d, c, a]], axis=1).min(axis=1)
-    for k in np.flatnonzero(sup >= MIN_SUPPORT):
+    # a face's sides end at its corners (the outline turns, a crease meets another); lines that
+    # both go on through a corner cross there, as a texture's grid lines do
+    through = np.stack([np.minimum(B[a, d, b], B[d, a, c]), np.minimum(B[b, a, c], B[a, b, d]),
+                        np.minimum(B[c, b, d], B[b, c, a]), np.minimum(B[d, c, a], B[c, d, b])], axis=1)
+    ends = through.max(axis=1) < MAX_THROUGH
+    for k in np.flatnonzero((sup >= MIN_SUPPORT) & ends):
         ia, ib, ic, id_ = cyc[k]
         q = np.array([X[id_, ia], X[ia, ib], X[ib, ic], X[ic, id_]])
         if np.isfinite(q).all() and _convex(q) and _area(q) >= min_area:

@@ -1,0 +1,39 @@
+"""`uvs init` on logs with no ChArUco rig proposes the dots of the object that stays near
+the image centre over the log, not of the background that sweeps past, and says so."""
+
+from __future__ import annotations
+
+import numpy as np
+import yaml
+
+from uvs_cli.init_config import init_config
+from uvs_cli.sim.render_dots import render_dot_grid
+from tests.cli.test_cli_annotate_kinds import _write_log
+
+N = 20
+STRAYS = [(192.0, 144.0), (222.0, 144.0), (192.0, 174.0), (222.0, 174.0), (252.0, 144.0),
+          (252.0, 174.0), (192.0, 204.0), (222.0, 204.0), (252.0, 204.0)]
+
+
+def test_init_proposes_the_plate_that_comes_to_the_centre_not_the_dots_of_the_background(tmp_path):
+    # frame 0: the plate is up left, nine background dots (as many as make a dots target) sit at
+    # the image centre; over the log the plate comes to the centre and the background leaves
+    frames, first_truth = [], None
+    for k in range(N):
+        s = k / (N - 1)
+        img, truth = render_dot_grid(origin=(40.3 + 110 * s, 30.6 + 80 * s), polarity="bright", seed=1,
+                                     stray_dots=STRAYS, background_shift=(-9.0 * k, 5.0 * k))
+        frames.append(img)
+        first_truth = truth if first_truth is None else first_truth
+    log = tmp_path / "plate.mcap"
+    _write_log(log, frames)
+    res = init_config(log, tmp_path / "uvs.yaml")
+    target = yaml.safe_load(res.target.read_text())
+    assert target["kind"] == "dots" and target["polarity"] == "bright"
+    xy = np.array(list(target["points"].values()), float)
+    assert len(xy) == len(first_truth)
+    assert np.all(np.linalg.norm(xy[:, None] - first_truth[None], axis=2).min(axis=1) < 0.05)
+    why = dict(res.guesses)
+    text = next(w for g, w in res.guesses if g.startswith("target:"))
+    assert "not the background" in text and "dots" in text, why
+    assert "coplanar_points" in res.missing
