@@ -37,3 +37,25 @@ def test_init_proposes_the_plate_that_comes_to_the_centre_not_the_dots_of_the_ba
     text = next(w for g, w in res.guesses if g.startswith("target:"))
     assert "not the background" in text and "dots" in text, why
     assert "coplanar_points" in res.missing
+
+
+def test_init_proposes_the_faces_of_a_box_with_no_dots(tmp_path):
+    from uvs_cli.sim.render_box import face_corners_px, render_box, turn_poses
+    from uvs_cli.sim.render_dots import shaded_box
+
+    box = shaded_box()
+    A = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+    poses = turn_poses(6, start_deg=40, end_deg=50, box=box)
+    frames = [render_box(box, A, R, t, (640, 480), 1.0, np.random.default_rng(k)) for k, (R, t) in enumerate(poses)]
+    log = tmp_path / "box.mcap"
+    _write_log(log, frames)
+    res = init_config(log, tmp_path / "uvs.yaml")
+    target = yaml.safe_load(res.target.read_text().replace("size: [W, H]", "size: [0.2, 0.2]"))
+    assert target["kind"] == "faces" and len(target["faces"]) >= 2
+    truths = [face_corners_px(box, f, A, *poses[0]) for f in ("top", "front", "right")]
+    for face in target["faces"]:
+        q = np.array(face["corners"], float)
+        assert min(np.abs(np.roll(T[::s], k, axis=0) - q).max()
+                   for T in truths for k in range(4) for s in (1, -1)) < 2.0
+    assert "size" in res.missing
+    assert any("faces" in w and "not the background" in w for _, w in res.guesses)

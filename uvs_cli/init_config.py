@@ -13,9 +13,8 @@
 4. The target: a ChArUco rig recognised in a few frames (vision.rig_guess), else a template of
    the first frame for the user to complete, of the object looked at (the part of the image that
    stays nearest the image centre over the log, vision.steady_point, or the centre of --roi):
-   dots when there are ``MIN_DOTS`` of one size there, else corners (kind: points). Faces are
-   left to `uvs annotate --kind faces`: on a checker-textured cube its quadrilaterals can be
-   grid cells straddling a crease, which only the user can tell from the faces.
+   dots when there are ``MIN_DOTS`` of one size there, else faces when two or more are found
+   (vision.propose_faces), else corners (kind: points).
 
 Then the config is loaded as ``uvs replay`` loads it, so what is still missing is said now.
 """
@@ -344,10 +343,11 @@ def _steady_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
 
 def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: float, target_out: Path,
                     log: Path, roi: str | None) -> tuple[Path, str, str, str]:
-    """With no ChArUco rig: a dots or points template of the first frame, of the object
+    """With no ChArUco rig: a dots, faces or points template of the first frame, of the object
     that stays nearest the image centre over the log. (png, what, still missing, why)."""
     from uvs_cli.vision.annotate import annotate, parse_roi
-    from uvs_cli.vision.annotate_kinds import MAX_DOTS, annotate_dots, choose_dots, region_mask
+    from uvs_cli.vision.annotate_kinds import (MAX_DOTS, MAX_FACES, SIZE_NOTE, annotate_dots, annotate_faces,
+                                               choose_dots, choose_faces, region_mask)
     from uvs_cli.vision.steady_point import steady_point
 
     region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
@@ -363,13 +363,20 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
                 f"numbered on {res.png}), or give a target with --target",
                 f"{where}; {res.n_points} {polarity} dots of one size there (at least {MIN_DOTS}: "
                 f"a dots target, followed by their centroids), numbered on {res.png}")
+    faces = choose_faces(gray, region, steady.xy, MAX_FACES)
+    if len(faces) >= 2:
+        res = annotate_faces(gray, target_out, centre=steady.xy, **kw)
+        return (res.png, "faces template",
+                f"{SIZE_NOTE} in {target_out} (the faces are drawn on {res.png}), or give a target with --target",
+                f"{where}; {len(dots)} dots of one size there (fewer than {MIN_DOTS}), and "
+                f"{res.n_points} faces, each four straight edges ending at its corners: a faces target")
     res = annotate(gray, target_out, **kw)
     return (res.png, "points template",
             f"fill in coplanar_points and vanishing_families in {target_out} "
             f"(the points are numbered on {res.png}), or give a target with --target",
-            f"{where}; {len(dots)} dots of one size there (fewer than {MIN_DOTS}): {res.n_points} "
-            f"corners of the first frame proposed, numbered on {res.png} (for a faces target: "
-            f"uvs annotate {log} --kind faces)")
+            f"{where}; {len(dots)} dots of one size and {len(faces)} face(s) with straight edges "
+            f"there (too few for a dots or faces target): {res.n_points} corners of the first "
+            f"frame proposed, numbered on {res.png}")
 
 
 def _desired_value(desired: str) -> str | float:

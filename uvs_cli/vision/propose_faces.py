@@ -13,9 +13,10 @@ ones; only the outline and creases make long straight lines.
 3. Every four lines taken in a cyclic order make a quadrilateral: its corners are where
    consecutive lines meet. It must be convex, inside the image, of ``MIN_AREA_FRACTION`` of the
    region at least, with every side covered by its line's segments over ``MIN_SUPPORT`` of its
-   length (no side crosses empty image), and at no corner may both lines go on past it (over
+   length (no side crosses empty image), and at no corner may a line go on past it (over
    ``MAX_THROUGH`` of ``OVERSHOOT`` of the side): a face's sides end at its corners, while a
-   checker's grid lines cross.
+   checker's grid lines cross or run on to the outline. Across each side the image must change (``side_contrast``): a
+   grid line of a face's texture has the same texture on both sides.
 4. Score: area × the least side support² × exp(-(δ / (``CENTRE_REACH`` r))²), δ the distance
    from the region's centre to the face (0 when the face holds it), r the region's
    half-diagonal: the object looked at wins over the background's posters.
@@ -42,7 +43,10 @@ MIN_SUPPORT = 0.7
 OVERSHOOT = 0.15        # a side going on past its corner: looked at over this fraction of it
 OVERSHOOT_MIN_PX = 6.0
 OVERSHOOT_GAP_PX = 2.0  # from this far past the corner (the lines' own blur)
-MAX_THROUGH = 0.5       # both lines covered past a corner over this fraction: they cross there
+MAX_THROUGH = 0.5       # a line covered past a corner over this fraction goes on through it
+STRIP_PX = 4            # the strips either side of a side compared
+STRIP_GAP_PX = 2
+MIN_SIDE_CONTRAST = 15.0  # grey levels of |Δ mean| + |Δ std| across each side at least
 MIN_ANGLE_DEG = 12.0    # consecutive sides this close in direction make no corner
 MIN_AREA_FRACTION = 0.01
 CENTRE_REACH = 0.25     # a face this fraction of the region's half-diagonal from its centre: weight 1/e
@@ -61,6 +65,19 @@ class Line:
     @property
     def d(self) -> np.ndarray:
         return np.array([-self.n[1], self.n[0]])
+
+    def cumulative(self):
+        """F(t): the length of the line covered by its segments below t (vectorised), so that
+        what is covered between t0 and t1 is |F(t1) - F(t0)|."""
+        merged: list[list[float]] = []
+        for a, b in sorted(self.intervals):
+            if merged and a <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        xs = np.array(merged, float).reshape(-1)
+        cum = np.concatenate([[0.0], np.cumsum(np.diff(xs) * (np.arange(len(xs) - 1) % 2 == 0))])
+        return lambda t: np.interp(np.nan_to_num(t, nan=0.0), xs, cum)
 
     def covered(self, t0: float, t1: float) -> float:
         lo, hi = min(t0, t1), max(t0, t1)
@@ -159,17 +176,17 @@ def _side_support(lines: list[Line], X: np.ndarray) -> np.ndarray:
     S = np.zeros((n, n, n))
     B = np.ones((n, n, n))
     for i, ln in enumerate(lines):
+        F = ln.cumulative()
         t = X[i] @ ln.d                      # (n,) where line i meets each other line, along it
-        for j in range(n):
-            for k in range(j + 1, n):
-                if not (np.isfinite(t[j]) and np.isfinite(t[k])) or abs(t[k] - t[j]) < 1.0:
-                    continue
-                S[i, j, k] = S[i, k, j] = ln.covered(t[j], t[k]) / abs(t[k] - t[j])
-                reach = max(OVERSHOOT_MIN_PX, OVERSHOOT * abs(t[k] - t[j]))
-                for a, b in ((j, k), (k, j)):
-                    out = np.sign(t[a] - t[b])
-                    B[i, a, b] = ln.covered(t[a] + out * OVERSHOOT_GAP_PX,
-                                            t[a] + out * (OVERSHOOT_GAP_PX + reach)) / reach
+        ta, tb = t[:, None], t[None, :]      # [a, b]: from the meet with a towards the meet with b
+        span = np.abs(tb - ta)
+        good = np.isfinite(span) & (span >= 1.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            S[i] = np.where(good, np.abs(F(tb) - F(ta)) / span, 0.0)
+            out = np.sign(ta - tb)
+            reach = np.maximum(OVERSHOOT_MIN_PX, OVERSHOOT * span)
+            beyond = np.abs(F(ta + out * (OVERSHOOT_GAP_PX + reach)) - F(ta + out * OVERSHOOT_GAP_PX)) / reach
+            B[i] = np.where(good, beyond, 1.0)
     return S, B
 
 
@@ -189,16 +206,53 @@ def _quads(lines: list[Line], size: tuple[int, int], min_area: float):
     cyc = np.concatenate([four[:, [0, 1, 2, 3]], four[:, [0, 1, 3, 2]], four[:, [0, 2, 1, 3]]])
     a, b, c, d = cyc.T
     sup = np.stack([S[a, d, b], S[b, a, c], S[c, b, d], S[d, c, a]], axis=1).min(axis=1)
-    # a face's sides end at its corners (the outline turns, a crease meets another); lines that
-    # both go on through a corner cross there, as a texture's grid lines do
-    through = np.stack([np.minimum(B[a, d, b], B[d, a, c]), np.minimum(B[b, a, c], B[a, b, d]),
-                        np.minimum(B[c, b, d], B[b, c, a]), np.minimum(B[d, c, a], B[c, d, b])], axis=1)
+    # a face's sides end at its corners (the outline turns, a crease meets another); a line
+    # that goes on through a corner is a texture's grid line, or the outline of something else
+    through = np.stack([B[a, d, b], B[d, a, c], B[b, a, c], B[a, b, d],
+                        B[c, b, d], B[b, c, a], B[d, c, a], B[c, d, b]], axis=1)
     ends = through.max(axis=1) < MAX_THROUGH
     for k in np.flatnonzero((sup >= MIN_SUPPORT) & ends):
         ia, ib, ic, id_ = cyc[k]
         q = np.array([X[id_, ia], X[ia, ib], X[ib, ic], X[ic, id_]])
         if np.isfinite(q).all() and _convex(q) and _area(q) >= min_area:
             yield q, float(sup[k])
+
+
+def side_contrast(gray: np.ndarray, p0: np.ndarray, p1: np.ndarray, inward: np.ndarray) -> float:
+    """How differently the image looks on the two sides of the side p0 -> p1: |Δ mean| + |Δ std|
+    of the grey levels of two strips along it, STRIP_PX wide, one inside the face (``inward``:
+    the unit normal pointing in) and one outside, the side's ends left out. A face's outline or
+    crease has another thing beyond it; a grid line of its texture has the same texture."""
+    h, w = gray.shape
+    length = float(np.linalg.norm(p1 - p0))
+    t = np.linspace(0.15, 0.85, max(int(length * 0.7), 4))
+    along = p0[None] + t[:, None] * (p1 - p0)[None]
+    stats = []
+    for sign in (1.0, -1.0):
+        offs = sign * np.arange(STRIP_GAP_PX, STRIP_GAP_PX + STRIP_PX)
+        pts = (along[:, None, :] + offs[None, :, None] * inward[None, None, :]).reshape(-1, 2)
+        u = np.round(pts[:, 0]).astype(int)
+        v = np.round(pts[:, 1]).astype(int)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        if np.count_nonzero(ok) < 4:
+            return 0.0
+        g = gray[v[ok], u[ok]].astype(np.float64)
+        stats.append((g.mean(), g.std()))
+    return abs(stats[0][0] - stats[1][0]) + abs(stats[0][1] - stats[1][1])
+
+
+def _sides_contrast(gray: np.ndarray, q: np.ndarray) -> float:
+    """The least side_contrast of the face's four sides."""
+    c = q.mean(axis=0)
+    worst = np.inf
+    for i in range(4):
+        p0, p1 = q[i], q[(i + 1) % 4]
+        d = (p1 - p0) / np.linalg.norm(p1 - p0)
+        n = np.array([-d[1], d[0]])
+        if n @ (c - p0) < 0:
+            n = -n
+        worst = min(worst, side_contrast(gray, p0, p1, n))
+    return float(worst)
 
 
 def _overlap(a: np.ndarray, b: np.ndarray) -> float:
@@ -221,6 +275,8 @@ def propose_faces(gray: np.ndarray, mask: np.ndarray, centre: tuple[float, float
     lines = find_lines(g, mask)
     scored = []
     for q, support in _quads(lines, (w, h), MIN_AREA_FRACTION * region):
+        if _sides_contrast(g, q) < MIN_SIDE_CONTRAST:
+            continue
         # 0 for a face holding the centre: the faces of the object looked at all touch it
         off = max(-cv2.pointPolygonTest(q.astype(np.float32).reshape(-1, 1, 2),
                                         (float(centre[0]), float(centre[1])), True), 0.0) / reach
