@@ -4,7 +4,8 @@ region that vision.dots would follow, at its grey-level centroid.
 1. Candidates: the morphological top-hat of the image with the polarity made bright (a dot is
    a bright peak narrower than the structuring element, ``KERNEL_PX`` across; anything wider,
    a lit face or a poster's white margin, is flattened away) thresholded at half the dots'
-   least contrast; each connected component whose area is in the expected range is one guess.
+   least contrast (and at ``HAT_LEVELS`` above it); each connected component whose area is in
+   the expected range is one guess.
 2. Each guess goes through vision.dots.find_dot, the very test a dots target's tracker makes
    (contrast over the local background, the polarity, not cut by its window, area, roundness
    and fill), so a proposal is a dot the replay will follow; its centre is find_dot's
@@ -28,6 +29,8 @@ import numpy as np
 from uvs_cli.vision.dots import MIN_CONTRAST, find_dot
 
 AREA_RANGE = (12.0, 2000.0)     # px², as vision.dots' default
+HAT_LEVELS = (MIN_CONTRAST / 2, 2 * MIN_CONTRAST, 4 * MIN_CONTRAST)   # a dot joined to a bright
+#   neighbour by a faint bridge at the lowest level stands alone at a higher one
 KERNEL_PX = 61                  # top-hat element: wider than the largest dot (2000 px² -> 50 px)
 SIZE_SPREAD = 2.5               # a consistent set: areas within this factor of their median
 REFIND = 1.6                    # a dot's area within this factor of its blob's (the tracker's)
@@ -47,10 +50,13 @@ def _guesses(gray: np.ndarray, polarity: str, mask: np.ndarray) -> np.ndarray:
     lit = gray if polarity == "bright" else 255 - gray
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (KERNEL_PX, KERNEL_PX))
     hat = cv2.morphologyEx(lit, cv2.MORPH_TOPHAT, k)
-    binary = ((hat > MIN_CONTRAST / 2) & (mask > 0)).astype(np.uint8)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    keep = [i for i in range(1, n) if AREA_RANGE[0] / 2 <= stats[i, cv2.CC_STAT_AREA] <= AREA_RANGE[1]]
-    return np.column_stack([cents[keep], stats[keep, cv2.CC_STAT_AREA]]).astype(np.float64).reshape(-1, 3)
+    out = []
+    for level in HAT_LEVELS:
+        binary = ((hat > level) & (mask > 0)).astype(np.uint8)
+        n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        keep = [i for i in range(1, n) if AREA_RANGE[0] / 2 <= stats[i, cv2.CC_STAT_AREA] <= AREA_RANGE[1]]
+        out.append(np.column_stack([cents[keep], stats[keep, cv2.CC_STAT_AREA]]).astype(np.float64).reshape(-1, 3))
+    return np.vstack(out)
 
 
 def find_all_dots(gray: np.ndarray, polarity: str, mask: np.ndarray) -> ProposedDots:
