@@ -38,3 +38,9 @@ def test_the_statuses_the_specification_names_exist():
     # SPEC §8: ServoState.status is ok, or no_target, degenerate_vanishing_points, bad_image, gap, ...
     for name in ("ok", "no_target", "degenerate_vanishing_points", "bad_image", "gap"):
         assert Status(name) == name
+
+
+def test_every_reason_a_dot_is_lost_has_its_status():
+    from uvs_cli.vision.dots import REASONS
+
+    assert [lost_status(r) for r in REASONS] == [Status("lost_" + r) for r in REASONS]

@@ -67,6 +67,12 @@ class Status(StrEnum):
     LOST_OFF_PLANE = "lost_off_plane"
     LOST_OFF_STRUCTURE = "lost_off_structure"
     LOST_NOT_SEEN = "lost_not_seen"
+    # a coplanar dot of a dots target is lost: "lost_" + its reason (vision.dots REASONS)
+    LOST_NO_CONTRAST = "lost_no_contrast"
+    LOST_POLARITY = "lost_polarity"
+    LOST_BORDER = "lost_border"
+    LOST_SIZE = "lost_size"
+    LOST_SHAPE = "lost_shape"
     # the calibrated baselines of `uvs compare`
     PNP_FAILED = "pnp_failed"
     NO_HOMOGRAPHY = "no_homography"

@@ -118,3 +118,21 @@ def test_dots_of_a_plane_found_through_its_homography():
     assert all(r.dot is not None for r in found[:-1]), [r.reason for r in found]
     assert max(np.linalg.norm(r.dot.xy - c) for r, c in zip(found, centres)) <= 0.05
     assert found[-1].dot is None and found[-1].reason == "no_contrast"
+
+
+def test_a_small_dot_on_a_small_dark_patch_is_found_in_the_first_frame():
+    # a bright dot on a dark patch hardly wider than it, in a bright surround: the window sized
+    # for the largest dot sees mostly the surround, whose level is then taken for the background
+    import cv2
+
+    from uvs_cli.vision.dots import DotTracker
+
+    s = 8
+    canvas = np.full((120 * s, 120 * s), 220, np.uint8)
+    cv2.rectangle(canvas, (39 * s, 39 * s), (82 * s, 82 * s), 20, -1)
+    u, v = 60.3, 59.8
+    cv2.circle(canvas, (int(round((u * s + (s - 1) / 2) * 16)), int(round((v * s + (s - 1) / 2) * 16))),
+               int(3.0 * s * 16), 240, -1, cv2.LINE_AA, shift=4)
+    img = cv2.resize(canvas, (120, 120), interpolation=cv2.INTER_AREA)
+    out, why = DotTracker(np.array([[60.0, 60.0]]), "bright").update(img)
+    assert why == [""] and np.hypot(out[0, 0] - u, out[0, 1] - v) < 0.05

@@ -60,6 +60,17 @@ class NoiseTexture:
     light: int = 230
 
 
+@dataclass(frozen=True)
+class DotTexture:
+    """A ``cells`` x ``cells`` grid of discs (``ink``) on a plain ``ground``, one at each cell's
+    centre, of radius ``radius`` cells: a face printed with dots (``kind: dots`` targets)."""
+
+    cells: int = 4
+    radius: float = 0.18
+    ground: int = 30
+    ink: int = 235
+
+
 def noise_textures(faces=tuple(FACES), cells: int = 16, seed: int = 0) -> tuple[tuple[str, NoiseTexture], ...]:
     """A Box's ``textures``: a different random texture on every face."""
     return tuple((f, NoiseTexture(cells, seed + 101 * k)) for k, f in enumerate(faces))
@@ -183,10 +194,23 @@ def _noise_texture(tex: NoiseTexture, px: int) -> np.ndarray:
     return np.rint(tex.dark + (tex.light - tex.dark) * img).astype(np.uint8)
 
 
+def _dot_texture(tex: DotTexture, px: int) -> np.ndarray:
+    img = np.full((px, px), tex.ground, np.uint8)
+    cell = px / tex.cells
+    for i in range(tex.cells):
+        for j in range(tex.cells):
+            # pixel-centre convention: texture pixel k covers [k - 1/2, k + 1/2]
+            c = (int(round(((i + 0.5) * cell - 0.5) * 16)), int(round(((j + 0.5) * cell - 0.5) * 16)))
+            cv2.circle(img, c, int(round(tex.radius * cell * 16)), tex.ink, -1, cv2.LINE_AA, shift=4)
+    return img
+
+
 @lru_cache(maxsize=64)
 def _texture(tex, px: int) -> np.ndarray:
     if isinstance(tex, NoiseTexture):
         return _noise_texture(tex, px)
+    if isinstance(tex, DotTexture):
+        return _dot_texture(tex, px)
     n = tex.cells
     cell = px // n
     k = (np.arange(n * cell) // cell)

@@ -9,8 +9,8 @@ frame, with the same numbered PNG as a points template (vision.annotate).
 - faces (vision.propose_faces): up to ``max_faces`` quadrilaterals whose sides are straight
   edges, the ones holding or nearest the region's centre first. Their ``size`` cannot be read
   from one image: the template leaves it for the user (loading it says so until it is filled
-  in); the families (rows and columns of the first two faces) and O_1..O_4 (the first face's
-  corners) are written, for the user to check.
+  in); the families (the diagonals of the first two faces, which never run along their
+  crease) and O_1..O_4 (the first face's corners) are written, for the user to check.
 """
 
 from __future__ import annotations
@@ -153,8 +153,10 @@ def faces_yaml(corners: list[np.ndarray], frame: str | float, head: list[str]) -
                   "    size: [W, H]   # metres along corners 0->1 and 1->2: fill in"]
     if len(names) >= 2:
         lines += [f"coplanar_points: {{face: {names[0]}}}   # O_1..O_4: its four corners",
-                  "vanishing_families:   # in-plane directions; two faces on non-parallel planes",
-                  *(f"  - {{face: {n}, axis: {a}}}" for n in names[:2] for a in ("rows", "cols"))]
+                  "# the diagonals of two faces on non-parallel planes: a face's sides may run along",
+                  "# the crease with the other face (the same direction twice), its diagonals never do",
+                  "vanishing_families:",
+                  *(f"  - {{face: {n}, axis: {a}}}" for n in names[:2] for a in ("diag", "antidiag"))]
     else:
         lines += [f"coplanar_points: {{face: {names[0]}}}   # O_1..O_4: its four corners",
                   "# vanishing_families need a second face on another plane (add its corners above):",

@@ -121,7 +121,8 @@ def find_dot(gray: np.ndarray, guess, polarity: str = "dark", area: tuple[float,
 @dataclass
 class DotTracker:
     """Dots followed frame to frame, each looked for around where it was last found, in a
-    window sized from its own area (``WINDOW_FACTOR``), with the same polarity and an area
+    window sized from its own area (``WINDOW_FACTOR``; in the first frame, the smallest window
+    that finds it), with the same polarity and an area
     within ``AREA_CHANGE`` of the last one. A lost dot keeps its reason and is looked for again
     every frame where it was last seen, moved by the median motion of the dots still found."""
 
@@ -139,6 +140,20 @@ class DotTracker:
         self.areas = np.full(len(self.guesses), np.nan)
         self.reasons = ["" for _ in self.guesses]
 
+    def _first_look(self, gray: np.ndarray, p: np.ndarray) -> DotResult:
+        """A dot of unknown area: looked for in the smallest window first, then in larger ones
+        (to the whole ``area`` range). A window sized for the largest dot reaches past a small
+        dot's ground onto other things, and its ring's median is then not the dot's background."""
+        lo, hi = self.area
+        r = DotResult(None, "no_contrast")
+        for top in (hi / 16, hi / 4, hi):
+            if top < lo:
+                continue
+            r = find_dot(gray, p, self.polarity, (lo, top))
+            if r.dot is not None:
+                return r
+        return r
+
     def update(self, gray: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """((n,2) centres, NaN where not found; per dot "" or why not)."""
         out = np.full_like(self.last, np.nan)
@@ -146,8 +161,8 @@ class DotTracker:
         for i, (p, a) in enumerate(zip(self.last, self.areas)):
             if self.reasons[i]:
                 continue
-            rng = self.area if not np.isfinite(a) else (a / self.AREA_CHANGE, a * self.AREA_CHANGE)
-            r = find_dot(gray, p, self.polarity, rng)
+            r = (find_dot(gray, p, self.polarity, (a / self.AREA_CHANGE, a * self.AREA_CHANGE))
+                 if np.isfinite(a) else self._first_look(gray, p))
             if r.dot is None:
                 self.reasons[i] = r.reason
                 continue
