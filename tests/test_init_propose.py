@@ -59,3 +59,17 @@ def test_init_proposes_the_faces_of_a_box_with_no_dots(tmp_path):
                    for T in truths for k in range(4) for s in (1, -1)) < 2.0
     assert "size" in res.missing
     assert any("faces" in w and "not the background" in w for _, w in res.guesses)
+
+
+def test_init_keeps_to_the_roi(tmp_path):
+    # the region holds the background's dots at the image centre: init proposes those, as told
+    frames = [render_dot_grid(origin=(40.3 + 5 * k, 30.6 + 4 * k), polarity="bright", seed=1,
+                              stray_dots=STRAYS, background_shift=(-2.0 * k, 1.0 * k))[0] for k in range(6)]
+    log = tmp_path / "plate.mcap"
+    _write_log(log, frames)
+    res = init_config(log, tmp_path / "uvs.yaml", roi="180,130,90,90")
+    target = yaml.safe_load(res.target.read_text())
+    xy = np.array(list(target["points"].values()), float)
+    assert target["kind"] == "dots" and len(xy) == len(STRAYS)
+    # these dots lie over the clutter's edges, not on a plain ground: a tenth of a pixel off
+    assert np.all(np.linalg.norm(xy[:, None] - np.array(STRAYS)[None], axis=2).min(axis=1) < 0.2)

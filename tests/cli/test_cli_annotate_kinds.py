@@ -118,3 +118,24 @@ def test_annotate_default_is_still_a_points_template(box_log, tmp_path):
     r = _uvs("annotate", str(box_log[0]), "--max-corners", "10", "-o", str(out))
     assert r.returncode == 0, r.stderr
     assert yaml.safe_load(out.read_text())["kind"] == "points"
+
+
+def test_clicked_dots_move_to_their_centroids_and_a_click_on_no_dot_says_so(dots_log, tmp_path):
+    log, truth = dots_log
+    clicks = tmp_path / "clicks.csv"
+    rows = [f"d{k},{u + 3.2:.2f},{v - 2.7:.2f}" for k, (u, v) in enumerate(truth[:5])] + ["none,300.0,20.0"]
+    clicks.write_text("name,u,v\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "clicked.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--polarity", "bright", "--points", str(clicks), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = yaml.safe_load(out.read_text())
+    xy = np.array([doc["points"][f"d{k}"] for k in range(5)], float)
+    assert np.all(np.linalg.norm(xy - truth[:5], axis=1) < 0.05)
+    assert doc["points"]["none"] == [300.0, 20.0] and "no bright dot here" in out.read_text()
+
+
+@pytest.mark.parametrize("args, words", [(["--kind", "blobs"], "--kind"), (["--kind", "dots", "--polarity", "grey"], "--polarity"),
+                                         (["--kind", "faces", "--points", "x.csv"], "--points")])
+def test_bad_kind_options_are_bad_input(dots_log, tmp_path, args, words):
+    r = _uvs("annotate", str(dots_log[0]), *args, "-o", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr

@@ -13,8 +13,8 @@ region that vision.dots would follow, at its grey-level centroid.
    Its expected area is the component's, within ``REFIND`` (the window is sized from it).
 3. Two guesses landing on one dot are one proposal (the one nearer its guess kept).
 
-With no polarity given both are tried and the one giving more dots of a consistent size (within
-``SIZE_SPREAD`` of their median area) wins; ties go to dark. Which dots are kept, when there are
+With no polarity given both are tried and the one giving more dots alike (area within
+``SIZE_SPREAD`` and contrast within ``CONTRAST_SPREAD`` of their medians) wins; ties go to dark. Which dots are kept, when there are
 more than asked for, is the caller's (``nearest``: the ones nearest a point, e.g. the region's
 centre, so the object looked at wins over the background).
 """
@@ -32,7 +32,8 @@ AREA_RANGE = (12.0, 2000.0)     # px², as vision.dots' default
 HAT_LEVELS = (MIN_CONTRAST / 2, 2 * MIN_CONTRAST, 4 * MIN_CONTRAST)   # a dot joined to a bright
 #   neighbour by a faint bridge at the lowest level stands alone at a higher one
 KERNEL_PX = 61                  # top-hat element: wider than the largest dot (2000 px² -> 50 px)
-SIZE_SPREAD = 2.5               # a consistent set: areas within this factor of their median
+SIZE_SPREAD = 2.0               # a consistent set: areas within this factor of their median
+CONTRAST_SPREAD = 1.5           # and contrasts within this one
 REFIND = 1.6                    # a dot's area within this factor of its blob's (the tracker's)
 SAME_DOT_PX = 2.0               # two refined centres this close are one dot
 
@@ -41,8 +42,9 @@ SAME_DOT_PX = 2.0               # two refined centres this close are one dot
 class ProposedDots:
     xy: np.ndarray          # (k,2) sub-pixel centres
     areas: np.ndarray       # (k,) px²
+    contrasts: np.ndarray   # (k,) grey levels over the ground around
     polarity: str
-    n_consistent: int       # how many have an area within SIZE_SPREAD of the median
+    n_consistent: int       # how many are alike (area and contrast near the medians)
 
 
 def _guesses(gray: np.ndarray, polarity: str, mask: np.ndarray) -> np.ndarray:
@@ -64,6 +66,7 @@ def find_all_dots(gray: np.ndarray, polarity: str, mask: np.ndarray) -> Proposed
     g = np.ascontiguousarray(gray, np.uint8)
     xy: list[np.ndarray] = []
     areas: list[float] = []
+    contrasts: list[float] = []
     h, w = g.shape
     for guess in _guesses(g, polarity, mask):
         # the window sized from the blob itself, as the tracker sizes it: one sized for the
@@ -79,13 +82,20 @@ def find_all_dots(gray: np.ndarray, polarity: str, mask: np.ndarray) -> Proposed
             continue
         xy.append(c)
         areas.append(r.dot.area)
+        contrasts.append(r.dot.contrast)
     P = np.array(xy, float).reshape(-1, 2)
-    A = np.array(areas, float)
-    consistent = 0
-    if len(A):
-        med = float(np.median(A))
-        consistent = int(np.count_nonzero((A <= med * SIZE_SPREAD) & (A >= med / SIZE_SPREAD)))
-    return ProposedDots(P, A, polarity, consistent)
+    found = ProposedDots(P, np.array(areas, float), np.array(contrasts, float), polarity, 0)
+    return ProposedDots(P, found.areas, found.contrasts, polarity, int(np.count_nonzero(_alike(found))))
+
+
+def _alike(dots: ProposedDots) -> np.ndarray:
+    """(k,) bool: area within SIZE_SPREAD and contrast within CONTRAST_SPREAD of the medians.
+    Printed dots are alike; the blobs of a texture vary in both."""
+    if len(dots.areas) == 0:
+        return np.zeros(0, bool)
+    a, c = float(np.median(dots.areas)), float(np.median(dots.contrasts))
+    return ((dots.areas <= a * SIZE_SPREAD) & (dots.areas >= a / SIZE_SPREAD)
+            & (dots.contrasts <= c * CONTRAST_SPREAD) & (dots.contrasts >= c / CONTRAST_SPREAD))
 
 
 def propose_dots(gray: np.ndarray, mask: np.ndarray, polarity: str | None = None) -> ProposedDots:
@@ -98,13 +108,9 @@ def propose_dots(gray: np.ndarray, mask: np.ndarray, polarity: str | None = None
 
 
 def consistent_only(dots: ProposedDots) -> ProposedDots:
-    """The dots whose area is within SIZE_SPREAD of the median (a target's dots are alike; a
-    stray blob of another size is something else)."""
-    if len(dots.areas) == 0:
-        return dots
-    med = float(np.median(dots.areas))
-    ok = (dots.areas <= med * SIZE_SPREAD) & (dots.areas >= med / SIZE_SPREAD)
-    return ProposedDots(dots.xy[ok], dots.areas[ok], dots.polarity, int(np.count_nonzero(ok)))
+    """The dots alike in area and contrast (``_alike``): a stray blob is something else."""
+    ok = _alike(dots)
+    return ProposedDots(dots.xy[ok], dots.areas[ok], dots.contrasts[ok], dots.polarity, int(np.count_nonzero(ok)))
 
 
 def nearest(xy: np.ndarray, distance: np.ndarray, n: int) -> np.ndarray:
