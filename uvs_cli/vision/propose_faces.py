@@ -127,17 +127,26 @@ def _segments(gray: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def find_lines(gray: np.ndarray, mask: np.ndarray) -> list[Line]:
     """The image's straight lines inside ``mask``, most covered first (up to MAX_LINES)."""
     cos_tol = np.cos(np.radians(MERGE_DEG))
+    segs = _segments(gray, mask)
     lines: list[Line] = []
-    for e in _segments(gray, mask):
+    N = np.zeros((len(segs), 2))            # the lines' normals and offsets, for one test of all
+    C = np.zeros(len(segs))
+    for e in segs:
         d = (e[1] - e[0]) / np.linalg.norm(e[1] - e[0])
-        for ln in lines:
-            if abs(float(d @ ln.d)) >= cos_tol and np.all(np.abs(e @ ln.n - ln.c) <= MERGE_PX):
+        k = len(lines)
+        if k:
+            along = np.abs(N[:k] @ np.array([d[1], -d[0]])) >= cos_tol     # |d · line's d|
+            near = (np.abs(e @ N[:k].T - C[:k]) <= MERGE_PX).all(axis=0)
+            hit = np.flatnonzero(along & near)
+            if len(hit):
+                ln = lines[int(hit[0])]
                 ln.ends.append(e)
                 ln.n, ln.c = _fit(ln.ends)
-                break
-        else:
-            n = np.array([-d[1], d[0]])
-            lines.append(Line(n, float(n @ e[0]), [e], []))
+                N[hit[0]], C[hit[0]] = ln.n, ln.c
+                continue
+        n = np.array([-d[1], d[0]])
+        lines.append(Line(n, float(n @ e[0]), [e], []))
+        N[k], C[k] = n, lines[-1].c
     for ln in lines:
         ln.intervals = [tuple(sorted((float(ln.d @ a), float(ln.d @ b)))) for a, b in ln.ends]
     lines.sort(key=lambda ln: -ln.covered(-1e9, 1e9))
