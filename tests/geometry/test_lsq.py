@@ -107,3 +107,22 @@ def test_the_batch_reports_a_start_that_is_not_finite_and_solves_the_others():
     for g in (got[0], got[2]):
         assert g.converged
         np.testing.assert_allclose(g.x, [2.0, 1.0, 0.5], atol=1e-9)
+
+
+def test_the_batch_ends_a_singular_problem_and_solves_the_others():
+    # a parameter no residual depends on makes JᵀJ singular: alone, that problem has no
+    # Gauss–Newton step; in a batch it must not stop the others (one stacked solve failed them all)
+    t = np.linspace(0.0, 4.0, 12)
+    y = 2.0 * np.exp(-t) + 0.5
+    good = _decay(t, y, np.ones_like(t))
+
+    def singular(x, jac):
+        r, J = good(x, jac)
+        return r, (None if J is None else J * np.array([1.0, 1.0, 0.0]))
+    funs = [good, singular, good]
+    X0 = np.array([[2.1, 0.9, 0.4], [2.1, 0.9, 0.4], [1.5, 1.5, 0.0]])
+    got = levenberg_marquardt_batch(_batch_of(funs), X0)
+    assert not got[1].converged and got[1].reason == "not_finite"
+    for g in (got[0], got[2]):
+        assert g.converged
+        np.testing.assert_allclose(g.x, [2.0, 1.0, 0.5], atol=1e-9)

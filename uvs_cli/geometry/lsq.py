@@ -51,6 +51,21 @@ def _solve(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
     return cast(FloatArray, np.linalg.solve(A, b))
 
 
+def _solve_batch(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
+    """np.linalg.solve of a stack of problems; a singular one gets a NaN solution (its problem
+    then ends as not_finite, as a singular step does alone) instead of failing the others."""
+    try:
+        return _solve(A, b)
+    except np.linalg.LinAlgError:
+        out = np.full(np.broadcast_shapes(A.shape[:-2], b.shape[:-2]) + b.shape[-2:], np.nan)
+        for i in range(len(out)):
+            try:
+                out[i] = np.linalg.solve(A[i], b[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
 def _with_jacobian(fun: ResidualFn, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(r, J) at x: a residual function asked for its Jacobian must give one."""
     r, J = fun(x, True)
@@ -241,7 +256,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: FloatArray, max_iteratio
             if gauge is not None:                # across the gauge only, as levenberg_marquardt
                 Q = np.linalg.qr(np.asarray(gauge(X[s]), float).transpose(0, 2, 1))[0]
                 A[s] = A[s] + (np.trace(A[s], axis1=1, axis2=2) / n)[:, None, None] * (Q @ Q.transpose(0, 2, 1))
-            S0[s] = np.linalg.solve(A[s], -G[s][..., None])[..., 0]
+            S0[s] = _solve_batch(A[s], -G[s][..., None])[..., 0]
             start[s] = False
             bad = ~np.all(np.isfinite(S0[s]), axis=1)
             for i in s[bad]:
@@ -266,7 +281,7 @@ def levenberg_marquardt_batch(fun: BatchResidualFn, X0: FloatArray, max_iteratio
             M = A[t] + (lam[t][:, None, None] * (D[t][:, :, None] * np.eye(n)))
             undamped = lam[t] == 0.0
             M[undamped] = A[t][undamped]
-            step = np.linalg.solve(M, -G[t][..., None])[..., 0]
+            step = _solve_batch(M, -G[t][..., None])[..., 0]
             step[undamped] = S0[t][undamped]
             if geodesic:
                 step = step + _geodesic_half_batch(fun, X[t], t, R[t], J[t], M, step)
@@ -306,6 +321,6 @@ def _geodesic_half_batch(fun: BatchResidualFn, X: FloatArray, idx: IntArray, R: 
     h = GEODESIC_H
     rv = fun(X + h * V, idx, False)[0]
     rvv = (2.0 / h) * ((rv - R) / h - (J @ V[..., None])[..., 0])
-    a = np.linalg.solve(M, -(J.transpose(0, 2, 1) @ rvv[..., None]))[..., 0]
+    a = _solve_batch(M, -(J.transpose(0, 2, 1) @ rvv[..., None]))[..., 0]
     keep = np.all(np.isfinite(a), axis=1) & (np.linalg.norm(a, axis=1) <= GEODESIC_MAX_RATIO * np.linalg.norm(V, axis=1))
     return np.where(keep[:, None], 0.5 * a, 0.0)
