@@ -76,3 +76,28 @@ def test_a_points_target_on_one_plane_is_refused_with_the_planar_message(tmp_pat
     words = kind_of(target).explain(corners, vr)
     assert words.startswith(PLANAR)
     assert "family 1 (top_1_1-top_" in words and "family 4 (" in words
+
+
+@pytest.mark.parametrize("kind", ["points", "dots"])
+@pytest.mark.parametrize("n_families", [2, 4])
+def test_a_target_whose_families_join_only_coplanar_points_is_refused_when_loaded(tmp_path, kind, n_families):
+    # a flat plate of five dots, every one declared on the plate's plane: whatever the images,
+    # every direction lies in that plane; the refusal says so rather than asking for more families
+    uv = {"tl": [85.0, 179.0], "tr": [215.0, 167.0], "br": [242.0, 248.0], "bl": [93.0, 266.0],
+          "c": [160.0, 213.0], "m": [150.0, 173.0]}
+    fams = [[["tl", "tr"], ["bl", "br"]], [["tl", "bl"], ["tr", "br"]],
+            [["tl", "c"], ["m", "br"]], [["tr", "c"], ["m", "bl"]]][:n_families]
+    doc = {"kind": kind, "points": uv, "coplanar_points": ["tl", "tr", "br", "bl", "c", "m"],
+           "vanishing_families": fams}
+    if kind == "dots":
+        doc["polarity"] = "bright"
+    with pytest.raises(TargetError) as ei:
+        load_target(_write(tmp_path, doc))
+    msg = str(ei.value)
+    assert PLANAR in msg and "tl-tr, tl-bl" in msg and "coplanar_points" in msg
+    assert "\n" not in msg and msg.startswith(str(tmp_path / "t.yaml"))
+    # one point off the plane (not in coplanar_points) and four families: loaded
+    doc["coplanar_points"] = ["tl", "tr", "br", "bl", "c"]
+    doc["vanishing_families"] = [[["tl", "tr"], ["bl", "br"]], [["tl", "bl"], ["tr", "br"]],
+                                 [["tl", "c"], ["m", "br"]], [["tr", "c"], ["m", "bl"]]]
+    assert load_target(_write(tmp_path, doc)).n_points == 6

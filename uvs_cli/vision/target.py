@@ -414,6 +414,13 @@ def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = froze
         if len({frozenset(q) for q in pairs}) != len(pairs):
             raise _fail(p, key, "the same pair twice")
         fams.append(tuple(pairs))
+    # every line of every family joins points declared on one plane: every direction lies in
+    # it, whatever the images (a flat plate of dots, one face's points), so no set of families
+    # can give R̄ and adding families would not help
+    if all(i in set(cop) for f in fams for pair in f for i in pair):
+        names_f = ", ".join(f"{names[f[0][0]]}-{names[f[0][1]]}" for f in fams)
+        raise _fail(p, "vanishing_families", f"{PLANAR_DIRECTIONS} (families: {names_f}; every point "
+                    f"of them is in coplanar_points)")
     if len(fams) < 4:
         raise _fail(p, "vanishing_families", f"need at least 4 families (four vanishing points), "
                     f"got {len(fams)}")
