@@ -186,10 +186,38 @@ def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def align(t: Template, image: np.ndarray, W0: np.ndarray, level: int | None = None,
           max_iterations: int = MAX_ITERATIONS) -> Alignment:
     """Refine W0 (template pixels -> image pixels) by inverse-compositional Gauss–Newton on the
-    template's samples at one level (``_pick_level`` unless given). ``image``: grey uint8 or
-    float32. The solution's NCC, residual and inside fraction let the caller judge it."""
+    template's samples, coarse to fine: first at the level above ``_pick_level``'s (when there
+    is one), then at that level from the coarse solution; a given ``level`` is used alone.
+    ``image``: grey uint8 or float32. The solution's NCC, residual and inside fraction let the
+    caller judge it.
+
+    Why coarse first: on a texture of sharp, fine detail (the black-and-white cells of printed
+    tags) the samples of strongest gradient sit on edges a pixel wide, where the linearisation
+    holds over a fraction of a pixel; started 0.3 px off, Gauss–Newton at the finest level
+    wandered off (NCC 0.66, then 46 px away on the next frame) where the level above converged
+    from the same start. The coarse level's blur widens that basin, and the fine level then
+    only polishes; when it ends matching worse than where it started, its start is kept."""
     img = image.astype(np.float32) if image.dtype != np.float32 else image
-    k = _pick_level(t, W0) if level is None else level
+    if level is not None:
+        return _align_level(t, img, W0, level, max_iterations)
+    k = _pick_level(t, W0)
+    if k + 1 == len(t.levels):
+        return _align_level(t, img, W0, k, max_iterations)
+    coarse = _align_level(t, img, W0, k + 1, max_iterations)
+    if not (coarse.inside >= 0.5 and coarse.ncc > 0.0):
+        return _align_level(t, img, W0, k, max_iterations)
+    fine = _align_level(t, img, coarse.W, k, max_iterations)
+    # the fine level only polishes: where it ends matching worse than the coarse solution
+    # does at the fine level, the coarse solution is kept (judged at the fine level)
+    start = _align_level(t, img, coarse.W, k, 0)
+    if fine.ncc >= start.ncc:
+        return fine
+    return Alignment(start.W, start.ncc, start.rms, start.inside, coarse.iterations, coarse.converged,
+                     k, start.inliers)
+
+
+def _align_level(t: Template, img: np.ndarray, W0: np.ndarray, k: int, max_iterations: int) -> Alignment:
+    """align at level k alone (img float32)."""
     lv = t.levels[k]
     S = np.diag([lv.scale, lv.scale, 1.0])               # level px -> template px
     W = np.asarray(W0, float) @ S                        # level px -> image px
