@@ -29,8 +29,15 @@ the first, a middle and the last frame as the desired image. ViSP's dot sequence
 ``mire-2/`` (bench/real_dots.py) have no calibration: consistency checks only, and the result of
 a points target on their dots.
 
-Run:  python bench/bench_real.py [--visp-images PATH] [--sequences castel,rbt,cube,mire-2]
-Writes bench/results/real.md (about four minutes on one core).
+After that, the targets a user writes for each sequence's planes (bench/real_faces.py,
+bench/real_dots_kind.py): ``kind: faces`` on castel (the tower's walls and roof, with and without
+the terrace) and rbt/sequence (the tag block and the cube's faces), ``kind: dots`` on cube/ and
+mire-2/, through ``uvs replay`` with ``--calibration causal`` and ``per-frame``; each aim's
+verdict is printed, and the exit code is 1 when one is missed.
+
+Run:  python bench/bench_real.py [--visp-images PATH] [--sequences castel,rbt,cube,mire-2] [--keep-before]
+Writes bench/results/real.md (--keep-before: the faces and dots targets only, the points
+targets' sections of the file kept).
 """
 
 from __future__ import annotations
