@@ -62,7 +62,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scenes import project_so3, rot_angle_deg  # noqa: E402
 import real_dots  # noqa: E402
-import real_dots_kind  # noqa: E402
 import real_faces  # noqa: E402
 import real_replay  # noqa: E402
 from real_reference import build_reference, read_cao, read_pos, read_visp_camera, tag_reference  # noqa: E402
@@ -442,41 +441,6 @@ def replay_text(r: dict) -> list[str]:
 AFTER = "## After: faces and dots targets"
 
 
-def after_section(faces: list[dict], dots: list[dict], points_runs: dict, points_text: str
-                  ) -> tuple[list[str], bool]:
-    """The faces and dots targets through ``uvs replay``, and each aim's verdict (False when
-    one is missed). ``points_runs``: {sequence: the points target's replay runs} when measured
-    in this run, for the fraction that rbt/sequence's aim multiplies."""
-    L = [AFTER, "", real_faces.ABOUT, ""]
-    aims = []
-    for s in faces:
-        for label, runs in s["variants"].items():
-            acc, tot = real_faces.pooled(runs, "causal")
-            frac = acc / max(tot, 1)
-            if s["name"] == "mbt-depth/castel":
-                aims.append((f"castel ({label}): at least 80 % of frames accepted", frac >= 0.8,
-                             f"{acc}/{tot} ({100 * frac:.0f} %) with the default calibration (causal)"))
-            if s["name"] == "rbt/sequence":
-                before = real_faces.points_fraction(points_runs[s["name"]]) if s["name"] in points_runs \
-                    else real_faces.fraction_in_text(points_text, s["name"])
-                aims.append((f"rbt/sequence ({label}): at least 3× the points target's {100 * before:.0f} %",
-                             frac >= 3 * before, f"{acc}/{tot} ({100 * frac:.0f} %) with the default calibration "
-                             f"(causal), against {100 * 3 * before:.0f} %"))
-    for r in dots:
-        if r["name"] == "mire-2":
-            aims.append(("mire-2: refused with the planar message", real_dots_kind.planar_refused(r),
-                         "; ".join(sorted({rp.get("error", "ran") for rp in r["replay"].values()}))))
-        if r["name"] == "cube":
-            aims.append(("cube/: at least 60 % of the frames where two faces are visible", False,
-                         real_dots_kind.CUBE_WHY))
-    L += ["Aims:", ""] + [real_faces.aim_line(n, ok, t) for n, ok, t in aims] + [""]
-    L += real_faces.write_faces(faces)
-    if dots:
-        L += ["### Dot targets (cube/, mire-2/: no calibration, no reference: refusals only)", "",
-              real_dots_kind.ABOUT, ""] + real_dots_kind.table(dots) + [""]
-    return L, all(ok for _, ok, _ in aims)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--visp-images", type=Path, default=os.environ.get("VISP_INPUT_IMAGE_PATH"),
@@ -510,11 +474,11 @@ def main() -> None:
             if name in a.sequences:
                 (Path(tmp) / name).mkdir()
                 faces.append(f(root, Path(tmp) / name))
-        for name, f in (("cube", real_dots_kind.cube), ("mire-2", real_dots_kind.mire)):
+        for name, f in (("cube", real_faces.real_dots_kind.cube), ("mire-2", real_faces.real_dots_kind.mire)):
             if name in a.sequences:
                 (Path(tmp) / (name + "_dots")).mkdir()
                 dots_after.append(f(root, Path(tmp) / (name + "_dots")))
-    after, ok = after_section(faces, dots_after, {r["name"]: r["replay"] for r in runs}, before)
+    after, ok = real_faces.after_section(AFTER, faces, dots_after, {r["name"]: r["replay"] for r in runs}, before)
     text = before + "\n".join(after) + "\n"
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)

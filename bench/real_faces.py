@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import yaml
 
+import real_dots_kind
 import real_replay
 
 FACES_MODES = ("per-frame", "causal")        # the comparison, then the default
@@ -236,3 +237,38 @@ def write_faces(seqs: list[dict]) -> list[str]:
             L += faces_table(runs, s["n_frames"])
             L.append("")
     return L
+
+
+def after_section(title: str, faces: list[dict], dots: list[dict], points_runs: dict, points_text: str
+                  ) -> tuple[list[str], bool]:
+    """The faces and dots targets through ``uvs replay``, and each aim's verdict (False when
+    one is missed). ``points_runs``: {sequence: the points target's replay runs} when measured
+    in this run, for the fraction that rbt/sequence's aim multiplies."""
+    L = [title, "", ABOUT, ""]
+    aims = []
+    for s in faces:
+        for label, runs in s["variants"].items():
+            acc, tot = pooled(runs, "causal")
+            frac = acc / max(tot, 1)
+            if s["name"] == "mbt-depth/castel":
+                aims.append((f"castel ({label}): at least 80 % of frames accepted", frac >= 0.8,
+                             f"{acc}/{tot} ({100 * frac:.0f} %) with the default calibration (causal)"))
+            if s["name"] == "rbt/sequence":
+                before = points_fraction(points_runs[s["name"]]) if s["name"] in points_runs \
+                    else fraction_in_text(points_text, s["name"])
+                aims.append((f"rbt/sequence ({label}): at least 3× the points target's {100 * before:.0f} %",
+                             frac >= 3 * before, f"{acc}/{tot} ({100 * frac:.0f} %) with the default calibration "
+                             f"(causal), against {100 * 3 * before:.0f} %"))
+    for r in dots:
+        if r["name"] == "mire-2":
+            aims.append(("mire-2: refused with the planar message", real_dots_kind.planar_refused(r),
+                         "; ".join(sorted({rp.get("error", "ran") for rp in r["replay"].values()}))))
+        if r["name"] == "cube":
+            aims.append(("cube/: at least 60 % of the frames where two faces are visible", False,
+                         real_dots_kind.CUBE_WHY))
+    L += ["Aims:", ""] + [aim_line(n, ok, t) for n, ok, t in aims] + [""]
+    L += write_faces(faces)
+    if dots:
+        L += ["### Dot targets (cube/, mire-2/: no calibration, no reference: refusals only)", "",
+              real_dots_kind.ABOUT, ""] + real_dots_kind.table(dots) + [""]
+    return L, all(ok for _, ok, _ in aims)
