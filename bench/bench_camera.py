@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Near the goal: R̄ measured with the log's own causal camera estimate, against calibrated PnP.
 
-    python bench/bench_camera.py [--scenes 2] [--vision-seqs 1] [--seed 0] [--families near,dicts]
+    python bench/bench_camera.py [--scenes 120] [--vision-seqs 8] [--seed 0] [-j 2] [--families near,dicts]
 
 Each scene is a short log, not a pair: bench_scenes' random ChArUco scenes (its families: rig,
 target, A with or without skew, blur, noise, JPEG; the desired pose and a start 3–30° away)
@@ -21,14 +21,21 @@ some board with fewer than MIN_DESIRED_CORNERS corners is drawn again). Per fram
 Reported: median rotation error on the frames whose true rotation to the desired pose is under
 1°, and over all frames, per family; the ratio to PnP; the share of frames measured with Â;
 the error of Â at the last frame. Writes bench/results/camera.md.
+
+Aims (the verdict is printed; exit status 1 when one is missed): in every family, the camera
+path's median on the frames under 1° at most AIM_NEAR × PnP's on the same frames, and over all
+frames at most AIM_ALL × PnP's. Each scene draws from its own generator (seed, family, index),
+so ``-j 2`` (scenes in two processes) gives the same numbers as ``-j 1``.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -48,10 +55,15 @@ from uvs_cli.vision.target import load_target  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "camera.md"
-N_FRAMES, TAU, REST = 14, 3.0, 2
+# 10 approach frames with the angle left falling as exp(−k/2.2) reach exp(−9/2.2) = 1.7 % of the
+# start, as 14 at exp(−k/3) did (1.3 %), for 3/4 of the frames: the run fits in ~20 min at 120
+# scenes a family on 2 shared cores
+N_FRAMES, TAU, REST = 10, 2.2, 2
+SUPERSAMPLE = 2           # the renderer's canvas 2× (not 4×) the image: a quarter of its pixels
 VISION_FRAMES = 60
 NEAR_DEG = 1.0
 MIN_DESIRED_CORNERS = 8   # every board this well seen in the desired image
+AIM_NEAR, AIM_ALL = 1.3, 1.2   # camera / PnP medians: frames under NEAR_DEG, all frames
 
 
 def _pnp_R(target, place, fc, A):
@@ -95,10 +107,12 @@ def charuco_log(fam, rng, tmp: Path, idx: int) -> dict:
         s = [float(np.exp(-k / TAU)) for k in range(N_FRAMES)] + [0.0] * REST
         poses = [_interp_pose(P_d, P_c, sk) for sk in s]
         try:
-            des = detect_corners(target, degrade(render_rig(target, place, A, *P_d, fam.size), fam, rng))
+            des = detect_corners(target, degrade(render_rig(target, place, A, *P_d, fam.size,
+                                                            supersample=SUPERSAMPLE), fam, rng))
             if min(len(b) for b in des.boards) < MIN_DESIRED_CORNERS:
                 continue     # a board the desired image hardly shows: no log to servo on; draw again
-            frames = [(detect_corners(target, degrade(render_rig(target, place, A, R, t, fam.size), fam, rng)),
+            frames = [(detect_corners(target, degrade(render_rig(target, place, A, R, t, fam.size,
+                                                                 supersample=SUPERSAMPLE), fam, rng)),
                        R @ P_d[0].T) for R, t in poses]
             break
         except cv2.error:
@@ -111,16 +125,36 @@ def vision_log(rng) -> dict:
     rig = reference_placements()
     eye_d, (R_d, t_d) = bv.desired_pose(rng)
     eye_s, R_s = bv.start_pose(target, rig, R_d, eye_d, rng)
-    des = detect_corners(target, render_rig(target, rig, bv.A_TRUE, R_d, t_d, bv.SIZE, bv.SIGMA, rng))
+    des = detect_corners(target, render_rig(target, rig, bv.A_TRUE, R_d, t_d, bv.SIZE, bv.SIGMA, rng,
+                                            supersample=SUPERSAMPLE))
     w_total = bv.log_so3(R_s @ R_d.T)
     frames = []
     for k in range(VISION_FRAMES):
         sk = 1.0 - np.exp(-k / 12.0)
         R_c = exp_so3((1 - sk) * w_total) @ R_d
         t_c = -R_c @ (eye_s + sk * (eye_d - eye_s))
-        img = render_rig(target, rig, bv.A_TRUE, R_c, t_c, bv.SIZE, bv.SIGMA, rng)
+        img = render_rig(target, rig, bv.A_TRUE, R_c, t_c, bv.SIZE, bv.SIGMA, rng, supersample=SUPERSAMPLE)
         frames.append((detect_corners(target, img), R_c @ R_d.T))
     return _score_log(target, rig, bv.A_TRUE, des, frames)
+
+
+def _family(name: str):
+    return next(f for f in FAMILIES if f.name == name)
+
+
+def _task(job: tuple) -> tuple:
+    """One scene (in a worker process): ("charuco", family, index, seed) or ("vision", index, seed)."""
+    cv2.setNumThreads(1)      # the scenes run in parallel: one thread each
+    t0 = time.process_time()
+    if job[0] == "vision":
+        _, i, seed = job
+        out = vision_log(np.random.default_rng([seed, 1, i]))
+    else:
+        _, name, i, seed = job
+        fam = _family(name)
+        with tempfile.TemporaryDirectory() as d:
+            out = charuco_log(fam, np.random.default_rng([seed, sum(map(ord, name)), i]), Path(d), i)
+    return job, out, time.process_time() - t0
 
 
 def summarise(logs: list[dict]) -> dict:
@@ -137,69 +171,104 @@ def summarise(logs: list[dict]) -> dict:
     out["A_err"] = [lg["A_err"] for lg in logs if lg["A_err"] is not None]
     out["refits"] = [lg["refits"] for lg in logs]
     out["t_cam"] = sum(lg["t_cam"] for lg in logs) / max(1, len(rows))
+    out["scenes"] = len(logs)
     return out
 
 
-def write(res: dict, args) -> str:
+def verdict(res: dict) -> tuple[bool, list[str]]:
+    """Per family: camera / PnP against AIM_NEAR (frames under 1°) and AIM_ALL (all frames)."""
+    ok, lines = True, []
+    for name, r in res.items():
+        for where, aim in (("near", AIM_NEAR), ("all", AIM_ALL)):
+            x = r[where]
+            ratio = x["camera"] / x["pnp"]
+            met = bool(np.isfinite(ratio) and ratio <= aim)
+            ok &= met
+            lines.append(f"- {name}, {'frames under 1°' if where == 'near' else 'all frames'}: camera "
+                         f"{ratio:.2f}× PnP (aim ≤ {aim}×; per-frame {x['best'] / x['pnp']:.2f}×) — "
+                         f"{'met' if met else 'MISSED'}")
+    return ok, lines
+
+
+def write(res: dict, args, wall: float, cpu: float) -> str:
     lines = ["# R̄ with the log's own camera estimate, near the goal (bench/bench_camera.py)", "",
              f"Scenes: {args.scenes} per bench_scenes ChArUco family ({N_FRAMES} approach frames, the "
              f"angle left falling as exp(−k/{TAU:g}), then {REST} at the goal) and {args.vision_seqs} "
-             f"bench_vision sequence(s) of {VISION_FRAMES} frames; seed {args.seed}. A short run (shared "
-             "machine): medians over few scenes.",
-             "`camera` = measure_with_camera with the causal CameraEstimate (desired image + frames so far; "
-             "frames before Â is determined are measured by `best` and count here as that); `best` = "
-             "today's default per-frame estimator; `pnp` = calibrated PnP with the true A on the same corners.",
+             f"bench_vision sequence(s) of {VISION_FRAMES} frames; seed {args.seed}; -j {args.jobs}: "
+             f"{wall / 60:.1f} min wall, {cpu / 60:.1f} min CPU in the scenes (2 shared cores). Rendered with a "
+             f"{SUPERSAMPLE}× canvas (bench_scenes: 4×), the same images for every contender.",
+             "`camera` (after: the camera learned once per log, `--calibration causal`) = measure_with_camera "
+             "with the causal CameraEstimate (desired image + frames so far; frames before Â is determined "
+             "are measured per frame and count here as that); `per-frame` (before: `--calibration "
+             "per-frame`) = the estimator `best` fitting the camera anew in each frame; `PnP` = calibrated "
+             "PnP with the true A on the same corners.",
              "Frames: those under 1° (or all), of which valid for camera / best / PnP; the medians are over "
              "the frames all three measured (`common`), of which `with Â` were measured with the estimate "
              "(the rest fell back to `best`). uvs refuses some scenes' frames outright (SPEC §2: "
              "degenerate vanishing points), whichever estimator; PnP has no such rule.",
-             "", "| family | frames < 1° (valid c/b/p; common, with Â) | camera ° | best ° | PnP ° | camera / PnP | best / PnP "
-             "| all frames (valid c/b/p; common, with Â) | camera ° | best ° | PnP ° | camera / PnP | best / PnP |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| family | scenes | frames < 1° (valid c/b/p; common, with Â) | camera ° | per-frame ° | PnP ° | camera / PnP "
+             "| per-frame / PnP | all frames (valid c/b/p; common, with Â) | camera ° | per-frame ° | PnP ° "
+             "| camera / PnP | per-frame / PnP |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res.items():
         n, a = r["near"], r["all"]
 
         def count(x):
             return f"{x['frames']} ({x['camera_n']}/{x['best_n']}/{x['pnp_n']}; common {x['common']}, with Â {x['used']})"
-        lines.append(f"| {name} | {count(n)} | {n['camera']:.4f} | {n['best']:.4f} | "
+        lines.append(f"| {name} | {r['scenes']} | {count(n)} | {n['camera']:.4f} | {n['best']:.4f} | "
                      f"{n['pnp']:.4f} | {n['camera'] / n['pnp']:.2f}× | {n['best'] / n['pnp']:.2f}× | "
                      f"{count(a)} | {a['camera']:.4f} | {a['best']:.4f} | {a['pnp']:.4f} | "
                      f"{a['camera'] / a['pnp']:.2f}× | {a['best'] / a['pnp']:.2f}× |")
-    lines += ["", "Â at the last frame of each log (estimate − truth), and the number of views at each refit:", ""]
+    ok, vlines = verdict(res)
+    lines += ["", f"Aims: camera / PnP ≤ {AIM_NEAR}× on the frames under 1° and ≤ {AIM_ALL}× over all "
+              f"frames, in every family — {'met' if ok else 'MISSED'}:", ""] + vlines
+    lines += ["", "Â at the last frame of each log (estimate − truth; median |error| and p90 over the "
+              "logs whose estimate exists), and the number of views at each refit of the first logs:", "",
+              "| family | logs with Â | fx % | fy % | skew px | cx px | cy px |", "|---|---|---|---|---|---|---|"]
     for name, r in res.items():
-        for e, rf in zip(r["A_err"], r["refits"]):
-            lines.append(f"- {name}: " + ", ".join(f"{k} {v:+.3f}" for k, v in e.items()) + f"; refits at {rf}")
+        errs = r["A_err"]
+        cells = []
+        for k in ("fx %", "fy %", "skew px", "cx px", "cy px"):
+            v = np.abs([e[k] for e in errs]) if errs else np.array([np.nan])
+            cells.append(f"{np.median(v):.3f} / {np.percentile(v, 90):.3f}")
+        lines.append(f"| {name} | {len(errs)}/{r['scenes']} | " + " | ".join(cells) + " |")
+    lines += [""] + [f"- {name}: refits at " + "; ".join(str(rf) for rf in r["refits"][:3])
+                     for name, r in res.items()]
     lines += ["", "Wall time per frame of the camera path (add the view, refit when due, measure): " +
               ", ".join(f"{k} {1000 * r['t_cam']:.0f} ms" for k, r in res.items()) +
               " (the machine was shared; indicative only).", ""]
     return "\n".join(lines)
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=2)
-    ap.add_argument("--vision-seqs", type=int, default=1)
+    ap.add_argument("--scenes", type=int, default=120)
+    ap.add_argument("--vision-seqs", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("-j", "--jobs", type=int, default=1)
     ap.add_argument("--families", default="near,dicts,far_small,skew_jpeg_blur")
     args = ap.parse_args()
-    res = {}
-    with tempfile.TemporaryDirectory() as d:
-        for fam in [f for f in FAMILIES if f.kind == "charuco" and f.name in args.families.split(",")]:
-            rng = np.random.default_rng([args.seed, sum(map(ord, fam.name))])
-            logs = []
-            for i in range(args.scenes):
-                logs.append(charuco_log(fam, rng, Path(d), i))
-                print(f"{fam.name} {i}: refits {logs[-1]['refits']} A_err {logs[-1]['A_err']}", flush=True)
-            res[fam.name] = summarise(logs)
-    if args.vision_seqs:
-        rng = np.random.default_rng(args.seed)
-        logs = [vision_log(rng) for _ in range(args.vision_seqs)]
-        res["bench_vision"] = summarise(logs)
-    text = write(res, args)
+    fams = [f.name for f in FAMILIES if f.kind == "charuco" and f.name in args.families.split(",")]
+    # scenes interleaved across families, so that every family advances together
+    jobs = [("charuco", name, i, args.seed) for i in range(args.scenes) for name in fams]
+    jobs += [("vision", i, args.seed) for i in range(args.vision_seqs)]
+    logs: dict[str, dict] = {name: {} for name in fams + ["bench_vision"]}
+    t0, cpu = time.perf_counter(), 0.0
+    ctx = multiprocessing.get_context("spawn")      # fresh workers: no OpenCV state forked
+    with ProcessPoolExecutor(max(1, args.jobs), mp_context=ctx) as pool:
+        for n, (job, out, dt) in enumerate(pool.map(_task, jobs, chunksize=1)):
+            cpu += dt
+            key = ("bench_vision", job[1]) if job[0] == "vision" else (job[1], job[2])
+            logs[key[0]][key[1]] = out
+            if (n + 1) % 20 == 0 or n + 1 == len(jobs):
+                print(f"{n + 1}/{len(jobs)} scenes, {time.perf_counter() - t0:.0f} s", flush=True)
+    res = {name: summarise([lg[i] for i in sorted(lg)]) for name, lg in logs.items() if lg}
+    text = write(res, args, time.perf_counter() - t0, cpu)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(text)
     print(text)
+    return 0 if verdict(res)[0] else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
