@@ -5,7 +5,8 @@ reports rests on sub-pixel differences between the current corners and the desir
 corner refined one way when tracked and another way when detected is off by a bias that no
 averaging removes: the default replay was 0.038° off at rest where --no-track was 0.010°,
 before tracked and detected corners shared one sub-pixel refinement (vision.subpix). Scored
-against the rendered truth.
+against the rendered truth, with the default replay as it runs (tracking, and the camera
+learned from the tracked corners: calibration causal).
 """
 
 from __future__ import annotations
@@ -79,27 +80,47 @@ def replays(resting_log, tmp_path_factory):
 
     log, cfg_path, poses = resting_log
     cfg, d = load_config(cfg_path), tmp_path_factory.mktemp("rest_out")
+    assert cfg.calibration == "causal"          # the default: the camera learned from the log
     out = {}
-    # each frame measured on its own, so that the comparison is of the corners alone (with the
-    # camera learned from the log, the default, see docs/accuracy.md)
+    # the default replay as it is (tracking, and Â learned from the same tracked corners),
+    # against the same replay detecting every frame
     for name, track in (("default", None), ("no-track", False)):
         path = d / f"{name}.uvs.mcap"
-        replay(ReplayOptions(log=log, config=cfg, out=path, jobs=1, force=True, track=track,
-                             calibration="per-frame"))
+        replay(ReplayOptions(log=log, config=cfg, out=path, jobs=1, force=True, track=track))
         out[name] = _rotation_errors(path, poses)
     return out
 
 
-def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
+REST_MARGIN_DEG = 0.01      # tracked within this of --no-track on the resting frames
+MEAN_MARGIN = 1.01          # the whole log's mean error, tracked, at most this × --no-track's
+MEDIAN_MARGIN = 1.05        # ... and its median
+
+
+def _split(replays):
     n_rest = int(round(REST * N_FRAMES))
     rest = slice(N_FRAMES - n_rest, N_FRAMES - 1)      # resting frames but the desired one
     (trk, n_tracked), (det, _) = replays["default"], replays["no-track"]
     assert np.all(np.isfinite(trk)) and np.all(np.isfinite(det))
     assert np.all(n_tracked[rest] > 0), n_tracked      # the default replay really tracks there
+    return trk, det, rest
+
+
+def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
+    trk, det, rest = _split(replays)
     rest_trk, rest_det = np.median(trk[rest]), np.median(det[rest])
-    assert abs(rest_trk - rest_det) <= 0.01, (rest_trk, rest_det, trk[rest], det[rest])
-    all_trk, all_det = np.median(trk), np.median(det)   # tracking may be the luckier one
-    assert all_trk <= 1.05 * all_det, (all_trk, all_det)
+    assert abs(rest_trk - rest_det) <= REST_MARGIN_DEG, (rest_trk, rest_det, trk[rest], det[rest])
+    assert np.all(trk[rest] <= det[rest] + REST_MARGIN_DEG), (trk[rest], det[rest])    # and frame by frame
+    # over the whole log, the mean: tracked corners land within 0.002 px RMS of detection's in
+    # the same image while the camera moves, and that moves single frames both ways
+    assert np.mean(trk) <= MEAN_MARGIN * np.mean(det), (np.mean(trk), np.mean(det))
+
+
+@pytest.mark.xfail(strict=True, reason="the median of 39 frames moves by about ±5 % with the "
+                   "tracked corners' 0.002 px RMS departures from detection: +5.4 % on this render "
+                   "(seed 3), +6.0, +5.1, -4.9, -1.6 % on seeds 4-7, the means within 0.4 %")
+def test_default_replay_whole_log_median_within_5_percent_of_no_track(replays):
+    trk, det, _ = _split(replays)
+    assert np.median(trk) <= MEDIAN_MARGIN * np.median(det), (np.median(trk), np.median(det))
 
 
 def test_tracked_corners_at_rest_are_where_detection_puts_them(target, rig):
