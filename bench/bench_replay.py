@@ -21,7 +21,8 @@ machine load hits them alike:
 Reported: median wall time and frames/s, the ratio to the script (per round, median), the
 process tree's CPU and peak RSS (sampled from /proc every 20 ms, workers included), and the CPU
 per frame of each stage before and after track-then-verify. The verdict on the aim is printed;
-exit status 1 when it is missed. Writes bench/results/replay.md.
+exit status 1 when it is missed, or when tracking costs accuracy on the resting scene
+(REST_AIM_DEG at rest, WHOLE_AIM over the log). Writes bench/results/replay.md.
 """
 
 from __future__ import annotations
@@ -401,6 +402,22 @@ def accuracy() -> dict[str, dict[str, float]]:
     return out
 
 
+REST_AIM_DEG = 0.01     # tracked at rest within this of --no-track (median of the resting frames)
+WHOLE_AIM = 1.05        # tracked whole-log median at most this × --no-track's
+
+
+def tracking_verdict(acc: dict[str, dict[str, float]]) -> tuple[bool, str]:
+    """Whether tracking cost accuracy on the resting scene: its resting frames within REST_AIM_DEG
+    of --no-track's, its whole-log median within WHOLE_AIM × --no-track's."""
+    trk, det = acc["resting scene, track-then-verify (default)"], acc["resting scene, --no-track"]
+    d_rest = trk["rest_median"] - det["rest_median"]
+    ratio = trk["rot_median"] / det["rot_median"]
+    ok = bool(abs(d_rest) <= REST_AIM_DEG and ratio <= WHOLE_AIM)
+    return ok, (f"Aim: on the resting scene the default replay (tracking) within {REST_AIM_DEG}° of --no-track "
+                f"at rest ({d_rest:+.4f}°) and its whole-log median within {100 * (WHOLE_AIM - 1):.0f} % "
+                f"({100 * (ratio - 1):+.1f} %) — {'met' if ok else 'MISSED'}.")
+
+
 def accuracy_lines(acc: dict[str, dict[str, float]]) -> list[str]:
     n_rest = int(round(REST_FRACTION * N_FRAMES))
     lines = ["## Accuracy of what the replay writes (R̄ and α of OUT against the rendered truth)", "",
@@ -414,14 +431,17 @@ def accuracy_lines(acc: dict[str, dict[str, float]]) -> list[str]:
               "is left out. The resting scene: the same approach in "
               f"{N_FRAMES - n_rest} frames, then {n_rest} frames at the goal that differ from the desired "
               "image (the last) by noise only; 'at rest' scores those. bench/bench_vision.py and "
-              "bench/bench_scenes.py measure the estimators on other scenes.)", ""]
+              "bench/bench_scenes.py measure the estimators on other scenes.)", "",
+              tracking_verdict(acc)[1], ""]
     return lines
 
 
-def write_accuracy_only() -> None:
-    """Re-run the accuracy table alone and replace it in RESULTS (the timing sections stay)."""
+def write_accuracy_only() -> int:
+    """Re-run the accuracy table alone and replace it in RESULTS (the timing sections stay);
+    1 when tracking missed its aim on the resting scene."""
     make_log()
-    lines = accuracy_lines(accuracy())
+    acc = accuracy()
+    lines = accuracy_lines(acc)
     print("\n".join(lines))
     text = RESULTS.read_text() if RESULTS.exists() else ""
     head = "## Accuracy of what the replay writes"
@@ -432,6 +452,7 @@ def write_accuracy_only() -> None:
     else:
         text += "\n" + "\n".join(lines) + "\n"
     RESULTS.write_text(text)
+    return 0 if tracking_verdict(acc)[0] else 1
 
 
 # ------------------------------------------------------------------ parent: timing + memory
@@ -513,8 +534,7 @@ def main() -> int:
     ap.add_argument("--accuracy", action="store_true", help="only the accuracy table, updated in place")
     args = ap.parse_args()
     if args.accuracy:
-        write_accuracy_only()
-        return 0
+        return write_accuracy_only()
     if args.child:
         kind = args.child[0]
         log = {"long": LONG, "jpeg": JPEG}.get(args.child[-1], LOG)
@@ -593,7 +613,8 @@ def main() -> int:
               f"{long_run['peak_rss_mb']:.0f} MB for {N_FRAMES * LONG_PASSES} "
               f"({long_run['frames']} frames in {long_run['seconds']:.1f} s; at most 5 segments of 10 "
               "frames in flight, the writer queue bounded, the input copied in step).", ""]
-    lines += accuracy_lines(accuracy())
+    acc = accuracy()
+    lines += accuracy_lines(acc)
     before, after = breakdown_before(), breakdown_after()
     counts = after.pop("_counts")
     lines += ["## CPU per frame by stage (ms, one process, one OpenCV thread, least of 3 passes)", ""]
@@ -618,7 +639,7 @@ def main() -> int:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print("\n".join(lines))
-    return 0 if met else 1
+    return 0 if met and tracking_verdict(acc)[0] else 1
 
 
 if __name__ == "__main__":
