@@ -39,9 +39,12 @@ __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measur
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
 REFIT_FACTOR = 2.0       # refit when tr Cov(Â) has fallen by this factor since the last fit
 # Â is used for measuring once the 1σ of each of its five parameters is below this share of the
-# focal length: an error ε of Â becomes an error of about ε·θ of a rotation θ, and 0.3 % at 10°
-# is 0.03°, below what two views of the boards determine (bench/results/camera.md)
-DETERMINED_SIGMA = 0.003
+# focal length. The current and desired views are fitted under Â in one problem, so most of an
+# error of Â cancels in their relative rotation: on 12-frame logs of the ChArUco families (starts
+# 3–30° away) Â used from 2 % on measured 0.79–0.86× calibrated PnP's median under 1° and
+# 0.93–1.01× over all frames, where 0.3 % left most frames of small boards to the per-frame fit
+# (2.0× PnP under 1°; bench/results/camera.md)
+DETERMINED_SIGMA = 0.02
 PARAMETERS = ("fx", "fy", "skew", "cx", "cy")
 
 
