@@ -21,7 +21,9 @@ Ratios: the script's wall time over the replay's in the same round, median over 
 The table by stage and by process comes from one more replay of each 90-frame JPEG log with
 every stage's function wrapped (CPU time of its thread, outermost call only), in the main
 process, its writer thread and the workers; with --baseline-src DIR also for the code in DIR
-(a checkout of an earlier revision), as "before". Exit status 1 when an aim is missed.
+(a checkout of an earlier revision), as "before". Then the accuracy table and the resting
+scene's verdict on tracking (bench/replay_accuracy.py). Exit status 1 when an aim is missed, the
+speed aims or tracking's on the resting scene (with --accuracy: tracking's alone).
 """
 
 from __future__ import annotations
@@ -67,14 +69,16 @@ def config_for(stem: str, target: Path) -> Path:
     mg = _tools()
     path = OUT / f"{stem}_bench.yaml"
     if not path.exists():
+        OUT.mkdir(parents=True, exist_ok=True)
         mg.write_config(path, target=target.resolve(),
                         bounds={"a11": [700, 1300], "a22": [700, 1300], "a12_max": 10,
                                 "a13_max": 500, "a23_max": 400})
     return path
 
 
-def make_log(path: Path, target_path: Path, n: int, jpeg: bool) -> None:
-    """Render ``n`` frames of the bench approach of the rig in ``target_path`` (once)."""
+def make_log(path: Path, target_path: Path, n: int, jpeg: bool, poses: list | None = None) -> None:
+    """Render ``n`` frames of the bench approach of the rig in ``target_path`` (once; ``poses``:
+    another scene's camera poses instead)."""
     if path.exists():
         return
     import cv2
@@ -90,7 +94,7 @@ def make_log(path: Path, target_path: Path, n: int, jpeg: bool) -> None:
     rng = np.random.default_rng(1)
     tmp = path.with_suffix(".part")
     with OutputWriter(tmp, "ros2", compression="none") as w:
-        for k, (R, t) in enumerate(mg.trajectory(n)):
+        for k, (R, t) in enumerate(mg.trajectory(n) if poses is None else poses):
             gray = render_rig(target, mg.placements(), A_BENCH, R, t, SIZE, 1.0, rng)
             stamp = mg.STAMP0_NS + int(round(k * 1e9 / 30))
             if jpeg:
@@ -394,61 +398,6 @@ def stage_lines(title: str, st: dict) -> list[str]:
     return lines + [""]
 
 
-# ------------------------------------------------------------------ accuracy (the replay's own output)
-
-def accuracy_lines(all_logs: list[dict]) -> list[str]:
-    """R̄ and α of what the default replay writes, against the rendered truth (the true A and
-    poses, used only to score), on each rig's 90-frame rgb8 log."""
-    from uvs_cli.logs.readback import read_derived
-    from uvs_cli.sim.render import corner_depths
-    from uvs_cli.vision.target import load_target
-
-    mg = _tools()
-    Ai = np.linalg.inv(A_BENCH)
-    lines = ["## Accuracy of what the replay writes (R̄ and α of OUT against the rendered truth)", "",
-             "| log | frames | R̄ error median ° | p90 ° | max ° | α error median % | p90 % |",
-             "|---|---|---|---|---|---|---|"]
-    poses = mg.trajectory(N_FRAMES)
-    R_d, t_d = poses[-1]
-    for lg in (x for x in all_logs if x["kind"] == "short" and x["encoding"] == "rgb8"):
-        target = load_target(RIGS[lg["rig"]][1])
-        ids, bi = list(target.coplanar.corner_ids), target.coplanar.board_index
-        z_d = corner_depths(target, mg.placements(), bi, R_d, t_d)[ids]
-        with tempfile.TemporaryDirectory(dir=OUT) as tmp:
-            out = Path(tmp) / "o.uvs.mcap"
-            subprocess.run([sys.executable, "-m", "uvs_cli", "replay", str(lg["path"]), "-c", str(lg["config"]),
-                            "-o", str(out), "-j", "2"], check=True, capture_output=True)
-            states = read_derived(out)["/uvs/state"]
-        rot, alpha = [], []
-        for k, st in enumerate(states[:-1]):           # the last is the desired image itself
-            if not st["valid"]:
-                continue
-            U, _, Vt = np.linalg.svd(Ai @ np.asarray(st["rbar"]).reshape(3, 3) @ A_BENCH)
-            chord = np.linalg.norm(U @ Vt - poses[k][0] @ R_d.T) / (2 * np.sqrt(2))
-            rot.append(np.degrees(2 * np.arcsin(min(chord, 1.0))))
-            z_c = corner_depths(target, mg.placements(), bi, *poses[k])[ids]
-            alpha.extend(np.abs(np.asarray(st["alpha"]) / (z_d / z_c) - 1.0) * 100)
-        lines.append(f"| {lg['rig']}, {N_FRAMES} frames rgb8 | {len(rot)} | {np.median(rot):.4f} | "
-                     f"{np.percentile(rot, 90):.4f} | {np.max(rot):.4f} | {np.median(alpha):.3f} | "
-                     f"{np.percentile(alpha, 90):.3f} |")
-    return lines + [""]
-
-
-def write_accuracy_only() -> None:
-    """The accuracy table alone, replacing its section of RESULTS (the timing sections stay)."""
-    lines = accuracy_lines(logs())
-    print("\n".join(lines))
-    text = RESULTS.read_text() if RESULTS.exists() else ""
-    head = "## Accuracy of what the replay writes"
-    if head in text:
-        a = text.index(head)
-        b = text.find("\n## ", a + len(head))
-        text = text[:a] + "\n".join(lines) + ("\n" + text[b + 1:] if b >= 0 else "\n")
-    else:
-        text += "\n" + "\n".join(lines) + "\n"
-    RESULTS.write_text(text)
-
-
 def mean_command(out: Path) -> str:
     from uvs_cli.logs.readback import read_derived
 
@@ -459,6 +408,17 @@ def mean_command(out: Path) -> str:
 
 
 # ------------------------------------------------------------------ main
+
+OWN = ("# Replay speed", "## Agreement with the script", "## CPU by stage", "## Verdict",
+       "## Accuracy of what the replay writes")  # the sections this bench writes; others are kept
+
+
+def kept_sections() -> list[str]:
+    """The sections of RESULTS other benches wrote (bench_measure.py's), to keep in a full run."""
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    parts = ["## " + p for p in ("\n" + text).split("\n## ")[1:]]
+    return [p.rstrip("\n") + "\n" for p in parts if not p.startswith(OWN)]
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -475,9 +435,10 @@ def main() -> int:
         child_uvs(args.child_uvs)
     if args.child_stages:
         child_stages(args.child_stages[1:], Path(args.child_stages[0]))
+    import replay_accuracy as ra  # the accuracy part (it imports this module: not at the top)
+
     if args.accuracy:
-        write_accuracy_only()
-        return 0
+        return ra.write_accuracy_only()
     all_logs = logs()
     contenders = [("anchor script", None), ("uvs replay (default)", []), ("uvs replay --estimator paper",
                                                                           ["--estimator", "paper"])]
@@ -565,7 +526,11 @@ def main() -> int:
         if args.baseline_src:
             lines += stage_lines(f"Before ({lg['rig']})", stage_table(lg, args.baseline_src))
         lines += stage_lines(f"Now ({lg['rig']})", stage_table(lg))
+    acc = ra.accuracy()
+    ok, text = ra.tracking_verdict(acc)
+    verdicts.append((text, ok))
     lines += ["## Verdict", ""] + [f"- {'met' if ok else 'MISSED'}: {text}" for text, ok in verdicts] + [""]
+    lines += ra.accuracy_lines(acc) + kept_sections()
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print("\n".join(lines))
