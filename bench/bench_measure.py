@@ -44,10 +44,12 @@ def _corners(n: int):
     from uvs_cli.logs.reader import open_log
     from uvs_cli.vision.detect import detect_corners, to_gray
 
-    br.make_log()
-    cfg = load_config(br.CONFIG)
+    stem, target_path = br.RIGS["two-face 6×6 DICT_5X5_100"]
+    log = br.OUT / f"{stem}_{br.N_FRAMES}_rgb8.mcap"          # bench_replay's 90-frame rgb8 log
+    br.make_log(log, target_path, br.N_FRAMES, jpeg=False)
+    cfg = load_config(br.config_for(stem, target_path))
     target = cfg.load_target()
-    frames = list(open_log(br.LOG).iter_frames(cfg.topic))[:n]
+    frames = list(open_log(log).iter_frames(cfg.topic))[:n]
     corners = [detect_corners(target, to_gray(f.image)) for f in frames]
     return target, corners, corners[-1]          # desired: the last frame, as in the config
 
