@@ -42,6 +42,7 @@ def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path, short_logs):
     _same(out / "approach.uvs.mcap", _replay(approach, tmp_path / "ref.uvs.mcap"))
 
 
+@pytest.mark.slow  # three batches of the golden fixtures; CI runs it
 def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path, short_logs):
     golden = tmp_path / "golden"
     golden.mkdir()

@@ -41,7 +41,8 @@ def test_replay_out_and_summary_get_the_umask_mode(tmp_path, short_logs, mask):
     ("report.png", ["report", str(GOLDEN), "-o", "{out}"]),
     ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"]),
     ("sim.mcap", ["simulate", "-c", "{short_sim}", "-o", "{out}"]),
-    ("sim.bag", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag1"]),
+    pytest.param("sim.bag", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag1"],
+                 marks=pytest.mark.slow),  # the second simulate format: CI's slow set
 ])
 def test_result_files_get_the_umask_mode(tmp_path, name, args):
     if name == "report.png":

@@ -32,9 +32,13 @@ def _run_limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProce
 @pytest.mark.parametrize("name, args, limit", [
     # replay: the first frames of the approach log (short_logs), its images alone past the limit
     ("out.mcap", ["replay", "{short_log}", "-c", str(REPLAY_CFG), "-o", "{out}"], 300_000),
-    ("sim.mcap", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "mcap"], 300_000),
-    ("sim.bag", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag1"], 300_000),
-    ("sim_ros2", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag2"], 300_000),
+    # simulate in each format: CI's slow set
+    pytest.param("sim.mcap", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "mcap"], 300_000,
+                 marks=pytest.mark.slow),
+    pytest.param("sim.bag", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag1"], 300_000,
+                 marks=pytest.mark.slow),
+    pytest.param("sim_ros2", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag2"], 300_000,
+                 marks=pytest.mark.slow),
     ("report.png", ["report", str(GOLDEN), "-o", "{out}"], 20_000),
     ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"], 100),
     ("target.yaml", ["annotate", str(LOG), "--topic", "/camera/image_raw/compressed", "-o", "{out}"], 100),

@@ -91,6 +91,7 @@ def test_perturbed_intrinsics_have_the_requested_magnitudes(study):
     np.testing.assert_array_equal(A_hat[[1, 2, 2], [0, 0, 1]], 0)
 
 
+@pytest.mark.slow  # a run per calibration error; CI runs it
 def test_pbvs_final_pose_error_grows_with_calibration_error(study):
     # The known behaviour: PBVS regulates the *estimated* pose to a 3-D goal, so a wrong Â
     # biases where it settles. Trend over the levels, per seed and in the median.

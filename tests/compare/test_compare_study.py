@@ -22,6 +22,7 @@ def two_runs(tmp_path_factory):
     return a, b
 
 
+@pytest.mark.slow  # two whole studies (two_runs); CI runs it
 def test_same_config_and_seeds_give_the_same_csv(two_runs):
     a, b = two_runs
     text = (a / "runs.csv").read_bytes()
@@ -29,6 +30,7 @@ def test_same_config_and_seeds_give_the_same_csv(two_runs):
     assert (a / "summary.md").read_bytes() == (b / "summary.md").read_bytes()
 
 
+@pytest.mark.slow  # two whole studies (two_runs); CI runs it
 def test_csv_has_one_row_per_run_with_the_issue_columns(two_runs):
     a, _ = two_runs
     study = load_study(TINY)
@@ -45,6 +47,7 @@ def test_csv_has_one_row_per_run_with_the_issue_columns(two_runs):
     assert uvs[0]["final_trans_mm"] != uvs[1]["final_trans_mm"]
 
 
+@pytest.mark.slow  # two whole studies (two_runs); CI runs it
 def test_plots_are_png_files(two_runs):
     a, _ = two_runs
     for name in ("final_error.png", "trajectories.png"):

@@ -43,8 +43,8 @@ def _same(a, b, rtol: float) -> bool:
 # Frame by frame (--no-track) the replay measures each frame alone, as the loop does; in
 # segments it measures a segment's frames together (measure_many), and a lone frame takes the
 # same batched pinhole path (test_batched_and_lone_measurements_are_equal): equal bit for bit.
-# faults frame by frame: CI's slow set (the default run has both modes on approach, tracked on faults)
-@pytest.mark.parametrize("case, track, rtol", [("approach", False, 0.0),
+# frame by frame (--no-track): CI's slow set; the default run has both logs tracked
+@pytest.mark.parametrize("case, track, rtol", [pytest.param("approach", False, 0.0, marks=pytest.mark.slow),
                                                pytest.param("faults", False, 0.0, marks=pytest.mark.slow),
                                                ("approach", True, 0.0), ("faults", True, 0.0)])
 def test_a_plain_loop_gives_the_replays_commands_and_states(case, track, rtol, tmp_path):
