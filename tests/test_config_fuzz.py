@@ -57,7 +57,9 @@ FILES = {
 PATHS = {name: sorted(_paths(doc), key=str) for name, (doc, _, _) in FILES.items()}
 
 
-@pytest.mark.parametrize("name", list(FILES))
+# the study and points-target files: CI's slow set (300 examples each)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("study.yaml", "box_points.yaml")
+                                  else n for n in FILES])
 @settings(max_examples=300, deadline=None)
 @given(data=st.data(), value=values, op=st.sampled_from(["set", "delete", "add"]), new_key=keys)
 def test_any_value_anywhere_in_a_shipped_file_loads_or_is_one_line_naming_it(name, data, value, op, new_key):

@@ -140,7 +140,9 @@ def test_uvs_diff_exits_1_naming_the_difference():
     assert "/uvs/" in r.stdout + r.stderr
 
 
-@pytest.mark.parametrize("log", ["approach.bag", "approach_ros2", "approach_foxglove.mcap"])
+# the ROS 1 bag: CI's slow set (ROS 2 and the Foxglove MCAP stay)
+@pytest.mark.parametrize("log", [pytest.param("approach.bag", marks=pytest.mark.slow), "approach_ros2",
+                                 "approach_foxglove.mcap"])
 def test_same_images_from_any_log_format_give_the_golden_output(log, tmp_path):
     """ROS 1 bag, ROS 2 bag directory (default OUT beside it) and a json-family MCAP of the same
     frames: the derived channels equal the MCAP's golden file (diff decodes each with its schema)."""

@@ -97,7 +97,9 @@ def test_a_bag_input_still_defaults_to_mcap(tmp_path, short_logs):
     assert (tmp_path / "approach.uvs.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
-@pytest.mark.parametrize("name", ["out.mcap", "out.bag", "out"])
+# the two ROS formats: CI's slow set
+@pytest.mark.parametrize("name", ["out.mcap", pytest.param("out.bag", marks=pytest.mark.slow),
+                                  pytest.param("out", marks=pytest.mark.slow)])
 def test_an_existing_out_is_refused_unless_force(tmp_path, short_logs, name):
     out, log = tmp_path / name, short_logs()
     assert _replay(log, str(out)).returncode == 0

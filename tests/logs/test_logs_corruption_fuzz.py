@@ -34,8 +34,8 @@ def _damage(src: bytes, rng: random.Random) -> bytes:
     return bytes(b)
 
 
-# the ROS 1 bag: CI's slow set
-@pytest.mark.parametrize("name", ["faults.mcap", "approach_foxglove.mcap",
+# the Foxglove MCAP and the ROS 1 bag: CI's slow set
+@pytest.mark.parametrize("name", ["faults.mcap", pytest.param("approach_foxglove.mcap", marks=pytest.mark.slow),
                                   pytest.param("approach.bag", marks=pytest.mark.slow)])
 def test_random_damage_is_read_as_far_as_it_goes_or_refused_in_one_line(tmp_path, name):
     src = (LOGS / name).read_bytes()

@@ -115,6 +115,7 @@ def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
     assert np.mean(trk) <= MEAN_MARGIN * np.mean(det), (np.mean(trk), np.mean(det))
 
 
+@pytest.mark.slow  # the same replays again in another test process
 @pytest.mark.xfail(strict=True, reason="the median of 39 frames moves by about ±5 % with the "
                    "tracked corners' 0.002 px RMS departures from detection: +5.4 % on this render "
                    "(seed 3), +6.0, +5.1, -4.9, -1.6 % on seeds 4-7, the means within 0.4 %")
