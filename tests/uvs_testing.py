@@ -192,3 +192,13 @@ def short_log(directory: Path, fmt: str = "mcap", frames: int = SHORT_FRAMES,
     if not out.exists():
         (mcap_to_rosbag1 if fmt == "rosbag1" else mcap_to_rosbag2)(mcap, out)
     return out
+
+
+def rotation_error_deg(rbar, R_true, A) -> float:
+    """Degrees between the SO(3) projection of A⁻¹ R̄ A (the true A, used only to score) and the
+    true rotation R."""
+    import numpy as np
+
+    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
+    R = U @ Vt
+    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))

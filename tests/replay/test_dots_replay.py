@@ -19,6 +19,7 @@ from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import Box, orbit_poses, project_points, reference_target_dict
 from uvs_cli.vision.target import DotsTarget, load_target
 from uvs_cli.vision.target_kind import kind_of
+from uvs_testing import make_golden, rotation_error_deg
 
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
@@ -63,20 +64,11 @@ def scene(tmp_path_factory):
 
 
 def _config(d: Path, target: Path) -> Path:
-    cfg = {"target": str(target), "desired": "last",
-           "bounds": {"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300},
-           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
-                     "translation": {"kv": [0.002, 0.002, 1.0]},
-                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
-    p = d / "config.yaml"
-    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    return p
+    return make_golden().write_config(d / "config.yaml", target, bounds={"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300})
 
 
 def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
-    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
-    R = U @ Vt
-    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
+    return rotation_error_deg(rbar, R_true, A)
 
 
 def test_dots_target_loads_as_named_points(scene):

@@ -18,7 +18,7 @@ from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import Box, faces_target_dict, noise_textures, turn_poses, write_box_log
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.target_kind import kind_of
-from uvs_testing import run_spec_check
+from uvs_testing import make_golden, rotation_error_deg, run_spec_check
 
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
@@ -52,22 +52,12 @@ def scene(tmp_path_factory):
 
 
 def _config(d: Path, target: Path, **extra) -> Path:
-    cfg = {"target": str(target), "desired": "last",
-           "bounds": {"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300},
-           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
-                     "translation": {"kv": [0.002, 0.002, 1.0]},
-                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
-    cfg.update(extra)
-    p = d / f"config_{len(list(d.glob('config_*')))}.yaml"
-    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    return p
+    return make_golden().write_config(d / f"config_{len(list(d.glob('config_*')))}.yaml", target,
+                                      bounds={"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300}, **extra)
 
 
 def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
-    """Angle between the SO(3) projection of A⁻¹ R̄ A (the true A) and the true R."""
-    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
-    R = U @ Vt
-    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
+    return rotation_error_deg(rbar, R_true, A)
 
 
 def _errors(out: Path, poses) -> list[float]:

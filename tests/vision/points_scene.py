@@ -54,6 +54,6 @@ def make_scene(tmp: Path, n: int, families: list[str] | None = None, name: str =
 
 def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
     """Angle between the SO(3) projection of A⁻¹ R̄ A and the true R."""
-    U, _, Vt = np.linalg.svd(np.linalg.inv(A) @ rbar @ A)
-    R = U @ Vt
-    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))))
+    from uvs_testing import rotation_error_deg
+
+    return rotation_error_deg(rbar, R_true, A)

@@ -18,6 +18,7 @@ from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import reference_target_dict, write_box_log
 
 from points_scene import A, BOX, SIZE, poses, rot_error_deg
+from uvs_testing import make_golden
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURE = ROOT / "fixtures" / "targets" / "box_points.yaml"
@@ -25,15 +26,8 @@ N = 16
 
 
 def _config(d: Path, target: Path, **extra) -> Path:
-    cfg = {"target": str(target), "desired": "last",
-           "bounds": {"a11": [300, 500], "a22": [300, 500], "a12_max": 10, "a13_max": 250, "a23_max": 200},
-           "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1},
-                     "translation": {"kv": [0.002, 0.002, 1.0]},
-                     "adaptation": {"gamma1": 1.0e-13, "gamma2": 1.0e-13, "gamma3": 1.0e-7}}}
-    cfg.update(extra)
-    p = d / "config.yaml"
-    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    return p
+    bounds = {"a11": [300, 500], "a22": [300, 500], "a12_max": 10, "a13_max": 250, "a23_max": 200}
+    return make_golden().write_config(d / "config.yaml", target, bounds=bounds, **extra)
 
 
 @pytest.fixture(scope="module")
