@@ -16,7 +16,7 @@ import pytest
 
 from uvs_cli.sim.render import render_rig
 from uvs_cli.vision.detect import detect_corners
-from uvs_cli.vision.frontend import TrackingFrontend
+from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend
 
 from uvs_testing import make_golden
 
@@ -27,23 +27,29 @@ REST = 0.2                      # the last 20 % of the frames: the camera at the
 START = dict(eye=(0.68, 0.08, 0.60), look_at=(0.06, 0.01, 0.09))   # ~6° and 8 cm from the goal
 
 
-def _poses() -> list[tuple[np.ndarray, np.ndarray]]:
-    n_rest = int(round(REST * N_FRAMES))
+LONG_FRAMES = 120           # the whole-log median's log (below)
+
+
+def _poses(n_frames: int = N_FRAMES) -> list[tuple[np.ndarray, np.ndarray]]:
+    n_rest = int(round(REST * n_frames))
     goal = MG.trajectory(2)[-1]
-    return MG.trajectory(N_FRAMES - n_rest, start=START) + [goal] * n_rest
+    return MG.trajectory(n_frames - n_rest, start=START) + [goal] * n_rest
 
 
 @pytest.fixture(scope="module")
 def resting_log(tmp_path_factory):
     """A rendered log approaching the goal, then resting there (noise only between frames);
     desired: its last frame."""
+    return _resting_log(tmp_path_factory.mktemp("rest"), N_FRAMES)
+
+
+def _resting_log(d, n_frames: int):
     from uvs_cli.logs.writer import OutputWriter
     from uvs_cli.vision.target import load_target
 
-    d = tmp_path_factory.mktemp("rest")
     target, rig = load_target(MG.TARGET), MG.placements()
     rng = np.random.default_rng(3)
-    poses = _poses()
+    poses = _poses(n_frames)
     log = d / "rest.mcap"
     with OutputWriter(log, "ros2", compression="zstd") as w:
         for k, (R, t) in enumerate(poses):
@@ -75,11 +81,15 @@ def _rotation_errors(out, poses) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def replays(resting_log, tmp_path_factory):
+    return _replays(resting_log, tmp_path_factory.mktemp("rest_out"))
+
+
+def _replays(resting_log, d):
     from uvs_cli.config import load_config
     from uvs_cli.replay.run import ReplayOptions, replay
 
     log, cfg_path, poses = resting_log
-    cfg, d = load_config(cfg_path), tmp_path_factory.mktemp("rest_out")
+    cfg = load_config(cfg_path)
     assert cfg.calibration == "causal"          # the default: the camera learned from the log
     out = {}
     # the default replay as it is (tracking, and Â learned from the same tracked corners),
@@ -96,12 +106,14 @@ MEAN_MARGIN = 1.01          # the whole log's mean error, tracked, at most this 
 MEDIAN_MARGIN = 1.05        # ... and its median
 
 
-def _split(replays):
-    n_rest = int(round(REST * N_FRAMES))
-    rest = slice(N_FRAMES - n_rest, N_FRAMES - 1)      # resting frames but the desired one
+def _split(replays, n_frames: int = N_FRAMES):
+    n_rest = int(round(REST * n_frames))
+    rest = slice(n_frames - n_rest, n_frames - 1)      # resting frames but the desired one
     (trk, n_tracked), (det, _) = replays["default"], replays["no-track"]
     assert np.all(np.isfinite(trk)) and np.all(np.isfinite(det))
-    assert np.all(n_tracked[rest] > 0), n_tracked      # the default replay really tracks there
+    # the default replay really tracks there (but at a segment's start, where it detects)
+    starts = np.arange(n_frames) % KEYFRAME_EVERY == 0
+    assert np.all((n_tracked > 0)[rest] | starts[rest]), n_tracked
     return trk, det, rest
 
 
@@ -115,13 +127,19 @@ def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
     assert np.mean(trk) <= MEAN_MARGIN * np.mean(det), (np.mean(trk), np.mean(det))
 
 
-@pytest.mark.slow  # the same replays again in another test process
-@pytest.mark.xfail(strict=True, reason="the median of 39 frames moves by about ±5 % with the "
-                   "tracked corners' 0.002 px RMS departures from detection: +5.4 % on this render "
-                   "(seed 3), +6.0, +5.1, -4.9, -1.6 % on seeds 4-7, the means within 0.4 %")
-def test_default_replay_whole_log_median_within_5_percent_of_no_track(replays):
-    trk, det, _ = _split(replays)
+@pytest.mark.slow  # a log three times as long, rendered and replayed twice (~30 s)
+def test_default_replay_whole_log_median_within_5_percent_of_no_track(tmp_path):
+    """The whole log's median, tracked, at most 5 % above --no-track's, on a log of
+    LONG_FRAMES frames of the same approach and rest. Tracked and detected corners are equally
+    close to the truth (0.0376 against 0.0377 px RMS) and differ by 0.0016 px RMS while the
+    camera moves, so single frames move both ways: on the 40-frame log above the median of 39
+    frames moves by about ±5 % with them (+5.4 % on this render, +6.0, +5.1, -4.9, -1.6 % on
+    seeds 4-7, the means within 0.4 %). Over 119 frames it is -2.5 % on this render and +1.3,
+    -0.9, +0.0, -7.7 % on seeds 4-7 (means -1.4 to -3.3 %)."""
+    log = _resting_log(tmp_path, LONG_FRAMES)
+    trk, det, rest = _split(_replays(log, tmp_path), LONG_FRAMES)
     assert np.median(trk) <= MEDIAN_MARGIN * np.median(det), (np.median(trk), np.median(det))
+    assert abs(np.median(trk[rest]) - np.median(det[rest])) <= REST_MARGIN_DEG
 
 
 def test_tracked_corners_at_rest_are_where_detection_puts_them(target, rig):
