@@ -59,3 +59,52 @@ def test_parallel_faces_are_refused_with_the_planar_message():
     assert vr.status == Status.DEGENERATE_VANISHING_POINTS
     words = kind_of(target).explain(cur, vr)
     assert words == f"{PLANAR_DIRECTIONS} (families: top rows, top cols, bottom rows, bottom cols)"
+
+
+def _twist(spec, deg: float) -> np.ndarray:
+    """The face's own coordinates turned ``deg`` about its centre: what a face's track that
+    has turned on the face gives (H_cur @ this)."""
+    c, a = np.mean(spec.corners_m, axis=0), np.radians(deg)
+    T = np.array([[1.0, 0.0, c[0]], [0.0, 1.0, c[1]], [0.0, 0.0, 1.0]])
+    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return T @ Rz @ np.linalg.inv(T)
+
+
+def _corners_with_one_turned(target, pose, face: str, deg: float):
+    tracks = tuple(FaceTrack(s.name, "tracked", "",
+                             normalized(face_to_image(BOX, s.name, A, *pose) @ (_twist(s, deg) if s.name == face
+                                                                                 else np.eye(3)), s))
+                   for s in target.faces)
+    return face_corners(target, FacesFrame(tracks, (640, 480)))
+
+
+@pytest.mark.parametrize("estimator", ["paper", "best"])
+def test_a_face_that_turns_apart_from_the_others_is_refused(estimator):
+    """Two faces: the front's track turned 6° on the face from the top's. With four families the DLT
+    fits the four vanishing points exactly and every rule passes, but no rigid motion carries
+    both faces: refused (bad_fit), the face named. Untilted, the same faces pass (exactly)."""
+    target = _target(*TWO_FACES)
+    des = _corners(target, DES)
+    ok = measure(target, _corners(target, CUR), des, estimator)
+    assert ok.status == Status.OK and ok.quality["rigid_transfer_px"] < 1e-6
+    vr = measure(target, _corners_with_one_turned(target, CUR, "front", 6.0), des, estimator)
+    assert vr.status == Status.BAD_FIT, (vr.status, vr.quality.get("rigid_transfer_px"))
+    assert "face front does not move with the others as one rigid object" in vr.reason
+    assert vr.quality["rigid_transfer_px"] > 5.0
+
+
+def test_a_face_that_turns_apart_is_left_out_when_the_others_suffice():
+    """Three faces (top, front, right; O_1..O_4 on top): the right face's track turned
+    6° on the face. R̄ is measured again without it, from top and front: the true R̄, and the quality
+    record names the face left out."""
+    families = [("top", "rows"), ("top", "diag"), ("front", "cols"), ("front", "diag"), ("right", "diag")]
+    target = _target(("top", "front", "right"), families)
+    vr = measure(target, _corners_with_one_turned(target, CUR, "right", 6.0), _corners(target, DES), "paper")
+    assert vr.status == Status.OK, (vr.status, vr.reason)
+    assert vr.quality["rigid_dropped_face"] == 3.0          # right, index 2, + 1
+    assert vr.quality["rigid_transfer_all_px"] > 5.0 and vr.quality["rigid_transfer_px"] < 1e-6
+    truth = A @ CUR[0] @ DES[0].T @ np.linalg.inv(A)
+    assert np.abs(vr.rbar - truth).max() < 1e-9
+    # the coplanar face itself, which gives α and O_1..O_4, is never the one left out
+    vr = measure(target, _corners_with_one_turned(target, CUR, "top", 6.0), _corners(target, DES), "paper")
+    assert vr.status == Status.BAD_FIT and "face top" in vr.reason

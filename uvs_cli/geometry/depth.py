@@ -9,7 +9,7 @@ import numpy as np
 from .arrays import FloatArray
 from .homography import dlt, inv3
 
-__all__ = ["pixel_homography", "depth_ratios", "rank_one_scale", "RankOneScale"]
+__all__ = ["pixel_homography", "depth_ratios", "rank_one_scale", "RankOneScale", "rigid_transfer_px"]
 
 MAX_ITERATIONS = 50       # Newton from the eigenvalue start takes 2–6 on bench scenes
 XTOL = 1e-13              # relative step of λ below which it is converged (rounding is ~1e-16)
@@ -128,3 +128,30 @@ def depth_ratios(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> np.ndarr
     lam = rank_one_scale(M).lam
     alpha: FloatArray = lam / (p @ G[2, :2] + G[2, 2])
     return alpha
+
+
+def rigid_transfer_px(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray, p_cur: np.ndarray) -> np.ndarray:
+    """(n,) pixel distance from each p_cur_i to p_des_i carried by the homography nearest G that
+    a rigid motion with rotation R̄ allows: λ R̄ (I + b cᵀ) (SPEC §2), with λ from
+    rank_one_scale and b cᵀ the leading singular part of R̄⁻¹G/λ − I, both in the conditioned
+    desired pixels (as depth_ratios takes them).
+
+    G alone is any homography (8 degrees of freedom); the rigid form given R̄ has 6 (λ, b, c up
+    to their product's scale), so a plane whose G implies another rotation than the R̄ the
+    other planes give (a face's track that turned on the face, or onto something else) is off
+    here by pixels, while an exact G is carried exactly (0). A track sliding along its plane
+    without turning is still a rigid motion of that plane, and is not seen. The rank-one part
+    is the algebraic nearest, not the pixel-optimal one: this bounds the best rigid transfer
+    from above, which is the safe side for a check that refuses."""
+    pd = np.asarray(p_des, dtype=float)[:, :2]
+    pc = np.asarray(p_cur, dtype=float)[:, :2]
+    T = _conditioning(pd)
+    Ti = inv3(T)
+    M = T @ inv3(rbar) @ G @ Ti
+    lam = rank_one_scale(M).lam
+    U, S, Vt = np.linalg.svd(M / lam - np.eye(3))
+    model = np.asarray(rbar, float) @ Ti @ (np.eye(3) + S[0] * np.outer(U[:, 0], Vt[0])) @ T
+    q = np.column_stack([pd, np.ones(len(pd))]) @ model.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err: FloatArray = np.linalg.norm(q[:, :2] / q[:, 2:3] - pc, axis=1)
+    return err

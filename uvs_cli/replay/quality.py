@@ -19,6 +19,7 @@ QUALITY_KEYS = (
     "corner_residual_max_px", "corner_residual_bound_px", "vp_conditioning", "vp_rms", "eigen_defect", "eigen_tolerance",
     "rbar_noise", "orientation_min_cos", "quaternion_norm_defect",
     "pinhole_iterations", "pinhole_sigma_f", "pinhole_rejected",   # pinhole only (its fit, its fallback)
+    "n_faces", "n_faces_des", "rigid_transfer_px", "rigid_dropped_face", "rigid_transfer_all_px",  # faces only
 )
 # the camera estimate's (replay.calibration): whether Â measured the frame, why not, Â and its 1σ
 # (px), and where Â (or its 3σ box) leaves the config's bounds

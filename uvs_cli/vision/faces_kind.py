@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from uvs_cli.geometry.depth import depth_ratios
+from uvs_cli.geometry.depth import depth_ratios, rigid_transfer_px
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.status import Estimator, Status
@@ -43,6 +43,10 @@ __all__ = ["FaceCorners", "FacesCornerTracker", "face_corners", "faces_estimator
            "faces_reason"]
 
 FIT_MAX_RMS_PX = 1.0      # a pinhole fit of the lattices worse than this does not hold
+# a face's corners further than this from where the rigid motion of R̄ carries them: not the
+# same rigid object (rendered faces tracked through a 60° turn: 0.45 px at most; real faces,
+# whose texture is not quite flat, 0.2–4 px where R̄ is right to within 1–2° of a reference)
+RIGID_MAX_PX = 5.0
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,13 @@ def _fail(status: str, quality: dict, est: str, pts: Any = None, pts_des: Any = 
 def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Estimator.BEST,
                   camera: np.ndarray | None = None) -> VisionResult:
     """R̄, α and O_1..O_4 of the current frame's faces against the desired frame's (module
-    docstring), before the validity rules; ``camera``: a known A (vision.camera)."""
+    docstring), before the validity rules; ``camera``: a known A (vision.camera).
+
+    The faces must move as one rigid object (_rigid_check). When one does not, R̄ is measured
+    again without it, if the faces left still give four families in general position and then
+    all move rigidly (quality ``rigid_dropped_face``: its index + 1); else the frame is refused
+    (``bad_fit``, naming the face). The coplanar face, which gives α and O_1..O_4, is never
+    dropped."""
     est: str = faces_estimator(estimator) if camera is None else "known_camera"
     n = len(target.faces)
     Hc, Hd = _homs(cur, n), _homs(des, n)
@@ -138,13 +148,40 @@ def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Esti
     spec_o = target.faces[cop]
     pts = corners_of(Hc[cop], spec_o) if Hc[cop] is not None else None
     pts_des = corners_of(Hd[cop], spec_o) if Hd[cop] is not None else None
-    fams = [k for k, f in enumerate(target.families) if f.face_index in both]
     vps = np.zeros((len(target.families), 3))
-    for k in fams:
-        f = target.families[k]
-        vps[k] = normalize_h(face_vanishing_point(target.faces[f.face_index], Hc[f.face_index], f.axis)[None])[0]
+    for k, f in enumerate(target.families):
+        if f.face_index in both:
+            vps[k] = normalize_h(face_vanishing_point(target.faces[f.face_index], Hc[f.face_index], f.axis)[None])[0]
     if pts is None or pts_des is None:
         return _fail(Status.NO_TARGET, quality, est, pts, pts_des, vps)
+    first = _measure_on(target, both, Hc, Hd, est, camera, dict(quality), pts, pts_des, vps)
+    off = first.quality.get("rigid_transfer_px", 0.0)
+    if first.status != Status.OK or not off > RIGID_MAX_PX:
+        return first
+    # leave one face out: the subset whose faces then move most nearly as one rigid body
+    best: VisionResult | None = None
+    for k in both:
+        if k == cop:
+            continue
+        vr = _measure_on(target, [j for j in both if j != k], Hc, Hd, est, camera, dict(quality), pts, pts_des, vps)
+        if vr.status == Status.OK and (best is None or vr.quality["rigid_transfer_px"] < best.quality["rigid_transfer_px"]):
+            best, dropped = vr, k
+    if best is not None and best.quality["rigid_transfer_px"] <= RIGID_MAX_PX:
+        best.quality["rigid_dropped_face"] = float(dropped + 1)
+        best.quality["rigid_transfer_all_px"] = off
+        return best
+    worst = int(first.quality["rigid_worst_face"])
+    return _fail(Status.BAD_FIT, first.quality, est, pts, pts_des, vps,
+                 f"face {target.faces[worst].name} does not move with the others as one rigid object: "
+                 f"its corners are {off:.1f} px from where R̄ carries them ({RIGID_MAX_PX:g} px allowed)")
+
+
+def _measure_on(target: FacesTarget, both: list[int], Hc: list, Hd: list, est: str, camera: np.ndarray | None,
+                quality: dict, pts: np.ndarray, pts_des: np.ndarray, vps: np.ndarray) -> VisionResult:
+    """measure_faces on the faces ``both`` only (tracked in both images), its rigidity measured
+    but not judged (quality ``rigid_transfer_px``, ``rigid_worst_face``)."""
+    cop = target.coplanar
+    fams = [k for k, f in enumerate(target.families) if f.face_index in both]
     if len(fams) < 4:
         return _fail(Status.NO_TARGET, quality, est, pts, pts_des, vps,
                      f"{len(fams)} of the families are on faces tracked in both images, 4 needed")
@@ -166,6 +203,8 @@ def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Esti
         rbar = rbar_from_vanishing_points(vp_c, vp_d)
     if not np.all(np.isfinite(rbar)):
         return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, est, pts, pts_des, vps)
+    worst, quality["rigid_transfer_px"] = _rigid_check(target, both, Hc, Hd, rbar)
+    quality["rigid_worst_face"] = float(worst)
     G = Hc[cop] @ np.linalg.inv(Hd[cop])
     alpha = depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
@@ -178,6 +217,23 @@ def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Esti
               "T_c": T_cur, "T_d": T_des, "corner_residuals": np.zeros(0), "sigma_dof": 0,
               "names": family_names(target, fams), "sigma_floor": LATTICE_SIGMA_PX}
     return VisionResult(Status.OK, rbar, alpha, pts, pts_des, vps, [], quality, est, G, checks=checks)
+
+
+def _rigid_check(target: FacesTarget, both: list[int], Hc: list, Hd: list, rbar: np.ndarray) -> tuple[int, float]:
+    """(face, px): the face whose corners the rigid motion of R̄ carries worst from the desired
+    image to this one, and by how much (geometry.depth.rigid_transfer_px on each face's own
+    G = H_cur H_des⁻¹). The faces of one object move together: one tracked onto something
+    else (a dark wall whose few features slide, a face seen edge-on) gives a G that no rigid
+    motion with the others' R̄ explains, even where R̄ passes every rule (with two faces, the
+    DLT of their four vanishing points fits them exactly, so no rule sees the disagreement)."""
+    worst, off = both[0], 0.0
+    for k in both:
+        spec = target.faces[k]
+        err = float(np.max(rigid_transfer_px(Hc[k] @ np.linalg.inv(Hd[k]), rbar,
+                                             corners_of(Hd[k], spec), corners_of(Hc[k], spec))))
+        if not err <= off:
+            worst, off = k, err
+    return worst, off
 
 
 def _pinhole_rbar(target: FacesTarget, both: list[int], Hc: list, Hd: list, camera: np.ndarray | None,
