@@ -172,8 +172,8 @@ def main(
 
 
 def _fmt(x: Any) -> str:
-    if x is None:
-        return "-"
+    if x is None or x == "":
+        return "-"           # an empty cell reads as a rendering fault
     if isinstance(x, float):
         return "nan" if math.isnan(x) else f"{x:.6g}"
     return str(x)

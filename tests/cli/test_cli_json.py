@@ -39,6 +39,10 @@ def test_summary_json_file_and_table(tmp_path, short_logs):
              "--summary-json", "s.json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "uvs replay" in r.stdout  # the table still goes to stdout
+    # every row has a value: an empty field (no camera outside the bounds) reads "-"
+    rows = [ln.strip("│ ").split("│") for ln in r.stdout.splitlines() if ln.startswith("│")]
+    assert rows and all(len(c) == 2 and c[1].strip() for c in rows), r.stdout
+    assert any(c[0].strip() == "outside_bounds" and c[1].strip() == "-" for c in rows), r.stdout
     assert json.loads((tmp_path / "s.json").read_text())["frames"] == SHORT_FRAMES
 
 
