@@ -79,7 +79,7 @@ def test_dots_target_loads_as_named_points(scene):
     assert kind.name == "dots" and kind.named_points and not kind.detected and not kind.metric_plane
 
 
-@pytest.mark.parametrize("edit, key", [({"polarity": "grey"}, "polarity"), ({"frame": 0.5}, "frame"),
+@pytest.mark.parametrize("edit, key", [({"polarity": "grey"}, "polarity"), ({"frame": -1}, "frame"),
                                        ({"dots": 1}, "dots")])
 def test_dots_file_errors_name_the_key(scene, tmp_path, edit, key):
     _, _, target, _ = scene

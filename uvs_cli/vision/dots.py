@@ -124,7 +124,8 @@ class DotTracker:
     window sized from its own area (``WINDOW_FACTOR``; in the first frame, the smallest window
     that finds it), with the same polarity and an area
     within ``AREA_CHANGE`` of the last one. A lost dot keeps its reason and is looked for again
-    every frame where it was last seen, moved by the median motion of the dots still found."""
+    every frame where it was last seen, moved by the median motion of the dots still found,
+    with about its last area; a blob that another dot holds is not taken back."""
 
     guesses: np.ndarray                       # (n,2) where the dots are in the first frame
     polarity: str = "dark"
@@ -154,6 +155,25 @@ class DotTracker:
                 return r
         return r
 
+    def _recovery_area(self, i: int) -> tuple[float, float]:
+        """The area range a lost dot is looked for again with: about the area it was last seen
+        with (a window sized from it), or the whole range when it was never seen. A window sized
+        for the largest dot reaches other dots and the background's blobs."""
+        a = self.areas[i]
+        if not np.isfinite(a):
+            return self.area
+        k = self.AREA_CHANGE ** 2
+        return max(self.area[0], a / k), min(self.area[1], a * k)
+
+    @staticmethod
+    def _taken(dot: Dot, out: np.ndarray, i: int) -> bool:
+        """Whether the blob found for dot i is one that another dot holds in this frame: two
+        dots of a target are never one blob, so the lost one is not back (it would be taken
+        for its neighbour)."""
+        others = np.delete(out, i, axis=0)
+        others = others[np.isfinite(others).all(axis=1)]
+        return bool(len(others)) and float(np.min(np.linalg.norm(others - dot.xy, axis=1))) < dot.axes[1]
+
     def update(self, gray: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """((n,2) centres, NaN where not found; per dot "" or why not)."""
         out = np.full_like(self.last, np.nan)
@@ -172,8 +192,8 @@ class DotTracker:
         for i, why in enumerate(self.reasons):
             if not why or i in found:
                 continue
-            r = find_dot(gray, self.last[i] + shift, self.polarity, self.area)
-            if r.dot is not None:
+            r = find_dot(gray, self.last[i] + shift, self.polarity, self._recovery_area(i))
+            if r.dot is not None and not self._taken(r.dot, out, i):
                 out[i], self.areas[i], self.reasons[i] = r.dot.xy, r.dot.area, ""
         ok = np.isfinite(out).all(axis=1)
         self.last[ok] = out[ok]

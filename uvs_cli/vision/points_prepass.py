@@ -17,18 +17,20 @@ vanishes there), and the frames after it are tracked forwards from it as the rep
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
-from typing import Iterable, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
 from uvs_cli.status import DesiredKind, Status
 from uvs_cli.vision.detect import as_gray
+from uvs_cli.vision.dots_track import DotsCornerTracker, DotsSeed, unseeded
 from uvs_cli.vision.points import PointCorners, PointTracker, Seed, image_key
 from uvs_cli.vision.target import PointsTarget
 from uvs_cli.vision.vanishing import measure_points
 
-__all__ = ["at_or_after", "prepare_points", "timed_grays"]
+__all__ = ["at_or_after", "prepare_dots", "prepare_points", "timed_grays"]
 
 Frames = list[tuple[float, np.ndarray]]
 
@@ -83,11 +85,12 @@ def _label(kind: str, t: float) -> str:
 Lost = tuple[int, str]     # the frame a point has stayed lost from, and why it was lost there
 
 
-def _follow(target: PointsTarget, frames: Frames, k_from: int, k_to: int
+def _follow(target: PointsTarget, frames: Frames, k_from: int, k_to: int, tracker: Any = None
             ) -> tuple[PointCorners, list[Lost | None]]:
     """The points tracked from frame ``k_from`` (where they are given) to ``k_to``, forwards or
-    backwards, and per point the frame from which it has stayed lost (None: tracked at k_to)."""
-    tracker = PointTracker(replace(target, start=None))
+    backwards, and per point the frame from which it has stayed lost (None: tracked at k_to).
+    ``tracker``: a fresh one for the target's points (default: a PointTracker)."""
+    tracker = PointTracker(replace(target, start=None)) if tracker is None else tracker
     step = 1 if k_to >= k_from else -1
     since: list[Lost | None] = [None] * target.n_points
     corners = None
@@ -125,6 +128,46 @@ def _start_from(target: PointsTarget, frames: Frames, k_des: int, xy: np.ndarray
     return seed
 
 
+def _desired(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]], desired_kind: str,
+             desired_seconds: float | None, tracker: Any = None) -> tuple[Frames, int, PointCorners]:
+    """(frames read, index of the desired one, its points followed from the given frame), or
+    ValueError (see prepare_points)."""
+    given = target.frame
+    given_pick = (str(given), None) if isinstance(given, str) else (DesiredKind.TIME, float(given))
+    frames_, (k_given, k_des) = _read(frames, [given_pick, (desired_kind, desired_seconds)])
+    if not frames_:
+        raise ValueError("no frame to take the desired points from (no image could be decoded)")
+    if k_given is None:
+        raise ValueError(f"no frame at {given} s (the log is shorter)")
+    if k_des is None:
+        what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
+        raise ValueError(f"no {what} to take the desired points from (the log is shorter)")
+    des, since = _follow(target, frames_, k_given, k_des, tracker)
+    # a point lost on the way only matters when the others cannot measure without it
+    if any(s is not None for s in since) and measure_points(target, des, des).status != Status.OK:
+        raise ValueError(_unfollowed(target, frames_, k_given, since,
+                                     _label(given_pick[0], frames_[k_given][0]),
+                                     _label(desired_kind, frames_[k_des][0])))
+    return frames_, k_des, des
+
+
+def prepare_dots(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
+                 desired_kind: str = DesiredKind.FIRST, desired_seconds: float | None = None
+                 ) -> tuple[PointsTarget, PointCorners]:
+    """``prepare_points`` for a dots target (vision.target.DotsTarget): the dots followed by
+    their centroids (vision.dots_track) from the frame they are given in to the desired one;
+    the returned target's ``start`` is a DotsSeed (the dot tracker on the desired frame, and
+    the dots of every frame before it followed back from it)."""
+    tracker = DotsCornerTracker(unseeded(target))
+    frames_, k_des, des = _desired(target, frames, desired_kind, desired_seconds, tracker)
+    seed = DotsSeed(copy.deepcopy(tracker.dots), image_key(frames_[k_des][1]), des)
+    back = DotsCornerTracker(unseeded(target))
+    back.begin_at(tracker.dots)
+    for k in range(k_des - 1, -1, -1):
+        seed.before[image_key(frames_[k][1])] = back.update(frames_[k][1])
+    return replace(target, start=seed), des
+
+
 def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]],
                    desired_kind: str = DesiredKind.FIRST, desired_seconds: float | None = None
                    ) -> tuple[PointsTarget, PointCorners]:
@@ -137,21 +180,6 @@ def prepare_points(target: PointsTarget, frames: Iterable[tuple[float, np.ndarra
     with it gets the desired points exactly at the desired frame.
     Raises ValueError when the log has no such frame, or when points not tracked as far as the
     desired frame leave it unable to measure (O_1..O_4, four families of two lines)."""
-    given = target.frame
-    given_pick = (str(given), None) if isinstance(given, str) else (DesiredKind.TIME, float(given))
-    frames_, (k_given, k_des) = _read(frames, [given_pick, (desired_kind, desired_seconds)])
-    if not frames_:
-        raise ValueError("no frame to take the desired points from (no image could be decoded)")
-    if k_given is None:
-        raise ValueError(f"no frame at {given} s (the log is shorter)")
-    if k_des is None:
-        what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
-        raise ValueError(f"no {what} to take the desired points from (the log is shorter)")
-    des, since = _follow(target, frames_, k_given, k_des)
-    # a point lost on the way only matters when the others cannot measure without it
-    if any(s is not None for s in since) and measure_points(target, des, des).status != Status.OK:
-        raise ValueError(_unfollowed(target, frames_, k_given, since,
-                                     _label(given_pick[0], frames_[k_given][0]),
-                                     _label(desired_kind, frames_[k_des][0])))
+    frames_, k_des, des = _desired(target, frames, desired_kind, desired_seconds)
     start = _start_from(target, frames_, k_des, des.positions(target.n_points))
     return replace(target, start=start), des

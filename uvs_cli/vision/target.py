@@ -433,7 +433,7 @@ def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = froze
 class DotsTarget(PointsTarget):
     """``kind: dots``: a points target whose every point is a dot (a printed disc, a dot of a
     calibration plate) of one ``polarity`` (dark on a lighter ground, or bright), followed by its
-    grey-level centroid (vision.dots) instead of as a corner. Given in the log's first frame."""
+    grey-level centroid (vision.dots) instead of as a corner. Given in any frame, as points are."""
 
     polarity: str = "dark"
 
@@ -444,8 +444,5 @@ def _dots_target(p: str, raw: dict, sha256: str) -> DotsTarget:
     polarity = raw.get("polarity", "dark")
     if polarity not in ("dark", "bright"):
         raise _fail(p, "polarity", f"must be dark or bright, got {polarity!r}")
-    if raw.get("frame", "first") != DesiredKind.FIRST:
-        raise _fail(p, "frame", f"must be first for kind: dots (the dots are followed forwards "
-                    f"from where they are given), got {raw.get('frame')!r}")
     t = _points_target(p, raw, sha256, frozenset({"polarity"}))
     return DotsTarget(t.path, t.names, t.xy, t.frame, t.coplanar, t.families, t.sha256, polarity=polarity)

@@ -121,22 +121,15 @@ class PointsKind(_Kind):
 
 class DotsKind(PointsKind):
     """Dots (vision.target.DotsTarget): named points followed by their centroids (vision.dots)
-    from the log's first frame, measured as named points."""
+    from the frame they were given in, measured as named points."""
 
     def make_tracker(self, max_track_frames: int) -> CornerTracker:
         return DotsCornerTracker(self.target)
 
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
-        tracker = DotsCornerTracker(self.target)
-        last = None
-        for t, g in frames:
-            last = tracker.update(g)
-            if desired_kind == "first" or (desired_kind == "time" and round(t * 1e9) >= round(float(seconds or 0) * 1e9)):
-                return self.target, last
-        if desired_kind == "last" and last is not None:
-            return self.target, last
-        raise ValueError("no frame to take the desired dots from (the log is shorter)")
+        from uvs_cli.vision.points_prepass import prepare_dots
+        return prepare_dots(self.target, frames, desired_kind, seconds)
 
 
 class FacesKind(_Kind):
