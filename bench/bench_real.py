@@ -31,9 +31,10 @@ a points target on their dots.
 
 After that, the targets a user writes for each sequence's planes (bench/real_faces.py,
 bench/real_dots_kind.py): ``kind: faces`` on castel (the tower's walls and roof, with and without
-the terrace) and rbt/sequence (the tag block and the cube's faces), ``kind: dots`` on cube/ and
-mire-2/, through ``uvs replay`` with ``--calibration causal`` and ``per-frame``; each aim's
-verdict is printed, and the exit code is 1 when one is missed.
+the terrace) and rbt/sequence (the tag block and the cube's faces), ``kind: dots`` on cube/ (two
+faces, clicked in frame 60; scored against a self-calibration of its front face from the same
+images) and mire-2/, through ``uvs replay`` with ``--calibration causal`` and ``per-frame``; each
+aim's verdict is printed, and the exit code is 1 when one is missed.
 
 Run:  python bench/bench_real.py [--visp-images PATH] [--sequences castel,rbt,cube,mire-2] [--keep-before]
 Writes bench/results/real.md (--keep-before: the faces and dots targets only, the points

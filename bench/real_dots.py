@@ -289,3 +289,71 @@ def write_dots(runs: list[dict]) -> list[str]:
                 L.append(f"| {mode} | {rp['rc']} | {rp['camera_used']} | {sts} |")
         L.append("")
     return L
+
+
+# ---------------------------------------------------------------------------------------------
+# cube/ with two faces in view: the clicks, the two-face frames and a self-calibrated reference
+
+# the cube in frame 60, where the front face and the face below it are both in view, as a user
+# clicks them: the front ring as CUBE_CLICKS (d<i><j>), and the lower face's ring (b<i><k>: i
+# left to right as the front's columns, k from the shared edge away from it); of that face's
+# ring only three rows are in view (4, 2 and 4 dots: the fourth row stays out of view)
+CUBE_GIVEN_FRAME = 60
+CUBE_CLICKS_60 = {"d00": (139, 95), "d10": (160, 94), "d20": (180, 93), "d30": (200, 92),
+                  "d01": (143, 113), "d31": (204, 109), "d02": (146, 131), "d32": (208, 127),
+                  "d03": (150, 150), "d13": (171, 148), "d23": (192, 147), "d33": (213, 145),
+                  "b00": (149, 171), "b10": (170, 169), "b20": (191, 167), "b30": (211, 165),
+                  "b01": (145, 179), "b31": (206, 174),
+                  "b02": (142, 187), "b12": (162, 185), "b22": (181, 183), "b32": (201, 181)}
+SECOND_FACE_MIN = 8        # "two faces in view": at least this many of the lower face's 10 dots
+
+
+def track_both_ways(frames: list[np.ndarray], k0: int, clicks: np.ndarray) -> np.ndarray:
+    """(n_frames, n, 2): the dot tracker from clicks in frame k0, forwards and backwards."""
+    fwd = track_dots(frames[k0:], clicks)
+    bwd = track_dots(frames[k0::-1], clicks)[::-1]
+    return np.concatenate([bwd[:k0], fwd])
+
+
+def two_face_frames(dots: np.ndarray, names: list[str]) -> np.ndarray:
+    """(n_frames,) bool: at least SECOND_FACE_MIN of the lower face's dots found by the dot
+    tracker (followed from the clicks of CUBE_GIVEN_FRAME both ways), and all twelve front ones."""
+    low = [i for i, n in enumerate(names) if n.startswith("b")]
+    front = [i for i, n in enumerate(names) if n.startswith("d")]
+    ok = np.isfinite(dots[..., 0])
+    return (ok[:, low].sum(axis=1) >= SECOND_FACE_MIN) & ok[:, front].all(axis=1)
+
+
+def ring_object(names: list[str]) -> np.ndarray:
+    """The front ring's dots on its plane: dot d<i><j> at (i, j, 0), one spacing the unit (only
+    the shape matters for a calibration: its scale goes into the translations)."""
+    return np.array([[float(n[1]), float(n[2]), 0.0] for n in names], np.float32)
+
+
+CALIB_FLAGS = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+
+
+def front_calibration(frames: list[np.ndarray], fix_centre: bool = False) -> dict:
+    """Zhang's calibration (cv2.calibrateCameraExtended) from the front ring tracked by the dot
+    tracker in every frame (clicks of frame 0): zero skew, no distortion (fitting k1 moves fx by
+    0.4 % and the RMS not at all), the principal point free or fixed at the image centre; then
+    each frame's pose by PnP (LM) with that A. The reference rotations R_k are the ring's, so
+    R_k R_dᵀ is the camera's rotation from frame d to k (the cube is rigid)."""
+    names = list(CUBE_CLICKS)
+    dots = track_dots(frames, np.array([CUBE_CLICKS[n] for n in names], float))
+    ks = [k for k in range(len(frames)) if np.isfinite(dots[k]).all()]
+    obj = ring_object(names)
+    h, w = frames[0].shape
+    K0 = np.array([[float(w), 0.0, w / 2.0], [0.0, float(w), h / 2.0], [0.0, 0.0, 1.0]])
+    flags = CALIB_FLAGS | (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_USE_INTRINSIC_GUESS if fix_centre else 0)
+    rms, A, _, _, _, sd, _, per_view = cv2.calibrateCameraExtended(
+        [obj] * len(ks), [dots[k].astype(np.float32) for k in ks], (w, h), K0.copy() if fix_centre else None,
+        None, flags=flags)
+    poses: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(frames)
+    for k in ks:
+        img = dots[k].astype(np.float64)
+        _, rv, tv = cv2.solvePnP(obj.astype(np.float64), img, A, None, flags=cv2.SOLVEPNP_IPPE)
+        rv, tv = cv2.solvePnPRefineLM(obj.astype(np.float64), img, A, None, rv, tv)
+        poses[k] = (cv2.Rodrigues(rv)[0], tv.reshape(3))
+    return {"A": A, "rms": float(rms), "sigma": sd.ravel()[:4], "n_views": len(ks), "poses": poses,
+            "per_view_rms": per_view.ravel(), "fix_centre": fix_centre}

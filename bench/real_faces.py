@@ -264,11 +264,10 @@ def after_section(title: str, faces: list[dict], dots: list[dict], points_runs: 
             aims.append(("mire-2: refused with the planar message", real_dots_kind.planar_refused(r),
                          "; ".join(sorted({rp.get("error", "ran") for rp in r["replay"].values()}))))
         if r["name"] == "cube":
-            aims.append(("cube/: at least 60 % of the frames where two faces are visible", False,
-                         real_dots_kind.CUBE_WHY))
+            aims.append(real_dots_kind.cube_aim(r))
     L += ["Aims:", ""] + [aim_line(n, ok, t) for n, ok, t in aims] + [""]
     L += write_faces(faces)
     if dots:
-        L += ["### Dot targets (cube/, mire-2/: no calibration, no reference: refusals only)", "",
+        L += ["### Dot targets (cube/, mire-2/: no calibration; cube/ against a self-calibration)", "",
               real_dots_kind.ABOUT, ""] + real_dots_kind.table(dots) + [""]
     return L, all(ok for _, ok, _ in aims)
