@@ -873,9 +873,6 @@ def annotate(
         raise UvsError(f"--kind: must be points, dots or faces, got {kind!r}")
     if polarity not in (None, "dark", "bright"):
         raise UvsError(f"--polarity: must be dark or bright, got {polarity!r}")
-    if kind == "dots" and frame != "first":
-        raise UvsError(f"--frame {frame}: a dots target is followed from the log's first frame; "
-                       "use --frame first")
     if kind == "faces" and points is not None:
         raise UvsError("--points: names corners or dots; a face's four corners are proposed (--kind faces)")
     # the input itself is refused below, with the message that says so

@@ -86,9 +86,26 @@ def test_annotate_dots_keeps_to_the_roi(dots_log, tmp_path):
     assert len(xy) == 6 and np.all((xy[:, 0] >= 140) & (xy[:, 0] < 200) & (xy[:, 1] >= 100) & (xy[:, 1] < 170))
 
 
-def test_annotate_dots_refuses_a_later_frame(dots_log, tmp_path):
-    r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--frame", "last", "-o", str(tmp_path / "x.yaml"))
-    assert r.returncode == 2 and "first frame" in r.stderr and "Traceback" not in r.stderr
+def test_annotate_dots_in_the_last_frame_says_so_and_loads(dots_log, tmp_path):
+    """Dots proposed in a later frame: the template's ``frame`` names it, so the target loads
+    and is followed from there (forwards and backwards)."""
+    log, truth = dots_log
+    out = tmp_path / "x.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--max-corners", "12", "--frame", "last", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = yaml.safe_load(out.read_text())
+    assert doc["frame"] == "last"
+    xy = np.array(list(doc["points"].values()), float)
+    assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.05)
+    names = list(doc["points"])
+    doc["coplanar_points"] = [names[0], names[3], names[11], names[8]]
+    doc["vanishing_families"] = [[[names[0], names[3]], [names[4], names[7]]],
+                                 [[names[0], names[8]], [names[1], names[9]]],
+                                 [[names[0], names[9]], [names[1], names[10]]],
+                                 [[names[3], names[10]], [names[2], names[9]]]]
+    out.write_text(yaml.safe_dump(doc))
+    t = load_target(out)
+    assert t.kind == "dots" and len(t.names) == 12
 
 
 def test_annotate_faces_writes_the_true_corners_and_loads_once_the_size_is_filled_in(box_log, tmp_path):

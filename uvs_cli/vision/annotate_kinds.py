@@ -94,13 +94,19 @@ def _check_outputs(out: Path, source: str) -> None:
             raise UvsError(f"{path}: may not overwrite or go inside the input log {source}")
 
 
+def _frame_key(frame_label: str, frame_seconds: float) -> str:
+    """The target file's ``frame``: first, last, or the seconds from the log's start."""
+    return frame_label if frame_label in ("first", "last") else f"{frame_seconds:.9f}"
+
+
 def dots_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, polarity: str, head: list[str],
-              why: list[str] | None = None) -> str:
+              why: list[str] | None = None, frame: str = "first") -> str:
     lines = head + [
         "# Keep the dots you want, then fill in coplanar_points (O_1..O_4 first, on one plane)",
         "# and four or more vanishing_families (pairs of dots on lines parallel in 3-D; no three",
-        "# of the families' directions on one plane). The dots are followed from the log's first frame.",
-        "kind: dots", f"polarity: {polarity}", "frame: first", "points:"]
+        "# of the families' directions on one plane). The dots are followed from this frame,",
+        "# forwards and backwards.",
+        "kind: dots", f"polarity: {polarity}", f"frame: {frame}", "points:"]
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
         note = f"  # {i}" if good else f"  # {i}: no {polarity} dot here ({(why or [''] * len(names))[i]}), as clicked"
         lines.append(f"  {n}: [{u:.3f}, {v:.3f}]{note}")
@@ -111,7 +117,8 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
                   max_dots: int = MAX_DOTS, roi: str | None = None, polarity: str | None = None,
                   points_csv: Path | None = None, source: str = "the log",
                   centre: np.ndarray | None = None) -> AnnotateResult:
-    """Write a ``kind: dots`` template ``out`` and its PNG for one grey frame (the first)."""
+    """Write a ``kind: dots`` template ``out`` and its PNG for one grey frame (``frame_label``:
+    first / last / "<s> s"; the YAML's ``frame`` says which)."""
     out = Path(out)
     _check_outputs(out, source)
     size = (int(gray.shape[1]), int(gray.shape[0]))
@@ -131,7 +138,8 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
         names, ok = point_names(len(xy)), np.ones(len(xy), bool)
         count = f"{len(xy)} {pol} dots proposed" + (f" inside --roi {roi}" if roi else "")
     png = out.with_suffix(".png").name
-    text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png), why)
+    text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png), why,
+                     _frame_key(frame_label, frame_seconds))
     image = draw_points(gray, names, xy, ok, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(xy), int(np.count_nonzero(~ok)), size)
 
@@ -194,8 +202,7 @@ def annotate_faces(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_l
         raise UvsError(f"{source}: no face (four straight edges round a region) found in the "
                        f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
     count = f"{len(corners)} face(s) proposed" + (f" inside --roi {roi}" if roi else "")
-    frame = "first" if frame_label == "first" else ("last" if frame_label == "last" else f"{frame_seconds:.9f}")
-    text = faces_yaml(corners, frame, _head(count, source, frame_label, frame_seconds,
+    text = faces_yaml(corners, _frame_key(frame_label, frame_seconds), _head(count, source, frame_label, frame_seconds,
                                             out.with_suffix(".png").name))
     image = draw_faces(gray, corners, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(corners), 0, size)
