@@ -54,6 +54,16 @@ def box_log(tmp_path_factory):
     return p, {f: face_corners_px(box, f, A, R, t) for f in ("top", "front", "right")}, box.side
 
 
+def _complete_plate(doc: dict, names: list[str]) -> None:
+    """What the user fills in for the 3 x 4 plate (names in reading order): O_1..O_4 its corners,
+    and four families of its rows, columns and diagonals."""
+    doc["coplanar_points"] = [names[0], names[3], names[11], names[8]]
+    doc["vanishing_families"] = [[[names[0], names[3]], [names[4], names[7]]],
+                                 [[names[0], names[8]], [names[1], names[9]]],
+                                 [[names[0], names[9]], [names[1], names[10]]],
+                                 [[names[3], names[10]], [names[2], names[9]]]]
+
+
 def test_annotate_dots_writes_the_true_centres_and_loads_once_families_are_given(dots_log, tmp_path):
     log, truth = dots_log
     out = tmp_path / "dots.yaml"
@@ -67,11 +77,7 @@ def test_annotate_dots_writes_the_true_centres_and_loads_once_families_are_given
     with pytest.raises(TargetError, match="coplanar_points"):
         load_target(out)
     names = list(doc["points"])        # reading order: 3 rows of 4
-    doc["coplanar_points"] = [names[0], names[3], names[11], names[8]]
-    doc["vanishing_families"] = [[[names[0], names[3]], [names[4], names[7]]],
-                                 [[names[0], names[8]], [names[1], names[9]]],
-                                 [[names[0], names[9]], [names[1], names[10]]],
-                                 [[names[3], names[10]], [names[2], names[9]]]]
+    _complete_plate(doc, names)
     out.write_text(yaml.safe_dump(doc))
     t = load_target(out)
     assert t.kind == "dots" and t.polarity == "bright" and len(t.names) == 12
@@ -98,11 +104,7 @@ def test_annotate_dots_in_the_last_frame_says_so_and_loads(dots_log, tmp_path):
     xy = np.array(list(doc["points"].values()), float)
     assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.05)
     names = list(doc["points"])
-    doc["coplanar_points"] = [names[0], names[3], names[11], names[8]]
-    doc["vanishing_families"] = [[[names[0], names[3]], [names[4], names[7]]],
-                                 [[names[0], names[8]], [names[1], names[9]]],
-                                 [[names[0], names[9]], [names[1], names[10]]],
-                                 [[names[3], names[10]], [names[2], names[9]]]]
+    _complete_plate(doc, names)
     out.write_text(yaml.safe_dump(doc))
     t = load_target(out)
     assert t.kind == "dots" and len(t.names) == 12

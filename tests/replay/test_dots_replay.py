@@ -21,6 +21,8 @@ from uvs_cli.vision.target import DotsTarget, load_target
 from uvs_cli.vision.target_kind import kind_of
 from uvs_testing import make_golden, rotation_error_deg
 
+MG = make_golden()
+
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
 N = 20
@@ -53,18 +55,14 @@ def scene(tmp_path_factory):
         for k, (R, t) in enumerate(poses):
             img = _render(project_points(BOX, names, A, R, t), np.random.default_rng(k))
             stamp = 1_700_000_000_000_000_000 + int(round(k * 1e9 / 30))
-            sec, nsec = divmod(stamp, 1_000_000_000)
-            msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
-                   "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
-                   "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}
-            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image", msg, stamp)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image", MG.image_msg(img, stamp, "mono8"), stamp)
     target = d / "dots.yaml"
     target.write_text(yaml.safe_dump(doc, sort_keys=False))
     return d, log, target, poses
 
 
 def _config(d: Path, target: Path) -> Path:
-    return make_golden().write_config(d / "config.yaml", target, bounds={"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300})
+    return MG.write_config(d / "config.yaml", target, bounds={"a11": [700, 900], "a22": [700, 900], "a12_max": 10, "a13_max": 400, "a23_max": 300})
 
 
 def rot_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:

@@ -20,6 +20,8 @@ from uvs_cli.vision.points_prepass import prepare_dots
 from uvs_cli.vision.target import DotsTarget, load_target
 from uvs_testing import make_golden, rotation_error_deg
 
+MG = make_golden()
+
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
 N = 16
@@ -54,11 +56,7 @@ def _log(path, poses, names, hide: set[str]):
             img = _render(uv, np.random.default_rng(k))
             frames.append(img)
             stamp = 1_700_000_000_000_000_000 + int(round(k * 1e9 / 30))
-            sec, nsec = divmod(stamp, 1_000_000_000)
-            msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
-                   "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
-                   "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}
-            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image", msg, stamp)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image", MG.image_msg(img, stamp, "mono8"), stamp)
     return frames
 
 
@@ -78,7 +76,7 @@ def scene(request, tmp_path_factory):
 
 
 def _replay(d, target, desired: str):
-    cfg = make_golden().write_config(d / f"config_{desired}.yaml", target, bounds=BOUNDS, desired=desired)
+    cfg = MG.write_config(d / f"config_{desired}.yaml", target, bounds=BOUNDS, desired=desired)
     s = replay(ReplayOptions(log=d / "dots.mcap", config=load_config(cfg), out=d / f"out_{desired}.mcap", jobs=1))
     return s, read_derived(s.out)["/uvs/state"]
 
