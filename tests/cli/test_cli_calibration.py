@@ -55,6 +55,11 @@ def test_a_camera_outside_the_bounds_is_named_and_fails_strict_bounds(tmp_path):
     assert out.exists()
     last = {v["key"]: v["value"] for v in read_derived(out)["/uvs/quality"][-1]["values"]}
     assert "fx = 80" in last["camera_outside_bounds"]
+    # fx ≈ 800 lies more than 3σ below the bounds: that Â measures no frame, the estimator does
+    qs = [{v["key"]: v["value"] for v in q["values"]} for q in read_derived(out)["/uvs/quality"]]
+    assert all(q.get("camera_used") == "0" for q in qs)
+    n = sum(q.get("camera_contradicts_bounds") == "1" for q in qs)
+    assert n > 0 and any(w.startswith(f"{n} frames were measured each on its own") for w in summary["warnings"])
 
 
 def test_whole_log_measures_every_frame_with_one_camera(tmp_path):

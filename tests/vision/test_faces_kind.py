@@ -108,3 +108,19 @@ def test_a_face_that_turns_apart_is_left_out_when_the_others_suffice():
     # the coplanar face itself, which gives α and O_1..O_4, is never the one left out
     vr = measure(target, _corners_with_one_turned(target, CUR, "top", 6.0), _corners(target, DES), "paper")
     assert vr.status == Status.BAD_FIT and "face top" in vr.reason
+
+
+def test_a_frame_the_fit_leaves_to_the_dlt_is_labelled_paper():
+    """Measured with a camera matrix that is not the camera's (fx 30 % off), the faces' pose fit
+    does not hold and the DLT of their vanishing points measures the frame: its quality record
+    names ``paper``, the estimator whose R̄ it carries, not the camera's fit."""
+    from uvs_cli.vision.estimators import estimator_used
+    target = _target(*TWO_FACES)
+    wrong = A @ np.diag([1.3, 1.0, 1.0])
+    vr = measure_many(target, [_corners(target, CUR)], _corners(target, DES), KNOWN_CAMERA, camera=wrong)[0]
+    assert vr.status == Status.OK and vr.quality.get("pinhole_rejected") == 1.0
+    truth = A @ CUR[0] @ DES[0].T @ np.linalg.inv(A)
+    assert np.abs(vr.rbar - truth).max() < 1e-9                  # the DLT's exact R̄
+    assert estimator_used(vr.estimator, vr.quality) == "paper"
+    fit = measure_many(target, [_corners(target, CUR)], _corners(target, DES), KNOWN_CAMERA, camera=A)[0]
+    assert estimator_used(fit.estimator, fit.quality) == KNOWN_CAMERA

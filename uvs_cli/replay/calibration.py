@@ -98,10 +98,20 @@ class StepCamera:
         self._told = m.version
         return m
 
+    def usable(self, model: CameraModel | None) -> bool:
+        """Whether ``model`` may measure a frame: determined, and not outside the config's bounds
+        by more than BOUNDS_SIGMA of its σ. The bounds are what the user knows of A (the gains
+        rest on them); an Â that contradicts them that clearly, with or without a small σ, has
+        been fitted to something else than the camera (faces whose sizes are off, a bent board),
+        so frames are measured by the estimator instead, as without a camera estimate."""
+        if model is None or not model.determined:
+            return False
+        return self.bounds is None or not bounds_violations(model, self.bounds, -BOUNDS_SIGMA)
+
     def measures_with(self, model: Any = CURRENT) -> CameraModel | None:
         """The Â a frame added with ``model`` current is measured with (None: the estimator)."""
         m: CameraModel | None = self.model if model is CURRENT else model
-        if not self.active or self.points or m is None or not m.determined:
+        if not self.active or self.points or not self.usable(m):
             return None
         return m
 
@@ -114,15 +124,20 @@ class StepCamera:
         if not self.active:
             return per_frame()
         model = self.model if model is CURRENT else model
-        if not self.points and model is not None and model.determined:
+        if not self.points and self.usable(model):
             vr = given if given is not None else measure_with_camera(self.target, corners, self.desired, model)
             return self._checked(vr, model)
         vr = per_frame()
-        q = dict(getattr(vr, "quality", None) or {}, camera_used=0.0, camera_undetermined=float(not self.points))
+        determined = model is not None and model.determined
+        q = dict(getattr(vr, "quality", None) or {}, camera_used=0.0,
+                 camera_undetermined=float(not self.points and not determined))
         if self.points:
             q["camera_no_metric_plane"] = 1.0
         if model is not None:
             q.update({f"camera_{k}": v for k, v in model.describe().items()})
+        if determined and not self.points:          # determined, but it contradicts the bounds
+            q["camera_contradicts_bounds"] = 1.0
+            return self._checked(replace(vr, quality=q), model)
         return replace(vr, quality=q)
 
     def _checked(self, vr: Any, model: CameraModel) -> Any:

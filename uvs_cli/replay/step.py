@@ -242,8 +242,7 @@ class ServoStep:
     def speculate(self) -> bool:
         """Worth measuring in the workers: tracking lately kept the detected corners as they
         were (a points target, which only tracking fills, never does: no wasted work there)."""
-        model = self.camera.model
-        if model is not None and model.determined and not self.camera.points:
+        if self.camera.measures_with() is not None:
             return False        # Â measures the frames: the estimator's guess would go unused
         maxlen = self._untouched.maxlen or 0
         return len(self._untouched) < maxlen or any(self._untouched)

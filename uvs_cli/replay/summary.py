@@ -75,12 +75,15 @@ class Trace:
     gaps: int = 0
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
+    unused_camera: int = 0         # frames measured by the estimator since Â contradicts the bounds
 
     def add(self, r: FrameResult) -> None:
         self.trivial.append(bool(r.trivial))
-        words = (getattr(r.vision, "quality", None) or {}).get("camera_outside_bounds")
+        quality = getattr(r.vision, "quality", None) or {}
+        words = quality.get("camera_outside_bounds")
         if words is not None:
             self.outside_bounds = words
+        self.unused_camera += int(quality.get("camera_contradicts_bounds", 0.0) == 1.0)
         if not r.valid and r.reason and r.status not in self.reasons:
             self.reasons[r.status] = r.reason
         self.t.append(int(r.stamp_ns) * 1e-9)
@@ -153,6 +156,10 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
     if tr.outside_bounds:
         warnings.append(f"the camera estimate leaves the config's bounds ({tr.outside_bounds}): "
                         f"the gains' guarantee (31) does not hold for this camera")
+    if tr.unused_camera:
+        warnings.append(f"{tr.unused_camera} frames were measured each on its own, not with the camera "
+                        f"estimate, which lies outside the config's bounds by more than 3σ: either the "
+                        f"bounds or what the estimate was fitted to (the target's sizes) is wrong")
     verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
     if verdict != "ok":
         warnings.append(verdict)

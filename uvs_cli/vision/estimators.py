@@ -484,9 +484,12 @@ FALLBACK: dict[str, Estimator] = {Estimator.PINHOLE: Estimator.RIGID, Estimator.
 
 def estimator_used(estimator: str, quality: dict) -> str:
     """The estimator whose R̄ a frame carries: the run's (resolved) estimator, or the one its
-    fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected)."""
+    fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected;
+    dlt_fallback: a faces frame measured by the DLT of its vanishing points)."""
     name = resolve_estimator(estimator) if estimator in ALL_ESTIMATORS else estimator
     base = FILTERED.get(name, name)
+    if quality.get("dlt_fallback"):         # faces: the fit gave way to the DLT of (11)–(16)
+        return Estimator.PAPER + ("_filtered" if name in FILTERED else "")
     if base in (Estimator.PINHOLE, KNOWN_CAMERA) and quality.get(f"{base}_rejected"):
         base = Estimator.RIGID
     for _ in range(int(quality.get("ml_rejected", 0.0))):

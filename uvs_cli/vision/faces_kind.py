@@ -201,6 +201,8 @@ def _measure_on(target: FacesTarget, both: list[int], Hc: list, Hd: list, est: s
     rbar = _pinhole_rbar(target, both, Hc, Hd, camera, quality) if est != Estimator.PAPER else None
     if rbar is None:
         rbar = rbar_from_vanishing_points(vp_c, vp_d)
+        if est != Estimator.PAPER:
+            quality["dlt_fallback"] = 1.0     # the frame's R̄ is the DLT's: its estimator is paper
     if not np.all(np.isfinite(rbar)):
         return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, est, pts, pts_des, vps)
     worst, quality["rigid_transfer_px"] = _rigid_check(target, both, Hc, Hd, rbar)
