@@ -124,3 +124,17 @@ def test_a_frame_the_fit_leaves_to_the_dlt_is_labelled_paper():
     assert estimator_used(vr.estimator, vr.quality) == "paper"
     fit = measure_many(target, [_corners(target, CUR)], _corners(target, DES), KNOWN_CAMERA, camera=A)[0]
     assert estimator_used(fit.estimator, fit.quality) == KNOWN_CAMERA
+
+
+def test_a_face_lost_where_the_frame_has_too_few_families_is_named():
+    """Two faces, the front one not tracked (lost as oblique): the measurement has only the top's
+    two families, and the words say which face is missing and why before what that leaves."""
+    target = _target(*TWO_FACES)
+    des = _corners(target, DES)
+    tracks = tuple(FaceTrack(s.name, "tracked", "", normalized(face_to_image(BOX, s.name, A, *CUR), s))
+                   if s.name == "top" else FaceTrack(s.name, "lost", "oblique", None) for s in target.faces)
+    cur = face_corners(target, FacesFrame(tracks, (640, 480)))
+    vr = measure(target, cur, des)
+    assert vr.status == Status.NO_TARGET
+    words = kind_of(target).explain(cur, vr)
+    assert words.startswith("face front: lost (oblique); 2 of the families are on faces tracked in both images"), words

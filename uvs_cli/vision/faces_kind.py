@@ -40,7 +40,7 @@ from uvs_cli.vision.pinhole import known_camera_start, pinhole_solve, pinhole_st
 from uvs_cli.vision.target import PLANAR_DIRECTIONS
 
 __all__ = ["FaceCorners", "FacesCornerTracker", "face_corners", "faces_estimator", "measure_faces",
-           "faces_reason"]
+           "faces_reason", "faces_lost"]
 
 FIT_MAX_RMS_PX = 1.0      # a pinhole fit of the lattices worse than this does not hold
 # a face's corners further than this from where the rigid motion of R̄ carries them: not the
@@ -262,13 +262,18 @@ def _pinhole_rbar(target: FacesTarget, both: list[int], Hc: list, Hd: list, came
     return np.asarray(fit.rbar, float)
 
 
+def faces_lost(target: FacesTarget, corners: Any) -> list[str]:
+    """"face <name>: lost (<why>)" for each face not tracked in ``corners``."""
+    lost = getattr(corners, "lost", ()) or ()
+    state = getattr(corners, "state", ()) or ()
+    return [f"face {spec.name}: lost ({lost[k] or 'not seen'})" for k, spec in enumerate(target.faces)
+            if k < len(state) and state[k] == "lost"]
+
+
 def faces_reason(target: FacesTarget, corners: Any, vr: VisionResult) -> str:
     """Which faces are lost and why, and a degenerate set of directions, in words ("" when
     there is nothing to say)."""
-    lost = getattr(corners, "lost", ()) or ()
-    state = getattr(corners, "state", ()) or ()
-    bits = [f"face {spec.name}: lost ({lost[k] or 'not seen'})" for k, spec in enumerate(target.faces)
-            if k < len(state) and state[k] == "lost"]
+    bits = faces_lost(target, corners)
     if vr.status == Status.DEGENERATE_VANISHING_POINTS and "vp_conditioning" in vr.quality:
         bits.append(f"vanishing-point conditioning {vr.quality['vp_conditioning']:.3g} < "
                     f"{VP_CONDITIONING_MIN:g} (three directions nearly coplanar)")

@@ -33,7 +33,7 @@ from uvs_cli.vision.detect import FrameCorners, detect_corners
 from uvs_cli.vision.dots_track import DotsCornerTracker
 from uvs_cli.vision.estimators import resolve_estimator
 from uvs_cli.vision.explain import explain
-from uvs_cli.vision.faces_kind import FacesCornerTracker, face_corners, faces_estimator, faces_reason
+from uvs_cli.vision.faces_kind import FacesCornerTracker, face_corners, faces_estimator, faces_lost, faces_reason
 from uvs_cli.vision.faces_prepass import prepare_faces
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.track import Tracker
@@ -144,7 +144,9 @@ class FacesKind(_Kind):
 
     def explain(self, corners: Any, vr: VisionResult | None) -> str:
         said = explain(self.target, None, vr)        # the measurement's own reason, if any
-        return said or (faces_reason(self.target, corners, vr) if vr is not None else "")
+        if said:        # which faces were lost, and why, comes first: it is often the cause
+            return "; ".join(faces_lost(self.target, corners) + [said])
+        return faces_reason(self.target, corners, vr) if vr is not None else ""
 
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
