@@ -97,3 +97,8 @@ def test_replay_of_a_dots_target_matches_the_true_rotation(scene):
     err = [rot_error_deg(np.array(st["rbar"]).reshape(3, 3), poses[k][0] @ R_des.T) for k, st in enumerate(states)]
     assert max(err) < ROT_TOL_DEG, np.round(err, 3)
     assert rot_error_deg(np.eye(3), poses[0][0] @ R_des.T) > 5.0      # a real rotation to measure
+    # the validity rules believe a dot's centroid to DotsTarget.sigma_prior_px (0.1 px), not a
+    # clicked point's 0.5 px, and every frame of the render passes them at that
+    qs = [{v["key"]: v["value"] for v in q["values"]} for q in read_derived(s.out)["/uvs/quality"]]
+    used = [float(q["sigma_used_px"]) for q in qs if "sigma_used_px" in q]
+    assert used and all(abs(u - 0.1) < 1e-12 for u in used), used      # the render's σ̂ is below 0.1

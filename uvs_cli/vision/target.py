@@ -19,6 +19,7 @@ from typing import Any, ClassVar, NamedTuple
 import cv2
 import numpy as np
 
+from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.errors import TargetError, first_key
 from uvs_cli.vision.faces_target import FacesTarget, parse_faces_target
 from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
@@ -324,6 +325,7 @@ class PointsTarget:
     start: Any = field(default=None, repr=False)
 
     kind: ClassVar[str] = TargetKindName.POINTS
+    sigma_prior_px: ClassVar[float] = SIGMA_PRIOR_PX   # a clicked point's σ against the true structure
     boards: ClassVar[tuple] = ()       # no ChArUco boards (config's simulation checks read this)
     planes: ClassVar[tuple] = ()       # no metric plane: pixels only
     metric_plane: ClassVar[bool] = False
@@ -438,6 +440,12 @@ class DotsTarget(PointsTarget):
     polarity: str = "dark"
 
     kind: ClassVar[str] = TargetKindName.DOTS
+    # σ believed for a dot's centroid against the true structure (vision.vanishing's validity
+    # floor): a printed disc's centre, measured by its grey-level moments (rendered dots within
+    # 0.05 px; twice that for a slanted disc's centroid bias), where a clicked point's is a guess
+    # (SIGMA_PRIOR_PX, 0.5 px). On ViSP's cube/ the same frames pass either way, with the
+    # eigenvalue rule's tolerance 5x tighter.
+    sigma_prior_px: ClassVar[float] = 0.1
 
 
 def _dots_target(p: str, raw: dict, sha256: str) -> DotsTarget:

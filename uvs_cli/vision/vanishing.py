@@ -31,7 +31,6 @@ import numpy as np
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.lines import common_point
-from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.geometry.lsq import levenberg_marquardt
 from uvs_cli.status import Estimator, Status, lost_status
@@ -259,7 +258,7 @@ def measure_points(target: PointsTarget, cur, des, estimator: str = Estimator.BE
               "T_c": T_cur, "T_d": T_des,
               "corner_residuals": res_pl if n_pl > 4 else np.zeros(0),
               "sigma_dof": max(2 * n_pl - 8, 0),
-              "names": [_family_name(target, k) for k in use], "sigma_floor": SIGMA_PRIOR_PX}
+              "names": [_family_name(target, k) for k in use], "sigma_floor": target.sigma_prior_px}
     return VisionResult(Status.OK, rbar, alpha, pts, pts_des, vps, lines, quality, est, G, tracked,
                         checks=checks)
 
