@@ -79,9 +79,14 @@ def test_frames_whose_rotation_is_below_the_noise_level_are_counted_and_said():
     frames[45] = _frame(45, True, trivial=True)
     s = _summary(frames)
     assert s.rotation_below_noise == 18
-    assert any("18 of 48 valid frames had a rotation below the noise level" in n
-               and "no rotation command" in n for n in s.notes), s.notes
+    assert s.valid == 49  # the desired image is valid, but not among the frames counted
+    assert any("18 of the 48 valid frames other than the desired image had a rotation below the "
+               "noise level" in n and "no rotation command" in n for n in s.notes), s.notes
     assert _summary([_frame(k, True, e=0.2, qv=0.05) for k in range(5)]).notes == []
+    # without the desired image among the frames, there is nothing to leave out
+    plain = _summary([_frame(k, True, e=0.2, qv=0.05 if k < 30 else 0.0) for k in range(50)])
+    assert any("20 of 50 valid frames had a rotation below the noise level" in n
+               for n in plain.notes), plain.notes
 
 
 def test_without_a_terminal_a_long_run_prints_a_line_now_and_then():

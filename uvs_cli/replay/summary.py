@@ -145,7 +145,10 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
                         f"convergence and the final ‖e‖, ‖q̄_v‖ are taken over the other frames")
     notes: list[str] = []
     if still:
-        notes.append(f"{still} of {int(evidence.sum())} valid frames had a rotation below the noise "
+        # the count leaves out the desired image itself: say so, or it reads one short of `valid`
+        among = (f"the {int(evidence.sum())} valid frames other than the desired image"
+                 if desired is not None else f"{int(evidence.sum())} valid frames")
+        notes.append(f"{still} of {among} had a rotation below the noise "
                         f"level of R̄ (q̄_v = 0 exactly): they got no rotation command")
     if ttc is not None and not ok:
         notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
