@@ -46,9 +46,55 @@ def test_invalid_spans_merge_consecutive_frames():
 
 def test_without_matplotlib_the_error_names_the_plot_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # what `import` sees when it is absent
-    with pytest.raises(UvsError, match=r"\[plot\]"):
+    with pytest.raises(UvsError) as ex:
         make_report(FAULTS, tmp_path / "r.png")
+    # the installed package's extra, and what works from a clone of the repository
+    assert "pip install 'uvs-cli[plot]'" in str(ex.value)
+    assert "pip install '.[plot]' in a clone" in str(ex.value)
     assert not (tmp_path / "r.png").exists()
+
+
+@pytest.fixture(scope="module")
+def desired_last(tmp_path_factory):
+    """The faults log replayed with `desired: last`: its last frame is the desired image itself."""
+    import yaml
+
+    from uvs_cli.config import load_config
+    from uvs_cli.replay.run import ReplayOptions, replay
+
+    d = tmp_path_factory.mktemp("desired_last")
+    raw = yaml.safe_load((ROOT / "fixtures" / "configs" / "faults.yaml").read_text())
+    raw["target"] = str((ROOT / "fixtures" / "configs" / raw["target"]).resolve())
+    raw["desired"] = "last"
+    (d / "c.yaml").write_text(yaml.safe_dump(raw))
+    s = replay(ReplayOptions(log=ROOT / "fixtures" / "logs" / "faults.mcap",
+                             config=load_config(d / "c.yaml"), out=d / "out.mcap", jobs=1))
+    return s, d
+
+
+def test_report_title_gives_the_summary_final_figures(desired_last, monkeypatch):
+    """With the desired image among the frames, the title's final ‖e‖, ‖q̄_v‖ are the summary's
+    (the last valid frame other than the desired image, e = 0 there by construction), and the
+    title says that frame is left out."""
+    import uvs_cli.report as report
+
+    s, d = desired_last
+    tr = load_traces(s.out)
+    assert s.desired_frame == len(tr.t) - 1 and s.final_e_norm > 1e-6
+    assert tr.trivial is not None and np.flatnonzero(tr.trivial).tolist() == [s.desired_frame]
+    titles = []
+    monkeypatch.setattr(report, "save_figure",
+                        lambda fig, png, dpi: titles.append(fig._suptitle.get_text()))
+    make_report(s.out, d / "r.png")
+    [title] = titles
+    assert f"final ‖e‖ = {s.final_e_norm:.3g}, ‖q̄_v‖ = {s.final_qv_norm:.3g}" in title, title
+    assert f"the desired image, frame {s.desired_frame}, left out" in title, title
+    # an output whose desired image is not one of its frames has nothing to leave out
+    plain = load_traces(FAULTS)
+    assert plain.trivial is not None and not plain.trivial.any()
+    k = np.flatnonzero(plain.valid)[-1]
+    assert report.final_figures(plain) == (f"final ‖e‖ = {np.linalg.norm(plain.e[k]):.3g}, "
+                                           f"‖q̄_v‖ = {np.linalg.norm(plain.qv[k]):.3g}")
 
 
 def test_a_log_that_is_not_an_output_is_bad_input(tmp_path):

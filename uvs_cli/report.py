@@ -19,6 +19,7 @@ import numpy as np
 from uvs_cli.errors import UvsError
 from uvs_cli.files import save_figure
 from uvs_cli.logs.readback import read_derived
+from uvs_cli.replay.quality import DESIRED_IMAGE_NOTE
 
 
 @dataclass
@@ -34,6 +35,7 @@ class Traces:
     w: np.ndarray          # (n,3) ω_c
     level: np.ndarray | None = None        # (n,) /uvs/quality level (None: no such channel)
     quality: dict | None = None            # key -> (n,) float, NaN where a frame lacks it
+    trivial: np.ndarray | None = None      # (n,) bool: the frame is the desired image itself
 
 
 def _field(msg: Any, dotted: str, default: Any = None) -> Any:
@@ -86,12 +88,15 @@ def load_traces(out_mcap: Path) -> Traces:
     if len(v) < n:  # a short /uvs/cmd would be a broken output; plot what there is
         pad = np.full((n - len(v), 3), np.nan)
         v, w = np.vstack([v, pad]), np.vstack([w, pad])
-    level, quality = _quality(derived.get("/uvs/quality") or [], n)
+    qmsgs = derived.get("/uvs/quality") or []
+    level, quality = _quality(qmsgs, n)
+    trivial = (np.array([str(_field(m, "message", "")).endswith(DESIRED_IMAGE_NOTE) for m in qmsgs])
+               if len(qmsgs) == n else None)
     return Traces(
         t=t - t[0], valid=valid, status=[str(_field(s, "status", "")) for s in states],
         e=np.array([_vec(s, "e", 3) for s in states]), qv=np.array([_vec(s, "qv", 3) for s in states]),
         alpha=np.array([_vec(s, "alpha", 4) for s in states]), phi_norms=np.array(phis), v=v, w=w,
-        level=level, quality=quality)
+        level=level, quality=quality, trivial=trivial)
 
 
 def _quality(msgs: list, n: int) -> tuple[np.ndarray | None, dict | None]:
@@ -177,6 +182,21 @@ def missing_spans(t: np.ndarray, factor: float = 3.0) -> list[tuple[float, float
     return [(float(t[k]), float(t[k + 1])) for k in np.flatnonzero(dt > factor * med)] if med > 0 else []
 
 
+def final_figures(tr: Traces) -> str:
+    """The final ‖e‖, ‖q̄_v‖ by the replay summary's rule (replay.summary.summarize): the last
+    valid frame other than the desired image itself, whose error is zero by construction."""
+    trivial = tr.trivial if tr.trivial is not None else np.zeros(tr.t.size, bool)
+    last = np.flatnonzero(tr.valid & ~trivial)
+    if not last.size:
+        return "no valid frame" + (" other than the desired image" if trivial.any() else "")
+    k = last[-1]
+    final = (f"final ‖e‖ = {np.linalg.norm(tr.e[k]):.3g}, "
+             f"‖q̄_v‖ = {np.linalg.norm(tr.qv[k]):.3g}")
+    if trivial.any():
+        final += f" (the desired image, frame {int(np.flatnonzero(trivial)[0])}, left out)"
+    return final
+
+
 def _masked(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Invalid frames carry zeros, not measurements: plot them as gaps, not as a dive to zero."""
     y = np.array(x, dtype=float, copy=True)
@@ -191,7 +211,8 @@ def make_report(out_mcap: Path, png: Path) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as ex:
-        raise UvsError(f"{png}: uvs report needs matplotlib: pip install 'uvs-cli[plot]' ({ex})") from None
+        raise UvsError(f"{png}: uvs report needs matplotlib: pip install 'uvs-cli[plot]', "
+                       f"or pip install '.[plot]' in a clone of the repository ({ex})") from None
     tr = load_traces(out_mcap)
     t, ok = tr.t, tr.valid
     e = _masked(tr.e, ok)
@@ -255,9 +276,7 @@ def make_report(out_mcap: Path, png: Path) -> None:
         for a, b in holes:
             ax.axvspan(a, b, color="grey", alpha=0.2, lw=0, hatch="//")
     n_bad = int((~ok).sum())
-    last = np.flatnonzero(ok)
-    final = (f"final ‖e‖ = {e_norm[last[-1]]:.3g}, ‖q̄_v‖ = {qv_norm[last[-1]]:.3g}"
-             if last.size else "no valid frame")
+    final = final_figures(tr)
     causes = sorted({s for s, v in zip(tr.status, ok) if not v})
     hole_s = sum(b - a for a, b in holes)
     fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (red"

@@ -9,7 +9,7 @@ import numpy as np
 from uvs_cli.control.controller import ControlOutput
 from uvs_cli.vision.estimators import estimator_used
 
-__all__ = ["quality_status", "VALIDITY_STATUSES", "QUALITY_KEYS", "CAMERA_KEYS"]
+__all__ = ["quality_status", "VALIDITY_STATUSES", "QUALITY_KEYS", "CAMERA_KEYS", "DESIRED_IMAGE_NOTE"]
 
 # quality values written for every frame that has them, in this order (SPEC §7 /uvs/quality)
 QUALITY_KEYS = (
@@ -30,6 +30,8 @@ CAMERA_KEYS = (
     "camera_outside_bounds",
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
+# ends the message of the frame that is the desired image itself; `uvs report` finds that frame by it
+DESIRED_IMAGE_NOTE = " (this is the desired image itself: trivially at the goal)"
 _WORDS = {"gap": "valid, but more than max_gap after the previous frame: φ̂ not updated"}
 
 
@@ -52,7 +54,7 @@ def _message(status: str, reason: str, trivial: bool) -> str:
     elif status in _WORDS:
         message = f"{status}: {_WORDS[status]}"
     if trivial:
-        message += " (this is the desired image itself: trivially at the goal)"
+        message += DESIRED_IMAGE_NOTE
     return message
 
 
