@@ -20,7 +20,8 @@ def _pyplot():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise UvsError("uvs compare: plots need matplotlib (pip install 'uvs-cli[plot]')") from None
+        raise UvsError("uvs compare: plots need matplotlib (pip install 'uvs-cli[plot]', "
+                       "or pip install '.[plot]' in a clone of the repository)") from None
     return plt
 
 

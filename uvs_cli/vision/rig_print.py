@@ -144,7 +144,8 @@ def _write_pdf(pages, out: Path, dpi: float) -> list[PrintedBoard]:
         import matplotlib.pyplot as plt
         from matplotlib.backends.backend_pdf import PdfPages
     except ImportError as ex:
-        raise UvsError(f"{out}: a PDF needs matplotlib: pip install 'uvs-cli[plot]', or write a .png ({ex})") from None
+        raise UvsError(f"{out}: a PDF needs matplotlib: pip install 'uvs-cli[plot]' (or '.[plot]' "
+                       f"in a clone of the repository), or write a .png ({ex})") from None
     done = []
     with replacing(out) as tmp:
         with PdfPages(str(tmp)) as pdf:
