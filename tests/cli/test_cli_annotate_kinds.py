@@ -158,3 +158,44 @@ def test_clicked_dots_move_to_their_centroids_and_a_click_on_no_dot_says_so(dots
 def test_bad_kind_options_are_bad_input(dots_log, tmp_path, args, words):
     r = _uvs("annotate", str(dots_log[0]), *args, "-o", str(tmp_path / "x.yaml"))
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr
+
+
+def _clicks(tmp_path: Path, rows: list[str]) -> Path:
+    clicks = tmp_path / "clicks.csv"
+    clicks.write_text("name,u,v\n" + "\n".join(rows) + "\n")
+    return clicks
+
+
+def test_clicks_without_a_polarity_are_refined_with_the_one_that_finds_them(dots_log, tmp_path):
+    """Clicks on the rendered bright dots, no --polarity: the bright dots are found (dark would
+    find none of them), at their true centres, and no hint is printed."""
+    log, truth = dots_log
+    clicks = _clicks(tmp_path, [f"d{k},{u + 3.2:.2f},{v - 2.7:.2f}" for k, (u, v) in enumerate(truth[:6])])
+    out = tmp_path / "auto.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--points", str(clicks), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = yaml.safe_load(out.read_text())
+    assert doc["polarity"] == "bright"
+    xy = np.array([doc["points"][f"d{k}"] for k in range(6)], float)
+    assert np.all(np.linalg.norm(xy - truth[:6], axis=1) < 0.05)
+    assert "no bright dot here" not in out.read_text() and "hint" not in r.stderr
+
+
+def test_most_clicks_on_no_dot_give_a_hint_naming_polarity(dots_log, tmp_path):
+    """Clicks on the bright dots with --polarity dark, and clicks on no dot at all: the template
+    is written (exit 0), the failures marked in it, and one line on stderr names --polarity."""
+    log, truth = dots_log
+    on_dots = _clicks(tmp_path, [f"d{k},{u:.2f},{v:.2f}" for k, (u, v) in enumerate(truth[:4])])
+    out = tmp_path / "dark.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--polarity", "dark", "--points", str(on_dots), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.read_text().count("no dark dot here") == 4
+    [hint] = [ln for ln in r.stderr.splitlines() if "hint" in ln]
+    assert "4 of 4 clicks" in hint and "--polarity bright" in hint
+    nowhere = _clicks(tmp_path, ["a,300.0,20.0", "b,10.0,280.0", "c,370.0,150.0"])
+    out = tmp_path / "none.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "--points", str(nowhere), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert yaml.safe_load(out.read_text())["polarity"] == "dark"  # a tie (none found either way)
+    [hint] = [ln for ln in r.stderr.splitlines() if "hint" in ln]
+    assert "3 of 3 clicks" in hint and "--polarity" in hint

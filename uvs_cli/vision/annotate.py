@@ -58,6 +58,7 @@ class AnnotateResult:
     n_points: int
     n_failed: int        # points whose sub-pixel refinement failed (whole-pixel positions)
     size: tuple[int, int]
+    hint: str = ""       # one line on what to try when most of the user's points failed
 
 
 def parse_roi(text: str | None, size: tuple[int, int]) -> Roi:

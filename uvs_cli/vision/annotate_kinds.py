@@ -5,7 +5,7 @@ frame, with the same numbered PNG as a points template (vision.annotate).
   grey-level centroids; the ``max_dots`` nearest the region's centre are kept (the object looked
   at, not the background), named in reading order. Or the user's clicks, each moved to the
   centroid of the dot under it (vision.dots.find_dot); a click on no dot keeps its position and
-  says why. ``coplanar_points`` and ``vanishing_families`` are commented examples, as for points.
+  says why. Without a polarity, the clicks are refined with both and the one finding more kept. ``coplanar_points`` and ``vanishing_families`` are commented examples, as for points.
 - faces (vision.propose_faces): up to ``max_faces`` quadrilaterals whose sides are straight
   edges, the ones holding or nearest the region's centre first. Their ``size`` cannot be read
   from one image: the template leaves it for the user (loading it says so until it is filled
@@ -87,6 +87,30 @@ def refine_dot_clicks(gray: np.ndarray, clicks: np.ndarray, polarity: str) -> tu
     return xy, ok, why
 
 
+def refine_clicks_either(gray: np.ndarray, clicks: np.ndarray,
+                         polarity: str | None) -> tuple[np.ndarray, np.ndarray, list[str], str]:
+    """refine_dot_clicks with ``polarity``, or when it is None with both polarities, keeping the
+    one that refines more of the clicks (dark on a tie, the --polarity default of old):
+    (centres, ok, why not, polarity)."""
+    if polarity is not None:
+        return (*refine_dot_clicks(gray, clicks, polarity), polarity)
+    tries = [(*refine_dot_clicks(gray, clicks, pol), pol) for pol in ("dark", "bright")]
+    return max(tries, key=lambda r: int(np.count_nonzero(r[1])))  # max keeps the first on a tie
+
+
+def clicks_hint(ok: np.ndarray, polarity: str, given: bool) -> str:
+    """A one-line hint when most clicks found no dot (empty otherwise)."""
+    n_bad = int(np.count_nonzero(~ok))
+    if 2 * n_bad <= len(ok):
+        return ""
+    if given:
+        other = "bright" if polarity == "dark" else "dark"
+        return (f"{n_bad} of {len(ok)} clicks found no {polarity} dot within {CLICK_REACH_PX} px: "
+                f"if the dots are {other}, give --polarity {other}; else check the clicks' pixels")
+    return (f"{n_bad} of {len(ok)} clicks found no dot within {CLICK_REACH_PX} px, dark or bright: "
+            f"check the clicks' pixels (u right, v down, in this frame) or give --polarity")
+
+
 def _check_outputs(out: Path, source: str) -> None:
     src = Path(source)
     for path in (out, out.with_suffix(".png")):
@@ -123,12 +147,13 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
     _check_outputs(out, source)
     size = (int(gray.shape[1]), int(gray.shape[0]))
     region = parse_roi(roi, size)
-    why = None
+    why, hint = None, ""
     if points_csv is not None:
         names, clicks = read_points_csv(points_csv)
-        pol = polarity or "dark"
-        xy, ok, why = refine_dot_clicks(gray, clicks, pol)
-        count = f"{len(names)} dots named in {Path(points_csv).name}"
+        xy, ok, why, pol = refine_clicks_either(gray, clicks, polarity)
+        hint = clicks_hint(ok, pol, polarity is not None)
+        count = f"{len(names)} dots named in {Path(points_csv).name}" + (
+            "" if polarity else f" ({pol}: the polarity that found more of them)")
     else:
         xy, pol = choose_dots(gray, region, roi_centre(region) if centre is None else centre,
                               polarity, max_dots)
@@ -141,7 +166,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
     text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png), why,
                      _frame_key(frame_label, frame_seconds))
     image = draw_points(gray, names, xy, ok, region if roi else None)
-    return AnnotateResult(out, _write(out, text, image), len(xy), int(np.count_nonzero(~ok)), size)
+    return AnnotateResult(out, _write(out, text, image), len(xy), int(np.count_nonzero(~ok)), size, hint)
 
 
 # ------------------------------------------------------------------------------------ faces
