@@ -57,6 +57,20 @@ def test_the_points_frame_values_reference_md_allows_are_the_ones_a_target_accep
         assert load_target(p).frame in (value, float(value) if not isinstance(value, str) else value)
 
 
+def test_the_dots_frame_values_reference_md_allows_are_the_ones_a_dots_target_accepts(tmp_path):
+    from uvs_cli.vision.target import load_target
+
+    body = _section((DOCS / "reference.md").read_text(), "### `kind: dots`")
+    meaning = re.search(r"`frame` is ([^;.(]*)", body).group(1)
+    words = re.findall(r"`(\w+)`", meaning)
+    assert words and "seconds" in meaning, meaning
+    base = {**yaml.safe_load((ROOT / "fixtures/targets/box_points.yaml").read_text()), "kind": "dots"}
+    for value in words + [0.5]:
+        p = tmp_path / f"d_{value}.yaml"
+        p.write_text(yaml.safe_dump({**base, "frame": value}))
+        assert load_target(p).frame == value
+
+
 def test_reference_md_lists_every_topic_a_replay_writes():
     body = _section((DOCS / "reference.md").read_text(), "## Output")
     documented = {r[0].strip("`") for r in _table_rows(body)}
