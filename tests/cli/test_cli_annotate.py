@@ -46,14 +46,16 @@ def _near(points: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.min(np.linalg.norm(points[:, None, :] - truth[None, :, :], axis=2), axis=1)
 
 
-@pytest.mark.parametrize("frame, index", [("first", 0), ("0.1", 3)])
-def test_annotate_writes_named_subpixel_corners_and_a_png(log, tmp_path, frame, index):
+@pytest.mark.parametrize("frame, index, key", [("first", 0, "first"), ("last", len(POSES) - 1, "last"),
+                                               ("0.1", 3, pytest.approx(3 / 30))])
+def test_annotate_writes_named_subpixel_corners_and_a_png(log, tmp_path, frame, index, key):
     out = tmp_path / "target.yaml"
     r = _uvs("annotate", str(log), "--frame", frame, "-o", str(out), "--max-corners", "30")
     assert r.returncode == 0, r.stderr
     assert "target.png" in r.stdout
     doc = yaml.safe_load(out.read_text())
-    assert doc["kind"] == "points" and doc["frame"] == pytest.approx(index / 30)  # 30 Hz log
+    # first / last as asked, else the frame's seconds (a 30 Hz log)
+    assert doc["kind"] == "points" and doc["frame"] == key
     names = list(doc["points"])
     assert names[:3] == ["p00", "p01", "p02"] and len(names) == 30
     xy = np.array(list(doc["points"].values()), float)

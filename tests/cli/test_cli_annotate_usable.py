@@ -83,7 +83,8 @@ def test_frame_last_annotates_the_last_frame(cube, tmp_path):
     r = _uvs("annotate", str(cube), "--frame", "last", "-o", str(out), "--max-corners", "30")
     assert r.returncode == 0, r.stderr
     doc = yaml.safe_load(out.read_text())
-    assert doc["frame"] == pytest.approx(5 / 30)   # the 6th frame of a 30 Hz log
+    # written `last`, as asked; the comment above gives its time: the 6th frame of a 30 Hz log
+    assert doc["frame"] == "last" and f"({5 / 30:.3f} s from the log start)" in out.read_text()
     _, xy = _points(out)
     d_last, d_first = _near(xy, _cube_corners(5)), _near(xy, _cube_corners(0))
     assert np.sum(d_last < 0.3) >= 12 and np.sum(d_first < 0.3) < np.sum(d_last < 0.3) / 2

@@ -197,6 +197,12 @@ def point_names(n: int) -> list[str]:
     return [f"p{i:0{width}d}" for i in range(n)]
 
 
+def frame_key(frame_label: str, frame_seconds: float) -> str:
+    """The target file's ``frame``: first or last when the frame is the log's first or last
+    (as the user asked for it), else its seconds from the log's start."""
+    return frame_label if frame_label in ("first", "last") else f"{frame_seconds:.9f}"
+
+
 def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds: float,
                 frame_label: str, source: str, png: str, how: str) -> str:
     """The starting target file: points filled in, the rest as commented templates."""
@@ -212,7 +218,7 @@ def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds:
     if failed:
         lines.append(f"# {failed} point(s) could not be refined to a sub-pixel corner: their lines say so;")
         lines.append("# they are whole-pixel positions, move or drop them.")
-    lines += ["kind: points", f"frame: {frame_seconds:.9f}", "points:"]
+    lines += ["kind: points", f"frame: {frame_key(frame_label, frame_seconds)}", "points:"]
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
         note = f"  # {i}" if good else f"  # {i}: refinement failed, whole-pixel position"
         lines.append(f"  {n}: [{u:.2f}, {v:.2f}]{note}")
@@ -353,7 +359,8 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
     """Write ``out`` (target YAML) and ``out`` with suffix .png for one grey frame.
 
     ``frame_label``: first / last / "at <s> s", for the YAML's comment; the YAML's ``frame`` is
-    ``frame_seconds`` (so a replay tracks the points from this very frame)."""
+    first / last for those, else ``frame_seconds`` (so a replay tracks the points from this very
+    frame)."""
     out = Path(out)
     png = out.with_suffix(".png")
     src = Path(source)

@@ -22,8 +22,8 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.annotate import (AnnotateResult, Roi, draw_points, parse_roi, point_names,
-                                     read_points_csv)
+from uvs_cli.vision.annotate import (AnnotateResult, Roi, draw_points, frame_key, parse_roi,
+                                     point_names, read_points_csv)
 from uvs_cli.vision.propose_dots import cluster_around, consistent_only, nearest, propose_dots
 from uvs_cli.vision.propose_faces import propose_faces
 from uvs_cli.vision.template_examples import example_lines
@@ -118,11 +118,6 @@ def _check_outputs(out: Path, source: str) -> None:
             raise UvsError(f"{path}: may not overwrite or go inside the input log {source}")
 
 
-def _frame_key(frame_label: str, frame_seconds: float) -> str:
-    """The target file's ``frame``: first, last, or the seconds from the log's start."""
-    return frame_label if frame_label in ("first", "last") else f"{frame_seconds:.9f}"
-
-
 def dots_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, polarity: str, head: list[str],
               why: list[str] | None = None, frame: str = "first") -> str:
     lines = head + [
@@ -164,7 +159,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
         count = f"{len(xy)} {pol} dots proposed" + (f" inside --roi {roi}" if roi else "")
     png = out.with_suffix(".png").name
     text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png), why,
-                     _frame_key(frame_label, frame_seconds))
+                     frame_key(frame_label, frame_seconds))
     image = draw_points(gray, names, xy, ok, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(xy), int(np.count_nonzero(~ok)), size, hint)
 
@@ -227,7 +222,7 @@ def annotate_faces(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_l
         raise UvsError(f"{source}: no face (four straight edges round a region) found in the "
                        f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
     count = f"{len(corners)} face(s) proposed" + (f" inside --roi {roi}" if roi else "")
-    text = faces_yaml(corners, _frame_key(frame_label, frame_seconds), _head(count, source, frame_label, frame_seconds,
+    text = faces_yaml(corners, frame_key(frame_label, frame_seconds), _head(count, source, frame_label, frame_seconds,
                                             out.with_suffix(".png").name))
     image = draw_faces(gray, corners, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(corners), 0, size)
