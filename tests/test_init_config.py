@@ -134,8 +134,10 @@ def test_without_a_rig_init_writes_a_points_template_and_replay_says_what_is_mis
     assert r.returncode == 0, r.stderr
     assert "points template" in r.stdout and "still missing" in r.stdout and "coplanar_points" in r.stdout
     assert (tmp_path / "c.target.png").is_file()
+    # the template's frame is written as `uvs annotate` writes it for the log's first frame
+    assert yaml.safe_load((tmp_path / "c.target.yaml").read_text())["frame"] == "first"
     r = _uvs("replay", "cube.mcap", "-c", "c.yaml", cwd=tmp_path)
-    assert r.returncode == 2 and "c.target.yaml" in r.stderr and "coplanar_points" in r.stderr
+    assert r.returncode == 2 and "c.target.yaml: coplanar_points: not filled in" in r.stderr, r.stderr
     # and init does not replace what it wrote unless told to
     r = _uvs("init", "cube.mcap", "-o", "c.yaml", cwd=tmp_path)
     assert r.returncode == 2 and "--force" in r.stderr

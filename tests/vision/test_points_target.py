@@ -63,6 +63,13 @@ def test_frame_seconds(tmp_path):
     (lambda d: d.update(boards=[]), "boards", "unknown key"),
     (lambda d: d.update(coplanar_points=["c1", "c2", "c3"]), "coplanar_points", "at least 4"),
     (lambda d: d["vanishing_families"][0].append(["c2", "c1"]), "vanishing_families[0]", "same pair twice"),
+    # a template's keys left empty, or left commented out: not filled in, and what they need
+    (lambda d: d.update(coplanar_points=None), "coplanar_points",
+     "not filled in (the template leaves it to you: at least 4 point names)"),
+    (lambda d: d.pop("coplanar_points"), "coplanar_points", "not filled in"),
+    (lambda d: d.update(vanishing_families=None), "vanishing_families",
+     "not filled in (the template leaves it to you: four or more families"),
+    (lambda d: d.update(vanishing_families=[]), "vanishing_families", "missing or not a list"),
 ])
 def test_validation_names_file_and_key(tmp_path, edit, key, words):
     d = _doc()

@@ -356,6 +356,9 @@ def _pixel_collinear(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:
 
 
 def _name_list(path: str, key: str, raw: object, index: dict[str, int], minimum: int) -> list[int]:
+    if raw is None:  # absent or empty: a template's key the user has yet to fill in
+        raise _fail(path, key, f"not filled in (the template leaves it to you: at least {minimum} "
+                               f"point names)")
     if not isinstance(raw, list) or len(raw) < minimum:
         raise _fail(path, key, f"must be a list of at least {minimum} point names, got {raw!r}")
     out = []
@@ -399,6 +402,9 @@ def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = froze
             raise _fail(p, "coplanar_points", f"points {[names[cop[t]] for t in tri]} are collinear: "
                         f"the pixel homography of O_1..O_4 would be undefined")
     fraw = raw.get("vanishing_families")
+    if fraw is None:
+        raise _fail(p, "vanishing_families", "not filled in (the template leaves it to you: four or "
+                                             "more families, each two or more [a, b] pairs of point names)")
     if not isinstance(fraw, list) or not fraw:
         raise _fail(p, "vanishing_families", "missing or not a list")
     fams: list[tuple[PointPair, ...]] = []
