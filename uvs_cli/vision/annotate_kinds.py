@@ -5,7 +5,8 @@ frame, with the same numbered PNG as a points template (vision.annotate).
   grey-level centroids; the ``max_dots`` nearest the region's centre are kept (the object looked
   at, not the background), named in reading order. Or the user's clicks, each moved to the
   centroid of the dot under it (vision.dots.find_dot); a click on no dot keeps its position and
-  says why. Without a polarity, the clicks are refined with both and the one finding more kept. ``coplanar_points`` and ``vanishing_families`` are commented examples, as for points.
+  says why. Without a polarity, the clicks are refined with both and the one finding more dots
+  is kept. ``coplanar_points`` and ``vanishing_families`` are commented examples, as for points.
 - faces (vision.propose_faces): up to ``max_faces`` quadrilaterals whose sides are straight
   edges, the ones holding or nearest the region's centre first. Their ``size`` cannot be read
   from one image: the template leaves it for the user (loading it says so until it is filled
