@@ -136,3 +136,29 @@ def test_a_small_dot_on_a_small_dark_patch_is_found_in_the_first_frame():
     img = cv2.resize(canvas, (120, 120), interpolation=cv2.INTER_AREA)
     out, why = DotTracker(np.array([[60.0, 60.0]]), "bright").update(img)
     assert why == [""] and np.hypot(out[0, 0] - u, out[0, 1] - v) < 0.05
+
+
+def test_a_large_dot_beside_small_ones_is_found_and_followed():
+    """A plate's large centre disc (28 px radius, 2460 px², as ViSP's mire-2 shows one close up)
+    among four small ones: the tracker finds all five in the first frame, each within 0.05 px,
+    and follows them as they move; the small ones keep their small first windows."""
+    centres = np.array([[80.0, 60.0], [240.0, 60.0], [240.0, 180.0], [80.0, 180.0], [160.2, 120.4]])
+    axes = np.array([[6.0, 6.0]] * 4 + [[28.0, 28.0]])
+    tr = DotTracker(centres + 1.5, "dark")
+    for k, shift in enumerate(([0.0, 0.0], [2.0, 1.0], [4.5, 2.0])):
+        truth = centres + np.array(shift)
+        out, why = tr.update(render_dots(truth, axes, [0.0] * 5, seed=k))
+        assert why == [""] * 5, why
+        assert np.abs(out - truth).max() < 0.05, np.abs(out - truth).max()
+    assert tr.areas[4] > 2000.0 > 200.0 > tr.areas[:4].max()
+
+
+def test_a_click_inside_a_large_dot_finds_its_centre():
+    """`uvs annotate --kind dots --points`: a click 15 px off the centre of a disc of 28 px
+    radius, larger than the proposer's dots, moves to its centroid; a click on no dot stays
+    where it was, with the reason."""
+    from uvs_cli.vision.annotate_kinds import refine_dot_clicks
+    img = render_dots([[160.2, 120.4], [60.0, 60.0]], [[28.0, 28.0], [6.0, 6.0]], [0.0, 0.0])
+    xy, ok, why = refine_dot_clicks(img, np.array([[172.0, 130.0], [61.0, 59.0], [270.0, 200.0]]), "dark")
+    assert list(ok) == [True, True, False] and why[2].startswith("none within")
+    assert np.abs(xy[0] - [160.2, 120.4]).max() < 0.05 and np.abs(xy[1] - [60.0, 60.0]).max() < 0.05

@@ -25,6 +25,7 @@ from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.annotate import (AnnotateResult, Roi, draw_points, frame_key, parse_roi,
                                      point_names, read_points_csv)
+from uvs_cli.vision.dots import first_look
 from uvs_cli.vision.propose_dots import cluster_around, consistent_only, nearest, propose_dots
 from uvs_cli.vision.propose_faces import propose_faces
 from uvs_cli.vision.template_examples import example_lines
@@ -84,6 +85,10 @@ def refine_dot_clicks(gray: np.ndarray, clicks: np.ndarray, polarity: str) -> tu
         found = propose_dots(gray, mask, polarity).xy
         if len(found):
             xy[i], ok[i] = found[int(np.argmin(np.linalg.norm(found - p, axis=1)))], True
+        else:   # a dot larger than the proposer's: the click inside it finds it (vision.dots.first_look)
+            big = first_look(gray, p, polarity).dot
+            if big is not None and np.linalg.norm(big.xy - p) <= max(CLICK_REACH_PX, big.axes[0]):
+                xy[i], ok[i] = big.xy, True
         why.append("" if ok[i] else f"none within {CLICK_REACH_PX} px")
     return xy, ok, why
 

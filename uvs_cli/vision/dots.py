@@ -57,6 +57,12 @@ class DotResult:
     reason: str = ""        # why not found (REASONS), "" when found
 
 
+# px²: a dot from a disc of 2 px radius to one of 50 px (the large centre disc of a plate seen
+# close: ViSP's mire-2's is 2200 px² in 384x288). A dot of unknown size is looked for in windows
+# growing by 4x up to the largest (first_look), so small dots keep small windows.
+DOT_AREA_PX2 = (12.0, 8000.0)
+
+
 def _window_half(area_max: float) -> int:
     return int(np.ceil(WINDOW_FACTOR * np.sqrt(area_max / np.pi))) + GROW_PX + 1
 
@@ -83,7 +89,7 @@ def _level_at(lit: np.ndarray, c: tuple[float, float]) -> float:
     return float(lit[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2].mean())
 
 
-def find_dot(gray: np.ndarray, guess, polarity: str = "dark", area: tuple[float, float] = (12.0, 2000.0),
+def find_dot(gray: np.ndarray, guess, polarity: str = "dark", area: tuple[float, float] = DOT_AREA_PX2,
              half: int | None = None) -> DotResult:
     """The dot nearest ``guess`` (px) in the window of half-size ``half`` (default from the
     largest expected ``area``, px²) around it; ``polarity``: "dark" (on a lighter ground) or
@@ -150,6 +156,21 @@ def find_dot(gray: np.ndarray, guess, polarity: str = "dark", area: tuple[float,
                          float(d - b)))
 
 
+def first_look(gray: np.ndarray, p, polarity: str = "dark", area: tuple[float, float] = DOT_AREA_PX2) -> DotResult:
+    """A dot of unknown area at ``p``: looked for in the smallest window first (areas up to 125
+    px²), then in windows 4x larger, to the whole ``area`` range. A window sized for the largest
+    dot reaches past a small dot's ground onto other things, and its ring's median is then not
+    the dot's background."""
+    lo, hi = area
+    tops = [t for t in (125.0, 500.0, 2000.0, 8000.0, 32000.0) if lo <= t < hi] + [hi]
+    r = DotResult(None, "no_contrast")
+    for top in tops:
+        r = find_dot(gray, p, polarity, (lo, top))
+        if r.dot is not None:
+            return r
+    return r
+
+
 @dataclass
 class DotTracker:
     """Dots followed frame to frame, each looked for around where it was last found, in a
@@ -165,7 +186,7 @@ class DotTracker:
 
     guesses: np.ndarray                       # (n,2) where the dots are in the first frame
     polarity: str = "dark"
-    area: tuple[float, float] = (12.0, 2000.0)
+    area: tuple[float, float] = DOT_AREA_PX2
     AREA_CHANGE: float = 1.6
     last: np.ndarray = field(init=False)
     areas: np.ndarray = field(init=False)
@@ -180,18 +201,7 @@ class DotTracker:
         self.lost_for = np.zeros(len(self.guesses), int)     # frames since each dot was lost
 
     def _first_look(self, gray: np.ndarray, p: np.ndarray) -> DotResult:
-        """A dot of unknown area: looked for in the smallest window first, then in larger ones
-        (to the whole ``area`` range). A window sized for the largest dot reaches past a small
-        dot's ground onto other things, and its ring's median is then not the dot's background."""
-        lo, hi = self.area
-        r = DotResult(None, "no_contrast")
-        for top in (hi / 16, hi / 4, hi):
-            if top < lo:
-                continue
-            r = find_dot(gray, p, self.polarity, (lo, top))
-            if r.dot is not None:
-                return r
-        return r
+        return first_look(gray, p, self.polarity, self.area)
 
     def _recovery_area(self, i: int) -> tuple[float, float]:
         """The area range a lost dot is looked for again with: about the area it was last seen
@@ -233,7 +243,8 @@ class DotTracker:
         for i in lost:
             self.last[i] = _carried(self.last[i], self.last[found], out[found])
         for i in lost:
-            r = find_dot(gray, self.last[i], self.polarity, self._recovery_area(i))
+            r = (find_dot(gray, self.last[i], self.polarity, self._recovery_area(i)) if np.isfinite(self.areas[i])
+                 else first_look(gray, self.last[i], self.polarity, self.area))   # never seen: small windows first
             if r.dot is not None and not self._taken(r.dot, out, i) and self._unambiguous(r.dot, out, i):
                 out[i], self.areas[i], self.reasons[i] = r.dot.xy, r.dot.area, ""
         ok = np.isfinite(out).all(axis=1)
