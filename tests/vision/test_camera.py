@@ -15,7 +15,7 @@ import pytest
 
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.sim.render import board_pose_cam, look_at, render_rig
-from uvs_cli.vision.camera import (CameraEstimate, CameraModel, camera_view, measure_many_with_camera,
+from uvs_cli.vision.camera import (CameraEstimate, CameraModel, camera_view, fit_views, measure_many_with_camera,
                                   measure_with_camera)
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import measure
@@ -118,6 +118,35 @@ def test_refit_schedule_depends_on_the_views_only(target, rendered_log, causal):
         again.add(camera_view(target, cur))
     assert again.refits == est.refits
     np.testing.assert_array_equal(again.current.A, est.current.A)
+
+
+def test_fit_views_keeps_every_view_up_to_the_cap_then_spreads_them():
+    views = [CameraView((ViewBoard(0, np.zeros((1, 3)), np.zeros((1, 2)), np.eye(3), float(i)),)) for i in range(10)]
+    empty = CameraView(())
+    assert fit_views(views, 10) == (views, 1.0)
+    got, scale = fit_views([empty] + views + [empty], 4)    # views with no board never count
+    assert [v.boards[0].weight for v in got] == [0.0, 3.0, 6.0, 9.0] and scale == 10 / 4
+    got, scale = fit_views(views, 1)
+    assert len(got) == 1 and scale == 10.0
+
+
+def test_a_capped_estimate_fits_few_views_and_stays_within_the_aim(target, rendered_log):
+    """A refit over at most 6 of the 17 views (the replay caps at MAX_FIT_VIEWS, so that a
+    long log's refits stop growing): still refitted as the information grows, every fit over
+    at most 6 views, and Â at the last frame within the aim of the uncapped estimate."""
+    des, frames = rendered_log
+    est = CameraEstimate(max_views=6)
+    est.add(camera_view(target, des))
+    used = []
+    for cur, _ in frames:
+        if est.add(camera_view(target, cur)):
+            used.append(est.current.n_views)
+    assert len(est.refits) >= 2 and est.refits[-1] > 6, est.refits
+    assert max(used) <= 6, used
+    A = est.current.A
+    assert est.current.determined
+    assert abs(A[0, 0] / A_TRUE[0, 0] - 1) < 0.01 and abs(A[1, 1] / A_TRUE[1, 1] - 1) < 0.01, A
+    assert abs(A[0, 1] - A_TRUE[0, 1]) < 3 and abs(A[0, 2] - A_TRUE[0, 2]) < 3 and abs(A[1, 2] - A_TRUE[1, 2]) < 3, A
 
 
 def _fewer_corners(view: CameraView, k: int) -> CameraView:

@@ -8,8 +8,9 @@ and frames ≤ k only (causal: what a controller running online could know).
 
 Refits: the information the views carry on A is tracked as they arrive (each new view's pose
 fitted under the current A and rig and marginalised, vision.selfcal.view_information), and A
-is refitted over all the views when the trace of its marginal covariance has fallen by
-REFIT_FACTOR since the last fit (about each doubling of the information). Before the first
+is refitted over all the views (or MAX_FIT_VIEWS of them spread over the log, fit_views) when
+the trace of its marginal covariance has fallen by REFIT_FACTOR since the last fit (about each
+doubling of the information). Before the first
 fit, a fit is tried on each view until Zhang's closed form exists. Nothing depends on timing,
 the number of workers or the order in which anything but the views arrived.
 
@@ -36,10 +37,15 @@ from uvs_cli.vision.target import Target
 
 __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
            "measure_many_with_camera", "whole_log_estimate",
-           "REFIT_FACTOR", "DETERMINED_SIGMA"]
+           "fit_views", "REFIT_FACTOR", "DETERMINED_SIGMA", "MAX_FIT_VIEWS"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
 REFIT_FACTOR = 2.0       # refit when tr Cov(Â) has fallen by this factor since the last fit
+# A refit uses at most this many views, spread evenly over the log so far (the desired image and
+# the newest view always among them): its cost and memory then stop growing with the log (a fit
+# over 850 views took 2.3 s and 100 MB more than one over 190), while 200 well-spread views
+# leave Â's error far below what R̄ feels (R̄'s relative rotation cancels most of it)
+MAX_FIT_VIEWS = 200
 # Â is used for measuring once the 1σ of each of its five parameters is below this share of the
 # focal length. The current and desired views are fitted under Â in one problem, so most of an
 # error of Â cancels in their relative rotation: on 12-frame logs of the ChArUco families (starts
@@ -103,8 +109,9 @@ class CameraEstimate:
     image's view first, then each frame's in time order; ``current`` is the estimate to measure
     that frame with (None before the first fit)."""
 
-    def __init__(self, refit_factor: float = REFIT_FACTOR) -> None:
+    def __init__(self, refit_factor: float = REFIT_FACTOR, max_views: int = MAX_FIT_VIEWS) -> None:
         self.refit_factor = refit_factor
+        self.max_views = max_views
         self.views: list[CameraView] = []
         self.fit: SelfCalFit | None = None
         self.current: CameraModel | None = None
@@ -163,18 +170,22 @@ class CameraEstimate:
     def refit(self) -> bool:
         """Fit A over every view so far (also what a whole-log estimate calls at the end);
         False when Zhang's closed form is not available yet."""
-        fit = selfcal_fit(self.views)
+        views, scale = fit_views(self.views, self.max_views)
+        fit = selfcal_fit(views)
         if fit is None:
             return False
         self.refits.append(len(self.views))
+        # the information of every view so far, for the schedule: the fitted views' scaled by
+        # how many views they stand for (exactly theirs while every view is fitted)
+        info = fit.info * scale
         if not fit.converged and self.current is not None and self.current.converged:
             # keep measuring with the last converged estimate; the schedule moves on all the
             # same (the next refit waits for the information to grow again), so a fit that
             # does not converge is not retried on every frame
-            self._trace_at_fit = float(np.trace(a_covariance(fit.info, fit.f0)))
+            self._trace_at_fit = float(np.trace(a_covariance(info, fit.f0)))
             return False
         self.fit = fit
-        self._info = fit.info
+        self._info = info
         self._trace_at_fit = self.trace()
         sigma = np.sqrt(np.diag(fit.covariance_A()))
         self.current = CameraModel(fit.A, sigma, sum(p is not None for p in fit.poses), len(self.refits),
@@ -182,10 +193,21 @@ class CameraEstimate:
         return True
 
 
+def fit_views(views: Sequence[CameraView], most: int = MAX_FIT_VIEWS) -> tuple[list[CameraView], float]:
+    """The views a fit of A uses: every one, or ``most`` of those with boards at evenly spaced
+    places (the first and the last among them: a function of their count only, so the same on
+    any machine and for any --jobs); and how many views each fitted one stands for."""
+    seen = [v for v in views if v.boards]
+    if len(seen) <= most:
+        return list(views), 1.0
+    pick = np.unique(np.round(np.linspace(0, len(seen) - 1, most)).astype(int))
+    return [seen[i] for i in pick], len(seen) / len(pick)
+
+
 def whole_log_estimate(views: Sequence[CameraView]) -> CameraModel | None:
     """One fit over every view of a log (offline analysis, not causal); None when Zhang's
     closed form is not available on them."""
-    est = CameraEstimate()
+    est = CameraEstimate(max_views=max(1, len(views)))     # the caller chose the views already
     est.views = list(views)
     est.refit()
     return est.current
