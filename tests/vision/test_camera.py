@@ -69,6 +69,17 @@ def test_exact_views_give_the_exact_camera_and_rig(target, rig):
     np.testing.assert_allclose(tb, R0.T @ (t1 - t0), atol=1e-9)
 
 
+def test_a_view_whose_pose_is_not_determined_adds_nothing_and_breaks_nothing(target, rig):
+    """A view whose corners all weigh zero (its pose free: J_pᵀJ_p singular) made the fit raise
+    LinAlgError, and `uvs replay` exit 3; it now adds no information and the others' A holds."""
+    views = [_exact_view(target, rig, *_pose(s)) for s in np.linspace(0.0, 1.0, 6)]
+    dead = CameraView(tuple(ViewBoard(b.index, b.grid, b.obs + 3.0, b.H, 0.0) for b in views[2].boards))
+    fit = selfcal_fit(views[:3] + [dead] + views[3:])
+    assert fit is not None and fit.converged
+    np.testing.assert_allclose(fit.A, A_TRUE, rtol=0, atol=1e-7)
+    assert np.all(np.isfinite(fit.info))
+
+
 @pytest.fixture(scope="module")
 def rendered_log(target, rig):
     """The desired image (at the goal) and 16 frames from the start towards it, σ = 1 grey

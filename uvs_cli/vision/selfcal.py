@@ -212,7 +212,14 @@ class _Problem:
         if not jac:
             return r, None
         JpT = Jp.transpose(0, 2, 1)
-        coef = np.linalg.solve(JpT @ Jp, JpT @ Jt)
+        N, b = JpT @ Jp, JpT @ Jt
+        try:
+            coef = np.linalg.solve(N, b)
+        except np.linalg.LinAlgError:
+            # a view whose pose the corners do not determine (all weighted zero, or a trial θ
+            # that sent the rig so far off that its pixels no longer move with the pose): the
+            # projector J_p (J_pᵀJ_p)⁺ J_pᵀ is still the exact elimination of its pose
+            coef = np.linalg.pinv(N) @ b
         return r, Jt - Jp @ coef
 
 
