@@ -20,6 +20,7 @@ import math
 import os
 import sys
 import time
+import traceback
 from enum import Enum
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Optional
@@ -113,8 +114,15 @@ def _fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     return typer.Exit(code)
 
 
+def _traceback() -> None:
+    """Under --debug, the traceback of the exception being handled, on stderr."""
+    if _debug():
+        traceback.print_exc(file=sys.stderr)
+
+
 def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
-    """Map UvsError to exit 2 and anything unexpected to exit 3, one line each, unless --debug."""
+    """Map UvsError to exit 2 and anything unexpected to exit 3, one line each; --debug prints
+    the traceback first, with the same exit code (a script's checks must not change with it)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -125,26 +133,23 @@ def _errors(func: Callable[..., Any]) -> Callable[..., Any]:
         except BrokenPipeError:  # typer.echo, where rich's console is not the writer
             _stdout_gone()
         except UvsError as exc:
-            if _debug():
-                raise
+            _traceback()
             raise _fail(str(exc)) from None
         except KeyboardInterrupt as exc:
             # writers have already removed their temporary files; 130 = killed by SIGINT, not
             # click's "Aborted!" with exit 1, which would read as "a check failed"
-            if _debug():
-                raise
+            _traceback()
             if isinstance(exc, Terminated):
                 raise _fail("terminated", EXIT_TERMINATED) from None
             raise _fail("interrupted", EXIT_INTERRUPTED) from None
         except WorkerDied as exc:  # not a bug of ours to show a traceback of: say what happened
-            if _debug():
-                raise
+            _traceback()
             raise _fail(str(exc), EXIT_INTERNAL) from None
         except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
-            if _debug():
-                raise
+            _traceback()
             raise _fail(
-                f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+                f"internal error: {type(exc).__name__}: {exc}"
+                + ("" if _debug() else " (run with --debug for the traceback)"),
                 EXIT_INTERNAL,
             ) from None
 
@@ -161,7 +166,7 @@ def _version(value: bool) -> None:
 def main(
     ctx: typer.Context,
     debug: bool = typer.Option(
-        False, "--debug", envvar="UVS_DEBUG", help="Show the traceback instead of the one-line message."
+        False, "--debug", envvar="UVS_DEBUG", help="Show the traceback before the one-line message (the exit code stays the same)."
     ),
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version and exit."

@@ -31,8 +31,8 @@ def uvs_exe() -> str:
     return exe
 
 
-def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "UVS_DEBUG"}
+def run(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
+    env = env or {k: v for k, v in os.environ.items() if k != "UVS_DEBUG"}
     return subprocess.run([uvs_exe(), *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=120)
 
 
@@ -52,9 +52,12 @@ def test_console_script_exit_codes(tmp_path):
     p = run("calibrate-bounds", str(BOUNDS), "-o", str(out))
     assert p.returncode == 0 and yaml.safe_load(out.read_text())["gains"]["rotation"]["k1"] == 3.0
 
-    # --debug gives the traceback instead of the line
+    # --debug gives the traceback too, with the same exit code (a script's check must not
+    # change with it); so does UVS_DEBUG, for a missing input as well
     p = run("--debug", "calibrate-bounds", str(bad))
-    assert p.returncode != 0 and "Traceback" in p.stderr and "ConfigError" in p.stderr
+    assert p.returncode == 2 and "Traceback" in p.stderr and "ConfigError" in p.stderr
+    p = run("info", str(tmp_path / "nosuch.mcap"), env={**os.environ, "UVS_DEBUG": "1"})
+    assert p.returncode == 2 and "Traceback" in p.stderr and "nosuch.mcap" in p.stderr.splitlines()[-1]
 
 
 def test_python_m_uvs_cli():
@@ -138,7 +141,9 @@ def test_unexpected_exception_is_exit_3_one_line():
     r = runner.invoke(toy, ["bad"])
     assert r.exit_code == 2 and r.stderr == "uvs: c.yaml: gains.rotation.k11: must be > 0, got -1\n"
     r = runner.invoke(toy, ["--debug", "bug"])
-    assert isinstance(r.exception, ZeroDivisionError)  # re-raised for the traceback
+    assert r.exit_code == 3                              # the traceback, then the same line and code
+    assert "Traceback" in r.stderr and "ZeroDivisionError" in r.stderr
+    assert r.stderr.splitlines()[-1] == "uvs: internal error: ZeroDivisionError: division by zero in the toy command"
 
 
 def test_interrupt_is_exit_130_one_line():
