@@ -30,7 +30,7 @@ from rich.console import Console
 from rich.table import Table
 
 from uvs_cli.version import __version__
-from uvs_cli.errors import UvsError, WorkerDied
+from uvs_cli.errors import LogError, UvsError, WorkerDied
 from uvs_cli.files import refuse_existing, write_text
 
 EXIT_CHECK_FAILED = 1
@@ -332,7 +332,9 @@ def replay(
 
     Exit 1 when fewer than --min-valid of the frames were valid (or none was): OUT is still
     written and the summary says why."""
-    cfg = _load_config(config, allow_unsafe_gains)  # config errors first, before heavy imports
+    if not log.exists():    # the log first: a missing log is the first thing to fix
+        raise LogError(f"{log}: no such file or directory")
+    cfg = _load_config(config, allow_unsafe_gains)  # config errors next, before heavy imports
     _check_calibration(calibration)
     refuse_existing(None if summary_json == Path("-") else summary_json, force=force)
     from uvs_cli.replay.run import ReplayOptions, replay as run_replay

@@ -60,6 +60,13 @@ def test_console_script_exit_codes(tmp_path):
     assert p.returncode == 2 and "Traceback" in p.stderr and "nosuch.mcap" in p.stderr.splitlines()[-1]
 
 
+def test_a_missing_log_is_named_before_the_config_is_read(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("target: not_made_yet.yaml\n")
+    p = run("replay", str(tmp_path / "nosuch.mcap"), "-c", str(cfg))
+    assert p.returncode == 2 and p.stderr == f"uvs: {tmp_path / 'nosuch.mcap'}: no such file or directory\n"
+
+
 def test_python_m_uvs_cli():
     p = subprocess.run([sys.executable, "-m", "uvs_cli", "--help"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0
@@ -79,6 +86,7 @@ def copy_config(tmp_path: Path, src: Path) -> Path:
 
 def test_replay_refuses_unsafe_gains_before_reading_the_log(tmp_path):
     unsafe = copy_config(tmp_path, UNSAFE)
+    (tmp_path / "never-read.mcap").write_bytes(b"")     # not a log: reading it would fail
     r = runner.invoke(app, ["replay", str(tmp_path / "never-read.mcap"), "-c", str(unsafe)])
     assert r.exit_code == 2
     assert r.stderr.startswith(f"uvs: {unsafe}: gains.rotation.k21: ")
@@ -86,7 +94,8 @@ def test_replay_refuses_unsafe_gains_before_reading_the_log(tmp_path):
 
 
 def test_missing_config_is_exit_2():
-    for cmd in (["replay", "x.mcap", "-c", "no-config.yaml"], ["simulate", "-c", "no-config.yaml", "-o", "x.mcap"]):
+    log = str(ROOT / "fixtures" / "logs" / "approach.mcap")
+    for cmd in (["replay", log, "-c", "no-config.yaml"], ["simulate", "-c", "no-config.yaml", "-o", "x.mcap"]):
         r = runner.invoke(app, cmd)
         assert r.exit_code == 2 and r.stderr == "uvs: no-config.yaml: no such file\n"
 
