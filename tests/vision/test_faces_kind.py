@@ -91,6 +91,9 @@ def test_a_face_that_turns_apart_from_the_others_is_refused(estimator):
     assert vr.status == Status.BAD_FIT, (vr.status, vr.quality.get("rigid_transfer_px"))
     assert "face front does not move with the others as one rigid object" in vr.reason
     assert vr.quality["rigid_transfer_px"] > 5.0
+    # the distance in the words reads as more than what is allowed, however near it is
+    said = float(vr.reason.split("up to ")[1].split(" px")[0])
+    assert said > 5.0 and abs(said - vr.quality["rigid_transfer_px"]) < 0.1, vr.reason
 
 
 def test_a_face_that_turns_apart_is_left_out_when_the_others_suffice():

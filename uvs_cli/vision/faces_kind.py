@@ -173,7 +173,16 @@ def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Esti
     worst = int(first.quality["rigid_worst_face"])
     return _fail(Status.BAD_FIT, first.quality, est, pts, pts_des, vps,
                  f"face {target.faces[worst].name} does not move with the others as one rigid object: "
-                 f"its corners are {off:.1f} px from where R̄ carries them ({RIGID_MAX_PX:g} px allowed)")
+                 f"its corners are up to {_over(off, RIGID_MAX_PX)} px from where R̄ carries them "
+                 f"(at most {RIGID_MAX_PX:g} px allowed)")
+
+
+def _over(value: float, limit: float) -> str:
+    """``value`` (> limit) with as many decimals as it takes to read as more than ``limit``."""
+    for digits in range(1, 6):
+        if round(value, digits) > limit:
+            return f"{value:.{digits}f}"
+    return f"{value:.6g}"
 
 
 def _measure_on(target: FacesTarget, both: list[int], Hc: list, Hd: list, est: str, camera: np.ndarray | None,
