@@ -132,6 +132,15 @@ def test_annotate_faces_writes_the_true_corners_and_loads_once_the_size_is_fille
     assert t.kind == "faces" and len(t.faces) == len(doc["faces"])
 
 
+def test_no_face_found_says_what_to_do_instead(box_log, tmp_path):
+    out = tmp_path / "none.yaml"
+    r = _uvs("annotate", str(box_log[0]), "--kind", "faces", "--roi", "0,0,40,40", "-o", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and not out.exists()
+    line, = r.stderr.splitlines()
+    assert "no face" in line and "inside --roi 0,0,40,40" in line
+    assert "write the faces by hand" in line and "docs/targets.md" in line
+
+
 def test_annotate_default_is_still_a_points_template(box_log, tmp_path):
     out = tmp_path / "p.yaml"
     r = _uvs("annotate", str(box_log[0]), "--max-corners", "10", "-o", str(out))

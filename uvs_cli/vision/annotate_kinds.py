@@ -226,7 +226,9 @@ def annotate_faces(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_l
     corners = choose_faces(gray, region, roi_centre(region) if centre is None else centre, max_faces)
     if not corners:
         raise UvsError(f"{source}: no face (four straight edges round a region) found in the "
-                       f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
+                       f"{frame_label} frame" + (f" inside --roi {roi}" if roi else "")
+                       + ": try --roi round the object or another --frame, or write the faces by hand "
+                       "(kind: faces, each face's four corners in order round it and its size: docs/targets.md)")
     count = f"{len(corners)} face(s) proposed" + (f" inside --roi {roi}" if roi else "")
     text = faces_yaml(corners, frame_key(frame_label, frame_seconds), _head(count, source, frame_label, frame_seconds,
                                             out.with_suffix(".png").name))
