@@ -302,3 +302,19 @@ def test_target_given_in_the_last_frame(scene):
     assert frames[-1].faces[target.names.index("right")].H is not None
     errs = _errors(box, poses, frames)
     assert max(max(e for _, e in v) for v in errs.values()) <= CORNER_TOL_PX, errs
+
+
+def test_a_face_lost_before_the_desired_frame_says_from_when(scene, tracked):
+    """desired: last with the target given in the first frame: a face lost on the way (the
+    front face, which turns out of view) carries in its reason the time from which it has stayed
+    lost, the first frame of its last lost run, so a refused desired image says where to look."""
+    from uvs_cli.vision.faces_prepass import prepare_faces
+    _, _, images, target = scene
+    timed = [(k / 30.0, img) for k, img in enumerate(images)]
+    _, desired = prepare_faces(target, timed, "last")
+    front = target.names.index("front")
+    lost = [fr.faces[front].state == "lost" for fr in tracked]
+    assert lost[-1] and not lost[0]
+    k = len(lost) - next(i for i, x in enumerate(reversed(lost)) if not x)
+    assert desired.faces[front].reason.endswith(f" from {k / 30.0:.3f} s on"), desired.faces[front].reason
+    assert all(f.reason == "" for f in desired.faces if f.ok)

@@ -10,6 +10,7 @@ reaches there, exactly what a replay's tracker will see.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Iterable
 
 import numpy as np
@@ -58,10 +59,20 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
     start = start_tracker(target, buffered)
     fwd = start.clone()
     last = None
+    since: list[float | None] = [None] * len(target.faces)
     for t, g in buffered:
         last = fwd.update(g)
+        since = [None if f.ok else (s if s is not None else t) for f, s in zip(last.faces, since)]
         if desired_kind == "first" or (desired_kind == "time" and _at_or_after(t, desired_seconds)):
-            return start, last
+            return start, _dated(last, since)
     if desired_kind == "last" and last is not None:
-        return start, last
+        return start, _dated(last, since)
     raise ValueError("no frame to take the desired faces from (the log is shorter)")
+
+
+def _dated(frame: FacesFrame, since: list[float | None]) -> FacesFrame:
+    """The desired frame with each lost face's reason saying from when it has stayed lost, so
+    that a desired image refused for a lost face tells the user where in the log to look."""
+    faces = tuple(f if s is None else replace(f, reason=f"{f.reason or 'not seen'} from {s:.3f} s on")
+                  for f, s in zip(frame.faces, since))
+    return replace(frame, faces=faces)
