@@ -360,8 +360,10 @@ def replay(
         _write_json(summary_json, data)
     if to_stdout:
         _print_json(data)
-    else:
-        _console().print(_dict_table("uvs replay", data))
+    else:  # the warnings follow on stderr, each on its line: the table only counts them
+        n_warn = len(data.get("warnings") or [])
+        shown = {**data, "warnings": f"{n_warn}, printed below" if n_warn else []}
+        _console().print(_dict_table("uvs replay", shown))
     for w in data.get("warnings", []) or []:
         if w != summary.verdict:
             typer.echo(f"uvs: warning: {_one_line(w)}", err=True)

@@ -73,3 +73,22 @@ def test_whole_log_measures_every_frame_with_one_camera(tmp_path):
     assert len({(q["camera_fx"], q["camera_cy"]) for q in qs}) == 1
     # the estimate is the renderer's camera (A_TRUE: 800, 780, 4, 330, 235) within a few px
     assert abs(float(qs[0]["camera_fx"]) - 800) < 5 and abs(float(qs[0]["camera_fy"]) - 780) < 5
+
+
+def test_the_table_counts_the_warnings_and_stderr_gives_each_once(tmp_path):
+    """In a terminal the summary table and stderr are both shown: the table says how many
+    warnings there are, and each is printed once, on its own line of stderr."""
+    import subprocess
+
+    from uvs_testing import uvs_cmd
+    cfg = _config(tmp_path, bounds={"a11": [850, 1000], "a22": [600, 1000], "a12_max": 10,
+                                    "a13_max": 400, "a23_max": 300})
+    r = subprocess.run(uvs_cmd() + ["replay", str(LOG), "-c", str(cfg), "-o", str(tmp_path / "o.mcap"),
+                                    "-j", "1"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("uvs: warning: ")]
+    assert len(lines) >= 2 and any("(31) does not hold" in ln for ln in lines)
+    assert len(set(lines)) == len(lines)
+    row = next(ln for ln in r.stdout.splitlines() if " warnings " in ln)
+    assert f"{len(lines)}, printed below" in row, r.stdout
+    assert "(31) does not hold" not in r.stdout
