@@ -318,3 +318,43 @@ def test_a_face_lost_before_the_desired_frame_says_from_when(scene, tracked):
     k = len(lost) - next(i for i, x in enumerate(reversed(lost)) if not x)
     assert desired.faces[front].reason.endswith(f" from {k / 30.0:.3f} s on"), desired.faces[front].reason
     assert all(f.reason == "" for f in desired.faces if f.ok)
+
+
+def _given_corners(target):
+    return {s.name: np.asarray(s.corners_px, float) for s in target.faces}
+
+
+def test_the_given_frame_seen_again_puts_its_faces_back_where_they_were_given(scene):
+    """The frame the corners were given in, seen again after frames that lose every face (a
+    grey card in front of the camera): the faces taken there are where they were given, exactly,
+    not wherever a search would find them."""
+    _, _, images, target = scene
+    card = np.full_like(images[0], 128)
+    tr = FaceTracker(target)
+    first = tr.update(images[0])
+    taken = [k for k, f in enumerate(first.faces) if f.ok]
+    assert taken
+    assert all(not f.ok for f in tr.update(card).faces)
+    tr.update(card)
+    again = tr.update(images[0])
+    given = _given_corners(target)
+    for k in taken:
+        f = again.faces[k]
+        assert f.ok, f
+        assert np.abs(f.corners - given[f.name]).max() < 1e-6
+
+
+def test_desired_last_on_the_frame_the_target_was_given_in(scene):
+    """frame: last, desired: last, with every face lost on the way back (grey frames before
+    the given one): the desired faces are the given ones, not the lost ones of the forward pass."""
+    from uvs_cli.vision.faces_prepass import prepare_faces
+    box, poses, images, _ = scene
+    target = parse_faces_target("box_faces.yaml", faces_target_dict(box, A, *poses[0], frame="last"), "0" * 64)
+    card = np.full_like(images[0], 128)
+    timed = [(0.0, card), (1 / 30, card), (2 / 30, images[0])]
+    _, desired = prepare_faces(target, timed, "last")
+    given = _given_corners(target)
+    ok = [f for f in desired.faces if f.ok]
+    assert len(ok) >= 2
+    for f in ok:
+        assert np.abs(f.corners - given[f.name]).max() < 1e-6

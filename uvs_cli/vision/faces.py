@@ -32,6 +32,9 @@ poses (a few tenths of a pixel at an oblique face); on the rendered turn of benc
 entering face then stays within 0.3 px of the truth.
 
 The first image given to ``FaceTracker.update`` must be the frame the corners were given in.
+When that very image comes again (a target given in the last frame, tracked back to the first
+and then forwards; a log played twice), the faces taken there are put back where they were
+given, lost or not: there they are known exactly.
 Output per face: its homography H (metres -> pixels, scaled so that its points have a positive
 third coordinate and ‖[h1 h2]‖ = 1), its four corners, its state and, when lost, the reason.
 """
@@ -49,6 +52,7 @@ from uvs_cli.vision.detect import BoardCorners, as_gray
 from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
 from uvs_cli.vision.faces_structure import FaceStructure, lattice
 from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
+from uvs_cli.vision.points import image_key
 
 LK_WIN, LK_LEVELS = (15, 15), 3
 LK_MARGIN = 80              # px around the KLT corners' bounding box that LK is given
@@ -208,6 +212,8 @@ class FaceTracker:
         self._sift = cv2.SIFT_create()
         self._frame_keys: tuple | None = None    # this frame's SIFT keypoints, once computed
         self._n = 0                              # frames seen
+        self._given_key: tuple | None = None     # image_key of the frame the corners were given in
+        self._given_taken: list[int] = []        # the faces whose templates were taken there
 
     def clone(self) -> "FaceTracker":
         """An independent copy of the tracker's state (templates, which never change, shared)."""
@@ -222,13 +228,17 @@ class FaceTracker:
     def update(self, image: np.ndarray) -> FacesFrame:
         gray = as_gray(np.asarray(image))
         size = (gray.shape[1], gray.shape[0])
+        key = image_key(gray)
         if self.prev is None:
+            self._given_key = key
             self._begin(gray, size)
         else:
             live = [f for f in self.faces if f.H is not None]
             for f, F in zip(live, self._klt(live, gray)):
                 self._track(f, F, gray, size)
             self._find_lost(gray, size)
+            if key == self._given_key:
+                self._regiven(gray)
             for f in self.faces:
                 if f.H is not None and len(f.pts) < FEATURES_MIN:
                     f.pts = self._features(gray, f)
@@ -263,6 +273,19 @@ class FaceTracker:
             self._take(f, gray, H, "tracked")
             if f.H is None:
                 f.reason = "appearance"
+            else:
+                self._given_taken.append(self.faces.index(f))
+
+    def _regiven(self, gray: np.ndarray) -> None:
+        """The frame the corners were given in, seen again: the faces taken there are where
+        they were given, whether tracking kept them, found them again or lost them."""
+        for k in self._given_taken:
+            f = self.faces[k]
+            if f.H is None:
+                f.state = "reacquired"
+            f.H, f.reason, f.ncc = self.given[k], "", 1.0
+            f.pts = self._features(gray, f)
+            f.n_inliers = len(f.pts)
 
     def _take(self, f: _Face, gray: np.ndarray, H: np.ndarray, state: str) -> None:
         """Start (or restart) tracking f at H in this frame, with a template taken here."""
