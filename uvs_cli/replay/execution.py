@@ -44,10 +44,12 @@ class Ready(Protocol):
 @dataclass(frozen=True)
 class Task:
     """One call: ``remote(*args)`` in a worker (picklable), or ``local(*args)`` in this
-    process; both give the same value."""
+    process; both give the same value. ``here``: run it in this process whatever the pool
+    holds (a task the consumer waits on next, which the pool would queue behind others)."""
     remote: Callable[..., Any]
     local: Callable[..., Any]
     args: tuple[Any, ...]
+    here: bool = False
 
 
 def done(value: Any) -> Future[Any]:
@@ -68,7 +70,7 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
     pending: deque[tuple[Future[Any], bool]] = deque()
     for task in tasks:
         in_pool = sum(1 for f, remote in pending if remote and not f.done())
-        if pool is not None and warm.ready and (max_in_pool is None or in_pool < max_in_pool):
+        if pool is not None and warm.ready and not task.here and (max_in_pool is None or in_pool < max_in_pool):
             pending.append((pool.submit(task.remote, *task.args), True))
         else:
             pending.append((done(task.local(*task.args)), False))

@@ -252,7 +252,7 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
     held: deque[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]] = deque()
 
     def tasks() -> Iterator[Task]:
-        for frames, tag in segments:
+        for n, (frames, tag) in enumerate(segments):
             groups: list[tuple[Any, list[Any], list[Any] | None]] = []
             where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
             ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
@@ -265,8 +265,11 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
                 if groups[-1][2] is not None:
                     groups[-1][2].append(frames[i].homs)
                 where[-1][1].append(i)
+            # the first segment is measured here: in the pool it would wait behind the
+            # segments being tracked, and the first frame with it (while this process idles)
             held.append((frames, where, tag))
-            yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups))
+            yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups),
+                       here=n == 0)
 
     for measured in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
         frames, where, tag = held.popleft()
