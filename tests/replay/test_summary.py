@@ -104,3 +104,20 @@ def test_without_a_terminal_a_long_run_prints_a_line_now_and_then():
     quick = progress_lines(short, every_s=10.0, clock=lambda: 1.0)
     quick(5, None)
     assert short.getvalue() == ""
+
+
+def test_a_status_gives_the_reason_most_of_its_frames_gave():
+    """bad_fit on 4 frames: the first says one thing, the other three another (with numbers
+    that differ frame to frame): the summary's reason is the common one, as its first frame put it;
+    a tie keeps the one seen first."""
+    from dataclasses import replace
+    words = ["face left does not move rigidly: up to 5.9 px",
+             "face right: lost (oblique); face left: up to 6.5 px",
+             "face right: lost (oblique); face left: up to 17.9 px",
+             "face right: lost (oblique); face left: up to 12 px"]
+    frames = [replace(_frame(k, False, status="bad_fit"), reason=w) for k, w in enumerate(words)]
+    frames += [replace(_frame(9, False, status="no_target"), reason="face top: lost (appearance)"),
+               replace(_frame(10, False, status="no_target"), reason="face left: lost (oblique)")]
+    s = _summary(frames + [_frame(k, True) for k in range(20, 40)])
+    assert s.reasons["bad_fit"] == words[1]
+    assert s.reasons["no_target"] == "face top: lost (appearance)"

@@ -4,6 +4,7 @@ errors and the --min-valid verdict, from a few numbers kept per frame (:class:`T
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ class ReplaySummary:
     verdict: str = "ok"                    # "ok", or why the run fails its check, in words
     converged: bool = False                # ended converged over its valid frames, and enough were valid
     desired_frame: int | None = None       # index (from 0) of the desired image in the log, when it is one
-    reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its first reason
+    reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its most common reason
     rotation_below_noise: int = 0          # valid frames with q̄_v = 0 exactly: no rotation command
     notes: list[str] = field(default_factory=list)  # what the numbers above mean, in words
     outside_bounds: str = ""               # where the last determined Â leaves the config's bounds
@@ -71,11 +72,12 @@ class Trace:
     e_norm: list[float] = field(default_factory=list)
     qv_norm: list[float] = field(default_factory=list)
     status: dict[str, int] = field(default_factory=dict)
-    reasons: dict[str, str] = field(default_factory=dict)
+    reasons: dict[str, str] = field(default_factory=dict)   # status -> its most common reason
     gaps: int = 0
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
     unused_camera: int = 0         # frames measured by the estimator since Â contradicts the bounds
+    _shapes: dict[str, dict[str, list[Any]]] = field(default_factory=dict)   # status -> wording -> [n, first]
 
     def add(self, r: FrameResult) -> None:
         self.trivial.append(bool(r.trivial))
@@ -84,8 +86,8 @@ class Trace:
         if words is not None:
             self.outside_bounds = words
         self.unused_camera += int(quality.get("camera_contradicts_bounds", 0.0) == 1.0)
-        if not r.valid and r.reason and r.status not in self.reasons:
-            self.reasons[r.status] = r.reason
+        if not r.valid and r.reason:
+            self._count_reason(r.status, r.reason)
         self.t.append(int(r.stamp_ns) * 1e-9)
         self.valid.append(bool(r.valid))
         self.e_norm.append(float(np.linalg.norm(r.e)) if r.valid else np.nan)
@@ -94,6 +96,26 @@ class Trace:
             self.status[r.status] = self.status.get(r.status, 0) + 1
         elif r.status == "gap":
             self.gaps += 1
+
+
+    def _count_reason(self, status: str, reason: str) -> None:
+        """The status's reason is the wording most frames gave (its numbers left out: they vary
+        frame to frame), as the first such frame said it: the first frame alone may be the odd
+        one out. At most MAX_SHAPES wordings a status are counted."""
+        shapes = self._shapes.setdefault(status, {})
+        shape = _NUMBER.sub("#", reason)
+        if shape in shapes:
+            shapes[shape][0] += 1
+        elif len(shapes) < MAX_SHAPES:
+            shapes[shape] = [1, reason]
+        else:
+            return
+        best = max(shapes.values(), key=lambda v: v[0])   # the first of the most common on a tie
+        self.reasons[status] = best[1]
+
+
+_NUMBER = re.compile(r"\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+MAX_SHAPES = 64
 
 
 def percent(frac: float) -> str:
@@ -121,7 +143,7 @@ def _verdict(tr: Trace, n: int, n_valid: int, frac: float, ok: bool, min_valid: 
 
 def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str],
               min_valid: float = 0.5) -> ReplaySummary:
-    """The run's outcome (SPEC §6): frames, invalid frames by status (with the first reason of
+    """The run's outcome (SPEC §6): frames, invalid frames by status (with the most common reason of
     each), convergence and the final ‖e‖, ‖q̄_v‖ over the valid frames other than the desired
     image itself (whose error is zero by construction), and the --min-valid verdict. A run
     converges when its valid frames end within the tolerances and enough frames were valid."""
