@@ -127,3 +127,14 @@ def test_bounds_violations_name_the_parameters_outside(A, sigma, bad):
     bounds = Bounds(a11=(600.0, 1000.0), a22=(600.0, 1000.0), a12_max=10.0, a13_max=350.0, a23_max=250.0)
     model = CameraModel(A, sigma, 10, 1, True, 0.1)
     assert [name for name, _, _ in bounds_violations(model, bounds)] == bad
+
+
+def test_the_bounds_words_say_whether_the_estimate_or_only_its_box_leaves_them():
+    from uvs_cli.config import Bounds
+    from uvs_cli.replay.calibration import bounds_words
+    bounds = Bounds(a11=(600.0, 1000.0), a22=(600.0, 1000.0), a12_max=10.0, a13_max=350.0, a23_max=250.0)
+    A = np.array([[1500.0, 0.2, 320], [0, 800, 240], [0, 0, 1]])
+    words = bounds_words(CameraModel(A, np.array([0.5, 0.5, 4.0, 0.5, 0.5]), 10, 1, True, 0.1), bounds)
+    assert words == "fx = 1500 outside a11 in [600, 1000]; skew = 0.2 ± 12 (3σ) reaches outside |a12| <= 10"
+    assert bounds_words(CameraModel(A * [[0.5], [1], [1]] + [[0, 0, 160], [0, 0, 0], [0, 0, 0]],
+                                    np.full(5, 0.5), 10, 1, True, 0.1), bounds) == ""

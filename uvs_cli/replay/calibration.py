@@ -27,7 +27,7 @@ from uvs_cli.status import CALIBRATION_MODES
 from uvs_cli.vision.target_kind import kind_of
 from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera, whole_log_estimate
 
-__all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "whole_log_camera",
+__all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "bounds_words", "whole_log_camera",
            "WHOLE_LOG_VIEWS", "BOUNDS_SIGMA"]
 
 # at most this many frames (evenly spaced by index) in the whole-log fit: views of nearby frames
@@ -145,8 +145,18 @@ class StepCamera:
         box) leaves the config's bounds, in words ("" when it does not)."""
         if self.bounds is None:
             return vr
-        words = "; ".join(f"{n} = {v:.6g} outside {b}" for n, v, b in bounds_violations(model, self.bounds))
-        return replace(vr, quality=dict(vr.quality, camera_outside_bounds=words))
+        return replace(vr, quality=dict(vr.quality, camera_outside_bounds=bounds_words(model, self.bounds)))
+
+
+def bounds_words(model: CameraModel, bounds: Any) -> str:
+    """bounds_violations in words: "fx = 801.2 outside a11 in [850, 1000]" where the estimate
+    itself is outside, "skew = 0.236 ± 14.1 (3σ) reaches outside |a12| <= 8.79" where only its
+    box is ("" when neither)."""
+    itself = {n for n, _, _ in bounds_violations(model, bounds, 0.0)}
+    sigma = dict(zip(("fx", "fy", "skew", "cx", "cy"), np.asarray(model.sigma, float) * BOUNDS_SIGMA))
+    return "; ".join(f"{n} = {v:.6g} outside {b}" if n in itself else
+                     f"{n} = {v:.6g} ± {sigma[n]:.3g} ({BOUNDS_SIGMA:g}σ) reaches outside {b}"
+                     for n, v, b in bounds_violations(model, bounds))
 
 
 def bounds_violations(model: CameraModel, bounds: Any, n_sigma: float = BOUNDS_SIGMA) -> list[tuple[str, float, str]]:
