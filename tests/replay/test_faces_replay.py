@@ -6,6 +6,7 @@ learns Â from the faces (they have a metric size) and measures the frames with 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 import yaml
 
 from uvs_cli.config import load_config
+from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
 from uvs_cli.replay.run import ReplayOptions, replay
 from uvs_cli.sim.render_box import Box, faces_target_dict, noise_textures, turn_poses, write_box_log
@@ -118,3 +120,26 @@ def test_faces_given_at_a_later_frame_and_two_workers_give_the_same_output(scene
     R_des = poses[0][0]
     err = [rot_error_deg(np.array(st["rbar"]).reshape(3, 3), poses[i][0] @ R_des.T) for i, st in enumerate(a)]
     assert max(err) < ROT_TOL_DEG["causal", "best"], np.round(err, 3)     # measured 0.029°
+
+
+def test_desired_last_with_a_face_lost_is_known_again_as_the_desired_image(tmp_path):
+    """A 60° turn in which the front face leaves the view: with desired last, the replay still
+    knows its last frame for the desired image (desired_frame; e = 0 there by construction)."""
+    poses = turn_poses(31, 15.0, 75.0, box=BOX)
+    log = tmp_path / "turn.mcap"
+    write_box_log(log, poses, A, SIZE, noise=1.0, seed=0, box=BOX, supersample=2)
+    target = tmp_path / "turn_faces.yaml"
+    doc = faces_target_dict(BOX, A, *poses[0])
+    doc["vanishing_families"] = [{"face": f, "axis": a} for f in ("top", "front", "right") for a in ("diag", "antidiag")]
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    s = replay(ReplayOptions(log=log, config=load_config(_config(tmp_path, target, desired="last")),
+                             out=tmp_path / "turn.uvs.mcap", jobs=1, force=True))
+    assert s.desired_frame == len(poses) - 1, s
+    # the faces' rows and columns: with the front face gone, top and right share a direction,
+    # and the refusal of the desired image says from when the front face has been lost
+    doc["vanishing_families"] = [{"face": f, "axis": a} for f in ("top", "front", "right") for a in ("rows", "cols")]
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=load_config(_config(tmp_path, target, desired="last")),
+                             out=tmp_path / "turn2.uvs.mcap", jobs=1, force=True))
+    assert re.search(r"face front: lost \(oblique\);.*\(face front lost from \d\.\d{3} s on\)$", str(ex.value)), ex.value

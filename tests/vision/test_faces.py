@@ -305,9 +305,10 @@ def test_target_given_in_the_last_frame(scene):
 
 
 def test_a_face_lost_before_the_desired_frame_says_from_when(scene, tracked):
-    """desired: last with the target given in the first frame: a face lost on the way (the
-    front face, which turns out of view) carries in its reason the time from which it has stayed
-    lost, the first frame of its last lost run, so a refused desired image says where to look."""
+    """desired: last with the target given in the first frame: for a face lost on the way (the
+    front face, which turns out of view) the desired frame carries the time from which it has
+    stayed lost, the first frame of its last lost run, so a refused desired image says where
+    to look."""
     from uvs_cli.vision.faces_prepass import prepare_faces
     _, _, images, target = scene
     timed = [(k / 30.0, img) for k, img in enumerate(images)]
@@ -316,8 +317,10 @@ def test_a_face_lost_before_the_desired_frame_says_from_when(scene, tracked):
     lost = [fr.faces[front].state == "lost" for fr in tracked]
     assert lost[-1] and not lost[0]
     k = len(lost) - next(i for i, x in enumerate(reversed(lost)) if not x)
-    assert desired.faces[front].reason.endswith(f" from {k / 30.0:.3f} s on"), desired.faces[front].reason
-    assert all(f.reason == "" for f in desired.faces if f.ok)
+    assert desired.lost_since[front] == pytest.approx(k / 30.0)
+    assert all(t is None for f, t in zip(desired.faces, desired.lost_since) if f.ok)
+    # the faces themselves are the tracker's, reasons included: the replay knows the frame again
+    assert desired.faces[front].reason == tracked[-1].faces[front].reason
 
 
 def _given_corners(target):

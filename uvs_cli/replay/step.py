@@ -127,7 +127,8 @@ def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str
         why = f"{which}; {cause}"
     else:
         why = cause
-    return f"{check.status}: {why}"
+    note = kind_of(target).desired_note()
+    return f"{check.status}: {why}" + (f" ({note})" if note else "")
 
 
 def _zeros_if_none(x: Any, n: int) -> np.ndarray:

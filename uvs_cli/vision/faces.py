@@ -111,6 +111,9 @@ class FaceTrack:
 class FacesFrame:
     faces: tuple[FaceTrack, ...]
     size: tuple[int, int]
+    # per face, from when (s) it has stayed lost on the way to this frame (None: tracked here);
+    # set by vision.faces_prepass on the desired frame only
+    lost_since: tuple[float | None, ...] = ()
 
     def homographies(self) -> list[np.ndarray | None]:
         return [f.H for f in self.faces]

@@ -71,8 +71,7 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
 
 
 def _dated(frame: FacesFrame, since: list[float | None]) -> FacesFrame:
-    """The desired frame with each lost face's reason saying from when it has stayed lost, so
-    that a desired image refused for a lost face tells the user where in the log to look."""
-    faces = tuple(f if s is None else replace(f, reason=f"{f.reason or 'not seen'} from {s:.3f} s on")
-                  for f, s in zip(frame.faces, since))
-    return replace(frame, faces=faces)
+    """The desired frame with, for each lost face, from when it has stayed lost: a desired
+    image refused for a lost face can then say where in the log to look. (Its faces and their
+    reasons stay the tracker's own, so the replay knows the desired image again.)"""
+    return replace(frame, lost_since=tuple(since))

@@ -87,6 +87,8 @@ class FacesTarget:
     sha256: str
     # a FaceTracker at the log's first frame (vision.faces_prepass), when ``frame`` is not it
     start: Any = field(default=None, repr=False)
+    # per face, from when (s) it has stayed lost on the way to the desired frame (the pre-pass's)
+    desired_lost_since: tuple[float | None, ...] = field(default=(), repr=False)
 
     kind: ClassVar[str] = TargetKindName.FACES
     boards: ClassVar[tuple] = ()       # no ChArUco boards

@@ -12,9 +12,10 @@ The replay never asks which kind a target is; it asks what the kind can do:
   (``desired``);
 - ``named_points``: its corners are named points with a per-point state (tracked /
   redetected / lost) shown in /uvs/annotations;
-- ``detect``, ``make_tracker``, ``estimator_label``, ``explain``, ``desired``: one frame's
-  corners, the tracker of a sequence, the estimator that runs for a config name, a refusal in
-  words, the desired frame of a log.
+- ``detect``, ``make_tracker``, ``estimator_label``, ``explain``, ``desired``,
+  ``desired_note``: one frame's corners, the tracker of a sequence, the estimator that runs
+  for a config name, a refusal in words, the desired frame of a log, and what the way to it
+  adds to a refusal of it.
 
 The traits are class attributes of the target records themselves (vision.target,
 vision.faces_target), so that the modules below this one read them without importing it;
@@ -68,6 +69,8 @@ class TargetKind(Protocol):
 
     def explain(self, corners: Any, vr: VisionResult | None) -> str: ...
 
+    def desired_note(self) -> str: ...
+
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]: ...
 
@@ -93,6 +96,10 @@ class _Kind:
 
     def explain(self, corners: Any, vr: VisionResult | None) -> str:
         return explain(self.target, corners, vr)
+
+    def desired_note(self) -> str:
+        """What the way to the desired frame adds to a refusal of it ("" when nothing)."""
+        return ""
 
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
@@ -151,7 +158,13 @@ class FacesKind(_Kind):
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
         start, des = prepare_faces(self.target, frames, desired_kind, seconds)
-        return replace(self.target, start=start), face_corners(self.target, des)
+        return (replace(self.target, start=start, desired_lost_since=des.lost_since),
+                face_corners(self.target, des))
+
+    def desired_note(self) -> str:
+        since = self.target.desired_lost_since
+        return "; ".join(f"face {spec.name} lost from {t:.3f} s on" for spec, t in zip(self.target.faces, since)
+                         if t is not None)
 
 
 _KINDS: dict[str, type[_Kind]] = {TargetKindName.CHARUCO: CharucoKind, TargetKindName.POINTS: PointsKind,
