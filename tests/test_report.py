@@ -129,3 +129,24 @@ def test_quality_panel_reads_levels_and_thresholds(tmp_path):
     assert load_traces(old).level is None
     make_report(old, tmp_path / "old.png")
     assert (tmp_path / "old.png").stat().st_size > 10_000
+
+
+def test_quality_panel_plots_the_faces_rigidity_against_its_limit():
+    """A faces target's frames refused as bad_fit for a face that does not move rigidly: the
+    panel plots rigid_transfer_px over its 5 px limit, so the refusal is seen above the line."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uvs_cli.report import Traces, quality_panel
+    n = 6
+    rigid = np.array([0.4, 0.6, 12.0, 17.9, 0.5, np.nan])
+    z3 = np.zeros((n, 3))
+    tr = Traces(t=np.arange(n) / 30.0, valid=rigid < 5.0, status=["ok"] * n, e=z3, qv=z3,
+                alpha=np.ones((n, 4)), phi_norms=z3, v=z3, w=z3, level=np.zeros(n, int),
+                quality={"rigid_transfer_px": rigid})
+    fig, ax = plt.subplots()
+    quality_panel(ax, tr)
+    line = next(ln for ln in ax.lines if ln.get_label() == "faces' rigidity / 5 px")
+    assert np.allclose(line.get_ydata()[:5], rigid[:5] / 5.0)
+    plt.close(fig)

@@ -133,6 +133,7 @@ def quality_panel(ax: Any, tr: Traces) -> None:
         ax.set_title("measurement quality")
         return
     from uvs_cli.geometry.validity import SIGMA_MAX_PX
+    from uvs_cli.vision.faces_kind import RIGID_MAX_PX
     from uvs_cli.vision.measurement import VP_CONDITIONING_MIN
     q = tr.quality
     series = [("line residual / bound", _ratio(q, "line_residual_px", "line_residual_bound_px")),
@@ -140,7 +141,10 @@ def quality_panel(ax: Any, tr: Traces) -> None:
               (f"corner noise / {SIGMA_MAX_PX:g} px", q["corner_sigma_px"] / SIGMA_MAX_PX
                if "corner_sigma_px" in q else None),
               (f"{VP_CONDITIONING_MIN:g} / vp conditioning", VP_CONDITIONING_MIN / q["vp_conditioning"]
-               if "vp_conditioning" in q else None)]
+               if "vp_conditioning" in q else None),
+              # faces targets: how far a face's corners are from where R̄'s rigid motion puts them
+              (f"faces' rigidity / {RIGID_MAX_PX:g} px", q["rigid_transfer_px"] / RIGID_MAX_PX
+               if "rigid_transfer_px" in q else None)]
     for label, y in series:
         if y is not None and np.isfinite(y).any():
             ax.semilogy(tr.t, np.where(y > 0, y, np.nan), lw=1, marker=".", ms=2, label=label)

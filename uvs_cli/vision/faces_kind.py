@@ -40,7 +40,7 @@ from uvs_cli.vision.pinhole import known_camera_start, pinhole_solve, pinhole_st
 from uvs_cli.vision.target import PLANAR_DIRECTIONS
 
 __all__ = ["FaceCorners", "FacesCornerTracker", "face_corners", "faces_estimator", "measure_faces",
-           "faces_reason", "faces_lost"]
+           "faces_reason", "faces_lost", "RIGID_MAX_PX"]
 
 FIT_MAX_RMS_PX = 1.0      # a pinhole fit of the lattices worse than this does not hold
 # a face's corners further than this from where the rigid motion of R̄ carries them: not the
