@@ -22,6 +22,7 @@ def _compare(out: Path, *args: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+@pytest.mark.slow   # 13 s; the batch cluster tests keep a real scheduler in the default run
 def test_compare_on_a_cluster_gives_the_local_csv(tmp_path):
     with dask_cluster(tmp_path / "dask") as cluster:
         _compare(tmp_path / "cluster", "--scheduler", cluster.address)
