@@ -82,6 +82,7 @@ os._exit(0)
 """
 
 
+@pytest.mark.slow   # 5 s: the stdlib hang the watch exists for, shown; CI runs it
 def test_without_the_watch_the_executor_waits_forever():
     """The cause, on this Python: unwatched, the future neither ends nor fails, and the manager
     thread (which interpreter exit joins) is still waiting on the pipe."""

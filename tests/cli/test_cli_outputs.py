@@ -123,6 +123,7 @@ def test_force_never_removes_a_folder_that_is_not_a_bag(tmp_path):
     assert (folder / "keep.jpg").read_bytes() == b"x"
 
 
+@pytest.mark.slow   # 6 s; CI runs it with the other simulate file-mode variants
 def test_simulate_refuses_an_existing_log_and_writes_a_bag_for_a_bag_name(tmp_path):
     out = tmp_path / "sim.bag"
     sim_cfg = short_sim_config(tmp_path)  # 1 s of the approach scene
