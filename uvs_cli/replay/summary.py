@@ -97,7 +97,6 @@ class Trace:
         elif r.status == "gap":
             self.gaps += 1
 
-
     def _count_reason(self, status: str, reason: str) -> None:
         """The status's reason is the wording most frames gave (its numbers left out: they vary
         frame to frame), as the first such frame said it: the first frame alone may be the odd

@@ -266,7 +266,7 @@ class FaceTracker:
     # -- the frame the corners were given in ---------------------------------------------------
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         self.structure = FaceStructure(list(self.given), size, list(self.target.faces))
-        for f, H in zip(self.faces, self.given):
+        for k, (f, H) in enumerate(zip(self.faces, self.given)):
             why = _visibility(H, f.spec, size, PICKUP_FORESHORTENING)
             if why:
                 # no template from a view this poor: the face is picked up from the faces
@@ -277,7 +277,7 @@ class FaceTracker:
             if f.H is None:
                 f.reason = "appearance"
             else:
-                self._given_taken.append(self.faces.index(f))
+                self._given_taken.append(k)
 
     def _regiven(self, gray: np.ndarray) -> None:
         """The frame the corners were given in, seen again: the faces taken there are where

@@ -59,19 +59,16 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
     start = start_tracker(target, buffered)
     fwd = start.clone()
     last = None
+    # per face, from when it has stayed lost: a desired image refused for a lost face can then
+    # say where in the log to look (its faces and reasons stay the tracker's own, so that the
+    # replay knows the desired image again)
     since: list[float | None] = [None] * len(target.faces)
     for t, g in buffered:
         last = fwd.update(g)
         since = [None if f.ok else (s if s is not None else t) for f, s in zip(last.faces, since)]
         if desired_kind == "first" or (desired_kind == "time" and _at_or_after(t, desired_seconds)):
-            return start, _dated(last, since)
-    if desired_kind == "last" and last is not None:
-        return start, _dated(last, since)
-    raise ValueError("no frame to take the desired faces from (the log is shorter)")
-
-
-def _dated(frame: FacesFrame, since: list[float | None]) -> FacesFrame:
-    """The desired frame with, for each lost face, from when it has stayed lost: a desired
-    image refused for a lost face can then say where in the log to look. (Its faces and their
-    reasons stay the tracker's own, so the replay knows the desired image again.)"""
-    return replace(frame, lost_since=tuple(since))
+            break
+    else:
+        if desired_kind != "last" or last is None:
+            raise ValueError("no frame to take the desired faces from (the log is shorter)")
+    return start, replace(last, lost_since=tuple(since))
