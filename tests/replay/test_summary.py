@@ -121,3 +121,21 @@ def test_a_status_gives_the_reason_most_of_its_frames_gave():
     s = _summary(frames + [_frame(k, True) for k in range(20, 40)])
     assert s.reasons["bad_fit"] == words[1]
     assert s.reasons["no_target"] == "face top: lost (appearance)"
+
+
+def test_a_camera_estimate_that_fits_no_camera_is_named_with_its_misfit():
+    """Frames left to the estimator because Â's views fit one camera and rig only to 1.58 px:
+    the summary says so, with the RMS; frames whose Â is merely not determined yet are not
+    counted."""
+    from dataclasses import replace
+
+    misfit = dict(camera_used=0.0, camera_undetermined=1.0, camera_rms_px=1.58)
+    early = dict(camera_used=0.0, camera_undetermined=1.0, camera_rms_px=0.02)
+    def seen(q):
+        return SimpleNamespace(quality=q)
+    frames = [replace(_frame(k, True), vision=seen(early if k < 3 else misfit)) for k in range(10)]
+    s = _summary(frames)
+    said = [w for w in s.warnings if "fit one camera" in w]
+    assert len(said) == 1 and said[0].startswith("7 frames") and "1.58 px RMS" in said[0], s.warnings
+    s = _summary([replace(f, vision=seen(early)) for f in frames])
+    assert not any("fit one camera" in w for w in s.warnings), s.warnings

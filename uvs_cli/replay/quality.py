@@ -27,7 +27,7 @@ CAMERA_KEYS = (
     "camera_used", "camera_undetermined", "camera_no_metric_plane",
     "camera_fx", "camera_fy", "camera_skew", "camera_cx", "camera_cy",
     "camera_sigma_fx", "camera_sigma_fy", "camera_sigma_skew", "camera_sigma_cx", "camera_sigma_cy",
-    "camera_outside_bounds", "camera_contradicts_bounds",
+    "camera_rms_px", "camera_outside_bounds", "camera_contradicts_bounds",
 )
 VALIDITY_STATUSES = ("bad_fit", "not_a_rotation", "flipped_vanishing_point")
 # ends the message of the frame that is the desired image itself; `uvs report` finds that frame by it

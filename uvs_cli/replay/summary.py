@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from uvs_cli.replay.step import FrameResult
+from uvs_cli.vision.camera import FIT_MAX_RMS_PX
 
 __all__ = ["ReplaySummary", "Trace", "convergence_time", "summarize", "percent"]
 
@@ -77,6 +78,8 @@ class Trace:
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
     unused_camera: int = 0         # frames measured by the estimator since Â contradicts the bounds
+    misfit_camera: int = 0         # ... since Â's views do not fit one camera and rig (FIT_MAX_RMS_PX)
+    misfit_rms_px: float = 0.0     # the last such fit's RMS
     _shapes: dict[str, dict[str, list[Any]]] = field(default_factory=dict)   # status -> wording -> [n, first]
 
     def add(self, r: FrameResult) -> None:
@@ -86,6 +89,10 @@ class Trace:
         if words is not None:
             self.outside_bounds = words
         self.unused_camera += int(quality.get("camera_contradicts_bounds", 0.0) == 1.0)
+        rms = float(quality.get("camera_rms_px", 0.0))
+        if quality.get("camera_undetermined", 0.0) == 1.0 and rms > FIT_MAX_RMS_PX:
+            self.misfit_camera += 1
+            self.misfit_rms_px = rms
         if not r.valid and r.reason:
             self._count_reason(r.status, r.reason)
         self.t.append(int(r.stamp_ns) * 1e-9)
@@ -184,6 +191,12 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
         warnings.append(f"{tr.unused_camera} frames were measured each on its own, not with the camera "
                         f"estimate, which lies outside the config's bounds by more than 3σ: either the "
                         f"bounds or what the estimate was fitted to (the target's sizes) is wrong")
+    if tr.misfit_camera:
+        warnings.append(f"{tr.misfit_camera} frames were measured each on its own, not with the camera "
+                        f"estimate: its views fit one camera and one rigid target only to "
+                        f"{tr.misfit_rms_px:.2f} px RMS, more than the {FIT_MAX_RMS_PX:g} px a detector or "
+                        f"tracker delivers, so the target's model (its faces' or boards' sizes, or their "
+                        f"being one rigid body) does not hold")
     verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
     if verdict != "ok":
         warnings.append(verdict)

@@ -37,7 +37,7 @@ from uvs_cli.vision.target import Target
 
 __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
            "measure_many_with_camera", "whole_log_estimate",
-           "fit_views", "REFIT_FACTOR", "DETERMINED_SIGMA", "MAX_FIT_VIEWS"]
+           "fit_views", "REFIT_FACTOR", "DETERMINED_SIGMA", "FIT_MAX_RMS_PX", "MAX_FIT_VIEWS"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
 REFIT_FACTOR = 2.0       # refit when tr Cov(Â) has fallen by this factor since the last fit
@@ -53,6 +53,13 @@ MAX_FIT_VIEWS = 200
 # 0.93–1.01× over all frames, where 0.3 % left most frames of small boards to the per-frame fit
 # (2.0× PnP under 1°; bench/results/camera.md)
 DETERMINED_SIGMA = 0.02
+# ... and once its views fit one camera and one rigid rig to this RMS (px) or better: what a
+# detector or tracker delivers on a real image is a few tenths of a pixel (validity's
+# SIGMA_PRIOR_PX), so a worse fit means the model does not hold (faces not the rectangles they
+# were given as, or not one rigid body), and then neither do Â and its σ: on ViSP castel and
+# rbt/sequence the faces' rigs fitted to 0.86 and 1.6 px with Â 30–260 px from the calibration
+# at a 1σ of 2–15 px
+FIT_MAX_RMS_PX = 0.5
 PARAMETERS = ("fx", "fy", "skew", "cx", "cy")
 
 
@@ -68,16 +75,18 @@ class CameraModel:
 
     @property
     def determined(self) -> bool:
-        """Whether Â is good enough to measure with (DETERMINED_SIGMA)."""
+        """Whether Â is good enough to measure with (DETERMINED_SIGMA, FIT_MAX_RMS_PX)."""
         f = 0.5 * (self.A[0, 0] + self.A[1, 1])
         return bool(self.converged and np.all(np.isfinite(self.sigma))
-                    and np.max(self.sigma) <= DETERMINED_SIGMA * f)
+                    and np.max(self.sigma) <= DETERMINED_SIGMA * f and self.rms_px <= FIT_MAX_RMS_PX)
 
     def describe(self) -> dict[str, float]:
-        """{fx, fy, skew, cx, cy and their sigma_*} in px, for the quality record."""
+        """{fx, fy, skew, cx, cy, their sigma_*, and the fit's rms_px} in px, for the quality
+        record."""
         a = (self.A[0, 0], self.A[1, 1], self.A[0, 1], self.A[0, 2], self.A[1, 2])
         out = {k: float(v) for k, v in zip(PARAMETERS, a)}
         out.update({f"sigma_{k}": float(s) for k, s in zip(PARAMETERS, self.sigma)})
+        out["rms_px"] = float(self.rms_px)
         return out
 
 

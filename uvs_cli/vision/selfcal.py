@@ -69,11 +69,23 @@ class SelfCalFit:
     reference: int                   # the reference board
     boards: tuple[int, ...]          # the boards in the fit (reference first)
     view_info: tuple = field(default=(), repr=False)   # per used view: its share of ``info``
+    chi2: float = 0.0                # Σ of the weighted residuals squared at the optimum ...
+    dof: int = 0                     # ... and its degrees of freedom (residuals − parameters)
+
+    @property
+    def variance_factor(self) -> float:
+        """χ²/ν when the corners fit worse than their σ say (else 1): the factor by which the
+        information's covariance understates the scatter of the data. A faces target's σ is a
+        nominal one (its lattice points are exact on the face's homography, so no residual of
+        one view measures it), and real faces that are not quite the rectangles they were given
+        as, or not quite one rigid body, fit their rig to a pixel where σ says a tenth of one:
+        ViSP castel's Â was 47 px off in cy at a 1σ of 0.25 px before this factor."""
+        return max(1.0, self.chi2 / self.dof) if self.dof > 0 else 1.0
 
     def covariance_A(self) -> np.ndarray:
-        """(5,5) covariance of (fx, fy, skew, cx, cy) in px², the rig and poses marginalised;
-        inf on the diagonal where the information is singular."""
-        return a_covariance(self.info, self.f0)
+        """(5,5) covariance of (fx, fy, skew, cx, cy) in px², the rig and poses marginalised,
+        scaled by ``variance_factor``; inf on the diagonal where the information is singular."""
+        return a_covariance(self.info, self.f0) * self.variance_factor
 
 
 def a_covariance(info: np.ndarray, f0: float) -> np.ndarray:
@@ -302,8 +314,10 @@ def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATION
     n_obs = float(np.sum(prob.wt > 0))
     res_px = r.reshape(len(sub), -1, 2) / np.where(prob.wt > 0, prob.wt, 1.0)[..., None]
     rms = float(np.sqrt(np.sum(res_px ** 2) / max(1.0, n_obs)))
+    dof = int(2 * n_obs) - prob.n_theta - 6 * len(sub)
     return SelfCalFit(prob.camera(theta), {b: (Rb[j], tb[j]) for j, b in enumerate(slots)}, tuple(poses),
-                      info, f0, rms, fit.iterations, bool(fit.converged), ref, slots, view_info)
+                      info, f0, rms, fit.iterations, bool(fit.converged), ref, slots, view_info,
+                      float(np.sum(r ** 2)), dof)
 
 
 def view_information(fit: SelfCalFit, view: CameraView) -> tuple[np.ndarray | None, tuple | None]:
