@@ -295,13 +295,78 @@ def test_target_given_in_the_last_frame(scene):
         f = desired.faces[target.names.index(name)]
         assert f.H is not None
         assert np.linalg.norm(f.corners - face_corners_px(box, name, A, R, t), axis=1).max() <= CORNER_TOL_PX
-    frames = [start.update(img) for img in images]
-    # forwards from the first frame: the front face (too oblique in the given frame, picked up
-    # on the way back) is tracked at first, the right one taken once in good view
+    frames = _seeded(target, start, images)
+    # the front face (too oblique in the given frame) is picked up on the way back and so
+    # tracked in the first frames; the right one is tracked from the given frame back until
+    # it turns too oblique
     assert frames[0].faces[target.names.index("front")].H is not None
     assert frames[-1].faces[target.names.index("right")].H is not None
     errs = _errors(box, poses, frames)
     assert max(max(e for _, e in v) for v in errs.values()) <= CORNER_TOL_PX, errs
+
+
+def _seeded(target, seed, images):
+    """Each image's faces as the replay's tracker gives them with the pre-pass's seed, as
+    FacesFrames (corners from each face's homography)."""
+    from dataclasses import replace as _replace
+
+    from uvs_cli.vision.faces import FacesFrame, FaceTrack, corners_of
+    from uvs_cli.vision.faces_kind import FacesCornerTracker
+    tr = FacesCornerTracker(_replace(target, start=seed))
+    out = []
+    for img in images:
+        fc = tr.update(img)
+        out.append(FacesFrame(tuple(FaceTrack(s.name, st, why, H, None if H is None else corners_of(H, s))
+                                    for s, H, st, why in zip(target.faces, fc.homs, fc.state, fc.lost)), fc.size))
+    return out
+
+
+def test_frames_before_the_given_one_get_the_faces_followed_back_from_it(scene):
+    """frame: last: every frame before the given one gets the faces a tracker run backwards from
+    the given frame gives it (not a second track forwards from the first frame), the given
+    frame its faces exactly; and a log played twice gets the same faces in both passes."""
+    from uvs_cli.vision.faces_prepass import prepare_faces
+    box, poses, images, _ = scene
+    target = parse_faces_target("box_faces.yaml", faces_target_dict(box, A, *poses[-1], frame="last"), "0" * 64)
+    timed = [(k / 30.0, img) for k, img in enumerate(images)]
+    seed, _ = prepare_faces(target, timed, "last")
+    back = FaceTracker(target)
+    followed = [back.update(img) for img in reversed(images)][::-1]
+    twice = _seeded(target, seed, images + images)
+    for k, (a, b, c) in enumerate(zip(followed, twice[:len(images)], twice[len(images):])):
+        for fa, fb, fc in zip(a.faces, b.faces, c.faces):
+            assert fa.state == fb.state == fc.state or k == len(images) - 1, (k, fa, fb)
+            if fa.H is not None:
+                assert np.array_equal(fa.corners, fb.corners) and np.array_equal(fb.corners, fc.corners), k
+    given = _given_corners(target)
+    for f in twice[-1].faces:
+        if f.ok:
+            assert np.abs(f.corners - given[f.name]).max() < 1e-6
+
+
+def test_a_face_the_forward_pass_would_have_to_find_again_is_kept(scene):
+    """frame: last, desired: first, with a grey card in front of the camera for six frames
+    early in the log: going back from the given frame the faces are tracked without a break
+    down to the card. Every frame between the card and the given frame has every face the
+    given frame has tracked, within 0.5 px; a forward pass from the first frame would have
+    lost them all at the card and had to find them again."""
+    from uvs_cli.vision.faces_prepass import prepare_faces
+    box, poses, images, _ = scene
+    target = parse_faces_target("box_faces.yaml", faces_target_dict(box, A, *poses[-1], frame="last"), "0" * 64)
+    card = np.full_like(images[0], 128)
+    cut = 8
+    seq = images[:cut] + [card] * 6 + images[cut:]
+    truth = poses[:cut] + [None] * 6 + poses[cut:]
+    seed, desired = prepare_faces(target, [(k / 30.0, img) for k, img in enumerate(seq)], "first")
+    frames = _seeded(target, seed, seq)
+    for k in range(cut + 6, len(seq)):
+        assert frames[k].faces[target.names.index("top")].ok, k
+    errs = _errors(box, [p for p in truth if p is not None],
+                   [fr for fr, p in zip(frames, truth) if p is not None])
+    assert max(max(e for _, e in v) for v in errs.values()) <= CORNER_TOL_PX, errs
+    # the desired frame (the first) is the seed's: the faces followed back past the card
+    for fd, ff in zip(desired.faces, frames[0].faces):
+        assert fd.ok == ff.ok and (fd.H is None or np.array_equal(fd.corners, ff.corners))
 
 
 def test_a_face_lost_before_the_desired_frame_says_from_when(scene, tracked):

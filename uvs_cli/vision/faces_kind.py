@@ -30,13 +30,15 @@ from uvs_cli.geometry.depth import depth_ratios, rigid_transfer_px
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.status import Estimator, Status
-from uvs_cli.vision.detect import BoardCorners, FrameCorners
-from uvs_cli.vision.faces import FacesFrame, FaceTracker, corners_of, face_vanishing_point
+from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
+from uvs_cli.vision.faces import FacesFrame, FaceTrack, FaceTracker, corners_of, face_vanishing_point
+from uvs_cli.vision.faces_prepass import FacesSeed
 from uvs_cli.vision.faces_structure import LATTICE_SIGMA_PX, lattice
 from uvs_cli.vision.faces_target import GRID, FacesTarget
 from uvs_cli.vision.features import all_in_one_plane, similarity, vp_conditioning
 from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
 from uvs_cli.vision.pinhole import known_camera_start, pinhole_solve, pinhole_start
+from uvs_cli.vision.points import image_key
 from uvs_cli.vision.target import PLANAR_DIRECTIONS
 
 __all__ = ["FaceCorners", "FacesCornerTracker", "face_corners", "faces_estimator", "measure_faces",
@@ -74,18 +76,37 @@ def face_corners(target: FacesTarget, frame: FacesFrame) -> FaceCorners:
 
 
 class FacesCornerTracker:
-    """The faces through a sequence (vision.faces.FaceTracker), from the target's ``start``
-    (vision.faces_prepass) when it has one, else from its given frame."""
+    """The faces through a sequence (vision.faces.FaceTracker). Without a seed the first frame
+    given is the one the target gives them in. With the target's ``start`` (a
+    vision.faces_prepass.FacesSeed) the frames are the log's from its first: a frame before the
+    given one gets the faces followed back from the given frame, the given frame its faces
+    exactly, and the frames after it are tracked forwards from it."""
 
     def __init__(self, target: FacesTarget) -> None:
         self.target = target
         self.reset()
 
     def reset(self) -> None:
-        start = self.target.start
-        self._tracker = start.clone() if start is not None else FaceTracker(self.target)
+        self._seed: FacesSeed | None = self.target.start
+        self._tracker: FaceTracker | None = None if self._seed is not None else FaceTracker(self.target)
 
     def update(self, gray: np.ndarray, detected: Any = None) -> FaceCorners:
+        seed = self._seed
+        if seed is not None:
+            g = as_gray(np.asarray(gray))
+            key = image_key(g)
+            if key == seed.given_key:
+                self._tracker = seed.given.clone()
+                return face_corners(self.target, seed.given_frame)
+            known = seed.before.get(key)
+            if known is not None:
+                return face_corners(self.target, known)
+            if self._tracker is None:
+                # before the given frame, a frame the pre-pass did not see: nothing known
+                size = (int(g.shape[1]), int(g.shape[0]))
+                return face_corners(self.target, FacesFrame(tuple(FaceTrack(f.name, "lost", "not_seen")
+                                                                  for f in self.target.faces), size))
+        assert self._tracker is not None
         return face_corners(self.target, self._tracker.update(gray))
 
 

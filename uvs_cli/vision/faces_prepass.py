@@ -1,22 +1,43 @@
 """Starting a faces target at the frame it was given in (``frame: first | last | <seconds>``).
 
 A FaceTracker must begin on the frame whose corners the target gives. When that is not the log's
-first frame, ``prepare_faces`` tracks the faces backwards from it to the first frame, and hands
-back a tracker holding that state (templates from the given frame or wherever a face was picked
-up, each face's homography at the first frame): a forward pass from the first frame then sees
-the faces as the target gives them, and the desired frame's faces are those this forward pass
-reaches there, exactly what a replay's tracker will see.
+first frame, ``prepare_faces`` tracks the faces backwards from it to the first frame and hands
+the replay a ``FacesSeed``, as points and dots get theirs (vision.points.Seed): the faces of
+every frame before the given one as followed back from it, and the tracker as it is on the given
+frame. The replay's tracker (vision.faces_kind.FacesCornerTracker) gives a frame with one of
+those images those faces, the given frame its faces exactly, and the frames after it the faces
+followed forwards from it. So a face is where the track from its clicks puts it in every frame,
+on either side of the given frame: a face that the way back loses at some frame is still there
+in the frames nearer the given one (a forward pass from the first frame, started lost, would
+have to find it again). The desired frame's faces are those of the same frames, exactly what the
+replay's tracker gives there.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Iterable
 
 import numpy as np
 
 from uvs_cli.vision.faces import FacesFrame, FaceTracker
 from uvs_cli.vision.faces_target import FacesTarget
+from uvs_cli.vision.points import ImageKey, image_key
+
+__all__ = ["FacesSeed", "prepare_faces", "start_seed"]
+
+
+@dataclass
+class FacesSeed:
+    """Where the replay's faces tracker starts when the faces were given in a later frame than
+    the first: the tracker as it is right after the given frame (``given``; image key
+    ``given_key``, faces ``given_frame``), and the faces of the frames before it, followed back
+    from it (``before``, by image key)."""
+
+    given: FaceTracker
+    given_key: ImageKey
+    given_frame: FacesFrame
+    before: dict[ImageKey, FacesFrame] = field(default_factory=dict)
 
 
 def _at_or_after(t: float, seconds: float) -> bool:
@@ -25,50 +46,73 @@ def _at_or_after(t: float, seconds: float) -> bool:
     return round(t * 1e9) >= round(float(seconds) * 1e9)
 
 
-def start_tracker(target: FacesTarget, frames: list[tuple[float, np.ndarray]]) -> FaceTracker:
-    """A tracker whose next ``update`` is the first of ``frames`` ((seconds, grey) in time
-    order), started on the target's frame and carried back to the first one."""
+def _given_index(target: FacesTarget, frames: list[tuple[float, np.ndarray]]) -> int:
+    if target.frame == "first":
+        return 0
+    if target.frame == "last":
+        return len(frames) - 1
+    k = next((i for i, (t, _) in enumerate(frames) if _at_or_after(t, target.frame)), None)
+    if k is None:
+        raise ValueError(f"no frame at {target.frame} s (the log is shorter)")
+    return k
+
+
+def start_seed(target: FacesTarget, frames: list[tuple[float, np.ndarray]]) -> tuple[FacesSeed | None, int]:
+    """(the seed, the given frame's index) for ``frames`` ((seconds, grey) in time order); no
+    seed when the faces are given in the first frame (the tracker simply starts there)."""
     if not frames:
         raise ValueError("no frames")
-    if target.frame == "first":
-        return FaceTracker(target)
-    if target.frame == "last":
-        k = len(frames) - 1
-    else:
-        k = next((i for i, (t, _) in enumerate(frames) if _at_or_after(t, target.frame)), None)
-        if k is None:
-            raise ValueError(f"no frame at {target.frame} s (the log is shorter)")
+    g = _given_index(target, frames)
+    if g == 0:
+        return None, 0
     back = FaceTracker(target)
-    for _, g in reversed(frames[:k + 1]):
-        back.update(g)
-    # the forward pass starts on the first frame, which ``back`` saw last: its previous image
-    # and its faces' KLT corners are that frame's already, so the first forward update is a
-    # step of zero motion
-    return back
+    given_frame = back.update(frames[g][1])
+    seed = FacesSeed(back.clone(), image_key(frames[g][1]), given_frame)
+    for _, gray in reversed(frames[:g]):
+        key = image_key(gray)
+        fr = back.update(gray)
+        if key != seed.given_key:          # the given image again keeps its given faces
+            seed.before.setdefault(key, fr)
+    return seed, g
+
+
+def _lost_since(path: list[tuple[float, FacesFrame]], n: int) -> list[float | None]:
+    """Per face, the time of the first frame, along ``path`` (from the given frame to the
+    desired one, in that order), from which the face has stayed lost (None: tracked at its end)."""
+    since: list[float | None] = [None] * n
+    for t, fr in path:
+        since = [None if f.ok else (s if s is not None else t) for f, s in zip(fr.faces, since)]
+    return since
 
 
 def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]],
                   desired_kind: str = "first", desired_seconds: float | None = None
-                  ) -> tuple[FaceTracker, FacesFrame]:
-    """(a tracker to run forwards from the log's first frame, the faces of the desired frame).
+                  ) -> tuple[FacesSeed | None, FacesFrame]:
+    """(the replay tracker's seed, or None to start on the first frame; the faces of the
+    desired frame).
 
     ``frames``: (seconds from log start, grey) of every frame in time order (vision.points
     .timed_grays makes them from a log). ``desired_kind``: "first" | "last" | "time"
     (``desired_seconds``). Raises ValueError when the log has no such frame."""
     buffered = list(frames)
-    start = start_tracker(target, buffered)
-    fwd = start.clone()
-    last = None
-    # per face, from when it has stayed lost: a desired image refused for a lost face can then
-    # say where in the log to look (its faces and reasons stay the tracker's own, so that the
-    # replay knows the desired image again)
-    since: list[float | None] = [None] * len(target.faces)
-    for t, g in buffered:
-        last = fwd.update(g)
-        since = [None if f.ok else (s if s is not None else t) for f, s in zip(last.faces, since)]
-        if desired_kind == "first" or (desired_kind == "time" and _at_or_after(t, desired_seconds)):
-            break
+    seed, g = start_seed(target, buffered)
+    if desired_kind == "first":
+        d = 0
+    elif desired_kind == "last":
+        d = len(buffered) - 1
     else:
-        if desired_kind != "last" or last is None:
+        d = next((i for i, (t, _) in enumerate(buffered) if _at_or_after(t, desired_seconds)), -1)
+        if d < 0:
             raise ValueError("no frame to take the desired faces from (the log is shorter)")
-    return start, replace(last, lost_since=tuple(since))
+    n = len(target.faces)
+    if seed is not None and d <= g:
+        # the faces the seed gives: followed back from the given frame
+        path = [(buffered[g][0], seed.given_frame)]
+        path += [(buffered[i][0], seed.before.get(image_key(buffered[i][1]), seed.given_frame))
+                 for i in range(g - 1, d - 1, -1)]
+        return seed, replace(path[-1][1], lost_since=tuple(_lost_since(path, n)))
+    fwd = seed.given.clone() if seed is not None else FaceTracker(target)
+    path = [(buffered[g][0], seed.given_frame)] if seed is not None else []
+    for t, gray in buffered[g + 1 if seed is not None else 0:d + 1]:
+        path.append((t, fwd.update(gray)))
+    return seed, replace(path[-1][1], lost_since=tuple(_lost_since(path, n)))
