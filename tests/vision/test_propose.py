@@ -79,3 +79,48 @@ def test_a_poster_at_the_side_loses_to_the_object_at_the_centre():
     assert len(quads) == 2
     for q in quads:
         assert q[:, 0].min() > 200 and q[:, 1].min() > 100, q
+
+
+def _two_prints_on_one_board(seed: int = 3) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Two textured rectangles printed on one flat board that fills the image, seen at a slant:
+    the image and the two prints' true corners."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    plane = np.full((600, 800), 150, np.uint8)
+    rects = ((80, 120, 340, 460), (450, 100, 720, 420))
+    for x0, y0, x1, y1 in rects:
+        tex = cv2.resize(rng.uniform(20, 90, (12, 12)).astype(np.float32), (x1 - x0, y1 - y0),
+                         interpolation=cv2.INTER_CUBIC)
+        plane[y0:y1, x0:x1] = np.clip(tex, 0, 255).astype(np.uint8)
+    H = cv2.getPerspectiveTransform(np.float32([[0, 0], [800, 0], [800, 600], [0, 600]]),
+                                    np.float32([[-60, -50], [700, 10], [680, 470], [-80, 540]]))
+    img = cv2.warpPerspective(plane, H, (640, 480), flags=cv2.INTER_LINEAR)
+    truth = []
+    for x0, y0, x1, y1 in rects:
+        c = np.array([[x0 - 0.5, y0 - 0.5, 1], [x1 - 0.5, y0 - 0.5, 1], [x1 - 0.5, y1 - 0.5, 1], [x0 - 0.5, y1 - 0.5, 1]]) @ H.T
+        truth.append(c[:, :2] / c[:, 2:])
+    return img, truth
+
+
+def test_two_prints_on_one_flat_board_are_not_proposed_as_two_faces():
+    """Faces of one plane give vanishing directions all in that plane, from which no R̄ follows:
+    of two prints on one board, one is proposed (the replay would have refused every frame of
+    the pair), and it is one of the prints."""
+    img, truth = _two_prints_on_one_board()
+    whole = Roi(0, 0, img.shape[1], img.shape[0])
+    faces = choose_faces(img, whole, roi_centre(whole), 3)
+    assert len(faces) == 1
+    assert min(np.abs(faces[0] - t).max() for t in truth) < 2.0
+
+
+def test_faces_on_two_planes_are_still_proposed_together():
+    """The same test passes two faces of the shaded cube (on two planes), in every view of the turn."""
+    from uvs_cli.vision.propose_faces import off_their_plane
+    from uvs_cli.sim.render_box import Box, noise_textures
+
+    box = Box(textures=noise_textures())
+    for R, t in turn_poses(7, 15.0, 75.0, box=box):
+        top, front, right = (face_corners_px(box, f, A, R, t) for f in ("top", "front", "right"))
+        assert off_their_plane(front, [top]) and off_their_plane(right, [top, front])
+        assert not off_their_plane(top + np.array([40.0, 0.0]), [top])     # a copy on its plane

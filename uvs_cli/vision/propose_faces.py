@@ -22,6 +22,9 @@ ones; only the outline and creases make long straight lines.
    half-diagonal: the object looked at wins over the background's posters.
    The best are taken greedily; one overlapping a face already taken by more than
    ``MAX_OVERLAP`` of its area is a part of it, or a face with a neighbour's part, and is left.
+   So is one on the plane of the faces already taken (``off_their_plane``): faces of one plane
+   (two prints on one flat board) give vanishing directions all in that plane, from which R̄
+   cannot be had, so the replay would refuse every frame; the next face off it is taken instead.
 
 Corners are the lines' intersections (sub-pixel, as good as the lines' fits), in order around
 the face, clockwise on screen, the first the one nearest the image's top-left.
@@ -296,6 +299,26 @@ def propose_faces(gray: np.ndarray, mask: np.ndarray, centre: tuple[float, float
     for score, q, support in scored:
         if len(picked) == max_faces:
             break
-        if all(_overlap(q, f.corners) <= MAX_OVERLAP for f in picked):
+        if all(_overlap(q, f.corners) <= MAX_OVERLAP for f in picked) and \
+                (not picked or off_their_plane(q, [f.corners for f in picked])):
             picked.append(ProposedFace(ordered(q), support, score))
     return picked
+
+
+def side_vanishing_points(q: np.ndarray) -> np.ndarray:
+    """(2,3) the vanishing points of a quadrilateral's two pairs of opposite sides (homogeneous:
+    the meet of sides 0-1 and 3-2, and of sides 1-2 and 0-3)."""
+    h = np.column_stack([np.asarray(q, float), np.ones(4)])
+    return np.array([np.cross(np.cross(h[0], h[1]), np.cross(h[3], h[2])),
+                     np.cross(np.cross(h[1], h[2]), np.cross(h[0], h[3]))])
+
+
+def off_their_plane(q: np.ndarray, others: list[np.ndarray]) -> bool:
+    """Whether face ``q`` lies off the plane of ``others``: some direction of its sides is off
+    the plane of theirs (vision.features.all_in_one_plane, the replay's own test, on the side
+    directions' vanishing points)."""
+    from uvs_cli.vision.features import all_in_one_plane, similarity
+
+    quads = [np.asarray(q, float)] + [np.asarray(o, float) for o in others]
+    vps = np.vstack([side_vanishing_points(x) for x in quads])
+    return not all_in_one_plane(vps, similarity(np.vstack(quads)))
