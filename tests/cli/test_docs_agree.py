@@ -167,3 +167,12 @@ def test_the_images_to_bag_script_of_your_own_log_makes_a_log_uvs_reads(tmp_path
     assert (topic["topic"], topic["type"], topic["count"], topic["width"], topic["height"]) == \
         ("/camera/image_raw", "sensor_msgs/msg/Image", 3, 64, 48)
     assert abs(topic["frequency_hz"] - 30) < 1e-3
+
+
+def test_every_quality_value_uvs_writes_is_in_the_quality_doc():
+    """docs/quality.md names every key /uvs/quality can carry (replay.quality's lists)."""
+    from uvs_cli.replay.quality import CAMERA_KEYS, QUALITY_KEYS
+
+    text = (DOCS / "quality.md").read_text()
+    missing = [k for k in QUALITY_KEYS + CAMERA_KEYS if f"`{k}`" not in text]
+    assert not missing, missing
