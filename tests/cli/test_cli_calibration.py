@@ -4,6 +4,7 @@ check of the camera estimate against the config's bounds (where (31) guarantees 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import yaml
@@ -59,7 +60,11 @@ def test_a_camera_outside_the_bounds_is_named_and_fails_strict_bounds(tmp_path):
     qs = [{v["key"]: v["value"] for v in q["values"]} for q in read_derived(out)["/uvs/quality"]]
     assert all(q.get("camera_used") == "0" for q in qs)
     n = sum(q.get("camera_contradicts_bounds") == "1" for q in qs)
-    assert n > 0 and any(w.startswith(f"{n} frames were measured each on its own") for w in summary["warnings"])
+    said = [w for w in summary["warnings"] if w.startswith(f"{n} frames (")]
+    assert n > 0 and len(said) == 1 and "were measured each on its own" in said[0], summary["warnings"]
+    # the times of those frames, and of the estimate the bounds warning is about
+    assert re.search(r"\((at|from) [\d.]+ s( to [\d.]+ s)?\)", said[0]), said[0]
+    assert any("the estimate at" in w for w in summary["warnings"]), summary["warnings"]
 
 
 def test_whole_log_measures_every_frame_with_one_camera(tmp_path):

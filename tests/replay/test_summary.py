@@ -136,6 +136,7 @@ def test_a_camera_estimate_that_fits_no_camera_is_named_with_its_misfit():
     frames = [replace(_frame(k, True), vision=seen(early if k < 3 else misfit)) for k in range(10)]
     s = _summary(frames)
     said = [w for w in s.warnings if "fit one camera" in w]
-    assert len(said) == 1 and said[0].startswith("7 frames") and "1.58 px RMS" in said[0], s.warnings
+    assert len(said) == 1 and said[0].startswith("7 frames (from 0.3 s to 0.9 s)") and "1.58 px RMS" in said[0], \
+        s.warnings
     s = _summary([replace(f, vision=seen(early)) for f in frames])
     assert not any("fit one camera" in w for w in s.warnings), s.warnings

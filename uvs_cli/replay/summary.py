@@ -77,25 +77,33 @@ class Trace:
     gaps: int = 0
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
+    outside_bounds_t: float = 0.0  # ... and that frame's time (s from the first frame)
     unused_camera: int = 0         # frames measured by the estimator since Â contradicts the bounds
+    unused_span: tuple[float, float] = (0.0, 0.0)   # the first and last of them (s)
     misfit_camera: int = 0         # ... since Â's views do not fit one camera and rig (FIT_MAX_RMS_PX)
     misfit_rms_px: float = 0.0     # the last such fit's RMS
+    misfit_span: tuple[float, float] = (0.0, 0.0)
     _shapes: dict[str, dict[str, list[Any]]] = field(default_factory=dict)   # status -> wording -> [n, first]
 
     def add(self, r: FrameResult) -> None:
         self.trivial.append(bool(r.trivial))
+        t = int(r.stamp_ns) * 1e-9
+        since = t - self.t[0] if self.t else 0.0
         quality = getattr(r.vision, "quality", None) or {}
         words = quality.get("camera_outside_bounds")
         if words is not None:
-            self.outside_bounds = words
-        self.unused_camera += int(quality.get("camera_contradicts_bounds", 0.0) == 1.0)
+            self.outside_bounds, self.outside_bounds_t = words, since
+        if quality.get("camera_contradicts_bounds", 0.0) == 1.0:
+            self.unused_span = _span(self.unused_span, self.unused_camera, since)
+            self.unused_camera += 1
         rms = float(quality.get("camera_rms_px", 0.0))
         if quality.get("camera_undetermined", 0.0) == 1.0 and rms > FIT_MAX_RMS_PX:
+            self.misfit_span = _span(self.misfit_span, self.misfit_camera, since)
             self.misfit_camera += 1
             self.misfit_rms_px = rms
         if not r.valid and r.reason:
             self._count_reason(r.status, r.reason)
-        self.t.append(int(r.stamp_ns) * 1e-9)
+        self.t.append(t)
         self.valid.append(bool(r.valid))
         self.e_norm.append(float(np.linalg.norm(r.e)) if r.valid else np.nan)
         self.qv_norm.append(float(np.linalg.norm(r.qv)) if r.valid else np.nan)
@@ -118,6 +126,15 @@ class Trace:
             return
         best = max(shapes.values(), key=lambda v: v[0])   # the first of the most common on a tie
         self.reasons[status] = best[1]
+
+
+def _span(span: tuple[float, float], n: int, t: float) -> tuple[float, float]:
+    """The first and last time of ``n`` frames so far, with one more at ``t``."""
+    return (t, t) if n == 0 else (span[0], t)
+
+
+def _between(span: tuple[float, float]) -> str:
+    return f"at {span[0]:.3g} s" if span[0] == span[1] else f"from {span[0]:.3g} s to {span[1]:.3g} s"
 
 
 _NUMBER = re.compile(r"\d+(?:\.\d+)?(?:e[-+]?\d+)?")
@@ -185,15 +202,17 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
         notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
                         f"on, but too few frames were valid to call the run converged")
     if tr.outside_bounds:
-        warnings.append(f"the camera estimate leaves the config's bounds ({tr.outside_bounds}): "
-                        f"the gains' guarantee (31) does not hold for this camera")
+        warnings.append(f"the camera estimate leaves the config's bounds ({tr.outside_bounds}; the estimate "
+                        f"at {tr.outside_bounds_t:.3g} s): the gains' guarantee "
+                        f"(31) does not hold for this camera")
     if tr.unused_camera:
-        warnings.append(f"{tr.unused_camera} frames were measured each on its own, not with the camera "
-                        f"estimate, which lies outside the config's bounds by more than 3σ: either the "
-                        f"bounds or what the estimate was fitted to (the target's sizes) is wrong")
+        warnings.append(f"{tr.unused_camera} frames ({_between(tr.unused_span)}) were measured each on "
+                        f"its own, not with the camera estimate of their time, which lay outside the "
+                        f"config's bounds by more than 3σ: either the bounds or what the estimate was "
+                        f"fitted to (the target's sizes) is wrong")
     if tr.misfit_camera:
-        warnings.append(f"{tr.misfit_camera} frames were measured each on its own, not with the camera "
-                        f"estimate: its views fit one camera and one rigid target only to "
+        warnings.append(f"{tr.misfit_camera} frames ({_between(tr.misfit_span)}) were measured each on "
+                        f"its own, not with the camera estimate: its views fit one camera and one rigid target only to "
                         f"{tr.misfit_rms_px:.2f} px RMS, more than the {FIT_MAX_RMS_PX:g} px a detector or "
                         f"tracker delivers, so the target's model (its faces' or boards' sizes, or their "
                         f"being one rigid body) does not hold")
