@@ -142,4 +142,14 @@ def test_desired_last_with_a_face_lost_is_known_again_as_the_desired_image(tmp_p
     with pytest.raises(UvsError) as ex:
         replay(ReplayOptions(log=log, config=load_config(_config(tmp_path, target, desired="last")),
                              out=tmp_path / "turn2.uvs.mcap", jobs=1, force=True))
-    assert re.search(r"face front: lost \(oblique\);.*\(face front lost from \d\.\d{3} s on\)$", str(ex.value)), ex.value
+    assert re.search(r"face front: lost \(oblique\);.*\(face front lost from \d\.\d{3} s on: take the desired "
+                     r"image where the faces are in view \(desired: <seconds>\), or give the faces in a frame "
+                     r"nearer it \(frame:\)\)$", str(ex.value)), ex.value
+    # given in the last frame, desired first: the front face is lost on the way back, and the
+    # refusal says from when, back in time
+    doc = faces_target_dict(BOX, A, *poses[-1], faces=("top", "right", "front"), frame="last")
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=load_config(_config(tmp_path, target, desired="first")),
+                             out=tmp_path / "turn3.uvs.mcap", jobs=1, force=True))
+    assert re.search(r"\(face right lost from \d\.\d{3} s back to the desired frame: take", str(ex.value)), ex.value

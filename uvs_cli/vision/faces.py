@@ -111,9 +111,10 @@ class FaceTrack:
 class FacesFrame:
     faces: tuple[FaceTrack, ...]
     size: tuple[int, int]
-    # per face, from when (s) it has stayed lost on the way to this frame (None: tracked here);
-    # set by vision.faces_prepass on the desired frame only
+    # per face, from when (s) it has stayed lost on the way to this frame (None: tracked here),
+    # and whether that way ran back in time; set by vision.faces_prepass on the desired frame only
     lost_since: tuple[float | None, ...] = ()
+    lost_back: bool = False
 
     def homographies(self) -> list[np.ndarray | None]:
         return [f.H for f in self.faces]

@@ -110,7 +110,7 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
         path = [(buffered[g][0], seed.given_frame)]
         path += [(buffered[i][0], seed.before.get(image_key(buffered[i][1]), seed.given_frame))
                  for i in range(g - 1, d - 1, -1)]
-        return seed, replace(path[-1][1], lost_since=tuple(_lost_since(path, n)))
+        return seed, replace(path[-1][1], lost_since=tuple(_lost_since(path, n)), lost_back=d < g)
     fwd = seed.given.clone() if seed is not None else FaceTracker(target)
     path = [(buffered[g][0], seed.given_frame)] if seed is not None else []
     for t, gray in buffered[g + 1 if seed is not None else 0:d + 1]:

@@ -85,10 +85,12 @@ class FacesTarget:
     coplanar: int                      # face whose corners are O_1..O_4
     families: tuple[FaceFamily, ...]
     sha256: str
-    # a FaceTracker at the log's first frame (vision.faces_prepass), when ``frame`` is not it
+    # the replay tracker's seed (vision.faces_prepass.FacesSeed), when ``frame`` is not the first
     start: Any = field(default=None, repr=False)
-    # per face, from when (s) it has stayed lost on the way to the desired frame (the pre-pass's)
+    # per face, from when (s) it has stayed lost on the way from the given frame to the desired
+    # one (the pre-pass's), and whether that way runs back in time
     desired_lost_since: tuple[float | None, ...] = field(default=(), repr=False)
+    desired_lost_back: bool = field(default=False, repr=False)
 
     kind: ClassVar[str] = TargetKindName.FACES
     boards: ClassVar[tuple] = ()       # no ChArUco boards

@@ -158,13 +158,19 @@ class FacesKind(_Kind):
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
         start, des = prepare_faces(self.target, frames, desired_kind, seconds)
-        return (replace(self.target, start=start, desired_lost_since=des.lost_since),
+        return (replace(self.target, start=start, desired_lost_since=des.lost_since,
+                        desired_lost_back=des.lost_back),
                 face_corners(self.target, des))
 
     def desired_note(self) -> str:
         since = self.target.desired_lost_since
-        return "; ".join(f"face {spec.name} lost from {t:.3f} s on" for spec, t in zip(self.target.faces, since)
-                         if t is not None)
+        way = "back to the desired frame" if self.target.desired_lost_back else "on"
+        lost = [f"face {spec.name} lost from {t:.3f} s {way}" for spec, t in zip(self.target.faces, since)
+                if t is not None]
+        if not lost:
+            return ""
+        return ("; ".join(lost) + ": take the desired image where the faces are in view (desired: <seconds>), "
+                "or give the faces in a frame nearer it (frame:)")
 
 
 _KINDS: dict[str, type[_Kind]] = {TargetKindName.CHARUCO: CharucoKind, TargetKindName.POINTS: PointsKind,
