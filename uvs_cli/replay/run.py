@@ -107,7 +107,10 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     # they are started first, to overlap with this.
     early = not inline and kind_of(target).detected and fork_is_safe()
     find = partial(find_desired, reader, topic, target, cfg, log, estimator, bool(opts.estimator))
-    with _opencv_threads(1 if early else None):
+    # one OpenCV thread in the main process whenever there are workers (it tracks a points,
+    # dots or faces target and writes): -j N then keeps N + 1 cores busy at most, not N plus
+    # OpenCV's own pool of threads in the main process
+    with _opencv_threads(1 if early or not inline else None):
         goal = find() if early else None
         pool_cm = no_pool() if inline else frame_pool(jobs, cfg.target, reader.family, early)
         with pool_cm as (pool, warm):
