@@ -361,7 +361,8 @@ def replay(
     if to_stdout:
         _print_json(data)
     else:  # the warnings follow on stderr, each on its line: the table only counts them
-        n_warn = len(data.get("warnings") or [])
+        # the verdict is among the summary's warnings, but printed as the run's own last line
+        n_warn = sum(w != summary.verdict for w in data.get("warnings") or [])
         shown = {**data, "warnings": f"{n_warn}, printed below" if n_warn else []}
         _console().print(_dict_table("uvs replay", shown))
     for w in data.get("warnings", []) or []:

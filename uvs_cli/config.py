@@ -14,6 +14,8 @@ The gain formulas live in ``control.gains``; this module only feeds them validat
 
 from __future__ import annotations
 
+import difflib
+
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -374,10 +376,11 @@ def _mapping(ctx: _Ctx, key: str, value: Any, allowed: tuple[str, ...]) -> dict[
         raise ctx.err(key, f"must be a mapping, got {_type_name(value)}")
     bad = [shown(k) for k in value if k not in allowed]
     if bad:
+        near = difflib.get_close_matches(str(bad[0]), list(allowed), n=1, cutoff=0.6)
         raise ctx.err(
             key,
             f"unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)} "
-            f"(allowed: {', '.join(allowed)})",
+            f"({f'did you mean {near[0]}? ' if near else ''}allowed: {', '.join(allowed)})",
         )
     return value
 

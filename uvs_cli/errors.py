@@ -33,6 +33,19 @@ def shown(key: object) -> str:
     return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
 
 
+def unknown_key(keys, allowed, what: str = "") -> str:
+    """The problem of an unknown key, in words: "unknown key (kind: dots; did you mean
+    vanishing_families? allowed: ...)" for the one first_key names; ``what`` qualifies it."""
+    import difflib
+
+    names = [str(a) for a in sorted(allowed, key=str)]
+    bad = str(sorted(keys, key=str)[0])
+    near = difflib.get_close_matches(bad, names, n=1, cutoff=0.6)
+    head = f"{what}; " if what else ""
+    mean = f"did you mean {near[0]}? " if near else ""
+    return f"unknown key ({head}{mean}allowed: {', '.join(names)})"
+
+
 def first_key(keys) -> str:
     """The first of ``keys`` in sorted order, as a message shows it: the one an unknown-keys
     error names. Sorted as text, since YAML keys may mix types (1, true, "a")."""

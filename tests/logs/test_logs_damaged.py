@@ -172,3 +172,20 @@ def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before(tmp_path):
     got = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
     assert 0 < len(got) < len(intact) and got == intact[:len(got)]
     assert any("ROS 1 bag is damaged" in w and f"recovered {len(got)} messages" in w for w in reader.warnings)
+
+
+def test_a_folder_of_images_is_named_with_where_to_make_a_log_of_it(tmp_path):
+    """A folder of PNGs given as LOG: the one line says what it holds and where the docs show how
+    to make a log of it (not only that it is no ROS 2 bag)."""
+    import cv2
+    import numpy as np
+
+    from uvs_cli.errors import LogError
+    from uvs_cli.logs.reader import open_log
+
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / f"frame_{k:03d}.png"), np.zeros((8, 8), np.uint8))
+    with pytest.raises(LogError) as ex:
+        open_log(tmp_path)
+    msg = str(ex.value)
+    assert "not a ROS 2 bag" in msg and "3 image file(s)" in msg and "docs/your-own-log.md" in msg, msg

@@ -163,6 +163,8 @@ def test_a_point_that_cannot_be_followed_back_is_refused_in_one_line(pan, tmp_pa
                  r"frame it is given in \(the last frame, 0\.500 s\) to the desired frame \(the first frame, "
                  r"0\.000 s\): lost at (\d+\.\d+) s \((\w+)\); also lost: ", msg)
     assert m, msg
+    assert msg.endswith(": take the desired image where they are in view (desired: <seconds>), or give "
+                        "the points in a frame nearer it (frame:)"), msg
     # the point named is one the desired frame needs (O_1..O_4), truly out of view there, and
     # lost on the way at a frame of the log
     target = load_target(target_path)

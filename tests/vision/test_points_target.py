@@ -79,3 +79,27 @@ def test_validation_names_file_and_key(tmp_path, edit, key, words):
     msg = str(exc.value)
     assert msg.startswith(f"{tmp_path / 't.yaml'}: {key}: "), msg
     assert words in msg and "\n" not in msg
+
+
+def test_a_misspelt_key_is_named_with_the_key_it_likely_means(tmp_path):
+    """A typo in a target's key: the one line names it, the key it is closest to, and the keys
+    allowed (points, dots, faces and ChArUco targets alike)."""
+    import yaml
+
+    from uvs_cli.errors import TargetError
+    from uvs_cli.vision.target import load_target
+
+    docs = {
+        "dots": {"kind": "dots", "polarity": "bright", "points": {"a": [1, 2]}, "vanishing_familes": []},
+        "faces": {"kind": "faces", "faces": [], "coplanar_point": {"face": "f"}},
+        "charuco": {"dictionary": "DICT_5X5_100", "board": []},
+    }
+    for kind, (bad, meant) in {"dots": ("vanishing_familes", "vanishing_families"),
+                               "faces": ("coplanar_point", "coplanar_points"),
+                               "charuco": ("board", "boards")}.items():
+        p = tmp_path / f"{kind}.yaml"
+        p.write_text(yaml.safe_dump(docs[kind]))
+        with pytest.raises(TargetError) as ex:
+            load_target(p)
+        msg = str(ex.value)
+        assert f"{bad}: unknown key" in msg and f"did you mean {meant}?" in msg and "allowed: " in msg, msg

@@ -412,10 +412,16 @@ def _qos_yaml(qos) -> str:
         return str(qos)
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
+
+
 def _bag2_source(path: Path, warn: Callable[[str], None]):
     meta_path = path / "metadata.yaml"
     if not meta_path.is_file():
-        raise LogError(f"{path}: a directory but not a ROS 2 bag (no metadata.yaml)")
+        images = sum(1 for f in path.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        hint = (f"; it holds {images} image file(s): make a log of them first (docs/your-own-log.md, "
+                f"'A folder of images')") if images else ""
+        raise LogError(f"{path}: a directory but not a ROS 2 bag (no metadata.yaml){hint}")
     try:
         meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
         storage = meta["storage_identifier"]

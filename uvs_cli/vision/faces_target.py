@@ -20,7 +20,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from uvs_cli.errors import TargetError, first_key, shown
+from uvs_cli.errors import TargetError, first_key, shown, unknown_key
 from uvs_cli.status import TargetKindName
 from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
 
@@ -145,7 +145,7 @@ def _face(path: str, i: int, raw: object) -> FaceSpec:
             raise _fail(path, f"{key}.{k}", "missing")
     unknown = set(raw) - FACE_KEYS
     if unknown:
-        raise _fail(path, f"{key}.{first_key(unknown)}", "unknown key")
+        raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, FACE_KEYS))
     name = raw["name"]
     if not isinstance(name, (str, int)) or isinstance(name, bool) or str(name) == "":
         raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
@@ -195,7 +195,7 @@ def _families(path: str, raw: object, names: list[str]) -> tuple[FaceFamily, ...
         fi = _face_ref(path, key, f, names)
         unknown = set(f) - {"face", "axis"}
         if unknown:
-            raise _fail(path, f"{key}.{first_key(unknown)}", "unknown key")
+            raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, {"face", "axis"}))
         if f.get("axis") not in AXES:
             raise _fail(path, f"{key}.axis", f"must be one of {', '.join(AXES)}, got {f.get('axis')!r}")
         fam = FaceFamily(fi, f["axis"])
@@ -220,7 +220,7 @@ def parse_faces_target(path: str, raw: dict, sha256: str) -> FacesTarget:
     is one line naming the file and the key."""
     unknown = set(raw) - KEYS
     if unknown:
-        raise _fail(path, first_key(unknown), "unknown key (kind: faces)")
+        raise _fail(path, first_key(unknown), unknown_key(unknown, KEYS, "kind: faces"))
     frame = _frame(path, raw.get("frame", "first"))
     fraw = raw.get("faces")
     if not isinstance(fraw, list) or not fraw:
@@ -236,7 +236,7 @@ def parse_faces_target(path: str, raw: dict, sha256: str) -> FacesTarget:
     cop = _face_ref(path, "coplanar_points", craw, names)
     unknown = set(craw) - {"face"}
     if unknown:
-        raise _fail(path, f"coplanar_points.{first_key(unknown)}", "unknown key")
+        raise _fail(path, f"coplanar_points.{first_key(unknown)}", unknown_key(unknown, {"face"}))
     families = _families(path, raw.get("vanishing_families"), names)
     return FacesTarget(path, faces, frame, cop, families, sha256)
 

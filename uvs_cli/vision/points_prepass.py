@@ -114,7 +114,9 @@ def _unfollowed(target: PointsTarget, frames: Frames, k_given: int, since: list[
     also = f"; also lost: {', '.join(repr(m) for m in more[:3])}" if more else ""
     also += f" and {len(more) - 3} more" if len(more) > 3 else ""
     return (f"point {target.names[i]!r} cannot be followed from the frame it is given in ({given}) "
-            f"to the desired frame ({desired}): lost at {frames[k][0]:.3f} s ({why}){also}")
+            f"to the desired frame ({desired}): lost at {frames[k][0]:.3f} s ({why}){also}: take the "
+            f"desired image where they are in view (desired: <seconds>), or give the points in a frame "
+            f"nearer it (frame:)")
 
 
 def _start_from(target: PointsTarget, frames: Frames, k_des: int, xy: np.ndarray) -> Seed:

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
-from uvs_cli.errors import TargetError, first_key
+from uvs_cli.errors import TargetError, first_key, unknown_key
 from uvs_cli.vision.faces_target import FacesTarget, parse_faces_target
 from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
 from uvs_cli.status import DesiredKind, TargetKindName
@@ -163,10 +163,10 @@ def _board(path: str, i: int, raw: object, default_dict: str | None) -> BoardSpe
     for k in ("name", "squares", "square_length", "marker_length", "first_marker_id"):
         if k not in raw:
             raise _fail(path, f"{key}.{k}", "missing")
-    unknown = set(raw) - {"name", "squares", "square_length", "marker_length",
-                          "first_marker_id", "dictionary"}
+    allowed = {"name", "squares", "square_length", "marker_length", "first_marker_id", "dictionary"}
+    unknown = set(raw) - allowed
     if unknown:
-        raise _fail(path, f"{key}.{first_key(unknown)}", "unknown key")
+        raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, allowed))
     name = raw["name"]
     if not isinstance(name, (str, int)) or str(name) == "":
         raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
@@ -272,9 +272,10 @@ def load_target(path: str | Path) -> "Target | PointsTarget | FacesTarget":
         return parse_faces_target(p, raw, sha)
     if kind != TargetKindName.CHARUCO:
         raise _fail(p, "kind", f"must be charuco, points, dots or faces, got {kind!r}")
-    unknown = set(raw) - {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
+    allowed = {"kind", "dictionary", "boards", "coplanar_points", "vanishing_families"}
+    unknown = set(raw) - allowed
     if unknown:
-        raise _fail(p, first_key(unknown), "unknown key")
+        raise _fail(p, first_key(unknown), unknown_key(unknown, allowed))
     default_dict = _dictionary(p, "dictionary", raw["dictionary"]) if "dictionary" in raw else None
     braw = raw.get("boards")
     if not isinstance(braw, list) or not braw:
@@ -374,9 +375,10 @@ def _name_list(path: str, key: str, raw: object, index: dict[str, int], minimum:
 
 
 def _points_target(p: str, raw: dict, sha256: str, extra: frozenset[str] = frozenset()) -> PointsTarget:
-    unknown = set(raw) - {"kind", "frame", "points", "coplanar_points", "vanishing_families"} - extra
+    allowed = {"kind", "frame", "points", "coplanar_points", "vanishing_families"} | extra
+    unknown = set(raw) - allowed
     if unknown:
-        raise _fail(p, first_key(unknown), f"unknown key (kind: {raw.get('kind')})")
+        raise _fail(p, first_key(unknown), unknown_key(unknown, allowed, f"kind: {raw.get('kind')}"))
     frame = raw.get("frame", "first")
     if frame not in (DesiredKind.FIRST, DesiredKind.LAST):
         if isinstance(frame, bool) or not isinstance(frame, (int, float)) or not np.isfinite(frame) \
