@@ -231,7 +231,7 @@ BAD = [
     ("target", ..., "target: missing"),
     ("target", "nowhere.yaml", "target: no such file"),
     ("target", 3, "target: must be a non-empty string"),
-    ("tpoic", "/cam", "unknown key tpoic (allowed: target, "),
+    ("tpoic", "/cam", "unknown key tpoic (did you mean topic? allowed: target, "),
     ("feature_index", 0, "feature_index: must be 1, 2, 3 or 4"),
     ("feature_index", 5, "feature_index: must be 1, 2, 3 or 4"),
     ("feature_index", "one", "feature_index: must be an integer"),
@@ -305,7 +305,7 @@ def test_unknown_top_level_keys_are_all_named(cfgdir):
     doc["bound"] = {}
     doc["gain"] = {}
     msg = error_of(cfgdir, doc)
-    assert msg.startswith("unknown keys bound, gain (allowed: ")
+    assert msg.startswith("unknown keys bound, gain (did you mean bounds? allowed: ")
 
 
 def test_inconsistent_derived_gain_is_refused(cfgdir):
