@@ -127,3 +127,28 @@ def test_annotate_on_the_two_board_log_keeps_o1_to_o4_on_one_board(tmp_path):
     assert len({board_of[n] for n in cop}) == 1, cop
     for fam in fams:  # each family's pairs on one board too (one plane: their lines can be parallel)
         assert len({board_of.get(n) for pair in fam for n in pair}) == 1, fam
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.3, 0.6])
+def test_a_ring_of_dots_gets_an_example_whose_families_are_parallel(tilt):
+    """The twelve dots round the border of a 4 × 4 grid (a dot cube's face: its inner dots
+    missing), seen with some perspective: no four neighbours form a cell, so the example must be
+    a larger parallelogram of the ring, and each family's pairs must be parallel in the plane
+    (the 3-D truth here), not a row paired with a diagonal."""
+    g = [(i, j) for i in range(4) for j in range(4) if i in (0, 3) or j in (0, 3)]
+    plane = np.array(g, float) * 15.0
+    H = np.array([[1.0, 0.05, 190.0], [0.02, 1.0, 80.0], [tilt * 1e-3, 0.4e-3, 1.0]])
+    q = np.column_stack([plane, np.ones(len(plane))]) @ H.T
+    xy = q[:, :2] / q[:, 2:]
+    usable = np.ones(len(xy), bool)
+    cell = example_cell(xy, usable)
+    assert cell is not None
+    fams = example_families(xy, usable, cell)
+    for fam in fams:
+        dirs = [plane[b] - plane[a] for a, b in fam]
+        for d in dirs[1:]:          # parallel and alike oriented on the plane
+            cos = float(d @ dirs[0]) / (np.linalg.norm(d) * np.linalg.norm(dirs[0]))
+            assert cos > 0.999, (fam, dirs)
+    # the cell itself is a parallelogram on the plane (four of the ring, one plane)
+    p = plane[cell]
+    assert np.allclose(p[1] - p[0], p[2] - p[3])

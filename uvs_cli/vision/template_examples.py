@@ -18,9 +18,14 @@ from itertools import combinations
 
 import numpy as np
 
-NEIGHBOURS = 6         # a cell is sought among each point's nearest points
+NEIGHBOURS = 10        # a cell is sought among each point's nearest points (a ring of dots, whose
+                       # inner points are missing, has its cells' corners further than the 6th)
 MIN_SHAPE = 0.08       # least (smallest triangle area / diameter²) of a cell: 0.25 for a square
 PARALLELOGRAM_WEIGHT = 4.0  # how much a cell's departure from a parallelogram counts against it
+# a cell whose opposite sides differ by more than this share of its diameter is no example: its
+# "families" would pair a row with a diagonal (a grid cell seen in perspective departs by a few
+# per cent; on ViSP cube/'s ring of dots the best of six neighbours departed by 33 %)
+MAX_DEFECT = 0.15
 REPEAT_TOLERANCE = 0.3  # a third pair's points lie within this fraction of a side of the prediction
 CANDIDATE_CELLS = 10   # the most compact cells among which the one with most third pairs is taken
 
@@ -36,7 +41,8 @@ def _cross(u: np.ndarray, v: np.ndarray) -> float:
 
 
 def _cell_score(xy: np.ndarray, cell: list[int]) -> float | None:
-    """Diameter x (1 + departure from a parallelogram), None when three points are near one line."""
+    """Diameter x (1 + departure from a parallelogram), None when three points are near one line
+    or it is too far from a parallelogram (MAX_DEFECT)."""
     p = xy[cell]
     diameter = max(float(np.linalg.norm(a - b)) for a, b in combinations(p, 2))
     if diameter == 0:
@@ -45,6 +51,8 @@ def _cell_score(xy: np.ndarray, cell: list[int]) -> float | None:
     if smallest / diameter ** 2 < MIN_SHAPE:
         return None
     defect = float(np.linalg.norm((p[1] - p[0]) - (p[2] - p[3]))) / diameter
+    if defect > MAX_DEFECT:
+        return None
     return diameter * (1 + PARALLELOGRAM_WEIGHT * defect)
 
 
