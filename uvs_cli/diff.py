@@ -31,6 +31,9 @@ from uvs_cli.errors import UvsError
 from uvs_cli.logs.readback import read_derived
 
 DERIVED_TOPICS = ("/uvs/cmd", "/uvs/state", "/uvs/annotations", "/uvs/camera_info")
+# said beside an "equal": the diagnostics are not compared (their wording may change between
+# versions without a number changing; every number they judge is in the channels above)
+NOT_COMPARED = "/uvs/quality not compared"
 
 # channel -> field path (dotted, list indices dropped; the longest matching prefix wins) ->
 # tolerance. kinds: abs (|a - b| <= tol, in `unit`), rotation (angle of R̄_B R̄_A⁻¹ <= tol rad),
@@ -431,6 +434,8 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         msg = f"equal within rtol={rtol or 0:g}, atol={atol or 0:g} ({counts_txt} messages)"
     else:
         msg = f"equal within the tolerances ({counts_txt} messages)"
+    if not diffs:
+        msg += f"; {NOT_COMPARED}"
     return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol})
 
 
