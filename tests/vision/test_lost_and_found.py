@@ -84,3 +84,31 @@ def test_points_played_twice_are_all_recovered_in_the_second_pass(tmp_path):
                                                    if i not in set(b.ids.tolist())])
         err = np.linalg.norm(b.xy - scene.truth(k, target.names)[b.ids], axis=1)
         assert err.max() < POINT_TOL_PX, k
+
+
+def test_a_face_found_again_by_its_look_is_kept_where_the_others_predict_it_wrongly():
+    """The front face given 15 % too wide (a face measured roughly): the structure of the faces,
+    which puts each face from the others' poses, then predicts it several pixels off. Covered
+    for three frames, the face must still be found again by its texture once uncovered (a match
+    that correlates with its template to 0.9 or better outweighs a prediction), at the true
+    pixels; before, the prediction vetoed every match and the face stayed lost."""
+    from uvs_cli.vision.faces import FaceTracker
+
+    poses = turn_poses(24, 15.0, 45.0, box=BOX)
+    doc = faces_target_dict(BOX, A, *poses[0], faces=("top", "front"))
+    doc["faces"][1]["size"] = [BOX.side * 1.15, BOX.side]
+    target = parse_faces_target("box.yaml", doc, "0" * 64)
+    tracker = FaceTracker(target)
+    states = []
+    for k, (R, t) in enumerate(poses):
+        c = face_corners_px(BOX, "front", A, R, t)
+        cover = [(float(c[:, 0].mean()), float(c[:, 1].mean()), 120.0)] if 10 <= k <= 12 else ()
+        fr = tracker.update(render_box(BOX, A, R, t, SIZE, 1.0, np.random.default_rng(100 + k), 2, cover))
+        front = fr.faces[1]
+        states.append(front.state)
+        if front.H is not None and k > 12:
+            assert np.abs(front.corners - c).max() < FACE_TOL_PX, (k, front.corners - c)
+    assert all(s == "lost" for s in states[10:13]), states
+    back = next((k for k in range(13, len(poses)) if states[k] != "lost"), None)
+    assert back is not None and back <= 16 and states[back] == "reacquired", states
+    assert all(s == "tracked" for s in states[back + 1:]), states

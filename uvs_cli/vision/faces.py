@@ -83,7 +83,10 @@ DESCRIPTOR_EVERY = 3        # after DESCRIPTOR_EVERY failed descriptor searches,
                             # many frames (each costs the frame's SIFT keypoints, several times
                             # a tracked frame)
 REACQUIRE_MAX_PX = 8.0      # a face found by descriptors must be this near its prediction (when
-                            # there is one), corner by corner
+                            # there is one), corner by corner, unless ...
+REACQUIRE_NCC = 0.9         # ... it correlates with its template this well: the prediction rests
+                            # on the other faces' tracks and sizes (rbt/sequence: a roughly measured
+                            # cube put the tag block pixels off, and vetoed it from frame 84 on)
 
 STATES = ("tracked", "picked_up", "reacquired", "lost")
 REASONS = ("oblique", "out_of_image", "too_small", "few_inliers", "appearance", "not_seen")
@@ -497,7 +500,7 @@ class FaceTracker:
         if W is None or int(inl.sum()) < DESCRIPTOR_MIN_INLIERS:
             return None
         H, _ = self._refine(f, gray, W @ f.template.H, size, PICKUP_FORESHORTENING)
-        if H is None or (Hp is not None and not _near(H, Hp, f.spec)):
+        if H is None or (Hp is not None and not _near(H, Hp, f.spec) and not f.ncc >= REACQUIRE_NCC):
             return None
         return H
 
