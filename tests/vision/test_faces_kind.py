@@ -113,18 +113,20 @@ def test_a_face_that_turns_apart_is_left_out_when_the_others_suffice():
     assert vr.status == Status.BAD_FIT and "face top" in vr.reason
 
 
-def test_a_frame_the_fit_leaves_to_the_dlt_is_labelled_paper():
+def test_a_frame_the_fit_leaves_to_the_rigid_fit_is_labelled_rigid():
     """Measured with a camera matrix that is not the camera's (fx 30 % off), the faces' pose fit
-    does not hold and the DLT of their vanishing points measures the frame: its quality record
-    names ``paper``, the estimator whose R̄ it carries, not the camera's fit."""
+    does not hold, and the faces' homographies as one rigid body (``rigid``, which needs no A)
+    measure the frame: the true R̄, and its quality record names ``rigid``, the estimator whose
+    R̄ it carries, not the camera's fit."""
     from uvs_cli.vision.estimators import estimator_used
     target = _target(*TWO_FACES)
     wrong = A @ np.diag([1.3, 1.0, 1.0])
     vr = measure_many(target, [_corners(target, CUR)], _corners(target, DES), KNOWN_CAMERA, camera=wrong)[0]
     assert vr.status == Status.OK and vr.quality.get("pinhole_rejected") == 1.0
+    assert vr.quality.get("rigid_fallback") == 1.0 and "dlt_fallback" not in vr.quality
     truth = A @ CUR[0] @ DES[0].T @ np.linalg.inv(A)
-    assert np.abs(vr.rbar - truth).max() < 1e-9                  # the DLT's exact R̄
-    assert estimator_used(vr.estimator, vr.quality) == "paper"
+    assert np.abs(vr.rbar - truth).max() < 1e-6, np.abs(vr.rbar - truth).max()
+    assert estimator_used(vr.estimator, vr.quality) == "rigid"
     fit = measure_many(target, [_corners(target, CUR)], _corners(target, DES), KNOWN_CAMERA, camera=A)[0]
     assert estimator_used(fit.estimator, fit.quality) == KNOWN_CAMERA
 
@@ -141,3 +143,41 @@ def test_a_face_lost_where_the_frame_has_too_few_families_is_named():
     assert vr.status == Status.NO_TARGET
     words = kind_of(target).explain(cur, vr)
     assert words.startswith("face front: lost (oblique); 2 of the families are on faces tracked in both images"), words
+
+
+def _noisy_corners(target, pose, rng, sigma):
+    """The faces with each image corner moved by N(0, σ²) px (a tracker's error), H through them."""
+    from uvs_cli.geometry.homography import dlt
+    from uvs_cli.vision.faces import corners_of
+
+    tracks = []
+    for s in target.faces:
+        c = corners_of(normalized(face_to_image(BOX, s.name, A, *pose), s), s) + rng.normal(0, sigma, (4, 2))
+        H = dlt(np.column_stack([s.corners_m, np.ones(4)]), np.column_stack([c, np.ones(4)]))
+        tracks.append(FaceTrack(s.name, "tracked", "", normalized(H, s)))
+    return face_corners(target, FacesFrame(tuple(tracks), (640, 480)))
+
+
+def test_frames_whose_two_views_leave_a_undetermined_are_measured_by_the_faces_rigid_fit():
+    """Two faces tracked to 1 px, the camera turning 2° in 10 frames: where the two views leave
+    A undetermined, the pose fit is not used; the DLT of the faces' vanishing points was too
+    coarse there (2 of 10 frames refused by the rigidity check, others 1.0-1.9° off). The faces'
+    homographies as one rigid body measure those frames instead: every frame valid, each within
+    1.5° of the truth (the pose fit's own frames within 0.6°)."""
+    from uvs_cli.vision.estimators import estimator_used
+    target = _target(*TWO_FACES)
+    poses = turn_poses(11, 30.0, 32.0, box=BOX)
+    rng = np.random.default_rng(0)
+    des = _noisy_corners(target, poses[0], rng, 0.0)
+    used = []
+    for pose in poses[1:]:
+        vr = measure(target, _noisy_corners(target, pose, rng, 1.0), des, "best")
+        assert vr.status == Status.OK, (vr.status, vr.reason)
+        X = np.linalg.inv(A) @ vr.rbar @ A
+        U, _, Vt = np.linalg.svd(X)
+        R = (U @ Vt).T @ (pose[0] @ poses[0][0].T)
+        err = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        name = estimator_used(vr.estimator, vr.quality)
+        used.append(name)
+        assert err < (1.5 if name == "rigid" else 0.6), (name, err)
+    assert "rigid" in used and "paper" not in used, used

@@ -56,7 +56,7 @@ from uvs_cli.vision.features import (board_homographies, board_homography, fit_f
 from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP_CONDITIONING_MIN,
                                        VisionResult, rbar_conditioned, validated_many)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
-from uvs_cli.vision.mlfit import ml_rbar
+from uvs_cli.vision.mlfit import ML_SIMILARITY_WEIGHT, ml_rbar
 from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, known_camera_start, pinhole_solve, pinhole_start
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
@@ -68,9 +68,8 @@ BEST = Estimator.PINHOLE   # what "best" runs on a ChArUco rig (bench/results/sc
 # to ``rigid`` like ``pinhole`` when its fit does not hold
 KNOWN_CAMERA = "known_camera"
 
-# Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
-# ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
-SIMILARITY_WEIGHT = 1e5
+# the weight of the "similar to a rotation" invariant in ``refined`` (vision.mlfit)
+SIMILARITY_WEIGHT = ML_SIMILARITY_WEIGHT
 ML_MAX_RMS_PX = 1.0       # refined/rigid fits worse than this fall back to ``combined``
 
 
@@ -485,11 +484,14 @@ FALLBACK: dict[str, Estimator] = {Estimator.PINHOLE: Estimator.RIGID, Estimator.
 def estimator_used(estimator: str, quality: dict) -> str:
     """The estimator whose R̄ a frame carries: the run's (resolved) estimator, or the one its
     fallbacks ended at, as the frame's quality record says (pinhole_rejected, ml_rejected;
-    dlt_fallback: a faces frame measured by the DLT of its vanishing points)."""
+    for a faces frame rigid_fallback or dlt_fallback: measured by the faces' rigid-body fit, or by
+    the DLT of their vanishing points)."""
     name = resolve_estimator(estimator) if estimator in ALL_ESTIMATORS else estimator
     base = FILTERED.get(name, name)
     if quality.get("dlt_fallback"):         # faces: the fit gave way to the DLT of (11)–(16)
         return Estimator.PAPER + ("_filtered" if name in FILTERED else "")
+    if quality.get("rigid_fallback"):       # faces: the pose fit gave way to the rigid-body fit
+        return Estimator.RIGID + ("_filtered" if name in FILTERED else "")
     if base in (Estimator.PINHOLE, KNOWN_CAMERA) and quality.get(f"{base}_rejected"):
         base = Estimator.RIGID
     for _ in range(int(quality.get("ml_rejected", 0.0))):

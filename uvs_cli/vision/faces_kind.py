@@ -11,10 +11,12 @@ camera fit of vision.camera reads, as it reads a board), with H itself and each 
   when no direction lies off the plane of the others (a single face, parallel faces) the
   refusal says so (vision.target.PLANAR_DIRECTIONS);
 - R̄: ``pinhole`` (what ``best`` runs) is the two-view pinhole fit of the faces as boards
-  (vision.pinhole, each face's lattice at the nominal σ LATTICE_SIGMA_PX); where the two views
-  leave A undetermined, or the fit fails, the DLT of (11)–(16) on the vanishing points
-  (``paper``) measures the frame; with a known camera (vision.camera: ``calibration: causal``
-  once Â is determined) the pinhole model with A held;
+  (vision.pinhole, each face's lattice at the nominal σ LATTICE_SIGMA_PX); with a known camera
+  (vision.camera: ``calibration: causal`` once Â is determined) the pinhole model with A held.
+  Where the two views leave A undetermined, or that fit fails, the faces' homographies as one
+  rigid body (``rigid``: vision.mlfit, H_b ~ R̄ H*_b + a e3ᵀ, no A) measure the frame, started
+  from the DLT of (11)–(16) on the vanishing points; the DLT itself (``paper``) only where the
+  rigid fit does not hold either (quality ``rigid_fallback``, ``dlt_fallback``);
 - α from G = H_cur H_des⁻¹ of the coplanar face (exact for the face's plane), O_1..O_4 its
   corners.
 """
@@ -37,6 +39,7 @@ from uvs_cli.vision.faces_structure import LATTICE_SIGMA_PX, lattice
 from uvs_cli.vision.faces_target import GRID, FacesTarget
 from uvs_cli.vision.features import all_in_one_plane, similarity, vp_conditioning
 from uvs_cli.vision.measurement import ALL_ESTIMATORS, VP_CONDITIONING_MIN, VisionResult
+from uvs_cli.vision.mlfit import ML_SIMILARITY_WEIGHT, ml_rbar
 from uvs_cli.vision.pinhole import known_camera_start, pinhole_solve, pinhole_start
 from uvs_cli.vision.points import image_key
 from uvs_cli.vision.target import PLANAR_DIRECTIONS
@@ -232,7 +235,15 @@ def _measure_on(target: FacesTarget, both: list[int], Hc: list, Hd: list, est: s
     if rbar is None:
         rbar = rbar_from_vanishing_points(vp_c, vp_d)
         if est != Estimator.PAPER:
-            quality["dlt_fallback"] = 1.0     # the frame's R̄ is the DLT's: its estimator is paper
+            # where the two views leave A undetermined: the faces' homographies as one rigid
+            # body (estimators' ``rigid``, which needs no A), from the DLT's R̄; the DLT alone
+            # where that fit does not hold either
+            fit = _rigid_rbar(target, both, Hc, Hd, rbar, T_des, quality)
+            if fit is not None:
+                rbar = fit
+                quality["rigid_fallback"] = 1.0   # the frame's R̄ is the rigid fit's
+            else:
+                quality["dlt_fallback"] = 1.0     # the frame's R̄ is the DLT's: its estimator is paper
     if not np.all(np.isfinite(rbar)):
         return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, est, pts, pts_des, vps)
     worst, quality["rigid_transfer_px"] = _rigid_check(target, both, Hc, Hd, rbar)
@@ -290,6 +301,24 @@ def _pinhole_rbar(target: FacesTarget, both: list[int], Hc: list, Hd: list, came
         quality["pinhole_rejected"] = 1.0
         return None
     return np.asarray(fit.rbar, float)
+
+
+def _rigid_rbar(target: FacesTarget, both: list[int], Hc: list, Hd: list, rbar0: np.ndarray,
+                T: np.ndarray, quality: dict) -> np.ndarray | None:
+    """R̄ of the faces in both images moving as one rigid body (vision.mlfit with ``rigid``:
+    H_b ~ R̄ H*_b + a e3ᵀ, R̄ similar to a rotation; no A), from ``rbar0``; None where the fit
+    does not hold (its RMS above FIT_MAX_RMS_PX, or not usable); the quality record says which."""
+    specs = [target.faces[k] for k in both]
+    fit = ml_rbar(specs, [lattice(target.faces[k], Hc[k]) for k in both],
+                  [lattice(target.faces[k], Hd[k]) for k in both], [Hc[k] for k in both],
+                  [Hd[k] for k in both], rbar0, T, T, ML_SIMILARITY_WEIGHT, True)
+    quality["ml_iterations"] = float(fit.iterations)
+    quality["ml_converged"] = float(fit.converged)
+    quality["refined_rms_px"] = fit.rms_px
+    if fit.usable and fit.rms_px < FIT_MAX_RMS_PX:
+        return np.asarray(fit.rbar, float)
+    quality["ml_rejected"] = 1.0
+    return None
 
 
 def faces_lost(target: FacesTarget, corners: Any) -> list[str]:

@@ -30,6 +30,11 @@ from uvs_cli.geometry.lsq import LsqResult, levenberg_marquardt
 from uvs_cli.vision.features import homogeneous
 
 
+# Weight (per pixel of reprojection error) of the "similar to a rotation" invariant in
+# ``refined``; large enough to act as a hard constraint (swept on bench/bench_vision.py).
+ML_SIMILARITY_WEIGHT = 1e5
+
+
 def similarity_defect(X: np.ndarray) -> float:
     """s(X) = c2(X)/det(X)^⅔ - tr(X)/det(X)^⅓: zero exactly when X/∛det X has the
     characteristic polynomial of a rotation; independent of the scale of X."""
