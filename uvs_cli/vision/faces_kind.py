@@ -95,8 +95,8 @@ class FacesCornerTracker:
 
     def update(self, gray: np.ndarray, detected: Any = None) -> FaceCorners:
         seed = self._seed
+        g = as_gray(np.asarray(gray))
         if seed is not None:
-            g = as_gray(np.asarray(gray))
             key = image_key(g)
             if key == seed.given_key:
                 self._tracker = seed.given.clone()
@@ -110,7 +110,7 @@ class FacesCornerTracker:
                 return face_corners(self.target, FacesFrame(tuple(FaceTrack(f.name, "lost", "not_seen")
                                                                   for f in self.target.faces), size))
         assert self._tracker is not None
-        return face_corners(self.target, self._tracker.update(gray))
+        return face_corners(self.target, self._tracker.update(g))
 
 
 def faces_estimator(estimator: str) -> Estimator:
