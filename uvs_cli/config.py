@@ -14,8 +14,6 @@ The gain formulas live in ``control.gains``; this module only feeds them validat
 
 from __future__ import annotations
 
-import difflib
-
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -34,7 +32,8 @@ from uvs_cli.control.gains import (
     preconditioned_bounds,
     preconditioner,
 )
-from uvs_cli.errors import ConfigError, shown
+from uvs_cli.errors import ConfigError, closest_key, shown
+from uvs_cli.files import IMAGE_SUFFIXES
 from uvs_cli.status import CALIBRATION_MODES, Calibration, DesiredKind, Estimator
 
 if TYPE_CHECKING:  # imported lazily at run time: calibrate-bounds must not need them
@@ -77,7 +76,6 @@ DEFAULT_MAX_GAP = 0.5
 DEFAULT_ESTIMATOR = Estimator.BEST
 # where the camera matrix Â used to measure R̄ comes from (replay.calibration)
 DEFAULT_CALIBRATION = Calibration.CAUSAL.value
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"}
 
 TOP_LEVEL_KEYS = (
     "target", "topic", "desired", "feature_index", "bounds", "gains", "max_gap", "estimator",
@@ -376,11 +374,11 @@ def _mapping(ctx: _Ctx, key: str, value: Any, allowed: tuple[str, ...]) -> dict[
         raise ctx.err(key, f"must be a mapping, got {_type_name(value)}")
     bad = [shown(k) for k in value if k not in allowed]
     if bad:
-        near = difflib.get_close_matches(str(bad[0]), list(allowed), n=1, cutoff=0.6)
+        near = closest_key(bad[0], allowed)
         raise ctx.err(
             key,
             f"unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)} "
-            f"({f'did you mean {near[0]}? ' if near else ''}allowed: {', '.join(allowed)})",
+            f"({f'did you mean {near}? ' if near else ''}allowed: {', '.join(allowed)})",
         )
     return value
 

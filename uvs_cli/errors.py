@@ -7,6 +7,7 @@ bad input (exit 3), but which the CLI also shows as its one line, without a trac
 
 from __future__ import annotations
 
+import difflib
 import signal
 
 
@@ -33,16 +34,19 @@ def shown(key: object) -> str:
     return s if s and s.isprintable() and not any(c.isspace() for c in s) else repr(s)
 
 
+def closest_key(bad: object, allowed) -> str | None:
+    """The allowed key a misspelt ``bad`` most likely means, or None (difflib's ratio ≥ 0.6)."""
+    near = difflib.get_close_matches(str(bad), [str(a) for a in allowed], n=1, cutoff=0.6)
+    return near[0] if near else None
+
+
 def unknown_key(keys, allowed, what: str = "") -> str:
     """The problem of an unknown key, in words: "unknown key (kind: dots; did you mean
     vanishing_families? allowed: ...)" for the one first_key names; ``what`` qualifies it."""
-    import difflib
-
     names = [str(a) for a in sorted(allowed, key=str)]
-    bad = str(sorted(keys, key=str)[0])
-    near = difflib.get_close_matches(bad, names, n=1, cutoff=0.6)
+    near = closest_key(sorted(keys, key=str)[0], names)
     head = f"{what}; " if what else ""
-    mean = f"did you mean {near[0]}? " if near else ""
+    mean = f"did you mean {near}? " if near else ""
     return f"unknown key ({head}{mean}allowed: {', '.join(names)})"
 
 

@@ -15,6 +15,9 @@ from typing import Iterator
 
 from uvs_cli.errors import UvsError, io_failed
 
+# the image files uvs reads as images (a config's desired image; a folder of them is no log)
+IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"})
+
 
 def refuse_existing(*paths: Path | str | None, force: bool = False, folders_exist: bool = True) -> None:
     """Before any work: a result file that exists is kept unless ``force`` (exit 2, one line),

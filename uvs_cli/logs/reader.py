@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from ..errors import LogError
+from ..files import IMAGE_SUFFIXES
 from ..status import DesiredKind
 from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .mcap_chunks import RawMessage, at_or_after, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
@@ -410,9 +411,6 @@ def _qos_yaml(qos) -> str:
         return dump_qos_v8(qos)
     except Exception:  # noqa: BLE001 - older/newer rosbags: a readable rendering is enough
         return str(qos)
-
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 
 
 def _bag2_source(path: Path, warn: Callable[[str], None]):
