@@ -11,7 +11,8 @@ import pytest
 
 from uvs_cli.sim.render_box import Box, face_corners_px, face_to_image, faces_target_dict, noise_textures, \
     render_box, turn_poses
-from uvs_cli.vision.faces import FaceTracker, face_vanishing_point, foreshortening
+from uvs_cli.vision.faces import FaceTracker
+from uvs_cli.vision.faces_view import face_vanishing_point, foreshortening
 from uvs_cli.vision.faces_target import parse_faces_target
 
 A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
@@ -310,7 +311,8 @@ def _seeded(target, seed, images):
     FacesFrames (corners from each face's homography)."""
     from dataclasses import replace as _replace
 
-    from uvs_cli.vision.faces import FacesFrame, FaceTrack, corners_of
+    from uvs_cli.vision.faces import FacesFrame, FaceTrack
+    from uvs_cli.vision.faces_view import corners_of
     from uvs_cli.vision.faces_kind import FacesCornerTracker
     tr = FacesCornerTracker(_replace(target, start=seed))
     out = []

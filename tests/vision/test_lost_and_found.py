@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uvs_cli.sim.render_box import Box, face_corners_px, faces_target_dict, noise_textures, render_box, turn_poses
-from uvs_cli.vision.faces import corners_of
+from uvs_cli.vision.faces_view import corners_of
 from uvs_cli.vision.faces_kind import FacesCornerTracker
 from uvs_cli.vision.faces_target import parse_faces_target
 from uvs_cli.vision.points import PointTracker

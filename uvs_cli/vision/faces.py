@@ -48,10 +48,13 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.homography import dlt
-from uvs_cli.vision.detect import BoardCorners, as_gray
+from uvs_cli.vision.detect import as_gray
 from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
-from uvs_cli.vision.faces_structure import FaceStructure, lattice
+from uvs_cli.vision.faces_structure import FaceStructure
 from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
+from uvs_cli.vision.faces_view import (DROP_FORESHORTENING, INSIDE_MIN, PICKUP_FORESHORTENING,
+                                       corners_of, foreshortening, given_homography, normalized,
+                                       visibility)
 from uvs_cli.vision.points import image_key
 
 LK_WIN, LK_LEVELS = (15, 15), 3
@@ -67,12 +70,6 @@ RANSAC_PX = 1.5
 MIN_INLIERS = 12            # fewer KLT inliers: the face is looked for by descriptors
 NCC_MIN = 0.75              # refined face against its template (the samples that match) ...
 MATCH_MIN = 0.5             # ... and the fraction of them that must match (the rest: covered)
-INSIDE_MIN = 0.5            # fraction of a face (and of its template's samples) in the image ...
-INSIDE_PICKUP = 0.7         # ... and the fraction needed to take it
-MIN_AREA_PX = 900.0         # a face smaller than this (px²) is too small to track ...
-PICKUP_AREA_FACTOR = 1.5    # ... and needs this much more to be taken
-DROP_FORESHORTENING = 0.25  # about 75.5° from frontal: dropped as oblique ...
-PICKUP_FORESHORTENING = 0.35  # ... about 69.5°: taken (picked up, found again)
 ANCHOR_ML_ENOUGH = 3        # ... of which, once this many come from the pinhole fit, no others
 ANCHOR_FRAMES = 24          # a picked-up face's metric frame: the mean of this many predictions
 REGRAB_SCALE = 1.6          # seen this much larger (linear) than in its template, or ...
@@ -121,71 +118,6 @@ class FacesFrame:
 
     def homographies(self) -> list[np.ndarray | None]:
         return [f.H for f in self.faces]
-
-
-def normalized(H: np.ndarray, spec: FaceSpec) -> np.ndarray:
-    """H scaled so that the face's centre has a positive third coordinate and ‖[h1 h2]‖ = 1
-    (the convention of features.board_homographies, which the estimators read)."""
-    c = spec.corners_m.mean(axis=0)
-    H = np.asarray(H, float)
-    if H[2] @ np.array([c[0], c[1], 1.0]) < 0:
-        H = -H
-    return H / np.linalg.norm(H[:, :2])
-
-
-def corners_of(H: np.ndarray, spec: FaceSpec) -> np.ndarray:
-    q = np.column_stack([spec.corners_m, np.ones(4)]) @ np.asarray(H, float).T
-    return q[:, :2] / q[:, 2:3]
-
-
-def given_homography(spec: FaceSpec) -> np.ndarray:
-    """The face's homography in the frame it was given in: exact through its four corners."""
-    return normalized(dlt(np.column_stack([spec.corners_m, np.ones(4)]),
-                          np.column_stack([spec.corners_px, np.ones(4)])), spec)
-
-
-def foreshortening(H: np.ndarray, spec: FaceSpec) -> float:
-    """σ_min / σ_max of the metre-to-pixel Jacobian of H at the face's centre (1 frontal, 0
-    edge-on; cos of the viewing angle when pixels are square)."""
-    c = spec.corners_m.mean(axis=0)
-    q = np.asarray(H, float) @ np.array([c[0], c[1], 1.0])
-    if not q[2] > 0:
-        return 0.0
-    J = (H[:2, :2] - np.outer(q[:2] / q[2], H[2, :2])) / q[2]
-    s = np.linalg.svd(J, compute_uv=False)
-    return float(s[1] / s[0]) if s[0] > 0 else 0.0
-
-
-def face_vanishing_point(spec: FaceSpec, H: np.ndarray, axis: str) -> np.ndarray:
-    """Vanishing point of in-plane direction ``axis`` of a face: H (d, 0) (SPEC §4; sign kept,
-    not unit: v = λ A R d with λ > 0 for H normalised as ``normalized``)."""
-    return np.asarray(H, float)[:, :2] @ spec.axis_direction(axis)
-
-
-def face_board_corners(spec: FaceSpec, H: np.ndarray) -> BoardCorners:
-    """The face as a board for the board estimators: its GRID x GRID lattice through H."""
-    return lattice(spec, H)
-
-
-def _visibility(H: np.ndarray, spec: FaceSpec, size: tuple[int, int], threshold: float) -> str:
-    """"" when the face is seen well enough through H, else the reason. ``threshold``: the
-    foreshortening needed, DROP_ or PICKUP_FORESHORTENING; with the pick-up one the face must
-    also be more inside the image and larger than it must stay (hysteresis on every test)."""
-    pickup = threshold >= PICKUP_FORESHORTENING
-    c = corners_of(H, spec)
-    if not np.all(np.isfinite(c)):
-        return "out_of_image"
-    if foreshortening(H, spec) < threshold:
-        return "oblique"
-    area = abs(cv2.contourArea(c.astype(np.float32)))
-    if area < MIN_AREA_PX * (PICKUP_AREA_FACTOR if pickup else 1.0):
-        return "too_small"
-    w, h = size
-    clipped, _ = cv2.intersectConvexConvex(c.astype(np.float32),
-                                           np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32))
-    if clipped < (INSIDE_PICKUP if pickup else INSIDE_MIN) * area:
-        return "out_of_image"
-    return ""
 
 
 @dataclass
@@ -271,7 +203,7 @@ class FaceTracker:
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         self.structure = FaceStructure(list(self.given), size, list(self.target.faces))
         for k, (f, H) in enumerate(zip(self.faces, self.given)):
-            why = _visibility(H, f.spec, size, PICKUP_FORESHORTENING)
+            why = visibility(H, f.spec, size, PICKUP_FORESHORTENING)
             if why:
                 # no template from a view this poor: the face is picked up from the faces
                 # tracked once they predict it in good view, its template taken there
@@ -406,7 +338,7 @@ class FaceTracker:
         if not (al.ncc >= NCC_MIN and al.inliers >= MATCH_MIN):
             return None, "appearance"
         H = normalized(al.W @ t.H, f.spec)
-        why = _visibility(H, f.spec, size, threshold)
+        why = visibility(H, f.spec, size, threshold)
         if why:
             return None, why
         f.ncc = al.ncc
@@ -449,13 +381,13 @@ class FaceTracker:
             # a first look in closed form; the faces it puts in good view are predicted again
             # by the pinhole fit, the better prediction where it holds
             pred = self.structure.predict(now, lost, closed_form=True)
-            near = [k for k in lost if k in pred and not _visibility(pred[k], self.faces[k].spec, size,
+            near = [k for k in lost if k in pred and not visibility(pred[k], self.faces[k].spec, size,
                                                                       PICKUP_FORESHORTENING)]
             pred.update(self.structure.predict(now, near) if near else {})
         for k in lost:
             f, Hp = self.faces[k], pred.get(k)
             if Hp is not None:
-                why = _visibility(Hp, f.spec, size, PICKUP_FORESHORTENING)
+                why = visibility(Hp, f.spec, size, PICKUP_FORESHORTENING)
                 if why:
                     f.reason = why          # predicted out of good view: not looked for
                     continue

@@ -33,7 +33,8 @@ from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.status import Estimator, Status
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
-from uvs_cli.vision.faces import FacesFrame, FaceTrack, FaceTracker, corners_of, face_vanishing_point
+from uvs_cli.vision.faces import FacesFrame, FaceTrack, FaceTracker
+from uvs_cli.vision.faces_view import corners_of, face_vanishing_point
 from uvs_cli.vision.faces_prepass import FacesSeed
 from uvs_cli.vision.faces_structure import LATTICE_SIGMA_PX, lattice
 from uvs_cli.vision.faces_target import GRID, FacesTarget

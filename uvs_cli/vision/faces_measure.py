@@ -20,7 +20,8 @@ import numpy as np
 
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.vision.faces import FacesFrame, face_board_corners, face_vanishing_point
+from uvs_cli.vision.faces import FacesFrame
+from uvs_cli.vision.faces_view import face_board_corners, face_vanishing_point
 from uvs_cli.vision.faces_structure import LATTICE_SIGMA_PX
 from uvs_cli.vision.faces_target import FacesTarget
 from uvs_cli.vision.features import similarity, vp_conditioning
