@@ -49,12 +49,13 @@ import numpy as np
 
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.detect import as_gray
-from uvs_cli.vision.faces_align import Template, align, face_mask, make_template
+from uvs_cli.vision.faces_align import Template, align, corner_information, face_mask, make_template, match_at
+from uvs_cli.vision.faces_rigid import RigidFaces
 from uvs_cli.vision.faces_structure import FaceStructure
 from uvs_cli.vision.faces_target import FaceSpec, FacesTarget
 from uvs_cli.vision.faces_view import (DROP_FORESHORTENING, INSIDE_MIN, PICKUP_FORESHORTENING,
-                                       corners_of, foreshortening, given_homography, normalized,
-                                       visibility)
+                                       centre_offset, corners_of, foreshortening, given_homography,
+                                       near_corners, normalized, quad_area, visibility)
 from uvs_cli.vision.points import image_key
 
 LK_WIN, LK_LEVELS = (15, 15), 3
@@ -81,6 +82,14 @@ DESCRIPTOR_EVERY = 3        # after DESCRIPTOR_EVERY failed descriptor searches,
                             # a tracked frame)
 REACQUIRE_MAX_PX = 8.0      # a face found by descriptors must be this near its prediction (when
                             # there is one), corner by corner, unless ...
+# the faces' rigid body (vision.faces_rigid) is left when the faces' own tracks leave it, at a
+# face's centre, by more than this share of how far the faces have moved since the given frame
+# (rendered box, a face given 15 % too wide: 0.38–1.3; 5 %: 0.13–0.65; 2 %: 0.05–0.25; true
+# sizes 0.00; ViSP castel and rbt/sequence, whose textures are not quite flat: at most 0.09) ...
+RIGID_OFF_SHARE = 0.15
+RIGID_ON_SHARE = 0.10       # ... and taken again below this (hysteresis)
+RIGID_MOTION_FLOOR_PX = 10.0  # the share's denominator at least this: a view hardly moved from
+                              # the given one says little either way
 REACQUIRE_NCC = 0.9         # ... it correlates with its template this well: the prediction rests
                             # on the other faces' tracks and sizes (rbt/sequence: a roughly measured
                             # cube put the tag block pixels off, and vetoed it from frame 84 on)
@@ -101,6 +110,7 @@ class FaceTrack:
     n_inliers: int = 0
     ncc: float = 0.0
     foreshortening: float = 0.0
+    rigid: bool = False         # H is the faces' rigid motion's (vision.faces_rigid), not its own track
 
     @property
     def ok(self) -> bool:
@@ -115,6 +125,10 @@ class FacesFrame:
     # and whether that way ran back in time; set by vision.faces_prepass on the desired frame only
     lost_since: tuple[float | None, ...] = ()
     lost_back: bool = False
+    # the largest offset (px) between a face's own track and the faces' rigid body, at its
+    # centre (vision.faces_rigid); None where there is no body or no fit this frame
+    rigid_offset: float | None = None
+    rigid_misfit: float | None = None           # ... over how far the faces moved (RIGID_OFF_SHARE)
 
     def homographies(self) -> list[np.ndarray | None]:
         return [f.H for f in self.faces]
@@ -153,6 +167,11 @@ class FaceTracker:
         self._n = 0                              # frames seen
         self._given_key: tuple | None = None     # image_key of the frame the corners were given in
         self._given_taken: list[int] = []        # the faces whose templates were taken there
+        self.rigid: RigidFaces | None = None     # the faces as one rigid body (3 faces or more)
+        self._rigid_now: set[int] = set()        # the faces that took its H this frame
+        self._rigid_on = True                    # whether the body holds (hysteresis)
+        self.rigid_offset: float | None = None   # this frame's largest track-to-body offset, px
+        self.rigid_misfit: float | None = None   # ... over how far the faces moved (RIGID_OFF_SHARE)
 
     def clone(self) -> "FaceTracker":
         """An independent copy of the tracker's state (templates, which never change, shared)."""
@@ -161,6 +180,8 @@ class FaceTracker:
         if self.structure is not None:
             new.structure = replace(self.structure, frames=list(self.structure.frames))
         new._frame_keys = None
+        new.rigid = self.rigid.copy() if self.rigid is not None else None
+        new._rigid_now = set(self._rigid_now)
         return new
 
     # -- per frame -----------------------------------------------------------------------------
@@ -175,6 +196,7 @@ class FaceTracker:
             live = [f for f in self.faces if f.H is not None]
             for f, F in zip(live, self._klt(live, gray)):
                 self._track(f, F, gray, size)
+            carried = [k for k, f in enumerate(self.faces) if f.H is not None]
             self._find_lost(gray, size)
             if key == self._given_key:
                 self._regiven(gray)
@@ -182,6 +204,9 @@ class FaceTracker:
                 if f.H is not None and len(f.pts) < FEATURES_MIN:
                     f.pts = self._features(gray, f)
             self._anchor()
+            if key != self._given_key:       # where the faces were given they are exact
+                self._fuse(gray)
+            self._regrab(gray, carried)
         tracked = {k: f.H for k, f in enumerate(self.faces) if f.H is not None}
         if self.structure is not None:
             self.structure.add(tracked)
@@ -191,13 +216,14 @@ class FaceTracker:
 
     def frame(self, size: tuple[int, int]) -> FacesFrame:
         out = []
-        for f in self.faces:
+        for k, f in enumerate(self.faces):
             if f.H is None:
                 out.append(FaceTrack(f.spec.name, "lost", f.reason))
             else:
                 out.append(FaceTrack(f.spec.name, f.state, "", f.H.copy(), corners_of(f.H, f.spec),
-                                     f.n_inliers, f.ncc, foreshortening(f.H, f.spec)))
-        return FacesFrame(tuple(out), size)
+                                     f.n_inliers, f.ncc, foreshortening(f.H, f.spec),
+                                     k in self._rigid_now))
+        return FacesFrame(tuple(out), size, rigid_offset=self.rigid_offset, rigid_misfit=self.rigid_misfit)
 
     # -- the frame the corners were given in ---------------------------------------------------
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
@@ -214,6 +240,7 @@ class FaceTracker:
                 f.reason = "appearance"
             else:
                 self._given_taken.append(k)
+        self.rigid = RigidFaces.from_given(list(self.target.faces), self.given, list(range(len(self.given))), size)
 
     def _regiven(self, gray: np.ndarray) -> None:
         """The frame the corners were given in, seen again: the faces taken there are where
@@ -225,6 +252,9 @@ class FaceTracker:
             f.H, f.reason, f.ncc = self.given[k], "", 1.0
             f.pts = self._features(gray, f)
             f.n_inliers = len(f.pts)
+        if self.rigid is not None:
+            self.rigid.R, self.rigid.t = np.eye(3), np.zeros(3)
+            self._rigid_now, self._rigid_on, self.rigid_offset, self.rigid_misfit = set(), True, 0.0, 0.0
 
     def _take(self, f: _Face, gray: np.ndarray, H: np.ndarray, state: str) -> None:
         """Start (or restart) tracking f at H in this frame, with a template taken here."""
@@ -269,6 +299,38 @@ class FaceTracker:
             Ht = dlt(np.column_stack([f.spec.corners_m, np.ones(4)]), np.column_stack([mean, np.ones(4)]))
             f.template = replace(t, H=Ht)
             f.H = normalized(W @ Ht, f.spec)
+
+    def _fuse(self, gray: np.ndarray) -> None:
+        """The faces tracked, fused into one rigid motion (vision.faces_rigid). Every face takes
+        the body's H while the faces' own tracks agree with it: their largest offset from it at
+        a face's centre (the point a texture pins best, even where it hardly pins the
+        perspective) within RIGID_OFF_SHARE of how far the faces have moved; once left, within
+        RIGID_ON_SHARE. A body that does not fit the object (a face given the wrong size, or
+        not on it) disagrees in proportion to the motion, and is so left: every face then keeps
+        its own track, which the measurement's rigidity check judges."""
+        self._rigid_now, self.rigid_offset, self.rigid_misfit = set(), None, None
+        if self.rigid is None:
+            return
+        tracks = {}
+        for k, f in enumerate(self.faces):
+            if f.H is None or f.template is None or 0 < len(f.anchor) < ANCHOR_FRAMES:
+                continue            # (a picked-up face's metric frame is still being settled)
+            info = corner_information(f.template, gray, f.H @ np.linalg.inv(f.template.H))
+            if info is not None:
+                tracks[k] = (corners_of(f.H, f.spec), info)
+        if self.rigid.fit(tracks) is None:
+            return
+        fused = {k: normalized(self.rigid.homography(k), self.faces[k].spec) for k in tracks}
+        self.rigid_offset = max(centre_offset(self.faces[k].H, H, self.faces[k].spec) for k, H in fused.items())
+        moved = max(centre_offset(self.faces[k].H, self.given[k], self.faces[k].spec) for k in fused)
+        self.rigid_misfit = self.rigid_offset / max(moved, RIGID_MOTION_FLOOR_PX)
+        self._rigid_on = self.rigid_misfit <= (RIGID_OFF_SHARE if self._rigid_on else RIGID_ON_SHARE)
+        if not self._rigid_on:
+            return
+        for k, H in fused.items():
+            f = self.faces[k]
+            f.H, f.ncc = H, match_at(f.template, gray, H @ np.linalg.inv(f.template.H))
+            self._rigid_now.add(k)
 
     def _features(self, gray: np.ndarray, f: _Face) -> np.ndarray:
         c = corners_of(f.H, f.spec)
@@ -353,13 +415,19 @@ class FaceTracker:
             f.H, f.reason, f.state = None, why, "lost"
             return
         f.H, f.state = H, "tracked"
-        # a template seen more obliquely or smaller than the face is now has too few pixels
-        # across it for the view it is compared with
-        if 0 < len(f.anchor) < ANCHOR_FRAMES:
-            return                      # its metric frame is still being settled in this template
-        if (_scale(f.template, H, f.spec) > REGRAB_SCALE
-                or foreshortening(H, f.spec) > f.template_fs + REGRAB_FORESHORTENING):
-            self._take(f, gray, H, "tracked")
+
+    def _regrab(self, gray: np.ndarray, tracked: list[int]) -> None:
+        """A template seen more obliquely or smaller than the face is now has too few pixels
+        across it for the view it is compared with: taken again, at the face's H of this
+        frame (after the rigid body's fusion, so that the new template does not carry the
+        face's own drift)."""
+        for k in tracked:
+            f = self.faces[k]
+            if f.H is None or f.state != "tracked" or 0 < len(f.anchor) < ANCHOR_FRAMES:
+                continue                # (a metric frame still being settled in its template)
+            if (_scale(f.template, f.H, f.spec) > REGRAB_SCALE
+                    or foreshortening(f.H, f.spec) > f.template_fs + REGRAB_FORESHORTENING):
+                self._take(f, gray, f.H, "tracked")
 
     # -- faces not tracked ---------------------------------------------------------------------
     def _find_lost(self, gray: np.ndarray, size: tuple[int, int]) -> None:
@@ -407,7 +475,7 @@ class FaceTracker:
         SIFT descriptors matched against its template, each refined against the template."""
         if Hp is not None:
             H, _ = self._refine(f, gray, Hp, size, PICKUP_FORESHORTENING)
-            if H is not None and _near(H, Hp, f.spec):
+            if H is not None and near_corners(H, Hp, f.spec, REACQUIRE_MAX_PX):
                 return H
         if f.keys is None or (f.misses >= DESCRIPTOR_EVERY and self._n % DESCRIPTOR_EVERY):
             return None
@@ -432,19 +500,11 @@ class FaceTracker:
         if W is None or int(inl.sum()) < DESCRIPTOR_MIN_INLIERS:
             return None
         H, _ = self._refine(f, gray, W @ f.template.H, size, PICKUP_FORESHORTENING)
-        if H is None or (Hp is not None and not _near(H, Hp, f.spec) and not f.ncc >= REACQUIRE_NCC):
+        if H is None or (Hp is not None and not near_corners(H, Hp, f.spec, REACQUIRE_MAX_PX) and not f.ncc >= REACQUIRE_NCC):
             return None
         return H
 
 
-def _area(c: np.ndarray) -> float:
-    return abs(float(cv2.contourArea(np.asarray(c, np.float32))))
-
-
 def _scale(t: Template, H: np.ndarray, spec: FaceSpec) -> float:
     """How much larger (linear) the face is seen through H than in its template."""
-    return float(np.sqrt(_area(corners_of(H, spec)) / max(_area(t.corners), 1e-9)))
-
-
-def _near(H: np.ndarray, Hp: np.ndarray, spec: FaceSpec) -> bool:
-    return bool(np.max(np.linalg.norm(corners_of(H, spec) - corners_of(Hp, spec), axis=1)) <= REACQUIRE_MAX_PX)
+    return float(np.sqrt(quad_area(corners_of(H, spec)) / max(quad_area(t.corners), 1e-9)))

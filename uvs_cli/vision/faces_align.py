@@ -305,3 +305,77 @@ def _match(I: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     g = float(np.sum(Ic * Tc) / st) if st > 0 else 0.0
     rms = float(np.sqrt(np.mean((Ic / g - Tc) ** 2))) if g > 1e-3 else float("inf")
     return ncc, rms
+
+
+def _level_residual(t: Template, img: np.ndarray, W: np.ndarray, k: int):
+    """At level k and warp W (template px -> image px): the inside samples' residuals (after
+    gain and bias), Tukey weights and steepest-descent rows; None with too few inside."""
+    lv = t.levels[k]
+    S = np.diag([lv.scale, lv.scale, 1.0])
+    q = np.column_stack([lv.xy, np.ones(len(lv.xy))]) @ (np.asarray(W, float) @ S).T
+    y = q[:, :2] / q[:, 2:3]
+    h, w = img.shape
+    inside = (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
+    if inside.sum() < MIN_SAMPLES:
+        return None
+    I, T = _sample(img, y[inside]), lv.values[inside]
+    e = _photometric_residual(I, T, np.ones(len(T)))
+    if e is None:
+        return None
+    return e, _tukey(e), lv.sd[inside], I, T
+
+
+def corner_information(t: Template, image: np.ndarray, W: np.ndarray) -> np.ndarray | None:
+    """What the face's texture says about where its four corners are in the image, at the warp
+    W (template px -> image px): the information matrix (inverse covariance, px⁻²) of the
+    corners' pixels (x1, y1, …, x4, y4), from the Gauss–Newton matrix of the alignment at the
+    level ``align`` uses (Tukey-weighted samples, the residuals' variance), carried from the
+    warp's eight parameters to the corners. A direction the texture hardly pins (the far
+    corners of a face seen obliquely, or whose relief shifts with the view) has little
+    information. None where too few samples fall inside the image."""
+    img = image.astype(np.float32) if image.dtype != np.float32 else image
+    k = _pick_level(t, W)
+    got = _level_residual(t, img, W, k)
+    if got is None:
+        return None
+    e, wt, sd, _, _ = got
+    dof = float(wt.sum()) - 8.0
+    if not dof > 0:
+        return None
+    var = float(wt @ (e * e)) / dof
+    if not var > 0:
+        return None
+    info_p = sd.T @ (sd * wt[:, None]) / var
+    # the corners as functions of the template-side parameters p (x = N⁻¹ (I + D(p)) N x at
+    # the template, W ∘ ΔW(p)⁻¹ at the image, as _align_level steps): their Jacobian at p = 0
+    lv = t.levels[k]
+    S = np.diag([lv.scale, lv.scale, 1.0])
+    Cn = np.column_stack([lv.corners, np.ones(4)]) @ lv.N.T      # conditioned corners
+    u, v = Cn[:, 0] / Cn[:, 2], Cn[:, 1] / Cn[:, 2]
+    M = np.asarray(W, float) @ S @ np.linalg.inv(lv.N)            # conditioned -> image px
+    J = np.zeros((8, 8))
+    for i in range(4):
+        # ΔW(p)⁻¹ ≈ I − D(p): the conditioned corner moves by −D(p) (u, v, 1)
+        dX = -np.array([[u[i], v[i], 1, 0, 0, 0, 0, 0], [0, 0, 0, u[i], v[i], 1, 0, 0],
+                        [0, 0, 0, 0, 0, 0, u[i], v[i]]])
+        X = M @ np.array([u[i], v[i], 1.0])
+        dpi = np.array([[1 / X[2], 0, -X[0] / X[2] ** 2], [0, 1 / X[2], -X[1] / X[2] ** 2]])
+        J[2 * i:2 * i + 2] = dpi @ M @ dX
+    try:
+        Ji = np.linalg.inv(J)
+    except np.linalg.LinAlgError:
+        return None
+    L = Ji.T @ info_p @ Ji
+    return 0.5 * (L + L.T)
+
+
+def match_at(t: Template, image: np.ndarray, W: np.ndarray) -> float:
+    """The NCC of the template's matching samples at the warp W, at the level ``align``
+    uses (0 when too few fall inside): how well the face's texture fits there, unrefined."""
+    img = image.astype(np.float32) if image.dtype != np.float32 else image
+    got = _level_residual(t, img, W, _pick_level(t, W))
+    if got is None:
+        return 0.0
+    _, wt, _, I, T = got
+    keep = wt > 0
+    return _match(I[keep], T[keep])[0] if keep.sum() >= MIN_SAMPLES else 0.0

@@ -63,6 +63,9 @@ class FaceCorners(FrameCorners):
     homs: tuple[Any, ...] = ()
     state: tuple[str, ...] = ()
     lost: tuple[str, ...] = ()
+    rigid: tuple[bool, ...] = ()            # each face's H the faces' rigid body's (vision.faces_rigid)
+    rigid_offset: float | None = None       # FacesFrame.rigid_offset
+    rigid_misfit: float | None = None       # FacesFrame.rigid_misfit
 
     @property
     def homographies(self) -> list[tuple[np.ndarray, float] | None]:
@@ -76,7 +79,8 @@ def face_corners(target: FacesTarget, frame: FacesFrame) -> FaceCorners:
                    for spec, f in zip(target.faces, frame.faces))
     return FaceCorners(boards, (int(frame.size[0]), int(frame.size[1])), (),
                        tuple(None if f.H is None else np.asarray(f.H, float) for f in frame.faces),
-                       tuple(f.state for f in frame.faces), tuple(f.reason for f in frame.faces))
+                       tuple(f.state for f in frame.faces), tuple(f.reason for f in frame.faces),
+                       tuple(f.rigid for f in frame.faces), frame.rigid_offset, frame.rigid_misfit)
 
 
 class FacesCornerTracker:
@@ -168,7 +172,11 @@ def measure_faces(target: FacesTarget, cur: Any, des: Any, estimator: str = Esti
     n = len(target.faces)
     Hc, Hd = _homs(cur, n), _homs(des, n)
     both = [k for k in range(n) if Hc[k] is not None and Hd[k] is not None]
-    quality = {"n_faces": float(sum(H is not None for H in Hc)), "n_faces_des": float(sum(H is not None for H in Hd))}
+    quality = {"n_faces": float(sum(H is not None for H in Hc)), "n_faces_des": float(sum(H is not None for H in Hd)),
+               "n_faces_rigid": float(sum(getattr(cur, "rigid", ())))}
+    if getattr(cur, "rigid_offset", None) is not None:
+        quality["faces_rigid_offset_px"] = float(cur.rigid_offset)
+        quality["faces_rigid_misfit"] = float(cur.rigid_misfit)
     cop = target.coplanar
     spec_o = target.faces[cop]
     pts = corners_of(Hc[cop], spec_o) if Hc[cop] is not None else None

@@ -83,3 +83,20 @@ def visibility(H: np.ndarray, spec: FaceSpec, size: tuple[int, int], threshold: 
     if clipped < (INSIDE_PICKUP if pickup else INSIDE_MIN) * area:
         return "out_of_image"
     return ""
+
+
+def quad_area(c: np.ndarray) -> float:
+    """px² of a quadrilateral (4,2)."""
+    return abs(float(cv2.contourArea(np.asarray(c, np.float32))))
+
+
+def centre_offset(H: np.ndarray, G: np.ndarray, spec: FaceSpec) -> float:
+    """px between where H and G put the face's centre."""
+    c = spec.corners_m.mean(axis=0)
+    a, b = H @ np.array([c[0], c[1], 1.0]), G @ np.array([c[0], c[1], 1.0])
+    return float(np.linalg.norm(a[:2] / a[2] - b[:2] / b[2]))
+
+
+def near_corners(H: np.ndarray, G: np.ndarray, spec: FaceSpec, most_px: float) -> bool:
+    """Whether H and G put every corner of the face within ``most_px`` of each other."""
+    return bool(np.max(np.linalg.norm(corners_of(H, spec) - corners_of(G, spec), axis=1)) <= most_px)
