@@ -38,9 +38,24 @@ TERRACE = np.array([[-0.14987, 0.08076, 0.02945], [-0.04021, 0.08076, 0.02945],
                     [-0.04021, 0.08076, -0.038], [-0.14987, 0.08076, -0.038]])
 
 
+def rectangle_on(quad: np.ndarray) -> np.ndarray:
+    """The rectangle nearest a CAD quadrilateral that shares its first edge: corners 0 and 1
+    kept, the other two at the mean of its two sides' components across that edge.
+
+    A face is a rectangle of the size given (SPEC §4). The CAD's left wall and roof are not:
+    their back corners (chateau_tower.cao points 4 and 5) are 3–4 mm apart across the wall
+    (x = -0.040 and -0.043) where the front edge is straight, so the clicks where the CAD
+    corners project would describe a sheared rectangle, off by 3 px at the back corners."""
+    q = np.asarray(quad, float)
+    u = (q[1] - q[0]) / np.linalg.norm(q[1] - q[0])
+    d = np.mean([s - (s @ u) * u for s in (q[3] - q[0], q[2] - q[1])], axis=0)
+    return np.array([q[0], q[1], q[1] + d, q[0] + d])
+
+
 def castel_faces(tower_pts: np.ndarray, names=("tower_front", "tower_left", "roof", "terrace")) -> dict:
-    """{face: (4,3) CAD corners in order}: the tower's walls and roof, and the terrace."""
-    out = {n: tower_pts[idx] for n, idx in TOWER_FACES.items()}
+    """{face: (4,3) corners in order}: the tower's walls and roof (each the rectangle nearest
+    its CAD face, ``rectangle_on``), and the terrace."""
+    out = {n: rectangle_on(tower_pts[idx]) for n, idx in TOWER_FACES.items()}
     out["terrace"] = TERRACE
     return {n: out[n] for n in names}
 
