@@ -428,3 +428,24 @@ def test_desired_last_on_the_frame_the_target_was_given_in(scene):
     assert len(ok) >= 2
     for f in ok:
         assert np.abs(f.corners - given[f.name]).max() < 1e-6
+
+
+def test_a_face_given_at_a_slant_it_can_be_kept_at_is_tracked_from_its_given_frame():
+    """A face whose given view is too oblique to pick up a predicted face (foreshortening 0.31,
+    below PICKUP's 0.35) but not to keep one (DROP's 0.25): its corners are given there, so
+    it is tracked from that frame, and does not wait for a prediction, which needs a camera
+    (with clicks too rough to give one, as on ViSP's mbt/cube, it waited for good)."""
+    from uvs_cli.sim.render_box import Box, face_corners_px, faces_target_dict, noise_textures, render_box, turn_poses
+    from uvs_cli.vision.faces_target import parse_faces_target
+    from uvs_cli.vision.faces_view import given_homography
+
+    A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
+    box = Box(textures=noise_textures())
+    poses = turn_poses(8, 30.0, 40.0, box=box)
+    target = parse_faces_target("b.yaml", faces_target_dict(box, A, *poses[0], faces=("top", "right")), "0" * 64)
+    assert 0.25 < foreshortening(given_homography(target.faces[1]), target.faces[1]) < 0.35
+    tracker = FaceTracker(target)
+    for k, (R, t) in enumerate(poses):
+        right = tracker.update(render_box(box, A, R, t, (640, 480), 1.0, np.random.default_rng(k), 2)).faces[1]
+        assert right.ok and right.state == "tracked", (k, right.state, right.reason)
+        assert np.max(np.linalg.norm(right.corners - face_corners_px(box, "right", A, R, t), axis=1)) < 0.5

@@ -23,8 +23,10 @@ Each face is followed frame to frame in four steps:
 When the inliers run out, a face is found again where the faces still tracked predict it, or,
 lacking that, by SIFT descriptors matched against its template (``reacquired``; SIFT rather
 than ORB: ORB found 8 consistent matches where SIFT found 88 on the rendered box 18° of turn
-from the template). A face that was never seen well enough (too oblique, out of view in
-the frame the target was given in) is picked up once the faces tracked predict it in good view
+from the template). A face that was never seen well enough (too oblique to be kept, below
+``DROP_FORESHORTENING``, or out of view in the frame the target was given in; a face seen well
+enough to be kept is taken there, its corners being given) is picked up once the faces tracked
+predict it in good view
 (vision.faces_structure); its template is then taken from that frame (``picked_up``). Where
 its corners are, in that template, is the mean of the predictions of its first
 ``ANCHOR_FRAMES`` frames (``_anchor``): one prediction carries the noise of the other faces'
@@ -229,10 +231,13 @@ class FaceTracker:
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         self.structure = FaceStructure(list(self.given), size, list(self.target.faces))
         for k, (f, H) in enumerate(zip(self.faces, self.given)):
-            why = visibility(H, f.spec, size, PICKUP_FORESHORTENING)
+            why = visibility(H, f.spec, size, DROP_FORESHORTENING)
             if why:
                 # no template from a view this poor: the face is picked up from the faces
-                # tracked once they predict it in good view, its template taken there
+                # tracked once they predict it in good view, its template taken there. Seen
+                # well enough to be kept, it is taken here: its corners are given here, so
+                # its template needs no prediction (which needs a camera), and it is taken
+                # again as the face turns into better view (REGRAB_FORESHORTENING)
                 f.H, f.reason, f.state = None, why, "lost"
                 continue
             self._take(f, gray, H, "tracked")
