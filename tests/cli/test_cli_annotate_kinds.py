@@ -208,3 +208,13 @@ def test_most_clicks_on_no_dot_give_a_hint_naming_polarity(dots_log, tmp_path):
     assert yaml.safe_load(out.read_text())["polarity"] == "dark"  # a tie (none found either way)
     [hint] = [ln for ln in r.stderr.splitlines() if "hint" in ln]
     assert "3 of 3 clicks" in hint and "--polarity" in hint
+
+
+def test_too_few_dots_for_a_target_are_refused_at_once(dots_log, tmp_path):
+    """A region holding one stray dot: a template of it could not load (a dots target needs
+    four points), so annotate says so and writes nothing, rather than the replay later."""
+    out = tmp_path / "few.yaml"
+    r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--roi", "15,25,35,35", "-o", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "only 1 bright dot" in r.stderr and "4 or more" in r.stderr, r.stderr
+    assert not out.exists()

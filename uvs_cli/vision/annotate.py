@@ -5,8 +5,8 @@ distance between two proposals grows with the region's area over their number, s
 cluster on the one most textured patch) or named by the user in a CSV of clicks (``name,u,v``,
 from any image viewer). Every point is then refined to the sub-pixel corner nearby
 (cv2.cornerSubPix). A refinement that fails (it runs off further than the window allows, or there
-is no corner where it lands) keeps the whole-pixel position and says so on the point's line of
-the YAML, never silently.
+is no corner where it lands) keeps the point where it was proposed or clicked, unrefined, and
+says so on the point's line of the YAML, never silently.
 
 The PNG beside the YAML shows the frame (scaled up when small) with a numbered marker on every
 point, each number placed where it overlaps no other number or marker (with a leader line when it
@@ -56,7 +56,7 @@ class AnnotateResult:
     yaml: Path
     png: Path
     n_points: int
-    n_failed: int        # points whose sub-pixel refinement failed (whole-pixel positions)
+    n_failed: int        # points whose sub-pixel refinement failed (kept as proposed or clicked)
     size: tuple[int, int]
     hint: str = ""       # one line on what to try when most of the user's points failed
 
@@ -217,10 +217,10 @@ def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds:
     ]
     if failed:
         lines.append(f"# {failed} point(s) could not be refined to a sub-pixel corner: their lines say so;")
-        lines.append("# they are whole-pixel positions, move or drop them.")
+        lines.append("# they are where they were proposed or clicked, unrefined: move or drop them.")
     lines += ["kind: points", f"frame: {frame_key(frame_label, frame_seconds)}", "points:"]
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
-        note = f"  # {i}" if good else f"  # {i}: refinement failed, whole-pixel position"
+        note = f"  # {i}" if good else f"  # {i}: refinement failed, kept as proposed or clicked"
         lines.append(f"  {n}: [{u:.2f}, {v:.2f}]{note}")
     lines += example_lines(names, xy, ok) + [""]
     return "\n".join(lines)

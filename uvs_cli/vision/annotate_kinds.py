@@ -61,6 +61,7 @@ def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: 
 
 
 # ------------------------------------------------------------------------------------- dots
+MIN_TARGET_DOTS = 4     # the fewest named points a dots (or points) target loads with
 
 
 def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | None,
@@ -161,6 +162,12 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
         if len(xy) == 0:
             raise UvsError(f"{source}: no {polarity + ' ' if polarity else ''}dot found in the "
                            f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
+        if len(xy) < MIN_TARGET_DOTS:
+            # a template that cannot load is no start: say so here, not at the replay
+            raise UvsError(f"{source}: only {len(xy)} {pol} dot{'s' if len(xy) > 1 else ''} of one size "
+                           f"found in the {frame_label} frame" + (f" inside --roi {roi}" if roi else "")
+                           + f", and a dots target needs {MIN_TARGET_DOTS} or more: try a larger --roi, "
+                           "another --frame or --polarity, or give the dots' pixels with --points")
         names, ok = point_names(len(xy)), np.ones(len(xy), bool)
         count = f"{len(xy)} {pol} dots proposed" + (f" inside --roi {roi}" if roi else "")
     png = out.with_suffix(".png").name

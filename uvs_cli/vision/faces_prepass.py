@@ -53,7 +53,8 @@ def _given_index(target: FacesTarget, frames: list[tuple[float, np.ndarray]]) ->
         return len(frames) - 1
     k = next((i for i, (t, _) in enumerate(frames) if _at_or_after(t, target.frame)), None)
     if k is None:
-        raise ValueError(f"no frame at {target.frame} s (the log is shorter)")
+        last = f": its last frame is at {frames[-1][0]:.3f} s" if frames else ""
+        raise ValueError(f"no frame at {target.frame} s (the log is shorter{last})")
     return k
 
 

@@ -140,7 +140,7 @@ def _desired(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]], d
     if not frames_:
         raise ValueError("no frame to take the desired points from (no image could be decoded)")
     if k_given is None:
-        raise ValueError(f"no frame at {given} s (the log is shorter)")
+        raise ValueError(f"no frame at {given} s (the log is shorter: its last frame is at {frames_[-1][0]:.3f} s)")
     if k_des is None:
         what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
         raise ValueError(f"no {what} to take the desired points from (the log is shorter)")
