@@ -9,22 +9,19 @@ the misfit (the χ²/ν factor), where it used to claim a fraction of a pixel.""
 import numpy as np
 import pytest
 
-from uvs_cli.sim.render_box import Box, faces_target_dict, noise_textures, render_box, turn_poses
+from conftest import A_BOX, BOX_SIZE, box_turn
+
+from uvs_cli.sim.render_box import faces_target_dict
 from uvs_cli.vision.camera import FIT_MAX_RMS_PX, CameraEstimate, camera_view
 from uvs_cli.vision.faces_kind import FacesCornerTracker
 from uvs_cli.vision.faces_target import parse_faces_target
 
-A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
-SIZE = (640, 480)
+A, SIZE = A_BOX, BOX_SIZE
 
 
 @pytest.fixture(scope="module")
 def turn():
-    box = Box(textures=noise_textures())
-    poses = turn_poses(16, 15.0, 45.0, box=box)
-    images = [render_box(box, A, R, t, SIZE, 1.0, np.random.default_rng(100 + k), 2)
-              for k, (R, t) in enumerate(poses)]
-    return box, poses, images
+    return box_turn(16, 15.0, 45.0)
 
 
 def _estimate(turn, stretch: float) -> CameraEstimate:

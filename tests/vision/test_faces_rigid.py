@@ -8,8 +8,9 @@ that does not fit (a face given the wrong size) must be left, not trusted."""
 import cv2
 import numpy as np
 import pytest
+from conftest import A_BOX, BOX_SIZE, box_turn
 
-from uvs_cli.sim.render_box import Box, face_corners_px, faces_target_dict, noise_textures, render_box, turn_poses
+from uvs_cli.sim.render_box import face_corners_px, faces_target_dict, render_box
 from uvs_cli.vision.estimators import measure
 from uvs_cli.vision.faces import RIGID_OFF_SHARE, FaceTracker
 from uvs_cli.vision.faces_align import align, corner_information, make_template
@@ -18,8 +19,7 @@ from uvs_cli.vision.faces_rigid import RigidFaces, plausible_camera
 from uvs_cli.vision.faces_target import parse_faces_target
 from uvs_cli.vision.faces_view import corners_of, given_homography
 
-A = np.array([[800.0, 2.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
-SIZE = (640, 480)
+A, SIZE = A_BOX, BOX_SIZE
 FACES = ("top", "front", "right")
 
 
@@ -33,11 +33,7 @@ def _target(box, pose, stretch: float = 1.0, faces=FACES):
 @pytest.fixture(scope="module")
 def turn():
     """16 views turning 15° round a noise-textured box, all three faces in view throughout."""
-    box = Box(textures=noise_textures())
-    poses = turn_poses(16, 45.0, 60.0, box=box)
-    images = [render_box(box, A, R, t, SIZE, 1.0, np.random.default_rng(100 + k), 2)
-              for k, (R, t) in enumerate(poses)]
-    return box, poses, images
+    return box_turn(16, 45.0, 60.0)
 
 
 def _rotation_error_deg(rbar: np.ndarray, R_true: np.ndarray) -> float:
