@@ -78,13 +78,13 @@ class RigidFaces:
     t: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
-    def from_given(cls, specs: list[FaceSpec], given: list[np.ndarray], taken: list[int],
+    def from_given(cls, specs: list[FaceSpec], given: list[np.ndarray], use: list[int],
                    size: tuple[int, int]) -> "RigidFaces | None":
-        """The body from the faces' given homographies; None when fewer than MIN_GIVEN faces
-        were taken in the given frame or they do not determine A."""
-        if len(taken) < MIN_GIVEN:
+        """The body from the faces' given homographies, A from those of faces ``use``; None
+        when they are fewer than MIN_GIVEN or do not determine a plausible A."""
+        if len(use) < MIN_GIVEN:
             return None
-        A = zhang_intrinsics([given[k] for k in taken], _conditioning(size))
+        A = zhang_intrinsics([given[k] for k in use], _conditioning(size))
         if A is None or not plausible_camera(A, size):
             return None
         poses = {k: plane_pose(A, H) for k, H in enumerate(given)}
@@ -138,7 +138,7 @@ class RigidFaces:
                 return None
             if not np.all(np.isfinite(d)):
                 return None
-            R, t = exp_so3(d[:3]) @ R, t + d[3:]
+            R, t = exp_so3(np.asarray(d[:3], np.float64)) @ R, t + d[3:]
             move = max(float(np.max(np.abs(J @ d))) for J in Js.values())
             if move < STEP_TOL_PX:
                 self.R, self.t = R, t
