@@ -231,13 +231,13 @@ class FaceTracker:
     def _begin(self, gray: np.ndarray, size: tuple[int, int]) -> None:
         self.structure = FaceStructure(list(self.given), size, list(self.target.faces))
         for k, (f, H) in enumerate(zip(self.faces, self.given)):
+            # a face seen well enough to be kept is taken here, where its corners are given:
+            # its template needs no prediction (which needs a camera), and is taken again as
+            # the face turns into better view (REGRAB_FORESHORTENING)
             why = visibility(H, f.spec, size, DROP_FORESHORTENING)
             if why:
                 # no template from a view this poor: the face is picked up from the faces
-                # tracked once they predict it in good view, its template taken there. Seen
-                # well enough to be kept, it is taken here: its corners are given here, so
-                # its template needs no prediction (which needs a camera), and it is taken
-                # again as the face turns into better view (REGRAB_FORESHORTENING)
+                # tracked once they predict it in good view, its template taken there
                 f.H, f.reason, f.state = None, why, "lost"
                 continue
             self._take(f, gray, H, "tracked")

@@ -216,21 +216,27 @@ def align(t: Template, image: np.ndarray, W0: np.ndarray, level: int | None = No
                      k, start.inliers)
 
 
+def _warped(X: np.ndarray, W: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The samples X (n,3, homogeneous level px) through W: their image pixels (n,2) and which
+    of them fall in front of the camera and inside an image of ``shape`` (h, w)."""
+    h, w = shape[:2]
+    q = X @ W.T
+    y = q[:, :2] / q[:, 2:3]
+    return y, (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
+
+
 def _align_level(t: Template, img: np.ndarray, W0: np.ndarray, k: int, max_iterations: int) -> Alignment:
     """align at level k alone (img float32)."""
     lv = t.levels[k]
     S = np.diag([lv.scale, lv.scale, 1.0])               # level px -> template px
     W = np.asarray(W0, float) @ S                        # level px -> image px
     Ninv = np.linalg.inv(lv.N)
-    h, w = img.shape
     X = np.column_stack([lv.xy, np.ones(len(lv.xy))])
     Cn = np.column_stack([lv.corners, np.ones(4)])
     prior = np.ones(len(lv.xy))          # each sample's weight of the previous iteration
     converged, it = False, 0
     for it in range(1, max_iterations + 1):
-        q = X @ W.T
-        y = q[:, :2] / q[:, 2:3]
-        inside = (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
+        y, inside = _warped(X, W, img.shape)
         if inside.sum() < MIN_SAMPLES:
             break
         I = _sample(img, y[inside])
@@ -254,9 +260,7 @@ def _align_level(t: Template, img: np.ndarray, W0: np.ndarray, k: int, max_itera
         if move < STEP_TOL_PX:
             converged = True
             break
-    q = X @ W.T
-    y = q[:, :2] / q[:, 2:3]
-    inside = (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
+    y, inside = _warped(X, W, img.shape)
     ncc, rms = 0.0, float("inf")
     # the verdict on the samples that match (a covered part of the face is not held against
     # the rest), with the fraction of them
@@ -312,10 +316,7 @@ def _level_residual(t: Template, img: np.ndarray, W: np.ndarray, k: int):
     gain and bias), Tukey weights and steepest-descent rows; None with too few inside."""
     lv = t.levels[k]
     S = np.diag([lv.scale, lv.scale, 1.0])
-    q = np.column_stack([lv.xy, np.ones(len(lv.xy))]) @ (np.asarray(W, float) @ S).T
-    y = q[:, :2] / q[:, 2:3]
-    h, w = img.shape
-    inside = (q[:, 2] > 0) & (y[:, 0] >= 0) & (y[:, 1] >= 0) & (y[:, 0] <= w - 1) & (y[:, 1] <= h - 1)
+    y, inside = _warped(np.column_stack([lv.xy, np.ones(len(lv.xy))]), np.asarray(W, float) @ S, img.shape)
     if inside.sum() < MIN_SAMPLES:
         return None
     I, T = _sample(img, y[inside]), lv.values[inside]

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uvs_cli.geometry.se3 import exp_so3, skew
+from uvs_cli.vision.faces_structure import image_conditioning
 from uvs_cli.vision.faces_target import FaceSpec
 from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
 
@@ -47,12 +48,6 @@ ITERATIONS = 20
 STEP_TOL_PX = 1e-4       # converged when no corner moves more than this (px)
 
 __all__ = ["RigidFaces", "MIN_FACES", "plausible_camera"]
-
-
-def _conditioning(size: tuple[int, int]) -> np.ndarray:
-    w, h = size
-    s = 2.0 / max(w, h)
-    return np.array([[s, 0, -s * w / 2], [0, s, -s * h / 2], [0, 0, 1.0]])
 
 
 def plausible_camera(A: np.ndarray, size: tuple[int, int]) -> bool:
@@ -84,7 +79,7 @@ class RigidFaces:
         when they are fewer than MIN_GIVEN or do not determine a plausible A."""
         if len(use) < MIN_GIVEN:
             return None
-        A = zhang_intrinsics([given[k] for k in use], _conditioning(size))
+        A = zhang_intrinsics([given[k] for k in use], image_conditioning(size))
         if A is None or not plausible_camera(A, size):
             return None
         poses = {k: plane_pose(A, H) for k, H in enumerate(given)}

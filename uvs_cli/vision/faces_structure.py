@@ -32,7 +32,9 @@ KEY_SPACING = 3         # frames between kept frames
 LATTICE_SIGMA_PX = 0.1
 
 
-def _conditioning(size: tuple[int, int]) -> np.ndarray:
+def image_conditioning(size: tuple[int, int]) -> np.ndarray:
+    """The similarity that centres an image of ``size`` (w, h) and scales its longer side to
+    [-1, 1] (the conditioning of Zhang's closed form, vision.pinhole.zhang_intrinsics)."""
     w, h = size
     s = 2.0 / max(w, h)
     return np.array([[s, 0, -s * w / 2], [0, s, -s * h / 2], [0, 0, 1.0]])
@@ -63,7 +65,7 @@ class FaceStructure:
         """A (A[2,2] = 1) by Zhang's closed form over the given, kept and current homographies;
         None when they do not determine it."""
         Hs = list(self.given) + [H for f in self.frames for H in f.values()] + list(now.values())
-        return zhang_intrinsics(Hs, _conditioning(self.size))
+        return zhang_intrinsics(Hs, image_conditioning(self.size))
 
     def _motion(self, A: np.ndarray, now: dict[int, np.ndarray], poses0: dict, R: np.ndarray,
                 t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
