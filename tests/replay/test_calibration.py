@@ -64,6 +64,39 @@ def test_one_and_two_workers_give_identical_outputs_with_the_causal_camera(tmp_p
         == {"known_camera"}
 
 
+def test_a_settled_camera_measures_where_it_tracks_with_the_same_numbers(tmp_path, monkeypatch):
+    """Once the causal Â has settled (here on purpose early in the log), the segments after it
+    are measured in the worker that tracks them, with that Â and without their camera views:
+    the very outputs of sending each back to be measured once the estimate has reached it."""
+    import uvs_cli.vision.camera as camera
+
+    monkeypatch.setattr(camera, "SETTLED_SIGMA", 8.5e-4)    # crossed at frame 11 of this log
+    cfg = load_config(CONFIG)
+    runs, handed = {}, []
+    settled = StepCamera.settled
+
+    def recorded(self):
+        m = settled(self)
+        handed.append(m is not None)
+        return m
+
+    monkeypatch.setattr(StepCamera, "settled", recorded)
+    for how in ("where tracked", "sent back"):
+        if how == "sent back":
+            monkeypatch.setattr(StepCamera, "settled", lambda self: None)
+        out = tmp_path / f"{how.replace(' ', '_')}.mcap"
+        replay(ReplayOptions(log=LOG, config=cfg, out=out, jobs=2))
+        runs[how] = read_derived(out)
+    a, b = runs["where tracked"], runs["sent back"]
+    assert 3 <= sum(handed) < len(handed)          # later segments were measured where tracked
+    for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/camera_info"):
+        assert a[topic] == b[topic], topic
+    infos = a["/uvs/camera_info"]
+    assert 2 <= len(infos) <= 4                     # fits up to frame 11, none after
+    versions = {_quality(q).get("camera_fx") for q in a["/uvs/quality"][20:]}
+    assert len(versions) == 1                       # one Â for the rest of the log
+
+
 def test_frame_k_uses_only_the_desired_image_and_frames_up_to_k():
     """Cut the log after frame k: frames ≤ k give the very same results (nothing later leaks
     into them), and the Â they were measured with is the estimate of those frames alone."""

@@ -131,6 +131,36 @@ def test_refit_schedule_depends_on_the_views_only(target, rendered_log, causal):
     np.testing.assert_array_equal(again.current.A, est.current.A)
 
 
+def test_a_settled_estimate_takes_no_more_views_and_was_the_unsettled_one_until_then(
+        target, rendered_log, causal, monkeypatch):
+    """Once every 1σ of Â is below SETTLED_SIGMA of f, no view is taken in (no information, no
+    refit, nothing kept); up to then the estimate is the one that never settles, refit for
+    refit."""
+    import uvs_cli.vision.camera as camera
+
+    des, frames = rendered_log
+    full, history = causal
+    sigmas = [np.max(m.sigma) / m.A[0, 0] for m in history if m is not None]
+    level = 0.5 * (sigmas[0] + sigmas[-1])           # crossed within the log
+    monkeypatch.setattr(camera, "SETTLED_SIGMA", level)
+    est = CameraEstimate()
+    est.add(camera_view(target, des))
+    got = []
+    for cur, _ in frames:
+        est.add(camera_view(target, cur))
+        got.append(est.current)
+    k = next(i for i, m in enumerate(got) if est.settled and m is est.current)
+    assert 0 < k < len(frames) - 1 and est.settled
+    assert np.max(est.current.sigma) <= level * 0.5 * (est.current.A[0, 0] + est.current.A[1, 1])
+    assert len(est.views) == k + 2                   # the desired image and frames 0..k
+    assert est.refits == full.refits[:len(est.refits)] and len(est.refits) < len(full.refits)
+    for a, b in zip(history[:k + 1], got[:k + 1]):
+        assert a.version == b.version
+        np.testing.assert_array_equal(a.A, b.A)
+    assert all(m is est.current for m in got[k:])
+    assert est.add_many([camera_view(target, c) for c, _ in frames[:3]]) == [est.current] * 3
+
+
 def test_fit_views_keeps_every_view_up_to_the_cap_then_spreads_them():
     views = [CameraView((ViewBoard(0, np.zeros((1, 3)), np.zeros((1, 2)), np.eye(3), float(i)),)) for i in range(10)]
     empty = CameraView(())

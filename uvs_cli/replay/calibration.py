@@ -69,20 +69,27 @@ class StepCamera:
         """One frame's boards (causal mode); True when Â was refitted on them. ``view``: their
         camera_view, when a worker computed it already."""
         self.refitted = False
-        if self.estimate is not None and corners is not None:
+        if self.estimate is not None and corners is not None and not self.estimate.settled:
             self.refitted = self.estimate.add(view if view is not None else camera_view(self.target, corners))
         return self.refitted
 
     def add_many(self, corners: list[Any], views: list[Any]) -> list[Any]:
         """``add`` of each frame's boards in turn (``views``: their camera_view, computed
         already); the Â current after each (CameraModel or None), the same as one by one."""
-        if self.estimate is None:
+        if self.estimate is None or self.estimate.settled:     # no view would change Â
             return [self.model] * len(corners)
         before = self.estimate.current
         out = self.estimate.add_many([v if v is not None else camera_view(self.target, c)
                                       for c, v in zip(corners, views)])
         self.refitted = bool(out) and out[-1] is not before   # refitted on one of them
         return out
+
+    def settled(self) -> CameraModel | None:
+        """The Â every later frame is measured with, once the causal estimate has settled
+        (vision.camera.SETTLED_SIGMA) and may measure; else None."""
+        if self.estimate is None or not self.estimate.settled:
+            return None
+        return self.measures_with()
 
     @property
     def needs_views(self) -> bool:

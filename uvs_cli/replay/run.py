@@ -214,21 +214,26 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
         job = Job("", {}, str(cfg.target), run.goal.corners, run.step.estimator, cfg.max_track_frames,
                   des_key=key, **how)
         segs = segments_of_raws(reader.iter_raw(), run.topic, run.writer.copy)
-    sent: deque[Segment] = deque()
+    sent: deque[tuple[Segment, bool]] = deque()
 
     def tasks() -> Iterator[Task]:
         for seg in segs:
-            sent.append(seg)
-            yield Task(run_segment, partial(run_segment, target=run.goal.target), (job, seg))
+            # once the causal Â has settled it is the Â of every later frame: a segment is
+            # measured with it where it is tracked, without its camera views (the same numbers)
+            settled = run.step.camera.settled() if job.measure == "later" else None
+            seg_job = job if settled is None else replace(job, measure="camera", camera=settled, views=False)
+            sent.append((seg, settled is not None))
+            yield Task(run_segment, partial(run_segment, target=run.goal.target), (seg_job, seg))
 
     window, in_pool = run.jobs * per_worker + 2, run.jobs * per_worker
 
     def tracked() -> Iterator[tuple[list[FrameInput], Any]]:
         for frames, _, checked in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
-            yield [f for f in frames if f.status != "skipped"], (sent.popleft(), checked)
+            seg, measured = sent.popleft()
+            yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
 
     stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool)
-    for frames, (seg, checked) in stages:
+    for frames, (seg, checked, _) in stages:
         if plan is not None and seg.locs:  # the input copied up to the end of the segment's last chunk
             last = seg.locs[-1]
             run.writer.call(run.ow.note_checked, checked)
@@ -256,6 +261,10 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
 
     def tasks() -> Iterator[Task]:
         for n, (frames, tag) in enumerate(segments):
+            if tag[2]:      # measured where it was tracked, with the settled Â
+                held.append((frames, [], tag))
+                yield Task(_nothing, _nothing, (), here=True)
+                continue
             groups: list[tuple[Any, list[Any], list[Any] | None]] = []
             where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
             ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
@@ -276,11 +285,18 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
 
     for measured in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
         frames, where, tag = held.popleft()
+        if not where:
+            yield frames, tag
+            continue
         frames = list(frames)
         for (version, idx), vrs in zip(where, measured):
             for i, vr in zip(idx, vrs):
                 frames[i] = replace(frames[i], vision=vr, camera_version=version, view=None, homs=None)
         yield frames, tag
+
+
+def _nothing() -> list[Any]:
+    return []
 
 
 def _whole_log(reader: Any, topic: str, goal: Goal, pool: Any, warm: Any, jobs: int,

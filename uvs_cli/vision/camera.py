@@ -10,7 +10,8 @@ Refits: the information the views carry on A is tracked as they arrive (each new
 fitted under the current A and rig and marginalised, vision.selfcal.view_information), and A
 is refitted over all the views (or MAX_FIT_VIEWS of them spread over the log, fit_views) when
 the trace of its marginal covariance has fallen by REFIT_FACTOR since the last fit (about each
-doubling of the information). Before the first
+doubling of the information), until Â is settled (SETTLED_SIGMA): from then on a view changes
+nothing, so none is taken in. Before the first
 fit, a fit is tried on each view until Zhang's closed form exists. Nothing depends on timing,
 the number of workers or the order in which anything but the views arrived.
 
@@ -37,7 +38,7 @@ from uvs_cli.vision.target import Target
 
 __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
            "measure_many_with_camera", "whole_log_estimate",
-           "fit_views", "REFIT_FACTOR", "DETERMINED_SIGMA", "FIT_MAX_RMS_PX", "MAX_FIT_VIEWS"]
+           "fit_views", "REFIT_FACTOR", "DETERMINED_SIGMA", "SETTLED_SIGMA", "FIT_MAX_RMS_PX", "MAX_FIT_VIEWS"]
 
 MIN_CORNERS = 6          # a board with fewer corners (2n − 8 < 4 degrees of freedom) is left out
 REFIT_FACTOR = 2.0       # refit when tr Cov(Â) has fallen by this factor since the last fit
@@ -60,6 +61,12 @@ DETERMINED_SIGMA = 0.02
 # rbt/sequence the faces' rigs fitted to 0.86 and 1.6 px with Â 30–260 px from the calibration
 # at a 1σ of 2–15 px
 FIT_MAX_RMS_PX = 0.5
+# Â is settled once the 1σ of each of its five parameters is below this share of the focal
+# length: no later view is taken in (no view information, no refit). Â then moves R̄ by far less
+# than the corners' noise does: on bench_replay's 900-frame log, settling at 0.03 % (0.3 px at
+# f = 1000, reached at frame 308) left R̄'s median error at 0.0115° against 0.0113° refitting to
+# the end, and saved a fifth of the replay's CPU; at 0.1 % it rose to 0.0127°
+SETTLED_SIGMA = 3e-4
 PARAMETERS = ("fx", "fy", "skew", "cx", "cy")
 
 
@@ -145,6 +152,9 @@ class CameraEstimate:
                 self._add(rest[0], None)
                 out.append(self.current)
                 continue
+            if self.settled:
+                out.extend([self.current] * len(rest))
+                break
             fit = self.fit
             infos = view_informations(fit, rest)
             for view, (info, _) in zip(rest, infos):
@@ -154,8 +164,18 @@ class CameraEstimate:
                     break
         return out
 
+    @property
+    def settled(self) -> bool:
+        """Whether Â is known well enough that no later view can move R̄ measurably."""
+        m = self.current
+        if m is None or not m.converged or not np.all(np.isfinite(m.sigma)):
+            return False
+        return bool(np.max(m.sigma) <= SETTLED_SIGMA * 0.5 * (m.A[0, 0] + m.A[1, 1]))
+
     def _add(self, view: CameraView, info: np.ndarray | None) -> bool:
         """``add``, with the view's information at the current fit (None: it adds none)."""
+        if self.settled:
+            return False
         self.views.append(view)
         if not view.boards:
             return False
