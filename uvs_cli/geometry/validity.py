@@ -195,34 +195,38 @@ def rbar_perturbations(vp_c: FloatArray, vp_d: FloatArray, cov_c: list[FloatArra
     T_d): a numerical Jacobian by central differences, every perturbed DLT solved in one batch.
     Independent, so E‖δX‖² = Σ ‖δX_k‖²."""
     sets_c, sets_d = _perturbed_sets(vp_c, vp_d, cov_c, cov_d, T_c, T_d, h)
-    if not sets_c:
+    if not len(sets_c):
         return []
-    return _central(_conditioned_x(np.array(sets_c), np.array(sets_d), T), h)
+    return _central(_conditioned_x(sets_c, sets_d, T), h)
 
 
 def _perturbed_sets(vp_c: FloatArray, vp_d: FloatArray, cov_c: list[FloatArray],
                     cov_d: list[FloatArray], T_c: FloatArray, T_d: FloatArray,
-                    h: float = 1e-3) -> tuple[list[FloatArray], list[FloatArray]]:
-    """The vanishing point sets of rbar_perturbations' central differences, + and − in turn."""
+                    h: float = 1e-3) -> tuple[FloatArray, FloatArray]:
+    """The vanishing point sets of rbar_perturbations' central differences, + and − in turn
+    (K,n,3) each: every vanishing point of each image moved along each principal axis of its
+    covariance (in the conditioned frame), by h of its one-sigma length, in one pass."""
     vp_c, vp_d = np.asarray(vp_c, float), np.asarray(vp_d, float)
-    vn = ((T_c @ vp_c.T).T, (T_d @ vp_d.T).T)
-    Ti = (np.linalg.inv(T_c), np.linalg.inv(T_d))
-    sets_c, sets_d = [], []
-    for which, covs in enumerate((cov_c, cov_d)):
-        V = vn[which]
-        for i, C in enumerate(covs):
-            ev, E = np.linalg.eigh(0.5 * (C + C.T))
-            for lam_k, e in zip(ev, E.T):
-                if lam_k <= 0:
-                    continue
-                step = h * np.sqrt(lam_k) * np.linalg.norm(V[i]) * e
-                for sgn in (1.0, -1.0):
-                    W = V.copy()
-                    W[i] = W[i] + sgn * step
-                    px = (Ti[which] @ W.T).T
-                    sets_c.append(px if which == 0 else vp_c)
-                    sets_d.append(vp_d if which == 0 else px)
-    return sets_c, sets_d
+    out_c, out_d = [], []
+    for which, (vp, T, covs) in enumerate(((vp_c, T_c, cov_c), (vp_d, T_d, cov_d))):
+        n = len(covs)
+        if not n:
+            continue
+        V = vp @ T.T
+        C = np.asarray(covs, float)
+        ev, E = np.linalg.eigh(0.5 * (C + np.swapaxes(C, 1, 2)))         # (n,3), (n,3,3)
+        i, k = np.nonzero(ev > 0)                 # vanishing point i, axis k: in the loop's order
+        step = (h * np.sqrt(ev[i, k]) * np.linalg.norm(V[i], axis=1))[:, None] * E[i, :, k]
+        W = np.repeat(V[None], 2 * len(i), axis=0)                     # (2m, n, 3): +, − in turn
+        rows = np.repeat(i, 2)
+        W[np.arange(2 * len(i)), rows] += np.repeat(step, 2, axis=0) * np.tile([1.0, -1.0], len(i))[:, None]
+        moved = W @ np.linalg.inv(T).T
+        other = np.broadcast_to(vp_d if which == 0 else vp_c, moved.shape)
+        out_c.append(moved if which == 0 else other)
+        out_d.append(other if which == 0 else moved)
+    if not out_c:
+        return np.zeros((0,) + vp_c.shape), np.zeros((0,) + vp_d.shape)
+    return np.concatenate(out_c), np.concatenate(out_d)
 
 
 def _central(X: FloatArray, h: float = 1e-3) -> list[FloatArray]:
@@ -476,7 +480,7 @@ def _check_steps(rbar: FloatArray, vp_c: FloatArray, vp_d: FloatArray,
             cov = yield ("vp_cov", fams, V, s_c)
             cov_c, cov_d = list(cov[:len(lines_c)]), list(cov[len(lines_c):])
             sets_c, sets_d = _perturbed_sets(vp_c, vp_d, cov_c, cov_d, T_c, T_d)
-            dX = _central((yield ("cond_x", np.array(sets_c), np.array(sets_d), T_d))) if sets_c else []
+            dX = _central((yield ("cond_x", sets_c, sets_d, T_d))) if len(sets_c) else []
         except (np.linalg.LinAlgError, ValueError):
             dX = None
 

@@ -15,17 +15,31 @@ import numpy as np
 
 from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 
-__all__ = ["KEYFRAME_EVERY", "SegmentFrontend", "image_key", "same_value"]
+__all__ = ["KEYFRAME_EVERY", "SegmentFrontend", "image_key", "is_image", "same_value"]
 
-ImageKey = tuple[tuple[int, ...], int]
+# (shape, CRC-32 of every SAMPLE_ROWS-th row, CRC-32 of the whole image)
+ImageKey = tuple[tuple[int, ...], int, int]
+SAMPLE_ROWS = 16
 
 
 def image_key(gray: np.ndarray) -> ImageKey:
-    """A grey image's shape and CRC-32: a frame with the desired image's key is detected, not
+    """A grey image's shape and CRC-32s: a frame with the desired image's key is detected, not
     tracked, so it gets the desired corners exactly and e = 0 there. (A CRC collision would
     only cost one detection.)"""
     g = np.ascontiguousarray(gray)
-    return (tuple(g.shape), zlib.crc32(g.data.cast("B")))
+    return (tuple(g.shape), _sample_crc(g), zlib.crc32(g.data.cast("B")))
+
+
+def is_image(gray: np.ndarray, key: ImageKey) -> bool:
+    """Whether ``gray`` has ``key`` (image_key): every frame of a log is asked, so the CRC of a
+    sixteenth of its rows rules out all but the desired image itself first."""
+    g = np.ascontiguousarray(gray)
+    return (tuple(g.shape) == key[0] and _sample_crc(g) == key[1]
+            and zlib.crc32(g.data.cast("B")) == key[2])
+
+
+def _sample_crc(g: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(g[::SAMPLE_ROWS]).data.cast("B"))
 
 
 def same_value(a: Any, b: Any) -> bool:
@@ -64,7 +78,7 @@ class SegmentFrontend:
     def update(self, gray: np.ndarray, first: bool) -> Any:
         """This frame's FrameCorners; ``first``: the segment's first frame (its first image,
         decodable or not)."""
-        desired = self.des_key is not None and image_key(gray) == self.des_key
+        desired = self.des_key is not None and is_image(gray, self.des_key)
         corners = self._fe.update(gray, detect=desired)
         if first and not desired and corners.n_corners == 0:
             corners = self._lead_in(gray) or corners
