@@ -48,7 +48,8 @@ class VisionResult:
     tracked_points: np.ndarray | None = None  # (k,2) every tracked point (points targets only)
     reason: str = ""                      # why the frame is not ok, in words ("" when ok)
     # what the validity rules (SPEC §2) read: oriented vanishing points of both images (k,3)
-    # and, per family, the pixel points of each of its lines in the current image
+    # and, per family, the pixel points of each of its lines in the current image; once they
+    # have been applied, only {"failed": the rules that failed}
     checks: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -95,10 +96,11 @@ def _rule_args(res: VisionResult) -> dict:
 
 
 def _with_verdict(res: VisionResult, v) -> VisionResult:
-    ch = res.checks
     quality = dict(res.quality)
     quality.update(v.values)
-    checks = dict(ch, failed=v.failed)
+    # the evidence has served: only the verdict goes on (a frame's lines and residuals would
+    # otherwise cross from the worker to the main process with every result, 6 kB a frame)
+    checks = {"failed": v.failed}
     if v.ok:
         return replace(res, quality=quality, checks=checks)
     return replace(res, status=v.status, alpha=None, quality=quality, reason=v.reason,
