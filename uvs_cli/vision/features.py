@@ -127,28 +127,47 @@ def fit_families(items: Sequence[tuple[BoardSpec, BoardCorners, str]]) -> list[F
         # the residual from the points themselves, not as the eigenvalue (which is only good
         # to rounding of the larger one: 1e-7 px where the points are exactly on their line)
         sq = np.bincount(line, np.einsum("ij,ij->i", off, normal[line]) ** 2, minlength=len(sels))
-    out: list[FamilyFit | None] = []
+    # each family's lines at once: sorted along the family's axis, line by line, in one sort
+    made = []
     for p in prep:
         if p is None or p[4] < 2:
-            out.append(None)
+            made.append(None)
             continue
         T, corners, along, first, n_lines = p
-        rows, lines, segs, line_points = [], [], [], []
-        sq_res, n_res = 0.0, 0
-        for j in range(first, first + n_lines):
-            sel, line_c = sels[j], lines_c[j]
-            rows.append(np.sqrt(len(sel)) * line_c)
-            line_px = line_c @ T
-            lines.append(line_px / np.linalg.norm(line_px))
-            sq_res += float(sq[j]) / T[0, 0] ** 2
-            n_res += len(sel)
-            o = sel[np.argsort(along[sel])]
-            segs.append((corners.xy[o[0]], corners.xy[o[-1]]))
-            line_points.append(corners.xy[o])
-        cp = common_point(np.array(rows))
-        vp = normalize_h(np.linalg.solve(T, cp.point))
-        out.append(FamilyFit(lines, _orient(vp, segs), float(np.sqrt(sq_res / max(n_res, 1))),
-                             cp.residual / np.sqrt(len(rows)), line_points))
+        js = np.arange(first, first + n_lines)
+        rows = np.sqrt(counts[js])[:, None] * lines_c[js]
+        line_px = lines_c[js] @ T
+        lines = line_px / np.linalg.norm(line_px, axis=1)[:, None]
+        cat = np.concatenate([sels[j] for j in js])
+        of_line = np.repeat(np.arange(n_lines), counts[js])
+        o = cat[np.lexsort((along[cat], of_line))]
+        ends = np.cumsum(counts[js])
+        p0, p1 = corners.xy[o[ends - counts[js]]], corners.xy[o[ends - 1]]
+        line_points = np.split(corners.xy[o], ends[:-1])
+        rms = float(np.sqrt(np.sum(sq[js]) / T[0, 0] ** 2 / max(int(ends[-1]), 1)))
+        made.append((T, rows, list(lines), p0, p1, rms, line_points))
+    # the common point of every family's lines, families with as many lines solved together
+    points: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    by_n: dict[int, list[int]] = {}
+    for i, m in enumerate(made):
+        if m is not None:
+            by_n.setdefault(len(m[1]), []).append(i)
+    for n, idx in by_n.items():
+        _, sv, vt = np.linalg.svd(np.array([made[i][1] for i in idx]), full_matrices=True)
+        sv = np.concatenate([sv, np.zeros((len(idx), 3 - sv.shape[1]))], axis=1)
+        for i, v, s_ in zip(idx, vt[:, 2], sv):
+            points[i] = (v / np.linalg.norm(v), s_)
+    out: list[FamilyFit | None] = []
+    for i, m in enumerate(made):
+        if m is None:
+            out.append(None)
+            continue
+        T, rows, lines, p0, p1, rms, line_points = m
+        cp_point, cp_sv = points[i]
+        vp = normalize_h(np.linalg.solve(T, cp_point))
+        score = float(np.sum((vp[:2] - vp[2] * p0) * (p1 - p0)))
+        out.append(FamilyFit(lines, -vp if score < 0 else vp, rms,
+                             float(cp_sv[2]) / np.sqrt(len(rows)), line_points))
     return out
 
 
