@@ -889,7 +889,7 @@ def annotate(
     refuse_existing(*(p for p in (out, Path(out).with_suffix(".png")) if not _same_file(p, log)), force=force)
     with open_log(log) as reader:
         choice = guess_image_topic(reader, topic)
-        picked = pick_frame(reader, choice.topic, frame)
+        picked = pick_frame(reader, choice.topic, frame, gray=True)
     label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
     gray = to_gray(picked.image)
     if kind == "dots":

@@ -117,7 +117,7 @@ def _sample_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
         if raw.topic != topic:
             continue
         if k in want:
-            image, _, _ = decode_image(raw)
+            image, _, _ = decode_image(raw, gray=True)
             if image is not None:
                 out.append(to_gray(image))
         k += 1
@@ -258,7 +258,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
     with open_log(log) as reader:
         choice = guess_image_topic(reader, topic)
         guesses.append((f"topic: {choice.topic}", choice.reason))
-        first = pick_frame(reader, choice.topic, "first")
+        first = pick_frame(reader, choice.topic, "first", gray=True)
         h, w = first.image.shape[:2]
         info_topic = _camera_info_topic(reader, choice.topic)
         if info_topic is not None:
@@ -334,7 +334,7 @@ def _steady_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
         if raw.topic != topic:
             continue
         if k % stride == 0 and len(out) < n:
-            image, _, _ = decode_image(raw)
+            image, _, _ = decode_image(raw, gray=True)
             if image is not None:
                 out.append(to_gray(image))
         k += 1

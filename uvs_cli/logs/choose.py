@@ -90,9 +90,10 @@ def parse_frame(value: str | float) -> str | float:
     return t
 
 
-def pick_frame(reader: LogReader, topic: str, frame: str | float) -> PickedFrame:
+def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = False) -> PickedFrame:
     """The first decodable image on ``topic`` (``first``), the last one (``last``), or the first
-    at or after ``frame`` seconds of the log start. Only the chosen image is decoded."""
+    at or after ``frame`` seconds of the log start. Only the chosen image is decoded (``gray``:
+    as decode_image's)."""
     frame = parse_frame(frame)
     start: int | None = None
     chosen: tuple[RawMessage, int] | None = None
@@ -108,12 +109,12 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float) -> PickedFrame
             chosen = (raw, n - 1)
             continue
         if frame == DesiredKind.FIRST or round((raw.log_time - start)) >= round(float(frame) * 1e9):
-            image, status, _ = decode_image(raw)
+            image, status, _ = decode_image(raw, gray)
             if image is not None:
                 return PickedFrame((raw.log_time - start) * 1e-9, image, raw, n - 1, n)
             bad.append((raw, n - 1))
     if frame == DesiredKind.LAST and chosen is not None:
-        image, _, reason = decode_image(chosen[0])
+        image, _, reason = decode_image(chosen[0], gray)
         if image is None:
             raise LogError(f"{reader.path}: the last image on {topic} cannot be decoded ({reason})")
         raw, index = chosen

@@ -271,14 +271,18 @@ def raw_pixels(encoding: str, width: int, height: int, step: int, is_bigendian: 
     return np.array(img, copy=True, order="C")
 
 
-def compressed_pixels(fmt: str, data) -> np.ndarray:
-    """Gray or BGR uint8 image of jpeg/png data; ValueError for compressedDepth or bad data."""
+def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:
+    """Gray or BGR uint8 image of jpeg/png data; ValueError for compressedDepth or bad data.
+    ``gray``: a JPEG is decoded to grey directly (its luma, for a third less work: the BGR
+    decode's grey differs from it by rounding, and by a few levels at colour edges, where the
+    chroma is subsampled); other data as without."""
     if "compresseddepth" in fmt.lower().replace(" ", ""):
         raise ValueError(f"compressedDepth images are not supported (format {fmt!r}: depth, not intensity)")
     buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.view(np.uint8).reshape(-1)
     if buf.size == 0:
         raise ValueError("empty compressed image data")
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    jpeg = buf.size > 2 and buf[0] == 0xFF and buf[1] == 0xD8       # the JPEG start-of-image marker
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if gray and jpeg else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{fmt or 'compressed'} data does not decode")
     if img.dtype == np.uint16:
@@ -290,7 +294,8 @@ def compressed_pixels(fmt: str, data) -> np.ndarray:
     return img
 
 
-def pixels(msg: ImageMsg) -> np.ndarray:
+def pixels(msg: ImageMsg, gray: bool = False) -> np.ndarray:
+    """The message's image (compressed_pixels' ``gray``: a JPEG decoded to grey)."""
     if msg.compressed:
-        return compressed_pixels(msg.encoding, msg.data)
+        return compressed_pixels(msg.encoding, msg.data, gray)
     return raw_pixels(msg.encoding, msg.width, msg.height, msg.step, msg.is_bigendian, msg.data)

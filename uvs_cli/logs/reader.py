@@ -68,21 +68,24 @@ def family_of(message_encoding: str) -> str:
     return {"cdr": "ros2", "ros1": "ros1"}.get(message_encoding, "json")
 
 
-def decode_image(raw: RawMessage) -> tuple[np.ndarray | None, str, str]:
-    """(image, status, reason) of an image message; never raises for bad data.
+def decode_image(raw: RawMessage, gray: bool = False) -> tuple[np.ndarray | None, str, str]:
+    """(image, status, reason) of an image message; never raises for bad data. ``gray``: for
+    a grey image (a JPEG decoded to grey directly; what every grey use of a log's frames asks,
+    so that they all see the same pixels).
 
     Top-level and stateless apart from caches, so it can run in worker processes.
     """
     try:
         msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
                                   raw.message_encoding, raw.data, raw.log_time)
-        return pixels(msg), OK, ""
+        return pixels(msg, gray), OK, ""
     except Exception as exc:  # noqa: BLE001 - any undecodable frame is a bad_image, not a crash
         return None, BAD, reason_of(exc)
 
 
-def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
-    """A Frame of one image RawMessage (header parsed; pixels only when ``decode``)."""
+def frame_of(raw: RawMessage, decode: bool = True, gray: bool = False) -> Frame:
+    """A Frame of one image RawMessage (header parsed; pixels only when ``decode``; ``gray``:
+    as decode_image's)."""
     try:
         msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
                                   raw.message_encoding, raw.data, raw.log_time)
@@ -91,7 +94,7 @@ def frame_of(raw: RawMessage, decode: bool = True) -> Frame:
     if not decode:
         return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, OK, "", raw)
     try:
-        return Frame(msg.stamp_ns, raw.log_time, pixels(msg), msg.frame_id, OK, "", raw)
+        return Frame(msg.stamp_ns, raw.log_time, pixels(msg, gray), msg.frame_id, OK, "", raw)
     except Exception as exc:  # noqa: BLE001
         return Frame(msg.stamp_ns, raw.log_time, None, msg.frame_id, BAD, reason_of(exc), raw)
 
@@ -564,11 +567,12 @@ class LogReader:
         """Every message of the log, in file order, for the byte-exact copy."""
         return self._source.messages(None)
 
-    def iter_frames(self, topic: str | None = None, decode: bool = True) -> Iterator[Frame]:
-        """Frames of an image topic (``choose_topic(topic)``); bad frames come with a status."""
+    def iter_frames(self, topic: str | None = None, decode: bool = True, gray: bool = False) -> Iterator[Frame]:
+        """Frames of an image topic (``choose_topic(topic)``); bad frames come with a status.
+        ``gray``: the grey pixels the replay measures (decode_image's)."""
         topic = self.choose_topic(topic) if topic is None or topic != self._chosen else topic
         for raw in self._source.messages({topic}):
-            yield frame_of(raw, decode)
+            yield frame_of(raw, decode, gray)
 
     def find_raw(self, topic: str, kind: str, seconds: float | None = None) -> RawMessage | None:
         """The first (``kind`` "first") or last ("last") message on ``topic`` in read order, or
@@ -600,10 +604,12 @@ class LogReader:
             last = raw
         return last if kind == DesiredKind.LAST else None
 
-    def iter_all(self, topic: str, decode: bool = True) -> Iterator[tuple[RawMessage, Frame | None]]:
-        """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay."""
+    def iter_all(self, topic: str, decode: bool = True, gray: bool = False
+                 ) -> Iterator[tuple[RawMessage, Frame | None]]:
+        """Every message once, with its Frame when it is on ``topic``: one pass for copy + replay
+        (``gray``: as decode_image's)."""
         for raw in self._source.messages(None):
-            yield raw, (frame_of(raw, decode) if raw.topic == topic else None)
+            yield raw, (frame_of(raw, decode, gray) if raw.topic == topic else None)
 
 
 def _close_source(source) -> None:

@@ -26,7 +26,14 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
     if kind == "image":
         import cv2
         path = Path(spec.path)
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        # a JPEG as a log's frames are decoded (to grey directly): one saved from the log is
+        # then that very frame
+        try:
+            with open(path, "rb") as f:
+                jpeg = f.read(2) == b"\xff\xd8"
+        except OSError:
+            jpeg = False
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if jpeg else cv2.IMREAD_UNCHANGED)
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
         gray = to_gray(img)
@@ -62,7 +69,7 @@ def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
                        f"{Path(target.path).name} is tracked through the log, so desired must be "
                        f"first, last or <seconds>")
     try:
-        seeded, des = kind.desired(timed_grays(reader.iter_all(topic), to_gray), spec.kind, spec.seconds)
+        seeded, des = kind.desired(timed_grays(reader.iter_all(topic, gray=True), to_gray), spec.kind, spec.seconds)
     except ValueError as ex:
         raise UvsError(f"{log}: {Path(target.path).name}: {ex}") from None
     what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")

@@ -100,7 +100,7 @@ def decode_detect(target: Any, raw: RawMessage, des: Any = None,
     OpenCV chokes on is a bad image of the log, not a crash of the run."""
     import cv2
 
-    fr = frame_of(raw, decode=True)
+    fr = frame_of(raw, decode=True, gray=True)
     lt = int(raw.log_time)
     if fr.image is None:
         return FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason)
@@ -161,7 +161,7 @@ def _lead_gray(job: Job, seg: Segment) -> np.ndarray | None:
     lead = seg.lead_raw
     if seg.lead_loc is not None:
         lead = read_located(Path(job.path), [seg.lead_loc], job.channels, job.validate_crc)[0][0]
-    fr0 = frame_of(lead, decode=True) if lead is not None else None
+    fr0 = frame_of(lead, decode=True, gray=True) if lead is not None else None
     if fr0 is None or fr0.image is None:
         return None
     return to_gray(fr0.image)
@@ -185,7 +185,7 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
         if raw is None:  # its chunk is damaged: the copy leaves it out, and so does the replay
             out.append(FrameInput(0, "", seg.locs[k].log_time, Status.SKIPPED, why))
             continue
-        fr = frame_of(raw, decode=True)
+        fr = frame_of(raw, decode=True, gray=True)
         lt = int(raw.log_time)
         if fr.image is None:
             out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason))

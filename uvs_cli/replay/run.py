@@ -336,7 +336,7 @@ def _tracked_views(reader: Any, topic: str, goal: Goal, stride: int,
 
     kind = kind_of(goal.target)
     tracker = kind.make_tracker(max_track_frames)
-    for k, (_, gray) in enumerate(timed_grays(reader.iter_all(topic), to_gray)):
+    for k, (_, gray) in enumerate(timed_grays(reader.iter_all(topic, gray=True), to_gray)):
         corners = tracker.update(gray, kind.detect(gray))
         if k % stride == 0:
             yield FrameInput(0, corners=corners)

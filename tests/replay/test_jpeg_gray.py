@@ -1,0 +1,80 @@
+"""A colour JPEG log: every grey use of its frames decodes them to grey directly (the JPEG's
+luma), so the desired image is recognised among the frames and a JPEG file saved from the log
+is that very frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from uvs_cli.config import load_config
+from uvs_cli.logs.messages import header_dict
+from uvs_cli.logs.readback import read_derived
+from uvs_cli.logs.reader import open_log
+from uvs_cli.logs.writer import OutputWriter
+from uvs_cli.replay.run import ReplayOptions, replay
+from uvs_testing import make_golden
+
+ROOT = Path(__file__).resolve().parents[2]
+MG = make_golden()
+TOPIC = "/camera/image_raw/compressed"
+N = 24
+
+
+def _tinted(gray: np.ndarray) -> np.ndarray:
+    """BGR with a colour cast: its luma and its cvtColor grey differ by rounding."""
+    g = gray.astype(np.float64)
+    return np.clip(np.rint(np.dstack([g * 0.8, g, np.minimum(255, g * 1.1 + 8)])), 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def colour_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("jpeg_gray")
+    src = open_log(ROOT / "fixtures/logs/approach.mcap")
+    frames = [f for f in src.iter_frames(TOPIC)][:N]
+    log, jpegs = d / "colour.mcap", []
+    with OutputWriter(log, "ros2", compression="none") as w:
+        for f in frames:
+            gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY) if f.image.ndim == 3 else f.image
+            ok, jpg = cv2.imencode(".jpg", _tinted(gray), [cv2.IMWRITE_JPEG_QUALITY, 90])
+            jpegs.append(jpg.tobytes())
+            w.write_message(TOPIC, "sensor_msgs/msg/CompressedImage",
+                            {"header": header_dict(f.stamp_ns, "camera"), "format": "jpeg", "data": jpegs[-1]},
+                            f.stamp_ns)
+    return d, log, jpegs
+
+
+def test_the_frames_are_their_luma_and_differ_from_the_colour_grey(colour_log):
+    _, log, jpegs = colour_log
+    gray = [f.image for f in open_log(log).iter_frames(TOPIC, gray=True)]
+    colour = [f.image for f in open_log(log).iter_frames(TOPIC)]
+    for g, c, jpg in zip(gray, colour, jpegs):
+        assert g.ndim == 2 and c.ndim == 3
+        np.testing.assert_array_equal(g, cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE))
+        diff = np.abs(g.astype(int) - cv2.cvtColor(c, cv2.COLOR_BGR2GRAY))
+        # chroma is subsampled: the colour decode's grey departs from the luma at colour edges
+        assert diff.max() <= 8 and diff.mean() < 0.5, (diff.max(), diff.mean())
+    assert any(np.any(g != cv2.cvtColor(c, cv2.COLOR_BGR2GRAY)) for g, c in zip(gray, colour))
+
+
+def test_the_desired_frame_is_found_and_a_jpeg_saved_from_the_log_is_it(colour_log, tmp_path):
+    d, log, jpegs = colour_log
+    target = ROOT / "fixtures/targets/two_face_charuco.yaml"
+    saved = tmp_path / "desired.jpg"
+    saved.write_bytes(jpegs[-1])
+    runs = {}
+    for name, desired in (("last", "last"), ("file", str(saved))):
+        cfg = load_config(MG.write_config(tmp_path / f"{name}.yaml", target, topic=TOPIC, desired=desired))
+        out = tmp_path / f"{name}.mcap"
+        replay(ReplayOptions(log=log, config=cfg, out=out, jobs=2))
+        runs[name] = read_derived(out)
+    last = runs["last"]["/uvs/state"][-1]
+    # detected afresh as the desired image: at the goal to rounding (tracked into, its corners
+    # would be a thousandth of a pixel or more off the desired ones)
+    assert last["valid"] and np.max(np.abs(last["e"])) < 1e-12 and np.max(np.abs(last["qv"])) < 1e-12
+    assert sum(s["valid"] for s in runs["last"]["/uvs/state"]) >= N - 2
+    for topic in ("/uvs/cmd", "/uvs/state"):
+        assert runs["file"][topic] == runs["last"][topic], topic
