@@ -358,12 +358,27 @@ def known_camera_start(A: np.ndarray, specs: Sequence, cur_boards: Sequence, des
     return replace(_start_at(A, specs, cur_boards, des_boards, homs_cur, homs_des), A_fixed=A)
 
 
+_DES_POSES: dict[bytes, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _desired_poses(A: np.ndarray, Hs: Sequence[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """plane_pose of each desired homography under A: with the camera known, the same for every
+    frame of a log (the desired image does not change), so computed once (keyed by content)."""
+    key = np.ascontiguousarray(A, float).tobytes() + b"".join(np.ascontiguousarray(H, float).tobytes() for H in Hs)
+    hit = _DES_POSES.get(key)
+    if hit is None:
+        if len(_DES_POSES) >= 16:
+            _DES_POSES.clear()
+        hit = _DES_POSES[key] = [plane_pose(A, H) for H in Hs]
+    return hit
+
+
 def _start_at(A0: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
               homs_cur: Sequence[tuple[np.ndarray, float]],
               homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart:
     """The model, with the poses of the boards and the motion read off the homographies under A0."""
     Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
-    des_poses = [plane_pose(A0, H) for H in Hs_des]
+    des_poses = _desired_poses(A0, Hs_des)
     cur_poses = [plane_pose(A0, H) for H in Hs_cur]
     R0 = nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
     xf0 = np.mean([tc - R0 @ td for (_, td), (_, tc) in zip(des_poses, cur_poses)], axis=0)
