@@ -18,7 +18,7 @@ else: so the time from process start to the first frame, and the process tree's 
 first and the last frame (sampled from /proc every 50 ms, workers included) over 2 cores.
 Ratios: the script's wall time over the replay's in the same round, median over rounds.
 
-The table by stage and by process comes from one more replay of each 90-frame JPEG log with
+The table by stage and by process comes from one more replay of each JPEG log (90 and 900 frames) with
 every stage's function wrapped (CPU time of its thread, outermost call only), in the main
 process, its writer thread and the workers; with --baseline-src DIR also for the code in DIR
 (a checkout of an earlier revision), as "before". Then the accuracy table and the resting
@@ -521,11 +521,12 @@ def main() -> int:
             a = run_anchor(lg)["mean_cmd"]
             lines.append(f"| {lg['rig']}, {lg['frames']} frames {lg['encoding']} | `{a.split('command ')[-1]}` | "
                          f"`{mean_command(out)}` |")
-    lines += ["", "## CPU by stage and by process (ms a frame, one instrumented run of each 90-frame JPEG log)", ""]
-    for lg in (x for x in all_logs if x["kind"] == "short" and x["encoding"] == "jpeg"):
+    lines += ["", "## CPU by stage and by process (ms a frame, one instrumented run of each JPEG log)", ""]
+    for lg in (x for x in all_logs if x["encoding"] == "jpeg"):
+        what = f"{lg['rig']}, {lg['frames']} frames"
         if args.baseline_src:
-            lines += stage_lines(f"Before ({lg['rig']})", stage_table(lg, args.baseline_src))
-        lines += stage_lines(f"Now ({lg['rig']})", stage_table(lg))
+            lines += stage_lines(f"Before ({what})", stage_table(lg, args.baseline_src))
+        lines += stage_lines(f"Now ({what})", stage_table(lg))
     acc = ra.accuracy()
     ok, text = ra.tracking_verdict(acc)
     verdicts.append((text, ok))

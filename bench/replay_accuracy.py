@@ -54,6 +54,12 @@ def scenes() -> list[dict]:
         out += [{"label": f"{bench}, {name}", "rig": rig, "path": path, "config": cfg,
                  "poses": mg.trajectory(br.N_FRAMES), "extra": extra, "rest": False} for name, extra in modes]
         if rig == SHIPPED:
+            # the long log: the causal Â settles on it (vision.camera.SETTLED_SIGMA), which the
+            # 90-frame ones are too short for
+            long_log = br.OUT / f"{stem}_{br.N_LONG}_jpeg.mcap"
+            br.make_log(long_log, target, br.N_LONG, True)
+            out.append({"label": f"{rig}, {br.N_LONG} frames jpeg, {DEFAULT}", "rig": rig, "path": long_log,
+                        "config": cfg, "poses": mg.trajectory(br.N_LONG), "extra": [], "rest": False})
             rest = br.OUT / f"{stem}_{br.N_FRAMES}_rgb8_rest.mcap"
             br.make_log(rest, target, br.N_FRAMES, False, rest_poses())
             out += [{"label": f"{rig}, resting scene, {name}", "rig": rig, "path": rest, "config": cfg,
