@@ -78,3 +78,26 @@ def test_the_desired_frame_is_found_and_a_jpeg_saved_from_the_log_is_it(colour_l
     assert sum(s["valid"] for s in runs["last"]["/uvs/state"]) >= N - 2
     for topic in ("/uvs/cmd", "/uvs/state"):
         assert runs["file"][topic] == runs["last"][topic], topic
+
+
+def test_frames_of_another_size_than_the_desired_image_are_refused_in_words(colour_log, tmp_path):
+    """A desired image at three quarters of the log's resolution (a resized file): every frame is a
+    bad_image that says both sizes, in the replay and in a ServoStep loop alike; nothing
+    reaches the camera estimate or the fits (which would fail on it)."""
+    from uvs_cli import ServoStep
+
+    _, log, jpegs = colour_log
+    last = cv2.imdecode(np.frombuffer(jpegs[-1], np.uint8), cv2.IMREAD_GRAYSCALE)
+    small = cv2.resize(last, (last.shape[1] * 3 // 4, last.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(tmp_path / "small.png"), small)
+    cfg = load_config(MG.write_config(tmp_path / "small.yaml", ROOT / "fixtures/targets/two_face_charuco.yaml",
+                                      topic=TOPIC, desired=str(tmp_path / "small.png")))
+    want = f"{last.shape[1]}×{last.shape[0]} px and the desired image {small.shape[1]}×{small.shape[0]}"
+    summary = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "small.mcap", jobs=2))
+    assert summary.verdict.startswith("no frame gave a valid measurement (mostly bad_image") and want in summary.verdict
+    states = read_derived(summary.out)["/uvs/state"]
+    assert len(states) == N and not any(s["valid"] for s in states)
+    step = ServoStep(cfg, small)
+    for fr in list(open_log(log).iter_frames(TOPIC, gray=True))[:12]:
+        r = step.frame(fr.image, fr.stamp_ns)
+        assert not r.valid and r.status == "bad_image" and want in r.reason

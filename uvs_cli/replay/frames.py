@@ -29,7 +29,7 @@ from uvs_cli.logs.mcap_chunks import RawMessage
 from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import FrameInput
 from uvs_cli.status import Status
-from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend
+from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend, other_size
 from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.camera import camera_view, measure_many_with_camera
 from uvs_cli.vision.estimators import measure, measure_many
@@ -189,6 +189,11 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
         lt = int(raw.log_time)
         if fr.image is None:
             out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason))
+            continue
+        # the desired image's size: a frame of another is refused here, before its camera view
+        why = other_size((int(fr.image.shape[1]), int(fr.image.shape[0])), getattr(job.des, "size", None))
+        if why:
+            out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, why))
             continue
         try:
             gray = to_gray(fr.image)

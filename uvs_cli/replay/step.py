@@ -24,7 +24,7 @@ from uvs_cli.errors import UvsError
 from uvs_cli.status import Status
 from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import quality_status
-from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, same_value
+from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, other_size, same_value
 from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, explain_missing_target, to_gray
 from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure
 from uvs_cli.vision.explain import point_states, present
@@ -265,6 +265,11 @@ class ServoStep:
         t = int(inp.stamp_ns) * 1e-9
         vr: Any = None
         corners: Any = None
+        why = other_size(inp.size, getattr(self.desired, "size", None)) if inp.status == Status.OK else ""
+        if why:
+            if inp.gray is None and inp.corners is not None and self._ahead:
+                self._ahead.popleft()       # advanced already: its place in the queue goes with it
+            inp = FrameInput(inp.stamp_ns, inp.frame_id, inp.log_time_ns, Status.BAD_IMAGE, why)
         if inp.gray is not None:
             corners = self.tracker.update(inp.gray, inp.corners)
             self.camera.add(corners)

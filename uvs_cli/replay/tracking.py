@@ -15,7 +15,7 @@ import numpy as np
 
 from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
 
-__all__ = ["KEYFRAME_EVERY", "SegmentFrontend", "image_key", "is_image", "same_value"]
+__all__ = ["KEYFRAME_EVERY", "SegmentFrontend", "image_key", "is_image", "other_size", "same_value"]
 
 # (shape, CRC-32 of every SAMPLE_ROWS-th row, CRC-32 of the whole image)
 ImageKey = tuple[tuple[int, ...], int, int]
@@ -36,6 +36,15 @@ def is_image(gray: np.ndarray, key: ImageKey) -> bool:
     g = np.ascontiguousarray(gray)
     return (tuple(g.shape) == key[0] and _sample_crc(g) == key[1]
             and zlib.crc32(g.data.cast("B")) == key[2])
+
+
+def other_size(size: tuple[int, int] | None, desired: tuple[int, int] | None) -> str:
+    """Why a frame of ``size`` (w, h) cannot be measured against a desired image of ``desired``
+    ("" when it can): pixels of two resolutions are two cameras, one A cannot map both."""
+    if size is None or not desired or tuple(size) == tuple(desired):
+        return ""
+    return (f"the image is {size[0]}×{size[1]} px and the desired image {desired[0]}×{desired[1]}: "
+            f"they must come from one camera at one resolution")
 
 
 def _sample_crc(g: np.ndarray) -> int:
