@@ -121,6 +121,7 @@ def test_without_camera_info_the_bounds_come_from_the_image_size(tmp_path):
     r = _uvs("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "a.yaml", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "no camera_info topic" in r.stdout and "640x480" in r.stdout
+    assert "/sim/intrinsics: the simulator's true camera, not taken" in r.stdout     # said, not silent
     cfg = yaml.safe_load((tmp_path / "a.yaml").read_text())
     assert cfg["bounds"] == bounds_from_size(640, 480) and _holds(cfg["bounds"], TRUE_A)
 

@@ -273,9 +273,12 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
                 "reads camera_info"))
         else:
             bounds = bounds_from_size(w, h)
+            sim = [t.topic for t in reader.topics() if t.type in CAMERA_INFO_TYPES and t.topic.startswith("/sim/")]
+            which = (f"no camera_info topic ({', '.join(sim)}: the simulator's true camera, not taken)"
+                     if sim else "no camera_info topic")
             guesses.append((
                 "bounds: " + _bounds_text(bounds),
-                f"no camera_info topic: from the {w}x{h} images and a horizontal field of view of "
+                f"{which}: from the {w}x{h} images and a horizontal field of view of "
                 f"{FOV_RANGE_DEG[0]:g}..{FOV_RANGE_DEG[1]:g} degrees (fx = (w/2)/tan(fov/2)), "
                 "the principal point anywhere in the image; narrow them if you know your camera"))
         singles = [t.topic for t in reader.topics() if t.is_image and t.count == 1
