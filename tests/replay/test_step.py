@@ -43,10 +43,12 @@ def _same(a, b, rtol: float) -> bool:
 # Frame by frame (--no-track) the replay measures each frame alone, as the loop does; in
 # segments it measures a segment's frames together (measure_many), and a lone frame takes the
 # same batched pinhole path (test_batched_and_lone_measurements_are_equal): equal bit for bit.
-# frame by frame (--no-track): CI's slow set; the default run has both logs tracked
+# frame by frame (--no-track), and the faults log tracked: CI's slow set; the default run has
+# the approach log tracked (the faults log's invalid frames are in its golden test)
 @pytest.mark.parametrize("case, track, rtol", [pytest.param("approach", False, 0.0, marks=pytest.mark.slow),
                                                pytest.param("faults", False, 0.0, marks=pytest.mark.slow),
-                                               ("approach", True, 0.0), ("faults", True, 0.0)])
+                                               ("approach", True, 0.0),
+                                               pytest.param("faults", True, 0.0, marks=pytest.mark.slow)])
 def test_a_plain_loop_gives_the_replays_commands_and_states(case, track, rtol, tmp_path):
     log, config = (ROOT / p for p in CASES[case])
     cfg = load_config(config)
