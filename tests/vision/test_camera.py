@@ -95,8 +95,8 @@ def rendered_log(target, rig):
     return des, frames
 
 
-@pytest.fixture(scope="module")
-def causal(target, rendered_log):
+def _estimate(target, rendered_log) -> tuple[CameraEstimate, list]:
+    """The causal estimate over the rendered log, and its Â after each frame."""
     des, frames = rendered_log
     est = CameraEstimate()
     est.add(camera_view(target, des))
@@ -105,6 +105,11 @@ def causal(target, rendered_log):
         est.add(camera_view(target, cur))
         history.append(est.current)
     return est, history
+
+
+@pytest.fixture(scope="module")
+def causal(target, rendered_log):
+    return _estimate(target, rendered_log)
 
 
 def test_causal_estimate_at_the_last_frame_is_within_the_aim(causal):
@@ -143,12 +148,7 @@ def test_a_settled_estimate_takes_no_more_views_and_was_the_unsettled_one_until_
     sigmas = [np.max(m.sigma) / m.A[0, 0] for m in history if m is not None]
     level = 0.5 * (sigmas[0] + sigmas[-1])           # crossed within the log
     monkeypatch.setattr(camera, "SETTLED_SIGMA", level)
-    est = CameraEstimate()
-    est.add(camera_view(target, des))
-    got = []
-    for cur, _ in frames:
-        est.add(camera_view(target, cur))
-        got.append(est.current)
+    est, got = _estimate(target, rendered_log)
     k = next(i for i, m in enumerate(got) if est.settled and m is est.current)
     assert 0 < k < len(frames) - 1 and est.settled
     assert np.max(est.current.sigma) <= level * 0.5 * (est.current.A[0, 0] + est.current.A[1, 1])
