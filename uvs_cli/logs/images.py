@@ -271,6 +271,11 @@ def raw_pixels(encoding: str, width: int, height: int, step: int, is_bigendian: 
     return np.array(img, copy=True, order="C")
 
 
+def is_jpeg(head: bytes | np.ndarray) -> bool:
+    """Whether data starting with ``head`` is a JPEG (its start-of-image marker)."""
+    return len(head) >= 2 and int(head[0]) == 0xFF and int(head[1]) == 0xD8
+
+
 def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:
     """Gray or BGR uint8 image of jpeg/png data; ValueError for compressedDepth or bad data.
     ``gray``: a JPEG is decoded to grey directly (its luma, for a third less work: the BGR
@@ -281,8 +286,7 @@ def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:
     buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.view(np.uint8).reshape(-1)
     if buf.size == 0:
         raise ValueError("empty compressed image data")
-    jpeg = buf.size > 2 and buf[0] == 0xFF and buf[1] == 0xD8       # the JPEG start-of-image marker
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if gray and jpeg else cv2.IMREAD_UNCHANGED)
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if gray and is_jpeg(buf[:2]) else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{fmt or 'compressed'} data does not decode")
     if img.dtype == np.uint16:
