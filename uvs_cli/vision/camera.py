@@ -80,12 +80,15 @@ class CameraModel:
     converged: bool
     rms_px: float
 
+    def within(self, share: float) -> bool:
+        """Whether the fit converged with every 1σ below ``share`` of the focal length."""
+        f = 0.5 * (self.A[0, 0] + self.A[1, 1])
+        return bool(self.converged and np.all(np.isfinite(self.sigma)) and np.max(self.sigma) <= share * f)
+
     @property
     def determined(self) -> bool:
         """Whether Â is good enough to measure with (DETERMINED_SIGMA, FIT_MAX_RMS_PX)."""
-        f = 0.5 * (self.A[0, 0] + self.A[1, 1])
-        return bool(self.converged and np.all(np.isfinite(self.sigma))
-                    and np.max(self.sigma) <= DETERMINED_SIGMA * f and self.rms_px <= FIT_MAX_RMS_PX)
+        return self.within(DETERMINED_SIGMA) and self.rms_px <= FIT_MAX_RMS_PX
 
     def describe(self) -> dict[str, float]:
         """{fx, fy, skew, cx, cy, their sigma_*, and the fit's rms_px} in px, for the quality
@@ -166,11 +169,10 @@ class CameraEstimate:
 
     @property
     def settled(self) -> bool:
-        """Whether Â is known well enough that no later view can move R̄ measurably."""
+        """Whether Â measures (determined) and is known well enough that no later view can move
+        R̄ measurably (SETTLED_SIGMA): an Â its views do not fit keeps being refitted."""
         m = self.current
-        if m is None or not m.converged or not np.all(np.isfinite(m.sigma)):
-            return False
-        return bool(np.max(m.sigma) <= SETTLED_SIGMA * 0.5 * (m.A[0, 0] + m.A[1, 1]))
+        return m is not None and m.determined and m.within(SETTLED_SIGMA)
 
     def _add(self, view: CameraView, info: np.ndarray | None) -> bool:
         """``add``, with the view's information at the current fit (None: it adds none)."""
