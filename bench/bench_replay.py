@@ -16,7 +16,10 @@ wall time from before the process starts to its exit. `uvs replay` is started th
 launcher that records the wall clock at its first and its last frame (ServoStep.step), nothing
 else: so the time from process start to the first frame, and the process tree's CPU between the
 first and the last frame (sampled from /proc every 50 ms, workers included) over 2 cores.
-Ratios: the script's wall time over the replay's in the same round, median over rounds.
+Ratios: the script's wall time over the replay's in the same round, median over rounds. The
+package's bytecode (and --baseline-src's) is compiled first, as `pip install` leaves it: where
+PYTHONDONTWRITEBYTECODE is set, every replay would otherwise compile some 30 modules again
+(0.1–0.2 s a process), which no installed uvs does.
 
 The table by stage and by process comes from one more replay of each JPEG log (90 and 900 frames) with
 every stage's function wrapped (CPU time of its thread, outermost call only), in the main
@@ -29,6 +32,7 @@ speed aims or tracking's on the resting scene (with --accuracy: tracking's alone
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import statistics
@@ -439,6 +443,8 @@ def main() -> int:
 
     if args.accuracy:
         return ra.write_accuracy_only()
+    for src in [ROOT] + ([args.baseline_src] if args.baseline_src else []):
+        compileall.compile_dir(str(Path(src) / "uvs_cli"), quiet=1)
     all_logs = logs()
     contenders = [("anchor script", None), ("uvs replay (default)", []), ("uvs replay --estimator paper",
                                                                           ["--estimator", "paper"])]
@@ -473,7 +479,7 @@ def main() -> int:
         f"(load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} at the end, 1/5/15 min). Ratio: the "
         "script's wall time over the replay's in the same round, median over rounds. First frame: from "
         "before the process starts to its first frame's step. Busy: the process tree's CPU between its "
-        "first and last frame over 2 cores.", "",
+        "first and last frame over 2 cores. Bytecode compiled first, as `pip install` leaves it.", "",
         "| log | contender | median s | frames/s | ratio to the script | first frame s | busy (2 cores) "
         "| peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
     verdicts: list[tuple[str, bool]] = []
