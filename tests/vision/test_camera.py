@@ -3,6 +3,8 @@
 - exact views (projected corners, no noise): A and the rig exactly;
 - a rendered log with skew (the SPEC §5 approach, detected corners): Â at the last frame within
   1 % of the true fx, fy and 3 px of cx, cy and the skew, and within a few of its own 1σ;
+- a refit started from the last fit (selfcal.WarmStart) reaches the closed-form start's optimum
+  and information, so the schedule does not depend on where a fit started;
 - the refit schedule depends on the views alone, and adding views together (add_many, the
   replay's way) gives every frame the very Â one by one gives it, to the last bit, also when the
   views hold different numbers of corners; so does measuring frames together with one Â;
@@ -19,7 +21,8 @@ from uvs_cli.vision.camera import (CameraEstimate, CameraModel, camera_view, fit
                                   measure_with_camera)
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import measure
-from uvs_cli.vision.selfcal import CameraView, ViewBoard, selfcal_fit
+from uvs_cli.vision.selfcal import (CameraView, ViewBoard, WarmStart, a_covariance, selfcal_fit,
+                                    view_informations)
 
 A_TRUE = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])   # SPEC §5, skew 4
 START = dict(eye=(0.75, 0.18, 0.55), look_at=(0.05, 0.03, 0.10))
@@ -123,6 +126,37 @@ def test_causal_estimate_at_the_last_frame_is_within_the_aim(causal):
         [A_TRUE[0, 0], A_TRUE[1, 1], A_TRUE[0, 1], A_TRUE[0, 2], A_TRUE[1, 2]])
     assert np.all(np.abs(err) < 5 * cam.sigma), (err, cam.sigma)
     assert 2 <= len(est.refits) <= 12, est.refits
+
+
+@pytest.mark.parametrize("first", [2, 5])
+def test_a_refit_from_the_last_fit_reaches_the_closed_form_fits_optimum_and_information(
+        target, rendered_log, first):
+    """The warm start (the last fit's A, rig and poses; new views' poses off their homography)
+    and Zhang's closed form end at the same A and rig to the convergence test's tolerance, and
+    so does what the schedule decides on: tr Cov(Â) of the fit's information plus that of later
+    views (view_informations, about the fitted rig). The fit's information is taken about the
+    fitted rig too (ω_b = 0): about the start's rig instead, that sum depended on the start by
+    ~1e-3, and a refit decided on it came views earlier or later."""
+    des, frames = rendered_log
+    views = [camera_view(target, des)] + [camera_view(target, cur) for cur, _ in frames]
+    early = selfcal_fit(views[:first])
+    assert early is not None and early.converged
+    n = first + 4
+    warm = WarmStart(early, early.poses + (None,) * (n - first))
+    cold, hot = selfcal_fit(views[:n]), selfcal_fit(views[:n], warm=warm)
+    assert cold is not None and hot is not None and cold.converged and hot.converged
+    np.testing.assert_allclose(hot.A, cold.A, rtol=1e-8, atol=1e-8)
+    for b in cold.boards:
+        np.testing.assert_allclose(hot.rig[b][0], cold.rig[b][0], atol=1e-9)
+        np.testing.assert_allclose(hot.rig[b][1], cold.rig[b][1], atol=1e-9)
+    later = views[n:]
+
+    def trace_with_later(fit) -> float:
+        info = fit.info + sum(i for i, _ in view_informations(fit, later))
+        return float(np.trace(a_covariance(info, fit.f0)))
+    tc, th = trace_with_later(cold), trace_with_later(hot)
+    assert abs(th / tc - 1) < 1e-8, (tc, th)
+    assert abs(hot.rms_px / cold.rms_px - 1) < 1e-8
 
 
 def test_refit_schedule_depends_on_the_views_only(target, rendered_log, causal):

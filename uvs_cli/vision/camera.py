@@ -32,8 +32,8 @@ from uvs_cli.vision.estimators import KNOWN_CAMERA, measure_many
 from uvs_cli.vision.features import board_homographies
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.pinhole import board_weights
-from uvs_cli.vision.selfcal import (CameraView, SelfCalFit, ViewBoard, a_covariance, selfcal_fit, view_information,
-                                    view_informations)
+from uvs_cli.vision.selfcal import (CameraView, SelfCalFit, ViewBoard, WarmStart, a_covariance, selfcal_fit,
+                                    view_information, view_informations)
 from uvs_cli.vision.target import Target
 
 __all__ = ["CameraModel", "CameraEstimate", "CameraView", "camera_view", "measure_with_camera",
@@ -137,12 +137,15 @@ class CameraEstimate:
         self._info: np.ndarray | None = None        # information on θ of every view so far
         self._trace_at_fit = np.inf                 # tr Cov(Â) at the last fit
         self.refits: list[int] = []                 # the number of views at each fit
+        # per view, its pose under the last fit's A and rig (or None): where the next refit
+        # starts it (selfcal.WarmStart), so a refit starts next to its optimum
+        self._poses: list[tuple | None] = []
 
     def add(self, view: CameraView) -> bool:
         """Take one more view; True when A was refitted (``current`` changed)."""
         if self.fit is None or not view.boards:
             return self._add(view, None)
-        return self._add(view, view_information(self.fit, view)[0])
+        return self._add(view, *view_information(self.fit, view))
 
     def add_many(self, views: Sequence[CameraView]) -> list[CameraModel | None]:
         """``add`` of each view in turn, with the same result: ``current`` after each; the
@@ -160,8 +163,8 @@ class CameraEstimate:
                 break
             fit = self.fit
             infos = view_informations(fit, rest)
-            for view, (info, _) in zip(rest, infos):
-                self._add(view, info)
+            for view, (info, pose) in zip(rest, infos):
+                self._add(view, info, pose)
                 out.append(self.current)
                 if self.fit is not fit:     # refitted: the rest's information is at the new fit
                     break
@@ -174,11 +177,13 @@ class CameraEstimate:
         m = self.current
         return m is not None and m.determined and m.within(SETTLED_SIGMA)
 
-    def _add(self, view: CameraView, info: np.ndarray | None) -> bool:
-        """``add``, with the view's information at the current fit (None: it adds none)."""
+    def _add(self, view: CameraView, info: np.ndarray | None, pose: tuple | None = None) -> bool:
+        """``add``, with the view's information at the current fit (None: it adds none) and its
+        pose there."""
         if self.settled:
             return False
         self.views.append(view)
+        self._poses.append(pose)
         if not view.boards:
             return False
         if self.fit is None:
@@ -202,9 +207,19 @@ class CameraEstimate:
         """Fit A over every view so far (also what a whole-log estimate calls at the end);
         False when Zhang's closed form is not available yet."""
         views, scale = fit_views(self.views, self.max_views)
-        fit = selfcal_fit(views)
+        self._poses += [None] * (len(self.views) - len(self._poses))   # views set, not added
+        warm = None
+        if self.fit is not None:
+            pose_of = {id(v): p for v, p in zip(self.views, self._poses)}
+            warm = WarmStart(self.fit, tuple(pose_of.get(id(v)) for v in views))
+        fit = selfcal_fit(views, warm=warm)
         if fit is None:
             return False
+        if fit.converged:
+            index = {id(v): k for k, v in enumerate(self.views)}
+            for v, pose in zip(views, fit.poses):
+                if pose is not None and id(v) in index:
+                    self._poses[index[id(v)]] = pose
         self.refits.append(len(self.views))
         # the information of every view so far, for the schedule: the fitted views' scaled by
         # how many views they stand for (exactly theirs while every view is fitted)

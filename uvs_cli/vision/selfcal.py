@@ -20,7 +20,12 @@ At the inner optimum (J_pᵀ r = 0) that Jacobian gives the exact gradient J_θ�
 matrix is the joint problem's Gauss–Newton normal matrix with the poses eliminated (the Schur
 complement), so the outer optimum is the joint maximum-likelihood one, and (J_redᵀJ_red)⁻¹ is
 the covariance of θ with every pose marginalised. The start is Zhang's closed form over every
-homography (vision.pinhole.zhang_intrinsics), with the poses read off them.
+homography (vision.pinhole.zhang_intrinsics), with the poses read off them; or, for a refit of
+a growing set of views (``WarmStart``), the last fit's A and rig with its views' poses, which is
+where the new optimum is nearest (a causal estimate refits after its information has grown by a
+constant factor, so the optimum moves by about a σ). Both are run to the same convergence test,
+so they reach the same optimum to its tolerance; a warm fit that does not converge is run again
+from the closed form.
 """
 
 from __future__ import annotations
@@ -259,6 +264,35 @@ def _start(views: Sequence[CameraView], ref: int, slots: tuple[int, ...]):
     return A0, rig, views_pose
 
 
+@dataclass(frozen=True)
+class WarmStart:
+    """Where a refit starts instead of Zhang's closed form: an earlier fit's A and rig, and per
+    view of the refit its pose (R_v, t_v) of the rig under them, or None (a view the earlier fit
+    has not seen: its pose is read off its homography under that A and rig)."""
+    fit: SelfCalFit
+    poses: tuple
+
+
+def _warm_start(views: Sequence[CameraView], ref: int, slots: tuple[int, ...], warm: WarmStart,
+                used: Sequence[int]):
+    """_start's triple from ``warm`` (``used``: the index in the refit's views of each of
+    ``views``); None when the earlier fit has another reference board or other boards."""
+    fit = warm.fit
+    if fit.reference != ref or tuple(fit.boards) != tuple(slots):
+        return None
+    poses = []
+    for i, v in zip(used, views):
+        pose = warm.poses[i] if i < len(warm.poses) else None
+        if pose is None:
+            b = next((b for b in v.boards if b.index == ref), None) or min(
+                (b for b in v.boards if b.index in slots), key=lambda b: b.index)
+            Rc, tc = plane_pose(fit.A, b.H)
+            Rb, tb = fit.rig[b.index]
+            pose = (Rc @ Rb.T, tc - Rc @ Rb.T @ tb)
+        poses.append(pose)
+    return fit.A, dict(fit.rig), poses
+
+
 def _problem(views: Sequence[CameraView], slots: tuple[int, ...], f0: float, rig: dict,
              view_poses: Sequence) -> _Problem:
     n = max(sum(len(b.grid) for b in v.boards if b.index in slots) for v in views)
@@ -283,18 +317,31 @@ def _theta0(A: np.ndarray, f0: float, slots: tuple[int, ...], rig: dict) -> np.n
     return np.concatenate([a] + [np.concatenate([np.zeros(3), rig[b][1]]) for b in slots[1:]])
 
 
-def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATIONS) -> SelfCalFit | None:
+def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATIONS,
+                warm: WarmStart | None = None) -> SelfCalFit | None:
     """The maximum-likelihood A, rig and view poses of ``views`` (module docstring); None when
     the closed-form start is not available (too few views, or the planes too close to parallel).
-    Views with no board in the fit are left out (their pose None)."""
+    Views with no board in the fit are left out (their pose None). ``warm``: start from an
+    earlier fit instead (WarmStart; the closed form when it does not apply or does not converge)."""
     if not any(v.boards for v in views):
         return None
     ref, slots = _boards_in_fit(views)
     used = [i for i, v in enumerate(views) if any(b.index in slots for b in v.boards)]
     sub = [views[i] for i in used]
+    st = _warm_start(sub, ref, slots, warm, used) if warm is not None else None
+    if st is not None:
+        fit = _fit_from(views, used, sub, ref, slots, st, max_iterations)
+        if fit.converged:
+            return fit
     st = _start(sub, ref, slots)
     if st is None:
         return None
+    return _fit_from(views, used, sub, ref, slots, st, max_iterations)
+
+
+def _fit_from(views: Sequence[CameraView], used: Sequence[int], sub: Sequence[CameraView], ref: int,
+              slots: tuple[int, ...], st: tuple, max_iterations: int) -> SelfCalFit:
+    """selfcal_fit from the start ``st`` (A0, rig, the poses of ``sub``)."""
     A0, rig, vp = st
     f0 = float(0.5 * (A0[0, 0] + A0[1, 1]))
     prob = _problem(sub, slots, f0, rig, vp)
@@ -304,10 +351,17 @@ def selfcal_fit(views: Sequence[CameraView], max_iterations: int = MAX_ITERATION
         return r.ravel(), (J.reshape(-1, prob.n_theta) if jac else None)
     fit = levenberg_marquardt(fun, _theta0(A0, f0, slots, rig), max_iterations=max_iterations)
     theta = fit.x
+    # the information at the optimum in the parameters a later view's is computed in
+    # (view_informations: each rig rotation perturbed about its fitted value, ω_b = 0), not
+    # about the start's rotation: the two differ by J_l(ω_b), so a sum of both would depend on
+    # where the fit started (by ~5e-4 of tr Cov(Â) after a closed-form start)
+    Rb, tb, _ = prob.rig(theta)
+    prob.Rb0 = Rb.copy()
+    theta = theta.copy()
+    theta[5:].reshape(-1, 6)[:, :3] = 0.0
     r, J = prob.reduced(theta, True)
     view_info = tuple(Jv.T @ Jv for Jv in J)
     info = sum(view_info)
-    Rb, tb, _ = prob.rig(theta)
     poses: list = [None] * len(views)
     for j, i in enumerate(used):
         poses[i] = (prob.Rv0[j].copy(), prob.tv[j].copy())
