@@ -43,6 +43,9 @@ import threading
 import time
 from pathlib import Path
 
+if sys.argv[1:2] in (["--child-uvs"], ["--child-stages"]):
+    import uvs_cli.cli  # noqa: F401  # as the `uvs` command starts: its settings before numpy's import
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]

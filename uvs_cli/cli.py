@@ -31,6 +31,14 @@ from rich.table import Table
 
 from uvs_cli.version import __version__
 from uvs_cli.errors import LogError, UvsError, WorkerDied
+from uvs_cli.workers import WORKER_ENV
+
+# One BLAS thread in every process of the command, before anything imports numpy: uvs's
+# parallelism is its processes (workers forked from this one inherit its BLAS), its matrices are
+# small, and OpenBLAS's own threads only spin on the cores the workers need (a 900-frame replay
+# spent 4 % more CPU with them). A variable the user set is kept.
+for _name, _value in WORKER_ENV.items():
+    os.environ.setdefault(_name, _value)
 from uvs_cli.files import refuse_existing, write_text
 
 EXIT_CHECK_FAILED = 1

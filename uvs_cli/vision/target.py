@@ -58,11 +58,17 @@ class BoardSpec:
         return ids // (self.squares[0] - 1), ids % (self.squares[0] - 1)
 
     def corner_xy(self, ids: np.ndarray | None = None) -> np.ndarray:
-        """(k,2) board-frame metres of chessboard corners (OpenCV board frame, origin top-left)."""
+        """(k,2) board-frame metres of chessboard corners (OpenCV board frame, origin top-left):
+        rows of the board's table of every corner (_corner_table; a fresh array), the same
+        numbers as computing them, for a fraction of the cost (a frame asks some twenty times)."""
+        table = _corner_table(self)
         if ids is None:
-            ids = np.arange(self.n_corners)
-        row, col = self.corner_row_col(ids)
-        return np.stack([(col + 1) * self.square_length, (row + 1) * self.square_length], axis=1)
+            return table.copy()
+        ids = np.asarray(ids, dtype=int)
+        if ids.size and (ids.min() < 0 or ids.max() >= len(table)):   # not a corner of the board
+            row, col = self.corner_row_col(ids)
+            return np.stack([(col + 1) * self.square_length, (row + 1) * self.square_length], axis=1)
+        return table[ids]
 
     def line_index(self, ids: np.ndarray, axis: str) -> np.ndarray:
         """Which line of family ``axis`` each corner lies on (equal index = same 3-D line)."""
@@ -74,6 +80,15 @@ class BoardSpec:
         order along a line (rows: +x, cols: +y, diag: +x+y, antidiag: +x-y)."""
         return {"rows": np.array([1.0, 0.0]), "cols": np.array([0.0, 1.0]),
                 "diag": np.array([1.0, 1.0]), "antidiag": np.array([1.0, -1.0])}[axis]
+
+
+@lru_cache(maxsize=64)
+def _corner_table(spec: BoardSpec) -> np.ndarray:
+    """(n_corners, 2) board metres of every chessboard corner of ``spec``, read-only."""
+    row, col = spec.corner_row_col(np.arange(spec.n_corners))
+    table = np.stack([(col + 1) * spec.square_length, (row + 1) * spec.square_length], axis=1)
+    table.flags.writeable = False
+    return table
 
 
 class Coplanar(NamedTuple):
