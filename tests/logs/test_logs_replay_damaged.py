@@ -57,3 +57,22 @@ def test_replay_of_a_cut_recording(tmp_path):
     assert any("truncated" in w and "messages" in w for w in summary.warnings)
     res = run_spec_check(summary.out)
     assert res.returncode == 0, res.stdout
+
+
+def test_a_recording_cut_before_its_first_message_is_refused_naming_the_cut(tmp_path):
+    """A file cut inside its first chunk holds no message: the one line names the missing topic
+    and says why it is missing (the cut), exit 2, no output. It said only "no topic" before."""
+    import subprocess
+
+    from uvs_testing import final_lines, uvs_cmd
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((ROOT / "fixtures" / "logs" / "approach.mcap").read_bytes()[:1000])
+    out = tmp_path / "out.mcap"
+    r = subprocess.run(uvs_cmd() + ["replay", str(cut), "-c", str(APPROACH), "-o", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = final_lines(r.stderr)
+    assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: no topic"), r.stderr
+    assert "truncated or damaged MCAP" in lines[0] and "recovered 0 messages" in lines[0], lines
+    assert "Traceback" not in r.stderr and not out.exists()

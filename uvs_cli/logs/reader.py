@@ -524,12 +524,21 @@ class LogReader:
     def image_topics(self) -> list[str]:
         return [t.topic for t in self.topics() if t.is_image and not t.topic.startswith("/uvs/")]
 
+    def _damage(self) -> str:
+        """What reading found wrong with the file, for a message that a topic is missing: a
+        topic the recording had may be missing because the file was cut short or damaged."""
+        prefix = f"{self.path}: "
+        found = [w[len(prefix):] if w.startswith(prefix) else w for w in self.warnings]
+        return f" (and the file is {'; '.join(found)})" if found else ""
+
     def choose_topic(self, topic: str | None = None) -> str:
-        """The config's topic, else the only image topic; LogError listing topics otherwise."""
+        """The config's topic, else the only image topic; LogError listing topics otherwise
+        (and what reading found wrong with the file, if anything)."""
         images = self.image_topics()
         if topic is not None:
             if topic not in {t.topic for t in self.topics()}:
-                raise LogError(f"{self.path}: no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
+                raise LogError(f"{self.path}: no topic {topic!r}; image topics: {', '.join(images) or 'none'}"
+                               + self._damage())
             if topic not in images:
                 raise LogError(f"{self.path}: topic {topic!r} is not an image topic; image topics: "
                                f"{', '.join(images) or 'none'}")
@@ -540,7 +549,7 @@ class LogReader:
             return images[0]
         if not images:
             listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
-            raise LogError(f"{self.path}: no image topic; topics: {listed}")
+            raise LogError(f"{self.path}: no image topic; topics: {listed}" + self._damage())
         raise LogError(f"{self.path}: several image topics, choose one with `topic:`: {', '.join(images)}")
 
     @property
