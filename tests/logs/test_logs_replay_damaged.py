@@ -76,3 +76,24 @@ def test_a_recording_cut_before_its_first_message_is_refused_naming_the_cut(tmp_
     assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: no topic"), r.stderr
     assert "truncated or damaged MCAP" in lines[0] and "recovered 0 messages" in lines[0], lines
     assert "Traceback" not in r.stderr and not out.exists()
+
+
+def test_desired_last_of_a_cut_recording_says_it_is_not_the_recordings_last(tmp_path):
+    """desired: last reads the goal off the recording's end; in a file cut short that frame is
+    lost, and the last frame before the cut stands in for it: the run says so."""
+    doc = yaml.safe_load(APPROACH.read_text())
+    doc["target"] = str((APPROACH.parent / doc["target"]).resolve())
+    doc["desired"] = "last"
+    cfg_path = tmp_path / "last.yaml"
+    cfg_path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(cfg_path)
+    log = tmp_path / "small_chunks.mcap"
+    rechunk(ROOT / "fixtures" / "logs" / "approach.mcap", log, 200_000)
+    blob = log.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(blob[: int(len(blob) * 0.6)])
+    summary = pipeline.replay(pipeline.ReplayOptions(log=cut, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert any("desired: last is the last frame before the file's cut" in w for w in summary.warnings), \
+        summary.warnings
+    whole = pipeline.replay(pipeline.ReplayOptions(log=log, config=cfg, out=tmp_path / "whole.mcap", jobs=1))
+    assert not any("file's cut" in w for w in whole.warnings), whole.warnings

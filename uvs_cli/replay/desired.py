@@ -94,4 +94,8 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
         raise UvsError(f"{where}: {ex}") from None
     if problem:
         raise UvsError(f"{log}: desired image ({des_what}): {problem}")
+    if getattr(cfg.desired, "kind", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+        # the goal of a recording is where it ended: a file cut short has lost that frame
+        reader.warn(f"{log}: desired: last is the last frame before the file's cut ({des_what}), "
+                    f"not the recording's own last frame, which was lost with the rest")
     return Goal(target, des_gray, des_corners, des_what)
