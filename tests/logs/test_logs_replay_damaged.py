@@ -87,8 +87,10 @@ def test_desired_last_of_a_cut_recording_says_it_is_not_the_recordings_last(tmp_
     cfg_path = tmp_path / "last.yaml"
     cfg_path.write_text(yaml.safe_dump(doc, sort_keys=False))
     cfg = load_config(cfg_path)
+    from uvs_testing import short_log
+
     log = tmp_path / "small_chunks.mcap"
-    rechunk(ROOT / "fixtures" / "logs" / "approach.mcap", log, 200_000)
+    rechunk(short_log(tmp_path, frames=24), log, 60_000)
     blob = log.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(blob[: int(len(blob) * 0.6)])
