@@ -80,11 +80,13 @@ def test_the_desired_frame_is_found_and_a_jpeg_saved_from_the_log_is_it(colour_l
         assert runs["file"][topic] == runs["last"][topic], topic
 
 
-def test_frames_of_another_size_than_the_desired_image_are_refused_in_words(colour_log, tmp_path):
-    """A desired image at three quarters of the log's resolution (a resized file): every frame is a
-    bad_image that says both sizes, in the replay and in a ServoStep loop alike; nothing
-    reaches the camera estimate or the fits (which would fail on it)."""
+def test_a_desired_image_file_of_another_size_is_refused_before_any_work(colour_log, tmp_path):
+    """A desired image at three quarters of the log's resolution (a resized file): the replay
+    refuses it at once, naming the file and both sizes, and writes nothing (every frame would be
+    a bad_image); a ServoStep loop, which has no log to compare with, refuses each frame in
+    words, and nothing reaches the camera estimate or the fits (which would fail on it)."""
     from uvs_cli import ServoStep
+    from uvs_cli.errors import UvsError
 
     _, log, jpegs = colour_log
     last = cv2.imdecode(np.frombuffer(jpegs[-1], np.uint8), cv2.IMREAD_GRAYSCALE)
@@ -92,12 +94,43 @@ def test_frames_of_another_size_than_the_desired_image_are_refused_in_words(colo
     cv2.imwrite(str(tmp_path / "small.png"), small)
     cfg = load_config(MG.write_config(tmp_path / "small.yaml", ROOT / "fixtures/targets/two_face_charuco.yaml",
                                       topic=TOPIC, desired=str(tmp_path / "small.png")))
+    out = tmp_path / "small.mcap"
+    with pytest.raises(UvsError) as err:
+        replay(ReplayOptions(log=log, config=cfg, out=out, jobs=2))
+    text = str(err.value)
+    assert text.startswith(str(tmp_path / "small.png")), text
+    assert f"{small.shape[1]}×{small.shape[0]} px" in text and f"{last.shape[1]}×{last.shape[0]} px" in text, text
+    assert not out.exists()
     want = f"{last.shape[1]}×{last.shape[0]} px and the desired image {small.shape[1]}×{small.shape[0]}"
-    summary = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "small.mcap", jobs=2))
-    assert summary.verdict.startswith("no frame gave a valid measurement (mostly bad_image") and want in summary.verdict
-    states = read_derived(summary.out)["/uvs/state"]
-    assert len(states) == N and not any(s["valid"] for s in states)
     step = ServoStep(cfg, small)
     for fr in list(open_log(log).iter_frames(TOPIC, gray=True))[:12]:
         r = step.frame(fr.image, fr.stamp_ns)
         assert not r.valid and r.status == "bad_image" and want in r.reason
+
+
+def test_frames_of_a_log_that_changes_size_are_refused_in_words(colour_log, tmp_path):
+    """A log whose first half was recorded at another resolution than its last frame (the
+    desired image): those frames are bad_image frames that say both sizes; the rest measure."""
+    d, log, jpegs = colour_log
+    mixed = tmp_path / "mixed.mcap"
+    frames = list(open_log(log).iter_frames(TOPIC, decode=False))
+    half = N // 2
+    with OutputWriter(mixed, "ros2", compression="none") as w:
+        for k, (f, jpg) in enumerate(zip(frames, jpegs)):
+            if k < half:
+                img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+                img = cv2.resize(img, (img.shape[1] * 3 // 4, img.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
+                jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+            w.write_message(TOPIC, "sensor_msgs/msg/CompressedImage",
+                            {"header": header_dict(f.stamp_ns, "camera"), "format": "jpeg", "data": jpg},
+                            f.stamp_ns)
+    cfg = load_config(MG.write_config(tmp_path / "mixed.yaml", ROOT / "fixtures/targets/two_face_charuco.yaml",
+                                      topic=TOPIC, desired="last"))
+    summary = replay(ReplayOptions(log=mixed, config=cfg, out=tmp_path / "mixed.uvs.mcap", jobs=2))
+    states = read_derived(summary.out)["/uvs/state"]
+    assert len(states) == N
+    assert not any(s["valid"] for s in states[:half])
+    assert sum(s["valid"] for s in states[half:]) >= N - half - 2
+    quality = read_derived(summary.out)["/uvs/quality"]
+    small = "the image is 480×360 px and the desired image 640×480"
+    assert all(small in q["message"] for q in quality[:half]), quality[0]["message"]

@@ -57,6 +57,24 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
     return det.gray, det.corners, what
 
 
+def _check_size(reader: Any, topic: str, des_gray: np.ndarray, des_what: str, log: Path) -> None:
+    """UvsError when a desired image from outside the log's frames (a file, another topic) has
+    another size than the log's first frame: every frame would be refused as bad_image after the
+    whole log was read, decoded and written. A log whose frames change size on the way is left
+    to the per-frame check."""
+    from uvs_cli.logs.reader import frame_of
+
+    raw = reader.find_raw(topic, "first")
+    first = frame_of(raw, True, True) if raw is not None else None
+    if first is None or first.image is None:
+        return
+    h, w = first.image.shape[:2]
+    dh, dw = des_gray.shape[:2]
+    if (h, w) != (dh, dw):
+        raise UvsError(f"{des_what}: the desired image is {dw}×{dh} px, the frames of {topic} in {log} "
+                       f"{w}×{h} px: give the desired image as this camera took it, at its size")
+
+
 def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
                      log: Path) -> tuple[Any, Any, str]:
     """(target seeded for tracking from the first frame, desired corners, description) for a
@@ -92,6 +110,8 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
     except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
         where = "--estimator" if estimator_from_cli else f"{cfg.path}: estimator"
         raise UvsError(f"{where}: {ex}") from None
+    if des_gray is not None and getattr(cfg.desired, "kind", None) in ("image", "topic"):
+        _check_size(reader, topic, des_gray, des_what, log)
     if problem:
         raise UvsError(f"{log}: desired image ({des_what}): {problem}")
     if getattr(cfg.desired, "kind", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
