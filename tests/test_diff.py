@@ -173,3 +173,21 @@ def test_cli_exit_codes_and_json(tmp_path):
     assert d["largest"] == pytest.approx(1e-3, rel=1e-6)
     r = run(GOLDEN, ROOT / "fixtures" / "logs" / "faults.mcap")
     assert r.returncode == 2 and "not a uvs replay output" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("keep", [0.3, 0.97])
+def test_an_output_cut_short_is_refused_as_truncated_in_one_line(tmp_path, keep):
+    """An output cut short (a crash, a full disk) cannot be compared: `uvs diff` and `uvs
+    report` say the file is truncated, exit 2, instead of passing on the MCAP library's words
+    on the garbage record where the cut fell."""
+    cut = tmp_path / "cut.mcap"
+    blob = GOLDEN.read_bytes()
+    cut.write_bytes(blob[: int(len(blob) * keep)])
+    commands = [["diff", str(GOLDEN), str(cut)]] + ([["report", str(cut), "-o", str(tmp_path / "cut.png")]]
+                                                   if keep > 0.5 else [])
+    for args in commands:
+        r = subprocess.run(uvs_cmd() + args, capture_output=True, text=True)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: truncated MCAP"), r.stderr
+        assert "Traceback" not in r.stderr

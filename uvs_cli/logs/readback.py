@@ -91,8 +91,25 @@ def read_derived(path: Path | str, prefixes: tuple[str, ...] = DERIVED_PREFIXES,
     except LogError:
         raise
     except Exception as exc:  # noqa: BLE001
-        raise LogError(f"{path}: cannot read derived channels ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if not _ends_whole(path):
+            raise LogError(f"{path}: truncated MCAP (it does not end with MCAP's closing magic: cut short, "
+                           f"by a crash or a full disk?), so its derived channels cannot be read ({reason})") from None
+        raise LogError(f"{path}: damaged MCAP, cannot read derived channels ({reason})") from None
     return out
+
+
+def _ends_whole(path: Path) -> bool:
+    """Whether the file ends with MCAP's magic, as every finished MCAP does."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), 2)
+            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False
 
 
 def channel_metadata(path: Path | str, topic: str) -> dict[str, str]:
