@@ -188,3 +188,8 @@ def test_a_bad_estimator_name_is_blamed_on_where_it_came_from(tmp_path):
     r = _uvs("replay", str(LOGS / "approach.mcap"), "-c", str(bad), "-o", str(tmp_path / "p.mcap"))
     assert r.returncode == 2 and f"{bad}: estimator: unknown estimator 'pinhol'" in r.stderr, r.stderr
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "p.mcap").exists()
+    # named before OUT's existence: --force would not have helped
+    (tmp_path / "o.mcap").write_bytes(b"old")
+    r = _replay(LOGS / "approach.mcap", str(tmp_path / "o.mcap"), "--estimator", "pinhol")
+    assert r.returncode == 2 and r.stderr.startswith("uvs: --estimator: unknown estimator 'pinhol'"), r.stderr
+    assert (tmp_path / "o.mcap").read_bytes() == b"old"

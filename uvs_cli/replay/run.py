@@ -27,6 +27,7 @@ from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 from uvs_cli.vision.target_kind import kind_of
 
+from uvs_cli.errors import UvsError
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
@@ -90,13 +91,18 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     fmt = output_format(opts.out, opts.out_format)
     out = Path(opts.out) if opts.out is not None else default_out_path(log, fmt)
     check_output_path(out, log)  # before any work: OUT the input, inside it, a directory, ...
-    refuse_existing(out, fmt, opts.force)
     estimator = opts.estimator or cfg.estimator
+    # Bad input is found here, in the main process, before any worker starts: a worker's failing
+    # initializer prints its own traceback, one per worker, above the one-line message. What the
+    # user typed wrong is named before OUT's existence: rerunning with --force would not help.
+    target = cfg.load_target()
+    try:
+        estimator_label(target, estimator)
+    except ValueError as ex:
+        raise UvsError(f"{'--estimator' if opts.estimator else f'{cfg.path}: estimator'}: {ex}") from None
+    refuse_existing(out, fmt, opts.force)
     inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
     jobs = 1 if inline else capped_jobs(opts.jobs)[0]
-    # Bad input is found here, in the main process, before any worker starts: a worker's failing
-    # initializer prints its own traceback, one per worker, above the one-line message.
-    target = cfg.load_target()
     reader = open_log(log)
     topic = reader.choose_topic(cfg.topic)
     check_family(out, fmt, reader.family)
