@@ -1,7 +1,8 @@
 """The ``uvs`` command line (SPEC §6). Thin: every command parses its options, calls one entry
 point of the library and prints the result; no mathematics here.
 
-Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``); 2 bad usage or
+Exit codes: 0 success; 1 a check failed (``diff``, ``calibrate-bounds --check``, ``replay`` or
+``batch`` below ``--min-valid``); 2 bad usage or
 bad input (a ``UvsError``: one line ``uvs: <file>: <key>: <problem>`` on stderr, no traceback);
 3 an unexpected exception, i.e. a bug in uvs (one line naming it; ``--debug`` shows the traceback),
 or a pool worker killed (WorkerDied, one line saying so);
@@ -73,7 +74,8 @@ app = typer.Typer(
     help=(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
-        "Exit codes: 0 ok, 1 a check failed (diff, --check), 2 bad usage or input, "
+        "Exit codes: 0 ok, 1 a check failed (diff, --check, a replay or batch with too few valid "
+        "frames: --min-valid), 2 bad usage or input, "
         "3 internal error (a bug: rerun with --debug and report the traceback) or a worker killed, "
         "130 interrupted, 141 stdout closed early, 143 terminated."
     ),
@@ -1010,6 +1012,10 @@ def run() -> None:
     global _FRESH_PROCESS
     _FRESH_PROCESS = True
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # --debug is the command's, but users type it after the subcommand too (`uvs replay ...
+    # --debug`), where the parser would refuse it: it is taken wherever it stands
+    if "--debug" in sys.argv[2:]:
+        sys.argv = [sys.argv[0], "--debug"] + [a for a in sys.argv[1:] if a != "--debug"]
     try:
         app()
     except SystemExit as exc:

@@ -56,6 +56,8 @@ def test_console_script_exit_codes(tmp_path):
     # change with it); so does UVS_DEBUG, for a missing input as well
     p = run("--debug", "calibrate-bounds", str(bad))
     assert p.returncode == 2 and "Traceback" in p.stderr and "ConfigError" in p.stderr
+    p = run("calibrate-bounds", str(bad), "--debug")       # typed after the subcommand: the same
+    assert p.returncode == 2 and "Traceback" in p.stderr and "ConfigError" in p.stderr
     p = run("info", str(tmp_path / "nosuch.mcap"), env={**os.environ, "UVS_DEBUG": "1"})
     assert p.returncode == 2 and "Traceback" in p.stderr and "nosuch.mcap" in p.stderr.splitlines()[-1]
 
