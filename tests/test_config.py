@@ -314,6 +314,16 @@ def test_inconsistent_derived_gain_is_refused(cfgdir):
     assert msg.startswith("gains.rotation.k2: is 2.5 but (30) gives 2.001")
 
 
+def test_a_one_digit_typo_of_a_gain_left_out_is_guessed(cfgdir):
+    """k2 for k22 reads as the derived gain k2 (a real key, refused without k21, k31, k32): when
+    k22 itself is missing, the message guesses the typo; with k22 there, it does not."""
+    rot = {"k11": 1.0, "k2": 1.0, "k33": 1.0, "margin": 1.1}
+    msg = error_of(cfgdir, with_("gains.rotation", rot))
+    assert msg.startswith("gains.rotation.k2: k1, k2, k3 are derived") and msg.endswith("(did you mean k22?)"), msg
+    msg = error_of(cfgdir, with_("gains.rotation", dict(rot, k22=1.0)))
+    assert "did you mean" not in msg, msg
+
+
 def test_margin_with_zero_bound_is_refused(cfgdir):
     # a12_max: 0 makes the lower bound of k21 zero and margin × 0 = 0 is not > 0
     msg = error_of(cfgdir, with_("bounds.a12_max", 0))

@@ -467,7 +467,11 @@ def _rotation_spec(ctx: _Ctx, raw: Any) -> RotationSpec:
         spec = RotationSpec(**base, margin=margin)
     derived = [n for n in ("k1", "k2", "k3") if n in m]
     if derived and not explicit:
-        raise ctx.err(f"{key}.{derived[0]}", "k1, k2, k3 are derived (30); give them only with explicit k21, k31, k32")
+        # a kNN gain the config leaves out, typed with one digit, is the likelier intent
+        twin = f"k{derived[0][1] * 2}"
+        guess = f" (did you mean {twin}?)" if twin not in m else ""
+        raise ctx.err(f"{key}.{derived[0]}",
+                      f"k1, k2, k3 are derived (30); give them only with explicit k21, k31, k32{guess}")
     for n in derived:
         given = _number(ctx, f"{key}.{n}", m[n])
         want = getattr(_rotation_gains_unchecked(spec), n)
