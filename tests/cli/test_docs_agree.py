@@ -146,7 +146,8 @@ def test_the_readme_says_where_an_inputs_own_uvs_topics_go():
 
 def test_the_images_to_bag_script_of_your_own_log_makes_a_log_uvs_reads(tmp_path):
     """docs/your-own-log.md's script, as printed, turns a folder of PNGs into a bag that
-    `uvs info` reads: one image a file, at the rate given."""
+    `uvs info` reads: one image a file, at the rate given, as sensor_msgs/Image or (with
+    `compressed`) as the files' own bytes in sensor_msgs/CompressedImage, the same pixels."""
     import cv2
     body = _section((DOCS / "your-own-log.md").read_text(), "## A folder of images")
     code = re.search(r"```python\n(.*?)```", body, re.S).group(1)
@@ -156,17 +157,23 @@ def test_the_images_to_bag_script_of_your_own_log_makes_a_log_uvs_reads(tmp_path
     rng = np.random.default_rng(0)
     for k in range(3):
         cv2.imwrite(str(frames / f"f{k:03d}.png"), rng.integers(0, 255, (48, 64), dtype=np.uint8))
-    r = subprocess.run([sys.executable, "images_to_bag.py", "frames/*.png", "frames_bag", "30"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, "-m", "uvs_cli", "info", "frames_bag", "--json"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
     import json
-    (topic,) = json.loads(r.stdout)["topics"]
-    assert (topic["topic"], topic["type"], topic["count"], topic["width"], topic["height"]) == \
-        ("/camera/image_raw", "sensor_msgs/msg/Image", 3, 64, 48)
-    assert abs(topic["frequency_hz"] - 30) < 1e-3
+    for extra, want in (([], ("/camera/image_raw", "sensor_msgs/msg/Image")),
+                        (["compressed"], ("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage"))):
+        bag = f"frames_bag{len(extra)}"
+        r = subprocess.run([sys.executable, "images_to_bag.py", "frames/*.png", bag, "30", *extra],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        r = subprocess.run([sys.executable, "-m", "uvs_cli", "info", bag, "--json"], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        (topic,) = json.loads(r.stdout)["topics"]
+        assert (topic["topic"], topic["type"], topic["count"], topic["width"], topic["height"]) == (*want, 3, 64, 48)
+        assert abs(topic["frequency_hz"] - 30) < 1e-3
+    from uvs_cli.logs.reader import open_log
+    grey = [f.image for f in open_log(tmp_path / "frames_bag0").iter_frames(gray=True)]
+    packed = [f.image for f in open_log(tmp_path / "frames_bag1").iter_frames(gray=True)]
+    assert all(np.array_equal(a, b) for a, b in zip(grey, packed)) and len(grey) == 3
 
 
 def test_every_quality_value_uvs_writes_is_in_the_quality_doc():
