@@ -194,6 +194,25 @@ def short_log(directory: Path, fmt: str = "mcap", frames: int = SHORT_FRAMES,
     return out
 
 
+def rechunk(src: Path, dst: Path, chunk_size: int = 100_000) -> None:
+    """``src`` written again with chunks of ``chunk_size`` bytes, as a recorder writes them:
+    so that a cut (a crash) keeps the chunks before it."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        w = Writer(g, chunk_size=chunk_size)
+        w.start(r.get_header().profile, "tests")
+        ids: dict = {}
+        for sch, ch, m in r.iter_messages(log_time_order=False):
+            if ch.id not in ids:
+                sid = w.register_schema(sch.name, sch.encoding, sch.data) if sch else 0
+                ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
+            w.add_message(ids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+
+
 def rotation_error_deg(rbar, R_true, A) -> float:
     """Degrees between the SO(3) projection of A⁻¹ R̄ A (the true A, used only to score) and the
     true rotation R."""

@@ -5,9 +5,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from mcap.reader import make_reader
-from mcap.writer import Writer
-from uvs_testing import run_spec_check
+from uvs_testing import rechunk, run_spec_check
 
 from uvs_cli.logs.reader import open_log
 
@@ -17,20 +15,6 @@ from uvs_cli.config import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 APPROACH = ROOT / "fixtures" / "configs" / "approach.yaml"
-
-
-def rechunk(src: Path, dst: Path, chunk_size: int = 100_000) -> None:
-    with open(src, "rb") as f, open(dst, "wb") as g:
-        r = make_reader(f)
-        w = Writer(g, chunk_size=chunk_size)
-        w.start(r.get_header().profile, "tests")
-        ids: dict = {}
-        for sch, ch, m in r.iter_messages(log_time_order=False):
-            if ch.id not in ids:
-                sid = w.register_schema(sch.name, sch.encoding, sch.data) if sch else 0
-                ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
-            w.add_message(ids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
-        w.finish()
 
 
 def test_replay_of_a_cut_recording(tmp_path):

@@ -186,3 +186,29 @@ def test_points_lost_on_the_way_that_the_others_do_without_are_only_missing(tmp_
     assert gone == ["right_3_2", "right_3_3"]
     err = np.linalg.norm(des - project_points(BOX, list(target.names), A, *ps[0]), axis=1)
     assert np.nanmax(err) < 0.5
+
+
+@pytest.mark.parametrize("keep", [0.55, 0.97])
+def test_points_given_in_the_last_frame_of_a_file_cut_short_are_named_as_the_cause(pan, tmp_path, keep):
+    """frame: last names the recording's last frame; in a file cut short its last frame is
+    another. Where the points cannot be followed from there the refusal says so (instead of a
+    point lost between 'the last frame' and 'the last frame'); where they can, the run warns."""
+    from uvs_testing import rechunk
+
+    log, _, target_path = pan
+    small = tmp_path / "small_chunks.mcap"
+    rechunk(log, small, 60_000)
+    blob = small.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(blob[: int(len(blob) * keep)])
+    cfg = load_config(_config(tmp_path, target_path, "last"))
+    try:
+        s = replay(ReplayOptions(log=cut, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    except UvsError as ex:
+        msg = str(ex)
+        assert msg.startswith(f"{cut}: clicked_last.yaml: its points are given in the last frame (frame: "
+                              "last), but this file is cut short"), msg
+        assert keep < 0.9 and not (tmp_path / "out.mcap").exists()
+    else:
+        assert keep > 0.9 and any("clicked_last.yaml: its points are given in the last frame" in w
+                                  for w in s.warnings), s.warnings

@@ -91,7 +91,16 @@ def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
     try:
         seeded, des = kind.desired(timed_grays(reader.iter_all(topic, gray=True), to_gray), spec.kind, spec.seconds)
     except ValueError as ex:
-        raise UvsError(f"{log}: {Path(target.path).name}: {ex}") from None
+        name = Path(target.path).name
+        if getattr(target, "frame", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+            # the points were given in the recording's last frame: a file cut short ends elsewhere
+            raise UvsError(f"{log}: {name}: its points are given in the last frame (frame: last), but this "
+                           f"file is cut short, so its last frame is another, where they are not: give them "
+                           f"in a frame this file holds (frame: <seconds>)") from None
+        raise UvsError(f"{log}: {name}: {ex}") from None
+    if getattr(target, "frame", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+        reader.warn(f"{log}: {Path(target.path).name}: its points are given in the last frame (frame: last), "
+                    f"but this file is cut short: they were followed from its own last frame, which is another")
     what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
     return seeded, des, f"{what} of {topic} (tracked {'points' if kind.named_points else kind.name})"
 
