@@ -207,6 +207,30 @@ def _dict_table(title: str, d: dict[str, Any]) -> Table:
     return table
 
 
+# what the replay summary's numbers are, in the table (the JSON keeps the bare numbers)
+_REPLAY_UNITS = {
+    "time_to_convergence": "s after the first frame", "final_e_norm": "‖e‖ of the last valid frame",
+    "final_qv_norm": "‖q̄_v‖ of the last valid frame", "seconds": "s this run took", "fps": "frames/s this run",
+    "rotation_below_noise": "valid frames with q̄_v = 0", "desired_frame": "counted from 0",
+}
+
+
+def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
+    """The replay summary as its table shows it: numbers with what they are, the verdict and
+    the counts first, the notes and the warnings' count last."""
+    shown: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in ("warnings", "notes"):
+            continue
+        unit = _REPLAY_UNITS.get(k)
+        shown[k] = f"{_fmt(v)} ({unit})" if unit and v is not None else v
+    if data.get("desired_frame") is None:
+        shown["desired_frame"] = "- (the desired image is not a frame of this log)"
+    shown["notes"] = data.get("notes")
+    shown["warnings"] = f"{n_warn}, printed below" if n_warn else []
+    return shown
+
+
 def _out_alias(out: Optional[Path], alias: Optional[Path]) -> Optional[Path]:
     """-o/--out, or the older spelling --output (hidden, still accepted)."""
     if out is not None and alias is not None:
@@ -373,8 +397,7 @@ def replay(
     else:  # the warnings follow on stderr, each on its line: the table only counts them
         # the verdict is among the summary's warnings, but printed as the run's own last line
         n_warn = sum(w != summary.verdict for w in data.get("warnings") or [])
-        shown = {**data, "warnings": f"{n_warn}, printed below" if n_warn else []}
-        _console().print(_dict_table("uvs replay", shown))
+        _console().print(_dict_table("uvs replay", _replay_shown(data, n_warn)))
     for w in data.get("warnings", []) or []:
         if w != summary.verdict:
             typer.echo(f"uvs: warning: {_one_line(w)}", err=True)
