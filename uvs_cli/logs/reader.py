@@ -28,6 +28,9 @@ from .mcap_chunks import RawMessage, at_or_after, chunks_overlap, inflate_chunk,
 from .schemas import schema_record, short_name
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+# in the warning of a log whose reading stopped at damage, after the count of messages recovered
+# (LogReader.cut_short looks for it)
+_CUT_SHORT = "messages up to the"
 READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 
@@ -247,8 +250,8 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} messages "
-                         "up to the last intact record")
+                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
+                         f"{_CUT_SHORT} last intact record")
                     break
                 if isinstance(rec, Chunk):
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
@@ -365,7 +368,7 @@ def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str]
             count += 1
     except Exception as exc:  # noqa: BLE001 - see above
         warn(f"{path}: {kind} bag is damaged ({reason_of(exc) or type(exc).__name__}): "
-             f"recovered {count} messages up to the damage")
+             f"recovered {count} {_CUT_SHORT} damage")
 
 
 class _Bag2RosbagsSource:
@@ -481,6 +484,12 @@ class LogReader:
     def warn(self, text: str) -> None:
         """Add a warning about this log (once), as the reader's own findings are added."""
         self._warn(text)
+
+    @property
+    def cut_short(self) -> bool:
+        """Whether reading stopped early at damage (a recording cut short by a crash, a damaged
+        bag): its last messages, and so its last frame, are lost. Known once read to the end."""
+        return any(_CUT_SHORT in w for w in self.warnings)
 
     @property
     def mcap_path(self) -> Path | None:

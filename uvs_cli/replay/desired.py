@@ -92,13 +92,13 @@ def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
         seeded, des = kind.desired(timed_grays(reader.iter_all(topic, gray=True), to_gray), spec.kind, spec.seconds)
     except ValueError as ex:
         name = Path(target.path).name
-        if getattr(target, "frame", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+        if getattr(target, "frame", None) == "last" and reader.cut_short:
             # the points were given in the recording's last frame: a file cut short ends elsewhere
             raise UvsError(f"{log}: {name}: its points are given in the last frame (frame: last), but this "
                            f"file is cut short, so its last frame is another, where they are not: give them "
                            f"in a frame this file holds (frame: <seconds>)") from None
         raise UvsError(f"{log}: {name}: {ex}") from None
-    if getattr(target, "frame", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+    if getattr(target, "frame", None) == "last" and reader.cut_short:
         reader.warn(f"{log}: {Path(target.path).name}: its points are given in the last frame (frame: last), "
                     f"but this file is cut short: they were followed from its own last frame, which is another")
     what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
@@ -123,7 +123,7 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
         _check_size(reader, topic, des_gray, des_what, log)
     if problem:
         raise UvsError(f"{log}: desired image ({des_what}): {problem}")
-    if getattr(cfg.desired, "kind", None) == "last" and any("truncated or damaged" in w for w in reader.warnings):
+    if getattr(cfg.desired, "kind", None) == "last" and reader.cut_short:
         # the goal of a recording is where it ended: a file cut short has lost that frame
         reader.warn(f"{log}: desired: last is the last frame before the file's cut ({des_what}), "
                     f"not the recording's own last frame, which was lost with the rest")
