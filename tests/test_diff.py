@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 from pathlib import Path
 from typing import Callable
@@ -83,6 +84,18 @@ def test_a_changed_number_is_named_by_channel_field_frame_and_time(tmp_path):
     assert d.b == pytest.approx(1.01 * d.a, rel=1e-12) and d.largest == pytest.approx(0.01 * d.a, rel=1e-9)
     assert d.time == pytest.approx(1.2, abs=1e-6)    # 10 Hz fixture: frame 12 is 1.2 s in
     assert "/uvs/state alpha: 1 message(s) differ" in r.message and "frame 12" in r.message
+    assert "made with another" not in r.message      # the same config, target and inputs
+
+
+def test_outputs_of_other_configs_say_so_and_plain_numbers_carry_no_unit():
+    """The shipped golden files of two fixture logs differ in config and inputs: the report says
+    which of those differ (a difference then says little about the code); α, q̄ are plain
+    numbers, printed without a unit."""
+    r = diff_outputs(GOLDEN, ROOT / "fixtures" / "golden" / "approach.golden.mcap")
+    head = r.message.splitlines()[0]
+    assert not r.equal and "(made with another config_sha256" in head and head.endswith(":"), head
+    line = next(x for x in r.message.splitlines() if "/uvs/state alpha:" in x)
+    assert re.search(r"largest [0-9.e+-]+ \(tolerance", line), line
 
 
 def test_every_differing_field_is_listed_not_only_the_first(tmp_path):

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from uvs_cli.errors import UvsError
-from uvs_cli.logs.readback import read_derived
+from uvs_cli.logs.readback import channel_metadata, read_derived
 
 DERIVED_TOPICS = ("/uvs/cmd", "/uvs/state", "/uvs/annotations", "/uvs/camera_info")
 # said beside an "equal": the diagnostics are not compared (their wording may change between
@@ -88,8 +88,9 @@ class FieldDiff:
         where = f"frame {self.frame}" + (f" (t = {self.time:.3f} s)" if self.time is not None else "")
         if not np.isfinite(self.largest):
             return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}: {self.a} != {self.b}"
-        return (f"{self.channel} {self.field}: {self.messages} message(s) differ, largest {self.largest:.3g} "
-                f"{self.unit} (tolerance {self.tolerance:g}) at {where}: {_fmt(self.a)} != {_fmt(self.b)}")
+        unit = "" if self.unit in ("", "1") else f" {self.unit}"      # "1": a plain number
+        return (f"{self.channel} {self.field}: {self.messages} message(s) differ, largest {self.largest:.3g}"
+                f"{unit} (tolerance {self.tolerance:g}) at {where}: {_fmt(self.a)} != {_fmt(self.b)}")
 
 
 @dataclass
@@ -428,7 +429,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         diffs += found
     counts_txt = ", ".join(f"{t} {n}" for t, (n, _) in counts.items())
     if diffs:
-        head = f"{a} and {b} differ in {len(diffs)} field(s):"
+        head = f"{a} and {b} differ in {len(diffs)} field(s){_made_differently(Path(a), Path(b))}:"
         msg = "\n".join([head] + ["  " + d.line() for d in diffs])
     elif uniform is not None:
         msg = f"equal within rtol={rtol or 0:g}, atol={atol or 0:g} ({counts_txt} messages)"
@@ -437,6 +438,21 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
     if not diffs:
         msg += f"; {NOT_COMPARED}"
     return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol})
+
+
+_MADE_WITH = ("config_sha256", "target_sha256", "estimator", "desired", "topic", "uvs_version")
+
+
+def _made_differently(a: Path, b: Path) -> str:
+    """Where the two outputs were made from other inputs (their /uvs/state metadata: config,
+    target, estimator, desired image, topic, uvs), which of those differ: then a difference says
+    little about the code."""
+    try:
+        ma, mb = channel_metadata(a, "/uvs/state"), channel_metadata(b, "/uvs/state")
+    except Exception:  # noqa: BLE001 - the metadata only adds a hint to a difference found already
+        return ""
+    other = [k for k in _MADE_WITH if k in ma and k in mb and ma[k] != mb[k]]
+    return f" (made with another {', '.join(other)})" if other else ""
 
 
 def _isclose_numbers(col: _Collector, rtol: float, atol: float):
