@@ -212,3 +212,33 @@ def test_points_given_in_the_last_frame_of_a_file_cut_short_are_named_as_the_cau
     else:
         assert keep > 0.9 and any("clicked_last.yaml: its points are given in the last frame" in w
                                   for w in s.warnings), s.warnings
+
+
+def test_a_desired_image_refused_for_a_tracked_target_names_the_target_file(pan, tmp_path):
+    """The points and families of a tracked target are the user's own: where its desired image
+    cannot be measured (here every point on the top face, so every direction in one plane, but
+    only four of them declared coplanar, which the loader cannot see through), the refusal names
+    the target file as well as the log."""
+    from uvs_cli.sim.render_box import face_grid, point_name
+
+    log, ps, _ = pan
+    n = BOX.texture("top").cells
+    names = face_grid("top", n)
+    uv = project_points(BOX, names, A, *ps[-1])
+    P = point_name
+    fams = [[[P("top", 1, j), P("top", n - 1, j)] for j in (1, 2, 3)],
+            [[P("top", i, 1), P("top", i, n - 1)] for i in (1, 2, 3)],
+            [[P("top", 1, 1), P("top", n - 1, n - 1)], [P("top", 1, 2), P("top", n - 2, n - 1)]],
+            [[P("top", 1, n - 1), P("top", n - 1, 1)], [P("top", 1, n - 2), P("top", n - 2, 1)]]]
+    doc = {"kind": "points", "frame": "last",
+           "points": {k: [float(u), float(v)] for k, (u, v) in zip(names, uv)},
+           "coplanar_points": [P("top", 1, 1), P("top", n - 1, 1), P("top", n - 1, n - 1), P("top", 1, n - 1)],
+           "vanishing_families": fams}
+    plate = tmp_path / "plate.yaml"
+    plate.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(_config(tmp_path, plate, "last"))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    msg = str(ex.value)
+    assert msg.startswith(f"{log}: desired image (") and " with plate.yaml: " in msg, msg
+    assert "degenerate_vanishing_points" in msg or "one plane" in msg, msg

@@ -122,7 +122,9 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
     if des_gray is not None and getattr(cfg.desired, "kind", None) in ("image", "topic"):
         _check_size(reader, topic, des_gray, des_what, log)
     if problem:
-        raise UvsError(f"{log}: desired image ({des_what}): {problem}")
+        # a tracked target's points and families are the user's own: name the file they are in
+        given = "" if kind_of(target).detected else f" with {Path(target.path).name}"
+        raise UvsError(f"{log}: desired image ({des_what}){given}: {problem}")
     if getattr(cfg.desired, "kind", None) == "last" and reader.cut_short:
         # the goal of a recording is where it ended: a file cut short has lost that frame
         reader.warn(f"{log}: desired: last is the last frame before the file's cut ({des_what}), "
