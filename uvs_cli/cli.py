@@ -216,8 +216,8 @@ _REPLAY_UNITS = {
 
 
 def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
-    """The replay summary as its table shows it: numbers with what they are, the verdict and
-    the counts first, the notes and the warnings' count last."""
+    """The replay summary as its table shows it: numbers with what they are, in the summary's
+    order, the notes and the warnings' count last."""
     shown: dict[str, Any] = {}
     for k, v in data.items():
         if k in ("warnings", "notes"):

@@ -11,11 +11,11 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.replay.frames import decode_detect
-from uvs_cli.replay.step import Goal, desired_problem
+from uvs_cli.replay.step import Goal, desired_problem, estimator_label
 from uvs_cli.vision.detect import to_gray
 from uvs_cli.vision.target_kind import kind_of
 
-__all__ = ["find_desired"]
+__all__ = ["find_desired", "check_estimator"]
 
 
 def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
@@ -88,10 +88,10 @@ def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
         raise UvsError(f"{cfg.path}: desired: {spec.kind} needs a ChArUco target; the {kind.name} target "
                        f"{Path(target.path).name} is tracked through the log, so desired must be "
                        f"first, last or <seconds>")
+    name = Path(target.path).name
     try:
         seeded, des = kind.desired(timed_grays(reader.iter_all(topic, gray=True), to_gray), spec.kind, spec.seconds)
     except ValueError as ex:
-        name = Path(target.path).name
         if getattr(target, "frame", None) == "last" and reader.cut_short:
             # the points were given in the recording's last frame: a file cut short ends elsewhere
             raise UvsError(f"{log}: {name}: its points are given in the last frame (frame: last), but this "
@@ -99,10 +99,24 @@ def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
                            f"in a frame this file holds (frame: <seconds>)") from None
         raise UvsError(f"{log}: {name}: {ex}") from None
     if getattr(target, "frame", None) == "last" and reader.cut_short:
-        reader.warn(f"{log}: {Path(target.path).name}: its points are given in the last frame (frame: last), "
+        reader.warn(f"{log}: {name}: its points are given in the last frame (frame: last), "
                     f"but this file is cut short: they were followed from its own last frame, which is another")
     what = {"first": "first frame", "last": "last frame"}.get(spec.kind, f"frame at {spec.seconds} s")
     return seeded, des, f"{what} of {topic} (tracked {'points' if kind.named_points else kind.name})"
+
+
+def _estimator_from(cfg: Any, from_cli: bool) -> str:
+    """Where the estimator's name came from: the command line's, else the config's."""
+    return "--estimator" if from_cli else f"{cfg.path}: estimator"
+
+
+def check_estimator(target: Any, estimator: str, cfg: Any, from_cli: bool) -> None:
+    """UvsError for an estimator name the target's kind does not know, naming where it came
+    from: before any work, since the name is what the user typed."""
+    try:
+        estimator_label(target, estimator)
+    except ValueError as ex:
+        raise UvsError(f"{_estimator_from(cfg, from_cli)}: {ex}") from None
 
 
 def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, estimator: str,
@@ -116,9 +130,8 @@ def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, esti
         des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
     try:
         problem = desired_problem(target, des_gray, des_corners, estimator)
-    except ValueError as ex:  # an unknown estimator name: the command line's, else the config's
-        where = "--estimator" if estimator_from_cli else f"{cfg.path}: estimator"
-        raise UvsError(f"{where}: {ex}") from None
+    except ValueError as ex:  # an unknown estimator name (check_estimator names it first)
+        raise UvsError(f"{_estimator_from(cfg, estimator_from_cli)}: {ex}") from None
     if des_gray is not None and getattr(cfg.desired, "kind", None) in ("image", "topic"):
         _check_size(reader, topic, des_gray, des_what, log)
     if problem:

@@ -27,14 +27,13 @@ from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 from uvs_cli.vision.target_kind import kind_of
 
-from uvs_cli.errors import UvsError
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path, renaming_note
 from uvs_cli.replay.calibration import subsample_stride, whole_log_camera
 from uvs_cli.replay.channels import write_frame
-from uvs_cli.replay.desired import find_desired
+from uvs_cli.replay.desired import check_estimator, find_desired
 from uvs_cli.replay.execution import Task, WriterThread, no_pool, ordered_map, writer_thread
 from uvs_cli.replay.summary import ReplaySummary, Trace, summarize
 from uvs_cli.workers import capped_jobs, fork_is_safe
@@ -96,10 +95,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     # initializer prints its own traceback, one per worker, above the one-line message. What the
     # user typed wrong is named before OUT's existence: rerunning with --force would not help.
     target = cfg.load_target()
-    try:
-        estimator_label(target, estimator)
-    except ValueError as ex:
-        raise UvsError(f"{'--estimator' if opts.estimator else f'{cfg.path}: estimator'}: {ex}") from None
+    check_estimator(target, estimator, cfg, bool(opts.estimator))
     refuse_existing(out, fmt, opts.force)
     inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
     jobs = 1 if inline else capped_jobs(opts.jobs)[0]
