@@ -42,3 +42,20 @@ def test_the_drawing_makes_room_at_any_density(n):
     xy = rng.uniform(130, 190, (n, 2))
     img = draw_points(gray, point_names(n), xy, np.ones(n, bool))
     assert img.shape[0] >= 240 * 3 and img.shape[1] > img.shape[0] * 320 / 240  # legend beside
+
+
+def test_the_legend_keys_its_red_marks():
+    """A point left unrefined is marked "!" in red; the legend then says what the mark means,
+    in the same red, on a row of its own below the points (and not when every point refined)."""
+    from uvs_cli.vision.annotate import LEGEND_ROW, _legend
+
+    xy = np.array([[10.0, 20.0], [30.0, 40.0], [50.0, 60.0]])
+    names = point_names(3)
+
+    def red_rows(panel: np.ndarray) -> set[int]:
+        red = (panel[..., 2] > 150) & (panel[..., 0] < 80) & (panel[..., 1] < 80)
+        return {int((y - 8) // LEGEND_ROW) for y in np.flatnonzero(red.any(axis=1))}
+
+    assert red_rows(_legend(names, xy, np.ones(3, bool), 400)) == set()
+    rows = red_rows(_legend(names, xy, np.array([True, False, True]), 400))
+    assert 1 in rows and 4 in rows and not rows & {0, 2, 3}      # the point, then the key

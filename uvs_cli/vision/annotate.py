@@ -333,9 +333,17 @@ def draw_points(gray: np.ndarray, names: list[str], xy: np.ndarray, ok: np.ndarr
     return np.hstack([img, _legend(names, xy, ok, canvas[1])])
 
 
+# the legend's key of the red marks (the YAML says the same on each such point's line)
+LEGEND_UNREFINED = "! = not refined to a sub-pixel corner"
+
+
 def _legend(names: list[str], xy: np.ndarray, ok: np.ndarray, height: int) -> np.ndarray:
     rows = [f"{i:>3} {n} ({u:.1f}, {v:.1f}){'' if g else ' !'}"
             for i, (n, (u, v), g) in enumerate(zip(names, xy, ok))]
+    ok = list(ok)
+    if not all(ok):     # the key of the marks, in their colour, below the rows
+        rows += ["", LEGEND_UNREFINED]
+        ok += [True, False]
     per_col = max(1, (height - 8) // LEGEND_ROW)
     cols = [rows[i: i + per_col] for i in range(0, len(rows), per_col)] or [[]]
     col_w = max([_text_size(r)[0] for r in rows] + [60]) + 12
