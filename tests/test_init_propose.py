@@ -37,6 +37,9 @@ def test_init_proposes_the_plate_that_comes_to_the_centre_not_the_dots_of_the_ba
     text = next(w for g, w in res.guesses if g.startswith("target:"))
     assert "not the background" in text and "dots" in text, why
     assert "coplanar_points" in res.missing
+    # a flat plate: its dots move by one homography, which init says (they cannot make R̄)
+    assert "look like one plane" in text and "second face" in res.missing
+    assert "# Note: over" in res.target.read_text() and "look like one plane" in res.target.read_text()
 
 
 def test_init_proposes_the_faces_of_a_box_with_no_dots(tmp_path):

@@ -354,18 +354,22 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     from uvs_cli.vision.steady_point import steady_point
 
     region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
-    steady = steady_point(_steady_grays(reader, topic, STEADY_FRAMES),
-                          region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
+    grays = _steady_grays(reader, topic, STEADY_FRAMES)
+    steady = steady_point(grays, region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
     where = f"the object looked at is near {steady.why}"
     kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log))
     dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS)
     if len(dots) >= MIN_DOTS:
         res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
+        plane = _one_plane_words(target_out, [gray] + grays[1:], polarity)
         return (res.png, "dots template",
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
-                f"numbered on {res.png}), or give a target with --target",
+                f"numbered on {res.png}), or give a target with --target"
+                + ("; but these dots look like one plane (see the target's guess): add dots of a "
+                   "second face first, with uvs annotate --kind dots --points" if plane else ""),
                 f"{where}; {res.n_points} {polarity} dots of one size there (at least {MIN_DOTS}: "
-                f"a dots target, followed by their centroids), numbered on {res.png}")
+                f"a dots target, followed by their centroids), numbered on {res.png}"
+                + (f"; {plane}" if plane else ""))
     faces = choose_faces(gray, region, steady.xy, MAX_FACES)
     if len(faces) >= 2:
         res = annotate_faces(gray, target_out, centre=steady.xy, **kw)
@@ -380,6 +384,21 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
             f"{where}; {len(dots)} dots of one size and {len(faces)} face(s) with straight edges "
             f"there (too few for a dots or faces target): {res.n_points} corners of the first "
             f"frame proposed, numbered on {res.png}")
+
+
+def _one_plane_words(target: Path, grays: list[np.ndarray], polarity: str) -> str:
+    """vision.one_plane's warning for the dots template just written ("" when none): the first
+    frame's dots followed through the frames spread over the log."""
+    from uvs_cli.vision.one_plane import plane_check
+
+    text = target.read_text()
+    points = (yaml.safe_load(text) or {}).get("points") or {}
+    xy = np.array([p for p in points.values()], float).reshape(-1, 2)
+    words = plane_check(grays, xy, polarity).words(len(xy))
+    if words:       # said in the file the user edits too, above its first key
+        head, sep, rest = text.partition("\nkind:")
+        write_text(target, f"{head}\n# Note: {words}.{sep}{rest}")
+    return words
 
 
 def _desired_value(desired: str) -> str | float:
