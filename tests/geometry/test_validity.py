@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from uvs_cli.geometry.validity import (check_rbar, chi2_quantile, eigen_defect, line_residuals,
-                                       vp_covariance, vp_covariances)
+from uvs_cli.geometry.validity import chi2_quantile, eigen_defect, line_residuals, vp_covariance, vp_covariances
+from uvs_cli.geometry.validity_rules import check_rbar
 from uvs_cli.vision.measurement import similarity_defect
 
 A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
@@ -225,7 +225,7 @@ def test_frames_checked_together_get_each_their_own_verdict():
     corners off their planes, an outlier, a line point off its line, noisy lines, and a frame
     with too few families for the propagation): each verdict, failing rules, reason and number
     is the one check_rbar gives the frame alone."""
-    from uvs_cli.geometry.validity import check_rbar_many
+    from uvs_cli.geometry.validity_rules import check_rbar_many
 
     rng = np.random.default_rng(4)
     frames = []
@@ -265,7 +265,7 @@ def test_a_frame_whose_propagation_fails_does_not_fail_the_others():
     """A frame whose vanishing point covariance cannot be computed (a vanishing point of NaNs:
     the SVD does not converge) is checked without propagation, as alone; the frames checked
     with it keep their own verdicts."""
-    from uvs_cli.geometry.validity import check_rbar_many
+    from uvs_cli.geometry.validity_rules import check_rbar_many
 
     R = _rot([0.2, 1, 0.1], 25)
     (vd, ld), (vc, lc) = _scene(R)

@@ -12,7 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX, check_rbar_many
+from uvs_cli.geometry.validity import RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX
+from uvs_cli.geometry.validity_rules import check_rbar_many
 from uvs_cli.status import Estimator, Status
 # one definition of the defect, with its gradient, for the fits and the quality record
 from uvs_cli.vision.mlfit import similarity_defect
@@ -77,7 +78,7 @@ def _checked(res: VisionResult) -> bool:
 
 def validated_many(results: list[VisionResult]) -> list[VisionResult]:
     """validated of each result, the rules of all of them checked together
-    (geometry.validity.check_rbar_many: each verdict is the frame's own)."""
+    (geometry.validity_rules.check_rbar_many: each verdict is the frame's own)."""
     todo = [i for i, r in enumerate(results) if _checked(r)]
     verdicts = check_rbar_many([_rule_args(results[i]) for i in todo])
     out = list(results)
