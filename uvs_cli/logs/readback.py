@@ -71,10 +71,12 @@ def read_derived(path: Path | str, prefixes: tuple[str, ...] = DERIVED_PREFIXES,
     ``with_times`` adds ``_log_time_ns`` to every dict. LogError when the file can't be read.
     """
     path = Path(path)
+    if path.is_dir() or path.suffix == ".bag":
+        return _read_derived_bag(path, prefixes, with_times)
     try:
         with open(path, "rb") as f:
             if f.read(8) != MCAP_MAGIC:
-                raise LogError(f"{path}: not an MCAP file (bad magic)")
+                raise LogError(f"{path}: not an MCAP file (bad magic), nor a ROS 1 .bag or a ROS 2 bag folder")
             f.seek(0)
             out: dict[str, list[dict]] = {}
             reader = make_reader(f)
@@ -99,6 +101,25 @@ def read_derived(path: Path | str, prefixes: tuple[str, ...] = DERIVED_PREFIXES,
     return out
 
 
+def _read_derived_bag(path: Path, prefixes: tuple[str, ...], with_times: bool) -> dict[str, list[dict]]:
+    """read_derived of an output written as a ROS 1 .bag or a ROS 2 bag folder, through the
+    log reader (its warnings and one-line errors, for a cut or damaged bag, included)."""
+    from .reader import open_log
+
+    rows = []
+    for raw in open_log(path).iter_raw():
+        if raw.topic.startswith(prefixes):
+            rows.append(raw)
+    rows.sort(key=lambda r: r.log_time)          # a stable sort: file order within a time
+    out: dict[str, list[dict]] = {}
+    for raw in rows:
+        d = decode_message(raw.schema_name, raw.schema_encoding, raw.schema_data, raw.message_encoding, raw.data)
+        if with_times:
+            d["_log_time_ns"] = raw.log_time
+        out.setdefault(raw.topic, []).append(d)
+    return out
+
+
 def _ends_whole(path: Path) -> bool:
     """Whether the file ends with MCAP's magic, as every finished MCAP does."""
     try:
@@ -113,7 +134,16 @@ def _ends_whole(path: Path) -> bool:
 
 
 def channel_metadata(path: Path | str, topic: str) -> dict[str, str]:
-    """Metadata of a channel (e.g. /uvs/state: uvs_version, estimator, sha256s); {} when absent."""
+    """Metadata of a channel (e.g. /uvs/state: uvs_version, estimator, sha256s); {} when absent
+    (always for a ROS 1 bag, whose connections carry none)."""
+    path = Path(path)
+    if path.is_dir() or path.suffix == ".bag":
+        from .reader import open_log
+
+        for raw in open_log(path).iter_raw():
+            if raw.topic == topic:
+                return dict(raw.channel_metadata or {})
+        return {}
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     for ch in (summary.channels.values() if summary else []):
