@@ -115,3 +115,34 @@ def test_a_desired_image_without_the_target_is_refused():
     cfg = load_config(ROOT / CASES["approach"][1])
     with pytest.raises(UvsError, match="desired image"):
         ServoStep(cfg, np.full((480, 640), 128, np.uint8))
+
+
+def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
+    """A live loop's stamps: a frame 0.2 s before the one before it, and one 2 s after it, are
+    valid (a command) with status gap, and their reason (and quality message) says which."""
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    frames = list(open_log(log).iter_frames(cfg.topic))[:8]
+    step = ServoStep(cfg, frames[-1].image)
+    t0 = frames[0].stamp_ns
+    stamps = [t0 + k * 100_000_000 for k in range(5)] + [t0 + 200_000_000, t0 + 2_200_000_000,
+                                                         t0 + 2_300_000_000]
+    out = [step.frame(fr.image, s) for fr, s in zip(frames, stamps)]
+    assert [r.status for r in out] == ["ok"] * 5 + ["gap", "gap", "ok"]
+    assert all(r.valid for r in out) and all(r.reason == "" for r in out if r.status == "ok")
+    back, late = out[5], out[6]
+    assert "0.2 s before the previous frame" in back.reason and "out of time order" in back.reason
+    assert "2 s after the previous frame" in late.reason and "max_gap" in late.reason
+    assert back.quality["message"] == f"gap: {back.reason}"
+    np.testing.assert_array_equal(back.phi1, out[4].phi1)          # φ̂ held
+    assert np.linalg.norm(back.v_c) > 0                            # the command is still given
+    # the run's summary counts the two apart
+    from uvs_cli.replay.summary import Trace, summarize
+
+    tr = Trace()
+    for r in out:
+        tr.add(r)
+    warnings: list[str] = []
+    summarize(Path("out.mcap"), tr, cfg, 1.0, warnings)
+    assert any(w.startswith("1 frame(s) stamped before the frame stored before them") for w in warnings)
+    assert any(w.startswith("1 frame(s) more than max_gap after the previous frame") for w in warnings)

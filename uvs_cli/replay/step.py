@@ -23,7 +23,7 @@ from uvs_cli.control.controller import ControlOutput, Controller, Measurement
 from uvs_cli.errors import UvsError
 from uvs_cli.status import Status
 from uvs_cli.replay.calibration import StepCamera
-from uvs_cli.replay.quality import quality_status
+from uvs_cli.replay.quality import gap_words, quality_status
 from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, other_size, same_value
 from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, explain_missing_target, to_gray
 from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure
@@ -71,7 +71,7 @@ class FrameResult:
     frame_id: str
     valid: bool
     status: str            # "ok", "gap" (valid, φ̂ not updated), or why the frame is invalid
-    reason: str            # the invalid status in words ("" when valid)
+    reason: str            # the status in words: why invalid, or why a gap ("" when ok)
     v_c: np.ndarray        # (3,) linear velocity command, camera frame (30)
     omega_c: np.ndarray    # (3,) angular velocity command, camera frame (40)
     rbar: np.ndarray       # (3,3) R̄ = A R A⁻¹
@@ -194,6 +194,7 @@ class ServoStep:
         self.track = bool(track) and self.kind.detected
         self._des_key = image_key(goal.gray) if goal.gray is not None else None
         self._k = 0                         # frames given to frame() so far
+        self._stamp_prev: int | None = None  # the stamp of the frame stepped last (ns)
         self._segment: SegmentFrontend | None = None
         self._prev_gray: np.ndarray | None = None
         self._held: set[int] | None = None          # points held in the previous frame
@@ -263,6 +264,8 @@ class ServoStep:
         given, measured (unless ``inp.vision`` holds that already), the R̄ filter, the
         controller; then the frame's quality record."""
         t = int(inp.stamp_ns) * 1e-9
+        prev, self._stamp_prev = self._stamp_prev, int(inp.stamp_ns)
+        dt = 0.0 if prev is None else (int(inp.stamp_ns) - prev) * 1e-9
         vr: Any = None
         corners: Any = None
         why = other_size(inp.size, getattr(self.desired, "size", None)) if inp.status == Status.OK else ""
@@ -290,7 +293,7 @@ class ServoStep:
             vr, out = self._control(vr, t)
         else:
             out = self.ctrl.step(None, t, inp.status)
-        return self._result(inp, out, vr, corners)
+        return self._result(inp, out, vr, corners, dt)
 
     def _measure(self, corners: Any) -> Any:
         return measure(self.target, corners, self.desired, estimator=self.estimator)
@@ -335,8 +338,11 @@ class ServoStep:
         used = vr is not None and (getattr(vr, "quality", None) or {}).get("camera_used") == 1.0
         return KNOWN_CAMERA if used else self.label
 
-    def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any) -> FrameResult:
-        reason = "" if out.valid else (self.kind.explain(corners, vr) if vr is not None else inp.reason)
+    def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any, dt: float) -> FrameResult:
+        if out.valid:
+            reason = gap_words(dt, self.ctrl.config.max_gap) if out.status == Status.GAP else ""
+        else:
+            reason = self.kind.explain(corners, vr) if vr is not None else inp.reason
         trivial = corners is not None and same_value(corners, self.desired)
         states, marks = self._marks(corners)
         size = inp.size if inp.gray is None else (int(inp.gray.shape[1]), int(inp.gray.shape[0]))

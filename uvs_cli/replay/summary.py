@@ -75,6 +75,7 @@ class Trace:
     status: dict[str, int] = field(default_factory=dict)
     reasons: dict[str, str] = field(default_factory=dict)   # status -> its most common reason
     gaps: int = 0
+    backwards: int = 0             # ... of them stamped before the frame stored before them
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
     outside_bounds_t: float = 0.0  # ... and that frame's time (s from the first frame)
@@ -109,6 +110,8 @@ class Trace:
         self.qv_norm.append(float(np.linalg.norm(r.qv)) if r.valid else np.nan)
         if not r.valid:
             self.status[r.status] = self.status.get(r.status, 0) + 1
+        elif r.status == "gap" and len(self.t) > 1 and t < self.t[-2]:
+            self.backwards += 1
         elif r.status == "gap":
             self.gaps += 1
 
@@ -186,6 +189,10 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
     still = int((evidence & (q_n == 0.0)).sum())
     if tr.gaps:
         warnings.append(f"{tr.gaps} frame(s) more than max_gap after the previous frame: "
+                        f"φ̂ update skipped there")
+    if tr.backwards:
+        warnings.append(f"{tr.backwards} frame(s) stamped before the frame stored before them "
+                        f"(out of time order; frames are replayed in the order they are stored): "
                         f"φ̂ update skipped there")
     if desired is not None:
         warnings.append(f"the desired image is frame {desired} of this log (desired_frame, counted "
