@@ -204,3 +204,19 @@ def test_a_foxglove_camera_calibration_gives_the_bounds(tmp_path):
     assert "from K of /camera/calibration" in r.stdout and "a11 = fx = 700" in r.stdout
     cfg = yaml.safe_load((tmp_path / "f.yaml").read_text())
     assert cfg["bounds"] == bounds_from_k(np.reshape(K, (3, 3)))
+
+
+def test_a_log_cut_short_is_said_and_its_last_frame_is_not_taken_for_the_goal_silently(tmp_path):
+    """A log cut by a crash: init warns as info and replay do, and its desired guess says that
+    the last frame recovered need not be the goal."""
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((ROOT / "fixtures" / "logs" / "approach.mcap").read_bytes()[:1_500_000])
+    r = _uvs("init", str(cut), "-o", "a.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.startswith("uvs: warning: ") and "truncated" in r.stderr, r.stderr
+    assert "cut short" in r.stdout and "--desired" in r.stdout
+    data = json.loads(_uvs("init", str(cut), "-o", "b.yaml", "--json", cwd=tmp_path).stdout)
+    assert any("truncated" in w for w in data["warnings"])
+    whole = json.loads(_uvs("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "c.yaml",
+                            "--json", cwd=tmp_path).stdout)
+    assert whole["warnings"] == [] and "cut short" not in json.dumps(whole["guesses"])

@@ -32,6 +32,18 @@ def refuse_existing(*paths: Path | str | None, force: bool = False, folders_exis
         folder = Path(path).parent
         if folders_exist and not folder.is_dir():
             raise UvsError(f"{path}: output folder {folder} does not exist")
+        if folder.is_dir():
+            _probe(Path(path), folder)
+
+
+def _probe(path: Path, folder: Path) -> None:
+    """A file can be made in ``folder`` (a read-only folder found now, not after the run)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise io_failed(path, "cannot write", exc) from None
+    os.close(fd)
+    os.unlink(name)
 
 
 def umask() -> int:

@@ -50,6 +50,7 @@ class InitResult:
     guesses: list[tuple[str, str]] = field(default_factory=list)   # (what, why)
     missing: str | None = None      # what the user still has to do before replay, or None
     target_png: Path | None = None
+    warnings: list[str] = field(default_factory=list)   # the log reader's (a cut or damaged log)
 
 
 # ----------------------------------------------------------------------------------- bounds
@@ -287,6 +288,9 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
                "then converges onto it by construction, so judge the run by the way there")
         if singles:
             why += f"; {', '.join(singles)} holds one image: pass --desired {singles[0]} if that is the goal"
+        if reader.cut_short:
+            why += ("; but this log is cut short, so its last frame is the last one recovered, "
+                    "not necessarily the goal: pass --desired with the goal's time or image")
         guesses.append((f"desired: {desired}", why if desired == "last" else "given with --desired"))
         missing = None
         png = None
@@ -319,7 +323,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
             load_config(out).load_target()
         except UvsError as exc:
             missing = str(exc)
-    return InitResult(out, target_path, choice.topic, guesses, missing, png)
+    return InitResult(out, target_path, choice.topic, guesses, missing, png, list(reader.warnings))
 
 
 STEADY_FRAMES = 60                 # frames followed to find the object looked at

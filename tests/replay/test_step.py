@@ -146,3 +146,32 @@ def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
     summarize(Path("out.mcap"), tr, cfg, 1.0, warnings)
     assert any(w.startswith("1 frame(s) stamped before the frame stored before them") for w in warnings)
     assert any(w.startswith("1 frame(s) more than max_gap after the previous frame") for w in warnings)
+
+
+def test_the_api_names_what_it_cannot_take(tmp_path):
+    """What a script passes by mistake gets a UvsError naming it, not a traceback from deep
+    inside (an OpenCV assertion, an IndexError): a desired image that is no image, a frame that
+    is no image array, whole-log calibration (it needs the whole log), options out of range."""
+    import cv2
+
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    frames = list(open_log(log).iter_frames(cfg.topic))[:2]
+    for bad, words in ((None, "expected a numpy image array"), ("missing.png", "cannot be read"),
+                       (np.zeros(5), r"shape \(5,\)")):
+        with pytest.raises(UvsError, match=words):
+            ServoStep(cfg, bad)
+    with pytest.raises(UvsError, match="whole-log"):
+        ServoStep(cfg, frames[-1].image, calibration="whole-log")
+    png = tmp_path / "goal.png"
+    cv2.imwrite(str(png), frames[-1].image)
+    step = ServoStep(cfg, png)                                   # a path is read as the replay reads it
+    for bad, words in (([[0, 1]], "got list"), (np.zeros(5), "shape"), (np.zeros((4, 4), object), "dtype")):
+        with pytest.raises(UvsError, match=words):
+            step.frame(bad, frames[0].stamp_ns)
+    empty = step.frame(np.zeros((0, 0), np.uint8), frames[0].stamp_ns)
+    assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
+    assert step.frame(frames[0].image, frames[0].stamp_ns + 1).valid   # and it goes on
+    for kw, words in ((dict(min_valid=1.5), "min_valid"), (dict(jobs=-1), "jobs")):
+        with pytest.raises(UvsError, match=words):
+            ReplayOptions(log=log, config=cfg, **kw)

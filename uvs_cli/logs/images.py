@@ -20,6 +20,7 @@ import json
 import struct
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -274,6 +275,21 @@ def raw_pixels(encoding: str, width: int, height: int, step: int, is_bigendian: 
 def is_jpeg(head: bytes | np.ndarray) -> bool:
     """Whether data starting with ``head`` is a JPEG (its start-of-image marker)."""
     return len(head) >= 2 and int(head[0]) == 0xFF and int(head[1]) == 0xD8
+
+
+def read_image_file(path: Path | str) -> np.ndarray | None:
+    """An image file's pixels as a replay reads a desired image file: a JPEG decoded to grey
+    directly (as a log's JPEG frames are, so one saved from the log is that very frame), any
+    other format as stored; None when OpenCV cannot read it."""
+    import cv2
+
+    try:
+        with open(path, "rb") as f:
+            jpeg = is_jpeg(f.read(2))
+    except OSError:
+        return None
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if jpeg else cv2.IMREAD_UNCHANGED)
+    return img
 
 
 def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:

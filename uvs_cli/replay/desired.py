@@ -24,18 +24,10 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
     number of OpenCV threads: the golden tests would see it)."""
     kind = spec.kind
     if kind == "image":
-        import cv2
+        from uvs_cli.logs.images import read_image_file
 
-        from uvs_cli.logs.images import is_jpeg
         path = Path(spec.path)
-        # a JPEG as a log's frames are decoded (to grey directly): one saved from the log is
-        # then that very frame
-        try:
-            with open(path, "rb") as f:
-                jpeg = is_jpeg(f.read(2))
-        except OSError:
-            jpeg = False
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if jpeg else cv2.IMREAD_UNCHANGED)
+        img = read_image_file(path)
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
         gray = to_gray(img)

@@ -27,6 +27,7 @@ from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 from uvs_cli.vision.target_kind import kind_of
 
+from uvs_cli.errors import UvsError
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
@@ -56,6 +57,13 @@ class ReplayOptions:
     force: bool = False  # replace an existing OUT
     out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
     calibration: str | None = None  # causal, whole-log, per-frame; overrides config.calibration
+
+    def __post_init__(self) -> None:
+        # the command line's ranges, for a caller that builds the options itself
+        if not 0.0 <= float(self.min_valid) <= 1.0:
+            raise UvsError(f"min_valid: {self.min_valid:g} is not a share of the frames (0 to 1)")
+        if self.jobs is not None and int(self.jobs) < 0:
+            raise UvsError(f"jobs: {self.jobs} worker processes (0: none, every frame in this process)")
 
 
 def default_out_path(log: Path, fmt: str = "mcap") -> Path:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,20 @@ class FrameInput:
     camera_version: int = 0              # the Â version ``vision`` was measured with (0: the estimator)
     view: Any = None                     # camera_view of ``corners`` (vision.camera), or None
     homs: Any = None                     # their board_homographies (vision.features), or None
+
+
+def image_array(image: Any, what: str) -> np.ndarray:
+    """``image`` as the step takes it: a numpy array, grey (h, w) or colour (h, w, 3 or 4: BGR,
+    BGRA), 8 or 16 bit or float in 0..1; UvsError naming ``what`` for anything else."""
+    if not isinstance(image, np.ndarray):
+        raise UvsError(f"{what}: expected a numpy image array (grey h×w, or BGR h×w×3), "
+                       f"got {type(image).__name__}")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (1, 3, 4))):
+        raise UvsError(f"{what}: expected a grey h×w or colour h×w×3 image, got an array of shape "
+                       f"{image.shape}")
+    if image.dtype.kind not in "uif":
+        raise UvsError(f"{what}: expected integer or float pixels, got dtype {image.dtype}")
+    return image
 
 
 @dataclass(frozen=True)
@@ -139,7 +154,7 @@ class ServoStep:
     """The controller's step, one frame at a time, with its adaptive state and the tracking.
 
     ``ServoStep(config, desired)``: ``config`` is what ``load_config`` returns, ``desired`` the
-    desired image (numpy array, grey or BGR). ``track`` False detects the target in every frame
+    desired image (numpy array, grey or BGR, or an image file's path). ``track`` False detects the target in every frame
     (as ``uvs replay --no-track``). ``calibration`` (default the config's) is where the camera
     matrix measuring R̄ comes from (replay.calibration: ``causal`` learns it from the desired
     image and the frames so far; ``per-frame`` does without). Raises UvsError when the desired image does not show the
@@ -153,7 +168,16 @@ class ServoStep:
             raise UvsError(f"{target.path}: a {target.kind} target is tracked through a whole log to "
                            f"find its desired points: use replay() for it")
         estimator = estimator or config.estimator
-        gray = to_gray(np.asarray(desired))
+        if (calibration or getattr(config, "calibration", "causal")) == "whole-log":
+            raise UvsError("calibration: whole-log needs the whole log before its first frame: use "
+                           "replay() for it, or calibration='causal' (learnt from the frames so far)")
+        if isinstance(desired, (str, Path)):
+            from uvs_cli.logs.images import read_image_file
+
+            path, desired = desired, read_image_file(desired)
+            if desired is None:
+                raise UvsError(f"{path}: desired image cannot be read as an image")
+        gray = to_gray(image_array(desired, "desired image"))
         corners = kind_of(target).detect(gray)
         try:
             problem = desired_problem(target, gray, corners, estimator)
@@ -225,8 +249,12 @@ class ServoStep:
                                             lead=lambda: prev)
         if image is None:
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE, reason=reason)
+        image = image_array(image, "frame")
+        if image.size == 0:
+            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
+                              reason=f"the image is empty ({image.shape[1]}x{image.shape[0]} px)")
         try:
-            gray = to_gray(np.asarray(image))
+            gray = to_gray(image)
             size = (int(gray.shape[1]), int(gray.shape[0]))
             if not self.track:
                 return FrameInput(int(stamp_ns), frame_id, size=size, gray=gray,
