@@ -109,6 +109,13 @@ def test_ros1_bag_with_damaged_index_is_a_clear_error(tmp_path):
         open_log(broken).iter_raw()
     msg = str(err.value)
     assert "broken.bag" in msg and "index" in msg and "\n" not in msg
+    # cut in the middle (a crash mid-recording): rosbags' own words, not the tuple it wraps them in
+    half = tmp_path / "half.bag"
+    half.write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(LogError) as err:
+        open_log(half).iter_raw()
+    msg = str(err.value)
+    assert "half.bag" in msg and "rosbag reindex" in msg and "('" not in msg and "',)" not in msg, msg
 
 
 @pytest.mark.parametrize("content, words", [

@@ -4,6 +4,7 @@ why a record failed to read, and what a summary section says about the read orde
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from .crc import crc32
@@ -28,6 +29,9 @@ class RawMessage:
 def reason_of(exc: Exception) -> str:
     """The first line of what ``exc`` says (its type when it says nothing), at most 200 characters."""
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    # rosbags words some errors with the args tuple of the one it caught: "...: ('Header could
+    # not be read from file.',)"; the text inside is what the user needs
+    text = re.sub(r"""\((['"])(.*?)\1,\)""", r"\2", text)
     return text[:200]
 
 
