@@ -245,6 +245,8 @@ BAD = [
     ("gains.rotation.k11", -1, "gains.rotation.k11: must be > 0"),
     ("gains.rotation.margin", 1.0, "gains.rotation.margin: must be > 1"),
     ("gains.rotation.kw21", 1.0, "gains.rotation: unknown key kw21"),
+    ("gains.rotation.k1l", 1.0, "gains.rotation: unknown key k1l (did you mean k11? "),   # l for 1
+    ("target", ".", "target: is a folder, not a target file"),
     ("gains.rotation.k21", 1.0, "gains.rotation.margin: give either margin or explicit"),
     ("gains.rotation.k1", 3.0, "gains.rotation.k1: k1, k2, k3 are derived"),
     ("gains.translation.kv", [1, 2], "gains.translation.kv: must be a list of 3 numbers"),

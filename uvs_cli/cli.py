@@ -19,6 +19,7 @@ import functools
 import json
 import math
 import os
+import re
 import sys
 import time
 import traceback
@@ -116,12 +117,57 @@ def _debug() -> bool:
 
 
 def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
+    """One line, the files under the working folder named from it: a config's path as the user
+    gave it and the files it names (held absolute inside) then read alike."""
+    line = " ".join(str(text).split())
+    here = os.getcwd().rstrip(os.sep) + os.sep
+    if len(here) > 1:
+        line = re.sub(r"(^|[\s(\[\"'])" + re.escape(here), r"\1", line)
+    return line
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     typer.echo(f"uvs: {_one_line(message)}", err=True)
     return typer.Exit(code)
+
+
+def _is_a(exc: BaseException, name: str) -> bool:
+    """Whether ``exc`` is one of click's ``name`` exceptions: by name, since typer may bring
+    click's classes with it (a vendored copy) or use click's own."""
+    return any(c.__name__ == name for c in type(exc).__mro__)
+
+
+def _usage_line(exc: Any) -> None:
+    """A usage error (a bad option value, a missing argument, an unknown command) in one line,
+    as any other bad input is told: what is wrong, and where the help is."""
+    ctx = getattr(exc, "ctx", None)
+    sub = f"{ctx.info_name}: " if ctx is not None and ctx.parent is not None else ""
+    msg = str(exc.format_message()).strip().rstrip(".")
+    msg = msg[:1].lower() + msg[1:]
+    where = f"{ctx.command_path} -h" if ctx is not None else "uvs -h"
+    typer.echo(f"uvs: {sub}{_one_line(msg)} (see {where})", err=True)
+
+
+def _invoke() -> int:
+    """The command line parsed and run; its exit code. The parser's own errors are told here,
+    a usage error in one line (exit 2)."""
+    try:
+        code = app(standalone_mode=False, prog_name="uvs")
+    except Exception as exc:  # noqa: BLE001 - click's, by name (see _is_a)
+        if _is_a(exc, "NoArgsIsHelpError"):      # `uvs` or `uvs rig` alone: the help
+            exc.show()         # type: ignore[attr-defined]
+            return int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
+        if _is_a(exc, "UsageError"):
+            _usage_line(exc)
+            return int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
+        if _is_a(exc, "ClickException"):
+            exc.show()         # type: ignore[attr-defined]
+            return int(getattr(exc, "exit_code", 1))
+        if _is_a(exc, "Abort"):
+            typer.echo("Aborted!", err=True)
+            return 1
+        raise
+    return code if isinstance(code, int) else 0
 
 
 def _traceback() -> None:
@@ -1042,7 +1088,7 @@ def run() -> None:
     if "--debug" in sys.argv[2:]:
         sys.argv = [sys.argv[0], "--debug"] + [a for a in sys.argv[1:] if a != "--debug"]
     try:
-        app()
+        raise SystemExit(_invoke())
     except SystemExit as exc:
         if exc.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
             from uvs_cli.workers import release_semaphores

@@ -791,6 +791,8 @@ def load_config(path: Path | str, *, allow_unsafe_gains: bool = False) -> Config
     _mapping(ctx, "", doc, TOP_LEVEL_KEYS)
 
     target = _resolve(ctx, _string(ctx, "target", _require(ctx, "", doc, "target")))
+    if target.is_dir():
+        raise ctx.err("target", f"is a folder, not a target file: {target}")
     if not target.is_file():
         raise ctx.err("target", f"no such file: {target}")
     topic = doc.get("topic")

@@ -35,9 +35,24 @@ def shown(key: object) -> str:
 
 
 def closest_key(bad: object, allowed) -> str | None:
-    """The allowed key a misspelt ``bad`` most likely means, or None (difflib's ratio ≥ 0.6)."""
-    near = difflib.get_close_matches(str(bad), [str(a) for a in allowed], n=1, cutoff=0.6)
-    return near[0] if near else None
+    """The allowed key a misspelt ``bad`` most likely means, or None: among those difflib finds
+    alike (ratio ≥ 0.6), the fewest typing edits away, then the one of the same length (a key
+    mistyped, k1l for k11, is more often a letter changed than one dropped)."""
+    word = str(bad)
+    near = difflib.get_close_matches(word, [str(a) for a in allowed], n=5, cutoff=0.6)
+    if not near:
+        return None
+    return min(near, key=lambda a: (_edits(word, a), len(a) != len(word), near.index(a)))
+
+
+def _edits(a: str, b: str) -> int:
+    """Levenshtein distance (insertions, deletions, substitutions)."""
+    row = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        prev, row[0] = row[0], i
+        for j, cb in enumerate(b, 1):
+            prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (ca != cb))
+    return row[-1]
 
 
 def unknown_key(keys, allowed, what: str = "") -> str:

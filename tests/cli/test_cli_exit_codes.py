@@ -160,3 +160,32 @@ def test_unexpected_exception_is_exit_3_one_line():
 def test_interrupt_is_exit_130_one_line():
     r = runner.invoke(_toy_app(), ["interrupted"])
     assert r.exit_code == 130 and r.stderr == "uvs: interrupted\n"
+
+
+def test_usage_errors_are_one_line_with_where_the_help_is(tmp_path):
+    """A bad option value, a missing argument, an unknown option or command: exit 2 and one
+    line, as every other bad input (click's own is a usage block and an 'Error:' line)."""
+    cases = [(("replay", "x.mcap", "-c", str(SAFE), "--min-valid", "2"), "uvs: replay: invalid value for '--min-valid'"),
+             (("replay",), "uvs: replay: missing argument 'LOG'"),
+             (("replay", "x.mcap", "--bogus"), "uvs: replay: no such option: --bogus"),
+             (("frobnicate",), "uvs: no such command 'frobnicate'")]
+    for args, head in cases:
+        r = run(*args, cwd=tmp_path)
+        assert r.returncode == 2, (args, r.stderr)
+        assert r.stderr.count("\n") == 1 and r.stderr.startswith(head), (args, r.stderr)
+        assert r.stderr.rstrip().endswith("-h)"), r.stderr
+    # with no command at all, the help as before
+    r = run(cwd=tmp_path)
+    assert "Usage: uvs" in r.stdout + r.stderr and "Commands" in r.stdout + r.stderr
+
+
+def test_files_under_the_working_folder_are_named_from_it(tmp_path):
+    """The config is named as given, and the target it names (resolved against the config's
+    folder) alike: not one relative and one absolute."""
+    (tmp_path / "bad.target.yaml").write_text("kind: charuco\nboards: 3\n")
+    cfg = yaml.safe_load(SAFE.read_text())
+    cfg["target"] = "bad.target.yaml"
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    r = run("replay", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-c", "c.yaml", "-o", "o.mcap",
+            cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.startswith("uvs: bad.target.yaml: boards:"), r.stderr
