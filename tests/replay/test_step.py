@@ -171,6 +171,8 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
             step.frame(bad, frames[0].stamp_ns)
     empty = step.frame(np.zeros((0, 0), np.uint8), frames[0].stamp_ns)
     assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
+    none = step.frame(None, frames[0].stamp_ns)
+    assert none.status == "bad_image" and "None" in none.reason
     assert step.frame(frames[0].image, frames[0].stamp_ns + 1).valid   # and it goes on
     for kw, words in ((dict(min_valid=1.5), "min_valid"), (dict(jobs=-1), "jobs")):
         with pytest.raises(UvsError, match=words):

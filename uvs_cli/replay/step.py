@@ -248,7 +248,8 @@ class ServoStep:
             self._segment = SegmentFrontend(self.target, self.max_track_frames, self._des_key,
                                             lead=lambda: prev)
         if image is None:
-            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE, reason=reason)
+            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
+                              reason=reason or "no image (None was given for this frame)")
         image = image_array(image, "frame")
         if image.size == 0:
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
