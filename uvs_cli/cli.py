@@ -835,7 +835,7 @@ def batch(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDRESS", help="Run the tasks on the Dask cluster at tcp://HOST:PORT ('local': a LocalCluster here) [default: this machine's process pool]. Needs the [cluster] extra."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Logs replayed at once on this machine [default: CPU count]."),
     golden: Optional[Path] = typer.Option(None, "--golden", metavar="DIR", help="Compare each output with its golden file in DIR (same name, or <stem>.golden.mcap), by the uvs diff rules; a difference or a missing golden file exits 1."),
-    min_valid: float = typer.Option(0.5, "--min-valid", min=0.0, max=1.0, metavar="F", help="A log with fewer valid frames than this share exits 1 (its OUT is still written)."),
+    min_valid: float = typer.Option(0.5, "--min-valid", metavar="F", help="A log with fewer valid frames than this share exits 1 (its OUT is still written)."),
     retries: int = typer.Option(2, "--retries", min=0, metavar="N", help="Tries more for a log whose worker died or crashed (a bad log is not retried)."),
     force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
     compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT (auto: as replay's auto)."),
