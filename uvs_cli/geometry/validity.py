@@ -1,9 +1,9 @@
 """Is this R̄ a reconstruction, or noise? The validity rules of SPEC §2, as pure math.
 
-Every estimator of every target kind hands the same evidence to ``validity_rules.check_rbar``:
-its R̄, the
-oriented vanishing points of both images, the pixel points of each family line, the image
-conditionings, and the measured corner noise. The rules, in the order they are applied:
+Every estimator of every target kind hands the same evidence to the rules (applied by
+geometry.validity_rules): its R̄, the oriented vanishing points of both images, the pixel
+points of each family line, the image conditionings, and the measured corner noise. The rules,
+in the order they are applied:
 
 1. ``bad_fit`` — the measured corner noise is plausible, and R̄ explains the lines.
    *Corner noise* σ̂ (px) is measured on the frame itself from whatever redundancy it has (each
