@@ -51,7 +51,7 @@ DEFAULT_TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
         "alpha": {"kind": "abs", "tol": 1e-7, "unit": "1"},
         "q0": {"kind": "abs", "tol": 1e-7, "unit": "1"},
         "qv": {"kind": "abs", "tol": 1e-7, "unit": "1"},
-        "vanishing_points": {"kind": "abs", "tol": 1e-6, "unit": "1 (unit vector)"},
+        "vanishing_points": {"kind": "abs", "tol": 1e-6, "unit": "(unit vector)"},
         "phi1": {"kind": "rel_scale", "tol": 1e-6, "unit": "of max |φ̂1|"},
         "phi2": {"kind": "rel_scale", "tol": 1e-6, "unit": "of max |φ̂2|"},
         "phi3": {"kind": "rel_scale", "tol": 1e-6, "unit": "of max |φ̂3|"},
@@ -89,8 +89,10 @@ class FieldDiff:
         if not np.isfinite(self.largest):
             return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}: {self.a} != {self.b}"
         unit = "" if self.unit in ("", "1") else f" {self.unit}"      # "1": a plain number
+        # a rotation's difference is its angle; its two matrices are not worth a line
+        values = "" if self.a is None and self.b is None else f": {_fmt(self.a)} != {_fmt(self.b)}"
         return (f"{self.channel} {self.field}: {self.messages} message(s) differ, largest {self.largest:.3g}"
-                f"{unit} (tolerance {self.tolerance:g}) at {where}: {_fmt(self.a)} != {_fmt(self.b)}")
+                f"{unit} (tolerance {self.tolerance:g}) at {where}{values}")
 
 
 @dataclass
@@ -305,7 +307,7 @@ class _Collector:
         if rule["kind"] == "rotation" and isinstance(a, list) and isinstance(b, list) and len(a) == len(b) == 9:
             ang = _rotation_angle(a, b)
             if ang > rule["tol"]:
-                self.add(name, k, ang, rule["tol"], rule["unit"], "R̄_A", "R̄_B")
+                self.add(name, k, ang, rule["tol"], rule["unit"], None, None)
             return
         if isinstance(a, list) and isinstance(b, list):
             if len(a) != len(b):

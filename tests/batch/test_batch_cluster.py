@@ -184,3 +184,14 @@ def test_ctrl_c_cancels_the_clusters_tasks(cluster, short, tmp_path):
     assert cluster.tasks_on_scheduler() == 0, "tasks of the interrupted batch still on the scheduler"
     _no_leftovers(out)
     assert len(list(out.glob("*.uvs.mcap"))) < 6
+
+
+@pytest.mark.slow  # Dask waits its connect timeout (10 s) for the scheduler
+def test_an_unreachable_scheduler_is_one_line_and_leaves_no_folder(tmp_path):
+    """Nothing ran, so nothing is said of outputs written 'before the stop', and the output
+    folder the batch made is gone again."""
+    out = tmp_path / "never"
+    r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "--scheduler", "tcp://127.0.0.1:9")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "cannot reach the scheduler" in r.stderr and "before the stop" not in r.stderr
+    assert not out.exists()

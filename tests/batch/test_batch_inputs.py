@@ -44,8 +44,12 @@ def test_a_shared_stem_gets_the_whole_file_name_then_a_number_and_says_so(tmp_pa
     assert names == ["approach.uvs.mcap", "approach.bag.uvs.mcap", "approach.mcap.uvs.mcap",
                      "approach-2.uvs.mcap"]
     assert len(set(names)) == len(names)
-    assert len(notes) == 3 and all("is taken by another log" in n for n in notes)
-    assert str(paths[1]) in notes[0] and "approach.bag.uvs.mcap" in notes[0]
+    assert len(notes) == 3 and all("approach.uvs.mcap is another log's" in n for n in notes)
+    assert any(str(paths[1]) in n and "approach.bag.uvs.mcap" in n for n in notes)
+    # the names do not depend on the order the logs are given in (golden files are found by them)
+    for order in ([3, 2, 1, 0], [1, 0, 3, 2], [2, 0, 1, 3]):
+        again, _ = expand_logs([str(paths[i]) for i in order])
+        assert {x.source: x.name for x in again} == {x.source: x.name for x in logs}
 
 
 def test_globs_are_sorted_skip_uvs_outputs_and_a_log_named_twice_runs_once(tmp_path):

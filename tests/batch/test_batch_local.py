@@ -59,13 +59,16 @@ def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path, short_logs):
     assert status == {"approach.mcap": "ok", "approach.bag": "differs",
                       "approach_ros2": "no_golden", "faults.mcap": "below_min_valid"}
     by_log = {Path(x["log"]).name: x for x in summary["results"]}
-    assert "/uvs/" in by_log["approach.bag"]["golden_diff"]
+    diff = by_log["approach.bag"]["golden_diff"]
+    assert "/uvs/" in diff and "field(s) differ" in diff and "\n" not in diff
+    # it names OUT where it stays, not the staging copy the batch removes
+    assert str(out / "approach.bag.uvs.mcap") in diff and ".uvs-batch" not in diff, diff
     assert "approach_ros2.golden.mcap" in by_log["approach_ros2"]["golden_diff"]
     assert by_log["faults.mcap"]["frames"] == 93 and by_log["faults.mcap"]["valid"] == 92
     # below --min-valid the OUT is still written (as replay does); every log has its own OUT
     assert {p.name for p in out.glob("*.uvs.mcap")} == {
         "approach.uvs.mcap", "approach.bag.uvs.mcap", "approach_ros2.uvs.mcap", "faults.uvs.mcap"}
-    assert "approach.uvs.mcap is taken by another log" in r.stderr
+    assert "its OUT name approach.uvs.mcap is another log's" in r.stderr
     _no_leftovers(out)
 
     r = _batch(short_logs(), "-c", CONFIG, "-o", out / "again", "--golden", golden)

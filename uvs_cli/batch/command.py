@@ -183,6 +183,7 @@ def run_batch(opts: BatchOptions, on_progress: Progress | None = None,
     work on bad usage; KeyboardInterrupt after cancelling the tasks and removing the staging
     folder (the outputs already moved into OUT_DIR stay: each is complete)."""
     t0 = time.perf_counter()
+    existed = Path(opts.out_dir).exists()
     tasks, out_dir, stage, notes = plan(opts)
     for n in notes:
         if on_note:
@@ -202,6 +203,11 @@ def run_batch(opts: BatchOptions, on_progress: Progress | None = None,
         raise io_failed(out_dir, "cannot write", exc) from None
     try:
         engine = _run(tasks, opts, jobs, stage, on_result)
+    except UvsError:            # bad input found before any log ran (an unreachable scheduler)
+        shutil.rmtree(stage, ignore_errors=True)
+        if not existed and not results and not any(out_dir.iterdir()):
+            out_dir.rmdir()     # the folder this batch made, and nothing in it
+        raise
     except BaseException:
         if on_note and tasks:
             written = sum(1 for r in results.values() if r.out)

@@ -114,22 +114,31 @@ def out_stem(source: str) -> str:
 
 
 def _unique_names(sources: list[tuple[str, str]]) -> tuple[list[str], list[str]]:
-    """OUT names in input order; a stem already taken gets the whole file name
-    (approach.bag.uvs.mcap), then a number (approach-2.uvs.mcap)."""
-    names: list[str] = []
+    """OUT names, the same whatever order the logs are given in (a batch's golden files are
+    found by these names). Of the logs sharing a stem, an MCAP first (then a ROS 2 bag folder,
+    then the others), and of those the first path, gets `<stem>.uvs.mcap`; the others their
+    whole file names (approach.bag.uvs.mcap), then a number (approach-2.uvs.mcap)."""
+    stems = [out_stem(src) for src, _ in sources]
+    groups: dict[str, list[int]] = {}
+    for i, stem in enumerate(stems):
+        groups.setdefault(stem, []).append(i)
+    names = [stem + OUT_SUFFIX for stem in stems]
+    taken = {names[g[0]] for g in groups.values()}
     notes: list[str] = []
-    taken: set[str] = set()
-    for src, shown in sources:
-        stem = out_stem(src)
-        name = stem + OUT_SUFFIX
-        if name in taken:
-            full = src.rstrip("/").rsplit("/", 1)[-1]
+
+    def rank(i: int) -> tuple[int, str]:
+        src = sources[i][0]
+        kind = 0 if src.endswith(".mcap") else 1 if not is_url(src) and Path(src).is_dir() else 2
+        return kind, src
+
+    for stem, members in groups.items():
+        for i in sorted(members, key=rank)[1:]:
+            full = sources[i][0].rstrip("/").rsplit("/", 1)[-1]
             candidates = [full + OUT_SUFFIX] + [f"{stem}-{k}{OUT_SUFFIX}" for k in range(2, len(sources) + 2)]
-            first = name
             name = next(c for c in candidates if c not in taken)
-            notes.append(f"{shown}: its OUT name {first} is taken by another log: writing {name}")
-        taken.add(name)
-        names.append(name)
+            taken.add(name)
+            names[i] = name
+            notes.append(f"{sources[i][1]}: its OUT name {stem + OUT_SUFFIX} is another log's: writing {name}")
     return names, notes
 
 

@@ -87,12 +87,19 @@ def valid_fraction(summary: Any) -> float:
     return summary.valid / summary.frames if summary.frames else 0.0
 
 
-def golden_check(out: Path, golden: Path) -> tuple[bool, str]:
-    """(equal, one-line message) of `uvs diff GOLDEN OUT` (its default tolerances)."""
+def golden_check(out: Path, golden: Path, shown: str = "") -> tuple[bool, str]:
+    """(equal, one-line message) of `uvs diff GOLDEN OUT` (its default tolerances): when they
+    differ, how many fields and the first of them, with the command that lists them all (OUT
+    named ``shown``, its name in OUT_DIR, not the staging copy diffed here)."""
     from uvs_cli.diff import diff_outputs
 
     result = diff_outputs(golden, out)
-    return bool(result.equal), str(result.message)
+    if result.equal or not result.differences:
+        return bool(result.equal), " ".join(str(result.message).split())
+    n = len(result.differences)
+    first = " ".join(result.differences[0].line().split())
+    return False, (f"{n} field(s) differ from {golden}, the first: {first} "
+                   f"(uvs diff {golden} {shown or out} lists them all)")
 
 
 def attempt_folder(stage: str | Path, index: int) -> Path:
@@ -181,7 +188,8 @@ def _check(res: LogResult, task: LogTask) -> None:
     if task.golden is not None:
         res.golden = task.golden
         try:
-            equal, message = golden_check(Path(res.staged), Path(task.golden))
+            shown = str(Path(task.stage).parent / res.out) if res.out else ""
+            equal, message = golden_check(Path(res.staged), Path(task.golden), shown)
         except UvsError as exc:
             equal, message = False, " ".join(str(exc).split())
         res.golden_diff = message
