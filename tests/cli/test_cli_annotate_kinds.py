@@ -218,3 +218,15 @@ def test_too_few_dots_for_a_target_are_refused_at_once(dots_log, tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "only 1 bright dot" in r.stderr and "4 or more" in r.stderr, r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("rows, words", [(["a,500,10"], "point a is outside the"),
+                                         (["a,150,-30"], "point a is outside the"),
+                                         (["a,10"], "row 1: u and v must be numbers")])
+def test_clicked_dots_outside_the_image_or_a_short_row_are_named(dots_log, tmp_path, rows, words):
+    """As for a points template: a click outside the frame, or a row missing a coordinate, is
+    one line naming it (not 'too many points to draw', not a click kept outside the image)."""
+    clicks = tmp_path / "clicks.csv"
+    clicks.write_text("\n".join(rows) + "\n")
+    r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--points", str(clicks), "-o", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and words in r.stderr and r.stderr.count("\n") == 1, r.stderr

@@ -76,6 +76,14 @@ def parse_roi(text: str | None, size: tuple[int, int]) -> Roi:
     return Roi(x, y, w, h)
 
 
+def _number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def read_points_csv(path: Path) -> tuple[list[str], np.ndarray]:
     """Named clicks: rows ``name,u,v`` (or ``u,v``, named p00, p01, ...), an optional header
     row, ``#`` comments. UvsError naming the file and the row on anything else."""
@@ -97,8 +105,8 @@ def read_points_csv(path: Path) -> tuple[list[str], np.ndarray]:
         try:
             u, v = float(row[-2]), float(row[-1])
         except ValueError:
-            if header:
-                continue  # a header row (name,u,v / x,y)
+            if header and not any(_number(c) for c in row):
+                continue  # a header row (name,u,v / x,y): no number in it ("a,10" is a short row)
             raise UvsError(f"{path}: row {lineno}: u and v must be numbers, got {row[-2]!r}, {row[-1]!r}") from None
         if not (math.isfinite(u) and math.isfinite(v)):
             raise UvsError(f"{path}: row {lineno}: u and v must be finite")
@@ -298,6 +306,14 @@ def place_labels(xy: np.ndarray, texts: list[str], canvas: tuple[int, int]
     return placed
 
 
+def check_inside(points_csv: Path | str, names: list[str], clicks: np.ndarray, size: tuple[int, int]) -> None:
+    """UvsError naming the first clicked point outside the (width, height) image."""
+    outside = [n for n, (u, v) in zip(names, np.asarray(clicks, float).reshape(-1, 2))
+               if not (0 <= u < size[0] and 0 <= v < size[1])]
+    if outside:
+        raise UvsError(f"{points_csv}: point {outside[0]} is outside the {size[0]}x{size[1]} image")
+
+
 def draw_points(gray: np.ndarray, names: list[str], xy: np.ndarray, ok: np.ndarray | None = None,
                 roi: Roi | None = None) -> np.ndarray:
     """BGR image: the frame (scaled up when small, more when the labels need room) with numbered
@@ -379,9 +395,7 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
     region = parse_roi(roi, size)
     if points_csv is not None:
         names, clicks = read_points_csv(points_csv)
-        outside = [n for n, (u, v) in zip(names, clicks) if not (0 <= u < size[0] and 0 <= v < size[1])]
-        if outside:
-            raise UvsError(f"{points_csv}: point {outside[0]} is outside the {size[0]}x{size[1]} image")
+        check_inside(points_csv, names, clicks, size)
         xy, ok = refine(gray, clicks, CLICK_MAX_SHIFT)
         ok &= tracker_accepts(gray, xy)
         how = f"points named in {Path(points_csv).name}"

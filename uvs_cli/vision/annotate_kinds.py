@@ -23,8 +23,8 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.annotate import (AnnotateResult, Roi, draw_points, frame_key, parse_roi,
-                                     point_names, read_points_csv)
+from uvs_cli.vision.annotate import (AnnotateResult, Roi, check_inside, draw_points, frame_key,
+                                     parse_roi, point_names, read_points_csv)
 from uvs_cli.vision.dots import first_look
 from uvs_cli.vision.propose_dots import cluster_around, consistent_only, nearest, propose_dots
 from uvs_cli.vision.propose_faces import propose_faces
@@ -152,6 +152,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
     why, hint = None, ""
     if points_csv is not None:
         names, clicks = read_points_csv(points_csv)
+        check_inside(points_csv, names, clicks, size)
         xy, ok, why, pol = refine_clicks_either(gray, clicks, polarity)
         hint = clicks_hint(ok, pol, polarity is not None)
         count = f"{len(names)} dots named in {Path(points_csv).name}" + (
