@@ -10,6 +10,7 @@ run converged and where the vision failed. matplotlib is the optional `[plot]` e
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -283,7 +284,9 @@ def make_report(out_mcap: Path, png: Path) -> None:
     final = final_figures(tr)
     causes = sorted({s for s, v in zip(tr.status, ok) if not v})
     hole_s = sum(b - a for a, b in holes)
-    fig.suptitle(f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (red"
-                 f"{': ' + ', '.join(causes) if causes else ''})"
-                 f"{f', {hole_s:.2g} s without frames (grey)' if holes else ''}; {final}", fontsize=11)
+    title = (f"{Path(out_mcap).name}: {len(t)} frames, {n_bad} invalid (red"
+             f"{': ' + ', '.join(causes) if causes else ''})"
+             f"{f', {hole_s:.2g} s without frames (grey)' if holes else ''}; {final}")
+    # wrapped to the figure's width (about 130 characters at this size), never cut at its edges
+    fig.suptitle("\n".join(textwrap.wrap(title, 120)), fontsize=11)
     save_figure(fig, png, 90)
