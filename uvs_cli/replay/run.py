@@ -126,6 +126,13 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
         with pool_cm as (pool, warm):
             goal = goal if goal is not None else find()
             trace, notes = _run(opts, reader, topic, out, fmt, pool, warm, jobs, goal, estimator, on_progress)
+    if trace.camera_measured and not trace.estimator_measured and (opts.estimator or estimator != "best"):
+        # the estimator chosen measured nothing: a comparison of estimators would compare nothing
+        mode = opts.calibration or cfg.calibration
+        how = "fitted over the whole log" if mode == "whole-log" else "learnt from the desired image and the frames before"
+        notes.append(f"estimator {estimator} measured none of the frames: each was measured with "
+                     f"the camera estimate Â (calibration: {mode}, {how}); to measure with "
+                     f"{estimator}, use --calibration per-frame")
     return summarize(out, trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes,
                      opts.min_valid)
 

@@ -76,6 +76,8 @@ class Trace:
     reasons: dict[str, str] = field(default_factory=dict)   # status -> its most common reason
     gaps: int = 0
     backwards: int = 0             # ... of them stamped before the frame stored before them
+    camera_measured: int = 0       # frames measured with the camera estimate Â
+    estimator_measured: int = 0    # ... with the estimator (camera unknown, or not used)
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
     outside_bounds_t: float = 0.0  # ... and that frame's time (s from the first frame)
@@ -97,6 +99,11 @@ class Trace:
         if quality.get("camera_contradicts_bounds", 0.0) == 1.0:
             self.unused_span = _span(self.unused_span, self.unused_camera, since)
             self.unused_camera += 1
+        if r.vision is not None:
+            if quality.get("camera_used", 0.0) == 1.0:
+                self.camera_measured += 1
+            else:
+                self.estimator_measured += 1
         rms = float(quality.get("camera_rms_px", 0.0))
         if quality.get("camera_undetermined", 0.0) == 1.0 and rms > FIT_MAX_RMS_PX:
             self.misfit_span = _span(self.misfit_span, self.misfit_camera, since)
