@@ -124,3 +124,24 @@ def test_faces_on_two_planes_are_still_proposed_together():
         top, front, right = (face_corners_px(box, f, A, R, t) for f in ("top", "front", "right"))
         assert off_their_plane(front, [top]) and off_their_plane(right, [top, front])
         assert not off_their_plane(top + np.array([40.0, 0.0]), [top])     # a copy on its plane
+
+
+def test_the_dots_nearest_the_centre_win_over_the_size_most_dots_have():
+    """A cube seen obliquely: the face looked at (12 large dots, at the centre) beside a
+    foreshortened face with more, smaller dots (20, off-centre). The face at the centre is
+    proposed, not the size of the majority."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_dots import render_dots
+
+    big = [(130.0 + 30 * i, 80.0 + 30 * j) for j in range(3) for i in range(4)]
+    small = [(40.0 + 14 * i, 185.0 + 11 * j) for j in range(4) for i in range(5)]
+    centres = np.array(big + small)
+    axes = np.array([[7.0, 7.0]] * len(big) + [[3.0, 1.6]] * len(small))
+    img = render_dots(centres, axes, np.zeros(len(centres)), size=(320, 240), dark=230, light=25)
+    whole = Roi(0, 0, 320, 240)
+    xy, _ = choose_dots(img, whole, np.array([175.0, 110.0]), "bright", 40)
+    err = np.linalg.norm(xy[:, None] - np.array(big)[None], axis=2).min(axis=1)
+    assert len(xy) == len(big) and np.all(err < 0.1), (len(xy), err)

@@ -26,7 +26,7 @@ from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.annotate import (AnnotateResult, Roi, check_inside, draw_points, frame_key,
                                      parse_roi, point_names, read_points_csv)
 from uvs_cli.vision.dots import first_look
-from uvs_cli.vision.propose_dots import cluster_around, consistent_only, nearest, propose_dots
+from uvs_cli.vision.propose_dots import alike_nearest, cluster_around, nearest, propose_dots
 from uvs_cli.vision.propose_faces import propose_faces
 from uvs_cli.vision.template_examples import example_lines
 
@@ -69,7 +69,7 @@ def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | 
     """((k,2) dot centres, polarity): the dots of one size inside ``roi`` linked to the one
     nearest ``centre`` (propose_dots.cluster_around), the ``max_dots`` nearest it, in reading order."""
     size = (int(gray.shape[1]), int(gray.shape[0]))
-    dots = consistent_only(propose_dots(gray, region_mask(size, roi), polarity))
+    dots = alike_nearest(propose_dots(gray, region_mask(size, roi), polarity), centre, MIN_TARGET_DOTS)
     xy = dots.xy[cluster_around(dots.xy, centre)]
     keep = nearest(xy, np.linalg.norm(xy - centre, axis=1), max_dots)
     return xy[keep], dots.polarity

@@ -113,6 +113,22 @@ def consistent_only(dots: ProposedDots) -> ProposedDots:
     return ProposedDots(dots.xy[ok], dots.areas[ok], dots.contrasts[ok], dots.polarity, int(np.count_nonzero(ok)))
 
 
+def alike_nearest(dots: ProposedDots, centre: np.ndarray, least: int) -> ProposedDots:
+    """The dots alike (area within SIZE_SPREAD, contrast within CONTRAST_SPREAD) to the one
+    nearest ``centre``, when there are ``least`` of them: an object's faces can hold dots of
+    several sizes (a cube's face seen head-on, another foreshortened), and the face looked at is
+    the one nearest the centre, not the size most dots have. Else ``consistent_only``."""
+    if len(dots.xy) == 0:
+        return dots
+    k = int(np.argmin(np.linalg.norm(dots.xy - np.asarray(centre, float), axis=1)))
+    a, c = float(dots.areas[k]), float(dots.contrasts[k])
+    ok = ((dots.areas <= a * SIZE_SPREAD) & (dots.areas >= a / SIZE_SPREAD)
+          & (dots.contrasts <= c * CONTRAST_SPREAD) & (dots.contrasts >= c / CONTRAST_SPREAD))
+    if int(np.count_nonzero(ok)) < least:
+        return consistent_only(dots)
+    return ProposedDots(dots.xy[ok], dots.areas[ok], dots.contrasts[ok], dots.polarity, int(np.count_nonzero(ok)))
+
+
 def nearest(xy: np.ndarray, distance: np.ndarray, n: int) -> np.ndarray:
     """Indices of the ``n`` points of least ``distance`` (e.g. to the region's centre), in
     reading order (rows of about a dot's spacing, then left to right) so the names follow the grid."""
