@@ -230,3 +230,8 @@ def test_clicked_dots_outside_the_image_or_a_short_row_are_named(dots_log, tmp_p
     clicks.write_text("\n".join(rows) + "\n")
     r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--points", str(clicks), "-o", str(tmp_path / "x.yaml"))
     assert r.returncode == 2 and words in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_a_frame_past_the_end_names_where_the_log_ends(dots_log, tmp_path):
+    r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--frame", "99", "-o", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and "no frame at 99.0 s" in r.stderr and "images end at" in r.stderr, r.stderr

@@ -57,8 +57,9 @@ def test_a_recording_cut_before_its_first_message_is_refused_naming_the_cut(tmp_
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     lines = final_lines(r.stderr)
-    assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: no topic"), r.stderr
-    assert "truncated or damaged MCAP" in lines[0] and "recovered 0 messages" in lines[0], lines
+    # the damage first, the missing topic as its consequence
+    assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: truncated or damaged MCAP"), r.stderr
+    assert "recovered 0 messages" in lines[0] and "; so no topic" in lines[0], lines
     assert "Traceback" not in r.stderr and not out.exists()
 
 

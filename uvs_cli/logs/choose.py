@@ -96,6 +96,7 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = F
     as decode_image's)."""
     frame = parse_frame(frame)
     start: int | None = None
+    last_time = 0
     chosen: tuple[RawMessage, int] | None = None
     bad: list[tuple[RawMessage, int]] = []
     n = 0
@@ -105,6 +106,7 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = F
         if raw.topic != topic:
             continue
         n += 1
+        last_time = int(raw.log_time)
         if frame == DesiredKind.LAST:
             chosen = (raw, n - 1)
             continue
@@ -122,4 +124,6 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = F
     if bad:
         raise LogError(f"{reader.path}: no decodable image on {topic} at {frame}")
     where = f"at {frame} s" if isinstance(frame, float) else ""
-    raise LogError(f"{reader.path}: no frame {where or frame} on {topic} (the log is shorter or has no images)")
+    span = (f"its {n} images end at {(last_time - start) * 1e-9:.3f} s" if n and start is not None
+            else "it has no images there")
+    raise LogError(f"{reader.path}: no frame {where or frame} on {topic} ({span})")

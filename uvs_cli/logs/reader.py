@@ -538,7 +538,15 @@ class LogReader:
         topic the recording had may be missing because the file was cut short or damaged."""
         prefix = f"{self.path}: "
         found = [w[len(prefix):] if w.startswith(prefix) else w for w in self.warnings]
-        return f" (and the file is {'; '.join(found)})" if found else ""
+        return "; ".join(found)
+
+    def _missing(self, what: str) -> LogError:
+        """A missing topic's error, the file's damage first when reading found any: it is then
+        the likely cause, and the first thing to read."""
+        damage = self._damage()
+        if damage:
+            return LogError(f"{self.path}: {damage}; so {what}")
+        return LogError(f"{self.path}: {what}")
 
     def choose_topic(self, topic: str | None = None) -> str:
         """The config's topic, else the only image topic; LogError listing topics otherwise
@@ -546,8 +554,7 @@ class LogReader:
         images = self.image_topics()
         if topic is not None:
             if topic not in {t.topic for t in self.topics()}:
-                raise LogError(f"{self.path}: no topic {topic!r}; image topics: {', '.join(images) or 'none'}"
-                               + self._damage())
+                raise self._missing(f"no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
             if topic not in images:
                 raise LogError(f"{self.path}: topic {topic!r} is not an image topic; image topics: "
                                f"{', '.join(images) or 'none'}")
@@ -558,7 +565,7 @@ class LogReader:
             return images[0]
         if not images:
             listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
-            raise LogError(f"{self.path}: no image topic; topics: {listed}" + self._damage())
+            raise self._missing(f"no image topic; topics: {listed}")
         raise LogError(f"{self.path}: several image topics, choose one with `topic:`: {', '.join(images)}")
 
     @property
