@@ -184,6 +184,9 @@ def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path, short_lo
     summary = json.loads((out / "batch.json").read_text())
     again = [x for x in summary["results"] if x["attempts"] >= 2]
     assert again and all(not x["worker"].endswith(f":{victim}") for x in again), summary["results"]
+    # and it is said, not only counted
+    assert all(any(n.startswith(f"{x['log']}: run {x['attempts']} times") for n in summary["notes"]) for x in again)
+    assert "times (an earlier attempt's worker ended" in stderr.decode()
     assert sorted(p.name for p in out.iterdir()) == ["batch.csv", "batch.json"] + [f"run{k}.uvs.mcap" for k in range(3)]
     ref = _replay(approach, tmp_path / "ref.uvs.mcap")
     for x in summary["results"]:

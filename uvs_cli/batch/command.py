@@ -217,6 +217,13 @@ def run_batch(opts: BatchOptions, on_progress: Progress | None = None,
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     ordered = [results[t.index] for t in tasks]
+    # a log run again because its worker ended mid-run (killed, out of memory): said, not silent
+    again = [f"{r.log}: run {r.attempts} times (an earlier attempt's worker ended before it "
+             f"finished); its OUT is the last attempt's" for r in ordered if r.attempts > 1 and r.out]
+    for n in again:
+        if on_note:
+            on_note(n)
+    notes = notes + again
     outcome = BatchOutcome(ordered, notes, time.perf_counter() - t0, engine)
     outcome.summary = summary_dict(outcome, opts, out_dir)
     write_text(out_dir / "batch.json", json.dumps(outcome.summary, indent=2, default=str) + "\n")
