@@ -326,6 +326,9 @@ def info(
     from uvs_cli.logs.info import log_info
 
     data = log_info(log)
+    if not data.get("topics") and data.get("warnings"):
+        # nothing could be read, and reading says why: that is the answer, as a bad input
+        raise LogError(str(data["warnings"][0]))
     if as_json:
         typer.echo(json.dumps(data, indent=2, default=str))
         return

@@ -49,3 +49,21 @@ def test_conversion_to_bags_keeps_every_message(tmp_path):
     assert by_topic["/uvs/state"][1].status == "no_target"
     for frame in open_log(tmp_path / "b.bag").iter_frames("/camera/image"):
         np.testing.assert_array_equal(frame.image, img.expected)
+
+
+def test_info_of_a_file_of_which_nothing_can_be_read_is_bad_input(tmp_path):
+    """Cut inside its first chunk: not an empty table and '- to -' with exit 0, but the one line
+    of what is wrong (exit 2); a file cut later is described, with the warning."""
+    import subprocess
+    from pathlib import Path
+
+    from uvs_testing import uvs_cmd
+
+    blob = (Path(__file__).resolve().parents[2] / "fixtures" / "logs" / "approach.mcap").read_bytes()
+    early, late = tmp_path / "early.mcap", tmp_path / "late.mcap"
+    early.write_bytes(blob[:1000])
+    late.write_bytes(blob[: len(blob) // 2])
+    r = subprocess.run(uvs_cmd() + ["info", str(early)], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "recovered 0 messages" in r.stderr, r.stderr
+    r = subprocess.run(uvs_cmd() + ["info", str(late)], capture_output=True, text=True)
+    assert r.returncode == 0 and "/camera" in r.stdout and "uvs: warning:" in r.stderr, r.stdout + r.stderr
