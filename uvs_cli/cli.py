@@ -116,6 +116,9 @@ def _debug() -> bool:
     return bool(_STATE["debug"])
 
 
+REPORT_SUFFIXES = frozenset({".png", ".pdf", ".svg", ".jpg", ".jpeg"})   # what matplotlib writes
+
+
 def _one_line(text: str) -> str:
     """One line, the files under the working folder named from it: a config's path as the user
     gave it and the files it names (held absolute inside) then read alike."""
@@ -769,7 +772,10 @@ def report(
 
     png = _out_alias(png, output_alias)
     if png is None:
-        raise UvsError("report: missing option -o/--out REPORT.png")
+        raise UvsError("report: missing option -o/--out REPORT.png (see uvs report -h)")
+    if png.suffix.lower() not in REPORT_SUFFIXES:
+        raise UvsError(f"{png}: unknown image suffix {png.suffix or '(none)'!r}: the report is written "
+                       f"as {', '.join(sorted(REPORT_SUFFIXES))}")
     refuse_existing(png, force=force)
 
     make_report(out_mcap, png)

@@ -30,10 +30,21 @@ def refuse_existing(*paths: Path | str | None, force: bool = False, folders_exis
         if not force and (Path(path).exists() or Path(path).is_symlink()):
             raise UvsError(f"{path}: already exists (use --force to replace it)")
         folder = Path(path).parent
-        if folders_exist and not folder.is_dir():
-            raise UvsError(f"{path}: output folder {folder} does not exist")
+        why = missing_folder(path) if folders_exist else None
+        if why:
+            raise UvsError(f"{path}: {why}")
         if folder.is_dir():
             _probe(Path(path), folder)
+
+
+def missing_folder(path: Path | str) -> str | None:
+    """Why ``path``'s folder cannot hold it (it does not exist, or is a file), or None."""
+    folder = Path(path).parent if str(Path(path).parent) else Path(".")
+    if folder.is_dir():
+        return None
+    if folder.exists():
+        return f"{folder} is a file, not a folder"
+    return f"output folder {folder} does not exist"
 
 
 def _probe(path: Path, folder: Path) -> None:

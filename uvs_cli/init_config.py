@@ -30,7 +30,7 @@ import yaml
 
 from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError
-from uvs_cli.files import write_text
+from uvs_cli.files import missing_folder, write_text
 from uvs_cli.logs.choose import guess_image_topic, pick_frame
 from uvs_cli.logs.reader import LogReader, decode_image, open_log
 
@@ -253,8 +253,9 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
             raise UvsError(f"{p}: already exists (use --force to replace it)")
         if p.resolve() == log.resolve() or log.resolve() in p.resolve().parents:
             raise UvsError(f"{p}: may not overwrite or go inside the input log {log}")
-    if not out.parent.is_dir():
-        raise UvsError(f"{out}: output folder {out.parent} does not exist")
+    why = missing_folder(out)
+    if why:
+        raise UvsError(f"{out}: {why}")
     guesses: list[tuple[str, str]] = []
     with open_log(log) as reader:
         choice = guess_image_topic(reader, topic)

@@ -189,3 +189,15 @@ def test_files_under_the_working_folder_are_named_from_it(tmp_path):
     r = run("replay", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-c", "c.yaml", "-o", "o.mcap",
             cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.startswith("uvs: bad.target.yaml: boards:"), r.stderr
+
+
+def test_outputs_named_wrong_are_one_line(tmp_path):
+    """A report with a suffix no image format has, an output inside a file: exit 2, one line."""
+    (tmp_path / "afile").write_text("")
+    golden = ROOT / "fixtures" / "golden" / "approach.golden.mcap"
+    for args, words in ((("report", str(golden), "-o", "r.jpgx"), "unknown image suffix '.jpgx'"),
+                        (("report", str(golden)), "missing option -o/--out"),
+                        (("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "afile/i.yaml"),
+                         "afile is a file, not a folder")):
+        r = run(*args, cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and words in r.stderr, (args, r.stderr)

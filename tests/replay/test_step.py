@@ -158,17 +158,23 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     cfg = load_config(config)
     frames = list(open_log(log).iter_frames(cfg.topic))[:2]
     for bad, words in ((None, "expected a numpy image array"), ("missing.png", "cannot be read"),
-                       (np.zeros(5), r"shape \(5,\)")):
+                       (np.zeros(5), r"shape \(5,\)"), (np.zeros((0, 0), np.uint8), "empty"),
+                       (frames[-1].image.astype(np.float64), r"float pixels must be in 0\.\.1")):
         with pytest.raises(UvsError, match=words):
             ServoStep(cfg, bad)
+    assert ServoStep(str(config), frames[-1].image).frame(frames[0].image, frames[0].stamp_ns).valid  # a path
     with pytest.raises(UvsError, match="whole-log"):
         ServoStep(cfg, frames[-1].image, calibration="whole-log")
     png = tmp_path / "goal.png"
     cv2.imwrite(str(png), frames[-1].image)
     step = ServoStep(cfg, png)                                   # a path is read as the replay reads it
-    for bad, words in (([[0, 1]], "got list"), (np.zeros(5), "shape"), (np.zeros((4, 4), object), "dtype")):
+    for bad, words in (([[0, 1]], "got list"), (np.zeros(5), "shape"), (np.zeros((4, 4), object), "dtype"),
+                       (frames[0].image.astype(np.float32), "float pixels")):
         with pytest.raises(UvsError, match=words):
             step.frame(bad, frames[0].stamp_ns)
+    for stamp in (None, "x"):
+        with pytest.raises(UvsError, match="stamp_ns"):
+            step.frame(frames[0].image, stamp)
     empty = step.frame(np.zeros((0, 0), np.uint8), frames[0].stamp_ns)
     assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
     none = step.frame(None, frames[0].stamp_ns)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Iterator
 
 from ..errors import LogError, UvsError, io_failed
+from ..files import missing_folder
 
 FORMATS = ("mcap", "rosbag1", "rosbag2")
 _SUFFIX = {".mcap": "mcap", ".bag": "rosbag1"}
@@ -95,8 +96,9 @@ def output_log(out: Path, fmt: str, force: bool = False) -> Iterator[tuple[Path,
         yield out, notes
         return
     folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise LogError(f"{out}: output folder {folder} does not exist")
+    why = missing_folder(out)
+    if why:
+        raise LogError(f"{out}: {why}")
     try:
         work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=folder))
     except OSError as exc:

@@ -21,7 +21,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from ..errors import LogError, io_failed
-from ..files import widen_mode
+from ..files import missing_folder, widen_mode
 from .annotations_cdr import encode_image_annotations
 from .image_annotations import image_annotations
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
@@ -168,8 +168,9 @@ class OutputWriter:
 
     def open(self) -> "OutputWriter":
         folder = self.path.parent if str(self.path.parent) else Path(".")
-        if not folder.is_dir():
-            raise LogError(f"{self.path}: output folder {folder} does not exist")
+        why = missing_folder(self.path)
+        if why:
+            raise LogError(f"{self.path}: {why}")
         try:
             with self._writing():
                 fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)

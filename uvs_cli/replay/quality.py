@@ -39,8 +39,8 @@ def gap_words(dt_s: float, max_gap: float) -> str:
     """Why a valid frame's update (41) was skipped: Δt from the previous frame beyond max_gap,
     or negative (the frame is stamped before the one stored before it)."""
     if dt_s < 0:
-        return (f"stamped {-dt_s:.3g} s before the previous frame (out of time order): "
-                f"φ̂ not updated")
+        return (f"stamped {-dt_s:.3g} s before the previous frame (out of time order; are the "
+                f"stamps in nanoseconds?): φ̂ not updated")
     return f"{dt_s:.3g} s after the previous frame, more than max_gap ({max_gap:g} s): φ̂ not updated"
 
 

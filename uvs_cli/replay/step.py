@@ -74,6 +74,10 @@ def image_array(image: Any, what: str) -> np.ndarray:
                        f"{image.shape}")
     if image.dtype.kind not in "uif":
         raise UvsError(f"{what}: expected integer or float pixels, got dtype {image.dtype}")
+    if image.dtype.kind == "f" and image.size and float(np.nanmax(image)) > 1.0 + 1e-6:
+        # float pixels are read as 0..1 (OpenCV's convention): 0..255 would be all white
+        raise UvsError(f"{what}: float pixels must be in 0..1 (these reach {float(np.nanmax(image)):g}): "
+                       f"pass uint8 (image.astype(np.uint8)) or divide by 255")
     return image
 
 
@@ -163,6 +167,10 @@ class ServoStep:
 
     def __init__(self, config: Any, desired: np.ndarray, *, estimator: str | None = None,
                  track: bool = True, calibration: str | None = None) -> None:
+        if isinstance(config, (str, Path)):        # a config file's path: loaded as load_config does
+            from uvs_cli.config import load_config
+
+            config = load_config(config)
         target = config.load_target()
         if not kind_of(target).detected:
             raise UvsError(f"{target.path}: a {target.kind} target is tracked through a whole log to "
@@ -177,7 +185,10 @@ class ServoStep:
             path, desired = desired, read_image_file(desired)
             if desired is None:
                 raise UvsError(f"{path}: desired image cannot be read as an image")
-        gray = to_gray(image_array(desired, "desired image"))
+        desired = image_array(desired, "desired image")
+        if desired.size == 0:
+            raise UvsError(f"desired image: the image is empty ({desired.shape[1]}x{desired.shape[0]} px)")
+        gray = to_gray(desired)
         corners = kind_of(target).detect(gray)
         try:
             problem = desired_problem(target, gray, corners, estimator)
@@ -233,6 +244,9 @@ class ServoStep:
         """One image (grey or BGR) taken at ``stamp_ns`` (ns): its corners (tracked, or
         detected), then :meth:`step`. Frames must come in time order. ``image`` None: a frame
         that could not be decoded (``reason`` says why); it gives an invalid result."""
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer, float, np.floating)):
+            raise UvsError(f"stamp_ns: expected the image's time stamp in nanoseconds (an int), got "
+                           f"{type(stamp_ns).__name__}")
         return self.step(self.input_of(image, stamp_ns, frame_id, reason))
 
     def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
