@@ -94,3 +94,13 @@ def test_unknown_keys_of_mixed_types_and_odd_spelling_are_named_in_one_line(tmp_
     with pytest.raises(TargetError) as exc:
         load_target(_write(tmp_path, raw, "u.yaml"))
     assert "'a b\\n': unknown key" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_misspelt_board_key_is_named_with_the_key_meant(tmp_path):
+    """'sqaures' is both unknown and leaves squares missing: the unknown key, with the key it
+    most likely means, is the more useful line."""
+    raw = yaml.safe_load(TARGET.read_text())
+    raw["boards"][0]["sqaures"] = raw["boards"][0].pop("squares")
+    with pytest.raises(TargetError) as exc:
+        load_target(_write(tmp_path, raw))
+    assert "boards[0].sqaures: unknown key" in str(exc.value) and "did you mean squares?" in str(exc.value)

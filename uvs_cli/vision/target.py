@@ -175,13 +175,14 @@ def _board(path: str, i: int, raw: object, default_dict: str | None) -> BoardSpe
     key = f"boards[{i}]"
     if not isinstance(raw, dict):
         raise _fail(path, key, "must be a mapping")
-    for k in ("name", "squares", "square_length", "marker_length", "first_marker_id"):
-        if k not in raw:
-            raise _fail(path, f"{key}.{k}", "missing")
+    # an unknown key first: a misspelt key is missing too, and its "did you mean" says more
     allowed = {"name", "squares", "square_length", "marker_length", "first_marker_id", "dictionary"}
     unknown = set(raw) - allowed
     if unknown:
         raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, allowed))
+    for k in ("name", "squares", "square_length", "marker_length", "first_marker_id"):
+        if k not in raw:
+            raise _fail(path, f"{key}.{k}", "missing")
     name = raw["name"]
     if not isinstance(name, (str, int)) or str(name) == "":
         raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
