@@ -86,10 +86,12 @@ def test_list_files_with_comments_blank_lines_and_globs(tmp_path, monkeypatch, f
     (["{tmp}/plain_dir"], "a folder but not a ROS 2 bag"),
     (["@{tmp}/empty.txt"], "the list of logs is empty"),
     (["@{tmp}/nolist.txt"], "cannot read the list of logs"),
+    (["@{tmp}/typo.txt"], r"typo.txt: line 3: run9.mcap: no such file or directory"),
 ])
 def test_usage_errors_name_the_argument(tmp_path, args, message):
     (tmp_path / "plain_dir").mkdir()
     (tmp_path / "empty.txt").write_text("# nothing\n\n")
+    (tmp_path / "typo.txt").write_text(f"# two logs\n{_touch(tmp_path / 'run1.mcap')}\nrun9.mcap\n")
     with pytest.raises(UvsError, match=message.replace("*", r"\*")):
         expand_logs([a.format(tmp=tmp_path) for a in args])
 

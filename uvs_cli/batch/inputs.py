@@ -50,13 +50,14 @@ def _url_logs(arg: str) -> list[str]:
     return [p if "://" in p else f"{protocol}://{p}" for p in paths]
 
 
-def _list_file(path: Path) -> list[str]:
+def _list_file(path: Path) -> list[tuple[int, str]]:
+    """(line number, entry) of each log a list file names."""
     try:
         lines = path.read_text().splitlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise UvsError(f"{path}: cannot read the list of logs ({getattr(exc, 'strerror', None) or exc})") from None
-    entries = [ln.strip() for ln in lines]
-    entries = [e for e in entries if e and not e.startswith("#")]
+    entries = [(k, ln.strip()) for k, ln in enumerate(lines, start=1)]
+    entries = [(k, e) for k, e in entries if e and not e.startswith("#")]
     if not entries:
         raise UvsError(f"{path}: the list of logs is empty")
     return entries
@@ -84,8 +85,11 @@ def _expand(arg: str, depth: int = 0) -> tuple[list[tuple[str, str]], list[str]]
             raise UvsError(f"{arg}: a list of logs may not name another list")
         path = Path(arg[1:] if arg.startswith("@") else arg)
         out: list[tuple[str, str]] = []
-        for entry in _list_file(path):
-            got, more = _expand(entry, depth + 1)
+        for lineno, entry in _list_file(path):
+            try:
+                got, more = _expand(entry, depth + 1)
+            except UvsError as exc:      # which line of which list: paths are the current folder's
+                raise UvsError(f"{path}: line {lineno}: {exc}") from None
             out += got
             notes += more
         return out, notes
