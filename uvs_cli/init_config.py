@@ -247,6 +247,8 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
     log, out = Path(log), Path(out)
     if not (0 < margin < 1):
         raise UvsError(f"--margin: must be between 0 and 1, got {margin:g}")
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise UvsError(f"{out}: a config is a YAML file: name it .yaml")
     target_out = out.with_name(out.stem + ".target.yaml") if target is None else Path(target)
     for p in ([out] if target is not None else [out, target_out]):
         if p.exists() and not force:

@@ -198,6 +198,8 @@ def test_outputs_named_wrong_are_one_line(tmp_path):
     for args, words in ((("report", str(golden), "-o", "r.jpgx"), "unknown image suffix '.jpgx'"),
                         (("report", str(golden)), "missing option -o/--out"),
                         (("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "afile/i.yaml"),
-                         "afile is a file, not a folder")):
+                         "afile is a file, not a folder"),
+                        (("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "r.txt"),
+                         "r.txt: a config is a YAML file")):
         r = run(*args, cwd=tmp_path)
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and words in r.stderr, (args, r.stderr)
