@@ -215,8 +215,10 @@ def test_a_log_cut_short_is_said_and_its_last_frame_is_not_taken_for_the_goal_si
     assert r.returncode == 0, r.stderr
     assert r.stderr.startswith("uvs: warning: ") and "truncated" in r.stderr, r.stderr
     assert "cut short" in r.stdout and "--desired" in r.stdout
-    data = json.loads(_uvs("init", str(cut), "-o", "b.yaml", "--json", cwd=tmp_path).stdout)
-    assert any("truncated" in w for w in data["warnings"])
-    whole = json.loads(_uvs("init", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-o", "c.yaml",
-                            "--json", cwd=tmp_path).stdout)
-    assert whole["warnings"] == [] and "cut short" not in json.dumps(whole["guesses"])
+    from uvs_cli.init_config import init_config
+
+    res = init_config(cut, tmp_path / "b.yaml", target=ROOT / "fixtures" / "targets" / "two_face_charuco.yaml")
+    assert any("truncated" in w for w in res.warnings)
+    whole = init_config(ROOT / "fixtures" / "logs" / "approach.mcap", tmp_path / "c.yaml",
+                        target=ROOT / "fixtures" / "targets" / "two_face_charuco.yaml")
+    assert whole.warnings == [] and "cut short" not in json.dumps(whole.guesses)

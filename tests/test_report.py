@@ -86,7 +86,7 @@ def test_report_title_gives_the_summary_final_figures(desired_last, monkeypatch)
     monkeypatch.setattr(report, "save_figure",
                         lambda fig, png, dpi: titles.append(fig._suptitle.get_text()))
     make_report(s.out, d / "r.png")
-    [title] = titles
+    [title] = [" ".join(t.split()) for t in titles]      # wrapped to the figure's width
     assert f"final ‖e‖ = {s.final_e_norm:.3g}, ‖q̄_v‖ = {s.final_qv_norm:.3g}" in title, title
     assert f"the desired image, frame {s.desired_frame}, left out" in title, title
     # an output whose desired image is not one of its frames has nothing to leave out

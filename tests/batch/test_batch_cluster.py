@@ -186,7 +186,7 @@ def test_ctrl_c_cancels_the_clusters_tasks(cluster, short, tmp_path):
     assert len(list(out.glob("*.uvs.mcap"))) < 6
 
 
-@pytest.mark.slow  # Dask waits its connect timeout (10 s) for the scheduler
+@pytest.mark.slow  # uvs waits its connect timeout (10 s) for the scheduler
 def test_an_unreachable_scheduler_is_one_line_and_leaves_no_folder(tmp_path):
     """Nothing ran, so nothing is said of outputs written 'before the stop', and the output
     folder the batch made is gone again."""

@@ -185,11 +185,10 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
             ReplayOptions(log=log, config=cfg, **kw)
 
 
-def test_an_estimator_that_measured_no_frame_is_said(tmp_path):
+def test_an_estimator_that_measured_no_frame_is_said(tmp_path, short_logs):
     """Under calibration: causal every frame of the approach log is measured with Â: an
     --estimator given then measures nothing, and the summary says so (and how to use it)."""
-    log, config = (ROOT / p for p in CASES["approach"])
-    cfg = load_config(config)
+    log, cfg = short_logs(), load_config(ROOT / CASES["approach"][1])
     said = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "a.mcap", estimator="paper", jobs=0))
     assert any(w.startswith("estimator paper measured none of the frames") and "per-frame" in w
                for w in said.warnings), said.warnings
