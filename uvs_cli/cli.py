@@ -570,6 +570,25 @@ def _bounds_line(b: Any) -> str:
     )
 
 
+def _dots_one_plane(log: Path, topic: str, index: int, gray: Any, target: Path) -> str:
+    """vision.one_plane's warning for a dots template of frame ``index`` (gray): its dots
+    followed through frames spread over the log, forwards from it, or backwards where fewer
+    frames follow it than precede it (a template of the last frame)."""
+    import yaml
+
+    from uvs_cli.logs.choose import spread_grays
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.vision.detect import to_gray
+    from uvs_cli.vision.one_plane import note_one_plane
+
+    with open_log(log) as reader:
+        frames = spread_grays(reader, topic, 60)
+    after = [to_gray(g) for k, g in frames if k > index]
+    before = [to_gray(g) for k, g in reversed(frames) if k < index]
+    polarity = (yaml.safe_load(Path(target).read_text()) or {}).get("polarity", "dark")
+    return note_one_plane(target, [gray] + (after if len(after) >= len(before) else before), polarity)
+
+
 def _same_file(a: Path, b: Path) -> bool:
     try:
         return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
@@ -980,9 +999,11 @@ def annotate(
         picked = pick_frame(reader, choice.topic, frame, gray=True)
     label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
     gray = to_gray(picked.image)
+    plane = ""
     if kind == "dots":
         res = annotate_dots(gray, out, frame_seconds=picked.seconds, frame_label=label, max_dots=max_corners,
                             roi=roi, polarity=polarity, points_csv=points, source=str(log))
+        plane = _dots_one_plane(log, choice.topic, picked.index, gray, res.yaml)
     elif kind == "faces":
         res = annotate_faces(gray, out, frame_seconds=picked.seconds, frame_label=label, max_faces=max_faces,
                              roi=roi, source=str(log))
@@ -991,6 +1012,8 @@ def annotate(
                            max_corners=max_corners, roi=roi, points_csv=points, source=str(log))
     if res.hint:
         typer.echo(f"uvs: hint: {res.hint}", err=True)
+    if plane:
+        typer.echo(f"uvs: warning: {plane} (add them with --points)", err=True)
     if as_json:
         _print_json({"out": str(res.yaml), "png": str(res.png), "kind": kind, "points": res.n_points,
                      "not_refined": res.n_failed, "topic": choice.topic,

@@ -31,7 +31,7 @@ import yaml
 from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError
 from uvs_cli.files import missing_folder, write_text
-from uvs_cli.logs.choose import guess_image_topic, pick_frame
+from uvs_cli.logs.choose import guess_image_topic, pick_frame, spread_grays
 from uvs_cli.logs.reader import LogReader, decode_image, open_log
 
 MARGIN = 0.2                       # ± 20 % around camera_info's K
@@ -333,24 +333,6 @@ STEADY_FRAMES = 60                 # frames followed to find the object looked a
 MIN_DOTS = 8                       # dots of one size this many or more: a dots target
 
 
-def _steady_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
-    """Up to ``n`` frames spread over the log, close enough for frame-to-frame tracking."""
-    from uvs_cli.vision.detect import to_gray
-
-    count = next(t.count for t in reader.topics() if t.topic == topic)
-    stride = max(1, count // n)
-    out, k = [], 0
-    for raw in reader.iter_raw():
-        if raw.topic != topic:
-            continue
-        if k % stride == 0 and len(out) < n:
-            image, _, _ = decode_image(raw, gray=True)
-            if image is not None:
-                out.append(to_gray(image))
-        k += 1
-    return out
-
-
 def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: float, target_out: Path,
                     log: Path, roi: str | None) -> tuple[Path, str, str, str]:
     """With no ChArUco rig: a dots, faces or points template of the first frame, of the object
@@ -358,17 +340,19 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     from uvs_cli.vision.annotate import annotate, parse_roi
     from uvs_cli.vision.annotate_kinds import (MAX_DOTS, MAX_FACES, SIZE_NOTE, annotate_dots, annotate_faces,
                                                choose_dots, choose_faces, region_mask)
+    from uvs_cli.vision.detect import to_gray
+    from uvs_cli.vision.one_plane import note_one_plane
     from uvs_cli.vision.steady_point import steady_point
 
     region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
-    grays = _steady_grays(reader, topic, STEADY_FRAMES)
+    grays = [to_gray(g) for _, g in spread_grays(reader, topic, STEADY_FRAMES)]
     steady = steady_point(grays, region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
     where = f"the object looked at is near {steady.why}"
     kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log))
     dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS)
     if len(dots) >= MIN_DOTS:
         res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
-        plane = _one_plane_words(target_out, [gray] + grays[1:], polarity)
+        plane = note_one_plane(target_out, [gray] + grays[1:], polarity)
         return (res.png, "dots template",
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
                 f"numbered on {res.png}), or give a target with --target"
@@ -391,21 +375,6 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
             f"{where}; {len(dots)} dots of one size and {len(faces)} face(s) with straight edges "
             f"there (too few for a dots or faces target): {res.n_points} corners of the first "
             f"frame proposed, numbered on {res.png}")
-
-
-def _one_plane_words(target: Path, grays: list[np.ndarray], polarity: str) -> str:
-    """vision.one_plane's warning for the dots template just written ("" when none): the first
-    frame's dots followed through the frames spread over the log."""
-    from uvs_cli.vision.one_plane import plane_check
-
-    text = target.read_text()
-    points = (yaml.safe_load(text) or {}).get("points") or {}
-    xy = np.array([p for p in points.values()], float).reshape(-1, 2)
-    words = plane_check(grays, xy, polarity).words(len(xy))
-    if words:       # said in the file the user edits too, above its first key
-        head, sep, rest = text.partition("\nkind:")
-        write_text(target, f"{head}\n# Note: {words}.{sep}{rest}")
-    return words
 
 
 def _desired_value(desired: str) -> str | float:

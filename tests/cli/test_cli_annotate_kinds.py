@@ -235,3 +235,17 @@ def test_clicked_dots_outside_the_image_or_a_short_row_are_named(dots_log, tmp_p
 def test_a_frame_past_the_end_names_where_the_log_ends(dots_log, tmp_path):
     r = _uvs("annotate", str(dots_log[0]), "--kind", "dots", "--frame", "99", "-o", str(tmp_path / "x.yaml"))
     assert r.returncode == 2 and "no frame at 99.0 s" in r.stderr and "images end at" in r.stderr, r.stderr
+
+
+def test_annotate_says_when_its_dots_move_as_one_plane(tmp_path):
+    """A flat plate sliding through the log (its dots move by one homography): annotate --kind
+    dots warns, on stderr and atop the template, as init does; a plate that does not move
+    (dots_log) tells nothing, so no warning."""
+    frames = [render_dot_grid(origin=(60.3 + 6 * k, 50.6 + 4 * k), polarity="bright", seed=k)[0] for k in range(12)]
+    log = tmp_path / "slide.mcap"
+    _write_log(log, frames)
+    out = tmp_path / "t.yaml"
+    r = _uvs("annotate", str(log), "--kind", "dots", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "uvs: warning: " in r.stderr and "look like one plane" in r.stderr, r.stderr
+    assert "# Note: " in out.read_text() and yaml.safe_load(out.read_text())["kind"] == "dots"

@@ -127,3 +127,21 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = F
     span = (f"its {n} images end at {(last_time - start) * 1e-9:.3f} s" if n and start is not None
             else "it has no images there")
     raise LogError(f"{reader.path}: no frame {where or frame} on {topic} ({span})")
+
+
+def spread_grays(reader: LogReader, topic: str, n: int) -> list[tuple[int, np.ndarray]]:
+    """(index, grey image as decode_image gives it) of up to ``n`` frames of ``topic`` spread
+    evenly over the log (every ``count // n``-th), close enough for frame-to-frame tracking."""
+    count = next(t.count for t in reader.topics() if t.topic == topic)
+    stride = max(1, count // max(int(n), 1))
+    out: list[tuple[int, np.ndarray]] = []
+    k = 0
+    for raw in reader.iter_raw():
+        if raw.topic != topic:
+            continue
+        if k % stride == 0 and len(out) < n:
+            image, _, _ = decode_image(raw, gray=True)
+            if image is not None:
+                out.append((k, image))
+        k += 1
+    return out

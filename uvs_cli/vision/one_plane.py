@@ -20,15 +20,19 @@ finding is a warning to check, never a refusal.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import yaml
+
+from uvs_cli.files import write_text
 
 from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.dots import DotTracker
 from uvs_cli.vision.features import homogeneous
 
-__all__ = ["PlaneCheck", "plane_check", "ONE_PLANE_RMS_PX", "MIN_MOTION_PX"]
+__all__ = ["PlaneCheck", "plane_check", "note_one_plane", "ONE_PLANE_RMS_PX", "MIN_MOTION_PX"]
 
 ONE_PLANE_RMS_PX = 0.15    # one homography fits one plane's dot centroids (0.02-0.05 px) within this
 MIN_MOTION_PX = 10.0       # the dots' median image motion that makes a frame tell
@@ -77,3 +81,17 @@ def plane_check(grays: Sequence[np.ndarray], xy: np.ndarray, polarity: str) -> P
     if not frames:
         return PlaneCheck(0, float("nan"), False)
     return PlaneCheck(frames, worst, worst < ONE_PLANE_RMS_PX)
+
+
+def note_one_plane(target: Path, grays: Sequence[np.ndarray], polarity: str) -> str:
+    """plane_check of the dots of the template ``target`` just written (from ``grays[0]``): its
+    words ("" when the dots do not look like one plane), which are also put at the top of the
+    template, above its first key, for the user who edits it."""
+    text = Path(target).read_text()
+    points = (yaml.safe_load(text) or {}).get("points") or {}
+    xy = np.array([p for p in points.values()], float).reshape(-1, 2)
+    words = plane_check(grays, xy, polarity).words(len(xy))
+    if words:
+        head, sep, rest = text.partition("\nkind:")
+        write_text(target, f"{head}\n# Note: {words}.{sep}{rest}")
+    return words
