@@ -194,6 +194,7 @@ def test_a_pool_worker_killed_mid_log_has_its_log_tried_again(tmp_path, short_lo
         _same(Path(x["out"]), ref)
 
 
+@pytest.mark.slow  # a batch through fsspec (6 s); CI runs it
 def test_logs_given_as_fsspec_urls(tmp_path, short_logs):
     pytest.importorskip("fsspec")
     out = tmp_path / "out"

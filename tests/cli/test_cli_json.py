@@ -93,6 +93,7 @@ def test_info_tells_format_size_profile_encodings_and_times(tmp_path, log, fmt, 
     assert fmt in table and profile in table and "2023-11-14T22:13:20" in table
 
 
+@pytest.mark.slow  # a compare study (5 s; test_cli_compare runs one in the default set); CI runs it
 def test_compare_json(tmp_path):
     r = _uvs("compare", "-c", str(ROOT / "fixtures/compare/tiny.yaml"), "-o", "res", "-j", "1", "--json",
              cwd=tmp_path)

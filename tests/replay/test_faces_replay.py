@@ -103,6 +103,7 @@ def test_replay_of_a_faces_target_matches_the_true_rotation(scene, calibration, 
         assert chk.returncode == 0, chk.stdout + chk.stderr
 
 
+@pytest.mark.slow  # two faces replays (5 s); CI runs it
 def test_faces_given_at_a_later_frame_and_two_workers_give_the_same_output(scene):
     d, log, _, poses = scene
     k = 15

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from uvs_cli.sim.render import look_at
@@ -35,6 +36,7 @@ def _track(target, poses, size=SIZE, a=A):
     return out
 
 
+@pytest.mark.slow  # a long tracked sequence (6 s); CI runs it
 def test_no_drift_over_a_long_sequence(tmp_path):
     """200 frames out and back along a 30° orbit: the error of every point (vertices included)
     stays bounded and does not grow: the last frames are as good as the first."""
