@@ -572,21 +572,15 @@ def _bounds_line(b: Any) -> str:
 
 def _dots_one_plane(log: Path, topic: str, index: int, gray: Any, target: Path) -> str:
     """vision.one_plane's warning for a dots template of frame ``index`` (gray): its dots
-    followed through frames spread over the log, forwards from it, or backwards where fewer
-    frames follow it than precede it (a template of the last frame)."""
-    import yaml
-
+    followed through frames spread over the log (vision.one_plane.from_frame)."""
     from uvs_cli.logs.choose import spread_grays
     from uvs_cli.logs.reader import open_log
     from uvs_cli.vision.detect import to_gray
-    from uvs_cli.vision.one_plane import note_one_plane
+    from uvs_cli.vision.one_plane import from_frame, note_one_plane
 
     with open_log(log) as reader:
-        frames = spread_grays(reader, topic, 60)
-    after = [to_gray(g) for k, g in frames if k > index]
-    before = [to_gray(g) for k, g in reversed(frames) if k < index]
-    polarity = (yaml.safe_load(Path(target).read_text()) or {}).get("polarity", "dark")
-    return note_one_plane(target, [gray] + (after if len(after) >= len(before) else before), polarity)
+        frames = [(k, to_gray(g)) for k, g in spread_grays(reader, topic, 60)]
+    return note_one_plane(target, from_frame(frames, index, gray))
 
 
 def _same_file(a: Path, b: Path) -> bool:

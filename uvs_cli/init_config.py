@@ -341,18 +341,18 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     from uvs_cli.vision.annotate_kinds import (MAX_DOTS, MAX_FACES, SIZE_NOTE, annotate_dots, annotate_faces,
                                                choose_dots, choose_faces, region_mask)
     from uvs_cli.vision.detect import to_gray
-    from uvs_cli.vision.one_plane import note_one_plane
+    from uvs_cli.vision.one_plane import from_frame, note_one_plane
     from uvs_cli.vision.steady_point import steady_point
 
     region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
-    grays = [to_gray(g) for _, g in spread_grays(reader, topic, STEADY_FRAMES)]
-    steady = steady_point(grays, region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
+    frames = [(k, to_gray(g)) for k, g in spread_grays(reader, topic, STEADY_FRAMES)]
+    steady = steady_point([g for _, g in frames], region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
     where = f"the object looked at is near {steady.why}"
     kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log))
     dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS)
     if len(dots) >= MIN_DOTS:
         res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
-        plane = note_one_plane(target_out, [gray] + grays[1:], polarity)
+        plane = note_one_plane(target_out, from_frame(frames, 0, gray))
         return (res.png, "dots template",
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
                 f"numbered on {res.png}), or give a target with --target"

@@ -89,7 +89,7 @@ class _Stack:
     sigma_floor: FloatArray     # (F,)
     residual_floor: FloatArray  # (F,)
     names: list[list[str] | None]
-    lines_c: list[list[FloatArray]]     # the first frame's, for the shape
+    n_fam_c: int                # families of the current image's lines (empty ones too)
     pts_c: FloatArray           # (F,Nc,2) every current line point, line after line
     pts_d: FloatArray           # (F,Nd,2)
     counts_c: IntArray          # (Lc,) points of each current line
@@ -122,7 +122,7 @@ class _Stack:
             np.array([int(kw.get("sigma_dof", 0)) for kw in frames], int),
             np.array([float(kw.get("sigma_floor", SIGMA_FLOOR_PX)) for kw in frames]),
             np.array([float(kw.get("residual_floor", RESIDUAL_FLOOR_PX)) for kw in frames]),
-            [kw.get("names") for kw in frames], first["lines_c"],
+            [kw.get("names") for kw in frames], len(first["lines_c"]),
             pts_c, pts_d, counts_c, counts_d, fam_c, fam_d)
 
     def __len__(self) -> int:
@@ -132,7 +132,7 @@ class _Stack:
         one = slice(i, i + 1)
         return _Stack(self.rbar[one], self.vp_c[one], self.vp_d[one], self.T_c[one], self.T_d[one],
                       self.rho[one], self.dof[one], self.sigma_floor[one], self.residual_floor[one],
-                      self.names[one], self.lines_c, self.pts_c[one], self.pts_d[one],
+                      self.names[one], self.n_fam_c, self.pts_c[one], self.pts_d[one],
                       self.counts_c, self.counts_d, self.fam_c, self.fam_d)
 
     @property
@@ -142,7 +142,7 @@ class _Stack:
         k = self.vp_c.shape[1]
         nc = np.bincount(self.fam_c, minlength=k) if len(self.fam_c) else np.zeros(k, int)
         nd = np.bincount(self.fam_d, minlength=k) if len(self.fam_d) else np.zeros(k, int)
-        return bool(k >= 4 and len(self.lines_c) == k == self.vp_d.shape[1]
+        return bool(k >= 4 and self.n_fam_c == k == self.vp_d.shape[1]
                     and int(self.fam_d.max(initial=-1)) + 1 == k
                     and np.all(nc >= 2) and np.all(nd >= 2))
 

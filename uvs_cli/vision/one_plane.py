@@ -32,7 +32,7 @@ from uvs_cli.geometry.homography import dlt
 from uvs_cli.vision.dots import DotTracker
 from uvs_cli.vision.features import homogeneous
 
-__all__ = ["PlaneCheck", "plane_check", "note_one_plane", "ONE_PLANE_RMS_PX", "MIN_MOTION_PX"]
+__all__ = ["PlaneCheck", "plane_check", "from_frame", "note_one_plane", "ONE_PLANE_RMS_PX", "MIN_MOTION_PX"]
 
 ONE_PLANE_RMS_PX = 0.15    # one homography fits one plane's dot centroids (0.02-0.05 px) within this
 MIN_MOTION_PX = 10.0       # the dots' median image motion that makes a frame tell
@@ -83,14 +83,23 @@ def plane_check(grays: Sequence[np.ndarray], xy: np.ndarray, polarity: str) -> P
     return PlaneCheck(frames, worst, worst < ONE_PLANE_RMS_PX)
 
 
-def note_one_plane(target: Path, grays: Sequence[np.ndarray], polarity: str) -> str:
-    """plane_check of the dots of the template ``target`` just written (from ``grays[0]``): its
-    words ("" when the dots do not look like one plane), which are also put at the top of the
-    template, above its first key, for the user who edits it."""
+def from_frame(frames: Sequence[tuple[int, np.ndarray]], index: int, gray: np.ndarray) -> list[np.ndarray]:
+    """The images to follow a template of frame ``index`` (``gray``) through, of ``frames``
+    ((index, grey) spread over the log): those after it in order, or, where fewer follow it
+    than precede it (a template of the last frame), those before it backwards."""
+    after = [g for k, g in frames if k > index]
+    before = [g for k, g in reversed(frames) if k < index]
+    return [gray] + (after if len(after) >= len(before) else before)
+
+
+def note_one_plane(target: Path, grays: Sequence[np.ndarray]) -> str:
+    """plane_check of the dots of the template ``target`` just written (from ``grays[0]``, with
+    the template's polarity): its words ("" when the dots do not look like one plane), which
+    are also put at the top of the template, above its first key, for the user who edits it."""
     text = Path(target).read_text()
-    points = (yaml.safe_load(text) or {}).get("points") or {}
-    xy = np.array([p for p in points.values()], float).reshape(-1, 2)
-    words = plane_check(grays, xy, polarity).words(len(xy))
+    doc = yaml.safe_load(text) or {}
+    xy = np.array([p for p in (doc.get("points") or {}).values()], float).reshape(-1, 2)
+    words = plane_check(grays, xy, str(doc.get("polarity", "dark"))).words(len(xy))
     if words:
         head, sep, rest = text.partition("\nkind:")
         write_text(target, f"{head}\n# Note: {words}.{sep}{rest}")
