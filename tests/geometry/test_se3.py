@@ -5,8 +5,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import random_rotation
-from uvs_cli.geometry.se3 import (exp_so3, exp_so3_batch, integrate_pose, left_jacobian_so3,
-                                  left_jacobian_so3_batch, skew, skew_batch)
+from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, integrate_pose,
+                                  left_jacobian_so3, left_jacobian_so3_batch, skew, skew_batch)
 
 
 def _flow_point(X, v, w, T):
@@ -67,3 +67,7 @@ def test_the_batched_forms_are_the_single_ones(ws, scale):
         np.testing.assert_allclose(E[i], exp_so3(w[i]), rtol=0, atol=1e-15)
         np.testing.assert_allclose(L[i], left_jacobian_so3(w[i]), rtol=0, atol=1e-15)
         np.testing.assert_array_equal(S[i], skew(w[i]))
+    # the two at once are the same numbers, also for stacks of stacks (k, m, 3)
+    E2, L2 = exp_and_left_jacobian_so3_batch(w[None])
+    np.testing.assert_array_equal(E2[0], E)
+    np.testing.assert_array_equal(L2[0], L)

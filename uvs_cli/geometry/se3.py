@@ -7,7 +7,7 @@ import numpy as np
 from .arrays import FloatArray
 
 __all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose", "skew_batch",
-           "exp_so3_batch", "left_jacobian_so3_batch"]
+           "exp_so3_batch", "left_jacobian_so3_batch", "exp_and_left_jacobian_so3_batch"]
 
 
 def skew(v: FloatArray) -> FloatArray:
@@ -97,6 +97,17 @@ def exp_so3_batch(w: FloatArray) -> FloatArray:
     a, b, _ = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
     W = skew_batch(w)
     return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
+
+
+def exp_and_left_jacobian_so3_batch(w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(exp_so3_batch(w), left_jacobian_so3_batch(w)) from one evaluation of their shared
+    coefficients and skew matrices: the same numbers, for the fits that want both at each step."""
+    w = np.asarray(w, dtype=float)
+    a, b, c = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
+    W = skew_batch(w)
+    W2 = W @ W
+    b_ = b[..., None, None]
+    return np.eye(3) + a[..., None, None] * W + b_ * W2, np.eye(3) + b_ * W + c[..., None, None] * W2
 
 
 def left_jacobian_so3_batch(w: FloatArray) -> FloatArray:

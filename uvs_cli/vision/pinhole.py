@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt_batch
-from uvs_cli.geometry.se3 import (exp_so3, exp_so3_batch, left_jacobian_so3, left_jacobian_so3_batch,
+from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, left_jacobian_so3,
                                   nearest_rotation, skew_batch)
 from uvs_cli.vision.features import similarity
 
@@ -122,7 +122,9 @@ def plane_pose(A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if M[2, 2] * lam < 0:
         lam = -lam
     r1, r2 = lam * M[:, 0], lam * M[:, 1]
-    R = nearest_rotation(np.column_stack([r1, r2, np.cross(r1, r2)]))
+    # r1 × r2 written out: np.cross costs more than the rest of this function for one pair
+    r3 = np.array([r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]])
+    R = nearest_rotation(np.column_stack([r1, r2, r3]))
     return R, lam * M[:, 2]
 
 
@@ -237,53 +239,63 @@ class _BatchModel:
         return cls(np.array([mod.f0 for mod in models]), np.array([mod.R0 for mod in models]),
                    np.array([mod.Rb0 for mod in models]), tuple(blocks), m0.n_par)
 
-    def __call__(self, x: np.ndarray, idx: np.ndarray, jac: bool):
+    def __call__(self, x: np.ndarray, idx: np.ndarray, jac: bool, a_held: bool = False):
+        """Residuals (k, m) and, with ``jac``, the Jacobian (k, m, n_par) of problems ``idx`` at
+        x; ``a_held``: without the five columns of A (a fit in which A is known), computed not
+        sliced off."""
         k = len(idx)
         f0 = self.f0[idx]
         A = np.zeros((k, 3, 3))
         A[:, 0, 0], A[:, 1, 1], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2] = (x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4])
         A = A * f0[:, None, None]
         A[:, 2, 2] = 1.0
-        R = exp_so3_batch(x[:, 5:8]) @ self.R0[idx]
+        # the motion's and every board's rotation (and left Jacobian) in one evaluation
+        nb = self.Rb0.shape[1]
+        w = x[:, 5:11 + 6 * nb].reshape(k, -1, 3)[:, 0::2] if nb else x[:, 5:8][:, None]
+        if jac:
+            E, Jls = exp_and_left_jacobian_so3_batch(w)
+        else:
+            E, Jls = exp_so3_batch(w), None
+        R = E[:, 0] @ self.R0[idx]
+        Rbs = E[:, 1:] @ self.Rb0[idx]
         xf = x[:, 8:11]
-        Jl = left_jacobian_so3_batch(x[:, 5:8]) if jac else None
-        poses = {}
+        Jl = Jls[:, 0] if jac else None
+        skip = 5 if a_held else 0
+        n_par = self.n_par - skip
         res, rows = [], []
         for G, O, W, cur, b in self.blocks:
-            o = 11 + 6 * b
-            if b not in poses:
-                Rb = exp_so3_batch(x[:, o:o + 3]) @ self.Rb0[idx, b]
-                poses[b] = (Rb, x[:, o + 3:o + 6], left_jacobian_so3_batch(x[:, o:o + 3]) if jac else None)
-            Rb, tb, Jlb = poses[b]
+            o = 11 + 6 * b - skip
+            Rb, tb = Rbs[:, b], x[:, o + skip + 3:o + skip + 6]
             g, obs, wm = G[idx], O[idx], W[idx]
             P = g @ Rb.transpose(0, 2, 1)
             Xd = P + tb[:, None, :]
             Xc = Xd @ R.transpose(0, 2, 1) + xf[:, None, :] if cur else Xd
             q = Xc @ A.transpose(0, 2, 1)
-            w = 1.0 / q[..., 2]
-            uv = q[..., :2] * w[..., None]
+            w_ = 1.0 / q[..., 2]
+            uv = q[..., :2] * w_[..., None]
             res.append((wm[..., None] * (uv - obs)).reshape(k, -1))
             if not jac:
                 continue
             n = g.shape[1]
-            Jb = np.zeros((k, n, 2, self.n_par))
-            # ∂uv/∂(fx, fy, skew, cx, cy) = f0 [[w X, 0, w Y, w Z, 0], [0, w Y, 0, 0, w Z]]
-            fw = f0[:, None] * w
-            Jb[..., 0, 0], Jb[..., 1, 1], Jb[..., 0, 2] = fw * Xc[..., 0], fw * Xc[..., 1], fw * Xc[..., 1]
-            Jb[..., 0, 3], Jb[..., 1, 4] = fw * Xc[..., 2], fw * Xc[..., 2]
+            Jb = np.zeros((k, n, 2, n_par))
+            if not a_held:
+                # ∂uv/∂(fx, fy, skew, cx, cy) = f0 [[w X, 0, w Y, w Z, 0], [0, w Y, 0, 0, w Z]]
+                fw = f0[:, None] * w_
+                Jb[..., 0, 0], Jb[..., 1, 1], Jb[..., 0, 2] = fw * Xc[..., 0], fw * Xc[..., 1], fw * Xc[..., 1]
+                Jb[..., 0, 3], Jb[..., 1, 4] = fw * Xc[..., 2], fw * Xc[..., 2]
             # ∂uv/∂Xc = w (A's first two rows − uv ⊗ A's last row, which is e3)
             DA = np.broadcast_to(A[:, None, :2, :], (k, n, 2, 3)).copy()
             DA[..., 2] -= uv
-            DA *= w[..., None, None]
+            DA *= w_[..., None, None]
             if cur:
-                Jb[..., 5:8] = DA @ (-skew_batch(Xd @ R.transpose(0, 2, 1)) @ Jl[:, None])
-                Jb[..., 8:11] = DA
+                Jb[..., 5 - skip:8 - skip] = DA @ (-skew_batch(Xd @ R.transpose(0, 2, 1)) @ Jl[:, None])
+                Jb[..., 8 - skip:11 - skip] = DA
                 DAR = DA @ R[:, None]
             else:
                 DAR = DA
-            Jb[..., o:o + 3] = DAR @ (-skew_batch(P) @ Jlb[:, None])
+            Jb[..., o:o + 3] = DAR @ (-skew_batch(P) @ Jls[:, 1 + b][:, None])
             Jb[..., o + 3:o + 6] = DAR
-            rows.append((wm[..., None, None] * Jb).reshape(k, 2 * n, self.n_par))
+            rows.append((wm[..., None, None] * Jb).reshape(k, 2 * n, n_par))
         r = np.concatenate(res, axis=1)
         return r, (np.concatenate(rows, axis=1) if jac else None)
 
@@ -468,8 +480,7 @@ def _solve_known(group: Sequence[PinholeStart], max_iterations: int) -> list[Pin
     a = np.array([st.x0[:5] for st in group])
 
     def fun(y: np.ndarray, q: np.ndarray, jac: bool):
-        r, J = batch(np.concatenate([a[q], y], axis=1), q, jac)
-        return r, (J[..., 5:] if jac else None)
+        return batch(np.concatenate([a[q], y], axis=1), q, jac, a_held=True)
     fits = levenberg_marquardt_batch(fun, np.array([st.x0[5:] for st in group]),
                                      max_iterations=max_iterations, geodesic=True)
     X = np.concatenate([a, np.array([f.x for f in fits])], axis=1)
