@@ -6,7 +6,8 @@ from hypothesis import strategies as st
 
 from exact_scene_geometry import random_rotation
 from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, integrate_pose,
-                                  left_jacobian_so3, left_jacobian_so3_batch, skew, skew_batch)
+                                  left_jacobian_so3, left_jacobian_so3_batch, rotation_jacobian_batch,
+                                  rows_times_batch, skew, skew_batch)
 
 
 def _flow_point(X, v, w, T):
@@ -71,3 +72,18 @@ def test_the_batched_forms_are_the_single_ones(ws, scale):
     E2, L2 = exp_and_left_jacobian_so3_batch(w[None])
     np.testing.assert_array_equal(E2[0], E)
     np.testing.assert_array_equal(L2[0], L)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 3), st.integers(1, 4), st.integers(1, 2), st.booleans(), st.integers(0, 2**31 - 1))
+def test_rotation_jacobian_is_the_product_it_stands_for(k, n, m, shared, seed):
+    """rotation_jacobian_batch(D, p, J) is D (−[p]×) J corner by corner, with J one per leading
+    index or one for all; rows_times_batch(D, M) is D M; from one corner and one residual up."""
+    rng = np.random.default_rng(seed)
+    D, p = rng.normal(size=(k, n, m, 3)), rng.normal(size=(k, n, 3)) * 10
+    J = rng.normal(size=(3, 3)) if shared else rng.normal(size=(k, 3, 3))
+    Jk = np.broadcast_to(J, (k, 3, 3))
+    want = np.array([[D[i, j] @ (-skew(p[i, j])) @ Jk[i] for j in range(n)] for i in range(k)])
+    np.testing.assert_allclose(rotation_jacobian_batch(D, p, J), want, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(rows_times_batch(D, J), np.array([[D[i, j] @ Jk[i] for j in range(n)]
+                                                                 for i in range(k)]), rtol=1e-13, atol=1e-12)

@@ -7,7 +7,8 @@ import numpy as np
 from .arrays import FloatArray
 
 __all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose", "skew_batch",
-           "exp_so3_batch", "left_jacobian_so3_batch", "exp_and_left_jacobian_so3_batch"]
+           "exp_so3_batch", "left_jacobian_so3_batch", "exp_and_left_jacobian_so3_batch",
+           "rotation_jacobian_batch", "rows_times_batch"]
 
 
 def skew(v: FloatArray) -> FloatArray:
@@ -116,3 +117,27 @@ def left_jacobian_so3_batch(w: FloatArray) -> FloatArray:
     _, b, c = _so3_coeffs_batch(np.linalg.norm(w, axis=-1))
     W = skew_batch(w)
     return np.eye(3) + b[..., None, None] * W + c[..., None, None] * (W @ W)
+
+
+def rotation_jacobian_batch(D: FloatArray, p: FloatArray, Jl: FloatArray) -> FloatArray:
+    """D (−[p]×) J_l for a stack of corners: D (..., n, m, 3) the derivative of m residuals of
+    each of n corners by its point X = exp([ω]×) R₀ q + t, p (..., n, 3) the rotated point
+    R q, J_l (..., 3, 3) or (3, 3) the left Jacobian of ω (one per leading index, shared by the
+    n corners): the derivative by ω, (..., n, m, 3).
+
+    Row by row a (−[p]×) = (p × a)ᵀ, so the products are cross products of (n, m) rows and one
+    matrix product per leading index, not n small 3×3 products (numpy's stacked matmul of tiny
+    matrices costs per matrix): the same numbers to rounding, several times faster."""
+    a, q = D, p[..., None, :]
+    c = np.empty(np.broadcast_shapes(a.shape, q.shape))
+    c[..., 0] = q[..., 1] * a[..., 2] - q[..., 2] * a[..., 1]
+    c[..., 1] = q[..., 2] * a[..., 0] - q[..., 0] * a[..., 2]
+    c[..., 2] = q[..., 0] * a[..., 1] - q[..., 1] * a[..., 0]
+    return rows_times_batch(c, Jl)
+
+
+def rows_times_batch(D: FloatArray, M: FloatArray) -> FloatArray:
+    """D @ M for D (..., n, m, 3) and M (..., 3, 3) or (3, 3) shared by the n: one matrix
+    product per leading index over its n·m rows."""
+    out: FloatArray = (D.reshape(*D.shape[:-3], -1, 3) @ M).reshape(D.shape)
+    return out

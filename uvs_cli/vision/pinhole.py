@@ -30,7 +30,7 @@ import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt_batch
 from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, left_jacobian_so3,
-                                  nearest_rotation, skew_batch)
+                                  nearest_rotation, rotation_jacobian_batch, rows_times_batch)
 from uvs_cli.vision.features import similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
@@ -288,12 +288,12 @@ class _BatchModel:
             DA[..., 2] -= uv
             DA *= w_[..., None, None]
             if cur:
-                Jb[..., 5 - skip:8 - skip] = DA @ (-skew_batch(Xd @ R.transpose(0, 2, 1)) @ Jl[:, None])
+                Jb[..., 5 - skip:8 - skip] = rotation_jacobian_batch(DA, Xd @ R.transpose(0, 2, 1), Jl)
                 Jb[..., 8 - skip:11 - skip] = DA
-                DAR = DA @ R[:, None]
+                DAR = rows_times_batch(DA, R)
             else:
                 DAR = DA
-            Jb[..., o:o + 3] = DAR @ (-skew_batch(P) @ Jls[:, 1 + b][:, None])
+            Jb[..., o:o + 3] = rotation_jacobian_batch(DAR, P, Jls[:, 1 + b])
             Jb[..., o + 3:o + 6] = DAR
             rows.append((wm[..., None, None] * Jb).reshape(k, 2 * n, n_par))
         r = np.concatenate(res, axis=1)

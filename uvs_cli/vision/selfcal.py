@@ -36,7 +36,8 @@ from typing import Sequence
 import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
-from uvs_cli.geometry.se3 import exp_so3_batch, left_jacobian_so3_batch, nearest_rotation, skew_batch
+from uvs_cli.geometry.se3 import (exp_so3_batch, left_jacobian_so3_batch, nearest_rotation, rotation_jacobian_batch,
+                                  rows_times_batch)
 from uvs_cli.vision.features import similarity
 from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
 
@@ -180,7 +181,7 @@ class _Problem:
         Wm = wm[..., None, None]
         Jp = np.zeros((k, n, 2, 6))
         Jl = left_jacobian_so3_batch(Y[:, :3])
-        Jp[..., :3] = DA @ (-skew_batch(RP) @ Jl[:, None])      # X = exp(ω_v)R_v0 Prig + t_v
+        Jp[..., :3] = rotation_jacobian_batch(DA, RP, Jl)       # X = exp(ω_v)R_v0 Prig + t_v
         Jp[..., 3:] = DA
         Jp = (Wm * Jp).reshape(k, 2 * n, 6)
         if not jac_theta:
@@ -189,11 +190,11 @@ class _Problem:
         fw = self.f0 * w
         Jt[..., 0, 0], Jt[..., 1, 1], Jt[..., 0, 2] = fw * X[..., 0], fw * X[..., 1], fw * X[..., 1]
         Jt[..., 0, 3], Jt[..., 1, 4] = fw * X[..., 2], fw * X[..., 2]
-        DAR = DA @ Rv[:, None]                                  # ∂uv/∂Prig
+        DAR = rows_times_batch(DA, Rv)                          # ∂uv/∂Prig
         for j in range(1, len(self.slots)):                     # rig: Prig = exp(ω_b)R_b0 g + t_b
             m = (s == j)[..., None, None]
             o = 5 + 6 * (j - 1)
-            Jt[..., o:o + 3] = np.where(m, DAR @ (-skew_batch(P) @ Jlb[j]), 0.0)
+            Jt[..., o:o + 3] = np.where(m, rotation_jacobian_batch(DAR, P, Jlb[j]), 0.0)
             Jt[..., o + 3:o + 6] = np.where(m, DAR, 0.0)
         return r, (Wm * Jt).reshape(k, 2 * n, -1), Jp
 
