@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import scale_rows
-from uvs_cli.geometry.homography import conditioning, dlt, normalize_h
+from uvs_cli.geometry.homography import conditioning, dlt, dlt_from, dlt_source, normalize_h
 
 
 def _min_triple_det(P):
@@ -79,3 +79,17 @@ def test_four_points_with_three_collinear_fall_back_to_least_squares():
     # not unique, but whatever comes back satisfies dst_i × H src_i = 0 and is not zero
     res = np.cross(normalize_h(dst), normalize_h(src @ H.T))
     assert np.abs(res).max() < 1e-9 and abs(np.linalg.norm(H) - 1) < 1e-12
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(4, 9), st.integers(0, 2**31 - 1), st.booleans())
+def test_dlt_from_a_prepared_source_is_dlt(n, seed, at_infinity):
+    """dlt_from(dlt_source(src), dst) is dlt(src, dst) to the last bit, from four points (the
+    closed form) up, with a destination row at infinity too."""
+    rng = np.random.default_rng(seed)
+    src = np.column_stack([rng.normal(size=(n, 2)), np.ones(n)])
+    H = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    dst = src @ H.T + 1e-3 * rng.normal(size=(n, 3))
+    if at_infinity:
+        dst[0, 2] = 0.0
+    np.testing.assert_array_equal(dlt_from(dlt_source(src), dst), dlt(src, dst))

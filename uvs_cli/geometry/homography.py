@@ -6,11 +6,14 @@ here ever divides by a third coordinate except to condition the finite points.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .arrays import BoolArray, FloatArray
 
-__all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3"]
+__all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3", "DltSource", "dlt_source",
+           "dlt_from"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
 _FINITE_TOL = 1e-9
@@ -75,7 +78,11 @@ def _dlt_lstsq(src: FloatArray, dst: FloatArray) -> FloatArray:
     for its smallest eigenvalue (cost independent of n; the rows are conditioned, so squaring
     the condition number of M costs no useful accuracy). Also for stacks (K,n,3) -> (K,3,3).
     """
-    S = np.swapaxes(src, -1, -2) @ src
+    return _dlt_lstsq_s(np.swapaxes(src, -1, -2) @ src, src, dst)
+
+
+def _dlt_lstsq_s(S: FloatArray, src: FloatArray, dst: FloatArray) -> FloatArray:
+    """_dlt_lstsq with S = srcᵀ src given (the source side, when it is used again)."""
     P = (dst[..., :, :, None] * src[..., :, None, :]).reshape(*src.shape[:-2], -1, 9)  # d_a s_b
     N = -(np.swapaxes(P, -1, -2) @ P)
     for k in (0, 3, 6):
@@ -130,12 +137,49 @@ def dlt(src: FloatArray, dst: FloatArray) -> FloatArray:
             H4: FloatArray = np.array(bd[0]) @ np.array(bs[1])
             unit4: FloatArray = H4 / np.sqrt(np.einsum("ij,ij->", H4, H4))
             return unit4
-    Ts, Td = conditioning(src), conditioning(dst)
-    Hn = _dlt_lstsq(normalize_h(src @ Ts.T), normalize_h(dst @ Td.T))
+    return _dlt_conditioned(dlt_source(src), dst)
+
+
+@dataclass(frozen=True)
+class DltSource:
+    """The source side of :func:`dlt` (its rows, their conditioning T, the conditioned unit
+    rows and their scatter), for one point set mapped to many: a board's grid corners, the same
+    in every frame that sees those corners. ``dlt_from(dlt_source(src), dst)`` is
+    ``dlt(src, dst)``, the same numbers."""
+    src: FloatArray
+    T: FloatArray
+    unit: FloatArray
+    S: FloatArray
+
+
+def dlt_source(src: FloatArray) -> DltSource:
+    """The DltSource of src (n,3), n >= 4."""
+    src = np.asarray(src, dtype=float)
+    if src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 4:
+        raise ValueError(f"dlt needs an (n,3) array with n >= 4, got {src.shape}")
+    T = conditioning(src)
+    unit = normalize_h(src @ T.T)
+    return DltSource(src, T, unit, unit.T @ unit)
+
+
+def dlt_from(source: DltSource, dst: FloatArray) -> FloatArray:
+    """dlt(source.src, dst)."""
+    dst = np.asarray(dst, dtype=float)
+    if dst.shape != source.src.shape:
+        raise ValueError(f"dlt needs two (n,3) arrays with n >= 4, got {source.src.shape} and {dst.shape}")
+    if len(dst) == 4:
+        return dlt(source.src, dst)
+    return _dlt_conditioned(source, dst)
+
+
+def _dlt_conditioned(source: DltSource, dst: FloatArray) -> FloatArray:
+    """The least-squares branch of dlt (n > 4, or 4 points without a projective basis)."""
+    Td = conditioning(dst)
+    Hn = _dlt_lstsq_s(source.S, source.unit, normalize_h(dst @ Td.T))
     # T_dst⁻¹ for a similarity [[s,0,tx],[0,s,ty],[0,0,1]] is closed form
     s, tx, ty = Td[0, 0], Td[0, 2], Td[1, 2]
     Td_inv = np.array([[1.0 / s, 0.0, -tx / s], [0.0, 1.0 / s, -ty / s], [0.0, 0.0, 1.0]])
-    H: FloatArray = Td_inv @ Hn @ Ts
+    H: FloatArray = Td_inv @ Hn @ source.T
     unit: FloatArray = H / np.sqrt(np.einsum("ij,ij->", H, H))
     return unit
 

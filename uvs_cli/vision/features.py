@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt, normalize_h
+from uvs_cli.geometry.homography import dlt_from, normalize_h
 from uvs_cli.geometry.lines import common_point
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
 from uvs_cli.vision.detect import BoardCorners
@@ -221,9 +221,9 @@ def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
         if len(corners) < 4:
             prep.append(None)
             continue
-        b = homogeneous(spec.corner_xy(corners.ids))
+        source = spec.dlt_source(corners.ids)
         xy = np.asarray(corners.xy, float)
-        prep.append((b, xy, dlt(b, homogeneous(xy))))
+        prep.append((source.src, xy, dlt_from(source, homogeneous(xy))))
     live = [p for p in prep if p is not None]
     refined = iter(refine_homographies(live))
     out: list[tuple[np.ndarray, float] | None] = []

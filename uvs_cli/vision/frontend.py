@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt
+from uvs_cli.geometry.homography import dlt_from
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray, detect_corners
 from uvs_cli.vision.features import homogeneous
 from uvs_cli.vision.subpix import refine_corners
@@ -167,7 +167,7 @@ class TrackingFrontend:
     @staticmethod
     def _verified(spec, ids: np.ndarray, xy0: np.ndarray, xy: np.ndarray) -> bool:
         board_xy = spec.corner_xy(ids).astype(np.float64)
-        H = dlt(homogeneous(board_xy), homogeneous(xy))  # linear: a check, not an estimate
+        H = dlt_from(spec.dlt_source(ids), homogeneous(xy))  # linear: a check, not an estimate
         if not np.all(np.isfinite(H)):
             return False
         p = np.column_stack([board_xy, np.ones(len(ids))]) @ H.T

@@ -29,7 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt
+from uvs_cli.geometry.homography import dlt_from
 from uvs_cli.vision.target import BoardSpec, cv_board
 
 WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
@@ -71,8 +71,7 @@ def _homography(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray 
     OpenCV's SIMD dispatch (enough to move a corner by a float32 step of cornerSubPix)."""
     if len(ids) < 4:
         return None
-    one = np.ones((len(ids), 1))
-    H = dlt(np.hstack([spec.corner_xy(ids).astype(np.float64), one]), np.hstack([xy, one]))
+    H = dlt_from(spec.dlt_source(ids), np.hstack([xy, np.ones((len(ids), 1))]))
     return H if np.all(np.isfinite(H)) else None
 
 

@@ -19,6 +19,7 @@ from typing import Any, ClassVar, NamedTuple
 import cv2
 import numpy as np
 
+from uvs_cli.geometry.homography import DltSource, dlt_source
 from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.errors import TargetError, first_key, unknown_key
 from uvs_cli.vision.faces_target import FacesTarget, parse_faces_target
@@ -81,6 +82,12 @@ class BoardSpec:
         return {"rows": np.array([1.0, 0.0]), "cols": np.array([0.0, 1.0]),
                 "diag": np.array([1.0, 1.0]), "antidiag": np.array([1.0, -1.0])}[axis]
 
+    def dlt_source(self, ids: np.ndarray) -> DltSource:
+        """The grid side of a homography DLT from these corners (n >= 4; geometry.homography
+        .dlt_from), kept for the next frame that sees the same corners: every tracked frame of
+        a segment does, and fits each board's homography three or four times."""
+        return _dlt_source(self, np.asarray(ids, dtype=np.int64).tobytes())
+
 
 @lru_cache(maxsize=64)
 def _corner_table(spec: BoardSpec) -> np.ndarray:
@@ -89,6 +96,15 @@ def _corner_table(spec: BoardSpec) -> np.ndarray:
     table = np.stack([(col + 1) * spec.square_length, (row + 1) * spec.square_length], axis=1)
     table.flags.writeable = False
     return table
+
+
+@lru_cache(maxsize=256)
+def _dlt_source(spec: BoardSpec, ids: bytes) -> DltSource:
+    xy = spec.corner_xy(np.frombuffer(ids, dtype=np.int64))
+    source = dlt_source(np.column_stack([xy, np.ones(len(xy))]))
+    for a in (source.src, source.T, source.unit, source.S):
+        a.flags.writeable = False             # shared by every caller
+    return source
 
 
 class Coplanar(NamedTuple):
