@@ -46,8 +46,8 @@ from typing import Any, Generator, Sequence
 import numpy as np
 
 from uvs_cli.geometry.batched import drive
-from uvs_cli.geometry.depth import depth_ratios, pixel_homography
-from uvs_cli.geometry.homography import normalize_h
+from uvs_cli.geometry.depth import depth_ratios
+from uvs_cli.geometry.homography import DltSource, dlt_from, dlt_source, normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.status import Estimator, Status
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
@@ -170,6 +170,21 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
         if len(_DES_CACHE) >= 8:
             _DES_CACHE.clear()
         hit = _DES_CACHE[key] = (Hd, fits_d)
+    return hit
+
+
+_DES_SOURCES: dict[bytes, DltSource] = {}
+
+
+def _desired_source(xy_d: np.ndarray) -> DltSource:
+    """The desired side of G's DLT (geometry.homography.dlt_source): the desired corners are
+    the same in every frame that sees the same ones, so conditioned once (keyed by content)."""
+    key = np.ascontiguousarray(xy_d, float).tobytes()
+    hit = _DES_SOURCES.get(key)
+    if hit is None:
+        if len(_DES_SOURCES) >= 32:
+            _DES_SOURCES.clear()
+        hit = _DES_SOURCES[key] = dlt_source(homogeneous(xy_d))
     return hit
 
 
@@ -374,7 +389,7 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
         return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des, vps)
     _, xy_c = c.lookup(common)
     _, xy_d = d.lookup(common)
-    G = pixel_homography(xy_d, xy_c)
+    G = dlt_from(_desired_source(xy_d), homogeneous(xy_c))      # pixel_homography(xy_d, xy_c)
     p = homogeneous(xy_d) @ G.T
     quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c) ** 2, axis=1))))
     alpha = depth_ratios(G, rbar, pts_des)

@@ -9,6 +9,7 @@ vanishing points of the current and desired images obey vp_cur = μ R̄ vp_des w
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from itertools import combinations
 from typing import Sequence
 
@@ -90,35 +91,58 @@ def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool
                      line_points)
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """Which corners make up each line of one family, from the corner ids alone: the same for
+    every frame that sees the same corners (every tracked frame of a segment), so kept."""
+    cat: np.ndarray        # the lines' corners (indices into the ids), line after line
+    counts: np.ndarray     # corners per line (lines of two corners or more)
+    order: np.ndarray      # cat's corners sorted along the family's axis within each line
+    ends: np.ndarray       # cumulative counts
+
+
+@lru_cache(maxsize=512)
+def _layout(spec: BoardSpec, axis: str, ids_bytes: bytes) -> _Layout:
+    ids = np.frombuffer(ids_bytes, dtype=np.int64)
+    idx = spec.line_index(ids, axis)
+    along = spec.corner_xy(ids) @ spec.axis_direction(axis)
+    order = np.argsort(idx, kind="stable")
+    bounds = np.flatnonzero(np.diff(idx[order])) + 1
+    groups = [g for g in np.split(order, bounds) if len(g) >= 2]
+    counts = np.array([len(g) for g in groups], dtype=np.intp)
+    cat = np.concatenate(groups) if groups else np.zeros(0, np.intp)
+    of_line = np.repeat(np.arange(len(groups)), counts)
+    lay = _Layout(cat, counts, cat[np.lexsort((along[cat], of_line))], np.cumsum(counts))
+    for a in (lay.cat, lay.counts, lay.order, lay.ends):
+        a.flags.writeable = False           # shared by every frame with these corners
+    return lay
+
+
 def fit_families(items: Sequence[tuple[BoardSpec, BoardCorners, str]]) -> list[FamilyFit | None]:
     """fit_family (weighted, conditioned: its defaults) of each (spec, corners, axis), with every line of every item
     fitted in one pass: a line's direction is the principal axis of its points' scatter, its
     residual the scatter's smaller eigenvalue (what the SVD of the centred points gives, to
     rounding; a line's sign is arbitrary either way). A replay segment's frames have some
     two hundred lines, and numpy's cost is per call, not per line."""
-    prep, sels, pts_all = [], [], []
+    prep, pts_all = [], []
+    n_sels = 0
     for spec, corners, axis in items:
         if len(corners) < 4:
             prep.append(None)
             continue
         T = similarity(corners.xy)
         xy_c = homogeneous(corners.xy) @ T.T
-        idx = spec.line_index(corners.ids, axis)
-        along = spec.corner_xy(corners.ids) @ spec.axis_direction(axis)
-        order = np.argsort(idx, kind="stable")
-        bounds = np.flatnonzero(np.diff(idx[order])) + 1
-        groups = [g for g in np.split(order, bounds) if len(g) >= 2]
-        prep.append((T, corners, along, len(sels), len(groups)))
-        for g in groups:
-            sels.append(g)
-            pts_all.append(xy_c[g, :2])
-    if sels:
-        counts = np.array([len(g) for g in sels])
-        line = np.repeat(np.arange(len(sels)), counts)
+        lay = _layout(spec, axis, np.asarray(corners.ids, dtype=np.int64).tobytes())
+        prep.append((T, corners, lay, n_sels))
+        n_sels += len(lay.counts)
+        pts_all.append(xy_c[lay.cat, :2])
+    if n_sels:
+        counts = np.concatenate([p[2].counts for p in prep if p is not None])
+        line = np.repeat(np.arange(n_sels), counts)
         pts = np.concatenate(pts_all)
         c = np.stack([np.bincount(line, pts[:, 0]), np.bincount(line, pts[:, 1])], axis=1) / counts[:, None]
         off = pts - c[line]
-        S = np.empty((len(sels), 2, 2))
+        S = np.empty((n_sels, 2, 2))
         S[:, 0, 0] = np.bincount(line, off[:, 0] * off[:, 0])
         S[:, 1, 1] = np.bincount(line, off[:, 1] * off[:, 1])
         S[:, 0, 1] = S[:, 1, 0] = np.bincount(line, off[:, 0] * off[:, 1])
@@ -126,23 +150,21 @@ def fit_families(items: Sequence[tuple[BoardSpec, BoardCorners, str]]) -> list[F
         lines_c = np.column_stack([normal, -np.einsum("ij,ij->i", normal, c)])
         # the residual from the points themselves, not as the eigenvalue (which is only good
         # to rounding of the larger one: 1e-7 px where the points are exactly on their line)
-        sq = np.bincount(line, np.einsum("ij,ij->i", off, normal[line]) ** 2, minlength=len(sels))
+        sq = np.bincount(line, np.einsum("ij,ij->i", off, normal[line]) ** 2, minlength=n_sels)
     # each family's lines at once: sorted along the family's axis, line by line, in one sort
     made = []
     for p in prep:
-        if p is None or p[4] < 2:
+        if p is None or len(p[2].counts) < 2:
             made.append(None)
             continue
-        T, corners, along, first, n_lines = p
+        T, corners, lay, first = p
+        n_lines = len(lay.counts)
         js = np.arange(first, first + n_lines)
         rows = np.sqrt(counts[js])[:, None] * lines_c[js]
         line_px = lines_c[js] @ T
         lines = line_px / np.linalg.norm(line_px, axis=1)[:, None]
-        cat = np.concatenate([sels[j] for j in js])
-        of_line = np.repeat(np.arange(n_lines), counts[js])
-        o = cat[np.lexsort((along[cat], of_line))]
-        ends = np.cumsum(counts[js])
-        p0, p1 = corners.xy[o[ends - counts[js]]], corners.xy[o[ends - 1]]
+        o, ends = lay.order, lay.ends
+        p0, p1 = corners.xy[o[ends - lay.counts]], corners.xy[o[ends - 1]]
         line_points = np.split(corners.xy[o], ends[:-1])
         rms = float(np.sqrt(np.sum(sq[js]) / T[0, 0] ** 2 / max(int(ends[-1]), 1)))
         made.append((T, rows, list(lines), p0, p1, rms, line_points))
