@@ -40,8 +40,8 @@ of the same R̄, all selectable by name (see bench/results/vision.md for their a
 
 from __future__ import annotations
 
-from dataclasses import replace
-from typing import Any, Generator, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Generator, Sequence
 
 import numpy as np
 
@@ -154,10 +154,29 @@ def _refined_rbar(specs, cur_boards, des_boards, Hs_cur, Hs_des, rbar0, T_cur, T
     return fit.rbar, fit.rms_px
 
 
-_DES_CACHE: dict[tuple, tuple] = {}
+@dataclass
+class _Desired:
+    """What every frame measures against and that depends on the desired image alone: its
+    board homographies and family fits, and (``memo``) whatever else a frame asks of it, each
+    computed once per process. The values are shared by every frame's result: read-only."""
+    Hd: list
+    fits: list
+    _memo: dict = field(default_factory=dict)
+
+    def memo(self, key: Any, make: Callable[[], Any]) -> Any:
+        if key not in self._memo:
+            value = make()
+            for a in (value if isinstance(value, tuple) else (value,)):
+                if isinstance(a, np.ndarray):
+                    a.flags.writeable = False
+            self._memo[key] = value
+        return self._memo[key]
 
 
-def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
+_DES_CACHE: dict[tuple, _Desired] = {}
+
+
+def _desired(target: Target, des: FrameCorners) -> _Desired:
     """Board homographies and family fits of the desired image. The desired corners are the
     same for every frame of a replay, so they are computed once per process (keyed by content)."""
     key = (target.sha256, target.path) + tuple(
@@ -169,8 +188,14 @@ def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
                   for f in target.families]
         if len(_DES_CACHE) >= 8:
             _DES_CACHE.clear()
-        hit = _DES_CACHE[key] = (Hd, fits_d)
+        hit = _DES_CACHE[key] = _Desired(Hd, fits_d)
     return hit
+
+
+def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
+    """(Hd, fits_d) of _desired."""
+    d = _desired(target, des)
+    return d.Hd, d.fits
 
 
 _DES_SOURCES: dict[bytes, DltSource] = {}
@@ -226,6 +251,19 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     return validated_many(results)  # type: ignore[arg-type]
 
 
+def _corner_residuals(target: Target, H: list, frame: FrameCorners) -> tuple[list, int]:
+    """Each corner's distance (px) to where its board's homography puts it, per board with more
+    than four corners, and their degrees of freedom (2n − 8 a board)."""
+    res, dof = [], 0
+    for i, h in enumerate(H):
+        n = len(frame.boards[i])
+        if h is not None and n > 4:
+            p = homogeneous(target.boards[i].corner_xy(frame.boards[i].ids)) @ h[0].T
+            res.append(np.linalg.norm(p[:, :2] / p[:, 2:3] - frame.boards[i].xy, axis=1))
+            dof += 2 * n - 8
+    return res, dof
+
+
 def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,
                        fits_d: list, Hc: list, Hd: list, T_cur: np.ndarray,
                        T_des: np.ndarray) -> dict:
@@ -233,14 +271,9 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
     of both images (families fitted in both), and every corner's residual against its board's
     homography (n corners, 2n − 8 degrees of freedom a board), which measure the corner noise."""
     use = [k for k in range(len(target.families)) if fits_c[k] is not None and fits_d[k] is not None]
-    res, dof = [], 0
-    for H, frame in ((Hc, cur), (Hd, des)):
-        for i, h in enumerate(H):
-            n = len(frame.boards[i])
-            if h is not None and n > 4:
-                p = homogeneous(target.boards[i].corner_xy(frame.boards[i].ids)) @ h[0].T
-                res.append(np.linalg.norm(p[:, :2] / p[:, 2:3] - frame.boards[i].xy, axis=1))
-                dof += 2 * n - 8
+    res_c, dof_c = _corner_residuals(target, Hc, cur)
+    res_d, dof_d = _desired(target, des).memo("corner_residuals", lambda: _corner_residuals(target, Hd, des))
+    res, dof = res_c + res_d, dof_c + dof_d
     return {"vp_c": np.array([fits_c[k].vp for k in use]).reshape(-1, 3),
             "vp_d": np.array([fits_d[k].vp for k in use]).reshape(-1, 3),
             "lines_c": [fits_c[k].line_points for k in use],
@@ -270,13 +303,14 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
         "n_corners": float(cur.n_corners), "n_corners_des": float(des.n_corners),
         "n_tracked": float(sum(int(np.sum(b.tracked)) for b in cur.boards)),
     }
-    Hd, fits_d = _desired_features(target, des)
+    dz = _desired(target, des)
+    Hd, fits_d = dz.Hd, dz.fits
     for i in range(nb):
         if Hc[i] is not None:
             quality[f"homography_rms_px_{target.boards[i].name}"] = Hc[i][1]
     bi, ids = target.coplanar
     pts = _four_points(target, cur.boards[bi], None if Hc[bi] is None else Hc[bi][0])
-    pts_des = _four_points(target, des.boards[bi], None if Hd[bi] is None else Hd[bi][0])
+    pts_des = dz.memo("points", lambda: _four_points(target, des.boards[bi], None if Hd[bi] is None else Hd[bi][0]))
 
     lines = [l for ff in fits_c if ff is not None for l in ff.lines]
     if any(ff is not None for ff in fits_c):
@@ -307,12 +341,14 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
             return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des)
         vp_c = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hc[f.board_index][0], f.axis)
                                      for f in target.families]))
-        vp_d = normalize_h(np.array([homography_vp(target.boards[f.board_index], Hd[f.board_index][0], f.axis)
-                                     for f in target.families]))
+        vp_d = dz.memo("vp_homography", lambda: normalize_h(np.array(
+            [homography_vp(target.boards[f.board_index], Hd[f.board_index][0], f.axis) for f in target.families])))
 
     T_cur = similarity(np.vstack([b.xy for b in cur.boards if len(b)]))
-    T_des = similarity(np.vstack([b.xy for b in des.boards if len(b)]))
-    cond = min(vp_conditioning(vp_c, T_cur, fam_boards), vp_conditioning(vp_d, T_des, fam_boards))
+    T_des = dz.memo("T", lambda: similarity(np.vstack([b.xy for b in des.boards if len(b)])))
+    cond_d = dz.memo(("conditioning", base == Estimator.PAPER, base == Estimator.NAIVE),
+                     lambda: vp_conditioning(vp_d, T_des, fam_boards))
+    cond = min(vp_conditioning(vp_c, T_cur, fam_boards), cond_d)
     quality["vp_conditioning"] = cond
     vps_out = vp_c
     if base == Estimator.NAIVE:     # its own families are every row/col; report the target's families
