@@ -7,11 +7,13 @@ hardly moves along the plane's normal.
 """
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import pytest
 import sympy as sp
 
 from exact_scene_geometry import random_A, random_rotation
-from uvs_cli.geometry.depth import _stationarity, depth_ratios, pixel_homography, rank_one_scale
+from uvs_cli.geometry.depth import _stationarity, depth_ratios, pixel_homography, rank_one_scale, rank_one_scale_many
 from uvs_cli.geometry.homography import inv3
 
 
@@ -155,3 +157,25 @@ def test_beats_the_eigenvalue_rule_against_ground_truth(normal_motion, margin):
         old.append(np.median(np.abs(_eigenvalue_rule(G, rbar, p) / a_true - 1)))
     for q in (50, 90):
         assert margin * np.percentile(new, q) < np.percentile(old, q), (q, np.percentile(new, q), np.percentile(old, q))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 4), st.integers(0, 2**31 - 1), st.sampled_from(["noisy", "exact", "identity", "nan"]))
+def test_many_at_once_take_the_steps_each_takes_alone(k, seed, kind):
+    """rank_one_scale_many gives each matrix exactly what rank_one_scale gives it alone (λ,
+    residual, iterations, converged), from one matrix up, with an exact rank-one case (the
+    first step converges), λI (σ₁ not simple: no Newton step) and a non-finite one in the stack."""
+    rng = np.random.default_rng(seed)
+    Ms = [_random_noisy_M(rng)[2] for _ in range(k)]
+    j = int(rng.integers(k))
+    if kind == "exact":
+        Ms[j] = 1.3 * (np.eye(3) + np.outer(rng.normal(size=3), rng.normal(size=3)) * 0.1)
+    elif kind == "identity":
+        Ms[j] = 2.0 * np.eye(3)
+    elif kind == "nan":
+        Ms[j] = np.full((3, 3), np.nan)
+    many = rank_one_scale_many(np.array(Ms))
+    for M, got in zip(Ms, many):
+        alone = rank_one_scale(M)
+        assert (got.iterations, got.converged) == (alone.iterations, alone.converged)
+        np.testing.assert_array_equal([got.lam, got.residual], [alone.lam, alone.residual])

@@ -9,7 +9,8 @@ import numpy as np
 from .arrays import FloatArray
 from .homography import dlt, inv3
 
-__all__ = ["pixel_homography", "depth_ratios", "rank_one_scale", "RankOneScale", "rigid_transfer_px"]
+__all__ = ["pixel_homography", "depth_ratios", "rank_one_scale", "rank_one_scale_many", "RankOneScale",
+           "RankOneRequest", "depth_system", "alpha_of", "rigid_transfer_px"]
 
 MAX_ITERATIONS = 50       # Newton from the eigenvalue start takes 2–6 on bench scenes
 XTOL = 1e-13              # relative step of λ below which it is converged (rounding is ~1e-16)
@@ -40,24 +41,34 @@ class RankOneScale:
 
 
 def _stationarity(M: np.ndarray, lam: float) -> tuple[float, float, float]:
-    """(f, f', f'') of f(λ) = σ₂² + σ₃² of N = M − λI = ‖N‖² − σ₁², exactly.
+    """(f, f', f'') of f(λ) = σ₂² + σ₃² of N = M − λI = ‖N‖² − σ₁², exactly (_stationarity_many
+    of one matrix)."""
+    f, fp, fpp = _stationarity_many(np.asarray(M, float)[None], np.array([float(lam)]))
+    return float(f[0]), float(fp[0]), float(fpp[0])
+
+
+def _stationarity_many(M: FloatArray, lam: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(f, f', f'') of f(λ) = σ₂² + σ₃² of N = M − λI = ‖N‖² − σ₁², exactly, for a stack of
+    matrices M (k,3,3) each at its own λ (k,).
 
     dN/dλ = −I, so dσ₁ = −u₁ᵀv₁ and f' = −2 tr N + 2 σ₁ u₁ᵀv₁, zero at the fixed point
     λ = (tr M − σ₁ u₁ᵀv₁)/3. f'' = 6 + 2 d(σ₁ u₁ᵀv₁)/dλ, from the derivatives of the leading
     singular vectors (with a_ij = u_iᵀ v_j and j over the two smaller singular values):
-    d(u₁ᵀv₁)/dλ = −Σ_j [σ₁ (a_j1² + a_1j²) + 2 σ_j a_j1 a_1j] / (σ₁² − σ_j²)."""
-    N = M - lam * np.eye(3)
+    d(u₁ᵀv₁)/dλ = −Σ_j [σ₁ (a_j1² + a_1j²) + 2 σ_j a_j1 a_1j] / (σ₁² − σ_j²). f'' is nan where
+    σ₁ is not simple."""
+    N = M - lam[:, None, None] * np.eye(3)
     U, S, Vt = np.linalg.svd(N)
-    a = U.T @ Vt.T
-    f = float(S[1] ** 2 + S[2] ** 2)
-    fp = float(-2.0 * np.trace(N) + 2.0 * S[0] * a[0, 0])
-    da = 0.0
+    a = np.swapaxes(U, 1, 2) @ np.swapaxes(Vt, 1, 2)
+    f = S[:, 1] ** 2 + S[:, 2] ** 2
+    fp = -2.0 * (N[:, 0, 0] + N[:, 1, 1] + N[:, 2, 2]) + 2.0 * S[:, 0] * a[:, 0, 0]
+    da = np.zeros(len(M))
+    simple = np.ones(len(M), bool)
     for j in (1, 2):
-        gap = S[0] ** 2 - S[j] ** 2
-        if gap <= 0.0:
-            return f, fp, float("nan")
-        da -= (S[0] * (a[j, 0] ** 2 + a[0, j] ** 2) + 2.0 * S[j] * a[j, 0] * a[0, j]) / gap
-    fpp = float(6.0 + 2.0 * (-a[0, 0] ** 2 + S[0] * da))
+        gap = S[:, 0] ** 2 - S[:, j] ** 2
+        simple &= gap > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            da = da - (S[:, 0] * (a[:, j, 0] ** 2 + a[:, 0, j] ** 2) + 2.0 * S[:, j] * a[:, j, 0] * a[:, 0, j]) / gap
+    fpp = np.where(simple, 6.0 + 2.0 * (-a[:, 0, 0] ** 2 + S[:, 0] * da), np.nan)
     return f, fp, fpp
 
 
@@ -70,29 +81,64 @@ def rank_one_scale(M: np.ndarray, lam0: float | None = None) -> RankOneScale:
     f'(λ) = 0 with the exact f'' (_stationarity), started from the median eigenvalue (the
     earlier rule, exact for exact data) and safeguarded: where f'' is not positive, or Newton's
     step does not lower f, the fixed-point step (a descent step: it minimises over λ with the
-    rank-one part held) is taken instead. Converged when the step is below XTOL of λ."""
-    M = np.asarray(M, dtype=float)
-    lam = float(sorted(np.linalg.eigvals(M).real.tolist())[1]) if lam0 is None else float(lam0)
-    norm2 = float(np.sum(M * M)) or 1.0
-    f, fp, fpp = _stationarity(M, lam)
+    rank-one part held) is taken instead. Converged when the step is below XTOL of λ.
+    (rank_one_scale_many of one matrix: a frame alone and in a batch get the same bits.)"""
+    return rank_one_scale_many(np.asarray(M, dtype=float)[None], None if lam0 is None else [lam0])[0]
+
+
+def rank_one_scale_many(Ms: FloatArray, lam0: "list[float] | None" = None) -> list[RankOneScale]:
+    """rank_one_scale of each of a stack of matrices (k,3,3), every one taking the steps it
+    takes alone (the same Newton or fixed-point step, test and count), all at once. A matrix
+    with a non-finite entry gets λ = nan, not converged."""
+    M = np.asarray(Ms, dtype=float).reshape(-1, 3, 3)
+    k = len(M)
+    out: list[RankOneScale | None] = [None] * k
+    # a matrix with a non-finite entry has no λ (nan, not converged) and leaves the rest alone
+    live = np.flatnonzero(np.all(np.isfinite(M), axis=(1, 2)))
+    for i in np.setdiff1d(np.arange(k), live):
+        out[i] = RankOneScale(float("nan"), float("nan"), 0, False)
+    if lam0 is None:
+        lam = np.sort(np.linalg.eigvals(M[live]).real, axis=1)[:, 1]
+    else:
+        lam = np.array(lam0, dtype=float).reshape(k)[live]
+    norm2 = np.sum(M * M, axis=(1, 2))
+    norm2 = np.where(norm2 != 0.0, norm2, 1.0)
+    f, fp, fpp = _stationarity_many(M[live], lam)
     for it in range(1, MAX_ITERATIONS + 1):
+        if not live.size:
+            break
         fixed = -fp / 6.0                       # λ ← (tr M − σ₁ u₁ᵀv₁)/3
-        step = -fp / fpp if np.isfinite(fpp) and fpp > 0.0 else fixed
-        if abs(step) <= XTOL * max(abs(lam), 1e-300):
-            lam += step
-            f = _stationarity(M, lam)[0]
-            return RankOneScale(lam, f / norm2, it, True)
-        cand = _stationarity(M, lam + step)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(np.isfinite(fpp) & (fpp > 0.0), -fp / fpp, fixed)
+        done = np.abs(step) <= XTOL * np.maximum(np.abs(lam), 1e-300)
+        if done.any():
+            d = np.flatnonzero(done)
+            lam_d = lam[d] + step[d]
+            f_d = _stationarity_many(M[live[d]], lam_d)[0]
+            for j, i in enumerate(live[d]):
+                out[i] = RankOneScale(float(lam_d[j]), float(f_d[j] / norm2[i]), it, True)
+        keep = ~done
+        live, lam, f, fp, fixed, step = live[keep], lam[keep], f[keep], fp[keep], fixed[keep], step[keep]
+        if not live.size:
+            break
+        cf, cfp, cfpp = _stationarity_many(M[live], lam + step)
         # Newton's step is kept when it lowers f or |f'| (at the rounding floor f no longer
         # resolves the step, while |f'| still falls quadratically)
-        if not (cand[0] <= f or abs(cand[1]) < abs(fp)) and step != fixed:
-            step = fixed
-            cand = _stationarity(M, lam + step)
-        if not np.isfinite(cand[0]):
-            break
-        lam += step
-        f, fp, fpp = cand
-    return RankOneScale(lam, f / norm2, MAX_ITERATIONS, False)
+        back = ~((cf <= f) | (np.abs(cfp) < np.abs(fp))) & (step != fixed)
+        if back.any():
+            b = np.flatnonzero(back)
+            step[b] = fixed[b]
+            cf[b], cfp[b], cfpp[b] = _stationarity_many(M[live[b]], lam[b] + step[b])
+        broke = ~np.isfinite(cf)
+        for j in np.flatnonzero(broke):
+            i = live[j]
+            out[i] = RankOneScale(float(lam[j]), float(f[j] / norm2[i]), MAX_ITERATIONS, False)
+        go = ~broke
+        live, lam = live[go], lam[go] + step[go]
+        f, fp, fpp = cf[go], cfp[go], cfpp[go]
+    for j, i in enumerate(live):
+        out[i] = RankOneScale(float(lam[j]), float(f[j] / norm2[i]), MAX_ITERATIONS, False)
+    return out  # type: ignore[return-value]
 
 
 def _conditioning(p: np.ndarray) -> np.ndarray:
@@ -118,16 +164,37 @@ def depth_ratios(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> np.ndarr
     (in raw pixels the translation column's entries are hundreds of times the others). The
     caller must check α_i > 0 (a non-positive value means the measurement is unusable).
     """
+    M, den = depth_system(G, rbar, p_des)
+    return alpha_of(rank_one_scale(M).lam, den)
+
+
+def depth_system(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray) -> tuple[FloatArray, FloatArray]:
+    """(M, d) of depth_ratios: M = T R̄⁻¹ G T⁻¹ in the conditioned desired pixels, whose
+    rank_one_scale is λ, and d_i = e3ᵀ G p_i*; then α_i = λ / d_i (alpha_of). Split so that many
+    frames' λ can be solved together (rank_one_scale_many)."""
     p = np.asarray(p_des, dtype=float)
     if p.ndim != 2 or p.shape[1] not in (2, 3):
         raise ValueError(f"points must be (n,2) or (n,3), got {p.shape}")
     if p.shape[1] == 3:
         p = p[:, :2] / p[:, 2:3]  # desired pixels are finite points; α refers to [u*, v*, 1]
     T = _conditioning(p)
-    M = T @ inv3(rbar) @ G @ inv3(T)
-    lam = rank_one_scale(M).lam
-    alpha: FloatArray = lam / (p @ G[2, :2] + G[2, 2])
+    M: FloatArray = T @ inv3(rbar) @ G @ inv3(T)
+    den: FloatArray = p @ G[2, :2] + G[2, 2]
+    return M, den
+
+
+def alpha_of(lam: float, den: FloatArray) -> FloatArray:
+    """α_i = λ / d_i (depth_system)."""
+    alpha: FloatArray = lam / den
     return alpha
+
+
+@dataclass(frozen=True)
+class RankOneRequest:
+    """rank_one_scale(M) asked for by a computation that batched.drive runs with others."""
+    M: FloatArray
+
+
 
 
 def rigid_transfer_px(G: np.ndarray, rbar: np.ndarray, p_des: np.ndarray, p_cur: np.ndarray) -> np.ndarray:

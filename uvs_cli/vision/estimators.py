@@ -46,7 +46,8 @@ from typing import Any, Callable, Generator, Sequence
 import numpy as np
 
 from uvs_cli.geometry.batched import drive
-from uvs_cli.geometry.depth import depth_ratios
+from uvs_cli.geometry.depth import (RankOneRequest, RankOneScale, alpha_of, depth_ratios, depth_system,
+                                    rank_one_scale_many)
 from uvs_cli.geometry.homography import DltSource, dlt_from, dlt_source, normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
 from uvs_cli.status import Estimator, Status
@@ -119,18 +120,15 @@ def _combined_rbar(Hs_cur: list[np.ndarray], Hs_des: list[np.ndarray], T_cur: np
     """Homogeneous LS for X = T_cur R̄ T_des⁻¹ and per-board scales s_b with
     s_b T_cur h_bk = X T_des h*_bk (k = 1, 2). Returns R̄ (det 1) and σ_min/σ_next (conditioning)."""
     nb = len(Hs_cur)
-    rows = []
+    M = np.zeros((nb, 2, 3, 9 + nb))       # rows (board b, column k, entry i), in that order
     for b, (Hc, Hd) in enumerate(zip(Hs_cur, Hs_des)):
         Ac, Ad = T_cur @ Hc[:, :2], T_des @ Hd[:, :2]
         nc, nd = np.linalg.norm(Ac), np.linalg.norm(Ad)
         Ac, Ad = Ac / nc, Ad / nd
-        for k in range(2):
-            for i in range(3):
-                r = np.zeros(9 + nb)
-                r[3 * i:3 * i + 3] = Ad[:, k]      # (X hd)_i
-                r[9 + b] = -Ac[i, k]               # - s_b hc_i
-                rows.append(r)
-    M = np.array(rows)
+        for i in range(3):
+            M[b, :, i, 3 * i:3 * i + 3] = Ad.T     # (X hd)_i
+        M[b, :, :, 9 + b] = -Ac.T                  # - s_b hc_i
+    M = M.reshape(-1, 9 + nb)
     _, sv, vt = np.linalg.svd(M)
     X = vt[-1, :9].reshape(3, 3)
     R = np.linalg.solve(T_cur, X @ T_des)
@@ -247,7 +245,7 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     runs = [_measure_charuco(target, cur, des, estimator, fits[nf * i:nf * (i + 1)], flat[nb * i:nb * (i + 1)],
                              camera)
             for i, cur in enumerate(frames)]
-    results = drive(runs, pinhole_solve)
+    results = drive(runs, _answer)
     return validated_many(results)  # type: ignore[arg-type]
 
 
@@ -262,6 +260,20 @@ def _corner_residuals(target: Target, H: list, frame: FrameCorners) -> tuple[lis
             res.append(np.linalg.norm(p[:, :2] / p[:, 2:3] - frame.boards[i].xy, axis=1))
             dof += 2 * n - 8
     return res, dof
+
+
+def _answer(requests: list[Any]) -> list[Any]:
+    """What measure_many's frames ask for, each kind answered for all of them at once: pinhole
+    fits (pinhole_solve) and the rank-one scale of α (rank_one_scale_many)."""
+    out: list[Any] = [None] * len(requests)
+    fits = [i for i, r in enumerate(requests) if isinstance(r, PinholeStart)]
+    scales = [i for i, r in enumerate(requests) if isinstance(r, RankOneRequest)]
+    for i, fit in zip(fits, pinhole_solve([requests[i] for i in fits]) if fits else []):
+        out[i] = fit
+    if scales:
+        for i, sc in zip(scales, rank_one_scale_many(np.array([requests[i].M for i in scales]))):
+            out[i] = sc
+    return out
 
 
 def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fits_c: list,
@@ -369,7 +381,7 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
     if not np.all(np.isfinite(rbar)):
         return _fail(Status.DEGENERATE_VANISHING_POINTS, quality, estimator, lines, pts, pts_des, vps_out)
 
-    res = _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
+    res = yield from _with_depth(target, cur, des, rbar, pts, pts_des, vps_out, lines, quality, estimator)
     return replace(res, checks=_validity_evidence(target, cur, des, fits_c, fits_d, Hc, Hd,
                                                   T_cur, T_des))
 
@@ -416,8 +428,10 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     return rbar, rms
 
 
-def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator) -> VisionResult:
-    """α_i from G fitted over every corner of the coplanar board seen in both images (SPEC §2)."""
+def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estimator
+                ) -> Generator[RankOneRequest, RankOneScale, VisionResult]:
+    """α_i from G fitted over every corner of the coplanar board seen in both images (SPEC §2):
+    geometry.depth.depth_ratios, its λ asked for (RankOneRequest) and sent back by the driver."""
     bi, ids = target.coplanar
     c, d = cur.boards[bi], des.boards[bi]
     common = np.intersect1d(c.ids, d.ids)
@@ -428,7 +442,8 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
     G = dlt_from(_desired_source(xy_d), homogeneous(xy_c))      # pixel_homography(xy_d, xy_c)
     p = homogeneous(xy_d) @ G.T
     quality["g_rms_px"] = float(np.sqrt(np.mean(np.sum((p[:, :2] / p[:, 2:3] - xy_c) ** 2, axis=1))))
-    alpha = depth_ratios(G, rbar, pts_des)
+    M, den = depth_system(G, rbar, pts_des)
+    alpha = alpha_of((yield RankOneRequest(M)).lam, den)     # depth_ratios(G, rbar, pts_des)
     if not np.all(np.isfinite(alpha)) or np.any(alpha <= 0):
         return VisionResult(Status.BAD_DEPTH, rbar, None, pts, pts_des, vps, lines, quality, estimator, G)
     return VisionResult(Status.OK, rbar, alpha, pts, pts_des, vps, lines, quality, estimator, G)
