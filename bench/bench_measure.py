@@ -9,7 +9,7 @@ desired pose; rendered into bench/out/ once), the corners of every frame are det
 
 - ``per-frame, frame by frame``: ``measure(…, "best")`` on each frame alone (``--calibration
   per-frame`` in a loop of one's own, ServoStep.frame);
-- ``per-frame, segments``: ``measure_many`` over segments of KEYFRAME_EVERY frames (what the
+- ``per-frame, segments``: ``measure_many`` over the replay's segments (vision.frontend.starts_segment) (what the
   replay's workers do with ``--calibration per-frame``);
 - ``camera once: measure``: ``measure_with_camera`` with a determined Â (the step's measurement
   in ``--calibration causal`` and ``whole-log`` once Â is known);
@@ -63,13 +63,14 @@ def _time(fn) -> float:
 def run(rounds: int, n: int) -> tuple[dict[str, list[float]], dict]:
     from uvs_cli.vision.camera import CameraEstimate, camera_view, measure_with_camera, whole_log_estimate
     from uvs_cli.vision.estimators import measure, measure_many
-    from uvs_cli.vision.frontend import KEYFRAME_EVERY
+    from uvs_cli.vision.frontend import starts_segment
 
     cv2.setNumThreads(1)
     target, corners, des = _corners(n)
     model = whole_log_estimate([camera_view(target, des)] + [camera_view(target, c) for c in corners])
     assert model is not None and model.determined, "the bench log does not determine Â"
-    segments = [corners[i:i + KEYFRAME_EVERY] for i in range(0, len(corners), KEYFRAME_EVERY)]
+    starts = [k for k in range(len(corners)) if starts_segment(k)] + [len(corners)]
+    segments = [corners[i:j] for i, j in zip(starts[:-1], starts[1:])]
 
     def estimate() -> None:
         est = CameraEstimate()

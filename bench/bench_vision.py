@@ -27,7 +27,7 @@ from uvs_cli.sim.render import (corner_depths, look_at, project_corners, referen
 from uvs_cli.vision.detect import detect_corners
 from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, filter_for, measure, resolve_estimator
 from uvs_cli.vision.target import load_target
-from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
+from uvs_cli.vision.frontend import Counts, TrackingFrontend, starts_segment
 from uvs_cli.vision.track import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,7 +112,7 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
     target = load_target(TARGET)
     rig = reference_placements()
     rng = np.random.default_rng(seed)
-    # *_tv: corners by track-then-verify (vision.frontend, as the replay: segments of KEYFRAME_EVERY)
+    # *_tv: corners by track-then-verify (vision.frontend, as the replay: segments as vision.frontend.starts_segment)
     names = list(ESTIMATORS) + ["rigid_filtered", "paper_filtered", "pnp_true_A", "pnp_A_off",
                                 "best_tv", "paper_tv"]
     errs: dict[str, list[float]] = {n: [] for n in names}
@@ -138,7 +138,7 @@ def run(n_seq: int, n_frames: int, seed: int) -> dict:
             tv_counts.add(fe.counts)
         fe = None
         for k in range(n_frames):
-            if k % KEYFRAME_EVERY == 0:
+            if starts_segment(k):
                 if fe is not None:
                     tv_counts.add(fe.counts)
                 fe = TrackingFrontend(target)

@@ -254,8 +254,8 @@ def test_convergence_time_is_when_errors_stay_below_thresholds():
 
 def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     """The replay's output must be exactly that of one in-order loop: decode → corners → measure
-    → filter → control. Corners: with ``track``, a TrackingFrontend started afresh every
-    KEYFRAME_EVERY frames (and a fresh detection on the desired image itself), and each such
+    → filter → control. Corners: with ``track``, a TrackingFrontend started afresh at each
+    segment start (starts_segment) (and a fresh detection on the desired image itself), and each such
     segment's frames measured together (measure_many, which equals measure frame by frame to
     rounding: tests/vision/test_vision_measure.py); without, detection of every frame with the
     Tracker's fill-in, and measure."""
@@ -264,7 +264,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.detect import detect_corners
     from uvs_cli.vision.estimators import filter_for, measure, measure_many
-    from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend
+    from uvs_cli.vision.frontend import TrackingFrontend, starts_segment
     from uvs_cli.vision.track import Tracker
 
     target = cfg.load_target()
@@ -276,7 +276,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     fe = None
     corners: dict[int, object] = {}
     for k, fr in enumerate(frames):
-        if k % KEYFRAME_EVERY == 0:
+        if starts_segment(k):
             fe = TrackingFrontend(target, cfg.max_track_frames)
         if fr.image is not None:
             gray = to_gray(fr.image)
@@ -286,8 +286,9 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
                 corners[k] = tracker.update(gray, detect_corners(target, gray))
     vision: dict[int, object] = {}
     if track:
-        for k0 in range(0, len(frames), KEYFRAME_EVERY):
-            seg = [k for k in range(k0, k0 + KEYFRAME_EVERY) if k in corners]
+        starts = [k for k in range(len(frames)) if starts_segment(k)] + [len(frames)]
+        for k0, k1 in zip(starts[:-1], starts[1:]):
+            seg = [k for k in range(k0, k1) if k in corners]
             vision.update(zip(seg, measure_many(target, [corners[k] for k in seg], des, cfg.estimator)))
     else:
         vision = {k: measure(target, c, des, estimator=cfg.estimator) for k, c in corners.items()}

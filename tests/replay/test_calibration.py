@@ -70,7 +70,12 @@ def test_a_settled_camera_measures_where_it_tracks_with_the_same_numbers(tmp_pat
     the very outputs of sending each back to be measured once the estimate has reached it."""
     import uvs_cli.vision.camera as camera
 
+    import uvs_cli.vision.frontend as frontend
+
     monkeypatch.setattr(camera, "SETTLED_SIGMA", 8.5e-4)    # crossed at frame 11 of this log
+    # segments of 10 frames: enough of them after frame 11 that several are handed out only
+    # once the estimate has settled (the first few are handed out at once, to fill the pool)
+    monkeypatch.setattr(frontend, "KEYFRAME_EVERY", 10)
     cfg = load_config(CONFIG)
     runs, handed = {}, []
     settled = StepCamera.settled

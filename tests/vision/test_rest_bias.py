@@ -16,7 +16,7 @@ import pytest
 
 from uvs_cli.sim.render import render_rig
 from uvs_cli.vision.detect import detect_corners
-from uvs_cli.vision.frontend import KEYFRAME_EVERY, TrackingFrontend
+from uvs_cli.vision.frontend import TrackingFrontend, starts_segment
 
 from uvs_testing import make_golden
 
@@ -112,7 +112,7 @@ def _split(replays, n_frames: int = N_FRAMES):
     (trk, n_tracked), (det, _) = replays["default"], replays["no-track"]
     assert np.all(np.isfinite(trk)) and np.all(np.isfinite(det))
     # the default replay really tracks there (but at a segment's start, where it detects)
-    starts = np.arange(n_frames) % KEYFRAME_EVERY == 0
+    starts = np.array([starts_segment(k) for k in range(n_frames)])
     assert np.all((n_tracked > 0)[rest] | starts[rest]), n_tracked
     return trk, det, rest
 

@@ -6,7 +6,7 @@ Two ways, both giving :class:`~uvs_cli.replay.step.FrameInput` for the sequentia
   carries corners from the previous frame into them itself. With ``des``, the worker also
   measures the detected corners, which the step reuses whenever tracking leaves them as they
   were (most frames), so the costly reconstruction runs in parallel without changing a number.
-- in segments (:func:`run_segment`): KEYFRAME_EVERY consecutive frames tracked and measured from
+- in segments (:func:`run_segment`): consecutive frames (replay.tracking.starts_segment) tracked and measured from
   the segment's own first frame (replay.tracking). A segment depends on nothing outside itself,
   so segments run in any process and any order and give the same numbers: the output does not
   depend on --jobs or on the machine's timing. Each worker reads its segment's frames itself,
@@ -29,7 +29,7 @@ from uvs_cli.logs.mcap_chunks import RawMessage
 from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import FrameInput
 from uvs_cli.status import Status
-from uvs_cli.replay.tracking import KEYFRAME_EVERY, ImageKey, SegmentFrontend, other_size
+from uvs_cli.replay.tracking import ImageKey, SegmentFrontend, other_size, starts_segment
 from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.camera import camera_view, measure_many_with_camera
 from uvs_cli.vision.estimators import measure, measure_many
@@ -238,23 +238,30 @@ def measure_segment(job: Job, groups: list[tuple[Any, list[Any], Any]], target: 
     return [_measure_together(target, job, corners, camera, homs) for camera, corners, homs in groups]
 
 
-def segments_of_locs(locs: list[Located], every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
-    for i in range(0, len(locs), every):
-        yield Segment(i // every, locs=tuple(locs[i:i + every]), lead_loc=locs[i - 1] if i else None)
+def segment_starts(n: int) -> list[int]:
+    """The first frame of each segment of n frames (replay.tracking.starts_segment)."""
+    return [k for k in range(n) if starts_segment(k)]
 
 
-def segments_of_raws(raws: Iterable[RawMessage], topic: str, copy: Callable[[RawMessage], None],
-                     every: int = KEYFRAME_EVERY) -> Iterator[Segment]:
+def segments_of_locs(locs: list[Located]) -> Iterator[Segment]:
+    starts = segment_starts(len(locs)) + [len(locs)]
+    for n, (i, j) in enumerate(zip(starts[:-1], starts[1:])):
+        yield Segment(n, locs=tuple(locs[i:j]), lead_loc=locs[i - 1] if i else None)
+
+
+def segments_of_raws(raws: Iterable[RawMessage], topic: str, copy: Callable[[RawMessage], None]
+                     ) -> Iterator[Segment]:
     """Segments of the frames on ``topic`` while every message is handed to ``copy`` as read."""
     batch: list[RawMessage] = []
     lead: RawMessage | None = None
-    k = 0
+    k, frame = 0, 0
     for raw in raws:
         copy(raw)
         if raw.topic == topic:
-            batch.append(raw)
-            if len(batch) == every:
+            if batch and starts_segment(frame):
                 yield Segment(k, raws=tuple(batch), lead_raw=lead)
                 batch, k, lead = [], k + 1, batch[-1]
+            batch.append(raw)
+            frame += 1
     if batch:
         yield Segment(k, raws=tuple(batch), lead_raw=lead)

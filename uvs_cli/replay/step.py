@@ -25,7 +25,7 @@ from uvs_cli.errors import UvsError
 from uvs_cli.status import Status
 from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import gap_words, quality_status
-from uvs_cli.replay.tracking import KEYFRAME_EVERY, SegmentFrontend, image_key, other_size, same_value
+from uvs_cli.replay.tracking import SegmentFrontend, image_key, other_size, same_value, starts_segment
 from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, explain_missing_target, to_gray
 from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure
 from uvs_cli.vision.explain import point_states, present
@@ -252,10 +252,11 @@ class ServoStep:
     def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
                  reason: str = "") -> FrameInput:
         """The FrameInput of one image (None: it could not be decoded, ``reason`` says why),
-        with this step's corner tracking: segments of KEYFRAME_EVERY frames, as the replay."""
+        with this step's corner tracking: in segments (replay.tracking.starts_segment), as the
+        replay."""
         import cv2
 
-        first = self._k % KEYFRAME_EVERY == 0
+        first = starts_segment(self._k)
         self._k += 1
         prev, self._prev_gray = self._prev_gray, None
         if self.track and (first or self._segment is None):  # a segment starts, usable or not

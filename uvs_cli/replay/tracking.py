@@ -1,6 +1,7 @@
 """Corners of consecutive frames in segments: the replay's track-then-verify, frame by frame.
 
-A segment is KEYFRAME_EVERY consecutive frames tracked from a detection in its own first frame
+A segment is consecutive frames (the first FIRST_SEGMENT of a log, then KEYFRAME_EVERY each:
+vision.frontend.starts_segment) tracked from a detection in its own first frame
 (vision.frontend); nothing is carried into it, so segments can run in any process and any order
 (replay.frames) and give the same corners as one process taking the frames one by one
 (replay.step). Both use :class:`SegmentFrontend`, so they cannot drift apart.
@@ -13,9 +14,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from uvs_cli.vision.frontend import KEYFRAME_EVERY, Counts, TrackingFrontend
+from uvs_cli.vision.frontend import FIRST_SEGMENT, KEYFRAME_EVERY, Counts, TrackingFrontend, starts_segment
 
-__all__ = ["KEYFRAME_EVERY", "SegmentFrontend", "image_key", "is_image", "other_size", "same_value"]
+__all__ = ["KEYFRAME_EVERY", "FIRST_SEGMENT", "starts_segment", "SegmentFrontend", "image_key", "is_image", "other_size", "same_value"]
 
 # (shape, CRC-32 of every SAMPLE_ROWS-th row, CRC-32 of the whole image)
 ImageKey = tuple[tuple[int, ...], int, int]

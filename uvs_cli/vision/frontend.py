@@ -19,8 +19,8 @@ When any check fails the frame is detected again (in a region around the boards 
 whole frame if that finds fewer corners than were carried), and the sequential fill-in of
 vision.track runs as it would after any detection: corners detection dropped are carried by LK
 when they agree with the detected ones. Markers are identified only by detection, so new boards
-and corners entering the view appear at the next detection; segments (``KEYFRAME_EVERY``
-frames by default) bound how long that waits and make each segment independent of the others,
+and corners entering the view appear at the next detection; segments (``FIRST_SEGMENT``
+frames, then ``KEYFRAME_EVERY``: starts_segment) bound how long that waits and make each segment independent of the others,
 so segments can run in different processes and give the same corners in any order.
 """
 
@@ -38,7 +38,12 @@ from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.track import Tracker
 
-KEYFRAME_EVERY = 10        # full detection at least this often (frames): a new segment
+# A full detection starts each segment: the first FIRST_SEGMENT frames of a log, then every
+# KEYFRAME_EVERY frames. Longer segments detect less often and measure more frames at once (a
+# segment's frames are measured together), 10 % of a long replay's CPU from 10 to 20 frames;
+# the first is short so that the first frame comes out as soon as before
+KEYFRAME_EVERY = 20        # full detection at least this often (frames): a new segment
+FIRST_SEGMENT = 10         # the first segment's length (frames)
 FB_MAX_PX = 0.5            # forward–backward disagreement above this: LK lost the corner
 H_MAX_PX = 1.0             # a carried corner further than this from its board's homography: fail
 MOTION_MAX_SQUARES = 0.3   # board moved further than this (in squares) since the last frame: fail
@@ -46,6 +51,12 @@ MIN_CORNERS = 6            # fewer corners on a board than this cannot be verifi
 ROI_MARGIN_SQUARES = 2.0   # detection window: the carried corners' box plus this many squares
 BORDER_PX = 3              # carried corners closer than this to the image edge: fail
 LK_MARGIN_PX = 40          # LK runs on the carried corners' box plus this margin
+
+
+def starts_segment(k: int) -> bool:
+    """Whether frame k (counted from 0) starts a segment: frame 0, FIRST_SEGMENT, and every
+    KEYFRAME_EVERY frames after it."""
+    return k == 0 or (k >= FIRST_SEGMENT and (k - FIRST_SEGMENT) % KEYFRAME_EVERY == 0)
 _WIN = (11, 11)            # with 2 pyramid levels LK follows ~20 px a frame: more fails a check
 _LEVELS = 2
 _LK_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -93,7 +104,6 @@ class TrackingFrontend:
         self.counts = Counts()
         self._prev: np.ndarray | None = None
         self._last: FrameCorners | None = None
-        self._ages: list[dict[int, int]] = [dict() for _ in target.boards]
 
     def update(self, gray: np.ndarray, detect: bool = False) -> FrameCorners:
         """This frame's corners. ``detect``: detect afresh, nothing carried into the frame
@@ -109,7 +119,7 @@ class TrackingFrontend:
         carried = self._carry(gray)
         if carried is not None:
             self.counts.tracked += 1
-            self.fill.remember(gray, carried, self._ages)
+            self.fill.remember(gray, carried)
             return self._keep(gray, carried)
         self.counts.redetected += 1
         out = self.fill.update(gray, self._redetect(gray))
@@ -119,7 +129,6 @@ class TrackingFrontend:
     def _keep(self, gray: np.ndarray, corners: FrameCorners) -> FrameCorners:
         self._prev = gray
         self._last = corners
-        self._ages = self.fill.ages()
         return corners
 
     def _carry(self, gray: np.ndarray) -> FrameCorners | None:

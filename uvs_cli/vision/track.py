@@ -56,17 +56,13 @@ class Tracker:
         return FrameCorners(tuple(boards), detected.size or (gray.shape[1], gray.shape[0]),
                             detected.n_markers)
 
-    def remember(self, gray: np.ndarray, corners: FrameCorners, ages: list[dict[int, int]]) -> None:
-        """Take ``corners`` as this frame's, carried from the previous frame by someone else
-        (vision.frontend): each corner one frame older than in ``ages`` (id -> frames since it
-        was last detected), so the next ``update`` fills in from here as after any frame."""
+    def remember(self, gray: np.ndarray, corners: FrameCorners) -> None:
+        """Take ``corners`` as this frame's, carried from the previous frame and verified by
+        someone else (vision.frontend: re-centred on their saddles as detection centres them,
+        and checked against their boards' homographies): found again, as if detected, so the
+        next ``update`` fills in from here for up to max_track_frames frames."""
         self._prev = as_gray(np.asarray(gray))
-        self._state = [{int(k): (xy, ages[bi].get(int(k), 0) + 1) for k, xy in zip(b.ids, b.xy)}
-                       for bi, b in enumerate(corners.boards)]
-
-    def ages(self) -> list[dict[int, int]]:
-        """Per board: id -> frames since the corner was last detected."""
-        return [{k: a for k, (_, a) in state.items()} for state in self._state]
+        self._state = [{int(k): (xy, 0) for k, xy in zip(b.ids, b.xy)} for b in corners.boards]
 
     def _carry(self, gray: np.ndarray, detected: FrameCorners) -> list[dict[int, tuple[np.ndarray, int]]]:
         """LK-propagate the remembered corners that detection did not find this frame."""
