@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import scale_rows
-from uvs_cli.geometry.homography import conditioning, dlt, dlt_from, dlt_source, normalize_h
+from uvs_cli.geometry.homography import conditioning, dlt, dlt_from, dlt_from_many, dlt_source, normalize_h
 
 
 def _min_triple_det(P):
@@ -93,3 +93,20 @@ def test_dlt_from_a_prepared_source_is_dlt(n, seed, at_infinity):
     if at_infinity:
         dst[0, 2] = 0.0
     np.testing.assert_array_equal(dlt_from(dlt_source(src), dst), dlt(src, dst))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(4, 8), min_size=1, max_size=4), st.integers(0, 2**31 - 1))
+def test_dlt_from_many_is_dlt_from_of_each(ns, seed):
+    """dlt_from_many fits each pair as dlt_from does (to rounding), pairs of as many points
+    stacked, from one pair of four points up."""
+    rng = np.random.default_rng(seed)
+    sources, dsts = [], []
+    for n in ns:
+        src = np.column_stack([rng.normal(size=(n, 2)), np.ones(n)])
+        H = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+        dst = src @ H.T + 1e-3 * rng.normal(size=(n, 3))
+        sources.append(dlt_source(src))
+        dsts.append(dst / dst[:, 2:3])
+    for got, s, d in zip(dlt_from_many(sources, dsts), sources, dsts):
+        np.testing.assert_allclose(got, dlt_from(s, d), rtol=0, atol=1e-13)

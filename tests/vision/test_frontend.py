@@ -101,3 +101,22 @@ def test_segments_are_independent(target, rig):
     for x, y in zip(a, b):
         _same_corners(x, y)
     assert KEYFRAME_EVERY >= 2
+
+
+def test_boards_refined_together_as_each_alone(target, rig):
+    """refine_corners_many (a frame's boards at once, as tracking refines them) gives each
+    board's corners exactly what refine_corners gives it alone, started off by up to 0.4 px;
+    a board with no corner stays empty."""
+    from uvs_cli.vision.subpix import refine_corners, refine_corners_many
+
+    img, _ = next(_frames(target, rig, 1))
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    det = detect_corners(target, gray)
+    rng = np.random.default_rng(5)
+    specs = list(target.boards) + [target.boards[0]]
+    ids = [b.ids for b in det.boards] + [np.zeros(0, int)]
+    starts = [b.xy + rng.uniform(-0.4, 0.4, b.xy.shape) for b in det.boards] + [np.zeros((0, 2))]
+    together = refine_corners_many(gray, specs, ids, starts)
+    for s, i, p, got in zip(specs, ids, starts, together):
+        np.testing.assert_array_equal(got, refine_corners(gray, s, i, p) if len(i) else np.zeros((0, 2)))
+    assert all(len(b) for b in det.boards)

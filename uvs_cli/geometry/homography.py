@@ -13,7 +13,7 @@ import numpy as np
 from .arrays import BoolArray, FloatArray
 
 __all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3", "DltSource", "dlt_source",
-           "dlt_from"]
+           "dlt_from", "dlt_from_many"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
 _FINITE_TOL = 1e-9
@@ -170,6 +170,37 @@ def dlt_from(source: DltSource, dst: FloatArray) -> FloatArray:
     if len(dst) == 4:
         return dlt(source.src, dst)
     return _dlt_conditioned(source, dst)
+
+
+def dlt_from_many(sources: "list[DltSource]", dsts: "list[FloatArray]") -> list[FloatArray]:
+    """dlt_from of each (source, dst): the least-squares ones with as many points solved as one
+    stack (a frame's boards, fitted together), the same numbers to rounding."""
+    out: list[FloatArray | None] = [None] * len(sources)
+    groups: dict[int, list[int]] = {}
+    for i, (src, dst) in enumerate(zip(sources, dsts)):
+        dst = np.asarray(dst, dtype=float)
+        if dst.shape != src.src.shape or len(dst) == 4:
+            out[i] = dlt_from(src, dst)
+        else:
+            groups.setdefault(len(dst), []).append(i)
+    for idx in groups.values():
+        if len(idx) == 1:
+            out[idx[0]] = _dlt_conditioned(sources[idx[0]], np.asarray(dsts[idx[0]], dtype=float))
+            continue
+        dst = np.array([dsts[i] for i in idx], dtype=float)
+        Td = np.array([conditioning(d) for d in dst])
+        dn = dst @ np.swapaxes(Td, 1, 2)
+        dn = dn / np.sqrt(np.einsum("kni,kni->kn", dn, dn))[:, :, None]
+        Hn = _dlt_lstsq_s(np.array([sources[i].S for i in idx]), np.array([sources[i].unit for i in idx]), dn)
+        s_, tx, ty = Td[:, 0, 0], Td[:, 0, 2], Td[:, 1, 2]
+        Td_inv = np.zeros_like(Td)
+        Td_inv[:, 0, 0] = Td_inv[:, 1, 1] = 1.0 / s_
+        Td_inv[:, 0, 2], Td_inv[:, 1, 2], Td_inv[:, 2, 2] = -tx / s_, -ty / s_, 1.0
+        H = Td_inv @ Hn @ np.array([sources[i].T for i in idx])
+        H = H / np.sqrt(np.einsum("kij,kij->k", H, H))[:, None, None]
+        for j, i in enumerate(idx):
+            out[i] = H[j]
+    return out  # type: ignore[return-value]
 
 
 def _dlt_conditioned(source: DltSource, dst: FloatArray) -> FloatArray:

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt_from
+from uvs_cli.geometry.homography import dlt_from_many
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray, detect_corners
 from uvs_cli.vision.features import homogeneous
-from uvs_cli.vision.subpix import refine_corners
+from uvs_cli.vision.subpix import refine_corners_many
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.track import Tracker
 
@@ -159,24 +159,24 @@ class TrackingFrontend:
         if np.any(q < BORDER_PX) or np.any(q[:, 0] >= w - 1 - BORDER_PX) or np.any(q[:, 1] >= h - 1 - BORDER_PX):
             return None
         q = p1.reshape(-1, 2)
-        boards, k = [], 0
-        for spec, b in zip(self.target.boards, last.boards):
-            n = len(b)
-            if n == 0:
-                boards.append(b)
-                continue
-            xy = refine_corners(gray, spec, b.ids, q[k:k + n])
-            xy0 = b.xy
-            k += n
-            if not self._verified(spec, b.ids, xy0, xy):
+        live = [b for b in range(len(last.boards)) if len(last.boards[b])]
+        specs = [self.target.boards[b] for b in live]
+        ids = [last.boards[b].ids for b in live]
+        ends = np.cumsum([len(i) for i in ids])
+        xys = refine_corners_many(gray, specs, ids, [q[e - len(i):e] for e, i in zip(ends, ids)])
+        # each board's homography through its refined corners, the boards fitted together
+        # (linear: a check, not an estimate)
+        Hs = dlt_from_many([s_.dlt_source(i) for s_, i in zip(specs, ids)], [homogeneous(xy) for xy in xys])
+        boards = list(last.boards)
+        for b, spec, i, xy, H in zip(live, specs, ids, xys, Hs):
+            if not self._verified(spec, i, last.boards[b].xy, xy, H):
                 return None
-            boards.append(BoardCorners(b.ids, xy, np.ones(n, bool)))
+            boards[b] = BoardCorners(i, xy, np.ones(len(i), bool))
         return FrameCorners(tuple(boards), last.size, last.n_markers)
 
     @staticmethod
-    def _verified(spec, ids: np.ndarray, xy0: np.ndarray, xy: np.ndarray) -> bool:
+    def _verified(spec, ids: np.ndarray, xy0: np.ndarray, xy: np.ndarray, H: np.ndarray) -> bool:
         board_xy = spec.corner_xy(ids).astype(np.float64)
-        H = dlt_from(spec.dlt_source(ids), homogeneous(xy))  # linear: a check, not an estimate
         if not np.all(np.isfinite(H)):
             return False
         p = np.column_stack([board_xy, np.ones(len(ids))]) @ H.T

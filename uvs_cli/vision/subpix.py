@@ -29,7 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt_from
+from uvs_cli.geometry.homography import dlt_from, dlt_from_many
 from uvs_cli.vision.target import BoardSpec, cv_board
 
 WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
@@ -118,6 +118,42 @@ def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray, H: np.ndarray | Non
     pred = _project(H, spec.corner_xy(ids).astype(np.float64))
     near = np.linalg.norm(pred - xy, axis=1) <= START_MAX_PX
     return np.where(near[:, None], pred, xy)
+
+
+def _homographies(specs: list[BoardSpec], ids: list[np.ndarray], xy: list[np.ndarray]) -> list[np.ndarray | None]:
+    """_homography of each board, the boards with as many corners fitted together."""
+    live = [i for i in range(len(specs)) if len(ids[i]) >= 4]
+    Hs = dlt_from_many([specs[i].dlt_source(ids[i]) for i in live],
+                       [np.hstack([xy[i], np.ones((len(ids[i]), 1))]) for i in live])
+    out: list[np.ndarray | None] = [None] * len(specs)
+    for i, H in zip(live, Hs):
+        out[i] = H if np.all(np.isfinite(H)) else None
+    return out
+
+
+def refine_corners_many(gray: np.ndarray, specs: list[BoardSpec], ids: list[np.ndarray],
+                        xy: list[np.ndarray]) -> list[np.ndarray]:
+    """refine_corners of several boards of one image: each board's corners refined as
+    refine_corners refines them, the boards' homographies fitted together and their corners
+    stepped by one cornerSubPix call per window size (each corner's step is its own)."""
+    ids = [np.asarray(i, int) for i in ids]
+    xy = [np.asarray(p, np.float64).reshape(-1, 2) for p in xy]
+    live = [b for b in range(len(specs)) if len(ids[b])]
+    out = [np.zeros((0, 2)) for _ in specs]
+    if not live:
+        return out
+    sp, ii, pts = [specs[b] for b in live], [ids[b] for b in live], [xy[b] for b in live]
+    Hs = _homographies(sp, ii, pts)
+    windows = np.concatenate([detector_windows(s, i, H) for s, i, H in zip(sp, ii, Hs)])
+    ends = np.cumsum([len(i) for i in ii])[:-1]
+    for k in range(PASSES):
+        if k:
+            Hs = _homographies(sp, ii, pts)
+        starts = np.vstack([_start(s, i, p, H) for s, i, p, H in zip(sp, ii, pts, Hs)])
+        pts = np.split(detector_step(gray, starts, windows), ends)
+    for b, p in zip(live, pts):
+        out[b] = p
+    return out
 
 
 def refine_corners(gray: np.ndarray, spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
