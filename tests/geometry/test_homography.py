@@ -110,3 +110,12 @@ def test_dlt_from_many_is_dlt_from_of_each(ns, seed):
         dsts.append(dst / dst[:, 2:3])
     for got, s, d in zip(dlt_from_many(sources, dsts), sources, dsts):
         np.testing.assert_allclose(got, dlt_from(s, d), rtol=0, atol=1e-13)
+
+
+@given(st.integers(3, 12), st.integers(0, 2**31 - 1))
+def test_conditioning_of_pixels_is_that_of_the_same_points_scaled(n, seed):
+    """Rows with w = 1 (pixels, the common case) get exactly the T of the same points written
+    with w = 2, which go the general way (finite rows divided by w)."""
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([rng.normal(size=(n, 2)) * 300, np.ones(n)])
+    np.testing.assert_array_equal(conditioning(x), conditioning(2.0 * x))

@@ -56,8 +56,9 @@ def conditioning(x: FloatArray) -> FloatArray:
     by the translation. With no finite row, T = I (the rows are then only unit-normalised).
     """
     w = x[:, 2]
-    finite = np.abs(w) > _FINITE_TOL * np.sqrt(np.einsum("ij,ij->i", x, x))
-    if finite.all():
+    if (w == 1.0).all() and np.abs(x[:, :2]).max(initial=0.0) < 1e8:
+        xy = x[:, :2]                       # pixels as given (finite, w = 1): the same as below
+    elif (finite := np.abs(w) > _FINITE_TOL * np.sqrt(np.einsum("ij,ij->i", x, x))).all():
         xy = x[:, :2] / w[:, None]
     elif finite.any():
         xy = x[finite, :2] / w[finite, None]
