@@ -130,9 +130,8 @@ def rank_one_scale_many(Ms: FloatArray, lam0: "list[float] | None" = None) -> li
             step[b] = fixed[b]
             cf[b], cfp[b], cfpp[b] = _stationarity_many(M[live[b]], lam[b] + step[b])
         broke = ~np.isfinite(cf)
-        for j in np.flatnonzero(broke):
-            i = live[j]
-            out[i] = RankOneScale(float(lam[j]), float(f[j] / norm2[i]), MAX_ITERATIONS, False)
+        for q in np.flatnonzero(broke):
+            out[int(live[q])] = RankOneScale(float(lam[q]), float(f[q] / norm2[live[q]]), MAX_ITERATIONS, False)
         go = ~broke
         live, lam = live[go], lam[go] + step[go]
         f, fp, fpp = cf[go], cfp[go], cfpp[go]
