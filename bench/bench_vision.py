@@ -25,7 +25,8 @@ from uvs_cli.geometry.se3 import exp_so3
 from uvs_cli.sim.render import (corner_depths, look_at, project_corners, reference_placements,
                                 render_rig, rig_points_world)
 from uvs_cli.vision.detect import detect_corners
-from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, filter_for, measure, resolve_estimator
+from uvs_cli.vision.estimators import ESTIMATORS, FILTERED, measure, resolve_estimator
+from uvs_cli.vision.rbar_filter import filter_for
 from uvs_cli.vision.target import load_target
 from uvs_cli.vision.frontend import Counts, TrackingFrontend, starts_segment
 from uvs_cli.vision.track import Tracker

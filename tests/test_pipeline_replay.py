@@ -263,7 +263,8 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     from uvs_cli.logs.reader import open_log
     from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.detect import detect_corners
-    from uvs_cli.vision.estimators import filter_for, measure, measure_many
+    from uvs_cli.vision.estimators import measure, measure_many
+    from uvs_cli.vision.rbar_filter import filter_for
     from uvs_cli.vision.frontend import TrackingFrontend, starts_segment
     from uvs_cli.vision.track import Tracker
 

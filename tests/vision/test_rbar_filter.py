@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 
 from uvs_cli.geometry.se3 import exp_so3
-from uvs_cli.vision.estimators import RbarFilter, VisionResult, filter_for
+from uvs_cli.vision.estimators import VisionResult
+from uvs_cli.vision.rbar_filter import RbarFilter, filter_for
 
 A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
 AI = np.linalg.inv(A)

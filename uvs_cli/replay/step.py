@@ -27,7 +27,8 @@ from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import gap_words, quality_status
 from uvs_cli.replay.tracking import SegmentFrontend, image_key, other_size, same_value, starts_segment
 from uvs_cli.vision.detect import NO_MARKER_AT_ALL, NOT_FULLY_VISIBLE, explain_missing_target, to_gray
-from uvs_cli.vision.estimators import KNOWN_CAMERA, filter_for, measure
+from uvs_cli.vision.estimators import KNOWN_CAMERA, measure
+from uvs_cli.vision.rbar_filter import filter_for
 from uvs_cli.vision.explain import point_states, present
 from uvs_cli.vision.target_kind import kind_of
 
