@@ -126,3 +126,22 @@ def test_the_batch_ends_a_singular_problem_and_solves_the_others():
     for g in (got[0], got[2]):
         assert g.converged
         np.testing.assert_allclose(g.x, [2.0, 1.0, 0.5], atol=1e-9)
+
+
+@pytest.mark.parametrize("geodesic", [False, True])
+def test_an_exactly_singular_normal_matrix_ends_the_fit_instead_of_raising(geodesic):
+    """A direction the residuals do not see at all (here x0 - x1, with no gauge declared) makes
+    JᵀJ exactly singular; the fit ends (not_finite: the step is not defined) rather than
+    raising, as the batched fit does for such a problem. Whether a nearly singular matrix of
+    repeated views is exactly singular depends on the CPU's rounding, so this must not crash."""
+    def fun(x, jac):
+        r = np.array([x[0] + x[1] - 1.0, 2.0 * (x[0] + x[1] - 1.0)])
+        return r, (np.array([[1.0, 1.0], [2.0, 2.0]]) if jac else None)
+
+    res = levenberg_marquardt(fun, np.array([0.3, 0.2]), geodesic=geodesic)
+    assert not res.converged and res.reason == "not_finite"
+    assert np.all(np.isfinite(res.x))
+    batch = levenberg_marquardt_batch(lambda X, idx, jac: (np.stack([fun(x, jac)[0] for x in X]),
+                                                           np.stack([fun(x, True)[1] for x in X]) if jac else None),
+                                      np.array([[0.3, 0.2]]), geodesic=geodesic)[0]
+    assert batch.reason == res.reason and np.array_equal(batch.x, res.x)

@@ -51,6 +51,17 @@ def _solve(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
     return cast(FloatArray, np.linalg.solve(A, b))
 
 
+def _solve_or_nan(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
+    """_solve, or NaN where A is exactly singular (the fit then ends as not_finite, or the damped
+    step is refused, as for any step that is not finite) instead of raising: whether a nearly
+    singular normal matrix (views that repeat one another) is exactly singular depends on the
+    CPU's rounding."""
+    try:
+        return _solve(A, b)
+    except np.linalg.LinAlgError:
+        return np.full(np.shape(b), np.nan)
+
+
 def _solve_batch(A: npt.NDArray[np.floating[Any]], b: FloatArray) -> FloatArray:
     """np.linalg.solve of a stack of problems; a singular one gets a NaN solution (its problem
     then ends as not_finite, as a singular step does alone) instead of failing the others."""
@@ -96,7 +107,7 @@ def _geodesic_half(fun: ResidualFn, x: FloatArray, r: FloatArray, J: FloatArray,
     h = GEODESIC_H
     rv = fun(x + h * v, False)[0]
     rvv = (2.0 / h) * ((rv - r) / h - J @ v)
-    a = np.linalg.solve(M, -(J.T @ rvv))
+    a = _solve_or_nan(M, -(J.T @ rvv))
     if not np.all(np.isfinite(a)) or np.linalg.norm(a) > GEODESIC_MAX_RATIO * np.linalg.norm(v):
         return np.zeros_like(v)
     return 0.5 * a
@@ -148,7 +159,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: FloatArray,
             except np.linalg.LinAlgError:
                 step0 = None
         if step0 is None:
-            step0 = _solve(A, -g)                      # Gauss–Newton step (across the gauge)
+            step0 = _solve_or_nan(A, -g)               # Gauss–Newton step (across the gauge)
         if not np.all(np.isfinite(step0)):
             return LsqResult(x, cost, len(r), it - 1, False, "not_finite")
         if np.linalg.norm(step0) <= xtol * (np.linalg.norm(x) + xtol):
@@ -177,8 +188,8 @@ def levenberg_marquardt(fun: ResidualFn, x0: FloatArray,
         prev_trusted = None
         while True:
             M = A if lam == 0.0 else A + lam * np.diag(d)
-            step = step0 if lam == 0.0 else _solve(M, -g)
-            if geodesic:
+            step = step0 if lam == 0.0 else _solve_or_nan(M, -g)
+            if geodesic and np.all(np.isfinite(step)):
                 step = step + _geodesic_half(fun, x, r, J, M, step)
             cand = canon(x + step)
             rc = fun(cand, False)[0]
