@@ -159,7 +159,8 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     frames = list(open_log(log).iter_frames(cfg.topic))[:2]
     for bad, words in ((None, "expected a numpy image array"), ("missing.png", "cannot be read"),
                        (np.zeros(5), r"shape \(5,\)"), (np.zeros((0, 0), np.uint8), "empty"),
-                       (frames[-1].image.astype(np.float64), r"float pixels must be in 0\.\.1")):
+                       (frames[-1].image.astype(np.float64), r"float pixels must be in 0\.\.1"),
+                       (frames[-1].image.astype(np.int32), "uint8 or uint16")):
         with pytest.raises(UvsError, match=words):
             ServoStep(cfg, bad)
     assert ServoStep(str(config), frames[-1].image).frame(frames[0].image, frames[0].stamp_ns).valid  # a path
@@ -169,7 +170,10 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     cv2.imwrite(str(png), frames[-1].image)
     step = ServoStep(cfg, png)                                   # a path is read as the replay reads it
     for bad, words in (([[0, 1]], "got list"), (np.zeros(5), "shape"), (np.zeros((4, 4), object), "dtype"),
-                       (frames[0].image.astype(np.float32), "float pixels")):
+                       (frames[0].image.astype(np.float32), "float pixels"),
+                       (frames[0].image.astype(np.int64), "uint8 or uint16, got dtype int64"),
+                       (frames[0].image.astype(np.int16), "got dtype int16"),
+                       (frames[0].image.astype(np.uint32), "got dtype uint32")):
         with pytest.raises(UvsError, match=words):
             step.frame(bad, frames[0].stamp_ns)
     for stamp in (None, "x"):

@@ -75,6 +75,11 @@ def image_array(image: Any, what: str) -> np.ndarray:
                        f"{image.shape}")
     if image.dtype.kind not in "uif":
         raise UvsError(f"{what}: expected integer or float pixels, got dtype {image.dtype}")
+    if image.dtype.kind in "ui" and image.dtype not in (np.uint8, np.uint16):
+        # other integer types (int64 after numpy arithmetic, int16, uint32) have no brightness
+        # convention the detector could follow: read as they are, they find no target
+        raise UvsError(f"{what}: integer pixels must be uint8 or uint16, got dtype {image.dtype}: "
+                       f"pass image.astype(np.uint8) (values 0..255) or float pixels in 0..1")
     if image.dtype.kind == "f" and image.size and float(np.nanmax(image)) > 1.0 + 1e-6:
         # float pixels are read as 0..1 (OpenCV's convention): 0..255 would be all white
         raise UvsError(f"{what}: float pixels must be in 0..1 (these reach {float(np.nanmax(image)):g}): "
