@@ -190,12 +190,6 @@ def _desired(target: Target, des: FrameCorners) -> _Desired:
     return hit
 
 
-def _desired_features(target: Target, des: FrameCorners) -> tuple[list, list]:
-    """(Hd, fits_d) of _desired."""
-    d = _desired(target, des)
-    return d.Hd, d.fits
-
-
 _DES_SOURCES: dict[bytes, DltSource] = {}
 
 

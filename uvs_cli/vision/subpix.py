@@ -29,7 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt_from, dlt_from_many
+from uvs_cli.geometry.homography import dlt_from_many
 from uvs_cli.vision.target import BoardSpec, cv_board
 
 WIN_MARGIN_PX = 2           # the detector's window: distance to the nearest marker corner minus 2 px,
@@ -63,16 +63,6 @@ def _nearest_marker_corners(spec: BoardSpec) -> np.ndarray:
         pts = [obj[j][int(np.argmin(np.sum((obj[j] - c) ** 2, axis=1)))] for j in near]
         out[i] = pts if len(pts) == 2 else [pts[0], pts[0]]
     return out
-
-
-def _homography(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
-    """Least-squares plane-to-image homography of one board's corners (None below 4): the
-    conditioned DLT in numpy, whose last bits, unlike cv2.findHomography's, do not change with
-    OpenCV's SIMD dispatch (enough to move a corner by a float32 step of cornerSubPix)."""
-    if len(ids) < 4:
-        return None
-    H = dlt_from(spec.dlt_source(ids), np.hstack([xy, np.ones((len(ids), 1))]))
-    return H if np.all(np.isfinite(H)) else None
 
 
 def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -121,7 +111,10 @@ def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray, H: np.ndarray | Non
 
 
 def _homographies(specs: list[BoardSpec], ids: list[np.ndarray], xy: list[np.ndarray]) -> list[np.ndarray | None]:
-    """_homography of each board, the boards with as many corners fitted together."""
+    """Each board's least-squares plane-to-image homography through its corners (None below 4),
+    the boards with as many corners fitted together: the conditioned DLT in numpy, whose last
+    bits, unlike cv2.findHomography's, do not change with OpenCV's SIMD dispatch (enough to move
+    a corner by a float32 step of cornerSubPix)."""
     live = [i for i in range(len(specs)) if len(ids[i]) >= 4]
     Hs = dlt_from_many([specs[i].dlt_source(ids[i]) for i in live],
                        [np.hstack([xy[i], np.ones((len(ids[i]), 1))]) for i in live])
@@ -159,14 +152,4 @@ def refine_corners_many(gray: np.ndarray, specs: list[BoardSpec], ids: list[np.n
 def refine_corners(gray: np.ndarray, spec: BoardSpec, ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """(k,2) float64: these corners of one board (ids, image positions) refined as every corner
     is (module docstring)."""
-    ids = np.asarray(ids, int)
-    xy = np.asarray(xy, np.float64).reshape(-1, 2)
-    if len(ids) == 0:
-        return np.zeros((0, 2))
-    H = _homography(spec, ids, xy)
-    windows = detector_windows(spec, ids, H)
-    for k in range(PASSES):
-        if k:
-            H = _homography(spec, ids, xy)
-        xy = detector_step(gray, _start(spec, ids, xy, H), windows)
-    return xy
+    return refine_corners_many(gray, [spec], [ids], [xy])[0]
