@@ -204,3 +204,14 @@ def test_an_output_cut_short_is_refused_as_truncated_in_one_line(tmp_path, keep)
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: truncated MCAP"), r.stderr
         assert "Traceback" not in r.stderr
+
+
+def test_a_channel_not_written_every_frame_counts_its_own_messages():
+    """/uvs/camera_info is written when the camera estimate changes: its difference is placed
+    by the channel's message, not called a frame of the log."""
+    from uvs_cli.diff import FieldDiff
+
+    cam = FieldDiff("/uvs/camera_info", "k", 1, 0.03, "px", 1e-4, 4, 4.6, 800.26, 800.23).line()
+    assert "at message 4 of the channel (t = 4.600 s)" in cam and "frame" not in cam
+    state = FieldDiff("/uvs/state", "alpha", 1, 1e-5, "1", 1e-7, 12, 1.2, 1.0, 1.00001).line()
+    assert "at frame 12 (t = 1.200 s)" in state

@@ -131,6 +131,8 @@ def test_a_hundredth_of_a_pixel_on_one_frame_fails_naming_the_channel(tmp_path, 
     # per frame, the first difference is at frame 30; /uvs/camera_info (one message per fit of
     # the camera estimate, not per frame) changes at the first fit that saw frame 30
     assert min(d.frame for d in res.differences if d.channel != "/uvs/camera_info") == 30, res.message
+    lines = [d.line() for d in res.differences]
+    assert all(" at frame 30 " in ln for ln in lines if not ln.startswith("/uvs/camera_info")), lines
 
 
 def test_uvs_diff_exits_1_naming_the_difference():

@@ -10,7 +10,8 @@ T R̄ T⁻¹ for every conditioning T and needs no calibration. The adaptive est
 relative to the largest |φ̂| of their field over the file (their scale is set by the gains Γ).
 
 Every differing field is reported: how many messages differ, the largest difference and where
-(message index = frame, time since the first message). Channel metadata (uvs_version, sha256 of
+(message index = frame, time since the first message; /uvs/camera_info, written when the
+camera estimate changes, by its own message index). Channel metadata (uvs_version, sha256 of
 config/target) is deliberately not compared: a golden file must survive a version bump that
 changes no number. Times compare by value whatever their spelling (foxglove json ``{sec, nsec}``
 or ROS ``{sec, nanosec}``), so the replay of the same images from an MCAP, a ROS 1 bag or a ROS 2
@@ -34,6 +35,7 @@ DERIVED_TOPICS = ("/uvs/cmd", "/uvs/state", "/uvs/annotations", "/uvs/camera_inf
 # said beside an "equal": the diagnostics are not compared (their wording may change between
 # versions without a number changing; every number they judge is in the channels above)
 NOT_COMPARED = "/uvs/quality not compared"
+NOT_PER_FRAME = ("/uvs/camera_info",)   # written when the camera estimate changes, not every frame
 
 # channel -> field path (dotted, list indices dropped; the longest matching prefix wins) ->
 # tolerance. kinds: abs (|a - b| <= tol, in `unit`), rotation (angle of R̄_B R̄_A⁻¹ <= tol rad),
@@ -85,7 +87,10 @@ class FieldDiff:
     b: Any = None
 
     def line(self) -> str:
-        where = f"frame {self.frame}" + (f" (t = {self.time:.3f} s)" if self.time is not None else "")
+        # most channels have one message a frame; the others (NOT_PER_FRAME) are counted as
+        # the channel's own messages, and their time from its own first message
+        what = f"message {self.frame} of the channel" if self.channel in NOT_PER_FRAME else f"frame {self.frame}"
+        where = what + (f" (t = {self.time:.3f} s)" if self.time is not None else "")
         if not np.isfinite(self.largest):
             return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}: {self.a} != {self.b}"
         unit = "" if self.unit in ("", "1") else f" {self.unit}"      # "1": a plain number
