@@ -83,7 +83,8 @@ def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: floa
     """Send ``sig`` to a run started with start_new_session: to its main process, to every
     process of it (``group``: Ctrl-C at a terminal, docker stop), or to its process ``pid``
     alone (a worker). The run's exit code, once it exits within ``timeout`` s; otherwise the
-    whole group is killed and TimeoutExpired raised."""
+    whole group is killed and TimeoutExpired raised. ProcessLookupError when the process had
+    ended already: nothing was sent, and the run is left to end by itself."""
     try:
         if pid is not None:
             os.kill(pid, sig)
@@ -91,6 +92,14 @@ def signal_and_wait(proc: subprocess.Popen, sig: int, group: bool, timeout: floa
             os.killpg(proc.pid, sig)
         else:
             proc.send_signal(sig)
+    except ProcessLookupError:
+        # the process had ended already: nothing was sent, and the run is left to end as it
+        # would (killing its group here turned a replay finishing normally into a SIGKILL)
+        raise
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    try:
         return proc.wait(timeout=timeout)
     finally:
         if proc.poll() is None:
