@@ -63,13 +63,13 @@ def _time(fn) -> float:
 def run(rounds: int, n: int) -> tuple[dict[str, list[float]], dict]:
     from uvs_cli.vision.camera import CameraEstimate, camera_view, measure_with_camera, whole_log_estimate
     from uvs_cli.vision.estimators import measure, measure_many
-    from uvs_cli.vision.frontend import starts_segment
+    from uvs_cli.vision.frontend import segment_starts
 
     cv2.setNumThreads(1)
     target, corners, des = _corners(n)
     model = whole_log_estimate([camera_view(target, des)] + [camera_view(target, c) for c in corners])
     assert model is not None and model.determined, "the bench log does not determine Â"
-    starts = [k for k in range(len(corners)) if starts_segment(k)] + [len(corners)]
+    starts = segment_starts(len(corners)) + [len(corners)]
     segments = [corners[i:j] for i, j in zip(starts[:-1], starts[1:])]
 
     def estimate() -> None:

@@ -265,7 +265,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     from uvs_cli.vision.detect import detect_corners
     from uvs_cli.vision.estimators import measure, measure_many
     from uvs_cli.vision.rbar_filter import filter_for
-    from uvs_cli.vision.frontend import TrackingFrontend, starts_segment
+    from uvs_cli.vision.frontend import TrackingFrontend, segment_starts, starts_segment
     from uvs_cli.vision.track import Tracker
 
     target = cfg.load_target()
@@ -287,7 +287,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
                 corners[k] = tracker.update(gray, detect_corners(target, gray))
     vision: dict[int, object] = {}
     if track:
-        starts = [k for k in range(len(frames)) if starts_segment(k)] + [len(frames)]
+        starts = segment_starts(len(frames)) + [len(frames)]
         for k0, k1 in zip(starts[:-1], starts[1:]):
             seg = [k for k in range(k0, k1) if k in corners]
             vision.update(zip(seg, measure_many(target, [corners[k] for k in seg], des, cfg.estimator)))

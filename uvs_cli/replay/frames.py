@@ -29,7 +29,7 @@ from uvs_cli.logs.mcap_chunks import RawMessage
 from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import FrameInput
 from uvs_cli.status import Status
-from uvs_cli.replay.tracking import ImageKey, SegmentFrontend, other_size, starts_segment
+from uvs_cli.replay.tracking import ImageKey, SegmentFrontend, other_size, segment_starts, starts_segment
 from uvs_cli.vision.detect import detect_corners, to_gray
 from uvs_cli.vision.camera import camera_view, measure_many_with_camera
 from uvs_cli.vision.estimators import measure, measure_many
@@ -236,11 +236,6 @@ def measure_segment(job: Job, groups: list[tuple[Any, list[Any], Any]], target: 
     (ServoStep.advance_many, in frame order in the main process)."""
     target = target if target is not None else _target(job.target_path)
     return [_measure_together(target, job, corners, camera, homs) for camera, corners, homs in groups]
-
-
-def segment_starts(n: int) -> list[int]:
-    """The first frame of each segment of n frames (replay.tracking.starts_segment)."""
-    return [k for k in range(n) if starts_segment(k)]
 
 
 def segments_of_locs(locs: list[Located]) -> Iterator[Segment]:

@@ -14,9 +14,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from uvs_cli.vision.frontend import FIRST_SEGMENT, KEYFRAME_EVERY, Counts, TrackingFrontend, starts_segment
+from uvs_cli.vision.frontend import (FIRST_SEGMENT, KEYFRAME_EVERY, Counts, TrackingFrontend, segment_starts,
+                                     starts_segment)
 
-__all__ = ["KEYFRAME_EVERY", "FIRST_SEGMENT", "starts_segment", "SegmentFrontend", "image_key", "is_image", "other_size", "same_value"]
+__all__ = ["KEYFRAME_EVERY", "FIRST_SEGMENT", "starts_segment", "segment_starts", "SegmentFrontend", "image_key",
+           "is_image", "other_size", "same_value"]
 
 # (shape, CRC-32 of every SAMPLE_ROWS-th row, CRC-32 of the whole image)
 ImageKey = tuple[tuple[int, ...], int, int]

@@ -57,6 +57,11 @@ def starts_segment(k: int) -> bool:
     """Whether frame k (counted from 0) starts a segment: frame 0, FIRST_SEGMENT, and every
     KEYFRAME_EVERY frames after it."""
     return k == 0 or (k >= FIRST_SEGMENT and (k - FIRST_SEGMENT) % KEYFRAME_EVERY == 0)
+
+
+def segment_starts(n: int) -> list[int]:
+    """The first frame of each segment of a log of n frames (starts_segment)."""
+    return [k for k in range(n) if starts_segment(k)]
 _WIN = (11, 11)            # with 2 pyramid levels LK follows ~20 px a frame: more fails a check
 _LEVELS = 2
 _LK_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
