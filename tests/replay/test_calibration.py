@@ -76,6 +76,11 @@ def test_a_settled_camera_measures_where_it_tracks_with_the_same_numbers(tmp_pat
     # segments of 10 frames: enough of them after frame 11 that several are handed out only
     # once the estimate has settled (the first few are handed out at once, to fill the pool)
     monkeypatch.setattr(frontend, "KEYFRAME_EVERY", 10)
+    # and a short queue of segments ahead of the estimate, so that those are not all handed out
+    # before it settles
+    import uvs_cli.replay.run as replay_run
+
+    monkeypatch.setattr(replay_run, "PER_WORKER_LOCATED", 2)
     cfg = load_config(CONFIG)
     runs, handed = {}, []
     settled = StepCamera.settled

@@ -43,6 +43,9 @@ __all__ = ["ReplayOptions", "ReplaySummary", "replay", "default_out_path"]
 
 Progress = Callable[[int, "int | None"], None]
 
+PER_WORKER = 2          # segments queued for a worker at most, when they carry their pixels (a bag)
+PER_WORKER_LOCATED = 8  # ... when they are located in the input: a few numbers a frame
+
 
 @dataclass
 class ReplayOptions:
@@ -207,7 +210,7 @@ def _one_by_one(run: _Run) -> Iterator[FrameInput]:
     yield from ordered_map(tasks(), run.pool, run.warm, window=2 * run.jobs + 2)
 
 
-def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
+def _in_segments(run: _Run) -> Iterator[FrameInput]:
     """Frames tracked and measured in segments (replay.frames). ``compression`` "auto" copies an
     intact MCAP's chunks as they are (logs.passthrough), in step with the frames, so OUT stays
     in log-time order chunk by chunk; any other value, or a log that does not qualify, copies
@@ -242,6 +245,12 @@ def _in_segments(run: _Run, per_worker: int = 2) -> Iterator[FrameInput]:
             sent.append((seg, settled is not None))
             yield Task(run_segment, partial(run_segment, target=run.goal.target), (seg_job, seg))
 
+    # While this process refits the causal Â (a few tenths of a second over a hundred views or
+    # more) it hands out no work: the workers keep tracking the segments queued ahead meanwhile,
+    # and this process seldom has to take a segment itself (three processes on two cores).
+    # A located segment and its tracked corners are a few kB, so a long queue costs no memory
+    # to speak of; a bag's segments carry their pixels, and keep the short one.
+    per_worker = PER_WORKER_LOCATED if job.path else PER_WORKER
     window, in_pool = run.jobs * per_worker + 2, run.jobs * per_worker
 
     def tracked() -> Iterator[tuple[list[FrameInput], Any]]:
