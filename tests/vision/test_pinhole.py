@@ -6,6 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from uvs_cli.geometry import zhang
 from uvs_cli.geometry.se3 import nearest_rotation
 from uvs_cli.sim.render import look_at, project_corners
 from uvs_cli.vision import pinhole
@@ -45,8 +46,8 @@ def test_the_jacobian_is_exact(target, rig, poses):
     fit, Hc, Hd = _fit(target, cur, des)
     assert fit is not None
     # rebuild the model at a point off its start, with rotations off zero (J_l ≠ I)
-    A0 = pinhole.zhang_intrinsics(Hd + Hc, similarity(np.vstack([b.xy for b in cur.boards + des.boards])))
-    dp = [pinhole.plane_pose(A0, H) for H in Hd]
+    A0 = zhang.zhang_intrinsics(Hd + Hc, similarity(np.vstack([b.xy for b in cur.boards + des.boards])))
+    dp = [zhang.plane_pose(A0, H) for H in Hd]
     grids = tuple((np.column_stack([s.corner_xy(d.ids), np.zeros(len(d))]), d.xy,
                    np.column_stack([s.corner_xy(c.ids), np.zeros(len(c))]), c.xy)
                   for s, c, d in zip(target.boards, cur.boards, des.boards))
@@ -69,9 +70,9 @@ def test_zhang_recovers_a_skewed_camera_exactly(target, rig, poses):
     des = _frame(target, rig, A_SKEW, poses[1])
     _, Hc, Hd = _fit(target, cur, des)
     T = similarity(np.vstack([b.xy for b in cur.boards + des.boards]))
-    A = pinhole.zhang_intrinsics(Hd + Hc, T)
+    A = zhang.zhang_intrinsics(Hd + Hc, T)
     np.testing.assert_allclose(A, A_SKEW, rtol=0, atol=1e-6 * A_SKEW[0, 0])
-    assert pinhole.zhang_intrinsics(Hd[:1] + Hc[:1], T) is None        # two homographies: 4 < 5
+    assert zhang.zhang_intrinsics(Hd[:1] + Hc[:1], T) is None        # two homographies: 4 < 5
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -8,7 +8,7 @@ from .arrays import FloatArray
 
 __all__ = ["skew", "exp_so3", "left_jacobian_so3", "nearest_rotation", "integrate_pose", "skew_batch",
            "exp_so3_batch", "left_jacobian_so3_batch", "exp_and_left_jacobian_so3_batch",
-           "rotation_jacobian_batch", "rows_times_batch"]
+           "rotation_jacobian_batch", "rows_times_batch", "nearest_rotation_batch"]
 
 
 def skew(v: FloatArray) -> FloatArray:
@@ -46,6 +46,15 @@ def nearest_rotation(M: FloatArray) -> FloatArray:
     """The rotation closest to M in the Frobenius norm (its polar factor, det +1)."""
     U, _, Vt = np.linalg.svd(M)
     R: FloatArray = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return R
+
+
+def nearest_rotation_batch(M: FloatArray) -> FloatArray:
+    """nearest_rotation of each of M (k,3,3)."""
+    U, _, Vt = np.linalg.svd(M)
+    d = np.ones((len(M), 3))
+    d[:, 2] = np.linalg.det(U @ Vt)
+    R: FloatArray = (U * d[:, None, :]) @ Vt
     return R
 
 

@@ -58,7 +58,8 @@ from uvs_cli.vision.measurement import (ALL_ESTIMATORS, ESTIMATORS, FILTERED, VP
                                        VisionResult, rbar_conditioned, validated_many)
 from uvs_cli.vision.measurement import similarity_defect as _similarity_defect
 from uvs_cli.vision.mlfit import ML_SIMILARITY_WEIGHT, ml_rbar
-from uvs_cli.vision.pinhole import PinholeFit, PinholeStart, known_camera_start, pinhole_solve, pinhole_start
+from uvs_cli.vision.pinhole import (KnownCameraProblem, PinholeFit, PinholeStart, known_camera_starts, pinhole_solve,
+                                   pinhole_start)
 from uvs_cli.vision.target import Target
 from uvs_cli.vision.vanishing import measure_points
 from uvs_cli.vision.faces_kind import measure_faces
@@ -260,10 +261,15 @@ def _answer(requests: list[Any]) -> list[Any]:
     """What measure_many's frames ask for, each kind answered for all of them at once: pinhole
     fits (pinhole_solve) and the rank-one scale of α (rank_one_scale_many)."""
     out: list[Any] = [None] * len(requests)
-    fits = [i for i, r in enumerate(requests) if isinstance(r, PinholeStart)]
-    scales = [i for i, r in enumerate(requests) if isinstance(r, RankOneRequest)]
-    for i, fit in zip(fits, pinhole_solve([requests[i] for i in fits]) if fits else []):
+    starts = {i: r for i, r in enumerate(requests) if isinstance(r, PinholeStart)}
+    known = [i for i, r in enumerate(requests) if isinstance(r, KnownCameraProblem)]
+    for i, st in zip(known, known_camera_starts([requests[i] for i in known]) if known else []):
+        if st is not None:      # else no board seen in both images: no fit, the answer None
+            starts[i] = st
+    fits = sorted(starts)
+    for i, fit in zip(fits, pinhole_solve([starts[i] for i in fits]) if fits else []):
         out[i] = fit
+    scales = [i for i, r in enumerate(requests) if isinstance(r, RankOneRequest)]
     if scales:
         for i, sc in zip(scales, rank_one_scale_many(np.array([requests[i].M for i in scales]))):
             out[i] = sc
@@ -292,7 +298,7 @@ def _validity_evidence(target: Target, cur: FrameCorners, des: FrameCorners, fit
 
 def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
                      estimator: str, fits_c: list, Hc: list, camera: np.ndarray | None = None
-                     ) -> Generator[PinholeStart, PinholeFit, VisionResult]:
+                     ) -> Generator[PinholeStart | KnownCameraProblem, PinholeFit, VisionResult]:
     """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules, from the current
     image's family fits and board homographies (fit_families, board_homographies). A
     generator: it yields its pinhole fit's start (pinhole_start) and is sent the fit back
@@ -382,7 +388,7 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
 
 def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorners, Hc: list, Hd: list,
             rbar: np.ndarray, T_des: np.ndarray, base: str, quality: dict, camera: np.ndarray | None = None
-            ) -> Generator[PinholeStart, PinholeFit, tuple[np.ndarray, float]]:
+            ) -> Generator[PinholeStart | KnownCameraProblem, PinholeFit | None, tuple[np.ndarray, float]]:
     """R̄ and its fit's RMS reprojection error (px) of the maximum-likelihood estimators, started
     from ``combined``'s R̄. A fit that explains the corners worse than a pixel means its model
     does not hold (a board moved on the rig, a bad corner), and a rigid fit that does not
@@ -395,9 +401,11 @@ def _refine(target: Target, used: list[int], cur: FrameCorners, des: FrameCorner
     rms = float("nan")
     if base in (Estimator.PINHOLE, KNOWN_CAMERA):
         homs = ([Hc[i] for i in used], [Hd[i] for i in used])
-        start = (pinhole_start(specs, cur_b, des_b, *homs) if base == Estimator.PINHOLE
-                 else known_camera_start(camera, specs, cur_b, des_b, *homs))
-        fit = (yield start) if start is not None else None   # the fit, by whoever drives us
+        # the fit, by whoever drives us; a known camera's start is set up there too, with the
+        # other frames' (known_camera_starts)
+        ask = (pinhole_start(specs, cur_b, des_b, *homs) if base == Estimator.PINHOLE
+               else KnownCameraProblem(camera, specs, cur_b, des_b, *homs))
+        fit = (yield ask) if ask is not None else None
         if fit is not None:
             quality[f"{base}_iterations"] = float(fit.iterations)
             if base == "pinhole":

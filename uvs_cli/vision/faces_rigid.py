@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uvs_cli.geometry.se3 import exp_so3, skew
+from uvs_cli.geometry.zhang import plane_pose, zhang_intrinsics
 from uvs_cli.vision.faces_structure import image_conditioning
 from uvs_cli.vision.faces_target import FaceSpec
-from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
 
 MIN_GIVEN = 3            # faces given (in one frame) that Zhang's closed form needs
 # what a camera's A can be (a body whose A is not is not used: the given corners or sizes do not

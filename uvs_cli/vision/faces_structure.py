@@ -5,7 +5,7 @@ Every face is a metric plane: H_f = λ A [r1 r2 t]_f. The camera matrix A and th
 motion (R, t) since the frame the target was given in come from the faces tracked now, seen
 there and here: by the two-view pinhole fit of vision.pinhole where the views determine A (two
 faces or more), else by Zhang's closed form over the given and some tracked homographies
-(vision.pinhole.zhang_intrinsics: three or more, of planes not all parallel or of views that
+(geometry.zhang.zhang_intrinsics: three or more, of planes not all parallel or of views that
 differ) and a pose fit of the tracked faces. With A, a face's given homography gives its pose
 in the given frame's camera, and a face that is not tracked is predicted as
 H_f = A [R r1_f, R r2_f, R t_f + t].
@@ -21,9 +21,10 @@ import cv2
 import numpy as np
 
 from uvs_cli.geometry.se3 import nearest_rotation
+from uvs_cli.geometry.zhang import plane_pose, zhang_intrinsics
 from uvs_cli.vision.detect import BoardCorners
 from uvs_cli.vision.faces_target import FaceSpec
-from uvs_cli.vision.pinhole import pinhole_fit, plane_pose, zhang_intrinsics
+from uvs_cli.vision.pinhole import pinhole_fit
 
 KEYFRAMES = 24          # tracked frames kept for the calibration (the latest, spaced out)
 KEY_SPACING = 3         # frames between kept frames
@@ -34,7 +35,7 @@ LATTICE_SIGMA_PX = 0.1
 
 def image_conditioning(size: tuple[int, int]) -> np.ndarray:
     """The similarity that centres an image of ``size`` (w, h) and scales its longer side to
-    [-1, 1] (the conditioning of Zhang's closed form, vision.pinhole.zhang_intrinsics)."""
+    [-1, 1] (the conditioning of Zhang's closed form, geometry.zhang.zhang_intrinsics)."""
     w, h = size
     s = 2.0 / max(w, h)
     return np.array([[s, 0, -s * w / 2], [0, s, -s * h / 2], [0, 0, 1.0]])

@@ -30,7 +30,9 @@ import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt_batch
 from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, left_jacobian_so3,
-                                  nearest_rotation, rotation_jacobian_batch, rows_times_batch)
+                                  nearest_rotation, nearest_rotation_batch, rotation_jacobian_batch,
+                                  rows_times_batch)
+from uvs_cli.geometry.zhang import plane_pose, plane_pose_batch, zhang_intrinsics
 from uvs_cli.vision.features import similarity
 
 MIN_BOARDS = 2        # Zhang's closed form needs three homographies or more: two boards, two images
@@ -76,56 +78,6 @@ def _hat_rows(p: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = p[:, 2], -p[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -p[:, 1], p[:, 0]
     return out
-
-
-def zhang_intrinsics(Hs: Sequence[np.ndarray], T: np.ndarray) -> np.ndarray | None:
-    """A (A[2,2] = 1) from three or more plane-to-image homographies H ~ A [r1 r2 t] (Zhang's
-    closed form: h1ᵀ B h2 = 0 and h1ᵀ B h1 = h2ᵀ B h2 for B = A⁻ᵀ A⁻¹), on the pixels
-    conditioned by T (a similarity, so T A stays upper triangular).
-    None when the homographies do not determine a positive definite B (too few, or the planes
-    too close to parallel for the noise)."""
-    if len(Hs) < 3:
-        return None
-    rows = []
-    for H in Hs:
-        G = T @ H
-        G = G / np.linalg.norm(G[:, :2])
-
-        def v(i: int, j: int) -> np.ndarray:
-            a, b = G[:, i], G[:, j]
-            return np.array([a[0] * b[0], a[0] * b[1] + a[1] * b[0], a[1] * b[1],
-                             a[2] * b[0] + a[0] * b[2], a[2] * b[1] + a[1] * b[2], a[2] * b[2]])
-        rows += [v(0, 1), v(0, 0) - v(1, 1)]
-    _, sv, vt = np.linalg.svd(np.array(rows))
-    if sv[-2] <= 0:
-        return None
-    b = vt[-1]
-    B = np.array([[b[0], b[1], b[3]], [b[1], b[2], b[4]], [b[3], b[4], b[5]]])
-    if B[0, 0] < 0:
-        B = -B
-    try:
-        L = np.linalg.cholesky(B)            # B = L Lᵀ, so A⁻¹ ∝ Lᵀ (upper triangular)
-    except np.linalg.LinAlgError:
-        return None
-    A_T = np.linalg.inv(L.T)
-    A = np.linalg.solve(T, A_T)
-    A = A / A[2, 2]
-    if A[0, 0] <= 0 or A[1, 1] <= 0:
-        return None
-    return A
-
-
-def plane_pose(A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R_b, t_b) of a plane seen through H ~ A [r1 r2 t], in front of the camera."""
-    M = np.linalg.solve(A, H)
-    lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
-    if M[2, 2] * lam < 0:
-        lam = -lam
-    r1, r2 = lam * M[:, 0], lam * M[:, 1]
-    # r1 × r2 written out: np.cross costs more than the rest of this function for one pair
-    r3 = np.array([r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]])
-    R = nearest_rotation(np.column_stack([r1, r2, r3]))
-    return R, lam * M[:, 2]
 
 
 @dataclass(frozen=True)
@@ -358,16 +310,64 @@ def pinhole_start(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
     return _start_at(A0, specs, cur_boards, des_boards, homs_cur, homs_des)
 
 
+@dataclass(frozen=True)
+class KnownCameraProblem:
+    """What known_camera_start takes, for known_camera_starts: the camera matrix and one
+    frame's boards seen in both images, their corners and homographies (board_homography's)."""
+    A: np.ndarray
+    specs: Sequence
+    cur_boards: Sequence
+    des_boards: Sequence
+    homs_cur: Sequence[tuple[np.ndarray, float]]
+    homs_des: Sequence[tuple[np.ndarray, float]]
+
+
 def known_camera_start(A: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
                        homs_cur: Sequence[tuple[np.ndarray, float]],
                        homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart | None:
     """The two-view model with the camera matrix A known (A[2,2] = 1): only each board's pose in
     the desired camera and the motion are fitted, started from each homography's pose under A.
     One board seen in both images is enough (a pose problem); None with none."""
-    if len(specs) < 1:
-        return None
+    return known_camera_starts([KnownCameraProblem(A, specs, cur_boards, des_boards, homs_cur, homs_des)])[0]
+
+
+def known_camera_starts(problems: Sequence[KnownCameraProblem]) -> list[PinholeStart | None]:
+    """known_camera_start of each problem, those under one A together: the poses of every
+    current board read off in one pass (plane_pose_batch), and every start's motion from them
+    in another. A frame alone takes the same path, so it gets the same numbers as in its
+    segment."""
+    out: list[PinholeStart | None] = [None] * len(problems)
+    by_a: dict[bytes, list[int]] = {}
+    for j, p in enumerate(problems):
+        if len(p.specs) >= 1:
+            by_a.setdefault(np.ascontiguousarray(p.A, float).tobytes(), []).append(j)
+    for live in by_a.values():
+        for j, st in zip(live, _known_starts(problems[live[0]].A, [problems[j] for j in live])):
+            out[j] = st
+    return out
+
+
+def _known_starts(A: np.ndarray, problems: Sequence[KnownCameraProblem]) -> list[PinholeStart]:
     A = np.asarray(A, float) / float(A[2, 2])
-    return replace(_start_at(A, specs, cur_boards, des_boards, homs_cur, homs_des), A_fixed=A)
+    counts = np.array([len(p.specs) for p in problems])
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    Rc, tc = plane_pose_batch(A, np.array([h for p in problems for h, _ in p.homs_cur]))
+    des = [_desired_poses(A, [h for h, _ in p.homs_des]) for p in problems]
+    Rd = np.array([R for d in des for R, _ in d])
+    td = np.array([t for d in des for _, t in d])
+    R0 = nearest_rotation_batch(np.add.reduceat(Rc @ Rd.transpose(0, 2, 1), first, axis=0))
+    owner = np.repeat(np.arange(len(problems)), counts)
+    xf0 = np.add.reduceat(tc - (R0[owner] @ td[:, :, None])[:, :, 0], first, axis=0) / counts[:, None]
+    f0 = float(0.5 * (A[0, 0] + A[1, 1]))
+    a0 = np.array([A[0, 0], A[1, 1], A[0, 1], A[0, 2], A[1, 2]]) / f0
+    out = []
+    for n, p in enumerate(problems):
+        model = _Model(f0, R0[n], tuple(R for R, _ in des[n]), _grids(p.specs, p.cur_boards, p.des_boards),
+                       (_board_weights(p.des_boards, [e for _, e in p.homs_des]),
+                        _board_weights(p.cur_boards, [e for _, e in p.homs_cur])))
+        x0 = np.concatenate([a0, np.zeros(3), xf0[n]] + [np.concatenate([np.zeros(3), t]) for _, t in des[n]])
+        out.append(PinholeStart(model, x0, A_fixed=A))
+    return out
 
 
 _DES_POSES: dict[bytes, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -395,17 +395,23 @@ def _start_at(A0: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards:
     R0 = nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
     xf0 = np.mean([tc - R0 @ td for (_, td), (_, tc) in zip(des_poses, cur_poses)], axis=0)
     f0 = float(0.5 * (A0[0, 0] + A0[1, 1]))
-    grids = []
-    for spec, c, d in zip(specs, cur_boards, des_boards):
-        gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
-        gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
-        grids.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
     weights = (_board_weights(des_boards, [e for _, e in homs_des]),
                _board_weights(cur_boards, [e for _, e in homs_cur]))
-    model = _Model(f0, R0, tuple(R for R, _ in des_poses), tuple(grids), weights)
+    model = _Model(f0, R0, tuple(R for R, _ in des_poses), _grids(specs, cur_boards, des_boards), weights)
     x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
                          np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
     return PinholeStart(model, x0)
+
+
+def _grids(specs: Sequence, cur_boards: Sequence, des_boards: Sequence) -> tuple:
+    """_Model's grids: per board (its corners of the desired image in board metres (n,3), z = 0,
+    their pixels, and the same of the current image)."""
+    out = []
+    for spec, c, d in zip(specs, cur_boards, des_boards):
+        gd = np.column_stack([spec.corner_xy(d.ids), np.zeros(len(d))])
+        gc = np.column_stack([spec.corner_xy(c.ids), np.zeros(len(c))])
+        out.append((gd, np.asarray(d.xy, float), gc, np.asarray(c.xy, float)))
+    return tuple(out)
 
 
 def pinhole_finish(start: PinholeStart, x: np.ndarray, iterations: int, converged: bool,

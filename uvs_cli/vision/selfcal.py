@@ -20,7 +20,7 @@ At the inner optimum (J_pᵀ r = 0) that Jacobian gives the exact gradient J_θ�
 matrix is the joint problem's Gauss–Newton normal matrix with the poses eliminated (the Schur
 complement), so the outer optimum is the joint maximum-likelihood one, and (J_redᵀJ_red)⁻¹ is
 the covariance of θ with every pose marginalised. The start is Zhang's closed form over every
-homography (vision.pinhole.zhang_intrinsics), with the poses read off them; or, for a refit of
+homography (geometry.zhang.zhang_intrinsics), with the poses read off them; or, for a refit of
 a growing set of views (``WarmStart``), the last fit's A and rig with its views' poses, which is
 where the new optimum is nearest (a causal estimate refits after its information has grown by a
 constant factor, so the optimum moves by about a σ). Both are run to the same convergence test,
@@ -38,8 +38,8 @@ import numpy as np
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
 from uvs_cli.geometry.se3 import (exp_so3_batch, left_jacobian_so3_batch, nearest_rotation, rotation_jacobian_batch,
                                   rows_times_batch)
+from uvs_cli.geometry.zhang import plane_pose, zhang_intrinsics
 from uvs_cli.vision.features import similarity
-from uvs_cli.vision.pinhole import plane_pose, zhang_intrinsics
 
 MAX_ITERATIONS = 100
 INNER_ITERATIONS = 50
