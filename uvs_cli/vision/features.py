@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from uvs_cli.geometry.homography import dlt_from, normalize_h
+from uvs_cli.geometry.homography import dlt_from_many, normalize_h
 from uvs_cli.geometry.lines import common_point
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
 from uvs_cli.vision.detect import BoardCorners
@@ -238,14 +238,14 @@ def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
     own Gauss–Newton with a convergence test, not cv2.findHomography: OpenCV's LM stops short of
     the optimum at a point that depends on its SIMD code path, and choosing between it and the
     DLT by their residuals was a discrete decision that flipped between machines."""
-    prep: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = []
-    for spec, corners in items:
-        if len(corners) < 4:
-            prep.append(None)
-            continue
-        source = spec.dlt_source(corners.ids)
-        xy = np.asarray(corners.xy, float)
-        prep.append((source.src, xy, dlt_from(source, homogeneous(xy))))
+    fitted = [i for i, (_, corners) in enumerate(items) if len(corners) >= 4]
+    sources = [items[i][0].dlt_source(items[i][1].ids) for i in fitted]
+    xys = [np.asarray(items[i][1].xy, float) for i in fitted]
+    # every item's DLT in one stack (dlt_from_many: a segment's boards at once)
+    H0s = iter(dlt_from_many(sources, [homogeneous(xy) for xy in xys]))
+    prep: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = [None] * len(items)
+    for i, source, xy in zip(fitted, sources, xys):
+        prep[i] = (source.src, xy, next(H0s))
     live = [p for p in prep if p is not None]
     refined = iter(refine_homographies(live))
     out: list[tuple[np.ndarray, float] | None] = []
