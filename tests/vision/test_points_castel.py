@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from uvs_cli.vision.points import PointTracker, snap_to_corners
+from uvs_cli.vision.points import PointTracker
+from uvs_cli.vision.points_corners import snap_to_corners
 from uvs_cli.vision.target import PointsTarget
 
 CASTEL = Path("/work/data/visp-images/mbt-depth/castel")

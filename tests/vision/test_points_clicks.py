@@ -8,7 +8,8 @@ import pytest
 import yaml
 
 from uvs_cli.sim.render_box import Box, orbit_poses, project_points, reference_target_dict, render_box
-from uvs_cli.vision.points import CLICK_MAX_PX, PointTracker
+from uvs_cli.vision.points import PointTracker
+from uvs_cli.vision.points_corners import CLICK_MAX_PX
 from uvs_cli.vision.points_prepass import prepare_points
 from uvs_cli.vision.target import load_target
 

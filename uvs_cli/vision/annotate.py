@@ -28,7 +28,7 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.points import snap_to_corners
+from uvs_cli.vision.points_corners import snap_to_corners
 from uvs_cli.vision.template_examples import example_lines
 
 MAX_CORNERS = 40

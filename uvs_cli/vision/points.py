@@ -1,4 +1,4 @@
-"""Tracking the named points of a ``kind: points`` target through a log (issue #8).
+"""Tracking the named points of a ``kind: points`` target through a log.
 
 The points are given once, in one frame, and there each is pulled onto the nearest corner within
 ``CLICK_MAX_PX`` (``snap_to_corners``); a point with no corner that near, or two about as near,
@@ -29,6 +29,10 @@ most common motion of all tracked points since it was last seen (the median disp
 tracked again from the last frame it was seen in, starting at the prediction; it is recovered
 when it passes the same checks and lands near the prediction.
 
+The parts live beside this module: the corners (``snap_to_corners``, ``recentre``) in
+vision.points_corners, the structure in vision.points_structure and the re-anchoring in
+vision.points_anchor; the tracker that strings them together is here.
+
 ``Tracker`` (vision.track) runs a ``PointTracker`` for a points target, so the pipeline's
 sequential loop needs nothing new; ``vision.points_prepass.prepare_points`` is the pre-pass that
 finds the desired positions (from the frame the points are given in) and the state the replay's
@@ -46,28 +50,20 @@ import numpy as np
 
 from uvs_cli.status import LostReason, PointState
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
+from uvs_cli.vision.points_anchor import FB_MAX_PX, local_warps, patch_ncc, reanchor
+from uvs_cli.vision.points_corners import SUBPIX_MAX_SHIFT, half_windows, recentre, snap_to_corners
+from uvs_cli.vision.points_structure import (STRUCT_MAX_PX, Structure, StructureFit, fit_structure,
+                                             learn_structure, new_structure)
 from uvs_cli.vision.target import PointsTarget
 
 _LK = dict(winSize=(21, 21), maxLevel=3,
            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
-SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
-FB_MAX_PX = 1.0          # forward–backward disagreement above this: LK lost the point
 NCC_MIN = 0.7            # patch correlation below this: it is not the same thing any more
-PATCH = 11               # side of the correlated patch (pixels)
 BORDER_PX = 7            # closer to the edge than this: the point has left the image
-SUBPIX_MAX_SHIFT = 2.0   # a re-centring moving further than this found another corner: keep LK
-PLANE_MAX_PX = 2.0       # coplanar point further than this from its plane's prediction: outlier
 RECOVER_PLANE_PX = 3.0   # a recovered point must land this close to its prediction ...
 RECOVER_MOTION_PX = 8.0  # ... or this close when predicted by the common motion
 REDETECT_SNAP_PX = 1.5   # a corner this close to the structure's prediction ...
 REDETECT_NCC_MIN = 0.8   # ... that correlates this well with the point as given: found again
-
-CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
-CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
-CORNER_QUALITY = 0.001   # a corner: min-eigenvalue response >= this x the frame's strongest
-_PEAK_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
-SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
 
 REASONS = tuple(LostReason)
 STATES = tuple(PointState)
@@ -149,14 +145,6 @@ def _inside(xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
             & (xy[:, 0] <= w - 1 - BORDER_PX) & (xy[:, 1] <= h - 1 - BORDER_PX))
 
 
-def _ncc(g0: np.ndarray, p0: np.ndarray, g1: np.ndarray, p1: np.ndarray) -> float:
-    a = cv2.getRectSubPix(g0, (PATCH, PATCH), (float(p0[0]), float(p0[1]))).astype(np.float64)
-    b = cv2.getRectSubPix(g1, (PATCH, PATCH), (float(p1[0]), float(p1[1]))).astype(np.float64)
-    a, b = a - a.mean(), b - b.mean()
-    d = np.sqrt((a * a).sum() * (b * b).sum())
-    return float((a * b).sum() / d) if d > 0 else 0.0
-
-
 def _lk(g0: np.ndarray, g1: np.ndarray, p0: np.ndarray, guess: np.ndarray | None = None
         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(p1 (k,2), ok (k,), fb (k,)): forward LK g0 -> g1 (from ``guess`` when given) and back."""
@@ -170,383 +158,6 @@ def _lk(g0: np.ndarray, g1: np.ndarray, p0: np.ndarray, guess: np.ndarray | None
     fb = np.linalg.norm((pb - q0).reshape(-1, 2), axis=1)
     ok = (st.ravel() == 1) & (stb.ravel() == 1) & np.isfinite(fb)
     return p1.reshape(-1, 2).astype(np.float64), ok, fb
-
-
-def half_windows(xy: np.ndarray) -> np.ndarray:
-    """Per point, the cornerSubPix window half-size: SUBPIX_HALF_MAX, or less where another
-    point is nearer than two windows (a neighbouring corner inside the window pulls the
-    refinement off), at least 2."""
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
-    np.fill_diagonal(d, np.inf)
-    d = np.where(np.isfinite(d), d, np.inf).min(axis=1) if len(xy) > 1 else np.full(len(xy), np.inf)
-    return np.clip(np.floor((d - 1) / 2), 2, SUBPIX_HALF_MAX).astype(int)
-
-
-def _subpix(gray: np.ndarray, xy: np.ndarray, half) -> np.ndarray:
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    half = np.broadcast_to(np.asarray(half, int), (len(xy),))
-    out = xy.copy()
-    for h in np.unique(half):
-        sel = half == h
-        ref = cv2.cornerSubPix(gray, xy[sel].astype(np.float32).reshape(-1, 1, 2).copy(),
-                               (int(h), int(h)), (-1, -1), _SUBPIX_CRIT)
-        out[sel] = ref.reshape(-1, 2)
-    return out
-
-
-def recentre(gray: np.ndarray, xy: np.ndarray, half=SUBPIX_HALF_MAX) -> np.ndarray:
-    """Re-centre on the nearest corner (cv2.cornerSubPix, window half-size ``half`` per point);
-    a point whose refinement runs off further than SUBPIX_MAX_SHIFT keeps its position (it did
-    not sit on a corner)."""
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    if len(xy) == 0:
-        return xy
-    ref = _subpix(gray, xy, half)
-    moved = np.linalg.norm(ref - xy, axis=1)
-    return np.where((moved <= SUBPIX_MAX_SHIFT)[:, None] & np.isfinite(ref), ref, xy)
-
-
-def _corner_peaks(lam: np.ndarray, xy: np.ndarray, floor: float) -> np.ndarray:
-    """(k,2) pixel positions of the local maxima of the corner response ``lam`` within
-    CLICK_MAX_PX of ``xy`` and at least ``floor``."""
-    h, w = lam.shape
-    r = int(np.ceil(CLICK_MAX_PX)) + 1
-    x0, y0 = int(round(xy[0])), int(round(xy[1]))
-    ya, yb, xa, xb = max(0, y0 - r), min(h, y0 + r + 1), max(0, x0 - r), min(w, x0 + r + 1)
-    win = lam[ya:yb, xa:xb]
-    ys, xs = np.mgrid[ya:yb, xa:xb]
-    peak = (win >= cv2.dilate(win, np.ones((3, 3), np.uint8))) & (win >= floor)
-    peak &= np.hypot(xs - xy[0], ys - xy[1]) <= CLICK_MAX_PX
-    return np.column_stack([xs[peak], ys[peak]]).astype(np.float64)
-
-
-def snap_to_corners(gray: np.ndarray, xy: np.ndarray, half=None) -> tuple[np.ndarray, list[str]]:
-    """Pull each given point onto the nearest corner within CLICK_MAX_PX: ((k,2) positions,
-    per point "" or why it was refused).
-
-    A corner is a local maximum of the min-eigenvalue response (cv2.cornerMinEigenVal) of at
-    least CORNER_QUALITY x the frame's strongest, refined by cv2.cornerSubPix in the
-    re-centring's window (``half``: per point, default ``half_windows``); maxima converging to
-    within 1.5 px are one corner. A point with no corner that near, or with two corners within
-    CLICK_AMBIGUOUS_PX of equally near, is refused rather than guessed."""
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    half = np.broadcast_to(np.asarray(half_windows(xy) if half is None else half, int), (len(xy),))
-    lam = cv2.cornerMinEigenVal(gray, 5, 3)
-    floor = CORNER_QUALITY * float(lam.max())
-    out, why = xy.copy(), []
-    for k, p in enumerate(xy):
-        peaks = _corner_peaks(lam, p, floor)
-        if len(peaks) == 0:
-            why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
-            continue
-        ref = _subpix(gray, peaks, half[k])
-        ref = ref[np.isfinite(ref).all(axis=1) & (np.linalg.norm(ref - p, axis=1) <= CLICK_MAX_PX + 1.0)]
-        if len(ref):
-            # a corner at least a quarter as strong as the strongest near the click counts
-            # (weaker maxima are the flanks of an edge or noise)
-            lam_ref = np.array([float(cv2.getRectSubPix(lam, (1, 1), (float(x), float(y)))[0, 0]) for x, y in ref])
-            ref = ref[lam_ref >= 0.25 * lam_ref.max()]
-        corners: list[np.ndarray] = []
-        for q in ref[np.argsort(np.linalg.norm(ref - p, axis=1))]:
-            if all(np.linalg.norm(q - c) > 1.5 for c in corners):
-                corners.append(q)
-        if not corners:
-            why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
-            continue
-        d = [float(np.linalg.norm(c - p)) for c in corners]
-        if len(d) > 1 and d[1] - d[0] < CLICK_AMBIGUOUS_PX:
-            a, b = corners[0], corners[1]
-            why.append(f"two corners about as near, at ({a[0]:.1f}, {a[1]:.1f}) and ({b[0]:.1f}, {b[1]:.1f}); "
-                       f"give the point closer to the one you mean")
-            continue
-        out[k] = corners[0]
-        why.append("")
-    return out, why
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-# ----------------------------------------------------------------------------------------------
-# the rigid structure of the points: plane + parallax against one base frame
-
-STRUCT_MAX_PX = 2.0      # a tracked point further than this from where the structure puts it: off
-BOOT_PARALLAX_PX = 4.0   # median parallax of the off-plane points that starts the structure (ρ's
-BOOT_MIN_POINTS = 3      # gauge; at least this many of them), and a point's ρ predicts it once
-                         # it has been seen in a frame with that much parallax
-FREEZE_PARALLAX_PX = 15.0  # ... and ρ is learnt no further once seen with this much: a track
-                           # that drifts slowly would otherwise teach its ρ the drift
-
-
-@dataclass
-class Structure:
-    """Plane + parallax of every point against a base frame: p_i ~ G p°_i + ρ_i e (homogeneous,
-    pixels scaled by ``scale`` about the image centre), G the homography of the coplanar points
-    from the base frame to the current one, e the epipole scaled by the camera's translation,
-    ρ_i a constant of point i (its height over the plane over its depth, in a gauge fixed by the
-    first frame with parallax). The points of one rigid object keep their ρ: a point that
-    leaves its prediction has left the object (occluded, slid onto the background)."""
-
-    base: np.ndarray            # (n,2) positions in the base frame, NaN unknown
-    centre: np.ndarray          # (2,) and scale of the pixel conditioning
-    scale: float
-    rho_num: np.ndarray         # Σ w μ and Σ w per point: ρ = num / den, least squares over the
-    rho_den: np.ndarray         # frames (w = the squared sensitivity of the pixel to ρ)
-    seen: np.ndarray            # largest median parallax (px) of the frames it was learnt in
-
-    def clone(self) -> "Structure":
-        return Structure(self.base.copy(), self.centre, self.scale, self.rho_num.copy(),
-                         self.rho_den.copy(), self.seen.copy())
-
-    @property
-    def rho(self) -> np.ndarray:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ok = (self.seen >= BOOT_PARALLAX_PX) & (self.rho_den > 0)
-            return np.where(ok, self.rho_num / np.where(ok, self.rho_den, 1.0), np.nan)
-
-    def _h(self, xy: np.ndarray) -> np.ndarray:
-        return np.column_stack([(np.asarray(xy, float).reshape(-1, 2) - self.centre) / self.scale,
-                                np.ones(len(np.asarray(xy).reshape(-1, 2)))])
-
-    def _px(self, q: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return q[:, :2] / q[:, 2:3] * self.scale + self.centre
-
-
-@dataclass
-class StructureFit:
-    pred: np.ndarray            # (n,2) where the structure puts every point, NaN where it cannot
-    Gn: np.ndarray | None       # base -> current homography (conditioned coordinates)
-    e: np.ndarray | None        # scaled epipole (conditioned), None before the gauge is set
-
-
-def new_structure(base: np.ndarray, size: tuple[int, int]) -> Structure:
-    n = len(base)
-    return Structure(np.asarray(base, float).copy(), np.array([size[0] / 2, size[1] / 2], float),
-                     max(size) / 2.0, np.zeros(n), np.zeros(n), np.zeros(n))
-
-
-def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> tuple[np.ndarray | None, np.ndarray]:
-    """(H, inlier mask): RANSAC with STRUCT_MAX_PX, then least squares on the inliers."""
-    inl = np.ones(len(src), bool)
-    if robust and len(src) >= 5:
-        H, m = cv2.findHomography(src, dst, cv2.RANSAC, STRUCT_MAX_PX)
-        if H is None:
-            return None, ~inl
-        inl = m.ravel().astype(bool)
-        if inl.sum() < 4:
-            return None, ~inl
-    H, _ = cv2.findHomography(src[inl], dst[inl], 0)
-    return H, inl
-
-
-def fit_structure(S: Structure, cur: np.ndarray, plane: np.ndarray) -> StructureFit:
-    """Where the structure puts every point given the current positions ``cur`` (n,2; NaN where
-    not tracked): G robustly from the coplanar points, e robustly (pairs, RANSAC) from the
-    off-plane points whose ρ is known. Points on neither get NaN."""
-    n = len(cur)
-    pred = np.full((n, 2), np.nan)
-    known = np.isfinite(S.base).all(axis=1)
-    here = known & np.isfinite(cur).all(axis=1)
-    on_plane = np.zeros(n, bool)
-    on_plane[plane] = True
-    sel = np.flatnonzero(here & on_plane)
-    if len(sel) < 4:
-        return StructureFit(pred, None, None)
-    bn, cn = S._h(S.base), S._h(np.where(np.isfinite(cur), cur, 0.0))
-    H, _ = _homography(S.base[sel].astype(np.float64), cur[sel].astype(np.float64), True)
-    if H is None:
-        return StructureFit(pred, None, None)
-    T = np.array([[1 / S.scale, 0, -S.centre[0] / S.scale], [0, 1 / S.scale, -S.centre[1] / S.scale], [0, 0, 1]])
-    Gn = T @ H @ np.linalg.inv(T)
-    h = bn @ Gn.T                                    # G p°_i of every point
-    pred[known & on_plane] = S._px(h[known & on_plane])
-    rho = S.rho
-    off = np.flatnonzero(here & ~on_plane & np.isfinite(rho))
-    if len(off) < 2:
-        return StructureFit(pred, Gn, None)
-    # each point: rho_i [c_i]x e = -[c_i]x G p°_i; normal equations per point, summed per pair
-    K = np.array([_skew(cn[i]) for i in off])                       # (k,3,3)
-    a_ = np.einsum("kij,kj->ki", K, h[off])
-    BtB = rho[off, None, None] ** 2 * np.einsum("kji,kjl->kil", K, K)
-    BtA = rho[off, None] * np.einsum("kji,kj->ki", K, a_)
-
-    def predict(e: np.ndarray, idx) -> np.ndarray:
-        return S._px(h[idx] + rho[idx, None] * e[None])
-
-    pa, pb = np.triu_indices(len(off), 1)
-    if len(pa) > 150:
-        keep = np.random.default_rng(0).choice(len(pa), 150, replace=False)
-        pa, pb = pa[keep], pb[keep]
-    M = BtB[pa] + BtB[pb]
-    ok = np.abs(np.linalg.det(M)) > 1e-18
-    if not ok.any():
-        return StructureFit(pred, Gn, None)
-    E = np.linalg.solve(M[ok], -(BtA[pa] + BtA[pb])[ok][..., None])[..., 0]      # (P,3)
-    q = h[off][None] + rho[off][None, :, None] * E[:, None, :]                    # (P,k,3)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        px = q[..., :2] / q[..., 2:3] * S.scale + S.centre
-    err = np.linalg.norm(px - cur[off][None], axis=2)
-    inl = err < STRUCT_MAX_PX
-    score = inl.sum(axis=1) - np.where(inl, err, 0).sum(axis=1) / (STRUCT_MAX_PX * len(off) + 1)
-    best_in = inl[int(np.argmax(score))]
-    if best_in.sum() < 2:
-        return StructureFit(pred, Gn, None)
-    sel = np.flatnonzero(best_in)
-    Msum, rsum = BtB[sel].sum(axis=0), BtA[sel].sum(axis=0)
-    e = np.linalg.lstsq(Msum, -rsum, rcond=None)[0]
-    idx = np.flatnonzero(known & ~on_plane & np.isfinite(rho))
-    pred[idx] = predict(e, idx)
-    # a point that helped fit e is predicted by the e of the others (leave one out): a point
-    # with a large ρ would otherwise pull e, and so its own prediction, after itself
-    if len(sel) >= 3:
-        Ms = Msum[None] - BtB[sel]
-        well = np.linalg.cond(Ms) < 1e12
-        if well.any():
-            Es = np.linalg.solve(Ms[well], -(rsum[None] - BtA[sel])[well][..., None])[..., 0]
-            ks = off[sel[well]]
-            pred[ks] = S._px(h[ks] + rho[ks, None] * Es)
-    return StructureFit(pred, Gn, e)
-
-
-def learn_structure(S: Structure, fit: StructureFit, cur: np.ndarray, plane: np.ndarray) -> None:
-    """Add this frame's evidence on ρ of the off-plane points at ``cur`` (those that passed every
-    check). Before the gauge is set, the first frame where BOOT_MIN_POINTS of them show
-    BOOT_PARALLAX_PX sets it: e there is the unit epipole direction of their parallax lines."""
-    if fit.Gn is None:
-        return
-    n = len(cur)
-    on_plane = np.zeros(n, bool)
-    on_plane[plane] = True
-    idx = np.flatnonzero(np.isfinite(S.base).all(axis=1) & np.isfinite(cur).all(axis=1) & ~on_plane)
-    if len(idx) == 0:
-        return
-    h = S._h(S.base[idx]) @ fit.Gn.T
-    c = S._h(cur[idx])
-    par = np.linalg.norm(S._px(h) - cur[idx], axis=1)
-    strength = float(np.median(par))
-    e = fit.e
-    if e is None:
-        if np.any(S.seen > 0):
-            return        # the gauge is set, but too few known points agree this frame
-        if len(idx) < BOOT_MIN_POINTS or strength < BOOT_PARALLAX_PX:
-            return
-        lines = np.cross(c, h)
-        lines = lines / np.maximum(np.linalg.norm(lines, axis=1, keepdims=True), 1e-12)
-        e = np.linalg.svd(lines * par[:, None])[2][-1]
-    for k, i in enumerate(idx):
-        if S.seen[i] >= FREEZE_PARALLAX_PX:
-            continue
-        a = _skew(c[k]) @ h[k]
-        b = _skew(c[k]) @ e
-        bb = float(b @ b)
-        if bb <= 0:
-            continue
-        S.rho_num[i] += -float(a @ b)        # w μ with w = |b|², μ = -(a·b)/|b|²
-        S.rho_den[i] += bb
-        S.seen[i] = max(S.seen[i], strength)
-
-
-# ----------------------------------------------------------------------------------------------
-# re-anchoring: the given frame's look of a point, warped to the current view
-
-ANCHOR_HALF = 15          # half-size of the warped template / current crop (31x31)
-ANCHOR_NCC_MIN = 0.8      # the warped template must correlate this well where it lands
-ANCHOR_LOCAL_POINTS = 6   # nearest tracked points that give an off-plane point's local affine map
-ANCHOR_LOCAL_RMS_PX = 0.5 # ... if they fit one to this RMS
-_LK_ANCHOR = dict(winSize=(15, 15), maxLevel=1,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-
-
-def _warp_patch(img: np.ndarray, W: np.ndarray, centre: np.ndarray, half: int) -> np.ndarray | None:
-    """(2h+1)² patch of the view W maps ``img`` to (W: img pixels -> view pixels), centred on
-    view pixel ``centre``; None when W is singular."""
-    T = np.array([[1.0, 0, half - centre[0]], [0, 1.0, half - centre[1]], [0, 0, 1.0]])
-    M = T @ W
-    if not np.all(np.isfinite(M)) or abs(np.linalg.det(M)) < 1e-12:
-        return None
-    side = 2 * half + 1
-    return cv2.warpPerspective(img, M, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def reanchor(anchor: np.ndarray, gray: np.ndarray, anchor_xy: np.ndarray, warps: list,
-             guess: np.ndarray, half: int = ANCHOR_HALF) -> tuple[np.ndarray, np.ndarray]:
-    """Find each point's given-frame look, warped by its homography ``warps[k]`` (given frame ->
-    current), in the current image near ``guess[k]``: ((k,2) positions, (k,) ok). All points in
-    one LK call over a mosaic of patch pairs; ok needs the forward–backward check, a landing
-    within ``half`` / 2 of the guess and NCC >= ANCHOR_NCC_MIN there."""
-    k = len(guess)
-    out, ok = np.full((k, 2), np.nan), np.zeros(k, bool)
-    side = 2 * half + 1
-    tiles_t, tiles_c, where = [], [], []
-    for j in range(k):
-        W = warps[j]
-        if W is None or not np.all(np.isfinite(guess[j])):
-            continue
-        q = W @ np.array([anchor_xy[j][0], anchor_xy[j][1], 1.0])
-        if not q[2] > 0:
-            continue
-        q = q[:2] / q[2]                       # where the warp puts the given point
-        t = _warp_patch(anchor, W, q, half)
-        if t is None:
-            continue
-        c = cv2.getRectSubPix(gray, (side, side), (float(guess[j][0]), float(guess[j][1])))
-        tiles_t.append(t)
-        tiles_c.append(c)
-        where.append(j)
-    if not where:
-        return out, ok
-    pad = side + 8                              # tiles apart, so no window sees two
-    mt = np.zeros((pad, pad * len(where)), np.uint8)
-    mc = np.zeros_like(mt)
-    for m, (t, c) in enumerate(zip(tiles_t, tiles_c)):
-        mt[4:4 + side, m * pad + 4:m * pad + 4 + side] = t
-        mc[4:4 + side, m * pad + 4:m * pad + 4 + side] = c
-    p0 = np.array([[m * pad + 4 + half, 4 + half] for m in range(len(where))], np.float32).reshape(-1, 1, 2)
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(mt, mc, p0, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **_LK_ANCHOR)
-    pb, sb, _ = cv2.calcOpticalFlowPyrLK(mc, mt, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **_LK_ANCHOR)
-    d = (p1 - p0).reshape(-1, 2).astype(np.float64)
-    fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
-    for m, j in enumerate(where):
-        if not (st[m, 0] == 1 and sb[m, 0] == 1 and fb[m] <= FB_MAX_PX and np.linalg.norm(d[m]) <= half / 2):
-            continue
-        centre = np.array([m * pad + 4 + half, 4 + half], float)
-        if _ncc(mt, centre, mc, centre + d[m]) < ANCHOR_NCC_MIN:
-            continue
-        out[j], ok[j] = guess[j] + d[m], True
-    return out, ok
-
-
-def local_warps(base: np.ndarray, cur: np.ndarray) -> list:
-    """Per point, the given frame -> current affine map (as a 3x3) of the ANCHOR_LOCAL_POINTS
-    points nearest it in the given frame (tracked in both, itself left out): the local look of
-    an off-plane point. None where fewer than four such points exist, or where they fit no
-    affine map to ANCHOR_LOCAL_RMS_PX (two faces, a silhouette)."""
-    n = len(base)
-    out: list = [None] * n
-    ok = np.isfinite(base).all(axis=1) & np.isfinite(cur).all(axis=1)
-    idx = np.flatnonzero(ok)
-    if len(idx) < 5:
-        return out
-    d = np.linalg.norm(base[:, None] - base[idx][None], axis=2)
-    d[idx, np.arange(len(idx))] = np.inf
-    want = np.flatnonzero(np.isfinite(base).all(axis=1))
-    m = min(ANCHOR_LOCAL_POINTS, len(idx) - 1)
-    near = idx[np.argsort(d[want], axis=1)[:, :m]]                 # (w,m)
-    X = np.concatenate([base[near], np.ones(near.shape + (1,))], axis=2)   # (w,m,3)
-    Y = cur[near]                                                   # (w,m,2)
-    XtX = np.einsum("wmi,wmj->wij", X, X)
-    good = np.abs(np.linalg.det(XtX)) > 1e-9
-    if not good.any():
-        return out
-    P = np.linalg.solve(XtX[good], np.einsum("wmi,wmj->wij", X[good], Y[good]))   # (g,3,2)
-    rms = np.sqrt(np.mean(np.sum((np.einsum("gmi,gij->gmj", X[good], P) - Y[good]) ** 2, axis=2), axis=1))
-    for k, i in enumerate(want[good]):
-        if rms[k] <= ANCHOR_LOCAL_RMS_PX:
-            out[i] = np.vstack([P[k].T, [0.0, 0.0, 1.0]])
-    return out
 
 
 class PointTracker:
@@ -678,7 +289,7 @@ class PointTracker:
                 reason = LostReason.OUT_OF_IMAGE
             elif not ok[k] or fb[k] > FB_MAX_PX:
                 reason = LostReason.FORWARD_BACKWARD
-            elif _ncc(prev, p0[k], gray, p1[k]) < NCC_MIN:
+            elif patch_ncc(prev, p0[k], gray, p1[k]) < NCC_MIN:
                 reason = LostReason.APPEARANCE
             else:
                 good[k] = True
@@ -812,7 +423,7 @@ class PointTracker:
                 q = p1[0]
                 if not (ok[0] and fb[0] <= FB_MAX_PX and _inside(q, size)[0]):
                     continue
-                if np.linalg.norm(q - pred) > tol or _ncc(g0, x0, gray, q) < NCC_MIN:
+                if np.linalg.norm(q - pred) > tol or patch_ncc(g0, x0, gray, q) < NCC_MIN:
                     continue
                 crowd[i] = q
                 p.xy, p.reason, p.state = recentre(gray, q[None], half_windows(crowd)[i])[0], "", PointState.REDETECTED
@@ -824,7 +435,7 @@ class PointTracker:
                 q = recentre(gray, pred[None], half_windows(crowd)[i])[0]
                 if (p.anchor_gray is not None and fit is not None and tol == STRUCT_MAX_PX
                         and 0 < np.linalg.norm(q - pred) <= REDETECT_SNAP_PX
-                        and _ncc(p.anchor_gray, p.anchor_xy, gray, q) >= REDETECT_NCC_MIN):
+                        and patch_ncc(p.anchor_gray, p.anchor_xy, gray, q) >= REDETECT_NCC_MIN):
                     p.xy, p.reason, p.state = q, "", PointState.REDETECTED
 
     # -- bookkeeping -----------------------------------------------------------------------------
