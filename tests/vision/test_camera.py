@@ -290,3 +290,32 @@ def test_undetermined_camera_falls_back_to_the_per_frame_estimator(target, rende
         assert r.quality["camera_used"] == 0.0 and r.quality["camera_undetermined"] == 1.0
         np.testing.assert_array_equal(r.rbar, ref.rbar)
         assert r.status == ref.status
+
+
+def test_trial_steps_start_their_poses_where_the_reduced_jacobian_predicts(target, rendered_log, monkeypatch):
+    """The outer fit's trial steps start the views' poses at the first-order prediction of the
+    last reduced Jacobian instead of the last solved poses: the same optimum (the poses are
+    solved to rounding either way) in fewer inner iterations."""
+    import uvs_cli.vision.selfcal as selfcal
+
+    des, frames = rendered_log
+    views = [camera_view(target, des)] + [camera_view(target, cur) for cur, _ in frames]
+    inner: list[int] = []
+    solve = selfcal.levenberg_marquardt_batch
+
+    def counted(*args, **kw):
+        fits = solve(*args, **kw)
+        inner.append(sum(f.iterations for f in fits))
+        return fits
+    monkeypatch.setattr(selfcal, "levenberg_marquardt_batch", counted)
+    predicted = selfcal_fit(views)
+    n_predicted = sum(inner)
+    inner.clear()
+    # the same fit with no prediction: every response forgotten as soon as it is made
+    monkeypatch.setattr(selfcal._Problem, "_response", property(lambda self: None, lambda self, v: None))
+    plain = selfcal_fit(views)
+    n_plain = sum(inner)
+    assert predicted is not None and plain is not None and predicted.converged and plain.converged
+    np.testing.assert_allclose(predicted.A, plain.A, rtol=1e-11, atol=1e-9)
+    assert predicted.iterations == plain.iterations
+    assert n_predicted < 0.95 * n_plain, (n_predicted, n_plain)

@@ -133,6 +133,11 @@ class _Problem:
     Rv0: np.ndarray                  # (V,3,3) view rotations the inner parameters are relative to
     tv: np.ndarray                   # (V,3) the current view translations
     _cache: tuple | None = None      # the last reduced() call: (θ, views, jac) and its answer
+    # where the view poses (Rv0, tv) were last solved: (θ, views) as bytes
+    _base_at: bytes | None = None
+    # the last reduced Jacobian's first-order pose response: (θ, views) as bytes, θ, and
+    # ∂Y*/∂θ (V,6,nθ) there; a trial θ near it starts its poses at the predicted ones
+    _response: tuple | None = None
 
     @property
     def n_theta(self) -> int:
@@ -199,9 +204,15 @@ class _Problem:
         return r, (Wm * Jt).reshape(k, 2 * n, -1), Jp
 
     def solve_poses(self, theta: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """The views' poses at θ (all at once, each its own problem), stored as the new base."""
+        """The views' poses at θ (all at once, each its own problem), stored as the new base.
+        Started where the last reduced Jacobian predicts them (Y*(θ₀) + ∂Y*/∂θ (θ − θ₀), when the
+        stored poses are still those of its θ₀: a trial step of the outer fit), else at the
+        stored poses; either way solved to INNER_XTOL, so only the iterations differ."""
         Y0 = np.zeros((len(idx), 6))
         Y0[:, 3:] = self.tv[idx]
+        r = self._response
+        if r is not None and r[0] == self._base_at and r[0][len(r[1].tobytes()):] == idx.tobytes():
+            Y0 += r[2] @ (theta - r[1])
 
         def fun(Y, q, jac):
             r, _, Jp = self.evaluate(theta, Y, idx[q], jac, jac_theta=False)
@@ -210,6 +221,7 @@ class _Problem:
         Y = np.array([f.x for f in fits])
         self.Rv0[idx] = exp_so3_batch(Y[:, :3]) @ self.Rv0[idx]
         self.tv[idx] = Y[:, 3:]
+        self._base_at = theta.tobytes() + idx.tobytes()
         Y[:, :3] = 0.0
         return Y
 
@@ -238,6 +250,8 @@ class _Problem:
             # that sent the rig so far off that its pixels no longer move with the pose): the
             # projector J_p (J_pᵀJ_p)⁺ J_pᵀ is still the exact elimination of its pose
             coef = np.linalg.pinv(N) @ b
+        # the optimal poses move by −coef dθ to first order (the Gauss–Newton step of the poses)
+        self._response = (theta.tobytes() + idx.tobytes(), theta.copy(), -coef)
         return r, Jt - Jp @ coef
 
 
@@ -358,6 +372,7 @@ def _fit_from(views: Sequence[CameraView], used: Sequence[int], sub: Sequence[Ca
     # where the fit started (by ~5e-4 of tr Cov(Â) after a closed-form start)
     Rb, tb, _ = prob.rig(theta)
     prob.Rb0 = Rb.copy()
+    prob._response = None       # the rig re-based: θ's rig rotations mean other things now
     theta = theta.copy()
     theta[5:].reshape(-1, 6)[:, :3] = 0.0
     r, J = prob.reduced(theta, True)
