@@ -152,6 +152,21 @@ def test_clicks_from_a_csv_are_named_refined_and_failures_marked(cube, tmp_path)
     assert not [ln for ln in text.splitlines() if "refinement failed" in ln and "corner_" in ln]
 
 
+def test_two_clicks_on_one_corner_mark_the_second(cube, tmp_path):
+    """Two names clicked on one corner: the second's line says so (a replay would refuse the
+    pair), the first stays as refined."""
+    truth = _cube_corners(0)
+    csv = tmp_path / "clicks.csv"
+    u, v = truth[0]
+    csv.write_text(f"name,u,v\nexact,{u:.1f},{v:.1f}\nagain,{u + 2.0:.1f},{v + 1.5:.1f}\n")
+    out = tmp_path / "twice.yaml"
+    r = _uvs("annotate", str(cube), "--points", str(csv), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = out.read_text().splitlines()
+    assert [ln for ln in lines if ln.strip().startswith("again:") and "the same corner as exact" in ln]
+    assert not [ln for ln in lines if ln.strip().startswith("exact:") and "#" in ln and ":" in ln.split("#")[1]]
+
+
 def test_family_template_uses_three_pairs_when_the_points_allow(cube, tmp_path):
     out = tmp_path / "t.yaml"
     assert _uvs("annotate", str(cube), "-o", str(out), "--max-corners", "30").returncode == 0

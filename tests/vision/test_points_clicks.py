@@ -89,3 +89,18 @@ def test_a_click_between_two_corners_is_refused(tmp_path):
     p.write_text(yaml.safe_dump(d, sort_keys=False))
     with pytest.raises(ValueError, match="'between'.*two corners about as near"):
         PointTracker(load_target(p)).update(img)
+
+
+def test_two_points_on_one_corner_are_refused_naming_both(tmp_path):
+    """Two names clicked on one corner (2.5 px apart: each alone snaps onto it) are refused with
+    both names, not measured as two points that then give nonsense depths."""
+    R, t, img = _scene()
+    names = list(reference_target_dict(BOX, A, R, t)["points"])
+    truth = project_points(BOX, names, A, R, t)
+    k = int(np.argmax(_spacing(truth)))          # the corner furthest from any other
+    first, (u, v) = names[k], truth[k]
+    target, _ = _target(tmp_path, R, t, extra={"again": [float(u) + 2.0, float(v) + 1.5]})
+    with pytest.raises(ValueError, match=rf"points '{first}' and 'again' land on the same corner"):
+        PointTracker(target).update(img)
+    with pytest.raises(ValueError, match="'again'"):
+        prepare_points(target, [(0.0, img)])

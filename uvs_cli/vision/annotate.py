@@ -28,7 +28,7 @@ import numpy as np
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
-from uvs_cli.vision.points_corners import snap_to_corners
+from uvs_cli.vision.points_corners import same_corner, snap_to_corners
 from uvs_cli.vision.template_examples import example_lines
 
 MAX_CORNERS = 40
@@ -212,8 +212,11 @@ def frame_key(frame_label: str, frame_seconds: float) -> str:
 
 
 def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds: float,
-                frame_label: str, source: str, png: str, how: str) -> str:
-    """The starting target file: points filled in, the rest as commented templates."""
+                frame_label: str, source: str, png: str, how: str,
+                why: dict[int, str] | None = None) -> str:
+    """The starting target file: points filled in, the rest as commented templates. ``why``:
+    the note of a point that is not ok for another reason than its refinement."""
+    why = why or {}
     failed = int(np.count_nonzero(~ok))
     lines = [
         f"# uvs annotate: {len(names)} {how} of {source}, the {frame_label} frame "
@@ -224,11 +227,11 @@ def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds:
         "# three pairs or more where you can; no three of the families' directions on one plane).",
     ]
     if failed:
-        lines.append(f"# {failed} point(s) could not be refined to a sub-pixel corner: their lines say so;")
-        lines.append("# they are where they were proposed or clicked, unrefined: move or drop them.")
+        lines.append(f"# {failed} point(s) have no sub-pixel corner of their own: their lines say why (a failed")
+        lines.append("# refinement leaves a point where it was proposed or clicked): move or drop them.")
     lines += ["kind: points", f"frame: {frame_key(frame_label, frame_seconds)}", "points:"]
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
-        note = f"  # {i}" if good else f"  # {i}: refinement failed, kept as proposed or clicked"
+        note = f"  # {i}" if good else f"  # {i}: {why.get(i, 'refinement failed, kept as proposed or clicked')}"
         lines.append(f"  {n}: [{u:.2f}, {v:.2f}]{note}")
     lines += example_lines(names, xy, ok) + [""]
     return "\n".join(lines)
@@ -412,7 +415,13 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
         xy, ok = xy[keep], ok[keep]
         names = point_names(len(xy))
         how = "corners proposed" + (f" inside --roi {roi}" if roi else "")
-    text = target_yaml(names, xy, ok, frame_seconds, frame_label, source, png.name, how)
+    # two names for one corner: the later one is marked (a replay would refuse the pair)
+    why: dict[int, str] = {}
+    for a, b in same_corner(xy):
+        if b not in why:
+            why[b] = f"the same corner as {names[a]}, move it or drop it"
+            ok[b] = False
+    text = target_yaml(names, xy, ok, frame_seconds, frame_label, source, png.name, how, why)
     image = draw_points(gray, names, xy, ok, region if roi else None)
     write_text(out, text)
     with replacing(png) as tmp:

@@ -51,7 +51,7 @@ import numpy as np
 from uvs_cli.status import LostReason, PointState
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
 from uvs_cli.vision.points_anchor import FB_MAX_PX, local_warps, patch_ncc, reanchor
-from uvs_cli.vision.points_corners import SUBPIX_MAX_SHIFT, half_windows, recentre, snap_to_corners
+from uvs_cli.vision.points_corners import SUBPIX_MAX_SHIFT, half_windows, recentre, same_corner, snap_to_corners
 from uvs_cli.vision.points_structure import (STRUCT_MAX_PX, Structure, StructureFit, fit_structure,
                                              learn_structure, new_structure)
 from uvs_cli.vision.target import PointsTarget
@@ -250,6 +250,11 @@ class PointTracker:
                     u, v = xy[i]
                     raise ValueError(f"point {self.target.names[i]!r} at ({u:.1f}, {v:.1f}): {why[k]}")
             ref[idx] = recentre(gray, snapped, half)
+            for a, b in same_corner(ref[idx]):
+                na, nb = self.target.names[idx[a]], self.target.names[idx[b]]
+                u, v = ref[idx[a]]
+                raise ValueError(f"points {na!r} and {nb!r} land on the same corner, at ({u:.1f}, {v:.1f}): "
+                                 f"give each point on a corner of its own")
         self._seed(gray, ref, inside, size)
 
     def begin_at(self, gray: np.ndarray, xy: np.ndarray) -> PointCorners:

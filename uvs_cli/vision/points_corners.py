@@ -10,8 +10,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["half_windows", "recentre", "snap_to_corners", "SUBPIX_HALF_MAX", "SUBPIX_MAX_SHIFT",
-           "CLICK_MAX_PX", "CLICK_AMBIGUOUS_PX", "CORNER_QUALITY"]
+__all__ = ["half_windows", "recentre", "snap_to_corners", "same_corner", "SUBPIX_HALF_MAX", "SUBPIX_MAX_SHIFT",
+           "CLICK_MAX_PX", "CLICK_AMBIGUOUS_PX", "CORNER_QUALITY", "SAME_CORNER_PX"]
 
 _SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
 SUBPIX_HALF_MAX = 5      # cornerSubPix window half-size (11x11), smaller where points crowd
@@ -19,6 +19,7 @@ SUBPIX_MAX_SHIFT = 2.0   # a re-centring moving further than this found another 
 CLICK_MAX_PX = 8.5       # a given point is pulled onto a corner at most this far away ...
 CLICK_AMBIGUOUS_PX = 2.0 # ... refused when a second corner is within this much of as near
 CORNER_QUALITY = 0.001   # a corner: min-eigenvalue response >= this x the frame's strongest
+SAME_CORNER_PX = 1.5     # refined positions this close are one corner (maxima that converge)
 
 
 def half_windows(xy: np.ndarray) -> np.ndarray:
@@ -98,7 +99,7 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray, half=None) -> tuple[np.nda
             ref = ref[lam_ref >= 0.25 * lam_ref.max()]
         corners: list[np.ndarray] = []
         for q in ref[np.argsort(np.linalg.norm(ref - p, axis=1))]:
-            if all(np.linalg.norm(q - c) > 1.5 for c in corners):
+            if all(np.linalg.norm(q - c) > SAME_CORNER_PX for c in corners):
                 corners.append(q)
         if not corners:
             why.append(f"no corner within {CLICK_MAX_PX:g} px; give the point on a corner")
@@ -112,3 +113,13 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray, half=None) -> tuple[np.nda
         out[k] = corners[0]
         why.append("")
     return out, why
+
+
+def same_corner(xy: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of points that sit on one corner (within SAME_CORNER_PX): two names
+    for one point, which the target cannot use (its depth ratios and lines need distinct
+    points). NaN rows pair with none."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    i, j = np.nonzero(np.triu(d <= SAME_CORNER_PX, k=1))
+    return list(zip(i.tolist(), j.tolist()))
