@@ -331,7 +331,9 @@ def info(
     data = log_info(log)
     if not data.get("topics") and data.get("warnings"):
         # nothing could be read, and reading says why: that is the answer, as a bad input
-        raise LogError(str(data["warnings"][0]))
+        where = str(data.get("path", log))
+        why = [w[len(where) + 2:] if w.startswith(where + ": ") else w for w in map(str, data["warnings"])]
+        raise LogError(f"{where}: no message could be read: {'; '.join(why)}")
     if as_json:
         typer.echo(json.dumps(data, indent=2, default=str))
         return

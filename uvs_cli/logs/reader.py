@@ -540,9 +540,9 @@ class LogReader:
         found = [w[len(prefix):] if w.startswith(prefix) else w for w in self.warnings]
         return "; ".join(found)
 
-    def _missing(self, what: str) -> LogError:
-        """A missing topic's error, the file's damage first when reading found any: it is then
-        the likely cause, and the first thing to read."""
+    def missing(self, what: str) -> LogError:
+        """A missing topic's or message's error, the file's damage first when reading found any:
+        it is then the likely cause, and the first thing to read."""
         damage = self._damage()
         if damage:
             return LogError(f"{self.path}: {damage}; so {what}")
@@ -554,7 +554,7 @@ class LogReader:
         images = self.image_topics()
         if topic is not None:
             if topic not in {t.topic for t in self.topics()}:
-                raise self._missing(f"no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
+                raise self.missing(f"no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
             if topic not in images:
                 raise LogError(f"{self.path}: topic {topic!r} is not an image topic; image topics: "
                                f"{', '.join(images) or 'none'}")
@@ -565,7 +565,7 @@ class LogReader:
             return images[0]
         if not images:
             listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
-            raise self._missing(f"no image topic; topics: {listed}")
+            raise self.missing(f"no image topic; topics: {listed}")
         raise LogError(f"{self.path}: several image topics, choose one with `topic:`: {', '.join(images)}")
 
     @property

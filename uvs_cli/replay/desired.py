@@ -36,13 +36,13 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
         raw = reader.find_raw(spec.topic, "first")
         what = f"first message of {spec.topic}"
         if raw is None:
-            raise UvsError(f"{log}: desired: topic {spec.topic} has no messages in this log")
+            raise reader.missing(f"desired: topic {spec.topic} has no messages in this log")
     else:
         raw = reader.find_raw(topic, kind, spec.seconds)
         what = {"first": "first frame", "last": "last frame"}.get(kind, f"frame at {spec.seconds} s")
         what = f"{what} of {topic}"
         if raw is None:
-            raise UvsError(f"{log}: desired: no {what} (the log is shorter)")
+            raise reader.missing(f"desired: no {what} (the log is shorter)")
     det = decode_detect(target, raw)
     if det.gray is None:
         raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
