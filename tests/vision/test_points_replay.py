@@ -71,8 +71,10 @@ def test_points_given_at_a_later_frame_and_desired_first(log, tmp_path):
     target = tmp_path / "later.yaml"
     target.write_text(yaml.safe_dump(doc, sort_keys=False))
     cfg = load_config(_config(tmp_path, target, desired="first"))
-    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    s = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1, track=False))
     assert s.valid == N, s.invalid_by_status
+    # --no-track changes nothing for a points target, and the summary says so
+    assert any(w.startswith("--no-track: a points target") for w in s.warnings), s.warnings
     states = read_derived(s.out)["/uvs/state"]
     np.testing.assert_allclose(states[0]["e"], 0.0, atol=1e-9)
     ps = poses(N)

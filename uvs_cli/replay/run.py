@@ -191,6 +191,9 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
             if on_progress is not None:
                 on_progress(done, total)
     renamed = renaming_note(ow.renamed)  # the input's own /uvs/* moved aside: say where
+    if opts.track is False and not kind.detected:   # asked for, and nothing it could change
+        notes.append(f"--no-track: a {kind.name} target is followed from the frame it is given in, with no "
+                     f"detection of its own to replace that: the option changes nothing for it")
     return trace, notes + ([renamed] if renamed else [])
 
 
