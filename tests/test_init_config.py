@@ -222,3 +222,21 @@ def test_a_log_cut_short_is_said_and_its_last_frame_is_not_taken_for_the_goal_si
     whole = init_config(ROOT / "fixtures" / "logs" / "approach.mcap", tmp_path / "c.yaml",
                         target=ROOT / "fixtures" / "targets" / "two_face_charuco.yaml")
     assert whole.warnings == [] and "cut short" not in json.dumps(whole.guesses)
+
+
+def test_a_rig_without_charuco_corners_or_with_one_board_is_told_apart():
+    """Markers of the guessed dictionary but no ChArUco corners (a tag board), or one ChArUco
+    board: no target, and each says which."""
+    import cv2
+    import numpy as np
+
+    from uvs_cli.init_config import charuco_target_doc
+    from uvs_cli.vision.rig_guess import BoardGuess, RigGuess
+
+    board = cv2.aruco.CharucoBoard((5, 5), 0.04, 0.028, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    image = cv2.copyMakeBorder(board.generateImage((500, 500)), 50, 50, 50, 50, cv2.BORDER_CONSTANT, value=255)
+    rig = RigGuess("DICT_4X4_50", (BoardGuess((5, 5), 0, 12, 0.7, 1),), 12, "")
+    doc, why = charuco_target_doc(rig, [np.full((600, 600), 128, np.uint8)])
+    assert doc is None and "no ChArUco board's chessboard corners" in why, why
+    doc, why = charuco_target_doc(rig, [image])
+    assert doc is None and why.startswith("one ChArUco board of DICT_4X4_50 seen"), why

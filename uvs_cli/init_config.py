@@ -153,8 +153,12 @@ def charuco_target_doc(rig, grays: list[np.ndarray]) -> tuple[dict | None, str]:
     boards_doc = [{"name": s.name, "squares": list(s.squares), "square_length": s.square_length,
                    "marker_length": s.marker_length, "first_marker_id": s.first_marker_id}
                   for s in specs]
+    if not order:
+        return None, (f"markers of {rig.dictionary} were found, but no ChArUco board's chessboard corners "
+                      "(markers alone, as on a tag board, give none); four vanishing points need two "
+                      "ChArUco boards on non-parallel planes")
     if len(order) < 2:
-        return None, (f"{len(order)} board(s) of {rig.dictionary} seen; four vanishing points need "
+        return None, (f"one ChArUco board of {rig.dictionary} seen; four vanishing points need "
                       "two boards on non-parallel planes")
     (a, b), axes, score = _best_families(specs, per_frame, order)
     if score < MIN_CONDITIONING:
