@@ -141,7 +141,7 @@ def _corner_square(squares: tuple[int, int]) -> list[int]:
 def charuco_target_doc(rig, grays: list[np.ndarray]) -> tuple[dict | None, str]:
     """(target document, explanation); None when the rig cannot give four vanishing points."""
     from uvs_cli.vision.detect import detect_corners
-    from uvs_cli.vision.target import BoardSpec, Coplanar, Family, Target
+    from uvs_cli.vision.target import BoardSpec, Coplanar, Target
 
     names = [chr(ord("A") + i) for i in range(len(rig.boards))]
     specs = tuple(BoardSpec(n, b.squares, NOMINAL, round(NOMINAL * b.marker_ratio, 4), b.first_marker_id,

@@ -259,7 +259,8 @@ def _corner_residuals(target: Target, H: list, frame: FrameCorners) -> tuple[lis
 
 def _answer(requests: list[Any]) -> list[Any]:
     """What measure_many's frames ask for, each kind answered for all of them at once: pinhole
-    fits (pinhole_solve) and the rank-one scale of α (rank_one_scale_many)."""
+    fits (pinhole_solve; a known camera's starts set up first, known_camera_starts) and the
+    rank-one scale of α (rank_one_scale_many)."""
     out: list[Any] = [None] * len(requests)
     starts = {i: r for i, r in enumerate(requests) if isinstance(r, PinholeStart)}
     known = [i for i, r in enumerate(requests) if isinstance(r, KnownCameraProblem)]
@@ -301,8 +302,8 @@ def _measure_charuco(target: Target, cur: FrameCorners, des: FrameCorners,
                      ) -> Generator[PinholeStart | KnownCameraProblem, PinholeFit, VisionResult]:
     """R̄, α and O_1..O_4 of a ChArUco target, before the validity rules, from the current
     image's family fits and board homographies (fit_families, board_homographies). A
-    generator: it yields its pinhole fit's start (pinhole_start) and is sent the fit back
-    (measure_many)."""
+    generator: it yields its pinhole fit's start (pinhole_start), or with a known camera the
+    problem to start (KnownCameraProblem), and is sent the fit back (measure_many)."""
     if estimator == KNOWN_CAMERA and camera is None:
         raise ValueError(f"estimator {KNOWN_CAMERA!r} needs the camera matrix")
     if estimator not in ESTIMATORS and estimator not in FILTERED and estimator != KNOWN_CAMERA:
