@@ -30,8 +30,7 @@ import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt_batch
 from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3, exp_so3_batch, left_jacobian_so3,
-                                  nearest_rotation, nearest_rotation_batch, rotation_jacobian_batch,
-                                  rows_times_batch)
+                                  nearest_rotation_batch, rotation_jacobian_batch, rows_times_batch)
 from uvs_cli.geometry.zhang import plane_pose, plane_pose_batch, zhang_intrinsics
 from uvs_cli.vision.features import similarity
 
@@ -307,7 +306,7 @@ def pinhole_start(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
     A0 = zhang_intrinsics(list(Hs_des) + list(Hs_cur), T)
     if A0 is None:
         return None
-    return _start_at(A0, specs, cur_boards, des_boards, homs_cur, homs_des)
+    return _starts_at(A0, [KnownCameraProblem(A0, specs, cur_boards, des_boards, homs_cur, homs_des)], held=False)[0]
 
 
 @dataclass(frozen=True)
@@ -342,12 +341,15 @@ def known_camera_starts(problems: Sequence[KnownCameraProblem]) -> list[PinholeS
         if len(p.specs) >= 1:
             by_a.setdefault(np.ascontiguousarray(p.A, float).tobytes(), []).append(j)
     for live in by_a.values():
-        for j, st in zip(live, _known_starts(problems[live[0]].A, [problems[j] for j in live])):
+        for j, st in zip(live, _starts_at(problems[live[0]].A, [problems[j] for j in live], held=True)):
             out[j] = st
     return out
 
 
-def _known_starts(A: np.ndarray, problems: Sequence[KnownCameraProblem]) -> list[PinholeStart]:
+def _starts_at(A: np.ndarray, problems: Sequence[KnownCameraProblem], held: bool) -> list[PinholeStart]:
+    """The two-view model of each problem with the poses of its boards and the motion read off
+    its homographies under A (scaled to A[2,2] = 1): every current board's pose in one pass,
+    then every motion. ``held``: A is known (A_fixed), else only the fit's start (Zhang's)."""
     A = np.asarray(A, float) / float(A[2, 2])
     counts = np.array([len(p.specs) for p in problems])
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -366,7 +368,7 @@ def _known_starts(A: np.ndarray, problems: Sequence[KnownCameraProblem]) -> list
                        (_board_weights(p.des_boards, [e for _, e in p.homs_des]),
                         _board_weights(p.cur_boards, [e for _, e in p.homs_cur])))
         x0 = np.concatenate([a0, np.zeros(3), xf0[n]] + [np.concatenate([np.zeros(3), t]) for _, t in des[n]])
-        out.append(PinholeStart(model, x0, A_fixed=A))
+        out.append(PinholeStart(model, x0, A_fixed=A if held else None))
     return out
 
 
@@ -383,24 +385,6 @@ def _desired_poses(A: np.ndarray, Hs: Sequence[np.ndarray]) -> list[tuple[np.nda
             _DES_POSES.clear()
         hit = _DES_POSES[key] = [plane_pose(A, H) for H in Hs]
     return hit
-
-
-def _start_at(A0: np.ndarray, specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
-              homs_cur: Sequence[tuple[np.ndarray, float]],
-              homs_des: Sequence[tuple[np.ndarray, float]]) -> PinholeStart:
-    """The model, with the poses of the boards and the motion read off the homographies under A0."""
-    Hs_cur, Hs_des = [h for h, _ in homs_cur], [h for h, _ in homs_des]
-    des_poses = _desired_poses(A0, Hs_des)
-    cur_poses = [plane_pose(A0, H) for H in Hs_cur]
-    R0 = nearest_rotation(sum(Rc @ Rd.T for (Rd, _), (Rc, _) in zip(des_poses, cur_poses)))
-    xf0 = np.mean([tc - R0 @ td for (_, td), (_, tc) in zip(des_poses, cur_poses)], axis=0)
-    f0 = float(0.5 * (A0[0, 0] + A0[1, 1]))
-    weights = (_board_weights(des_boards, [e for _, e in homs_des]),
-               _board_weights(cur_boards, [e for _, e in homs_cur]))
-    model = _Model(f0, R0, tuple(R for R, _ in des_poses), _grids(specs, cur_boards, des_boards), weights)
-    x0 = np.concatenate([np.array([A0[0, 0], A0[1, 1], A0[0, 1], A0[0, 2], A0[1, 2]]) / f0,
-                         np.zeros(3), xf0] + [np.concatenate([np.zeros(3), t]) for _, t in des_poses])
-    return PinholeStart(model, x0)
 
 
 def _grids(specs: Sequence, cur_boards: Sequence, des_boards: Sequence) -> tuple:
