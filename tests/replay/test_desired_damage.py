@@ -2,6 +2,7 @@
 first: the likely cause, not a config mistake to look for."""
 
 import shutil
+import subprocess
 
 import pytest
 from mcap.reader import make_reader
@@ -9,7 +10,7 @@ from mcap.reader import make_reader
 from uvs_cli.config import load_config
 from uvs_cli.errors import UvsError
 from uvs_cli.replay.run import ReplayOptions, replay
-from uvs_testing import ROOT
+from uvs_testing import ROOT, uvs_cmd
 
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
 CONFIG = ROOT / "fixtures" / "configs" / "approach.yaml"
@@ -41,14 +42,8 @@ def test_every_chunk_damaged_names_the_damage_before_the_missing_desired_image(t
 
 def test_uvs_info_on_a_log_with_no_readable_message_says_so_in_one_line(tmp_path):
     """`uvs info`: exit 2, the file, that nothing could be read, then every damaged chunk."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
     log, n_chunks = _every_chunk_damaged(tmp_path)
-    exe = Path(sys.executable).parent / "uvs"
-    r = subprocess.run([str(exe) if exe.exists() else "uvs", "info", str(log)], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run([*uvs_cmd(), "info", str(log)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r
     assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"uvs: {log}: no message could be read: skipped"), r.stderr
     assert r.stderr.count("damaged chunk") == n_chunks > 1 and r.stdout == ""

@@ -62,6 +62,8 @@ def starts_segment(k: int) -> bool:
 def segment_starts(n: int) -> list[int]:
     """The first frame of each segment of a log of n frames (starts_segment)."""
     return [k for k in range(n) if starts_segment(k)]
+
+
 _WIN = (11, 11)            # with 2 pyramid levels LK follows ~20 px a frame: more fails a check
 _LEVELS = 2
 _LK_CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)

@@ -134,8 +134,8 @@ class _Problem:
     tv: np.ndarray                   # (V,3) the current view translations
     _cache: tuple | None = None      # the last reduced() call: (θ, views, jac) and its answer
     # where the view poses (Rv0, tv) were last solved: (θ, views) as bytes
-    _base_at: bytes | None = None
-    # the last reduced Jacobian's first-order pose response: (θ, views) as bytes, θ, and
+    _base_at: tuple[bytes, bytes] | None = None
+    # the last reduced Jacobian's first-order pose response: where ((θ, views) as bytes), θ, and
     # ∂Y*/∂θ (V,6,nθ) there; a trial θ near it starts its poses at the predicted ones
     _response: tuple | None = None
 
@@ -211,7 +211,7 @@ class _Problem:
         Y0 = np.zeros((len(idx), 6))
         Y0[:, 3:] = self.tv[idx]
         r = self._response
-        if r is not None and r[0] == self._base_at and r[0][len(r[1].tobytes()):] == idx.tobytes():
+        if r is not None and r[0] == self._base_at and r[0][1] == idx.tobytes():
             Y0 += r[2] @ (theta - r[1])
 
         def fun(Y, q, jac):
@@ -221,7 +221,7 @@ class _Problem:
         Y = np.array([f.x for f in fits])
         self.Rv0[idx] = exp_so3_batch(Y[:, :3]) @ self.Rv0[idx]
         self.tv[idx] = Y[:, 3:]
-        self._base_at = theta.tobytes() + idx.tobytes()
+        self._base_at = (theta.tobytes(), idx.tobytes())
         Y[:, :3] = 0.0
         return Y
 
@@ -251,7 +251,7 @@ class _Problem:
             # projector J_p (J_pᵀJ_p)⁺ J_pᵀ is still the exact elimination of its pose
             coef = np.linalg.pinv(N) @ b
         # the optimal poses move by −coef dθ to first order (the Gauss–Newton step of the poses)
-        self._response = (theta.tobytes() + idx.tobytes(), theta.copy(), -coef)
+        self._response = ((theta.tobytes(), idx.tobytes()), theta.copy(), -coef)
         return r, Jt - Jp @ coef
 
 
