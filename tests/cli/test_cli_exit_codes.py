@@ -12,7 +12,8 @@ import typer
 import yaml
 from typer.testing import CliRunner
 
-from uvs_cli.cli import _errors, app
+from uvs_cli.cli import app
+from uvs_cli.commands.shell import errors
 from uvs_cli.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -124,17 +125,17 @@ def _toy_app() -> typer.Typer:
     toy.callback()(app.registered_callback.callback)
 
     @toy.command()
-    @_errors
+    @errors
     def bug() -> None:
         raise ZeroDivisionError("division by zero in the toy command")
 
     @toy.command()
-    @_errors
+    @errors
     def bad() -> None:
         raise ConfigError("c.yaml: gains.rotation.k11: must be > 0, got -1")
 
     @toy.command()
-    @_errors
+    @errors
     def interrupted() -> None:
         raise KeyboardInterrupt
 

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from uvs_cli.cli import progress_lines
+from uvs_cli.commands.replay import progress_lines
 from uvs_cli.replay.step import FrameResult
 from uvs_cli.replay.summary import Trace, percent, summarize
 

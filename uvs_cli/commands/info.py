@@ -1,0 +1,59 @@
+"""`uvs info`: what a log holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from uvs_cli.commands.format import fmt
+from uvs_cli.commands.shell import app, console, errors, one_line
+from uvs_cli.errors import LogError
+
+
+def _size(n: int | None) -> str:
+    if n is None:
+        return "-"
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"
+
+
+@app.command(short_help="Topics, types, counts, image sizes, duration of a log.")
+@errors
+def info(
+    log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
+    as_json: bool = typer.Option(False, "--json", help="Print the information as JSON."),
+) -> None:
+    """Topics, message types, counts, image sizes and encodings, duration of LOG."""
+    from uvs_cli.logs.info import log_info
+
+    data = log_info(log)
+    if not data.get("topics") and data.get("warnings"):
+        # nothing could be read, and reading says why: that is the answer, as a bad input
+        where = str(data.get("path", log))
+        why = [w[len(where) + 2:] if w.startswith(where + ": ") else w for w in map(str, data["warnings"])]
+        raise LogError(f"{where}: no message could be read: {'; '.join(why)}")
+    if as_json:
+        typer.echo(json.dumps(data, indent=2, default=str))
+        return
+    con = console()
+    dur = data.get("duration_s")
+    con.print(f"[bold]{data.get('path', log)}[/bold]  {data.get('format')}, {_size(data.get('size_bytes'))}, "
+              f"profile {data.get('profile') or '-'}, message encodings "
+              f"{', '.join(data.get('message_encodings') or []) or '-'}")
+    con.print(f"{data.get('start') or '-'} to {data.get('end') or '-'} (UTC), duration {fmt(dur)} s")
+    table = Table()
+    cols = ("topic", "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding")
+    titles = {"message_encoding": "msg enc", "frequency_hz": "Hz"}  # narrow: topic names stay whole
+    for c in cols:
+        table.add_column(titles.get(c, c), justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
+    for t in data.get("topics", []):
+        table.add_row(*(fmt(t.get(c)) for c in cols))
+    con.print(table)
+    for w in data.get("warnings", []) or []:
+        typer.echo(f"uvs: warning: {one_line(w)}", err=True)
