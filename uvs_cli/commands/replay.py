@@ -56,7 +56,7 @@ def replay(
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection and measuring, each on one core, beside the main process, which reads, tracks a points, dots or faces target, writes and measures too: N + 1 cores at most [default and most: the number of cores]."),
     compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included) when a ChArUco target is tracked (a points, dots or faces target's log is copied message by message), the rest is zstd; zstd, lz4, none: every chunk written anew."),
-    track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 10 frames; --no-track detects every frame."),
+    track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 20 frames (the first time after 10); --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config: best (the default: pinhole for a ChArUco rig, "
                                                     "plane_parallax for a points target), pinhole, rigid, refined, combined, "
                                                     "homography, naive, paper, or rigid/refined/paper_filtered."),
