@@ -115,7 +115,7 @@ def _camera_pose(spec: Any) -> WorldPose:
 
 
 def setup_from_config(config: Any) -> SimSetup:
-    """SimSetup from a loaded Config's ``simulation`` section (SPEC §5), validated by config.py.
+    """SimSetup from a loaded Config's ``simulation`` section (SPEC §5), validated by uvs_cli.config.
 
     Faults and the jpeg encoding are not config keys: tools/make_fixtures.py sets them with
     ``dataclasses.replace`` on the result.
