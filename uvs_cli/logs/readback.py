@@ -9,7 +9,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from ..errors import LogError
-from .reader import MCAP_MAGIC
+from .sources import MCAP_MAGIC
 from .schemas import full_name, to_plain, typestore_from_schema
 
 DERIVED_PREFIXES = ("/uvs/", "/sim/")

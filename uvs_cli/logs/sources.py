@@ -1,0 +1,398 @@
+"""Where a log's messages come from, one source per kind, each yielding RawMessage records in
+log-time order: MCAP files (the mcap library's record stream, chunk by chunk, damage-tolerant),
+ROS 1 bags and ROS 2 bags (rosbags; a ROS 2 bag with mcap storage is read as its MCAP files).
+A truncated or unfinished MCAP yields every message up to its last intact record and a chunk
+with a CRC error is skipped, each with a warning; a damaged bag is read up to the damage.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import yaml
+
+from ..errors import LogError
+from ..files import IMAGE_SUFFIXES
+from .images import image_kind
+from .mcap_chunks import RawMessage, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
+from .schemas import schema_record, short_name
+
+__all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "READ_AHEAD", "TopicInfo", "McapSource", "Bag1Source",
+           "Bag2RosbagsSource", "bag2_source", "check_magic", "close_source"]
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+BAG_MAGIC = b"#ROSBAG V2.0\n"
+# in the warning of a log whose reading stopped at damage, after the count of messages recovered
+# (LogReader.cut_short looks for it)
+CUT_SHORT = "messages up to the"
+READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
+
+
+@dataclass
+@dataclass
+class TopicInfo:
+    topic: str
+    type: str                 # schema name as stored
+    schema_encoding: str
+    message_encoding: str
+    count: int = 0
+    kind: str | None = None   # "raw" | "compressed" | None (not an image)
+
+    @property
+    def is_image(self) -> bool:
+        return self.kind is not None
+
+
+
+class McapSource:
+    """Sequential, damage-tolerant reading of one or more MCAP files."""
+
+    def __init__(self, paths: list[Path], warn: Callable[[str], None], validate_crcs: bool = True) -> None:
+        self.paths = paths
+        self._warn = warn
+        self.validate_crcs = validate_crcs
+        self._summaries: dict = {}
+        self.profile = ""
+        for p in paths:
+            check_magic(p, MCAP_MAGIC, "MCAP")
+        with open(paths[0], "rb") as f:
+            self.profile = _mcap_profile(f, paths[0])
+
+    def summary(self, path: Path):
+        """The summary section of ``path``, read once for the topic list, the read order and the
+        index; None for a file cut short or unfinished (no footer or summary)."""
+        if path not in self._summaries:
+            from mcap.reader import SeekingReader
+
+            try:
+                with open(path, "rb") as f:
+                    self._summaries[path] = SeekingReader(f).get_summary()
+            except Exception:  # noqa: BLE001 - no footer/summary: a recording cut short
+                self._summaries[path] = None
+        return self._summaries[path]
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        for p in self.paths:
+            merged = _overlapping(self.summary(p))
+            if merged is not None:
+                yield from _iter_mcap_merged(p, merged, topics, self._warn, self.validate_crcs)
+            else:
+                yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
+
+    def summary_topics(self) -> list[TopicInfo] | None:
+        """Topics and counts from the summary sections when every file has an intact one with
+        statistics (no pass over the data); None otherwise."""
+        found: dict[str, TopicInfo] = {}
+        for p in self.paths:
+            summary = self.summary(p)
+            if summary is None or summary.statistics is None:
+                return None
+            if not names_everything(summary):
+                return None  # a summary without the channel records (repeat_channels off)
+            counts = summary.statistics.channel_message_counts
+            for cid, ch in summary.channels.items():
+                sch = summary.schemas.get(ch.schema_id)
+                name = sch.name if sch else ""
+                t = found.get(ch.topic)
+                if t is None:
+                    t = found[ch.topic] = TopicInfo(ch.topic, name, sch.encoding if sch else "",
+                                                    ch.message_encoding, 0, image_kind(name))
+                t.count += counts.get(cid, 0)
+        return [t for t in found.values() if t.count > 0]
+
+
+def check_magic(path: Path, magic: bytes, what: str) -> None:
+    with open(path, "rb") as f:
+        head = f.read(len(magic))
+    if head != magic:
+        raise LogError(f"{path}: not an {what} file (bad magic)")
+
+
+def _mcap_profile(f, path: Path) -> str:
+    from mcap.records import Header
+    from mcap.stream_reader import StreamReader
+
+    try:
+        rec = next(StreamReader(f).records)
+    except Exception as exc:  # noqa: BLE001
+        raise LogError(f"{path}: MCAP header does not read ({reason_of(exc)})") from None
+    if not isinstance(rec, Header):
+        raise LogError(f"{path}: MCAP does not start with a header record")
+    return rec.profile
+
+
+def _split_chunk(chunk) -> list:
+    """Records of an inflated chunk (mcap's own parser; no second CRC)."""
+    from mcap.stream_reader import breakup_chunk
+
+    return breakup_chunk(chunk, validate_crc=False)
+
+
+def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
+               validate_crcs: bool = True) -> Iterator[RawMessage]:
+    """Messages of one MCAP chunk by chunk in file order (each chunk in log-time order),
+    surviving truncation and bad chunks (with warnings).
+
+    Chunks are opened READ_AHEAD ahead in threads; records that order matters for (schemas,
+    channels, messages outside chunks) first drain the chunks read before them.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    count = 0
+    pending: deque = deque()
+
+    def emit(rec):
+        ch = channels.get(rec.channel_id)
+        if ch is None or (topics is not None and ch.topic not in topics):
+            return None
+        return raw_of(ch, schemas.get(ch.schema_id), rec)
+
+    def note(rec):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+
+    def drain(keep: int):
+        nonlocal count
+        while len(pending) > keep:
+            chunk, fut = pending.popleft()
+            try:
+                inner = _split_chunk(fut.result())
+            except Exception as exc:  # noqa: BLE001 - CRC or decompression error
+                warn(f"{path}: skipped a damaged chunk at log time {chunk.message_start_time} "
+                     f"({reason_of(exc)})")
+                continue
+            for r in inner:
+                if not isinstance(r, Message):
+                    note(r)
+            for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
+                raw = emit(r)
+                if raw is not None:
+                    count += 1
+                    yield raw
+
+    pool = ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="mcap-read-ahead")
+    try:
+        with open(path, "rb") as f:
+            records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
+                    yield from drain(0)
+                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
+                         f"{CUT_SHORT} last intact record")
+                    break
+                if isinstance(rec, Chunk):
+                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
+                    yield from drain(READ_AHEAD)
+                elif isinstance(rec, (Message, Schema, Channel)):
+                    yield from drain(0)
+                    if isinstance(rec, Message):
+                        raw = emit(rec)
+                        if raw is not None:
+                            count += 1
+                            yield raw
+                    else:
+                        note(rec)
+                elif isinstance(rec, Footer):
+                    break
+            yield from drain(0)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _by_log_time(msgs: list) -> list:
+    """A chunk's messages in log-time order (stable; recorders usually wrote them so already)."""
+    if all(a.log_time <= b.log_time for a, b in zip(msgs, msgs[1:])):
+        return msgs
+    return sorted(msgs, key=lambda m: m.log_time)
+
+
+def _overlapping(summary):
+    """``summary`` when its MCAP's chunks overlap in log time, else None (then file
+    order, chunk by chunk, is log-time order). Also None when the summary does not name every
+    channel and schema (a writer with repeat_channels / repeat_schemas off): the merged read
+    resolves messages through the summary alone, so the chunks are read in file order instead,
+    each sorted — nothing is lost, but overlapping chunks then come one after the other."""
+    if summary is None or not summary.chunk_indexes or not names_everything(summary):
+        return None
+    return summary if chunks_overlap(summary.chunk_indexes) else None
+
+
+def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
+                      validate_crcs: bool = True) -> Iterator[RawMessage]:
+    """Log-time order across overlapping chunks: chunks are opened by start time and a message
+    is let out once no unopened chunk can start before it (the chunk index says when)."""
+    import heapq
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    heap: list = []
+    k = 0
+    with open(path, "rb") as f:
+        while k < len(chunks) or heap:
+            while k < len(chunks) and (not heap or chunks[k].message_start_time <= heap[0][0]):
+                ci = chunks[k]
+                try:
+                    f.seek(ci.chunk_start_offset + 1 + 8)
+                    records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
+                except Exception as exc:  # noqa: BLE001
+                    warn(f"{path}: skipped a damaged chunk at log time {ci.message_start_time} "
+                         f"({reason_of(exc)})")
+                    records = []
+                for i, r in enumerate(records):
+                    if isinstance(r, Message):
+                        ch = summary.channels.get(r.channel_id)
+                        if ch is not None and (topics is None or ch.topic in topics):
+                            heapq.heappush(heap, (r.log_time, k, i, ch, r))
+                k += 1
+            if heap:
+                _, _, _, ch, r = heapq.heappop(heap)
+                yield raw_of(ch, summary.schemas.get(ch.schema_id), r)
+
+
+class Bag1Source:
+    def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
+        from rosbags.rosbag1 import Reader, ReaderError
+
+        check_magic(path, BAG_MAGIC, "ROS 1 bag")
+        self.path = path
+        self._warn = warn
+        self.profile = "ros1"
+        try:
+            self._reader = Reader(path)
+            self._reader.open()
+        except ReaderError as exc:
+            raise LogError(f"{path}: ROS 1 bag index is damaged or missing ({reason_of(exc)}); "
+                           "rosbags cannot recover it: run `rosbag reindex` first") from None
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: ROS 1 bag does not open ({reason_of(exc)})") from None
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        meta = {}
+        for c in conns:
+            m = {"md5sum": c.digest}
+            if getattr(c.ext, "callerid", None):
+                m["callerid"] = c.ext.callerid
+            if getattr(c.ext, "latching", None):
+                m["latching"] = str(c.ext.latching)
+            meta[c.id] = m
+        for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 1", self._warn):
+            yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
+                             "ros1", meta[c.id], bytes(data), t, t, 0)
+
+
+def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str], None]) -> Iterator:
+    """A rosbags message iterator, stopped with a warning where the bag is damaged. rosbags
+    raises ReaderError there, but also a bare AssertionError, KeyError or UnicodeDecodeError
+    (random byte flips found all four), and cannot go on past it: the run keeps what came
+    before, as for a cut MCAP."""
+    count = 0
+    try:
+        for rec in records:
+            yield rec
+            count += 1
+    except Exception as exc:  # noqa: BLE001 - see above
+        warn(f"{path}: {kind} bag is damaged ({reason_of(exc) or type(exc).__name__}): "
+             f"recovered {count} {CUT_SHORT} damage")
+
+
+class Bag2RosbagsSource:
+    """A ROS 2 bag read by rosbags: sqlite3 storage, and mcap storage compressed by rosbag2
+    itself (file or message mode), which rosbags decompresses."""
+
+    def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
+        from rosbags.rosbag2 import Reader
+
+        self.path = path
+        self._warn = warn
+        self.profile = "ros2"
+        try:
+            self._reader = Reader(path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001
+            raise LogError(f"{path}: ROS 2 bag does not open ({reason_of(exc)})") from None
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        info = {}
+        for c in conns:
+            fmt = c.msgdef.format.name
+            text = c.msgdef.data if fmt in ("MSG", "IDL") else ""
+            if text:
+                schema = (c.msgtype, "ros2msg" if fmt == "MSG" else "ros2idl", text.encode())
+            else:  # old bags store no definitions: the stock one is what was recorded
+                try:
+                    schema = schema_record(c.msgtype, "ros2")
+                except Exception:  # noqa: BLE001
+                    schema = (c.msgtype, "ros2msg", b"")
+            meta = {}
+            qos = getattr(c.ext, "offered_qos_profiles", None)
+            if qos:
+                meta["offered_qos_profiles"] = _qos_yaml(qos)
+            info[c.id] = (schema, meta)
+        for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 2", self._warn):
+            (name, enc, sdata), meta = info[c.id]
+            yield RawMessage(c.topic, name, enc, sdata, "cdr", meta, bytes(data), t, t, 0)
+
+
+def _qos_yaml(qos) -> str:
+    try:
+        from rosbags.rosbag2.metadata import dump_qos_v8  # type: ignore[attr-defined]
+
+        return dump_qos_v8(qos)
+    except Exception:  # noqa: BLE001 - older/newer rosbags: a readable rendering is enough
+        return str(qos)
+
+
+def bag2_source(path: Path, warn: Callable[[str], None]):
+    meta_path = path / "metadata.yaml"
+    if not meta_path.is_file():
+        images = sum(1 for f in path.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        hint = (f"; it holds {images} image file(s): make a log of them first (docs/your-own-log.md, "
+                f"'A folder of images')") if images else ""
+        raise LogError(f"{path}: a directory but not a ROS 2 bag (no metadata.yaml){hint}")
+    try:
+        meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
+        storage = meta["storage_identifier"]
+        files = [path / p for p in meta["relative_file_paths"]]
+    except Exception as exc:  # noqa: BLE001
+        raise LogError(f"{meta_path}: not a ROS 2 bag metadata file ({reason_of(exc)})") from None
+    if storage == "mcap":
+        missing = [p for p in files if not p.is_file()]
+        if missing:
+            raise LogError(f"{path}: bag file {missing[0].name} is missing")
+        if (meta.get("compression_format") or "") and (meta.get("compression_mode") or "").lower() in ("file", "message"):
+            # rosbag2's own compression: .mcap.zstd files, or every message compressed alone.
+            # The messages copied into OUT are then the decompressed ones, as ROS reads them.
+            return Bag2RosbagsSource(path, warn)
+        return McapSource(files, warn)
+    if storage == "sqlite3":
+        return Bag2RosbagsSource(path, warn)
+    raise LogError(f"{path}: unsupported ROS 2 bag storage {storage!r} (sqlite3 or mcap)")
+
+
+def close_source(source) -> None:
+    reader = getattr(source, "_reader", None)
+    if reader is not None:
+        try:
+            reader.close()
+        except Exception:  # noqa: BLE001 - closing a read-only bag cannot lose anything
+            pass
