@@ -51,6 +51,7 @@ class BatchOptions:
     compression: str = "zstd"
     estimator: str | None = None
     calibration: str | None = None  # overrides the config's calibration:
+    topic: str | None = None  # overrides the config's topic:
 
 
 @dataclass
@@ -147,7 +148,7 @@ def plan(opts: BatchOptions) -> tuple[list[LogTask], Path, Path, list[str]]:
                              stage=str(stage), min_valid=opts.min_valid, golden=golden,
                              golden_missing=missing, allow_unsafe_gains=opts.allow_unsafe_gains,
                              compression=opts.compression, estimator=opts.estimator,
-                             calibration=opts.calibration))
+                             calibration=opts.calibration, topic=opts.topic))
     return tasks, out_dir, stage, notes
 
 

@@ -47,6 +47,7 @@ class LogTask:
     compression: str = "zstd"
     estimator: str | None = None
     calibration: str | None = None
+    topic: str | None = None
 
 
 @dataclass
@@ -158,7 +159,7 @@ def run_log(task: LogTask) -> LogResult:
         with local_log(task.log) as log:
             summary = replay(ReplayOptions(log=log, config=cfg, out=folder / task.log.name, jobs=0,
                                            compression=task.compression, estimator=task.estimator,
-                                           calibration=task.calibration))
+                                           calibration=task.calibration, topic=task.topic))
         _fill(res, summary, task)
         res.staged = str(folder / task.log.name)
         res.out = task.log.name

@@ -29,6 +29,7 @@ def batch(
     force: bool = typer.Option(False, "--force", help="Replace outputs (and batch.csv/json) that exist in OUT_DIR."),
     compression: Compression = typer.Option(Compression.zstd, "--compression", help="MCAP chunk compression of each OUT (auto: as replay's auto)."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config."),
+    topic: Optional[str] = typer.Option(None, "--topic", metavar="TOPIC", help="The image topic of every log, overriding the config's topic:."),
     calibration: Optional[str] = typer.Option(None, "--calibration", metavar="MODE", help="causal, whole-log or per-frame, overriding the config (as uvs replay)."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),
@@ -41,7 +42,7 @@ def batch(
     opts = BatchOptions(logs=list(logs), config=config, out_dir=out_dir, scheduler=scheduler, jobs=jobs,
                         golden=golden, min_valid=min_valid, retries=retries, force=force,
                         allow_unsafe_gains=allow_unsafe_gains, compression=compression.value,
-                        estimator=estimator, calibration=calibration)
+                        estimator=estimator, calibration=calibration, topic=topic)
     note = lambda text: typer.echo(f"uvs: {one_line(text)}", err=True)  # noqa: E731
     if sys.stderr.isatty():
         outcome = _batch_with_progress(run_batch, opts, note)

@@ -55,6 +55,7 @@ def replay(
     out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection and measuring, each on one core, beside the main process, which reads, tracks a points, dots or faces target, writes and measures too: N + 1 cores at most [default and most: the number of cores]."),
+    topic: Optional[str] = typer.Option(None, "--topic", metavar="TOPIC", help="The image topic, overriding the config's topic: (needed when the log has several and the config names none)."),
     compression: Compression = typer.Option(Compression.auto, "--compression", help="MCAP chunk compression of OUT. auto: an intact MCAP's chunks are copied as they are (keeping their compression, none included) when a ChArUco target is tracked (a points, dots or faces target's log is copied message by message), the rest is zstd; zstd, lz4, none: every chunk written anew."),
     track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 20 frames (the first time after 10); --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config: best (the default: pinhole for a ChArUco rig, "
@@ -87,7 +88,7 @@ def replay(
         log=log, config=cfg, out=out, jobs=jobs_option(jobs), compression=compression.value, estimator=estimator,
         force=force, out_format=out_format.value if out_format else None,
         min_valid=min_valid,
-        track=None if track else False, calibration=calibration,
+        track=None if track else False, calibration=calibration, topic=topic,
     )
     to_stdout = as_json or summary_json == Path("-")
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise

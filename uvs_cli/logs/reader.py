@@ -200,7 +200,8 @@ class LogReader:
         if not images:
             listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
             raise self.missing(f"no image topic; topics: {listed}")
-        raise LogError(f"{self.path}: several image topics, choose one with `topic:`: {', '.join(images)}")
+        raise LogError(f"{self.path}: several image topics, choose one with `topic:` in the config or --topic: "
+                       f"{', '.join(images)}")
 
     @property
     def family(self) -> str:

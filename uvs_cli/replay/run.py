@@ -60,6 +60,7 @@ class ReplayOptions:
     force: bool = False  # replace an existing OUT
     out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
     calibration: str | None = None  # causal, whole-log, per-frame; overrides config.calibration
+    topic: str | None = None  # the image topic; overrides config.topic
 
     def __post_init__(self) -> None:
         # the command line's ranges, for a caller that builds the options itself
@@ -111,7 +112,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
     jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     reader = open_log(log)
-    topic = reader.choose_topic(cfg.topic)
+    topic = reader.choose_topic(opts.topic or cfg.topic)
     check_family(out, fmt, reader.family)
     # Forked workers inherit what the main process has warmed up (the log's type store and
     # decoder, the detectors, numpy's lazily imported modules, the desired image's features):
