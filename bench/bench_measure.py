@@ -30,11 +30,10 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import bench_replay as br  # noqa: E402
+import replay_logs as br  # noqa: E402
 
 HEAD = "## measure per frame: the camera fitted in each frame, or learned once"
 

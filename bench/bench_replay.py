@@ -48,85 +48,14 @@ if sys.argv[1:2] in (["--child-uvs"], ["--child-stages"]):
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "bench" / "out"
-RESULTS = ROOT / "bench" / "results" / "replay.md"
-N_FRAMES, N_LONG, SIZE = 90, 900, (800, 600)
-A_BENCH = np.array([[1000.0, 4.0, 410.0], [0.0, 975.0, 295.0], [0.0, 0.0, 1.0]])  # SPEC A × 1.25
-RIGS = {"two-face 6×6 DICT_5X5_100": ("rig", ROOT / "fixtures" / "targets" / "two_face_charuco.yaml"),
-        "two-board 7×5 DICT_4X4_50": ("rig7x5", ROOT / "bench" / "targets" / "two_board_7x5.yaml")}
-RGB_TOPIC, JPEG_TOPIC = "/camera/image_raw", "/camera/image_raw/compressed"
+import replay_accuracy as ra  # noqa: E402
+from replay_logs import N_FRAMES, N_LONG, OUT, RESULTS, RIGS, ROOT, logs  # noqa: E402
+
 AIMS = {"long default": 2.0, "long paper": 2.5, "short default": 1.5}
 AIM_FIRST_FRAME_S = 0.3
 AIM_BUSY = 0.85
 SAMPLE_S = 0.05
 RUNS = OUT / "replay_runs.jsonl"  # every timed run as it ends: --resume goes on from there
-
-
-def _tools():
-    sys.path.insert(0, str(ROOT / "tools"))
-    import make_golden  # noqa: E402
-
-    return make_golden
-
-
-# ------------------------------------------------------------------ the logs
-
-def config_for(stem: str, target: Path) -> Path:
-    mg = _tools()
-    path = OUT / f"{stem}_bench.yaml"
-    if not path.exists():
-        OUT.mkdir(parents=True, exist_ok=True)
-        mg.write_config(path, target=target.resolve(),
-                        bounds={"a11": [700, 1300], "a22": [700, 1300], "a12_max": 10,
-                                "a13_max": 500, "a23_max": 400})
-    return path
-
-
-def make_log(path: Path, target_path: Path, n: int, jpeg: bool, poses: list | None = None) -> None:
-    """Render ``n`` frames of the bench approach of the rig in ``target_path`` (once; ``poses``:
-    another scene's camera poses instead)."""
-    if path.exists():
-        return
-    import cv2
-
-    from uvs_cli.logs.messages import header_dict
-    from uvs_cli.logs.writer import OutputWriter
-    from uvs_cli.sim.render import render_rig
-    from uvs_cli.vision.target import load_target
-
-    mg = _tools()
-    OUT.mkdir(parents=True, exist_ok=True)
-    target = load_target(target_path)
-    rng = np.random.default_rng(1)
-    tmp = path.with_suffix(".part")
-    with OutputWriter(tmp, "ros2", compression="none") as w:
-        for k, (R, t) in enumerate(mg.trajectory(n) if poses is None else poses):
-            gray = render_rig(target, mg.placements(), A_BENCH, R, t, SIZE, 1.0, rng)
-            stamp = mg.STAMP0_NS + int(round(k * 1e9 / 30))
-            if jpeg:
-                ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
-                w.write_message(JPEG_TOPIC, "sensor_msgs/msg/CompressedImage",
-                                {"header": header_dict(stamp, "camera"), "format": "jpeg", "data": jpg.tobytes()},
-                                stamp)
-            else:
-                w.write_message(RGB_TOPIC, "sensor_msgs/msg/Image",
-                                mg.image_msg(cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB), stamp, "rgb8"), stamp)
-    tmp.rename(path)
-
-
-def logs() -> list[dict]:
-    """Every bench log: {rig, kind (short/long), encoding, path, config, topic}."""
-    out = []
-    for rig, (stem, target) in RIGS.items():
-        cfg = config_for(stem, target)
-        for kind, n, jpeg in (("short", N_FRAMES, False), ("short", N_FRAMES, True), ("long", N_LONG, True)):
-            enc = "jpeg" if jpeg else "rgb8"
-            path = OUT / f"{stem}_{n}_{enc}.mcap"
-            make_log(path, target, n, jpeg)
-            out.append({"rig": rig, "kind": kind, "encoding": enc, "path": path, "config": cfg, "frames": n,
-                        "topic": JPEG_TOPIC if jpeg else RGB_TOPIC})
-    return out
 
 
 # ------------------------------------------------------------------ child modes
@@ -442,7 +371,6 @@ def main() -> int:
         child_uvs(args.child_uvs)
     if args.child_stages:
         child_stages(args.child_stages[1:], Path(args.child_stages[0]))
-    import replay_accuracy as ra  # the accuracy part (it imports this module: not at the top)
 
     if args.accuracy:
         return ra.write_accuracy_only()

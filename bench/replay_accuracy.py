@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_replay as br  # noqa: E402
+import replay_logs as br  # noqa: E402
 
 HEAD = "## Accuracy of what the replay writes"
 SHIPPED = "two-face 6×6 DICT_5X5_100"   # the rig the resting scene and --no-track are scored on
@@ -36,14 +36,14 @@ def n_rest() -> int:
 
 def rest_poses() -> list:
     """The resting scene: the bench approach in the first 80 % of the frames, then the goal."""
-    moving = br._tools().trajectory(br.N_FRAMES - n_rest())
+    moving = br.tools().trajectory(br.N_FRAMES - n_rest())
     return moving + [moving[-1]] * n_rest()
 
 
 def scenes() -> list[dict]:
     """What is scored: {label, rig, path, config, poses, extra (replay options), rest (score the
     resting frames)}; only the logs needed are rendered (the rgb8 ones, and the resting scene)."""
-    mg = br._tools()
+    mg = br.tools()
     out = []
     for rig, (stem, target) in br.RIGS.items():
         cfg = br.config_for(stem, target)
@@ -73,7 +73,7 @@ def score(sc: dict) -> dict[str, float]:
     from uvs_cli.sim.render import corner_depths
     from uvs_cli.vision.target import load_target
 
-    mg = br._tools()
+    mg = br.tools()
     Ai = np.linalg.inv(br.A_BENCH)
     target = load_target(br.RIGS[sc["rig"]][1])
     ids, bi = list(target.coplanar.corner_ids), target.coplanar.board_index

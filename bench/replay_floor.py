@@ -32,7 +32,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import bench_replay as br  # noqa: E402
+import replay_logs as br  # noqa: E402
 from anchor_script import boards, detect  # noqa: E402
 
 RESULTS = br.ROOT / "bench" / "results" / "replay_floor.md"
