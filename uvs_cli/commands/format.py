@@ -63,6 +63,13 @@ def print_json(data: Any) -> None:
 def write_json(path: Path, data: Any) -> None:
     write_text(path, json.dumps(_jsonable(data), indent=2, default=str) + "\n")
 
+class LogFormat(str, Enum):
+    """A log or output format: MCAP, ROS 1 bag, ROS 2 bag (MCAP storage)."""
+    mcap = "mcap"
+    rosbag1 = "rosbag1"
+    rosbag2 = "rosbag2"
+
+
 class Compression(str, Enum):
     auto = "auto"
     zstd = "zstd"

@@ -6,11 +6,10 @@ import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
-from enum import Enum
 
 import typer
 
-from uvs_cli.commands.format import (Compression, config_with_warnings, dict_table, fmt, jobs_option,
+from uvs_cli.commands.format import (Compression, LogFormat, config_with_warnings, dict_table, fmt, jobs_option,
                                      print_json, write_json)
 from uvs_cli.commands.shell import EXIT_CHECK_FAILED, app, console, errors, fresh_process, one_line
 from uvs_cli.errors import LogError, UvsError
@@ -40,11 +39,6 @@ def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
     shown["warnings"] = f"{n_warn}, printed below" if n_warn else []
     return shown
 
-class OutFormat(str, Enum):
-    mcap = "mcap"
-    rosbag1 = "rosbag1"
-    rosbag2 = "rosbag2"
-
 
 @app.command(short_help="Run the controller over a log; write OUT (MCAP, ROS 1 or ROS 2 bag).")
 @errors
@@ -52,7 +46,7 @@ def replay(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML (see docs/reference.md)."),
     out: Optional[str] = typer.Option(None, "-o", "--out", metavar="OUT", help="OUT.mcap (MCAP), OUT.bag (ROS 1 bag) or a folder OUT/ (ROS 2 bag, MCAP storage) [default: <LOG stem>.uvs.mcap beside LOG]."),
-    out_format: Optional[OutFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
+    out_format: Optional[LogFormat] = typer.Option(None, "--out-format", help="Output format, instead of the one OUT's name implies."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
     jobs: Optional[int] = typer.Option(None, "-j", "--jobs", min=1, metavar="N", help="Worker processes for detection and measuring, each on one core, beside the main process, which reads, tracks a points, dots or faces target, writes and measures too: N + 1 cores at most [default and most: the number of cores]."),
     topic: Optional[str] = typer.Option(None, "--topic", metavar="TOPIC", help="The image topic, overriding the config's topic: (needed when the log has several and the config names none)."),

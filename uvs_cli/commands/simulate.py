@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from uvs_cli.commands.format import config_with_warnings, dict_table, print_json
+from uvs_cli.commands.format import LogFormat, config_with_warnings, dict_table, print_json
 from uvs_cli.commands.shell import app, console, errors
-
-
-class SimFormat(str, Enum):
-    mcap = "mcap"
-    rosbag1 = "rosbag1"
-    rosbag2 = "rosbag2"
 
 
 @app.command(short_help="Write a closed-loop synthetic log with ground truth.")
@@ -23,7 +16,7 @@ class SimFormat(str, Enum):
 def simulate(
     config: Path = typer.Option(..., "-c", "--config", metavar="CONFIG", help="Configuration YAML with a `simulation:` section."),
     out: str = typer.Option(..., "-o", "--out", metavar="LOG", help="The synthetic log to write: LOG.mcap, LOG.bag (ROS 1) or a folder LOG/ (ROS 2 bag, MCAP storage)."),
-    fmt: Optional[SimFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
+    fmt: Optional[LogFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
     force: bool = typer.Option(False, "--force", help="Replace LOG if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
