@@ -61,6 +61,16 @@ def _replay(log: Path, config: Path, out: Path, *extra: str):
     return runner.invoke(app, ["replay", str(log), "-c", str(config), "-o", str(out), "-j", "1", "--json", *extra])
 
 
+def test_a_one_message_image_topic_is_not_a_camera_stream(tmp_path_factory, tmp_path):
+    """The approach log holds its camera stream and /sim/desired_image, one image: without
+    ``topic:`` the stream is the camera, as the docs say ("the only camera topic")."""
+    log = short_log(tmp_path_factory.mktemp("one_stream"))
+    out = tmp_path / "out.mcap"
+    res = _replay(log, _config(tmp_path, None), out)
+    assert res.exit_code == 0, res.stderr
+    assert channel_metadata(out, "/uvs/state")["topic"] == CAMERA
+
+
 def test_several_image_topics_need_one_named_and_the_message_says_how(two_cameras, tmp_path):
     res = _replay(two_cameras, _config(tmp_path, None), tmp_path / "out.mcap")
     assert res.exit_code == 2

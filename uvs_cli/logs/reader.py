@@ -183,8 +183,9 @@ class LogReader:
         return LogError(f"{self.path}: {what}")
 
     def choose_topic(self, topic: str | None = None) -> str:
-        """The config's topic, else the only image topic; LogError listing topics otherwise
-        (and what reading found wrong with the file, if anything)."""
+        """The config's topic, else the only image topic, or the only one with more than one
+        message; LogError listing topics otherwise (and what reading found wrong with the file,
+        if anything)."""
         images = self.image_topics()
         if topic is not None:
             if topic not in {t.topic for t in self.topics()}:
@@ -194,9 +195,12 @@ class LogReader:
                                f"{', '.join(images) or 'none'}")
             self._chosen = topic
             return topic
-        if len(images) == 1:
-            self._chosen = images[0]
-            return images[0]
+        # a one-message image topic (a reference picture such as /sim/desired_image) is not a
+        # camera stream: the only topic with more is the camera
+        streams = [t.topic for t in self.topics() if t.topic in images and t.count > 1]
+        if len(images) == 1 or len(streams) == 1:
+            self._chosen = images[0] if len(images) == 1 else streams[0]
+            return self._chosen
         if not images:
             listed = ", ".join(f"{t.topic} ({t.type})" for t in self.topics()) or "no topics at all"
             raise self.missing(f"no image topic; topics: {listed}")
