@@ -240,3 +240,18 @@ def test_a_rig_without_charuco_corners_or_with_one_board_is_told_apart():
     assert doc is None and "no ChArUco board's chessboard corners" in why, why
     doc, why = charuco_target_doc(rig, [image])
     assert doc is None and why.startswith("one ChArUco board of DICT_4X4_50 seen"), why
+
+
+def test_a_target_that_names_no_file_is_bad_input_and_nothing_is_written(tmp_path):
+    """--target with a typo in its path: exit 2 in one line naming it, no config written (a
+    target that exists but does not load yet, a faces target awaiting its sizes, is written into
+    the config with what is missing said)."""
+    log = ROOT / "fixtures" / "logs" / "approach.mcap"
+    r = _uvs("init", str(log), "-o", "a.yaml", "--target", "nonexist.target.yaml", cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nonexist.target.yaml: --target: no such file" in lines[0], r.stderr
+    assert not (tmp_path / "a.yaml").exists()
+    (tmp_path / "faces.target.yaml").write_text("kind: faces\n")       # exists, does not load
+    r = _uvs("init", str(log), "-o", "a.yaml", "--target", "faces.target.yaml", cwd=tmp_path)
+    assert r.returncode == 0 and "still missing" in r.stdout, r.stdout + r.stderr
