@@ -66,4 +66,4 @@ def test_the_documented_example_runs(tmp_path):
     r = subprocess.run([sys.executable, "example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.startswith("101 of 101 frames valid; converged after ")
-    assert (tmp_path / "approach.uvs.mcap").is_file()
+    assert (tmp_path / "approach.api.uvs.mcap").is_file()
