@@ -350,6 +350,16 @@ def test_unreadable_files(tmp_path, text, want):
     assert str(info.value).startswith(f"{p}: {want}") and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("log, what", [("logs/approach.mcap", "an MCAP log"), ("logs/approach.bag", "a ROS 1 bag"),
+                                       ("logs/approach_ros2/approach_ros2.db3", "a ROS 2 bag's database")])
+def test_a_log_given_as_the_config_is_said_to_be_one(log, what):
+    """`-c LOG` by mistake: the line says it is a log, not that the YAML has a bad character."""
+    path = FIXTURES / log
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(info.value) == f"{path}: is {what}, not a config YAML (uvs replay LOG -c CONFIG)"
+
+
 def test_directory_is_not_a_config(tmp_path):
     with pytest.raises(ConfigError, match="is a directory"):
         load_config(tmp_path)

@@ -67,6 +67,11 @@ __all__ = [
 ]
 
 
+# a log given where the config goes (-c LOG): said so, not as bad YAML (the readers are not
+# imported here: calibrate-bounds reads configs without them)
+_LOG_MAGIC = ((b"\x89MCAP", "an MCAP log"), (b"#ROSBAG", "a ROS 1 bag"), (b"SQLite format 3\x00", "a ROS 2 bag's database"))
+
+
 def _read(path: Path | str) -> tuple[Ctx, bytes, dict[str, Any]]:
     path = Path(path)
     ctx = Ctx(path)
@@ -78,6 +83,9 @@ def _read(path: Path | str) -> tuple[Ctx, bytes, dict[str, Any]]:
         raise ctx.err("", "is a directory, not a YAML file") from None
     except OSError as exc:
         raise ctx.err("", f"cannot read: {exc.strerror or exc}") from None
+    for magic, what in _LOG_MAGIC:
+        if data.startswith(magic):
+            raise ctx.err("", f"is {what}, not a config YAML (uvs replay LOG -c CONFIG)")
     try:
         doc = yaml.safe_load(data)
     except yaml.MarkedYAMLError as exc:
