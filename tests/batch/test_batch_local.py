@@ -236,3 +236,16 @@ def test_a_log_submitted_to_a_pool_just_broken_is_run_again(tmp_path, short_logs
     engines.local_pool(tasks, 2, retries=2, on_result=on_result)
     assert sorted(results) == [0, 1, 2]
     assert all(len(v) == 1 and v[0].status == "ok" for v in results.values()), results
+
+
+def test_a_failed_log_outside_the_working_folder_is_named_once_as_given(tmp_path):
+    """A log given as ../logs/bad.mcap: its failed line names it so, once (the message from
+    the reader names it by its full path)."""
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "bad.mcap").write_bytes(b"not a log at all")
+    (tmp_path / "work").mkdir()
+    r = subprocess.run(uvs_cmd() + ["batch", "../logs/bad.mcap", "-c", str(CONFIG), "-o", "out", "-j", "1"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path / "work")
+    assert r.returncode == 1, r.stdout + r.stderr
+    [line] = [ln for ln in r.stdout.splitlines() if ln.startswith("failed:")]
+    assert line.startswith("failed: ../logs/bad.mcap: not a log") and str(tmp_path) not in line, line

@@ -114,8 +114,18 @@ def _print_batch(outcome: Any) -> None:
             detail = one_line(r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid")
             if r.status == "below_min_valid":
                 detail = f"{r.valid}/{r.frames} frames valid, below --min-valid"
+            detail = _as_given(detail, r.log)
             line = f"{r.status}: {detail}" if detail.startswith(r.log) else f"{r.status}: {r.log}: {detail}"
             con.print(line, markup=False, highlight=False)
     counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
     n = len(outcome.results)
     con.print(f"{n} log{'s' if n != 1 else ''}: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
+
+
+def _as_given(detail: str, log: str) -> str:
+    """``detail`` with the log named as it was given when the message names it by its full path
+    (a log outside the working folder: '../logs/a.mcap', not that and its full path after it)."""
+    if "://" in log:
+        return detail
+    full = str(Path(log).expanduser().resolve())
+    return log + detail[len(full):] if detail.startswith(full + ":") else detail
