@@ -227,8 +227,8 @@ def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds:
         "# three pairs or more where you can; no three of the families' directions on one plane).",
     ]
     if failed:
-        lines.append(f"# {failed} point(s) have no sub-pixel corner of their own: their lines say why (a failed")
-        lines.append("# refinement leaves a point where it was proposed or clicked): move or drop them.")
+        lines.append(f"# {failed} point(s) have no sub-pixel corner of their own, marked on their lines (no corner")
+        lines.append("# refined there: the point stays where it was proposed or clicked): move or drop them.")
     lines += ["kind: points", f"frame: {frame_key(frame_label, frame_seconds)}", "points:"]
     for i, (n, (u, v), good) in enumerate(zip(names, xy, ok)):
         note = f"  # {i}" if good else f"  # {i}: {why.get(i, 'refinement failed, kept as proposed or clicked')}"
