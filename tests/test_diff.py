@@ -87,6 +87,30 @@ def test_a_changed_number_is_named_by_channel_field_frame_and_time(tmp_path):
     assert "made with another" not in r.message      # the same config, target and inputs
 
 
+def test_equal_outputs_made_from_other_inputs_say_so(tmp_path):
+    """The same numbers from an output whose /uvs/state metadata names another topic and config
+    (a golden file checked against a run of another config): equal, and the line says what
+    differs in how they were made."""
+    out = tmp_path / "other_inputs.mcap"
+    with open(GOLDEN, "rb") as f, open(out, "wb") as g:
+        w = Writer(g, compression=CompressionType.NONE)
+        w.start()
+        schemas, channels = {}, {}
+        for sch, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            if ch.id not in channels:
+                if sch.id not in schemas:
+                    schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                meta = dict(ch.metadata)
+                if ch.topic == "/uvs/state":
+                    meta.update(topic="/camera2/image_raw", config_sha256="0" * 64)
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas[sch.id], meta)
+            w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    r = diff_outputs(GOLDEN, out)
+    assert r.equal and r.message.endswith("; made with another config_sha256, topic"), r.message
+    assert "made with another" not in diff_outputs(GOLDEN, GOLDEN).message
+
+
 def test_outputs_of_other_configs_say_so_and_plain_numbers_carry_no_unit():
     """The shipped golden files of two fixture logs differ in config and inputs: the report says
     which of those differ (a difference then says little about the code); α, q̄ are plain

@@ -444,6 +444,9 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         msg = f"equal within the tolerances ({counts_txt} messages)"
     if not diffs:
         msg += f"; {NOT_COMPARED}"
+        other = _made_differently(Path(a), Path(b))
+        if other:   # equal, but not from the same inputs: say so (a golden check of another config)
+            msg += "; " + other.strip(" ()")
     return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol})
 
 
