@@ -9,6 +9,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
+import pytest
 import yaml
 from mcap.reader import make_reader
 
@@ -41,6 +42,8 @@ def _replay_config(tmp: Path) -> Path:
     return path
 
 
+# a simulation and two replays: CI's slow set
+@pytest.mark.slow
 def test_replay_of_a_simulated_log_keeps_its_uvs_channels_on_input_topics(tmp_path: Path) -> None:
     sim, out = tmp_path / "sim.mcap", tmp_path / "out.mcap"
     subprocess.run(["uvs", "simulate", "-c", str(_short_sim_config(tmp_path)), "-o", str(sim),

@@ -102,6 +102,8 @@ def test_a_log_that_is_not_an_output_is_bad_input(tmp_path):
         make_report(ROOT / "fixtures" / "logs" / "approach.mcap", tmp_path / "r.png")
 
 
+# a fresh replay of the faults log and two reports: CI's slow set (the report itself: test_report_png_is_written)
+@pytest.mark.slow
 def test_quality_panel_reads_levels_and_thresholds(tmp_path):
     """A fresh replay of the faults log: /uvs/quality levels (the bad image is ERROR, the frame
     after the hole WARN) and each rule's value against its threshold, as the panel plots them."""

@@ -48,6 +48,8 @@ def test_info_json_lists_the_camera_topic(tiny):
     assert r.exit_code == 0 and tiny["doc"]["topic"] in r.stdout
 
 
+# replay, diff and report end to end through the CLI: CI's slow set (each alone is in the default run)
+@pytest.mark.slow
 def test_replay_summary_diff_report(tiny):
     out = tiny["dir"] / "a.uvs.mcap"
     summary = tiny["dir"] / "summary.json"

@@ -6,9 +6,13 @@ import csv
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
+# a whole (tiny) study with its plots: CI's slow set
+@pytest.mark.slow
 def test_uvs_compare_tiny_study_writes_csv_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "results"
     run = subprocess.run(

@@ -61,6 +61,8 @@ def test_calibrate_bounds_json(tmp_path):
     assert data["ok"] is False and not all(c["ok"] for c in data["conditions"])
 
 
+# a simulation, a replay and a report: CI's slow set
+@pytest.mark.slow
 def test_simulate_report_and_info_json(tmp_path):
     r = _uvs("simulate", "-c", str(short_sim_config(tmp_path)), "-o", "sim.mcap", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr

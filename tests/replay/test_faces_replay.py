@@ -123,6 +123,8 @@ def test_faces_given_at_a_later_frame_and_two_workers_give_the_same_output(scene
     assert max(err) < ROT_TOL_DEG["causal", "best"], np.round(err, 3)     # measured 0.029°
 
 
+# a faces log rendered and replayed: CI's slow set
+@pytest.mark.slow
 def test_desired_last_with_a_face_lost_is_known_again_as_the_desired_image(tmp_path):
     """A 60° turn in which the front face leaves the view: with desired last, the replay still
     knows its last frame for the desired image (desired_frame; e = 0 there by construction)."""
