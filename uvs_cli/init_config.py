@@ -257,7 +257,8 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
     if target is not None and not Path(target).is_file():
         # a target that does not load yet (a faces target awaiting its sizes) is still written
         # into the config, with what is missing said; a path that names no file is a typo
-        raise UvsError(f"{target}: --target: {'a folder, not a target file' if Path(target).is_dir() else 'no such file'}")
+        what = "a folder, not a target file" if Path(target).is_dir() else "no such file"
+        raise UvsError(f"{target}: --target: {what}")
     for p in ([out] if target is not None else [out, target_out]):
         if p.exists() and not force:
             raise UvsError(f"{p}: already exists (use --force to replace it)")
