@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import typer
-from rich.table import Table
 
 from uvs_cli.commands.format import Compression, config_with_warnings, fmt
 from uvs_cli.commands.replay import check_calibration
@@ -100,6 +99,8 @@ def _batch_with_progress(run_batch: Callable[..., Any], opts: Any, note: Callabl
 
 def _print_batch(outcome: Any) -> None:
     con = console()
+    from rich.table import Table
+
     table = Table(title=f"uvs batch ({outcome.engine}, {outcome.seconds:.1f} s)", title_justify="left")
     for c in ("log", "status", "frames", "valid", "converged", "seconds", "tries"):
         table.add_column(c, justify="left" if c in ("log", "status", "converged") else "right",

@@ -9,10 +9,12 @@ import math
 import os
 from enum import Enum
 from pathlib import Path
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import typer
-from rich.table import Table
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 from uvs_cli.errors import UvsError
 from uvs_cli.files import write_text
@@ -26,7 +28,9 @@ def fmt(x: Any) -> str:
     return str(x)
 
 
-def dict_table(title: str, d: dict[str, Any]) -> Table:
+def dict_table(title: str, d: dict[str, Any]) -> "Table":
+    from rich.table import Table
+
     table = Table(title=title, show_header=False, title_justify="left")
     table.add_column("key", style="bold")
     table.add_column("value")

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
+
+if TYPE_CHECKING:
+    from rich.console import Console
+    from rich.table import Table
 
 from uvs_cli.commands.format import out_alias, print_json, same_file
 from uvs_cli.commands.shell import EXIT_CHECK_FAILED, app, console, errors
@@ -22,7 +24,9 @@ def _check_gain_option(name: str, value: float | None) -> None:
         raise UvsError(f"--{name}: must be > 0, got {value:g}")
 
 
-def _conditions_table(title: str, gains: Any, conditions: list[Any]) -> Table:
+def _conditions_table(title: str, gains: Any, conditions: list[Any]) -> "Table":
+    from rich.table import Table
+
     table = Table(title=title, title_justify="left")
     for c in ("gain", "value", "lower bound (31)", "formula", "ok"):
         table.add_column(c, justify="right" if c in ("value", "lower bound (31)") else "left")
@@ -36,7 +40,7 @@ def _conditions_table(title: str, gains: Any, conditions: list[Any]) -> Table:
 
 
 def _print_gain_report(source: Any, preconditioned: bool, bounds: Any, title: str,
-                       gains: Any, conditions: list[Any]) -> Console:
+                       gains: Any, conditions: list[Any]) -> "Console":
     """The report both calibrate-bounds and --check print: the bounds used, (31) line by line, the gains."""
     con = console()
     pre = ", of T·A with preconditioning" if preconditioned else ""

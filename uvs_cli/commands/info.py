@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
 from uvs_cli.commands.format import fmt
 from uvs_cli.commands.shell import app, console, errors, one_line
@@ -47,6 +46,8 @@ def info(
               f"profile {data.get('profile') or '-'}, message encodings "
               f"{', '.join(data.get('message_encodings') or []) or '-'}")
     con.print(f"{data.get('start') or '-'} to {data.get('end') or '-'} (UTC), duration {fmt(dur)} s")
+    from rich.table import Table
+
     table = Table()
     cols = ("topic", "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding")
     titles = {"message_encoding": "msg enc", "frequency_hz": "Hz"}  # narrow: topic names stay whole

@@ -21,10 +21,13 @@ import os
 import re
 import sys
 import traceback
-from typing import Any, Callable, NoReturn
+from functools import lru_cache
+from typing import TYPE_CHECKING, Any, Callable, NoReturn
 
 import typer
-from rich.console import Console
+
+if TYPE_CHECKING:   # rich is imported when something is printed, not before every command's work
+    from rich.console import Console
 
 from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError, WorkerDied
@@ -95,16 +98,23 @@ def _stdout_gone() -> NoReturn:
     raise SystemExit(EXIT_BROKEN_PIPE)
 
 
-class _Console(Console):
-    def on_broken_pipe(self) -> None:
-        self.quiet = True
-        _stdout_gone()
+@lru_cache(maxsize=1)
+def _console_class() -> type:
+    from rich.console import Console
+
+    class _Console(Console):
+        def on_broken_pipe(self) -> None:
+            self.quiet = True
+            _stdout_gone()
+
+    return _Console
 
 
-def console(stderr: bool = False) -> Console:
+def console(stderr: bool = False) -> "Console":
     # A fixed width off a terminal keeps tables readable in CI logs and pipes.
     stream = sys.stderr if stderr else sys.stdout
-    return _Console(file=stream, width=None if stream.isatty() else 120, soft_wrap=True)
+    console_class: Any = _console_class()
+    return console_class(file=stream, width=None if stream.isatty() else 120, soft_wrap=True)
 
 
 # Set by the app callback, which runs first on every invocation (also under CliRunner).
