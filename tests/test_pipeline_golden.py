@@ -182,7 +182,9 @@ def _rewrite_ros2_bag(src: Path, dst: Path, mode: str) -> None:
         w.close()
 
 
-@pytest.mark.parametrize("mode", ["none", "file", "message"])
+# one mode in the default run, the other two in CI's slow set
+@pytest.mark.parametrize("mode", [pytest.param("none", marks=pytest.mark.slow), "file",
+                                  pytest.param("message", marks=pytest.mark.slow)])
 def test_ros2_bag_with_mcap_storage_and_rosbag2_compression_gives_the_golden_output(mode, tmp_path):
     """`ros2 bag record -s mcap --compression-mode file|message`: the same frames, read through
     rosbags' decompression, replay to the MCAP fixture's golden file."""

@@ -147,6 +147,8 @@ def test_a_worker_killed_mid_batch_every_log_still_ends_with_one_correct_output(
     cluster.wait_for_workers(2)  # the nanny restarts it, for the tests after this one
 
 
+# a whole cluster run: CI's slow set (the cluster's Ctrl-C test stays in the default run)
+@pytest.mark.slow
 def test_one_corrupt_log_on_the_cluster_the_others_succeed_and_exit_1(cluster, local_replays, short, tmp_path):
     logs = _copies(tmp_path, 2, short("approach.mcap"))
     (logs / "broken.mcap").write_bytes((LOGS / "approach.mcap").read_bytes()[:3000] + b"\0" * 5000)

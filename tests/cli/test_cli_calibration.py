@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import pytest
 import yaml
 from typer.testing import CliRunner
 
@@ -80,6 +81,8 @@ def test_whole_log_measures_every_frame_with_one_camera(tmp_path):
     assert abs(float(qs[0]["camera_fx"]) - 800) < 5 and abs(float(qs[0]["camera_fy"]) - 780) < 5
 
 
+# a replay through the console script: CI's slow set
+@pytest.mark.slow
 def test_the_table_counts_the_warnings_and_stderr_gives_each_once(tmp_path):
     """In a terminal the summary table and stderr are both shown: the table says how many
     warnings there are, and each is printed once, on its own line of stderr."""

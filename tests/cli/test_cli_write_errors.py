@@ -39,7 +39,8 @@ def _run_limited(args: list[str], limit_bytes: int) -> subprocess.CompletedProce
                  marks=pytest.mark.slow),
     pytest.param("sim_ros2", ["simulate", "-c", "{short_sim}", "-o", "{out}", "--format", "rosbag2"], 300_000,
                  marks=pytest.mark.slow),
-    ("report.png", ["report", str(GOLDEN), "-o", "{out}"], 20_000),
+    # the report: CI's slow set (matplotlib's start-up; the other commands show the same rule)
+    pytest.param("report.png", ["report", str(GOLDEN), "-o", "{out}"], 20_000, marks=pytest.mark.slow),
     ("gains.yaml", ["calibrate-bounds", "-c", str(SIM_CFG), "-o", "{out}"], 100),
     ("target.yaml", ["annotate", str(LOG), "--topic", "/camera/image_raw/compressed", "-o", "{out}"], 100),
 ])

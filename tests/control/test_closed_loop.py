@@ -76,6 +76,8 @@ def _run(A, scene, config, rng, duration=DURATION):
     return out, R, x_f
 
 
+# twenty closed loops: CI's slow set (one loop of each kind stays in the default run)
+@pytest.mark.slow
 def test_theorem_1_twenty_random_cameras_and_starts():
     rng = np.random.default_rng(20240601)
     config = _config()

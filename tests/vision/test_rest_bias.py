@@ -117,6 +117,8 @@ def _split(replays, n_frames: int = N_FRAMES):
     return trk, det, rest
 
 
+# two replays of a rendered resting scene: CI's slow set (bench_replay's accuracy table scores it too)
+@pytest.mark.slow
 def test_default_replay_at_rest_is_as_accurate_as_no_track(replays):
     trk, det, rest = _split(replays)
     rest_trk, rest_det = np.median(trk[rest]), np.median(det[rest])
