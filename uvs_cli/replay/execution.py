@@ -286,7 +286,11 @@ class WriterThread:
         """Wait until every queued call ran (or, with ``discard``, drop what is left)."""
         self._discard = discard
         if discard:  # after an exception: never wait on the writer
-            self._q.put_nowait(None)
+            # and never touch the queue: a Ctrl-C that landed inside the main thread's put()
+            # can leave the queue's lock held for good, and a put here then blocks forever
+            # (caught in a stack dump: this put and the writer's get both waiting on that lock).
+            # The writer polls _discard, so it stops by itself unless that lock holds it too
+            # (a daemon thread: it does not keep the process alive)
             self._thread.join(DISCARD_JOIN_S)
             return
         self._q.put(None)
