@@ -71,7 +71,8 @@ def test_a_signal_mid_run_leaves_no_output(tmp_path, sig, group, code, line):
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     # one line, and nothing after it: no traceback, no resource tracker 'leaked semaphore' warning
-    assert final_lines(_stderr_and_group_gone(proc)) == [line]
+    # and the output it did not write, named as given
+    assert final_lines(_stderr_and_group_gone(proc)) == [f"{line}: {out} not written"]
 
 
 def test_killed_replay_leaves_no_worker_behind(tmp_path):

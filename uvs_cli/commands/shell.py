@@ -206,9 +206,10 @@ def errors(func: Callable[..., Any]) -> Callable[..., Any]:
             # writers have already removed their temporary files; 130 = killed by SIGINT, not
             # click's "Aborted!" with exit 1, which would read as "a check failed"
             _traceback()
-            if isinstance(exc, Terminated):
-                raise fail("terminated", EXIT_TERMINATED) from None
-            raise fail("interrupted", EXIT_INTERRUPTED) from None
+            word, code = ("terminated", EXIT_TERMINATED) if isinstance(exc, Terminated) \
+                else ("interrupted", EXIT_INTERRUPTED)
+            what = "; ".join(getattr(exc, "__notes__", ()))  # the output left unwritten (OutputWriter)
+            raise fail(f"{word}: {what}" if what else word, code) from None
         except WorkerDied as exc:  # not a bug of ours to show a traceback of: say what happened
             _traceback()
             raise fail(str(exc), EXIT_INTERNAL) from None

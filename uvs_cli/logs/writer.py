@@ -253,6 +253,9 @@ class OutputWriter:
                 raise
         else:  # includes KeyboardInterrupt
             self.abort()
+            if isinstance(exc, KeyboardInterrupt):
+                # for the interrupted command's one line: what it did not write
+                exc.add_note(f"{self._shown} not written")
 
     # -- registration ------------------------------------------------------------------------
     def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
