@@ -168,7 +168,9 @@ def test_frames_measured_together_are_measured_as_alone(target, rig, poses, fram
     """measure_many (a replay segment's frames at once) against measure on each frame: rendered
     frames along a path to the goal, the goal itself (the pinhole gate leaves it to rigid), a
     frame with one board hidden (no pinhole start: rigid), one with no target, and every
-    estimator. The same status, estimator and quality record, R̄ and α to rounding."""
+    estimator. The same status, estimator and quality record, R̄ and α to the last bit: the
+    batched fits run frames of as many corners together, unpadded, so a frame's numbers do not
+    depend on the others in its batch (nor on how the replay cuts a log into tasks)."""
     from uvs_cli.geometry.se3 import exp_so3
     from uvs_cli.vision.estimators import measure_many
 
@@ -182,19 +184,19 @@ def test_frames_measured_together_are_measured_as_alone(target, rig, poses, fram
     des = frames[1]
     hidden = FrameCorners((cur[0].boards[0], BoardCorners.empty()), SIZE)
     empty = FrameCorners((BoardCorners.empty(), BoardCorners.empty()), SIZE)
-    batch = cur + [des, hidden, empty, cur[1]]
+    b0 = cur[2].boards[0]
+    keep = np.arange(len(b0.ids)) % 5 != 0          # some corners of one board not seen
+    partial = FrameCorners((BoardCorners(b0.ids[keep], b0.xy[keep], b0.tracked[keep]), cur[2].boards[1]), SIZE)
+    batch = cur + [des, hidden, empty, cur[1], partial]
     for estimator in ("best", "rigid", "paper"):
         together = measure_many(target, batch, des, estimator)
         alone = [measure(target, f, des, estimator) for f in batch]
         for a, b in zip(together, alone):
             assert (a.status, a.estimator) == (b.status, b.estimator)
-            assert a.quality.keys() == b.quality.keys()
-            for key, v in b.quality.items():
-                assert a.quality[key] == pytest.approx(v, rel=1e-6, abs=1e-9), key
-            if b.rbar is not None:
-                np.testing.assert_allclose(a.rbar, b.rbar, rtol=0, atol=1e-9 * np.abs(b.rbar).max())
-            if b.alpha is not None:
-                np.testing.assert_allclose(a.alpha, b.alpha, rtol=1e-9)
+            assert a.quality == b.quality
+            for name in ("rbar", "alpha", "points"):
+                x, y = getattr(a, name), getattr(b, name)
+                assert (x is None and y is None) or np.array_equal(x, y), name
         if estimator == "best":
             q = [r.quality for r in together]
             assert "pinhole_rejected" not in q[0] and q[5].get("pinhole_rejected") == 1.0

@@ -266,16 +266,28 @@ def board_homographies(items: Sequence[tuple[BoardSpec, BoardCorners]]
 def refine_homographies(problems: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
     """refine_homography of each (b, xy, H0), the fits of five points or more run together
     (geometry.lsq.levenberg_marquardt_batch, with the same gauge: each takes the steps it takes
-    alone). Points are padded to the largest count with copies of a real one, weighted zero."""
+    alone, to the last bit: fits of as many points are run together)."""
     out: list[np.ndarray | None] = [None] * len(problems)
     fit = [i for i, (b, _, _) in enumerate(problems) if len(b) >= 5]
     for i, (b, _, H0) in enumerate(problems):
         if len(b) < 5:
             out[i] = H0
-    if len(fit) == 1:
-        out[fit[0]] = refine_homography(*problems[fit[0]])
-    if len(fit) < 2:
-        return out  # type: ignore[return-value]
+    # the fits of as many points together, so that none is padded: a padded fit's matrix
+    # products sum in another order, and its last bit would depend on the others in its batch
+    by_size: dict[int, list[int]] = {}
+    for i in fit:
+        by_size.setdefault(len(problems[i][0]), []).append(i)
+    for same in by_size.values():
+        for i, H in zip(same, _refine_same_size([problems[i] for i in same])):
+            out[i] = H
+    return out  # type: ignore[return-value]
+
+
+def _refine_same_size(problems: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """refine_homographies of fits of as many points (five or more) each: batched even when
+    alone, so that a fit gives the same bits in a batch of any size."""
+    fit = list(range(len(problems)))
+    out: list[np.ndarray | None] = [None] * len(problems)
     m = max(len(problems[i][0]) for i in fit)
     k = len(fit)
     B, O, W = np.zeros((k, m, 3)), np.zeros((k, m, 2)), np.zeros((k, m))

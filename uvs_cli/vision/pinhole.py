@@ -101,6 +101,13 @@ class _Model:
         """Which (board, image) blocks have corners: models alike in it can be batched."""
         return tuple(int(len(g) > 0) for grid in self.grids for g in (grid[0], grid[2]))
 
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        """How many corners each (board, image) block has: models alike in it are batched with
+        no padding, so that a fit's last bit does not depend on the others in its batch (the
+        matrix products over a padded block sum in another order)."""
+        return tuple(len(g) for grid in self.grids for g in (grid[0], grid[2]))
+
     def unpack(self, x: np.ndarray):
         f0 = self.f0
         A = np.array([[x[0], x[2], x[3]], [0.0, x[1], x[4]], [0.0, 0.0, 1.0 / f0]]) * f0
@@ -427,7 +434,7 @@ def pinhole_fit(specs: Sequence, cur_boards: Sequence, des_boards: Sequence,
 def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITERATIONS) -> list[PinholeFit]:
     """The fits of ``starts`` (pinhole_start's): each gated by the σ of its focal lengths at
     the start (MAX_SIGMA_F; a start the gate does not pass stays where it is, 0 iterations,
-    not converged), then fitted. Starts of the same shape are gated and fitted at once
+    not converged), then fitted. Starts of the same sizes are gated and fitted at once
     (_BatchModel, geometry.lsq.levenberg_marquardt_batch: the same steps each would take
     alone, only the arithmetic shared). A start alone takes the same batched path, so a frame
     measured alone (ServoStep.frame, measure) and with its segment (measure_many) agree to the
@@ -435,7 +442,7 @@ def pinhole_solve(starts: Sequence[PinholeStart], max_iterations: int = MAX_ITER
     out: list[PinholeFit | None] = [None] * len(starts)
     groups: dict[tuple, list[int]] = {}
     for i, st in enumerate(starts):
-        groups.setdefault((st.model.n_par, st.model.shape, st.A_fixed is not None), []).append(i)
+        groups.setdefault((st.model.n_par, st.model.sizes, st.A_fixed is not None), []).append(i)
     for key, idx in groups.items():
         if key[2]:
             for i, fit in zip(idx, _solve_known([starts[i] for i in idx], max_iterations)):
