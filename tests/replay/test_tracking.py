@@ -46,3 +46,83 @@ def test_segments_start_at_0_10_then_every_20_for_every_way_of_cutting_a_log():
         frames = [r for r in raws if r.topic == "/cam"]
         firsts = [frames.index(s.raws[0]) for s in streamed]
         assert firsts == [k for k in range(len(frames)) if starts_segment(k)]
+
+
+def _approach():
+    from pathlib import Path
+
+    from uvs_cli.config import load_config
+
+    root = Path(__file__).resolve().parents[2]
+    return root / "fixtures/logs/approach.mcap", load_config(root / "fixtures/configs/replay_approach.yaml")
+
+
+def test_segments_measured_together_give_the_frames_measured_one_segment_at_a_time():
+    """frames.run_segments (consecutive segments in one task, their frames measured in one
+    call) against run_segment of each: the same corners and measurements to the last bit, on a
+    real rendered log, by the estimator and with a known camera."""
+    from dataclasses import replace
+
+    from uvs_cli.logs.mcap_index import channel_records, locate
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.replay.desired import find_desired
+    from uvs_cli.replay.frames import Job, run_segment, run_segments, segments_of_locs
+    from uvs_cli.vision.camera import CameraModel
+
+    log, cfg = _approach()
+    target = cfg.load_target()
+    reader = open_log(log)
+    topic = reader.choose_topic(cfg.topic)
+    goal = find_desired(reader, topic, target, cfg, log, "best", False)
+    summary = reader.mcap_summary()
+    locs = locate(log, summary, topic)
+    job = Job(str(log), channel_records(summary, {x.channel_id for x in locs}), str(cfg.target), goal.corners,
+              "best", cfg.max_track_frames)
+    segs = tuple(segments_of_locs(locs))[1:4]            # frames 10-29, 30-49, 50-69
+    A = np.array([[800.0, 4.0, 330.0], [0.0, 780.0, 235.0], [0.0, 0.0, 1.0]])
+    known = CameraModel(A, np.full(5, 1e-4), 12, 1, True, 0.1)
+    for j in (job, replace(job, measure="camera", camera=known)):
+        together = run_segments(j, segs, target)
+        alone = [run_segment(j, s, target) for s in segs]
+        assert len(together) == len(alone) == 3
+        for (fa, ca, ka), (fb, cb, kb) in zip(together, alone):
+            assert ca == cb and ka == kb and len(fa) == len(fb) == 20
+            for a, b in zip(fa, fb):
+                assert a.status == b.status and a.camera_version == b.camera_version
+                assert a.vision is not None and a.vision.status == b.vision.status == "ok"
+                for name in ("rbar", "alpha", "points"):
+                    assert np.array_equal(getattr(a.vision, name), getattr(b.vision, name)), name
+                assert a.vision.quality == b.vision.quality
+
+
+def test_tasks_hold_three_segments_but_the_last_few_go_one_by_one():
+    from uvs_cli.replay.run import GROUP_SEGMENTS, TAIL_SEGMENTS, _group_size
+
+    assert (GROUP_SEGMENTS, TAIL_SEGMENTS) == (3, 2)
+    for n, jobs in ((1, 1), (5, 2), (6, 1), (6, 2), (45, 2), (46, 8)):
+        i, sizes = 0, []
+        while i < n:                        # the tasks as the replay hands them out
+            sizes.append(min(_group_size(i, n, jobs), n - i))
+            i += sizes[-1]
+        tail = min(n, TAIL_SEGMENTS * jobs)
+        assert sum(sizes) == n and max(sizes) <= 3 and sizes[-tail:] == [1] * tail
+        if n >= TAIL_SEGMENTS * jobs + 3:
+            assert sizes[0] == 3
+
+
+def test_per_frame_replays_are_the_same_bits_for_one_and_two_workers(tmp_path):
+    """Measured where they are tracked (calibration per-frame), the approach log's segments go
+    to the workers in tasks of three and of two for -j 1 and -j 2: the same output."""
+    from dataclasses import replace
+
+    from uvs_cli.logs.readback import read_derived
+    from uvs_cli.replay.run import ReplayOptions, replay
+
+    log, cfg = _approach()
+    cfg = replace(cfg, calibration="per-frame")
+    outs = []
+    for jobs in (1, 2):
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / f"j{jobs}.mcap", jobs=jobs))
+        outs.append(read_derived(tmp_path / f"j{jobs}.mcap"))
+    for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/annotations"):
+        assert outs[0][topic] == outs[1][topic], topic

@@ -40,7 +40,7 @@ from uvs_cli.vision.target import load_target
 if TYPE_CHECKING:
     from uvs_cli.replay.execution import WarmUp
 
-__all__ = ["decode_detect", "detect_in_worker", "run_segment", "measure_segment", "Segment", "Job", "frame_pool",
+__all__ = ["decode_detect", "detect_in_worker", "run_segment", "run_segments", "measure_segment", "Segment", "Job", "frame_pool",
            "segments_of_locs", "segments_of_raws", "tracking_enabled", "TRACK_ENV", "WORKER_PRELOAD"]
 
 TRACK_ENV = "UVS_TRACK"  # "0": detect every frame (the detect-then-fill-in replay)
@@ -171,9 +171,36 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
     """Decode, track and measure one segment's frames (in a worker, or in the main process
     with its own ``target``). Also returns the chunks whose CRC it checked (offset -> '' or why
     damaged), so the copy of the input need not read them again."""
+    return run_segments(job, (seg,), target)[0]
+
+
+def run_segments(job: Job, segs: tuple[Segment, ...], target: Any = None) -> list[SegmentResult]:
+    """run_segment of each of ``segs``, each tracked on its own, their frames measured in one
+    call: the same numbers to the last bit (a frame's measurement does not depend on the frames
+    batched with it), for less of the interpreter's work a frame. A measuring call has a fixed
+    cost (the batched fits' iterations): with a settled camera, 60 frames at once took 3.6 ms a
+    frame against 4.2 ms in twenties."""
+    target = target if target is not None else _target(job.target_path)
+    tracked = [_track_segment(job, seg, target) for seg in segs]
+    if job.measure != "later":
+        camera = job.camera if job.measure == "camera" and job.camera is not None and job.camera.determined else None
+        where = [(s, i) for s, t in enumerate(tracked) for i in t[3]]
+        homs = None if not job.views else [h for t in tracked for h in t[4]]
+        vrs = _measure_together(target, job, [tracked[s][0][i].corners for s, i in where], camera, homs)
+        for (s, i), vr in zip(where, vrs):
+            out = tracked[s][0]
+            out[i] = replace(out[i], vision=vr, camera_version=camera.version if camera is not None else 0,
+                             homs=None)
+    return [(out, counts, checked) for out, counts, checked, _, _ in tracked]
+
+
+def _track_segment(job: Job, seg: Segment, target: Any
+                   ) -> tuple[list[FrameInput], Counts, dict[int, str], list[int], list[Any]]:
+    """One segment's frames decoded and tracked (with their camera views when ``job.views``):
+    (frames, counts, chunks checked, the indices of the frames with corners, their board
+    homographies when ``job.views``, else [])."""
     import cv2
 
-    target = target if target is not None else _target(job.target_path)
     checked: dict[int, str] = {}
     if seg.locs:
         pairs = read_located(Path(job.path), list(seg.locs), job.channels, job.validate_crc, checked)
@@ -205,19 +232,14 @@ def run_segment(job: Job, seg: Segment, target: Any = None) -> SegmentResult:
         out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),
                               corners=corners))
     ok = [i for i, s in enumerate(out) if s.status == Status.OK]
-    homs = None
+    homs: list[Any] = []
     if job.views:   # the homographies once, for the views and the measurement alike
         nb = len(target.boards)
         flat = board_homographies([(target.boards[b], out[i].corners.boards[b]) for i in ok for b in range(nb)])
         homs = [flat[nb * j:nb * (j + 1)] for j in range(len(ok))]
         for i, h in zip(ok, homs):
             out[i] = replace(out[i], view=camera_view(target, out[i].corners, h), homs=h)
-    if job.measure != "later":
-        camera = job.camera if job.measure == "camera" and job.camera is not None and job.camera.determined else None
-        for i, vr in zip(ok, _measure_together(target, job, [out[i].corners for i in ok], camera, homs)):
-            out[i] = replace(out[i], vision=vr, camera_version=camera.version if camera is not None else 0,
-                             homs=None)
-    return out, fe.counts, checked
+    return out, fe.counts, checked, ok, homs
 
 
 def _measure_together(target: Any, job: Job, corners: list[Any], camera: Any, homs: Any = None) -> list[Any]:

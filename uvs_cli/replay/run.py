@@ -16,15 +16,16 @@ from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import partial
+from itertools import islice
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 # numpy and OpenCV before uvs_cli.workers (replay.execution): workers counts the native threads
 # that exist when it is imported, and forks only while no more have started
 from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker, frame_pool, measure_segment,
-                                   run_segment, segments_of_locs, segments_of_raws, tracking_enabled)
+                                   run_segments, segments_of_locs, segments_of_raws, tracking_enabled)
 from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
-from uvs_cli.replay.tracking import image_key
+from uvs_cli.replay.tracking import image_key, segment_starts
 from uvs_cli.vision.target_kind import kind_of
 
 from uvs_cli.errors import UvsError
@@ -45,6 +46,8 @@ Progress = Callable[[int, "int | None"], None]
 
 PER_WORKER = 2          # segments queued for a worker at most, when they carry their pixels (a bag)
 PER_WORKER_LOCATED = 8  # ... when they are located in the input: a few numbers a frame
+GROUP_SEGMENTS = 3      # located segments in one task when a worker measures them too ...
+TAIL_SEGMENTS = 2       # ... except over this many segments a worker at the end of the log
 
 
 @dataclass
@@ -238,16 +241,21 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
         job = Job("", {}, str(cfg.target), run.goal.corners, run.step.estimator, cfg.max_track_frames,
                   des_key=key, **how)
         segs = segments_of_raws(reader.iter_raw(), run.topic, run.writer.copy)
-    sent: deque[tuple[Segment, bool]] = deque()
+    sent: deque[tuple[tuple[Segment, ...], bool]] = deque()
+    n_segs = len(segment_starts(len(locs))) if plan is not None and locs is not None else None
 
     def tasks() -> Iterator[Task]:
-        for seg in segs:
+        it = iter(segs)
+        for seg in it:
             # once the causal Â has settled it is the Â of every later frame: a segment is
             # measured with it where it is tracked, without its camera views (the same numbers)
             settled = run.step.camera.settled() if job.measure == "later" else None
             seg_job = job if settled is None else replace(job, measure="camera", camera=settled, views=False)
-            sent.append((seg, settled is not None))
-            yield Task(run_segment, partial(run_segment, target=run.goal.target), (seg_job, seg))
+            group = (seg,)
+            if seg_job.measure != "later" and n_segs is not None:
+                group += tuple(islice(it, _group_size(seg.index, n_segs, run.jobs) - 1))
+            sent.append((group, settled is not None))
+            yield Task(run_segments, partial(run_segments, target=run.goal.target), (seg_job, group))
 
     # While this process refits the causal Â (a few tenths of a second over a hundred views or
     # more) it hands out no work: the workers keep tracking the segments queued ahead meanwhile,
@@ -258,9 +266,10 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
     window, in_pool = run.jobs * per_worker + 2, run.jobs * per_worker
 
     def tracked() -> Iterator[tuple[list[FrameInput], Any]]:
-        for frames, _, checked in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
-            seg, measured = sent.popleft()
-            yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
+        for results in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
+            group, measured = sent.popleft()
+            for seg, (frames, _, checked) in zip(group, results):
+                yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
 
     stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool)
     for frames, (seg, checked, _) in stages:
@@ -269,6 +278,15 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             run.writer.call(run.ow.note_checked, checked)
             run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
         yield from frames
+
+
+def _group_size(index: int, n_segs: int, jobs: int) -> int:
+    """How many segments, from the ``index``-th of ``n_segs``, a worker takes as one task when
+    it measures them too: GROUP_SEGMENTS (measured together, for less work a frame:
+    frames.run_segments; the same numbers however they are grouped), but one by one over the
+    last TAIL_SEGMENTS a worker, so that no core idles at the end while another finishes a
+    large task."""
+    return max(1, min(GROUP_SEGMENTS, n_segs - index - TAIL_SEGMENTS * jobs))
 
 
 def _measuring(step: ServoStep) -> dict[str, Any]:
