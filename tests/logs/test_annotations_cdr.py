@@ -51,3 +51,22 @@ def test_a_replay_frames_annotations():
     assert encode_image_annotations(ann) == _rosbags(ann)
     assert encode_image_annotations({"circles": [], "points": [], "texts": []}) == \
         _rosbags({"circles": [], "points": [], "texts": []})
+
+
+status = st.fixed_dictionaries({"level": st.integers(0, 3), "name": st.text(max_size=8),
+                                "message": st.text(max_size=40), "hardware_id": st.text(max_size=5),
+                                "values": st.lists(st.fixed_dictionaries({"key": st.text(max_size=20),
+                                                                          "value": st.text(max_size=20)}),
+                                                   max_size=50)})
+
+
+@settings(max_examples=200, deadline=None)
+@given(status)
+def test_diagnostic_status_same_bytes_as_rosbags(msg):
+    """/uvs/quality's DiagnosticStatus, from an empty record up (no pairs, empty strings)."""
+    from uvs_cli.logs.annotations_cdr import encode_diagnostic_status
+    from uvs_cli.logs.writer import QUALITY_TYPE
+
+    ts = typestore("ros2")
+    obj = to_msg(ts, QUALITY_TYPE, msg)
+    assert encode_diagnostic_status(msg) == bytes(ts.serialize_cdr(obj, obj.__msgtype__))

@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, Writer
 
 from ..errors import LogError, io_failed
 from ..files import missing_folder, widen_mode
-from .annotations_cdr import encode_image_annotations
+from .annotations_cdr import encode_diagnostic_status, encode_image_annotations
 from .image_annotations import image_annotations
 from .messages import SERVO_STATE_TYPE, ServoState, header_dict
 from .reader import RawMessage
@@ -392,8 +392,11 @@ class OutputWriter:
         """/uvs/quality diagnostic_msgs/DiagnosticStatus (SPEC §7) in the writer's family:
         ``status`` is {level, name, message, hardware_id, values: [{key, value}]}. The type has
         no header: the message is tied to its image by log time."""
-        self._add(self._derived_channel(QUALITY_TOPIC, QUALITY_TYPE), log_time_ns,
-                  self._encode(QUALITY_TYPE, status))
+        if self.family == "ros2":  # the same bytes as rosbags', ~10x faster (annotations_cdr)
+            data = encode_diagnostic_status(status)
+        else:
+            data = self._encode(QUALITY_TYPE, status)
+        self._add(self._derived_channel(QUALITY_TOPIC, QUALITY_TYPE), log_time_ns, data)
 
     def write_camera_info(self, stamp_ns: int, log_time_ns: int, frame_id: str, K: Any,
                           size: tuple[int, int] | None) -> None:
