@@ -145,3 +145,36 @@ def test_the_dots_nearest_the_centre_win_over_the_size_most_dots_have():
     xy, _ = choose_dots(img, whole, np.array([175.0, 110.0]), "bright", 40)
     err = np.linalg.norm(xy[:, None] - np.array(big)[None], axis=2).min(axis=1)
     assert len(xy) == len(big) and np.all(err < 0.1), (len(xy), err)
+
+
+def test_a_region_keeps_every_dot_in_it_even_one_a_background_blob_is_nearer_to():
+    """Four dots far apart on a plate, two blobs of the same size just beside one of them (ViSP
+    mire-2's plate at the edge of a poster). Inside a drawn --roi every one of them is proposed
+    (the user removes what is not the target); over the whole frame the dots linked to the one
+    nearest the centre are, which here leaves the far ones out, as before."""
+    img, truth = render_dot_grid(rows=2, cols=2, origin=(110.0, 80.0), step=(130.0, 120.0), radius=6.0,
+                                 polarity="bright", seed=5, clutter=False,
+                                 stray_dots=[(283.0, 62.0), (288.0, 118.0)])
+    blobs = np.array([[283.0, 62.0], [288.0, 118.0]])
+    roi = Roi(60, 40, 260, 200)
+    xy, _ = choose_dots(img, roi, np.array([215.0, 110.0]), "bright", 40, linked=False)
+    want = np.vstack([truth, blobs])
+    err = np.linalg.norm(xy[:, None] - want[None], axis=2)
+    assert len(xy) == 6 and sorted(err.argmin(axis=1)) == list(range(6)) and np.all(err.min(axis=1) < 0.1)
+    linked, _ = choose_dots(img, roi, np.array([215.0, 110.0]), "bright", 40)
+    assert len(linked) < 6        # the chain rule alone would have lost dots of the plate
+
+
+def test_annotate_with_a_roi_proposes_the_plate_dots_a_chain_would_lose(tmp_path):
+    """The same scene through `uvs annotate --kind dots --roi` (a log of one frame)."""
+    import yaml
+
+    from uvs_cli.vision.annotate_kinds import annotate_dots
+
+    img, truth = render_dot_grid(rows=2, cols=2, origin=(110.0, 80.0), step=(130.0, 120.0), radius=6.0,
+                                 polarity="bright", seed=5, clutter=False,
+                                 stray_dots=[(283.0, 62.0), (288.0, 118.0)])
+    annotate_dots(img, tmp_path / "t.yaml", frame_seconds=0.0, frame_label="first", roi="60,40,260,200",
+                  polarity="bright", centre=np.array([215.0, 110.0]))
+    pts = np.array(list(yaml.safe_load((tmp_path / "t.yaml").read_text())["points"].values()), float)
+    assert np.all(np.linalg.norm(truth[:, None] - pts[None], axis=2).min(axis=1) < 0.1)

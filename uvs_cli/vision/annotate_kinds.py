@@ -65,12 +65,16 @@ MIN_TARGET_DOTS = 4     # the fewest named points a dots (or points) target load
 
 
 def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | None,
-                max_dots: int) -> tuple[np.ndarray, str]:
-    """((k,2) dot centres, polarity): the dots of one size inside ``roi`` linked to the one
-    nearest ``centre`` (propose_dots.cluster_around), the ``max_dots`` nearest it, in reading order."""
+                max_dots: int, linked: bool = True) -> tuple[np.ndarray, str]:
+    """((k,2) dot centres, polarity): the dots of one size inside ``roi``, the ``max_dots``
+    nearest ``centre``, in reading order. ``linked``: only those linked to the dot nearest
+    ``centre`` (propose_dots.cluster_around), which keeps the background's blobs out when the
+    whole frame is searched; a region the user drew says where the target is already, and the
+    chain rule would drop dots of it whose nearest neighbour is a blob of the background beside
+    them (ViSP's mire-2: two of the plate's four dots)."""
     size = (int(gray.shape[1]), int(gray.shape[0]))
     dots = alike_nearest(propose_dots(gray, region_mask(size, roi), polarity), centre, MIN_TARGET_DOTS)
-    xy = dots.xy[cluster_around(dots.xy, centre)]
+    xy = dots.xy[cluster_around(dots.xy, centre)] if linked else dots.xy
     keep = nearest(xy, np.linalg.norm(xy - centre, axis=1), max_dots)
     return xy[keep], dots.polarity
 
@@ -159,7 +163,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
             "" if polarity else f" ({pol}: the polarity that found more of them)")
     else:
         xy, pol = choose_dots(gray, region, roi_centre(region) if centre is None else centre,
-                              polarity, max_dots)
+                              polarity, max_dots, linked=roi is None)
         if len(xy) == 0:
             raise UvsError(f"{source}: no {polarity + ' ' if polarity else ''}dot found in the "
                            f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
