@@ -25,3 +25,28 @@ def test_a_task_marked_here_runs_in_this_process_and_order_is_kept():
     assert [k for k, _ in got] == list(range(8))
     assert got[0][1] == os.getpid()
     assert all(pid != os.getpid() for _, pid in got[1:])
+
+
+def _slow(k: int) -> int:
+    import time
+
+    time.sleep(0.02)
+    return k
+
+
+def test_the_window_bounds_the_tasks_held_by_weight():
+    """Tasks of three segments count three against the window: no more segments are held in
+    flight than with one a task (the replay's memory does not grow with its grouping). The
+    tasks are read lazily: how many were read, less the values handed out, is what is held."""
+    read: list[int] = []
+
+    def tasks(weight: int):
+        for k in range(12):
+            read.append(k)
+            yield Task(_slow, _slow, (k,), weight=weight)
+
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        for weight, most in ((1, 6), (3, 2)):
+            read.clear()
+            held = [len(read) - n for n, value in enumerate(ordered_map(tasks(weight), pool, _Up(), window=6))]
+            assert max(held) == most, (weight, held)

@@ -45,11 +45,14 @@ class Ready(Protocol):
 class Task:
     """One call: ``remote(*args)`` in a worker (picklable), or ``local(*args)`` in this
     process; both give the same value. ``here``: run it in this process whatever the pool
-    holds (a task the consumer waits on next, which the pool would queue behind others)."""
+    holds (a task the consumer waits on next, which the pool would queue behind others).
+    ``weight``: what it counts for against ordered_map's bounds (a task of three segments holds
+    three segments' frames in flight)."""
     remote: Callable[..., Any]
     local: Callable[..., Any]
     args: tuple[Any, ...]
     here: bool = False
+    weight: int = 1
 
 
 def done(value: Any) -> Future[Any]:
@@ -61,23 +64,29 @@ def done(value: Any) -> Future[Any]:
 def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: Ready,
                 window: int, max_in_pool: int | None = None) -> Iterator[Any]:
     """The tasks' values, in task order. A task goes to the pool once it is up (``warm.ready``)
-    while it holds fewer than ``max_in_pool`` of these tasks not yet done (None: no limit);
+    while the tasks there not yet done weigh less than ``max_in_pool`` (None: no limit);
     otherwise this process runs it at once, so no core idles while work is queued (at
     start-up, while the workers are still starting, above all). Done values are handed out as
-    soon as the ones before them are; at most ``window`` are held. ``tasks`` is read lazily,
-    one task after each value handed out at most, so a task may depend on what the consumer
-    saw so far."""
-    pending: deque[tuple[Future[Any], bool]] = deque()
+    soon as the ones before them are; the tasks held weigh less than ``window``, whatever their
+    sizes (Task.weight). ``tasks`` is read lazily, one task after each value handed out at
+    most, so a task may depend on what the consumer saw so far."""
+    pending: deque[tuple[Future[Any], bool, int]] = deque()
+    held = 0
     for task in tasks:
-        in_pool = sum(1 for f, remote in pending if remote and not f.done())
+        in_pool = sum(w for f, remote, w in pending if remote and not f.done())
         if pool is not None and warm.ready and not task.here and (max_in_pool is None or in_pool < max_in_pool):
-            pending.append((pool.submit(task.remote, *task.args), True))
+            pending.append((pool.submit(task.remote, *task.args), True, task.weight))
         else:
-            pending.append((done(task.local(*task.args)), False))
+            pending.append((done(task.local(*task.args)), False, task.weight))
+        held += task.weight
         while pending and pending[0][0].done():
-            yield pending.popleft()[0].result()
-        while len(pending) >= window:
-            yield pending.popleft()[0].result()
+            f, _, w = pending.popleft()
+            held -= w
+            yield f.result()
+        while pending and held >= window:
+            f, _, w = pending.popleft()
+            held -= w
+            yield f.result()
     while pending:
         yield pending.popleft()[0].result()
 

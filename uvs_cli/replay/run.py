@@ -255,7 +255,8 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             if seg_job.measure != "later" and n_segs is not None:
                 group += tuple(islice(it, _group_size(seg.index, n_segs, run.jobs) - 1))
             sent.append((group, settled is not None))
-            yield Task(run_segments, partial(run_segments, target=run.goal.target), (seg_job, group))
+            yield Task(run_segments, partial(run_segments, target=run.goal.target), (seg_job, group),
+                       weight=len(group))
 
     # While this process refits the causal Â (a few tenths of a second over a hundred views or
     # more) it hands out no work: the workers keep tracking the segments queued ahead meanwhile,
