@@ -208,6 +208,11 @@ class _Problem:
         Started where the last reduced Jacobian predicts them (Y*(θ₀) + ∂Y*/∂θ (θ − θ₀), when the
         stored poses are still those of its θ₀: a trial step of the outer fit), else at the
         stored poses; either way solved to INNER_XTOL, so only the iterations differ."""
+        if self._base_at == (theta.tobytes(), idx.tobytes()):
+            # solved at this very θ already (the outer fit's Jacobian at the step it just
+            # accepted, whose cost solved the poses there): an inner fit from its own optimum
+            # would only confirm it, at two evaluations of every view
+            return np.concatenate([np.zeros((len(idx), 3)), self.tv[idx]], axis=1)
         Y0 = np.zeros((len(idx), 6))
         Y0[:, 3:] = self.tv[idx]
         r = self._response
