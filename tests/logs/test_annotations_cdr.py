@@ -70,3 +70,16 @@ def test_diagnostic_status_same_bytes_as_rosbags(msg):
     ts = typestore("ros2")
     obj = to_msg(ts, QUALITY_TYPE, msg)
     assert encode_diagnostic_status(msg) == bytes(ts.serialize_cdr(obj, obj.__msgtype__))
+
+
+def test_a_rounding_error_is_shown_as_zero():
+    """At the goal |e| is 0 up to the last bits of ln α: printed to three digits, 2.2e-16 or
+    1e-15 would change the text with another CPU's rounding. Shown as 0; 1e-9 is shown."""
+    from uvs_cli.logs.image_annotations import image_annotations
+
+    def shown(e: float) -> tuple[str, str]:
+        ann = image_annotations(0, status="ok", e_norm=e)
+        return ann["texts"][0]["text"], ann["metadata"][1]["value"]
+
+    assert shown(2.22e-16) == shown(9.99e-16) == shown(0.0) == ("ok  |e| = 0", "0")
+    assert shown(1e-9) == ("ok  |e| = 1e-09", "1e-09")

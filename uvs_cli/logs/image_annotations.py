@@ -22,6 +22,9 @@ BLACK = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.6}
 WHITE = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 0.8}
 YELLOW = {"r": 1.0, "g": 0.9, "b": 0.0, "a": 0.9}
 LINE_LOOP, LINE_LIST = 2, 4  # foxglove.PointsAnnotationType
+# |e| below this is rounding (a frame at the goal, e = 0 up to the last bits of ln α): shown as 0,
+# so that the text, printed to 3 digits, does not change with another CPU's last bit
+E_ROUNDING = 1e-12
 
 # (pixel or None, point name, state "tracked" / "redetected" / "lost", why) of a points target
 PointMark = tuple[Any, str, str, str]
@@ -142,6 +145,8 @@ def image_annotations(stamp_ns: int, *, points: Any = None, points_des: Any = No
     texts: list[dict] = []
     meta: list[dict] = []
     if status is not None:
+        if e_norm is not None and abs(e_norm) < E_ROUNDING:
+            e_norm = 0.0
         text = status if e_norm is None else f"{status}  |e| = {e_norm:.3g}"
         texts.append(d.text((8.0, 20.0), text, 16.0, GREEN if status in ("ok", "gap") else RED))
         meta.append({"key": "status", "value": status})
