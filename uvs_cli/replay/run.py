@@ -251,7 +251,7 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             # measured with it where it is tracked, without its camera views (the same numbers)
             settled = run.step.camera.settled() if job.measure == "later" else None
             seg_job = job if settled is None else replace(job, measure="camera", camera=settled, views=False)
-            group = (seg,)
+            group: tuple[Segment, ...] = (seg,)
             if seg_job.measure != "later" and n_segs is not None:
                 group += tuple(islice(it, _group_size(seg.index, n_segs, run.jobs) - 1))
             sent.append((group, settled is not None))
