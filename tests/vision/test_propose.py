@@ -178,3 +178,25 @@ def test_annotate_with_a_roi_proposes_the_plate_dots_a_chain_would_lose(tmp_path
                   polarity="bright", centre=np.array([215.0, 110.0]))
     pts = np.array(list(yaml.safe_load((tmp_path / "t.yaml").read_text())["points"].values()), float)
     assert np.all(np.linalg.norm(truth[:, None] - pts[None], axis=2).min(axis=1) < 0.1)
+
+
+def test_the_polarity_is_the_one_that_gives_the_target_more_dots():
+    """A plate of four bright dots amid pairs of small dark blobs scattered over the background
+    (ViSP mire-2's plate before a poster): the dark blobs are more numerous and of one size, but
+    linked they give two dots, the plate four. Without --polarity the bright plate is chosen."""
+    import cv2
+
+    from uvs_cli.vision.annotate_kinds import region_mask
+    from uvs_cli.vision.propose_dots import propose_dots
+
+    img, truth = render_dot_grid(size=(640, 480), rows=2, cols=2, origin=(250.0, 180.0), step=(120.0, 110.0),
+                                 radius=6.0, polarity="bright", seed=6, clutter=False)
+    img = img.copy()
+    for u, v in [(40, 40), (600, 40), (40, 440), (600, 440)]:
+        for du in (0, 16):
+            cv2.circle(img, (u + du, v), 6, 20, -1, cv2.LINE_AA)
+    whole = Roi(0, 0, 640, 480)
+    assert propose_dots(img, region_mask((640, 480), whole), None).polarity == "dark"   # more dark blobs
+    xy, found = choose_dots(img, whole, roi_centre(whole), None, 40)
+    assert found == "bright" and len(xy) == 4
+    assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.1)

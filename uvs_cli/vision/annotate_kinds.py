@@ -72,11 +72,24 @@ def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | 
     whole frame is searched; a region the user drew says where the target is already, and the
     chain rule would drop dots of it whose nearest neighbour is a blob of the background beside
     them (ViSP's mire-2: two of the plate's four dots)."""
-    size = (int(gray.shape[1]), int(gray.shape[0]))
-    dots = alike_nearest(propose_dots(gray, region_mask(size, roi), polarity), centre, MIN_TARGET_DOTS)
-    xy = dots.xy[cluster_around(dots.xy, centre)] if linked else dots.xy
+    mask = region_mask((int(gray.shape[1]), int(gray.shape[0])), roi)
+
+    def select(pol: str) -> tuple[np.ndarray, int]:
+        found = propose_dots(gray, mask, pol)
+        dots = alike_nearest(found, centre, MIN_TARGET_DOTS)
+        return (dots.xy[cluster_around(dots.xy, centre)] if linked else dots.xy), found.n_consistent
+
+    if polarity is None:
+        # the polarity that gives more dots once they are chosen (one size, near the centre,
+        # linked), not over the whole region: its background may hold more blobs of the other
+        # polarity (ViSP's mire-2: dark blobs all over a poster, two of them chosen, against the
+        # plate's four bright dots). Ties: the more dots of one size over the region, then dark
+        (xd, nd), (xb, nb) = select("dark"), select("bright")
+        xy, polarity = (xb, "bright") if (len(xb), nb) > (len(xd), nd) else (xd, "dark")
+    else:
+        xy = select(polarity)[0]
     keep = nearest(xy, np.linalg.norm(xy - centre, axis=1), max_dots)
-    return xy[keep], dots.polarity
+    return xy[keep], polarity
 
 
 def refine_dot_clicks(gray: np.ndarray, clicks: np.ndarray, polarity: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
