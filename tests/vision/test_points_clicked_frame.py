@@ -242,3 +242,21 @@ def test_a_desired_image_refused_for_a_tracked_target_names_the_target_file(pan,
     msg = str(ex.value)
     assert msg.startswith(f"{log}: desired image (") and " with plate.yaml: " in msg, msg
     assert "degenerate_vanishing_points" in msg or "one plane" in msg, msg
+
+
+def test_a_point_given_off_the_image_is_named_as_the_pixel_to_fix(in_view, tmp_path):
+    """A point's pixel outside the image in the frame it is given in, which is also the desired
+    frame: the refusal names the pixel given, not the desired frame's choice."""
+    log, _, target_path = in_view
+    doc = yaml.safe_load(target_path.read_text())
+    name = doc["coplanar_points"][0]              # one the desired frame needs
+    doc["points"][name] = [330.0, float(doc["points"][name][1])]   # just right of the 320 px image
+    bad = tmp_path / "off_image.yaml"
+    bad.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(_config(tmp_path, bad, "last"))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    msg = str(ex.value)
+    assert "\n" not in msg and f"point {name!r} is lost in the very frame it is given in" in msg, msg
+    assert msg.endswith("check its pixel in the target's points (inside the image, on the corner or dot itself)")
+    assert "desired: <seconds>" not in msg and not (tmp_path / "out.mcap").exists()

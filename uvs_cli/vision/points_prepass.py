@@ -113,6 +113,10 @@ def _unfollowed(target: PointsTarget, frames: Frames, k_given: int, since: list[
     more = [target.names[j] for j in order[1:]]
     also = f"; also lost: {', '.join(repr(m) for m in more[:3])}" if more else ""
     also += f" and {len(more) - 3} more" if len(more) > 3 else ""
+    if k == k_given:    # not a matter of the desired frame: the pixel given is not the point's
+        return (f"point {target.names[i]!r} is lost in the very frame it is given in ({given}): "
+                f"{why} at the pixel given{also}: check its pixel in the target's points (inside "
+                f"the image, on the corner or dot itself)")
     return (f"point {target.names[i]!r} cannot be followed from the frame it is given in ({given}) "
             f"to the desired frame ({desired}): lost at {frames[k][0]:.3f} s ({why}){also}: take the "
             f"desired image where they are in view (desired: <seconds>), or give the points in a frame "
