@@ -36,7 +36,7 @@ def annotate(
     kind: str = typer.Option("points", "--kind", metavar="points|dots|faces", help="What to propose: corners (kind: points), dots, blobs found to a fraction of a pixel (kind: dots), or faces, four corners of each flat side of the object (kind: faces; you fill in their sizes)."),
     max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners (or dots) to propose."),
     max_faces: int = typer.Option(3, "--max-faces", min=1, metavar="N", help="How many faces to propose (--kind faces)."),
-    polarity: Optional[str] = typer.Option(None, "--polarity", metavar="dark|bright", help="Dots darker or brighter than the ground around them (--kind dots) [default: the one giving more dots near the centre of one size; with --points, the one finding more of the clicks]."),
+    polarity: Optional[str] = typer.Option(None, "--polarity", metavar="dark|bright", help="Dots darker or brighter than the ground around them (--kind dots) [default: the one giving more dots of one size near the centre; with --points, the one finding more of the clicks]."),
     roi: Optional[str] = typer.Option(None, "--roi", metavar="X,Y,W,H", help="Propose only inside this region (pixels); the ones nearest its centre are kept."),
     points: Optional[Path] = typer.Option(None, "--points", metavar="POINTS.csv", help="Name your own points instead: rows name,u,v (pixels, e.g. read off any image viewer); each is refined to the corner (or dot) nearby."),
     force: bool = typer.Option(False, "--force", help="Replace TARGET.yaml and TARGET.png if they exist."),

@@ -4,7 +4,7 @@ metadata lists): byte for byte what rosbags' serialize_cdr gives
 (tests/logs/test_annotations_cdr.py), at a fraction of the cost. A frame's annotations hold
 ~100 circles and lines; building rosbags' message objects for them and serialising those cost
 ~2 ms a frame, the main process's largest share of a replay after the controller. Its quality
-record's 40-odd key-value pairs cost 0.24 ms that way, 0.02 ms here.
+record's 40-odd key-value pairs cost 0.25 ms that way, 0.085 ms here.
 
 Layout (OMG CDR, ROS 2): a 4-byte encapsulation header, then every field in order, each
 primitive aligned to its size counted from the end of the header; a sequence is a uint32 count
@@ -123,7 +123,7 @@ def encode_diagnostic_status(status: dict[str, Any]) -> bytes:
     pack = _U32.pack
     values = status.get("values") or ()
     texts = [status.get("name", ""), status.get("message", ""), status.get("hardware_id", "")]
-    for i, text in enumerate(texts + [None] + [t for kv in values for t in (kv["key"], kv["value"])]):
+    for text in texts + [None] + [t for kv in values for t in (kv["key"], kv["value"])]:
         # every field here is a uint32 (a string's length, the pairs' count) 4-aligned from the
         # end of the header, then bytes
         pad = -(len(b) - 4) % 4
