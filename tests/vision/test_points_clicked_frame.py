@@ -92,6 +92,17 @@ def in_view(tmp_path_factory):
     return _log(d, "cube", ps), ps, _target(d, ps[-1], 6)
 
 
+def _refusal(log: Path, d: Path, name: str, doc: dict) -> str:
+    """The one-line refusal of a replay of ``log`` with the target ``doc`` (written to
+    ``d/name``), desired last."""
+    target = d / name
+    target.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cfg = load_config(_config(d, target, "last"))
+    with pytest.raises(UvsError) as ex:
+        replay(ReplayOptions(log=log, config=cfg, out=d / "out.mcap", jobs=1))
+    return str(ex.value)
+
+
 def _desired_points(log: Path, target_path: Path, kind: str) -> np.ndarray:
     target = load_target(target_path)
     reader = open_log(log)
@@ -234,12 +245,7 @@ def test_a_desired_image_refused_for_a_tracked_target_names_the_target_file(pan,
            "points": {k: [float(u), float(v)] for k, (u, v) in zip(names, uv)},
            "coplanar_points": [P("top", 1, 1), P("top", n - 1, 1), P("top", n - 1, n - 1), P("top", 1, n - 1)],
            "vanishing_families": fams}
-    plate = tmp_path / "plate.yaml"
-    plate.write_text(yaml.safe_dump(doc, sort_keys=False))
-    cfg = load_config(_config(tmp_path, plate, "last"))
-    with pytest.raises(UvsError) as ex:
-        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
-    msg = str(ex.value)
+    msg = _refusal(log, tmp_path, "plate.yaml", doc)
     assert msg.startswith(f"{log}: desired image (") and " with plate.yaml: " in msg, msg
     assert "degenerate_vanishing_points" in msg or "one plane" in msg, msg
 
@@ -251,12 +257,7 @@ def test_a_point_given_off_the_image_is_named_as_the_pixel_to_fix(in_view, tmp_p
     doc = yaml.safe_load(target_path.read_text())
     name = doc["coplanar_points"][0]              # one the desired frame needs
     doc["points"][name] = [330.0, float(doc["points"][name][1])]   # just right of the 320 px image
-    bad = tmp_path / "off_image.yaml"
-    bad.write_text(yaml.safe_dump(doc, sort_keys=False))
-    cfg = load_config(_config(tmp_path, bad, "last"))
-    with pytest.raises(UvsError) as ex:
-        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "out.mcap", jobs=1))
-    msg = str(ex.value)
+    msg = _refusal(log, tmp_path, "off_image.yaml", doc)
     assert "\n" not in msg and f"point {name!r} is lost in the very frame it is given in" in msg, msg
     assert msg.endswith("check its pixel in the target's points (inside the image, on the corner or dot itself)")
     assert "desired: <seconds>" not in msg and not (tmp_path / "out.mcap").exists()
