@@ -187,7 +187,7 @@ def test_the_polarity_is_the_one_that_gives_the_target_more_dots():
     import cv2
 
     from uvs_cli.vision.annotate_kinds import region_mask
-    from uvs_cli.vision.propose_dots import propose_dots
+    from uvs_cli.vision.propose_dots import find_all_dots
 
     img, truth = render_dot_grid(size=(640, 480), rows=2, cols=2, origin=(250.0, 180.0), step=(120.0, 110.0),
                                  radius=6.0, polarity="bright", seed=6, clutter=False)
@@ -196,7 +196,8 @@ def test_the_polarity_is_the_one_that_gives_the_target_more_dots():
         for du in (0, 16):
             cv2.circle(img, (u + du, v), 6, 20, -1, cv2.LINE_AA)
     whole = Roi(0, 0, 640, 480)
-    assert propose_dots(img, region_mask((640, 480), whole), None).polarity == "dark"   # more dark blobs
+    mask = region_mask((640, 480), whole)
+    assert find_all_dots(img, "dark", mask).n_consistent > find_all_dots(img, "bright", mask).n_consistent
     xy, found = choose_dots(img, whole, roi_centre(whole), None, 40)
     assert found == "bright" and len(xy) == 4
     assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.1)

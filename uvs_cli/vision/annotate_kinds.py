@@ -26,7 +26,7 @@ from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.annotate import (AnnotateResult, Roi, check_inside, draw_points, frame_key,
                                      parse_roi, point_names, read_points_csv)
 from uvs_cli.vision.dots import first_look
-from uvs_cli.vision.propose_dots import alike_nearest, cluster_around, nearest, propose_dots
+from uvs_cli.vision.propose_dots import alike_nearest, cluster_around, find_all_dots, nearest
 from uvs_cli.vision.propose_faces import propose_faces
 from uvs_cli.vision.template_examples import example_lines
 
@@ -75,7 +75,7 @@ def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | 
     mask = region_mask((int(gray.shape[1]), int(gray.shape[0])), roi)
 
     def select(pol: str) -> tuple[np.ndarray, int]:
-        found = propose_dots(gray, mask, pol)
+        found = find_all_dots(gray, pol, mask)
         dots = alike_nearest(found, centre, MIN_TARGET_DOTS)
         return (dots.xy[cluster_around(dots.xy, centre)] if linked else dots.xy), found.n_consistent
 
@@ -100,7 +100,7 @@ def refine_dot_clicks(gray: np.ndarray, clicks: np.ndarray, polarity: str) -> tu
     for i, p in enumerate(clicks):
         mask = np.zeros((size[1], size[0]), np.uint8)
         cv2.circle(mask, (int(round(p[0])), int(round(p[1]))), CLICK_REACH_PX, 255, -1)
-        found = propose_dots(gray, mask, polarity).xy
+        found = find_all_dots(gray, polarity, mask).xy
         if len(found):
             xy[i], ok[i] = found[int(np.argmin(np.linalg.norm(found - p, axis=1)))], True
         else:   # a dot larger than the proposer's: the click inside it finds it (vision.dots.first_look)

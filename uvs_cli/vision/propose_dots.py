@@ -13,9 +13,10 @@ region that vision.dots would follow, at its grey-level centroid.
    Its expected area is the component's, within ``REFIND`` (the window is sized from it).
 3. Two guesses landing on one dot are one proposal (the one nearer its guess kept).
 
-With no polarity given both are tried and the one giving more dots alike (area within
-``SIZE_SPREAD`` and contrast within ``CONTRAST_SPREAD`` of their medians) wins; ties go to dark. Which dots are kept, when there are
-more than asked for, is the caller's (``nearest``: the ones nearest a point, e.g. the region's
+Of one polarity each call (``n_consistent``: how many are alike, area within ``SIZE_SPREAD`` and
+contrast within ``CONTRAST_SPREAD`` of their medians). Which polarity, and which dots are kept
+when there are more than asked for, is the caller's (vision.annotate_kinds.choose_dots: the
+polarity giving more dots once chosen; ``nearest``: the ones nearest a point, e.g. the region's
 centre, so the object looked at wins over the background).
 """
 
@@ -96,15 +97,6 @@ def _alike(dots: ProposedDots) -> np.ndarray:
     a, c = float(np.median(dots.areas)), float(np.median(dots.contrasts))
     return ((dots.areas <= a * SIZE_SPREAD) & (dots.areas >= a / SIZE_SPREAD)
             & (dots.contrasts <= c * CONTRAST_SPREAD) & (dots.contrasts >= c / CONTRAST_SPREAD))
-
-
-def propose_dots(gray: np.ndarray, mask: np.ndarray, polarity: str | None = None) -> ProposedDots:
-    """The dots inside ``mask`` (uint8, non-zero where to look), of the given polarity or of the
-    one that gives more dots of a consistent size."""
-    if polarity is not None:
-        return find_all_dots(gray, polarity, mask)
-    dark, bright = (find_all_dots(gray, p, mask) for p in ("dark", "bright"))
-    return bright if bright.n_consistent > dark.n_consistent else dark
 
 
 def consistent_only(dots: ProposedDots) -> ProposedDots:
