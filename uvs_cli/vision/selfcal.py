@@ -36,8 +36,8 @@ from typing import Sequence
 import numpy as np
 
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
-from uvs_cli.geometry.se3 import (exp_so3_batch, left_jacobian_so3_batch, nearest_rotation, rotation_jacobian_batch,
-                                  rows_times_batch)
+from uvs_cli.geometry.se3 import (exp_and_left_jacobian_so3_batch, exp_so3_batch, nearest_rotation,
+                                  rotation_jacobian_batch, rows_times_batch)
 from uvs_cli.geometry.zhang import plane_pose, zhang_intrinsics
 from uvs_cli.vision.features import similarity
 
@@ -138,20 +138,32 @@ class _Problem:
     # the last reduced Jacobian's first-order pose response: where ((θ, views) as bytes), θ, and
     # ∂Y*/∂θ (V,6,nθ) there; a trial θ near it starts its poses at the predicted ones
     _response: tuple | None = None
+    _rig_at: tuple | None = None     # the last rig() call: ((θ, R_b0) as bytes, its answer)
 
     @property
     def n_theta(self) -> int:
         return 5 + 6 * (len(self.slots) - 1)
 
     def rig(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(K,3,3) R_b, (K,3) t_b, (K,3,3) J_l(ω_b) of the rig slots at θ."""
+        """(K,3,3) R_b, (K,3) t_b, (K,3,3) J_l(ω_b) of the rig slots at θ (read-only: kept for
+        the next call at the same θ, as every evaluation of an inner pose fit is)."""
+        key = (theta.tobytes(), self.Rb0.tobytes())
+        if self._rig_at is None or self._rig_at[0] != key:
+            out = self._rig(theta)
+            for a in out:
+                a.flags.writeable = False
+            self._rig_at = (key, out)
+        return self._rig_at[1]
+
+    def _rig(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         K = len(self.slots)
         w = np.zeros((K, 3))
         t = np.zeros((K, 3))
         if K > 1:
             w[1:] = theta[5:].reshape(-1, 6)[:, :3]
             t[1:] = theta[5:].reshape(-1, 6)[:, 3:]
-        return exp_so3_batch(w) @ self.Rb0, t, left_jacobian_so3_batch(w)
+        E, Jl = exp_and_left_jacobian_so3_batch(w)     # their shared terms once
+        return E @ self.Rb0, t, Jl
 
     def camera(self, theta: np.ndarray) -> np.ndarray:
         a = theta[:5] * self.f0
@@ -169,7 +181,11 @@ class _Problem:
         for j in range(1, len(self.slots)):
             P = np.where((s == j)[..., None], g @ Rb[j].T, P)
         Prig = P + tb[s]
-        Rv = exp_so3_batch(Y[:, :3]) @ self.Rv0[idx]
+        if jac:
+            Ev, Jl = exp_and_left_jacobian_so3_batch(Y[:, :3])
+        else:
+            Ev = exp_so3_batch(Y[:, :3])
+        Rv = Ev @ self.Rv0[idx]
         RP = Prig @ Rv.transpose(0, 2, 1)
         X = RP + Y[:, None, 3:]
         q = X @ A.T
@@ -185,10 +201,10 @@ class _Problem:
         DA *= w[..., None, None]
         Wm = wm[..., None, None]
         Jp = np.zeros((k, n, 2, 6))
-        Jl = left_jacobian_so3_batch(Y[:, :3])
         Jp[..., :3] = rotation_jacobian_batch(DA, RP, Jl)       # X = exp(ω_v)R_v0 Prig + t_v
         Jp[..., 3:] = DA
-        Jp = (Wm * Jp).reshape(k, 2 * n, 6)
+        Jp *= Wm                                                # in place: a refit's arrays are MBs
+        Jp = Jp.reshape(k, 2 * n, 6)
         if not jac_theta:
             return r, None, Jp
         Jt = np.zeros((k, n, 2, self.n_theta))
@@ -201,7 +217,8 @@ class _Problem:
             o = 5 + 6 * (j - 1)
             Jt[..., o:o + 3] = np.where(m, rotation_jacobian_batch(DAR, P, Jlb[j]), 0.0)
             Jt[..., o + 3:o + 6] = np.where(m, DAR, 0.0)
-        return r, (Wm * Jt).reshape(k, 2 * n, -1), Jp
+        Jt *= Wm
+        return r, Jt.reshape(k, 2 * n, -1), Jp
 
     def solve_poses(self, theta: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """The views' poses at θ (all at once, each its own problem), stored as the new base.
@@ -257,7 +274,8 @@ class _Problem:
             coef = np.linalg.pinv(N) @ b
         # the optimal poses move by −coef dθ to first order (the Gauss–Newton step of the poses)
         self._response = ((theta.tobytes(), idx.tobytes()), theta.copy(), -coef)
-        return r, Jt - Jp @ coef
+        Jt -= Jp @ coef        # in place: Jt is this call's own
+        return r, Jt
 
 
 def _start(views: Sequence[CameraView], ref: int, slots: tuple[int, ...]):
