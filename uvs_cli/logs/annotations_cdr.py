@@ -76,13 +76,21 @@ def encode_image_annotations(ann: dict[str, Any]) -> bytes:
     o.time(ann.get("timestamp", {"sec": 0, "nsec": 0}))
     circles = ann.get("circles", ())
     o.u32(len(circles))
-    for c in circles:
-        o.time(c["timestamp"])
-        o.align(8)
+    b = o.b
+    for c in circles:   # o.time, o.align(8), the doubles, o.metadata: inlined (~50 a frame)
+        t = c["timestamp"]
+        if len(b) % 4:          # after a string of the metadata before (the header is 4 long)
+            b += b"\x00" * (4 - len(b) % 4)
+        b += _TIME.pack(int(t["sec"]), int(t["nsec"] if "nsec" in t else t["nanosec"]))
+        if len(b) % 8 != 4:
+            b += b"\x00\x00\x00\x00"
         p, f, k = c["position"], c["fill_color"], c["outline_color"]
-        o.b += _CIRCLE.pack(p["x"], p["y"], c["diameter"], c["thickness"], f["r"], f["g"], f["b"],
-                            f["a"], k["r"], k["g"], k["b"], k["a"])
-        o.metadata(c.get("metadata"))
+        b += _CIRCLE.pack(p["x"], p["y"], c["diameter"], c["thickness"], f["r"], f["g"], f["b"],
+                          f["a"], k["r"], k["g"], k["b"], k["a"])
+        if c.get("metadata"):
+            o.metadata(c["metadata"])
+        else:
+            b += b"\x00\x00\x00\x00"
     points = ann.get("points", ())
     o.u32(len(points))
     for q in points:
