@@ -41,6 +41,8 @@ class StepCamera:
     """The camera part of a ServoStep: ``add`` each frame's corners in frame order, then
     ``measure`` the frame (with Â once it is determined, else with ``per_frame()``)."""
 
+    _judged: tuple[Any, bool, str | None] | None = None   # see __init__
+
     def __init__(self, target: Any, desired: Any, mode: str, fixed: CameraModel | None = None,
                  bounds: Any = None) -> None:
         if mode not in CALIBRATION_MODES:
@@ -51,6 +53,9 @@ class StepCamera:
         self.fixed = fixed if mode == "whole-log" else None
         self.refitted = False        # the last add() refitted Â
         self._told = 0               # the version of Â changed() last gave
+        # the last Â judged against the bounds, with its verdicts (usable, camera_outside_bounds):
+        # Â changes at a refit, a handful of times a log, and is judged for every frame
+        self._judged: tuple[Any, bool, str | None] | None = None
         if self.estimate is not None:
             self.refitted = self.estimate.add(camera_view(target, desired))
 
@@ -111,9 +116,16 @@ class StepCamera:
         rest on them); an Â that contradicts them that clearly, with or without a small σ, has
         been fitted to something else than the camera (faces whose sizes are off, a bent board),
         so frames are measured by the estimator instead, as without a camera estimate."""
-        if model is None or not model.determined:
+        if model is None:
             return False
-        return self.bounds is None or not bounds_violations(model, self.bounds, -BOUNDS_SIGMA)
+        return self._judge(model)[1]
+
+    def _judge(self, model: CameraModel) -> tuple[Any, bool, str | None]:
+        """(model, usable, its bounds words or None: not worded yet), kept for the next frame."""
+        if self._judged is None or self._judged[0] is not model:
+            ok = model.determined and (self.bounds is None or not bounds_violations(model, self.bounds, -BOUNDS_SIGMA))
+            self._judged = (model, ok, None)
+        return self._judged
 
     def measures_with(self, model: Any = CURRENT) -> CameraModel | None:
         """The Â a frame added with ``model`` current is measured with (None: the estimator)."""
@@ -152,7 +164,11 @@ class StepCamera:
         box) leaves the config's bounds, in words ("" when it does not)."""
         if self.bounds is None:
             return vr
-        return replace(vr, quality=dict(vr.quality, camera_outside_bounds=bounds_words(model, self.bounds)))
+        _, ok, words = self._judge(model)
+        if words is None:
+            words = bounds_words(model, self.bounds)
+            self._judged = (model, ok, words)
+        return replace(vr, quality=dict(vr.quality, camera_outside_bounds=words))
 
 
 def bounds_words(model: CameraModel, bounds: Any) -> str:
