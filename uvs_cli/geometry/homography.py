@@ -12,7 +12,7 @@ import numpy as np
 
 from .arrays import BoolArray, FloatArray
 
-__all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "inv3", "DltSource", "dlt_source",
+__all__ = ["dlt", "dlt4_batch", "dlt_batch", "normalize_h", "conditioning", "conditioning_many", "inv3", "DltSource", "dlt_source",
            "dlt_from", "dlt_from_many"]
 
 # A row counts as finite when |w| exceeds this fraction of its norm; others are only scaled.
@@ -68,6 +68,29 @@ def conditioning(x: FloatArray) -> FloatArray:
     d = _median(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy).tolist())
     s = 1.4142135623730951 / d if d > 0 else 1.0
     return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
+
+
+def conditioning_many(x: FloatArray) -> FloatArray:
+    """:func:`conditioning` of each of K row sets (K,n,3) at once: (K,3,3), the same numbers
+    (the medians of sorted rows, as _median takes them). Pixel rows (w = 1, finite) are
+    conditioned as one array program; any other set as conditioning does it."""
+    x = np.asarray(x, dtype=float)
+    K, n = x.shape[:2]
+    if not n or not (x[..., 2] == 1.0).all() or not np.abs(x[..., :2]).max(initial=0.0) < 1e8:
+        return np.array([conditioning(r) for r in x]).reshape(K, 3, 3)
+    k = n // 2
+
+    def median(v: FloatArray) -> FloatArray:
+        v = np.sort(v, axis=1)
+        return v[:, k] if n % 2 else 0.5 * (v[:, k - 1] + v[:, k])
+    cx, cy = median(x[..., 0]), median(x[..., 1])
+    d = median(np.hypot(x[..., 0] - cx[:, None], x[..., 1] - cy[:, None]))
+    with np.errstate(divide="ignore"):
+        s = np.where(d > 0, 1.4142135623730951 / d, 1.0)
+    T = np.zeros((K, 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, 0, 2], T[:, 1, 2], T[:, 2, 2] = -s * cx, -s * cy, 1.0
+    return T
 
 
 def _dlt_lstsq(src: FloatArray, dst: FloatArray) -> FloatArray:
@@ -189,7 +212,7 @@ def dlt_from_many(sources: "list[DltSource]", dsts: "list[FloatArray]") -> list[
             out[idx[0]] = _dlt_conditioned(sources[idx[0]], np.asarray(dsts[idx[0]], dtype=float))
             continue
         dst = np.array([dsts[i] for i in idx], dtype=float)
-        Td = np.array([conditioning(d) for d in dst])
+        Td = conditioning_many(dst)
         dn = dst @ np.swapaxes(Td, 1, 2)
         dn = dn / np.sqrt(np.einsum("kni,kni->kn", dn, dn))[:, :, None]
         Hn = _dlt_lstsq_s(np.array([sources[i].S for i in idx]), np.array([sources[i].unit for i in idx]), dn)
@@ -245,8 +268,8 @@ def dlt4_batch(src: FloatArray, dst: FloatArray) -> tuple[FloatArray, BoolArray]
 def dlt_batch(src: FloatArray, dst: FloatArray) -> FloatArray:
     """:func:`dlt` (least squares, n > 4 points) of K sets (K,n,3) at once."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
-    Ts = np.array([conditioning(s) for s in src])
-    Td = np.array([conditioning(d) for d in dst])
+    Ts = conditioning_many(src)
+    Td = conditioning_many(dst)
     sn = src @ Ts.transpose(0, 2, 1)
     dn = dst @ Td.transpose(0, 2, 1)
     sn = sn / np.sqrt(np.einsum("kni,kni->kn", sn, sn))[:, :, None]

@@ -85,10 +85,14 @@ class Counts:
 
 def _square_px(spec, H: np.ndarray, board_xy: np.ndarray) -> float:
     """Smallest image size of one chessboard square next to the board's corners."""
-    s = spec.square_length
     b = np.column_stack([board_xy, np.ones(len(board_xy))])
     p = b @ H.T
-    p = p[:, :2] / p[:, 2:3]
+    return _square_px_at(spec, H, b, p[:, :2] / p[:, 2:3])
+
+
+def _square_px_at(spec, H: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    """_square_px from the corners' homogeneous board rows ``b`` and their pixels ``p`` under H."""
+    s = spec.square_length
     out = np.inf
     for d in ((s, 0.0), (0.0, s)):
         q = (b + np.array([d[0], d[1], 0.0])) @ H.T
@@ -186,13 +190,15 @@ class TrackingFrontend:
         board_xy = spec.corner_xy(ids).astype(np.float64)
         if not np.all(np.isfinite(H)):
             return False
-        p = np.column_stack([board_xy, np.ones(len(ids))]) @ H.T
+        b = np.column_stack([board_xy, np.ones(len(ids))])
+        p = b @ H.T
         with np.errstate(divide="ignore", invalid="ignore"):
-            err = np.linalg.norm(p[:, :2] / p[:, 2:3] - xy, axis=1)
+            p = p[:, :2] / p[:, 2:3]
+            err = np.linalg.norm(p - xy, axis=1)
         if not np.all(err < H_MAX_PX):
             return False
         motion = float(np.max(np.linalg.norm(xy - xy0, axis=1)))
-        return motion < MOTION_MAX_SQUARES * _square_px(spec, H, board_xy)
+        return motion < MOTION_MAX_SQUARES * _square_px_at(spec, H, b, p)
 
     def _redetect(self, gray: np.ndarray) -> FrameCorners:
         """Detection in the carried corners' region (with a margin for the outer markers), or
