@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from exact_scene_geometry import scale_rows
-from uvs_cli.geometry.homography import conditioning, dlt, dlt_from, dlt_from_many, dlt_source, normalize_h
+from uvs_cli.geometry.homography import conditioning, conditioning_many, dlt, dlt_from, dlt_from_many, dlt_source, normalize_h
 
 
 def _min_triple_det(P):
@@ -119,3 +119,20 @@ def test_conditioning_of_pixels_is_that_of_the_same_points_scaled(n, seed):
     rng = np.random.default_rng(seed)
     x = np.column_stack([rng.normal(size=(n, 2)) * 300, np.ones(n)])
     np.testing.assert_array_equal(conditioning(x), conditioning(2.0 * x))
+
+
+@given(st.integers(1, 3), st.integers(1, 12), st.integers(0, 2**31 - 1), st.booleans())
+def test_conditioning_many_is_conditioning_of_each_to_the_last_bit(k, n, seed, general):
+    """The stacked conditioning gives each set its own T bit for bit: pixel rows (the array
+    program), from one row up, all-equal rows (no spread), and rows that are not pixels
+    (w = 2: conditioning's own way)."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-50, 900, (k, n, 2)), np.ones((k, n, 1))], axis=2)
+    if n and seed % 3 == 0:
+        x[0, :, :2] = x[0, 0, :2]
+    if general:
+        x = 2.0 * x
+    got = conditioning_many(x)
+    assert got.shape == (k, 3, 3)
+    for T, rows in zip(got, x):
+        assert T.tobytes() == conditioning(rows).tobytes()
