@@ -201,3 +201,15 @@ def test_the_polarity_is_the_one_that_gives_the_target_more_dots():
     xy, found = choose_dots(img, whole, roi_centre(whole), None, 40)
     assert found == "bright" and len(xy) == 4
     assert np.all(np.linalg.norm(xy[:, None] - truth[None], axis=2).min(axis=1) < 0.1)
+
+
+def test_a_roi_past_the_image_edge_is_clipped_to_it_and_one_outside_is_refused():
+    from uvs_cli.errors import UvsError
+    from uvs_cli.vision.annotate import parse_roi
+
+    assert parse_roi("600,400,100,200", (640, 480)) == Roi(600, 400, 40, 80)
+    assert parse_roi("-20,-5,50,30", (640, 480)) == Roi(0, 0, 30, 25)
+    assert parse_roi("0,0,640,480", (640, 480)) == Roi(0, 0, 640, 480)
+    for bad in ("700,10,50,50", "10,10,0,50", "-60,10,50,50"):
+        with pytest.raises(UvsError, match="is not a region inside the 640x480 image"):
+            parse_roi(bad, (640, 480))

@@ -62,7 +62,9 @@ class AnnotateResult:
 
 
 def parse_roi(text: str | None, size: tuple[int, int]) -> Roi:
-    """``x,y,w,h`` in pixels, inside the (w, h) image; the whole image when None."""
+    """``x,y,w,h`` in pixels, clipped to the (w, h) image (a box drawn past the image's edge
+    means the part of it that is there, as OpenCV's ROIs do); the whole image when None. A box
+    of no area, or one wholly outside the image, is refused."""
     W, H = size
     if text is None:
         return Roi(0, 0, W, H)
@@ -71,9 +73,11 @@ def parse_roi(text: str | None, size: tuple[int, int]) -> Roi:
         x, y, w, h = (int(round(float(p))) for p in parts)
     except ValueError:
         raise UvsError(f"--roi: must be x,y,w,h in pixels, got {text!r}") from None
-    if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > W or y + h > H:
-        raise UvsError(f"--roi: {x},{y},{w},{h} is not a region inside the {W}x{H} image")
-    return Roi(x, y, w, h)
+    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, W), min(y + h, H)
+    if w <= 0 or h <= 0 or x1 <= x0 or y1 <= y0:
+        raise UvsError(f"--roi: {x},{y},{w},{h} is not a region inside the {W}x{H} image"
+                       + ("" if w <= 0 or h <= 0 else " (it lies wholly outside it)"))
+    return Roi(x0, y0, x1 - x0, y1 - y0)
 
 
 def _number(text: str) -> bool:
