@@ -114,6 +114,24 @@ def test_an_existing_out_is_refused_unless_force(tmp_path, short_logs, name):
     assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # no work folder left behind
 
 
+def test_the_unfinished_output_of_a_killed_run_is_named_by_the_next_run_and_left_alone(tmp_path, short_logs):
+    """SIGKILL leaves the temporary OUT (.OUT.*.tmp) behind, since nothing runs to remove it:
+    the next run to that OUT says where it is and what to do, and never removes it (it may be
+    another run's, being written now)."""
+    out, log = tmp_path / "out.mcap", short_logs()
+    stale = tmp_path / ".out.mcap.k3xv9q.tmp"
+    stale.write_bytes(b"\x89MCAP0\r\n" + bytes(2_000_000))
+    r = _replay(log, str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    notes = json.loads(r.stdout)["warnings"]
+    assert [n for n in notes if str(stale) in n] == [
+        f"{stale}, 2.0 MB is the unfinished output of an earlier run to {out} that was stopped before "
+        f"it could clean up (killed?): delete it, unless another uvs is writing {out} now"], notes
+    assert stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == [stale.name, "out.mcap"]
+
+
 def test_force_never_removes_a_folder_that_is_not_a_bag(tmp_path):
     folder = tmp_path / "photos"
     folder.mkdir()

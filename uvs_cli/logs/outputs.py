@@ -10,6 +10,7 @@ complete. An existing OUT is refused unless ``force``.
 
 from __future__ import annotations
 
+import glob
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -85,13 +86,36 @@ def check_family(out: Path, fmt: str, family: str) -> None:
                        f"hold; write MCAP (.mcap){' or a ROS 1 bag (.bag)' if family == 'ros1' else ''}")
 
 
+def stale_partials(out: Path) -> list[Path]:
+    """What runs writing ``out`` leave beside it while they write (the MCAP's temporary file,
+    a bag's work folder: ``.OUT.*``), found there now: left by a run that was killed (SIGKILL,
+    a power cut: no chance to remove them), or being written by another run at this moment."""
+    out = Path(out)
+    folder = out.parent if str(out.parent) else Path(".")
+    try:
+        return sorted(p for p in folder.glob(f".{glob.escape(out.name)}.*")
+                      if p.name.endswith(".tmp") or p.is_dir())
+    except OSError:
+        return []
+
+
+def stale_note(partial: Path, out: Path) -> str:
+    """The note on one of stale_partials: what it is and what to do with it."""
+    try:
+        mb = f", {partial.stat().st_size / 1e6:.1f} MB" if partial.is_file() else ""
+    except OSError:
+        mb = ""
+    return (f"{partial}{mb} is the unfinished output of an earlier run to {out} that was stopped "
+            f"before it could clean up (killed?): delete it, unless another uvs is writing {out} now")
+
+
 @contextmanager
 def output_log(out: Path, fmt: str, force: bool = False) -> Iterator[tuple[Path, list[str]]]:
     """(the MCAP path to write, notes). For ``mcap`` that is OUT itself (the writer renames its
     temporary file onto it); for a bag, an MCAP in a work folder beside OUT, converted into OUT
     when the block ends without an exception. Notes say what a bag left out (json channels)."""
     out = Path(out)
-    notes: list[str] = []
+    notes: list[str] = [stale_note(p, out) for p in stale_partials(out)]
     if fmt == "mcap":
         yield out, notes
         return
