@@ -116,8 +116,9 @@ def test_roi_keeps_every_proposal_inside_it(cube, tmp_path):
     assert len(xy) == 25
     assert np.all((xy >= [x0, y0]) & (xy <= [x1, y1]))
     assert np.sum(_near(xy, truth) < 0.5) >= 17  # the cube's corners, not its silhouette or floor
-    r = _uvs("annotate", str(cube), "--roi", "300,200,100,100", "-o", str(tmp_path / "bad.yaml"))
+    r = _uvs("annotate", str(cube), "--roi", "5000,5000,100,100", "-o", str(tmp_path / "bad.yaml"))
     assert r.returncode == 2 and "--roi" in r.stderr and r.stderr.count("\n") == 1
+    assert "wholly outside" in r.stderr
 
 
 def test_no_whole_pixel_corner_goes_unmarked(tmp_path):
