@@ -126,3 +126,31 @@ def test_per_frame_replays_are_the_same_bits_for_one_and_two_workers(tmp_path):
         outs.append(read_derived(tmp_path / f"j{jobs}.mcap"))
     for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/annotations"):
         assert outs[0][topic] == outs[1][topic], topic
+
+
+def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(tmp_path, monkeypatch):
+    """Under the causal camera estimate a segment is measured after its views went to the
+    estimate: for -j 1 the approach log's segments 1-3 go back to the worker as one measuring
+    task (their frames of one Â measured in one call), for -j 2 one by one. The same output."""
+    import uvs_cli.replay.run as run_mod
+    from uvs_cli.logs.readback import read_derived
+    from uvs_cli.replay.frames import measure_segment
+    from uvs_cli.replay.run import ReplayOptions, replay
+
+    made = []
+    task = run_mod.Task
+
+    def spy(*args, **kwargs):
+        made.append(task(*args, **kwargs))
+        return made[-1]
+    monkeypatch.setattr(run_mod, "Task", spy)
+    log, cfg = _approach()
+    outs, weights = [], []
+    for jobs in (1, 2):
+        made.clear()
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / f"j{jobs}.mcap", jobs=jobs))
+        outs.append(read_derived(tmp_path / f"j{jobs}.mcap"))
+        weights.append([t.weight for t in made if t.remote is measure_segment])
+    assert weights[0][:2] == [1, 3] and weights[1] == [1] * len(weights[1]), weights
+    for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/annotations", "/uvs/camera_info"):
+        assert outs[0][topic] == outs[1][topic], topic

@@ -272,7 +272,7 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             for seg, (frames, _, checked) in zip(group, results):
                 yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
 
-    stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool)
+    stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool, n_segs)
     for frames, (seg, checked, _) in stages:
         if plan is not None and seg.locs:  # the input copied up to the end of the segment's last chunk
             last = seg.locs[-1]
@@ -301,47 +301,84 @@ def _measuring(step: ServoStep) -> dict[str, Any]:
 
 
 def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInput], Any]], window: int,
-                    in_pool: int) -> Iterator[tuple[list[FrameInput], Any]]:
+                    in_pool: int, n_segs: int | None = None) -> Iterator[tuple[list[FrameInput], Any]]:
     """Segments tracked in the workers, then measured there too with the Â the causal estimate
     gives each frame: each frame's boards are added to the estimate here, in frame order
-    (ServoStep.advance_many), and the frames of a segment that share an Â go back to a worker together
-    (frames.measure_segment). The same numbers as measuring each frame in the step."""
-    held: deque[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]] = deque()
+    (ServoStep.advance_many), and the frames that share an Â go back to a worker together
+    (frames.measure_segment): those of up to GROUP_SEGMENTS consecutive segments in one task
+    (_group_size: one by one near the end of the log), measured in one call, as segments
+    measured where they are tracked are. The same numbers as measuring each frame in the step."""
+    # per task: each of its segments' (frames, where, tag); where: (Â version, 0: the
+    # estimator; the indices of the frames measured with it)
+    held: deque[list[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]]] = deque()
+    Batch = list[tuple[list[FrameInput], list[tuple[int, list[int]]], Any, list[Any]]]
+
+    def added(frames: list[FrameInput]) -> tuple[list[tuple[int, list[int]]], list[Any]]:
+        """The segment's views added to the estimate; its frames grouped by the Â of each."""
+        groups: list[tuple[Any, list[Any], list[Any] | None]] = []
+        where: list[tuple[int, list[int]]] = []
+        ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
+        for i, camera in zip(ready, run.step.advance_many([frames[i] for i in ready])):
+            version = camera.version if camera is not None else 0
+            if not where or where[-1][0] != version:
+                groups.append((camera, [], [] if frames[i].homs is not None else None))
+                where.append((version, []))
+            groups[-1][1].append(frames[i].corners)
+            if groups[-1][2] is not None:
+                groups[-1][2].append(frames[i].homs)
+            where[-1][1].append(i)
+        return where, groups
+
+    def task(batch: Batch, here: bool) -> Task:
+        """One measure_segment of the batch's segments, the frames of one Â across them joined."""
+        held.append([(frames, where, tag) for frames, where, tag, _ in batch])
+        joined: list[tuple[Any, list[Any], list[Any] | None]] = []
+        last: int | None = None
+        for _, where, _, groups in batch:
+            for (version, _), (camera, corners, homs) in zip(where, groups):
+                if last == version and (joined[-1][2] is None) == (homs is None):
+                    joined[-1][1].extend(corners)
+                    if homs is not None:
+                        joined[-1][2].extend(homs)  # type: ignore[union-attr]
+                else:
+                    joined.append((camera, list(corners), None if homs is None else list(homs)))
+                last = version
+        return Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, joined),
+                    here=here, weight=len(batch))
 
     def tasks() -> Iterator[Task]:
+        batch: Batch = []
         for n, (frames, tag) in enumerate(segments):
             if tag[2]:      # measured where it was tracked, with the settled Â
-                held.append((frames, [], tag))
+                if batch:
+                    yield task(batch, False)
+                    batch = []
+                held.append([(frames, [], tag)])
                 yield Task(_nothing, _nothing, (), here=True)
                 continue
-            groups: list[tuple[Any, list[Any], list[Any] | None]] = []
-            where: list[tuple[int, list[int]]] = []    # (Â version, 0: the estimator; frame indices)
-            ready = [i for i, f in enumerate(frames) if f.gray is None and f.corners is not None]
-            for i, camera in zip(ready, run.step.advance_many([frames[i] for i in ready])):
-                version = camera.version if camera is not None else 0
-                if not where or where[-1][0] != version:
-                    groups.append((camera, [], [] if frames[i].homs is not None else None))
-                    where.append((version, []))
-                groups[-1][1].append(frames[i].corners)
-                if groups[-1][2] is not None:
-                    groups[-1][2].append(frames[i].homs)
-                where[-1][1].append(i)
+            where, groups = added(frames)
+            batch.append((frames, where, tag, groups))
             # the first segment is measured here: in the pool it would wait behind the
             # segments being tracked, and the first frame with it (while this process idles)
-            held.append((frames, where, tag))
-            yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, groups),
-                       here=n == 0)
+            size = 1 if n == 0 or n_segs is None else _group_size(tag[0].index - len(batch) + 1, n_segs, run.jobs)
+            if len(batch) >= size:
+                yield task(batch, n == 0)
+                batch = []
+        if batch:
+            yield task(batch, False)
 
     for measured in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
-        frames, where, tag = held.popleft()
-        if not where:
+        # the joined groups' results in their order are the segments' frames in theirs
+        flat = iter([vr for vrs in measured for vr in vrs])
+        for frames, where, tag in held.popleft():
+            if not where:
+                yield frames, tag
+                continue
+            frames = list(frames)
+            for version, idx in where:
+                for i in idx:
+                    frames[i] = replace(frames[i], vision=next(flat), camera_version=version, view=None, homs=None)
             yield frames, tag
-            continue
-        frames = list(frames)
-        for (version, idx), vrs in zip(where, measured):
-            for i, vr in zip(idx, vrs):
-                frames[i] = replace(frames[i], vision=vr, camera_version=version, view=None, homs=None)
-        yield frames, tag
 
 
 def _nothing() -> list[Any]:
