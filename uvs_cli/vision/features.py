@@ -286,45 +286,35 @@ def refine_homographies(problems: Sequence[tuple[np.ndarray, np.ndarray, np.ndar
 def _refine_same_size(problems: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
     """refine_homographies of fits of as many points (five or more) each: batched even when
     alone, so that a fit gives the same bits in a batch of any size."""
-    fit = list(range(len(problems)))
-    out: list[np.ndarray | None] = [None] * len(problems)
-    m = max(len(problems[i][0]) for i in fit)
-    k = len(fit)
-    B, O, W = np.zeros((k, m, 3)), np.zeros((k, m, 2)), np.zeros((k, m))
-    Ts, h0 = [], []
-    for j, i in enumerate(fit):
-        b, xy, H0 = problems[i]
-        T = similarity(xy)
-        obs = (homogeneous(xy) @ T.T)[:, :2]
-        B[j], O[j] = b[0], obs[0]
-        B[j, :len(b)], O[j, :len(b)], W[j, :len(b)] = b, obs, 1.0
-        Ts.append(T)
-        h0.append((T @ H0).ravel())
+    k = len(problems)
+    B = np.array([b for b, _, _ in problems], dtype=float)            # (k, m, 3)
+    Ts = [similarity(xy) for _, xy, _ in problems]
+    O = np.array([(homogeneous(xy) @ T.T)[:, :2] for (_, xy, _), T in zip(problems, Ts)])
+    H0n = np.array([(T @ H0).ravel() for (_, _, H0), T in zip(problems, Ts)])
 
     def fun(X: np.ndarray, idx: np.ndarray, jac: bool):
-        b, w8 = B[idx], W[idx]
+        b = B[idx]
         q = b @ X.reshape(-1, 3, 3).transpose(0, 2, 1)
         w = 1.0 / q[..., 2]
         uv = q[..., :2] * w[..., None]
-        r = (w8[..., None] * (uv - O[idx])).reshape(len(idx), -1)
+        r = (uv - O[idx]).reshape(len(idx), -1)
         if not jac:
             return r, None
         D = np.zeros(q.shape[:2] + (2, 3))
         D[..., 0, 0] = D[..., 1, 1] = w
         D[..., :, 2] = -uv * w[..., None]
-        D *= w8[..., None, None]
         return r, (D[..., :, :, None] * b[..., None, None, :]).reshape(len(idx), -1, 9)
 
-    H0n = np.array(h0)
     res = levenberg_marquardt_batch(fun, H0n, max_iterations=30, gauge=lambda X: X[:, None, :],
                                     canonical=lambda X: X / np.linalg.norm(X, axis=1)[:, None])
     start = fun(H0n / np.linalg.norm(H0n, axis=1)[:, None], np.arange(k), False)[0]
-    for j, (i, r) in enumerate(zip(fit, res)):
+    out = []
+    for j, r in enumerate(res):
         if not np.all(np.isfinite(r.x)) or r.cost > float(np.sum(start[j] ** 2)):
-            out[i] = problems[i][2]
+            out.append(problems[j][2])
         else:
-            out[i] = np.linalg.solve(Ts[j], r.x.reshape(3, 3))
-    return out  # type: ignore[return-value]
+            out.append(np.linalg.solve(Ts[j], r.x.reshape(3, 3)))
+    return out
 
 
 def homography_vp(spec: BoardSpec, H: np.ndarray, axis: str) -> np.ndarray:
