@@ -16,7 +16,9 @@ fast and never needs OpenCV or the log readers.
 
 from __future__ import annotations
 
+import atexit
 import functools
+import gc
 import os
 import re
 import sys
@@ -254,6 +256,10 @@ def run() -> None:
     global _FRESH_PROCESS
     _FRESH_PROCESS = True
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # the last thing the process does: the interpreter's final collection then skips every
+    # object alive (numpy's, OpenCV's, the type stores'), which the OS reclaims anyway; it took
+    # 0.075 of the 0.1 s a replay spent exiting, a tenth of a 90-frame replay
+    atexit.register(gc.freeze)
     # --debug is the command's, but users type it after the subcommand too (`uvs replay ...
     # --debug`), where the parser would refuse it: it is taken wherever it stands
     if "--debug" in sys.argv[2:]:
