@@ -224,9 +224,12 @@ class WriterThread:
     (a raw image each) and ``light`` other calls (the derived messages, a few kB each). The
     derived messages get their own, larger bound so that the servo loop never stops for the
     writer while the writer copies the input or syncs the file: it would stop handing out work
-    to the workers meanwhile. The writer's ``sync_some()`` runs after every call."""
+    to the workers meanwhile. Not much larger: a frame's annotations are some 30 kB of Python
+    objects until encoded, and once the workers have done the rest of a long log the servo loop
+    outruns the writer (with 4096 it ran a few hundred frames ahead at the end of a 900-frame
+    log, 8 MB more). The writer's ``sync_some()`` runs after every call."""
 
-    def __init__(self, writer: Any, heavy: int = 16, light: int = 4096) -> None:
+    def __init__(self, writer: Any, heavy: int = 16, light: int = 128) -> None:
         self._w = writer
         self._q: queue.Queue[tuple[Callable[..., Any], tuple[Any, ...], bool] | None] = queue.Queue()
         self._room = {True: threading.BoundedSemaphore(heavy), False: threading.BoundedSemaphore(light)}
