@@ -115,3 +115,36 @@ def test_derived_messages_do_not_wait_for_a_busy_writer_but_input_copies_do(tmp_
     with open(out, "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)]
     assert topics.count("/uvs/cmd") == 500 and topics.count("/t") == 20
+
+
+@pytest.mark.parametrize("family", ["ros2", "json", "ros1"])
+def test_annotations_and_quality_wait_encoded_where_the_writer_can_and_are_stored_the_same(tmp_path, family):
+    """The servo loop outruns the writer at the end of a long log, so what waits is kept
+    small: a frame's annotations and quality record are queued as their bytes where encoding
+    them needs nothing of the writer's state (ros2, json), as dicts otherwise (ros1); either way
+    OUT holds the same messages as the dicts written directly."""
+    import numpy as np
+
+    from uvs_cli.logs.image_annotations import image_annotations
+
+    ann = image_annotations(5, points=np.arange(8.0).reshape(4, 2) + 100, points_des=np.arange(8.0).reshape(4, 2),
+                            lines=[np.array([1.0, -1.0, 3.0])], size=(640, 480), status="ok", e_norm=0.25)
+    status = {"level": 0, "name": "uvs", "message": "ok", "hardware_id": "",
+              "values": [{"key": "n_corners", "value": "50"}, {"key": "e_norm", "value": "0.25"}]}
+    stored = []
+    for how in ("direct", "queued"):
+        out = tmp_path / f"{how}.mcap"
+        with OutputWriter(out, family) as ow:
+            if how == "direct":
+                ow.write_annotations(5, 5, ann)
+                ow.write_quality(5, status)
+            else:
+                with _writer_thread(ow) as w:
+                    made = ow.annotations_message(ann), ow.quality_message(status)
+                    assert isinstance(made[0], bytes) == (family in ("ros2", "json"))
+                    assert isinstance(made[1], bytes) == (family == "ros2")
+                    w.write_annotations(5, 5, ann)
+                    w.write_quality(5, status)
+        with open(out, "rb") as f:
+            stored.append(sorted((c.topic, m.data) for _, c, m in make_reader(f).iter_messages()))
+    assert stored[0] == stored[1] and len(stored[0]) == 2

@@ -388,15 +388,23 @@ class OutputWriter:
         d["header"] = header_dict(stamp_ns, frame_id)
         self._add(self._derived[STATE_TOPIC], log_time_ns, self._encode(SERVO_STATE_TYPE, d))
 
-    def write_quality(self, log_time_ns: int, status: dict) -> None:
+    def write_quality(self, log_time_ns: int, status: dict | bytes) -> None:
         """/uvs/quality diagnostic_msgs/DiagnosticStatus (SPEC §7) in the writer's family:
-        ``status`` is {level, name, message, hardware_id, values: [{key, value}]}. The type has
-        no header: the message is tied to its image by log time."""
-        if self.family == "ros2":  # the same bytes as rosbags', ~10x faster (annotations_cdr)
-            data = encode_diagnostic_status(status)
-        else:
-            data = self._encode(QUALITY_TYPE, status)
+        ``status`` is {level, name, message, hardware_id, values: [{key, value}]} (or what
+        ``quality_message`` made of it). The type has no header: the message is tied to its
+        image by log time."""
+        data = self.quality_message(status)
+        if not isinstance(data, bytes):
+            data = self._encode(QUALITY_TYPE, data)
         self._add(self._derived_channel(QUALITY_TOPIC, QUALITY_TYPE), log_time_ns, data)
+
+    def quality_message(self, status: dict | bytes) -> dict | bytes:
+        """write_quality's bytes for ``status`` where they need nothing of the writer's state
+        (ros2: the same bytes as rosbags', ~10x faster, annotations_cdr), so any thread may make
+        them; else ``status`` as it is."""
+        if isinstance(status, bytes) or self.family != "ros2":
+            return status
+        return encode_diagnostic_status(status)
 
     def write_camera_info(self, stamp_ns: int, log_time_ns: int, frame_id: str, K: Any,
                           size: tuple[int, int] | None) -> None:
@@ -422,18 +430,27 @@ class OutputWriter:
         self._add(self._derived_channel(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE), log_time_ns,
                   self._encode(CAMERA_INFO_TYPE, msg))
 
-    def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict) -> None:
+    def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: dict | bytes) -> None:
         """/uvs/annotations foxglove.ImageAnnotations (json in every family). ``ann`` is the
-        message dict (see :func:`make_annotations`)."""
+        message dict (see :func:`make_annotations`), or what ``annotations_message`` made of it."""
+        data = self.annotations_message(ann)
         if self.json_annotations:
-            data = json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
+            assert isinstance(data, bytes)
             self._add(self._derived_channel(ANNOTATIONS_TOPIC, ANNOTATIONS_SCHEMA), log_time_ns, data)
             return
-        if self.family == "ros2":  # the same bytes as rosbags', ~10x faster (annotations_cdr)
-            data = encode_image_annotations(ann)
-        else:
-            data = self._encode(FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(ann))
+        if not isinstance(data, bytes):
+            data = self._encode(FOXGLOVE_ANNOTATIONS_TYPE, _ros_times(data))
         self._add(self._derived_channel(ANNOTATIONS_TOPIC, FOXGLOVE_ANNOTATIONS_TYPE), log_time_ns, data)
+
+    def annotations_message(self, ann: dict | bytes) -> dict | bytes:
+        """write_annotations' bytes for ``ann`` where they need nothing of the writer's state
+        (json; ros2: the same bytes as rosbags', ~10x faster, annotations_cdr), so any thread
+        may make them, and a few kB wait in a queue instead of ~30 kB of dicts; else ``ann``."""
+        if isinstance(ann, bytes):
+            return ann
+        if self.json_annotations:
+            return json.dumps(ann, separators=(",", ":"), default=_json_default).encode()
+        return encode_image_annotations(ann) if self.family == "ros2" else ann
 
     def write_message(self, topic: str, type_name: str, msg: dict | Any, log_time_ns: int,
                       publish_time_ns: int | None = None, metadata: dict | None = None) -> None:

@@ -224,12 +224,13 @@ class WriterThread:
     (a raw image each) and ``light`` other calls (the derived messages, a few kB each). The
     derived messages get their own, larger bound so that the servo loop never stops for the
     writer while the writer copies the input or syncs the file: it would stop handing out work
-    to the workers meanwhile. Not much larger: a frame's annotations are some 30 kB of Python
-    objects until encoded, and once the workers have done the rest of a long log the servo loop
-    outruns the writer (with 4096 it ran a few hundred frames ahead at the end of a 900-frame
-    log, 8 MB more). The writer's ``sync_some()`` runs after every call."""
+    to the workers meanwhile. Once the workers have done the rest of a long log the servo loop
+    outruns the writer, so what waits is kept small: the annotations and the quality record are
+    encoded before they are queued, where the writer can (a few kB a frame, not ~40 kB of
+    dicts), and at most 1024 derived messages (256 frames) wait. The writer's ``sync_some()``
+    runs after every call."""
 
-    def __init__(self, writer: Any, heavy: int = 16, light: int = 128) -> None:
+    def __init__(self, writer: Any, heavy: int = 16, light: int = 1024) -> None:
         self._w = writer
         self._q: queue.Queue[tuple[Callable[..., Any], tuple[Any, ...], bool] | None] = queue.Queue()
         self._room = {True: threading.BoundedSemaphore(heavy), False: threading.BoundedSemaphore(light)}
@@ -285,11 +286,15 @@ class WriterThread:
     def write_state(self, *args: Any) -> None:
         self._call(self._w.write_state, *args)
 
-    def write_annotations(self, *args: Any) -> None:
-        self._call(self._w.write_annotations, *args)
+    def write_annotations(self, stamp_ns: int, log_time_ns: int, ann: Any) -> None:
+        # encoded here where the writer can (a few kB wait, not ~30 kB of dicts): the servo
+        # loop runs ahead of the writer at the end of a long log
+        made = getattr(self._w, "annotations_message", None)
+        self._call(self._w.write_annotations, stamp_ns, log_time_ns, made(ann) if made else ann)
 
-    def write_quality(self, *args: Any) -> None:
-        self._call(self._w.write_quality, *args)
+    def write_quality(self, log_time_ns: int, status: Any) -> None:
+        made = getattr(self._w, "quality_message", None)
+        self._call(self._w.write_quality, log_time_ns, made(status) if made else status)
 
     def write_camera_info(self, *args: Any) -> None:
         self._call(self._w.write_camera_info, *args)
