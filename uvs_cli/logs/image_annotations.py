@@ -82,17 +82,14 @@ class _Draw:
 
 
 def _corner_circles(d: _Draw, corners: Any) -> list[dict]:
-    """Every corner vision used: white detected, yellow carried by the tracker (d.circle's
-    records, built from plain floats: ~50 a frame, where a call and two numpy scalars each cost
-    a tenth of the replay's own writing)."""
+    """Every corner vision used: white detected, yellow carried by the tracker (their pixels as
+    plain floats: ~50 a frame, where reading two numpy scalars a corner cost more than the
+    record)."""
     out: list[dict] = []
-    ts = d.ts
     for b in getattr(corners, "boards", None) or ():
         tracked = np.asarray(getattr(b, "tracked", np.zeros(len(b.ids), bool)), bool).tolist()
         xy = np.asarray(b.xy, float).reshape(-1, 2).tolist()
-        out += [{"timestamp": ts, "position": {"x": x, "y": y}, "diameter": 4.0, "thickness": 2.0,
-                 "fill_color": CLEAR, "outline_color": YELLOW if tr else WHITE, "metadata": []}
-                for (x, y), tr in zip(xy, tracked)]
+        out += [d.circle(p, YELLOW if tr else WHITE, 4.0) for p, tr in zip(xy, tracked)]
     return out
 
 

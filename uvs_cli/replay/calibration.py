@@ -41,7 +41,9 @@ class StepCamera:
     """The camera part of a ServoStep: ``add`` each frame's corners in frame order, then
     ``measure`` the frame (with Â once it is determined, else with ``per_frame()``)."""
 
-    _judged: tuple[Any, bool, str | None] | None = None   # see __init__
+    # the last Â judged against the bounds, with its verdicts (usable, camera_outside_bounds):
+    # Â changes at a refit, a handful of times a log, and is judged for every frame
+    _judged: tuple[Any, bool, str | None] | None = None
 
     def __init__(self, target: Any, desired: Any, mode: str, fixed: CameraModel | None = None,
                  bounds: Any = None) -> None:
@@ -53,9 +55,6 @@ class StepCamera:
         self.fixed = fixed if mode == "whole-log" else None
         self.refitted = False        # the last add() refitted Â
         self._told = 0               # the version of Â changed() last gave
-        # the last Â judged against the bounds, with its verdicts (usable, camera_outside_bounds):
-        # Â changes at a refit, a handful of times a log, and is judged for every frame
-        self._judged: tuple[Any, bool, str | None] | None = None
         if self.estimate is not None:
             self.refitted = self.estimate.add(camera_view(target, desired))
 
