@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uvs_cli.replay.tracking import SAMPLE_ROWS, image_key, is_image
 
@@ -131,7 +133,8 @@ def test_per_frame_replays_are_the_same_bits_for_one_and_two_workers(tmp_path):
 def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(tmp_path, monkeypatch):
     """Under the causal camera estimate a segment is measured after its views went to the
     estimate: for -j 1 the approach log's segments 1-3 go back to the worker as one measuring
-    task (their frames of one Â measured in one call), for -j 2 one by one. The same output."""
+    task (their frames of one Â measured in one call), for -j 2 one by one, the last one in two
+    shares, one a worker. The same output."""
     import uvs_cli.replay.run as run_mod
     from uvs_cli.logs.readback import read_derived
     from uvs_cli.replay.frames import measure_segment
@@ -151,6 +154,31 @@ def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(t
         replay(ReplayOptions(log=log, config=cfg, out=tmp_path / f"j{jobs}.mcap", jobs=jobs))
         outs.append(read_derived(tmp_path / f"j{jobs}.mcap"))
         weights.append([t.weight for t in made if t.remote is measure_segment])
-    assert weights[0][:2] == [1, 3] and weights[1] == [1] * len(weights[1]), weights
+    assert weights[0][:2] == [1, 3] and 0 not in weights[0], weights
+    assert weights[1] == [1] * (len(weights[1]) - 1) + [0], weights     # the last one shared
     for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/annotations", "/uvs/camera_info"):
         assert outs[0][topic] == outs[1][topic], topic
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 12), st.booleans()), min_size=1, max_size=5), st.integers(1, 4))
+def test_the_last_task_shared_by_the_workers_keeps_every_frame_in_order_with_its_camera(groups, jobs):
+    from uvs_cli.replay.run import SPLIT_MIN_FRAMES, _shares
+
+    joined, frame = [], 0
+    for g, (n, with_homs) in enumerate(groups):
+        corners = [("corners", frame + k) for k in range(n)]
+        joined.append((("camera", g), corners, [("homs", c[1]) for c in corners] if with_homs else None))
+        frame += n
+    parts = _shares(joined, jobs)
+
+    def flat(gs):
+        return [(cam, c, None if h is None else h[k]) for cam, cs, h in gs for k, c in enumerate(cs)]
+    assert [x for p in parts for x in flat(p)] == flat(joined)
+    assert 1 <= len(parts) <= jobs
+    if len(parts) > 1:
+        assert all(len(flat(p)) >= SPLIT_MIN_FRAMES for p in parts)
+        assert max(len(flat(p)) for p in parts) - min(len(flat(p)) for p in parts) <= 1
+    for p in parts:         # no group of a share is empty, and two of them never share a camera in a row
+        assert all(cs for _, cs, _ in p) or frame == 0
+        assert all(a[0] != b[0] for a, b in zip(p, p[1:]))

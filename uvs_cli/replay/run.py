@@ -48,6 +48,7 @@ PER_WORKER = 2          # segments queued for a worker at most, when they carry 
 PER_WORKER_LOCATED = 8  # ... when they are located in the input: a few numbers a frame
 GROUP_SEGMENTS = 3      # located segments in one task when a worker measures them too ...
 TAIL_SEGMENTS = 2       # ... except over this many segments a worker at the end of the log
+SPLIT_MIN_FRAMES = 5    # the log's last measuring task is shared by the workers, this many frames each at least
 
 
 @dataclass
@@ -307,10 +308,13 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
     (ServoStep.advance_many), and the frames that share an Â go back to a worker together
     (frames.measure_segment): those of up to GROUP_SEGMENTS consecutive segments in one task
     (_group_size: one by one near the end of the log), measured in one call, as segments
-    measured where they are tracked are. The same numbers as measuring each frame in the step."""
+    measured where they are tracked are. The log's last segment is measured by every worker, a
+    share of its frames each (_shares): nothing else is left to do then, and one worker would
+    measure it while the others idle. The same numbers as measuring each frame in the step."""
     # per task: each of its segments' (frames, where, tag); where: (Â version, 0: the
     # estimator; the indices of the frames measured with it)
-    held: deque[list[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]]] = deque()
+    # and how many tasks' values make its measurements (_shares)
+    held: deque[tuple[list[tuple[list[FrameInput], list[tuple[int, list[int]]], Any]], int]] = deque()
     Batch = list[tuple[list[FrameInput], list[tuple[int, list[int]]], Any, list[Any]]]
 
     def added(frames: list[FrameInput]) -> tuple[list[tuple[int, list[int]]], list[Any]]:
@@ -329,9 +333,18 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
             where[-1][1].append(i)
         return where, groups
 
-    def task(batch: Batch, here: bool) -> Task:
-        """One measure_segment of the batch's segments, the frames of one Â across them joined."""
-        held.append([(frames, where, tag) for frames, where, tag, _ in batch])
+    def task(batch: Batch, here: bool, last: bool = False) -> Iterator[Task]:
+        """The measure_segment of the batch's segments, the frames of one Â across them joined:
+        one task, or with ``last`` one a worker (_shares)."""
+        joined = joined_of(batch)
+        parts = _shares(joined, run.jobs) if last and not here and run.pool is not None else [joined]
+        held.append(([(frames, where, tag) for frames, where, tag, _ in batch], len(parts)))
+        for k, part in enumerate(parts):
+            yield Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, part),
+                       here=here, weight=len(batch) if k == 0 else 0)
+
+    def joined_of(batch: Batch) -> list[tuple[Any, list[Any], list[Any] | None]]:
+        """The batch's groups of frames, those of one Â across its segments joined."""
         joined: list[tuple[Any, list[Any], list[Any] | None]] = []
         last: int | None = None
         for _, where, _, groups in batch:
@@ -343,17 +356,16 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
                 else:
                     joined.append((camera, list(corners), None if homs is None else list(homs)))
                 last = version
-        return Task(measure_segment, partial(measure_segment, target=run.goal.target), (job, joined),
-                    here=here, weight=len(batch))
+        return joined
 
     def tasks() -> Iterator[Task]:
         batch: Batch = []
         for n, (frames, tag) in enumerate(segments):
             if tag[2]:      # measured where it was tracked, with the settled Â
                 if batch:
-                    yield task(batch, False)
+                    yield from task(batch, False)
                     batch = []
-                held.append([(frames, [], tag)])
+                held.append(([(frames, [], tag)], 1))
                 yield Task(_nothing, _nothing, (), here=True)
                 continue
             where, groups = added(frames)
@@ -362,15 +374,19 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
             # segments being tracked, and the first frame with it (while this process idles)
             size = 1 if n == 0 or n_segs is None else _group_size(tag[0].index - len(batch) + 1, n_segs, run.jobs)
             if len(batch) >= size:
-                yield task(batch, n == 0)
+                yield from task(batch, n == 0, last=n_segs is not None and tag[0].index == n_segs - 1)
                 batch = []
         if batch:
-            yield task(batch, False)
+            yield from task(batch, False, last=True)
 
-    for measured in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
+    values = ordered_map(tasks(), run.pool, run.warm, window, in_pool)
+    for measured in values:
+        entry, parts = held.popleft()
+        for _ in range(parts - 1):      # the other shares of the same frames, in order
+            measured = measured + next(values)
         # the joined groups' results in their order are the segments' frames in theirs
         flat = iter([vr for vrs in measured for vr in vrs])
-        for frames, where, tag in held.popleft():
+        for frames, where, tag in entry:
             if not where:
                 yield frames, tag
                 continue
@@ -379,6 +395,31 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
                 for i in idx:
                     frames[i] = replace(frames[i], vision=next(flat), camera_version=version, view=None, homs=None)
             yield frames, tag
+
+
+def _shares(joined: list[tuple[Any, list[Any], list[Any] | None]], jobs: int
+            ) -> list[list[tuple[Any, list[Any], list[Any] | None]]]:
+    """``joined`` (groups of frames of one Â: camera, corners, homographies or None) cut into at
+    most ``jobs`` runs of consecutive frames, SPLIT_MIN_FRAMES each at least: their
+    measure_segment values, one after the other, are those of ``joined`` (a frame's measurement
+    does not depend on the frames measured with it)."""
+    items = [(g, k) for g, (_, corners, _) in enumerate(joined) for k in range(len(corners))]
+    n = max(1, min(jobs, len(items) // SPLIT_MIN_FRAMES))
+    cuts = [round(i * len(items) / n) for i in range(n + 1)]
+    parts = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        part: list[tuple[Any, list[Any], list[Any] | None]] = []
+        prev = -1
+        for g, k in items[a:b]:
+            camera, corners, homs = joined[g]
+            if g != prev:       # the same groups, cut where the runs end
+                part.append((camera, [], None if homs is None else []))
+                prev = g
+            part[-1][1].append(corners[k])
+            if homs is not None:
+                part[-1][2].append(homs[k])  # type: ignore[union-attr]
+        parts.append(part)
+    return parts
 
 
 def _nothing() -> list[Any]:
