@@ -39,6 +39,30 @@ def test_workers_get_one_blas_thread_and_the_parent_keeps_its_environment(tmp_pa
                            for k, v in WORKER_ENV.items()}
 
 
+NICE_PROBE = f"""
+import json, os
+from uvs_cli.replay.frames import frame_pool as _worker_pool
+if __name__ == "__main__":
+    with _worker_pool(2, {str(TARGET)!r}) as (pool, _):
+        seen = sorted(pool.submit(os.nice, 0).result(timeout=60) for _ in range(4))
+    print(json.dumps({{"main": os.nice(0), "workers": seen}}))
+"""
+
+
+def test_the_workers_yield_to_the_main_process_whose_chain_they_wait_on(tmp_path):
+    """The replay's workers run WORKER_NICE above the main process (capped at 19, the lowest
+    priority), and the main process keeps its own."""
+    from uvs_cli.replay.frames import WORKER_NICE
+
+    script = tmp_path / "probe.py"
+    script.write_text(NICE_PROBE)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         check=True).stdout
+    res = json.loads(out.strip().splitlines()[-1])
+    assert WORKER_NICE > 0 and res["main"] == os.nice(0)
+    assert set(res["workers"]) == {min(19, res["main"] + WORKER_NICE)}
+
+
 def test_the_pool_starts_no_daemon_thread_that_frees_its_semaphores():
     """Interpreter exit waits for non-daemon threads only. The executor's manager thread holds
     the pool's queues (named semaphores) and frees them as it ends: were it a daemon (it inherits

@@ -71,11 +71,21 @@ def _target(path: str) -> Any:
     return _TARGETS[path]
 
 
+# The workers' niceness above the main process's. The main process's own work is a chain the
+# workers' results wait on (the causal camera estimate's refits, the servo loop): with -j N on
+# N cores it shares a core with a worker. At +5, on bench_replay's 90-frame 7×5 log, 3 runs each:
+# the refits took 157–178 ms against 185–209, the first to the last frame 0.47–0.61 s against
+# 0.60–0.65. The workers still get every cycle the main process leaves.
+WORKER_NICE = 5
+
+
 def worker_init(target_path: str) -> None:
-    """Each worker loads the target once (signals, parent watch, threads: workers)."""
+    """Each worker loads the target once (signals, parent watch, threads: workers), and yields
+    to the main process (WORKER_NICE)."""
     from uvs_cli.workers import worker_started
 
     worker_started()
+    os.nice(WORKER_NICE)
     _TARGETS.clear()
     _TARGETS[""] = _target(target_path)
 
