@@ -133,6 +133,28 @@ def test_the_annotate_examples_of_your_own_log_md_run_one_after_the_other(tmp_pa
     assert len(set(outs)) == 3 and all((tmp_path / o).is_file() for o in outs)
 
 
+def test_the_bounds_written_from_a_known_calibration_are_what_init_takes_from_its_k(tmp_path):
+    """docs/your-own-log.md's example bounds for a known K are camera_info's K ± 20 %, as
+    `uvs init` writes them (to the digits shown), and a bounds file accepts them."""
+    import yaml
+
+    from uvs_cli.config import load_bounds_file
+    from uvs_cli.init_config import MARGIN, bounds_from_k
+
+    text = (DOCS / "your-own-log.md").read_text()
+    body = text[text.index("## A folder of images"):text.index("## What `uvs init` guesses")]
+    block = re.search(r"```yaml\n(.*?)```", body, re.S).group(1)
+    fx, cx, cy, s = (float(v) for v in re.search(
+        r"fx = fy = ([\d.]+), cx = ([\d.]+), cy = ([\d.]+), s = ([\d.]+)", block).groups())
+    shown = yaml.safe_load(block)["bounds"]
+    want = bounds_from_k(np.array([[fx, s, cx], [0.0, fx, cy], [0.0, 0.0, 1.0]]), MARGIN)
+    assert MARGIN == 0.2 and set(shown) == set(want)
+    for k, v in want.items():       # to the digit shown: 0.1 px, 0.01 px for the skew
+        assert np.allclose(shown[k], v, atol=0.051 if k != "a12_max" else 0.0051), (k, shown[k], v)
+    (tmp_path / "b.yaml").write_text(yaml.safe_dump({"bounds": shown}))
+    load_bounds_file(tmp_path / "b.yaml")
+
+
 # ------------------------------------------------------------------------------ README.md
 
 def test_the_readme_says_where_an_inputs_own_uvs_topics_go():
