@@ -100,7 +100,16 @@ def test_a_topic_the_log_lacks_is_one_line_listing_the_image_topics(two_cameras,
     res = _replay(two_cameras, _config(tmp_path, None), tmp_path / "out.mcap", "--topic", "/nope")
     assert res.exit_code == 2
     lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and "no topic '/nope'" in lines[0] and SECOND in lines[0], res.stderr
+    assert len(lines) == 1 and "no topic '/nope' (named by --topic)" in lines[0] and SECOND in lines[0], res.stderr
+
+
+def test_a_config_topic_the_log_lacks_names_the_config_that_gave_it(two_cameras, tmp_path):
+    cfg = _config(tmp_path, "/nope")
+    res = _replay(two_cameras, cfg, tmp_path / "out.mcap")
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no topic '/nope' (named by `topic:` in" in lines[0], res.stderr
+    assert Path(cfg).name in lines[0] and SECOND in lines[0], res.stderr
 
 
 def test_batch_topic_replays_that_stream_of_every_log(two_cameras, tmp_path):

@@ -182,16 +182,18 @@ class LogReader:
             return LogError(f"{self.path}: {damage}; so {what}")
         return LogError(f"{self.path}: {what}")
 
-    def choose_topic(self, topic: str | None = None) -> str:
+    def choose_topic(self, topic: str | None = None, named_by: str | None = None) -> str:
         """The config's topic, else the only image topic, or the only one with more than one
         message; LogError listing topics otherwise (and what reading found wrong with the file,
-        if anything)."""
+        if anything). ``named_by``: where ``topic`` was given (the config's key, --topic), said
+        when the log has no such image topic, so that the user knows what to change."""
         images = self.image_topics()
         if topic is not None:
+            by = f" (named by {named_by})" if named_by else ""
             if topic not in {t.topic for t in self.topics()}:
-                raise self.missing(f"no topic {topic!r}; image topics: {', '.join(images) or 'none'}")
+                raise self.missing(f"no topic {topic!r}{by}; image topics: {', '.join(images) or 'none'}")
             if topic not in images:
-                raise LogError(f"{self.path}: topic {topic!r} is not an image topic; image topics: "
+                raise LogError(f"{self.path}: topic {topic!r}{by} is not an image topic; image topics: "
                                f"{', '.join(images) or 'none'}")
             self._chosen = topic
             return topic

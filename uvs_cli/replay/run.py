@@ -116,7 +116,8 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
     jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     reader = open_log(log)
-    topic = reader.choose_topic(opts.topic or cfg.topic)
+    named_by = "--topic" if opts.topic else (f"`topic:` in {cfg.path}" if cfg.topic else None)
+    topic = reader.choose_topic(opts.topic or cfg.topic, named_by)
     check_family(out, fmt, reader.family)
     # Forked workers inherit what the main process has warmed up (the log's type store and
     # decoder, the detectors, numpy's lazily imported modules, the desired image's features):
