@@ -134,3 +134,17 @@ def test_progress_bar_only_on_a_terminal(tiny):
     screen = b"".join(chunks).decode("utf-8", "replace")
     assert "━" in screen and "/6" in screen  # the bar and its done/total counter
     assert "final_e_norm" in screen  # then the summary
+
+
+def test_the_tables_final_norms_say_what_e_is_and_which_frame_they_are_of():
+    """The summary table's final ‖e‖ says e's parts and units, and both final norms say they
+    leave out the desired image when it is a frame of the log (at the goal trivially)."""
+    from uvs_cli.commands.replay import _replay_shown
+
+    base = {"final_e_norm": 0.5, "final_qv_norm": 0.01, "warnings": [], "notes": None}
+    outside = _replay_shown(dict(base, desired_frame=None), 0)
+    inside = _replay_shown(dict(base, desired_frame=89), 0)
+    assert "pixels and ln α" in outside["final_e_norm"] and "(u − u*, v − v*, −ln α)" in outside["final_e_norm"]
+    for k in ("final_e_norm", "final_qv_norm"):
+        assert "the last valid frame but the desired one" in inside[k]
+        assert "but the desired one" not in outside[k]

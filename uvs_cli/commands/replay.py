@@ -18,7 +18,8 @@ from uvs_cli.files import refuse_existing
 
 # what the replay summary's numbers are, in the table (the JSON keeps the bare numbers)
 _REPLAY_UNITS = {
-    "time_to_convergence": "s after the first frame", "final_e_norm": "‖e‖ of the last valid frame",
+    "time_to_convergence": "s after the first frame",
+    "final_e_norm": "‖e‖ of the last valid frame; e = (u − u*, v − v*, −ln α): pixels and ln α",
     "final_qv_norm": "‖q̄_v‖ of the last valid frame", "seconds": "s this run took", "fps": "frames/s this run",
     "rotation_below_noise": "valid frames with q̄_v = 0", "desired_frame": "counted from 0",
 }
@@ -32,6 +33,9 @@ def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
         if k in ("warnings", "notes"):
             continue
         unit = _REPLAY_UNITS.get(k)
+        if unit and k in ("final_e_norm", "final_qv_norm") and data.get("desired_frame") is not None:
+            # the desired image, a frame of the log, is at the goal trivially: left out of both
+            unit = unit.replace("the last valid frame", "the last valid frame but the desired one")
         shown[k] = f"{fmt(v)} ({unit})" if unit and v is not None else v
     if data.get("desired_frame") is None:
         shown["desired_frame"] = "- (the desired image is not a frame of this log)"
