@@ -100,4 +100,3 @@ def test_the_table_counts_the_warnings_and_stderr_gives_each_once(tmp_path):
     row = next(ln for ln in r.stdout.splitlines() if " warnings " in ln)
     assert f"{len(lines)}, printed below" in row, r.stdout
     assert "(31) does not hold" not in r.stdout
-
