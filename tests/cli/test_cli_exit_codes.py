@@ -204,3 +204,16 @@ def test_outputs_named_wrong_are_one_line(tmp_path):
                          "r.txt: a config is a YAML file")):
         r = run(*args, cwd=tmp_path)
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and words in r.stderr, (args, r.stderr)
+
+
+def test_an_empty_log_is_one_line_saying_so(tmp_path):
+    """A log written with no message at all (an image glob that matched nothing, converted):
+    `uvs info` says so in one line, exit 2, rather than showing an empty table."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with Writer(tmp_path / "empty_bag", version=9, storage_plugin=StoragePlugin.MCAP):
+        pass
+    r = runner.invoke(app, ["info", str(tmp_path / "empty_bag")])
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].endswith("empty_bag: the log holds no messages at all"), r.stderr

@@ -32,6 +32,9 @@ def info(
     from uvs_cli.logs.info import log_info
 
     data = log_info(log)
+    if not data.get("topics") and not data.get("warnings"):
+        # read without a fault, and empty (an image glob that matched nothing): nothing to show
+        raise LogError(f"{data.get('path', log)}: the log holds no messages at all")
     if not data.get("topics") and data.get("warnings"):
         # nothing could be read, and reading says why: that is the answer, as a bad input
         where = str(data.get("path", log))
