@@ -67,4 +67,3 @@ def test_info_of_a_file_of_which_nothing_can_be_read_is_bad_input(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "recovered 0 messages" in r.stderr, r.stderr
     r = subprocess.run(uvs_cmd() + ["info", str(late)], capture_output=True, text=True)
     assert r.returncode == 0 and "/camera" in r.stdout and "uvs: warning:" in r.stderr, r.stdout + r.stderr
-
