@@ -76,3 +76,23 @@ def test_init_keeps_to_the_roi(tmp_path):
     assert target["kind"] == "dots" and len(xy) == len(STRAYS)
     # these dots lie over the clutter's edges, not on a plain ground: a tenth of a pixel off
     assert np.all(np.linalg.norm(xy[:, None] - np.array(STRAYS)[None], axis=2).min(axis=1) < 0.2)
+
+
+def test_with_a_roi_init_says_it_looked_around_the_boxs_centre(tmp_path):
+    frames = [render_dot_grid(origin=(40.3 + 5 * k, 30.6 + 4 * k), polarity="bright", seed=1,
+                              stray_dots=STRAYS, background_shift=(-2.0 * k, 1.0 * k))[0] for k in range(6)]
+    log = tmp_path / "plate.mcap"
+    _write_log(log, frames)
+    with_roi = init_config(log, tmp_path / "roi.yaml", roi="180,130,90,90")
+    without = init_config(log, tmp_path / "whole.yaml")
+    said = [next(w for g, w in r.guesses if g.startswith("target:")) for r in (with_roi, without)]
+    assert "the centre of the box given" in said[0] and "image centre" not in said[0], said[0]
+    assert "the image centre" in said[1] and "box given" not in said[1], said[1]
+
+
+def test_a_points_template_says_how_many_of_its_points_did_not_refine():
+    from uvs_cli.init_config import _unrefined
+
+    assert _unrefined(0, 40) == ""
+    words = _unrefined(32, 40)
+    assert "32 of the 40 (marked !)" in words and "the 8 unmarked ones" in words

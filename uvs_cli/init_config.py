@@ -383,7 +383,17 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
             f"(the points are numbered on {res.png}), or give a target with --target",
             f"{where}; {len(dots)} dots of one size and {len(faces)} face(s) with straight edges "
             f"there (too few for a dots or faces target): {res.n_points} corners of the first "
-            f"frame proposed, numbered on {res.png}")
+            f"frame proposed, numbered on {res.png}" + _unrefined(res.n_failed, res.n_points))
+
+
+def _unrefined(n_failed: int, n_points: int) -> str:
+    """What the points marked ! on the template are, when there are any: the region's sharp
+    corners were fewer than the proposals (a textured or rounded object), so the rest are
+    corner-like spots that the points tracker may not hold."""
+    if not n_failed:
+        return ""
+    return (f"; {n_failed} of the {n_points} (marked !) did not refine to a sub-pixel corner (few sharp "
+            f"corners there): choose the {n_points - n_failed} unmarked ones first")
 
 
 def _desired_value(desired: str) -> str | float:

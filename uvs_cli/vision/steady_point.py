@@ -35,12 +35,14 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
     """The steady point of consecutive frames ``grays`` (corners only where ``mask`` is set)."""
     h, w = grays[0].shape[:2]
     centre = np.array([(w - 1) / 2, (h - 1) / 2])
-    if mask is not None:
+    about = "the image centre"
+    if mask is not None:    # the user's box (--roi): the object is looked for around its centre
         ys, xs = np.nonzero(mask)
         centre = np.array([(xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2])
+        about = "the centre of the box given"
     p0 = cv2.goodFeaturesToTrack(grays[0], MAX_CORNERS, 0.01, 7, mask=mask)
     if len(grays) < 2 or p0 is None or len(p0) < MIN_STEADY:
-        return SteadyPoint(centre, "the image centre (too few frames or corners to follow)")
+        return SteadyPoint(centre, f"{about} (too few frames or corners to follow)")
     start = p0.reshape(-1, 2).astype(np.float32)
     cur, alive = start.copy(), np.ones(len(start), bool)
     dist_sum = np.linalg.norm(start - centre, axis=1)
@@ -56,12 +58,12 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
         seen[alive] += 1
     ok = seen >= MIN_FOLLOWED * len(grays)
     if np.count_nonzero(ok) < MIN_STEADY:
-        return SteadyPoint(centre, "the image centre (too few corners followed through the log)")
+        return SteadyPoint(centre, f"{about} (too few corners followed through the log)")
     score = dist_sum[ok] / seen[ok]
     k = max(MIN_STEADY, int(round(STEADY_FRACTION * len(score))))
     best = np.argsort(score, kind="stable")[:k]
     xy = np.median(start[ok][best], axis=0).astype(np.float64)
     return SteadyPoint(xy, f"({xy[0]:.0f}, {xy[1]:.0f}) px in the first frame: there, the {k} of "
                            f"{int(np.count_nonzero(ok))} corners followed through {len(grays)} frames "
-                           f"stay nearest the image centre (mean {float(np.mean(score[best])):.0f} px "
+                           f"stay nearest {about} (mean {float(np.mean(score[best])):.0f} px "
                            "from it), so that is the object looked at, not the background")
