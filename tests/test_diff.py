@@ -189,12 +189,59 @@ def test_not_an_output_is_bad_input(tmp_path):
 
 
 @pytest.mark.parametrize("text, problem", [("[1, 2]", "mapping"), ("/uvs/state: {alpha: -1}", "tolerance >= 0"),
-                                           ("/uvs/state: {alpha: {tol: 1, kind: cubic}}", "kind must be")])
+                                           ("/uvs/state: {alpha: {tol: 1, kind: cubic}}", "kind must be"),
+                                           ("/uvs/sate: {rbar: 1}", "/uvs/sate: not a compared channel"),
+                                           ("/uvs/quality: {x: 1}", "it is not compared"),
+                                           ("/uvs/cmd: {twits.linear: 0.1}", "no field 'twits.linear'"),
+                                           ("/uvs/state: {alphas: 0.1}", "no field 'alphas'")])
 def test_a_bad_tolerance_file_is_bad_input(tmp_path, text, problem):
     tol = tmp_path / "tol.yaml"
     tol.write_text(text)
     with pytest.raises(UvsError, match=problem):
         diff_outputs(GOLDEN, GOLDEN, tol)
+
+
+def test_a_field_given_covers_the_defaults_under_it(tmp_path):
+    """`twist` in a tolerance file covers twist.linear and twist.angular, whose defaults would
+    otherwise win as the longer prefixes; a default given as well stays the one given."""
+    out = tmp_path / "cmd.mcap"
+
+    def change(msg):
+        lin = dataclasses.replace(msg.twist.linear, x=msg.twist.linear.x + 1e-3)
+        return dataclasses.replace(msg, twist=dataclasses.replace(msg.twist, linear=lin))
+    _rewrite(GOLDEN, out, "/uvs/cmd", 10, change)
+    assert not diff_outputs(GOLDEN, out).equal
+    loose = tmp_path / "loose.yaml"
+    loose.write_text("/uvs/cmd:\n  twist: 0.1\n")
+    assert diff_outputs(GOLDEN, out, loose).equal
+    both = tmp_path / "both.yaml"
+    both.write_text("/uvs/cmd:\n  twist: 0.1\n  twist.linear: 1.0e-7\n")
+    (d,) = diff_outputs(GOLDEN, out, both).differences
+    assert d.field == "twist.linear" and d.tolerance == 1e-7
+    assert diff_outputs(GOLDEN, out, {"/uvs/cmd": {"twist": 0.1}}).equal     # a mapping alike
+
+
+def test_an_annotations_metadata_number_is_compared_as_a_number_in_text(tmp_path):
+    """The printed e_norm of /uvs/annotations' metadata differs in its 6th digit on another
+    CPU near a rounding boundary: a number within the text tolerance, and a tolerance file can
+    widen it; its key (e_norm) still exactly."""
+    out = tmp_path / "ann.mcap"
+    seen = {}
+
+    def change(msg):
+        meta = list(msg.metadata)
+        k = next(i for i, kv in enumerate(meta) if kv.key == "e_norm")
+        seen["was"] = meta[k].value
+        meta[k] = dataclasses.replace(meta[k], value=f"{float(meta[k].value) * (1 + 2e-6):.6g}")
+        seen["now"] = meta[k].value
+        return dataclasses.replace(msg, metadata=meta)
+    _rewrite(GOLDEN, out, "/uvs/annotations", 20, change)
+    assert seen["was"] != seen["now"]
+    assert diff_outputs(GOLDEN, out).equal
+    strict = tmp_path / "strict.yaml"
+    strict.write_text("/uvs/annotations:\n  metadata.value: {tol: 0, kind: text}\n")
+    (d,) = diff_outputs(GOLDEN, out, strict).differences
+    assert d.field == "metadata.value"
 
 
 def test_cli_exit_codes_and_json(tmp_path):

@@ -62,6 +62,7 @@ DEFAULT_TOLERANCES: dict[str, dict[str, dict[str, Any]]] = {
         "circles.position": {"kind": "abs", "tol": 1e-4, "unit": "px"},
         "points.points": {"kind": "abs", "tol": 1e-4, "unit": "px"},
         "texts.text": {"kind": "text", "tol": 1e-2, "unit": "relative (|e| is printed to 3 digits)"},
+        "metadata.value": {"kind": "text", "tol": 1e-4, "unit": "relative (e_norm is printed to 6 digits)"},
     },
     "/uvs/camera_info": {
         "k": {"kind": "abs", "tol": 1e-4, "unit": "px"},
@@ -167,11 +168,16 @@ def load_tolerances(path: Path | None) -> dict:
     """DEFAULT_TOLERANCES updated from a YAML file ``{channel: {field: {tol, kind?, unit?}}}``
     (a bare number is the tolerance), or from its ``tolerances`` key (the .golden.yaml beside a
     golden file); UvsError naming the file on anything else."""
+    return _user_tolerances(path)[0]
+
+
+def _user_tolerances(path: Path | None) -> tuple[dict, set[tuple[str, str]]]:
+    """load_tolerances, and the (channel, field) keys the file set."""
     import copy
 
     tol = copy.deepcopy(DEFAULT_TOLERANCES)
     if path is None:
-        return tol
+        return tol, set()
     import yaml
 
     try:
@@ -181,26 +187,57 @@ def load_tolerances(path: Path | None) -> dict:
     except (OSError, yaml.YAMLError) as exc:
         raise UvsError(f"{path}: cannot read tolerances ({str(exc).splitlines()[0]})") from None
     if data is None:
-        return tol
+        return tol, set()
     if isinstance(data, dict) and isinstance(data.get("tolerances"), dict):
         data = data["tolerances"]         # a golden file's .golden.yaml (tools/make_golden.py)
+    return tol, merge_tolerances(tol, data, str(path))
+
+
+def merge_tolerances(tol: dict, data: Any, where: str) -> set[tuple[str, str]]:
+    """``data`` (channel -> field -> tolerance or {tol, kind?, unit?}) merged into ``tol`` in
+    place; the keys it set. A field given replaces the defaults under it too (``twist`` covers
+    ``twist.linear`` and ``twist.angular``, which would otherwise win as the longer prefixes),
+    unless ``data`` gives those as well. UvsError naming ``where`` on a channel that is not
+    compared or a malformed tolerance."""
     if not isinstance(data, dict):
-        raise UvsError(f"{path}: tolerances must be a mapping channel -> field -> tolerance")
+        raise UvsError(f"{where}: tolerances must be a mapping channel -> field -> tolerance")
+    given: set[tuple[str, str]] = set()
     for ch, fields in data.items():
+        ch = str(ch)
+        if ch not in DERIVED_TOPICS:
+            hint = " (it is not compared)" if ch == "/uvs/quality" else ""
+            raise UvsError(f"{where}: {ch}: not a compared channel{hint}; the channels: {', '.join(DERIVED_TOPICS)}")
         if not isinstance(fields, dict):
-            raise UvsError(f"{path}: {ch}: must map fields to tolerances")
+            raise UvsError(f"{where}: {ch}: must map fields to tolerances")
         for f, spec in fields.items():
-            old = tol.get(str(ch), {}).get(str(f), dict(FALLBACK))
+            f = str(f)
+            old = tol.get(ch, {}).get(f, dict(FALLBACK))
             if _is_number(spec):
                 spec = {"tol": spec}
             if not isinstance(spec, dict) or not _is_number(spec.get("tol")) or not spec["tol"] >= 0:
-                raise UvsError(f"{path}: {ch}.{f}: needs a tolerance >= 0 (a number or {{tol: N}})")
+                raise UvsError(f"{where}: {ch}.{f}: needs a tolerance >= 0 (a number or {{tol: N}})")
             kind = spec.get("kind", old["kind"])
             if kind not in KINDS:
-                raise UvsError(f"{path}: {ch}.{f}: kind must be one of {', '.join(KINDS)}, got {kind!r}")
-            tol.setdefault(str(ch), {})[str(f)] = {"kind": kind, "tol": float(spec["tol"]),
-                                                   "unit": str(spec.get("unit", old["unit"]))}
-    return tol
+                raise UvsError(f"{where}: {ch}.{f}: kind must be one of {', '.join(KINDS)}, got {kind!r}")
+            tol.setdefault(ch, {})[f] = {"kind": kind, "tol": float(spec["tol"]),
+                                         "unit": str(spec.get("unit", old["unit"]))}
+            given.add((ch, f))
+    for ch, f in given:
+        for g in [g for g in tol.get(ch, {}) if g.startswith(f + ".") and (ch, g) not in given]:
+            del tol[ch][g]
+    return given
+
+
+def _unmatched(given: set[tuple[str, str]], seen: dict[str, set[str]], where: str) -> None:
+    """UvsError for a field of the tolerances that no compared message has (a typo would
+    otherwise leave its default in force without a word)."""
+    for ch, f in sorted(given):
+        paths = seen.get(ch)
+        if paths is None:       # the channel is in neither output: nothing to match
+            continue
+        if not any(p == f or p.startswith(f + ".") for p in paths):
+            tops = sorted({p.split(".")[0] for p in paths if p})
+            raise UvsError(f"{where}: {ch}: no field {f!r} in these outputs (its fields: {', '.join(tops)})")
 
 
 CAMERA_INFO = "/uvs/camera_info"
@@ -270,6 +307,7 @@ class _Collector:
         self._rules: dict[str, tuple[str, dict]] = {}
         self._numbers = self._numbers_default
         self.uniform = False            # one np.isclose tolerance for everything (rtol/atol)
+        self.seen: set[str] = set()     # the dotted paths walked (a tolerance must name one)
 
     def add(self, name: str, k: int, size: float, tol: float, unit: str, a: Any, b: Any) -> None:
         d = self.found.get(name)
@@ -289,6 +327,7 @@ class _Collector:
 
     def walk(self, a: Any, b: Any, bare: str, k: int) -> None:
         """Compare a and b at the dotted field path ``bare`` (list indices are not part of it)."""
+        self.seen.add(bare)
         if isinstance(a, dict) and isinstance(b, dict):
             for key in (a.keys() | b.keys()) if a.keys() != b.keys() else a.keys():
                 sub = f"{bare}.{key}" if bare else key
@@ -388,17 +427,16 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
     bit-for-bit, for determinism checks on one machine). Raises UvsError (exit 2) when a file
     cannot be read or holds no derived channel.
     """
+    given: set[tuple[str, str]] = set()
+    where = str(tolerances) if isinstance(tolerances, (str, Path)) else "tolerances"
     if rtol is not None or atol is not None:
         tol = {}
         uniform = {"kind": "abs", "tol": 0.0, "unit": ""}
     elif isinstance(tolerances, (str, Path)):
-        tol, uniform = load_tolerances(Path(tolerances)), None
+        (tol, given), uniform = _user_tolerances(Path(tolerances)), None
     else:
         tol, uniform = load_tolerances(None), None
-        for ch, fields in (tolerances or {}).items():
-            for f, spec in fields.items():
-                tol.setdefault(ch, {})[f] = {**tol.get(ch, {}).get(f, FALLBACK),
-                                             **({"tol": spec} if _is_number(spec) else spec)}
+        given = merge_tolerances(tol, tolerances or {}, where)
     da, db = read_derived(Path(a)), read_derived(Path(b))
     for d in (da, db):
         if CAMERA_INFO in d:
@@ -408,6 +446,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
             raise UvsError(f"{path}: no derived /uvs/* channels: not a uvs replay output")
     diffs: list[FieldDiff] = []
     counts: dict[str, tuple[int, int]] = {}
+    seen: dict[str, set[str]] = {}      # every field path compared, per channel
     for topic in DERIVED_TOPICS:
         ma, mb = da.get(topic), db.get(topic)
         if ma is None and mb is None:
@@ -427,6 +466,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
             col.uniform = True
         for k, (x, y) in enumerate(zip(pa, pb)):
             col.walk(x, y, "", k)
+        seen[topic] = col.seen
         found = sorted(col.found.values(), key=lambda d: d.field)
         if len(pa) != len(pb):
             n = min(len(pa), len(pb))
@@ -434,6 +474,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
                                       times[n] if n < len(times) else None,
                                       f"{len(pa)} messages", f"{len(pb)} messages"))
         diffs += found
+    _unmatched(given, seen, where)
     counts_txt = ", ".join(f"{t} {n}" for t, (n, _) in counts.items())
     if diffs:
         head = f"{a} and {b} differ in {len(diffs)} field(s){_made_differently(Path(a), Path(b))}:"
