@@ -179,6 +179,9 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     for stamp in (None, "x"):
         with pytest.raises(UvsError, match="stamp_ns"):
             step.frame(frames[0].image, stamp)
+    with pytest.raises(UvsError, match="are these seconds"):     # time.time() instead of time.time_ns()
+        step.frame(frames[0].image, frames[0].stamp_ns * 1e-9 + 0.25)
+    assert step.frame(frames[0].image, float(frames[0].stamp_ns)).valid   # a whole float is nanoseconds
     empty = step.frame(np.zeros((0, 0), np.uint8), frames[0].stamp_ns)
     assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
     none = step.frame(None, frames[0].stamp_ns)

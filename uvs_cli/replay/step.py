@@ -253,6 +253,11 @@ class ServoStep:
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer, float, np.floating)):
             raise UvsError(f"stamp_ns: expected the image's time stamp in nanoseconds (an int), got "
                            f"{type(stamp_ns).__name__}")
+        if isinstance(stamp_ns, (float, np.floating)) and not float(stamp_ns).is_integer():
+            # a fraction of a nanosecond: seconds (time.time()), which would read as a jump back
+            # in time here and forward again at the next frame, two frames lost to gaps
+            raise UvsError(f"stamp_ns: {float(stamp_ns):.6g} has a fraction of a nanosecond: are these "
+                           f"seconds? give nanoseconds as an int (time.time_ns(), or the header's stamp)")
         return self.step(self.input_of(image, stamp_ns, frame_id, reason))
 
     def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
