@@ -64,12 +64,19 @@ def test_init_proposes_the_faces_of_a_box_with_no_dots(tmp_path):
     assert any("faces" in w and "not the background" in w for _, w in res.guesses)
 
 
-def test_init_keeps_to_the_roi(tmp_path):
-    # the region holds the background's dots at the image centre: init proposes those, as told
+def _plate_with_strays(tmp_path):
+    """A log of 6 frames: a plate of dots moving a little, the background's dots (STRAYS) at
+    the image centre."""
     frames = [render_dot_grid(origin=(40.3 + 5 * k, 30.6 + 4 * k), polarity="bright", seed=1,
                               stray_dots=STRAYS, background_shift=(-2.0 * k, 1.0 * k))[0] for k in range(6)]
     log = tmp_path / "plate.mcap"
     _write_log(log, frames)
+    return log
+
+
+def test_init_keeps_to_the_roi(tmp_path):
+    # the region holds the background's dots at the image centre: init proposes those, as told
+    log = _plate_with_strays(tmp_path)
     res = init_config(log, tmp_path / "uvs.yaml", roi="180,130,90,90")
     target = yaml.safe_load(res.target.read_text())
     xy = np.array(list(target["points"].values()), float)
@@ -79,10 +86,7 @@ def test_init_keeps_to_the_roi(tmp_path):
 
 
 def test_with_a_roi_init_says_it_looked_around_the_boxs_centre(tmp_path):
-    frames = [render_dot_grid(origin=(40.3 + 5 * k, 30.6 + 4 * k), polarity="bright", seed=1,
-                              stray_dots=STRAYS, background_shift=(-2.0 * k, 1.0 * k))[0] for k in range(6)]
-    log = tmp_path / "plate.mcap"
-    _write_log(log, frames)
+    log = _plate_with_strays(tmp_path)
     with_roi = init_config(log, tmp_path / "roi.yaml", roi="180,130,90,90")
     without = init_config(log, tmp_path / "whole.yaml")
     said = [next(w for g, w in r.guesses if g.startswith("target:")) for r in (with_roi, without)]
