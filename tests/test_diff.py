@@ -87,12 +87,9 @@ def test_a_changed_number_is_named_by_channel_field_frame_and_time(tmp_path):
     assert "made with another" not in r.message      # the same config, target and inputs
 
 
-def test_equal_outputs_made_from_other_inputs_say_so(tmp_path):
-    """The same numbers from an output whose /uvs/state metadata names another topic and config
-    (a golden file checked against a run of another config): equal, and the line says what
-    differs in how they were made."""
-    out = tmp_path / "other_inputs.mcap"
-    with open(GOLDEN, "rb") as f, open(out, "wb") as g:
+def _with_state_metadata(src, out, **meta):
+    """A copy of the output ``src`` whose /uvs/state channel metadata has ``meta`` set."""
+    with open(src, "rb") as f, open(out, "wb") as g:
         w = Writer(g, compression=CompressionType.NONE)
         w.start()
         schemas, channels = {}, {}
@@ -100,15 +97,33 @@ def test_equal_outputs_made_from_other_inputs_say_so(tmp_path):
             if ch.id not in channels:
                 if sch.id not in schemas:
                     schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
-                meta = dict(ch.metadata)
+                md = dict(ch.metadata)
                 if ch.topic == "/uvs/state":
-                    meta.update(topic="/camera2/image_raw", config_sha256="0" * 64)
-                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas[sch.id], meta)
+                    md.update(meta)
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas[sch.id], md)
             w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
+    return out
+
+
+def test_equal_outputs_made_from_other_inputs_say_so(tmp_path):
+    """The same numbers from an output whose /uvs/state metadata names another topic and config
+    (a golden file checked against a run of another config): equal, and the line says what
+    differs in how they were made."""
+    out = _with_state_metadata(GOLDEN, tmp_path / "other_inputs.mcap", topic="/camera2/image_raw",
+                               config_sha256="0" * 64)
     r = diff_outputs(GOLDEN, out)
     assert r.equal and r.message.endswith("; made with another config_sha256, topic"), r.message
     assert "made with another" not in diff_outputs(GOLDEN, GOLDEN).message
+
+
+def test_outputs_of_another_calibration_say_so(tmp_path):
+    """--calibration changes an output and not its config: the metadata's calibration tells the
+    two apart (an output written before it had one gets no hint)."""
+    a = _with_state_metadata(GOLDEN, tmp_path / "causal.mcap", calibration="causal")
+    b = _with_state_metadata(GOLDEN, tmp_path / "per_frame.mcap", calibration="per-frame")
+    assert diff_outputs(a, b).message.endswith("; made with another calibration")
+    assert "made with another" not in diff_outputs(GOLDEN, b).message
 
 
 def test_outputs_of_other_configs_say_so_and_plain_numbers_carry_no_unit():

@@ -217,6 +217,7 @@ def test_state_channel_says_how_it_was_made(run):
     assert meta["config_sha256"] == hashlib.sha256(cfg.path.read_bytes()).hexdigest()
     assert meta["target_sha256"] == hashlib.sha256(MG.TARGET.read_bytes()).hexdigest()
     assert "uvs_version" in meta
+    assert meta["calibration"] == cfg.calibration    # no --calibration given: the config's
 
 
 def test_replay_twice_gives_equal_derived_channels_whatever_the_jobs(run, tmp_path):

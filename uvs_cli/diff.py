@@ -491,12 +491,12 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
     return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol})
 
 
-_MADE_WITH = ("config_sha256", "target_sha256", "estimator", "desired", "topic", "uvs_version")
+_MADE_WITH = ("config_sha256", "target_sha256", "estimator", "calibration", "desired", "topic", "uvs_version")
 
 
 def _made_differently(a: Path, b: Path) -> str:
     """Where the two outputs were made from other inputs (their /uvs/state metadata: config,
-    target, estimator, desired image, topic, uvs), which of those differ: then a difference says
+    target, estimator, calibration, desired image, topic, uvs), which of those differ: then a difference says
     little about the code."""
     try:
         ma, mb = channel_metadata(a, "/uvs/state"), channel_metadata(b, "/uvs/state")

@@ -12,7 +12,7 @@ import yaml
 from typer.testing import CliRunner
 
 from uvs_cli.cli import app
-from uvs_cli.logs.readback import read_derived
+from uvs_cli.logs.readback import channel_metadata, read_derived
 
 ROOT = Path(__file__).resolve().parents[2]
 LOG = ROOT / "fixtures" / "logs" / "approach.mcap"
@@ -79,6 +79,8 @@ def test_whole_log_measures_every_frame_with_one_camera(tmp_path):
     assert len({(q["camera_fx"], q["camera_cy"]) for q in qs}) == 1
     # the estimate is the renderer's camera (A_TRUE: 800, 780, 4, 330, 235) within a few px
     assert abs(float(qs[0]["camera_fx"]) - 800) < 5 and abs(float(qs[0]["camera_fy"]) - 780) < 5
+    # the option, not the config's causal, is what the output says made it
+    assert channel_metadata(out, "/uvs/state")["calibration"] == "whole-log"
 
 
 # a replay through the console script: CI's slow set

@@ -162,11 +162,13 @@ def _opencv_threads(n: int | None) -> Iterator[None]:
         cv2.setNumThreads(before)
 
 
-def _metadata(cfg: Any, goal: Goal, estimator: str, topic: str) -> dict[str, str]:
-    """The output's /uvs/state channel metadata (SPEC §7)."""
+def _metadata(cfg: Any, goal: Goal, estimator: str, topic: str, calibration: str) -> dict[str, str]:
+    """The output's /uvs/state channel metadata (SPEC §7), and ``calibration``, where the camera
+    estimate came from: the estimator named is what measured the frames without it, and
+    --calibration changes the output without changing the config."""
     return {"estimator": estimator_label(goal.target, estimator), "config_sha256": cfg.sha256,
             "target_sha256": getattr(goal.target, "sha256", ""), "uvs_version": __version__,
-            "desired": goal.what, "topic": topic}
+            "desired": goal.what, "topic": topic, "calibration": calibration}
 
 
 def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool: Any, warm: Any,
@@ -174,10 +176,10 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
     """Every frame through the step, and OUT written (inside the worker pool)."""
     cfg = opts.config
     total = _frame_count(reader, topic)
-    metadata = _metadata(cfg, goal, estimator, topic)
+    calibration = opts.calibration or cfg.calibration
+    metadata = _metadata(cfg, goal, estimator, topic, calibration)
     kind = kind_of(goal.target)
     track = tracking_enabled(opts.track) and kind.detected
-    calibration = opts.calibration or cfg.calibration
     camera = None
     if calibration == "whole-log" and kind.metric_plane:   # none without a metric plane: per frame
         camera = _whole_log(reader, topic, goal, pool, warm, jobs, int(cfg.max_track_frames))
