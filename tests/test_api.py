@@ -67,3 +67,21 @@ def test_the_documented_example_runs(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.startswith("101 of 101 frames valid; converged after ")
     assert (tmp_path / "approach.api.uvs.mcap").is_file()
+
+
+def test_an_existing_output_is_refused_in_words_a_script_can_act_on(tmp_path):
+    """The API refuses an existing OUT as the CLI does, and says how to replace it from Python
+    (its option is force=True, not --force); with force=True it is replaced."""
+    from uvs_cli import ReplayOptions, load_config, replay
+    from uvs_cli.errors import UvsError
+
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"mine")
+    opts = ReplayOptions(log=LOG, config=load_config(CFG), out=out, jobs=1)
+    with pytest.raises(UvsError, match=r"already exists \(.*in Python, force=True\)"):
+        replay(opts)
+    assert out.read_bytes() == b"mine"
+    import dataclasses
+
+    replay(dataclasses.replace(opts, force=True))
+    assert out.read_bytes()[:8] != b"mine"

@@ -15,6 +15,16 @@ class UvsError(Exception):
     """Bad usage or bad input. ``str(err)`` is the whole one-line message shown to the user."""
 
 
+# how a refused existing result is replaced, said for the command line and the Python API alike
+# (the same message reaches both)
+REPLACE_HINT = "use --force to replace it; in Python, force=True"
+
+
+def already_exists(path: object) -> UvsError:
+    """The error for a result file that exists and may not be replaced."""
+    return UvsError(f"{path}: already exists ({REPLACE_HINT})")
+
+
 class ConfigError(UvsError):
     """A configuration file is missing, malformed or inconsistent."""
 

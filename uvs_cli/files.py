@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from uvs_cli.errors import UvsError, io_failed
+from uvs_cli.errors import UvsError, already_exists, io_failed
 
 # the image files uvs reads as images (a config's desired image; a folder of them is no log)
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp"})
@@ -28,7 +28,7 @@ def refuse_existing(*paths: Path | str | None, force: bool = False, folders_exis
         if path is None:
             continue
         if not force and (Path(path).exists() or Path(path).is_symlink()):
-            raise UvsError(f"{path}: already exists (use --force to replace it)")
+            raise already_exists(path)
         folder = Path(path).parent
         why = missing_folder(path) if folders_exist else None
         if why:

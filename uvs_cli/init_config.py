@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from uvs_cli.version import __version__
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, already_exists
 from uvs_cli.files import missing_folder, write_text
 from uvs_cli.logs.choose import guess_image_topic, pick_frame, spread_grays
 from uvs_cli.logs.reader import LogReader, decode_image, open_log
@@ -261,7 +261,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
         raise UvsError(f"{target}: --target: {what}")
     for p in ([out] if target is not None else [out, target_out]):
         if p.exists() and not force:
-            raise UvsError(f"{p}: already exists (use --force to replace it)")
+            raise already_exists(p)
         if p.resolve() == log.resolve() or log.resolve() in p.resolve().parents:
             raise UvsError(f"{p}: may not overwrite or go inside the input log {log}")
     why = missing_folder(out)

@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from ..errors import LogError, UvsError, io_failed
+from ..errors import LogError, UvsError, already_exists, io_failed
 from ..files import missing_folder
 
 FORMATS = ("mcap", "rosbag1", "rosbag2")
@@ -67,7 +67,7 @@ def refuse_existing(out: Path, fmt: str, force: bool) -> None:
     if not (out.exists() or out.is_symlink()):
         return
     if not force:
-        raise UvsError(f"{out}: already exists (use --force to replace it)")
+        raise already_exists(out)
     if fmt == "rosbag2":
         if not _is_ros2_bag(out):
             raise UvsError(f"{out}: exists and is not a ROS 2 bag directory; not replacing it")
