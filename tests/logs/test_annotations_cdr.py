@@ -83,3 +83,59 @@ def test_a_rounding_error_is_shown_as_zero():
 
     assert shown(2.22e-16) == shown(9.99e-16) == shown(0.0) == ("ok  |e| = 0", "0")
     assert shown(1e-9) == ("ok  |e| = 1e-09", "1e-09")
+
+
+def _rosbags_of(type_name: str, msg: dict) -> bytes:
+    from uvs_cli.logs.schemas import full_name, store_for
+
+    ts = store_for("ros2", full_name(type_name))
+    obj = to_msg(ts, type_name, msg)
+    return bytes(ts.serialize_cdr(obj, obj.__msgtype__))
+
+
+# any double, NaN and infinities too: the bytes, not the numbers, are compared
+anyf = st.floats(width=64)
+header = st.fixed_dictionaries({"stamp": st.fixed_dictionaries({"sec": st.integers(-2**31, 2**31 - 1),
+                                                                "nanosec": st.integers(0, 2**32 - 1)}),
+                                "frame_id": st.text(max_size=9)})   # every length mod 4 and 8
+xyz = st.fixed_dictionaries({"x": anyf, "y": anyf, "z": anyf})
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.fixed_dictionaries({"header": header, "twist": st.fixed_dictionaries({"linear": xyz, "angular": xyz})}))
+def test_twist_stamped_same_bytes_as_rosbags(msg):
+    """/uvs/cmd's TwistStamped."""
+    from uvs_cli.logs.annotations_cdr import encode_twist_stamped
+
+    assert encode_twist_stamped(msg) == _rosbags_of("geometry_msgs/msg/TwistStamped", msg)
+
+
+def _arr(n: int):
+    return st.lists(anyf, min_size=n, max_size=n).map(lambda v: np.array(v, float))
+
+
+@settings(max_examples=200, deadline=None)
+@given(header, st.booleans(), st.text(max_size=30), st.integers(0, 5), st.data())
+def test_servo_state_same_bytes_as_rosbags(head, valid, status, families, data):
+    """/uvs/state's ServoState, from no vanishing point (a frame without a target) up."""
+    from uvs_cli.logs.annotations_cdr import encode_servo_state
+    from uvs_cli.logs.messages import SERVO_STATE_TYPE, STATE_SIZES
+
+    msg = {"header": head, "valid": valid, "status": status, "q0": data.draw(anyf),
+           "vanishing_points": data.draw(_arr(3 * families))}
+    msg.update({k: data.draw(_arr(n)) for k, n in STATE_SIZES.items()})
+    assert encode_servo_state(msg, STATE_SIZES) == _rosbags_of(SERVO_STATE_TYPE, msg)
+
+
+def test_a_servo_state_of_a_wrong_size_is_refused():
+    import pytest
+
+    from uvs_cli.logs.annotations_cdr import encode_servo_state
+    from uvs_cli.logs.messages import STATE_SIZES
+
+    msg = {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "valid": True, "status": "ok",
+           "q0": 1.0, "vanishing_points": np.zeros(0)}
+    msg.update({k: np.zeros(n) for k, n in STATE_SIZES.items()})
+    msg["alpha"] = np.zeros(3)
+    with pytest.raises(ValueError, match="alpha: length 3, expected 4"):
+        encode_servo_state(msg, STATE_SIZES)

@@ -1,7 +1,8 @@
-"""foxglove_msgs/msg/ImageAnnotations and diagnostic_msgs/msg/DiagnosticStatus in CDR (little
-endian), written directly from the message dict (Foxglove schemas 2.1: a root timestamp,
-metadata lists): byte for byte what rosbags' serialize_cdr gives
-(tests/logs/test_annotations_cdr.py), at a fraction of the cost. A frame's annotations hold
+"""foxglove_msgs/msg/ImageAnnotations, diagnostic_msgs/msg/DiagnosticStatus,
+geometry_msgs/msg/TwistStamped and uvs_msgs/msg/ServoState in CDR (little endian), written
+directly from the message dict (Foxglove schemas 2.1: a root timestamp, metadata lists): byte
+for byte what rosbags' serialize_cdr gives (tests/logs/test_annotations_cdr.py), at a fraction
+of the cost (a TwistStamped 7 µs against 19, a ServoState 16 against 30). A frame's annotations hold
 ~100 circles and lines; building rosbags' message objects for them and serialising those cost
 ~2 ms a frame, the main process's largest share of a replay after the controller. Its quality
 record's 40-odd key-value pairs cost 0.25 ms that way, 0.085 ms here.
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import struct
 from typing import Any
+
+import numpy as np
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR_LE
 _D2 = struct.Struct("<2d")
@@ -144,4 +147,68 @@ def encode_diagnostic_status(status: dict[str, Any]) -> bytes:
         b += pack(len(data) + 1)
         b += data
         b.append(0)
+    return bytes(b)
+
+
+def _header(b: bytearray, header: dict[str, Any]) -> None:
+    """std_msgs/Header at the start of a message: stamp (int32 sec, uint32 nanosec), frame_id."""
+    st = header["stamp"]
+    data = str(header.get("frame_id", "")).encode() + b"\x00"
+    b += _TIME.pack(int(st["sec"]), int(st["nanosec"]))
+    b += _U32.pack(len(data))
+    b += data
+
+
+def _align8(b: bytearray) -> None:
+    pad = -(len(b) - 4) % 8
+    if pad:
+        b += b"\x00" * pad
+
+
+_D3 = struct.Struct("<3d")
+
+
+def encode_twist_stamped(msg: dict[str, Any]) -> bytes:
+    """The CDR bytes of one geometry_msgs/TwistStamped dict {header, twist: {linear, angular}}."""
+    b = bytearray(_HEADER)
+    _header(b, msg["header"])
+    _align8(b)
+    lin, ang = msg["twist"]["linear"], msg["twist"]["angular"]
+    b += _D3.pack(lin["x"], lin["y"], lin["z"])
+    b += _D3.pack(ang["x"], ang["y"], ang["z"])
+    return bytes(b)
+
+
+def _doubles(b: bytearray, values: Any) -> None:
+    """float64s, 8-aligned (a fixed-size array; a sequence's count goes before)."""
+    _align8(b)
+    b += np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+
+def encode_servo_state(msg: dict[str, Any], fixed: dict[str, int]) -> bytes:
+    """The CDR bytes of one uvs_msgs/ServoState dict (ServoState.to_ros_dict's, with its
+    header); ``fixed``: the fixed-size arrays and their sizes (messages.STATE_SIZES)."""
+    b = bytearray(_HEADER)
+    _header(b, msg["header"])
+    b.append(1 if msg["valid"] else 0)
+    pad = -(len(b) - 4) % 4
+    if pad:
+        b += b"\x00" * pad
+    status = str(msg["status"]).encode() + b"\x00"
+    b += _U32.pack(len(status))
+    b += status
+
+    def arrays(names: tuple[str, ...]) -> None:
+        # consecutive float64 fields lie back to back once the first is 8-aligned: one pack
+        parts = [np.asarray(msg[n], dtype=np.float64).reshape(-1) for n in names]
+        for n, v in zip(names, parts):
+            if n in fixed and len(v) != fixed[n]:
+                raise ValueError(f"ServoState.{n}: length {len(v)}, expected {fixed[n]}")
+        _doubles(b, np.concatenate(parts))
+    arrays(("e", "q0", "qv", "rbar", "alpha", "points"))
+    vp = np.asarray(msg["vanishing_points"], dtype=np.float64).reshape(-1)
+    b += _U32.pack(len(vp))         # 4-aligned: after whole doubles
+    if len(vp):
+        _doubles(b, vp)
+    arrays(("phi1", "phi2", "phi3"))
     return bytes(b)

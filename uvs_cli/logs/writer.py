@@ -22,9 +22,10 @@ from mcap.writer import CompressionType, Writer
 
 from ..errors import LogError, io_failed
 from ..files import missing_folder, widen_mode
-from .annotations_cdr import encode_diagnostic_status, encode_image_annotations
+from .annotations_cdr import (encode_diagnostic_status, encode_image_annotations, encode_servo_state,
+                              encode_twist_stamped)
 from .image_annotations import image_annotations
-from .messages import SERVO_STATE_TYPE, ServoState, header_dict
+from .messages import SERVO_STATE_TYPE, STATE_SIZES, ServoState, header_dict
 from .reader import RawMessage
 from .schemas import (ENCODINGS, FAMILIES, FOXGLOVE_ANNOTATIONS_TYPE, full_name, schema_record, store_for, to_msg,
                       to_plain)
@@ -366,8 +367,9 @@ class OutputWriter:
             "header": header_dict(stamp_ns, frame_id),
             "twist": {"linear": dict(zip("xyz", v.tolist())), "angular": dict(zip("xyz", w.tolist()))},
         }
-        self._add(self._derived_channel(CMD_TOPIC, "geometry_msgs/msg/TwistStamped"), log_time_ns,
-                  self._encode("geometry_msgs/msg/TwistStamped", msg))
+        data = (encode_twist_stamped(msg) if self.family == "ros2"
+                else self._encode("geometry_msgs/msg/TwistStamped", msg))
+        self._add(self._derived_channel(CMD_TOPIC, "geometry_msgs/msg/TwistStamped"), log_time_ns, data)
 
     def set_state_metadata(self, metadata: dict) -> None:
         """Metadata of the /uvs/state channel (uvs_version is added); only before the first state."""
@@ -386,7 +388,8 @@ class OutputWriter:
             self._derived_channel(STATE_TOPIC, SERVO_STATE_TYPE, self._state_metadata)
         d = state.to_ros_dict()
         d["header"] = header_dict(stamp_ns, frame_id)
-        self._add(self._derived[STATE_TOPIC], log_time_ns, self._encode(SERVO_STATE_TYPE, d))
+        data = encode_servo_state(d, STATE_SIZES) if self.family == "ros2" else self._encode(SERVO_STATE_TYPE, d)
+        self._add(self._derived[STATE_TOPIC], log_time_ns, data)
 
     def write_quality(self, log_time_ns: int, status: dict | bytes) -> None:
         """/uvs/quality diagnostic_msgs/DiagnosticStatus (SPEC §7) in the writer's family:
