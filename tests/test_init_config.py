@@ -88,7 +88,7 @@ def test_init_then_replay_is_valid_on_every_frame(tmp_path, fmt, name):
     assert [(b["squares"], b["first_marker_id"]) for b in target["boards"]] == [([6, 6], 0), ([6, 6], 18)]
     assert target["dictionary"].startswith("DICT_5X5_")
     for b in target["boards"]:
-        assert b["marker_length"] / b["square_length"] == pytest.approx(0.022 / 0.030, abs=0.05)
+        assert b["marker_length"] / b["square_length"] == pytest.approx(0.022 / 0.030, abs=0.01)
 
 
 @pytest.mark.slow
@@ -112,7 +112,7 @@ def test_init_recognises_another_rig_layout(tmp_path):
     target = yaml.safe_load((tmp_path / "my.target.yaml").read_text())
     assert target["dictionary"] == "DICT_6X6_50"
     assert [(b["squares"], b["first_marker_id"]) for b in target["boards"]] == [([5, 4], 0), ([4, 6], 10)]
-    assert target["boards"][0]["marker_length"] / target["boards"][0]["square_length"] == pytest.approx(0.6, abs=0.05)
+    assert target["boards"][0]["marker_length"] / target["boards"][0]["square_length"] == pytest.approx(0.6, abs=0.01)
 
 
 def test_without_camera_info_the_bounds_come_from_the_image_size(tmp_path):

@@ -9,7 +9,11 @@ boards (squares, marker/square ratio, first marker id), and a target over them.
   centres to the image, within ``LAYOUT_TOL_PX``, in every frame showing four of them), and every
   one of its black squares that falls inside the image must be dark. The largest such layout
   wins: a board one row or column bigger would put black squares on the white margin.
-- Marker length: the median side of the markers mapped back onto the board, in squares.
+- Marker length: the median side of the markers mapped back onto the board, in squares, their
+  corners refined as cv2.aruco's CORNER_REFINE_APRILTAG refines them (edges fitted to the
+  gradients). The corners of the plain detection lie inside the black square by a fraction of a
+  pixel, 4 % of a 25 px marker: 0.701-0.708 of the square on rendered rigs of 0.731-0.733,
+  against 0.729-0.734 refined.
 
 Lengths in metres cannot be read from images: the target says the square length is nominal.
 The controller only needs the board's proportions.
@@ -76,10 +80,26 @@ def _dictionary(name: str):
 
 
 @lru_cache(maxsize=32)
-def _detector(name: str) -> cv2.aruco.ArucoDetector:
+def _detector(name: str, refine: bool = False) -> cv2.aruco.ArucoDetector:
     params = cv2.aruco.DetectorParameters()
     params.perspectiveRemovePixelPerCell = 8  # as vision.detect reads them
+    if refine:
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
     return cv2.aruco.ArucoDetector(_dictionary(name), params)
+
+
+def refined_corners(gray: np.ndarray, m: Markers, dictionary: str) -> Markers:
+    """``m`` with each marker's corners as the AprilTag refinement puts them (module docstring),
+    the same ids in the same order: a marker it does not read keeps its corners."""
+    if len(m.ids) == 0:
+        return m
+    corners, ids, _ = _detector(dictionary, True).detectMarkers(gray)
+    if ids is None:
+        return m
+    ids = ids.ravel().astype(int)
+    once = {int(i) for i, n in zip(*np.unique(ids, return_counts=True)) if n == 1}
+    fine = {int(i): np.asarray(c, float).reshape(4, 2) for i, c in zip(ids, corners) if int(i) in once}
+    return Markers(m.ids, np.array([fine.get(int(i), c) for i, c in zip(m.ids, m.corners)]))
 
 
 def dictionary_size(name: str) -> int:
@@ -175,6 +195,7 @@ def _marker_ratio(frames: list[tuple[np.ndarray, Markers]], squares, first: int,
 
 def guess_boards(frames: list[tuple[np.ndarray, Markers]], dictionary: str) -> list[BoardGuess]:
     """Boards from the lowest marker id up (see the module docstring)."""
+    fine = [(g, refined_corners(g, m, dictionary)) for g, m in frames]
     remaining = sorted({int(i) for _, m in frames for i in m.ids})
     size = dictionary_size(dictionary)
     boards: list[BoardGuess] = []
@@ -201,7 +222,7 @@ def guess_boards(frames: list[tuple[np.ndarray, Markers]], dictionary: str) -> l
             remaining = remaining[1:]  # a stray marker no board explains
             continue
         (_, n, checked), squares, first, fit = best
-        ratio = _marker_ratio(frames, squares, first, dictionary, fit[1])
+        ratio = _marker_ratio(fine, squares, first, dictionary, fit[1])
         boards.append(BoardGuess(squares, first, n, round(ratio, 3), checked))
         remaining = [i for i in remaining if i >= first + n]
     return boards
