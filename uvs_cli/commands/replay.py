@@ -86,7 +86,7 @@ def replay(
         log=log, config=cfg, out=out, jobs=jobs_option(jobs), compression=compression.value, estimator=estimator,
         force=force, out_format=out_format.value if out_format else None,
         min_valid=min_valid,
-        track=None if track else False, calibration=calibration, topic=topic,
+        track=None if track else False, calibration=calibration, topic=topic, strict_bounds=strict_bounds,
     )
     to_stdout = as_json or summary_json == Path("-")
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
@@ -105,11 +105,8 @@ def replay(
     for w in data.get("warnings", []) or []:
         if w != summary.verdict:
             typer.echo(f"uvs: warning: {one_line(w)}", err=True)
-    if not summary.min_valid_ok:
+    if summary.verdict != "ok":     # --min-valid's, or --strict-bounds'
         typer.echo(f"uvs: {summary.out}: {one_line(summary.verdict)}", err=True)
-        raise typer.Exit(EXIT_CHECK_FAILED)
-    if strict_bounds and summary.outside_bounds:
-        typer.echo(f"uvs: {summary.out}: --strict-bounds: the camera estimate leaves the config's bounds", err=True)
         raise typer.Exit(EXIT_CHECK_FAILED)
 
 

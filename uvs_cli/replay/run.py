@@ -65,6 +65,7 @@ class ReplayOptions:
     out_format: str | None = None  # mcap, rosbag1, rosbag2; default from OUT's name (logs.outputs)
     calibration: str | None = None  # causal, whole-log, per-frame; overrides config.calibration
     topic: str | None = None  # the image topic; overrides config.topic
+    strict_bounds: bool = False  # a camera estimate outside the bounds fails the run (verdict)
 
     def __post_init__(self) -> None:
         # the command line's ranges, for a caller that builds the options itself
@@ -143,7 +144,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
                      f"the camera estimate Â (calibration: {mode}, {how}); to measure with "
                      f"{estimator}, use --calibration per-frame")
     return summarize(out, trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes,
-                     opts.min_valid)
+                     opts.min_valid, opts.strict_bounds)
 
 
 @contextmanager

@@ -32,7 +32,7 @@ class ReplaySummary:
     valid_fraction: float = 0.0            # valid / frames (0 for an empty log)
     min_valid: float = 0.5                 # the --min-valid threshold applied
     min_valid_ok: bool = True              # valid_fraction >= min_valid (and some frame valid)
-    verdict: str = "ok"                    # "ok", or why the run fails its check, in words
+    verdict: str = "ok"                    # "ok", or why the run fails its checks, in words
     converged: bool = False                # ended converged over its valid frames, and enough were valid
     desired_frame: int | None = None       # index (from 0) of the desired image in the log, when it is one
     reasons: dict[str, str] = field(default_factory=dict)  # invalid status -> its most common reason
@@ -175,10 +175,11 @@ def _verdict(tr: Trace, n: int, n_valid: int, frac: float, ok: bool, min_valid: 
 
 
 def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str],
-              min_valid: float = 0.5) -> ReplaySummary:
+              min_valid: float = 0.5, strict_bounds: bool = False) -> ReplaySummary:
     """The run's outcome (SPEC §6): frames, invalid frames by status (with the most common reason of
     each), convergence and the final ‖e‖, ‖q̄_v‖ over the valid frames other than the desired
-    image itself (whose error is zero by construction), and the --min-valid verdict. A run
+    image itself (whose error is zero by construction), and the verdict: --min-valid's, then
+    (``strict_bounds``) whether the camera estimate stayed inside the config's bounds. A run
     converges when its valid frames end within the tolerances and enough frames were valid."""
     t = np.asarray(tr.t, float)
     valid = np.asarray(tr.valid, bool)
@@ -231,6 +232,8 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
                         f"tracker delivers, so the target's model (its faces' or boards' sizes, or their "
                         f"being one rigid body) does not hold")
     verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
+    if verdict == "ok" and strict_bounds and tr.outside_bounds:
+        verdict = f"--strict-bounds: the camera estimate leaves the config's bounds ({tr.outside_bounds})"
     if verdict != "ok":
         warnings.append(verdict)
     return ReplaySummary(
