@@ -148,6 +148,24 @@ def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
     assert any(w.startswith("1 frame(s) more than max_gap after the previous frame") for w in warnings)
 
 
+def test_a_few_nanoseconds_back_is_out_of_time_order_with_stamps_of_today():
+    """Stamps in ns since 1970 (a live camera's): in seconds a float resolves only 0.24 µs there,
+    and a frame 10 ns before the one before it read as Δt = 0 ("ok"). It is a gap, as any frame
+    stamped before the previous one; a frame with the previous one's stamp gets its command and
+    (Δt = 0) leaves φ̂ as it was."""
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    frames = list(open_log(log).iter_frames(cfg.topic))[:5]
+    step = ServoStep(cfg, frames[-1].image)
+    t0 = 1_766_620_800_123_456_789                  # 2025-12-25, in ns
+    stamps = [t0, t0 + 33_000_000, t0 + 32_999_990, t0 + 66_000_000, t0 + 66_000_000]
+    out = [step.frame(fr.image, s) for fr, s in zip(frames, stamps)]
+    assert [r.status for r in out] == ["ok", "ok", "gap", "ok", "ok"]
+    assert "1e-08 s before the previous frame" in out[2].reason
+    np.testing.assert_array_equal(out[4].phi1, out[3].phi1)
+    assert np.linalg.norm(out[4].v_c) > 0
+
+
 def test_the_api_names_what_it_cannot_take(tmp_path):
     """What a script passes by mistake gets a UvsError naming it, not a traceback from deep
     inside (an OpenCV assertion, an IndexError): a desired image that is no image, a frame that

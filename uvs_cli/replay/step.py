@@ -236,6 +236,10 @@ class ServoStep:
         self._des_key = image_key(goal.gray) if goal.gray is not None else None
         self._k = 0                         # frames given to frame() so far
         self._stamp_prev: int | None = None  # the stamp of the frame stepped last (ns)
+        # the first frame's stamp (ns): the controller's and the R̄ filter's times count from
+        # it, so a Δt of a few ns is kept (in seconds since 1970 a float resolves 0.24 µs: a frame
+        # stamped 10 ns before the last one read as Δt = 0, not as out of time order)
+        self._stamp0: int | None = None
         self._segment: SegmentFrontend | None = None
         self._prev_gray: np.ndarray | None = None
         self._held: set[int] | None = None          # points held in the previous frame
@@ -318,7 +322,9 @@ class ServoStep:
         """The frame's measurement and command: the corners tracked into ``inp.gray`` when it is
         given, measured (unless ``inp.vision`` holds that already), the R̄ filter, the
         controller; then the frame's quality record."""
-        t = int(inp.stamp_ns) * 1e-9
+        if self._stamp0 is None:
+            self._stamp0 = int(inp.stamp_ns)
+        t = (int(inp.stamp_ns) - self._stamp0) * 1e-9
         prev, self._stamp_prev = self._stamp_prev, int(inp.stamp_ns)
         dt = 0.0 if prev is None else (int(inp.stamp_ns) - prev) * 1e-9
         vr: Any = None
