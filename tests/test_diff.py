@@ -289,7 +289,7 @@ def test_an_output_cut_short_is_refused_as_truncated_in_one_line(tmp_path, keep)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"uvs: {cut}: truncated MCAP"), r.stderr
-        assert "Traceback" not in r.stderr
+        assert "Traceback" not in r.stderr and "record" not in r.stderr and "limit" not in r.stderr
 
 
 def test_a_channel_not_written_every_frame_counts_its_own_messages():

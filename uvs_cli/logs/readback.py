@@ -95,8 +95,11 @@ def read_derived(path: Path | str, prefixes: tuple[str, ...] = DERIVED_PREFIXES,
     except Exception as exc:  # noqa: BLE001
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if not _ends_whole(path):
+            # the parser's own words ("CHUNK record has length 2233454509399898044 that exceeds
+            # limit") describe the bytes where the file was cut, not the file
             raise LogError(f"{path}: truncated MCAP (it does not end with MCAP's closing magic: cut short, "
-                           f"by a crash or a full disk?), so its derived channels cannot be read ({reason})") from None
+                           f"by a crash, a full disk or a copy not finished?), so its derived channels "
+                           f"cannot be read; replay the log again") from None
         raise LogError(f"{path}: damaged MCAP, cannot read derived channels ({reason})") from None
     return out
 
