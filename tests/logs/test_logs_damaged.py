@@ -120,7 +120,7 @@ def test_ros1_bag_with_damaged_index_is_a_clear_error(tmp_path):
 
 @pytest.mark.parametrize("content, words", [
     (None, "no such file"),
-    (b"", "not a log"),
+    (b"", "empty file (0 bytes), not a log"),
     (b"\x00garbage" * 100, "not a log"),
     (b"\x89MCAP0\r\n" + b"\xff" * 50, "MCAP header does not read"),
     (b"#ROSBAG V2.0\n" + b"\x01" * 50, "ROS 1 bag"),

@@ -78,6 +78,11 @@ def _edit(path, value):
     (_edit(["faces", 1, "size"], [0.1, 0]), "faces[1].size", "metres"),
     (_edit(["faces", 1, "size"], KeyError), "faces[1].size", "missing"),
     (_edit(["faces", 1, "colour"], "red"), "faces[1].colour", "unknown key"),
+    # a misspelt key is an unknown key with its likely meaning, not the right one missing
+    (lambda d: d["faces"][0].update(sizes=d["faces"][0].pop("size")), "faces[0].sizes", "did you mean size?"),
+    (_edit(["coplanar_points"], {"faces": "left"}), "coplanar_points.faces", "did you mean face?"),
+    (_edit(["vanishing_families", 2], {"fase": "top", "axis": "rows"}), "vanishing_families[2].fase",
+     "did you mean face?"),
     (_edit(["faces", 1, "name"], "top"), "faces[1].name", "duplicate face name"),
     (_edit(["coplanar_points"], {"face": "left"}), "coplanar_points.face", "unknown face left"),
     (_edit(["coplanar_points"], KeyError), "coplanar_points", "missing"),

@@ -107,6 +107,8 @@ class LogReader:
                 self._source = Bag1Source(p, self._warn)
             elif p.suffix == ".db3" and (p.parent / "metadata.yaml").is_file():
                 self._source = bag2_source(p.parent, self._warn)
+            elif not head:
+                raise LogError(f"{p}: empty file (0 bytes), not a log")
             else:
                 raise LogError(f"{p}: not a log (neither MCAP, ROS 1 bag nor ROS 2 bag directory)")
         self.profile: str = self._source.profile

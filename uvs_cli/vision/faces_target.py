@@ -140,12 +140,13 @@ def _face(path: str, i: int, raw: object) -> FaceSpec:
     key = f"faces[{i}]"
     if not isinstance(raw, dict):
         raise _fail(path, key, "must be a mapping {name, corners, size}")
-    for k in sorted(FACE_KEYS):
-        if k not in raw:
-            raise _fail(path, f"{key}.{k}", "missing")
+    # an unknown key first: a misspelt key is missing too, and its "did you mean" says more
     unknown = set(raw) - FACE_KEYS
     if unknown:
         raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, FACE_KEYS))
+    for k in sorted(FACE_KEYS):
+        if k not in raw:
+            raise _fail(path, f"{key}.{k}", "missing")
     name = raw["name"]
     if not isinstance(name, (str, int)) or isinstance(name, bool) or str(name) == "":
         raise _fail(path, f"{key}.name", f"must be a non-empty string, got {name!r}")
@@ -176,9 +177,14 @@ def _frame(path: str, raw: object) -> str | float:
     return float(raw)
 
 
-def _face_ref(path: str, key: str, raw: object, names: list[str]) -> int:
+def _face_ref(path: str, key: str, raw: object, names: list[str], allowed: set[str]) -> int:
+    """The face a mapping {face: NAME, ...} names; its keys other than ``allowed`` refused first
+    (a misspelt face key is missing too, and the "did you mean" says more)."""
     if not isinstance(raw, dict):
         raise _fail(path, key, "must be a mapping {face: NAME" + (", axis: AXIS}" if "famil" in key else "}"))
+    unknown = set(raw) - allowed
+    if unknown:
+        raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, allowed))
     if "face" not in raw:
         raise _fail(path, f"{key}.face", "missing")
     if str(raw["face"]) not in names:
@@ -192,10 +198,7 @@ def _families(path: str, raw: object, names: list[str]) -> tuple[FaceFamily, ...
     fams: list[FaceFamily] = []
     for i, f in enumerate(raw):
         key = f"vanishing_families[{i}]"
-        fi = _face_ref(path, key, f, names)
-        unknown = set(f) - {"face", "axis"}
-        if unknown:
-            raise _fail(path, f"{key}.{first_key(unknown)}", unknown_key(unknown, {"face", "axis"}))
+        fi = _face_ref(path, key, f, names, {"face", "axis"})
         if f.get("axis") not in AXES:
             raise _fail(path, f"{key}.axis", f"must be one of {', '.join(AXES)}, got {f.get('axis')!r}")
         fam = FaceFamily(fi, f["axis"])
@@ -233,10 +236,7 @@ def parse_faces_target(path: str, raw: dict, sha256: str) -> FacesTarget:
     craw = raw.get("coplanar_points")
     if craw is None:
         raise _fail(path, "coplanar_points", "missing (give {face: NAME}: its corners are O_1..O_4)")
-    cop = _face_ref(path, "coplanar_points", craw, names)
-    unknown = set(craw) - {"face"}
-    if unknown:
-        raise _fail(path, f"coplanar_points.{first_key(unknown)}", unknown_key(unknown, {"face"}))
+    cop = _face_ref(path, "coplanar_points", craw, names, {"face"})
     families = _families(path, raw.get("vanishing_families"), names)
     return FacesTarget(path, faces, frame, cop, families, sha256)
 
