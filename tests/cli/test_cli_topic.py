@@ -122,3 +122,17 @@ def test_batch_topic_replays_that_stream_of_every_log(two_cameras, tmp_path):
                                     "-j", "1", "--topic", SECOND], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert channel_metadata(out / "two_cameras.uvs.mcap", "/uvs/state")["topic"] == SECOND
+
+
+def test_a_desired_topic_the_log_lacks_is_named_as_such(two_cameras, tmp_path):
+    """`desired: /camera2/image_ra` (a typo): the log has no such topic, said with the image
+    topics it has; not "has no messages", which reads as a recording fault."""
+    cfg = _config(tmp_path, CAMERA)
+    doc = yaml.safe_load(Path(cfg).read_text())
+    doc["desired"] = SECOND[:-3]
+    Path(cfg).write_text(yaml.safe_dump(doc))
+    res = _replay(two_cameras, cfg, tmp_path / "out.mcap")
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"desired: no topic '{SECOND[:-3]}' (named by `desired:`" in lines[0], res.stderr
+    assert SECOND in lines[0] and CAMERA in lines[0] and "has no messages" not in lines[0], res.stderr

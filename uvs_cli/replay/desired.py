@@ -36,6 +36,10 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
         raw = reader.find_raw(spec.topic, "first")
         what = f"first message of {spec.topic}"
         if raw is None:
+            images = reader.image_topics()
+            if spec.topic not in {t.topic for t in reader.topics()}:   # a typo, most likely
+                raise reader.missing(f"desired: no topic {spec.topic!r} (named by `desired:` in the "
+                                     f"config); image topics: {', '.join(images) or 'none'}")
             raise reader.missing(f"desired: topic {spec.topic} has no messages in this log")
     else:
         raw = reader.find_raw(topic, kind, spec.seconds)
