@@ -146,5 +146,5 @@ def test_the_tables_final_norms_say_what_e_is_and_which_frame_they_are_of():
     inside = _replay_shown(dict(base, desired_frame=89), 0)
     assert "pixels and ln α" in outside["final_e_norm"] and "(u − u*, v − v*, −ln α)" in outside["final_e_norm"]
     for k in ("final_e_norm", "final_qv_norm"):
-        assert "the last valid frame but the desired one" in inside[k]
-        assert "but the desired one" not in outside[k]
+        assert "the last valid frame other than the desired one" in inside[k]
+        assert "other than the desired one" not in outside[k]

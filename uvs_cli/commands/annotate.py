@@ -32,7 +32,7 @@ def annotate(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
     frame: str = typer.Option("first", "--frame", metavar="first|last|SECONDS", help="The frame: first, last, or the first at or after SECONDS from the log start."),
     out: Path = typer.Option(..., "-o", "--out", metavar="TARGET.yaml", help="Target YAML to write; the numbered points are drawn on TARGET.png beside it."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    topic: Optional[str] = typer.Option(None, "--topic", metavar="TOPIC", help="Image topic [default: the camera stream, guessed and explained]."),
     kind: str = typer.Option("points", "--kind", metavar="points|dots|faces", help="What to propose: corners (kind: points), dots, blobs found to a fraction of a pixel (kind: dots), or faces, four corners of each flat side of the object (kind: faces; you fill in their sizes)."),
     max_corners: int = typer.Option(40, "--max-corners", min=1, metavar="N", help="How many corners (or dots) to propose."),
     max_faces: int = typer.Option(3, "--max-faces", min=1, metavar="N", help="How many faces to propose (--kind faces)."),

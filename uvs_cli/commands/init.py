@@ -16,7 +16,7 @@ from uvs_cli.commands.shell import app, console, errors, one_line
 def init(
     log: Path = typer.Argument(..., metavar="LOG", help="A .mcap file, a ROS 1 .bag, or a ROS 2 bag directory."),
     out: Path = typer.Option(Path("uvs.yaml"), "-o", "--out", metavar="CONFIG", help="The config to write; the target goes beside it as <CONFIG stem>.target.yaml."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Image topic [default: the camera stream, guessed and explained]."),
+    topic: Optional[str] = typer.Option(None, "--topic", metavar="TOPIC", help="Image topic [default: the camera stream, guessed and explained]."),
     desired: str = typer.Option("last", "--desired", metavar="D", help="The desired image: first, last, seconds, an image file or a topic."),
     target: Optional[Path] = typer.Option(None, "--target", metavar="TARGET.yaml", help="Use this target instead of recognising one."),
     margin: float = typer.Option(0.2, "--margin", metavar="M", help="Bounds of A are camera_info's K ± this fraction."),

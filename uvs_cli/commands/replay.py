@@ -35,7 +35,7 @@ def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
         unit = _REPLAY_UNITS.get(k)
         if unit and k in ("final_e_norm", "final_qv_norm") and data.get("desired_frame") is not None:
             # the desired image, a frame of the log, is at the goal trivially: left out of both
-            unit = unit.replace("the last valid frame", "the last valid frame but the desired one")
+            unit = unit.replace("the last valid frame", "the last valid frame other than the desired one")
         shown[k] = f"{fmt(v)} ({unit})" if unit and v is not None else v
     if data.get("desired_frame") is None:
         shown["desired_frame"] = "- (the desired image is not a frame of this log)"

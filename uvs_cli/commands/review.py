@@ -19,7 +19,7 @@ REPORT_SUFFIXES = frozenset({".png", ".pdf", ".svg", ".jpg", ".jpeg"})   # what 
 @app.command(short_help="Plot the traces of an output to a PNG.")
 @errors
 def report(
-    out_mcap: Path = typer.Argument(..., metavar="OUT.mcap", help="An output of uvs replay (or uvs simulate)."),
+    out_mcap: Path = typer.Argument(..., metavar="OUT", help="An output of uvs replay (or uvs simulate): .mcap, ROS 1 .bag or ROS 2 bag directory."),
     png: Optional[Path] = typer.Option(None, "-o", "--out", metavar="REPORT.png", help="The PNG to write (required)."),
     output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
     force: bool = typer.Option(False, "--force", help="Replace REPORT.png if it exists."),
@@ -46,8 +46,8 @@ def report(
 @app.command(short_help="Compare the derived channels of two outputs.")
 @errors
 def diff(
-    a: Path = typer.Argument(..., metavar="A.mcap"),
-    b: Path = typer.Argument(..., metavar="B.mcap"),
+    a: Path = typer.Argument(..., metavar="A", help="An output of uvs replay (.mcap, ROS 1 .bag or ROS 2 bag directory), e.g. the golden file."),
+    b: Path = typer.Argument(..., metavar="B", help="The output to compare with it."),
     tolerances: Optional[Path] = typer.Option(None, "--tolerances", metavar="FILE.yaml", help="Per-field tolerances overriding the defaults (docs/golden-ci.md)."),
     json_out: bool = typer.Option(False, "--json", help="The report as JSON on stdout."),
     rtol: Optional[float] = typer.Option(None, "--rtol", metavar="R", help="Instead of the per-field tolerances: one relative tolerance for every number."),
