@@ -137,6 +137,8 @@ def test_without_a_rig_init_writes_a_points_template_and_replay_says_what_is_mis
     assert (tmp_path / "c.target.png").is_file()
     # the template's frame is written as `uvs annotate` writes it for the log's first frame
     assert yaml.safe_load((tmp_path / "c.target.yaml").read_text())["frame"] == "first"
+    # ... and its first line names the command that wrote it
+    assert (tmp_path / "c.target.yaml").read_text().startswith("# uvs init: ")
     r = _uvs("replay", "cube.mcap", "-c", "c.yaml", cwd=tmp_path)
     assert r.returncode == 2 and "c.target.yaml: coplanar_points: not filled in" in r.stderr, r.stderr
     # and init does not replace what it wrote unless told to

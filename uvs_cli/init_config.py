@@ -357,7 +357,7 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     frames = [(k, to_gray(g)) for k, g in spread_grays(reader, topic, STEADY_FRAMES)]
     steady = steady_point([g for _, g in frames], region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
     where = f"the object looked at is near {steady.why}"
-    kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log))
+    kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log), by="uvs init")
     dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS, linked=roi is None)
     if len(dots) >= MIN_DOTS:
         res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)

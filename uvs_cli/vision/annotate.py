@@ -217,13 +217,14 @@ def frame_key(frame_label: str, frame_seconds: float) -> str:
 
 def target_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, frame_seconds: float,
                 frame_label: str, source: str, png: str, how: str,
-                why: dict[int, str] | None = None) -> str:
+                why: dict[int, str] | None = None, by: str = "uvs annotate") -> str:
     """The starting target file: points filled in, the rest as commented templates. ``why``:
-    the note of a point that is not ok for another reason than its refinement."""
+    the note of a point that is not ok for another reason than its refinement; ``by``: the
+    command that wrote it, named in its first line."""
     why = why or {}
     failed = int(np.count_nonzero(~ok))
     lines = [
-        f"# uvs annotate: {len(names)} {how} of {source}, the {frame_label} frame "
+        f"# {by}: {len(names)} {how} of {source}, the {frame_label} frame "
         f"({frame_seconds:.3f} s from the log start),",
         f"# numbered on {png} (legend at its side). Keep the points you want, then fill in",
         "# coplanar_points (O_1..O_4 first, on one plane; more points of that plane may follow)",
@@ -386,7 +387,7 @@ def _legend(names: list[str], xy: np.ndarray, ok: np.ndarray, height: int) -> np
 
 def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
              max_corners: int = MAX_CORNERS, roi: str | None = None,
-             points_csv: Path | None = None, source: str = "the log") -> AnnotateResult:
+             points_csv: Path | None = None, source: str = "the log", by: str = "uvs annotate") -> AnnotateResult:
     """Write ``out`` (target YAML) and ``out`` with suffix .png for one grey frame.
 
     ``frame_label``: first / last / "at <s> s", for the YAML's comment; the YAML's ``frame`` is
@@ -425,7 +426,7 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
         if b not in why:
             why[b] = f"the same corner as {names[a]}, move it or drop it"
             ok[b] = False
-    text = target_yaml(names, xy, ok, frame_seconds, frame_label, source, png.name, how, why)
+    text = target_yaml(names, xy, ok, frame_seconds, frame_label, source, png.name, how, why, by)
     image = draw_points(gray, names, xy, ok, region if roi else None)
     write_text(out, text)
     with replacing(png) as tmp:

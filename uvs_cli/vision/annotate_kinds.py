@@ -55,8 +55,9 @@ def _write(out: Path, text: str, image: np.ndarray) -> Path:
     return png
 
 
-def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: str) -> list[str]:
-    return [f"# uvs annotate: {count} of {source}, the {frame_label} frame "
+def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: str,
+          by: str = "uvs annotate") -> list[str]:
+    return [f"# {by}: {count} of {source}, the {frame_label} frame "
             f"({frame_seconds:.3f} s from the log start),", f"# numbered on {png} (legend at its side)."]
 
 
@@ -159,7 +160,7 @@ def dots_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, polarity: str, h
 def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
                   max_dots: int = MAX_DOTS, roi: str | None = None, polarity: str | None = None,
                   points_csv: Path | None = None, source: str = "the log",
-                  centre: np.ndarray | None = None) -> AnnotateResult:
+                  centre: np.ndarray | None = None, by: str = "uvs annotate") -> AnnotateResult:
     """Write a ``kind: dots`` template ``out`` and its PNG for one grey frame (``frame_label``:
     first / last / "<s> s"; the YAML's ``frame`` says which)."""
     out = Path(out)
@@ -189,7 +190,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
         names, ok = point_names(len(xy)), np.ones(len(xy), bool)
         count = f"{len(xy)} {pol} dots proposed" + (f" inside --roi {roi}" if roi else "")
     png = out.with_suffix(".png").name
-    text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png), why,
+    text = dots_yaml(names, xy, ok, pol, _head(count, source, frame_label, frame_seconds, png, by), why,
                      frame_key(frame_label, frame_seconds))
     image = draw_points(gray, names, xy, ok, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(xy), int(np.count_nonzero(~ok)), size, hint)
@@ -242,7 +243,7 @@ def choose_faces(gray: np.ndarray, roi: Roi, centre: np.ndarray, max_faces: int)
 
 def annotate_faces(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
                    max_faces: int = MAX_FACES, roi: str | None = None, source: str = "the log",
-                   centre: np.ndarray | None = None) -> AnnotateResult:
+                   centre: np.ndarray | None = None, by: str = "uvs annotate") -> AnnotateResult:
     """Write a ``kind: faces`` template ``out`` (sizes to fill in) and its PNG."""
     out = Path(out)
     _check_outputs(out, source)
@@ -256,6 +257,6 @@ def annotate_faces(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_l
                        "(kind: faces, each face's four corners in order round it and its size: docs/targets.md)")
     count = f"{len(corners)} face(s) proposed" + (f" inside --roi {roi}" if roi else "")
     text = faces_yaml(corners, frame_key(frame_label, frame_seconds), _head(count, source, frame_label, frame_seconds,
-                                            out.with_suffix(".png").name))
+                                            out.with_suffix(".png").name, by))
     image = draw_faces(gray, corners, region if roi else None)
     return AnnotateResult(out, _write(out, text, image), len(corners), 0, size)
