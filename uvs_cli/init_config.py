@@ -361,12 +361,12 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS, linked=roi is None)
     if len(dots) >= MIN_DOTS:
         res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
-        plane = note_one_plane(target_out, from_frame(frames, 0, gray))
+        plane, one_plane = note_one_plane(target_out, from_frame(frames, 0, gray))
         return (res.png, "dots template",
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
                 f"numbered on {res.png}), or give a target with --target"
                 + ("; but these dots look like one plane (see the target's guess): add dots of a "
-                   "second face first, with uvs annotate --kind dots --points" if plane else ""),
+                   "second face first, with uvs annotate --kind dots --points" if one_plane else ""),
                 f"{where}; {res.n_points} {polarity} dots of one size there (at least {MIN_DOTS}: "
                 f"a dots target, followed by their centroids), numbered on {res.png}"
                 + (f"; {plane}" if plane else ""))

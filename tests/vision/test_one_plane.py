@@ -73,3 +73,19 @@ def test_too_few_dots_or_frames():
     img, truth = render_dot_grid(polarity="bright")
     assert not plane_check([img], truth, "bright").one_plane
     assert not plane_check([img, img], truth[:5], "bright").one_plane
+
+
+def test_dots_lost_in_every_later_frame_are_said_to_tell_nothing():
+    """Frames of unrelated poses (a calibration set: the plate jumps between them): the dots are
+    followed into none, so whether they lie on one plane is not known, and the words say so and
+    that a replay would lose them; a moved but followed grid is no such finding."""
+    first, truth = render_dot_grid(origin=(150.3, 110.6), polarity="bright", seed=1)
+    jumped = [render_dot_grid(origin=(150.3 + 90 * k, 110.6 + 40 * k), polarity="bright", seed=1 + k)[0]
+              for k in (1, 2)]
+    check = plane_check([first, *jumped], truth, "bright")
+    assert check.lost and check.looked == 2 and check.followed == 0 and not check.one_plane
+    words = check.words(len(truth))
+    assert "could not be followed into any of the 2 later frames" in words and "not known" in words
+    moved = [render_dot_grid(origin=(150.3 + 0.5 * k, 110.6), polarity="bright", seed=k)[0] for k in range(1, 4)]
+    still = plane_check([first, *moved], truth, "bright")
+    assert not still.lost and still.followed == 3 and still.words(len(truth)) == ""

@@ -15,7 +15,8 @@ from uvs_cli.files import refuse_existing
 
 def _dots_one_plane(log: Path, topic: str, index: int, gray: Any, target: Path) -> str:
     """vision.one_plane's warning for a dots template of frame ``index`` (gray): its dots
-    followed through frames spread over the log (vision.one_plane.from_frame)."""
+    followed through frames spread over the log (vision.one_plane.from_frame); "" when it has
+    nothing to say."""
     from uvs_cli.logs.choose import spread_grays
     from uvs_cli.logs.reader import open_log
     from uvs_cli.vision.detect import to_gray
@@ -23,7 +24,8 @@ def _dots_one_plane(log: Path, topic: str, index: int, gray: Any, target: Path) 
 
     with open_log(log) as reader:
         frames = [(k, to_gray(g)) for k, g in spread_grays(reader, topic, 60)]
-    return note_one_plane(target, from_frame(frames, index, gray))
+    words, one_plane = note_one_plane(target, from_frame(frames, index, gray))
+    return f"{words} (add them with --points)" if one_plane else words
 
 
 @app.command(short_help="Start a points, dots or faces target from one frame (proposed or clicked).")
@@ -77,7 +79,7 @@ def annotate(
     if res.hint:
         typer.echo(f"uvs: hint: {res.hint}", err=True)
     if plane:
-        typer.echo(f"uvs: warning: {plane} (add them with --points)", err=True)
+        typer.echo(f"uvs: warning: {plane}", err=True)
     if as_json:
         print_json({"out": str(res.yaml), "png": str(res.png), "kind": kind, "points": res.n_points,
                      "not_refined": res.n_failed, "topic": choice.topic,

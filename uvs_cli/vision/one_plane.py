@@ -44,9 +44,22 @@ class PlaneCheck:
     frames: int         # frames in which enough dots were followed and had moved
     rms_px: float       # the largest RMS residual of one homography over those frames (nan: none)
     one_plane: bool     # every such frame fits one homography within ONE_PLANE_RMS_PX
+    looked: int = 0     # later frames the dots were looked for in
+    followed: int = 0   # ... of them, those where MIN_DOTS or more were followed
+
+    @property
+    def lost(self) -> bool:
+        """The dots were followed into none of the later frames looked at."""
+        return self.looked > 0 and self.followed == 0
 
     def words(self, n_dots: int) -> str:
-        """The finding for the user ("" when the dots do not look like one plane)."""
+        """The finding for the user: the dots look like one plane, or they could not be followed
+        at all (then nothing could be told); "" otherwise."""
+        if self.lost:
+            return (f"the {n_dots} dots could not be followed into any of the {self.looked} later "
+                    f"frames looked at, so whether they lie on one plane is not known; a replay "
+                    f"follows them from frame to frame and refuses a frame where they are lost "
+                    f"(they must stay in view, with small steps between frames)")
         if not self.one_plane:
             return ""
         return (f"over {self.frames} frames of the log the {n_dots} dots move by one homography "
@@ -62,12 +75,13 @@ def plane_check(grays: Sequence[np.ndarray], xy: np.ndarray, polarity: str) -> P
         return PlaneCheck(0, float("nan"), False)
     tracker = DotTracker(xy, polarity)
     first, _ = tracker.update(grays[0])
-    worst, frames = 0.0, 0
+    worst, frames, followed = 0.0, 0, 0
     for gray in grays[1:]:
         cur, _ = tracker.update(gray)
         both = np.isfinite(first).all(axis=1) & np.isfinite(cur).all(axis=1)
         if both.sum() < MIN_DOTS:
             continue
+        followed += 1
         a, b = first[both], cur[both]
         if float(np.median(np.linalg.norm(b - a, axis=1))) < MIN_MOTION_PX:
             continue
@@ -78,9 +92,10 @@ def plane_check(grays: Sequence[np.ndarray], xy: np.ndarray, polarity: str) -> P
         if not np.isfinite(rms):
             continue
         worst, frames = max(worst, rms), frames + 1
+    looked = len(grays) - 1
     if not frames:
-        return PlaneCheck(0, float("nan"), False)
-    return PlaneCheck(frames, worst, worst < ONE_PLANE_RMS_PX)
+        return PlaneCheck(0, float("nan"), False, looked, followed)
+    return PlaneCheck(frames, worst, worst < ONE_PLANE_RMS_PX, looked, followed)
 
 
 def from_frame(frames: Sequence[tuple[int, np.ndarray]], index: int, gray: np.ndarray) -> list[np.ndarray]:
@@ -92,15 +107,17 @@ def from_frame(frames: Sequence[tuple[int, np.ndarray]], index: int, gray: np.nd
     return [gray] + (after if len(after) >= len(before) else before)
 
 
-def note_one_plane(target: Path, grays: Sequence[np.ndarray]) -> str:
+def note_one_plane(target: Path, grays: Sequence[np.ndarray]) -> tuple[str, bool]:
     """plane_check of the dots of the template ``target`` just written (from ``grays[0]``, with
-    the template's polarity): its words ("" when the dots do not look like one plane), which
-    are also put at the top of the template, above its first key, for the user who edits it."""
+    the template's polarity): its words ("" when there is nothing to say) and whether the dots
+    look like one plane. The words are also put at the top of the template, above its first
+    key, for the user who edits it."""
     text = Path(target).read_text()
     doc = yaml.safe_load(text) or {}
     xy = np.array([p for p in (doc.get("points") or {}).values()], float).reshape(-1, 2)
-    words = plane_check(grays, xy, str(doc.get("polarity", "dark"))).words(len(xy))
+    check = plane_check(grays, xy, str(doc.get("polarity", "dark")))
+    words = check.words(len(xy))
     if words:
         head, sep, rest = text.partition("\nkind:")
         write_text(target, f"{head}\n# Note: {words}.{sep}{rest}")
-    return words
+    return words, check.one_plane
