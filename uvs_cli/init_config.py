@@ -318,7 +318,8 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
                 guesses.append((f"target: {target_out} (ChArUco, {rig.dictionary})", f"{rig.reason}; {why_t}"))
             else:
                 png, what, missing, why_k = _propose_target(reader, choice.topic, to_gray(first.image),
-                                                            first.seconds, target_out, log, roi)
+                                                            first.seconds, target_out, log, roi,
+                                                            None if rig is None else rig.dictionary)
                 guesses.append((f"target: {target_out} ({what})", f"{why_t}; {why_k}"))
     target_path = target if target is not None else target_out
     config_doc = {
@@ -343,14 +344,16 @@ MIN_DOTS = 8                       # dots of one size this many or more: a dots 
 
 
 def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: float, target_out: Path,
-                    log: Path, roi: str | None) -> tuple[Path, str, str, str]:
+                    log: Path, roi: str | None, dictionary: str | None = None) -> tuple[Path, str, str, str]:
     """With no ChArUco rig: a dots, faces or points template of the first frame, of the object
-    that stays nearest the image centre over the log. (png, what, still missing, why)."""
+    that stays nearest the image centre over the log. (png, what, still missing, why).
+    ``dictionary``: markers of it were seen (a tag board): their insides hold no dot."""
     from uvs_cli.vision.annotate import annotate, parse_roi
     from uvs_cli.vision.annotate_kinds import (MAX_DOTS, MAX_FACES, SIZE_NOTE, annotate_dots, annotate_faces,
                                                choose_dots, choose_faces, region_mask)
     from uvs_cli.vision.detect import to_gray
     from uvs_cli.vision.one_plane import from_frame, note_one_plane
+    from uvs_cli.vision.rig_guess import read_markers
     from uvs_cli.vision.steady_point import steady_point
 
     region = parse_roi(roi, (int(gray.shape[1]), int(gray.shape[0])))
@@ -358,16 +361,19 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
     steady = steady_point([g for _, g in frames], region_mask((int(gray.shape[1]), int(gray.shape[0])), region) if roi else None)
     where = f"the object looked at is near {steady.why}"
     kw = dict(frame_seconds=seconds, frame_label="first", roi=roi, source=str(log), by="uvs init")
-    dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS, linked=roi is None)
+    markers = [] if dictionary is None else list(read_markers(gray, dictionary).corners)
+    # said with every dot count: a tag board's white cells would have been counted
+    besides = f" (outside the {len(markers)} markers, whose white cells are no dots)" if markers else ""
+    dots, polarity = choose_dots(gray, region, steady.xy, None, MAX_DOTS, linked=roi is None, markers=markers)
     if len(dots) >= MIN_DOTS:
-        res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, **kw)
+        res = annotate_dots(gray, target_out, polarity=polarity, centre=steady.xy, markers=markers, **kw)
         plane, one_plane = note_one_plane(target_out, from_frame(frames, 0, gray))
         return (res.png, "dots template",
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
                 f"numbered on {res.png}), or give a target with --target"
                 + ("; but these dots look like one plane (see the target's guess): add dots of a "
                    "second face first, with uvs annotate --kind dots --points" if one_plane else ""),
-                f"{where}; {res.n_points} {polarity} dots of one size there (at least {MIN_DOTS}: "
+                f"{where}; {res.n_points} {polarity} dots of one size there{besides} (at least {MIN_DOTS}: "
                 f"a dots target, followed by their centroids), numbered on {res.png}"
                 + (f"; {plane}" if plane else ""))
     faces = choose_faces(gray, region, steady.xy, MAX_FACES)
@@ -375,13 +381,13 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
         res = annotate_faces(gray, target_out, centre=steady.xy, **kw)
         return (res.png, "faces template",
                 f"{SIZE_NOTE} in {target_out} (the faces are drawn on {res.png}), or give a target with --target",
-                f"{where}; {len(dots)} dots of one size there (fewer than {MIN_DOTS}), and "
+                f"{where}; {len(dots)} dots of one size there{besides} (fewer than {MIN_DOTS}), and "
                 f"{res.n_points} faces, each four straight edges ending at its corners: a faces target")
     res = annotate(gray, target_out, **kw)
     return (res.png, "points template",
             f"fill in coplanar_points and vanishing_families in {target_out} "
             f"(the points are numbered on {res.png}), or give a target with --target",
-            f"{where}; {len(dots)} dots of one size and {len(faces)} face(s) with straight edges "
+            f"{where}; {len(dots)} dots of one size{besides} and {len(faces)} face(s) with straight edges "
             f"there (too few for a dots or faces target): {res.n_points} corners of the first "
             f"frame proposed, numbered on {res.png}" + _unrefined(res.n_failed, res.n_points))
 

@@ -213,3 +213,29 @@ def test_a_roi_past_the_image_edge_is_clipped_to_it_and_one_outside_is_refused()
     for bad in ("700,10,50,50", "10,10,0,50", "-60,10,50,50"):
         with pytest.raises(UvsError, match="is not a region inside the 640x480 image"):
             parse_roi(bad, (640, 480))
+
+
+def test_a_tag_boards_white_cells_are_no_dots():
+    """Twelve AprilTags (ViSP's rbt board): their isolated white cells are bright blobs of one
+    size, proposed as dots unless the markers seen in the frame are left out (uvs init does)."""
+    import cv2
+
+    from uvs_cli.vision.annotate import parse_roi
+    from uvs_cli.vision.annotate_kinds import choose_dots
+    from uvs_cli.vision.rig_guess import read_markers
+
+    tags = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    img = np.full((480, 640), 255, np.uint8)
+    for k in range(12):
+        y, x = 40 + (k // 4) * 140, 50 + (k % 4) * 140
+        img[y:y + 100, x:x + 100] = cv2.aruco.generateImageMarker(tags, k, 100)
+    img = cv2.GaussianBlur(img, (3, 3), 0.8)
+    roi, centre = parse_roi(None, (640, 480)), np.array([319.5, 239.5])
+    cells, _ = choose_dots(img, roi, centre, "bright", 40)
+    markers = list(read_markers(img, "DICT_APRILTAG_36h11").corners)
+    assert len(markers) == 12 and len(cells) >= 3
+    inside = [any(cv2.pointPolygonTest(q.astype(np.float32), (float(u), float(v)), False) >= 0 for q in markers)
+              for u, v in cells]
+    assert all(inside)                        # every "dot" was a cell of a marker
+    for polarity in ("bright", "dark", None):
+        assert len(choose_dots(img, roi, centre, polarity, 40, markers=markers)[0]) == 0

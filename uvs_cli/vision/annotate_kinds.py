@@ -17,6 +17,7 @@ frame, with the same numbered PNG as a points template (vision.annotate).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -65,15 +66,28 @@ def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: 
 MIN_TARGET_DOTS = 4     # the fewest named points a dots (or points) target loads with
 
 
+def outside_markers(mask: np.ndarray, markers: Sequence[np.ndarray]) -> np.ndarray:
+    """``mask`` without the inside of each fiducial marker (its (4,2) image corners, grown by a
+    fifth about its centre for the black border): a marker's white cells are blobs of one
+    size, a grid of them, and are never a target's dots (ViSP's rbt tag board)."""
+    out = mask.copy()
+    for quad in markers:
+        q = np.asarray(quad, float).reshape(4, 2)
+        c = q.mean(axis=0)
+        cv2.fillConvexPoly(out, np.round(c + 1.2 * (q - c)).astype(np.int32), 0)
+    return out
+
+
 def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | None,
-                max_dots: int, linked: bool = True) -> tuple[np.ndarray, str]:
+                max_dots: int, linked: bool = True, markers: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, str]:
     """((k,2) dot centres, polarity): the dots of one size inside ``roi``, the ``max_dots``
     nearest ``centre``, in reading order. ``linked``: only those linked to the dot nearest
     ``centre`` (propose_dots.cluster_around), which keeps the background's blobs out when the
     whole frame is searched; a region the user drew says where the target is already, and the
     chain rule would drop dots of it whose nearest neighbour is a blob of the background beside
-    them (ViSP's mire-2: two of the plate's four dots)."""
-    mask = region_mask((int(gray.shape[1]), int(gray.shape[0])), roi)
+    them (ViSP's mire-2: two of the plate's four dots). ``markers``: fiducial markers seen in
+    the frame, whose insides hold no dot (outside_markers)."""
+    mask = outside_markers(region_mask((int(gray.shape[1]), int(gray.shape[0])), roi), markers)
 
     def select(pol: str) -> tuple[np.ndarray, int]:
         found = find_all_dots(gray, pol, mask)
@@ -160,9 +174,10 @@ def dots_yaml(names: list[str], xy: np.ndarray, ok: np.ndarray, polarity: str, h
 def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
                   max_dots: int = MAX_DOTS, roi: str | None = None, polarity: str | None = None,
                   points_csv: Path | None = None, source: str = "the log",
-                  centre: np.ndarray | None = None, by: str = "uvs annotate") -> AnnotateResult:
+                  centre: np.ndarray | None = None, by: str = "uvs annotate",
+                  markers: Sequence[np.ndarray] = ()) -> AnnotateResult:
     """Write a ``kind: dots`` template ``out`` and its PNG for one grey frame (``frame_label``:
-    first / last / "<s> s"; the YAML's ``frame`` says which)."""
+    first / last / "<s> s"; the YAML's ``frame`` says which); ``markers`` as choose_dots'."""
     out = Path(out)
     _check_outputs(out, source)
     size = (int(gray.shape[1]), int(gray.shape[0]))
@@ -177,7 +192,7 @@ def annotate_dots(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_la
             "" if polarity else f" ({pol}: the polarity that found more of them)")
     else:
         xy, pol = choose_dots(gray, region, roi_centre(region) if centre is None else centre,
-                              polarity, max_dots, linked=roi is None)
+                              polarity, max_dots, linked=roi is None, markers=markers)
         if len(xy) == 0:
             raise UvsError(f"{source}: no {polarity + ' ' if polarity else ''}dot found in the "
                            f"{frame_label} frame" + (f" inside --roi {roi}" if roi else ""))
