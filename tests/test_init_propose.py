@@ -100,3 +100,25 @@ def test_a_points_template_says_how_many_of_its_points_did_not_refine():
     assert _unrefined(0, 40) == ""
     words = _unrefined(32, 40)
     assert "32 of the 40 (marked !)" in words and "the 8 unmarked ones" in words
+
+
+def test_before_a_still_camera_init_proposes_what_moved(tmp_path):
+    """A fixed camera and a plate moved in front of it (ViSP's mire-2): the background, its nine
+    dots at the image centre among it, never moves, so it stays nearest the centre; the object is
+    what moved, and init proposes the plate's dots and says why."""
+    frames, first_truth = [], None
+    for k in range(N):
+        img, truth = render_dot_grid(origin=(40.3 + 6 * k, 30.6 + 3 * k), polarity="bright", seed=1,
+                                     stray_dots=STRAYS, background_shift=(0.0, 0.0))
+        frames.append(img)
+        first_truth = truth if first_truth is None else first_truth
+    log = tmp_path / "still.mcap"
+    _write_log(log, frames)
+    res = init_config(log, tmp_path / "uvs.yaml")
+    target = yaml.safe_load(res.target.read_text())
+    assert target["kind"] == "dots"
+    xy = np.array(list(target["points"].values()), float)
+    assert len(xy) == len(first_truth)
+    assert np.all(np.linalg.norm(xy[:, None] - first_truth[None], axis=2).min(axis=1) < 0.05)
+    text = next(w for g, w in res.guesses if g.startswith("target:"))
+    assert "the camera stood still" in text and "the object is what moved" in text, text

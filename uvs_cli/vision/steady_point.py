@@ -7,6 +7,11 @@ frame to frame by pyramidal Lucas–Kanade, kept only while the forward-backward
 (``FB_MAX_PX``); each corner followed over ``MIN_FOLLOWED`` of the frames scores its mean
 distance to the image centre. The steady point is the median first-frame position of the
 ``STEADY_FRACTION`` with the least scores. With too few corners followed, the image centre.
+
+A camera that stood still (most followed corners moved less than ``STILL_PX`` over the log: an
+object moved in front of a fixed camera, as in ViSP's mire-2) leaves the background nearest the
+centre: then the object is what moved, and only the corners that moved more than ``MOVED_PX``
+are scored.
 """
 
 from __future__ import annotations
@@ -21,6 +26,9 @@ FB_MAX_PX = 1.0
 MIN_FOLLOWED = 0.5
 STEADY_FRACTION = 0.1
 MIN_STEADY = 5
+STILL_PX = 2.0         # a corner that never moved further from its start: the background ...
+STILL_SHARE = 0.5      # ... of a still camera, when this share of the followed corners are so
+MOVED_PX = 10.0        # corners that moved further: the object moved before a still camera
 _LK = dict(winSize=(21, 21), maxLevel=3,
            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
 
@@ -47,6 +55,7 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
     cur, alive = start.copy(), np.ones(len(start), bool)
     dist_sum = np.linalg.norm(start - centre, axis=1)
     seen = np.ones(len(start))
+    far = np.zeros(len(start))          # each corner's largest distance from where it started
     for prev, nxt in zip(grays[:-1], grays[1:]):
         fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, nxt, cur.reshape(-1, 1, 2), None, **_LK)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(nxt, prev, fwd, None, **_LK)
@@ -56,9 +65,14 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
         d = np.linalg.norm(cur - centre, axis=1)
         dist_sum[alive] += d[alive]
         seen[alive] += 1
+        far[alive] = np.maximum(far[alive], np.linalg.norm(cur - start, axis=1)[alive])
     ok = seen >= MIN_FOLLOWED * len(grays)
     if np.count_nonzero(ok) < MIN_STEADY:
         return SteadyPoint(centre, f"{about} (too few corners followed through the log)")
+    still = ok & (far < STILL_PX)
+    moved = ok & (far > MOVED_PX)
+    if np.count_nonzero(still) >= STILL_SHARE * np.count_nonzero(ok) and np.count_nonzero(moved) >= MIN_STEADY:
+        return _moved(start, moved, still, dist_sum / seen, len(grays), about)
     score = dist_sum[ok] / seen[ok]
     k = max(MIN_STEADY, int(round(STEADY_FRACTION * len(score))))
     best = np.argsort(score, kind="stable")[:k]
@@ -67,3 +81,17 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
                            f"{int(np.count_nonzero(ok))} corners followed through {len(grays)} frames "
                            f"stay nearest {about} (mean {float(np.mean(score[best])):.0f} px "
                            "from it), so that is the object looked at, not the background")
+
+
+def _moved(start: np.ndarray, moved: np.ndarray, still: np.ndarray, score: np.ndarray, n_frames: int,
+           about: str) -> SteadyPoint:
+    """The steady point of a still camera: among the corners that moved, those nearest the
+    centre (module docstring)."""
+    k = max(MIN_STEADY, int(round(STEADY_FRACTION * np.count_nonzero(moved))))
+    best = np.flatnonzero(moved)[np.argsort(score[moved], kind="stable")[:k]]
+    xy = np.median(start[best], axis=0).astype(np.float64)
+    return SteadyPoint(xy, f"({xy[0]:.0f}, {xy[1]:.0f}) px in the first frame: the camera stood "
+                           f"still ({int(np.count_nonzero(still))} of the corners followed through "
+                           f"{n_frames} frames moved less than {STILL_PX:g} px), so the object is what "
+                           f"moved: there, the {len(best)} of {int(np.count_nonzero(moved))} corners "
+                           f"that moved more than {MOVED_PX:g} px nearest {about}")
