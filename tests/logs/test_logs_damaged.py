@@ -98,24 +98,93 @@ def test_chunk_with_bad_crc_is_skipped(tmp_path):
     assert any("skipped a damaged chunk" in w and "crc" in w.lower() for w in reader.warnings)
 
 
-def test_ros1_bag_with_damaged_index_is_a_clear_error(tmp_path):
-    from logs_fixtures import write_log
+def _bag1(path, compression=None, n=200):
+    """A ROS 1 bag of ``n`` frames on /camera/image and /chatter, in small chunks (every few
+    messages), compressed by ``compression`` (rosbags' Writer.CompressionFormat name) or not."""
+    from logs_fixtures import TS1, ros_string
+    from rosbags.rosbag1 import Writer as Bag1Writer
 
-    bag = write_log("bag1", tmp_path / "in.bag", make_image("mono8"), n=3)
+    img = make_image("mono8")
+    stamps = [1_700_000_000_000_000_000 + k * 33_333_333 for k in range(n)]
+    w = Bag1Writer(path)
+    if compression:
+        w.set_compression(getattr(Bag1Writer.CompressionFormat, compression))
+    w.chunk_threshold = 4096    # rosbags' 1 MiB default would make one chunk of it all
+    with w:
+        conns = {}
+        for t in stamps:
+            for tp, (name, msg) in (("/camera/image", ros_image_msg(TS1, img, t)),
+                                    ("/chatter", ros_string(TS1, f"hi {t}"))):
+                if tp not in conns:
+                    conns[tp] = w.add_connection(tp, name, typestore=TS1)
+                w.write(conns[tp], t, TS1.serialize_ros1(msg, name))
+    return path
+
+
+def _rosbags_messages(path):
+    from rosbags.rosbag1 import Reader
+
+    with Reader(path) as r:
+        return [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
+
+
+@pytest.mark.parametrize("compression", [None, "BZ2", "LZ4"])
+def test_a_ros1_bag_cut_short_is_read_record_by_record(tmp_path, compression):
+    """A recording stopped mid-way (a crash, a full disk) has no index, which rosbags needs:
+    the bag is read record by record, as `rosbag reindex` would, and every message up to the
+    cut comes back, byte for byte and in order; an uncompressed chunk cut in its middle gives
+    its whole records, a compressed one is lost whole. Both warnings say what happened."""
+    bag = _bag1(tmp_path / "in.bag", compression)
+    full = _rosbags_messages(bag)
     blob = bag.read_bytes()
-    broken = tmp_path / "broken.bag"
-    broken.write_bytes(blob[: len(blob) - 40])  # the index lives at the end of a bag
-    with pytest.raises(LogError) as err:
-        open_log(broken).iter_raw()
-    msg = str(err.value)
-    assert "broken.bag" in msg and "index" in msg and "\n" not in msg
-    # cut in the middle (a crash mid-recording): rosbags' own words, not the tuple it wraps them in
-    half = tmp_path / "half.bag"
-    half.write_bytes(blob[: len(blob) // 2])
-    with pytest.raises(LogError) as err:
-        open_log(half).iter_raw()
-    msg = str(err.value)
-    assert "half.bag" in msg and "rosbag reindex" in msg and "('" not in msg and "',)" not in msg, msg
+    counts = []
+    for frac in (0.35, 0.6, 0.8, 0.97):     # the bag header (4 kB, padded) is the first 15 %
+        cut = tmp_path / f"cut{frac}.bag"
+        cut.write_bytes(blob[: int(len(blob) * frac)])
+        reader = open_log(cut)
+        got = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
+        assert got == full[: len(got)]
+        counts.append(len(got))
+        assert any("read record by record" in w and "rosbag reindex" in w for w in reader.warnings)
+        assert reader.cut_short and any(f"recovered {len(got)} messages" in w for w in reader.warnings)
+    # the last 3 % is the index: every message is before it
+    assert 0 < counts[0] < counts[1] < counts[2] < counts[3] == len(full)
+    # cut in the middle of the second chunk: its whole records come back if it is not compressed
+    starts = [k for k in range(len(blob)) if blob.startswith(b"op=\x05", k)]
+    mid = (starts[1] + starts[2]) // 2
+    cut = tmp_path / "mid.bag"
+    cut.write_bytes(blob[:mid])
+    n = len(list(open_log(cut).iter_raw()))
+    whole = len(list(open_log(_cut_at(blob, starts[1], tmp_path / "one.bag")).iter_raw()))
+    assert (n > whole) if compression is None else (n == whole)
+
+
+def _cut_at(blob: bytes, op_at: int, path):
+    """``blob`` cut where the record holding the header field at ``op_at`` begins."""
+    # the record begins 4 bytes (its header length) and 4 (the op field's length) before "op=":
+    # rosbags writes op as a record's first header field
+    path.write_bytes(blob[: op_at - 8])
+    return path
+
+
+def test_a_ros1_bag_that_was_never_closed_gives_every_message(tmp_path):
+    """`rosbag record` killed between chunks: the chunks are whole, the index never written and
+    the header's index position 0 (a .bag.active): every message, and no cut-short warning."""
+    import struct
+
+    bag = _bag1(tmp_path / "in.bag")
+    full = _rosbags_messages(bag)
+    blob = bytearray(bag.read_bytes())
+    at = blob.find(b"index_pos=") + len(b"index_pos=")
+    index_pos = struct.unpack("<Q", blob[at:at + 8])[0]
+    blob[at:at + 8] = bytes(8)
+    active = tmp_path / "run.bag"
+    active.write_bytes(bytes(blob[:index_pos]))
+    reader = open_log(active)
+    assert [(r.topic, r.log_time, r.data) for r in reader.iter_raw()] == full
+    assert not reader.cut_short and any("read record by record" in w for w in reader.warnings)
+    info = {t.topic: t.count for t in reader.topics()}
+    assert info == {"/camera/image": 200, "/chatter": 200}
 
 
 @pytest.mark.parametrize("content, words", [

@@ -268,6 +268,9 @@ def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callab
 
 
 class Bag1Source:
+    """A ROS 1 bag read by rosbags, or, where its index is missing or damaged (a recording that
+    never closed its bag), record by record (logs.bag1_scan: what `rosbag reindex` recovers)."""
+
     def __init__(self, path: Path, warn: Callable[[str], None]) -> None:
         from rosbags.rosbag1 import Reader, ReaderError
 
@@ -275,16 +278,27 @@ class Bag1Source:
         self.path = path
         self._warn = warn
         self.profile = "ros1"
+        self._scan = False
         try:
             self._reader = Reader(path)
             self._reader.open()
         except ReaderError as exc:
-            raise LogError(f"{path}: ROS 1 bag index is damaged or missing ({reason_of(exc)}); "
-                           "rosbags cannot recover it: run `rosbag reindex` first") from None
+            from .bag1_scan import has_bag_header
+
+            if not has_bag_header(path):
+                raise LogError(f"{path}: ROS 1 bag does not open ({reason_of(exc)}), and its first "
+                               f"record is no bag header") from None
+            self._reader = None
+            self._scan = True
+            warn(f"{path}: ROS 1 bag index is missing or damaged (a recording that did not close "
+                 f"its bag?): read record by record instead, as `rosbag reindex` would")
         except Exception as exc:  # noqa: BLE001
             raise LogError(f"{path}: ROS 1 bag does not open ({reason_of(exc)})") from None
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
+        if self._scan:
+            yield from self._scanned(topics)
+            return
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
         meta = {}
         for c in conns:
@@ -297,6 +311,24 @@ class Bag1Source:
         for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 1", self._warn):
             yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
                              "ros1", meta[c.id], bytes(data), t, t, 0)
+
+    def _scanned(self, topics: set[str] | None) -> Iterator[RawMessage]:
+        from .bag1_scan import Scan
+
+        scan = Scan(self.path)
+        for c, t, data in scan:
+            if topics is not None and c.topic not in topics:
+                continue
+            meta = {"md5sum": c.md5sum}
+            if c.callerid:
+                meta["callerid"] = c.callerid
+            if c.latching:
+                meta["latching"] = c.latching
+            yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.encode(), "ros1", meta,
+                             data, t, t, 0)
+        if not scan.complete:
+            self._warn(f"{self.path}: ROS 1 bag cut short: recovered {scan.count} {CUT_SHORT} "
+                       f"last whole record")
 
 
 def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str], None]) -> Iterator:

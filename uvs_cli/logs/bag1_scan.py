@@ -1,0 +1,221 @@
+"""A ROS 1 bag read record by record, without its index: what ``rosbag reindex`` recovers.
+
+A ROS 1 bag (format 2.0) writes its index (connection and chunk info records) at its end, after
+the last chunk, and points to it from the bag header. A recording stopped by a crash, a power
+cut or a full disk (``rosbag record`` leaves ``NAME.bag.active``) has no index, and rosbags does
+not open it. Every message is in the chunks before it, though: each chunk holds the connection
+records of its topics and the message data records, in the order they were recorded.
+
+Layout (ROS wiki, Bags/Format/2.0): the magic line ``#ROSBAG V2.0\\n``, then records, each a
+uint32 header length, the header (fields: uint32 length, then ``name=value``, value binary),
+a uint32 data length and the data. The header's ``op`` says what the record is: 0x03 the bag
+header, 0x05 a chunk (``compression`` none, bz2 or lz4; its data the records it holds), 0x07 a
+connection (``conn``, ``topic``; its data the connection header: ``type``, ``md5sum``,
+``message_definition``, ``callerid``, ``latching``), 0x02 a message (``conn``, ``time`` as
+uint32 sec and nsec; its data the serialised message), 0x04 index data and 0x06 chunk info.
+
+``scan`` yields every message up to where the file ends or stops making sense: the last
+chunk of a file cut mid-write is read up to its last whole record when it is not compressed
+(``rosbag record``'s default), and lost whole when it is.
+"""
+
+from __future__ import annotations
+
+import bz2
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["Connection", "Scan", "has_bag_header"]
+
+MAGIC = b"#ROSBAG V2.0\n"
+OP_MESSAGE, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
+_U32 = struct.Struct("<I")
+MAX_RECORD = 1 << 31      # a length beyond this is garbage where the file was cut, not a record
+
+
+@dataclass(frozen=True)
+class Connection:
+    """One topic's connection record: what a message's ``conn`` refers to."""
+    id: int
+    topic: str
+    msgtype: str            # e.g. sensor_msgs/Image
+    md5sum: str
+    msgdef: str             # the full message definition, as recorded
+    callerid: str = ""
+    latching: str = ""
+
+
+class _Cut(Exception):
+    """The bytes end, or stop making sense, here."""
+
+
+def _fields(header: bytes) -> dict[str, bytes]:
+    out: dict[str, bytes] = {}
+    pos = 0
+    while pos < len(header):
+        if pos + 4 > len(header):
+            raise _Cut
+        (n,) = _U32.unpack_from(header, pos)
+        field = header[pos + 4: pos + 4 + n]
+        if len(field) != n or b"=" not in field:
+            raise _Cut
+        name, _, value = field.partition(b"=")
+        out[name.decode("ascii", "replace")] = value
+        pos += 4 + n
+    return out
+
+
+def _records(buf: bytes | memoryview, start: int = 0) -> Iterator[tuple[dict[str, bytes], memoryview]]:
+    """(header fields, data) of each whole record in ``buf`` from ``start``; _Cut where one is
+    not whole (the end of a file cut mid-record)."""
+    view = memoryview(buf)
+    pos = start
+    while pos < len(view):
+        if pos + 4 > len(view):
+            raise _Cut
+        (hlen,) = _U32.unpack_from(view, pos)
+        if hlen > MAX_RECORD or pos + 8 + hlen > len(view):
+            raise _Cut
+        header = bytes(view[pos + 4: pos + 4 + hlen])
+        (dlen,) = _U32.unpack_from(view, pos + 4 + hlen)
+        begin = pos + 8 + hlen
+        if dlen > MAX_RECORD or begin + dlen > len(view):
+            raise _Cut
+        yield _fields(header), view[begin: begin + dlen]
+        pos = begin + dlen
+
+
+def _connection(fields: dict[str, bytes], data) -> Connection:
+    head = _fields(bytes(data))
+    text = {k: v.decode("utf-8", "replace") for k, v in head.items()}
+    return Connection(_U32.unpack(fields["conn"])[0], fields["topic"].decode("utf-8", "replace"),
+                      text.get("type", ""), text.get("md5sum", ""), text.get("message_definition", ""),
+                      text.get("callerid", ""), text.get("latching", ""))
+
+
+def _inflate(fields: dict[str, bytes], data: bytes) -> bytes:
+    kind = fields.get("compression", b"none").decode("ascii", "replace")
+    if kind == "none":
+        return bytes(data)
+    if kind == "bz2":
+        return bz2.decompress(data)
+    if kind == "lz4":
+        import lz4.frame    # a dependency already, for MCAP chunks
+
+        return lz4.frame.decompress(data)
+    raise _Cut
+
+
+def _top(view) -> Iterator[tuple[dict[str, bytes], bytes, bool]]:
+    """(header fields, data, whole) of each top-level record of ``view`` (the file's bytes, an
+    mmap: slices are copies of just those bytes); the last one's data may be cut (``whole``
+    False), which only an uncompressed chunk can still give messages from."""
+    pos = len(MAGIC)
+    while pos + 4 <= len(view):
+        (hlen,) = _U32.unpack_from(view, pos)
+        if hlen > MAX_RECORD or pos + 8 + hlen > len(view):
+            return
+        fields = _fields(view[pos + 4: pos + 4 + hlen])
+        (dlen,) = _U32.unpack_from(view, pos + 4 + hlen)
+        begin = pos + 8 + hlen
+        if dlen > MAX_RECORD:
+            return
+        if begin + dlen > len(view):
+            yield fields, view[begin:], False
+            return
+        yield fields, view[begin: begin + dlen], True
+        pos = begin + dlen
+
+
+class Scan:
+    """The messages of the bag at ``path``: iterate for (connection, log time in ns, message
+    bytes), in the order recorded, up to where the file ends or is damaged (module docstring);
+    afterwards ``complete`` says whether it ended where a record ended (nothing was cut), and
+    ``count`` how many messages were read."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.complete = False
+        self.count = 0
+
+    def __iter__(self) -> Iterator[tuple[Connection, int, bytes]]:
+        import mmap
+
+        self.complete, self.count = False, 0
+        with open(self.path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                return
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+                state = {"complete": False}
+                for msg in _messages(mm, state):
+                    self.count += 1
+                    yield msg
+                self.complete = state["complete"]
+
+
+def _messages(view, state: dict) -> Iterator[tuple[Connection, int, bytes]]:
+    """The messages of the file's bytes ``view``; ``state["complete"]`` set True when every
+    record was whole up to the end."""
+    conns: dict[int, Connection] = {}
+
+    def inner(fields: dict[str, bytes], data) -> Iterator[tuple[Connection, int, bytes]]:
+        op = fields.get("op", b"\x00")[0]
+        if op == OP_CONNECTION:
+            c = _connection(fields, data)
+            conns.setdefault(c.id, c)
+        elif op == OP_MESSAGE:
+            conn = _U32.unpack(fields["conn"])[0]
+            sec, nsec = struct.unpack("<II", fields["time"])
+            if conn in conns:
+                yield conns[conn], sec * 1_000_000_000 + nsec, bytes(data)
+
+    try:
+        for fields, data, whole in _top(view):
+            op = fields.get("op", b"\x00")[0]
+            if op == OP_CHUNK:
+                plain = fields.get("compression", b"none") == b"none"
+                if not whole and not plain:
+                    return              # a compressed chunk cut short: lost whole
+                try:
+                    body = data if plain else _inflate(fields, data)
+                except Exception:  # noqa: BLE001 - damaged compressed data
+                    return
+                for f, d in _records(body):
+                    yield from inner(f, d)
+            elif op in (OP_CONNECTION, OP_MESSAGE):
+                yield from inner(fields, data)
+            elif op not in (OP_BAG_HEADER, OP_INDEX, OP_CHUNK_INFO):
+                return
+            if not whole:
+                return
+    except (_Cut, KeyError, struct.error, IndexError):
+        return
+    state["complete"] = _ends_at_record(view)
+
+
+def _ends_at_record(view) -> bool:
+    """Whether the file's records end exactly at its end (no bytes of a cut record after them)."""
+    pos = len(MAGIC)
+    while pos + 4 <= len(view):
+        (hlen,) = _U32.unpack_from(view, pos)
+        if pos + 8 + hlen > len(view):
+            return False
+        (dlen,) = _U32.unpack_from(view, pos + 4 + hlen)
+        pos += 8 + hlen + dlen
+    return pos == len(view)
+
+
+def has_bag_header(path: Path | str) -> bool:
+    """Whether the file's first record (after the magic line) is a whole bag header record:
+    the least a bag to be read record by record must have."""
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC) + 8192)        # the header record: ~4 kB, padding included
+    if not head.startswith(MAGIC):
+        return False
+    try:
+        fields, _, whole = next(_top(head))
+    except (StopIteration, _Cut, struct.error):
+        return False
+    return fields.get("op") == bytes([OP_BAG_HEADER])
