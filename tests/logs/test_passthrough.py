@@ -122,6 +122,31 @@ def test_damaged_chunk_is_left_out_with_the_readers_warning(tmp_path, LOG):
     assert res.returncode == 0, res.stdout + res.stderr
 
 
+def test_a_damaged_chunk_length_field_is_mended_from_the_index(tmp_path, LOG):
+    """A bit flip in one chunk record's length field (its data and CRC intact): the index still
+    says where the chunk ends, so the replay reads every frame, and the copy, which trusted the
+    field (a copy of 2^64 bytes: exit 3), writes the chunk with the index's length and says so;
+    OUT is a valid MCAP with every input message."""
+    import struct
+
+    log = tmp_path / "in.mcap"
+    rewrite(LOG, log, CompressionType.ZSTD, chunk_size=100_000)
+    with open(log, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    ci = chunks[1]
+    intact = _input_messages(_replay(log, tmp_path / "intact.mcap").out)
+    blob = bytearray(log.read_bytes())
+    blob[ci.chunk_start_offset + 1: ci.chunk_start_offset + 9] = struct.pack("<Q", 2 ** 64 - 906822)
+    log.write_bytes(bytes(blob))
+    s = _replay(log, tmp_path / "out.mcap")
+    assert s.valid == s.frames and _input_messages(s.out) == intact
+    assert any("damaged length field" in w and str(ci.chunk_start_offset) in w for w in s.warnings), s.warnings
+    assert open_log(s.out).warnings == []
+    res = run_spec_check(s.out)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
 def test_input_derived_topics_are_renamed_so_copied_message_by_message(tmp_path, LOG):
     log = tmp_path / "in.mcap"
     rewrite(LOG, log, CompressionType.NONE)

@@ -153,14 +153,39 @@ class Splicer:
         while self.pos < end:
             pos = self.pos
             head = f.read(9)
+            if len(head) < 9:
+                raise EOFError(f"{self.p.path}: the log ended inside a record")
             op, length = struct.unpack("<BQ", head)
+            ci = self.chunks.get(pos)
+            fixed = op == Opcode.CHUNK and ci is not None and 9 + length != ci.chunk_length
+            if fixed:
+                # the record's own length field is damaged (a bit flip): the summary says where
+                # the chunk ends, and the frame readers read its data there; the copy gets the
+                # length the summary gives, so that OUT reads
+                length = ci.chunk_length - 9
+                head = struct.pack("<BQ", op, length)
+                self.warn(f"{self.p.path}: the chunk at byte {pos} has a damaged length field; "
+                          f"its length in the file's index was used (its messages read intact)")
+            elif pos + 9 + length > self.p.data_end:
+                # a damaged length of another record: go on at the next chunk the summary knows
+                after = [c for c in self.chunks if c > pos]
+                self.warn(f"{self.p.path}: skipped damaged records at byte {pos} (a record length "
+                          f"beyond the data's end)")
+                self.pos = min(after) if after else end
+                f.seek(self.pos)
+                continue
             self.pos = pos + 9 + length
-            if op == Opcode.CHUNK and self.checked.get(pos) == "" and pos in self.chunks:
+            if op == Opcode.CHUNK and self.checked.get(pos) == "" and ci is not None:
                 self.copied.update(self.p.per_chunk.get(pos, {}))
                 self.kept_times += self.p.times.get(pos, [])
                 stream.flush()
                 self.moved[pos] = stream.tell()
-                _copy_range(f.fileno(), pos, stream.fileno(), 9 + length)
+                if fixed:
+                    stream.write(head)
+                    stream.flush()
+                    _copy_range(f.fileno(), pos + 9, stream.fileno(), length)
+                else:
+                    _copy_range(f.fileno(), pos, stream.fileno(), 9 + length)
                 stream.seek(0, 2)
                 f.seek(self.pos)
                 continue
