@@ -132,7 +132,8 @@ def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
     assert all(r.valid for r in out) and all(r.reason == "" for r in out if r.status == "ok")
     back, late = out[5], out[6]
     assert "0.2 s before the previous frame" in back.reason and "out of time order" in back.reason
-    assert "2 s after the previous frame" in late.reason and "max_gap" in late.reason
+    # Δt counts from the latest frame (0.4 s), not from the late one before it
+    assert "1.8 s after the previous frame" in late.reason and "max_gap" in late.reason
     assert back.quality["message"] == f"gap: {back.reason}"
     np.testing.assert_array_equal(back.phi1, out[4].phi1)          # φ̂ held
     assert np.linalg.norm(back.v_c) > 0                            # the command is still given
@@ -164,6 +165,31 @@ def test_a_few_nanoseconds_back_is_out_of_time_order_with_stamps_of_today():
     assert "1e-08 s before the previous frame" in out[2].reason
     np.testing.assert_array_equal(out[4].phi1, out[3].phi1)
     assert np.linalg.norm(out[4].v_c) > 0
+
+
+def test_a_late_frame_does_not_move_the_time_reference_back():
+    """A live queue delivers a frame late (stamped 50 ms, after one stamped 100 ms): it is a gap,
+    and the next frame (110 ms) integrates φ̂ over the 10 ms since the latest frame, exactly as
+    without the late frame, not over 60 ms from the late one."""
+    import dataclasses
+
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = dataclasses.replace(load_config(config), calibration="per-frame")
+    frames = list(open_log(log).iter_frames(cfg.topic))[:6]
+    t0 = 1_766_620_800_000_000_000
+
+    def run(stamps_images):
+        step = ServoStep(cfg, frames[-1].image, track=False)
+        return [step.frame(img, s) for s, img in stamps_images]
+
+    ms = 1_000_000
+    with_late = run([(t0, frames[0].image), (t0 + 100 * ms, frames[1].image), (t0 + 50 * ms, frames[1].image),
+                     (t0 + 110 * ms, frames[2].image)])
+    without = run([(t0, frames[0].image), (t0 + 100 * ms, frames[1].image), (t0 + 110 * ms, frames[2].image)])
+    assert [r.status for r in with_late] == ["ok", "ok", "gap", "ok"]
+    for k in ("phi1", "phi2", "phi3"):
+        np.testing.assert_array_equal(getattr(with_late[3], k), getattr(without[2], k))
+    assert not np.array_equal(with_late[3].phi3, with_late[1].phi3)     # it did update
 
 
 def test_the_api_names_what_it_cannot_take(tmp_path):

@@ -99,8 +99,12 @@ class Controller:
         A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status GAP.
         """
         # Δt_k = t_k - t_{k-1} counts from the previous frame, valid or not (SPEC §3): a frame
-        # without a measurement updates nothing, and is no gap in the log either
+        # without a measurement updates nothing, and is no gap in the log either. A frame stamped
+        # before the previous one (late, out of time order) does not move that reference back:
+        # the next frame's Δt counts from the latest time seen, not over the late frame's lag
         dt = 0.0 if self.t_prev is None else t - self.t_prev
+        if self.t_prev is not None and t < self.t_prev:
+            t = self.t_prev
         if meas is None:
             self.t_prev = t
             return self._invalid(status)

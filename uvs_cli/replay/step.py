@@ -325,7 +325,9 @@ class ServoStep:
         if self._stamp0 is None:
             self._stamp0 = int(inp.stamp_ns)
         t = (int(inp.stamp_ns) - self._stamp0) * 1e-9
-        prev, self._stamp_prev = self._stamp_prev, int(inp.stamp_ns)
+        prev = self._stamp_prev
+        # the latest stamp: a late frame does not move it back (control.controller's Δt rule)
+        self._stamp_prev = int(inp.stamp_ns) if prev is None else max(prev, int(inp.stamp_ns))
         dt = 0.0 if prev is None else (int(inp.stamp_ns) - prev) * 1e-9
         vr: Any = None
         corners: Any = None
