@@ -169,7 +169,7 @@ def _cut_at(blob: bytes, op_at: int, path):
 
 def test_a_ros1_bag_that_was_never_closed_gives_every_message(tmp_path):
     """`rosbag record` killed between chunks: the chunks are whole, the index never written and
-    the header's index position 0 (a .bag.active): every message, and no cut-short warning."""
+    the header's index position 0 (a .bag.active): every message."""
     import struct
 
     bag = _bag1(tmp_path / "in.bag")
@@ -182,9 +182,59 @@ def test_a_ros1_bag_that_was_never_closed_gives_every_message(tmp_path):
     active.write_bytes(bytes(blob[:index_pos]))
     reader = open_log(active)
     assert [(r.topic, r.log_time, r.data) for r in reader.iter_raw()] == full
-    assert not reader.cut_short and any("read record by record" in w for w in reader.warnings)
+    assert any("read record by record" in w for w in reader.warnings)
+    # a recording never closed may have gone on: its last frame is no sure goal (uvs init says so)
+    assert reader.cut_short
     info = {t.topic: t.count for t in reader.topics()}
     assert info == {"/camera/image": 200, "/chatter": 200}
+
+
+def _chunk_infos(path):
+    from rosbags.rosbag1 import Reader
+
+    with Reader(path) as r:
+        return list(r.chunk_infos)
+
+
+@pytest.mark.parametrize("compression", [None, "BZ2", "LZ4"])
+def test_a_ros1_bag_damaged_inside_a_chunk_is_read_past_it(tmp_path, compression):
+    """Bytes flipped inside one chunk of an indexed bag (rosbags stops there, and its reader is
+    left closed): the messages before come from rosbags, the rest record by record past the
+    damage; only that chunk's messages (for an uncompressed one, those after the flip) are
+    lost, and every pass of the reader (the desired image, the frames) gets the same."""
+    bag = _bag1(tmp_path / "in.bag", compression)
+    full = _rosbags_messages(bag)
+    infos = _chunk_infos(bag)
+    assert len(infos) >= 4
+    victim = infos[len(infos) // 2]
+    blob = bytearray(bag.read_bytes())
+    # into the chunk's data: its record header is "op compression size" and two lengths (~40 B)
+    at = victim.pos + 80
+    blob[at:at + 4] = bytes(b ^ 0xFF for b in blob[at:at + 4])
+    damaged = tmp_path / "damaged.bag"
+    damaged.write_bytes(bytes(blob))
+    in_victim = [m for m in full if victim.start_time <= m[1] <= victim.end_time]
+    reader = open_log(damaged)
+    first = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
+    again = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
+    assert first == again
+    assert [m for m in full if m not in in_victim] == [m for m in first if m not in in_victim]
+    assert set(first) <= set(full) and len(first) < len(full)
+    assert any("past the damage" in w for w in reader.warnings), reader.warnings
+    assert not reader.cut_short
+
+
+def test_a_ros1_bag_cut_where_a_chunk_ends_is_cut_short(tmp_path):
+    """Cut exactly after a whole chunk (no record cut): the bag header points at an index past
+    the file's end, so the log is said to be cut short (its last frame is then no goal)."""
+    bag = _bag1(tmp_path / "in.bag")
+    infos = _chunk_infos(bag)
+    blob = bag.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(blob[: infos[2].pos])       # chunks 0 and 1 whole, with their index data
+    reader = open_log(cut)
+    got = list(reader.iter_raw())
+    assert got and reader.cut_short
 
 
 @pytest.mark.parametrize("content, words", [
@@ -229,9 +279,10 @@ def test_bad_crc_chunk_skipped_also_when_merging_overlapping_chunks(tmp_path):
     assert any("skipped a damaged chunk at log time 6" in w for w in reader.warnings)
 
 
-def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before(tmp_path):
+def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before_and_after(tmp_path):
     # rosbags raises ReaderError, AssertionError, KeyError or UnicodeDecodeError on a damaged
-    # chunk (random byte flips found all four); the messages before it are recovered
+    # chunk (random byte flips found all four); the messages before it are recovered, and those
+    # of the chunks after it, read record by record past the damage
     from pathlib import Path
 
     from rosbags.rosbag1 import Reader
@@ -246,8 +297,14 @@ def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before(tmp_path):
     intact = [(r.topic, r.log_time, r.data) for r in open_log(src).iter_raw()]
     reader = open_log(path)
     got = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
-    assert 0 < len(got) < len(intact) and got == intact[:len(got)]
-    assert any("ROS 1 bag is damaged" in w and f"recovered {len(got)} messages" in w for w in reader.warnings)
+    inside = [m for m in intact if chunk.start_time <= m[1] <= chunk.end_time]
+    # every message outside the damaged chunk, in order; of it, what still reads (bytes flipped
+    # inside a message's data read too: a ROS 1 bag has no checksum)
+    assert inside and [m for m in got if m not in inside and m[1] not in {i[1] for i in inside}] == \
+        [m for m in intact if m not in inside]
+    assert len(got) < len(intact)
+    assert any("ROS 1 bag is damaged" in w and "past the damage" in w for w in reader.warnings)
+    assert any("1 chunk(s) damaged inside were passed over" in w for w in reader.warnings)
 
 
 def test_a_folder_of_images_is_named_with_where_to_make_a_log_of_it(tmp_path):

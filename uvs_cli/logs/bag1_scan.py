@@ -14,9 +14,10 @@ connection (``conn``, ``topic``; its data the connection header: ``type``, ``md5
 ``message_definition``, ``callerid``, ``latching``), 0x02 a message (``conn``, ``time`` as
 uint32 sec and nsec; its data the serialised message), 0x04 index data and 0x06 chunk info.
 
-``scan`` yields every message up to where the file ends or stops making sense: the last
-chunk of a file cut mid-write is read up to its last whole record when it is not compressed
-(``rosbag record``'s default), and lost whole when it is.
+``Scan`` yields every message up to where the file ends or its records stop making sense: the
+last chunk of a file cut mid-write is read up to its last whole record when it is not
+compressed (``rosbag record``'s default), and lost whole when it is; a chunk damaged inside (a
+bit flip) is passed over, its plain records before the damage kept, and the scan goes on.
 """
 
 from __future__ import annotations
@@ -132,13 +133,15 @@ def _top(view) -> Iterator[tuple[dict[str, bytes], bytes, bool]]:
 class Scan:
     """The messages of the bag at ``path``: iterate for (connection, log time in ns, message
     bytes), in the order recorded, up to where the file ends or is damaged (module docstring);
-    afterwards ``complete`` says whether it ended where a record ended (nothing was cut), and
-    ``count`` how many messages were read."""
+    afterwards ``complete`` says whether it ended where a record ended, with the index the bag
+    header points at written (nothing was cut), ``count`` how many messages were read and
+    ``skipped`` how many chunks were passed over, damaged inside."""
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
         self.complete = False
         self.count = 0
+        self.skipped = 0        # chunks damaged inside, passed over
 
     def __iter__(self) -> Iterator[tuple[Connection, int, bytes]]:
         import mmap
@@ -148,17 +151,20 @@ class Scan:
             if f.read(len(MAGIC)) != MAGIC:
                 return
             with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-                state = {"complete": False}
+                state = {"complete": False, "skipped": 0}
                 for msg in _messages(mm, state):
                     self.count += 1
                     yield msg
-                self.complete = state["complete"]
+                self.complete, self.skipped = state["complete"], state["skipped"]
 
 
 def _messages(view, state: dict) -> Iterator[tuple[Connection, int, bytes]]:
     """The messages of the file's bytes ``view``; ``state["complete"]`` set True when every
-    record was whole up to the end."""
+    record was whole up to the end, ``state["skipped"]`` counts the chunks found damaged inside
+    (their framing intact: the scan goes on at the next record, having kept a plain chunk's
+    whole records before the damage)."""
     conns: dict[int, Connection] = {}
+    state["skipped"] = 0
 
     def inner(fields: dict[str, bytes], data) -> Iterator[tuple[Connection, int, bytes]]:
         op = fields.get("op", b"\x00")[0]
@@ -171,19 +177,24 @@ def _messages(view, state: dict) -> Iterator[tuple[Connection, int, bytes]]:
             if conn in conns:
                 yield conns[conn], sec * 1_000_000_000 + nsec, bytes(data)
 
+    def chunk(fields: dict[str, bytes], data, whole: bool) -> Iterator[tuple[Connection, int, bytes]]:
+        plain = fields.get("compression", b"none") == b"none"
+        if not whole and not plain:
+            return                  # a compressed chunk cut short: lost whole
+        try:
+            body = data if plain else _inflate(fields, data)
+            for f, d in _records(body):
+                yield from inner(f, d)
+        except Exception:  # noqa: BLE001 - damaged inside (bz2 and lz4 raise kinds of their own)
+            # the rest of it lost
+            if whole:
+                state["skipped"] += 1
+
     try:
         for fields, data, whole in _top(view):
             op = fields.get("op", b"\x00")[0]
             if op == OP_CHUNK:
-                plain = fields.get("compression", b"none") == b"none"
-                if not whole and not plain:
-                    return              # a compressed chunk cut short: lost whole
-                try:
-                    body = data if plain else _inflate(fields, data)
-                except Exception:  # noqa: BLE001 - damaged compressed data
-                    return
-                for f, d in _records(body):
-                    yield from inner(f, d)
+                yield from chunk(fields, data, whole)
             elif op in (OP_CONNECTION, OP_MESSAGE):
                 yield from inner(fields, data)
             elif op not in (OP_BAG_HEADER, OP_INDEX, OP_CHUNK_INFO):
@@ -192,7 +203,18 @@ def _messages(view, state: dict) -> Iterator[tuple[Connection, int, bytes]]:
                 return
     except (_Cut, KeyError, struct.error, IndexError):
         return
-    state["complete"] = _ends_at_record(view)
+    state["complete"] = _ends_at_record(view) and _index_written(view)
+
+
+def _index_written(view) -> bool:
+    """Whether the bag header points at an index inside the file (0: the recorder never wrote
+    it; beyond the end: the file was cut before it)."""
+    try:
+        fields, _, _ = next(_top(view))
+        (pos,) = struct.unpack("<Q", fields["index_pos"])
+    except (StopIteration, KeyError, struct.error, _Cut):
+        return False
+    return 0 < pos < len(view)
 
 
 def _ends_at_record(view) -> bool:

@@ -279,16 +279,15 @@ class Bag1Source:
         self._warn = warn
         self.profile = "ros1"
         self._scan = False
+        self._reader = None     # each pass opens its own (messages)
         try:
-            self._reader = Reader(path)
-            self._reader.open()
+            Reader(path).open()     # the index reads: rosbags reads the bag
         except ReaderError as exc:
             from .bag1_scan import has_bag_header
 
             if not has_bag_header(path):
                 raise LogError(f"{path}: ROS 1 bag does not open ({reason_of(exc)}), and its first "
                                f"record is no bag header") from None
-            self._reader = None
             self._scan = True
             warn(f"{path}: ROS 1 bag index is missing or damaged (a recording that did not close "
                  f"its bag?): read record by record instead, as `rosbag reindex` would")
@@ -299,26 +298,51 @@ class Bag1Source:
         if self._scan:
             yield from self._scanned(topics)
             return
-        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
-        meta = {}
-        for c in conns:
-            m = {"md5sum": c.digest}
-            if getattr(c.ext, "callerid", None):
-                m["callerid"] = c.ext.callerid
-            if getattr(c.ext, "latching", None):
-                m["latching"] = str(c.ext.latching)
-            meta[c.id] = m
-        for c, t, data in _up_to_damage(self._reader.messages(connections=conns), self.path, "ROS 1", self._warn):
-            yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
-                             "ros1", meta[c.id], bytes(data), t, t, 0)
+        from rosbags.rosbag1 import Reader
 
-    def _scanned(self, topics: set[str] | None) -> Iterator[RawMessage]:
+        # a reader each pass: one that met damage is left closed, and the next pass (the
+        # desired image, the frames) would read nothing
+        last: tuple[int, int] | None = None     # the last log time read, and how many at it
+        count = 0
+        try:
+            with Reader(self.path) as reader:
+                conns = [c for c in reader.connections if topics is None or c.topic in topics]
+                meta = {}
+                for c in conns:
+                    m = {"md5sum": c.digest}
+                    if getattr(c.ext, "callerid", None):
+                        m["callerid"] = c.ext.callerid
+                    if getattr(c.ext, "latching", None):
+                        m["latching"] = str(c.ext.latching)
+                    meta[c.id] = m
+                for c, t, data in reader.messages(connections=conns):
+                    yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
+                                     "ros1", meta[c.id], bytes(data), t, t, 0)
+                    count += 1
+                    last = (t, last[1] + 1) if last is not None and last[0] == t else (t, 1)
+        except Exception as exc:  # noqa: BLE001 - rosbags' ReaderError, and bare AssertionError, KeyError, ...
+            # rosbags stops at damage and cannot go on: the rest is read record by record, past it
+            self._warn(f"{self.path}: ROS 1 bag is damaged ({reason_of(exc) or type(exc).__name__}) "
+                       f"after {count} messages: the rest read record by record, past the damage")
+            yield from self._scanned(topics, after=last)
+
+    def _scanned(self, topics: set[str] | None, after: tuple[int, int] | None = None) -> Iterator[RawMessage]:
+        """The messages read record by record (logs.bag1_scan); ``after``: (log time, n) of what
+        rosbags gave already, in time order: only later ones, and those past the first n at that
+        time."""
         from .bag1_scan import Scan
 
         scan = Scan(self.path)
+        seen_at = 0
         for c, t, data in scan:
             if topics is not None and c.topic not in topics:
                 continue
+            if after is not None and t <= after[0]:
+                if t < after[0]:
+                    continue
+                seen_at += 1
+                if seen_at <= after[1]:
+                    continue
             meta = {"md5sum": c.md5sum}
             if c.callerid:
                 meta["callerid"] = c.callerid
@@ -326,9 +350,13 @@ class Bag1Source:
                 meta["latching"] = c.latching
             yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.encode(), "ros1", meta,
                              data, t, t, 0)
+        if scan.skipped:
+            self._warn(f"{self.path}: ROS 1 bag: {scan.skipped} chunk(s) damaged inside were passed "
+                       f"over, and their messages lost")
         if not scan.complete:
-            self._warn(f"{self.path}: ROS 1 bag cut short: recovered {scan.count} {CUT_SHORT} "
-                       f"last whole record")
+            self._warn(f"{self.path}: ROS 1 bag does not end whole (cut short, never closed by its "
+                       f"recorder, or its index damaged): recovered {scan.count} {CUT_SHORT} last "
+                       f"whole record")
 
 
 def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str], None]) -> Iterator:
