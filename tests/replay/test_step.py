@@ -192,6 +192,19 @@ def test_a_late_frame_does_not_move_the_time_reference_back():
     assert not np.array_equal(with_late[3].phi3, with_late[1].phi3)     # it did update
 
 
+def test_stamps_in_whole_seconds_are_refused_as_such():
+    """int(time.time()) for a stamp: frames 1 "ns" apart, which no camera gives and under which
+    φ̂ would hardly move; the second frame says so (the first cannot tell)."""
+    log, config = (ROOT / p for p in CASES["approach"])
+    cfg = load_config(config)
+    frames = list(open_log(log).iter_frames(cfg.topic))[:3]
+    step = ServoStep(cfg, frames[-1].image)
+    assert step.frame(frames[0].image, 1_766_620_800).status == "ok"
+    with pytest.raises(UvsError, match=r"1 ns after the previous frame.*are these seconds"):
+        step.frame(frames[1].image, 1_766_620_801)
+    assert step.frame(frames[1].image, 1_766_620_800 + 33_000_000).valid     # ns: fine
+
+
 def test_the_api_names_what_it_cannot_take(tmp_path):
     """What a script passes by mistake gets a UvsError naming it, not a traceback from deep
     inside (an OpenCV assertion, an IndexError): a desired image that is no image, a frame that
@@ -230,7 +243,7 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
     none = step.frame(None, frames[0].stamp_ns)
     assert none.status == "bad_image" and "None" in none.reason
-    assert step.frame(frames[0].image, frames[0].stamp_ns + 1).valid   # and it goes on
+    assert step.frame(frames[0].image, frames[0].stamp_ns + 33_000_000).valid   # and it goes on
     for kw, words in ((dict(min_valid=1.5), "min_valid"), (dict(jobs=-1), "jobs")):
         with pytest.raises(UvsError, match=words):
             ReplayOptions(log=log, config=cfg, **kw)

@@ -131,6 +131,11 @@ class Goal:
     what: str = "desired image"
 
 
+# frames closer than this (ns) come from no camera (1 µs: a million frames a second): the live
+# loop's stamps are then not nanoseconds (whole seconds, read as frames 1 ns apart)
+MIN_FRAME_GAP_NS = 1_000
+
+
 def estimator_label(target: Any, estimator: str) -> str:
     """The concrete estimator behind a config/CLI name (ValueError for an unknown one)."""
     return kind_of(target).estimator_label(estimator)
@@ -262,6 +267,12 @@ class ServoStep:
             # in time here and forward again at the next frame, two frames lost to gaps
             raise UvsError(f"stamp_ns: {float(stamp_ns):.6g} has a fraction of a nanosecond: are these "
                            f"seconds? give nanoseconds as an int (time.time_ns(), or the header's stamp)")
+        prev = self._stamp_prev
+        if prev is not None and 0 < int(stamp_ns) - prev < MIN_FRAME_GAP_NS:
+            # whole seconds (int(time.time())) read as frames 1 ns apart: φ̂ would hardly move
+            raise UvsError(f"stamp_ns: {int(stamp_ns)} is {int(stamp_ns) - prev} ns after the previous "
+                           f"frame, faster than any camera: are these seconds? give nanoseconds "
+                           f"(time.time_ns(), or the header's stamp)")
         return self.step(self.input_of(image, stamp_ns, frame_id, reason))
 
     def input_of(self, image: np.ndarray | None, stamp_ns: int, frame_id: str = "",
