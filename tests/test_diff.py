@@ -301,3 +301,18 @@ def test_a_channel_not_written_every_frame_counts_its_own_messages():
     assert "at message 4 of the channel (t = 4.600 s)" in cam and "frame" not in cam
     state = FieldDiff("/uvs/state", "alpha", 1, 1e-5, "1", 1e-7, 12, 1.2, 1.0, 1.00001).line()
     assert "at frame 12 (t = 1.200 s)" in state
+
+
+def test_frames_missing_in_the_middle_are_named_by_their_stamps(tmp_path):
+    """An output lacking frames in its middle (its input had a damaged chunk): messages are
+    compared in order, so every later pair differs; the count line says which frames one of the
+    two lacks, by stamp, so the report says where the difference is."""
+    out = tmp_path / "gap.mcap"
+    a = tmp_path / "a.mcap"
+    _rewrite(GOLDEN, a, "/uvs/cmd", 30, None)
+    _rewrite(a, out, "/uvs/cmd", 30, None)          # frames 30 and 31 gone (0.1 s a frame)
+    r = diff_outputs(GOLDEN, out)
+    line = next(ln for ln in r.message.splitlines() if "/uvs/cmd (message count)" in ln)
+    assert "B lacks 2 frame(s) stamped 3.000–3.100 s after the first" in line, line
+    back = diff_outputs(out, GOLDEN).message
+    assert "A lacks 2 frame(s) stamped 3.000–3.100 s after the first" in back, back

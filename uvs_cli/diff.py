@@ -387,6 +387,33 @@ class _Collector:
         self.add(name, k, float(diff[i]), rule["tol"], rule["unit"], a, b)
 
 
+def _stamps(msgs: list[dict]) -> list[int | None]:
+    """Each message's header stamp (ns), None where it has none."""
+    out: list[int | None] = []
+    for m in msgs:
+        st = m.get("header", {}).get("stamp") if isinstance(m.get("header"), dict) else None
+        ok = isinstance(st, dict) and "sec" in st
+        out.append(int(st["sec"]) * 1_000_000_000 + int(st.get("nanosec", st.get("nsec", 0))) if ok else None)
+    return out
+
+
+def _lacking(pa: list[dict], pb: list[dict]) -> str:
+    """Which frames one output has and the other lacks, by header stamp, in words ("" when that
+    cannot be told): messages are compared in order, so one missing in the middle (a damaged
+    chunk of the input) shifts every later pair, and this says where the difference is."""
+    sa, sb = _stamps(pa), _stamps(pb)
+    if None in sa or None in sb or not sa:
+        return ""
+    t0 = min(sa + sb)
+    words = []
+    for name, mine, other in (("B", sa, set(sb)), ("A", sb, set(sa))):
+        gone = sorted(t for t in mine if t not in other)
+        if gone:
+            words.append(f"{name} lacks {len(gone)} frame(s) stamped {(gone[0] - t0) * 1e-9:.3f}–"
+                         f"{(gone[-1] - t0) * 1e-9:.3f} s after the first")
+    return "; ".join(words)
+
+
 def _times(msgs: list[dict]) -> list[float | None]:
     out: list[float | None] = []
     t0 = None
@@ -470,9 +497,10 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         found = sorted(col.found.values(), key=lambda d: d.field)
         if len(pa) != len(pb):
             n = min(len(pa), len(pb))
+            lacking = _lacking(pa, pb)
             found.insert(0, FieldDiff(topic, "(message count)", abs(len(pa) - len(pb)), np.inf, "", 0.0, n,
                                       times[n] if n < len(times) else None,
-                                      f"{len(pa)} messages", f"{len(pb)} messages"))
+                                      f"{len(pa)} messages", f"{len(pb)} messages" + (f" ({lacking})" if lacking else "")))
         diffs += found
     _unmatched(given, seen, where)
     counts_txt = ", ".join(f"{t} {n}" for t, (n, _) in counts.items())
