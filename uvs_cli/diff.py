@@ -93,7 +93,9 @@ class FieldDiff:
         what = f"message {self.frame} of the channel" if self.channel in NOT_PER_FRAME else f"frame {self.frame}"
         where = what + (f" (t = {self.time:.3f} s)" if self.time is not None else "")
         if not np.isfinite(self.largest):
-            return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}: {self.a} != {self.b}"
+            # values a line can show (a rotation, compared as one, has none: it says only where)
+            values = "" if self.a is None and self.b is None else f": {self.a} != {self.b}"
+            return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}{values}"
         unit = "" if self.unit in ("", "1") else f" {self.unit}"      # "1": a plain number
         # a rotation's difference is its angle; its two matrices are not worth a line
         values = "" if self.a is None and self.b is None else f": {_fmt(self.a)} != {_fmt(self.b)}"
