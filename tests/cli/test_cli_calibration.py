@@ -54,7 +54,7 @@ def test_a_camera_outside_the_bounds_is_named_and_fails_strict_bounds(tmp_path):
     assert summary["outside_bounds"].startswith("fx = 80")
     assert "a11 in [850, 1000]" in summary["outside_bounds"]
     # the summary's verdict is the exit code's: a script reading either agrees
-    assert summary["verdict"].startswith("--strict-bounds: the camera estimate leaves the config's bounds (fx = 80")
+    assert summary["verdict"].startswith("strict bounds: the camera estimate leaves the config's bounds (fx = 80")
     assert summary["min_valid_ok"] is True
     assert any("(31) does not hold" in w for w in summary["warnings"])
     assert out.exists()

@@ -233,7 +233,7 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
                         f"being one rigid body) does not hold")
     verdict = _verdict(tr, n, n_valid, frac, ok, min_valid)
     if verdict == "ok" and strict_bounds and tr.outside_bounds:
-        verdict = f"--strict-bounds: the camera estimate leaves the config's bounds ({tr.outside_bounds})"
+        verdict = f"strict bounds: the camera estimate leaves the config's bounds ({tr.outside_bounds})"
     if verdict != "ok":
         warnings.append(verdict)
     return ReplaySummary(
