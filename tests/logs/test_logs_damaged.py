@@ -259,6 +259,28 @@ def test_directory_without_bag_metadata(tmp_path):
         open_log(tmp_path)
 
 
+def test_a_ros2_bag_without_its_metadata_says_what_to_do(tmp_path):
+    """rosbag2 writes metadata.yaml when the recording stops: a killed recorder leaves a folder
+    of its storage files only. The line says so: the MCAP file reads alone (and does), an sqlite3
+    one needs `ros2 bag reindex`."""
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "fixtures" / "logs"
+    mcap_dir, db3_dir = tmp_path / "rec_mcap", tmp_path / "rec_db3"
+    mcap_dir.mkdir()
+    db3_dir.mkdir()
+    shutil.copy(src / "approach.mcap", mcap_dir / "rec_0.mcap")
+    shutil.copy(src / "approach_ros2" / "approach_ros2.db3", db3_dir / "rec_0.db3")
+    with pytest.raises(LogError) as err:
+        open_log(mcap_dir)
+    msg = str(err.value)
+    assert "give its MCAP file as LOG" in msg and str(mcap_dir / "rec_0.mcap") in msg and "\n" not in msg
+    assert sum(1 for _ in open_log(mcap_dir / "rec_0.mcap").iter_raw()) > 0
+    with pytest.raises(LogError, match=r"ros2 bag reindex"):
+        open_log(db3_dir)
+
+
 def test_bad_crc_chunk_skipped_also_when_merging_overlapping_chunks(tmp_path):
     path = tmp_path / "ooo.mcap"
     times = [5, 1, 6, 2, 7, 3]

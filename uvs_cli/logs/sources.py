@@ -426,8 +426,15 @@ def bag2_source(path: Path, warn: Callable[[str], None]):
     meta_path = path / "metadata.yaml"
     if not meta_path.is_file():
         images = sum(1 for f in path.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        mcaps = sorted(f.name for f in path.iterdir() if f.suffix == ".mcap")
+        db3 = any(f.suffix == ".db3" for f in path.iterdir())
         hint = (f"; it holds {images} image file(s): make a log of them first (docs/your-own-log.md, "
                 f"'A folder of images')") if images else ""
+        if mcaps:       # a recording stopped before rosbag2 wrote metadata.yaml: its MCAP reads alone
+            hint = (f"; a recording stopped before it was written? give its MCAP file as LOG "
+                    f"({path / mcaps[0]}), or run `ros2 bag reindex {path}`")
+        elif db3:
+            hint = f"; a recording stopped before it was written? run `ros2 bag reindex {path}`"
         raise LogError(f"{path}: a directory but not a ROS 2 bag (no metadata.yaml){hint}")
     try:
         meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
