@@ -383,7 +383,7 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
                 f"{SIZE_NOTE} in {target_out} (the faces are drawn on {res.png}), or give a target with --target",
                 f"{where}; {len(dots)} dots of one size there{besides} (fewer than {MIN_DOTS}), and "
                 f"{res.n_points} faces, each four straight edges ending at its corners: a faces target")
-    res = annotate(gray, target_out, **kw)
+    res = annotate(gray, target_out, markers=markers, **kw)
     return (res.png, "points template",
             f"fill in coplanar_points and vanishing_families in {target_out} "
             f"(the points are numbered on {res.png}), or give a target with --target",

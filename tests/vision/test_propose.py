@@ -239,3 +239,37 @@ def test_a_tag_boards_white_cells_are_no_dots():
     assert all(inside)                        # every "dot" was a cell of a marker
     for polarity in ("bright", "dark", None):
         assert len(choose_dots(img, roi, centre, polarity, 40, markers=markers)[0]) == 0
+
+
+def test_a_points_template_leaves_the_markers_cells_out(tmp_path):
+    """The same tag board with a plate of corners beside it: a points template proposes the
+    tags' cell corners unless the markers seen are left out (uvs init does), then none."""
+    import cv2
+
+    from uvs_cli.vision.annotate import annotate
+    from uvs_cli.vision.rig_guess import read_markers
+
+    tags = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    img = np.full((480, 640), 255, np.uint8)
+    for k in range(8):
+        y, x = 40 + (k // 4) * 140, 50 + (k % 4) * 140
+        img[y:y + 100, x:x + 100] = cv2.aruco.generateImageMarker(tags, k, 100)
+    for i in range(4):                                   # a checker strip below: plain corners
+        img[340:400, 60 + 120 * i:120 + 120 * i] = 0
+    img = cv2.GaussianBlur(img, (3, 3), 0.8)
+    markers = list(read_markers(img, "DICT_APRILTAG_36h11").corners)
+    assert len(markers) == 8
+
+    def inside(xy):
+        return [any(cv2.pointPolygonTest(q.astype(np.float32), (float(u), float(v)), False) >= 0
+                    for q in markers) for u, v in xy]
+
+    def proposed(name, **kw):
+        import yaml
+
+        res = annotate(img, tmp_path / f"{name}.yaml", frame_seconds=0.0, frame_label="first", **kw)
+        return np.array(list(yaml.safe_load(res.yaml.read_text())["points"].values()), float)
+
+    assert any(inside(proposed("plain")))
+    kept = proposed("kept", markers=markers)
+    assert len(kept) > 0 and not any(inside(kept))

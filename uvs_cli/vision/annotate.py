@@ -22,6 +22,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -129,11 +130,26 @@ def read_points_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return names, np.asarray(xy, float)
 
 
-def candidate_corners(gray: np.ndarray, max_corners: int, roi: Roi) -> np.ndarray:
-    """(k,2) whole-pixel Shi–Tomasi corners inside ``roi``, strongest first, up to CANDIDATES x
-    ``max_corners``, MIN_DISTANCE_PX apart."""
+def outside_markers(mask: np.ndarray, markers: Sequence[np.ndarray]) -> np.ndarray:
+    """``mask`` without the inside of each fiducial marker (its (4,2) image corners, grown by a
+    fifth about its centre for the black border): a marker's white cells are blobs of one
+    size, a grid of them, and are never a target's dots (ViSP's rbt tag board)."""
+    out = mask.copy()
+    for quad in markers:
+        q = np.asarray(quad, float).reshape(4, 2)
+        c = q.mean(axis=0)
+        cv2.fillConvexPoly(out, np.round(c + 1.2 * (q - c)).astype(np.int32), 0)
+    return out
+
+
+def candidate_corners(gray: np.ndarray, max_corners: int, roi: Roi,
+                      markers: Sequence[np.ndarray] = ()) -> np.ndarray:
+    """(k,2) whole-pixel Shi–Tomasi corners inside ``roi`` (and outside ``markers``: a tag's
+    cells are corners of a pattern, not points of the object), strongest first, up to
+    CANDIDATES x ``max_corners``, MIN_DISTANCE_PX apart."""
     mask = np.zeros(gray.shape[:2], np.uint8)
     mask[roi.y: roi.y + roi.h, roi.x: roi.x + roi.w] = 255
+    mask = outside_markers(mask, markers)
     c = cv2.goodFeaturesToTrack(gray, maxCorners=max(int(max_corners), 1) * CANDIDATES,
                                 qualityLevel=QUALITY_LEVEL, minDistance=MIN_DISTANCE_PX, mask=mask,
                                 blockSize=7)
@@ -387,12 +403,13 @@ def _legend(names: list[str], xy: np.ndarray, ok: np.ndarray, height: int) -> np
 
 def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: str,
              max_corners: int = MAX_CORNERS, roi: str | None = None,
-             points_csv: Path | None = None, source: str = "the log", by: str = "uvs annotate") -> AnnotateResult:
+             points_csv: Path | None = None, source: str = "the log", by: str = "uvs annotate",
+             markers: Sequence[np.ndarray] = ()) -> AnnotateResult:
     """Write ``out`` (target YAML) and ``out`` with suffix .png for one grey frame.
 
     ``frame_label``: first / last / "at <s> s", for the YAML's comment; the YAML's ``frame`` is
     first / last for those, else ``frame_seconds`` (so a replay tracks the points from this very
-    frame)."""
+    frame). ``markers``: fiducial markers in the frame, whose cells are left out."""
     out = Path(out)
     png = out.with_suffix(".png")
     src = Path(source)
@@ -408,7 +425,7 @@ def annotate(gray: np.ndarray, out: Path, *, frame_seconds: float, frame_label: 
         ok &= tracker_accepts(gray, xy)
         how = f"points named in {Path(points_csv).name}"
     else:
-        xy = candidate_corners(gray, max_corners, region)
+        xy = candidate_corners(gray, max_corners, region, markers)
         if len(xy) == 0:
             raise UvsError(f"{source}: no corner found in the {frame_label} frame"
                            + (f" inside --roi {roi}" if roi else ""))

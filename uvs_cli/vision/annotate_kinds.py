@@ -25,7 +25,7 @@ import numpy as np
 from uvs_cli.errors import UvsError
 from uvs_cli.files import replacing, write_text
 from uvs_cli.vision.annotate import (AnnotateResult, Roi, check_inside, draw_points, frame_key,
-                                     parse_roi, point_names, read_points_csv)
+                                     outside_markers, parse_roi, point_names, read_points_csv)
 from uvs_cli.vision.dots import first_look
 from uvs_cli.vision.propose_dots import alike_nearest, cluster_around, find_all_dots, nearest
 from uvs_cli.vision.propose_faces import propose_faces
@@ -64,18 +64,6 @@ def _head(count: str, source: str, frame_label: str, frame_seconds: float, png: 
 
 # ------------------------------------------------------------------------------------- dots
 MIN_TARGET_DOTS = 4     # the fewest named points a dots (or points) target loads with
-
-
-def outside_markers(mask: np.ndarray, markers: Sequence[np.ndarray]) -> np.ndarray:
-    """``mask`` without the inside of each fiducial marker (its (4,2) image corners, grown by a
-    fifth about its centre for the black border): a marker's white cells are blobs of one
-    size, a grid of them, and are never a target's dots (ViSP's rbt tag board)."""
-    out = mask.copy()
-    for quad in markers:
-        q = np.asarray(quad, float).reshape(4, 2)
-        c = q.mean(axis=0)
-        cv2.fillConvexPoly(out, np.round(c + 1.2 * (q - c)).astype(np.int32), 0)
-    return out
 
 
 def choose_dots(gray: np.ndarray, roi: Roi, centre: np.ndarray, polarity: str | None,
