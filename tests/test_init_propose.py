@@ -15,18 +15,25 @@ STRAYS = [(192.0, 144.0), (222.0, 144.0), (192.0, 174.0), (222.0, 174.0), (252.0
           (252.0, 174.0), (192.0, 204.0), (222.0, 204.0), (252.0, 204.0)]
 
 
+def _moving_plate(path, origin, background_shift):
+    """A log of N frames of the plate of dots at ``origin(k)`` among STRAYS and a background
+    moved by ``background_shift(k)``; with the plate's dots in the first frame."""
+    frames, first_truth = [], None
+    for k in range(N):
+        img, truth = render_dot_grid(origin=origin(k), polarity="bright", seed=1, stray_dots=STRAYS,
+                                     background_shift=background_shift(k))
+        frames.append(img)
+        first_truth = truth if first_truth is None else first_truth
+    _write_log(path, frames)
+    return path, first_truth
+
+
 def test_init_proposes_the_plate_that_comes_to_the_centre_not_the_dots_of_the_background(tmp_path):
     # frame 0: the plate is up left, nine background dots (as many as make a dots target) sit at
     # the image centre; over the log the plate comes to the centre and the background leaves
-    frames, first_truth = [], None
-    for k in range(N):
-        s = k / (N - 1)
-        img, truth = render_dot_grid(origin=(40.3 + 110 * s, 30.6 + 80 * s), polarity="bright", seed=1,
-                                     stray_dots=STRAYS, background_shift=(-9.0 * k, 5.0 * k))
-        frames.append(img)
-        first_truth = truth if first_truth is None else first_truth
-    log = tmp_path / "plate.mcap"
-    _write_log(log, frames)
+    log, first_truth = _moving_plate(tmp_path / "plate.mcap",
+                                     lambda k: (40.3 + 110 * k / (N - 1), 30.6 + 80 * k / (N - 1)),
+                                     lambda k: (-9.0 * k, 5.0 * k))
     res = init_config(log, tmp_path / "uvs.yaml")
     target = yaml.safe_load(res.target.read_text())
     assert target["kind"] == "dots" and target["polarity"] == "bright"
@@ -106,14 +113,8 @@ def test_before_a_still_camera_init_proposes_what_moved(tmp_path):
     """A fixed camera and a plate moved in front of it (ViSP's mire-2): the background, its nine
     dots at the image centre among it, never moves, so it stays nearest the centre; the object is
     what moved, and init proposes the plate's dots and says why."""
-    frames, first_truth = [], None
-    for k in range(N):
-        img, truth = render_dot_grid(origin=(40.3 + 6 * k, 30.6 + 3 * k), polarity="bright", seed=1,
-                                     stray_dots=STRAYS, background_shift=(0.0, 0.0))
-        frames.append(img)
-        first_truth = truth if first_truth is None else first_truth
-    log = tmp_path / "still.mcap"
-    _write_log(log, frames)
+    log, first_truth = _moving_plate(tmp_path / "still.mcap", lambda k: (40.3 + 6 * k, 30.6 + 3 * k),
+                                     lambda k: (0.0, 0.0))
     res = init_config(log, tmp_path / "uvs.yaml")
     target = yaml.safe_load(res.target.read_text())
     assert target["kind"] == "dots"
