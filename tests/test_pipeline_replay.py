@@ -295,7 +295,7 @@ def _check_against_plain_loop(rendered, cfg, der, track: bool) -> None:
     else:
         vision = {k: measure(target, c, des, estimator=cfg.estimator) for k, c in corners.items()}
     for k, fr in enumerate(frames):
-        t = (fr.stamp_ns - frames[0].stamp_ns) * 1e-9   # the step's times count from the first frame
+        t = fr.stamp_ns * 1e-9
         if fr.image is None:
             out = ctrl.step(None, t, fr.status)
         else:

@@ -92,17 +92,22 @@ class Controller:
         return ControlOutput(False, status, z3, z3.copy(), z3.copy(), 0.0, z3.copy(), np.zeros((3, 3)),
                              np.zeros(4), np.zeros((4, 2)), *(p.copy() for p in self.phi_hat))
 
-    def step(self, meas: Measurement | None, t: float, status: Status = Status.OK) -> ControlOutput:
+    def step(self, meas: Measurement | None, t: float, status: Status = Status.OK,
+             late: bool = False) -> ControlOutput:
         """Commands (30) then (40) for this frame, then the update (41) with Δt from the previous frame.
 
         meas None -> valid False, zero command, φ̂ unchanged, ``status`` passed through.
         A gap Δt > max_gap (or a negative Δt) keeps the command but skips the update: status GAP.
+        ``late``: the caller knows from exact stamps that the frame is out of time order, where
+        ``t`` in float seconds cannot tell (ns apart since 1970): a negative Δt all the same.
         """
         # Δt_k = t_k - t_{k-1} counts from the previous frame, valid or not (SPEC §3): a frame
         # without a measurement updates nothing, and is no gap in the log either. A frame stamped
         # before the previous one (late, out of time order) does not move that reference back:
         # the next frame's Δt counts from the latest time seen, not over the late frame's lag
         dt = 0.0 if self.t_prev is None else t - self.t_prev
+        if late and self.t_prev is not None:
+            dt = min(dt, -1e-9)
         if self.t_prev is not None and t < self.t_prev:
             t = self.t_prev
         if meas is None:

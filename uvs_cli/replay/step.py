@@ -240,11 +240,8 @@ class ServoStep:
         self.track = bool(track) and self.kind.detected
         self._des_key = image_key(goal.gray) if goal.gray is not None else None
         self._k = 0                         # frames given to frame() so far
-        self._stamp_prev: int | None = None  # the stamp of the frame stepped last (ns)
-        # the first frame's stamp (ns): the controller's and the R̄ filter's times count from
-        # it, so a Δt of a few ns is kept (in seconds since 1970 a float resolves 0.24 µs: a frame
-        # stamped 10 ns before the last one read as Δt = 0, not as out of time order)
-        self._stamp0: int | None = None
+        self._stamp_prev: int | None = None  # the latest stamp of the frames stepped (ns)
+        self._late = False                  # the frame being stepped is stamped before it
         self._segment: SegmentFrontend | None = None
         self._prev_gray: np.ndarray | None = None
         self._held: set[int] | None = None          # points held in the previous frame
@@ -333,13 +330,14 @@ class ServoStep:
         """The frame's measurement and command: the corners tracked into ``inp.gray`` when it is
         given, measured (unless ``inp.vision`` holds that already), the R̄ filter, the
         controller; then the frame's quality record."""
-        if self._stamp0 is None:
-            self._stamp0 = int(inp.stamp_ns)
-        t = (int(inp.stamp_ns) - self._stamp0) * 1e-9
+        t = int(inp.stamp_ns) * 1e-9
         prev = self._stamp_prev
         # the latest stamp: a late frame does not move it back (control.controller's Δt rule)
         self._stamp_prev = int(inp.stamp_ns) if prev is None else max(prev, int(inp.stamp_ns))
         dt = 0.0 if prev is None else (int(inp.stamp_ns) - prev) * 1e-9
+        # out of time order, told from the integer stamps: in seconds since 1970 a float resolves
+        # 0.24 µs, and a frame 10 ns before the latest would read as Δt = 0
+        self._late = prev is not None and int(inp.stamp_ns) < prev
         vr: Any = None
         corners: Any = None
         why = other_size(inp.size, getattr(self.desired, "size", None)) if inp.status == Status.OK else ""
@@ -366,7 +364,7 @@ class ServoStep:
                                      self._model, given)
             vr, out = self._control(vr, t)
         else:
-            out = self.ctrl.step(None, t, inp.status)
+            out = self.ctrl.step(None, t, inp.status, late=self._late)
         return self._result(inp, out, vr, corners, dt)
 
     def _measure(self, corners: Any) -> Any:
@@ -389,8 +387,8 @@ class ServoStep:
             vr = self.rbar_filter.update(vr, t)
         if vr.status == Status.OK:
             m = Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points, points_des=vr.points_des)
-            return vr, self.ctrl.step(m, t, Status.OK)
-        return vr, self.ctrl.step(None, t, Status(vr.status))
+            return vr, self.ctrl.step(m, t, Status.OK, late=self._late)
+        return vr, self.ctrl.step(None, t, Status(vr.status), late=self._late)
 
     def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None,
                                            tuple[tuple[Any, str, str, str], ...] | None]:
