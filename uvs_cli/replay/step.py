@@ -241,7 +241,6 @@ class ServoStep:
         self._des_key = image_key(goal.gray) if goal.gray is not None else None
         self._k = 0                         # frames given to frame() so far
         self._stamp_prev: int | None = None  # the latest stamp of the frames stepped (ns)
-        self._late = False                  # the frame being stepped is stamped before it
         self._segment: SegmentFrontend | None = None
         self._prev_gray: np.ndarray | None = None
         self._held: set[int] | None = None          # points held in the previous frame
@@ -337,7 +336,7 @@ class ServoStep:
         dt = 0.0 if prev is None else (int(inp.stamp_ns) - prev) * 1e-9
         # out of time order, told from the integer stamps: in seconds since 1970 a float resolves
         # 0.24 µs, and a frame 10 ns before the latest would read as Δt = 0
-        self._late = prev is not None and int(inp.stamp_ns) < prev
+        late = prev is not None and int(inp.stamp_ns) < prev
         vr: Any = None
         corners: Any = None
         why = other_size(inp.size, getattr(self.desired, "size", None)) if inp.status == Status.OK else ""
@@ -350,7 +349,7 @@ class ServoStep:
             self.camera.add(corners)
             self._model = self.camera.model
             vr = self.camera.measure(corners, lambda: self._reuse_or_measure(inp, corners))
-            vr, out = self._control(vr, t)
+            vr, out = self._control(vr, t, late)
         elif inp.corners is not None:
             corners = inp.corners
             if self._ahead:
@@ -362,9 +361,9 @@ class ServoStep:
             given = inp.vision if inp.camera_version and inp.camera_version == getattr(self._model, "version", 0) else None
             vr = self.camera.measure(corners, lambda: own if own is not None else self._measure(corners),
                                      self._model, given)
-            vr, out = self._control(vr, t)
+            vr, out = self._control(vr, t, late)
         else:
-            out = self.ctrl.step(None, t, inp.status, late=self._late)
+            out = self.ctrl.step(None, t, inp.status, late=late)
         return self._result(inp, out, vr, corners, dt)
 
     def _measure(self, corners: Any) -> Any:
@@ -380,15 +379,15 @@ class ServoStep:
             return inp.vision
         return self._measure(corners)
 
-    def _control(self, vr: Any, t: float) -> tuple[Any, ControlOutput]:
+    def _control(self, vr: Any, t: float, late: bool = False) -> tuple[Any, ControlOutput]:
         """The causal R̄ filter (when the estimator has one), then one controller step on the
-        measurement, or on its status when it is not ok."""
+        measurement, or on its status when it is not ok (``late``: out of time order)."""
         if self.rbar_filter is not None:
             vr = self.rbar_filter.update(vr, t)
         if vr.status == Status.OK:
             m = Measurement(rbar=vr.rbar, alpha=vr.alpha, points=vr.points, points_des=vr.points_des)
-            return vr, self.ctrl.step(m, t, Status.OK, late=self._late)
-        return vr, self.ctrl.step(None, t, Status(vr.status), late=self._late)
+            return vr, self.ctrl.step(m, t, Status.OK, late=late)
+        return vr, self.ctrl.step(None, t, Status(vr.status), late=late)
 
     def _marks(self, corners: Any) -> tuple[list[tuple[str, str, str]] | None,
                                            tuple[tuple[Any, str, str, str], ...] | None]:
