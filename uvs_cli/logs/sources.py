@@ -281,7 +281,8 @@ class Bag1Source:
         self._scan = False
         self._reader = None     # each pass opens its own (messages)
         try:
-            Reader(path).open()     # the index reads: rosbags reads the bag
+            with Reader(path):      # the index reads: rosbags reads the bag
+                pass
         except ReaderError as exc:
             from .bag1_scan import has_bag_header
 
