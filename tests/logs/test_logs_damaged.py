@@ -298,7 +298,8 @@ def test_bad_crc_chunk_skipped_also_when_merging_overlapping_chunks(tmp_path):
     path.write_bytes(bytes(blob))
     reader = open_log(path)
     assert [r.log_time for r in reader.iter_raw()] == [1, 2, 3, 5, 7]
-    assert any("skipped a damaged chunk at log time 6" in w for w in reader.warnings)
+    assert any("skipped a damaged chunk of the messages from 1970-01-01T00:00:00.000000006Z" in w
+               for w in reader.warnings)
 
 
 def test_ros1_bag_with_a_damaged_chunk_keeps_what_came_before_and_after(tmp_path):

@@ -29,10 +29,9 @@ def _utc(ns: int | None) -> str | None:
     """ISO 8601 UTC of a log time, to the nanosecond (log times are ns since the Unix epoch)."""
     if ns is None:
         return None
-    from datetime import datetime, timezone
+    from .times import iso_utc
 
-    sec, nsec = divmod(int(ns), 1_000_000_000)
-    return datetime.fromtimestamp(sec, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S") + f".{nsec:09d}Z"
+    return iso_utc(ns)
 
 
 def log_info(path: Path) -> dict:

@@ -31,6 +31,7 @@ from typing import Callable
 from mcap.opcode import Opcode
 
 from .mcap_index import indexed_entries
+from .times import iso_utc
 
 _PRIVATE = ("_Writer__channels", "_Writer__schemas", "_Writer__statistics", "_Writer__chunk_indices",
             "_Writer__attachment_indexes", "_Writer__metadata_indexes")
@@ -199,8 +200,8 @@ class Splicer:
                     record = head + f.read(length)
                     why = _chunk_ok(record) if ci is not None else "not in the index"
                 if why:
-                    self.warn(f"{self.p.path}: skipped a damaged chunk at log time "
-                              f"{ci.message_start_time if ci else '?'} ({why})")
+                    self.warn(f"{self.p.path}: skipped a damaged chunk of the messages from "
+                              f"{iso_utc(ci.message_start_time) if ci else '?'} ({why})")
                     self._skip_to = pos + ci.chunk_length + ci.message_index_length if ci else self.pos
                     continue
                 self.copied.update(self.p.per_chunk.get(pos, {}))

@@ -19,6 +19,7 @@ from ..files import IMAGE_SUFFIXES
 from .images import image_kind
 from .mcap_chunks import RawMessage, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
 from .schemas import schema_record, short_name
+from .times import iso_utc
 
 __all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "READ_AHEAD", "TopicInfo", "McapSource", "Bag1Source",
            "Bag2RosbagsSource", "bag2_source", "check_magic", "close_source"]
@@ -170,7 +171,7 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             try:
                 inner = _split_chunk(fut.result())
             except Exception as exc:  # noqa: BLE001 - CRC or decompression error
-                warn(f"{path}: skipped a damaged chunk at log time {chunk.message_start_time} "
+                warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(chunk.message_start_time)} "
                      f"({reason_of(exc)})")
                 continue
             for r in inner:
@@ -253,7 +254,7 @@ def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callab
                     f.seek(ci.chunk_start_offset + 1 + 8)
                     records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
                 except Exception as exc:  # noqa: BLE001
-                    warn(f"{path}: skipped a damaged chunk at log time {ci.message_start_time} "
+                    warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(ci.message_start_time)} "
                          f"({reason_of(exc)})")
                     records = []
                 for i, r in enumerate(records):
