@@ -150,53 +150,39 @@ def encode_diagnostic_status(status: dict[str, Any]) -> bytes:
     return bytes(b)
 
 
-def _header(b: bytearray, header: dict[str, Any]) -> None:
-    """std_msgs/Header at the start of a message: stamp (int32 sec, uint32 nanosec), frame_id."""
-    st = header["stamp"]
-    data = str(header.get("frame_id", "")).encode() + b"\x00"
-    b += _TIME.pack(int(st["sec"]), int(st["nanosec"]))
-    b += _U32.pack(len(data))
-    b += data
-
-
-def _align8(b: bytearray) -> None:
-    pad = -(len(b) - 4) % 8
-    if pad:
-        b += b"\x00" * pad
-
-
 _D3 = struct.Struct("<3d")
+
+
+def _header(o: _Out, header: dict[str, Any]) -> None:
+    """std_msgs/Header at the start of a message: stamp (int32 sec, uint32 nanosec), frame_id."""
+    o.time(header["stamp"])
+    o.string(header.get("frame_id", ""))
 
 
 def encode_twist_stamped(msg: dict[str, Any]) -> bytes:
     """The CDR bytes of one geometry_msgs/TwistStamped dict {header, twist: {linear, angular}}."""
-    b = bytearray(_HEADER)
-    _header(b, msg["header"])
-    _align8(b)
+    o = _Out()
+    _header(o, msg["header"])
+    o.align(8)
     lin, ang = msg["twist"]["linear"], msg["twist"]["angular"]
-    b += _D3.pack(lin["x"], lin["y"], lin["z"])
-    b += _D3.pack(ang["x"], ang["y"], ang["z"])
-    return bytes(b)
+    o.b += _D3.pack(lin["x"], lin["y"], lin["z"])
+    o.b += _D3.pack(ang["x"], ang["y"], ang["z"])
+    return bytes(o.b)
 
 
-def _doubles(b: bytearray, values: Any) -> None:
+def _doubles(o: _Out, values: Any) -> None:
     """float64s, 8-aligned (a fixed-size array; a sequence's count goes before)."""
-    _align8(b)
-    b += np.ascontiguousarray(values, dtype="<f8").tobytes()
+    o.align(8)
+    o.b += np.ascontiguousarray(values, dtype="<f8").tobytes()
 
 
 def encode_servo_state(msg: dict[str, Any], fixed: dict[str, int]) -> bytes:
     """The CDR bytes of one uvs_msgs/ServoState dict (ServoState.to_ros_dict's, with its
     header); ``fixed``: the fixed-size arrays and their sizes (messages.STATE_SIZES)."""
-    b = bytearray(_HEADER)
-    _header(b, msg["header"])
-    b.append(1 if msg["valid"] else 0)
-    pad = -(len(b) - 4) % 4
-    if pad:
-        b += b"\x00" * pad
-    status = str(msg["status"]).encode() + b"\x00"
-    b += _U32.pack(len(status))
-    b += status
+    o = _Out()
+    _header(o, msg["header"])
+    o.b.append(1 if msg["valid"] else 0)
+    o.string(msg["status"])
 
     def arrays(names: tuple[str, ...]) -> None:
         # consecutive float64 fields lie back to back once the first is 8-aligned: one pack
@@ -204,11 +190,11 @@ def encode_servo_state(msg: dict[str, Any], fixed: dict[str, int]) -> bytes:
         for n, v in zip(names, parts):
             if n in fixed and len(v) != fixed[n]:
                 raise ValueError(f"ServoState.{n}: length {len(v)}, expected {fixed[n]}")
-        _doubles(b, np.concatenate(parts))
+        _doubles(o, np.concatenate(parts))
     arrays(("e", "q0", "qv", "rbar", "alpha", "points"))
     vp = np.asarray(msg["vanishing_points"], dtype=np.float64).reshape(-1)
-    b += _U32.pack(len(vp))         # 4-aligned: after whole doubles
+    o.u32(len(vp))
     if len(vp):
-        _doubles(b, vp)
+        _doubles(o, vp)
     arrays(("phi1", "phi2", "phi3"))
-    return bytes(b)
+    return bytes(o.b)
