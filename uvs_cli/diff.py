@@ -390,17 +390,22 @@ class _Collector:
 
 
 def _stamps(msgs: list[dict]) -> list[int | None]:
-    """Each message's header stamp (ns), None where it has none."""
+    """Each message's stamp (ns): its header's, else (annotations) its first circle's or text's;
+    None where it has none."""
     out: list[int | None] = []
     for m in msgs:
         st = m.get("header", {}).get("stamp") if isinstance(m.get("header"), dict) else None
+        if st is None and m.get("circles"):
+            st = m["circles"][0].get("timestamp")
+        if st is None and m.get("texts"):
+            st = m["texts"][0].get("timestamp")
         ok = isinstance(st, dict) and "sec" in st
         out.append(int(st["sec"]) * 1_000_000_000 + int(st.get("nanosec", st.get("nsec", 0))) if ok else None)
     return out
 
 
 def _lacking(pa: list[dict], pb: list[dict]) -> str:
-    """Which frames one output has and the other lacks, by header stamp, in words ("" when that
+    """Which frames one output has and the other lacks, by stamp, in words ("" when that
     cannot be told): messages are compared in order, so one missing in the middle (a damaged
     chunk of the input) shifts every later pair, and this says where the difference is."""
     sa, sb = _stamps(pa), _stamps(pb)
@@ -417,21 +422,10 @@ def _lacking(pa: list[dict], pb: list[dict]) -> str:
 
 
 def _times(msgs: list[dict]) -> list[float | None]:
-    out: list[float | None] = []
-    t0 = None
-    for m in msgs:
-        st = m.get("header", {}).get("stamp") if isinstance(m.get("header"), dict) else None
-        if st is None and m.get("circles"):
-            st = m["circles"][0].get("timestamp")
-        if st is None and m.get("texts"):
-            st = m["texts"][0].get("timestamp")
-        if isinstance(st, dict) and "sec" in st:
-            t = int(st["sec"]) * 1_000_000_000 + int(st.get("nanosec", st.get("nsec", 0)))
-            t0 = t if t0 is None else t0
-            out.append((t - t0) * 1e-9)
-        else:
-            out.append(None)
-    return out
+    """Each message's stamp in s from the first stamped one (None where it has none)."""
+    stamps = _stamps(msgs)
+    t0 = next((t for t in stamps if t is not None), None)
+    return [None if t is None or t0 is None else (t - t0) * 1e-9 for t in stamps]
 
 
 def _scales(msgs: list[dict], rules: dict) -> dict[str, float]:
