@@ -68,24 +68,16 @@ def _fields(header: bytes) -> dict[str, bytes]:
     return out
 
 
-def _records(buf: bytes | memoryview, start: int = 0) -> Iterator[tuple[dict[str, bytes], memoryview]]:
-    """(header fields, data) of each whole record in ``buf`` from ``start``; _Cut where one is
-    not whole (the end of a file cut mid-record)."""
-    view = memoryview(buf)
-    pos = start
-    while pos < len(view):
-        if pos + 4 > len(view):
+def _records(buf: bytes) -> Iterator[tuple[dict[str, bytes], bytes]]:
+    """(header fields, data) of each record in ``buf`` (a chunk's body); _Cut where one is not
+    whole (a chunk cut mid-record, or damaged inside)."""
+    end = 0
+    for fields, data, whole, end in _top(buf, 0):
+        if not whole:
             raise _Cut
-        (hlen,) = _U32.unpack_from(view, pos)
-        if hlen > MAX_RECORD or pos + 8 + hlen > len(view):
-            raise _Cut
-        header = bytes(view[pos + 4: pos + 4 + hlen])
-        (dlen,) = _U32.unpack_from(view, pos + 4 + hlen)
-        begin = pos + 8 + hlen
-        if dlen > MAX_RECORD or begin + dlen > len(view):
-            raise _Cut
-        yield _fields(header), view[begin: begin + dlen]
-        pos = begin + dlen
+        yield fields, data
+    if end != len(buf):
+        raise _Cut
 
 
 def _connection(fields: dict[str, bytes], data) -> Connection:
@@ -109,11 +101,12 @@ def _inflate(fields: dict[str, bytes], data: bytes) -> bytes:
     raise _Cut
 
 
-def _top(view) -> Iterator[tuple[dict[str, bytes], bytes, bool]]:
-    """(header fields, data, whole) of each top-level record of ``view`` (the file's bytes, an
-    mmap: slices are copies of just those bytes); the last one's data may be cut (``whole``
-    False), which only an uncompressed chunk can still give messages from."""
-    pos = len(MAGIC)
+def _top(view, start: int = len(MAGIC)) -> Iterator[tuple[dict[str, bytes], bytes, bool, int]]:
+    """(header fields, data, whole, end) of each record of ``view`` from ``start`` (the file's
+    bytes, an mmap, or a chunk's body: slices are copies of just those bytes), ``end`` where the
+    next begins. The last one's data may be cut (``whole`` False), which only an uncompressed
+    chunk can still give messages from; the walk stops before a length that cannot be."""
+    pos = start
     while pos + 4 <= len(view):
         (hlen,) = _U32.unpack_from(view, pos)
         if hlen > MAX_RECORD or pos + 8 + hlen > len(view):
@@ -124,10 +117,10 @@ def _top(view) -> Iterator[tuple[dict[str, bytes], bytes, bool]]:
         if dlen > MAX_RECORD:
             return
         if begin + dlen > len(view):
-            yield fields, view[begin:], False
+            yield fields, view[begin:], False, len(view)
             return
-        yield fields, view[begin: begin + dlen], True
         pos = begin + dlen
+        yield fields, view[begin:pos], True, pos
 
 
 class Scan:
@@ -135,98 +128,80 @@ class Scan:
     bytes), in the order recorded, up to where the file ends or is damaged (module docstring);
     afterwards ``complete`` says whether it ended where a record ended, with the index the bag
     header points at written (nothing was cut), ``count`` how many messages were read and
-    ``skipped`` how many chunks were passed over, damaged inside."""
+    ``skipped`` how many chunks were passed over, damaged inside (their framing intact: the
+    scan goes on at the next record, having kept a plain chunk's whole records before it)."""
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
         self.complete = False
         self.count = 0
-        self.skipped = 0        # chunks damaged inside, passed over
+        self.skipped = 0
 
     def __iter__(self) -> Iterator[tuple[Connection, int, bytes]]:
         import mmap
 
-        self.complete, self.count = False, 0
+        self.complete, self.count, self.skipped = False, 0, 0
         with open(self.path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 return
             with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-                state = {"complete": False, "skipped": 0}
-                for msg in _messages(mm, state):
+                for msg in self._messages(mm):
                     self.count += 1
                     yield msg
-                self.complete, self.skipped = state["complete"], state["skipped"]
 
+    def _messages(self, view) -> Iterator[tuple[Connection, int, bytes]]:
+        conns: dict[int, Connection] = {}
 
-def _messages(view, state: dict) -> Iterator[tuple[Connection, int, bytes]]:
-    """The messages of the file's bytes ``view``; ``state["complete"]`` set True when every
-    record was whole up to the end, ``state["skipped"]`` counts the chunks found damaged inside
-    (their framing intact: the scan goes on at the next record, having kept a plain chunk's
-    whole records before the damage)."""
-    conns: dict[int, Connection] = {}
-    state["skipped"] = 0
-
-    def inner(fields: dict[str, bytes], data) -> Iterator[tuple[Connection, int, bytes]]:
-        op = fields.get("op", b"\x00")[0]
-        if op == OP_CONNECTION:
-            c = _connection(fields, data)
-            conns.setdefault(c.id, c)
-        elif op == OP_MESSAGE:
-            conn = _U32.unpack(fields["conn"])[0]
-            sec, nsec = struct.unpack("<II", fields["time"])
-            if conn in conns:
-                yield conns[conn], sec * 1_000_000_000 + nsec, bytes(data)
-
-    def chunk(fields: dict[str, bytes], data, whole: bool) -> Iterator[tuple[Connection, int, bytes]]:
-        plain = fields.get("compression", b"none") == b"none"
-        if not whole and not plain:
-            return                  # a compressed chunk cut short: lost whole
-        try:
-            body = data if plain else _inflate(fields, data)
-            for f, d in _records(body):
-                yield from inner(f, d)
-        except Exception:  # noqa: BLE001 - damaged inside (bz2 and lz4 raise kinds of their own)
-            # the rest of it lost
-            if whole:
-                state["skipped"] += 1
-
-    try:
-        for fields, data, whole in _top(view):
+        def inner(fields: dict[str, bytes], data: bytes) -> Iterator[tuple[Connection, int, bytes]]:
             op = fields.get("op", b"\x00")[0]
-            if op == OP_CHUNK:
-                yield from chunk(fields, data, whole)
-            elif op in (OP_CONNECTION, OP_MESSAGE):
-                yield from inner(fields, data)
-            elif op not in (OP_BAG_HEADER, OP_INDEX, OP_CHUNK_INFO):
-                return
-            if not whole:
-                return
-    except (_Cut, KeyError, struct.error, IndexError):
-        return
-    state["complete"] = _ends_at_record(view) and _index_written(view)
+            if op == OP_CONNECTION:
+                c = _connection(fields, data)
+                conns.setdefault(c.id, c)
+            elif op == OP_MESSAGE:
+                conn = _U32.unpack(fields["conn"])[0]
+                sec, nsec = struct.unpack("<II", fields["time"])
+                if conn in conns:
+                    yield conns[conn], sec * 1_000_000_000 + nsec, bytes(data)
+
+        def chunk(fields: dict[str, bytes], data: bytes, whole: bool) -> Iterator[tuple[Connection, int, bytes]]:
+            plain = fields.get("compression", b"none") == b"none"
+            if not whole and not plain:
+                return                  # a compressed chunk cut short: lost whole
+            try:
+                body = data if plain else _inflate(fields, data)
+                for f, d in _records(body):
+                    yield from inner(f, d)
+            except Exception:  # noqa: BLE001 - damaged inside (bz2 and lz4 raise kinds of their own)
+                if whole:               # the rest of it lost
+                    self.skipped += 1
+
+        end = len(MAGIC)
+        try:
+            for fields, data, whole, end in _top(view):
+                op = fields.get("op", b"\x00")[0]
+                if op == OP_CHUNK:
+                    yield from chunk(fields, data, whole)
+                elif op in (OP_CONNECTION, OP_MESSAGE):
+                    yield from inner(fields, data)
+                elif op not in (OP_BAG_HEADER, OP_INDEX, OP_CHUNK_INFO):
+                    return
+                if not whole:
+                    return
+        except (_Cut, KeyError, struct.error, IndexError):
+            return
+        # every record whole up to the file's end, and the index the header points at written
+        self.complete = end == len(view) and _index_written(view)
 
 
 def _index_written(view) -> bool:
     """Whether the bag header points at an index inside the file (0: the recorder never wrote
     it; beyond the end: the file was cut before it)."""
     try:
-        fields, _, _ = next(_top(view))
+        fields = next(_top(view))[0]
         (pos,) = struct.unpack("<Q", fields["index_pos"])
     except (StopIteration, KeyError, struct.error, _Cut):
         return False
     return 0 < pos < len(view)
-
-
-def _ends_at_record(view) -> bool:
-    """Whether the file's records end exactly at its end (no bytes of a cut record after them)."""
-    pos = len(MAGIC)
-    while pos + 4 <= len(view):
-        (hlen,) = _U32.unpack_from(view, pos)
-        if pos + 8 + hlen > len(view):
-            return False
-        (dlen,) = _U32.unpack_from(view, pos + 4 + hlen)
-        pos += 8 + hlen + dlen
-    return pos == len(view)
 
 
 def has_bag_header(path: Path | str) -> bool:
@@ -237,7 +212,7 @@ def has_bag_header(path: Path | str) -> bool:
     if not head.startswith(MAGIC):
         return False
     try:
-        fields, _, whole = next(_top(head))
+        fields = next(_top(head))[0]
     except (StopIteration, _Cut, struct.error):
         return False
     return fields.get("op") == bytes([OP_BAG_HEADER])
