@@ -309,17 +309,10 @@ class Bag1Source:
         try:
             with Reader(self.path) as reader:
                 conns = [c for c in reader.connections if topics is None or c.topic in topics]
-                meta = {}
-                for c in conns:
-                    m = {"md5sum": c.digest}
-                    if getattr(c.ext, "callerid", None):
-                        m["callerid"] = c.ext.callerid
-                    if getattr(c.ext, "latching", None):
-                        m["latching"] = str(c.ext.latching)
-                    meta[c.id] = m
+                meta = {c.id: _bag1_metadata(c.digest, getattr(c.ext, "callerid", None),
+                                             getattr(c.ext, "latching", None)) for c in conns}
                 for c, t, data in reader.messages(connections=conns):
-                    yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.data.encode(),
-                                     "ros1", meta[c.id], bytes(data), t, t, 0)
+                    yield _bag1_raw(c.topic, c.msgtype, c.msgdef.data, meta[c.id], bytes(data), t)
                     count += 1
                     last = (t, last[1] + 1) if last is not None and last[0] == t else (t, 1)
         except Exception as exc:  # noqa: BLE001 - rosbags' ReaderError, and bare AssertionError, KeyError, ...
@@ -345,13 +338,8 @@ class Bag1Source:
                 seen_at += 1
                 if seen_at <= after[1]:
                     continue
-            meta = {"md5sum": c.md5sum}
-            if c.callerid:
-                meta["callerid"] = c.callerid
-            if c.latching:
-                meta["latching"] = c.latching
-            yield RawMessage(c.topic, short_name(c.msgtype), "ros1msg", c.msgdef.encode(), "ros1", meta,
-                             data, t, t, 0)
+            yield _bag1_raw(c.topic, c.msgtype, c.msgdef, _bag1_metadata(c.md5sum, c.callerid, c.latching),
+                            data, t)
         if scan.skipped:
             self._warn(f"{self.path}: ROS 1 bag: {scan.skipped} chunk(s) damaged inside were passed "
                        f"over, and their messages lost")
@@ -359,6 +347,22 @@ class Bag1Source:
             self._warn(f"{self.path}: ROS 1 bag does not end whole (cut short, never closed by its "
                        f"recorder, or its index damaged): recovered {scan.count} {CUT_SHORT} last "
                        f"whole record")
+
+
+def _bag1_metadata(md5sum: str, callerid: str | None, latching: object) -> dict[str, str]:
+    """A ROS 1 connection's channel metadata as an MCAP of it carries it: md5sum, and callerid
+    and latching where set."""
+    meta = {"md5sum": md5sum}
+    if callerid:
+        meta["callerid"] = callerid
+    if latching:
+        meta["latching"] = str(latching)
+    return meta
+
+
+def _bag1_raw(topic: str, msgtype: str, msgdef: str, meta: dict[str, str], data: bytes, t: int) -> RawMessage:
+    """One message of a ROS 1 bag (rosbags' or the record scan's) as a RawMessage."""
+    return RawMessage(topic, short_name(msgtype), "ros1msg", msgdef.encode(), "ros1", meta, data, t, t, 0)
 
 
 def _up_to_damage(records: Iterator, path: Path, kind: str, warn: Callable[[str], None]) -> Iterator:
