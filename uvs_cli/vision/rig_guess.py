@@ -93,12 +93,8 @@ def refined_corners(gray: np.ndarray, m: Markers, dictionary: str) -> Markers:
     the same ids in the same order: a marker it does not read keeps its corners."""
     if len(m.ids) == 0:
         return m
-    corners, ids, _ = _detector(dictionary, True).detectMarkers(gray)
-    if ids is None:
-        return m
-    ids = ids.ravel().astype(int)
-    once = {int(i) for i, n in zip(*np.unique(ids, return_counts=True)) if n == 1}
-    fine = {int(i): np.asarray(c, float).reshape(4, 2) for i, c in zip(ids, corners) if int(i) in once}
+    r = read_markers(gray, dictionary, refine=True)
+    fine = {int(i): c for i, c in zip(r.ids, r.corners)}
     return Markers(m.ids, np.array([fine.get(int(i), c) for i, c in zip(m.ids, m.corners)]))
 
 
@@ -106,8 +102,10 @@ def dictionary_size(name: str) -> int:
     return int(_dictionary(name).bytesList.shape[0])
 
 
-def read_markers(gray: np.ndarray, dictionary: str) -> Markers:
-    corners, ids, _ = _detector(dictionary).detectMarkers(gray)
+def read_markers(gray: np.ndarray, dictionary: str, refine: bool = False) -> Markers:
+    """The markers of ``dictionary`` read in ``gray`` (``refine``: their corners refined, see
+    refined_corners), each id read once only."""
+    corners, ids, _ = _detector(dictionary, refine).detectMarkers(gray)
     if ids is None or len(ids) == 0:
         return Markers(np.zeros(0, int), np.zeros((0, 4, 2)))
     ids = ids.ravel().astype(int)
