@@ -71,27 +71,22 @@ def steady_point(grays: list[np.ndarray], mask: np.ndarray | None = None) -> Ste
         return SteadyPoint(centre, f"{about} (too few corners followed through the log)")
     still = ok & (far < STILL_PX)
     moved = ok & (far > MOVED_PX)
-    if np.count_nonzero(still) >= STILL_SHARE * np.count_nonzero(ok) and np.count_nonzero(moved) >= MIN_STEADY:
-        return _moved(start, moved, still, dist_sum / seen, len(grays), about)
-    score = dist_sum[ok] / seen[ok]
-    k = max(MIN_STEADY, int(round(STEADY_FRACTION * len(score))))
-    best = np.argsort(score, kind="stable")[:k]
-    xy = np.median(start[ok][best], axis=0).astype(np.float64)
-    return SteadyPoint(xy, f"({xy[0]:.0f}, {xy[1]:.0f}) px in the first frame: there, the {k} of "
-                           f"{int(np.count_nonzero(ok))} corners followed through {len(grays)} frames "
-                           f"stay nearest {about} (mean {float(np.mean(score[best])):.0f} px "
-                           "from it), so that is the object looked at, not the background")
-
-
-def _moved(start: np.ndarray, moved: np.ndarray, still: np.ndarray, score: np.ndarray, n_frames: int,
-           about: str) -> SteadyPoint:
-    """The steady point of a still camera: among the corners that moved, those nearest the
-    centre (module docstring)."""
-    k = max(MIN_STEADY, int(round(STEADY_FRACTION * np.count_nonzero(moved))))
-    best = np.flatnonzero(moved)[np.argsort(score[moved], kind="stable")[:k]]
+    # before a still camera the object is what moved: those corners are scored, not every one
+    still_camera = (np.count_nonzero(still) >= STILL_SHARE * np.count_nonzero(ok)
+                    and np.count_nonzero(moved) >= MIN_STEADY)
+    pool = moved if still_camera else ok
+    score = dist_sum / seen
+    k = max(MIN_STEADY, int(round(STEADY_FRACTION * np.count_nonzero(pool))))
+    best = np.flatnonzero(pool)[np.argsort(score[pool], kind="stable")[:k]]
     xy = np.median(start[best], axis=0).astype(np.float64)
-    return SteadyPoint(xy, f"({xy[0]:.0f}, {xy[1]:.0f}) px in the first frame: the camera stood "
-                           f"still ({int(np.count_nonzero(still))} of the corners followed through "
-                           f"{n_frames} frames moved less than {STILL_PX:g} px), so the object is what "
-                           f"moved: there, the {len(best)} of {int(np.count_nonzero(moved))} corners "
-                           f"that moved more than {MOVED_PX:g} px nearest {about}")
+    at = f"({xy[0]:.0f}, {xy[1]:.0f}) px in the first frame: "
+    if still_camera:
+        return SteadyPoint(xy, at + f"the camera stood still ({int(np.count_nonzero(still))} of the "
+                                    f"corners followed through {len(grays)} frames moved less than "
+                                    f"{STILL_PX:g} px), so the object is what moved: there, the "
+                                    f"{len(best)} of {int(np.count_nonzero(moved))} corners that moved "
+                                    f"more than {MOVED_PX:g} px nearest {about}")
+    return SteadyPoint(xy, at + f"there, the {len(best)} of {int(np.count_nonzero(ok))} corners followed "
+                                f"through {len(grays)} frames stay nearest {about} (mean "
+                                f"{float(np.mean(score[best])):.0f} px from it), so that is the object "
+                                "looked at, not the background")
