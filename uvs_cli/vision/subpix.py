@@ -78,10 +78,15 @@ def detector_windows(spec: BoardSpec, ids: np.ndarray, H: np.ndarray | None) -> 
     corner itself both projected), not from one noisy corner: the same windows in two images of
     one pose, whether the corners were detected or carried."""
     ids = np.asarray(ids, int)
+    return _windows(spec, ids, spec.corner_xy(ids), H)
+
+
+def _windows(spec: BoardSpec, ids: np.ndarray, board_xy: np.ndarray, H: np.ndarray | None) -> np.ndarray:
+    """detector_windows, with the corners' board coordinates given."""
     default = _detector_params()[0]
     if H is None:
         return np.full(len(ids), default, int)
-    pts = np.concatenate([spec.corner_xy(ids)[:, None, :], _nearest_marker_corners(spec)[ids]], axis=1)
+    pts = np.concatenate([board_xy[:, None, :], _nearest_marker_corners(spec)[ids]], axis=1)
     uv = _project(H, pts)                                           # (k, 3, 2)
     d = np.min(np.linalg.norm(uv[:, 1:] - uv[:, :1], axis=2), axis=1)
     d = np.where(np.isfinite(d), d, default + WIN_MARGIN_PX)
@@ -90,22 +95,32 @@ def detector_windows(spec: BoardSpec, ids: np.ndarray, H: np.ndarray | None) -> 
 
 def detector_step(gray: np.ndarray, xy: np.ndarray, windows: np.ndarray) -> np.ndarray:
     """cv2.cornerSubPix from ``xy`` with each corner's half-window and the detector's criteria."""
+    return _step(gray, xy, _by_window(windows))
+
+
+def _by_window(windows: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(half-window, the corners' indices with it) of each half-window in ``windows``, smallest
+    first: one cornerSubPix call each."""
+    windows = np.asarray(windows, int)
+    return [(int(w), np.flatnonzero(windows == w)) for w in np.unique(windows)]
+
+
+def _step(gray: np.ndarray, xy: np.ndarray, groups: list[tuple[int, np.ndarray]]) -> np.ndarray:
+    """detector_step with the corners grouped by half-window (_by_window)."""
     crit = _detector_params()[1]
     out = np.asarray(xy, np.float64).reshape(-1, 2).copy()
-    windows = np.asarray(windows, int)
-    for w in np.unique(windows):
-        m = windows == w
+    for w, m in groups:
         p = out[m].astype(np.float32).reshape(-1, 1, 2)
-        out[m] = cv2.cornerSubPix(gray, p, (int(w), int(w)), (-1, -1), crit).reshape(-1, 2)
+        out[m] = cv2.cornerSubPix(gray, p, (w, w), (-1, -1), crit).reshape(-1, 2)
     return out
 
 
-def _start(spec: BoardSpec, ids: np.ndarray, xy: np.ndarray, H: np.ndarray | None) -> np.ndarray:
-    """Where the board's homography puts each corner; its own position where that is further
-    than START_MAX_PX (or there is no homography)."""
+def _start(board_xy: np.ndarray, xy: np.ndarray, H: np.ndarray | None) -> np.ndarray:
+    """Where the board's homography puts each corner (``board_xy``: their board coordinates);
+    its own position where that is further than START_MAX_PX (or there is no homography)."""
     if H is None:
         return xy
-    pred = _project(H, spec.corner_xy(ids).astype(np.float64))
+    pred = _project(H, board_xy)
     near = np.linalg.norm(pred - xy, axis=1) <= START_MAX_PX
     return np.where(near[:, None], pred, xy)
 
@@ -136,14 +151,16 @@ def refine_corners_many(gray: np.ndarray, specs: list[BoardSpec], ids: list[np.n
     if not live:
         return out
     sp, ii, pts = [specs[b] for b in live], [ids[b] for b in live], [xy[b] for b in live]
+    board = [s.corner_xy(i) for s, i in zip(sp, ii)]
     Hs = _homographies(sp, ii, pts)
-    windows = np.concatenate([detector_windows(s, i, H) for s, i, H in zip(sp, ii, Hs)])
+    # the windows, and so the corners' grouping by window, are the same in both passes
+    groups = _by_window(np.concatenate([_windows(s, i, b, H) for s, i, b, H in zip(sp, ii, board, Hs)]))
     ends = np.cumsum([len(i) for i in ii])[:-1]
     for k in range(PASSES):
         if k:
             Hs = _homographies(sp, ii, pts)
-        starts = np.vstack([_start(s, i, p, H) for s, i, p, H in zip(sp, ii, pts, Hs)])
-        pts = np.split(detector_step(gray, starts, windows), ends)
+        starts = np.vstack([_start(b, p, H) for b, p, H in zip(board, pts, Hs)])
+        pts = np.split(_step(gray, starts, groups), ends)
     for b, p in zip(live, pts):
         out[b] = p
     return out
