@@ -5,6 +5,7 @@ why a record failed to read, and what a summary section says about the read orde
 from __future__ import annotations
 
 import re
+import struct
 from dataclasses import dataclass
 
 from .crc import crc32
@@ -27,12 +28,43 @@ class RawMessage:
 
 
 def reason_of(exc: Exception) -> str:
-    """The first line of what ``exc`` says (its type when it says nothing), at most 200 characters."""
+    """What went wrong in words about the file: for the failures damage causes (data that ends
+    inside a record, a CRC that does not match, a length field that claims more than there is,
+    compressed data that does not decompress) what they mean; else the first line of what
+    ``exc`` says (its type when it says nothing). At most 200 characters."""
+    words = _damage_words(exc)
+    if words:
+        return words
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     # rosbags words some errors with the args tuple of the one it caught: "...: ('Header could
     # not be read from file.',)"; the text inside is what the user needs
     text = re.sub(r"""\((['"])(.*?)\1,\)""", r"\2", text)
     return text[:200]
+
+
+def _damage_words(exc: Exception) -> str:
+    """The plain words for a parser's failure on damaged data ("unpack requires a buffer of 8
+    bytes", "crc validation failed in Chunk, expected: …"), or "" for any other failure."""
+    name, module = type(exc).__name__, type(exc).__module__ or ""
+    text = str(exc)
+    if isinstance(exc, (struct.error, EOFError)) or name == "EndOfFile":
+        return "the data ends before the record does"
+    if name == "CRCValidationError":
+        what = type(getattr(exc, "record", None)).__name__.lower()
+        return f"the CRC of {'a ' + what if what != 'nonetype' else 'its data'} does not match: bytes changed after writing"
+    if name == "RecordLengthLimitExceeded":
+        m = re.match(r"(\S+) record has length (\d+)", text)
+        what = f"a {m.group(1).lower()} record's" if m else "a record's"
+        return f"{what} length field is damaged: it claims {m.group(2) + ' bytes' if m else 'more bytes than there are'}"
+    if module.startswith("zstandard") or "zstd" in text.lower():
+        return "its zstd-compressed data does not decompress"
+    if module.startswith("lz4") or text.startswith("LZ4F_"):
+        return "its lz4-compressed data does not decompress"
+    if "Invalid data stream" in text:       # bz2's words (a ROS 1 bag's bz2 chunk)
+        return "its bz2-compressed data does not decompress"
+    if isinstance(exc, UnicodeDecodeError):
+        return "a name or text field is not UTF-8: damaged"
+    return ""
 
 
 def raw_of(channel, schema, message) -> RawMessage:
