@@ -226,6 +226,24 @@ def test_a_log_cut_short_is_said_and_its_last_frame_is_not_taken_for_the_goal_si
     assert whole.warnings == [] and "cut short" not in json.dumps(whole.guesses)
 
 
+def test_what_reading_met_is_said_before_the_files_written_and_the_next_command(tmp_path):
+    """In a terminal (both streams as they are written), a cut log's warning comes before
+    "wrote …", so that init's last lines are the files and the command to run next."""
+    import os
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((ROOT / "fixtures" / "logs" / "approach.mcap").read_bytes()[:1_500_000])
+    r = subprocess.run([sys.executable, "-m", "uvs_cli", "init", str(cut), "-o", "a.yaml"], cwd=tmp_path,
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600,
+                       env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert r.returncode == 0, r.stdout
+    lines = r.stdout.splitlines()
+    warned = [i for i, x in enumerate(lines) if x.startswith("uvs: warning: ")]
+    wrote = [i for i, x in enumerate(lines) if x.startswith("wrote ")]
+    assert warned and wrote and max(warned) < wrote[0], r.stdout
+    assert lines[-1].startswith(("next: uvs replay", "then: uvs replay")), r.stdout
+
+
 def test_a_rig_without_charuco_corners_or_with_one_board_is_told_apart():
     """Markers of the guessed dictionary but no ChArUco corners (a tag board), or one ChArUco
     board: no target, and each says which."""

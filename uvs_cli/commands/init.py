@@ -39,11 +39,13 @@ def init(
     con = console()
     for what, why in res.guesses:
         con.print(f"[bold]{what}[/bold]\n  {why}", highlight=False)
+    # what reading the log met (damage, a cut) before what was written from it, so that the
+    # last lines are the files and the next command
+    for w in res.warnings:
+        typer.echo(f"uvs: warning: {one_line(w)}", err=True)
     con.print(f"wrote {res.config}" + ("" if target is not None else f" and {res.target}"))
     if res.missing:
         con.print(f"[bold]still missing[/bold]: {res.missing}", highlight=False)
         con.print(f"then: uvs replay {log} -c {res.config}")
     else:
         con.print(f"next: uvs replay {log} -c {res.config}")
-    for w in res.warnings:
-        typer.echo(f"uvs: warning: {one_line(w)}", err=True)
