@@ -11,8 +11,10 @@ Logs (rendered once into bench/out/): 90 frames at 800×600 of two rigs — the 
 30 Hz, the same approach, slower) of each rig as JPEG.
 
 Contenders, each a whole process (`python bench/anchor_script.py LOG CONFIG`, `python -m uvs_cli
-replay LOG -c CONFIG`), alternated within each round so that the machine's load hits them alike;
-wall time from before the process starts to its exit. `uvs replay` is started through a small
+replay LOG -c CONFIG`): the script, the default replay, `--estimator paper` (which under the causal
+camera estimate measures with Â once it is determined, as the default does) and `--estimator paper
+--calibration per-frame` (the script's own math on every frame: the 2.5× aim), alternated
+within each round so that the machine's load hits them alike; wall time from before the process starts to its exit. `uvs replay` is started through a small
 launcher that records the wall clock at its first and its last frame (ServoStep.step), nothing
 else: so the time from process start to the first frame, and the process tree's CPU between the
 first and the last frame (sampled from /proc every 50 ms, workers included) over 2 cores.
@@ -52,6 +54,7 @@ import replay_accuracy as ra  # noqa: E402
 from replay_logs import N_FRAMES, N_LONG, OUT, RESULTS, RIGS, ROOT, logs  # noqa: E402
 
 AIMS = {"long default": 2.0, "long paper": 2.5, "short default": 1.5}
+PAPER_EVERY_FRAME = "uvs replay --estimator paper --calibration per-frame"
 AIM_FIRST_FRAME_S = 0.3
 AIM_BUSY = 0.85
 SAMPLE_S = 0.05
@@ -377,8 +380,9 @@ def main() -> int:
     for src in [ROOT] + ([args.baseline_src] if args.baseline_src else []):
         compileall.compile_dir(str(Path(src) / "uvs_cli"), quiet=1)
     all_logs = logs()
-    contenders = [("anchor script", None), ("uvs replay (default)", []), ("uvs replay --estimator paper",
-                                                                          ["--estimator", "paper"])]
+    contenders = [("anchor script", None), ("uvs replay (default)", []),
+                  ("uvs replay --estimator paper", ["--estimator", "paper"]),
+                  (PAPER_EVERY_FRAME, ["--estimator", "paper", "--calibration", "per-frame"])]
     runs: dict[tuple[str, str], list[dict]] = {}
     done: dict[tuple[str, str, int], dict] = {}
     if args.resume and RUNS.exists():
@@ -400,7 +404,7 @@ def main() -> int:
                             f.write(json.dumps({"log": key[0], "contender": name, "round": r + 1, **res}) + "\n")
                     runs.setdefault(key, []).append(res)
                     more = "" if extra is None else f"  first frame {res['first_frame_s']:.2f} s  busy {res['busy']:.0%}"
-                    print(f"round {r + 1}: {key[0]:44s} {name:30s} {res['seconds']:6.2f} s  "
+                    print(f"round {r + 1}: {key[0]:44s} {name:52s} {res['seconds']:6.2f} s  "
                           f"peak {res['peak_mb']:5.0f} MB{more}", flush=True)
     load = os.getloadavg()
     lines = [
@@ -431,8 +435,11 @@ def main() -> int:
             long = n == N_LONG
             if extra is None:
                 continue
-            if long or name.endswith("(default)"):
-                aim = AIMS[f"{'long' if long else 'short'} {'paper' if extra else 'default'}"]
+            # the paper aim is the script's own math on every frame: under the causal camera
+            # estimate `--estimator paper` alone measures with Â once it is determined, as the
+            # default does (its row is shown, without an aim)
+            if (long and name == PAPER_EVERY_FRAME) or name.endswith("(default)"):
+                aim = AIMS[f"{'long' if long else 'short'} {'paper' if name == PAPER_EVERY_FRAME else 'default'}"]
                 verdicts.append((f"{log_name}, {name}: {ratio:.2f}× the script (aim ≥ {aim}×)", ratio >= aim))
             if name.endswith("(default)"):
                 verdicts.append((f"{log_name}, {name}: busy {busy:.0%} (aim ≥ {AIM_BUSY:.0%})", busy >= AIM_BUSY))
