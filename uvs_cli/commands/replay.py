@@ -58,7 +58,9 @@ def replay(
     track: bool = typer.Option(True, "--track/--no-track", help="Carry corners from frame to frame and verify them, detecting only when a check fails and every 20 frames (the first time after 10); --no-track detects every frame."),
     estimator: Optional[str] = typer.Option(None, "--estimator", metavar="E", help="R̄ estimator, overriding the config: best (the default: pinhole for a ChArUco rig, "
                                                     "plane_parallax for a points target), pinhole, rigid, refined, combined, "
-                                                    "homography, naive, paper, or rigid/refined/paper_filtered."),
+                                                    "homography, naive, paper, or rigid/refined/paper_filtered. Under the default causal calibration it "
+                                                    "measures the frames before the camera estimate is determined, and the estimate the rest: "
+                                                    "with --calibration per-frame, or for a points target, it measures every frame."),
     calibration: Optional[str] = typer.Option(None, "--calibration", metavar="MODE", help="Where the camera matrix that measures R̄ comes from, overriding the config: causal (the default: learned from the desired image and the frames so far), whole-log (one estimate from the whole log, for every frame), per-frame (none: each frame measured alone)."),
     strict_bounds: bool = typer.Option(False, "--strict-bounds", help="Exit 1 when the camera estimate (or its 3σ box) leaves the config's bounds, where the gains' guarantee (31) does not hold for this camera."),
     summary_json: Optional[Path] = typer.Option(None, "--summary-json", metavar="FILE", help="Also write the run summary as JSON to this file (- for stdout, instead of the table)."),
