@@ -78,7 +78,7 @@ def test_an_existing_output_is_refused_in_words_a_script_can_act_on(tmp_path):
     out = tmp_path / "out.mcap"
     out.write_bytes(b"mine")
     opts = ReplayOptions(log=LOG, config=load_config(CFG), out=out, jobs=1)
-    with pytest.raises(UvsError, match=r"already exists \(.*in Python, force=True\)"):
+    with pytest.raises(UvsError, match=r"already exists \(pass force=True to replace it\)"):
         replay(opts)
     assert out.read_bytes() == b"mine"
     import dataclasses

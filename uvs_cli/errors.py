@@ -12,17 +12,20 @@ import signal
 
 
 class UvsError(Exception):
-    """Bad usage or bad input. ``str(err)`` is the whole one-line message shown to the user."""
+    """Bad usage or bad input. ``str(err)`` is the whole one-line message shown to the user;
+    ``cli_message``, where set, is the command line's wording of it (its options, not the
+    Python API's arguments)."""
 
-
-# how a refused existing result is replaced, said for the command line and the Python API alike
-# (the same message reaches both)
-REPLACE_HINT = "use --force to replace it; in Python, force=True"
+    def __init__(self, message: str = "", cli_message: str | None = None) -> None:
+        super().__init__(message)
+        self.cli_message = cli_message
 
 
 def already_exists(path: object) -> UvsError:
-    """The error for a result file that exists and may not be replaced."""
-    return UvsError(f"{path}: already exists ({REPLACE_HINT})")
+    """The error for a result file that exists and may not be replaced: how to replace it in
+    the Python API (force=True), and on the command line (--force)."""
+    return UvsError(f"{path}: already exists (pass force=True to replace it)",
+                    cli_message=f"{path}: already exists (use --force to replace it)")
 
 
 class ConfigError(UvsError):

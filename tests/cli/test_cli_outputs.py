@@ -106,7 +106,7 @@ def test_an_existing_out_is_refused_unless_force(tmp_path, short_logs, name):
     before = sorted(p.stat().st_mtime_ns for p in [out, *out.glob("*")])
     r = _replay(log, str(out))
     assert r.returncode == 2, r.stderr
-    assert r.stderr.splitlines() == [f"uvs: {out}: already exists (use --force to replace it; in Python, force=True)"]
+    assert r.stderr.splitlines() == [f"uvs: {out}: already exists (use --force to replace it)"]
     assert sorted(p.stat().st_mtime_ns for p in [out, *out.glob("*")]) == before
     r = _replay(log, str(out), "--force")
     assert r.returncode == 0, r.stderr

@@ -55,7 +55,7 @@ def test_refuse_existing(tmp_path):
     f = tmp_path / "out.mcap"
     refuse_existing(f, "mcap", force=False)  # absent: fine
     f.write_bytes(b"x")
-    with pytest.raises(UvsError, match=r"already exists \(use --force to replace it; in Python, force=True\)"):
+    with pytest.raises(UvsError, match=r"already exists \(pass force=True to replace it\)"):
         refuse_existing(f, "mcap", force=False)
     refuse_existing(f, "mcap", force=True)
     folder = tmp_path / "photos"

@@ -80,7 +80,7 @@ app = typer.Typer(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
         "Exit codes: 0 ok, 1 a check failed (diff, --check, a replay or batch with too few valid "
-        "frames: --min-valid), 2 bad usage or input, "
+        "frames: --min-valid, or a camera estimate outside the bounds: --strict-bounds), 2 bad usage or input, "
         "3 internal error (a bug: rerun with --debug and report the traceback) or a worker killed, "
         "130 interrupted, 141 stdout closed early, 143 terminated."
     ),
@@ -203,7 +203,7 @@ def errors(func: Callable[..., Any]) -> Callable[..., Any]:
             _stdout_gone()
         except UvsError as exc:
             _traceback()
-            raise fail(str(exc)) from None
+            raise fail(getattr(exc, "cli_message", None) or str(exc)) from None
         except KeyboardInterrupt as exc:
             # writers have already removed their temporary files; 130 = killed by SIGINT, not
             # click's "Aborted!" with exit 1, which would read as "a check failed"
