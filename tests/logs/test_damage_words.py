@@ -49,7 +49,7 @@ def _first_chunk_at(data: bytes) -> int:
 def test_cut_short_reads_as_an_end_inside_a_record(mcap_bytes):
     exc = _failure(lambda: _records(mcap_bytes[:_first_chunk_at(mcap_bytes) + 20]))
     assert "unpack" in str(exc) or isinstance(exc, EOFError) or type(exc).__name__ == "EndOfFile"
-    assert reason_of(exc) == "the data ends before the record does"
+    assert reason_of(exc) == "it ends in the middle of a record"
 
 
 def test_a_length_field_claiming_too_much_names_the_record(mcap_bytes):
@@ -57,7 +57,7 @@ def test_a_length_field_claiming_too_much_names_the_record(mcap_bytes):
     bad = bytearray(mcap_bytes)
     bad[off + 1:off + 9] = struct.pack("<Q", 1 << 40)
     exc = _failure(lambda: _records(bytes(bad)))
-    assert reason_of(exc) == f"a chunk record's length field is damaged: it claims {1 << 40} bytes"
+    assert reason_of(exc) == "a chunk's stated length is damaged: more bytes than the file holds"
 
 
 def test_a_flipped_byte_in_a_chunk_is_a_crc_mismatch(mcap_bytes):
@@ -92,5 +92,19 @@ def test_a_cut_log_warns_in_those_words(tmp_path, mcap_bytes):
     cut.write_bytes(mcap_bytes[:len(mcap_bytes) // 2])
     reader = open_log(cut)
     assert list(reader.iter_raw())
-    assert any("the data ends before the record does" in w for w in reader.warnings), reader.warnings
+    assert any("it ends in the middle of a record" in w for w in reader.warnings), reader.warnings
     assert not any("unpack requires" in w for w in reader.warnings), reader.warnings
+
+
+def test_a_log_cut_in_its_summary_says_every_message_was_read(tmp_path, mcap_bytes):
+    """Cut after its data section (in the summary, the index at the end): nothing is lost, and
+    the warning says so instead of "recovered N messages up to the last intact record"."""
+    whole = tmp_path / "whole.mcap"
+    whole.write_bytes(mcap_bytes)
+    n = len(list(open_log(whole).iter_raw()))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(mcap_bytes[:-30])          # into the footer
+    reader = open_log(cut)
+    assert len(list(reader.iter_raw())) == n
+    assert any(f"every message was read ({n})" in w for w in reader.warnings), reader.warnings
+    assert not any("up to the last intact record" in w for w in reader.warnings), reader.warnings

@@ -61,7 +61,9 @@ def test_cut_file_recovers_the_messages_before_the_cut(tmp_path, fraction):
     print(f"cut at {fraction:.0%}: {len(got)} of {N} recovered, {bound} in whole chunks before the cut")
     assert got == sent[: len(got)]  # a prefix, byte for byte
     assert len(got) >= bound > 0 if fraction < 0.99 else len(got) == N
-    assert any(f"recovered {len(got)} messages" in w for w in reader.warnings)
+    # cut in the summary (after the data section), nothing is lost, and the warning says so
+    said = f"every message was read ({len(got)})" if fraction >= 0.99 else f"recovered {len(got)} messages"
+    assert any(said in w for w in reader.warnings), reader.warnings
     # the run goes on: a full output from what was recovered
     out = tmp_path / "out.mcap"
     replay_like(part, out)

@@ -48,18 +48,19 @@ def _damage_words(exc: Exception) -> str:
     name, module = type(exc).__name__, type(exc).__module__ or ""
     text = str(exc)
     if isinstance(exc, (struct.error, EOFError)) or name == "EndOfFile":
-        return "the data ends before the record does"
+        return "it ends in the middle of a record"
     if name == "CRCValidationError":
         what = type(getattr(exc, "record", None)).__name__.lower()
         return f"the CRC of {'a ' + what if what != 'nonetype' else 'its data'} does not match: bytes changed after writing"
     if name == "RecordLengthLimitExceeded":
-        m = re.match(r"(\S+) record has length (\d+)", text)
-        what = f"a {m.group(1).lower()} record's" if m else "a record's"
-        return f"{what} length field is damaged: it claims {m.group(2) + ' bytes' if m else 'more bytes than there are'}"
+        m = re.match(r"(\S+) record has length", text)
+        return f"{'a ' + m.group(1).lower() if m else 'a record'}'s stated length is damaged: more bytes than the file holds"
     if module.startswith("zstandard") or "zstd" in text.lower():
         return "its zstd-compressed data does not decompress"
     if module.startswith("lz4") or text.startswith("LZ4F_"):
         return "its lz4-compressed data does not decompress"
+    if "field size is too large" in text:     # rosbags' words on a ROS 1 record header
+        return "a record header's field sizes are damaged"
     if "Invalid data stream" in text:       # bz2's words (a ROS 1 bag's bz2 chunk)
         return "its bz2-compressed data does not decompress"
     if isinstance(exc, UnicodeDecodeError):

@@ -144,13 +144,14 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
     from concurrent.futures import ThreadPoolExecutor
 
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
     from mcap.stream_reader import StreamReader
 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     count = 0
     pending: deque = deque()
+    data_ended = False      # the data section read to its end: whatever fails after is the summary
 
     def emit(rec):
         ch = channels.get(rec.channel_id)
@@ -194,8 +195,12 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
-                         f"{CUT_SHORT} last intact record")
+                    if data_ended:
+                        warn(f"{path}: the MCAP's summary (its index, after the messages) is cut short or "
+                             f"damaged ({reason_of(exc)}); every message was read ({count})")
+                    else:
+                        warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
+                             f"{CUT_SHORT} last intact record")
                     break
                 if isinstance(rec, Chunk):
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
@@ -209,6 +214,8 @@ def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                             yield raw
                     else:
                         note(rec)
+                elif isinstance(rec, DataEnd):
+                    data_ended = True
                 elif isinstance(rec, Footer):
                     break
             yield from drain(0)
