@@ -201,7 +201,8 @@ class Splicer:
                     why = _chunk_ok(record) if ci is not None else "not in the index"
                 if why:
                     self.warn(f"{self.p.path}: skipped a damaged chunk of the messages from "
-                              f"{iso_utc(ci.message_start_time) if ci else '?'} ({why})")
+                              f"{iso_utc(ci.message_start_time) + ' to ' + iso_utc(ci.message_end_time) if ci else '?'}"
+                              f" ({why})")
                     self._skip_to = pos + ci.chunk_length + ci.message_index_length if ci else self.pos
                     continue
                 self.copied.update(self.p.per_chunk.get(pos, {}))

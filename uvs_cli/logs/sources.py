@@ -17,7 +17,8 @@ import yaml
 from ..errors import LogError
 from ..files import IMAGE_SUFFIXES
 from .images import image_kind
-from .mcap_chunks import RawMessage, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
+from .mcap_chunks import RawMessage, names_everything, raw_of, reason_of
+from .mcap_stream import CUT_SHORT, iter_mcap, iter_mcap_merged, overlapping
 from .schemas import schema_record, short_name
 from .times import iso_utc
 
@@ -28,8 +29,6 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 # in the warning of a log whose reading stopped at damage, after the count of messages recovered
 # (LogReader.cut_short looks for it)
-CUT_SHORT = "messages up to the"
-READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 
 
 @dataclass
@@ -77,11 +76,11 @@ class McapSource:
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RawMessage]:
         for p in self.paths:
-            merged = _overlapping(self.summary(p))
+            merged = overlapping(self.summary(p))
             if merged is not None:
-                yield from _iter_mcap_merged(p, merged, topics, self._warn, self.validate_crcs)
+                yield from iter_mcap_merged(p, merged, topics, self._warn, self.validate_crcs)
             else:
-                yield from _iter_mcap(p, topics, self._warn, self.validate_crcs)
+                yield from iter_mcap(p, topics, self._warn, self.validate_crcs, self.summary(p))
 
     def summary_topics(self) -> list[TopicInfo] | None:
         """Topics and counts from the summary sections when every file has an intact one with
@@ -123,156 +122,6 @@ def _mcap_profile(f, path: Path) -> str:
     if not isinstance(rec, Header):
         raise LogError(f"{path}: MCAP does not start with a header record")
     return rec.profile
-
-
-def _split_chunk(chunk) -> list:
-    """Records of an inflated chunk (mcap's own parser; no second CRC)."""
-    from mcap.stream_reader import breakup_chunk
-
-    return breakup_chunk(chunk, validate_crc=False)
-
-
-def _iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
-               validate_crcs: bool = True) -> Iterator[RawMessage]:
-    """Messages of one MCAP chunk by chunk in file order (each chunk in log-time order),
-    surviving truncation and bad chunks (with warnings).
-
-    Chunks are opened READ_AHEAD ahead in threads; records that order matters for (schemas,
-    channels, messages outside chunks) first drain the chunks read before them.
-    """
-    from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
-
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader
-
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    count = 0
-    pending: deque = deque()
-    data_ended = False      # the data section read to its end: whatever fails after is the summary
-
-    def emit(rec):
-        ch = channels.get(rec.channel_id)
-        if ch is None or (topics is not None and ch.topic not in topics):
-            return None
-        return raw_of(ch, schemas.get(ch.schema_id), rec)
-
-    def note(rec):
-        if isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
-
-    def drain(keep: int):
-        nonlocal count
-        while len(pending) > keep:
-            chunk, fut = pending.popleft()
-            try:
-                inner = _split_chunk(fut.result())
-            except Exception as exc:  # noqa: BLE001 - CRC or decompression error
-                warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(chunk.message_start_time)} "
-                     f"({reason_of(exc)})")
-                continue
-            for r in inner:
-                if not isinstance(r, Message):
-                    note(r)
-            for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
-                raw = emit(r)
-                if raw is not None:
-                    count += 1
-                    yield raw
-
-    pool = ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="mcap-read-ahead")
-    try:
-        with open(path, "rb") as f:
-            records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 34).records
-            while True:
-                try:
-                    rec = next(records)
-                except StopIteration:
-                    break
-                except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
-                    yield from drain(0)
-                    if data_ended:
-                        warn(f"{path}: the MCAP's summary (its index, after the messages) is cut short or "
-                             f"damaged ({reason_of(exc)}); every message was read ({count})")
-                    else:
-                        warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
-                             f"{CUT_SHORT} last intact record")
-                    break
-                if isinstance(rec, Chunk):
-                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
-                    yield from drain(READ_AHEAD)
-                elif isinstance(rec, (Message, Schema, Channel)):
-                    yield from drain(0)
-                    if isinstance(rec, Message):
-                        raw = emit(rec)
-                        if raw is not None:
-                            count += 1
-                            yield raw
-                    else:
-                        note(rec)
-                elif isinstance(rec, DataEnd):
-                    data_ended = True
-                elif isinstance(rec, Footer):
-                    break
-            yield from drain(0)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _by_log_time(msgs: list) -> list:
-    """A chunk's messages in log-time order (stable; recorders usually wrote them so already)."""
-    if all(a.log_time <= b.log_time for a, b in zip(msgs, msgs[1:])):
-        return msgs
-    return sorted(msgs, key=lambda m: m.log_time)
-
-
-def _overlapping(summary):
-    """``summary`` when its MCAP's chunks overlap in log time, else None (then file
-    order, chunk by chunk, is log-time order). Also None when the summary does not name every
-    channel and schema (a writer with repeat_channels / repeat_schemas off): the merged read
-    resolves messages through the summary alone, so the chunks are read in file order instead,
-    each sorted — nothing is lost, but overlapping chunks then come one after the other."""
-    if summary is None or not summary.chunk_indexes or not names_everything(summary):
-        return None
-    return summary if chunks_overlap(summary.chunk_indexes) else None
-
-
-def _iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
-                      validate_crcs: bool = True) -> Iterator[RawMessage]:
-    """Log-time order across overlapping chunks: chunks are opened by start time and a message
-    is let out once no unopened chunk can start before it (the chunk index says when)."""
-    import heapq
-
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import Chunk, Message
-
-    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
-    heap: list = []
-    k = 0
-    with open(path, "rb") as f:
-        while k < len(chunks) or heap:
-            while k < len(chunks) and (not heap or chunks[k].message_start_time <= heap[0][0]):
-                ci = chunks[k]
-                try:
-                    f.seek(ci.chunk_start_offset + 1 + 8)
-                    records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
-                except Exception as exc:  # noqa: BLE001
-                    warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(ci.message_start_time)} "
-                         f"({reason_of(exc)})")
-                    records = []
-                for i, r in enumerate(records):
-                    if isinstance(r, Message):
-                        ch = summary.channels.get(r.channel_id)
-                        if ch is not None and (topics is None or ch.topic in topics):
-                            heapq.heappush(heap, (r.log_time, k, i, ch, r))
-                k += 1
-            if heap:
-                _, _, _, ch, r = heapq.heappop(heap)
-                yield raw_of(ch, summary.schemas.get(ch.schema_id), r)
 
 
 class Bag1Source:

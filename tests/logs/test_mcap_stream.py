@@ -1,0 +1,77 @@
+"""The file-order MCAP read with an intact summary: a chunk whose own length field is damaged is
+read where the file's chunk index says it ends, and a damaged record between chunks is passed
+over to the next chunk the index knows, so `uvs info` and every reader of the log see what the
+replay's indexed read sees."""
+
+import struct
+
+import pytest
+from mcap.reader import make_reader
+from test_logs_damaged import N, write_long
+
+from uvs_cli.logs.reader import open_log
+
+
+def _chunk_offsets(path) -> list[tuple[int, int]]:
+    """(start offset, length) of each chunk, from the intact file's summary."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return sorted((c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes)
+
+
+def _read(path):
+    reader = open_log(path)
+    got = [(r.log_time, r.data) for r in reader.iter_raw()]
+    return got, reader.warnings
+
+
+@pytest.mark.parametrize("new_length", ["huge", "one more", "one less"])
+def test_a_chunk_with_a_damaged_length_field_is_read_where_the_index_says(tmp_path, new_length):
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    chunks = _chunk_offsets(full)
+    assert len(chunks) >= 3
+    at, length = chunks[1]
+    blob = bytearray(full.read_bytes())
+    stored = struct.unpack_from("<Q", blob, at + 1)[0]
+    assert 9 + stored == length
+    bad = {"huge": stored | (1 << 62), "one more": stored + 1, "one less": stored - 1}[new_length]
+    struct.pack_into("<Q", blob, at + 1, bad)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert got == sent, f"{len(got)} of {N} messages"          # every message, byte for byte, in order
+    assert [w for w in warnings if "damaged length field" in w and f"byte {at}" in w], warnings
+    assert not any("recovered" in w for w in warnings), warnings
+
+
+def test_a_damaged_record_between_chunks_is_passed_over_to_the_next_chunk(tmp_path):
+    """The record after the second chunk (its message index) given a length beyond the file: the
+    chunks after it are still read."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    chunks = _chunk_offsets(full)
+    at = chunks[1][0] + chunks[1][1]              # the record right after the second chunk
+    blob = bytearray(full.read_bytes())
+    assert blob[at] != 0x06                        # not a chunk: the chunk's message index
+    struct.pack_into("<Q", blob, at + 1, 1 << 40)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert got == sent
+    assert any(f"skipped damaged records at byte {at}" in w for w in warnings), warnings
+
+
+def test_without_a_summary_a_damaged_length_ends_the_read_as_before(tmp_path):
+    """No summary (a recording cut short): nothing says where the chunk ends, so the read stops
+    there and says how much it recovered."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    at, _ = _chunk_offsets(full)[1]
+    blob = bytearray(full.read_bytes())
+    struct.pack_into("<Q", blob, at + 1, 1 << 62)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(bytes(blob[:len(blob) * 3 // 4]))
+    got, warnings = _read(cut)
+    assert got == sent[:len(got)] and 0 < len(got) < N
+    assert any(f"recovered {len(got)} messages" in w for w in warnings), warnings

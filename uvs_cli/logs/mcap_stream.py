@@ -1,0 +1,231 @@
+"""An MCAP's messages read in file order (chunk by chunk) or, where its chunks overlap in log time,
+merged by the summary's chunk index: below logs.sources, which picks one for each file.
+
+The file-order read survives damage: a cut file gives every message up to the cut, a chunk that
+fails its CRC or does not decompress is skipped, and where the file has an intact summary its
+chunk index says where each chunk starts and ends, so a chunk whose own length field is damaged
+(a bit flip) is read where the index says, and a damaged record elsewhere is passed over to the
+next chunk the index knows. Every case is said in a warning.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import Callable, Iterator
+
+from .mcap_chunks import RawMessage, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
+from .times import iso_utc
+
+__all__ = ["CUT_SHORT", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
+
+# in the warning of a log whose reading stopped at damage, after the count of messages recovered
+# (LogReader.cut_short looks for it)
+CUT_SHORT = "messages up to the"
+READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
+_CHUNK_OPCODE = 0x06
+
+
+def _split_chunk(chunk) -> list:
+    """Records of an inflated chunk (mcap's own parser; no second CRC)."""
+    from mcap.stream_reader import breakup_chunk
+
+    return breakup_chunk(chunk, validate_crc=False)
+
+
+def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
+              validate_crcs: bool = True, summary=None) -> Iterator[RawMessage]:
+    """Messages of one MCAP chunk by chunk in file order (each chunk in log-time order),
+    surviving truncation and bad chunks (with warnings).
+
+    Chunks are opened READ_AHEAD ahead in threads; records that order matters for (schemas,
+    channels, messages outside chunks) first drain the chunks read before them.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    count = 0
+    pending: deque = deque()
+    data_ended = False      # the data section read to its end: whatever fails after is the summary
+
+    def emit(rec):
+        ch = channels.get(rec.channel_id)
+        if ch is None or (topics is not None and ch.topic not in topics):
+            return None
+        return raw_of(ch, schemas.get(ch.schema_id), rec)
+
+    def note(rec):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+
+    def drain(keep: int):
+        nonlocal count
+        while len(pending) > keep:
+            chunk, fut = pending.popleft()
+            try:
+                inner = _split_chunk(fut.result())
+            except Exception as exc:  # noqa: BLE001 - CRC or decompression error
+                warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(chunk.message_start_time)} "
+                     f"to {iso_utc(chunk.message_end_time)} "
+                     f"({reason_of(exc)})")
+                continue
+            for r in inner:
+                if not isinstance(r, Message):
+                    note(r)
+            for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
+                raw = emit(r)
+                if raw is not None:
+                    count += 1
+                    yield raw
+
+    # where the summary's chunk index says each chunk starts, and its length (None: no summary)
+    chunk_at = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary is not None else {}
+
+    def stream_from(f, at: int | None):
+        """The records from byte ``at`` on (None: from the file's start, its magic first)."""
+        if at is not None:
+            f.seek(at)
+        return StreamReader(f, skip_magic=at is not None, emit_chunks=True, record_size_limit=1 << 34).records
+
+    pool = ThreadPoolExecutor(READ_AHEAD, thread_name_prefix="mcap-read-ahead")
+    try:
+        with open(path, "rb") as f:
+            records = stream_from(f, None)
+            while True:
+                at = f.tell()       # the next record's first byte (mcap's stream reads unbuffered)
+                ci = chunk_at.get(at)
+                if ci is not None and _damaged_length(f, at, ci):
+                    # the chunk's own length field is damaged (a bit flip): the index says where it
+                    # ends, and its data reads there (its fields carry their own lengths)
+                    chunk = _chunk_at(f, at)
+                    warn(f"{path}: the chunk at byte {at} has a damaged length field; its length in the "
+                         f"file's index was used" + ("" if chunk is not None else ", and the chunk is lost")
+                         + f" (the messages from {iso_utc(ci.message_start_time)})")
+                    if chunk is not None:
+                        pending.append((chunk, pool.submit(inflate_chunk, chunk, validate_crcs)))
+                        yield from drain(READ_AHEAD)
+                    records = stream_from(f, at + ci.chunk_length)
+                    continue
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
+                    yield from drain(0)
+                    later = [c for c in chunk_at if c > at]
+                    if later and not data_ended:
+                        # a damaged record between chunks: go on at the next chunk the index knows
+                        warn(f"{path}: skipped damaged records at byte {at} ({reason_of(exc)}); read on "
+                             f"from the next chunk in the file's index")
+                        records = stream_from(f, min(later))
+                        continue
+                    if data_ended:
+                        warn(f"{path}: the MCAP's summary (its index, after the messages) is cut short or "
+                             f"damaged ({reason_of(exc)}); every message was read ({count})")
+                    else:
+                        warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
+                             f"{CUT_SHORT} last intact record")
+                    break
+                if isinstance(rec, Chunk):
+                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
+                    yield from drain(READ_AHEAD)
+                elif isinstance(rec, (Message, Schema, Channel)):
+                    yield from drain(0)
+                    if isinstance(rec, Message):
+                        raw = emit(rec)
+                        if raw is not None:
+                            count += 1
+                            yield raw
+                    else:
+                        note(rec)
+                elif isinstance(rec, DataEnd):
+                    data_ended = True
+                elif isinstance(rec, Footer):
+                    break
+            yield from drain(0)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _damaged_length(f, at: int, ci) -> bool:
+    """Does the chunk record at byte ``at`` give a length other than its index entry's?"""
+    head = f.read(9)
+    f.seek(at)
+    if len(head) < 9:
+        return False
+    op, length = struct.unpack("<BQ", head)
+    return op == _CHUNK_OPCODE and 9 + length != ci.chunk_length
+
+
+def _chunk_at(f, at: int):
+    """The Chunk record at byte ``at`` read from its fields (not its length field); None when
+    they do not read either."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    try:
+        f.seek(at + 9)
+        return Chunk.read(ReadDataStream(f))
+    except Exception:  # noqa: BLE001 - the chunk's own fields damaged too
+        return None
+
+
+def _by_log_time(msgs: list) -> list:
+    """A chunk's messages in log-time order (stable; recorders usually wrote them so already)."""
+    if all(a.log_time <= b.log_time for a, b in zip(msgs, msgs[1:])):
+        return msgs
+    return sorted(msgs, key=lambda m: m.log_time)
+
+
+def overlapping(summary):
+    """``summary`` when its MCAP's chunks overlap in log time, else None (then file
+    order, chunk by chunk, is log-time order). Also None when the summary does not name every
+    channel and schema (a writer with repeat_channels / repeat_schemas off): the merged read
+    resolves messages through the summary alone, so the chunks are read in file order instead,
+    each sorted — nothing is lost, but overlapping chunks then come one after the other."""
+    if summary is None or not summary.chunk_indexes or not names_everything(summary):
+        return None
+    return summary if chunks_overlap(summary.chunk_indexes) else None
+
+
+def iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callable[[str], None],
+                      validate_crcs: bool = True) -> Iterator[RawMessage]:
+    """Log-time order across overlapping chunks: chunks are opened by start time and a message
+    is let out once no unopened chunk can start before it (the chunk index says when)."""
+    import heapq
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    heap: list = []
+    k = 0
+    with open(path, "rb") as f:
+        while k < len(chunks) or heap:
+            while k < len(chunks) and (not heap or chunks[k].message_start_time <= heap[0][0]):
+                ci = chunks[k]
+                try:
+                    f.seek(ci.chunk_start_offset + 1 + 8)
+                    records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
+                except Exception as exc:  # noqa: BLE001
+                    warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(ci.message_start_time)} "
+                         f"to {iso_utc(ci.message_end_time)} "
+                         f"({reason_of(exc)})")
+                    records = []
+                for i, r in enumerate(records):
+                    if isinstance(r, Message):
+                        ch = summary.channels.get(r.channel_id)
+                        if ch is not None and (topics is None or ch.topic in topics):
+                            heapq.heappush(heap, (r.log_time, k, i, ch, r))
+                k += 1
+            if heap:
+                _, _, _, ch, r = heapq.heappop(heap)
+                yield raw_of(ch, summary.schemas.get(ch.schema_id), r)
