@@ -146,7 +146,9 @@ def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
     warnings: list[str] = []
     summarize(Path("out.mcap"), tr, cfg, 1.0, warnings)
     assert any(w.startswith("1 frame(s) stamped before the frame stored before them") for w in warnings)
-    assert any(w.startswith("1 frame(s) more than max_gap after the previous frame") for w in warnings)
+    # and says when: the late frame is stamped 2.2 s after the first
+    assert any(w.startswith("1 frame(s) more than max_gap after the previous frame (at 2.2 s after the first frame)")
+               for w in warnings), warnings
 
 
 def test_a_few_nanoseconds_back_is_out_of_time_order_with_stamps_of_today():

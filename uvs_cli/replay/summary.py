@@ -75,6 +75,7 @@ class Trace:
     status: dict[str, int] = field(default_factory=dict)
     reasons: dict[str, str] = field(default_factory=dict)   # status -> its most common reason
     gaps: int = 0
+    gap_span: tuple[float, float] = (0.0, 0.0)      # the first and last of them (s from the first frame)
     backwards: int = 0             # ... of them stamped before the frame stored before them
     camera_measured: int = 0       # frames measured with the camera estimate Â
     estimator_measured: int = 0    # ... with the estimator (camera unknown, or not used)
@@ -120,6 +121,7 @@ class Trace:
         elif r.status == "gap" and len(self.t) > 1 and t < self.t[-2]:
             self.backwards += 1
         elif r.status == "gap":
+            self.gap_span = _span(self.gap_span, self.gaps, since)
             self.gaps += 1
 
     def _count_reason(self, status: str, reason: str) -> None:
@@ -196,8 +198,8 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
     ok = n_valid > 0 and frac >= min_valid
     still = int((evidence & (q_n == 0.0)).sum())
     if tr.gaps:
-        warnings.append(f"{tr.gaps} frame(s) more than max_gap after the previous frame: "
-                        f"φ̂ update skipped there")
+        warnings.append(f"{tr.gaps} frame(s) more than max_gap after the previous frame "
+                        f"({_between(tr.gap_span)} after the first frame): φ̂ update skipped there")
     if tr.backwards:
         warnings.append(f"{tr.backwards} frame(s) stamped before the frame stored before them "
                         f"(out of time order; frames are replayed in the order they are stored): "
