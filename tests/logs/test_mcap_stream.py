@@ -75,3 +75,49 @@ def test_without_a_summary_a_damaged_length_ends_the_read_as_before(tmp_path):
     got, warnings = _read(cut)
     assert got == sent[:len(got)] and 0 < len(got) < N
     assert any(f"recovered {len(got)} messages" in w for w in warnings), warnings
+
+
+def _one_big_chunk(path, compression, n=100):
+    """n frames of a 64x64 mono8 camera of random pixels (4 kB each, poorly compressible), all in
+    one chunk: zstd and lz4 then write it in several blocks."""
+    import numpy as np
+    from logs_fixtures import TS2, make_image, ros_image_msg
+    from mcap.writer import Writer
+
+    rng = np.random.default_rng(3)
+    img = make_image("mono8", w=64, h=64, pad=0)
+    with open(path, "wb") as f:
+        w = Writer(f, compression=compression, chunk_size=1 << 30)
+        w.start("ros2", "tests")
+        name, _ = ros_image_msg(TS2, img, 0)
+        sid = w.register_schema(name, "ros2msg", TS2.generate_msgdef(name, ros_version=2)[0].encode())
+        ch = w.register_channel("/cam", "cdr", sid)
+        sent = []
+        for k in range(n):
+            t = 10**18 + k * 10**7
+            img.data = rng.integers(0, 256, 64 * 64, dtype=np.uint8).tobytes()
+            data = bytes(TS2.serialize_cdr(ros_image_msg(TS2, img, t)[1], name))
+            w.add_message(ch, log_time=t, data=data, publish_time=t)
+            sent.append((t, data))
+        w.finish()
+    return sent
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_a_file_cut_inside_its_last_chunk_keeps_that_chunks_whole_records(tmp_path, compression):
+    """Cut at 70 % of a one-chunk file: the chunk's data decompresses as far as it goes, and
+    its whole records are messages too, byte for byte and in order; the warning says how many
+    came from the cut chunk (its CRC, over the whole chunk, cannot be checked)."""
+    from mcap.writer import CompressionType
+
+    full = tmp_path / "full.mcap"
+    sent = _one_big_chunk(full, {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                                 "none": CompressionType.NONE}[compression])
+    blob = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(blob[:int(len(blob) * 0.7)])
+    got, warnings = _read(cut)
+    assert got == sent[:len(got)]
+    assert 0.4 * len(sent) < len(got) < 0.75 * len(sent), len(got)
+    assert any(f"recovered {len(got)} messages" in w and f"({len(got)} of them the whole records of the chunk"
+               in w for w in warnings), warnings

@@ -117,6 +117,43 @@ def inflate_chunk(chunk, validate_crc: bool = True):
     return replace(chunk, compression="", data=data)
 
 
+def cut_chunk(body: bytes):
+    """The whole records of a Chunk record cut short (``body``: its bytes after the opcode and
+    length, up to the end of the file), as an uncompressed Chunk: its compressed data
+    decompressed as far as it goes (zstd and lz4 frames give their whole blocks) and kept up to
+    the last whole record. Its CRC covers the whole chunk, so it cannot be checked (0). None when
+    not even the chunk's fields are there, or the data does not decompress."""
+    from mcap.records import Chunk
+
+    if len(body) < 32:
+        return None
+    start, end, _, _, n = struct.unpack_from("<QQQII", body, 0)
+    if 32 + n + 8 > len(body):
+        return None
+    compression = body[32:32 + n].decode("utf-8", "replace")
+    size = struct.unpack_from("<Q", body, 32 + n)[0]
+    data = body[40 + n:40 + n + size]
+    try:
+        if compression == "zstd":
+            import zstandard
+            data = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        elif compression == "lz4":
+            import lz4.frame
+            data = lz4.frame.LZ4FrameDecompressor().decompress(data)
+        elif compression != "":
+            return None
+    except Exception:  # noqa: BLE001 - damaged as well as cut: nothing of it is trusted
+        return None
+    whole = 0
+    while whole + 9 <= len(data):
+        length = struct.unpack_from("<Q", data, whole + 1)[0]
+        if whole + 9 + length > len(data):
+            break
+        whole += 9 + length
+    return Chunk(compression="", data=bytes(data[:whole]), message_start_time=start, message_end_time=end,
+                 uncompressed_crc=0, uncompressed_size=whole)
+
+
 def names_everything(summary) -> bool:
     """Does the summary hold the channel (and schema) record of every message it counts or
     indexes? Without statistics or message indexes nothing says which channels exist: no."""

@@ -14,7 +14,7 @@ import struct
 from pathlib import Path
 from typing import Callable, Iterator
 
-from .mcap_chunks import RawMessage, chunks_overlap, inflate_chunk, names_everything, raw_of, reason_of
+from .mcap_chunks import RawMessage, chunks_overlap, cut_chunk, inflate_chunk, names_everything, raw_of, reason_of
 from .times import iso_utc
 
 __all__ = ["CUT_SHORT", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
@@ -65,6 +65,13 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
+
+    def emit_counted(rec):
+        nonlocal count
+        raw = emit(rec)
+        if raw is not None:
+            count += 1
+        return raw
 
     def drain(keep: int):
         nonlocal count
@@ -130,9 +137,14 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     if data_ended:
                         warn(f"{path}: the MCAP's summary (its index, after the messages) is cut short or "
                              f"damaged ({reason_of(exc)}); every message was read ({count})")
-                    else:
-                        warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
-                             f"{CUT_SHORT} last intact record")
+                        break
+                    before = count
+                    yield from _whole_records(f, at, note, emit_counted)
+                    part = count - before
+                    warn(f"{path}: truncated or damaged MCAP ({reason_of(exc)}): recovered {count} "
+                         f"{CUT_SHORT} last intact record"
+                         + (f" ({part} of them the whole records of the chunk it cuts, whose CRC cannot be "
+                            f"checked)" if part else ""))
                     break
                 if isinstance(rec, Chunk):
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
@@ -153,6 +165,32 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             yield from drain(0)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _whole_records(f, at: int, note, emit) -> Iterator[RawMessage]:
+    """The messages of the whole records of a chunk cut short at byte ``at`` (a file that ends
+    inside its last chunk: mcap_chunks.cut_chunk), in log-time order; none when the record
+    there is no chunk."""
+    from mcap.records import Message
+
+    f.seek(at)
+    head = f.read(9)
+    if len(head) < 9 or head[0] != _CHUNK_OPCODE:
+        return
+    chunk = cut_chunk(f.read())
+    if chunk is None or not chunk.data:
+        return
+    try:
+        inner = _split_chunk(chunk)
+    except Exception:  # noqa: BLE001 - its records do not parse: nothing of it is trusted
+        return
+    for r in inner:
+        if not isinstance(r, Message):
+            note(r)
+    for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
+        raw = emit(r)
+        if raw is not None:
+            yield raw
 
 
 def _damaged_length(f, at: int, ci) -> bool:
