@@ -226,6 +226,31 @@ def test_a_ros1_bag_damaged_inside_a_chunk_is_read_past_it(tmp_path, compression
     assert not reader.cut_short
 
 
+def test_a_damaged_record_header_in_a_plain_chunk_costs_that_record_alone(tmp_path):
+    """A flipped field length inside one message record's header (its record lengths intact) in
+    an uncompressed chunk: that one message is lost, not the rest of its chunk, and a warning
+    counts the record passed over."""
+    import struct
+
+    bag = _bag1(tmp_path / "in.bag")
+    full = _rosbags_messages(bag)
+    victim = _chunk_infos(bag)[len(_chunk_infos(bag)) // 2]
+    blob = bytearray(bag.read_bytes())
+    chunk_end = victim.pos + 4096 * 2
+    ops = [i for i in range(victim.pos, chunk_end) if blob[i:i + 4] == b"op=\x02"]
+    at = ops[2] - 4                      # the third message's "op" field: its length, 4 bytes
+    struct.pack_into("<I", blob, at, struct.unpack_from("<I", blob, at)[0] + 7)
+    damaged = tmp_path / "damaged.bag"
+    damaged.write_bytes(bytes(blob))
+    reader = open_log(damaged)
+    got = [(r.topic, r.log_time, r.data) for r in reader.iter_raw()]
+    assert len(got) == len(full) - 1 and set(got) <= set(full)
+    assert [m for m in full if m in set(got)] == got            # in order
+    assert any("1 record(s) with a damaged header inside a chunk were passed over" in w
+               for w in reader.warnings), reader.warnings
+    assert not any("chunk(s) damaged inside were passed over" in w for w in reader.warnings)
+
+
 def test_a_ros1_bag_cut_where_a_chunk_ends_is_cut_short(tmp_path):
     """Cut exactly after a whole chunk (no record cut): the bag header points at an index past
     the file's end, so the log is said to be cut short (its last frame is then no goal)."""

@@ -80,6 +80,47 @@ def _records(buf: bytes) -> Iterator[tuple[dict[str, bytes], bytes]]:
         raise _Cut
 
 
+def _records_past_damage(buf: bytes, counts: dict[str, int]) -> Iterator[tuple[dict[str, bytes], bytes]]:
+    """_records of an uncompressed chunk's body where a record's header fields are damaged but
+    its two lengths are not: that record is passed over (``counts["records"]`` += 1) when the
+    record after it reads, or it ends the body exactly; otherwise the walk stops there, as
+    _records does (_Cut). So a flipped byte inside one message's header costs that message,
+    not the rest of the chunk."""
+    pos = 0
+    while pos < len(buf):
+        nxt = _next_record(buf, pos)
+        if nxt is None:
+            raise _Cut
+        fields, data, end = nxt
+        if fields is None:
+            after = _next_record(buf, end) if end < len(buf) else ("end",)
+            if after is None or (after[0] is None and end < len(buf)):
+                raise _Cut
+            counts["records"] = counts.get("records", 0) + 1
+        else:
+            yield fields, data
+        pos = end
+
+
+def _next_record(buf: bytes, pos: int) -> tuple[dict[str, bytes] | None, bytes, int] | None:
+    """(header fields or None where they do not read, data, where the next begins) of the whole
+    record at ``pos``; None where its lengths do not fit in ``buf``."""
+    if pos + 4 > len(buf):
+        return None
+    (hlen,) = _U32.unpack_from(buf, pos)
+    if hlen > MAX_RECORD or pos + 8 + hlen > len(buf):
+        return None
+    (dlen,) = _U32.unpack_from(buf, pos + 4 + hlen)
+    begin = pos + 8 + hlen
+    if dlen > MAX_RECORD or begin + dlen > len(buf):
+        return None
+    try:
+        fields: dict[str, bytes] | None = _fields(buf[pos + 4: pos + 4 + hlen])
+    except _Cut:
+        fields = None
+    return fields, buf[begin:begin + dlen], begin + dlen
+
+
 def _connection(fields: dict[str, bytes], data) -> Connection:
     head = _fields(bytes(data))
     text = {k: v.decode("utf-8", "replace") for k, v in head.items()}
@@ -136,11 +177,12 @@ class Scan:
         self.complete = False
         self.count = 0
         self.skipped = 0
+        self.skipped_records = 0    # records of plain chunks whose header was damaged, passed over
 
     def __iter__(self) -> Iterator[tuple[Connection, int, bytes]]:
         import mmap
 
-        self.complete, self.count, self.skipped = False, 0, 0
+        self.complete, self.count, self.skipped, self.skipped_records = False, 0, 0, 0
         with open(self.path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 return
@@ -167,13 +209,16 @@ class Scan:
             plain = fields.get("compression", b"none") == b"none"
             if not whole and not plain:
                 return                  # a compressed chunk cut short: lost whole
+            counts: dict[str, int] = {}
             try:
                 body = data if plain else _inflate(fields, data)
-                for f, d in _records(body):
+                walk = _records_past_damage(body, counts) if plain and whole else _records(body)
+                for f, d in walk:
                     yield from inner(f, d)
             except Exception:  # noqa: BLE001 - damaged inside (bz2 and lz4 raise kinds of their own)
                 if whole:               # the rest of it lost
                     self.skipped += 1
+            self.skipped_records += counts.get("records", 0)
 
         end = len(MAGIC)
         try:

@@ -196,6 +196,9 @@ class Bag1Source:
                     continue
             yield _bag1_raw(c.topic, c.msgtype, c.msgdef, _bag1_metadata(c.md5sum, c.callerid, c.latching),
                             data, t)
+        if scan.skipped_records:
+            self._warn(f"{self.path}: ROS 1 bag: {scan.skipped_records} record(s) with a damaged header "
+                       f"inside a chunk were passed over (a message each at most); the rest of the chunk was read")
         if scan.skipped:
             self._warn(f"{self.path}: ROS 1 bag: {scan.skipped} chunk(s) damaged inside were passed "
                        f"over, and their messages lost")
