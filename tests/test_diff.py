@@ -303,6 +303,16 @@ def test_a_channel_not_written_every_frame_counts_its_own_messages():
     assert "at frame 12 (t = 1.200 s)" in state
 
 
+def test_a_plain_numbers_unit_is_said_in_words():
+    """e's unit is pixels for e1, e2 and a plain number for e3: the line says "no unit", not a
+    bare "1" that reads as a value."""
+    from uvs_cli.diff import DEFAULT_TOLERANCES, FieldDiff
+
+    unit = DEFAULT_TOLERANCES["/uvs/state"]["e"]["unit"]
+    line = FieldDiff("/uvs/state", "e", 3, 0.21, unit, 1e-4, 5, 0.5, 1.0, 1.21).line()
+    assert "largest 0.21 px (e1, e2), no unit (e3 = -ln α1)" in line, line
+
+
 def test_frames_missing_in_the_middle_are_named_by_their_stamps(tmp_path):
     """An output lacking frames in its middle (its input had a damaged chunk): messages are
     compared in order, so every later pair differs; the count line says which frames one of the

@@ -96,7 +96,8 @@ class FieldDiff:
             # values a line can show (a rotation, compared as one, has none: it says only where)
             values = "" if self.a is None and self.b is None else f": {self.a} != {self.b}"
             return f"{self.channel} {self.field}: {self.messages} message(s) differ, first at {where}{values}"
-        unit = "" if self.unit in ("", "1") else f" {self.unit}"      # "1": a plain number
+        # "1": a plain number; e's "px (e1, e2), 1 (e3 = -ln α1)" said with words for the 1
+        unit = "" if self.unit in ("", "1") else f" {self.unit.replace(', 1 (', ', no unit (')}"
         # a rotation's difference is its angle; its two matrices are not worth a line
         values = "" if self.a is None and self.b is None else f": {_fmt(self.a)} != {_fmt(self.b)}"
         return (f"{self.channel} {self.field}: {self.messages} message(s) differ, largest {self.largest:.3g}"

@@ -148,3 +148,16 @@ def test_the_tables_final_norms_say_what_e_is_and_which_frame_they_are_of():
     for k in ("final_e_norm", "final_qv_norm"):
         assert "the last valid frame other than the desired one" in inside[k]
         assert "other than the desired one" not in outside[k]
+
+
+def test_a_final_qv_norm_of_exactly_zero_says_it_was_below_the_noise_level():
+    """‖q̄_v‖ = 0 exactly on the last valid frame means its rotation fell below R̄'s noise level
+    (no rotation command), which is not the goal: the table says so beside the 0."""
+    from uvs_cli.commands.replay import _replay_shown
+
+    zero = _replay_shown({"final_e_norm": 0.5, "final_qv_norm": 0.0, "warnings": [], "notes": None,
+                          "desired_frame": None}, 0)
+    assert "below the noise level of R̄, not that it is at the goal" in zero["final_qv_norm"]
+    some = _replay_shown({"final_e_norm": 0.5, "final_qv_norm": 0.01, "warnings": [], "notes": None,
+                          "desired_frame": None}, 0)
+    assert "noise level" not in some["final_qv_norm"]

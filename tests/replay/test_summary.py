@@ -87,6 +87,8 @@ def test_frames_whose_rotation_is_below_the_noise_level_are_counted_and_said():
     plain = _summary([_frame(k, True, e=0.2, qv=0.05 if k < 30 else 0.0) for k in range(50)])
     assert any("20 of 50 valid frames had a rotation below the noise level" in n
                for n in plain.notes), plain.notes
+    # and that the level is the estimator's own (a coarser one, such as paper, leaves more)
+    assert any("the level is that of each frame's own estimate" in n for n in plain.notes), plain.notes
 
 
 def test_without_a_terminal_a_long_run_prints_a_line_now_and_then():

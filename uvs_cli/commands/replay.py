@@ -36,6 +36,9 @@ def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
         if unit and k in ("final_e_norm", "final_qv_norm") and data.get("desired_frame") is not None:
             # the desired image, a frame of the log, is at the goal trivially: left out of both
             unit = unit.replace("the last valid frame", "the last valid frame other than the desired one")
+        if k == "final_qv_norm" and v == 0.0 and unit:
+            # exactly 0: that frame's rotation was below R̄'s noise level, not at the goal
+            unit += ": 0 means its rotation was below the noise level of R̄, not that it is at the goal"
         shown[k] = f"{fmt(v)} ({unit})" if unit and v is not None else v
     if data.get("desired_frame") is None:
         shown["desired_frame"] = "- (the desired image is not a frame of this log)"

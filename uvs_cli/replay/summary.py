@@ -214,7 +214,9 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
         among = (f"the {int(evidence.sum())} valid frames other than the desired image"
                  if desired is not None else f"{int(evidence.sum())} valid frames")
         notes.append(f"{still} of {among} had a rotation below the noise "
-                        f"level of R̄ (q̄_v = 0 exactly): they got no rotation command")
+                        f"level of R̄ (q̄_v = 0 exactly): they got no rotation command (the level is that "
+                        f"of each frame's own estimate, so a coarser estimator such as paper leaves more frames "
+                        f"without one)")
     if ttc is not None and not ok:
         notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
                         f"on, but too few frames were valid to call the run converged")
