@@ -67,3 +67,32 @@ def test_info_of_a_file_of_which_nothing_can_be_read_is_bad_input(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "recovered 0 messages" in r.stderr, r.stderr
     r = subprocess.run(uvs_cmd() + ["info", str(late)], capture_output=True, text=True)
     assert r.returncode == 0 and "/camera" in r.stdout and "uvs: warning:" in r.stderr, r.stdout + r.stderr
+
+
+def test_a_streams_rate_is_its_median_interval_with_its_gaps_counted():
+    """A 10 Hz camera with a 3.4 s hole is 10 Hz with one gap, not the 6.6 Hz its mean gives; a
+    jittered 30 Hz one is 30 Hz, no gap; a topic written at irregular times (a camera estimate's
+    refits) has no rate of its own: its mean, flagged irregular."""
+    from uvs_cli.logs.info import topic_rate
+
+    ns = 1_000_000_000
+    hole = [k * ns // 10 for k in range(34)] + [68 * ns // 10 + k * ns // 10 for k in range(33)]
+    r = topic_rate(hole)
+    assert r["regular"] and r["gaps"] == 1 and r["frequency_hz"] == pytest.approx(10.0)
+    rng = np.random.default_rng(0)
+    jitter = np.cumsum(np.full(300, ns / 30) + rng.normal(0, 0.003 * ns, 300)).astype(np.int64)
+    r = topic_rate(list(jitter))
+    assert r["regular"] and r["gaps"] == 0 and r["frequency_hz"] == pytest.approx(30.0, rel=0.02)
+    events = [0, 4 * ns // 10, 11 * ns // 10, 22 * ns // 10, 46 * ns // 10]     # refits of /uvs/camera_info
+    r = topic_rate(events)
+    assert r["regular"] is False and r["frequency_hz"] == pytest.approx(4 / 4.6)
+    assert topic_rate([5])["frequency_hz"] is None and topic_rate([0, ns])["frequency_hz"] == pytest.approx(1.0)
+
+
+def test_info_table_says_gaps_and_irregular_topics(tmp_path):
+    from uvs_cli.commands.info import _rate
+
+    assert _rate({"frequency_hz": 10.0, "regular": True, "gaps": 1}) == "10 (1 gap)"
+    assert _rate({"frequency_hz": 30.0, "regular": True, "gaps": 0}) == "30"
+    assert _rate({"frequency_hz": 0.869565, "regular": False, "gaps": 0}) == "irregular (0.87 mean)"
+    assert _rate({"frequency_hz": None}) == "-"

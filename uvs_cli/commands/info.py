@@ -22,6 +22,18 @@ def _size(n: int | None) -> str:
     return f"{n} B"
 
 
+def _rate(topic: dict) -> str:
+    """The Hz cell: a regular stream's rate (with its gaps, where frames are missing), or, for a
+    topic written at irregular times (events), its mean rate said as such."""
+    hz = topic.get("frequency_hz")
+    if hz is None:
+        return "-"
+    if topic.get("regular") is False:
+        return f"irregular ({hz:.2g} mean)"
+    gaps = int(topic.get("gaps") or 0)
+    return fmt(hz) + (f" ({gaps} gap{'s' if gaps > 1 else ''})" if gaps else "")
+
+
 @app.command(short_help="Topics, types, counts, image sizes, duration of a log.")
 @errors
 def info(
@@ -55,9 +67,11 @@ def info(
     cols = ("topic", "type", "message_encoding", "count", "frequency_hz", "width", "height", "encoding")
     titles = {"message_encoding": "msg enc", "frequency_hz": "Hz"}  # narrow: topic names stay whole
     for c in cols:
-        table.add_column(titles.get(c, c), justify="right" if c in ("count", "frequency_hz", "width", "height") else "left")
+        # names wrap rather than lose their end to an ellipsis in a narrow terminal
+        table.add_column(titles.get(c, c), justify="right" if c in ("count", "frequency_hz", "width", "height") else "left",
+                         overflow="fold" if c == "type" else "ellipsis", no_wrap=c == "topic")
     for t in data.get("topics", []):
-        table.add_row(*(fmt(t.get(c)) for c in cols))
+        table.add_row(*(_rate(t) if c == "frequency_hz" else fmt(t.get(c)) for c in cols))
     con.print(table)
     for w in data.get("warnings", []) or []:
         typer.echo(f"uvs: warning: {one_line(w)}", err=True)

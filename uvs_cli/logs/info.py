@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from array import array
 from pathlib import Path
+from typing import Sequence
+
+import numpy as np
 
 from .images import image_kind, parse_image_message, pixels
 from .reader import open_log
@@ -25,6 +29,32 @@ def _log_format(path: Path) -> str:
     return "rosbag1" if head.startswith(b"#ROSBAG V2.0") else "mcap"
 
 
+REGULAR_SPREAD = 0.25    # a topic is regular when its intervals' median deviation is at most this share of their median
+GAP_FACTOR = 2.5         # ... and an interval this many times the median is a gap (a frame or more lost)
+
+
+def topic_rate(log_times: Sequence[int]) -> dict:
+    """{"frequency_hz", "regular", "gaps"} of one topic's log times (ns, in the order read).
+
+    A camera's frames come at one interval with some jitter: its rate is 1 / the median
+    interval, and the intervals over GAP_FACTOR times it are counted as gaps (frames lost,
+    a pause), which the mean rate would fold into a lower one. A topic whose intervals spread
+    more than REGULAR_SPREAD of their median (an event topic such as /uvs/camera_info, written
+    at each new camera estimate) has no rate of its own: its mean is given, with regular
+    False. Two messages: their rate, regular. Fewer: None."""
+    t = np.sort(np.asarray(log_times, dtype=np.int64))
+    if len(t) < 2 or t[-1] <= t[0]:
+        return {"frequency_hz": None, "regular": None, "gaps": 0}
+    mean = (len(t) - 1) / ((int(t[-1]) - int(t[0])) * 1e-9)
+    dt = np.diff(t).astype(float)
+    med = float(np.median(dt))
+    if len(dt) < 2:
+        return {"frequency_hz": mean, "regular": True, "gaps": 0}
+    if med <= 0 or float(np.median(np.abs(dt - med))) > REGULAR_SPREAD * med:
+        return {"frequency_hz": mean, "regular": False, "gaps": 0}
+    return {"frequency_hz": 1e9 / med, "regular": True, "gaps": int(np.sum(dt > GAP_FACTOR * med))}
+
+
 def _utc(ns: int | None) -> str | None:
     """ISO 8601 UTC of a log time, to the nanosecond (log times are ns since the Unix epoch)."""
     if ns is None:
@@ -37,11 +67,14 @@ def _utc(ns: int | None) -> str | None:
 def log_info(path: Path) -> dict:
     """{"path", "format", "size_bytes", "profile", "message_encodings", "duration_s", "start_ns",
     "end_ns", "start", "end" (ISO 8601 UTC), "warnings", "topics": [{"topic", "type",
-    "message_encoding", "count", "frequency_hz", "width", "height", "encoding"}]}.
+    "message_encoding", "count", "frequency_hz", "regular", "gaps", "width", "height",
+    "encoding"}]}.
 
     Image size and encoding come from the topic's first message (for compressed images the
-    encoding is the format string and the size that of the decoded first frame). Frequency is
-    (count - 1) / (last - first log time), None for fewer than two messages.
+    encoding is the format string and the size that of the decoded first frame). Frequency:
+    topic_rate's (a regular stream's rate from its median interval, with its gaps counted, so a
+    hole in a 10 Hz camera does not read as 6.6 Hz; an irregular topic's mean, flagged); None for
+    fewer than two messages.
     """
     reader = open_log(path)
     topics: dict[str, dict] = {}
@@ -54,16 +87,12 @@ def log_info(path: Path) -> dict:
                                      "message_encoding": raw.message_encoding, "count": 0,
                                      "frequency_hz": None, "width": None, "height": None,
                                      "encoding": None}
-            times[raw.topic] = [raw.log_time, raw.log_time]
+            times[raw.topic] = array("q")
             first_raw[raw.topic] = raw
         t["count"] += 1
-        lo_hi = times[raw.topic]
-        lo_hi[0] = min(lo_hi[0], raw.log_time)
-        lo_hi[1] = max(lo_hi[1], raw.log_time)
+        times[raw.topic].append(raw.log_time)
     for name, t in topics.items():
-        lo, hi = times[name]
-        if t["count"] > 1 and hi > lo:
-            t["frequency_hz"] = (t["count"] - 1) / ((hi - lo) * 1e-9)
+        t.update(topic_rate(times[name]))
         raw = first_raw[name]
         if image_kind(raw.schema_name):
             try:
@@ -77,8 +106,8 @@ def log_info(path: Path) -> dict:
                     t["width"], t["height"] = msg.width, msg.height
             except Exception:  # noqa: BLE001 - info reports what it can
                 t["encoding"] = t["encoding"] or "undecodable"
-    start = min((v[0] for v in times.values()), default=None)
-    end = max((v[1] for v in times.values()), default=None)
+    start = min((min(v) for v in times.values()), default=None)
+    end = max((max(v) for v in times.values()), default=None)
     return {
         "path": str(path),
         "format": _log_format(path),
