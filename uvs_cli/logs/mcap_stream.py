@@ -109,7 +109,9 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             while True:
                 at = f.tell()       # the next record's first byte (mcap's stream reads unbuffered)
                 ci = chunk_at.get(at)
-                if ci is not None and _damaged_length(f, at, ci):
+                # (an index entry too short to be a chunk is damaged itself: not followed, so the
+                # read always moves on)
+                if ci is not None and ci.chunk_length > 9 and _damaged_length(f, at, ci):
                     # the chunk's own length field is damaged (a bit flip): the index says where it
                     # ends, and its data reads there (its fields carry their own lengths)
                     chunk = _chunk_at(f, at)
