@@ -85,3 +85,19 @@ def test_an_existing_output_is_refused_in_words_a_script_can_act_on(tmp_path):
 
     replay(dataclasses.replace(opts, force=True))
     assert out.read_bytes()[:8] != b"mine"
+
+
+def test_options_take_a_config_path_and_the_summary_says_when_the_log_was_damaged(tmp_path):
+    """ReplayOptions(config=PATH) loads it, as ServoStep does (a str once gave a bare
+    AttributeError); a log cut in half replays what it holds, and the summary says damage cost
+    messages of it (input_damaged), which an intact log's does not."""
+    from uvs_cli import ReplayOptions, replay
+
+    whole = LOG.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[:len(whole) // 2])
+    damaged = replay(ReplayOptions(log=cut, config=str(CFG), out=tmp_path / "a.mcap", jobs=1))
+    assert damaged.input_damaged and 0 < damaged.frames < 101
+    assert damaged.to_dict()["input_damaged"] is True
+    intact = replay(ReplayOptions(log=LOG, config=CFG, out=tmp_path / "b.mcap", jobs=1))
+    assert not intact.input_damaged and intact.frames == 101

@@ -139,4 +139,5 @@ class BatchStatus(StrEnum):
     BELOW_MIN_VALID = "below_min_valid"
     DIFFERS = "differs"
     NO_GOLDEN = "no_golden"
+    DAMAGED_INPUT = "damaged_input"     # every check passed, on what damage left of the log
     FAILED = "failed"

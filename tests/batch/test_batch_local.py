@@ -42,6 +42,37 @@ def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path, short_logs):
     _same(out / "approach.uvs.mcap", _replay(approach, tmp_path / "ref.uvs.mcap"))
 
 
+def test_a_log_that_damage_cut_short_is_no_pass(tmp_path, short_logs):
+    """A log cut in half replays (what it holds is valid), but the check passed on part of a
+    recording: status damaged_input, exit 1, and a line naming the damage; a log whose damage
+    cost nothing (a chunk's length field flipped, read by the file's index) stays ok."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    whole = (LOGS / "approach.mcap").read_bytes()
+    (logs / "cut.mcap").write_bytes(whole[:len(whole) // 2])
+    with open(LOGS / "approach.mcap", "rb") as f:
+        chunk = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)[1]
+    flipped = bytearray(whole)
+    struct.pack_into("<Q", flipped, chunk + 1, struct.unpack_from("<Q", flipped, chunk + 1)[0] | (1 << 60))
+    (logs / "flipped.mcap").write_bytes(bytes(flipped))
+    out = tmp_path / "out"
+    r = _batch(logs / "cut.mcap", logs / "flipped.mcap", short_logs(), "-c", CONFIG, "-o", out, "-j", "2")
+    assert r.returncode == 1, r.stdout + r.stderr
+    rows = _rows(out)
+    assert rows["cut.mcap"]["status"] == "damaged_input" and rows["cut.mcap"]["out"].endswith("cut.uvs.mcap")
+    assert rows["flipped.mcap"]["status"] == "ok" and rows["approach.mcap"]["status"] == "ok"
+    line = [x for x in r.stdout.splitlines() if x.startswith("damaged_input: ")]
+    assert len(line) == 1 and "cut.mcap: truncated or damaged MCAP" in line[0], r.stdout
+    assert line[0].count("cut.mcap") == 1, line            # the log named once, as given
+    summary = json.loads((out / "batch.json").read_text())
+    damaged = {x["log"].rsplit("/", 1)[-1]: x["input_damaged"] for x in summary["results"]}
+    assert damaged == {"cut.mcap": True, "flipped.mcap": False, "approach.mcap": False}
+
+
 @pytest.mark.slow  # three batches of the golden fixtures; CI runs it
 def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path, short_logs):
     golden = tmp_path / "golden"

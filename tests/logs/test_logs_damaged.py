@@ -148,7 +148,12 @@ def test_a_ros1_bag_cut_short_is_read_record_by_record(tmp_path, compression):
         assert got == full[: len(got)]
         counts.append(len(got))
         assert any("read record by record" in w and "rosbag reindex" in w for w in reader.warnings)
-        assert reader.cut_short and any(f"recovered {len(got)} messages" in w for w in reader.warnings)
+        if len(got) < len(full):
+            assert reader.cut_short and reader.damaged
+            assert any(f"recovered {len(got)} messages" in w for w in reader.warnings)
+        else:   # cut in the index (after every message): nothing lost, and the warning says so
+            assert not reader.cut_short and not reader.damaged
+            assert any(f"every message was read ({len(got)})" in w for w in reader.warnings), reader.warnings
     # the last 3 % is the index: every message is before it
     assert 0 < counts[0] < counts[1] < counts[2] < counts[3] == len(full)
     # cut in the middle of the second chunk: its whole records come back if it is not compressed

@@ -28,6 +28,7 @@ DEFAULT_MIN_VALID = 0.5  # SPEC §6, as replay's --min-valid
 
 OK, BELOW_MIN_VALID, DIFFERS, NO_GOLDEN, FAILED = (BatchStatus.OK, BatchStatus.BELOW_MIN_VALID, BatchStatus.DIFFERS,
                                                    BatchStatus.NO_GOLDEN, BatchStatus.FAILED)
+DAMAGED_INPUT = BatchStatus.DAMAGED_INPUT
 
 
 class TaskCrashed(RuntimeError):
@@ -70,6 +71,7 @@ class LogResult:
     golden_diff: str = ""
     error: str = ""
     warnings: list[str] = field(default_factory=list)
+    input_damaged: bool = False  # damage cost messages of the log (its warnings say where)
     worker: str = ""  # host:pid of the process that ran the attempt that counted
     uvs_version: str = __version__
     staged: str = ""  # where the attempt wrote OUT (the client renames it into OUT_DIR)
@@ -180,12 +182,15 @@ def _fill(res: LogResult, summary: Any, task: LogTask) -> None:
     res.converged = summary.time_to_convergence is not None
     res.final_e_norm, res.final_qv_norm = summary.final_e_norm, summary.final_qv_norm
     res.warnings = [" ".join(str(w).split()) for w in summary.warnings]
+    res.input_damaged = bool(getattr(summary, "input_damaged", False))
 
 
 def _check(res: LogResult, task: LogTask) -> None:
     """The status: below --min-valid first (fewer valid frames than that share, or none; the
-    output is still written, as replay does), then the golden file."""
-    res.status = OK
+    output is still written, as replay does), then the golden file, then whether damage cost
+    messages of the log (a check passed on part of a recording is no pass: a CI job must not
+    go green on a log that lost half its frames)."""
+    res.status = DAMAGED_INPUT if res.input_damaged else OK
     if task.golden is not None:
         res.golden = task.golden
         try:

@@ -64,8 +64,8 @@ def _batch_lines() -> Callable[..., None]:
 
     def on_progress(done: int, total: int, res: Any) -> None:
         left = eta_s(done, total, time.perf_counter() - t0)
-        what = (res.error or res.golden_diff) if res.status not in ("ok", "below_min_valid") \
-            else f"{res.valid}/{res.frames} valid"
+        what = (res.error or res.golden_diff) if res.status not in ("ok", "below_min_valid", "damaged_input") \
+            else f"{res.valid}/{res.frames} valid" + (", of a damaged log" if res.status == "damaged_input" else "")
         typer.echo(f"uvs batch: {done}/{total} done, ~{_fmt_s(left)} left: {res.log}: {res.status}"
                    f" ({one_line(what)})", err=True)
 
@@ -115,12 +115,28 @@ def _print_batch(outcome: Any) -> None:
             detail = one_line(r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid")
             if r.status == "below_min_valid":
                 detail = f"{r.valid}/{r.frames} frames valid, below --min-valid"
+            elif r.status == "damaged_input":
+                detail = _damage(r.warnings, r.log)
             detail = _as_given(detail, r.log)
             line = f"{r.status}: {detail}" if detail.startswith(r.log) else f"{r.status}: {r.log}: {detail}"
             con.print(line, markup=False, highlight=False)
     counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
     n = len(outcome.results)
     con.print(f"{n} log{'s' if n != 1 else ''}: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
+
+
+def _damage(warnings: list[str], log: str) -> str:
+    """What damage cost a log, from its replay's warnings (the reader's words, without the
+    file's name as the worker had it: the line names the log as given), for the line of a
+    damaged_input log."""
+    from uvs_cli.logs.mcap_stream import LOST_MESSAGES
+
+    lost = [w for w in warnings if any(words in w for words in LOST_MESSAGES)]
+    said = one_line(lost[0]) if lost else "damage cost messages of the log"
+    name, sep, rest = said.partition(": ")
+    if sep and Path(name).name == Path(log).name:
+        said = rest
+    return said + (f" (and {len(lost) - 1} more such warning(s) in batch.json)" if len(lost) > 1 else "")
 
 
 def _as_given(detail: str, log: str) -> str:

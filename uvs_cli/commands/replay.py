@@ -30,7 +30,10 @@ def _replay_shown(data: dict[str, Any], n_warn: int) -> dict[str, Any]:
     order, the notes and the warnings' count last."""
     shown: dict[str, Any] = {}
     for k, v in data.items():
-        if k in ("warnings", "notes"):
+        if k in ("warnings", "notes") or (k == "input_damaged" and not v):
+            continue
+        if k == "input_damaged":
+            shown[k] = "yes: damage cost messages of the log (the warnings say where); the run covers what was read"
             continue
         unit = _REPLAY_UNITS.get(k)
         if unit and k in ("final_e_norm", "final_qv_norm") and data.get("desired_frame") is not None:

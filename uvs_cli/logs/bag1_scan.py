@@ -178,11 +178,14 @@ class Scan:
         self.count = 0
         self.skipped = 0
         self.skipped_records = 0    # records of plain chunks whose header was damaged, passed over
+        self.data_whole = False     # the walk got whole to the index the header points at: no message lost
+        self._walked = 0            # where the last whole record of the walk ended
 
     def __iter__(self) -> Iterator[tuple[Connection, int, bytes]]:
         import mmap
 
         self.complete, self.count, self.skipped, self.skipped_records = False, 0, 0, 0
+        self.data_whole, self._walked = False, 0
         with open(self.path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 return
@@ -190,6 +193,8 @@ class Scan:
                 for msg in self._messages(mm):
                     self.count += 1
                     yield msg
+                at = _index_pos(mm)
+                self.data_whole = self.complete or 0 < at <= self._walked
 
     def _messages(self, view) -> Iterator[tuple[Connection, int, bytes]]:
         conns: dict[int, Connection] = {}
@@ -232,6 +237,7 @@ class Scan:
                     return
                 if not whole:
                     return
+                self._walked = end
         except (_Cut, KeyError, struct.error, IndexError):
             return
         # every record whole up to the file's end, and the index the header points at written
@@ -241,12 +247,18 @@ class Scan:
 def _index_written(view) -> bool:
     """Whether the bag header points at an index inside the file (0: the recorder never wrote
     it; beyond the end: the file was cut before it)."""
+    return 0 < _index_pos(view) < len(view)
+
+
+def _index_pos(view) -> int:
+    """Where the bag header says the index begins (every chunk before it); 0 when it says
+    nothing (never written) or does not read."""
     try:
         fields = next(_top(view))[0]
         (pos,) = struct.unpack("<Q", fields["index_pos"])
     except (StopIteration, KeyError, struct.error, _Cut):
-        return False
-    return 0 < pos < len(view)
+        return 0
+    return int(pos)
 
 
 def has_bag_header(path: Path | str) -> bool:

@@ -17,11 +17,16 @@ from typing import Callable, Iterator
 from .mcap_chunks import RawMessage, chunks_overlap, cut_chunk, inflate_chunk, names_everything, raw_of, reason_of
 from .times import iso_utc
 
-__all__ = ["CUT_SHORT", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
+__all__ = ["CUT_SHORT", "SKIPPED_CHUNK", "SKIPPED_RECORDS", "PASSED_OVER", "LOST_MESSAGES", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
 
 # in the warning of a log whose reading stopped at damage, after the count of messages recovered
 # (LogReader.cut_short looks for it)
 CUT_SHORT = "messages up to the"
+# ... and in the warnings of messages lost elsewhere (LogReader.damaged looks for these too)
+SKIPPED_CHUNK = "skipped a damaged chunk"
+SKIPPED_RECORDS = "skipped damaged records"
+PASSED_OVER = "were passed over"
+LOST_MESSAGES = (CUT_SHORT, SKIPPED_CHUNK, SKIPPED_RECORDS, PASSED_OVER)
 READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 _CHUNK_OPCODE = 0x06
 
@@ -80,7 +85,7 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
             try:
                 inner = _split_chunk(fut.result())
             except Exception as exc:  # noqa: BLE001 - CRC or decompression error
-                warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(chunk.message_start_time)} "
+                warn(f"{path}: {SKIPPED_CHUNK} of the messages from {iso_utc(chunk.message_start_time)} "
                      f"to {iso_utc(chunk.message_end_time)} "
                      f"({reason_of(exc)})")
                 continue
@@ -132,7 +137,7 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     later = [c for c in chunk_at if c > at]
                     if later and not data_ended:
                         # a damaged record between chunks: go on at the next chunk the index knows
-                        warn(f"{path}: skipped damaged records at byte {at} ({reason_of(exc)}); read on "
+                        warn(f"{path}: {SKIPPED_RECORDS} at byte {at} ({reason_of(exc)}); read on "
                              f"from the next chunk in the file's index")
                         records = stream_from(f, min(later))
                         continue
@@ -256,7 +261,7 @@ def iter_mcap_merged(path: Path, summary, topics: set[str] | None, warn: Callabl
                     f.seek(ci.chunk_start_offset + 1 + 8)
                     records = _split_chunk(inflate_chunk(Chunk.read(ReadDataStream(f)), validate_crcs))
                 except Exception as exc:  # noqa: BLE001
-                    warn(f"{path}: skipped a damaged chunk of the messages from {iso_utc(ci.message_start_time)} "
+                    warn(f"{path}: {SKIPPED_CHUNK} of the messages from {iso_utc(ci.message_start_time)} "
                          f"to {iso_utc(ci.message_end_time)} "
                          f"({reason_of(exc)})")
                     records = []

@@ -31,6 +31,7 @@ from typing import Callable
 from mcap.opcode import Opcode
 
 from .mcap_index import indexed_entries
+from .mcap_stream import SKIPPED_CHUNK, SKIPPED_RECORDS
 from .times import iso_utc
 
 _PRIVATE = ("_Writer__channels", "_Writer__schemas", "_Writer__statistics", "_Writer__chunk_indices",
@@ -170,7 +171,7 @@ class Splicer:
             elif pos + 9 + length > self.p.data_end:
                 # a damaged length of another record: go on at the next chunk the summary knows
                 after = [c for c in self.chunks if c > pos]
-                self.warn(f"{self.p.path}: skipped damaged records at byte {pos} (a record length "
+                self.warn(f"{self.p.path}: {SKIPPED_RECORDS} at byte {pos} (a record length "
                           f"beyond the data's end)")
                 self.pos = min(after) if after else end
                 f.seek(self.pos)
@@ -200,7 +201,7 @@ class Splicer:
                     record = head + f.read(length)
                     why = _chunk_ok(record) if ci is not None else "not in the index"
                 if why:
-                    self.warn(f"{self.p.path}: skipped a damaged chunk of the messages from "
+                    self.warn(f"{self.p.path}: {SKIPPED_CHUNK} of the messages from "
                               f"{iso_utc(ci.message_start_time) + ' to ' + iso_utc(ci.message_end_time) if ci else '?'}"
                               f" ({why})")
                     self._skip_to = pos + ci.chunk_length + ci.message_index_length if ci else self.pos

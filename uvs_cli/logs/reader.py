@@ -23,7 +23,7 @@ from ..errors import LogError
 from ..status import DesiredKind
 from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .mcap_chunks import RawMessage, at_or_after, reason_of
-from .sources import (BAG_MAGIC, CUT_SHORT, MCAP_MAGIC, Bag1Source, McapSource, TopicInfo, bag2_source,
+from .sources import (BAG_MAGIC, CUT_SHORT, LOST_MESSAGES, MCAP_MAGIC, Bag1Source, McapSource, TopicInfo, bag2_source,
                       close_source)
 
 __all__ = ["Frame", "TopicInfo", "LogReader", "open_log", "decode_image", "frame_of", "family_of"]
@@ -126,6 +126,14 @@ class LogReader:
         """Whether reading stopped early at damage (a recording cut short by a crash, a damaged
         bag): its last messages, and so its last frame, are lost. Known once read to the end."""
         return any(CUT_SHORT in w for w in self.warnings)
+
+    @property
+    def damaged(self) -> bool:
+        """Whether damage cost messages of this log (cut short, a chunk or records skipped or
+        passed over): what is read is a part of what was recorded. Damage that cost nothing (a
+        chunk read by its index entry, a summary cut after the messages) is not. Known once read
+        to the end."""
+        return any(words in w for w in self.warnings for words in LOST_MESSAGES)
 
     @property
     def mcap_path(self) -> Path | None:

@@ -18,11 +18,11 @@ from ..errors import LogError
 from ..files import IMAGE_SUFFIXES
 from .images import image_kind
 from .mcap_chunks import RawMessage, names_everything, raw_of, reason_of
-from .mcap_stream import CUT_SHORT, iter_mcap, iter_mcap_merged, overlapping
+from .mcap_stream import CUT_SHORT, LOST_MESSAGES, PASSED_OVER, iter_mcap, iter_mcap_merged, overlapping
 from .schemas import schema_record, short_name
 from .times import iso_utc
 
-__all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "READ_AHEAD", "TopicInfo", "McapSource", "Bag1Source",
+__all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "LOST_MESSAGES", "READ_AHEAD", "TopicInfo", "McapSource", "Bag1Source",
            "Bag2RosbagsSource", "bag2_source", "check_magic", "close_source"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -198,11 +198,14 @@ class Bag1Source:
                             data, t)
         if scan.skipped_records:
             self._warn(f"{self.path}: ROS 1 bag: {scan.skipped_records} record(s) with a damaged header "
-                       f"inside a chunk were passed over (a message each at most); the rest of the chunk was read")
+                       f"inside a chunk {PASSED_OVER} (a message each at most); the rest of the chunk was read")
         if scan.skipped:
-            self._warn(f"{self.path}: ROS 1 bag: {scan.skipped} chunk(s) damaged inside were passed "
-                       f"over, and their messages lost")
-        if not scan.complete:
+            self._warn(f"{self.path}: ROS 1 bag: {scan.skipped} chunk(s) damaged inside {PASSED_OVER}, "
+                       f"and their messages lost")
+        if not scan.complete and scan.data_whole:
+            self._warn(f"{self.path}: ROS 1 bag's index (after its messages) is cut short or damaged: "
+                       f"every message was read ({scan.count}), record by record")
+        elif not scan.complete:
             self._warn(f"{self.path}: ROS 1 bag does not end whole (cut short, never closed by its "
                        f"recorder, or its index damaged): recovered {scan.count} {CUT_SHORT} last "
                        f"whole record")

@@ -68,6 +68,10 @@ class ReplayOptions:
     strict_bounds: bool = False  # a camera estimate outside the bounds fails the run (verdict)
 
     def __post_init__(self) -> None:
+        if isinstance(self.config, (str, Path)):    # a config file's path: loaded, as ServoStep does
+            from uvs_cli.config import load_config
+
+            self.config = load_config(Path(self.config))
         # the command line's ranges, for a caller that builds the options itself
         if not 0.0 <= float(self.min_valid) <= 1.0:
             raise UvsError(f"min_valid: {self.min_valid:g} is not a share of the frames (0 to 1)")
@@ -144,7 +148,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
                      f"the camera estimate Â (calibration: {mode}, {how}); to measure with "
                      f"{estimator}, use --calibration per-frame")
     return summarize(out, trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes,
-                     opts.min_valid, opts.strict_bounds)
+                     opts.min_valid, opts.strict_bounds, reader.damaged)
 
 
 @contextmanager

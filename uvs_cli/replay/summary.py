@@ -39,6 +39,7 @@ class ReplaySummary:
     rotation_below_noise: int = 0          # valid frames with q̄_v = 0 exactly: no rotation command
     notes: list[str] = field(default_factory=list)  # what the numbers above mean, in words
     outside_bounds: str = ""               # where the last determined Â leaves the config's bounds
+    input_damaged: bool = False            # damage cost messages of the log: the run covers only what was read
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -177,7 +178,7 @@ def _verdict(tr: Trace, n: int, n_valid: int, frac: float, ok: bool, min_valid: 
 
 
 def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str],
-              min_valid: float = 0.5, strict_bounds: bool = False) -> ReplaySummary:
+              min_valid: float = 0.5, strict_bounds: bool = False, input_damaged: bool = False) -> ReplaySummary:
     """The run's outcome (SPEC §6): frames, invalid frames by status (with the most common reason of
     each), convergence and the final ‖e‖, ‖q̄_v‖ over the valid frames other than the desired
     image itself (whose error is zero by construction), and the verdict: --min-valid's, then
@@ -249,4 +250,4 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
         valid_fraction=float(frac), min_valid=float(min_valid), min_valid_ok=bool(ok),
         verdict=verdict, converged=ttc is not None and ok, desired_frame=desired,
         reasons=dict(tr.reasons), rotation_below_noise=still, notes=notes,
-        outside_bounds=tr.outside_bounds)
+        outside_bounds=tr.outside_bounds, input_damaged=bool(input_damaged))
