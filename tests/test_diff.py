@@ -113,7 +113,10 @@ def test_equal_outputs_made_from_other_inputs_say_so(tmp_path):
     out = _with_state_metadata(GOLDEN, tmp_path / "other_inputs.mcap", topic="/camera2/image_raw",
                                config_sha256="0" * 64)
     r = diff_outputs(GOLDEN, out)
-    assert r.equal and r.message.endswith("; made with another config_sha256, topic"), r.message
+    assert r.equal and r.message.endswith("; made with another config; topic: /camera/image_raw/compressed in A, "
+                                          "/camera2/image_raw in B"), r.message
+    assert r.made_differently["topic"] == ["/camera/image_raw/compressed", "/camera2/image_raw"]
+    assert r.to_dict()["made_differently"]["config_sha256"][1] == "0" * 64
     assert "made with another" not in diff_outputs(GOLDEN, GOLDEN).message
 
 
@@ -122,7 +125,9 @@ def test_outputs_of_another_calibration_say_so(tmp_path):
     two apart (an output written before it had one gets no hint)."""
     a = _with_state_metadata(GOLDEN, tmp_path / "causal.mcap", calibration="causal")
     b = _with_state_metadata(GOLDEN, tmp_path / "per_frame.mcap", calibration="per-frame")
-    assert diff_outputs(a, b).message.endswith("; made with another calibration")
+    r = diff_outputs(a, b)
+    assert r.message.endswith("; made with another calibration: causal in A, per-frame in B"), r.message
+    assert r.to_dict()["made_differently"] == {"calibration": ["causal", "per-frame"]}
     assert "made with another" not in diff_outputs(GOLDEN, b).message
 
 
@@ -132,7 +137,7 @@ def test_outputs_of_other_configs_say_so_and_plain_numbers_carry_no_unit():
     numbers, printed without a unit."""
     r = diff_outputs(GOLDEN, ROOT / "fixtures" / "golden" / "approach.golden.mcap")
     head = r.message.splitlines()[0]
-    assert not r.equal and "(made with another config_sha256" in head and head.endswith(":"), head
+    assert not r.equal and "(made with another config" in head and head.endswith(":"), head
     line = next(x for x in r.message.splitlines() if "/uvs/state alpha:" in x)
     assert re.search(r"largest [0-9.e+-]+ \(tolerance", line), line
 

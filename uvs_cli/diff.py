@@ -111,6 +111,7 @@ class DiffResult:
     differences: list[FieldDiff] = field(default_factory=list)
     counts: dict[str, tuple[int, int]] = field(default_factory=dict)
     tolerances: dict = field(default_factory=dict)
+    made_differently: dict[str, list[str]] = field(default_factory=dict)   # {metadata key: [A's, B's]}
 
     @property
     def same(self) -> bool:
@@ -123,7 +124,7 @@ class DiffResult:
         return {"equal": self.equal,
                 "channels": {t: {"messages_a": a, "messages_b": b} for t, (a, b) in self.counts.items()},
                 "differences": [_jsonable(asdict(d)) for d in self.differences],
-                "tolerances": self.tolerances}
+                "tolerances": self.tolerances, "made_differently": self.made_differently}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
@@ -501,8 +502,9 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         diffs += found
     _unmatched(given, seen, where)
     counts_txt = ", ".join(f"{t} {n}" for t, (n, _) in counts.items())
+    made = _made_with(Path(a), Path(b))
     if diffs:
-        head = f"{a} and {b} differ in {len(diffs)} field(s){_made_differently(Path(a), Path(b))}:"
+        head = f"{a} and {b} differ in {len(diffs)} field(s){_made_differently(made)}:"
         msg = "\n".join([head] + ["  " + d.line() for d in diffs])
     elif uniform is not None:
         msg = f"equal within rtol={rtol or 0:g}, atol={atol or 0:g} ({counts_txt} messages)"
@@ -510,25 +512,35 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         msg = f"equal within the tolerances ({counts_txt} messages)"
     if not diffs:
         msg += f"; {NOT_COMPARED}"
-        other = _made_differently(Path(a), Path(b))
+        other = _made_differently(made)
         if other:   # equal, but not from the same inputs: say so (a golden check of another config)
             msg += "; " + other.strip(" ()")
-    return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol})
+    return DiffResult(not diffs, msg, diffs, counts, tol if uniform is None else {"rtol": rtol, "atol": atol},
+                      made)
 
 
 _MADE_WITH = ("config_sha256", "target_sha256", "estimator", "calibration", "desired", "topic", "uvs_version")
 
 
-def _made_differently(a: Path, b: Path) -> str:
+def _made_with(a: Path, b: Path) -> dict[str, list[str]]:
     """Where the two outputs were made from other inputs (their /uvs/state metadata: config,
-    target, estimator, calibration, desired image, topic, uvs), which of those differ: then a difference says
-    little about the code."""
+    target, estimator, calibration, desired image, topic, uvs), what of those differs: {key:
+    [A's, B's]}. Then a difference says little about the code."""
     try:
         ma, mb = channel_metadata(a, "/uvs/state"), channel_metadata(b, "/uvs/state")
     except Exception:  # noqa: BLE001 - the metadata only adds a hint to a difference found already
+        return {}
+    return {k: [ma[k], mb[k]] for k in _MADE_WITH if k in ma and k in mb and ma[k] != mb[k]}
+
+
+def _made_differently(made: dict[str, list[str]]) -> str:
+    """_made_with in words: " (made with another estimator: best in A, paper in B; config)" (a
+    file's hash is named, not shown)."""
+    if not made:
         return ""
-    other = [k for k in _MADE_WITH if k in ma and k in mb and ma[k] != mb[k]]
-    return f" (made with another {', '.join(other)})" if other else ""
+    said = [k if k.endswith("_sha256") else f"{k}: {va} in A, {vb} in B" for k, (va, vb) in made.items()]
+    said = [w.replace("_sha256", "") for w in said]
+    return f" (made with another {'; '.join(said)})"
 
 
 def _isclose_numbers(col: _Collector, rtol: float, atol: float):
