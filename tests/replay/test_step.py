@@ -132,6 +132,8 @@ def test_a_gap_and_a_frame_out_of_time_order_say_why_the_update_was_skipped():
     assert all(r.valid for r in out) and all(r.reason == "" for r in out if r.status == "ok")
     back, late = out[5], out[6]
     assert "0.2 s before the previous frame" in back.reason and "out of time order" in back.reason
+    # only the frame stamped before the latest is late: its image is older than one used already
+    assert [r.late for r in out] == [False] * 5 + [True, False, False]
     # Δt counts from the latest frame (0.4 s), not from the late one before it
     assert "1.8 s after the previous frame" in late.reason and "max_gap" in late.reason
     assert back.quality["message"] == f"gap: {back.reason}"
@@ -245,6 +247,12 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     assert empty.status == "bad_image" and empty.reason == "the image is empty (0x0 px)"
     none = step.frame(None, frames[0].stamp_ns)
     assert none.status == "bad_image" and "None" in none.reason
+    nan = frames[0].image.astype(np.float32) / 255.0
+    nan[10, 20] = np.nan                                          # a driver's bad frame: its status
+    bad = step.frame(nan, frames[0].stamp_ns)
+    assert bad.status == "bad_image" and bad.reason == "the image has 1 NaN pixel(s)" and not bad.valid
+    with pytest.raises(UvsError, match=r"h×w×3 \(BGR\) or h×w×4 \(BGRA\)"):
+        step.frame(np.zeros((4, 4, 2), np.uint8), frames[0].stamp_ns)
     assert step.frame(frames[0].image, frames[0].stamp_ns + 33_000_000).valid   # and it goes on
     for kw, words in ((dict(min_valid=1.5), "min_valid"), (dict(jobs=-1), "jobs")):
         with pytest.raises(UvsError, match=words):

@@ -71,7 +71,7 @@ def image_array(image: Any, what: str) -> np.ndarray:
         raise UvsError(f"{what}: expected a numpy image array (grey h×w, or BGR h×w×3), "
                        f"got {type(image).__name__}")
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (1, 3, 4))):
-        raise UvsError(f"{what}: expected a grey h×w or colour h×w×3 image, got an array of shape "
+        raise UvsError(f"{what}: expected a grey h×w or colour h×w×3 (BGR) or h×w×4 (BGRA) image, got an array of shape "
                        f"{image.shape}")
     if image.dtype.kind not in "uif":
         raise UvsError(f"{what}: expected integer or float pixels, got dtype {image.dtype}")
@@ -116,6 +116,7 @@ class FrameResult:
     trivial: bool = False         # the frame is the desired image itself (e = 0 by construction)
     point_marks: tuple[tuple[Any, str, str, str], ...] | None = None  # points target: (xy, name, state, why)
     camera: Any = None            # the camera estimate (CameraModel) when it changed at this frame
+    late: bool = False            # stamped before the latest frame stepped: its image is older than one already used
 
     @property
     def e_norm(self) -> float | None:
@@ -291,6 +292,10 @@ class ServoStep:
         if image.size == 0:
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
                               reason=f"the image is empty ({image.shape[1]}x{image.shape[0]} px)")
+        if image.dtype.kind == "f" and np.isnan(image).any():
+            # what one frame holds (a driver's bad frame), not how the frames are given
+            return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
+                              reason=f"the image has {int(np.isnan(image).sum())} NaN pixel(s)")
         try:
             gray = to_gray(image)
             size = (int(gray.shape[1]), int(gray.shape[0]))
@@ -364,7 +369,7 @@ class ServoStep:
             vr, out = self._control(vr, t, late)
         else:
             out = self.ctrl.step(None, t, inp.status, late=late)
-        return self._result(inp, out, vr, corners, dt)
+        return self._result(inp, out, vr, corners, dt, late)
 
     def _measure(self, corners: Any) -> Any:
         return measure(self.target, corners, self.desired, estimator=self.estimator)
@@ -409,7 +414,8 @@ class ServoStep:
         used = vr is not None and (getattr(vr, "quality", None) or {}).get("camera_used") == 1.0
         return KNOWN_CAMERA if used else self.label
 
-    def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any, dt: float) -> FrameResult:
+    def _result(self, inp: FrameInput, out: ControlOutput, vr: Any, corners: Any, dt: float,
+                late: bool = False) -> FrameResult:
         if out.valid:
             reason = gap_words(dt, self.ctrl.config.max_gap) if out.status == Status.GAP else ""
         else:
@@ -430,4 +436,4 @@ class ServoStep:
             vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
             quality=quality_status(out, vr, reason, self._label_of(vr), states, trivial),
             corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks,
-            camera=self.camera.changed(self._model))
+            camera=self.camera.changed(self._model), late=bool(late))
