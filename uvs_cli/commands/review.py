@@ -23,7 +23,7 @@ def report(
     png: Optional[Path] = typer.Option(None, "-o", "--out", metavar="REPORT.png", help="The PNG to write (required)."),
     output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
     force: bool = typer.Option(False, "--force", help="Replace REPORT.png if it exists."),
-    as_json: bool = typer.Option(False, "--json", help="Print {\"out\": REPORT.png} as JSON."),
+    as_json: bool = typer.Option(False, "--json", help="Print {\"out\": REPORT.png, \"input\": OUT} as JSON."),
 ) -> None:
     """Plots of the traces of an output (needs the [plot] extra: matplotlib)."""
     from uvs_cli.report import make_report
