@@ -93,8 +93,14 @@ def test_report_title_gives_the_summary_final_figures(desired_last, monkeypatch)
     plain = load_traces(FAULTS)
     assert plain.trivial is not None and not plain.trivial.any()
     k = np.flatnonzero(plain.valid)[-1]
-    assert report.final_figures(plain) == (f"final ‖e‖ = {np.linalg.norm(plain.e[k]):.3g}, "
-                                           f"‖q̄_v‖ = {np.linalg.norm(plain.qv[k]):.3g}")
+    assert report.final_figures(plain).startswith(f"final ‖e‖ = {np.linalg.norm(plain.e[k]):.3g}, "
+                                                  f"‖q̄_v‖ = {np.linalg.norm(plain.qv[k]):.3g}")
+    # a final ‖q̄_v‖ of exactly 0 is a rotation below R̄'s noise level, and the title says so
+    import dataclasses
+
+    still = dataclasses.replace(plain, qv=np.zeros_like(plain.qv))
+    assert report.final_figures(still).endswith("‖q̄_v‖ = 0 (below R̄'s noise level, not at the goal)")
+    assert "noise" not in report.final_figures(plain) or np.linalg.norm(plain.qv[k]) == 0.0
 
 
 def test_a_log_that_is_not_an_output_is_bad_input(tmp_path):

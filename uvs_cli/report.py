@@ -195,8 +195,9 @@ def final_figures(tr: Traces) -> str:
     if not last.size:
         return "no valid frame" + (" other than the desired image" if trivial.any() else "")
     k = last[-1]
+    qv = float(np.linalg.norm(tr.qv[k]))
     final = (f"final ‖e‖ = {np.linalg.norm(tr.e[k]):.3g}, "
-             f"‖q̄_v‖ = {np.linalg.norm(tr.qv[k]):.3g}")
+             f"‖q̄_v‖ = {qv:.3g}" + (" (below R̄'s noise level, not at the goal)" if qv == 0.0 else ""))
     if trivial.any():
         final += f" (the desired image, frame {int(np.flatnonzero(trivial)[0])}, left out)"
     return final
