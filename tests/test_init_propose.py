@@ -46,6 +46,8 @@ def test_init_proposes_the_plate_that_comes_to_the_centre_not_the_dots_of_the_ba
     assert "coplanar_points" in res.missing
     # a flat plate: its dots move by one homography, which init says (they cannot make R̄)
     assert "look like one plane" in text and "second face" in res.missing
+    # ... and where to get them: dots added by hand, or a frame where a second face shows
+    assert f"uvs annotate {log} --kind dots --frame last" in res.missing, res.missing
     assert "# Note: over" in res.target.read_text() and "look like one plane" in res.target.read_text()
 
 

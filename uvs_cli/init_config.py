@@ -372,7 +372,9 @@ def _propose_target(reader: LogReader, topic: str, gray: np.ndarray, seconds: fl
                 f"fill in coplanar_points and vanishing_families in {target_out} (the dots are "
                 f"numbered on {res.png}), or give a target with --target"
                 + ("; but these dots look like one plane (see the target's guess): add dots of a "
-                   "second face first, with uvs annotate --kind dots --points" if one_plane else ""),
+                   "second face first, with uvs annotate --kind dots --points, or take them in a frame "
+                   f"where a second face shows (uvs annotate {log} --kind dots --frame last, or --frame "
+                   "SECONDS)" if one_plane else ""),
                 f"{where}; {res.n_points} {polarity} dots of one size there{besides} (at least {MIN_DOTS}: "
                 f"a dots target, followed by their centroids), numbered on {res.png}"
                 + (f"; {plane}" if plane else ""))
