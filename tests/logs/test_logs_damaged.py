@@ -16,19 +16,25 @@ from uvs_cli.logs.reader import open_log
 N = 40
 
 
-def write_long(path, finish=True, compression=CompressionType.ZSTD):
-    """N frames of a 32x24 mono8 camera in small chunks (several frames per chunk)."""
-    img = make_image("mono8", w=32, h=24, pad=0)
+def write_long(path, finish=True, compression=CompressionType.ZSTD, n=N, size=(32, 24), chunk_size=3000,
+               seed=None):
+    """``n`` frames of a mono8 camera (32x24) in small chunks (several frames per chunk). ``seed``:
+    random pixels (poorly compressible), else each frame its predecessor plus one."""
+    img = make_image("mono8", w=size[0], h=size[1], pad=0)
+    rng = np.random.default_rng(seed) if seed is not None else None
     f = open(path, "wb")
-    w = Writer(f, compression=compression, chunk_size=3000)
+    w = Writer(f, compression=compression, chunk_size=chunk_size)
     w.start("ros2", "tests")
     name, _ = ros_image_msg(TS2, img, 0)
     sid = w.register_schema(name, "ros2msg", TS2.generate_msgdef(name, ros_version=2)[0].encode())
     ch = w.register_channel("/cam", "cdr", sid)
     sent = []
-    for k in range(N):
+    for k in range(n):
         t = 10**18 + k * 10**7
-        img.data = bytes((np.frombuffer(img.data, np.uint8) + 1).astype(np.uint8))  # every frame differs
+        if rng is not None:
+            img.data = rng.integers(0, 256, size[0] * size[1], dtype=np.uint8).tobytes()
+        else:
+            img.data = bytes((np.frombuffer(img.data, np.uint8) + 1).astype(np.uint8))  # every frame differs
         data = bytes(TS2.serialize_cdr(ros_image_msg(TS2, img, t)[1], name))
         w.add_message(ch, log_time=t, data=data, publish_time=t)
         sent.append((t, data))

@@ -80,27 +80,7 @@ def test_without_a_summary_a_damaged_length_ends_the_read_as_before(tmp_path):
 def _one_big_chunk(path, compression, n=100):
     """n frames of a 64x64 mono8 camera of random pixels (4 kB each, poorly compressible), all in
     one chunk: zstd and lz4 then write it in several blocks."""
-    import numpy as np
-    from logs_fixtures import TS2, make_image, ros_image_msg
-    from mcap.writer import Writer
-
-    rng = np.random.default_rng(3)
-    img = make_image("mono8", w=64, h=64, pad=0)
-    with open(path, "wb") as f:
-        w = Writer(f, compression=compression, chunk_size=1 << 30)
-        w.start("ros2", "tests")
-        name, _ = ros_image_msg(TS2, img, 0)
-        sid = w.register_schema(name, "ros2msg", TS2.generate_msgdef(name, ros_version=2)[0].encode())
-        ch = w.register_channel("/cam", "cdr", sid)
-        sent = []
-        for k in range(n):
-            t = 10**18 + k * 10**7
-            img.data = rng.integers(0, 256, 64 * 64, dtype=np.uint8).tobytes()
-            data = bytes(TS2.serialize_cdr(ros_image_msg(TS2, img, t)[1], name))
-            w.add_message(ch, log_time=t, data=data, publish_time=t)
-            sent.append((t, data))
-        w.finish()
-    return sent
+    return write_long(path, compression=compression, n=n, size=(64, 64), chunk_size=1 << 30, seed=3)
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])

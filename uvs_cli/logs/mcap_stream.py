@@ -89,14 +89,9 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                      f"to {iso_utc(chunk.message_end_time)} "
                      f"({reason_of(exc)})")
                 continue
-            for r in inner:
-                if not isinstance(r, Message):
-                    note(r)
-            for r in _by_log_time([r for r in inner if isinstance(r, Message)]):
-                raw = emit(r)
-                if raw is not None:
-                    count += 1
-                    yield raw
+            for raw in _messages_of(inner, note, emit):
+                count += 1
+                yield raw
 
     # where the summary's chunk index says each chunk starts, and its length (None: no summary)
     chunk_at = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary is not None else {}
@@ -178,8 +173,6 @@ def _whole_records(f, at: int, note, emit) -> Iterator[RawMessage]:
     """The messages of the whole records of a chunk cut short at byte ``at`` (a file that ends
     inside its last chunk: mcap_chunks.cut_chunk), in log-time order; none when the record
     there is no chunk."""
-    from mcap.records import Message
-
     f.seek(at)
     head = f.read(9)
     if len(head) < 9 or head[0] != _CHUNK_OPCODE:
@@ -191,6 +184,14 @@ def _whole_records(f, at: int, note, emit) -> Iterator[RawMessage]:
         inner = _split_chunk(chunk)
     except Exception:  # noqa: BLE001 - its records do not parse: nothing of it is trusted
         return
+    yield from _messages_of(inner, note, emit)
+
+
+def _messages_of(inner: list, note, emit) -> Iterator[RawMessage]:
+    """A chunk's records: its schemas and channels noted, then its messages (those ``emit``
+    lets out) in log-time order."""
+    from mcap.records import Message
+
     for r in inner:
         if not isinstance(r, Message):
             note(r)
