@@ -84,3 +84,48 @@ def test_desired_last_of_a_cut_recording_says_it_is_not_the_recordings_last(tmp_
         summary.warnings
     whole = pipeline.replay(pipeline.ReplayOptions(log=log, config=cfg, out=tmp_path / "whole.mcap", jobs=1))
     assert not any("file's cut" in w for w in whole.warnings), whole.warnings
+
+
+def _message_index_records(blob: bytes, path: Path) -> list[tuple[int, int]]:
+    """(offset of its time, offset of its chunk offset) in the file of every record of the
+    message indexes after the first chunk (outside every CRC)."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        ci = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[0]
+    pos, end, out = ci.chunk_start_offset + ci.chunk_length, ci.chunk_start_offset + ci.chunk_length + ci.message_index_length, []
+    while pos < end:
+        length = struct.unpack_from("<Q", blob, pos + 1)[0]
+        body = pos + 9                       # channel id (2), records length (4), then (time, offset) pairs
+        out += [(r, r + 8) for r in range(body + 6, pos + 9 + length, 16)]
+        pos += 9 + length
+    return out
+
+
+@pytest.mark.parametrize("what, change", [("time", lambda v: v ^ (1 << 40)), ("time", lambda v: v + 1),
+                                          ("offset", lambda v: v + 1), ("offset", lambda v: v ^ (1 << 33))])
+def test_a_damaged_message_index_costs_nothing(tmp_path, what, change):
+    """A message index (after each chunk, outside every CRC) with one entry's time or offset
+    damaged: the replay neither fails nor reorders or loses a frame. An entry that cannot be
+    right makes the index untrusted (the log is read record by record); one that is plausible
+    but points elsewhere is found in its chunk by its channel and time."""
+    import struct
+
+    from uvs_cli import ReplayOptions, replay
+    from uvs_cli.diff import diff_outputs
+
+    log = ROOT / "fixtures" / "logs" / "approach.mcap"
+    cfg = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+    blob = bytearray(log.read_bytes())
+    t_at, o_at = _message_index_records(bytes(blob), log)[7]
+    at = t_at if what == "time" else o_at
+    struct.pack_into("<Q", blob, at, change(struct.unpack_from("<Q", blob, at)[0]))
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    ref = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "ref.mcap", jobs=2))
+    got = replay(ReplayOptions(log=damaged, config=cfg, out=tmp_path / "got.mcap", jobs=2))
+    assert got.frames == ref.frames == 101 and got.valid == ref.valid
+    r = diff_outputs(tmp_path / "ref.mcap", tmp_path / "got.mcap")
+    assert r.equal, r.message

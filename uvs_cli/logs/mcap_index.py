@@ -66,8 +66,17 @@ def indexed_entries(f, summary) -> list[IndexEntry]:
     entries: list[IndexEntry] = []
     for rank, ci in enumerate(chunks):
         for cid, (log_time, offset) in _chunk_index_entries(f, ci):
+            # an entry that cannot be right (a flipped byte in an index, outside every CRC): the
+            # index is not trusted at all, and the log is read record by record instead, whose
+            # messages carry their own channel and time (a wrong time would reorder the frames,
+            # a wrong offset or channel reads another record)
+            if cid not in summary.channels or not (ci.message_start_time <= log_time <= ci.message_end_time) \
+                    or not 0 <= offset < ci.uncompressed_size:
+                raise _NoAnswer
             key = (log_time, rank, offset) if overlapping else (rank, log_time, offset)
             entries.append(IndexEntry(key, log_time, cid, ci, offset))
+    if len({(e.chunk.chunk_start_offset, e.offset) for e in entries}) != len(entries):
+        raise _NoAnswer     # two entries at one place: one of them is damaged
     if len(entries) != summary.statistics.message_count:  # some messages outside chunks
         raise _NoAnswer
     return entries
@@ -90,6 +99,12 @@ def _chunk_index_entries(f, ci: ChunkIndex) -> list[tuple[int, tuple[int, int]]]
         if opcode != Opcode.MESSAGE_INDEX or len(body) != length:
             raise _NoAnswer
         index = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+        # a channel's messages lie in the chunk in the order they were written, and its index
+        # lists them so: offsets that do not grow mean a damaged index (or a writer that sorted
+        # it otherwise): the log is read record by record instead, which costs only time
+        offsets = [o for _, o in index.records]
+        if any(b <= a for a, b in zip(offsets, offsets[1:])):
+            raise _NoAnswer
         out += [(index.channel_id, rec) for rec in index.records]
     return out
 
@@ -168,6 +183,9 @@ def channel_records(summary, ids) -> dict:
     return {cid: (summary.channels[cid], summary.schemas.get(summary.channels[cid].schema_id)) for cid in ids}
 
 
+INDEX_MISMATCH = "the file's message index does not match its chunk there"
+
+
 def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: bool = True,
                  checked: dict | None = None):
     """(RawMessage or None, reason) for each of ``locs`` in order; None with the reason when its
@@ -191,8 +209,44 @@ def read_located(path: Path, locs: list[Located], channels: dict, validate_crc: 
             if data is None:
                 out.append((None, cache[2]))
                 continue
-            length = struct.unpack_from("<Q", data, loc.offset + 1)[0]
-            rec = Message.read(ReadDataStream(io.BytesIO(data[loc.offset + 9: loc.offset + 9 + length])), length)
+            rec = _message_at(data, loc)
+            if rec is None:     # the index's entry does not match its chunk's record there
+                out.append((None, INDEX_MISMATCH))
+                continue
             ch, sch = channels[rec.channel_id]
             out.append((raw_of(ch, sch, rec), ""))
     return out
+
+
+def _message_at(data: bytes, loc: Located):
+    """The Message record at ``loc.offset`` of a decompressed chunk, when it is one with the
+    channel and time the index gave; where it is not (the index damaged where no CRC checks it),
+    the one message of the chunk with that channel and time, found by walking its records, or,
+    where none has that time, the record at the offset if it is of that channel; else None."""
+    rec = at = _record_at(data, loc.offset)
+    if rec is not None and (rec.channel_id, rec.log_time) == (loc.channel_id, loc.log_time):
+        return rec
+    found, pos = [], 0
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        if opcode == Opcode.MESSAGE:
+            rec = _record_at(data, pos)
+            if rec is not None and (rec.channel_id, rec.log_time) == (loc.channel_id, loc.log_time):
+                found.append(rec)
+        pos += 9 + length
+    if len(found) == 1:
+        return found[0]
+    # no message has the index's time: the time is what was damaged, and the record the offset
+    # points at, of the index's channel, is the one (its own time is the message's)
+    return at if not found and at is not None and at.channel_id == loc.channel_id else None
+
+
+def _record_at(data: bytes, pos: int):
+    """The Message record at ``pos`` of a decompressed chunk, or None where there is none."""
+    try:
+        opcode, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        if opcode != Opcode.MESSAGE or pos + 9 + length > len(data):
+            return None
+        return Message.read(ReadDataStream(io.BytesIO(data[pos + 9: pos + 9 + length])), length)
+    except Exception:  # noqa: BLE001 - whatever a damaged index points at
+        return None

@@ -279,6 +279,7 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
         for results in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
             group, measured = sent.popleft()
             for seg, (frames, _, checked) in zip(group, results):
+                _say_index_damage(reader, path, frames)
                 yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
 
     stages = tracked() if job.measure != "later" else _measured_later(run, job, tracked(), window, in_pool, n_segs)
@@ -288,6 +289,18 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             run.writer.call(run.ow.note_checked, checked)
             run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
         yield from frames
+
+
+def _say_index_damage(reader: Any, path: Any, frames: list[FrameInput]) -> None:
+    """A frame left out because the file's message index did not match its chunk there (damage
+    no CRC covers; the chunk itself reads, and its own damage is said where it is copied): said
+    as a warning of the log, so that the run counts as one on a damaged log."""
+    from uvs_cli.logs.mcap_index import INDEX_MISMATCH
+    from uvs_cli.logs.mcap_stream import SKIPPED_RECORDS
+
+    n = sum(1 for f in frames if f.status == "skipped" and f.reason == INDEX_MISMATCH)
+    if n:
+        reader.warn(f"{path}: {SKIPPED_RECORDS}: {n} frame(s) left out, {INDEX_MISMATCH}")
 
 
 def _group_size(index: int, n_segs: int, jobs: int) -> int:
