@@ -41,7 +41,10 @@ def test_a_chunk_with_a_damaged_length_field_is_read_where_the_index_says(tmp_pa
     damaged.write_bytes(bytes(blob))
     got, warnings = _read(damaged)
     assert got == sent, f"{len(got)} of {N} messages"          # every message, byte for byte, in order
-    assert [w for w in warnings if "damaged length field" in w and f"byte {at}" in w], warnings
+    if new_length != "one less":
+        assert [w for w in warnings if "damaged length field" in w and f"byte {at}" in w], warnings
+    # (one byte less: the chunk's own fields carry its true size, so the read lands where the next
+    # record begins by itself, and there is nothing to mend)
     assert not any("recovered" in w for w in warnings), warnings
 
 
@@ -101,3 +104,53 @@ def test_a_file_cut_inside_its_last_chunk_keeps_that_chunks_whole_records(tmp_pa
     assert 0.4 * len(sent) < len(got) < 0.75 * len(sent), len(got)
     assert any(f"recovered {len(got)} messages" in w and f"({len(got)} of them the whole records of the chunk"
                in w for w in warnings), warnings
+
+
+def test_a_damaged_first_chunk_loses_its_messages_only(tmp_path):
+    """The first chunk holds the file's schema and channel records; one whose CRC fails takes
+    them with it, but the summary names them again: every message of the other chunks is read
+    (uvs info once said nothing could be read)."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    at, length = _chunk_offsets(full)[0]
+    blob = bytearray(full.read_bytes())
+    blob[at + length - 20] ^= 0xFF                       # inside its compressed data
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert 0 < len(got) < N and got == sent[N - len(got):]
+    assert any("skipped a damaged chunk" in w for w in warnings), warnings
+
+
+def test_a_damaged_chunk_index_entry_is_not_followed(tmp_path):
+    """The summary's entry for a chunk gives a wrong length (the damage is in the index, not the
+    chunk): the chunk's own length lands on a record and the index's does not, so the index is
+    the one not trusted, and every message is read."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    at, length = _chunk_offsets(full)[1]
+    blob = bytearray(full.read_bytes())
+    entry = bytes(blob).rindex(struct.pack("<QQ", at, length))     # (chunk_start_offset, chunk_length)
+    struct.pack_into("<Q", blob, entry + 8, length + 5)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert got == sent, f"{len(got)} of {N}"
+    assert not any("recovered" in w or "skipped" in w for w in warnings), warnings
+
+
+def test_a_chunk_whose_inner_data_length_is_damaged_is_read_past(tmp_path):
+    """A chunk's inner 'records length' field made larger (its record length intact): the
+    stream reads past the chunk's end; the read goes on where the index says the chunk ends."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    at, _ = _chunk_offsets(full)[1]
+    blob = bytearray(full.read_bytes())
+    n = struct.unpack_from("<I", blob, at + 9 + 28)[0]              # the compression string's length
+    where = at + 9 + 32 + n                                          # its records' length (u64)
+    struct.pack_into("<Q", blob, where, struct.unpack_from("<Q", blob, where)[0] + 300)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert got == sent, f"{len(got)} of {N}: {warnings}"         # the chunk after it too
+    assert not any("skipped" in w for w in warnings), warnings

@@ -59,11 +59,16 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
     pending: deque = deque()
     data_ended = False      # the data section read to its end: whatever fails after is the summary
 
+    # the summary's channels and schemas, for messages whose own (in an earlier chunk, most
+    # often the first) were lost to damage: the file names them twice
+    known_ch = dict(summary.channels) if summary is not None and names_everything(summary) else {}
+    known_sch = dict(summary.schemas) if known_ch else {}
+
     def emit(rec):
-        ch = channels.get(rec.channel_id)
+        ch = channels.get(rec.channel_id) or known_ch.get(rec.channel_id)
         if ch is None or (topics is not None and ch.topic not in topics):
             return None
-        return raw_of(ch, schemas.get(ch.schema_id), rec)
+        return raw_of(ch, schemas.get(ch.schema_id) or known_sch.get(ch.schema_id), rec)
 
     def note(rec):
         if isinstance(rec, Schema):
@@ -148,6 +153,16 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                          + (f" ({part} of them the whole records of the chunk it cuts, whose CRC cannot be "
                             f"checked)" if part else ""))
                     break
+                if ci is not None and isinstance(rec, Chunk) and f.tell() != at + ci.chunk_length \
+                        and ci.chunk_length > 9 and not _record_starts(f, f.tell()) \
+                        and _record_starts(f, at + ci.chunk_length):
+                    # a chunk whose inner lengths are damaged ends elsewhere than its record says:
+                    # what it read is its CRC's to judge, and the read goes on where the index
+                    # says the chunk ends, not where the damage left the stream
+                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
+                    yield from drain(READ_AHEAD)
+                    records = stream_from(f, at + ci.chunk_length)
+                    continue
                 if isinstance(rec, Chunk):
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
@@ -201,14 +216,39 @@ def _messages_of(inner: list, note, emit) -> Iterator[RawMessage]:
             yield raw
 
 
+# what follows a chunk: its message indexes, another chunk, a schema, channel or message outside
+# chunks, attachments, metadata, the end of the data section
+_AFTER_CHUNK = {0x03, 0x04, 0x05, 0x06, 0x07, 0x09, 0x0C, 0x0F}
+
+
 def _damaged_length(f, at: int, ci) -> bool:
-    """Does the chunk record at byte ``at`` give a length other than its index entry's?"""
+    """Is the chunk record at byte ``at``'s own length field damaged: other than its index
+    entry's, landing where no record begins, while the entry's lands where one does? (Where the
+    record's own length lands on a record, the index entry is the damaged one, and is not
+    followed.)"""
     head = f.read(9)
     f.seek(at)
     if len(head) < 9:
         return False
     op, length = struct.unpack("<BQ", head)
-    return op == _CHUNK_OPCODE and 9 + length != ci.chunk_length
+    if op != _CHUNK_OPCODE or 9 + length == ci.chunk_length:
+        return False
+    return not _record_starts(f, at + 9 + length) and _record_starts(f, at + ci.chunk_length)
+
+
+def _record_starts(f, pos: int) -> bool:
+    """Whether a record that can follow a chunk begins at byte ``pos`` (its opcode, and a length
+    that fits in the file)."""
+    here = f.tell()
+    try:
+        size = f.seek(0, 2)
+        if pos + 9 > size:
+            return False
+        f.seek(pos)
+        op, length = struct.unpack("<BQ", f.read(9))
+        return op in _AFTER_CHUNK and pos + 9 + length <= size
+    finally:
+        f.seek(here)
 
 
 def _chunk_at(f, at: int):
