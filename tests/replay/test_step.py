@@ -269,3 +269,16 @@ def test_an_estimator_that_measured_no_frame_is_said(tmp_path, short_logs):
     used = replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "b.mcap", estimator="paper", jobs=0,
                                 calibration="per-frame"))
     assert not any("measured none of the frames" in w for w in used.warnings)
+
+
+def test_one_frame_that_lost_a_board_does_not_cost_its_segment_that_board(tmp_path):
+    """One JPEG of the approach bag damaged by a flipped byte (it decodes to half an image, one
+    board lost): that frame alone is invalid. The board was carried as lost to the segment's end:
+    ten frames of no_target from one bad image."""
+    blob = bytearray((ROOT / "fixtures" / "logs" / "approach.bag").read_bytes())
+    blob[2_499_798] ^= 0xFF                                   # inside the 80th image's JPEG data
+    bag = tmp_path / "damaged.bag"
+    bag.write_bytes(bytes(blob))
+    cfg = load_config(ROOT / "fixtures" / "configs" / "replay_approach.yaml")
+    summary = replay(ReplayOptions(log=bag, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert summary.frames == 101 and summary.invalid_by_status == {"no_target": 1}, summary.invalid_by_status

@@ -145,7 +145,10 @@ class TrackingFrontend:
     def _carry(self, gray: np.ndarray) -> FrameCorners | None:
         """Every corner of the last frame carried to this one, or None if any check fails."""
         last = self._last
-        if any(0 < len(b) < MIN_CORNERS for b in last.boards) or last.n_corners == 0:
+        # a board the last frame did not see is not carried into this one, where it may be back
+        # (a frame that decoded to half an image, an occlusion): this frame is detected, so
+        # one bad frame does not cost the rest of its segment a board
+        if any(len(b) < MIN_CORNERS for b in last.boards) or last.n_corners == 0:
             return None
         p0 = np.vstack([b.xy for b in last.boards if len(b)]).astype(np.float32).reshape(-1, 1, 2)
         # LK on the boards' neighbourhood only: its pyramids and image derivatives are most of
@@ -204,7 +207,9 @@ class TrackingFrontend:
         """Detection in the carried corners' region (with a margin for the outer markers), or
         the whole frame when that region holds fewer corners than the last frame had."""
         last = self._last
-        if self.roi and last is not None and last.n_corners:
+        # in the carried corners' region only while every board is among them: a board lost
+        # is looked for in the whole frame
+        if self.roi and last is not None and last.n_corners and all(len(b) for b in last.boards):
             box = self._roi(last, gray.shape)
             if box is not None:
                 x0, y0, x1, y1 = box
