@@ -250,7 +250,12 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     nan = frames[0].image.astype(np.float32) / 255.0
     nan[10, 20] = np.nan                                          # a driver's bad frame: its status
     bad = step.frame(nan, frames[0].stamp_ns)
-    assert bad.status == "bad_image" and bad.reason == "the image has 1 NaN pixel(s)" and not bad.valid
+    assert bad.status == "bad_image" and bad.reason == "the image has 1 NaN or inf pixel(s)" and not bad.valid
+    nan[10, 20] = np.inf                                          # inf alike: a status, not a UvsError
+    assert step.frame(nan, frames[0].stamp_ns).reason == "the image has 1 NaN or inf pixel(s)"
+    assert step.frame(np.full_like(nan, np.nan), frames[0].stamp_ns).status == "bad_image"   # no warning
+    with pytest.raises(UvsError, match="desired image: 1 NaN or inf pixel"):
+        ServoStep(cfg, nan)
     with pytest.raises(UvsError, match=r"h×w×3 \(BGR\) or h×w×4 \(BGRA\)"):
         step.frame(np.zeros((4, 4, 2), np.uint8), frames[0].stamp_ns)
     assert step.frame(frames[0].image, frames[0].stamp_ns + 33_000_000).valid   # and it goes on

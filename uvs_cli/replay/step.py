@@ -80,11 +80,20 @@ def image_array(image: Any, what: str) -> np.ndarray:
         # convention the detector could follow: read as they are, they find no target
         raise UvsError(f"{what}: integer pixels must be uint8 or uint16, got dtype {image.dtype}: "
                        f"pass image.astype(np.uint8) (values 0..255) or float pixels in 0..1")
-    if image.dtype.kind == "f" and image.size and float(np.nanmax(image)) > 1.0 + 1e-6:
-        # float pixels are read as 0..1 (OpenCV's convention): 0..255 would be all white
-        raise UvsError(f"{what}: float pixels must be in 0..1 (these reach {float(np.nanmax(image)):g}): "
-                       f"pass uint8 (image.astype(np.uint8)) or divide by 255")
+    if image.dtype.kind == "f":
+        # float pixels are read as 0..1 (OpenCV's convention): 0..255 would be all white. The
+        # range is judged on the finite pixels: a NaN or inf one is what a frame holds (its
+        # status), not how the frames are given
+        finite = image[np.isfinite(image)]
+        if finite.size and float(finite.max()) > 1.0 + 1e-6:
+            raise UvsError(f"{what}: float pixels must be in 0..1 (these reach {float(finite.max()):g}): "
+                           f"pass uint8 (image.astype(np.uint8)) or divide by 255")
     return image
+
+
+def non_finite(image: np.ndarray) -> int:
+    """How many pixels of a float image are NaN or inf (0 for integer pixels)."""
+    return int(np.count_nonzero(~np.isfinite(image))) if image.dtype.kind == "f" else 0
 
 
 @dataclass(frozen=True)
@@ -200,6 +209,8 @@ class ServoStep:
         desired = image_array(desired, "desired image")
         if desired.size == 0:
             raise UvsError(f"desired image: the image is empty ({desired.shape[1]}x{desired.shape[0]} px)")
+        if non_finite(desired):     # every frame is measured against it: no frame could be trusted
+            raise UvsError(f"desired image: {non_finite(desired)} NaN or inf pixel(s)")
         gray = to_gray(desired)
         corners = kind_of(target).detect(gray)
         try:
@@ -292,10 +303,10 @@ class ServoStep:
         if image.size == 0:
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
                               reason=f"the image is empty ({image.shape[1]}x{image.shape[0]} px)")
-        if image.dtype.kind == "f" and np.isnan(image).any():
+        if non_finite(image):
             # what one frame holds (a driver's bad frame), not how the frames are given
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE,
-                              reason=f"the image has {int(np.isnan(image).sum())} NaN pixel(s)")
+                              reason=f"the image has {non_finite(image)} NaN or inf pixel(s)")
         try:
             gray = to_gray(image)
             size = (int(gray.shape[1]), int(gray.shape[0]))
