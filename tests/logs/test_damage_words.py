@@ -84,7 +84,16 @@ def test_compressed_data_that_does_not_decompress(decompress, words):
 def test_other_failures_keep_their_own_first_line():
     assert reason_of(ValueError("not a valid MCAP file, invalid magic: b'abc'\nmore")) == \
         "not a valid MCAP file, invalid magic: b'abc'"
-    assert reason_of(KeyError()) == "KeyError"
+    assert reason_of(OSError("no space left on device")) == "no space left on device"
+
+
+def test_rosbags_failures_on_a_damaged_bag_in_words():
+    """What rosbags raises on a ROS 1 bag's damaged records (a bare KeyError of a connection id,
+    an AssertionError, its own words) is said as damage."""
+    assert reason_of(KeyError(253)) == "a record refers to something the file does not hold (a connection, a field): damaged"
+    assert reason_of(AssertionError()) == "a record does not read as one: damaged"
+    assert reason_of(ValueError("Expected to find message data.")) == \
+        "a message record has no data where its header says: damaged"
 
 
 def test_a_cut_log_warns_in_those_words(tmp_path, mcap_bytes):

@@ -219,7 +219,15 @@ class Scan:
                 body = data if plain else _inflate(fields, data)
                 walk = _records_past_damage(body, counts) if plain and whole else _records(body)
                 for f, d in walk:
-                    yield from inner(f, d)
+                    op = f.get("op", b"\x00")[0]
+                    try:
+                        got = list(inner(f, d))
+                    except (KeyError, struct.error, IndexError):
+                        got = None          # its header's fields do not read: damaged
+                    if got or (got is not None and op == OP_CONNECTION):
+                        yield from got
+                    else:               # a message of no known connection, a record of no kind a
+                        self.skipped_records += 1      # chunk holds: its header is damaged
             except Exception:  # noqa: BLE001 - damaged inside (bz2 and lz4 raise kinds of their own)
                 if whole:               # the rest of it lost
                     self.skipped += 1

@@ -63,6 +63,12 @@ def _damage_words(exc: Exception) -> str:
         return "a record header's field sizes are damaged"
     if "Invalid data stream" in text:       # bz2's words (a ROS 1 bag's bz2 chunk)
         return "its bz2-compressed data does not decompress"
+    if "Expected to find message data" in text:      # rosbags', on a ROS 1 message record
+        return "a message record has no data where its header says: damaged"
+    if isinstance(exc, KeyError):
+        return "a record refers to something the file does not hold (a connection, a field): damaged"
+    if isinstance(exc, AssertionError):
+        return "a record does not read as one: damaged"
     if isinstance(exc, UnicodeDecodeError):
         return "a name or text field is not UTF-8: damaged"
     return ""
