@@ -54,13 +54,15 @@ def test_a_log_that_damage_cut_short_is_no_pass(tmp_path, short_logs):
     logs.mkdir()
     whole = (LOGS / "approach.mcap").read_bytes()
     (logs / "cut.mcap").write_bytes(whole[:len(whole) // 2])
+    (logs / "early.mcap").write_bytes(whole[:20000])          # nothing of the image topic left
     with open(LOGS / "approach.mcap", "rb") as f:
         chunk = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)[1]
     flipped = bytearray(whole)
     struct.pack_into("<Q", flipped, chunk + 1, struct.unpack_from("<Q", flipped, chunk + 1)[0] | (1 << 60))
     (logs / "flipped.mcap").write_bytes(bytes(flipped))
     out = tmp_path / "out"
-    r = _batch(logs / "cut.mcap", logs / "flipped.mcap", short_logs(), "-c", CONFIG, "-o", out, "-j", "2")
+    r = _batch(logs / "cut.mcap", logs / "flipped.mcap", logs / "early.mcap", short_logs(), "-c", CONFIG, "-o", out,
+               "-j", "2")
     assert r.returncode == 1, r.stdout + r.stderr
     rows = _rows(out)
     assert rows["cut.mcap"]["status"] == "damaged_input" and rows["cut.mcap"]["out"].endswith("cut.uvs.mcap")
@@ -68,9 +70,11 @@ def test_a_log_that_damage_cut_short_is_no_pass(tmp_path, short_logs):
     line = [x for x in r.stdout.splitlines() if x.startswith("damaged_input: ")]
     assert len(line) == 1 and "cut.mcap: truncated or damaged MCAP" in line[0], r.stdout
     assert line[0].count("cut.mcap") == 1, line            # the log named once, as given
+    early = [x for x in r.stdout.splitlines() if "early.mcap" in x and x.startswith(("failed: ", "below_min_valid: "))]
+    assert len(early) == 1 and early[0].count("early.mcap") == 1, r.stdout
     summary = json.loads((out / "batch.json").read_text())
     damaged = {x["log"].rsplit("/", 1)[-1]: x["input_damaged"] for x in summary["results"]}
-    assert damaged == {"cut.mcap": True, "flipped.mcap": False, "approach.mcap": False}
+    assert damaged["cut.mcap"] and not damaged["flipped.mcap"] and not damaged["approach.mcap"]
 
 
 @pytest.mark.slow  # three batches of the golden fixtures; CI runs it

@@ -114,15 +114,28 @@ def _print_batch(outcome: Any) -> None:
         if r.status != "ok":
             detail = one_line(r.error or r.golden_diff or f"{r.valid}/{r.frames} frames valid, below --min-valid")
             if r.status == "below_min_valid":
-                detail = f"{r.valid}/{r.frames} frames valid, below --min-valid"
+                detail = (f"{r.valid}/{r.frames} frames valid, below --min-valid" if r.frames
+                          else "no frame could be read on the image topic" + _said(r.warnings))
             elif r.status == "damaged_input":
                 detail = _damage(r.warnings, r.log)
-            detail = _as_given(detail, r.log)
+            detail = _as_given(_without_name(detail, r.log), r.log)
             line = f"{r.status}: {detail}" if detail.startswith(r.log) else f"{r.status}: {r.log}: {detail}"
             con.print(line, markup=False, highlight=False)
     counts = ", ".join(f"{n} {k}" for k, n in outcome.summary["counts"].items())
     n = len(outcome.results)
     con.print(f"{n} log{'s' if n != 1 else ''}: {counts}; wrote {outcome.summary['out_dir']}/batch.csv, batch.json")
+
+
+def _without_name(detail: str, log: str) -> str:
+    """``detail`` without a leading "<the log's file, as the worker had it>: " (the line names
+    the log as given, once)."""
+    name, sep, rest = detail.partition(": ")
+    return rest if sep and Path(name).name == Path(log).name and name != log else detail
+
+
+def _said(warnings: list[str]) -> str:
+    """The first of a log's warnings, to say why nothing could be read ("" without one)."""
+    return f" ({one_line(warnings[0])})" if warnings else ""
 
 
 def _damage(warnings: list[str], log: str) -> str:
@@ -132,10 +145,7 @@ def _damage(warnings: list[str], log: str) -> str:
     from uvs_cli.logs.mcap_stream import LOST_MESSAGES
 
     lost = [w for w in warnings if any(words in w for words in LOST_MESSAGES)]
-    said = one_line(lost[0]) if lost else "damage cost messages of the log"
-    name, sep, rest = said.partition(": ")
-    if sep and Path(name).name == Path(log).name:
-        said = rest
+    said = _without_name(one_line(lost[0]) if lost else "damage cost messages of the log", log)
     return said + (f" (and {len(lost) - 1} more such warning(s) in batch.json)" if len(lost) > 1 else "")
 
 
