@@ -129,3 +129,24 @@ def test_a_damaged_message_index_costs_nothing(tmp_path, what, change):
     assert got.frames == ref.frames == 101 and got.valid == ref.valid
     r = diff_outputs(tmp_path / "ref.mcap", tmp_path / "got.mcap")
     assert r.equal, r.message
+
+
+def test_a_damaged_header_length_keeps_every_input_message_in_the_output(tmp_path):
+    """The approach log with its header record's length damaged (a flipped byte): the replay's
+    copy of the input goes on at the first chunk it has not copied, so OUT holds every input
+    message, and the derived channels equal those of the intact log."""
+    from uvs_cli import ReplayOptions, replay
+    from uvs_cli.diff import diff_outputs
+
+    log = ROOT / "fixtures" / "logs" / "approach.mcap"
+    cfg = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+    blob = bytearray(log.read_bytes())
+    blob[9] ^= 0xFF
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "ref.mcap", jobs=1))
+    replay(ReplayOptions(log=damaged, config=cfg, out=tmp_path / "got.mcap", jobs=1))
+    topics = lambda p: sorted((r.topic, r.log_time, r.data) for r in open_log(p).iter_raw()   # noqa: E731
+                              if not r.topic.startswith("/uvs/"))
+    assert topics(tmp_path / "got.mcap") == topics(log)
+    assert diff_outputs(tmp_path / "ref.mcap", tmp_path / "got.mcap").equal

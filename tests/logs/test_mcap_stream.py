@@ -154,3 +154,19 @@ def test_a_chunk_whose_inner_data_length_is_damaged_is_read_past(tmp_path):
     got, warnings = _read(damaged)
     assert got == sent, f"{len(got)} of {N}: {warnings}"         # the chunk after it too
     assert not any("skipped" in w for w in warnings), warnings
+
+
+def test_a_damaged_header_length_does_not_carry_the_read_past_the_first_chunk(tmp_path):
+    """The header record's length made larger: the read lands inside the first chunk and fails
+    there; it goes on at the first chunk not read yet, not at the next one after where it
+    failed (which lost the first chunk's messages)."""
+    full = tmp_path / "full.mcap"
+    sent = write_long(full)
+    blob = bytearray(full.read_bytes())
+    first, _ = _chunk_offsets(full)[0]
+    length = struct.unpack_from("<Q", blob, 9)[0]
+    struct.pack_into("<Q", blob, 9, length + (first - 8) + 40)     # into the first chunk
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    got, warnings = _read(damaged)
+    assert got == sent, f"{len(got)} of {N}: {warnings}"

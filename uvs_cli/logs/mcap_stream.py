@@ -111,6 +111,7 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
     try:
         with open(path, "rb") as f:
             records = stream_from(f, None)
+            last_chunk, tried = -1, set()      # where the last chunk read begins; chunks resumed at
             while True:
                 at = f.tell()       # the next record's first byte (mcap's stream reads unbuffered)
                 ci = chunk_at.get(at)
@@ -123,6 +124,7 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     warn(f"{path}: the chunk at byte {at} has a damaged length field; its length in the "
                          f"file's index was used" + ("" if chunk is not None else ", and the chunk is lost")
                          + f" (the messages from {iso_utc(ci.message_start_time)})")
+                    last_chunk = max(last_chunk, at)
                     if chunk is not None:
                         pending.append((chunk, pool.submit(inflate_chunk, chunk, validate_crcs)))
                         yield from drain(READ_AHEAD)
@@ -134,7 +136,12 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    later = [c for c in chunk_at if c > at]
+                    # the next chunk the index knows that the read has not reached: after the
+                    # last chunk read, not after where the damage left the stream (a damaged
+                    # length before a chunk can have carried the read past its start)
+                    later = [c for c in chunk_at if c > last_chunk and c not in tried]
+                    if later:
+                        tried.add(min(later))
                     if later and not data_ended:
                         # a damaged record between chunks: go on at the next chunk the index knows
                         warn(f"{path}: {SKIPPED_RECORDS} at byte {at} ({reason_of(exc)}); read on "
@@ -159,11 +166,13 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     # a chunk whose inner lengths are damaged ends elsewhere than its record says:
                     # what it read is its CRC's to judge, and the read goes on where the index
                     # says the chunk ends, not where the damage left the stream
+                    last_chunk = max(last_chunk, at)
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
                     records = stream_from(f, at + ci.chunk_length)
                     continue
                 if isinstance(rec, Chunk):
+                    last_chunk = max(last_chunk, at)
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
                 elif isinstance(rec, (Message, Schema, Channel)):

@@ -141,6 +141,8 @@ class Splicer:
         self._f.seek(p.data_start)
         self.count = 0
         self.checked: dict[int, str] = {}  # chunk offset -> '' or why damaged, by the frame readers
+        self._last_chunk = -1               # where the last chunk copied begins
+        self._tried: set[int] = set()       # chunks the copy went on at, past damage
 
     def note_checked(self, checked: dict[int, str]) -> None:
         """Chunks whose CRC the replay's frame readers checked already (offset -> '' when
@@ -170,13 +172,19 @@ class Splicer:
                           f"its length in the file's index was used (its messages read intact)")
             elif pos + 9 + length > self.p.data_end:
                 # a damaged length of another record: go on at the next chunk the summary knows
-                after = [c for c in self.chunks if c > pos]
+                # that the copy has not reached (after the last chunk copied, not after where
+                # the damage left it: a damaged length before a chunk can have carried it past)
+                after = [c for c in self.chunks if c > self._last_chunk and c not in self._tried]
+                if after:
+                    self._tried.add(min(after))
                 self.warn(f"{self.p.path}: {SKIPPED_RECORDS} at byte {pos} (a record length "
                           f"beyond the data's end)")
                 self.pos = min(after) if after else end
                 f.seek(self.pos)
                 continue
             self.pos = pos + 9 + length
+            if op == Opcode.CHUNK:
+                self._last_chunk = max(self._last_chunk, pos)
             if op == Opcode.CHUNK and self.checked.get(pos) == "" and ci is not None:
                 self.copied.update(self.p.per_chunk.get(pos, {}))
                 self.kept_times += self.p.times.get(pos, [])
