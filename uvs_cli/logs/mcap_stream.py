@@ -160,18 +160,13 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                          + (f" ({part} of them the whole records of the chunk it cuts, whose CRC cannot be "
                             f"checked)" if part else ""))
                     break
-                if ci is not None and isinstance(rec, Chunk) and f.tell() != at + ci.chunk_length \
-                        and ci.chunk_length > 9 and not _record_starts(f, f.tell()) \
-                        and _record_starts(f, at + ci.chunk_length):
+                if isinstance(rec, Chunk):
                     # a chunk whose inner lengths are damaged ends elsewhere than its record says:
                     # what it read is its CRC's to judge, and the read goes on where the index
                     # says the chunk ends, not where the damage left the stream
-                    last_chunk = max(last_chunk, at)
-                    pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
-                    yield from drain(READ_AHEAD)
-                    records = stream_from(f, at + ci.chunk_length)
-                    continue
-                if isinstance(rec, Chunk):
+                    if ci is not None and ci.chunk_length > 9 and f.tell() != at + ci.chunk_length \
+                            and not _record_starts(f, f.tell()) and _record_starts(f, at + ci.chunk_length):
+                        records = stream_from(f, at + ci.chunk_length)
                     last_chunk = max(last_chunk, at)
                     pending.append((rec, pool.submit(inflate_chunk, rec, validate_crcs)))
                     yield from drain(READ_AHEAD)
