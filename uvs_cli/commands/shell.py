@@ -80,7 +80,8 @@ app = typer.Typer(
         "Robust adaptive uncalibrated visual servoing (Hu, MacKunis, Gans, Dixon) replayed "
         "offline over MCAP / ROS 1 / ROS 2 image logs.\n\n"
         "Exit codes: 0 ok, 1 a check failed (diff, --check, a replay or batch with too few valid "
-        "frames: --min-valid, or a camera estimate outside the bounds: --strict-bounds), 2 bad usage or input, "
+        "frames: --min-valid, or a camera estimate outside the bounds: --strict-bounds; a batch log that "
+        "damage cost messages), 2 bad usage or input, "
         "3 internal error (a bug: rerun with --debug and report the traceback) or a worker killed, "
         "130 interrupted, 141 stdout closed early, 143 terminated."
     ),
