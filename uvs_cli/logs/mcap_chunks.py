@@ -160,6 +160,19 @@ def cut_chunk(body: bytes):
                  uncompressed_crc=0, uncompressed_size=whole)
 
 
+def resume_at(starts, last_chunk: int, tried: set[int]) -> int | None:
+    """Where a read (or the copy of the input) goes on past damage: the first of the chunk
+    ``starts`` the file's index knows that it has not reached, after ``last_chunk`` (where the
+    last chunk it took begins), not after where the damage left it (a damaged length before a
+    chunk can have carried it past that chunk's start); each start once (``tried``, updated), so
+    it always moves on. None when there is none."""
+    later = [c for c in starts if c > last_chunk and c not in tried]
+    if not later:
+        return None
+    tried.add(min(later))
+    return min(later)
+
+
 def names_everything(summary) -> bool:
     """Does the summary hold the channel (and schema) record of every message it counts or
     indexes? Without statistics or message indexes nothing says which channels exist: no."""

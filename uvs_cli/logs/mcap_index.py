@@ -135,16 +135,9 @@ def _chunk_records(f, ci: ChunkIndex, validate_crc: bool) -> bytes:
 
 def _read(f, summary, e: IndexEntry, validate_crc: bool) -> RawMessage:
     data = _chunk_records(f, e.chunk, validate_crc)
-    try:
-        opcode, length = data[e.offset], struct.unpack_from("<Q", data, e.offset + 1)[0]
-        if opcode != Opcode.MESSAGE:
-            raise ValueError(f"opcode {opcode} at the indexed offset")
-        body = data[e.offset + 9: e.offset + 9 + length]
-        rec = Message.read(ReadDataStream(io.BytesIO(body)), length)
-    except Exception:  # noqa: BLE001 - an index that does not match its chunk
-        raise _NoAnswer from None
-    if (rec.channel_id, rec.log_time) != (e.channel_id, e.log_time):
-        raise _NoAnswer
+    rec = _record_at(data, e.offset)
+    if rec is None or (rec.channel_id, rec.log_time) != (e.channel_id, e.log_time):
+        raise _NoAnswer         # an index that does not match its chunk: the log is read
     ch = summary.channels[rec.channel_id]
     return raw_of(ch, summary.schemas.get(ch.schema_id), rec)
 

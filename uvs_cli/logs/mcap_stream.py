@@ -14,7 +14,8 @@ import struct
 from pathlib import Path
 from typing import Callable, Iterator
 
-from .mcap_chunks import RawMessage, chunks_overlap, cut_chunk, inflate_chunk, names_everything, raw_of, reason_of
+from .mcap_chunks import (RawMessage, chunks_overlap, cut_chunk, inflate_chunk, names_everything, raw_of, reason_of,
+                          resume_at)
 from .times import iso_utc
 
 __all__ = ["CUT_SHORT", "SKIPPED_CHUNK", "SKIPPED_RECORDS", "PASSED_OVER", "LOST_MESSAGES", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
@@ -136,17 +137,12 @@ def iter_mcap(path: Path, topics: set[str] | None, warn: Callable[[str], None],
                     break
                 except (McapError, EOFError, struct.error, ValueError, OSError, MemoryError, KeyError) as exc:
                     yield from drain(0)
-                    # the next chunk the index knows that the read has not reached: after the
-                    # last chunk read, not after where the damage left the stream (a damaged
-                    # length before a chunk can have carried the read past its start)
-                    later = [c for c in chunk_at if c > last_chunk and c not in tried]
-                    if later:
-                        tried.add(min(later))
-                    if later and not data_ended:
+                    later = resume_at(chunk_at, last_chunk, tried)
+                    if later is not None and not data_ended:
                         # a damaged record between chunks: go on at the next chunk the index knows
                         warn(f"{path}: {SKIPPED_RECORDS} at byte {at} ({reason_of(exc)}); read on "
                              f"from the next chunk in the file's index")
-                        records = stream_from(f, min(later))
+                        records = stream_from(f, later)
                         continue
                     if data_ended:
                         warn(f"{path}: the MCAP's summary (its index, after the messages) is cut short or "

@@ -30,6 +30,7 @@ from typing import Callable
 
 from mcap.opcode import Opcode
 
+from .mcap_chunks import resume_at
 from .mcap_index import indexed_entries
 from .mcap_stream import SKIPPED_CHUNK, SKIPPED_RECORDS
 from .times import iso_utc
@@ -172,14 +173,11 @@ class Splicer:
                           f"its length in the file's index was used (its messages read intact)")
             elif pos + 9 + length > self.p.data_end:
                 # a damaged length of another record: go on at the next chunk the summary knows
-                # that the copy has not reached (after the last chunk copied, not after where
-                # the damage left it: a damaged length before a chunk can have carried it past)
-                after = [c for c in self.chunks if c > self._last_chunk and c not in self._tried]
-                if after:
-                    self._tried.add(min(after))
+                # that the copy has not reached, as the read does
+                after = resume_at(self.chunks, self._last_chunk, self._tried)
                 self.warn(f"{self.p.path}: {SKIPPED_RECORDS} at byte {pos} (a record length "
                           f"beyond the data's end)")
-                self.pos = min(after) if after else end
+                self.pos = after if after is not None else end
                 f.seek(self.pos)
                 continue
             self.pos = pos + 9 + length
