@@ -142,9 +142,9 @@ def _damage(warnings: list[str], log: str) -> str:
     """What damage cost a log, from its replay's warnings (the reader's words, without the
     file's name as the worker had it: the line names the log as given), for the line of a
     damaged_input log."""
-    from uvs_cli.logs.mcap_stream import LOST_MESSAGES
+    from uvs_cli.logs.mcap_stream import says_messages_lost
 
-    lost = [w for w in warnings if any(words in w for words in LOST_MESSAGES)]
+    lost = [w for w in warnings if says_messages_lost(w)]
     said = _without_name(one_line(lost[0]) if lost else "damage cost messages of the log", log)
     return said + (f" (and {len(lost) - 1} more such warning(s) in batch.json)" if len(lost) > 1 else "")
 

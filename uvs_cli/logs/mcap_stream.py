@@ -18,7 +18,7 @@ from .mcap_chunks import (RawMessage, chunks_overlap, cut_chunk, inflate_chunk, 
                           resume_at)
 from .times import iso_utc
 
-__all__ = ["CUT_SHORT", "SKIPPED_CHUNK", "SKIPPED_RECORDS", "PASSED_OVER", "LOST_MESSAGES", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
+__all__ = ["CUT_SHORT", "SKIPPED_CHUNK", "SKIPPED_RECORDS", "PASSED_OVER", "LOST_MESSAGES", "says_messages_lost", "READ_AHEAD", "iter_mcap", "iter_mcap_merged", "overlapping"]
 
 # in the warning of a log whose reading stopped at damage, after the count of messages recovered
 # (LogReader.cut_short looks for it)
@@ -28,6 +28,11 @@ SKIPPED_CHUNK = "skipped a damaged chunk"
 SKIPPED_RECORDS = "skipped damaged records"
 PASSED_OVER = "were passed over"
 LOST_MESSAGES = (CUT_SHORT, SKIPPED_CHUNK, SKIPPED_RECORDS, PASSED_OVER)
+
+
+def says_messages_lost(warning: str) -> bool:
+    """Whether a reader's warning says damage cost messages (LOST_MESSAGES)."""
+    return any(words in warning for words in LOST_MESSAGES)
 READ_AHEAD = 1  # chunks decompressed + CRC-checked ahead in a thread (2 measured no faster)
 _CHUNK_OPCODE = 0x06
 

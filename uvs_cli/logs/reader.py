@@ -23,7 +23,8 @@ from ..errors import LogError
 from ..status import DesiredKind
 from .images import BAD, OK, image_kind, parse_image_message, pixels
 from .mcap_chunks import RawMessage, at_or_after, reason_of
-from .sources import (BAG_MAGIC, CUT_SHORT, LOST_MESSAGES, MCAP_MAGIC, Bag1Source, McapSource, TopicInfo, bag2_source,
+from .mcap_stream import says_messages_lost
+from .sources import (BAG_MAGIC, CUT_SHORT, MCAP_MAGIC, Bag1Source, McapSource, TopicInfo, bag2_source,
                       close_source)
 
 __all__ = ["Frame", "TopicInfo", "LogReader", "open_log", "decode_image", "frame_of", "family_of"]
@@ -133,7 +134,7 @@ class LogReader:
         passed over): what is read is a part of what was recorded. Damage that cost nothing (a
         chunk read by its index entry, a summary cut after the messages) is not. Known once read
         to the end."""
-        return any(words in w for w in self.warnings for words in LOST_MESSAGES)
+        return any(says_messages_lost(w) for w in self.warnings)
 
     @property
     def mcap_path(self) -> Path | None:

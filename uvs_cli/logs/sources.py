@@ -7,7 +7,6 @@ with a CRC error is skipped, each with a warning; a damaged bag is read up to th
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -17,12 +16,11 @@ import yaml
 from ..errors import LogError
 from ..files import IMAGE_SUFFIXES
 from .images import image_kind
-from .mcap_chunks import RawMessage, names_everything, raw_of, reason_of
-from .mcap_stream import CUT_SHORT, LOST_MESSAGES, PASSED_OVER, iter_mcap, iter_mcap_merged, overlapping
+from .mcap_chunks import RawMessage, names_everything, reason_of
+from .mcap_stream import CUT_SHORT, PASSED_OVER, iter_mcap, iter_mcap_merged, overlapping
 from .schemas import schema_record, short_name
-from .times import iso_utc
 
-__all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "LOST_MESSAGES", "READ_AHEAD", "TopicInfo", "McapSource", "Bag1Source",
+__all__ = ["MCAP_MAGIC", "BAG_MAGIC", "CUT_SHORT", "TopicInfo", "McapSource", "Bag1Source",
            "Bag2RosbagsSource", "bag2_source", "check_magic", "close_source"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
