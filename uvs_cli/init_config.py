@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError, already_exists
 from uvs_cli.files import missing_folder, write_text
@@ -111,7 +112,7 @@ def _sample_grays(reader: LogReader, topic: str, n: int) -> list[np.ndarray]:
     from uvs_cli.vision.detect import to_gray
 
     count = next(t.count for t in reader.topics() if t.topic == topic)
-    want = set(np.unique(np.linspace(0, max(count - 1, 0), min(n, count)).round().astype(int)).tolist())
+    want = set(unique(np.linspace(0, max(count - 1, 0), min(n, count)).round().astype(int)).tolist())
     out = []
     k = 0
     for raw in reader.iter_raw():

@@ -94,8 +94,9 @@ def rank_one_scale_many(Ms: FloatArray, lam0: "list[float] | None" = None) -> li
     k = len(M)
     out: list[RankOneScale | None] = [None] * k
     # a matrix with a non-finite entry has no λ (nan, not converged) and leaves the rest alone
-    live = np.flatnonzero(np.all(np.isfinite(M), axis=(1, 2)))
-    for i in np.setdiff1d(np.arange(k), live):
+    finite = np.all(np.isfinite(M), axis=(1, 2))
+    live = np.flatnonzero(finite)
+    for i in np.flatnonzero(~finite):
         out[i] = RankOneScale(float("nan"), float("nan"), 0, False)
     if lam0 is None:
         lam = np.sort(np.linalg.eigvals(M[live]).real, axis=1)[:, 1]

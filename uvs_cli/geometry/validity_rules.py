@@ -21,7 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..status import Status
-from .arrays import BoolArray, FloatArray, IntArray
+from .arrays import BoolArray, FloatArray, IntArray, median_rows
 from .rbar import rbar_from_vanishing_points_batch
 from .validity import (EIG_TOL_FALLBACK, MARGIN, P_FALSE, RESIDUAL_FLOOR_PX, SIGMA_FLOOR_PX,
                        SIGMA_MAX_PX, SIGMA_PRIOR_PX, Z, Verdict, chi2_quantile, det1, eigen_defects,
@@ -215,7 +215,7 @@ def _check_stack(st: _Stack) -> list[Verdict]:
     if n >= 3:
         with np.errstate(divide="ignore", invalid="ignore"):
             # robust: the median of 2-D residual norms is σ √(2 ln 2), and one bad corner cannot move it
-            sh = np.median(st.rho, axis=1) / np.sqrt(2 * np.log(2)) * np.sqrt(2 * n / np.maximum(st.dof, 1))
+            sh = median_rows(st.rho) / np.sqrt(2 * np.log(2)) * np.sqrt(2 * n / np.maximum(st.dof, 1))
         sigma_hat = np.where(measured, sh, np.nan)
     sigma = np.where(measured, np.maximum(sigma_hat, st.sigma_floor), np.maximum(SIGMA_PRIOR_PX, st.sigma_floor))
     X = det1(st.T_d @ st.rbar @ np.linalg.inv(st.T_d))

@@ -49,7 +49,7 @@ TRACK_ENV = "UVS_TRACK"  # "0": detect every frame (the detect-then-fill-in repl
 # rosbags builds its ROS 2 store from the older distributions' modules, and measure() pulls in
 # numpy.ma). A module missing here is only imported later, never an error.
 WORKER_PRELOAD = ("uvs_cli.replay.frames", "rosbags.typesys.stores.ros2_humble",
-                  "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives", "numpy.ma")
+                  "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives")
 
 
 def tracking_enabled(option: bool | None = None) -> bool:

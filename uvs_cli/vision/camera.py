@@ -27,6 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.vision.detect import FrameCorners
 from uvs_cli.vision.estimators import KNOWN_CAMERA, measure_many
 from uvs_cli.vision.features import board_homographies
@@ -246,7 +247,7 @@ def fit_views(views: Sequence[CameraView], most: int = MAX_FIT_VIEWS) -> tuple[l
     seen = [v for v in views if v.boards]
     if len(seen) <= most:
         return list(views), 1.0
-    pick = np.unique(np.round(np.linspace(0, len(seen) - 1, most)).astype(int))
+    pick = unique(np.round(np.linspace(0, len(seen) - 1, most)).astype(int))
     return [seen[i] for i in pick], len(seen) / len(pick)
 
 

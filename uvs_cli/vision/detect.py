@@ -13,6 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import BoardSpec, Target, cv_board
 
@@ -157,7 +158,7 @@ def explain_missing_target(target: Target, gray: np.ndarray) -> str:
         ids = found[spec.dictionary]
         on_boards += int(np.sum((ids >= spec.first_marker_id) & (ids < spec.first_marker_id + spec.n_markers)))
     if on_boards == 0:
-        ids = np.unique(np.concatenate([v for v in found.values() if len(v)]))
+        ids = unique(np.concatenate([v for v in found.values() if len(v)]))
         ranges = ", ".join(f"{s.name}: {s.first_marker_id}..{s.first_marker_id + s.n_markers - 1}"
                            for s in target.boards)
         return (f"markers of {' / '.join(wanted)} found (ids {_id_span(ids)}), but none with the ids of the "

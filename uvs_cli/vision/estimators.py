@@ -45,6 +45,7 @@ from typing import Any, Callable, Generator, Sequence
 
 import numpy as np
 
+from uvs_cli.geometry.arrays import intersect, unique
 from uvs_cli.geometry.batched import drive
 from uvs_cli.geometry.depth import (RankOneRequest, RankOneScale, alpha_of, depth_system,
                                     rank_one_scale_many)
@@ -98,7 +99,7 @@ def _four_points(target: Target, corners: BoardCorners, H: np.ndarray | None) ->
 def _naive_vp(corners: BoardCorners, spec, axis: str) -> np.ndarray | None:
     idx = spec.line_index(corners.ids, axis)
     lines = []
-    for k in np.unique(idx):
+    for k in unique(idx):
         pts = corners.xy[idx == k]
         if len(pts) < 2:
             continue
@@ -437,7 +438,7 @@ def _with_depth(target, cur, des, rbar, pts, pts_des, vps, lines, quality, estim
     geometry.depth.depth_ratios, its λ asked for (RankOneRequest) and sent back by the driver."""
     bi, ids = target.coplanar
     c, d = cur.boards[bi], des.boards[bi]
-    common = np.intersect1d(c.ids, d.ids)
+    common = intersect(c.ids, d.ids)
     if len(common) < 4:
         return _fail(Status.NO_TARGET, quality, estimator, lines, pts, pts_des, vps)
     _, xy_c = c.lookup(common)

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.geometry.depth import depth_ratios, rigid_transfer_px
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
@@ -142,7 +143,7 @@ def _line_points(spec: Any, H: np.ndarray, axis: str) -> list[np.ndarray]:
     along = {"rows": col, "cols": row, "diag": col, "antidiag": col}[axis]
     xy = lattice(spec, H).xy
     out = []
-    for k in np.unique(key):
+    for k in unique(key):
         on = np.flatnonzero(key == k)
         if len(on) >= 2:
             out.append(xy[on[np.argsort(along[on])]])

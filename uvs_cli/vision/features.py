@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.geometry.homography import dlt_from_many, normalize_h
 from uvs_cli.geometry.lines import common_point
 from uvs_cli.geometry.lsq import levenberg_marquardt, levenberg_marquardt_batch
@@ -64,7 +65,7 @@ def fit_family(spec: BoardSpec, corners: BoardCorners, axis: str, weighted: bool
     along = spec.corner_xy(corners.ids) @ spec.axis_direction(axis)
     rows, lines, segs, sq_res, n_res = [], [], [], 0.0, 0
     line_points: list[np.ndarray] = []
-    for k in np.unique(idx):
+    for k in unique(idx):
         sel = np.flatnonzero(idx == k)
         if len(sel) < 2:
             continue

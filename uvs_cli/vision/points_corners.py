@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from uvs_cli.geometry.arrays import unique
 
 __all__ = ["half_windows", "recentre", "snap_to_corners", "same_corner", "SUBPIX_HALF_MAX", "SUBPIX_MAX_SHIFT",
            "CLICK_MAX_PX", "CLICK_AMBIGUOUS_PX", "CORNER_QUALITY", "SAME_CORNER_PX"]
@@ -37,7 +38,7 @@ def _subpix(gray: np.ndarray, xy: np.ndarray, half) -> np.ndarray:
     xy = np.asarray(xy, float).reshape(-1, 2)
     half = np.broadcast_to(np.asarray(half, int), (len(xy),))
     out = xy.copy()
-    for h in np.unique(half):
+    for h in unique(half):
         sel = half == h
         ref = cv2.cornerSubPix(gray, xy[sel].astype(np.float32).reshape(-1, 1, 2).copy(),
                                (int(h), int(h)), (-1, -1), _SUBPIX_CRIT)

@@ -29,6 +29,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.geometry.homography import dlt_from_many
 from uvs_cli.vision.target import BoardSpec, cv_board
 
@@ -102,7 +103,7 @@ def _by_window(windows: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """(half-window, the corners' indices with it) of each half-window in ``windows``, smallest
     first: one cornerSubPix call each."""
     windows = np.asarray(windows, int)
-    return [(int(w), np.flatnonzero(windows == w)) for w in np.unique(windows)]
+    return [(int(w), np.flatnonzero(windows == w)) for w in unique(windows)]
 
 
 def _step(gray: np.ndarray, xy: np.ndarray, groups: list[tuple[int, np.ndarray]]) -> np.ndarray:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from uvs_cli.geometry.arrays import unique
 from uvs_cli.geometry.depth import depth_ratios, pixel_homography
 from uvs_cli.geometry.homography import normalize_h
 from uvs_cli.geometry.lines import common_point
@@ -73,7 +74,7 @@ def vanishing_point_from_pairs(xy: np.ndarray, pairs: list[tuple[int, int]],
     if len(use) < 2:
         return None
     if T is None:
-        T = similarity(xy[np.unique(np.array(use).ravel())])
+        T = similarity(xy[unique(np.array(use).ravel())])
     rows, lines, segs = [], [], []
     for a, b in use:
         pa, pb = homogeneous(xy[[a, b]]) @ T.T
