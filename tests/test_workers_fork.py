@@ -45,15 +45,37 @@ print(ctx.get_start_method(), sorted(after - before))
 
 def test_forked_workers_inherit_the_modules_a_first_frame_needs():
     """Forked workers get what the main process imported before the fork: the rosbags store of
-    the log's family and numpy.ma are imported first (each worker paid ~0.25 s of a core for
-    them on its first frame), the other family's store is not."""
+    the log's family is imported first (each worker paid ~0.25 s of a core for it on its first
+    frame), the other family's store is not."""
     out = subprocess.run([sys.executable, "-c", PRELOAD], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     method, rest = out.stdout.split(" ", 1)
     assert method == "fork"
     imported = eval(rest)  # noqa: S307 - a list literal this test printed
-    assert "rosbags.typesys.stores.ros2_humble" in imported and "numpy.ma" in imported
+    assert "rosbags.typesys.stores.ros2_humble" in imported
     assert "rosbags.typesys.stores.ros1_noetic" not in imported
+
+
+NO_MA = """
+import sys, tempfile
+from pathlib import Path
+from uvs_cli.replay.run import ReplayOptions, replay
+with tempfile.TemporaryDirectory() as tmp:
+    replay(ReplayOptions(Path("fixtures/logs/approach.mcap"), "fixtures/configs/replay_approach.yaml",
+                         out=Path(tmp) / "o.mcap", jobs=0))
+print("numpy.ma" in sys.modules)
+"""
+
+
+def test_a_replay_does_not_import_numpy_ma():
+    """numpy's np.unique, np.intersect1d and np.median import numpy.ma on their first call
+    (25 ms before the first frame): a ChArUco replay uses geometry.arrays' instead."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", NO_MA], capture_output=True, text=True, timeout=300, cwd=root)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-1] == "False"
 
 
 ORDER = """

@@ -50,3 +50,41 @@ def test_the_window_bounds_the_tasks_held_by_weight():
             read.clear()
             held = [len(read) - n for n, value in enumerate(ordered_map(tasks(weight), pool, _Up(), window=6))]
             assert max(held) == most, (weight, held)
+
+
+def _slow_pid(k: int) -> tuple[int, int]:
+    import time
+
+    time.sleep(0.3)     # not done before the next task is read: the pool stays full
+    return _pid_of(k)
+
+
+def test_a_task_after_pool_runs_here_once_the_tasks_after_it_are_in_the_pool():
+    """The log's first frame is stepped here while the workers already track what follows: a
+    task ``after_pool`` runs in this process, after the tasks read behind it were submitted
+    (as many as the pool may hold), and before this process runs any other task itself; its
+    value is still handed out first. With no pool it runs at once."""
+    submitted: list[int] = []
+
+    class Pool(ProcessPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):  # type: ignore[override]
+            submitted.append(args[0])
+            return super().submit(fn, *args, **kwargs)
+
+    seen_at: list[list[int]] = []
+
+    def first(k: int) -> tuple[int, int]:
+        seen_at.append(list(submitted))
+        return k, os.getpid()
+
+    with Pool(max_workers=2) as pool:
+        tasks = [Task(_pid_of, first, (0,), after_pool=True)] + [Task(_slow_pid, _pid_of, (k,)) for k in range(1, 8)]
+        got = list(ordered_map(iter(tasks), pool, _Up(), window=10, max_in_pool=3))
+    assert [k for k, _ in got] == list(range(8))
+    assert got[0][1] == os.getpid()
+    # the three the pool may hold went first; task 4 found it full, so this process ran 0, then 4
+    assert seen_at == [[1, 2, 3]], seen_at
+    assert [k for k, pid in got if pid == os.getpid()][:2] == [0, 4]
+    submitted.clear()
+    got = list(ordered_map(iter(tasks), None, _Up(), window=10))
+    assert [k for k, _ in got] == list(range(8)) and submitted == []

@@ -132,9 +132,10 @@ def test_per_frame_replays_are_the_same_bits_for_one_and_two_workers(tmp_path):
 
 def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(tmp_path, monkeypatch):
     """Under the causal camera estimate a segment is measured after its views went to the
-    estimate: for -j 1 the approach log's segments 1-3 go back to the worker as one measuring
-    task (their frames of one Â measured in one call), for -j 2 one by one, the last one in two
-    shares, one a worker. The same output."""
+    estimate: the first frame alone, then the rest of its segment (both here); for -j 1 the
+    approach log's segments 1-3 go back to the worker as one measuring task (their frames of one
+    Â measured in one call), for -j 2 one by one, the last one in two shares, one a worker. The
+    same output."""
     import uvs_cli.replay.run as run_mod
     from uvs_cli.logs.readback import read_derived
     from uvs_cli.replay.frames import measure_segment
@@ -154,7 +155,7 @@ def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(t
         replay(ReplayOptions(log=log, config=cfg, out=tmp_path / f"j{jobs}.mcap", jobs=jobs))
         outs.append(read_derived(tmp_path / f"j{jobs}.mcap"))
         weights.append([t.weight for t in made if t.remote is measure_segment])
-    assert weights[0][:2] == [1, 3] and 0 not in weights[0], weights
+    assert weights[0][:3] == [1, 1, 3] and 0 not in weights[0], weights
     assert weights[1] == [1] * (len(weights[1]) - 1) + [0], weights     # the last one shared
     for topic in ("/uvs/cmd", "/uvs/state", "/uvs/quality", "/uvs/annotations", "/uvs/camera_info"):
         assert outs[0][topic] == outs[1][topic], topic

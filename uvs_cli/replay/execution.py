@@ -53,6 +53,9 @@ class Task:
     args: tuple[Any, ...]
     here: bool = False
     weight: int = 1
+    # run here, but once the tasks after it are in the pool (as many as its bounds let in): a
+    # value the consumer wants first, whose workers would otherwise wait while it is computed
+    after_pool: bool = False
 
 
 def done(value: Any) -> Future[Any]:
@@ -66,29 +69,49 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
     """The tasks' values, in task order. A task goes to the pool once it is up (``warm.ready``)
     while the tasks there not yet done weigh less than ``max_in_pool`` (None: no limit);
     otherwise this process runs it at once, so no core idles while work is queued (at
-    start-up, while the workers are still starting, above all). Done values are handed out as
-    soon as the ones before them are; the tasks held weigh less than ``window``, whatever their
-    sizes (Task.weight). ``tasks`` is read lazily, one task after each value handed out at
-    most, so a task may depend on what the consumer saw so far."""
+    start-up, while the workers are still starting, above all). A task ``after_pool`` is run
+    here too, but only once the tasks read after it are handed to the pool: when its value is
+    the next to hand out, or before this process runs another task itself. Done values are
+    handed out as soon as the ones before them are; the tasks held weigh less than ``window``,
+    whatever their sizes (Task.weight). ``tasks`` is read lazily, one task after each value
+    handed out at most, so a task may depend on what the consumer saw so far."""
     pending: deque[tuple[Future[Any], bool, int]] = deque()
+    deferred: list[tuple[Future[Any], Task]] = []
     held = 0
+
+    def run_deferred() -> None:
+        for f, task in deferred:
+            f.set_result(task.local(*task.args))
+        deferred.clear()
+
+    def head() -> Any:
+        f, _, w = pending.popleft()
+        nonlocal held
+        held -= w
+        if deferred and deferred[0][0] is f:
+            run_deferred()
+        return f.result()
+
     for task in tasks:
         in_pool = sum(w for f, remote, w in pending if remote and not f.done())
-        if pool is not None and warm.ready and not task.here and (max_in_pool is None or in_pool < max_in_pool):
-            pending.append((pool.submit(task.remote, *task.args), True, task.weight))
+        to_pool = pool is not None and warm.ready and (max_in_pool is None or in_pool < max_in_pool)
+        if to_pool and task.after_pool:
+            f: Future[Any] = Future()
+            deferred.append((f, task))
+            pending.append((f, False, task.weight))
+        elif to_pool and not task.here:
+            pending.append((pool.submit(task.remote, *task.args), True, task.weight))  # type: ignore[union-attr]
         else:
+            run_deferred()      # the values before this one come first
             pending.append((done(task.local(*task.args)), False, task.weight))
         held += task.weight
         while pending and pending[0][0].done():
-            f, _, w = pending.popleft()
-            held -= w
-            yield f.result()
+            yield head()
         while pending and held >= window:
-            f, _, w = pending.popleft()
-            held -= w
-            yield f.result()
+            yield head()
+    run_deferred()
     while pending:
-        yield pending.popleft()[0].result()
+        yield head()
 
 
 # ---------------------------------------------------------------- the pool

@@ -25,7 +25,7 @@ from typing import Any, Callable, Iterable, Iterator
 from uvs_cli.replay.frames import (Job, Segment, decode_detect, detect_in_worker, frame_pool, measure_segment,
                                    run_segments, segments_of_locs, segments_of_raws, tracking_enabled)
 from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
-from uvs_cli.replay.tracking import image_key, segment_starts
+from uvs_cli.replay.tracking import image_key, same_value, segment_starts
 from uvs_cli.vision.target_kind import kind_of
 
 from uvs_cli.errors import UvsError
@@ -256,6 +256,12 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
     def tasks() -> Iterator[Task]:
         it = iter(segs)
         for seg in it:
+            if seg.index == 0:
+                # the log's first frame alone, here, while the workers track the first segments
+                # (its first frame again, to the same corners: _without_first)
+                sent.append(((first_frame(seg),), False))
+                yield Task(run_segments, partial(run_segments, target=run.goal.target), (job, sent[-1][0]),
+                           after_pool=True)
             # once the causal Â has settled it is the Â of every later frame: a segment is
             # measured with it where it is tracked, without its camera views (the same numbers)
             settled = run.step.camera.settled() if job.measure == "later" else None
@@ -276,9 +282,14 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
     window, in_pool = run.jobs * per_worker + 2, run.jobs * per_worker
 
     def tracked() -> Iterator[tuple[list[FrameInput], Any]]:
+        first: FrameInput | None = None
         for results in ordered_map(tasks(), run.pool, run.warm, window, in_pool):
             group, measured = sent.popleft()
             for seg, (frames, _, checked) in zip(group, results):
+                if seg.index == 0 and first is None:
+                    first = frames[0]
+                elif seg.index == 0:
+                    frames = _without_first(frames, first)
                 _say_index_damage(reader, path, frames)
                 yield [f for f in frames if f.status != "skipped"], (seg, checked, measured)
 
@@ -289,6 +300,21 @@ def _in_segments(run: _Run) -> Iterator[FrameInput]:
             run.writer.call(run.ow.note_checked, checked)
             run.writer.call(run.ow.splice_until, last.chunk_offset + last.chunk_length)
         yield from frames
+
+
+def first_frame(seg: Segment) -> Segment:
+    """The first segment's first frame as a segment of its own: tracked alone, it gets the
+    corners (and camera view) it gets as the first of its segment, which starts from it."""
+    return replace(seg, locs=seg.locs[:1], raws=seg.raws[:1])
+
+
+def _without_first(frames: list[FrameInput], first: FrameInput | None) -> list[FrameInput]:
+    """The first segment's frames but its first, which was stepped already (first_frame): the
+    same frame, to the same corners, or the replay would not be what one pass gives."""
+    if first is None or not frames or frames[0].log_time_ns != first.log_time_ns or \
+            not same_value(frames[0].corners, first.corners):
+        raise RuntimeError("the first frame tracked alone and as the first of its segment differ")
+    return frames[1:]
 
 
 def _say_index_damage(reader: Any, path: Any, frames: list[FrameInput]) -> None:
@@ -381,7 +407,7 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
 
     def tasks() -> Iterator[Task]:
         batch: Batch = []
-        for n, (frames, tag) in enumerate(segments):
+        for frames, tag in segments:
             if tag[2]:      # measured where it was tracked, with the settled Â
                 if batch:
                     yield from task(batch, False)
@@ -391,11 +417,13 @@ def _measured_later(run: _Run, job: Job, segments: Iterator[tuple[list[FrameInpu
                 continue
             where, groups = added(frames)
             batch.append((frames, where, tag, groups))
-            # the first segment is measured here: in the pool it would wait behind the
-            # segments being tracked, and the first frame with it (while this process idles)
-            size = 1 if n == 0 or n_segs is None else _group_size(tag[0].index - len(batch) + 1, n_segs, run.jobs)
+            # the first segment is measured here (its first frame alone first): in the pool it
+            # would wait behind the segments being tracked, and its frames with it (while this
+            # process idles)
+            first = tag[0].index == 0
+            size = 1 if first or n_segs is None else _group_size(tag[0].index - len(batch) + 1, n_segs, run.jobs)
             if len(batch) >= size:
-                yield from task(batch, n == 0, last=n_segs is not None and tag[0].index == n_segs - 1)
+                yield from task(batch, first, last=n_segs is not None and tag[0].index == n_segs - 1)
                 batch = []
         if batch:
             yield from task(batch, False, last=True)
