@@ -29,7 +29,8 @@ def intersect(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.generic]:
     if ub.size == 0:
         return ua[:0]
     at = np.minimum(np.searchsorted(ub, ua), ub.size - 1)
-    return ua[ub[at] == ua]
+    out: npt.NDArray[np.generic] = ua[ub[at] == ua]
+    return out
 
 
 def median_rows(x: npt.ArrayLike) -> FloatArray:

@@ -51,7 +51,7 @@ from uvs_cli.geometry.depth import (RankOneRequest, RankOneScale, alpha_of, dept
                                     rank_one_scale_many)
 from uvs_cli.geometry.homography import DltSource, dlt_from, dlt_source, normalize_h
 from uvs_cli.geometry.rbar import rbar_from_vanishing_points
-from uvs_cli.status import Estimator, Status
+from uvs_cli.status import Estimator, Status, TargetKindName
 from uvs_cli.vision.detect import BoardCorners, FrameCorners
 from uvs_cli.vision.features import (board_homographies, board_homography, fit_families, fit_family,
                                      homogeneous, homography_vp, similarity, vp_conditioning)
@@ -62,9 +62,6 @@ from uvs_cli.vision.mlfit import ML_SIMILARITY_WEIGHT, ml_rbar
 from uvs_cli.vision.pinhole import (KnownCameraProblem, PinholeFit, PinholeStart, known_camera_starts, pinhole_solve,
                                    pinhole_start)
 from uvs_cli.vision.target import Target
-from uvs_cli.vision.vanishing import measure_points
-from uvs_cli.vision.faces_kind import measure_faces
-from uvs_cli.vision.faces_target import FacesTarget
 
 BEST = Estimator.PINHOLE   # what "best" runs on a ChArUco rig (bench/results/scenes.md)
 # internal, not a config choice: the pinhole model with a known A (vision.camera), falling back
@@ -225,9 +222,15 @@ def measure_many(target: Target, frames: Sequence[FrameCorners], des: FrameCorne
     of the interpreter's overhead, which is most of their cost. ``camera``: the known A that
     the internal estimator KNOWN_CAMERA measures with (vision.camera.measure_with_camera).
     ``homs``: each frame's board_homographies, when computed already (the same numbers)."""
+    # the other kinds' modules only when a target of theirs is measured: a ChArUco replay's
+    # start-up (its first frame) does not wait on their import
     if target.named_points:
+        from uvs_cli.vision.vanishing import measure_points
+
         return validated_many([measure_points(target, cur, des, estimator) for cur in frames])
-    if isinstance(target, FacesTarget):
+    if target.kind == TargetKindName.FACES:
+        from uvs_cli.vision.faces_kind import measure_faces
+
         held = camera if estimator == KNOWN_CAMERA else None
         return validated_many([measure_faces(target, cur, des, estimator, held) for cur in frames])
     # every frame's family lines and board homographies in one pass each

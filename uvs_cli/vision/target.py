@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import combinations
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import cv2
 import numpy as np
@@ -22,9 +22,11 @@ import numpy as np
 from uvs_cli.geometry.homography import DltSource, dlt_source
 from uvs_cli.geometry.validity import SIGMA_PRIOR_PX
 from uvs_cli.errors import TargetError, first_key, unknown_key
-from uvs_cli.vision.faces_target import FacesTarget, parse_faces_target
 from uvs_cli.vision.target_file import PLANAR_DIRECTIONS, read_target_file
 from uvs_cli.status import DesiredKind, TargetKindName
+
+if TYPE_CHECKING:
+    from uvs_cli.vision.faces_target import FacesTarget
 
 AXES = ("rows", "cols", "diag", "antidiag")
 
@@ -301,6 +303,8 @@ def load_target(path: str | Path) -> "Target | PointsTarget | FacesTarget":
     if kind == TargetKindName.DOTS:
         return _dots_target(p, raw, sha)
     if kind == TargetKindName.FACES:
+        from uvs_cli.vision.faces_target import parse_faces_target   # its modules only for a faces target
+
         return parse_faces_target(p, raw, sha)
     if kind != TargetKindName.CHARUCO:
         raise _fail(p, "kind", f"must be charuco, points, dots or faces, got {kind!r}")

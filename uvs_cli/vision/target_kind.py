@@ -19,7 +19,9 @@ The replay never asks which kind a target is; it asks what the kind can do:
 
 The traits are class attributes of the target records themselves (vision.target,
 vision.faces_target), so that the modules below this one read them without importing it;
-the operations live here, above detection, tracking and measurement.
+the operations live here, above detection, tracking and measurement. The modules of the
+points, dots and faces kinds are imported only for a target of theirs (as the points kind's
+always were): a ChArUco replay's first frame does not wait on them.
 """
 
 from __future__ import annotations
@@ -31,11 +33,8 @@ import numpy as np
 
 from uvs_cli.status import TargetKindName
 from uvs_cli.vision.detect import FrameCorners, detect_corners
-from uvs_cli.vision.dots_track import DotsCornerTracker
 from uvs_cli.vision.estimators import resolve_estimator
 from uvs_cli.vision.explain import explain
-from uvs_cli.vision.faces_kind import FacesCornerTracker, face_corners, faces_estimator, faces_lost, faces_reason
-from uvs_cli.vision.faces_prepass import prepare_faces
 from uvs_cli.vision.measurement import VisionResult
 from uvs_cli.vision.track import Tracker
 
@@ -131,6 +130,7 @@ class DotsKind(PointsKind):
     from the frame they were given in, measured as named points."""
 
     def make_tracker(self, max_track_frames: int) -> CornerTracker:
+        from uvs_cli.vision.dots_track import DotsCornerTracker
         return DotsCornerTracker(self.target)
 
     def desired(self, frames: TimedGrays, desired_kind: str,
@@ -144,12 +144,15 @@ class FacesKind(_Kind):
     they were given in; faces have a metric size, so the camera is calibrated from them."""
 
     def make_tracker(self, max_track_frames: int) -> CornerTracker:
+        from uvs_cli.vision.faces_kind import FacesCornerTracker
         return FacesCornerTracker(self.target)
 
     def estimator_label(self, estimator: str) -> str:
+        from uvs_cli.vision.faces_kind import faces_estimator
         return faces_estimator(estimator)
 
     def explain(self, corners: Any, vr: VisionResult | None) -> str:
+        from uvs_cli.vision.faces_kind import faces_lost, faces_reason
         said = explain(self.target, None, vr)        # the measurement's own reason, if any
         if said:        # which faces were lost, and why, comes first: it is often the cause
             return "; ".join(faces_lost(self.target, corners) + [said])
@@ -157,6 +160,8 @@ class FacesKind(_Kind):
 
     def desired(self, frames: TimedGrays, desired_kind: str,
                 seconds: float | None) -> tuple[Any, FrameCorners]:
+        from uvs_cli.vision.faces_kind import face_corners
+        from uvs_cli.vision.faces_prepass import prepare_faces
         start, des = prepare_faces(self.target, frames, desired_kind, seconds)
         return (replace(self.target, start=start, desired_lost_since=des.lost_since,
                         desired_lost_back=des.lost_back),

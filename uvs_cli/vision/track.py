@@ -14,7 +14,6 @@ import cv2
 import numpy as np
 
 from uvs_cli.vision.detect import BoardCorners, FrameCorners, as_gray
-from uvs_cli.vision.points import PointTracker
 from uvs_cli.vision.subpix import refine_corners
 from uvs_cli.vision.target import Target
 
@@ -30,7 +29,7 @@ class Tracker:
     def __init__(self, target: Target, max_track_frames: int = 10):
         self.target = target
         # a kind: points target is tracked from its given frame, not detected (vision.points)
-        self._points = PointTracker(target) if target.named_points else None
+        self._points = _point_tracker(target) if target.named_points else None
         self.max_track_frames = int(max_track_frames)
         self._prev: np.ndarray | None = None
         # per board: id -> (xy (2,), frames since last detection)
@@ -137,3 +136,10 @@ class Tracker:
             err = np.linalg.norm(p[:, :2] / p[:, 2:3] - xy, axis=1)
         keep[tracked] = err[tracked] < _H_MAX_PX
         return keep
+
+
+def _point_tracker(target: Target) -> object:
+    """A named-points target's PointTracker (vision.points, imported for such a target only)."""
+    from uvs_cli.vision.points import PointTracker
+
+    return PointTracker(target)
