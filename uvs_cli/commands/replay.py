@@ -100,7 +100,7 @@ def replay(
     if sys.stdout.isatty() and not to_stdout:  # a bar in a pipe or a CI log would only be noise
         summary = _replay_with_progress(run_replay, opts)
     else:  # a line now and then instead, so that a long run in CI is seen to progress
-        summary = run_replay(opts, on_progress=progress_lines(sys.stderr))
+        summary = run_replay(opts, on_progress=_warming_summary(progress_lines(sys.stderr)))
     data = summary.to_dict()
     if summary_json is not None and summary_json != Path("-"):
         write_json(summary_json, data)
@@ -147,6 +147,33 @@ def progress_lines(stream: Any, every_s: float = PROGRESS_EVERY_S,
         stream.flush()
 
     return on_progress
+
+
+def _warming_summary(on_progress: Callable[[int, int | None], None]) -> Callable[[int, int | None], None]:
+    """``on_progress`` that, on the first frame, renders a summary table in a thread of its own,
+    to nowhere: rich's table and console modules are then imported while the replay runs
+    (0.02-0.03 s that the printed summary would add to the end of the run). Not before the
+    first frame: the workers are forked once this process has found the desired image, and
+    fork only while no other thread runs."""
+    started = False
+
+    def warm() -> None:
+        import io
+
+        from rich.console import Console
+
+        Console(file=io.StringIO(), width=100).print(dict_table("uvs replay", {"frames": 1, "notes": "-"}))
+
+    def progress(done: int, total: int | None) -> None:
+        nonlocal started
+        if not started:
+            started = True
+            import threading
+
+            threading.Thread(target=warm, name="uvs-summary-warm-up", daemon=True).start()
+        on_progress(done, total)
+
+    return progress
 
 
 def _replay_with_progress(run_replay: Callable[..., Any], opts: Any) -> Any:
