@@ -107,7 +107,7 @@ print(seen, s.frames, cv2.getNumThreads() == threads)
 
 
 def test_workers_are_forked_once_the_desired_image_is_found(short_logs):
-    """The main process finds the desired image before it forks the workers, so they inherit
+    """The main process reads the desired image before it forks the workers, so they inherit
     what that warmed up (the log's type store and decoder above all) instead of each building it
     on its first frame; with one OpenCV thread meanwhile, so that the fork stays safe, and the
     caller's thread count back afterwards."""

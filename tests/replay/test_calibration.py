@@ -78,9 +78,9 @@ def test_a_settled_camera_measures_where_it_tracks_with_the_same_numbers(tmp_pat
     monkeypatch.setattr(frontend, "KEYFRAME_EVERY", 10)
     # and a short queue of segments ahead of the estimate, so that those are not all handed out
     # before it settles
-    import uvs_cli.replay.run as replay_run
+    import uvs_cli.replay.segments as segments
 
-    monkeypatch.setattr(replay_run, "PER_WORKER_LOCATED", 2)
+    monkeypatch.setattr(segments, "PER_WORKER_LOCATED", 2)
     cfg = load_config(CONFIG)
     runs, handed = {}, []
     settled = StepCamera.settled

@@ -98,7 +98,7 @@ def test_segments_measured_together_give_the_frames_measured_one_segment_at_a_ti
 
 
 def test_tasks_hold_three_segments_but_the_last_few_go_one_by_one():
-    from uvs_cli.replay.run import GROUP_SEGMENTS, TAIL_SEGMENTS, _group_size
+    from uvs_cli.replay.segments import GROUP_SEGMENTS, TAIL_SEGMENTS, group_size as _group_size
 
     assert (GROUP_SEGMENTS, TAIL_SEGMENTS) == (3, 2)
     for n, jobs in ((1, 1), (5, 2), (6, 1), (6, 2), (45, 2), (46, 8)):
@@ -136,7 +136,7 @@ def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(t
     approach log's segments 1-3 go back to the worker as one measuring task (their frames of one
     Â measured in one call), for -j 2 one by one, the last one in two shares, one a worker. The
     same output."""
-    import uvs_cli.replay.run as run_mod
+    import uvs_cli.replay.segments as run_mod
     from uvs_cli.logs.readback import read_derived
     from uvs_cli.replay.frames import measure_segment
     from uvs_cli.replay.run import ReplayOptions, replay
@@ -164,7 +164,7 @@ def test_causal_replays_measure_later_segments_together_and_give_the_same_bits(t
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 12), st.booleans()), min_size=1, max_size=5), st.integers(1, 4))
 def test_the_last_task_shared_by_the_workers_keeps_every_frame_in_order_with_its_camera(groups, jobs):
-    from uvs_cli.replay.run import SPLIT_MIN_FRAMES, _shares
+    from uvs_cli.replay.segments import SPLIT_MIN_FRAMES, shares as _shares
 
     joined, frame = [], 0
     for g, (n, with_homs) in enumerate(groups):

@@ -2,7 +2,8 @@
 
 Modules, each with one job: ``step`` (ServoStep: one frame to one command, the public step),
 ``tracking`` (corners frame to frame, in segments), ``frames`` (the workers' side: decode,
-detect or track, measure), ``execution`` (the ordered parallel map, the pool, the writer
+detect or track, measure), ``segments`` (the frames in segments, from the workers to the step
+in log order), ``execution`` (the ordered parallel map, the pool, the writer
 thread), ``channels`` (a frame's result as /uvs/* messages), ``desired`` (the desired image),
 ``summary`` (the run's outcome) and ``run`` (``replay(options)``, the loop).
 

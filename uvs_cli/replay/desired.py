@@ -4,34 +4,69 @@ tracking through the log gives."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from uvs_cli.errors import UvsError
-from uvs_cli.replay.frames import decode_detect
+from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import Goal, desired_problem, estimator_label
 from uvs_cli.vision.detect import to_gray
 from uvs_cli.vision.target_kind import kind_of
 
-__all__ = ["find_desired", "check_estimator"]
+__all__ = ["find_desired", "check_estimator", "DesiredImage", "desired_image"]
 
 
-def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
-    """(grey image, FrameCorners, description) of the desired image. Decoded and detected in
-    the main process while the workers are still starting (detection does not depend on the
-    number of OpenCV threads: the golden tests would see it)."""
-    kind = spec.kind
-    if kind == "image":
+@dataclass(frozen=True)
+class DesiredImage:
+    """A desired image read and decoded, not yet detected (desired_image)."""
+    gray: np.ndarray
+    what: str           # where it came from, as messages name it
+    raw: Any = None     # its message, when it is one of a log's (else it came from a file)
+
+
+def desired_image(reader: Any, topic: str, spec: Any, log: Path) -> DesiredImage:
+    """The desired image of a detected target (``spec``: the config's ``desired``), read and
+    decoded: UvsError when there is none, or it cannot be decoded."""
+    if spec.kind == "image":
         from uvs_cli.logs.images import read_image_file
 
         path = Path(spec.path)
         img = read_image_file(path)
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
-        gray = to_gray(img)
-        return gray, kind_of(target).detect(gray), str(path)
+        return DesiredImage(to_gray(img), str(path))
+    import cv2
+
+    raw, what = _desired_raw(reader, topic, spec)
+    fr = frame_of(raw, decode=True, gray=True)
+    reason = fr.reason
+    if fr.image is not None:
+        try:
+            return DesiredImage(to_gray(fr.image), what, raw)
+        except cv2.error as ex:
+            reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+    raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {reason}")
+
+
+def _desired_gray(image: DesiredImage, target: Any, log: Path) -> tuple[np.ndarray, Any, str]:
+    """(grey image, FrameCorners, description) of the desired image, detected in the main
+    process while the workers start or track (detection does not depend on the number of
+    OpenCV threads: the golden tests would see it)."""
+    import cv2
+
+    try:
+        return image.gray, kind_of(target).detect(image.gray), image.what
+    except cv2.error as ex:
+        reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+        raise UvsError(f"{log}: desired image ({image.what}) cannot be decoded: {reason}") from None
+
+
+def _desired_raw(reader: Any, topic: str, spec: Any) -> tuple[Any, str]:
+    """The desired image's message (a topic's first, or a frame of ``topic``) and its name."""
+    kind = spec.kind
     if kind == "topic":
         raw = reader.find_raw(spec.topic, "first")
         what = f"first message of {spec.topic}"
@@ -47,10 +82,7 @@ def _desired_gray(reader: Any, topic: str, spec: Any, target: Any, log: Path) ->
         what = f"{what} of {topic}"
         if raw is None:
             raise reader.missing(f"desired: no {what} (the log is shorter)")
-    det = decode_detect(target, raw)
-    if det.gray is None:
-        raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {det.reason}")
-    return det.gray, det.corners, what
+    return raw, what
 
 
 def _check_size(reader: Any, topic: str, des_gray: np.ndarray, des_what: str, log: Path) -> None:
@@ -116,14 +148,16 @@ def check_estimator(target: Any, estimator: str, cfg: Any, from_cli: bool) -> No
 
 
 def find_desired(reader: Any, topic: str, target: Any, cfg: Any, log: Path, estimator: str,
-                 estimator_from_cli: bool) -> Goal:
+                 estimator_from_cli: bool, image: DesiredImage | None = None) -> Goal:
     """The desired image and its corners, checked: UvsError (exit 2) when it does not show the
-    target well enough to measure, or when the estimator's name is unknown."""
+    target well enough to measure, or when the estimator's name is unknown. ``image``: the
+    desired image of a detected target, read and decoded already (desired_image)."""
     des_gray = None
     if not kind_of(target).detected:
         target, des_corners, des_what = _desired_tracked(reader, topic, cfg.desired, target, cfg, log)
     else:
-        des_gray, des_corners, des_what = _desired_gray(reader, topic, cfg.desired, target, log)
+        image = image if image is not None else desired_image(reader, topic, cfg.desired, log)
+        des_gray, des_corners, des_what = _desired_gray(image, target, log)
     try:
         problem = desired_problem(target, des_gray, des_corners, estimator)
     except ValueError as ex:  # an unknown estimator name (check_estimator names it first)

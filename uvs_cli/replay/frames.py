@@ -155,6 +155,7 @@ class Job:
     max_track_frames: int
     validate_crc: bool = True
     des_key: ImageKey | None = None  # image_key of the desired image, when it is one of the log's
+    des_size: tuple[int, int] | None = None  # (w, h) of the desired image, when ``des`` is not given yet
     # how a segment's frames are measured: "estimator" (their measure_many), "camera" (with
     # ``camera``, when it is determined), "later" (not here: measure_segment, once the causal
     # camera estimate has reached them); ``views``: their camera_view too
@@ -228,7 +229,7 @@ def _track_segment(job: Job, seg: Segment, target: Any
             out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status(fr.status) if fr.status else Status.BAD_IMAGE, fr.reason))
             continue
         # the desired image's size: a frame of another is refused here, before its camera view
-        why = other_size((int(fr.image.shape[1]), int(fr.image.shape[0])), getattr(job.des, "size", None))
+        why = other_size((int(fr.image.shape[1]), int(fr.image.shape[0])), _des_size(job))
         if why:
             out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, why))
             continue
@@ -250,6 +251,11 @@ def _track_segment(job: Job, seg: Segment, target: Any
         for i, h in zip(ok, homs):
             out[i] = replace(out[i], view=camera_view(target, out[i].corners, h), homs=h)
     return out, fe.counts, checked, ok, homs
+
+
+def _des_size(job: Job) -> tuple[int, int] | None:
+    """The desired image's (w, h): given, or its corners'."""
+    return job.des_size if job.des_size is not None else getattr(job.des, "size", None)
 
 
 def _measure_together(target: Any, job: Job, corners: list[Any], camera: Any, homs: Any = None) -> list[Any]:
