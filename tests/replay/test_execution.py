@@ -88,3 +88,28 @@ def test_a_task_after_pool_runs_here_once_the_tasks_after_it_are_in_the_pool():
     submitted.clear()
     got = list(ordered_map(iter(tasks), None, _Up(), window=10))
     assert [k for k, _ in got] == list(range(8)) and submitted == []
+
+
+def test_primed_hands_out_primed_once_the_pool_is_filled_and_before_waiting():
+    """``primed``: the consumer gets PRIMED as soon as the tasks that fit are in the pool, before
+    any value is waited for or any task run here (the replay detects the desired image then);
+    the values follow in order. With no pool, PRIMED comes before the first task is run."""
+    from uvs_cli.replay.execution import PRIMED
+
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        tasks = (Task(_slow_pid, _pid_of, (k,)) for k in range(6))
+        it = ordered_map(tasks, pool, _Up(), window=10, max_in_pool=4)
+        got = list(ordered_map((Task(_slow_pid, _pid_of, (k,)) for k in range(6)), pool, _Up(), window=10,
+                               max_in_pool=4, primed=True))
+        assert got[0] is PRIMED and [k for k, _ in got[1:]] == list(range(6))
+        # the four the pool may hold went there; the other two ran here, after PRIMED
+        assert [k for k, pid in got[1:] if pid == os.getpid()] == [4, 5]
+        assert [k for k, _ in it] == list(range(6))
+    ran: list[int] = []
+
+    def local(k: int) -> int:
+        ran.append(k)
+        return k
+    it = ordered_map((Task(local, local, (k,)) for k in range(3)), None, _Up(), window=10, primed=True)
+    assert next(it) is PRIMED and ran == []
+    assert list(it) == [0, 1, 2]

@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 from uvs_cli.errors import WorkerDied
 from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool, watch_pool
 
-__all__ = ["Task", "ordered_map", "worker_pool", "no_pool", "WarmUp", "WriterThread", "writer_thread",
+__all__ = ["Task", "ordered_map", "PRIMED", "worker_pool", "no_pool", "WarmUp", "WriterThread", "writer_thread",
            "STOP_GRACE_S"]
 
 STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their current task
@@ -64,8 +64,11 @@ def done(value: Any) -> Future[Any]:
     return f
 
 
+PRIMED = object()   # what ordered_map(primed=True) hands out once the pool holds what it may
+
+
 def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: Ready,
-                window: int, max_in_pool: int | None = None) -> Iterator[Any]:
+                window: int, max_in_pool: int | None = None, primed: bool = False) -> Iterator[Any]:
     """The tasks' values, in task order. A task goes to the pool once it is up (``warm.ready``)
     while the tasks there not yet done weigh less than ``max_in_pool`` (None: no limit);
     otherwise this process runs it at once, so no core idles while work is queued (at
@@ -74,10 +77,13 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
     the next to hand out, or before this process runs another task itself. Done values are
     handed out as soon as the ones before them are; the tasks held weigh less than ``window``,
     whatever their sizes (Task.weight). ``tasks`` is read lazily, one task after each value
-    handed out at most, so a task may depend on what the consumer saw so far."""
+    handed out at most, so a task may depend on what the consumer saw so far. With ``primed``,
+    PRIMED is handed out once, the first time this would wait for a value or run a task itself:
+    the pool holds what it may then, and the consumer can do other work before the values."""
     pending: deque[tuple[Future[Any], bool, int]] = deque()
     deferred: list[tuple[Future[Any], Task]] = []
     held = 0
+    announced = not primed
 
     def run_deferred() -> None:
         for f, task in deferred:
@@ -102,13 +108,21 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
         elif to_pool and not task.here:
             pending.append((pool.submit(task.remote, *task.args), True, task.weight))  # type: ignore[union-attr]
         else:
+            if not announced:
+                announced = True
+                yield PRIMED
             run_deferred()      # the values before this one come first
             pending.append((done(task.local(*task.args)), False, task.weight))
         held += task.weight
         while pending and pending[0][0].done():
             yield head()
         while pending and held >= window:
+            if not announced:
+                announced = True
+                yield PRIMED
             yield head()
+    if not announced:
+        yield PRIMED
     run_deferred()
     while pending:
         yield head()

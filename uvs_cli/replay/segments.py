@@ -16,7 +16,7 @@ from functools import partial
 from itertools import chain, islice
 from typing import Any, Iterable, Iterator
 
-from uvs_cli.replay.execution import Task, ordered_map
+from uvs_cli.replay.execution import PRIMED, Task, ordered_map
 from uvs_cli.replay.frames import Job, Segment, measure_segment, run_segments, segments_of_locs, segments_of_raws
 from uvs_cli.replay.step import FrameInput, ServoStep
 from uvs_cli.replay.tracking import ImageKey, same_value, segment_starts
@@ -91,13 +91,19 @@ class SegmentSource:
         per_worker = PER_WORKER_LOCATED if self.job.path else PER_WORKER
         self.window, self.in_pool = jobs * per_worker + 2, jobs * per_worker
         self._sent: deque[tuple[tuple[Segment, ...], bool]] = deque()
+        # before the step exists (no desired corners yet) this process has its own work to do
+        # first: the log's first frame goes to a worker too, and start() only fills the pool
+        self._early = des is None
         self._tracked = self._track(segs)
         self._ahead: list[tuple[list[FrameInput], Tag]] = []
 
     def start(self) -> None:
-        """The first segments to the workers, and the log's first frame tracked here."""
-        if not self._ahead:
-            self._ahead.extend(islice(self._tracked, 1))
+        """The first segments (the log's first frame alone first) handed to the workers, as many
+        as the pool may hold; returns without waiting for any."""
+        for item in self._tracked:
+            if item is PRIMED:
+                return
+            self._ahead.append(item)
 
     def frames(self, step: ServoStep, des: Any) -> Iterator[FrameInput]:
         """Every frame, measured, in log order, for ``step`` (towards the desired corners
@@ -105,7 +111,8 @@ class SegmentSource:
         the segment's frames are handed out."""
         self.step = step
         self.job = replace(self.job, des=des)
-        stages: Iterable[tuple[list[FrameInput], Tag]] = chain(self._ahead, self._tracked)
+        stages: Iterable[tuple[list[FrameInput], Tag]] = (s for s in chain(self._ahead, self._tracked)
+                                                          if s is not PRIMED)
         if self.job.measure == CAUSAL["measure"]:
             stages = measured_later(step, self.target, self.job, stages, self.pool, self.warm, self.jobs,
                                     self.window, self.in_pool, self.n_segs)
@@ -121,11 +128,12 @@ class SegmentSource:
         for seg in it:
             job = self.job
             if seg.index == 0:
-                # the log's first frame alone, here, while the workers track the first segments
-                # (its first frame again, to the same corners: _without_first)
+                # the log's first frame alone, while the workers track the first segments (its
+                # first frame again, to the same corners: _without_first): here, unless this
+                # process has other work first (_early)
                 self._sent.append(((first_frame(seg),), False))
                 yield Task(run_segments, partial(run_segments, target=self.target), (job, self._sent[-1][0]),
-                           after_pool=True)
+                           after_pool=not self._early)
             # once the causal Â has settled it is the Â of every later frame: a segment is
             # measured with it where it is tracked, without its camera views (the same numbers)
             settled = self.step.camera.settled() if job.measure == CAUSAL["measure"] and self.step else None
@@ -137,9 +145,14 @@ class SegmentSource:
             yield Task(run_segments, partial(run_segments, target=self.target), (seg_job, group),
                        weight=len(group))
 
-    def _track(self, segs: Iterable[Segment]) -> Iterator[tuple[list[FrameInput], Tag]]:
+    def _track(self, segs: Iterable[Segment]) -> Iterator[Any]:
+        """The segments' (frames, tag) in log order; PRIMED first when _early (start())."""
         first: FrameInput | None = None
-        for results in ordered_map(self._tasks(segs), self.pool, self.warm, self.window, self.in_pool):
+        for results in ordered_map(self._tasks(segs), self.pool, self.warm, self.window, self.in_pool,
+                                   primed=self._early):
+            if results is PRIMED:
+                yield PRIMED
+                continue
             group, measured = self._sent.popleft()
             for seg, (frames, _, checked) in zip(group, results):
                 if seg.index == 0 and first is None:
