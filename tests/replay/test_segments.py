@@ -51,3 +51,22 @@ def test_the_desired_corners_are_needed_where_the_workers_measure():
 
     with pytest.raises(ValueError, match="desired corners"):
         SegmentSource(None, "", None, None, None, None, "best", "auto", None, None, 1, None, None, {})
+
+
+@pytest.mark.parametrize("log, extra", [("approach.bag", {}), ("approach_ros2", {}), ("approach.mcap", {"track": False}),
+                                        ("approach.mcap", {"compression": "zstd"})])
+def test_out_is_the_same_bytes_for_any_jobs_when_the_input_is_copied_message_by_message(tmp_path, log, extra):
+    """A bag, --no-track, or a chunk compression of OUT's own: the input's messages are copied as
+    they are read, and the reading runs ahead of the frames by as much as the pool's timing lets
+    it. They are released in step with the frames (execution.HeldCopies), so what OUT holds
+    between two frames, and its bytes, are the same for no pool, one worker and two, run after run."""
+    from uvs_cli.config import load_config
+    from uvs_cli.replay.run import ReplayOptions, replay
+
+    cfg = load_config(ROOT / "fixtures/configs/replay_approach.yaml")
+    outs = []
+    for k, jobs in enumerate((0, 1, 2, 1)):
+        out = tmp_path / f"o{k}.mcap"
+        replay(ReplayOptions(ROOT / "fixtures/logs" / log, cfg, out=out, jobs=jobs, **extra))
+        outs.append(out.read_bytes())
+    assert all(o == outs[0] for o in outs[1:])

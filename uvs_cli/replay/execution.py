@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 from uvs_cli.errors import WorkerDied
 from uvs_cli.workers import fork_context, fork_is_safe, forkserver_context, stop_pool, watch_pool
 
-__all__ = ["Task", "ordered_map", "PRIMED", "worker_pool", "no_pool", "WarmUp", "WriterThread", "writer_thread",
+__all__ = ["Task", "ordered_map", "PRIMED", "HeldCopies", "worker_pool", "no_pool", "WarmUp", "WriterThread", "writer_thread",
            "STOP_GRACE_S"]
 
 STOP_GRACE_S = 5.0  # after Ctrl-C, how long workers may take to finish their current task
@@ -351,6 +351,34 @@ class WriterThread:
         self._thread.join()
         if self._error is not None:
             raise self._error
+
+
+class HeldCopies:
+    """The input's messages, read ahead of the frames, handed to the writer in step with them:
+    before a frame's derived messages, those read up to its image (``release_frame``), and the
+    rest at the end (``release_all``). How far ahead the reading runs depends on the pool's
+    timing; what OUT holds between two frames, and so its bytes, does not (any -j, any load).
+    Held are only the messages of the frames in flight and those between them."""
+
+    def __init__(self, writer: WriterThread, topic: str) -> None:
+        self._writer, self._topic = writer, topic
+        self._held: deque[Any] = deque()
+
+    def add(self, raw: Any) -> None:
+        """A message as it is read (the reader's order)."""
+        self._held.append(raw)
+
+    def release_frame(self) -> None:
+        """The messages up to the next image of the topic, that image included."""
+        while self._held:
+            raw = self._held.popleft()
+            self._writer.copy(raw)
+            if raw.topic == self._topic:
+                return
+
+    def release_all(self) -> None:
+        while self._held:
+            self._writer.copy(self._held.popleft())
 
 
 @contextmanager

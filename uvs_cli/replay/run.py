@@ -33,7 +33,7 @@ from uvs_cli.logs.writer import OutputWriter, check_output_path, renaming_note
 from uvs_cli.replay.calibration import subsample_stride, whole_log_camera
 from uvs_cli.replay.channels import write_frame
 from uvs_cli.replay.desired import DesiredImage, check_estimator, desired_image, find_desired
-from uvs_cli.replay.execution import Task, WriterThread, no_pool, ordered_map, writer_thread
+from uvs_cli.replay.execution import HeldCopies, Task, WriterThread, no_pool, ordered_map, writer_thread
 from uvs_cli.replay.segments import CAUSAL, SegmentSource, measuring
 from uvs_cli.replay.summary import ReplaySummary, Trace, summarize
 from uvs_cli.workers import capped_jobs, fork_is_safe
@@ -90,6 +90,7 @@ class _Run:
     jobs: int
     goal: Goal
     step: ServoStep
+    copies: HeldCopies      # the input's messages, copied into OUT in step with the frames
 
 
 def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySummary:
@@ -197,11 +198,12 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
             OutputWriter(mcap_out, reader.family, compression=opts.compression, log=Path(opts.log),
                          shown_as=out) as ow, \
             writer_thread(ow) as writer:
+        copies = HeldCopies(writer, topic)  # the input's messages copied in step with the frames
         source = None
         if image is not None:
             size = (int(image.gray.shape[1]), int(image.gray.shape[0]))
             source = SegmentSource(reader, topic, target, ow, writer, cfg, estimator, opts.compression, pool,
-                                   warm, jobs, image_key(image.gray), size, CAUSAL)
+                                   warm, jobs, image_key(image.gray), size, CAUSAL, copy=copies.add)
             source.start()
         goal = find()
         metadata = _metadata(cfg, goal, estimator, topic, calibration)
@@ -212,18 +214,20 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
             camera = _whole_log(reader, topic, goal, pool, warm, jobs, int(cfg.max_track_frames))
         step = ServoStep.for_goal(cfg, goal, estimator, track=track, label=metadata["estimator"],
                                   calibration=calibration, camera=camera)
-        run = _Run(opts, reader, topic, ow, writer, pool, warm, jobs, goal, step)
+        run = _Run(opts, reader, topic, ow, writer, pool, warm, jobs, goal, step, copies)
         if track and source is None:
             key = image_key(goal.gray) if goal.gray is not None else None
             source = SegmentSource(reader, topic, goal.target, ow, writer, cfg, estimator, opts.compression,
-                                   pool, warm, jobs, key, None, measuring(step), goal.corners)
+                                   pool, warm, jobs, key, None, measuring(step), goal.corners, copy=copies.add)
         frames = source.frames(step, goal.corners) if source is not None else _one_by_one(run)
         for done, inp in enumerate(frames, 1):
             result = step.step(inp)
             trace.add(result)
+            copies.release_frame()
             write_frame(writer, result, inp.log_time_ns, metadata)
             if on_progress is not None:
                 on_progress(done, total)
+        copies.release_all()
     renamed = renaming_note(ow.renamed)  # the input's own /uvs/* moved aside: say where
     if opts.track is False and not kind.detected:   # asked for, and nothing it could change
         notes.append(f"--no-track: a {kind.name} target is followed from the frame it is given in, with no "
@@ -239,7 +243,7 @@ def _one_by_one(run: _Run) -> Iterator[FrameInput]:
 
     def tasks() -> Iterator[Task]:
         for raw in run.reader.iter_raw():
-            run.writer.copy(raw)
+            run.copies.add(raw)
             if raw.topic == run.topic:
                 guess = run.goal.corners if run.step.speculate else None
                 yield Task(detect_in_worker, partial(decode_detect, target), (raw, guess, estimator))
