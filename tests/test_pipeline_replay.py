@@ -357,3 +357,17 @@ def test_desired_without_the_target_is_bad_input(run, tmp_path):
     with pytest.raises(UvsError, match="desired"):
         replay(ReplayOptions(log=rendered.path, config=cfg, out=tmp_path / "o.mcap", jobs=1))
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_a_desired_image_of_another_size_is_refused_when_the_first_frame_is_damaged(tmp_path):
+    """The size check against the log's frames reads past a first frame that does not decode
+    (here truncated): a desired image of another size is refused at once (exit 2, no OUT), not
+    after every frame was refused as bad_image."""
+    import cv2
+
+    log = MG.render_log(tmp_path / "scene.mcap", n=4, corrupt={0}).path
+    cv2.imwrite(str(tmp_path / "small.png"), np.full((240, 320), 128, np.uint8))
+    cfg = load_config(MG.write_config(tmp_path / "config.yaml", desired="small.png"))
+    with pytest.raises(UvsError, match="320×240 px.*640×480 px"):
+        replay(ReplayOptions(log=log, config=cfg, out=tmp_path / "o.mcap", jobs=1))
+    assert not (tmp_path / "o.mcap").exists()

@@ -85,22 +85,36 @@ def _desired_raw(reader: Any, topic: str, spec: Any) -> tuple[Any, str]:
     return raw, what
 
 
+SIZE_FROM_FRAMES = 30  # frames of a log read at most for its image size, past undecodable ones
+
+
 def _check_size(reader: Any, topic: str, des_gray: np.ndarray, des_what: str, log: Path) -> None:
     """UvsError when a desired image from outside the log's frames (a file, another topic) has
-    another size than the log's first frame: every frame would be refused as bad_image after the
-    whole log was read, decoded and written. A log whose frames change size on the way is left
-    to the per-frame check."""
-    from uvs_cli.logs.reader import frame_of
-
-    raw = reader.find_raw(topic, "first")
-    first = frame_of(raw, True, True) if raw is not None else None
-    if first is None or first.image is None:
+    another size than the log's first frame that decodes (of its first SIZE_FROM_FRAMES): every
+    frame would be refused as bad_image after the whole log was read, decoded and written. A log
+    whose frames change size on the way is left to the per-frame check."""
+    first = _first_decoded(reader, topic)
+    if first is None:
         return
-    h, w = first.image.shape[:2]
+    h, w = first.shape[:2]
     dh, dw = des_gray.shape[:2]
     if (h, w) != (dh, dw):
         raise UvsError(f"{des_what}: the desired image is {dw}×{dh} px, the frames of {topic} in {log} "
                        f"{w}×{h} px: give the desired image as this camera took it, at its size")
+
+
+def _first_decoded(reader: Any, topic: str) -> np.ndarray | None:
+    """The pixels of the first frame of ``topic`` that decodes (of the first SIZE_FROM_FRAMES),
+    or None."""
+    raw = reader.find_raw(topic, "first")
+    first = frame_of(raw, True, True) if raw is not None else None
+    if first is None or first.image is not None:
+        return None if first is None else first.image
+    for k, raw in enumerate(r for r in reader.iter_raw() if r.topic == topic):
+        fr = frame_of(raw, True, True)
+        if fr.image is not None or k + 1 >= SIZE_FROM_FRAMES:
+            return fr.image
+    return None
 
 
 def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
