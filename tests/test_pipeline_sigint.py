@@ -150,3 +150,40 @@ def test_a_worker_killed_at_any_moment_ends_the_replay(tmp_path, approach_span):
         assert out.exists(), f"killed {delay:.3f} s after pool start: exit 0 without OUT"
     else:
         assert (code, lines, out.exists()) == (3, [WORKER_KILLED], False), f"killed {delay:.3f} s after pool start"
+
+
+def _importing_numpy(pid: int) -> bool:
+    """Whether the process has mapped numpy's extension: it is then inside uvs's own code (the
+    console script's main), past the interpreter's and the script's own start."""
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return "_multiarray_umath" in f.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc")
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_during_start_up_is_one_line_at_any_moment(tmp_path, sig, code):
+    """Ctrl-C or SIGTERM while the command line's modules are still being imported, or while
+    the parser builds the command: exit 130 or 143 and no traceback, wherever it lands from the
+    moment uvs's code runs (the interpreter's own start before that is Python's)."""
+    log = ROOT / "fixtures" / "logs" / "approach.mcap"
+    cfg = ROOT / "fixtures" / "configs" / "replay_approach.yaml"
+    for delay in (0.0, 0.01, 0.03, 0.06, 0.1, 0.2):
+        out = tmp_path / f"o{delay}.mcap"
+        proc = subprocess.Popen(uvs_cmd() + ["replay", str(log), "-c", str(cfg), "-o", str(out)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        deadline = time.monotonic() + 30
+        while not _importing_numpy(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        time.sleep(delay)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+        text = err.decode()
+        assert "Traceback" not in text, (delay, text)
+        assert proc.returncode in (code, -sig, 0), (delay, proc.returncode, text)   # -sig: its default action
+        if proc.returncode == code:
+            assert not out.exists(), delay
+        assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")], delay

@@ -1,9 +1,21 @@
-"""``python -m uvs_cli`` runs the ``uvs`` command line."""
+"""``python -m uvs_cli`` and the ``uvs`` console script: the command line (uvs_cli.cli)."""
 
+import os
 import sys
 
-from uvs_cli.cli import run
+
+def main() -> None:
+    """``uvs``: uvs_cli.cli.run, with a Ctrl-C while the command line's modules are still being
+    imported (its first tenth of a second) told in one line, as at any later moment (exit 130)."""
+    try:
+        from uvs_cli.cli import run
+    except KeyboardInterrupt:
+        print("uvs: interrupted", file=sys.stderr)
+        sys.stderr.flush()
+        os._exit(130)
+    run()
+
 
 if __name__ == "__main__":
     sys.argv[0] = "uvs"
-    run()
+    main()

@@ -266,7 +266,15 @@ def run() -> None:
     if "--debug" in sys.argv[2:]:
         sys.argv = [sys.argv[0], "--debug"] + [a for a in sys.argv[1:] if a != "--debug"]
     try:
-        raise SystemExit(invoke())
+        try:
+            code = invoke()
+        except KeyboardInterrupt as exc:
+            # before a command runs (while the parser builds it and imports its modules): its
+            # own handler (errors) is not there yet; nothing was written, nothing started
+            word = "terminated" if isinstance(exc, Terminated) else "interrupted"
+            print(f"uvs: {word}", file=sys.stderr)
+            code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        raise SystemExit(code)
     except SystemExit as exc:
         if exc.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
             from uvs_cli.workers import release_semaphores
