@@ -46,8 +46,8 @@ __all__ = ["decode_detect", "detect_in_worker", "run_segment", "run_segments", "
 TRACK_ENV = "UVS_TRACK"  # "0": detect every frame (the detect-then-fill-in replay)
 
 # Imported once in the fork server, so no worker pays for them on its first frame (~0.1 s each:
-# rosbags builds its ROS 2 store from the older distributions' modules, and measure() pulls in
-# numpy.ma). A module missing here is only imported later, never an error.
+# rosbags builds its ROS 2 store from the older distributions' modules). A module missing here
+# is only imported later, never an error.
 WORKER_PRELOAD = ("uvs_cli.replay.frames", "rosbags.typesys.stores.ros2_humble",
                   "rosbags.typesys.stores.ros1_noetic", "rosbags.serde.primitives")
 

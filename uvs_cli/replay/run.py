@@ -199,11 +199,13 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
                          shown_as=out) as ow, \
             writer_thread(ow) as writer:
         copies = HeldCopies(writer, topic)  # the input's messages copied in step with the frames
+        # the frames in segments, of the target (a detected one: the goal's own)
+        segments = partial(SegmentSource, reader, topic, target, ow, writer, cfg, estimator, opts.compression,
+                           pool, warm, jobs, copy=copies.add)
         source = None
         if image is not None:
             size = (int(image.gray.shape[1]), int(image.gray.shape[0]))
-            source = SegmentSource(reader, topic, target, ow, writer, cfg, estimator, opts.compression, pool,
-                                   warm, jobs, image_key(image.gray), size, CAUSAL, copy=copies.add)
+            source = segments(image_key(image.gray), size, CAUSAL)
             source.start()
         goal = find()
         metadata = _metadata(cfg, goal, estimator, topic, calibration)
@@ -217,8 +219,7 @@ def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool
         run = _Run(opts, reader, topic, ow, writer, pool, warm, jobs, goal, step, copies)
         if track and source is None:
             key = image_key(goal.gray) if goal.gray is not None else None
-            source = SegmentSource(reader, topic, goal.target, ow, writer, cfg, estimator, opts.compression,
-                                   pool, warm, jobs, key, None, measuring(step), goal.corners, copy=copies.add)
+            source = segments(key, None, measuring(step), goal.corners)
         frames = source.frames(step, goal.corners) if source is not None else _one_by_one(run)
         for done, inp in enumerate(frames, 1):
             result = step.step(inp)
