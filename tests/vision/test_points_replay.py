@@ -111,3 +111,33 @@ def test_replay_with_a_coplanar_point_hidden_for_ten_frames(tmp_path):
             assert st["valid"] and st["status"] == "ok", (k, st["status"])
             assert rot_error_deg(np.array(st["rbar"]).reshape(3, 3), ps[k][0] @ ps[-1][0].T) < 2.0
     assert s.invalid_by_status == {states[3]["status"]: 10}
+
+
+def test_a_frame_of_another_size_is_a_bad_image_not_a_lost_point(tmp_path):
+    """One frame of a points log at another resolution (another camera's): the desired pre-pass
+    leaves it out as the replay does (bad_image there), instead of tracking the points into it
+    and refusing the log for a point that found no corner. desired: last, the points given in
+    the first frame."""
+    import cv2
+
+    from uvs_cli.logs.writer import OutputWriter
+    from uvs_cli.sim.render_box import render_box
+
+    odd = 7
+    path = tmp_path / "odd.mcap"
+    with OutputWriter(path, "ros2", compression="zstd") as w:
+        for k, (R, t) in enumerate(poses(N)):
+            img = render_box(BOX, A, R, t, SIZE, 1.0, np.random.default_rng(k), 3, ())
+            if k == odd:
+                img = cv2.resize(img, (SIZE[0] // 2, SIZE[1] // 2))
+            stamp = 1_700_000_000_000_000_000 + int(round(k * 1e9 / 30.0))
+            sec, nsec = divmod(stamp, 1_000_000_000)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
+                            {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
+                             "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
+                             "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}, stamp)
+    cfg = load_config(_config(tmp_path, FIXTURE))
+    s = replay(ReplayOptions(log=path, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert s.frames == N and s.valid == N - 1, s.invalid_by_status
+    states = read_derived(s.out)["/uvs/state"]
+    assert states[odd]["status"] == "bad_image" and all(st["valid"] for k, st in enumerate(states) if k != odd)
