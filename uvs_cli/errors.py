@@ -21,6 +21,12 @@ class UvsError(Exception):
         self.cli_message = cli_message
 
 
+def opencv_reason(ex: BaseException) -> str:
+    """An OpenCV error in the words a frame's status gives: "OpenCV: " and the last line of
+    what OpenCV said (its message ends a multi-line dump of the call site)."""
+    return f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+
+
 def already_exists(path: object) -> UvsError:
     """The error for a result file that exists and may not be replaced: how to replace it in
     the Python API (force=True), and on the command line (--force)."""

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, opencv_reason
 from uvs_cli.logs.reader import frame_of
 from uvs_cli.replay.step import Goal, desired_problem, estimator_label
 from uvs_cli.vision.detect import to_gray
@@ -24,7 +24,6 @@ class DesiredImage:
     """A desired image read and decoded, not yet detected (desired_image)."""
     gray: np.ndarray
     what: str           # where it came from, as messages name it
-    raw: Any = None     # its message, when it is one of a log's (else it came from a file)
 
 
 def desired_image(reader: Any, topic: str, spec: Any, log: Path) -> DesiredImage:
@@ -45,9 +44,9 @@ def desired_image(reader: Any, topic: str, spec: Any, log: Path) -> DesiredImage
     reason = fr.reason
     if fr.image is not None:
         try:
-            return DesiredImage(to_gray(fr.image), what, raw)
+            return DesiredImage(to_gray(fr.image), what)
         except cv2.error as ex:
-            reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+            reason = opencv_reason(ex)
     raise UvsError(f"{log}: desired image ({what}) cannot be decoded: {reason}")
 
 
@@ -60,7 +59,7 @@ def _desired_gray(image: DesiredImage, target: Any, log: Path) -> tuple[np.ndarr
     try:
         return image.gray, kind_of(target).detect(image.gray), image.what
     except cv2.error as ex:
-        reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+        reason = opencv_reason(ex)
         raise UvsError(f"{log}: desired image ({image.what}) cannot be decoded: {reason}") from None
 
 

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Callable, ContextManager, Iterable, Itera
 
 import numpy as np
 
+from uvs_cli.errors import opencv_reason
 from uvs_cli.logs.mcap_index import Located, read_located
 from uvs_cli.logs.mcap_chunks import RawMessage
 from uvs_cli.logs.reader import frame_of
@@ -118,7 +119,7 @@ def decode_detect(target: Any, raw: RawMessage, des: Any = None,
         gray = to_gray(fr.image)
         corners = detect_corners(target, gray)
     except cv2.error as ex:
-        reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+        reason = opencv_reason(ex)
         return FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, reason)
     vision = None
     if des is not None:
@@ -237,7 +238,7 @@ def _track_segment(job: Job, seg: Segment, target: Any
             gray = to_gray(fr.image)
             corners = fe.update(gray, first=k == 0)
         except cv2.error as ex:
-            reason = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+            reason = opencv_reason(ex)
             out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, Status.BAD_IMAGE, reason))
             continue
         out.append(FrameInput(fr.stamp_ns, fr.frame_id, lt, size=(int(gray.shape[1]), int(gray.shape[0])),

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from uvs_cli.control.controller import ControlOutput, Controller, Measurement
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, opencv_reason
 from uvs_cli.status import Status
 from uvs_cli.replay.calibration import StepCamera
 from uvs_cli.replay.quality import gap_words, quality_status
@@ -316,7 +316,7 @@ class ServoStep:
             assert self._segment is not None
             corners = self._segment.update(gray, first)
         except cv2.error as ex:
-            why = f"OpenCV: {str(ex).strip().splitlines()[-1]}"
+            why = opencv_reason(ex)
             return FrameInput(int(stamp_ns), frame_id, status=Status.BAD_IMAGE, reason=why)
         self._prev_gray = gray
         return FrameInput(int(stamp_ns), frame_id, size=size, corners=corners)
