@@ -50,7 +50,7 @@ def test_the_desired_corners_are_needed_where_the_workers_measure():
     from uvs_cli.replay.segments import SegmentSource
 
     with pytest.raises(ValueError, match="desired corners"):
-        SegmentSource(None, "", None, None, None, None, "best", "auto", None, None, 1, None, None, {})
+        SegmentSource(None, "", None, None, None, None, "best", "auto", None, None, 1, None, None, {}, copy=print)
 
 
 @pytest.mark.parametrize("log, extra", [("approach.bag", {}), ("approach_ros2", {}), ("approach.mcap", {"track": False}),

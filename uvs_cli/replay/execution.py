@@ -90,6 +90,13 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
             f.set_result(task.local(*task.args))
         deferred.clear()
 
+    def announce() -> Iterator[Any]:
+        """PRIMED, the first time this is about to wait or to run a task here (``primed``)."""
+        nonlocal announced
+        if not announced:
+            announced = True
+            yield PRIMED
+
     def head() -> Any:
         f, _, w = pending.popleft()
         nonlocal held
@@ -108,21 +115,16 @@ def ordered_map(tasks: Iterable[Task], pool: ProcessPoolExecutor | None, warm: R
         elif to_pool and not task.here:
             pending.append((pool.submit(task.remote, *task.args), True, task.weight))  # type: ignore[union-attr]
         else:
-            if not announced:
-                announced = True
-                yield PRIMED
+            yield from announce()
             run_deferred()      # the values before this one come first
             pending.append((done(task.local(*task.args)), False, task.weight))
         held += task.weight
         while pending and pending[0][0].done():
             yield head()
         while pending and held >= window:
-            if not announced:
-                announced = True
-                yield PRIMED
+            yield from announce()
             yield head()
-    if not announced:
-        yield PRIMED
+    yield from announce()
     run_deferred()
     while pending:
         yield head()

@@ -51,16 +51,15 @@ class SegmentSource:
     """The frames of ``topic`` in segments, tracked (and measured) by the pool's workers: an
     intact MCAP's frames are located in the file, and each worker reads its own (the input's
     chunks then go into OUT as they are: ``compression`` "auto"); any other log's frames are
-    read here and sent, each message handed to ``copy`` as it is read (execution.HeldCopies;
-    the writer's own copy by default). ``des`` is the desired image's FrameCorners, or None until
+    read here and sent, each message handed to ``copy`` as it is read (execution.HeldCopies). ``des`` is the desired image's FrameCorners, or None until
     :meth:`frames` gives it (only with ``how`` CAUSAL: the workers then need no more than
     ``des_size`` and ``des_key``). :meth:`start` hands the first segments to the workers and
     tracks the log's first frame here; :meth:`frames` then yields every frame, measured."""
 
     def __init__(self, reader: Any, topic: str, target: Any, ow: Any, writer: Any, cfg: Any, estimator: str,
                  compression: str, pool: Any, warm: Any, jobs: int, des_key: ImageKey | None,
-                 des_size: tuple[int, int] | None, how: dict[str, Any], des: Any = None,
-                 copy: Callable[[Any], None] | None = None) -> None:
+                 des_size: tuple[int, int] | None, how: dict[str, Any], des: Any = None, *,
+                 copy: Callable[[Any], None]) -> None:
         from uvs_cli.logs.mcap_index import channel_records, locate
 
         if des is None and how.get("measure") != CAUSAL["measure"]:
@@ -83,7 +82,7 @@ class SegmentSource:
         else:
             self.job = Job("", {}, str(cfg.target), des, estimator, cfg.max_track_frames, des_key=des_key,
                            des_size=des_size, **how)
-            segs = segments_of_raws(reader.iter_raw(), topic, copy if copy is not None else writer.copy)
+            segs = segments_of_raws(reader.iter_raw(), topic, copy)
             self.n_segs = None
         # While this process refits the causal Â (a few tenths of a second over a hundred views
         # or more) it hands out no work: the workers keep tracking the segments queued ahead
