@@ -27,7 +27,7 @@ from uvs_cli.status import CALIBRATION_MODES
 from uvs_cli.vision.target_kind import kind_of
 from uvs_cli.vision.camera import CameraEstimate, CameraModel, camera_view, measure_with_camera, whole_log_estimate
 
-__all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "bounds_words", "whole_log_camera",
+__all__ = ["CALIBRATION_MODES", "StepCamera", "learns_camera", "bounds_violations", "bounds_words", "whole_log_camera",
            "WHOLE_LOG_VIEWS", "BOUNDS_SIGMA"]
 
 # at most this many frames (evenly spaced by index) in the whole-log fit: views of nearby frames
@@ -35,6 +35,12 @@ __all__ = ["CALIBRATION_MODES", "StepCamera", "bounds_violations", "bounds_words
 WHOLE_LOG_VIEWS = 200
 BOUNDS_SIGMA = 3.0       # the box of Â ± 3σ is checked against the bounds
 CURRENT: Any = object()  # StepCamera's methods: the Â current now (a frame's own, by default)
+
+
+def learns_camera(target: Any, mode: str) -> bool:
+    """Whether the step learns Â from the frames as they come (the causal estimate, which reads
+    each frame's camera view): ``calibration: causal`` and a target with a metric plane."""
+    return mode == "causal" and kind_of(target).metric_plane
 
 
 class StepCamera:
@@ -51,7 +57,7 @@ class StepCamera:
             raise ValueError(f"calibration must be one of {', '.join(CALIBRATION_MODES)}, got {mode!r}")
         self.target, self.desired, self.mode, self.bounds = target, desired, mode, bounds
         self.points = not kind_of(target).metric_plane   # no metric plane: measured frame by frame
-        self.estimate = CameraEstimate() if mode == "causal" and not self.points else None
+        self.estimate = CameraEstimate() if learns_camera(target, mode) else None
         self.fixed = fixed if mode == "whole-log" else None
         self.refitted = False        # the last add() refitted Â
         self._told = 0               # the version of Â changed() last gave

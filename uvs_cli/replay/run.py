@@ -30,7 +30,7 @@ from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
 from uvs_cli.logs.writer import OutputWriter, check_output_path, renaming_note
-from uvs_cli.replay.calibration import subsample_stride, whole_log_camera
+from uvs_cli.replay.calibration import learns_camera, subsample_stride, whole_log_camera
 from uvs_cli.replay.channels import write_frame
 from uvs_cli.replay.desired import DesiredImage, check_estimator, desired_image, find_desired
 from uvs_cli.replay.execution import HeldCopies, Task, WriterThread, no_pool, ordered_map, writer_thread
@@ -179,9 +179,8 @@ def _tracks_ahead(opts: ReplayOptions, target: Any) -> bool:
     """Whether the workers may track before the desired image is detected: a ChArUco target
     tracked in segments under the causal camera estimate (segments.CAUSAL: the workers then
     measure nothing where they track)."""
-    kind = kind_of(target)
     mode = opts.calibration or opts.config.calibration
-    return tracking_enabled(opts.track) and kind.detected and kind.metric_plane and mode == "causal"
+    return tracking_enabled(opts.track) and kind_of(target).detected and learns_camera(target, mode)
 
 
 def _run(opts: ReplayOptions, reader: Any, topic: str, out: Path, fmt: str, pool: Any, warm: Any,
