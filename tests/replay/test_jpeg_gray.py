@@ -134,3 +134,32 @@ def test_frames_of_a_log_that_changes_size_are_refused_in_words(colour_log, tmp_
     quality = read_derived(summary.out)["/uvs/quality"]
     small = "the image is 480×360 px and the desired image 640×480"
     assert all(small in q["message"] for q in quality[:half]), quality[0]["message"]
+
+
+def test_a_desired_image_file_the_log_matches_after_an_odd_first_frame_is_taken(colour_log, tmp_path):
+    """A log whose first frame alone was recorded at another resolution, and a desired image
+    file at the size of all the others: the replay runs (the size check looks past the odd
+    frame), refuses that frame in words as bad_image naming both sizes, and measures the rest."""
+    _, log, jpegs = colour_log
+    frames = list(open_log(log).iter_frames(TOPIC, decode=False))
+    odd = tmp_path / "odd_first.mcap"
+    with OutputWriter(odd, "ros2", compression="none") as w:
+        for k, (f, jpg) in enumerate(zip(frames, jpegs)):
+            if k == 0:
+                img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+                img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
+                jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+            w.write_message(TOPIC, "sensor_msgs/msg/CompressedImage",
+                            {"header": header_dict(f.stamp_ns, "camera"), "format": "jpeg", "data": jpg},
+                            f.stamp_ns)
+    saved = tmp_path / "desired.jpg"
+    saved.write_bytes(jpegs[-1])
+    cfg = load_config(MG.write_config(tmp_path / "odd.yaml", ROOT / "fixtures/targets/two_face_charuco.yaml",
+                                      topic=TOPIC, desired=str(saved)))
+    summary = replay(ReplayOptions(log=odd, config=cfg, out=tmp_path / "odd.uvs.mcap", jobs=2))
+    got = read_derived(summary.out)
+    states, quality = got["/uvs/state"], got["/uvs/quality"]
+    assert len(states) == N
+    assert not states[0]["valid"] and quality[0]["level"] != 0
+    assert "the image is 320×240 px and the desired image 640×480" in quality[0]["message"], quality[0]["message"]
+    assert sum(s["valid"] for s in states[1:]) >= N - 3

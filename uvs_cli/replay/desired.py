@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -89,31 +89,40 @@ SIZE_FROM_FRAMES = 30  # frames of a log read at most for its image size, past u
 
 def _check_size(reader: Any, topic: str, des_gray: np.ndarray, des_what: str, log: Path) -> None:
     """UvsError when a desired image from outside the log's frames (a file, another topic) has
-    another size than the log's first frame that decodes (of its first SIZE_FROM_FRAMES): every
-    frame would be refused as bad_image after the whole log was read, decoded and written. A log
-    whose frames change size on the way is left to the per-frame check."""
-    first = _first_decoded(reader, topic)
-    if first is None:
-        return
-    h, w = first.shape[:2]
+    another size than every frame that decodes of the log's first SIZE_FROM_FRAMES: every frame
+    would be refused as bad_image after the whole log was read, decoded and written. The message
+    names the first such frame's size. A log whose frames change size on the way (one odd first
+    frame among them) is left to the per-frame check, which refuses only the frames of another
+    size."""
     dh, dw = des_gray.shape[:2]
-    if (h, w) != (dh, dw):
+    first: tuple[int, int] | None = None
+    for h, w in _decoded_sizes(reader, topic):
+        if (h, w) == (dh, dw):
+            return
+        first = first or (h, w)
+    if first is not None:
+        h, w = first
         raise UvsError(f"{des_what}: the desired image is {dw}×{dh} px, the frames of {topic} in {log} "
                        f"{w}×{h} px: give the desired image as this camera took it, at its size")
 
 
-def _first_decoded(reader: Any, topic: str) -> np.ndarray | None:
-    """The pixels of the first frame of ``topic`` that decodes (of the first SIZE_FROM_FRAMES),
-    or None."""
+def _decoded_sizes(reader: Any, topic: str) -> Iterator[tuple[int, int]]:
+    """(h, w) of each frame of ``topic`` that decodes, of its first SIZE_FROM_FRAMES, in log
+    order: the first read through the index, the rest only when asked for."""
     raw = reader.find_raw(topic, "first")
     first = frame_of(raw, True, True) if raw is not None else None
-    if first is None or first.image is not None:
-        return None if first is None else first.image
+    if first is None:
+        return
+    if first.image is not None:
+        yield first.image.shape[:2]
     for k, raw in enumerate(r for r in reader.iter_raw() if r.topic == topic):
+        if k == 0:
+            continue        # the first frame, read above
+        if k >= SIZE_FROM_FRAMES:
+            return
         fr = frame_of(raw, True, True)
-        if fr.image is not None or k + 1 >= SIZE_FROM_FRAMES:
-            return fr.image
-    return None
+        if fr.image is not None:
+            yield fr.image.shape[:2]
 
 
 def _desired_tracked(reader: Any, topic: str, spec: Any, target: Any, cfg: Any,
