@@ -96,3 +96,32 @@ def test_info_table_says_gaps_and_irregular_topics(tmp_path):
     assert _rate({"frequency_hz": 30.0, "regular": True, "gaps": 0}) == "30"
     assert _rate({"frequency_hz": 0.869565, "regular": False, "gaps": 0}) == "irregular (0.87 mean)"
     assert _rate({"frequency_hz": None}) == "-"
+
+
+def test_info_reads_the_size_off_the_first_frame_that_decodes(tmp_path):
+    """A compressed topic whose first two frames are damaged JPEGs: the size and format come
+    from the third (the first that decodes), and a warning says so; a topic of which no frame
+    decodes keeps its format and no size."""
+    import cv2
+
+    from uvs_cli.logs.messages import header_dict
+    from uvs_cli.logs.writer import OutputWriter
+
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[10:30, 20:50] = 200
+    good = cv2.imencode(".jpg", img)[1].tobytes()
+    bad = good[:40]          # the header alone: no image
+    log = tmp_path / "damaged_first.mcap"
+    with OutputWriter(log, "ros2", compression="none") as w:
+        for k in range(5):
+            stamp = 1_000_000_000 + k * 33_333_333
+            for topic, data in (("/cam/compressed", bad if k < 2 else good), ("/dead/compressed", bad)):
+                w.write_message(topic, "sensor_msgs/msg/CompressedImage",
+                                {"header": header_dict(stamp, "camera"), "format": "jpeg", "data": data}, stamp)
+    info = log_info(log)
+    topics = {t["topic"]: t for t in info["topics"]}
+    cam, dead = topics["/cam/compressed"], topics["/dead/compressed"]
+    assert (cam["width"], cam["height"], cam["encoding"]) == (64, 48, "jpeg")
+    assert (dead["width"], dead["height"], dead["encoding"]) == (None, None, "jpeg")
+    said = [w for w in info["warnings"] if "/cam/compressed" in w]
+    assert len(said) == 1 and "first 2 frame(s) do not decode" in said[0] and "from frame 2" in said[0], said

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from array import array
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -70,16 +70,18 @@ def log_info(path: Path) -> dict:
     "message_encoding", "count", "frequency_hz", "regular", "gaps", "width", "height",
     "encoding"}]}.
 
-    Image size and encoding come from the topic's first message (for compressed images the
-    encoding is the format string and the size that of the decoded first frame). Frequency:
+    Image size and encoding come from the topic's first message that decodes, of its first
+    SIZE_FROM_FRAMES (for compressed images the encoding is the format string and the size that
+    of the decoded frame; a warning says so when the first ones do not decode). Frequency:
     topic_rate's (a regular stream's rate from its median interval, with its gaps counted, so a
     hole in a 10 Hz camera does not read as 6.6 Hz; an irregular topic's mean, flagged); None for
     fewer than two messages.
     """
     reader = open_log(path)
     topics: dict[str, dict] = {}
-    first_raw: dict = {}
+    tried: dict[str, int] = {}          # image topics: frames tried for the size, until one decodes
     times: dict[str, list[int]] = {}
+    notes: list[str] = []
     for raw in reader.iter_raw():
         t = topics.get(raw.topic)
         if t is None:
@@ -88,24 +90,18 @@ def log_info(path: Path) -> dict:
                                      "frequency_hz": None, "width": None, "height": None,
                                      "encoding": None}
             times[raw.topic] = array("q")
-            first_raw[raw.topic] = raw
+            if image_kind(raw.schema_name):
+                tried[raw.topic] = 0
         t["count"] += 1
         times[raw.topic].append(raw.log_time)
+        k = tried.get(raw.topic)
+        if k is not None and k < SIZE_FROM_FRAMES:
+            tried[raw.topic] = SIZE_FROM_FRAMES if _read_size(t, raw) else k + 1
+            if k and tried[raw.topic] == SIZE_FROM_FRAMES and t["width"] is not None:
+                notes.append(f"{path}: {raw.topic}: its first {k} frame(s) do not decode; "
+                             f"size and encoding from frame {k} (counted from 0)")
     for name, t in topics.items():
         t.update(topic_rate(times[name]))
-        raw = first_raw[name]
-        if image_kind(raw.schema_name):
-            try:
-                msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
-                                          raw.message_encoding, raw.data, raw.log_time)
-                t["encoding"] = msg.encoding
-                if msg.compressed:
-                    img = pixels(msg)
-                    t["height"], t["width"] = int(img.shape[0]), int(img.shape[1])
-                else:
-                    t["width"], t["height"] = msg.width, msg.height
-            except Exception:  # noqa: BLE001 - info reports what it can
-                t["encoding"] = t["encoding"] or "undecodable"
     start = min((min(v) for v in times.values()), default=None)
     end = max((max(v) for v in times.values()), default=None)
     return {
@@ -120,5 +116,30 @@ def log_info(path: Path) -> dict:
         "end": _utc(end),
         "duration_s": (end - start) * 1e-9 if start is not None else 0.0,
         "topics": sorted(topics.values(), key=lambda t: t["topic"]),
-        "warnings": list(reader.warnings),
+        "warnings": list(reader.warnings) + notes,
     }
+
+
+SIZE_FROM_FRAMES = 30   # frames of an image topic tried at most for its size, past undecodable ones
+
+
+def _read_size(t: dict, raw: Any) -> bool:
+    """The image size and encoding of topic row ``t`` from one of its messages: True when
+    it decodes (the row filled in), else False (the encoding says "undecodable" meanwhile)."""
+    try:
+        msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
+                                  raw.message_encoding, raw.data, raw.log_time)
+    except Exception:  # noqa: BLE001 - info reports what it can
+        t["encoding"] = t["encoding"] or "undecodable"
+        return False
+    t["encoding"] = msg.encoding    # the format string of a compressed image, even where it fails
+    try:
+        if msg.compressed:
+            img = pixels(msg)
+            h, w = int(img.shape[0]), int(img.shape[1])
+        else:
+            w, h = int(msg.width), int(msg.height)
+    except Exception:  # noqa: BLE001 - info reports what it can
+        return False
+    t["width"], t["height"] = w, h
+    return True
