@@ -156,3 +156,39 @@ def test_desired_last_with_a_face_lost_is_known_again_as_the_desired_image(tmp_p
         replay(ReplayOptions(log=log, config=load_config(_config(tmp_path, target, desired="first")),
                              out=tmp_path / "turn3.uvs.mcap", jobs=1, force=True))
     assert re.search(r"\(face right lost from \d\.\d{3} s back to the desired frame: take", str(ex.value)), ex.value
+
+
+def test_a_frame_of_another_size_is_a_bad_image_not_a_lost_face(scene, tmp_path):
+    """One frame of a faces log at another resolution (another camera's): the desired pre-pass
+    leaves it out as the replay does (bad_image there), instead of tracking the faces into it;
+    every other frame measures, as in the log without it. desired: last, the faces given in the
+    first frame."""
+    import cv2
+
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.logs.writer import OutputWriter
+
+    d, log, target, poses = scene
+    odd = 7
+    path = tmp_path / "odd.mcap"
+    with OutputWriter(path, "ros2", compression="zstd") as w:
+        for k, fr in enumerate(open_log(log).iter_frames("/camera/image_raw", gray=True)):
+            img = cv2.resize(fr.image, (SIZE[0] // 2, SIZE[1] // 2)) if k == odd else fr.image
+            sec, nsec = divmod(fr.stamp_ns, 1_000_000_000)
+            w.write_message("/camera/image_raw", "sensor_msgs/msg/Image",
+                            {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": "camera"},
+                             "height": img.shape[0], "width": img.shape[1], "encoding": "mono8",
+                             "is_bigendian": 0, "step": img.shape[1], "data": img.reshape(-1)}, fr.stamp_ns)
+    cfg = load_config(_config(tmp_path, target, desired="last"))
+    s = replay(ReplayOptions(log=path, config=cfg, out=tmp_path / "out.mcap", jobs=1))
+    assert s.frames == N and s.valid == N - 1, s.invalid_by_status
+    states = read_derived(s.out)["/uvs/state"]
+    assert states[odd]["status"] == "bad_image" and all(st["valid"] for k, st in enumerate(states) if k != odd)
+    err = [e for k, e in enumerate(_errors(s.out, poses)) if k != odd]
+    assert max(err) < ROT_TOL_DEG["causal", "best"], np.round(err, 3)
+    # the desired frame itself at the other size: refused before any work, naming both sizes
+    cfg = load_config(_config(tmp_path, target, desired=odd / 30))
+    with pytest.raises(UvsError, match=r"the desired frame \(0\.233 s\) is 320×240 px and the frame the faces "
+                                       r"are given in 640×480 px"):
+        replay(ReplayOptions(log=path, config=cfg, out=tmp_path / "out2.mcap", jobs=1))
+    assert not (tmp_path / "out2.mcap").exists()

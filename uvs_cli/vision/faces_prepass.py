@@ -77,6 +77,32 @@ def start_seed(target: FacesTarget, frames: list[tuple[float, np.ndarray]]) -> t
     return seed, g
 
 
+def _desired_index(frames: list[tuple[float, np.ndarray]], desired_kind: str, desired_seconds: float | None) -> int:
+    """The index of the desired frame among ``frames``: ValueError when there is none."""
+    if desired_kind == "first":
+        return 0
+    if desired_kind == "last":
+        return len(frames) - 1
+    d = next((i for i, (t, _) in enumerate(frames) if _at_or_after(t, desired_seconds)), -1)
+    if d < 0:
+        raise ValueError("no frame to take the desired faces from (the log is shorter)")
+    return d
+
+
+def _of_one_size(frames: list[tuple[float, np.ndarray]], k_given: int, k_des: int) -> list[tuple[float, np.ndarray]]:
+    """The frames of the size of the one the faces are given in: a frame of another size is
+    another camera's, which the replay refuses (bad_image) before its tracker sees it, so the
+    pre-pass leaves it out too (the given and the desired frame keep their places: the first,
+    the last, or the first at or after a time, among those left). ValueError when the desired
+    frame is of another size."""
+    shape = frames[k_given][1].shape[:2]
+    if frames[k_des][1].shape[:2] != shape:
+        (h, w), (hd, wd) = shape, frames[k_des][1].shape[:2]
+        raise ValueError(f"the desired frame ({frames[k_des][0]:.3f} s) is {wd}×{hd} px and the frame the faces "
+                         f"are given in {w}×{h} px: they must come from one camera at one resolution")
+    return [f for f in frames if f[1].shape[:2] == shape]
+
+
 def _lost_since(path: list[tuple[float, FacesFrame]], n: int) -> list[float | None]:
     """Per face, the time of the first frame, along ``path`` (from the given frame to the
     desired one, in that order), from which the face has stayed lost (None: tracked at its end)."""
@@ -96,15 +122,12 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
     .timed_grays makes them from a log). ``desired_kind``: "first" | "last" | "time"
     (``desired_seconds``). Raises ValueError when the log has no such frame."""
     buffered = list(frames)
+    if not buffered:
+        raise ValueError("no frames")
+    buffered = _of_one_size(buffered, _given_index(target, buffered),
+                            _desired_index(buffered, desired_kind, desired_seconds))
     seed, g = start_seed(target, buffered)
-    if desired_kind == "first":
-        d = 0
-    elif desired_kind == "last":
-        d = len(buffered) - 1
-    else:
-        d = next((i for i, (t, _) in enumerate(buffered) if _at_or_after(t, desired_seconds)), -1)
-        if d < 0:
-            raise ValueError("no frame to take the desired faces from (the log is shorter)")
+    d = _desired_index(buffered, desired_kind, desired_seconds)
     n = len(target.faces)
     if seed is not None and d <= g:
         # the faces the seed gives: followed back from the given frame
