@@ -72,6 +72,19 @@ def test_a_click_on_no_corner_is_refused_naming_the_point(tmp_path):
         prepare_points(target, [(0.0, img)])
 
 
+def test_points_given_on_a_blank_frame_are_refused_as_such(tmp_path):
+    """A frame that shows nothing (all black, or one grey level: a lens cap, a camera not yet
+    exposing): the points are refused because the frame has no corner at all, not because two
+    corners of a response that is zero everywhere are "about as near"."""
+    R, t, _ = _scene()
+    target, _ = _target(tmp_path, R, t)
+    for level in (0, 128):
+        blank = np.full((SIZE[1], SIZE[0]), level, np.uint8)
+        with pytest.raises(ValueError, match=r"point '[^']+' at \([0-9.]+, [0-9.]+\): the frame shows no corner "
+                                             r"at all \(a blank or uniform image\)"):
+            PointTracker(target).update(blank)
+
+
 def test_a_click_between_two_corners_is_refused(tmp_path):
     """At 320x240 the top face's corners are ~11 px apart: a click half-way is not guessed."""
     import points_scene as ps

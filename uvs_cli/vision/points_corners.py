@@ -84,8 +84,14 @@ def snap_to_corners(gray: np.ndarray, xy: np.ndarray, half=None) -> tuple[np.nda
     xy = np.asarray(xy, float).reshape(-1, 2)
     half = np.broadcast_to(np.asarray(half_windows(xy) if half is None else half, int), (len(xy),))
     lam = cv2.cornerMinEigenVal(gray, 5, 3)
-    floor = CORNER_QUALITY * float(lam.max())
+    strongest = float(lam.max())
     out, why = xy.copy(), []
+    if not strongest > 0.0:
+        # a uniform image (blank, black, a lens cap): every pixel would be a "maximum" of a
+        # response that is zero everywhere
+        return out, ["the frame shows no corner at all (a blank or uniform image); give the points "
+                     "in a frame that shows the object"] * len(xy)
+    floor = CORNER_QUALITY * strongest
     for k, p in enumerate(xy):
         peaks = _corner_peaks(lam, p, floor)
         if len(peaks) == 0:
