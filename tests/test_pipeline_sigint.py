@@ -186,4 +186,8 @@ def test_a_signal_during_start_up_is_one_line_at_any_moment(tmp_path, sig, code)
         assert proc.returncode in (code, -sig, 0), (delay, proc.returncode, text)   # -sig: its default action
         if proc.returncode == code:
             assert not out.exists(), delay
+            # before the command runs it knows no OUT; once it does, the line names it, wherever
+            # the signal lands (before OUT is opened as after)
+            word = "interrupted" if sig == signal.SIGINT else "terminated"
+            assert final_lines(err) in ([f"uvs: {word}"], [f"uvs: {word}: {out} not written"]), (delay, text)
         assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")], delay

@@ -217,3 +217,19 @@ def test_an_empty_log_is_one_line_saying_so(tmp_path):
     assert r.exit_code == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].endswith("empty_bag: the log holds no messages at all"), r.stderr
+
+
+def test_an_interrupt_before_out_is_opened_names_out_all_the_same(tmp_path, monkeypatch):
+    """Ctrl-C while the replay opens the log (before OUT is opened): the same one line as later
+    in the run, naming the OUT it did not write, exit 130, and no OUT."""
+    import uvs_cli.replay.run as run_mod
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_mod, "open_log", interrupted)
+    out = tmp_path / "o.mcap"
+    r = runner.invoke(app, ["replay", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-c",
+                            str(ROOT / "fixtures" / "configs" / "replay_approach.yaml"), "-o", str(out)])
+    assert r.exit_code == 130 and r.stderr == f"uvs: interrupted: {out} not written\n", r.stderr
+    assert not out.exists()

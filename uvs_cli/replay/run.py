@@ -112,6 +112,20 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     target = cfg.load_target()
     check_estimator(target, estimator, cfg, bool(opts.estimator))
     refuse_existing(out, fmt, opts.force)
+    try:
+        return _replay(opts, on_progress, t_start, log, fmt, out, estimator, target)
+    except KeyboardInterrupt as exc:
+        # the one line says OUT was not written wherever the interrupt came (the writer says
+        # it once OUT is open; before that nothing was written either)
+        if not any(str(n).endswith(" not written") for n in getattr(exc, "__notes__", ())):
+            exc.add_note(f"{out} not written")
+        raise
+
+
+def _replay(opts: ReplayOptions, on_progress: Progress | None, t_start: float, log: Path, fmt: str,
+            out: Path, estimator: str, target: Any) -> ReplaySummary:
+    """replay, once its arguments are checked and OUT's path is free."""
+    cfg = opts.config
     inline = opts.jobs == 0  # uvs batch: one log per process already, a pool would only add
     jobs = 1 if inline else capped_jobs(opts.jobs)[0]
     reader = open_log(log)
