@@ -27,6 +27,16 @@ def opencv_reason(ex: BaseException) -> str:
     return f"OpenCV: {str(ex).strip().splitlines()[-1]}"
 
 
+def add_note(exc: BaseException, note: str) -> None:
+    """BaseException.add_note (Python 3.11), also on 3.10: the note in ``exc.__notes__``, where
+    the command line's one line reads it (commands.shell.errors)."""
+    notes = getattr(exc, "__notes__", None)
+    if notes is None:
+        notes = []
+        exc.__notes__ = notes  # type: ignore[attr-defined]
+    notes.append(note)
+
+
 def already_exists(path: object) -> UvsError:
     """The error for a result file that exists and may not be replaced: how to replace it in
     the Python API (force=True), and on the command line (--force)."""

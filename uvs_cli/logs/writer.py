@@ -20,7 +20,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from ..errors import LogError, io_failed
+from ..errors import LogError, add_note, io_failed
 from ..files import missing_folder, widen_mode
 from .annotations_cdr import (encode_diagnostic_status, encode_image_annotations, encode_servo_state,
                               encode_twist_stamped)
@@ -256,7 +256,7 @@ class OutputWriter:
             self.abort()
             if isinstance(exc, KeyboardInterrupt):
                 # for the interrupted command's one line: what it did not write
-                exc.add_note(f"{self._shown} not written")
+                add_note(exc, f"{self._shown} not written")
 
     # -- registration ------------------------------------------------------------------------
     def _schema_id(self, name: str, encoding: str, data: bytes) -> int:

@@ -25,7 +25,7 @@ from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 from uvs_cli.vision.target_kind import kind_of
 
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, add_note
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
@@ -118,7 +118,7 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
         # the one line says OUT was not written wherever the interrupt came (the writer says
         # it once OUT is open; before that nothing was written either)
         if not any(str(n).endswith(" not written") for n in getattr(exc, "__notes__", ())):
-            exc.add_note(f"{out} not written")
+            add_note(exc, f"{out} not written")
         raise
 
 
