@@ -163,3 +163,32 @@ def test_a_desired_image_file_the_log_matches_after_an_odd_first_frame_is_taken(
     assert not states[0]["valid"] and quality[0]["level"] != 0
     assert "the image is 320×240 px and the desired image 640×480" in quality[0]["message"], quality[0]["message"]
     assert sum(s["valid"] for s in states[1:]) >= N - 3
+
+
+def test_a_frame_whose_jpeg_data_is_damaged_is_refused_in_words(colour_log, tmp_path, capfd):
+    """One frame's JPEG data cut short and closed with its end marker (a transfer that lost
+    the rest): OpenCV decodes it anyway, grey from there on, and libjpeg says so on stderr only. The
+    replay refuses that frame as bad_image with libjpeg's words, nothing reaches stderr without
+    uvs's name, and the other frames measure as before."""
+    _, log, jpegs = colour_log
+    frames = list(open_log(log).iter_frames(TOPIC, decode=False))
+    bad_k = 5
+    damaged = tmp_path / "damaged.mcap"
+    with OutputWriter(damaged, "ros2", compression="none") as w:
+        for k, (f, jpg) in enumerate(zip(frames, jpegs)):
+            if k == bad_k:
+                jpg = jpg[:len(jpg) * 6 // 10] + b"\xff\xd9"
+            w.write_message(TOPIC, "sensor_msgs/msg/CompressedImage",
+                            {"header": header_dict(f.stamp_ns, "camera"), "format": "jpeg", "data": jpg},
+                            f.stamp_ns)
+    cfg = load_config(MG.write_config(tmp_path / "damaged.yaml", ROOT / "fixtures/targets/two_face_charuco.yaml",
+                                      topic=TOPIC, desired="last"))
+    capfd.readouterr()
+    summary = replay(ReplayOptions(log=damaged, config=cfg, out=tmp_path / "damaged.uvs.mcap", jobs=2))
+    err = capfd.readouterr().err
+    assert "Corrupt JPEG" not in err, err
+    got = read_derived(summary.out)
+    states, quality = got["/uvs/state"], got["/uvs/quality"]
+    assert len(states) == N and states[bad_k]["status"] == "bad_image"
+    assert "JPEG data is damaged (libjpeg: Corrupt JPEG data" in quality[bad_k]["message"], quality[bad_k]["message"]
+    assert sum(s["valid"] for k, s in enumerate(states) if k != bad_k) >= N - 3

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..status import Status
+from .libjpeg import damage, imdecode_jpeg
 from .schemas import full_name, typestore_from_schema
 
 OK, BAD = Status.OK, Status.BAD_IMAGE
@@ -280,15 +281,22 @@ def is_jpeg(head: bytes | np.ndarray) -> bool:
 def read_image_file(path: Path | str) -> np.ndarray | None:
     """An image file's pixels as a replay reads a desired image file: a JPEG decoded to grey
     directly (as a log's JPEG frames are, so one saved from the log is that very frame), any
-    other format as stored; None when OpenCV cannot read it."""
+    other format as stored; None when OpenCV cannot read it. ValueError for a JPEG whose data
+    libjpeg finds damaged (libjpeg.damage)."""
     import cv2
 
     try:
         with open(path, "rb") as f:
             jpeg = is_jpeg(f.read(2))
+            data = f.read() if jpeg else b""
     except OSError:
         return None
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if jpeg else cv2.IMREAD_UNCHANGED)
+    if not jpeg:
+        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img, said = imdecode_jpeg(np.frombuffer(b"\xff\xd8" + data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    why = damage(said)
+    if why:
+        raise ValueError(f"JPEG data is damaged (libjpeg: {why})")
     return img
 
 
@@ -302,7 +310,13 @@ def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:
     buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.view(np.uint8).reshape(-1)
     if buf.size == 0:
         raise ValueError("empty compressed image data")
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if gray and is_jpeg(buf[:2]) else cv2.IMREAD_UNCHANGED)
+    if is_jpeg(buf[:2]):
+        img, said = imdecode_jpeg(buf, cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_UNCHANGED)
+        why = damage(said)
+        if why:     # decoded as far as it goes, the rest garbage or grey: not an image to trust
+            raise ValueError(f"JPEG data is damaged (libjpeg: {why})")
+    else:
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{fmt or 'compressed'} data does not decode")
     if img.dtype == np.uint16:

@@ -33,7 +33,10 @@ def desired_image(reader: Any, topic: str, spec: Any, log: Path) -> DesiredImage
         from uvs_cli.logs.images import read_image_file
 
         path = Path(spec.path)
-        img = read_image_file(path)
+        try:
+            img = read_image_file(path)
+        except ValueError as ex:
+            raise UvsError(f"{path}: desired image: {ex}") from None
         if img is None:
             raise UvsError(f"{path}: desired image cannot be read as an image")
         return DesiredImage(to_gray(img), str(path))

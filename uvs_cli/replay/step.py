@@ -203,7 +203,11 @@ class ServoStep:
         if isinstance(desired, (str, Path)):
             from uvs_cli.logs.images import read_image_file
 
-            path, desired = desired, read_image_file(desired)
+            path = desired
+            try:
+                desired = read_image_file(path)
+            except ValueError as ex:
+                raise UvsError(f"{path}: desired image: {ex}") from None
             if desired is None:
                 raise UvsError(f"{path}: desired image cannot be read as an image")
         desired = image_array(desired, "desired image")
