@@ -22,6 +22,7 @@ import numpy as np
 
 from uvs_cli.vision.faces import FacesFrame, FaceTracker
 from uvs_cli.vision.faces_target import FacesTarget
+from uvs_cli.vision.frame_sizes import of_one_size
 from uvs_cli.vision.points import ImageKey, image_key
 
 __all__ = ["FacesSeed", "prepare_faces", "start_seed"]
@@ -89,20 +90,6 @@ def _desired_index(frames: list[tuple[float, np.ndarray]], desired_kind: str, de
     return d
 
 
-def _of_one_size(frames: list[tuple[float, np.ndarray]], k_given: int, k_des: int) -> list[tuple[float, np.ndarray]]:
-    """The frames of the size of the one the faces are given in: a frame of another size is
-    another camera's, which the replay refuses (bad_image) before its tracker sees it, so the
-    pre-pass leaves it out too (the given and the desired frame keep their places: the first,
-    the last, or the first at or after a time, among those left). ValueError when the desired
-    frame is of another size."""
-    shape = frames[k_given][1].shape[:2]
-    if frames[k_des][1].shape[:2] != shape:
-        (h, w), (hd, wd) = shape, frames[k_des][1].shape[:2]
-        raise ValueError(f"the desired frame ({frames[k_des][0]:.3f} s) is {wd}×{hd} px and the frame the faces "
-                         f"are given in {w}×{h} px: they must come from one camera at one resolution")
-    return [f for f in frames if f[1].shape[:2] == shape]
-
-
 def _lost_since(path: list[tuple[float, FacesFrame]], n: int) -> list[float | None]:
     """Per face, the time of the first frame, along ``path`` (from the given frame to the
     desired one, in that order), from which the face has stayed lost (None: tracked at its end)."""
@@ -124,8 +111,10 @@ def prepare_faces(target: FacesTarget, frames: Iterable[tuple[float, np.ndarray]
     buffered = list(frames)
     if not buffered:
         raise ValueError("no frames")
-    buffered = _of_one_size(buffered, _given_index(target, buffered),
-                            _desired_index(buffered, desired_kind, desired_seconds))
+    # the given and the desired frame keep their places among those left: the first, the
+    # last, or the first at or after a time
+    buffered = of_one_size(buffered, _given_index(target, buffered),
+                           _desired_index(buffered, desired_kind, desired_seconds), "faces")[0]
     seed, g = start_seed(target, buffered)
     d = _desired_index(buffered, desired_kind, desired_seconds)
     n = len(target.faces)

@@ -26,6 +26,7 @@ import numpy as np
 from uvs_cli.status import DesiredKind, Status
 from uvs_cli.vision.detect import as_gray
 from uvs_cli.vision.dots_track import DotsCornerTracker, DotsSeed, unseeded
+from uvs_cli.vision.frame_sizes import of_one_size
 from uvs_cli.vision.points import PointCorners, PointTracker, Seed, image_key
 from uvs_cli.vision.target import PointsTarget
 from uvs_cli.vision.vanishing import measure_points
@@ -134,22 +135,6 @@ def _start_from(target: PointsTarget, frames: Frames, k_des: int, xy: np.ndarray
     return seed
 
 
-def _of_one_size(frames: Frames, k_given: int, k_des: int) -> tuple[Frames, int, int]:
-    """The frames of the size of the one the points are given in, and the two indices among
-    them: a frame of another size is another camera's, which the replay refuses (bad_image)
-    before its tracker sees it, so the pre-pass leaves it out too. ValueError when the desired
-    frame is of another size."""
-    shape = frames[k_given][1].shape[:2]
-    if frames[k_des][1].shape[:2] != shape:
-        (h, w), (hd, wd) = shape, frames[k_des][1].shape[:2]
-        raise ValueError(f"the desired frame ({frames[k_des][0]:.3f} s) is {wd}×{hd} px and the frame the points "
-                         f"are given in {w}×{h} px: they must come from one camera at one resolution")
-    keep = [k for k, (_, g) in enumerate(frames) if g.shape[:2] == shape]
-    if len(keep) == len(frames):
-        return frames, k_given, k_des
-    return [frames[k] for k in keep], keep.index(k_given), keep.index(k_des)
-
-
 def _desired(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]], desired_kind: str,
              desired_seconds: float | None, tracker: Any = None) -> tuple[Frames, int, PointCorners]:
     """(frames read, index of the desired one, its points followed from the given frame), or
@@ -164,7 +149,7 @@ def _desired(target: PointsTarget, frames: Iterable[tuple[float, np.ndarray]], d
     if k_des is None:
         what = "frame" if desired_kind != DesiredKind.TIME else f"frame at {desired_seconds} s"
         raise ValueError(f"no {what} to take the desired points from (the log is shorter)")
-    frames_, k_given, k_des = _of_one_size(frames_, k_given, k_des)
+    frames_, k_given, k_des = of_one_size(frames_, k_given, k_des, "points")
     des, since = _follow(target, frames_, k_given, k_des, tracker)
     # a point lost on the way only matters when the others cannot measure without it
     if any(s is not None for s in since) and measure_points(target, des, des).status != Status.OK:
