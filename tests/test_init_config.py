@@ -275,3 +275,32 @@ def test_a_target_that_names_no_file_is_bad_input_and_nothing_is_written(tmp_pat
     (tmp_path / "faces.target.yaml").write_text("kind: faces\n")       # exists, does not load
     r = _uvs("init", str(log), "-o", "a.yaml", "--target", "faces.target.yaml", cwd=tmp_path)
     assert r.returncode == 0 and "still missing" in r.stdout, r.stdout + r.stderr
+
+
+def test_a_desired_image_file_named_from_the_working_folder_is_written_as_the_config_reads_it(tmp_path):
+    """`uvs init LOG --desired d.png -o sub/c.yaml`, run where d.png is: the config (in sub/)
+    names d.png so that it loads and replays; a desired image of another size than the log's
+    frames is refused at once (exit 2, one line naming the file and both sizes), nothing written."""
+    import cv2
+
+    from uvs_cli.logs.reader import open_log
+
+    log = ROOT / "fixtures" / "logs" / "approach.mcap"
+    target = ROOT / "fixtures" / "targets" / "two_face_charuco.yaml"
+    last = list(open_log(log).iter_frames("/camera/image_raw/compressed", gray=True))[-1].image
+    cv2.imwrite(str(tmp_path / "d.png"), last)
+    (tmp_path / "sub").mkdir()
+    r = _uvs("init", str(log), "--target", str(target), "--desired", "d.png", "-o", "sub/c.yaml", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "still missing" not in r.stdout, r.stdout
+    doc = yaml.safe_load((tmp_path / "sub" / "c.yaml").read_text())
+    assert (tmp_path / "sub" / doc["desired"]).resolve() == (tmp_path / "d.png").resolve(), doc["desired"]
+    r = _uvs("replay", str(log), "-c", "sub/c.yaml", "-o", "sub/c.uvs.mcap", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    small = cv2.resize(last, (last.shape[1] // 2, last.shape[0] // 2))
+    cv2.imwrite(str(tmp_path / "small.png"), small)
+    r = _uvs("init", str(log), "--target", str(target), "--desired", "small.png", "-o", "sub/s.yaml", cwd=tmp_path)
+    assert r.returncode == 2 and not (tmp_path / "sub" / "s.yaml").exists()
+    assert r.stderr.strip() == (f"uvs: small.png: --desired: the image is {small.shape[1]}×{small.shape[0]} px, the "
+                                f"frames of /camera/image_raw/compressed {last.shape[1]}×{last.shape[0]} px: give the "
+                                "desired image as this camera took it, at its size"), r.stderr

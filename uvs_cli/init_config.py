@@ -31,7 +31,7 @@ import yaml
 from uvs_cli.geometry.arrays import unique
 from uvs_cli.version import __version__
 from uvs_cli.errors import UvsError, already_exists
-from uvs_cli.files import missing_folder, write_text
+from uvs_cli.files import IMAGE_SUFFIXES, missing_folder, write_text
 from uvs_cli.logs.choose import guess_image_topic, pick_frame, spread_grays
 from uvs_cli.logs.reader import LogReader, decode_image, open_log
 
@@ -274,6 +274,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
         guesses.append((f"topic: {choice.topic}", choice.reason))
         first = pick_frame(reader, choice.topic, "first", gray=True)
         h, w = first.image.shape[:2]
+        desired_value = _desired_for(desired, out, (w, h), choice.topic)
         info_topic = _camera_info_topic(reader, choice.topic)
         if info_topic is not None:
             K, iw, ih = _read_k(reader, info_topic)
@@ -326,7 +327,7 @@ def init_config(log: Path, out: Path, *, topic: str | None = None, desired: str 
     config_doc = {
         "target": _rel(target_path, out.parent),
         "topic": choice.topic,
-        "desired": desired if desired in ("first", "last") else _desired_value(desired),
+        "desired": desired_value,
         "bounds": bounds,
         "gains": {"rotation": {"k11": 1.0, "k22": 1.0, "k33": 1.0, "margin": 1.1}},
         "estimator": "best",
@@ -410,6 +411,31 @@ def _desired_value(desired: str) -> str | float:
         return float(desired)
     except ValueError:
         return desired
+
+
+def _desired_for(desired: str, out: Path, size: tuple[int, int], topic: str) -> str | float:
+    """The config's ``desired:`` for ``--desired``: an image file named from where the command
+    runs is written as the config reads it (relative to the config's folder, or absolute), and
+    refused (UvsError) when it shows another size than the log's frames, which the replay would
+    refuse all the same."""
+    value = desired if desired in ("first", "last") else _desired_value(desired)
+    if not isinstance(value, str) or Path(value).suffix.lower() not in IMAGE_SUFFIXES:
+        return value
+    path = Path(value).expanduser()
+    if path.is_file():
+        from uvs_cli.logs.images import read_image_file
+
+        try:
+            img = read_image_file(path)
+        except ValueError as ex:
+            raise UvsError(f"{path}: --desired: {ex}") from None
+        if img is None:
+            raise UvsError(f"{path}: --desired: cannot be read as an image")
+        dh, dw = img.shape[:2]
+        if (dw, dh) != size:
+            raise UvsError(f"{path}: --desired: the image is {dw}×{dh} px, the frames of {topic} {size[0]}×{size[1]} px: "
+                           f"give the desired image as this camera took it, at its size")
+    return str(path) if path.is_absolute() else _rel(path, out.parent)
 
 
 def _bounds_text(b: dict) -> str:
