@@ -125,3 +125,38 @@ def test_info_reads_the_size_off_the_first_frame_that_decodes(tmp_path):
     assert (dead["width"], dead["height"], dead["encoding"]) == (None, None, "jpeg")
     said = [w for w in info["warnings"] if "/cam/compressed" in w]
     assert len(said) == 1 and "first 2 frame(s) do not decode" in said[0] and "from frame 2" in said[0], said
+    dead_said = [w for w in info["warnings"] if "/dead/compressed" in w]
+    assert dead_said == [f"{log}: /dead/compressed: none of its first 5 frame(s) decodes (jpeg data does not "
+                         "decode): its size is not known"], dead_said
+
+
+@pytest.mark.parametrize("fmt", [".jpg", ".png", "raw"])
+def test_info_says_when_a_topics_frames_are_of_several_sizes(tmp_path, fmt):
+    """Frame 0 of another size than the other four (read off each frame's header, not decoded):
+    the size most frames have is shown, and a warning lists every size with its count and its
+    first frame."""
+    import cv2
+
+    from uvs_cli.logs.messages import header_dict
+    from uvs_cli.logs.writer import OutputWriter
+
+    log = tmp_path / "mixed.mcap"
+    with OutputWriter(log, "ros2", compression="none") as w:
+        for k in range(5):
+            img = np.full((60, 80) if k == 0 else (48, 64), 90, np.uint8)
+            stamp = 1_000_000_000 + k * 33_333_333
+            if fmt == "raw":
+                w.write_message("/cam", "sensor_msgs/msg/Image",
+                                {"header": header_dict(stamp, "camera"), "height": img.shape[0], "width": img.shape[1],
+                                 "encoding": "mono8", "is_bigendian": 0, "step": img.shape[1],
+                                 "data": img.reshape(-1)}, stamp)
+            else:
+                w.write_message("/cam", "sensor_msgs/msg/CompressedImage",
+                                {"header": header_dict(stamp, "camera"), "format": fmt[1:],
+                                 "data": cv2.imencode(fmt, img)[1].tobytes()}, stamp)
+    info = log_info(log)
+    cam = {t["topic"]: t for t in info["topics"]}["/cam"]
+    assert (cam["width"], cam["height"]) == (64, 48)
+    assert info["warnings"] == [f"{log}: /cam: its frames are of 2 sizes: 64×48 px (4 frames, the first frame 1), "
+                                "80×60 px (1 frame, the first frame 0); a replay refuses the frames of another size "
+                                "than the desired image's (bad_image)"], info["warnings"]

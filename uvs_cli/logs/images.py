@@ -278,6 +278,39 @@ def is_jpeg(head: bytes | np.ndarray) -> bool:
     return len(head) >= 2 and int(head[0]) == 0xFF and int(head[1]) == 0xD8
 
 
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}   # start-of-frame markers (not DHT, JPG, DAC)
+
+
+def header_size(msg: "ImageMsg") -> tuple[int, int] | None:
+    """(w, h) of an image message without decoding its pixels: a raw image's header fields, a
+    JPEG's start-of-frame segment or a PNG's IHDR; None for other data, or data too damaged
+    to say."""
+    if not msg.compressed:
+        return int(msg.width), int(msg.height)
+    data = bytes(memoryview(msg.data)[:65536]) if msg.data is not None else b""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if not is_jpeg(data[:2]):
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:                  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_SOF:
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return (int(w), int(h)) if w and h else None
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:   # no length
+            i += 2
+            continue
+        i += 2 + struct.unpack(">H", data[i + 2:i + 4])[0]
+    return None
+
+
 def read_image_file(path: Path | str) -> np.ndarray | None:
     """An image file's pixels as a replay reads a desired image file: a JPEG decoded to grey
     directly (as a log's JPEG frames are, so one saved from the log is that very frame), any

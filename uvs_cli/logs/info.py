@@ -8,7 +8,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .images import image_kind, parse_image_message, pixels
+from .images import header_size, image_kind, parse_image_message, pixels
+from .mcap_chunks import reason_of
 from .reader import open_log
 
 
@@ -80,6 +81,8 @@ def log_info(path: Path) -> dict:
     reader = open_log(path)
     topics: dict[str, dict] = {}
     tried: dict[str, int] = {}          # image topics: frames tried for the size, until one decodes
+    why: dict[str, str] = {}            # ... and why the last one tried did not
+    sizes: dict[str, dict[tuple[int, int], list[int]]] = {}   # image topics: (w, h) -> [count, first frame]
     times: dict[str, list[int]] = {}
     notes: list[str] = []
     for raw in reader.iter_raw():
@@ -95,11 +98,32 @@ def log_info(path: Path) -> dict:
         t["count"] += 1
         times[raw.topic].append(raw.log_time)
         k = tried.get(raw.topic)
-        if k is not None and k < SIZE_FROM_FRAMES:
-            tried[raw.topic] = SIZE_FROM_FRAMES if _read_size(t, raw) else k + 1
+        if k is None:
+            continue
+        size = _header_size(raw)
+        if size is not None:
+            seen = sizes.setdefault(raw.topic, {}).setdefault(size, [0, t["count"] - 1])
+            seen[0] += 1
+        if k < SIZE_FROM_FRAMES:
+            why[raw.topic] = _read_size(t, raw)
+            tried[raw.topic] = SIZE_FROM_FRAMES if not why[raw.topic] else k + 1
             if k and tried[raw.topic] == SIZE_FROM_FRAMES and t["width"] is not None:
                 notes.append(f"{path}: {raw.topic}: its first {k} frame(s) do not decode; "
                              f"size and encoding from frame {k} (counted from 0)")
+    for name, k in tried.items():
+        t = topics[name]
+        if t["width"] is None:
+            n = min(t["count"], SIZE_FROM_FRAMES)
+            notes.append(f"{path}: {name}: none of its first {n} frame(s) decodes ({why.get(name) or 'no image'}): "
+                         f"its size is not known")
+        mixed = sizes.get(name, {})
+        if len(mixed) > 1:
+            notes.append(f"{path}: {name}: its frames are of {len(mixed)} sizes: " + ", ".join(
+                f"{w}×{h} px ({c} frame{'s' if c > 1 else ''}, the first frame {first})"
+                for (w, h), (c, first) in sorted(mixed.items(), key=lambda kv: (-kv[1][0], kv[1][1])))
+                + "; a replay refuses the frames of another size than the desired image's (bad_image)")
+            (w, h), _ = max(mixed.items(), key=lambda kv: (kv[1][0], -kv[1][1]))
+            t["width"], t["height"] = w, h      # the size most frames have
     for name, t in topics.items():
         t.update(topic_rate(times[name]))
     start = min((min(v) for v in times.values()), default=None)
@@ -123,15 +147,15 @@ def log_info(path: Path) -> dict:
 SIZE_FROM_FRAMES = 30   # frames of an image topic tried at most for its size, past undecodable ones
 
 
-def _read_size(t: dict, raw: Any) -> bool:
-    """The image size and encoding of topic row ``t`` from one of its messages: True when
-    it decodes (the row filled in), else False (the encoding says "undecodable" meanwhile)."""
+def _read_size(t: dict, raw: Any) -> str:
+    """The image size and encoding of topic row ``t`` from one of its messages: "" when it
+    decodes (the row filled in), else why not (the encoding says "undecodable" meanwhile)."""
     try:
         msg = parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
                                   raw.message_encoding, raw.data, raw.log_time)
-    except Exception:  # noqa: BLE001 - info reports what it can
+    except Exception as exc:  # noqa: BLE001 - info reports what it can
         t["encoding"] = t["encoding"] or "undecodable"
-        return False
+        return reason_of(exc)
     t["encoding"] = msg.encoding    # the format string of a compressed image, even where it fails
     try:
         if msg.compressed:
@@ -139,7 +163,16 @@ def _read_size(t: dict, raw: Any) -> bool:
             h, w = int(img.shape[0]), int(img.shape[1])
         else:
             w, h = int(msg.width), int(msg.height)
-    except Exception:  # noqa: BLE001 - info reports what it can
-        return False
+    except Exception as exc:  # noqa: BLE001 - info reports what it can
+        return reason_of(exc)
     t["width"], t["height"] = w, h
-    return True
+    return ""
+
+
+def _header_size(raw: Any) -> tuple[int, int] | None:
+    """(w, h) of one image message from its header alone (images.header_size), or None."""
+    try:
+        return header_size(parse_image_message(raw.schema_name, raw.schema_encoding, raw.schema_data,
+                                               raw.message_encoding, raw.data, raw.log_time))
+    except Exception:  # noqa: BLE001 - info reports what it can
+        return None
