@@ -96,3 +96,34 @@ def test_annotate_bad_frame_and_frame_past_the_end_are_bad_input(log, tmp_path):
     assert not out.exists()
     r = _uvs("annotate", str(log), "-o", str(log))
     assert r.returncode == 2 and "input log" in r.stderr
+
+
+def test_annotate_past_undecodable_first_frames_says_which_frame_it_took(log, tmp_path):
+    """The log's first two frames damaged (JPEG data that does not decode): annotate takes the
+    first frame that decodes, as a replay's `frame: first` does, and says so on stderr; a log of
+    which no frame decodes is one line saying so (exit 2)."""
+    from uvs_cli.logs.messages import header_dict
+    from uvs_cli.logs.reader import open_log
+    from uvs_cli.logs.writer import OutputWriter
+
+    def damaged(path: Path, bad: int) -> Path:
+        with OutputWriter(path, "ros2", compression="none") as w:
+            for k, fr in enumerate(open_log(log).iter_frames("/camera/image_raw", gray=True)):
+                jpg = cv2.imencode(".jpg", fr.image)[1].tobytes()
+                w.write_message("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage",
+                                {"header": header_dict(fr.stamp_ns, "camera"), "format": "jpeg",
+                                 "data": jpg[:40] if k < bad else jpg}, fr.stamp_ns)
+        return path
+
+    two = damaged(tmp_path / "two_bad.mcap", 2)
+    r = _uvs("annotate", str(two), "-o", str(tmp_path / "t.yaml"), "--max-corners", "20")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.strip() == (f"uvs: warning: {two}: frames 0–1 of /camera/image_raw/compressed do not decode: "
+                                "the points are given in frame 2 (0.067 s), the first that decodes, which the "
+                                "target's `frame: first` names for a replay too"), r.stderr
+    assert yaml.safe_load((tmp_path / "t.yaml").read_text())["frame"] == "first"
+    dead = damaged(tmp_path / "all_bad.mcap", len(POSES))
+    r = _uvs("annotate", str(dead), "-o", str(tmp_path / "d.yaml"))
+    assert r.returncode == 2 and not (tmp_path / "d.yaml").exists()
+    assert r.stderr.strip() == (f"uvs: {dead}: none of the {len(POSES)} image(s) on /camera/image_raw/compressed "
+                                "decodes (the first: jpeg data does not decode)"), r.stderr

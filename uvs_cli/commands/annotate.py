@@ -64,6 +64,12 @@ def annotate(
         choice = guess_image_topic(reader, topic)
         picked = pick_frame(reader, choice.topic, frame, gray=True)
     label = frame if frame in ("first", "last") else f"{picked.seconds:.3f} s"
+    if frame == "first" and picked.index > 0:
+        # `frame: first` is the first frame that decodes, for a replay as here: say which it is
+        which = "frame 0" if picked.index == 1 else f"frames 0–{picked.index - 1}"
+        typer.echo(f"uvs: warning: {log}: {which} of {choice.topic} do not decode: the {kind} are given in "
+                   f"frame {picked.index} ({picked.seconds:.3f} s), the first that decodes, which the "
+                   f"target's `frame: first` names for a replay too", err=True)
     gray = to_gray(picked.image)
     plane = ""
     if kind == "dots":

@@ -122,7 +122,10 @@ def pick_frame(reader: LogReader, topic: str, frame: str | float, gray: bool = F
         raw, index = chosen
         return PickedFrame((raw.log_time - start) * 1e-9, image, raw, index, n)
     if bad:
-        raise LogError(f"{reader.path}: no decodable image on {topic} at {frame}")
+        _, _, reason = decode_image(bad[0][0], gray)
+        where = "" if frame == DesiredKind.FIRST else f" at or after {float(frame):g} s"
+        raise LogError(f"{reader.path}: none of the {len(bad)} image(s) on {topic}{where} decodes "
+                       f"(the first: {reason})")
     where = f"at {frame} s" if isinstance(frame, float) else ""
     span = (f"its {n} images end at {(last_time - start) * 1e-9:.3f} s" if n and start is not None
             else "it has no images there")
