@@ -107,6 +107,14 @@ def test_a_frame_result_is_frozen_and_says_what_the_channels_carry():
     assert r.corners is not None and r.corners.n_corners > 0
     with pytest.raises(AttributeError):
         r.valid = False  # type: ignore[misc]
+    # its arrays too: a loop that clips the command in place gets an error, not a changed record
+    for name in ("v_c", "omega_c", "rbar", "alpha", "e", "qv", "points", "phi1", "phi2", "phi3", "vanishing_points"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(r, name)[...] = 0.0
+    v = np.clip(r.v_c, -0.01, 0.01)          # a copy to change is what a loop works on
+    v[0] = 5.0
+    nxt = step.frame(fr.image, fr.stamp_ns + 33_333_333)   # the controller's own state is not the record's
+    assert nxt.valid and np.all(np.isfinite(nxt.phi1)) and r.v_c[0] != 5.0
     bad = step.frame(None, fr.stamp_ns + 100_000_000, reason="cannot decode")
     assert not bad.valid and bad.status == "bad_image" and not bad.v_c.any()
 

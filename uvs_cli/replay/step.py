@@ -171,6 +171,15 @@ def desired_problem(target: Any, gray: Any, corners: Any, estimator: str) -> str
     return f"{check.status}: {why}" + (f" ({note})" if note else "")
 
 
+def _frozen(x: Any) -> np.ndarray:
+    """A read-only float copy: a FrameResult is frozen, its arrays too (a live loop that clips
+    the command in place gets an error, not a changed record; the controller's own state, which
+    some of them come from, is not shared)."""
+    a = np.array(x, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
 def _zeros_if_none(x: Any, n: int) -> np.ndarray:
     return np.zeros(n) if x is None else np.asarray(x, float).reshape(-1)
 
@@ -442,13 +451,13 @@ class ServoStep:
         return FrameResult(
             stamp_ns=int(inp.stamp_ns), frame_id=inp.frame_id, valid=bool(out.valid),
             status=out.status, reason=reason,
-            v_c=np.asarray(out.v, float), omega_c=np.asarray(out.omega, float),
-            rbar=np.asarray(out.rbar, float), alpha=np.asarray(out.alpha, float),
-            e=np.asarray(out.e, float), q0=float(out.q0), qv=np.asarray(out.qv, float),
-            points=np.asarray(out.points, float),
-            phi1=np.asarray(out.phi1, float), phi2=np.asarray(out.phi2, float),
-            phi3=np.asarray(out.phi3, float),
-            vanishing_points=_zeros_if_none(vp, 3 * self.n_families),
+            v_c=_frozen(out.v), omega_c=_frozen(out.omega),
+            rbar=_frozen(out.rbar), alpha=_frozen(out.alpha),
+            e=_frozen(out.e), q0=float(out.q0), qv=_frozen(out.qv),
+            points=_frozen(out.points),
+            phi1=_frozen(out.phi1), phi2=_frozen(out.phi2),
+            phi3=_frozen(out.phi3),
+            vanishing_points=_frozen(_zeros_if_none(vp, 3 * self.n_families)),
             quality=quality_status(out, vr, reason, self._label_of(vr), states, trivial),
             corners=corners, vision=vr, size=size, trivial=trivial, point_marks=marks,
             camera=self.camera.changed(self._model), late=bool(late))
