@@ -248,6 +248,8 @@ def test_the_api_names_what_it_cannot_take(tmp_path):
     for stamp in (None, "x"):
         with pytest.raises(UvsError, match="stamp_ns"):
             step.frame(frames[0].image, stamp)
+    with pytest.raises(UvsError, match=r"stamp_ns: -5 is negative"):
+        step.frame(frames[0].image, -5)
     with pytest.raises(UvsError, match="are these seconds"):     # time.time() instead of time.time_ns()
         step.frame(frames[0].image, frames[0].stamp_ns * 1e-9 + 0.25)
     assert step.frame(frames[0].image, float(frames[0].stamp_ns)).valid   # a whole float is nanoseconds

@@ -288,6 +288,10 @@ class ServoStep:
             # in time here and forward again at the next frame, two frames lost to gaps
             raise UvsError(f"stamp_ns: {float(stamp_ns):.6g} has a fraction of a nanosecond: are these "
                            f"seconds? give nanoseconds as an int (time.time_ns(), or the header's stamp)")
+        if int(stamp_ns) < 0:
+            # no clock a camera stamps with reads before 1970 (or before a simulation's start)
+            raise UvsError(f"stamp_ns: {int(stamp_ns)} is negative: give the image's time stamp in "
+                           f"nanoseconds (time.time_ns(), or the header's stamp)")
         prev = self._stamp_prev
         if prev is not None and 0 < int(stamp_ns) - prev < MIN_FRAME_GAP_NS:
             # whole seconds (int(time.time())) read as frames 1 ns apart: φ̂ would hardly move
