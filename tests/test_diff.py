@@ -331,3 +331,27 @@ def test_frames_missing_in_the_middle_are_named_by_their_stamps(tmp_path):
     assert "B lacks 2 frame(s) stamped 3.000–3.100 s after the first" in line, line
     back = diff_outputs(out, GOLDEN).message
     assert "A lacks 2 frame(s) stamped 3.000–3.100 s after the first" in back, back
+
+
+def test_an_rbar_against_an_invalid_frames_zeros_says_which_is_which(tmp_path):
+    """A frame valid in one output and invalid (R̄ all zeros) in the other has no angle to
+    report: the line says what each holds instead of only where."""
+    out = tmp_path / "zeros.mcap"
+    _rewrite(GOLDEN, out, "/uvs/state", 12, lambda m: dataclasses.replace(m, rbar=np.zeros(9)))
+    (d,) = diff_outputs(GOLDEN, out).differences
+    assert d.field == "rbar" and not np.isfinite(d.largest)
+    assert d.line().endswith("first at frame 12 (t = 1.200 s): an R̄ != zeros (an invalid frame)"), d.line()
+
+
+def test_a_camera_estimate_missing_is_counted_in_messages_not_frames(tmp_path):
+    """/uvs/camera_info is not written every frame: a count difference there names the
+    messages one output lacks, not frames."""
+    from uvs_cli.logs.readback import read_derived
+
+    src = ROOT / "fixtures" / "golden" / "approach.golden.mcap"
+    if not read_derived(src).get("/uvs/camera_info"):
+        pytest.skip("the golden output has no /uvs/camera_info")
+    out = tmp_path / "cam.mcap"
+    _rewrite(src, out, "/uvs/camera_info", 0, None)
+    line = next(ln for ln in diff_outputs(src, out).message.splitlines() if "/uvs/camera_info (message count)" in ln)
+    assert "B lacks 1 message(s) stamped" in line and "frame(s)" not in line, line

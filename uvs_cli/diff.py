@@ -287,6 +287,16 @@ def _rotation_angle(ra: list, rb: list) -> float:
     return float(np.max(np.abs(np.angle(ev)))) if np.all(np.isfinite(ev)) else np.inf
 
 
+def _rbar_words(r: list) -> str:
+    """What an R̄ field holds, in words, where it is not one to take an angle from."""
+    m = np.asarray(r, float)
+    if not np.all(np.isfinite(m)):
+        return "NaN (no measurement)"
+    if not np.any(m):
+        return "zeros (an invalid frame)"
+    return "an R̄" if np.linalg.det(m.reshape(3, 3)) > 0 else "not a rotation"
+
+
 _NUM = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -355,7 +365,9 @@ class _Collector:
         if rule["kind"] == "rotation" and isinstance(a, list) and isinstance(b, list) and len(a) == len(b) == 9:
             ang = _rotation_angle(a, b)
             if ang > rule["tol"]:
-                self.add(name, k, ang, rule["tol"], rule["unit"], None, None)
+                # no angle between a rotation and an invalid frame's zeros: say which is which
+                words = (None, None) if np.isfinite(ang) else (_rbar_words(a), _rbar_words(b))
+                self.add(name, k, ang, rule["tol"], rule["unit"], *words)
             return
         if isinstance(a, list) and isinstance(b, list):
             if len(a) != len(b):
@@ -406,10 +418,11 @@ def _stamps(msgs: list[dict]) -> list[int | None]:
     return out
 
 
-def _lacking(pa: list[dict], pb: list[dict]) -> str:
-    """Which frames one output has and the other lacks, by stamp, in words ("" when that
-    cannot be told): messages are compared in order, so one missing in the middle (a damaged
-    chunk of the input) shifts every later pair, and this says where the difference is."""
+def _lacking(pa: list[dict], pb: list[dict], what: str = "frame") -> str:
+    """Which frames (``what``: or messages, on a channel not written every frame) one output
+    has and the other lacks, by stamp, in words ("" when that cannot be told): messages are
+    compared in order, so one missing in the middle (a damaged chunk of the input) shifts every
+    later pair, and this says where the difference is."""
     sa, sb = _stamps(pa), _stamps(pb)
     if None in sa or None in sb or not sa:
         return ""
@@ -418,7 +431,7 @@ def _lacking(pa: list[dict], pb: list[dict]) -> str:
     for name, mine, other in (("B", sa, set(sb)), ("A", sb, set(sa))):
         gone = sorted(t for t in mine if t not in other)
         if gone:
-            words.append(f"{name} lacks {len(gone)} frame(s) stamped {(gone[0] - t0) * 1e-9:.3f}–"
+            words.append(f"{name} lacks {len(gone)} {what}(s) stamped {(gone[0] - t0) * 1e-9:.3f}–"
                          f"{(gone[-1] - t0) * 1e-9:.3f} s after the first")
     return "; ".join(words)
 
@@ -495,7 +508,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         found = sorted(col.found.values(), key=lambda d: d.field)
         if len(pa) != len(pb):
             n = min(len(pa), len(pb))
-            lacking = _lacking(pa, pb)
+            lacking = _lacking(pa, pb, "message" if topic in NOT_PER_FRAME else "frame")
             found.insert(0, FieldDiff(topic, "(message count)", abs(len(pa) - len(pb)), np.inf, "", 0.0, n,
                                       times[n] if n < len(times) else None,
                                       f"{len(pa)} messages", f"{len(pb)} messages" + (f" ({lacking})" if lacking else "")))
