@@ -93,7 +93,8 @@ def dask_cluster(tmp: Path, n_workers: int = 2) -> Iterator[Cluster]:
                  "--no-dashboard", "--local-directory", str(tmp / f"w{k}")],
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
         cluster = Cluster(address, sched, workers)
-        cluster.wait_for_workers(n_workers)
+        if n_workers:
+            cluster.wait_for_workers(n_workers)
         yield cluster
     finally:
         for p in workers + [sched]:

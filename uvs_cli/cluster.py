@@ -11,14 +11,17 @@ filesystem), or be fsspec URLs.
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from uvs_cli.version import __version__
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, WorkerDied
 
 INSTALL_HINT = "--scheduler needs Dask: pip install 'uvs-cli[cluster]'"
 LOCAL = "local"
 CONNECT_TIMEOUT_S = 10
+# a scheduler with no worker yet (an autoscaler starting them) is waited for this long, then
+# refused: the tasks would otherwise wait for workers forever, with nothing said
+WORKER_WAIT_S = 60
 
 
 def require_dask() -> Any:
@@ -38,6 +41,15 @@ def check_address(address: str) -> None:
     if "://" not in address:
         raise UvsError(f"--scheduler {address}: give the scheduler's address as tcp://HOST:PORT "
                        f"(or 'local' for a cluster on this machine)")
+    scheme = address.split("://", 1)[0]
+    try:
+        from distributed.comm.registry import backends
+    except ImportError:     # no Dask: require_dask says what to install
+        return
+    if scheme not in backends:
+        raise UvsError(f"--scheduler {address}: Dask has no {scheme}:// connections (it has "
+                       f"{', '.join(s + '://' for s in sorted(backends))}): give the scheduler's address "
+                       f"as tcp://HOST:PORT")
 
 
 def _worker_version() -> str:
@@ -66,18 +78,90 @@ def dask_client(address: str, local_workers: int | None = None,
                                                    processes=True, dashboard_address=None)
                 client = distributed.Client(cluster)
             else:
+                _probe(address)
                 client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         except OSError as exc:  # includes asyncio's TimeoutError: nothing listens there
             raise UvsError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
+    quiet = _quiet_dask()
     try:
+        if address != LOCAL:
+            _wait_for_a_worker(client, address)
         _check_workers(client, address)
         yield client
     finally:
         try:
             client.close()
         finally:
-            if cluster is not None:
-                cluster.close()
+            try:
+                if cluster is not None:
+                    cluster.close()
+            finally:
+                quiet()
+
+
+def _quiet_dask() -> Callable[[], None]:
+    """Dask's own log lines (its client's tracebacks when the scheduler goes away, mid-run or at
+    the end) kept off stderr while uvs runs the tasks: uvs says what happened in one line.
+    Returns what restores them."""
+    import logging
+
+    loggers = [logging.getLogger(n) for n in ("distributed", "distributed.client", "distributed.core")]
+    before = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+
+    def restore() -> None:
+        for lg, level in zip(loggers, before):
+            lg.setLevel(level)
+    return restore
+
+
+def _probe(address: str) -> None:
+    """UvsError unless a Dask scheduler answers at ``address`` within CONNECT_TIMEOUT_S. Dask's
+    own Client waits forever on a port where something else listens (the dashboard's HTTP, a
+    worker's port): its connect succeeds, and the handshake that follows is never answered."""
+    import asyncio
+
+    from distributed.core import rpc
+    from distributed.security import Security
+
+    async def identity() -> dict:
+        r = rpc(address, connection_args=Security().get_connection_args("client"), timeout=CONNECT_TIMEOUT_S)
+        try:
+            return await asyncio.wait_for(r.identity(), CONNECT_TIMEOUT_S)
+        finally:
+            await r.close_rpc()
+
+    try:
+        ident = asyncio.run(identity())
+    except asyncio.TimeoutError:
+        raise UvsError(f"--scheduler {address}: something listens there but no Dask scheduler answers "
+                       f"within {CONNECT_TIMEOUT_S} s (the dashboard's port? a scheduler listens on 8786 "
+                       f"unless told otherwise)") from None
+    except OSError as exc:
+        raise UvsError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
+    kind = ident.get("type") if isinstance(ident, dict) else None
+    if kind != "Scheduler":
+        raise UvsError(f"--scheduler {address}: that is a Dask {kind or 'server'}, not a scheduler: give "
+                       f"the scheduler's address")
+
+
+def _wait_for_a_worker(client: Any, address: str) -> None:
+    """UvsError when no worker joins the scheduler within WORKER_WAIT_S (said at once when
+    there is none yet: the batch waits)."""
+    if client.scheduler_info().get("workers"):
+        return
+    import sys
+
+    print(f"uvs: the scheduler at {address} has no worker yet: waiting up to {WORKER_WAIT_S} s for one "
+          f"(start them with: dask worker {address})", file=sys.stderr, flush=True)
+    import asyncio
+
+    try:
+        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+    except (TimeoutError, asyncio.TimeoutError):
+        raise UvsError(f"--scheduler {address}: no worker joined the scheduler in {WORKER_WAIT_S} s: "
+                       f"start them with: dask worker {address}") from None
 
 
 def _check_workers(client: Any, address: str) -> None:
@@ -91,6 +175,22 @@ def _check_workers(client: Any, address: str) -> None:
     if other:
         raise UvsError(f"--scheduler {address}: workers run uvs {', '.join(other)}, this is "
                        f"{__version__}: install the same version everywhere")
+
+
+class ClusterLost(WorkerDied):
+    """The Dask scheduler went away while the tasks ran (exit 3, as a worker killed): the ones
+    not done did not run."""
+
+    def __init__(self, message: str) -> None:
+        RuntimeError.__init__(self, message)
+
+
+def lost(client: Any, exc: BaseException | None) -> bool:
+    """Whether a task ended because the client lost its scheduler (its tasks cancelled), not by
+    anything of its own."""
+    from concurrent.futures import CancelledError
+
+    return isinstance(exc, CancelledError) or getattr(client, "status", "running") not in ("running", "newly-created")
 
 
 def cancel(client: Any, futures: list) -> None:

@@ -197,3 +197,77 @@ def test_an_unreachable_scheduler_is_one_line_and_leaves_no_folder(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "cannot reach the scheduler" in r.stderr and "before the stop" not in r.stderr
     assert not out.exists()
+
+
+def test_an_address_dask_has_no_connections_for_is_bad_usage(tmp_path):
+    """http:// (the dashboard's URL pasted): one line naming the schemes Dask has, exit 2, at
+    once, and no output folder."""
+    out = tmp_path / "never"
+    r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "--scheduler", "http://127.0.0.1:8787")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith("uvs: --scheduler http://127.0.0.1:8787: Dask has no http:// connections"), r.stderr
+    assert not out.exists()
+
+
+@pytest.mark.slow  # uvs waits its connect timeout (10 s) for an answer
+def test_a_port_where_no_scheduler_answers_is_one_line_not_a_hang(tmp_path):
+    """Something listens at the address but does not speak Dask (the dashboard's port, any
+    other server): Dask's own client would wait forever; uvs gives up after its connect
+    timeout, in one line, exit 2, no folder left."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    port = srv.getsockname()[1]
+    out = tmp_path / "never"
+    try:
+        t0 = time.monotonic()
+        r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "--scheduler", f"tcp://127.0.0.1:{port}",
+                   timeout=120)
+        took = time.monotonic() - t0
+    finally:
+        srv.close()
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "something listens there but no Dask scheduler answers" in r.stderr, r.stderr
+    assert took < 60 and not out.exists()
+
+
+def test_a_scheduler_with_no_worker_is_waited_for_then_refused(tmp_path, monkeypatch):
+    """A scheduler no worker has joined: the batch says at once that it waits, then, with no
+    worker after WORKER_WAIT_S, refuses in one line (the tasks would wait forever), no folder."""
+    import uvs_cli.cluster as cl
+    from uvs_cli.batch.command import BatchOptions, run_batch
+    from uvs_cli.errors import UvsError
+
+    monkeypatch.setattr(cl, "WORKER_WAIT_S", 2)
+    with dask_cluster(tmp_path / "dask", n_workers=0) as lone:
+        out = tmp_path / "out"
+        with pytest.raises(UvsError, match=r"no worker joined the scheduler in 2 s: start them with: "
+                                           r"dask worker tcp://"):
+            run_batch(BatchOptions(logs=[str(LOGS / "approach.mcap")], config=CONFIG, out_dir=out,
+                                   scheduler=lone.address))
+    assert not out.exists()
+
+
+@pytest.mark.slow  # its own cluster, and a batch of 6 logs of 40 frames
+def test_the_scheduler_lost_mid_batch_ends_it_in_one_line(short, tmp_path):
+    """The scheduler killed while the batch runs: exit 3 and one line saying so and how many
+    logs were done, no Dask traceback on stderr, no log reported failed for it, and the
+    outputs already done complete."""
+    logs = _copies(tmp_path, 6, short("approach.mcap", KILL_FRAMES))
+    out = tmp_path / "out"
+    with dask_cluster(tmp_path / "dask", n_workers=1) as own:
+        proc = subprocess.Popen(uvs_cmd() + ["batch", str(logs / "*.mcap"), "-c", str(CONFIG), "-o", str(out),
+                                             "--scheduler", own.address],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        _writing_attempt(out, proc)
+        os.killpg(own.scheduler.pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=180)
+    text = err.decode()
+    assert proc.returncode == 3, text
+    assert "Traceback" not in text and "distributed" not in text, text
+    last = text.strip().splitlines()[-1]
+    assert last.startswith(f"uvs: the Dask scheduler at {own.address} went away after ") and \
+        last.endswith(" of 6 logs: the others did not run"), text
+    _no_leftovers(out)

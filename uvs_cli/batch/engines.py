@@ -121,12 +121,19 @@ def _retry_or_fail(t: LogTask, why: str, charged: dict[int, int], retries: int, 
 
 # ------------------------------------------------------------------------------------- dask
 
+def address_of(client: Any) -> str:
+    """The scheduler's address as the client knows it (for a message), or ""."""
+    try:
+        return f"at {client.scheduler.address}"
+    except Exception:  # noqa: BLE001 - a client that lost its scheduler may not say
+        return ""
+
 def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
                 on_result: OnResult) -> None:
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
-    from uvs_cli.cluster import cancel
+    from uvs_cli.cluster import ClusterLost, cancel, lost
 
     def submit(t: LogTask, n: int) -> Any:
         return client.submit(run_log, t, key=f"uvs-batch-{token}-{t.index}-{n}", retries=retries,
@@ -135,6 +142,7 @@ def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
     resubmits = {t.index: 0 for t in tasks}
     futures = {submit(t, 0): t for t in tasks}
     queue = as_completed(list(futures))
+    delivered = 0
     try:
         for f in queue:
             t = futures.pop(f)
@@ -142,11 +150,15 @@ def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
                 res = f.result()
                 res.attempts = attempts_of(t.stage, t.index)
                 on_result(res)
+                delivered += 1
                 continue
             try:
                 exc = f.exception()
             except Exception as cancelled:  # noqa: BLE001 - cancelled on the scheduler's side
                 exc = cancelled
+            if lost(client, exc):
+                raise ClusterLost(f"the Dask scheduler {address_of(client)} went away after {delivered} of "
+                                  f"{len(tasks)} logs: the others did not run")
             n = attempts_of(t.stage, t.index)
             if isinstance(exc, KilledWorker):
                 if n <= retries:
@@ -159,6 +171,7 @@ def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
             else:
                 why = str(exc) if isinstance(exc, TaskCrashed) else f"{t.log.shown}: {type(exc).__name__}: {exc}"
             on_result(failed(t, f"{why} (tried {n} times)", n))
+            delivered += 1
     except BaseException:
         cancel(client, list(futures))
         raise
