@@ -150,8 +150,47 @@ def test_check_against_other_bounds(tmp_path):
     assert runner.invoke(app, ["calibrate-bounds", str(loose), "--check", str(SAFE)]).exit_code == 0
     # explicit gains that hold for tight bounds fail for looser ones
     tight = write_bounds(tmp_path / "tight.yaml", {**SPEC_BOUNDS, "a12_max": 1, "a23_max": 10})
-    assert runner.invoke(app, ["calibrate-bounds", str(tight), "--check", str(UNSAFE)]).exit_code == 0
+    r = runner.invoke(app, ["calibrate-bounds", str(tight), "--check", str(UNSAFE)])
+    assert r.exit_code == 0
+    # the verdict names the bounds it holds for, and says the config's own (what uvs replay
+    # checks) are violated: a CI step must not read this ok as "replay takes this config"
+    assert f"satisfy (31) for the bounds of {tight}" in " ".join(r.stdout.split()), r.stdout
+    assert r.stderr.startswith(f"uvs: warning: {UNSAFE}: its gains violate (31) for its own bounds (k21 = "), r.stderr
+    assert "uvs replay checks: it refuses this config" in r.stderr
     assert runner.invoke(app, ["calibrate-bounds", str(loose), "--check", str(UNSAFE)]).exit_code == 1
+
+
+def test_a_config_given_as_the_bounds_file_is_refused_naming_c(tmp_path):
+    """`uvs calibrate-bounds CONFIG` (-c forgotten): read as a bounds file, a preconditioned
+    config's gains would be computed for the bounds of A, not of T·A (180 times too large
+    here), and pass --check; it is refused, naming -c. A bounds file holds `bounds` alone."""
+    pre = FIXTURES / "configs" / "approach_preconditioned.yaml"
+    r = runner.invoke(app, ["calibrate-bounds", str(pre)])
+    assert r.exit_code == 2 and r.stdout == "", r.stdout
+    assert ": holds target, " in r.stderr and "a config, not a bounds file: give it as -c " in r.stderr, r.stderr
+    assert r.stderr.count(pre.name) == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert runner.invoke(app, ["calibrate-bounds", "-c", str(pre)]).exit_code == 0
+    odd = tmp_path / "odd.yaml"
+    odd.write_text("bounds: {a11: [600, 1000], a22: [600, 1000], a12_max: 1, a13_max: 400, a23_max: 30}\nbogus: 1\n")
+    r = runner.invoke(app, ["calibrate-bounds", str(odd)])
+    assert r.exit_code == 2 and "unknown key bogus" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("gains, key, problem", [
+    ({"translation": {"kv": [-1, 0.1, 0.1]}}, "gains.translation.kv", "must be > 0"),
+    ({"adaptation": {"gamma1": -5}}, "gains.adaptation", ""),
+    ({"bogus": 3}, "gains", "unknown key bogus"),
+])
+def test_check_refuses_a_config_replay_refuses(tmp_path, gains, key, problem):
+    """--check reads a config's gains as uvs replay does: a gain it would refuse (negative,
+    an unknown key) is exit 2 naming it, not "ok" for the rotation gains alone."""
+    doc = yaml.safe_load(SAFE.read_text())
+    doc["target"] = str((SAFE.parent / doc["target"]).resolve())
+    doc.setdefault("gains", {}).update(gains)
+    cfg = tmp_path / "bad_gains.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    r = runner.invoke(app, ["calibrate-bounds", "--check", str(cfg)])
+    assert r.exit_code == 2 and f"bad_gains.yaml: {key}" in r.stderr and problem in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize(

@@ -113,7 +113,7 @@ def calibrate_bounds(
     output_alias: Optional[Path] = typer.Option(None, "--output", hidden=True),
     force: bool = typer.Option(False, "--force", help="Replace GAINS.yaml if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the bounds, each (31) inequality and the gains as JSON."),
-    check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) instead: exit 1 on a violation."),
+    check: Optional[Path] = typer.Option(None, "--check", metavar="CONFIG", help="Check the gains of CONFIG against (31) for its own bounds instead (for those of BOUNDS.yaml or -c when given): exit 1 on a violation."),
 ) -> None:
     """Damping gains kω21, kω31, kω32 satisfying (31) for the bounds of Assumption 1, or, with --check, whether a config's gains do; every inequality is printed with its numbers."""
     from uvs_cli import config as cfgmod
@@ -208,4 +208,14 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool =
             )
         )
         raise typer.Exit(EXIT_CHECK_FAILED)
-    con.print(f"[green]ok[/green]: the gains of {check} satisfy (31)")
+    if bounds_source is None:
+        con.print(f"[green]ok[/green]: the gains of {check} satisfy (31)")
+        return
+    con.print(f"[green]ok[/green]: the gains of {check} satisfy (31) for the bounds of {bounds_source}")
+    own = inputs.bounds if inputs.preconditioning is None else \
+        preconditioned_bounds(inputs.bounds, inputs.preconditioning.matrix())
+    mine = [c for c in cfgmod.resolve_rotation_gains(spec, own)[1] if not c.ok]
+    if mine:    # what uvs replay checks them against: it would refuse this config
+        typer.echo(f"uvs: warning: {check}: its gains violate (31) for its own bounds ("
+                   + "; ".join(f"{c.name} = {c.value:.6g} needs > {c.lower_bound:.6g}" for c in mine)
+                   + "), which uvs replay checks: it refuses this config", err=True)

@@ -143,8 +143,15 @@ def load_config(path: Path | str, *, allow_unsafe_gains: bool = False) -> Config
 
 
 def load_bounds_file(path: Path | str) -> Bounds:
-    """The ``bounds:`` mapping of a BOUNDS.yaml (any other key of the file is ignored)."""
+    """The ``bounds:`` mapping of a BOUNDS.yaml, which holds nothing else. A config given in its
+    place is refused, naming -c: its preconditioning and gains change the gains (31) needs, and
+    read as a bounds file they would be left out (gains for the bounds of A, not of T·A)."""
     ctx, _, doc = _read(path)
+    config_keys = [str(k) for k in doc if k != "bounds" and k in TOP_LEVEL_KEYS]
+    if config_keys:
+        raise ctx.err("", f"holds {', '.join(config_keys)}: a config, not a bounds file: give it as "
+                          f"-c {path} (its preconditioning and gains count in (31))")
+    mapping(ctx, "", doc, ("bounds",))
     return read_bounds(ctx, require(ctx, "", doc, "bounds"))
 
 
@@ -152,7 +159,9 @@ def load_gain_inputs(path: Path | str) -> GainInputs:
     """Only ``bounds``, ``gains.rotation`` (and ``preconditioning``, which changes the bounds
     used in (31)) of a config, for ``uvs calibrate-bounds -c/--check``."""
     ctx, _, doc = _read(path)
+    mapping(ctx, "", doc, TOP_LEVEL_KEYS)
     bounds = read_bounds(ctx, require(ctx, "", doc, "bounds"))
+    pre = read_preconditioning(ctx, doc.get("preconditioning"))
     gains = doc.get("gains")
     rotation = None
     if gains is not None:
@@ -160,7 +169,11 @@ def load_gain_inputs(path: Path | str) -> GainInputs:
             raise ctx.err("gains", f"must be a mapping, got {type_name(gains)}")
         if gains.get("rotation") is not None:
             rotation = read_rotation_spec(ctx, gains["rotation"])
-    return GainInputs(ctx.path, bounds, rotation, read_preconditioning(ctx, doc.get("preconditioning")))
+    # every gain checked as uvs replay checks it (an unknown key, a negative kv or Γ): a --check
+    # that passes a config the replay refuses would let a CI job go green on it; (31) itself is
+    # the caller's to check and say
+    read_gains(ctx, gains, bounds, pre, True)
+    return GainInputs(ctx.path, bounds, rotation, pre)
 
 
 def effective_bounds(inputs: GainInputs) -> Bounds:
