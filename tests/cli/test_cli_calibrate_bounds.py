@@ -243,3 +243,19 @@ def test_bad_yaml_names_the_line(tmp_path):
     r = runner.invoke(app, ["calibrate-bounds", str(src)])
     assert r.exit_code == 2
     assert r.stderr.startswith(f"uvs: {src}: invalid YAML: line ") and r.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"a12_max": 0}, "bounds.a12_max: 0 makes the (31) lower bound of k21 0, and (31) needs k21 > 0 strictly"),
+    ({"a23_max": 0}, "bounds.a23_max: 0 makes the (31) lower bound of k32 0"),
+    ({"a11": [1e-300, 1000], "a22": [1e-300, 1000]}, "lower bound of k21 overflows: bounds this far from a camera's"),
+    ({"a12_max": 1e200}, "lower bound of k21 overflows"),
+])
+def test_bounds_that_leave_31_no_gain_name_the_bound_and_print_no_table(tmp_path, change, needle):
+    """A zero bound makes a (31) lower bound 0 (which (31) does not take), bounds far from
+    pixels make one overflow (or underflow to a division by zero): one line naming the bound
+    or saying why, exit 2, and nothing on stdout (no table of gains that are not given)."""
+    path = write_bounds(tmp_path / "b.yaml", {**SPEC_BOUNDS, **change})
+    r = runner.invoke(app, ["calibrate-bounds", str(path)])
+    assert r.exit_code == 2 and r.stdout == "" and r.stderr.count("\n") == 1, (r.stdout, r.stderr)
+    assert needle in r.stderr, r.stderr

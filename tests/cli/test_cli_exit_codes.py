@@ -233,3 +233,26 @@ def test_an_interrupt_before_out_is_opened_names_out_all_the_same(tmp_path, monk
                             str(ROOT / "fixtures" / "configs" / "replay_approach.yaml"), "-o", str(out)])
     assert r.exit_code == 130 and r.stderr == f"uvs: interrupted: {out} not written\n", r.stderr
     assert not out.exists()
+
+
+def test_bad_values_of_other_commands_are_bad_usage_not_internal_errors(tmp_path):
+    """Values a user types that uvs cannot use: exit 2 and one line each, not exit 3 (an
+    internal error) from deep inside numpy, OpenCV or fsspec; and a compare study's unsafe
+    gains are not told to use an option compare does not have."""
+    cfg = ROOT / "fixtures" / "configs" / "approach.yaml"
+    r = run("simulate", "-c", str(cfg), "-o", str(tmp_path / "s.mcap"), "--seed", "-1")
+    assert r.returncode == 2 and "--seed" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    r = run("rig", "print", str(ROOT / "fixtures" / "targets" / "two_face_charuco.yaml"), "-o",
+            str(tmp_path / "r.png"), "--dpi", "1e6")
+    assert r.returncode == 2 and r.stderr.startswith("uvs: --dpi: at most 4800"), r.stderr
+    assert not (tmp_path / "r.png").exists()
+    r = run("batch", "nosuchproto://bucket/run.mcap", "-c", str(ROOT / "fixtures" / "configs" / "replay_approach.yaml"),
+            "-o", str(tmp_path / "b"))
+    assert r.returncode == 2 and r.stderr.startswith("uvs: nosuchproto://bucket/run.mcap: "), r.stderr
+    study = yaml.safe_load((ROOT / "fixtures" / "compare" / "tiny.yaml").read_text())
+    text = yaml.safe_dump(study)
+    assert "margin: 1.1" in text
+    unsafe = tmp_path / "unsafe.yaml"
+    unsafe.write_text(text.replace("margin: 1.1", "k21: 0.0001\n      k31: 1.0\n      k32: 1.0", 1))
+    r = run("compare", "-c", str(unsafe), "-o", str(tmp_path / "cmp"))
+    assert r.returncode == 2 and "violates (31)" in r.stderr and "--allow-unsafe-gains" not in r.stderr, r.stderr

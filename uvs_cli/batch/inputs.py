@@ -42,7 +42,12 @@ def _fsspec():
 
 
 def _url_logs(arg: str) -> list[str]:
-    fs, path = _fsspec().core.url_to_fs(arg)
+    try:
+        fs, path = _fsspec().core.url_to_fs(arg)
+    except ImportError as exc:     # the protocol's backend (s3fs, gcsfs, ...) is not installed
+        raise UvsError(f"{arg}: {exc}") from None
+    except ValueError as exc:      # a protocol fsspec does not know
+        raise UvsError(f"{arg}: {exc}") from None
     paths = sorted(fs.glob(path)) if _GLOB_CHARS & set(path) else [path]
     if not paths:
         raise UvsError(f"{arg}: no log matches")

@@ -154,17 +154,13 @@ def calibrate_bounds(
 
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
+    bad = [c for c in conditions if not c.ok]
+    if bad:     # said before any report: stdout holds no table of gains that are not given
+        raise UvsError(_no_gain(source, bad[0], bounds))
     if as_json:
         con = console(stderr=True)  # stdout holds the JSON only
     else:
         con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
-    bad = [c for c in conditions if not c.ok]
-    if bad:
-        c = bad[0]
-        raise UvsError(
-            f"{source}: bounds: the (31) lower bound of {c.name} is {c.lower_bound:.6g}, so margin × it "
-            f"= {c.value:.6g} is not > it (a zero bound gives a zero gain); use non-zero bounds"
-        )
     if output is not None:
         _write_gains_yaml(output, gains, source, margin)
         if not as_json:
@@ -172,6 +168,21 @@ def calibrate_bounds(
     if as_json:
         print_json(_gain_report(source, bool(pre), bounds, gains, conditions, margin=margin,
                                  out=str(output) if output is not None else None))
+
+
+# the bound whose zero makes each (31) lower bound zero (k31's: a13_max, when a12_max or a23_max is 0 too)
+_ZERO_KEY = {"k21": "a12_max", "k31": "a13_max", "k32": "a23_max"}
+
+
+def _no_gain(source: Any, c: Any, bounds: Any) -> str:
+    """Why (31) gives no damping gain for these bounds, naming the bound to change."""
+    if not math.isfinite(c.lower_bound):
+        return (f"{source}: bounds: the (31) lower bound of {c.name} overflows: bounds this far from a "
+                f"camera's (too large, or too small) are not in pixels: give them in pixels")
+    key = _ZERO_KEY.get(c.name, "")
+    return (f"{source}: bounds.{key}: {getattr(bounds, key, 0):g} makes the (31) lower bound of {c.name} 0, and "
+            f"(31) needs {c.name} > 0 strictly: bound it by a small positive number (a few pixels for the "
+            f"skew a12 and the principal point's offsets)")
 
 
 def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool = False) -> None:

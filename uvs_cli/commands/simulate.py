@@ -19,7 +19,7 @@ def simulate(
     fmt: Optional[LogFormat] = typer.Option(None, "--out-format", "--format", help="Log format of LOG [default: the one LOG's name implies]."),
     force: bool = typer.Option(False, "--force", help="Replace LOG if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of the table."),
-    seed: Optional[int] = typer.Option(None, "--seed", metavar="N", help="Random seed of the image noise [default: simulation.seed, else 0]."),
+    seed: Optional[int] = typer.Option(None, "--seed", metavar="N", min=0, help="Random seed of the image noise [default: simulation.seed, else 0]."),
     compressed: bool = typer.Option(False, "--compressed", help="Write sensor_msgs/CompressedImage instead of raw images."),
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
 ) -> None:

@@ -168,8 +168,8 @@ def read_gains(ctx: Ctx, raw: Any, bounds: Bounds, pre: Preconditioning | None, 
     rotation, conditions = resolve_rotation_gains(spec, used)
     huge = [c for c in conditions if not math.isfinite(c.lower_bound)]
     if huge:
-        raise ctx.err("bounds", f"so large that the (31) lower bound of {huge[0].name} overflows "
-                                "(give the bounds in pixels)")
+        raise ctx.err("bounds", f"the (31) lower bound of {huge[0].name} overflows: bounds this far from a "
+                                "camera's (too large, or too small) are not in pixels: give them in pixels")
     bad = [c for c in conditions if not c.ok]
     if bad and not spec.explicit:
         # margin × a zero lower bound (e.g. a12_max: 0) is a zero gain, which (31) does not accept
@@ -182,10 +182,13 @@ def read_gains(ctx: Ctx, raw: Any, bounds: Bounds, pre: Preconditioning | None, 
     if bad and not allow_unsafe:
         c = bad[0]
         more = f" (and {', '.join(b.name for b in bad[1:])})" if len(bad) > 1 else ""
+        # a compare study's controller (Within) has no --allow-unsafe-gains to name: it studies
+        # controllers the guarantee covers
+        way = "" if isinstance(ctx, Within) else ", or --allow-unsafe-gains"
         raise ctx.err(
             f"gains.rotation.{c.name}",
             f"{c.value:.6g} violates (31): needs > {c.lower_bound:.6g} [{c.formula}]{more}; "
-            "use uvs calibrate-bounds, or --allow-unsafe-gains",
+            f"use uvs calibrate-bounds{way}",
         )
     return Gains(
         rotation=rotation,

@@ -7,6 +7,8 @@ SPEC §3 fixes the order of computation: k1 from kω11; kω21; k2; kω31 and kω
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,19 +90,27 @@ def _sq(x: float) -> float:
     return x * x
 
 
+def _div(a: float, b: float) -> float:
+    """a / b, inf where b underflowed to 0 (bounds far below a pixel), 0 for 0 / 0: the callers
+    report an infinite lower bound as bounds not in pixels, not a ZeroDivisionError."""
+    if b != 0:
+        return a / b
+    return math.inf if a > 0 else 0.0
+
+
 def _lb_k21(b: Bounds, k1: float) -> float:
     """First inequality of (31)."""
-    return 0.25 * _sq(k1) * _sq(b.a12_max) / (b.a11[0] * b.a22[0])
+    return _div(0.25 * _sq(k1) * _sq(b.a12_max), b.a11[0] * b.a22[0])
 
 
 def _lb_k31(b: Bounds, k1: float) -> float:
     """Second inequality of (31)."""
-    return 0.25 * _sq(k1) / b.a11[0] * _sq(b.a12_max * b.a23_max / b.a22[0] + b.a13_max)
+    return _div(0.25 * _sq(k1), b.a11[0]) * _sq(_div(b.a12_max * b.a23_max, b.a22[0]) + b.a13_max)
 
 
 def _lb_k32(b: Bounds, k2: float) -> float:
     """Third inequality of (31)."""
-    return 0.25 * _sq(k2) * _sq(b.a23_max) / b.a22[0]
+    return _div(0.25 * _sq(k2) * _sq(b.a23_max), b.a22[0])
 
 
 def damping_gains_from_bounds(

@@ -92,12 +92,17 @@ def _png_with_dpi(img: np.ndarray, dpi: float) -> bytes:
     return data[:end_ihdr] + chunk + data[end_ihdr:]
 
 
+MAX_DPI = 4800.0
+
+
 def print_rig(target: Target, out: Path, dpi: float = 300.0) -> list[PrintedBoard]:
     """Write ``out`` (.pdf or .png); see the module docstring."""
     if not isinstance(target, Target):
         raise UvsError(f"{target.path}: a kind: {target.kind} target has no boards to print")
     if not (dpi > 0 and np.isfinite(dpi)):
         raise UvsError(f"--dpi: must be > 0, got {dpi:g}")
+    if dpi > MAX_DPI:   # a page's pixels grow with its square: 1e6 dpi asked OpenCV for 62 TB
+        raise UvsError(f"--dpi: at most {MAX_DPI:g} (a printer's finest is 2400 or so), got {dpi:g}")
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix not in (".pdf", ".png"):
