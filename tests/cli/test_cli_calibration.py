@@ -40,6 +40,21 @@ def test_an_unknown_mode_is_one_line_and_exit_2(tmp_path):
     assert "Traceback" not in r.output
 
 
+def test_strict_bounds_with_no_camera_estimate_says_it_checked_nothing(tmp_path):
+    """--strict-bounds under --calibration per-frame: there is no camera estimate to compare
+    with the bounds (even bounds that exclude the true fx = 800 pass): the summary says the
+    check did nothing, instead of a silent ok."""
+    cfg = _config(tmp_path, bounds={"a11": [850, 1000], "a22": [600, 1000], "a12_max": 10,
+                                    "a13_max": 400, "a23_max": 300})
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(cfg), "-o", str(tmp_path / "o.mcap"), "-j", "2",
+                            "--strict-bounds", "--calibration", "per-frame", "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout[r.stdout.index("{"):r.stdout.rindex("}") + 1])
+    said = [w for w in summary["warnings"] if w.startswith("--strict-bounds checked nothing")]
+    assert said == ["--strict-bounds checked nothing: no camera estimate was made (calibration: per-frame "
+                    "learns none), so the camera was not compared with the bounds"], summary["warnings"]
+
+
 def test_a_camera_outside_the_bounds_is_named_and_fails_strict_bounds(tmp_path):
     """The log was rendered with fx = 800 (tools/make_golden.py A_TRUE); bounds a11 in
     [850, 1000] exclude it: the summary names fx, its estimate and the bound; the quality

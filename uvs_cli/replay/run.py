@@ -160,6 +160,12 @@ def _replay(opts: ReplayOptions, on_progress: Progress | None, t_start: float, l
         notes.append(f"estimator {estimator} measured none of the frames: each was measured with "
                      f"the camera estimate Â (calibration: {mode}, {how}); to measure with "
                      f"{estimator}, use --calibration per-frame")
+    if opts.strict_bounds and not trace.camera_known:
+        mode = opts.calibration or cfg.calibration
+        why = ("calibration: per-frame learns none" if mode == "per-frame"
+               else f"a {kind_of(target).name} target has no metric plane to learn one from")
+        notes.append(f"--strict-bounds checked nothing: no camera estimate was made ({why}), so the "
+                     f"camera was not compared with the bounds")
     return summarize(out, trace, cfg, time.perf_counter() - t_start, list(reader.warnings) + notes,
                      opts.min_valid, opts.strict_bounds, reader.damaged)
 

@@ -79,6 +79,7 @@ class Trace:
     gap_span: tuple[float, float] = (0.0, 0.0)      # the first and last of them (s from the first frame)
     backwards: int = 0             # ... of them stamped before the frame stored before them
     camera_measured: int = 0       # frames measured with the camera estimate Â
+    camera_known: int = 0          # frames with a camera estimate (determined or not) in their quality
     estimator_measured: int = 0    # ... with the estimator (camera unknown, or not used)
     trivial: list[bool] = field(default_factory=list)    # the frame is the desired image itself
     outside_bounds: str = ""       # the last frame's camera_outside_bounds (Â checked against the bounds)
@@ -95,6 +96,8 @@ class Trace:
         t = int(r.stamp_ns) * 1e-9
         since = t - self.t[0] if self.t else 0.0
         quality = getattr(r.vision, "quality", None) or {}
+        if "camera_fx" in quality:
+            self.camera_known += 1
         words = quality.get("camera_outside_bounds")
         if words is not None:
             self.outside_bounds, self.outside_bounds_t = words, since
