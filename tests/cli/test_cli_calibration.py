@@ -120,3 +120,15 @@ def test_the_table_counts_the_warnings_and_stderr_gives_each_once(tmp_path):
     row = next(ln for ln in r.stdout.splitlines() if " warnings " in ln)
     assert f"{len(lines)}, printed below" in row, r.stdout
     assert "(31) does not hold" not in r.stdout
+
+
+def test_a_run_with_unsafe_gains_allowed_says_so_in_its_summary(tmp_path):
+    """--allow-unsafe-gains: the violated inequalities of (31) are in the summary's warnings
+    (what batch.json and a CI job keep), not only in the line on stderr."""
+    cfg = ROOT / "fixtures" / "configs" / "unsafe_gains.yaml"
+    r = runner.invoke(app, ["replay", str(LOG), "-c", str(cfg), "-o", str(tmp_path / "o.mcap"), "-j", "2",
+                            "--allow-unsafe-gains", "--json"])
+    assert r.exit_code in (0, 1), r.output
+    summary = json.loads(r.stdout[r.stdout.index("{"):r.stdout.rindex("}") + 1])
+    said = [w for w in summary["warnings"] if "the gains violate (31)" in w]
+    assert len(said) == 1 and "k21 = 0.0005 needs > " in said[0] and "--allow-unsafe-gains" in said[0], summary["warnings"]

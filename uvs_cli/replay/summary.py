@@ -224,6 +224,11 @@ def summarize(out: Path, tr: Trace, cfg: Any, seconds: float, warnings: list[str
     if ttc is not None and not ok:
         notes.append(f"the valid frames end within the convergence tolerances from {ttc:.3g} s "
                         f"on, but too few frames were valid to call the run converged")
+    unsafe = [c for c in getattr(getattr(cfg, "gains", None), "conditions", ()) if not c.ok]
+    if unsafe:      # run with --allow-unsafe-gains: the summary (and batch.json) keeps it, not stderr alone
+        warnings.append(f"{cfg.path}: the gains violate (31) (" + "; ".join(
+            f"{c.name} = {c.value:.6g} needs > {c.lower_bound:.6g}" for c in unsafe)
+            + "), run with --allow-unsafe-gains: the stability guarantee does not hold for them")
     if tr.outside_bounds:
         warnings.append(f"the camera estimate leaves the config's bounds ({tr.outside_bounds}; the estimate "
                         f"at {tr.outside_bounds_t:.3g} s): the gains' guarantee "
