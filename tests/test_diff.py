@@ -329,6 +329,7 @@ def test_frames_missing_in_the_middle_are_named_by_their_stamps(tmp_path):
     r = diff_outputs(GOLDEN, out)
     line = next(ln for ln in r.message.splitlines() if "/uvs/cmd (message count)" in ln)
     assert "B lacks 2 frame(s) stamped 3.000–3.100 s after the first" in line, line
+    assert "first at frame 30 (t = 3.000 s)" in line, line      # where they part, not where B ends
     back = diff_outputs(out, GOLDEN).message
     assert "A lacks 2 frame(s) stamped 3.000–3.100 s after the first" in back, back
 

@@ -418,6 +418,18 @@ def _stamps(msgs: list[dict]) -> list[int | None]:
     return out
 
 
+def _first_apart(pa: list[dict], pb: list[dict]) -> int:
+    """Where two channels of different lengths part: the first message whose stamps differ
+    (a frame one of them lacks), else where the shorter ends."""
+    sa, sb = _stamps(pa), _stamps(pb)
+    for k, (x, y) in enumerate(zip(sa, sb)):
+        if x is None or y is None:
+            break
+        if x != y:
+            return k
+    return min(len(pa), len(pb))
+
+
 def _lacking(pa: list[dict], pb: list[dict], what: str = "frame") -> str:
     """Which frames (``what``: or messages, on a channel not written every frame) one output
     has and the other lacks, by stamp, in words ("" when that cannot be told): messages are
@@ -507,7 +519,7 @@ def diff_outputs(a: Path, b: Path, tolerances: dict | Path | str | None = None, 
         seen[topic] = col.seen
         found = sorted(col.found.values(), key=lambda d: d.field)
         if len(pa) != len(pb):
-            n = min(len(pa), len(pb))
+            n = _first_apart(pa, pb)
             lacking = _lacking(pa, pb, "message" if topic in NOT_PER_FRAME else "frame")
             found.insert(0, FieldDiff(topic, "(message count)", abs(len(pa) - len(pb)), np.inf, "", 0.0, n,
                                       times[n] if n < len(times) else None,
