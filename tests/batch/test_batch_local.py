@@ -66,6 +66,7 @@ def test_a_log_that_damage_cut_short_is_no_pass(tmp_path, short_logs):
     assert r.returncode == 1, r.stdout + r.stderr
     rows = _rows(out)
     assert rows["cut.mcap"]["status"] == "damaged_input" and rows["cut.mcap"]["out"].endswith("cut.uvs.mcap")
+    assert "truncated or damaged MCAP" in rows["cut.mcap"]["error"], rows["cut.mcap"]   # the CSV alone says it
     assert rows["flipped.mcap"]["status"] == "ok" and rows["approach.mcap"]["status"] == "ok"
     line = [x for x in r.stdout.splitlines() if x.startswith("damaged_input: ")]
     assert len(line) == 1 and "cut.mcap: truncated or damaged MCAP" in line[0], r.stdout
@@ -115,7 +116,8 @@ def test_golden_files_and_min_valid_decide_the_exit_code(tmp_path, short_logs):
     (["{logs}/approach.mcap", "--scheduler", "somehost:8786"], "give the scheduler's address as tcp://HOST:PORT"),
     (["{logs}/approach.mcap", "--scheduler", "tcp://127.0.0.1:1", "-j", "2"], "-j sets the processes"),
     (["{logs}/approach.mcap", "--min-valid", "1.5"], "--min-valid: must be in [0, 1]"),
-    (["{logs}/approach.mcap", "--golden", "{tmp}/none"], "--golden must be a folder"),
+    (["{logs}/approach.mcap", "--golden", "{tmp}/none"], "--golden: no such folder"),
+    (["{logs}/approach.mcap", "--golden", "{logs}/approach.mcap"], "--golden must be a folder of golden outputs, not a file"),
 ])
 def test_bad_usage_exits_2_with_one_line(tmp_path, args, message):
     r = _batch(*[a.format(logs=LOGS, tmp=tmp_path) for a in args], "-c", CONFIG, "-o", tmp_path / "out")

@@ -135,8 +135,10 @@ def plan(opts: BatchOptions) -> tuple[list[LogTask], Path, Path, list[str]]:
     logs, notes = expand_logs(list(opts.logs))
     golden_dir = None
     if opts.golden is not None:
+        if not Path(opts.golden).exists():
+            raise UvsError(f"{opts.golden}: --golden: no such folder")
         if not Path(opts.golden).is_dir():
-            raise UvsError(f"{opts.golden}: --golden must be a folder of golden outputs")
+            raise UvsError(f"{opts.golden}: --golden must be a folder of golden outputs, not a file")
         golden_dir = Path(opts.golden).resolve()
     out_dir = _out_dir(Path(opts.out_dir))
     _check_outputs(logs, out_dir, opts.force)

@@ -191,6 +191,11 @@ def _check(res: LogResult, task: LogTask) -> None:
     messages of the log (a check passed on part of a recording is no pass: a CI job must not
     go green on a log that lost half its frames)."""
     res.status = DAMAGED_INPUT if res.input_damaged else OK
+    if res.input_damaged and not res.error:     # batch.csv's error column says what it lost
+        from uvs_cli.logs.mcap_stream import says_messages_lost
+
+        lost = [w for w in res.warnings if says_messages_lost(w)]
+        res.error = lost[0] if lost else "damage cost messages of the log"
     if task.golden is not None:
         res.golden = task.golden
         try:

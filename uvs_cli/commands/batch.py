@@ -33,7 +33,7 @@ def batch(
     allow_unsafe_gains: bool = typer.Option(False, "--allow-unsafe-gains", help="Run even when explicit damping gains violate (31)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary (batch.json) on stdout instead of the table."),
 ) -> None:
-    """Replay every LOG with CONFIG, one task per log, into OUT_DIR; a log that fails never stops the others. Exit 0 when every log is ok; 1 when any failed, fell below --min-valid, or differs from its golden file; 2 for bad usage."""
+    """Replay every LOG with CONFIG, one task per log, into OUT_DIR; a log that fails never stops the others. Exit 0 when every log is ok; 1 when any failed, fell below --min-valid, differs from its golden file or has none (no_golden), or lost messages to damage (damaged_input); 2 for bad usage; 3 when a worker or the Dask scheduler was lost."""
     config_with_warnings(config, allow_unsafe_gains)  # config errors first, once, before any task
     check_calibration(calibration)
     from uvs_cli.batch.command import BatchOptions, run_batch
