@@ -37,6 +37,16 @@ def add_note(exc: BaseException, note: str) -> None:
     notes.append(note)
 
 
+def apart(a: float, b: float, digits: int = 6) -> tuple[str, str]:
+    """``a`` and ``b`` in as few significant digits (``digits`` at least) as tell them apart:
+    a gain that misses its (31) bound by 1e-7 must not read as equal to it."""
+    for n in range(digits, 18):
+        x, y = f"{a:.{n}g}", f"{b:.{n}g}"
+        if x != y or a == b:
+            return x, y
+    return repr(a), repr(b)
+
+
 def already_exists(path: object) -> UvsError:
     """The error for a result file that exists and may not be replaced: how to replace it in
     the Python API (force=True), and on the command line (--force)."""

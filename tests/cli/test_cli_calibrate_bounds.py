@@ -259,3 +259,14 @@ def test_bounds_that_leave_31_no_gain_name_the_bound_and_print_no_table(tmp_path
     r = runner.invoke(app, ["calibrate-bounds", str(path)])
     assert r.exit_code == 2 and r.stdout == "" and r.stderr.count("\n") == 1, (r.stdout, r.stderr)
     assert needle in r.stderr, r.stderr
+
+
+def test_numbers_that_differ_are_printed_apart():
+    """A margin just above 1 is printed as given, not as 1; a gain that misses its (31) bound by
+    a hair reads as smaller than it, not as equal to it."""
+    from uvs_cli.errors import apart
+
+    r = runner.invoke(app, ["calibrate-bounds", str(BOUNDS_YAML), "--margin", "1.0000000001"])
+    assert r.exit_code == 0 and "margin 1.0000000001" in r.stdout, r.stdout
+    assert apart(615.0937, 615.09375) == ("615.0937", "615.0938")          # 6 digits would read 615.094 twice
+    assert apart(2.0, 3.0) == ("2", "3") and apart(1.5, 1.5) == ("1.5", "1.5")

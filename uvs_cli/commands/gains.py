@@ -14,7 +14,7 @@ if TYPE_CHECKING:
 
 from uvs_cli.commands.format import out_alias, print_json, same_file
 from uvs_cli.commands.shell import EXIT_CHECK_FAILED, app, console, errors
-from uvs_cli.errors import UvsError
+from uvs_cli.errors import UvsError, apart
 from uvs_cli.files import refuse_existing, write_text
 from uvs_cli.version import __version__
 
@@ -93,7 +93,7 @@ def _write_gains_yaml(path: Path, gains: Any, source: Path, margin: float) -> No
         }
     }
     text = (
-        f"# uvs calibrate-bounds {__version__}: damping gains = {margin:g} × their (31) lower bounds\n"
+        f"# uvs calibrate-bounds {__version__}: damping gains = {margin:.12g} × their (31) lower bounds\n"
         f"# for the bounds of {source}. Merge into a config (k1, k2, k3 are derived, (30)).\n"
         + yaml.safe_dump(doc, sort_keys=False)
     )
@@ -160,7 +160,7 @@ def calibrate_bounds(
     if as_json:
         con = console(stderr=True)  # stdout holds the JSON only
     else:
-        con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:g}", gains, conditions)
+        con = _print_gain_report(source, bool(pre), bounds, f"(31) with margin {margin:.12g}", gains, conditions)
     if output is not None:
         _write_gains_yaml(output, gains, source, margin)
         if not as_json:
@@ -199,7 +199,7 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool =
         k33=cfgmod.DEFAULT_ROTATION["k33"], margin=cfgmod.DEFAULT_ROTATION["margin"],
     )  # fmt: skip
     gains, conditions = cfgmod.resolve_rotation_gains(spec, bounds)
-    how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:g}"
+    how = "explicit k21, k31, k32" if spec.explicit else f"damping gains from margin {spec.margin:.12g}"
     bad = [c for c in conditions if not c.ok]
     if as_json:
         print_json(_gain_report(where, inputs.preconditioning is not None, bounds, gains, conditions,
@@ -214,7 +214,7 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool =
         con.print(
             f"[bold red]FAIL[/bold red]: {check}: "
             + "; ".join(
-                f"gains.rotation.{c.name} = {c.value:.6g} violates (31), needs > {c.lower_bound:.6g}"
+                "gains.rotation.{} = {} violates (31), needs > {}".format(c.name, *apart(c.value, c.lower_bound))
                 for c in bad
             )
         )
@@ -228,5 +228,5 @@ def _check(check: Path, bounds_source: Path | None, cfgmod: Any, as_json: bool =
     mine = [c for c in cfgmod.resolve_rotation_gains(spec, own)[1] if not c.ok]
     if mine:    # what uvs replay checks them against: it would refuse this config
         typer.echo(f"uvs: warning: {check}: its gains violate (31) for its own bounds ("
-                   + "; ".join(f"{c.name} = {c.value:.6g} needs > {c.lower_bound:.6g}" for c in mine)
+                   + "; ".join("{} = {} needs > {}".format(c.name, *apart(c.value, c.lower_bound)) for c in mine)
                    + "), which uvs replay checks: it refuses this config", err=True)

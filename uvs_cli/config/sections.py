@@ -16,6 +16,7 @@ from uvs_cli.config.records import (DEFAULT_CONVERGENCE, DEFAULT_GAMMAS, DEFAULT
                                     RotationSpec)
 from uvs_cli.control.gains import (Bounds, GainCondition, RotationGains, check_gains,
                                    damping_gains_from_bounds, preconditioned_bounds)
+from uvs_cli.errors import apart
 from uvs_cli.files import IMAGE_SUFFIXES
 from uvs_cli.status import CALIBRATION_MODES, DesiredKind
 
@@ -187,7 +188,7 @@ def read_gains(ctx: Ctx, raw: Any, bounds: Bounds, pre: Preconditioning | None, 
         way = "" if isinstance(ctx, Within) else ", or --allow-unsafe-gains"
         raise ctx.err(
             f"gains.rotation.{c.name}",
-            f"{c.value:.6g} violates (31): needs > {c.lower_bound:.6g} [{c.formula}]{more}; "
+            "{} violates (31): needs > {} ".format(*apart(c.value, c.lower_bound)) + f"[{c.formula}]{more}; "
             f"use uvs calibrate-bounds{way}",
         )
     return Gains(
