@@ -270,3 +270,13 @@ def test_numbers_that_differ_are_printed_apart():
     assert r.exit_code == 0 and "margin 1.0000000001" in r.stdout, r.stdout
     assert apart(615.0937, 615.09375) == ("615.0937", "615.0938")          # 6 digits would read 615.094 twice
     assert apart(2.0, 3.0) == ("2", "3") and apart(1.5, 1.5) == ("1.5", "1.5")
+
+
+def test_c_on_a_config_with_explicit_gains_says_it_computes_new_ones():
+    """-c CONFIG where CONFIG gives explicit k21, k31, k32: the gains printed are new ones from
+    the margin, and a note says so and names --check, which checks the config's own."""
+    r = runner.invoke(app, ["calibrate-bounds", "-c", str(UNSAFE)])
+    assert r.exit_code == 0
+    assert r.stderr.startswith("uvs: note: ") and "gives explicit k21, k31, k32" in r.stderr and \
+        "--check" in r.stderr, r.stderr
+    assert runner.invoke(app, ["calibrate-bounds", "-c", str(SAFE)]).stderr == ""

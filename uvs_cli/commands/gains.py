@@ -152,6 +152,10 @@ def calibrate_bounds(
             raise UvsError(f"{output}: -o would overwrite the input file")
     refuse_existing(output, force=force)
 
+    if spec is not None and spec.explicit:
+        # what the user may have meant is --check: say which one this is
+        typer.echo(f"uvs: note: {config} gives explicit k21, k31, k32: these are new gains from the margin "
+                   f"instead (uvs calibrate-bounds --check {config} checks the config's own)", err=True)
     gains = damping_gains_from_bounds(bounds, k11, k22, k33, margin=margin)
     conditions = check_gains(bounds, gains)
     bad = [c for c in conditions if not c.ok]
