@@ -423,15 +423,9 @@ def _desired_for(desired: str, out: Path, size: tuple[int, int], topic: str) -> 
         return value
     path = Path(value).expanduser()
     if path.is_file():
-        from uvs_cli.logs.images import read_image_file
+        from uvs_cli.logs.images import read_image_file_or_say
 
-        try:
-            img = read_image_file(path)
-        except ValueError as ex:
-            raise UvsError(f"{path}: --desired: {ex}") from None
-        if img is None:
-            raise UvsError(f"{path}: --desired: cannot be read as an image")
-        dh, dw = img.shape[:2]
+        dh, dw = read_image_file_or_say(path, "--desired").shape[:2]
         if (dw, dh) != size:
             raise UvsError(f"{path}: --desired: the image is {dw}×{dh} px, the frames of {topic} {size[0]}×{size[1]} px: "
                            f"give the desired image as this camera took it, at its size")

@@ -333,6 +333,20 @@ def read_image_file(path: Path | str) -> np.ndarray | None:
     return img
 
 
+def read_image_file_or_say(path: Path | str, what: str) -> np.ndarray:
+    """read_image_file, or UvsError naming the file and ``what`` it was to be ("desired image",
+    "--desired"): it cannot be read, or it is a JPEG libjpeg finds damaged."""
+    from uvs_cli.errors import UvsError
+
+    try:
+        img = read_image_file(path)
+    except ValueError as ex:
+        raise UvsError(f"{path}: {what}: {ex}") from None
+    if img is None:
+        raise UvsError(f"{path}: {what}: cannot be read as an image")
+    return img
+
+
 def compressed_pixels(fmt: str, data, gray: bool = False) -> np.ndarray:
     """Gray or BGR uint8 image of jpeg/png data; ValueError for compressedDepth or bad data.
     ``gray``: a JPEG is decoded to grey directly (its luma, for a third less work: the BGR

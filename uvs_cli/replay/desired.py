@@ -30,16 +30,10 @@ def desired_image(reader: Any, topic: str, spec: Any, log: Path) -> DesiredImage
     """The desired image of a detected target (``spec``: the config's ``desired``), read and
     decoded: UvsError when there is none, or it cannot be decoded."""
     if spec.kind == "image":
-        from uvs_cli.logs.images import read_image_file
+        from uvs_cli.logs.images import read_image_file_or_say
 
         path = Path(spec.path)
-        try:
-            img = read_image_file(path)
-        except ValueError as ex:
-            raise UvsError(f"{path}: desired image: {ex}") from None
-        if img is None:
-            raise UvsError(f"{path}: desired image cannot be read as an image")
-        return DesiredImage(to_gray(img), str(path))
+        return DesiredImage(to_gray(read_image_file_or_say(path, "desired image")), str(path))
     import cv2
 
     raw, what = _desired_raw(reader, topic, spec)

@@ -210,15 +210,9 @@ class ServoStep:
             raise UvsError("calibration: whole-log needs the whole log before its first frame: use "
                            "replay() for it, or calibration='causal' (learnt from the frames so far)")
         if isinstance(desired, (str, Path)):
-            from uvs_cli.logs.images import read_image_file
+            from uvs_cli.logs.images import read_image_file_or_say
 
-            path = desired
-            try:
-                desired = read_image_file(path)
-            except ValueError as ex:
-                raise UvsError(f"{path}: desired image: {ex}") from None
-            if desired is None:
-                raise UvsError(f"{path}: desired image cannot be read as an image")
+            desired = read_image_file_or_say(desired, "desired image")
         desired = image_array(desired, "desired image")
         if desired.size == 0:
             raise UvsError(f"desired image: the image is empty ({desired.shape[1]}x{desired.shape[0]} px)")
