@@ -133,6 +133,12 @@ def _probe(address: str) -> None:
             await r.close_rpc()
 
     try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        pass
+    else:       # called from a running event loop (a notebook): Dask's client is left to connect
+        return
+    try:
         ident = asyncio.run(identity())
     except asyncio.TimeoutError:
         raise UvsError(f"--scheduler {address}: something listens there but no Dask scheduler answers "
