@@ -10,7 +10,7 @@ filesystem), or be fsspec URLs.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Iterator
 
 from uvs_cli.version import __version__
@@ -82,21 +82,15 @@ def dask_client(address: str, local_workers: int | None = None,
                 client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         except OSError as exc:  # includes asyncio's TimeoutError: nothing listens there
             raise UvsError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
-    quiet = _quiet_dask()
-    try:
+    with ExitStack() as stack:      # on the way out: the client closed, the cluster, Dask's logs restored
+        stack.callback(_quiet_dask())
+        if cluster is not None:
+            stack.callback(cluster.close)
+        stack.callback(client.close)
         if address != LOCAL:
             _wait_for_a_worker(client, address)
         _check_workers(client, address)
         yield client
-    finally:
-        try:
-            client.close()
-        finally:
-            try:
-                if cluster is not None:
-                    cluster.close()
-            finally:
-                quiet()
 
 
 def _quiet_dask() -> Callable[[], None]:

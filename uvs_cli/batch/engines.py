@@ -128,6 +128,7 @@ def address_of(client: Any) -> str:
     except Exception:  # noqa: BLE001 - a client that lost its scheduler may not say
         return ""
 
+
 def dask_engine(tasks: list[LogTask], client: Any, token: str, retries: int,
                 on_result: OnResult) -> None:
     from distributed import as_completed
