@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from dask_testing import dask_cluster
+from dask_testing import dask_cluster, require_distributed
 from batch_testing import CONFIG, LOGS, _batch, _no_leftovers, _replay, _rows, _same
 from uvs_testing import ROOT, short_log, uvs_cmd
 
@@ -202,6 +202,7 @@ def test_an_unreachable_scheduler_is_one_line_and_leaves_no_folder(tmp_path):
 def test_an_address_dask_has_no_connections_for_is_bad_usage(tmp_path):
     """http:// (the dashboard's URL pasted): one line naming the schemes Dask has, exit 2, at
     once, and no output folder."""
+    require_distributed()
     out = tmp_path / "never"
     r = _batch(LOGS / "approach.mcap", "-c", CONFIG, "-o", out, "--scheduler", "http://127.0.0.1:8787")
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
@@ -216,6 +217,7 @@ def test_a_port_where_no_scheduler_answers_is_one_line_not_a_hang(tmp_path):
     timeout, in one line, exit 2, no folder left."""
     import socket
 
+    require_distributed()
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(8)

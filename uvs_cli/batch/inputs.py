@@ -32,18 +32,18 @@ def is_url(arg: str) -> bool:
     return "://" in arg and not arg.startswith("file://")
 
 
-def _fsspec():
+def _fsspec(url: str):
     try:
         import fsspec
     except ImportError:
-        raise UvsError("a LOG URL needs fsspec: pip install 'uvs-cli[cluster]' (and the "
+        raise UvsError(f"{url}: a LOG URL needs fsspec: pip install 'uvs-cli[cluster]' (and the "
                        "backend of its protocol, e.g. s3fs)") from None
     return fsspec
 
 
 def _url_logs(arg: str) -> list[str]:
     try:
-        fs, path = _fsspec().core.url_to_fs(arg)
+        fs, path = _fsspec(arg).core.url_to_fs(arg)
     except ImportError as exc:     # the protocol's backend (s3fs, gcsfs, ...) is not installed
         raise UvsError(f"{arg}: {exc}") from None
     except ValueError as exc:      # a protocol fsspec does not know
