@@ -91,7 +91,8 @@ def test_bad_study_config_is_one_line_naming_file_and_key(tmp_path, old, new, me
     before = p.read_bytes()
     with pytest.raises(ConfigError) as exc:
         compare_command(p, tmp_path / "out", jobs=1)
-    assert str(exc.value).startswith(message) and "\n" not in str(exc.value)
+    # the study named as given (its whole path here), as every other command names its files
+    assert str(exc.value).startswith(f"{p.parent}/{message}") and "\n" not in str(exc.value)
     assert p.read_bytes() == before
 
 

@@ -133,7 +133,7 @@ class _Ctx:
         self.path = path
 
     def err(self, key: str, problem: str) -> ConfigError:
-        return ConfigError(f"{self.path.name}: {key}: {problem}")
+        return ConfigError(f"{self.path}: {key}: {problem}")
 
     def get(self, m: Any, key: str, name: str, default: Any = ..., ) -> Any:
         if not isinstance(m, dict):
@@ -219,7 +219,7 @@ def _controller(ctx: _Ctx, key: str, raw: Any) -> ControllerSpec:
     if typ == "uncalibrated":
         from ..config import controller_gains
 
-        controller_gains(ctx.get(raw, key, "bounds"), params.get("gains"), ctx.path.name, key)
+        controller_gains(ctx.get(raw, key, "bounds"), params.get("gains"), str(ctx.path), key)
         ctx.number(f"{key}.max_gap", params.get("max_gap", 0.5), positive=True)
         if params.get("phi0", "estimate") not in ("estimate", "zero"):
             raise ctx.err(f"{key}.phi0", "must be estimate or zero")
@@ -246,9 +246,9 @@ def load_study(path: Path) -> Study:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path.name}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path.name}: must be a YAML mapping")
+        raise ConfigError(f"{path}: must be a YAML mapping")
     unknown = set(raw) - set(STUDY_KEYS)
     if unknown:  # a misspelt optional key would otherwise fall back to its default unnoticed
         raise ctx.err(first_key(unknown), f"unknown key (allowed: {', '.join(STUDY_KEYS)})")
@@ -392,7 +392,7 @@ def _matching_target(study: Study):
     for b in study.rig.boards:
         spec = target.boards[names.index(b.name)] if b.name in names else None
         if spec is None or tuple(spec.squares) != b.squares or abs(spec.square_length - b.square_length) > 1e-12:
-            raise ConfigError(f"{study.path.name}: rig.boards: board {b.name!r} does not match the target file {study.target.name}")
+            raise ConfigError(f"{study.path}: rig.boards: board {b.name!r} does not match the target file {study.target.name}")
     return target
 
 
