@@ -87,6 +87,7 @@ def test_defaults_and_fixture_bounds(tmp_path):
     assert_close(got, paper_gains(SPEC_BOUNDS, 1.0, 1.0, 1.0, 1.1))
     # numbers of the SPEC example, by hand: kω21 > 9·100/(4·600·600) = 0.000625
     assert math.isclose(got["k21"], 1.1 * 0.000625, rel_tol=1e-12)
+    assert "k21: 0.0006875\n" in out.read_text()      # as one writes it, not 0.0006875000000000001
     assert "0.000625" in r.stdout and "615.09375" in r.stdout
 
 
@@ -261,7 +262,7 @@ def test_bounds_that_leave_31_no_gain_name_the_bound_and_print_no_table(tmp_path
     assert needle in r.stderr, r.stderr
 
 
-def test_numbers_that_differ_are_printed_apart():
+def test_numbers_that_differ_are_printed_apart(tmp_path):
     """A margin just above 1 is printed as given, not as 1; a gain that misses its (31) bound by
     a hair reads as smaller than it, not as equal to it."""
     from uvs_cli.errors import apart
@@ -270,6 +271,14 @@ def test_numbers_that_differ_are_printed_apart():
     assert r.exit_code == 0 and "margin 1.0000000001" in r.stdout, r.stdout
     assert apart(615.0937, 615.09375) == ("615.0937", "615.0938")          # 6 digits would read 615.094 twice
     assert apart(2.0, 3.0) == ("2", "3") and apart(1.5, 1.5) == ("1.5", "1.5")
+    # a margin a hair above 1: the written damping gains keep every digit that keeps them above
+    # their (31) bounds, which --check then confirms
+    out = tmp_path / "g.yaml"
+    r = runner.invoke(app, ["calibrate-bounds", str(BOUNDS_YAML), "--margin", "1.0000000000000002", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    rot = yaml.safe_load(out.read_text())["gains"]["rotation"]
+    lb = paper_gains(SPEC_BOUNDS, 1.0, 1.0, 1.0, 1.0)
+    assert rot["k21"] > lb["k21"] and rot["k31"] > lb["k31"] and rot["k32"] > lb["k32"], (rot, lb)
 
 
 def test_c_on_a_config_with_explicit_gains_says_it_computes_new_ones():

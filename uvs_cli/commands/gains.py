@@ -81,13 +81,21 @@ def _bounds_line(b: Any) -> str:
     )
 
 
+def _short(x: float, slack: float) -> float:
+    """``x`` to 15 significant digits, as a file is read (0.0006875, not 0.0006875000000000001),
+    unless that takes it down by more than ``slack`` relative (a damping gain is margin × its (31)
+    lower bound: it may lose a few parts in 1e16 only while margin − 1 is far larger)."""
+    y = float(f"{x:.15g}") if math.isfinite(x) else x
+    return y if y >= x or (x - y) < 1e-3 * slack * x else x
+
+
 def _write_gains_yaml(path: Path, gains: Any, source: Path, margin: float) -> None:
     import yaml
 
     doc = {
         "gains": {
             "rotation": {
-                k: float(getattr(gains, k))
+                k: _short(float(getattr(gains, k)), (margin - 1.0) if k in ("k21", "k31", "k32") else 1.0)
                 for k in ("k11", "k22", "k33", "k21", "k31", "k32", "k1", "k2", "k3")
             }
         }
