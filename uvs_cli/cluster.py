@@ -19,6 +19,7 @@ from uvs_cli.errors import UvsError, WorkerDied
 INSTALL_HINT = "--scheduler needs Dask: pip install 'uvs-cli[cluster]'"
 LOCAL = "local"
 CONNECT_TIMEOUT_S = 10
+ANSWER_TIMEOUT_S = CONNECT_TIMEOUT_S + 5   # for the scheduler's identity, once connected
 # a scheduler with no worker yet (an autoscaler starting them) is waited for this long, then
 # refused: the tasks would otherwise wait for workers forever, with nothing said
 WORKER_WAIT_S = 60
@@ -111,7 +112,7 @@ def _quiet_dask() -> Callable[[], None]:
 
 
 def _probe(address: str) -> None:
-    """UvsError unless a Dask scheduler answers at ``address`` within CONNECT_TIMEOUT_S. Dask's
+    """UvsError unless a Dask scheduler answers at ``address`` (ANSWER_TIMEOUT_S). Dask's
     own Client waits forever on a port where something else listens (the dashboard's HTTP, a
     worker's port): its connect succeeds, and the handshake that follows is never answered."""
     import asyncio
@@ -122,7 +123,9 @@ def _probe(address: str) -> None:
     async def identity() -> dict:
         r = rpc(address, connection_args=Security().get_connection_args("client"), timeout=CONNECT_TIMEOUT_S)
         try:
-            return await asyncio.wait_for(r.identity(), CONNECT_TIMEOUT_S)
+            # longer than the connect timeout, so that nothing listening is said as such (the
+            # connect's OSError) and only a server that accepts and never answers runs into it
+            return await asyncio.wait_for(r.identity(), ANSWER_TIMEOUT_S)
         finally:
             await r.close_rpc()
 
@@ -136,7 +139,7 @@ def _probe(address: str) -> None:
         ident = asyncio.run(identity())
     except asyncio.TimeoutError:
         raise UvsError(f"--scheduler {address}: something listens there but no Dask scheduler answers "
-                       f"within {CONNECT_TIMEOUT_S} s (the dashboard's port? a scheduler listens on 8786 "
+                       f"within {ANSWER_TIMEOUT_S} s (the dashboard's port? a scheduler listens on 8786 "
                        f"unless told otherwise)") from None
     except OSError as exc:
         raise UvsError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
