@@ -235,6 +235,7 @@ def test_a_port_where_no_scheduler_answers_is_one_line_not_a_hang(tmp_path):
     assert took < 60 and not out.exists()
 
 
+@pytest.mark.slow  # a scheduler of its own started and stopped (3 s); CI runs it
 def test_a_scheduler_with_no_worker_is_waited_for_then_refused(tmp_path, monkeypatch):
     """A scheduler no worker has joined: the batch says at once that it waits, then, with no
     worker after WORKER_WAIT_S, refuses in one line (the tasks would wait forever), no folder."""
