@@ -9,7 +9,12 @@ def main() -> None:
     imported (its first tenth of a second) told in one line, as at any later moment (exit 130)."""
     try:
         from uvs_cli.cli import run
-    except KeyboardInterrupt:
+    except BaseException as exc:
+        # a Ctrl-C, or one Python wrapped in a RuntimeError while a class was being built
+        from uvs_cli.errors import interrupt_in
+
+        if interrupt_in(exc) is None:
+            raise
         print("uvs: interrupted", file=sys.stderr)
         sys.stderr.flush()
         os._exit(130)

@@ -27,6 +27,20 @@ def opencv_reason(ex: BaseException) -> str:
     return f"OpenCV: {str(ex).strip().splitlines()[-1]}"
 
 
+def interrupt_in(exc: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM (a KeyboardInterrupt) ``exc`` was raised from, or None: Python
+    wraps one that lands while a class is being built (a dataclass's ``__set_name__``, during an
+    import) in a RuntimeError, which would otherwise read as an internal error."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def add_note(exc: BaseException, note: str) -> None:
     """BaseException.add_note (Python 3.11), also on 3.10: the note in ``exc.__notes__``, where
     the command line's one line reads it (commands.shell.errors)."""

@@ -256,3 +256,31 @@ def test_bad_values_of_other_commands_are_bad_usage_not_internal_errors(tmp_path
     unsafe.write_text(text.replace("margin: 1.1", "k21: 0.0001\n      k31: 1.0\n      k32: 1.0", 1))
     r = run("compare", "-c", str(unsafe), "-o", str(tmp_path / "cmp"))
     assert r.returncode == 2 and "violates (31)" in r.stderr and "--allow-unsafe-gains" not in r.stderr, r.stderr
+
+
+def test_an_interrupt_python_wrapped_while_a_class_was_built_is_an_interrupt(tmp_path, monkeypatch):
+    """SIGTERM landing while a dataclass is created (a module imported inside the command):
+    Python raises it as RuntimeError("Error calling __set_name__ ...") from the interrupt, which
+    had read as an internal error (exit 3); it is the interrupt (130), in one line."""
+    import uvs_cli.replay.run as run_mod
+    from uvs_cli.errors import interrupt_in
+
+    class Breaks:
+        def __set_name__(self, owner, name):
+            raise KeyboardInterrupt
+
+    def building(*_a, **_k):
+        type("Config", (), {"desired": Breaks()})   # what a class statement does, interrupted
+
+    try:
+        building()
+    except RuntimeError as err:
+        assert isinstance(interrupt_in(err), KeyboardInterrupt) and interrupt_in(ValueError("x")) is None
+    else:
+        raise AssertionError("Python no longer wraps an error of __set_name__")
+    monkeypatch.setattr(run_mod, "open_log", building)
+    out = tmp_path / "o.mcap"
+    r = runner.invoke(app, ["replay", str(ROOT / "fixtures" / "logs" / "approach.mcap"), "-c",
+                            str(ROOT / "fixtures" / "configs" / "replay_approach.yaml"), "-o", str(out)])
+    assert r.exit_code == 130 and r.stderr == f"uvs: interrupted: {out} not written\n", (r.exit_code, r.stderr)
+    assert not out.exists()

@@ -32,7 +32,7 @@ if TYPE_CHECKING:   # rich is imported when something is printed, not before eve
     from rich.console import Console
 
 from uvs_cli.version import __version__
-from uvs_cli.errors import UvsError, WorkerDied
+from uvs_cli.errors import UvsError, WorkerDied, interrupt_in
 from uvs_cli.workers import WORKER_ENV
 
 # One BLAS thread in every process of the command, before anything imports numpy: uvs's
@@ -209,14 +209,13 @@ def errors(func: Callable[..., Any]) -> Callable[..., Any]:
             # writers have already removed their temporary files; 130 = killed by SIGINT, not
             # click's "Aborted!" with exit 1, which would read as "a check failed"
             _traceback()
-            word, code = ("terminated", EXIT_TERMINATED) if isinstance(exc, Terminated) \
-                else ("interrupted", EXIT_INTERRUPTED)
-            what = "; ".join(getattr(exc, "__notes__", ()))  # the output left unwritten (OutputWriter)
-            raise fail(f"{word}: {what}" if what else word, code) from None
+            raise fail(*_interrupted(exc)) from None
         except WorkerDied as exc:  # not a bug of ours to show a traceback of: say what happened
             _traceback()
             raise fail(str(exc), EXIT_INTERNAL) from None
         except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
+            if interrupt_in(exc) is not None:   # an interrupt Python wrapped (a class being built)
+                raise fail(*_interrupted(interrupt_in(exc))) from None
             _traceback()
             raise fail(
                 f"internal error: {type(exc).__name__}: {exc}"
@@ -225,6 +224,24 @@ def errors(func: Callable[..., Any]) -> Callable[..., Any]:
             ) from None
 
     return wrapper
+
+
+def _before_a_command(exc: KeyboardInterrupt) -> int:
+    """An interrupt before a command runs (while the parser builds it and imports its modules):
+    its own handler (errors) is not there yet; nothing was written, nothing started. Said in one
+    line; the exit code."""
+    word = "terminated" if isinstance(exc, Terminated) else "interrupted"
+    print(f"uvs: {word}", file=sys.stderr)
+    return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+
+
+def _interrupted(exc: KeyboardInterrupt) -> tuple[str, int]:
+    """The one line and exit code of an interrupt: with the output it left unwritten, which the
+    writer (or the replay) noted on it."""
+    word, code = ("terminated", EXIT_TERMINATED) if isinstance(exc, Terminated) \
+        else ("interrupted", EXIT_INTERRUPTED)
+    what = "; ".join(getattr(exc, "__notes__", ()))
+    return (f"{word}: {what}" if what else word), code
 
 
 def _version(value: bool) -> None:
@@ -269,11 +286,12 @@ def run() -> None:
         try:
             code = invoke()
         except KeyboardInterrupt as exc:
-            # before a command runs (while the parser builds it and imports its modules): its
-            # own handler (errors) is not there yet; nothing was written, nothing started
-            word = "terminated" if isinstance(exc, Terminated) else "interrupted"
-            print(f"uvs: {word}", file=sys.stderr)
-            code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+            code = _before_a_command(exc)
+        except Exception as exc:    # an interrupt Python wrapped, while a class was being built
+            stop = interrupt_in(exc)
+            if stop is None:
+                raise
+            code = _before_a_command(stop)
         raise SystemExit(code)
     except SystemExit as exc:
         if exc.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):

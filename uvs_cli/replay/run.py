@@ -25,7 +25,7 @@ from uvs_cli.replay.step import FrameInput, Goal, ServoStep, estimator_label
 from uvs_cli.replay.tracking import image_key
 from uvs_cli.vision.target_kind import kind_of
 
-from uvs_cli.errors import UvsError, add_note
+from uvs_cli.errors import UvsError, add_note, interrupt_in
 from uvs_cli.version import __version__
 from uvs_cli.logs.outputs import check_family, default_out, output_format, output_log, refuse_existing
 from uvs_cli.logs.reader import open_log
@@ -114,11 +114,13 @@ def replay(opts: ReplayOptions, on_progress: Progress | None = None) -> ReplaySu
     refuse_existing(out, fmt, opts.force)
     try:
         return _replay(opts, on_progress, t_start, log, fmt, out, estimator, target)
-    except KeyboardInterrupt as exc:
+    except BaseException as exc:
         # the one line says OUT was not written wherever the interrupt came (the writer says
-        # it once OUT is open; before that nothing was written either)
-        if not any(str(n).endswith(" not written") for n in getattr(exc, "__notes__", ())):
-            add_note(exc, f"{out} not written")
+        # it once OUT is open; before that nothing was written either), also when Python
+        # wrapped it (one landing while a class was built)
+        stop = interrupt_in(exc)
+        if stop is not None and not any(str(n).endswith(" not written") for n in getattr(stop, "__notes__", ())):
+            add_note(stop, f"{out} not written")
         raise
 
 
